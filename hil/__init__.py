@@ -1,0 +1,1 @@
+"""hil: the operator's face of hil-stack (the `hil` command, launching, scenarios, reports, benchmarks)."""

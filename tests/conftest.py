@@ -1,0 +1,72 @@
+"""Shared test fixtures.
+
+Integration tests run concurrently with other developers' runs on the same machine, so nothing here uses
+fixed ports or fixed CAN bus numbers: every test gets free UDP/TCP ports and its own mcast bus.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import socket
+import sys
+from collections.abc import Iterator
+
+import pytest
+
+from hil.process import ManagedProcess
+
+
+def _free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def free_tcp_port() -> int:
+    return _free_port(socket.SOCK_STREAM)
+
+
+@pytest.fixture
+def free_udp_port() -> int:
+    return _free_port(socket.SOCK_DGRAM)
+
+
+@pytest.fixture
+def free_udp_ports():
+    """Callable returning n distinct free UDP ports."""
+
+    def make(n: int) -> list[int]:
+        ports: set[int] = set()
+        while len(ports) < n:
+            ports.add(_free_port(socket.SOCK_DGRAM))
+        return sorted(ports)
+
+    return make
+
+
+@pytest.fixture
+def mcast_bus() -> str:
+    """A CAN-over-UDP-multicast bus of this test alone (bus 0 is left to ArduPilot SITL and users)."""
+    return f"mcast:{random.Random(os.urandom(8)).randint(20, 250)}"
+
+
+@pytest.fixture
+def spawn() -> Iterator:
+    """Start real child processes (own process group); all are stopped at teardown."""
+    procs: list[ManagedProcess] = []
+
+    def start(*args: str, env: dict[str, str] | None = None, name: str | None = None) -> ManagedProcess:
+        full_env = dict(os.environ)
+        full_env["PYTHONUNBUFFERED"] = "1"
+        if env:
+            full_env.update(env)
+        argv = [sys.executable, *args] if args and args[0] == "-m" else list(args)
+        p = ManagedProcess(argv, env=full_env, name=name or args[-1])
+        procs.append(p)
+        return p
+
+    yield start
+    for p in reversed(procs):
+        p.stop()
