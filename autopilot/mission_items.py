@@ -1,7 +1,7 @@
 """Mission items as the autopilot stores them: the fields of MAVLink MISSION_ITEM_INT, in wire units.
 
 Kept in wire form (x, y in degE7 for global frames) so download returns exactly what was uploaded;
-guidance converts to NED with `autopilot.geo`.
+guidance converts to NED with `bridge.geo`.
 """
 
 from __future__ import annotations

@@ -17,15 +17,28 @@ from collections import deque
 class ManagedProcess:
     """A child process with captured output, started in a new session (its own process group)."""
 
-    def __init__(self, argv: list[str], env: dict[str, str] | None = None, name: str = "child",
-                 cwd: str | None = None, keep_lines: int = 5000) -> None:
+    def __init__(
+        self,
+        argv: list[str],
+        env: dict[str, str] | None = None,
+        name: str = "child",
+        cwd: str | None = None,
+        keep_lines: int = 5000,
+    ) -> None:
         self.argv = argv
         self.name = name
         self.lines: deque[str] = deque(maxlen=keep_lines)
         self._cond = threading.Condition()
         self.proc = subprocess.Popen(
-            argv, env=env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL, text=True, bufsize=1, start_new_session=True,
+            argv,
+            env=env,
+            cwd=cwd,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            text=True,
+            bufsize=1,
+            start_new_session=True,
         )
         self._reader = threading.Thread(target=self._read, name=f"out-{name}", daemon=True)
         self._reader.start()
@@ -62,12 +75,15 @@ class ManagedProcess:
                         return line
                 seen = len(lines)
                 if self.proc.poll() is not None and not self._reader.is_alive():
-                    raise RuntimeError(f"{self.name} exited ({self.proc.returncode}) before printing "
-                                       f"{text!r}:\n{self.output()[-3000:]}")
+                    raise RuntimeError(
+                        f"{self.name} exited ({self.proc.returncode}) before printing "
+                        f"{text!r}:\n{self.output()[-3000:]}"
+                    )
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise TimeoutError(f"{self.name} did not print {text!r} in {timeout} s:\n"
-                                       f"{self.output()[-3000:]}")
+                    raise TimeoutError(
+                        f"{self.name} did not print {text!r} in {timeout} s:\n{self.output()[-3000:]}"
+                    )
                 self._cond.wait(min(left, 0.2))
 
     def signal(self, sig: int) -> None:

@@ -29,6 +29,19 @@ def free_tcp_port() -> int:
 
 
 @pytest.fixture
+def free_tcp_ports():
+    """Callable returning n distinct free TCP ports (free_tcp_port is one value per test)."""
+
+    def make(n: int) -> list[int]:
+        ports: set[int] = set()
+        while len(ports) < n:
+            ports.add(_free_port(socket.SOCK_STREAM))
+        return sorted(ports)
+
+    return make
+
+
+@pytest.fixture
 def free_udp_port() -> int:
     return _free_port(socket.SOCK_DGRAM)
 

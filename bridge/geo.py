@@ -1,5 +1,6 @@
 """Geodetic <-> local NED around a home origin (lat, lon, surface).
 
+Shared by the simulator (lat/lon on the wire) and the autopilot (missions), so it lives in bridge.
 A local tangent plane on the WGS-84 ellipsoid (meridian and prime-vertical radii at the origin). Over the few
 hundred metres a HIL mission covers, the error against a full ECEF conversion is far below a millimetre per
 100 m, which is below any navigation fix we simulate. Altitude is -depth (DESIGN.md).
@@ -30,7 +31,7 @@ class GeoOrigin:
         return r_meridian, r_normal
 
     def to_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
-        """Geodetic (deg, deg, m AMSL) -> NED metres from the origin (z down, so z = depth below the origin)."""
+        """Geodetic (deg, deg, m AMSL) -> NED metres from the origin (z down: depth below the origin)."""
         rm, rn = self._radii()
         north = math.radians(lat_deg - self.lat_deg) * rm
         east = math.radians(lon_deg - self.lon_deg) * rn * math.cos(math.radians(self.lat_deg))

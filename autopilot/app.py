@@ -1,0 +1,409 @@
+"""The autopilot process: AutopilotCore between the HIL link, the thruster CAN bus and the GCS face.
+
+    HIL link (TCP 4560)  --HIL_SENSOR/ODOMETRY/HIL_GPS-->  AutopilotCore  --RawCommand-->  CAN bus (ESCs)
+                         <--HIL_ACTUATOR_CONTROLS--                        <--esc.Status--
+    GCS UDP 14550/14540  <-> GcsServer (Commander, params, missions, telemetry)
+
+Timing:
+- lockstep: the simulator's HIL_SENSOR.time_usec is the clock. Every HIL_SENSOR is answered with
+  HIL_ACTUATOR_CONTROLS(time_usec echoed, LOCKSTEP); on control periods (every 1/loop_rate of sensor time)
+  the core steps first and one RawCommand is broadcast, flagged CAN_SENT (bridge.lockstep).
+- real time: a deadline-based fixed-rate loop on the monotonic clock (FixedRateScheduler semantics, but
+  waiting in select() so sensor and GCS traffic is served while waiting). Each control step also sends
+  HIL_ACTUATOR_CONTROLS (no LOCKSTEP bit) carrying the time_usec of the newest sensor sample used, so the
+  simulator can measure sensor-to-command latency and can take the commands when told to.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import signal
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from autopilot.commander import Commander
+from autopilot.control.base import ParamSpec
+from autopilot.control.registry import available_controllers
+from autopilot.core import AutopilotCore, CoreConfig, StepOutput
+from autopilot.gcs.server import GcsConfig, GcsServer
+from autopilot.gcs.view import EscTelemetry, VehicleView
+from bridge.geo import DEFAULT_ORIGIN
+from autopilot.hil_client import HilClient
+from bridge.lockstep import CAN_SENT, LOCKSTEP
+
+HIL_SENSOR_ACCEL_BITS = 0b111
+HIL_SENSOR_GYRO_BITS = 0b111000
+HIL_SENSOR_MAG_BITS = 0b111000000
+HIL_SENSOR_ABS_PRESSURE = 1 << 9
+MAV_FRAME_BODY_FRD = 12
+# MAV_SYS_STATUS_SENSOR bits
+SENSOR_3D_GYRO, SENSOR_3D_ACCEL, SENSOR_3D_MAG, SENSOR_ABS_PRESSURE = 1, 2, 4, 8
+SENSOR_GPS, SENSOR_MOTOR_OUTPUTS, SENSOR_AHRS, SENSOR_BATTERY = 32, 1 << 15, 1 << 21, 1 << 25
+GCS_POLL_PERIOD_S = 0.004
+
+
+@dataclass
+class AppConfig:
+    """Command-line settings of the autopilot process."""
+
+    vehicle: str = "bluerov2-heavy"
+    hil: str = "tcp:127.0.0.1:4560"
+    bus: str = "mcast:0"  # 'none' = HIL_ACTUATOR_CONTROLS only
+    output: str = "can"  # can | mavlink (thruster commands path)
+    lockstep: bool = False
+    loop_rate_hz: float = 50.0
+    controller: str = "pid"
+    personality: str = "px4"
+    gcs: list[str] = field(default_factory=lambda: ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540"])
+    param_file: str | None = None
+    node_id: int = 10  # the autopilot's DroneCAN node id (ArduPilot's default too)
+    status_every_s: float = 0.0  # print a status line this often (wall s); 0 = never
+    duration_s: float | None = None  # stop after this much loop time (s)
+
+
+class AutopilotApp:
+    """Owns the sockets; everything numerical is in AutopilotCore."""
+
+    def __init__(self, config: AppConfig) -> None:
+        from vehicle_sim.vehicle import load_vehicle  # the vehicle *description* only
+
+        self.config = config
+        self.vehicle = load_vehicle(config.vehicle)
+        self.commander = Commander()
+        self.core = AutopilotCore(
+            self.vehicle,
+            self.commander,
+            CoreConfig(
+                controller=config.controller,
+                loop_rate_hz=config.loop_rate_hz,
+                origin=DEFAULT_ORIGIN,
+                item0_is_home=config.personality == "ardusub",
+            ),
+        )
+        self.commander.home = None
+        self.gcs = GcsServer(
+            GcsConfig(
+                endpoints=list(config.gcs), personality=config.personality, param_file=config.param_file
+            ),
+            commander=self.commander,
+        )
+        self._register_params()
+        for name, check in self._pre_arm_checks():
+            self.commander.add_pre_arm_check(name, check)
+        self.hil = HilClient(config.hil)
+        self.can_port = self.raw_pub = self.esc_listener = None
+        if config.bus != "none":
+            from bridge.dronecan_io import DroneCanPort, EscStatusListener, RawCommandPublisher
+
+            self.can_port = DroneCanPort(config.bus, node_id=config.node_id, name="org.hilstack.autopilot")
+            self.raw_pub = RawCommandPublisher(self.can_port)
+            self.esc_listener = EscStatusListener(self.can_port)
+        self._stop = False
+        self._t0 = time.monotonic()
+        self.last_sensor_us = 0
+        self.last_sensor_t = math.nan
+        self.sensor_seen: set[str] = set()
+        self.step_times: list[float] = []
+        self.overruns = 0
+        self._last_step: StepOutput | None = None
+        self._last_gcs = -math.inf
+        self._last_status = time.monotonic()
+        self.hil_bad_values = 0
+
+    # -- parameters --------------------------------------------------------------------------------
+    def _register_params(self) -> None:
+        reg = self.gcs.params
+        names = available_controllers()
+        reg.add(
+            ParamSpec(
+                "CTRL_TYPE",
+                float(names.index(self.config.controller)),
+                0,
+                len(names) - 1,
+                "",
+                "controller: " + ", ".join(f"{i}={n}" for i, n in enumerate(names)),
+            ),
+            getter=lambda: float(available_controllers().index(self.core.config.controller)),
+            setter=self._set_ctrl_type,
+        )
+        reg.add(
+            ParamSpec(
+                "WPNAV_SPEED", self.core.guidance.cruise_speed, 0.01, 5.0, "m/s", "mission cruise speed"
+            ),
+            getter=lambda: self.core.guidance.cruise_speed,
+            setter=lambda v: self.core.guidance.set_speed(v),
+        )
+        reg.add(
+            ParamSpec(
+                "WPNAV_RADIUS", self.core.guidance.acceptance_radius, 0.05, 20.0, "m", "acceptance radius"
+            ),
+            getter=lambda: self.core.guidance.acceptance_radius,
+            setter=self._set_radius,
+        )
+        reg.add(
+            ParamSpec(
+                "WATER_RHO", self.core.estimator.rho, 900.0, 1100.0, "kg/m^3", "water density for depth"
+            ),
+            getter=lambda: self.core.estimator.rho,
+            setter=self._set_rho,
+        )
+        self._controller_params = {p.name for p in self.core.controller.params()}
+        reg.add_controller(self.core.controller)
+
+    def _set_ctrl_type(self, value: float) -> None:
+        names = available_controllers()
+        idx = round(value)
+        if not 0 <= idx < len(names):
+            raise ValueError(f"CTRL_TYPE must be 0..{len(names) - 1} ({', '.join(names)})")
+        if self.commander.armed and names[idx] != self.core.config.controller:
+            pass  # allowed: the new controller starts from reset, as PX4 allows a gain set while armed
+        if names[idx] == self.core.config.controller:
+            return
+        ctrl = self.core.set_controller(names[idx])
+        reg = self.gcs.params
+        for spec in ctrl.params():
+            if spec.name not in reg:
+                reg.add(
+                    spec,
+                    getter=lambda n=spec.name: self.core.controller.get_param(n),
+                    setter=lambda v, n=spec.name: self.core.controller.set_param(n, v),
+                )
+
+    def _set_radius(self, v: float) -> None:
+        self.core.guidance.acceptance_radius = float(v)
+
+    def _set_rho(self, v: float) -> None:
+        self.core.estimator.rho = float(v)
+
+    def _pre_arm_checks(self):
+        est = self.core.estimator
+
+        def health(name: str, what: str):
+            return lambda: None if est.health.get(name, False) else f"no {what}"
+
+        return [
+            ("imu", health("imu", "IMU data")),
+            ("pressure", health("pressure", "pressure sensor data")),
+            ("navfix", health("navfix", "navigation fix")),
+        ]
+
+    # -- HIL messages ---------------------------------------------------------------------------------
+    def _on_hil(self, msg) -> None:
+        kind = msg.get_type()
+        try:
+            if kind == "HIL_SENSOR":
+                self._on_hil_sensor(msg)
+            elif kind == "ODOMETRY":
+                t = msg.time_usec * 1e-6
+                q = list(msg.q)
+                vel = np.array([msg.vx, msg.vy, msg.vz])
+                self.core.on_navfix(t, np.array([msg.x, msg.y, msg.z]), vel, q if any(q) else None)
+                self.sensor_seen.add("navfix")
+            elif kind == "HIL_GPS":
+                if msg.fix_type >= 3:
+                    self.core.on_gps(msg.time_usec * 1e-6, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+                    self.sensor_seen.add("gps")
+        except ValueError:
+            self.hil_bad_values += 1  # NaN/inf or malformed values: the estimator refused them
+
+    def _on_hil_sensor(self, msg) -> None:
+        t = msg.time_usec * 1e-6
+        bits = int(msg.fields_updated)
+        if bits & (HIL_SENSOR_ACCEL_BITS | HIL_SENSOR_GYRO_BITS):
+            mag = [msg.xmag, msg.ymag, msg.zmag] if bits & HIL_SENSOR_MAG_BITS else None
+            try:
+                self.core.on_imu(t, [msg.xacc, msg.yacc, msg.zacc], [msg.xgyro, msg.ygyro, msg.zgyro], mag)
+                self.sensor_seen.add("imu")
+            except ValueError:
+                self.hil_bad_values += 1
+        if bits & HIL_SENSOR_ABS_PRESSURE:
+            try:
+                self.core.on_pressure(t, float(msg.abs_pressure) * 100.0)
+                self.sensor_seen.add("pressure")
+            except ValueError:
+                self.hil_bad_values += 1
+        self.last_sensor_us = int(msg.time_usec)
+        self.last_sensor_t = t
+        if self.config.lockstep:
+            flags = LOCKSTEP
+            if self.core.control_due(t):
+                flags |= self._control_step(t)
+            out = self._last_step.commands if self._last_step is not None else []
+            self.hil.send_actuators(msg.time_usec, out, flags)
+
+    # -- control -----------------------------------------------------------------------------------
+    def _control_step(self, t: float) -> int:
+        """Run the core at loop time t and publish; returns CAN_SENT if a RawCommand went out."""
+        step = self.core.step(t)
+        self._last_step = step
+        for seq in step.reached:
+            self.gcs.mission_item_reached(seq)
+        if step.finished:
+            self.gcs.statustext(6, "Mission finished")
+        flags = 0
+        if self.raw_pub is not None and self.config.output == "can":
+            cmds = [0.0] * (max(th.esc_index for th in self.vehicle.thrusters) + 1)
+            for th, c in zip(self.vehicle.thrusters, step.commands):
+                cmds[th.esc_index] = float(c)
+            self.raw_pub.publish(cmds)
+            flags = CAN_SENT
+        return flags
+
+    def _view(self) -> VehicleView:
+        step = self._last_step
+        eta, nu = self.core.estimator.estimate()
+        if not np.all(np.isfinite(eta)):
+            eta = np.zeros(6)
+        if not np.all(np.isfinite(nu)):
+            nu = np.zeros(6)
+        lat, lon, alt = self.core.config.origin.to_geodetic(float(eta[0]), float(eta[1]), float(eta[2]))
+        health = self.core.estimator.health
+        present = SENSOR_3D_GYRO | SENSOR_3D_ACCEL | SENSOR_3D_MAG | SENSOR_ABS_PRESSURE | SENSOR_AHRS
+        present |= SENSOR_MOTOR_OUTPUTS | SENSOR_BATTERY
+        ok = SENSOR_MOTOR_OUTPUTS | SENSOR_BATTERY
+        if health.get("imu"):
+            ok |= SENSOR_3D_GYRO | SENSOR_3D_ACCEL | SENSOR_3D_MAG | SENSOR_AHRS
+        if health.get("pressure"):
+            ok |= SENSOR_ABS_PRESSURE
+        if "gps" in self.sensor_seen:
+            present |= SENSOR_GPS
+            if health.get("gps"):
+                ok |= SENSOR_GPS
+        escs = []
+        if self.esc_listener is not None:
+            for th in self.vehicle.thrusters:
+                st = self.esc_listener.get(th.esc_index)
+                escs.append(
+                    EscTelemetry()
+                    if st is None
+                    else EscTelemetry(st.rpm, st.voltage, st.current, st.temperature_k - 273.15)
+                )
+        volt = next((e.voltage for e in escs if e.voltage > 0), 16.0)
+        amps = sum(e.current for e in escs)
+        tele = dict(self.core.controller.telemetry())
+        return VehicleView(
+            time_boot_ms=int((time.monotonic() - self._t0) * 1000),
+            eta=eta,
+            nu=nu,
+            lat_deg=lat,
+            lon_deg=lon,
+            alt_m=alt,
+            battery_voltage=volt,
+            battery_current=amps,
+            esc=escs,
+            actuators=[] if step is None else [float(c) for c in step.commands],
+            sensors_present=present,
+            sensors_enabled=present,
+            sensors_health=ok,
+            pressure_hpa=(self.core.estimator.p_atm + self.core.estimator.rho * 9.80665 * max(eta[2], 0.0))
+            / 100.0,
+            gps_fix_type=3 if health.get("gps") else 0,
+            controller_telemetry=tele,
+        )
+
+    # -- main loop ------------------------------------------------------------------------------------------
+    def request_stop(self, *_args) -> None:
+        self._stop = True
+
+    def _fds(self) -> list[int]:
+        fds = [self.hil.fileno()] + [e.sock.fileno() for e in self.gcs.link.endpoints]
+        if self.can_port is not None:
+            fd = self.can_port.fileno() if hasattr(self.can_port, "fileno") else -1
+            if fd >= 0:
+                fds.append(fd)
+        return [fd for fd in fds if fd >= 0]
+
+    def _service(self, now: float) -> None:
+        if self.can_port is not None:
+            self.can_port.poll(now)
+        if now - self._last_gcs >= GCS_POLL_PERIOD_S:
+            self._last_gcs = now
+            if self.commander.home is None and "navfix" in self.sensor_seen:
+                o = self.core.config.origin
+                self.commander.set_home(o.lat_deg, o.lon_deg, o.alt_m)
+            self.gcs.poll(now, self._view())
+        if self.config.status_every_s and now - self._last_status >= self.config.status_every_s:
+            self._last_status = now
+            print(self.status_line(), flush=True)
+
+    def status_line(self) -> str:
+        eta, _ = self.core.estimator.estimate()
+        c = self.commander
+        depth = eta[2] if np.all(np.isfinite(eta)) else math.nan
+        return (
+            f"autopilot: t={self.last_sensor_t:8.2f}s mode={c.mode.value} armed={int(c.armed)} "
+            f"depth={depth:6.2f}m steps={self.core.steps} overruns={self.overruns} "
+            f"hil_msgs={self.hil.counters.messages} "
+            f"hil_bad={self.hil.counters.bad_bytes + self.hil_bad_values} "
+            f"mission={c.mission_current}/{len(c.mission)}"
+        )
+
+    def run(self) -> int:
+        self.hil.connect()
+        mode = "lockstep" if self.config.lockstep else f"real time {self.config.loop_rate_hz:g} Hz"
+        print(
+            f"autopilot: vehicle {self.vehicle.name}, controller {self.core.config.controller}, {mode}",
+            flush=True,
+        )
+        print(
+            f"autopilot: HIL {self.hil.endpoint}; CAN {self.config.bus} (node {self.config.node_id}); "
+            f"GCS {', '.join(self.config.gcs)}; personality {self.config.personality}",
+            flush=True,
+        )
+        print("autopilot: READY", flush=True)
+        period = 1.0 / self.config.loop_rate_hz
+        next_tick = time.monotonic() + period
+        start = time.monotonic()
+        while not self._stop:
+            now = time.monotonic()
+            if self.config.duration_s is not None and now - start >= self.config.duration_s:
+                break
+            if not self.hil.connected:
+                try:
+                    self.hil.connect(timeout_s=1.0)
+                    self.hil.counters.reconnects += 1
+                except Exception:
+                    self._service(now)
+                    continue
+            timeout = 0.02 if self.config.lockstep else max(0.0, min(next_tick - now, GCS_POLL_PERIOD_S))
+            try:
+                select.select(self._fds(), [], [], timeout)
+            except (OSError, ValueError):
+                time.sleep(0.001)
+            for msg in self.hil.poll():
+                self._on_hil(msg)
+            now = time.monotonic()
+            if not self.config.lockstep and now >= next_tick:
+                lateness = now - next_tick
+                if lateness >= period:
+                    self.overruns += 1
+                    next_tick += period * math.floor(lateness / period)
+                self.step_times.append(now)
+                t = now - start
+                flags = self._control_step(t)
+                if self.hil.connected and self._last_step is not None:
+                    self.hil.send_actuators(self.last_sensor_us, self._last_step.commands, flags)
+                next_tick += period
+            self._service(now)
+        self.close()
+        return 0
+
+    def close(self) -> None:
+        self.hil.close()
+        self.gcs.close()
+        if self.can_port is not None:
+            self.can_port.close()
+
+
+def install_signal_handlers(app: AutopilotApp) -> None:
+    signal.signal(signal.SIGTERM, app.request_stop)
+    signal.signal(signal.SIGINT, app.request_stop)
+
+
+def default_param_file(vehicle: str) -> str:
+    base = Path.home() / ".local" / "state" / "hil-stack"
+    return str(base / f"autopilot-{vehicle}.params.json")

@@ -1,0 +1,93 @@
+"""`hil-autopilot` (also `hil autopilot`, `python -m autopilot`): run the autopilot process."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from autopilot.app import AppConfig, AutopilotApp, default_param_file, install_signal_handlers
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="hil-autopilot", description="hil-stack autopilot (MAVLink vehicle + HIL client)"
+    )
+    p.add_argument(
+        "--vehicle", default="bluerov2-heavy", help="vehicle file name or path (default bluerov2-heavy)"
+    )
+    p.add_argument(
+        "--hil", default="tcp:127.0.0.1:4560", help="simulator HIL endpoint tcp:HOST:PORT or udp:HOST:PORT"
+    )
+    p.add_argument("--bus", default="mcast:0", help="thruster CAN bus: mcast:N, socketcan:IFACE, or none")
+    p.add_argument(
+        "--output",
+        choices=["can", "mavlink"],
+        default="can",
+        help="thruster command path: DroneCAN RawCommand (default) or HIL_ACTUATOR_CONTROLS",
+    )
+    p.add_argument("--lockstep", action="store_true", help="take time from HIL_SENSOR and answer every step")
+    p.add_argument("--rate", type=float, default=50.0, help="control loop rate, Hz (default 50)")
+    p.add_argument("--controller", default=None, help="controller (CTRL_TYPE), e.g. pid")
+    p.add_argument("--personality", choices=["px4", "ardusub"], default="px4")
+    p.add_argument(
+        "--gcs",
+        action="append",
+        default=None,
+        help="GCS endpoint (repeatable): udpout:HOST:PORT or udpin:HOST:PORT "
+        "(default udpout:127.0.0.1:14550 and udpout:127.0.0.1:14540)",
+    )
+    p.add_argument("--params", default=None, help="parameter file (default ~/.local/state/hil-stack/...)")
+    p.add_argument("--node-id", type=int, default=10, help="DroneCAN node id of the autopilot (default 10)")
+    p.add_argument("--status-every", type=float, default=0.0, help="print a status line every S wall seconds")
+    p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from autopilot.control.registry import available_controllers
+
+    controller = args.controller or "pid"
+    if controller not in available_controllers():
+        print(
+            f"hil-autopilot: unknown controller {controller!r}; known: {', '.join(available_controllers())}",
+            file=sys.stderr,
+        )
+        return 2
+    if not (1 <= args.node_id <= 127):
+        print("hil-autopilot: --node-id must be 1..127", file=sys.stderr)
+        return 2
+    if not (args.rate > 0 and args.rate <= 1000):
+        print("hil-autopilot: --rate must be in (0, 1000] Hz", file=sys.stderr)
+        return 2
+    cfg = AppConfig(
+        vehicle=args.vehicle,
+        hil=args.hil,
+        bus=args.bus,
+        output=args.output,
+        lockstep=args.lockstep,
+        loop_rate_hz=args.rate,
+        controller=controller,
+        personality=args.personality,
+        gcs=args.gcs or ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540"],
+        param_file=args.params or default_param_file(args.vehicle),
+        node_id=args.node_id,
+        status_every_s=args.status_every,
+        duration_s=args.duration,
+    )
+    try:
+        app = AutopilotApp(cfg)
+    except (ValueError, OSError, RuntimeError) as exc:
+        print(f"hil-autopilot: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
+    install_signal_handlers(app)
+    try:
+        return app.run()
+    except RuntimeError as exc:  # HilLinkError and friends: one line
+        print(f"hil-autopilot: {exc}", file=sys.stderr)
+        app.close()
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,232 @@
+"""AutopilotCore: estimate -> guide -> control -> allocate, with no I/O and no clock.
+
+The same core runs behind the HIL link (autopilot.app, real time or lockstep) and in-process for scenario
+sweeps (no transport). Sensor samples go in through `on_imu`, `on_pressure`, `on_navfix`, `on_gps` with
+their own timestamps (s); `step(t)` runs one control period at loop time `t` (s) and returns the normalised
+thruster commands. The vehicle's modes, arming and mission live in the Commander (autopilot.commander),
+which the GCS face changes; the core reads it every step.
+
+Modes (autopilot.gcs.personality.Mode) and what the core does in each while armed:
+- MISSION: follow the mission (MissionGuidance); on completion the mission is marked complete and the
+  vehicle holds its last point (PX4 goes to AUTO.LOITER).
+- HOLD, POSITION_HOLD, DEPTH_HOLD, STABILIZE, GUIDED, CIRCLE: hold the pose captured at mode entry
+  (STABILIZE/DEPTH_HOLD hold depth and attitude; without pilot input holding the point too is the safe
+  choice). MANUAL, ACRO: no pilot input source yet, so zero thrust.
+- RTL: back to the launch point at the surface; SURFACE: straight up.
+Disarmed: zero thrust, controller reset, references re-captured on arming.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from autopilot.allocation import ThrustAllocator
+from autopilot.commander import Commander
+from autopilot.control.base import Controller, Reference
+from autopilot.control.registry import make_controller
+from autopilot.estimation import NavigationEstimator
+from autopilot.gcs.personality import Mode
+from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
+from autopilot.guidance import MissionGuidance
+
+HOLD_MODES = frozenset(
+    {Mode.HOLD, Mode.POSITION_HOLD, Mode.DEPTH_HOLD, Mode.STABILIZE, Mode.GUIDED, Mode.CIRCLE}
+)
+ZERO_THRUST_MODES = frozenset({Mode.MANUAL, Mode.ACRO})
+
+
+@dataclass
+class CoreConfig:
+    """Settings of the core. Rates in Hz, speeds in m/s, distances in m, density kg/m^3."""
+
+    controller: str = "pid"
+    loop_rate_hz: float = 50.0
+    origin: GeoOrigin = DEFAULT_ORIGIN
+    water_density: float = 997.0
+    cruise_speed: float = 0.25  # seed 000's cruise speed
+    acceptance_radius: float = 0.3
+    item0_is_home: bool = False  # ArduPilot convention (mission item 0 = home); PX4: item 0 is a waypoint
+
+
+@dataclass
+class StepOutput:
+    """What one control step produced (for the wire, the GCS and the logs)."""
+
+    t: float
+    commands: np.ndarray  # normalised thruster commands [-1, 1]
+    tau: np.ndarray  # commanded generalised force (6, body), before saturation scaling
+    scale: float  # saturation scale applied to the allocation (1 = none)
+    eta: np.ndarray  # measured eta used
+    nu: np.ndarray  # measured nu used
+    ref: Reference | None
+    reached: list[int] = field(default_factory=list)
+    finished: bool = False
+    controller_ran: bool = False
+
+
+class AutopilotCore:
+    """The autopilot's pure pipeline. Owns estimator, guidance, controller and allocator."""
+
+    def __init__(self, vehicle, commander: Commander | None = None, config: CoreConfig | None = None) -> None:
+        self.vehicle = vehicle
+        self.config = config or CoreConfig()
+        self.commander = commander or Commander()
+        self.period = 1.0 / float(self.config.loop_rate_hz)
+        self.estimator = NavigationEstimator(
+            water_density=self.config.water_density, origin=self.config.origin
+        )
+        self.allocator = ThrustAllocator(vehicle)
+        self.guidance = self._new_guidance()
+        self.controller: Controller = make_controller(self.config.controller, vehicle)
+        self.n_thrusters = self.allocator.n
+        self._next_control_t: float | None = None
+        self._next_ctrl_update_t = -math.inf
+        self._tau = np.zeros(6)
+        self._last_mode: Mode | None = None
+        self._last_armed = False
+        self._mission_version = -1
+        self._hold_eta: np.ndarray | None = None
+        self.last: StepOutput | None = None
+        self.steps = 0
+
+    def _new_guidance(self) -> MissionGuidance:
+        return MissionGuidance(
+            self.config.origin,
+            cruise_speed=self.config.cruise_speed,
+            acceptance_radius=self.config.acceptance_radius,
+            item0_is_home=self.config.item0_is_home,
+        )
+
+    # -- configuration ------------------------------------------------------------------------------
+    def set_controller(self, name: str) -> Controller:
+        """Swap the controller (CTRL_TYPE). Raises ValueError (one line) for unknown names."""
+        new = make_controller(name, self.vehicle)
+        self.controller = new
+        self.config.controller = name
+        self._next_ctrl_update_t = -math.inf
+        return new
+
+    # -- sensor inputs (timestamps in s, sim/sensor clock) ------------------------------------------------
+    def on_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss=None) -> None:
+        self.estimator.update_imu(t, accel_frd, gyro_frd, mag_frd_gauss)
+
+    def on_pressure(self, t: float, abs_pressure_pa: float) -> None:
+        self.estimator.update_pressure(t, abs_pressure_pa)
+
+    def on_navfix(self, t: float, pos_ned, vel_body, quat=None) -> None:
+        self.estimator.update_navfix(t, pos_ned, vel_body, quat)
+
+    def on_gps(self, t: float, lat_deg: float, lon_deg: float, alt_m: float, **kw) -> None:
+        self.estimator.update_gps(t, lat_deg, lon_deg, alt_m, **kw)
+
+    # -- control ----------------------------------------------------------------------------------------
+    def control_due(self, t: float) -> bool:
+        """True when a control period starts at or before t (fixed grid from the first call, no drift)."""
+        if self._next_control_t is None:
+            self._next_control_t = t
+        return t + 1e-9 >= self._next_control_t
+
+    def step(self, t: float) -> StepOutput:
+        """One control period at time t (s). Never raises for bad sensor data: it holds zero thrust."""
+        if self._next_control_t is None:
+            self._next_control_t = t
+        # advance the grid past t (skip missed periods rather than bursting)
+        while self._next_control_t <= t + 1e-9:
+            self._next_control_t += self.period
+        self.steps += 1
+        eta, nu = self.estimator.estimate()
+        cmd = self.commander
+        self._sync_mission(eta)
+        zero = np.zeros(self.n_thrusters)
+        if not (np.all(np.isfinite(eta)) and np.all(np.isfinite(nu))):
+            out = StepOutput(t, zero, np.zeros(6), 1.0, eta, nu, None)
+            self.last = out
+            return out
+        mode = cmd.mode
+        armed = cmd.armed
+        if armed != self._last_armed or mode != self._last_mode:
+            self._on_mode_change(t, eta, mode, armed)
+            self._last_mode, self._last_armed = mode, armed
+        if not armed or mode in ZERO_THRUST_MODES:
+            out = StepOutput(t, zero, np.zeros(6), 1.0, eta, nu, None)
+            self.last = out
+            return out
+        if cmd.speed_setpoint is not None and cmd.speed_setpoint != self.guidance.cruise_speed:
+            try:
+                self.guidance.set_speed(cmd.speed_setpoint)
+            except ValueError:
+                cmd.speed_setpoint = None
+        ref = self.guidance.reference(t, eta)
+        reached = self.guidance.pop_reached()
+        finished = False
+        if mode is Mode.MISSION:
+            if reached:
+                cmd.mission_current = min(max(reached) + 1, max(len(cmd.mission) - 1, 0))
+            else:
+                cur = self.guidance.current_seq
+                if cur >= 0:
+                    cmd.mission_current = cur
+            if self.guidance.finished and not cmd.mission_complete:
+                cmd.mission_complete = True
+                finished = True
+        ran = False
+        if t + 1e-9 >= self._next_ctrl_update_t:
+            self._tau = np.asarray(self.controller.update(t, eta, nu, ref), dtype=float)
+            if not np.all(np.isfinite(self._tau)):
+                self._tau = np.zeros(6)
+                self.controller.reset()
+            h = float(getattr(self.controller, "h", self.period) or self.period)
+            self._next_ctrl_update_t = (
+                t if self._next_ctrl_update_t == -math.inf else self._next_ctrl_update_t
+            ) + h
+            if self._next_ctrl_update_t <= t:
+                self._next_ctrl_update_t = t + h
+            ran = True
+        f, scale = self.allocator.allocate_with_scale(self._tau)
+        if hasattr(self.controller, "notify_saturation"):
+            self.controller.notify_saturation(scale)
+        commands = np.clip(self.allocator.commands(f), -1.0, 1.0)
+        out = StepOutput(t, commands, self._tau.copy(), scale, eta, nu, ref, reached, finished, ran)
+        self.last = out
+        return out
+
+    def _sync_mission(self, eta: np.ndarray) -> None:
+        cmd = self.commander
+        if cmd.mission_version == self._mission_version:
+            return
+        self._mission_version = cmd.mission_version
+        if not np.all(np.isfinite(eta)):
+            return
+        try:
+            self.guidance.load(cmd.mission, eta)
+            if cmd.mission_current:
+                self.guidance.set_current(cmd.mission_current)
+        except ValueError:
+            # the mission protocol validated the items; if guidance still refuses, keep holding
+            self.guidance = self._new_guidance()
+        if cmd.mode is not Mode.MISSION:
+            self.guidance.hold(self._hold_eta if self._hold_eta is not None else eta)
+
+    def _on_mode_change(self, t: float, eta: np.ndarray, mode: Mode, armed: bool) -> None:
+        if armed and not self._last_armed:
+            self.controller.reset()
+            self._next_ctrl_update_t = -math.inf
+        g = self.guidance
+        if mode is Mode.MISSION:
+            if self._last_mode is not Mode.MISSION:
+                if not self.commander.mission_started or self.commander.mission_current == 0:
+                    g.load(self.commander.mission, eta)
+                    if self.commander.mission_current:
+                        g.set_current(self.commander.mission_current)
+                else:
+                    g.resume()
+        elif mode is Mode.RTL:
+            g.return_to_launch()
+        elif mode is Mode.SURFACE:
+            g.surface()
+        else:
+            self._hold_eta = eta.copy()
+            g.hold(eta)

@@ -1,0 +1,330 @@
+"""Navigation estimator: measured eta (6) and nu (6) for the controllers from IMU, pressure, nav fix, GPS.
+
+Frames: IMU vectors in body FRD (accelerometer = specific force, m/s^2: at rest level it reads [0, 0, -g];
+gyro rad/s; magnetometer gauss). Position/velocity in NED from the home origin, m and m/s.
+eta = [x, y, z, phi, theta, psi] (ZYX), nu = [u, v, w, p, q, r] body.
+
+Attitude: a Mahony explicit complementary filter on the unit quaternion with gyro-bias estimation (Mahony,
+Hamel, Pflimlin 2008, IEEE TAC 53(5)): omega_mes = sum_i k_i v_i x v_hat_i,
+q_dot = 1/2 q (x) (gyro - b + k_P omega_mes), b_dot = -k_I omega_mes. Chosen over an EKF because a slow
+underwater vehicle is nearly non-accelerating (gravity is a clean reference for roll/pitch), the filter has
+two gains with a direct meaning (a crossover frequency ~k_P rad/s and a bias time constant ~k_P/k_I s), needs
+no matrix inversion (about 50 us per IMU sample here, position filter included), and converges from any
+initial attitude. The magnetometer corrects heading only (its horizontal projection in the estimated earth
+frame), so the field's inclination and disturbances never tilt roll/pitch.
+An attitude from the nav fix (ODOMETRY quaternion, an AHRS/INS on the real vehicle) is blended in as a further
+vector pair when given. The accelerometer correction is gated off while | |f| - g | > 1.5 m/s^2 (manoeuvres,
+impacts).
+
+Position/velocity: a linear Kalman filter per NED axis with state [p, v, b_a] (b_a the accelerometer bias in
+that axis): prediction at IMU rate with a = R_hat f + [0, 0, g] - b_a; updates from the nav fix (DVL/USBL: NED
+position, body velocity rotated to NED by the attitude estimate), from the pressure depth z = (P - P_atm) /
+(rho g), and from GPS when surfaced. Axes are independent (diagonal measurement noise), so every update is a
+scalar one. Fixes failing a 5-sigma innovation gate are rejected, except after 5 rejections in a row (the
+filter is then assumed lost and re-anchored).
+
+Default noise figures (override in the constructor): nav-fix position 0.1 m, nav-fix velocity 0.02 m/s,
+depth 0.02 m, accelerometer white noise 0.05 m/s^2, bias random walk 1e-3 m/s^2/sqrt(s).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
+from autopilot.kinematics import cross3, euler_to_quat, quat_mul, quat_to_euler, quat_to_rot
+
+G = 9.80665  # standard gravity, m/s^2
+
+
+def _finite_vec(a, n: int, what: str) -> np.ndarray:
+    v = np.asarray(a, dtype=float).reshape(-1)
+    if v.shape != (n,):
+        raise ValueError(f"{what} must have {n} elements, got {v.shape[0]}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{what} is not finite: {v}")
+    return v
+
+
+def _finite(x, what: str) -> float:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} is not a number: {x!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{what} is not finite: {v}")
+    return v
+
+
+class NavigationEstimator:
+    """Fuses IMU, pressure, nav fixes and GPS; estimate() -> (eta, nu). Times t in seconds (any epoch)."""
+
+    def __init__(
+        self,
+        water_density: float = 997.0,
+        atmosphere_pa: float = 101325.0,
+        origin: GeoOrigin = DEFAULT_ORIGIN,
+        k_p: float = 0.5,
+        k_i: float = 0.02,
+        k_mag: float = 0.3,
+        k_quat: float = 0.0,
+        mag_declination_rad: float = 0.0,
+        sigma_pos: float = 0.1,
+        sigma_vel: float = 0.02,
+        sigma_depth: float = 0.02,
+        sigma_acc: float = 0.05,
+        sigma_bias: float = 1e-3,
+        timeouts: dict[str, float] | None = None,
+        pressure_lever_body=(0.0, 0.0, 0.0),
+    ) -> None:
+        """water_density kg/m^3, atmosphere_pa Pa; k_p (rad/s), k_i (rad/s^2 per rad) Mahony gains; k_mag
+        heading gain (rad/s per rad); k_quat 0..1 blend of an external attitude per nav fix (0 = ignore);
+        mag_declination_rad east of true north; sigma_* 1-sigma noise figures (m, m/s, m/s^2, m/s^2/sqrt(s));
+        timeouts s per source for `health`; pressure_lever_body: pressure port position (body FRD, m)."""
+        if not (water_density > 0 and math.isfinite(water_density)):
+            raise ValueError(f"water_density must be > 0 kg/m^3, got {water_density}")
+        self.rho = float(water_density)
+        self.p_atm = float(atmosphere_pa)
+        self.origin = origin
+        self.k_p, self.k_i, self.k_mag, self.k_quat = float(k_p), float(k_i), float(k_mag), float(k_quat)
+        self.declination = float(mag_declination_rad)
+        self.r_pos, self.r_vel, self.r_depth = sigma_pos**2, sigma_vel**2, sigma_depth**2
+        self.q_acc, self.q_bias = sigma_acc**2, sigma_bias**2
+        self.pressure_lever = np.asarray(pressure_lever_body, dtype=float).reshape(3)
+        self.timeouts = {"imu": 0.1, "pressure": 0.5, "navfix": 1.0, "gps": 2.0}
+        if timeouts:
+            self.timeouts.update(timeouts)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        self.q = np.array([1.0, 0.0, 0.0, 0.0])
+        self.gyro_bias = np.zeros(3)
+        self.omega = np.zeros(3)  # last bias-corrected body rate, rad/s
+        self.attitude_init = False
+        self.x = np.zeros((3, 3))  # per NED axis: [p, v, b_a]
+        self.P = np.tile(np.diag([1e4, 1.0, 0.1]), (3, 1, 1))
+        self.pos_init = np.zeros(3, dtype=bool)
+        self.t_last: dict[str, float | None] = {"imu": None, "pressure": None, "navfix": None, "gps": None}
+        self.t_now: float | None = None
+        self.rejects = {"navfix": 0, "gps": 0, "pressure": 0}
+        self._consecutive = {"navfix": 0, "gps": 0, "pressure": 0}
+        self.rejected_total = 0
+
+    def _tick(self, t: float, kind: str) -> None:
+        self.t_last[kind] = t
+        self.t_now = t if self.t_now is None else max(self.t_now, t)
+
+    @property
+    def health(self) -> dict[str, bool]:
+        """Per source: True when its last sample is younger than its timeout (relative to the newest one)."""
+        out = {}
+        for k, to in self.timeouts.items():
+            tl = self.t_last[k]
+            out[k] = tl is not None and self.t_now is not None and (self.t_now - tl) <= to
+        return out
+
+    @property
+    def rotation(self) -> np.ndarray:
+        return quat_to_rot(self.q)
+
+    # ------------------------------------------------------------------ attitude
+    def _init_attitude(self, accel: np.ndarray, mag: np.ndarray | None) -> None:
+        phi = math.atan2(-accel[1], -accel[2])
+        theta = math.atan2(accel[0], math.hypot(accel[1], accel[2]))
+        psi = 0.0
+        if mag is not None and np.linalg.norm(mag) > 0:
+            q0 = euler_to_quat(phi, theta, 0.0)
+            m_e = quat_to_rot(q0) @ mag
+            psi = -(math.atan2(m_e[1], m_e[0]) - self.declination)
+        self.q = euler_to_quat(phi, theta, psi)
+        self.attitude_init = True
+
+    def update_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss=None) -> None:
+        """IMU sample: specific force (m/s^2), rates (rad/s), optional magnetic field (gauss); body FRD."""
+        t = _finite(t, "imu t")
+        acc = _finite_vec(accel_frd, 3, "accel")
+        gyr = _finite_vec(gyro_frd, 3, "gyro")
+        mag = None if mag_frd_gauss is None else _finite_vec(mag_frd_gauss, 3, "mag")
+        t_prev = self.t_last["imu"]
+        self._tick(t, "imu")
+        if not self.attitude_init:
+            self._init_attitude(acc, mag)
+            self.omega = gyr - self.gyro_bias
+            return
+        dt = 0.0 if t_prev is None else t - t_prev
+        if not (0.0 < dt <= 0.5):  # first sample, repeated or out-of-order stamp, or a long gap: no step
+            self.omega = gyr - self.gyro_bias
+            return
+        r = quat_to_rot(self.q)
+        w_mes = np.zeros(3)
+        na = float(np.linalg.norm(acc))
+        if abs(na - G) < 1.5:
+            v_meas = -acc / na  # body "down" direction measured by the accelerometer
+            v_est = r.T @ np.array([0.0, 0.0, 1.0])
+            w_mes += self.k_p * cross3(v_meas, v_est)
+        if mag is not None and self.k_mag > 0:
+            m_e = r @ mag
+            if math.hypot(m_e[0], m_e[1]) > 1e-6:
+                dpsi = math.atan2(m_e[1], m_e[0]) - self.declination  # = psi_hat - psi (mag)
+                dpsi = (dpsi + math.pi) % (2 * math.pi) - math.pi
+                w_mes += r.T @ np.array([0.0, 0.0, -self.k_mag * dpsi])
+        # bias: b_dot = -k_I omega_mes, with omega_mes normalised by the proportional gains
+        self.gyro_bias -= self.k_i * w_mes * dt
+        self.gyro_bias = np.clip(self.gyro_bias, -0.1, 0.1)  # MEMS gyro bias stays well below 0.1 rad/s
+        self.omega = gyr - self.gyro_bias
+        w = self.omega + w_mes
+        ang = float(np.linalg.norm(w)) * dt
+        if ang > 1e-12:
+            axis = w / np.linalg.norm(w)
+            dq = np.concatenate(([math.cos(ang / 2)], math.sin(ang / 2) * axis))
+            self.q = quat_mul(self.q, dq)
+            self.q /= np.linalg.norm(self.q)
+        self._predict(dt, acc)
+
+    def _apply_quat(self, quat: np.ndarray) -> None:
+        """Blend an external attitude (k_quat = 0: ignored; 1: adopted)."""
+        if self.k_quat <= 0:
+            return
+        qm = quat / np.linalg.norm(quat)
+        if not self.attitude_init or self.k_quat >= 1:
+            self.q = qm.copy()
+            self.attitude_init = True
+            return
+        if np.dot(qm, self.q) < 0:
+            qm = -qm
+        q = (1 - self.k_quat) * self.q + self.k_quat * qm
+        self.q = q / np.linalg.norm(q)
+
+    # ------------------------------------------------------------------ translation
+    def _predict(self, dt: float, acc_body: np.ndarray) -> None:
+        a_ned = quat_to_rot(self.q) @ acc_body + np.array([0.0, 0.0, G])
+        for i in range(3):
+            x = self.x[i]
+            u = a_ned[i] - x[2]
+            x[0] += x[1] * dt + 0.5 * u * dt * dt
+            x[1] += u * dt
+        f = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
+        qa, qb = self.q_acc * dt, self.q_bias * dt
+        qm = np.array([[qa * dt * dt / 3, qa * dt / 2, 0.0], [qa * dt / 2, qa, 0.0], [0.0, 0.0, qb]])
+        self.P = f @ self.P @ f.T + qm  # broadcast over the 3 axes
+
+    def _scalar_update(self, axis: int, idx: int, z: float, r: float, kind: str, gate: bool = True) -> bool:
+        x, p = self.x[axis], self.P[axis]
+        innov = z - x[idx]
+        s = p[idx, idx] + r
+        if gate and innov * innov / s > 25.0 and self._consecutive[kind] < 5:
+            return False
+        k = p[:, idx] / s
+        x += k * innov
+        self.P[axis] = p - np.outer(k, p[idx, :])
+        self.P[axis] = 0.5 * (self.P[axis] + self.P[axis].T)
+        return True
+
+    def _anchor(self, axis: int, pos: float) -> None:
+        self.x[axis, 0] = pos
+        self.P[axis, 0, :] = 0.0
+        self.P[axis, :, 0] = 0.0
+        self.P[axis, 0, 0] = self.r_pos
+        self.pos_init[axis] = True
+
+    def _count(self, kind: str, accepted: bool) -> None:
+        if accepted:
+            self._consecutive[kind] = 0
+        else:
+            self._consecutive[kind] += 1
+            self.rejects[kind] += 1
+            self.rejected_total += 1
+
+    def update_navfix(self, t: float, pos_ned, vel_body, quat=None) -> None:
+        """Nav fix (DVL/USBL/INS): NED position (m), body FRD velocity (m/s), optional attitude quaternion
+        (scalar-first, body -> NED). Any of pos_ned / vel_body may be None."""
+        t = _finite(t, "navfix t")
+        p = None if pos_ned is None else _finite_vec(pos_ned, 3, "pos_ned")
+        v = None if vel_body is None else _finite_vec(vel_body, 3, "vel_body")
+        qq = None if quat is None else _finite_vec(quat, 4, "quat")
+        if qq is not None and np.linalg.norm(qq) < 0.5:
+            raise ValueError(f"quat is not a unit quaternion: {qq}")
+        self._tick(t, "navfix")
+        if qq is not None:
+            self._apply_quat(qq)
+        ok = True
+        if p is not None and self._consecutive["navfix"] >= 5:  # lost: re-anchor on the fix
+            for i in range(3):
+                self._anchor(i, p[i])
+                self.P[i, 1, 1] = max(self.P[i, 1, 1], 1.0)
+        elif p is not None:
+            for i in range(3):
+                if not self.pos_init[i]:
+                    self._anchor(i, p[i])
+                else:
+                    ok &= self._scalar_update(i, 0, p[i], self.r_pos, "navfix")
+        if v is not None:
+            v_ned = quat_to_rot(self.q) @ v
+            for i in range(3):
+                ok &= self._scalar_update(i, 1, v_ned[i], self.r_vel, "navfix")
+        self._count("navfix", ok)
+
+    def depth_from_pressure(self, abs_pressure_pa: float) -> float:
+        """Depth (m, positive down) = (P - P_atm) / (rho g)."""
+        return (abs_pressure_pa - self.p_atm) / (self.rho * G)
+
+    def update_pressure(self, t: float, abs_pressure_pa: float) -> None:
+        """Absolute pressure (Pa) -> depth measurement on z."""
+        t = _finite(t, "pressure t")
+        pa = _finite(abs_pressure_pa, "abs_pressure_pa")
+        if pa <= 0:
+            raise ValueError(f"abs_pressure_pa must be > 0 Pa, got {pa}")
+        self._tick(t, "pressure")
+        z = self.depth_from_pressure(pa) - float((quat_to_rot(self.q) @ self.pressure_lever)[2])
+        if not self.pos_init[2]:
+            self._anchor(2, z)
+            self.P[2, 0, 0] = self.r_depth
+            return
+        self._count("pressure", self._scalar_update(2, 0, z, self.r_depth, "pressure"))
+
+    def update_gps(
+        self,
+        t: float,
+        lat_deg: float,
+        lon_deg: float,
+        alt_m: float | None = None,
+        eph_m: float = 2.0,
+        vel_ned=None,
+    ) -> None:
+        """GPS fix (surfaced): latitude/longitude (deg), horizontal accuracy eph (m), optional NED velocity
+        (m/s). Horizontal only: depth comes from pressure."""
+        t = _finite(t, "gps t")
+        lat, lon = _finite(lat_deg, "lat"), _finite(lon_deg, "lon")
+        eph = _finite(eph_m, "eph")
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+            raise ValueError(f"lat/lon out of range: {lat}, {lon}")
+        vn = None if vel_ned is None else _finite_vec(vel_ned, 3, "vel_ned")
+        self._tick(t, "gps")
+        n, e, _ = self.origin.to_ned(lat, lon, 0.0 if alt_m is None else float(alt_m))
+        r = max(eph, 0.01) ** 2
+        ok = True
+        for i, val in enumerate((n, e)):
+            if not self.pos_init[i]:
+                self._anchor(i, val)
+            else:
+                ok &= self._scalar_update(i, 0, val, r, "gps")
+        if vn is not None:
+            for i in range(2):
+                ok &= self._scalar_update(i, 1, vn[i], 0.1**2, "gps")
+        self._count("gps", ok)
+
+    # ------------------------------------------------------------------ output
+    def estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """(eta (6): NED m, ZYX rad; nu (6): body m/s, rad/s (gyro minus estimated bias))."""
+        phi, theta, psi = quat_to_euler(self.q)
+        eta = np.array([self.x[0, 0], self.x[1, 0], self.x[2, 0], phi, theta, psi])
+        v_body = quat_to_rot(self.q).T @ self.x[:, 1]
+        nu = np.concatenate((v_body, self.omega))
+        return eta, nu
+
+    def position_sigma(self) -> np.ndarray:
+        """1-sigma position uncertainty per NED axis (m)."""
+        return np.sqrt(self.P[:, 0, 0])

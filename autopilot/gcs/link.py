@@ -1,0 +1,176 @@
+"""UDP MAVLink endpoints of the GCS face: non-blocking, several at once, replies to whoever talks.
+
+Endpoint specs:
+- ``udpout:HOST:PORT`` sends to HOST:PORT from an ephemeral local port (QGC/MAVProxy on 14550, MAVSDK
+  ``udpin://0.0.0.0:14540``); whatever answers on that socket becomes a peer too.
+- ``udpin:HOST:PORT`` listens on HOST:PORT (default host 127.0.0.1) and sends to every address heard from.
+
+`recv()` reads with select timeout 0; malformed bytes are counted, never raised. Loopback by default.
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+import time
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+PEER_TIMEOUT_S = 30.0  # a learned peer silent for this long is dropped (static targets never are)
+MAX_DATAGRAMS_PER_POLL = 500
+
+
+@dataclass
+class LinkStats:
+    rx_packets: int = 0
+    rx_messages: int = 0
+    rx_bad: int = 0  # bad CRC, garbage, undecodable
+    rx_unknown: int = 0  # valid framing, unknown message id
+    tx_packets: int = 0
+    tx_errors: int = 0
+
+
+def parse_endpoint(spec: str) -> tuple[str, str, int]:
+    """'udpout:127.0.0.1:14550' -> ('udpout', '127.0.0.1', 14550). ValueError with a reason otherwise."""
+    parts = spec.strip().split(":")
+    if len(parts) == 2 and parts[0] in ("udpin", "udpout"):
+        parts = [parts[0], "127.0.0.1", parts[1]]
+    if len(parts) != 3 or parts[0] not in ("udpin", "udpout"):
+        raise ValueError(f"endpoint {spec!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
+    try:
+        port = int(parts[2])
+    except ValueError:
+        raise ValueError(f"endpoint {spec!r}: port must be an integer") from None
+    if not 0 < port < 65536:
+        raise ValueError(f"endpoint {spec!r}: port out of range")
+    return parts[0], parts[1] or "127.0.0.1", port
+
+
+@dataclass
+class Endpoint:
+    spec: str
+    kind: str
+    sock: socket.socket
+    target: tuple[str, int] | None
+    peers: dict[tuple[str, int], float] = field(default_factory=dict)
+    parsers: dict[tuple[str, int], mavlink.MAVLink] = field(default_factory=dict)
+
+    def destinations(self) -> list[tuple[str, int]]:
+        out = list(self.peers)
+        if self.target is not None and self.target not in self.peers:
+            out.append(self.target)
+        return out
+
+
+class UdpLink:
+    """A set of UDP endpoints sharing one MAVLink 2 encoder (sysid/compid, sequence numbers)."""
+
+    def __init__(self, endpoints: list[str], sysid: int = 1, compid: int = 1) -> None:
+        self.encoder = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.encoder.WIRE_PROTOCOL_VERSION = "2.0"
+        self.stats = LinkStats()
+        self.endpoints: list[Endpoint] = []
+        try:
+            for spec in endpoints:
+                self.endpoints.append(self._open(spec))
+        except Exception:
+            self.close()
+            raise
+
+    @staticmethod
+    def _open(spec: str) -> Endpoint:
+        kind, host, port = parse_endpoint(spec)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setblocking(False)
+        if kind == "udpin":
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            sock.bind((host, port))
+            return Endpoint(spec, kind, sock, None)
+        sock.bind(("127.0.0.1" if host.startswith("127.") or host == "localhost" else "0.0.0.0", 0))
+        return Endpoint(spec, kind, sock, (socket.gethostbyname(host), port))
+
+    def local_ports(self) -> list[int]:
+        return [e.sock.getsockname()[1] for e in self.endpoints]
+
+    def close(self) -> None:
+        for e in self.endpoints:
+            e.sock.close()
+        self.endpoints = []
+
+    # --- receive ------------------------------------------------------------------------------------
+    def recv(self) -> list[tuple[object, Endpoint, tuple[str, int]]]:
+        """All MAVLink messages waiting now (non-blocking): [(msg, endpoint, sender address)]."""
+        if not self.endpoints:
+            return []
+        out = []
+        now = time.monotonic()
+        ready, _, _ = select.select([e.sock for e in self.endpoints], [], [], 0)
+        for e in self.endpoints:
+            if e.sock not in ready:
+                continue
+            for _ in range(MAX_DATAGRAMS_PER_POLL):
+                try:
+                    data, addr = e.sock.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:  # e.g. ICMP port unreachable from a closed peer: not fatal
+                    break
+                self.stats.rx_packets += 1
+                e.peers[addr] = now
+                for msg in self._parse(e, addr, data):
+                    out.append((msg, e, addr))
+            for addr, seen in list(e.peers.items()):
+                if now - seen > PEER_TIMEOUT_S:
+                    del e.peers[addr]
+                    e.parsers.pop(addr, None)
+        return out
+
+    def _parse(self, e: Endpoint, addr: tuple[str, int], data: bytes) -> list:
+        parser = e.parsers.get(addr)
+        if parser is None:
+            parser = mavlink.MAVLink(None)
+            parser.robust_parsing = True
+            e.parsers[addr] = parser
+        good = []
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises MAVError / struct.error on some garbage
+            self.stats.rx_bad += 1
+            msgs = []
+        if len(parser.buf) - parser.buf_index > 0:
+            # frames never span UDP datagrams: a truncated tail is bad data and must not eat the next datagram
+            self.stats.rx_bad += 1
+        parser.buf = bytearray()
+        parser.buf_index = 0
+        for m in msgs:
+            t = m.get_type()
+            if t == "BAD_DATA":
+                self.stats.rx_bad += 1
+            elif t.startswith("UNKNOWN"):
+                self.stats.rx_unknown += 1
+            else:
+                self.stats.rx_messages += 1
+                good.append(m)
+        return good
+
+    # --- send ------------------------------------------------------------------------------------------
+    def pack(self, msg) -> bytes:
+        return msg.pack(self.encoder)
+
+    def send(self, msg, only: tuple[Endpoint, tuple[str, int]] | None = None) -> None:
+        """Pack once and send to every destination (or only to one endpoint/address)."""
+        buf = self.pack(msg)
+        if only is not None:
+            self._sendto(only[0], buf, only[1])
+            return
+        for e in self.endpoints:
+            for dest in e.destinations():
+                self._sendto(e, buf, dest)
+
+    def _sendto(self, e: Endpoint, buf: bytes, dest: tuple[str, int]) -> None:
+        try:
+            e.sock.sendto(buf, dest)
+            self.stats.tx_packets += 1
+        except OSError:  # nobody listening (ECONNREFUSED), buffer full: drop, count, carry on
+            self.stats.tx_errors += 1

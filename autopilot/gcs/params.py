@@ -1,0 +1,207 @@
+"""Parameter registry: every gain and setting the GCS may read and write, with bounds and persistence.
+
+The loop fills it from `Controller.params()` (objects with name, default, minimum, maximum, unit, doc) and its
+own vehicle settings (e.g. CTRL_TYPE). Values are floats in the unit of each spec (SI). Names are at most 16
+characters (MAVLink param_id). The store is a JSON file ``{"NAME": value}`` written atomically (temp file in
+the same directory, fsync, rename), so a crash never leaves a half-written file and a restart keeps values.
+
+Pure apart from `load`/`save`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+
+class ParamError(ValueError):
+    """A refused parameter read or write; the message is a one-line reason for the operator."""
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """Description of one parameter (same fields as autopilot.control's ParamSpec)."""
+
+    name: str
+    default: float
+    minimum: float = -math.inf
+    maximum: float = math.inf
+    unit: str = ""
+    doc: str = ""
+
+
+class HasParams(Protocol):
+    """What a controller offers (autopilot.control.Controller)."""
+
+    def params(self) -> list[Any]: ...
+    def get_param(self, name: str) -> float: ...
+    def set_param(self, name: str, value: float) -> None: ...
+
+
+@dataclass
+class _Entry:
+    spec: Any
+    value: float
+    getter: Callable[[], float] | None
+    setter: Callable[[float], None] | None
+
+
+class ParamRegistry:
+    """Ordered set of named parameters (index = order of registration, stable for PARAM_REQUEST_READ)."""
+
+    MAX_NAME = 16
+
+    def __init__(self, path: str | Path | None = None) -> None:
+        self.path = Path(path) if path is not None else None
+        self._entries: dict[str, _Entry] = {}
+        self._order: list[str] = []
+        self._stored: dict[str, float] = {}
+        if self.path is not None and self.path.exists():
+            self._stored = self._read_file(self.path)
+
+    # --- registration -------------------------------------------------------------------------------
+    def add(
+        self,
+        spec: Any,
+        getter: Callable[[], float] | None = None,
+        setter: Callable[[float], None] | None = None,
+    ) -> None:
+        """Register a parameter. A stored value from the file (if valid) is applied at once.
+
+        `setter` may raise ValueError with a one-line reason to refuse a value.
+        """
+        name = str(spec.name)
+        if not name or len(name) > self.MAX_NAME or not name.isascii():
+            raise ValueError(f"parameter name {name!r} must be 1..{self.MAX_NAME} ASCII characters")
+        if name in self._entries:
+            raise ValueError(f"parameter {name} registered twice")
+        value = float(getter()) if getter is not None else float(spec.default)
+        self._entries[name] = _Entry(spec, value, getter, setter)
+        self._order.append(name)
+        if name in self._stored:
+            try:
+                self.set(name, self._stored[name], persist=False)
+            except ParamError:
+                pass  # a stored value that is no longer valid: keep the default
+
+    def add_controller(self, controller: HasParams) -> None:
+        """Register every parameter of a controller, routed to its get_param / set_param."""
+        for spec in controller.params():
+            self.add(
+                spec,
+                getter=lambda n=spec.name: controller.get_param(n),
+                setter=lambda v, n=spec.name: controller.set_param(n, v),
+            )
+
+    # --- access ---------------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self._order)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._entries
+
+    def names(self) -> list[str]:
+        return list(self._order)
+
+    def index(self, name: str) -> int:
+        return self._order.index(name)
+
+    def name_at(self, index: int) -> str:
+        if not 0 <= index < len(self._order):
+            raise ParamError(f"no parameter with index {index}")
+        return self._order[index]
+
+    def spec(self, name: str) -> Any:
+        return self._entry(name).spec
+
+    def get(self, name: str) -> float:
+        e = self._entry(name)
+        if e.getter is not None:
+            try:
+                e.value = float(e.getter())
+            except Exception:  # a broken getter must not break the GCS face; keep the last value
+                pass
+        return e.value
+
+    def set(self, name: str, value: float, persist: bool = True) -> float:
+        """Validate and apply a value; returns the value now in force. Raises ParamError (state unchanged)."""
+        e = self._entry(name)
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ParamError(f"{name}: value {value!r} is not a number") from None
+        if not math.isfinite(v):
+            raise ParamError(f"{name}: value must be finite")
+        lo, hi = float(e.spec.minimum), float(e.spec.maximum)
+        if not lo <= v <= hi:
+            unit = f" {e.spec.unit}" if getattr(e.spec, "unit", "") else ""
+            raise ParamError(f"{name}: {v:g} out of range [{lo:g}, {hi:g}]{unit}")
+        if e.setter is not None:
+            try:
+                e.setter(v)
+            except ValueError as exc:
+                raise ParamError(f"{name}: {exc}") from None
+        e.value = v
+        if e.getter is not None:
+            e.value = self.get(name)
+        self._stored[name] = e.value
+        if persist:
+            self.save()
+        return e.value
+
+    def values(self) -> dict[str, float]:
+        return {n: self.get(n) for n in self._order}
+
+    def _entry(self, name: str) -> _Entry:
+        try:
+            return self._entries[name]
+        except KeyError:
+            raise ParamError(f"unknown parameter {name!r}") from None
+
+    # --- persistence ------------------------------------------------------------------------------
+    def save(self) -> None:
+        """Write all values (plus stored values of parameters not registered now) atomically."""
+        if self.path is None:
+            return
+        data = dict(self._stored)
+        data.update(self.values())
+        write_json_atomic(self.path, data)
+
+    @staticmethod
+    def _read_file(path: Path) -> dict[str, float]:
+        try:
+            raw = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return {}
+        if not isinstance(raw, dict):
+            return {}
+        out: dict[str, float] = {}
+        for k, v in raw.items():
+            if isinstance(k, str) and isinstance(v, int | float) and math.isfinite(float(v)):
+                out[k] = float(v)
+        return out
+
+
+def write_json_atomic(path: Path, data: dict[str, float]) -> None:
+    """Write JSON to `path` through a temp file in the same directory and an atomic rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=1, sort_keys=True)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise

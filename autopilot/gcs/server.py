@@ -1,0 +1,300 @@
+"""GcsServer: the autopilot's MAVLink vehicle face, driven by the main loop without threads.
+
+    server = GcsServer(GcsConfig(endpoints=["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540"],
+                                 personality="px4", param_file="params.json"))
+    server.params.add_controller(controller)          # gains as MAVLink params
+    server.commander.add_pre_arm_check("nav", check)   # callables returning None or a reason
+    every step: server.poll(now, view)                 # now: monotonic s; view: VehicleView
+
+`poll` reads every socket with select timeout 0, answers commands / mission / params / ping / timesync /
+FTP, resends stalled mission requests and sends the telemetry that is due. Bad input is counted in
+`stats` and never raises. The loop reads the Commander (armed, mode, mission, speed) and reports progress
+with `mission_item_reached(seq)` and `statustext(...)`.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from autopilot.commander import Commander
+from autopilot.gcs.commands import CAPABILITIES, FLIGHT_SW_VERSION, CommandHandler
+from autopilot.gcs.link import UdpLink
+from autopilot.gcs.mission_protocol import MissionProtocol
+from autopilot.gcs.params import ParamError, ParamRegistry
+from autopilot.gcs.personality import get_personality
+from autopilot.gcs.telemetry import MSG_NAMES, StreamScheduler, TelemetryBuilder
+from autopilot.gcs.view import VehicleView
+
+M = mavlink
+DEFAULT_ENDPOINTS = ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540"]
+PARAMS_PER_POLL = 40
+
+# MAVLink FTP (we have no file system to offer: every request gets a NAK so clients fall back at once)
+FTP_OP_TERMINATE, FTP_OP_RESET, FTP_OP_ACK, FTP_OP_NAK = 1, 2, 128, 129
+FTP_ERR_FAIL, FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 1, 7, 10
+FTP_OP_LIST, FTP_OP_OPEN_RO, FTP_OP_READ, FTP_OP_BURST = 3, 4, 5, 15
+MISSION_MSGS = {
+    "MISSION_COUNT",
+    "MISSION_ITEM_INT",
+    "MISSION_ITEM",
+    "MISSION_REQUEST_LIST",
+    "MISSION_REQUEST_INT",
+    "MISSION_REQUEST",
+    "MISSION_CLEAR_ALL",
+    "MISSION_SET_CURRENT",
+    "MISSION_ACK",
+}
+
+
+@dataclass
+class GcsConfig:
+    endpoints: list[str] = field(default_factory=lambda: list(DEFAULT_ENDPOINTS))
+    personality: str = "px4"
+    sysid: int = 1
+    compid: int = M.MAV_COMP_ID_AUTOPILOT1
+    mav_type: int = M.MAV_TYPE_SUBMARINE
+    param_file: str | Path | None = None
+    rates_hz: dict[str, float] | None = None  # None = telemetry.DEFAULT_RATES_HZ
+
+
+@dataclass
+class ServerStats:
+    handler_errors: int = 0
+    ignored_not_for_us: int = 0
+    unhandled: dict[str, int] = field(default_factory=dict)
+    statustexts: int = 0
+
+
+class GcsServer:
+    """MAVLink vehicle face over UdpLink; owns Commander, ParamRegistry and the protocol handlers."""
+
+    def __init__(
+        self,
+        config: GcsConfig | None = None,
+        commander: Commander | None = None,
+        params: ParamRegistry | None = None,
+    ) -> None:
+        self.config = config or GcsConfig()
+        self.personality = get_personality(self.config.personality)
+        self.commander = commander or Commander()
+        self.params = params if params is not None else ParamRegistry(self.config.param_file)
+        self.scheduler = StreamScheduler(self.config.rates_hz)
+        self.builder = TelemetryBuilder(self.personality, self.commander, self.config.mav_type)
+        self.mission = MissionProtocol(self.commander)
+        self.commands = CommandHandler(
+            self.commander, self.personality, self.scheduler, self._request_message
+        )
+        self.view = VehicleView()
+        self.stats = ServerStats()
+        self._param_queue: deque[int] = deque()
+        self._text_queue: deque[tuple[int, str]] = deque(maxlen=100)
+        self._t0 = time.monotonic()
+        self.link = UdpLink(self.config.endpoints, self.config.sysid, self.config.compid)
+
+    def close(self) -> None:
+        self.link.close()
+
+    # --- loop interface ------------------------------------------------------------------------------
+    def poll(self, now: float, view: VehicleView | None = None) -> None:
+        """One non-blocking step: receive and answer, then send what is due. `now` in s (monotonic)."""
+        if view is not None:
+            self.view = view
+            while view.status_texts:
+                self.statustext(*view.status_texts.pop(0))
+        for msg, ep, addr in self.link.recv():
+            try:
+                self._handle(msg, (ep, addr), now)
+            except Exception:
+                self.stats.handler_errors += 1
+        for out in self.mission.tick(now):
+            self.link.send(out)
+        self._drain_notices()
+        self._send_params()
+        for mid in self.scheduler.due(now):
+            try:
+                for out in self.builder.build(MSG_NAMES[mid], self.view):
+                    self.link.send(out)
+            except Exception:
+                self.stats.handler_errors += 1
+        while self._text_queue:
+            sev, text = self._text_queue.popleft()
+            self.link.send(M.MAVLink_statustext_message(sev, text.encode("ascii", "replace")[:50], 0, 0))
+            self.stats.statustexts += 1
+
+    def statustext(self, severity: int, text: str) -> None:
+        """Queue a STATUSTEXT (MAV_SEVERITY, <= 50 chars sent)."""
+        self._text_queue.append((int(severity), str(text)))
+
+    def mission_item_reached(self, seq: int) -> None:
+        """The loop reports that mission item `seq` was reached."""
+        self.link.send(M.MAVLink_mission_item_reached_message(int(seq)))
+
+    # --- dispatch --------------------------------------------------------------------------------------
+    def _for_us(self, msg) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        ok = ts in (0, self.config.sysid) and tc in (0, self.config.compid)
+        if not ok:
+            self.stats.ignored_not_for_us += 1
+        return ok
+
+    def _handle(self, msg, src, now: float) -> None:
+        t = msg.get_type()
+        if t in ("HEARTBEAT", "SYSTEM_TIME", "RADIO_STATUS", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"):
+            return  # GCS presence / pilot input: the loop may read these later; nothing to answer
+        if t in ("COMMAND_LONG", "COMMAND_INT"):
+            if self._for_us(msg):
+                replies, notice = self.commands.handle(msg)
+                for r in replies:
+                    self.link.send(r, only=src)
+                if notice:
+                    self.statustext(
+                        M.MAV_SEVERITY_WARNING if replies[0].result else M.MAV_SEVERITY_INFO, notice
+                    )
+        elif t in MISSION_MSGS:
+            if self._for_us(msg):
+                for r in self.mission.handle(msg, now):
+                    self.link.send(r, only=src if r.get_type() != "MISSION_CURRENT" else None)
+        elif t == "PARAM_REQUEST_LIST":
+            if self._for_us(msg):
+                self._param_queue.extend(range(len(self.params)))
+        elif t == "PARAM_REQUEST_READ":
+            if self._for_us(msg):
+                self._param_read(msg, src)
+        elif t == "PARAM_SET":
+            if self._for_us(msg):
+                self._param_set(msg)
+        elif t == "SET_MODE":
+            if msg.target_system == self.config.sysid:
+                notice = self.commands.set_mode_message(msg)
+                if notice:
+                    self.statustext(M.MAV_SEVERITY_WARNING, notice)
+                self.link.send(self.builder.heartbeat())
+        elif t == "PING":
+            if msg.target_system == 0:
+                self.link.send(
+                    M.MAVLink_ping_message(
+                        msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+                    ),
+                    only=src,
+                )
+        elif t == "TIMESYNC":
+            if msg.tc1 == 0:
+                self.link.send(M.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1), only=src)
+        elif t == "FILE_TRANSFER_PROTOCOL":
+            if msg.target_system == self.config.sysid and msg.target_component in (0, self.config.compid):
+                reply = self._ftp_nak(msg)
+                if reply is not None:
+                    self.link.send(reply, only=src)
+        else:
+            self.stats.unhandled[t] = self.stats.unhandled.get(t, 0) + 1
+
+    def _drain_notices(self) -> None:
+        while self.mission.notices:
+            self.statustext(M.MAV_SEVERITY_WARNING, self.mission.notices.pop(0))
+
+    # --- params --------------------------------------------------------------------------------------
+    def _param_msg(self, name: str):
+        value = self.params.get(name)
+        return M.MAVLink_param_value_message(
+            name.encode(), value, M.MAV_PARAM_TYPE_REAL32, len(self.params), self.params.index(name)
+        )
+
+    def _send_params(self) -> None:
+        for _ in range(min(PARAMS_PER_POLL, len(self._param_queue))):
+            idx = self._param_queue.popleft()
+            if idx < len(self.params):
+                self.link.send(self._param_msg(self.params.name_at(idx)))
+
+    @staticmethod
+    def _param_name(raw) -> str:
+        if isinstance(raw, bytes):
+            raw = raw.decode("ascii", "replace")
+        return str(raw).split("\x00")[0]
+
+    def _param_read(self, msg, src) -> None:
+        try:
+            if msg.param_index >= 0:
+                name = self.params.name_at(msg.param_index)
+            else:
+                name = self._param_name(msg.param_id)
+                if name not in self.params:
+                    raise ParamError(f"unknown parameter {name!r}")
+        except ParamError:
+            return  # the protocol has no error answer for reads: stay silent, the client times out
+        self.link.send(self._param_msg(name), only=src)
+
+    def _param_set(self, msg) -> None:
+        name = self._param_name(msg.param_id)
+        if name not in self.params:
+            self.statustext(M.MAV_SEVERITY_WARNING, f"Param {name}: unknown")
+            return
+        try:
+            value = msg.param_value
+            if msg.param_type not in (M.MAV_PARAM_TYPE_REAL32, M.MAV_PARAM_TYPE_REAL64) and math.isfinite(
+                value
+            ):
+                if not float(value).is_integer():
+                    # PX4 bytewise int encoding arrives as a float holding int bits: decode it
+                    value = struct.unpack("<i", struct.pack("<f", value))[0]
+            self.params.set(name, value)
+        except ParamError as exc:
+            self.statustext(M.MAV_SEVERITY_WARNING, str(exc))
+        except OSError as exc:
+            self.statustext(M.MAV_SEVERITY_ERROR, f"Param store failed: {exc}")
+        self.link.send(self._param_msg(name))
+
+    # --- request message / ftp ------------------------------------------------------------------------
+    def _request_message(self, mid: int) -> list | None:
+        if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return [
+                M.MAVLink_autopilot_version_message(
+                    CAPABILITIES,
+                    FLIGHT_SW_VERSION,
+                    0,
+                    0,
+                    0,
+                    [0] * 8,
+                    [0] * 8,
+                    [0] * 8,
+                    0,
+                    0,
+                    0x48494C0000000000 | self.config.sysid,
+                    [0] * 18,
+                )
+            ]
+        if mid == M.MAVLINK_MSG_ID_HOME_POSITION:
+            return self.builder.home_position() or None
+        if mid == M.MAVLINK_MSG_ID_MISSION_CURRENT:
+            return [self.mission.mission_current_msg()]
+        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return [self.builder.heartbeat()]
+        if mid in MSG_NAMES:
+            return self.builder.build(MSG_NAMES[mid], self.view) or None
+        return None
+
+    def _ftp_nak(self, msg):
+        payload = bytes(msg.payload)
+        if len(payload) < 12:
+            return None
+        seq, session, opcode, _size, _req, _burst, _pad, _offset = struct.unpack("<HBBBBBBI", payload[:12])
+        if opcode in (FTP_OP_TERMINATE, FTP_OP_RESET):
+            op, err = FTP_OP_ACK, None
+        elif opcode in (FTP_OP_OPEN_RO, FTP_OP_LIST, FTP_OP_READ, FTP_OP_BURST):
+            op, err = FTP_OP_NAK, FTP_ERR_FILE_NOT_FOUND
+        else:
+            op, err = FTP_OP_NAK, FTP_ERR_UNKNOWN_COMMAND
+        body = struct.pack(
+            "<HBBBBBBI", (seq + 1) & 0xFFFF, session, op, 0 if err is None else 1, opcode, 0, 0, 0
+        )
+        body += b"" if err is None else bytes([err])
+        return M.MAVLink_file_transfer_protocol_message(
+            0, msg.get_srcSystem(), msg.get_srcComponent(), list(body.ljust(251, b"\x00"))
+        )

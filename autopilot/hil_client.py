@@ -1,0 +1,188 @@
+"""The autopilot's end of the HIL link: a MAVLink 2 client of the simulator (PX4 simulator API).
+
+The simulator listens (TCP 4560 by default, UDP as an option); we connect, read HIL_SENSOR, ODOMETRY, HIL_GPS
+(and HIL_STATE_QUATERNION, which is truth: counted and dropped here so nothing downstream steers by it),
+and answer with HIL_ACTUATOR_CONTROLS. Non-blocking: the loop selects on `fileno()` and calls `poll()`.
+On real hardware this link is a serial MAVLink port to a sensor board; nothing else in the autopilot changes.
+"""
+
+from __future__ import annotations
+
+import errno
+import math
+import socket
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import common as mavlink
+
+# Messages the autopilot may use for estimation. HIL_STATE_QUATERNION is deliberately not among them.
+SENSOR_MESSAGES = frozenset({"HIL_SENSOR", "ODOMETRY", "HIL_GPS", "SCALED_PRESSURE"})
+
+
+class HilLinkError(RuntimeError):
+    """The HIL link could not be opened (one line: what and how to fix)."""
+
+
+@dataclass
+class HilEndpoint:
+    """Where the simulator listens: `tcp:HOST:PORT` (default tcp:127.0.0.1:4560) or `udp:HOST:PORT`."""
+
+    kind: str
+    host: str
+    port: int
+
+    @classmethod
+    def parse(cls, spec: str) -> HilEndpoint:
+        parts = spec.split(":")
+        if len(parts) == 2 and parts[0] in ("tcp", "udp"):
+            parts = [parts[0], "127.0.0.1", parts[1]]
+        if len(parts) != 3 or parts[0] not in ("tcp", "udp") or not parts[2].isdigit():
+            raise HilLinkError(
+                f"bad HIL endpoint {spec!r}: use tcp:HOST:PORT or udp:HOST:PORT (e.g. tcp:127.0.0.1:4560)"
+            )
+        return cls(parts[0], parts[1], int(parts[2]))
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.host}:{self.port}"
+
+
+@dataclass
+class HilCounters:
+    messages: int = 0
+    bad_bytes: int = 0
+    truth_dropped: int = 0
+    ignored: int = 0
+    reconnects: int = 0
+    sent: int = 0
+    by_type: dict[str, int] = field(default_factory=dict)
+
+
+class HilClient:
+    """MAVLink client of the simulator's HIL link."""
+
+    def __init__(
+        self, endpoint: str | HilEndpoint = "tcp:127.0.0.1:4560", sysid: int = 1, compid: int = 1
+    ) -> None:
+        self.endpoint = endpoint if isinstance(endpoint, HilEndpoint) else HilEndpoint.parse(endpoint)
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.sock: socket.socket | None = None
+        self.counters = HilCounters()
+
+    # -- connection --------------------------------------------------------------------------------
+    def connect(self, timeout_s: float = 30.0) -> None:
+        """Connect (TCP) or open (UDP), retrying until the simulator listens or `timeout_s` passes."""
+        deadline = time.monotonic() + timeout_s
+        addr = (self.endpoint.host, self.endpoint.port)
+        while True:
+            try:
+                if self.endpoint.kind == "tcp":
+                    s = socket.create_connection(addr, timeout=1.0)
+                    s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                else:
+                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                    s.connect(addr)
+                    # the simulator learns our address from the first datagram
+                    s.send(
+                        self.mav.heartbeat_encode(
+                            mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0
+                        ).pack(self.mav)
+                    )
+                s.setblocking(False)
+                self.sock = s
+                return
+            except OSError as exc:
+                if time.monotonic() >= deadline:
+                    raise HilLinkError(
+                        f"cannot reach the simulator at {self.endpoint} ({exc.strerror or exc}): "
+                        "start vehicle-sim first or pass --hil with its address"
+                    ) from None
+                time.sleep(0.1)
+
+    def fileno(self) -> int:
+        return self.sock.fileno() if self.sock else -1
+
+    def close(self) -> None:
+        if self.sock:
+            self.sock.close()
+            self.sock = None
+
+    @property
+    def connected(self) -> bool:
+        return self.sock is not None
+
+    # -- receive -----------------------------------------------------------------------------------
+    def poll(self) -> list:
+        """Read everything waiting (non-blocking) and return the parsed sensor messages in arrival order."""
+        if self.sock is None:
+            return []
+        out = []
+        while True:
+            try:
+                data = self.sock.recv(65536)
+            except BlockingIOError:
+                break
+            except OSError as exc:
+                if exc.errno in (errno.ECONNREFUSED,) and self.endpoint.kind == "udp":
+                    break
+                self.close()
+                break
+            if not data:  # TCP peer closed
+                self.close()
+                break
+            out.extend(self._parse(data))
+            if self.endpoint.kind == "udp":
+                continue
+        return out
+
+    def _parse(self, data: bytes) -> list:
+        msgs = []
+        try:
+            parsed = self.mav.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some corrupt input even in robust mode
+            self.counters.bad_bytes += len(data)
+            return msgs
+        for msg in parsed:
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                self.counters.bad_bytes += len(getattr(msg, "data", b"")) or 1
+                continue
+            self.counters.messages += 1
+            self.counters.by_type[kind] = self.counters.by_type.get(kind, 0) + 1
+            if kind == "HIL_STATE_QUATERNION":
+                self.counters.truth_dropped += 1  # truth is for logs only: never steer by it
+                continue
+            if kind not in SENSOR_MESSAGES:
+                self.counters.ignored += 1
+                continue
+            msgs.append(msg)
+        return msgs
+
+    # -- send --------------------------------------------------------------------------------------
+    def send_actuators(self, time_usec: int, controls: Sequence[float], flags: int, mode: int = 0) -> None:
+        """HIL_ACTUATOR_CONTROLS: `controls` in [-1, 1] (padded to 16), `flags` bit 0 = lockstep."""
+        vals = [0.0] * 16
+        for i, c in enumerate(controls[:16]):
+            c = float(c)
+            vals[i] = 0.0 if not math.isfinite(c) else max(-1.0, min(1.0, c))
+        self._send(self.mav.hil_actuator_controls_encode(int(time_usec), vals, mode, flags))
+
+    def _send(self, msg) -> None:
+        if self.sock is None:
+            return
+        try:
+            self.sock.sendall(msg.pack(self.mav)) if self.endpoint.kind == "tcp" else self.sock.send(
+                msg.pack(self.mav)
+            )
+            self.counters.sent += 1
+        except BlockingIOError:
+            # TCP buffer full: block briefly rather than drop a lockstep answer
+            self.sock.setblocking(True)
+            try:
+                self.sock.sendall(msg.pack(self.mav))
+            finally:
+                self.sock.setblocking(False)
+        except OSError:
+            self.close()

@@ -1,0 +1,159 @@
+"""CAN over UDP multicast, the wire format of the dronecan package's mcast driver and of ArduPilot SITL.
+
+Bus N is group 239.65.82.N, UDP port 57732. One packet carries one CAN frame, little endian:
+
+    uint16 magic 0x2934 | uint16 CRC-16-CCITT over every byte after it | uint16 flags (bit 0 = CAN FD)
+    | uint32 id (bit 31 = extended, bits 0..28 the CAN id) | data (0..8 bytes, or a CAN FD length <= 64)
+
+Unlike the stock driver this runs in-process (no I/O subprocess, no 10 ms select loop) and stays on the
+machine: it joins the group on 127.0.0.1, sends with IP_MULTICAST_IF 127.0.0.1 and TTL 0, with loopback on,
+and SO_REUSEADDR/SO_REUSEPORT so any number of processes share a bus. Our own packets are recognised by the
+source port of our send socket and discarded.
+"""
+
+from __future__ import annotations
+
+import errno
+import socket
+import struct
+
+from dronecan.driver.common import CANFrame
+from dronecan.dsdl.common import crc16_from_bytes
+
+from .driver import CAN_MAX_DATA, CANFD_LENGTHS, CanBus, CanBusError
+
+MCAST_ADDRESS_BASE = "239.65.82"
+MCAST_PORT = 57732
+MCAST_MAGIC = 0x2934
+MCAST_FLAG_CANFD = 0x0001
+MCAST_HEADER_LEN = 10
+MCAST_MAX_PKT_LEN = MCAST_HEADER_LEN + 64
+_EXT_BIT = 1 << 31
+_LOOPBACK = "127.0.0.1"
+_HDR = struct.Struct("<HHHI")
+_BODY_HDR = struct.Struct("<HI")
+_MAGIC_CRC = struct.Struct("<HH")
+
+
+class MalformedPacket(ValueError):
+    """A UDP packet that is not a valid CAN-over-multicast frame."""
+
+
+def group_of(bus_number: int) -> str:
+    """Multicast group of logical bus `bus_number` (0..255)."""
+    if not 0 <= bus_number <= 255:
+        raise CanBusError(f"mcast bus number {bus_number} outside 0..255")
+    return f"{MCAST_ADDRESS_BASE}.{bus_number}"
+
+
+def encode_packet(frame: CANFrame) -> bytes:
+    """The UDP payload carrying `frame`."""
+    message_id = int(frame.id) | (_EXT_BIT if frame.extended else 0)
+    body = _BODY_HDR.pack(MCAST_FLAG_CANFD if frame.canfd else 0, message_id) + bytes(frame.data)
+    return _MAGIC_CRC.pack(MCAST_MAGIC, crc16_from_bytes(body)) + body
+
+
+def decode_packet(data: bytes) -> CANFrame:
+    """The CAN frame in UDP payload `data`; raises MalformedPacket (bad length, magic, CRC, payload size)."""
+    if len(data) < MCAST_HEADER_LEN:
+        raise MalformedPacket(f"packet of {len(data)} bytes is shorter than the 10-byte header")
+    if len(data) > MCAST_MAX_PKT_LEN:
+        raise MalformedPacket(f"packet of {len(data)} bytes is longer than {MCAST_MAX_PKT_LEN}")
+    magic, crc, flags, message_id = _HDR.unpack_from(data)
+    if magic != MCAST_MAGIC:
+        raise MalformedPacket(f"bad magic {magic:#06x}")
+    if crc != crc16_from_bytes(data[4:]):
+        raise MalformedPacket("CRC mismatch")
+    payload = data[MCAST_HEADER_LEN:]
+    canfd = bool(flags & MCAST_FLAG_CANFD)
+    if (canfd and len(payload) not in CANFD_LENGTHS) or (not canfd and len(payload) > CAN_MAX_DATA):
+        raise MalformedPacket(
+            f"payload of {len(payload)} bytes invalid for {'FD' if canfd else 'classic'} CAN"
+        )
+    extended = bool(message_id & _EXT_BIT)
+    can_id = message_id & 0x1FFFFFFF
+    if not extended and can_id > 0x7FF:
+        raise MalformedPacket(f"base-format id {can_id:#x} exceeds 11 bits")
+    return CANFrame(can_id, bytearray(payload), extended, canfd=canfd)
+
+
+def parse_bus_number(arg: str) -> int:
+    """'' -> 0, '7' -> 7 (the N of 'mcast:N')."""
+    if arg == "":
+        return 0
+    try:
+        n = int(arg)
+    except ValueError:
+        raise CanBusError(f"mcast bus number must be an integer 0..255, got {arg!r}") from None
+    group_of(n)
+    return n
+
+
+class McastBus(CanBus):
+    """Bus N over UDP multicast on loopback (see module docstring)."""
+
+    def __init__(self, bus_number: int = 0) -> None:
+        super().__init__(f"mcast:{bus_number}")
+        self.bus_number = bus_number
+        self.group = group_of(bus_number)
+        self._addr = (self.group, MCAST_PORT)
+        rx = tx = None
+        try:
+            rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+            rx.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            if hasattr(socket, "SO_REUSEPORT"):
+                rx.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+            rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            rx.bind(self._addr)  # binding to the group keeps other buses' packets (same port) out
+            mreq = socket.inet_aton(self.group) + socket.inet_aton(_LOOPBACK)
+            rx.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, mreq)
+            rx.setblocking(False)
+            tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+            tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(_LOOPBACK))
+            tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+            tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
+            tx.bind((_LOOPBACK, 0))
+            tx.setblocking(False)
+        except OSError as ex:
+            for s in (rx, tx):
+                if s is not None:
+                    s.close()
+            raise CanBusError(
+                f"cannot open mcast:{bus_number} ({self.group}:{MCAST_PORT} on lo): {ex}"
+            ) from ex
+        self._rx, self._tx = rx, tx
+        self._own_port = tx.getsockname()[1]
+
+    def fileno(self) -> int:
+        return self._rx.fileno()
+
+    def _wire_send(self, frame: CANFrame) -> None:
+        pkt = encode_packet(frame)
+        try:
+            self._tx.sendto(pkt, self._addr)
+        except BlockingIOError:  # socket buffer full: a real bus would also lose the frame
+            self.counters["tx_errors"] += 1
+
+    def _wire_recv(self) -> list[CANFrame]:
+        out: list[CANFrame] = []
+        recv = self._rx.recvfrom
+        while True:
+            try:
+                data, addr = recv(4096)
+            except BlockingIOError:
+                break
+            except OSError as ex:  # never let a socket error kill the caller's loop: count it
+                if ex.errno not in (errno.EAGAIN, errno.EINTR, errno.ECONNREFUSED):
+                    self.counters["rx_errors"] = self.counters.get("rx_errors", 0) + 1
+                break
+            if addr[1] == self._own_port and addr[0] == _LOOPBACK:
+                continue
+            try:
+                out.append(decode_packet(data))
+            except MalformedPacket:
+                self.counters["malformed"] += 1
+        return out
+
+    def _close_transport(self) -> None:
+        self._rx.close()
+        self._tx.close()

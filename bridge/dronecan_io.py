@@ -1,0 +1,485 @@
+"""DroneCAN endpoints the autopilot and the tests use, on a bridge.can bus.
+
+- `TransferDecoder`: CAN frames -> decoded dronecan Transfers, filtering by data type *before*
+  reassembly so uninteresting traffic costs almost nothing; counts unknown ids and bad frames.
+- `DroneCanPort`: one local node (its own driver, one decoder): subscribe by DSDL type, `poll(now)`
+  dispatches, answers GetNodeInfo, publishes NodeStatus at 1 Hz when it has a node id.
+- `RawCommandPublisher`: normalised commands [-1, 1] -> uavcan.equipment.esc.RawCommand (1030), int14.
+- `EscStatusListener`: latest uavcan.equipment.esc.Status (1034) per esc_index.
+- `NodeMonitor`: nodes seen via uavcan.protocol.NodeStatus (341), with GetNodeInfo names.
+
+Everything is non-blocking: `poll(now)` reads what is there; `now` is the caller's clock in seconds
+(sim time in lockstep, monotonic in real time), used for NodeStatus timing and "last seen" stamps.
+Encoding and decoding are the dronecan package's (transport.Transfer, TransferManager).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import dronecan
+from dronecan import transport
+from dronecan.driver.common import CANFrame
+from dronecan.dsdl import CompoundType
+
+from bridge.can import BusDriver, CanBus, as_bus
+
+uavcan = dronecan.uavcan
+RAW_COMMAND = uavcan.equipment.esc.RawCommand
+ESC_STATUS = uavcan.equipment.esc.Status
+NODE_STATUS = uavcan.protocol.NodeStatus
+GET_NODE_INFO = uavcan.protocol.GetNodeInfo
+
+#: int14 range of RawCommand.cmd and the scale of a normalised command (architecture.md: round(c * 8191)).
+RAW_CMD_MAX = 8191
+RAW_CMD_MIN = -8192
+RAW_COMMAND_MAX_LEN = 20
+#: Transfers waiting for more frames beyond this many are dropped (a lost end frame must not leak memory).
+MAX_ACTIVE_TRANSFERS = 256
+
+MSG = CompoundType.KIND_MESSAGE
+SRV = CompoundType.KIND_SERVICE
+
+
+def dtid(dtype: object) -> int:
+    """Default data type id of a DSDL type (e.g. RawCommand -> 1030)."""
+    return dtype.default_dtid  # type: ignore[attr-defined]
+
+
+def id_fields(can_id: int) -> tuple[int, int, int, int]:
+    """(kind, data_type_id, source_node_id, dest_node_id) from a 29-bit DroneCAN CAN id.
+
+    DroneCAN/UAVCAN v0 id layout: priority 28..24, service bit 7, source node 6..0; message: type id
+    23..8 (anonymous: 2 bits 9..8); service: type id 23..16, request bit 15, dest node 14..8. dest is 0
+    for messages. Only used to filter before the dronecan decoder does the real work.
+    """
+    src = can_id & 0x7F
+    if can_id & 0x80:
+        return SRV, (can_id >> 16) & 0xFF, src, (can_id >> 8) & 0x7F
+    if src == 0:
+        return MSG, (can_id >> 8) & 0x3, 0, 0
+    return MSG, (can_id >> 8) & 0xFFFF, src, 0
+
+
+class TransferDecoder:
+    """Reassemble and decode DroneCAN transfers of wanted types; count the rest.
+
+    wanted: set of (kind, data_type_id) to decode; `dest_ids` (optional) restricts services to those
+    destination node ids. counters: frames, decoded, unknown_id (non-extended or a type id dronecan does
+    not know), ignored (known type, not wanted), bad_frames (empty, bad tail/CRC/payload).
+    """
+
+    def __init__(self, wanted: set[tuple[int, int]] | None = None, dest_ids: set[int] | None = None) -> None:
+        self.wanted = set(wanted or ())
+        self.dest_ids = dest_ids
+        self._tm = transport.TransferManager()
+        self.counters: dict[str, int] = {
+            "frames": 0,
+            "decoded": 0,
+            "unknown_id": 0,
+            "ignored": 0,
+            "bad_frames": 0,
+        }
+
+    def want(self, dtype: object, kind: int | None = None) -> None:
+        self.wanted.add((dtype.kind if kind is None else kind, dtid(dtype)))  # type: ignore[attr-defined]
+
+    def feed(self, raw: CANFrame) -> transport.Transfer | None:
+        """One CAN frame in; a decoded Transfer out when it completes one, else None. Never raises."""
+        c = self.counters
+        c["frames"] += 1
+        if not raw.extended:
+            c["unknown_id"] += 1
+            return None
+        kind, type_id, _src, dest = id_fields(raw.id)
+        if (kind, type_id) not in self.wanted:
+            if (type_id, kind) in dronecan.DATATYPES:
+                c["ignored"] += 1
+            else:
+                c["unknown_id"] += 1
+            return None
+        if kind == SRV and self.dest_ids is not None and dest not in self.dest_ids:
+            c["ignored"] += 1
+            return None
+        if not raw.data:
+            c["bad_frames"] += 1
+            return None
+        try:
+            frame = transport.Frame(raw.id, raw.data, raw.ts_monotonic, raw.ts_real, raw.canfd)
+            if not frame.start_of_transfer and frame.transfer_key not in self._tm.active_transfers:
+                c["bad_frames"] += 1  # continuation of a transfer we never saw start
+                return None
+            frames = self._tm.receive_frame(frame)
+            if not frames:
+                if len(self._tm.active_transfers) > MAX_ACTIVE_TRANSFERS:
+                    self._tm.active_transfers.clear()
+                    self._tm.active_transfer_timestamps.clear()
+                return None
+            tr = transport.Transfer()
+            tr.from_frames(frames)
+        except Exception:  # dronecan raises TransferError, ValueError, IndexError... on garbage
+            c["bad_frames"] += 1
+            return None
+        c["decoded"] += 1
+        return tr
+
+
+def node_info_response(
+    name: str,
+    node_id: int,
+    sw_version: tuple[int, int] = (0, 1),
+    hw_version: tuple[int, int] = (1, 0),
+    unique_id: bytes | None = None,
+) -> object:
+    """A uavcan.protocol.GetNodeInfo.Response for a hil-stack node (unique id: 16 bytes, hash of name+id)."""
+    info = GET_NODE_INFO.Response()
+    info.name = name.encode()[:80]
+    info.software_version.major, info.software_version.minor = sw_version
+    info.hardware_version.major, info.hardware_version.minor = hw_version
+    uid = (
+        unique_id
+        if unique_id is not None
+        else hashlib.blake2b(f"{name}/{node_id}".encode(), digest_size=16).digest()
+    )
+    if len(uid) != 16:
+        raise ValueError("unique_id must be 16 bytes")
+    info.hardware_version.unique_id = list(uid)
+    return info
+
+
+def fill_node_status(msg: object, uptime_s: float, health: int, mode: int, vendor: int = 0) -> object:
+    """Fill a NodeStatus (or GetNodeInfo.Response.status) compound; uptime in whole seconds."""
+    msg.uptime_sec = max(0, min(int(uptime_s), 0xFFFFFFFF))  # type: ignore[attr-defined]
+    msg.health = health  # type: ignore[attr-defined]
+    msg.mode = mode  # type: ignore[attr-defined]
+    msg.vendor_specific_status_code = vendor  # type: ignore[attr-defined]
+    return msg
+
+
+Handler = Callable[[transport.Transfer, float], None]
+
+
+class DroneCanPort:
+    """One local DroneCAN node on a bus, polled by the caller (no threads).
+
+    node_id None makes a passive listener (it can still decode everything but sends nothing except
+    what its users publish, which then needs a node id). With a node id it publishes NodeStatus every
+    `node_status_period_s` of the caller's clock and answers GetNodeInfo.
+    """
+
+    def __init__(
+        self,
+        bus: str | CanBus,
+        node_id: int | None = None,
+        name: str = "org.hilstack.node",
+        node_status_period_s: float | None = 1.0,
+    ) -> None:
+        if node_id is not None and not 1 <= int(node_id) <= 127:
+            raise ValueError(f"DroneCAN node id must be 1..127, got {node_id}")
+        self.bus, self._owns_bus = as_bus(bus)
+        self.driver: BusDriver = self.bus.driver()
+        self.node_id = node_id
+        self.name = name
+        self.health = NODE_STATUS().HEALTH_OK
+        self.mode = NODE_STATUS().MODE_OPERATIONAL
+        self.node_info = node_info_response(name, node_id or 0)
+        # The Node is used for sending only (transfer ids, framing); we never spin it: poll() reads.
+        self.node = dronecan.node.Node(self.driver, node_id=node_id, node_info=self.node_info, mode=self.mode)
+        self.decoder = TransferDecoder(dest_ids={node_id} if node_id else set())
+        self._handlers: dict[tuple[int, int], list[Handler]] = {}
+        self._tickers: list[Callable[[float], None]] = []
+        self._status_period = node_status_period_s
+        self._t0: float | None = None
+        self._next_status: float | None = None
+        self._request_tid: dict[tuple[int, int], int] = {}
+        self.now = 0.0
+        if node_id:
+            self.subscribe(GET_NODE_INFO, self._on_get_node_info, kind=SRV)
+
+    @property
+    def counters(self) -> dict[str, int]:
+        return self.decoder.counters
+
+    def subscribe(self, dtype: object, handler: Handler, kind: int | None = None) -> None:
+        """Call handler(transfer, now) for each decoded transfer of `dtype` (services: those to us)."""
+        key = (dtype.kind if kind is None else kind, dtid(dtype))  # type: ignore[attr-defined]
+        self.decoder.wanted.add(key)
+        self._handlers.setdefault(key, []).append(handler)
+
+    def add_ticker(self, fn: Callable[[float], None]) -> None:
+        """Call fn(now) at the end of every poll (periodic work of the port's users, e.g. requests)."""
+        self._tickers.append(fn)
+
+    def uptime(self, now: float) -> float:
+        return 0.0 if self._t0 is None else now - self._t0
+
+    def poll(self, now: float) -> int:
+        """Read every pending frame, dispatch decoded transfers, publish NodeStatus if due; returns frames."""
+        self.now = now
+        if self._t0 is None:
+            self._t0 = now
+            self._next_status = now
+        n = 0
+        recv = self.driver.receive
+        while True:
+            raw = recv(0)
+            if raw is None:
+                break
+            n += 1
+            tr = self.decoder.feed(raw)
+            if tr is None:
+                continue
+            for h in self._handlers.get((SRV if tr.service_not_message else MSG, tr.data_type_id), ()):
+                try:
+                    h(tr, now)
+                except Exception:
+                    self.decoder.counters["handler_errors"] = (
+                        self.decoder.counters.get("handler_errors", 0) + 1
+                    )
+        if (
+            self.node_id
+            and self._status_period
+            and self._next_status is not None
+            and now >= self._next_status
+        ):
+            self.broadcast(fill_node_status(NODE_STATUS(), self.uptime(now), self.health, self.mode))
+            self._next_status += self._status_period
+            if self._next_status <= now:  # caller's clock jumped: do not burst
+                self._next_status = now + self._status_period
+        for fn in self._tickers:
+            fn(now)
+        return n
+
+    def broadcast(self, msg: object, priority: int | None = None) -> None:
+        """Broadcast a DSDL message from this node (needs a node id)."""
+        self.node.broadcast(msg, priority=priority)
+
+    def request(self, payload: object, dest_node_id: int, priority: int = 30) -> None:
+        """Send a service request (responses arrive through subscribe(Type, h, kind=SRV))."""
+        if not self.node_id:
+            raise ValueError("a passive port (node_id None) cannot send service requests")
+        key = (dtid(payload._type), dest_node_id)  # type: ignore[attr-defined]
+        tid = self._request_tid.get(key, 0)
+        self._request_tid[key] = (tid + 1) & 0x1F
+        tr = transport.Transfer(
+            payload=payload,
+            source_node_id=self.node_id,
+            dest_node_id=dest_node_id,
+            transfer_id=tid,
+            transfer_priority=priority,
+            service_not_message=True,
+            request_not_response=True,
+        )
+        for f in tr.to_frames():
+            self.driver.send(f.message_id, f.bytes, extended=True)
+
+    def _on_get_node_info(self, tr: transport.Transfer, now: float) -> None:
+        if not tr.request_not_response:
+            return
+        fill_node_status(self.node_info.status, self.uptime(now), self.health, self.mode)
+        self.node.respond(self.node_info, tr.source_node_id, tr.transfer_id, tr.transfer_priority)
+
+    def close(self) -> None:
+        self.driver.close()
+        if self._owns_bus:
+            self.bus.close()
+
+
+def _port(bus: str | CanBus | DroneCanPort, node_id: int | None, name: str) -> tuple[DroneCanPort, bool]:
+    if isinstance(bus, DroneCanPort):
+        return bus, False
+    return DroneCanPort(bus, node_id=node_id, name=name), True
+
+
+def to_raw_command(cmds: Sequence[float]) -> list[int]:
+    """Normalised commands in [-1, 1] -> int14 RawCommand values round(c * 8191), clipped to +-8191.
+
+    Raises ValueError on non-finite values or more than 20 channels (RawCommand's capacity).
+    """
+    vals = [float(c) for c in cmds]
+    if len(vals) > RAW_COMMAND_MAX_LEN:
+        raise ValueError(f"RawCommand carries at most {RAW_COMMAND_MAX_LEN} commands, got {len(vals)}")
+    out = []
+    for i, c in enumerate(vals):
+        if not math.isfinite(c):
+            raise ValueError(f"command {i} is not finite: {c}")
+        out.append(round(max(-1.0, min(1.0, c)) * RAW_CMD_MAX))
+    return out
+
+
+def from_raw_command(raw: int) -> float:
+    """int14 RawCommand value -> normalised command in [-1, 1] (cmd / 8191, -8192 clipped)."""
+    return max(-1.0, min(1.0, raw / RAW_CMD_MAX))
+
+
+class RawCommandPublisher:
+    """Broadcasts uavcan.equipment.esc.RawCommand from node `node_id` (the autopilot's ESC output)."""
+
+    def __init__(
+        self,
+        bus: str | CanBus | DroneCanPort,
+        node_id: int = 100,
+        name: str = "org.hilstack.autopilot",
+        priority: int | None = None,
+    ) -> None:
+        self.port, self._owns = _port(bus, node_id, name)
+        if not self.port.node_id:
+            raise ValueError("RawCommandPublisher needs a port with a node id")
+        self.priority = priority
+        self.sent = 0
+
+    def publish(self, cmds: Sequence[float]) -> list[int]:
+        """Broadcast one RawCommand of the normalised commands (index = esc_index); returns the int14s."""
+        raw = to_raw_command(cmds)
+        self.port.broadcast(RAW_COMMAND(cmd=raw), priority=self.priority)
+        self.sent += 1
+        return raw
+
+    def poll(self, now: float) -> int:
+        return self.port.poll(now)
+
+    def close(self) -> None:
+        if self._owns:
+            self.port.close()
+
+
+@dataclass
+class EscStatus:
+    """One uavcan.equipment.esc.Status as received: SI units, temperature in K, `t` the caller's clock (s)."""
+
+    esc_index: int
+    node_id: int
+    rpm: int
+    voltage: float
+    current: float
+    temperature_k: float
+    power_rating_pct: int
+    error_count: int
+    t: float
+
+
+class EscStatusListener:
+    """Latest esc.Status per esc_index (and how many arrived)."""
+
+    def __init__(
+        self,
+        bus: str | CanBus | DroneCanPort,
+        node_id: int | None = None,
+        name: str = "org.hilstack.esc-listener",
+    ) -> None:
+        self.port, self._owns = _port(bus, node_id, name)
+        self.latest: dict[int, EscStatus] = {}
+        self.count = 0
+        self.port.subscribe(ESC_STATUS, self._on_status)
+
+    def _on_status(self, tr: transport.Transfer, now: float) -> None:
+        m = tr.payload
+        self.count += 1
+        self.latest[int(m.esc_index)] = EscStatus(
+            esc_index=int(m.esc_index),
+            node_id=int(tr.source_node_id),
+            rpm=int(m.rpm),
+            voltage=float(m.voltage),
+            current=float(m.current),
+            temperature_k=float(m.temperature),
+            power_rating_pct=int(m.power_rating_pct),
+            error_count=int(m.error_count),
+            t=now,
+        )
+
+    def poll(self, now: float) -> int:
+        return self.port.poll(now)
+
+    def get(self, esc_index: int) -> EscStatus | None:
+        return self.latest.get(esc_index)
+
+    def close(self) -> None:
+        if self._owns:
+            self.port.close()
+
+
+@dataclass
+class NodeEntry:
+    """A node seen on the bus: NodeStatus fields, `last_seen` (caller's clock, s), GetNodeInfo name."""
+
+    node_id: int
+    health: int
+    mode: int
+    uptime_s: int
+    vendor_status: int
+    last_seen: float
+    name: str | None = None
+    sw_version: tuple[int, int] | None = None
+    unique_id: bytes | None = None
+    info_requests: int = 0
+    next_request: float = field(default=0.0, repr=False)
+
+
+class NodeMonitor:
+    """Nodes seen via NodeStatus; with a node id (and query_info) asks each new node for GetNodeInfo."""
+
+    def __init__(
+        self,
+        bus: str | CanBus | DroneCanPort,
+        node_id: int | None = None,
+        query_info: bool = True,
+        name: str = "org.hilstack.monitor",
+        retry_s: float = 1.0,
+        max_requests: int = 3,
+    ) -> None:
+        self.port, self._owns = _port(bus, node_id, name)
+        self.nodes: dict[int, NodeEntry] = {}
+        self.query_info = query_info and bool(self.port.node_id)
+        self.retry_s = retry_s
+        self.max_requests = max_requests
+        self.port.subscribe(NODE_STATUS, self._on_status)
+        if self.query_info:
+            self.port.subscribe(GET_NODE_INFO, self._on_info, kind=SRV)
+            self.port.add_ticker(self._request_missing_info)
+
+    def _on_status(self, tr: transport.Transfer, now: float) -> None:
+        m = tr.payload
+        nid = int(tr.source_node_id)
+        e = self.nodes.get(nid)
+        if e is None:
+            e = self.nodes[nid] = NodeEntry(nid, 0, 0, 0, 0, now, next_request=now)
+        e.health, e.mode, e.uptime_s = int(m.health), int(m.mode), int(m.uptime_sec)
+        e.vendor_status, e.last_seen = int(m.vendor_specific_status_code), now
+
+    def _on_info(self, tr: transport.Transfer, now: float) -> None:
+        if tr.request_not_response:
+            return
+        m = tr.payload
+        nid = int(tr.source_node_id)
+        e = self.nodes.get(nid)
+        if e is None:
+            e = self.nodes[nid] = NodeEntry(
+                nid, int(m.status.health), int(m.status.mode), int(m.status.uptime_sec), 0, now
+            )
+        e.name = bytes(m.name).decode(errors="replace")
+        e.sw_version = (int(m.software_version.major), int(m.software_version.minor))
+        e.unique_id = bytes(m.hardware_version.unique_id)
+
+    def _request_missing_info(self, now: float) -> None:
+        for e in self.nodes.values():
+            if e.name is None and e.info_requests < self.max_requests and now >= e.next_request:
+                e.info_requests += 1
+                e.next_request = now + self.retry_s
+                try:
+                    self.port.request(GET_NODE_INFO.Request(), e.node_id)
+                except Exception:  # bus trouble: retried at the next due poll
+                    self.port.counters["send_errors"] = self.port.counters.get("send_errors", 0) + 1
+
+    def poll(self, now: float) -> int:
+        """Poll the port (which also sends due GetNodeInfo requests); returns frames read."""
+        return self.port.poll(now)
+
+    def names(self) -> dict[int, str | None]:
+        return {nid: e.name for nid, e in self.nodes.items()}
+
+    def close(self) -> None:
+        if self._owns:
+            self.port.close()

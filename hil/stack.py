@@ -1,0 +1,151 @@
+"""Start the simulated vehicle and the autopilot as two real processes wired together.
+
+`Stack` is what `hil up`, `hil demo`, the benchmarks and the integration tests use, so they all start the
+same thing the same way: vehicle_sim listening on the HIL port, the autopilot connecting to it, thrusters
+on a CAN bus, the GCS face on UDP. Ports and bus are parameters; tests pass free ones.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hil.process import ManagedProcess
+
+
+class StackError(RuntimeError):
+    """A stack could not start (one line: what and how to fix)."""
+
+
+@dataclass
+class StackConfig:
+    """Everything that differs between two stacks. Ports are loopback UDP/TCP ports."""
+
+    vehicle: str = "bluerov2-heavy"
+    controller: str = "pid"
+    personality: str = "px4"
+    hil_port: int = 4560
+    gcs_ports: list[int] = field(default_factory=lambda: [14550, 14540])
+    bus: str = "mcast:0"
+    lockstep: bool = False
+    seed: int = 0
+    rate_hz: float = 50.0
+    param_file: str | None = None
+    truth_log: str | None = None
+    sim_args: list[str] = field(default_factory=list)
+    autopilot_args: list[str] = field(default_factory=list)
+    status_every: float = 0.0
+
+    def sim_argv(self) -> list[str]:
+        argv = [
+            sys.executable,
+            "-m",
+            "vehicle_sim",
+            "--vehicle",
+            self.vehicle,
+            "--hil",
+            f"tcp:{self.hil_port}",
+            "--bus",
+            self.bus,
+            "--seed",
+            str(self.seed),
+        ]
+        if self.lockstep:
+            argv.append("--lockstep")
+        if self.truth_log:
+            argv += ["--truth-log", self.truth_log]
+        if self.status_every:
+            argv += ["--status-every", str(self.status_every)]
+        return argv + list(self.sim_args)
+
+    def autopilot_argv(self) -> list[str]:
+        argv = [
+            sys.executable,
+            "-m",
+            "autopilot",
+            "--vehicle",
+            self.vehicle,
+            "--hil",
+            f"tcp:127.0.0.1:{self.hil_port}",
+            "--bus",
+            self.bus,
+            "--controller",
+            self.controller,
+            "--personality",
+            self.personality,
+            "--rate",
+            str(self.rate_hz),
+        ]
+        for p in self.gcs_ports:
+            argv += ["--gcs", f"udpout:127.0.0.1:{p}"]
+        if self.lockstep:
+            argv.append("--lockstep")
+        if self.param_file:
+            argv += ["--params", self.param_file]
+        if self.status_every:
+            argv += ["--status-every", str(self.status_every)]
+        return argv + list(self.autopilot_args)
+
+
+def port_in_use(port: int, kind: int = socket.SOCK_STREAM) -> bool:
+    """True when a loopback port cannot be bound (someone else listens there)."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return True
+    return False
+
+
+class Stack:
+    """vehicle_sim + autopilot as two managed processes (own process groups, always cleaned up)."""
+
+    def __init__(self, config: StackConfig, env: dict[str, str] | None = None) -> None:
+        self.config = config
+        self.env = dict(os.environ if env is None else env)
+        self.env.setdefault("PYTHONUNBUFFERED", "1")
+        self.sim: ManagedProcess | None = None
+        self.autopilot: ManagedProcess | None = None
+
+    def check_ports(self) -> None:
+        if port_in_use(self.config.hil_port):
+            raise StackError(
+                f"HIL port {self.config.hil_port} is in use (another simulator running?): "
+                "stop it or pick another port with --hil-port"
+            )
+
+    def start_sim(self, timeout: float = 60.0) -> ManagedProcess:
+        self.sim = ManagedProcess(self.config.sim_argv(), env=self.env, name="vehicle-sim")
+        self.sim.wait_for("READY", timeout=timeout)
+        return self.sim
+
+    def start_autopilot(self, timeout: float = 60.0) -> ManagedProcess:
+        self.autopilot = ManagedProcess(self.config.autopilot_argv(), env=self.env, name="autopilot")
+        self.autopilot.wait_for("READY", timeout=timeout)
+        return self.autopilot
+
+    def start(self, timeout: float = 60.0) -> Stack:
+        self.check_ports()
+        if self.config.param_file:
+            Path(self.config.param_file).parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.start_sim(timeout)
+            self.start_autopilot(timeout)
+        except Exception:
+            self.stop()
+            raise
+        return self
+
+    def stop(self) -> None:
+        for p in (self.autopilot, self.sim):
+            if p is not None:
+                p.stop()
+
+    def __enter__(self) -> Stack:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

@@ -1,0 +1,157 @@
+"""ESC nodes over a real CAN bus between two processes: the ESC bank runs in a child process
+(`python -m vehicle_sim.esc_nodes run`), this test process is the autopilot side (bridge.dronecan_io).
+
+Parametrized over mcast (here) and socketcan:vcan0 (skipped with the reason when the kernel has no vcan0;
+runs in the vcan VM of CI).
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from bridge.can import socketcan_available
+from bridge.dronecan_io import DroneCanPort, EscStatusListener, NodeMonitor, RawCommandPublisher
+
+pytestmark = [pytest.mark.integration, pytest.mark.can]
+
+RPM_PER_CMD = 3000.0
+
+
+@pytest.fixture(params=["mcast", pytest.param("socketcan:vcan0", marks=pytest.mark.vcan)])
+def can_spec(request):
+    if request.param == "mcast":
+        return request.getfixturevalue("mcast_bus")
+    ok, reason = socketcan_available(request.param.partition(":")[2])
+    if not ok:
+        pytest.skip(reason)
+    return request.param
+
+
+@pytest.fixture
+def esc_bank_process(spawn, can_spec):
+    p = spawn(
+        "-m",
+        "vehicle_sim.esc_nodes",
+        "run",
+        "--bus",
+        can_spec,
+        "--escs",
+        "0:10,1:11",
+        "--rpm-per-cmd",
+        str(RPM_PER_CMD),
+        "--timeout",
+        "0.5",
+        "--duration",
+        "60",
+        name="esc-bank",
+    )
+    p.wait_for("ESC bank ready", timeout=60)  # generous: slow in the vcan VM
+    return p
+
+
+@pytest.fixture
+def autopilot(can_spec):
+    port = DroneCanPort(can_spec, node_id=100, name="org.hilstack.test-autopilot")
+    pub, status, mon = RawCommandPublisher(port), EscStatusListener(port), NodeMonitor(port)
+    yield port, pub, status, mon
+    port.close()
+
+
+def _drive(port, pub, cmds, until, timeout_s=15.0, rate_hz=50.0):
+    """Publish `cmds` (None: stay silent) at rate_hz while polling, until until() is true; returns it."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cmds is not None:
+            pub.publish(cmds)
+        port.poll(time.monotonic())
+        if until():
+            return True
+        port.bus.wait(1.0 / rate_hz)
+    return False
+
+
+def _rpm(status, i):
+    s = status.get(i)
+    return None if s is None else s.rpm
+
+
+def test_rpm_follows_raw_command_from_other_process(esc_bank_process, autopilot):
+    port, pub, status, _ = autopilot
+    for cmds in ([0.5, -0.25], [0.8, 0.1], [-1.0, 1.0]):
+        want = [round(RPM_PER_CMD * round(c * 8191) / 8191) for c in cmds]
+        ok = _drive(
+            port,
+            pub,
+            cmds,
+            lambda w=want: all(
+                r is not None and abs(r - x) <= 1 for r, x in zip((_rpm(status, 0), _rpm(status, 1)), w)
+            ),
+        )
+        assert ok, (
+            f"rpm {(_rpm(status, 0), _rpm(status, 1))} never followed {cmds} -> {want}\n"
+            f"{esc_bank_process.output()[-2000:]}"
+        )
+    assert status.get(0).node_id == 10 and status.get(1).node_id == 11
+    assert status.get(0).voltage == pytest.approx(16.0, abs=0.05)
+
+
+def test_silence_zeroes_thrust_after_timeout(esc_bank_process, autopilot):
+    port, pub, status, _ = autopilot
+    assert _drive(
+        port, pub, [0.6, 0.6], lambda: (_rpm(status, 0) or 0) > 1000 and (_rpm(status, 1) or 0) > 1000
+    )
+    assert _drive(port, pub, None, lambda: _rpm(status, 0) == 0 and _rpm(status, 1) == 0, timeout_s=5.0), (
+        f"rpm stayed {(_rpm(status, 0), _rpm(status, 1))} after commands stopped"
+    )
+    # commands resume after the timeout
+    assert _drive(
+        port, pub, [0.3, -0.3], lambda: (_rpm(status, 0) or 0) > 500 and (_rpm(status, 1) or 0) < -500
+    )
+
+
+def test_esc_nodes_show_in_monitor_with_node_info(esc_bank_process, autopilot):
+    port, pub, _status, mon = autopilot
+    ok = _drive(
+        port, pub, None, lambda: all(mon.nodes.get(n) is not None and mon.nodes[n].name for n in (10, 11))
+    )
+    assert ok, f"monitor saw {mon.names()}"
+    e = mon.nodes[10]
+    assert e.name == "org.hilstack.esc0" and mon.nodes[11].name == "org.hilstack.esc1"
+    assert e.mode == 0 and e.health == 0  # OPERATIONAL, OK
+    assert e.sw_version is not None
+
+
+def test_client_process_drives_in_process_bank(spawn, can_spec):
+    """The other way round: the bank lives here (lockstep style, wait_raw_commands), the client is a child."""
+    from vehicle_sim.esc_nodes import EscBank
+
+    bank = EscBank(can_spec, [(0, 20, "org.hilstack.esc0"), (1, 21, "org.hilstack.esc1")])
+    try:
+        client = spawn(
+            "-m",
+            "bridge.can.tools",
+            "esc",
+            "--bus",
+            can_spec,
+            "--cmd",
+            "0.5,-0.5",
+            "--duration",
+            "20",
+            name="esc-client",
+        )
+        client.wait_for("esc client on", timeout=60)
+        assert bank.wait_raw_commands(1, timeout_s=10.0), "no RawCommand arrived from the client process"
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and "rpm=-1500" not in client.output():
+            now = time.monotonic()
+            bank.poll(now)
+            for k, c in enumerate(bank.commands()):
+                bank.set_telemetry(k, RPM_PER_CMD * c, 16.0, 1.0, 300.0, 50.0 * abs(c))
+            bank.wait_raw_commands(bank.raw_command_count + 1, timeout_s=0.05)
+        client.wait_for("status esc=1 node=21 rpm=-1500", timeout=1)
+        client.wait_for("status esc=0 node=20 rpm=1500", timeout=1)
+        assert bank.counters["bad_frames"] == 0 and bank.counters["raw_commands"] >= 1
+    finally:
+        bank.close()

@@ -1,0 +1,178 @@
+"""Issue 3 acceptance: the real clients fly real missions on the whole stack.
+
+vehicle_sim and the autopilot run as two processes (HIL over TCP, thrusters on an mcast: CAN bus, lockstep
+so the run is fast and deterministic); MAVSDK native (mavsdk 4.x) and mavsdk_grpc (System() API with its
+bundled mavsdk_server) connect over UDP, upload a four-waypoint mission with depths, arm, start it and wait
+for it to finish. Afterwards the simulator's truth log must pass within the acceptance radius of every
+waypoint: the mission is judged on the physics, not on what the autopilot believes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import numpy as np
+import pytest
+
+from bridge.geo import DEFAULT_ORIGIN
+from hil.stack import Stack, StackConfig
+
+pytestmark = [pytest.mark.integration, pytest.mark.can]
+
+ACCEPT_M = 0.5
+SPEED = 0.5
+# NED offsets (north, east, depth) of the four waypoints, metres
+WAYPOINTS_NED = [(3.0, 0.0, 1.0), (3.0, 3.0, 2.0), (0.0, 3.0, 2.0), (0.0, 0.0, 1.0)]
+
+
+def waypoints_geo() -> list[tuple[float, float, float]]:
+    """(lat, lon, relative altitude = -depth) of the waypoints."""
+    out = []
+    for n, e, d in WAYPOINTS_NED:
+        lat, lon, _ = DEFAULT_ORIGIN.to_geodetic(n, e, 0.0)
+        out.append((lat, lon, -d))
+    return out
+
+
+def truth_min_distances(truth_file) -> list[float]:
+    data = np.load(truth_file)
+    pos = data["eta"][:, :3]
+    return [float(np.min(np.linalg.norm(pos - np.array(wp), axis=1))) for wp in WAYPOINTS_NED]
+
+
+async def _first(gen, pred=lambda x: True, timeout: float = 15.0):
+    async def inner():
+        async for x in gen:
+            if pred(x):
+                return x
+
+    return await asyncio.wait_for(inner(), timeout)
+
+
+async def fly_native(port: int) -> dict:
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.mission import MissionAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    from mavsdk.plugins.mission import MissionItem, MissionPlan
+
+    out: dict = {}
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(cfg) as m:
+        await m.add_any_connection(f"udpin://127.0.0.1:{port}")
+        system = await m.first_autopilot(timeout_s=20.0)
+        assert system is not None, "MAVSDK saw no autopilot"
+        tel, act, mis = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
+        out["position"] = await _first(tel.subscribe_position())
+        out["attitude"] = await _first(tel.subscribe_attitude_euler())
+        out["armed0"] = await _first(tel.subscribe_armed())
+        out["mode0"] = await _first(tel.subscribe_flight_mode())
+        await _first(tel.subscribe_health(), lambda h: h.is_local_position_ok, 30)
+        items = [
+            MissionItem(
+                latitude_deg=lat,
+                longitude_deg=lon,
+                relative_altitude_m=alt,
+                speed_m_s=SPEED,
+                is_fly_through=False,
+                acceptance_radius_m=ACCEPT_M,
+            )
+            for lat, lon, alt in waypoints_geo()
+        ]
+        await mis.upload_mission(MissionPlan(items))
+        await act.arm()
+        await mis.start_mission()
+        progress = await _first(mis.subscribe_mission_progress(), lambda p: p.current == p.total, 240)
+        out["progress"] = (progress.current, progress.total)
+        out["finished"] = await mis.is_mission_finished()
+        await act.disarm()
+    return out
+
+
+async def fly_grpc(port: int, grpc_port: int) -> dict:
+    from mavsdk_grpc import System
+    from mavsdk_grpc.mission import MissionItem, MissionPlan
+
+    out: dict = {}
+    drone = System(port=grpc_port)
+    try:
+        await drone.connect(system_address=f"udpin://127.0.0.1:{port}")
+        await _first(drone.core.connection_state(), lambda s: s.is_connected, 20)
+        out["position"] = await _first(drone.telemetry.position())
+        out["attitude"] = await _first(drone.telemetry.attitude_euler())
+        out["armed0"] = await _first(drone.telemetry.armed())
+        out["mode0"] = await _first(drone.telemetry.flight_mode())
+        await _first(drone.telemetry.health(), lambda h: h.is_local_position_ok, 30)
+        nan = math.nan
+        items = [
+            MissionItem(
+                lat,
+                lon,
+                alt,
+                SPEED,
+                False,
+                nan,
+                nan,
+                MissionItem.CameraAction.NONE,
+                nan,
+                nan,
+                ACCEPT_M,
+                nan,
+                nan,
+                MissionItem.VehicleAction.NONE,
+            )
+            for lat, lon, alt in waypoints_geo()
+        ]
+        await drone.mission.upload_mission(MissionPlan(items))
+        await drone.action.arm()
+        await drone.mission.start_mission()
+        progress = await _first(drone.mission.mission_progress(), lambda p: p.current == p.total, 240)
+        out["progress"] = (progress.current, progress.total)
+        out["finished"] = await drone.mission.is_mission_finished()
+        await drone.action.disarm()
+    finally:
+        drone._stop_mavsdk_server()
+    return out
+
+
+@pytest.fixture
+def stack(tmp_path, free_tcp_port, free_udp_ports, mcast_bus):
+    gcs_port = free_udp_ports(1)[0]
+    cfg = StackConfig(
+        hil_port=free_tcp_port,
+        gcs_ports=[gcs_port],
+        bus=mcast_bus,
+        lockstep=True,
+        param_file=str(tmp_path / "params.json"),
+        truth_log=str(tmp_path / "truth.npz"),
+    )
+    s = Stack(cfg)
+    s.start()
+    yield s, gcs_port, tmp_path / "truth.npz"
+    s.stop()
+
+
+def _check_flight(out: dict, truth_file) -> None:
+    assert out["armed0"] is False
+    assert abs(out["position"].latitude_deg - DEFAULT_ORIGIN.lat_deg) < 1e-4
+    assert math.isfinite(out["attitude"].yaw_deg)
+    assert out["progress"][0] == out["progress"][1] == len(WAYPOINTS_NED)
+    assert out["finished"] is True
+    dists = truth_min_distances(truth_file)
+    assert all(d < ACCEPT_M for d in dists), f"truth missed waypoints: closest approaches {dists} m"
+
+
+def test_mavsdk_native_flies_mission(stack):
+    s, gcs_port, truth = stack
+    out = asyncio.run(fly_native(gcs_port))
+    s.stop()  # flushes the truth log
+    _check_flight(out, truth)
+
+
+def test_mavsdk_grpc_flies_mission(stack, free_tcp_ports):
+    s, gcs_port, truth = stack
+    grpc_port = next(p for p in free_tcp_ports(2) if p != s.config.hil_port)
+    out = asyncio.run(fly_grpc(gcs_port, grpc_port))
+    s.stop()
+    _check_flight(out, truth)

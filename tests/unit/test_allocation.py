@@ -1,0 +1,121 @@
+"""ThrustAllocator: minimum-norm allocation (seed 000 eq. 7), direction-preserving saturation, ESC loss,
+rank-deficient B, inverse thrust curves."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from autopilot.allocation import ThrustAllocator
+from vehicle_sim.thrust_curves import LinearCurve
+from vehicle_sim.vehicle import load_vehicle
+
+
+@pytest.fixture(scope="module")
+def rov():
+    return load_vehicle("bluerov2-heavy")
+
+
+def depth_pitch_vehicle():
+    """Two vertical thrusters fore and aft (seed 002's AC-ROV layout): acts on Z and M only."""
+    b = np.zeros((6, 2))
+    b[2, :] = 1.0  # Z
+    b[4, :] = [-0.1, 0.1]  # M = r x d: x = +-0.1 m, d = +z -> M = -x
+    th = [
+        SimpleNamespace(curve=LinearCurve(k_n_per_v=0.1, v_max_v=10.0), max_forward_n=1.0, max_reverse_n=1.0)
+        for _ in range(2)
+    ]
+    return SimpleNamespace(b_matrix=b, thrusters=th)
+
+
+def test_unsaturated_matches_eq7_and_reproduces_tau(rov):
+    a = ThrustAllocator(rov)
+    b = rov.b_matrix
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        tau = rng.normal(0, 1, 6) * [10, 10, 10, 1, 1, 1]
+        f = a.allocate(tau)
+        assert a.last_scale == 1.0
+        np.testing.assert_allclose(b @ f, tau, atol=1e-9)
+        np.testing.assert_allclose(f, b.T @ np.linalg.solve(b @ b.T, tau), atol=1e-9)
+
+
+def test_saturation_keeps_direction_and_reports_scale(rov):
+    a = ThrustAllocator(rov)
+    tau = np.array([400.0, 50.0, -30.0, 0.0, 0.0, 20.0])
+    f, s = a.allocate_with_scale(tau)
+    assert 0 < s < 1
+    fmax = np.array([t.max_forward_n for t in rov.thrusters])
+    assert np.max(np.abs(f)) == pytest.approx(np.max(fmax), rel=1e-9)
+    assert np.all(f <= fmax + 1e-9) and np.all(
+        f >= -np.array([t.max_reverse_n for t in rov.thrusters]) - 1e-9
+    )
+    np.testing.assert_allclose(rov.b_matrix @ f, s * tau, atol=1e-9)
+
+
+def test_lost_esc_reallocates_over_the_rest(rov):
+    a = ThrustAllocator(rov)
+    mask = np.ones(rov.b_matrix.shape[1], dtype=bool)
+    mask[0] = False
+    a.set_enabled(mask)
+    tau = np.array([5.0, -3.0, 4.0, 0.2, -0.1, 0.5])
+    f = a.allocate(tau)
+    assert f[0] == 0.0
+    assert a.commands(f)[0] == 0.0
+    if a.rank == 6:
+        np.testing.assert_allclose(rov.b_matrix @ f, tau, atol=1e-9)
+    with pytest.raises(ValueError, match="mask"):
+        a.set_enabled([True, False])
+
+
+def test_rank_deficient_b_gives_least_squares():
+    veh = depth_pitch_vehicle()
+    a = ThrustAllocator(veh)
+    assert a.rank == 2
+    tau = np.array([3.0, 1.0, 0.5, 0.0, 0.02, 0.3])  # X, Y, N unreachable
+    f = a.allocate(tau)
+    got = veh.b_matrix @ f
+    assert got[2] == pytest.approx(0.5)
+    assert got[4] == pytest.approx(0.02)
+    assert got[0] == 0.0 and got[5] == 0.0
+
+
+def test_commands_invert_the_curves(rov):
+    a = ThrustAllocator(rov)
+    f = a.allocate(np.array([20.0, 0.0, 10.0, 0.0, 0.0, 1.0]))
+    c = a.commands(f)
+    assert np.all(np.abs(c) <= 1.0)
+    back = np.array([float(th.curve.force(ci)) for th, ci in zip(rov.thrusters, c)])
+    np.testing.assert_allclose(back, f, atol=1e-3)
+    veh = depth_pitch_vehicle()
+    a2 = ThrustAllocator(veh)
+    np.testing.assert_allclose(a2.commands(np.array([0.5, -0.25])), [0.5, -0.25])
+
+
+@pytest.mark.parametrize("bad", [[np.nan, 0, 0, 0, 0, 0], [np.inf, 0, 0, 0, 0, 0], [1, 2, 3]])
+def test_bad_tau_is_a_clear_error_and_state_kept(rov, bad):
+    a = ThrustAllocator(rov)
+    a.allocate(np.ones(6))
+    with pytest.raises(ValueError, match="tau"):
+        a.allocate(bad)
+    assert a.last_scale == 1.0
+    with pytest.raises(ValueError, match="f"):
+        a.commands(np.full(8, np.nan))
+
+
+def test_tabulated_inverse_is_accurate():
+    """The allocator's tabulated inverse against each curve's force(): force error < 0.01 N."""
+    from vehicle_sim.thrust_curves import PropellerCurve, T200Curve, TanhCurve
+
+    for curve in (T200Curve(), PropellerCurve(k1=0.01, k2=0.001, n_max=50.0), TanhCurve(u_max=5.0)):
+        veh = SimpleNamespace(
+            b_matrix=np.eye(6)[:, :1],
+            thrusters=[SimpleNamespace(curve=curve, max_forward_n=1e3, max_reverse_n=1e3)],
+        )
+        a = ThrustAllocator(veh)
+        f_max = float(curve.force(1.0))
+        f = np.linspace(-0.999 * f_max, 0.999 * f_max, 501)
+        c = np.array([a.commands(np.array([fi]))[0] for fi in f])
+        assert np.max(np.abs(np.asarray(curve.force(c)) - f)) < 0.01

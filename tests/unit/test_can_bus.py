@@ -1,0 +1,166 @@
+"""bridge.can: bus specs, the mcast wire codec, local delivery between drivers, malformed packets."""
+
+from __future__ import annotations
+
+import os
+import random
+import socket
+import struct
+
+import dronecan
+import pytest
+from dronecan.driver.common import CANFrame
+from dronecan.dsdl.common import crc16_from_bytes
+
+from bridge.can import CanBusError, decode_packet, encode_packet, open_bus, socketcan_available
+from bridge.can.mcast import MCAST_PORT, MalformedPacket
+
+
+def _name() -> str:
+    return f"t{os.getpid()}-{random.randrange(1 << 30)}"
+
+
+def test_bad_specs_raise_clear_errors():
+    for spec in ["", "mcast", "mcast:x", "mcast:300", "bogus:1", "virtual:"]:
+        with pytest.raises(CanBusError):
+            open_bus(spec)
+
+
+def test_socketcan_reports_reason_when_unavailable():
+    ok, reason = socketcan_available("hil-no-such-if0")
+    assert not ok and reason
+    with pytest.raises(CanBusError, match="socketcan:hil-no-such-if0"):
+        open_bus("socketcan:hil-no-such-if0")
+
+
+def test_mcast_codec_matches_stock_driver_layout():
+    f = CANFrame(0x1404060A, bytearray(b"\x01\x02\x03\xc0"), True)
+    pkt = encode_packet(f)
+    magic, crc, flags, mid = struct.unpack("<HHHI", pkt[:10])
+    assert magic == 0x2934 and flags == 0 and mid == 0x1404060A | (1 << 31)
+    assert crc == crc16_from_bytes(pkt[4:])
+    g = decode_packet(pkt)
+    assert (g.id, bytes(g.data), g.extended, g.canfd) == (f.id, bytes(f.data), True, False)
+    base = decode_packet(encode_packet(CANFrame(0x7FF, bytearray(b"z"), False)))
+    assert (base.id, base.extended) == (0x7FF, False)
+    fd = decode_packet(encode_packet(CANFrame(0x10, bytearray(range(12)), True, canfd=True)))
+    assert fd.canfd and len(fd.data) == 12
+
+
+@pytest.mark.parametrize("mutate", ["short", "magic", "crc", "long_classic", "fd_len", "base_id"])
+def test_mcast_codec_rejects_malformed(mutate):
+    good = bytearray(encode_packet(CANFrame(0x123, bytearray(b"abc"), True)))
+    if mutate == "short":
+        pkt = good[:9]
+    elif mutate == "magic":
+        pkt = bytearray(good)
+        pkt[0] ^= 0xFF
+    elif mutate == "crc":
+        pkt = bytearray(good)
+        pkt[-1] ^= 0x01
+    else:
+        flags, mid, data = {
+            "long_classic": (0, 0x123 | 1 << 31, bytes(9)),
+            "fd_len": (1, 0x5, bytes(13)),
+            "base_id": (0, 0x800, b""),
+        }[mutate]
+        body = struct.pack("<HI", flags, mid) + data
+        pkt = struct.pack("<HH", 0x2934, crc16_from_bytes(body)) + body
+    with pytest.raises(MalformedPacket):
+        decode_packet(bytes(pkt))
+
+
+def test_virtual_bus_local_and_cross_delivery():
+    name = _name()
+    a, b = open_bus(f"virtual:{name}"), open_bus(f"virtual:{name}")
+    other = open_bus(f"virtual:{name}-other")
+    try:
+        a1, a2, b1, o1 = a.driver(), a.driver(), b.driver(), other.driver()
+        a1.send(0x55, b"hi", extended=True)
+        assert a1.receive(0) is None  # a node does not hear itself
+        assert bytes(a2.receive(0).data) == b"hi"  # local peer on the same bus object
+        got = b1.receive(1.0)
+        assert got is not None and got.id == 0x55 and bytes(got.data) == b"hi"
+        assert o1.receive(0.02) is None  # other bus names are separate
+    finally:
+        for x in (a, b, other):
+            x.close()
+
+
+def test_send_rejects_bad_frames():
+    bus = open_bus(f"virtual:{_name()}")
+    try:
+        d = bus.driver()
+        with pytest.raises(CanBusError):
+            d.send(0x123, bytes(9), extended=True)
+        with pytest.raises(CanBusError):
+            d.send(0x800, b"", extended=False)
+        d.close()
+        with pytest.raises(CanBusError):
+            d.send(0x1, b"", extended=True)
+    finally:
+        bus.close()
+
+
+def test_dronecan_nodes_share_a_virtual_bus():
+    bus = open_bus(f"virtual:{_name()}")
+    try:
+        n1 = dronecan.node.Node(bus.driver(), node_id=21)
+        n2 = dronecan.node.Node(bus.driver(), node_id=22)
+        seen = []
+        n2.add_handler(dronecan.uavcan.equipment.esc.RawCommand, lambda e: seen.append(list(e.message.cmd)))
+        n1.broadcast(dronecan.uavcan.equipment.esc.RawCommand(cmd=[1, -2, 3]))
+        n2.spin(0)
+        assert seen == [[1, -2, 3]]
+    finally:
+        bus.close()
+
+
+@pytest.fixture(params=["mcast", pytest.param("socketcan:vcan0", marks=pytest.mark.vcan)])
+def can_spec(request):
+    if request.param == "mcast":
+        return request.getfixturevalue("mcast_bus")
+    ok, reason = socketcan_available(request.param.partition(":")[2])
+    if not ok:
+        pytest.skip(reason)
+    return request.param
+
+
+@pytest.mark.can
+def test_bus_delivers_between_connections(can_spec):
+    a, b = open_bus(can_spec), open_bus(can_spec)
+    try:
+        da, db, db2 = a.driver(), b.driver(), b.driver()
+        da.send(0x1ABCDE, b"\x01\x02", extended=True)
+        f = db.receive(2.0)
+        assert f is not None and f.id == 0x1ABCDE and f.extended and bytes(f.data) == b"\x01\x02"
+        assert bytes(db2.receive(0).data) == b"\x01\x02"  # every local driver of the bus hears it
+        assert da.receive(0.05) is None  # own frames are not looped back
+        db.send(0x123, b"std", extended=False)
+        f = da.receive(2.0)
+        assert f is not None and f.id == 0x123 and not f.extended
+        assert bytes(db2.receive(0).data) == b"std"
+    finally:
+        a.close()
+        b.close()
+
+
+@pytest.mark.can
+def test_mcast_counts_garbage(mcast_bus):
+    a, b = open_bus(mcast_bus), open_bus(mcast_bus)
+    try:
+        da, db = a.driver(), b.driver()
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+        for junk in (b"", b"\x00" * 5, b"\x34\x29" + bytes(12), bytes(100)):
+            s.sendto(junk, (b.group, MCAST_PORT))
+        s.close()
+        da.send(0x77, b"ok", extended=True)
+        f = db.receive(2.0)
+        assert f is not None and bytes(f.data) == b"ok"
+        assert b.counters["malformed"] == 4
+        assert b.counters["rx_frames"] == 1
+    finally:
+        a.close()
+        b.close()

@@ -1,0 +1,204 @@
+"""vehicle_sim.esc_nodes.EscBank and bridge.dronecan_io on the in-process bus (sim time, deterministic)."""
+
+from __future__ import annotations
+
+import os
+import random
+
+import dronecan
+import numpy as np
+import pytest
+from dronecan import transport
+
+from bridge.can import open_bus
+from bridge.dronecan_io import (
+    EscStatusListener,
+    NodeMonitor,
+    RawCommandPublisher,
+    from_raw_command,
+    to_raw_command,
+)
+from vehicle_sim.esc_nodes import EscBank
+
+NS = dronecan.uavcan.protocol.NodeStatus()
+ESCS = [(0, 10, "org.hilstack.esc0"), (1, 11, "org.hilstack.esc1"), (3, 13, "org.hilstack.esc3")]
+
+
+@pytest.fixture
+def rig():
+    name = f"esc-{os.getpid()}-{random.randrange(1 << 30)}"
+    sim_bus, ap_bus = open_bus(f"virtual:{name}"), open_bus(f"virtual:{name}")
+    bank = EscBank(sim_bus, ESCS, timeout_s=0.5, status_rate_hz=20.0)
+    pub = RawCommandPublisher(ap_bus, node_id=100)
+    yield bank, pub, ap_bus
+    bank.close()
+    pub.close()
+    sim_bus.close()
+    ap_bus.close()
+
+
+def test_raw_command_scaling():
+    assert to_raw_command([0.0, 1.0, -1.0, 0.5, 2.0, -3.0]) == [0, 8191, -8191, 4096, 8191, -8191]
+    assert from_raw_command(-8192) == -1.0 and from_raw_command(8191) == 1.0
+    with pytest.raises(ValueError):
+        to_raw_command([0.0, float("nan")])
+    with pytest.raises(ValueError):
+        to_raw_command([0.0] * 21)
+
+
+def test_commands_follow_raw_command_by_esc_index(rig):
+    bank, pub, _ = rig
+    bank.poll(0.0)
+    assert np.all(bank.commands() == 0.0)
+    pub.publish([0.5, -0.25, 0.9, 1.0])
+    bank.poll(0.01)
+    np.testing.assert_allclose(bank.commands(), [4096 / 8191, -2048 / 8191, 1.0])
+    assert bank.raw_command_count == 1 and bank.counters["raw_commands"] == 1
+    assert bank.counters["absent_esc"] == 1  # index 2 has no ESC here
+
+
+def test_silence_zeroes_command_after_timeout(rig):
+    bank, pub, _ = rig
+    bank.poll(0.0)
+    pub.publish([0.8, 0.8, 0.8, 0.8])
+    bank.poll(0.1)
+    for t in (0.3, 0.55, 0.6):  # 0.5 s after the command arrived at t = 0.1
+        bank.poll(t)
+        assert np.all(bank.commands() > 0.7), t
+    bank.poll(0.61)
+    assert np.all(bank.commands() == 0.0)
+    assert bank.counters["timeouts"] == 3
+    pub.publish([0.2, 0.2, 0.2, 0.2])  # commands resume after a timeout
+    bank.poll(0.7)
+    assert np.all(bank.commands() > 0.1)
+
+
+def test_short_array_times_out_only_uncovered_esc(rig):
+    bank, pub, _ = rig
+    bank.poll(0.0)
+    pub.publish([0.5, 0.5, 0.5, 0.5])
+    bank.poll(0.0)
+    for k in range(1, 40):  # 2-long arrays keep ESC 0 and 1 alive; ESC 3 is not covered
+        pub.publish([0.4, 0.4])
+        bank.poll(0.02 * k)
+    c = bank.commands()
+    assert c[0] > 0.3 and c[1] > 0.3 and c[2] == 0.0
+    assert bank.counters["absent_esc"] >= 39
+
+
+def test_status_rate_and_telemetry(rig):
+    bank, _pub, ap_bus = rig
+    listener = EscStatusListener(ap_bus)
+    for k, rpm in enumerate((1000, -2000, 3000)):
+        bank.set_telemetry(k, rpm=rpm, voltage=15.5, current=2.0 + k, temperature_k=310.0, power_pct=40)
+    for k in range(101):  # 1 s of sim time at 100 Hz
+        bank.poll(0.01 * k)
+        listener.poll(0.01 * k)
+    assert set(listener.latest) == {0, 1, 3}
+    s3 = listener.get(3)
+    assert s3.rpm == 3000 and s3.node_id == 13 and s3.power_rating_pct == 40
+    assert (
+        abs(s3.voltage - 15.5) < 0.02 and abs(s3.temperature_k - 310.0) < 0.5 and abs(s3.current - 4.0) < 0.01
+    )
+    assert listener.get(1).rpm == -2000
+    assert 3 * 20 <= listener.count <= 3 * 22  # 20 Hz per ESC over 1 s (incl. both ends)
+    listener.close()
+
+
+def test_node_monitor_and_get_node_info(rig):
+    bank, pub, _ap_bus = rig
+    mon = NodeMonitor(pub.port)  # shares the autopilot node (id 100), which asks GetNodeInfo
+    for k in range(60):
+        t = 0.05 * k
+        bank.poll(t)
+        pub.poll(t)  # polling the shared port also sends the monitor's GetNodeInfo requests
+    assert {10, 11, 13} <= set(mon.nodes)
+    e = mon.nodes[13]
+    assert e.mode == NS.MODE_OPERATIONAL and e.health == NS.HEALTH_OK and e.uptime_s >= 2
+    assert mon.names()[10] == "org.hilstack.esc0" and mon.nodes[13].name == "org.hilstack.esc3"
+    assert len(e.unique_id) == 16 and e.unique_id != mon.nodes[10].unique_id
+    assert bank.counters["info_requests"] >= 3
+    # an ESC error shows as WARNING health
+    bank.set_telemetry(0, 0, 16, 0, 300, 0, error=True)
+    for k in range(60, 90):
+        bank.poll(0.05 * k)
+        mon.poll(0.05 * k)
+    assert mon.nodes[10].health == NS.HEALTH_WARNING
+
+
+def test_bad_input_is_counted_not_fatal(rig):
+    bank, pub, ap_bus = rig
+    d = ap_bus.driver()
+    bank.poll(0.0)
+    pub.publish([0.3, 0.3, 0.3, 0.3])
+    bank.poll(0.01)
+    before = bank.commands().copy()
+    d.send(0x123, b"\x01\x02", extended=False)  # base-format id: not DroneCAN
+    d.send((20 << 24) | (0x7ABC << 8) | 42, b"\xc0", extended=True)  # message type id unknown to dronecan
+    raw_id = (20 << 24) | (1030 << 8) | 42
+    d.send(raw_id, b"", extended=True)  # empty frame
+    d.send(raw_id, b"\x01\x02\x03\x04\x05\x06\x07\x80", extended=True)  # start, no end, then junk
+    d.send(raw_id, b"\x01\x02\x03\x04\x05\x06\x07\x41", extended=True)  # end with a bad CRC / toggle
+    # a multi-frame RawCommand with a broken transfer CRC
+    frames = transport.Transfer(
+        payload=dronecan.uavcan.equipment.esc.RawCommand(cmd=[9] * 8),
+        source_node_id=43,
+        transfer_id=3,
+        transfer_priority=20,
+    ).to_frames()
+    frames[0].bytes[0] ^= 0xFF
+    for f in frames:
+        d.send(f.message_id, f.bytes, extended=True)
+    d.send(
+        ((20 << 24) | (1 << 16) | (1 << 15) | (99 << 8) | 0x80 | 42), b"\xc0", extended=True
+    )  # GetNodeInfo
+    bank.poll(0.02)  # to node 99
+    c = bank.counters
+    assert c["unknown_id"] == 2 and c["bad_frames"] == 3 and c["ignored"] == 1
+    np.testing.assert_array_equal(bank.commands(), before)
+    assert bank.raw_command_count == 1
+    pub.publish([-0.5, -0.5, -0.5, -0.5])  # still works afterwards
+    bank.poll(0.03)
+    assert np.all(bank.commands() < -0.4)
+
+
+def test_wait_raw_commands(rig):
+    bank, pub, _ = rig
+    bank.poll(0.0)
+    assert not bank.wait_raw_commands(1, timeout_s=0.02)
+    pub.publish([0.1])
+    assert bank.wait_raw_commands(1, timeout_s=1.0)
+    assert bank.raw_command_count == 1
+
+
+def test_set_telemetry_and_ctor_validation(rig):
+    bank, _, _ = rig
+    with pytest.raises(IndexError):
+        bank.set_telemetry(3, 0, 0, 0, 300, 0)
+    with pytest.raises(ValueError):
+        bank.set_telemetry(0, float("nan"), 0, 0, 300, 0)
+    name = f"v-{random.randrange(1 << 30)}"
+    for escs, kw in [
+        ([], {}),
+        ([(0, 0, "a")], {}),
+        ([(0, 5, "a"), (0, 6, "b")], {}),
+        ([(25, 5, "a")], {}),
+        ([(0, 5, "a")], {"status_rate_hz": 5.0}),
+        ([(0, 5, "a")], {"timeout_s": 0.0}),
+    ]:
+        with pytest.raises(ValueError):
+            EscBank(f"virtual:{name}", escs, **kw)
+
+
+def test_clock_restart_keeps_publishing(rig):
+    bank, _, ap_bus = rig
+    listener = EscStatusListener(ap_bus)
+    for k in range(20):
+        bank.poll(100.0 + 0.05 * k)
+    listener.poll(0.0)
+    n = listener.count
+    for k in range(20):  # sim restarted at t = 0
+        bank.poll(0.05 * k)
+    listener.poll(1.0)
+    assert listener.count >= n + 3 * 15
+    listener.close()

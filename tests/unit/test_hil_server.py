@@ -1,0 +1,305 @@
+"""HIL message builders, control validation, the MAVLink codec, lockstep flags and the in-process loop."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega
+
+from bridge import lockstep as ls
+from bridge.mavlink import MavCodec, mavlink2, parse_endpoint
+from vehicle_sim.hil_server import (
+    BARO_BITS,
+    IMU_BITS,
+    MAG_BITS,
+    ActuatorControls,
+    HilCounters,
+    hil_sensor_msg,
+    hil_state_quaternion_msg,
+    odometry_msg,
+    validate_controls,
+)
+from vehicle_sim.sensors import (
+    G_STANDARD,
+    ImuSample,
+    NavFix,
+    NavFixSpec,
+    PressureSample,
+    PressureSpec,
+    SensorConfig,
+    SensorSuite,
+    Truth,
+    quat_from_euler,
+)
+from vehicle_sim.simulator import ActuatorMux, PowerModel, SimulatorCore, SimulatorLoop, esc_telemetry
+
+
+def controls_msg(values, t=0, flags=0):
+    c = list(values) + [0.0] * (16 - len(values))
+    return mavlink2.MAVLink_hil_actuator_controls_message(t, c, 0, flags)
+
+
+# ------------------------------------------------------------------------------------------ validation
+def test_valid_controls_accepted_and_slightly_over_one_clipped():
+    ctl, why = validate_controls(controls_msg([0.5, -1.0, 1.0 + 1e-9], t=42, flags=1), 3)
+    assert why == "" and ctl.time_usec == 42 and ctl.flags == 1
+    np.testing.assert_array_equal(ctl.controls, [0.5, -1.0, 1.0])
+
+
+@pytest.mark.parametrize(
+    "values,reason",
+    [
+        ([float("nan")], "non-finite"),
+        ([0.0, float("inf")], "non-finite"),
+        ([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -float("inf")], "non-finite"),
+        ([1.5], "out-of-range"),
+        ([0.0, -1.01], "out-of-range"),
+    ],
+)
+def test_bad_controls_rejected(values, reason):
+    ctl, why = validate_controls(controls_msg(values), 8)
+    assert ctl is None and why == reason
+
+
+# ------------------------------------------------------------------------------------------ messages
+def imu_sample(mag_fresh=True):
+    return ImuSample(
+        0.0, np.array([0.1, 0.2, -9.8]), np.array([0.01, 0.02, 0.03]), np.array([0.1, 0.0, 0.5]), mag_fresh
+    )
+
+
+def test_hil_sensor_fields_updated_only_fresh_fields_and_hpa():
+    spec = PressureSpec()
+    p = PressureSample(0.0, 111325.0, 14.5)
+    m = hil_sensor_msg(4000, imu_sample(mag_fresh=False), p, False, spec)
+    assert m.fields_updated == IMU_BITS
+    m = hil_sensor_msg(4000, imu_sample(mag_fresh=True), p, False, spec)
+    assert m.fields_updated == IMU_BITS | MAG_BITS
+    m = hil_sensor_msg(4000, imu_sample(mag_fresh=True), p, True, spec)
+    assert m.fields_updated == IMU_BITS | MAG_BITS | BARO_BITS
+    assert m.abs_pressure == pytest.approx(1113.25)  # hPa
+    assert m.pressure_alt == pytest.approx(-10000.0 / (spec.rho_kg_m3 * spec.g))  # -depth
+    assert m.temperature == pytest.approx(14.5)
+    assert m.fields_updated & mavlink2.HIL_SENSOR_UPDATED_DIFF_PRESSURE == 0
+    m = hil_sensor_msg(8000, imu_sample(), None, False, spec)  # no pressure sample yet
+    assert m.fields_updated & BARO_BITS == 0
+
+
+def test_messages_survive_the_wire_and_odometry_frames_are_right():
+    codec = MavCodec()
+    fix = NavFix(NavFixSpec(), np.random.default_rng(0)).sample(
+        Truth(
+            1.5,
+            np.array([1.0, 2.0, 3.0]),
+            quat_from_euler(0, 0, 0.3),
+            np.array([0.2, 0, 0, 0, 0, 0.1]),
+            np.array([0.0, 0.0, -G_STANDARD]),
+        )
+    )
+    data = codec.encode(odometry_msg(fix)) + codec.encode(
+        hil_sensor_msg(4000, imu_sample(), None, False, PressureSpec())
+    )
+    rx = MavCodec().decode(data)
+    assert [m.get_type() for m in rx] == ["ODOMETRY", "HIL_SENSOR"]
+    odo = rx[0]
+    assert odo.frame_id == mavlink2.MAV_FRAME_LOCAL_NED and odo.child_frame_id == mavlink2.MAV_FRAME_BODY_FRD
+    assert odo.time_usec == 1_500_000
+    np.testing.assert_allclose([odo.x, odo.y, odo.z], fix.position_ned, atol=1e-5)
+    np.testing.assert_allclose([odo.vx, odo.vy, odo.vz], fix.velocity_body, atol=1e-6)
+    diag = [odo.pose_covariance[i] for i in (0, 6, 11, 15, 18, 20)]
+    np.testing.assert_allclose(diag[:3], np.array(NavFixSpec().position_noise_std_m) ** 2, rtol=1e-5)
+    assert odo.pose_covariance[1] == 0.0
+
+
+def test_hil_state_quaternion_units():
+    truth = Truth(
+        2.0,
+        np.array([0.0, 0.0, 4.0]),
+        quat_from_euler(0, 0, 0),
+        np.array([0.5, 0, 0, 0, 0, 0]),
+        np.array([0.0, 0.0, -G_STANDARD]),
+    )
+    from bridge.geo import DEFAULT_ORIGIN
+
+    m = hil_state_quaternion_msg(truth, DEFAULT_ORIGIN)
+    assert m.alt == -4000  # mm, altitude = -depth
+    assert m.vx == 50  # cm/s north
+    assert m.zacc == -1000  # mG
+    assert m.lat == round(DEFAULT_ORIGIN.lat_deg * 1e7)
+
+
+# ------------------------------------------------------------------------------------------ codec
+def test_codec_counts_junk_crc_errors_and_unknown_ids_and_keeps_decoding():
+    tx = MavCodec()
+    good = tx.encode(controls_msg([0.1]))
+    bad_crc = bytearray(tx.encode(controls_msg([0.2])))
+    bad_crc[-1] ^= 0xFF
+    ap = ardupilotmega.MAVLink(None, 1, 1)
+    unknown = bytes(ardupilotmega.MAVLink_ahrs_message(0, 0, 0, 0, 0, 0, 0).pack(ap))  # id 163: not common
+    junk = bytes(range(1, 40))
+    rx = MavCodec()
+    msgs = rx.decode(junk + good + bytes(bad_crc) + unknown + good)
+    assert [m.get_type() for m in msgs] == ["HIL_ACTUATOR_CONTROLS", "HIL_ACTUATOR_CONTROLS"]
+    assert rx.counters.bad_bytes >= len(junk) + len(bad_crc) - 1
+    assert rx.counters.bad_frames >= 2
+    assert rx.counters.unknown_messages == 1
+    # random garbage never raises
+    for seed in range(20):
+        rx.decode(np.random.default_rng(seed).bytes(300) + os.urandom(10))
+
+
+def test_parse_endpoint():
+    assert parse_endpoint("tcp:4560").port == 4560
+    e = parse_endpoint("udp:14560", host="127.0.0.1")
+    assert (e.kind, e.host, e.port) == ("udp", "127.0.0.1", 14560)
+    for bad in ("tcp", "serial:1", "tcp:x", "tcp:70000"):
+        with pytest.raises(ValueError):
+            parse_endpoint(bad)
+
+
+# ------------------------------------------------------------------------------------------ lockstep flags
+def test_lockstep_flags():
+    assert ls.LOCKSTEP == 1 and ls.CAN_SENT == 2
+    f = ls.make_flags(True, True)
+    assert ls.is_lockstep(f) and ls.can_sent(f)
+    assert not ls.can_sent(ls.make_flags(True, False))
+    assert ls.answers_step(8000, 1, 8000) and not ls.answers_step(4000, 1, 8000)
+    assert not ls.answers_step(8000, 0, 8000)
+    assert ls.period_us(250.0) == 4000
+    with pytest.raises(ValueError):
+        ls.period_us(0.0)
+
+
+# ------------------------------------------------------------------------------------------ core + loop
+class FakePlant:
+    """1-D stand-in: heave velocity integrates the sum of commands (no numba, deterministic)."""
+
+    def __init__(self, n=2):
+        self.n, self.c, self.z, self.w, self.reset_calls = n, np.zeros(n), 0.0, 0.0, 0
+
+    def set_thruster_commands(self, c):
+        self.c = np.asarray(c, float)
+
+    def advance(self, dt):
+        self.w += float(self.c.sum()) * dt
+        self.z += self.w * dt
+
+    def eta(self):
+        return np.array([0.0, 0.0, self.z, 0.0, 0.0, 0.0])
+
+    def nu(self):
+        return np.array([0.0, 0.0, self.w, 0.0, 0.0, 0.0])
+
+    def specific_force_body(self):
+        return np.array([0.0, 0.0, -G_STANDARD])
+
+    def thruster_forces(self):
+        return self.c * 10.0
+
+    def thruster_states(self):
+        return self.c.copy()
+
+    def reset(self):
+        self.reset_calls += 1
+        self.z = self.w = 0.0
+
+
+class FakeHil:
+    """Answers each HIL_SENSOR: first a stale lockstep answer, then the right one, controls = f(t)."""
+
+    def __init__(self):
+        self.sent, self._queue, self.connected, self.last_controls = [], [], True, None
+        self.counters = HilCounters()
+
+    def send_frame(self, frame, truth=None):
+        if frame.imu is not None:
+            self.sent.append(frame.t_us)
+            t = frame.t_us
+            c = np.array([0.5, 0.25]) if t < 40_000 else np.array([-1.0, 0.0])
+            self._queue += [ActuatorControls(t - 4000, np.zeros(2), 1, 0), ActuatorControls(t, c, 1, 0)]
+        return True
+
+    def resend_sensor(self, frame):
+        return True
+
+    def poll(self, timeout_s=0.0):
+        out, self._queue = self._queue[:1], self._queue[1:]
+        return out, False
+
+
+def test_lockstep_loop_steps_once_per_answer_and_counts_stale_answers():
+    plant = FakePlant()
+    core = SimulatorCore(plant, SensorSuite(seed=0), 2)
+    hil = FakeHil()
+    lines = []
+    loop = SimulatorLoop(
+        core, hil=hil, lockstep=True, actuators="mavlink", out=lines.append, status_every_s=0.02
+    )
+    loop.run(duration_s=0.1)
+    assert core.t_us == 100_000
+    assert hil.sent == list(range(0, 100_000, 4000))  # exactly one HIL_SENSOR per period
+    assert loop.counters.lockstep_answers == 25
+    assert loop.counters.lockstep_misses == 25  # the stale answer before each right one
+    # commands followed the answers: +0.75 for 10 steps, then -1.0
+    dt = 0.004
+    w = 0.75 * dt * 10 - 1.0 * dt * 15
+    assert plant.w == pytest.approx(w)
+    assert any("lockstep_misses=25" in s for s in lines)
+
+
+def test_core_rejects_nan_commands_into_zeros_and_wrong_length():
+    plant = FakePlant()
+    core = SimulatorCore(plant, SensorSuite(seed=0), 2)
+    core.set_commands([float("nan"), 2.0])
+    np.testing.assert_array_equal(plant.c, [0.0, 1.0])
+    with pytest.raises(ValueError):
+        core.set_commands([0.0, 0.0, 0.0])
+
+
+def test_core_with_the_real_plant_at_rest():
+    from vehicle_sim.dynamics import Plant
+    from vehicle_sim.vehicle import load_vehicle
+
+    veh = load_vehicle("bluerov2-heavy")
+    plant = Plant(veh)
+    plant.reset(eta0=[0, 0, 2.0, 0, 0, 0])
+    cfg = SensorConfig(imu=replace(SensorConfig().imu, accel_bias_rw=0.0))
+    core = SimulatorCore(plant, SensorSuite(cfg, seed=1), len(veh.thrusters))
+    acc = []
+    for _ in range(50):
+        frame, truth, _ = core.sense()
+        acc.append(frame.imu.accel)
+        np.testing.assert_allclose(truth.q_wxyz, plant.quaternion())
+        core.set_commands(np.zeros(core.n))
+        core.advance()
+    assert core.t_us == 50 * 4000 and plant.t == pytest.approx(0.2)
+    assert abs(np.mean(acc, axis=0)[2] + veh.g) < 0.05  # -g (slightly heavy vehicle sinks slowly)
+
+
+def test_actuator_mux_auto_prefers_fresh_can():
+    mux = ActuatorMux("auto", 2, timeout_s=0.5)
+    mux.mavlink(np.array([0.1, 0.2]), now=0.0)
+    np.testing.assert_array_equal(mux.select(np.array([0.9, 0.9]), now=0.1), [0.1, 0.2])  # no CAN yet
+    mux.can_count(1, now=0.2)
+    np.testing.assert_array_equal(mux.select(np.array([0.9, 0.9]), now=0.3), [0.9, 0.9])
+    assert mux.source == "can"
+    np.testing.assert_array_equal(mux.select(np.array([0.9, 0.9]), now=0.8), [0.0, 0.0])  # both stale
+    with pytest.raises(ValueError):
+        ActuatorMux("serial", 2)
+
+
+def test_esc_telemetry_is_finite_and_monotone_in_force():
+    tel = esc_telemetry(
+        np.array([0.0, 10.0, 30.0, np.nan]),
+        np.array([0.0, 0.5, 1.0, 0.0]),
+        np.array([0.0, 0.5, 1.0, 0.0]),
+        PowerModel(),
+        np.full(4, 30.6),
+    )
+    rpm, volt, amp, temp, pct = map(np.array, zip(*tel))
+    assert np.all(np.isfinite(np.concatenate([rpm, volt, amp, temp, pct])))
+    assert amp[0] == 0.0 < amp[1] < amp[2]
+    assert volt[0] < 16.0 and rpm[2] == PowerModel().rpm_max and pct[1] == 50.0

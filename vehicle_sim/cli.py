@@ -1,0 +1,226 @@
+"""`vehicle-sim` / `python -m vehicle_sim`: run the simulated vehicle behind the HIL link and its ESC nodes.
+
+Prints where it listens (HIL endpoint, CAN bus, ESC node ids), then a line with READY, then a status line
+once per wall second (real time) or every --status-every sim seconds (lockstep). SIGTERM / SIGINT stop it
+cleanly (sockets closed, truth log written), exit code 0. Bad arguments: one line with the fix, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import errno
+import signal
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+
+DESCRIPTION = "Simulated underwater vehicle: 6-DOF physics, sensors, PX4-style HIL link, DroneCAN ESC nodes."
+
+
+class _UsageError(Exception):
+    """A bad argument: the message says what is wrong and how to fix it."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, no usage dump
+        raise _UsageError(f"{message} (see vehicle-sim --help)")
+
+
+def _positive(name: str):
+    def conv(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (np.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"{name} must be > 0, got {text!r}")
+        return v
+
+    return conv
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="vehicle-sim", description=DESCRIPTION)
+    ap.add_argument("--vehicle", default="bluerov2-heavy", help="bundled vehicle name or .toml path")
+    ap.add_argument(
+        "--bus",
+        default="mcast:0",
+        help="CAN bus for the ESC nodes: mcast:N, socketcan:IFACE, virtual:NAME, or 'none' (default mcast:0)",
+    )
+    ap.add_argument("--hil", default="tcp:4560", help="HIL link: tcp:PORT (default tcp:4560) or udp:PORT")
+    ap.add_argument("--hil-host", default="127.0.0.1", help="address to bind the HIL link (default loopback)")
+    ap.add_argument("--imu-rate", type=_positive("--imu-rate"), default=None, help="IMU Hz (250)")
+    ap.add_argument("--pressure-rate", type=_positive("--pressure-rate"), default=None, help="Hz (50)")
+    ap.add_argument("--navfix-rate", type=_positive("--navfix-rate"), default=None, help="fix Hz (10)")
+    ap.add_argument("--physics-rate", type=_positive("--physics-rate"), default=1000.0, help="RK4 rate Hz")
+    ap.add_argument("--lockstep", action="store_true", help="step only on the autopilot's answers")
+    ap.add_argument("--seed", type=int, default=0, help="sensor noise seed (default 0)")
+    ap.add_argument(
+        "--actuators",
+        choices=["auto", "can", "mavlink"],
+        default="auto",
+        help="thruster command source (auto: CAN when fresh, else HIL_ACTUATOR_CONTROLS)",
+    )
+    ap.add_argument("--duration", type=_positive("--duration"), default=None, help="sim s to run")
+    ap.add_argument("--truth-log", default=None, help="write t, eta, nu, thruster forces to FILE.npz or .csv")
+    ap.add_argument(
+        "--status-every",
+        type=_positive("--status-every"),
+        default=1.0,
+        help="status line period: wall s in real time, sim s in lockstep (default 1)",
+    )
+    return ap
+
+
+def _build(args: argparse.Namespace):
+    """Create plant, sensors, HIL server, ESC bank and loop. Raises _UsageError with a fix on bad input."""
+    from bridge.mavlink import parse_endpoint
+    from vehicle_sim.dynamics import Plant
+    from vehicle_sim.hil_server import HilServer
+    from vehicle_sim.sensors import SensorConfig, SensorSuite
+    from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
+    from vehicle_sim.truth_log import TruthLog
+    from vehicle_sim.vehicle import VehicleFileError, load_vehicle
+
+    try:
+        vehicle = load_vehicle(args.vehicle)
+    except VehicleFileError as e:
+        raise _UsageError(f"--vehicle: {e}") from None
+    if not vehicle.thrusters:
+        raise _UsageError(f"--vehicle: {vehicle.name} has no thrusters; add [[thrusters]] to its file")
+    try:
+        endpoint = parse_endpoint(args.hil, args.hil_host)
+    except ValueError as e:
+        raise _UsageError(f"--hil: {e}") from None
+    cfg, ignored = SensorConfig.from_dict(vehicle.sensors, rho_kg_m3=vehicle.rho_kg_m3, g=vehicle.g)
+    if ignored:
+        print(
+            f"vehicle-sim: note: sensor keys not used from {vehicle.name}: {', '.join(ignored)}", flush=True
+        )
+    cfg = cfg.with_rates(args.imu_rate, args.pressure_rate, args.navfix_rate)
+    if args.physics_rate < cfg.imu.rate_hz:
+        raise _UsageError(
+            f"--physics-rate {args.physics_rate:g} is below the IMU rate {cfg.imu.rate_hz:g}; "
+            "raise it (default 1000)"
+        )
+    try:
+        plant = Plant(vehicle, physics_rate_hz=args.physics_rate)
+    except ValueError as e:
+        raise _UsageError(f"--physics-rate: {e}") from None
+    # warm-up before READY: the first call compiles (or loads) the numba kernel, which can take seconds
+    plant.advance(plant.dt)
+    plant.specific_force_body()
+    plant.reset()
+    truth_log = None
+    if args.truth_log:
+        try:
+            truth_log = TruthLog(args.truth_log)
+        except ValueError as e:
+            raise _UsageError(f"--truth-log: {e}") from None
+    core = SimulatorCore(plant, SensorSuite(cfg, seed=args.seed), len(vehicle.thrusters))
+    resources: list = []
+    try:
+        hil = HilServer(endpoint, len(vehicle.thrusters), cfg.pressure)
+    except OSError as e:
+        if e.errno == errno.EADDRINUSE:
+            raise _UsageError(
+                f"--hil: {endpoint.kind} port {endpoint.port} on {endpoint.host} is already in use "
+                "(another vehicle-sim or PX4 SITL?); stop it or pick another, e.g. "
+                f"--hil {endpoint.kind}:{endpoint.port + 1}"
+            ) from None
+        raise _UsageError(
+            f"--hil: cannot bind {endpoint.host}:{endpoint.port} ({e.strerror}); "
+            "use --hil-host 127.0.0.1 and a free port"
+        ) from None
+    resources.append(hil)
+    esc = None
+    if args.bus.strip().lower() != "none":
+        from bridge.can import CanBusError
+        from vehicle_sim.esc_nodes import EscBank
+
+        escs = [(t.esc_index, t.node_id, t.name) for t in vehicle.thrusters]
+        try:
+            esc = EscBank(args.bus, escs)
+        except (CanBusError, ValueError, OSError) as e:
+            hil.close()
+            raise _UsageError(f"--bus: {e}; use mcast:N (N 0..255), socketcan:IFACE, or none") from None
+        resources.append(esc)
+    if args.actuators == "can" and esc is None:
+        for r in resources:
+            r.close()
+        raise _UsageError("--actuators can needs a CAN bus; give --bus mcast:N or use --actuators mavlink")
+    f_max = np.array([t.max_forward_n for t in vehicle.thrusters], dtype=float)
+    loop = SimulatorLoop(
+        core,
+        hil=hil,
+        esc=esc,
+        actuators=args.actuators,
+        lockstep=args.lockstep,
+        status_every_s=args.status_every,
+        truth_log=truth_log,
+        out=lambda s: print(s, flush=True),
+        f_max_n=f_max,
+    )
+    return vehicle, endpoint, hil, esc, loop, truth_log, cfg
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        vehicle, endpoint, hil, esc, loop, truth_log, cfg = _build(args)
+    except _UsageError as e:
+        print(f"vehicle-sim: error: {e}", file=sys.stderr, flush=True)
+        return 2
+
+    def on_signal(signum, frame):
+        loop.stop()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    host, port = hil.address
+    print(
+        f"vehicle-sim: vehicle {vehicle.name} ({len(vehicle.thrusters)} thrusters), "
+        f"physics {args.physics_rate:g} Hz, IMU {cfg.imu.rate_hz:g} Hz, "
+        f"pressure {cfg.pressure.rate_hz:g} Hz, "
+        f"navfix {cfg.navfix.rate_hz:g} Hz, seed {args.seed}",
+        flush=True,
+    )
+    print(
+        f"vehicle-sim: HIL {endpoint.kind} listening on {host}:{port} "
+        f"({'lockstep' if args.lockstep else 'real time'}, actuators {args.actuators})",
+        flush=True,
+    )
+    if esc is not None:
+        pairs = ", ".join(f"{t.name}=esc{t.esc_index}/node{t.node_id}" for t in vehicle.thrusters)
+        print(f"vehicle-sim: CAN bus {args.bus}: ESC nodes {pairs}", flush=True)
+    else:
+        print("vehicle-sim: CAN disabled (--bus none)", flush=True)
+    print(f"vehicle-sim: READY hil={endpoint.kind}:{host}:{port} bus={args.bus}", flush=True)
+    rc = 0
+    try:
+        loop.run(args.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        hil.close()
+        if esc is not None:
+            esc.close()
+        if truth_log is not None:
+            try:
+                truth_log.close()
+                print(f"vehicle-sim: truth log {args.truth_log} ({len(truth_log)} rows)", flush=True)
+            except OSError as e:
+                print(
+                    f"vehicle-sim: error: cannot write truth log {args.truth_log}: {e.strerror}",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                rc = 1
+    print("vehicle-sim: stopped", flush=True)
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,361 @@
+"""HIL link, simulator side: PX4's simulator MAVLink API (MAVLink 2, common dialect).
+
+The simulator listens (TCP 4560 on 127.0.0.1 by default, UDP as an option); the autopilot is the client.
+Out: HIL_SENSOR (IMU + abs_pressure in hPa, ``fields_updated`` = only the fields sampled for this message),
+ODOMETRY (the navigation fix: frame MAV_FRAME_LOCAL_NED, child MAV_FRAME_BODY_FRD, body velocity),
+HIL_GPS (surface only), SCALED_PRESSURE, HIL_STATE_QUATERNION (truth, for logs). In: HIL_ACTUATOR_CONTROLS
+(controls -1..1 per thruster, flags per bridge.lockstep).
+
+Robustness: junk bytes, CRC failures, unknown ids, NaN/inf or out-of-range controls are ignored and counted
+(``HilServer.counters``); nothing here raises on bad input. A client may disconnect and reconnect.
+
+The message builders (``hil_sensor_msg`` ...) are pure functions of sensor samples: SI in, MAVLink units out
+(hPa, degE7, mm, cm/s, mG, cdegC).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
+from bridge.mavlink import Endpoint, MavCodec, mavlink2, open_server
+from vehicle_sim.sensors import (
+    G_STANDARD,
+    GpsSample,
+    ImuSample,
+    NavFixSample,
+    PressureSample,
+    PressureSpec,
+    SensorFrame,
+    Truth,
+    depth_from_pressure,
+)
+
+MAX_CONTROLS = 16  # HIL_ACTUATOR_CONTROLS.controls length
+CONTROL_TOLERANCE = 1e-6  # |c| up to 1 + this is clipped to 1; beyond it the message is rejected
+
+_F = mavlink2
+IMU_BITS = (
+    _F.HIL_SENSOR_UPDATED_XACC
+    | _F.HIL_SENSOR_UPDATED_YACC
+    | _F.HIL_SENSOR_UPDATED_ZACC
+    | _F.HIL_SENSOR_UPDATED_XGYRO
+    | _F.HIL_SENSOR_UPDATED_YGYRO
+    | _F.HIL_SENSOR_UPDATED_ZGYRO
+)
+MAG_BITS = _F.HIL_SENSOR_UPDATED_XMAG | _F.HIL_SENSOR_UPDATED_YMAG | _F.HIL_SENSOR_UPDATED_ZMAG
+BARO_BITS = (
+    _F.HIL_SENSOR_UPDATED_ABS_PRESSURE
+    | _F.HIL_SENSOR_UPDATED_PRESSURE_ALT
+    | _F.HIL_SENSOR_UPDATED_TEMPERATURE
+)
+
+
+def _i16(x: float) -> int:
+    return int(max(-32768, min(32767, round(x))))
+
+
+def _u16(x: float, unknown: int = 65535) -> int:
+    if not math.isfinite(x):
+        return unknown
+    return int(max(0, min(65534, round(x))))
+
+
+# --------------------------------------------------------------------------------------------- builders
+def hil_sensor_msg(
+    t_us: int, imu: ImuSample, pressure: PressureSample | None, pressure_fresh: bool, pspec: PressureSpec
+) -> mavlink2.MAVLink_hil_sensor_message:
+    """HIL_SENSOR at ``t_us``. ``pressure`` is the latest pressure sample (sent with its bits only if fresh).
+
+    Units: m/s^2, rad/s, gauss, abs_pressure hPa, pressure_alt m (= -depth from the pressure), degC.
+    """
+    bits = IMU_BITS | (MAG_BITS if imu.mag_fresh else 0)
+    p_hpa = alt = temp = 0.0
+    if pressure is not None:
+        p_hpa = pressure.abs_pressure_pa / 100.0
+        alt = -depth_from_pressure(pressure.abs_pressure_pa, pspec.rho_kg_m3, pspec.g, pspec.atmosphere_pa)
+        temp = pressure.temperature_c
+        if pressure_fresh:
+            bits |= BARO_BITS
+    a, w, m = imu.accel, imu.gyro, imu.mag
+    return mavlink2.MAVLink_hil_sensor_message(
+        int(t_us),
+        float(a[0]),
+        float(a[1]),
+        float(a[2]),
+        float(w[0]),
+        float(w[1]),
+        float(w[2]),
+        float(m[0]),
+        float(m[1]),
+        float(m[2]),
+        p_hpa,
+        0.0,
+        alt,
+        temp,
+        bits,
+        0,
+    )
+
+
+def _upper_tri_diag(diag: np.ndarray) -> list[float]:
+    """21-element row-major upper triangle of a 6x6 covariance with the given diagonal."""
+    out = [0.0] * 21
+    idx = 0
+    for r in range(6):
+        for c in range(r, 6):
+            if r == c:
+                out[idx] = float(diag[r])
+            idx += 1
+    return out
+
+
+def odometry_msg(fix: NavFixSample) -> mavlink2.MAVLink_odometry_message:
+    """ODOMETRY of the navigation fix: position NED (m), q body FRD -> NED, velocity and rates body FRD."""
+    pos_var = np.concatenate([fix.position_std**2, np.full(3, fix.attitude_std**2)])
+    vel_var = np.concatenate([np.full(3, fix.velocity_std**2), np.full(3, fix.rate_std**2)])
+    p, v, w = fix.position_ned, fix.velocity_body, fix.rates_body
+    return mavlink2.MAVLink_odometry_message(
+        round(fix.t_s * 1e6),
+        _F.MAV_FRAME_LOCAL_NED,
+        _F.MAV_FRAME_BODY_FRD,
+        float(p[0]),
+        float(p[1]),
+        float(p[2]),
+        [float(x) for x in fix.q_wxyz],
+        float(v[0]),
+        float(v[1]),
+        float(v[2]),
+        float(w[0]),
+        float(w[1]),
+        float(w[2]),
+        _upper_tri_diag(pos_var),
+        _upper_tri_diag(vel_var),
+        0,
+        _F.MAV_ESTIMATOR_TYPE_VISION,
+        100,
+    )
+
+
+def hil_gps_msg(gps: GpsSample, origin: GeoOrigin) -> mavlink2.MAVLink_hil_gps_message:
+    """HIL_GPS: 3D fix, lat/lon degE7, alt mm AMSL (-depth), eph/epv and velocities in cm(/s), cog cdeg."""
+    n, e, d = (float(x) for x in gps.position_ned)
+    lat, lon, alt = origin.to_geodetic(n, e, d)
+    vn, ve, vd = (float(x) for x in gps.velocity_ned)
+    speed = math.hypot(vn, ve)
+    cog = _u16((math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0) if speed > 0.05 else 65535
+    return mavlink2.MAVLink_hil_gps_message(
+        round(gps.t_s * 1e6),
+        3,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        round(alt * 1000.0),
+        _u16(gps.horizontal_std_m * 100.0),
+        _u16(gps.vertical_std_m * 100.0),
+        _u16(speed * 100.0),
+        _i16(vn * 100.0),
+        _i16(ve * 100.0),
+        _i16(vd * 100.0),
+        min(cog, 35999) if cog != 65535 else cog,
+        int(gps.satellites),
+        0,
+        0,
+    )
+
+
+def scaled_pressure_msg(p: PressureSample) -> mavlink2.MAVLink_scaled_pressure_message:
+    """SCALED_PRESSURE: press_abs hPa, temperature cdegC, time_boot_ms = sim time."""
+    return mavlink2.MAVLink_scaled_pressure_message(
+        int(p.t_s * 1000.0), p.abs_pressure_pa / 100.0, 0.0, _i16(p.temperature_c * 100.0), 0
+    )
+
+
+def hil_state_quaternion_msg(
+    truth: Truth, origin: GeoOrigin, g: float = G_STANDARD
+) -> mavlink2.MAVLink_hil_state_quaternion_message:
+    """HIL_STATE_QUATERNION (truth): q body->NED, body rates rad/s, lat/lon degE7, alt mm, v NED cm/s,
+    specific force mG (body FRD)."""
+    n, e, d = (float(x) for x in truth.p_ned)
+    lat, lon, alt = origin.to_geodetic(n, e, d)
+    v = truth.v_ned
+    f_mg = truth.specific_force_body / g * 1000.0
+    w = truth.nu[3:6]
+    return mavlink2.MAVLink_hil_state_quaternion_message(
+        round(truth.t_s * 1e6),
+        [float(x) for x in truth.q_wxyz],
+        float(w[0]),
+        float(w[1]),
+        float(w[2]),
+        round(lat * 1e7),
+        round(lon * 1e7),
+        round(alt * 1000.0),
+        _i16(v[0] * 100.0),
+        _i16(v[1] * 100.0),
+        _i16(v[2] * 100.0),
+        0,
+        0,
+        _i16(f_mg[0]),
+        _i16(f_mg[1]),
+        _i16(f_mg[2]),
+    )
+
+
+# --------------------------------------------------------------------------------------------- inbound
+@dataclass(frozen=True)
+class ActuatorControls:
+    """A validated HIL_ACTUATOR_CONTROLS: controls (n thrusters, each in [-1, 1]), time_usec, flags, mode."""
+
+    time_usec: int
+    controls: np.ndarray
+    flags: int
+    mode: int
+
+
+def validate_controls(msg, n: int) -> tuple[ActuatorControls | None, str]:
+    """Check a HIL_ACTUATOR_CONTROLS message. Returns (controls, "") or (None, reason).
+
+    All 16 channels must be finite (a NaN anywhere is a broken sender); the first ``n`` must lie in [-1, 1]
+    (values within CONTROL_TOLERANCE beyond are clipped). The unused channels are not range-checked.
+    """
+    try:
+        raw = np.asarray(msg.controls, dtype=float)
+        t = int(msg.time_usec)
+        flags, mode = int(msg.flags), int(msg.mode)
+    except (TypeError, ValueError, AttributeError):
+        return None, "malformed"
+    if raw.shape != (MAX_CONTROLS,) or not np.all(np.isfinite(raw)):
+        return None, "non-finite"
+    c = raw[:n]
+    if np.any(np.abs(c) > 1.0 + CONTROL_TOLERANCE):
+        return None, "out-of-range"
+    return ActuatorControls(t, np.clip(c, -1.0, 1.0), flags, mode), ""
+
+
+@dataclass
+class HilCounters:
+    """What the link did. bad_bytes: junk/CRC-failed bytes; rejected_controls: NaN/inf/out-of-range."""
+
+    bad_bytes: int = 0
+    bad_frames: int = 0
+    unknown_messages: int = 0
+    other_messages: int = 0
+    accepted_controls: int = 0
+    rejected_controls: int = 0
+    sent_messages: int = 0
+    connections: int = 0
+    disconnects: int = 0
+
+
+class HilServer:
+    """The simulator's end of the HIL link: binds ``endpoint``, sends sensor frames, receives controls.
+
+    n_controls: number of thrusters (the first n control channels). origin: home for lat/lon.
+    Raises OSError on bind failure (port in use); nothing after construction raises on bad input.
+    """
+
+    def __init__(
+        self,
+        endpoint: Endpoint,
+        n_controls: int,
+        pressure_spec: PressureSpec | None = None,
+        origin: GeoOrigin = DEFAULT_ORIGIN,
+        system_id: int = 1,
+        component_id: int = 51,
+    ) -> None:
+        self.endpoint = endpoint
+        self.n_controls = int(n_controls)
+        self.pressure_spec = pressure_spec or PressureSpec()
+        self.origin = origin
+        self._server = open_server(endpoint)
+        self._codec = MavCodec(system_id, component_id)
+        self._last_pressure: PressureSample | None = None
+        self.last_controls: ActuatorControls | None = None
+        self.rejections: dict[str, int] = {}
+        self._counters = HilCounters()
+
+    # -- state
+    @property
+    def address(self) -> tuple[str, int]:
+        return self._server.address
+
+    @property
+    def connected(self) -> bool:
+        return self._server.connected
+
+    @property
+    def counters(self) -> HilCounters:
+        c, k = self._counters, self._codec.counters
+        c.bad_bytes, c.bad_frames, c.unknown_messages = k.bad_bytes, k.bad_frames, k.unknown_messages
+        c.connections, c.disconnects = self._server.connections, self._server.disconnects
+        return c
+
+    # -- inbound
+    def poll(self, timeout_s: float = 0.0) -> tuple[list[ActuatorControls], bool]:
+        """Read what arrived within ``timeout_s``. Returns (validated controls in order, new client?)."""
+        data, new_client = self._server.poll(timeout_s)
+        if new_client:
+            self._codec.reset_parser()
+        out: list[ActuatorControls] = []
+        if not data:
+            return out, new_client
+        for msg in self._codec.decode(data):
+            if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+                self._counters.other_messages += 1
+                continue
+            ctl, why = validate_controls(msg, self.n_controls)
+            if ctl is None:
+                self._counters.rejected_controls += 1
+                self.rejections[why] = self.rejections.get(why, 0) + 1
+                continue
+            self._counters.accepted_controls += 1
+            self.last_controls = ctl
+            out.append(ctl)
+        return out, new_client
+
+    # -- outbound
+    def _send(self, msgs: list) -> bool:
+        if not msgs or not self._server.connected:
+            return False
+        ok = self._server.send(b"".join(self._codec.encode(m) for m in msgs))
+        if ok:
+            self._counters.sent_messages += len(msgs)
+        return ok
+
+    def send_frame(self, frame: SensorFrame, truth: Truth | None = None) -> bool:
+        """Send one tick, in the lockstep order: ODOMETRY, HIL_GPS, SCALED_PRESSURE, HIL_STATE_QUATERNION,
+        then HIL_SENSOR (only when the IMU was sampled). Returns False when no client is connected."""
+        msgs: list = []
+        if frame.navfix is not None:
+            msgs.append(odometry_msg(frame.navfix))
+        if frame.gps is not None:
+            msgs.append(hil_gps_msg(frame.gps, self.origin))
+        if frame.pressure is not None:
+            self._last_pressure = frame.pressure
+            msgs.append(scaled_pressure_msg(frame.pressure))
+        if truth is not None:
+            msgs.append(hil_state_quaternion_msg(truth, self.origin))
+        if frame.imu is not None:
+            msgs.append(
+                hil_sensor_msg(
+                    frame.t_us, frame.imu, self._last_pressure, frame.pressure is not None, self.pressure_spec
+                )
+            )
+        return self._send(msgs)
+
+    def resend_sensor(self, frame: SensorFrame) -> bool:
+        """Re-send the HIL_SENSOR of ``frame`` (lockstep: for a client that connected while we waited)."""
+        if frame.imu is None:
+            return False
+        return self._send(
+            [
+                hil_sensor_msg(
+                    frame.t_us, frame.imu, self._last_pressure, frame.pressure is not None, self.pressure_spec
+                )
+            ]
+        )
+
+    def close(self) -> None:
+        self._server.close()

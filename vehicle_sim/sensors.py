@@ -1,0 +1,482 @@
+"""Simulated sensors of an underwater vehicle: IMU, pressure (depth), navigation fix, surface GPS, truth.
+
+Pure numerical core: every sensor takes the true state and a time and returns a sample; noise comes from
+its own seeded ``numpy.random.Generator`` (one stream per sensor, spawned from one seed, so changing one
+sensor's rate does not change another sensor's noise). No clock, no I/O.
+
+Frames and units (DESIGN.md): body FRD, earth NED, SI units, quaternions scalar-first [w, x, y, z] rotating
+body FRD -> NED. Time is integer microseconds at the scheduler (exact rate arithmetic) and seconds inside.
+
+Noise model (per axis): ``y = x + b + w`` with white noise ``w ~ N(0, sigma^2)`` per sample and a bias
+random walk ``b(t+dt) = b(t) + sigma_rw * sqrt(dt) * N(0, 1)`` (sigma_rw in unit/sqrt(s)).
+
+Default numbers (where each comes from):
+
+- IMU, BlueROV2 Navigator class (TDK ICM-20602 IMU + MEMSIC MMC5983 magnetometer):
+  accelerometer noise density 100 ug/sqrt(Hz) x sqrt(125 Hz bandwidth at 250 Hz ODR) = 0.011 m/s^2, doubled
+  for hull vibration -> 0.02 m/s^2; gyro 4 mdps/sqrt(Hz) x sqrt(125 Hz) = 7.8e-4 rad/s, doubled ->
+  1.5e-3 rad/s; bias random walks of a consumer MEMS part, 4e-4 m/s^2/sqrt(s) and 4e-5 rad/s/sqrt(s)
+  (order of the figures PX4's Gazebo IMU model uses); magnetometer 2 mG (0.002 gauss) per sample, the part's
+  0.4 mG RMS plus thruster-current disturbance.
+- Earth field: a constant NED vector, Trondheim fjord (WMM 2020, about 63.4 N 10.4 E):
+  [0.134, 0.008, 0.505] gauss (13.4 uT north, 0.8 uT east, 50.5 uT down).
+- Pressure, TE MS5837-30BA at OSR 8192: RMS resolution 0.2 mbar (20 Pa) -> noise 20 Pa, output quantised to
+  2 mm of water (rho g 0.002 m, about 19.6 Pa in fresh water), 50 Hz, water temperature 15 degC +- 0.01.
+- Navigation fix (USBL position + DVL velocity + AHRS attitude): 0.05 m horizontal, 0.02 m vertical (depth
+  aided), 0.01 m/s body velocity (DVL class), 0.005 rad attitude, 0.002 rad/s body rate; 10 Hz.
+- GPS (antenna on the vehicle, only at the surface): 0.7 m horizontal, 1.2 m vertical, 0.05 m/s, 5 Hz,
+  valid while depth < 0.2 m (the antenna is under water deeper than that).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+G_STANDARD = 9.80665  # m/s^2
+ATMOSPHERE_PA = 101325.0
+RHO_FRESH = 997.0  # kg/m^3
+RHO_SALT = 1025.0  # kg/m^3
+EARTH_FIELD_NED_GAUSS = (0.134, 0.008, 0.505)
+
+
+# --------------------------------------------------------------------------------------------- scheduling
+class RateGate:
+    """Fires at ``rate_hz`` on an integer-microsecond clock: ``due(t_us)`` is True once per period.
+
+    Exact for periods that divide the base tick (4000 us IMU, 20000 us pressure, 100000 us fix). When the
+    caller's ticks are coarser than the period, it fires once per tick and skips the missed slots (no bursts).
+    """
+
+    def __init__(self, rate_hz: float, start_us: int = 0) -> None:
+        if not (rate_hz > 0.0 and math.isfinite(rate_hz)):
+            raise ValueError(f"sensor rate must be a positive finite number of Hz, got {rate_hz!r}")
+        self.rate_hz = float(rate_hz)
+        self.period_us = max(1, round(1e6 / rate_hz))
+        self.next_us = int(start_us)
+
+    def due(self, t_us: int) -> bool:
+        if t_us < self.next_us:
+            return False
+        missed = (t_us - self.next_us) // self.period_us
+        self.next_us += (missed + 1) * self.period_us
+        return True
+
+
+def _bias_step(rng: np.random.Generator, bias: np.ndarray, sigma_rw: float, dt_s: float) -> None:
+    """In-place bias random walk over dt (unit/sqrt(s) * sqrt(s))."""
+    if sigma_rw > 0.0 and dt_s > 0.0:
+        bias += sigma_rw * math.sqrt(dt_s) * rng.standard_normal(bias.shape[0])
+
+
+# --------------------------------------------------------------------------------------------- truth
+@dataclass(frozen=True)
+class Truth:
+    """True state handed to the sensors.
+
+    t_s: s; p_ned: m (NED); q_wxyz: body FRD -> NED; nu: [u v w p q r] body FRD (m/s, rad/s);
+    specific_force_body: m/s^2 body FRD (accelerometer truth, gravity included: at rest [0, 0, -g]).
+    """
+
+    t_s: float
+    p_ned: np.ndarray
+    q_wxyz: np.ndarray
+    nu: np.ndarray
+    specific_force_body: np.ndarray
+
+    @property
+    def rotation(self) -> Rotation:
+        w, x, y, z = self.q_wxyz
+        return Rotation.from_quat([x, y, z, w])
+
+    @property
+    def r_nb(self) -> np.ndarray:
+        """Rotation matrix body FRD -> NED (3x3) of the unit quaternion (Fossen 2021, eq. 2.72)."""
+        w, x, y, z = (float(v) for v in self.q_wxyz)
+        return np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ])  # fmt: skip
+
+    @property
+    def v_ned(self) -> np.ndarray:
+        """Velocity over ground in NED, m/s."""
+        return self.r_nb @ self.nu[:3]
+
+    @property
+    def depth_m(self) -> float:
+        return float(self.p_ned[2])
+
+
+def quat_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
+    """ZYX Euler angles (rad) -> scalar-first quaternion body FRD -> NED."""
+    x, y, z, w = Rotation.from_euler("ZYX", [psi, theta, phi]).as_quat()
+    q = np.array([w, x, y, z])
+    return q if w >= 0.0 else -q
+
+
+# --------------------------------------------------------------------------------------------- IMU
+@dataclass(frozen=True)
+class ImuSpec:
+    """IMU numbers (per axis). *_noise_std: 1-sigma white noise per sample; *_bias_rw: unit/sqrt(s)."""
+
+    rate_hz: float = 250.0
+    accel_noise_std: float = 0.02  # m/s^2
+    accel_bias_rw: float = 4e-4  # m/s^2/sqrt(s)
+    gyro_noise_std: float = 1.5e-3  # rad/s
+    gyro_bias_rw: float = 4e-5  # rad/s/sqrt(s)
+    mag_noise_std: float = 0.002  # gauss
+    mag_bias_rw: float = 0.0  # gauss/sqrt(s)
+    mag_rate_hz: float = 50.0  # magnetometer output rate (its fields_updated bits only then)
+    accel_bias0_std: float = 0.0  # m/s^2, 1-sigma turn-on bias (drawn once per run)
+    gyro_bias0_std: float = 0.0  # rad/s, 1-sigma turn-on bias
+    earth_field_ned_gauss: tuple[float, float, float] = EARTH_FIELD_NED_GAUSS
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    """accel: specific force m/s^2, gyro: rad/s, mag: gauss; all body FRD. mag_fresh: sampled now."""
+
+    t_s: float
+    accel: np.ndarray
+    gyro: np.ndarray
+    mag: np.ndarray
+    mag_fresh: bool = True
+
+
+class Imu:
+    """Accelerometer (specific force, gravity included), gyro and magnetometer in body FRD."""
+
+    def __init__(self, spec: ImuSpec, rng: np.random.Generator) -> None:
+        self.spec = spec
+        self.rng = rng
+        self.accel_bias = spec.accel_bias0_std * rng.standard_normal(3)
+        self.gyro_bias = spec.gyro_bias0_std * rng.standard_normal(3)
+        self.mag_bias = np.zeros(3)
+        self._field_ned = np.asarray(spec.earth_field_ned_gauss, dtype=float)
+        self._last_t: float | None = None
+        self._last_mag = np.zeros(3)
+
+    def sample(self, truth: Truth, with_mag: bool = True) -> ImuSample:
+        s, rng = self.spec, self.rng
+        dt = 0.0 if self._last_t is None else max(0.0, truth.t_s - self._last_t)
+        self._last_t = truth.t_s
+        _bias_step(rng, self.accel_bias, s.accel_bias_rw, dt)
+        _bias_step(rng, self.gyro_bias, s.gyro_bias_rw, dt)
+        _bias_step(rng, self.mag_bias, s.mag_bias_rw, dt)
+        accel = truth.specific_force_body + self.accel_bias + s.accel_noise_std * rng.standard_normal(3)
+        gyro = truth.nu[3:6] + self.gyro_bias + s.gyro_noise_std * rng.standard_normal(3)
+        if with_mag:
+            mag_body = truth.r_nb.T @ self._field_ned
+            self._last_mag = mag_body + self.mag_bias + s.mag_noise_std * rng.standard_normal(3)
+        return ImuSample(truth.t_s, accel, gyro, self._last_mag.copy(), with_mag)
+
+
+# --------------------------------------------------------------------------------------------- pressure
+@dataclass(frozen=True)
+class PressureSpec:
+    """Absolute pressure sensor (MS5837-30BA class). Pa, m, degC; position_body_m: sensor lever arm (FRD)."""
+
+    rate_hz: float = 50.0
+    rho_kg_m3: float = RHO_FRESH
+    g: float = G_STANDARD
+    atmosphere_pa: float = ATMOSPHERE_PA
+    resolution_m: float = 0.002  # output quantum, metres of water
+    noise_std_pa: float = 20.0
+    temperature_c: float = 15.0
+    temperature_noise_std_c: float = 0.01
+    position_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def step_pa(self) -> float:
+        """Output quantum in Pa (rho g resolution)."""
+        return self.rho_kg_m3 * self.g * self.resolution_m
+
+
+@dataclass(frozen=True)
+class PressureSample:
+    """abs_pressure_pa: Pa (absolute); temperature_c: degC."""
+
+    t_s: float
+    abs_pressure_pa: float
+    temperature_c: float
+
+
+def pressure_from_depth(
+    depth_m: float, rho: float, g: float = G_STANDARD, p_atm: float = ATMOSPHERE_PA
+) -> float:
+    """Hydrostatic absolute pressure, Pa, at ``depth_m`` (m, positive down; above the surface: atmosphere)."""
+    return p_atm + rho * g * max(0.0, depth_m)
+
+
+def depth_from_pressure(
+    p_abs_pa: float, rho: float, g: float = G_STANDARD, p_atm: float = ATMOSPHERE_PA
+) -> float:
+    """Inverse of ``pressure_from_depth``: depth in m (positive down) from absolute pressure in Pa."""
+    return (p_abs_pa - p_atm) / (rho * g)
+
+
+class PressureSensor:
+    """Absolute pressure = atmosphere + rho g depth + noise, quantised to ``resolution_m`` of water."""
+
+    def __init__(self, spec: PressureSpec, rng: np.random.Generator) -> None:
+        self.spec = spec
+        self.rng = rng
+        self._lever = np.asarray(spec.position_body_m, dtype=float)
+
+    def sensor_depth(self, truth: Truth) -> float:
+        """Depth of the sensor port, m: CO depth plus the NED z of the lever arm."""
+        if not self._lever.any():
+            return truth.depth_m
+        return truth.depth_m + float(truth.r_nb[2] @ self._lever)
+
+    def sample(self, truth: Truth) -> PressureSample:
+        s = self.spec
+        p = pressure_from_depth(self.sensor_depth(truth), s.rho_kg_m3, s.g, s.atmosphere_pa)
+        p += s.noise_std_pa * float(self.rng.standard_normal())
+        if s.step_pa > 0.0:
+            p = s.atmosphere_pa + round((p - s.atmosphere_pa) / s.step_pa) * s.step_pa
+        temp = s.temperature_c + s.temperature_noise_std_c * float(self.rng.standard_normal())
+        return PressureSample(truth.t_s, p, temp)
+
+
+# --------------------------------------------------------------------------------------------- nav fix
+@dataclass(frozen=True)
+class NavFixSpec:
+    """USBL/DVL-style fix. Position std per NED axis (m), body velocity std (m/s), attitude std (rad)."""
+
+    rate_hz: float = 10.0
+    position_noise_std_m: tuple[float, float, float] = (0.05, 0.05, 0.02)
+    velocity_noise_std_m_s: float = 0.01
+    attitude_noise_std_rad: float = 0.005
+    rate_noise_std_rad_s: float = 0.002
+
+
+@dataclass(frozen=True)
+class NavFixSample:
+    """position_ned: m NED; velocity_body: m/s FRD; q_wxyz body->NED; rates_body rad/s FRD; *_std 1-sigma."""
+
+    t_s: float
+    position_ned: np.ndarray
+    velocity_body: np.ndarray
+    q_wxyz: np.ndarray
+    rates_body: np.ndarray
+    position_std: np.ndarray
+    velocity_std: float
+    attitude_std: float
+    rate_std: float
+
+
+class NavFix:
+    """Navigation fix: NED position, body velocity, attitude, body rates, each with white noise."""
+
+    def __init__(self, spec: NavFixSpec, rng: np.random.Generator) -> None:
+        self.spec = spec
+        self.rng = rng
+
+    def sample(self, truth: Truth) -> NavFixSample:
+        s, rng = self.spec, self.rng
+        pos_std = np.asarray(s.position_noise_std_m, dtype=float)
+        pos = truth.p_ned + pos_std * rng.standard_normal(3)
+        vel = truth.nu[:3] + s.velocity_noise_std_m_s * rng.standard_normal(3)
+        rates = truth.nu[3:6] + s.rate_noise_std_rad_s * rng.standard_normal(3)
+        dtheta = s.attitude_noise_std_rad * rng.standard_normal(3)  # small rotation in the body frame
+        x, y, z, w = (truth.rotation * Rotation.from_rotvec(dtheta)).as_quat()
+        q = np.array([w, x, y, z])
+        if w < 0.0:
+            q = -q
+        return NavFixSample(
+            truth.t_s,
+            pos,
+            vel,
+            q,
+            rates,
+            pos_std,
+            s.velocity_noise_std_m_s,
+            s.attitude_noise_std_rad,
+            s.rate_noise_std_rad_s,
+        )
+
+
+# --------------------------------------------------------------------------------------------- GPS
+@dataclass(frozen=True)
+class GpsSpec:
+    """GPS valid only while depth < max_depth_m. Noise std: horizontal / vertical m, velocity m/s."""
+
+    rate_hz: float = 5.0
+    max_depth_m: float = 0.2
+    horizontal_std_m: float = 0.7
+    vertical_std_m: float = 1.2
+    velocity_std_m_s: float = 0.05
+    satellites: int = 10
+
+
+@dataclass(frozen=True)
+class GpsSample:
+    """position_ned: m from the home origin (NED; convert to lat/lon at the wire); velocity_ned: m/s."""
+
+    t_s: float
+    position_ned: np.ndarray
+    velocity_ned: np.ndarray
+    horizontal_std_m: float
+    vertical_std_m: float
+    satellites: int
+
+
+class Gps:
+    """Surface-only GPS fix in local NED (the wire converts to lat/lon around the home origin)."""
+
+    def __init__(self, spec: GpsSpec, rng: np.random.Generator) -> None:
+        self.spec = spec
+        self.rng = rng
+
+    def available(self, truth: Truth) -> bool:
+        return truth.depth_m < self.spec.max_depth_m
+
+    def sample(self, truth: Truth) -> GpsSample | None:
+        """A fix, or None while submerged (the noise stream only advances when a fix is produced)."""
+        if not self.available(truth):
+            return None
+        s, rng = self.spec, self.rng
+        std = np.array([s.horizontal_std_m, s.horizontal_std_m, s.vertical_std_m])
+        pos = truth.p_ned + std * rng.standard_normal(3)
+        vel = truth.v_ned + s.velocity_std_m_s * rng.standard_normal(3)
+        return GpsSample(truth.t_s, pos, vel, s.horizontal_std_m, s.vertical_std_m, s.satellites)
+
+
+# --------------------------------------------------------------------------------------------- suite
+# flat [sensors] keys of the vehicle files -> (spec, field)
+FLAT_KEYS: dict[str, tuple[str, str]] = {
+    "imu_rate_hz": ("imu", "rate_hz"),
+    "accel_noise_m_s2": ("imu", "accel_noise_std"),
+    "gyro_noise_rad_s": ("imu", "gyro_noise_std"),
+    "mag_noise_gauss": ("imu", "mag_noise_std"),
+    "accel_bias_m_s2": ("imu", "accel_bias0_std"),
+    "gyro_bias_rad_s": ("imu", "gyro_bias0_std"),
+    "accel_bias_rw_m_s2_rt_s": ("imu", "accel_bias_rw"),
+    "gyro_bias_rw_rad_s_rt_s": ("imu", "gyro_bias_rw"),
+    "pressure_rate_hz": ("pressure", "rate_hz"),
+    "pressure_noise_pa": ("pressure", "noise_std_pa"),
+    "pressure_resolution_m": ("pressure", "resolution_m"),
+    "navfix_rate_hz": ("navfix", "rate_hz"),
+    "navfix_pos_noise_m": ("navfix", "position_noise_std_m"),
+    "navfix_vel_noise_m_s": ("navfix", "velocity_noise_std_m_s"),
+    "gps_rate_hz": ("gps", "rate_hz"),
+}
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """All sensor specs of one vehicle."""
+
+    imu: ImuSpec = field(default_factory=ImuSpec)
+    pressure: PressureSpec = field(default_factory=PressureSpec)
+    navfix: NavFixSpec = field(default_factory=NavFixSpec)
+    gps: GpsSpec = field(default_factory=GpsSpec)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any] | None, **base: Any) -> tuple[SensorConfig, list[str]]:
+        """Build from a vehicle file's [sensors] table.
+
+        Accepts the flat keys of the vehicle files (``FLAT_KEYS``, e.g. imu_rate_hz, pressure_noise_pa) and
+        sub-tables {"imu": {field: value}, "pressure": {...}, "navfix": {...}, "gps": {...}} with the field
+        names of the specs. ``base`` sets pressure fields first (rho_kg_m3 and g of the vehicle). Returns the
+        config and the keys that were not recognised (ignored, for the caller to report).
+        """
+        cfg = cls(pressure=replace(PressureSpec(), **base))
+        ignored: list[str] = []
+        tables: dict[str, dict[str, Any]] = {}
+        for key, value in (d or {}).items():
+            if key in FLAT_KEYS:
+                section, name = FLAT_KEYS[key]
+                if name == "position_noise_std_m" and not isinstance(value, list | tuple):
+                    value = (value, value, value)
+                tables.setdefault(section, {})[name] = value
+            elif isinstance(value, dict):
+                tables.setdefault(key, {}).update(value)
+            else:
+                ignored.append(str(key))
+        for section, values in tables.items():
+            spec = getattr(cfg, section, None) if section in ("imu", "pressure", "navfix", "gps") else None
+            if spec is None or not isinstance(values, dict):
+                ignored.append(str(section))
+                continue
+            names = {f.name: f for f in fields(spec)}
+            good = {}
+            for k, v in values.items():
+                if k not in names:
+                    ignored.append(f"{section}.{k}")
+                    continue
+                good[k] = tuple(v) if isinstance(v, list) else v
+            cfg = replace(cfg, **{section: replace(spec, **good)})
+        return cfg, ignored
+
+    def with_rates(
+        self,
+        imu_hz: float | None = None,
+        pressure_hz: float | None = None,
+        navfix_hz: float | None = None,
+        gps_hz: float | None = None,
+    ) -> SensorConfig:
+        """Copy with some output rates (Hz) replaced."""
+        c = self
+        if imu_hz is not None:
+            c = replace(c, imu=replace(c.imu, rate_hz=imu_hz))
+        if pressure_hz is not None:
+            c = replace(c, pressure=replace(c.pressure, rate_hz=pressure_hz))
+        if navfix_hz is not None:
+            c = replace(c, navfix=replace(c.navfix, rate_hz=navfix_hz))
+        if gps_hz is not None:
+            c = replace(c, gps=replace(c.gps, rate_hz=gps_hz))
+        return c
+
+
+@dataclass(frozen=True)
+class SensorFrame:
+    """What was sampled at one tick. Fields are None when that sensor was not due (or GPS submerged)."""
+
+    t_us: int
+    imu: ImuSample | None = None
+    pressure: PressureSample | None = None
+    navfix: NavFixSample | None = None
+    gps: GpsSample | None = None
+
+
+class SensorSuite:
+    """All sensors of a vehicle with their rate gates. ``sample(t_us, truth)`` returns the due samples."""
+
+    def __init__(self, config: SensorConfig | None = None, seed: int | None = 0) -> None:
+        self.config = config or SensorConfig()
+        imu_rng, p_rng, nav_rng, gps_rng = (
+            np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4)
+        )
+        c = self.config
+        self.imu = Imu(c.imu, imu_rng)
+        self.pressure = PressureSensor(c.pressure, p_rng)
+        self.navfix = NavFix(c.navfix, nav_rng)
+        self.gps = Gps(c.gps, gps_rng)
+        self._gates = {
+            "imu": RateGate(c.imu.rate_hz),
+            "mag": RateGate(c.imu.mag_rate_hz),
+            "pressure": RateGate(c.pressure.rate_hz),
+            "navfix": RateGate(c.navfix.rate_hz),
+            "gps": RateGate(c.gps.rate_hz),
+        }
+
+    @property
+    def base_period_us(self) -> int:
+        """The IMU period, us: the tick of the simulator loop and the lockstep period."""
+        return self._gates["imu"].period_us
+
+    def sample(self, t_us: int, truth: Truth) -> SensorFrame:
+        g = self._gates
+        imu = self.imu.sample(truth, with_mag=g["mag"].due(t_us)) if g["imu"].due(t_us) else None
+        pressure = self.pressure.sample(truth) if g["pressure"].due(t_us) else None
+        navfix = self.navfix.sample(truth) if g["navfix"].due(t_us) else None
+        gps = self.gps.sample(truth) if g["gps"].due(t_us) else None
+        return SensorFrame(t_us, imu, pressure, navfix, gps)

@@ -1,0 +1,419 @@
+"""The simulator: an in-process core (plant + sensors + sim time) and the loop that serves it on the wire.
+
+``SimulatorCore`` has no sockets and no clock: ``sense()`` samples the due sensors at the current sim time,
+``set_commands(c)`` applies thruster commands (-1..1), ``advance()`` steps the physics one tick (the IMU
+period, integer microseconds). A scenario can drive it directly.
+
+``SimulatorLoop`` adds the edges: the HIL server (PX4 simulator API), the DroneCAN ESC bank, the actuator
+source choice, the status line and the truth log, in real time (deadlines on ``time.monotonic``) or lockstep
+(docs/architecture.md "Lockstep protocol": send HIL_SENSOR(t), wait for HIL_ACTUATOR_CONTROLS(t, LOCKSTEP),
+with CAN_SENT also wait, bounded, for the RawCommand on the ESC bank, then step one period).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from bridge import lockstep as ls
+from vehicle_sim.sensors import RateGate, SensorFrame, SensorSuite, Truth, quat_from_euler
+from vehicle_sim.truth_log import TruthLog
+
+
+class PlantLike(Protocol):
+    """What the simulator needs from vehicle_sim.dynamics.Plant (SI, NED / body FRD)."""
+
+    def set_thruster_commands(self, c: np.ndarray) -> None: ...
+    def advance(self, duration_s: float) -> None: ...
+    def eta(self) -> np.ndarray: ...
+    def nu(self) -> np.ndarray: ...
+    def specific_force_body(self) -> np.ndarray: ...
+    def thruster_forces(self) -> np.ndarray: ...
+
+
+# --------------------------------------------------------------------------------------------- core
+class SimulatorCore:
+    """Plant + sensors + sim time, stepped one tick (``period_us``, the IMU period) at a time.
+
+    truth_rate_hz: how often ``sense()`` hands out a Truth for HIL_STATE_QUATERNION (it is always computed).
+    """
+
+    def __init__(self, plant: PlantLike, sensors: SensorSuite, n_thrusters: int, truth_rate_hz: float = 50.0):
+        self.plant = plant
+        self.sensors = sensors
+        self.n = int(n_thrusters)
+        self.period_us = sensors.base_period_us
+        self.t_us = 0
+        self.commands = np.zeros(self.n)
+        self._truth_gate = RateGate(truth_rate_hz)
+
+    @property
+    def t_s(self) -> float:
+        return self.t_us * 1e-6
+
+    @property
+    def period_s(self) -> float:
+        return self.period_us * 1e-6
+
+    def truth(self) -> Truth:
+        """True state now (the quaternion from the plant if it has one, else from eta's ZYX angles)."""
+        eta = np.asarray(self.plant.eta(), dtype=float)
+        qf = getattr(self.plant, "quaternion", None) or getattr(self.plant, "q", None)
+        q = np.asarray(qf(), dtype=float) if callable(qf) else quat_from_euler(eta[3], eta[4], eta[5])
+        return Truth(
+            self.t_s,
+            eta[:3].copy(),
+            q,
+            np.asarray(self.plant.nu(), dtype=float),
+            np.asarray(self.plant.specific_force_body(), dtype=float),
+        )
+
+    def sense(self) -> tuple[SensorFrame, Truth, bool]:
+        """Sample the due sensors at the current time. Returns (frame, truth, truth_due)."""
+        truth = self.truth()
+        return self.sensors.sample(self.t_us, truth), truth, self._truth_gate.due(self.t_us)
+
+    def set_commands(self, c: np.ndarray) -> None:
+        """One command per thruster in [-1, 1]; non-finite entries become 0 (never a NaN inside)."""
+        c = np.asarray(c, dtype=float).reshape(-1)
+        if c.shape != (self.n,):
+            raise ValueError(f"expected {self.n} thruster commands, got {c.shape[0]}")
+        c = np.clip(np.where(np.isfinite(c), c, 0.0), -1.0, 1.0)
+        self.commands = c
+        self.plant.set_thruster_commands(c)
+
+    def advance(self) -> None:
+        """Step the physics one tick."""
+        self.plant.advance(self.period_s)
+        self.t_us += self.period_us
+
+    def state_ok(self) -> bool:
+        return bool(np.all(np.isfinite(self.plant.eta())) and np.all(np.isfinite(self.plant.nu())))
+
+
+# --------------------------------------------------------------------------------------------- actuators
+ACTUATOR_MODES = ("auto", "can", "mavlink")
+
+
+class ActuatorMux:
+    """Chooses the thruster commands: 'can' (the ESC bank), 'mavlink' (HIL_ACTUATOR_CONTROLS) or 'auto'
+    (CAN while the bank has a fresh RawCommand, else the last HIL_ACTUATOR_CONTROLS).
+
+    Freshness: a source is fresh for ``timeout_s`` after its last new command (``now`` in seconds of the
+    caller's clock); stale MAVLink controls give zeros, like a real ESC's timeout.
+    """
+
+    def __init__(self, mode: str, n: int, timeout_s: float = 0.5) -> None:
+        if mode not in ACTUATOR_MODES:
+            raise ValueError(f"actuator source {mode!r} unknown; use one of {ACTUATOR_MODES}")
+        self.mode, self.n, self.timeout_s = mode, n, timeout_s
+        self._mav = np.zeros(n)
+        self._mav_t = -math.inf
+        self._can_count = 0
+        self._can_t = -math.inf
+        self.source = "none"
+
+    def mavlink(self, controls: np.ndarray, now: float) -> None:
+        self._mav, self._mav_t = np.asarray(controls, dtype=float), now
+
+    def can_count(self, count: int, now: float) -> None:
+        if count != self._can_count:
+            self._can_count, self._can_t = count, now
+
+    def select(self, can_commands: np.ndarray | None, now: float) -> np.ndarray:
+        can_fresh = can_commands is not None and now - self._can_t <= self.timeout_s
+        mav_fresh = now - self._mav_t <= self.timeout_s
+        if self.mode == "can" or (self.mode == "auto" and can_fresh):
+            self.source = "can" if can_fresh else "none"
+            return np.asarray(can_commands, dtype=float) if can_commands is not None else np.zeros(self.n)
+        self.source = "mavlink" if mav_fresh else "none"
+        return self._mav.copy() if mav_fresh else np.zeros(self.n)
+
+
+# --------------------------------------------------------------------------------------------- ESC telemetry
+@dataclass(frozen=True)
+class PowerModel:
+    """Simple electrical model for ESC telemetry: 16 V battery with internal resistance, T200-like power.
+
+    P_i = p_max_w * (|F_i| / f_max_i)^1.5 (momentum theory: P ~ F^1.5; ~390 W at full thrust is a T200 at
+    16 V; f_max_i is the thruster's max_forward_n, ``f_max_n`` when unknown);
+    I_i = P_i / V; V = v_nominal - r_internal * sum(I); rpm = rpm_max * state (state = lagged command -1..1).
+    """
+
+    v_nominal: float = 16.0
+    r_internal_ohm: float = 0.02
+    p_max_w: float = 390.0
+    f_max_n: float = 51.5
+    rpm_max: float = 3800.0
+    water_temp_k: float = 288.15
+    k_per_amp: float = 0.3  # ESC temperature rise per amp, K
+
+
+def esc_telemetry(
+    forces_n: np.ndarray,
+    states: np.ndarray,
+    commands: np.ndarray,
+    pm: PowerModel,
+    f_max_n: np.ndarray | None = None,
+) -> list[tuple[float, float, float, float, float]]:
+    """Per thruster (rpm, voltage V, current A, temperature K, power_pct 0..100) from forces and states."""
+    f = np.nan_to_num(np.abs(np.asarray(forces_n, dtype=float)))
+    fmax = np.full(f.shape, pm.f_max_n) if f_max_n is None else np.maximum(np.asarray(f_max_n, float), 1e-6)
+    p = pm.p_max_w * np.minimum(f / fmax, 1.5) ** 1.5
+    i = p / pm.v_nominal
+    v = max(0.0, pm.v_nominal - pm.r_internal_ohm * float(i.sum()))
+    i = p / max(v, 1.0)
+    s = np.clip(np.nan_to_num(np.asarray(states, dtype=float)), -1.0, 1.0)
+    pct = np.clip(np.abs(np.asarray(commands, dtype=float)) * 100.0, 0.0, 100.0)
+    return [
+        (
+            float(pm.rpm_max * s[k]),
+            v,
+            float(i[k]),
+            pm.water_temp_k + pm.k_per_amp * float(i[k]),
+            float(pct[k]),
+        )
+        for k in range(len(f))
+    ]
+
+
+# --------------------------------------------------------------------------------------------- loop
+@dataclass
+class LoopCounters:
+    """Loop-level counters (the HIL and CAN ones live in their objects)."""
+
+    steps: int = 0
+    lockstep_answers: int = 0
+    lockstep_misses: int = 0  # lockstep answers for another step + CAN_SENT waits that timed out
+    can_wait_misses: int = 0
+    overruns: int = 0  # real time: fell more than max_lag_s behind and re-anchored
+    state_resets: int = 0  # plant produced a non-finite state (should never happen)
+    extra: dict[str, int] = field(default_factory=dict)
+
+
+class SimulatorLoop:
+    """Runs a SimulatorCore against the wire (HIL server and/or ESC bank; either may be None).
+
+    lockstep: wait for each step's answer (see module doc). status_every_s: status line period (wall s in
+    real time, sim s in lockstep; in lockstep a stalled wait also prints once per wall second).
+    out: where status lines go (print by default).
+    """
+
+    def __init__(
+        self,
+        core: SimulatorCore,
+        hil: Any = None,
+        esc: Any = None,
+        actuators: str = "auto",
+        lockstep: bool = False,
+        status_every_s: float = 1.0,
+        truth_log: TruthLog | None = None,
+        out: Callable[[str], None] = print,
+        can_wait_s: float = 0.25,
+        max_lag_s: float = 0.2,
+        power: PowerModel | None = None,
+        f_max_n: np.ndarray | None = None,
+    ) -> None:
+        self.core, self.hil, self.esc = core, hil, esc
+        self.mux = ActuatorMux(actuators, core.n)
+        self.lockstep = lockstep
+        self.status_every_s = status_every_s
+        self.truth_log = truth_log
+        self.out = out
+        self.can_wait_s = can_wait_s
+        self.max_lag_s = max_lag_s
+        self.power = power or PowerModel()
+        self.f_max_n = f_max_n
+        self.counters = LoopCounters()
+        self._stop = False
+        self._raw_seen = 0
+        self._rtf = 0.0
+        self._status_wall = time.monotonic()
+        self._status_sim = 0.0
+        self._status_next_sim = status_every_s
+
+    def stop(self) -> None:
+        """Ask the loop to finish after the current step (safe from a signal handler)."""
+        self._stop = True
+
+    # -- I/O servicing
+    def _service(self, timeout_s: float, now: float) -> tuple[list, bool]:
+        """Poll the HIL link and the ESC bank. ``now``: the mux clock (wall s real time, sim s lockstep)."""
+        ctls, new = ([], False)
+        if self.hil is not None:
+            ctls, new = self.hil.poll(timeout_s)
+            for c in ctls:
+                if not ls.is_lockstep(c.flags) or not self.lockstep:
+                    self.mux.mavlink(c.controls, now)
+        elif timeout_s > 0:
+            time.sleep(timeout_s)
+        if self.esc is not None:
+            self.esc.poll(now)
+            self.mux.can_count(self.esc.raw_command_count, now)
+        return ctls, new
+
+    def _apply_and_step(self, now: float) -> None:
+        can = self.esc.commands() if self.esc is not None else None
+        self.core.set_commands(self.mux.select(can, now))
+        self.core.advance()
+        self.counters.steps += 1
+        if not self.core.state_ok():  # never hand NaN on; the plant is broken, say so loudly
+            self.counters.state_resets += 1
+            self.core.plant.reset()
+        if self.esc is not None:
+            self._telemetry()
+
+    def _telemetry(self) -> None:
+        plant = self.core.plant
+        forces = plant.thruster_forces()
+        states_f = getattr(plant, "thruster_states", None)
+        states = np.asarray(states_f(), dtype=float).reshape(-1) if callable(states_f) else self.core.commands
+        if states.shape[0] != self.core.n:  # a richer state layout: fall back to the commands
+            states = self.core.commands
+        for k, (rpm, v, i, tk, pct) in enumerate(
+            esc_telemetry(forces, states, self.core.commands, self.power, self.f_max_n)
+        ):
+            self.esc.set_telemetry(k, rpm, v, i, tk, pct)
+
+    def _log(self) -> None:
+        if self.truth_log is not None:
+            p = self.core.plant
+            self.truth_log.append(self.core.t_s, p.eta(), p.nu(), p.thruster_forces())
+
+    # -- status
+    def status_line(self) -> str:
+        c = self.counters
+        parts = [f"status t={self.core.t_s:.3f}s", f"rtf={self._rtf:.2f}"]
+        if self.hil is not None:
+            h = self.hil.counters
+            parts += [
+                f"connected={'yes' if self.hil.connected else 'no'}",
+                f"src={self.mux.source}",
+                f"sent={h.sent_messages}",
+                f"controls_ok={h.accepted_controls}",
+                f"bad_mavlink_bytes={h.bad_bytes}",
+                f"bad_frames={h.bad_frames}",
+                f"unknown_msgs={h.unknown_messages}",
+                f"rejected_controls={h.rejected_controls}",
+                f"connects={h.connections}",
+            ]
+        if self.esc is not None:
+            parts += [f"can_{k}={v}" for k, v in dict(self.esc.counters).items()]
+            parts.append(f"can_raw_commands={self.esc.raw_command_count}")
+        if self.lockstep:
+            parts += [
+                f"lockstep_answers={c.lockstep_answers}",
+                f"lockstep_misses={c.lockstep_misses}",
+                f"can_wait_misses={c.can_wait_misses}",
+            ]
+        else:
+            parts.append(f"overruns={c.overruns}")
+        if c.state_resets:
+            parts.append(f"state_resets={c.state_resets}")
+        return " ".join(parts)
+
+    def _status(self, force: bool = False) -> None:
+        now = time.monotonic()
+        wall = now - self._status_wall
+        due = (
+            (self.core.t_s >= self._status_next_sim - 1e-9) if self.lockstep else wall >= self.status_every_s
+        )
+        if not (due or force):
+            return
+        if wall > 0:
+            self._rtf = (self.core.t_s - self._status_sim) / wall
+        self._status_wall, self._status_sim = now, self.core.t_s
+        while self._status_next_sim <= self.core.t_s + 1e-9:
+            self._status_next_sim += self.status_every_s
+        self.out(self.status_line())
+
+    # -- loops
+    def run(self, duration_s: float | None = None) -> None:
+        """Run until ``stop()`` or until sim time reaches ``duration_s`` (None: forever)."""
+        end_us = None if duration_s is None else round(duration_s * 1e6)
+        self._status_wall, self._status_sim = time.monotonic(), self.core.t_s
+        if self.esc is not None:
+            self._raw_seen = self.esc.raw_command_count
+        try:
+            if self.lockstep:
+                self._run_lockstep(end_us)
+            else:
+                self._run_realtime(end_us)
+        finally:
+            self._status(force=True)
+
+    def _send(self, frame: SensorFrame, truth: Truth, truth_due: bool) -> None:
+        if self.hil is not None:
+            self.hil.send_frame(frame, truth if truth_due else None)
+
+    def _run_realtime(self, end_us: int | None) -> None:
+        core = self.core
+        deadline = time.monotonic()
+        while not self._stop and (end_us is None or core.t_us < end_us):
+            frame, truth, truth_due = core.sense()
+            self._log()
+            self._send(frame, truth, truth_due)
+            now = time.monotonic()
+            self._service(0.0, now)
+            self._apply_and_step(now)
+            deadline += core.period_s
+            while not self._stop:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self._service(min(left, 0.02), time.monotonic())
+            if time.monotonic() - deadline > self.max_lag_s:
+                self.counters.overruns += 1
+                deadline = time.monotonic()
+            self._status()
+
+    def _wait_answer(self, frame: SensorFrame) -> Any:
+        """Block until the lockstep answer for ``frame.t_us`` arrives (or stop). Returns it or None."""
+        last_status = time.monotonic()
+        while not self._stop:
+            now = time.monotonic()
+            ctls, new = self._service(0.05, self.core.t_s)
+            if new and self.hil is not None:
+                self.hil.resend_sensor(frame)
+            for c in ctls:
+                if ls.answers_step(c.time_usec, c.flags, frame.t_us):
+                    self.counters.lockstep_answers += 1
+                    return c
+                if ls.is_lockstep(c.flags):
+                    self.counters.lockstep_misses += 1
+            if now - last_status >= max(1.0, self.status_every_s):
+                last_status = now
+                self.out(self.status_line() + " waiting=lockstep-answer")
+        return None
+
+    def _run_lockstep(self, end_us: int | None) -> None:
+        core = self.core
+        while not self._stop and (end_us is None or core.t_us < end_us):
+            frame, truth, truth_due = core.sense()
+            self._log()
+            self._send(frame, truth, truth_due)
+            answer = None
+            if self.hil is not None:
+                answer = self._wait_answer(frame)
+                if answer is None:  # stopped while waiting
+                    break
+                if ls.can_sent(answer.flags) and self.esc is not None:
+                    target = self._raw_seen + 1
+                    if not self.esc.wait_raw_commands(target, self.can_wait_s):
+                        self.counters.can_wait_misses += 1
+                        self.counters.lockstep_misses += 1
+                    self._raw_seen = self.esc.raw_command_count
+            # lockstep freshness runs on sim time: a command of this very step is fresh
+            now = core.t_s
+            if self.esc is not None:
+                self.esc.poll(now)
+                self.mux.can_count(self.esc.raw_command_count, now)
+            if self.hil is not None:
+                self.mux.mavlink(answer.controls, now)
+            self._apply_and_step(now)
+            self._status()
