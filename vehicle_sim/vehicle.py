@@ -53,7 +53,8 @@ class ThrusterSpec:
     and position/direction only feed the advance speed (direction = 0 -> va = 0).
     max_forward_n / max_reverse_n: force limits (N, both >= 0). time_constant_s: first-order motor lag of the
     normalised command (0 = none). rate_limit_per_s: max |dc/dt| of the lagged command (1/s, inf = none).
-    esc_index: index in esc.RawCommand.cmd and HIL_ACTUATOR_CONTROLS.controls. node_id: DroneCAN node id.
+    esc_index: index in esc.RawCommand.cmd and HIL_ACTUATOR_CONTROLS.controls.
+    node_id: DroneCAN node id (default 20 + index; 10 is the autopilot's, as on ArduPilot).
     """
 
     name: str
@@ -282,7 +283,7 @@ def _thruster(i: int, t: Any, fname: str) -> ThrusterSpec:
     tc = _num(t, "time_constant_s", where, nonneg=True, default=0.0)
     rl = _num(t, "rate_limit_per_s", where, positive=True, default=math.inf)
     esc = t.get("esc_index", i)
-    node = t.get("node_id", 10 + i)
+    node = t.get("node_id", 20 + i)
     for k, v in (("esc_index", esc), ("node_id", node)):
         if isinstance(v, bool) or not isinstance(v, int):
             raise VehicleFileError(f"{where}: {k} must be an integer, got {v!r}")
