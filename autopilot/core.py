@@ -29,8 +29,8 @@ from autopilot.control.base import Controller, Reference
 from autopilot.control.registry import make_controller
 from autopilot.estimation import NavigationEstimator
 from autopilot.gcs.personality import Mode
-from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
 from autopilot.guidance import MissionGuidance
+from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
 
 HOLD_MODES = frozenset(
     {Mode.HOLD, Mode.POSITION_HOLD, Mode.DEPTH_HOLD, Mode.STABILIZE, Mode.GUIDED, Mode.CIRCLE}

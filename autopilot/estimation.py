@@ -33,8 +33,8 @@ import math
 
 import numpy as np
 
-from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
 from autopilot.kinematics import cross3, euler_to_quat, quat_mul, quat_to_euler, quat_to_rot
+from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
 
 G = 9.80665  # standard gravity, m/s^2
 

@@ -35,8 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot.control.base import Reference
-from bridge.geo import GeoOrigin
 from autopilot.mission_items import MissionItem
+from bridge.geo import GeoOrigin
 
 # MAVLink command and frame ids (common.xml)
 MAV_CMD_NAV_WAYPOINT = 16

@@ -170,9 +170,9 @@ def test_closed_loop_with_plant_and_sensors():
     horizontal, 0.02 m depth; roll/pitch 0.01 rad, yaw 0.03 rad; velocity 0.06 m/s; rates 0.015 rad/s."""
     from autopilot.allocation import ThrustAllocator
     from autopilot.control.pid import PIDController
-    from bridge.geo import DEFAULT_ORIGIN
     from autopilot.guidance import MissionGuidance
     from autopilot.mission_items import MissionItem
+    from bridge.geo import DEFAULT_ORIGIN
     from vehicle_sim.dynamics import Plant
     from vehicle_sim.sensors import SensorSuite, Truth
     from vehicle_sim.vehicle import load_vehicle

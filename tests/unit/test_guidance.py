@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
 from autopilot.guidance import MissionGuidance
 from autopilot.mission_items import MissionItem
+from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
 
 O = DEFAULT_ORIGIN
 

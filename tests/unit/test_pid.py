@@ -12,10 +12,10 @@ from autopilot.allocation import ThrustAllocator
 from autopilot.control.base import Reference
 from autopilot.control.pid import PIDController
 from autopilot.control.registry import available_controllers, make_controller
-from bridge.geo import DEFAULT_ORIGIN
 from autopilot.guidance import MissionGuidance
 from autopilot.kinematics import restoring_forces, wrap_angle
 from autopilot.mission_items import MissionItem
+from bridge.geo import DEFAULT_ORIGIN
 from vehicle_sim.vehicle import load_vehicle
 
 
