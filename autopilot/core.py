@@ -30,7 +30,7 @@ from autopilot.control.registry import make_controller
 from autopilot.estimation import NavigationEstimator
 from autopilot.gcs.personality import Mode
 from autopilot.guidance import MissionGuidance
-from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
+from bridge.geo import DEFAULT_ORIGIN, GeoOrigin, declination_rad
 
 HOLD_MODES = frozenset(
     {Mode.HOLD, Mode.POSITION_HOLD, Mode.DEPTH_HOLD, Mode.STABILIZE, Mode.GUIDED, Mode.CIRCLE}
@@ -49,6 +49,7 @@ class CoreConfig:
     cruise_speed: float = 0.25  # seed 000's cruise speed
     acceptance_radius: float = 0.3
     item0_is_home: bool = False  # ArduPilot convention (mission item 0 = home); PX4: item 0 is a waypoint
+    mag_declination_rad: float = field(default_factory=declination_rad)  # east of true north, at the home
 
 
 @dataclass

@@ -15,7 +15,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from pymavlink.dialects.v20 import common as mavlink
+from bridge.mavlink import Endpoint, MavCodec, mavlink2, parse_endpoint
 
 # Messages the autopilot may use for estimation. HIL_STATE_QUATERNION is deliberately not among them.
 SENSOR_MESSAGES = frozenset({"HIL_SENSOR", "ODOMETRY", "HIL_GPS", "SCALED_PRESSURE"})
@@ -23,29 +23,6 @@ SENSOR_MESSAGES = frozenset({"HIL_SENSOR", "ODOMETRY", "HIL_GPS", "SCALED_PRESSU
 
 class HilLinkError(RuntimeError):
     """The HIL link could not be opened (one line: what and how to fix)."""
-
-
-@dataclass
-class HilEndpoint:
-    """Where the simulator listens: `tcp:HOST:PORT` (default tcp:127.0.0.1:4560) or `udp:HOST:PORT`."""
-
-    kind: str
-    host: str
-    port: int
-
-    @classmethod
-    def parse(cls, spec: str) -> HilEndpoint:
-        parts = spec.split(":")
-        if len(parts) == 2 and parts[0] in ("tcp", "udp"):
-            parts = [parts[0], "127.0.0.1", parts[1]]
-        if len(parts) != 3 or parts[0] not in ("tcp", "udp") or not parts[2].isdigit():
-            raise HilLinkError(
-                f"bad HIL endpoint {spec!r}: use tcp:HOST:PORT or udp:HOST:PORT (e.g. tcp:127.0.0.1:4560)"
-            )
-        return cls(parts[0], parts[1], int(parts[2]))
-
-    def __str__(self) -> str:
-        return f"{self.kind}:{self.host}:{self.port}"
 
 
 @dataclass
@@ -63,11 +40,13 @@ class HilClient:
     """MAVLink client of the simulator's HIL link."""
 
     def __init__(
-        self, endpoint: str | HilEndpoint = "tcp:127.0.0.1:4560", sysid: int = 1, compid: int = 1
+        self, endpoint: str | Endpoint = "tcp:127.0.0.1:4560", sysid: int = 1, compid: int = 1
     ) -> None:
-        self.endpoint = endpoint if isinstance(endpoint, HilEndpoint) else HilEndpoint.parse(endpoint)
-        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self.mav.robust_parsing = True
+        try:
+            self.endpoint = endpoint if isinstance(endpoint, Endpoint) else parse_endpoint(endpoint)
+        except ValueError as exc:
+            raise HilLinkError(f"{exc} (give the simulator's address, e.g. tcp:127.0.0.1:4560)") from None
+        self.codec = MavCodec(sysid, compid)
         self.sock: socket.socket | None = None
         self.counters = HilCounters()
 
@@ -85,11 +64,10 @@ class HilClient:
                     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                     s.connect(addr)
                     # the simulator learns our address from the first datagram
-                    s.send(
-                        self.mav.heartbeat_encode(
-                            mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0
-                        ).pack(self.mav)
+                    hb = mavlink2.MAVLink_heartbeat_message(
+                        mavlink2.MAV_TYPE_SUBMARINE, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 0, 3
                     )
+                    s.send(self.codec.encode(hb))
                 s.setblocking(False)
                 self.sock = s
                 return
@@ -139,16 +117,9 @@ class HilClient:
 
     def _parse(self, data: bytes) -> list:
         msgs = []
-        try:
-            parsed = self.mav.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some corrupt input even in robust mode
-            self.counters.bad_bytes += len(data)
-            return msgs
-        for msg in parsed:
+        before = self.codec.counters.bad_bytes
+        for msg in self.codec.decode(data):
             kind = msg.get_type()
-            if kind == "BAD_DATA":
-                self.counters.bad_bytes += len(getattr(msg, "data", b"")) or 1
-                continue
             self.counters.messages += 1
             self.counters.by_type[kind] = self.counters.by_type.get(kind, 0) + 1
             if kind == "HIL_STATE_QUATERNION":
@@ -158,6 +129,7 @@ class HilClient:
                 self.counters.ignored += 1
                 continue
             msgs.append(msg)
+        self.counters.bad_bytes += self.codec.counters.bad_bytes - before
         return msgs
 
     # -- send --------------------------------------------------------------------------------------
@@ -167,22 +139,22 @@ class HilClient:
         for i, c in enumerate(controls[:16]):
             c = float(c)
             vals[i] = 0.0 if not math.isfinite(c) else max(-1.0, min(1.0, c))
-        self._send(self.mav.hil_actuator_controls_encode(int(time_usec), vals, mode, flags))
+        msg = mavlink2.MAVLink_hil_actuator_controls_message(int(time_usec), vals, mode, flags)
+        self._send(self.codec.encode(msg))
 
-    def _send(self, msg) -> None:
+    def _send(self, buf: bytes) -> None:
         if self.sock is None:
             return
         try:
-            self.sock.sendall(msg.pack(self.mav)) if self.endpoint.kind == "tcp" else self.sock.send(
-                msg.pack(self.mav)
-            )
+            if self.endpoint.kind == "tcp":
+                # a lockstep answer must not be dropped: block (briefly) while the TCP buffer is full
+                self.sock.setblocking(True)
+                try:
+                    self.sock.sendall(buf)
+                finally:
+                    self.sock.setblocking(False)
+            else:
+                self.sock.send(buf)
             self.counters.sent += 1
-        except BlockingIOError:
-            # TCP buffer full: block briefly rather than drop a lockstep answer
-            self.sock.setblocking(True)
-            try:
-                self.sock.sendall(msg.pack(self.mav))
-            finally:
-                self.sock.setblocking(False)
         except OSError:
             self.close()

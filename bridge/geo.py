@@ -47,3 +47,13 @@ class GeoOrigin:
 
 # Default home: a harbour basin (Trondheim fjord), surface at 0 m AMSL as ArduSub expects.
 DEFAULT_ORIGIN = GeoOrigin(63.4389, 10.3990, 0.0)
+
+# Earth magnetic field at DEFAULT_ORIGIN (NED, gauss): about 13.4 uT north, 0.8 uT east, 50.5 uT down, i.e. a
+# declination of 3.4 deg east, close to the world magnetic model's value for Trondheim. The simulator's
+# magnetometer uses it; the autopilot needs its declination (as a real one needs COMPASS_DEC or a WMM table).
+DEFAULT_EARTH_FIELD_NED_GAUSS = (0.134, 0.008, 0.505)
+
+
+def declination_rad(field_ned: tuple[float, float, float] = DEFAULT_EARTH_FIELD_NED_GAUSS) -> float:
+    """Magnetic declination (rad, east of true north) of an earth-field vector in NED."""
+    return math.atan2(field_ned[1], field_ned[0])

@@ -37,11 +37,13 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from bridge.geo import DEFAULT_EARTH_FIELD_NED_GAUSS
+
 G_STANDARD = 9.80665  # m/s^2
 ATMOSPHERE_PA = 101325.0
 RHO_FRESH = 997.0  # kg/m^3
 RHO_SALT = 1025.0  # kg/m^3
-EARTH_FIELD_NED_GAUSS = (0.134, 0.008, 0.505)
+EARTH_FIELD_NED_GAUSS = DEFAULT_EARTH_FIELD_NED_GAUSS  # at the default home (bridge.geo)
 
 
 # --------------------------------------------------------------------------------------------- scheduling

@@ -1,0 +1,127 @@
+"""AutopilotCore in-process: modes, arming, missions, controller sample time, bad input.
+
+The neighbours are real (vehicle_sim Plant and SensorSuite) but wired directly, without transport: this is the
+pure pipeline the autopilot process and the scenario runner share.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from autopilot.commander import Commander
+from autopilot.core import AutopilotCore, CoreConfig
+from autopilot.gcs.personality import Mode
+from autopilot.mission_items import MissionItem
+from bridge.geo import DEFAULT_ORIGIN
+from vehicle_sim.dynamics import Plant
+from vehicle_sim.sensors import SensorSuite
+from vehicle_sim.simulator import SimulatorCore
+from vehicle_sim.vehicle import load_vehicle
+
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+MAV_CMD_NAV_WAYPOINT = 16
+
+
+class Loop:
+    """Simulator core and autopilot core in one loop (IMU period ticks, control at the core's rate)."""
+
+    def __init__(self, vehicle: str = "bluerov2-heavy", controller: str = "pid", seed: int = 1):
+        self.vehicle = load_vehicle(vehicle)
+        self.sim = SimulatorCore(Plant(self.vehicle), SensorSuite(seed=seed), len(self.vehicle.thrusters))
+        self.cmd = Commander()
+        self.core = AutopilotCore(self.vehicle, self.cmd, CoreConfig(controller=controller))
+        self.outputs = []
+
+    def run(self, seconds: float) -> None:
+        for _ in range(round(seconds / self.sim.period_s)):
+            frame, _truth, _ = self.sim.sense()
+            t = frame.t_us * 1e-6
+            if frame.imu is not None:
+                self.core.on_imu(
+                    t, frame.imu.accel, frame.imu.gyro, frame.imu.mag if frame.imu.mag_fresh else None
+                )
+            if frame.pressure is not None:
+                self.core.on_pressure(t, frame.pressure.abs_pressure_pa)
+            if frame.navfix is not None:
+                self.core.on_navfix(t, frame.navfix.position_ned, frame.navfix.velocity_body)
+            if self.core.control_due(t):
+                out = self.core.step(t)
+                self.outputs.append(out)
+                self.sim.set_commands(out.commands)
+            self.sim.advance()
+
+    def truth_pos(self) -> np.ndarray:
+        return np.asarray(self.sim.plant.eta())[:3]
+
+
+def waypoint(seq: int, north: float, east: float, depth: float) -> MissionItem:
+    lat, lon, _ = DEFAULT_ORIGIN.to_geodetic(north, east, 0.0)
+    return MissionItem(
+        seq,
+        MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        MAV_CMD_NAV_WAYPOINT,
+        x=round(lat * 1e7),
+        y=round(lon * 1e7),
+        z=-depth,
+        param2=0.3,
+    )
+
+
+def test_disarmed_gives_zero_thrust_and_armed_hold_keeps_the_point():
+    loop = Loop()
+    loop.run(2.0)
+    assert all(np.all(o.commands == 0) for o in loop.outputs)
+    assert len(loop.outputs) == pytest.approx(2.0 * 50, abs=1)  # 50 Hz grid over 2 s
+    ok, why = loop.cmd.arm()
+    assert ok, why
+    loop.cmd.set_mode(Mode.HOLD)
+    start = loop.truth_pos().copy()
+    loop.run(20.0)
+    assert np.any(loop.outputs[-1].commands != 0)
+    assert np.linalg.norm(loop.truth_pos() - start) < 0.05
+
+
+def test_mission_runs_to_completion_and_reports_progress():
+    loop = Loop()
+    loop.run(1.0)
+    loop.cmd.replace_mission([waypoint(0, 1.0, 0.0, 0.5), waypoint(1, 1.0, 1.0, 1.0)])
+    assert loop.cmd.arm()[0]
+    assert loop.cmd.start_mission()[0]
+    reached: list[int] = []
+    for _ in range(60):
+        loop.run(1.0)
+        reached += [s for o in loop.outputs for s in o.reached]
+        loop.outputs.clear()
+        if loop.cmd.mission_complete:
+            break
+    assert loop.cmd.mission_complete
+    assert reached == [0, 1]
+    assert np.linalg.norm(loop.truth_pos() - [1.0, 1.0, 1.0]) < 0.3
+
+
+def test_bad_sensor_values_are_refused_and_the_output_stays_finite():
+    loop = Loop()
+    loop.run(1.0)
+    with pytest.raises(ValueError):
+        loop.core.on_imu(1.0, [np.nan, 0, -9.8], [0, 0, 0])
+    with pytest.raises(ValueError):
+        loop.core.on_pressure(1.0, np.inf)
+    loop.cmd.arm()
+    loop.cmd.set_mode(Mode.HOLD)
+    loop.run(1.0)
+    assert all(np.all(np.isfinite(o.commands)) for o in loop.outputs)
+
+
+def test_controller_runs_at_its_own_sample_time():
+    loop = Loop()
+    loop.run(0.5)
+    loop.core.controller.h = 0.2  # a slow controller (seed 000 uses h = 0.2 s) under a 50 Hz loop
+    loop.cmd.arm()
+    loop.cmd.set_mode(Mode.HOLD)
+    loop.outputs.clear()
+    loop.run(2.0)
+    ran = [o.t for o in loop.outputs if o.controller_ran]
+    assert len(loop.outputs) == pytest.approx(100, abs=1)
+    assert len(ran) == pytest.approx(10, abs=1)
+    assert np.allclose(np.diff(ran), 0.2, atol=1e-6)

@@ -1,0 +1,85 @@
+"""HilClient: the autopilot's end of the HIL link, against a plain TCP socket playing the simulator."""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+
+import pytest
+
+from autopilot.hil_client import HilClient, HilLinkError
+from bridge.lockstep import LOCKSTEP
+from bridge.mavlink import MavCodec, mavlink2
+
+
+@pytest.fixture
+def link():
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    client = HilClient(f"tcp:127.0.0.1:{srv.getsockname()[1]}")
+    client.connect(timeout_s=5)
+    peer, _ = srv.accept()
+    yield client, peer
+    client.close()
+    peer.close()
+    srv.close()
+
+
+def _sensor(t_us: int):
+    return mavlink2.MAVLink_hil_sensor_message(
+        t_us, 0, 0, -9.8, 0, 0, 0, 0.2, 0, 0.4, 1013.0, 0, 0, 15, 0x3FF, 0
+    )
+
+
+def _recv(client: HilClient, n: int, timeout: float = 2.0) -> list:
+    out: list = []
+    deadline = time.monotonic() + timeout
+    while len(out) < n and time.monotonic() < deadline:
+        out += client.poll()
+        time.sleep(0.005)
+    return out
+
+
+def test_sensor_messages_pass_truth_is_dropped_and_junk_counted(link):
+    client, peer = link
+    sim = MavCodec(1, 51)
+    truth = mavlink2.MAVLink_hil_state_quaternion_message(
+        1, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+    )
+    peer.sendall(sim.encode(truth) + b"garbage-bytes" + sim.encode(_sensor(4000)))
+    msgs = _recv(client, 1)
+    assert [m.get_type() for m in msgs] == ["HIL_SENSOR"]
+    assert msgs[0].time_usec == 4000
+    assert client.counters.truth_dropped == 1
+    assert client.counters.bad_bytes > 0
+
+
+def test_actuator_answer_echoes_time_and_clamps_bad_values(link):
+    client, peer = link
+    client.send_actuators(123456, [0.5, math.nan, 7.0, -math.inf], LOCKSTEP)
+    peer.settimeout(2)
+    got = MavCodec(255, 0).decode(peer.recv(4096))
+    assert len(got) == 1 and got[0].get_type() == "HIL_ACTUATOR_CONTROLS"
+    m = got[0]
+    assert m.time_usec == 123456 and m.flags == LOCKSTEP
+    assert list(m.controls[:4]) == [0.5, 0.0, 1.0, 0.0]
+    assert all(c == 0.0 for c in m.controls[4:])
+
+
+def test_peer_close_marks_disconnected(link):
+    client, peer = link
+    peer.close()
+    _recv(client, 1, timeout=0.3)
+    assert not client.connected
+
+
+def test_bad_endpoint_and_unreachable_simulator_are_one_line_errors(free_tcp_port):
+    with pytest.raises(HilLinkError) as e:
+        HilClient("tcp:localhost")
+    assert "\n" not in str(e.value)
+    c = HilClient(f"tcp:127.0.0.1:{free_tcp_port}")
+    with pytest.raises(HilLinkError) as e:
+        c.connect(timeout_s=0.3)
+    assert "start vehicle-sim" in str(e.value) and "\n" not in str(e.value)
