@@ -66,6 +66,7 @@ class StepOutput:
     reached: list[int] = field(default_factory=list)
     finished: bool = False
     controller_ran: bool = False
+    warnings: list[str] = field(default_factory=list)  # the controller's new warnings (for STATUSTEXT)
 
 
 class AutopilotCore:
@@ -186,11 +187,12 @@ class AutopilotCore:
             if self._next_ctrl_update_t <= t:
                 self._next_ctrl_update_t = t + h
             ran = True
+        warnings = list(self.controller.warnings()) if ran and hasattr(self.controller, "warnings") else []
         f, scale = self.allocator.allocate_with_scale(self._tau)
         if hasattr(self.controller, "notify_saturation"):
             self.controller.notify_saturation(scale)
         commands = np.clip(self.allocator.commands(f), -1.0, 1.0)
-        out = StepOutput(t, commands, self._tau.copy(), scale, eta, nu, ref, reached, finished, ran)
+        out = StepOutput(t, commands, self._tau.copy(), scale, eta, nu, ref, reached, finished, ran, warnings)
         self.last = out
         return out
 

@@ -13,7 +13,26 @@ def _make_pid(vehicle) -> Controller:
     return PIDController(vehicle)
 
 
-_FACTORIES: dict[str, Callable[..., Controller]] = {"pid": _make_pid}
+def _make_seed(module: str, cls: str) -> Callable[..., Controller]:
+    """Lazy factory (issue 5 controllers): autopilot.control.<module>.<cls>(vehicle)."""
+
+    def make(vehicle) -> Controller:
+        import importlib
+
+        return getattr(importlib.import_module(f"autopilot.control.{module}"), cls)(vehicle)
+
+    return make
+
+
+_FACTORIES: dict[str, Callable[..., Controller]] = {
+    "pid": _make_pid,
+    "dtac": _make_seed("dtac", "DTACController"),
+    "backstepping": _make_seed("backstepping", "BacksteppingController"),
+    "l1": _make_seed("l1", "L1Controller"),
+    "ansf": _make_seed("ansf", "ANSFController"),
+    "stsmc": _make_seed("stsmc", "STSMCController"),
+    "quad_pid": _make_seed("quad_pid", "QuadPIDController"),
+}
 
 
 def register_controller(name: str, factory: Callable[..., Controller]) -> None:

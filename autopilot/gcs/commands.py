@@ -78,7 +78,7 @@ class CommandHandler:
         try:
             res = self._dispatch(cmd, p, is_int)
         except Exception as exc:  # a bug in one command must never kill the loop
-            res = CommandResult(FAILED, notice=f"cmd {cmd} failed: {exc}"[:50])
+            res = CommandResult(FAILED, notice=f"cmd {cmd} failed: {exc}")
         ack = M.MAVLink_command_ack_message(
             cmd, res.result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
         )
@@ -121,6 +121,11 @@ class CommandHandler:
             msgs = self.request_message(int(p[0]))
             if msgs is None:
                 return CommandResult(UNSUPPORTED)
+            return CommandResult(ACCEPTED, messages=msgs)
+        if cmd == M.MAV_CMD_GET_HOME_POSITION:  # deprecated, but MAVProxy and older QGC still send it
+            msgs = self.request_message(M.MAVLINK_MSG_ID_HOME_POSITION)
+            if not msgs:
+                return CommandResult(FAILED)  # no home yet: quiet, clients poll for it
             return CommandResult(ACCEPTED, messages=msgs)
         if cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             msgs = self.request_message(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION) or []

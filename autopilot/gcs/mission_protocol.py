@@ -282,7 +282,7 @@ class MissionProtocol:
     def _fail(self, up: _Upload, code: int, why: str):
         self.upload = None
         self.stats.uploads_rejected += 1
-        self.notices.append(f"Mission rejected: {why}"[:50])
+        self.notices.append(f"Mission rejected: {why}")
         return self._ack(up.partner, code, up.mission_type)
 
     def _request(self, up: _Upload):

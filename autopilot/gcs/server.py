@@ -35,6 +35,7 @@ from autopilot.gcs.view import VehicleView
 M = mavlink
 DEFAULT_ENDPOINTS = ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540"]
 PARAMS_PER_POLL = 40
+MAX_STATUSTEXT = 200  # chars; longer texts are cut (4 STATUSTEXT chunks)
 
 # MAVLink FTP (we have no file system to offer: every request gets a NAK so clients fall back at once)
 FTP_OP_TERMINATE, FTP_OP_RESET, FTP_OP_ACK, FTP_OP_NAK = 1, 2, 128, 129
@@ -95,6 +96,7 @@ class GcsServer:
         self.stats = ServerStats()
         self._param_queue: deque[int] = deque()
         self._text_queue: deque[tuple[int, str]] = deque(maxlen=100)
+        self._text_id = 0
         self._t0 = time.monotonic()
         self.link = UdpLink(self.config.endpoints, self.config.sysid, self.config.compid)
 
@@ -125,12 +127,25 @@ class GcsServer:
                 self.stats.handler_errors += 1
         while self._text_queue:
             sev, text = self._text_queue.popleft()
-            self.link.send(M.MAVLink_statustext_message(sev, text.encode("ascii", "replace")[:50], 0, 0))
+            for msg in self._statustext_chunks(sev, text):
+                self.link.send(msg)
             self.stats.statustexts += 1
 
     def statustext(self, severity: int, text: str) -> None:
-        """Queue a STATUSTEXT (MAV_SEVERITY, <= 50 chars sent)."""
+        """Queue a STATUSTEXT (MAV_SEVERITY; over 50 chars it goes out in chunks, up to MAX_STATUSTEXT)."""
         self._text_queue.append((int(severity), str(text)))
+
+    def _statustext_chunks(self, severity: int, text: str) -> list:
+        """STATUSTEXT messages for `text`: one if it fits in 50 chars, else MAVLink 2 chunks (id != 0,
+        chunk_seq 0..n-1, the last one shorter than 50 or followed by an empty chunk) that GCSs reassemble."""
+        raw = text.encode("ascii", "replace")[:MAX_STATUSTEXT]
+        if len(raw) <= 50:
+            return [M.MAVLink_statustext_message(severity, raw, 0, 0)]
+        self._text_id = self._text_id % 0xFFFF + 1
+        parts = [raw[i : i + 50] for i in range(0, len(raw), 50)]
+        if len(parts[-1]) == 50:
+            parts.append(b"")  # a full last chunk needs a terminating empty one
+        return [M.MAVLink_statustext_message(severity, p, self._text_id, k) for k, p in enumerate(parts)]
 
     def mission_item_reached(self, seq: int) -> None:
         """The loop reports that mission item `seq` was reached."""

@@ -12,6 +12,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.commander import Commander
+from autopilot.gcs import esc_messages
 from autopilot.gcs.personality import Mode, Personality
 from autopilot.gcs.view import VehicleView
 
@@ -33,13 +34,22 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "GPS_RAW_INT": 2.0,
     "SERVO_OUTPUT_RAW": 5.0,
     "ESC_TELEMETRY_1_TO_4": 5.0,
+    "ESC_STATUS": 5.0,
+    "ESC_INFO": 1.0,
     "MISSION_CURRENT": 1.0,
     "NAMED_VALUE_FLOAT": 5.0,
 }
 ARDUPILOT_ONLY = {"ESC_TELEMETRY_1_TO_4"}
+PX4_ONLY = {"ESC_STATUS", "ESC_INFO"}  # common.xml ESC messages, hand-encoded (autopilot.gcs.esc_messages)
+HAND_ENCODED_IDS = {
+    "ESC_STATUS": esc_messages.MAVLINK_MSG_ID_ESC_STATUS,
+    "ESC_INFO": esc_messages.MAVLINK_MSG_ID_ESC_INFO,
+}
 
 
 def msg_id(name: str) -> int:
+    if name in HAND_ENCODED_IDS:
+        return HAND_ENCODED_IDS[name]
     return getattr(M, f"MAVLINK_MSG_ID_{name}")
 
 
@@ -140,9 +150,11 @@ class TelemetryBuilder:
         self.personality = personality
         self.commander = commander
         self.mav_type = mav_type
+        self.esc_info_counter = 0  # ESC_INFO.counter: ESC_INFO messages built so far
 
     def build(self, name: str, v: VehicleView) -> list:
-        if name in ARDUPILOT_ONLY and self.personality.autopilot != M.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        is_apm = self.personality.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
+        if (name in ARDUPILOT_ONLY and not is_apm) or (name in PX4_ONLY and is_apm):
             return []
         fn = getattr(self, "_" + name.lower(), None)
         return fn(v) if fn is not None else []
@@ -331,6 +343,46 @@ class TelemetryBuilder:
             )
             cls = getattr(M, f"MAVLink_esc_telemetry_{g + 1}_to_{g + 4}_message")
             out.append(cls(**kw))
+        return out
+
+    def _esc_status(self, v: VehicleView) -> list:
+        """ESC_STATUS per group of 4 ESCs: signed rpm, V, A (NaN-free: non-finite values sent as 0)."""
+        out = []
+        for g in range(0, len(v.esc), 4):
+            group = v.esc[g : g + 4]
+            group = group + [type(group[0])()] * (4 - len(group))
+            out.append(
+                esc_messages.MAVLink_esc_status_message(
+                    g,
+                    v.time_boot_ms * 1000,
+                    [_i(e.rpm, -(2**31), 2**31 - 1) for e in group],
+                    [e.voltage if math.isfinite(e.voltage) else 0.0 for e in group],
+                    [e.current if math.isfinite(e.current) else 0.0 for e in group],
+                )
+            )
+        return out
+
+    def _esc_info(self, v: VehicleView) -> list:
+        """ESC_INFO per group of 4: an ESC counts as online once it reported (voltage > 0); cdegC."""
+        out = []
+        for g in range(0, len(v.esc), 4):
+            group = v.esc[g : g + 4]
+            online = sum(1 << i for i, e in enumerate(group) if e.voltage > 0)
+            group = group + [type(group[0])()] * (4 - len(group))
+            out.append(
+                esc_messages.MAVLink_esc_info_message(
+                    g,
+                    v.time_boot_ms * 1000,
+                    self.esc_info_counter,
+                    len(v.esc),
+                    esc_messages.ESC_CONNECTION_TYPE_DRONECAN,
+                    online,
+                    [0] * 4,
+                    [0] * 4,
+                    [_i(e.temperature * 100, -32768, 32767) for e in group],
+                )
+            )
+            self.esc_info_counter = (self.esc_info_counter + 1) & 0xFFFF
         return out
 
     def _mission_current(self, v: VehicleView) -> list:

@@ -99,3 +99,18 @@ def test_speed_and_unknown_and_command_int():
     assert replies[0].result == M.MAV_RESULT_ACCEPTED
     assert c.home.lat_deg == pytest.approx(63.5) and c.home.lon_deg == pytest.approx(10.4)
     assert cmd(h, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)[0] == M.MAV_RESULT_ACCEPTED and c.mode is Mode.RTL
+
+
+def test_get_home_position_answers_home_or_fails():
+    c = Commander()
+    home = ["HOME"]
+    h = CommandHandler(
+        c, get_personality("ardusub"), StreamScheduler(), lambda mid: home if mid == 242 and c.home else None
+    )
+    res, notice = cmd(h, M.MAV_CMD_GET_HOME_POSITION)
+    assert res == M.MAV_RESULT_FAILED and notice is None  # clients poll: no STATUSTEXT spam
+    c.set_home(63.0, 10.0, 0.0)
+    replies, _ = h.handle(
+        wire(M.MAVLink_command_long_message(1, 1, M.MAV_CMD_GET_HOME_POSITION, 0, *[0.0] * 7))
+    )
+    assert replies[0].result == M.MAV_RESULT_ACCEPTED and replies[1:] == home
