@@ -1,0 +1,410 @@
+"""Scenario runners: the in-process lockstep loop (no transport) and the HIL path (two processes).
+
+In-process (``run_inprocess``): ScenarioSimCore (hil.sim_side) and AutopilotCore in one loop, in the order
+the lockstep HIL link imposes (docs/architecture.md): each IMU tick the simulator samples the due sensors, the
+autopilot takes them as it would from ODOMETRY / HIL_GPS / HIL_SENSOR (float32 wire values, pressure in
+hPa), runs a control step when one is due, and the thruster commands (int14-quantised like
+esc.RawCommand) act during the next physics tick. At the start (after the warm-up) the runner arms the
+vehicle and starts the mission -- what a GCS does over MAVLink on the HIL path.
+
+HIL path (``run_hil``): the same scenario on hil.stack.Stack in lockstep -- the scenario simulator process
+(hil.scenario_sim: vehicle_sim's loop + the scenario's events and warm-up) and the real autopilot process
+over the HIL TCP link and an mcast: CAN bus. The runner is the GCS: it uploads the mission over MAVLink,
+arms, switches to MISSION and writes the GCS-side telemetry log.
+
+Both return a RunResult whose arrays are sampled at the control rate in scenario time (s after the start):
+t, eta / nu (truth), eta_est / nu_est, eta_ref / eta_ref_dot, tau, commands, forces (N per thruster),
+scale and the controller's telemetry() values (``tele_<name>``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from autopilot.control.base import Reference
+from autopilot.mission_items import MissionItem
+from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
+from hil.scenario import ReferenceSpec, Scenario
+
+MAV_CMD_NAV_WAYPOINT = 16
+MAV_CMD_DO_CHANGE_SPEED = 178
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+RAW_CMD_MAX = 8191
+
+
+# --------------------------------------------------------------------------------------------- mission
+def mission_items(sc: Scenario, origin: GeoOrigin = DEFAULT_ORIGIN) -> list[MissionItem]:
+    """The scenario's mission as MAVLink items (what a GCS uploads): DO_CHANGE_SPEED, then one
+    NAV_WAYPOINT per waypoint (GLOBAL_RELATIVE_ALT_INT: lat/lon degE7, alt = -depth m; param1 hold s,
+    param2 acceptance radius m, param4 NaN = heading along the leg)."""
+    m = sc.mission
+    if m is None:
+        raise ValueError(f"scenario {sc.name} has no mission")
+    items = [MissionItem(0, 2, MAV_CMD_DO_CHANGE_SPEED, param1=1.0, param2=m.speed_m_s, param3=-1.0)]
+    for n, e, d in m.waypoints_ned(origin):
+        lat, lon, _ = origin.to_geodetic(float(n), float(e), 0.0)
+        items.append(
+            MissionItem(
+                len(items),
+                MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                MAV_CMD_NAV_WAYPOINT,
+                param1=m.hold_s,
+                param2=m.acceptance_radius_m,
+                param4=math.nan,
+                x=round(lat * 1e7),
+                y=round(lon * 1e7),
+                z=-float(d),
+            )
+        )
+    return items
+
+
+# ----------------------------------------------------------------------------------------- reference paths
+class ReferenceGuidance:
+    """A scenario reference path in the place of MissionGuidance (the same duck interface AutopilotCore
+    uses). Time: scenario time = loop time - t_start (s). Set-point steps give zero derivatives; the sine path
+    eta_r = offset + rate t + A sin(w t + phi) has its exact derivatives. yaw_along_path: psi_r =
+    atan2(e_dot, n_dot) with its derivative from the path curvature."""
+
+    def __init__(self, spec: ReferenceSpec, t_start: float) -> None:
+        self.spec = spec
+        self.t_start = float(t_start)
+        self.cruise_speed = 0.25
+        self.acceptance_radius = 0.3
+        self.finished = False
+        self.current_seq = -1
+
+    # MissionGuidance interface the core calls; a path ignores missions and holds
+    def load(self, items, start_eta) -> None: ...
+    def hold(self, eta) -> None: ...
+    def resume(self) -> None: ...
+    def return_to_launch(self) -> None: ...
+    def surface(self) -> None: ...
+    def set_current(self, seq: int) -> None: ...
+    def set_speed(self, v: float) -> None: ...
+
+    def pop_reached(self) -> list[int]:
+        return []
+
+    def reference(self, t: float, eta) -> Reference:
+        return reference_at(self.spec, max(t - self.t_start, 0.0))
+
+
+def reference_at(spec: ReferenceSpec, t: float) -> Reference:
+    """eta_r, eta_r_dot, eta_r_ddot of a reference path at scenario time t (s)."""
+    if spec.type == "steps":
+        eta = spec.eta0.copy() if spec.eta0 is not None else np.zeros(6)
+        for at, e in spec.steps:
+            if t + 1e-9 >= at:
+                eta = e.copy()
+        return Reference(eta)
+    w = 2.0 * math.pi / spec.period_s
+    arg = w * t + spec.phase_rad
+    eta = spec.offset + spec.rate * t + spec.amplitude * np.sin(arg)
+    d1 = spec.rate + spec.amplitude * w * np.cos(arg)
+    d2 = -spec.amplitude * w * w * np.sin(arg)
+    if spec.yaw_along_path:
+        vn, ve, an, ae = d1[0], d1[1], d2[0], d2[1]
+        v2 = vn * vn + ve * ve
+        if v2 > 1e-12:
+            eta[5] = math.atan2(ve, vn)
+            d1[5] = (vn * ae - ve * an) / v2
+            d2[5] = 0.0  # second derivative of the heading left out (small on gentle paths)
+    return Reference(eta, d1, d2)
+
+
+def replay_mission_reference(
+    sc: Scenario,
+    t: np.ndarray,
+    eta: np.ndarray,
+    start_s: float,
+    eta_start: np.ndarray | None = None,
+    origin: GeoOrigin = DEFAULT_ORIGIN,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The mission reference (eta_r, eta_r_dot per sample) of autopilot.guidance.MissionGuidance, replayed on
+    the given trajectory (scenario time t s, eta (n, 6) truth): the metric reference of both paths, so the
+    in-process and the HIL runs are judged against the same definition. eta_start: the autopilot's estimate
+    reported just before the start (held_estimate; the first leg starts from it, its heading sets the first
+    turn); default eta[0]. It differs from what the autopilot flew by the last sensor update before its
+    first armed step (sub-millimetre) and by the acceptance checks (truth instead of the estimate).
+    arrays["eta_ref_autopilot"] of an in-process run holds the reference the autopilot actually used."""
+    from autopilot.core import CoreConfig
+    from autopilot.guidance import MissionGuidance
+
+    if sc.mission is None:
+        n = len(t)
+        refs = [reference_at(sc.reference, float(tk)) for tk in t]
+        return (
+            np.array([r.eta_r for r in refs]).reshape(n, 6),
+            np.array([r.eta_r_dot for r in refs]).reshape(n, 6),
+        )
+    c = CoreConfig()
+    g = MissionGuidance(origin, cruise_speed=c.cruise_speed, acceptance_radius=c.acceptance_radius)
+    out_r, out_d = np.full((len(t), 6), np.nan), np.full((len(t), 6), np.nan)
+    if len(t) == 0:
+        return out_r, out_d
+    e0 = np.asarray(eta[0] if eta_start is None else eta_start, dtype=float)
+    g.load(mission_items(sc, origin), e0)
+    for k in range(len(t)):
+        r = g.reference(float(t[k]) + start_s, e0 if k == 0 else eta[k])
+        out_r[k], out_d[k] = r.eta_r, r.eta_r_dot
+    return out_r, out_d
+
+
+# --------------------------------------------------------------------------------------------- progress
+class Progress:
+    """A plain-text progress bar on stderr: [#####-----]  50%  t=45.0/90.0 s  210x real time."""
+
+    def __init__(self, total_s: float, label: str = "", stream=None, width: int = 30, enabled: bool = True):
+        self.total = max(float(total_s), 1e-9)
+        self.label = label
+        self.stream = sys.stderr if stream is None else stream
+        self.width = width
+        self.enabled = enabled
+        self._wall0 = time.monotonic()
+        self._last_pct = -1
+
+    def update(self, t_s: float, force: bool = False) -> None:
+        if not self.enabled:
+            return
+        pct = int(100 * min(max(t_s / self.total, 0.0), 1.0))
+        if pct == self._last_pct and not force:
+            return
+        self._last_pct = pct
+        wall = time.monotonic() - self._wall0
+        rtf = t_s / wall if wall > 0 else 0.0
+        n = pct * self.width // 100
+        bar = "#" * n + "-" * (self.width - n)
+        self.stream.write(f"\r{self.label}[{bar}] {pct:3d}%  t={t_s:6.1f}/{self.total:.1f} s  {rtf:6.0f}x")
+        self.stream.flush()
+
+    def done(self) -> None:
+        if self.enabled:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+# --------------------------------------------------------------------------------------------- results
+@dataclass
+class RunResult:
+    """Arrays (control rate, scenario time) and facts about the run."""
+
+    arrays: dict[str, np.ndarray]
+    events: list[tuple[float, str]] = field(default_factory=list)  # (scenario time s, name)
+    path: str = "inprocess"
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def speed(self) -> float:
+        """Simulated seconds per wall second."""
+        return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
+
+
+class _Recorder:
+    """Collects one row per control step."""
+
+    def __init__(self, n_thr: int) -> None:
+        self.rows: dict[str, list] = {
+            k: [] for k in ("t", "eta", "nu", "eta_est", "nu_est", "eta_ref", "eta_ref_dot", "tau",
+                            "commands", "forces", "scale")
+        }  # fmt: skip
+        self.tele: dict[str, list[float]] = {}
+        self.n = n_thr
+
+    def add(self, t: float, eta, nu, out, forces, telemetry: dict[str, float]) -> None:
+        r = self.rows
+        r["t"].append(t)
+        r["eta"].append(np.asarray(eta, float))
+        r["nu"].append(np.asarray(nu, float))
+        r["eta_est"].append(np.asarray(out.eta, float))
+        r["nu_est"].append(np.asarray(out.nu, float))
+        ref = out.ref
+        r["eta_ref"].append(ref.eta_r.copy() if ref is not None else np.full(6, np.nan))
+        r["eta_ref_dot"].append(ref.eta_r_dot.copy() if ref is not None else np.full(6, np.nan))
+        r["tau"].append(np.asarray(out.tau, float))
+        r["commands"].append(np.asarray(out.commands, float))
+        r["forces"].append(np.asarray(forces, float))
+        r["scale"].append(float(out.scale))
+        k = len(r["t"]) - 1
+        for name, v in telemetry.items():
+            col = self.tele.setdefault(name, [math.nan] * k)
+            col.append(float(v))
+        for col in self.tele.values():
+            if len(col) < k + 1:
+                col.append(math.nan)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {k: np.array(v, dtype=float) for k, v in self.rows.items()}
+        for name, col in self.tele.items():
+            out[f"tele_{name}"] = np.array(col, dtype=float)
+        return out
+
+
+def _f32(x) -> float:
+    return float(np.float32(x))
+
+
+def _f32v(a) -> np.ndarray:
+    return np.asarray(a, dtype=np.float32).astype(float)
+
+
+def feed_frame(core, frame, origin: GeoOrigin, pspec) -> None:
+    """Hand one sensor frame to AutopilotCore as autopilot.app does from the HIL messages (float32 wire
+    values; pressure through hPa; GPS through degE7 / mm)."""
+    t = frame.t_us * 1e-6
+    nf = frame.navfix
+    if nf is not None:
+        core.on_navfix(t, _f32v(nf.position_ned), _f32v(nf.velocity_body), list(_f32v(nf.q_wxyz)))
+    g = frame.gps
+    if g is not None:
+        lat, lon, alt = origin.to_geodetic(*[float(v) for v in g.position_ned])
+        core.on_gps(t, round(lat * 1e7) * 1e-7, round(lon * 1e7) * 1e-7, round(alt * 1000.0) * 1e-3)
+    imu = frame.imu
+    if imu is not None:
+        mag = list(_f32v(imu.mag)) if imu.mag_fresh else None
+        core.on_imu(t, list(_f32v(imu.accel)), list(_f32v(imu.gyro)), mag)
+        if frame.pressure is not None:
+            core.on_pressure(t, _f32(frame.pressure.abs_pressure_pa / 100.0) * 100.0)
+
+
+def quantize_commands(c: np.ndarray) -> np.ndarray:
+    """What an ESC receives over esc.RawCommand: round(c * 8191) / 8191 (architecture.md, Thrusters)."""
+    return (
+        np.clip(np.round(np.asarray(c, dtype=float) * RAW_CMD_MAX), -RAW_CMD_MAX, RAW_CMD_MAX) / RAW_CMD_MAX
+    )
+
+
+def build_autopilot(sc: Scenario):
+    """AutopilotCore for the scenario: controller, gains, h, loop rate, water density (what the autopilot
+    process gets from --controller, --rate and its parameter file)."""
+    from autopilot.commander import Commander
+    from autopilot.core import AutopilotCore, CoreConfig
+    from vehicle_sim.vehicle import load_vehicle
+
+    vehicle = load_vehicle(sc.vehicle)
+    cfg = CoreConfig(
+        controller=sc.controller.name,
+        loop_rate_hz=sc.loop_rate_hz,
+        origin=DEFAULT_ORIGIN,
+        water_density=water_density(sc),
+    )
+    core = AutopilotCore(vehicle, Commander(), cfg)
+    for k, v in sc.controller.gains.items():
+        core.controller.set_param(k, v)
+    if sc.controller.h is not None:
+        core.controller.h = sc.controller.h
+    return core
+
+
+def water_density(sc: Scenario) -> float:
+    """kg/m^3 the autopilot uses for depth from pressure (its WATER_RHO): the scenario's, else the vehicle
+    file's (the operator sets WATER_RHO to the water the vehicle is in)."""
+    from vehicle_sim.vehicle import load_vehicle
+
+    return float(sc.water_density if sc.water_density is not None else load_vehicle(sc.vehicle).rho_kg_m3)
+
+
+def start_scenario(core, sc: Scenario, t_start: float) -> None:
+    """Arm and start: the mission (MISSION mode) or the reference path (GUIDED, path guidance)."""
+    from autopilot.gcs.personality import Mode
+
+    cmd = core.commander
+    if sc.mission is not None:
+        cmd.replace_mission(mission_items(sc))
+        cmd.arm(force=True)
+        ok, why = cmd.start_mission(0)
+        if not ok:
+            raise RuntimeError(why)
+    else:
+        core.guidance = ReferenceGuidance(sc.reference, t_start)
+        cmd.arm(force=True)
+        cmd.set_mode(Mode.GUIDED)
+
+
+def held_estimate(core) -> np.ndarray:
+    """The autopilot's estimate (eta, 6) as its GCS face reports it while the HIL simulator holds before the
+    start tick (LOCAL_POSITION_NED x y z and ATTITUDE roll pitch yaw, float32): the start point of the
+    replayed metric reference on both paths."""
+    eta, _ = core.estimator.estimate()
+    return _f32v(eta)
+
+
+def run_inprocess(
+    sc: Scenario, progress: bool = True, on_progress: Callable[[float], None] | None = None
+) -> RunResult:
+    """Run the scenario in one process, lockstep, no transport. Deterministic: same scenario, same arrays."""
+    from hil.sim_side import build_sim_core
+
+    core = build_autopilot(sc)
+    sim = build_sim_core(sc, core.period)
+    pspec = sim.sensors.config.pressure
+    origin = core.config.origin
+    rec = _Recorder(sim.n)
+    end_us = sim.start_us + round(sc.duration_s * 1e6)
+    bar = Progress(sc.duration_s, f"{sc.name} (in-process) ", enabled=progress)
+    started = False
+    eta_hold = None
+    cmds = np.zeros(sim.n)
+    wall0 = time.perf_counter()
+    while sim.t_us < end_us:
+        frame, _truth, _due = sim.sense()
+        t = sim.t_s
+        if sim.t_us == 0:
+            # the wire loses the first tick's ODOMETRY / HIL_GPS: the simulator sends them before the
+            # autopilot has connected and re-sends only HIL_SENSOR (vehicle_sim.simulator._wait_answer)
+            frame = dataclasses.replace(frame, navfix=None, gps=None)
+        if not started and sim.t_us >= sim.start_us:
+            eta_hold = held_estimate(core)
+        feed_frame(core, frame, origin, pspec)
+        if not started and sim.t_us >= sim.start_us:
+            start_scenario(core, sc, t)
+            started = True
+        if core.control_due(t):
+            out = core.step(t)
+            cmds = quantize_commands(out.commands)
+            if started:
+                p = sim.plant
+                rec.add(sim.t_rel_s, p.eta(), p.nu(), out, p.thruster_forces(), core.controller.telemetry())
+                bar.update(sim.t_rel_s)
+                if on_progress is not None:
+                    on_progress(sim.t_rel_s)
+        sim.set_commands(cmds)
+        sim.advance()
+    wall = time.perf_counter() - wall0
+    bar.update(sc.duration_s, force=True)
+    bar.done()
+    arrays = rec.arrays()
+    arrays["eta_ref_autopilot"] = arrays["eta_ref"]
+    arrays["eta_ref"], arrays["eta_ref_dot"] = replay_mission_reference(
+        sc,
+        arrays["t"],
+        arrays["eta"],
+        sim.start_us * 1e-6,
+        eta_hold if started else None,
+    )
+    return RunResult(
+        arrays,
+        list(sim.fired),
+        "inprocess",
+        wall,
+        end_us * 1e-6,  # simulated s, warm-up included (it is stepped too)
+        {"warmup_s": sim.start_us * 1e-6, "imu_period_s": sim.period_s, "control_period_s": core.period},
+    )
+
+
+def run_hil(sc: Scenario, out_dir, bus: str | None = None, progress: bool = True, **ports) -> RunResult:
+    """The scenario through two processes (see the module docstring; hil.hil_path does the work).
+    ports: hil_port (TCP), gcs_port (UDP); free ones by default."""
+    from hil.hil_path import run_hil as _run
+
+    return _run(sc, out_dir, bus=bus, progress=progress, **ports)
