@@ -78,7 +78,9 @@ class AutopilotCore:
         self.commander = commander or Commander()
         self.period = 1.0 / float(self.config.loop_rate_hz)
         self.estimator = NavigationEstimator(
-            water_density=self.config.water_density, origin=self.config.origin
+            water_density=self.config.water_density,
+            origin=self.config.origin,
+            mag_declination_rad=self.config.mag_declination_rad,
         )
         self.allocator = ThrustAllocator(vehicle)
         self.guidance = self._new_guidance()

@@ -80,6 +80,9 @@ def test_disarmed_gives_zero_thrust_and_armed_hold_keeps_the_point():
     loop.run(20.0)
     assert np.any(loop.outputs[-1].commands != 0)
     assert np.linalg.norm(loop.truth_pos() - start) < 0.05
+    # the estimator knows the simulated earth field's declination (3.4 deg): heading within 0.6 deg of truth
+    eta_hat, _ = loop.core.estimator.estimate()
+    assert abs(eta_hat[5] - loop.sim.plant.eta()[5]) < 0.01
 
 
 def test_mission_runs_to_completion_and_reports_progress():
