@@ -298,6 +298,11 @@ def _thruster(i: int, t: Any, fname: str) -> ThrusterSpec:
 
 def parse_vehicle(data: dict[str, Any], fname: str = "<dict>") -> VehicleModel:
     """Build a VehicleModel from an already-parsed TOML dict. Raises VehicleFileError (one line)."""
+    if data.get("kind") == "multicopter":
+        raise VehicleFileError(
+            f"{fname}: a multicopter file: load it with vehicle_sim.multicopter_model.load_multicopter "
+            "(the underwater simulator and autopilot take kind = 'underwater' vehicles)"
+        )
     extra = set(data) - _TOP_KEYS
     if extra:
         raise VehicleFileError(

@@ -1,0 +1,288 @@
+"""The seed-004 controller (autopilot.control.stsmc): equations on hand-computed cases, then the in-process
+seed-004 delivery (hil.seed004) in calm air and in the paper's wind. The closed-loop runs are shared
+(module fixtures), ~1-3 s each."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from autopilot.control.base import Reference
+from autopilot.control.quad_mixer import QuadMixer
+from autopilot.control.quad_pid import QuadPIDController
+from autopilot.control.registry import make_controller
+from autopilot.control.stsmc import C1TC1, STSMCController
+from autopilot.control.stsmc_parts import SuperTwistingMassEstimator, b22, hinf_riccati, x13_from_yaw
+from autopilot.kinematics import euler_to_quat
+from hil.seed004 import RELEASE_TIMES, delivery_reference, run_delivery
+from vehicle_sim.multicopter import MulticopterPlant, paper_wind
+from vehicle_sim.multicopter_model import load_multicopter
+
+QUAD = load_multicopter("quad-x")
+G = 9.81
+
+
+def hover_ref(z: float = -5.0, psi: float = 0.0) -> Reference:
+    return Reference(np.array([0.0, 0.0, z, 0.0, 0.0, psi]))
+
+
+# -- H-infinity parts -----------------------------------------------------------------------------------
+
+
+def test_riccati_19_reproduces_the_papers_p1():
+    c = STSMCController(QUAD)
+    assert c.p1 == pytest.approx(np.array([[2.3853, 0.1143], [0.1143, 0.3723]]), abs=1e-3)
+
+
+def test_riccati_25_solution_satisfies_the_equation_and_small_kappa_is_refused():
+    c = STSMCController(QUAD)
+    p, k = c.p21, c.get_param("STS_KAPPA21")
+    a = np.zeros((4, 4))
+    a[0, 2] = a[1, 3] = 1.0
+    a[2, 0] = a[3, 1] = -4.0
+    a[2, 2] = a[3, 3] = -3.0
+    b = np.zeros((4, 2))
+    b[2, 0] = b[3, 1] = 1.0
+    q = np.diag([1.1, 1.1, 0.1, 0.1])
+    res = p @ ((1 - k**-2) * b @ b.T) @ p - p @ a - a.T @ p - q
+    assert np.abs(res).max() < 1e-8
+    assert np.linalg.eigvalsh(p).min() > 0
+    with pytest.raises(ValueError, match="kappa"):
+        c.set_param("STS_KAPPA21", 0.1961)  # the paper's value: no solution with C21 = [I 0]
+    assert c.get_param("STS_KAPPA21") == pytest.approx(0.35)
+    with pytest.raises(ValueError):
+        hinf_riccati(a[:2, :2], b[2:, :1], b[2:, :1], C1TC1, 1.0)
+
+
+# -- altitude law (15) and the estimator (16) ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("phi", [0.0, 0.3])
+def test_altitude_law_15_by_hand(phi):
+    """Level or rolled, 0.4 m below the reference, sinking at 0.2 m/s: U = g + K1 zeta1 + B^T P1 zeta1,
+    u1 = m_hat U / R33 with R33 = cos(phi); tau_Z = -u1."""
+    c = STSMCController(QUAD)
+    eta = np.array([0.0, 0.0, -4.6, phi, 0.0, 0.0])
+    w_body = 0.2 * np.array([0.0, math.sin(phi), math.cos(phi)])  # 0.2 m/s down in NED
+    tau = c.update(0.0, eta, np.concatenate([w_body, np.zeros(3)]), hover_ref(-5.0))
+    z1, z2 = 0.4, 0.2  # x7r - x7 (up), x7r_dot - x8
+    p1 = c.p1
+    u = G + 9 * z1 + 6 * z2 + (p1[1, 0] * z1 + p1[1, 1] * z2)
+    assert -tau[2] == pytest.approx(2.45 * u / math.cos(phi), rel=1e-9)
+
+
+def test_mass_estimator_signs_converge_and_absorb_a_disturbance():
+    """The altitude channel alone (READINGS.md): x8_dot = R33 u1/m - g + w8 under law (15) and (16).
+    Calm: m_hat reaches 9.46 kg from 2.45 kg (within 5 % in < 3 s). With w8 = +0.5 m/s^2 it settles at
+    m (1 - w8 / g)."""
+
+    def run(w8: float) -> tuple[float, float]:
+        est = SuperTwistingMassEstimator(2.45, 2.5, 8.0, 30.0, 0.5, 20.0)
+        m, h, x7, x8, t_in = 9.46, 0.001, 0.0, 0.0, math.inf
+        for k in range(8000):
+            z1, z2 = 0.0 - x7, 0.0 - x8
+            u = G + 9 * z1 + 6 * z2 + 0.1143 * z1 + 0.3723 * z2
+            u1 = est.m_hat * u
+            est.step(h, x8, u1, u, adapt=True)
+            x8 += h * (u1 / m - G + w8)
+            x7 += h * x8
+            if abs(est.m_hat - m) / m > 0.05:
+                t_in = math.inf
+            elif t_in == math.inf:
+                t_in = k * h
+        return est.m_hat, t_in
+
+    m_calm, t_calm = run(0.0)
+    assert m_calm == pytest.approx(9.46, rel=0.01) and t_calm < 3.0
+    m_wind, _ = run(0.5)
+    assert m_wind == pytest.approx(9.46 * (1 - 0.5 / G), rel=0.01)
+
+
+def test_mass_estimate_is_clamped_with_a_status_message():
+    c = STSMCController(QUAD)
+    c.set_param("STS_MMIN", 2.0)
+    c.set_param("STS_M0", 2.1)
+    c.reset()
+    eta = np.array([0.0, 0.0, -5.0, 0, 0, 0])
+    for k in range(50):  # accelerating upwards at 5 m/s^2 on hover thrust (U > 0): m_hat is driven down
+        c.update(k * c.h, eta, np.array([0, 0, -0.02 * k, 0, 0, 0]), hover_ref())
+    assert c.m_hat == pytest.approx(2.0)
+    msgs = c.pop_status()
+    assert len(msgs) == 1 and "clamped" in msgs[0]
+    assert c.pop_status() == []
+
+
+def test_mass_bounds_must_stay_ordered():
+    c = STSMCController(QUAD)
+    with pytest.raises(ValueError, match="STS_MMIN"):
+        c.set_param("STS_MMIN", c.get_param("STS_MMAX") + 1)
+
+
+# -- attitude block ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("psi", [0.0, 0.7, -2.5, 3.1])
+def test_x13_from_yaw_solves_26(psi):
+    for x3d, x5d in ((0.0, 0.0), (0.08, -0.05)):
+        z = x13_from_yaw(psi, x3d, x5d)
+        x1 = math.sqrt(1 - x3d**2 - x5d**2 - z**2)
+        got = math.atan2(2 * (x1 * z + x3d * x5d), 1 - 2 * (x5d**2 + z**2))
+        assert math.atan2(math.sin(got - psi), math.cos(got - psi)) == pytest.approx(0.0, abs=1e-9)
+    assert x13_from_yaw(psi, 0.0, 0.0) == pytest.approx(math.sin(psi / 2), abs=1e-9)
+
+
+def test_b22_is_the_quaternion_kinematics():
+    q = euler_to_quat(0.2, -0.1, 0.5)
+    w = np.array([0.3, -0.2, 0.4])
+    dt = 1e-7
+    qw = np.concatenate([[-(q[1:] @ w) / 2], 0.5 * (q[0] * w + np.cross(q[1:], w))])
+    assert b22(q) @ w == pytest.approx(qw[1:], abs=1e-12)
+    assert dt > 0
+
+
+def _steps(c, eta, nu, ref, n=3):
+    tau = None
+    for k in range(n):
+        tau = c.update(k * c.h, eta, nu, ref)
+    return tau
+
+
+def test_signs_in_house_frames():
+    """At the reference: thrust = m_hat g, no moment. North of the reference: nose up (M > 0, tilting back).
+    Yaw reference to the right (psi_r > 0): N > 0. East of the reference: roll left (K < 0)."""
+    c = STSMCController(QUAD)
+    tau = c.update(0.0, np.array([0, 0, -5.0, 0, 0, 0]), np.zeros(6), hover_ref())
+    assert tau == pytest.approx([0, 0, -2.45 * G, 0, 0, 0], abs=1e-9)
+    c.reset()
+    assert _steps(c, np.array([0.5, 0, -5.0, 0, 0, 0]), np.zeros(6), hover_ref())[4] > 0
+    c.reset()
+    assert _steps(c, np.array([0, 0.5, -5.0, 0, 0, 0]), np.zeros(6), hover_ref())[3] < 0
+    c.reset()
+    assert _steps(c, np.array([0, 0, -5.0, 0, 0, 0]), np.zeros(6), hover_ref(psi=0.3))[5] > 0
+
+
+def test_bad_input_raises_and_leaves_the_state_alone():
+    a, b = STSMCController(QUAD), STSMCController(QUAD)
+    eta, nu = np.array([0.1, 0.0, -4.9, 0, 0, 0]), np.zeros(6)
+    a.update(0.0, eta, nu, hover_ref())
+    b.update(0.0, eta, nu, hover_ref())
+    for bad in ([np.nan, 0, 0, 0, 0, 0], [0.0] * 5):
+        with pytest.raises(ValueError):
+            a.update(a.h, bad, nu, hover_ref())
+    with pytest.raises(ValueError):
+        a.update(a.h, eta, nu, Reference(np.array([0, 0, np.inf, 0, 0, 0])))
+    assert a.update(a.h, eta, nu, hover_ref()) == pytest.approx(b.update(b.h, eta, nu, hover_ref()))
+    with pytest.raises(ValueError):
+        a.set_param("STS_GAMMA", -1.0)
+
+
+def test_registry_builds_both_quad_controllers():
+    assert isinstance(make_controller("stsmc", QUAD), STSMCController)
+    assert isinstance(make_controller("quad_pid", QUAD), QuadPIDController)
+
+
+def test_mixer_keeps_thrust_and_gives_up_yaw_first():
+    mix = QuadMixer(QUAD)
+    f, s = mix.thrusts(np.array([0, 0, -40.0, 0.5, -0.3, 0.02]))
+    assert s == 1.0 and f.sum() == pytest.approx(40.0)
+    assert QUAD.mixer_matrix() @ f == pytest.approx([40.0, 0.5, -0.3, 0.02])
+    f, s = mix.thrusts(np.array([0, 0, -40.0, 0.0, 0.0, 5.0]))  # far beyond the yaw authority
+    assert s < 1.0 and f.sum() == pytest.approx(40.0) and np.all(f >= 0)
+    with pytest.raises(ValueError):
+        mix.thrusts(np.array([0, 0, np.nan, 0, 0, 0]))
+
+
+def test_quad_pid_takes_off_and_holds_a_point():
+    c = QuadPIDController(QUAD)
+    c.set_param("QP_MASS", 2.45)
+    plant = MulticopterPlant(QUAD)
+    for _ in range(3):
+        plant.release_payload()
+    plant.reset()
+    mix = QuadMixer(QUAD)
+    ref = Reference(np.array([1.0, -1.0, -3.0, 0.0, 0.0, 0.5]))
+    for k in range(int(8.0 / c.h)):
+        plant.set_thruster_commands(mix.commands(c.update(k * c.h, plant.eta(), plant.nu(), ref)))
+        plant.advance(c.h)
+    assert plant.eta()[:3] == pytest.approx([1.0, -1.0, -3.0], abs=0.05)
+    assert plant.eta()[5] == pytest.approx(0.5, abs=0.02)
+
+
+# -- the seed-004 delivery in-process ------------------------------------------------------------------
+
+WINDOWS = [
+    (RELEASE_TIMES[0] + 2, RELEASE_TIMES[1] - 0.01),
+    (RELEASE_TIMES[1] + 2, RELEASE_TIMES[2] - 0.01),
+    (RELEASE_TIMES[2] + 2, 24.0),
+]
+
+
+def _run(wind=None, **params):
+    c = STSMCController(QUAD)
+    for k, v in params.items():
+        c.set_param(k, v)
+    return run_delivery(c, QUAD, wind=wind)
+
+
+@pytest.fixture(scope="module")
+def calm_adaptive():
+    return _run(STS_M0=9.46)
+
+
+@pytest.fixture(scope="module")
+def calm_fixed():
+    return _run(STS_M0=9.46, STS_ADAPT=0)
+
+
+@pytest.fixture(scope="module")
+def wind_plain():
+    return _run(paper_wind)
+
+
+@pytest.fixture(scope="module")
+def wind_fixed():
+    return _run(paper_wind, STS_DIST=1)
+
+
+def test_reference_passes_the_checkpoints():
+    for t, cp in (
+        (4.0, (0, 0, -5)),
+        (8.0, (1, 0, -5)),
+        (12.0, (1, 1, -5)),
+        (16.0, (0, 1, -5)),
+        (20.0, (0, 0, -5)),
+    ):
+        assert delivery_reference(t).eta_r[:3] == pytest.approx(cp, abs=1e-12)
+
+
+def test_calm_mass_estimate_within_5_percent_within_2_s_of_each_release(calm_adaptive):
+    times = calm_adaptive.convergence_times(0.05)
+    assert all(t < 2.0 for t in times), times
+    assert calm_adaptive.max_mass_error(WINDOWS) < 0.05
+
+
+def test_adaptive_tracking_beats_adaptation_off(calm_adaptive, calm_fixed):
+    a, f = calm_adaptive.rmse(), calm_fixed.rmse()
+    assert a["z"] < 0.5 * f["z"]
+    assert math.hypot(a["x"], a["y"]) < math.hypot(f["x"], f["y"])
+    assert np.all(np.abs(calm_adaptive.eta[:, 3:5]) < 0.3)  # no attitude excursion
+
+
+def test_paper_wind_biases_the_plain_estimate_like_m_times_1_minus_w8_over_g(wind_plain):
+    """The lumped estimator absorbs w8: in the 15-18 s downdraft the estimate is > 10 % off, and close to
+    m (1 - w8 / g) instead."""
+    sel = (wind_plain.t >= WINDOWS[1][0]) & (wind_plain.t <= WINDOWS[1][1])
+    m, mh, w8 = wind_plain.m_true[sel], wind_plain.m_hat[sel], wind_plain.w8_true[sel]
+    assert np.max(np.abs(mh - m) / m) > 0.10
+    biased = m * (1 - w8 / G)
+    assert np.max(np.abs(mh - biased) / m) < 0.5 * np.max(np.abs(mh - m) / m)
+
+
+def test_disturbance_estimate_reduces_the_wind_bias(wind_plain, wind_fixed):
+    """Beyond the paper: the excitation-based w8 estimate at least halves the worst mass error in the paper's
+    wind (measured 18 % -> 7 %; the 5 % goal is not reached in the 15-18 s downdraft, docs/multicopter.md)."""
+    plain, fixed = wind_plain.max_mass_error(WINDOWS), wind_fixed.max_mass_error(WINDOWS)
+    assert fixed < 0.5 * plain
+    assert fixed < 0.08
