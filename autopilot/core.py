@@ -106,8 +106,16 @@ class AutopilotCore:
 
     # -- configuration ------------------------------------------------------------------------------
     def set_controller(self, name: str) -> Controller:
-        """Swap the controller (CTRL_TYPE). Raises ValueError (one line) for unknown names."""
-        new = make_controller(name, self.vehicle)
+        """Swap the controller (CTRL_TYPE). Raises ValueError (one line) for unknown names or a controller
+        that does not fit this vehicle (e.g. a multicopter law on a submarine); the old one stays."""
+        try:
+            new = make_controller(name, self.vehicle)
+        except ValueError:
+            raise
+        except Exception as exc:
+            raise ValueError(
+                f"controller {name!r} does not fit vehicle {self.vehicle.name!r}: {exc}"
+            ) from None
         self.controller = new
         self.config.controller = name
         self._next_ctrl_update_t = -math.inf

@@ -35,6 +35,10 @@ _FACTORIES: dict[str, Callable[..., Controller]] = {
 }
 
 
+# Controllers written for one kind of vehicle only (vehicle file `kind`); the others fit any underwater vehicle.
+_KINDS: dict[str, str] = {"stsmc": "multicopter", "quad_pid": "multicopter"}
+
+
 def register_controller(name: str, factory: Callable[..., Controller]) -> None:
     """Add a controller factory `factory(vehicle) -> Controller` under `name` (lower case)."""
     _FACTORIES[name.lower()] = factory
@@ -49,4 +53,11 @@ def make_controller(name: str, vehicle) -> Controller:
     key = str(name).strip().lower()
     if key not in _FACTORIES:
         raise ValueError(f"unknown controller {name!r}; known: {', '.join(available_controllers())}")
+    kind = getattr(vehicle, "kind", "underwater")
+    if _KINDS.get(key, "underwater") != kind:
+        fits = [n for n in available_controllers() if _KINDS.get(n, "underwater") == kind]
+        raise ValueError(
+            f"controller {name!r} is for {_KINDS.get(key, 'underwater')} vehicles, not {kind}; "
+            f"use one of: {', '.join(fits)}"
+        )
     return _FACTORIES[key](vehicle)
