@@ -16,6 +16,8 @@ Timing:
 
 from __future__ import annotations
 
+import gc
+import json
 import math
 import select
 import signal
@@ -31,8 +33,9 @@ from autopilot.control.registry import available_controllers
 from autopilot.core import AutopilotCore, CoreConfig, StepOutput
 from autopilot.gcs.server import GcsConfig, GcsServer
 from autopilot.gcs.view import EscTelemetry, VehicleView
-from bridge.geo import DEFAULT_ORIGIN
 from autopilot.hil_client import HilClient
+from autopilot.timing import SensorPhaseLock, TickStats
+from bridge.geo import DEFAULT_ORIGIN
 from bridge.lockstep import CAN_SENT, LOCKSTEP
 
 HIL_SENSOR_ACCEL_BITS = 0b111
@@ -43,7 +46,12 @@ MAV_FRAME_BODY_FRD = 12
 # MAV_SYS_STATUS_SENSOR bits
 SENSOR_3D_GYRO, SENSOR_3D_ACCEL, SENSOR_3D_MAG, SENSOR_ABS_PRESSURE = 1, 2, 4, 8
 SENSOR_GPS, SENSOR_MOTOR_OUTPUTS, SENSOR_AHRS, SENSOR_BATTERY = 32, 1 << 15, 1 << 21, 1 << 25
+SENSOR_VISION_POSITION = 1 << 7  # external position (our ODOMETRY navfix: DVL/USBL-style)
+SENSOR_PREARM_CHECK = 1 << 28  # healthy when every pre-arm check passes (or armed), as ArduPilot reports it
 GCS_POLL_PERIOD_S = 0.004
+# real time: GCS and CAN servicing (view, telemetry, ESC Status decoding: up to a few ms in bursts) is
+# deferred while the next control tick is this close, so it runs after the tick instead of delaying it
+SERVICE_GUARD_S = 0.002
 
 
 @dataclass
@@ -63,6 +71,10 @@ class AppConfig:
     node_id: int = 10  # the autopilot's DroneCAN node id (ArduPilot's default too)
     status_every_s: float = 0.0  # print a status line this often (wall s); 0 = never
     duration_s: float | None = None  # stop after this much loop time (s)
+    phase_lock: bool = True  # real time: lock control ticks just after HIL_SENSOR arrivals (autopilot.timing)
+    lockstep_every: int = 1  # lockstep: 1 = answer every HIL_SENSOR (PX4 protocol); > 1 = the simulator
+    # waits only every N steps (vehicle-sim --lockstep-every N): answer control steps only
+    stats_file: str | None = None  # at exit write the loop's timing figures (JSON) here
 
 
 class AutopilotApp:
@@ -109,6 +121,8 @@ class AutopilotApp:
         self.sensor_seen: set[str] = set()
         self.step_times: list[float] = []
         self.overruns = 0
+        self.tick_stats = TickStats(1.0 / config.loop_rate_hz, skip=round(2.0 * config.loop_rate_hz))
+        self.phase_lock = SensorPhaseLock() if config.phase_lock and not config.lockstep else None
         self._last_step: StepOutput | None = None
         self._last_gcs = -math.inf
         self._last_status = time.monotonic()
@@ -228,12 +242,16 @@ class AutopilotApp:
                 self.hil_bad_values += 1
         self.last_sensor_us = int(msg.time_usec)
         self.last_sensor_t = t
+        if self.phase_lock is not None:
+            self.phase_lock.on_sensor(self.last_sensor_us, time.monotonic())
         if self.config.lockstep:
             flags = LOCKSTEP
-            if self.core.control_due(t):
+            due = self.core.control_due(t)
+            if due:
                 flags |= self._control_step(t)
-            out = self._last_step.commands if self._last_step is not None else []
-            self.hil.send_actuators(msg.time_usec, out, flags)
+            if due or self.config.lockstep_every <= 1:
+                out = self._last_step.commands if self._last_step is not None else []
+                self.hil.send_actuators(msg.time_usec, out, flags)
 
     # -- control -----------------------------------------------------------------------------------
     def _control_step(self, t: float) -> int:
@@ -263,10 +281,17 @@ class AutopilotApp:
         lat, lon, alt = self.core.config.origin.to_geodetic(float(eta[0]), float(eta[1]), float(eta[2]))
         health = self.core.estimator.health
         present = SENSOR_3D_GYRO | SENSOR_3D_ACCEL | SENSOR_3D_MAG | SENSOR_ABS_PRESSURE | SENSOR_AHRS
-        present |= SENSOR_MOTOR_OUTPUTS | SENSOR_BATTERY
+        present |= SENSOR_MOTOR_OUTPUTS | SENSOR_BATTERY | SENSOR_VISION_POSITION
         ok = SENSOR_MOTOR_OUTPUTS | SENSOR_BATTERY
         if health.get("imu"):
-            ok |= SENSOR_3D_GYRO | SENSOR_3D_ACCEL | SENSOR_3D_MAG | SENSOR_AHRS
+            ok |= SENSOR_3D_GYRO | SENSOR_3D_ACCEL | SENSOR_3D_MAG
+        if health.get("navfix"):
+            ok |= SENSOR_VISION_POSITION
+        if health.get("imu") and health.get("navfix"):
+            ok |= SENSOR_AHRS  # attitude and position estimate
+        present |= SENSOR_PREARM_CHECK
+        if self.commander.armed or not self.commander.failing_checks():
+            ok |= SENSOR_PREARM_CHECK
         if health.get("pressure"):
             ok |= SENSOR_ABS_PRESSURE
         if "gps" in self.sensor_seen:
@@ -337,6 +362,7 @@ class AutopilotApp:
         return (
             f"autopilot: t={self.last_sensor_t:8.2f}s mode={c.mode.value} armed={int(c.armed)} "
             f"depth={depth:6.2f}m steps={self.core.steps} overruns={self.overruns} "
+            f"tick_late_p99={self.tick_stats.recent_p99_ms():.2f}ms "
             f"hil_msgs={self.hil.counters.messages} "
             f"hil_bad={self.hil.counters.bad_bytes + self.hil_bad_values} "
             f"mission={c.mission_current}/{len(c.mission)}"
@@ -355,6 +381,9 @@ class AutopilotApp:
             flush=True,
         )
         print("autopilot: READY", flush=True)
+        gc.collect()
+        gc.freeze()  # startup objects leave the collector's scans: shorter GC pauses inside the loop
+        self._cpu0 = time.process_time()
         period = 1.0 / self.config.loop_rate_hz
         next_tick = time.monotonic() + period
         start = time.monotonic()
@@ -370,15 +399,17 @@ class AutopilotApp:
                     self._service(now)
                     continue
             timeout = 0.02 if self.config.lockstep else max(0.0, min(next_tick - now, GCS_POLL_PERIOD_S))
-            try:
-                select.select(self._fds(), [], [], timeout)
+            guarded = not self.config.lockstep and next_tick - now <= SERVICE_GUARD_S
+            try:  # just before a tick only the HIL link wakes us (the rest waits until after the tick)
+                select.select([self.hil.fileno()] if guarded else self._fds(), [], [], timeout)
             except (OSError, ValueError):
                 time.sleep(0.001)
             for msg in self.hil.poll():
                 self._on_hil(msg)
             now = time.monotonic()
             if not self.config.lockstep and now >= next_tick:
-                lateness = now - next_tick
+                scheduled = next_tick
+                lateness = self.tick_stats.tick(now, scheduled)
                 if lateness >= period:
                     self.overruns += 1
                     next_tick += period * math.floor(lateness / period)
@@ -387,10 +418,39 @@ class AutopilotApp:
                 flags = self._control_step(t)
                 if self.hil.connected and self._last_step is not None:
                     self.hil.send_actuators(self.last_sensor_us, self._last_step.commands, flags)
+                self.tick_stats.work(control_s=time.monotonic() - now)
                 next_tick += period
-            self._service(now)
+                if self.phase_lock is not None:
+                    next_tick += self.phase_lock.correction(scheduled)
+                now = time.monotonic()
+            if self.config.lockstep or next_tick - now > SERVICE_GUARD_S:
+                self._service(now)
+                if not self.config.lockstep:
+                    self.tick_stats.work(service_s=time.monotonic() - now)
+        self._report_timing()
         self.close()
         return 0
+
+    def timing_stats(self) -> dict:
+        """Real-time loop figures: ticks, overruns, tick lateness and interval deviation (ms)."""
+        out = self.tick_stats.summary()
+        out["mode"] = "lockstep" if self.config.lockstep else "realtime"
+        out["phase_lock"] = self.phase_lock is not None
+        out["cpu_s"] = time.process_time() - getattr(self, "_cpu0", 0.0)
+        if self.phase_lock is not None:
+            out["phase_error_ms"] = self.phase_lock.last_error_s * 1e3
+        return out
+
+    def _report_timing(self) -> None:
+        """One line `autopilot: timing {json}` on stdout (and the stats file if configured)."""
+        stats = self.timing_stats()
+        print(f"autopilot: timing {json.dumps(stats)}", flush=True)
+        if self.config.stats_file:
+            try:
+                with open(self.config.stats_file, "w", encoding="utf-8") as f:
+                    json.dump(stats, f, indent=1)
+            except OSError as e:
+                print(f"autopilot: cannot write {self.config.stats_file}: {e.strerror}", flush=True)
 
     def close(self) -> None:
         self.hil.close()

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 import errno
+import gc
+import json
 import signal
 import sys
 from collections.abc import Sequence
@@ -40,6 +42,19 @@ def _positive(name: str):
     return conv
 
 
+def _whole(name: str):
+    def conv(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a whole number, got {text!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {text!r}")
+        return v
+
+    return conv
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="vehicle-sim", description=DESCRIPTION)
     ap.add_argument("--vehicle", default="bluerov2-heavy", help="bundled vehicle name or .toml path")
@@ -55,6 +70,32 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--navfix-rate", type=_positive("--navfix-rate"), default=None, help="fix Hz (10)")
     ap.add_argument("--physics-rate", type=_positive("--physics-rate"), default=1000.0, help="RK4 rate Hz")
     ap.add_argument("--lockstep", action="store_true", help="step only on the autopilot's answers")
+    ap.add_argument(
+        "--lockstep-every",
+        type=_whole("--lockstep-every"),
+        default=1,
+        help="lockstep: wait for an answer only every N IMU steps (default 1 = every step, as PX4 expects); "
+        "N = IMU rate / control rate (5 at 250/50 Hz) with our autopilot",
+    )
+    ap.add_argument(
+        "--stats-warmup",
+        type=float,
+        default=0.0,
+        help="real time: start the lateness/latency statistics S wall seconds after the client connected",
+    )
+    ap.add_argument(
+        "--esc-status-rate",
+        type=_positive("--esc-status-rate"),
+        default=20.0,
+        help="esc.Status rate per ESC, Hz, 10..1000 (default 20; on the sim clock, so lockstep runs may "
+        "lower it to 10 to save CAN decoding)",
+    )
+    ap.add_argument(
+        "--stats-file",
+        default=None,
+        help="at exit write timing figures as JSON to FILE (real-time factor; in real time also step "
+        "lateness and sensor-to-command latency)",
+    )
     ap.add_argument("--seed", type=int, default=0, help="sensor noise seed (default 0)")
     ap.add_argument(
         "--actuators",
@@ -135,13 +176,16 @@ def _build(args: argparse.Namespace):
         ) from None
     resources.append(hil)
     esc = None
+    if not 10.0 <= args.esc_status_rate <= 1000.0:
+        hil.close()
+        raise _UsageError(f"--esc-status-rate {args.esc_status_rate:g} is outside 10..1000 Hz; use e.g. 20")
     if args.bus.strip().lower() != "none":
         from bridge.can import CanBusError
         from vehicle_sim.esc_nodes import EscBank
 
         escs = [(t.esc_index, t.node_id, t.name) for t in vehicle.thrusters]
         try:
-            esc = EscBank(args.bus, escs)
+            esc = EscBank(args.bus, escs, status_rate_hz=args.esc_status_rate)
         except (CanBusError, ValueError, OSError) as e:
             hil.close()
             raise _UsageError(f"--bus: {e}; use mcast:N (N 0..255), socketcan:IFACE, or none") from None
@@ -161,8 +205,27 @@ def _build(args: argparse.Namespace):
         truth_log=truth_log,
         out=lambda s: print(s, flush=True),
         f_max_n=f_max,
+        lockstep_every=args.lockstep_every,
+        timing_warmup_s=max(0.0, args.stats_warmup),
     )
     return vehicle, endpoint, hil, esc, loop, truth_log, cfg
+
+
+def _mode(args: argparse.Namespace) -> str:
+    if not args.lockstep:
+        return "real time"
+    return "lockstep" if args.lockstep_every == 1 else f"lockstep every {args.lockstep_every} steps"
+
+
+def _write_stats(path: str, loop) -> int:
+    """Write loop.timing_stats() as JSON; returns the exit code (1 when it cannot be written)."""
+    try:
+        with open(path, "w", encoding="utf-8") as f:
+            json.dump(loop.timing_stats(), f, indent=1, allow_nan=True)
+        return 0
+    except OSError as e:
+        print(f"vehicle-sim: error: cannot write stats file {path}: {e.strerror}", file=sys.stderr)
+        return 1
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -187,7 +250,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     print(
         f"vehicle-sim: HIL {endpoint.kind} listening on {host}:{port} "
-        f"({'lockstep' if args.lockstep else 'real time'}, actuators {args.actuators})",
+        f"({_mode(args)}, actuators {args.actuators})",
         flush=True,
     )
     if esc is not None:
@@ -197,6 +260,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("vehicle-sim: CAN disabled (--bus none)", flush=True)
     print(f"vehicle-sim: READY hil={endpoint.kind}:{host}:{port} bus={args.bus}", flush=True)
     rc = 0
+    gc.collect()
+    gc.freeze()  # startup objects (numba, dronecan DSDL tables) leave the GC's scans: shorter pauses
     try:
         loop.run(args.duration)
     except KeyboardInterrupt:
@@ -204,6 +269,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        if args.stats_file:
+            rc = _write_stats(args.stats_file, loop)
         hil.close()
         if esc is not None:
             esc.close()

@@ -275,6 +275,8 @@ class HilServer:
         self.last_controls: ActuatorControls | None = None
         self.rejections: dict[str, int] = {}
         self._counters = HilCounters()
+        self._held: list[bytes] = []
+        self._held_count = 0
 
     # -- state
     @property
@@ -316,17 +318,29 @@ class HilServer:
         return out, new_client
 
     # -- outbound
-    def _send(self, msgs: list) -> bool:
-        if not msgs or not self._server.connected:
+    def _send(self, msgs: list, hold: bool = False) -> bool:
+        if not self._server.connected:
+            self._held.clear()
+            self._held_count = 0
             return False
-        ok = self._server.send(b"".join(self._codec.encode(m) for m in msgs))
+        if msgs:
+            self._held.append(b"".join(self._codec.encode(m) for m in msgs))
+            self._held_count += len(msgs)
+        if hold or not self._held:
+            return bool(msgs)
+        ok = self._server.send(b"".join(self._held))
         if ok:
-            self._counters.sent_messages += len(msgs)
+            self._counters.sent_messages += self._held_count
+        self._held.clear()
+        self._held_count = 0
         return ok
 
-    def send_frame(self, frame: SensorFrame, truth: Truth | None = None) -> bool:
+    def send_frame(self, frame: SensorFrame, truth: Truth | None = None, hold: bool = False) -> bool:
         """Send one tick, in the lockstep order: ODOMETRY, HIL_GPS, SCALED_PRESSURE, HIL_STATE_QUATERNION,
-        then HIL_SENSOR (only when the IMU was sampled). Returns False when no client is connected."""
+        then HIL_SENSOR (only when the IMU was sampled). Returns False when no client is connected.
+
+        hold: queue the bytes and send them with the next send that does not hold (one syscall for
+        several ticks: lockstep_every > 1, where nobody waits for the held ticks)."""
         msgs: list = []
         if frame.navfix is not None:
             msgs.append(odometry_msg(frame.navfix))
@@ -343,7 +357,11 @@ class HilServer:
                     frame.t_us, frame.imu, self._last_pressure, frame.pressure is not None, self.pressure_spec
                 )
             )
-        return self._send(msgs)
+        return self._send(msgs, hold)
+
+    def flush(self) -> bool:
+        """Send what ``hold`` queued (end of a run). Returns False when nothing was sent."""
+        return self._send([])
 
     def resend_sensor(self, frame: SensorFrame) -> bool:
         """Re-send the HIL_SENSOR of ``frame`` (lockstep: for a client that connected while we waited)."""
@@ -356,6 +374,11 @@ class HilServer:
                 )
             ]
         )
+
+    def fds(self) -> list:
+        """The sockets to select on for inbound traffic (listening socket and the client, or the UDP one)."""
+        srv = self._server
+        return [x for x in (getattr(srv, n, None) for n in ("_listen", "_client", "_sock")) if x is not None]
 
     def close(self) -> None:
         self._server.close()

@@ -8,11 +8,22 @@ period, integer microseconds). A scenario can drive it directly.
 source choice, the status line and the truth log, in real time (deadlines on ``time.monotonic``) or lockstep
 (docs/architecture.md "Lockstep protocol": send HIL_SENSOR(t), wait for HIL_ACTUATOR_CONTROLS(t, LOCKSTEP),
 with CAN_SENT also wait, bounded, for the RawCommand on the ESC bank, then step one period).
+
+``lockstep_every = N`` (default 1, what PX4 expects) waits only on every N-th step (sim steps k with
+k % N == 0): the other N-1 HIL_SENSORs are sent without waiting and their answers, if any, are skipped.
+Use N = IMU rate / control rate (5 at 250 Hz / 50 Hz) with our autopilot, whose control grid starts at
+the first HIL_SENSOR (t = 0): every control step then falls on a waited step and the run stays
+deterministic while the TCP round trips drop N-fold. A CAN_SENT answer on a non-waited step means the grids
+are not aligned; it is counted (``unaligned_answers``) and makes the run non-deterministic.
+
+Real time: every step's lateness against its deadline and the sensor-to-command latency are recorded
+(vehicle_sim.timing); ``timing_stats()`` returns them.
 """
 
 from __future__ import annotations
 
 import math
+import select
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -22,6 +33,7 @@ import numpy as np
 
 from bridge import lockstep as ls
 from vehicle_sim.sensors import RateGate, SensorFrame, SensorSuite, Truth, quat_from_euler
+from vehicle_sim.timing import LatencyTracker, StepTiming
 from vehicle_sim.truth_log import TruthLog
 
 
@@ -192,6 +204,8 @@ class LoopCounters:
     lockstep_misses: int = 0  # lockstep answers for another step + CAN_SENT waits that timed out
     can_wait_misses: int = 0
     overruns: int = 0  # real time: fell more than max_lag_s behind and re-anchored
+    skipped_answers: int = 0  # lockstep_every > 1: answers to steps we did not wait for (expected)
+    unaligned_answers: int = 0  # lockstep_every > 1: a CAN_SENT answer to a step we did not wait for
     state_resets: int = 0  # plant produced a non-finite state (should never happen)
     extra: dict[str, int] = field(default_factory=dict)
 
@@ -218,7 +232,11 @@ class SimulatorLoop:
         max_lag_s: float = 0.2,
         power: PowerModel | None = None,
         f_max_n: np.ndarray | None = None,
+        lockstep_every: int = 1,
+        timing_warmup_s: float = 0.0,
     ) -> None:
+        if int(lockstep_every) != lockstep_every or lockstep_every < 1:
+            raise ValueError(f"lockstep_every must be a whole number >= 1, got {lockstep_every!r}")
         self.core, self.hil, self.esc = core, hil, esc
         self.mux = ActuatorMux(actuators, core.n)
         self.lockstep = lockstep
@@ -229,7 +247,21 @@ class SimulatorLoop:
         self.max_lag_s = max_lag_s
         self.power = power or PowerModel()
         self.f_max_n = f_max_n
+        self.lockstep_every = int(lockstep_every)
+        # real time: step lateness and latency are recorded from timing_warmup_s (wall) after a client
+        # connected (start-up of the other process is not the loop's jitter); counters count everything
+        self.timing_warmup_s = float(timing_warmup_s)
+        self._warm_at: float | None = None
         self.counters = LoopCounters()
+        self.step_timing = StepTiming(core.period_s)
+        self.latency = LatencyTracker()
+        self._wall0 = self._sim0 = math.nan
+        self._wall_end = self._sim_end = math.nan
+        self._cpu0 = self._cpu_end = math.nan
+        # ESC telemetry is computed only for the steps after which a Status can be due (sim time grid of
+        # the bank's Status period; lockstep only, where the bank's clock is sim time)
+        self._telem_period = float(getattr(esc, "status_period_s", 0.0) or 0.0)
+        self._telem_next = 0.0
         self._stop = False
         self._raw_seen = 0
         self._rtf = 0.0
@@ -257,6 +289,45 @@ class SimulatorLoop:
             self.mux.can_count(self.esc.raw_command_count, now)
         return ctls, new
 
+    def _service_rt(self, timeout_s: float) -> None:
+        """Real time: wait up to ``timeout_s`` on the HIL link and the CAN bus together, then read both,
+        the ESC bank first (see vehicle_sim.timing.LatencyTracker), timestamping what arrived."""
+        fds = []
+        if self.hil is not None:
+            fds += list(getattr(self.hil, "fds", lambda: [])())
+        if self.esc is not None and hasattr(self.esc, "fileno"):
+            fds.append(self.esc.fileno())
+        fds = [f for f in fds if f is not None and (not isinstance(f, int) or f >= 0)]
+        if timeout_s > 0:
+            if fds:
+                try:
+                    select.select(fds, [], [], timeout_s)
+                except (OSError, ValueError):
+                    time.sleep(min(timeout_s, 0.001))
+            else:
+                time.sleep(timeout_s)
+        now = time.monotonic()
+        if self.esc is not None:
+            before = self.esc.raw_command_count
+            self.esc.poll(now)
+            got = self.esc.raw_command_count - before
+            if got > 0:
+                self.latency.raw_command(now, got)
+            self.mux.can_count(self.esc.raw_command_count, now)
+        if self.hil is not None:
+            ctls, _new = self.hil.poll(0.0)
+            for c in ctls:
+                if not ls.is_lockstep(c.flags):
+                    self.mux.mavlink(c.controls, now)
+                    self.latency.controls(c.time_usec, ls.can_sent(c.flags), now)
+
+    def _timing_on(self) -> bool:
+        if self._warm_at is None:
+            if self.hil is None or self.hil.connected:
+                self._warm_at = time.monotonic() + self.timing_warmup_s
+            return False
+        return time.monotonic() >= self._warm_at
+
     def _apply_and_step(self, now: float) -> None:
         can = self.esc.commands() if self.esc is not None else None
         self.core.set_commands(self.mux.select(can, now))
@@ -266,7 +337,12 @@ class SimulatorLoop:
             self.counters.state_resets += 1
             self.core.plant.reset()
         if self.esc is not None:
-            self._telemetry()
+            if not self.lockstep or self._telem_period <= 0:
+                self._telemetry()
+            elif self.core.t_s + 1e-9 >= self._telem_next:
+                self._telemetry()
+                while self._telem_next <= self.core.t_s + 1e-9:
+                    self._telem_next += self._telem_period
 
     def _telemetry(self) -> None:
         plant = self.core.plant
@@ -337,6 +413,8 @@ class SimulatorLoop:
         """Run until ``stop()`` or until sim time reaches ``duration_s`` (None: forever)."""
         end_us = None if duration_s is None else round(duration_s * 1e6)
         self._status_wall, self._status_sim = time.monotonic(), self.core.t_s
+        self._wall0, self._sim0 = self._status_wall, self.core.t_s
+        self._cpu0 = time.process_time()
         if self.esc is not None:
             self._raw_seen = self.esc.raw_command_count
         try:
@@ -345,35 +423,80 @@ class SimulatorLoop:
             else:
                 self._run_realtime(end_us)
         finally:
+            flush = getattr(self.hil, "flush", None)
+            if callable(flush):
+                flush()  # ticks held for the next waited step (lockstep_every > 1)
+            self._wall_end, self._sim_end = time.monotonic(), self.core.t_s
+            self._cpu_end = time.process_time()
             self._status(force=True)
 
-    def _send(self, frame: SensorFrame, truth: Truth, truth_due: bool) -> None:
+    def timing_stats(self) -> dict[str, Any]:
+        """Figures of the last run(): sim s, wall s, real-time factor, counters; in real time also the step
+        lateness (ms: p50, p99, max, missed deadlines) and the sensor-to-command latency (ms)."""
+        wall = self._wall_end - self._wall0
+        sim = self._sim_end - self._sim0
+        c = self.counters
+        out: dict[str, Any] = {
+            "mode": "lockstep" if self.lockstep else "realtime",
+            "lockstep_every": self.lockstep_every,
+            "sim_s": sim,
+            "wall_s": wall,
+            "real_time_factor": sim / wall if wall > 0 else math.nan,
+            "cpu_s": self._cpu_end - self._cpu0,
+            "steps": c.steps,
+            "period_ms": self.core.period_s * 1e3,
+            "lockstep_answers": c.lockstep_answers,
+            "lockstep_misses": c.lockstep_misses,
+            "can_wait_misses": c.can_wait_misses,
+            "skipped_answers": c.skipped_answers,
+            "unaligned_answers": c.unaligned_answers,
+            "overruns": c.overruns,
+        }
+        if not self.lockstep:
+            out["timing_warmup_s"] = self.timing_warmup_s
+            out["step_lateness_ms"] = self.step_timing.summary()
+            out["latency_ms"] = self.latency.summary()
+        return out
+
+    def _send(self, frame: SensorFrame, truth: Truth, truth_due: bool, hold: bool = False) -> None:
         if self.hil is not None:
-            self.hil.send_frame(frame, truth if truth_due else None)
+            tq = truth if truth_due else None
+            t_send = time.monotonic()  # the latency clock starts as the bytes go out
+            ok = self.hil.send_frame(frame, tq, hold=True) if hold else self.hil.send_frame(frame, tq)
+            if ok and not self.lockstep and frame.imu is not None and self._timing_on():
+                self.latency.sent(frame.t_us, t_send)
 
     def _run_realtime(self, end_us: int | None) -> None:
         core = self.core
         deadline = time.monotonic()
         while not self._stop and (end_us is None or core.t_us < end_us):
+            timed = self._timing_on()
+            t0 = time.monotonic()
+            if timed:
+                self.step_timing.step(t0 - deadline)
             frame, truth, truth_due = core.sense()
             self._log()
             self._send(frame, truth, truth_due)
             now = time.monotonic()
-            self._service(0.0, now)
+            self._service_rt(0.0)
             self._apply_and_step(now)
+            if timed:
+                self.step_timing.work(time.monotonic() - t0)
             deadline += core.period_s
             while not self._stop:
                 left = deadline - time.monotonic()
                 if left <= 0:
                     break
-                self._service(min(left, 0.02), time.monotonic())
+                self._service_rt(min(left, 0.02))
             if time.monotonic() - deadline > self.max_lag_s:
                 self.counters.overruns += 1
                 deadline = time.monotonic()
             self._status()
 
     def _wait_answer(self, frame: SensorFrame) -> Any:
-        """Block until the lockstep answer for ``frame.t_us`` arrives (or stop). Returns it or None."""
+        """Block until the lockstep answer for ``frame.t_us`` arrives (or stop). Returns it or None.
+
+        With lockstep_every > 1, answers to earlier (not waited) steps are expected and skipped."""
         last_status = time.monotonic()
         while not self._stop:
             now = time.monotonic()
@@ -385,19 +508,41 @@ class SimulatorLoop:
                     self.counters.lockstep_answers += 1
                     return c
                 if ls.is_lockstep(c.flags):
-                    self.counters.lockstep_misses += 1
+                    self._other_answer(c, frame.t_us)
             if now - last_status >= max(1.0, self.status_every_s):
                 last_status = now
                 self.out(self.status_line() + " waiting=lockstep-answer")
         return None
 
+    def _other_answer(self, c: Any, waited_us: int) -> None:
+        """A lockstep answer that is not the one we wait for: skipped (lockstep_every > 1) or a miss."""
+        if self.lockstep_every > 1 and int(c.time_usec) < waited_us:
+            self.counters.skipped_answers += 1
+            if ls.can_sent(c.flags):  # a control step on a step we did not wait for: grids not aligned
+                self.counters.unaligned_answers += 1
+                self.counters.lockstep_misses += 1
+        else:
+            self.counters.lockstep_misses += 1
+
     def _run_lockstep(self, end_us: int | None) -> None:
         core = self.core
+        every = self.lockstep_every
         while not self._stop and (end_us is None or core.t_us < end_us):
             frame, truth, truth_due = core.sense()
             self._log()
-            self._send(frame, truth, truth_due)
+            waits = every == 1 or (core.t_us // core.period_us) % every == 0
+            # ticks nobody waits for go out with the next waited one: one send per lockstep period
+            self._send(frame, truth, truth_due, hold=not waits)
             answer = None
+            if self.hil is not None and not waits:
+                # no wait: the answer (if any) is read and skipped at the next waited step
+                now = core.t_s
+                if self.esc is not None:
+                    self.esc.poll(now)
+                    self.mux.can_count(self.esc.raw_command_count, now)
+                self._apply_and_step(now)
+                self._status()
+                continue
             if self.hil is not None:
                 answer = self._wait_answer(frame)
                 if answer is None:  # stopped while waiting
