@@ -35,7 +35,7 @@ _FACTORIES: dict[str, Callable[..., Controller]] = {
 }
 
 
-# Controllers written for one kind of vehicle only (vehicle file `kind`); the others fit any underwater vehicle.
+# Controllers for one kind of vehicle only (vehicle file `kind`); the others fit any underwater vehicle.
 _KINDS: dict[str, str] = {"stsmc": "multicopter", "quad_pid": "multicopter"}
 
 
