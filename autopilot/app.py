@@ -48,7 +48,9 @@ SENSOR_3D_GYRO, SENSOR_3D_ACCEL, SENSOR_3D_MAG, SENSOR_ABS_PRESSURE = 1, 2, 4, 8
 SENSOR_GPS, SENSOR_MOTOR_OUTPUTS, SENSOR_AHRS, SENSOR_BATTERY = 32, 1 << 15, 1 << 21, 1 << 25
 SENSOR_VISION_POSITION = 1 << 7  # external position (our ODOMETRY navfix: DVL/USBL-style)
 SENSOR_PREARM_CHECK = 1 << 28  # healthy when every pre-arm check passes (or armed), as ArduPilot reports it
+MAV_SEVERITY_WARNING, MAV_SEVERITY_INFO = 4, 6
 GCS_POLL_PERIOD_S = 0.004
+VIEW_MAX_AGE_S = 0.1  # rebuild the GCS view at least this often (s) even when no stream is due
 # real time: GCS and CAN servicing (view, telemetry, ESC Status decoding: up to a few ms in bursts) is
 # deferred while the next control tick is this close, so it runs after the tick instead of delaying it
 SERVICE_GUARD_S = 0.002
@@ -71,10 +73,12 @@ class AppConfig:
     node_id: int = 10  # the autopilot's DroneCAN node id (ArduPilot's default too)
     status_every_s: float = 0.0  # print a status line this often (wall s); 0 = never
     duration_s: float | None = None  # stop after this much loop time (s)
+    connect_timeout_s: float = 30.0  # give up when the simulator is not reachable for this long (0 = never)
     phase_lock: bool = True  # real time: lock control ticks just after HIL_SENSOR arrivals (autopilot.timing)
     lockstep_every: int = 1  # lockstep: 1 = answer every HIL_SENSOR (PX4 protocol); > 1 = the simulator
     # waits only every N steps (vehicle-sim --lockstep-every N): answer control steps only
     stats_file: str | None = None  # at exit write the loop's timing figures (JSON) here
+    signing_key_file: str | None = None  # MAVLink 2 signing key (hex, base64 or passphrase); see gcs.signing
 
 
 class AutopilotApp:
@@ -99,7 +103,10 @@ class AutopilotApp:
         self.commander.home = None
         self.gcs = GcsServer(
             GcsConfig(
-                endpoints=list(config.gcs), personality=config.personality, param_file=config.param_file
+                endpoints=list(config.gcs),
+                personality=config.personality,
+                param_file=config.param_file,
+                signing_key_file=config.signing_key_file,
             ),
             commander=self.commander,
         )
@@ -125,6 +132,7 @@ class AutopilotApp:
         self.phase_lock = SensorPhaseLock() if config.phase_lock and not config.lockstep else None
         self._last_step: StepOutput | None = None
         self._last_gcs = -math.inf
+        self._last_view = -math.inf
         self._last_status = time.monotonic()
         self.hil_bad_values = 0
 
@@ -165,6 +173,18 @@ class AutopilotApp:
             getter=lambda: self.core.estimator.rho,
             setter=self._set_rho,
         )
+        reg.add(
+            ParamSpec(
+                "COMPASS_DEC",
+                self.core.estimator.declination,
+                -math.pi,
+                math.pi,
+                "rad",
+                "magnetic declination, east of true north (ArduPilot's name)",
+            ),
+            getter=lambda: self.core.estimator.declination,
+            setter=self._set_declination,
+        )
         self._controller_params = {p.name for p in self.core.controller.params()}
         reg.add_controller(self.core.controller)
 
@@ -189,6 +209,9 @@ class AutopilotApp:
 
     def _set_radius(self, v: float) -> None:
         self.core.guidance.acceptance_radius = float(v)
+
+    def _set_declination(self, v: float) -> None:
+        self.core.estimator.declination = float(v)
 
     def _set_rho(self, v: float) -> None:
         self.core.estimator.rho = float(v)
@@ -261,7 +284,9 @@ class AutopilotApp:
         for seq in step.reached:
             self.gcs.mission_item_reached(seq)
         if step.finished:
-            self.gcs.statustext(6, "Mission finished")
+            self.gcs.statustext(MAV_SEVERITY_INFO, "Mission finished")
+        for text in step.warnings:  # e.g. an adaptive state held by its projection
+            self.gcs.statustext(MAV_SEVERITY_WARNING, f"{self.core.config.controller}: {text}")
         flags = 0
         if self.raw_pub is not None and self.config.output == "can":
             cmds = [0.0] * (max(th.esc_index for th in self.vehicle.thrusters) + 1)
@@ -350,10 +375,26 @@ class AutopilotApp:
             if self.commander.home is None and "navfix" in self.sensor_seen:
                 o = self.core.config.origin
                 self.commander.set_home(o.lat_deg, o.lon_deg, o.alt_m)
-            self.gcs.poll(now, self._view())
+            # the view (estimator, ESC telemetry, controller figures) only when a stream goes out now or the
+            # last one is stale: most 4 ms polls only receive, and REQUEST_MESSAGE answers use the last view
+            fresh = self._gcs_stream_due(now) or now - self._last_view >= VIEW_MAX_AGE_S
+            if fresh:
+                self._last_view = now
+            self.gcs.poll(now, self._view() if fresh else None)
         if self.config.status_every_s and now - self._last_status >= self.config.status_every_s:
             self._last_status = now
             print(self.status_line(), flush=True)
+
+    def _gcs_stream_due(self, now: float) -> bool:
+        """True when the GCS stream scheduler will send some message at `now` (s), without consuming it."""
+        sch = self.gcs.scheduler
+        nxt = sch.next_due
+        for mid, iv in sch.interval.items():
+            if iv > 0:
+                t = nxt.get(mid)
+                if t is None or now >= t:
+                    return True
+        return False
 
     def status_line(self) -> str:
         eta, _ = self.core.estimator.estimate()
@@ -368,8 +409,29 @@ class AutopilotApp:
             f"mission={c.mission_current}/{len(c.mission)}"
         )
 
+    def _connect_first(self) -> None:
+        """Connect to the simulator, serving the GCS face meanwhile (a GCS sees the vehicle, unhealthy, while
+        the simulator is not up yet). Gives up with HilLinkError after `connect_timeout_s` (0 = never)."""
+        start = time.monotonic()
+        said = False
+        while not self._stop:
+            try:
+                self.hil.connect(timeout_s=0.5)
+                return
+            except RuntimeError:
+                waited = time.monotonic() - start
+                if self.config.connect_timeout_s and waited >= self.config.connect_timeout_s:
+                    raise
+                if not said:
+                    print(f"autopilot: waiting for the simulator at {self.hil.endpoint}", flush=True)
+                    said = True
+                self._service(time.monotonic())
+
     def run(self) -> int:
-        self.hil.connect()
+        self._connect_first()
+        if self._stop:
+            self.close()
+            return 0
         mode = "lockstep" if self.config.lockstep else f"real time {self.config.loop_rate_hz:g} Hz"
         print(
             f"autopilot: vehicle {self.vehicle.name}, controller {self.core.config.controller}, {mode}",

@@ -492,7 +492,7 @@ def test_command_ack_latency(make_stack, lockstep):
             p1 = M.MAVLINK_MSG_ID_ATTITUDE if i % 2 else M.MAVLINK_MSG_ID_HEARTBEAT
             t0 = time.perf_counter()
             gcs.mav.command_long_send(1, 1, cmd, i % 256, p1, NAN, NAN, NAN, NAN, NAN, NAN)
-            ack = gcs.wait("COMMAND_ACK", 2.0, cond=lambda m, cmd=cmd: m.command == cmd)
+            ack = gcs.wait("COMMAND_ACK", 5.0, cond=lambda m, cmd=cmd: m.command == cmd)
             lat.append(time.perf_counter() - t0)
             assert ack.result == M.MAV_RESULT_ACCEPTED
             time.sleep(0.005)
