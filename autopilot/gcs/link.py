@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from autopilot.gcs.signing import Signing, VerifyingParser
+
 PEER_TIMEOUT_S = 30.0  # a learned peer silent for this long is dropped (static targets never are)
 MAX_DATAGRAMS_PER_POLL = 500
 
@@ -66,11 +68,16 @@ class Endpoint:
 class UdpLink:
     """A set of UDP endpoints sharing one MAVLink 2 encoder (sysid/compid, sequence numbers)."""
 
-    def __init__(self, endpoints: list[str], sysid: int = 1, compid: int = 1) -> None:
+    def __init__(
+        self, endpoints: list[str], sysid: int = 1, compid: int = 1, signing: Signing | None = None
+    ) -> None:
         self.encoder = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.encoder.WIRE_PROTOCOL_VERSION = "2.0"
+        self.signing: Signing | None = None
         self.stats = LinkStats()
         self.endpoints: list[Endpoint] = []
+        if signing is not None:
+            self.set_signing(signing)
         try:
             for spec in endpoints:
                 self.endpoints.append(self._open(spec))
@@ -89,6 +96,13 @@ class UdpLink:
             return Endpoint(spec, kind, sock, None)
         sock.bind(("127.0.0.1" if host.startswith("127.") or host == "localhost" else "0.0.0.0", 0))
         return Endpoint(spec, kind, sock, (socket.gethostbyname(host), port))
+
+    def set_signing(self, signing: Signing | None) -> None:
+        """Share one signing state between the encoder and every peer's parser (None: no signing)."""
+        self.signing = signing
+        self.encoder.signing = signing.state if signing is not None else mavlink.MAVLinkSigning()
+        for e in self.endpoints:
+            e.parsers.clear()
 
     def local_ports(self) -> list[int]:
         return [e.sock.getsockname()[1] for e in self.endpoints]
@@ -129,7 +143,11 @@ class UdpLink:
     def _parse(self, e: Endpoint, addr: tuple[str, int], data: bytes) -> list:
         parser = e.parsers.get(addr)
         if parser is None:
-            parser = mavlink.MAVLink(None)
+            if self.signing is not None:
+                parser = VerifyingParser(None)
+                parser.signing = self.signing.state  # one replay table for all peers and endpoints
+            else:
+                parser = mavlink.MAVLink(None)
             parser.robust_parsing = True
             e.parsers[addr] = parser
         good = []
@@ -156,6 +174,8 @@ class UdpLink:
 
     # --- send ------------------------------------------------------------------------------------------
     def pack(self, msg) -> bytes:
+        if self.signing is not None:
+            self.signing.refresh_clock()
         return msg.pack(self.encoder)
 
     def send(self, msg, only: tuple[Endpoint, tuple[str, int]] | None = None) -> None:

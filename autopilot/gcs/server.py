@@ -8,7 +8,9 @@
 
 `poll` reads every socket with select timeout 0, answers commands / mission / params / ping / timesync /
 FTP, resends stalled mission requests and sends the telemetry that is due. Bad input is counted in
-`stats` and never raises. The loop reads the Commander (armed, mode, mission, speed) and reports progress
+`stats` and never raises. With a signing key (GcsConfig.signing_key_file or SETUP_SIGNING, see
+autopilot.gcs.signing) telemetry is signed and unauthenticated writes are dropped unanswered.
+The loop reads the Commander (armed, mode, mission, speed) and reports progress
 with `mission_item_reached(seq)` and `statustext(...)`.
 """
 
@@ -29,6 +31,7 @@ from autopilot.gcs.link import UdpLink
 from autopilot.gcs.mission_protocol import MissionProtocol
 from autopilot.gcs.params import ParamError, ParamRegistry
 from autopilot.gcs.personality import get_personality
+from autopilot.gcs.signing import Signing
 from autopilot.gcs.telemetry import MSG_NAMES, StreamScheduler, TelemetryBuilder
 from autopilot.gcs.view import VehicleView
 
@@ -36,6 +39,7 @@ M = mavlink
 DEFAULT_ENDPOINTS = ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540"]
 PARAMS_PER_POLL = 40
 MAX_STATUSTEXT = 200  # chars; longer texts are cut (4 STATUSTEXT chunks)
+SIGNING_NOTICE_PERIOD_S = 10.0  # at most one "ignored unsigned messages" STATUSTEXT per this many s
 
 # MAVLink FTP (we have no file system to offer: every request gets a NAK so clients fall back at once)
 FTP_OP_TERMINATE, FTP_OP_RESET, FTP_OP_ACK, FTP_OP_NAK = 1, 2, 128, 129
@@ -63,6 +67,10 @@ class GcsConfig:
     mav_type: int = M.MAV_TYPE_SUBMARINE
     param_file: str | Path | None = None
     rates_hz: dict[str, float] | None = None  # None = telemetry.DEFAULT_RATES_HZ
+    # MAVLink 2 signing (autopilot.gcs.signing): a key file that must exist (SETUP_SIGNING rewrites it);
+    # without one, a key set by SETUP_SIGNING is kept in `<param_file>.signing-key` (memory only if no
+    # param file) and loaded from there at the next start.
+    signing_key_file: str | Path | None = None
 
 
 @dataclass
@@ -98,7 +106,17 @@ class GcsServer:
         self._text_queue: deque[tuple[int, str]] = deque(maxlen=100)
         self._text_id = 0
         self._t0 = time.monotonic()
-        self.link = UdpLink(self.config.endpoints, self.config.sysid, self.config.compid)
+        self._sig_noticed = (0, -math.inf)  # (rejections already announced, when)
+        self.signing = self._make_signing()
+        self.link = UdpLink(self.config.endpoints, self.config.sysid, self.config.compid, self.signing)
+
+    def _make_signing(self) -> Signing:
+        if self.config.signing_key_file is not None:
+            return Signing.from_key_file(self.config.signing_key_file)
+        if self.config.param_file is not None:
+            pf = Path(self.config.param_file)
+            return Signing.from_store(pf.with_name(pf.name + ".signing-key"))
+        return Signing()
 
     def close(self) -> None:
         self.link.close()
@@ -111,10 +129,13 @@ class GcsServer:
             while view.status_texts:
                 self.statustext(*view.status_texts.pop(0))
         for msg, ep, addr in self.link.recv():
+            if not self.signing.accepts(msg):
+                continue  # unauthenticated write: dropped without an answer, as PX4 and ArduPilot do
             try:
                 self._handle(msg, (ep, addr), now)
             except Exception:
                 self.stats.handler_errors += 1
+        self._signing_notice(now)
         for out in self.mission.tick(now):
             self.link.send(out)
         self._drain_notices()
@@ -203,6 +224,10 @@ class GcsServer:
         elif t == "TIMESYNC":
             if msg.tc1 == 0:
                 self.link.send(M.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1), only=src)
+        elif t == "SETUP_SIGNING":
+            if msg.target_system == self.config.sysid:
+                ok, text = self.signing.handle_setup(msg, self.commander.armed)
+                self.statustext(M.MAV_SEVERITY_NOTICE if ok else M.MAV_SEVERITY_WARNING, text)
         elif t == "FILE_TRANSFER_PROTOCOL":
             if msg.target_system == self.config.sysid and msg.target_component in (0, self.config.compid):
                 reply = self._ftp_nak(msg)
@@ -210,6 +235,19 @@ class GcsServer:
                     self.link.send(reply, only=src)
         else:
             self.stats.unhandled[t] = self.stats.unhandled.get(t, 0) + 1
+
+    def _signing_notice(self, now: float) -> None:
+        """Tell the operator (rate-limited) that writes are being ignored for want of a valid signature:
+        a GCS without the key otherwise only sees its commands time out."""
+        st = self.signing.stats
+        done, when = self._sig_noticed
+        if st.rejected > done and now - when >= SIGNING_NOTICE_PERIOD_S:
+            top = max(st.rejected_by_type, key=st.rejected_by_type.get)
+            self.statustext(
+                M.MAV_SEVERITY_WARNING,
+                f"Signing: ignored {st.rejected - done} unsigned msgs ({top})",
+            )
+            self._sig_noticed = (st.rejected, now)
 
     def _drain_notices(self) -> None:
         while self.mission.notices:

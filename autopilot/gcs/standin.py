@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 import time
 
 import numpy as np
@@ -52,14 +53,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--param-file", default=None)
     ap.add_argument("--rate", type=float, default=50.0, help="loop rate, Hz")
     ap.add_argument("--duration", type=float, default=600.0, help="s, then exit")
+    ap.add_argument("--signing-key-file", default=None, help="MAVLink 2 signing key (see gcs.signing)")
     args = ap.parse_args(argv)
-    server = GcsServer(
-        GcsConfig(
-            endpoints=args.endpoint or GcsConfig().endpoints,
-            personality=args.personality,
-            param_file=args.param_file,
+    try:
+        server = GcsServer(
+            GcsConfig(
+                endpoints=args.endpoint or GcsConfig().endpoints,
+                personality=args.personality,
+                param_file=args.param_file,
+                signing_key_file=args.signing_key_file,
+            )
         )
-    )
+    except (ValueError, OSError) as exc:
+        print(f"standin: {exc}", file=sys.stderr)
+        return 2
     vehicle_params(server)
     origin = DEFAULT_ORIGIN
     server.commander.home = Home(origin.lat_deg, origin.lon_deg, origin.alt_m)
