@@ -1,0 +1,410 @@
+"""ArduPilot SITL's JSON physics interface (libraries/SITL/examples/JSON/readme.md): codec and UDP server.
+
+Wire (UDP, default port 9002; SITL runs with ``--model JSON:<our ip>``):
+
+- SITL -> us, binary little-endian servo packet: ``uint16 magic`` (18458 with ``uint16 pwm[16]``, 29569
+  with ``pwm[32]``, SERVO_32_ENABLE = 1), ``uint16 frame_rate`` (Hz, SIM_RATE_HZ), ``uint32 frame_count``,
+  pwm in us.
+- us -> SITL, to the sender's address: one JSON object preceded and terminated by ``"\\n"``: ``timestamp``
+  (s, absolute physics time), ``imu.gyro`` (rad/s, body FRD), ``imu.accel_body`` (specific force, m/s^2, body
+  FRD; [0, 0, -g] at rest), ``position`` (NED m from home), ``velocity`` (NED m/s), ``quaternion`` (scalar
+  first, body FRD -> NED; ArduPilot's Quaternion(q1..q4) is w x y z) and, for SITL builds older than the
+  quaternion field, ``attitude`` (roll, pitch, yaw, rad, ZYX; SITL uses the quaternion when it has both).
+
+Lockstep (``FrameTracker``): a new frame_count steps the physics by 1 / frame_rate and replies with the new
+state; a repeated frame_count (SITL resends after 10 s without an answer) gets the last state again without
+stepping; a frame_count below the last means SITL restarted: the physics is reset and the frame is stepped as
+the first one. Frames skipped forwards are counted (``lost_frames``) and stepped once (SITL waits for our
+reply to every frame, so a gap only means lost datagrams).
+
+Bad packets never reach the physics: wrong magic, a length that is not the magic's, frame_rate 0, or a mapped
+motor channel outside ``PWM_VALID_US`` (e.g. 65535) are dropped, counted by reason and not answered.
+pwm 0 is ArduPilot's "no pulse" (every output is 0 until the outputs are initialised, e.g. while SITL boots):
+it is not an error; the PWM mapping turns it into zero thrust and counts it (``no_pulse``).
+
+The pure parts (``decode_servo``, ``encode_servo``, ``encode_state``, ``decode_state``, ``FrameTracker``,
+``PwmMapping``) have no I/O; ``JsonServer`` is the socket edge, driven by ``poll()``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import select
+import socket
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+MAGIC_16 = 18458
+MAGIC_32 = 29569
+_HEADER = struct.Struct("<HHI")
+_CHANNELS = {MAGIC_16: 16, MAGIC_32: 32}
+PACKET_LEN = {m: _HEADER.size + 2 * n for m, n in _CHANNELS.items()}  # 40 and 72 bytes
+PWM_VALID_US = (500, 2500)  # anything an ArduPilot servo output can emit (0 = no pulse is handled apart)
+DEFAULT_PORT = 9002
+BAD_REASONS = ("short", "magic", "length", "frame_rate", "pwm")
+
+
+class PacketError(ValueError):
+    """A servo packet that must be ignored; ``reason`` is one of BAD_REASONS."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class ServoPacket:
+    """One SITL output frame: frame_rate (Hz), frame_count, pwm (us, 16 or 32 channels, channel 1 first)."""
+
+    frame_rate: int
+    frame_count: int
+    pwm: tuple[int, ...]
+
+    @property
+    def dt_s(self) -> float:
+        """The time step SITL asks for, s."""
+        return 1.0 / self.frame_rate
+
+
+def decode_servo(data: bytes) -> ServoPacket:
+    """Parse a servo packet. Raises PacketError(reason) for short / wrong magic / wrong length / rate 0."""
+    if len(data) < _HEADER.size:
+        raise PacketError("short", f"servo packet of {len(data)} bytes, need >= {_HEADER.size}")
+    magic, rate, count = _HEADER.unpack_from(data)
+    n = _CHANNELS.get(magic)
+    if n is None:
+        raise PacketError("magic", f"servo packet magic {magic}, expected {MAGIC_16} or {MAGIC_32}")
+    if len(data) != PACKET_LEN[magic]:
+        raise PacketError(
+            "length", f"servo packet of {len(data)} bytes, magic {magic} needs {PACKET_LEN[magic]}"
+        )
+    if rate == 0:
+        raise PacketError("frame_rate", "servo packet with frame_rate 0")
+    pwm = struct.unpack_from(f"<{n}H", data, _HEADER.size)
+    return ServoPacket(int(rate), int(count), tuple(int(p) for p in pwm))
+
+
+def encode_servo(frame_rate: int, frame_count: int, pwm: Sequence[int]) -> bytes:
+    """Build a servo packet (what SITL sends; for test clients). 16 channels, or 32 when len(pwm) > 16;
+    missing channels are 0."""
+    n = 16 if len(pwm) <= 16 else 32
+    if len(pwm) > 32:
+        raise ValueError(f"at most 32 pwm channels, got {len(pwm)}")
+    vals = [int(p) for p in pwm] + [0] * (n - len(pwm))
+    magic = MAGIC_16 if n == 16 else MAGIC_32
+    return _HEADER.pack(magic, int(frame_rate), int(frame_count) & 0xFFFFFFFF) + struct.pack(f"<{n}H", *vals)
+
+
+@dataclass(frozen=True)
+class JsonState:
+    """The state SITL reads (SI): timestamp s; gyro rad/s and accel_body m/s^2 (body FRD, specific force);
+    position NED m (from home); velocity NED m/s; quaternion scalar-first body FRD -> NED."""
+
+    timestamp: float
+    gyro: np.ndarray
+    accel_body: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    quaternion: np.ndarray
+    extra: dict[str, Any] = field(default_factory=dict)  # optional fields (rng_1, battery ...), as given
+
+
+def _vec(a: np.ndarray, n: int, what: str) -> list[float]:
+    v = np.asarray(a, dtype=float).reshape(-1)
+    if v.shape != (n,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{what} must be {n} finite numbers, got {v}")
+    return [float(x) for x in v]
+
+
+def euler_zyx(q: np.ndarray) -> list[float]:
+    """[roll, pitch, yaw] (rad, ZYX) of a scalar-first unit quaternion body FRD -> NED (Fossen 2011 eq. 2.69
+    read backwards); pitch is clipped to +-pi/2 at the singularity."""
+    w, x, y, z = (float(v) for v in np.asarray(q, dtype=float) / np.linalg.norm(q))
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return [roll, pitch, yaw]
+
+
+def encode_state(s: JsonState) -> bytes:
+    """The reply datagram: b"\\n" + compact JSON + b"\\n". Raises ValueError on non-finite values (a NaN
+    would stop SITL's parser; the caller decides what to send instead)."""
+    if not math.isfinite(s.timestamp):
+        raise ValueError(f"timestamp must be finite, got {s.timestamp}")
+    obj: dict[str, Any] = {
+        "timestamp": float(s.timestamp),
+        "imu": {"gyro": _vec(s.gyro, 3, "gyro"), "accel_body": _vec(s.accel_body, 3, "accel_body")},
+        "position": _vec(s.position, 3, "position"),
+        "velocity": _vec(s.velocity, 3, "velocity"),
+        "quaternion": _vec(s.quaternion, 4, "quaternion"),
+        "attitude": euler_zyx(np.asarray(s.quaternion, dtype=float)),
+    }
+    obj.update(s.extra)
+    return b"\n" + json.dumps(obj, separators=(",", ":"), allow_nan=False).encode() + b"\n"
+
+
+def decode_state(data: bytes) -> JsonState:
+    """Parse a reply datagram (test clients). Raises ValueError if a mandatory field is missing."""
+    obj = json.loads(data.decode().strip())
+    try:
+        imu = obj.pop("imu")
+        return JsonState(
+            timestamp=float(obj.pop("timestamp")),
+            gyro=np.asarray(imu["gyro"], dtype=float),
+            accel_body=np.asarray(imu["accel_body"], dtype=float),
+            position=np.asarray(obj.pop("position"), dtype=float),
+            velocity=np.asarray(obj.pop("velocity"), dtype=float),
+            quaternion=np.asarray(obj.pop("quaternion"), dtype=float),
+            extra=obj,
+        )
+    except KeyError as e:
+        raise ValueError(f"JSON state lacks field {e}") from None
+
+
+# --------------------------------------------------------------------------------------------- lockstep
+class FrameTracker:
+    """Classifies frame_counts (pure): 'new', 'repeat' or 'restart' (count went back); counts lost frames."""
+
+    def __init__(self) -> None:
+        self.last: int | None = None
+        self.lost_frames = 0
+
+    def classify(self, frame_count: int) -> str:
+        last = self.last
+        self.last = frame_count
+        if last is None:
+            return "new"
+        if frame_count == last:
+            return "repeat"
+        if frame_count < last:
+            return "restart"
+        self.lost_frames += frame_count - last - 1
+        return "new"
+
+    def reset(self) -> None:
+        self.last = None
+
+
+# ------------------------------------------------------------------------------------- pwm -> thrusters
+@dataclass(frozen=True)
+class MotorMap:
+    """One ArduSub motor: its servo channel (1-based), the thruster index it drives, direction (+1 / -1)."""
+
+    motor: int
+    servo: int
+    thruster: int
+    direction: int
+
+
+class PwmMapping:
+    """Servo pwm (us) -> normalised thruster commands c in [-1, 1] (ArduSub's reversible motor output):
+
+    c_thruster = direction * clip((pwm[servo - 1] - neutral_us) / range_us, -1, 1); neutral 1500, range 400
+    (MOT_PWM_MIN 1100 .. MOT_PWM_MAX 1900). pwm 0 (no pulse) gives 0; thrusters without a motor get 0.
+    The thrust curve (T200) then maps c to force inside the plant.
+    """
+
+    def __init__(
+        self,
+        motors: Sequence[MotorMap],
+        n_thrusters: int,
+        neutral_us: float = 1500.0,
+        range_us: float = 400.0,
+    ) -> None:
+        if not (math.isfinite(range_us) and range_us > 0 and math.isfinite(neutral_us)):
+            raise ValueError(f"pwm neutral/range must be finite and range > 0, got {neutral_us}, {range_us}")
+        servos = [m.servo for m in motors]
+        thr = [m.thruster for m in motors]
+        if len(set(servos)) != len(servos) or len(set(thr)) != len(thr):
+            raise ValueError(
+                f"servo channels and thrusters must be unique in the motor map, got {list(motors)}"
+            )
+        for m in motors:
+            if not 1 <= m.servo <= 32:
+                raise ValueError(f"motor {m.motor}: servo channel {m.servo} outside 1..32")
+            if not 0 <= m.thruster < n_thrusters:
+                raise ValueError(f"motor {m.motor}: thruster index {m.thruster} outside 0..{n_thrusters - 1}")
+            if m.direction not in (1, -1):
+                raise ValueError(f"motor {m.motor}: direction must be 1 or -1, got {m.direction}")
+        self.motors = tuple(motors)
+        self.n_thrusters = int(n_thrusters)
+        self.neutral_us = float(neutral_us)
+        self.range_us = float(range_us)
+        self.no_pulse = 0
+        self._ch = np.array([m.servo - 1 for m in motors], dtype=int)
+        self._thr = np.array(thr, dtype=int)
+        self._dir = np.array([m.direction for m in motors], dtype=float)
+
+    @classmethod
+    def from_vehicle(cls, vehicle: Any) -> PwmMapping:
+        """From the vehicle file's [ardusub] table: motors = [{motor, servo, thruster = name, direction}],
+        optional pwm_neutral_us / pwm_range_us. Raises ValueError (one line) if it is missing or wrong."""
+        table = getattr(vehicle, "ardusub", None) or {}
+        rows = table.get("motors")
+        if not rows:
+            raise ValueError(f"vehicle {vehicle.name!r} has no [ardusub] motors table (needed for ArduSub)")
+        names = {t.name: i for i, t in enumerate(vehicle.thrusters)}
+        motors = []
+        for r in rows:
+            try:
+                motor, servo = int(r["motor"]), int(r.get("servo", r["motor"]))
+                name = str(r["thruster"])
+                direction = int(r.get("direction", 1))
+            except (KeyError, TypeError, ValueError) as e:
+                raise ValueError(
+                    f"vehicle {vehicle.name!r}: bad [ardusub] motors entry {r!r} ({e})"
+                ) from None
+            if name not in names:
+                raise ValueError(
+                    f"vehicle {vehicle.name!r}: [ardusub] motor {motor} drives unknown thruster {name!r}"
+                )
+            motors.append(MotorMap(motor, servo, names[name], direction))
+        return cls(
+            motors,
+            len(vehicle.thrusters),
+            float(table.get("pwm_neutral_us", 1500.0)),
+            float(table.get("pwm_range_us", 400.0)),
+        )
+
+    def check(self, pwm: Sequence[int]) -> None:
+        """Raise PacketError('pwm') if a mapped channel is absent or outside PWM_VALID_US (0 is allowed)."""
+        if len(pwm) <= int(self._ch.max(initial=-1)):
+            raise PacketError(
+                "pwm", f"packet has {len(pwm)} channels, the motor map needs {self._ch.max() + 1}"
+            )
+        lo, hi = PWM_VALID_US
+        for ch in self._ch:
+            p = pwm[ch]
+            if p != 0 and not lo <= p <= hi:
+                raise PacketError("pwm", f"servo {ch + 1}: pwm {p} us outside {lo}..{hi}")
+
+    def commands(self, pwm: Sequence[int]) -> np.ndarray:
+        """Normalised commands (n_thrusters,) for a checked packet's pwm."""
+        p = np.asarray(pwm, dtype=float)[self._ch]
+        c = np.clip((p - self.neutral_us) / self.range_us, -1.0, 1.0) * self._dir
+        zero = p == 0
+        if zero.any():
+            self.no_pulse += 1
+            c[zero] = 0.0
+        out = np.zeros(self.n_thrusters)
+        out[self._thr] = c
+        return out
+
+
+# --------------------------------------------------------------------------------------------- server
+class FramePhysics(Protocol):
+    """What the server drives: reset to the initial state, step by dt with the frame's pwm, report."""
+
+    def reset(self) -> None: ...
+    def step(self, pwm: Sequence[int], dt_s: float) -> None: ...
+    def state(self) -> JsonState: ...
+
+
+class JsonServer:
+    """UDP face of the JSON interface. ``poll(timeout_s)`` waits up to timeout_s for datagrams, handles all
+    that are queued (lockstep: step / resend / reset), replies to each sender and returns how many frames
+    it stepped. Never raises on bad input: bad packets are counted in ``counters`` by reason.
+
+    check: optional validation of the pwm (e.g. ``PwmMapping.check``) raising PacketError('pwm').
+    """
+
+    def __init__(
+        self,
+        physics: FramePhysics,
+        host: str = "127.0.0.1",
+        port: int = DEFAULT_PORT,
+        check: Any = None,
+        max_dt_s: float = 0.1,
+    ) -> None:
+        self.physics = physics
+        self.check = check
+        self.max_dt_s = float(max_dt_s)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.sock.bind((host, int(port)))
+        self.address = self.sock.getsockname()
+        self.tracker = FrameTracker()
+        self.peer: tuple[str, int] | None = None
+        self.counters = {
+            "frames": 0,
+            "repeats": 0,
+            "restarts": 0,
+            "replies": 0,
+            "send_errors": 0,
+            "physics_errors": 0,
+            **{f"bad_{r}": 0 for r in BAD_REASONS},
+        }
+        self.frame_rate: int | None = None
+        self._last_reply: bytes | None = None
+
+    @property
+    def bad_packets(self) -> int:
+        return sum(self.counters[f"bad_{r}"] for r in BAD_REASONS)
+
+    @property
+    def lost_frames(self) -> int:
+        return self.tracker.lost_frames
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def poll(self, timeout_s: float = 0.0) -> int:
+        stepped = 0
+        if timeout_s > 0:
+            ready, _, _ = select.select([self.sock], [], [], timeout_s)
+            if not ready:
+                return 0
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(2048)
+            except (BlockingIOError, InterruptedError):
+                return stepped
+            except OSError:  # e.g. ICMP port unreachable reported on a UDP socket: keep serving
+                continue
+            stepped += self.handle(data, addr)
+
+    def handle(self, data: bytes, addr: tuple[str, int]) -> int:
+        """One datagram (public for tests); returns 1 if it stepped the physics."""
+        try:
+            pkt = decode_servo(data)
+            if self.check is not None:
+                self.check(pkt.pwm)
+        except PacketError as e:
+            self.counters[f"bad_{e.reason}"] += 1
+            return 0
+        kind = self.tracker.classify(pkt.frame_count)
+        self.peer = addr
+        if kind == "repeat" and self._last_reply is not None:
+            self.counters["repeats"] += 1
+            self._send(self._last_reply, addr)
+            return 0
+        if kind == "restart":
+            self.counters["restarts"] += 1
+            self.physics.reset()
+        self.frame_rate = pkt.frame_rate
+        try:
+            self.physics.step(pkt.pwm, min(pkt.dt_s, self.max_dt_s))
+            reply = encode_state(self.physics.state())
+        except (ValueError, FloatingPointError):  # a diverged state: reset rather than send garbage
+            self.counters["physics_errors"] += 1
+            self.physics.reset()
+            reply = encode_state(self.physics.state())
+        self.counters["frames"] += 1
+        self._last_reply = reply
+        self._send(reply, addr)
+        return 1
+
+    def _send(self, reply: bytes, addr: tuple[str, int]) -> None:
+        try:
+            self.sock.sendto(reply, addr)
+            self.counters["replies"] += 1
+        except OSError:
+            self.counters["send_errors"] += 1
+
+    def close(self) -> None:
+        self.sock.close()

@@ -1,0 +1,362 @@
+"""vehicle_sim as ArduPilot SITL's physics over the JSON interface (docs/ardusub.md).
+
+    python -m vehicle_sim.json_sim --vehicle bluerov2-heavy --port 9002 [--bus mcast:N] [--can-motors 1-8]
+    python -m vehicle_sim.json_sim --port 0 --bench 4000     # lockstep round trips per second
+
+ArduSub SITL (``--model JSON:127.0.0.1``) sends servo packets to UDP ``--port``; each new frame steps the
+Fossen plant (vehicle_sim.dynamics.Plant) by 1 / frame_rate and answers with the true state
+(vehicle_sim.ardupilot_json; SITL adds its own sensor noise). Thruster commands come from the servo pwm
+through the vehicle file's [ardusub] motor map, or, for the motors given by ``--can-motors`` and while
+their ESC bank has received an esc.RawCommand within ``--can-timeout`` s of sim time, from DroneCAN
+(ArduSub's CAN ESC output) through our simulated ESC nodes, which report rpm/V/A/temperature back.
+
+Time: the plant integrates at a fixed rate; by default the smallest multiple of the first frame_rate that
+is >= 1000 Hz (1200 Hz for SIM_RATE_HZ 400), so every frame is a whole number of RK4 substeps and the
+timestamp SITL reads is exactly the physics time. The plant's numba kernel is compiled before READY.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import math
+import signal
+import socket
+import sys
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from vehicle_sim.ardupilot_json import DEFAULT_PORT, JsonServer, JsonState, PwmMapping
+from vehicle_sim.dynamics import Plant
+from vehicle_sim.simulator import PowerModel, esc_telemetry
+from vehicle_sim.vehicle import VehicleModel
+
+MIN_PHYSICS_RATE_HZ = 1000.0
+
+
+def auto_physics_rate(frame_rate_hz: float, minimum_hz: float = MIN_PHYSICS_RATE_HZ) -> float:
+    """Smallest whole multiple of frame_rate_hz that is >= minimum_hz (Hz)."""
+    if not (math.isfinite(frame_rate_hz) and frame_rate_hz > 0):
+        raise ValueError(f"frame rate must be positive, got {frame_rate_hz}")
+    return frame_rate_hz * max(1, math.ceil(minimum_hz / frame_rate_hz - 1e-9))
+
+
+class CommandMux:
+    """Per-thruster command source: thrusters in ``can_thrusters`` follow the CAN ESC commands while those
+    are fresh (a new RawCommand within ``timeout_s`` of sim time), else, like all others, the JSON pwm.
+
+    ``select(pwm_cmds, can_cmds, t)``: pwm_cmds (n,) normalised; can_cmds (len(can_thrusters),) in the
+    order of can_thrusters, or None without a bus. ``source`` tells what drove each thruster last.
+    """
+
+    def __init__(self, n: int, can_thrusters: Sequence[int] = (), timeout_s: float = 0.5) -> None:
+        self.n = int(n)
+        self.can_thrusters = tuple(int(i) for i in can_thrusters)
+        if any(not 0 <= i < self.n for i in self.can_thrusters) or len(set(self.can_thrusters)) != len(
+            self.can_thrusters
+        ):
+            raise ValueError(
+                f"CAN thruster indices must be unique in 0..{self.n - 1}, got {self.can_thrusters}"
+            )
+        self.timeout_s = float(timeout_s)
+        self._count = 0
+        self._t_can = -math.inf
+        self.source = ["pwm"] * self.n
+
+    def can_count(self, count: int, t: float) -> None:
+        """The ESC bank's RawCommand count at sim time t (s); a change marks CAN fresh."""
+        if count != self._count:
+            self._count, self._t_can = count, t
+
+    def reset(self) -> None:
+        self._t_can = -math.inf
+        self.source = ["pwm"] * self.n
+
+    def select(self, pwm_cmds: np.ndarray, can_cmds: np.ndarray | None, t: float) -> np.ndarray:
+        c = np.asarray(pwm_cmds, dtype=float).copy()
+        self.source = ["pwm"] * self.n
+        if can_cmds is not None and self.can_thrusters and t - self._t_can <= self.timeout_s:
+            for k, i in enumerate(self.can_thrusters):
+                c[i] = float(can_cmds[k])
+                self.source[i] = "can"
+        return np.clip(np.where(np.isfinite(c), c, 0.0), -1.0, 1.0)
+
+
+class PlantPhysics:
+    """The FramePhysics of vehicle_sim.ardupilot_json.JsonServer on a dynamics.Plant.
+
+    start_ned: initial position (NED m from home; home is at the surface, z = depth), heading psi0 (rad).
+    physics_rate_hz: None = auto_physics_rate(first frame rate after each reset).
+    esc: optional EscBank hosting the thrusters ``can_thrusters`` (its ESC order); polled with sim time.
+    """
+
+    def __init__(
+        self,
+        vehicle: VehicleModel,
+        mapping: PwmMapping,
+        physics_rate_hz: float | None = None,
+        start_ned: Sequence[float] = (0.0, 0.0, 0.0),
+        psi0: float = 0.0,
+        esc=None,
+        can_thrusters: Sequence[int] = (),
+        can_timeout_s: float = 0.5,
+    ) -> None:
+        self.vehicle = vehicle
+        self.mapping = mapping
+        self.fixed_rate = physics_rate_hz
+        self.eta0 = np.array([*map(float, start_ned), 0.0, 0.0, float(psi0)])
+        if self.eta0.shape != (6,) or not np.all(np.isfinite(self.eta0)):
+            raise ValueError(f"start position must be 3 finite numbers, got {start_ned}")
+        self.esc = esc
+        self.mux = CommandMux(len(vehicle.thrusters), can_thrusters if esc is not None else (), can_timeout_s)
+        self.power = PowerModel()
+        self._fmax = np.array([t.max_forward_n for t in vehicle.thrusters], dtype=float)
+        self.plant = Plant(vehicle, physics_rate_hz=physics_rate_hz or MIN_PHYSICS_RATE_HZ)
+        self._rate_pending = physics_rate_hz is None
+        self.resets = 0
+        self.plant.reset(self.eta0)
+
+    def warm_up(self) -> None:
+        """Compile the numba kernel now (seconds on the first run), then reset."""
+        self.plant.advance(self.plant.dt)
+        self.plant.specific_force_body()
+        self.plant.reset(self.eta0)
+
+    @property
+    def t(self) -> float:
+        return self.plant.t
+
+    def reset(self) -> None:
+        self.resets += 1
+        self._rate_pending = self.fixed_rate is None
+        self.plant.reset(self.eta0)
+        self.mux.reset()
+
+    def step(self, pwm: Sequence[int], dt_s: float) -> None:
+        """Apply the frame's pwm (and fresh CAN commands); integrate dt_s (whole substeps, at least 1)."""
+        if self._rate_pending:
+            rate = auto_physics_rate(1.0 / dt_s)
+            if rate != self.plant.physics_rate_hz:
+                self.plant = Plant(self.vehicle, physics_rate_hz=rate)
+                self.plant.reset(self.eta0)
+            self._rate_pending = False
+        t = self.plant.t
+        can = None
+        if self.esc is not None:
+            self.esc.poll(t)
+            self.mux.can_count(self.esc.raw_command_count, t)
+            can = self.esc.commands()
+        c = self.mux.select(self.mapping.commands(pwm), can, t)
+        self.plant.set_thruster_commands(c)
+        n = max(1, round(dt_s * self.plant.physics_rate_hz))
+        self.plant.advance(n / self.plant.physics_rate_hz)
+        if self.esc is not None:
+            self._telemetry(c)
+
+    def _telemetry(self, c: np.ndarray) -> None:
+        tel = esc_telemetry(
+            self.plant.thruster_forces(), self.plant.thruster_states(), c, self.power, self._fmax
+        )
+        for k, i in enumerate(self.mux.can_thrusters):
+            self.esc.set_telemetry(k, *tel[i])
+
+    def state(self) -> JsonState:
+        p = self.plant
+        nu = p.nu()
+        if not (np.all(np.isfinite(nu)) and np.all(np.isfinite(p.x))):
+            raise ValueError("plant state is not finite")
+        return JsonState(
+            timestamp=p.t,
+            gyro=nu[3:6],
+            accel_body=p.specific_force_body(),
+            position=p.x[0:3],
+            velocity=p.rotation() @ nu[0:3],
+            quaternion=p.quaternion(),
+        )
+
+
+# --------------------------------------------------------------------------------------------- process
+def parse_motors(text: str, n_motors: int) -> list[int]:
+    """'1-4,7' -> [1, 2, 3, 4, 7] (ArduSub motor numbers, 1-based); 'all' -> 1..n_motors; '' -> []."""
+    text = text.strip().lower()
+    if text in ("", "none"):
+        return []
+    if text == "all":
+        return list(range(1, n_motors + 1))
+    out: list[int] = []
+    for part in text.split(","):
+        a, sep, b = part.strip().partition("-")
+        try:
+            lo, hi = int(a), int(b) if sep else int(a)
+        except ValueError:
+            raise ValueError(f"bad motor list {text!r}: use e.g. 1-8 or 1,2,5") from None
+        out.extend(range(lo, hi + 1))
+    if len(set(out)) != len(out) or any(not 1 <= m <= n_motors for m in out):
+        raise ValueError(f"motor numbers must be unique in 1..{n_motors}, got {out}")
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m vehicle_sim.json_sim", description=__doc__.split("\n\n")[0])
+    p.add_argument("--vehicle", default="bluerov2-heavy", help="vehicle name or .toml path (needs [ardusub])")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument(
+        "--port", type=int, default=DEFAULT_PORT, help=f"UDP port (default {DEFAULT_PORT}; 0 = any)"
+    )
+    p.add_argument(
+        "--bus", default="none", help="CAN bus for the ESC nodes: mcast:N, socketcan:IFACE or none"
+    )
+    p.add_argument("--can-motors", default="all", help="ArduSub motors driven over CAN when --bus is set")
+    p.add_argument("--can-timeout", type=float, default=0.5, help="CAN command freshness, s of sim time")
+    p.add_argument("--physics-rate", type=float, default=0.0, help="RK4 rate, Hz (0 = auto from frame rate)")
+    p.add_argument("--start-depth", type=float, default=0.0, help="initial depth, m (home is the surface)")
+    p.add_argument("--status-every", type=float, default=5.0, help="status line period, s wall (0 = off)")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after this many wall seconds (0 = run)")
+    p.add_argument("--bench", type=int, default=0, help="time N frames from an in-process client")
+    return p
+
+
+def bench(physics: PlantPhysics, server: JsonServer, frames: int, rate: int = 400) -> str:
+    """Time ``frames`` lockstep round trips (servo packet -> step -> JSON) over loopback in this process."""
+    from vehicle_sim.ardupilot_json import decode_state, encode_servo
+
+    cli = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    cli.bind(("127.0.0.1", 0))
+    cli.settimeout(2.0)
+    addr = ("127.0.0.1", server.address[1])
+    pwm = [1500] * 4 + [1600] * 4 + [1500] * 8
+    lat = np.zeros(frames)
+    try:
+        t0 = time.perf_counter()
+        reply = b""
+        for k in range(frames):
+            a = time.perf_counter()
+            cli.sendto(encode_servo(rate, k + 1, pwm), addr)
+            server.poll(1.0)
+            reply = cli.recv(65536)
+            lat[k] = time.perf_counter() - a
+        wall = time.perf_counter() - t0
+    finally:
+        cli.close()
+    s = decode_state(reply)
+    return (
+        f"json-sim bench: {frames} frames at {rate} Hz ({frames / rate:g} s sim) in {wall:.3f} s wall: "
+        f"{frames / wall:.0f} frames/s ({frames / rate / wall:.1f}x real time), round trip median "
+        f"{np.median(lat) * 1e6:.0f} us, p99 {np.percentile(lat, 99) * 1e6:.0f} us; "
+        f"depth {s.position[2]:.3f} m after the 1600 us dive"
+    )
+
+
+def _fail(msg: str) -> int:
+    print(f"json-sim: error: {msg}", file=sys.stderr, flush=True)
+    return 2
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from vehicle_sim.vehicle import VehicleFileError, load_vehicle
+
+    args = build_parser().parse_args(argv)
+    try:
+        vehicle = load_vehicle(args.vehicle)
+        mapping = PwmMapping.from_vehicle(vehicle)
+    except (VehicleFileError, ValueError) as e:
+        return _fail(f"--vehicle: {e}")
+    if args.physics_rate < 0 or not math.isfinite(args.physics_rate):
+        return _fail(f"--physics-rate {args.physics_rate} must be >= 0 (0 = auto)")
+    if not math.isfinite(args.start_depth):
+        return _fail("--start-depth must be finite")
+    esc = None
+    can_thr: list[int] = []
+    if args.bus.strip().lower() != "none":
+        from bridge.can import CanBusError
+        from vehicle_sim.esc_nodes import EscBank
+
+        try:
+            motors = parse_motors(args.can_motors, len(mapping.motors))
+        except ValueError as e:
+            return _fail(f"--can-motors: {e}")
+        by_motor = {m.motor: m.thruster for m in mapping.motors}
+        can_thr = [by_motor[m] for m in motors if m in by_motor]
+        if can_thr:
+            ths = vehicle.thrusters
+            try:
+                esc = EscBank(args.bus, [(ths[i].esc_index, ths[i].node_id, ths[i].name) for i in can_thr])
+            except (CanBusError, ValueError, OSError) as e:
+                return _fail(f"--bus: {e}; use mcast:N, socketcan:IFACE or none")
+    try:
+        physics = PlantPhysics(
+            vehicle,
+            mapping,
+            physics_rate_hz=args.physics_rate or None,
+            start_ned=(0.0, 0.0, args.start_depth),
+            esc=esc,
+            can_thrusters=can_thr,
+            can_timeout_s=args.can_timeout,
+        )
+        physics.warm_up()
+        server = JsonServer(physics, args.host, args.port, check=mapping.check)
+    except OSError as e:
+        if esc is not None:
+            esc.close()
+        return _fail(f"--port: cannot bind {args.host}:{args.port} ({e.strerror}); pick a free port")
+    except ValueError as e:
+        if esc is not None:
+            esc.close()
+        return _fail(str(e))
+
+    if args.bench > 0:
+        try:
+            print(bench(physics, server, args.bench), flush=True)
+        finally:
+            server.close()
+            if esc is not None:
+                esc.close()
+        return 0
+    stop = []
+    old = {s: signal.signal(s, lambda *_: stop.append(1)) for s in (signal.SIGTERM, signal.SIGINT)}
+    host, port = server.address
+    motors_txt = ", ".join(
+        f"m{m.motor}=servo{m.servo}->{vehicle.thrusters[m.thruster].name}" for m in mapping.motors
+    )
+    print(f"json-sim: vehicle {vehicle.name}, motors {motors_txt}", flush=True)
+    if esc is not None:
+        names = ", ".join(vehicle.thrusters[i].name for i in can_thr)
+        print(f"json-sim: CAN bus {args.bus}: ESC nodes for {names} (others follow pwm)", flush=True)
+    print(f"json-sim: READY json=udp:{host}:{port} bus={args.bus}", flush=True)
+    gc.collect()
+    gc.freeze()
+    t_end = time.monotonic() + args.duration if args.duration > 0 else math.inf
+    next_status = time.monotonic() + args.status_every if args.status_every > 0 else math.inf
+    try:
+        while not stop and time.monotonic() < t_end:
+            server.poll(0.05)
+            if esc is not None:
+                esc.poll(physics.t)  # keep the nodes alive (NodeStatus, GetNodeInfo) between frames
+            now = time.monotonic()
+            if now >= next_status:
+                next_status = now + args.status_every
+                print(_status(server, physics), flush=True)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        print(_status(server, physics), flush=True)
+        server.close()
+        if esc is not None:
+            esc.close()
+    print("json-sim: stopped", flush=True)
+    return 0
+
+
+def _status(server: JsonServer, physics: PlantPhysics) -> str:
+    z = float(physics.plant.x[2])
+    c = dict(server.counters, lost_frames=server.lost_frames, no_pulse=physics.mapping.no_pulse)
+    text = " ".join(f"{k}={v}" for k, v in c.items())
+    return f"json-sim: t={physics.t:.3f}s depth={z:.3f}m rate={server.frame_rate} {text}"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
