@@ -183,7 +183,10 @@ class _Console:
         self.t_run: float | None = None
 
     def feed(self, line: str) -> None:
-        line = line.rstrip("\r\n").replace("\r", "")
+        # the guest console is a tty, so progress output (pytest's "collecting ...") redraws one line with
+        # carriage returns: keep what a terminal would show, the last non-blank segment
+        segments = [s for s in line.rstrip("\r\n").split("\r") if s.strip()]
+        line = segments[-1].rstrip() if segments else ""
         if line.startswith(img.MARK_RC) and line.endswith("@@"):
             try:
                 self.rc = int(line[len(img.MARK_RC) : -2])

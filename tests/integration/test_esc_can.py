@@ -7,6 +7,7 @@ runs in the vcan VM of CI).
 
 from __future__ import annotations
 
+import os
 import time
 
 import pytest
@@ -17,6 +18,13 @@ from bridge.dronecan_io import DroneCanPort, EscStatusListener, NodeMonitor, Raw
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
 RPM_PER_CMD = 3000.0
+# Start-up of a child process (python + dronecan imports): a second here, up to a minute or more in the TCG
+# vcan VM on a loaded machine (HIL_VCAN_VM=1 there), where the deadline only catches a hung child.
+# Child lifetimes (s after ready) are upper bounds (teardown stops the children): longer in the VM too.
+IN_VM = bool(os.environ.get("HIL_VCAN_VM"))
+STARTUP_S = 180.0 if IN_VM else 60.0
+BANK_LIFETIME_S = 120.0 if IN_VM else 60.0
+CLIENT_LIFETIME_S = 40.0 if IN_VM else 20.0
 
 
 @pytest.fixture(params=["mcast", pytest.param("socketcan:vcan0", marks=pytest.mark.vcan)])
@@ -44,10 +52,10 @@ def esc_bank_process(spawn, can_spec):
         "--timeout",
         "0.5",
         "--duration",
-        "60",
+        str(BANK_LIFETIME_S),
         name="esc-bank",
     )
-    p.wait_for("ESC bank ready", timeout=60)  # generous: slow in the vcan VM
+    p.wait_for("ESC bank ready", timeout=STARTUP_S)
     return p
 
 
@@ -138,10 +146,10 @@ def test_client_process_drives_in_process_bank(spawn, can_spec):
             "--cmd",
             "0.5,-0.5",
             "--duration",
-            "20",
+            str(CLIENT_LIFETIME_S),
             name="esc-client",
         )
-        client.wait_for("esc client on", timeout=60)
+        client.wait_for("esc client on", timeout=STARTUP_S)
         assert bank.wait_raw_commands(1, timeout_s=10.0), "no RawCommand arrived from the client process"
         deadline = time.monotonic() + 10.0
         while time.monotonic() < deadline and "rpm=-1500" not in client.output():

@@ -144,10 +144,12 @@ def test_console_splits_boot_noise_output_and_exit_marker():
         img.MARK_RUN + "\r\n",
         "hello\r\n",
         "x\ry\n",
+        "collecting 0 items\rcollected 3 items   \r\n",
         f"{img.MARK_RC}3@@\r\n",
     ]:
         c.feed(line)
-    assert seen == ["hello", "xy"] and c.output == seen
+    # carriage returns redraw the line (tty progress output): the last non-blank segment is what stays
+    assert seen == ["hello", "y", "collected 3 items"] and c.output == seen
     assert list(c.boot) == ["[ 0.1] boot noise"]
     assert c.rc == 3
 
