@@ -120,7 +120,8 @@ class AutopilotApp:
 
             self.can_port = DroneCanPort(config.bus, node_id=config.node_id, name="org.hilstack.autopilot")
             self.raw_pub = RawCommandPublisher(self.can_port)
-            self.esc_listener = EscStatusListener(self.can_port)
+            # ESC telemetry only feeds the GCS (streams <= 5 Hz): each ESC's Status decoded at 5 Hz
+            self.esc_listener = EscStatusListener(self.can_port, decode_period_s=0.2)
         self._stop = False
         self._t0 = time.monotonic()
         self.last_sensor_us = 0

@@ -8,6 +8,21 @@ import sys
 from autopilot.app import AppConfig, AutopilotApp, default_param_file, install_signal_handlers
 
 
+def _whole(name: str):
+    """argparse type: a whole number >= 1 (clear error otherwise)."""
+
+    def conv(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a whole number, got {text!r}") from None
+        if v < 1:
+            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {text!r}")
+        return v
+
+    return conv
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="hil-autopilot", description="hil-stack autopilot (MAVLink vehicle + HIL client)"
@@ -40,6 +55,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--node-id", type=int, default=10, help="DroneCAN node id of the autopilot (default 10)")
     p.add_argument("--status-every", type=float, default=0.0, help="print a status line every S wall seconds")
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    p.add_argument(
+        "--lockstep-every",
+        type=_whole("--lockstep-every"),
+        default=1,
+        help="lockstep: the simulator waits only every N IMU steps (vehicle-sim --lockstep-every N); "
+        "answer control steps only (default 1 = answer every HIL_SENSOR, the PX4 protocol)",
+    )
+    p.add_argument(
+        "--stats-file", default=None, help="at exit write the loop's timing figures (JSON) to this file"
+    )
+    p.add_argument(
+        "--signing-key-file",
+        default=None,
+        help="MAVLink 2 signing key file: 32 bytes as hex or base64, or a passphrase (sha256, as MAVProxy); "
+        "with a key, unsigned commands, mission and parameter writes are refused",
+    )
+    p.add_argument(
+        "--no-phase-lock",
+        action="store_true",
+        help="real time: tick on the free-running clock, not locked just after HIL_SENSOR arrivals",
+    )
     return p
 
 
@@ -74,6 +110,10 @@ def main(argv: list[str] | None = None) -> int:
         node_id=args.node_id,
         status_every_s=args.status_every,
         duration_s=args.duration,
+        phase_lock=not args.no_phase_lock,
+        lockstep_every=args.lockstep_every,
+        stats_file=args.stats_file,
+        signing_key_file=args.signing_key_file,
     )
     try:
         app = AutopilotApp(cfg)

@@ -9,7 +9,8 @@ Hamel, Pflimlin 2008, IEEE TAC 53(5)): omega_mes = sum_i k_i v_i x v_hat_i,
 q_dot = 1/2 q (x) (gyro - b + k_P omega_mes), b_dot = -k_I omega_mes. Chosen over an EKF because a slow
 underwater vehicle is nearly non-accelerating (gravity is a clean reference for roll/pitch), the filter has
 two gains with a direct meaning (a crossover frequency ~k_P rad/s and a bias time constant ~k_P/k_I s), needs
-no matrix inversion (about 50 us per IMU sample here, position filter included), and converges from any
+no matrix inversion (about 10 us per IMU sample here, position filter included: the inner step is
+compiled with numba, autopilot.estimation_kernels), and converges from any
 initial attitude. The magnetometer corrects heading only (its horizontal projection in the estimated earth
 frame), so the field's inclination and disturbances never tilt roll/pitch.
 An attitude from the nav fix (ODOMETRY quaternion, an AHRS/INS on the real vehicle) is blended in as a further
@@ -33,17 +34,20 @@ import math
 
 import numpy as np
 
-from autopilot.kinematics import cross3, euler_to_quat, quat_mul, quat_to_euler, quat_to_rot
+from autopilot.estimation_kernels import imu_step, warm_up
+from autopilot.kinematics import euler_to_quat, quat_to_euler, quat_to_rot
 from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
 
 G = 9.80665  # standard gravity, m/s^2
+_NO_MAG = np.zeros(3)  # placeholder for the compiled IMU step when no magnetometer sample came
 
 
 def _finite_vec(a, n: int, what: str) -> np.ndarray:
-    v = np.asarray(a, dtype=float).reshape(-1)
+    """a as a fresh float array of n finite elements, or ValueError (what: the name in the message)."""
+    v = np.array(a, dtype=float).reshape(-1)
     if v.shape != (n,):
         raise ValueError(f"{what} must have {n} elements, got {v.shape[0]}")
-    if not np.all(np.isfinite(v)):
+    if not np.isfinite(v).all():
         raise ValueError(f"{what} is not finite: {v}")
     return v
 
@@ -97,6 +101,7 @@ class NavigationEstimator:
         if timeouts:
             self.timeouts.update(timeouts)
         self.reset()
+        warm_up()  # the compiled IMU step is loaded now, not at the first sample (once per process)
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -158,31 +163,12 @@ class NavigationEstimator:
         if not (0.0 < dt <= 0.5):  # first sample, repeated or out-of-order stamp, or a long gap: no step
             self.omega = gyr - self.gyro_bias
             return
-        r = quat_to_rot(self.q)
-        w_mes = np.zeros(3)
-        na = float(np.linalg.norm(acc))
-        if abs(na - G) < 1.5:
-            v_meas = -acc / na  # body "down" direction measured by the accelerometer
-            v_est = r.T @ np.array([0.0, 0.0, 1.0])
-            w_mes += self.k_p * cross3(v_meas, v_est)
-        if mag is not None and self.k_mag > 0:
-            m_e = r @ mag
-            if math.hypot(m_e[0], m_e[1]) > 1e-6:
-                dpsi = math.atan2(m_e[1], m_e[0]) - self.declination  # = psi_hat - psi (mag)
-                dpsi = (dpsi + math.pi) % (2 * math.pi) - math.pi
-                w_mes += r.T @ np.array([0.0, 0.0, -self.k_mag * dpsi])
-        # bias: b_dot = -k_I omega_mes, with omega_mes normalised by the proportional gains
-        self.gyro_bias -= self.k_i * w_mes * dt
-        self.gyro_bias = np.clip(self.gyro_bias, -0.1, 0.1)  # MEMS gyro bias stays well below 0.1 rad/s
-        self.omega = gyr - self.gyro_bias
-        w = self.omega + w_mes
-        ang = float(np.linalg.norm(w)) * dt
-        if ang > 1e-12:
-            axis = w / np.linalg.norm(w)
-            dq = np.concatenate(([math.cos(ang / 2)], math.sin(ang / 2) * axis))
-            self.q = quat_mul(self.q, dq)
-            self.q /= np.linalg.norm(self.q)
-        self._predict(dt, acc)
+        # Mahony attitude step + Kalman prediction of the module docstring, compiled (one call, see
+        # autopilot.estimation_kernels.imu_step); q, gyro_bias, omega, x, P are updated in place
+        imu_step(
+            self.q, self.gyro_bias, self.omega, self.x, self.P, acc, gyr, _NO_MAG if mag is None else mag,
+            mag is not None, dt, G, self.k_p, self.k_i, self.k_mag, self.declination, self.q_acc, self.q_bias,
+        )  # fmt: skip
 
     def _apply_quat(self, quat: np.ndarray) -> None:
         """Blend an external attitude (k_quat = 0: ignored; 1: adopted)."""
@@ -199,18 +185,6 @@ class NavigationEstimator:
         self.q = q / np.linalg.norm(q)
 
     # ------------------------------------------------------------------ translation
-    def _predict(self, dt: float, acc_body: np.ndarray) -> None:
-        a_ned = quat_to_rot(self.q) @ acc_body + np.array([0.0, 0.0, G])
-        for i in range(3):
-            x = self.x[i]
-            u = a_ned[i] - x[2]
-            x[0] += x[1] * dt + 0.5 * u * dt * dt
-            x[1] += u * dt
-        f = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
-        qa, qb = self.q_acc * dt, self.q_bias * dt
-        qm = np.array([[qa * dt * dt / 3, qa * dt / 2, 0.0], [qa * dt / 2, qa, 0.0], [0.0, 0.0, qb]])
-        self.P = f @ self.P @ f.T + qm  # broadcast over the 3 axes
-
     def _scalar_update(self, axis: int, idx: int, z: float, r: float, kind: str, gate: bool = True) -> bool:
         x, p = self.x[axis], self.P[axis]
         innov = z - x[idx]

@@ -74,6 +74,8 @@ class TransferDecoder:
 
     def __init__(self, wanted: set[tuple[int, int]] | None = None, dest_ids: set[int] | None = None) -> None:
         self.wanted = set(wanted or ())
+        #: keys reassembled (dronecan TransferManager) but not decoded: feed returns a PendingTransfer
+        self.lazy: set[tuple[int, int]] = set()
         self.dest_ids = dest_ids
         self._tm = transport.TransferManager()
         self.counters: dict[str, int] = {
@@ -118,6 +120,8 @@ class TransferDecoder:
                     self._tm.active_transfers.clear()
                     self._tm.active_transfer_timestamps.clear()
                 return None
+            if (kind, type_id) in self.lazy:
+                return PendingTransfer(self, frames, kind, type_id, _src)
             tr = transport.Transfer()
             tr.from_frames(frames)
         except Exception:  # dronecan raises TransferError, ValueError, IndexError... on garbage
@@ -125,6 +129,53 @@ class TransferDecoder:
             return None
         c["decoded"] += 1
         return tr
+
+    def decode(self, frames: list) -> transport.Transfer | None:
+        """The dronecan Transfer of reassembled ``frames`` (CRC checked, payload decoded) or None (counted
+        in bad_frames). Never raises."""
+        try:
+            tr = transport.Transfer()
+            tr.from_frames(frames)
+        except Exception:
+            self.counters["bad_frames"] += 1
+            return None
+        self.counters["decoded"] += 1
+        return tr
+
+
+class PendingTransfer:
+    """A reassembled transfer of a lazily decoded type: who sent what, decoded only on ``decode()``.
+
+    kind (MSG/SRV), data_type_id and source_node_id come from the CAN id; ``decode()`` runs dronecan's
+    Transfer.from_frames (transfer CRC + DSDL payload, ~0.2 ms for an esc.Status) once and caches it."""
+
+    __slots__ = ("_decoder", "_done", "_frames", "_tr", "data_type_id", "kind", "source_node_id")
+
+    def __init__(
+        self, decoder: TransferDecoder | None, frames: list, kind: int, data_type_id: int, src: int
+    ) -> None:
+        self._decoder, self._frames = decoder, frames
+        self.kind, self.data_type_id, self.source_node_id = kind, data_type_id, src
+        self._tr: transport.Transfer | None = None
+        self._done = False
+
+    @classmethod
+    def of(cls, tr: transport.Transfer) -> PendingTransfer:
+        """An already decoded Transfer seen as a PendingTransfer (for lazy handlers of an eager type)."""
+        p = cls(None, [], SRV if tr.service_not_message else MSG, tr.data_type_id, tr.source_node_id)
+        p._tr, p._done = tr, True
+        return p
+
+    @property
+    def service_not_message(self) -> bool:
+        return self.kind == SRV
+
+    def decode(self) -> transport.Transfer | None:
+        if not self._done and self._decoder is not None:
+            self._done = True
+            self._tr = self._decoder.decode(self._frames)
+            self._frames = []
+        return self._tr
 
 
 def node_info_response(
@@ -203,11 +254,20 @@ class DroneCanPort:
     def counters(self) -> dict[str, int]:
         return self.decoder.counters
 
-    def subscribe(self, dtype: object, handler: Handler, kind: int | None = None) -> None:
-        """Call handler(transfer, now) for each decoded transfer of `dtype` (services: those to us)."""
+    def subscribe(self, dtype: object, handler: Handler, kind: int | None = None, lazy: bool = False) -> None:
+        """Call handler(transfer, now) for each decoded transfer of `dtype` (services: those to us).
+
+        lazy: the handler gets a PendingTransfer instead (reassembled, decoded when it calls .decode()),
+        for types whose content is needed at a lower rate than it arrives. A type keeps lazy decoding only
+        while every handler of it is lazy; eager handlers of a lazy type get the decoded Transfer."""
         key = (dtype.kind if kind is None else kind, dtid(dtype))  # type: ignore[attr-defined]
         self.decoder.wanted.add(key)
-        self._handlers.setdefault(key, []).append(handler)
+        handlers = self._handlers.setdefault(key, [])
+        if lazy and (not handlers or key in self.decoder.lazy):
+            self.decoder.lazy.add(key)
+        elif not lazy:
+            self.decoder.lazy.discard(key)
+        handlers.append(_Lazy(handler) if lazy else handler)
 
     def add_ticker(self, fn: Callable[[float], None]) -> None:
         """Call fn(now) at the end of every poll (periodic work of the port's users, e.g. requests)."""
@@ -232,7 +292,12 @@ class DroneCanPort:
             tr = self.decoder.feed(raw)
             if tr is None:
                 continue
-            for h in self._handlers.get((SRV if tr.service_not_message else MSG, tr.data_type_id), ()):
+            key = (SRV if tr.service_not_message else MSG, tr.data_type_id)
+            if isinstance(tr, PendingTransfer) and not all(isinstance(h, _Lazy) for h in self._handlers[key]):
+                tr = tr.decode()  # an eager handler was added after a lazy one
+                if tr is None:
+                    continue
+            for h in self._handlers.get(key, ()):
                 try:
                     h(tr, now)
                 except Exception:
@@ -286,6 +351,20 @@ class DroneCanPort:
         self.driver.close()
         if self._owns_bus:
             self.bus.close()
+
+
+class _Lazy:
+    """A lazy subscriber: gets a PendingTransfer (an already decoded one when the type is eager)."""
+
+    __slots__ = ("fn",)
+
+    def __init__(self, fn: Callable[[PendingTransfer, float], None]) -> None:
+        self.fn = fn
+
+    def __call__(self, tr: object, now: float) -> None:
+        if not isinstance(tr, PendingTransfer):  # decoded already (an eager subscriber of the same type)
+            tr = PendingTransfer.of(tr)  # type: ignore[arg-type]
+        self.fn(tr, now)
 
 
 def _port(bus: str | CanBus | DroneCanPort, node_id: int | None, name: str) -> tuple[DroneCanPort, bool]:
@@ -362,22 +441,68 @@ class EscStatus:
 
 
 class EscStatusListener:
-    """Latest esc.Status per esc_index (and how many arrived)."""
+    """Latest esc.Status per esc_index (and how many arrived).
+
+    decode_period_s = 0 (default): every Status is decoded as it arrives. > 0: Status messages are
+    reassembled as they arrive but decoded (dronecan's Transfer.from_frames, ~0.2 ms each in Python) at
+    most once per ``decode_period_s`` of the caller's clock per sending node, the newest one, and at most
+    ``max_decodes_per_poll`` per port poll (spreading the cost instead of a burst of n ESCs). `count`
+    counts every Status received; `latest`/`get` give the last decoded one (t = its arrival time). For the
+    autopilot, whose only use of ESC telemetry is the GCS (ESC streams at <= 5 Hz).
+    """
 
     def __init__(
         self,
         bus: str | CanBus | DroneCanPort,
         node_id: int | None = None,
         name: str = "org.hilstack.esc-listener",
+        decode_period_s: float = 0.0,
+        max_decodes_per_poll: int = 1,
     ) -> None:
+        if not (math.isfinite(decode_period_s) and decode_period_s >= 0):
+            raise ValueError(f"decode_period_s must be >= 0 s, got {decode_period_s}")
+        if int(max_decodes_per_poll) < 1:
+            raise ValueError(f"max_decodes_per_poll must be >= 1, got {max_decodes_per_poll}")
         self.port, self._owns = _port(bus, node_id, name)
         self.latest: dict[int, EscStatus] = {}
         self.count = 0
-        self.port.subscribe(ESC_STATUS, self._on_status)
+        self.decode_period_s = float(decode_period_s)
+        self.max_decodes_per_poll = int(max_decodes_per_poll)
+        self._pending: dict[int, tuple[PendingTransfer, float]] = {}  # source node -> newest undecoded
+        self._next_decode: dict[int, float] = {}  # source node -> earliest caller time of its next decode
+        if self.decode_period_s > 0:
+            self.port.subscribe(ESC_STATUS, self._on_pending, lazy=True)
+            self.port.add_ticker(self._decode_due)
+        else:
+            self.port.subscribe(ESC_STATUS, self._on_status)
+
+    def _on_pending(self, p: PendingTransfer, now: float) -> None:
+        self.count += 1
+        self._pending[p.source_node_id] = (p, now)
+
+    def _decode_due(self, now: float) -> None:
+        """Port ticker: decode the due pending Status messages, oldest-due first, a few per poll."""
+        if not self._pending:
+            return
+        due = sorted(
+            (self._next_decode.get(nid, -math.inf), nid)
+            for nid in self._pending
+            if now >= self._next_decode.get(nid, -math.inf)
+        )
+        for _t, nid in due[: self.max_decodes_per_poll]:
+            p, t_arrival = self._pending.pop(nid)
+            nxt = self._next_decode.get(nid, -math.inf) + self.decode_period_s
+            self._next_decode[nid] = nxt if nxt > now else now + self.decode_period_s  # no catch-up burst
+            tr = p.decode()
+            if tr is not None:
+                self._store(tr, t_arrival)
 
     def _on_status(self, tr: transport.Transfer, now: float) -> None:
-        m = tr.payload
         self.count += 1
+        self._store(tr, now)
+
+    def _store(self, tr: transport.Transfer, now: float) -> None:
+        m = tr.payload
         self.latest[int(m.esc_index)] = EscStatus(
             esc_index=int(m.esc_index),
             node_id=int(tr.source_node_id),

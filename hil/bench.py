@@ -213,15 +213,29 @@ def bench_esc(quick: bool, repeats: int, vehicle: str) -> list[Row]:
         got_frames = port.poll(200.0)
         t_status = time.perf_counter() - t0
         statuses = bank.counters["status_sent"] - sent
-        for x in (bank, pub, port):
+        # the autopilot's CAN poll per 4 ms step, as it runs: Status decoded per ESC at 5 Hz, one per poll
+        port2 = DroneCanPort(bus_c, node_id=12, name="org.hilstack.bench2")
+        lazy = EscStatusListener(port2, decode_period_s=0.2)
+        port2.poll(300.0)
+        t_lazy, worst_lazy = 0.0, 0.0
+        for k in range(n):
+            bank.poll(300.0 + k * 0.004)
+            t0 = time.perf_counter()
+            port2.poll(300.0 + k * 0.004)
+            dt = time.perf_counter() - t0
+            t_lazy += dt
+            worst_lazy = max(worst_lazy, dt)
+        for x in (bank, pub, port, port2):
             x.close()
         for b in (bus_a, bus_b, bus_c):
             b.close()
-        del listener
+        del listener, lazy
         return {
             "raw_us": t_raw / n * 1e6,
             "poll_us": t_poll / n * 1e6,
             "status_decode_us": t_status / max(1, statuses) * 1e6,
+            "lazy_poll_us": t_lazy / n * 1e6,
+            "lazy_worst_us": worst_lazy * 1e6,
             "frames": got_frames,
         }
 
@@ -231,6 +245,14 @@ def bench_esc(quick: bool, repeats: int, vehicle: str) -> list[Row]:
         Row("esc", "RawCommand decode+dispatch", r["raw_us"], "us", "", note),
         Row("esc", "bank poll per 4 ms step", r["poll_us"], "us", "", "Status 20 Hz/ESC + NodeStatus 1 Hz"),
         Row("esc", "esc.Status decode (autopilot)", r["status_decode_us"], "us", "", "per Status message"),
+        Row(
+            "esc",
+            "autopilot CAN poll per 4 ms step",
+            r["lazy_poll_us"],
+            "us",
+            "",
+            f"Status decoded at 5 Hz/ESC, 1 per poll; worst {fmt_value(r['lazy_worst_us'])} us",
+        ),
     ]
 
 
@@ -406,10 +428,13 @@ def gcs_start_mission(port: int, items, timeout_s: float = 60.0) -> str:
         m.close()
 
 
-def _stack(lockstep: bool, vehicle: str, tmp: Path, sim_args: list[str], ap_args: list[str]):
+def _stack(
+    lockstep: bool, vehicle: str, tmp: Path, sim_args: list[str], ap_args: list[str], lockstep_every: int = 1
+):
     from hil.stack import Stack, StackConfig
 
     cfg = StackConfig(
+        lockstep_every=lockstep_every,
         vehicle=vehicle,
         hil_port=_free_port(socket.SOCK_STREAM),
         gcs_ports=[_free_port(socket.SOCK_DGRAM)],
@@ -438,12 +463,8 @@ def run_lockstep(
             "--esc-status-rate",
             f"{esc_rate_hz:g}",
         ]
-        ap_args: list[str] = []
-        if every > 1:
-            sim_args += ["--lockstep-every", str(every)]
-            if _autopilot_supports("--lockstep-every"):
-                ap_args += ["--lockstep-every", str(every)]
-        st = _stack(True, vehicle, tmp, sim_args, ap_args)
+        ap_args: list[str] = ["--stats-file", str(tmp / "ap.json")]
+        st = _stack(True, vehicle, tmp, sim_args, ap_args, lockstep_every=every)  # both processes get it
         st.start()
         try:
             why = gcs_start_mission(st.config.gcs_ports[0], depth_step_mission())
@@ -456,6 +477,9 @@ def run_lockstep(
             st.stop()
         rtfs = [r for t, r in status_rtfs(out.splitlines(), t_armed + 1.0)][:-1] or [math.nan]
         ap_timing = parse_timing_line(st.autopilot.output()) or {}
+        ap_file = tmp / "ap.json"
+        if not ap_timing and ap_file.exists():
+            ap_timing = json.loads(ap_file.read_text())
         sim_stats = json.loads(stats.read_text()) if stats.exists() else {}
     return {
         "real_time_factor": statistics.median(rtfs),
@@ -466,7 +490,6 @@ def run_lockstep(
         "sim_cpu_s": sim_stats.get("cpu_s", math.nan),
         "ap_cpu_s": ap_timing.get("cpu_s", math.nan),
         "sim_s_total": sim_stats.get("sim_s", math.nan),
-        "answers_all": not any(a == "--lockstep-every" for a in ap_args),
     }
 
 
@@ -487,8 +510,6 @@ def bench_lockstep(quick: bool, repeats: int, vehicle: str, every: int) -> list[
         )
     )
     note = f"--lockstep-every {every}, ESC Status 10 Hz"
-    if every > 1 and fast["answers_all"]:
-        note += "; autopilot answers every step (no --lockstep-every in autopilot CLI)"
     rows.append(Row("lockstep", "two processes (sim s/wall s)", fast["real_time_factor"], "x", ">= 20", note))
     rows.append(
         Row("lockstep", "  CPU-bound estimate", 1.0 / cpu if cpu > 0 else math.nan, "x", "", "sim s / CPU s")

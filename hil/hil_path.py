@@ -20,6 +20,7 @@ import json
 import math
 import os
 import random
+import re
 import signal
 import socket
 import sys
@@ -102,6 +103,15 @@ def _command(conn, tlog: TlogWriter, cmd: int, *params: float) -> None:
         raise RuntimeError(f"command {cmd} refused by the autopilot (MAV_RESULT {ack.result})")
 
 
+def _h_param(sc: Scenario) -> str | None:
+    """The name of the controller's sample-time parameter (DT_H, L1_H, ...), None if it has none."""
+    from autopilot.control.registry import make_controller
+    from vehicle_sim.vehicle import load_vehicle
+
+    ctl = make_controller(sc.controller.name, load_vehicle(sc.vehicle))
+    return next((p.name for p in ctl.params() if p.name.endswith("_H")), None)
+
+
 def run_hil(
     sc: Scenario,
     out_dir,
@@ -119,17 +129,26 @@ def run_hil(
             f"scenario {sc.name}: reference paths run in-process only (the autopilot takes no external "
             "set-points over MAVLink yet); use --path inprocess"
         )
+    extra = {}
     if sc.controller.h is not None:
-        print("hil scenario: note: controller.h is not a MAVLink parameter; the HIL path uses the default")
+        h_param = _h_param(sc)
+        if h_param is None:
+            print("hil scenario: note: the controller has no sample-time parameter; HIL uses its default")
+        else:
+            extra[h_param] = float(sc.controller.h)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     scen_file = out / "scenario.toml"
     if sc.text:
-        scen_file.write_text(sc.text)
+        # the simulator process reads this copy: a vehicle given relative to the scenario's folder must
+        # become the absolute path load_scenario resolved (sc.vehicle)
+        line = f"vehicle = {json.dumps(sc.vehicle)}"
+        text = re.sub(r'(?m)^vehicle\s*=\s*"[^"]*"', lambda _m: line, sc.text, count=1)
+        scen_file.write_text(text)
     else:
         raise ValueError(f"scenario {sc.name}: no file text to hand to the simulator process")
     params = out / "autopilot.params.json"
-    params.write_text(json.dumps({**sc.controller.gains, "WATER_RHO": water_density(sc)}))
+    params.write_text(json.dumps({**sc.controller.gains, **extra, "WATER_RHO": water_density(sc)}))
     gport = gcs_port or _free_port(socket.SOCK_DGRAM)
     cfg = _ScenarioStackConfig(
         vehicle=sc.vehicle,

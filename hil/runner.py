@@ -98,14 +98,55 @@ class ReferenceGuidance:
         return reference_at(self.spec, max(t - self.t_start, 0.0))
 
 
+def sine_path_reference(p: dict[str, float], t: float) -> Reference:
+    """Seed 003's path at time t (s): north x(t) ramps its speed up over ramp_s (constant acceleration), then
+    cruises at speed_m_s; east y = A sin(k x), k = 2 pi periods / length_m; depth constant; heading tangent
+    to the path, psi = atan2(y_dot, x_dot), with its exact first derivative (second left at zero)."""
+    v, tr, a = p["speed_m_s"], p["ramp_s"], p["amplitude_m"]
+    k = 2.0 * math.pi * p["periods"] / p["length_m"]
+    if tr > 0 and t < tr:
+        x, xd, xdd = v * t * t / (2.0 * tr), v * t / tr, v / tr
+    else:
+        x, xd, xdd = v * (t - tr / 2.0), v, 0.0
+    y = a * math.sin(k * x)
+    yd = a * k * math.cos(k * x) * xd
+    ydd = -a * k * k * math.sin(k * x) * xd * xd + a * k * math.cos(k * x) * xdd
+    psi = math.atan2(yd, xd) if xd > 1e-9 else math.atan(a * k)
+    den = xd * xd + yd * yd
+    psid = (xd * ydd - yd * xdd) / den if den > 1e-12 else 0.0
+    return Reference(
+        np.array([x, y, p["depth_m"], 0.0, 0.0, psi]),
+        np.array([xd, yd, 0.0, 0.0, 0.0, psid]),
+        np.array([xdd, ydd, 0.0, 0.0, 0.0, 0.0]),
+    )
+
+
 def reference_at(spec: ReferenceSpec, t: float) -> Reference:
-    """eta_r, eta_r_dot, eta_r_ddot of a reference path at scenario time t (s)."""
+    """eta_r, eta_r_dot, eta_r_ddot of a reference path at scenario time t (s). Ramps: linear from the
+    previous set-point to the ramp's eta over [at_s, at_s + over_s], constant rate, zero acceleration."""
     if spec.type == "steps":
         eta = spec.eta0.copy() if spec.eta0 is not None else np.zeros(6)
         for at, e in spec.steps:
             if t + 1e-9 >= at:
                 eta = e.copy()
         return Reference(eta)
+    if spec.type == "sine_path":
+        return sine_path_reference(spec.path, t)
+    if spec.type == "ramps":
+        eta = spec.eta0.copy() if spec.eta0 is not None else np.zeros(6)
+        d1 = np.zeros(6)
+        for at, over, e in spec.ramps:
+            if t + 1e-9 < at:
+                break
+            if over <= 0.0 or t >= at + over:
+                eta = e.copy()
+                d1 = np.zeros(6)
+            else:
+                frac = (t - at) / over
+                d1 = (e - eta) / over
+                eta = eta + frac * (e - eta)
+                break
+        return Reference(eta, d1, np.zeros(6))
     w = 2.0 * math.pi / spec.period_s
     arg = w * t + spec.phase_rad
     eta = spec.offset + spec.rate * t + spec.amplitude * np.sin(arg)
@@ -339,14 +380,37 @@ def held_estimate(core) -> np.ndarray:
     return _f32v(eta)
 
 
+class TruthFeedback:
+    """In the place of the autopilot's estimator output: the plant's true eta (NED m, ZYX rad) and nu (body
+    FRD m/s, rad/s) -- the full-state feedback the seeds' simulations assume. In-process runs only."""
+
+    def __init__(self, estimator, plant) -> None:
+        self._est, self._plant = estimator, plant
+
+    def __getattr__(self, name):  # everything else (sensor inputs, status) goes to the real estimator
+        return getattr(self._est, name)
+
+    def estimate(self):
+        return self._plant.eta().copy(), self._plant.nu().copy()
+
+
 def run_inprocess(
-    sc: Scenario, progress: bool = True, on_progress: Callable[[float], None] | None = None
+    sc: Scenario,
+    progress: bool = True,
+    on_progress: Callable[[float], None] | None = None,
+    feedback: str = "estimate",
 ) -> RunResult:
-    """Run the scenario in one process, lockstep, no transport. Deterministic: same scenario, same arrays."""
+    """Run the scenario in one process, lockstep, no transport. Deterministic: same scenario, same arrays.
+    feedback: "estimate" (the autopilot's estimator, as on the HIL path) or "truth" (TruthFeedback: the
+    controller sees the true state, as in the seeds' simulations)."""
     from hil.sim_side import build_sim_core
 
+    if feedback not in ("estimate", "truth"):
+        raise ValueError(f"feedback must be 'estimate' or 'truth', got {feedback!r}")
     core = build_autopilot(sc)
     sim = build_sim_core(sc, core.period)
+    if feedback == "truth":
+        core.estimator = TruthFeedback(core.estimator, sim.plant)
     pspec = sim.sensors.config.pressure
     origin = core.config.origin
     rec = _Recorder(sim.n)
@@ -398,7 +462,12 @@ def run_inprocess(
         "inprocess",
         wall,
         end_us * 1e-6,  # simulated s, warm-up included (it is stepped too)
-        {"warmup_s": sim.start_us * 1e-6, "imu_period_s": sim.period_s, "control_period_s": core.period},
+        {
+            "warmup_s": sim.start_us * 1e-6,
+            "imu_period_s": sim.period_s,
+            "control_period_s": core.period,
+            "feedback": feedback,
+        },
     )
 
 

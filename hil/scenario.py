@@ -32,11 +32,19 @@ A scenario is a TOML file (bundled ones live in hil/scenarios/NAME.toml):
 
     # ... or a reference path (in-process path only: the autopilot has no external set-point input yet)
     [reference]
-    type = "steps"                      # steps | sine
-    eta0 = [0, 0, 0, 0, 0, 0]           # steps: the first set-point (default: the initial eta)
+    type = "steps"                      # steps | ramps | sine
+    eta0 = [0, 0, 0, 0, 0, 0]           # steps / ramps: the first set-point (default: the initial eta)
     steps = [{ at_s = 5.0, eta = [0, 0, 1, 0, 0, 0] }]
+    # ramps: the same list with over_s (s): the set-point moves linearly from the previous one to eta
+    # during [at_s, at_s + over_s] (seed 002: depth 0 -> 0.8 m in 40 s); only the DOFs that change move
+    # ramps = [{ at_s = 0.0, over_s = 40.0, eta = [0, 0, 0.8, 0, 0, 0] }]
     # sine: eta_r(t) = offset + rate t + amplitude sin(2 pi t / period_s + phase_rad), per DOF
     # yaw_along_path = true: psi_r follows the horizontal direction of motion
+    # sine_path (seed 003): north x(t) with a speed ramp (x = v t^2 / (2 ramp_s) for t < ramp_s, then
+    # v (t - ramp_s / 2)), east = amplitude_m sin(2 pi periods x / length_m), depth_m constant, heading
+    # tangent to the path:
+    # type = "sine_path"; length_m = 111; amplitude_m = 3.65; periods = 2; speed_m_s = 1; ramp_s = 10
+    # depth_m = 2
 
     [[events]]                          # vehicle_sim.events tables; times are relative to the start
     type = "payload"
@@ -104,15 +112,17 @@ class MissionSpec:
 
 @dataclass
 class ReferenceSpec:
-    type: str  # steps | sine
+    type: str  # steps | ramps | sine
     eta0: np.ndarray | None = None
     steps: list[tuple[float, np.ndarray]] = field(default_factory=list)
+    ramps: list[tuple[float, float, np.ndarray]] = field(default_factory=list)  # (at_s, over_s, eta)
     offset: np.ndarray = field(default_factory=lambda: np.zeros(6))
     rate: np.ndarray = field(default_factory=lambda: np.zeros(6))
     amplitude: np.ndarray = field(default_factory=lambda: np.zeros(6))
     period_s: np.ndarray = field(default_factory=lambda: np.ones(6))
     phase_rad: np.ndarray = field(default_factory=lambda: np.zeros(6))
     yaw_along_path: bool = False
+    path: dict[str, float] = field(default_factory=dict)  # sine_path: length_m, amplitude_m, periods, ...
 
 
 @dataclass
@@ -239,12 +249,14 @@ def _parse_mission(d: dict, src: str) -> MissionSpec:
 
 
 def _parse_reference(d: dict, src: str, eta0: np.ndarray) -> ReferenceSpec:
-    keys = {"type", "eta0", "steps", "offset", "rate", "amplitude", "period_s", "phase_rad", "yaw_along_path"}
+    path_keys = {"length_m", "amplitude_m", "periods", "speed_m_s", "ramp_s", "depth_m"}
+    keys = path_keys | {"type", "eta0", "steps", "ramps", "offset", "rate", "amplitude", "period_s"}
+    keys |= {"phase_rad", "yaw_along_path"}
     t = _table(d, "reference", src, keys)
     where = f"{src}: reference"
     typ = t.get("type")
-    if typ not in ("steps", "sine"):
-        raise ScenarioError(f"{where}.type must be 'steps' or 'sine', got {typ!r}")
+    if typ not in ("steps", "ramps", "sine", "sine_path"):
+        raise ScenarioError(f"{where}.type must be 'steps', 'ramps', 'sine' or 'sine_path', got {typ!r}")
     spec = ReferenceSpec(str(typ), yaw_along_path=bool(t.get("yaw_along_path", False)))
     if typ == "steps":
         spec.eta0 = _vec(t["eta0"], 6, f"{where}.eta0") if "eta0" in t else eta0.copy()
@@ -260,6 +272,27 @@ def _parse_reference(d: dict, src: str, eta0: np.ndarray) -> ReferenceSpec:
                 raise ScenarioError(f"{where}.steps[{i}].at_s must not go back in time ({at} < {last})")
             last = at
             spec.steps.append((at, _vec(s["eta"], 6, f"{where}.steps[{i}].eta")))
+    elif typ == "sine_path":
+        defaults = {"length_m": 111.0, "amplitude_m": 3.65, "periods": 2.0, "speed_m_s": 1.0, "ramp_s": 10.0}
+        for k in path_keys:
+            spec.path[k] = _num(t, k, where, defaults.get(k, float(eta0[2])), nonneg=True)
+        if spec.path["length_m"] <= 0 or spec.path["speed_m_s"] <= 0:
+            raise ScenarioError(f"{where}: length_m and speed_m_s must be > 0")
+    elif typ == "ramps":
+        spec.eta0 = _vec(t["eta0"], 6, f"{where}.eta0") if "eta0" in t else eta0.copy()
+        ramps = t.get("ramps", [])
+        if not isinstance(ramps, list):
+            raise ScenarioError(f"{where}.ramps must be a list of {{ at_s = S, over_s = S, eta = [6] }}")
+        last = -math.inf
+        for i, s in enumerate(ramps):
+            if not isinstance(s, dict) or set(s) != {"at_s", "over_s", "eta"}:
+                raise ScenarioError(f"{where}.ramps[{i}] must be {{ at_s = S, over_s = S, eta = [6] }}")
+            at = _num(s, "at_s", f"{where}.ramps[{i}]", nonneg=True)
+            over = _num(s, "over_s", f"{where}.ramps[{i}]", nonneg=True)
+            if at < last:
+                raise ScenarioError(f"{where}.ramps[{i}].at_s must not start before the previous ramp ends")
+            last = at + over
+            spec.ramps.append((at, over, _vec(s["eta"], 6, f"{where}.ramps[{i}].eta")))
     else:
         for key in ("offset", "rate", "amplitude", "phase_rad"):
             if key in t:
@@ -304,8 +337,21 @@ def _parse_metrics(d: dict, src: str) -> MetricsSpec:
     return m
 
 
-def parse_scenario(data: dict[str, Any], source: str = "<dict>") -> Scenario:
-    """Scenario from a parsed TOML table. Raises ScenarioError (one line) on any problem."""
+def resolve_vehicle(vehicle: str, base_dir: Path | None) -> str:
+    """A vehicle given as a relative .toml path is taken relative to the scenario file's folder (bundled
+    scenarios: hil/scenarios, whose vehicles/ folder holds scenario-specific vehicle variants); the result is
+    an absolute path so the simulator process finds the same file. Names are returned unchanged."""
+    p = Path(vehicle)
+    if (p.suffix == ".toml" or "/" in vehicle) and not p.is_absolute() and base_dir is not None:
+        cand = Path(base_dir) / p
+        if cand.is_file():
+            return str(cand.resolve())
+    return vehicle
+
+
+def parse_scenario(data: dict[str, Any], source: str = "<dict>", base_dir: Path | None = None) -> Scenario:
+    """Scenario from a parsed TOML table. Raises ScenarioError (one line) on any problem. base_dir: the
+    folder relative vehicle paths are resolved against (the scenario file's folder)."""
     from vehicle_sim.vehicle import VehicleFileError, available_vehicles, load_vehicle
 
     src = source
@@ -317,6 +363,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<dict>") -> Scenario:
     vehicle = data.get("vehicle")
     if not isinstance(vehicle, str) or not vehicle:
         raise ScenarioError(f"{src}: vehicle is missing; known: {', '.join(available_vehicles())}")
+    vehicle = resolve_vehicle(vehicle, base_dir)
     try:
         load_vehicle(vehicle)
     except VehicleFileError as e:
@@ -400,6 +447,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         if not p.is_file():
             raise ScenarioError(f"scenario file {text} not found")
         source, raw = str(p), p.read_bytes()
+        base_dir = p.resolve().parent
     else:
         f = _bundled_dir() / f"{text}.toml"
         if not f.is_file():
@@ -408,10 +456,11 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
                 f"unknown scenario {text!r}; known: {', '.join(known) or '(none)'} (or give a .toml path)"
             )
         source, raw = f"{text}.toml", f.read_bytes()
+        base_dir = Path(str(_bundled_dir()))
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ScenarioError(f"{source}: not valid TOML ({e})") from None
-    sc = parse_scenario(data, source)
+    sc = parse_scenario(data, source, base_dir)
     sc.text = raw.decode("utf-8")
     return sc

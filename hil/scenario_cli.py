@@ -39,7 +39,8 @@ def main(argv: list[str] | None = None) -> int:
         for name in available_scenarios():
             sc = load_scenario(name)
             kind = "mission" if sc.mission is not None else f"reference ({sc.reference.type})"
-            print(f"{name:24s} {sc.vehicle:16s} {sc.controller.name:6s} {kind:18s} {sc.description}")
+            veh = Path(sc.vehicle).stem if sc.vehicle.endswith(".toml") else sc.vehicle
+            print(f"{name:24s} {veh:16s} {sc.controller.name:6s} {kind:18s} {sc.description}")
         return 0
     try:
         sc = load_scenario(args.scenario)

@@ -38,6 +38,12 @@ class StackConfig:
     sim_args: list[str] = field(default_factory=list)
     autopilot_args: list[str] = field(default_factory=list)
     status_every: float = 0.0
+    lockstep_every: int = 1  # lockstep: the simulator waits (and the autopilot answers) every N IMU steps
+
+    def __post_init__(self) -> None:
+        if int(self.lockstep_every) != self.lockstep_every or self.lockstep_every < 1:
+            raise ValueError(f"lockstep_every must be a whole number >= 1, got {self.lockstep_every!r}")
+        self.lockstep_every = int(self.lockstep_every)
 
     def sim_argv(self) -> list[str]:
         argv = [
@@ -55,6 +61,8 @@ class StackConfig:
         ]
         if self.lockstep:
             argv.append("--lockstep")
+            if self.lockstep_every > 1:
+                argv += ["--lockstep-every", str(self.lockstep_every)]
         if self.truth_log:
             argv += ["--truth-log", self.truth_log]
         if self.status_every:
@@ -83,6 +91,8 @@ class StackConfig:
             argv += ["--gcs", f"udpout:127.0.0.1:{p}"]
         if self.lockstep:
             argv.append("--lockstep")
+            if self.lockstep_every > 1:
+                argv += ["--lockstep-every", str(self.lockstep_every)]
         if self.param_file:
             argv += ["--params", self.param_file]
         if self.status_every:

@@ -246,6 +246,25 @@ def _run(y, c, nsteps, dt, mats, bp, tp, fout, acc):
                 y[NX + i] = -1.0
 
 
+@njit(cache=True, fastmath=False)
+def _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
+    """out = accelerometer truth at the CO (body FRD, m/s^2): nu_dot[:3] + w x v - R^T [0, 0, g].
+
+    One compiled call (derivative, cross product and gravity in body) instead of several numpy ones."""
+    _deriv(y, c, mats, bp, tp, dy, fout, acc, work)
+    u, v, w = y[7], y[8], y[9]
+    p, q, r = y[10], y[11], y[12]
+    nq = math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5] + y[6] * y[6])
+    qw, qx, qy, qz = y[3] / nq, y[4] / nq, y[5] / nq, y[6] / nq
+    # third row of R (body -> NED): R^T [0, 0, g] = g * R[2, :]
+    r20 = 2.0 * (qx * qz - qw * qy)
+    r21 = 2.0 * (qy * qz + qw * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    out[0] = dy[7] + (q * w - r * v) - g * r20
+    out[1] = dy[8] + (r * u - p * w) - g * r21
+    out[2] = dy[9] + (p * v - q * u) - g * r22
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Small pure helpers (frames)
 
@@ -279,7 +298,9 @@ def quat_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
 
 def euler_from_quat(q: np.ndarray) -> np.ndarray:
     """ZYX Euler angles [phi, theta, psi] (rad) of a scalar-first quaternion."""
-    w, x, y, z = q / np.linalg.norm(q)
+    w, x, y, z = (float(v) for v in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
     phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
@@ -404,7 +425,12 @@ class Plant:
     # -- inputs -----------------------------------------------------------------------------------------
     def set_thruster_commands(self, c: np.ndarray) -> None:
         """Normalised commands (n, in [-1, 1]; clipped). NaN/inf or a wrong length raise ValueError."""
-        self._c = np.clip(self._finite(c, self.n_thrusters, "thruster commands"), -1.0, 1.0)
+        arr = np.array(c, dtype=float).reshape(-1)  # a fresh copy: clipped in place below
+        if arr.shape != (self.n_thrusters,):
+            raise ValueError(f"thruster commands must have {self.n_thrusters} values, got {arr.shape[0]}")
+        if not np.isfinite(arr).all():
+            raise ValueError(f"thruster commands must be finite, got {arr}")
+        self._c = np.clip(arr, -1.0, 1.0, out=arr)
 
     def thruster_commands(self) -> np.ndarray:
         return self._c.copy()
@@ -466,11 +492,13 @@ class Plant:
 
     def specific_force_body(self) -> np.ndarray:
         """Accelerometer at CO (FRD, m/s^2): a_CO - g, a_CO = v_dot + w x v; at rest [0, 0, -g]."""
-        nd = self.nu_dot()
-        v, w = self._y[7:10], self._y[10:13]
-        a = nd[:3] + np.cross(w, v)
-        g_b = self.rotation().T @ np.array([0.0, 0.0, self._vehicle.g])
-        return a - g_b
+        out = np.empty(3)
+        dy = np.empty_like(self._y)
+        _specific_force(
+            self._y, self._c, self._mats, self._bp, self._tp, dy, self._fout, self._acc, self._work,
+            float(self._vehicle.g), out,
+        )  # fmt: skip
+        return out
 
     def thruster_forces(self) -> np.ndarray:
         """Thruster forces (N) at the current state (after curve and limits)."""

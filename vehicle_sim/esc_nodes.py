@@ -9,6 +9,9 @@ Each ESC (esc_index, node_id, name):
   OPERATIONAL, uptime since the first poll) and answers uavcan.protocol.GetNodeInfo;
 - drops to zero command when no RawCommand covering its index has arrived for `timeout_s` (0.5 s).
 
+Status of ESC k (position in `escs`, of n) is due at t0 + (k/n + j) / status_rate_hz (NodeStatus likewise
+at k/n of its 1 s period): the bank's messages are spread over the period rather than sent as one burst.
+
 Cost: every RawCommand is decoded once (one TransferDecoder for the bank) and dispatched to all ESCs;
 frames of other types are dropped on their CAN id before reassembly. Time is the caller's: `poll(now)`
 with sim time in lockstep or a monotonic clock in real time, so runs are deterministic.
@@ -51,6 +54,7 @@ _RAW_KEY = (MSG, dtid(RAW_COMMAND))
 _INFO_KEY = (SRV, dtid(GET_NODE_INFO))
 _NS = NODE_STATUS()
 RPM_LIMIT = 131071  # Status.rpm is int18
+_STATUS_FIELDS = ("error_count", "voltage", "current", "temperature", "rpm", "power_rating_pct")
 NODE_STATUS_PERIOD_S = 1.0
 
 
@@ -72,6 +76,8 @@ class _Esc:
     error_count: int = 0
     next_status: float | None = None
     next_node_status: float | None = None
+    status_msg: object | None = None  # one esc.Status per ESC, reused: only changed fields are re-encoded
+    status_vals: tuple = ()
 
 
 class EscBank:
@@ -83,7 +89,11 @@ class EscBank:
         escs: Sequence[tuple[int, int, str]],
         timeout_s: float = 0.5,
         status_rate_hz: float = 20.0,
+        stagger: bool = True,
     ) -> None:
+        """bus: a bus spec or CanBus; escs: (esc_index, node_id, name) each; timeout_s: command timeout (s);
+        status_rate_hz: esc.Status per ESC (10..1000 Hz); stagger: spread the ESCs' Status (and NodeStatus)
+        over their period (ESC k at k/n of it) instead of sending all n in one poll."""
         if not escs:
             raise ValueError("EscBank needs at least one (esc_index, node_id, name)")
         idx = [int(e[0]) for e in escs]
@@ -99,6 +109,7 @@ class EscBank:
         if not (math.isfinite(status_rate_hz) and 10.0 <= status_rate_hz <= 1000.0):
             raise ValueError(f"status_rate_hz must be in 10..1000 Hz, got {status_rate_hz}")
         self.timeout_s = float(timeout_s)
+        self.stagger = bool(stagger)
         self.status_period_s = 1.0 / float(status_rate_hz)
         self.bus, self._owns_bus = as_bus(bus)
         # One driver for the whole bank: our own Status frames are not looped back to us, and every
@@ -226,20 +237,16 @@ class EscBank:
         self._publish(now)
 
     def _publish(self, now: float) -> None:
-        for e in self._escs:
+        n = len(self._escs)
+        for k, e in enumerate(self._escs):
             if e.next_status is None:
-                e.next_status = now
-                e.next_node_status = now
+                # stagger: ESC k (position) first at now + k/n of the period, so one poll sends about one
+                # Status instead of a burst of n (deterministic: the caller's clock only)
+                phase = k / n if self.stagger else 0.0
+                e.next_status = now + self.status_period_s * phase
+                e.next_node_status = now + NODE_STATUS_PERIOD_S * phase
             if now >= e.next_status:
-                msg = ESC_STATUS(
-                    error_count=e.error_count,
-                    voltage=e.voltage,
-                    current=e.current,
-                    temperature=e.temperature_k,
-                    rpm=e.rpm,
-                    power_rating_pct=e.power_pct,
-                    esc_index=e.index,
-                )
+                msg = self._status_msg(e)
                 self._send(lambda e=e, msg=msg: e.node.broadcast(msg))
                 self._own["status_sent"] += 1
                 e.next_status += self.status_period_s
@@ -252,6 +259,23 @@ class EscBank:
                 e.next_node_status += NODE_STATUS_PERIOD_S
                 if e.next_node_status <= now:
                     e.next_node_status = now + NODE_STATUS_PERIOD_S
+
+    @staticmethod
+    def _status_msg(e: _Esc) -> object:
+        """ESC e's esc.Status with its current telemetry. The dronecan message is built once and only the
+        fields that changed are set again (each float16 field costs ~25 us to encode in Python)."""
+        vals = (e.error_count, e.voltage, e.current, e.temperature_k, e.rpm, e.power_pct)
+        if e.status_msg is None:
+            e.status_msg = ESC_STATUS(esc_index=e.index)
+            old: tuple = (None,) * len(vals)
+        else:
+            old = e.status_vals
+        msg = e.status_msg
+        for name, v, was in zip(_STATUS_FIELDS, vals, old):
+            if v != was:
+                setattr(msg, name, v)
+        e.status_vals = vals
+        return msg
 
     def commands(self) -> np.ndarray:
         """Normalised commands in [-1, 1] per ESC, in the order given (0 before any and after timeout)."""

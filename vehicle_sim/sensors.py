@@ -69,10 +69,24 @@ class RateGate:
         return True
 
 
-def _bias_step(rng: np.random.Generator, bias: np.ndarray, sigma_rw: float, dt_s: float) -> None:
-    """In-place bias random walk over dt (unit/sqrt(s) * sqrt(s))."""
-    if sigma_rw > 0.0 and dt_s > 0.0:
-        bias += sigma_rw * math.sqrt(dt_s) * rng.standard_normal(bias.shape[0])
+def _quat_perturb(q_wxyz: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
+    """q (x) exp(dtheta / 2): the unit quaternion (scalar first, w >= 0) of R(q) R(dtheta), dtheta a rotation
+    vector (rad) in the body frame. Plain arithmetic instead of scipy Rotation objects (same result)."""
+    w, x, y, z = (float(v) for v in q_wxyz)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    d0, d1, d2 = (float(v) for v in dtheta)
+    ang = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    # sin(ang/2)/ang, with its series near 0 (as scipy's from_rotvec)
+    k = 0.5 - ang * ang / 48.0 + ang**4 / 3840.0 if ang <= 1e-3 else math.sin(ang / 2) / ang
+    bw, bx, by, bz = math.cos(ang / 2), k * d0, k * d1, k * d2
+    out = np.array([
+        w * bw - x * bx - y * by - z * bz,
+        w * bx + x * bw + y * bz - z * by,
+        w * by - x * bz + y * bw + z * bx,
+        w * bz + x * by - y * bx + z * bw,
+    ])  # fmt: skip
+    return -out if out[0] < 0.0 else out
 
 
 # --------------------------------------------------------------------------------------------- truth
@@ -168,14 +182,26 @@ class Imu:
         s, rng = self.spec, self.rng
         dt = 0.0 if self._last_t is None else max(0.0, truth.t_s - self._last_t)
         self._last_t = truth.t_s
-        _bias_step(rng, self.accel_bias, s.accel_bias_rw, dt)
-        _bias_step(rng, self.gyro_bias, s.gyro_bias_rw, dt)
-        _bias_step(rng, self.mag_bias, s.mag_bias_rw, dt)
-        accel = truth.specific_force_body + self.accel_bias + s.accel_noise_std * rng.standard_normal(3)
-        gyro = truth.nu[3:6] + self.gyro_bias + s.gyro_noise_std * rng.standard_normal(3)
+        # One draw for the whole sample, consumed in the order of separate draws (bias walks of accel, gyro,
+        # mag when active, then accel, gyro, mag noise): the same numbers as drawing 3 at a time.
+        walks = [
+            (b, sig)
+            for b, sig in ((self.accel_bias, s.accel_bias_rw), (self.gyro_bias, s.gyro_bias_rw),
+                           (self.mag_bias, s.mag_bias_rw))
+            if sig > 0.0 and dt > 0.0
+        ]  # fmt: skip
+        z = rng.standard_normal(3 * len(walks) + (9 if with_mag else 6))
+        k = 0
+        if walks:
+            sq = math.sqrt(dt)
+            for b, sig in walks:  # in-place bias random walk over dt (unit/sqrt(s) * sqrt(s))
+                b += sig * sq * z[k : k + 3]
+                k += 3
+        accel = truth.specific_force_body + self.accel_bias + s.accel_noise_std * z[k : k + 3]
+        gyro = truth.nu[3:6] + self.gyro_bias + s.gyro_noise_std * z[k + 3 : k + 6]
         if with_mag:
             mag_body = truth.r_nb.T @ self._field_ned
-            self._last_mag = mag_body + self.mag_bias + s.mag_noise_std * rng.standard_normal(3)
+            self._last_mag = mag_body + self.mag_bias + s.mag_noise_std * z[k + 6 : k + 9]
         return ImuSample(truth.t_s, accel, gyro, self._last_mag.copy(), with_mag)
 
 
@@ -288,10 +314,7 @@ class NavFix:
         vel = truth.nu[:3] + s.velocity_noise_std_m_s * rng.standard_normal(3)
         rates = truth.nu[3:6] + s.rate_noise_std_rad_s * rng.standard_normal(3)
         dtheta = s.attitude_noise_std_rad * rng.standard_normal(3)  # small rotation in the body frame
-        x, y, z, w = (truth.rotation * Rotation.from_rotvec(dtheta)).as_quat()
-        q = np.array([w, x, y, z])
-        if w < 0.0:
-            q = -q
+        q = _quat_perturb(truth.q_wxyz, dtheta)
         return NavFixSample(
             truth.t_s,
             pos,

@@ -152,7 +152,10 @@ def test_client_process_drives_in_process_bank(spawn, can_spec):
         client.wait_for("esc client on", timeout=STARTUP_S)
         assert bank.wait_raw_commands(1, timeout_s=10.0), "no RawCommand arrived from the client process"
         deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline and "rpm=-1500" not in client.output():
+        # poll until the client saw both ESCs' new rpm (the bank staggers the ESCs' Status over the period)
+        while time.monotonic() < deadline and not (
+            "esc=1 node=21 rpm=-1500" in (out := client.output()) and "esc=0 node=20 rpm=1500" in out
+        ):
             now = time.monotonic()
             bank.poll(now)
             for k, c in enumerate(bank.commands()):

@@ -1,0 +1,140 @@
+"""Compiled inner maths of autopilot.estimation.NavigationEstimator.update_imu (numba, one call per sample).
+
+The same equations as the estimator's docstring, written out on scalars so one IMU sample costs a few
+microseconds instead of tens of numpy calls:
+
+- Mahony explicit complementary filter (Mahony, Hamel, Pflimlin 2008, IEEE TAC 53(5), the "explicit
+  complementary filter"): omega_mes = k_P (v_meas x v_hat) (+ a heading term from the magnetometer),
+  b_dot = -k_I omega_mes, q_dot = 1/2 q (x) (gyro - b + omega_mes), integrated as one rotation of
+  |w| dt about w / |w| (exact for a constant rate over dt).
+- Kalman prediction of the per-axis [p, v, b_a] filters: a = R_hat f + [0, 0, g] - b_a,
+  P <- F P F' + Q (white acceleration noise, bias random walk).
+
+Frames/units: body FRD for acc (m/s^2), gyro (rad/s) and mag (gauss); NED for the translation state (m, m/s,
+m/s^2). Quaternions scalar-first, body -> NED. Every array is updated in place.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+
+@njit(cache=True, fastmath=False)
+def imu_step(
+    q, bias, omega, x, p, acc, gyr, mag, has_mag, dt, g, k_p, k_i, k_mag, declination, q_acc, q_bias
+):
+    """One IMU sample of dt s (> 0): attitude q (4), gyro bias (3), bias-corrected rate omega (3) and the
+    translation filters x (3 axes x [p, v, b_a]), p (3 x 3 x 3) are updated in place.
+
+    acc: specific force (m/s^2), gyr: rates (rad/s), mag: field (gauss, used when has_mag), body FRD.
+    g: gravity (m/s^2); k_p, k_i, k_mag, declination (rad): filter gains; q_acc, q_bias: noise densities
+    ((m/s^2)^2 s, (m/s^2)^2 / s)."""
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    # R = R_b^n of q; row 2 is R' e_z (the estimated body "down"), rows 0-1 rotate mag to the earth frame
+    r00 = 1 - 2 * (qy * qy + qz * qz)
+    r01 = 2 * (qx * qy - qw * qz)
+    r02 = 2 * (qx * qz + qw * qy)
+    r10 = 2 * (qx * qy + qw * qz)
+    r11 = 1 - 2 * (qx * qx + qz * qz)
+    r12 = 2 * (qy * qz - qw * qx)
+    r20 = 2 * (qx * qz - qw * qy)
+    r21 = 2 * (qy * qz + qw * qx)
+    r22 = 1 - 2 * (qx * qx + qy * qy)
+    wm0 = 0.0
+    wm1 = 0.0
+    wm2 = 0.0
+    ax, ay, az = acc[0], acc[1], acc[2]
+    na = math.sqrt(ax * ax + ay * ay + az * az)
+    if abs(na - g) < 1.5:
+        vm0, vm1, vm2 = -ax / na, -ay / na, -az / na  # measured body "down"
+        wm0 += k_p * (vm1 * r22 - vm2 * r21)  # k_P (v_meas x v_est), v_est = R' e_z = row 2 of R
+        wm1 += k_p * (vm2 * r20 - vm0 * r22)
+        wm2 += k_p * (vm0 * r21 - vm1 * r20)
+    if has_mag and k_mag > 0:
+        me0 = r00 * mag[0] + r01 * mag[1] + r02 * mag[2]
+        me1 = r10 * mag[0] + r11 * mag[1] + r12 * mag[2]
+        if math.hypot(me0, me1) > 1e-6:
+            dpsi = math.atan2(me1, me0) - declination  # psi_hat - psi (mag)
+            dpsi = (dpsi + math.pi) % (2 * math.pi) - math.pi
+            c = -k_mag * dpsi  # R' [0, 0, c]
+            wm0 += r20 * c
+            wm1 += r21 * c
+            wm2 += r22 * c
+    wm = (wm0, wm1, wm2)
+    for i in range(3):
+        b = bias[i] - k_i * wm[i] * dt
+        bias[i] = min(max(b, -0.1), 0.1)  # MEMS gyro bias stays well below 0.1 rad/s
+        omega[i] = gyr[i] - bias[i]
+    w0, w1, w2 = omega[0] + wm0, omega[1] + wm1, omega[2] + wm2
+    nw = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    ang = nw * dt
+    if ang > 1e-12:
+        cw = math.cos(ang / 2)
+        s = math.sin(ang / 2) / nw
+        bw, bx, by, bz = cw, s * w0, s * w1, s * w2
+        nw_ = qw * bw - qx * bx - qy * by - qz * bz  # q (x) dq (Hamilton)
+        nx_ = qw * bx + qx * bw + qy * bz - qz * by
+        ny_ = qw * by - qx * bz + qy * bw + qz * bx
+        nz_ = qw * bz + qx * by - qy * bx + qz * bw
+        nq = math.sqrt(nw_ * nw_ + nx_ * nx_ + ny_ * ny_ + nz_ * nz_)
+        qw, qx, qy, qz = nw_ / nq, nx_ / nq, ny_ / nq, nz_ / nq
+        q[0], q[1], q[2], q[3] = qw, qx, qy, qz
+    # --- translation prediction with the new attitude: a_ned = R f + [0, 0, g]
+    a0 = (1 - 2 * (qy * qy + qz * qz)) * ax + 2 * (qx * qy - qw * qz) * ay + 2 * (qx * qz + qw * qy) * az
+    a1 = 2 * (qx * qy + qw * qz) * ax + (1 - 2 * (qx * qx + qz * qz)) * ay + 2 * (qy * qz - qw * qx) * az
+    a2 = 2 * (qx * qz - qw * qy) * ax + 2 * (qy * qz + qw * qx) * ay + (1 - 2 * (qx * qx + qy * qy)) * az + g
+    a = (a0, a1, a2)
+    f01 = dt
+    f02 = -0.5 * dt * dt
+    f12 = -dt
+    qa = q_acc * dt
+    qb = q_bias * dt
+    q00 = qa * dt * dt / 3
+    q01 = qa * dt / 2
+    for i in range(3):
+        u = a[i] - x[i, 2]
+        x[i, 0] += x[i, 1] * dt + 0.5 * u * dt * dt
+        x[i, 1] += u * dt
+        # P <- F P F' + Q with F = [[1, dt, -dt^2/2], [0, 1, -dt], [0, 0, 1]]
+        m00, m01, m02 = p[i, 0, 0], p[i, 0, 1], p[i, 0, 2]
+        m10, m11, m12 = p[i, 1, 0], p[i, 1, 1], p[i, 1, 2]
+        m20, m21, m22 = p[i, 2, 0], p[i, 2, 1], p[i, 2, 2]
+        # T = F P
+        t00 = m00 + f01 * m10 + f02 * m20
+        t01 = m01 + f01 * m11 + f02 * m21
+        t02 = m02 + f01 * m12 + f02 * m22
+        t10 = m10 + f12 * m20
+        t11 = m11 + f12 * m21
+        t12 = m12 + f12 * m22
+        # (F P) F'
+        p[i, 0, 0] = t00 + t01 * f01 + t02 * f02 + q00
+        p[i, 0, 1] = t01 + t02 * f12 + q01
+        p[i, 0, 2] = t02
+        p[i, 1, 0] = t10 + t11 * f01 + t12 * f02 + q01
+        p[i, 1, 1] = t11 + t12 * f12 + qa
+        p[i, 1, 2] = t12
+        p[i, 2, 0] = m20 + m21 * f01 + m22 * f02
+        p[i, 2, 1] = m21 + m22 * f12
+        p[i, 2, 2] = m22 + qb
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Load (or compile) imu_step once, at start-up rather than at the first IMU sample (~1 s on a busy
+    machine even from numba's cache). Idempotent."""
+    global _warm
+    if _warm:
+        return
+    import numpy as np
+
+    z3 = np.zeros(3)
+    imu_step(
+        np.array([1.0, 0.0, 0.0, 0.0]), z3.copy(), z3.copy(), np.zeros((3, 3)), np.zeros((3, 3, 3)),
+        np.array([0.0, 0.0, -9.8]), z3.copy(), z3.copy(), True, 0.004, 9.80665,
+        0.5, 0.02, 0.3, 0.0, 0.0025, 1e-6,
+    )  # fmt: skip
+    _warm = True

@@ -1,0 +1,189 @@
+"""Issue 5: the seeds' scenarios, each asserted against the paper's figure with the tolerance written in the
+test. Where a finding does not reproduce, the test asserts what we do see (docs/results.md explains why).
+
+Runs are in-process (lockstep, the autopilot's estimator unless `feedback="truth"`, which is the seeds'
+full-state setting); one HIL-path run checks that both paths give the same metrics within 1 %. Durations are
+the scenarios' own except where a test says it shortens them (the h sweep, the HIL check).
+"""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from hil import reproductions as R
+from hil.metrics import compute_metrics
+from hil.scenario import load_scenario
+
+pytestmark = pytest.mark.integration
+
+_CACHE: dict = {}
+
+
+def _run(name: str, feedback: str = "estimate", **kw):
+    key = (name, feedback, tuple(sorted(kw.items())))
+    if key not in _CACHE:
+        _CACHE[key] = R.run(name, feedback=feedback, **kw)
+    return _CACHE[key]
+
+
+# ------------------------------------------------------------------------------------------------ seed 000
+def test_seed000_sampling_mission():
+    """Fig. 2 mission, dtac h = 0.2 s, noisy measures. Paper (Figs. 3, 5): start-up over within ~5 s, errors
+    within ~0.02 m / 0.01 rad after the mass changes, thrust reacts at once. Measured: start-up 0 s (the
+    errors never leave 5 cm / 0.05 rad), after the pick-up 24 mm / 0.011 rad, after the deposit 57 mm
+    (heave, 20 kgf released) / 0.010 rad, thrust moves half its change within 1-2 samples."""
+    r, _m = _run("seed000-sampling")
+    assert [n for _, n in r.events] == ["sample picked up at A'", "equipment deposited at B'"]
+    s = R.seed000_metrics(r.arrays, r.events)
+    assert s["startup_s"] is not None and s["startup_s"] <= R.SEED000_PAPER["startup_s"]
+    pick, drop = s["events"]
+    # pick-up: the paper's 0.02 m / 0.01 rad with 1.5x for our sensor noise (2 cm navigation fix)
+    assert pick["pos_max_m"] <= 1.5 * R.SEED000_PAPER["pos_err_m"]
+    assert pick["att_max_rad"] <= 1.5 * R.SEED000_PAPER["att_err_rad"]
+    # deposit: does not meet 0.02 m (heave peak ~57 mm when 20 kgf leave at once); asserted as seen
+    assert drop["pos_max_m"] < 0.08 and drop["att_max_rad"] <= 1.5 * R.SEED000_PAPER["att_err_rad"]
+    for ev in (pick, drop):  # "reacts at once": half of the new thrust within two samples of h = 0.2 s
+        assert abs(ev["thrust_vertical_change_n"]) > 5.0
+        assert ev["thrust_vertical_react_s"] is not None and ev["thrust_vertical_react_s"] <= 0.4
+        assert ev["thrust_horizontal_react_s"] is not None and ev["thrust_horizontal_react_s"] <= 0.4
+    # the READINGS consequence: h Kp = h K*_v = I makes every sample take the fallback (72), U_i stay 0
+    assert s["fallback_rate"] == 1.0 and s["u_norm_end"] < 1e-9
+
+
+def test_seed000_h_sweep_refuses_and_holds():
+    """Section 5.5, shortened to 30 s of the mission (the first leg and the dive, no payload change).
+    h = 0.4 s breaks (67) (2/h = Kp = 5) and is refused, naming the condition. READINGS reported the loop
+    lost from h = 0.28 s; here it holds up to 0.38 s (docs/results.md), asserted as seen."""
+    rows = R.seed000_h_sweep(hs=(0.1, 0.38, 0.4), duration_s=30.0)
+    by_h = {r["h_s"]: r for r in rows}
+    assert "(67)" in by_h[0.4]["refused"]
+    assert not by_h[0.1]["lost"] and by_h[0.1]["pos_max_m"] < 0.05
+    assert not by_h[0.38]["lost"] and by_h[0.38]["pos_max_m"] < 0.3
+    assert by_h[0.1]["fallback_rate"] < 0.5  # away from h = 1/Kp the real root (46) is used
+
+
+# ------------------------------------------------------------------------------------------------ seed 002
+@pytest.mark.parametrize("kind", ["nominal", "buoyancy"])
+def test_seed002_l1_settles_and_ignores_buoyancy(kind):
+    """Table 3, L1 on ac-rov: depth settling (5 % of 0.8 m) no worse than the paper's 75 s; overshoot below
+    5 % (paper 0 %); the buoyancy change leaves the settling time unchanged (paper: 75 s both). Pitch:
+    the paper's 40 s does not reproduce (we see ~54 s after the ramp start): asserted <= 1.5x the paper's."""
+    r, _m = _run(f"seed002-{kind}", controller="l1")
+    m = R.seed002_metrics(r.arrays, r.events, kind)
+    paper = R.SEED002_TABLE3[kind]["l1"]
+    assert m["z"]["settling_s"] is not None and m["z"]["settling_s"] <= paper["z"]["settling_s"]
+    assert m["z"]["overshoot_pct"] < 5.0 and m["theta"]["overshoot_pct"] < 5.0
+    assert (
+        m["theta"]["settling_s"] is not None
+        and m["theta"]["settling_s"] <= 1.5 * paper["theta"]["settling_s"]
+    )
+    if kind == "buoyancy":
+        r0, _ = _run("seed002-nominal", controller="l1")
+        m0 = R.seed002_metrics(r0.arrays, r0.events, "nominal")
+        assert m["z"]["settling_s"] == pytest.approx(m0["z"]["settling_s"], rel=0.1)
+
+
+def test_seed002_kick_l1_recovers_faster_than_ansf():
+    """Table 3 punctual disturbance: L1 recovers within 1.5x the paper's 10 s and faster than ANSF (paper:
+    10 s against 15 s). The kick (2 N down for 1 s at t = 120 s) gives 15-20 cm with L1 (paper: 15 cm)."""
+    rl, _ = _run("seed002-kick", controller="l1")
+    ra, _ = _run("seed002-kick", controller="ansf")
+    ml = R.seed002_metrics(rl.arrays, rl.events, "kick")
+    ma = R.seed002_metrics(ra.arrays, ra.events, "kick")
+    assert 0.10 <= ml["z"]["peak"] <= 0.25
+    assert ml["z"]["recovery_s"] is not None and ml["z"]["recovery_s"] <= 1.5 * 10.0
+    assert ma["z"]["recovery_s"] is None or ma["z"]["recovery_s"] > ml["z"]["recovery_s"]
+    assert ml["z"]["rmse"] < ma["z"]["rmse"]
+
+
+def test_seed002_ansf_table1_gains_limit_cycle():
+    """Not reproduced: with Table 1's gains (K_D K_P < K_I on both DOFs, docs/controllers.md) ANSF does not
+    settle in depth within the run (paper: 85 s); it oscillates, so L1 is faster, as in the paper, but by
+    more than the paper's 10 s. Asserted as seen."""
+    r, _ = _run("seed002-nominal", controller="ansf")
+    m = R.seed002_metrics(r.arrays, r.events, "nominal")
+    zs = m["z"]["settling_s"]
+    assert zs is None or zs > R.SEED002_TABLE3["nominal"]["ansf"]["z"]["settling_s"]
+    assert m["z"]["overshoot_pct"] > 20.0
+
+
+# ------------------------------------------------------------------------------------------------ seed 003
+def test_seed003_case1_truth_itae():
+    """Table 4 case 1 with full-state feedback (the paper's setting): ITAE of N no worse than 1.2x the
+    paper's 3.80. E and psi do not reproduce (ours ~4.0 and ~11.7 against 1.02 and 0.19: the default gains
+    of autopilot/control/backstepping.py, Lambda = 0.5/s, lag the turning path; docs/controllers.md):
+    asserted as seen. The errors stay below 2 cm and 5 mrad."""
+    _r, m = _run("seed003-case1", feedback="truth")
+    itae = R.seed003_itae(m)
+    paper = R.SEED003_TABLE4[1]
+    assert itae[0] <= 1.2 * paper[0]
+    assert itae[1] < 6.0 and itae[5] < 15.0 and itae[2] < 0.5
+    assert m["position_max_m"] < 0.02 and m["dof"]["psi"]["max_abs"] < 0.005
+
+
+def test_seed003_case2_bounded_and_case3_case4_lost():
+    """Case 2 (Markov disturbances): bounded, errors < 2 cm, ITAE of N within 1.2x the paper's 4.87.
+    Not reproduced: case 3 (x5) loses the path here (the paper: bounded, ITAE N 33.5: our heave trim of 7 N
+    plus the 2.35 N bias exceeds the 9.49 N heave limit, docs/results.md) and our baseline PID
+    (case 4; no disturbance observer, not the paper's tuned PID) loses it even without disturbances.
+    The paper's ranking (backstepping better than PID) holds. Asserted as seen."""
+    _r2, m2 = _run("seed003-case2", feedback="truth")
+    assert m2["position_max_m"] < 0.02
+    assert R.seed003_itae(m2)[0] <= 1.2 * R.SEED003_TABLE4[2][0]
+    _r3, m3 = _run("seed003-case3", feedback="truth")
+    _r4, m4 = _run("seed003-case4", feedback="truth")
+    assert m3["position_max_m"] > 1.0
+    assert m4["position_max_m"] > 1.0
+    assert R.seed003_itae(m2)[0] < R.seed003_itae(m4)[0]
+
+
+def test_seed003_case1_through_the_estimator():
+    """The same case through the autopilot's estimator (fine navigation fix of the scenario's vehicle file):
+    bounded (errors < 0.2 m) but ITAE ~60-100x the paper's: navigation noise, not the law, dominates."""
+    _r, m = _run("seed003-case1")
+    assert m["position_max_m"] < 0.2
+    assert R.seed003_itae(m)[0] > R.SEED003_TABLE4[1][0]
+
+
+# ------------------------------------------------------------------------------------------------ HIL path
+@pytest.mark.can
+def test_seed000_hil_path_matches_inprocess(tmp_path, mcast_bus, free_tcp_port, free_udp_ports):
+    """seed000-sampling cut to 60 s (through the pick-up at A') through both paths: the metrics agree within
+    1 % (issue 5)."""
+    from hil.runner import run_hil, run_inprocess
+
+    sc = load_scenario("seed000-sampling")
+    sc.duration_s = 60.0
+    sc.text = re.sub(r"(?m)^duration_s = .*$", "duration_s = 60.0", sc.text)
+    inproc = run_inprocess(sc, progress=False)
+    hil = run_hil(sc, tmp_path / "hil", bus=mcast_bus, progress=False, hil_port=free_tcp_port,
+                  gcs_port=free_udp_ports(1)[0])  # fmt: skip
+    assert [n for _, n in hil.events] == [n for _, n in inproc.events] == ["sample picked up at A'"]
+    mi = compute_metrics(inproc.arrays, inproc.events, sc.metrics.settle_band)
+    mh = compute_metrics(hil.arrays, hil.events, sc.metrics.settle_band)
+    assert mh["position_rmse_m"] == pytest.approx(mi["position_rmse_m"], rel=0.01)
+    for d in ("x", "y", "z", "psi"):
+        assert mh["dof"][d]["rmse"] == pytest.approx(mi["dof"][d]["rmse"], rel=0.01), d
+    si, sh = R.seed000_metrics(inproc.arrays, inproc.events), R.seed000_metrics(hil.arrays, hil.events)
+    assert sh["events"][0]["pos_max_m"] == pytest.approx(si["events"][0]["pos_max_m"], rel=0.01)
+
+
+# ------------------------------------------------------------------------------------------------ hil compare
+def test_hil_compare_runs_skips_and_plots(tmp_path, capsys):
+    """`hil compare` on seed002-nominal cut to 15 s: l1 and pid run, quad_pid (a multicopter controller) is
+    skipped with the reason, the overlay plots and compare.json are written; an unknown name is one line."""
+    from hil.cli import UserError
+    from hil.compare import main
+
+    text = load_scenario("seed002-nominal").text.replace("duration_s = 200.0", "duration_s = 15.0")
+    f = tmp_path / "short.toml"
+    f.write_text(text)
+    assert main([str(f), "--controllers", "l1,pid,quad_pid", "--out", str(tmp_path / "cmp")]) == 0
+    out = capsys.readouterr().out
+    assert "| l1 | ok |" in out and "| pid | ok |" in out and "quad_pid | skipped" in out
+    for name in ("compare_tracking.png", "compare_errors.png", "compare.json"):
+        assert (tmp_path / "cmp" / name).stat().st_size > 0
+    with pytest.raises(UserError, match="unknown controller"):
+        main([str(f), "--controllers", "nope"])
