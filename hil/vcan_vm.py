@@ -117,9 +117,16 @@ def guest_env(out: str, extra: dict[str, str] | None = None) -> dict[str, str]:
     return env
 
 
-def qemu_argv(qemu: str, image: img.VmImage, out: str, memory: str = "512M", smp: int = 2) -> list[str]:
-    """QEMU command line: TCG, no network device, serial on stdio, two 9p shares, debug-exit port."""
+def qemu_argv(
+    qemu: str, image: img.VmImage, out: str, memory: str = "512M", smp: int = 2, cwd: str | None = None
+) -> list[str]:
+    """QEMU command line: TCG, no network device, serial on stdio, two 9p shares, debug-exit port.
+
+    The guest has its own tmpfs /tmp; a working directory under the host's /tmp (a CI clone, say) is kept
+    visible at its path through `hil_keep=` (bind-mounted before the tmpfs hides it)."""
     append = f"console=ttyS0 quiet loglevel=3 panic=-1 random.trust_cpu=on hil_out={check_share_path(out)}"
+    if cwd and (cwd == "/tmp" or cwd.startswith("/tmp/")):
+        append += f" hil_keep={check_share_path(cwd)}"
     return [
         qemu,
         "-machine",
@@ -246,7 +253,7 @@ def run_in_vm(
         script = Path(out) / RUN_SCRIPT
         script.write_text(run_script(cmd, cwd, guest_env(out, env)))
         script.chmod(0o755)
-        return _boot(qemu_argv(qemu, image, out, memory, smp), rc_file, timeout, emit)
+        return _boot(qemu_argv(qemu, image, out, memory, smp, cwd), rc_file, timeout, emit)
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)

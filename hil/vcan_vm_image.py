@@ -99,7 +99,10 @@ report() {{
 }}
 fail() {{ echo "{MARK_FAIL} $*@@"; report {RC_INIT_FAILED}; }}
 OUT=
-for a in $(cat /proc/cmdline); do case "$a" in hil_out=*) OUT="${{a#hil_out=}}";; esac; done
+KEEP=
+for a in $(cat /proc/cmdline); do
+  case "$a" in hil_out=*) OUT="${{a#hil_out=}}";; hil_keep=*) KEEP="${{a#hil_keep=}}";; esac
+done
 [ -n "$OUT" ] || fail "no hil_out= on the kernel command line"
 for m in {mods}; do
   [ -f "/lib/modules/$m.ko" ] || continue
@@ -113,7 +116,13 @@ mount -t devtmpfs dev $R/dev || fail "mount /dev"
 mkdir -p $R/dev/shm $R/dev/pts
 mount -t tmpfs -o mode=1777 shm $R/dev/shm
 mount -t devpts devpts $R/dev/pts
+if [ -n "$KEEP" ]; then  # a working directory under the host's /tmp stays visible at its path
+  mkdir -p /hosttmp && mount --bind $R/tmp /hosttmp || fail "keep host /tmp"
+fi
 mount -t tmpfs -o mode=1777 tmp $R/tmp || fail "mount tmpfs /tmp"
+if [ -n "$KEEP" ]; then
+  mkdir -p "$R$KEEP" && mount --bind "/hosttmp${{KEEP#/tmp}}" "$R$KEEP" || fail "bind $KEEP"
+fi
 [ -d $R/run ] && mount -t tmpfs -o mode=755 run $R/run
 mkdir -p "$R$OUT" || fail "mkdir $OUT"
 mount -t 9p -o {opts} {OUT_TAG} "$R$OUT" || fail "mount results share at $OUT"
