@@ -194,3 +194,13 @@ def test_init_failure_is_reported_with_its_reason(tmp_path):
     fake_qemu = ["sh", "-c", f"echo '{img.MARK_FAIL} create vcan0@@'; echo '{img.MARK_RC}125@@'; exit 251"]
     with pytest.raises(vcan_vm.VmFailed, match="create vcan0"):
         vcan_vm._boot(fake_qemu, tmp_path / "rc", timeout=20, emit=lambda s: None)
+
+
+@pytest.mark.parametrize(("cwd", "kept"), [("/tmp/ci/main", True), ("/tmp", True), ("/work/main", False)])
+def test_a_working_directory_under_tmp_is_kept_visible(tmp_path, cwd, kept):
+    """The guest mounts its own tmpfs on /tmp; a CI clone under the host's /tmp must stay reachable."""
+    image = img.VmImage(tmp_path / "vmlinux", tmp_path / "initrd", "k", False)
+    argv = vcan_vm.qemu_argv("qemu", image, "/work/out", cwd=cwd)
+    append = argv[argv.index("-append") + 1]
+    assert ("hil_keep=" + cwd in append) is kept
+    assert "hil_keep=*) KEEP=" in img.init_script(["vcan"])
