@@ -6,21 +6,7 @@ import argparse
 import sys
 
 from autopilot.app import AppConfig, AutopilotApp, default_param_file, install_signal_handlers
-
-
-def _whole(name: str):
-    """argparse type: a whole number >= 1 (clear error otherwise)."""
-
-    def conv(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a whole number, got {text!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {text!r}")
-        return v
-
-    return conv
+from bridge.cli_args import whole as _whole
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.mission_files import Mission, bundled_missions, load_mission
+from hil.mission_files import Mission, bundled_missions
 from hil.track import TrackMetrics, track_metrics, waypoints_ned
 
 DEMO_MISSION = "square"
@@ -94,17 +94,9 @@ def write_report(run_dir: Path, mission: Mission, flight, metrics: TrackMetrics 
 
 def main(argv: list[str] | None = None) -> int:
     from hil.cli import UserError
-    from hil.mission import _Poller, progress_printer, run_flight
+    from hil.mission import mission_or_refuse, progress_printer, run_flight, start_stack, stop_stack
     from hil.supervisor import Supervisor
-    from hil.up import (
-        Stopped,
-        add_stack_options,
-        config_from_args,
-        endpoints_text,
-        parser,
-        start_supervised,
-        stop_signals,
-    )
+    from hil.up import Stopped, add_stack_options, config_from_args, endpoints_text, parser, stop_signals
 
     ap = parser("hil demo", "start the stack and fly the built-in mission through MAVSDK")
     ap.add_argument("--run-dir", default=None, help="run folder (default ./runs/demo-<timestamp>)")
@@ -114,12 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, default=150.0, help="give up after S s of flight (150)")
     add_stack_options(ap)
     args = ap.parse_args(argv)
-    from hil.mission_files import MissionFileError, resolve_mission
-
-    try:
-        mission = load_mission(resolve_mission(args.mission))
-    except MissionFileError as e:
-        raise UserError(f"refused: {e}") from None
+    mission = mission_or_refuse(args.mission)
     run_dir = Path(args.run_dir or f"runs/demo-{time.strftime('%Y%m%d-%H%M%S')}")
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -141,8 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     with stop_signals():
         try:
             sup = Supervisor(cfg, max_restarts=args.max_restarts, out=lambda s: print(s, flush=True))
-            start_supervised(sup)
-            poller = _Poller(sup)
+            poller = start_stack(sup)
             print(f"hil demo: stack up in {time.monotonic() - t_start:.1f} s; flying", flush=True)
             flight = run_flight(
                 f"udpin://127.0.0.1:{args.api_port}",
@@ -155,10 +141,8 @@ def main(argv: list[str] | None = None) -> int:
         except Stopped as s:
             print(f"\nhil demo: {s}: stopping", flush=True)
         finally:
-            if poller is not None:
-                poller.close()
+            stop_stack(sup, poller)  # the simulator writes the truth log on SIGTERM
             if sup is not None:
-                sup.stop()  # the simulator writes the truth log on SIGTERM
                 log = [f"### {c.name}\n{c.proc.output()}" for c in sup.children if c.proc is not None]
                 (run_dir / "stack.log").write_text("\n\n".join(log) + "\n")
     if tty:

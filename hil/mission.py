@@ -224,18 +224,38 @@ class _Poller:
         self._t.join(2.0)
 
 
+def mission_or_refuse(name_or_path: str) -> Mission:
+    """A bundled mission name or a mission file -> Mission; a bad one raises hil.cli.UserError
+    ("refused: ...")."""
+    from hil.cli import UserError
+
+    try:
+        return load_mission(resolve_mission(name_or_path))
+    except MissionFileError as e:
+        raise UserError(f"refused: {e}") from None
+
+
+def start_stack(sup) -> _Poller:
+    """Start a hil.supervisor.Supervisor (hil.up.start_supervised; Stopped on a stop signal), then poll it
+    from a thread; stop both with stop_stack."""
+    from hil.up import start_supervised
+
+    start_supervised(sup)
+    return _Poller(sup)
+
+
+def stop_stack(sup, poller: _Poller | None) -> None:
+    """Stop the poller thread, then the supervised stack (either may be None: not started)."""
+    if poller is not None:
+        poller.close()
+    if sup is not None:
+        sup.stop()
+
+
 def main(argv: list[str] | None = None) -> int:
     from hil.cli import UserError
     from hil.supervisor import Supervisor
-    from hil.up import (
-        Stopped,
-        add_stack_options,
-        config_from_args,
-        endpoints_text,
-        parser,
-        start_supervised,
-        stop_signals,
-    )
+    from hil.up import Stopped, add_stack_options, config_from_args, endpoints_text, parser, stop_signals
 
     ap = parser("hil mission", "upload and fly a QGroundControl .plan or WPL mission through MAVSDK")
     ap.add_argument("file", help="mission file (.plan or QGC WPL 110), or a bundled name: square, lawnmower")
@@ -249,10 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not (args.speed > 0 and args.accept > 0):
         raise UserError("--speed and --accept must be > 0")
-    try:
-        mission = load_mission(resolve_mission(args.file))
-    except MissionFileError as e:
-        raise UserError(f"refused: {e}") from None
+    mission = mission_or_refuse(args.file)
     print(f"hil mission: {mission.source}: {len(mission)} waypoints ({mission.kind})", flush=True)
     sup = poller = None
     url = args.connect
@@ -266,8 +283,7 @@ def main(argv: list[str] | None = None) -> int:
             cfg = config_from_args(args)
             print(endpoints_text(cfg), flush=True)
             sup = Supervisor(cfg, max_restarts=args.max_restarts, out=lambda s: print(s, flush=True))
-            start_supervised(sup)
-            poller = _Poller(sup)
+            poller = start_stack(sup)
             url = f"udpin://127.0.0.1:{args.api_port}"
         res = run_flight(
             url,
@@ -282,10 +298,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"hil mission: {s}: stopped before the mission started", flush=True)
         return 130
     finally:
-        if poller is not None:
-            poller.close()
-        if sup is not None:
-            sup.stop()
+        stop_stack(sup, poller)
         stack_guard.__exit__(None, None, None)
     if tty:
         print()

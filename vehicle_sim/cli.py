@@ -17,6 +17,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from bridge.cli_args import positive as _positive
+from bridge.cli_args import whole as _whole
+
 DESCRIPTION = "Simulated underwater vehicle: 6-DOF physics, sensors, PX4-style HIL link, DroneCAN ESC nodes."
 
 
@@ -27,32 +30,6 @@ class _UsageError(Exception):
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:  # one line, no usage dump
         raise _UsageError(f"{message} (see vehicle-sim --help)")
-
-
-def _positive(name: str):
-    def conv(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not (np.isfinite(v) and v > 0):
-            raise argparse.ArgumentTypeError(f"{name} must be > 0, got {text!r}")
-        return v
-
-    return conv
-
-
-def _whole(name: str):
-    def conv(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a whole number, got {text!r}") from None
-        if v < 1:
-            raise argparse.ArgumentTypeError(f"{name} must be >= 1, got {text!r}")
-        return v
-
-    return conv
 
 
 def build_parser() -> argparse.ArgumentParser:

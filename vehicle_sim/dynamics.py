@@ -76,11 +76,11 @@ TP_POS, TP_DIR, TP_KIND, TP_PAR, TP_FMAX, TP_FREV, TP_TAU, TP_RATE, TP_B, TP_LEN
 
 
 @njit(cache=True, fastmath=False)
-def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
-    """dy = f(y). y = [p(3), q(4), v(3), w(3), s(n)]. Also fills fout (thruster forces, N) and acc (nu_dot).
-    work: scratch of 18 floats."""
+def _rigid_kinematics(y, dy):
+    """Kinematics of the 13-state y = [p (3, NED m), q (4, scalar-first body FRD -> NED), v (3, body m/s),
+    w (3, body rad/s)]: writes dy[0:3] = R v (NED m/s) and dy[3:7] = q_dot = 1/2 q (x) [0, w]; returns R
+    (body FRD -> NED) as its nine elements, row by row."""
     qw, qx, qy, qz = y[3], y[4], y[5], y[6]
-    # rotation body -> NED
     r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
     r01 = 2.0 * (qx * qy - qw * qz)
     r02 = 2.0 * (qx * qz + qw * qy)
@@ -92,7 +92,6 @@ def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
     r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
     u, v, w = y[7], y[8], y[9]
     p, q, r = y[10], y[11], y[12]
-    # kinematics
     dy[0] = r00 * u + r01 * v + r02 * w
     dy[1] = r10 * u + r11 * v + r12 * w
     dy[2] = r20 * u + r21 * v + r22 * w
@@ -100,6 +99,17 @@ def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
     dy[4] = 0.5 * (qw * p + qy * r - qz * q)
     dy[5] = 0.5 * (qw * q - qx * r + qz * p)
     dy[6] = 0.5 * (qw * r + qx * q - qy * p)
+    return r00, r01, r02, r10, r11, r12, r20, r21, r22
+
+
+@njit(cache=True, fastmath=False)
+def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
+    """dy = f(y). y = [p(3), q(4), v(3), w(3), s(n)]. Also fills fout (thruster forces, N) and acc (nu_dot).
+    work: scratch of 18 floats."""
+    # rotation body -> NED and kinematics
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rigid_kinematics(y, dy)
+    u, v, w = y[7], y[8], y[9]
+    p, q, r = y[10], y[11], y[12]
     # current in body, relative velocity
     vn0, vn1, vn2 = bp[BP_VC], bp[BP_VC + 1], bp[BP_VC + 2]
     vcx = r00 * vn0 + r10 * vn1 + r20 * vn2
@@ -311,7 +321,77 @@ def euler_from_quat(q: np.ndarray) -> np.ndarray:
 # Plant
 
 
-class Plant:
+def finite_vector(a, n: int, what: str) -> np.ndarray:
+    """A fresh float copy of `a` flattened to n values; ValueError naming `what` if the length is wrong or a
+    value is NaN/inf."""
+    arr = np.asarray(a, dtype=float).reshape(-1)
+    if arr.shape != (n,):
+        raise ValueError(f"{what} must have {n} values, got {arr.shape[0]}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} must be finite, got {arr}")
+    return arr.copy()
+
+
+class RigidBodyPlant:
+    """State and output methods shared by the plants with the 13-state rigid body (Plant, MulticopterPlant).
+
+    A subclass keeps y = [p_n (3, NED m), q (4, scalar-first body FRD -> NED), nu (6, body FRD: u v w m/s,
+    p q r rad/s), actuator states...] in `_y`, the held commands in `_c`, time t = `_t0` + `_steps` * `dt`
+    (s), and defines `_eval()` -> dy/dt at the current state and inputs.
+    """
+
+    _y: np.ndarray
+    _c: np.ndarray
+    _t0: float
+    _steps: int
+    dt: float
+
+    def _eval(self) -> np.ndarray:  # pragma: no cover - every subclass defines it
+        raise NotImplementedError
+
+    # -- state ------------------------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        return self._t0 + self._steps * self.dt
+
+    @property
+    def x(self) -> np.ndarray:
+        return self._y[:NX].copy()
+
+    def set_state(self, x: np.ndarray) -> None:
+        """Set the 13-state directly (q is renormalised)."""
+        x = finite_vector(x, NX, "x")
+        nq = np.linalg.norm(x[3:7])
+        if nq < 1e-9:
+            raise ValueError("x: quaternion must be non-zero")
+        self._y[:NX] = x
+        self._y[3:7] /= nq
+
+    def thruster_commands(self) -> np.ndarray:
+        return self._c.copy()
+
+    # -- outputs ----------------------------------------------------------------------------------------
+    def eta(self) -> np.ndarray:
+        """[x, y, z (NED m), phi, theta, psi (rad, ZYX)]."""
+        return np.concatenate([self._y[0:3], euler_from_quat(self._y[3:7])])
+
+    def nu(self) -> np.ndarray:
+        """[u, v, w (m/s), p, q, r (rad/s)], body FRD."""
+        return self._y[7:13].copy()
+
+    def quaternion(self) -> np.ndarray:
+        return self._y[3:7].copy()
+
+    def rotation(self) -> np.ndarray:
+        """Body FRD -> NED rotation matrix."""
+        return quat_to_rot(self._y[3:7])
+
+    def nu_dot(self) -> np.ndarray:
+        """d nu / dt (body components, 6) at the current state and inputs."""
+        return self._eval()[7:13].copy()
+
+
+class Plant(RigidBodyPlant):
     """Simulated vehicle: state, inputs and the compiled integrator.
 
     State x (13) = [p_n (3, NED m), q (4, scalar-first body FRD -> NED), nu (6, body FRD: u v w m/s, p q r
@@ -382,15 +462,7 @@ class Plant:
             self._y = np.concatenate([self._y[:NX], np.zeros(self.n_thrusters)])
             self._c = np.zeros(self.n_thrusters)
 
-    # -- state ------------------------------------------------------------------------------------------
-    @property
-    def t(self) -> float:
-        return self._t0 + self._steps * self.dt
-
-    @property
-    def x(self) -> np.ndarray:
-        return self._y[:NX].copy()
-
+    # -- state (t, x, set_state, thruster_commands: RigidBodyPlant) -------------------------------------
     def reset(self, eta0: np.ndarray | None = None, nu0: np.ndarray | None = None, t0: float = 0.0) -> None:
         """Set eta (6: x y z NED m, phi theta psi rad ZYX) and nu (6, body); thrusters at rest; t = t0."""
         eta = np.zeros(6) if eta0 is None else self._finite(eta0, 6, "eta0")
@@ -404,23 +476,7 @@ class Plant:
         self._steps = 0
         self._t0 = float(t0)
 
-    def set_state(self, x: np.ndarray) -> None:
-        """Set the 13-state directly (q is renormalised)."""
-        x = self._finite(x, NX, "x")
-        nq = np.linalg.norm(x[3:7])
-        if nq < 1e-9:
-            raise ValueError("x: quaternion must be non-zero")
-        self._y[:NX] = x
-        self._y[3:7] /= nq
-
-    @staticmethod
-    def _finite(a, n: int, what: str) -> np.ndarray:
-        arr = np.asarray(a, dtype=float).reshape(-1)
-        if arr.shape != (n,):
-            raise ValueError(f"{what} must have {n} values, got {arr.shape[0]}")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{what} must be finite, got {arr}")
-        return arr.copy()
+    _finite = staticmethod(finite_vector)
 
     # -- inputs -----------------------------------------------------------------------------------------
     def set_thruster_commands(self, c: np.ndarray) -> None:
@@ -431,9 +487,6 @@ class Plant:
         if not np.isfinite(arr).all():
             raise ValueError(f"thruster commands must be finite, got {arr}")
         self._c = np.clip(arr, -1.0, 1.0, out=arr)
-
-    def thruster_commands(self) -> np.ndarray:
-        return self._c.copy()
 
     def set_environment(
         self, current_ned: np.ndarray | None = None, tau_dist_body: np.ndarray | None = None
@@ -470,26 +523,7 @@ class Plant:
         _deriv(self._y, self._c, self._mats, self._bp, self._tp, dy, self._fout, self._acc, self._work)
         return dy
 
-    # -- outputs ----------------------------------------------------------------------------------------
-    def eta(self) -> np.ndarray:
-        """[x, y, z (NED m), phi, theta, psi (rad, ZYX)]."""
-        return np.concatenate([self._y[0:3], euler_from_quat(self._y[3:7])])
-
-    def nu(self) -> np.ndarray:
-        """[u, v, w (m/s), p, q, r (rad/s)], body FRD."""
-        return self._y[7:13].copy()
-
-    def quaternion(self) -> np.ndarray:
-        return self._y[3:7].copy()
-
-    def rotation(self) -> np.ndarray:
-        """Body FRD -> NED rotation matrix."""
-        return quat_to_rot(self._y[3:7])
-
-    def nu_dot(self) -> np.ndarray:
-        """d nu / dt (body components, 6) at the current state and inputs."""
-        return self._eval()[7:13].copy()
-
+    # -- outputs (eta, nu, quaternion, rotation, nu_dot: RigidBodyPlant) --------------------------------
     def specific_force_body(self) -> np.ndarray:
         """Accelerometer at CO (FRD, m/s^2): a_CO - g, a_CO = v_dot + w x v; at rest [0, 0, -g]."""
         out = np.empty(3)

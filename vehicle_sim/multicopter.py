@@ -38,7 +38,8 @@ from collections.abc import Callable
 import numpy as np
 from numba import njit
 
-from vehicle_sim.dynamics import euler_from_quat, quat_from_euler, quat_to_rot
+from vehicle_sim.dynamics import RigidBodyPlant, _rigid_kinematics, quat_from_euler
+from vehicle_sim.dynamics import finite_vector as _finite
 from vehicle_sim.multicopter_model import MulticopterModel, PayloadSpec
 
 NX = 13
@@ -73,26 +74,10 @@ NX = 13
 def _deriv(y, c, bp, rp, dy, fout):
     """dy = f(y). y = [p(3) NED, q(4), v(3) body, Omega(3) body, w(n) rotor speeds]. fout: rotor thrusts
     (N)."""
-    qw, qx, qy, qz = y[3], y[4], y[5], y[6]
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r01 = 2.0 * (qx * qy - qw * qz)
-    r02 = 2.0 * (qx * qz + qw * qy)
-    r10 = 2.0 * (qx * qy + qw * qz)
-    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r12 = 2.0 * (qy * qz - qw * qx)
-    r20 = 2.0 * (qx * qz - qw * qy)
-    r21 = 2.0 * (qy * qz + qw * qx)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rigid_kinematics(y, dy)
     u, v, w = y[7], y[8], y[9]
     p, q, r = y[10], y[11], y[12]
-    vn = r00 * u + r01 * v + r02 * w
-    ve = r10 * u + r11 * v + r12 * w
-    vd = r20 * u + r21 * v + r22 * w
-    dy[0], dy[1], dy[2] = vn, ve, vd
-    dy[3] = -0.5 * (qx * p + qy * q + qz * r)
-    dy[4] = 0.5 * (qw * p + qy * r - qz * q)
-    dy[5] = 0.5 * (qw * q - qx * r + qz * p)
-    dy[6] = 0.5 * (qw * r + qx * q - qy * p)
+    vn, ve, vd = dy[0], dy[1], dy[2]
     mass = bp[BP_MASS]
     kt, kq, wmax, tm = bp[BP_KT], bp[BP_KQ], bp[BP_WMAX], bp[BP_TM]
     # rotors
@@ -289,20 +274,11 @@ class DrydenWind:
         return np.concatenate([self._mean + self._x, np.zeros(3)])
 
 
-def _finite(a, n: int, what: str) -> np.ndarray:
-    arr = np.asarray(a, dtype=float).reshape(-1)
-    if arr.shape != (n,):
-        raise ValueError(f"{what} must have {n} values, got {arr.shape[0]}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{what} must be finite, got {arr}")
-    return arr.copy()
-
-
 # ---------------------------------------------------------------------------------------------------------
 # Plant
 
 
-class MulticopterPlant:
+class MulticopterPlant(RigidBodyPlant):
     """Simulated multicopter: state, inputs, payloads and the compiled integrator.
 
     State x (13) = [p_n (3, NED m), q (4, scalar-first body FRD -> NED), nu (6, body FRD: u v w m/s,
@@ -405,15 +381,7 @@ class MulticopterPlant:
         self._attached = [p for p in model.payloads if p.name in names]
         self._load_params()
 
-    # -- state ------------------------------------------------------------------------------------------
-    @property
-    def t(self) -> float:
-        return self._t0 + self._steps * self.dt
-
-    @property
-    def x(self) -> np.ndarray:
-        return self._y[:NX].copy()
-
+    # -- state (t, x, set_state, thruster_commands: RigidBodyPlant) -------------------------------------
     def reset(
         self,
         eta0: np.ndarray | None = None,
@@ -438,15 +406,6 @@ class MulticopterPlant:
         self._t0 = float(t0)
         self._update_wind(self.t)
 
-    def set_state(self, x: np.ndarray) -> None:
-        """Set the 13-state directly (q is renormalised)."""
-        x = _finite(x, NX, "x")
-        nq = np.linalg.norm(x[3:7])
-        if nq < 1e-9:
-            raise ValueError("x: quaternion must be non-zero")
-        self._y[:NX] = x
-        self._y[3:7] /= nq
-
     def hover_command(self, mass_kg: float | None = None) -> float:
         """Normalised command that holds mass_kg (default: current mass) with equal rotor thrusts."""
         m = self.mass_kg if mass_kg is None else float(mass_kg)
@@ -458,9 +417,6 @@ class MulticopterPlant:
         """Normalised rotor commands (n; RawCommand / 8191): clipped to [-1, 1], and values < 0 stop the
         rotor (motors do not reverse). NaN/inf or a wrong length raise ValueError, commands unchanged."""
         self._c = np.clip(_finite(c, self.n_rotors, "rotor commands"), -1.0, 1.0)
-
-    def thruster_commands(self) -> np.ndarray:
-        return self._c.copy()
 
     def set_wind(self, wind: WindFunc | np.ndarray | list[float] | None) -> None:
         """Wind: None (calm), a 3-vector NED (m/s) or 6-vector [NED m/s, angular body rad/s], or a callable
@@ -515,28 +471,9 @@ class MulticopterPlant:
         _deriv(self._y, self._c, self._bp, self._rp, dy, self._fout)
         return dy
 
-    # -- outputs ----------------------------------------------------------------------------------------
-    def eta(self) -> np.ndarray:
-        """[x, y, z (NED m), phi, theta, psi (rad, ZYX)]."""
-        return np.concatenate([self._y[0:3], euler_from_quat(self._y[3:7])])
-
-    def nu(self) -> np.ndarray:
-        """[u, v, w (m/s), p, q, r (rad/s)], body FRD."""
-        return self._y[7:13].copy()
-
-    def quaternion(self) -> np.ndarray:
-        return self._y[3:7].copy()
-
-    def rotation(self) -> np.ndarray:
-        """Body FRD -> NED rotation matrix."""
-        return quat_to_rot(self._y[3:7])
-
+    # -- outputs (eta, nu, quaternion, rotation, nu_dot: RigidBodyPlant) --------------------------------
     def velocity_ned(self) -> np.ndarray:
         return self.rotation() @ self._y[7:10]
-
-    def nu_dot(self) -> np.ndarray:
-        """d nu / dt (body components, 6) at the current state and inputs."""
-        return self._eval()[7:13].copy()
 
     def specific_force_body(self) -> np.ndarray:
         """Accelerometer at the CG (FRD, m/s^2): a - g, a = v_dot + Omega x v; hovering [0, 0, -g]."""

@@ -24,7 +24,6 @@ File layout (vehicle_sim/vehicles/quad-x.toml)::
 
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -32,7 +31,8 @@ from typing import Any
 
 import numpy as np
 
-from vehicle_sim.vehicle import VEHICLE_DIR, VehicleFileError
+from vehicle_sim.vehicle import VEHICLE_DIR, VehicleFileError, _vec
+from vehicle_sim.vehicle import _num as _read_num
 
 
 @dataclass(frozen=True)
@@ -129,36 +129,9 @@ def available_multicopters() -> list[str]:
     return out
 
 
-def _num(d: dict, key: str, where: str, *, positive: bool = False, nonneg: bool = False, default=None):
-    if key not in d:
-        if default is not None:
-            return float(default)
-        raise VehicleFileError(f"{where}: missing key {key!r}")
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise VehicleFileError(f"{where}: {key} must be a finite number, got {v!r}")
-    v = float(v)
-    if positive and not v > 0:
-        raise VehicleFileError(f"{where}: {key} must be positive, got {v!r}")
-    if nonneg and not v >= 0:
-        raise VehicleFileError(f"{where}: {key} must be >= 0, got {v!r}")
-    return v
-
-
-def _vec(d: dict, key: str, where: str, n: int, default=None, nonneg: bool = False) -> np.ndarray:
-    if key not in d:
-        if default is not None:
-            return np.array(default, dtype=float)
-        raise VehicleFileError(f"{where}: missing key {key!r} ({n} numbers)")
-    try:
-        a = np.array(d[key], dtype=float)
-    except (TypeError, ValueError):
-        raise VehicleFileError(f"{where}: {key} must be {n} numbers, got {d[key]!r}") from None
-    if a.shape != (n,) or not np.all(np.isfinite(a)):
-        raise VehicleFileError(f"{where}: {key} must be {n} finite numbers, got {d[key]!r}")
-    if nonneg and np.any(a < 0):
-        raise VehicleFileError(f"{where}: {key} must be >= 0, got {d[key]!r}")
-    return a
+def _num(d: dict, key: str, where: str, **kw) -> float:
+    """vehicle.py's TOML number reader, refusing +-inf too."""
+    return _read_num(d, key, where, finite=True, **kw)
 
 
 def parse_multicopter(data: dict[str, Any], fname: str = "<dict>") -> MulticopterModel:

@@ -174,15 +174,24 @@ def _resolve(name_or_path: str | Path) -> Path:
 
 
 def _num(
-    d: dict, key: str, where: str, *, positive: bool = False, nonneg: bool = False, default=None
+    d: dict,
+    key: str,
+    where: str,
+    *,
+    positive: bool = False,
+    nonneg: bool = False,
+    finite: bool = False,
+    default=None,
 ) -> float:
+    """d[key] as a float (default if missing and given); NaN is refused, and +-inf too when finite=True."""
     if key not in d:
         if default is not None:
             return float(default)
         raise VehicleFileError(f"{where}: missing key {key!r}")
     v = d[key]
-    if isinstance(v, bool) or not isinstance(v, int | float) or math.isnan(v):
-        raise VehicleFileError(f"{where}: {key} must be a number, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, int | float) or math.isnan(v) or (finite and math.isinf(v)):
+        kind = "a finite number" if finite else "a number"
+        raise VehicleFileError(f"{where}: {key} must be {kind}, got {v!r}")
     v = float(v)
     if positive and not (v > 0 and math.isfinite(v)):
         raise VehicleFileError(f"{where}: {key} must be positive and finite, got {v!r}")
@@ -191,7 +200,8 @@ def _num(
     return v
 
 
-def _vec(d: dict, key: str, where: str, n: int, default=None) -> np.ndarray:
+def _vec(d: dict, key: str, where: str, n: int, default=None, nonneg: bool = False) -> np.ndarray:
+    """d[key] as n finite floats (default if missing and given); all >= 0 when nonneg=True."""
     if key not in d:
         if default is not None:
             return np.array(default, dtype=float)
@@ -202,6 +212,8 @@ def _vec(d: dict, key: str, where: str, n: int, default=None) -> np.ndarray:
         raise VehicleFileError(f"{where}: {key} must be a list of {n} numbers, got {d[key]!r}") from None
     if a.shape != (n,) or not np.all(np.isfinite(a)):
         raise VehicleFileError(f"{where}: {key} must be {n} finite numbers, got {d[key]!r}")
+    if nonneg and np.any(a < 0):
+        raise VehicleFileError(f"{where}: {key} must be >= 0, got {d[key]!r}")
     return a
 
 

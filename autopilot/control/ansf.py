@@ -147,10 +147,10 @@ class ANSFController(Controller):
     def update(self, t: float, eta: np.ndarray, nu: np.ndarray, ref: Reference) -> np.ndarray:
         eta, nu = check_inputs(self.name, t, eta, nu, ref)
         h = self.h
-        if self.t_last is not None and self.t_last <= t < self.t_last + h * (1 - 1e-6):
+        if self._in_hold(t):
             return self.tau.copy()
         first = self.t_last is None
-        dt = h if first else min(max(t - self.t_last, h), 5 * h)
+        dt = self._elapsed(t, floor=h)
         v = self._values
         idx = list(self.dofs)
         jm, jinv = jacobian(eta), jacobian_inv(eta)

@@ -79,6 +79,7 @@ class Controller(ABC):
 
     name: str = "base"
     h: float = 0.02  # the controller's own sample time, s
+    t_last: float | None = None  # time of the last computed sample, s (set by the subclass)
 
     def __init__(self) -> None:
         self._specs: dict[str, ParamSpec] = {}
@@ -128,3 +129,31 @@ class Controller(ABC):
 
     def notify_saturation(self, scale: float) -> None:  # noqa: B027 - optional hook
         """Told by the loop after allocation; scale < 1 means tau was scaled down. Used for anti-windup."""
+
+    # -- helpers for update() (a subclass keeps its last sample time in self.t_last, None before the first)
+    def _checked_state(
+        self, t: float, eta: np.ndarray, nu: np.ndarray, ref: Reference
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """eta, nu as flat float 6-vectors; ValueError (one line, prefixed with the controller name) when a
+        shape is wrong or t, eta, nu or the reference holds NaN/inf. Raises before any state is touched."""
+        eta = np.asarray(eta, dtype=float).reshape(-1)
+        nu = np.asarray(nu, dtype=float).reshape(-1)
+        if eta.shape != (6,) or nu.shape != (6,):
+            raise ValueError(f"eta and nu must have 6 elements, got {eta.shape} and {nu.shape}")
+        if not (np.all(np.isfinite(eta)) and np.all(np.isfinite(nu)) and math.isfinite(t)):
+            raise ValueError(f"{self.name}: non-finite t, eta or nu")
+        if not all(np.all(np.isfinite(a)) for a in (ref.eta_r, ref.eta_r_dot, ref.eta_r_ddot)):
+            raise ValueError(f"{self.name}: non-finite reference")
+        return eta, nu
+
+    def _in_hold(self, t: float) -> bool:
+        """True while t (s) lies within the current sample [t_last, t_last + h): keep the last tau (ZOH)."""
+        t_last = self.t_last
+        return t_last is not None and t_last <= t < t_last + self.h * (1 - 1e-6)
+
+    def _elapsed(self, t: float, floor: float = 0.0) -> float:
+        """Time since the last sample (s) clamped to [floor, 5 h] (a late call is not a huge step); `floor`
+        on the first call."""
+        if self.t_last is None:
+            return floor
+        return min(max(t - self.t_last, floor), 5 * self.h)

@@ -159,7 +159,7 @@ class DTACController(Controller):
     def update(self, t: float, eta: np.ndarray, nu: np.ndarray, ref: Reference) -> np.ndarray:
         eta, nu = check_inputs(self.name, t, eta, nu, ref)
         h = self.h
-        if self.t_last is not None and self.t_last <= t < self.t_last + h * (1 - 1e-6):
+        if self._in_hold(t):
             return self.tau.copy()  # zero-order hold between samples
         v = self._values
         kp, kv, mlo = self.kp, self.kv, self.m_lo
@@ -180,7 +180,7 @@ class DTACController(Controller):
         if self.nu_prev is None or self.t_last is None:
             p_hat = np.zeros(6)
         else:
-            dt = min(max(t - self.t_last, h), 5 * h)
+            dt = self._elapsed(t, floor=h)
             p_hat = mlo * (nu - self.nu_prev) / dt - self._applied_mean(dt)  # (45)
         tau1 = -kv * w - mlo * s / h - r  # (30)
         q = minv * (p_hat - r)

@@ -147,7 +147,7 @@ class L1Controller(Controller):
     def update(self, t: float, eta: np.ndarray, nu: np.ndarray, ref: Reference) -> np.ndarray:
         eta, nu = check_inputs(self.name, t, eta, nu, ref)
         h = self.h
-        if self.t_last is not None and self.t_last <= t < self.t_last + h * (1 - 1e-6):
+        if self._in_hold(t):
             return self.tau.copy()
         v = self._values
         idx = list(self.dofs)

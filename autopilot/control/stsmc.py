@@ -252,15 +252,8 @@ class STSMCController(Controller):
 
     # -- the law ----------------------------------------------------------------------------------------
     def update(self, t: float, eta: np.ndarray, nu: np.ndarray, ref: Reference) -> np.ndarray:
-        eta = np.asarray(eta, dtype=float).reshape(-1)
-        nu = np.asarray(nu, dtype=float).reshape(-1)
-        if eta.shape != (6,) or nu.shape != (6,):
-            raise ValueError(f"eta and nu must have 6 elements, got {eta.shape} and {nu.shape}")
-        if not (np.all(np.isfinite(eta)) and np.all(np.isfinite(nu)) and math.isfinite(t)):
-            raise ValueError("stsmc: non-finite t, eta or nu")
-        if not all(np.all(np.isfinite(a)) for a in (ref.eta_r, ref.eta_r_dot, ref.eta_r_ddot)):
-            raise ValueError("stsmc: non-finite reference")
-        if self.t_last is not None and self.t_last <= t < self.t_last + self.h * (1 - 1e-6):
+        eta, nu = self._checked_state(t, eta, nu, ref)
+        if self._in_hold(t):
             return self.tau.copy()  # zero-order hold between samples
         h = self.h
         v = self._values

@@ -5,16 +5,14 @@ from __future__ import annotations
 
 import asyncio
 import math
-import os
 import struct
-import subprocess
-import sys
-import threading
 import time
 
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as M
+
+from tests.integration.clients import MavProxy, PymavlinkGcs, first_helper, mavsdk_autopilot
 
 pytestmark = pytest.mark.integration
 
@@ -32,19 +30,15 @@ def start_standin(spawn, endpoints: list[str], personality: str = "px4", param_f
     return p
 
 
-class RawGcs:
+class RawGcs(PymavlinkGcs):
     """A pymavlink GCS (sysid 255) talking to the stand-in through its udpin endpoint."""
 
-    def __init__(self, port: int) -> None:
-        self.conn = mavutil.mavlink_connection(
-            f"udpout:127.0.0.1:{port}", source_system=255, source_component=190, dialect="ardupilotmega"
-        )
-        self.mav = self.conn.mav
+    timeout_s = 3.0
 
     def wait(self, mtype: str | list[str], timeout: float = 3.0, cond=None):
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            self.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            self.send_heartbeat()
             m = self.conn.recv_match(type=mtype, blocking=True, timeout=0.2)
             if m is not None and (cond is None or cond(m)):
                 return m
@@ -52,16 +46,13 @@ class RawGcs:
 
     def upload(self, items: list[tuple[float, float, float]]) -> int:
         """Upload waypoints (lat, lon, alt); returns the MISSION_ACK type."""
-        self.mav.mission_count_send(1, 1, len(items), M.MAV_MISSION_TYPE_MISSION)
-        while True:
-            m = self.wait(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"])
-            if m.get_type() == "MISSION_ACK":
-                return m.type
-            lat, lon, alt = items[m.seq]
+
+        def send(seq: int) -> None:
+            lat, lon, alt = items[seq]
             self.mav.mission_item_int_send(
                 1,
                 1,
-                m.seq,
+                seq,
                 M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                 M.MAV_CMD_NAV_WAYPOINT,
                 0,
@@ -75,43 +66,23 @@ class RawGcs:
                 alt,
             )
 
-    def download(self) -> list:
-        self.mav.mission_request_list_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
-        n = self.wait("MISSION_COUNT").count
-        out = []
-        for i in range(n):
-            self.mav.mission_request_int_send(1, 1, i, M.MAV_MISSION_TYPE_MISSION)
-            out.append(self.wait("MISSION_ITEM_INT", cond=lambda m, i=i: m.seq == i))
-        self.mav.mission_ack_send(1, 1, 0, M.MAV_MISSION_TYPE_MISSION)
-        return out
+        return self.upload_with(len(items), send)
 
-    def command(self, cmd: int, *params: float) -> int:
-        p = list(params) + [0.0] * (7 - len(params))
-        self.mav.command_long_send(1, 1, cmd, 0, *p)
-        return self.wait("COMMAND_ACK", cond=lambda m: m.command == cmd).result
+    def download(self) -> list:
+        return self.download_items()
 
     def heartbeat(self):
         return self.wait("HEARTBEAT", cond=lambda m: m.get_srcSystem() == 1)
-
-    def close(self) -> None:
-        self.conn.close()
 
 
 WAYPOINTS = [(LAT0 + i * 1e-5, LON0 + i * 2e-5, -2.0 - i) for i in range(4)]
 
 
 # --- MAVSDK ---
-async def _first(gen, pred=lambda x: True, timeout: float = 8.0):
-    async def inner():
-        async for x in gen:
-            if pred(x):
-                return x
-
-    return await asyncio.wait_for(inner(), timeout)
+_first = first_helper(8.0)
 
 
 async def _mavsdk_native(port: int) -> dict:
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission import MissionAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -119,10 +90,7 @@ async def _mavsdk_native(port: int) -> dict:
     from mavsdk.plugins.telemetry import FlightMode
 
     out: dict = {}
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(cfg) as m:
-        await m.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await m.first_autopilot(timeout_s=10.0)
+    async with mavsdk_autopilot(port, timeout_s=10.0) as system:
         assert system is not None
         tel, act, mis = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
         out["position"] = await _first(tel.subscribe_position())
@@ -228,55 +196,7 @@ def test_mavsdk_grpc(spawn, free_udp_ports, free_tcp_port):
 
 
 # --- MAVProxy ---
-class MavProxy:
-    """MAVProxy driven through stdin; output captured; killed by its own PID (process group) at the end."""
-
-    def __init__(self, port: int, cwd: str) -> None:
-        exe = os.path.join(os.path.dirname(sys.executable), "mavproxy.py")
-        self.proc = subprocess.Popen(
-            [
-                exe,
-                f"--master=udpin:127.0.0.1:{port}",
-                "--no-state",
-                "--default-modules=param,wp,mode,cmdlong,ftp",
-                "--source-system=255",
-            ],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            bufsize=1,
-            start_new_session=True,
-            cwd=cwd,
-        )
-        self.lines: list[str] = []
-        self._t = threading.Thread(target=self._read, daemon=True)
-        self._t.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip())
-
-    def send(self, cmd: str) -> None:
-        assert self.proc.stdin is not None
-        self.proc.stdin.write(cmd + "\n")
-        self.proc.stdin.flush()
-
-    def wait_for(self, text: str, timeout: float, start: int = 0) -> float:
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < timeout:
-            if any(text in ln for ln in self.lines[start:]):
-                return time.monotonic() - t0
-            time.sleep(0.05)
-        raise AssertionError(f"MAVProxy did not print {text!r}:\n" + "\n".join(self.lines[-40:]))
-
-    def stop(self) -> None:
-        try:
-            os.killpg(self.proc.pid, 9)
-        except ProcessLookupError:
-            pass
-        self.proc.wait(5)
+MAVPROXY_MODULES = "param,wp,mode,cmdlong,ftp"  # MAVProxy --default-modules
 
 
 @pytest.mark.parametrize(
@@ -291,20 +211,20 @@ def test_mavproxy(spawn, free_udp_ports, tmp_path, personality, mode_cmd, mode_n
         assert raw.upload(WAYPOINTS) == M.MAV_MISSION_ACCEPTED
     finally:
         raw.close()
-    mp = MavProxy(mp_port, str(tmp_path))
+    mp = MavProxy(mp_port, str(tmp_path), MAVPROXY_MODULES)
     try:
-        mp.wait_for("Detected vehicle 1:1", 10)
-        mp.wait_for("Mode MANUAL", 5)
+        mp.wait_text("Detected vehicle 1:1", 10)
+        mp.wait_text("Mode MANUAL", 5)
         # parameters arrive within 3 s of connecting (FTP NAK -> PARAM_REQUEST_LIST fallback at once)
-        t_params = mp.wait_for("Received 6 parameters", 3)
+        t_params = mp.wait_text("Received 6 parameters", 3)
         print(f"MAVProxy ({personality}): all parameters {t_params:.2f} s after the mode line")
         n = len(mp.lines)
         mp.send("param show CTRL_KP")
-        mp.wait_for("CTRL_KP", 3, n)
+        mp.wait_text("CTRL_KP", 3, n)
         n = len(mp.lines)
         mp.send("wp list")
-        mp.wait_for("Requesting 4 waypoints", 5, n)
-        mp.wait_for("16 6 63.4389300000", 5, n)  # the 4th waypoint, 5 m deep
+        mp.wait_text("Requesting 4 waypoints", 5, n)
+        mp.wait_text("16 6 63.4389300000", 5, n)  # the 4th waypoint, 5 m deep
         n = len(mp.lines)
         if mode_cmd:
             mp.send(mode_cmd)
@@ -316,7 +236,7 @@ def test_mavproxy(spawn, free_udp_ports, tmp_path, personality, mode_cmd, mode_n
                 assert raw.command(M.MAV_CMD_DO_SET_MODE, 1, 3, 0) == M.MAV_RESULT_ACCEPTED
             finally:
                 raw.close()
-        mp.wait_for(f"{mode_name}>", 5, n)
+        mp.wait_text(f"{mode_name}>", 5, n)
     finally:
         mp.stop()
 

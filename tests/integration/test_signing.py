@@ -8,18 +8,14 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import os
-import re
-import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from hil.stack import Stack, StackConfig
+from tests.integration.clients import MavProxy, PymavlinkGcs, first_helper, mavsdk_autopilot
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
@@ -58,21 +54,15 @@ def make_stack(tmp_path, free_tcp_port, free_udp_ports, mcast_bus):
         s.stop()
 
 
-class Gcs:
+class Gcs(PymavlinkGcs):
     """A pymavlink GCS (sysid 255) on the autopilot's udpin port, optionally signing with `key`."""
 
     def __init__(self, port: int, key: bytes | None = None, link_id: int = 1) -> None:
         # MAVLink 2 from the start: mavutil's 1 -> 2 auto-switch builds a new parser and drops the key
         os.environ["MAVLINK20"] = "1"
-        self.conn = mavutil.mavlink_connection(
-            f"udpout:127.0.0.1:{port}", source_system=255, source_component=190, dialect="ardupilotmega"
-        )
+        super().__init__(port)
         if key is not None:
             self.conn.setup_signing(key, sign_outgoing=True, link_id=link_id)
-
-    @property
-    def mav(self):
-        return self.conn.mav
 
     def send(self, msg) -> bytes:
         buf = msg.pack(self.mav)
@@ -84,7 +74,7 @@ class Gcs:
         deadline, last_hb = time.monotonic() + timeout, 0.0
         while time.monotonic() < deadline:
             if time.monotonic() - last_hb > 0.5:
-                self.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                self.send_heartbeat()
                 last_hb = time.monotonic()
             m = self.conn.recv_match(type=mtype, blocking=True, timeout=0.1)
             if m is not None and (cond is None or cond(m)):
@@ -109,9 +99,6 @@ class Gcs:
         bit = M.MAV_SYS_STATUS_PREARM_CHECK
         m = self.wait("SYS_STATUS", timeout, cond=lambda m: m.onboard_control_sensors_health & bit)
         assert m is not None, "the autopilot never became armable"
-
-    def close(self) -> None:
-        self.conn.close()
 
 
 def test_pymavlink_signed_unsigned_wrong_key_replay(make_stack, tmp_path):
@@ -155,64 +142,7 @@ def test_pymavlink_signed_unsigned_wrong_key_replay(make_stack, tmp_path):
             g.close()
 
 
-class MavProxy:
-    """MAVProxy (with its signing module) driven through stdin; output lines are kept."""
-
-    def __init__(self, port: int, cwd: str) -> None:
-        exe = str(Path(sys.executable).with_name("mavproxy.py"))
-        self.proc = subprocess.Popen(
-            [
-                exe,
-                f"--master=udpin:127.0.0.1:{port}",
-                "--no-state",
-                "--default-modules=signing,arm,cmdlong,mode",
-                "--source-system=255",
-            ],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            bufsize=1,
-            start_new_session=True,
-            cwd=cwd,
-        )
-        self.lines: list[str] = []
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip())
-
-    def send(self, cmd: str) -> int:
-        n = len(self.lines)
-        assert self.proc.stdin is not None
-        self.proc.stdin.write(cmd + "\n")
-        self.proc.stdin.flush()
-        return n
-
-    def find(self, pattern: str, timeout: float, start: int = 0) -> str | None:
-        deadline, rx = time.monotonic() + timeout, re.compile(pattern)
-        while time.monotonic() < deadline:
-            for ln in self.lines[start:]:
-                if rx.search(ln):
-                    return ln
-            time.sleep(0.05)
-        return None
-
-    def expect(self, pattern: str, timeout: float, start: int = 0) -> str:
-        ln = self.find(pattern, timeout, start)
-        if ln is None:
-            tail = "\n".join(self.lines[-30:])
-            raise AssertionError(f"MAVProxy did not print /{pattern}/ in {timeout} s:\n{tail}")
-        return ln
-
-    def stop(self) -> None:
-        try:
-            os.killpg(self.proc.pid, 9)
-        except ProcessLookupError:
-            pass
-        self.proc.wait(5)
+MAVPROXY_MODULES = "signing,arm,cmdlong,mode"  # MAVProxy --default-modules (with signing)
 
 
 def test_mavproxy_signing_setup_then_key_survives_restart(make_stack):
@@ -220,7 +150,7 @@ def test_mavproxy_signing_setup_then_key_survives_restart(make_stack):
     parameter file); MAVProxy then arms signed while an unsigned pymavlink GCS is refused."""
     s, ports = make_stack()
     store = Path(ports["tmp"]) / "params.json.signing-key"
-    mp = MavProxy(ports["out"], str(ports["tmp"]))
+    mp = MavProxy(ports["out"], str(ports["tmp"]), MAVPROXY_MODULES)
     plain = Gcs(ports["in"])
     try:
         mp.expect(r"Detected vehicle 1:1", 20)
@@ -260,7 +190,7 @@ def test_mavproxy_signing_key_against_key_file(make_stack, tmp_path):
     kf = tmp_path / "passphrase.txt"
     kf.write_text(PASSPHRASE + "\n")
     _, ports = make_stack(kf)
-    mp = MavProxy(ports["out"], str(tmp_path))
+    mp = MavProxy(ports["out"], str(tmp_path), MAVPROXY_MODULES)
     probe = Gcs(ports["in"])
     try:
         mp.expect(r"Detected vehicle 1:1", 20)
@@ -276,30 +206,22 @@ def test_mavproxy_signing_key_against_key_file(make_stack, tmp_path):
         mp.stop()
 
 
+_first = first_helper(15.0)
+
+
 async def _mavsdk_without_key(port: int) -> dict:
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
     from mavsdk.asyncio.plugins.mission import MissionAsync, MissionError
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
     from mavsdk.plugins.mission import MissionItem, MissionPlan
 
     out: dict = {}
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(cfg) as m:
-        await m.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await m.first_autopilot(timeout_s=20.0)
+    async with mavsdk_autopilot(port, timeout_s=20.0) as system:
         assert system is not None, "MAVSDK saw no autopilot"
         tel, act, mis = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
 
-        async def first(gen, timeout=15.0):
-            async def inner():
-                async for x in gen:
-                    return x
-
-            return await asyncio.wait_for(inner(), timeout)
-
-        out["position"] = await first(tel.subscribe_position())
-        out["armed0"] = await first(tel.subscribe_armed())
+        out["position"] = await _first(tel.subscribe_position())
+        out["armed0"] = await _first(tel.subscribe_armed())
         try:
             await act.arm()
             out["arm"] = "ok"
@@ -313,7 +235,7 @@ async def _mavsdk_without_key(port: int) -> dict:
             out["upload"] = "ok"
         except MissionError as exc:
             out["upload"] = f"refused: {exc}"
-        out["armed1"] = await first(tel.subscribe_armed())
+        out["armed1"] = await _first(tel.subscribe_armed())
     return out
 
 

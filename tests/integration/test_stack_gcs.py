@@ -8,23 +8,21 @@ over either thruster path (DroneCAN RawCommand, or HIL_ACTUATOR_CONTROLS with --
 from __future__ import annotations
 
 import math
-import os
 import re
 import socket
 import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.gcs.esc_messages import decode_esc_status
 from bridge.geo import DEFAULT_ORIGIN
 from hil.stack import Stack, StackConfig
+from tests.integration.clients import MavProxy, PymavlinkGcs
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
@@ -33,15 +31,11 @@ REL_INT = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 
 
 # --- clients ---------------------------------------------------------------------------------------------
-class Gcs:
+class Gcs(PymavlinkGcs):
     """A raw pymavlink GCS (sysid 255) talking to the autopilot's udpin endpoint."""
 
     def __init__(self, port: int) -> None:
-        self.port = port
-        self.conn = mavutil.mavlink_connection(
-            f"udpout:127.0.0.1:{port}", source_system=255, source_component=190, dialect="ardupilotmega"
-        )
-        self.mav = self.conn.mav
+        super().__init__(port)
         self.texts: list[str] = []
         self._chunks: dict[int, str] = {}
 
@@ -72,7 +66,7 @@ class Gcs:
         last_hb = 0.0
         while time.monotonic() < deadline:
             if time.monotonic() - last_hb > 0.5:
-                self.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                self.send_heartbeat()
                 last_hb = time.monotonic()
             m = self.recv(0.1)
             if m is not None and m.get_type() in types and (cond is None or cond(m)):
@@ -89,33 +83,20 @@ class Gcs:
         bit = M.MAV_SYS_STATUS_PREARM_CHECK
         return self.wait("SYS_STATUS", timeout, cond=lambda m: m.onboard_control_sensors_health & bit)
 
-    def command(self, cmd: int, *params: float, timeout: float = 5.0) -> int:
-        p = list(params) + [0.0] * (7 - len(params))
-        self.mav.command_long_send(1, 1, cmd, 0, *p)
-        return self.wait("COMMAND_ACK", timeout, cond=lambda m: m.command == cmd).result
-
     def upload(self, items: list[tuple]) -> int:
         """Upload (frame, command, p1, p2, p3, p4, x, y, z) tuples; returns the MISSION_ACK type."""
-        self.mav.mission_count_send(1, 1, len(items), M.MAV_MISSION_TYPE_MISSION)
-        while True:
-            m = self.wait(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"])
-            if m.get_type() == "MISSION_ACK":
-                return m.type
-            frame, cmd, p1, p2, p3, p4, x, y, z = items[m.seq]
+
+        def send(seq: int) -> None:
+            frame, cmd, p1, p2, p3, p4, x, y, z = items[seq]
             self.mav.mission_item_int_send(
-                1, 1, m.seq, frame, cmd, 0, 1, p1, p2, p3, p4, x, y, z, M.MAV_MISSION_TYPE_MISSION
+                1, 1, seq, frame, cmd, 0, 1, p1, p2, p3, p4, x, y, z, M.MAV_MISSION_TYPE_MISSION
             )
 
+        return self.upload_with(len(items), send)
+
     def download(self) -> list:
-        self.mav.mission_request_list_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
-        n = self.wait("MISSION_COUNT").count
-        out = []
-        for i in range(n):
-            self.mav.mission_request_int_send(1, 1, i, M.MAV_MISSION_TYPE_MISSION)
-            m = self.wait("MISSION_ITEM_INT", cond=lambda m, i=i: m.seq == i)
-            out.append((m.frame, m.command, m.param1, m.param2, m.x, m.y, m.z))
-        self.mav.mission_ack_send(1, 1, 0, M.MAV_MISSION_TYPE_MISSION)
-        return out
+        """(frame, command, param1, param2, x, y, z) of every mission item."""
+        return [(m.frame, m.command, m.param1, m.param2, m.x, m.y, m.z) for m in self.download_items()]
 
     def param(self, name: str) -> float:
         self.mav.param_request_read_send(1, 1, name.encode(), -1)
@@ -125,66 +106,8 @@ class Gcs:
         self.mav.param_set_send(1, 1, name.encode(), value, M.MAV_PARAM_TYPE_REAL32)
         return self.wait("PARAM_VALUE", cond=lambda m: m.param_id == name).param_value
 
-    def close(self) -> None:
-        self.conn.close()
 
-
-class MavProxy:
-    """MAVProxy driven through stdin; every output line is kept with its arrival time (monotonic s)."""
-
-    def __init__(self, port: int, cwd: str) -> None:
-        exe = str(Path(sys.executable).with_name("mavproxy.py"))
-        self.proc = subprocess.Popen(
-            [
-                exe,
-                f"--master=udpin:127.0.0.1:{port}",
-                "--no-state",
-                "--default-modules=param,wp,mode,cmdlong,arm,ftp",
-                "--source-system=255",
-            ],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            bufsize=1,
-            start_new_session=True,
-            cwd=cwd,
-        )
-        self.lines: list[tuple[float, str]] = []
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append((time.monotonic(), line.rstrip()))
-
-    def send(self, cmd: str) -> int:
-        """Send one command; returns the line index to search from for its answer."""
-        n = len(self.lines)
-        assert self.proc.stdin is not None
-        self.proc.stdin.write(cmd + "\n")
-        self.proc.stdin.flush()
-        return n
-
-    def wait_for(self, pattern: str, timeout: float, start: int = 0) -> tuple[float, re.Match]:
-        """(arrival time, match) of the first line from `start` matching the regex `pattern`."""
-        deadline = time.monotonic() + timeout
-        rx = re.compile(pattern)
-        while time.monotonic() < deadline:
-            for t, ln in self.lines[start:]:
-                m = rx.search(ln)
-                if m:
-                    return t, m
-            time.sleep(0.02)
-        tail = "\n".join(ln for _, ln in self.lines[-40:])
-        raise AssertionError(f"MAVProxy did not print /{pattern}/ in {timeout} s:\n{tail}")
-
-    def stop(self) -> None:
-        try:
-            os.killpg(self.proc.pid, 9)
-        except ProcessLookupError:
-            pass
-        self.proc.wait(5)
+MAVPROXY_MODULES = "param,wp,mode,cmdlong,arm,ftp"  # MAVProxy --default-modules
 
 
 # --- stack -----------------------------------------------------------------------------------------------
@@ -272,7 +195,7 @@ def test_mavproxy_ardusub_whole_stack(make_stack):
         n_params = gcs.wait("PARAM_VALUE").param_count
     finally:
         gcs.close()
-    mp = MavProxy(ports["mp"], str(ports["tmp"]))
+    mp = MavProxy(ports["mp"], str(ports["tmp"]), MAVPROXY_MODULES)
     try:
         t_hb, _ = mp.wait_for(r"Detected vehicle 1:1", 15)
         mp.wait_for(r"Mode MANUAL", 5)

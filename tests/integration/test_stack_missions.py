@@ -17,6 +17,7 @@ import pytest
 
 from bridge.geo import DEFAULT_ORIGIN
 from hil.stack import Stack, StackConfig
+from tests.integration.clients import first_helper, mavsdk_autopilot
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
@@ -41,27 +42,17 @@ def truth_min_distances(truth_file) -> list[float]:
     return [float(np.min(np.linalg.norm(pos - np.array(wp), axis=1))) for wp in WAYPOINTS_NED]
 
 
-async def _first(gen, pred=lambda x: True, timeout: float = 15.0):
-    async def inner():
-        async for x in gen:
-            if pred(x):
-                return x
-
-    return await asyncio.wait_for(inner(), timeout)
+_first = first_helper(15.0)
 
 
 async def fly_native(port: int) -> dict:
-    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission import MissionAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
     from mavsdk.plugins.mission import MissionItem, MissionPlan
 
     out: dict = {}
-    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-    async with Mavsdk(cfg) as m:
-        await m.add_any_connection(f"udpin://127.0.0.1:{port}")
-        system = await m.first_autopilot(timeout_s=20.0)
+    async with mavsdk_autopilot(port, timeout_s=20.0) as system:
         assert system is not None, "MAVSDK saw no autopilot"
         tel, act, mis = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
         out["position"] = await _first(tel.subscribe_position())

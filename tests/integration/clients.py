@@ -1,0 +1,196 @@
+"""Client helpers the integration tests share: MAVSDK (asyncio) and MAVProxy as a child process.
+
+Loopback only: every client connects to 127.0.0.1 on ports the tests got from the conftest fixtures.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import re
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import AsyncIterator, Callable
+from pathlib import Path
+
+
+def first_helper(default_timeout_s: float) -> Callable:
+    """An async `first(gen, pred=always, timeout=default_timeout_s)`: the first item of the async iterator
+    `gen` for which pred(item) holds; asyncio.TimeoutError after `timeout` s."""
+
+    async def first(gen, pred=lambda x: True, timeout: float = default_timeout_s):
+        async def inner():
+            async for x in gen:
+                if pred(x):
+                    return x
+
+        return await asyncio.wait_for(inner(), timeout)
+
+    return first
+
+
+@contextlib.asynccontextmanager
+async def mavsdk_autopilot(port: int, timeout_s: float) -> AsyncIterator:
+    """A MAVSDK (native, asyncio) ground station listening on udpin://127.0.0.1:port; yields the first
+    autopilot it sees within timeout_s (None if none)."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+
+    cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(cfg) as m:
+        await m.add_any_connection(f"udpin://127.0.0.1:{port}")
+        yield await m.first_autopilot(timeout_s=timeout_s)
+
+
+class MavProxy:
+    """MAVProxy (sysid 255, the given --default-modules) on udpin:127.0.0.1:port, driven through stdin.
+
+    Every output line is kept in `lines` with its arrival time (monotonic s) at the same index in `times`.
+    The process runs in its own session and is killed by its own process group in stop()."""
+
+    def __init__(self, port: int, cwd: str, modules: str) -> None:
+        exe = str(Path(sys.executable).with_name("mavproxy.py"))
+        self.proc = subprocess.Popen(
+            [
+                exe,
+                f"--master=udpin:127.0.0.1:{port}",
+                "--no-state",
+                f"--default-modules={modules}",
+                "--source-system=255",
+            ],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+            start_new_session=True,
+            cwd=cwd,
+        )
+        self.lines: list[str] = []
+        self.times: list[float] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.times.append(time.monotonic())  # before the line: times[i] exists once lines[i] does
+            self.lines.append(line.rstrip())
+
+    def send(self, cmd: str) -> int:
+        """Send one command; returns the line index to search from for its answer."""
+        n = len(self.lines)
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(cmd + "\n")
+        self.proc.stdin.flush()
+        return n
+
+    def _search(self, pattern: str, timeout: float, start: int) -> tuple[float, re.Match] | None:
+        deadline, rx = time.monotonic() + timeout, re.compile(pattern)
+        while time.monotonic() < deadline:
+            for i in range(start, len(self.lines)):
+                m = rx.search(self.lines[i])
+                if m:
+                    return self.times[i], m
+            time.sleep(0.02)
+        return None
+
+    def _fail(self, what: str, timeout: float) -> AssertionError:
+        tail = "\n".join(self.lines[-40:])
+        return AssertionError(f"MAVProxy did not print {what} in {timeout} s:\n{tail}")
+
+    def wait_for(self, pattern: str, timeout: float, start: int = 0) -> tuple[float, re.Match]:
+        """(arrival time, match) of the first line from `start` matching the regex `pattern`."""
+        found = self._search(pattern, timeout, start)
+        if found is None:
+            raise self._fail(f"/{pattern}/", timeout)
+        return found
+
+    def find(self, pattern: str, timeout: float, start: int = 0) -> str | None:
+        """The first line from `start` matching the regex `pattern`, or None after `timeout` s."""
+        found = self._search(pattern, timeout, start)
+        return None if found is None else found[1].string
+
+    def expect(self, pattern: str, timeout: float, start: int = 0) -> str:
+        """Like find, but AssertionError (with the last lines) when nothing matches."""
+        return self.wait_for(pattern, timeout, start)[1].string
+
+    def wait_text(self, text: str, timeout: float, start: int = 0) -> float:
+        """Seconds until a line from `start` contains `text` (plain substring); AssertionError after
+        `timeout` s."""
+        t0 = time.monotonic()
+        if self._search(re.escape(text), timeout, start) is None:
+            raise self._fail(repr(text), timeout)
+        return time.monotonic() - t0
+
+    def stop(self) -> None:
+        try:
+            os.killpg(self.proc.pid, 9)
+        except ProcessLookupError:
+            pass
+        self.proc.wait(5)
+
+
+class PymavlinkGcs:
+    """A raw pymavlink GCS (sysid 255, compid 190) on udpout:127.0.0.1:port, talking to system 1 comp 1.
+
+    A subclass defines wait(mtype, timeout, cond) (how it polls, sends its heartbeat and what it does at the
+    timeout); this class builds the shared exchanges on it. `timeout_s` is the default wait in s."""
+
+    timeout_s: float = 5.0
+
+    def __init__(self, port: int) -> None:
+        from pymavlink import mavutil
+
+        self.port = port
+        self.conn = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{port}", source_system=255, source_component=190, dialect="ardupilotmega"
+        )
+
+    @property
+    def mav(self):
+        return self.conn.mav
+
+    def send_heartbeat(self) -> None:
+        from pymavlink.dialects.v20 import ardupilotmega as M
+
+        self.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+
+    def wait(self, mtype, timeout: float | None = None, cond=None):  # pragma: no cover - subclasses
+        raise NotImplementedError
+
+    def command(self, cmd: int, *params: float, timeout: float | None = None) -> int:
+        """COMMAND_LONG cmd with up to 7 params (the rest 0); returns the COMMAND_ACK result."""
+        p = list(params) + [0.0] * (7 - len(params))
+        self.mav.command_long_send(1, 1, cmd, 0, *p)
+        t = self.timeout_s if timeout is None else timeout
+        return self.wait("COMMAND_ACK", t, cond=lambda m: m.command == cmd).result
+
+    def upload_with(self, n: int, send_item: Callable[[int], None]) -> int:
+        """Mission upload of n items: answers each MISSION_REQUEST(_INT) with send_item(seq); returns the
+        MISSION_ACK type."""
+        from pymavlink.dialects.v20 import ardupilotmega as M
+
+        self.mav.mission_count_send(1, 1, n, M.MAV_MISSION_TYPE_MISSION)
+        while True:
+            m = self.wait(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"])
+            if m.get_type() == "MISSION_ACK":
+                return m.type
+            send_item(m.seq)
+
+    def download_items(self) -> list:
+        """The vehicle's mission as MISSION_ITEM_INT messages (then MISSION_ACK accepted)."""
+        from pymavlink.dialects.v20 import ardupilotmega as M
+
+        self.mav.mission_request_list_send(1, 1, M.MAV_MISSION_TYPE_MISSION)
+        n = self.wait("MISSION_COUNT").count
+        out = []
+        for i in range(n):
+            self.mav.mission_request_int_send(1, 1, i, M.MAV_MISSION_TYPE_MISSION)
+            out.append(self.wait("MISSION_ITEM_INT", cond=lambda m, i=i: m.seq == i))
+        self.mav.mission_ack_send(1, 1, 0, M.MAV_MISSION_TYPE_MISSION)
+        return out
+
+    def close(self) -> None:
+        self.conn.close()
