@@ -127,7 +127,6 @@ class AutopilotApp:
         self.last_sensor_us = 0
         self.last_sensor_t = math.nan
         self.sensor_seen: set[str] = set()
-        self.step_times: list[float] = []
         self.overruns = 0
         self.tick_stats = TickStats(1.0 / config.loop_rate_hz, skip=round(2.0 * config.loop_rate_hz))
         self.phase_lock = SensorPhaseLock() if config.phase_lock and not config.lockstep else None
@@ -186,7 +185,6 @@ class AutopilotApp:
             getter=lambda: self.core.estimator.declination,
             setter=self._set_declination,
         )
-        self._controller_params = {p.name for p in self.core.controller.params()}
         reg.add_controller(self.core.controller)
 
     def _set_ctrl_type(self, value: float) -> None:
@@ -194,8 +192,6 @@ class AutopilotApp:
         idx = round(value)
         if not 0 <= idx < len(names):
             raise ValueError(f"CTRL_TYPE must be 0..{len(names) - 1} ({', '.join(names)})")
-        if self.commander.armed and names[idx] != self.core.config.controller:
-            pass  # allowed: the new controller starts from reset, as PX4 allows a gain set while armed
         if names[idx] == self.core.config.controller:
             return
         ctrl = self.core.set_controller(names[idx])
@@ -476,7 +472,6 @@ class AutopilotApp:
                 if lateness >= period:
                     self.overruns += 1
                     next_tick += period * math.floor(lateness / period)
-                self.step_times.append(now)
                 t = now - start
                 flags = self._control_step(t)
                 if self.hil.connected and self._last_step is not None:
