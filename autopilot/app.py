@@ -54,6 +54,9 @@ VIEW_MAX_AGE_S = 0.1  # rebuild the GCS view at least this often (s) even when n
 # real time: GCS and CAN servicing (view, telemetry, ESC Status decoding: up to a few ms in bursts) is
 # deferred while the next control tick is this close, so it runs after the tick instead of delaying it
 SERVICE_GUARD_S = 0.002
+LIVE_STATS_PERIOD_S = (
+    1.0  # with --stats-file, the live figures are rewritten (atomically) this often (wall s)
+)
 
 
 @dataclass
@@ -134,6 +137,7 @@ class AutopilotApp:
         self._last_gcs = -math.inf
         self._last_view = -math.inf
         self._last_status = time.monotonic()
+        self._last_live_stats = -math.inf
         self.hil_bad_values = 0
 
     # -- parameters --------------------------------------------------------------------------------
@@ -356,8 +360,9 @@ class AutopilotApp:
     def request_stop(self, *_args) -> None:
         self._stop = True
 
-    def _fds(self) -> list[int]:
-        fds = [self.hil.fileno()] + [e.sock.fileno() for e in self.gcs.link.endpoints]
+    def _fds(self, gcs: bool = True) -> list[int]:
+        """Descriptors to wait on: the HIL link, the CAN bus and (gcs=True) the GCS sockets."""
+        fds = [self.hil.fileno()] + ([e.sock.fileno() for e in self.gcs.link.endpoints] if gcs else [])
         if self.can_port is not None:
             fd = self.can_port.fileno() if hasattr(self.can_port, "fileno") else -1
             if fd >= 0:
@@ -381,6 +386,9 @@ class AutopilotApp:
         if self.config.status_every_s and now - self._last_status >= self.config.status_every_s:
             self._last_status = now
             print(self.status_line(), flush=True)
+        if self.config.stats_file and now - self._last_live_stats >= LIVE_STATS_PERIOD_S:
+            self._last_live_stats = now
+            self._write_stats(self.live_stats(now), fsync=False)
 
     def _gcs_stream_due(self, now: float) -> bool:
         """True when the GCS stream scheduler will send some message at `now` (s), without consuming it."""
@@ -459,8 +467,13 @@ class AutopilotApp:
                     continue
             timeout = 0.02 if self.config.lockstep else max(0.0, min(next_tick - now, GCS_POLL_PERIOD_S))
             guarded = not self.config.lockstep and next_tick - now <= SERVICE_GUARD_S
+            # GCS sockets wake us only when their poll is due: a flood must not spin this loop in between
+            gcs_wait = self._last_gcs + GCS_POLL_PERIOD_S - now
+            if gcs_wait > 0:
+                timeout = min(timeout, gcs_wait)
             try:  # just before a tick only the HIL link wakes us (the rest waits until after the tick)
-                select.select([self.hil.fileno()] if guarded else self._fds(), [], [], timeout)
+                fds = [self.hil.fileno()] if guarded else self._fds(gcs=gcs_wait <= 0)
+                select.select(fds, [], [], timeout)
             except (OSError, ValueError):
                 time.sleep(0.001)
             for msg in self.hil.poll():
@@ -499,16 +512,49 @@ class AutopilotApp:
             out["phase_error_ms"] = self.phase_lock.last_error_s * 1e3
         return out
 
+    def live_stats(self, now: float) -> dict:
+        """Cheap running figures (no percentiles), rewritten into the stats file every LIVE_STATS_PERIOD_S so
+        a crash loses at most that much: wall s since start, control steps, real-time ticks and overruns,
+        link and bus error counters (HIL bad bytes/values, GCS bad packets, CAN decoder and bus counters)."""
+        link = self.gcs.link.stats
+        out = {
+            "final": False,
+            "wall_s": now - self._t0,
+            "loop_t_s": self.last_sensor_t if math.isfinite(self.last_sensor_t) else None,
+            "steps": self.core.steps,
+            "ticks": self.tick_stats.ticks,
+            "overruns": self.tick_stats.overruns,
+            "armed": bool(self.commander.armed),
+            "mode": self.commander.mode.value,
+            "hil_messages": self.hil.counters.messages,
+            "hil_bad_bytes": self.hil.counters.bad_bytes,
+            "hil_bad_values": self.hil_bad_values,
+            "hil_reconnects": self.hil.counters.reconnects,
+            "gcs_rx_packets": link.rx_packets,
+            "gcs_rx_messages": link.rx_messages,
+            "gcs_rx_bad": link.rx_bad,
+            "gcs_rx_unknown": link.rx_unknown,
+            "gcs_handler_errors": self.gcs.stats.handler_errors,
+        }
+        if self.can_port is not None:
+            out["can_decoder"] = dict(self.can_port.counters)
+            out["can_bus"] = dict(self.can_port.bus.counters)
+        return out
+
+    def _write_stats(self, stats: dict, fsync: bool = True) -> None:
+        from autopilot.gcs.params import write_json_atomic
+
+        try:
+            write_json_atomic(Path(self.config.stats_file), stats, fsync=fsync)
+        except (OSError, ValueError) as e:
+            print(f"autopilot: cannot write {self.config.stats_file}: {e}", flush=True)
+
     def _report_timing(self) -> None:
         """One line `autopilot: timing {json}` on stdout (and the stats file if configured)."""
         stats = self.timing_stats()
         print(f"autopilot: timing {json.dumps(stats)}", flush=True)
         if self.config.stats_file:
-            try:
-                with open(self.config.stats_file, "w", encoding="utf-8") as f:
-                    json.dump(stats, f, indent=1)
-            except OSError as e:
-                print(f"autopilot: cannot write {self.config.stats_file}: {e.strerror}", flush=True)
+            self._write_stats({**self.live_stats(time.monotonic()), **stats, "final": True})
 
     def close(self) -> None:
         self.hil.close()

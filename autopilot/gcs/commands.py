@@ -133,10 +133,13 @@ class CommandHandler:
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             if not _finite(p[0], p[1]) or p[0] < 0:
                 return CommandResult(DENIED)
+            if int(p[0]) == M.MAVLINK_MSG_ID_HEARTBEAT and (p[1] < 0 or p[1] > 1e6):
+                # a vehicle without heartbeat looks lost to every GCS (their link-loss failsafes fire)
+                return CommandResult(DENIED, notice="HEARTBEAT cannot be slower than 1 Hz")
             ok = self.scheduler.set_interval_us(int(p[0]), p[1])
             return CommandResult(ACCEPTED if ok else DENIED)
         if cmd == M.MAV_CMD_GET_MESSAGE_INTERVAL:
-            if not _finite(p[0]) or p[0] < 0:
+            if not _finite(p[0]) or not 0 <= p[0] <= 0xFFFF:  # MESSAGE_INTERVAL.message_id is uint16
                 return CommandResult(DENIED)
             mid = int(p[0])
             return CommandResult(

@@ -6,6 +6,11 @@ Endpoint specs:
 - ``udpin:HOST:PORT`` listens on HOST:PORT (default host 127.0.0.1) and sends to every address heard from.
 
 `recv()` reads with select timeout 0; malformed bytes are counted, never raised. Loopback by default.
+
+Hostile input: a sender becomes a peer (gets telemetry) only once it sent a valid MAVLink message, at most
+MAX_PEERS per endpoint (the least recently heard is dropped), and `recv(deadline)` stops reading at the
+deadline, so a flood costs the loop a bounded time per poll; the rest waits in (or overflows) the socket
+buffer, as on a saturated radio link.
 """
 
 from __future__ import annotations
@@ -21,6 +26,7 @@ from autopilot.gcs.signing import Signing, VerifyingParser
 
 PEER_TIMEOUT_S = 30.0  # a learned peer silent for this long is dropped (static targets never are)
 MAX_DATAGRAMS_PER_POLL = 500
+MAX_PEERS = 8  # learned peers per endpoint (a GCS, MAVSDK, MAVProxy...); more are sent nothing
 
 
 @dataclass
@@ -31,6 +37,7 @@ class LinkStats:
     rx_unknown: int = 0  # valid framing, unknown message id
     tx_packets: int = 0
     tx_errors: int = 0
+    peers_dropped: int = 0  # learned peers pushed out by newer ones (MAX_PEERS)
 
 
 def parse_endpoint(spec: str) -> tuple[str, str, int]:
@@ -113,8 +120,9 @@ class UdpLink:
         self.endpoints = []
 
     # --- receive ------------------------------------------------------------------------------------
-    def recv(self) -> list[tuple[object, Endpoint, tuple[str, int]]]:
-        """All MAVLink messages waiting now (non-blocking): [(msg, endpoint, sender address)]."""
+    def recv(self, deadline: float | None = None) -> list[tuple[object, Endpoint, tuple[str, int]]]:
+        """The MAVLink messages waiting now (non-blocking): [(msg, endpoint, sender address)]. With a
+        `deadline` (monotonic s) reading stops there; what is left is read at the next call."""
         if not self.endpoints:
             return []
         out = []
@@ -124,6 +132,8 @@ class UdpLink:
             if e.sock not in ready:
                 continue
             for _ in range(MAX_DATAGRAMS_PER_POLL):
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
                 try:
                     data, addr = e.sock.recvfrom(65535)
                 except (BlockingIOError, InterruptedError):
@@ -131,14 +141,26 @@ class UdpLink:
                 except OSError:  # e.g. ICMP port unreachable from a closed peer: not fatal
                     break
                 self.stats.rx_packets += 1
-                e.peers[addr] = now
-                for msg in self._parse(e, addr, data):
+                msgs = self._parse(e, addr, data)
+                if msgs:
+                    self._learn_peer(e, addr, now)
+                elif addr not in e.peers:
+                    e.parsers.pop(addr, None)  # garbage from a stranger: keep no state for it
+                for msg in msgs:
                     out.append((msg, e, addr))
             for addr, seen in list(e.peers.items()):
                 if now - seen > PEER_TIMEOUT_S:
                     del e.peers[addr]
                     e.parsers.pop(addr, None)
         return out
+
+    def _learn_peer(self, e: Endpoint, addr: tuple[str, int], now: float) -> None:
+        if addr not in e.peers and len(e.peers) >= MAX_PEERS:
+            oldest = min(e.peers, key=e.peers.get)
+            del e.peers[oldest]
+            e.parsers.pop(oldest, None)
+            self.stats.peers_dropped += 1
+        e.peers[addr] = now
 
     def _parse(self, e: Endpoint, addr: tuple[str, int], data: bytes) -> list:
         parser = e.parsers.get(addr)

@@ -150,9 +150,10 @@ class ParamRegistry:
         e.value = v
         if e.getter is not None:
             e.value = self.get(name)
+        changed = self._stored.get(name) != e.value
         self._stored[name] = e.value
-        if persist:
-            self.save()
+        if persist and (changed or (self.path is not None and not self.path.exists())):
+            self.save()  # an unchanged value is not rewritten (a PARAM_SET flood costs no disk writes)
         return e.value
 
     def values(self) -> dict[str, float]:
@@ -188,8 +189,12 @@ class ParamRegistry:
         return out
 
 
-def write_json_atomic(path: Path, data: dict[str, float]) -> None:
-    """Write JSON to `path` through a temp file in the same directory and an atomic rename."""
+def write_json_atomic(path: Path, data: dict, fsync: bool = True) -> None:
+    """Write JSON to `path` through a temp file in the same directory and an atomic rename.
+
+    A reader (or the next start after kill -9) sees the old or the new complete file, never a torn one.
+    fsync=False skips the flush to the disk: still atomic against a crash of the process (the page cache
+    survives it), not against a power cut; for frequently rewritten status files."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
@@ -197,7 +202,8 @@ def write_json_atomic(path: Path, data: dict[str, float]) -> None:
             json.dump(data, f, indent=1, sort_keys=True)
             f.write("\n")
             f.flush()
-            os.fsync(f.fileno())
+            if fsync:
+                os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         try:

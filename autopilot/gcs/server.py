@@ -40,6 +40,7 @@ DEFAULT_ENDPOINTS = ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540"]
 PARAMS_PER_POLL = 40
 MAX_STATUSTEXT = 200  # chars; longer texts are cut (4 STATUSTEXT chunks)
 SIGNING_NOTICE_PERIOD_S = 10.0  # at most one "ignored unsigned messages" STATUSTEXT per this many s
+RX_BUDGET_S = 0.0015  # reading and parsing per poll stops after this long (a flood waits in the socket)
 
 # MAVLink FTP (we have no file system to offer: every request gets a NAK so clients fall back at once)
 FTP_OP_TERMINATE, FTP_OP_RESET, FTP_OP_ACK, FTP_OP_NAK = 1, 2, 128, 129
@@ -128,7 +129,7 @@ class GcsServer:
             self.view = view
             while view.status_texts:
                 self.statustext(*view.status_texts.pop(0))
-        for msg, ep, addr in self.link.recv():
+        for msg, ep, addr in self.link.recv(deadline=time.monotonic() + RX_BUDGET_S):
             if not self.signing.accepts(msg):
                 continue  # unauthenticated write: dropped without an answer, as PX4 and ArduPilot do
             try:
@@ -199,8 +200,8 @@ class GcsServer:
                 for r in self.mission.handle(msg, now):
                     self.link.send(r, only=src if r.get_type() != "MISSION_CURRENT" else None)
         elif t == "PARAM_REQUEST_LIST":
-            if self._for_us(msg):
-                self._param_queue.extend(range(len(self.params)))
+            if self._for_us(msg):  # (re)start the list: repeated requests never queue more than one list
+                self._param_queue = deque(range(len(self.params)))
         elif t == "PARAM_REQUEST_READ":
             if self._for_us(msg):
                 self._param_read(msg, src)

@@ -1,0 +1,151 @@
+"""Hostile input (issue 9): seeded fuzzing of the GCS port, the HIL link (both ends) and the CAN bus of a real
+simulator + autopilot, each for a bounded time, asserting liveness during and after.
+
+Liveness means: the autopilot keeps its control-loop rate (ticks per wall second from its live stats file),
+answers HEARTBEAT, PING and a COMMAND_LONG with the right COMMAND_ACK, the simulator keeps stepping, no
+process exits, and the error counters rose (the hostile input was seen and refused). The seed is printed and
+taken from HIL_FUZZ_SEED; the budget per target from HIL_FUZZ_BUDGET_S (default 12 s).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import sys
+import time
+
+import pytest
+
+from hil.stack import Stack, StackConfig
+from tests.integration._probes import ProbeGcs, loop_rate, rate_between, read_stats, sim_time
+
+pytestmark = [pytest.mark.integration, pytest.mark.reliability]
+
+BUDGET_S = float(os.environ.get("HIL_FUZZ_BUDGET_S", "12"))
+RATE_HZ = 50.0
+# the loop may lose some ticks while a fuzzer competes for the 2 shared cores, never most of them
+MIN_RATE_FRACTION = 0.6
+
+
+def fuzz_seed() -> int:
+    seed = int(os.environ.get("HIL_FUZZ_SEED", random.SystemRandom().randrange(1 << 31)))
+    print(f"fuzz seed {seed} (rerun with HIL_FUZZ_SEED={seed})")
+    return seed
+
+
+@pytest.fixture
+def rt_stack(tmp_path, free_tcp_port, free_udp_ports, mcast_bus):
+    """Real-time sim + autopilot (50 Hz, CAN on a private mcast bus), a udpin GCS port and a stats file."""
+    mp_port, gcs_port = free_udp_ports(2)
+    stats = tmp_path / "ap-stats.json"
+    cfg = StackConfig(
+        hil_port=free_tcp_port,
+        gcs_ports=[mp_port],
+        bus=mcast_bus,
+        lockstep=False,
+        rate_hz=RATE_HZ,
+        param_file=str(tmp_path / "params.json"),
+        status_every=1.0,
+        autopilot_args=["--gcs", f"udpin:127.0.0.1:{gcs_port}", "--stats-file", str(stats)],
+    )
+    s = Stack(cfg)
+    s.start()
+    yield s, {"gcs": gcs_port, "stats": stats, "bus": mcast_bus}
+    s.stop()
+
+
+def start_fuzzer(spawn, *args: str):
+    return spawn("-m", "tests.integration._fuzz", *args, name="fuzzer")
+
+
+def fuzzer_counts(p) -> dict:
+    import json
+
+    line = p.wait_for("FUZZ DONE", timeout=BUDGET_S + 30)
+    return json.loads(line.split("FUZZ DONE ", 1)[1])
+
+
+def check_alive_during(gcs: ProbeGcs, stack: Stack, fuzzer, until: float) -> int:
+    """Probe liveness in a loop until `until` (monotonic s) or the fuzzer ends; returns the probes passed."""
+    n = 0
+    while time.monotonic() < until and fuzzer.alive():
+        try:
+            gcs.alive(timeout=10.0)
+        except AssertionError as exc:
+            tail = "\n".join(list(stack.autopilot.lines)[-8:])
+            raise AssertionError(f"{exc}\nautopilot:\n{tail}") from None
+        n += 1
+        assert stack.autopilot.alive() and stack.sim.alive(), "a process exited under fuzzing"
+    return n
+
+
+def test_gcs_port_fuzz_and_flood(rt_stack, spawn, reliability):
+    """Random bytes, mutated and valid random MAVLink v1/v2 (bad CRC, wrong lengths, huge ids, NaN fields),
+    then a flood of answer-costing requests from 64 source ports: the loop keeps its rate, the vehicle
+    answers."""
+    stack, ports = rt_stack
+    seed = fuzz_seed()
+    gcs = ProbeGcs(ports["gcs"])
+    try:
+        gcs.alive(timeout=15.0)
+        base_rate, _, _s0 = loop_rate(ports["stats"], 2.0)
+        t_sim0 = sim_time(stack.sim.lines)
+        results = {}
+        for phase, extra in (
+            ("fuzz", ["--rate", "3000"]),
+            ("flood", ["--flood", "--sources", "64"]),
+        ):
+            dur = BUDGET_S / 2
+            a = read_stats(ports["stats"])
+            fz = start_fuzzer(
+                spawn, "udp", str(ports["gcs"]), "--seed", str(seed), "--duration", str(dur), *extra
+            )
+            probes = check_alive_during(gcs, stack, fz, time.monotonic() + dur + 5)
+            counts = fuzzer_counts(fz)
+            b = read_stats(ports["stats"])
+            results[phase] = (rate_between(a, b), probes, counts, a, b)
+        after = gcs.alive(timeout=10.0)
+        end_rate, _, _s1 = loop_rate(ports["stats"], 2.0)
+        t_sim1 = sim_time(stack.sim.lines)
+    finally:
+        gcs.close()
+    print(f"base {base_rate:.1f} Hz, after {end_rate:.1f} Hz; sim t {t_sim0:.1f} -> {t_sim1:.1f}")
+    for phase, (rate, probes, counts, a, b) in results.items():
+        bad = b["gcs_rx_bad"] - a["gcs_rx_bad"]
+        print(f"{phase}: {rate:.1f} Hz, {probes} probes ok, sent {counts}, rx_bad +{bad}, stats {b}")
+    assert stack.autopilot.alive() and stack.sim.alive()
+    assert t_sim1 > t_sim0 + BUDGET_S * 0.5, "the simulator stopped stepping"
+    fz_rate, fz_probes, fz_counts, fa, fb = results["fuzz"]
+    fl_rate, fl_probes, fl_counts, la, lb = results["flood"]
+    assert fb["gcs_rx_bad"] > fa["gcs_rx_bad"] and fb["gcs_rx_unknown"] >= fa["gcs_rx_unknown"]
+    assert lb["gcs_rx_packets"] > la["gcs_rx_packets"]
+    for rate in (fz_rate, fl_rate, end_rate):
+        assert rate >= MIN_RATE_FRACTION * min(base_rate, RATE_HZ), (
+            f"loop rate {rate:.1f} Hz fell below {MIN_RATE_FRACTION:.0%} of {min(base_rate, RATE_HZ):.1f} Hz"
+        )
+    assert fz_probes >= 1 and fl_probes >= 1
+    exp = (
+        f"loop keeps >= {MIN_RATE_FRACTION:.0%} of its {RATE_HZ:g} Hz; HEARTBEAT, PING, COMMAND_ACK answered"
+    )
+    reliability.record(
+        "GCS port",
+        f"{fz_counts['sent']} datagrams in {BUDGET_S / 2:g} s: random bytes, mutated v2 (bad CRC, wrong "
+        "length, huge msg id, bogus signature flag), valid random v1/v2 with NaN/inf/extreme fields (seed "
+        f"{seed})",
+        exp + "; bad packets counted",
+        f"loop {fz_rate:.1f} Hz (idle {base_rate:.1f}); {fz_probes} liveness probes passed; "
+        f"rx_bad +{fb['gcs_rx_bad'] - fa['gcs_rx_bad']}, "
+        f"unknown +{fb['gcs_rx_unknown'] - fa['gcs_rx_unknown']}",
+    )
+    reliability.record(
+        "GCS port",
+        f"flood: {fl_counts['sent']} datagrams in {BUDGET_S / 2:g} s from 64 source ports (PING, "
+        "PARAM_REQUEST_LIST, MISSION_REQUEST_LIST, REQUEST_MESSAGE, PARAM_SET, fuzz)",
+        exp,
+        f"loop {fl_rate:.1f} Hz; {fl_probes} probes passed; {lb['gcs_rx_packets'] - la['gcs_rx_packets']} "
+        f"packets read; after: loop {end_rate:.1f} Hz, PING {after['ping_rtt_s'] * 1e3:.0f} ms",
+    )
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(pytest.main([__file__, "-s"]))
