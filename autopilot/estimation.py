@@ -39,6 +39,17 @@ from autopilot.kinematics import euler_to_quat, quat_to_euler, quat_to_rot
 from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
 
 G = 9.80665  # standard gravity, m/s^2
+# Full scale of common MEMS IMUs (+-16 g, +-2000 deg/s): a sample beyond it is broken, not motion. Refusing it
+# (ValueError, counted by the caller) keeps one absurd but finite sample from flinging the Kalman state away.
+IMU_ACCEL_MAX = 16.0 * G  # m/s^2
+IMU_GYRO_MAX = math.radians(2000.0)  # rad/s
+PRESSURE_MAX_PA = 1.2e8  # deeper than the deepest ocean (~1.1e8 Pa at 11 km)
+NAVFIX_POS_MAX_M = 1e6  # a fix 1000 km from home is broken
+NAVFIX_VEL_MAX = 100.0  # m/s
+# A sample stamped this far (s) from the newest time seen is refused, so one bogus stamp cannot make every
+# source look stale forever; this many such samples in a row are a real new time base (a restarted simulator).
+MAX_TIME_JUMP_S = 5.0
+TIME_RESYNC_SAMPLES = 50
 _NO_MAG = np.zeros(3)  # placeholder for the compiled IMU step when no magnetometer sample came
 
 
@@ -117,8 +128,19 @@ class NavigationEstimator:
         self.rejects = {"navfix": 0, "gps": 0, "pressure": 0}
         self._consecutive = {"navfix": 0, "gps": 0, "pressure": 0}
         self.rejected_total = 0
+        self._time_jumps = 0
 
     def _tick(self, t: float, kind: str) -> None:
+        """Record a sample time; ValueError for a time jump (see MAX_TIME_JUMP_S), nothing changed then."""
+        if self.t_now is not None and abs(t - self.t_now) > MAX_TIME_JUMP_S:
+            self._time_jumps += 1
+            if self._time_jumps < TIME_RESYNC_SAMPLES:
+                raise ValueError(
+                    f"{kind} time {t:.3f} s jumps {t - self.t_now:+.3f} s from {self.t_now:.3f} s"
+                )
+            self.t_now = None  # the stream really moved on: adopt its time
+            self.t_last = dict.fromkeys(self.t_last)
+        self._time_jumps = 0
         self.t_last[kind] = t
         self.t_now = t if self.t_now is None else max(self.t_now, t)
 
@@ -153,6 +175,8 @@ class NavigationEstimator:
         acc = _finite_vec(accel_frd, 3, "accel")
         gyr = _finite_vec(gyro_frd, 3, "gyro")
         mag = None if mag_frd_gauss is None else _finite_vec(mag_frd_gauss, 3, "mag")
+        if np.abs(acc).max() > IMU_ACCEL_MAX or np.abs(gyr).max() > IMU_GYRO_MAX:
+            raise ValueError(f"IMU sample beyond full scale (16 g, 2000 deg/s): accel {acc}, gyro {gyr}")
         t_prev = self.t_last["imu"]
         self._tick(t, "imu")
         if not self.attitude_init:
@@ -221,14 +245,27 @@ class NavigationEstimator:
         qq = None if quat is None else _finite_vec(quat, 4, "quat")
         if qq is not None and np.linalg.norm(qq) < 0.5:
             raise ValueError(f"quat is not a unit quaternion: {qq}")
+        if p is not None and np.abs(p).max() > NAVFIX_POS_MAX_M:
+            raise ValueError(f"pos_ned beyond {NAVFIX_POS_MAX_M:g} m from home: {p}")
+        if v is not None and np.abs(v).max() > NAVFIX_VEL_MAX:
+            raise ValueError(f"vel_body beyond {NAVFIX_VEL_MAX:g} m/s: {v}")
         self._tick(t, "navfix")
         if qq is not None:
             self._apply_quat(qq)
         ok = True
-        if p is not None and self._consecutive["navfix"] >= 5:  # lost: re-anchor on the fix
+        lost = self._consecutive["navfix"] >= 5
+        if p is not None and lost:  # lost: re-anchor on the fix
             for i in range(3):
                 self._anchor(i, p[i])
                 self.P[i, 1, 1] = max(self.P[i, 1, 1], 1.0)
+            if v is not None:  # velocity and accel bias too: a runaway state would reject every later fix
+                v_ned = quat_to_rot(self.q) @ v
+                for i in range(3):
+                    self.x[i, 1:] = (v_ned[i], 0.0)
+                    self.P[i, 1:, :] = 0.0
+                    self.P[i, :, 1:] = 0.0
+                    self.P[i, 1, 1], self.P[i, 2, 2] = max(self.r_vel, 1.0), 0.1
+                v = None
         elif p is not None:
             for i in range(3):
                 if not self.pos_init[i]:
@@ -249,8 +286,8 @@ class NavigationEstimator:
         """Absolute pressure (Pa) -> depth measurement on z."""
         t = _finite(t, "pressure t")
         pa = _finite(abs_pressure_pa, "abs_pressure_pa")
-        if pa <= 0:
-            raise ValueError(f"abs_pressure_pa must be > 0 Pa, got {pa}")
+        if not 0 < pa <= PRESSURE_MAX_PA:
+            raise ValueError(f"abs_pressure_pa must be in (0, {PRESSURE_MAX_PA:g}] Pa, got {pa}")
         self._tick(t, "pressure")
         z = self.depth_from_pressure(pa) - float((quat_to_rot(self.q) @ self.pressure_lever)[2])
         if not self.pos_init[2]:

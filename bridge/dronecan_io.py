@@ -342,8 +342,8 @@ class DroneCanPort:
             self.driver.send(f.message_id, f.bytes, extended=True)
 
     def _on_get_node_info(self, tr: transport.Transfer, now: float) -> None:
-        if not tr.request_not_response:
-            return
+        if not tr.request_not_response or not 1 <= int(tr.source_node_id) <= 127:
+            return  # a response, or a request from an anonymous node (invalid: nobody to answer)
         fill_node_status(self.node_info.status, self.uptime(now), self.health, self.mode)
         self.node.respond(self.node_info, tr.source_node_id, tr.transfer_id, tr.transfer_priority)
 

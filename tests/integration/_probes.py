@@ -41,6 +41,18 @@ class ProbeGcs(PymavlinkGcs):
                     return m
         raise AssertionError(f"no matching {sorted(types)} from the autopilot in {timeout} s (got {seen})")
 
+    def latest(self, mtype: str, window_s: float = 1.0):
+        """The last `mtype` received during window_s s (what queued up before is read and dropped)."""
+        last = None
+        deadline = time.monotonic() + window_s
+        while time.monotonic() < deadline or last is None:
+            m = self.conn.recv_match(type=mtype, blocking=True, timeout=0.1)
+            if m is not None:
+                last = m
+            elif time.monotonic() > deadline + 5.0:
+                raise AssertionError(f"no {mtype} from the autopilot")
+        return last
+
     def heartbeat(self, timeout: float | None = None):
         return self.wait(
             "HEARTBEAT", timeout, cond=lambda m: m.get_srcSystem() == 1 and m.get_srcComponent() == 1

@@ -147,5 +147,73 @@ def test_gcs_port_fuzz_and_flood(rt_stack, spawn, reliability):
     )
 
 
+def sim_counter(lines, name: str) -> int:
+    """The last value of `name=N` in the simulator's status lines (0 before the first)."""
+    for line in reversed(list(lines)):
+        for part in line.split():
+            if part.startswith(name + "="):
+                return int(part.split("=", 1)[1])
+    return 0
+
+
+def test_can_bus_fuzz(rt_stack, spawn, reliability):
+    """Random UDP payloads, broken mcast headers (magic, CRC, length), random CAN ids and DroneCAN-shaped
+    frames (RawCommand, esc.Status, NodeStatus, GetNodeInfo; dangling multi-frame starts, bad tails) flat out
+    on the mcast bus of a running sim + autopilot: both keep going, the ESCs still obey the autopilot."""
+    stack, ports = rt_stack
+    seed = fuzz_seed()
+    bus_n = ports["bus"].split(":")[1]
+    gcs = ProbeGcs(ports["gcs"])
+    try:
+        gcs.alive(timeout=15.0)
+        base_rate, _, _ = loop_rate(ports["stats"], 2.0)
+        t_sim0 = sim_time(stack.sim.lines)
+        sim_bad0 = sim_counter(stack.sim.lines, "can_malformed")
+        a = read_stats(ports["stats"])
+        fz = start_fuzzer(spawn, "mcast", bus_n, "--seed", str(seed), "--duration", str(BUDGET_S))
+        probes = check_alive_during(gcs, stack, fz, time.monotonic() + BUDGET_S + 5)
+        counts = fuzzer_counts(fz)
+        b = read_stats(ports["stats"])
+        raw0 = sim_counter(stack.sim.lines, "can_raw_commands")
+        after = gcs.alive(timeout=10.0)
+        end_rate, _, _ = loop_rate(ports["stats"], 2.0)
+        raw1 = sim_counter(stack.sim.lines, "can_raw_commands")
+        t_sim1 = sim_time(stack.sim.lines)
+        sim_bad1 = sim_counter(stack.sim.lines, "can_malformed")
+    finally:
+        gcs.close()
+    rate = rate_between(a, b)
+    dec_a, dec_b = a["can_decoder"], b["can_decoder"]
+    refused = sum(dec_b.get(k, 0) - dec_a.get(k, 0) for k in ("bad_frames", "unknown_id"))
+    malformed = b["can_bus"]["malformed"] - a["can_bus"]["malformed"]
+    print(f"CAN fuzz: sent {counts}; loop {rate:.1f} Hz (idle {base_rate:.1f}, after {end_rate:.1f}); ")
+    print(f"autopilot malformed +{malformed}, refused +{refused}; sim malformed {sim_bad0} -> {sim_bad1}")
+    print(f"sim RawCommands {raw0} -> {raw1}; sim t {t_sim0} -> {t_sim1}; stats {b}")
+    assert stack.autopilot.alive() and stack.sim.alive()
+    assert t_sim1 > t_sim0 + BUDGET_S * 0.5, "the simulator stopped stepping"
+    assert malformed > 0 and refused > 0, "the fuzz did not reach the autopilot's CAN decoder"
+    assert sim_bad1 > sim_bad0, "the simulator's ESC bank saw no malformed packets"
+    assert raw1 > raw0, "the ESCs stopped receiving the autopilot's RawCommands after the fuzz"
+    for r in (rate, end_rate):
+        assert r >= MIN_RATE_FRACTION * min(base_rate, RATE_HZ), (
+            f"loop rate {r:.1f} Hz (idle {base_rate:.1f})"
+        )
+    assert probes >= 1
+    reliability.record(
+        "CAN bus",
+        f"{counts['sent']} mcast packets in {BUDGET_S:g} s: random payloads, bad magic/CRC/length, random "
+        "ids, "
+        f"DroneCAN-shaped RawCommand/esc.Status/NodeStatus/GetNodeInfo frames (seed {seed})",
+        f"loop keeps >= {MIN_RATE_FRACTION:.0%} of {RATE_HZ:g} Hz, GCS answers, sim steps, ESCs obey the "
+        "autopilot afterwards, bad frames counted",
+        f"loop {rate:.1f} Hz (idle {base_rate:.1f}, after {end_rate:.1f}); {probes} probes passed; "
+        f"autopilot counted {malformed} malformed packets and {refused} refused frames, the ESC bank "
+        f"{sim_bad1 - sim_bad0}; "
+        f"ESCs got {raw1 - raw0} RawCommands after; PING {after['ping_rtt_s'] * 1e3:.0f} ms. Note: a "
+        "well-formed single-frame RawCommand from any node is obeyed (CAN has no authentication) until the "
+        "autopilot's next command",
+    )
+
+
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(pytest.main([__file__, "-s"]))
