@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import struct
+import time
 from pathlib import Path
 
 import numpy as np
@@ -27,8 +28,15 @@ MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 PX4_MISSION_MODE = (4 << 16) | (4 << 24)  # PX4 custom_mode AUTO (main 4) . MISSION (sub 4)
 
 
+FLUSH_PERIOD_S = 0.5  # records reach the file (the OS) at most this long (wall s) after the next write
+
+
 class TlogWriter:
-    """Append MAVLink packets with timestamps to a .tlog file. Use as a context manager or call close()."""
+    """Append MAVLink packets with timestamps to a .tlog file. Use as a context manager or call close().
+
+    Records are handed to the operating system every FLUSH_PERIOD_S of wall time (checked at each write), so a
+    crash of the writing process (kill -9) loses at most the last FLUSH_PERIOD_S of a live log; every record
+    is whole (a reader ignores a cut last record)."""
 
     def __init__(self, path: str | Path, system: int = 1, component: int = 1) -> None:
         self.path = Path(path)
@@ -36,12 +44,21 @@ class TlogWriter:
         self._mav = mavlink.MAVLink(None, srcSystem=system, srcComponent=component)
         self._mav.robust_parsing = True
         self.count = 0
+        self._flushed = time.monotonic()
 
     def write(self, msg, t_usec: int) -> None:
         """One record: msg is a pymavlink message (packed here) or the bytes of a whole packet."""
         raw = bytes(msg) if isinstance(msg, bytes | bytearray) else msg.pack(self._mav)
         self._f.write(struct.pack(">Q", int(t_usec)) + raw)
         self.count += 1
+        now = time.monotonic()
+        if now - self._flushed >= FLUSH_PERIOD_S:
+            self._f.flush()
+            self._flushed = now
+
+    def flush(self) -> None:
+        self._f.flush()
+        self._flushed = time.monotonic()
 
     def close(self) -> None:
         if not self._f.closed:

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.commander import Commander
+from autopilot.gcs.mission_store import MissionStore
 from autopilot.mission_items import MissionItem
 
 M = mavlink
@@ -182,8 +183,15 @@ class MissionStats:
 class MissionProtocol:
     """Vehicle side of the mission protocol over one Commander's mission."""
 
-    def __init__(self, commander: Commander, retry_interval_s: float = 0.5, max_retries: int = 5) -> None:
+    def __init__(
+        self,
+        commander: Commander,
+        retry_interval_s: float = 0.5,
+        max_retries: int = 5,
+        store: MissionStore | None = None,
+    ) -> None:
         self.commander = commander
+        self.store = store  # the mission is saved there (atomically) whenever an upload or clear changes it
         self.retry_interval_s = retry_interval_s
         self.max_retries = max_retries
         self.upload: _Upload | None = None
@@ -246,7 +254,7 @@ class MissionProtocol:
             return [self._ack(src, M.MAV_MISSION_NO_SPACE, mtype)]
         if msg.count == 0:
             self.upload = None
-            self.commander.replace_mission([])
+            self._replace([])
             self.stats.uploads_ok += 1
             return [self._ack(src, M.MAV_MISSION_ACCEPTED, mtype)]
         self.upload = _Upload(src, msg.count, mtype, last_request=now)
@@ -275,9 +283,18 @@ class MissionProtocol:
         if len(up.items) < up.count:
             return [self._request(up)]
         self.upload = None
-        self.commander.replace_mission(up.items)
+        self._replace(up.items)
         self.stats.uploads_ok += 1
         return [self._ack(up.partner, M.MAV_MISSION_ACCEPTED, up.mission_type)]
+
+    def _replace(self, items: list[MissionItem]) -> None:
+        """The new mission in force, and on disk when there is a store (a failed write is announced)."""
+        self.commander.replace_mission(items)
+        if self.store is not None:
+            try:
+                self.store.save(items)
+            except OSError as exc:
+                self.notices.append(f"Mission store failed: {exc.strerror or exc}")
 
     def _fail(self, up: _Upload, code: int, why: str):
         self.upload = None
@@ -312,7 +329,7 @@ class MissionProtocol:
         mtype = msg.mission_type
         if mtype in (MISSION, ALL_TYPES):
             self.upload = None
-            self.commander.replace_mission([])
+            self._replace([])
         elif mtype not in (M.MAV_MISSION_TYPE_FENCE, M.MAV_MISSION_TYPE_RALLY):
             return [self._ack(src, M.MAV_MISSION_UNSUPPORTED, mtype)]
         return [self._ack(src, M.MAV_MISSION_ACCEPTED, mtype)]

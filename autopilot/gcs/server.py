@@ -28,7 +28,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from autopilot.commander import Commander
 from autopilot.gcs.commands import CAPABILITIES, FLIGHT_SW_VERSION, CommandHandler
 from autopilot.gcs.link import UdpLink
-from autopilot.gcs.mission_protocol import MissionProtocol
+from autopilot.gcs.mission_protocol import MissionProtocol, validate_item
+from autopilot.gcs.mission_store import MissionStore, MissionStoreError, mission_path
 from autopilot.gcs.params import ParamError, ParamRegistry
 from autopilot.gcs.personality import get_personality
 from autopilot.gcs.signing import Signing
@@ -97,7 +98,6 @@ class GcsServer:
         self.params = params if params is not None else ParamRegistry(self.config.param_file)
         self.scheduler = StreamScheduler(self.config.rates_hz)
         self.builder = TelemetryBuilder(self.personality, self.commander, self.config.mav_type)
-        self.mission = MissionProtocol(self.commander)
         self.commands = CommandHandler(
             self.commander, self.personality, self.scheduler, self._request_message
         )
@@ -106,10 +106,33 @@ class GcsServer:
         self._param_queue: deque[int] = deque()
         self._text_queue: deque[tuple[int, str]] = deque(maxlen=100)
         self._text_id = 0
+        self.mission = MissionProtocol(self.commander, store=self._load_mission())
         self._t0 = time.monotonic()
         self._sig_noticed = (0, -math.inf)  # (rejections already announced, when)
         self.signing = self._make_signing()
         self.link = UdpLink(self.config.endpoints, self.config.sysid, self.config.compid, self.signing)
+
+    def _load_mission(self) -> MissionStore | None:
+        """The mission store next to the parameter file; its mission (if valid) goes into the Commander. A
+        restart never restores armed state or mode: the vehicle comes back disarmed, the mission unstarted."""
+        if self.config.param_file is None:
+            return None
+        store = MissionStore(mission_path(self.config.param_file))
+        try:
+            items = store.load()
+        except MissionStoreError as exc:
+            self._text_queue.append(
+                (M.MAV_SEVERITY_WARNING, f"{exc}; starting without a mission"[:MAX_STATUSTEXT])
+            )
+            return store
+        bad = [i.seq for i in items if validate_item(i, len(items)) != M.MAV_MISSION_ACCEPTED]
+        if bad:
+            self._text_queue.append(
+                (M.MAV_SEVERITY_WARNING, f"Stored mission item {bad[0]} invalid: not loaded")
+            )
+        elif items:
+            self.commander.replace_mission(items)
+        return store
 
     def _make_signing(self) -> Signing:
         if self.config.signing_key_file is not None:

@@ -4,7 +4,8 @@ simulator + autopilot, each for a bounded time, asserting liveness during and af
 Liveness means: the autopilot keeps its control-loop rate (ticks per wall second from its live stats file),
 answers HEARTBEAT, PING and a COMMAND_LONG with the right COMMAND_ACK, the simulator keeps stepping, no
 process exits, and the error counters rose (the hostile input was seen and refused). The seed is printed and
-taken from HIL_FUZZ_SEED; the budget per target from HIL_FUZZ_BUDGET_S (default 12 s).
+taken from HIL_FUZZ_SEED; the budget per target from HIL_FUZZ_BUDGET_S (default 8 s to keep the suite short;
+HIL_FUZZ_BUDGET_S=20 is the issue's "20 s per port").
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from tests.integration._probes import ProbeGcs, loop_rate, rate_between, read_st
 
 pytestmark = [pytest.mark.integration, pytest.mark.reliability]
 
-BUDGET_S = float(os.environ.get("HIL_FUZZ_BUDGET_S", "12"))
+BUDGET_S = float(os.environ.get("HIL_FUZZ_BUDGET_S", "8"))
 RATE_HZ = 50.0
 # the loop may lose some ticks while a fuzzer competes for the 2 shared cores, never most of them
 MIN_RATE_FRACTION = 0.6

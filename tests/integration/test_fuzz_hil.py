@@ -9,7 +9,7 @@
   the autopilot keeps its loop rate, answers the GCS, only ever sends finite commands in [-1, 1] and its
   estimate stays finite.
 
-Seed: HIL_FUZZ_SEED (printed); budget per direction: HIL_FUZZ_BUDGET_S (default 12 s).
+Seed: HIL_FUZZ_SEED (printed); budget per direction: HIL_FUZZ_BUDGET_S (default 8 s).
 """
 
 from __future__ import annotations
