@@ -168,7 +168,7 @@ def test_can_bus_fuzz(rt_stack, spawn, reliability):
     try:
         gcs.alive(timeout=15.0)
         base_rate, _, _ = loop_rate(ports["stats"], 2.0)
-        t_sim0 = sim_time(stack.sim.lines)
+        t_sim0, wall0 = sim_time(stack.sim.lines), time.monotonic()
         sim_bad0 = sim_counter(stack.sim.lines, "can_malformed")
         a = read_stats(ports["stats"])
         fz = start_fuzzer(spawn, "mcast", bus_n, "--seed", str(seed), "--duration", str(BUDGET_S))
@@ -179,7 +179,7 @@ def test_can_bus_fuzz(rt_stack, spawn, reliability):
         after = gcs.alive(timeout=10.0)
         end_rate, _, _ = loop_rate(ports["stats"], 2.0)
         raw1 = sim_counter(stack.sim.lines, "can_raw_commands")
-        t_sim1 = sim_time(stack.sim.lines)
+        t_sim1, wall1 = sim_time(stack.sim.lines), time.monotonic()
         sim_bad1 = sim_counter(stack.sim.lines, "can_malformed")
     finally:
         gcs.close()
@@ -210,7 +210,9 @@ def test_can_bus_fuzz(rt_stack, spawn, reliability):
         f"loop {rate:.1f} Hz (idle {base_rate:.1f}, after {end_rate:.1f}); {probes} probes passed; "
         f"autopilot counted {malformed} malformed packets and {refused} refused frames, the ESC bank "
         f"{sim_bad1 - sim_bad0}; "
-        f"ESCs got {raw1 - raw0} RawCommands after; PING {after['ping_rtt_s'] * 1e3:.0f} ms. Note: a "
+        f"ESCs got {raw1 - raw0} RawCommands after; sim real-time factor "
+        f"{(t_sim1 - t_sim0) / (wall1 - wall0):.2f} (it reads every frame); "
+        f"PING {after['ping_rtt_s'] * 1e3:.0f} ms. Note: a "
         "well-formed single-frame RawCommand from any node is obeyed (CAN has no authentication) until the "
         "autopilot's next command",
     )
