@@ -110,8 +110,11 @@ def test_kill9_mid_write_leaves_old_or_new_file(kind, tmp_path, reliability):
 
         def reader(out=p.stdout, done=done):
             for line in out:
-                if line.startswith("SAVED"):
-                    done[0] = int(line.split()[1])
+                parts = line.split()
+                if (
+                    line.endswith("\n") and len(parts) == 2 and parts[0] == "SAVED"
+                ):  # not a line cut by the kill
+                    done[0] = int(parts[1])
 
         th = threading.Thread(target=reader, daemon=True)
         th.start()
