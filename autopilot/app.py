@@ -54,9 +54,9 @@ VIEW_MAX_AGE_S = 0.1  # rebuild the GCS view at least this often (s) even when n
 # real time: GCS and CAN servicing (view, telemetry, ESC Status decoding: up to a few ms in bursts) is
 # deferred while the next control tick is this close, so it runs after the tick instead of delaying it
 SERVICE_GUARD_S = 0.002
-LIVE_STATS_PERIOD_S = (
-    1.0  # with --stats-file, the live figures are rewritten (atomically) this often (wall s)
-)
+CAN_POLL_PERIOD_S = 0.004  # the bus is read this often (only ESC telemetry comes back: GCS streams <= 5 Hz)
+CAN_RX_BUDGET_S = 0.001  # and for at most this long per read: a flooded bus costs the loop <= 25 % of a core
+LIVE_STATS_PERIOD_S = 1.0  # --stats-file: the live figures are rewritten (atomically) this often, wall s
 
 
 @dataclass
@@ -135,6 +135,7 @@ class AutopilotApp:
         self.phase_lock = SensorPhaseLock() if config.phase_lock and not config.lockstep else None
         self._last_step: StepOutput | None = None
         self._last_gcs = -math.inf
+        self._last_can = -math.inf
         self._last_view = -math.inf
         self._last_status = time.monotonic()
         self._last_live_stats = -math.inf
@@ -370,8 +371,9 @@ class AutopilotApp:
         return [fd for fd in fds if fd >= 0]
 
     def _service(self, now: float) -> None:
-        if self.can_port is not None:
-            self.can_port.poll(now)
+        if self.can_port is not None and now - self._last_can >= CAN_POLL_PERIOD_S:
+            self._last_can = now
+            self.can_port.poll(now, deadline=time.monotonic() + CAN_RX_BUDGET_S)
         if now - self._last_gcs >= GCS_POLL_PERIOD_S:
             self._last_gcs = now
             if self.commander.home is None and "navfix" in self.sensor_seen:

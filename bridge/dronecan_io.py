@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -276,8 +277,11 @@ class DroneCanPort:
     def uptime(self, now: float) -> float:
         return 0.0 if self._t0 is None else now - self._t0
 
-    def poll(self, now: float) -> int:
-        """Read every pending frame, dispatch decoded transfers, publish NodeStatus if due; returns frames."""
+    def poll(self, now: float, deadline: float | None = None) -> int:
+        """Read every pending frame, dispatch decoded transfers, publish NodeStatus if due; returns frames.
+
+        deadline (time.monotonic() s): stop reading there, the rest waits for the next poll (a flooded bus
+        then costs the caller a bounded time; the excess overflows the socket buffer, as on a real bus)."""
         self.now = now
         if self._t0 is None:
             self._t0 = now
@@ -289,6 +293,8 @@ class DroneCanPort:
             if raw is None:
                 break
             n += 1
+            if deadline is not None and n % 16 == 0 and time.monotonic() >= deadline:
+                break
             tr = self.decoder.feed(raw)
             if tr is None:
                 continue
