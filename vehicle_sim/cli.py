@@ -14,13 +14,17 @@ import json
 import signal
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from bridge.cli_args import positive as _positive
 from bridge.cli_args import whole as _whole
 
-DESCRIPTION = "Simulated underwater vehicle: 6-DOF physics, sensors, PX4-style HIL link, DroneCAN ESC nodes."
+DESCRIPTION = (
+    "Simulated vehicle (underwater or multicopter): 6-DOF physics, sensors, PX4-style HIL link, "
+    "DroneCAN ESC nodes (and the multicopter's gripper node)."
+)
 
 
 class _UsageError(Exception):
@@ -73,6 +77,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="at exit write timing figures as JSON to FILE (real-time factor; in real time also step "
         "lateness and sensor-to-command latency)",
     )
+    ap.add_argument(
+        "--wind",
+        default="file",
+        help="multicopter wind: file (the vehicle file's [wind], default), none, paper, paper@T0 (the paper's "
+        "Omega_air with its t = 0 at sim time T0 s), dryden, const:N,E,D (m/s NED)",
+    )
+    ap.add_argument(
+        "--gripper-node", type=int, default=30, help="multicopter: DroneCAN node id of the gripper (default 30)"
+    )
     ap.add_argument("--seed", type=int, default=0, help="sensor noise seed (default 0)")
     ap.add_argument(
         "--actuators",
@@ -91,14 +104,24 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _build(args: argparse.Namespace):
-    """Create plant, sensors, HIL server, ESC bank and loop. Raises _UsageError with a fix on bad input."""
-    from bridge.mavlink import parse_endpoint
+@dataclass
+class _VehicleParts:
+    """What the simulator loop needs of one vehicle kind (underwater or multicopter)."""
+
+    name: str
+    plant: object
+    cfg: object
+    escs: list  # (esc_index, node_id, name)
+    f_max: np.ndarray
+    power: object | None = None
+    truth_columns: tuple[str, ...] = ()
+    label: str = "thrusters"
+    payloads: list = field(default_factory=list)
+
+
+def _underwater_parts(args: argparse.Namespace) -> _VehicleParts:
     from vehicle_sim.dynamics import Plant
-    from vehicle_sim.hil_server import HilServer
-    from vehicle_sim.sensors import SensorConfig, SensorSuite
-    from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
-    from vehicle_sim.truth_log import TruthLog
+    from vehicle_sim.sensors import SensorConfig
     from vehicle_sim.vehicle import VehicleFileError, load_vehicle
 
     try:
@@ -107,21 +130,14 @@ def _build(args: argparse.Namespace):
         raise _UsageError(f"--vehicle: {e}") from None
     if not vehicle.thrusters:
         raise _UsageError(f"--vehicle: {vehicle.name} has no thrusters; add [[thrusters]] to its file")
-    try:
-        endpoint = parse_endpoint(args.hil, args.hil_host)
-    except ValueError as e:
-        raise _UsageError(f"--hil: {e}") from None
+    if args.wind != "file":
+        raise _UsageError(f"--wind: {vehicle.name} is an underwater vehicle; --wind applies to multicopters")
     cfg, ignored = SensorConfig.from_dict(vehicle.sensors, rho_kg_m3=vehicle.rho_kg_m3, g=vehicle.g)
     if ignored:
         print(
             f"vehicle-sim: note: sensor keys not used from {vehicle.name}: {', '.join(ignored)}", flush=True
         )
-    cfg = cfg.with_rates(args.imu_rate, args.pressure_rate, args.navfix_rate)
-    if args.physics_rate < cfg.imu.rate_hz:
-        raise _UsageError(
-            f"--physics-rate {args.physics_rate:g} is below the IMU rate {cfg.imu.rate_hz:g}; "
-            "raise it (default 1000)"
-        )
+    _check_physics_rate(args, cfg)
     try:
         plant = Plant(vehicle, physics_rate_hz=args.physics_rate)
     except ValueError as e:
@@ -130,16 +146,84 @@ def _build(args: argparse.Namespace):
     plant.advance(plant.dt)
     plant.specific_force_body()
     plant.reset()
+    escs = [(t.esc_index, t.node_id, t.name) for t in vehicle.thrusters]
+    f_max = np.array([t.max_forward_n for t in vehicle.thrusters], dtype=float)
+    return _VehicleParts(vehicle.name, plant, cfg, escs, f_max)
+
+
+def _multicopter_parts(args: argparse.Namespace) -> _VehicleParts:
+    from vehicle_sim import multicopter_sim as ms
+    from vehicle_sim.vehicle import VehicleFileError
+    from vehicle_sim.wind_config import parse_wind_option
+
+    try:
+        model = ms.load(args.vehicle)
+        wind = parse_wind_option(args.wind)
+        if wind is None:
+            wind = ms.file_wind_table(args.vehicle)
+        ms.wind_from_table(wind, f"{args.vehicle} [wind]")
+    except VehicleFileError as e:
+        raise _UsageError(f"--vehicle: {e}") from None
+    except ValueError as e:
+        raise _UsageError(str(e)) from None
+    cfg, ignored = ms.air_sensor_config(model)
+    if ignored:
+        print(f"vehicle-sim: note: sensor keys not used from {model.name}: {', '.join(ignored)}", flush=True)
+    _check_physics_rate(args, cfg)
+    try:
+        plant = ms.build_plant(model, args.physics_rate, wind)
+    except ValueError as e:
+        raise _UsageError(f"--physics-rate: {e}") from None
+    return _VehicleParts(
+        model.name,
+        plant,
+        cfg,
+        ms.rotor_escs(model),
+        ms.rotor_fmax(model),
+        power=ms.QUAD_POWER,
+        truth_columns=("mass_kg",),
+        label="rotors",
+        payloads=[f"{p.name}={p.mass_kg:g}kg" for p in model.payloads],
+    )
+
+
+def _check_physics_rate(args: argparse.Namespace, cfg) -> None:
+    cfg_rates = cfg.with_rates(args.imu_rate, args.pressure_rate, args.navfix_rate)
+    if args.physics_rate < cfg_rates.imu.rate_hz:
+        raise _UsageError(
+            f"--physics-rate {args.physics_rate:g} is below the IMU rate {cfg_rates.imu.rate_hz:g}; "
+            "raise it (default 1000)"
+        )
+
+
+def _build(args: argparse.Namespace):
+    """Create plant, sensors, HIL server, ESC bank (and gripper) and loop. Raises _UsageError with a fix."""
+    from bridge.mavlink import parse_endpoint
+    from vehicle_sim.hil_server import HilServer
+    from vehicle_sim.multicopter_sim import vehicle_kind
+    from vehicle_sim.sensors import SensorSuite
+    from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
+    from vehicle_sim.truth_log import TruthLog
+
+    multicopter = vehicle_kind(args.vehicle) == "multicopter"
+    parts = _multicopter_parts(args) if multicopter else _underwater_parts(args)
+    try:
+        endpoint = parse_endpoint(args.hil, args.hil_host)
+    except ValueError as e:
+        raise _UsageError(f"--hil: {e}") from None
+    cfg = parts.cfg.with_rates(args.imu_rate, args.pressure_rate, args.navfix_rate)
+    plant = parts.plant
+    n = len(parts.escs)
     truth_log = None
     if args.truth_log:
         try:
-            truth_log = TruthLog(args.truth_log)
+            truth_log = TruthLog(args.truth_log, extra_columns=parts.truth_columns)
         except ValueError as e:
             raise _UsageError(f"--truth-log: {e}") from None
-    core = SimulatorCore(plant, SensorSuite(cfg, seed=args.seed), len(vehicle.thrusters))
+    core = SimulatorCore(plant, SensorSuite(cfg, seed=args.seed), n)
     resources: list = []
     try:
-        hil = HilServer(endpoint, len(vehicle.thrusters), cfg.pressure)
+        hil = HilServer(endpoint, n, cfg.pressure)
     except OSError as e:
         if e.errno == errno.EADDRINUSE:
             raise _UsageError(
@@ -153,6 +237,7 @@ def _build(args: argparse.Namespace):
         ) from None
     resources.append(hil)
     esc = None
+    nodes: list = []
     if not 10.0 <= args.esc_status_rate <= 1000.0:
         hil.close()
         raise _UsageError(f"--esc-status-rate {args.esc_status_rate:g} is outside 10..1000 Hz; use e.g. 20")
@@ -160,18 +245,31 @@ def _build(args: argparse.Namespace):
         from bridge.can import CanBusError
         from vehicle_sim.esc_nodes import EscBank
 
-        escs = [(t.esc_index, t.node_id, t.name) for t in vehicle.thrusters]
         try:
-            esc = EscBank(args.bus, escs, status_rate_hz=args.esc_status_rate)
+            esc = EscBank(args.bus, parts.escs, status_rate_hz=args.esc_status_rate)
         except (CanBusError, ValueError, OSError) as e:
             hil.close()
             raise _UsageError(f"--bus: {e}; use mcast:N (N 0..255), socketcan:IFACE, or none") from None
         resources.append(esc)
+        if multicopter:
+            from vehicle_sim.gripper_node import GripperNode
+
+            def release() -> str:
+                p = plant.release_payload()
+                return f"{p.name} {p.mass_kg:g} kg (mass now {plant.mass_kg:g} kg)"
+
+            gripper = GripperNode(
+                esc.bus,
+                release,
+                node_id=args.gripper_node,
+                warn=lambda s: print(f"vehicle-sim: warning: {s}", flush=True),
+            )
+            nodes.append(gripper)
+            resources.append(gripper)
     if args.actuators == "can" and esc is None:
         for r in resources:
             r.close()
         raise _UsageError("--actuators can needs a CAN bus; give --bus mcast:N or use --actuators mavlink")
-    f_max = np.array([t.max_forward_n for t in vehicle.thrusters], dtype=float)
     loop = SimulatorLoop(
         core,
         hil=hil,
@@ -181,11 +279,13 @@ def _build(args: argparse.Namespace):
         status_every_s=args.status_every,
         truth_log=truth_log,
         out=lambda s: print(s, flush=True),
-        f_max_n=f_max,
+        f_max_n=parts.f_max,
         lockstep_every=args.lockstep_every,
         timing_warmup_s=max(0.0, args.stats_warmup),
+        power=parts.power,
+        nodes=tuple(nodes),
     )
-    return vehicle, endpoint, hil, esc, loop, truth_log, cfg
+    return parts, endpoint, hil, esc, loop, truth_log, cfg
 
 
 def _mode(args: argparse.Namespace) -> str:
@@ -208,7 +308,7 @@ def _write_stats(path: str, loop) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        vehicle, endpoint, hil, esc, loop, truth_log, cfg = _build(args)
+        parts, endpoint, hil, esc, loop, truth_log, cfg = _build(args)
     except _UsageError as e:
         print(f"vehicle-sim: error: {e}", file=sys.stderr, flush=True)
         return 2
@@ -219,7 +319,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     host, port = hil.address
     print(
-        f"vehicle-sim: vehicle {vehicle.name} ({len(vehicle.thrusters)} thrusters), "
+        f"vehicle-sim: vehicle {parts.name} ({len(parts.escs)} {parts.label}), "
         f"physics {args.physics_rate:g} Hz, IMU {cfg.imu.rate_hz:g} Hz, "
         f"pressure {cfg.pressure.rate_hz:g} Hz, "
         f"navfix {cfg.navfix.rate_hz:g} Hz, seed {args.seed}",
@@ -231,8 +331,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         flush=True,
     )
     if esc is not None:
-        pairs = ", ".join(f"{t.name}=esc{t.esc_index}/node{t.node_id}" for t in vehicle.thrusters)
+        pairs = ", ".join(f"{name}=esc{i}/node{nid}" for i, nid, name in parts.escs)
         print(f"vehicle-sim: CAN bus {args.bus}: ESC nodes {pairs}", flush=True)
+        for node in loop.nodes:
+            print(
+                f"vehicle-sim: CAN bus {args.bus}: gripper node{node.port.node_id} actuator {node.actuator_id} "
+                f"payloads {', '.join(parts.payloads) or 'none'}",
+                flush=True,
+            )
     else:
         print("vehicle-sim: CAN disabled (--bus none)", flush=True)
     print(f"vehicle-sim: READY hil={endpoint.kind}:{host}:{port} bus={args.bus}", flush=True)
@@ -249,6 +355,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.stats_file:
             rc = _write_stats(args.stats_file, loop)
         hil.close()
+        for node in loop.nodes:
+            node.close()
         if esc is not None:
             esc.close()
         if truth_log is not None:

@@ -31,7 +31,6 @@ from vehicle_sim.sensors import (
     PressureSpec,
     SensorFrame,
     Truth,
-    depth_from_pressure,
 )
 
 MAX_CONTROLS = 16  # HIL_ACTUATOR_CONTROLS.controls length
@@ -70,13 +69,14 @@ def hil_sensor_msg(
 ) -> mavlink2.MAVLink_hil_sensor_message:
     """HIL_SENSOR at ``t_us``. ``pressure`` is the latest pressure sample (sent with its bits only if fresh).
 
-    Units: m/s^2, rad/s, gauss, abs_pressure hPa, pressure_alt m (= -depth from the pressure), degC.
+    Units: m/s^2, rad/s, gauss, abs_pressure hPa, pressure_alt m (water: -depth from the pressure; air: the
+    ISA altitude AMSL of the pressure), degC.
     """
     bits = IMU_BITS | (MAG_BITS if imu.mag_fresh else 0)
     p_hpa = alt = temp = 0.0
     if pressure is not None:
         p_hpa = pressure.abs_pressure_pa / 100.0
-        alt = -depth_from_pressure(pressure.abs_pressure_pa, pspec.rho_kg_m3, pspec.g, pspec.atmosphere_pa)
+        alt = pspec.altitude_from(pressure.abs_pressure_pa)
         temp = pressure.temperature_c
         if pressure_fresh:
             bits |= BARO_BITS

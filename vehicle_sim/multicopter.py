@@ -406,6 +406,12 @@ class MulticopterPlant(RigidBodyPlant):
         self._t0 = float(t0)
         self._update_wind(self.t)
 
+    def settle_on_ground(self) -> None:
+        """Put the CG at its static rest on the ground (penetration m g / k of the contact spring), level and
+        still, so a start on the ground has no drop transient."""
+        self._y[2] = self._bp[BP_ZG] + self.mass_kg * self._model.g / self._model.ground_stiffness
+        self._y[7:13] = 0.0
+
     def hover_command(self, mass_kg: float | None = None) -> float:
         """Normalised command that holds mass_kg (default: current mass) with equal rotor thrusts."""
         m = self.mass_kg if mass_kg is None else float(mass_kg)
@@ -485,6 +491,10 @@ class MulticopterPlant(RigidBodyPlant):
     def rotor_speeds(self) -> np.ndarray:
         """Rotor speeds (rad/s, >= 0): what the ESCs report as rpm * 2 pi / 60."""
         return self._y[NX:].copy()
+
+    def rotor_rpm(self) -> np.ndarray:
+        """Rotor speeds in rpm (>= 0): the esc.Status rpm of each ESC."""
+        return self._y[NX:] * (60.0 / (2.0 * math.pi))
 
     def thruster_states(self) -> np.ndarray:
         """Rotor speeds normalised by omega_max (the lagged command), like Plant.thruster_states."""

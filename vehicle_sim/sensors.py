@@ -219,11 +219,31 @@ class PressureSpec:
     temperature_c: float = 15.0
     temperature_noise_std_c: float = 0.01
     position_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # "water": hydrostatic (the underwater default); "air": ISA troposphere at home_alt_m - z (barometer)
+    medium: str = "water"
+    home_alt_m: float = 0.0  # air: altitude AMSL of the NED origin, m
+
+    def __post_init__(self) -> None:
+        if self.medium not in ("water", "air"):
+            raise ValueError(f"pressure medium must be 'water' or 'air', got {self.medium!r}")
 
     @property
     def step_pa(self) -> float:
-        """Output quantum in Pa (rho g resolution)."""
-        return self.rho_kg_m3 * self.g * self.resolution_m
+        """Output quantum in Pa (rho g resolution; in air the resolution is metres of air at sea level)."""
+        rho = ISA_RHO0 if self.medium == "air" else self.rho_kg_m3
+        return rho * self.g * self.resolution_m
+
+    def pressure_at(self, z_ned_m: float) -> float:
+        """Absolute pressure (Pa) at NED z (m, down) of the sensor: hydrostatic or ISA by ``medium``."""
+        if self.medium == "air":
+            return isa_pressure(self.home_alt_m - z_ned_m)
+        return pressure_from_depth(z_ned_m, self.rho_kg_m3, self.g, self.atmosphere_pa)
+
+    def altitude_from(self, p_abs_pa: float) -> float:
+        """pressure_alt (m) of HIL_SENSOR: ISA altitude AMSL in air, -depth in water."""
+        if self.medium == "air":
+            return isa_altitude(p_abs_pa)
+        return -depth_from_pressure(p_abs_pa, self.rho_kg_m3, self.g, self.atmosphere_pa)
 
 
 @dataclass(frozen=True)
@@ -240,6 +260,29 @@ def pressure_from_depth(
 ) -> float:
     """Hydrostatic absolute pressure, Pa, at ``depth_m`` (m, positive down; above the surface: atmosphere)."""
     return p_atm + rho * g * max(0.0, depth_m)
+
+
+# ISA troposphere (ICAO Doc 7488): p = p0 (1 - L h / T0)^(g0 M / (R L)), valid to 11 km
+ISA_T0_K = 288.15
+ISA_LAPSE_K_M = 0.0065
+ISA_EXPONENT = G_STANDARD * 0.0289644 / (8.3144598 * ISA_LAPSE_K_M)  # 5.2559
+ISA_RHO0 = 1.225  # kg/m^3 at sea level
+
+
+def isa_pressure(alt_m: float) -> float:
+    """ISA static pressure (Pa) at geopotential altitude alt_m (m AMSL, -500..11000)."""
+    h = min(max(float(alt_m), -500.0), 11000.0)
+    return ATMOSPHERE_PA * (1.0 - ISA_LAPSE_K_M * h / ISA_T0_K) ** ISA_EXPONENT
+
+
+def isa_altitude(p_abs_pa: float) -> float:
+    """Inverse of ``isa_pressure``: altitude (m AMSL) of a static pressure (Pa, > 0)."""
+    return ISA_T0_K / ISA_LAPSE_K_M * (1.0 - (max(float(p_abs_pa), 1.0) / ATMOSPHERE_PA) ** (1.0 / ISA_EXPONENT))
+
+
+def isa_temperature_c(alt_m: float) -> float:
+    """ISA temperature (degC) at alt_m (m AMSL)."""
+    return ISA_T0_K - ISA_LAPSE_K_M * min(max(float(alt_m), -500.0), 11000.0) - 273.15
 
 
 def depth_from_pressure(
@@ -265,11 +308,13 @@ class PressureSensor:
 
     def sample(self, truth: Truth) -> PressureSample:
         s = self.spec
-        p = pressure_from_depth(self.sensor_depth(truth), s.rho_kg_m3, s.g, s.atmosphere_pa)
+        z = self.sensor_depth(truth)
+        p = s.pressure_at(z)
         p += s.noise_std_pa * float(self.rng.standard_normal())
         if s.step_pa > 0.0:
             p = s.atmosphere_pa + round((p - s.atmosphere_pa) / s.step_pa) * s.step_pa
-        temp = s.temperature_c + s.temperature_noise_std_c * float(self.rng.standard_normal())
+        t0 = isa_temperature_c(s.home_alt_m - z) if s.medium == "air" else s.temperature_c
+        temp = t0 + s.temperature_noise_std_c * float(self.rng.standard_normal())
         return PressureSample(truth.t_s, p, temp)
 
 
@@ -388,6 +433,9 @@ FLAT_KEYS: dict[str, tuple[str, str]] = {
     "pressure_rate_hz": ("pressure", "rate_hz"),
     "pressure_noise_pa": ("pressure", "noise_std_pa"),
     "pressure_resolution_m": ("pressure", "resolution_m"),
+    "baro_rate_hz": ("pressure", "rate_hz"),
+    "baro_noise_pa": ("pressure", "noise_std_pa"),
+    "baro_resolution_m": ("pressure", "resolution_m"),
     "navfix_rate_hz": ("navfix", "rate_hz"),
     "navfix_pos_noise_m": ("navfix", "position_noise_std_m"),
     "navfix_vel_noise_m_s": ("navfix", "velocity_noise_std_m_s"),

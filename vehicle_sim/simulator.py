@@ -234,6 +234,7 @@ class SimulatorLoop:
         f_max_n: np.ndarray | None = None,
         lockstep_every: int = 1,
         timing_warmup_s: float = 0.0,
+        nodes: tuple = (),
     ) -> None:
         if int(lockstep_every) != lockstep_every or lockstep_every < 1:
             raise ValueError(f"lockstep_every must be a whole number >= 1, got {lockstep_every!r}")
@@ -248,6 +249,8 @@ class SimulatorLoop:
         self.power = power or PowerModel()
         self.f_max_n = f_max_n
         self.lockstep_every = int(lockstep_every)
+        # further CAN nodes of the vehicle (the multicopter's gripper): poll(now) before every step
+        self.nodes = tuple(nodes)
         # real time: step lateness and latency are recorded from timing_warmup_s (wall) after a client
         # connected (start-up of the other process is not the loop's jitter); counters count everything
         self.timing_warmup_s = float(timing_warmup_s)
@@ -329,6 +332,8 @@ class SimulatorLoop:
         return time.monotonic() >= self._warm_at
 
     def _apply_and_step(self, now: float) -> None:
+        for node in self.nodes:
+            node.poll(now)
         can = self.esc.commands() if self.esc is not None else None
         self.core.set_commands(self.mux.select(can, now))
         self.core.advance()
@@ -351,15 +356,19 @@ class SimulatorLoop:
         states = np.asarray(states_f(), dtype=float).reshape(-1) if callable(states_f) else self.core.commands
         if states.shape[0] != self.core.n:  # a richer state layout: fall back to the commands
             states = self.core.commands
+        rpm_f = getattr(plant, "rotor_rpm", None)  # rotors with their own speed state (multicopter)
+        rpms = np.asarray(rpm_f(), dtype=float) if callable(rpm_f) else None
         for k, (rpm, v, i, tk, pct) in enumerate(
             esc_telemetry(forces, states, self.core.commands, self.power, self.f_max_n)
         ):
-            self.esc.set_telemetry(k, rpm, v, i, tk, pct)
+            self.esc.set_telemetry(k, rpm if rpms is None else float(rpms[k]), v, i, tk, pct)
 
     def _log(self) -> None:
         if self.truth_log is not None:
             p = self.core.plant
-            self.truth_log.append(self.core.t_s, p.eta(), p.nu(), p.thruster_forces())
+            mass = getattr(p, "mass_kg", None)  # vehicles with a changing mass (payload release) log it
+            extra = None if mass is None or isinstance(mass, np.ndarray) else [float(mass)]
+            self.truth_log.append(self.core.t_s, p.eta(), p.nu(), p.thruster_forces(), extra)
 
     # -- status
     def status_line(self) -> str:
@@ -381,6 +390,8 @@ class SimulatorLoop:
         if self.esc is not None:
             parts += [f"can_{k}={v}" for k, v in dict(self.esc.counters).items()]
             parts.append(f"can_raw_commands={self.esc.raw_command_count}")
+        for node in self.nodes:  # the gripper: grip_releases, grip_refused, ...
+            parts += [f"grip_{k}={v}" for k, v in dict(getattr(node, "counters", {})).items()]
         if self.lockstep:
             parts += [
                 f"lockstep_answers={c.lockstep_answers}",
