@@ -80,11 +80,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--wind",
         default="file",
-        help="multicopter wind: file (the vehicle file's [wind], default), none, paper, paper@T0 (the paper's "
+        help="multicopter wind: file (the vehicle file's [wind], default), none, paper, paper@T0 (the "
+        "paper's "
         "Omega_air with its t = 0 at sim time T0 s), dryden, const:N,E,D (m/s NED)",
     )
     ap.add_argument(
-        "--gripper-node", type=int, default=30, help="multicopter: DroneCAN node id of the gripper (default 30)"
+        "--gripper-node",
+        type=int,
+        default=30,
+        help="multicopter: DroneCAN node id of the gripper (default 30)",
     )
     ap.add_argument("--seed", type=int, default=0, help="sensor noise seed (default 0)")
     ap.add_argument(
@@ -335,7 +339,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"vehicle-sim: CAN bus {args.bus}: ESC nodes {pairs}", flush=True)
         for node in loop.nodes:
             print(
-                f"vehicle-sim: CAN bus {args.bus}: gripper node{node.port.node_id} actuator {node.actuator_id} "
+                f"vehicle-sim: CAN bus {args.bus}: gripper node{node.port.node_id} "
+                f"actuator {node.actuator_id} "
                 f"payloads {', '.join(parts.payloads) or 'none'}",
                 flush=True,
             )

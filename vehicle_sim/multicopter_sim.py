@@ -28,7 +28,9 @@ from vehicle_sim.vehicle import VEHICLE_DIR
 from vehicle_sim.wind_config import wind_from_table
 
 # 6S LiPo (22.2 V), 18-inch props: ~1.1 kW per rotor at 50 N (momentum theory, figure of merit ~0.6)
-QUAD_POWER = PowerModel(v_nominal=22.2, r_internal_ohm=0.01, p_max_w=1100.0, f_max_n=50.0, water_temp_k=293.15)
+QUAD_POWER = PowerModel(
+    v_nominal=22.2, r_internal_ohm=0.01, p_max_w=1100.0, f_max_n=50.0, water_temp_k=293.15
+)
 
 
 def vehicle_file(name_or_path: str) -> Path:
@@ -57,7 +59,7 @@ def file_wind_table(name_or_path: str) -> dict | None:
 
 
 def air_sensor_config(model: MulticopterModel, home_alt_m: float = 0.0) -> tuple[SensorConfig, list[str]]:
-    """Sensor config of a multicopter file: the file's [sensors], barometer in air, GPS with no depth limit."""
+    """Sensor config of a multicopter file: its [sensors], barometer in air, GPS with no depth limit."""
     cfg, ignored = SensorConfig.from_dict(model.sensors, g=model.g)
     cfg = replace(
         cfg,

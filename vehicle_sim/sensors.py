@@ -277,7 +277,9 @@ def isa_pressure(alt_m: float) -> float:
 
 def isa_altitude(p_abs_pa: float) -> float:
     """Inverse of ``isa_pressure``: altitude (m AMSL) of a static pressure (Pa, > 0)."""
-    return ISA_T0_K / ISA_LAPSE_K_M * (1.0 - (max(float(p_abs_pa), 1.0) / ATMOSPHERE_PA) ** (1.0 / ISA_EXPONENT))
+    return (
+        ISA_T0_K / ISA_LAPSE_K_M * (1.0 - (max(float(p_abs_pa), 1.0) / ATMOSPHERE_PA) ** (1.0 / ISA_EXPONENT))
+    )
 
 
 def isa_temperature_c(alt_m: float) -> float:

@@ -31,7 +31,12 @@ class TruthLog:
         self.extra_columns = tuple(extra_columns)
 
     def append(
-        self, t_s: float, eta: np.ndarray, nu: np.ndarray, forces: np.ndarray, extra: list[float] | None = None
+        self,
+        t_s: float,
+        eta: np.ndarray,
+        nu: np.ndarray,
+        forces: np.ndarray,
+        extra: list[float] | None = None,
     ) -> None:
         """One row; ``extra`` (the extra_columns' values) is used only when extra_columns were named."""
         parts = [[t_s], np.asarray(eta, float), np.asarray(nu, float), np.asarray(forces, float).reshape(-1)]
@@ -54,7 +59,12 @@ class TruthLog:
         if self.path.suffix == ".npz":
             extra = {k: a[:, 13 + nf + j] for j, k in enumerate(self.extra_columns)}
             np.savez(
-                self.path, t=a[:, 0], eta=a[:, 1:7], nu=a[:, 7:13], thruster_forces=a[:, 13 : 13 + nf], **extra
+                self.path,
+                t=a[:, 0],
+                eta=a[:, 1:7],
+                nu=a[:, 7:13],
+                thruster_forces=a[:, 13 : 13 + nf],
+                **extra,
             )
         else:
             header = ["t", "x", "y", "z", "phi", "theta", "psi", "u", "v", "w", "p", "q", "r"]

@@ -68,13 +68,17 @@ def wind_from_table(d: dict[str, Any] | None, where: str = "[wind]") -> WindFunc
         raise ValueError(f"{where}: model {model!r} unknown; use one of {', '.join(WIND_MODELS)}")
     extra = set(d) - _KEYS[model] - {"model"}
     if extra:
-        raise ValueError(f"{where}: keys {sorted(extra)} do not apply to model {model!r}; allowed {sorted(_KEYS[model])}")
+        raise ValueError(
+            f"{where}: keys {sorted(extra)} do not apply to model {model!r}; allowed {sorted(_KEYS[model])}"
+        )
     if model == "none":
         return None
     if model == "paper":
         return PaperWind(_num(d, "t0_s", where, 0.0), _num(d, "scale", where, 1.0))
     if model == "constant":
-        return ConstantWind(_nums(d, "ned_m_s", where, 3, [0, 0, 0]), _nums(d, "angular_rad_s", where, 3, [0, 0, 0]))
+        return ConstantWind(
+            _nums(d, "ned_m_s", where, 3, [0, 0, 0]), _nums(d, "angular_rad_s", where, 3, [0, 0, 0])
+        )
     seed = d.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ValueError(f"{where}: seed must be an integer, got {seed!r}")
