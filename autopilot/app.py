@@ -26,11 +26,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.commander import Commander
 from autopilot.control.base import ParamSpec
 from autopilot.control.registry import available_controllers
 from autopilot.core import AutopilotCore, CoreConfig, StepOutput
+from autopilot.estimation_air import gps_kwargs
 from autopilot.gcs.server import GcsConfig, GcsServer
 from autopilot.gcs.view import EscTelemetry, VehicleView
 from autopilot.hil_client import HilClient
@@ -65,8 +67,9 @@ class AppConfig:
     bus: str = "mcast:0"  # 'none' = HIL_ACTUATOR_CONTROLS only
     output: str = "can"  # can | mavlink (thruster commands path)
     lockstep: bool = False
-    loop_rate_hz: float = 50.0
-    controller: str = "pid"
+    # None: the vehicle kind's rate and baseline (autopilot.vehicle_description)
+    loop_rate_hz: float | None = None
+    controller: str | None = None
     personality: str = "px4"
     gcs: list[str] = field(default_factory=lambda: ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540"])
     param_file: str | None = None
@@ -85,12 +88,19 @@ class AutopilotApp:
     """Owns the sockets; everything numerical is in AutopilotCore."""
 
     def __init__(self, config: AppConfig) -> None:
-        from vehicle_sim.vehicle import load_vehicle  # the vehicle *description* only
+        from autopilot import vehicle_description as vd  # the vehicle *description* only
 
         self.config = config
-        self.vehicle = load_vehicle(config.vehicle)
+        self.vehicle = vd.load_description(config.vehicle)
+        kind = getattr(self.vehicle, "kind", "underwater")
+        self.air = kind == "multicopter"
+        config.controller = config.controller or vd.default_controller(kind)
+        config.loop_rate_hz = config.loop_rate_hz or vd.default_rate_hz(kind)
         self.commander = Commander()
-        self.core = AutopilotCore(
+        core_class = AutopilotCore
+        if self.air:
+            from autopilot.multicopter_core import MulticopterCore as core_class
+        self.core = core_class(
             self.vehicle,
             self.commander,
             CoreConfig(
@@ -107,9 +117,14 @@ class AutopilotApp:
                 personality=config.personality,
                 param_file=config.param_file,
                 signing_key_file=config.signing_key_file,
+                mav_type=mavlink.MAV_TYPE_QUADROTOR if self.air else mavlink.MAV_TYPE_SUBMARINE,
+                vehicle_kind=kind,
             ),
             commander=self.commander,
         )
+        self.pos_source = "gps" if self.air else "navfix"  # the position fix that gives home and AHRS health
+        self.payload = None  # multicopter: autopilot.payload.CanPayloadRelease when on a CAN bus
+        self.release_servo = 9.0  # PLD_SERVO
         self._register_params()
         for name, check in self._pre_arm_checks():
             self.commander.add_pre_arm_check(name, check)
@@ -122,6 +137,16 @@ class AutopilotApp:
             self.raw_pub = RawCommandPublisher(self.can_port)
             # ESC telemetry only feeds the GCS (streams <= 5 Hz): each ESC's Status decoded at 5 Hz
             self.esc_listener = EscStatusListener(self.can_port, decode_period_s=0.2)
+            if self.air:
+                from autopilot.payload import CanPayloadRelease
+
+                self.payload = CanPayloadRelease(self.can_port, len(self.vehicle.payloads))
+        if self.air:
+            from autopilot import multicopter_app
+
+            multicopter_app.register_commands(self)
+        units = getattr(self.vehicle, "thrusters", None) or self.vehicle.rotors
+        self.esc_indices = [u.esc_index for u in units]  # per allocator output, its ESC slot on the bus
         self._stop = False
         self._t0 = time.monotonic()
         self.last_sensor_us = 0
@@ -166,13 +191,18 @@ class AutopilotApp:
             getter=lambda: self.core.guidance.acceptance_radius,
             setter=self._set_radius,
         )
-        reg.add(
-            ParamSpec(
-                "WATER_RHO", self.core.estimator.rho, 900.0, 1100.0, "kg/m^3", "water density for depth"
-            ),
-            getter=lambda: self.core.estimator.rho,
-            setter=self._set_rho,
-        )
+        if self.air:
+            from autopilot import multicopter_app
+
+            multicopter_app.register_params(self)
+        else:
+            reg.add(
+                ParamSpec(
+                    "WATER_RHO", self.core.estimator.rho, 900.0, 1100.0, "kg/m^3", "water density for depth"
+                ),
+                getter=lambda: self.core.estimator.rho,
+                setter=self._set_rho,
+            )
         reg.add(
             ParamSpec(
                 "COMPASS_DEC",
@@ -222,7 +252,7 @@ class AutopilotApp:
         return [
             ("imu", health("imu", "IMU data")),
             ("pressure", health("pressure", "pressure sensor data")),
-            ("navfix", health("navfix", "navigation fix")),
+            ("gps", health("gps", "GPS fix")) if self.air else ("navfix", health("navfix", "navigation fix")),
         ]
 
     # -- HIL messages ---------------------------------------------------------------------------------
@@ -239,7 +269,9 @@ class AutopilotApp:
                 self.sensor_seen.add("navfix")
             elif kind == "HIL_GPS":
                 if msg.fix_type >= 3:
-                    self.core.on_gps(msg.time_usec * 1e-6, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
+                    kw = gps_kwargs(msg.eph, msg.epv, msg.vn, msg.ve, msg.vd) if self.air else {}
+                    t = msg.time_usec * 1e-6
+                    self.core.on_gps(t, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, **kw)
                     self.sensor_seen.add("gps")
         except ValueError:
             self.hil_bad_values += 1  # NaN/inf or malformed values: the estimator refused them
@@ -284,11 +316,19 @@ class AutopilotApp:
             self.gcs.statustext(MAV_SEVERITY_INFO, "Mission finished")
         for text in step.warnings:  # e.g. an adaptive state held by its projection
             self.gcs.statustext(MAV_SEVERITY_WARNING, f"{self.core.config.controller}: {text}")
+        if self.air:
+            from autopilot import multicopter_app
+
+            multicopter_app.run_actions(self, step.actions)
+            while self.core.events:
+                self.gcs.statustext(MAV_SEVERITY_INFO, self.core.events.pop(0))
+        elif step.actions:
+            self.gcs.statustext(MAV_SEVERITY_WARNING, "Mission: no payload release on this vehicle")
         flags = 0
         if self.raw_pub is not None and self.config.output == "can":
-            cmds = [0.0] * (max(th.esc_index for th in self.vehicle.thrusters) + 1)
-            for th, c in zip(self.vehicle.thrusters, step.commands):
-                cmds[th.esc_index] = float(c)
+            cmds = [0.0] * (max(self.esc_indices) + 1)
+            for idx, c in zip(self.esc_indices, step.commands):
+                cmds[idx] = float(c)
             self.raw_pub.publish(cmds)
             flags = CAN_SENT
         return flags
@@ -309,7 +349,7 @@ class AutopilotApp:
             ok |= SENSOR_3D_GYRO | SENSOR_3D_ACCEL | SENSOR_3D_MAG
         if health.get("navfix"):
             ok |= SENSOR_VISION_POSITION
-        if health.get("imu") and health.get("navfix"):
+        if health.get("imu") and health.get(self.pos_source):
             ok |= SENSOR_AHRS  # attitude and position estimate
         present |= SENSOR_PREARM_CHECK
         if self.commander.armed or not self.commander.failing_checks():
@@ -322,8 +362,8 @@ class AutopilotApp:
                 ok |= SENSOR_GPS
         escs = []
         if self.esc_listener is not None:
-            for th in self.vehicle.thrusters:
-                st = self.esc_listener.get(th.esc_index)
+            for idx in self.esc_indices:
+                st = self.esc_listener.get(idx)
                 escs.append(
                     EscTelemetry()
                     if st is None
@@ -346,10 +386,10 @@ class AutopilotApp:
             sensors_present=present,
             sensors_enabled=present,
             sensors_health=ok,
-            pressure_hpa=(self.core.estimator.p_atm + self.core.estimator.rho * 9.80665 * max(eta[2], 0.0))
-            / 100.0,
+            pressure_hpa=self.core.estimator.pressure_pa(float(eta[2])) / 100.0,
             gps_fix_type=3 if health.get("gps") else 0,
             controller_telemetry=tele,
+            landed_state=getattr(self.core, "landed_state", 0),
         )
 
     # -- main loop ------------------------------------------------------------------------------------------
@@ -369,7 +409,7 @@ class AutopilotApp:
             self.can_port.poll(now)
         if now - self._last_gcs >= GCS_POLL_PERIOD_S:
             self._last_gcs = now
-            if self.commander.home is None and "navfix" in self.sensor_seen:
+            if self.commander.home is None and self.pos_source in self.sensor_seen:
                 o = self.core.config.origin
                 self.commander.set_home(o.lat_deg, o.lon_deg, o.alt_m)
             # the view (estimator, ESC telemetry, controller figures) only when a stream goes out now or the

@@ -27,8 +27,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="thruster command path: DroneCAN RawCommand (default) or HIL_ACTUATOR_CONTROLS",
     )
     p.add_argument("--lockstep", action="store_true", help="take time from HIL_SENSOR and answer every step")
-    p.add_argument("--rate", type=float, default=50.0, help="control loop rate, Hz (default 50)")
-    p.add_argument("--controller", default=None, help="controller (CTRL_TYPE), e.g. pid")
+    p.add_argument(
+        "--rate", type=float, default=None, help="control loop rate, Hz (default 50; 250 for a multicopter)"
+    )
+    p.add_argument(
+        "--controller", default=None, help="controller (CTRL_TYPE): default pid; quad_pid for a multicopter"
+    )
     p.add_argument("--personality", choices=["px4", "ardusub"], default="px4")
     p.add_argument(
         "--gcs",
@@ -69,8 +73,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from autopilot.control.registry import available_controllers
 
-    controller = args.controller or "pid"
-    if controller not in available_controllers():
+    controller = args.controller
+    if controller is not None and controller not in available_controllers():
         print(
             f"hil-autopilot: unknown controller {controller!r}; known: {', '.join(available_controllers())}",
             file=sys.stderr,
@@ -79,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     if not (1 <= args.node_id <= 127):
         print("hil-autopilot: --node-id must be 1..127", file=sys.stderr)
         return 2
-    if not (args.rate > 0 and args.rate <= 1000):
+    if args.rate is not None and not (args.rate > 0 and args.rate <= 1000):
         print("hil-autopilot: --rate must be in (0, 1000] Hz", file=sys.stderr)
         return 2
     cfg = AppConfig(

@@ -67,6 +67,7 @@ class StepOutput:
     finished: bool = False
     controller_ran: bool = False
     warnings: list[str] = field(default_factory=list)  # the controller's new warnings (for STATUSTEXT)
+    actions: list = field(default_factory=list)  # mission action items due now (DO_GRIPPER, DO_SET_SERVO)
 
 
 class AutopilotCore:
@@ -77,12 +78,8 @@ class AutopilotCore:
         self.config = config or CoreConfig()
         self.commander = commander or Commander()
         self.period = 1.0 / float(self.config.loop_rate_hz)
-        self.estimator = NavigationEstimator(
-            water_density=self.config.water_density,
-            origin=self.config.origin,
-            mag_declination_rad=self.config.mag_declination_rad,
-        )
-        self.allocator = ThrustAllocator(vehicle)
+        self.estimator = self._new_estimator()
+        self.allocator = self._new_allocator()
         self.guidance = self._new_guidance()
         self.controller: Controller = make_controller(self.config.controller, vehicle)
         self.n_thrusters = self.allocator.n
@@ -95,6 +92,16 @@ class AutopilotCore:
         self._hold_eta: np.ndarray | None = None
         self.last: StepOutput | None = None
         self.steps = 0
+
+    def _new_estimator(self) -> NavigationEstimator:
+        return NavigationEstimator(
+            water_density=self.config.water_density,
+            origin=self.config.origin,
+            mag_declination_rad=self.config.mag_declination_rad,
+        )
+
+    def _new_allocator(self):
+        return ThrustAllocator(self.vehicle)
 
     def _new_guidance(self) -> MissionGuidance:
         return MissionGuidance(
@@ -203,6 +210,7 @@ class AutopilotCore:
             self.controller.notify_saturation(scale)
         commands = np.clip(self.allocator.commands(f), -1.0, 1.0)
         out = StepOutput(t, commands, self._tau.copy(), scale, eta, nu, ref, reached, finished, ran, warnings)
+        out.actions = self.guidance.pop_actions()
         self.last = out
         return out
 

@@ -245,6 +245,10 @@ class NavigationEstimator:
         """Depth (m, positive down) = (P - P_atm) / (rho g)."""
         return (abs_pressure_pa - self.p_atm) / (self.rho * G)
 
+    def pressure_pa(self, z_ned_m: float) -> float:
+        """Expected absolute pressure (Pa) at depth z (m; 0 above the surface)."""
+        return self.p_atm + self.rho * G * max(z_ned_m, 0.0)
+
     def update_pressure(self, t: float, abs_pressure_pa: float) -> None:
         """Absolute pressure (Pa) -> depth measurement on z."""
         t = _finite(t, "pressure t")

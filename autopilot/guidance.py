@@ -30,7 +30,7 @@ Pure: time t is passed in, no clock reads.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -44,6 +44,9 @@ MAV_CMD_NAV_LOITER_UNLIM = 17
 MAV_CMD_NAV_LOITER_TIME = 19
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
 MAV_CMD_DO_CHANGE_SPEED = 178
+MAV_CMD_DO_SET_SERVO = 183
+MAV_CMD_DO_GRIPPER = 211
+ACTION_COMMANDS = (MAV_CMD_DO_GRIPPER, MAV_CMD_DO_SET_SERVO)  # run when the NAV item before them is reached
 MAV_FRAME_GLOBAL = 0
 MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
@@ -70,6 +73,8 @@ class _Target:
     hold_s: float  # s after reaching (inf = loiter unlimited)
     speed: float | None  # cruise speed for the leg to this target (None = current)
     radius: float | None  # acceptance radius, m (None = default)
+    kind: str = "wp"  # wp | takeoff | land (autopilot.air_guidance)
+    actions: list = field(default_factory=list)  # MissionItems (DO_GRIPPER...) to run once reached
 
 
 class _Leg:
@@ -181,6 +186,7 @@ class MissionGuidance:
         self._reached: list[int] = []
         self._last_ref: Reference | None = None
         self._resume: tuple[list[_Target], int] | None = None
+        self._actions: list[MissionItem] = []  # due action items, drained by pop_actions()
         self.launch = np.zeros(3)
         self.launch_yaw = 0.0
         self.mode = "idle"  # idle | mission | hold | rtl | surface
@@ -225,7 +231,18 @@ class MissionGuidance:
         targets: list[_Target] = []
         prev = eta0[:3].copy()
         speed: float | None = None
+        start_actions: list[MissionItem] = []
         for it in seq_items:
+            if it.command in ACTION_COMMANDS:
+                (targets[-1].actions if targets else start_actions).append(it)
+                continue
+            special = self._special_targets(it, prev, eta0, speed)
+            if special is not None:
+                targets.extend(special)
+                if special:
+                    prev = special[-1].pos
+                speed = None
+                continue
             if it.command == MAV_CMD_DO_CHANGE_SPEED:
                 if math.isfinite(it.param2) and it.param2 > 0:
                     self._check_speed(it.param2)
@@ -268,6 +285,7 @@ class MissionGuidance:
         self._idx = 0
         self._leg = None
         self._reached = []
+        self._actions = start_actions
         self._phase = "leg" if targets else "done"
         self._resume = None
         self.mode = "mission"
@@ -293,6 +311,23 @@ class MissionGuidance:
     def pop_reached(self) -> list[int]:
         out, self._reached = self._reached, []
         return out
+
+    def pop_actions(self) -> list[MissionItem]:
+        """Action items (DO_GRIPPER, DO_SET_SERVO) that became due since the last call, in mission order:
+        those after a NAV item are due when it is reached, those before any NAV item at once."""
+        out, self._actions = self._actions, []
+        return out
+
+    @property
+    def current_kind(self) -> str | None:
+        """Kind of the target being flown to ('wp', 'takeoff', 'land'), None when idle or done."""
+        if self._phase in ("idle", "done") or self._idx >= len(self._targets):
+            return None
+        return self._targets[self._idx].kind
+
+    def _special_targets(self, it: MissionItem, prev: np.ndarray, eta0: np.ndarray, speed) -> list | None:
+        """Hook for vehicle kinds: the targets of item `it` (None: not special, handled here)."""
+        return None
 
     def set_current(self, seq: int) -> None:
         """Fly to mission item `seq` next (MISSION_SET_CURRENT), starting from wherever the vehicle is; also
@@ -411,6 +446,7 @@ class MissionGuidance:
                     return self._hold_ref()
                 if tg.seq >= 0:
                     self._reached.append(tg.seq)
+                self._actions.extend(tg.actions)
                 self._hold_until = t + tg.hold_s
                 self._phase = "hold"
             if self._phase == "hold":

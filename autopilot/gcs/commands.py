@@ -63,6 +63,12 @@ class CommandHandler:
         self.scheduler = scheduler
         self.request_message = request_message
         self.counts: dict[int, int] = {}
+        self.extra: dict[int, Callable[[list], CommandResult]] = {}
+
+    def register(self, cmd: int, handler: Callable[[list], CommandResult]) -> None:
+        """Answer MAV_CMD `cmd` with handler(params) (7 params: COMMAND_LONG param1..7, or COMMAND_INT
+        param1..4, x, y, z); used for the vehicle-kind commands (take-off, land, payload release)."""
+        self.extra[int(cmd)] = handler
 
     def handle(self, msg) -> tuple[list, str | None]:
         """Answer a COMMAND_LONG or COMMAND_INT: ([COMMAND_ACK, ...extra messages], notice or None)."""
@@ -87,6 +93,8 @@ class CommandHandler:
     # --- dispatch ------------------------------------------------------------------------------------
     def _dispatch(self, cmd: int, p: list, is_int: bool) -> CommandResult:
         c = self.commander
+        if cmd in self.extra:
+            return self.extra[cmd](p)
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
             if not _finite(p[0]) or p[0] not in (0.0, 1.0):
                 return CommandResult(DENIED, notice="Arm: param1 must be 0 or 1")

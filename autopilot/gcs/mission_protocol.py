@@ -48,6 +48,8 @@ DO_COMMANDS = frozenset(
         M.MAV_CMD_DO_SET_HOME,
         M.MAV_CMD_CONDITION_DELAY,
         M.MAV_CMD_CONDITION_YAW,
+        M.MAV_CMD_DO_GRIPPER,  # payload release (param2 = GRIPPER_ACTION_RELEASE)
+        M.MAV_CMD_DO_SET_SERVO,  # payload release when mapped (PLD_SERVO)
     }
 )
 SUPPORTED_COMMANDS = NAV_WITH_POSITION | NAV_NO_POSITION | DO_COMMANDS

@@ -31,8 +31,10 @@ class Mode(enum.Enum):
     MISSION = "MISSION"  # follow the uploaded mission
     GUIDED = "GUIDED"  # external setpoints (PX4 OFFBOARD, ArduSub GUIDED)
     RTL = "RTL"  # return to home
-    SURFACE = "SURFACE"  # rise to the surface (PX4 AUTO.LAND)
+    SURFACE = "SURFACE"  # rise to the surface (PX4 AUTO.LAND on an underwater vehicle)
     CIRCLE = "CIRCLE"  # circle a point (ArduSub CIRCLE)
+    TAKEOFF = "TAKEOFF"  # multicopter: climb to the take-off altitude, then HOLD (PX4 AUTO.TAKEOFF)
+    LAND = "LAND"  # multicopter: descend, detect the touchdown, disarm (PX4 AUTO.LAND)
 
 
 # PX4 main modes and AUTO sub modes (px4_custom_mode.h).
@@ -99,7 +101,9 @@ class Personality:
         return self.names.get(int(custom_mode), f"UNKNOWN({custom_mode})")
 
 
-def _px4() -> Personality:
+def _px4(air: bool = False) -> Personality:
+    """PX4 face; air=True (a multicopter): AUTO.TAKEOFF and AUTO.LAND mean TAKEOFF / LAND instead of the
+    underwater reading of AUTO.LAND as SURFACE."""
     m, s = PX4_MAIN, PX4_AUTO_SUB
     auto = m["AUTO"]
     decode = {
@@ -114,8 +118,13 @@ def _px4() -> Personality:
         px4_custom_mode(auto, s["RTL"]): Mode.RTL,
         px4_custom_mode(auto, s["LAND"]): Mode.SURFACE,
     }
+    if air:
+        decode[px4_custom_mode(auto, s["LAND"])] = Mode.LAND
+        decode[px4_custom_mode(auto, s["TAKEOFF"])] = Mode.TAKEOFF
     encode = {mode: cm for cm, mode in decode.items()}
     encode[Mode.CIRCLE] = px4_custom_mode(auto, s["LOITER"])
+    encode[Mode.SURFACE] = encode[Mode.LAND] = px4_custom_mode(auto, s["LAND"])
+    encode[Mode.TAKEOFF] = px4_custom_mode(auto, s["TAKEOFF"])
     names = {px4_custom_mode(v): k for k, v in m.items() if k != "AUTO"}
     names.update({px4_custom_mode(auto, v): f"AUTO.{k}" for k, v in s.items()})
     return Personality("px4", mavlink.MAV_AUTOPILOT_PX4, decode, encode, names)
@@ -137,16 +146,21 @@ def _ardusub() -> Personality:
     encode = {mode: cm for cm, mode in decode.items()}
     encode[Mode.HOLD] = a["POSHOLD"]  # ArduSub has no separate loiter; POSHOLD is the nearest
     encode[Mode.RTL] = a["SURFACE"]  # ArduSub has no RTL; surfacing is its safe return
+    encode[Mode.LAND] = a["SURFACE"]  # (multicopter modes: nearest ArduSub modes)
+    encode[Mode.TAKEOFF] = a["GUIDED"]
     names = {v: k for k, v in a.items()}
     return Personality("ardusub", mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, decode, encode, names)
 
 
 PERSONALITIES: dict[str, Personality] = {"px4": _px4(), "ardusub": _ardusub()}
+AIR_PERSONALITIES: dict[str, Personality] = {"px4": _px4(air=True), "ardusub": PERSONALITIES["ardusub"]}
 
 
-def get_personality(name: str) -> Personality:
-    """Personality by name ('px4' or 'ardusub'); ValueError for anything else."""
+def get_personality(name: str, vehicle_kind: str = "underwater") -> Personality:
+    """Personality by name ('px4' or 'ardusub') for a vehicle kind ('underwater' or 'multicopter', which
+    decodes PX4 AUTO.TAKEOFF / AUTO.LAND as TAKEOFF / LAND); ValueError for anything else."""
+    table = AIR_PERSONALITIES if vehicle_kind == "multicopter" else PERSONALITIES
     try:
-        return PERSONALITIES[name.lower()]
+        return table[name.lower()]
     except KeyError:
         raise ValueError(f"unknown personality {name!r}; choose one of {sorted(PERSONALITIES)}") from None

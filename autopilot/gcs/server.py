@@ -65,6 +65,7 @@ class GcsConfig:
     sysid: int = 1
     compid: int = M.MAV_COMP_ID_AUTOPILOT1
     mav_type: int = M.MAV_TYPE_SUBMARINE
+    vehicle_kind: str = "underwater"  # or "multicopter" (PX4 AUTO.TAKEOFF / AUTO.LAND modes)
     param_file: str | Path | None = None
     rates_hz: dict[str, float] | None = None  # None = telemetry.DEFAULT_RATES_HZ
     # MAVLink 2 signing (autopilot.gcs.signing): a key file that must exist (SETUP_SIGNING rewrites it);
@@ -91,7 +92,7 @@ class GcsServer:
         params: ParamRegistry | None = None,
     ) -> None:
         self.config = config or GcsConfig()
-        self.personality = get_personality(self.config.personality)
+        self.personality = get_personality(self.config.personality, self.config.vehicle_kind)
         self.commander = commander or Commander()
         self.params = params if params is not None else ParamRegistry(self.config.param_file)
         self.scheduler = StreamScheduler(self.config.rates_hz)

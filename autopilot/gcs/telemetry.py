@@ -39,6 +39,9 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "MISSION_CURRENT": 1.0,
     "NAMED_VALUE_FLOAT": 5.0,
 }
+AUTO_MODES = frozenset(
+    {Mode.MISSION, Mode.GUIDED, Mode.RTL, Mode.HOLD, Mode.SURFACE, Mode.CIRCLE, Mode.TAKEOFF, Mode.LAND}
+)
 ARDUPILOT_ONLY = {"ESC_TELEMETRY_1_TO_4"}
 PX4_ONLY = {"ESC_STATUS", "ESC_INFO"}  # common.xml ESC messages, hand-encoded (autopilot.gcs.esc_messages)
 HAND_ENCODED_IDS = {
@@ -169,7 +172,7 @@ class TelemetryBuilder:
             base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         if c.mode is not Mode.MANUAL:
             base |= M.MAV_MODE_FLAG_STABILIZE_ENABLED
-        if c.mode in (Mode.MISSION, Mode.GUIDED, Mode.RTL, Mode.HOLD, Mode.SURFACE, Mode.CIRCLE):
+        if c.mode in AUTO_MODES:
             base |= M.MAV_MODE_FLAG_GUIDED_ENABLED | M.MAV_MODE_FLAG_AUTO_ENABLED
         status = M.MAV_STATE_ACTIVE if c.armed else M.MAV_STATE_STANDBY
         return M.MAVLink_heartbeat_message(

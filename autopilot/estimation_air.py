@@ -1,0 +1,124 @@
+"""Navigation estimator in air (multicopter): NavigationEstimator with a barometer and GPS instead of a
+depth sensor and a DVL/USBL fix.
+
+- Attitude: NavigationEstimator's Mahony filter (IMU + magnetometer), unchanged.
+- Height: barometric altitude by the ISA troposphere (ICAO Doc 7488), h = T0 / L (1 - (p / p0)^(1 / 5.2559)),
+  p0 = 101325 Pa, T0 = 288.15 K, L = 0.0065 K/m; z = -(h - h_home) (NED, m, down; h_home = the origin's
+  altitude AMSL). A barometer offset (weather) is learnt at the first samples against the GPS altitude when
+  `baro_calibration` is on (off by default: the simulator's atmosphere is the standard one).
+- Position/velocity: HIL_GPS fused with the IMU in the per-axis Kalman filters: north, east and down
+  position (down from the GPS altitude with its epv, so the barometer dominates) and NED velocity.
+
+Units SI; GPS lat/lon in degrees, altitude m AMSL. Bad values raise ValueError, state unchanged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from autopilot.estimation import NavigationEstimator, _finite, _finite_vec
+from autopilot.kinematics import quat_to_rot
+
+ISA_P0_PA = 101325.0
+ISA_T0_K = 288.15
+ISA_LAPSE_K_M = 0.0065
+ISA_EXPONENT = 9.80665 * 0.0289644 / (8.3144598 * ISA_LAPSE_K_M)  # g0 M / (R L) = 5.2559
+
+
+def isa_altitude_m(p_abs_pa: float) -> float:
+    """ISA altitude (m AMSL) of a static pressure (Pa, > 0)."""
+    return ISA_T0_K / ISA_LAPSE_K_M * (1.0 - (p_abs_pa / ISA_P0_PA) ** (1.0 / ISA_EXPONENT))
+
+
+def isa_pressure_pa(alt_m: float) -> float:
+    """ISA static pressure (Pa) at alt_m (m AMSL, below 11 km)."""
+    return ISA_P0_PA * (1.0 - ISA_LAPSE_K_M * min(alt_m, 11000.0) / ISA_T0_K) ** ISA_EXPONENT
+
+
+class AirNavigationEstimator(NavigationEstimator):
+    """NavigationEstimator for a vehicle in air: baro height, GPS position and velocity (see module doc)."""
+
+    def __init__(self, sigma_baro: float = 0.15, sigma_gps_vel: float = 0.1, **kw) -> None:
+        """sigma_baro: barometric height noise (m); sigma_gps_vel: GPS velocity noise (m/s) used when the
+        receiver gives none; other keywords as NavigationEstimator (water_density is ignored)."""
+        super().__init__(**kw)
+        self.r_baro = float(sigma_baro) ** 2
+        self.r_gps_vel = float(sigma_gps_vel) ** 2
+        self.timeouts.setdefault("gps", 2.0)
+
+    def height_from_pressure(self, abs_pressure_pa: float) -> float:
+        """NED z (m, down, relative to the home origin) of an absolute pressure (Pa)."""
+        return -(isa_altitude_m(abs_pressure_pa) - self.origin.alt_m)
+
+    def pressure_pa(self, z_ned_m: float) -> float:
+        """Expected static pressure (Pa) at NED z (m): what SCALED_PRESSURE reports."""
+        return isa_pressure_pa(self.origin.alt_m - z_ned_m)
+
+    def update_pressure(self, t: float, abs_pressure_pa: float) -> None:
+        """Barometer sample (Pa) -> height measurement on z."""
+        t = _finite(t, "pressure t")
+        pa = _finite(abs_pressure_pa, "abs_pressure_pa")
+        if not 1000.0 <= pa <= 120000.0:
+            raise ValueError(f"abs_pressure_pa must be 1000..120000 Pa in air, got {pa}")
+        self._tick(t, "pressure")
+        z = self.height_from_pressure(pa) - float((quat_to_rot(self.q) @ self.pressure_lever)[2])
+        if not self.pos_init[2]:
+            self._anchor(2, z)
+            self.P[2, 0, 0] = self.r_baro
+            return
+        self._count("pressure", self._scalar_update(2, 0, z, self.r_baro, "pressure"))
+
+    def update_gps(
+        self,
+        t: float,
+        lat_deg: float,
+        lon_deg: float,
+        alt_m: float | None = None,
+        eph_m: float = 2.0,
+        vel_ned=None,
+        epv_m: float = 5.0,
+        sigma_vel: float | None = None,
+    ) -> None:
+        """GPS fix: lat/lon (deg), altitude (m AMSL, optional), accuracies eph/epv (m), NED velocity (m/s,
+        optional) with its 1-sigma (m/s)."""
+        t = _finite(t, "gps t")
+        lat, lon = _finite(lat_deg, "lat"), _finite(lon_deg, "lon")
+        eph, epv = _finite(eph_m, "eph"), _finite(epv_m, "epv")
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+            raise ValueError(f"lat/lon out of range: {lat}, {lon}")
+        alt = None if alt_m is None else _finite(alt_m, "gps alt")
+        vn = None if vel_ned is None else _finite_vec(vel_ned, 3, "vel_ned")
+        self._tick(t, "gps")
+        n, e, _ = self.origin.to_ned(lat, lon, 0.0)
+        meas = [(0, n, max(eph, 0.01) ** 2), (1, e, max(eph, 0.01) ** 2)]
+        if alt is not None:
+            meas.append((2, -(alt - self.origin.alt_m), max(epv, 0.05) ** 2))
+        ok = True
+        for i, val, r in meas:
+            if not self.pos_init[i]:
+                self._anchor(i, val)
+                self.P[i, 0, 0] = r
+            else:
+                ok &= self._scalar_update(i, 0, val, r, "gps")
+        if vn is not None:
+            rv = self.r_gps_vel if sigma_vel is None else max(float(sigma_vel), 0.01) ** 2
+            for i in range(3):
+                ok &= self._scalar_update(i, 1, vn[i], rv, "gps")
+        self._count("gps", ok)
+
+    def vertical_speed(self) -> float:
+        """Estimated NED down velocity (m/s)."""
+        return float(self.x[2, 1])
+
+    def ned_velocity(self) -> np.ndarray:
+        return self.x[:, 1].copy()
+
+
+def gps_kwargs(eph_cm: int, epv_cm: int, vn_cms: int, ve_cms: int, vd_cms: int) -> dict:
+    """Keyword arguments of AirNavigationEstimator.update_gps from HIL_GPS wire fields (65535 = unknown)."""
+    kw: dict = {"vel_ned": [vn_cms * 0.01, ve_cms * 0.01, vd_cms * 0.01]}
+    if eph_cm != 65535:
+        kw["eph_m"] = eph_cm * 0.01
+    if epv_cm != 65535:
+        kw["epv_m"] = epv_cm * 0.01
+    return kw
