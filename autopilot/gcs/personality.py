@@ -124,7 +124,8 @@ def _px4(air: bool = False) -> Personality:
     encode = {mode: cm for cm, mode in decode.items()}
     encode[Mode.CIRCLE] = px4_custom_mode(auto, s["LOITER"])
     encode[Mode.SURFACE] = encode[Mode.LAND] = px4_custom_mode(auto, s["LAND"])
-    encode[Mode.TAKEOFF] = px4_custom_mode(auto, s["TAKEOFF"])
+    # an underwater vehicle has no take-off: shown as the hold it would do
+    encode[Mode.TAKEOFF] = px4_custom_mode(auto, s["TAKEOFF" if air else "LOITER"])
     names = {px4_custom_mode(v): k for k, v in m.items() if k != "AUTO"}
     names.update({px4_custom_mode(auto, v): f"AUTO.{k}" for k, v in s.items()})
     return Personality("px4", mavlink.MAV_AUTOPILOT_PX4, decode, encode, names)
