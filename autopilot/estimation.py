@@ -156,6 +156,8 @@ class NavigationEstimator:
         t_prev = self.t_last["imu"]
         self._tick(t, "imu")
         if not self.attitude_init:
+            if np.linalg.norm(acc) < 0.5 * G:  # free fall or a dead sensor: no gravity to level on yet
+                return
             self._init_attitude(acc, mag)
             self.omega = gyr - self.gyro_bias
             return

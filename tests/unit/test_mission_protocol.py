@@ -60,7 +60,7 @@ def test_invalid_items_keep_old_mission():
         (dict(y=int(-181e7)), M.MAV_MISSION_INVALID_PARAM6_Y),
         (dict(z=math.nan), M.MAV_MISSION_INVALID_PARAM7),
         (dict(frame=M.MAV_FRAME_BODY_FRD), M.MAV_MISSION_UNSUPPORTED_FRAME),
-        (dict(command=M.MAV_CMD_DO_SET_SERVO), M.MAV_MISSION_UNSUPPORTED),
+        (dict(command=M.MAV_CMD_DO_REPEAT_SERVO), M.MAV_MISSION_UNSUPPORTED),
         (dict(p1=-1.0), M.MAV_MISSION_INVALID_PARAM1),
     ]
     for kw, code in cases:
