@@ -16,7 +16,6 @@ refusal is a STATUSTEXT and the mission goes on.
 from __future__ import annotations
 
 import math
-import time
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
@@ -105,7 +104,7 @@ def release(app) -> tuple[bool, str]:
     """Release the next payload now: (ok, one-line notice). Tells the controller (stsmc's notify_release)."""
     if app.payload is None:
         return False, "Release denied: no payload gripper (no CAN bus)"
-    ok, text = app.payload.release(time.monotonic())
+    ok, text = app.payload.release()
     if ok and hasattr(app.core.controller, "notify_release"):
         app.core.controller.notify_release()
     return ok, text

@@ -61,8 +61,9 @@ class CanPayloadRelease:
         port.subscribe(ACTUATOR_STATUS, self._on_status)
         port.add_ticker(self._tick)
 
-    def release(self, now: float) -> tuple[bool, str]:
-        """Release the next payload at `now` (s, the port's clock); (ok, one-line notice)."""
+    def release(self, now: float | None = None) -> tuple[bool, str]:
+        """Release the next payload at `now` (s, the port's clock; None: its last poll time); (ok, notice)."""
+        now = self.port.now if now is None else now
         ok, text = self.counter.request()
         if not ok:
             return ok, text
