@@ -74,10 +74,12 @@ def config_from_args(args: argparse.Namespace) -> StackConfig:
             f"unknown controller {args.controller!r}; use --controller with one of: "
             f"{', '.join(available_controllers())}"
         )
+    from vehicle_sim.multicopter_model import load_multicopter
+    from vehicle_sim.multicopter_sim import vehicle_kind
     from vehicle_sim.vehicle import VehicleFileError, load_vehicle
 
     try:
-        load_vehicle(args.vehicle)
+        (load_multicopter if vehicle_kind(args.vehicle) == "multicopter" else load_vehicle)(args.vehicle)
     except VehicleFileError as e:
         raise UserError(f"--vehicle: {str(e).splitlines()[0]}") from None
     if not (args.bus.startswith(("mcast:", "socketcan:")) or args.bus == "none"):

@@ -54,6 +54,7 @@ from autopilot.control.stsmc_parts import (
     S_FLIP,
     DesiredQuaternionEstimator,
     DitherDisturbanceEstimator,
+    ReleaseReferencedDisturbanceObserver,
     SuperTwistingMassEstimator,
     b22,
     hinf_riccati,
@@ -133,7 +134,15 @@ class STSMCController(Controller):
                 ParamSpec("STS_DZ6", 0.05, 0.0, 5.0, "rad/s", "dead zone of z6 in (38)"),
                 ParamSpec("STS_LEAK6", 0.2, 0.0, 10.0, "1/s", "leakage of theta6 to nominal"),
                 ParamSpec("STS_ADAPT", 1.0 if adaptive else 0.0, 0.0, 1.0, "", "1 adapt m, theta6; 0 off"),
-                ParamSpec("STS_DIST", 1.0 if disturbance_estimate else 0.0, 0.0, 1.0, "", "1 w8 estimate"),
+                ParamSpec(
+                    "STS_DIST",
+                    1.0 if disturbance_estimate else 0.0,
+                    0.0,
+                    2.0,
+                    "",
+                    "w8 estimate: 0 off (paper), 1 release-referenced observer, 2 dither + RLS",
+                ),
+                ParamSpec("STS_WWIN", 0.3, 0.02, 2.0, "s", "identification window after a release"),
                 ParamSpec("STS_DITHER", 0.6, 0.0, 3.0, "m/s^2", "excitation amplitude (STS_DIST)"),
                 ParamSpec("STS_FDITHER", 3.0, 0.5, 20.0, "Hz", "excitation frequency (STS_DIST)"),
                 ParamSpec("STS_WHOLD", 1.5, 0.0, 10.0, "s", "hold of w8_hat after a release"),
@@ -194,6 +203,15 @@ class STSMCController(Controller):
     def uses_disturbance_estimate(self) -> bool:
         return self._values["STS_DIST"] >= 0.5
 
+    @property
+    def disturbance_mode(self) -> int:
+        """0: none (the paper), 1: release-referenced observer, 2: dither + RLS."""
+        return round(self._values["STS_DIST"])
+
+    def _w8_hat(self) -> float:
+        mode = self.disturbance_mode
+        return self.dob.w8_hat if mode == 1 else self.dist_est.w8_hat if mode == 2 else 0.0
+
     def theta6_nominal(self, mass_kg: float | None = None) -> np.ndarray:
         """theta6 (36) at the vehicle file's inertia, scaled to mass_kg when the file says the inertia scales
         with mass (seed 004 section 5): [1/b1, a1/b1, a2/b1, 1/b2, a3/b2, a4/b2, 1/b3, a5/b3]."""
@@ -222,6 +240,9 @@ class STSMCController(Controller):
             v["STS_MMIN"],
             v["STS_MMAX"],
         )
+        self.dob = ReleaseReferencedDisturbanceObserver(
+            self.h, self.motor_tau, v["STS_WCUT"], v["STS_WWIN"], m_min=v["STS_MMIN"], m_max=v["STS_MMAX"]
+        )
         self.att_est = DesiredQuaternionEstimator(
             v["STS_ALPHA1"], v["STS_ALPHA2"], v["STS_GAMMA1"], v["STS_GAMMA2"]
         )
@@ -240,9 +261,11 @@ class STSMCController(Controller):
         self._was_clamped = False
 
     def notify_release(self) -> None:
-        """Told by the mission when it releases a payload. Only the disturbance estimate (STS_DIST) uses it:
-        w8_hat is held for STS_WHOLD s while the finite-time mass estimate re-converges, and its RLS
-        covariance is opened. The paper's estimator needs no notice."""
+        """Told by the mission when it releases a payload. Only the disturbance estimates use it: the
+        release-referenced observer (STS_DIST = 1) identifies the new 1/m over STS_WWIN s with w8 held on its
+        trend; the dither RLS (STS_DIST = 2) holds w8_hat for STS_WHOLD s and opens its covariance. The
+        paper's estimator (16) needs no notice."""
+        self.dob.release()
         self.dist_est.hold(self._values["STS_WHOLD"])
 
     def pop_status(self) -> list[str]:
@@ -274,10 +297,10 @@ class STSMCController(Controller):
         # -- altitude (14)-(16)
         zeta1 = np.array([pr[2] - pos[2], vr[2] - vel[2]])
         v1 = -float(self.p1[1] @ zeta1)
-        w8_hat = self.dist_est.w8_hat if self.uses_disturbance_estimate else 0.0
+        w8_hat = self._w8_hat()
         u_alt = g + ar[2] + float(self.k1 @ zeta1) - v1 - w8_hat
         dither = 0.0
-        if self.uses_disturbance_estimate:
+        if self.disturbance_mode == 2:
             dither = self.dist_est.dither(t, v["STS_DITHER"])
         r33 = max(x1 * x1 + x13 * x13 - x3 * x3 - x5 * x5, 0.3)
         m_hat = self.mass_est.m_hat
@@ -290,7 +313,9 @@ class STSMCController(Controller):
                 f"stsmc: mass estimate clamped to [{self.mass_est.m_min:.2f}, {self.mass_est.m_max:.2f}] kg"
             )
         self._was_clamped = self.mass_est.clamped
-        if self.uses_disturbance_estimate:
+        if self.disturbance_mode == 1:
+            self.dob.step(vel[2], thrust_up, g, self.mass_est.m_hat)
+        elif self.disturbance_mode == 2:
             seed = self.mass_est.m_hat if v["STS_WSEED"] >= 0.5 else None
             self.dist_est.step(vel[2], thrust_up, g, seed)
         # -- horizontal (21)-(25)
@@ -358,7 +383,8 @@ class STSMCController(Controller):
         return {
             "sts_mhat": float(self.mass_est.m_hat),
             "sts_mdith": float(self.dist_est.mass),
-            "sts_w8": float(self.dist_est.w8_hat),
+            "sts_w8": float(self._w8_hat()),
+            "sts_mref": float(self.dob.mass_ref),
             "sts_eps1": float(self.mass_est.eps1),
             "sts_ex": float(self.err[0]),
             "sts_ey": float(self.err[1]),

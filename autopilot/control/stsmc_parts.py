@@ -226,6 +226,156 @@ class DitherDisturbanceEstimator:
         return amplitude * math.sin(2.0 * math.pi * self.f * t)
 
 
+class ReleaseReferencedDisturbanceObserver:
+    """w8 estimate of the altitude channel with a mass reference that changes only at known releases (ours).
+
+    Why: y = x8_dot + g = phi / m + w8 (phi = R33 u1 through the motor lag, N) cannot separate 1/m from a
+    slowly varying w8 without an excitation. A delivery flight has two: (a) the take-off is flown in near-calm
+    air, so the finite-time estimate (16) is unbiased when it first converges, and (b) a release is a
+    known-time step of 1/m while w8 (gusts, < 0.3 Hz) stays continuous. So:
+
+    - calibrating (from reset): w8_hat = 0 (the paper); theta_ref = 1 / m_hat of (16) once airborne
+      (phi > 0.5 m_hat g) and m_hat stayed within +-conv_band (relative) for conv_s seconds.
+    - tracking: w8_hat = LPF_wcut(y - theta_ref phi), a disturbance observer; it enters (15) and (16), whose
+      equilibrium phi / m_hat + w8_hat = y is then the true mass however strong w8 is.
+    - identifying (``release()``, told by the mission): over window_s seconds w8 is extrapolated from its
+      value and slope before the release, and (theta, beta) is the least-squares fit of
+      y - w8_extrap = theta phi + beta (x8 - x8_release): beta takes the drag change of the vehicle's own
+      vertical speed change (it shoots up after a release into the gust). theta_ref = theta at the end. The
+      first sample after the notice still belongs to the old mass and is skipped.
+    - phi is lagged like the rotors: thrust ~ w^2 and the motor lags w, so sqrt(phi) goes through the lag.
+
+    Needs the release notice: an unnotified mass change is read as a disturbance (w8_hat = phi (1/m -
+    1/m_ref), m_hat held at m_ref). Units: phi N, y and w8_hat m/s^2 (up), h s."""
+
+    SQRT_LAG = True
+    FIT_DAMPING = True
+
+    def __init__(
+        self,
+        h: float,
+        motor_tau: float,
+        w_cut_hz: float = 2.0,
+        window_s: float = 0.3,
+        conv_s: float = 0.5,
+        conv_band: float = 0.02,
+        m_min: float = 0.01,
+        m_max: float = 1e3,
+        fit_damping: bool | None = None,
+    ) -> None:
+        self.h, self.motor_tau, self.w_cut = float(h), float(motor_tau), float(w_cut_hz)
+        self.window_s, self.conv_s, self.conv_band = float(window_s), float(conv_s), float(conv_band)
+        self.th_min, self.th_max = 1.0 / float(m_max), 1.0 / float(m_min)
+        self.fit_damping = self.FIT_DAMPING if fit_damping is None else bool(fit_damping)
+        self.reset()
+
+    def reset(self) -> None:
+        self.mode = "calibrating"
+        self.theta_ref = math.nan
+        self.w8_hat = 0.0
+        self.w8_slope = 0.0
+        self.phi_lag: float | None = None
+        self.phi_prev: float | None = None
+        self.x8_prev: float | None = None
+        self._conv_lo = self._conv_hi = math.nan
+        self._conv_t = 0.0
+        self._win_left = 0
+        self._win_t = 0.0
+        self._w8_0 = 0.0
+        self._s_pp = self._s_py = self._s_pv = self._s_vv = self._s_vy = 0.0
+        self._x8_0 = 0.0
+        self._skip = False
+        self.identified: list[float] = []  # masses (kg) identified at releases
+
+    @property
+    def mass_ref(self) -> float:
+        """The reference mass (kg), nan while calibrating."""
+        return 1.0 / self.theta_ref if math.isfinite(self.theta_ref) else math.nan
+
+    def release(self) -> None:
+        """A payload was released now: identify the new 1/m over the next window (see class doc)."""
+        if self.mode == "calibrating":
+            self._conv_lo = self._conv_hi = math.nan  # (16) re-converges first
+            return
+        self.mode = "identifying"
+        self._win_left = max(1, round(self.window_s / self.h))
+        self._win_t = 0.0
+        self._skip = True
+        self._w8_0 = self.w8_hat
+        self._x8_0 = self.x8_prev if self.x8_prev is not None else 0.0
+        self._s_pp = self._s_py = self._s_pv = self._s_vv = self._s_vy = 0.0
+
+    def _fit(self) -> float:
+        """theta of the window: y - w8_extrap = theta phi (+ beta dv, the drag change of the vehicle's own
+        vertical speed change dv since the release, when fit_damping)."""
+        if self.fit_damping:
+            a = np.array([[self._s_pp, self._s_pv], [self._s_pv, self._s_vv]])
+            if np.linalg.cond(a) < 1e8:
+                return float(np.linalg.solve(a, [self._s_py, self._s_vy])[0])
+        return self._s_py / self._s_pp if self._s_pp > 0 else self.theta_ref
+
+    def _calibrate(self, m_hat: float, phi: float, g: float) -> None:
+        if phi < 0.5 * m_hat * g:  # on the ground or falling: (16) sees the ground reaction
+            self._conv_lo = self._conv_hi = math.nan
+            return
+        if not (self._conv_lo <= m_hat <= self._conv_hi):
+            self._conv_lo, self._conv_hi = m_hat * (1 - self.conv_band), m_hat * (1 + self.conv_band)
+            self._conv_t = 0.0
+            return
+        self._conv_t += self.h
+        if self._conv_t >= self.conv_s:
+            self.theta_ref = min(max(1.0 / m_hat, self.th_min), self.th_max)
+            self.mode = "tracking"
+
+    def step(self, x8: float, phi: float, g: float, m_hat: float) -> float:
+        """One sample: measured vertical velocity x8 (m/s up), thrust commanded for the next interval
+        phi = R33 u1 (N), the finite-time estimate m_hat (kg, used while calibrating). Returns w8_hat."""
+        h = self.h
+        if self.phi_lag is None:
+            self.phi_lag = phi
+        if self.x8_prev is not None and self.phi_prev is not None:
+            y = (x8 - self.x8_prev) / h + g
+            pf = self.phi_prev
+            if self.mode == "calibrating":
+                self._calibrate(m_hat, pf, g)
+            elif self.mode == "identifying" and self._skip:
+                self._skip = False  # this sample's interval ended at the release: the old mass
+                self.w8_hat = self._w8_0
+            elif self.mode == "identifying":
+                self._win_t += h
+                w8_ex = self._w8_0 + self.w8_slope * self._win_t
+                dv = x8 - self._x8_0 if self.fit_damping else 0.0
+                self._s_pp += pf * pf
+                self._s_py += pf * (y - w8_ex)
+                self._s_pv += pf * dv
+                self._s_vv += dv * dv
+                self._s_vy += dv * (y - w8_ex)
+                self.w8_hat = w8_ex
+                self._win_left -= 1
+                if self._win_left == 0:
+                    self.theta_ref = min(max(self._fit(), self.th_min), self.th_max)
+                    self.identified.append(self.mass_ref)
+                    self.mode = "tracking"
+            else:
+                a = 1.0 - math.exp(-2.0 * math.pi * self.w_cut * h)
+                w_new = self.w8_hat + a * ((y - self.theta_ref * pf) - self.w8_hat)
+                b = 1.0 - math.exp(-h / 0.5)  # slope of w8_hat over ~0.5 s, for the release windows
+                self.w8_slope += b * ((w_new - self.w8_hat) / h - self.w8_slope)
+                self.w8_hat = w_new
+        # thrust ~ w^2 and the motor lags w: lag sqrt(phi) (a thrust cut acts twice as fast as a linear lag)
+        if self.motor_tau > 0 and not self.SQRT_LAG:
+            self.phi_lag += (1.0 - math.exp(-h / self.motor_tau)) * (phi - self.phi_lag)
+        elif self.motor_tau > 0:
+            r = math.sqrt(max(self.phi_lag, 0.0))
+            r += (1.0 - math.exp(-h / self.motor_tau)) * (math.sqrt(max(phi, 0.0)) - r)
+            self.phi_lag = r * r
+        else:
+            self.phi_lag = phi
+        self.phi_prev = self.phi_lag
+        self.x8_prev = x8
+        return self.w8_hat
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Attitude block helpers, eqs. (26) and (30)-(34)
 

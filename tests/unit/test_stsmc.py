@@ -280,9 +280,41 @@ def test_paper_wind_biases_the_plain_estimate_like_m_times_1_minus_w8_over_g(win
     assert np.max(np.abs(mh - biased) / m) < 0.5 * np.max(np.abs(mh - m) / m)
 
 
-def test_disturbance_estimate_reduces_the_wind_bias(wind_plain, wind_fixed):
-    """Beyond the paper: the excitation-based w8 estimate at least halves the worst mass error in the paper's
-    wind (measured 18 % -> 7 %; the 5 % goal is not reached in the 15-18 s downdraft, docs/multicopter.md)."""
+def test_disturbance_estimate_keeps_the_mass_within_5_percent_in_the_paper_wind(wind_plain, wind_fixed):
+    """Beyond the paper: the release-referenced disturbance observer (STS_DIST = 1) brings the worst mass
+    error in the paper's wind from 18 % (plain (16)) to < 5 %, converging within 2 s of each release."""
     plain, fixed = wind_plain.max_mass_error(WINDOWS), wind_fixed.max_mass_error(WINDOWS)
-    assert fixed < 0.5 * plain
-    assert fixed < 0.08
+    assert plain > 0.15
+    assert fixed < 0.05, fixed
+    assert all(t < 2.0 for t in wind_fixed.convergence_times(0.05)), wind_fixed.convergence_times(0.05)
+    # the observer's w8_hat follows the true vertical aerodynamic acceleration in the downdraft
+    sel = (wind_fixed.t > 15.0) & (wind_fixed.t < 17.5)
+    assert np.max(np.abs(wind_fixed.w8_hat[sel] - wind_fixed.w8_true[sel])) < 0.25
+
+
+def test_release_observer_identifies_the_new_mass_under_a_steady_disturbance():
+    """Altitude channel alone (z up, x8_dot = phi / m + w8 - g): hover at 7.96 kg under w8 = -1.5 m/s^2,
+    release to 4.50 kg. Plain (16) would settle at m (1 - w8/g) = 5.19 kg; the observer identifies 4.50."""
+    from autopilot.control.stsmc_parts import ReleaseReferencedDisturbanceObserver, SuperTwistingMassEstimator
+
+    h, g, w8 = 0.004, 9.81, -1.5
+    est = SuperTwistingMassEstimator(2.45, 2.5, 8.0, 30.0, 1.0, 15.0, g)
+    dob = ReleaseReferencedDisturbanceObserver(h, 0.0, m_min=1.0, m_max=15.0)
+    m, x8, z = 7.96, 0.0, 0.0
+    for k in range(int(16.0 / h)):
+        t = k * h
+        if abs(t - 10.0) < h / 2:
+            m = 4.50
+            dob.release()
+        w8_now = w8 if t >= 4.0 else 0.0  # calm take-off, then the steady downdraft
+        u_cmd = g - dob.w8_hat + 9.0 * (0.0 - z) + 6.0 * (0.0 - x8)
+        phi = est.m_hat * u_cmd
+        est.step(h, x8, phi, u_cmd, True, dob.w8_hat)
+        dob.step(x8, phi, g, est.m_hat)
+        x8 += h * (phi / m + w8_now - g)
+        z += h * x8
+        if abs(t - 9.9) < h / 2:
+            assert dob.mode == "tracking" and dob.mass_ref == pytest.approx(7.96, rel=0.01)
+            assert est.m_hat == pytest.approx(7.96, rel=0.02) and dob.w8_hat == pytest.approx(w8, abs=0.05)
+    assert dob.identified and dob.identified[-1] == pytest.approx(4.50, rel=0.01)
+    assert est.m_hat == pytest.approx(4.50, rel=0.02)
