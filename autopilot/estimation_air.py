@@ -1,7 +1,12 @@
 """Navigation estimator in air (multicopter): NavigationEstimator with a barometer and GPS instead of a
 depth sensor and a DVL/USBL fix.
 
-- Attitude: NavigationEstimator's Mahony filter (IMU + magnetometer), unchanged.
+- Attitude: NavigationEstimator's Mahony filter (IMU + magnetometer) with the accelerometer's gravity
+  reference compensated for the vehicle's own acceleration: a multicopter's accelerometer measures
+  f = R^T (a - g e3), mostly thrust, so the filter levels on f - R^T a_gps, a_gps the NED acceleration from
+  successive GPS velocities low-passed with `accel_tau_s`. (Uncompensated, 1.5 m/s^2 legs gave 4.4 deg peak
+  roll/pitch errors in tests/unit/test_multicopter_core.py's set-up; see docs/multicopter-autopilot.md.)
+  The translation prediction still integrates the raw f.
 - Height: barometric altitude by the ISA troposphere (ICAO Doc 7488), h = T0 / L (1 - (p / p0)^(1 / 5.2559)),
   p0 = 101325 Pa, T0 = 288.15 K, L = 0.0065 K/m; z = -(h - h_home) (NED, m, down; h_home = the origin's
   altitude AMSL). A barometer offset (weather) is learnt at the first samples against the GPS altitude when
@@ -38,13 +43,47 @@ def isa_pressure_pa(alt_m: float) -> float:
 class AirNavigationEstimator(NavigationEstimator):
     """NavigationEstimator for a vehicle in air: baro height, GPS position and velocity (see module doc)."""
 
-    def __init__(self, sigma_baro: float = 0.15, sigma_gps_vel: float = 0.1, **kw) -> None:
+    def __init__(
+        self, sigma_baro: float = 0.15, sigma_gps_vel: float = 0.1, accel_tau_s: float = 0.3, **kw
+    ) -> None:
         """sigma_baro: barometric height noise (m); sigma_gps_vel: GPS velocity noise (m/s) used when the
-        receiver gives none; other keywords as NavigationEstimator (water_density is ignored)."""
+        receiver gives none; accel_tau_s: low-pass time constant of the GPS acceleration (s; 0 = no
+        compensation); other keywords as NavigationEstimator (water_density is ignored)."""
+        self.accel_tau_s = float(accel_tau_s)
         super().__init__(**kw)
         self.r_baro = float(sigma_baro) ** 2
         self.r_gps_vel = float(sigma_gps_vel) ** 2
         self.timeouts.setdefault("gps", 2.0)
+
+    def reset(self) -> None:
+        super().reset()
+        self.a_gps = np.zeros(3)  # NED acceleration from GPS velocities, low-passed (m/s^2)
+        self._v_gps: tuple[float, np.ndarray] | None = None
+
+    def update_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss=None) -> None:
+        """IMU sample (body FRD: m/s^2, rad/s, gauss); the attitude levels on the compensated force."""
+        acc = _finite_vec(accel_frd, 3, "accel")
+        t_prev, was_init = self.t_last["imu"], self.attitude_init
+        if not (self.accel_tau_s > 0 and was_init and np.any(self.a_gps)):
+            super().update_imu(t, acc, gyro_frd, mag_frd_gauss)
+            return
+        acc_att = acc - quat_to_rot(self.q).T @ self.a_gps
+        super().update_imu(t, acc_att, gyro_frd, mag_frd_gauss)
+        dt = 0.0 if t_prev is None else float(t) - t_prev
+        if 0.0 < dt <= 0.5:  # the kernel predicted with acc_att: add back R (acc - acc_att)
+            delta = quat_to_rot(self.q) @ (acc - acc_att)
+            self.x[:, 0] += 0.5 * delta * dt * dt
+            self.x[:, 1] += delta * dt
+
+    def _gps_accel(self, t: float, v: np.ndarray) -> None:
+        prev, self._v_gps = self._v_gps, (t, v.copy())
+        if prev is None or self.accel_tau_s <= 0:
+            return
+        dt = t - prev[0]
+        if not 0.0 < dt <= 1.0:
+            self.a_gps[:] = 0.0
+            return
+        self.a_gps += dt / (self.accel_tau_s + dt) * ((v - prev[1]) / dt - self.a_gps)
 
     def height_from_pressure(self, abs_pressure_pa: float) -> float:
         """NED z (m, down, relative to the home origin) of an absolute pressure (Pa)."""
@@ -101,6 +140,7 @@ class AirNavigationEstimator(NavigationEstimator):
             else:
                 ok &= self._scalar_update(i, 0, val, r, "gps")
         if vn is not None:
+            self._gps_accel(t, vn)
             rv = self.r_gps_vel if sigma_vel is None else max(float(sigma_vel), 0.01) ** 2
             for i in range(3):
                 ok &= self._scalar_update(i, 1, vn[i], rv, "gps")

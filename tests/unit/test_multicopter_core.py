@@ -160,6 +160,27 @@ def test_mission_started_on_ground_climbs_first_and_rtl_lands_home():
     assert np.max(-np.array([p for _, p, _, _ in f.log])[:, 2]) == pytest.approx(5.0, abs=0.5)
 
 
+@pytest.mark.parametrize("tau, lo, hi", [(0.3, 0.0, 2.5), (0.0, 3.0, 90.0)])
+def test_attitude_estimate_compensates_the_vehicle_acceleration(tau, lo, hi):
+    """A 15 m leg at 3 m/s (1.5 m/s^2 ramps, ~12 deg tilt): peak roll/pitch error of the estimate (deg) with
+    the GPS-acceleration compensation (measured 1.5) and without it (measured 4.4)."""
+    f = Flight()
+    f.core.estimator.accel_tau_s = tau
+    f.cmd.replace_mission([_item(0, 16, n=15.0, alt=4.0, param2=0.5)])
+    f.arm()
+    f.cmd.start_mission()
+    worst = 0.0
+
+    def track() -> bool:
+        nonlocal worst
+        est, tru = f.core.estimator.estimate()[0], f.plant.eta()
+        worst = max(worst, float(np.degrees(np.max(np.abs(est[3:5] - tru[3:5])))))
+        return f.cmd.mission_complete
+
+    assert f.run(40.0, until=track)
+    assert lo <= worst <= hi
+
+
 def test_idle_disarms_after_preflight_timeout():
     f = Flight()
     f.arm()
