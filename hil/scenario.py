@@ -72,7 +72,7 @@ import numpy as np
 
 DOF_NAMES = ("x", "y", "z", "phi", "theta", "psi")
 TOP_KEYS = {
-    "name", "description", "vehicle", "duration_s", "warmup_s", "seed", "controller", "autopilot",
+    "kind", "name", "description", "vehicle", "duration_s", "warmup_s", "seed", "controller", "autopilot",
     "initial", "mission", "reference", "events", "metrics",
 }  # fmt: skip
 
@@ -430,13 +430,24 @@ def _bundled_dir():
     return resources.files("hil") / "scenarios"
 
 
-def available_scenarios() -> list[str]:
-    """Names of the bundled scenarios (hil/scenarios/*.toml)."""
+def scenario_kind(raw: bytes) -> str:
+    """The `kind` of a scenario file's text: "vehicle" (this module's format, the default) or another runner's
+    (e.g. "multicopter-delivery", hil.seed004_scenario)."""
+    try:
+        kind = tomllib.loads(raw.decode("utf-8")).get("kind", "vehicle")
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError):
+        return "vehicle"  # load_scenario says what is wrong
+    return str(kind)
+
+
+def available_scenarios(kind: str = "vehicle") -> list[str]:
+    """Names of the bundled scenarios (hil/scenarios/*.toml) of one kind (default: this module's format)."""
     d = _bundled_dir()
     try:
-        return sorted(p.name[:-5] for p in d.iterdir() if p.name.endswith(".toml"))
+        files = [p for p in d.iterdir() if p.name.endswith(".toml")]
     except (FileNotFoundError, NotADirectoryError):
         return []
+    return sorted(p.name[:-5] for p in files if scenario_kind(p.read_bytes()) == kind)
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
@@ -461,6 +472,11 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ScenarioError(f"{source}: not valid TOML ({e})") from None
+    if data.get("kind", "vehicle") != "vehicle":
+        raise ScenarioError(
+            f"{source}: a {data.get('kind')!r} scenario, not a vehicle scenario; "
+            "run it with `hil scenario run`"
+        )
     sc = parse_scenario(data, source, base_dir)
     sc.text = raw.decode("utf-8")
     return sc

@@ -35,7 +35,19 @@ def main(argv: list[str] | None = None) -> int:
     from hil.scenario import ScenarioError, available_scenarios, load_scenario
 
     args = _parser().parse_args(argv)
+    from hil import seed004_scenario as delivery
+
+    if args.action == "run" and delivery.is_delivery_scenario(args.scenario):  # the multicopter runner
+        return delivery.main_run(args.scenario, args.path, Path(args.out) if args.out else None)
     if args.action == "list":
+        for name in available_scenarios(delivery.KIND):
+            try:
+                d = delivery.load_delivery(name)
+            except ScenarioError as e:
+                print(f"{name:24s} (broken: {e})")
+                continue
+            ctrl = d.runs[0].controller if d.runs else "-"
+            print(f"{name:24s} {d.vehicle:16s} {ctrl:6s} {'delivery':18s} {d.description}")
         for name in available_scenarios():
             sc = load_scenario(name)
             kind = "mission" if sc.mission is not None else f"reference ({sc.reference.type})"

@@ -37,9 +37,16 @@ def min_jerk(p0: np.ndarray, p1: np.ndarray, t: float, t0: float, dur: float):
     return p0 + s * d, ds * d, dds * d
 
 
-def delivery_reference(t: float, leg_s: float = 4.0, psi_r: float = 0.0) -> Reference:
-    """Reference (NED) of the seed-004 delivery at time t (s)."""
-    pts = [np.zeros(3)] + [np.array([x, y, -z]) for x, y, z in CHECKPOINTS_PAPER]
+def delivery_reference(
+    t: float,
+    leg_s: float = 4.0,
+    psi_r: float = 0.0,
+    checkpoints: list[tuple[float, float, float]] | None = None,
+) -> Reference:
+    """Reference (NED) of the seed-004 delivery at time t (s): from the ground at the origin through the
+    checkpoints (paper z-up (x, y, z) m; default CHECKPOINTS_PAPER), one minimum-jerk leg of leg_s each."""
+    cps = CHECKPOINTS_PAPER if checkpoints is None else checkpoints
+    pts = [np.zeros(3)] + [np.array([x, y, -z]) for x, y, z in cps]
     k = min(int(t // leg_s), len(pts) - 2)
     p, v, a = min_jerk(pts[k], pts[k + 1], t, k * leg_s, leg_s)
     eta_r = np.array([p[0], p[1], p[2], 0.0, 0.0, psi_r])
@@ -105,8 +112,10 @@ def run_delivery(
     releases: tuple[float, ...] = RELEASE_TIMES,
     notify_release: bool = True,
     reference: Callable[[float], Reference] = delivery_reference,
+    release_names: list[str | None] | None = None,
 ) -> RunLog:
-    """Fly the delivery with `controller` (stepped at its own h) and return the log."""
+    """Fly the delivery with `controller` (stepped at its own h) and return the log. releases: times (s)
+    of the payload releases; release_names: which payload each drops (None or missing: the next one)."""
     model = model or load_multicopter("quad-x")
     plant = MulticopterPlant(model, wind=wind)
     plant.reset()
@@ -114,14 +123,14 @@ def run_delivery(
     controller.reset()
     h = controller.h
     n = round(duration_s / h)
-    rel = sorted(releases)
+    names = list(release_names or [])
+    rel = sorted(zip(releases, names + [None] * (len(releases) - len(names))), key=lambda r: r[0])
     rows_t, rows_eta, rows_r, mt, mh, w8t, w8h = [], [], [], [], [], [], []
     tel = []
     for k in range(n):
         t = k * h
-        while rel and t >= rel[0] - 1e-9:
-            rel.pop(0)
-            plant.release_payload()
+        while rel and t >= rel[0][0] - 1e-9:
+            plant.release_payload(rel.pop(0)[1])
             if notify_release and hasattr(controller, "notify_release"):
                 controller.notify_release()
         ref = reference(t)
@@ -184,6 +193,69 @@ def plot_runs(runs: dict[str, RunLog], path: str) -> None:
     axes[4].set_ylabel("mass (kg)")
     axes[4].set_xlabel("t (s)")
     axes[4].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def plot_tracking(runs: dict[str, RunLog], path: str, title: str = "") -> None:
+    """The paper's Fig. 3: tracking of z (up), x, y and psi, one line per run, the reference dashed (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    first = next(iter(runs.values()))
+    labels = [
+        ("(a) z up (m)", 2, -1.0),
+        ("(b) x (m)", 0, 1.0),
+        ("(c) y (m)", 1, 1.0),
+        ("(d) psi (rad)", 5, 1.0),
+    ]
+    for ax, (lab, i, s) in zip(axes, labels):
+        ax.plot(first.t, s * first.eta_r[:, i], "k--", lw=1, label="reference")
+        for name, r in runs.items():
+            ax.plot(r.t, s * r.eta[:, i], lw=1, label=name)
+        ax.set_ylabel(lab)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    axes[-1].set_xlabel("t (s)")
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def plot_mass(runs: dict[str, RunLog], path: str, title: str = "") -> None:
+    """The paper's Fig. 6: each run's mass estimate against the true mass, and w8 true / estimated (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    first = next(iter(runs.values()))
+    axes[0].plot(first.t, first.m_true, "k--", lw=1.2, label="true mass")
+    for name, r in runs.items():
+        axes[0].plot(r.t, r.m_hat, lw=1, label=name)
+    axes[0].fill_between(
+        first.t, 0.95 * first.m_true, 1.05 * first.m_true, color="k", alpha=0.08, label="+-5 %"
+    )
+    axes[0].set_ylabel("mass (kg)")
+    axes[0].legend(fontsize=7)
+    axes[0].grid(alpha=0.3)
+    axes[1].plot(first.t, first.w8_true, "k--", lw=1, label="w8 true")
+    for name, r in runs.items():
+        if np.any(np.abs(r.w8_hat) > 0):
+            axes[1].plot(r.t, r.w8_hat, lw=1, label=f"w8_hat {name}")
+    axes[1].set_ylabel("w8 (m/s^2, up)")
+    axes[1].set_xlabel("t (s)")
+    axes[1].legend(fontsize=7)
+    axes[1].grid(alpha=0.3)
+    if title:
+        fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
