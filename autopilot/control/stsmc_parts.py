@@ -239,10 +239,12 @@ class ReleaseReferencedDisturbanceObserver:
     - tracking: w8_hat = LPF_wcut(y - theta_ref phi), a disturbance observer; it enters (15) and (16), whose
       equilibrium phi / m_hat + w8_hat = y is then the true mass however strong w8 is.
     - identifying (``release()``, told by the mission): over window_s seconds w8 is extrapolated from its
-      value and slope before the release, and (theta, beta) is the least-squares fit of
-      y - w8_extrap = theta phi + beta (x8 - x8_release): beta takes the drag change of the vehicle's own
-      vertical speed change (it shoots up after a release into the gust). theta_ref = theta at the end. The
-      first sample after the notice still belongs to the old mass and is skipped.
+      value and slope before the release, and (theta, beta, c) is the least-squares fit of the integral form
+      x8 - x8_0 + int (g - w8_extrap) = theta int phi + beta int (x8 - x8_0) + c (velocity noise is not
+      differentiated; c absorbs the noise of the x8_0 sample): beta takes the drag change of the vehicle's
+      own vertical speed change (it shoots up after a release into the gust). theta_ref = theta at the end,
+      never below its pre-release value (a release only lowers the mass). The first sample after the
+      notice still belongs to the old mass and is skipped.
     - phi is lagged like the rotors: thrust ~ w^2 and the motor lags w, so sqrt(phi) goes through the lag.
 
     Needs the release notice: an unnotified mass change is read as a disturbance (w8_hat = phi (1/m -
@@ -282,7 +284,8 @@ class ReleaseReferencedDisturbanceObserver:
         self._win_left = 0
         self._win_t = 0.0
         self._w8_0 = 0.0
-        self._s_pp = self._s_py = self._s_pv = self._s_vv = self._s_vy = 0.0
+        self._i_phi = self._i_gw = self._i_dv = 0.0
+        self._rows: list[tuple[float, float, float]] = []
         self._x8_0 = 0.0
         self._skip = False
         self.identified: list[float] = []  # masses (kg) identified at releases
@@ -303,16 +306,22 @@ class ReleaseReferencedDisturbanceObserver:
         self._skip = True
         self._w8_0 = self.w8_hat
         self._x8_0 = self.x8_prev if self.x8_prev is not None else 0.0
-        self._s_pp = self._s_py = self._s_pv = self._s_vv = self._s_vy = 0.0
+        self._i_phi = self._i_gw = self._i_dv = 0.0
+        self._rows = []
 
     def _fit(self) -> float:
-        """theta of the window: y - w8_extrap = theta phi (+ beta dv, the drag change of the vehicle's own
-        vertical speed change dv since the release, when fit_damping)."""
-        if self.fit_damping:
-            a = np.array([[self._s_pp, self._s_pv], [self._s_pv, self._s_vv]])
-            if np.linalg.cond(a) < 1e8:
-                return float(np.linalg.solve(a, [self._s_py, self._s_vy])[0])
-        return self._s_py / self._s_pp if self._s_pp > 0 else self.theta_ref
+        """theta of the window by least squares on the integral-form rows (see step); without the damping
+        term when fit_damping is off or the rows are degenerate."""
+        rows = np.array(self._rows)
+        if rows.shape[0] < 4:
+            return self.theta_ref
+        y, ip, idv = rows[:, 0], rows[:, 1], rows[:, 2]
+        cols = [ip, idv, np.ones_like(ip)] if self.fit_damping else [ip, np.ones_like(ip)]
+        a = np.column_stack(cols)
+        if np.linalg.cond(a) > 1e8:
+            a = np.column_stack([ip, np.ones_like(ip)])
+        sol, *_ = np.linalg.lstsq(a, y, rcond=None)
+        return float(sol[0])
 
     def _calibrate(self, m_hat: float, phi: float, g: float) -> None:
         if phi < 0.5 * m_hat * g:  # on the ground or falling: (16) sees the ground reaction
@@ -341,19 +350,22 @@ class ReleaseReferencedDisturbanceObserver:
             elif self.mode == "identifying" and self._skip:
                 self._skip = False  # this sample's interval ended at the release: the old mass
                 self.w8_hat = self._w8_0
+                self._x8_0 = x8  # the window starts at the release
             elif self.mode == "identifying":
                 self._win_t += h
                 w8_ex = self._w8_0 + self.w8_slope * self._win_t
-                dv = x8 - self._x8_0 if self.fit_damping else 0.0
-                self._s_pp += pf * pf
-                self._s_py += pf * (y - w8_ex)
-                self._s_pv += pf * dv
-                self._s_vv += dv * dv
-                self._s_vy += dv * (y - w8_ex)
+                # integral form (velocity noise is not differentiated): x8 - x8_0 + int (g - w8_ex) =
+                # theta int phi + beta int (x8 - x8_0) + c (c takes the noise of the x8_0 sample)
+                self._i_phi += h * pf
+                self._i_gw += h * (g - w8_ex)
+                self._i_dv += h * (x8 - self._x8_0)
+                self._rows.append((x8 - self._x8_0 + self._i_gw, self._i_phi, self._i_dv))
                 self.w8_hat = w8_ex
                 self._win_left -= 1
                 if self._win_left == 0:
-                    self.theta_ref = min(max(self._fit(), self.th_min), self.th_max)
+                    theta_old = self.theta_ref
+                    # a release only ever lowers the mass: theta may not fall below its pre-release value
+                    self.theta_ref = min(max(self._fit(), theta_old, self.th_min), self.th_max)
                     self.identified.append(self.mass_ref)
                     self.mode = "tracking"
             else:
