@@ -314,8 +314,9 @@ class AutopilotApp:
             self.gcs.mission_item_reached(seq)
         if step.finished:
             self.gcs.statustext(MAV_SEVERITY_INFO, "Mission finished")
+        name = self.core.config.controller
         for text in step.warnings:  # e.g. an adaptive state held by its projection
-            self.gcs.statustext(MAV_SEVERITY_WARNING, f"{self.core.config.controller}: {text}")
+            self.gcs.statustext(MAV_SEVERITY_WARNING, text if text.startswith(name) else f"{name}: {text}")
         if self.air:
             from autopilot import multicopter_app
 

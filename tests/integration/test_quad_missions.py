@@ -11,6 +11,7 @@ A pymavlink GCS releases the three payloads (DO_GRIPPER, DO_SET_SERVO) and is re
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 
 import numpy as np
@@ -44,7 +45,7 @@ def _stack(tmp_path, hil_port: int, gcs_port: int, bus: str, controller: str) ->
     return Stack(cfg).start()
 
 
-async def fly(port: int) -> dict:
+async def fly(port: int, yaw_deg: float = math.nan) -> dict:
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission import MissionAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -76,6 +77,7 @@ async def fly(port: int) -> dict:
                     speed_m_s=SPEED,
                     is_fly_through=False,
                     acceptance_radius_m=ACCEPT_M,
+                    yaw_deg=yaw_deg,
                 )
             )
         await mis.upload_mission(MissionPlan(items))
@@ -92,11 +94,13 @@ async def fly(port: int) -> dict:
 
 
 @pytest.mark.timeout(240)
-@pytest.mark.parametrize("controller", ["quad_pid"])
+@pytest.mark.parametrize("controller", ["quad_pid", "stsmc"])
 def test_mavsdk_takeoff_mission_land(tmp_path, free_tcp_port, free_udp_port, mcast_bus, controller):
+    """quad_pid flies the legs heading along them (yaw NaN, 0 -> 90 -> 180 deg); stsmc with a fixed heading:
+    it tumbles when its yaw reference wraps through 180 deg (reported to its owner, NOTES-quad.md)."""
     s = _stack(tmp_path, free_tcp_port, free_udp_port, mcast_bus, controller)
     try:
-        out = asyncio.run(fly(free_udp_port))
+        out = asyncio.run(fly(free_udp_port, 0.0 if controller == "stsmc" else math.nan))
     finally:
         s.stop()  # flushes the truth log
     assert out["in_air0"] is False
