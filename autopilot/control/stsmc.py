@@ -30,10 +30,12 @@ Blocks (signs re-derived, shared/seeds/READINGS.md):
   -STS_LEAK6 (theta6 - theta6_nom(m_hat)) towards the theta6 of the file's inertia scaled by m_hat / m
   (section 5: inertia proportional to mass). Without them the sign law drifts to its bounds in a few seconds
   (the rate loop limit-cycles against the motor lag) and the vehicle tumbles after the last release.
-- Disturbance estimate (ours, STS_DIST = 1; stsmc_parts.DitherDisturbanceEstimator): a 3 Hz excitation of
-  STS_DITHER m/s^2 on U lets a recursive least-squares fit separate 1/m from w8; w8_hat enters (15) and (16).
-  notify_release() (the mission knows when it drops a load) holds w8_hat for STS_WHOLD s and re-seeds 1/m
-  from the finite-time estimate. Measured numbers in docs/multicopter.md.
+- Disturbance estimate (ours, the paper's future work). STS_DIST = 1: stsmc_parts.
+  ReleaseReferencedDisturbanceObserver: w8_hat = LPF(y - phi / m_ref) with a reference mass taken from (16)
+  once it converged after take-off and re-identified over STS_WWIN s after each release (notify_release(),
+  the mission knows when it drops a load); w8_hat enters (15) and (16), so (16) converges to the true mass in
+  wind. STS_DIST = 2: the older excitation (STS_DITHER m/s^2 at STS_FDITHER Hz on U) with a recursive
+  least-squares fit of 1/m (stsmc_parts.DitherDisturbanceEstimator). Measured numbers in docs/multicopter.md.
 
 Numbers: section 5 gives K1 = [9, 6], gamma = 2.5, kappa1 = 0.2818, rho1 = 0.1, K21 = [4 0 3 0; 0 4 0 3],
 kappa21 = 0.1961, rho21 = 0.1, Lambda = diag(4, 4, 2), M = diag(8, 8, 3). Chosen (not in the paper):
