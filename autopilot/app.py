@@ -373,6 +373,9 @@ class AutopilotApp:
         volt = next((e.voltage for e in escs if e.voltage > 0), 16.0)
         amps = sum(e.current for e in escs)
         tele = dict(self.core.controller.telemetry())
+        if self.payload is not None:  # payloads released, as the gripper reports (-1: not heard yet)
+            rel = self.payload.counter.reported
+            tele["pld_rel"] = float(-1 if rel is None else rel)
         return VehicleView(
             time_boot_ms=int((time.monotonic() - self._t0) * 1000),
             eta=eta,

@@ -162,6 +162,8 @@ def test_payload_release_commands(tmp_path, free_tcp_port, free_udp_port, mcast_
         text = gcs.wait("STATUSTEXT", 10, cond=lambda m: "no payload left" in m.text)
         assert text.severity == M.MAV_SEVERITY_WARNING
         assert gcs.command(M.MAV_CMD_DO_SET_SERVO, 5, 1900) == M.MAV_RESULT_UNSUPPORTED
+        # the gripper's actuator.Status comes back over CAN: the autopilot streams it as pld_rel
+        gcs.wait("NAMED_VALUE_FLOAT", 30, cond=lambda m: m.name == "pld_rel" and m.value == 3.0)
     finally:
         gcs.close()
         s.stop()
