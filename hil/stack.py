@@ -32,7 +32,7 @@ class StackConfig:
     bus: str = "mcast:0"
     lockstep: bool = False
     seed: int = 0
-    rate_hz: float = 50.0
+    rate_hz: float | None = None  # None: the autopilot's default for the vehicle kind (50 Hz, quad 250 Hz)
     param_file: str | None = None
     truth_log: str | None = None
     sim_args: list[str] = field(default_factory=list)
@@ -84,9 +84,9 @@ class StackConfig:
             self.controller,
             "--personality",
             self.personality,
-            "--rate",
-            str(self.rate_hz),
         ]
+        if self.rate_hz is not None:
+            argv += ["--rate", str(self.rate_hz)]
         for p in self.gcs_ports:
             argv += ["--gcs", f"udpout:127.0.0.1:{p}"]
         if self.lockstep:
