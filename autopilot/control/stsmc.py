@@ -70,6 +70,14 @@ SIGMA_MAX = np.array([3.0, 3.0, 1.0])  # N, N, N m (u2, u3 in N; u4 in N m)
 RATE_MAX = np.array([4.0, 4.0, 2.0])  # rad/s, desired body-rate limit
 
 
+YAW_FRAME_SWITCH = math.radians(60.0)  # re-centre the controller's yaw frame beyond this yaw reference offset
+
+
+def _wrap(a: float) -> float:
+    """Angle wrapped to [-pi, pi] (rad)."""
+    return math.atan2(math.sin(a), math.cos(a))
+
+
 def _quad_a(k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A = [[0, I], [-Kp, -Kv]] and B = [0; I] of a double integrator under PD gains k = (Kp, Kv) per axis."""
     n = k.shape[1]
@@ -260,6 +268,8 @@ class STSMCController(Controller):
         self.err = np.zeros(4)
         self.z6 = np.zeros(3)
         self.xd = np.zeros(3)
+        self._xq_prev: np.ndarray | None = None
+        self._psi0: float | None = None
         self._was_clamped = False
 
     def notify_release(self) -> None:
@@ -275,6 +285,37 @@ class STSMCController(Controller):
         out, self._status = self._status, []
         return out
 
+    def _in_yaw_frame(self, eta: np.ndarray, ref: Reference) -> tuple[np.ndarray, Reference]:
+        """eta and ref in an earth frame yawed by psi0 (NED rotated about down); psi0 is re-centred midway
+        between the yaw and its reference when either is more than YAW_FRAME_SWITCH away from it. Why: the
+        attitude error of (27)-(35) is the quaternion's vector part, whose yaw part sin(psi / 2) loses its
+        gain near psi = +-180 deg (x1 -> 0); in a frame near the yaw the vehicle always flies near x1 = 1. tau
+        is in the body frame, which the rotation does not touch; the estimator (30)-(34) restarts at a
+        re-centring."""
+        psi_r, psi = float(ref.eta_r[5]), float(eta[5])
+        far = self._psi0 is None or max(abs(_wrap(psi_r - self._psi0)), abs(_wrap(psi - self._psi0)))
+        if self._psi0 is None or far > YAW_FRAME_SWITCH:
+            first = self._psi0 is None
+            if not first:
+                self.att_est.reset()
+            mid = _wrap(psi + 0.5 * _wrap(psi_r - psi))  # both within 90 deg of the frame, even for a U-turn
+            self._psi0 = 0.0 if first and max(abs(psi_r), abs(psi)) <= YAW_FRAME_SWITCH else mid
+            self._xq_prev = None
+        if self._psi0 == 0.0:
+            return eta, ref
+        c, s = math.cos(self._psi0), math.sin(self._psi0)
+        r2 = np.array([[c, s], [-s, c]])  # NED -> frame yawed by psi0, horizontal part
+
+        def turn(x: np.ndarray, yaw: bool) -> np.ndarray:
+            out = np.array(x, dtype=float)
+            out[:2] = r2 @ out[:2]
+            if yaw:
+                out[5] = _wrap(out[5] - self._psi0)
+            return out
+
+        ref_f = Reference(turn(ref.eta_r, True), turn(ref.eta_r_dot, False), turn(ref.eta_r_ddot, False))
+        return turn(eta, True), ref_f
+
     # -- the law ----------------------------------------------------------------------------------------
     def update(self, t: float, eta: np.ndarray, nu: np.ndarray, ref: Reference) -> np.ndarray:
         eta, nu = self._checked_state(t, eta, nu, ref)
@@ -284,14 +325,19 @@ class STSMCController(Controller):
         v = self._values
         g = self.g
         adapt = self.adaptive
+        eta_house, ref_house = eta, ref
+        eta, ref = self._in_yaw_frame(eta, ref)
         # -- house frames -> paper frames (z up)
         r_nb = rot_nb(eta[3], eta[4], eta[5])
         vel = S_FLIP * (r_nb @ nu[:3])  # earth NWU velocity
         pos = S_FLIP * eta[:3]
         q = euler_to_quat(eta[3], eta[4], eta[5])
         xq = np.array([q[0], q[1], -q[2], -q[3]])
-        if xq[0] < 0:
+        # double cover: keep the quaternion continuous in time (x1 may go negative past psi = +-180 deg)
+        ref_q = self._xq_prev if self._xq_prev is not None else np.array([1.0, 0.0, 0.0, 0.0])
+        if float(xq @ ref_q) < 0:
             xq = -xq
+        self._xq_prev = xq
         x1, x3, x5, x13 = xq
         w_b = S_FLIP * nu[3:]
         pr, vr, ar = S_FLIP * ref.eta_r[:3], S_FLIP * ref.eta_r_dot[:3], S_FLIP * ref.eta_r_ddot[:3]
@@ -334,6 +380,11 @@ class STSMCController(Controller):
         if n35 > lim:
             x35d *= lim / n35
         x13r = x13_from_yaw(psi_r, float(x35d[0]), float(x35d[1]))
+        # (26) has two roots with the same yaw, (x1d, x13r) and (-x1d, -x13r): take the one nearer the current
+        # quaternion, or a reference crossing +-180 deg asks for a turn the long way round
+        x1d = math.sqrt(max(1.0 - float(x35d @ x35d) - x13r * x13r, 0.0))
+        if x1d * x1 + x13r * x13 < 0.0:
+            x13r = -x13r
         xd = np.array([x35d[0], x35d[1], x13r])
         # -- attitude kinematics (26)-(35)
         z5 = xd - np.array([x3, x5, x13])
@@ -373,6 +424,7 @@ class STSMCController(Controller):
         self.tau = np.array([0.0, 0.0, -u1, m_frd[0], m_frd[1], m_frd[2]])
         self.t_last = float(t)
         self.u1, self.u_alt, self.xd, self.z6, self.w_d = u1, u_alt, xd, z6, w_d
+        eta, ref = eta_house, ref_house
         dpsi = math.atan2(math.sin(ref.eta_r[5] - eta[5]), math.cos(ref.eta_r[5] - eta[5]))
         self.err = np.array([ref.eta_r[0] - eta[0], ref.eta_r[1] - eta[1], ref.eta_r[2] - eta[2], dpsi])
         return self.tau.copy()

@@ -318,3 +318,40 @@ def test_release_observer_identifies_the_new_mass_under_a_steady_disturbance():
             assert est.m_hat == pytest.approx(7.96, rel=0.02) and dob.w8_hat == pytest.approx(w8, abs=0.05)
     assert dob.identified and dob.identified[-1] == pytest.approx(4.50, rel=0.01)
     assert est.m_hat == pytest.approx(4.50, rel=0.02)
+
+
+@pytest.mark.parametrize(
+    ("label", "psi0_deg", "psi_deg"),
+    [
+        ("ramp through +-180", 90.0, lambda t: 90.0 + 180.0 * min(max((t - 4.0) / 6.0, 0.0), 1.0)),
+        ("U-turn", 0.0, lambda t: 0.0 if t < 4.0 else 179.0),
+    ],
+)
+def test_yaw_reference_crossing_180_deg_neither_tumbles_nor_turns_the_long_way(label, psi0_deg, psi_deg):
+    """quad-ap's report: a yaw reference wrapping from +180 to -180 deg made stsmc tumble (roll 91 deg). The
+    controller now keeps the quaternion continuous, picks the root of (26) nearest the current attitude and
+    works in a yaw frame re-centred near the yaw (the vector-part error loses its yaw gain at 180 deg)."""
+    c = STSMCController(QUAD)
+    plant = MulticopterPlant(QUAD)
+    for _ in range(3):
+        plant.release_payload()
+    plant.reset(eta0=[0, 0, -5, 0, 0, math.radians(psi0_deg)], hover=True)
+    mix = QuadMixer(QUAD)
+    worst_tilt, worst_yaw = 0.0, 0.0
+    for k in range(int(12.0 / c.h)):
+        t = k * c.h
+        psi_r = math.atan2(math.sin(math.radians(psi_deg(t))), math.cos(math.radians(psi_deg(t))))
+        ref = Reference(np.array([0.0, 0.0, -5.0, 0.0, 0.0, psi_r]))
+        plant.set_thruster_commands(mix.commands(c.update(t, plant.eta(), plant.nu(), ref)))
+        c.rotor_momentum = mix.rotor_momentum()
+        plant.advance(c.h)
+        e = plant.eta()
+        worst_tilt = max(worst_tilt, abs(e[3]), abs(e[4]))
+        if label.startswith("ramp") and t > 5.0:
+            worst_yaw = max(worst_yaw, abs(math.atan2(math.sin(psi_r - e[5]), math.cos(psi_r - e[5]))))
+    assert worst_tilt < math.radians(10.0)  # it used to tumble
+    assert worst_yaw < math.radians(15.0)  # no 180 deg excursion (measured 6 deg lag on the 30 deg/s ramp)
+    assert abs(math.atan2(math.sin(psi_r - plant.eta()[5]), math.cos(psi_r - plant.eta()[5]))) < math.radians(
+        3
+    )
+    assert plant.eta()[:3] == pytest.approx([0.0, 0.0, -5.0], abs=0.1)
