@@ -118,6 +118,62 @@ def test_mavsdk_takeoff_mission_land(tmp_path, free_tcp_port, free_udp_port, mca
     assert np.hypot(*(pos[-1, :2] - np.array(WAYPOINTS_NED[-1][:2]))) < ACCEPT_M, "landed off the last point"
 
 
+async def fly_rtl(port: int) -> dict:
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.mission import MissionAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    from mavsdk.plugins.mission import MissionItem, MissionPlan
+    from mavsdk.plugins.telemetry import FlightMode
+
+    out: dict = {}
+    async with mavsdk_autopilot(port, timeout_s=30.0) as system:
+        assert system is not None, "MAVSDK saw no autopilot"
+        tel, act, mis = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
+        await _first(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok, 60)
+        await act.set_return_to_launch_altitude(RTL_ALT_M)
+        lat, lon, _ = DEFAULT_ORIGIN.to_geodetic(*RTL_WP[:2], 0.0)
+        item = MissionItem(
+            latitude_deg=lat,
+            longitude_deg=lon,
+            relative_altitude_m=-RTL_WP[2],
+            speed_m_s=SPEED,
+            is_fly_through=False,
+            acceptance_radius_m=ACCEPT_M,
+        )
+        await mis.upload_mission(MissionPlan([item]))
+        await act.arm()
+        await mis.start_mission()  # on the ground: climbs vertically first, then flies the waypoint
+        await _first(mis.subscribe_mission_progress(), lambda p: p.current == p.total, 90)
+        await act.return_to_launch()
+        rtl = FlightMode.RETURN_TO_LAUNCH
+        out["mode_rtl"] = await _first(tel.subscribe_flight_mode(), lambda m: m == rtl)
+        out["armed_end"] = await _first(tel.subscribe_armed(), lambda a: not a, 90)
+        out["in_air_end"] = await _first(tel.subscribe_in_air())
+    return out
+
+
+RTL_ALT_M = 6.0
+RTL_WP = (8.0, 0.0, -3.0)
+
+
+@pytest.mark.timeout(200)
+def test_mavsdk_return_to_launch(tmp_path, free_tcp_port, free_udp_port, mcast_bus):
+    """Mission start on the ground (vertical climb first), one waypoint at 3 m, then RTL: climb to
+    RTL_RETURN_ALT (6 m, set through MAVSDK), fly home, land, disarm."""
+    s = _stack(tmp_path, free_tcp_port, free_udp_port, mcast_bus, "quad_pid")
+    try:
+        out = asyncio.run(fly_rtl(free_udp_port))
+    finally:
+        s.stop()
+    assert out["armed_end"] is False and out["in_air_end"] is False
+    pos = np.load(tmp_path / "truth.npz")["eta"][:, :3]
+    assert float(np.min(np.linalg.norm(pos - np.array(RTL_WP), axis=1))) < ACCEPT_M
+    assert float(np.max(-pos[:, 2])) == pytest.approx(RTL_ALT_M, abs=0.5)
+    low = pos[-pos[:, 2] < 2.0]
+    assert float(np.max(np.hypot(low[:, 0], low[:, 1]))) < 1.0, "left or reached home below 2 m"
+    assert np.hypot(*pos[-1, :2]) < 0.5 and abs(float(pos[-1, 2])) < 0.05
+
+
 class _Gcs(PymavlinkGcs):
     """pymavlink GCS listening where the autopilot sends (udpin), answering to the sender."""
 
