@@ -187,6 +187,7 @@ class MissionGuidance:
         self._last_ref: Reference | None = None
         self._resume: tuple[list[_Target], int] | None = None
         self._actions: list[MissionItem] = []  # due action items, drained by pop_actions()
+        self._start_actions: list[MissionItem] = []  # action items before the first NAV item
         self.launch = np.zeros(3)
         self.launch_yaw = 0.0
         self.mode = "idle"  # idle | mission | hold | rtl | surface
@@ -285,7 +286,7 @@ class MissionGuidance:
         self._idx = 0
         self._leg = None
         self._reached = []
-        self._actions = start_actions
+        self._start_actions = start_actions  # due when the mission is flown (not on upload in HOLD)
         self._phase = "leg" if targets else "done"
         self._resume = None
         self.mode = "mission"
@@ -429,6 +430,9 @@ class MissionGuidance:
             if self._last_ref is None:
                 self._last_ref = Reference(e.copy() * np.array([1, 1, 1, 0, 0, 1]))
             return self._hold_ref()
+        if self.mode == "mission" and self._start_actions:
+            self._actions += self._start_actions
+            self._start_actions = []
         for _ in range(len(self._targets) + 2):  # a few zero-length transitions may chain in one call
             if self._phase == "done":
                 return self._hold_ref()

@@ -2,6 +2,7 @@
 mission's release items, wired onto an AutopilotApp whose core is a MulticopterCore.
 
 Commands (COMMAND_LONG / COMMAND_INT, one COMMAND_ACK each, as PX4 answers them):
+- MAV_CMD_COMPONENT_ARM_DISARM: disarming in the air is DENIED unless forced (param2 21196), as PX4.
 - MAV_CMD_NAV_TAKEOFF: armed only; param7 = altitude AMSL (m; NaN = MIS_TAKEOFF_ALT above the launch
   point, what MAVSDK's action.takeoff sends) -> TAKEOFF mode.
 - MAV_CMD_NAV_LAND: LAND mode (param4 yaw ignored, MAVSDK's action.land). MAV_CMD_NAV_RETURN_TO_LAUNCH and
@@ -19,6 +20,7 @@ import math
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from autopilot.commander import FORCE_ARM_MAGIC
 from autopilot.control.base import ParamSpec
 from autopilot.gcs.commands import ACCEPTED, DENIED, UNSUPPORTED, CommandResult
 from autopilot.gcs.personality import Mode
@@ -94,6 +96,13 @@ def register_commands(app) -> None:
             return _release_result(app)
         return CommandResult(ACCEPTED if p[1] <= SERVO_CLOSED_PWM else DENIED)
 
+    def arm_disarm(p: list) -> CommandResult:
+        forced = _finite(p[1]) and int(p[1]) == FORCE_ARM_MAGIC
+        if _finite(p[0]) and p[0] == 0.0 and commander.armed and not core.landed and not forced:
+            return CommandResult(DENIED, notice="Disarm denied: in air (land first, or force it)")
+        return handler.builtin(M.MAV_CMD_COMPONENT_ARM_DISARM, p)
+
+    handler.register(M.MAV_CMD_COMPONENT_ARM_DISARM, arm_disarm)
     handler.register(M.MAV_CMD_NAV_TAKEOFF, takeoff)
     handler.register(M.MAV_CMD_NAV_LAND, land)
     handler.register(M.MAV_CMD_DO_GRIPPER, gripper)

@@ -41,6 +41,7 @@ from autopilot.multicopter import (
 )
 
 LIFTOFF_M = 0.3  # m above the launch point: airborne
+WARNING_REPEAT_S = 5.0  # the same controller warning at most this often (s)
 DISARM_PREFLIGHT_S = 10.0  # armed on the ground without taking off: disarm after this long (s)
 
 
@@ -56,6 +57,7 @@ class MulticopterCore(AutopilotCore):
         self._idle_since: float | None = None
         self._takeoff_alt: float | None = None  # m above home, from the last NAV_TAKEOFF command
         self.events: list[str] = []  # one-line notices for the GCS (STATUSTEXT), drained by the caller
+        self._warned: dict[str, float] = {}  # controller warning -> when last passed on (s)
 
     def _new_estimator(self) -> AirNavigationEstimator:
         c = self.config
@@ -85,6 +87,7 @@ class MulticopterCore(AutopilotCore):
         out = super().step(t)
         if hasattr(self.controller, "pop_status"):
             out.warnings += list(self.controller.pop_status())
+        out.warnings = [w for w in out.warnings if self._new_warning(t, w)]
         if not np.all(np.isfinite(out.eta)):
             return out
         if not cmd.armed:
@@ -116,6 +119,15 @@ class MulticopterCore(AutopilotCore):
         else:
             self.landed_state = {"takeoff": LANDED_TAKEOFF, "land": LANDED_LANDING}.get(kind, LANDED_IN_AIR)
         return out
+
+    def _new_warning(self, t: float, text: str) -> bool:
+        """False for a text already passed on less than WARNING_REPEAT_S ago (a clamp held for seconds
+        would otherwise flood the GCS with one STATUSTEXT per step)."""
+        last = self._warned.get(text)
+        if last is not None and t - last < WARNING_REPEAT_S:
+            return False
+        self._warned[text] = t
+        return True
 
     def _idle(self, t: float, out: StepOutput) -> None:
         """Armed on the ground: idle spin, controller reset, disarm after DISARM_PREFLIGHT_S."""

@@ -92,9 +92,13 @@ class CommandHandler:
 
     # --- dispatch ------------------------------------------------------------------------------------
     def _dispatch(self, cmd: int, p: list, is_int: bool) -> CommandResult:
-        c = self.commander
         if cmd in self.extra:
             return self.extra[cmd](p)
+        return self.builtin(cmd, p, is_int)
+
+    def builtin(self, cmd: int, p: list, is_int: bool = False) -> CommandResult:
+        """The vehicle-independent handling of `cmd` (a registered handler may fall back on it)."""
+        c = self.commander
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
             if not _finite(p[0]) or p[0] not in (0.0, 1.0):
                 return CommandResult(DENIED, notice="Arm: param1 must be 0 or 1")

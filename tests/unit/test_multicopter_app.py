@@ -140,3 +140,27 @@ def test_mission_release_item_refused_keeps_going(rig):
     multicopter_app.run_actions(app, [item])
     sev, text = app.gcs.texts[-1]
     assert sev == M.MAV_SEVERITY_WARNING and text.startswith("Mission item 5:") and "no payload left" in text
+
+
+def test_disarm_in_air_needs_force(rig):
+    app, *_ = rig
+    app.commander.arm(force=True)
+    app.core.landed = False
+    res, notice = send(app, M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+    assert res == M.MAV_RESULT_DENIED and "in air" in notice and app.commander.armed
+    assert send(app, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)[0] == M.MAV_RESULT_ACCEPTED
+    assert not app.commander.armed
+    app.commander.arm(force=True)
+    app.core.landed = True
+    assert send(app, M.MAV_CMD_COMPONENT_ARM_DISARM, 0)[0] == M.MAV_RESULT_ACCEPTED
+    assert not app.commander.armed
+    assert send(app, M.MAV_CMD_COMPONENT_ARM_DISARM, math.nan)[0] == M.MAV_RESULT_DENIED
+
+
+def test_repeated_controller_warnings_are_rate_limited(rig):
+    app, *_ = rig
+    core = app.core
+    assert core._new_warning(0.0, "stsmc: mass estimate clamped")
+    assert not core._new_warning(4.9, "stsmc: mass estimate clamped")
+    assert core._new_warning(1.0, "another line")
+    assert core._new_warning(5.1, "stsmc: mass estimate clamped")

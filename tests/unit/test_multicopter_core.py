@@ -218,3 +218,20 @@ def test_px4_multicopter_modes():
     assert sub.decode(land) is Mode.SURFACE and sub.decode(takeoff) is None
     for mode in Mode:
         assert air.decode(air.encode(mode)) is not None
+
+
+def test_leading_release_item_waits_for_the_mission():
+    """A DO_GRIPPER before any NAV item is due when the mission is flown, not when it is uploaded in HOLD."""
+    from autopilot.air_guidance import AirGuidance
+
+    g = AirGuidance(DEFAULT_ORIGIN)
+    eta = np.zeros(6)
+    g.load([_item(0, 211, param2=0.0), _item(1, 16, n=2.0, alt=3.0)], eta)
+    g.hold(eta)
+    g.reference(0.0, eta)
+    assert g.pop_actions() == []
+    g.load([_item(0, 211, param2=0.0), _item(1, 16, n=2.0, alt=3.0)], eta)
+    g.reference(0.1, eta)
+    assert [a.seq for a in g.pop_actions()] == [0]
+    g.reference(0.2, eta)
+    assert g.pop_actions() == []
