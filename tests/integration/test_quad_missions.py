@@ -96,11 +96,10 @@ async def fly(port: int, yaw_deg: float = math.nan) -> dict:
 @pytest.mark.timeout(240)
 @pytest.mark.parametrize("controller", ["quad_pid", "stsmc"])
 def test_mavsdk_takeoff_mission_land(tmp_path, free_tcp_port, free_udp_port, mcast_bus, controller):
-    """quad_pid flies the legs heading along them (yaw NaN, 0 -> 90 -> 180 deg); stsmc with a fixed heading:
-    it tumbles when its yaw reference wraps through 180 deg (reported to its owner, NOTES-quad.md)."""
+    """Both controllers fly the legs heading along them (yaw NaN: 0 -> 90 -> 180 deg, through the wrap)."""
     s = _stack(tmp_path, free_tcp_port, free_udp_port, mcast_bus, controller)
     try:
-        out = asyncio.run(fly(free_udp_port, 0.0 if controller == "stsmc" else math.nan))
+        out = asyncio.run(fly(free_udp_port))
     finally:
         s.stop()  # flushes the truth log
     assert out["in_air0"] is False
