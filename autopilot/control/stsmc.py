@@ -184,6 +184,10 @@ class STSMCController(Controller):
 
     def _on_param_changed(self, name: str, value: float) -> None:
         self._gains()
+        if name == "STS_WWIN":  # the observer's settings take effect at once (a GCS may set them in flight)
+            self.dob.window_s = float(value)
+        elif name == "STS_WCUT":
+            self.dob.w_cut = float(value)
         if name in ("STS_M0", "STS_MMIN", "STS_MMAX", "STS_GAMMA", "STS_LAM", "STS_ALPHA"):
             m = self.mass_est
             v = self._values
