@@ -180,6 +180,8 @@ class NavigationEstimator:
         t_prev = self.t_last["imu"]
         self._tick(t, "imu")
         if not self.attitude_init:
+            if np.linalg.norm(acc) < 0.5 * G:  # free fall or a dead sensor: no gravity to level on yet
+                return
             self._init_attitude(acc, mag)
             self.omega = gyr - self.gyro_bias
             return
@@ -281,6 +283,10 @@ class NavigationEstimator:
     def depth_from_pressure(self, abs_pressure_pa: float) -> float:
         """Depth (m, positive down) = (P - P_atm) / (rho g)."""
         return (abs_pressure_pa - self.p_atm) / (self.rho * G)
+
+    def pressure_pa(self, z_ned_m: float) -> float:
+        """Expected absolute pressure (Pa) at depth z (m; 0 above the surface)."""
+        return self.p_atm + self.rho * G * max(z_ned_m, 0.0)
 
     def update_pressure(self, t: float, abs_pressure_pa: float) -> None:
         """Absolute pressure (Pa) -> depth measurement on z."""

@@ -30,10 +30,12 @@ Blocks (signs re-derived, shared/seeds/READINGS.md):
   -STS_LEAK6 (theta6 - theta6_nom(m_hat)) towards the theta6 of the file's inertia scaled by m_hat / m
   (section 5: inertia proportional to mass). Without them the sign law drifts to its bounds in a few seconds
   (the rate loop limit-cycles against the motor lag) and the vehicle tumbles after the last release.
-- Disturbance estimate (ours, STS_DIST = 1; stsmc_parts.DitherDisturbanceEstimator): a 3 Hz excitation of
-  STS_DITHER m/s^2 on U lets a recursive least-squares fit separate 1/m from w8; w8_hat enters (15) and (16).
-  notify_release() (the mission knows when it drops a load) holds w8_hat for STS_WHOLD s and re-seeds 1/m
-  from the finite-time estimate. Measured numbers in docs/multicopter.md.
+- Disturbance estimate (ours, the paper's future work). STS_DIST = 1: stsmc_parts.
+  ReleaseReferencedDisturbanceObserver: w8_hat = LPF(y - phi / m_ref) with a reference mass taken from (16)
+  once it converged after take-off and re-identified over STS_WWIN s after each release (notify_release(),
+  the mission knows when it drops a load); w8_hat enters (15) and (16), so (16) converges to the true mass in
+  wind. STS_DIST = 2: the older excitation (STS_DITHER m/s^2 at STS_FDITHER Hz on U) with a recursive
+  least-squares fit of 1/m (stsmc_parts.DitherDisturbanceEstimator). Measured numbers in docs/multicopter.md.
 
 Numbers: section 5 gives K1 = [9, 6], gamma = 2.5, kappa1 = 0.2818, rho1 = 0.1, K21 = [4 0 3 0; 0 4 0 3],
 kappa21 = 0.1961, rho21 = 0.1, Lambda = diag(4, 4, 2), M = diag(8, 8, 3). Chosen (not in the paper):
@@ -54,6 +56,7 @@ from autopilot.control.stsmc_parts import (
     S_FLIP,
     DesiredQuaternionEstimator,
     DitherDisturbanceEstimator,
+    ReleaseReferencedDisturbanceObserver,
     SuperTwistingMassEstimator,
     b22,
     hinf_riccati,
@@ -65,6 +68,14 @@ from autopilot.kinematics import euler_to_quat, rot_nb
 C1TC1 = np.array([[1.806, 1.158], [1.158, 2.532]])  # READINGS.md: reproduces the paper's P1
 SIGMA_MAX = np.array([3.0, 3.0, 1.0])  # N, N, N m (u2, u3 in N; u4 in N m)
 RATE_MAX = np.array([4.0, 4.0, 2.0])  # rad/s, desired body-rate limit
+
+
+YAW_FRAME_SWITCH = math.radians(60.0)  # re-centre the controller's yaw frame beyond this yaw reference offset
+
+
+def _wrap(a: float) -> float:
+    """Angle wrapped to [-pi, pi] (rad)."""
+    return math.atan2(math.sin(a), math.cos(a))
 
 
 def _quad_a(k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -133,7 +144,15 @@ class STSMCController(Controller):
                 ParamSpec("STS_DZ6", 0.05, 0.0, 5.0, "rad/s", "dead zone of z6 in (38)"),
                 ParamSpec("STS_LEAK6", 0.2, 0.0, 10.0, "1/s", "leakage of theta6 to nominal"),
                 ParamSpec("STS_ADAPT", 1.0 if adaptive else 0.0, 0.0, 1.0, "", "1 adapt m, theta6; 0 off"),
-                ParamSpec("STS_DIST", 1.0 if disturbance_estimate else 0.0, 0.0, 1.0, "", "1 w8 estimate"),
+                ParamSpec(
+                    "STS_DIST",
+                    1.0 if disturbance_estimate else 0.0,
+                    0.0,
+                    2.0,
+                    "",
+                    "w8 estimate: 0 off (paper), 1 release-referenced observer, 2 dither + RLS",
+                ),
+                ParamSpec("STS_WWIN", 0.3, 0.02, 2.0, "s", "identification window after a release"),
                 ParamSpec("STS_DITHER", 0.6, 0.0, 3.0, "m/s^2", "excitation amplitude (STS_DIST)"),
                 ParamSpec("STS_FDITHER", 3.0, 0.5, 20.0, "Hz", "excitation frequency (STS_DIST)"),
                 ParamSpec("STS_WHOLD", 1.5, 0.0, 10.0, "s", "hold of w8_hat after a release"),
@@ -165,6 +184,10 @@ class STSMCController(Controller):
 
     def _on_param_changed(self, name: str, value: float) -> None:
         self._gains()
+        if name == "STS_WWIN":  # the observer's settings take effect at once (a GCS may set them in flight)
+            self.dob.window_s = float(value)
+        elif name == "STS_WCUT":
+            self.dob.w_cut = float(value)
         if name in ("STS_M0", "STS_MMIN", "STS_MMAX", "STS_GAMMA", "STS_LAM", "STS_ALPHA"):
             m = self.mass_est
             v = self._values
@@ -194,6 +217,15 @@ class STSMCController(Controller):
     def uses_disturbance_estimate(self) -> bool:
         return self._values["STS_DIST"] >= 0.5
 
+    @property
+    def disturbance_mode(self) -> int:
+        """0: none (the paper), 1: release-referenced observer, 2: dither + RLS."""
+        return round(self._values["STS_DIST"])
+
+    def _w8_hat(self) -> float:
+        mode = self.disturbance_mode
+        return self.dob.w8_hat if mode == 1 else self.dist_est.w8_hat if mode == 2 else 0.0
+
     def theta6_nominal(self, mass_kg: float | None = None) -> np.ndarray:
         """theta6 (36) at the vehicle file's inertia, scaled to mass_kg when the file says the inertia scales
         with mass (seed 004 section 5): [1/b1, a1/b1, a2/b1, 1/b2, a3/b2, a4/b2, 1/b3, a5/b3]."""
@@ -222,6 +254,9 @@ class STSMCController(Controller):
             v["STS_MMIN"],
             v["STS_MMAX"],
         )
+        self.dob = ReleaseReferencedDisturbanceObserver(
+            self.h, self.motor_tau, v["STS_WCUT"], v["STS_WWIN"], m_min=v["STS_MMIN"], m_max=v["STS_MMAX"]
+        )
         self.att_est = DesiredQuaternionEstimator(
             v["STS_ALPHA1"], v["STS_ALPHA2"], v["STS_GAMMA1"], v["STS_GAMMA2"]
         )
@@ -237,18 +272,53 @@ class STSMCController(Controller):
         self.err = np.zeros(4)
         self.z6 = np.zeros(3)
         self.xd = np.zeros(3)
+        self._xq_prev: np.ndarray | None = None
+        self._psi0: float | None = None
         self._was_clamped = False
 
     def notify_release(self) -> None:
-        """Told by the mission when it releases a payload. Only the disturbance estimate (STS_DIST) uses it:
-        w8_hat is held for STS_WHOLD s while the finite-time mass estimate re-converges, and its RLS
-        covariance is opened. The paper's estimator needs no notice."""
+        """Told by the mission when it releases a payload. Only the disturbance estimates use it: the
+        release-referenced observer (STS_DIST = 1) identifies the new 1/m over STS_WWIN s with w8 held on its
+        trend; the dither RLS (STS_DIST = 2) holds w8_hat for STS_WHOLD s and opens its covariance. The
+        paper's estimator (16) needs no notice."""
+        self.dob.release()
         self.dist_est.hold(self._values["STS_WHOLD"])
 
     def pop_status(self) -> list[str]:
         """STATUSTEXT-worthy messages since the last call (e.g. the mass estimate hit a bound)."""
         out, self._status = self._status, []
         return out
+
+    def _in_yaw_frame(self, eta: np.ndarray, ref: Reference) -> tuple[np.ndarray, Reference]:
+        """eta and ref in an earth frame yawed by psi0 (NED rotated about down); psi0 is re-centred midway
+        between the yaw and its reference when either is more than YAW_FRAME_SWITCH away from it. Why: the
+        attitude error of (27)-(35) is the quaternion's vector part, whose yaw part sin(psi / 2) loses its
+        gain near psi = +-180 deg (x1 -> 0); in a frame near the yaw the vehicle always flies near x1 = 1. tau
+        is in the body frame, which the rotation does not touch; the estimator (30)-(34) restarts at a
+        re-centring."""
+        psi_r, psi = float(ref.eta_r[5]), float(eta[5])
+        far = self._psi0 is None or max(abs(_wrap(psi_r - self._psi0)), abs(_wrap(psi - self._psi0)))
+        if self._psi0 is None or far > YAW_FRAME_SWITCH:
+            first = self._psi0 is None
+            if not first:
+                self.att_est.reset()
+            mid = _wrap(psi + 0.5 * _wrap(psi_r - psi))  # both within 90 deg of the frame, even for a U-turn
+            self._psi0 = 0.0 if first and max(abs(psi_r), abs(psi)) <= YAW_FRAME_SWITCH else mid
+            self._xq_prev = None
+        if self._psi0 == 0.0:
+            return eta, ref
+        c, s = math.cos(self._psi0), math.sin(self._psi0)
+        r2 = np.array([[c, s], [-s, c]])  # NED -> frame yawed by psi0, horizontal part
+
+        def turn(x: np.ndarray, yaw: bool) -> np.ndarray:
+            out = np.array(x, dtype=float)
+            out[:2] = r2 @ out[:2]
+            if yaw:
+                out[5] = _wrap(out[5] - self._psi0)
+            return out
+
+        ref_f = Reference(turn(ref.eta_r, True), turn(ref.eta_r_dot, False), turn(ref.eta_r_ddot, False))
+        return turn(eta, True), ref_f
 
     # -- the law ----------------------------------------------------------------------------------------
     def update(self, t: float, eta: np.ndarray, nu: np.ndarray, ref: Reference) -> np.ndarray:
@@ -259,14 +329,19 @@ class STSMCController(Controller):
         v = self._values
         g = self.g
         adapt = self.adaptive
+        eta_house, ref_house = eta, ref
+        eta, ref = self._in_yaw_frame(eta, ref)
         # -- house frames -> paper frames (z up)
         r_nb = rot_nb(eta[3], eta[4], eta[5])
         vel = S_FLIP * (r_nb @ nu[:3])  # earth NWU velocity
         pos = S_FLIP * eta[:3]
         q = euler_to_quat(eta[3], eta[4], eta[5])
         xq = np.array([q[0], q[1], -q[2], -q[3]])
-        if xq[0] < 0:
+        # double cover: keep the quaternion continuous in time (x1 may go negative past psi = +-180 deg)
+        ref_q = self._xq_prev if self._xq_prev is not None else np.array([1.0, 0.0, 0.0, 0.0])
+        if float(xq @ ref_q) < 0:
             xq = -xq
+        self._xq_prev = xq
         x1, x3, x5, x13 = xq
         w_b = S_FLIP * nu[3:]
         pr, vr, ar = S_FLIP * ref.eta_r[:3], S_FLIP * ref.eta_r_dot[:3], S_FLIP * ref.eta_r_ddot[:3]
@@ -274,10 +349,10 @@ class STSMCController(Controller):
         # -- altitude (14)-(16)
         zeta1 = np.array([pr[2] - pos[2], vr[2] - vel[2]])
         v1 = -float(self.p1[1] @ zeta1)
-        w8_hat = self.dist_est.w8_hat if self.uses_disturbance_estimate else 0.0
+        w8_hat = self._w8_hat()
         u_alt = g + ar[2] + float(self.k1 @ zeta1) - v1 - w8_hat
         dither = 0.0
-        if self.uses_disturbance_estimate:
+        if self.disturbance_mode == 2:
             dither = self.dist_est.dither(t, v["STS_DITHER"])
         r33 = max(x1 * x1 + x13 * x13 - x3 * x3 - x5 * x5, 0.3)
         m_hat = self.mass_est.m_hat
@@ -290,7 +365,9 @@ class STSMCController(Controller):
                 f"stsmc: mass estimate clamped to [{self.mass_est.m_min:.2f}, {self.mass_est.m_max:.2f}] kg"
             )
         self._was_clamped = self.mass_est.clamped
-        if self.uses_disturbance_estimate:
+        if self.disturbance_mode == 1:
+            self.dob.step(vel[2], thrust_up, g, self.mass_est.m_hat)
+        elif self.disturbance_mode == 2:
             seed = self.mass_est.m_hat if v["STS_WSEED"] >= 0.5 else None
             self.dist_est.step(vel[2], thrust_up, g, seed)
         # -- horizontal (21)-(25)
@@ -307,6 +384,11 @@ class STSMCController(Controller):
         if n35 > lim:
             x35d *= lim / n35
         x13r = x13_from_yaw(psi_r, float(x35d[0]), float(x35d[1]))
+        # (26) has two roots with the same yaw, (x1d, x13r) and (-x1d, -x13r): take the one nearer the current
+        # quaternion, or a reference crossing +-180 deg asks for a turn the long way round
+        x1d = math.sqrt(max(1.0 - float(x35d @ x35d) - x13r * x13r, 0.0))
+        if x1d * x1 + x13r * x13 < 0.0:
+            x13r = -x13r
         xd = np.array([x35d[0], x35d[1], x13r])
         # -- attitude kinematics (26)-(35)
         z5 = xd - np.array([x3, x5, x13])
@@ -346,6 +428,7 @@ class STSMCController(Controller):
         self.tau = np.array([0.0, 0.0, -u1, m_frd[0], m_frd[1], m_frd[2]])
         self.t_last = float(t)
         self.u1, self.u_alt, self.xd, self.z6, self.w_d = u1, u_alt, xd, z6, w_d
+        eta, ref = eta_house, ref_house
         dpsi = math.atan2(math.sin(ref.eta_r[5] - eta[5]), math.cos(ref.eta_r[5] - eta[5]))
         self.err = np.array([ref.eta_r[0] - eta[0], ref.eta_r[1] - eta[1], ref.eta_r[2] - eta[2], dpsi])
         return self.tau.copy()
@@ -358,7 +441,8 @@ class STSMCController(Controller):
         return {
             "sts_mhat": float(self.mass_est.m_hat),
             "sts_mdith": float(self.dist_est.mass),
-            "sts_w8": float(self.dist_est.w8_hat),
+            "sts_w8": float(self._w8_hat()),
+            "sts_mref": float(self.dob.mass_ref),
             "sts_eps1": float(self.mass_est.eps1),
             "sts_ex": float(self.err[0]),
             "sts_ey": float(self.err[1]),
