@@ -212,4 +212,5 @@ def test_truth_log_mass_column(tmp_path):
         log.close()
     z = load_truth_log(tmp_path / "t.npz")
     assert z["mass_kg"].tolist() == [9.46, 7.96] and z["thruster_forces"].shape == (2, 4)
-    assert (tmp_path / "t.csv").read_text().splitlines()[0].endswith("f3,mass_kg")
+    assert (tmp_path / "t.csv").read_text().splitlines()[0].endswith("f3,mass_kg,faults")
+    assert load_truth_log(tmp_path / "t.csv")["mass_kg"].tolist() == [9.46, 7.96]
