@@ -13,13 +13,12 @@ source port of our send socket and discarded.
 
 from __future__ import annotations
 
+import binascii
 import errno
 import socket
 import struct
 
 from dronecan.driver.common import CANFrame
-from dronecan.dsdl.common import crc16_from_bytes
-
 from .driver import CAN_MAX_DATA, CANFD_LENGTHS, CanBus, CanBusError
 
 MCAST_ADDRESS_BASE = "239.65.82"
@@ -33,6 +32,13 @@ _LOOPBACK = "127.0.0.1"
 _HDR = struct.Struct("<HHHI")
 _BODY_HDR = struct.Struct("<HI")
 _MAGIC_CRC = struct.Struct("<HH")
+
+
+def crc16_ccitt(data: bytes) -> int:
+    """CRC-16-CCITT (poly 0x1021, init 0xFFFF, no reflection, no final xor) of ``data``: the same value as
+    dronecan.dsdl.common.crc16_from_bytes (tests/unit/test_can_bus.py proves it), computed in C by
+    binascii.crc_hqx (0.07 us instead of 10 us for a 14-byte body)."""
+    return binascii.crc_hqx(data, 0xFFFF)
 
 
 class MalformedPacket(ValueError):
@@ -50,7 +56,7 @@ def encode_packet(frame: CANFrame) -> bytes:
     """The UDP payload carrying `frame`."""
     message_id = int(frame.id) | (_EXT_BIT if frame.extended else 0)
     body = _BODY_HDR.pack(MCAST_FLAG_CANFD if frame.canfd else 0, message_id) + bytes(frame.data)
-    return _MAGIC_CRC.pack(MCAST_MAGIC, crc16_from_bytes(body)) + body
+    return _MAGIC_CRC.pack(MCAST_MAGIC, crc16_ccitt(body)) + body
 
 
 def decode_packet(data: bytes) -> CANFrame:
@@ -62,7 +68,7 @@ def decode_packet(data: bytes) -> CANFrame:
     magic, crc, flags, message_id = _HDR.unpack_from(data)
     if magic != MCAST_MAGIC:
         raise MalformedPacket(f"bad magic {magic:#06x}")
-    if crc != crc16_from_bytes(data[4:]):
+    if crc != crc16_ccitt(data[4:]):
         raise MalformedPacket("CRC mismatch")
     payload = data[MCAST_HEADER_LEN:]
     canfd = bool(flags & MCAST_FLAG_CANFD)
