@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from autopilot.allocation_kernels import inverse_curves, saturated_allocation
+
 
 class ThrustAllocator:
     """Pseudo-inverse allocation with direction-preserving saturation over the enabled thrusters."""
@@ -30,6 +32,12 @@ class ThrustAllocator:
             raise ValueError(f"{len(thrusters)} thrusters but B has {self.n} columns")
         self.curves = [th.curve for th in thrusters]
         self._tables = [self._inverse_table(cv) for cv in self.curves]
+        # the same tables padded into one array per axis for the compiled lookup (allocation_kernels)
+        self._lengths = np.array([len(ft) for ft, _ in self._tables], dtype=np.int64)
+        self._f_tab = np.zeros((self.n, int(self._lengths.max())))
+        self._c_tab = np.zeros_like(self._f_tab)
+        for i, (ft, ct) in enumerate(self._tables):
+            self._f_tab[i, : len(ft)], self._c_tab[i, : len(ct)] = ft, ct
         self.f_max = np.array([abs(float(th.max_forward_n)) for th in thrusters])
         self.f_min = -np.array([abs(float(th.max_reverse_n)) for th in thrusters])
         self.enabled = np.ones(self.n, dtype=bool)
@@ -68,13 +76,10 @@ class ThrustAllocator:
             raise ValueError(f"tau must have 6 elements, got {t.shape}")
         if not np.all(np.isfinite(t)):
             raise ValueError("tau is not finite")
-        f = self.pinv @ t
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where(f > 0, self.f_max / f, np.where(f < 0, self.f_min / f, np.inf))
-        s = float(min(1.0, np.min(ratio))) if ratio.size else 1.0
-        s = max(s, 0.0)
+        f = np.empty(self.n)
+        s = saturated_allocation(self.pinv, t, self.f_max, self.f_min, f)
         self.last_scale = s
-        return f * s, s
+        return f, s
 
     def allocate(self, tau) -> np.ndarray:
         """f (n, N): minimum-norm f with B f = tau, scaled uniformly into the limits; see last_scale."""
@@ -91,11 +96,9 @@ class ThrustAllocator:
             raise ValueError(f"f must have {self.n} entries, got {fv.shape[0]}")
         if not np.all(np.isfinite(fv)):
             raise ValueError("f is not finite")
-        c = np.zeros(self.n)
-        for i, (f_tab, c_tab) in enumerate(self._tables):
-            if self.enabled[i] and fv[i] != 0.0:
-                c[i] = np.interp(fv[i], f_tab, c_tab)
-        return np.clip(c, -1.0, 1.0)
+        c = np.empty(self.n)
+        inverse_curves(fv, self.enabled, self._f_tab, self._c_tab, self._lengths, c)
+        return c
 
     def tau_to_commands(self, tau) -> tuple[np.ndarray, float]:
         """Both steps: (c, scale)."""

@@ -37,7 +37,7 @@ import math
 import numpy as np
 
 from autopilot.control.base import Controller, ParamSpec, Reference
-from autopilot.kinematics import cross3, jacobian_inv, restoring_forces, rot_nb, t_theta_inv, wrap_angle
+from autopilot.control.pid_kernel import all_finite, pid_law
 
 DOFS = ("X", "Y", "Z", "K", "M", "N")
 WN = (1.0, 1.0, 1.0, 4.0, 4.0, 1.5)  # rad/s per DOF: stiff roll/pitch (small inertia), gentle yaw
@@ -171,40 +171,24 @@ class PIDController(Controller):
         self.saturated = bool(scale < 1.0 - 1e-9)
 
     def update(self, t: float, eta: np.ndarray, nu: np.ndarray, ref: Reference) -> np.ndarray:
-        eta, nu = self._checked_state(t, eta, nu, ref)
+        eta = np.asarray(eta, dtype=float).reshape(-1)
+        nu = np.asarray(nu, dtype=float).reshape(-1)
+        r_ = (ref.eta_r, ref.eta_r_dot, ref.eta_r_ddot)
+        if not (
+            eta.shape == (6,) == nu.shape and math.isfinite(t) and all_finite(eta) and all_finite(nu)
+        ) or not all(all_finite(a) for a in r_):
+            eta, nu = self._checked_state(t, eta, nu, ref)  # raises the one-line error
         if self._in_hold(t):
             return self.tau.copy()  # zero-order hold between samples
         dt = self._elapsed(t)
-
         v = self._values
-        jinv = jacobian_inv(eta)
-        r = rot_nb(eta[3], eta[4], eta[5])
-        err = eta - ref.eta_r
-        err[3:] = wrap_angle(err[3:])
-        e = jinv @ err
-        nu_r = jinv @ ref.eta_r_dot
-        e_v = nu - nu_r
-        a_r = np.zeros(6)
-        a_r[:3] = r.T @ ref.eta_r_ddot[:3] - cross3(nu[3:], r.T @ ref.eta_r_dot[:3])
-        a_r[3:] = t_theta_inv(eta[3], eta[4]) @ ref.eta_r_ddot[3:]
-
-        if dt > 0:
-            zone = np.repeat([v["PID_IZONE_T"], v["PID_IZONE_R"]], 3)
-            e_int = np.concatenate((err[:3], e[3:]))  # position error in NED, attitude error in body
-            new_i = self.integral + np.where(np.abs(e_int) <= zone, e_int, 0.0) * dt
-            if self.saturated:  # conditional integration: only let |I| shrink
-                grow = np.abs(new_i) > np.abs(self.integral)
-                new_i = np.where(grow, self.integral, new_i)
-            self.integral = new_i
-            self._clamp_integral()
-
-        ff = (
-            v["PID_FF_ACC"] * (self.m @ a_r)
-            + v["PID_FF_DAMP"] * (self.d_lin @ nu_r + self.d_quad @ (np.abs(nu_r) * nu_r))
-            + v["PID_FF_G"] * restoring_forces(eta, self.weight_n, self.buoyancy_n, self.r_g, self.r_b)
-        )
-        i_body = np.concatenate((r.T @ self.integral[:3], self.integral[3:]))
-        tau = ff - self.kp * e - self.kd * e_v - self.ki * i_body
+        tau, e, e_v = np.empty(6), np.empty(6), np.empty(6)
+        # the law of the module docstring, compiled (autopilot.control.pid_kernel); integral in place
+        pid_law(
+            eta, nu, *r_, self.integral, self.saturated, dt, self.kp, self.ki, self.kd, self.imax,
+            v["PID_IZONE_T"], v["PID_IZONE_R"], v["PID_FF_ACC"], v["PID_FF_DAMP"], v["PID_FF_G"],
+            self.m, self.d_lin, self.d_quad, self.weight_n, self.buoyancy_n, self.r_g, self.r_b, tau, e, e_v,
+        )  # fmt: skip
         self.tau, self.e, self.e_v, self.t_last = tau, e, e_v, float(t)
         return tau.copy()
 

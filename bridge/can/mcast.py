@@ -19,6 +19,7 @@ import socket
 import struct
 
 from dronecan.driver.common import CANFrame
+
 from .driver import CAN_MAX_DATA, CANFD_LENGTHS, CanBus, CanBusError
 
 MCAST_ADDRESS_BASE = "239.65.82"

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import random
 
+import numpy as np
+import pytest
 from dronecan.dsdl.common import crc16_from_bytes
 
 from bridge.can.mcast import crc16_ccitt
@@ -17,3 +19,117 @@ def test_mcast_crc_equals_dronecan_crc16_on_random_bodies():
             body = bytes(rng.randrange(256) for _ in range(n))
             assert crc16_ccitt(body) == crc16_from_bytes(body)
     assert crc16_ccitt(b"123456789") == 0x29B1  # the check value of CRC-16-CCITT-FALSE
+
+
+# --------------------------------------------------------------------------------------------- PID law
+def _pid_numpy(c, t, eta, nu, ref):
+    """The PID law in its numpy form (the controller's update() before autopilot.control.pid_kernel)."""
+    from autopilot.kinematics import cross3, jacobian_inv, restoring_forces, rot_nb, t_theta_inv, wrap_angle
+
+    if c._in_hold(t):
+        return c.tau.copy()
+    dt = c._elapsed(t)
+    v = c._values
+    jinv = jacobian_inv(eta)
+    r = rot_nb(eta[3], eta[4], eta[5])
+    err = eta - ref.eta_r
+    err[3:] = wrap_angle(err[3:])
+    e = jinv @ err
+    nu_r = jinv @ ref.eta_r_dot
+    e_v = nu - nu_r
+    a_r = np.zeros(6)
+    a_r[:3] = r.T @ ref.eta_r_ddot[:3] - cross3(nu[3:], r.T @ ref.eta_r_dot[:3])
+    a_r[3:] = t_theta_inv(eta[3], eta[4]) @ ref.eta_r_ddot[3:]
+    if dt > 0:
+        zone = np.repeat([v["PID_IZONE_T"], v["PID_IZONE_R"]], 3)
+        e_int = np.concatenate((err[:3], e[3:]))
+        new_i = c.integral + np.where(np.abs(e_int) <= zone, e_int, 0.0) * dt
+        if c.saturated:
+            grow = np.abs(new_i) > np.abs(c.integral)
+            new_i = np.where(grow, c.integral, new_i)
+        c.integral = new_i
+        c._clamp_integral()
+    ff = (
+        v["PID_FF_ACC"] * (c.m @ a_r)
+        + v["PID_FF_DAMP"] * (c.d_lin @ nu_r + c.d_quad @ (np.abs(nu_r) * nu_r))
+        + v["PID_FF_G"] * restoring_forces(eta, c.weight_n, c.buoyancy_n, c.r_g, c.r_b)
+    )
+    i_body = np.concatenate((r.T @ c.integral[:3], c.integral[3:]))
+    tau = ff - c.kp * e - c.kd * e_v - c.ki * i_body
+    c.tau, c.e, c.e_v, c.t_last = tau, e, e_v, float(t)
+    return tau.copy()
+
+
+@pytest.mark.parametrize("vehicle", ["bluerov2-heavy", "auv-6dof", "seed-uuv"])
+def test_compiled_pid_law_equals_numpy_form(vehicle):
+    from autopilot.control.base import Reference
+    from autopilot.control.pid import PIDController
+    from vehicle_sim.vehicle import load_vehicle
+
+    veh = load_vehicle(vehicle)
+    fast, ref_c = PIDController(veh), PIDController(veh)
+    rng = np.random.default_rng(3)
+    for k in range(400):
+        t = 0.02 * k
+        eta = rng.normal(0, [2, 2, 2, 0.3, 0.3, 3.5])
+        nu = rng.normal(0, [0.3, 0.3, 0.3, 0.2, 0.2, 0.2])
+        ref = Reference(rng.normal(0, [2, 2, 2, 0.1, 0.1, 3]), rng.normal(0, 0.2, 6), rng.normal(0, 0.05, 6))
+        if k % 50 == 0:
+            ref = Reference(eta + rng.normal(0, 0.05, 6))  # inside the integration zone
+        sat = bool(k % 7 == 0)
+        fast.saturated = ref_c.saturated = sat
+        a = fast.update(t, eta, nu, ref)
+        b = _pid_numpy(ref_c, t, eta.copy(), nu.copy(), ref)
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(fast.integral, ref_c.integral, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(fast.e, ref_c.e, rtol=1e-12, atol=1e-14)
+    assert np.any(fast.integral != 0)
+
+
+def test_compiled_pid_still_refuses_bad_input():
+    from autopilot.control.base import Reference
+    from autopilot.control.pid import PIDController
+    from vehicle_sim.vehicle import load_vehicle
+
+    c = PIDController(load_vehicle("bluerov2-heavy"))
+    with pytest.raises(ValueError, match="non-finite"):
+        c.update(0.0, [0, 0, np.nan, 0, 0, 0], np.zeros(6), Reference(np.zeros(6)))
+    with pytest.raises(ValueError, match="6 elements"):
+        c.update(0.0, np.zeros(5), np.zeros(6), Reference(np.zeros(6)))
+    bad = Reference(np.zeros(6))
+    bad.eta_r_dot[2] = np.inf
+    with pytest.raises(ValueError, match="non-finite reference"):
+        c.update(0.0, np.zeros(6), np.zeros(6), bad)
+    assert c.t_last is None and not c.integral.any()
+
+
+# --------------------------------------------------------------------------------------------- allocation
+@pytest.mark.parametrize("vehicle", ["bluerov2-heavy", "ac-rov", "auv-6dof"])
+def test_compiled_allocation_equals_numpy_form(vehicle):
+    from autopilot.allocation import ThrustAllocator
+    from vehicle_sim.vehicle import load_vehicle
+
+    al = ThrustAllocator(load_vehicle(vehicle))
+    rng = np.random.default_rng(5)
+    saw_saturation = False
+    for k in range(300):
+        if k == 150 and al.n > 2:
+            mask = np.ones(al.n, dtype=bool)
+            mask[1] = False
+            al.set_enabled(mask)
+        tau = rng.normal(0, 60.0 if k % 3 else 5.0, 6)
+        f, s = al.allocate_with_scale(tau)
+        f_ref = al.pinv @ tau  # the numpy form of the allocator before allocation_kernels
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(f_ref > 0, al.f_max / f_ref, np.where(f_ref < 0, al.f_min / f_ref, np.inf))
+        s_ref = max(float(min(1.0, np.min(ratio))), 0.0)
+        assert s == pytest.approx(s_ref, rel=1e-13)
+        np.testing.assert_allclose(f, f_ref * s_ref, rtol=1e-12, atol=1e-12)
+        saw_saturation |= s < 1.0
+        c = al.commands(f)
+        c_ref = np.zeros(al.n)
+        for i, (f_tab, c_tab) in enumerate(al._tables):
+            if al.enabled[i] and f[i] != 0.0:
+                c_ref[i] = np.interp(f[i], f_tab, c_tab)
+        np.testing.assert_array_equal(c, np.clip(c_ref, -1.0, 1.0))
+    assert saw_saturation

@@ -1,0 +1,48 @@
+"""Compiled inner maths of autopilot.allocation.ThrustAllocator (numba): the per-step pseudo-inverse
+product with direction-preserving saturation, and the tabulated inverse thrust curves.
+
+Same equations as the allocator's docstring, one call each instead of ~15 numpy calls. Forces in N, tau
+body FRD (N / N m), commands normalised [-1, 1].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, fastmath=False)
+def saturated_allocation(pinv, tau, f_max, f_min, f_out) -> float:
+    """f_out = s pinv tau with the largest s in [0, 1] keeping f_min <= f_out <= f_max; returns s."""
+    n = pinv.shape[0]
+    s = 1.0
+    for i in range(n):
+        acc = 0.0
+        for j in range(6):
+            acc += pinv[i, j] * tau[j]
+        f_out[i] = acc
+        if acc > 0:
+            r = f_max[i] / acc
+        elif acc < 0:
+            r = f_min[i] / acc
+        else:
+            r = np.inf
+        if r < s:
+            s = r
+    if s < 0.0:
+        s = 0.0
+    for i in range(n):
+        f_out[i] *= s
+    return s
+
+
+@njit(cache=True, fastmath=False)
+def inverse_curves(f, enabled, f_tab, c_tab, lengths, c_out) -> None:
+    """c_out[i] = np.interp(f[i], f_tab[i, :len], c_tab[i, :len]) for enabled thrusters with f[i] != 0, else
+    0; clipped to [-1, 1]. f_tab / c_tab: one padded row per thruster, lengths its valid entries."""
+    for i in range(f.shape[0]):
+        c = 0.0
+        if enabled[i] and f[i] != 0.0:
+            ln = lengths[i]
+            c = np.interp(f[i], f_tab[i, :ln], c_tab[i, :ln])
+        c_out[i] = min(max(c, -1.0), 1.0)

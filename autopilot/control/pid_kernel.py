@@ -1,0 +1,104 @@
+"""Compiled per-sample law of autopilot.control.pid.PIDController (numba, one call per control sample).
+
+The equations of the PID module docstring written out on scalars and 6-vectors, so one sample costs a few
+microseconds instead of ~40 numpy calls (~150 us). Frames/units as there: eta NED m / ZYX rad, nu body FRD
+m/s, rad/s, tau body FRD N / N m. The result agrees with the numpy form to rounding (summation order only;
+tests/unit/test_fast_paths.py compares both).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, fastmath=False)
+def all_finite(a) -> bool:
+    """True when every element of the 1-D array ``a`` is finite."""
+    for i in range(a.shape[0]):
+        if not math.isfinite(a[i]):
+            return False
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def pid_law(
+    eta, nu, eta_r, eta_r_dot, eta_r_ddot, integral, saturated, dt, kp, ki, kd, imax, izone_t, izone_r,
+    ff_acc, ff_damp, ff_g, m, d_lin, d_quad, weight, buoy, r_g, r_b, tau, e, e_v,
+):  # fmt: skip
+    """One PID sample. Updates ``integral`` (6: NED position part, body attitude part) when dt > 0 and writes
+    tau, e (body error), e_v (body velocity error), all 6-vectors, in place. saturated: the allocator scaled
+    the last tau down (conditional integration)."""
+    phi, theta, psi = eta[3], eta[4], eta[5]
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(theta), math.sin(theta)
+    cp, sp = math.cos(psi), math.sin(psi)
+    # R = R_b^n (ZYX); rt = R^T
+    rt = np.empty((3, 3))
+    rt[0, 0], rt[1, 0], rt[2, 0] = cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st
+    rt[0, 1], rt[1, 1], rt[2, 1] = sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf
+    rt[0, 2], rt[1, 2], rt[2, 2] = -st, ct * sf, ct * cf
+    ti = np.empty((3, 3))  # T_Theta^-1
+    ti[0, 0], ti[0, 1], ti[0, 2] = 1.0, 0.0, -st
+    ti[1, 0], ti[1, 1], ti[1, 2] = 0.0, cf, ct * sf
+    ti[2, 0], ti[2, 1], ti[2, 2] = 0.0, -sf, ct * cf
+    err = np.empty(6)
+    for i in range(3):
+        err[i] = eta[i] - eta_r[i]
+        err[3 + i] = (eta[3 + i] - eta_r[3 + i] + math.pi) % (2.0 * math.pi) - math.pi
+    nu_r = np.empty(6)
+    a_r = np.empty(6)
+    for i in range(3):
+        s_e = s_t = s_n = s_a = s_d = s_ad = 0.0
+        for j in range(3):
+            s_e += rt[i, j] * err[j]
+            s_t += ti[i, j] * err[3 + j]
+            s_n += rt[i, j] * eta_r_dot[j]
+            s_d += ti[i, j] * eta_r_dot[3 + j]
+            s_a += rt[i, j] * eta_r_ddot[j]
+            s_ad += ti[i, j] * eta_r_ddot[3 + j]
+        e[i], e[3 + i] = s_e, s_t
+        nu_r[i], nu_r[3 + i] = s_n, s_d
+        a_r[i], a_r[3 + i] = s_a, s_ad
+    # a_r[:3] -= omega x (R^T p_r_dot)
+    w0, w1, w2 = nu[3], nu[4], nu[5]
+    v0, v1, v2 = nu_r[0], nu_r[1], nu_r[2]
+    a_r[0] -= w1 * v2 - w2 * v1
+    a_r[1] -= w2 * v0 - w0 * v2
+    a_r[2] -= w0 * v1 - w1 * v0
+    for i in range(6):
+        e_v[i] = nu[i] - nu_r[i]
+    if dt > 0:
+        for i in range(6):
+            ei = err[i] if i < 3 else e[i]
+            zone = izone_t if i < 3 else izone_r
+            new_i = integral[i] + (ei if abs(ei) <= zone else 0.0) * dt
+            if saturated and abs(new_i) > abs(integral[i]):  # conditional integration: only shrink
+                new_i = integral[i]
+            lim = imax[i] / max(ki[i], 1e-12) if ki[i] > 0 else 0.0
+            integral[i] = min(max(new_i, -lim), lim)
+    # restoring forces g(eta) (Fossen eq. 4.6)
+    wb = weight - buoy
+    xg, yg, zg = r_g[0], r_g[1], r_g[2]
+    xb, yb, zb = r_b[0], r_b[1], r_b[2]
+    g = np.empty(6)
+    g[0] = wb * st
+    g[1] = -wb * ct * sf
+    g[2] = -wb * ct * cf
+    g[3] = -(yg * weight - yb * buoy) * ct * cf + (zg * weight - zb * buoy) * ct * sf
+    g[4] = (zg * weight - zb * buoy) * st + (xg * weight - xb * buoy) * ct * cf
+    g[5] = -(xg * weight - xb * buoy) * ct * sf - (yg * weight - yb * buoy) * st
+    for i in range(6):
+        s_m = s_l = s_q = 0.0
+        for j in range(6):
+            s_m += m[i, j] * a_r[j]
+            s_l += d_lin[i, j] * nu_r[j]
+            s_q += d_quad[i, j] * (abs(nu_r[j]) * nu_r[j])
+        if i < 3:
+            ib = rt[i, 0] * integral[0] + rt[i, 1] * integral[1] + rt[i, 2] * integral[2]
+        else:
+            ib = integral[i]
+        ff = ff_acc * s_m + ff_damp * (s_l + s_q) + ff_g * g[i]
+        tau[i] = ff - kp[i] * e[i] - kd[i] * e_v[i] - ki[i] * ib
