@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-from autopilot.estimation_kernels import imu_step, warm_up
+from autopilot.estimation_kernels import all_finite, imu_step, scalar_update, warm_up
 from autopilot.kinematics import euler_to_quat, quat_to_euler, quat_to_rot
 from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
 
@@ -47,7 +47,7 @@ def _finite_vec(a, n: int, what: str) -> np.ndarray:
     v = np.array(a, dtype=float).reshape(-1)
     if v.shape != (n,):
         raise ValueError(f"{what} must have {n} elements, got {v.shape[0]}")
-    if not np.isfinite(v).all():
+    if not all_finite(v):
         raise ValueError(f"{what} is not finite: {v}")
     return v
 
@@ -186,16 +186,8 @@ class NavigationEstimator:
 
     # ------------------------------------------------------------------ translation
     def _scalar_update(self, axis: int, idx: int, z: float, r: float, kind: str, gate: bool = True) -> bool:
-        x, p = self.x[axis], self.P[axis]
-        innov = z - x[idx]
-        s = p[idx, idx] + r
-        if gate and innov * innov / s > 25.0 and self._consecutive[kind] < 5:
-            return False
-        k = p[:, idx] / s
-        x += k * innov
-        self.P[axis] = p - np.outer(k, p[idx, :])
-        self.P[axis] = 0.5 * (self.P[axis] + self.P[axis].T)
-        return True
+        may_reject = gate and self._consecutive[kind] < 5
+        return scalar_update(self.x[axis], self.P[axis], idx, float(z), float(r), may_reject)  # compiled
 
     def _anchor(self, axis: int, pos: float) -> None:
         self.x[axis, 0] = pos
@@ -252,7 +244,9 @@ class NavigationEstimator:
         if pa <= 0:
             raise ValueError(f"abs_pressure_pa must be > 0 Pa, got {pa}")
         self._tick(t, "pressure")
-        z = self.depth_from_pressure(pa) - float((quat_to_rot(self.q) @ self.pressure_lever)[2])
+        z = self.depth_from_pressure(pa)
+        if self.pressure_lever.any():  # the port's NED depth offset (skipped for a port at the origin)
+            z -= float((quat_to_rot(self.q) @ self.pressure_lever)[2])
         if not self.pos_init[2]:
             self._anchor(2, z)
             self.P[2, 0, 0] = self.r_depth

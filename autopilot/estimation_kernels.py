@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 
@@ -120,6 +121,41 @@ def imu_step(
         p[i, 2, 2] = m22 + qb
 
 
+@njit(cache=True, fastmath=False)
+def all_finite(a) -> bool:
+    """True when every element of the 1-D float array ``a`` is finite (0.2 us vs 2 us for numpy's)."""
+    for i in range(a.shape[0]):
+        if not math.isfinite(a[i]):
+            return False
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def scalar_update(x, p, idx, z, r, may_reject) -> bool:
+    """Scalar Kalman update of one axis filter (x: 3 [p, v, b_a], p: 3 x 3, both in place) with the
+    measurement z of state ``idx`` and variance r: K = P[:, idx] / (P[idx, idx] + r), x += K innov,
+    P <- sym(P - K P[idx, :]). With may_reject, an innovation beyond 5 sigma is refused (returns False,
+    nothing changed)."""
+    innov = z - x[idx]
+    s = p[idx, idx] + r
+    if may_reject and innov * innov / s > 25.0:
+        return False
+    k0, k1, k2 = p[0, idx] / s, p[1, idx] / s, p[2, idx] / s
+    x[0] += k0 * innov
+    x[1] += k1 * innov
+    x[2] += k2 * innov
+    r0, r1, r2 = p[idx, 0], p[idx, 1], p[idx, 2]
+    n = np.empty((3, 3))
+    for i, k in enumerate((k0, k1, k2)):
+        n[i, 0] = p[i, 0] - k * r0
+        n[i, 1] = p[i, 1] - k * r1
+        n[i, 2] = p[i, 2] - k * r2
+    for i in range(3):
+        for j in range(3):
+            p[i, j] = 0.5 * (n[i, j] + n[j, i])
+    return True
+
+
 _warm = False
 
 
@@ -129,12 +165,12 @@ def warm_up() -> None:
     global _warm
     if _warm:
         return
-    import numpy as np
-
     z3 = np.zeros(3)
     imu_step(
         np.array([1.0, 0.0, 0.0, 0.0]), z3.copy(), z3.copy(), np.zeros((3, 3)), np.zeros((3, 3, 3)),
         np.array([0.0, 0.0, -9.8]), z3.copy(), z3.copy(), True, 0.004, 9.80665,
         0.5, 0.02, 0.3, 0.0, 0.0025, 1e-6,
     )  # fmt: skip
+    all_finite(z3)
+    scalar_update(np.zeros(3), np.eye(3), 0, 0.0, 1.0, True)
     _warm = True

@@ -177,6 +177,13 @@ class Imu:
         self._field_ned = np.asarray(spec.earth_field_ned_gauss, dtype=float)
         self._last_t: float | None = None
         self._last_mag = np.zeros(3)
+        # the bias random walks that are on (sigma > 0), in draw order; the bias arrays change in place
+        self._walks = [
+            (b, sig)
+            for b, sig in ((self.accel_bias, spec.accel_bias_rw), (self.gyro_bias, spec.gyro_bias_rw),
+                           (self.mag_bias, spec.mag_bias_rw))
+            if sig > 0.0
+        ]  # fmt: skip
 
     def sample(self, truth: Truth, with_mag: bool = True) -> ImuSample:
         s, rng = self.spec, self.rng
@@ -184,12 +191,7 @@ class Imu:
         self._last_t = truth.t_s
         # One draw for the whole sample, consumed in the order of separate draws (bias walks of accel, gyro,
         # mag when active, then accel, gyro, mag noise): the same numbers as drawing 3 at a time.
-        walks = [
-            (b, sig)
-            for b, sig in ((self.accel_bias, s.accel_bias_rw), (self.gyro_bias, s.gyro_bias_rw),
-                           (self.mag_bias, s.mag_bias_rw))
-            if sig > 0.0 and dt > 0.0
-        ]  # fmt: skip
+        walks = self._walks if dt > 0.0 else ()
         z = rng.standard_normal(3 * len(walks) + (9 if with_mag else 6))
         k = 0
         if walks:

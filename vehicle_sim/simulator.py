@@ -32,6 +32,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from bridge import lockstep as ls
+from vehicle_sim.dynamics import RigidBodyPlant
 from vehicle_sim.sensors import RateGate, SensorFrame, SensorSuite, Truth, quat_from_euler
 from vehicle_sim.timing import LatencyTracker, StepTiming
 from vehicle_sim.truth_log import TruthLog
@@ -63,6 +64,8 @@ class SimulatorCore:
         self.t_us = 0
         self.commands = np.zeros(self.n)
         self._truth_gate = RateGate(truth_rate_hz)
+        # a plant with the 13-state [p, q, nu] (vehicle_sim.dynamics): truth and health read it in one copy
+        self._rigid = isinstance(plant, RigidBodyPlant)
 
     @property
     def t_s(self) -> float:
@@ -74,6 +77,9 @@ class SimulatorCore:
 
     def truth(self) -> Truth:
         """True state now (the quaternion from the plant if it has one, else from eta's ZYX angles)."""
+        if self._rigid:  # the same numbers as below without the Euler angles: p, q, nu of the state
+            x = self.plant.x
+            return Truth(self.t_s, x[0:3], x[3:7], x[7:13], self.plant.specific_force_body())
         eta = np.asarray(self.plant.eta(), dtype=float)
         qf = getattr(self.plant, "quaternion", None) or getattr(self.plant, "q", None)
         q = np.asarray(qf(), dtype=float) if callable(qf) else quat_from_euler(eta[3], eta[4], eta[5])
@@ -105,6 +111,9 @@ class SimulatorCore:
         self.t_us += self.period_us
 
     def state_ok(self) -> bool:
+        if self._rigid:
+            x = self.plant.x
+            return bool(np.isfinite(x).all() and x[3:7] @ x[3:7] > 0.0)
         return bool(np.all(np.isfinite(self.plant.eta())) and np.all(np.isfinite(self.plant.nu())))
 
 
