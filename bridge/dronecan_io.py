@@ -24,8 +24,10 @@ import dronecan
 from dronecan import transport
 from dronecan.driver.common import CANFrame
 from dronecan.dsdl import CompoundType
+from dronecan.node import DEFAULT_TRANSFER_PRIORITY
 
 from bridge.can import BusDriver, CanBus, as_bus
+from bridge.raw_command_fast import RAW_COMMAND_DTID, raw_command_frames
 
 uavcan = dronecan.uavcan
 RAW_COMMAND = uavcan.equipment.esc.RawCommand
@@ -411,9 +413,22 @@ class RawCommandPublisher:
         self.sent = 0
 
     def publish(self, cmds: Sequence[float]) -> list[int]:
-        """Broadcast one RawCommand of the normalised commands (index = esc_index); returns the int14s."""
+        """Broadcast one RawCommand of the normalised commands (index = esc_index); returns the int14s.
+
+        Classic CAN without transfer hooks (always, here): the frames come from bridge.raw_command_fast,
+        byte-identical to dronecan's encoder, with the transfer id from the dronecan node's own counter;
+        otherwise the dronecan node encodes them."""
         raw = to_raw_command(cmds)
-        self.port.broadcast(RAW_COMMAND(cmd=raw), priority=self.priority)
+        node = self.port.node
+        if getattr(node, "_send_canfd", True) or node._transfer_hook_dispatcher._hooks:
+            self.port.broadcast(RAW_COMMAND(cmd=raw), priority=self.priority)
+        else:
+            tid = node._next_transfer_id(RAW_COMMAND_DTID)
+            prio = self.priority or DEFAULT_TRANSFER_PRIORITY
+            can_id, frames = raw_command_frames(raw, self.port.node_id, tid, prio)
+            send = self.port.driver.send
+            for data in frames:
+                send(can_id, bytearray(data), extended=True)
         self.sent += 1
         return raw
 

@@ -133,3 +133,55 @@ def test_compiled_allocation_equals_numpy_form(vehicle):
                 c_ref[i] = np.interp(f[i], f_tab, c_tab)
         np.testing.assert_array_equal(c, np.clip(c_ref, -1.0, 1.0))
     assert saw_saturation
+
+
+# --------------------------------------------------------------------------------------------- RawCommand
+def test_raw_command_frames_byte_identical_to_dronecan():
+    import dronecan
+    from dronecan import transport
+
+    from bridge.raw_command_fast import raw_command_frames
+
+    rng = random.Random(11)
+    cases = [[], [0], [8191], [-8192], [-1, 1], [8191] * 20, [-8192] * 20]
+    cases += [[rng.randint(-8192, 8191) for _ in range(rng.randint(1, 20))] for _ in range(300)]
+    for k, raw in enumerate(cases):
+        node, tid, prio = rng.randint(1, 127), k % 40, rng.choice([0, 20, 30, 31])
+        ref = transport.Transfer(
+            payload=dronecan.uavcan.equipment.esc.RawCommand(cmd=list(raw)),
+            source_node_id=node,
+            transfer_id=tid,
+            transfer_priority=prio,
+            service_not_message=False,
+        ).to_frames()
+        can_id, frames = raw_command_frames(raw, node, tid, prio)
+        assert [bytes(f.bytes) for f in ref] == frames, raw
+        assert all(f.message_id == can_id for f in ref)
+
+
+def test_raw_command_publisher_frames_equal_dronecan_node_broadcast():
+    """The publisher's fast path puts on the bus what dronecan's Node.broadcast puts there (same ids, same
+    transfer-id sequence), and the simulator side decodes it with dronecan."""
+    import os
+
+    from bridge.can import open_bus
+    from bridge.dronecan_io import RAW_COMMAND, DroneCanPort, RawCommandPublisher
+
+    name = f"virtual:fast-{os.getpid()}-{random.random()}"
+    bus_fast, bus_ref = open_bus(name + "a"), open_bus(name + "b")
+    rx_fast, rx_ref = bus_fast.driver(), bus_ref.driver()
+    pub = RawCommandPublisher(bus_fast, node_id=42)
+    ref = DroneCanPort(bus_ref, node_id=42, name="org.hilstack.autopilot")
+    rng = np.random.default_rng(2)
+    for _ in range(70):  # past the 5-bit transfer id wrap
+        cmds = list(rng.uniform(-1.1, 1.1, 8))
+        raw = pub.publish(cmds)
+        ref.broadcast(RAW_COMMAND(cmd=raw))
+        got, want = [], []
+        while (f := rx_fast.receive(0)) is not None:
+            got.append((f.id, bytes(f.data), f.extended))
+        while (f := rx_ref.receive(0)) is not None:
+            want.append((f.id, bytes(f.data), f.extended))
+        assert got == want and len(got) == 3
+    pub.close()
+    ref.close()

@@ -1,0 +1,56 @@
+"""A precomputed encoder of uavcan.equipment.esc.RawCommand transfers: int14 commands -> classic CAN frames.
+
+The dronecan package stays the reference: this module produces the same bytes as
+``dronecan.transport.Transfer(payload=RawCommand(cmd=...), ...).to_frames()`` (tests/unit/test_fast_paths.py
+compares them over random commands, lengths, node ids, priorities and transfer ids) in ~10 us instead of
+~250 us, because RawCommand is one tail-optimised array of int14 and needs no general DSDL machinery:
+
+- payload: each value as 14 bits (two's complement) in DSDL v0 order -- its low 8 bits, then its high 6 --
+  concatenated MSB first and zero-padded to whole bytes (no length prefix: tail array optimisation);
+- more than 7 payload bytes: a multi-frame transfer with the transfer CRC (CRC-16-CCITT seeded with the data
+  type's signature CRC) in front, little endian, 7 bytes per frame;
+- tail byte per frame: start (0x80), end (0x40), toggle (0x20, starting cleared) and the transfer id (5 bits);
+- CAN id (29 bit): priority << 24 | data type id << 8 | source node id.
+"""
+
+from __future__ import annotations
+
+import binascii
+from collections.abc import Sequence
+
+import dronecan
+
+RAW_COMMAND = dronecan.uavcan.equipment.esc.RawCommand
+RAW_COMMAND_DTID = RAW_COMMAND.default_dtid  # 1030
+_SIGNATURE_CRC = RAW_COMMAND.base_crc  # the transfer CRC's seed (dronecan: data_type_crc)
+
+
+def raw_command_payload(raw: Sequence[int]) -> bytes:
+    """The DSDL payload of RawCommand(cmd=raw); raw: int14 values (-8192..8191, wrapped like dronecan)."""
+    acc = 0
+    for v in raw:
+        u = int(v) & 0x3FFF
+        acc = (acc << 14) | ((u & 0xFF) << 6) | (u >> 8)
+    nbits = 14 * len(raw)
+    pad = -nbits % 8
+    return (acc << pad).to_bytes((nbits + pad) // 8, "big")
+
+
+def raw_command_frames(raw: Sequence[int], source_node_id: int, transfer_id: int, priority: int) -> tuple:
+    """(can_id, [frame data, ...]) of one RawCommand broadcast from ``source_node_id`` (1..127)."""
+    payload = raw_command_payload(raw)
+    can_id = ((priority & 0x1F) << 24) | (RAW_COMMAND_DTID << 8) | (source_node_id & 0x7F)
+    tid = transfer_id & 0x1F
+    if len(payload) <= 7:
+        return can_id, [payload + bytes((0xC0 | tid,))]
+    crc = binascii.crc_hqx(payload, _SIGNATURE_CRC)
+    rest = bytes((crc & 0xFF, crc >> 8)) + payload
+    frames = []
+    toggle = 0
+    while True:
+        chunk, rest = rest[:7], rest[7:]
+        tail = (0x80 if not frames else 0) | (0x40 if not rest else 0) | toggle | tid
+        frames.append(chunk + bytes((tail,)))
+        toggle ^= 0x20
+        if not rest:
+            return can_id, frames
