@@ -1,4 +1,5 @@
-"""A precomputed encoder of uavcan.equipment.esc.RawCommand transfers: int14 commands -> classic CAN frames.
+"""Fast DroneCAN message framing: RawCommand precomputed (int14 commands -> classic CAN frames), and a
+broadcast of any message with dronecan's own payload encoding and a compact framer.
 
 The dronecan package stays the reference: this module produces the same bytes as
 ``dronecan.transport.Transfer(payload=RawCommand(cmd=...), ...).to_frames()`` (tests/unit/test_fast_paths.py
@@ -19,6 +20,8 @@ import binascii
 from collections.abc import Sequence
 
 import dronecan
+from dronecan import transport
+from dronecan.node import DEFAULT_TRANSFER_PRIORITY
 
 RAW_COMMAND = dronecan.uavcan.equipment.esc.RawCommand
 RAW_COMMAND_DTID = RAW_COMMAND.default_dtid  # 1030
@@ -36,14 +39,16 @@ def raw_command_payload(raw: Sequence[int]) -> bytes:
     return (acc << pad).to_bytes((nbits + pad) // 8, "big")
 
 
-def raw_command_frames(raw: Sequence[int], source_node_id: int, transfer_id: int, priority: int) -> tuple:
-    """(can_id, [frame data, ...]) of one RawCommand broadcast from ``source_node_id`` (1..127)."""
-    payload = raw_command_payload(raw)
-    can_id = ((priority & 0x1F) << 24) | (RAW_COMMAND_DTID << 8) | (source_node_id & 0x7F)
+def message_frames(
+    payload: bytes, dtid: int, signature_crc: int, source_node_id: int, transfer_id: int, priority: int
+) -> tuple[int, list[bytes]]:
+    """(can_id, [frame data, ...]) of a message broadcast (classic CAN) of the DSDL ``payload`` bytes of data
+    type ``dtid`` from ``source_node_id`` (1..127); signature_crc: the type's base CRC (transfer CRC seed)."""
+    can_id = ((priority & 0x1F) << 24) | (dtid << 8) | (source_node_id & 0x7F)
     tid = transfer_id & 0x1F
     if len(payload) <= 7:
         return can_id, [payload + bytes((0xC0 | tid,))]
-    crc = binascii.crc_hqx(payload, _SIGNATURE_CRC)
+    crc = binascii.crc_hqx(payload, signature_crc)
     rest = bytes((crc & 0xFF, crc >> 8)) + payload
     frames = []
     toggle = 0
@@ -54,3 +59,33 @@ def raw_command_frames(raw: Sequence[int], source_node_id: int, transfer_id: int
         toggle ^= 0x20
         if not rest:
             return can_id, frames
+
+
+def raw_command_frames(
+    raw: Sequence[int], source_node_id: int, transfer_id: int, priority: int
+) -> tuple[int, list[bytes]]:
+    """(can_id, [frame data, ...]) of one RawCommand broadcast from ``source_node_id`` (1..127)."""
+    payload = raw_command_payload(raw)
+    return message_frames(payload, RAW_COMMAND_DTID, _SIGNATURE_CRC, source_node_id, transfer_id, priority)
+
+
+def broadcast(node, msg, priority: int | None = None) -> None:
+    """What ``node.broadcast(msg, priority)`` of a dronecan Node sends, without its per-call Transfer object
+    (data type signature, bit-string framing and a Python CRC: ~60 % of its cost): the payload is still
+    dronecan's own DSDL encoding (msg._pack), the transfer id comes from the node's own counter. CAN FD
+    nodes and nodes with transfer hooks go through node.broadcast."""
+    if getattr(node, "_send_canfd", True) or node._transfer_hook_dispatcher._hooks or not node.node_id:
+        node.broadcast(msg, priority=priority)
+        return
+    t = dronecan.get_dronecan_data_type(msg)
+    bits = msg._pack(tao=True)
+    if len(bits) & 7:
+        bits += "0" * (8 - (len(bits) & 7))
+    payload = bytes(transport.bytes_from_bits(bits))
+    tid = node._next_transfer_id(t.default_dtid)
+    can_id, frames = message_frames(
+        payload, t.default_dtid, t.base_crc, node.node_id, tid, priority or DEFAULT_TRANSFER_PRIORITY
+    )
+    send = node._can_driver.send
+    for data in frames:
+        send(can_id, bytearray(data), extended=True)

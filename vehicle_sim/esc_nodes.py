@@ -49,6 +49,7 @@ from bridge.dronecan_io import (
     fill_node_status,
     node_info_response,
 )
+from bridge.raw_command_fast import broadcast as fast_broadcast
 
 _RAW_KEY = (MSG, dtid(RAW_COMMAND))
 _INFO_KEY = (SRV, dtid(GET_NODE_INFO))
@@ -247,14 +248,14 @@ class EscBank:
                 e.next_node_status = now + NODE_STATUS_PERIOD_S * phase
             if now >= e.next_status:
                 msg = self._status_msg(e)
-                self._send(lambda e=e, msg=msg: e.node.broadcast(msg))
+                self._send(lambda e=e, msg=msg: fast_broadcast(e.node, msg))  # = node.broadcast
                 self._own["status_sent"] += 1
                 e.next_status += self.status_period_s
                 if e.next_status <= now:  # clock jumped: no burst of catch-up messages
                     e.next_status = now + self.status_period_s
             if now >= e.next_node_status:
                 ns = fill_node_status(NODE_STATUS(), self._uptime(now), self._health(e), _NS.MODE_OPERATIONAL)
-                self._send(lambda e=e, ns=ns: e.node.broadcast(ns))
+                self._send(lambda e=e, ns=ns: fast_broadcast(e.node, ns))
                 self._own["node_status_sent"] += 1
                 e.next_node_status += NODE_STATUS_PERIOD_S
                 if e.next_node_status <= now:

@@ -185,3 +185,33 @@ def test_raw_command_publisher_frames_equal_dronecan_node_broadcast():
         assert got == want and len(got) == 3
     pub.close()
     ref.close()
+
+
+def test_fast_broadcast_of_esc_status_and_node_status_equals_node_broadcast():
+    import os
+
+    import dronecan
+
+    from bridge.can import open_bus
+    from bridge.raw_command_fast import broadcast
+
+    name = f"virtual:bc-{os.getpid()}-{random.random()}"
+    buses = open_bus(name + "a"), open_bus(name + "b")
+    rx = [b.driver() for b in buses]
+    nodes = [dronecan.node.Node(b.driver(), node_id=61) for b in buses]
+    rng = random.Random(4)
+    for k in range(80):
+        st = dronecan.uavcan.equipment.esc.Status(esc_index=k % 32, error_count=rng.randrange(1 << 32))
+        st.voltage, st.current = rng.uniform(0, 30), rng.uniform(-5, 80)
+        st.temperature, st.power_rating_pct = rng.uniform(250, 400), 55
+        st.rpm = rng.randint(-1 << 17, 1 << 17)
+        ns = dronecan.uavcan.protocol.NodeStatus(uptime_sec=k, health=k % 4, mode=0)
+        for msg in (st, ns):
+            broadcast(nodes[0], msg)
+            nodes[1].broadcast(msg)
+            got, want = [], []
+            while (f := rx[0].receive(0)) is not None:
+                got.append((f.id, bytes(f.data), f.extended))
+            while (f := rx[1].receive(0)) is not None:
+                want.append((f.id, bytes(f.data), f.extended))
+            assert got == want and got
