@@ -27,7 +27,7 @@ from dronecan.dsdl import CompoundType
 from dronecan.node import DEFAULT_TRANSFER_PRIORITY
 
 from bridge.can import BusDriver, CanBus, as_bus
-from bridge.raw_command_fast import RAW_COMMAND_DTID, raw_command_frames
+from bridge.raw_command_fast import RAW_COMMAND_DTID, decode_raw_command_frames, raw_command_frames
 
 uavcan = dronecan.uavcan
 RAW_COMMAND = uavcan.equipment.esc.RawCommand
@@ -79,6 +79,9 @@ class TransferDecoder:
         #: keys reassembled (dronecan TransferManager) but not decoded: feed returns a PendingTransfer
         self.lazy: set[tuple[int, int]] = set()
         self.dest_ids = dest_ids
+        #: decode esc.RawCommand with bridge.raw_command_fast (the same checks and values as dronecan's
+        #: Transfer.from_frames, ~15x faster; the transfer is a RawCommandTransfer then)
+        self.fast_raw_command = False
         self._tm = transport.TransferManager()
         self.counters: dict[str, int] = {
             "frames": 0,
@@ -124,8 +127,11 @@ class TransferDecoder:
                 return None
             if (kind, type_id) in self.lazy:
                 return PendingTransfer(self, frames, kind, type_id, _src)
-            tr = transport.Transfer()
-            tr.from_frames(frames)
+            if self.fast_raw_command and kind == MSG and type_id == RAW_COMMAND_DTID:
+                tr = decode_raw_command_frames(frames)
+            else:
+                tr = transport.Transfer()
+                tr.from_frames(frames)
         except Exception:  # dronecan raises TransferError, ValueError, IndexError... on garbage
             c["bad_frames"] += 1
             return None

@@ -89,3 +89,68 @@ def broadcast(node, msg, priority: int | None = None) -> None:
     send = node._can_driver.send
     for data in frames:
         send(can_id, bytearray(data), extended=True)
+
+
+class RawCommandTransfer:
+    """A received RawCommand as its consumers read a dronecan Transfer: payload.cmd (list of int14),
+    data_type_id, source_node_id, transfer_id, transfer_priority, message_id, timestamps."""
+
+    __slots__ = (
+        "message_id", "payload", "source_node_id", "transfer_id", "transfer_priority",
+        "ts_monotonic", "ts_real",
+    )  # fmt: skip
+    service_not_message = False
+    request_not_response = False
+    data_type_id = RAW_COMMAND_DTID
+
+    def __init__(self, frames, cmd: list[int]) -> None:
+        f0 = frames[0]
+        self.message_id = f0.message_id
+        self.source_node_id = f0.message_id & 0x7F
+        self.transfer_priority = (f0.message_id >> 24) & 0x1F
+        self.transfer_id = f0.bytes[-1] & 0x1F
+        self.ts_monotonic, self.ts_real = f0.ts_monotonic, f0.ts_real
+        self.payload = _Cmd(cmd)
+
+
+class _Cmd:
+    __slots__ = ("cmd",)
+
+    def __init__(self, cmd: list[int]) -> None:
+        self.cmd = cmd
+
+
+def decode_raw_command_frames(frames) -> RawCommandTransfer:
+    """The RawCommand of reassembled dronecan transport.Frames (what Transfer.from_frames accepts and
+    decodes, with the same checks: tail bytes, toggle, transfer CRC, int14 payload). ValueError otherwise."""
+    tid = frames[0].bytes[-1] & 0x1F
+    toggle = 0
+    last = len(frames) - 1
+    for i, f in enumerate(frames):
+        tail = f.bytes[-1]
+        if (
+            (tail & 0x1F) != tid
+            or bool(tail & 0x80) != (i == 0)
+            or bool(tail & 0x40) != (i == last)
+            or (tail & 0x20) != toggle
+        ):
+            raise ValueError(f"bad tail byte {tail:#04x} on frame {i}")
+        toggle ^= 0x20
+    data = b"".join(bytes(f.bytes[:-1]) for f in frames)
+    if last > 0:
+        crc = data[0] | (data[1] << 8)
+        data = data[2:]
+        if binascii.crc_hqx(data, _SIGNATURE_CRC) != crc:
+            raise ValueError("transfer CRC mismatch")
+    nbits = 8 * len(data)
+    n = nbits // 14
+    if nbits - 14 * n >= 8:  # dronecan's tail-array decoder needs 14 bits for any 8 left
+        raise ValueError(f"{len(data)}-byte payload is not a whole number of int14")
+    acc = int.from_bytes(data, "big") >> (nbits - 14 * n) if n else 0
+    cmd = [0] * n
+    for k in range(n - 1, -1, -1):
+        chunk = acc & 0x3FFF
+        acc >>= 14
+        u = ((chunk & 0x3F) << 8) | (chunk >> 6)  # stored as low 8 bits then high 6
+        cmd[k] = u - 0x4000 if u & 0x2000 else u
+    return RawCommandTransfer(frames, cmd)

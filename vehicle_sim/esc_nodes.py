@@ -117,6 +117,7 @@ class EscBank:
         # incoming frame is read and decoded once.
         self.driver = self.bus.driver()
         self.decoder = TransferDecoder(wanted={_RAW_KEY, _INFO_KEY}, dest_ids=set(nids))
+        self.decoder.fast_raw_command = True  # RawCommand decoded by bridge.raw_command_fast (same values)
         self._escs: list[_Esc] = []
         for i, nid, name in escs:
             info = node_info_response(str(name), int(nid))

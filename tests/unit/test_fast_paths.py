@@ -215,3 +215,42 @@ def test_fast_broadcast_of_esc_status_and_node_status_equals_node_broadcast():
             while (f := rx[1].receive(0)) is not None:
                 want.append((f.id, bytes(f.data), f.extended))
             assert got == want and got
+
+
+def test_raw_command_fast_decoder_agrees_with_dronecan_on_good_and_bad_transfers():
+    import dronecan
+    from dronecan import transport
+
+    from bridge.raw_command_fast import decode_raw_command_frames
+
+    rng = random.Random(9)
+    cases = [[rng.randint(-8192, 8191) for _ in range(rng.randint(0, 20))] for _ in range(200)]
+    for k, raw in enumerate(cases):
+        frames = transport.Transfer(
+            payload=dronecan.uavcan.equipment.esc.RawCommand(cmd=raw),
+            source_node_id=1 + k % 127,
+            transfer_id=k,
+            transfer_priority=20,
+        ).to_frames()
+        variants = [frames]
+        if len(frames) > 1:  # flip one payload bit (CRC), swap two frames (toggle), drop the last (end bit)
+            bad = [transport.Frame(f.message_id, bytearray(f.bytes)) for f in frames]
+            bad[0].bytes[3] ^= 0x10
+            variants += [bad, [frames[1], frames[0], *frames[2:]], frames[:-1]]
+        else:  # one byte too many for whole int14s after the payload
+            variants.append([transport.Frame(frames[0].message_id, bytearray(b"\x01" + frames[0].bytes))])
+        for j, fr in enumerate(variants):
+            ref = transport.Transfer()
+            try:
+                ref.from_frames(fr)
+                want = [int(v) for v in ref.payload.cmd]
+            except Exception:
+                want = None
+            try:
+                tr = decode_raw_command_frames(fr)
+                got = tr.payload.cmd
+                assert (tr.source_node_id, tr.transfer_id) == (ref.source_node_id, ref.transfer_id)
+            except ValueError:
+                got = None
+            assert got == want, (raw, j)
+            assert (want == raw) == (j == 0), (raw, j)  # the good transfer decodes, the damaged ones do not
