@@ -11,9 +11,11 @@ Benchmarks (names for --only / --skip):
 - esc:       the simulator's ESC bank: us to decode + dispatch one esc.RawCommand; us per bank poll with
              Status due; the autopilot's us to decode one esc.Status.
 - inprocess: SimulatorCore + AutopilotCore in one loop, no transport (250 Hz IMU, 50 Hz control, a depth
-             step mission): simulated s per wall s, and where the wall time goes (us per sim s).
+             step mission): simulated s per wall s, and where the wall time goes (ms per sim s); without
+             --quick also the bluerov2-square scenario through hil.runner (`hil scenario run`).
 - lockstep:  the two processes (vehicle_sim + autopilot over MAVLink TCP + DroneCAN on an mcast: bus),
-             lockstep, the same depth step: simulated s per wall s (and per CPU s of both processes).
+             lockstep, the same depth step: simulated s per wall s (median of repeats), CPU ms per sim s of
+             each process, and the CPU time of the simulator loop's stages (ms per sim s).
 - realtime:  the two processes in real time at 50 Hz for --minutes: missed deadlines and step lateness
              of both loops, sensor-to-command latency (HIL_SENSOR sent -> RawCommand from it received).
 
@@ -346,6 +348,8 @@ def bench_inprocess(quick: bool, repeats: int, vehicle: str) -> list[Row]:
     r = median_runs(lambda: run_inprocess(vehicle, secs), repeats)
     note = f"{secs:g} sim s depth step, median of {r['repeats']}"
     ms = 1e-3
+    staged = sum(r[k] for k in ("sense_us_per_s", "feed_us_per_s", "control_us_per_s", "advance_us_per_s"))
+    rest = r["wall_s"] / r["sim_s"] * 1e3 - staged * ms
     return [
         Row("inprocess", "sim s per wall s", r["real_time_factor"], "x", ">= 200", note),
         Row("inprocess", "sim s per CPU s", r["sim_s"] / r["cpu_s"], "x", ">= 200", "CPU time: less noisy"),
@@ -361,8 +365,21 @@ def bench_inprocess(quick: bool, repeats: int, vehicle: str) -> list[Row]:
         ),
         Row("inprocess", "  AutopilotCore.step", r["control_us_per_s"] * ms, "ms/sim s", "", "50 steps"),
         Row("inprocess", "  physics advance", r["advance_us_per_s"] * ms, "ms/sim s", "", "1000 RK4 steps"),
+        Row("inprocess", "  loop itself", rest, "ms/sim s", "", "the rest"),
         Row("inprocess", "depth reached", r["depth_m"], "m", "", "mission: 2 m (sanity check)"),
-    ]
+    ] + ([] if quick else bench_scenario("bluerov2-square", repeats))
+
+
+def bench_scenario(name: str, repeats: int) -> list[Row]:
+    """hil.runner.run_inprocess of a bundled scenario (what `hil scenario run` does: float32 wire values,
+    events, recording of every control step): simulated s per wall s, median of ``repeats``."""
+    from hil.runner import run_inprocess as run_scenario
+    from hil.scenario import load_scenario
+
+    sc = load_scenario(name)
+    r = median_runs(lambda: {"x": run_scenario(sc, progress=False).speed}, repeats)
+    note = f"{sc.duration_s:g} s scenario + warm-up, recorder on, median of {r['repeats']}"
+    return [Row("inprocess", f"scenario {name} (runner)", r["x"], "x", ">= 200", note)]
 
 
 # --------------------------------------------------------------------------------------------- stacks
@@ -490,6 +507,7 @@ def run_lockstep(
         "sim_cpu_s": sim_stats.get("cpu_s", math.nan),
         "ap_cpu_s": ap_timing.get("cpu_s", math.nan),
         "sim_s_total": sim_stats.get("sim_s", math.nan),
+        **{f"stage_{k}": v for k, v in sim_stats.get("stages_ms_per_sim_s", {}).items()},
     }
 
 
@@ -502,18 +520,34 @@ def bench_lockstep(quick: bool, repeats: int, vehicle: str, every: int) -> list[
     secs = 10.0 if quick else 30.0
     rows = []
     base = run_lockstep(vehicle, secs, every=1, esc_rate_hz=20.0)
-    fast = run_lockstep(vehicle, secs, every=every, esc_rate_hz=10.0) if every > 1 else base
-    cpu = (fast["sim_cpu_s"] + fast["ap_cpu_s"]) / fast["sim_s_total"] if fast["sim_s_total"] else math.nan
+    fast = (
+        median_runs(lambda: run_lockstep(vehicle, secs, every=every, esc_rate_hz=10.0), repeats)
+        if every > 1
+        else base
+    )
+    per = fast["sim_s_total"] if fast["sim_s_total"] else math.nan
+    sim_cpu, ap_cpu = fast["sim_cpu_s"] / per * 1e3, fast["ap_cpu_s"] / per * 1e3
     rows.append(
         Row(
             "lockstep", "two processes, every step", base["real_time_factor"], "x", "", "PX4-style, ESC 20 Hz"
         )
     )
-    note = f"--lockstep-every {every}, ESC Status 10 Hz"
+    note = f"--lockstep-every {every}, ESC Status 10 Hz, median of {fast.get('repeats', 1)}"
     rows.append(Row("lockstep", "two processes (sim s/wall s)", fast["real_time_factor"], "x", ">= 20", note))
-    rows.append(
-        Row("lockstep", "  CPU-bound estimate", 1.0 / cpu if cpu > 0 else math.nan, "x", "", "sim s / CPU s")
-    )
+    cpu_x = 1e3 / (sim_cpu + ap_cpu) if sim_cpu + ap_cpu > 0 else math.nan
+    rows.append(Row("lockstep", "  CPU-bound estimate", cpu_x, "x", "", "sim s / CPU s of both"))
+    rows.append(Row("lockstep", "  simulator CPU", sim_cpu, "ms/sim s", "", "process time"))
+    rows.append(Row("lockstep", "  autopilot CPU", ap_cpu, "ms/sim s", "", "process time"))
+    what = {
+        "sense": "truth + sensors",
+        "send": "HIL messages out",
+        "wait": "waiting: poll, TCP in, parse",
+        "can": "ESC bank: RawCommand in, Status out",
+        "step": "commands, physics, telemetry",
+    }
+    for k, doc in what.items():
+        if f"stage_{k}" in fast:
+            rows.append(Row("lockstep", f"  sim CPU: {k}", fast[f"stage_{k}"], "ms/sim s", "", doc))
     rows.append(Row("lockstep", "  lockstep misses", fast["lockstep_misses"], "", "== 0", ""))
     return rows
 

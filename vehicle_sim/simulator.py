@@ -49,6 +49,12 @@ class PlantLike(Protocol):
     def thruster_forces(self) -> np.ndarray: ...
 
 
+#: lockstep loop stages whose CPU time the benchmark reports: sense (truth + sensors), send (HIL messages),
+#: wait (for the autopilot's answer and its RawCommand: polling, TCP in, MAVLink parse), can (ESC bank:
+#: RawCommand decode, esc.Status out), step (commands, physics, telemetry)
+LOCKSTEP_STAGES = ("sense", "send", "wait", "can", "step")
+
+
 # --------------------------------------------------------------------------------------------- core
 class SimulatorCore:
     """Plant + sensors + sim time, stepped one tick (``period_us``, the IMU period) at a time.
@@ -461,6 +467,9 @@ class SimulatorLoop:
             "unaligned_answers": c.unaligned_answers,
             "overruns": c.overruns,
         }
+        if self.lockstep and sim > 0:  # where the CPU time went, ms per simulated s
+            stages = getattr(self, "lockstep_stages_s", {})
+            out["stages_ms_per_sim_s"] = {k: v * 1e3 / sim for k, v in stages.items()}
         if not self.lockstep:
             out["timing_warmup_s"] = self.timing_warmup_s
             out["step_lateness_ms"] = self.step_timing.summary()
@@ -536,12 +545,19 @@ class SimulatorLoop:
     def _run_lockstep(self, end_us: int | None) -> None:
         core = self.core
         every = self.lockstep_every
+        pc = time.thread_time  # CPU s: what each stage costs, also on a loaded machine
+        st = self.lockstep_stages_s = dict.fromkeys(LOCKSTEP_STAGES, 0.0)  # CPU s per stage (hil bench)
         while not self._stop and (end_us is None or core.t_us < end_us):
+            t0 = pc()
             frame, truth, truth_due = core.sense()
             self._log()
             waits = every == 1 or (core.t_us // core.period_us) % every == 0
+            t1 = pc()
             # ticks nobody waits for go out with the next waited one: one send per lockstep period
             self._send(frame, truth, truth_due, hold=not waits)
+            t2 = pc()
+            st["sense"] += t1 - t0
+            st["send"] += t2 - t1
             answer = None
             if self.hil is not None and not waits:
                 # no wait: the answer (if any) is read and skipped at the next waited step
@@ -549,8 +565,11 @@ class SimulatorLoop:
                 if self.esc is not None:
                     self.esc.poll(now)
                     self.mux.can_count(self.esc.raw_command_count, now)
+                t3 = pc()
                 self._apply_and_step(now)
                 self._status()
+                st["can"] += t3 - t2
+                st["step"] += pc() - t3
                 continue
             if self.hil is not None:
                 answer = self._wait_answer(frame)
@@ -562,6 +581,7 @@ class SimulatorLoop:
                         self.counters.can_wait_misses += 1
                         self.counters.lockstep_misses += 1
                     self._raw_seen = self.esc.raw_command_count
+            t3 = pc()
             # lockstep freshness runs on sim time: a command of this very step is fresh
             now = core.t_s
             if self.esc is not None:
@@ -569,5 +589,9 @@ class SimulatorLoop:
                 self.mux.can_count(self.esc.raw_command_count, now)
             if self.hil is not None:
                 self.mux.mavlink(answer.controls, now)
+            t4 = pc()
             self._apply_and_step(now)
             self._status()
+            st["wait"] += t3 - t2
+            st["can"] += t4 - t3
+            st["step"] += pc() - t4
