@@ -34,8 +34,8 @@ import math
 
 import numpy as np
 
-from autopilot.estimation_kernels import all_finite, imu_step, scalar_update, warm_up
-from autopilot.kinematics import euler_to_quat, quat_to_euler, quat_to_rot
+from autopilot.estimation_kernels import all_finite, estimate_out, imu_step, scalar_update, warm_up
+from autopilot.kinematics import euler_to_quat, quat_to_rot
 from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
 
 G = 9.80665  # standard gravity, m/s^2
@@ -287,10 +287,8 @@ class NavigationEstimator:
     # ------------------------------------------------------------------ output
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """(eta (6): NED m, ZYX rad; nu (6): body m/s, rad/s (gyro minus estimated bias))."""
-        phi, theta, psi = quat_to_euler(self.q)
-        eta = np.array([self.x[0, 0], self.x[1, 0], self.x[2, 0], phi, theta, psi])
-        v_body = quat_to_rot(self.q).T @ self.x[:, 1]
-        nu = np.concatenate((v_body, self.omega))
+        eta, nu = np.empty(6), np.empty(6)
+        estimate_out(self.q, self.x, self.omega, eta, nu)  # compiled: p, euler(q); R(q)' v, omega
         return eta, nu
 
     def position_sigma(self) -> np.ndarray:

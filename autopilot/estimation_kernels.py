@@ -156,6 +156,24 @@ def scalar_update(x, p, idx, z, r, may_reject) -> bool:
     return True
 
 
+@njit(cache=True, fastmath=False)
+def estimate_out(q, x, omega, eta, nu) -> None:
+    """eta = [p (x[:, 0]), ZYX Euler of q], nu = [R(q)' v (x[:, 1]), omega], written in place (6 each)."""
+    w, qx, qy, qz = q[0], q[1], q[2], q[3]
+    eta[0], eta[1], eta[2] = x[0, 0], x[1, 0], x[2, 0]
+    eta[3] = math.atan2(2.0 * (w * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+    eta[4] = math.asin(max(-1.0, min(1.0, 2.0 * (w * qy - qz * qx))))
+    eta[5] = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - w * qz), 2 * (qx * qz + w * qy)
+    r10, r11, r12 = 2 * (qx * qy + w * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - w * qx)
+    r20, r21, r22 = 2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), 1 - 2 * (qx * qx + qy * qy)
+    v0, v1, v2 = x[0, 1], x[1, 1], x[2, 1]
+    nu[0] = r00 * v0 + r10 * v1 + r20 * v2
+    nu[1] = r01 * v0 + r11 * v1 + r21 * v2
+    nu[2] = r02 * v0 + r12 * v1 + r22 * v2
+    nu[3], nu[4], nu[5] = omega[0], omega[1], omega[2]
+
+
 _warm = False
 
 
@@ -173,4 +191,5 @@ def warm_up() -> None:
     )  # fmt: skip
     all_finite(z3)
     scalar_update(np.zeros(3), np.eye(3), 0, 0.0, 1.0, True)
+    estimate_out(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros((3, 3)), z3, np.empty(6), np.empty(6))
     _warm = True

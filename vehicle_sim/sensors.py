@@ -38,6 +38,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from bridge.geo import DEFAULT_EARTH_FIELD_NED_GAUSS
+from vehicle_sim.sensor_kernels import imu_arith
 
 G_STANDARD = 9.80665  # m/s^2
 ATMOSPHERE_PA = 101325.0
@@ -184,6 +185,9 @@ class Imu:
                            (self.mag_bias, spec.mag_bias_rw))
             if sig > 0.0
         ]  # fmt: skip
+        sigs = (spec.accel_bias_rw, spec.gyro_bias_rw, spec.mag_bias_rw)
+        self._walk_sig = np.array(sigs, dtype=float)
+        self._walk_on = np.array([v > 0.0 for v in sigs])
 
     def sample(self, truth: Truth, with_mag: bool = True) -> ImuSample:
         s, rng = self.spec, self.rng
@@ -193,14 +197,14 @@ class Imu:
         # mag when active, then accel, gyro, mag noise): the same numbers as drawing 3 at a time.
         walks = self._walks if dt > 0.0 else ()
         z = rng.standard_normal(3 * len(walks) + (9 if with_mag else 6))
-        k = 0
-        if walks:
-            sq = math.sqrt(dt)
-            for b, sig in walks:  # in-place bias random walk over dt (unit/sqrt(s) * sqrt(s))
-                b += sig * sq * z[k : k + 3]
-                k += 3
-        accel = truth.specific_force_body + self.accel_bias + s.accel_noise_std * z[k : k + 3]
-        gyro = truth.nu[3:6] + self.gyro_bias + s.gyro_noise_std * z[k + 3 : k + 6]
+        accel, gyro = np.empty(3), np.empty(3)
+        # bias walks (in place) and accel/gyro, compiled (vehicle_sim.sensor_kernels): the same arithmetic as
+        # b += sig sqrt(dt) z; accel = f + b_a + std z; gyro = w + b_g + std z
+        k = imu_arith(
+            z, math.sqrt(dt) if walks else 0.0, self._walk_sig, self._walk_on, self.accel_bias,
+            self.gyro_bias, self.mag_bias, truth.specific_force_body, truth.nu, s.accel_noise_std,
+            s.gyro_noise_std, accel, gyro,
+        ) - 6  # fmt: skip
         if with_mag:
             mag_body = truth.r_nb.T @ self._field_ned
             self._last_mag = mag_body + self.mag_bias + s.mag_noise_std * z[k + 6 : k + 9]

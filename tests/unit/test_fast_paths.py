@@ -254,3 +254,54 @@ def test_raw_command_fast_decoder_agrees_with_dronecan_on_good_and_bad_transfers
                 got = None
             assert got == want, (raw, j)
             assert (want == raw) == (j == 0), (raw, j)  # the good transfer decodes, the damaged ones do not
+
+
+# ----------------------------------------------------------------------------------------- sensors, estimator
+def test_compiled_estimate_equals_numpy_form():
+    from autopilot.estimation import NavigationEstimator
+    from autopilot.kinematics import quat_to_euler, quat_to_rot
+
+    est = NavigationEstimator()
+    rng = np.random.default_rng(8)
+    for _ in range(200):
+        q = rng.normal(size=4)
+        est.q = q / np.linalg.norm(q)
+        est.x = rng.normal(size=(3, 3))
+        est.omega = rng.normal(size=3)
+        eta, nu = est.estimate()
+        np.testing.assert_allclose(eta[:3], est.x[:, 0], rtol=0, atol=0)
+        np.testing.assert_allclose(eta[3:], quat_to_euler(est.q), rtol=1e-14, atol=1e-15)
+        np.testing.assert_allclose(nu[:3], quat_to_rot(est.q).T @ est.x[:, 1], rtol=1e-13, atol=1e-15)
+        np.testing.assert_array_equal(nu[3:], est.omega)
+
+
+def test_compiled_imu_arithmetic_equals_numpy_form():
+    from vehicle_sim.sensors import Imu, ImuSpec, Truth, quat_from_euler
+
+    spec = ImuSpec(accel_bias_rw=4e-4, gyro_bias_rw=4e-5, mag_bias_rw=1e-4, accel_bias0_std=0.01)
+    fast = Imu(spec, np.random.default_rng(1))
+    z_rng = np.random.default_rng(1)  # the same stream, drawn by hand below
+    ba = spec.accel_bias0_std * z_rng.standard_normal(3)
+    bg = spec.gyro_bias0_std * z_rng.standard_normal(3)
+    bm = np.zeros(3)
+    t_prev = None
+    for k in range(100):
+        t = 0.004 * k
+        tr = Truth(
+            t, np.zeros(3), quat_from_euler(0.1, -0.2, 0.3 * k), np.arange(6) * 0.1, np.array([0, 0.1, -9.8])
+        )
+        with_mag = k % 5 == 0
+        got = fast.sample(tr, with_mag)
+        dt = 0.0 if t_prev is None else t - t_prev
+        t_prev = t
+        walks = [(ba, spec.accel_bias_rw), (bg, spec.gyro_bias_rw), (bm, spec.mag_bias_rw)] if dt > 0 else []
+        z = z_rng.standard_normal(3 * len(walks) + (9 if with_mag else 6))
+        j = 0
+        for b, sig in walks:
+            b += sig * np.sqrt(dt) * z[j : j + 3]
+            j += 3
+        np.testing.assert_array_equal(
+            got.accel, tr.specific_force_body + ba + spec.accel_noise_std * z[j : j + 3]
+        )
+        np.testing.assert_array_equal(got.gyro, tr.nu[3:6] + bg + spec.gyro_noise_std * z[j + 3 : j + 6])
+        np.testing.assert_array_equal(fast.mag_bias, bm)

@@ -1,0 +1,30 @@
+"""Compiled arithmetic of vehicle_sim.sensors.Imu.sample (numba): bias random walks and the noisy outputs.
+
+The same operations, in the same order, as the numpy form (so the same numbers: tests/unit/test_sensors.py
+and tests/unit/test_fast_paths.py); one call instead of ~10 small-array numpy operations per IMU sample.
+Units: m/s^2, rad/s, gauss, body FRD; z are the standard normal draws of the sample in draw order.
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+
+@njit(cache=True, fastmath=False)
+def imu_arith(z, sq, sig, walk_on, ba, bg, bm, sf, w, std_a, std_g, acc, gyr) -> int:
+    """Walk the biases ba, bg, bm (in place) by sig[i] * sq * z for the walks that are on (walk_on[i], in
+    this order; sq = sqrt(dt), 0 for no walk), then acc = sf + ba + std_a z, gyr = w + bg + std_g z.
+    Returns the index in z of the first unused draw (the magnetometer's)."""
+    k = 0
+    if sq > 0.0:
+        for i in range(3):
+            if walk_on[i]:
+                b = ba if i == 0 else (bg if i == 1 else bm)
+                s = sig[i] * sq
+                for j in range(3):
+                    b[j] += s * z[k + j]
+                k += 3
+    for j in range(3):
+        acc[j] = sf[j] + ba[j] + std_a * z[k + j]
+        gyr[j] = w[3 + j] + bg[j] + std_g * z[k + 3 + j]
+    return k + 6
