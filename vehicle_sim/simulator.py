@@ -107,7 +107,10 @@ class SimulatorCore:
         c = np.asarray(c, dtype=float).reshape(-1)
         if c.shape != (self.n,):
             raise ValueError(f"expected {self.n} thruster commands, got {c.shape[0]}")
-        c = np.clip(np.where(np.isfinite(c), c, 0.0), -1.0, 1.0)
+        if c.size and -1.0 <= c.min() and c.max() <= 1.0:  # finite and in range (NaN fails both tests)
+            c = c.copy()  # a private copy, as below
+        else:
+            c = np.clip(np.where(np.isfinite(c), c, 0.0), -1.0, 1.0)
         self.commands = c
         self.plant.set_thruster_commands(c)
 
