@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from autopilot.allocation_kernels import inverse_curves, saturated_allocation
+from autopilot.allocation_kernels import inverse_curves, saturated_allocation, warm_up
 
 
 class ThrustAllocator:
@@ -43,6 +43,7 @@ class ThrustAllocator:
         self.enabled = np.ones(self.n, dtype=bool)
         self.last_scale = 1.0
         self._update_pinv()
+        warm_up()  # the compiled kernels are loaded now, not at the first armed step
 
     @staticmethod
     def _inverse_table(curve, n: int = 4001) -> tuple[np.ndarray, np.ndarray]:

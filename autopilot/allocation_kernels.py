@@ -46,3 +46,19 @@ def inverse_curves(f, enabled, f_tab, c_tab, lengths, c_out) -> None:
             ln = lengths[i]
             c = np.interp(f[i], f_tab[i, :ln], c_tab[i, :ln])
         c_out[i] = min(max(c, -1.0), 1.0)
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Load (or compile) both kernels once per process at construction, not at the first armed step."""
+    global _warm
+    if _warm:
+        return
+    saturated_allocation(np.zeros((2, 6)), np.zeros(6), np.ones(2), -np.ones(2), np.empty(2))
+    tab = np.array([[-1.0, 1.0], [-1.0, 1.0]])
+    inverse_curves(
+        np.zeros(2), np.ones(2, dtype=bool), tab, tab, np.array([2, 2], dtype=np.int64), np.empty(2)
+    )
+    _warm = True

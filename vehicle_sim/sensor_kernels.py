@@ -28,3 +28,32 @@ def imu_arith(z, sq, sig, walk_on, ba, bg, bm, sf, w, std_a, std_g, acc, gyr) ->
         acc[j] = sf[j] + ba[j] + std_a * z[k + j]
         gyr[j] = w[3 + j] + bg[j] + std_g * z[k + 3 + j]
     return k + 6
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Load (or compile) imu_arith once per process, when the sensors are built. Idempotent."""
+    global _warm
+    if _warm:
+        return
+    import numpy as np
+
+    z = np.zeros(3)
+    imu_arith(
+        np.zeros(15),
+        0.1,
+        np.ones(3),
+        np.ones(3, dtype=np.bool_),
+        z.copy(),
+        z.copy(),
+        z.copy(),
+        z,
+        np.zeros(6),
+        0.0,
+        0.0,
+        np.empty(3),
+        np.empty(3),
+    )
+    _warm = True

@@ -38,7 +38,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from bridge.geo import DEFAULT_EARTH_FIELD_NED_GAUSS
-from vehicle_sim.sensor_kernels import imu_arith
+from vehicle_sim.sensor_kernels import imu_arith, warm_up
 
 G_STANDARD = 9.80665  # m/s^2
 ATMOSPHERE_PA = 101325.0
@@ -188,6 +188,7 @@ class Imu:
         sigs = (spec.accel_bias_rw, spec.gyro_bias_rw, spec.mag_bias_rw)
         self._walk_sig = np.array(sigs, dtype=float)
         self._walk_on = np.array([v > 0.0 for v in sigs])
+        warm_up()
 
     def sample(self, truth: Truth, with_mag: bool = True) -> ImuSample:
         s, rng = self.spec, self.rng

@@ -37,7 +37,7 @@ import math
 import numpy as np
 
 from autopilot.control.base import Controller, ParamSpec, Reference
-from autopilot.control.pid_kernel import all_finite, pid_law
+from autopilot.control.pid_kernel import all_finite, pid_law, warm_up
 
 DOFS = ("X", "Y", "Z", "K", "M", "N")
 WN = (1.0, 1.0, 1.0, 4.0, 4.0, 1.5)  # rad/s per DOF: stiff roll/pitch (small inertia), gentle yaw
@@ -141,6 +141,7 @@ class PIDController(Controller):
         self._add_params(specs)
         self._gains()
         self.reset()
+        warm_up()  # the compiled law is loaded now, not at the first armed step
 
     def _gains(self) -> None:
         v = self._values

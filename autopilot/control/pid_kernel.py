@@ -102,3 +102,21 @@ def pid_law(
             ib = integral[i]
         ff = ff_acc * s_m + ff_damp * (s_l + s_q) + ff_g * g[i]
         tau[i] = ff - kp[i] * e[i] - kd[i] * e_v[i] - ki[i] * ib
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Load (or compile) the kernels once per process at construction, not at the first armed step (a real-
+    time loop would miss deadlines there). Idempotent."""
+    global _warm
+    if _warm:
+        return
+    z6, m6 = np.zeros(6), np.eye(6)
+    all_finite(z6)
+    pid_law(
+        z6, z6, z6, z6, z6, np.zeros(6), False, 0.02, z6, z6, z6, z6, 1.0, 0.2, 1.0, 1.0, 1.0, m6, m6, m6,
+        0.0, 0.0, np.zeros(3), np.zeros(3), np.empty(6), np.empty(6), np.empty(6),
+    )  # fmt: skip
+    _warm = True
