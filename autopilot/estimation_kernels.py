@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 
@@ -120,6 +121,59 @@ def imu_step(
         p[i, 2, 2] = m22 + qb
 
 
+@njit(cache=True, fastmath=False)
+def all_finite(a) -> bool:
+    """True when every element of the 1-D float array ``a`` is finite (0.2 us vs 2 us for numpy's)."""
+    for i in range(a.shape[0]):
+        if not math.isfinite(a[i]):
+            return False
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def scalar_update(x, p, idx, z, r, may_reject) -> bool:
+    """Scalar Kalman update of one axis filter (x: 3 [p, v, b_a], p: 3 x 3, both in place) with the
+    measurement z of state ``idx`` and variance r: K = P[:, idx] / (P[idx, idx] + r), x += K innov,
+    P <- sym(P - K P[idx, :]). With may_reject, an innovation beyond 5 sigma is refused (returns False,
+    nothing changed)."""
+    innov = z - x[idx]
+    s = p[idx, idx] + r
+    if may_reject and innov * innov / s > 25.0:
+        return False
+    k0, k1, k2 = p[0, idx] / s, p[1, idx] / s, p[2, idx] / s
+    x[0] += k0 * innov
+    x[1] += k1 * innov
+    x[2] += k2 * innov
+    r0, r1, r2 = p[idx, 0], p[idx, 1], p[idx, 2]
+    n = np.empty((3, 3))
+    for i, k in enumerate((k0, k1, k2)):
+        n[i, 0] = p[i, 0] - k * r0
+        n[i, 1] = p[i, 1] - k * r1
+        n[i, 2] = p[i, 2] - k * r2
+    for i in range(3):
+        for j in range(3):
+            p[i, j] = 0.5 * (n[i, j] + n[j, i])
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def estimate_out(q, x, omega, eta, nu) -> None:
+    """eta = [p (x[:, 0]), ZYX Euler of q], nu = [R(q)' v (x[:, 1]), omega], written in place (6 each)."""
+    w, qx, qy, qz = q[0], q[1], q[2], q[3]
+    eta[0], eta[1], eta[2] = x[0, 0], x[1, 0], x[2, 0]
+    eta[3] = math.atan2(2.0 * (w * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+    eta[4] = math.asin(max(-1.0, min(1.0, 2.0 * (w * qy - qz * qx))))
+    eta[5] = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - w * qz), 2 * (qx * qz + w * qy)
+    r10, r11, r12 = 2 * (qx * qy + w * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - w * qx)
+    r20, r21, r22 = 2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), 1 - 2 * (qx * qx + qy * qy)
+    v0, v1, v2 = x[0, 1], x[1, 1], x[2, 1]
+    nu[0] = r00 * v0 + r10 * v1 + r20 * v2
+    nu[1] = r01 * v0 + r11 * v1 + r21 * v2
+    nu[2] = r02 * v0 + r12 * v1 + r22 * v2
+    nu[3], nu[4], nu[5] = omega[0], omega[1], omega[2]
+
+
 _warm = False
 
 
@@ -129,12 +183,13 @@ def warm_up() -> None:
     global _warm
     if _warm:
         return
-    import numpy as np
-
     z3 = np.zeros(3)
     imu_step(
         np.array([1.0, 0.0, 0.0, 0.0]), z3.copy(), z3.copy(), np.zeros((3, 3)), np.zeros((3, 3, 3)),
         np.array([0.0, 0.0, -9.8]), z3.copy(), z3.copy(), True, 0.004, 9.80665,
         0.5, 0.02, 0.3, 0.0, 0.0025, 1e-6,
     )  # fmt: skip
+    all_finite(z3)
+    scalar_update(np.zeros(3), np.eye(3), 0, 0.0, 1.0, True)
+    estimate_out(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros((3, 3)), z3, np.empty(6), np.empty(6))
     _warm = True

@@ -25,8 +25,10 @@ import dronecan
 from dronecan import transport
 from dronecan.driver.common import CANFrame
 from dronecan.dsdl import CompoundType
+from dronecan.node import DEFAULT_TRANSFER_PRIORITY
 
 from bridge.can import BusDriver, CanBus, as_bus
+from bridge.raw_command_fast import RAW_COMMAND_DTID, decode_raw_command_frames, raw_command_frames
 
 uavcan = dronecan.uavcan
 RAW_COMMAND = uavcan.equipment.esc.RawCommand
@@ -78,6 +80,9 @@ class TransferDecoder:
         #: keys reassembled (dronecan TransferManager) but not decoded: feed returns a PendingTransfer
         self.lazy: set[tuple[int, int]] = set()
         self.dest_ids = dest_ids
+        #: decode esc.RawCommand with bridge.raw_command_fast (the same checks and values as dronecan's
+        #: Transfer.from_frames, ~15x faster; the transfer is a RawCommandTransfer then)
+        self.fast_raw_command = False
         self._tm = transport.TransferManager()
         self.counters: dict[str, int] = {
             "frames": 0,
@@ -123,8 +128,11 @@ class TransferDecoder:
                 return None
             if (kind, type_id) in self.lazy:
                 return PendingTransfer(self, frames, kind, type_id, _src)
-            tr = transport.Transfer()
-            tr.from_frames(frames)
+            if self.fast_raw_command and kind == MSG and type_id == RAW_COMMAND_DTID:
+                tr = decode_raw_command_frames(frames)
+            else:
+                tr = transport.Transfer()
+                tr.from_frames(frames)
         except Exception:  # dronecan raises TransferError, ValueError, IndexError... on garbage
             c["bad_frames"] += 1
             return None
@@ -417,9 +425,22 @@ class RawCommandPublisher:
         self.sent = 0
 
     def publish(self, cmds: Sequence[float]) -> list[int]:
-        """Broadcast one RawCommand of the normalised commands (index = esc_index); returns the int14s."""
+        """Broadcast one RawCommand of the normalised commands (index = esc_index); returns the int14s.
+
+        Classic CAN without transfer hooks (always, here): the frames come from bridge.raw_command_fast,
+        byte-identical to dronecan's encoder, with the transfer id from the dronecan node's own counter;
+        otherwise the dronecan node encodes them."""
         raw = to_raw_command(cmds)
-        self.port.broadcast(RAW_COMMAND(cmd=raw), priority=self.priority)
+        node = self.port.node
+        if getattr(node, "_send_canfd", True) or node._transfer_hook_dispatcher._hooks:
+            self.port.broadcast(RAW_COMMAND(cmd=raw), priority=self.priority)
+        else:
+            tid = node._next_transfer_id(RAW_COMMAND_DTID)
+            prio = self.priority or DEFAULT_TRANSFER_PRIORITY
+            can_id, frames = raw_command_frames(raw, self.port.node_id, tid, prio)
+            send = self.port.driver.send
+            for data in frames:
+                send(can_id, bytearray(data), extended=True)
         self.sent += 1
         return raw
 

@@ -32,6 +32,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from bridge import lockstep as ls
+from vehicle_sim.dynamics import RigidBodyPlant
 from vehicle_sim.sensors import RateGate, SensorFrame, SensorSuite, Truth, quat_from_euler
 from vehicle_sim.timing import LatencyTracker, StepTiming
 from vehicle_sim.truth_log import TruthLog
@@ -46,6 +47,12 @@ class PlantLike(Protocol):
     def nu(self) -> np.ndarray: ...
     def specific_force_body(self) -> np.ndarray: ...
     def thruster_forces(self) -> np.ndarray: ...
+
+
+#: lockstep loop stages whose CPU time the benchmark reports: sense (truth + sensors), send (HIL messages),
+#: wait (for the autopilot's answer and its RawCommand: polling, TCP in, MAVLink parse), can (ESC bank:
+#: RawCommand decode, esc.Status out), step (commands, physics, telemetry)
+LOCKSTEP_STAGES = ("sense", "send", "wait", "can", "step")
 
 
 # --------------------------------------------------------------------------------------------- core
@@ -63,6 +70,8 @@ class SimulatorCore:
         self.t_us = 0
         self.commands = np.zeros(self.n)
         self._truth_gate = RateGate(truth_rate_hz)
+        # a plant with the 13-state [p, q, nu] (vehicle_sim.dynamics): truth and health read it in one copy
+        self._rigid = isinstance(plant, RigidBodyPlant)
 
     @property
     def t_s(self) -> float:
@@ -74,6 +83,9 @@ class SimulatorCore:
 
     def truth(self) -> Truth:
         """True state now (the quaternion from the plant if it has one, else from eta's ZYX angles)."""
+        if self._rigid:  # the same numbers as below without the Euler angles: p, q, nu of the state
+            x = self.plant.x
+            return Truth(self.t_s, x[0:3], x[3:7], x[7:13], self.plant.specific_force_body())
         eta = np.asarray(self.plant.eta(), dtype=float)
         qf = getattr(self.plant, "quaternion", None) or getattr(self.plant, "q", None)
         q = np.asarray(qf(), dtype=float) if callable(qf) else quat_from_euler(eta[3], eta[4], eta[5])
@@ -95,7 +107,10 @@ class SimulatorCore:
         c = np.asarray(c, dtype=float).reshape(-1)
         if c.shape != (self.n,):
             raise ValueError(f"expected {self.n} thruster commands, got {c.shape[0]}")
-        c = np.clip(np.where(np.isfinite(c), c, 0.0), -1.0, 1.0)
+        if c.size and -1.0 <= c.min() and c.max() <= 1.0:  # finite and in range (NaN fails both tests)
+            c = c.copy()  # a private copy, as below
+        else:
+            c = np.clip(np.where(np.isfinite(c), c, 0.0), -1.0, 1.0)
         self.commands = c
         self.plant.set_thruster_commands(c)
 
@@ -105,6 +120,9 @@ class SimulatorCore:
         self.t_us += self.period_us
 
     def state_ok(self) -> bool:
+        if self._rigid:
+            x = self.plant.x
+            return bool(np.isfinite(x).all() and x[3:7] @ x[3:7] > 0.0)
         return bool(np.all(np.isfinite(self.plant.eta())) and np.all(np.isfinite(self.plant.nu())))
 
 
@@ -463,6 +481,9 @@ class SimulatorLoop:
             "unaligned_answers": c.unaligned_answers,
             "overruns": c.overruns,
         }
+        if self.lockstep and sim > 0:  # where the CPU time went, ms per simulated s
+            stages = getattr(self, "lockstep_stages_s", {})
+            out["stages_ms_per_sim_s"] = {k: v * 1e3 / sim for k, v in stages.items()}
         if not self.lockstep:
             out["timing_warmup_s"] = self.timing_warmup_s
             out["step_lateness_ms"] = self.step_timing.summary()
@@ -538,12 +559,19 @@ class SimulatorLoop:
     def _run_lockstep(self, end_us: int | None) -> None:
         core = self.core
         every = self.lockstep_every
+        pc = time.thread_time  # CPU s: what each stage costs, also on a loaded machine
+        st = self.lockstep_stages_s = dict.fromkeys(LOCKSTEP_STAGES, 0.0)  # CPU s per stage (hil bench)
         while not self._stop and (end_us is None or core.t_us < end_us):
+            t0 = pc()
             frame, truth, truth_due = core.sense()
             self._log()
             waits = every == 1 or (core.t_us // core.period_us) % every == 0
+            t1 = pc()
             # ticks nobody waits for go out with the next waited one: one send per lockstep period
             self._send(frame, truth, truth_due, hold=not waits)
+            t2 = pc()
+            st["sense"] += t1 - t0
+            st["send"] += t2 - t1
             answer = None
             if self.hil is not None and not waits:
                 # no wait: the answer (if any) is read and skipped at the next waited step
@@ -551,8 +579,11 @@ class SimulatorLoop:
                 if self.esc is not None:
                     self.esc.poll(now)
                     self.mux.can_count(self.esc.raw_command_count, now)
+                t3 = pc()
                 self._apply_and_step(now)
                 self._status()
+                st["can"] += t3 - t2
+                st["step"] += pc() - t3
                 continue
             if self.hil is not None:
                 answer = self._wait_answer(frame)
@@ -564,6 +595,7 @@ class SimulatorLoop:
                         self.counters.can_wait_misses += 1
                         self.counters.lockstep_misses += 1
                     self._raw_seen = self.esc.raw_command_count
+            t3 = pc()
             # lockstep freshness runs on sim time: a command of this very step is fresh
             now = core.t_s
             if self.esc is not None:
@@ -571,5 +603,9 @@ class SimulatorLoop:
                 self.mux.can_count(self.esc.raw_command_count, now)
             if self.hil is not None:
                 self.mux.mavlink(answer.controls, now)
+            t4 = pc()
             self._apply_and_step(now)
             self._status()
+            st["wait"] += t3 - t2
+            st["can"] += t4 - t3
+            st["step"] += pc() - t4

@@ -1,0 +1,156 @@
+"""Fast DroneCAN message framing: RawCommand precomputed (int14 commands -> classic CAN frames), and a
+broadcast of any message with dronecan's own payload encoding and a compact framer.
+
+The dronecan package stays the reference: this module produces the same bytes as
+``dronecan.transport.Transfer(payload=RawCommand(cmd=...), ...).to_frames()`` (tests/unit/test_fast_paths.py
+compares them over random commands, lengths, node ids, priorities and transfer ids) in ~10 us instead of
+~250 us, because RawCommand is one tail-optimised array of int14 and needs no general DSDL machinery:
+
+- payload: each value as 14 bits (two's complement) in DSDL v0 order -- its low 8 bits, then its high 6 --
+  concatenated MSB first and zero-padded to whole bytes (no length prefix: tail array optimisation);
+- more than 7 payload bytes: a multi-frame transfer with the transfer CRC (CRC-16-CCITT seeded with the data
+  type's signature CRC) in front, little endian, 7 bytes per frame;
+- tail byte per frame: start (0x80), end (0x40), toggle (0x20, starting cleared) and the transfer id (5 bits);
+- CAN id (29 bit): priority << 24 | data type id << 8 | source node id.
+"""
+
+from __future__ import annotations
+
+import binascii
+from collections.abc import Sequence
+
+import dronecan
+from dronecan import transport
+from dronecan.node import DEFAULT_TRANSFER_PRIORITY
+
+RAW_COMMAND = dronecan.uavcan.equipment.esc.RawCommand
+RAW_COMMAND_DTID = RAW_COMMAND.default_dtid  # 1030
+_SIGNATURE_CRC = RAW_COMMAND.base_crc  # the transfer CRC's seed (dronecan: data_type_crc)
+
+
+def raw_command_payload(raw: Sequence[int]) -> bytes:
+    """The DSDL payload of RawCommand(cmd=raw); raw: int14 values (-8192..8191, wrapped like dronecan)."""
+    acc = 0
+    for v in raw:
+        u = int(v) & 0x3FFF
+        acc = (acc << 14) | ((u & 0xFF) << 6) | (u >> 8)
+    nbits = 14 * len(raw)
+    pad = -nbits % 8
+    return (acc << pad).to_bytes((nbits + pad) // 8, "big")
+
+
+def message_frames(
+    payload: bytes, dtid: int, signature_crc: int, source_node_id: int, transfer_id: int, priority: int
+) -> tuple[int, list[bytes]]:
+    """(can_id, [frame data, ...]) of a message broadcast (classic CAN) of the DSDL ``payload`` bytes of data
+    type ``dtid`` from ``source_node_id`` (1..127); signature_crc: the type's base CRC (transfer CRC seed)."""
+    can_id = ((priority & 0x1F) << 24) | (dtid << 8) | (source_node_id & 0x7F)
+    tid = transfer_id & 0x1F
+    if len(payload) <= 7:
+        return can_id, [payload + bytes((0xC0 | tid,))]
+    crc = binascii.crc_hqx(payload, signature_crc)
+    rest = bytes((crc & 0xFF, crc >> 8)) + payload
+    frames = []
+    toggle = 0
+    while True:
+        chunk, rest = rest[:7], rest[7:]
+        tail = (0x80 if not frames else 0) | (0x40 if not rest else 0) | toggle | tid
+        frames.append(chunk + bytes((tail,)))
+        toggle ^= 0x20
+        if not rest:
+            return can_id, frames
+
+
+def raw_command_frames(
+    raw: Sequence[int], source_node_id: int, transfer_id: int, priority: int
+) -> tuple[int, list[bytes]]:
+    """(can_id, [frame data, ...]) of one RawCommand broadcast from ``source_node_id`` (1..127)."""
+    payload = raw_command_payload(raw)
+    return message_frames(payload, RAW_COMMAND_DTID, _SIGNATURE_CRC, source_node_id, transfer_id, priority)
+
+
+def broadcast(node, msg, priority: int | None = None) -> None:
+    """What ``node.broadcast(msg, priority)`` of a dronecan Node sends, without its per-call Transfer object
+    (data type signature, bit-string framing and a Python CRC: ~60 % of its cost): the payload is still
+    dronecan's own DSDL encoding (msg._pack), the transfer id comes from the node's own counter. CAN FD
+    nodes and nodes with transfer hooks go through node.broadcast."""
+    if getattr(node, "_send_canfd", True) or node._transfer_hook_dispatcher._hooks or not node.node_id:
+        node.broadcast(msg, priority=priority)
+        return
+    t = dronecan.get_dronecan_data_type(msg)
+    bits = msg._pack(tao=True)
+    if len(bits) & 7:
+        bits += "0" * (8 - (len(bits) & 7))
+    payload = bytes(transport.bytes_from_bits(bits))
+    tid = node._next_transfer_id(t.default_dtid)
+    can_id, frames = message_frames(
+        payload, t.default_dtid, t.base_crc, node.node_id, tid, priority or DEFAULT_TRANSFER_PRIORITY
+    )
+    send = node._can_driver.send
+    for data in frames:
+        send(can_id, bytearray(data), extended=True)
+
+
+class RawCommandTransfer:
+    """A received RawCommand as its consumers read a dronecan Transfer: payload.cmd (list of int14),
+    data_type_id, source_node_id, transfer_id, transfer_priority, message_id, timestamps."""
+
+    __slots__ = (
+        "message_id", "payload", "source_node_id", "transfer_id", "transfer_priority",
+        "ts_monotonic", "ts_real",
+    )  # fmt: skip
+    service_not_message = False
+    request_not_response = False
+    data_type_id = RAW_COMMAND_DTID
+
+    def __init__(self, frames, cmd: list[int]) -> None:
+        f0 = frames[0]
+        self.message_id = f0.message_id
+        self.source_node_id = f0.message_id & 0x7F
+        self.transfer_priority = (f0.message_id >> 24) & 0x1F
+        self.transfer_id = f0.bytes[-1] & 0x1F
+        self.ts_monotonic, self.ts_real = f0.ts_monotonic, f0.ts_real
+        self.payload = _Cmd(cmd)
+
+
+class _Cmd:
+    __slots__ = ("cmd",)
+
+    def __init__(self, cmd: list[int]) -> None:
+        self.cmd = cmd
+
+
+def decode_raw_command_frames(frames) -> RawCommandTransfer:
+    """The RawCommand of reassembled dronecan transport.Frames (what Transfer.from_frames accepts and
+    decodes, with the same checks: tail bytes, toggle, transfer CRC, int14 payload). ValueError otherwise."""
+    tid = frames[0].bytes[-1] & 0x1F
+    toggle = 0
+    last = len(frames) - 1
+    for i, f in enumerate(frames):
+        tail = f.bytes[-1]
+        if (
+            (tail & 0x1F) != tid
+            or bool(tail & 0x80) != (i == 0)
+            or bool(tail & 0x40) != (i == last)
+            or (tail & 0x20) != toggle
+        ):
+            raise ValueError(f"bad tail byte {tail:#04x} on frame {i}")
+        toggle ^= 0x20
+    data = b"".join(bytes(f.bytes[:-1]) for f in frames)
+    if last > 0:
+        crc = data[0] | (data[1] << 8)
+        data = data[2:]
+        if binascii.crc_hqx(data, _SIGNATURE_CRC) != crc:
+            raise ValueError("transfer CRC mismatch")
+    nbits = 8 * len(data)
+    n = nbits // 14
+    if nbits - 14 * n >= 8:  # dronecan's tail-array decoder needs 14 bits for any 8 left
+        raise ValueError(f"{len(data)}-byte payload is not a whole number of int14")
+    acc = int.from_bytes(data, "big") >> (nbits - 14 * n) if n else 0
+    cmd = [0] * n
+    for k in range(n - 1, -1, -1):
+        chunk = acc & 0x3FFF
+        acc >>= 14
+        u = ((chunk & 0x3F) << 8) | (chunk >> 6)  # stored as low 8 bits then high 6
+        cmd[k] = u - 0x4000 if u & 0x2000 else u
+    return RawCommandTransfer(frames, cmd)
