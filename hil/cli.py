@@ -22,6 +22,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "compare": ("hil.compare", "run several controllers on one scenario and compare them"),
     "bench": ("hil.bench", "run the benchmarks and print a table"),
     "doctor": ("hil.doctor", "check this machine: dependencies, ports, CAN buses"),
+    "fault": ("hil.fault_cli", "inject or clear a fault in a running simulator (its control port)"),
     "vcan-vm": ("hil.vcan_vm", "run a command inside a throw-away QEMU VM that has a real vcan0"),
 }
 

@@ -312,8 +312,9 @@ def feed_frame(core, frame, origin: GeoOrigin, pspec) -> None:
         core.on_gps(t, round(lat * 1e7) * 1e-7, round(lon * 1e7) * 1e-7, round(alt * 1000.0) * 1e-3)
     imu = frame.imu
     if imu is not None:
-        mag = list(_f32v(imu.mag)) if imu.mag_fresh else None
-        core.on_imu(t, list(_f32v(imu.accel)), list(_f32v(imu.gyro)), mag)
+        if getattr(imu, "fresh", True):  # False: IMU dropout fault (no accel/gyro bits in HIL_SENSOR)
+            mag = list(_f32v(imu.mag)) if imu.mag_fresh else None
+            core.on_imu(t, list(_f32v(imu.accel)), list(_f32v(imu.gyro)), mag)
         if frame.pressure is not None:
             core.on_pressure(t, _f32(frame.pressure.abs_pressure_pa / 100.0) * 100.0)
 

@@ -153,10 +153,14 @@ class Scenario:
     text: str = ""  # the TOML text as loaded (copied into run folders)
 
     def events_shifted(self, shift_s: float) -> list[dict[str, Any]]:
-        """Event tables with at_time_s moved by shift_s (scenario time -> simulator time)."""
+        """Event tables with at_time_s (a fault: at_s) moved by shift_s (scenario time -> simulator time)."""
         out = []
         for ev in self.events:
             ev = dict(ev)
+            if "at_s" in ev:  # fault events (vehicle_sim.events): at_s instead of a trigger table
+                ev["at_s"] = float(ev["at_s"]) + shift_s
+                out.append(ev)
+                continue
             trig = dict(ev.get("trigger", {}))
             if "at_time_s" in trig:
                 trig["at_time_s"] = float(trig["at_time_s"]) + shift_s

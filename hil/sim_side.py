@@ -28,6 +28,8 @@ class ScenarioSimCore(SimulatorCore):
     def __init__(self, plant, sensors, n_thrusters: int, events, eta0, nu0, start_us: int) -> None:
         super().__init__(plant, sensors, n_thrusters)
         self.events = events
+        if getattr(events, "faults", False) is None:  # fault events act on this core's FaultBoard
+            events.faults = self.faults
         self.eta0 = np.asarray(eta0, dtype=float)
         self.nu0 = np.asarray(nu0, dtype=float)
         self.start_us = int(start_us)

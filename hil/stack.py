@@ -39,6 +39,7 @@ class StackConfig:
     autopilot_args: list[str] = field(default_factory=list)
     status_every: float = 0.0
     lockstep_every: int = 1  # lockstep: the simulator waits (and the autopilot answers) every N IMU steps
+    control_port: int | None = None  # the simulator's live fault command port (UDP, `hil fault`); None: off
 
     def __post_init__(self) -> None:
         if int(self.lockstep_every) != self.lockstep_every or self.lockstep_every < 1:
@@ -67,6 +68,8 @@ class StackConfig:
             argv += ["--truth-log", self.truth_log]
         if self.status_every:
             argv += ["--status-every", str(self.status_every)]
+        if self.control_port is not None:
+            argv += ["--control-port", str(self.control_port)]
         return argv + list(self.sim_args)
 
     def autopilot_argv(self) -> list[str]:
@@ -108,6 +111,13 @@ def port_in_use(port: int, kind: int = socket.SOCK_STREAM) -> bool:
         except OSError:
             return True
     return False
+
+
+def free_udp_port() -> int:
+    """A loopback UDP port that is free now (the OS picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 class Stack:

@@ -16,7 +16,7 @@ import sys
 import time
 from collections.abc import Iterator
 
-from hil.stack import StackConfig, StackError, port_in_use
+from hil.stack import StackConfig, StackError, free_udp_port, port_in_use
 from hil.supervisor import Supervisor
 
 
@@ -55,6 +55,12 @@ def add_stack_options(ap: argparse.ArgumentParser, lockstep_default: bool = Fals
     g.add_argument("--params", default=None, help="autopilot parameter file (default: per-user state file)")
     g.add_argument("--truth-log", default=None, help="simulator truth log FILE.npz or .csv (written at stop)")
     g.add_argument("--max-restarts", type=int, default=3, help="restarts per crashed child before giving up")
+    g.add_argument(
+        "--control-port",
+        type=int,
+        default=0,
+        help="simulator's fault command port for `hil fault` (UDP; default 0 = a free one, printed)",
+    )
 
 
 def config_from_args(args: argparse.Namespace) -> StackConfig:
@@ -87,7 +93,13 @@ def config_from_args(args: argparse.Namespace) -> StackConfig:
             f"HIL port {args.hil_port} (TCP) is in use: another `hil up` or simulator runs; stop it "
             f"or pick a free port with --hil-port {args.hil_port + 1}"
         )
+    control_port = getattr(args, "control_port", None)
+    if control_port == 0:
+        control_port = free_udp_port()
+    elif control_port is not None and not 1 <= control_port <= 65535:
+        raise UserError(f"--control-port {control_port} is not a port (1..65535, or 0 for a free one)")
     return StackConfig(
+        control_port=control_port,
         vehicle=args.vehicle,
         controller=args.controller,
         personality=args.personality,
@@ -107,16 +119,17 @@ def endpoints_text(cfg: StackConfig) -> str:
     bus = cfg.bus
     if bus.startswith("mcast:"):
         bus += f" (CAN over UDP multicast 239.65.82.{bus.split(':')[1]}:57732, loopback only)"
-    return "\n".join(
-        [
-            f"  vehicle    {cfg.vehicle}, controller {cfg.controller}, personality {cfg.personality}, "
-            f"{'lockstep' if cfg.lockstep else 'real time'}",
-            f"  HIL        tcp:127.0.0.1:{cfg.hil_port} (simulator listens, autopilot connects)",
-            f"  CAN bus    {bus}",
-            f"  GCS        udp:127.0.0.1:{gcs} (QGroundControl listens here)",
-            f"  MAVSDK     udp:127.0.0.1:{api} (connect with udpin://0.0.0.0:{api})",
-        ]
-    )
+    lines = [
+        f"  vehicle    {cfg.vehicle}, controller {cfg.controller}, personality {cfg.personality}, "
+        f"{'lockstep' if cfg.lockstep else 'real time'}",
+        f"  HIL        tcp:127.0.0.1:{cfg.hil_port} (simulator listens, autopilot connects)",
+        f"  CAN bus    {bus}",
+        f"  GCS        udp:127.0.0.1:{gcs} (QGroundControl listens here)",
+        f"  MAVSDK     udp:127.0.0.1:{api} (connect with udpin://0.0.0.0:{api})",
+    ]
+    if (port := cfg.control_port) is not None:
+        lines.append(f"  faults     udp:127.0.0.1:{port} (hil fault --port {port} TARGET MODE)")
+    return "\n".join(lines)
 
 
 @contextlib.contextmanager

@@ -3,6 +3,10 @@
 Prints where it listens (HIL endpoint, CAN bus, ESC node ids), then a line with READY, then a status line
 once per wall second (real time) or every --status-every sim seconds (lockstep). SIGTERM / SIGINT stop it
 cleanly (sockets closed, truth log written), exit code 0. Bad arguments: one line with the fix, exit 2.
+
+Faults (vehicle_sim.faults): ``--control-port PORT`` opens the live fault command port (UDP JSON on
+127.0.0.1, vehicle_sim.fault_control; 0 = a free port, printed as ``control=udp:127.0.0.1:PORT`` on the READY
+line); ``--faults FILE.toml`` schedules the file's ``[[events]]`` fault tables (``at_s`` in sim seconds).
 """
 
 from __future__ import annotations
@@ -81,6 +85,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="thruster command source (auto: CAN when fresh, else HIL_ACTUATOR_CONTROLS)",
     )
     ap.add_argument("--duration", type=_positive("--duration"), default=None, help="sim s to run")
+    ap.add_argument(
+        "--control-port",
+        type=int,
+        default=None,
+        help="live fault command port, UDP JSON on 127.0.0.1 (0 = pick a free one); see `hil fault`",
+    )
+    ap.add_argument(
+        "--faults",
+        default=None,
+        help="TOML file whose [[events]] fault tables (type = 'fault', at_s sim s) are scheduled",
+    )
     ap.add_argument("--truth-log", default=None, help="write t, eta, nu, thruster forces to FILE.npz or .csv")
     ap.add_argument(
         "--status-every",
@@ -136,7 +151,11 @@ def _build(args: argparse.Namespace):
             truth_log = TruthLog(args.truth_log)
         except ValueError as e:
             raise _UsageError(f"--truth-log: {e}") from None
-    core = SimulatorCore(plant, SensorSuite(cfg, seed=args.seed), len(vehicle.thrusters))
+    sensors = SensorSuite(cfg, seed=args.seed)
+    core = SimulatorCore(plant, sensors, len(vehicle.thrusters), fault_seed=args.seed)
+    if args.faults:
+        for at_s, spec in _load_faults(args.faults, core.n):
+            core.faults.schedule(spec, at_s)
     resources: list = []
     try:
         hil = HilServer(endpoint, len(vehicle.thrusters), cfg.pressure)
@@ -171,6 +190,23 @@ def _build(args: argparse.Namespace):
         for r in resources:
             r.close()
         raise _UsageError("--actuators can needs a CAN bus; give --bus mcast:N or use --actuators mavlink")
+    control = None
+    if args.control_port is not None:
+        from vehicle_sim.fault_control import ControlPort
+
+        if not 0 <= args.control_port <= 65535:
+            for r in resources:
+                r.close()
+            raise _UsageError(f"--control-port {args.control_port} is not a port (0..65535; 0 = a free one)")
+        try:
+            control = ControlPort(args.control_port)
+        except OSError as e:
+            for r in resources:
+                r.close()
+            raise _UsageError(
+                f"--control-port: cannot bind UDP 127.0.0.1:{args.control_port} ({e.strerror}); "
+                "pick another port or 0 for a free one"
+            ) from None
     f_max = np.array([t.max_forward_n for t in vehicle.thrusters], dtype=float)
     loop = SimulatorLoop(
         core,
@@ -184,8 +220,43 @@ def _build(args: argparse.Namespace):
         f_max_n=f_max,
         lockstep_every=args.lockstep_every,
         timing_warmup_s=max(0.0, args.stats_warmup),
+        control=control,
     )
     return vehicle, endpoint, hil, esc, loop, truth_log, cfg
+
+
+def _load_faults(path: str, n_thrusters: int) -> list:
+    """(at_s, FaultSpec) of every fault table in ``path``'s [[events]]; _UsageError naming the problem."""
+    import tomllib
+
+    from vehicle_sim.events import EventError, FaultEvent, event_from_dict
+
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except OSError as e:
+        raise _UsageError(f"--faults: cannot read {path} ({e.strerror})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise _UsageError(f"--faults: {path} is not valid TOML ({e})") from None
+    items = data.get("events", [])
+    if not isinstance(items, list):
+        raise _UsageError(f"--faults: {path}: events must be an array of tables ([[events]])")
+    out = []
+    for d in items:
+        try:
+            ev = event_from_dict(d)
+        except EventError as e:
+            raise _UsageError(f"--faults: {path}: {e}") from None
+        if not isinstance(ev, FaultEvent) or ev.trigger.at_time_s is None:
+            raise _UsageError(f"--faults: {path}: event {ev.name!r} must be a fault with at_s")
+        idx = ev.spec.index
+        if idx is not None and idx >= n_thrusters:
+            raise _UsageError(
+                f"--faults: {path}: event {ev.name!r}: index {idx} out of range "
+                f"(thrusters 0..{n_thrusters - 1})"
+            )
+        out.append((ev.trigger.at_time_s, ev.spec))
+    return out
 
 
 def _mode(args: argparse.Namespace) -> str:
@@ -235,7 +306,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"vehicle-sim: CAN bus {args.bus}: ESC nodes {pairs}", flush=True)
     else:
         print("vehicle-sim: CAN disabled (--bus none)", flush=True)
-    print(f"vehicle-sim: READY hil={endpoint.kind}:{host}:{port} bus={args.bus}", flush=True)
+    ctl = f" control=udp:127.0.0.1:{loop.control.port}" if loop.control is not None else ""
+    print(f"vehicle-sim: READY hil={endpoint.kind}:{host}:{port} bus={args.bus}{ctl}", flush=True)
     rc = 0
     gc.collect()
     gc.freeze()  # startup objects (numba, dronecan DSDL tables) leave the GC's scans: shorter pauses
@@ -251,6 +323,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         hil.close()
         if esc is not None:
             esc.close()
+        if loop.control is not None:
+            loop.control.close()
         if truth_log is not None:
             try:
                 truth_log.close()

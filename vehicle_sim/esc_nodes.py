@@ -9,6 +9,11 @@ Each ESC (esc_index, node_id, name):
   OPERATIONAL, uptime since the first poll) and answers uavcan.protocol.GetNodeInfo;
 - drops to zero command when no RawCommand covering its index has arrived for `timeout_s` (0.5 s).
 
+Faults (vehicle_sim.faults; ``set_fault(position, mode)``, ``bus_off``): an ESC in mode "silent" sends
+nothing (no Status, no NodeStatus, no GetNodeInfo answer) and ignores commands (its command is 0); in mode
+"error" it keeps running, its error_count rises by one per Status and NodeStatus says health ERROR. While
+``bus_off`` is set the bank reads and discards every frame and sends none (commands then time out).
+
 Status of ESC k (position in `escs`, of n) is due at t0 + (k/n + j) / status_rate_hz (NodeStatus likewise
 at k/n of its 1 s period): the bank's messages are spread over the period rather than sent as one burst.
 
@@ -78,6 +83,7 @@ class _Esc:
     next_node_status: float | None = None
     status_msg: object | None = None  # one esc.Status per ESC, reused: only changed fields are re-encoded
     status_vals: tuple = ()
+    fault: str | None = None  # None, "silent" or "error" (vehicle_sim.faults)
 
 
 class EscBank:
@@ -135,7 +141,9 @@ class EscBank:
             "status_sent": 0,
             "node_status_sent": 0,
             "send_errors": 0,
+            "bus_off_dropped": 0,
         }
+        self.bus_off = False  # CAN bus-off fault: no frames in or out
         self._now: float | None = None
         self._t0: float | None = None
         self.closed = False
@@ -163,6 +171,9 @@ class EscBank:
             if raw is None:
                 return n
             n += 1
+            if self.bus_off:
+                self._own["bus_off_dropped"] += 1
+                continue
             tr = feed(raw)
             if tr is None:
                 continue
@@ -179,7 +190,10 @@ class EscBank:
         self._own["raw_commands"] += 1
         hosted = 0
         for e in self._escs:
-            if e.index < k:
+            if e.fault == "silent":
+                e.cmd = 0.0
+                hosted += 1
+            elif e.index < k:
                 e.cmd = max(-1.0, min(1.0, vals[e.index] / RAW_CMD_MAX))
                 e.fresh = True
                 hosted += 1
@@ -190,7 +204,7 @@ class EscBank:
 
     def _answer_info(self, tr: object) -> None:
         e = self._by_node.get(tr.dest_node_id)  # type: ignore[attr-defined]
-        if e is None:
+        if e is None or e.fault == "silent":
             return
         self._own["info_requests"] += 1
         now = self._now if self._now is not None else 0.0
@@ -208,7 +222,21 @@ class EscBank:
 
     @staticmethod
     def _health(e: _Esc) -> int:
+        if e.fault == "error":
+            return _NS.HEALTH_ERROR
         return _NS.HEALTH_WARNING if e.error_count else _NS.HEALTH_OK
+
+    def set_fault(self, i: int, mode: str | None) -> None:
+        """Fault of the ESC at position ``i``: None, "silent" or "error" (see module doc)."""
+        if mode not in (None, "silent", "error"):
+            raise ValueError(f"ESC fault must be None, 'silent' or 'error', got {mode!r}")
+        e = self._escs[i]
+        if mode == "silent":
+            e.cmd = 0.0
+        e.fault = mode
+
+    def faults(self) -> list[str | None]:
+        return [e.fault for e in self._escs]
 
     # --- public API ---
     def poll(self, now: float) -> None:
@@ -227,6 +255,11 @@ class EscBank:
                 e.last_cmd = now if e.last_cmd is not None else None
         self._now = now
         self._read()
+        self._timeouts(now)
+        if not self.bus_off:  # bus off: the commands time out as usual; nothing goes out
+            self._publish(now)
+
+    def _timeouts(self, now: float) -> None:
         for e in self._escs:
             if e.fresh:
                 e.fresh = False
@@ -234,7 +267,6 @@ class EscBank:
             elif e.last_cmd is not None and e.cmd != 0.0 and now - e.last_cmd > self.timeout_s:
                 e.cmd = 0.0
                 self._own["timeouts"] += 1
-        self._publish(now)
 
     def _publish(self, now: float) -> None:
         n = len(self._escs)
@@ -245,7 +277,15 @@ class EscBank:
                 phase = k / n if self.stagger else 0.0
                 e.next_status = now + self.status_period_s * phase
                 e.next_node_status = now + NODE_STATUS_PERIOD_S * phase
+            if e.fault == "silent":  # nothing goes out; keep the schedule running
+                while e.next_status <= now:
+                    e.next_status += self.status_period_s
+                while e.next_node_status <= now:
+                    e.next_node_status += NODE_STATUS_PERIOD_S
+                continue
             if now >= e.next_status:
+                if e.fault == "error":
+                    e.error_count = min(e.error_count + 1, 0xFFFFFFFF)
                 msg = self._status_msg(e)
                 self._send(lambda e=e, msg=msg: e.node.broadcast(msg))
                 self._own["status_sent"] += 1

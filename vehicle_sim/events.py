@@ -1,4 +1,4 @@
-"""Scenario events as data: payload pick-up/release, buoyancy change, kick, current change, Markov bias.
+"""Scenario events as data: payload pick-up/release, buoyancy change, kick, current, Markov bias, fault.
 
 Each event is a dataclass built from a dict (a TOML table of a scenario file) by ``event_from_dict``:
 
@@ -21,6 +21,16 @@ Physics of each (body FRD about CO, SI):
 - kick (seed 002): a body wrench (6, N / N m) added for duration_s from the firing time.
 - current: sets the NED current (m/s).
 - markov_bias (seed 003): starts a vehicle_sim.environment.MarkovBias added to the disturbance wrench.
+- fault: a vehicle_sim.faults spec started on the runner's FaultBoard (``EventRunner.faults``)::
+
+    [[events]]
+    type = "fault"
+    target = "pressure"       # imu | pressure | nav | esc | thruster | can | leak
+    mode = "freeze"           # see vehicle_sim.faults.TARGET_MODES; "clear" ends one
+    at_s = 5.0                # when (s; or a trigger table instead)
+    duration_s = 3.0          # 0 / omitted = until cleared
+    index = 2                 # esc / thruster only: 0-based thruster position
+    magnitude = 5000.0        # spike / bias only, SI (Pa here)
 
 EventRunner applies them to a vehicle_sim.dynamics.Plant (I/O-free: it only calls plant methods).
 """
@@ -34,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from vehicle_sim.environment import MarkovBias
+from vehicle_sim.faults import EVENT_KEYS, FaultSpec, FaultSpecError, parse_fault_spec
 from vehicle_sim.vehicle import VehicleModel
 
 
@@ -187,7 +198,30 @@ class MarkovBiasStart(Event):
         return MarkovBias(self.rate_per_s, self.amplitude, self.b0, self.seed)
 
 
-_TYPES = {"payload", "buoyancy", "kick", "current", "markov_bias"}
+@dataclass
+class FaultEvent(Event):
+    """Starts (or clears) ``spec`` on the EventRunner's FaultBoard when the trigger fires."""
+
+    spec: FaultSpec | None = None
+
+
+def _fault_event(d: dict[str, Any], name: str, where: str) -> FaultEvent:
+    try:
+        spec = parse_fault_spec(d, where, allowed=EVENT_KEYS)
+    except FaultSpecError as e:
+        raise EventError(str(e)) from None
+    if "trigger" in d and "at_s" in d:
+        raise EventError(f"{where}: give at_s or trigger, not both")
+    if "trigger" in d:
+        trig = Trigger.from_dict(d["trigger"], where)
+    elif "at_s" in d:
+        trig = Trigger(at_time_s=_num(d, "at_s", where, nonneg=True))
+    else:
+        raise EventError(f"{where}: missing 'at_s' (s after the start) or a trigger table")
+    return FaultEvent(name, trig, spec)
+
+
+_TYPES = {"payload", "buoyancy", "kick", "current", "markov_bias", "fault"}
 
 
 def event_from_dict(d: dict[str, Any]) -> Event:
@@ -199,6 +233,10 @@ def event_from_dict(d: dict[str, Any]) -> Event:
     where = f"event {name!r}"
     if typ not in _TYPES:
         raise EventError(f"{where}: unknown type {typ!r}; known: {sorted(_TYPES)}")
+    if typ == "fault":
+        if "name" not in d:
+            name = f"fault {FaultSpec(str(d.get('target')), str(d.get('mode')), d.get('index')).label}"
+        return _fault_event(d, name, f"event {name!r}")
     common = {"type", "name", "trigger"}
     keys = {
         "payload": {"action", "mass_kg", "position_m", "volume_m3", "inertia_kg_m2", "added_mass_delta"},
@@ -262,7 +300,12 @@ class EventRunner:
     to within one update period.
     """
 
-    def __init__(self, events: list[Event], base_tau_body: np.ndarray | None = None) -> None:
+    def __init__(
+        self, events: list[Event], base_tau_body: np.ndarray | None = None, faults: Any = None
+    ) -> None:
+        self.faults = faults  # a vehicle_sim.faults.FaultBoard for fault events (None: they are counted only)
+        self.unapplied_faults = 0
+        self.fault_errors: list[str] = []
         self.pending: list[Event] = list(events)
         self.fired: list[tuple[float, str]] = []
         self._commands: set[str] = set()
@@ -310,3 +353,11 @@ class EventRunner:
             plant.set_environment(current_ned=ev.velocity_ned)
         elif isinstance(ev, MarkovBiasStart):
             self._biases.append(ev.make_process())
+        elif isinstance(ev, FaultEvent) and ev.spec is not None:
+            try:
+                if self.faults is None:
+                    raise FaultSpecError(f"{ev.name}: no fault board on this runner")
+                self.faults.apply(ev.spec, t)
+            except FaultSpecError as e:  # e.g. an index beyond this vehicle's thrusters: never stop the loop
+                self.unapplied_faults += 1
+                self.fault_errors.append(str(e))

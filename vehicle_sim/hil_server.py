@@ -4,7 +4,9 @@ The simulator listens (TCP 4560 on 127.0.0.1 by default, UDP as an option); the 
 Out: HIL_SENSOR (IMU + abs_pressure in hPa, ``fields_updated`` = only the fields sampled for this message),
 ODOMETRY (the navigation fix: frame MAV_FRAME_LOCAL_NED, child MAV_FRAME_BODY_FRD, body velocity),
 HIL_GPS (surface only), SCALED_PRESSURE, HIL_STATE_QUATERNION (truth, for logs). In: HIL_ACTUATOR_CONTROLS
-(controls -1..1 per thruster, flags per bridge.lockstep).
+(controls -1..1 per thruster, flags per bridge.lockstep). The leak probe: NAMED_VALUE_INT name "LEAK",
+value 0/1 (``HilServer.leak``), once per LEAK_PERIOD_US of sim time and at once on a change or a new client,
+sent before the tick's HIL_SENSOR.
 
 Robustness: junk bytes, CRC failures, unknown ids, NaN/inf or out-of-range controls are ignored and counted
 (``HilServer.counters``); nothing here raises on bad input. A client may disconnect and reconnect.
@@ -34,6 +36,7 @@ from vehicle_sim.sensors import (
     depth_from_pressure,
 )
 
+LEAK_PERIOD_US = 1_000_000  # NAMED_VALUE_INT "LEAK" rate: 1 Hz of sim time
 MAX_CONTROLS = 16  # HIL_ACTUATOR_CONTROLS.controls length
 CONTROL_TOLERANCE = 1e-6  # |c| up to 1 + this is clipped to 1; beyond it the message is rejected
 
@@ -72,7 +75,7 @@ def hil_sensor_msg(
 
     Units: m/s^2, rad/s, gauss, abs_pressure hPa, pressure_alt m (= -depth from the pressure), degC.
     """
-    bits = IMU_BITS | (MAG_BITS if imu.mag_fresh else 0)
+    bits = (IMU_BITS if imu.fresh else 0) | (MAG_BITS if imu.mag_fresh else 0)
     p_hpa = alt = temp = 0.0
     if pressure is not None:
         p_hpa = pressure.abs_pressure_pa / 100.0
@@ -99,6 +102,11 @@ def hil_sensor_msg(
         bits,
         0,
     )
+
+
+def leak_msg(t_us: int, leak: bool) -> mavlink2.MAVLink_named_value_int_message:
+    """NAMED_VALUE_INT "LEAK" = 1 (leak detected) or 0; time_boot_ms = sim time."""
+    return mavlink2.MAVLink_named_value_int_message(int(t_us // 1000) & 0xFFFFFFFF, b"LEAK", int(bool(leak)))
 
 
 def _upper_tri_diag(diag: np.ndarray) -> list[float]:
@@ -277,6 +285,8 @@ class HilServer:
         self._counters = HilCounters()
         self._held: list[bytes] = []
         self._held_count = 0
+        self.leak = False  # the simulated leak probe (vehicle_sim.faults "leak" target)
+        self._leak_sent: tuple[int, bool] | None = None  # (t_us, value) of the last LEAK message
 
     # -- state
     @property
@@ -300,6 +310,7 @@ class HilServer:
         data, new_client = self._server.poll(timeout_s)
         if new_client:
             self._codec.reset_parser()
+            self._leak_sent = None  # tell the new client the probe state at once
         out: list[ActuatorControls] = []
         if not data:
             return out, new_client
@@ -351,6 +362,11 @@ class HilServer:
             msgs.append(scaled_pressure_msg(frame.pressure))
         if truth is not None:
             msgs.append(hil_state_quaternion_msg(truth, self.origin))
+        if frame.imu is not None and self._server.connected:
+            last = self._leak_sent
+            if last is None or last[1] != self.leak or frame.t_us - last[0] >= LEAK_PERIOD_US:
+                msgs.append(leak_msg(frame.t_us, self.leak))
+                self._leak_sent = (frame.t_us, self.leak)
         if frame.imu is not None:
             msgs.append(
                 hil_sensor_msg(

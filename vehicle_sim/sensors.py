@@ -156,13 +156,15 @@ class ImuSpec:
 
 @dataclass(frozen=True)
 class ImuSample:
-    """accel: specific force m/s^2, gyro: rad/s, mag: gauss; all body FRD. mag_fresh: sampled now."""
+    """accel: specific force m/s^2, gyro: rad/s, mag: gauss; all body FRD. mag_fresh: sampled now.
+    fresh: accel/gyro valid (False only during an IMU dropout fault, vehicle_sim.faults: fields are 0)."""
 
     t_s: float
     accel: np.ndarray
     gyro: np.ndarray
     mag: np.ndarray
     mag_fresh: bool = True
+    fresh: bool = True
 
 
 class Imu:

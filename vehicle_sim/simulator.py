@@ -2,7 +2,9 @@
 
 ``SimulatorCore`` has no sockets and no clock: ``sense()`` samples the due sensors at the current sim time,
 ``set_commands(c)`` applies thruster commands (-1..1), ``advance()`` steps the physics one tick (the IMU
-period, integer microseconds). A scenario can drive it directly.
+period, integer microseconds). A scenario can drive it directly. ``faults`` (vehicle_sim.faults.FaultBoard) is
+applied at the edges of the core: ``sense()`` returns the frame as the faulty sensors report it,
+``set_commands`` hands the plant the thrust of dead/stuck thrusters and silent ESCs.
 
 ``SimulatorLoop`` adds the edges: the HIL server (PX4 simulator API), the DroneCAN ESC bank, the actuator
 source choice, the status line and the truth log, in real time (deadlines on ``time.monotonic``) or lockstep
@@ -15,6 +17,12 @@ Use N = IMU rate / control rate (5 at 250 Hz / 50 Hz) with our autopilot, whose 
 the first HIL_SENSOR (t = 0): every control step then falls on a waited step and the run stays
 deterministic while the TCP round trips drop N-fold. A CAN_SENT answer on a non-waited step means the grids
 are not aligned; it is counted (``unaligned_answers``) and makes the run non-deterministic.
+
+Faults: the loop pushes the core's FaultBoard to the edges after every change (ESC silent/error and CAN
+bus-off to the ESC bank, the leak probe to the HIL server), prints ``fault start|end LABEL t=...`` lines,
+keeps the active ones in the status line (``faults=...``) and the truth log (``faults`` mask column and fault
+records), and serves the live command port (vehicle_sim.fault_control) while it waits. In lockstep a bus-off
+skips the CAN_SENT wait (no RawCommand can arrive).
 
 Real time: every step's lateness against its deadline and the sensor-to-command latency are recorded
 (vehicle_sim.timing); ``timing_stats()`` returns them.
@@ -32,6 +40,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from bridge import lockstep as ls
+from vehicle_sim.faults import FaultBoard
 from vehicle_sim.sensors import RateGate, SensorFrame, SensorSuite, Truth, quat_from_euler
 from vehicle_sim.timing import LatencyTracker, StepTiming
 from vehicle_sim.truth_log import TruthLog
@@ -53,10 +62,19 @@ class SimulatorCore:
     """Plant + sensors + sim time, stepped one tick (``period_us``, the IMU period) at a time.
 
     truth_rate_hz: how often ``sense()`` hands out a Truth for HIL_STATE_QUATERNION (it is always computed).
+    fault_seed: seed of the fault board's spike streams.
     """
 
-    def __init__(self, plant: PlantLike, sensors: SensorSuite, n_thrusters: int, truth_rate_hz: float = 50.0):
+    def __init__(
+        self,
+        plant: PlantLike,
+        sensors: SensorSuite,
+        n_thrusters: int,
+        truth_rate_hz: float = 50.0,
+        fault_seed: int = 0,
+    ):
         self.plant = plant
+        self.faults = FaultBoard(int(n_thrusters), fault_seed)
         self.sensors = sensors
         self.n = int(n_thrusters)
         self.period_us = sensors.base_period_us
@@ -88,14 +106,17 @@ class SimulatorCore:
     def sense(self) -> tuple[SensorFrame, Truth, bool]:
         """Sample the due sensors at the current time. Returns (frame, truth, truth_due)."""
         truth = self.truth()
-        return self.sensors.sample(self.t_us, truth), truth, self._truth_gate.due(self.t_us)
+        self.faults.update(self.t_s)
+        frame = self.faults.filter_frame(self.sensors.sample(self.t_us, truth))
+        return frame, truth, self._truth_gate.due(self.t_us)
 
     def set_commands(self, c: np.ndarray) -> None:
-        """One command per thruster in [-1, 1]; non-finite entries become 0 (never a NaN inside)."""
+        """One command per thruster in [-1, 1]; non-finite entries become 0 (never a NaN inside). Thruster and
+        ESC faults change what the plant gets (and ``commands`` shows that)."""
         c = np.asarray(c, dtype=float).reshape(-1)
         if c.shape != (self.n,):
             raise ValueError(f"expected {self.n} thruster commands, got {c.shape[0]}")
-        c = np.clip(np.where(np.isfinite(c), c, 0.0), -1.0, 1.0)
+        c = self.faults.thrust(np.clip(np.where(np.isfinite(c), c, 0.0), -1.0, 1.0))
         self.commands = c
         self.plant.set_thruster_commands(c)
 
@@ -234,6 +255,7 @@ class SimulatorLoop:
         f_max_n: np.ndarray | None = None,
         lockstep_every: int = 1,
         timing_warmup_s: float = 0.0,
+        control: Any = None,
     ) -> None:
         if int(lockstep_every) != lockstep_every or lockstep_every < 1:
             raise ValueError(f"lockstep_every must be a whole number >= 1, got {lockstep_every!r}")
@@ -253,6 +275,9 @@ class SimulatorLoop:
         self.timing_warmup_s = float(timing_warmup_s)
         self._warm_at: float | None = None
         self.counters = LoopCounters()
+        self.control = control  # vehicle_sim.fault_control.ControlPort or None
+        self._fault_rev = 0
+        self._fault_logged = 0
         self.step_timing = StepTiming(core.period_s)
         self.latency = LatencyTracker()
         self._wall0 = self._sim0 = math.nan
@@ -273,9 +298,33 @@ class SimulatorLoop:
         """Ask the loop to finish after the current step (safe from a signal handler)."""
         self._stop = True
 
+    # -- faults
+    def _poll_control(self) -> None:
+        if self.control is not None:
+            self.control.poll(self.core.faults, self.core.t_s, self._sync_faults)
+
+    def _sync_faults(self) -> None:
+        """Push the fault board to the ESC bank and the HIL server; log and print the changes."""
+        board = self.core.faults
+        if board.revision == self._fault_rev:
+            return
+        self._fault_rev = board.revision
+        if self.esc is not None and hasattr(self.esc, "set_fault"):
+            for k in range(self.core.n):
+                self.esc.set_fault(k, board.esc_mode(k))
+            self.esc.bus_off = board.bus_off
+        if self.hil is not None:
+            self.hil.leak = board.leak
+        for t, label, what in board.log[self._fault_logged :]:
+            self.out(f"fault {what} {label} t={t:.3f}s")
+            if self.truth_log is not None and hasattr(self.truth_log, "fault_event"):
+                self.truth_log.fault_event(t, label, what)
+        self._fault_logged = len(board.log)
+
     # -- I/O servicing
     def _service(self, timeout_s: float, now: float) -> tuple[list, bool]:
         """Poll the HIL link and the ESC bank. ``now``: the mux clock (wall s real time, sim s lockstep)."""
+        self._poll_control()
         ctls, new = ([], False)
         if self.hil is not None:
             ctls, new = self.hil.poll(timeout_s)
@@ -297,6 +346,8 @@ class SimulatorLoop:
             fds += list(getattr(self.hil, "fds", lambda: [])())
         if self.esc is not None and hasattr(self.esc, "fileno"):
             fds.append(self.esc.fileno())
+        if self.control is not None:
+            fds.append(self.control.fileno())
         fds = [f for f in fds if f is not None and (not isinstance(f, int) or f >= 0)]
         if timeout_s > 0:
             if fds:
@@ -306,6 +357,7 @@ class SimulatorLoop:
                     time.sleep(min(timeout_s, 0.001))
             else:
                 time.sleep(timeout_s)
+        self._poll_control()
         now = time.monotonic()
         if self.esc is not None:
             before = self.esc.raw_command_count
@@ -359,7 +411,7 @@ class SimulatorLoop:
     def _log(self) -> None:
         if self.truth_log is not None:
             p = self.core.plant
-            self.truth_log.append(self.core.t_s, p.eta(), p.nu(), p.thruster_forces())
+            self.truth_log.append(self.core.t_s, p.eta(), p.nu(), p.thruster_forces(), self.core.faults.mask)
 
     # -- status
     def status_line(self) -> str:
@@ -391,6 +443,7 @@ class SimulatorLoop:
             parts.append(f"overruns={c.overruns}")
         if c.state_resets:
             parts.append(f"state_resets={c.state_resets}")
+        parts.append(f"faults={','.join(self.core.faults.labels()) or 'none'}")
         return " ".join(parts)
 
     def _status(self, force: bool = False) -> None:
@@ -475,6 +528,7 @@ class SimulatorLoop:
             if timed:
                 self.step_timing.step(t0 - deadline)
             frame, truth, truth_due = core.sense()
+            self._sync_faults()
             self._log()
             self._send(frame, truth, truth_due)
             now = time.monotonic()
@@ -529,6 +583,7 @@ class SimulatorLoop:
         every = self.lockstep_every
         while not self._stop and (end_us is None or core.t_us < end_us):
             frame, truth, truth_due = core.sense()
+            self._sync_faults()
             self._log()
             waits = every == 1 or (core.t_us // core.period_us) % every == 0
             # ticks nobody waits for go out with the next waited one: one send per lockstep period
@@ -540,6 +595,8 @@ class SimulatorLoop:
                 if self.esc is not None:
                     self.esc.poll(now)
                     self.mux.can_count(self.esc.raw_command_count, now)
+                if core.t_us % 100_000 == 0:  # the command port, ten times per sim second
+                    self._poll_control()
                 self._apply_and_step(now)
                 self._status()
                 continue
@@ -547,7 +604,7 @@ class SimulatorLoop:
                 answer = self._wait_answer(frame)
                 if answer is None:  # stopped while waiting
                     break
-                if ls.can_sent(answer.flags) and self.esc is not None:
+                if ls.can_sent(answer.flags) and self.esc is not None and not core.faults.bus_off:
                     target = self._raw_seen + 1
                     if not self.esc.wait_raw_commands(target, self.can_wait_s):
                         self.counters.can_wait_misses += 1
