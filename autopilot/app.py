@@ -31,6 +31,18 @@ from autopilot.commander import Commander
 from autopilot.control.base import ParamSpec
 from autopilot.control.registry import available_controllers
 from autopilot.core import AutopilotCore, CoreConfig, StepOutput
+from autopilot.failsafe import (
+    S_GEOFENCE,
+    S_PROPULSION,
+    S_XY_CONTROL,
+    S_Z_CONTROL,
+    SX_LEAK,
+    Decision,
+    EscObservation,
+    FailsafeMonitor,
+    Observation,
+    param_specs,
+)
 from autopilot.gcs.server import GcsConfig, GcsServer
 from autopilot.gcs.view import EscTelemetry, VehicleView
 from autopilot.hil_client import HilClient
@@ -48,6 +60,7 @@ SENSOR_3D_GYRO, SENSOR_3D_ACCEL, SENSOR_3D_MAG, SENSOR_ABS_PRESSURE = 1, 2, 4, 8
 SENSOR_GPS, SENSOR_MOTOR_OUTPUTS, SENSOR_AHRS, SENSOR_BATTERY = 32, 1 << 15, 1 << 21, 1 << 25
 SENSOR_VISION_POSITION = 1 << 7  # external position (our ODOMETRY navfix: DVL/USBL-style)
 SENSOR_PREARM_CHECK = 1 << 28  # healthy when every pre-arm check passes (or armed), as ArduPilot reports it
+SYS_STATUS_EXTENSION_USED = 1 << 31  # the *_extended SYS_STATUS fields carry bits (the leak probe)
 MAV_SEVERITY_WARNING, MAV_SEVERITY_INFO = 4, 6
 GCS_POLL_PERIOD_S = 0.004
 VIEW_MAX_AGE_S = 0.1  # rebuild the GCS view at least this often (s) even when no stream is due
@@ -114,14 +127,32 @@ class AutopilotApp:
         for name, check in self._pre_arm_checks():
             self.commander.add_pre_arm_check(name, check)
         self.hil = HilClient(config.hil)
-        self.can_port = self.raw_pub = self.esc_listener = None
+        self.can_port = self.raw_pub = self.esc_listener = self.node_monitor = None
+        # failsafes (autopilot.failsafe): arrival times of each source on the loop clock (sensor time in
+        # lockstep, monotonic since start in real time), ESC Status arrivals per node, the leak probe
+        self.failsafe = FailsafeMonitor(b_matrix=self.vehicle.b_matrix)
+        self.failsafe_decision = Decision(thrusters=np.ones(self.failsafe.n, dtype=bool))
+        self._loop_start = time.monotonic()
+        self.sensor_last: dict[str, float] = {}
+        self._esc_arrivals: dict[int, int] = {}
+        self._esc_seen: list[tuple[int, float | None]] = [(0, None)] * len(self.vehicle.thrusters)
+        self.leak = False
         if config.bus != "none":
-            from bridge.dronecan_io import DroneCanPort, EscStatusListener, RawCommandPublisher
+            from bridge.dronecan_io import (
+                ESC_STATUS,
+                DroneCanPort,
+                EscStatusListener,
+                NodeMonitor,
+                RawCommandPublisher,
+            )
 
             self.can_port = DroneCanPort(config.bus, node_id=config.node_id, name="org.hilstack.autopilot")
             self.raw_pub = RawCommandPublisher(self.can_port)
             # ESC telemetry only feeds the GCS (streams <= 5 Hz): each ESC's Status decoded at 5 Hz
             self.esc_listener = EscStatusListener(self.can_port, decode_period_s=0.2)
+            # failsafe: every esc.Status counted per sending node (not decoded) and NodeStatus health
+            self.node_monitor = NodeMonitor(self.can_port, query_info=False)
+            self.can_port.subscribe(ESC_STATUS, self._on_esc_status_arrival, lazy=True)
         self._stop = False
         self._t0 = time.monotonic()
         self.last_sensor_us = 0
@@ -185,6 +216,8 @@ class AutopilotApp:
             getter=lambda: self.core.estimator.declination,
             setter=self._set_declination,
         )
+        for spec, getter, setter in param_specs(self.failsafe.params):
+            reg.add(spec, getter=getter, setter=setter)
         reg.add_controller(self.core.controller)
 
     def _set_ctrl_type(self, value: float) -> None:
@@ -223,6 +256,7 @@ class AutopilotApp:
             ("imu", health("imu", "IMU data")),
             ("pressure", health("pressure", "pressure sensor data")),
             ("navfix", health("navfix", "navigation fix")),
+            ("leak", lambda: "leak detected" if self.leak else None),
         ]
 
     # -- HIL messages ---------------------------------------------------------------------------------
@@ -237,6 +271,12 @@ class AutopilotApp:
                 vel = np.array([msg.vx, msg.vy, msg.vz])
                 self.core.on_navfix(t, np.array([msg.x, msg.y, msg.z]), vel, q if any(q) else None)
                 self.sensor_seen.add("navfix")
+                self._stamp("nav", t)
+            elif kind == "NAMED_VALUE_INT":
+                name = msg.name.decode(errors="replace") if isinstance(msg.name, bytes) else str(msg.name)
+                if name.split("\x00")[0] == "LEAK":
+                    self.leak = int(msg.value) == 1
+                    self.sensor_seen.add("leak")
             elif kind == "HIL_GPS":
                 if msg.fix_type >= 3:
                     self.core.on_gps(msg.time_usec * 1e-6, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3)
@@ -252,12 +292,14 @@ class AutopilotApp:
             try:
                 self.core.on_imu(t, [msg.xacc, msg.yacc, msg.zacc], [msg.xgyro, msg.ygyro, msg.zgyro], mag)
                 self.sensor_seen.add("imu")
+                self._stamp("imu", t)
             except ValueError:
                 self.hil_bad_values += 1
         if bits & HIL_SENSOR_ABS_PRESSURE:
             try:
                 self.core.on_pressure(t, float(msg.abs_pressure) * 100.0)
                 self.sensor_seen.add("pressure")
+                self._stamp("pressure", t)
             except ValueError:
                 self.hil_bad_values += 1
         self.last_sensor_us = int(msg.time_usec)
@@ -273,9 +315,79 @@ class AutopilotApp:
                 out = self._last_step.commands if self._last_step is not None else []
                 self.hil.send_actuators(msg.time_usec, out, flags)
 
+    # -- failsafes -----------------------------------------------------------------------------------
+    def _stamp(self, source: str, t_sample: float) -> None:
+        """A sample of `source` arrived: its time on the loop clock (lockstep: the sample's sensor time)."""
+        t = t_sample if self.config.lockstep else time.monotonic() - self._loop_start
+        if math.isfinite(t):
+            self.sensor_last[source] = t
+
+    def _on_esc_status_arrival(self, p, now: float) -> None:
+        self._esc_arrivals[p.source_node_id] = self._esc_arrivals.get(p.source_node_id, 0) + 1
+
+    def _esc_observations(self, t: float) -> list[EscObservation] | None:
+        if self.esc_listener is None or self.config.output != "can":
+            return None
+        out = []
+        for i, th in enumerate(self.vehicle.thrusters):
+            n = self._esc_arrivals.get(th.node_id, 0)
+            count, seen = self._esc_seen[i]
+            if n != count:
+                self._esc_seen[i] = (n, t)
+                seen = t
+            st = self.esc_listener.get(th.esc_index)
+            node = self.node_monitor.nodes.get(th.node_id) if self.node_monitor is not None else None
+            out.append(
+                EscObservation(
+                    last_seen=seen,
+                    error_count=None if st is None else st.error_count,
+                    node_health=None if node is None else node.health,
+                )
+            )
+        return out
+
+    def _home_distance(self, eta: np.ndarray) -> float | None:
+        h = self.commander.home
+        if h is None or not np.all(np.isfinite(eta[:2])):
+            return None
+        n, e, _ = self.core.config.origin.to_ned(h.lat_deg, h.lon_deg, h.alt_m)
+        return float(math.hypot(eta[0] - n, eta[1] - e))
+
+    def _failsafe_step(self, t: float) -> None:
+        """Feed the failsafe monitor and apply its decision (before the core steps at loop time t)."""
+        eta, _ = self.core.estimator.estimate()
+        c = self.commander
+        gcs_t = self.gcs.gcs_heartbeat_t
+        obs = Observation(
+            t=t,
+            wall=time.monotonic(),
+            armed=c.armed,
+            mode=c.mode,
+            gcs_last=gcs_t,
+            imu_last=self.sensor_last.get("imu"),
+            pressure_last=self.sensor_last.get("pressure"),
+            nav_last=self.sensor_last.get("nav"),
+            escs=self._esc_observations(t),
+            leak=self.leak,
+            depth_m=float(eta[2]),
+            home_distance_m=self._home_distance(eta),
+            overruns=self.overruns,
+        )
+        d = self.failsafe.update(obs)
+        self.failsafe_decision = d
+        for sev, text in d.texts:
+            self.gcs.statustext(sev, text)
+        c.degraded = bool(d.active)
+        c.position_lost = d.position_lost
+        if d.mode is not None and c.failsafe_set_mode(d.mode, d.reason):
+            self.gcs.statustext(MAV_SEVERITY_WARNING, f"Failsafe mode {d.mode.value}: {d.reason}")
+        self.core.set_thrusters_enabled(d.thrusters)
+        self.core.set_axes(d.axes)
+
     # -- control -----------------------------------------------------------------------------------
     def _control_step(self, t: float) -> int:
         """Run the core at loop time t and publish; returns CAN_SENT if a RawCommand went out."""
+        self._failsafe_step(t)
         step = self.core.step(t)
         self._last_step = step
         for seq in step.reached:
@@ -320,6 +432,20 @@ class AutopilotApp:
             present |= SENSOR_GPS
             if health.get("gps"):
                 ok |= SENSOR_GPS
+        # failsafe view: control functions, fence, propulsion, leak probe; lost sources reported unhealthy
+        fs = self.failsafe_decision
+        p = self.failsafe.params
+        present |= S_XY_CONTROL | S_Z_CONTROL | S_PROPULSION | SYS_STATUS_EXTENSION_USED
+        ok |= S_XY_CONTROL | S_Z_CONTROL | S_PROPULSION | SYS_STATUS_EXTENSION_USED
+        enabled = present
+        if p.fence_enable or p.depth_max_m > 0:
+            present |= S_GEOFENCE
+            enabled |= S_GEOFENCE
+            ok |= S_GEOFENCE
+        ok &= ~fs.unhealthy
+        enabled &= ~fs.disabled
+        present_ext = SX_LEAK if "leak" in self.sensor_seen else 0
+        health_ext = present_ext & ~fs.unhealthy_ext
         escs = []
         if self.esc_listener is not None:
             for th in self.vehicle.thrusters:
@@ -344,8 +470,11 @@ class AutopilotApp:
             esc=escs,
             actuators=[] if step is None else [float(c) for c in step.commands],
             sensors_present=present,
-            sensors_enabled=present,
+            sensors_enabled=enabled,
             sensors_health=ok,
+            sensors_present_ext=present_ext,
+            sensors_enabled_ext=present_ext,
+            sensors_health_ext=health_ext,
             pressure_hpa=(self.core.estimator.p_atm + self.core.estimator.rho * 9.80665 * max(eta[2], 0.0))
             / 100.0,
             gps_fix_type=3 if health.get("gps") else 0,
@@ -403,7 +532,8 @@ class AutopilotApp:
             f"tick_late_p99={self.tick_stats.recent_p99_ms():.2f}ms "
             f"hil_msgs={self.hil.counters.messages} "
             f"hil_bad={self.hil.counters.bad_bytes + self.hil_bad_values} "
-            f"mission={c.mission_current}/{len(c.mission)}"
+            f"mission={c.mission_current}/{len(c.mission)} "
+            f"failsafe={','.join(self.failsafe_decision.active) or '-'}"
         )
 
     def _connect_first(self) -> None:
@@ -445,7 +575,7 @@ class AutopilotApp:
         self._cpu0 = time.process_time()
         period = 1.0 / self.config.loop_rate_hz
         next_tick = time.monotonic() + period
-        start = time.monotonic()
+        start = self._loop_start = time.monotonic()
         while not self._stop:
             now = time.monotonic()
             if self.config.duration_s is not None and now - start >= self.config.duration_s:

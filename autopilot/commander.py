@@ -23,6 +23,9 @@ MISSION_STATE_ACTIVE = 3
 MISSION_STATE_PAUSED = 4
 MISSION_STATE_COMPLETE = 5
 
+# MAV_STATE (HEARTBEAT system_status)
+MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY = 3, 4, 5, 6
+
 PreArmCheck = Callable[[], str | None]
 """A pre-arm check returns None when fine, else a one-line reason (e.g. 'no navigation fix')."""
 
@@ -52,6 +55,15 @@ class Commander:
     pre_arm_checks: list[tuple[str, PreArmCheck]] = field(default_factory=list)
     modes_need_mission: frozenset[Mode] = frozenset({Mode.MISSION})
     modes_need_home: frozenset[Mode] = frozenset({Mode.RTL})
+    # failsafe state (autopilot.failsafe): the mode a failsafe put the vehicle in (until the operator picks a
+    # mode), why, whether any failsafe trigger is active, and whether position modes are refused (no nav fix)
+    failsafe_mode: Mode | None = None
+    failsafe_reason: str = ""
+    degraded: bool = False
+    position_lost: bool = False
+    modes_need_position: frozenset[Mode] = frozenset(
+        {Mode.MISSION, Mode.GUIDED, Mode.RTL, Mode.HOLD, Mode.POSITION_HOLD, Mode.CIRCLE}
+    )
 
     # --- arming -------------------------------------------------------------------------------------
     def add_pre_arm_check(self, name: str, check: PreArmCheck) -> None:
@@ -81,6 +93,7 @@ class Commander:
 
     def disarm(self, force: bool = False) -> tuple[bool, str]:
         self.armed = False
+        self.failsafe_mode = None
         return True, "Disarmed"
 
     # --- modes --------------------------------------------------------------------------------------
@@ -89,13 +102,38 @@ class Commander:
             return False, f"{mode.value} denied: no mission"
         if mode in self.modes_need_home and self.home is None:
             return False, f"{mode.value} denied: no home position"
+        if mode in self.modes_need_position and self.position_lost:
+            return False, f"{mode.value} denied: no position estimate (nav fix lost)"
         if mode is Mode.MISSION and self.mode is not Mode.MISSION:
             if self.mission_complete:
                 self.mission_current = 0
                 self.mission_complete = False
             self.mission_started = True
         self.mode = mode
+        self.failsafe_mode = None  # the operator's choice ends a failsafe mode (ArduSub, PX4)
         return True, f"Mode {mode.value}"
+
+    def failsafe_set_mode(self, mode: Mode, reason: str) -> bool:
+        """A failsafe's mode change: no mission/home checks (SURFACE and the holds need neither). A hold never
+        replaces a failsafe SURFACE. Returns True when the mode changed. It stays until the operator's next
+        `set_mode` (or a disarm)."""
+        if self.failsafe_mode is Mode.SURFACE and mode is not Mode.SURFACE:
+            return False
+        if self.mode is mode and self.failsafe_mode is mode:
+            return False
+        self.mode = mode
+        self.failsafe_mode = mode
+        self.failsafe_reason = str(reason)
+        return True
+
+    def system_state(self) -> int:
+        """HEARTBEAT system_status (MAV_STATE): EMERGENCY while surfacing for a failsafe, CRITICAL while a
+        failsafe trigger is active, else ACTIVE when armed, STANDBY when not."""
+        if self.armed and self.failsafe_mode is Mode.SURFACE and self.mode is Mode.SURFACE:
+            return MAV_STATE_EMERGENCY
+        if self.degraded:
+            return MAV_STATE_CRITICAL
+        return MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY
 
     def start_mission(self, first: int | None = None, last: int | None = None) -> tuple[bool, str]:
         """MAV_CMD_MISSION_START: from item `first` (default: current) in MISSION mode."""

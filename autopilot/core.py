@@ -95,6 +95,32 @@ class AutopilotCore:
         self._hold_eta: np.ndarray | None = None
         self.last: StepOutput | None = None
         self.steps = 0
+        self.axes = np.ones(6)  # failsafe degradation: 1 = this tau component is controlled (X Y Z K M N)
+
+    # -- failsafe degradations (autopilot.failsafe) ----------------------------------------------------
+    def set_thrusters_enabled(self, mask) -> bool:
+        """Allocate over the thrusters where mask is true (a lost ESC's column removed from the
+        pseudo-inverse); True when the mask changed."""
+        m = np.asarray(mask, dtype=bool).reshape(-1)
+        if m.shape == self.allocator.enabled.shape and np.array_equal(m, self.allocator.enabled):
+            return False
+        self.allocator.set_enabled(m)
+        return True
+
+    def set_axes(self, axes) -> bool:
+        """Keep only the tau components where axes is true (nav fix lost: no X/Y; IMU lost: Z only). A hold
+        captured before is re-captured at the current estimate so the lost axes do not wind up. True when the
+        axes changed."""
+        a = np.asarray(axes, dtype=float).reshape(6)
+        if np.array_equal(a, self.axes):
+            return False
+        self.axes = a
+        if self._hold_eta is not None and self.commander.mode in HOLD_MODES:
+            eta, _ = self.estimator.estimate()
+            if np.all(np.isfinite(eta)):
+                self._hold_eta = eta.copy()
+                self.guidance.hold(eta)
+        return True
 
     def _new_guidance(self) -> MissionGuidance:
         return MissionGuidance(
@@ -198,7 +224,7 @@ class AutopilotCore:
                 self._next_ctrl_update_t = t + h
             ran = True
         warnings = list(self.controller.warnings()) if ran and hasattr(self.controller, "warnings") else []
-        f, scale = self.allocator.allocate_with_scale(self._tau)
+        f, scale = self.allocator.allocate_with_scale(self._tau * self.axes)
         if hasattr(self.controller, "notify_saturation"):
             self.controller.notify_saturation(scale)
         commands = np.clip(self.allocator.commands(f), -1.0, 1.0)

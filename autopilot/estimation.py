@@ -62,6 +62,9 @@ def _finite(x, what: str) -> float:
     return v
 
 
+SIGMA_COAST_ACC = 0.5  # m/s^2: acceleration a vehicle may have unseen while the IMU is lost (coasting model)
+
+
 class NavigationEstimator:
     """Fuses IMU, pressure, nav fixes and GPS; estimate() -> (eta, nu). Times t in seconds (any epoch)."""
 
@@ -117,6 +120,28 @@ class NavigationEstimator:
         self.rejects = {"navfix": 0, "gps": 0, "pressure": 0}
         self._consecutive = {"navfix": 0, "gps": 0, "pressure": 0}
         self.rejected_total = 0
+        self._t_coast: float | None = None
+
+    def _coast(self, t: float) -> None:
+        """Without IMU samples (lost for longer than its timeout) the Kalman prediction that imu_step makes
+        stops, and the position filters would freeze (P -> 0, gain -> 0). Predict here instead with a
+        constant-velocity model (white acceleration of sigma_coast_acc) up to t, so pressure and nav fixes
+        keep steering position and velocity."""
+        t_imu = self.t_last["imu"]
+        if t_imu is None or t - t_imu <= self.timeouts["imu"]:
+            self._t_coast = None
+            return
+        t0 = max(t_imu, self._t_coast) if self._t_coast is not None else t_imu
+        dt = t - t0
+        self._t_coast = t if self._t_coast is None else max(self._t_coast, t)
+        if not 0.0 < dt <= 5.0:
+            return
+        f = np.array([[1.0, dt, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+        q = np.zeros((3, 3))
+        q[:2, :2] = SIGMA_COAST_ACC**2 * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+        for i in range(3):
+            self.x[i] = f @ self.x[i]
+            self.P[i] = f @ self.P[i] @ f.T + q
 
     def _tick(self, t: float, kind: str) -> None:
         self.t_last[kind] = t
@@ -221,6 +246,7 @@ class NavigationEstimator:
         qq = None if quat is None else _finite_vec(quat, 4, "quat")
         if qq is not None and np.linalg.norm(qq) < 0.5:
             raise ValueError(f"quat is not a unit quaternion: {qq}")
+        self._coast(t)
         self._tick(t, "navfix")
         if qq is not None:
             self._apply_quat(qq)
@@ -251,6 +277,7 @@ class NavigationEstimator:
         pa = _finite(abs_pressure_pa, "abs_pressure_pa")
         if pa <= 0:
             raise ValueError(f"abs_pressure_pa must be > 0 Pa, got {pa}")
+        self._coast(t)
         self._tick(t, "pressure")
         z = self.depth_from_pressure(pa) - float((quat_to_rot(self.q) @ self.pressure_lever)[2])
         if not self.pos_init[2]:

@@ -18,7 +18,8 @@ from dataclasses import dataclass, field
 from bridge.mavlink import Endpoint, MavCodec, mavlink2, parse_endpoint
 
 # Messages the autopilot may use for estimation. HIL_STATE_QUATERNION is deliberately not among them.
-SENSOR_MESSAGES = frozenset({"HIL_SENSOR", "ODOMETRY", "HIL_GPS", "SCALED_PRESSURE"})
+# NAMED_VALUE_INT carries the leak probe ("LEAK" 0/1), see autopilot.failsafe.
+SENSOR_MESSAGES = frozenset({"HIL_SENSOR", "ODOMETRY", "HIL_GPS", "SCALED_PRESSURE", "NAMED_VALUE_INT"})
 
 
 class HilLinkError(RuntimeError):

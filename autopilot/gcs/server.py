@@ -102,6 +102,7 @@ class GcsServer:
         )
         self.view = VehicleView()
         self.stats = ServerStats()
+        self.gcs_heartbeat_t: float | None = None  # `now` of poll (monotonic s) at the newest GCS heartbeat
         self._param_queue: deque[int] = deque()
         self._text_queue: deque[tuple[int, str]] = deque(maxlen=100)
         self._text_id = 0
@@ -183,6 +184,9 @@ class GcsServer:
 
     def _handle(self, msg, src, now: float) -> None:
         t = msg.get_type()
+        if t == "HEARTBEAT" and msg.type == M.MAV_TYPE_GCS:
+            self.gcs_heartbeat_t = now  # GCS presence, for the GCS-loss failsafe (autopilot.failsafe)
+            return
         if t in ("HEARTBEAT", "SYSTEM_TIME", "RADIO_STATUS", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"):
             return  # GCS presence / pilot input: the loop may read these later; nothing to answer
         if t in ("COMMAND_LONG", "COMMAND_INT"):

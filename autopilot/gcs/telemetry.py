@@ -171,7 +171,7 @@ class TelemetryBuilder:
             base |= M.MAV_MODE_FLAG_STABILIZE_ENABLED
         if c.mode in (Mode.MISSION, Mode.GUIDED, Mode.RTL, Mode.HOLD, Mode.SURFACE, Mode.CIRCLE):
             base |= M.MAV_MODE_FLAG_GUIDED_ENABLED | M.MAV_MODE_FLAG_AUTO_ENABLED
-        status = M.MAV_STATE_ACTIVE if c.armed else M.MAV_STATE_STANDBY
+        status = c.system_state()  # EMERGENCY / CRITICAL under a failsafe (autopilot.failsafe)
         return M.MAVLink_heartbeat_message(
             self.mav_type, self.personality.autopilot, base, self.personality.encode(c.mode), status, 3
         )
@@ -195,9 +195,9 @@ class TelemetryBuilder:
                 0,
                 0,
                 0,
-                0,
-                0,
-                0,
+                v.sensors_present_ext,
+                v.sensors_enabled_ext,
+                v.sensors_health_ext,
             )
         ]
 

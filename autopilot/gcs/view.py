@@ -41,6 +41,10 @@ class VehicleView:
     sensors_present: int = 0  # MAV_SYS_STATUS_SENSOR bits
     sensors_enabled: int = 0
     sensors_health: int = 0
+    # MAV_SYS_STATUS_SENSOR_EXTENDED bits (SYS_STATUS extension fields; e.g. the leak probe)
+    sensors_present_ext: int = 0
+    sensors_enabled_ext: int = 0
+    sensors_health_ext: int = 0
     pressure_hpa: float = 1013.25  # absolute pressure at the vehicle
     water_temp_c: float = 15.0
     gps_fix_type: int = 0  # GPS_FIX_TYPE (0 no GPS; a fix only when surfaced)
