@@ -103,6 +103,7 @@ class AutopilotApp:
         self.config = config
         self.vehicle = load_vehicle(config.vehicle)
         self.commander = Commander()
+        self.failsafe = FailsafeMonitor(b_matrix=self.vehicle.b_matrix)  # autopilot.failsafe
         self.core = AutopilotCore(
             self.vehicle,
             self.commander,
@@ -130,7 +131,6 @@ class AutopilotApp:
         self.can_port = self.raw_pub = self.esc_listener = self.node_monitor = None
         # failsafes (autopilot.failsafe): arrival times of each source on the loop clock (sensor time in
         # lockstep, monotonic since start in real time), ESC Status arrivals per node, the leak probe
-        self.failsafe = FailsafeMonitor(b_matrix=self.vehicle.b_matrix)
         self.failsafe_decision = Decision(thrusters=np.ones(self.failsafe.n, dtype=bool))
         self._loop_start = time.monotonic()
         self.sensor_last: dict[str, float] = {}
