@@ -1,0 +1,115 @@
+"""Link faults with the real processes: a pymavlink GCS talks to the real autopilot (vehicle-sim behind it)
+through bridge.relay.UdpRelay with 20 % loss, delay, jitter and 20 % reordering each way, and still arms and
+disarms (commands acked after retries); then the simulator is killed (SIGKILL) and restarted on the same HIL
+port, and the autopilot reconnects on its own: the new simulator counts its HIL_ACTUATOR_CONTROLS and the
+GCS keeps getting telemetry through the lossy link."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import time
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from bridge.relay import ImpairmentConfig, UdpRelay
+from hil.stack import Stack, StackConfig
+
+pytestmark = [pytest.mark.integration, pytest.mark.can]
+
+LOSSY = ImpairmentConfig(loss=0.2, delay=0.02, jitter=0.01, reorder=0.2)
+
+
+def retry(conn, send, mtype: str, cond, tries: int = 30, wait: float = 0.3):
+    """Send, wait up to `wait` s for a matching answer, repeat (as every GCS does); the answer and the number
+    of sends, or (None, tries)."""
+    for k in range(tries):
+        send()
+        deadline = time.monotonic() + wait
+        while time.monotonic() < deadline:
+            m = conn.recv_match(type=mtype, blocking=True, timeout=0.05)
+            if m is not None and cond(m):
+                return m, k + 1
+    return None, tries
+
+
+def arm(conn, value: int):
+    return retry(
+        conn,
+        lambda: conn.mav.command_long_send(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, value, 0, 0, 0, 0, 0, 0),
+        "COMMAND_ACK",
+        lambda m: m.command == M.MAV_CMD_COMPONENT_ARM_DISARM,
+    )
+
+
+def sim_counter(text: str, name: str) -> list[int]:
+    return [int(x) for x in re.findall(rf"\b{name}=(\d+)", text)]
+
+
+def test_gcs_through_lossy_reordering_relay_and_simulator_restart(
+    tmp_path, free_tcp_port, free_udp_ports, mcast_bus
+):
+    gcs_port = free_udp_ports(1)[0]
+    relay = UdpRelay(0, ("127.0.0.1", gcs_port), up=LOSSY, down=LOSSY, seed=11).start()
+    cfg = StackConfig(
+        hil_port=free_tcp_port,
+        gcs_ports=[],
+        bus=mcast_bus,
+        lockstep=False,
+        param_file=str(tmp_path / "params.json"),
+        status_every=0.5,
+        autopilot_args=["--gcs", f"udpin:127.0.0.1:{gcs_port}"],
+    )
+    os.environ["MAVLINK20"] = "1"
+    conn = mavutil.mavlink_connection(
+        f"udpout:127.0.0.1:{relay.port}", source_system=255, source_component=190, dialect="ardupilotmega"
+    )
+    hb = lambda: conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)  # noqa: E731
+    bit = M.MAV_SYS_STATUS_PREARM_CHECK
+    try:
+        with Stack(cfg) as stack:
+            prearm = lambda m: m.onboard_control_sensors_health & bit  # noqa: E731
+            ready, _ = retry(conn, hb, "SYS_STATUS", prearm, 60, 0.5)
+            assert ready is not None, stack.autopilot.output()[-2000:]
+            sends = []
+            for _ in range(10):  # 20 commands: with 20 % loss each way about a third need a resend
+                for value in (1, 0):
+                    ack, n = arm(conn, value)
+                    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED, (value, sends)
+                    sends.append(n)
+            flag = M.MAV_MODE_FLAG_SAFETY_ARMED
+            ack, _ = arm(conn, 1)
+            assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+            armed, _ = retry(conn, hb, "HEARTBEAT", lambda m: m.get_srcSystem() == 1 and m.base_mode & flag)
+            assert armed is not None
+            ack, _ = arm(conn, 0)
+            assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+            up, down = relay.up.stats, relay.down.stats
+            print(f"lossy GCS link: up {up}, down {down}; 20 arm/disarm commands took {sum(sends)} sends")
+            assert up.dropped > 0 and down.dropped > 0 and up.reordered > 0 and down.reordered > 0
+            assert sum(sends) > len(sends)  # some commands (or their acks) were lost and resent
+
+            # kill -9 the simulator, start a new one on the same port: the autopilot reconnects by itself
+            old = stack.sim
+            old.signal(signal.SIGKILL)
+            old.stop()
+            assert not old.alive()
+            stack.start_sim(timeout=60)
+            line = stack.sim.wait_for("connected=yes", timeout=30)
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline:
+                ok = sim_counter(stack.sim.output(), "controls_ok")
+                if len(ok) >= 2 and ok[-1] > ok[-2] > 0:
+                    break
+                time.sleep(0.2)
+            else:
+                raise AssertionError(f"the autopilot never answered the new simulator:\n{stack.sim.output()}")
+            assert stack.autopilot.alive() and "connected=yes" in line
+            later, _ = retry(conn, hb, "ATTITUDE", lambda m: True)
+            assert later is not None  # telemetry still flows to the GCS through the lossy link
+    finally:
+        conn.close()
+        relay.stop()
