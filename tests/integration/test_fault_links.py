@@ -17,8 +17,9 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from bridge.relay import ImpairmentConfig, UdpRelay
 from hil.stack import Stack, StackConfig
+from tests.integration.test_sim_faults import recorder
 
-pytestmark = [pytest.mark.integration, pytest.mark.can]
+pytestmark = [pytest.mark.integration, pytest.mark.can, pytest.mark.reliability]
 
 LOSSY = ImpairmentConfig(loss=0.2, delay=0.02, jitter=0.01, reorder=0.2)
 
@@ -50,8 +51,9 @@ def sim_counter(text: str, name: str) -> list[int]:
 
 
 def test_gcs_through_lossy_reordering_relay_and_simulator_restart(
-    tmp_path, free_tcp_port, free_udp_ports, mcast_bus
+    tmp_path, free_tcp_port, free_udp_ports, mcast_bus, request
 ):
+    record = recorder(request)
     gcs_port = free_udp_ports(1)[0]
     relay = UdpRelay(0, ("127.0.0.1", gcs_port), up=LOSSY, down=LOSSY, seed=11).start()
     cfg = StackConfig(
@@ -91,6 +93,13 @@ def test_gcs_through_lossy_reordering_relay_and_simulator_restart(
             print(f"lossy GCS link: up {up}, down {down}; 20 arm/disarm commands took {sum(sends)} sends")
             assert up.dropped > 0 and down.dropped > 0 and up.reordered > 0 and down.reordered > 0
             assert sum(sends) > len(sends)  # some commands (or their acks) were lost and resent
+            record(
+                "link",
+                "GCS link 20 % loss + 20 % reorder + 20+-10 ms delay, each way",
+                "commands acked after retries",
+                f"20 arm/disarm all ACCEPTED in {sum(sends)} sends; {down.dropped}/{down.received} "
+                f"down and {up.dropped}/{up.received} up dropped",
+            )
 
             # kill -9 the simulator, start a new one on the same port: the autopilot reconnects by itself
             old = stack.sim
@@ -110,6 +119,12 @@ def test_gcs_through_lossy_reordering_relay_and_simulator_restart(
             assert stack.autopilot.alive() and "connected=yes" in line
             later, _ = retry(conn, hb, "ATTITUDE", lambda m: True)
             assert later is not None  # telemetry still flows to the GCS through the lossy link
+            record(
+                "link",
+                "simulator killed (SIGKILL) and restarted",
+                "autopilot reconnects to the HIL link",
+                f"new simulator counts controls_ok {ok[-2]} -> {ok[-1]}; GCS telemetry continues",
+            )
     finally:
         conn.close()
         relay.stop()

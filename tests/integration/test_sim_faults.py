@@ -28,7 +28,7 @@ from tests.integration._hil_procs import HIL
 from vehicle_sim.faults import TARGET_BITS
 from vehicle_sim.hil_server import BARO_BITS, IMU_BITS
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.can, pytest.mark.reliability]
 
 N = 8  # bluerov2-heavy thrusters, ESC node ids 20..27
 SCHEDULE = """
@@ -212,13 +212,29 @@ def _raw_request(port: int, data: bytes) -> dict:
         return json.loads(s.recvfrom(65535)[0])
 
 
+def recorder(request):
+    """record(category, fault, expected, observed): a row of docs/reliability.md (the `reliability` fixture of
+    tests/integration/conftest.py when present; the same user_properties row otherwise)."""
+    try:
+        rel = request.getfixturevalue("reliability")
+        return rel.record
+    except pytest.FixtureLookupError:
+
+        def record(category: str, fault: str, expected: str, observed: str) -> None:
+            row = {"category": category, "fault": fault, "expected": expected, "observed": observed}
+            request.node.user_properties.append(("reliability", {**row, "test": request.node.nodeid}))
+
+        return record
+
+
 def in_window(t: float, a: float, b: float, margin: float = 0.03) -> bool:
     return a + margin <= t < b - margin
 
 
 def test_faults_appear_at_the_interfaces_and_end_on_time(
-    spawn, free_tcp_port, free_udp_port, mcast_bus, tmp_path
+    spawn, free_tcp_port, free_udp_port, mcast_bus, tmp_path, request
 ):
+    record = recorder(request)
     sched = tmp_path / "faults.toml"
     sched.write_text(SCHEDULE)
     log = tmp_path / "truth.npz"
@@ -238,18 +254,43 @@ def test_faults_appear_at_the_interfaces_and_end_on_time(
     for t, m in w.sensors:
         has_imu = m.fields_updated & IMU_BITS == IMU_BITS
         assert has_imu != (0.4 - 1e-9 <= t < 0.6 - 1e-9), t
+    n_noimu = sum(1 for t, m in w.sensors if not m.fields_updated & IMU_BITS)
+    record(
+        "sim fault",
+        "imu dropout 0.2 s",
+        "HIL_SENSOR without IMU bits in the window only",
+        f"{n_noimu} HIL_SENSOR without IMU bits, all in [0.4, 0.6) s",
+    )
     # pressure: freeze [1, 2) -> one value repeated; bias [2.6, 3.0) -> +50 hPa; fresh samples at 50 Hz
     baro = [(t, m.abs_pressure) for t, m in w.sensors if m.fields_updated & BARO_BITS]
     frozen = {p for t, p in baro if 1.0 <= t < 2.0 - 1e-9}
     assert len([1 for t, _ in baro if 1.0 <= t < 2.0 - 1e-9]) == 50 and len(frozen) == 1
     assert len({p for t, p in baro if 0.0 <= t < 1.0}) > 3 and len({p for t, p in baro if 2.0 <= t < 2.6}) > 3
-    before = np.mean([p for t, p in baro if 2.2 <= t < 2.6 - 1e-9])
-    during = np.mean([p for t, p in baro if 2.6 - 1e-9 <= t < 3.0 - 1e-9])
-    after = np.mean([p for t, p in baro if 3.0 - 1e-9 <= t < 3.4])
-    assert during - before == pytest.approx(50.0, abs=1.0) and after - before == pytest.approx(0.0, abs=1.0)
+    # the steps at the window's edges (3 samples = 60 ms each side, so the vehicle's own motion stays small)
+    before = np.median([p for t, p in baro if 2.54 <= t < 2.6 - 1e-9])
+    first = np.median([p for t, p in baro if 2.6 - 1e-9 <= t < 2.66])
+    last = np.median([p for t, p in baro if 2.94 <= t < 3.0 - 1e-9])
+    after = np.median([p for t, p in baro if 3.0 - 1e-9 <= t < 3.06])
+    during, after = first - before, after - last
+    assert during == pytest.approx(50.0, abs=1.0) and after == pytest.approx(-50.0, abs=1.0)
+    record(
+        "sim fault",
+        "pressure freeze 1 s",
+        "one abs_pressure value repeated, then live again",
+        f"50 fresh samples, {len(frozen)} distinct value",
+    )
+    record(
+        "sim fault",
+        "pressure bias +5000 Pa for 0.4 s",
+        "+50 hPa step at the start, -50 hPa at the end",
+        f"{during:+.2f} hPa at the start, {after:+.2f} hPa at the end",
+    )
     # nav dropout [3.2, 3.6): no ODOMETRY and no HIL_GPS (at the surface); 10 Hz fixes outside
     assert not [t for t in w.odometry + w.gps if 3.2 - 1e-9 <= t < 3.6 - 1e-9]
     assert [round(t, 3) for t in w.odometry if 2.8 <= t < 4.0] == [2.8, 3.0, 3.6, 3.8]  # 5 Hz fix
+    record(
+        "sim fault", "nav dropout 0.4 s", "no ODOMETRY / HIL_GPS in the window", "none; fixes resume at 3.6 s"
+    )
     # live nav freeze from 5.0 (control port, applied at the step the sim was waiting on)
     assert w.acks["live"]["ok"] and w.acks["live"]["t_s"] == pytest.approx(LIVE_FREEZE_AT_S)
     assert "nav:freeze" in w.acks["live"]["active"]
@@ -257,6 +298,12 @@ def test_faults_appear_at_the_interfaces_and_end_on_time(
     pos = [(x, y, z) for t, x, y, z in w.odometry_pos if t >= LIVE_FREEZE_AT_S]
     moving = [(x, y, z) for t, x, y, z in w.odometry_pos if 4.0 <= t < LIVE_FREEZE_AT_S]
     assert len(pos) == 5 and len(set(pos)) == 1 and len(set(moving)) == len(moving)
+    record(
+        "sim fault",
+        "nav freeze (live, control port)",
+        "ack ok; ODOMETRY position repeated",
+        f"ack t_s={w.acks['live']['t_s']}, {len(pos)} identical fixes; junk datagram -> ok=false",
+    )
 
     # ESC 1 silent [1.0, 2.5): no esc.Status and no NodeStatus from node 21; it is back afterwards
     st21 = [t for t, nid, _ in w.esc_status if nid == 21]
@@ -265,6 +312,12 @@ def test_faults_appear_at_the_interfaces_and_end_on_time(
     ns21 = [t for t, nid, _ in w.node_status if nid == 21]
     assert not [t for t in ns21 if in_window(t, 1.0, 2.5)] and [t for t in ns21 if in_window(t, 2.5, 4.0)]
     assert [t for t, nid, _ in w.node_status if nid == 20 and in_window(t, 1.0, 2.5)]  # the others talk
+    record(
+        "sim fault",
+        "esc silent (node 21) 1.5 s",
+        "no esc.Status / NodeStatus from node 21, then back",
+        f"0 frames from node 21 in the window, {len(st21)} esc.Status in the run",
+    )
     # ESC 2 error [1.0, 2.0): error_count rises, NodeStatus health ERROR (2) only then
     ec = [(t, e) for t, nid, e in w.esc_status if nid == 22]
     assert max(e for t, e in ec if t < 1.0) == 0
@@ -277,6 +330,12 @@ def test_faults_appear_at_the_interfaces_and_end_on_time(
     # CAN bus_off [4.0, 4.6): not one frame from any ESC; thrusters stop after the ESC timeout
     assert not [t for t, nid, _ in w.esc_status + w.node_status if in_window(t, 4.0, 4.6, 0.01)]
     assert len({nid for t, nid, _ in w.esc_status if in_window(t, 4.6, 5.0)}) == N
+    record(
+        "sim fault",
+        "CAN bus_off 0.6 s",
+        "no ESC frames in the window, all 8 ESCs back after",
+        "0 frames in [4.0, 4.6) s, 8 ESCs reporting after",
+    )
     # leak [2.0, 3.0) and from the CLI at 5.4 (applied while the sim waited: on the wire from the next tick):
     # NAMED_VALUE_INT LEAK at once on every change and at least once per sim second
     changes = [(round(t, 3), v) for (t, v), (_, v0) in zip(w.leak[1:], w.leak) if v != v0]
@@ -286,6 +345,12 @@ def test_faults_appear_at_the_interfaces_and_end_on_time(
     assert code == 0 and '"ok": true' in text and "leak:on" in text
     code, text = w.acks["cli_bad"]
     assert code == 1 and '"ok": false' in text and "index 99 out of range" in text
+    record(
+        "sim fault",
+        "leak on (scheduled, and `hil fault leak on`)",
+        "NAMED_VALUE_INT LEAK=1 at once, 1 Hz",
+        f"changes at {[t for t, _ in changes]} s; bad index via CLI -> exit 1, ok=false",
+    )
 
     # the sim's own record: lines, status line, truth log mask and records, dead thruster's force
     assert "fault start esc1:silent t=1.000s" in out and "fault end esc1:silent t=2.500s" in out
@@ -301,3 +366,9 @@ def test_faults_appear_at_the_interfaces_and_end_on_time(
     assert np.all(forces[(t > 2.0) & (t < 2.5), 0] > 5.0)  # thruster 0 back after the fault
     assert np.all(np.abs(forces[(t > 1.3) & (t < 2.4), 1]) < 0.5)  # ESC 1 silent: its thruster stops too
     assert np.all(np.abs(forces[(t > 4.55) & (t < 4.6), :3]) < 2.0)  # bus off: ESC timeout 0.5 s, lag
+    record(
+        "sim fault",
+        "thruster 0 dead 1 s",
+        "zero thrust on thruster 0 only, back after",
+        f"|F0| <= {np.abs(forces[dead, 0]).max():.2f} N vs F2 >= {forces[dead, 2].min():.1f} N",
+    )
