@@ -147,9 +147,8 @@ def parse_fault_spec(d: Any, where: str = "fault", allowed: frozenset[str] = SPE
     mode = d.get("mode")
     modes = TARGET_MODES[target]
     if mode != "clear" and mode not in modes:
-        raise FaultSpecError(
-            f"{where}: mode {mode!r} is not a {target} fault; use one of {', '.join((*modes, 'clear'))}"
-        )
+        known = ", ".join((*modes, "clear"))
+        raise FaultSpecError(f"{where}: mode {mode!r} is not a fault mode of {target}; use one of {known}")
     index = d.get("index")
     if target in INDEXED_TARGETS:
         if index is None:
