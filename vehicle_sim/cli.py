@@ -122,6 +122,7 @@ def _build(args: argparse.Namespace):
         raise _UsageError(f"--vehicle: {e}") from None
     if not vehicle.thrusters:
         raise _UsageError(f"--vehicle: {vehicle.name} has no thrusters; add [[thrusters]] to its file")
+    scheduled = _load_faults(args.faults, len(vehicle.thrusters)) if args.faults else []
     try:
         endpoint = parse_endpoint(args.hil, args.hil_host)
     except ValueError as e:
@@ -153,9 +154,8 @@ def _build(args: argparse.Namespace):
             raise _UsageError(f"--truth-log: {e}") from None
     sensors = SensorSuite(cfg, seed=args.seed)
     core = SimulatorCore(plant, sensors, len(vehicle.thrusters), fault_seed=args.seed)
-    if args.faults:
-        for at_s, spec in _load_faults(args.faults, core.n):
-            core.faults.schedule(spec, at_s)
+    for at_s, spec in scheduled:
+        core.faults.schedule(spec, at_s)
     resources: list = []
     try:
         hil = HilServer(endpoint, len(vehicle.thrusters), cfg.pressure)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import re
 import socket
 import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -372,3 +373,35 @@ def test_faults_appear_at_the_interfaces_and_end_on_time(
         "zero thrust on thruster 0 only, back after",
         f"|F0| <= {np.abs(forces[dead, 0]).max():.2f} N vs F2 >= {forces[dead, 2].min():.1f} N",
     )
+
+
+EV = '[[events]]\ntype = "fault"\nat_s = 1\n'
+
+
+@pytest.mark.parametrize(
+    ("toml", "expect"),
+    [
+        (EV + 'target = "esc"\nmode = "silent"\nindex = 8\n', "index 8 out of range"),
+        ('[[events]]\ntype = "current"\nvelocity_ned = [1, 0, 0]\ntrigger = { at_time_s = 1 }\n', "fault"),
+        ("[[events]\n", "not valid TOML"),
+    ],
+)
+def test_bad_fault_files_are_one_line_errors(tmp_path, toml, expect):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(toml)
+    r = subprocess.run(
+        [sys.executable, "-m", "vehicle_sim", "--bus", "none", "--hil", "tcp:0", "--faults", str(bad)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert r.returncode == 2 and expect in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_busy_control_port_is_a_one_line_error(free_udp_port):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", free_udp_port))
+        r = subprocess.run(
+            [sys.executable, "-m", "vehicle_sim", "--bus", "none", "--hil", "tcp:0", "--control-port",
+             str(free_udp_port)],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+    assert r.returncode == 2 and "--control-port: cannot bind" in r.stderr, r.stderr
