@@ -52,6 +52,7 @@ class StatusBoard:
     armed: bool | None = None
     depth_m: float | None = None
     mission: str | None = None
+    faults: str | None = None  # the simulator's active faults ("esc1:silent,..."; "none")
     _last_raw: tuple[float, int] | None = field(default=None, repr=False)
 
     def feed(self, line: str, now: float | None = None) -> None:
@@ -62,6 +63,7 @@ class StatusBoard:
             self.rtf = _float(kv.get("rtf"))
             self.connected = kv.get("connected") == "yes" if "connected" in kv else None
             self.source = kv.get("src")
+            self.faults = kv.get("faults")
             raw = kv.get("can_raw_commands")
             if raw is not None and raw.isdigit():
                 n, now = int(raw), time.monotonic() if now is None else now
@@ -87,9 +89,10 @@ class StatusBoard:
         else:
             esc = f"{self.source} (no CAN commands)"
         armed = "?" if self.armed is None else ("ARMED" if self.armed else "disarmed")
+        faults = f" FAULTS={self.faults}" if self.faults not in (None, "none") else ""
         return (
             f"t={f(self.sim_t_s, '.1f')}s rtf={f(self.rtf, '.2f')} mode={self.mode or '?'} {armed} "
-            f"depth={f(self.depth_m, '.2f')}m mission={self.mission or '?'} esc={esc}"
+            f"depth={f(self.depth_m, '.2f')}m mission={self.mission or '?'} esc={esc}{faults}"
         )
 
 

@@ -12,6 +12,7 @@ import pytest
 from hil.cli import UserError
 from hil.fault_cli import main as fault_main
 from hil.stack import StackConfig
+from hil.supervisor import StatusBoard
 from hil.up import add_stack_options, config_from_args, endpoints_text
 from vehicle_sim.fault_control import ControlPort
 from vehicle_sim.faults import FaultBoard
@@ -65,3 +66,11 @@ def test_stack_gets_a_free_control_port_and_prints_it(free_tcp_port):
     assert argv[argv.index("--control-port") + 1] == str(cfg.control_port)
     assert f"faults     udp:127.0.0.1:{cfg.control_port}" in endpoints_text(cfg)
     assert "--control-port" not in StackConfig().sim_argv()  # off unless asked
+
+
+def test_hil_up_status_line_shows_active_faults():
+    b = StatusBoard()
+    b.feed("status t=3.000s rtf=1.00 connected=yes src=can faults=none")
+    assert "FAULTS" not in b.line()
+    b.feed("status t=4.000s rtf=1.00 connected=yes src=can faults=esc1:silent,leak:on")
+    assert b.line().endswith(" FAULTS=esc1:silent,leak:on")
