@@ -128,3 +128,55 @@ def test_gcs_through_lossy_reordering_relay_and_simulator_restart(
     finally:
         conn.close()
         relay.stop()
+
+
+def test_hil_link_over_lossy_reordering_udp(tmp_path, free_udp_ports, mcast_bus, request):
+    """The HIL link on UDP (vehicle-sim --hil udp:) through the relay with 10 % loss, 5+-2 ms delay and 10 %
+    reordering each way, real time: both processes keep running, the autopilot keeps answering (the sim counts
+    its HIL_ACTUATOR_CONTROLS and its RawCommands on CAN) and nothing is rejected as malformed."""
+    from hil.process import ManagedProcess
+
+    record = recorder(request)
+    hil_port, gcs_port = free_udp_ports(2)
+    lossy = ImpairmentConfig(loss=0.1, delay=0.005, jitter=0.002, reorder=0.1)
+    relay = UdpRelay(0, ("127.0.0.1", hil_port), up=lossy, down=lossy, seed=3).start()
+    cfg = StackConfig(bus=mcast_bus, gcs_ports=[], param_file=str(tmp_path / "params.json"), status_every=0.5)
+    sim_argv = [*cfg.sim_argv(), "--hil", f"udp:{hil_port}", "--status-every", "0.5"]
+    ap_argv = [
+        *cfg.autopilot_argv(),
+        "--hil",
+        f"udp:127.0.0.1:{relay.port}",
+        "--gcs",
+        f"udpin:127.0.0.1:{gcs_port}",
+    ]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    sim = ManagedProcess(sim_argv, env=env, name="vehicle-sim")
+    ap = None
+    try:
+        sim.wait_for("READY", timeout=60)
+        ap = ManagedProcess(ap_argv, env=env, name="autopilot")
+        ap.wait_for("READY", timeout=60)
+        deadline = time.monotonic() + 40
+        while time.monotonic() < deadline:
+            ok = sim_counter(sim.output(), "controls_ok")
+            raw = sim_counter(sim.output(), "can_raw_commands")
+            if len(ok) >= 6 and ok[-1] > ok[-2] > ok[-6] > 0 and raw and raw[-1] > 100:
+                break
+            time.sleep(0.25)
+        else:
+            raise AssertionError(f"the autopilot stopped answering over lossy UDP:\n{sim.output()[-3000:]}")
+        assert sim.alive() and ap.alive()
+        line = [ln for ln in sim.output().splitlines() if ln.startswith("status")][-1]
+        assert sim_counter(line, "rejected_controls") == [0]
+        up, down = relay.up.stats, relay.down.stats
+        assert up.dropped > 0 and down.dropped > 0 and up.reordered > 0 and down.reordered > 0
+        print(f"HIL over lossy UDP: up {up}, down {down}; sim: {line}")
+        record("link", "HIL link on UDP, 10 % loss + 10 % reorder + 5+-2 ms, each way (real time)",
+               "both keep running; controls and CAN commands keep coming",
+               f"controls_ok {ok[-6]} -> {ok[-1]}, {raw[-1]} RawCommands; {down.dropped}/{down.received} "
+               f"sensor datagrams dropped, {down.reordered} reordered")  # fmt: skip
+    finally:
+        if ap is not None:
+            ap.stop()
+        sim.stop()
+        relay.stop()
