@@ -310,7 +310,7 @@ class SimulatorLoop:
             return
         self._fault_rev = board.revision
         if self.esc is not None and hasattr(self.esc, "set_fault"):
-            for k in range(self.core.n):
+            for k in range(min(self.core.n, len(getattr(self.esc, "node_ids", ())))):
                 self.esc.set_fault(k, board.esc_mode(k))
             self.esc.bus_off = board.bus_off
         if self.hil is not None:

@@ -2,7 +2,8 @@
 through bridge.relay.UdpRelay with 20 % loss, delay, jitter and 20 % reordering each way, and still arms and
 disarms (commands acked after retries); then the simulator is killed (SIGKILL) and restarted on the same HIL
 port, and the autopilot reconnects on its own: the new simulator counts its HIL_ACTUATOR_CONTROLS and the
-GCS keeps getting telemetry through the lossy link."""
+GCS keeps getting telemetry through the lossy link. And the HIL link itself on UDP through a lossy,
+reordering relay (real time)."""
 
 from __future__ import annotations
 
