@@ -329,6 +329,7 @@ class AutopilotApp:
         if self.esc_listener is None or self.config.output != "can":
             return None
         out = []
+        last = self._last_step.commands if self._last_step is not None else None
         for i, th in enumerate(self.vehicle.thrusters):
             n = self._esc_arrivals.get(th.node_id, 0)
             count, seen = self._esc_seen[i]
@@ -342,6 +343,8 @@ class AutopilotApp:
                     last_seen=seen,
                     error_count=None if st is None else st.error_count,
                     node_health=None if node is None else node.health,
+                    command=None if last is None or i >= len(last) else float(last[i]),
+                    rpm=None if st is None else float(st.rpm),
                 )
             )
         return out

@@ -18,6 +18,8 @@ ArduSub and PX4 (`FailsafeParams`, registered as GCS parameters by the app):
 - ESC i lost: no esc.Status for esc_timeout_s, or NodeStatus health ERROR or worse, or esc.Status
   error_count rising -> warn; allocation over the remaining thrusters (pseudo-inverse without its column);
   surface if the rest cannot act on every DOF the full set could. ESC back -> full allocation.
+- thruster dead: its ESC reports (almost) no rpm while commanded for dead_after_s -> as a lost ESC; every
+  dead_retry_s the thruster is given back on trial, declared back once it turns with its command.
 - depth limit: depth > FS_DEPTH_MAX m (0 = off) -> surface.
 - geofence: FENCE_ENABLE and horizontal distance from home > FENCE_RADIUS m -> surface.
 - leak: NAMED_VALUE_INT "LEAK" = 1 on the HIL link -> FS_LEAK_ENABLE: 0 off, 1 warn, 2 surface.
@@ -99,6 +101,11 @@ class FailsafeParams:
     nav_timeout_s: float = 2.0  # nav fix at 5 Hz: 10 fixes missing
     esc_timeout_s: float = 1.0  # esc.Status at 20 Hz per ESC
     esc_error_hold_s: float = 2.0  # an ESC whose error_count rose is lost until it stays still this long
+    dead_command: float = 0.08  # a thruster commanded at least this much (|c|) ...
+    dead_rpm: float = 40.0  # ... whose ESC reports less than this many rpm ...
+    dead_after_s: float = 1.0  # ... for this long is dead (prop lost, motor stalled): masked like a lost ESC
+    dead_retry_s: float = 5.0  # a dead thruster is given back to the allocator on trial after this long
+    alive_after_s: float = 0.5  # a trial thruster turning with its command this long is declared back
     depth_hysteresis_m: float = 0.5
     fence_hysteresis_m: float = 1.0
 
@@ -144,6 +151,8 @@ class EscObservation:
     last_seen: float | None = None  # loop clock s of its newest esc.Status (None: never)
     error_count: int | None = None  # esc.Status error_count of the newest decoded Status
     node_health: int | None = None  # uavcan.protocol.NodeStatus health (0 OK .. 3 CRITICAL), None unknown
+    command: float | None = None  # the normalised command last sent to it (-1..1)
+    rpm: float | None = None  # esc.Status rpm of the newest decoded Status
 
 
 @dataclass
@@ -199,6 +208,10 @@ class FailsafeMonitor:
         self.triggers: dict[str, _Trigger] = {}
         self.esc_error_since: list[float] = [-math.inf] * self.n
         self.esc_last_errors: list[int | None] = [None] * self.n
+        self.thr_dead = [False] * self.n  # masked for not turning
+        self.thr_dead_at = [math.nan] * self.n
+        self.thr_bad_since = [math.nan] * self.n
+        self.thr_ok_since = [math.nan] * self.n
         self._overruns: deque[tuple[float, int]] = deque()
         self.last = Decision(thrusters=np.ones(self.n, dtype=bool))
 
@@ -394,14 +407,15 @@ class FailsafeMonitor:
             rising = t - self.esc_error_since[i] < p.esc_error_hold_s
             bad_node = esc.node_health is not None and esc.node_health >= NODE_HEALTH_ERROR
             lost = silent or rising or bad_node
-            d.thrusters[i] = not lost
             why = "silent" if silent else "reporting errors"
             e = self._edge(f"esc{i}", lost, t)
             if e > 0:
                 d.texts.append((SEV_ERROR, f"Failsafe: ESC {i} lost ({why}), re-allocating"))
             elif e < 0:
                 d.texts.append((SEV_INFO, f"Failsafe cleared: ESC {i} back, full allocation"))
-        if not d.thrusters.all():
+            dead = False if lost else self._thruster_dead(i, esc, t, d)
+            d.thrusters[i] = not (lost or dead)
+        if not d.thrusters.all() or any(self.active(f"thr{i}") for i in range(self.n)):
             d.unhealthy |= S_MOTOR_OUTPUTS | S_PROPULSION
         ok = self._rank_ok(d.thrusters)
         e = self._edge("thrust_authority", not ok, t)
@@ -413,3 +427,37 @@ class FailsafeMonitor:
             surface("thrusters lost")
         elif e < 0:
             d.texts.append((SEV_INFO, "Failsafe cleared: thrust authority back"))
+
+    def _thruster_dead(self, i: int, esc: EscObservation, t: float, d: Decision) -> bool:
+        """True while thruster i is masked for not turning (its ESC alive and commanded, rpm ~ 0)."""
+        p = self.params
+        cmd, rpm = esc.command, esc.rpm
+        commanded = cmd is not None and rpm is not None and math.isfinite(cmd) and abs(cmd) >= p.dead_command
+        if commanded and abs(rpm) < p.dead_rpm:
+            if math.isnan(self.thr_bad_since[i]):
+                self.thr_bad_since[i] = t
+            self.thr_ok_since[i] = math.nan
+            if not self.thr_dead[i] and t - self.thr_bad_since[i] >= p.dead_after_s:
+                self.thr_dead[i], self.thr_dead_at[i] = True, t
+        elif commanded:
+            self.thr_bad_since[i] = math.nan
+            if math.isnan(self.thr_ok_since[i]):
+                self.thr_ok_since[i] = t
+        else:
+            self.thr_bad_since[i] = math.nan
+        if self.thr_dead[i] and t - self.thr_dead_at[i] >= p.dead_retry_s:
+            self.thr_dead[i] = False  # on trial: the allocator may use it again; re-detected if still dead
+            self.thr_bad_since[i] = self.thr_ok_since[i] = math.nan
+        turning = not math.isnan(self.thr_ok_since[i]) and t - self.thr_ok_since[i] >= p.alive_after_s
+        was = self.active(f"thr{i}")
+        e = self._edge(f"thr{i}", self.thr_dead[i] or (was and not turning), t)
+        if e > 0:
+            d.texts.append(
+                (
+                    SEV_ERROR,
+                    f"Failsafe: thruster {i} not turning (rpm {rpm:.0f} at {cmd:+.2f}), re-allocating",
+                )
+            )
+        elif e < 0:
+            d.texts.append((SEV_INFO, f"Failsafe cleared: thruster {i} turning again"))
+        return self.thr_dead[i]

@@ -183,6 +183,32 @@ def test_esc_error_count_rising_or_node_error(mon):
     assert not bad[-1].thrusters[7]  # NodeStatus health ERROR
 
 
+def test_dead_thruster_masked_retried_and_back(mon):
+    def escs(rpm2):
+        return lambda t: (
+            [EscObservation(t, 0, 0, 0.3, 1000.0)] * 2
+            + [EscObservation(t, 0, 0, 0.3, rpm2(t))]
+            + [EscObservation(t, 0, 0, 0.3, 1000.0)] * 5
+        )
+
+    ds = run(mon, 0.0, 2.0, escs=escs(lambda t: 0.0))
+    assert not ds[-1].thrusters[2] and ds[-1].thrusters.sum() == 7
+    assert [x for x in texts(ds) if "thruster 2 not turning" in x] and ds[-1].unhealthy & S_MOTOR_OUTPUTS
+    # still dead: masked, given back on trial after dead_retry_s, masked again, announced only once
+    ds = run(mon, 2.02, 9.0, escs=escs(lambda t: 0.0))
+    assert not [x for x in texts(ds) if "thruster 2" in x]
+    assert any(d.thrusters[2] for d in ds) and not ds[-1].thrusters[2]
+    # repaired: at its next trial it turns with its command -> back
+    ds = run(mon, 9.02, 16.0, escs=escs(lambda t: 1100.0))
+    assert "Failsafe cleared: thruster 2 turning again" in texts(ds) and ds[-1].thrusters.all()
+    assert ds[-1].unhealthy & S_MOTOR_OUTPUTS == 0
+
+
+def test_small_commands_never_judge_a_thruster(mon):
+    ds = run(mon, 0.0, 10.0, escs=lambda t: [EscObservation(t, 0, 0, 0.02, 0.0)] * 8)
+    assert ds[-1].thrusters.all() and not texts(ds)
+
+
 def test_all_escs_silent_surfaces(mon):
     ds = run(mon, 0.0, 3.0, escs=lambda t: [EscObservation(min(t, 1.0), 0, 0)] * 8)
     assert not ds[-1].thrusters.any() and Mode.SURFACE in modes(ds)
