@@ -96,9 +96,9 @@ class FailsafeParams:
     fence_radius_m: float = 300.0  # FENCE_RADIUS (ArduPilot's default)
     overrun_rate: float = 2.0  # FS_OVR_RATE: overruns per s (0 = off); 2/s = 4 % of a 50 Hz loop
     overrun_window_s: float = 5.0
-    imu_timeout_s: float = 0.5  # IMU at 250 Hz: 125 samples missing
-    pressure_timeout_s: float = 1.0  # pressure at 50 Hz
-    nav_timeout_s: float = 2.0  # nav fix at 5 Hz: 10 fixes missing
+    imu_timeout_s: float = 1.0  # IMU at 250 Hz: 250 samples missing (a stalled real-time sim is not a loss)
+    pressure_timeout_s: float = 1.5  # pressure at 50 Hz
+    nav_timeout_s: float = 2.5  # nav fix at 5 Hz: 12 fixes missing
     esc_timeout_s: float = 1.0  # esc.Status at 20 Hz per ESC
     esc_error_hold_s: float = 2.0  # an ESC whose error_count rose is lost until it stays still this long
     dead_command: float = 0.08  # a thruster commanded at least this much (|c|) ...

@@ -128,6 +128,11 @@ class Gcs(PymavlinkGcs):
     def depth(self, timeout: float = 5.0) -> float:
         return -self.wait("GLOBAL_POSITION_INT", timeout).relative_alt / 1000.0
 
+    def off_home(self, timeout: float = 5.0) -> float:
+        """Horizontal distance (m) of the estimate from the origin (LOCAL_POSITION_NED)."""
+        m = self.wait("LOCAL_POSITION_NED", timeout)
+        return math.hypot(m.x, m.y)
+
     def health(self, bit: int) -> bool:
         return bool(self.sys.onboard_control_sensors_health & bit)
 
@@ -192,9 +197,9 @@ class Rig:
         assert ack.get("ok"), ack
         return ack
 
-    def dive(self, mission: list[tuple] | None = None, settle: bool = True) -> None:
+    def dive(self, mission: list[tuple] | None = None, settle: bool = True, home: bool = True) -> None:
         """Upload `mission` (default: hold DIVE_M m under the origin for 10 min), arm, start it, and (settle)
-        wait until the vehicle is at DIVE_M."""
+        wait until the vehicle is at DIVE_M (and, with `home`, within 0.5 m of the origin)."""
         gcs = self.gcs
         upload(gcs, mission or [wp(0.0, 0.0, DIVE_M, hold_s=600.0)])
         bit = M.MAV_SYS_STATUS_PREARM_CHECK
@@ -202,9 +207,13 @@ class Rig:
         assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
         assert gcs.command(M.MAV_CMD_MISSION_START, 0, 0) == M.MAV_RESULT_ACCEPTED
         if settle:
-            gcs.until(lambda: abs(gcs.depth() - DIVE_M) < 0.25, 40, f"dive to {DIVE_M} m")
+            gcs.until(
+                lambda: abs(gcs.depth() - DIVE_M) < 0.25 and (not home or gcs.off_home() < 0.5),
+                40,
+                f"at {DIVE_M} m",
+            )
 
-    def reset(self) -> None:
+    def reset(self, home: bool = True) -> None:
         """Between tests on the shared rig: no fault, default failsafe params, nothing active, at depth."""
         self.fault({"target": "all", "mode": "clear"})
         self.gcs.beat = True
@@ -214,7 +223,7 @@ class Rig:
             lambda: self.gcs.state() in (M.MAV_STATE_ACTIVE, M.MAV_STATE_STANDBY), 30, "no failsafe"
         )
         self.gcs.texts.clear()
-        self.dive()
+        self.dive(home=home)
 
     def close(self) -> None:
         self.gcs.close()
@@ -229,7 +238,7 @@ BASE_PARAMS = {
     "FS_DEPTH_MAX": 100.0,
     "FENCE_ENABLE": 0,
     "FENCE_RADIUS": 300.0,
-    "WPNAV_SPEED": 0.25,
+    "WPNAV_SPEED": 1.0,
 }
 
 
@@ -238,6 +247,8 @@ def shared_rig(tmp_path_factory):
     """One lockstep stack for the failsafe tests that need no truth log (saves a start-up and a dive each)."""
     rig = Rig(tmp_path_factory.mktemp("failsafes"))
     yield rig
+    lines = rig.stack.autopilot.output().splitlines()
+    print("\n".join([ln for ln in lines if "autopilot: t=" not in ln][-60:]))  # shown when a test failed
     rig.close()
 
 
@@ -409,26 +420,6 @@ def test_esc_error_reallocates_until_healthy(rig, reliability):
     )
 
 
-def test_dead_thruster_detected_by_rpm_and_back(rig, reliability):
-    gcs = rig.gcs
-    gcs.param_set("WPNAV_SPEED", 0.5)
-    upload(gcs, [wp(15.0, 0.0, DIVE_M, hold_s=600.0)])
-    gcs.command(M.MAV_CMD_MISSION_START, 0, 0)
-    gcs.until(lambda: gcs.wait("VFR_HUD").groundspeed > 0.3, 40, "cruise")
-    rig.fault({"target": "thruster", "mode": "dead", "index": 0})
-    gcs.wait_text("thruster 0 not turning")
-    gcs.until(lambda: not gcs.health(S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS), 5, "motor outputs unhealthy")
-    rig.fault({"target": "thruster", "mode": "clear", "index": 0})
-    gcs.wait_text("thruster 0 turning again", timeout=30)
-    gcs.until(lambda: gcs.health(S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS), 5, "motor outputs healthy")
-    row(
-        reliability,
-        "thruster 0 dead (no thrust, its ESC still reports: rpm 0)",
-        "rpm ~0 at a real command for 1 s: re-allocate, warn; retried every 5 s, back when it turns",
-        "thruster 0 not turning -> re-allocated; repaired -> 'turning again' at its next trial",
-    )
-
-
 def test_can_bus_off_surfaces_then_escs_return(rig, reliability):
     gcs = rig.gcs
     rig.fault({"target": "can", "mode": "bus_off", "duration_s": 3.0})
@@ -466,12 +457,34 @@ def test_depth_limit_surfaces_until_operator_mode(rig, reliability):
     )
 
 
-def test_geofence_surfaces_and_a_wider_fence_clears(rig, reliability):
+def test_dead_thruster_detected_by_rpm_and_back(rig, reliability):
     gcs = rig.gcs
+    gcs.param_set("WPNAV_SPEED", 0.5)
+    upload(gcs, [wp(15.0, 0.0, DIVE_M, hold_s=600.0)])
+    gcs.command(M.MAV_CMD_MISSION_START, 0, 0)
+    gcs.until(lambda: gcs.wait("VFR_HUD").groundspeed > 0.3, 40, "cruise")
+    rig.fault({"target": "thruster", "mode": "dead", "index": 0})
+    gcs.wait_text("thruster 0 not turning")
+    gcs.until(lambda: not gcs.health(S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS), 5, "motor outputs unhealthy")
+    rig.fault({"target": "thruster", "mode": "clear", "index": 0})
+    gcs.wait_text("thruster 0 turning again", timeout=30)
+    gcs.until(lambda: gcs.health(S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS), 5, "motor outputs healthy")
+    row(
+        reliability,
+        "thruster 0 dead (no thrust, its ESC still reports: rpm 0)",
+        "rpm ~0 at a real command for 1 s: re-allocate, warn; retried every 5 s, back when it turns",
+        "thruster 0 not turning -> re-allocated; repaired -> 'turning again' at its next trial",
+    )
+
+
+def test_geofence_surfaces_and_a_wider_fence_clears(shared_rig, reliability):
+    rig = shared_rig
+    rig.reset(home=False)  # wherever the last test left it (the fence is drawn 1 m beyond)
+    gcs = rig.gcs
+    m = gcs.wait("LOCAL_POSITION_NED")
+    gcs.param_set("FENCE_RADIUS", round(math.hypot(m.x, m.y) + 1.0, 1))
     gcs.param_set("FENCE_ENABLE", 1)
-    gcs.param_set("FENCE_RADIUS", 1.0)
-    gcs.param_set("WPNAV_SPEED", 1.0)
-    upload(gcs, [wp(4.0, 0.0, DIVE_M, hold_s=600.0)])
+    upload(gcs, [wp(m.x + 4.0, m.y, DIVE_M, hold_s=600.0)])
     gcs.command(M.MAV_CMD_MISSION_START, 0, 0)
     gcs.wait_text("geofence breached", timeout=60)
     gcs.until(lambda: gcs.mode() is Mode.SURFACE and gcs.state() == M.MAV_STATE_EMERGENCY, 10, "SURFACE")
@@ -481,7 +494,7 @@ def test_geofence_surfaces_and_a_wider_fence_clears(rig, reliability):
     gcs.until(lambda: gcs.health(S.MAV_SYS_STATUS_GEOFENCE), 10, "GEOFENCE healthy")
     row(
         reliability,
-        "geofence (FENCE_ENABLE 1, FENCE_RADIUS 1 m, mission 4 m north)",
+        "geofence (FENCE_ENABLE 1, FENCE_RADIUS 1 m beyond the vehicle, mission 4 m north)",
         "SURFACE, EMERGENCY, GEOFENCE unhealthy; inside again (fence widened to 50 m): announced",
         "SURFACE at the fence; FENCE_RADIUS 50 -> 'back inside the geofence', GEOFENCE healthy",
     )
