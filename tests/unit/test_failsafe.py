@@ -327,3 +327,21 @@ def test_estimator_keeps_tracking_depth_without_imu():
     eta, _ = est.estimate()
     assert eta[2] == pytest.approx(0.0, abs=0.15), "depth estimate froze without the IMU"
     assert math.isfinite(est.x[2, 1])
+
+
+def test_heartbeat_state_and_sys_status_extended_bits_on_the_wire():
+    from autopilot.gcs.personality import get_personality
+    from autopilot.gcs.telemetry import TelemetryBuilder
+    from autopilot.gcs.view import VehicleView
+
+    c = Commander()
+    b = TelemetryBuilder(get_personality("ardusub"), c)
+    c.armed, c.mode = True, Mode.MISSION
+    assert b.heartbeat().system_status == MAV_STATE_ACTIVE
+    c.failsafe_set_mode(Mode.SURFACE, "leak")
+    hb = b.heartbeat()
+    assert hb.system_status == MAV_STATE_EMERGENCY and hb.custom_mode == 9  # ArduSub SURFACE
+    view = VehicleView(sensors_present_ext=SX_LEAK, sensors_enabled_ext=SX_LEAK, sensors_health_ext=0)
+    (msg,) = b.build("SYS_STATUS", view)
+    assert msg.onboard_control_sensors_present_extended == SX_LEAK
+    assert msg.onboard_control_sensors_health_extended == 0
