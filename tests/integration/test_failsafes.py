@@ -273,6 +273,7 @@ def own_rig(tmp_path):
 
 
 def row(reliability, fault: str, expected: str, observed: str) -> None:
+    print(f"failsafe row: {fault}: {observed}")
     reliability.record("failsafe", fault, expected, observed)
 
 
