@@ -174,7 +174,7 @@ class TelemetryBuilder:
             base |= M.MAV_MODE_FLAG_STABILIZE_ENABLED
         if c.mode in AUTO_MODES:
             base |= M.MAV_MODE_FLAG_GUIDED_ENABLED | M.MAV_MODE_FLAG_AUTO_ENABLED
-        status = M.MAV_STATE_ACTIVE if c.armed else M.MAV_STATE_STANDBY
+        status = c.system_state()  # EMERGENCY / CRITICAL under a failsafe (autopilot.failsafe)
         return M.MAVLink_heartbeat_message(
             self.mav_type, self.personality.autopilot, base, self.personality.encode(c.mode), status, 3
         )
@@ -198,9 +198,9 @@ class TelemetryBuilder:
                 0,
                 0,
                 0,
-                0,
-                0,
-                0,
+                v.sensors_present_ext,
+                v.sensors_enabled_ext,
+                v.sensors_health_ext,
             )
         ]
 
