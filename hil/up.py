@@ -154,7 +154,18 @@ def main(argv: list[str] | None = None) -> int:
     add_stack_options(ap)
     ap.add_argument("--status-every", type=float, default=1.0, help="status line period, wall s (1)")
     ap.add_argument("--duration", type=float, default=None, help="stop after S wall seconds (default: never)")
+    g = ap.add_argument_group("ArduSub SITL (hil/ardusub.py, docs/ardusub.md)")
+    g.add_argument(
+        "--autopilot", choices=["hil", "ardusub-sitl"], default="hil", help="our autopilot or ArduSub"
+    )
+    g.add_argument("--ardusub", default=None, help="ArduSub SITL binary (default $ARDUSUB_BIN)")
+    g.add_argument("--ardusub-can", action="store_true", help="ArduSub drives our ESC nodes over DroneCAN")
+    g.add_argument("--ardusub-instance", type=int, default=0, help="SITL instance N: TCP 5760+10N (0)")
     args = ap.parse_args(argv)
+    if args.autopilot == "ardusub-sitl":
+        from hil.ardusub import up_main
+
+        return up_main(args)
     cfg = config_from_args(args)
     tty = sys.stdout.isatty()
 

@@ -31,6 +31,7 @@ import numpy as np
 from vehicle_sim.ardupilot_json import DEFAULT_PORT, JsonServer, JsonState, PwmMapping
 from vehicle_sim.dynamics import Plant
 from vehicle_sim.simulator import PowerModel, esc_telemetry
+from vehicle_sim.truth_log import TruthLog
 from vehicle_sim.vehicle import VehicleModel
 
 MIN_PHYSICS_RATE_HZ = 1000.0
@@ -116,6 +117,10 @@ class PlantPhysics:
         self.plant = Plant(vehicle, physics_rate_hz=physics_rate_hz or MIN_PHYSICS_RATE_HZ)
         self._rate_pending = physics_rate_hz is None
         self.resets = 0
+        self.t_frame = 0.0  # sum of the frame steps SITL asked for (s): the timestamp we report
+        self.truth: TruthLog | None = None  # set by the caller; rows every truth_every_s of sim time
+        self.truth_every_s = 0.02
+        self._next_truth = 0.0
         self.plant.reset(self.eta0)
 
     def warm_up(self) -> None:
@@ -133,6 +138,8 @@ class PlantPhysics:
         self._rate_pending = self.fixed_rate is None
         self.plant.reset(self.eta0)
         self.mux.reset()
+        self.t_frame = 0.0
+        self._next_truth = 0.0
 
     def step(self, pwm: Sequence[int], dt_s: float) -> None:
         """Apply the frame's pwm (and fresh CAN commands); integrate dt_s (whole substeps, at least 1)."""
@@ -150,10 +157,19 @@ class PlantPhysics:
             can = self.esc.commands()
         c = self.mux.select(self.mapping.commands(pwm), can, t)
         self.plant.set_thruster_commands(c)
-        n = max(1, round(dt_s * self.plant.physics_rate_hz))
-        self.plant.advance(n / self.plant.physics_rate_hz)
+        # Whole substeps up to the asked-for time; the timestamp is that time (within half a substep of
+        # the plant's). Reporting the plant's quantised time instead locks SITL's frame rate, which follows
+        # 1 / (our timestamp step), at the first rate that quantises to itself (e.g. 1199 Hz -> 1200 Hz).
+        self.t_frame += dt_s
+        n = round((self.t_frame - self.plant.t) * self.plant.physics_rate_hz)
+        if n > 0:
+            self.plant.advance(n / self.plant.physics_rate_hz)
         if self.esc is not None:
             self._telemetry(c)
+        if self.truth is not None and self.t_frame >= self._next_truth - 1e-9:
+            self._next_truth = self.t_frame + self.truth_every_s
+            p = self.plant
+            self.truth.append(self.t_frame, p.eta(), p.nu(), p.thruster_forces())
 
     def _telemetry(self, c: np.ndarray) -> None:
         tel = esc_telemetry(
@@ -168,7 +184,7 @@ class PlantPhysics:
         if not (np.all(np.isfinite(nu)) and np.all(np.isfinite(p.x))):
             raise ValueError("plant state is not finite")
         return JsonState(
-            timestamp=p.t,
+            timestamp=self.t_frame,
             gyro=nu[3:6],
             accel_body=p.specific_force_body(),
             position=p.x[0:3],
@@ -212,6 +228,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--can-timeout", type=float, default=0.5, help="CAN command freshness, s of sim time")
     p.add_argument("--physics-rate", type=float, default=0.0, help="RK4 rate, Hz (0 = auto from frame rate)")
     p.add_argument("--start-depth", type=float, default=0.0, help="initial depth, m (home is the surface)")
+    p.add_argument(
+        "--truth-log", default=None, help="write t, eta, nu, thruster forces to FILE.npz/.csv at stop"
+    )
+    p.add_argument("--truth-every", type=float, default=0.02, help="truth log period, s of sim time (0.02)")
     p.add_argument("--status-every", type=float, default=5.0, help="status line period, s wall (0 = off)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many wall seconds (0 = run)")
     p.add_argument("--bench", type=int, default=0, help="time N frames from an in-process client")
@@ -296,6 +316,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             can_timeout_s=args.can_timeout,
         )
         physics.warm_up()
+        if args.truth_log:
+            physics.truth = TruthLog(args.truth_log)
+            physics.truth_every_s = max(0.0, args.truth_every)
         server = JsonServer(physics, args.host, args.port, check=mapping.check)
     except OSError as e:
         if esc is not None:
@@ -347,6 +370,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         server.close()
         if esc is not None:
             esc.close()
+        if physics.truth is not None:
+            physics.truth.close()
+            print(f"json-sim: truth log {args.truth_log} ({len(physics.truth)} rows)", flush=True)
     print("json-sim: stopped", flush=True)
     return 0
 
