@@ -44,7 +44,7 @@ class FlightError(RuntimeError):
 
 
 def ned_to_global(n: float, e: float, home=DEFAULT_HOME) -> tuple[int, int]:
-    """(lat, lon) in 1e-7 degree of a point n, e metres north/east of home (ArduPilot's flat-earth scaling)."""
+    """(lat, lon) in 1e-7 degree of the point n, e metres north/east of home (ArduPilot's flat earth)."""
     lat0, lon0 = home[0], home[1]
     lat = round(lat0 * 1e7 + n / M_PER_1E7_DEG)
     lon = round(lon0 * 1e7 + e / (M_PER_1E7_DEG * math.cos(math.radians(lat0))))
