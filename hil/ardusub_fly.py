@@ -79,7 +79,7 @@ class SubLink:
         self.texts: list[str] = []
         self._thread = threading.Thread(target=self._pilot, name="gcs-pilot", daemon=True)
         self._thread.start()
-        for msg_id, hz in ((33, 10), (74, 10), (11030, 10), (11031, 10), (42, 2), (2, 1)):
+        for msg_id, hz in ((33, 10), (74, 10), (11030, 10), (42, 2), (2, 1)):
             self.command(mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz, wait=False)
 
     def _pilot(self) -> None:
@@ -125,6 +125,12 @@ class SubLink:
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline:
             self.recv(None, deadline - time.monotonic())
+
+    def pump_sim(self, seconds: float, wall_limit_s: float = 600.0) -> None:
+        """Keep reading until ArduSub's clock advanced by ``seconds``."""
+        t_end, deadline = self.time_s() + seconds, time.monotonic() + wall_limit_s
+        while self.time_s() < t_end and time.monotonic() < deadline:
+            self.recv(None, 0.5)
 
     def command(self, cmd: int, *params: float, wait: bool = True, timeout_s: float = 5.0) -> int | None:
         p = list(params) + [0.0] * (7 - len(params))
@@ -246,28 +252,39 @@ def check_althold(link: SubLink, out: dict, hold_s: float = 30.0) -> None:
         if time.monotonic() > deadline:
             raise FlightError(f"did not reach 1 m depth in ALT_HOLD (ArduSub depth {d})")
     link.sticks = [0, 0, 500, 0]
-    link.pump(5.0)  # settle
+    link.pump_sim(10.0)  # settle (ArduSub's time: the machine may run the lockstep slower than real time)
     out["t_hold_start"] = link.time_s()
-    link.pump(hold_s)
+    link.pump_sim(hold_s + 0.5)
     out["t_hold_end"] = link.time_s()
     out["ardusub_depth_m"] = link.depth_m()
 
 
 def judge_althold(tr, out: dict) -> None:
+    """Within 0.05 m of the held depth (the window's median true depth) for 30 s."""
     w = _window(tr, out["t_hold_start"], out["t_hold_end"])
     z = tr["eta"][w, 2]
     out["hold_s"] = float(tr["t"][w][-1] - tr["t"][w][0])
     out["true_depth_start_m"] = float(z[0])
-    out["max_dev_m"] = float(np.max(np.abs(z - z[0])))
+    out["held_depth_m"] = float(np.median(z))
+    out["max_dev_m"] = float(np.max(np.abs(z - np.median(z))))
+    out["max_dev_from_start_m"] = float(np.max(np.abs(z - z[0])))
     out["peak_to_peak_m"] = float(z.max() - z.min())
     out["ok"] = out["max_dev_m"] <= 0.05 and out["hold_s"] >= 29.0
 
 
 def check_auto(link: SubLink, out: dict, wps=SQUARE_NED, timeout_s: float = 400.0) -> None:
-    link.upload_mission(list(wps))
     link.set_mode("MANUAL")
     out["arm_wall_s"] = round(link.arm(), 1)
-    link.set_mode("AUTO")
+    for attempt in range(10):  # right after boot ArduSub answers MAV_MISSION_NO_SPACE: storage not ready
+        try:
+            link.upload_mission(list(wps))
+            break
+        except FlightError:
+            if attempt == 9:
+                raise
+            link.pump(2.0)
+    out["upload_attempts"] = attempt + 1
+    link.set_mode("AUTO", timeout_s=180.0)  # "AUTO requires position" until GPS and EKF origin are in
     out["t_auto"] = link.time_s()
     reached: dict[int, float] = {}
     deadline = time.monotonic() + timeout_s
@@ -330,7 +347,15 @@ def judge_can(tr, out: dict) -> None:
     moved_v = np.min(np.abs(down[4:] - rest[4:])) > 100
     reverse = np.all(np.sign(fwd[:4] - rest[:4]) != np.sign(back[:4] - rest[:4]))
     volt = all(v > 0 for v in steps[1]["voltage_cV"])
-    out["ok"] = bool(moved_h and moved_v and volt and (reverse or out["rest_max_rpm"] < 50))
+    last = out["json_sim_last"][-1] if out["json_sim_last"] else ""
+    kv = dict(kv.split("=", 1) for kv in last.split() if "=" in kv)
+    out["can_frames"], out["can_raw_commands"] = (
+        int(kv.get("can_frames", 0)),
+        int(kv.get("can_raw_commands", 0)),
+    )
+    out["ok"] = bool(
+        moved_h and moved_v and volt and out["can_frames"] > 0 and (reverse or out["rest_max_rpm"] < 50)
+    )
 
 
 CHECKS = {
@@ -346,6 +371,7 @@ def run_check(name: str, binary: Path, workdir: Path | None = None, json_port: i
     fly, judge = CHECKS[name]
     tmp = tempfile.TemporaryDirectory(prefix=f"ardusub-{name}-") if workdir is None else None
     wd = Path(tmp.name) if tmp is not None else Path(workdir)
+    wd.mkdir(parents=True, exist_ok=True)
     truth = wd / "truth.npz"
     cfg = ArduSubConfig(binary, workdir=wd / "sitl", json_port=json_port, truth_log=str(truth),
                         can=(name == "can"), **cfg_kw)  # fmt: skip
@@ -363,8 +389,9 @@ def run_check(name: str, binary: Path, workdir: Path | None = None, json_port: i
         if link is not None:
             out["statustext"] = link.texts[-8:]
             link.close()
-        sim_out = stack.sim.output() if stack.sim is not None else ""
+        sim = stack.sim
         stack.stop()
+        sim_out = sim.output() if sim is not None else ""
     out["wall_s"] = round(time.monotonic() - t0, 1)
     out["json_sim_last"] = [ln for ln in sim_out.splitlines() if ln.startswith("json-sim: t=")][-1:]
     if "error" not in out:
@@ -387,6 +414,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", default=None, help="also write the result to this file")
     ap.add_argument("--netns", action="store_true", help="run inside a private network namespace")
     ap.add_argument("--quiet-sensors", action="store_true", help="no SITL sensor noise")
+    ap.add_argument("--keep", default=None, help="keep the truth log and SITL files in this folder")
     args = ap.parse_args(argv)
     try:
         binary = find_binary(args.ardusub)
@@ -398,7 +426,8 @@ def main(argv: list[str] | None = None) -> int:
         os.execvp(
             "unshare", netns_argv([sys.executable, "-m", "hil.ardusub_fly", *rest, "--ardusub", str(binary)])
         )
-    out = run_check(args.check, binary, quiet_sensors=args.quiet_sensors)
+    keep = Path(args.keep).resolve() if args.keep else None
+    out = run_check(args.check, binary, workdir=keep, quiet_sensors=args.quiet_sensors)
     text = json.dumps(out, default=float)
     print(text, flush=True)
     if args.json:

@@ -117,6 +117,7 @@ class PlantPhysics:
         self.plant = Plant(vehicle, physics_rate_hz=physics_rate_hz or MIN_PHYSICS_RATE_HZ)
         self._rate_pending = physics_rate_hz is None
         self.resets = 0
+        self.can_frames = 0  # frames in which a CAN ESC command (not the pwm) drove a thruster
         self.t_frame = 0.0  # sum of the frame steps SITL asked for (s): the timestamp we report
         self.truth: TruthLog | None = None  # set by the caller; rows every truth_every_s of sim time
         self.truth_every_s = 0.02
@@ -156,6 +157,7 @@ class PlantPhysics:
             self.mux.can_count(self.esc.raw_command_count, t)
             can = self.esc.commands()
         c = self.mux.select(self.mapping.commands(pwm), can, t)
+        self.can_frames += "can" in self.mux.source
         self.plant.set_thruster_commands(c)
         # Whole substeps up to the asked-for time; the timestamp is that time (within half a substep of
         # the plant's). Reporting the plant's quantised time instead locks SITL's frame rate, which follows
@@ -380,6 +382,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _status(server: JsonServer, physics: PlantPhysics) -> str:
     z = float(physics.plant.x[2])
     c = dict(server.counters, lost_frames=server.lost_frames, no_pulse=physics.mapping.no_pulse)
+    if physics.esc is not None:
+        c.update(can_frames=physics.can_frames, can_raw_commands=physics.esc.raw_command_count)
     text = " ".join(f"{k}={v}" for k, v in c.items())
     return f"json-sim: t={physics.t:.3f}s depth={z:.3f}m rate={server.frame_rate} {text}"
 
