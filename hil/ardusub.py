@@ -10,10 +10,11 @@ true state. ``ArduSubStack`` starts both as managed processes (own process group
 - defaults: ArduPilot's ``Tools/autotest/default_params/sub-6dof.parm`` when the binary sits in an
   ArduPilot build tree, then our overlay (``param_lines``); parameters persist in ``workdir/eeprom.bin``;
 - optionally the DroneCAN ESC parameters (``can=True``): CAN_P1_DRIVER 1, CAN_D1_PROTOCOL 1 (DroneCAN),
-  SIM_CAN_TYPE1 1 (multicast bus ``mcast:0``), CAN_D1_UC_ESC_BM / _RV = all motors, reversible. The
-  CAN_D1_UC_* parameters only exist once the driver runs, so the stack boots ArduSub once to create them
-  and starts it again (the "reboot" of the issue), then our ESC nodes (json_sim ``--bus mcast:0``) take
-  ArduSub's esc.RawCommand and answer with esc.Status.
+  SIM_CAN_TYPE1 1 (multicast bus ``mcast:0``), CAN_D1_UC_ESC_BM / _RV = all motors, reversible. Set
+  over MAVLink these need two reboots (CAN_D1_UC_* only exist once the driver runs); from a defaults file
+  one boot is enough (ArduPilot applies the file's defaults to a parameter subtree when it is created;
+  measured: ESC telemetry on the first boot). Our ESC nodes (json_sim ``--bus mcast:0``) take ArduSub's
+  esc.RawCommand and answer with esc.Status.
 
 SITL listens on TCP ``5760 + 10 * instance`` (and 5762, 5763, UDP 5501 + ...) on all interfaces: tests run
 it in a private network namespace (``netns_argv``).
@@ -141,7 +142,8 @@ class ArduSubConfig:
         return argv
 
     def sitl_argv(self, workdir: Path, defaults: list[Path]) -> list[str]:
-        home = ",".join(f"{v:g}" for v in self.home)
+        lat, lon, alt, hdg = self.home  # full precision: 6 digits of 47.397742 move home by 4.7 m
+        home = f"{lat:.8f},{lon:.8f},{alt:g},{hdg:g}"
         argv = [str(self.binary), "--model", "JSON:127.0.0.1", "--sim-port-out", str(self.json_port)]
         argv += ["--home", home, "-I", str(self.instance), "--defaults", ",".join(map(str, defaults))]
         argv += ["--serial0", f"tcp:{self.tcp_port}", "--speedup", f"{self.speedup:g}"]
@@ -183,8 +185,6 @@ class ArduSubStack:
     def start_sitl(self, timeout: float = 120.0) -> ManagedProcess:
         defaults = self._prepare()
         assert self.workdir is not None
-        if self.cfg.can and not (self.workdir / "eeprom.bin").exists():
-            self._first_boot(defaults, timeout)
         argv = self.cfg.sitl_argv(self.workdir, defaults)
         self.sitl = ManagedProcess(argv, env=self.env, name="ardusub", cwd=str(self.workdir))
         try:
@@ -192,18 +192,6 @@ class ArduSubStack:
         except (RuntimeError, TimeoutError) as e:
             raise ArduSubError(f"ArduSub SITL did not start: {_last_line(e, self.sitl)}") from None
         return self.sitl
-
-    def _first_boot(self, defaults: list[Path], timeout: float) -> None:
-        """Boot once so the CAN driver exists and its CAN_D1_UC_* defaults are stored, then stop it."""
-        assert self.workdir is not None
-        argv = self.cfg.sitl_argv(self.workdir, defaults)
-        p = ManagedProcess(argv, env=self.env, name="ardusub-first-boot", cwd=str(self.workdir))
-        try:
-            p.wait_for("JSON control interface set", timeout=timeout)
-        except (RuntimeError, TimeoutError) as e:
-            raise ArduSubError(f"ArduSub SITL did not start: {_last_line(e, p)}") from None
-        finally:
-            p.stop()
 
     def start(self, timeout: float = 120.0) -> ArduSubStack:
         try:

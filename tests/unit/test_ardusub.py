@@ -68,7 +68,12 @@ def test_sitl_argv_home_at_sea_level_ports_and_json_model(tmp_path):
     argv = cfg.sitl_argv(tmp_path, [tmp_path / "a.parm", tmp_path / "b.parm"])
     a = dict(zip(argv[1::2], argv[2::2]))
     assert a["--model"] == "JSON:127.0.0.1" and a["--sim-port-out"] == "9100" and a["-I"] == "2"
-    assert a["--home"].split(",")[2] == "0"  # altitude 0: ArduSub's baro depth starts at the surface
+    lat, lon, alt, _ = a["--home"].split(",")
+    assert alt == "0"  # altitude 0: ArduSub's baro depth starts at the surface
+    # home exactly where the mission's waypoints are computed from (6 digits would move it 4.7 m north)
+    assert float(lat) == pytest.approx(cfg.home[0], abs=1e-8) and float(lon) == pytest.approx(
+        cfg.home[1], abs=1e-8
+    )
     assert a["--serial0"] == "tcp:5780" and a["--serial1"] == "udpclient:127.0.0.1:14551"
     assert a["--defaults"] == f"{tmp_path / 'a.parm'},{tmp_path / 'b.parm'}"
     sim = cfg.sim_argv()
