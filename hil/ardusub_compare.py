@@ -9,9 +9,9 @@ WPNAV_RADIUS 30 cm), run in a private network namespace when possible. Ours: the
 ArduSub's vehicle had when AUTO began (it sinks a little while SITL boots).
 
 Both are judged on vehicle_sim's truth with the same code: tracking error = distance to the planned
-polyline (hil.track), from reaching waypoint 1 to reaching the last; time to finish = mission start to
-being within the acceptance radius (0.3 m) of every waypoint in turn; thrust used = integral of the sum
-of |thruster force| (N s) over that time.
+polyline (hil.track), from the closest approach to waypoint 1 to reaching the last; time to finish =
+mission start to being within the acceptance radius (0.3 m) of every waypoint in turn; thrust used =
+integral of the sum of |thruster force| (N s) over that time.
 """
 
 from __future__ import annotations
@@ -52,8 +52,15 @@ def mission_figures(t, pos, forces, wps, t0: float, accept_m: float = ACCEPT_M) 
     tf = finish_time(t, pos, wps, accept_m, t0)
     end = tf if tf is not None else float(t[-1])
     w = (t >= t0) & (t <= end)
-    m = track_metrics(t[w], pos[w], wps, accept_m)
     impulse = float(np.sum(np.abs(forces[w]).sum(axis=1)[:-1] * np.diff(t[w])))
+    # tracking from the closest approach to waypoint 1 (within 20 s of first entering its radius), so the
+    # approach itself (accept_m away by definition) is not counted as a tracking error
+    d1 = np.linalg.norm(pos - wps[0], axis=1)
+    inside = np.flatnonzero(w & (d1 <= accept_m))
+    if inside.size:
+        near = inside[t[inside] <= t[inside[0]] + 20.0]
+        w &= t >= t[near[np.argmin(d1[near])]]
+    m = track_metrics(t[w], pos[w], wps, accept_m)
     return {
         "rmse_m": m.rms_m,
         "worst_m": m.max_m,

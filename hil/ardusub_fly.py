@@ -299,16 +299,17 @@ def check_auto(link: SubLink, out: dict, wps=SQUARE_NED, timeout_s: float = 400.
 
 
 def judge_auto(tr, out: dict, accept_m: float = 0.3) -> None:
-    from hil.track import track_metrics
+    """Every waypoint reported reached; figures on the truth (hil.ardusub_compare.mission_figures)."""
+    from hil.ardusub_compare import mission_figures
 
     out["ok"] = out["t_done"] is not None and len(out["reached"]) == len(out["waypoints_ned"])
     if out["t_done"] is None:
         return
-    w = _window(tr, out["t_auto"], out["t_done"])
-    m = track_metrics(tr["t"][w], tr["eta"][w, :3], np.array(out["waypoints_ned"]), accept_m)
-    out.update(rmse_m=m.rms_m, worst_m=m.max_m, time_to_finish_s=out["t_done"] - out["t_auto"])
-    f, t = tr["thruster_forces"][w], tr["t"][w]
-    out["thrust_impulse_n_s"] = float(np.sum(np.abs(f).sum(axis=1)[:-1] * np.diff(t)))
+    wps = np.array(out["waypoints_ned"], dtype=float)
+    out.update(
+        mission_figures(tr["t"], tr["eta"][:, :3], tr["thruster_forces"], wps, out["t_auto"], accept_m)
+    )
+    out["ok"] = out["ok"] and out["time_to_finish_s"] is not None
 
 
 def check_can(link: SubLink, out: dict) -> None:
