@@ -6,7 +6,7 @@ ArduSub: SITL on vehicle_sim's JSON face (hil.ardusub_fly ``auto``: the 3 m squa
 hil/scenarios/bluerov2-square.toml at 2 m depth, uploaded with pymavlink, WPNAV_SPEED 30 cm/s,
 WPNAV_RADIUS 30 cm), run in a private network namespace when possible. Ours: the scenario in-process
 (hil.runner.run_inprocess, lockstep) for each controller that supports the vehicle, started at the depth
-ArduSub's vehicle had when AUTO began (it sinks a little while SITL boots).
+ArduSub's vehicle had when AUTO began (it sinks while SITL's GPS and EKF origin settle, ~65 s).
 
 Both are judged on vehicle_sim's truth with the same code: tracking error = distance to the planned
 polyline (hil.track), from the closest approach to waypoint 1 to reaching the last; time to finish =
@@ -44,6 +44,18 @@ def finish_time(t: np.ndarray, pos: np.ndarray, wps: np.ndarray, accept_m: float
     return float(t[i])
 
 
+def finish_count(t: np.ndarray, pos: np.ndarray, wps: np.ndarray, accept_m: float, t0: float) -> int:
+    """How many waypoints the truth reached in order (within accept_m) from t0."""
+    k, i = 0, int(np.searchsorted(t, t0))
+    while k < len(wps):
+        hit = np.flatnonzero(np.linalg.norm(pos[i:] - wps[k], axis=1) <= accept_m)
+        if hit.size == 0:
+            break
+        i += int(hit[0])
+        k += 1
+    return k
+
+
 def mission_figures(t, pos, forces, wps, t0: float, accept_m: float = ACCEPT_M) -> dict[str, Any]:
     """RMSE / worst tracking error (m), time to finish (s) and thrust used (N s) from t0 (mission start)."""
     from hil.track import track_metrics
@@ -66,7 +78,7 @@ def mission_figures(t, pos, forces, wps, t0: float, accept_m: float = ACCEPT_M) 
         "worst_m": m.max_m,
         "time_to_finish_s": None if tf is None else tf - t0,
         "thrust_n_s": impulse,
-        "reached": m.reached,
+        "waypoints_reached": finish_count(t, pos, wps, accept_m, t0),
     }
 
 
@@ -77,8 +89,8 @@ def run_ardusub(binary: str, netns: bool, keep: Path) -> dict[str, Any]:
     keep.mkdir(parents=True, exist_ok=True)
     code = (
         "import json,sys; from pathlib import Path; from hil.ardusub_fly import run_check; "
-        f"o = run_check('auto', Path({binary!r}), workdir=Path({str(keep)!r}), "
-        "params={'WPNAV_SPEED': 30, 'WPNAV_RADIUS': 30}); print('RESULT ' + json.dumps(o, default=float))"
+        f"o = run_check('auto', Path({binary!r}), workdir=Path({str(keep)!r})); "
+        "print('RESULT ' + json.dumps(o, default=float))"
     )
     argv = [sys.executable, "-c", code]
     r = subprocess.run(netns_argv(argv) if netns else argv, capture_output=True, text=True, timeout=1800)
@@ -122,11 +134,11 @@ def table(rows: list[dict[str, Any]]) -> str:
     ]
     for r in rows:
         if "skipped" in r:
-            out.append(f"| {r['who']} | skipped: {r['skipped']} | | | |")
+            out.append(f"| {r['who']} | skipped: {r['skipped']} | | | | |")
             continue
         out.append(
-            f"| {r['who']} | {f(r['rmse_m'], '.3f')} | {f(r['worst_m'], '.3f')} | "
-            f"{f(r['time_to_finish_s'], '.1f')} | {f(r['thrust_n_s'], '.0f')} |"
+            f"| {r['who']} | {r['waypoints_reached']}/5 | {f(r['rmse_m'], '.3f')} | "
+            f"{f(r['worst_m'], '.3f')} | {f(r['time_to_finish_s'], '.1f')} | {f(r['thrust_n_s'], '.0f')} |"
         )
     return "\n".join(out)
 

@@ -370,6 +370,8 @@ CHECKS = {
 def run_check(name: str, binary: Path, workdir: Path | None = None, json_port: int = 9002, **cfg_kw) -> dict:
     """Start a stack, fly check ``name``, stop, judge on the truth log; returns the figures (``ok``)."""
     fly, judge = CHECKS[name]
+    if name == "auto":  # the scenario's 0.3 m/s and 0.3 m acceptance (ArduSub defaults: 10 m/s, 2 m)
+        cfg_kw["params"] = {"WPNAV_SPEED": 30, "WPNAV_RADIUS": 30, **cfg_kw.get("params", {})}
     tmp = tempfile.TemporaryDirectory(prefix=f"ardusub-{name}-") if workdir is None else None
     wd = Path(tmp.name) if tmp is not None else Path(workdir)
     wd.mkdir(parents=True, exist_ok=True)

@@ -103,7 +103,7 @@ def test_finish_time_needs_every_waypoint_in_order():
     assert finish_time(t, pos[:3], wps, 0.1, 0.0) is None
     f = mission_figures(t, pos, np.ones((5, 8)), wps, 0.0, 0.1)
     assert f["time_to_finish_s"] == 4.0 and f["thrust_n_s"] == pytest.approx(8 * 4.0)
-    assert f["rmse_m"] == pytest.approx(0.0) and f["reached"] == 2
+    assert f["rmse_m"] == pytest.approx(0.0) and f["waypoints_reached"] == 2
 
 
 def test_timestamp_follows_the_asked_frame_time_not_the_substep_grid():
