@@ -122,3 +122,12 @@ def test_timestamp_follows_the_asked_frame_time_not_the_substep_grid():
         t_prev = t
     assert rates[-1] == pytest.approx(400.0, abs=1.0)
     assert abs(ph.plant.t - ph.state().timestamp) <= 0.5 / ph.plant.physics_rate_hz + 1e-12
+
+
+def test_compare_table_has_a_column_per_figure():
+    from hil.ardusub_compare import table
+
+    row = {"who": "x", "waypoints_reached": 5, "rmse_m": 0.1, "worst_m": 0.2, "time_to_finish_s": None}
+    lines = table([{**row, "thrust_n_s": 10.0}, {"who": "y", "skipped": "no"}]).splitlines()
+    assert all(ln.count("|") == 7 for ln in lines), lines
+    assert "| x | 5/5 | 0.100 | 0.200 | - | 10 |" in lines
