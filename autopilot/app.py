@@ -110,6 +110,7 @@ class AutopilotApp:
             ),
             commander=self.commander,
         )
+        self.gcs.setpoint_handler = lambda msg: self.core.offboard.on_message(msg, self.loop_time())
         self._register_params()
         for name, check in self._pre_arm_checks():
             self.commander.add_pre_arm_check(name, check)
@@ -185,7 +186,25 @@ class AutopilotApp:
             getter=lambda: self.core.estimator.declination,
             setter=self._set_declination,
         )
+        ofb = self.core.offboard
+        reg.add(
+            ParamSpec("OFB_TIMEOUT", ofb.timeout_s, 0.05, 60.0, "s", "offboard set-point loss -> HOLD after"),
+            getter=lambda: ofb.timeout_s,
+            setter=lambda v: setattr(ofb, "timeout_s", float(v)),
+        )
+        reg.add(
+            ParamSpec("OFB_STAMPED", 0.0, 0.0, 1.0, "", "1: set-points apply at their time_boot_ms"),
+            getter=lambda: float(ofb.stamped),
+            setter=lambda v: setattr(ofb, "stamped", bool(round(v))),
+        )
         reg.add_controller(self.core.controller)
+
+    def loop_time(self) -> float:
+        """The autopilot's clock (s), the one its time_boot_ms reports and control steps run on: the
+        simulator's sensor time in lockstep, monotonic time since start-up in real time."""
+        if self.config.lockstep:
+            return self.last_sensor_t if math.isfinite(self.last_sensor_t) else 0.0
+        return time.monotonic() - self._t0
 
     def _set_ctrl_type(self, value: float) -> None:
         names = available_controllers()
@@ -284,6 +303,8 @@ class AutopilotApp:
             self.gcs.statustext(MAV_SEVERITY_INFO, "Mission finished")
         for text in step.warnings:  # e.g. an adaptive state held by its projection
             self.gcs.statustext(MAV_SEVERITY_WARNING, f"{self.core.config.controller}: {text}")
+        for text in step.notices:  # e.g. offboard set-points lost
+            self.gcs.statustext(MAV_SEVERITY_WARNING, text)
         flags = 0
         if self.raw_pub is not None and self.config.output == "can":
             cmds = [0.0] * (max(th.esc_index for th in self.vehicle.thrusters) + 1)
@@ -333,7 +354,7 @@ class AutopilotApp:
         amps = sum(e.current for e in escs)
         tele = dict(self.core.controller.telemetry())
         return VehicleView(
-            time_boot_ms=int((time.monotonic() - self._t0) * 1000),
+            time_boot_ms=int(self.loop_time() * 1000),
             eta=eta,
             nu=nu,
             lat_deg=lat,
@@ -472,7 +493,7 @@ class AutopilotApp:
                 if lateness >= period:
                     self.overruns += 1
                     next_tick += period * math.floor(lateness / period)
-                t = now - start
+                t = now - self._t0  # = loop_time(): the clock of time_boot_ms and of stamped set-points
                 flags = self._control_step(t)
                 if self.hil.connected and self._last_step is not None:
                     self.hil.send_actuators(self.last_sensor_us, self._last_step.commands, flags)
@@ -503,6 +524,7 @@ class AutopilotApp:
         """One line `autopilot: timing {json}` on stdout (and the stats file if configured)."""
         stats = self.timing_stats()
         print(f"autopilot: timing {json.dumps(stats)}", flush=True)
+        print(f"autopilot: offboard {json.dumps(self.core.offboard.counters())}", flush=True)
         if self.config.stats_file:
             try:
                 with open(self.config.stats_file, "w", encoding="utf-8") as f:

@@ -9,7 +9,9 @@ which the GCS face changes; the core reads it every step.
 Modes (autopilot.gcs.personality.Mode) and what the core does in each while armed:
 - MISSION: follow the mission (MissionGuidance); on completion the mission is marked complete and the
   vehicle holds its last point (PX4 goes to AUTO.LOITER).
-- HOLD, POSITION_HOLD, DEPTH_HOLD, STABILIZE, GUIDED, CIRCLE: hold the pose captured at mode entry
+- GUIDED (PX4 OFFBOARD, ArduSub GUIDED): follow the GCS's set-points (autopilot.offboard); the pose at
+  entry until the first one; a lost set-point stream switches to HOLD.
+- HOLD, POSITION_HOLD, DEPTH_HOLD, STABILIZE, CIRCLE: hold the pose captured at mode entry
   (STABILIZE/DEPTH_HOLD hold depth and attitude; without pilot input holding the point too is the safe
   choice). MANUAL, ACRO: no pilot input source yet, so zero thrust.
 - RTL: back to the launch point at the surface; SURFACE: straight up.
@@ -30,6 +32,7 @@ from autopilot.control.registry import make_controller
 from autopilot.estimation import NavigationEstimator
 from autopilot.gcs.personality import Mode
 from autopilot.guidance import MissionGuidance
+from autopilot.offboard import OffboardSetpoints
 from bridge.geo import DEFAULT_ORIGIN, GeoOrigin, declination_rad
 
 HOLD_MODES = frozenset(
@@ -67,6 +70,7 @@ class StepOutput:
     finished: bool = False
     controller_ran: bool = False
     warnings: list[str] = field(default_factory=list)  # the controller's new warnings (for STATUSTEXT)
+    notices: list[str] = field(default_factory=list)  # the loop's own warnings (offboard loss; STATUSTEXT)
 
 
 class AutopilotCore:
@@ -84,6 +88,7 @@ class AutopilotCore:
         )
         self.allocator = ThrustAllocator(vehicle)
         self.guidance = self._new_guidance()
+        self.offboard = OffboardSetpoints()  # GUIDED (PX4 OFFBOARD): the GCS set-points, autopilot.offboard
         self.controller: Controller = make_controller(self.config.controller, vehicle)
         self.n_thrusters = self.allocator.n
         self._next_control_t: float | None = None
@@ -171,7 +176,14 @@ class AutopilotCore:
                 self.guidance.set_speed(cmd.speed_setpoint)
             except ValueError:
                 cmd.speed_setpoint = None
-        ref = self.guidance.reference(t, eta)
+        offboard_notice = None
+        if mode is Mode.GUIDED:
+            ref = self.offboard.reference(t, eta)
+            if self.offboard.lost:  # set-point stream lost: hold here (PX4's offboard-loss failsafe)
+                cmd.set_mode(Mode.HOLD)
+                offboard_notice = f"offboard set-points lost for {self.offboard.timeout_s:g} s: holding"
+        else:
+            ref = self.guidance.reference(t, eta)
         reached = self.guidance.pop_reached()
         finished = False
         if mode is Mode.MISSION:
@@ -203,6 +215,8 @@ class AutopilotCore:
             self.controller.notify_saturation(scale)
         commands = np.clip(self.allocator.commands(f), -1.0, 1.0)
         out = StepOutput(t, commands, self._tau.copy(), scale, eta, nu, ref, reached, finished, ran, warnings)
+        if offboard_notice:
+            out.notices.append(offboard_notice)
         self.last = out
         return out
 
@@ -228,6 +242,10 @@ class AutopilotCore:
             self.controller.reset()
             self._next_ctrl_update_t = -math.inf
         g = self.guidance
+        if mode is Mode.GUIDED:
+            self.offboard.engage(t, eta)
+        else:
+            self.offboard.disengage()
         if mode is Mode.MISSION:
             if self._last_mode is not Mode.MISSION:
                 if not self.commander.mission_started or self.commander.mission_current == 0:

@@ -12,6 +12,14 @@ the GCS is written to telemetry.tlog (wall-clock timestamps). Truth, commands an
 simulator's record; the metric reference is the mission guidance replayed on the truth
 (hil.runner.replay_mission_reference), as for the in-process path, from the estimate the autopilot reported
 (ATTITUDE, LOCAL_POSITION_NED) while the simulator held at the start tick.
+
+Reference paths (seed 002/003) go over MAVLink as OFFBOARD set-points (autopilot.offboard): the parameter
+file sets OFB_STAMPED = 1, the runner streams hil.runner.SetpointStream (one SET_POSITION_TARGET_LOCAL_NED +
+SET_ATTITUDE_TARGET per control step, time_boot_ms = the sim time it applies at) SETPOINT_AHEAD_S ahead of
+the simulator's clock (its status lines and the autopilot's time_boot_ms), arms and switches to OFFBOARD
+(MAV_CMD_DO_SET_MODE, PX4 main mode 6) instead of uploading a mission. The autopilot's exit line
+`autopilot: offboard {...}` lands in RunResult.info["offboard"]: late = 0 means every set-point was there
+before its step (the run is then the in-process run, message for message).
 """
 
 from __future__ import annotations
@@ -29,7 +37,14 @@ from pathlib import Path
 
 import numpy as np
 
-from hil.runner import Progress, RunResult, mission_items, replay_mission_reference, water_density
+from hil.runner import (
+    Progress,
+    RunResult,
+    SetpointStream,
+    mission_items,
+    replay_mission_reference,
+    water_density,
+)
 from hil.scenario import Scenario
 from hil.stack import Stack, StackConfig
 from hil.tlog import TlogWriter
@@ -37,6 +52,11 @@ from hil.tlog import TlogWriter
 GCS_SYSID = 255
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_MISSION_START = 300
+MAV_CMD_DO_SET_MODE = 176
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+PX4_MAIN_OFFBOARD = 6
+SETPOINT_AHEAD_S = 8.0  # sim s of set-points streamed ahead of the simulator's clock
+SETPOINT_BURST = 100  # at most this many messages per receive pass (the autopilot drains its socket)
 
 
 class _ScenarioStackConfig(StackConfig):
@@ -95,6 +115,28 @@ def _upload_mission(conn, tlog: TlogWriter, items) -> None:
         sent.add(m.seq)
 
 
+def _send_setpoints(
+    conn, tlog: TlogWriter, stream: SetpointStream, until_s: float, pace: bool = False
+) -> None:
+    """Stream the set-points stamped up to until_s (sim s). At most SETPOINT_BURST messages per call, or,
+    with pace, all of them in chunks of SETPOINT_BURST with 10 ms of receiving in between (the initial fill:
+    the autopilot drains its GCS socket every few ms, a burst of thousands would overflow it)."""
+    sent = 0
+    for _stamp, msgs in stream.until(until_s):
+        for msg in msgs:
+            conn.mav.send(msg)
+        sent += len(msgs)
+        if sent >= SETPOINT_BURST:
+            if not pace:
+                return
+            sent = 0
+            t_end = time.monotonic() + 0.01
+            while time.monotonic() < t_end:
+                m = conn.recv_match(blocking=True, timeout=0.005)
+                if m is not None:
+                    tlog.write(m.get_msgbuf(), int(time.time() * 1e6))
+
+
 def _command(conn, tlog: TlogWriter, cmd: int, *params: float) -> None:
     p = list(params) + [0.0] * (7 - len(params))
     conn.mav.command_long_send(1, 1, cmd, 0, *p)
@@ -124,12 +166,9 @@ def run_hil(
     bus default to free ones."""
     from pymavlink import mavutil
 
+    extra: dict[str, float] = {}
     if sc.mission is None:
-        raise ValueError(
-            f"scenario {sc.name}: reference paths run in-process only (the autopilot takes no external "
-            "set-points over MAVLink yet); use --path inprocess"
-        )
-    extra = {}
+        extra["OFB_STAMPED"] = 1.0  # the set-points below apply at their time_boot_ms (= sim time)
     if sc.controller.h is not None:
         h_param = _h_param(sc)
         if h_param is None:
@@ -171,9 +210,15 @@ def run_hil(
     try:
         stack.start(timeout=90.0)
         _wait_msg(conn, tlog, {"HEARTBEAT"}, 30.0)
-        stack.sim.wait_for("WAITING start", timeout=60.0)
+        hold_line = stack.sim.wait_for("WAITING start", timeout=60.0)
         _LATEST.clear()
-        _upload_mission(conn, tlog, mission_items(sc))
+        stream = None
+        if sc.mission is not None:
+            _upload_mission(conn, tlog, mission_items(sc))
+        else:
+            start_us = round(float(re.search(r"t=([0-9.]+)", hold_line).group(1)) * 1e6)
+            stream = SetpointStream(sc.reference, start_us, round(1e6 / sc.loop_rate_hz), sc.duration_s)
+            _send_setpoints(conn, tlog, stream, start_us * 1e-6 + SETPOINT_AHEAD_S, pace=True)
         # drain what was queued before the hold, then take the estimate reported while holding
         t_hold = time.monotonic() + 0.5
         while time.monotonic() < t_hold:
@@ -186,23 +231,34 @@ def run_hil(
         lp, att = _LATEST["LOCAL_POSITION_NED"], _LATEST["ATTITUDE"]
         eta_start = np.array([lp.x, lp.y, lp.z, att.roll, att.pitch, att.yaw], dtype=float)
         _command(conn, tlog, MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-        _command(conn, tlog, MAV_CMD_MISSION_START, 0.0, 0.0)
+        if stream is None:
+            _command(conn, tlog, MAV_CMD_MISSION_START, 0.0, 0.0)
+        else:  # OFFBOARD (PX4 custom main mode 6): the streamed set-points become the reference
+            _command(conn, tlog, MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_OFFBOARD, 0)
         stack.sim.signal(signal.SIGUSR1)
         wall_go = time.perf_counter()
         deadline = time.monotonic() + max(120.0, sc.duration_s * 2.0)
         seen = 0
+        sim_t = -math.inf
         while time.monotonic() < deadline:
-            m = conn.recv_match(blocking=True, timeout=0.05)
+            m = conn.recv_match(blocking=True, timeout=0.05 if stream is None else 0.005)
             if m is not None:
                 tlog.write(m.get_msgbuf(), int(time.time() * 1e6))
+                ms = getattr(m, "time_boot_ms", None)  # the autopilot's clock: sim time in lockstep
+                if ms is not None and m.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED"):
+                    sim_t = max(sim_t, ms * 1e-3)
             lines = list(stack.sim.lines)
             for line in lines[seen:]:
                 if line.startswith("status t="):
                     try:
-                        bar.update(float(line.split()[1][2:-1]) - sc.warmup_s)
+                        st = float(line.split()[1][2:-1])
+                        sim_t = max(sim_t, st)
+                        bar.update(st - sc.warmup_s)
                     except ValueError:
                         pass
             seen = len(lines)
+            if stream is not None and not stream.done:
+                _send_setpoints(conn, tlog, stream, max(sim_t, stream.stamp_s(0)) + SETPOINT_AHEAD_S)
             if any("DONE" in ln for ln in lines[-3:]) or not stack.sim.alive():
                 break
         else:
@@ -241,4 +297,8 @@ def run_hil(
     events = [(float(a), str(b)) for a, b in zip(rec["event_t"], rec["event_name"])]
     # speed of the lockstep run itself (start signal to DONE), like the in-process figure (no set-up)
     info = {"bus": cfg.bus, "total_wall_s": wall, "warmup_s": start_s}
+    ap_log = (out / "autopilot.log").read_text() if (out / "autopilot.log").exists() else ""
+    found = re.findall(r"autopilot: offboard (\{.*\})", ap_log)
+    if found:
+        info["offboard"] = json.loads(found[-1])  # received / applied / late / bad ... (autopilot.offboard)
     return RunResult(arrays, events, "hil", wall_run, sc.duration_s, info)

@@ -5,12 +5,15 @@ the lockstep HIL link imposes (docs/architecture.md): each IMU tick the simulato
 autopilot takes them as it would from ODOMETRY / HIL_GPS / HIL_SENSOR (float32 wire values, pressure in
 hPa), runs a control step when one is due, and the thruster commands (int14-quantised like
 esc.RawCommand) act during the next physics tick. At the start (after the warm-up) the runner arms the
-vehicle and starts the mission -- what a GCS does over MAVLink on the HIL path.
+vehicle and starts the mission -- what a GCS does over MAVLink on the HIL path. A reference path goes in as
+the set-points a GCS streams in OFFBOARD (SetpointStream: SET_POSITION_TARGET_LOCAL_NED + SET_ATTITUDE_TARGET
+per control step, stamped with sim time, decoded from their wire bytes), the same ones the HIL path sends.
 
 HIL path (``run_hil``): the same scenario on hil.stack.Stack in lockstep -- the scenario simulator process
 (hil.scenario_sim: vehicle_sim's loop + the scenario's events and warm-up) and the real autopilot process
 over the HIL TCP link and an mcast: CAN bus. The runner is the GCS: it uploads the mission over MAVLink,
-arms, switches to MISSION and writes the GCS-side telemetry log.
+arms, switches to MISSION (or streams the reference's set-points and switches to OFFBOARD) and writes the
+GCS-side telemetry log.
 
 Both return a RunResult whose arrays are sampled at the control rate in scenario time (s after the start):
 t, eta / nu (truth), eta_est / nu_est, eta_ref / eta_ref_dot, tau, commands, forces (N per thruster),
@@ -68,36 +71,6 @@ def mission_items(sc: Scenario, origin: GeoOrigin = DEFAULT_ORIGIN) -> list[Miss
 
 
 # ----------------------------------------------------------------------------------------- reference paths
-class ReferenceGuidance:
-    """A scenario reference path in the place of MissionGuidance (the same duck interface AutopilotCore
-    uses). Time: scenario time = loop time - t_start (s). Set-point steps give zero derivatives; the sine path
-    eta_r = offset + rate t + A sin(w t + phi) has its exact derivatives. yaw_along_path: psi_r =
-    atan2(e_dot, n_dot) with its derivative from the path curvature."""
-
-    def __init__(self, spec: ReferenceSpec, t_start: float) -> None:
-        self.spec = spec
-        self.t_start = float(t_start)
-        self.cruise_speed = 0.25
-        self.acceptance_radius = 0.3
-        self.finished = False
-        self.current_seq = -1
-
-    # MissionGuidance interface the core calls; a path ignores missions and holds
-    def load(self, items, start_eta) -> None: ...
-    def hold(self, eta) -> None: ...
-    def resume(self) -> None: ...
-    def return_to_launch(self) -> None: ...
-    def surface(self) -> None: ...
-    def set_current(self, seq: int) -> None: ...
-    def set_speed(self, v: float) -> None: ...
-
-    def pop_reached(self) -> list[int]:
-        return []
-
-    def reference(self, t: float, eta) -> Reference:
-        return reference_at(self.spec, max(t - self.t_start, 0.0))
-
-
 def sine_path_reference(p: dict[str, float], t: float) -> Reference:
     """Seed 003's path at time t (s): north x(t) ramps its speed up over ramp_s (constant acceleration), then
     cruises at speed_m_s; east y = A sin(k x), k = 2 pi periods / length_m; depth constant; heading tangent
@@ -198,6 +171,64 @@ def replay_mission_reference(
         r = g.reference(float(t[k]) + start_s, e0 if k == 0 else eta[k])
         out_r[k], out_d[k] = r.eta_r, r.eta_r_dot
     return out_r, out_d
+
+
+# ------------------------------------------------------------------------------- reference set-points
+def setpoint_messages(ref: Reference, time_boot_ms: int) -> list:
+    """The MAVLink set-points a GCS streams for one sample of a reference (autopilot.offboard):
+    SET_POSITION_TARGET_LOCAL_NED (x, y, z, velocity, acceleration, yaw, yaw rate; MAV_FRAME_LOCAL_NED,
+    nothing ignored) and SET_ATTITUDE_TARGET (roll and pitch as a quaternion, the Euler rates as body rates
+    through T_Theta^-1; thrust ignored). time_boot_ms: the autopilot's clock at which they apply (ms)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from autopilot.kinematics import euler_to_quat, t_theta_inv
+    from autopilot.offboard import MAV_FRAME_LOCAL_NED
+
+    e, d, a = ref.eta_r, ref.eta_r_dot, ref.eta_r_ddot
+    pos = mav.MAVLink_set_position_target_local_ned_message(
+        int(time_boot_ms), 1, 1, MAV_FRAME_LOCAL_NED, 0, *e[:3], *d[:3], *a[:3], e[5], d[5]
+    )
+    q = euler_to_quat(e[3], e[4], e[5])
+    w = t_theta_inv(e[3], e[4]) @ d[3:]
+    att = mav.MAVLink_set_attitude_target_message(
+        int(time_boot_ms), 1, 1, mav.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE, list(q), *w, 0.0
+    )
+    return [pos, att]
+
+
+class SetpointStream:
+    """The set-points of a reference-path scenario, one pair per control step from the start, stamped with
+    the autopilot's clock (= sim time in lockstep): step k applies at start_us + k period_us and carries
+    reference_at(k period). `until(t_s)` yields the pairs stamped up to t_s (s), in order, each once."""
+
+    def __init__(self, spec: ReferenceSpec, start_us: int, period_us: int, duration_s: float) -> None:
+        self.spec, self.start_us, self.period_us = spec, int(start_us), int(period_us)
+        self.n = math.floor(duration_s * 1e6 / self.period_us + 1e-9) + 2  # one past the end
+        self.k = 0
+
+    def stamp_s(self, k: int) -> float:
+        return (self.start_us + k * self.period_us) * 1e-6
+
+    def until(self, t_s: float):
+        while self.k < self.n and self.stamp_s(self.k) <= t_s + 1e-9:
+            k = self.k
+            self.k += 1
+            ref = reference_at(self.spec, k * self.period_us * 1e-6)
+            yield self.stamp_s(k), setpoint_messages(ref, (self.start_us + k * self.period_us) // 1000)
+
+    @property
+    def done(self) -> bool:
+        return self.k >= self.n
+
+
+def wire_roundtrip(msgs: list) -> list:
+    """The messages as the autopilot decodes them (MAVLink 2 pack + parse: float32 fields)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    enc = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+    enc.WIRE_PROTOCOL_VERSION = "2.0"
+    dec = mav.MAVLink(None)
+    return [dec.decode(bytearray(m.pack(enc))) for m in msgs]
 
 
 # --------------------------------------------------------------------------------------------- progress
@@ -366,8 +397,8 @@ def start_scenario(core, sc: Scenario, t_start: float) -> None:
         ok, why = cmd.start_mission(0)
         if not ok:
             raise RuntimeError(why)
-    else:
-        core.guidance = ReferenceGuidance(sc.reference, t_start)
+    else:  # the reference arrives as stamped set-points (run_inprocess feeds them, as hil.hil_path does)
+        core.offboard.stamped = True
         cmd.arm(force=True)
         cmd.set_mode(Mode.GUIDED)
 
@@ -418,6 +449,9 @@ def run_inprocess(
     bar = Progress(sc.duration_s, f"{sc.name} (in-process) ", enabled=progress)
     started = False
     eta_hold = None
+    stream = None
+    if sc.reference is not None:
+        stream = SetpointStream(sc.reference, sim.start_us, round(core.period * 1e6), sc.duration_s)
     cmds = np.zeros(sim.n)
     wall0 = time.perf_counter()
     while sim.t_us < end_us:
@@ -434,6 +468,10 @@ def run_inprocess(
             start_scenario(core, sc, t)
             started = True
         if core.control_due(t):
+            if started and stream is not None:  # each set-point arrives just in time (the wire's values)
+                for _stamp, msgs in stream.until(t):
+                    for m in wire_roundtrip(msgs):
+                        core.offboard.on_message(m, t)
             out = core.step(t)
             cmds = quantize_commands(out.commands)
             if started:

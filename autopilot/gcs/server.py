@@ -102,6 +102,8 @@ class GcsServer:
         )
         self.view = VehicleView()
         self.stats = ServerStats()
+        # SET_POSITION_TARGET_LOCAL_NED / SET_ATTITUDE_TARGET for us go here (the loop's OFFBOARD set-points)
+        self.setpoint_handler = None
         self._param_queue: deque[int] = deque()
         self._text_queue: deque[tuple[int, str]] = deque(maxlen=100)
         self._text_id = 0
@@ -198,6 +200,9 @@ class GcsServer:
             if self._for_us(msg):
                 for r in self.mission.handle(msg, now):
                     self.link.send(r, only=src if r.get_type() != "MISSION_CURRENT" else None)
+        elif t in ("SET_POSITION_TARGET_LOCAL_NED", "SET_ATTITUDE_TARGET") and self.setpoint_handler:
+            if self._for_us(msg):
+                self.setpoint_handler(msg)
         elif t == "PARAM_REQUEST_LIST":
             if self._for_us(msg):
                 self._param_queue.extend(range(len(self.params)))
