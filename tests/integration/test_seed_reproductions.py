@@ -170,6 +170,61 @@ def test_seed000_hil_path_matches_inprocess(tmp_path, mcast_bus, free_tcp_port, 
     assert sh["events"][0]["pos_max_m"] == pytest.approx(si["events"][0]["pos_max_m"], rel=0.01)
 
 
+def _shortened(name: str, duration_s: float, *subs: tuple[str, str]):
+    """A bundled scenario with another duration and text substitutions (vehicle paths as bundled)."""
+    import tomllib
+    from pathlib import Path
+
+    import hil.scenario as hs
+
+    text = re.sub(r"(?m)^duration_s = .*$", f"duration_s = {duration_s}", load_scenario(name).text)
+    for old, new in subs:
+        assert old in text
+        text = text.replace(old, new)
+    out = hs.parse_scenario(tomllib.loads(text), f"{name}.toml", Path(hs.__file__).parent / "scenarios")
+    out.text = text
+    return out
+
+
+@pytest.mark.can
+@pytest.mark.parametrize(
+    "name,duration_s,subs",
+    [
+        # both ramps moved forward (depth 0-8 s, pitch 10-20 s) so the attitude set-points take part
+        (
+            "seed002-nominal",
+            25.0,
+            [
+                ("at_s = 0.0, over_s = 40.0", "at_s = 0.0, over_s = 8.0"),
+                ("at_s = 100.0, over_s = 40.0", "at_s = 10.0, over_s = 10.0"),
+            ],
+        ),
+        ("seed003-case2", 20.0, []),  # 100 Hz set-points, Markov disturbances
+    ],
+)
+def test_reference_path_hil_matches_inprocess(name, duration_s, subs, tmp_path, mcast_bus, free_tcp_port,
+                                              free_udp_ports):  # fmt: skip
+    """A reference path through the HIL path: the runner streams it as stamped OFFBOARD set-points over
+    MAVLink; every set-point arrives before its step (late = 0) and the metrics agree with the in-process
+    run within 1 % (issue 5; in practice they are identical)."""
+    from hil.runner import run_hil, run_inprocess
+
+    sc = _shortened(name, duration_s, *subs)
+    inproc = run_inprocess(sc, progress=False)
+    hil = run_hil(sc, tmp_path / "hil", bus=mcast_bus, progress=False, hil_port=free_tcp_port,
+                  gcs_port=free_udp_ports(1)[0])  # fmt: skip
+    ob = hil.info["offboard"]
+    assert ob["late"] == 0 and ob["bad_value"] == 0 and ob["lost"] == 0
+    assert ob["applied"] >= 2 * round(duration_s * sc.loop_rate_hz)
+    mi = compute_metrics(inproc.arrays, inproc.events, sc.metrics.settle_band)
+    mh = compute_metrics(hil.arrays, hil.events, sc.metrics.settle_band)
+    for d in sc.metrics.dofs:
+        for k in ("rmse", "itae", "max_abs"):
+            assert mh["dof"][d][k] == pytest.approx(mi["dof"][d][k], rel=0.01), (d, k)
+    if name == "seed002-nominal":  # the pitch set-points were followed (10 deg; L1 lags by ~4 deg at 25 s)
+        assert hil.arrays["eta"][-1, 4] > 0.07 and hil.arrays["eta_ref"][-1, 4] == pytest.approx(0.1745)
+
+
 # ------------------------------------------------------------------------------------------------ hil compare
 def test_hil_compare_runs_skips_and_plots(tmp_path, capsys):
     """`hil compare` on seed002-nominal cut to 15 s: l1 and pid run, quad_pid (a multicopter controller) is

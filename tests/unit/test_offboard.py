@@ -1,0 +1,146 @@
+"""autopilot.offboard: OFFBOARD set-points -> Reference (type_mask, frames, stamps, extrapolation, loss)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from autopilot.control.base import Reference
+from autopilot.core import AutopilotCore
+from autopilot.gcs.personality import Mode
+from autopilot.kinematics import euler_to_quat
+from autopilot.offboard import (
+    ACC_IGNORE,
+    ATTITUDE_IGNORE,
+    MAV_FRAME_LOCAL_NED,
+    POS_IGNORE,
+    VEL_IGNORE,
+    YAW_RATE_IGNORE,
+    OffboardSetpoints,
+)
+from hil.runner import setpoint_messages, wire_roundtrip
+
+
+def pos_msg(ms=0, frame=MAV_FRAME_LOCAL_NED, mask=0, p=(1.0, 2.0, 3.0), v=(0.0, 0.0, 0.0), a=(0.0, 0.0, 0.0),
+            yaw=0.5, yaw_rate=0.0):  # fmt: skip
+    return mav.MAVLink_set_position_target_local_ned_message(ms, 1, 1, frame, mask, *p, *v, *a, yaw, yaw_rate)
+
+
+def att_msg(
+    ms=0, phi=0.0, theta=0.2, rates=(0.0, 0.0, 0.0), mask=mav.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+):
+    return mav.MAVLink_set_attitude_target_message(
+        ms, 1, 1, mask, list(euler_to_quat(phi, theta, 1.0)), *rates, 0
+    )
+
+
+def test_position_target_with_velocity_and_acceleration_extrapolates():
+    """p = (1, 2, 3), v = (0.5, 0, -0.1), a = (0, 0.2, 0) at t = 10 s; at t = 12 s (hand):
+    x = 1 + 0.5 * 2 = 2; y = 2 + 0.2 * 4 / 2 = 2.4; z = 3 - 0.2 = 2.8; y_dot = 0.4; yaw = 0.5 + 0.1 * 2."""
+    ob = OffboardSetpoints()
+    ob.engage(10.0, np.zeros(6))
+    assert ob.on_message(pos_msg(p=(1, 2, 3), v=(0.5, 0, -0.1), a=(0, 0.2, 0), yaw=0.5, yaw_rate=0.1), 10.0)
+    ob.reference(10.0)
+    r = ob.reference(12.0)
+    assert r.eta_r[:3] == pytest.approx([2.0, 2.4, 2.8])
+    assert r.eta_r_dot[:3] == pytest.approx([0.5, 0.4, -0.1])
+    assert r.eta_r_ddot[1] == pytest.approx(0.2)
+    assert r.eta_r[5] == pytest.approx(0.7) and r.eta_r_dot[5] == pytest.approx(0.1)
+    assert r.eta_r[3] == 0.0 and r.eta_r[4] == 0.0  # roll, pitch: the pose at entry
+
+
+def test_type_mask_ignored_groups():
+    """Velocity-only x/y/z (position ignored) integrates from where the reference is; yaw ignored keeps it."""
+    ob = OffboardSetpoints()
+    ob.engage(0.0, np.array([5.0, 6.0, 7.0, 0.0, 0.0, 1.0]))
+    mask = POS_IGNORE | ACC_IGNORE | mav.POSITION_TARGET_TYPEMASK_YAW_IGNORE | YAW_RATE_IGNORE
+    ob.on_message(pos_msg(mask=mask, p=(math.nan,) * 3, v=(1.0, 0.0, 0.5)), 1.0)
+    r = ob.reference(3.0)
+    assert r.eta_r[:3] == pytest.approx([7.0, 6.0, 8.0])  # from (5, 6, 7) at t = 1 s, 2 s at (1, 0, 0.5)
+    assert r.eta_r[5] == 1.0 and r.eta_r_dot[5] == 0.0
+    ob.on_message(pos_msg(mask=VEL_IGNORE | ACC_IGNORE, p=(0.0, 0.0, 1.0), v=(math.nan,) * 3), 3.0)
+    r = ob.reference(4.0)
+    assert r.eta_r[:3] == pytest.approx([0.0, 0.0, 1.0]) and np.all(r.eta_r_dot[:3] == 0.0)
+
+
+def test_attitude_target_gives_roll_pitch_and_euler_rates():
+    """q of (phi, theta, psi) = (0.1, 0.2, 1.0): roll 0.1, pitch 0.2; yaw not taken. Body rates (0, 0.05, 0)
+    at phi = 0.1: theta_dot = cos(0.1) * 0.05, phi_dot = sin(0.1) tan(0.2) * 0.05 (Fossen 2.28)."""
+    ob = OffboardSetpoints()
+    ob.engage(0.0, np.zeros(6))
+    ob.on_message(att_msg(phi=0.1, theta=0.2, rates=(0.0, 0.05, 0.0)), 0.0)
+    r = ob.reference(0.0)
+    assert r.eta_r[3:5] == pytest.approx([0.1, 0.2]) and r.eta_r[5] == 0.0
+    assert r.eta_r_dot[4] == pytest.approx(math.cos(0.1) * 0.05)
+    assert r.eta_r_dot[3] == pytest.approx(math.sin(0.1) * math.tan(0.2) * 0.05)
+    ob.on_message(att_msg(mask=ATTITUDE_IGNORE | 64, rates=(0.0, 0.0, 0.0)), 0.0)  # rates only: hold attitude
+    r = ob.reference(1.0)
+    assert r.eta_r[4] == pytest.approx(0.2 + math.cos(0.1) * 0.05 * 0.0) and r.eta_r_dot[4] == 0.0
+
+
+def test_malformed_setpoints_are_counted_and_change_nothing():
+    ob = OffboardSetpoints()
+    ob.engage(0.0, np.zeros(6))
+    assert not ob.on_message(pos_msg(p=(math.nan, 0, 0)), 0.0)
+    assert not ob.on_message(pos_msg(frame=mav.MAV_FRAME_BODY_NED), 0.0)
+    assert not ob.on_message(pos_msg(mask=mav.POSITION_TARGET_TYPEMASK_FORCE_SET), 0.0)
+    assert not ob.on_message(pos_msg(yaw=math.inf), 0.0)
+    bad_q = mav.MAVLink_set_attitude_target_message(0, 1, 1, 64, [0.0, 0.0, 0.0, 0.0], 0, 0, 0, 0)
+    assert not ob.on_message(bad_q, 0.0)
+    assert not ob.on_message(att_msg(rates=(math.nan, 0.0, 0.0)), 0.0)
+    assert not ob.on_message(mav.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3), 0.0)
+    assert (ob.stats.bad_value, ob.stats.bad_frame, ob.stats.received) == (4, 2, 0)
+    assert np.all(ob.reference(1.0).eta_r == 0.0)
+
+
+def test_stamped_setpoints_apply_when_due_and_late_ones_are_counted():
+    """Stamped: a set-point for t = 2.0 s (time_boot_ms 2000) waits until the step at 2.0 s; one that arrives
+    after its step still applies (extrapolated from its stamp) and counts as late."""
+    ob = OffboardSetpoints(stamped=True)
+    ob.engage(1.0, np.zeros(6))
+    ob.on_message(pos_msg(ms=2000, p=(1.0, 0.0, 0.0)), 0.5)
+    assert ob.reference(1.98).eta_r[0] == 0.0
+    assert ob.reference(2.0).eta_r[0] == 1.0
+    ob.reference(2.02)  # the step at 2.02 s runs before the set-point for 2.01 s arrives
+    ob.on_message(pos_msg(ms=2010, p=(2.0, 0.0, 0.0), v=(1.0, 0.0, 0.0)), 2.02)
+    assert ob.stats.late == 1
+    assert ob.reference(2.03).eta_r[0] == pytest.approx(2.02)
+
+
+def test_wire_setpoints_reproduce_the_reference():
+    """setpoint_messages + wire (float32) + decode gives the reference back to float32 precision."""
+    ref = Reference(
+        [3.0, -1.0, 0.8, 0.0, 0.17, 0.39], [1.0, 0.2, 0.02, 0.0, 0.004, 0.01], [0, 0.1, 0, 0, 0, 0]
+    )
+    ob = OffboardSetpoints(stamped=True)
+    ob.engage(0.0, np.zeros(6))
+    for m in wire_roundtrip(setpoint_messages(ref, 5000)):
+        assert ob.on_message(m, 0.0)
+    r = ob.reference(5.0)
+    assert r.eta_r == pytest.approx(ref.eta_r, abs=1e-6)
+    assert r.eta_r_dot == pytest.approx(ref.eta_r_dot, abs=1e-6)
+    assert r.eta_r_ddot[:3] == pytest.approx(ref.eta_r_ddot[:3], abs=1e-6)
+
+
+def test_core_follows_setpoints_and_holds_when_they_stop():
+    """AutopilotCore in GUIDED: the set-point is the reference; 1 s (OFB timeout) without set-points
+    switches to HOLD with a notice, holding where the vehicle is."""
+    from vehicle_sim.vehicle import load_vehicle
+
+    core = AutopilotCore(load_vehicle("bluerov2-heavy"))
+    core.estimator.estimate = lambda: (np.zeros(6), np.zeros(6))
+    core.commander.arm(force=True)
+    core.commander.set_mode(Mode.GUIDED)
+    core.offboard.on_message(pos_msg(p=(1.0, 0.0, 2.0), yaw=0.0), 0.0)
+    out = core.step(0.0)
+    assert out.ref.eta_r[:3] == pytest.approx([1.0, 0.0, 2.0])
+    t, notices = 0.0, []
+    while core.commander.mode is Mode.GUIDED and t < 2.0:
+        t += core.period
+        notices += core.step(t).notices
+    assert core.commander.mode is Mode.HOLD and 1.0 < t <= 1.0 + 2 * core.period
+    assert notices and "lost" in notices[0]
+    assert core.step(t + core.period).ref.eta_r[:3] == pytest.approx([0.0, 0.0, 0.0])
