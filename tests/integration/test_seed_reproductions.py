@@ -222,7 +222,7 @@ def test_reference_path_hil_matches_inprocess(name, duration_s, subs, tmp_path, 
         for k in ("rmse", "itae", "max_abs"):
             assert mh["dof"][d][k] == pytest.approx(mi["dof"][d][k], rel=0.01), (d, k)
     if name == "seed002-nominal":  # the pitch set-points were followed (10 deg; L1 lags by ~4 deg at 25 s)
-        assert hil.arrays["eta"][-1, 4] > 0.07 and hil.arrays["eta_ref"][-1, 4] == pytest.approx(0.1745)
+        assert hil.arrays["eta"][-1, 4] > 0.07 and hil.arrays["eta_ref"][-1, 4] == pytest.approx(0.1745, abs=1e-4)
 
 
 # ------------------------------------------------------------------------------------------------ hil compare
