@@ -265,9 +265,7 @@ class DTACController(Controller):
     def telemetry(self) -> dict[str, float]:
         n = self.u_norms()
         return {
-            "U8norm": float(n[7]),
-            "U7norm": float(n[6]),
-            "U14norm": float(n[13]),
+            **{f"U{i + 1}norm": float(n[i]) for i in range(len(n))},  # Frobenius norm of each U_i
             "Unorm": float(np.sqrt((n**2).sum())),
             "dt_fback": 1.0 if self.fallback else 0.0,
             "dt_fbrate": self.n_fallback / max(self.n_steps, 1),

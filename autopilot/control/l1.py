@@ -209,6 +209,7 @@ class L1Controller(Controller):
         for i in range(len(self.dofs)):
             out[f"theta{i}"] = float(self.theta[i])
             out[f"sigma{i}"] = float(self.sigma[i])
+            out[f"omega{i}"] = 1.0  # omega = I, not adapted (Table 2 / docs/controllers.md)
             out[f"l1_ua{i}"] = float(self.u_a[i])
         out["l1_xtil"] = float(np.linalg.norm(self.x_tilde))
         return out

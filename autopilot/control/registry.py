@@ -26,6 +26,7 @@ def _make_seed(module: str, cls: str) -> Callable[..., Controller]:
 
 _FACTORIES: dict[str, Callable[..., Controller]] = {
     "pid": _make_pid,
+    "pid_dob": _make_seed("pid_dob", "PIDDOBController"),
     "dtac": _make_seed("dtac", "DTACController"),
     "backstepping": _make_seed("backstepping", "BacksteppingController"),
     "l1": _make_seed("l1", "L1Controller"),

@@ -123,20 +123,30 @@ def test_seed003_case1_truth_itae():
     assert m["position_max_m"] < 0.02 and m["dof"]["psi"]["max_abs"] < 0.005
 
 
-def test_seed003_case2_bounded_and_case3_case4_lost():
+def test_seed003_case2_bounded_and_case3_lost():
     """Case 2 (Markov disturbances): bounded, errors < 2 cm, ITAE of N within 1.2x the paper's 4.87.
     Not reproduced: case 3 (x5) loses the path here (the paper: bounded, ITAE N 33.5: our heave trim of 7 N
-    plus the 2.35 N bias exceeds the 9.49 N heave limit, docs/results.md) and our baseline PID
-    (case 4; no disturbance observer, not the paper's tuned PID) loses it even without disturbances.
-    The paper's ranking (backstepping better than PID) holds. Asserted as seen."""
+    plus the 2.35 N bias exceeds the 9.49 N heave limit, docs/results.md). Asserted as seen."""
     _r2, m2 = _run("seed003-case2", feedback="truth")
     assert m2["position_max_m"] < 0.02
     assert R.seed003_itae(m2)[0] <= 1.2 * R.SEED003_TABLE4[2][0]
     _r3, m3 = _run("seed003-case3", feedback="truth")
-    _r4, m4 = _run("seed003-case4", feedback="truth")
     assert m3["position_max_m"] > 1.0
-    assert m4["position_max_m"] > 1.0
-    assert R.seed003_itae(m2)[0] < R.seed003_itae(m4)[0]
+
+
+def test_seed003_case4_pid_with_observer():
+    """Case 4, `pid_dob` (PID + the observer (33)-(34), no disturbance). The paper's part that holds:
+    backstepping's ITAE of N is lower than the PID's (ours 2.7 against 5.9). What does not: the paper's PID
+    ITAE (N 166, E 643, psi 340) is 30-200x ours - our PID has the model feed-forward and stays within
+    3 cm, and its heading ITAE is even below our backstepping's (1.7 against 11.7, whose gains lag the turns).
+    Asserted as seen, with the paper's figures as the upper bound."""
+    _r1, m1 = _run("seed003-case1", feedback="truth")
+    _r4, m4 = _run("seed003-case4", feedback="truth")
+    i1, i4 = R.seed003_itae(m1), R.seed003_itae(m4)
+    assert m4["position_max_m"] < 0.05
+    assert i1[0] < i4[0]
+    assert all(i4[k] <= R.SEED003_TABLE4[4][k] for k in (0, 1, 5))
+    assert i4[5] < i1[5]
 
 
 def test_seed003_case1_through_the_estimator():
@@ -222,7 +232,8 @@ def test_reference_path_hil_matches_inprocess(name, duration_s, subs, tmp_path, 
         for k in ("rmse", "itae", "max_abs"):
             assert mh["dof"][d][k] == pytest.approx(mi["dof"][d][k], rel=0.01), (d, k)
     if name == "seed002-nominal":  # the pitch set-points were followed (10 deg; L1 lags by ~4 deg at 25 s)
-        assert hil.arrays["eta"][-1, 4] > 0.07 and hil.arrays["eta_ref"][-1, 4] == pytest.approx(0.1745, abs=1e-4)
+        assert hil.arrays["eta"][-1, 4] > 0.07
+        assert hil.arrays["eta_ref"][-1, 4] == pytest.approx(0.1745, abs=1e-4)
 
 
 # ------------------------------------------------------------------------------------------------ hil compare
