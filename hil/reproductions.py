@@ -56,7 +56,8 @@ SEED003_TABLE4 = {
     4: [166.0, 643.0, 0.00, 0.00, 0.00, 340.0],
 }
 SEED003_CASES = {1: "backstepping, no disturbance", 2: "backstepping, Markov disturbances",
-                 3: "backstepping, disturbances x5", 4: "PID + disturbance observer (pid_dob), no disturbance"}  # fmt: skip
+                 3: "backstepping, disturbances x5",
+                 4: "PID + disturbance observer (pid_dob), no disturbance"}  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------ variants
