@@ -1,0 +1,109 @@
+"""Issue 5 acceptance: MAVSDK flies a mission with each controller, selected through the CTRL_TYPE parameter.
+
+One stack per controller (vehicle_sim + the real autopilot, lockstep, mcast CAN) on a vehicle the controller
+fits; MAVSDK native (mavsdk 4.x) sets CTRL_TYPE with its param plugin (the autopilot starts with `pid`),
+reads it back, uploads two waypoints, arms, starts the mission and waits for it to finish. The simulator's
+truth log must pass within the acceptance radius of both waypoints (judged on the physics).
+"""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from autopilot.control.registry import available_controllers
+from bridge.geo import DEFAULT_ORIGIN
+from hil.stack import Stack, StackConfig
+from tests.integration.clients import first_helper, mavsdk_autopilot
+
+pytestmark = [pytest.mark.integration, pytest.mark.can]
+
+ACCEPT_M = 0.5
+FINE_NAV_AUV = str(Path(__file__).resolve().parents[2] / "hil/scenarios/vehicles/auv-6dof-fine-nav.toml")
+HORIZONTAL = [(2.0, 0.0, 1.0), (2.0, 1.5, 1.0)]  # NED m (north, east, depth)
+VERTICAL = [(0.0, 0.0, 0.3), (0.0, 0.0, 0.7)]  # ac-rov has vertical thrusters only (depth and pitch)
+CASES = [
+    # controller, vehicle, control rate (Hz), waypoints
+    ("pid", "bluerov2-heavy", 50.0, HORIZONTAL),
+    ("dtac", "seed-uuv", 50.0, HORIZONTAL),
+    ("backstepping", FINE_NAV_AUV, 100.0, HORIZONTAL),
+    ("pid_dob", FINE_NAV_AUV, 100.0, HORIZONTAL),
+    ("l1", "ac-rov", 50.0, VERTICAL),
+    ("ansf", "ac-rov", 50.0, VERTICAL),
+]
+
+_first = first_helper(20.0)
+
+
+async def fly(port: int, controller: str, waypoints) -> dict:
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.mission import MissionAsync
+    from mavsdk.asyncio.plugins.param import ParamAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    from mavsdk.plugins.mission import MissionItem, MissionPlan
+
+    out: dict = {}
+    async with mavsdk_autopilot(port, timeout_s=30.0) as system:
+        assert system is not None, "MAVSDK saw no autopilot"
+        tel, act, mis, par = (
+            TelemetryAsync(system),
+            ActionAsync(system),
+            MissionAsync(system),
+            ParamAsync(system),
+        )
+        idx = available_controllers().index(controller)
+        await par.set_param_float("CTRL_TYPE", float(idx))
+        out["ctrl_type"] = await par.get_param_float("CTRL_TYPE")
+        await _first(tel.subscribe_health(), lambda h: h.is_local_position_ok, 30)
+        items = []
+        for n, e, d in waypoints:
+            lat, lon, _ = DEFAULT_ORIGIN.to_geodetic(n, e, 0.0)
+            items.append(
+                MissionItem(
+                    latitude_deg=lat,
+                    longitude_deg=lon,
+                    relative_altitude_m=-d,
+                    speed_m_s=0.4,
+                    is_fly_through=False,
+                    acceptance_radius_m=ACCEPT_M,
+                )
+            )
+        await mis.upload_mission(MissionPlan(items))
+        await act.arm()
+        await mis.start_mission()
+        progress = await _first(mis.subscribe_mission_progress(), lambda p: p.current == p.total, 120)
+        out["progress"] = (progress.current, progress.total)
+        out["finished"] = await mis.is_mission_finished()
+        await act.disarm()
+    return out
+
+
+@pytest.mark.parametrize("controller,vehicle,rate,waypoints", CASES, ids=[c[0] for c in CASES])
+def test_mavsdk_mission_with_ctrl_type(controller, vehicle, rate, waypoints, tmp_path, free_tcp_port,
+                                       free_udp_ports, mcast_bus):  # fmt: skip
+    gcs_port = free_udp_ports(1)[0]
+    truth = tmp_path / "truth.npz"
+    cfg = StackConfig(
+        vehicle=vehicle,
+        controller="pid",
+        hil_port=free_tcp_port,
+        gcs_ports=[gcs_port],
+        bus=mcast_bus,
+        lockstep=True,
+        rate_hz=rate,
+        param_file=str(tmp_path / "params.json"),
+        truth_log=str(truth),
+    )
+    with Stack(cfg) as s:
+        out = asyncio.run(fly(gcs_port, controller, waypoints))
+        s.stop()  # flushes the truth log
+        log = s.autopilot.output()
+    assert out["ctrl_type"] == available_controllers().index(controller)
+    assert out["progress"] == (2, 2) and out["finished"] is True
+    data = np.load(truth)
+    pos = data["eta"][:, :3]
+    dists = [float(np.min(np.linalg.norm(pos - np.array(wp), axis=1))) for wp in waypoints]
+    assert all(d < ACCEPT_M for d in dists), f"{controller}: closest approaches {dists} m\n{log[-2000:]}"
