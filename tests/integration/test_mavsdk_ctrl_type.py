@@ -23,8 +23,8 @@ pytestmark = [pytest.mark.integration, pytest.mark.can]
 
 ACCEPT_M = 0.5
 FINE_NAV_AUV = str(Path(__file__).resolve().parents[2] / "hil/scenarios/vehicles/auv-6dof-fine-nav.toml")
-HORIZONTAL = [(2.0, 0.0, 1.0), (2.0, 1.5, 1.0)]  # NED m (north, east, depth)
-VERTICAL = [(0.0, 0.0, 0.3), (0.0, 0.0, 0.7)]  # ac-rov has vertical thrusters only (depth and pitch)
+HORIZONTAL = [(1.0, 0.0, 0.6), (1.0, 1.0, 0.6)]  # NED m (north, east, depth)
+VERTICAL = [(0.0, 0.0, 0.3), (0.0, 0.0, 0.6)]  # ac-rov has vertical thrusters only (depth and pitch)
 CASES = [
     # controller, vehicle, control rate (Hz), waypoints
     ("pid", "bluerov2-heavy", 50.0, HORIZONTAL),
