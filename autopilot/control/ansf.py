@@ -111,6 +111,13 @@ class ANSFController(Controller):
         out, self._warnings = self._warnings, []
         return out
 
+    def _announce_guard(self, held: np.ndarray, pmax: float) -> None:
+        """One warning per estimate when it reaches the +-ANSF_PMAX guard (again only after it left it)."""
+        names = [DOF_NAMES[j] for j in self.dofs]
+        for i, k in zip(*np.nonzero(held & ~self._held), strict=True):
+            self._warnings.append(f"ansf: {'MDG'[k]}_{names[i]} estimate held at guard ANSF_PMAX={pmax:g}")
+        self._held = held
+
     def _gains(self) -> None:
         v = self._values
         self.h = v["ANSF_H"]
@@ -130,6 +137,7 @@ class ANSFController(Controller):
         self._gains()
 
     def reset(self) -> None:
+        self._held = np.zeros((len(self.dofs), 3), dtype=bool)
         self.theta = self._initial()
         self.integral = np.zeros(len(self.dofs))
         self.tau = np.zeros(6)
@@ -180,6 +188,7 @@ class ANSFController(Controller):
         if self.saturated:
             new_i = np.where(np.abs(new_i) > np.abs(self.integral), self.integral, new_i)
         self.integral = new_i
+        self._announce_guard(np.abs(theta_new) >= pmax * (1 - 1e-9), pmax)
         self.theta, self.tau, self.e = theta_new, tau, e
         self._j_prev, self.t_last = jm, float(t)
         return tau.copy()

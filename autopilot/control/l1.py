@@ -137,6 +137,21 @@ class L1Controller(Controller):
         self.tau = np.zeros(6)
         self.x_tilde = np.zeros(2 * n)
         self.t_last: float | None = None
+        self._held = np.zeros((2, n), dtype=bool)  # theta, sigma per DOF at their projection bound
+        self._warnings: list[str] = getattr(self, "_warnings", [])
+
+    def warnings(self) -> list[str]:
+        """New warnings since the last call (drained): an estimate reached its projection bound (L1_LAW 1;
+        the piecewise-constant law has no projection, its sigma_hat is a function of x_tilde)."""
+        out, self._warnings = self._warnings, []
+        return out
+
+    def _announce_bounds(self, theta: np.ndarray, sigma: np.ndarray, thmax: float, sgmax: float) -> None:
+        held = np.vstack((np.abs(theta) >= thmax * (1 - 1e-6), np.abs(sigma) >= sgmax * (1 - 1e-6)))
+        for k, i in zip(*np.nonzero(held & ~self._held), strict=True):
+            name, bound = (("theta", f"L1_THMAX={thmax:g}"), ("sigma", f"L1_SGMAX={sgmax:g}"))[k]
+            self._warnings.append(f"l1: {name}_hat of DOF {self.dofs[i]} held at projection bound {bound}")
+        self._held = held
 
     def state(self, eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
         """x = [eta_j; eta_j_dot] of the controlled DOFs (earth frame)."""
@@ -200,6 +215,7 @@ class L1Controller(Controller):
             raise ValueError("l1: non-finite control; state kept")
         self.x_hat, self.u_a = x_hat_new, u_a_new
         if not law_pwc:
+            self._announce_bounds(theta, sigma, v["L1_THMAX"], v["L1_SGMAX"])
             self.theta, self.sigma = theta, sigma
         self.x_tilde, self.u, self.tau, self.t_last = x_tilde, u_out, tau, float(t)
         return tau.copy()

@@ -72,3 +72,20 @@ def test_more_dofs_and_bad_input(rov):
     with pytest.raises(ValueError, match="non-finite"):
         c1.update(0.02, np.zeros(6), np.full(6, np.nan), ref)
     np.testing.assert_array_equal(c1.theta, th)
+
+
+def test_guard_is_announced_once():
+    """ANSF_PMAX guard: an estimate driven into it is held there, with one warning (drained)."""
+    from vehicle_sim.vehicle import load_vehicle
+
+    c = ANSFController(load_vehicle("ac-rov"))
+    c.set_param("ANSF_PMAX", 1.5)
+    ref = Reference([0, 0, 0.8, 0, 0, 0])
+    eta, nu = np.array([0, 0, -2.0, 0, 0.3, 0]), np.array([0, 0, -1.0, 0, 0.5, 0])
+    for k in range(400):
+        c.update(k * c.h, eta, nu, ref)
+    w = [x for x in c.warnings() if "guard" in x]  # (Table 1's Routh warnings come too)
+    assert w == ["ansf: M_Z estimate held at guard ANSF_PMAX=1.5"]
+    assert np.all(np.abs(c.theta) <= 1.5)
+    c.update(400 * c.h, eta, nu, ref)
+    assert not [x for x in c.warnings() if "guard" in x]

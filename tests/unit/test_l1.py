@@ -114,3 +114,24 @@ def test_more_dofs_and_bad_input(rov):
     with pytest.raises(ValueError, match="non-finite"):
         c1.update(0.02, np.full(6, np.nan), np.zeros(6), ref)
     np.testing.assert_array_equal(c1.u_a, ua)
+
+
+def test_projection_bound_is_announced_once():
+    """Gradient law (L1_LAW 1) with tiny bounds: the estimates ride them; one warning per estimate and DOF
+    (drained), none while they stay there."""
+    from vehicle_sim.vehicle import load_vehicle
+
+    c = L1Controller(load_vehicle("ac-rov"))
+    c.set_param("L1_LAW", 1.0)
+    c.set_param("L1_SGMAX", 1e-3)
+    c.set_param("L1_THMAX", 1e-3)
+    ref = Reference([0, 0, 0.8, 0, 0, 0])
+    eta, nu = np.array([0, 0, 0.5, 0, 0.05, 0]), np.zeros(6)
+    for k in range(50):
+        c.update(k * c.h, eta, nu, ref)
+    w = c.warnings()
+    assert w and all("projection bound" in x for x in w) and len(w) == len(set(w)) <= 4
+    assert np.all(np.abs(c.sigma) <= 1e-3) and np.all(np.abs(c.theta) <= 1e-3)
+    for k in range(50, 60):
+        c.update(k * c.h, eta, nu, ref)
+    assert c.warnings() == []
