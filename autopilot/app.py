@@ -301,8 +301,11 @@ class AutopilotApp:
             self.gcs.mission_item_reached(seq)
         if step.finished:
             self.gcs.statustext(MAV_SEVERITY_INFO, "Mission finished")
+        name = self.core.config.controller
         for text in step.warnings:  # e.g. an adaptive state held by its projection
-            self.gcs.statustext(MAV_SEVERITY_WARNING, f"{self.core.config.controller}: {text}")
+            self.gcs.statustext(
+                MAV_SEVERITY_WARNING, text if text.startswith(f"{name}:") else f"{name}: {text}"
+            )
         for text in step.notices:  # e.g. offboard set-points lost
             self.gcs.statustext(MAV_SEVERITY_WARNING, text)
         flags = 0

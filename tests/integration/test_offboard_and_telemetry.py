@@ -39,6 +39,7 @@ class Gcs:
         self.nvf: dict[str, list[float]] = {}
         self.texts: list[str] = []
         self.last: dict[str, object] = {}
+        self._chunks: dict[int, str] = {}
 
     def recv(self, timeout: float = 0.1):
         m = self.conn.recv_match(blocking=True, timeout=timeout)
@@ -49,8 +50,13 @@ class Gcs:
         if t == "NAMED_VALUE_FLOAT":
             name = m.name if isinstance(m.name, str) else m.name.decode()
             self.nvf.setdefault(name.rstrip("\x00"), []).append(float(m.value))
-        elif t == "STATUSTEXT":
-            self.texts.append(m.text)
+        elif t == "STATUSTEXT":  # MAVLink 2 chunks (id != 0) reassembled
+            if m.id == 0:
+                self.texts.append(m.text)
+            else:
+                self._chunks[m.id] = self._chunks.get(m.id, "") + m.text
+                if len(m.text) < 50:
+                    self.texts.append(self._chunks.pop(m.id))
         return m
 
     def wait(self, mtype: str, timeout: float = 20.0, cond=None):
@@ -75,8 +81,10 @@ class Gcs:
 def stack_and_gcs(tmp_path, free_tcp_port, free_udp_ports, mcast_bus):
     made: list[tuple[Stack, Gcs]] = []
 
-    def make(vehicle: str, controller: str, lockstep: bool = True, rate_hz: float = 50.0):
+    def make(vehicle: str, controller: str, lockstep: bool = True, rate_hz: float = 50.0, params=None):
         (port,) = free_udp_ports(1)
+        if params:
+            (tmp_path / "params.json").write_text(json.dumps(params))
         cfg = StackConfig(
             vehicle=vehicle,
             controller=controller,
@@ -131,6 +139,28 @@ def test_adaptive_state_as_named_value_float(stack_and_gcs, controller, vehicle,
         gcs.recv()
     assert abs(gcs.nvf[moving][-1] - before) >= 1e-6, f"{moving} stayed at {before}"
     assert all(math.isfinite(gcs.nvf[n][-1]) for n in names)
+
+
+def test_projection_announced_as_statustext(stack_and_gcs):
+    """dtac at h = 0.1 s (the real root (46) is used, the U_i adapt) with a tiny projection radius: the
+    GCS gets a STATUSTEXT WARNING naming the U_i held at DT_UMAX, and the U_i norms stay within it."""
+    _s, gcs = stack_and_gcs("seed-uuv", "dtac", params={"DT_H": 0.1, "DT_UMAX": 1e-4})
+    assert gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, FORCE) == M.MAV_RESULT_ACCEPTED
+    posctl = PX4_MAIN["POSCTL"]
+    assert gcs.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, posctl) == 0
+    m = gcs.wait("STATUSTEXT", 60.0, cond=lambda m: "projection bound" in m.text)
+    assert m.severity == M.MAV_SEVERITY_WARNING
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and not any("DT_UMAX=0.0001" in t for t in gcs.texts):
+        gcs.recv()
+    assert any(
+        t.startswith("dtac: U_") and t.endswith("held at projection bound DT_UMAX=0.0001") for t in gcs.texts
+    )
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        gcs.recv()
+    norms = [gcs.nvf[f"U{i}norm"][-1] for i in range(1, 16)]
+    assert max(norms) > 0 and all(n <= 1e-4 * (1 + 1e-5) for n in norms)
 
 
 def _setpoint(gcs: Gcs, x: float, y: float, z: float, yaw: float, frame: int = M.MAV_FRAME_LOCAL_NED) -> None:
