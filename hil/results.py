@@ -1,6 +1,8 @@
-"""`python -m hil.results [--out docs/results.md] [--img docs/img] [--quick]`: regenerate docs/results.md.
+"""`python -m hil.results [--out docs/results.md] [--img docs/img] [--quick] [--hil-s S]`: regenerate
+docs/results.md.
 
-Runs the seeds' scenarios in-process (deterministic: the same files give the same numbers), computes the
+Runs the seeds' scenarios in-process (deterministic: the same files give the same numbers), then each one
+through the HIL path too (two processes; the comparison table), computes the
 papers' figures of merit (hil.reproductions) and writes our tables beside the papers' tables, with the plots
 (PNG) under docs/img/. The prose around the tables (what reproduced, what did not and why) is part of this
 module, so a regenerated page says the same things as the numbers it shows; where a sentence quotes a
@@ -343,10 +345,13 @@ def section_seed003(img: Path, quick: bool) -> tuple[str, dict]:
         "Scenarios `seed003-case1..4`: two periods of a sine (7.3 m peak to peak over 111 m north), 2 m deep,"
         " heading tangent to the path, 1 m/s after a 10 s ramp from rest (the paper gives no speed), 116 s."
         " Case 2: first-order Markov disturbances, Tb read as a time constant of 10^3 s, b0 = -a_n, the white"
-        " noise read as unit-variance samples of a 0.01 s step (scenario comments); case 3: x5; case 4: our"
-        " baseline PID (`pid`, with its model feed-forward) - the paper's case 4 is a manually tuned"
-        " nonlinear"
-        " PID *with a disturbance observer*, which we do not have. ITAE = integral of t |e| dt over the run"
+        " noise read as unit-variance samples of a 0.01 s step (scenario comments); case 3: x5; case 4: a PID"
+        " with the disturbance observer (33)-(34), `pid_dob` (autopilot/control/pid_dob.py: our baseline PID"
+        " with its defaults, the model feed-forward M a_r + C(v) v_r + D(v) v_r + g, d_hat subtracted,"
+        " per-DOF saturation as the paper's actuators (9)) - the paper's is a manually tuned nonlinear PID"
+        " with an observer whose form and gains it does not give. Extra rows (not in the paper): `pid_dob`"
+        " with the case 2 disturbances, and our baseline `pid` (no observer, no C(v) term) on case 4."
+        " ITAE = integral of t |e| dt over the run"
         ' (m s^2, rad s^2). Full-state feedback (`feedback="truth"`, the paper\'s setting) unless noted; the'
         " last rows go through the autopilot's estimator with the scenario vehicle's fine navigation fix"
         " (10 Hz, 5 mm). With auv-6dof's own 1 Hz / 0.5 m fix the backstepping law saturates every actuator"
@@ -371,6 +376,18 @@ def section_seed003(img: Path, quick: bool) -> tuple[str, dict]:
             + " | ".join(_f(x, ".3g") for x in it)
             + f" | {_f(m['position_max_m'], '.3g')} |"
         )
+    for label, name, ctl in (
+        ("2 (disturbances)", "seed003-case2", "pid_dob"),
+        ("4", "seed003-case4", "pid"),
+    ):
+        _r, m = R.run(name, feedback="truth", controller=ctl)
+        it = R.seed003_itae(m)
+        out[f"{name}-{ctl}"] = {"itae": it, "pos_max": m["position_max_m"]}
+        lines.append(
+            f"| {label} | ours, `{ctl}`, true state | "
+            + " | ".join(_f(x, ".3g") for x in it)
+            + f" | {_f(m['position_max_m'], '.3g')} |"
+        )
     for case in (1, 2):
         _r, m = R.run(f"seed003-case{case}")
         it = R.seed003_itae(m)
@@ -381,7 +398,8 @@ def section_seed003(img: Path, quick: bool) -> tuple[str, dict]:
             + f" | {_f(m['position_max_m'], '.3g')} |"
         )
     png = plot_seed003(plot_runs, img)
-    c1, c2 = out[1]["itae"], out[2]["itae"]
+    c1, c2, c4 = out[1]["itae"], out[2]["itae"], out[4]["itae"]
+    pd2, bp = out["seed003-case2-pid_dob"], out["seed003-case4-pid"]
     lines += [
         "",
         f"![seed003](img/{png.name})",
@@ -390,9 +408,9 @@ def section_seed003(img: Path, quick: bool) -> tuple[str, dict]:
         " error"
         f" {_f(out[1]['pos_max'], '.3f')} m and {_f(out[2]['pos_max'], '.3f')} m); the ITAE of N is at or"
         " below"
-        f" the paper's ({_f(c1[0], '.2f')} against 3.80; {_f(c2[0], '.2f')} against 4.87), and the PID does"
-        " far"
-        " worse than backstepping, as in the paper.",
+        f" the paper's ({_f(c1[0], '.2f')} against 3.80; {_f(c2[0], '.2f')} against 4.87), and in N and E"
+        f" the PID with observer (case 4) does worse than backstepping ({_f(c4[0], '.2f')} and"
+        f" {_f(c4[1], '.2f')} against {_f(c1[0], '.2f')} and {_f(c1[1], '.2f')}), as in the paper.",
         "",
         "What did not, and why:",
         f"- E and psi: {_f(c1[1], '.2f')} and {_f(c1[5], '.2f')} against 1.02 and 0.19 in case 1. Our gains"
@@ -408,12 +426,17 @@ def section_seed003(img: Path, quick: bool) -> tuple[str, dict]:
         " 9.49 N: the heave actuator sits at its limit from 0.5 s on, the observer's estimate cannot be"
         " cancelled and the vehicle surfaces. Either the paper's vehicle was trimmed nearer neutral or its"
         " disturbance was smaller than our reading; we did not re-trim the vehicle to make the case pass.",
-        f"- Case 4: our baseline PID is lost even without disturbances (max position error"
-        f" {_f(out[4]['pos_max'], '.3g')} m): it tracks within centimetres until the path turns (about 12 s),"
-        " then its sway and yaw terms ask for far more than the actuators give (around 200 N of sway"
-        " against 9.49 N), the allocator scales the whole wrench down and the loop goes unstable. It is"
-        " our multi-vehicle PID with defaults scaled from the vehicle file, not the paper's manually tuned"
-        " nonlinear PID with a disturbance observer. The ranking holds; the numbers do not compare.",
+        f"- Case 4: the paper's PID ITAE (N 166, E 643, psi 340) is far above ours ({_f(c4[0], '.3g')},"
+        f" {_f(c4[1], '.3g')}, {_f(c4[5], '.3g')}; max position error {_f(out[4]['pos_max'], '.3f')} m), and"
+        f" our PID's heading ITAE is even below our backstepping's ({_f(c4[5], '.2f')} against"
+        f" {_f(c1[5], '.2f')}, whose Lambda = 0.5/s lags the turns). The paper does not say what its PID"
+        " was; ours has the full model feed-forward and the observer, which is what makes it good. With the"
+        f" case 2 disturbances it stays bounded too (max error {_f(pd2['pos_max'], '.3f')} m; the paper:"
+        " unstable). Without the observer and the C(v) v_r term (our baseline `pid`) the path is lost"
+        f" (max error {_f(bp['pos_max'], '.3g')} m): on REMUS the Munk moment of C_A(v) v exceeds the"
+        " 4.75 N m yaw actuator at 0.2 m/s of sway, the heading diverges after the first turn. So the"
+        " ranking holds for a PID without model knowledge; a model-based PID with the same observer is"
+        " close to backstepping here.",
         "- Through the estimator (last rows) the ITAE is 50-100x the paper's: navigation noise and the"
         " estimator's lag, not the law, dominate. The paper simulates perfect state knowledge; our case 1"
         " with"
@@ -426,27 +449,97 @@ def section_seed003(img: Path, quick: bool) -> tuple[str, dict]:
 
 HEADER = """# Results: the seeds' scenarios reproduced (issue 5)
 
-Regenerate with `python -m hil.results` (in-process runs, deterministic; about {minutes} min on this machine).
+Regenerate with `python -m hil.results` (deterministic; about {minutes} min on this machine, most of it the
+HIL-path comparison at the end; `--hil-s 0` skips it).
 Compare controllers on one scenario: `hil compare SCENARIO --controllers pid,dtac,l1,ansf,backstepping`.
 Controllers: docs/controllers.md. Scenarios: hil/scenarios/seed*.toml (each file's comments give the choices
 the papers leave open). Tests: tests/integration/test_seed_reproductions.py asserts each row below with the
 tolerance written in the test (or what we see, where a finding does not reproduce).
 
-HIL path against in-process: `seed000-sampling` (a mission, so it can fly through the autopilot process over
-MAVLink + CAN, lockstep) gives the same position RMSE, max error and thrust impulse on both paths (checked
-within 1 % by `test_seed000_hil_path_matches_inprocess`; the full 170 s run gave 0.0145 m, 0.0601 m and
-15647.2 N s on both). The seed 002 and 003 scenarios are reference paths, which the autopilot process cannot
-take over MAVLink yet, so they run in-process only.
+Every scenario also runs through the full HIL path (simulator and autopilot processes, MAVLink HIL link +
+mcast CAN, lockstep): the last section compares the two paths scenario by scenario. Reference paths go to the
+autopilot as OFFBOARD set-points over MAVLink (SET_POSITION_TARGET_LOCAL_NED + SET_ATTITUDE_TARGET, stamped
+with sim time; docs/controllers.md), the same messages the in-process path decodes.
 
 """
 
 
-def generate(out: Path, img: Path, quick: bool = False) -> dict[str, Any]:
-    """Run every section, write the Markdown to out and the PNGs to img; return the numbers."""
+HIL_SCENARIOS = (
+    "seed000-sampling", "seed002-nominal", "seed002-kick", "seed002-buoyancy",
+    "seed003-case1", "seed003-case2", "seed003-case3", "seed003-case4",
+)  # fmt: skip
+
+
+def section_hil(max_s: float | None) -> tuple[str, dict]:
+    """Each scenario in-process and through the HIL path (hil.hil_path: two processes, lockstep, MAVLink +
+    mcast CAN), both with the autopilot's estimator: the largest relative difference of the per-DOF RMSE,
+    ITAE and max error (the scenario's metric DOFs). max_s: cut each run to this many s (None = full)."""
+    import re
+    import tempfile
+
+    from hil.metrics import compute_metrics
+    from hil.runner import run_hil, run_inprocess
+    from hil.scenario import load_scenario
+
+    lines = [
+        "## HIL path against in-process",
+        "",
+        "Each scenario through both paths with the autopilot's estimator (the HIL path has no full-state"
+        " feedback; the seed 003 rows above with the true state are in-process only)"
+        + ("" if max_s is None else f", each cut to its first {max_s:g} s")
+        + ". Largest relative difference over the per-DOF RMSE, ITAE and max error of the scenario's metric"
+        " DOFs; `late` = set-points that reached the autopilot after their control step (0: the HIL run saw"
+        " exactly the in-process reference); wall times for the run itself.",
+        "",
+        "| scenario | controller | s | position RMSE in-process / HIL (m) | largest rel. difference | late |"
+        " wall in-process / HIL (s) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    out: dict[str, Any] = {}
+    for name in HIL_SCENARIOS:
+        sc = load_scenario(name)
+        if max_s is not None and sc.duration_s > max_s:
+            sc.duration_s = float(max_s)
+            sc.text = re.sub(r"(?m)^duration_s = .*$", f"duration_s = {max_s}", sc.text)
+        ri = run_inprocess(sc, progress=False)
+        with tempfile.TemporaryDirectory(prefix="hil-results-") as d:
+            rh = run_hil(sc, Path(d) / "hil", progress=False)
+        mi = compute_metrics(ri.arrays, ri.events, sc.metrics.settle_band, sc.metrics.after_s)
+        mh = compute_metrics(rh.arrays, rh.events, sc.metrics.settle_band, sc.metrics.after_s)
+        worst = 0.0
+        for dof in sc.metrics.dofs:
+            for k in ("rmse", "itae", "max_abs"):
+                a, b = mi["dof"][dof][k], mh["dof"][dof][k]
+                if a is not None and b is not None and math.isfinite(a) and math.isfinite(b):
+                    worst = max(worst, abs(b - a) / max(abs(a), 1e-12))
+        late = rh.info.get("offboard", {}).get("late", "-") if sc.mission is None else "-"
+        out[f"hil-{name}"] = {"worst_rel": worst, "late": late}
+        lines.append(
+            f"| {name} | {sc.controller.name} | {sc.duration_s:g} | {_f(mi['position_rmse_m'], '.4g')} /"
+            f" {_f(mh['position_rmse_m'], '.4g')} | {worst:.2g} | {late} |"
+            f" {ri.wall_s:.0f} / {rh.wall_s:.0f} |"
+        )
+    worst_all = max(v["worst_rel"] for v in out.values())
+    lines += [
+        "",
+        f"Largest difference over all scenarios: {worst_all:.2g} (the issue asks for 1 %)."
+        " Tests: `test_seed000_hil_path_matches_inprocess`, `test_reference_path_hil_matches_inprocess`"
+        " (tests/integration/test_seed_reproductions.py, shortened runs).",
+        "",
+    ]
+    return "\n".join(lines), out
+
+
+def generate(out: Path, img: Path, quick: bool = False, hil_s: float | None = None) -> dict[str, Any]:
+    """Run every section, write the Markdown to out and the PNGs to img; return the numbers. hil_s: cut the
+    HIL-path comparison runs to this many s (None = full scenarios, 0 = skip that section)."""
     img.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     parts, nums = [], {}
-    for fn in (section_seed000, section_seed002, section_seed003):
+    sections = [section_seed000, section_seed002, section_seed003]
+    if hil_s != 0:
+        sections.append(lambda img, quick: section_hil(hil_s))
+    for fn in sections:
         text, n = fn(img, quick)
         parts.append(text)
         nums.update(n)
@@ -461,10 +554,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="docs/results.md")
     ap.add_argument("--img", default=None, help="folder for the PNGs (default: img/ beside --out)")
     ap.add_argument("--quick", action="store_true", help="skip the h sweep and the ANSF gain variant")
+    ap.add_argument(
+        "--hil-s",
+        type=float,
+        default=None,
+        help="cut the HIL-path comparison runs to this many s (default: full scenarios; 0: skip them)",
+    )
     args = ap.parse_args(argv)
     out = Path(args.out)
     img = Path(args.img) if args.img else out.parent / "img"
-    generate(out, img, args.quick)
+    generate(out, img, args.quick, args.hil_s)
     print(f"hil.results: wrote {out} and its plots in {img}")
     return 0
 

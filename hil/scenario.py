@@ -30,7 +30,7 @@ A scenario is a TOML file (bundled ones live in hil/scenarios/NAME.toml):
     hold_s = 0.0                        # hold at each waypoint, s
     waypoints = [[4, 0, 2], [4, 4, 2]]
 
-    # ... or a reference path (in-process path only: the autopilot has no external set-point input yet)
+    # ... or a reference path (on the HIL path it goes to the autopilot as OFFBOARD set-points over MAVLink)
     [reference]
     type = "steps"                      # steps | ramps | sine
     eta0 = [0, 0, 0, 0, 0, 0]           # steps / ramps: the first set-point (default: the initial eta)
