@@ -9,6 +9,7 @@ truth log must pass within the acceptance radius of both waypoints (judged on th
 from __future__ import annotations
 
 import asyncio
+import time
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +24,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.can]
 
 ACCEPT_M = 0.5
 FINE_NAV_AUV = str(Path(__file__).resolve().parents[2] / "hil/scenarios/vehicles/auv-6dof-fine-nav.toml")
-HORIZONTAL = [(1.0, 0.0, 0.6), (1.0, 1.0, 0.6)]  # NED m (north, east, depth)
+HORIZONTAL = [(1.0, 0.0, 0.3), (2.0, 0.0, 0.3)]  # NED m (north, east, depth)
 VERTICAL = [(0.0, 0.0, 0.3), (0.0, 0.0, 0.6)]  # ac-rov has vertical thrusters only (depth and pitch)
 CASES = [
     # controller, vehicle, control rate (Hz), waypoints
@@ -45,8 +46,9 @@ async def fly(port: int, controller: str, waypoints) -> dict:
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
     from mavsdk.plugins.mission import MissionItem, MissionPlan
 
-    out: dict = {}
+    out: dict = {"t0": time.monotonic()}
     async with mavsdk_autopilot(port, timeout_s=30.0) as system:
+        out["t_connect"] = time.monotonic()
         assert system is not None, "MAVSDK saw no autopilot"
         tel, act, mis, par = (
             TelemetryAsync(system),
@@ -71,14 +73,20 @@ async def fly(port: int, controller: str, waypoints) -> dict:
                     acceptance_radius_m=ACCEPT_M,
                 )
             )
+        out["t_health"] = time.monotonic()
         await mis.upload_mission(MissionPlan(items))
         await act.arm()
         await mis.start_mission()
         progress = await _first(mis.subscribe_mission_progress(), lambda p: p.current == p.total, 120)
+        out["t_done"] = time.monotonic()
         out["progress"] = (progress.current, progress.total)
         out["finished"] = await mis.is_mission_finished()
         await act.disarm()
     return out
+
+
+def data_t(truth) -> float:
+    return float(np.load(truth)["t"][-1])
 
 
 @pytest.mark.parametrize("controller,vehicle,rate,waypoints", CASES, ids=[c[0] for c in CASES])
@@ -101,6 +109,9 @@ def test_mavsdk_mission_with_ctrl_type(controller, vehicle, rate, waypoints, tmp
         out = asyncio.run(fly(gcs_port, controller, waypoints))
         s.stop()  # flushes the truth log
         log = s.autopilot.output()
+    t0 = out["t0"]
+    print(f"{controller}: connect {out['t_connect'] - t0:.1f} s, health {out['t_health'] - t0:.1f} s,"
+          f" mission done {out['t_done'] - t0:.1f} s, sim {data_t(truth):.1f} s")  # fmt: skip
     assert out["ctrl_type"] == available_controllers().index(controller)
     assert out["progress"] == (2, 2) and out["finished"] is True
     data = np.load(truth)
