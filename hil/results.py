@@ -489,7 +489,9 @@ def section_hil(max_s: float | None) -> tuple[str, dict]:
         + ("" if max_s is None else f", each cut to its first {max_s:g} s")
         + ". Largest relative difference over the per-DOF RMSE, ITAE and max error of the scenario's metric"
         " DOFs; `late` = set-points that reached the autopilot after their control step (0: the HIL run saw"
-        " exactly the in-process reference); wall times for the run itself.",
+        " exactly the in-process reference); wall times for the run itself (under a load of 6-9 on 2 cores)."
+        " The position RMSE is over x, y and z: on ac-rov (seed 002; vertical thrusters only, x and y not"
+        " controlled) the horizontal drift dominates it, the metrics compared are those of z and theta.",
         "",
         "| scenario | controller | s | position RMSE in-process / HIL (m) | largest rel. difference | late |"
         " wall in-process / HIL (s) |",
