@@ -146,6 +146,7 @@ class AutopilotApp:
         self.pos_source = "gps" if self.air else "navfix"  # the position fix that gives home and AHRS health
         self.payload = None  # multicopter: autopilot.payload.CanPayloadRelease when on a CAN bus
         self.release_servo = 9.0  # PLD_SERVO
+        self.gcs.setpoint_handler = lambda msg: self.core.offboard.on_message(msg, self.loop_time())
         self._register_params()
         for name, check in self._pre_arm_checks():
             self.commander.add_pre_arm_check(name, check)
@@ -257,7 +258,25 @@ class AutopilotApp:
         )
         for spec, getter, setter in param_specs(self.failsafe.params):
             reg.add(spec, getter=getter, setter=setter)
+        ofb = self.core.offboard
+        reg.add(
+            ParamSpec("OFB_TIMEOUT", ofb.timeout_s, 0.05, 60.0, "s", "offboard set-point loss -> HOLD after"),
+            getter=lambda: ofb.timeout_s,
+            setter=lambda v: setattr(ofb, "timeout_s", float(v)),
+        )
+        reg.add(
+            ParamSpec("OFB_STAMPED", 0.0, 0.0, 1.0, "", "1: set-points apply at their time_boot_ms"),
+            getter=lambda: float(ofb.stamped),
+            setter=lambda v: setattr(ofb, "stamped", bool(round(v))),
+        )
         reg.add_controller(self.core.controller)
+
+    def loop_time(self) -> float:
+        """The autopilot's clock (s), the one its time_boot_ms reports and control steps run on: the
+        simulator's sensor time in lockstep, monotonic time since start-up in real time."""
+        if self.config.lockstep:
+            return self.last_sensor_t if math.isfinite(self.last_sensor_t) else 0.0
+        return time.monotonic() - self._t0
 
     def _set_ctrl_type(self, value: float) -> None:
         names = available_controllers()
@@ -442,7 +461,11 @@ class AutopilotApp:
             self.gcs.statustext(MAV_SEVERITY_INFO, "Mission finished")
         name = self.core.config.controller
         for text in step.warnings:  # e.g. an adaptive state held by its projection
-            self.gcs.statustext(MAV_SEVERITY_WARNING, text if text.startswith(name) else f"{name}: {text}")
+            self.gcs.statustext(
+                MAV_SEVERITY_WARNING, text if text.startswith(f"{name}:") else f"{name}: {text}"
+            )
+        for text in step.notices:  # e.g. offboard set-points lost
+            self.gcs.statustext(MAV_SEVERITY_WARNING, text)
         if self.air:
             from autopilot import multicopter_app
 
@@ -517,7 +540,7 @@ class AutopilotApp:
             rel = self.payload.counter.reported
             tele["pld_rel"] = float(-1 if rel is None else rel)
         return VehicleView(
-            time_boot_ms=int((time.monotonic() - self._t0) * 1000),
+            time_boot_ms=int(self.loop_time() * 1000),
             eta=eta,
             nu=nu,
             lat_deg=lat,
@@ -670,7 +693,7 @@ class AutopilotApp:
                 if lateness >= period:
                     self.overruns += 1
                     next_tick += period * math.floor(lateness / period)
-                t = now - start
+                t = now - self._t0  # = loop_time(): the clock of time_boot_ms and of stamped set-points
                 flags = self._control_step(t)
                 if self.hil.connected and self._last_step is not None:
                     self.hil.send_actuators(self.last_sensor_us, self._last_step.commands, flags)
@@ -738,6 +761,7 @@ class AutopilotApp:
         """One line `autopilot: timing {json}` on stdout (and the stats file if configured)."""
         stats = self.timing_stats()
         print(f"autopilot: timing {json.dumps(stats)}", flush=True)
+        print(f"autopilot: offboard {json.dumps(self.core.offboard.counters())}", flush=True)
         if self.config.stats_file:
             self._write_stats({**self.live_stats(time.monotonic()), **stats, "final": True})
 
