@@ -313,15 +313,19 @@ class NavigationEstimator:
         if not 0 < pa <= PRESSURE_MAX_PA:
             raise ValueError(f"abs_pressure_pa must be in (0, {PRESSURE_MAX_PA:g}] Pa, got {pa}")
         self._coast(t)
+        self._vertical_fix(t, self.depth_from_pressure(pa), self.r_depth)
+
+    def _vertical_fix(self, t: float, z_port: float, r: float) -> None:
+        """A pressure-derived z at the sensor port (NED m) -> z of the body origin (variance r m^2)."""
         self._tick(t, "pressure")
-        z = self.depth_from_pressure(pa)
+        z = z_port
         if self.pressure_lever.any():  # the port's NED depth offset (skipped for a port at the origin)
             z -= float((quat_to_rot(self.q) @ self.pressure_lever)[2])
         if not self.pos_init[2]:
             self._anchor(2, z)
-            self.P[2, 0, 0] = self.r_depth
+            self.P[2, 0, 0] = r
             return
-        self._count("pressure", self._scalar_update(2, 0, z, self.r_depth, "pressure"))
+        self._count("pressure", self._scalar_update(2, 0, z, r, "pressure"))
 
     def update_gps(
         self,

@@ -99,13 +99,7 @@ class AirNavigationEstimator(NavigationEstimator):
         pa = _finite(abs_pressure_pa, "abs_pressure_pa")
         if not 1000.0 <= pa <= 120000.0:
             raise ValueError(f"abs_pressure_pa must be 1000..120000 Pa in air, got {pa}")
-        self._tick(t, "pressure")
-        z = self.height_from_pressure(pa) - float((quat_to_rot(self.q) @ self.pressure_lever)[2])
-        if not self.pos_init[2]:
-            self._anchor(2, z)
-            self.P[2, 0, 0] = self.r_baro
-            return
-        self._count("pressure", self._scalar_update(2, 0, z, self.r_baro, "pressure"))
+        self._vertical_fix(t, self.height_from_pressure(pa), self.r_baro)
 
     def update_gps(
         self,

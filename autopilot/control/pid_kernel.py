@@ -13,14 +13,7 @@ import math
 import numpy as np
 from numba import njit
 
-
-@njit(cache=True, fastmath=False)
-def all_finite(a) -> bool:
-    """True when every element of the 1-D array ``a`` is finite."""
-    for i in range(a.shape[0]):
-        if not math.isfinite(a[i]):
-            return False
-    return True
+from autopilot.estimation_kernels import all_finite  # one kernel for both modules
 
 
 @njit(cache=True, fastmath=False)

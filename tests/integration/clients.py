@@ -132,6 +132,47 @@ class MavProxy:
         self.proc.wait(5)
 
 
+def ned_mission_items(waypoints_ned, speed_m_s: float, acceptance_radius_m: float, **fields) -> list:
+    """MAVSDK MissionItems (stop at each) for waypoints (north, east, down) in m from bridge.geo's default
+    origin; altitude = -down; ``fields`` are further MissionItem fields (e.g. yaw_deg)."""
+    from mavsdk.plugins.mission import MissionItem
+
+    from bridge.geo import DEFAULT_ORIGIN
+
+    items = []
+    for n, e, d in waypoints_ned:
+        lat, lon, _ = DEFAULT_ORIGIN.to_geodetic(n, e, 0.0)
+        items.append(
+            MissionItem(
+                latitude_deg=lat,
+                longitude_deg=lon,
+                relative_altitude_m=-d,
+                speed_m_s=speed_m_s,
+                is_fly_through=False,
+                acceptance_radius_m=acceptance_radius_m,
+                **fields,
+            )
+        )
+    return items
+
+
+class StatusTexts(list):
+    """The STATUSTEXTs a GCS heard, in order, with MAVLink 2 chunks (id != 0, 50 characters each but the
+    last) joined into one text: call add(m) for every STATUSTEXT message."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._chunks: dict[int, str] = {}
+
+    def add(self, m) -> None:
+        if m.id == 0:
+            self.append(m.text)
+            return
+        self._chunks[m.id] = self._chunks.get(m.id, "") + m.text
+        if len(m.text) < 50:
+            self.append(self._chunks.pop(m.id))
+
+
 class PymavlinkGcs:
     """A raw pymavlink GCS (sysid 255, compid 190) on udpout:127.0.0.1:port, talking to system 1 comp 1.
 

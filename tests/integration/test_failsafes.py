@@ -25,7 +25,7 @@ from autopilot.gcs.personality import Mode, get_personality
 from bridge.geo import DEFAULT_ORIGIN
 from hil.fault_cli import send_fault
 from hil.stack import Stack, StackConfig
-from tests.integration.clients import PymavlinkGcs
+from tests.integration.clients import PymavlinkGcs, StatusTexts
 
 pytestmark = [pytest.mark.integration, pytest.mark.can, pytest.mark.reliability]
 
@@ -41,8 +41,7 @@ class Gcs(PymavlinkGcs):
 
     def __init__(self, port: int) -> None:
         super().__init__(port)
-        self.texts: list[str] = []
-        self._chunks: dict[int, str] = {}
+        self.texts = StatusTexts()
         self.hb = None
         self.sys = None
         self.beat = True
@@ -57,12 +56,7 @@ class Gcs(PymavlinkGcs):
             return None
         t = m.get_type()
         if t == "STATUSTEXT":
-            if m.id == 0:
-                self.texts.append(m.text)
-            else:
-                self._chunks[m.id] = self._chunks.get(m.id, "") + m.text
-                if len(m.text) < 50:
-                    self.texts.append(self._chunks.pop(m.id))
+            self.texts.add(m)
         elif t == "HEARTBEAT" and m.get_srcSystem() == 1 and m.type == M.MAV_TYPE_SUBMARINE:
             self.hb = m
         elif t == "SYS_STATUS":

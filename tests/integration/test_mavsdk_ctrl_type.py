@@ -16,9 +16,8 @@ import numpy as np
 import pytest
 
 from autopilot.control.registry import available_controllers
-from bridge.geo import DEFAULT_ORIGIN
 from hil.stack import Stack, StackConfig
-from tests.integration.clients import first_helper, mavsdk_autopilot
+from tests.integration.clients import first_helper, mavsdk_autopilot, ned_mission_items
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
@@ -45,7 +44,7 @@ async def fly(port: int, controller: str, waypoints) -> dict:
     from mavsdk.asyncio.plugins.mission import MissionAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-    from mavsdk.plugins.mission import MissionItem, MissionPlan
+    from mavsdk.plugins.mission import MissionPlan
 
     out: dict = {"t0": time.monotonic()}
     async with mavsdk_autopilot(port, timeout_s=30.0) as system:
@@ -61,19 +60,7 @@ async def fly(port: int, controller: str, waypoints) -> dict:
         await par.set_param_float("CTRL_TYPE", float(idx))
         out["ctrl_type"] = await par.get_param_float("CTRL_TYPE")
         await _first(tel.subscribe_health(), lambda h: h.is_local_position_ok, 30)
-        items = []
-        for n, e, d in waypoints:
-            lat, lon, _ = DEFAULT_ORIGIN.to_geodetic(n, e, 0.0)
-            items.append(
-                MissionItem(
-                    latitude_deg=lat,
-                    longitude_deg=lon,
-                    relative_altitude_m=-d,
-                    speed_m_s=0.4,
-                    is_fly_through=False,
-                    acceptance_radius_m=ACCEPT_M,
-                )
-            )
+        items = ned_mission_items(waypoints, 0.4, ACCEPT_M)
         out["t_health"] = time.monotonic()
         await mis.upload_mission(MissionPlan(items))
         await act.arm()

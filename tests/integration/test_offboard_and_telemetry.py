@@ -22,6 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.gcs.personality import PX4_AUTO_SUB, PX4_MAIN, px4_custom_mode
 from hil.stack import Stack, StackConfig
+from tests.integration.clients import StatusTexts
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
@@ -37,9 +38,8 @@ class Gcs:
     def __init__(self, port: int) -> None:
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, dialect="common")
         self.nvf: dict[str, list[float]] = {}
-        self.texts: list[str] = []
+        self.texts = StatusTexts()
         self.last: dict[str, object] = {}
-        self._chunks: dict[int, str] = {}
 
     def recv(self, timeout: float = 0.1):
         m = self.conn.recv_match(blocking=True, timeout=timeout)
@@ -51,12 +51,7 @@ class Gcs:
             name = m.name if isinstance(m.name, str) else m.name.decode()
             self.nvf.setdefault(name.rstrip("\x00"), []).append(float(m.value))
         elif t == "STATUSTEXT":  # MAVLink 2 chunks (id != 0) reassembled
-            if m.id == 0:
-                self.texts.append(m.text)
-            else:
-                self._chunks[m.id] = self._chunks.get(m.id, "") + m.text
-                if len(m.text) < 50:
-                    self.texts.append(self._chunks.pop(m.id))
+            self.texts.add(m)
         return m
 
     def wait(self, mtype: str, timeout: float = 20.0, cond=None):

@@ -19,7 +19,7 @@ import pytest
 
 from bridge.geo import DEFAULT_ORIGIN
 from hil.stack import Stack, StackConfig
-from tests.integration.clients import PymavlinkGcs, first_helper, mavsdk_autopilot
+from tests.integration.clients import PymavlinkGcs, first_helper, mavsdk_autopilot, ned_mission_items
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
@@ -49,7 +49,7 @@ async def fly(port: int, yaw_deg: float = math.nan) -> dict:
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission import MissionAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-    from mavsdk.plugins.mission import MissionItem, MissionPlan
+    from mavsdk.plugins.mission import MissionPlan
     from mavsdk.plugins.telemetry import FlightMode, LandedState
 
     out: dict = {}
@@ -66,20 +66,7 @@ async def fly(port: int, yaw_deg: float = math.nan) -> dict:
         out["in_air"] = await _first(tel.subscribe_in_air(), lambda a: a, 60)
         await _first(tel.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 60)
         out["alt_hold"] = (await _first(tel.subscribe_position())).relative_altitude_m
-        items = []
-        for n, e, d in WAYPOINTS_NED:
-            lat, lon, _ = DEFAULT_ORIGIN.to_geodetic(n, e, 0.0)
-            items.append(
-                MissionItem(
-                    latitude_deg=lat,
-                    longitude_deg=lon,
-                    relative_altitude_m=-d,
-                    speed_m_s=SPEED,
-                    is_fly_through=False,
-                    acceptance_radius_m=ACCEPT_M,
-                    yaw_deg=yaw_deg,
-                )
-            )
+        items = ned_mission_items(WAYPOINTS_NED, SPEED, ACCEPT_M, yaw_deg=yaw_deg)
         await mis.upload_mission(MissionPlan(items))
         await mis.start_mission()
         progress = await _first(mis.subscribe_mission_progress(), lambda p: p.current == p.total, 120)

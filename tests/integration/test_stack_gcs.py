@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from autopilot.gcs.esc_messages import decode_esc_status
 from bridge.geo import DEFAULT_ORIGIN
 from hil.stack import Stack, StackConfig
-from tests.integration.clients import MavProxy, PymavlinkGcs
+from tests.integration.clients import MavProxy, PymavlinkGcs, StatusTexts
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
@@ -36,18 +36,12 @@ class Gcs(PymavlinkGcs):
 
     def __init__(self, port: int) -> None:
         super().__init__(port)
-        self.texts: list[str] = []
-        self._chunks: dict[int, str] = {}
+        self.texts = StatusTexts()
 
     def recv(self, timeout: float = 0.2):
         m = self.conn.recv_match(blocking=True, timeout=timeout)
         if m is not None and m.get_type() == "STATUSTEXT":  # reassemble MAVLink 2 chunks (id != 0)
-            if m.id == 0:
-                self.texts.append(m.text)
-            else:
-                self._chunks[m.id] = self._chunks.get(m.id, "") + m.text
-                if len(m.text) < 50:
-                    self.texts.append(self._chunks.pop(m.id))
+            self.texts.add(m)
         return m
 
     def wait_text(self, *parts: str, timeout: float = 5.0) -> str:
