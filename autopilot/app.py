@@ -171,8 +171,9 @@ class AutopilotApp:
 
             self.can_port = DroneCanPort(config.bus, node_id=config.node_id, name="org.hilstack.autopilot")
             self.raw_pub = RawCommandPublisher(self.can_port)
-            # ESC telemetry only feeds the GCS (streams <= 5 Hz): each ESC's Status decoded at 5 Hz
-            self.esc_listener = EscStatusListener(self.can_port, decode_period_s=0.2)
+            # ESC telemetry feeds the GCS (streams <= 5 Hz) and the thruster failsafes (rpm against command):
+            # each ESC's Status decoded at most every 0.05 s (20 Hz, the ESCs' Status rate)
+            self.esc_listener = EscStatusListener(self.can_port, decode_period_s=0.05)
             # failsafe: every esc.Status counted per sending node (not decoded) and NodeStatus health
             self.node_monitor = NodeMonitor(self.can_port, query_info=False)
             self.can_port.subscribe(ESC_STATUS, self._on_esc_status_arrival, lazy=True)
@@ -405,6 +406,7 @@ class AutopilotApp:
                     node_health=None if node is None else node.health,
                     command=None if last is None or i >= len(last) else float(last[i]),
                     rpm=None if st is None else float(st.rpm),
+                    rpm_t=None if st is None else st.t,
                 )
             )
         return out

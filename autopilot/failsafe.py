@@ -20,6 +20,13 @@ ArduSub and PX4 (`FailsafeParams`, registered as GCS parameters by the app):
   surface if the rest cannot act on every DOF the full set could. ESC back -> full allocation.
 - thruster dead: its ESC reports (almost) no rpm while commanded for dead_after_s -> as a lost ESC; every
   dead_retry_s the thruster is given back on trial, declared back once it turns with its command.
+- thruster stuck: over stuck_window_s its command moved over at least stuck_cmd_span while its ESC's fresh
+  rpm samples (at least 3, turning, >= dead_rpm) stayed within stuck_rpm_tol, or every command was one way
+  (|c| >= dead_command) and every rpm the other (a reversible ESC's rpm has its command's sign), and this held
+  for stuck_confirm_s -> as a lost ESC (masked; its held thrust is left to the controllers' integral action).
+  Masked, it is commanded 0: once its rpm falls below dead_rpm for alive_after_s it follows its command
+  again and is given back. A thruster stuck at the very command it is given cannot be told from a healthy
+  one; it is found as soon as the command moves.
 - depth limit: depth > FS_DEPTH_MAX m (0 = off) -> surface.
 - geofence: FENCE_ENABLE and horizontal distance from home > FENCE_RADIUS m -> surface.
 - leak: NAMED_VALUE_INT "LEAK" = 1 on the HIL link -> FS_LEAK_ENABLE: 0 off, 1 warn, 2 surface.
@@ -106,6 +113,10 @@ class FailsafeParams:
     dead_after_s: float = 1.0  # ... for this long is dead (prop lost, motor stalled): masked like a lost ESC
     dead_retry_s: float = 5.0  # a dead thruster is given back to the allocator on trial after this long
     alive_after_s: float = 0.5  # a trial thruster turning with its command this long is declared back
+    stuck_window_s: float = 2.0  # a thruster whose command spans stuck_cmd_span within this window ...
+    stuck_cmd_span: float = 0.2  # ... (of the -1..1 command) ...
+    stuck_rpm_tol: float = 20.0  # ... while its rpm spans less than this (0.5 % of a T200 3800 rpm) ...
+    stuck_confirm_s: float = 1.0  # ... for this long (a healthy rpm catches up with a late command) is stuck
     depth_hysteresis_m: float = 0.5
     fence_hysteresis_m: float = 1.0
 
@@ -153,6 +164,7 @@ class EscObservation:
     node_health: int | None = None  # uavcan.protocol.NodeStatus health (0 OK .. 3 CRITICAL), None unknown
     command: float | None = None  # the normalised command last sent to it (-1..1)
     rpm: float | None = None  # esc.Status rpm of the newest decoded Status
+    rpm_t: float | None = None  # its arrival time (any clock): a new value marks a fresh rpm sample
 
 
 @dataclass
@@ -212,6 +224,12 @@ class FailsafeMonitor:
         self.thr_dead_at = [math.nan] * self.n
         self.thr_bad_since = [math.nan] * self.n
         self.thr_ok_since = [math.nan] * self.n
+        self.thr_stuck = [False] * self.n  # masked for not following its command
+        self.thr_quiet_since = [math.nan] * self.n  # stuck and masked: since when its rpm is ~0
+        self.thr_stuck_bad_since = [math.nan] * self.n
+        self._thr_cmds: list[deque[tuple[float, float]]] = [deque() for _ in range(self.n)]
+        self._thr_rpms: list[deque[tuple[float, float]]] = [deque() for _ in range(self.n)]  # fresh samples
+        self._thr_rpm_t: list[float | None] = [None] * self.n
         self._overruns: deque[tuple[float, int]] = deque()
         self.last = Decision(thrusters=np.ones(self.n, dtype=bool))
 
@@ -414,8 +432,11 @@ class FailsafeMonitor:
             elif e < 0:
                 d.texts.append((SEV_INFO, f"Failsafe cleared: ESC {i} back, full allocation"))
             dead = False if lost else self._thruster_dead(i, esc, t, d)
-            d.thrusters[i] = not (lost or dead)
-        if not d.thrusters.all() or any(self.active(f"thr{i}") for i in range(self.n)):
+            stuck = False if lost or dead else self._thruster_stuck(i, esc, t, d)
+            d.thrusters[i] = not (lost or dead or stuck)
+        if not d.thrusters.all() or any(
+            self.active(f"thr{i}") or self.active(f"stuck{i}") for i in range(self.n)
+        ):
             d.unhealthy |= S_MOTOR_OUTPUTS | S_PROPULSION
         ok = self._rank_ok(d.thrusters)
         e = self._edge("thrust_authority", not ok, t)
@@ -427,6 +448,68 @@ class FailsafeMonitor:
             surface("thrusters lost")
         elif e < 0:
             d.texts.append((SEV_INFO, "Failsafe cleared: thrust authority back"))
+
+    def _stuck_evidence(self, i: int, t: float) -> tuple[bool, float, float]:
+        """(command moved but rpm did not, command min, max) over the window of thruster i."""
+        p = self.params
+        cmds, rpms = self._thr_cmds[i], self._thr_rpms[i]
+        if len(rpms) < 3 or rpms[-1][0] - rpms[0][0] < 0.5 * p.stuck_window_s:
+            return False, 0.0, 0.0
+        if t - rpms[-1][0] > 0.5 * p.stuck_window_s:  # rpm not current
+            return False, 0.0, 0.0
+        c = [x for _, x in cmds]
+        r = [x for _, x in rpms]
+        turning = min(abs(x) for x in r) >= p.dead_rpm
+        moved = max(c) - min(c) >= p.stuck_cmd_span
+        still = turning and max(r) - min(r) < p.stuck_rpm_tol
+        # every command of the window one way (and real), every rpm the other: held from before a reversal
+        wrong_way = turning and (
+            (min(c) >= p.dead_command and max(r) < 0) or (max(c) <= -p.dead_command and min(r) > 0)
+        )
+        return (moved and still) or wrong_way, min(c), max(c)
+
+    def _thruster_stuck(self, i: int, esc: EscObservation, t: float, d: Decision) -> bool:
+        """True while thruster i is masked for not following its command (module docstring: stuck)."""
+        p = self.params
+        cmd, rpm = esc.command, esc.rpm
+        if cmd is None or rpm is None or not (math.isfinite(cmd) and math.isfinite(rpm)):
+            return self.thr_stuck[i]
+        cmds, rpms = self._thr_cmds[i], self._thr_rpms[i]
+        cmds.append((t, cmd))
+        if esc.rpm_t is not None and esc.rpm_t != self._thr_rpm_t[i]:
+            self._thr_rpm_t[i] = esc.rpm_t
+            rpms.append((t, rpm))
+        for q in (cmds, rpms):
+            while q and t - q[0][0] > p.stuck_window_s:
+                q.popleft()
+        if not self.thr_stuck[i]:
+            bad, lo, hi = self._stuck_evidence(i, t)
+            if not bad:
+                self.thr_stuck_bad_since[i] = math.nan
+            elif math.isnan(self.thr_stuck_bad_since[i]):
+                self.thr_stuck_bad_since[i] = t
+            elif t - self.thr_stuck_bad_since[i] >= p.stuck_confirm_s:
+                self.thr_stuck[i], self.thr_quiet_since[i] = True, math.nan
+                d.texts.append(
+                    (
+                        SEV_ERROR,
+                        f"Failsafe: thruster {i} stuck (rpm {rpm:.0f} while commanded "
+                        f"{lo:+.2f}..{hi:+.2f}), re-allocating",
+                    )
+                )
+        elif abs(rpm) < p.dead_rpm:  # masked: commanded 0, and now it follows
+            if math.isnan(self.thr_quiet_since[i]):
+                self.thr_quiet_since[i] = t
+            if t - self.thr_quiet_since[i] >= p.alive_after_s:
+                self.thr_stuck[i] = False
+                self.thr_stuck_bad_since[i] = math.nan
+                cmds.clear()
+                rpms.clear()
+                d.texts.append((SEV_INFO, f"Failsafe cleared: thruster {i} follows its command again"))
+        else:
+            self.thr_quiet_since[i] = math.nan
+        self._edge(f"stuck{i}", self.thr_stuck[i], t)
+        return self.thr_stuck[i]
 
     def _thruster_dead(self, i: int, esc: EscObservation, t: float, d: Decision) -> bool:
         """True while thruster i is masked for not turning (its ESC alive and commanded, rpm ~ 0)."""

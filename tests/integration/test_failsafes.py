@@ -458,6 +458,27 @@ def test_dead_thruster_detected_by_rpm_and_back(rig, reliability):
     )
 
 
+def test_stuck_thruster_detected_when_its_command_moves_and_back(rig, reliability):
+    gcs = rig.gcs
+    gcs.param_set("WPNAV_SPEED", 0.5)
+    upload(gcs, [wp(15.0, 0.0, DIVE_M, hold_s=600.0)])
+    gcs.command(M.MAV_CMD_MISSION_START, 0, 0)
+    gcs.until(lambda: gcs.wait("VFR_HUD").groundspeed > 0.3, 40, "cruise")
+    rig.fault({"target": "thruster", "mode": "stuck", "index": 0})  # holds its cruise thrust
+    gcs.set_mode(Mode.HOLD)  # braking moves every horizontal thruster's command
+    gcs.wait_text("thruster 0 stuck")
+    gcs.until(lambda: not gcs.health(S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS), 5, "motor outputs unhealthy")
+    rig.fault({"target": "thruster", "mode": "clear", "index": 0})
+    gcs.wait_text("thruster 0 follows its command again", timeout=30)
+    gcs.until(lambda: gcs.health(S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS), 5, "motor outputs healthy")
+    row(
+        reliability,
+        "thruster 0 stuck at its cruise thrust (its ESC reports the held rpm), then HOLD",
+        "command moves >= 0.2 in 1 s, rpm does not: mask, re-allocate, warn; back when it follows 0",
+        "'thruster 0 stuck' on braking -> re-allocated; repaired -> 'follows its command again'",
+    )
+
+
 def test_geofence_surfaces_and_a_wider_fence_clears(shared_rig, reliability):
     rig = shared_rig
     rig.reset(home=False)  # wherever the last test left it (the fence is drawn 1 m beyond)

@@ -204,6 +204,69 @@ def test_dead_thruster_masked_retried_and_back(mon):
     assert ds[-1].unhealthy & S_MOTOR_OUTPUTS == 0
 
 
+def _esc(t: float, cmd: float, rpm: float, fresh: bool = True) -> EscObservation:
+    """An ESC at command cmd reporting rpm; fresh False: the same decoded Status as before (rpm_t 0)."""
+    return EscObservation(t, 0, 0, cmd, rpm, rpm_t=t if fresh else 0.0)
+
+
+def _sweep(t: float) -> float:  # a command swinging 0.2..0.6 with a 2 s period
+    return 0.4 + 0.2 * math.sin(math.pi * t)
+
+
+def test_stuck_thruster_masked_while_its_command_moves_and_back_when_it_follows(mon):
+    healthy = run(mon, 0.0, 4.0, escs=lambda t: [_esc(t, _sweep(t), 3000.0 * _sweep(t))] * 8)
+    assert healthy[-1].thrusters.all() and not texts(healthy)
+
+    def one_stuck(t):
+        return [_esc(t, _sweep(t), 1200.0 if i == 5 else 3000.0 * _sweep(t)) for i in range(8)]
+
+    stuck = run(mon, 4.02, 8.0, escs=one_stuck)
+    assert not stuck[-1].thrusters[5] and stuck[-1].thrusters.sum() == 7
+    assert [x for x in texts(stuck) if "thruster 5 stuck (rpm 1200" in x]
+    assert stuck[-1].unhealthy & S_MOTOR_OUTPUTS
+
+    # masked, it is commanded 0: still at 1200 rpm it stays masked; once it stops, it is given back
+    def masked(rpm5):
+        return lambda t: [_esc(t, 0.0 if i == 5 else 0.3, rpm5 if i == 5 else 900.0) for i in range(8)]
+
+    held = run(mon, 8.02, 9.0, escs=masked(1200.0))
+    assert not held[-1].thrusters[5] and not [x for x in texts(held) if "thruster 5" in x]
+    back = run(mon, 9.02, 10.0, escs=masked(0.0))
+    assert "Failsafe cleared: thruster 5 follows its command again" in texts(back)
+    assert back[-1].thrusters.all() and back[-1].unhealthy & S_MOTOR_OUTPUTS == 0
+
+
+def test_stale_rpm_or_a_late_command_step_is_not_stuck(mon):
+    # the rpm of an undecoded (stale) Status repeats: no judgement without fresh samples
+    stale = run(mon, 0.0, 6.0, escs=lambda t: [_esc(t, _sweep(t), 1000.0, fresh=False)] * 8)
+    assert stale[-1].thrusters.all() and not texts(stale)
+
+    # a command step the rpm follows 0.3 s later (motor lag + CAN + decoding)
+    def step(t):
+        c = 0.2 if t < 8.0 else 0.6
+        r = 600.0 if t < 8.3 else 1800.0
+        return [_esc(t, c, r)] * 8
+
+    late = run(mon, 6.02, 12.0, escs=step)
+    assert late[-1].thrusters.all() and not texts(late)
+
+    # a reversal the rpm follows 0.3 s later is no stuck thruster either
+    def reverse(t):
+        return [_esc(t, 0.4 if t < 14.0 else -0.4, 1500.0 if t < 14.3 else -1500.0)] * 8
+
+    flip = run(mon, 12.02, 18.0, escs=reverse)
+    assert flip[-1].thrusters.all() and not texts(flip)
+
+
+def test_thruster_turning_against_its_command_is_stuck(mon):
+    def held(t):  # thruster 2 keeps -1222 rpm (its old command) while commanded +0.5
+        return [_esc(t, 0.5, -1222.0 if i == 2 else 1900.0) for i in range(8)]
+
+    ds = run(mon, 0.0, 4.0, escs=held)
+    assert not ds[-1].thrusters[2] and ds[-1].thrusters.sum() == 7
+    assert [x for x in texts(ds) if "thruster 2 stuck (rpm -1222 while commanded +0.50..+0.50)" in x]
+
+
 def test_small_commands_never_judge_a_thruster(mon):
     ds = run(mon, 0.0, 10.0, escs=lambda t: [EscObservation(t, 0, 0, 0.02, 0.0)] * 8)
     assert ds[-1].thrusters.all() and not texts(ds)
