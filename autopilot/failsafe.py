@@ -227,6 +227,7 @@ class FailsafeMonitor:
         self.thr_stuck = [False] * self.n  # masked for not following its command
         self.thr_quiet_since = [math.nan] * self.n  # stuck and masked: since when its rpm is ~0
         self.thr_stuck_bad_since = [math.nan] * self.n
+        self._dead_rpm_t: list[float | None] = [None] * self.n
         self._thr_cmds: list[deque[tuple[float, float]]] = [deque() for _ in range(self.n)]
         self._thr_rpms: list[deque[tuple[float, float]]] = [deque() for _ in range(self.n)]  # fresh samples
         self._thr_rpm_t: list[float | None] = [None] * self.n
@@ -516,7 +517,13 @@ class FailsafeMonitor:
         p = self.params
         cmd, rpm = esc.command, esc.rpm
         commanded = cmd is not None and rpm is not None and math.isfinite(cmd) and abs(cmd) >= p.dead_command
-        if commanded and abs(rpm) < p.dead_rpm:
+        # judge on fresh rpm samples only: a Status decoded long ago (its rpm_t unchanged) says nothing about
+        # the command given since (in a fast lockstep run a decoded Status can be a sim second old)
+        fresh = esc.rpm_t is None or esc.rpm_t != self._dead_rpm_t[i]
+        self._dead_rpm_t[i] = esc.rpm_t
+        if not fresh:
+            pass
+        elif commanded and abs(rpm) < p.dead_rpm:
             if math.isnan(self.thr_bad_since[i]):
                 self.thr_bad_since[i] = t
             self.thr_ok_since[i] = math.nan

@@ -258,6 +258,15 @@ def test_stale_rpm_or_a_late_command_step_is_not_stuck(mon):
     assert flip[-1].thrusters.all() and not texts(flip)
 
 
+def test_a_stale_zero_rpm_never_makes_a_thruster_dead(mon):
+    # the only decoded Status is from before the thrusters started (rpm 0, rpm_t unchanged since)
+    ds = run(mon, 0.0, 5.0, escs=lambda t: [_esc(t, 0.3, 0.0, fresh=False)] * 8)
+    assert ds[-1].thrusters.all() and not texts(ds)
+    # fresh samples of rpm 0 at a real command do
+    ds = run(mon, 5.02, 7.0, escs=lambda t: [_esc(t, 0.3, 0.0 if i == 1 else 900.0) for i in range(8)])
+    assert not ds[-1].thrusters[1] and [x for x in texts(ds) if "thruster 1 not turning" in x]
+
+
 def test_thruster_turning_against_its_command_is_stuck(mon):
     def held(t):  # thruster 2 keeps -1222 rpm (its old command) while commanded +0.5
         return [_esc(t, 0.5, -1222.0 if i == 2 else 1900.0) for i in range(8)]
