@@ -280,7 +280,9 @@ class NavigationEstimator:
                 self.P[i, 1, 1] = max(self.P[i, 1, 1], 1.0)
             if v is not None:  # velocity and accel bias too: a runaway state would reject every later fix
                 v_ned = quat_to_rot(self.q) @ v
-                for i in range(3):
+                # horizontally only: depth has the pressure sensor (50 Hz), so z cannot run away unseen, and
+                # resetting it on every re-anchor of a drifting vehicle would disturb depth control
+                for i in range(2):
                     self.x[i, 1:] = (v_ned[i], 0.0)
                     self.P[i, 1:, :] = 0.0
                     self.P[i, :, 1:] = 0.0
