@@ -111,6 +111,7 @@ class FailsafeParams:
     dead_command: float = 0.08  # a thruster commanded at least this much (|c|) ...
     dead_rpm: float = 40.0  # ... whose ESC reports less than this many rpm ...
     dead_after_s: float = 1.0  # ... for this long is dead (prop lost, motor stalled): masked like a lost ESC
+    dead_cmd_tau_s: float = 0.2  # the dead rule judges the command low-passed with this time constant (s)
     dead_retry_s: float = 5.0  # a dead thruster is given back to the allocator on trial after this long
     alive_after_s: float = 0.5  # a trial thruster turning with its command this long is declared back
     stuck_window_s: float = 2.0  # a thruster whose command spans stuck_cmd_span within this window ...
@@ -228,6 +229,8 @@ class FailsafeMonitor:
         self.thr_quiet_since = [math.nan] * self.n  # stuck and masked: since when its rpm is ~0
         self.thr_stuck_bad_since = [math.nan] * self.n
         self._dead_rpm_t: list[float | None] = [None] * self.n
+        self._cmd_lp = [math.nan] * self.n  # low-passed command per thruster (dead rule)
+        self._cmd_lp_t = [math.nan] * self.n
         self._thr_cmds: list[deque[tuple[float, float]]] = [deque() for _ in range(self.n)]
         self._thr_rpms: list[deque[tuple[float, float]]] = [deque() for _ in range(self.n)]  # fresh samples
         self._thr_rpm_t: list[float | None] = [None] * self.n
@@ -516,6 +519,16 @@ class FailsafeMonitor:
         """True while thruster i is masked for not turning (its ESC alive and commanded, rpm ~ 0)."""
         p = self.params
         cmd, rpm = esc.command, esc.rpm
+        if cmd is not None and math.isfinite(cmd):
+            # the command low-passed over the motor's lag (dead_cmd_tau_s): a command chattering about zero
+            # (an adaptive law at its gains' edge) leaves the rotor still although |c| is large each step
+            dt = t - self._cmd_lp_t[i] if math.isfinite(self._cmd_lp_t[i]) else 0.0
+            a = 1.0 if dt <= 0 else 1.0 - math.exp(-dt / p.dead_cmd_tau_s)
+            self._cmd_lp[i] = (
+                cmd if not math.isfinite(self._cmd_lp[i]) else self._cmd_lp[i] + a * (cmd - self._cmd_lp[i])
+            )
+            self._cmd_lp_t[i] = t
+            cmd = self._cmd_lp[i]
         commanded = cmd is not None and rpm is not None and math.isfinite(cmd) and abs(cmd) >= p.dead_command
         # judge on fresh rpm samples only: a Status decoded long ago (its rpm_t unchanged) says nothing about
         # the command given since (in a fast lockstep run a decoded Status can be a sim second old)

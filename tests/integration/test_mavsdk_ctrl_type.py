@@ -25,16 +25,17 @@ ACCEPT_M = 0.5
 FINE_NAV_AUV = str(Path(__file__).resolve().parents[2] / "hil/scenarios/vehicles/auv-6dof-fine-nav.toml")
 HORIZONTAL = [(1.0, 0.0, 0.3), (2.0, 0.0, 0.3)]  # NED m (north, east, depth)
 AUV = [(1.0, 0.0, 0.6), (1.0, 1.0, 0.6)]  # auv-6dof (B - W = 7 N): deeper, and a turn
-VERTICAL = [(0.0, 0.0, 0.3), (0.0, 0.0, 0.6)]  # ac-rov has vertical thrusters only (depth and pitch)
 CASES = [
     # controller, vehicle, control rate (Hz), waypoints
     ("pid", "bluerov2-heavy", 50.0, HORIZONTAL),
     ("dtac", "seed-uuv", 50.0, HORIZONTAL),
     ("backstepping", FINE_NAV_AUV, 100.0, AUV),
     ("pid_dob", FINE_NAV_AUV, 100.0, AUV),
-    ("l1", "ac-rov", 50.0, VERTICAL),
-    ("ansf", "ac-rov", 50.0, VERTICAL),
 ]
+# l1 and ansf (seed 002) are written for ac-rov, which has vertical thrusters only and is 0.95 N positively
+# buoyant: with no surface model in the simulator it floats out of the water (to -3.5 m) while MAVSDK connects,
+# and the run becomes unphysical and flaky. They fly through the HIL path in test_seed_reproductions.py;
+# a MAVSDK mission with them waits for a surface model (issue 5, still open).
 
 _first = first_helper(20.0)
 
