@@ -33,7 +33,7 @@ CASES = [
     ("pid_dob", FINE_NAV_AUV, 100.0, AUV),
 ]
 # l1 and ansf (seed 002) are written for ac-rov, which has vertical thrusters only and is 0.95 N positively
-# buoyant: with no surface model in the simulator it floats out of the water (to -3.5 m) while MAVSDK connects,
+# buoyant: with no surface model in the simulator it floats out of the water (-3.5 m) while MAVSDK connects,
 # and the run becomes unphysical and flaky. They fly through the HIL path in test_seed_reproductions.py;
 # a MAVSDK mission with them waits for a surface model (issue 5, still open).
 
