@@ -140,8 +140,8 @@ class HilClient:
         for i, c in enumerate(controls[:16]):
             c = float(c)
             vals[i] = 0.0 if not math.isfinite(c) else max(-1.0, min(1.0, c))
-        msg = mavlink2.MAVLink_hil_actuator_controls_message(int(time_usec), vals, mode, flags)
-        self._send(self.codec.encode(msg))
+        args = (int(time_usec), vals, mode, flags)
+        self._send(self.codec.encode_args(mavlink2.MAVLink_hil_actuator_controls_message, args))
 
     def _send(self, buf: bytes) -> None:
         if self.sock is None:

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from bridge.mavlink_fast import FastEncoder, split_fast
+
 __all__ = [
     "Endpoint",
     "MavCodec",
@@ -85,6 +87,7 @@ class MavCodec:
 
     def __post_init__(self) -> None:
         self._tx = mavlink2.MAVLink(None, self.src_system, self.src_component)
+        self._fast = FastEncoder(self._tx)
         self.reset_parser()
 
     def reset_parser(self) -> None:
@@ -95,11 +98,26 @@ class MavCodec:
         """Pack one message as a MAVLink 2 frame (advances this codec's sequence number)."""
         return bytes(msg.pack(self._tx))
 
+    def encode_args(self, cls: type, args: tuple | list) -> bytes:
+        """``encode(cls(*args))`` without building the message: the fast path (bridge.mavlink_fast) for the
+        HIL link's types, byte-identical; pymavlink for any other type."""
+        if FastEncoder.supports(cls):
+            return self._fast.encode(cls, args)
+        return self.encode(cls(*args))
+
     def decode(self, data: bytes) -> list[mavlink2.MAVLink_message]:
         """Feed bytes; return the complete, CRC-valid messages of known ids. Junk is counted, never raised."""
         out: list[mavlink2.MAVLink_message] = []
+        data = bytes(data)
+        if self._rx.buf_len() == 0:  # pymavlink holds no partial frame: whole frames first, fast
+            fast, used = split_fast(data)
+            self.counters.messages += len(fast)
+            out.extend(fast)
+            data = data[used:]
+            if not data:
+                return out
         try:
-            msgs = self._rx.parse_buffer(bytes(data)) or []
+            msgs = self._rx.parse_buffer(data) or []
         except Exception:  # pymavlink raises on some corrupt headers despite robust_parsing
             self.counters.bad_bytes += len(data)
             self.counters.bad_frames += 1

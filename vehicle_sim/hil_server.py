@@ -67,9 +67,9 @@ def _u16(x: float, unknown: int = 65535) -> int:
 
 
 # --------------------------------------------------------------------------------------------- builders
-def hil_sensor_msg(
+def hil_sensor_args(
     t_us: int, imu: ImuSample, pressure: PressureSample | None, pressure_fresh: bool, pspec: PressureSpec
-) -> mavlink2.MAVLink_hil_sensor_message:
+) -> tuple:
     """HIL_SENSOR at ``t_us``. ``pressure`` is the latest pressure sample (sent with its bits only if fresh).
 
     Units: m/s^2, rad/s, gauss, abs_pressure hPa, pressure_alt m (water: -depth from the pressure; air: the
@@ -84,7 +84,7 @@ def hil_sensor_msg(
         if pressure_fresh:
             bits |= BARO_BITS
     a, w, m = imu.accel, imu.gyro, imu.mag
-    return mavlink2.MAVLink_hil_sensor_message(
+    return (
         int(t_us),
         float(a[0]),
         float(a[1]),
@@ -104,9 +104,21 @@ def hil_sensor_msg(
     )
 
 
-def leak_msg(t_us: int, leak: bool) -> mavlink2.MAVLink_named_value_int_message:
+def hil_sensor_msg(
+    t_us: int, imu: ImuSample, pressure: PressureSample | None, pressure_fresh: bool, pspec: PressureSpec
+) -> mavlink2.MAVLink_hil_sensor_message:
+    """The message of ``hil_sensor_args`` (same arguments)."""
+    return mavlink2.MAVLink_hil_sensor_message(*hil_sensor_args(t_us, imu, pressure, pressure_fresh, pspec))
+
+
+def leak_args(t_us: int, leak: bool) -> tuple:
     """NAMED_VALUE_INT "LEAK" = 1 (leak detected) or 0; time_boot_ms = sim time."""
-    return mavlink2.MAVLink_named_value_int_message(int(t_us // 1000) & 0xFFFFFFFF, b"LEAK", int(bool(leak)))
+    return (int(t_us // 1000) & 0xFFFFFFFF, b"LEAK", int(bool(leak)))
+
+
+def leak_msg(t_us: int, leak: bool) -> mavlink2.MAVLink_named_value_int_message:
+    """The message of ``leak_args`` (same arguments)."""
+    return mavlink2.MAVLink_named_value_int_message(*leak_args(t_us, leak))
 
 
 def _upper_tri_diag(diag: np.ndarray) -> list[float]:
@@ -121,12 +133,12 @@ def _upper_tri_diag(diag: np.ndarray) -> list[float]:
     return out
 
 
-def odometry_msg(fix: NavFixSample) -> mavlink2.MAVLink_odometry_message:
+def odometry_args(fix: NavFixSample) -> tuple:
     """ODOMETRY of the navigation fix: position NED (m), q body FRD -> NED, velocity and rates body FRD."""
     pos_var = np.concatenate([fix.position_std**2, np.full(3, fix.attitude_std**2)])
     vel_var = np.concatenate([np.full(3, fix.velocity_std**2), np.full(3, fix.rate_std**2)])
     p, v, w = fix.position_ned, fix.velocity_body, fix.rates_body
-    return mavlink2.MAVLink_odometry_message(
+    return (
         round(fix.t_s * 1e6),
         _F.MAV_FRAME_LOCAL_NED,
         _F.MAV_FRAME_BODY_FRD,
@@ -148,14 +160,19 @@ def odometry_msg(fix: NavFixSample) -> mavlink2.MAVLink_odometry_message:
     )
 
 
-def hil_gps_msg(gps: GpsSample, origin: GeoOrigin) -> mavlink2.MAVLink_hil_gps_message:
+def odometry_msg(fix: NavFixSample) -> mavlink2.MAVLink_odometry_message:
+    """The message of ``odometry_args`` (same arguments)."""
+    return mavlink2.MAVLink_odometry_message(*odometry_args(fix))
+
+
+def hil_gps_args(gps: GpsSample, origin: GeoOrigin) -> tuple:
     """HIL_GPS: 3D fix, lat/lon degE7, alt mm AMSL (-depth), eph/epv and velocities in cm(/s), cog cdeg."""
     n, e, d = (float(x) for x in gps.position_ned)
     lat, lon, alt = origin.to_geodetic(n, e, d)
     vn, ve, vd = (float(x) for x in gps.velocity_ned)
     speed = math.hypot(vn, ve)
     cog = _u16((math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0) if speed > 0.05 else 65535
-    return mavlink2.MAVLink_hil_gps_message(
+    return (
         round(gps.t_s * 1e6),
         3,
         round(lat * 1e7),
@@ -174,16 +191,22 @@ def hil_gps_msg(gps: GpsSample, origin: GeoOrigin) -> mavlink2.MAVLink_hil_gps_m
     )
 
 
-def scaled_pressure_msg(p: PressureSample) -> mavlink2.MAVLink_scaled_pressure_message:
+def hil_gps_msg(gps: GpsSample, origin: GeoOrigin) -> mavlink2.MAVLink_hil_gps_message:
+    """The message of ``hil_gps_args`` (same arguments)."""
+    return mavlink2.MAVLink_hil_gps_message(*hil_gps_args(gps, origin))
+
+
+def scaled_pressure_args(p: PressureSample) -> tuple:
     """SCALED_PRESSURE: press_abs hPa, temperature cdegC, time_boot_ms = sim time."""
-    return mavlink2.MAVLink_scaled_pressure_message(
-        int(p.t_s * 1000.0), p.abs_pressure_pa / 100.0, 0.0, _i16(p.temperature_c * 100.0), 0
-    )
+    return (int(p.t_s * 1000.0), p.abs_pressure_pa / 100.0, 0.0, _i16(p.temperature_c * 100.0), 0)
 
 
-def hil_state_quaternion_msg(
-    truth: Truth, origin: GeoOrigin, g: float = G_STANDARD
-) -> mavlink2.MAVLink_hil_state_quaternion_message:
+def scaled_pressure_msg(p: PressureSample) -> mavlink2.MAVLink_scaled_pressure_message:
+    """The message of ``scaled_pressure_args`` (same arguments)."""
+    return mavlink2.MAVLink_scaled_pressure_message(*scaled_pressure_args(p))
+
+
+def hil_state_quaternion_args(truth: Truth, origin: GeoOrigin, g: float = G_STANDARD) -> tuple:
     """HIL_STATE_QUATERNION (truth): q body->NED, body rates rad/s, lat/lon degE7, alt mm, v NED cm/s,
     specific force mG (body FRD)."""
     n, e, d = (float(x) for x in truth.p_ned)
@@ -191,7 +214,7 @@ def hil_state_quaternion_msg(
     v = truth.v_ned
     f_mg = truth.specific_force_body / g * 1000.0
     w = truth.nu[3:6]
-    return mavlink2.MAVLink_hil_state_quaternion_message(
+    return (
         round(truth.t_s * 1e6),
         [float(x) for x in truth.q_wxyz],
         float(w[0]),
@@ -209,6 +232,13 @@ def hil_state_quaternion_msg(
         _i16(f_mg[1]),
         _i16(f_mg[2]),
     )
+
+
+def hil_state_quaternion_msg(
+    truth: Truth, origin: GeoOrigin, g: float = G_STANDARD
+) -> mavlink2.MAVLink_hil_state_quaternion_message:
+    """The message of ``hil_state_quaternion_args`` (same arguments)."""
+    return mavlink2.MAVLink_hil_state_quaternion_message(*hil_state_quaternion_args(truth, origin, g))
 
 
 # --------------------------------------------------------------------------------------------- inbound
@@ -330,12 +360,14 @@ class HilServer:
 
     # -- outbound
     def _send(self, msgs: list, hold: bool = False) -> bool:
+        """msgs: (message class, constructor args) pairs, framed by the codec's fast path."""
         if not self._server.connected:
             self._held.clear()
             self._held_count = 0
             return False
         if msgs:
-            self._held.append(b"".join(self._codec.encode(m) for m in msgs))
+            enc = self._codec.encode_args
+            self._held.extend([enc(cls, args) for cls, args in msgs])
             self._held_count += len(msgs)
         if hold or not self._held:
             return bool(msgs)
@@ -354,26 +386,29 @@ class HilServer:
         several ticks: lockstep_every > 1, where nobody waits for the held ticks)."""
         msgs: list = []
         if frame.navfix is not None:
-            msgs.append(odometry_msg(frame.navfix))
+            msgs.append((_F.MAVLink_odometry_message, odometry_args(frame.navfix)))
         if frame.gps is not None:
-            msgs.append(hil_gps_msg(frame.gps, self.origin))
+            msgs.append((_F.MAVLink_hil_gps_message, hil_gps_args(frame.gps, self.origin)))
         if frame.pressure is not None:
             self._last_pressure = frame.pressure
-            msgs.append(scaled_pressure_msg(frame.pressure))
+            msgs.append((_F.MAVLink_scaled_pressure_message, scaled_pressure_args(frame.pressure)))
         if truth is not None:
-            msgs.append(hil_state_quaternion_msg(truth, self.origin))
+            msgs.append(
+                (_F.MAVLink_hil_state_quaternion_message, hil_state_quaternion_args(truth, self.origin))
+            )
         if frame.imu is not None and self._server.connected:
             last = self._leak_sent
             if last is None or last[1] != self.leak or frame.t_us - last[0] >= LEAK_PERIOD_US:
-                msgs.append(leak_msg(frame.t_us, self.leak))
+                msgs.append((_F.MAVLink_named_value_int_message, leak_args(frame.t_us, self.leak)))
                 self._leak_sent = (frame.t_us, self.leak)
         if frame.imu is not None:
-            msgs.append(
-                hil_sensor_msg(
-                    frame.t_us, frame.imu, self._last_pressure, frame.pressure is not None, self.pressure_spec
-                )
-            )
+            msgs.append((_F.MAVLink_hil_sensor_message, self._sensor_args(frame)))
         return self._send(msgs, hold)
+
+    def _sensor_args(self, frame: SensorFrame) -> tuple:
+        return hil_sensor_args(
+            frame.t_us, frame.imu, self._last_pressure, frame.pressure is not None, self.pressure_spec
+        )
 
     def flush(self) -> bool:
         """Send what ``hold`` queued (end of a run). Returns False when nothing was sent."""
@@ -383,13 +418,7 @@ class HilServer:
         """Re-send the HIL_SENSOR of ``frame`` (lockstep: for a client that connected while we waited)."""
         if frame.imu is None:
             return False
-        return self._send(
-            [
-                hil_sensor_msg(
-                    frame.t_us, frame.imu, self._last_pressure, frame.pressure is not None, self.pressure_spec
-                )
-            ]
-        )
+        return self._send([(_F.MAVLink_hil_sensor_message, self._sensor_args(frame))])
 
     def fds(self) -> list:
         """The sockets to select on for inbound traffic (listening socket and the client, or the UDP one)."""

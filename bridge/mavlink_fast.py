@@ -1,0 +1,179 @@
+"""Fast MAVLink 2 encode/decode for the HIL link's hot messages, byte-identical to pymavlink.
+
+pymavlink builds a message object, a header object and several bytearrays per frame; at a few hundred frames
+per simulated second that is a large share of a lockstep run's CPU. Here each message type gets a plan
+derived once from pymavlink's own generated metadata (``ordered_fieldnames``, ``array_lengths``,
+``orders``, ``lengths``, ``unpacker``, ``crc_extra``) and pymavlink's own CRC (``x25crc`` /
+CRC-16/MCRF4XX with crc_extra):
+
+- ``FastEncoder.encode(cls, args)``: constructor-order field values -> one MAVLink 2 frame (unsigned,
+  trailing payload zeros truncated as pymavlink does, the sequence number of the pymavlink MAVLink object
+  it is given, which pymavlink's ``pack`` does not advance either).
+- ``split_fast(data)``: leading complete, unsigned, CRC-valid v2 frames of the types in FAST_TYPES decoded
+  into real pymavlink message objects (same fields, header, ``_msgbuf``, ``_payload``, ``_crc``); it stops
+  at the first byte it does not handle and returns the offset, and the caller gives the rest to pymavlink
+  (junk, CRC failures, signing, other ids, partial frames: all counted by pymavlink's robust parser).
+
+tests/unit/test_mavlink_fast.py proves both against pymavlink's encoder and decoder for every type here.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+__all__ = ["FAST_TYPES", "FastEncoder", "split_fast"]
+
+_MAGIC_V2 = 0xFD
+_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid lo16, hi8
+_HDR_LEN = 10
+_CRC = struct.Struct("<H")
+
+#: the message types of the HIL link (simulator <-> autopilot), the only ones with a fast path
+FAST_TYPES: tuple[type, ...] = (
+    mavlink2.MAVLink_hil_sensor_message,
+    mavlink2.MAVLink_hil_state_quaternion_message,
+    mavlink2.MAVLink_odometry_message,
+    mavlink2.MAVLink_hil_gps_message,
+    mavlink2.MAVLink_scaled_pressure_message,
+    mavlink2.MAVLink_named_value_int_message,
+    mavlink2.MAVLink_hil_actuator_controls_message,
+    mavlink2.MAVLink_heartbeat_message,
+)
+
+
+def _crc16(buf: bytes, crc_extra: int) -> int:
+    """pymavlink's CRC of a frame (bytes after the magic up to the CRC), with crc_extra."""
+    c = mavlink2.x25crc(buf)
+    c.accumulate(bytes((crc_extra,)))
+    return c.crc
+
+
+@dataclass(frozen=True)
+class _Plan:
+    cls: type
+    msgid: int
+    crc_extra: int
+    unpacker: struct.Struct
+    wire: tuple[tuple[int, bool], ...]  # per wire field: (constructor index, expand as array?)
+    fields: tuple[tuple[int, int, bool], ...]  # per constructor field: (flat index, array length, bytes?)
+    flat: bool  # no arrays: constructor field i is flat value fields[i][0]
+
+
+def _plan(cls: type) -> _Plan:
+    names = list(cls.fieldnames)
+    wire = []
+    for j, name in enumerate(cls.ordered_fieldnames):
+        k = names.index(name)
+        wire.append((k, cls.array_lengths[j] > 0 and cls.fieldtypes[k] != "char"))
+    # decode: pymavlink's own reordering (MAVLink.decode), precomputed
+    sample = cls.unpacker.unpack(bytes(cls.unpacker.size))
+    len_map, order_map = cls.lengths, cls.orders
+    fields = []
+    for i in range(len(order_map)):
+        order = order_map[i]
+        tip = sum(len_map[:order])
+        is_bytes = isinstance(sample[tip], bytes)
+        length = len_map[order] if len_map[order] != 1 and not is_bytes else 0
+        fields.append((tip, length, is_bytes))
+    return _Plan(
+        cls,
+        cls.id,
+        cls.crc_extra,
+        cls.unpacker,
+        tuple(wire),
+        tuple(fields),
+        sum(len_map) == len(len_map),
+    )
+
+
+_PLANS: dict[int, _Plan] = {}
+_BY_CLASS: dict[type, _Plan] = {}
+for _c in FAST_TYPES:
+    _p = _plan(_c)
+    _PLANS[_p.msgid] = _p
+    _BY_CLASS[_c] = _p
+
+
+class FastEncoder:
+    """Frames messages of FAST_TYPES for one pymavlink MAVLink sender (its sysid, compid and seq)."""
+
+    def __init__(self, mav: mavlink2.MAVLink) -> None:
+        self.mav = mav
+
+    @staticmethod
+    def supports(cls: type) -> bool:
+        return cls in _BY_CLASS
+
+    def encode(self, cls: type, args: tuple | list) -> bytes:
+        """One MAVLink 2 frame of ``cls(*args)``, byte-identical to ``cls(*args).pack(mav)``.
+
+        args: constructor-order values (trailing extension fields may be left out: they default to 0,
+        as in pymavlink's constructors)."""
+        p = _BY_CLASS[cls]
+        flat: list = []
+        n = len(args)
+        for k, expand in p.wire:
+            v = args[k] if k < n else 0
+            if expand:
+                flat.extend(v)
+            else:
+                flat.append(v)
+        payload = p.unpacker.pack(*flat)
+        plen = len(payload)
+        while plen > 1 and payload[plen - 1] == 0:  # MAVLink 2: trailing zeros are not sent
+            plen -= 1
+        mav = self.mav
+        msgid = p.msgid
+        head = _HEADER.pack(
+            _MAGIC_V2, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF, msgid >> 16
+        )
+        body = head + payload[:plen]
+        return body + _CRC.pack(_crc16(body[1:], p.crc_extra))
+
+
+def split_fast(data: bytes) -> tuple[list, int]:
+    """Decode the leading frames of ``data`` that the fast path handles. Returns (messages, bytes used).
+
+    Stops (without consuming) at anything else: a byte that is not a v2 magic, a signed or incompatible
+    frame, an id outside FAST_TYPES, a payload longer than the type's, a partial frame, a CRC failure."""
+    out: list = []
+    i, n = 0, len(data)
+    plans = _PLANS
+    while i + _HDR_LEN + 2 <= n:
+        if data[i] != _MAGIC_V2 or data[i + 2] != 0:
+            break
+        mlen = data[i + 1]
+        end = i + _HDR_LEN + mlen + 2
+        if end > n:
+            break
+        p = plans.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
+        if p is None or mlen > p.unpacker.size:
+            break
+        crc = data[end - 2] | (data[end - 1] << 8)
+        if crc != _crc16(data[i + 1 : end - 2], p.crc_extra):
+            break
+        payload = data[i + _HDR_LEN : end - 2]
+        t = p.unpacker.unpack(payload + bytes(p.unpacker.size - mlen))
+        if p.flat:
+            args = [t[tip] for tip, _l, _b in p.fields]
+        else:
+            args = []
+            for tip, length, _b in p.fields:
+                args.append(list(t[tip : tip + length]) if length else t[tip])
+        for j, (_t, _l, is_bytes) in enumerate(p.fields):
+            if is_bytes:
+                args[j] = args[j].rstrip(b"\x00")
+        m = p.cls(*args)
+        m._signed = False
+        m._msgbuf = bytearray(data[i:end])
+        m._payload = bytearray(data[i + 6 : end - 2])  # as pymavlink: msgbuf[6:-2]
+        m._crc = crc
+        m._header = mavlink2.MAVLink_header(
+            p.msgid, 0, data[i + 3], mlen, data[i + 4], data[i + 5], data[i + 6]
+        )
+        out.append(m)
+        i = end
+    return out, i
