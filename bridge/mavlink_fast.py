@@ -19,6 +19,7 @@ tests/unit/test_mavlink_fast.py proves both against pymavlink's encoder and deco
 
 from __future__ import annotations
 
+import operator
 import struct
 from dataclasses import dataclass
 
@@ -44,8 +45,13 @@ FAST_TYPES: tuple[type, ...] = (
 )
 
 
+_MCRF4XX = getattr(mavlink2, "mcrf4xx", None)  # what pymavlink's x25crc calls when fastcrc is installed
+
+
 def _crc16(buf: bytes, crc_extra: int) -> int:
     """pymavlink's CRC of a frame (bytes after the magic up to the CRC), with crc_extra."""
+    if _MCRF4XX is not None:
+        return _MCRF4XX(buf + bytes((crc_extra,)))
     c = mavlink2.x25crc(buf)
     c.accumulate(bytes((crc_extra,)))
     return c.crc
@@ -60,6 +66,10 @@ class _Plan:
     wire: tuple[tuple[int, bool], ...]  # per wire field: (constructor index, expand as array?)
     fields: tuple[tuple[int, int, bool], ...]  # per constructor field: (flat index, array length, bytes?)
     flat: bool  # no arrays: constructor field i is flat value fields[i][0]
+    n_args: int  # constructor fields
+    wire_of_args: operator.itemgetter | None  # flat messages: constructor values -> wire order
+    args_of_wire: operator.itemgetter | None  # flat messages: unpacked values -> constructor order
+    text_fields: tuple[int, ...]  # constructor indices of char[] fields (NUL-stripped on decode)
 
 
 def _plan(cls: type) -> _Plan:
@@ -78,6 +88,7 @@ def _plan(cls: type) -> _Plan:
         is_bytes = isinstance(sample[tip], bytes)
         length = len_map[order] if len_map[order] != 1 and not is_bytes else 0
         fields.append((tip, length, is_bytes))
+    flat = sum(len_map) == len(len_map) and not any(expand for _k, expand in wire)
     return _Plan(
         cls,
         cls.id,
@@ -85,7 +96,11 @@ def _plan(cls: type) -> _Plan:
         cls.unpacker,
         tuple(wire),
         tuple(fields),
-        sum(len_map) == len(len_map),
+        flat,
+        len(names),
+        operator.itemgetter(*(k for k, _e in wire)) if flat and len(wire) > 1 else None,
+        operator.itemgetter(*(tip for tip, _l, _b in fields)) if flat and len(fields) > 1 else None,
+        tuple(i for i, (_t, _l, is_bytes) in enumerate(fields) if is_bytes),
     )
 
 
@@ -113,15 +128,20 @@ class FastEncoder:
         args: constructor-order values (trailing extension fields may be left out: they default to 0,
         as in pymavlink's constructors)."""
         p = _BY_CLASS[cls]
-        flat: list = []
         n = len(args)
-        for k, expand in p.wire:
-            v = args[k] if k < n else 0
-            if expand:
-                flat.extend(v)
-            else:
-                flat.append(v)
-        payload = p.unpacker.pack(*flat)
+        if p.wire_of_args is not None:
+            if n < p.n_args:
+                args = tuple(args) + (0,) * (p.n_args - n)
+            payload = p.unpacker.pack(*p.wire_of_args(args))
+        else:
+            flat: list = []
+            for k, expand in p.wire:
+                v = args[k] if k < n else 0
+                if expand:
+                    flat.extend(v)
+                else:
+                    flat.append(v)
+            payload = p.unpacker.pack(*flat)
         plen = len(payload)
         while plen > 1 and payload[plen - 1] == 0:  # MAVLink 2: trailing zeros are not sent
             plen -= 1
@@ -157,15 +177,12 @@ def split_fast(data: bytes) -> tuple[list, int]:
             break
         payload = data[i + _HDR_LEN : end - 2]
         t = p.unpacker.unpack(payload + bytes(p.unpacker.size - mlen))
-        if p.flat:
-            args = [t[tip] for tip, _l, _b in p.fields]
+        if p.args_of_wire is not None:
+            args = list(p.args_of_wire(t))
         else:
-            args = []
-            for tip, length, _b in p.fields:
-                args.append(list(t[tip : tip + length]) if length else t[tip])
-        for j, (_t, _l, is_bytes) in enumerate(p.fields):
-            if is_bytes:
-                args[j] = args[j].rstrip(b"\x00")
+            args = [list(t[tip : tip + length]) if length else t[tip] for tip, length, _b in p.fields]
+        for j in p.text_fields:
+            args[j] = args[j].rstrip(b"\x00")
         m = p.cls(*args)
         m._signed = False
         m._msgbuf = bytearray(data[i:end])
