@@ -303,3 +303,70 @@ def test_esc_telemetry_is_finite_and_monotone_in_force():
     assert np.all(np.isfinite(np.concatenate([rpm, volt, amp, temp, pct])))
     assert amp[0] == 0.0 < amp[1] < amp[2]
     assert volt[0] < 16.0 and rpm[2] == PowerModel().rpm_max and pct[1] == 50.0
+
+
+def test_send_frame_fast_path_bytes_equal_pymavlink_of_the_builders():
+    """HilServer frames its messages with bridge.mavlink_fast: the bytes of a real core's frames equal
+    pymavlink's encoding of the same builders' messages (every sensor type, truth, the leak probe)."""
+    from bridge.geo import DEFAULT_ORIGIN
+    from vehicle_sim.dynamics import Plant
+    from vehicle_sim.hil_server import (
+        hil_gps_args,
+        hil_gps_msg,
+        hil_sensor_args,
+        hil_sensor_msg,
+        hil_state_quaternion_args,
+        hil_state_quaternion_msg,
+        leak_args,
+        leak_msg,
+        odometry_args,
+        odometry_msg,
+        scaled_pressure_args,
+        scaled_pressure_msg,
+    )
+    from vehicle_sim.sensors import PressureSpec
+    from vehicle_sim.vehicle import load_vehicle
+
+    veh = load_vehicle("bluerov2-heavy")
+    plant = Plant(veh)
+    plant.reset(eta0=[1.0, -2.0, 0.0, 0.1, -0.05, 0.7])  # at the surface: GPS fixes too
+    core = SimulatorCore(plant, SensorSuite(seed=3), len(veh.thrusters))
+    fast, ref = MavCodec(1, 51), MavCodec(1, 51)
+    seen, last_p, pspec = set(), None, PressureSpec()
+    for k in range(600):
+        frame, truth, _ = core.sense()
+        pairs = [
+            (
+                hil_state_quaternion_args(truth, DEFAULT_ORIGIN),
+                hil_state_quaternion_msg(truth, DEFAULT_ORIGIN),
+            )
+        ]
+        pairs.append((leak_args(frame.t_us, k % 2 == 0), leak_msg(frame.t_us, k % 2 == 0)))
+        if frame.navfix is not None:
+            pairs.append((odometry_args(frame.navfix), odometry_msg(frame.navfix)))
+        if frame.gps is not None:
+            pairs.append((hil_gps_args(frame.gps, DEFAULT_ORIGIN), hil_gps_msg(frame.gps, DEFAULT_ORIGIN)))
+        if frame.pressure is not None:
+            last_p = frame.pressure
+            pairs.append((scaled_pressure_args(frame.pressure), scaled_pressure_msg(frame.pressure)))
+        if frame.imu is not None:
+            fresh = frame.pressure is not None
+            pairs.append(
+                (
+                    hil_sensor_args(frame.t_us, frame.imu, last_p, fresh, pspec),
+                    hil_sensor_msg(frame.t_us, frame.imu, last_p, fresh, pspec),
+                )
+            )
+        for args, msg in pairs:
+            assert fast.encode_args(type(msg), args) == ref.encode(msg)
+            seen.add(msg.get_type())
+        core.set_commands(np.full(core.n, 0.3))
+        core.advance()
+    assert seen == {
+        "HIL_STATE_QUATERNION",
+        "NAMED_VALUE_INT",
+        "ODOMETRY",
+        "HIL_GPS",
+        "SCALED_PRESSURE",
+        "HIL_SENSOR",
+    }
