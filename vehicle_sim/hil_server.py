@@ -264,12 +264,15 @@ def validate_controls(msg, n: int) -> tuple[ActuatorControls | None, str]:
         flags, mode = int(msg.flags), int(msg.mode)
     except (TypeError, ValueError, AttributeError):
         return None, "malformed"
-    if raw.shape != (MAX_CONTROLS,) or not np.all(np.isfinite(raw)):
+    # plain-Python checks on 16 floats: a few us instead of numpy reductions' ~20 us (50 Hz in lockstep)
+    vals = raw.tolist() if raw.ndim == 1 else None
+    if vals is None or len(vals) != MAX_CONTROLS or not all(map(math.isfinite, vals)):
         return None, "non-finite"
-    c = raw[:n]
-    if np.any(np.abs(c) > 1.0 + CONTROL_TOLERANCE):
+    limit = 1.0 + CONTROL_TOLERANCE
+    if any(abs(x) > limit for x in vals[:n]):
         return None, "out-of-range"
-    return ActuatorControls(t, np.clip(c, -1.0, 1.0), flags, mode), ""
+    c = np.minimum(np.maximum(raw[:n], -1.0), 1.0)  # = np.clip for finite values
+    return ActuatorControls(t, c, flags, mode), ""
 
 
 @dataclass

@@ -370,3 +370,25 @@ def test_send_frame_fast_path_bytes_equal_pymavlink_of_the_builders():
         "SCALED_PRESSURE",
         "HIL_SENSOR",
     }
+
+
+def test_validate_controls_equals_the_numpy_rule_on_random_inputs():
+    """The plain-Python checks give what the numpy rule gives: NaN/inf anywhere -> non-finite, the first n
+    beyond 1 + tolerance -> out-of-range, else the first n clipped to [-1, 1] as float64."""
+    import random
+
+    rng = random.Random(7)
+    for _ in range(3000):
+        v = [
+            rng.choice([rng.uniform(-1.2, 1.2), 1.0 + 5e-7, -1.0 - 5e-7, np.nan, np.inf, 0.0])
+            for _ in range(16)
+        ]
+        got, why = validate_controls(controls_msg(v), 8)
+        raw = np.asarray(v, dtype=float)
+        if not np.all(np.isfinite(raw)):
+            assert (got, why) == (None, "non-finite")
+        elif np.any(np.abs(raw[:8]) > 1.0 + 1e-6):
+            assert (got, why) == (None, "out-of-range")
+        else:
+            assert why == "" and got.controls.dtype == np.float64
+            np.testing.assert_array_equal(got.controls, np.clip(raw[:8], -1.0, 1.0))
