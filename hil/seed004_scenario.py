@@ -331,12 +331,9 @@ def main_run(name: str, path: str, out: Path | None) -> int:
         sc = load_delivery(name)
     except ScenarioError as e:
         raise UserError(str(e)) from None
-    if path != "inprocess":
-        raise UserError(
-            f"{sc.name}: only --path inprocess runs multicopter deliveries so far (the HIL path needs the "
-            "multicopter autopilot: `hil up --vehicle quad-x` for a live flight)"
-        )
     out = out or Path("runs") / f"{sc.name}-{path}"
+    if path == "hil":
+        return _main_hil(sc, out)
     result = run_all(sc)
     metrics = write_delivery_run(sc, result, out)
     sim_s = sc.duration_s * len(sc.runs)
@@ -345,4 +342,24 @@ def main_run(name: str, path: str, out: Path | None) -> int:
         f"{result['wall_s']:.1f} wall s = {sim_s / max(result['wall_s'], 1e-9):.0f}x real time; "
         f"run folder {out}"
     )
+    return 0
+
+
+def _main_hil(sc: DeliveryScenario, out: Path) -> int:
+    """--path hil: the scenario's first run through the real stack (hil.seed004_hil: simulator + autopilot in
+    lockstep, the checkpoints as a mission with DO_GRIPPER items); writes hil_metrics.json and report.md."""
+    from hil.cli import UserError
+    from hil.seed004_hil import run_hil_delivery, summary, write_hil_report
+
+    spec = sc.runs[0]
+    if spec.controller != "stsmc":
+        raise UserError(
+            f"{sc.name}: --path hil flies stsmc only (its mass estimate is the metric), got {spec.controller}"
+        )
+    model = (sc.wind or {}).get("model", "none")
+    if model not in ("none", "paper"):
+        raise UserError(f"{sc.name}: --path hil supports wind none or paper, got {model!r}")
+    met = run_hil_delivery(out, model, gains=dict(spec.gains), scenario=sc)
+    write_hil_report(sc, met, out)
+    print(f"hil scenario: {sc.name} [hil] {spec.label}: {summary(met)}; run folder {out}")
     return 0

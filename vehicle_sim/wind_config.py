@@ -30,12 +30,15 @@ _KEYS = {
 
 
 class PaperWind:
-    """Seed 004's Omega_air(t - t0_s) * scale (vehicle_sim.multicopter.paper_wind)."""
+    """Seed 004's Omega_air(t - t0_s) * scale (vehicle_sim.multicopter.paper_wind); calm before t0_s (the
+    paper's wind is defined from its t = 0: its e^(-0.5 t) term would blow up at negative times)."""
 
     def __init__(self, t0_s: float = 0.0, scale: float = 1.0) -> None:
         self.t0_s, self.scale = float(t0_s), float(scale)
 
     def __call__(self, t: float) -> np.ndarray:
+        if t < self.t0_s:
+            return np.zeros(6)
         return paper_wind(t - self.t0_s, self.scale)
 
 
