@@ -27,7 +27,9 @@
 
 `hil scenario run seed004-delivery` runs it in-process (hil.seed004.run_delivery: plant, mixer and
 controller in one loop, lockstep by construction) and writes the run folder: metrics.json, report.md,
-runs.npz, tracking.png (the paper's Fig. 3) and mass.png (Fig. 6). Errors: ScenarioError with one line.
+runs.npz, tracking.png (the paper's Fig. 3) and mass.png (Fig. 6). `--path hil` flies the first run through
+the real stack (hil.seed004_hil: simulator + autopilot, the checkpoints as a mission with DO_GRIPPER items)
+and writes hil_metrics.json, report.md and mass.png. Errors: ScenarioError with one line.
 """
 
 from __future__ import annotations
