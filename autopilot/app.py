@@ -443,6 +443,7 @@ class AutopilotApp:
         d = self.failsafe.update(obs)
         self.failsafe_decision = d
         for sev, text in d.texts:
+            print(f"autopilot: t={t:.2f}s {text}", flush=True)  # failsafe announcements on the console too
             self.gcs.statustext(sev, text)
         c.degraded = bool(d.active)
         c.position_lost = d.position_lost

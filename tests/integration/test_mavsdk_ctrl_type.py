@@ -66,7 +66,12 @@ async def fly(port: int, controller: str, waypoints) -> dict:
         await mis.upload_mission(MissionPlan(items))
         await act.arm()
         await mis.start_mission()
-        progress = await _first(mis.subscribe_mission_progress(), lambda p: p.current == p.total, 120)
+        # poll is_mission_finished as well as the progress stream: a short lockstep mission can end between
+        # start_mission and the stream's first event
+        deadline = time.monotonic() + 120.0
+        while not await mis.is_mission_finished() and time.monotonic() < deadline:
+            await asyncio.sleep(0.5)
+        progress = await _first(mis.subscribe_mission_progress(), lambda p: p.current == p.total, 20)
         out["t_done"] = time.monotonic()
         out["progress"] = (progress.current, progress.total)
         out["finished"] = await mis.is_mission_finished()
@@ -95,9 +100,14 @@ def test_mavsdk_mission_with_ctrl_type(controller, vehicle, rate, waypoints, tmp
         truth_log=str(truth),
     )
     with Stack(cfg) as s:
-        out = asyncio.run(fly(gcs_port, controller, waypoints))
+        try:
+            out = asyncio.run(fly(gcs_port, controller, waypoints))
+        except BaseException:
+            print(s.autopilot.output()[-3000:])
+            raise
         s.stop()  # flushes the truth log
         log = s.autopilot.output()
+    print("\n".join(line for line in log.splitlines() if "Failsafe" in line))  # none expected
     t0 = out["t0"]
     print(f"{controller}: connect {out['t_connect'] - t0:.1f} s, health {out['t_health'] - t0:.1f} s,"
           f" mission done {out['t_done'] - t0:.1f} s, sim {data_t(truth):.1f} s")  # fmt: skip
