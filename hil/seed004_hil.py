@@ -22,10 +22,11 @@ import json
 import math
 import socket
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from autopilot.mission_items import MissionItem
 
 MAV_FRAME_MISSION = 2
 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
@@ -39,46 +40,36 @@ NAMED_VALUE_FLOAT_ID = 251
 GRIPPER_RELEASE = 0
 
 
-@dataclass
-class Item:
-    seq: int
-    command: int
-    param1: float = 0.0
-    param2: float = 0.0
-    param3: float = 0.0
-    param4: float = 0.0
-    x: int = 0
-    y: int = 0
-    z: float = 0.0
-    frame: int = MAV_FRAME_MISSION
-    autocontinue: int = 1
-
-
-def delivery_mission(checkpoints_zup, holds_s=(0.0, 0.0, 1.0, 2.0, 8.0), speed=0.5) -> list[Item]:
+def delivery_mission(checkpoints_zup, holds_s=(0.0, 0.0, 1.0, 2.0, 8.0), speed=0.5) -> list[MissionItem]:
     """Mission items: cruise speed, then per checkpoint a waypoint (paper z-up x, y, z -> north x, east -y,
     relative altitude z; hold holds_s[i] s) and a DO_GRIPPER release after CP1, CP2 and CP3 (they run when
     the waypoint is reached and its hold is over)."""
     from bridge.geo import DEFAULT_ORIGIN
 
-    items: list[Item] = [Item(0, MAV_CMD_DO_CHANGE_SPEED, 1.0, speed, -1.0)]
+    items: list[MissionItem] = [
+        MissionItem(0, MAV_FRAME_MISSION, MAV_CMD_DO_CHANGE_SPEED, param1=1.0, param2=speed, param3=-1.0)
+    ]
     for i, (x, y, z) in enumerate(checkpoints_zup):
         lat, lon, _ = DEFAULT_ORIGIN.to_geodetic(float(x), -float(y), 0.0)
         items.append(
-            Item(
+            MissionItem(
                 len(items),
-                MAV_CMD_NAV_WAYPOINT,
-                holds_s[i],
-                0.3,
-                0.0,
-                math.nan,
-                round(lat * 1e7),
-                round(lon * 1e7),
-                float(z),
                 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                MAV_CMD_NAV_WAYPOINT,
+                param1=holds_s[i],
+                param2=0.3,
+                param4=math.nan,
+                x=round(lat * 1e7),
+                y=round(lon * 1e7),
+                z=float(z),
             )
         )
         if i in (1, 2, 3):
-            items.append(Item(len(items), MAV_CMD_DO_GRIPPER, 1.0, GRIPPER_RELEASE))
+            items.append(
+                MissionItem(
+                    len(items), MAV_FRAME_MISSION, MAV_CMD_DO_GRIPPER, param1=1.0, param2=GRIPPER_RELEASE
+                )
+            )
     return items
 
 
@@ -176,7 +167,7 @@ class _Gcs:
         if ack.result != 0:
             raise SystemExit(f"seed004-hil: command {cmd} refused (MAV_RESULT {ack.result})")
 
-    def upload(self, items: list[Item]) -> None:
+    def upload(self, items: list[MissionItem]) -> None:
         self.conn.mav.mission_count_send(1, 1, len(items), 0)
         while True:
             m = self.wait({"MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"}, 15.0)
