@@ -17,6 +17,9 @@ M nu_dot = tau + tau_dist - C_RB(nu) nu - C_A(nu_r) nu_r - D(nu_r) nu_r - g + M_
   [w x a1; v_r x a1 + w x a2]. Both are energy-neutral (nu' C nu = 0).
 - D(nu_r) nu_r = D_l nu_r + D_q (|nu_r| .* nu_r).
 - g(q) = -[f_g + f_b; r_g x f_g + r_b x f_b], f_g = R^T [0 0 W], f_b = -R^T [0 0 B] (Fossen 2011 eq. 4.6).
+- Free surface (vehicle_sim.surface, vehicles that set [surface] hull_height_m): with the submerged fraction
+  f(z) in [0, 1], B -> f B, D -> f D, M_A -> f M_A (so M = M_RB + f M_A, solved per evaluation when f < 1).
+  f = 1 under water (z >= h/2), where every term is exactly the fully submerged one.
 - Thrusters: lagged normalised command s_i, T_i s_i_dot = c_i - s_i, |s_i_dot| <= rate_i; force
   f_i = clip(curve_i(s_i, va_i), -max_reverse_i, max_forward_i), va_i = d_i . (v_r + w x r_i);
   tau = B f, B columns [d_i; r_i x d_i] (seed 000 eq. 7). s is integrated in the same RK4 as the body.
@@ -31,9 +34,11 @@ import math
 import numpy as np
 from numba import njit
 
+from vehicle_sim.surface import solve6, submerged_fraction
 from vehicle_sim.vehicle import VehicleModel
 
 NX = 13
+WORK_LEN = 54  # _deriv scratch: nu_r, rhs, M_A nu_r (18) and a 6x6 mass matrix (36)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -57,10 +62,11 @@ def _curve_force(kind, p0, p1, p2, s, va):
 
 
 # Packed parameters (few arguments keep the numba call overhead low; the Python call advances many steps):
-# mats (4, 6, 6): M^-1, M_A, D_l, D_q.
-# bp (27): mass, W, B, r_g (3), r_b (3), I_o (9, row-major), v_c NED (3), tau_dist (6).
+# mats (5, 6, 6): M^-1, M_A, D_l, D_q, M_RB.
+# bp (28): mass, W, B, r_g (3), r_b (3), I_o (9, row-major), v_c NED (3), tau_dist (6), hull height (m, 0 = no
+# surface model).
 # tp (n, 21): r_i (3), d_i (3), curve kind, curve p0..p3, max_forward, max_reverse, T, rate, B column (6).
-BP_MASS, BP_W, BP_B, BP_RG, BP_RB, BP_IO, BP_VC, BP_TAUD, BP_LEN = 0, 1, 2, 3, 6, 9, 18, 21, 27
+BP_MASS, BP_W, BP_B, BP_RG, BP_RB, BP_IO, BP_VC, BP_TAUD, BP_HULL, BP_LEN = 0, 1, 2, 3, 6, 9, 18, 21, 27, 28
 TP_POS, TP_DIR, TP_KIND, TP_PAR, TP_FMAX, TP_FREV, TP_TAU, TP_RATE, TP_B, TP_LEN = (
     0,
     3,
@@ -105,9 +111,10 @@ def _rigid_kinematics(y, dy):
 @njit(cache=True, fastmath=False)
 def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
     """dy = f(y). y = [p(3), q(4), v(3), w(3), s(n)]. Also fills fout (thruster forces, N) and acc (nu_dot).
-    work: scratch of 18 floats."""
+    work: scratch of WORK_LEN floats."""
     # rotation body -> NED and kinematics
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rigid_kinematics(y, dy)
+    frac = submerged_fraction(y[2], bp[BP_HULL])  # 1.0 under water: every term below unchanged
     u, v, w = y[7], y[8], y[9]
     p, q, r = y[10], y[11], y[12]
     # current in body, relative velocity
@@ -178,8 +185,8 @@ def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
             nj = nur[j]
             s1 += mats[1, k, j] * nj
             s2 += (mats[2, k, j] + mats[3, k, j] * abs(nj)) * nj
-        a[k] = s1
-        rhs[k] -= s2
+        a[k] = frac * s1
+        rhs[k] -= frac * s2
     rhs[0] -= q * a[2] - r * a[1]
     rhs[1] -= r * a[0] - p * a[2]
     rhs[2] -= p * a[1] - q * a[0]
@@ -191,11 +198,11 @@ def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
     ncy = -(r * vcx - p * vcz)
     ncz = -(p * vcy - q * vcx)
     for k in range(6):
-        rhs[k] += mats[1, k, 0] * ncx + mats[1, k, 1] * ncy + mats[1, k, 2] * ncz
+        rhs[k] += frac * (mats[1, k, 0] * ncx + mats[1, k, 1] * ncy + mats[1, k, 2] * ncz)
     # restoring: k = R^T e3 (down axis in body)
     kx, ky, kz = r20, r21, r22
     wgt = bp[BP_W]
-    buoy = bp[BP_B]
+    buoy = bp[BP_B] * frac
     bx, by, bz = bp[BP_RB], bp[BP_RB + 1], bp[BP_RB + 2]
     fz = wgt - buoy  # net downward force (N)
     rhs[0] += fz * kx
@@ -205,12 +212,21 @@ def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
     rhs[3] += wgt * (gy * kz - gz * ky) - buoy * (by * kz - bz * ky)
     rhs[4] += wgt * (gz * kx - gx * kz) - buoy * (bz * kx - bx * kz)
     rhs[5] += wgt * (gx * ky - gy * kx) - buoy * (bx * ky - by * kx)
-    for k in range(6):
-        s1 = 0.0
-        for j in range(6):
-            s1 += mats[0, k, j] * rhs[j]
-        acc[k] = s1
-        dy[7 + k] = s1
+    if frac == 1.0:
+        for k in range(6):
+            s1 = 0.0
+            for j in range(6):
+                s1 += mats[0, k, j] * rhs[j]
+            acc[k] = s1
+            dy[7 + k] = s1
+    else:  # M = M_RB + f M_A changes with the depth: solve M nu_dot = rhs
+        mm = work[18:54].reshape((6, 6))
+        for k in range(6):
+            for j in range(6):
+                mm[k, j] = mats[4, k, j] + frac * mats[1, k, j]
+        solve6(mm, rhs, acc)
+        for k in range(6):
+            dy[7 + k] = acc[k]
 
 
 @njit(cache=True, fastmath=False)
@@ -223,7 +239,7 @@ def _run(y, c, nsteps, dt, mats, bp, tp, fout, acc):
     k3 = np.empty(n)
     k4 = np.empty(n)
     yt = np.empty(n)
-    work = np.empty(18)
+    work = np.empty(WORK_LEN)
     for _ in range(nsteps):
         for i in range(nthr):  # thrusters without lag: rate-limited jump towards the command
             if tp[i, TP_TAU] <= 0.0:
@@ -416,19 +432,21 @@ class Plant(RigidBodyPlant):
         n = len(veh.thrusters)
         self._vehicle = veh
         self.n_thrusters = n
-        mats = np.zeros((4, 6, 6))
+        mats = np.zeros((5, 6, 6))
         mats[0] = np.linalg.inv(veh.mass_matrix)
         mats[1] = veh.added_mass
         mats[2] = veh.damping_linear
         mats[3] = veh.damping_quadratic
+        mats[4] = veh.m_rb
         self._mats = mats
         bp = np.zeros(BP_LEN)
         bp[BP_MASS], bp[BP_W], bp[BP_B] = veh.mass_kg, veh.weight_n, veh.buoyancy_n
         bp[BP_RG : BP_RG + 3] = veh.r_g
         bp[BP_RB : BP_RB + 3] = veh.r_b
         bp[BP_IO : BP_IO + 9] = np.asarray(veh.inertia, dtype=float).reshape(9)
+        bp[BP_HULL] = veh.hull_height_m
         if hasattr(self, "_bp"):
-            bp[BP_VC:] = self._bp[BP_VC:]  # keep current and disturbance
+            bp[BP_VC : BP_TAUD + 6] = self._bp[BP_VC : BP_TAUD + 6]  # keep current and disturbance
         self._bp = bp
         tp = np.zeros((n, TP_LEN))
         bmat = veh.b_matrix.reshape(6, n)
@@ -447,7 +465,7 @@ class Plant(RigidBodyPlant):
         self._bmat = np.ascontiguousarray(bmat)
         self._fout = np.zeros(n)
         self._acc = np.zeros(6)
-        self._work = np.zeros(18)
+        self._work = np.zeros(WORK_LEN)
 
     @property
     def vehicle(self) -> VehicleModel:

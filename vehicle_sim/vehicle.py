@@ -18,6 +18,8 @@ File layout (see vehicle_sim/vehicles/*.toml for commented examples)::
                   esc_index, node_id
     [sensors] ... plain numbers (read by vehicle_sim.sensors)
     [ardusub] ... output mapping for the ArduSub personality
+    [surface] hull_height_m (optional: the free-surface model of vehicle_sim.surface; without it the
+              simulator has no surface and the vehicle is always fully submerged)
 """
 
 from __future__ import annotations
@@ -98,6 +100,7 @@ class VehicleModel:
     ardusub: dict[str, Any] = field(default_factory=dict)
     description: str = ""
     source: str = ""
+    hull_height_m: float = 0.0  # m, hull height for the free-surface model (vehicle_sim.surface); 0 = none
 
     @property
     def weight_n(self) -> float:
@@ -250,6 +253,7 @@ _TOP_KEYS = {
     "thrusters",
     "sensors",
     "ardusub",
+    "surface",
 }
 _THR_KEYS = {
     "name",
@@ -358,6 +362,13 @@ def parse_vehicle(data: dict[str, Any], fname: str = "<dict>") -> VehicleModel:
     ardusub = data.get("ardusub", {})
     if not isinstance(sensors, dict) or not isinstance(ardusub, dict):
         raise VehicleFileError(f"{fname}: [sensors] and [ardusub] must be tables")
+    surface = data.get("surface", {})
+    if not isinstance(surface, dict):
+        raise VehicleFileError(f"{fname}: [surface] must be a table (hull_height_m = ...)")
+    extra = set(surface) - {"hull_height_m"}
+    if extra:
+        raise VehicleFileError(f"{fname}: [surface]: unknown keys {sorted(extra)}; allowed ['hull_height_m']")
+    hull = _num(surface, "hull_height_m", f"{fname}: [surface]", positive=True) if surface else 0.0
     model = VehicleModel(
         name=str(data.get("name", Path(fname).stem)),
         kind=kind,
@@ -376,6 +387,7 @@ def parse_vehicle(data: dict[str, Any], fname: str = "<dict>") -> VehicleModel:
         ardusub=ardusub,
         description=str(data.get("description", "")),
         source=fname,
+        hull_height_m=hull,
     )
     if np.linalg.eigvalsh(0.5 * (model.mass_matrix + model.mass_matrix.T)).min() <= 0:
         raise VehicleFileError(

@@ -167,12 +167,15 @@ def test_l1_depth_and_buoyancy_change():
 
 def test_ansf_depth_converges_with_routh_stable_gains():
     """ac-rov, Table 1 initial values and gains except K_D = 2 (Table 1's K_D = 0.05 breaks K_D K_P > K_I, see
-    test_ansf.py). Measured depth error at 20/40/60/80 s: 25 mm, -36 mm, 1 mm, -1 mm (K_D = 0.5: 256, 104, 45,
-    22 mm, a slow creep; Table 1's 0.05: a +-0.2 m limit cycle)."""
+    test_ansf.py). The run starts at z = 0, half out of the water (vehicle_sim.surface): the vehicle first
+    drops to 0.3 m (W - B/2 = 14 N down, the thrusters give 2 N) and the adaptation recovers. Measured depth
+    error at 20/40/60/80/100 s: -299, 101, -45, 2, 3 mm; max 7 mm after 80 s, 2.6 mm after 100 s (without the
+    surface the vehicle flew 0.18 m out of the water first: 25, -36, 1, -1 mm; K_D = 0.5: a slow creep;
+    Table 1's 0.05: a +-0.2 m limit cycle)."""
     veh = load_vehicle("ac-rov")
     c = ANSFController(veh)
     c.set_param("ANSF_KD_Z", 2.0)
     c.set_param("ANSF_KD_M", 2.0)
-    t, e = _run(c, veh, 90.0, _depth_ramp, np.zeros(6))
-    assert np.abs(e[t > 70, 2]).max() < 0.01
+    t, e = _run(c, veh, 110.0, _depth_ramp, np.zeros(6))
+    assert np.abs(e[t > 80, 2]).max() < 0.01 and np.abs(e[t > 100, 2]).max() < 0.005
     assert np.abs(e[:, 4]).max() < 0.05

@@ -130,6 +130,7 @@ def test_kinetic_energy_conserved_without_damping_and_forces():
     v = v.copy(
         r_g=r, r_b=r.copy(), volume_m3=v.weight_n / (v.rho_kg_m3 * v.g),
         damping_linear=np.zeros((6, 6)), damping_quadratic=np.zeros((6, 6)),
+        hull_height_m=0.0,  # no free surface: the body starts at z = 0 and must stay fully submerged
     )  # fmt: skip
     p = Plant(v)
     p.reset(nu0=[0.5, -0.2, 0.1, 0.3, -0.2, 0.25])
