@@ -171,15 +171,18 @@ def test_closed_loop_square_mission_still_water(name):
 
 
 def test_closed_loop_depth_only_vehicle():
-    """ac-rov acts on depth and pitch only (rank-2 B): PID + pinv allocation still hold depth and pitch."""
+    """ac-rov acts on depth and pitch only (rank-2 B): PID + pinv allocation still hold depth and pitch.
+    Starts 0.2 m deep, just under water (at z = 0 half the hull is out and the surface model drops it 0.2 m
+    before the thrusters can hold it: that is the surface, not the allocation, tests/unit/test_surface.py)."""
     from vehicle_sim.dynamics import Plant
 
     veh = load_vehicle("ac-rov")
     plant = Plant(veh)
-    plant.reset(np.zeros(6))
+    eta0 = np.array([0.0, 0.0, 0.2, 0.0, 0.0, 0.0])
+    plant.reset(eta0)
     ctl, alloc = PIDController(veh), ThrustAllocator(veh)
     g = MissionGuidance(DEFAULT_ORIGIN, cruise_speed=0.1, acceptance_axes=(False, False, True))
-    g.load([_wp(0, 0, 0, 1.0), _wp(1, 0, 0, 0.5)], np.zeros(6))
+    g.load([_wp(0, 0, 0, 1.0), _wp(1, 0, 0, 0.5)], eta0)
     t, worst = 0.0, np.zeros(6)
     while not g.finished and t < 120:
         eta = plant.eta()
