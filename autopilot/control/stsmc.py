@@ -30,6 +30,14 @@ Blocks (signs re-derived, shared/seeds/READINGS.md):
   -STS_LEAK6 (theta6 - theta6_nom(m_hat)) towards the theta6 of the file's inertia scaled by m_hat / m
   (section 5: inertia proportional to mass). Without them the sign law drifts to its bounds in a few seconds
   (the rate loop limit-cycles against the motor lag) and the vehicle tumbles after the last release.
+  And a projection of theta6 onto nominal +- STS_TH6SPAN |nominal| (default 1: each entry within 0..2x its
+  nominal, inertia known to a factor of 2). Why (measured through the HIL stack, docs/multicopter.md): a step
+  of the mission's reference acceleration (AirGuidance's 1.5 m/s^2 leg starts) spikes w_d_dot to 30 rad/s^2,
+  (38) then drives 1/b1, 1/b2 to the old 8x bound within 0.25 s, and the w_d_dot feed-forward at 9x its
+  nominal gain holds a 6 Hz pitch limit cycle (q std 5 rad/s, rotor thrusts swinging 1..48 N) through the
+  rest of the flight; its thrust ripple and the w^2 rectification (mean thrust 7.5 N below the command)
+  were what biased the release identification of the mass by +10..+40 %. In-process (smooth min-jerk
+  references) theta6 sits at the bound too but the loop tolerates it; its figures do not change.
 - Disturbance estimate (ours, the paper's future work). STS_DIST = 1: stsmc_parts.
   ReleaseReferencedDisturbanceObserver: w8_hat = LPF(y - phi / m_ref) with a reference mass taken from (16)
   once it converged after take-off and re-identified over STS_WWIN s after each release (notify_release(),
@@ -143,6 +151,7 @@ class STSMCController(Controller):
                 ParamSpec("STS_GAMMA6", 1.0, 0.0, 100.0, "", "scale of the theta6 law (38)"),
                 ParamSpec("STS_DZ6", 0.05, 0.0, 5.0, "rad/s", "dead zone of z6 in (38)"),
                 ParamSpec("STS_LEAK6", 0.2, 0.0, 10.0, "1/s", "leakage of theta6 to nominal"),
+                ParamSpec("STS_TH6SPAN", 1.0, 0.0, 8.0, "", "theta6 projection: nominal +- span x |nominal|"),
                 ParamSpec("STS_ADAPT", 1.0 if adaptive else 0.0, 0.0, 1.0, "", "1 adapt m, theta6; 0 off"),
                 ParamSpec(
                     "STS_DIST",
@@ -419,7 +428,7 @@ class STSMCController(Controller):
             th = self.theta6 + h * (
                 v["STS_GAMMA6"] * (gam6.T @ (self.m6 * sdz)) - v["STS_LEAK6"] * (self.theta6 - nom)
             )
-            span = 8.0 * np.abs(nom) + 1e-6
+            span = v["STS_TH6SPAN"] * np.abs(nom) + 1e-6
             self.theta6 = np.clip(th, nom - span, nom + span)
             for i in (0, 3, 6):  # the 1/b entries stay positive
                 self.theta6[i] = max(self.theta6[i], 0.25 * nom[i])

@@ -355,3 +355,46 @@ def test_yaw_reference_crossing_180_deg_neither_tumbles_nor_turns_the_long_way(l
         3
     )
     assert plant.eta()[:3] == pytest.approx([0.0, 0.0, -5.0], abs=0.1)
+
+
+def _trapezoid_leg_reference(t: float) -> Reference:
+    """Climb to CP0 (5 m) as delivery_reference, then from t = 6 s a 1 m leg north with a trapezoidal
+    velocity (1.5 m/s^2 steps, 0.5 m/s cruise): the acceleration steps a mission's AirGuidance flies."""
+    r = delivery_reference(min(t, 5.0))
+    a_max, v_max, s = 1.5, 0.5, t - 6.0
+    ta = v_max / a_max
+    tc = 1.0 / v_max - ta
+    if s <= 0.0:
+        x, v, a = 0.0, 0.0, 0.0
+    elif s < ta:
+        x, v, a = 0.5 * a_max * s * s, a_max * s, a_max
+    elif s < ta + tc:
+        x, v, a = 0.5 * a_max * ta * ta + v_max * (s - ta), v_max, 0.0
+    elif s < 2 * ta + tc:
+        u = s - ta - tc
+        x, v, a = 0.5 * a_max * ta * ta + v_max * (tc + u) - 0.5 * a_max * u * u, v_max - a_max * u, -a_max
+    else:
+        x, v, a = 1.0, 0.0, 0.0
+    eta, d1, d2 = r.eta_r.copy(), r.eta_r_dot.copy(), r.eta_r_ddot.copy()
+    eta[0], d1[0], d2[0] = x, v, a
+    return Reference(eta, d1, d2)
+
+
+@pytest.mark.parametrize(("span", "steady"), [(8.0, False), (1.0, True)])
+def test_theta6_projection_keeps_the_rate_loop_out_of_a_limit_cycle_on_acceleration_steps(span, steady):
+    """The HIL finding of issue 6 in-process: with theta6 allowed 9x its nominal (the old bound) a leg with
+    1.5 m/s^2 acceleration steps drives (38) to the bound and the pitch loop into a limit cycle (measured
+    24 deg std); the default projection (STS_TH6SPAN = 1: 0..2x nominal) holds the hover after the leg
+    (0.3 deg std, on the waypoint within 3 cm)."""
+    c = STSMCController(QUAD, disturbance_estimate=True)
+    c.set_param("STS_TH6SPAN", span)
+    log = run_delivery(c, QUAD, duration_s=12.0, releases=(), reference=_trapezoid_leg_reference)
+    hold = (log.t > 9.0) & (log.t < 12.0)
+    pitch_std_deg = math.degrees(float(np.std(log.eta[hold, 4])))
+    x_err = float(np.max(np.abs(log.eta[hold, 0] - 1.0)))
+    nom = c.theta6_nominal(c.m_hat)
+    assert np.all(np.abs(c.theta6 - nom) <= span * np.abs(nom) + 1e-6)
+    if steady:
+        assert pitch_std_deg < 1.0 and x_err < 0.1, (pitch_std_deg, x_err)
+    else:
+        assert pitch_std_deg > 5.0, pitch_std_deg
