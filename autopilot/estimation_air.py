@@ -14,6 +14,17 @@ depth sensor and a DVL/USBL fix.
 - Position/velocity: HIL_GPS fused with the IMU in the per-axis Kalman filters: north, east and down
   position (down from the GPS altitude with its epv, so the barometer dominates) and NED velocity.
 
+- Output predictor (PX4 EKF2's "output complementary filter", EKF2_TAU_VEL / EKF2_TAU_POS): what
+  estimate() gives the controller is an IMU-propagated copy of position and velocity that follows the Kalman
+  state with time constants `output_tau_vel_s` / `output_tau_pos_s` (0.25 s each, PX4's defaults). Every IMU
+  prediction moves it exactly as it moves the filter, so the vehicle's own accelerations pass without lag;
+  only the measurement corrections (steps of the filter state at each fix) are spread over ~tau. Why
+  (measured through the HIL stack, docs/multicopter.md): the 10 Hz nav-fix / GPS velocity updates step the
+  filter's vertical velocity by up to 2 cm/s in one 4 ms sample, a 5 m/s^2 spike in the differenced
+  velocity that stsmc's disturbance observer (2 Hz) turns into 0.25 m/s^2 of w8_hat and a -5 % dip of the
+  2.45 kg mass estimate. The output snaps to the filter when they differ by more than SNAP_POS_M /
+  SNAP_VEL_M_S (initialisation, re-anchoring). output_tau_* = 0: the filter state itself.
+
 Units SI; GPS lat/lon in degrees, altitude m AMSL. Bad values raise ValueError, state unchanged.
 """
 
@@ -43,13 +54,26 @@ def isa_pressure_pa(alt_m: float) -> float:
 class AirNavigationEstimator(NavigationEstimator):
     """NavigationEstimator for a vehicle in air: baro height, GPS position and velocity (see module doc)."""
 
+    SNAP_POS_M = 1.0  # output predictor: further than this from the filter's position -> adopt it (m)
+    SNAP_VEL_M_S = 0.5  # ... or from its velocity (m/s)
+
     def __init__(
-        self, sigma_baro: float = 0.15, sigma_gps_vel: float = 0.1, accel_tau_s: float = 0.3, **kw
+        self,
+        sigma_baro: float = 0.15,
+        sigma_gps_vel: float = 0.1,
+        accel_tau_s: float = 0.3,
+        output_tau_vel_s: float = 0.25,
+        output_tau_pos_s: float = 0.25,
+        **kw,
     ) -> None:
         """sigma_baro: barometric height noise (m); sigma_gps_vel: GPS velocity noise (m/s) used when the
         receiver gives none; accel_tau_s: low-pass time constant of the GPS acceleration (s; 0 = no
-        compensation); other keywords as NavigationEstimator (water_density is ignored)."""
+        compensation); output_tau_vel_s / output_tau_pos_s: output predictor time constants (s, see the
+        module doc; 0 = off); other keywords as NavigationEstimator (water_density is ignored)."""
         self.accel_tau_s = float(accel_tau_s)
+        self.output_tau_vel_s, self.output_tau_pos_s = float(output_tau_vel_s), float(output_tau_pos_s)
+        if not (self.output_tau_vel_s >= 0.0 and self.output_tau_pos_s >= 0.0):
+            raise ValueError("output_tau_vel_s and output_tau_pos_s must be >= 0 s")
         super().__init__(**kw)
         self.r_baro = float(sigma_baro) ** 2
         self.r_gps_vel = float(sigma_gps_vel) ** 2
@@ -59,21 +83,54 @@ class AirNavigationEstimator(NavigationEstimator):
         super().reset()
         self.a_gps = np.zeros(3)  # NED acceleration from GPS velocities, low-passed (m/s^2)
         self._v_gps: tuple[float, np.ndarray] | None = None
+        self.out_pos = np.zeros(3)  # output predictor position (NED m) and velocity (NED m/s)
+        self.out_vel = np.zeros(3)
+        self._out_init = False
 
     def update_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss=None) -> None:
         """IMU sample (body FRD: m/s^2, rad/s, gauss); the attitude levels on the compensated force."""
         acc = _finite_vec(accel_frd, 3, "accel")
         t_prev, was_init = self.t_last["imu"], self.attitude_init
+        x_before = self.x[:, :2].copy()
         if not (self.accel_tau_s > 0 and was_init and np.any(self.a_gps)):
             super().update_imu(t, acc, gyro_frd, mag_frd_gauss)
-            return
-        acc_att = acc - quat_to_rot(self.q).T @ self.a_gps
-        super().update_imu(t, acc_att, gyro_frd, mag_frd_gauss)
+        else:
+            acc_att = acc - quat_to_rot(self.q).T @ self.a_gps
+            super().update_imu(t, acc_att, gyro_frd, mag_frd_gauss)
+            dt = 0.0 if t_prev is None else float(t) - t_prev
+            if 0.0 < dt <= 0.5:  # the kernel predicted with acc_att: add back R (acc - acc_att)
+                delta = quat_to_rot(self.q) @ (acc - acc_att)
+                self.x[:, 0] += 0.5 * delta * dt * dt
+                self.x[:, 1] += delta * dt
         dt = 0.0 if t_prev is None else float(t) - t_prev
-        if 0.0 < dt <= 0.5:  # the kernel predicted with acc_att: add back R (acc - acc_att)
-            delta = quat_to_rot(self.q) @ (acc - acc_att)
-            self.x[:, 0] += 0.5 * delta * dt * dt
-            self.x[:, 1] += delta * dt
+        self._output_step(self.x[:, :2] - x_before, dt)
+
+    def _output_step(self, predicted: np.ndarray, dt: float) -> None:
+        """Output predictor: move by the filter's IMU prediction (3 x [dp, dv]) of this sample, then pull
+        towards the filter state by dt / tau; snap to it when uninitialised or far off."""
+        p, v = self.x[:, 0], self.x[:, 1]
+        far = np.any(np.abs(self.out_pos - p) > self.SNAP_POS_M) or np.any(
+            np.abs(self.out_vel - v) > self.SNAP_VEL_M_S
+        )
+        if not self._out_init or far or not 0.0 < dt <= 0.5:
+            self.out_pos[:], self.out_vel[:] = p, v
+            self._out_init = bool(np.all(self.pos_init))
+            return
+        self.out_pos += predicted[:, 0]
+        self.out_vel += predicted[:, 1]
+        kp = min(dt / self.output_tau_pos_s, 1.0) if self.output_tau_pos_s > 0 else 1.0
+        kv = min(dt / self.output_tau_vel_s, 1.0) if self.output_tau_vel_s > 0 else 1.0
+        self.out_pos += kp * (p - self.out_pos)
+        self.out_vel += kv * (v - self.out_vel)
+
+    def estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """(eta, nu) as NavigationEstimator, position and velocity from the output predictor."""
+        eta, nu = super().estimate()
+        if self._out_init and self.output_tau_pos_s > 0:
+            eta[:3] = self.out_pos
+        if self._out_init and self.output_tau_vel_s > 0:
+            nu[:3] = quat_to_rot(self.q).T @ self.out_vel
+        return eta, nu
 
     def _gps_accel(self, t: float, v: np.ndarray) -> None:
         prev, self._v_gps = self._v_gps, (t, v.copy())
@@ -141,11 +198,12 @@ class AirNavigationEstimator(NavigationEstimator):
         self._count("gps", ok)
 
     def vertical_speed(self) -> float:
-        """Estimated NED down velocity (m/s)."""
-        return float(self.x[2, 1])
+        """Estimated NED down velocity (m/s, the output predictor's)."""
+        return float(self.ned_velocity()[2])
 
     def ned_velocity(self) -> np.ndarray:
-        return self.x[:, 1].copy()
+        """Estimated NED velocity (m/s, the output predictor's)."""
+        return (self.out_vel if self._out_init and self.output_tau_vel_s > 0 else self.x[:, 1]).copy()
 
 
 def gps_kwargs(eph_cm: int, epv_cm: int, vn_cms: int, ve_cms: int, vd_cms: int) -> dict:

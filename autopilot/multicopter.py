@@ -34,6 +34,11 @@ class MixerAllocator:
     def rotor_momentum(self) -> float:
         return self.mixer.rotor_momentum()
 
+    def thrusts_of(self, commands: np.ndarray) -> np.ndarray:
+        """Rotor thrust set-points (N) of normalised commands: kT (w_max c)^2 (what the ESCs are told)."""
+        c = np.clip(np.asarray(commands, dtype=float), 0.0, 1.0)
+        return self.mixer.kt * (self.mixer.w_max * c) ** 2
+
 
 class LandDetector:
     """Touchdown during a landing descent, as PX4's land detector judges it from the estimate alone.

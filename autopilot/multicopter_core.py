@@ -118,6 +118,8 @@ class MulticopterCore(AutopilotCore):
             self.landed_state = LANDED_ON_GROUND
         else:
             self.landed_state = {"takeoff": LANDED_TAKEOFF, "land": LANDED_LANDING}.get(kind, LANDED_IN_AIR)
+        if hasattr(self.controller, "rotor_thrusts") and len(out.commands) == self.allocator.n:
+            self.controller.rotor_thrusts = self.allocator.thrusts_of(out.commands)  # what goes to the ESCs
         return out
 
     def _new_warning(self, t: float, text: str) -> bool:

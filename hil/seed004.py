@@ -139,6 +139,8 @@ def run_delivery(
         c = mixer.commands(tau)
         if hasattr(controller, "rotor_momentum"):
             controller.rotor_momentum = mixer.rotor_momentum()
+        if hasattr(controller, "rotor_thrusts"):  # the thrust set-points sent, as MulticopterCore tells it
+            controller.rotor_thrusts = mixer.kt * (mixer.w_max * np.clip(c, 0.0, 1.0)) ** 2
         controller.notify_saturation(mixer.last_scale)
         plant.set_thruster_commands(c)
         # truth: vertical aerodynamic acceleration (z up) = a_up - (R33 T / m - g)

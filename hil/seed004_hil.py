@@ -114,6 +114,25 @@ def mass_metrics(
     return out
 
 
+def tracking_rmse(t: np.ndarray, eta: np.ndarray, checkpoints_zup, t_from: float) -> dict:
+    """Truth tracking errors of the delivery from t_from (s) on: z against the checkpoints' altitude (all
+    the same in the scenario: the mission holds it on every leg; NED z = -altitude) and the horizontal
+    distance to the checkpoint polyline (paper z-up x, y -> north x, east -y), RMS in m. The HIL mission's
+    own reference (guidance timing) is not on the wire, so the path, not a time-stamped set-point, is the
+    reference; the mass estimate enters through z."""
+    cps = np.array([(float(x), -float(y), -float(z)) for x, y, z in checkpoints_zup])
+    sel = t >= t_from
+    z_ref = float(np.mean(cps[:, 2]))
+    ez = eta[sel, 2] - z_ref
+    p = eta[sel, :2]
+    d = np.full(len(p), np.inf)
+    for a, b in zip(cps[:-1, :2], cps[1:, :2]):
+        ab = b - a
+        u = np.clip(((p - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+        d = np.minimum(d, np.linalg.norm(p - (a + u[:, None] * ab), axis=1))
+    return {"z": float(np.sqrt(np.mean(ez**2))), "xy_path": float(np.sqrt(np.mean(d**2))), "from_s": t_from}
+
+
 def _free_port(kind: int) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
@@ -250,6 +269,11 @@ def run_hil_delivery(
     t_hat, m_hat = mh[keep, 0], mh[keep, 1]
     met = mass_metrics(t_hat, m_hat, truth["t"], truth["mass_kg"], sc.tolerance, sc.window_after_s)
     met.update(wind=wind, t0_s=t0_s, mission_start_s=t_start, wall_s=wall, samples=int(keep.sum()))
+    # tracking from when the climb first reached the checkpoint altitude (within 0.3 m)
+    alt = -float(np.mean([c[2] for c in sc.checkpoints]))
+    up = np.nonzero((truth["t"] >= t_start) & (np.abs(truth["eta"][:, 2] - alt) < 0.3))[0]
+    t_from = float(truth["t"][up[0]]) if len(up) else t_start
+    met["rmse"] = tracking_rmse(truth["t"], truth["eta"], sc.checkpoints, t_from)
     np.savez(
         out / "hil.npz",
         t_hat=t_hat,
@@ -311,9 +335,11 @@ def summary(met: dict) -> str:
     conv = ", ".join("never" if not math.isfinite(c) else f"{c:.2f}" for c in met["convergence_s"])
     mx = ", ".join(f"{100 * e:.1f}" for e in met["max_error"])
     mean = ", ".join(f"{100 * e:+.1f}" for e in met["mean_error"])
+    rm = met.get("rmse", {})
+    track = f"; RMSE z {rm['z']:.3f} m, path {rm['xy_path']:.3f} m" if rm else ""
     return (
         f"wind {met['wind']}: releases at {rel} s after the start; convergence {conv} s; max error {mx} %; "
-        f"mean error {mean} % ({met['wall_s']:.0f} wall s)"
+        f"mean error {mean} %{track} ({met['wall_s']:.0f} wall s)"
     )
 
 

@@ -171,6 +171,9 @@ class STSMCController(Controller):
             ]
         )
         self.rotor_momentum = 0.0  # sum spin_i w_i (rad/s), told by the mixer; 0 when unknown
+        # per-rotor thrusts (N) of the commands sent after the last update, told by the caller
+        # (MulticopterCore, hil.seed004.run_delivery); consumed by the next update; None = unknown
+        self.rotor_thrusts: np.ndarray | None = None
         self._status: list[str] = []
         self._gains()
         self.reset()
@@ -284,6 +287,29 @@ class STSMCController(Controller):
         self._xq_prev: np.ndarray | None = None
         self._psi0: float | None = None
         self._was_clamped = False
+        self._rotor_lag: np.ndarray | None = None  # sqrt of the rotor thrusts through the motor lag (sqrt N)
+        self._r33_prev: float | None = None
+
+    def _acting_thrust(self) -> float | None:
+        """Vertical thrust (N) that acted over the interval now ending: the rotor thrusts told after the last
+        update, each lagged like its motor (the rotor speed w ~ sqrt(F) lags its set-point by
+        motor_time_constant_s), summed, times the last R33. Why per rotor: thrust ~ w^2, so a differential
+        (yaw) step with the sum kept still dips the summed thrust (measured in HIL: -2.5 N for 50 ms at
+        24 N on a yaw-rate step), which a lag of the sum cannot show. None when the caller told nothing."""
+        f, self.rotor_thrusts = self.rotor_thrusts, None
+        if f is None or self._r33_prev is None:
+            self._rotor_lag = None
+            return None
+        r = np.sqrt(np.clip(np.asarray(f, dtype=float), 0.0, None))
+        if self._rotor_lag is None or self._rotor_lag.shape != r.shape:
+            self._rotor_lag = r
+        elif self.motor_tau > 0:
+            self._rotor_lag = self._rotor_lag + (1.0 - math.exp(-self.h / self.motor_tau)) * (
+                r - self._rotor_lag
+            )
+        else:
+            self._rotor_lag = r
+        return self._r33_prev * float(self._rotor_lag @ self._rotor_lag)
 
     def notify_release(self) -> None:
         """Told by the mission when it releases a payload. Only the disturbance estimates use it: the
@@ -367,15 +393,18 @@ class STSMCController(Controller):
         m_hat = self.mass_est.m_hat
         u1 = min(max(m_hat * (u_alt + dither) / r33, 0.0), self.u1_max)
         thrust_up = r33 * u1
-        # the estimator sees the thrust that acts now (our addition: w8_hat; 0 in the paper)
-        self.mass_est.step(h, vel[2], thrust_up, u_alt, adapt, w8_hat)
+        # the estimator sees the thrust that acts now (our addition: w8_hat; 0 in the paper) and, when the
+        # caller tells the rotor thrusts, the lagged thrust that acted over the last interval
+        phi_acting = self._acting_thrust()
+        self._r33_prev = r33
+        self.mass_est.step(h, vel[2], thrust_up, u_alt, adapt, w8_hat, phi_acting)
         if self.mass_est.clamped and not self._was_clamped:
             self._status.append(
                 f"stsmc: mass estimate clamped to [{self.mass_est.m_min:.2f}, {self.mass_est.m_max:.2f}] kg"
             )
         self._was_clamped = self.mass_est.clamped
         if self.disturbance_mode == 1:
-            self.dob.step(vel[2], thrust_up, g, self.mass_est.m_hat)
+            self.dob.step(vel[2], thrust_up, g, self.mass_est.m_hat, phi_acting)
         elif self.disturbance_mode == 2:
             seed = self.mass_est.m_hat if v["STS_WSEED"] >= 0.5 else None
             self.dist_est.step(vel[2], thrust_up, g, seed)

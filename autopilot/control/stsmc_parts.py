@@ -94,12 +94,30 @@ class SuperTwistingMassEstimator:
         self.eps1 = 0.0
         self.eps2 = 0.0
         self.clamped = False
+        self._last_prediction: tuple[float, float, float, float] | None = None  # base, h, m_hat, rest
 
-    def step(self, h: float, x8: float, thrust_up: float, u_cmd: float, adapt: bool, w8_hat: float = 0.0):
-        """Advance one sample of h s. x8 (m/s, up), thrust_up = R33 u1 (N), u_cmd = U (m/s^2)."""
+    def step(
+        self,
+        h: float,
+        x8: float,
+        thrust_up: float,
+        u_cmd: float,
+        adapt: bool,
+        w8_hat: float = 0.0,
+        thrust_acted: float | None = None,
+    ):
+        """Advance one sample of h s. x8 (m/s, up), thrust_up = R33 u1 (N), u_cmd = U (m/s^2).
+        thrust_acted (N, up; ours): the thrust that really acted over the interval now ending (the rotors
+        lag their commands); when given, the last prediction of x8_hat is redone with it instead of the
+        commanded thrust_up of the previous call (the same observer, its plant model with the motor lag)."""
+        if thrust_acted is not None and self._last_prediction is not None:
+            base, h0, m0, rest = self._last_prediction
+            self.x8_hat = base + h0 * (float(thrust_acted) / m0 + rest)
         e = x8 - self.x8_hat
         self.eps1 = self.lam * float(sqrt_sign(e)) + self.eps2
-        self.x8_hat += h * (thrust_up / self.m_hat - self.g + w8_hat + self.eps1)
+        rest = -self.g + w8_hat + self.eps1
+        self._last_prediction = (self.x8_hat, h, self.m_hat, rest)
+        self.x8_hat += h * (thrust_up / self.m_hat + rest)
         self.eps2 += h * self.alpha * float(np.sign(e))
         self.clamped = False
         if adapt:
@@ -336,15 +354,18 @@ class ReleaseReferencedDisturbanceObserver:
             self.theta_ref = min(max(1.0 / m_hat, self.th_min), self.th_max)
             self.mode = "tracking"
 
-    def step(self, x8: float, phi: float, g: float, m_hat: float) -> float:
+    def step(self, x8: float, phi: float, g: float, m_hat: float, phi_acting: float | None = None) -> float:
         """One sample: measured vertical velocity x8 (m/s up), thrust commanded for the next interval
-        phi = R33 u1 (N), the finite-time estimate m_hat (kg, used while calibrating). Returns w8_hat."""
+        phi = R33 u1 (N), the finite-time estimate m_hat (kg, used while calibrating). phi_acting (N, up):
+        the thrust that acted over the interval now ending when the caller models it better (stsmc: the
+        allocated rotor thrusts, each through the motor lag); None: phi of the previous call through the
+        lag, as one rotor. Returns w8_hat."""
         h = self.h
         if self.phi_lag is None:
             self.phi_lag = phi
         if self.x8_prev is not None and self.phi_prev is not None:
             y = (x8 - self.x8_prev) / h + g
-            pf = self.phi_prev
+            pf = self.phi_prev if phi_acting is None else float(phi_acting)
             if self.mode == "calibrating":
                 self._calibrate(m_hat, pf, g)
             elif self.mode == "identifying" and self._skip:

@@ -398,3 +398,39 @@ def test_theta6_projection_keeps_the_rate_loop_out_of_a_limit_cycle_on_accelerat
         assert pitch_std_deg < 1.0 and x_err < 0.1, (pitch_std_deg, x_err)
     else:
         assert pitch_std_deg > 5.0, pitch_std_deg
+
+
+def test_mass_estimator_redoes_its_prediction_with_the_thrust_that_acted():
+    """thrust_acted equal to the previous call's commanded thrust changes nothing; a lower acted thrust is
+    seen as such (x8_hat predicted lower, so the same measurement reads as more lift than expected)."""
+    a = SuperTwistingMassEstimator(5.0, 2.5, 8.0, 30.0, 1.0, 20.0)
+    b = SuperTwistingMassEstimator(5.0, 2.5, 8.0, 30.0, 1.0, 20.0)
+    thrusts = [49.0, 50.0, 51.0, 49.5, 50.5]
+    for k, f in enumerate(thrusts):
+        a.step(0.004, 0.001 * k, f, 9.8, True)
+        b.step(0.004, 0.001 * k, f, 9.8, True, thrust_acted=thrusts[k - 1] if k else None)
+    assert (a.x8_hat, a.m_hat, a.eps1) == pytest.approx((b.x8_hat, b.m_hat, b.eps1), abs=1e-12)
+    d = SuperTwistingMassEstimator(5.0, 2.5, 8.0, 30.0, 1.0, 20.0)
+    e = SuperTwistingMassEstimator(5.0, 2.5, 8.0, 30.0, 1.0, 20.0)
+    for est, acted in ((d, None), (e, 45.0)):
+        est.step(0.004, 0.0, 50.0, 9.8, True)
+        est.step(0.004, 0.0, 50.0, 9.8, True, thrust_acted=acted)
+    assert e.eps1 > d.eps1
+
+
+def test_acting_thrust_lags_each_rotor_and_dips_on_a_differential_step():
+    """The per-rotor model of the thrust that acted: steady [6, 6, 6, 6] N -> 24 N; a differential step to
+    [10, 10, 2, 2] (same sum) dips the summed thrust (w^2 of lagged rotor speeds) and recovers within 0.1 s;
+    nothing told -> None (the observer falls back to the lagged u1)."""
+    c = STSMCController(QUAD, disturbance_estimate=True)
+    c._r33_prev = 1.0
+    assert c._acting_thrust() is None
+    for _ in range(50):
+        c.rotor_thrusts = np.full(4, 6.0)
+        steady = c._acting_thrust()
+    assert steady == pytest.approx(24.0, rel=1e-6)
+    seq = []
+    for _ in range(25):
+        c.rotor_thrusts = np.array([10.0, 10.0, 2.0, 2.0])
+        seq.append(c._acting_thrust())
+    assert min(seq) < 23.5 and seq[-1] == pytest.approx(24.0, abs=0.1)
