@@ -420,7 +420,10 @@ class AutopilotApp:
 
     def _failsafe_step(self, t: float) -> None:
         """Feed the failsafe monitor and apply its decision (before the core steps at loop time t)."""
-        if self.air:
+        if self.air:  # the multicopter's own (RTL / LAND, no surfacing): autopilot.multicopter_failsafe
+            from autopilot import multicopter_app
+
+            multicopter_app.failsafe_step(self, t)
             return
         eta, _ = self.core.estimator.estimate()
         c = self.commander

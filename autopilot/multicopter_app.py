@@ -17,6 +17,7 @@ refusal is a STATUSTEXT and the mission goes on.
 from __future__ import annotations
 
 import math
+import time
 
 from pymavlink.dialects.v20 import ardupilotmega as M
 
@@ -24,6 +25,7 @@ from autopilot.commander import FORCE_ARM_MAGIC
 from autopilot.control.base import ParamSpec
 from autopilot.gcs.commands import ACCEPTED, DENIED, UNSUPPORTED, CommandResult
 from autopilot.gcs.personality import Mode
+from autopilot.multicopter_failsafe import MulticopterFailsafe, MulticopterObservation
 
 GRIPPER_ACTION_RELEASE, GRIPPER_ACTION_GRAB = 0, 1
 SERVO_OPEN_PWM, SERVO_CLOSED_PWM = 1700.0, 1300.0
@@ -51,6 +53,55 @@ def register_params(app) -> None:
         getter=lambda: app.core.guidance.cruise_speed,
         setter=lambda v: app.core.guidance.set_speed(v),
     )
+    fp = _failsafe(app).params
+    acts = "0 off 1 warn 2 RTL 3 land"
+    for spec, name in [
+        (ParamSpec("NAV_DLL_ACT", fp.nav_dll_act, 0, 3, "", f"GCS loss: {acts}"), "nav_dll_act"),
+        (ParamSpec("COM_DL_LOSS_T", fp.com_dl_loss_t, 1.0, 300.0, "s", "GCS loss timeout"), "com_dl_loss_t"),
+        (ParamSpec("FS_BARO_ACT", fp.fs_baro_act, 0, 3, "", f"baro loss: {acts}"), "fs_baro_act"),
+        (ParamSpec("COM_LOW_BAT_ACT", fp.com_low_bat_act, 0, 3, "", f"battery: {acts}"), "com_low_bat_act"),
+        (ParamSpec("BAT_CRIT_V", fp.bat_crit_v, 0.0, 100.0, "V", "critical pack voltage"), "bat_crit_v"),
+    ]:  # fmt: skip
+        get, set_ = attr(fp, name)
+        if name.endswith("_act"):
+            set_ = (lambda n: lambda v: setattr(fp, n, round(v)))(name)
+        reg.add(spec, getter=get, setter=set_)
+
+
+def _failsafe(app) -> MulticopterFailsafe:
+    fs = getattr(app, "mc_failsafe", None)
+    if fs is None:
+        fs = app.mc_failsafe = MulticopterFailsafe()
+    return fs
+
+
+def failsafe_step(app, t: float) -> None:
+    """Feed the multicopter failsafe (autopilot.multicopter_failsafe) at loop time t and apply its decision:
+    STATUSTEXTs (and the console), the degraded flag, RTL / LAND through Commander.failsafe_set_mode."""
+    volt = None
+    if app.esc_listener is not None:
+        for idx in app.esc_indices:
+            st = app.esc_listener.get(idx)
+            if st is not None and st.voltage > 0:
+                volt = float(st.voltage)
+                break
+    c = app.commander
+    obs = MulticopterObservation(
+        t=t,
+        wall=time.monotonic(),
+        armed=c.armed,
+        in_air=not app.core.landed,
+        gcs_last=app.gcs.gcs_heartbeat_t,
+        pressure_last=app.sensor_last.get("pressure"),
+        battery_v=volt,
+    )
+    d = _failsafe(app).update(obs)
+    for sev, text in d.texts:
+        print(f"autopilot: t={t:.2f}s {text}", flush=True)
+        app.gcs.statustext(sev, text)
+    c.degraded = bool(d.active)
+    if d.mode is not None:
+        c.failsafe_set_mode(d.mode, d.reason)
 
 
 def _finite(*vals) -> bool:
