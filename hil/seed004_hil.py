@@ -326,6 +326,13 @@ def write_hil_report(sc, met: dict, out: Path) -> None:
             f"| {rt - t0:.1f} | {f([met['convergence_s'][i]], '.2f')} | {100 * met['max_error'][i]:.1f} | "
             f"{100 * met['mean_error'][i]:+.1f} |"
         )
+    rm = met.get("rmse")
+    if rm:
+        lines += [
+            "",
+            f"Truth tracking from {rm['from_s'] - t0:.1f} s after the start (climb done): altitude "
+            f"RMSE {rm['z']:.3f} m, horizontal distance to the checkpoint path {rm['xy_path']:.3f} m (RMS).",
+        ]
     lines += ["", "![mass](mass.png)", ""]
     (out / "report.md").write_text("\n".join(lines))
 
