@@ -23,7 +23,8 @@ depth sensor and a DVL/USBL fix.
   filter's vertical velocity by up to 2 cm/s in one 4 ms sample, a 5 m/s^2 spike in the differenced
   velocity that stsmc's disturbance observer (2 Hz) turns into 0.25 m/s^2 of w8_hat and a -5 % dip of the
   2.45 kg mass estimate. The output snaps to the filter when they differ by more than SNAP_POS_M /
-  SNAP_VEL_M_S (initialisation, re-anchoring). output_tau_* = 0: the filter state itself.
+  SNAP_VEL_M_S (1 m, 0.5 m/s: 25x the largest correction step measured in flight, so only initialisation
+  and a re-anchored filter snap). output_tau_* = 0: the filter state itself.
 
 Units SI; GPS lat/lon in degrees, altitude m AMSL. Bad values raise ValueError, state unchanged.
 """
