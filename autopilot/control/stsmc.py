@@ -44,6 +44,10 @@ Blocks (signs re-derived, shared/seeds/READINGS.md):
   the mission knows when it drops a load); w8_hat enters (15) and (16), so (16) converges to the true mass in
   wind. STS_DIST = 2: the older excitation (STS_DITHER m/s^2 at STS_FDITHER Hz on U) with a recursive
   least-squares fit of 1/m (stsmc_parts.DitherDisturbanceEstimator). Measured numbers in docs/multicopter.md.
+- Thrust that acted (ours): when the caller tells `rotor_thrusts` after each step (MulticopterCore,
+  hil.seed004.run_delivery: the set-points of the commands sent), (16) and the release observer use the sum
+  of those thrusts each lagged like its motor (motor_time_constant_s on sqrt(F)) times R33, instead of the
+  commanded u1 (see _acting_thrust: a yaw step dips the sum although the mixer keeps it).
 
 Numbers: section 5 gives K1 = [9, 6], gamma = 2.5, kappa1 = 0.2818, rho1 = 0.1, K21 = [4 0 3 0; 0 4 0 3],
 kappa21 = 0.1961, rho21 = 0.1, Lambda = diag(4, 4, 2), M = diag(8, 8, 3). Chosen (not in the paper):
