@@ -30,12 +30,24 @@ Blocks (signs re-derived, shared/seeds/READINGS.md):
   -STS_LEAK6 (theta6 - theta6_nom(m_hat)) towards the theta6 of the file's inertia scaled by m_hat / m
   (section 5: inertia proportional to mass). Without them the sign law drifts to its bounds in a few seconds
   (the rate loop limit-cycles against the motor lag) and the vehicle tumbles after the last release.
+  And a projection of theta6 onto nominal +- STS_TH6SPAN |nominal| (default 1: each entry within 0..2x its
+  nominal, inertia known to a factor of 2). Why (measured through the HIL stack, docs/multicopter.md): a step
+  of the mission's reference acceleration (AirGuidance's 1.5 m/s^2 leg starts) spikes w_d_dot to 30 rad/s^2,
+  (38) then drives 1/b1, 1/b2 to the old 8x bound within 0.25 s, and the w_d_dot feed-forward at 9x its
+  nominal gain holds a 6 Hz pitch limit cycle (q std 5 rad/s, rotor thrusts swinging 1..48 N) through the
+  rest of the flight; its thrust ripple and the w^2 rectification (mean thrust 7.5 N below the command)
+  were what biased the release identification of the mass by +10..+40 %. In-process (smooth min-jerk
+  references) theta6 sits at the bound too but the loop tolerates it; its figures do not change.
 - Disturbance estimate (ours, the paper's future work). STS_DIST = 1: stsmc_parts.
   ReleaseReferencedDisturbanceObserver: w8_hat = LPF(y - phi / m_ref) with a reference mass taken from (16)
   once it converged after take-off and re-identified over STS_WWIN s after each release (notify_release(),
   the mission knows when it drops a load); w8_hat enters (15) and (16), so (16) converges to the true mass in
   wind. STS_DIST = 2: the older excitation (STS_DITHER m/s^2 at STS_FDITHER Hz on U) with a recursive
   least-squares fit of 1/m (stsmc_parts.DitherDisturbanceEstimator). Measured numbers in docs/multicopter.md.
+- Thrust that acted (ours): when the caller tells `rotor_thrusts` after each step (MulticopterCore,
+  hil.seed004.run_delivery: the set-points of the commands sent), (16) and the release observer use the sum
+  of those thrusts each lagged like its motor (motor_time_constant_s on sqrt(F)) times R33, instead of the
+  commanded u1 (see _acting_thrust: a yaw step dips the sum although the mixer keeps it).
 
 Numbers: section 5 gives K1 = [9, 6], gamma = 2.5, kappa1 = 0.2818, rho1 = 0.1, K21 = [4 0 3 0; 0 4 0 3],
 kappa21 = 0.1961, rho21 = 0.1, Lambda = diag(4, 4, 2), M = diag(8, 8, 3). Chosen (not in the paper):
@@ -143,6 +155,7 @@ class STSMCController(Controller):
                 ParamSpec("STS_GAMMA6", 1.0, 0.0, 100.0, "", "scale of the theta6 law (38)"),
                 ParamSpec("STS_DZ6", 0.05, 0.0, 5.0, "rad/s", "dead zone of z6 in (38)"),
                 ParamSpec("STS_LEAK6", 0.2, 0.0, 10.0, "1/s", "leakage of theta6 to nominal"),
+                ParamSpec("STS_TH6SPAN", 1.0, 0.0, 8.0, "", "theta6 projection: nominal +- span x |nominal|"),
                 ParamSpec("STS_ADAPT", 1.0 if adaptive else 0.0, 0.0, 1.0, "", "1 adapt m, theta6; 0 off"),
                 ParamSpec(
                     "STS_DIST",
@@ -162,6 +175,9 @@ class STSMCController(Controller):
             ]
         )
         self.rotor_momentum = 0.0  # sum spin_i w_i (rad/s), told by the mixer; 0 when unknown
+        # per-rotor thrusts (N) of the commands sent after the last update, told by the caller
+        # (MulticopterCore, hil.seed004.run_delivery); consumed by the next update; None = unknown
+        self.rotor_thrusts: np.ndarray | None = None
         self._status: list[str] = []
         self._gains()
         self.reset()
@@ -275,6 +291,29 @@ class STSMCController(Controller):
         self._xq_prev: np.ndarray | None = None
         self._psi0: float | None = None
         self._was_clamped = False
+        self._rotor_lag: np.ndarray | None = None  # sqrt of the rotor thrusts through the motor lag (sqrt N)
+        self._r33_prev: float | None = None
+
+    def _acting_thrust(self) -> float | None:
+        """Vertical thrust (N) that acted over the interval now ending: the rotor thrusts told after the last
+        update, each lagged like its motor (the rotor speed w ~ sqrt(F) lags its set-point by
+        motor_time_constant_s), summed, times the last R33. Why per rotor: thrust ~ w^2, so a differential
+        (yaw) step with the sum kept still dips the summed thrust (measured in HIL: -2.5 N for 50 ms at
+        24 N on a yaw-rate step), which a lag of the sum cannot show. None when the caller told nothing."""
+        f, self.rotor_thrusts = self.rotor_thrusts, None
+        if f is None or self._r33_prev is None:
+            self._rotor_lag = None
+            return None
+        r = np.sqrt(np.clip(np.asarray(f, dtype=float), 0.0, None))
+        if self._rotor_lag is None or self._rotor_lag.shape != r.shape:
+            self._rotor_lag = r
+        elif self.motor_tau > 0:
+            self._rotor_lag = self._rotor_lag + (1.0 - math.exp(-self.h / self.motor_tau)) * (
+                r - self._rotor_lag
+            )
+        else:
+            self._rotor_lag = r
+        return self._r33_prev * float(self._rotor_lag @ self._rotor_lag)
 
     def notify_release(self) -> None:
         """Told by the mission when it releases a payload. Only the disturbance estimates use it: the
@@ -358,15 +397,18 @@ class STSMCController(Controller):
         m_hat = self.mass_est.m_hat
         u1 = min(max(m_hat * (u_alt + dither) / r33, 0.0), self.u1_max)
         thrust_up = r33 * u1
-        # the estimator sees the thrust that acts now (our addition: w8_hat; 0 in the paper)
-        self.mass_est.step(h, vel[2], thrust_up, u_alt, adapt, w8_hat)
+        # the estimator sees the thrust that acts now (our addition: w8_hat; 0 in the paper) and, when the
+        # caller tells the rotor thrusts, the lagged thrust that acted over the last interval
+        phi_acting = self._acting_thrust()
+        self._r33_prev = r33
+        self.mass_est.step(h, vel[2], thrust_up, u_alt, adapt, w8_hat, phi_acting)
         if self.mass_est.clamped and not self._was_clamped:
             self._status.append(
                 f"stsmc: mass estimate clamped to [{self.mass_est.m_min:.2f}, {self.mass_est.m_max:.2f}] kg"
             )
         self._was_clamped = self.mass_est.clamped
         if self.disturbance_mode == 1:
-            self.dob.step(vel[2], thrust_up, g, self.mass_est.m_hat)
+            self.dob.step(vel[2], thrust_up, g, self.mass_est.m_hat, phi_acting)
         elif self.disturbance_mode == 2:
             seed = self.mass_est.m_hat if v["STS_WSEED"] >= 0.5 else None
             self.dist_est.step(vel[2], thrust_up, g, seed)
@@ -419,7 +461,7 @@ class STSMCController(Controller):
             th = self.theta6 + h * (
                 v["STS_GAMMA6"] * (gam6.T @ (self.m6 * sdz)) - v["STS_LEAK6"] * (self.theta6 - nom)
             )
-            span = 8.0 * np.abs(nom) + 1e-6
+            span = v["STS_TH6SPAN"] * np.abs(nom) + 1e-6
             self.theta6 = np.clip(th, nom - span, nom + span)
             for i in (0, 3, 6):  # the 1/b entries stay positive
                 self.theta6[i] = max(self.theta6[i], 0.25 * nom[i])
