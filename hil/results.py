@@ -323,10 +323,12 @@ def section_seed002(img: Path, quick: bool) -> tuple[str, dict]:
         " must"
         " be scaled differently from the printed ones or its pool loop had damping we do not model. The row"
         " `ansf K_D=2 (ours)` (not the paper's gains) shows the law with the Routh condition met.",
-        "- RMSE: our depth RMSE includes the first seconds where the vehicle, 0.95 N buoyant and with L1's"
-        " estimates at zero, rises above its start; in the pool the surface stops it, our simulator has no"
-        " surface (the depth goes negative for a few seconds). So our nominal RMSE is larger than the paper's"
-        " for a reason that is ours, not the controller's.",
+        "- RMSE: the scenarios start 0.05 m deep with the 0.203 m hull partly out of the water; the 0.95 N"
+        " buoyant vehicle, with L1's estimates at zero, settles at its float depth (0.095 m) until the"
+        " controller takes over, as in a pool: the simulator has a free surface (vehicle_sim.surface,"
+        " docs/architecture.md). Our nominal depth RMSE (L1"
+        f" {_f(l1n['z']['rmse'], '.3f')} m) is below the paper's 0.244 m; that is not a win of the law: our"
+        " pool has no waves, tether or thruster dead-band (last bullet).",
         "- The kick: our 2 N x 1 s kick gives 15-20 cm with L1 as in the paper, but ANSF (oscillating) starts"
         " from a limit cycle, so its recovery time mostly measures the cycle. L1 overshoots the set-point on"
         f" the way back by {_f(out['kick']['l1']['z']['overshoot_pct'], '.0f')} % of the kick's peak (paper:"
