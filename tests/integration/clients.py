@@ -16,6 +16,8 @@ import time
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 
+from hil.stack import Stack, StackConfig
+
 
 def first_helper(default_timeout_s: float) -> Callable:
     """An async `first(gen, pred=always, timeout=default_timeout_s)`: the first item of the async iterator
@@ -235,3 +237,20 @@ class PymavlinkGcs:
 
     def close(self) -> None:
         self.conn.close()
+
+
+def quad_stack(tmp_path: Path, hil_port: int, gcs_port: int, bus: str, controller: str) -> Stack:
+    """vehicle_sim quad-x + the autopilot (``controller``, PX4 personality) in lockstep at 250 Hz, rotors on
+    ``bus``; params and the truth log (truth.npz) in ``tmp_path``. Started; the caller stops it."""
+    cfg = StackConfig(
+        vehicle="quad-x",
+        controller=controller,
+        hil_port=hil_port,
+        gcs_ports=[gcs_port],
+        bus=bus,
+        lockstep=True,
+        rate_hz=250.0,
+        param_file=str(tmp_path / "params.json"),
+        truth_log=str(tmp_path / "truth.npz"),
+    )
+    return Stack(cfg).start()

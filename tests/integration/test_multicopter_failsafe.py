@@ -16,7 +16,7 @@ import time
 import pytest
 
 from autopilot.gcs.personality import Mode, get_personality
-from hil.stack import Stack, StackConfig
+from tests.integration.clients import quad_stack
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
@@ -61,19 +61,8 @@ class _Gcs:
 @pytest.mark.timeout(180)
 def test_gcs_link_loss_returns_to_launch_with_a_statustext(tmp_path, free_tcp_port, free_udp_port, mcast_bus):
     (tmp_path / "params.json").write_text(json.dumps({"COM_DL_LOSS_T": 2.0}))
-    cfg = StackConfig(
-        vehicle="quad-x",
-        controller="quad_pid",
-        hil_port=free_tcp_port,
-        gcs_ports=[free_udp_port],
-        bus=mcast_bus,
-        lockstep=True,
-        rate_hz=250.0,
-        param_file=str(tmp_path / "params.json"),
-        truth_log=str(tmp_path / "truth.npz"),
-    )
     px4 = get_personality("px4", "multicopter")
-    stack = Stack(cfg).start()
+    stack = quad_stack(tmp_path, free_tcp_port, free_udp_port, mcast_bus, "quad_pid")
     gcs = _Gcs(free_udp_port)
     try:
         gcs.wait(60.0, lambda m: m.get_type() == "HEARTBEAT")

@@ -18,8 +18,13 @@ import numpy as np
 import pytest
 
 from bridge.geo import DEFAULT_ORIGIN
-from hil.stack import Stack, StackConfig
-from tests.integration.clients import PymavlinkGcs, first_helper, mavsdk_autopilot, ned_mission_items
+from tests.integration.clients import (
+    PymavlinkGcs,
+    first_helper,
+    mavsdk_autopilot,
+    ned_mission_items,
+    quad_stack,
+)
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
@@ -28,21 +33,6 @@ SPEED = 3.0
 ALT_M = 5.0
 WAYPOINTS_NED = [(6.0, 0.0, -ALT_M), (6.0, 6.0, -ALT_M), (0.0, 6.0, -ALT_M)]  # north, east, down (m)
 _first = first_helper(30.0)
-
-
-def _stack(tmp_path, hil_port: int, gcs_port: int, bus: str, controller: str) -> Stack:
-    cfg = StackConfig(
-        vehicle="quad-x",
-        controller=controller,
-        hil_port=hil_port,
-        gcs_ports=[gcs_port],
-        bus=bus,
-        lockstep=True,
-        rate_hz=250.0,
-        param_file=str(tmp_path / "params.json"),
-        truth_log=str(tmp_path / "truth.npz"),
-    )
-    return Stack(cfg).start()
 
 
 async def fly(port: int, yaw_deg: float = math.nan) -> dict:
@@ -84,7 +74,7 @@ async def fly(port: int, yaw_deg: float = math.nan) -> dict:
 @pytest.mark.parametrize("controller", ["quad_pid", "stsmc"])
 def test_mavsdk_takeoff_mission_land(tmp_path, free_tcp_port, free_udp_port, mcast_bus, controller):
     """Both controllers fly the legs heading along them (yaw NaN: 0 -> 90 -> 180 deg, through the wrap)."""
-    s = _stack(tmp_path, free_tcp_port, free_udp_port, mcast_bus, controller)
+    s = quad_stack(tmp_path, free_tcp_port, free_udp_port, mcast_bus, controller)
     try:
         out = asyncio.run(fly(free_udp_port))
     finally:
@@ -146,7 +136,7 @@ RTL_WP = (8.0, 0.0, -3.0)
 def test_mavsdk_return_to_launch(tmp_path, free_tcp_port, free_udp_port, mcast_bus):
     """Mission start on the ground (vertical climb first), one waypoint at 3 m, then RTL: climb to
     RTL_RETURN_ALT (6 m, set through MAVSDK), fly home, land, disarm."""
-    s = _stack(tmp_path, free_tcp_port, free_udp_port, mcast_bus, "quad_pid")
+    s = quad_stack(tmp_path, free_tcp_port, free_udp_port, mcast_bus, "quad_pid")
     try:
         out = asyncio.run(fly_rtl(free_udp_port))
     finally:
@@ -189,7 +179,7 @@ def test_payload_release_commands(tmp_path, free_tcp_port, free_udp_port, mcast_
     mass falls 9.46 -> 2.45 kg); with none left the command is DENIED with a STATUSTEXT."""
     from pymavlink.dialects.v20 import ardupilotmega as M
 
-    s = _stack(tmp_path, free_tcp_port, free_udp_port, mcast_bus, "quad_pid")
+    s = quad_stack(tmp_path, free_tcp_port, free_udp_port, mcast_bus, "quad_pid")
     gcs = _Gcs(free_udp_port)
     try:
         gcs.wait("HEARTBEAT", 30)
