@@ -33,6 +33,7 @@ import random
 import re
 import socket
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -575,18 +576,34 @@ def run_realtime(vehicle: str = "bluerov2-heavy", minutes: float = 10.0, rt_prio
         st = _stack(False, vehicle, tmp, ["--stats-file", str(stats), "--stats-warmup", f"{warm:g}"], [])
         st.start()
         prio_note = ""
+        probe_out = tmp / "probe.json"
+        probe = None
         try:
             if rt_priority:
                 prio_note = set_rt_priority([st.sim.pid, st.autopilot.pid], rt_priority)
             why = gcs_start_mission(st.config.gcs_ports[0], depth_step_mission())
             if why:
                 raise RuntimeError(f"realtime bench: {why}")
+            # the machine's floor over the same minutes, at the same priority (hil.sched_probe)
+            probe = subprocess.Popen(
+                [
+                    *(sys.executable, "-m", "hil.sched_probe", "--seconds", f"{minutes * 60.0:g}"),
+                    *("--priority", str(rt_priority), "--out", str(probe_out)),
+                ]
+            )
             time.sleep(minutes * 60.0)
         finally:
+            if probe is not None:
+                try:
+                    probe.wait(10.0)
+                except subprocess.TimeoutExpired:
+                    probe.kill()
+                    probe.wait()
             st.stop()
         ap = parse_timing_line(st.autopilot.output()) or {}
         sim = json.loads(stats.read_text()) if stats.exists() else {}
-    return {"sim": sim, "ap": ap, "prio_note": prio_note}
+        floor = json.loads(probe_out.read_text()) if probe_out.exists() else {}
+    return {"sim": sim, "ap": ap, "prio_note": prio_note, "floor": floor}
 
 
 def bench_realtime(
@@ -597,6 +614,7 @@ def bench_realtime(
     sim, ap = r["sim"], r["ap"]
     nan = math.nan
     lat = sim.get("latency_ms", {})
+    fl = r.get("floor", {})
     sl = sim.get("step_lateness_ms", {})
     al = ap.get("lateness_ms", {})
     ai = ap.get("interval_dev_ms", {})
@@ -665,6 +683,22 @@ def bench_realtime(
             "ms",
             "<= 5",
             "HIL_SENSOR -> RawCommand",
+        ),
+        Row(
+            "realtime",
+            "machine: idle sleeper late > 4 ms",
+            fl.get("late_4ms", nan),
+            "",
+            "",
+            f"of {fl.get('sleeps', 0)} 1 ms sleeps (hil.sched_probe, same priority): the loops' floor",
+        ),
+        Row(
+            "realtime",
+            "machine: idle sleeper oversleep max",
+            fl.get("oversleep_ms", {}).get("max", nan),
+            "ms",
+            "",
+            f"p99 {fl.get('oversleep_ms', {}).get('p99', nan):.3f} ms",
         ),
     ]
 
