@@ -28,6 +28,7 @@ from dronecan.dsdl import CompoundType
 from dronecan.node import DEFAULT_TRANSFER_PRIORITY
 
 from bridge.can import BusDriver, CanBus, as_bus
+from bridge.esc_status_fast import decode_esc_status_frames
 from bridge.raw_command_fast import RAW_COMMAND_DTID, decode_raw_command_frames, raw_command_frames
 
 uavcan = dronecan.uavcan
@@ -139,12 +140,20 @@ class TransferDecoder:
         c["decoded"] += 1
         return tr
 
-    def decode(self, frames: list) -> transport.Transfer | None:
+    def decode(self, frames: list, fast: Callable[[list], object] | None = None) -> transport.Transfer | None:
         """The dronecan Transfer of reassembled ``frames`` (CRC checked, payload decoded) or None (counted
-        in bad_frames). Never raises."""
+        in bad_frames). Never raises. fast: a decoder of the transfer's type with dronecan's checks and values
+        (bridge.esc_status_fast.decode_esc_status_frames) tried first; dronecan decodes what it refuses."""
         try:
-            tr = transport.Transfer()
-            tr.from_frames(frames)
+            tr = None
+            if fast is not None:
+                try:
+                    tr = fast(frames)
+                except ValueError:
+                    tr = None  # damaged, or a form the fast decoder leaves to dronecan: dronecan judges
+            if tr is None:
+                tr = transport.Transfer()
+                tr.from_frames(frames)
         except Exception:
             self.counters["bad_frames"] += 1
             return None
@@ -179,10 +188,11 @@ class PendingTransfer:
     def service_not_message(self) -> bool:
         return self.kind == SRV
 
-    def decode(self) -> transport.Transfer | None:
+    def decode(self, fast: Callable[[list], object] | None = None) -> transport.Transfer | None:
+        """The decoded transfer (cached; None if damaged). fast: see TransferDecoder.decode."""
         if not self._done and self._decoder is not None:
             self._done = True
-            self._tr = self._decoder.decode(self._frames)
+            self._tr = self._decoder.decode(self._frames, fast)
             self._frames = []
         return self._tr
 
@@ -520,7 +530,7 @@ class EscStatusListener:
             p, t_arrival = self._pending.pop(nid)
             nxt = self._next_decode.get(nid, -math.inf) + self.decode_period_s
             self._next_decode[nid] = nxt if nxt > now else now + self.decode_period_s  # no catch-up burst
-            tr = p.decode()
+            tr = p.decode(decode_esc_status_frames)  # dronecan's values, ~50x faster (esc_status_fast)
             if tr is not None:
                 self._store(tr, t_arrival)
 

@@ -18,8 +18,9 @@ Status of ESC k (position in `escs`, of n) is due at t0 + (k/n + j) / status_rat
 at k/n of its 1 s period): the bank's messages are spread over the period rather than sent as one burst.
 
 Cost: every RawCommand is decoded once (one TransferDecoder for the bank) and dispatched to all ESCs;
-frames of other types are dropped on their CAN id before reassembly. Time is the caller's: `poll(now)`
-with sim time in lockstep or a monotonic clock in real time, so runs are deterministic.
+frames of other types are dropped on their CAN id before reassembly; esc.Status and NodeStatus payloads
+are built by bridge.esc_status_fast (dronecan's bytes, a few us instead of ~0.1 ms). Time is the caller's:
+`poll(now)` with sim time in lockstep or a monotonic clock in real time, so runs are deterministic.
 
 Run a bank by itself (integration tests, manual checks):
     python -m vehicle_sim.esc_nodes run --bus mcast:1 --escs 0:10,1:11 --rpm-per-cmd 3000
@@ -54,6 +55,15 @@ from bridge.dronecan_io import (
     fill_node_status,
     node_info_response,
 )
+from bridge.esc_status_fast import (
+    ESC_STATUS_CRC,
+    ESC_STATUS_DTID,
+    NODE_STATUS_CRC,
+    NODE_STATUS_DTID,
+    broadcast_payload,
+    esc_status_payload,
+    node_status_payload,
+)
 from bridge.raw_command_fast import broadcast as fast_broadcast
 
 _RAW_KEY = (MSG, dtid(RAW_COMMAND))
@@ -83,7 +93,9 @@ class _Esc:
     next_status: float | None = None
     next_node_status: float | None = None
     status_msg: object | None = None  # one esc.Status per ESC, reused: only changed fields are re-encoded
-    status_vals: tuple = ()
+    status_vals: tuple = ()  # the values of status_payload
+    status_payload: bytes | None = None  # esc.Status payload bytes (bridge.esc_status_fast), reused
+    status_msg_vals: tuple = ()  # the values set in status_msg (the dronecan fallback)
     fault: str | None = None  # None, "silent" or "error" (vehicle_sim.faults)
 
 
@@ -288,19 +300,41 @@ class EscBank:
             if now >= e.next_status:
                 if e.fault == "error":
                     e.error_count = min(e.error_count + 1, 0xFFFFFFFF)
-                msg = self._status_msg(e)
-                self._send(lambda e=e, msg=msg: fast_broadcast(e.node, msg))  # = node.broadcast
+                self._send(lambda e=e: self._send_status(e))
                 self._own["status_sent"] += 1
                 e.next_status += self.status_period_s
                 if e.next_status <= now:  # clock jumped: no burst of catch-up messages
                     e.next_status = now + self.status_period_s
             if now >= e.next_node_status:
-                ns = fill_node_status(NODE_STATUS(), self._uptime(now), self._health(e), _NS.MODE_OPERATIONAL)
-                self._send(lambda e=e, ns=ns: fast_broadcast(e.node, ns))
+                self._send(lambda e=e: self._send_node_status(e, self._uptime(now)))
                 self._own["node_status_sent"] += 1
                 e.next_node_status += NODE_STATUS_PERIOD_S
                 if e.next_node_status <= now:
                     e.next_node_status = now + NODE_STATUS_PERIOD_S
+
+    def _send_status(self, e: _Esc) -> None:
+        """ESC e's esc.Status with its current telemetry: payload bytes from bridge.esc_status_fast (the bytes
+        dronecan's encoder gives, re-encoded only when a value changed), through dronecan's object model for
+        what that does not handle (a node it cannot send from, a value it refuses)."""
+        vals = (e.error_count, e.voltage, e.current, e.temperature_k, e.rpm, e.power_pct)
+        if vals != e.status_vals or e.status_payload is None:
+            try:
+                e.status_payload = esc_status_payload(*vals, e.index)
+            except (TypeError, ValueError, OverflowError):
+                e.status_payload = None
+        if e.status_payload is None or not broadcast_payload(
+            e.node, e.status_payload, ESC_STATUS_DTID, ESC_STATUS_CRC
+        ):
+            fast_broadcast(e.node, self._status_msg(e))  # = node.broadcast
+        e.status_vals = vals
+
+    def _send_node_status(self, e: _Esc, uptime_s: float) -> None:
+        """ESC e's NodeStatus (uptime in whole s, health, OPERATIONAL), fast-encoded like esc.Status."""
+        up = max(0, min(int(uptime_s), 0xFFFFFFFF))
+        payload = node_status_payload(up, self._health(e), _NS.MODE_OPERATIONAL)
+        if not broadcast_payload(e.node, payload, NODE_STATUS_DTID, NODE_STATUS_CRC):
+            ns = fill_node_status(NODE_STATUS(), uptime_s, self._health(e), _NS.MODE_OPERATIONAL)
+            fast_broadcast(e.node, ns)
 
     @staticmethod
     def _status_msg(e: _Esc) -> object:
@@ -311,12 +345,12 @@ class EscBank:
             e.status_msg = ESC_STATUS(esc_index=e.index)
             old: tuple = (None,) * len(vals)
         else:
-            old = e.status_vals
+            old = e.status_msg_vals
         msg = e.status_msg
         for name, v, was in zip(_STATUS_FIELDS, vals, old):
             if v != was:
                 setattr(msg, name, v)
-        e.status_vals = vals
+        e.status_msg_vals = vals
         return msg
 
     def commands(self) -> np.ndarray:

@@ -305,3 +305,226 @@ def test_compiled_imu_arithmetic_equals_numpy_form():
         )
         np.testing.assert_array_equal(got.gyro, tr.nu[3:6] + bg + spec.gyro_noise_std * z[j + 3 : j + 6])
         np.testing.assert_array_equal(fast.mag_bias, bm)
+
+
+# ----------------------------------------------------------------------------------- esc.Status, NodeStatus
+def _dronecan_payload(msg) -> bytes:
+    from dronecan import transport
+
+    return bytes(transport.bytes_from_bits(msg._pack(tao=True)))
+
+
+_F16_EDGES = [
+    0.0, -0.0, 1.0, -1.0, 0.5, 65504.0, 65519.0, 65520.0, -65520.0, 1e6, -1e6, float("inf"), float("-inf"),
+    float("nan"), 6.1e-5, 6.103515625e-05, 2.0**-24, 2.0**-25, 3e-8, 1e-12, 3.4e38, 1e300, 2049.0, 2051.0,
+]  # fmt: skip
+
+
+def _random_float(rng: random.Random) -> float:
+    return rng.choice(_F16_EDGES) if rng.random() < 0.2 else rng.uniform(-1, 1) * 10 ** rng.uniform(-9, 5.2)
+
+
+def test_float16_conversions_bit_identical_to_dronecan():
+    import math
+    import struct
+
+    from dronecan import transport
+
+    from bridge.esc_status_fast import f16_from_float, float_from_f16
+
+    for h in range(1 << 16):  # every float16 pattern back to a float (NaN payloads included)
+        a, b = transport.f32_from_f16(h), float_from_f16(h)
+        assert struct.pack("<f", a) == struct.pack("<f", b), hex(h)
+    rng = random.Random(12)
+    import dronecan
+
+    for v in _F16_EDGES + [_random_float(rng) for _ in range(5000)]:
+        st = dronecan.uavcan.equipment.esc.Status()
+        st.voltage = v  # dronecan's saturated cast + f16_from_f32
+        want = int(transport.be_from_le_bits(st._pack(tao=True)[32:48], 16), 2)
+        assert f16_from_float(v) == want, v
+        assert math.isnan(v) or float_from_f16(want) == st.voltage
+
+
+def test_esc_status_and_node_status_payloads_byte_identical_to_dronecan():
+    import dronecan
+
+    from bridge.esc_status_fast import esc_status_payload, node_status_payload
+
+    rng = random.Random(13)
+    ints = [0, 1, 5, 31, 32, 127, 128, 131071, 131072, -131072, -131073, 2**32 - 1, 2**32, -1, -(2**40)]
+    for k in range(3000):
+        pick = lambda lo, hi: rng.choice(ints) if rng.random() < 0.3 else rng.randint(lo, hi)  # noqa: E731
+        vals = dict(
+            error_count=pick(0, 2**32 - 1),
+            voltage=_random_float(rng),
+            current=_random_float(rng),
+            temperature=_random_float(rng),
+            rpm=pick(-(2**17), 2**17 - 1),
+            power_rating_pct=pick(0, 127),
+            esc_index=pick(0, 31),
+        )
+        if k % 7 == 0:
+            vals["rpm"] = np.int64(vals["rpm"])  # numpy integers are integers too
+        st = dronecan.uavcan.equipment.esc.Status(**vals)
+        assert esc_status_payload(**vals) == _dronecan_payload(st), vals
+        ns_vals = dict(
+            uptime_sec=pick(0, 2**32 - 1),
+            health=rng.choice([0, 1, 2, 3, 4, -1]),
+            mode=rng.choice([0, 1, 2, 3, 7, 8]),
+            sub_mode=rng.randint(0, 9),
+            vendor_specific_status_code=pick(0, 0xFFFF),
+        )
+        ns = dronecan.uavcan.protocol.NodeStatus(**ns_vals)
+        got = node_status_payload(*ns_vals.values())
+        assert got == _dronecan_payload(ns), ns_vals
+    with pytest.raises(TypeError):  # not an integer: left to dronecan (which refuses it too)
+        esc_status_payload(1, 16.0, 1.0, 300.0, 12.5, 10, 0)
+
+
+def test_esc_bank_status_frames_equal_dronecan_node_broadcast():
+    """What the bank puts on the bus for esc.Status and NodeStatus is what dronecan's Node.broadcast of the
+    same messages puts there (ids, transfer-id sequence, bytes), faults and clamped values included."""
+    import os
+
+    import dronecan
+
+    from bridge.can import open_bus
+    from bridge.dronecan_io import fill_node_status
+    from vehicle_sim.esc_nodes import EscBank
+
+    name = f"virtual:escfast-{os.getpid()}-{random.random()}"
+    bus_bank, bus_ref = open_bus(name + "a"), open_bus(name + "b")
+    rx_bank, rx_ref = bus_bank.driver(), bus_ref.driver()
+    bank = EscBank(bus_bank, [(0, 21, "e0"), (3, 22, "e3")], status_rate_hz=50.0, stagger=False)
+    ref_nodes = [dronecan.node.Node(bus_ref.driver(), node_id=n) for n in (21, 22)]
+    rng = np.random.default_rng(6)
+    t0 = 0.0
+    for k in range(120):  # past the transfer id wrap; NodeStatus once per s
+        now = t0 + 0.02 * k
+        if k == 60:
+            bank.set_fault(1, "error")
+        for i in range(2):
+            bank.set_telemetry(i, *rng.uniform([-2e5, 0, -10, 250, -5], [2e5, 30, 90, 400, 140]))
+        due = [(e.next_status is None or now >= e.next_status) for e in bank._escs]
+        ns_due = [(e.next_node_status is None or now >= e.next_node_status) for e in bank._escs]
+        bank.poll(now)
+        for i, (e, node) in enumerate(zip(bank._escs, ref_nodes)):
+            if not due[i]:
+                continue
+            st = dronecan.uavcan.equipment.esc.Status(esc_index=e.index, error_count=e.error_count)
+            st.voltage, st.current, st.temperature = e.voltage, e.current, e.temperature_k
+            st.rpm, st.power_rating_pct = e.rpm, e.power_pct
+            node.broadcast(st)
+            if ns_due[i]:
+                health = bank._health(e)
+                node.broadcast(fill_node_status(dronecan.uavcan.protocol.NodeStatus(), now - t0, health, 0))
+        got, want = [], []
+        while (f := rx_bank.receive(0)) is not None:
+            got.append((f.id, bytes(f.data), f.extended))
+        while (f := rx_ref.receive(0)) is not None:
+            want.append((f.id, bytes(f.data), f.extended))
+        assert got == want and (got or not any(due)), k
+    assert bank.counters["status_sent"] > 200 and bank.counters["node_status_sent"] >= 4
+    bank.close()
+
+
+def test_broadcast_payload_leaves_can_fd_nodes_to_dronecan():
+    import os
+
+    import dronecan
+
+    from bridge.can import open_bus
+    from bridge.esc_status_fast import ESC_STATUS_CRC, ESC_STATUS_DTID, broadcast_payload
+
+    bus = open_bus(f"virtual:fd-{os.getpid()}-{random.random()}")
+    node = dronecan.node.Node(bus.driver(), node_id=30)
+    node._send_canfd = True
+    assert broadcast_payload(node, bytes(14), ESC_STATUS_DTID, ESC_STATUS_CRC) is False
+    anon = dronecan.node.Node(bus.driver(), node_id=None)
+    assert broadcast_payload(anon, bytes(14), ESC_STATUS_DTID, ESC_STATUS_CRC) is False
+    bus.close()
+
+
+def test_esc_status_fast_decoder_agrees_with_dronecan_on_good_and_bad_transfers():
+    import math
+
+    import dronecan
+    from dronecan import transport
+
+    from bridge.esc_status_fast import decode_esc_status_frames
+
+    rng = random.Random(14)
+    fields = ("error_count", "voltage", "current", "temperature", "rpm", "power_rating_pct", "esc_index")
+    for k in range(400):
+        st = dronecan.uavcan.equipment.esc.Status(
+            error_count=rng.randrange(2**32), rpm=rng.randint(-(2**17), 2**17 - 1),
+            power_rating_pct=rng.randint(0, 127), esc_index=rng.randint(0, 31),
+        )  # fmt: skip
+        st.voltage, st.current, st.temperature = (_random_float(rng) for _ in range(3))
+        frames = transport.Transfer(
+            payload=st, source_node_id=1 + k % 127, transfer_id=k, transfer_priority=rng.choice([16, 20, 31])
+        ).to_frames()
+        assert len(frames) == 3
+        bad = [transport.Frame(f.message_id, bytearray(f.bytes)) for f in frames]
+        bad[1].bytes[rng.randrange(7)] ^= 1 << rng.randrange(8)  # one payload bit (CRC)
+        tail_bad = [transport.Frame(f.message_id, bytearray(f.bytes)) for f in frames]
+        tail_bad[2].bytes[-1] ^= 0x20  # toggle
+        variants = [frames, bad, tail_bad, [frames[1], frames[0], frames[2]], frames[:-1], frames[1:]]
+        for j, fr in enumerate(variants):
+            ref = transport.Transfer()
+            try:
+                ref.from_frames(fr)
+                want = [getattr(ref.payload, n) for n in fields]
+            except Exception:
+                want = None
+            try:
+                tr = decode_esc_status_frames(fr)
+                got = [getattr(tr.payload, n) for n in fields]
+                assert (tr.source_node_id, tr.transfer_id, tr.transfer_priority) == (
+                    ref.source_node_id, ref.transfer_id, ref.transfer_priority,
+                )  # fmt: skip
+            except ValueError:
+                got = None
+            if want is None or got is None:
+                assert got is want is None, (k, j)
+            else:
+                same = [a == b or (math.isnan(a) and math.isnan(b)) for a, b in zip(got, want)]
+                assert all(same), (k, j, got, want)
+            assert (want is not None) == (j == 0), (k, j)  # the good transfer decodes, the damaged ones not
+    # a single-frame transfer too short for the 110 bits: both refuse
+    short = [transport.Frame(frames[0].message_id, bytearray(b"\x01\x02\x03\xc5"))]
+    with pytest.raises(ValueError):
+        decode_esc_status_frames(short)
+    with pytest.raises(Exception):  # noqa: B017 -- dronecan raises its own errors
+        transport.Transfer().from_frames(short)
+
+
+def test_esc_status_listener_with_fast_decoder_stores_dronecan_values():
+    """The autopilot's lazy listener decodes with the fast decoder and stores what dronecan decodes."""
+    import os
+
+    from bridge.can import open_bus
+    from bridge.dronecan_io import DroneCanPort, EscStatusListener
+    from vehicle_sim.esc_nodes import EscBank
+
+    name = f"virtual:escl-{os.getpid()}-{random.random()}"
+    bus_a, bus_b = open_bus(name), open_bus(name)
+    bank = EscBank(bus_a, [(0, 31, "e0"), (1, 32, "e1")], status_rate_hz=20.0, stagger=False)
+    port_fast = DroneCanPort(bus_b, node_id=90, name="org.hilstack.t")
+    fast = EscStatusListener(port_fast, decode_period_s=0.01, max_decodes_per_poll=4)
+    port_ref = DroneCanPort(open_bus(name), node_id=91, name="org.hilstack.r")
+    ref = EscStatusListener(port_ref)  # eager: dronecan's Transfer.from_frames
+    for k in range(50):
+        now = 0.05 * k
+        bank.set_telemetry(0, 1234.0 - 60 * k, 15.9, 3.3 + k, 301.7, 42.0)
+        bank.set_telemetry(1, -800.0, 16.1, 0.01 * k, 299.0, 7.0, error=k % 10 == 0)
+        bank.poll(now)
+        fast.poll(now)
+        ref.poll(now)
+        for i in (0, 1):
+            a, b = fast.get(i), ref.get(i)
+            assert a is not None and a == b, (k, i)
+    assert fast.count == ref.count >= 90
+    for x in (bank, port_fast, port_ref):
+        x.close()
