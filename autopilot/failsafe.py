@@ -231,8 +231,14 @@ class FailsafeMonitor:
         self._dead_rpm_t: list[float | None] = [None] * self.n
         self._cmd_lp = [math.nan] * self.n  # low-passed command per thruster (dead rule)
         self._cmd_lp_t = [math.nan] * self.n
-        self._thr_cmds: list[deque[tuple[float, float]]] = [deque() for _ in range(self.n)]
-        self._thr_rpms: list[deque[tuple[float, float]]] = [deque() for _ in range(self.n)]  # fresh samples
+        # stuck rule windows per thruster: sample times and values in parallel deques (min/max of the values
+        # then run in C over the deque, no per-step list building)
+        self._thr_cmd_t: list[deque[float]] = [deque() for _ in range(self.n)]
+        self._thr_cmds: list[deque[float]] = [deque() for _ in range(self.n)]
+        self._thr_rpm_ts: list[deque[float]] = [deque() for _ in range(self.n)]
+        self._thr_rpms: list[deque[float]] = [deque() for _ in range(self.n)]  # fresh samples
+        self._names = [(f"esc{i}", f"thr{i}", f"stuck{i}") for i in range(self.n)]
+        self._rank_cache: dict[bytes, bool] = {}  # thruster mask -> full rank (the B matrix is fixed)
         self._thr_rpm_t: list[float | None] = [None] * self.n
         self._overruns: deque[tuple[float, int]] = deque()
         self.last = Decision(thrusters=np.ones(self.n, dtype=bool))
@@ -271,9 +277,12 @@ class FailsafeMonitor:
     def _rank_ok(self, mask: np.ndarray) -> bool:
         if self.b is None or not self.n:
             return True
-        if not mask.any():
-            return False
-        return int(np.linalg.matrix_rank(self.b[:, mask])) >= self.full_rank
+        key = mask.tobytes()
+        ok = self._rank_cache.get(key)
+        if ok is None:
+            ok = bool(mask.any()) and int(np.linalg.matrix_rank(self.b[:, mask])) >= self.full_rank
+            self._rank_cache[key] = ok
+        return ok
 
     # -- the step ------------------------------------------------------------------------------------------
     def update(self, obs: Observation) -> Decision:
@@ -430,7 +439,7 @@ class FailsafeMonitor:
             bad_node = esc.node_health is not None and esc.node_health >= NODE_HEALTH_ERROR
             lost = silent or rising or bad_node
             why = "silent" if silent else "reporting errors"
-            e = self._edge(f"esc{i}", lost, t)
+            e = self._edge(self._names[i][0], lost, t)
             if e > 0:
                 d.texts.append((SEV_ERROR, f"Failsafe: ESC {i} lost ({why}), re-allocating"))
             elif e < 0:
@@ -439,7 +448,7 @@ class FailsafeMonitor:
             stuck = False if lost or dead else self._thruster_stuck(i, esc, t, d)
             d.thrusters[i] = not (lost or dead or stuck)
         if not d.thrusters.all() or any(
-            self.active(f"thr{i}") or self.active(f"stuck{i}") for i in range(self.n)
+            self.active(thr) or self.active(stuck) for _, thr, stuck in self._names
         ):
             d.unhealthy |= S_MOTOR_OUTPUTS | S_PROPULSION
         ok = self._rank_ok(d.thrusters)
@@ -456,21 +465,20 @@ class FailsafeMonitor:
     def _stuck_evidence(self, i: int, t: float) -> tuple[bool, float, float]:
         """(command moved but rpm did not, command min, max) over the window of thruster i."""
         p = self.params
-        cmds, rpms = self._thr_cmds[i], self._thr_rpms[i]
-        if len(rpms) < 3 or rpms[-1][0] - rpms[0][0] < 0.5 * p.stuck_window_s:
+        c, r, rt = self._thr_cmds[i], self._thr_rpms[i], self._thr_rpm_ts[i]
+        if len(r) < 3 or rt[-1] - rt[0] < 0.5 * p.stuck_window_s:
             return False, 0.0, 0.0
-        if t - rpms[-1][0] > 0.5 * p.stuck_window_s:  # rpm not current
+        if t - rt[-1] > 0.5 * p.stuck_window_s:  # rpm not current
             return False, 0.0, 0.0
-        c = [x for _, x in cmds]
-        r = [x for _, x in rpms]
-        turning = min(abs(x) for x in r) >= p.dead_rpm
-        moved = max(c) - min(c) >= p.stuck_cmd_span
-        still = turning and max(r) - min(r) < p.stuck_rpm_tol
+        c_min, c_max, r_min, r_max = min(c), max(c), min(r), max(r)
+        turning = min(map(abs, r)) >= p.dead_rpm
+        moved = c_max - c_min >= p.stuck_cmd_span
+        still = turning and r_max - r_min < p.stuck_rpm_tol
         # every command of the window one way (and real), every rpm the other: held from before a reversal
         wrong_way = turning and (
-            (min(c) >= p.dead_command and max(r) < 0) or (max(c) <= -p.dead_command and min(r) > 0)
+            (c_min >= p.dead_command and r_max < 0) or (c_max <= -p.dead_command and r_min > 0)
         )
-        return (moved and still) or wrong_way, min(c), max(c)
+        return (moved and still) or wrong_way, c_min, c_max
 
     def _thruster_stuck(self, i: int, esc: EscObservation, t: float, d: Decision) -> bool:
         """True while thruster i is masked for not following its command (module docstring: stuck)."""
@@ -478,14 +486,22 @@ class FailsafeMonitor:
         cmd, rpm = esc.command, esc.rpm
         if cmd is None or rpm is None or not (math.isfinite(cmd) and math.isfinite(rpm)):
             return self.thr_stuck[i]
-        cmds, rpms = self._thr_cmds[i], self._thr_rpms[i]
-        cmds.append((t, cmd))
+        cmd_t, cmds, rpm_ts, rpms = (
+            self._thr_cmd_t[i],
+            self._thr_cmds[i],
+            self._thr_rpm_ts[i],
+            self._thr_rpms[i],
+        )
+        cmd_t.append(t)
+        cmds.append(cmd)
         if esc.rpm_t is not None and esc.rpm_t != self._thr_rpm_t[i]:
             self._thr_rpm_t[i] = esc.rpm_t
-            rpms.append((t, rpm))
-        for q in (cmds, rpms):
-            while q and t - q[0][0] > p.stuck_window_s:
-                q.popleft()
+            rpm_ts.append(t)
+            rpms.append(rpm)
+        for qt, qv in ((cmd_t, cmds), (rpm_ts, rpms)):
+            while qt and t - qt[0] > p.stuck_window_s:
+                qt.popleft()
+                qv.popleft()
         if not self.thr_stuck[i]:
             bad, lo, hi = self._stuck_evidence(i, t)
             if not bad:
@@ -507,12 +523,12 @@ class FailsafeMonitor:
             if t - self.thr_quiet_since[i] >= p.alive_after_s:
                 self.thr_stuck[i] = False
                 self.thr_stuck_bad_since[i] = math.nan
-                cmds.clear()
-                rpms.clear()
+                for q in (cmd_t, cmds, rpm_ts, rpms):
+                    q.clear()
                 d.texts.append((SEV_INFO, f"Failsafe cleared: thruster {i} follows its command again"))
         else:
             self.thr_quiet_since[i] = math.nan
-        self._edge(f"stuck{i}", self.thr_stuck[i], t)
+        self._edge(self._names[i][2], self.thr_stuck[i], t)
         return self.thr_stuck[i]
 
     def _thruster_dead(self, i: int, esc: EscObservation, t: float, d: Decision) -> bool:
@@ -552,8 +568,9 @@ class FailsafeMonitor:
             self.thr_dead[i] = False  # on trial: the allocator may use it again; re-detected if still dead
             self.thr_bad_since[i] = self.thr_ok_since[i] = math.nan
         turning = not math.isnan(self.thr_ok_since[i]) and t - self.thr_ok_since[i] >= p.alive_after_s
-        was = self.active(f"thr{i}")
-        e = self._edge(f"thr{i}", self.thr_dead[i] or (was and not turning), t)
+        name = self._names[i][1]
+        was = self.active(name)
+        e = self._edge(name, self.thr_dead[i] or (was and not turning), t)
         if e > 0:
             d.texts.append(
                 (
