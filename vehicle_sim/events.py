@@ -340,7 +340,9 @@ class EventRunner:
         self._kicks = [(t0, k) for t0, k in self._kicks if t < t0 + k.duration_s - 1e-12]
         for _, k in self._kicks:
             tau += k.wrench_body
-        plant.set_environment(tau_dist_body=tau)
+        held = getattr(plant, "tau_dist_body", None)
+        if held is None or not (tau == held).all():  # unchanged (the usual case): nothing to set
+            plant.set_environment(tau_dist_body=tau)
         return now
 
     def _fire(self, ev: Event, plant, t: float) -> None:

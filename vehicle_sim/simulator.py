@@ -126,6 +126,17 @@ class SimulatorCore:
         """One command per thruster in [-1, 1]; non-finite entries become 0 (never a NaN inside). Thruster and
         ESC faults change what the plant gets (and ``commands`` shows that)."""
         c = np.asarray(c, dtype=float).reshape(-1)
+        if (
+            self._rigid
+            and not self.faults.active
+            and c.shape == self.commands.shape
+            and (c == self.commands).all()
+            and (self.plant.thruster_commands() == c).all()
+        ):
+            # the commands of the last call (the loop applies them every IMU tick, the autopilot changes
+            # them at its control rate), no fault shaping them and the plant holding exactly these: setting
+            # them again would change nothing (a reset plant holds zeros and is set again)
+            return
         if c.shape != (self.n,):
             raise ValueError(f"expected {self.n} thruster commands, got {c.shape[0]}")
         if c.size and -1.0 <= c.min() and c.max() <= 1.0:  # finite and in range (NaN fails both tests)
