@@ -246,7 +246,9 @@ class FailsafeMonitor:
     # -- helpers -----------------------------------------------------------------------------------------
     def _edge(self, name: str, cond: bool, t: float) -> int:
         """+1 on a rising edge, -1 on a falling edge, 0 otherwise."""
-        trig = self.triggers.setdefault(name, _Trigger())
+        trig = self.triggers.get(name)
+        if trig is None:
+            trig = self.triggers[name] = _Trigger()
         if cond and not trig.active:
             trig.active, trig.since = True, t
             return 1
@@ -463,22 +465,29 @@ class FailsafeMonitor:
             d.texts.append((SEV_INFO, "Failsafe cleared: thrust authority back"))
 
     def _stuck_evidence(self, i: int, t: float) -> tuple[bool, float, float]:
-        """(command moved but rpm did not, command min, max) over the window of thruster i."""
+        """(command moved but rpm did not, or turned the wrong way; command min, max) over the window of
+        thruster i (min, max are 0 when the evidence does not hold)."""
         p = self.params
         c, r, rt = self._thr_cmds[i], self._thr_rpms[i], self._thr_rpm_ts[i]
         if len(r) < 3 or rt[-1] - rt[0] < 0.5 * p.stuck_window_s:
             return False, 0.0, 0.0
         if t - rt[-1] > 0.5 * p.stuck_window_s:  # rpm not current
             return False, 0.0, 0.0
-        c_min, c_max, r_min, r_max = min(c), max(c), min(r), max(r)
-        turning = min(map(abs, r)) >= p.dead_rpm
-        moved = c_max - c_min >= p.stuck_cmd_span
-        still = turning and r_max - r_min < p.stuck_rpm_tol
+        # the rpm window (short: fresh samples only) decides which ends of the command window (up to one
+        # sample per control step) are needed; they are scanned only then (the range is returned for the
+        # message when the evidence holds, (0, 0) otherwise)
+        if min(map(abs, r)) < p.dead_rpm:  # not turning: neither still nor the wrong way
+            return False, 0.0, 0.0
+        r_min, r_max = min(r), max(r)
+        bad = False
+        if r_max - r_min < p.stuck_rpm_tol:  # still: stuck if the command moved
+            bad = max(c) - min(c) >= p.stuck_cmd_span
         # every command of the window one way (and real), every rpm the other: held from before a reversal
-        wrong_way = turning and (
-            (c_min >= p.dead_command and r_max < 0) or (c_max <= -p.dead_command and r_min > 0)
-        )
-        return (moved and still) or wrong_way, c_min, c_max
+        if not bad and r_max < 0:
+            bad = min(c) >= p.dead_command
+        if not bad and r_min > 0:
+            bad = max(c) <= -p.dead_command
+        return (True, min(c), max(c)) if bad else (False, 0.0, 0.0)
 
     def _thruster_stuck(self, i: int, esc: EscObservation, t: float, d: Decision) -> bool:
         """True while thruster i is masked for not following its command (module docstring: stuck)."""
