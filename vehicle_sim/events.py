@@ -341,7 +341,7 @@ class EventRunner:
         for _, k in self._kicks:
             tau += k.wrench_body
         held = getattr(plant, "tau_dist_body", None)
-        if held is None or not (tau == held).all():  # unchanged (the usual case): nothing to set
+        if held is None or tau.tobytes() != np.asarray(held, dtype=float).tobytes():  # unchanged: no call
             plant.set_environment(tau_dist_body=tau)
         return now
 

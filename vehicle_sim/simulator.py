@@ -129,9 +129,9 @@ class SimulatorCore:
         if (
             self._rigid
             and not self.faults.active
-            and c.shape == self.commands.shape
-            and (c == self.commands).all()
-            and (self.plant.thruster_commands() == c).all()
+            and c.dtype == self.commands.dtype
+            and c.tobytes() == self.commands.tobytes()  # bit for bit (cheaper than numpy's == and all)
+            and self.plant.thruster_commands().tobytes() == self.commands.tobytes()
         ):
             # the commands of the last call (the loop applies them every IMU tick, the autopilot changes
             # them at its control rate), no fault shaping them and the plant holding exactly these: setting
