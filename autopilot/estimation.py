@@ -34,7 +34,14 @@ import math
 
 import numpy as np
 
-from autopilot.estimation_kernels import all_finite, estimate_out, imu_step, scalar_update, warm_up
+from autopilot.estimation_kernels import (
+    all_finite,
+    estimate_out,
+    imu_sample_ok,
+    imu_step,
+    scalar_update,
+    warm_up,
+)
 from autopilot.kinematics import euler_to_quat, quat_to_rot
 from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
 
@@ -197,11 +204,21 @@ class NavigationEstimator:
     def update_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss=None) -> None:
         """IMU sample: specific force (m/s^2), rates (rad/s), optional magnetic field (gauss); body FRD."""
         t = _finite(t, "imu t")
-        acc = _finite_vec(accel_frd, 3, "accel")
-        gyr = _finite_vec(gyro_frd, 3, "gyro")
-        mag = None if mag_frd_gauss is None else _finite_vec(mag_frd_gauss, 3, "mag")
-        if np.abs(acc).max() > IMU_ACCEL_MAX or np.abs(gyr).max() > IMU_GYRO_MAX:
-            raise ValueError(f"IMU sample beyond full scale (16 g, 2000 deg/s): accel {acc}, gyro {gyr}")
+        try:  # the usual sample: fresh float copies, every check in one compiled call
+            acc = np.array(accel_frd, dtype=float).reshape(-1)
+            gyr = np.array(gyro_frd, dtype=float).reshape(-1)
+            mag = None if mag_frd_gauss is None else np.array(mag_frd_gauss, dtype=float).reshape(-1)
+            ok = acc.shape == gyr.shape == (3,) and (mag is None or mag.shape == (3,))
+            ok = ok and imu_sample_ok(acc, gyr, _NO_MAG if mag is None else mag, mag is not None,
+                                      IMU_ACCEL_MAX, IMU_GYRO_MAX)  # fmt: skip
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:  # the checks one by one: the error names the first problem
+            acc = _finite_vec(accel_frd, 3, "accel")
+            gyr = _finite_vec(gyro_frd, 3, "gyro")
+            mag = None if mag_frd_gauss is None else _finite_vec(mag_frd_gauss, 3, "mag")
+            if np.abs(acc).max() > IMU_ACCEL_MAX or np.abs(gyr).max() > IMU_GYRO_MAX:
+                raise ValueError(f"IMU sample beyond full scale (16 g, 2000 deg/s): accel {acc}, gyro {gyr}")
         t_prev = self.t_last["imu"]
         self._tick(t, "imu")
         if not self.attitude_init:

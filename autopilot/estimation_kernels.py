@@ -174,6 +174,21 @@ def estimate_out(q, x, omega, eta, nu) -> None:
     nu[3], nu[4], nu[5] = omega[0], omega[1], omega[2]
 
 
+@njit(cache=True, fastmath=False)
+def imu_sample_ok(acc, gyr, mag, has_mag, acc_max, gyr_max) -> bool:
+    """True when accel and gyro (3 each, and mag when has_mag) are finite and within full scale
+    (|a_i| <= acc_max m/s^2, |w_i| <= gyr_max rad/s): update_imu's input checks in one call."""
+    for i in range(3):
+        if not (math.isfinite(acc[i]) and math.isfinite(gyr[i])):
+            return False
+        if has_mag and not math.isfinite(mag[i]):
+            return False
+    for i in range(3):
+        if abs(acc[i]) > acc_max or abs(gyr[i]) > gyr_max:
+            return False
+    return True
+
+
 _warm = False
 
 
@@ -190,6 +205,7 @@ def warm_up() -> None:
         0.5, 0.02, 0.3, 0.0, 0.0025, 1e-6,
     )  # fmt: skip
     all_finite(z3)
+    imu_sample_ok(z3, z3, z3, True, 1.0, 1.0)
     scalar_update(np.zeros(3), np.eye(3), 0, 0.0, 1.0, True)
     estimate_out(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros((3, 3)), z3, np.empty(6), np.empty(6))
     _warm = True

@@ -528,3 +528,53 @@ def test_esc_status_listener_with_fast_decoder_stores_dronecan_values():
     assert fast.count == ref.count >= 90
     for x in (bank, port_fast, port_ref):
         x.close()
+
+
+def test_imu_input_checks_in_one_compiled_call_agree_with_the_step_by_step_checks(monkeypatch):
+    """update_imu's fused input check (estimation_kernels.imu_sample_ok) accepts and refuses exactly what
+    the one-by-one checks do, with the same error, and leaves the same state."""
+    import math
+
+    import autopilot.estimation as est_mod
+    from autopilot.estimation import IMU_ACCEL_MAX, IMU_GYRO_MAX, NavigationEstimator
+
+    rng = np.random.default_rng(15)
+    good = [0.0, 0.3, -9.8]
+    bad_values = [math.nan, math.inf, -math.inf, 1.01 * IMU_ACCEL_MAX, -1.01 * IMU_GYRO_MAX, 1e300]
+    cases = []
+    for k in range(600):
+        acc = list(rng.normal(0, 2, 3) + np.array([0, 0, -9.8]))
+        gyr = list(rng.normal(0, 0.3, 3))
+        mag = list(rng.normal(0, 0.3, 3)) if k % 3 else None
+        j = k % 10
+        if j == 1:
+            acc[k % 3] = bad_values[k % len(bad_values)]
+        elif j == 2:
+            gyr[k % 3] = bad_values[(k + 1) % len(bad_values)]
+        elif j == 3 and mag is not None:
+            mag[k % 3] = math.nan
+        elif j == 4:
+            acc = acc[:2]  # wrong length
+        elif j == 5:
+            gyr = ["a", 0, 0]  # not numbers
+        elif j == 6:
+            acc[0], gyr = math.nan, [0.0, 0.0]  # two problems: the first one is named
+        elif j == 7:
+            acc = np.array(acc, dtype=np.float32)  # other array types
+        cases.append((0.004 * k, acc, gyr, mag))
+    fast, ref = NavigationEstimator(), NavigationEstimator()
+    for t, acc, gyr, mag in cases:
+        outcomes = []
+        for est, fused in ((fast, True), (ref, False)):
+            with monkeypatch.context() as m:
+                if not fused:
+                    m.setattr(est_mod, "imu_sample_ok", lambda *a: False)  # the step-by-step path only
+                try:
+                    est.update_imu(t, acc, gyr, mag)
+                    outcomes.append("ok")
+                except ValueError as e:
+                    outcomes.append(str(e))
+        assert outcomes[0] == outcomes[1], (t, acc, gyr, mag)
+        np.testing.assert_array_equal(fast.q, ref.q)
+        np.testing.assert_array_equal(fast.x, ref.x)
+    assert fast.attitude_init and fast.update_imu(1.0, good, [0, 0, 0]) is None
