@@ -9,7 +9,8 @@ Benchmarks (names for --only / --skip):
 
 - physics:   Plant.advance alone (numba RK4 at 1 kHz, 8 thrusters): us per RK4 step, real-time factor.
 - esc:       the simulator's ESC bank: us to decode + dispatch one esc.RawCommand; us per bank poll with
-             Status due; the autopilot's us to decode one esc.Status.
+             Status due; us to decode one esc.Status with dronecan and with bridge.esc_status_fast (what the
+             autopilot uses), and to encode its payload (what the bank uses).
 - inprocess: SimulatorCore + AutopilotCore in one loop, no transport (250 Hz IMU, 50 Hz control, a depth
              step mission): simulated s per wall s, and where the wall time goes (ms per sim s); without
              --quick also the bluerov2-square scenario through hil.runner (`hil scenario run`).
@@ -176,8 +177,11 @@ def bench_physics(quick: bool, repeats: int, vehicle: str) -> list[Row]:
 def bench_esc(quick: bool, repeats: int, vehicle: str) -> list[Row]:
     """RawCommand decode + dispatch in the simulator's ESC bank, bank poll with Status due, Status decode
     in the autopilot's DroneCAN port (all on an in-process virtual bus: CPU cost only)."""
+    from dronecan import transport
+
     from bridge.can import open_bus
-    from bridge.dronecan_io import DroneCanPort, EscStatusListener, RawCommandPublisher
+    from bridge.dronecan_io import ESC_STATUS, DroneCanPort, EscStatusListener, RawCommandPublisher
+    from bridge.esc_status_fast import decode_esc_status_frames, esc_status_payload
     from vehicle_sim.esc_nodes import EscBank
     from vehicle_sim.vehicle import load_vehicle
 
@@ -232,7 +236,21 @@ def bench_esc(quick: bool, repeats: int, vehicle: str) -> list[Row]:
         for b in (bus_a, bus_b, bus_c):
             b.close()
         del listener, lazy
+        # the fast esc.Status codec alone (bridge.esc_status_fast): payload bytes, and frames -> values
+        st = ESC_STATUS(esc_index=3, error_count=2, voltage=15.9, current=12.3, temperature=301.0, rpm=-2500)
+        st.power_rating_pct = 40
+        frames = transport.Transfer(payload=st, source_node_id=12, transfer_id=5).to_frames()
+        t0 = time.perf_counter()
+        for k in range(n):
+            esc_status_payload(k, 15.9, 12.3 + k * 1e-3, 301.0, -2500, 40, 3)
+        t_enc = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for _ in range(n):
+            decode_esc_status_frames(frames)
+        t_dec = time.perf_counter() - t0
         return {
+            "fast_encode_us": t_enc / n * 1e6,
+            "fast_decode_us": t_dec / n * 1e6,
             "raw_us": t_raw / n * 1e6,
             "poll_us": t_poll / n * 1e6,
             "status_decode_us": t_status / max(1, statuses) * 1e6,
@@ -246,7 +264,9 @@ def bench_esc(quick: bool, repeats: int, vehicle: str) -> list[Row]:
     return [
         Row("esc", "RawCommand decode+dispatch", r["raw_us"], "us", "", note),
         Row("esc", "bank poll per 4 ms step", r["poll_us"], "us", "", "Status 20 Hz/ESC + NodeStatus 1 Hz"),
-        Row("esc", "esc.Status decode (autopilot)", r["status_decode_us"], "us", "", "per Status message"),
+        Row("esc", "esc.Status decode, dronecan", r["status_decode_us"], "us", "", "eager listener"),
+        Row("esc", "esc.Status payload encode", r["fast_encode_us"], "us", "", "simulator: esc_status_fast"),
+        Row("esc", "esc.Status decode, fast", r["fast_decode_us"], "us", "", "autopilot: 3 frames -> values"),
         Row(
             "esc",
             "autopilot CAN poll per 4 ms step",
