@@ -159,6 +159,7 @@ class EscBank:
         }
         self.bus_off = False  # CAN bus-off fault: no frames in or out
         self._now: float | None = None
+        self._next_due = -math.inf  # earliest next_status / next_node_status of the ESCs (_publish)
         self._t0: float | None = None
         self.closed = False
 
@@ -267,6 +268,7 @@ class EscBank:
             for e in self._escs:
                 e.next_status = e.next_node_status = None
                 e.last_cmd = now if e.last_cmd is not None else None
+            self._next_due = -math.inf
         self._now = now
         self._read()
         self._timeouts(now)
@@ -283,6 +285,8 @@ class EscBank:
                 self._own["timeouts"] += 1
 
     def _publish(self, now: float) -> None:
+        if now < self._next_due:  # no ESC's Status or NodeStatus is due yet (most polls)
+            return
         n = len(self._escs)
         for k, e in enumerate(self._escs):
             if e.next_status is None:
@@ -311,6 +315,8 @@ class EscBank:
                 e.next_node_status += NODE_STATUS_PERIOD_S
                 if e.next_node_status <= now:
                     e.next_node_status = now + NODE_STATUS_PERIOD_S
+        # every schedule is past now here: nothing is due before the earliest of them
+        self._next_due = min(min(e.next_status, e.next_node_status) for e in self._escs)  # type: ignore[type-var]
 
     def _send_status(self, e: _Esc) -> None:
         """ESC e's esc.Status with its current telemetry: payload bytes from bridge.esc_status_fast (the bytes
