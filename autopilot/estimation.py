@@ -24,6 +24,17 @@ position, body velocity rotated to NED by the attitude estimate), from the press
 scalar one. Fixes failing a 5-sigma innovation gate are rejected, except after 5 rejections in a row (the
 filter is then assumed lost and re-anchored).
 
+The water surface (z = 0): a pressure sensor in air reads the atmosphere, so a reading of depth d <= 0 (or
+within ``surface_band_m`` of it, the sensor's noise) says only "the port is at or above d", not "the port is
+at d". Such a reading is used as a one-sided (inequality) measurement z_port <= d: when the estimate already
+satisfies it and a nav fix is fresh, nothing is updated (a floating or leaping vehicle's nav fixes then
+steer z alone and are not rejected against a "depth 0"); when the estimate is deeper than d, the reading is
+applied as an ordinary depth update (the active constraint, projected onto its boundary by the Kalman
+update). Without a fresh nav fix nothing else bounds z (IMU drift would run it up into the air unseen), and a
+vehicle cannot stay above the water unsupported, so the reading is then applied as an ordinary update too. A
+first reading in the band anchors z at d with a loose variance (SURFACE_ANCHOR_SIGMA_M), since the vehicle may
+be anywhere above. Readings deeper than the band take exactly the equality update as before (bit-identical).
+
 Default noise figures (override in the constructor): nav-fix position 0.1 m, nav-fix velocity 0.02 m/s,
 depth 0.02 m, accelerometer white noise 0.05 m/s^2, bias random walk 1e-3 m/s^2/sqrt(s).
 """
@@ -80,6 +91,8 @@ def _finite(x, what: str) -> float:
     return v
 
 
+# A first pressure reading at the surface bounds z from below only: the 1-sigma (m) of the z it anchors.
+SURFACE_ANCHOR_SIGMA_M = 0.5
 SIGMA_COAST_ACC = 0.5  # m/s^2: acceleration a vehicle may have unseen while the IMU is lost (coasting model)
 
 
@@ -103,13 +116,19 @@ class NavigationEstimator:
         sigma_bias: float = 1e-3,
         timeouts: dict[str, float] | None = None,
         pressure_lever_body=(0.0, 0.0, 0.0),
+        surface_band_m: float = 0.02,
     ) -> None:
         """water_density kg/m^3, atmosphere_pa Pa; k_p (rad/s), k_i (rad/s^2 per rad) Mahony gains; k_mag
         heading gain (rad/s per rad); k_quat 0..1 blend of an external attitude per nav fix (0 = ignore);
         mag_declination_rad east of true north; sigma_* 1-sigma noise figures (m, m/s, m/s^2, m/s^2/sqrt(s));
-        timeouts s per source for `health`; pressure_lever_body: pressure port position (body FRD, m)."""
+        timeouts s per source for `health`; pressure_lever_body: pressure port position (body FRD, m);
+        surface_band_m: a pressure depth (m of water) up to this counts as "at or above the surface" (the
+        module docstring); 0.02 m is 4 sigma of a 50 Pa sensor (MS5837 class, 20-50 Pa), quantum included."""
         if not (water_density > 0 and math.isfinite(water_density)):
             raise ValueError(f"water_density must be > 0 kg/m^3, got {water_density}")
+        if not (0.0 <= surface_band_m < 1.0):
+            raise ValueError(f"surface_band_m must be in [0, 1) m, got {surface_band_m}")
+        self.surface_band = float(surface_band_m)
         self.rho = float(water_density)
         self.p_atm = float(atmosphere_pa)
         self.origin = origin
@@ -326,13 +345,35 @@ class NavigationEstimator:
         return self.p_atm + self.rho * G * max(z_ned_m, 0.0)
 
     def update_pressure(self, t: float, abs_pressure_pa: float) -> None:
-        """Absolute pressure (Pa) -> depth measurement on z."""
+        """Absolute pressure (Pa) -> depth measurement on z; at or above the surface (depth <= surface_band_m)
+        a one-sided one, z_port <= depth (module docstring)."""
         t = _finite(t, "pressure t")
         pa = _finite(abs_pressure_pa, "abs_pressure_pa")
         if not 0 < pa <= PRESSURE_MAX_PA:
             raise ValueError(f"abs_pressure_pa must be in (0, {PRESSURE_MAX_PA:g}] Pa, got {pa}")
         self._coast(t)
-        self._vertical_fix(t, self.depth_from_pressure(pa), self.r_depth)
+        depth = self.depth_from_pressure(pa)
+        if depth > self.surface_band:  # under water: the equality update, unchanged
+            self._vertical_fix(t, depth, self.r_depth)
+        else:
+            self._surface_fix(t, depth, self.r_depth)
+
+    def _surface_fix(self, t: float, z_port: float, r: float) -> None:
+        """A pressure depth z_port (NED m) at or above the surface: the bound z_port_true <= z_port. Applied
+        (as _vertical_fix) when the estimate is deeper than z_port or no nav fix is fresh; an estimate at or
+        above it with a fresh nav fix is consistent and kept (counted as accepted)."""
+        self._tick(t, "pressure")
+        lever_z = float((quat_to_rot(self.q) @ self.pressure_lever)[2]) if self.pressure_lever.any() else 0.0
+        if not self.pos_init[2]:
+            self._anchor(2, z_port - lever_z)
+            self.P[2, 0, 0] = max(r, SURFACE_ANCHOR_SIGMA_M**2)
+            return
+        t_fix = self.t_last["navfix"]
+        fix_fresh = t_fix is not None and self.t_now - t_fix <= self.timeouts["navfix"]
+        if fix_fresh and self.x[2, 0] + lever_z <= z_port:
+            self._count("pressure", True)
+            return
+        self._count("pressure", self._scalar_update(2, 0, z_port - lever_z, r, "pressure"))
 
     def _vertical_fix(self, t: float, z_port: float, r: float) -> None:
         """A pressure-derived z at the sensor port (NED m) -> z of the body origin (variance r m^2)."""
