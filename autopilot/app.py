@@ -71,6 +71,9 @@ VIEW_MAX_AGE_S = 0.1  # rebuild the GCS view at least this often (s) even when n
 SERVICE_GUARD_S = 0.002
 CAN_POLL_PERIOD_S = 0.004  # the bus is read this often (only ESC telemetry comes back: GCS streams <= 5 Hz)
 CAN_RX_BUDGET_S = 0.001  # and for at most this long per read: a flooded bus costs the loop <= 25 % of a core
+# lockstep: the bus is read once per HIL_SENSOR, on its sensor time, at most this many frames (a frame count,
+# not a wall-clock budget: what the autopilot sees at step k depends on sim time only)
+LOCKSTEP_CAN_MAX_FRAMES = 2048
 LIVE_STATS_PERIOD_S = 1.0  # --stats-file: the live figures are rewritten (atomically) this often, wall s
 
 
@@ -347,6 +350,13 @@ class AutopilotApp:
 
     def _on_hil_sensor(self, msg) -> None:
         t = msg.time_usec * 1e-6
+        if self.config.lockstep and self.can_port is not None:
+            # lockstep: the CAN bus is read here, on sensor time, before this step's sensors and control.
+            # The simulator sends step k's esc.Status before HIL_SENSOR k+1 (vehicle_sim.simulator
+            # _run_lockstep) and is blocked until we answer, so this read sees exactly the frames of the steps
+            # before; read on the wall clock (_service) the frames would land at a step, and with an arrival
+            # stamp, that depend on the machine's timing.
+            self.can_port.poll(t, max_frames=LOCKSTEP_CAN_MAX_FRAMES)
         bits = int(msg.fields_updated)
         if bits & (HIL_SENSOR_ACCEL_BITS | HIL_SENSOR_GYRO_BITS):
             mag = [msg.xmag, msg.ymag, msg.zmag] if bits & HIL_SENSOR_MAG_BITS else None
@@ -582,7 +592,11 @@ class AutopilotApp:
         return [fd for fd in fds if fd >= 0]
 
     def _service(self, now: float) -> None:
-        if self.can_port is not None and now - self._last_can >= CAN_POLL_PERIOD_S:
+        if (
+            self.can_port is not None
+            and not self.config.lockstep
+            and now - self._last_can >= CAN_POLL_PERIOD_S
+        ):
             self._last_can = now
             self.can_port.poll(now, deadline=time.monotonic() + CAN_RX_BUDGET_S)
         if now - self._last_gcs >= GCS_POLL_PERIOD_S:

@@ -295,18 +295,21 @@ class DroneCanPort:
     def uptime(self, now: float) -> float:
         return 0.0 if self._t0 is None else now - self._t0
 
-    def poll(self, now: float, deadline: float | None = None) -> int:
+    def poll(self, now: float, deadline: float | None = None, max_frames: int | None = None) -> int:
         """Read every pending frame, dispatch decoded transfers, publish NodeStatus if due; returns frames.
 
         deadline (time.monotonic() s): stop reading there, the rest waits for the next poll (a flooded bus
-        then costs the caller a bounded time; the excess overflows the socket buffer, as on a real bus)."""
+        then costs the caller a bounded time; the excess overflows the socket buffer, as on a real bus).
+        max_frames: read at most this many frames, the rest waits for the next poll: the bound of a caller
+        whose polls must not depend on the wall clock (lockstep), where a deadline would make what it
+        sees depend on how fast this machine is at the moment."""
         self.now = now
         if self._t0 is None:
             self._t0 = now
             self._next_status = now
         n = 0
         recv = self.driver.receive
-        while True:
+        while max_frames is None or n < max_frames:
             raw = recv(0)
             if raw is None:
                 break
@@ -507,6 +510,7 @@ class EscStatusListener:
         self.max_decodes_per_poll = int(max_decodes_per_poll)
         self._pending: dict[int, tuple[PendingTransfer, float]] = {}  # source node -> newest undecoded
         self._next_decode: dict[int, float] = {}  # source node -> earliest caller time of its next decode
+        self._last_now = -math.inf  # the caller's clock at the last decode pass (a step back resets)
         if self.decode_period_s > 0:
             self.port.subscribe(ESC_STATUS, self._on_pending, lazy=True)
             self.port.add_ticker(self._decode_due)
@@ -519,6 +523,9 @@ class EscStatusListener:
 
     def _decode_due(self, now: float) -> None:
         """Port ticker: decode the due pending Status messages, oldest-due first, a few per poll."""
+        if now < self._last_now:  # the caller's clock restarted (a new lockstep run): restart the schedule
+            self._next_decode.clear()
+        self._last_now = now
         if not self._pending:
             return
         due = sorted(

@@ -275,6 +275,13 @@ class EscBank:
         if not self.bus_off:  # bus off: the commands time out as usual; nothing goes out
             self._publish(now)
 
+    def read(self) -> None:
+        """Non-blocking: read and dispatch every frame (RawCommand, GetNodeInfo), publish nothing. For a
+        lockstep simulator waiting for its peer's answer: Status due at this step go out with the next poll(),
+        after the answer, so they never race the peer's reads of the step it is answering."""
+        if not self.closed:
+            self._read()
+
     def _timeouts(self, now: float) -> None:
         for e in self._escs:
             if e.fresh:

@@ -367,7 +367,14 @@ class SimulatorLoop:
         elif timeout_s > 0:
             time.sleep(timeout_s)
         if self.esc is not None:
-            self.esc.poll(now)
+            read = getattr(self.esc, "read", None) if self.lockstep else None
+            if read is not None:
+                # lockstep (we wait for the answer to the step just sent): read only. Publishing here would
+                # put this step's esc.Status on the bus while the autopilot reads the same step, so which
+                # step saw them would depend on wall-clock timing; they go out after the answer instead
+                read()
+            else:
+                self.esc.poll(now)
             self.mux.can_count(self.esc.raw_command_count, now)
         return ctls, new
 

@@ -185,3 +185,54 @@ def test_stagger_off_sends_all_in_one_poll(buses):
     bank.poll(0.0)
     assert bank.counters["status_sent"] == len(ESCS)
     bank.close()
+
+
+def test_poll_max_frames_reads_the_rest_at_the_next_poll(buses):
+    sim_bus, ap_bus = buses
+    bank = EscBank(sim_bus, ESCS, status_rate_hz=20.0, stagger=False)
+    port = DroneCanPort(ap_bus, name="org.hilstack.test")
+    listener = EscStatusListener(port)
+    bank.poll(0.0)  # 8 Status (3 frames each) + 8 NodeStatus at once
+    assert port.poll(0.0, max_frames=5) == 5
+    assert listener.count == 1  # one Status complete in 5 frames, nothing lost
+    assert port.poll(0.004) == 8 * 3 + 8 - 5
+    assert listener.count == 8 and set(listener.latest) == set(range(8))
+    bank.close()
+    port.close()
+
+
+def test_bank_read_takes_commands_and_publishes_nothing(buses):
+    from bridge.dronecan_io import RawCommandPublisher
+
+    sim_bus, ap_bus = buses
+    bank = EscBank(sim_bus, ESCS, status_rate_hz=20.0)
+    pub = RawCommandPublisher(ap_bus, node_id=100)
+    bank.poll(0.0)
+    sent = bank.counters["status_sent"]
+    pub.publish([0.5] * 8)
+    for _ in range(3):
+        bank.read()  # a lockstep simulator waiting for the answer: Status due now wait for poll()
+    assert bank.raw_command_count == 1 and bank.counters["status_sent"] == sent
+    bank.poll(1.0)
+    assert bank.counters["status_sent"] > sent and bank.commands()[0] == pytest.approx(0.5, abs=1e-3)
+    bank.close()
+    pub.close()
+
+
+def test_lazy_listener_restarts_its_schedule_when_the_clock_restarts(buses):
+    sim_bus, ap_bus = buses
+    bank = EscBank(sim_bus, ESCS, status_rate_hz=20.0)
+    port = DroneCanPort(ap_bus, name="org.hilstack.test")
+    listener = EscStatusListener(port, decode_period_s=0.05, max_decodes_per_poll=8)
+    for k in range(100):  # 4 s of sim time
+        bank.poll(100.0 + 0.04 * k)
+        port.poll(100.0 + 0.04 * k)
+    for k in range(10):  # a new lockstep run: the clock starts again at 0
+        _telemetry(bank, rpm0=2000)
+        bank.poll(0.04 * k)
+        port.poll(0.04 * k)
+    # decoded on the new clock (without the reset the next decodes would wait until t = 100 s)
+    assert all(listener.get(i).rpm == 2000 + 100 * i for i in range(8))
+    assert all(listener.get(i).t < 1.0 for i in range(8))
+    bank.close()
+    port.close()
