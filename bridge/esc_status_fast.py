@@ -23,13 +23,12 @@ and the caller then goes through dronecan (which refuses it as well, or knows be
 
 from __future__ import annotations
 
-import binascii
 import operator
 import struct
 
 import dronecan
 
-from bridge.raw_command_fast import message_frames
+from bridge.raw_command_fast import message_frames, transfer_payload
 
 ESC_STATUS = dronecan.uavcan.equipment.esc.Status
 NODE_STATUS = dronecan.uavcan.protocol.NodeStatus
@@ -183,29 +182,9 @@ def decode_esc_status_frames(frames) -> EscStatusTransfer:
     """The esc.Status of reassembled classic-CAN dronecan transport.Frames, with Transfer.from_frames' checks
     (tail bytes, toggle, transfer CRC, at least 110 payload bits; extra bytes ignored). ValueError otherwise;
     CAN FD frames too (the caller then uses dronecan)."""
-    if not frames:
-        raise ValueError("no frames")
-    tid = frames[0].bytes[-1] & 0x1F
-    toggle = 0
-    last = len(frames) - 1
-    for i, f in enumerate(frames):
-        if f.canfd:
-            raise ValueError("CAN FD transfer: decode with dronecan")
-        tail = f.bytes[-1]
-        if (
-            (tail & 0x1F) != tid
-            or bool(tail & 0x80) != (i == 0)
-            or bool(tail & 0x40) != (i == last)
-            or (tail & 0x20) != toggle
-        ):
-            raise ValueError(f"bad tail byte {tail:#04x} on frame {i}")
-        toggle ^= 0x20
-    data = b"".join(bytes(f.bytes[:-1]) for f in frames)
-    if last > 0:
-        crc = data[0] | (data[1] << 8)
-        data = data[2:]
-        if binascii.crc_hqx(data, ESC_STATUS_CRC) != crc:
-            raise ValueError("transfer CRC mismatch")
+    if any(f.canfd for f in frames):
+        raise ValueError("CAN FD transfer: decode with dronecan")
+    data = transfer_payload(frames, ESC_STATUS_CRC)
     if 8 * len(data) < ESC_STATUS_BITS:
         raise ValueError(f"{len(data)}-byte payload is too short for esc.Status")
     acc = int.from_bytes(data[:14], "big") >> 2

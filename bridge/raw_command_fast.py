@@ -120,9 +120,13 @@ class _Cmd:
         self.cmd = cmd
 
 
-def decode_raw_command_frames(frames) -> RawCommandTransfer:
-    """The RawCommand of reassembled dronecan transport.Frames (what Transfer.from_frames accepts and
-    decodes, with the same checks: tail bytes, toggle, transfer CRC, int14 payload). ValueError otherwise."""
+def transfer_payload(frames, signature_crc: int) -> bytes:
+    """The payload bytes of one reassembled transfer's classic-CAN frames (dronecan transport.Frames), with
+    Transfer.from_frames' checks: one transfer id, start/end/toggle bits of every tail byte and, for a
+    multi-frame transfer, the transfer CRC (CRC-16-CCITT seeded with the data type's ``signature_crc``,
+    little endian in front). ValueError on the first check that fails."""
+    if not frames:
+        raise ValueError("no frames")
     tid = frames[0].bytes[-1] & 0x1F
     toggle = 0
     last = len(frames) - 1
@@ -140,8 +144,15 @@ def decode_raw_command_frames(frames) -> RawCommandTransfer:
     if last > 0:
         crc = data[0] | (data[1] << 8)
         data = data[2:]
-        if binascii.crc_hqx(data, _SIGNATURE_CRC) != crc:
+        if binascii.crc_hqx(data, signature_crc) != crc:
             raise ValueError("transfer CRC mismatch")
+    return data
+
+
+def decode_raw_command_frames(frames) -> RawCommandTransfer:
+    """The RawCommand of reassembled dronecan transport.Frames (what Transfer.from_frames accepts and
+    decodes, with the same checks: tail bytes, toggle, transfer CRC, int14 payload). ValueError otherwise."""
+    data = transfer_payload(frames, _SIGNATURE_CRC)
     nbits = 8 * len(data)
     n = nbits // 14
     if nbits - 14 * n >= 8:  # dronecan's tail-array decoder needs 14 bits for any 8 left
