@@ -28,7 +28,7 @@ import struct
 
 import dronecan
 
-from bridge.raw_command_fast import message_frames, transfer_payload
+from bridge.raw_command_fast import FastTransfer, message_frames, transfer_payload
 
 ESC_STATUS = dronecan.uavcan.equipment.esc.Status
 NODE_STATUS = dronecan.uavcan.protocol.NodeStatus
@@ -156,26 +156,11 @@ class EscStatusPayload:
         self.power_rating_pct, self.esc_index = power_rating_pct, esc_index
 
 
-class EscStatusTransfer:
-    """A received esc.Status as its consumers read a dronecan Transfer: payload (EscStatusPayload),
-    data_type_id, source_node_id, transfer_id, transfer_priority, message_id, timestamps."""
+class EscStatusTransfer(FastTransfer):
+    """A received esc.Status: payload (EscStatusPayload)."""
 
-    __slots__ = (
-        "message_id", "payload", "source_node_id", "transfer_id", "transfer_priority",
-        "ts_monotonic", "ts_real",
-    )  # fmt: skip
-    service_not_message = False
-    request_not_response = False
+    __slots__ = ()
     data_type_id = ESC_STATUS_DTID
-
-    def __init__(self, frames, payload: EscStatusPayload) -> None:
-        f0 = frames[0]
-        self.message_id = f0.message_id
-        self.source_node_id = f0.message_id & 0x7F
-        self.transfer_priority = (f0.message_id >> 24) & 0x1F
-        self.transfer_id = f0.bytes[-1] & 0x1F
-        self.ts_monotonic, self.ts_real = f0.ts_monotonic, f0.ts_real
-        self.payload = payload
 
 
 def decode_esc_status_frames(frames) -> EscStatusTransfer:

@@ -91,9 +91,10 @@ def broadcast(node, msg, priority: int | None = None) -> None:
         send(can_id, bytearray(data), extended=True)
 
 
-class RawCommandTransfer:
-    """A received RawCommand as its consumers read a dronecan Transfer: payload.cmd (list of int14),
-    data_type_id, source_node_id, transfer_id, transfer_priority, message_id, timestamps."""
+class FastTransfer:
+    """A received message transfer decoded by a fast decoder, read as its consumers read a dronecan Transfer:
+    payload, data_type_id (the subclass's), source_node_id, transfer_id, transfer_priority, message_id and
+    the first frame's timestamps."""
 
     __slots__ = (
         "message_id", "payload", "source_node_id", "transfer_id", "transfer_priority",
@@ -101,16 +102,26 @@ class RawCommandTransfer:
     )  # fmt: skip
     service_not_message = False
     request_not_response = False
-    data_type_id = RAW_COMMAND_DTID
+    data_type_id = -1
 
-    def __init__(self, frames, cmd: list[int]) -> None:
+    def __init__(self, frames, payload) -> None:
         f0 = frames[0]
         self.message_id = f0.message_id
         self.source_node_id = f0.message_id & 0x7F
         self.transfer_priority = (f0.message_id >> 24) & 0x1F
         self.transfer_id = f0.bytes[-1] & 0x1F
         self.ts_monotonic, self.ts_real = f0.ts_monotonic, f0.ts_real
-        self.payload = _Cmd(cmd)
+        self.payload = payload
+
+
+class RawCommandTransfer(FastTransfer):
+    """A received RawCommand: payload.cmd (list of int14)."""
+
+    __slots__ = ()
+    data_type_id = RAW_COMMAND_DTID
+
+    def __init__(self, frames, cmd: list[int]) -> None:
+        super().__init__(frames, _Cmd(cmd))
 
 
 class _Cmd:
