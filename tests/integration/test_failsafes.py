@@ -46,6 +46,7 @@ class Gcs(PymavlinkGcs):
         self.sys = None
         self.beat = True
         self._last_beat = 0.0
+        self.unhealthy_seen = 0  # SYS_STATUS health bits reported unhealthy at least once (reset by tests)
 
     def pump(self, timeout: float = 0.1):
         if self.beat and time.monotonic() - self._last_beat > 0.5:
@@ -61,6 +62,7 @@ class Gcs(PymavlinkGcs):
             self.hb = m
         elif t == "SYS_STATUS":
             self.sys = m
+            self.unhealthy_seen |= m.onboard_control_sensors_present & ~m.onboard_control_sensors_health
         return m
 
     def wait(self, mtype, timeout: float = 10.0, cond=None):
@@ -422,11 +424,14 @@ def test_can_bus_off_surfaces_then_escs_return(rig, reliability):
 # --- envelope ----------------------------------------------------------------------------------------------
 def test_depth_limit_surfaces_until_operator_mode(rig, reliability):
     gcs = rig.gcs
+    gcs.unhealthy_seen = 0
     gcs.param_set("FS_DEPTH_MAX", 1.0)  # the vehicle is at 1.5 m
     gcs.wait_text("beyond FS_DEPTH_MAX", "surfacing")
     gcs.until(lambda: gcs.mode() is Mode.SURFACE and gcs.state() == M.MAV_STATE_EMERGENCY, 10, "SURFACE")
-    gcs.until(lambda: not gcs.health(S.MAV_SYS_STATUS_GEOFENCE), 5, "GEOFENCE unhealthy")
     gcs.wait_text("back above FS_DEPTH_MAX", timeout=40)
+    # in lockstep the vehicle can rise above the limit between two SYS_STATUS: judge every one since the
+    # limit was set, not only the newest
+    assert gcs.unhealthy_seen & S.MAV_SYS_STATUS_GEOFENCE, "GEOFENCE never reported unhealthy"
     assert gcs.mode() is Mode.SURFACE and gcs.state() == M.MAV_STATE_EMERGENCY  # until the operator acts
     gcs.set_mode(Mode.DEPTH_HOLD)
     gcs.until(lambda: gcs.state() == M.MAV_STATE_ACTIVE, 10, "state ACTIVE")
