@@ -353,38 +353,29 @@ class NavigationEstimator:
             raise ValueError(f"abs_pressure_pa must be in (0, {PRESSURE_MAX_PA:g}] Pa, got {pa}")
         self._coast(t)
         depth = self.depth_from_pressure(pa)
-        if depth > self.surface_band:  # under water: the equality update, unchanged
-            self._vertical_fix(t, depth, self.r_depth)
-        else:
-            self._surface_fix(t, depth, self.r_depth)
+        # under water the equality update; at or above the surface (within the band) the one-sided one
+        self._vertical_fix(t, depth, self.r_depth, surface=depth <= self.surface_band)
 
-    def _surface_fix(self, t: float, z_port: float, r: float) -> None:
-        """A pressure depth z_port (NED m) at or above the surface: the bound z_port_true <= z_port. Applied
-        (as _vertical_fix) when the estimate is deeper than z_port or no nav fix is fresh; an estimate at or
-        above it with a fresh nav fix is consistent and kept (counted as accepted)."""
+    def _vertical_fix(self, t: float, z_port: float, r: float, surface: bool = False) -> None:
+        """A pressure-derived z at the sensor port (NED m) -> z of the body origin (variance r m^2).
+
+        surface: z_port is at or above the surface, the bound z_port_true <= z_port (module docstring): a
+        first reading anchors z loosely (SURFACE_ANCHOR_SIGMA_M); an estimate at or above the bound with a
+        fresh nav fix is consistent and kept (counted as accepted); otherwise the ordinary update."""
         self._tick(t, "pressure")
+        # the port's NED depth offset (skipped for a port at the origin)
         lever_z = float((quat_to_rot(self.q) @ self.pressure_lever)[2]) if self.pressure_lever.any() else 0.0
-        if not self.pos_init[2]:
-            self._anchor(2, z_port - lever_z)
-            self.P[2, 0, 0] = max(r, SURFACE_ANCHOR_SIGMA_M**2)
-            return
-        t_fix = self.t_last["navfix"]
-        fix_fresh = t_fix is not None and self.t_now - t_fix <= self.timeouts["navfix"]
-        if fix_fresh and self.x[2, 0] + lever_z <= z_port:
-            self._count("pressure", True)
-            return
-        self._count("pressure", self._scalar_update(2, 0, z_port - lever_z, r, "pressure"))
-
-    def _vertical_fix(self, t: float, z_port: float, r: float) -> None:
-        """A pressure-derived z at the sensor port (NED m) -> z of the body origin (variance r m^2)."""
-        self._tick(t, "pressure")
-        z = z_port
-        if self.pressure_lever.any():  # the port's NED depth offset (skipped for a port at the origin)
-            z -= float((quat_to_rot(self.q) @ self.pressure_lever)[2])
+        z = z_port - lever_z
         if not self.pos_init[2]:
             self._anchor(2, z)
-            self.P[2, 0, 0] = r
+            self.P[2, 0, 0] = max(r, SURFACE_ANCHOR_SIGMA_M**2) if surface else r
             return
+        if surface:
+            t_fix = self.t_last["navfix"]
+            fix_fresh = t_fix is not None and self.t_now - t_fix <= self.timeouts["navfix"]
+            if fix_fresh and self.x[2, 0] + lever_z <= z_port:
+                self._count("pressure", True)
+                return
         self._count("pressure", self._scalar_update(2, 0, z, r, "pressure"))
 
     def update_gps(
