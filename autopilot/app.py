@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from autopilot import multicopter_app
 from autopilot.commander import Commander
 from autopilot.control.base import ParamSpec
 from autopilot.control.registry import available_controllers
@@ -185,8 +186,6 @@ class AutopilotApp:
 
                 self.payload = CanPayloadRelease(self.can_port, len(self.vehicle.payloads))
         if self.air:
-            from autopilot import multicopter_app
-
             multicopter_app.register_commands(self)
         units = getattr(self.vehicle, "thrusters", None) or self.vehicle.rotors
         self.esc_indices = [u.esc_index for u in units]  # per allocator output, its ESC slot on the bus
@@ -237,8 +236,6 @@ class AutopilotApp:
             setter=self._set_radius,
         )
         if self.air:
-            from autopilot import multicopter_app
-
             multicopter_app.register_params(self)
         else:
             reg.add(
@@ -428,11 +425,15 @@ class AutopilotApp:
         n, e, _ = self.core.config.origin.to_ned(h.lat_deg, h.lon_deg, h.alt_m)
         return float(math.hypot(eta[0] - n, eta[1] - e))
 
+    def announce_failsafe(self, t: float, texts: list[tuple[int, str]]) -> None:
+        """A failsafe decision's (MAV_SEVERITY, text) pairs as STATUSTEXT and on the console (t: loop s)."""
+        for sev, text in texts:
+            print(f"autopilot: t={t:.2f}s {text}", flush=True)
+            self.gcs.statustext(sev, text)
+
     def _failsafe_step(self, t: float) -> None:
         """Feed the failsafe monitor and apply its decision (before the core steps at loop time t)."""
         if self.air:  # the multicopter's own (RTL / LAND, no surfacing): autopilot.multicopter_failsafe
-            from autopilot import multicopter_app
-
             multicopter_app.failsafe_step(self, t)
             return
         eta, _ = self.core.estimator.estimate()
@@ -455,9 +456,7 @@ class AutopilotApp:
         )
         d = self.failsafe.update(obs)
         self.failsafe_decision = d
-        for sev, text in d.texts:
-            print(f"autopilot: t={t:.2f}s {text}", flush=True)  # failsafe announcements on the console too
-            self.gcs.statustext(sev, text)
+        self.announce_failsafe(t, d.texts)
         c.degraded = bool(d.active)
         c.position_lost = d.position_lost
         if d.mode is not None and c.failsafe_set_mode(d.mode, d.reason):
@@ -483,8 +482,6 @@ class AutopilotApp:
         for text in step.notices:  # e.g. offboard set-points lost
             self.gcs.statustext(MAV_SEVERITY_WARNING, text)
         if self.air:
-            from autopilot import multicopter_app
-
             multicopter_app.run_actions(self, step.actions)
             while self.core.events:
                 self.gcs.statustext(MAV_SEVERITY_INFO, self.core.events.pop(0))

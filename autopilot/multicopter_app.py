@@ -96,9 +96,7 @@ def failsafe_step(app, t: float) -> None:
         battery_v=volt,
     )
     d = _failsafe(app).update(obs)
-    for sev, text in d.texts:
-        print(f"autopilot: t={t:.2f}s {text}", flush=True)
-        app.gcs.statustext(sev, text)
+    app.announce_failsafe(t, d.texts)
     c.degraded = bool(d.active)
     if d.mode is not None:
         c.failsafe_set_mode(d.mode, d.reason)
