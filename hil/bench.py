@@ -720,6 +720,28 @@ def bench_realtime(
             "",
             f"p99 {fl.get('oversleep_ms', {}).get('p99', nan):.3f} ms",
         ),
+        *steal_rows(fl.get("steal", {})),
+    ]
+
+
+def steal_rows(steal: dict) -> list[Row]:
+    """The probe's steal-time figures (hil.sched_probe.StealWindows): were its late wake-ups the
+    hypervisor's?"""
+    if not steal.get("available"):
+        why = "no steal counters here (/proc/stat)"
+        return [Row("realtime", "machine: steal time", math.nan, "", "", why)]
+    w = steal.get("window_s", 0.1)
+    return [
+        Row("realtime", "machine: steal time", steal["steal_ms"], "ms", "", "hypervisor, both vCPUs"),
+        Row(
+            "realtime",
+            "machine: late > 4 ms with steal",
+            steal["late_4ms_with_steal"],
+            "",
+            "",
+            f"of {steal['late_4ms']}; base rate: {100 * steal['windows_with_steal_fraction']:.1f} % of "
+            f"{steal['windows']} windows of {w * 1e3:g}+{w * 1e3:g} ms have steal",
+        ),
     ]
 
 

@@ -7,8 +7,15 @@ the simulator (4 ms) or the autopilot (20 ms) cannot be on time more reliably th
 
     python -m hil.sched_probe --seconds 60 --priority 10 --out probe.json
 
-Writes {"sleeps", "late_1ms", "late_4ms", "oversleep_ms": {n, p50, p99, max, mean}} (late_X: wake-ups more
-than X ms after the asked time). Pure measurement; the numbers are wall-clock (time.monotonic) milliseconds.
+Writes {"sleeps", "late_1ms", "late_4ms", "oversleep_ms": {n, p50, p99, max, mean}, "steal": {...}}
+(late_X: wake-ups more than X ms after the asked time). Pure measurement; the numbers are wall-clock
+(time.monotonic) milliseconds.
+
+Steal (Linux guests): the kernel counts, per CPU, the time the hypervisor ran something else while this
+guest's virtual CPU wanted to run (the 8th number of the cpuN lines of /proc/stat, in clock ticks of
+1/USER_HZ s). The probe reads those counters every ``window_s`` (0.1 s), so it can say whether its late
+wake-ups fell where the hypervisor took CPU time away ("late_4ms_with_steal") and how often any window has
+steal at all ("windows_with_steal_fraction", the base rate to compare with).
 """
 
 from __future__ import annotations
@@ -23,18 +30,88 @@ from pathlib import Path
 from vehicle_sim.timing import summarize_ms
 
 
-def measure(seconds: float, period_s: float = 0.001) -> dict:
+def parse_steal_ticks(proc_stat: str) -> int | None:
+    """Sum over the cpuN lines of /proc/stat of the steal field (clock ticks); None without such a field."""
+    total, seen = 0, False
+    for line in proc_stat.splitlines():
+        f = line.split()
+        if len(f) > 8 and f[0].startswith("cpu") and f[0] != "cpu":
+            total += int(f[8])
+            seen = True
+    return total if seen else None
+
+
+def read_steal_ticks(path: str = "/proc/stat") -> int | None:
+    """Steal ticks of all CPUs now (see parse_steal_ticks); None where the file or the field is missing."""
+    try:
+        with open(path) as f:
+            return parse_steal_ticks(f.read())
+    except (OSError, ValueError):
+        return None
+
+
+class StealWindows:
+    """Steal-time bookkeeping of the probe in windows of ``window_s``: per window, the wake-ups more than 4 ms
+    late and the steal ticks the kernel added. The guest kernel books steal at its next timer tick, so a stall
+    at the end of one window may show in the next: a late wake-up counts as "with steal" when its window or
+    the next one has steal, and the base rate is computed the same way over all windows."""
+
+    def __init__(self, read=read_steal_ticks, window_s: float = 0.1) -> None:
+        self.read, self.window_s = read, window_s
+        self.start = self.last = read()
+        self.t_last = time.monotonic()
+        self.late_now = 0
+        self.windows: list[tuple[int, int]] = []  # (late wake-ups, steal ticks) per closed window
+
+    def late(self) -> None:
+        self.late_now += 1
+
+    def tick(self, now: float) -> None:
+        """Close the window when ``window_s`` has passed (cheap otherwise)."""
+        if now - self.t_last < self.window_s:
+            return
+        cur = self.read()
+        if cur is None or self.last is None:
+            return
+        self.windows.append((self.late_now, cur - self.last))
+        self.last, self.t_last, self.late_now = cur, now, 0
+
+    def summary(self) -> dict:
+        if self.start is None or self.last is None or not self.windows:
+            return {"available": False}
+        hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        w = self.windows
+        stolen = [w[i][1] + (w[i + 1][1] if i + 1 < len(w) else 0) > 0 for i in range(len(w))]
+        return {
+            "available": True,
+            "steal_ms": (self.last - self.start) * 1e3 / hz,
+            "windows": len(w),
+            "window_s": self.window_s,
+            "windows_with_steal_fraction": sum(stolen) / len(w),
+            "late_4ms": sum(n for n, _ in w),
+            "late_4ms_with_steal": sum(n for (n, _), s in zip(w, stolen) if s),
+        }
+
+
+def measure(seconds: float, period_s: float = 0.001, steal: StealWindows | None = None) -> dict:
     """Sleep ``period_s`` again and again for ``seconds``; the oversleep figures (see the module doc)."""
     over: list[float] = []
+    steal = steal if steal is not None else StealWindows()
     end = time.monotonic() + seconds
     while (t0 := time.monotonic()) < end:
         time.sleep(period_s)
-        over.append(max(0.0, time.monotonic() - t0 - period_s))
+        t1 = time.monotonic()
+        o = max(0.0, t1 - t0 - period_s)
+        over.append(o)
+        if o > 4e-3:
+            steal.late()
+        steal.tick(t1)
     return {
         "sleeps": len(over),
         "late_1ms": sum(o > 1e-3 for o in over),
         "late_4ms": sum(o > 4e-3 for o in over),
         "oversleep_ms": summarize_ms(over),
+        "steal": steal.summary(),
     }
 
 

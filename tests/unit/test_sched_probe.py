@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 
 from hil import bench
-from hil.sched_probe import main, measure
+from hil.sched_probe import StealWindows, main, measure, parse_steal_ticks
 
 
 def test_measure_counts_every_sleep_and_orders_its_figures():
@@ -35,3 +36,49 @@ def test_realtime_rows_show_the_floor(monkeypatch):
     assert rows["machine: idle sleeper late > 4 ms"].value == 2
     assert rows["machine: idle sleeper oversleep max"].value == 7.5
     assert "of 1000 1 ms sleeps" in rows["machine: idle sleeper late > 4 ms"].note
+
+
+PROC_STAT = """cpu  100 0 20 900 5 0 7 30 0 0
+cpu0 50 0 10 450 2 0 3 12 0 0
+cpu1 50 0 10 450 3 0 4 18 0 0
+intr 12345
+"""
+
+
+def test_steal_ticks_are_the_eighth_field_of_the_per_cpu_lines():
+    assert parse_steal_ticks(PROC_STAT) == 30  # 12 + 18, the aggregate "cpu" line not counted twice
+    assert parse_steal_ticks("cpu0 1 2 3\n") is None  # an old kernel without the field
+
+
+def test_late_wake_ups_are_attributed_to_steal_in_their_window_or_the_next():
+    readings = iter([0, 0, 2, 2, 2, 2])  # start, then one reading per closed window
+    w = StealWindows(read=lambda: next(readings), window_s=0.5)
+    w.t_last = 0.0  # the test's clock
+    w.late()
+    w.tick(1.0)  # window 1: one late wake-up, no steal yet (booked at the next timer tick) ...
+    w.tick(2.0)  # window 2: 2 ticks of steal -> the late wake-up of window 1 had steal
+    w.late()
+    w.late()
+    w.tick(3.0)  # window 3: two late wake-ups, no steal here or in window 4
+    w.tick(4.0)
+    s = w.summary()
+    assert s["late_4ms"] == 3 and s["late_4ms_with_steal"] == 1
+    assert s["windows"] == 4 and s["windows_with_steal_fraction"] == 0.5  # windows 1 and 2
+    assert s["steal_ms"] == 2 * 1e3 / os.sysconf("SC_CLK_TCK")
+
+
+def test_steal_rows_say_when_the_machine_has_no_counters():
+    rows = bench.steal_rows({"available": False})
+    assert len(rows) == 1 and "no steal counters" in rows[0].note
+    rows = bench.steal_rows(
+        {
+            "available": True,
+            "steal_ms": 40.0,
+            "windows": 10,
+            "window_s": 0.1,
+            "windows_with_steal_fraction": 0.1,
+            "late_4ms": 3,
+            "late_4ms_with_steal": 2,
+        }
+    )
+    assert rows[1].value == 2 and "of 3" in rows[1].note and "10.0 %" in rows[1].note
