@@ -30,6 +30,10 @@ def percentiles_ms(values_s, ps: tuple[float, ...] = (50.0, 99.0)) -> dict[str, 
     return out
 
 
+#: how many overrun spans (due, started) TickStats keeps for the benchmark's steal-time attribution
+MAX_OVERRUN_SPANS = 1000
+
+
 class TickStats:
     """Lateness (s) of each tick against its scheduled time and tick-to-tick interval deviation (s).
 
@@ -50,6 +54,7 @@ class TickStats:
         self.recent: deque[float] = deque(maxlen=window)
         self.ticks = 0
         self.overruns = 0
+        self.overrun_spans: list[tuple[float, float]] = []  # (due, started) monotonic s, the first MAX_SPANS
         self.skip = int(skip)
         self._last: float | None = None
 
@@ -61,6 +66,8 @@ class TickStats:
             return late
         if late >= self.period_s:
             self.overruns += 1
+            if len(self.overrun_spans) < MAX_OVERRUN_SPANS:
+                self.overrun_spans.append((scheduled, now))
         if len(self.lateness_s) < self.max_samples:
             self.lateness_s.append(late)
             if self._last is not None:
@@ -88,6 +95,7 @@ class TickStats:
             "interval_dev_ms": percentiles_ms(self.interval_dev_s),
             "control_ms": percentiles_ms(self.control_s),
             "service_ms": percentiles_ms(self.service_s),
+            "overrun_spans": [list(sp) for sp in self.overrun_spans],
         }
 
     def recent_p99_ms(self) -> float:

@@ -42,6 +42,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from hil.sched_probe import spans_with_steal
+
 BENCHES = ("physics", "esc", "inprocess", "lockstep", "realtime")
 
 
@@ -720,11 +722,11 @@ def bench_realtime(
             "",
             f"p99 {fl.get('oversleep_ms', {}).get('p99', nan):.3f} ms",
         ),
-        *steal_rows(fl.get("steal", {})),
+        *steal_rows(fl.get("steal", {}), ap.get("overrun_spans")),
     ]
 
 
-def steal_rows(steal: dict) -> list[Row]:
+def steal_rows(steal: dict, ap_spans: list | None = None) -> list[Row]:
     """The probe's steal-time figures (hil.sched_probe.StealWindows): were its late wake-ups the
     hypervisor's?"""
     if not steal.get("available"):
@@ -742,7 +744,20 @@ def steal_rows(steal: dict) -> list[Row]:
             f"of {steal['late_4ms']}; base rate: {100 * steal['windows_with_steal_fraction']:.1f} % of "
             f"{steal['windows']} windows of {w * 1e3:g}+{w * 1e3:g} ms have steal",
         ),
-    ]
+    ] + (
+        []
+        if ap_spans is None or "window_spans" not in steal
+        else [
+            Row(
+                "realtime",
+                "autopilot missed deadlines with steal",
+                spans_with_steal(ap_spans, steal["window_spans"], w),
+                "",
+                "",
+                f"of {len(ap_spans)}: the tick's lateness overlaps a probe window with steal",
+            )
+        ]
+    )
 
 
 # --------------------------------------------------------------------------------------------- main

@@ -62,6 +62,7 @@ class StealWindows:
         self.t_last = time.monotonic()
         self.late_now = 0
         self.windows: list[tuple[int, int]] = []  # (late wake-ups, steal ticks) per closed window
+        self.spans: list[tuple[float, float, int]] = []  # (start, end monotonic s, steal ticks) per window
 
     def late(self) -> None:
         self.late_now += 1
@@ -74,6 +75,7 @@ class StealWindows:
         if cur is None or self.last is None:
             return
         self.windows.append((self.late_now, cur - self.last))
+        self.spans.append((self.t_last, now, cur - self.last))
         self.last, self.t_last, self.late_now = cur, now, 0
 
     def summary(self) -> dict:
@@ -90,7 +92,17 @@ class StealWindows:
             "windows_with_steal_fraction": sum(stolen) / len(w),
             "late_4ms": sum(n for n, _ in w),
             "late_4ms_with_steal": sum(n for (n, _), s in zip(w, stolen) if s),
+            "window_spans": [list(sp) for sp in self.spans],  # for hil bench: other loops' misses vs steal
         }
+
+
+def spans_with_steal(spans: list, windows: list, window_s: float = 0.1) -> int:
+    """How many (due, started) spans of another loop (monotonic s: one clock across processes) overlap a
+    window with steal, the span stretched by ``window_s`` for the kernel's late booking (as above)."""
+    hits = 0
+    for a, b in spans:
+        hits += any(s > 0 and t0 < b + window_s and t1 > a for t0, t1, s in windows)
+    return hits
 
 
 def measure(seconds: float, period_s: float = 0.001, steal: StealWindows | None = None) -> dict:

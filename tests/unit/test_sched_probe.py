@@ -6,7 +6,7 @@ import json
 import os
 
 from hil import bench
-from hil.sched_probe import StealWindows, main, measure, parse_steal_ticks
+from hil.sched_probe import StealWindows, main, measure, parse_steal_ticks, spans_with_steal
 
 
 def test_measure_counts_every_sleep_and_orders_its_figures():
@@ -82,3 +82,17 @@ def test_steal_rows_say_when_the_machine_has_no_counters():
         }
     )
     assert rows[1].value == 2 and "of 3" in rows[1].note and "10.0 %" in rows[1].note
+
+
+def test_autopilot_misses_are_matched_to_steal_windows_across_processes():
+    windows = [[0.0, 0.1, 0], [0.1, 0.2, 3], [0.2, 0.3, 0], [0.3, 0.4, 0]]
+    # a miss inside the steal window, one just before it (booked late: stretched by one window), one far off
+    spans = [[0.12, 0.15], [0.02, 0.05], [0.31, 0.33]]
+    assert spans_with_steal(spans, windows, 0.1) == 2
+    assert spans_with_steal([], windows) == 0
+    steal = {"available": True, "steal_ms": 30.0, "windows": 4, "window_s": 0.1,
+             "windows_with_steal_fraction": 0.5, "late_4ms": 0, "late_4ms_with_steal": 0,
+             "window_spans": windows}  # fmt: skip
+    rows = bench.steal_rows(steal, spans)
+    assert rows[-1].figure == "autopilot missed deadlines with steal" and rows[-1].value == 2
+    assert "of 3" in rows[-1].note
