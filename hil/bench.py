@@ -42,7 +42,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from hil.sched_probe import spans_with_steal
+from hil.sched_probe import spans_overlapping, spans_with_steal
 
 BENCHES = ("physics", "esc", "inprocess", "lockstep", "realtime")
 
@@ -755,7 +755,15 @@ def steal_rows(steal: dict, ap_spans: list | None = None) -> list[Row]:
                 "",
                 "",
                 f"of {len(ap_spans)}: the tick's lateness overlaps a probe window with steal",
-            )
+            ),
+            Row(
+                "realtime",
+                "autopilot missed deadlines, probe late too",
+                spans_overlapping(ap_spans, steal.get("late_spans", [])),
+                "",
+                "",
+                f"of {len(ap_spans)}: the idle probe was > 4 ms late during the tick's lateness too",
+            ),
         ]
     )
 

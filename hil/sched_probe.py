@@ -50,6 +50,10 @@ def read_steal_ticks(path: str = "/proc/stat") -> int | None:
         return None
 
 
+#: how many late wake-ups (slept, woke) the probe keeps for hil bench's comparison with other loops' misses
+MAX_LATE_SPANS = 5000
+
+
 class StealWindows:
     """Steal-time bookkeeping of the probe in windows of ``window_s``: per window, the wake-ups more than 4 ms
     late and the steal ticks the kernel added. The guest kernel books steal at its next timer tick, so a stall
@@ -63,9 +67,13 @@ class StealWindows:
         self.late_now = 0
         self.windows: list[tuple[int, int]] = []  # (late wake-ups, steal ticks) per closed window
         self.spans: list[tuple[float, float, int]] = []  # (start, end monotonic s, steal ticks) per window
+        self.late_spans: list[tuple[float, float]] = []  # (slept, woke) monotonic s of the late wake-ups
 
-    def late(self) -> None:
+    def late(self, t0: float | None = None, t1: float | None = None) -> None:
+        """A wake-up more than 4 ms late; (t0, t1): when that sleep began and ended (monotonic s)."""
         self.late_now += 1
+        if t0 is not None and t1 is not None and len(self.late_spans) < MAX_LATE_SPANS:
+            self.late_spans.append((t0, t1))
 
     def tick(self, now: float) -> None:
         """Close the window when ``window_s`` has passed (cheap otherwise)."""
@@ -93,7 +101,13 @@ class StealWindows:
             "late_4ms": sum(n for n, _ in w),
             "late_4ms_with_steal": sum(n for (n, _), s in zip(w, stolen) if s),
             "window_spans": [list(sp) for sp in self.spans],  # for hil bench: other loops' misses vs steal
+            "late_spans": [list(sp) for sp in self.late_spans],  # and vs this probe's own stalls
         }
+
+
+def spans_overlapping(spans: list, others: list) -> int:
+    """How many (a, b) spans overlap at least one (c, d) span of ``others`` (the same monotonic clock)."""
+    return sum(any(c < b and d > a for c, d in others) for a, b in spans)
 
 
 def spans_with_steal(spans: list, windows: list, window_s: float = 0.1) -> int:
@@ -116,7 +130,7 @@ def measure(seconds: float, period_s: float = 0.001, steal: StealWindows | None 
         o = max(0.0, t1 - t0 - period_s)
         over.append(o)
         if o > 4e-3:
-            steal.late()
+            steal.late(t0, t1)
         steal.tick(t1)
     return {
         "sleeps": len(over),

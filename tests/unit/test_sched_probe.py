@@ -6,7 +6,14 @@ import json
 import os
 
 from hil import bench
-from hil.sched_probe import StealWindows, main, measure, parse_steal_ticks, spans_with_steal
+from hil.sched_probe import (
+    StealWindows,
+    main,
+    measure,
+    parse_steal_ticks,
+    spans_overlapping,
+    spans_with_steal,
+)
 
 
 def test_measure_counts_every_sleep_and_orders_its_figures():
@@ -93,6 +100,13 @@ def test_autopilot_misses_are_matched_to_steal_windows_across_processes():
     steal = {"available": True, "steal_ms": 30.0, "windows": 4, "window_s": 0.1,
              "windows_with_steal_fraction": 0.5, "late_4ms": 0, "late_4ms_with_steal": 0,
              "window_spans": windows}  # fmt: skip
-    rows = bench.steal_rows(steal, spans)
-    assert rows[-1].figure == "autopilot missed deadlines with steal" and rows[-1].value == 2
-    assert "of 3" in rows[-1].note
+    steal["late_spans"] = [[0.30, 0.32]]  # the probe itself stalled during the third miss only
+    rows = {r.figure: r for r in bench.steal_rows(steal, spans)}
+    assert rows["autopilot missed deadlines with steal"].value == 2
+    assert "of 3" in rows["autopilot missed deadlines with steal"].note
+    assert rows["autopilot missed deadlines, probe late too"].value == 1
+
+
+def test_spans_overlapping_counts_each_span_once():
+    assert spans_overlapping([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]], [[1.5, 1.6], [1.7, 3.2]]) == 2
+    assert spans_overlapping([[1.0, 2.0]], []) == 0
