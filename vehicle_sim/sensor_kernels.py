@@ -1,4 +1,5 @@
-"""Compiled arithmetic of vehicle_sim.sensors.Imu.sample (numba): bias random walks and the noisy outputs.
+"""Compiled arithmetic of vehicle_sim.sensors.Imu.sample (numba): bias random walks and the noisy outputs,
+the quaternion's rotation matrix (Truth.r_nb) and the magnetometer output.
 
 The same operations, in the same order, as the numpy form (so the same numbers: tests/unit/test_sensors.py
 and tests/unit/test_fast_paths.py); one call instead of ~10 small-array numpy operations per IMU sample.
@@ -30,6 +31,23 @@ def imu_arith(z, sq, sig, walk_on, ba, bg, bm, sf, w, std_a, std_g, acc, gyr) ->
     return k + 6
 
 
+@njit(cache=True, fastmath=False)
+def rot_of_quat(q, r) -> None:
+    """r (3 x 3, written) = rotation matrix body FRD -> NED of the quaternion q = [w, x, y, z] (taken as it is,
+    not normalised): the expressions of vehicle_sim.sensors.Truth.r_nb (Fossen 2021, eq. 2.72) on floats."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    r[0, 0], r[0, 1], r[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
+    r[1, 0], r[1, 1], r[1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+    r[2, 0], r[2, 1], r[2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True, fastmath=False)
+def mag_out(mag_body, bm, std_m, z, k, out) -> None:
+    """out = mag_body + bm + std_m z[k : k + 3] (gauss, body FRD): the magnetometer's noisy output."""
+    for j in range(3):
+        out[j] = mag_body[j] + bm[j] + std_m * z[k + j]
+
+
 _warm = False
 
 
@@ -56,4 +74,6 @@ def warm_up() -> None:
         np.empty(3),
         np.empty(3),
     )
+    rot_of_quat(np.array([1.0, 0.0, 0.0, 0.0]), np.empty((3, 3)))
+    mag_out(z, z, 0.0, np.zeros(9), 6, np.empty(3))
     _warm = True

@@ -38,7 +38,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from bridge.geo import DEFAULT_EARTH_FIELD_NED_GAUSS
-from vehicle_sim.sensor_kernels import imu_arith, warm_up
+from vehicle_sim.sensor_kernels import imu_arith, mag_out, rot_of_quat, warm_up
 
 G_STANDARD = 9.80665  # m/s^2
 ATMOSPHERE_PA = 101325.0
@@ -68,6 +68,41 @@ class RateGate:
         missed = (t_us - self.next_us) // self.period_us
         self.next_us += (missed + 1) * self.period_us
         return True
+
+
+class NormalStream:
+    """Standard normal draws of one sensor's Generator, drawn ``block`` at a time and handed out in order.
+
+    ``take(n)`` returns the next n draws: the same numbers, in the same order, as ``rng.standard_normal(n)``
+    called per sample (numpy fills a block and a scalar draw with the same generator routine), for a tenth
+    of the cost per sample. The Generator itself runs ahead of what was handed out; nothing else may draw
+    from it after the stream is made.
+    """
+
+    def __init__(self, rng: np.random.Generator, block: int = 2048) -> None:
+        self.rng = rng
+        self.block = int(block)
+        self._buf = np.empty(0)
+        self._i = 0
+
+    def take(self, n: int) -> np.ndarray:
+        """The next n draws (a read-only view: do not change it)."""
+        i = self._i
+        j = i + n
+        if j > self._buf.shape[0]:
+            self._buf = np.concatenate((self._buf[i:], self.rng.standard_normal(max(self.block, n))))
+            i, j = 0, n
+        self._i = j
+        return self._buf[i:j]
+
+    def one(self) -> float:
+        """The next draw as a float (the same number as ``float(rng.standard_normal())``)."""
+        i = self._i
+        if i >= self._buf.shape[0]:
+            self._buf = self.rng.standard_normal(self.block)
+            i = 0
+        self._i = i + 1
+        return float(self._buf[i])
 
 
 def _quat_perturb(q_wxyz: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
@@ -105,6 +140,16 @@ class Truth:
     nu: np.ndarray
     specific_force_body: np.ndarray
 
+    @classmethod
+    def _make(cls, t_s, p_ned, q_wxyz, nu, specific_force_body) -> Truth:
+        """The same object as Truth(...), built without the frozen-dataclass __init__ (4x cheaper; the
+        simulator's per-tick path, where the fields are known to be right)."""
+        o = _new(cls)
+        d = o.__dict__
+        d["t_s"], d["p_ned"], d["q_wxyz"], d["nu"] = t_s, p_ned, q_wxyz, nu
+        d["specific_force_body"] = specific_force_body
+        return o
+
     @property
     def rotation(self) -> Rotation:
         w, x, y, z = self.q_wxyz
@@ -112,13 +157,12 @@ class Truth:
 
     @property
     def r_nb(self) -> np.ndarray:
-        """Rotation matrix body FRD -> NED (3x3) of the unit quaternion (Fossen 2021, eq. 2.72)."""
-        w, x, y, z = (float(v) for v in self.q_wxyz)
-        return np.array([
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ])  # fmt: skip
+        """Rotation matrix body FRD -> NED (3x3) of the unit quaternion (Fossen 2021, eq. 2.72; compiled:
+        vehicle_sim.sensor_kernels.rot_of_quat, the same arithmetic on floats)."""
+        r = np.empty((3, 3))
+        q = self.q_wxyz
+        rot_of_quat(q if type(q) is np.ndarray and q.dtype == np.float64 else np.asarray(q, dtype=float), r)
+        return r
 
     @property
     def v_ned(self) -> np.ndarray:
@@ -128,6 +172,9 @@ class Truth:
     @property
     def depth_m(self) -> float:
         return float(self.p_ned[2])
+
+
+_new = object.__new__  # the fast constructors (_make) of the per-tick dataclasses
 
 
 def quat_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
@@ -167,6 +214,16 @@ class ImuSample:
     mag_fresh: bool = True
     fresh: bool = True
 
+    @classmethod
+    def _make(cls, t_s, accel, gyro, mag, mag_fresh=True, fresh=True) -> ImuSample:
+        """ImuSample(...) without the frozen-dataclass __init__ (see Truth._make)."""
+        o = _new(cls)
+        d = o.__dict__
+        d["t_s"], d["accel"], d["gyro"], d["mag"], d["mag_fresh"], d["fresh"] = (
+            t_s, accel, gyro, mag, mag_fresh, fresh
+        )  # fmt: skip
+        return o
+
 
 class Imu:
     """Accelerometer (specific force, gravity included), gyro and magnetometer in body FRD."""
@@ -190,16 +247,19 @@ class Imu:
         sigs = (spec.accel_bias_rw, spec.gyro_bias_rw, spec.mag_bias_rw)
         self._walk_sig = np.array(sigs, dtype=float)
         self._walk_on = np.array([v > 0.0 for v in sigs])
+        self._n_walks = len(self._walks)
+        self._z = NormalStream(rng)  # every later draw (the turn-on biases above came first)
         warm_up()
 
     def sample(self, truth: Truth, with_mag: bool = True) -> ImuSample:
-        s, rng = self.spec, self.rng
-        dt = 0.0 if self._last_t is None else max(0.0, truth.t_s - self._last_t)
-        self._last_t = truth.t_s
-        # One draw for the whole sample, consumed in the order of separate draws (bias walks of accel, gyro,
+        s = self.spec
+        t = truth.t_s
+        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
+        self._last_t = t
+        # The draws of the whole sample, consumed in the order of separate draws (bias walks of accel, gyro,
         # mag when active, then accel, gyro, mag noise): the same numbers as drawing 3 at a time.
-        walks = self._walks if dt > 0.0 else ()
-        z = rng.standard_normal(3 * len(walks) + (9 if with_mag else 6))
+        walks = self._n_walks if dt > 0.0 else 0
+        z = self._z.take(3 * walks + (9 if with_mag else 6))
         accel, gyro = np.empty(3), np.empty(3)
         # bias walks (in place) and accel/gyro, compiled (vehicle_sim.sensor_kernels): the same arithmetic as
         # b += sig sqrt(dt) z; accel = f + b_a + std z; gyro = w + b_g + std z
@@ -209,9 +269,11 @@ class Imu:
             s.gyro_noise_std, accel, gyro,
         ) - 6  # fmt: skip
         if with_mag:
-            mag_body = truth.r_nb.T @ self._field_ned
-            self._last_mag = mag_body + self.mag_bias + s.mag_noise_std * z[k + 6 : k + 9]
-        return ImuSample(truth.t_s, accel, gyro, self._last_mag.copy(), with_mag)
+            mag_body = truth.r_nb.T @ self._field_ned  # numpy's product (its rounding), not a kernel's
+            mag = np.empty(3)
+            mag_out(mag_body, self.mag_bias, s.mag_noise_std, z, k + 6, mag)  # mag_body + b_m + std z
+            self._last_mag = mag
+        return ImuSample._make(t, accel, gyro, self._last_mag.copy(), with_mag, True)
 
 
 # --------------------------------------------------------------------------------------------- pressure
@@ -263,6 +325,14 @@ class PressureSample:
     abs_pressure_pa: float
     temperature_c: float
 
+    @classmethod
+    def _make(cls, t_s, abs_pressure_pa, temperature_c) -> PressureSample:
+        """PressureSample(...) without the frozen-dataclass __init__ (see Truth._make)."""
+        o = _new(cls)
+        d = o.__dict__
+        d["t_s"], d["abs_pressure_pa"], d["temperature_c"] = t_s, abs_pressure_pa, temperature_c
+        return o
+
 
 def pressure_from_depth(
     depth_m: float, rho: float, g: float = G_STANDARD, p_atm: float = ATMOSPHERE_PA
@@ -310,10 +380,13 @@ class PressureSensor:
         self.spec = spec
         self.rng = rng
         self._lever = np.asarray(spec.position_body_m, dtype=float)
+        self._has_lever = bool(self._lever.any())
+        self._step_pa = spec.step_pa  # the spec is frozen: its quantum once
+        self._z = NormalStream(rng, block=512)
 
     def sensor_depth(self, truth: Truth) -> float:
         """Depth of the sensor port, m: CO depth plus the NED z of the lever arm."""
-        if not self._lever.any():
+        if not self._has_lever:
             return truth.depth_m
         return truth.depth_m + float(truth.r_nb[2] @ self._lever)
 
@@ -321,12 +394,13 @@ class PressureSensor:
         s = self.spec
         z = self.sensor_depth(truth)
         p = s.pressure_at(z)
-        p += s.noise_std_pa * float(self.rng.standard_normal())
-        if s.step_pa > 0.0:
-            p = s.atmosphere_pa + round((p - s.atmosphere_pa) / s.step_pa) * s.step_pa
+        p += s.noise_std_pa * self._z.one()
+        step = self._step_pa
+        if step > 0.0:
+            p = s.atmosphere_pa + round((p - s.atmosphere_pa) / step) * step
         t0 = isa_temperature_c(s.home_alt_m - z) if s.medium == "air" else s.temperature_c
-        temp = t0 + s.temperature_noise_std_c * float(self.rng.standard_normal())
-        return PressureSample(truth.t_s, p, temp)
+        temp = t0 + s.temperature_noise_std_c * self._z.one()
+        return PressureSample._make(truth.t_s, p, temp)
 
 
 # --------------------------------------------------------------------------------------------- nav fix
@@ -362,14 +436,16 @@ class NavFix:
     def __init__(self, spec: NavFixSpec, rng: np.random.Generator) -> None:
         self.spec = spec
         self.rng = rng
+        self._z = NormalStream(rng, block=1200)
 
     def sample(self, truth: Truth) -> NavFixSample:
-        s, rng = self.spec, self.rng
+        s = self.spec
+        z = self._z.take(12)  # position, velocity, rates, attitude: 3 each, in that order
         pos_std = np.asarray(s.position_noise_std_m, dtype=float)
-        pos = truth.p_ned + pos_std * rng.standard_normal(3)
-        vel = truth.nu[:3] + s.velocity_noise_std_m_s * rng.standard_normal(3)
-        rates = truth.nu[3:6] + s.rate_noise_std_rad_s * rng.standard_normal(3)
-        dtheta = s.attitude_noise_std_rad * rng.standard_normal(3)  # small rotation in the body frame
+        pos = truth.p_ned + pos_std * z[0:3]
+        vel = truth.nu[:3] + s.velocity_noise_std_m_s * z[3:6]
+        rates = truth.nu[3:6] + s.rate_noise_std_rad_s * z[6:9]
+        dtheta = s.attitude_noise_std_rad * z[9:12]  # small rotation in the body frame
         q = _quat_perturb(truth.q_wxyz, dtheta)
         return NavFixSample(
             truth.t_s,
@@ -415,6 +491,7 @@ class Gps:
     def __init__(self, spec: GpsSpec, rng: np.random.Generator) -> None:
         self.spec = spec
         self.rng = rng
+        self._z = NormalStream(rng, block=600)
 
     def available(self, truth: Truth) -> bool:
         return truth.depth_m < self.spec.max_depth_m
@@ -423,10 +500,11 @@ class Gps:
         """A fix, or None while submerged (the noise stream only advances when a fix is produced)."""
         if not self.available(truth):
             return None
-        s, rng = self.spec, self.rng
+        s = self.spec
+        z = self._z.take(6)  # position, then velocity
         std = np.array([s.horizontal_std_m, s.horizontal_std_m, s.vertical_std_m])
-        pos = truth.p_ned + std * rng.standard_normal(3)
-        vel = truth.v_ned + s.velocity_std_m_s * rng.standard_normal(3)
+        pos = truth.p_ned + std * z[0:3]
+        vel = truth.v_ned + s.velocity_std_m_s * z[3:6]
         return GpsSample(truth.t_s, pos, vel, s.horizontal_std_m, s.vertical_std_m, s.satellites)
 
 
@@ -530,6 +608,14 @@ class SensorFrame:
     navfix: NavFixSample | None = None
     gps: GpsSample | None = None
 
+    @classmethod
+    def _make(cls, t_us, imu, pressure, navfix, gps) -> SensorFrame:
+        """SensorFrame(...) without the frozen-dataclass __init__ (see Truth._make)."""
+        o = _new(cls)
+        d = o.__dict__
+        d["t_us"], d["imu"], d["pressure"], d["navfix"], d["gps"] = t_us, imu, pressure, navfix, gps
+        return o
+
 
 class SensorSuite:
     """All sensors of a vehicle with their rate gates. ``sample(t_us, truth)`` returns the due samples."""
@@ -551,6 +637,8 @@ class SensorSuite:
             "navfix": RateGate(c.navfix.rate_hz),
             "gps": RateGate(c.gps.rate_hz),
         }
+        g = self._gates
+        self._g = (g["imu"], g["mag"], g["pressure"], g["navfix"], g["gps"])
 
     @property
     def base_period_us(self) -> int:
@@ -558,9 +646,12 @@ class SensorSuite:
         return self._gates["imu"].period_us
 
     def sample(self, t_us: int, truth: Truth) -> SensorFrame:
-        g = self._gates
-        imu = self.imu.sample(truth, with_mag=g["mag"].due(t_us)) if g["imu"].due(t_us) else None
-        pressure = self.pressure.sample(truth) if g["pressure"].due(t_us) else None
-        navfix = self.navfix.sample(truth) if g["navfix"].due(t_us) else None
-        gps = self.gps.sample(truth) if g["gps"].due(t_us) else None
-        return SensorFrame(t_us, imu, pressure, navfix, gps)
+        gi, gm, gp, gn, gg = self._g
+        # a gate is asked only when its time has come (due() is then True): fewer calls, the same answers
+        imu = None
+        if t_us >= gi.next_us and gi.due(t_us):
+            imu = self.imu.sample(truth, with_mag=t_us >= gm.next_us and gm.due(t_us))
+        pressure = self.pressure.sample(truth) if t_us >= gp.next_us and gp.due(t_us) else None
+        navfix = self.navfix.sample(truth) if t_us >= gn.next_us and gn.due(t_us) else None
+        gps = self.gps.sample(truth) if t_us >= gg.next_us and gg.due(t_us) else None
+        return SensorFrame._make(t_us, imu, pressure, navfix, gps)
