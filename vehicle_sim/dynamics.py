@@ -291,6 +291,15 @@ def _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
     out[2] = dy[9] + (p * v - q * u) - g * r22
 
 
+@njit(cache=True, fastmath=False)
+def _truth_vector(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
+    """out[:13] = the state [p, q, nu] (a copy of y[:13]), out[13:16] = _specific_force (the same call, so the
+    same numbers): what the simulator's truth needs per tick, in one compiled call instead of two."""
+    for j in range(NX):
+        out[j] = y[j]
+    _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out[NX : NX + 3])
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Small pure helpers (frames)
 
@@ -466,6 +475,8 @@ class Plant(RigidBodyPlant):
         self._fout = np.zeros(n)
         self._acc = np.zeros(6)
         self._work = np.zeros(WORK_LEN)
+        self._g = float(veh.g)
+        self._adv = (math.nan, 0)  # (duration_s, RK4 substeps) of the last advance(): checked once per value
 
     @property
     def vehicle(self) -> VehicleModel:
@@ -528,9 +539,12 @@ class Plant(RigidBodyPlant):
     # -- integration ------------------------------------------------------------------------------------
     def advance(self, duration_s: float) -> None:
         """Integrate round(duration_s * rate) RK4 substeps with inputs held (ZOH)."""
-        if not (math.isfinite(duration_s) and duration_s >= 0):
-            raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
-        n = round(duration_s * self.physics_rate_hz)
+        last_s, n = self._adv
+        if duration_s != last_s:  # the simulator passes the same tick every time: check and round it once
+            if not (math.isfinite(duration_s) and duration_s >= 0):
+                raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
+            n = round(duration_s * self.physics_rate_hz)
+            self._adv = (duration_s, n)
         if n == 0:
             return
         _run(self._y, self._c, n, self.dt, self._mats, self._bp, self._tp, self._fout, self._acc)
@@ -549,6 +563,16 @@ class Plant(RigidBodyPlant):
         _specific_force(
             self._y, self._c, self._mats, self._bp, self._tp, dy, self._fout, self._acc, self._work,
             float(self._vehicle.g), out,
+        )  # fmt: skip
+        return out
+
+    def truth_vector(self) -> np.ndarray:
+        """A fresh 16-vector: the state x (13: p NED m, q, nu body FRD) and specific_force_body() (3, m/s^2),
+        in one compiled call (the simulator's truth per tick)."""
+        out = np.empty(NX + 3)
+        _truth_vector(
+            self._y, self._c, self._mats, self._bp, self._tp, np.empty_like(self._y), self._fout, self._acc,
+            self._work, self._g, out,
         )  # fmt: skip
         return out
 

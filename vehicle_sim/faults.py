@@ -235,6 +235,8 @@ class FaultBoard:
     def update(self, t_s: float) -> None:
         """Advance to sim time t_s: start scheduled faults that are due, end the expired ones."""
         self._t = t_s
+        if not self._scheduled and not self.active:  # the usual tick: nothing to start or end
+            return
         while self._scheduled and self._scheduled[0][0] <= t_s + 1e-9:
             _, spec = self._scheduled.pop(0)
             self.apply(spec, t_s)
@@ -292,11 +294,21 @@ class FaultBoard:
     def filter_frame(self, frame: SensorFrame) -> SensorFrame:
         """The sensor frame as the faulty sensors report it (fields None = no message)."""
         imu, pressure, navfix, gps = frame.imu, frame.pressure, frame.navfix, frame.gps
-        if self.active:
-            imu = self._imu(imu)
-            pressure = self._pressure(pressure)
-            navfix, gps = self._nav(navfix, gps)
-            frame = replace(frame, imu=imu, pressure=pressure, navfix=navfix, gps=gps)
+        if not self.active:  # no fault: the frame as it is; remember its samples (a freeze holds them)
+            last = self._last
+            if imu is not None and getattr(imu, "fresh", True):
+                last["imu"] = imu
+            if pressure is not None:
+                last["pressure"] = pressure
+            if navfix is not None:
+                last["nav"] = navfix
+            if gps is not None:
+                last["gps"] = gps
+            return frame
+        imu = self._imu(imu)
+        pressure = self._pressure(pressure)
+        navfix, gps = self._nav(navfix, gps)
+        frame = replace(frame, imu=imu, pressure=pressure, navfix=navfix, gps=gps)
         for name, s in (("imu", imu), ("pressure", pressure), ("nav", navfix), ("gps", gps)):
             if s is not None and not (name == "imu" and not getattr(s, "fresh", True)):
                 self._last[name] = s

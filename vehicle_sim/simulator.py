@@ -40,7 +40,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from bridge import lockstep as ls
-from vehicle_sim.dynamics import RigidBodyPlant
+from vehicle_sim.dynamics import Plant, RigidBodyPlant
 from vehicle_sim.faults import FaultBoard
 from vehicle_sim.sensors import RateGate, SensorFrame, SensorSuite, Truth, quat_from_euler
 from vehicle_sim.timing import LatencyTracker, StepTiming
@@ -90,6 +90,8 @@ class SimulatorCore:
         self._truth_gate = RateGate(truth_rate_hz)
         # a plant with the 13-state [p, q, nu] (vehicle_sim.dynamics): truth and health read it in one copy
         self._rigid = isinstance(plant, RigidBodyPlant)
+        # vehicle_sim.dynamics.Plant: state and accelerometer truth in one compiled call (truth_vector)
+        self._truth_vector = getattr(plant, "truth_vector", None) if type(plant) is Plant else None
 
     @property
     def t_s(self) -> float:
@@ -101,6 +103,10 @@ class SimulatorCore:
 
     def truth(self) -> Truth:
         """True state now (the quaternion from the plant if it has one, else from eta's ZYX angles)."""
+        tv = self._truth_vector
+        if tv is not None:  # the numbers of the branch below, from one compiled call
+            v = tv()
+            return Truth._make(self.t_us * 1e-6, v[0:3], v[3:7], v[7:13], v[13:16])
         if self._rigid:  # the same numbers as below without the Euler angles: p, q, nu of the state
             x = self.plant.x
             return Truth(self.t_s, x[0:3], x[3:7], x[7:13], self.plant.specific_force_body())
@@ -118,9 +124,12 @@ class SimulatorCore:
     def sense(self) -> tuple[SensorFrame, Truth, bool]:
         """Sample the due sensors at the current time. Returns (frame, truth, truth_due)."""
         truth = self.truth()
-        self.faults.update(self.t_s)
-        frame = self.faults.filter_frame(self.sensors.sample(self.t_us, truth))
-        return frame, truth, self._truth_gate.due(self.t_us)
+        t_us = self.t_us
+        faults = self.faults
+        faults.update(t_us * 1e-6)
+        frame = faults.filter_frame(self.sensors.sample(t_us, truth))
+        gate = self._truth_gate
+        return frame, truth, t_us >= gate.next_us and gate.due(t_us)
 
     def set_commands(self, c: np.ndarray) -> None:
         """One command per thruster in [-1, 1]; non-finite entries become 0 (never a NaN inside). Thruster and
