@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from autopilot.allocation_kernels import inverse_curves, saturated_allocation, warm_up
+from autopilot.estimation_kernels import all_finite
 
 
 class ThrustAllocator:
@@ -75,7 +76,7 @@ class ThrustAllocator:
         t = np.asarray(tau, dtype=float).reshape(-1)
         if t.shape != (6,):
             raise ValueError(f"tau must have 6 elements, got {t.shape}")
-        if not np.all(np.isfinite(t)):
+        if not all_finite(t):
             raise ValueError("tau is not finite")
         f = np.empty(self.n)
         s = saturated_allocation(self.pinv, t, self.f_max, self.f_min, f)
@@ -95,7 +96,7 @@ class ThrustAllocator:
         fv = np.asarray(f, dtype=float).reshape(-1)
         if fv.shape != (self.n,):
             raise ValueError(f"f must have {self.n} entries, got {fv.shape[0]}")
-        if not np.all(np.isfinite(fv)):
+        if not all_finite(fv):
             raise ValueError("f is not finite")
         c = np.empty(self.n)
         inverse_curves(fv, self.enabled, self._f_tab, self._c_tab, self._lengths, c)

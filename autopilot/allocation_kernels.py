@@ -48,6 +48,16 @@ def inverse_curves(f, enabled, f_tab, c_tab, lengths, c_out) -> None:
         c_out[i] = min(max(c, -1.0), 1.0)
 
 
+@njit(cache=True, fastmath=False)
+def clip_unit(c) -> None:
+    """c clipped to [-1, 1] in place, as np.clip(c, -1, 1) (NaN stays NaN)."""
+    for i in range(c.shape[0]):
+        if c[i] < -1.0:
+            c[i] = -1.0
+        elif c[i] > 1.0:
+            c[i] = 1.0
+
+
 _warm = False
 
 
@@ -61,4 +71,5 @@ def warm_up() -> None:
     inverse_curves(
         np.zeros(2), np.ones(2, dtype=bool), tab, tab, np.array([2, 2], dtype=np.int64), np.empty(2)
     )
+    clip_unit(np.zeros(2))
     _warm = True

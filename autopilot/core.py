@@ -26,10 +26,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autopilot.allocation import ThrustAllocator
+from autopilot.allocation_kernels import clip_unit
 from autopilot.commander import Commander
 from autopilot.control.base import Controller, Reference
 from autopilot.control.registry import make_controller
 from autopilot.estimation import NavigationEstimator
+from autopilot.estimation_kernels import all_finite
 from autopilot.gcs.personality import Mode
 from autopilot.guidance import MissionGuidance
 from autopilot.offboard import OffboardSetpoints
@@ -39,6 +41,14 @@ HOLD_MODES = frozenset(
     {Mode.HOLD, Mode.POSITION_HOLD, Mode.DEPTH_HOLD, Mode.STABILIZE, Mode.GUIDED, Mode.CIRCLE}
 )
 ZERO_THRUST_MODES = frozenset({Mode.MANUAL, Mode.ACRO})
+_F64 = np.dtype(np.float64)
+
+
+def _finite(a) -> bool:
+    """True when every element of a is finite (compiled for the usual flat float64 array)."""
+    if type(a) is np.ndarray and a.dtype is _F64 and a.ndim == 1:
+        return all_finite(a)
+    return bool(np.all(np.isfinite(a)))
 
 
 @dataclass
@@ -191,7 +201,7 @@ class AutopilotCore:
         cmd = self.commander
         self._sync_mission(eta)
         zero = np.zeros(self.n_thrusters)
-        if not (np.all(np.isfinite(eta)) and np.all(np.isfinite(nu))):
+        if not (_finite(eta) and _finite(nu)):
             out = StepOutput(t, zero, np.zeros(6), 1.0, eta, nu, None)
             self.last = out
             return out
@@ -232,7 +242,7 @@ class AutopilotCore:
         ran = False
         if t + 1e-9 >= self._next_ctrl_update_t:
             self._tau = np.asarray(self.controller.update(t, eta, nu, ref), dtype=float)
-            if not np.all(np.isfinite(self._tau)):
+            if not _finite(self._tau):
                 self._tau = np.zeros(6)
                 self.controller.reset()
             h = float(getattr(self.controller, "h", self.period) or self.period)
@@ -246,7 +256,8 @@ class AutopilotCore:
         f, scale = self.allocator.allocate_with_scale(self._tau * self.axes)
         if hasattr(self.controller, "notify_saturation"):
             self.controller.notify_saturation(scale)
-        commands = np.clip(self.allocator.commands(f), -1.0, 1.0)
+        commands = np.array(self.allocator.commands(f), dtype=float)  # a fresh copy, clipped in place
+        clip_unit(commands)  # np.clip(c, -1, 1), compiled
         out = StepOutput(t, commands, self._tau.copy(), scale, eta, nu, ref, reached, finished, ran, warnings)
         out.actions = self.guidance.pop_actions()
         if offboard_notice:

@@ -69,6 +69,16 @@ NAVFIX_VEL_MAX = 100.0  # m/s
 MAX_TIME_JUMP_S = 5.0
 TIME_RESYNC_SAMPLES = 50
 _NO_MAG = np.zeros(3)  # placeholder for the compiled IMU step when no magnetometer sample came
+_F64 = np.dtype(np.float64)
+_ND = np.ndarray
+
+
+def _flat_f64(a) -> np.ndarray:
+    """a itself when it is already a flat float64 array of 3 (the usual sample: nothing here keeps or changes
+    it, so no copy is needed), else a fresh flat float copy (np.array: may raise TypeError/ValueError)."""
+    if type(a) is _ND and a.dtype is _F64 and a.shape == (3,):
+        return a
+    return np.array(a, dtype=float).reshape(-1)
 
 
 def _finite_vec(a, n: int, what: str) -> np.ndarray:
@@ -223,10 +233,10 @@ class NavigationEstimator:
     def update_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss=None) -> None:
         """IMU sample: specific force (m/s^2), rates (rad/s), optional magnetic field (gauss); body FRD."""
         t = _finite(t, "imu t")
-        try:  # the usual sample: fresh float copies, every check in one compiled call
-            acc = np.array(accel_frd, dtype=float).reshape(-1)
-            gyr = np.array(gyro_frd, dtype=float).reshape(-1)
-            mag = None if mag_frd_gauss is None else np.array(mag_frd_gauss, dtype=float).reshape(-1)
+        try:  # the usual sample: flat float arrays (copies only when needed), every check in one compiled call
+            acc = _flat_f64(accel_frd)
+            gyr = _flat_f64(gyro_frd)
+            mag = None if mag_frd_gauss is None else _flat_f64(mag_frd_gauss)
             ok = acc.shape == gyr.shape == (3,) and (mag is None or mag.shape == (3,))
             ok = ok and imu_sample_ok(acc, gyr, _NO_MAG if mag is None else mag, mag is not None,
                                       IMU_ACCEL_MAX, IMU_GYRO_MAX)  # fmt: skip

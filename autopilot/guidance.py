@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autopilot.control.base import Reference
+from autopilot.estimation_kernels import all_finite
 from autopilot.mission_items import MissionItem
 from bridge.geo import GeoOrigin
 
@@ -89,6 +90,7 @@ class _Leg:
         d = self.p1 - self.p0
         self.length = float(np.linalg.norm(d))
         self.u = d / self.length if self.length > 1e-9 else np.zeros(3)
+        self._p0f, self._uf = self.p0.tolist(), self.u.tolist()  # as floats for evaluate()
         self.yaw0 = yaw0
         self.dyaw = _wrap(yaw1 - yaw0)
         self.t_yaw = 1.875 * abs(self.dyaw) / yaw_rate if yaw_rate > 0 else 0.0
@@ -143,10 +145,12 @@ class _Leg:
         tl = t - self.t0
         yaw, yr, ya = self.yaw(tl)
         s, sd, sdd = self.path(tl - self.t_yaw)
-        eta = np.concatenate((self.p0 + s * self.u, [0.0, 0.0, yaw]))
-        deta = np.concatenate((sd * self.u, [0.0, 0.0, yr]))
-        ddeta = np.concatenate((sdd * self.u, [0.0, 0.0, ya]))
-        return Reference(eta, deta, ddeta), tl >= self.duration
+        # p0 + s u, s_dot u, s_ddot u on floats: the same products and sums as numpy's on the 3-vectors
+        (p0, p1, p2), (u0, u1, u2) = self._p0f, self._uf
+        eta = np.array((p0 + s * u0, p1 + s * u1, p2 + s * u2, 0.0, 0.0, yaw))
+        deta = np.array((sd * u0, sd * u1, sd * u2, 0.0, 0.0, yr))
+        ddeta = np.array((sdd * u0, sdd * u1, sdd * u2, 0.0, 0.0, ya))
+        return Reference._make(eta, deta, ddeta), tl >= self.duration
 
 
 class MissionGuidance:
@@ -417,14 +421,14 @@ class MissionGuidance:
     def _hold_ref(self) -> Reference:
         if self._last_ref is None:
             return Reference(np.zeros(6))
-        return Reference(self._last_ref.eta_r.copy())
+        return Reference._make(self._last_ref.eta_r.copy(), np.zeros(6), np.zeros(6))
 
     def reference(self, t: float, eta) -> Reference:
         """Reference at time t (s) for the vehicle at eta (6, measured). Advances the mission."""
         if not math.isfinite(t):
             raise ValueError(f"t must be finite, got {t}")
         e = np.asarray(eta, dtype=float).reshape(-1)
-        if e.shape != (6,) or not np.all(np.isfinite(e)):
+        if e.shape != (6,) or not all_finite(e):
             raise ValueError("eta must be 6 finite numbers")
         if self._phase == "idle" or not self._targets:
             if self._last_ref is None:

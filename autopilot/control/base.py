@@ -39,6 +39,15 @@ class Reference:
         self.eta_r_dot = _vec6(self.eta_r_dot, "eta_r_dot")
         self.eta_r_ddot = _vec6(self.eta_r_ddot, "eta_r_ddot")
 
+    @classmethod
+    def _make(cls, eta_r: np.ndarray, eta_r_dot: np.ndarray, eta_r_ddot: np.ndarray) -> Reference:
+        """Reference(...) without the checks, for callers that hand in fresh flat float arrays of 6 (guidance,
+        every control step): the same object, 4x cheaper."""
+        o = object.__new__(cls)
+        d = o.__dict__
+        d["eta_r"], d["eta_r_dot"], d["eta_r_ddot"] = eta_r, eta_r_dot, eta_r_ddot
+        return o
+
 
 @dataclass(frozen=True)
 class ParamSpec:

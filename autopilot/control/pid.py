@@ -176,8 +176,14 @@ class PIDController(Controller):
         nu = np.asarray(nu, dtype=float).reshape(-1)
         r_ = (ref.eta_r, ref.eta_r_dot, ref.eta_r_ddot)
         if not (
-            eta.shape == (6,) == nu.shape and math.isfinite(t) and all_finite(eta) and all_finite(nu)
-        ) or not all(all_finite(a) for a in r_):
+            eta.shape == (6,) == nu.shape
+            and math.isfinite(t)
+            and all_finite(eta)
+            and all_finite(nu)
+            and all_finite(r_[0])
+            and all_finite(r_[1])
+            and all_finite(r_[2])
+        ):
             eta, nu = self._checked_state(t, eta, nu, ref)  # raises the one-line error
         if self._in_hold(t):
             return self.tau.copy()  # zero-order hold between samples
