@@ -308,12 +308,16 @@ class _Recorder:
         r["forces"].append(np.asarray(forces, float))
         r["scale"].append(float(out.scale))
         k = len(r["t"]) - 1
+        tele = self.tele
         for name, v in telemetry.items():
-            col = self.tele.setdefault(name, [math.nan] * k)
+            col = tele.get(name)
+            if col is None:  # a new column: NaN for the rows before it (built only then, not every row)
+                col = tele[name] = [math.nan] * k
             col.append(float(v))
-        for col in self.tele.values():
-            if len(col) < k + 1:
-                col.append(math.nan)
+        if len(tele) != len(telemetry):  # a column this row did not fill
+            for col in tele.values():
+                if len(col) < k + 1:
+                    col.append(math.nan)
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {k: np.array(v, dtype=float) for k, v in self.rows.items()}

@@ -322,6 +322,13 @@ class EventRunner:
         t = plant.t
         dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
         self._last_t = t
+        if not (self.pending or self._biases or self._kicks or self._commands):
+            # nothing can fire or change: the wrench is the base one (set again only if the plant's differs)
+            held = getattr(plant, "tau_dist_body", None)
+            base = self.base_tau_body
+            if held is None or base.tobytes() != np.asarray(held, dtype=float).tobytes():
+                plant.set_environment(tau_dist_body=base.copy())
+            return []
         pos = plant.x[:3]
         now: list[str] = []
         still: list[Event] = []
