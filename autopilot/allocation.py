@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from autopilot.allocation_kernels import inverse_curves, saturated_allocation, warm_up
+from autopilot.allocation_kernels import allocate_commands, inverse_curves, saturated_allocation, warm_up
 from autopilot.estimation_kernels import all_finite
 
 
@@ -103,6 +103,18 @@ class ThrustAllocator:
         return c
 
     def tau_to_commands(self, tau) -> tuple[np.ndarray, float]:
-        """Both steps: (c, scale)."""
-        f, s = self.allocate_with_scale(tau)
-        return self.commands(f), s
+        """Both steps: (c, scale); the same numbers, checks and errors as allocate_with_scale then commands,
+        in one compiled call (the control loop's path)."""
+        t = np.asarray(tau, dtype=float).reshape(-1)
+        if t.shape != (6,):
+            raise ValueError(f"tau must have 6 elements, got {t.shape}")
+        if not all_finite(t):
+            raise ValueError("tau is not finite")
+        f, c = np.empty(self.n), np.empty(self.n)
+        s = allocate_commands(
+            self.pinv, t, self.f_max, self.f_min, self.enabled, self._f_tab, self._c_tab, self._lengths, f, c
+        )
+        self.last_scale = s
+        if not all_finite(f):
+            raise ValueError("f is not finite")
+        return c, s

@@ -49,6 +49,15 @@ def inverse_curves(f, enabled, f_tab, c_tab, lengths, c_out) -> None:
 
 
 @njit(cache=True, fastmath=False)
+def allocate_commands(pinv, tau, f_max, f_min, enabled, f_tab, c_tab, lengths, f_out, c_out) -> float:
+    """Both steps in one call: f_out = saturated_allocation(...), c_out = inverse_curves(f_out, ...) (the
+    same two kernels, so the same numbers); returns the scale s."""
+    s = saturated_allocation(pinv, tau, f_max, f_min, f_out)
+    inverse_curves(f_out, enabled, f_tab, c_tab, lengths, c_out)
+    return s
+
+
+@njit(cache=True, fastmath=False)
 def clip_unit(c) -> None:
     """c clipped to [-1, 1] in place, as np.clip(c, -1, 1) (NaN stays NaN)."""
     for i in range(c.shape[0]):
@@ -72,4 +81,8 @@ def warm_up() -> None:
         np.zeros(2), np.ones(2, dtype=bool), tab, tab, np.array([2, 2], dtype=np.int64), np.empty(2)
     )
     clip_unit(np.zeros(2))
+    allocate_commands(
+        np.zeros((2, 6)), np.zeros(6), np.ones(2), -np.ones(2), np.ones(2, dtype=bool), tab, tab,
+        np.array([2, 2], dtype=np.int64), np.empty(2), np.empty(2),
+    )  # fmt: skip
     _warm = True

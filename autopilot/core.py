@@ -253,10 +253,14 @@ class AutopilotCore:
                 self._next_ctrl_update_t = t + h
             ran = True
         warnings = list(self.controller.warnings()) if ran and hasattr(self.controller, "warnings") else []
-        f, scale = self.allocator.allocate_with_scale(self._tau * self.axes)
+        alloc = self.allocator
+        if type(alloc) is ThrustAllocator:  # both steps in one compiled call, a fresh array
+            commands, scale = alloc.tau_to_commands(self._tau * self.axes)
+        else:
+            f, scale = alloc.allocate_with_scale(self._tau * self.axes)
+            commands = np.array(alloc.commands(f), dtype=float)  # a fresh copy, clipped in place below
         if hasattr(self.controller, "notify_saturation"):
             self.controller.notify_saturation(scale)
-        commands = np.array(self.allocator.commands(f), dtype=float)  # a fresh copy, clipped in place
         clip_unit(commands)  # np.clip(c, -1, 1), compiled
         out = StepOutput(t, commands, self._tau.copy(), scale, eta, nu, ref, reached, finished, ran, warnings)
         out.actions = self.guidance.pop_actions()
