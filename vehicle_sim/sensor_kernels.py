@@ -12,15 +12,17 @@ from numba import njit
 
 
 @njit(cache=True, fastmath=False)
-def imu_arith(z, sq, sig, walk_on, ba, bg, bm, sf, w, std_a, std_g, acc, gyr) -> int:
-    """Walk the biases ba, bg, bm (in place) by sig[i] * sq * z for the walks that are on (walk_on[i], in
-    this order; sq = sqrt(dt), 0 for no walk), then acc = sf + ba + std_a z, gyr = w + bg + std_g z.
-    Returns the index in z of the first unused draw (the magnetometer's)."""
-    k = 0
+def imu_arith(z, k0, sq, sig, bias, sf, w, std_a, std_g, acc, gyr) -> int:
+    """Walk the biases (rows of bias: accel, gyro, mag; in place) by sig[i] * sq * z for the walks that are
+    on (sig[i] > 0, in this order; sq = sqrt(dt), 0 for no walk), then acc = sf + b_a + std_a z,
+    gyr = w[3:] + b_g + std_g z. The draws are read from z[k0]; returns the index in z of the first unused
+    one (the magnetometer's)."""
+    ba, bg = bias[0], bias[1]
+    k = k0
     if sq > 0.0:
         for i in range(3):
-            if walk_on[i]:
-                b = ba if i == 0 else (bg if i == 1 else bm)
+            if sig[i] > 0.0:
+                b = bias[i]
                 s = sig[i] * sq
                 for j in range(3):
                     b[j] += s * z[k + j]
@@ -59,21 +61,7 @@ def warm_up() -> None:
     import numpy as np
 
     z = np.zeros(3)
-    imu_arith(
-        np.zeros(15),
-        0.1,
-        np.ones(3),
-        np.ones(3, dtype=np.bool_),
-        z.copy(),
-        z.copy(),
-        z.copy(),
-        z,
-        np.zeros(6),
-        0.0,
-        0.0,
-        np.empty(3),
-        np.empty(3),
-    )
+    imu_arith(np.zeros(15), 0, 0.1, np.ones(3), np.zeros((3, 3)), z, np.zeros(6), 0.0, 0.0, np.empty(3), np.empty(3))
     rot_of_quat(np.array([1.0, 0.0, 0.0, 0.0]), np.empty((3, 3)))
     mag_out(z, z, 0.0, np.zeros(9), 6, np.empty(3))
     _warm = True

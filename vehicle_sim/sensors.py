@@ -90,10 +90,24 @@ class NormalStream:
         i = self._i
         j = i + n
         if j > self._buf.shape[0]:
-            self._buf = np.concatenate((self._buf[i:], self.rng.standard_normal(max(self.block, n))))
+            self._refill(n)
             i, j = 0, n
         self._i = j
         return self._buf[i:j]
+
+    def reserve(self, n: int) -> tuple[np.ndarray, int]:
+        """(buf, i): the next n draws are buf[i : i + n] (for a kernel that reads them in place)."""
+        i = self._i
+        if i + n > self._buf.shape[0]:
+            self._refill(n)
+            i = 0
+        self._i = i + n
+        return self._buf, i
+
+    def _refill(self, n: int) -> None:
+        """The draws not handed out yet, then a new block (at least n in all): the stream's order kept."""
+        self._buf = np.concatenate((self._buf[self._i :], self.rng.standard_normal(max(self.block, n))))
+        self._i = 0
 
     def one(self) -> float:
         """The next draw as a float (the same number as ``float(rng.standard_normal())``)."""
@@ -231,9 +245,11 @@ class Imu:
     def __init__(self, spec: ImuSpec, rng: np.random.Generator) -> None:
         self.spec = spec
         self.rng = rng
-        self.accel_bias = spec.accel_bias0_std * rng.standard_normal(3)
-        self.gyro_bias = spec.gyro_bias0_std * rng.standard_normal(3)
-        self.mag_bias = np.zeros(3)
+        # the three biases are rows of one array (one argument of the compiled sample), here as views
+        self._bias = np.zeros((3, 3))
+        self.accel_bias, self.gyro_bias, self.mag_bias = self._bias[0], self._bias[1], self._bias[2]
+        self.accel_bias[:] = spec.accel_bias0_std * rng.standard_normal(3)
+        self.gyro_bias[:] = spec.gyro_bias0_std * rng.standard_normal(3)
         self._field_ned = np.asarray(spec.earth_field_ned_gauss, dtype=float)
         self._last_t: float | None = None
         self._last_mag = np.zeros(3)
@@ -245,8 +261,7 @@ class Imu:
             if sig > 0.0
         ]  # fmt: skip
         sigs = (spec.accel_bias_rw, spec.gyro_bias_rw, spec.mag_bias_rw)
-        self._walk_sig = np.array(sigs, dtype=float)
-        self._walk_on = np.array([v > 0.0 for v in sigs])
+        self._walk_sig = np.array(sigs, dtype=float)  # a walk is on where its sigma is > 0
         self._n_walks = len(self._walks)
         self._z = NormalStream(rng)  # every later draw (the turn-on biases above came first)
         warm_up()
@@ -259,19 +274,18 @@ class Imu:
         # The draws of the whole sample, consumed in the order of separate draws (bias walks of accel, gyro,
         # mag when active, then accel, gyro, mag noise): the same numbers as drawing 3 at a time.
         walks = self._n_walks if dt > 0.0 else 0
-        z = self._z.take(3 * walks + (9 if with_mag else 6))
+        z, i = self._z.reserve(3 * walks + (9 if with_mag else 6))  # the draws are z[i:...]
         accel, gyro = np.empty(3), np.empty(3)
         # bias walks (in place) and accel/gyro, compiled (vehicle_sim.sensor_kernels): the same arithmetic as
         # b += sig sqrt(dt) z; accel = f + b_a + std z; gyro = w + b_g + std z
         k = imu_arith(
-            z, math.sqrt(dt) if walks else 0.0, self._walk_sig, self._walk_on, self.accel_bias,
-            self.gyro_bias, self.mag_bias, truth.specific_force_body, truth.nu, s.accel_noise_std,
-            s.gyro_noise_std, accel, gyro,
-        ) - 6  # fmt: skip
+            z, i, math.sqrt(dt) if walks else 0.0, self._walk_sig, self._bias, truth.specific_force_body,
+            truth.nu, s.accel_noise_std, s.gyro_noise_std, accel, gyro,
+        )  # fmt: skip
         if with_mag:
             mag_body = truth.r_nb.T @ self._field_ned  # numpy's product (its rounding), not a kernel's
             mag = np.empty(3)
-            mag_out(mag_body, self.mag_bias, s.mag_noise_std, z, k + 6, mag)  # mag_body + b_m + std z
+            mag_out(mag_body, self.mag_bias, s.mag_noise_std, z, k, mag)  # mag_body + b_m + std z
             self._last_mag = mag
         return ImuSample._make(t, accel, gyro, self._last_mag.copy(), with_mag, True)
 
