@@ -34,6 +34,9 @@ import math
 import numpy as np
 from numba import njit
 
+from vehicle_sim.core_kernels import all_finite as _cmd_finite
+from vehicle_sim.core_kernels import clip_unit as _cmd_clip
+from vehicle_sim.core_kernels import warm_up as _warm_cmd_kernels
 from vehicle_sim.surface import solve6, submerged_fraction
 from vehicle_sim.vehicle import VehicleModel
 
@@ -435,6 +438,7 @@ class Plant(RigidBodyPlant):
         self._c = np.zeros(self.n_thrusters)
         self._y = np.zeros(NX + self.n_thrusters)
         self.reset()
+        _warm_cmd_kernels()
 
     # -- parameters -------------------------------------------------------------------------------------
     def _load_params(self, veh: VehicleModel) -> None:
@@ -513,9 +517,10 @@ class Plant(RigidBodyPlant):
         arr = np.array(c, dtype=float).reshape(-1)  # a fresh copy: clipped in place below
         if arr.shape != (self.n_thrusters,):
             raise ValueError(f"thruster commands must have {self.n_thrusters} values, got {arr.shape[0]}")
-        if not np.isfinite(arr).all():
+        if not _cmd_finite(arr):  # compiled np.isfinite(arr).all()
             raise ValueError(f"thruster commands must be finite, got {arr}")
-        self._c = np.clip(arr, -1.0, 1.0, out=arr)
+        _cmd_clip(arr)  # compiled np.clip(arr, -1, 1, out=arr)
+        self._c = arr
 
     def set_environment(
         self, current_ned: np.ndarray | None = None, tau_dist_body: np.ndarray | None = None

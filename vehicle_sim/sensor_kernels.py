@@ -61,7 +61,9 @@ def warm_up() -> None:
     import numpy as np
 
     z = np.zeros(3)
-    imu_arith(np.zeros(15), 0, 0.1, np.ones(3), np.zeros((3, 3)), z, np.zeros(6), 0.0, 0.0, np.empty(3), np.empty(3))
+    imu_arith(
+        np.zeros(15), 0, 0.1, np.ones(3), np.zeros((3, 3)), z, np.zeros(6), 0.0, 0.0, np.empty(3), np.empty(3)
+    )
     rot_of_quat(np.array([1.0, 0.0, 0.0, 0.0]), np.empty((3, 3)))
     mag_out(z, z, 0.0, np.zeros(9), 6, np.empty(3))
     _warm = True

@@ -40,6 +40,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from bridge import lockstep as ls
+from vehicle_sim.core_kernels import all_in_unit
+from vehicle_sim.core_kernels import warm_up as warm_command_kernels
 from vehicle_sim.dynamics import Plant, RigidBodyPlant
 from vehicle_sim.faults import FaultBoard
 from vehicle_sim.sensors import RateGate, SensorFrame, SensorSuite, Truth, quat_from_euler
@@ -92,6 +94,7 @@ class SimulatorCore:
         self._rigid = isinstance(plant, RigidBodyPlant)
         # vehicle_sim.dynamics.Plant: state and accelerometer truth in one compiled call (truth_vector)
         self._truth_vector = getattr(plant, "truth_vector", None) if type(plant) is Plant else None
+        warm_command_kernels()
 
     @property
     def t_s(self) -> float:
@@ -148,7 +151,7 @@ class SimulatorCore:
             return
         if c.shape != (self.n,):
             raise ValueError(f"expected {self.n} thruster commands, got {c.shape[0]}")
-        if c.size and -1.0 <= c.min() and c.max() <= 1.0:  # finite and in range (NaN fails both tests)
+        if c.size and all_in_unit(c):  # finite and in range (NaN fails), compiled
             c = c.copy()  # a private copy, as below
         else:
             c = np.clip(np.where(np.isfinite(c), c, 0.0), -1.0, 1.0)

@@ -1,0 +1,55 @@
+"""Compiled checks on thruster command vectors (numba): the per-call validation of
+vehicle_sim.simulator.SimulatorCore.set_commands and vehicle_sim.dynamics.Plant.set_thruster_commands in one
+call each instead of several numpy reductions. Commands are normalised, -1..1, one per thruster.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, fastmath=False)
+def all_finite(a) -> bool:
+    """True when every element of the 1-D float array ``a`` is finite (np.isfinite(a).all())."""
+    for i in range(a.shape[0]):
+        if not math.isfinite(a[i]):
+            return False
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def all_in_unit(a) -> bool:
+    """True when every element of the 1-D float array ``a`` lies in [-1, 1] (NaN does not): the same answer
+    as -1 <= a.min() and a.max() <= 1 for a non-empty array."""
+    for i in range(a.shape[0]):
+        if not (-1.0 <= a[i] <= 1.0):
+            return False
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def clip_unit(a) -> None:
+    """a clipped to [-1, 1] in place, as np.clip(a, -1, 1, out=a) (NaN stays NaN)."""
+    for i in range(a.shape[0]):
+        if a[i] < -1.0:
+            a[i] = -1.0
+        elif a[i] > 1.0:
+            a[i] = 1.0
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Load (or compile) the kernels once per process, when a plant or simulator core is built. Idempotent."""
+    global _warm
+    if _warm:
+        return
+    z = np.zeros(2)
+    all_finite(z)
+    all_in_unit(z)
+    clip_unit(z)
+    _warm = True
