@@ -248,8 +248,15 @@ class NavigationEstimator:
             mag = None if mag_frd_gauss is None else _finite_vec(mag_frd_gauss, 3, "mag")
             if np.abs(acc).max() > IMU_ACCEL_MAX or np.abs(gyr).max() > IMU_GYRO_MAX:
                 raise ValueError(f"IMU sample beyond full scale (16 g, 2000 deg/s): accel {acc}, gyro {gyr}")
-        t_prev = self.t_last["imu"]
-        self._tick(t, "imu")
+        t_last = self.t_last
+        t_prev = t_last["imu"]
+        t_now = self.t_now
+        if t_now is not None and abs(t - t_now) <= MAX_TIME_JUMP_S:  # _tick's usual case, inline
+            self._time_jumps = 0
+            t_last["imu"] = t
+            self.t_now = max(t_now, t)
+        else:
+            self._tick(t, "imu")
         if not self.attitude_init:
             if np.linalg.norm(acc) < 0.5 * G:  # free fall or a dead sensor: no gravity to level on yet
                 return
