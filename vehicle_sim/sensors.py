@@ -274,7 +274,15 @@ class Imu:
         # The draws of the whole sample, consumed in the order of separate draws (bias walks of accel, gyro,
         # mag when active, then accel, gyro, mag noise): the same numbers as drawing 3 at a time.
         walks = self._n_walks if dt > 0.0 else 0
-        z, i = self._z.reserve(3 * walks + (9 if with_mag else 6))  # the draws are z[i:...]
+        # the draws are z[i:...] (NormalStream.reserve, inline)
+        n = 3 * walks + (9 if with_mag else 6)
+        zs = self._z
+        i = zs._i
+        if i + n > zs._buf.shape[0]:
+            zs._refill(n)
+            i = 0
+        zs._i = i + n
+        z = zs._buf
         accel, gyro = np.empty(3), np.empty(3)
         # bias walks (in place) and accel/gyro, compiled (vehicle_sim.sensor_kernels): the same arithmetic as
         # b += sig sqrt(dt) z; accel = f + b_a + std z; gyro = w + b_g + std z

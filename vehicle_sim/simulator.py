@@ -93,7 +93,7 @@ class SimulatorCore:
         # a plant with the 13-state [p, q, nu] (vehicle_sim.dynamics): truth and health read it in one copy
         self._rigid = isinstance(plant, RigidBodyPlant)
         # vehicle_sim.dynamics.Plant: state and accelerometer truth in one compiled call (truth_vector)
-        self._truth_vector = getattr(plant, "truth_vector", None) if type(plant) is Plant else None
+        self._tv_plant = plant if type(plant) is Plant else None
         warm_command_kernels()
 
     @property
@@ -106,9 +106,9 @@ class SimulatorCore:
 
     def truth(self) -> Truth:
         """True state now (the quaternion from the plant if it has one, else from eta's ZYX angles)."""
-        tv = self._truth_vector
-        if tv is not None:  # the numbers of the branch below, from one compiled call
-            v = tv()
+        plant = self.plant
+        if plant is self._tv_plant:  # the numbers of the branch below, from one compiled call
+            v = plant.truth_vector()
             return Truth._make(self.t_us * 1e-6, v[0:3], v[3:7], v[7:13], v[13:16])
         if self._rigid:  # the same numbers as below without the Euler angles: p, q, nu of the state
             x = self.plant.x
@@ -161,7 +161,7 @@ class SimulatorCore:
 
     def advance(self) -> None:
         """Step the physics one tick."""
-        self.plant.advance(self.period_s)
+        self.plant.advance(self.period_us * 1e-6)
         self.t_us += self.period_us
 
     def state_ok(self) -> bool:
