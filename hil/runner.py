@@ -330,7 +330,16 @@ def _f32(x) -> float:
     return float(np.float32(x))
 
 
+_F64 = np.dtype(np.float64)
+_f32_round = None  # hil.wire_kernels.f32_round, loaded by run_inprocess (numba only when a run needs it)
+
+
 def _f32v(a) -> np.ndarray:
+    """a through float32 (a HIL message field) as a fresh float64 array."""
+    if _f32_round is not None and type(a) is np.ndarray and a.dtype is _F64 and a.ndim == 1:
+        out = np.empty(a.shape[0])
+        _f32_round(a, out)  # compiled, the same rounding
+        return out
     return np.asarray(a, dtype=np.float32).astype(float)
 
 
@@ -439,8 +448,12 @@ def run_inprocess(
     """Run the scenario in one process, lockstep, no transport. Deterministic: same scenario, same arrays.
     feedback: "estimate" (the autopilot's estimator, as on the HIL path) or "truth" (TruthFeedback: the
     controller sees the true state, as in the seeds' simulations)."""
+    from hil import wire_kernels
     from hil.sim_side import build_sim_core
 
+    global _f32_round
+    wire_kernels.warm_up()
+    _f32_round = wire_kernels.f32_round
     if feedback not in ("estimate", "truth"):
         raise ValueError(f"feedback must be 'estimate' or 'truth', got {feedback!r}")
     core = build_autopilot(sc)
