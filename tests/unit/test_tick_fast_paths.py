@@ -1,0 +1,260 @@
+"""The in-process tick's fast paths (issue 4) give exactly what the code they stand in for gives: block-drawn
+sensor noise, the per-tick dataclasses built without __init__, the plant's one-call truth, the fused
+allocation, the compiled command checks and float32 rounding, the events' idle path, the recorder."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+
+# --------------------------------------------------------------------------------------------- noise stream
+def test_normal_stream_hands_out_the_generators_numbers_in_order_across_refills():
+    from vehicle_sim.sensors import NormalStream
+
+    stream = NormalStream(np.random.default_rng(42), block=7)  # a small block: many refills
+    ref = np.random.default_rng(42)
+    sizes = [1, 3, 6, 9, 0, 12, 7, 8, 1, 15, 2, 30]
+    for k in range(300):
+        n = sizes[k % len(sizes)]
+        if k % 4 == 0:
+            assert stream.one() == float(ref.standard_normal())
+        elif k % 4 == 1:
+            buf, i = stream.reserve(n)
+            np.testing.assert_array_equal(buf[i : i + n].copy(), ref.standard_normal(n))
+        else:
+            np.testing.assert_array_equal(stream.take(n).copy(), ref.standard_normal(n))
+
+
+def test_sensor_suite_noise_equals_drawing_per_sample_from_the_spawned_streams():
+    """Pressure noise drawn from the block stream equals two scalar draws per sample from its Generator."""
+    from vehicle_sim.sensors import PressureSensor, PressureSpec, Truth
+
+    spec = PressureSpec(resolution_m=0.0)
+    sensor = PressureSensor(spec, np.random.default_rng(3))
+    ref = np.random.default_rng(3)
+    for k in range(1200):  # beyond one block
+        p_ned = np.array([0.0, 0.0, 1.0 + 0.01 * k])
+        tr = Truth(0.02 * k, p_ned, np.array([1.0, 0, 0, 0]), np.zeros(6), np.zeros(3))
+        s = sensor.sample(tr)
+        p = spec.pressure_at(tr.depth_m) + spec.noise_std_pa * float(ref.standard_normal())
+        temp = spec.temperature_c + spec.temperature_noise_std_c * float(ref.standard_normal())
+        assert (s.abs_pressure_pa, s.temperature_c) == (p, temp)
+
+
+# --------------------------------------------------------------------------------------------- dataclasses
+def test_fast_constructors_build_the_same_frozen_objects():
+    from vehicle_sim.sensors import ImuSample, PressureSample, SensorFrame, Truth
+
+    a, q, nu = np.arange(3.0), np.array([1.0, 0, 0, 0]), np.arange(6.0)
+    pairs = [
+        (Truth._make(1.0, a, q, nu, a), Truth(1.0, a, q, nu, a)),
+        (ImuSample._make(1.0, a, a, a, False, True), ImuSample(1.0, a, a, a, False, True)),
+        (PressureSample._make(1.0, 1e5, 15.0), PressureSample(1.0, 1e5, 15.0)),
+        (SensorFrame._make(4000, None, None, None, None), SensorFrame(4000)),
+    ]
+    for fast, ref in pairs:
+        assert type(fast) is type(ref)
+        for f in dataclasses.fields(ref):
+            got, want = getattr(fast, f.name), getattr(ref, f.name)
+            assert got is want or got == want
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            setattr(fast, "t_s" if hasattr(fast, "t_s") else "t_us", 2.0)
+    assert dataclasses.replace(pairs[3][0], imu=pairs[1][0]).imu is pairs[1][0]
+
+
+def test_reference_make_equals_the_checked_constructor():
+    from autopilot.control.base import Reference
+
+    e, d, dd = np.arange(6.0), np.ones(6), np.zeros(6)
+    fast, ref = Reference._make(e, d, dd), Reference(e, d, dd)
+    for name in ("eta_r", "eta_r_dot", "eta_r_ddot"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name))
+    np.testing.assert_array_equal(dataclasses.replace(fast, eta_r=np.zeros(6)).eta_r_dot, d)  # a dataclass
+
+
+def test_truth_r_nb_equals_the_quaternion_formula():
+    from vehicle_sim.sensors import Truth, quat_from_euler
+
+    for k in range(50):
+        q = quat_from_euler(0.1 * k, -0.05 * k, 0.3 * k) * (1.0 + 1e-3 * k)  # not normalised either
+        w, x, y, z = (float(v) for v in q)
+        ref = np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ])  # fmt: skip
+        tr = Truth(0.0, np.zeros(3), q, np.zeros(6), np.zeros(3))
+        np.testing.assert_array_equal(tr.r_nb, ref)
+        np.testing.assert_array_equal(Truth(0.0, np.zeros(3), list(q), np.zeros(6), np.zeros(3)).r_nb, ref)
+
+
+# --------------------------------------------------------------------------------------------- plant
+@pytest.fixture(scope="module")
+def rov():
+    from vehicle_sim.vehicle import load_vehicle
+
+    return load_vehicle("bluerov2-heavy")
+
+
+def test_plant_truth_vector_is_state_and_specific_force_bit_for_bit(rov):
+    from vehicle_sim.dynamics import Plant
+
+    plant = Plant(rov)
+    plant.reset(np.array([0.0, 0.0, 1.0, 0.1, -0.1, 0.5]), np.array([0.2, 0.0, 0.1, 0.01, 0.0, 0.05]))
+    plant.set_thruster_commands(np.linspace(-0.5, 0.5, plant.n_thrusters))
+    for _ in range(40):
+        v = plant.truth_vector()
+        np.testing.assert_array_equal(v[:13], plant.x)
+        np.testing.assert_array_equal(v[13:], plant.specific_force_body())
+        plant.advance(0.004)
+
+
+def test_plant_advance_still_refuses_a_bad_duration_after_good_ones(rov):
+    from vehicle_sim.dynamics import Plant
+
+    plant = Plant(rov)
+    plant.advance(0.004)
+    plant.advance(0.004)
+    assert plant.t == pytest.approx(0.008)
+    for bad in (math.nan, -0.004, math.inf):
+        with pytest.raises(ValueError, match="duration_s"):
+            plant.advance(bad)
+    plant.advance(0.002)
+    assert plant.t == pytest.approx(0.010)
+
+
+def test_simulator_core_set_commands_keeps_its_checks(rov):
+    from vehicle_sim.dynamics import Plant
+    from vehicle_sim.sensors import SensorSuite
+    from vehicle_sim.simulator import SimulatorCore
+
+    n = len(rov.thrusters)
+    core = SimulatorCore(Plant(rov), SensorSuite(), n)
+    c = np.full(n, 0.25)
+    c[0], c[1], c[2] = math.nan, 3.0, -math.inf
+    core.set_commands(c)
+    want = np.full(n, 0.25)
+    want[0], want[1], want[2] = 0.0, 1.0, 0.0
+    np.testing.assert_array_equal(core.commands, want)
+    np.testing.assert_array_equal(core.plant.thruster_commands(), want)
+    with pytest.raises(ValueError, match="thruster commands"):
+        core.set_commands(np.zeros(n + 1))
+    with pytest.raises(ValueError, match="finite"):
+        core.plant.set_thruster_commands(np.full(n, math.nan))
+
+
+def test_command_kernels_agree_with_numpy():
+    from vehicle_sim.core_kernels import all_finite, all_in_unit, clip_unit
+
+    rng = np.random.default_rng(11)
+    specials = [math.nan, math.inf, -math.inf, 1.0, -1.0, -0.0, 1.0000000000000002, -1.0000000000000002]
+    for k in range(400):
+        a = rng.uniform(-1.3, 1.3, 1 + k % 9)
+        if k % 3 == 0:
+            a[k % a.shape[0]] = specials[k % len(specials)]
+        assert all_finite(a) == bool(np.isfinite(a).all())
+        assert all_in_unit(a) == bool(-1.0 <= a.min() and a.max() <= 1.0)
+        b = a.copy()
+        clip_unit(b)
+        np.testing.assert_array_equal(b, np.clip(a, -1.0, 1.0))
+        assert np.array_equal(np.signbit(b), np.signbit(np.clip(a, -1.0, 1.0)))
+
+
+# --------------------------------------------------------------------------------------------- allocation
+def test_fused_tau_to_commands_equals_the_two_steps(rov):
+    from autopilot.allocation import ThrustAllocator
+
+    alloc = ThrustAllocator(rov)
+    rng = np.random.default_rng(5)
+    for k in range(300):
+        tau = rng.normal(0, 10 ** (k % 4), 6)
+        f, s = alloc.allocate_with_scale(tau)
+        c_ref = alloc.commands(f)
+        c, s2 = alloc.tau_to_commands(tau)
+        assert s == s2 == alloc.last_scale
+        np.testing.assert_array_equal(c, c_ref)
+    mask = np.ones(alloc.n, dtype=bool)
+    mask[2] = False
+    alloc.set_enabled(mask)
+    c, _ = alloc.tau_to_commands(np.array([10.0, 0, 5.0, 0, 0, 1.0]))
+    assert c[2] == 0.0
+    for bad, msg in ((np.array([math.nan, 0, 0, 0, 0, 0]), "tau is not finite"), (np.zeros(5), "6 elements")):
+        with pytest.raises(ValueError, match=msg):
+            alloc.tau_to_commands(bad)
+
+
+# --------------------------------------------------------------------------------------------- runner
+def test_f32_round_equals_numpys_cast():
+    from hil.wire_kernels import f32_round
+
+    rng = np.random.default_rng(2)
+    for scale in (1e-42, 1e-8, 1.0, 1e4, 1e38, 1e39):
+        a = rng.standard_normal(2000) * scale
+        a[:7] = [math.nan, math.inf, -math.inf, -0.0, 0.0, 3.4028235e38, 3.4028236e38]
+        out = np.empty_like(a)
+        f32_round(a, out)
+        with np.errstate(over="ignore"):
+            ref = np.asarray(a, dtype=np.float32).astype(float)
+        np.testing.assert_array_equal(out, ref)
+        assert np.array_equal(np.signbit(out), np.signbit(ref))
+
+
+def test_recorder_back_fills_columns_that_appear_or_pause():
+    from hil.runner import _Recorder
+
+    class Out:
+        eta = nu = tau = np.zeros(6)
+        commands = np.zeros(2)
+        ref = None
+        scale = 1.0
+
+    rec = _Recorder(2)
+    teles = [{"a": 1.0}, {"a": 2.0, "b": 20.0}, {"b": 30.0}, {"a": 4.0, "b": 40.0}, {"c": 5.0}]
+    for k, tele in enumerate(teles):
+        rec.add(0.02 * k, np.zeros(6), np.zeros(6), Out(), np.zeros(2), tele)
+    arr = rec.arrays()
+    nan = math.nan
+    np.testing.assert_array_equal(arr["tele_a"], [1.0, 2.0, nan, 4.0, nan])
+    np.testing.assert_array_equal(arr["tele_b"], [nan, 20.0, 30.0, 40.0, nan])
+    np.testing.assert_array_equal(arr["tele_c"], [nan, nan, nan, nan, 5.0])
+
+
+def test_events_idle_path_restores_the_base_wrench(rov):
+    from vehicle_sim.dynamics import Plant
+    from vehicle_sim.events import EventRunner
+
+    plant = Plant(rov)
+    base = np.array([1.0, 0, 0, 0, 0, 0.5])
+    ev = EventRunner([], base_tau_body=base)
+    assert ev.update(plant) == []
+    np.testing.assert_array_equal(plant.tau_dist_body, base)
+    plant.set_environment(tau_dist_body=np.zeros(6))  # someone else changed it: the next update restores it
+    ev.update(plant)
+    np.testing.assert_array_equal(plant.tau_dist_body, base)
+    ev.base_tau_body[0] = 7.0  # the wrench handed to the plant is a copy, not the runner's own array
+    assert plant.tau_dist_body[0] == 1.0
+
+
+# --------------------------------------------------------------------------------------------- estimator
+def test_update_imu_without_copies_leaves_the_callers_arrays_alone():
+    from autopilot.estimation import NavigationEstimator
+
+    a, b = NavigationEstimator(), NavigationEstimator()
+    rng = np.random.default_rng(4)
+    for k in range(200):
+        acc = np.array([0.0, 0.0, -9.8]) + rng.normal(0, 0.05, 3)
+        gyr = rng.normal(0, 0.01, 3)
+        mag = np.array([0.13, 0.01, 0.5]) if k % 5 == 0 else None
+        kept = (acc.copy(), gyr.copy())
+        a.update_imu(0.004 * k, acc, gyr, mag)
+        b.update_imu(0.004 * k, list(acc), list(gyr), None if mag is None else list(mag))  # copied path
+        np.testing.assert_array_equal(acc, kept[0])
+        np.testing.assert_array_equal(gyr, kept[1])
+        assert a.omega is not gyr
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.P, b.P)
