@@ -233,7 +233,7 @@ class NavigationEstimator:
     def update_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss=None) -> None:
         """IMU sample: specific force (m/s^2), rates (rad/s), optional magnetic field (gauss); body FRD."""
         t = _finite(t, "imu t")
-        try:  # the usual sample: flat float arrays (copies only when needed), every check in one compiled call
+        try:  # the usual sample: flat float arrays (copied only when needed), the checks in one compiled call
             acc = _flat_f64(accel_frd)
             gyr = _flat_f64(gyro_frd)
             mag = None if mag_frd_gauss is None else _flat_f64(mag_frd_gauss)

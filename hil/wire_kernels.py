@@ -1,5 +1,5 @@
-"""Compiled float32 wire rounding for the in-process runner (numba): what a HIL message's float32 field does to
-a float64 vector, in one call instead of two numpy conversions (hil.runner.feed_frame, every IMU tick).
+"""Compiled float32 wire rounding for the in-process runner (numba): what a HIL message's float32 field does
+to a float64 vector, in one call instead of two numpy conversions (hil.runner.feed_frame, every IMU tick).
 """
 
 from __future__ import annotations

@@ -35,8 +35,8 @@ def imu_arith(z, k0, sq, sig, bias, sf, w, std_a, std_g, acc, gyr) -> int:
 
 @njit(cache=True, fastmath=False)
 def rot_of_quat(q, r) -> None:
-    """r (3 x 3, written) = rotation matrix body FRD -> NED of the quaternion q = [w, x, y, z] (taken as it is,
-    not normalised): the expressions of vehicle_sim.sensors.Truth.r_nb (Fossen 2021, eq. 2.72) on floats."""
+    """r (3 x 3, written) = rotation matrix body FRD -> NED of the quaternion q = [w, x, y, z] (taken as it
+    is, not normalised): the expressions of vehicle_sim.sensors.Truth.r_nb (Fossen 2021, eq. 2.72)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
     r[0, 0], r[0, 1], r[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
     r[1, 0], r[1, 1], r[1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
