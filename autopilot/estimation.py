@@ -381,7 +381,9 @@ class NavigationEstimator:
         fresh nav fix is consistent and kept (counted as accepted); otherwise the ordinary update."""
         self._tick(t, "pressure")
         # the port's NED depth offset (skipped for a port at the origin)
-        lever_z = float((quat_to_rot(self.q) @ self.pressure_lever)[2]) if self.pressure_lever.any() else 0.0
+        lv = self.pressure_lever
+        has_lever = lv[0] != 0.0 or lv[1] != 0.0 or lv[2] != 0.0  # lv.any(), without numpy's reduction call
+        lever_z = float((quat_to_rot(self.q) @ lv)[2]) if has_lever else 0.0
         z = z_port - lever_z
         if not self.pos_init[2]:
             self._anchor(2, z)
