@@ -2,7 +2,8 @@
 
 Pure numerical core: every sensor takes the true state and a time and returns a sample; noise comes from
 its own seeded ``numpy.random.Generator`` (one stream per sensor, spawned from one seed, so changing one
-sensor's rate does not change another sensor's noise). No clock, no I/O.
+sensor's rate does not change another sensor's noise), drawn in blocks and handed out in order (NormalStream:
+the same numbers as per-sample draws). No clock, no I/O.
 
 Frames and units (DESIGN.md): body FRD, earth NED, SI units, quaternions scalar-first [w, x, y, z] rotating
 body FRD -> NED. Time is integer microseconds at the scheduler (exact rate arithmetic) and seconds inside.
