@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from autopilot.allocation_kernels import inverse_curves, saturated_allocation, warm_up
+from autopilot.allocation_kernels import allocate_commands, inverse_curves, saturated_allocation, warm_up
+from autopilot.estimation_kernels import all_finite
 
 
 class ThrustAllocator:
@@ -75,7 +76,7 @@ class ThrustAllocator:
         t = np.asarray(tau, dtype=float).reshape(-1)
         if t.shape != (6,):
             raise ValueError(f"tau must have 6 elements, got {t.shape}")
-        if not np.all(np.isfinite(t)):
+        if not all_finite(t):
             raise ValueError("tau is not finite")
         f = np.empty(self.n)
         s = saturated_allocation(self.pinv, t, self.f_max, self.f_min, f)
@@ -95,13 +96,25 @@ class ThrustAllocator:
         fv = np.asarray(f, dtype=float).reshape(-1)
         if fv.shape != (self.n,):
             raise ValueError(f"f must have {self.n} entries, got {fv.shape[0]}")
-        if not np.all(np.isfinite(fv)):
+        if not all_finite(fv):
             raise ValueError("f is not finite")
         c = np.empty(self.n)
         inverse_curves(fv, self.enabled, self._f_tab, self._c_tab, self._lengths, c)
         return c
 
     def tau_to_commands(self, tau) -> tuple[np.ndarray, float]:
-        """Both steps: (c, scale)."""
-        f, s = self.allocate_with_scale(tau)
-        return self.commands(f), s
+        """Both steps: (c, scale); the same numbers, checks and errors as allocate_with_scale then commands,
+        in one compiled call (the control loop's path)."""
+        t = np.asarray(tau, dtype=float).reshape(-1)
+        if t.shape != (6,):
+            raise ValueError(f"tau must have 6 elements, got {t.shape}")
+        if not all_finite(t):
+            raise ValueError("tau is not finite")
+        f, c = np.empty(self.n), np.empty(self.n)
+        s = allocate_commands(
+            self.pinv, t, self.f_max, self.f_min, self.enabled, self._f_tab, self._c_tab, self._lengths, f, c
+        )
+        self.last_scale = s
+        if not all_finite(f):
+            raise ValueError("f is not finite")
+        return c, s

@@ -34,6 +34,9 @@ import math
 import numpy as np
 from numba import njit
 
+from vehicle_sim.core_kernels import all_finite as _cmd_finite
+from vehicle_sim.core_kernels import clip_unit as _cmd_clip
+from vehicle_sim.core_kernels import warm_up as _warm_cmd_kernels
 from vehicle_sim.surface import solve6, submerged_fraction
 from vehicle_sim.vehicle import VehicleModel
 
@@ -291,6 +294,15 @@ def _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
     out[2] = dy[9] + (p * v - q * u) - g * r22
 
 
+@njit(cache=True, fastmath=False)
+def _truth_vector(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
+    """out[:13] = the state [p, q, nu] (a copy of y[:13]), out[13:16] = _specific_force (the same call, so the
+    same numbers): what the simulator's truth needs per tick, in one compiled call instead of two."""
+    for j in range(NX):
+        out[j] = y[j]
+    _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out[NX : NX + 3])
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Small pure helpers (frames)
 
@@ -426,6 +438,7 @@ class Plant(RigidBodyPlant):
         self._c = np.zeros(self.n_thrusters)
         self._y = np.zeros(NX + self.n_thrusters)
         self.reset()
+        _warm_cmd_kernels()
 
     # -- parameters -------------------------------------------------------------------------------------
     def _load_params(self, veh: VehicleModel) -> None:
@@ -466,6 +479,8 @@ class Plant(RigidBodyPlant):
         self._fout = np.zeros(n)
         self._acc = np.zeros(6)
         self._work = np.zeros(WORK_LEN)
+        self._g = float(veh.g)
+        self._adv = (math.nan, 0)  # (duration_s, RK4 substeps) of the last advance(): checked once per value
 
     @property
     def vehicle(self) -> VehicleModel:
@@ -502,9 +517,10 @@ class Plant(RigidBodyPlant):
         arr = np.array(c, dtype=float).reshape(-1)  # a fresh copy: clipped in place below
         if arr.shape != (self.n_thrusters,):
             raise ValueError(f"thruster commands must have {self.n_thrusters} values, got {arr.shape[0]}")
-        if not np.isfinite(arr).all():
+        if not _cmd_finite(arr):  # compiled np.isfinite(arr).all()
             raise ValueError(f"thruster commands must be finite, got {arr}")
-        self._c = np.clip(arr, -1.0, 1.0, out=arr)
+        _cmd_clip(arr)  # compiled np.clip(arr, -1, 1, out=arr)
+        self._c = arr
 
     def set_environment(
         self, current_ned: np.ndarray | None = None, tau_dist_body: np.ndarray | None = None
@@ -528,9 +544,12 @@ class Plant(RigidBodyPlant):
     # -- integration ------------------------------------------------------------------------------------
     def advance(self, duration_s: float) -> None:
         """Integrate round(duration_s * rate) RK4 substeps with inputs held (ZOH)."""
-        if not (math.isfinite(duration_s) and duration_s >= 0):
-            raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
-        n = round(duration_s * self.physics_rate_hz)
+        last_s, n = self._adv
+        if duration_s != last_s:  # the simulator passes the same tick every time: check and round it once
+            if not (math.isfinite(duration_s) and duration_s >= 0):
+                raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
+            n = round(duration_s * self.physics_rate_hz)
+            self._adv = (duration_s, n)
         if n == 0:
             return
         _run(self._y, self._c, n, self.dt, self._mats, self._bp, self._tp, self._fout, self._acc)
@@ -549,6 +568,16 @@ class Plant(RigidBodyPlant):
         _specific_force(
             self._y, self._c, self._mats, self._bp, self._tp, dy, self._fout, self._acc, self._work,
             float(self._vehicle.g), out,
+        )  # fmt: skip
+        return out
+
+    def truth_vector(self) -> np.ndarray:
+        """A fresh 16-vector: the state x (13: p NED m, q, nu body FRD) and specific_force_body() (3, m/s^2),
+        in one compiled call (the simulator's truth per tick)."""
+        out = np.empty(NX + 3)
+        _truth_vector(
+            self._y, self._c, self._mats, self._bp, self._tp, np.empty_like(self._y), self._fout, self._acc,
+            self._work, self._g, out,
         )  # fmt: skip
         return out
 

@@ -1,4 +1,5 @@
-"""Compiled arithmetic of vehicle_sim.sensors.Imu.sample (numba): bias random walks and the noisy outputs.
+"""Compiled arithmetic of vehicle_sim.sensors.Imu.sample (numba): bias random walks and the noisy outputs,
+the quaternion's rotation matrix (Truth.r_nb) and the magnetometer output.
 
 The same operations, in the same order, as the numpy form (so the same numbers: tests/unit/test_sensors.py
 and tests/unit/test_fast_paths.py); one call instead of ~10 small-array numpy operations per IMU sample.
@@ -11,15 +12,17 @@ from numba import njit
 
 
 @njit(cache=True, fastmath=False)
-def imu_arith(z, sq, sig, walk_on, ba, bg, bm, sf, w, std_a, std_g, acc, gyr) -> int:
-    """Walk the biases ba, bg, bm (in place) by sig[i] * sq * z for the walks that are on (walk_on[i], in
-    this order; sq = sqrt(dt), 0 for no walk), then acc = sf + ba + std_a z, gyr = w + bg + std_g z.
-    Returns the index in z of the first unused draw (the magnetometer's)."""
-    k = 0
+def imu_arith(z, k0, sq, sig, bias, sf, w, std_a, std_g, acc, gyr) -> int:
+    """Walk the biases (rows of bias: accel, gyro, mag; in place) by sig[i] * sq * z for the walks that are
+    on (sig[i] > 0, in this order; sq = sqrt(dt), 0 for no walk), then acc = sf + b_a + std_a z,
+    gyr = w[3:] + b_g + std_g z. The draws are read from z[k0]; returns the index in z of the first unused
+    one (the magnetometer's)."""
+    ba, bg = bias[0], bias[1]
+    k = k0
     if sq > 0.0:
         for i in range(3):
-            if walk_on[i]:
-                b = ba if i == 0 else (bg if i == 1 else bm)
+            if sig[i] > 0.0:
+                b = bias[i]
                 s = sig[i] * sq
                 for j in range(3):
                     b[j] += s * z[k + j]
@@ -28,6 +31,23 @@ def imu_arith(z, sq, sig, walk_on, ba, bg, bm, sf, w, std_a, std_g, acc, gyr) ->
         acc[j] = sf[j] + ba[j] + std_a * z[k + j]
         gyr[j] = w[3 + j] + bg[j] + std_g * z[k + 3 + j]
     return k + 6
+
+
+@njit(cache=True, fastmath=False)
+def rot_of_quat(q, r) -> None:
+    """r (3 x 3, written) = rotation matrix body FRD -> NED of the quaternion q = [w, x, y, z] (taken as it
+    is, not normalised): the expressions of vehicle_sim.sensors.Truth.r_nb (Fossen 2021, eq. 2.72)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    r[0, 0], r[0, 1], r[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
+    r[1, 0], r[1, 1], r[1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
+    r[2, 0], r[2, 1], r[2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True, fastmath=False)
+def mag_out(mag_body, bm, std_m, z, k, out) -> None:
+    """out = mag_body + bm + std_m z[k : k + 3] (gauss, body FRD): the magnetometer's noisy output."""
+    for j in range(3):
+        out[j] = mag_body[j] + bm[j] + std_m * z[k + j]
 
 
 _warm = False
@@ -42,18 +62,8 @@ def warm_up() -> None:
 
     z = np.zeros(3)
     imu_arith(
-        np.zeros(15),
-        0.1,
-        np.ones(3),
-        np.ones(3, dtype=np.bool_),
-        z.copy(),
-        z.copy(),
-        z.copy(),
-        z,
-        np.zeros(6),
-        0.0,
-        0.0,
-        np.empty(3),
-        np.empty(3),
+        np.zeros(15), 0, 0.1, np.ones(3), np.zeros((3, 3)), z, np.zeros(6), 0.0, 0.0, np.empty(3), np.empty(3)
     )
+    rot_of_quat(np.array([1.0, 0.0, 0.0, 0.0]), np.empty((3, 3)))
+    mag_out(z, z, 0.0, np.zeros(9), 6, np.empty(3))
     _warm = True
