@@ -210,6 +210,8 @@ class TcpServer:
                     self._drop()
                     break
                 chunks.append(data)
+                if len(data) < 65536:  # the socket had no more: no second recv (syscall) to learn that
+                    break
         return b"".join(chunks), new
 
     def send(self, data: bytes) -> bool:

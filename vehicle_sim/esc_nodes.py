@@ -72,6 +72,7 @@ _NS = NODE_STATUS()
 RPM_LIMIT = 131071  # Status.rpm is int18
 _STATUS_FIELDS = ("error_count", "voltage", "current", "temperature", "rpm", "power_rating_pct")
 NODE_STATUS_PERIOD_S = 1.0
+_TIMEOUT_MARGIN_S = 1e-6  # _timeouts looks this much before a command can time out (float rounding)
 
 
 @dataclass
@@ -160,6 +161,9 @@ class EscBank:
         self.bus_off = False  # CAN bus-off fault: no frames in or out
         self._now: float | None = None
         self._next_due = -math.inf  # earliest next_status / next_node_status of the ESCs (_publish)
+        self._fresh = False  # some ESC has a command not yet stamped by _timeouts
+        self._cmd_view: np.ndarray | None = None  # commands_view(), None after any command changed
+        self._timeout_check = -math.inf  # _timeouts has nothing to do before this (caller's clock, s)
         self._t0: float | None = None
         self.closed = False
 
@@ -202,6 +206,7 @@ class EscBank:
         vals = list(cmd)  # decoded once for the whole bank
         k = len(vals)
         self.raw_command_count += 1
+        self._cmd_view = None
         self._own["raw_commands"] += 1
         hosted = 0
         for e in self._escs:
@@ -210,7 +215,7 @@ class EscBank:
                 hosted += 1
             elif e.index < k:
                 e.cmd = max(-1.0, min(1.0, vals[e.index] / RAW_CMD_MAX))
-                e.fresh = True
+                e.fresh = self._fresh = True
                 hosted += 1
             else:
                 self._own["absent_esc"] += 1  # our ESC's index is beyond this (short) array
@@ -248,6 +253,7 @@ class EscBank:
         e = self._escs[i]
         if mode == "silent":
             e.cmd = 0.0
+            self._cmd_view = None
         e.fault = mode
 
     def faults(self) -> list[str | None]:
@@ -268,11 +274,25 @@ class EscBank:
             for e in self._escs:
                 e.next_status = e.next_node_status = None
                 e.last_cmd = now if e.last_cmd is not None else None
-            self._next_due = -math.inf
+            self._next_due = self._timeout_check = -math.inf
         self._now = now
         self._read()
         self._timeouts(now)
         if not self.bus_off:  # bus off: the commands time out as usual; nothing goes out
+            self._publish(now)
+
+    def tick(self, now: float) -> None:
+        """``poll(now)`` without reading the bus: the command timeout and the due Status/NodeStatus only.
+
+        For a lockstep simulator between two waited steps (lockstep_every > 1), where its peer sends
+        nothing that must be read at once: what arrived is read at the next poll()/read() (one recv
+        syscall per waited step instead of one per tick). Same clock rule as poll()."""
+        if self.closed or self._t0 is None or (self._now is not None and now < self._now):
+            self.poll(now)  # first call or a restarted clock: poll() sets the schedules up
+            return
+        self._now = now
+        self._timeouts(now)
+        if not self.bus_off and now >= self._next_due:
             self._publish(now)
 
     def read(self) -> None:
@@ -283,13 +303,23 @@ class EscBank:
             self._read()
 
     def _timeouts(self, now: float) -> None:
+        """Stamp fresh commands with ``now``; zero those older than timeout_s. Skipped (most calls) while no
+        command is fresh and none can have timed out yet (``_timeout_check``, a little early: float-safe)."""
+        if not self._fresh and now < self._timeout_check:
+            return
+        self._fresh = False
+        check = math.inf
         for e in self._escs:
             if e.fresh:
                 e.fresh = False
                 e.last_cmd = now
             elif e.last_cmd is not None and e.cmd != 0.0 and now - e.last_cmd > self.timeout_s:
                 e.cmd = 0.0
+                self._cmd_view = None
                 self._own["timeouts"] += 1
+            if e.last_cmd is not None and e.cmd != 0.0 and e.last_cmd + self.timeout_s < check:
+                check = e.last_cmd + self.timeout_s
+        self._timeout_check = check - _TIMEOUT_MARGIN_S
 
     def _publish(self, now: float) -> None:
         if now < self._next_due:  # no ESC's Status or NodeStatus is due yet (most polls)
@@ -370,11 +400,22 @@ class EscBank:
         """Normalised commands in [-1, 1] per ESC, in the order given (0 before any and after timeout)."""
         return np.array([e.cmd for e in self._escs], dtype=float)
 
+    def commands_view(self) -> np.ndarray:
+        """``commands()`` as one read-only array, built again only after a command changed (a simulator
+        asks every tick; the commands change at the control rate)."""
+        v = self._cmd_view
+        if v is None:
+            v = self._cmd_view = self.commands()
+            v.flags.writeable = False
+        return v
+
     def wait_raw_commands(self, count: int, timeout_s: float) -> bool:
         """Block (select on the bus fd) until raw_command_count >= count or timeout_s passes (wall clock).
 
         Frames read here are dispatched as in poll(); their commands take effect at the next poll(now).
         """
+        if self.raw_command_count >= count:  # already read (the caller's read() while it waited)
+            return True
         deadline = time.monotonic() + max(0.0, timeout_s)
         while True:
             self._read()

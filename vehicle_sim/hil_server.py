@@ -56,6 +56,11 @@ BARO_BITS = (
 )
 
 
+def _floats(x) -> list[float]:
+    """A float64 vector's values as Python floats (ndarray.tolist: no per-element float() call)."""
+    return x.tolist() if isinstance(x, np.ndarray) and x.dtype == np.float64 else [float(v) for v in x]
+
+
 def _i16(x: float) -> int:
     return int(max(-32768, min(32767, round(x))))
 
@@ -211,15 +216,15 @@ def hil_state_quaternion_args(truth: Truth, origin: GeoOrigin, g: float = G_STAN
     specific force mG (body FRD)."""
     n, e, d = (float(x) for x in truth.p_ned)
     lat, lon, alt = origin.to_geodetic(n, e, d)
-    v = truth.v_ned
-    f_mg = truth.specific_force_body / g * 1000.0
-    w = truth.nu[3:6]
+    v = _floats(truth.v_ned)
+    fx, fy, fz = _floats(truth.specific_force_body)  # mG below: the same float64 operations as numpy's
+    wx, wy, wz = _floats(truth.nu[3:6])
     return (
         round(truth.t_s * 1e6),
-        [float(x) for x in truth.q_wxyz],
-        float(w[0]),
-        float(w[1]),
-        float(w[2]),
+        _floats(truth.q_wxyz),
+        wx,
+        wy,
+        wz,
         round(lat * 1e7),
         round(lon * 1e7),
         round(alt * 1000.0),
@@ -228,9 +233,9 @@ def hil_state_quaternion_args(truth: Truth, origin: GeoOrigin, g: float = G_STAN
         _i16(v[2] * 100.0),
         0,
         0,
-        _i16(f_mg[0]),
-        _i16(f_mg[1]),
-        _i16(f_mg[2]),
+        _i16(fx / g * 1000.0),
+        _i16(fy / g * 1000.0),
+        _i16(fz / g * 1000.0),
     )
 
 
@@ -259,19 +264,22 @@ def validate_controls(msg, n: int) -> tuple[ActuatorControls | None, str]:
     (values within CONTROL_TOLERANCE beyond are clipped). The unused channels are not range-checked.
     """
     try:
-        raw = np.asarray(msg.controls, dtype=float)
+        vals = msg.controls
+        if type(vals) is not list or not all(type(x) is float for x in vals):
+            raw = np.asarray(vals, dtype=float)  # anything but the decoders' list of floats
+            vals = raw.tolist() if raw.ndim == 1 else None
         t = int(msg.time_usec)
         flags, mode = int(msg.flags), int(msg.mode)
     except (TypeError, ValueError, AttributeError):
         return None, "malformed"
     # plain-Python checks on 16 floats: a few us instead of numpy reductions' ~20 us (50 Hz in lockstep)
-    vals = raw.tolist() if raw.ndim == 1 else None
     if vals is None or len(vals) != MAX_CONTROLS or not all(map(math.isfinite, vals)):
         return None, "non-finite"
     limit = 1.0 + CONTROL_TOLERANCE
-    if any(abs(x) > limit for x in vals[:n]):
+    head = vals[:n]
+    if any(abs(x) > limit for x in head):
         return None, "out-of-range"
-    c = np.minimum(np.maximum(raw[:n], -1.0), 1.0)  # = np.clip for finite values
+    c = np.minimum(np.maximum(np.array(head), -1.0), 1.0)  # = np.clip for finite values
     return ActuatorControls(t, c, flags, mode), ""
 
 

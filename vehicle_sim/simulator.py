@@ -224,25 +224,26 @@ def esc_telemetry(
     pm: PowerModel,
     f_max_n: np.ndarray | None = None,
 ) -> list[tuple[float, float, float, float, float]]:
-    """Per thruster (rpm, voltage V, current A, temperature K, power_pct 0..100) from forces and states."""
-    f = np.nan_to_num(np.abs(np.asarray(forces_n, dtype=float)))
+    """Per thruster (rpm, voltage V, current A, temperature K, power_pct 0..100) from forces and states.
+
+    Non-finite forces and states count as their np.nan_to_num values (NaN 0, inf the largest float)."""
+    f = np.abs(np.asarray(forces_n, dtype=float))
+    if not np.isfinite(f).all():  # the rare case only: nan_to_num costs more than the rest together
+        f = np.nan_to_num(f)
     fmax = np.full(f.shape, pm.f_max_n) if f_max_n is None else np.maximum(np.asarray(f_max_n, float), 1e-6)
     p = pm.p_max_w * np.minimum(f / fmax, 1.5) ** 1.5
     i = p / pm.v_nominal
     v = max(0.0, pm.v_nominal - pm.r_internal_ohm * float(i.sum()))
     i = p / max(v, 1.0)
-    s = np.clip(np.nan_to_num(np.asarray(states, dtype=float)), -1.0, 1.0)
-    pct = np.clip(np.abs(np.asarray(commands, dtype=float)) * 100.0, 0.0, 100.0)
-    return [
-        (
-            float(pm.rpm_max * s[k]),
-            v,
-            float(i[k]),
-            pm.water_temp_k + pm.k_per_amp * float(i[k]),
-            float(pct[k]),
-        )
-        for k in range(len(f))
-    ]
+    s = np.asarray(states, dtype=float)
+    if not np.isfinite(s).all():
+        s = np.nan_to_num(s)
+    s = np.minimum(np.maximum(s, -1.0), 1.0)  # = np.clip(s, -1, 1) for these (no NaN left)
+    # = np.clip(|c| * 100, 0, 100) (NaN stays NaN in both)
+    pct = np.minimum(np.maximum(np.abs(np.asarray(commands, dtype=float)) * 100.0, 0.0), 100.0)
+    rpm, amps = (pm.rpm_max * s).tolist(), i.tolist()  # the same float64 products, as Python floats
+    w, kpa = pm.water_temp_k, pm.k_per_amp
+    return [(r, v, a, w + kpa * a, q) for r, a, q in zip(rpm, amps, pct.tolist())]
 
 
 # --------------------------------------------------------------------------------------------- loop
@@ -423,7 +424,10 @@ class SimulatorLoop:
     def _apply_and_step(self, now: float) -> None:
         for node in self.nodes:
             node.poll(now)
-        can = self.esc.commands() if self.esc is not None else None
+        can = None
+        if self.esc is not None:
+            view = getattr(self.esc, "commands_view", None)  # the bank's cached array (read-only)
+            can = view() if view is not None else self.esc.commands()
         self.core.set_commands(self.mux.select(can, now))
         self.core.advance()
         self.counters.steps += 1
@@ -497,6 +501,8 @@ class SimulatorLoop:
         return " ".join(parts)
 
     def _status(self, force: bool = False) -> None:
+        if self.lockstep and not force and self.core.t_s < self._status_next_sim - 1e-9:
+            return  # not due (lockstep: sim time), as below without reading the clock
         now = time.monotonic()
         wall = now - self._status_wall
         due = (
@@ -636,6 +642,7 @@ class SimulatorLoop:
         every = self.lockstep_every
         pc = time.thread_time  # CPU s: what each stage costs, also on a loaded machine
         st = self.lockstep_stages_s = dict.fromkeys(LOCKSTEP_STAGES, 0.0)  # CPU s per stage (hil bench)
+        esc_tick = getattr(self.esc, "tick", None) or getattr(self.esc, "poll", None)
         while not self._stop and (end_us is None or core.t_us < end_us):
             t0 = pc()
             frame, truth, truth_due = core.sense()
@@ -653,7 +660,9 @@ class SimulatorLoop:
                 # no wait: the answer (if any) is read and skipped at the next waited step
                 now = core.t_s
                 if self.esc is not None:
-                    self.esc.poll(now)
+                    # the command timeout and the due esc.Status only: nothing the autopilot sends between
+                    # two waited steps must be read at once (it is read at the next one)
+                    esc_tick(now)
                     self.mux.can_count(self.esc.raw_command_count, now)
                 if core.t_us % 100_000 == 0:  # the command port, ten times per sim second
                     self._poll_control()
