@@ -80,33 +80,28 @@ def hil_sensor_args(
     Units: m/s^2, rad/s, gauss, abs_pressure hPa, pressure_alt m (water: -depth from the pressure; air: the
     ISA altitude AMSL of the pressure), degC.
     """
+    baro_fresh = pressure is not None and pressure_fresh
+    return _hil_sensor_args(t_us, imu, pressure_fields(pressure, pspec), baro_fresh)
+
+
+def pressure_fields(pressure: PressureSample | None, pspec: PressureSpec) -> tuple[float, float, float]:
+    """HIL_SENSOR's (abs_pressure hPa, pressure_alt m, temperature degC) of a pressure sample (0s: None)."""
+    if pressure is None:
+        return 0.0, 0.0, 0.0
+    p = pressure.abs_pressure_pa
+    return p / 100.0, pspec.altitude_from(p), pressure.temperature_c
+
+
+def _hil_sensor_args(t_us: int, imu: ImuSample, pfields: tuple, baro_fresh: bool) -> tuple:
+    """hil_sensor_args with the pressure fields given (pressure_fields) and the baro bits' condition."""
     bits = (IMU_BITS if imu.fresh else 0) | (MAG_BITS if imu.mag_fresh else 0)
-    p_hpa = alt = temp = 0.0
-    if pressure is not None:
-        p_hpa = pressure.abs_pressure_pa / 100.0
-        alt = pspec.altitude_from(pressure.abs_pressure_pa)
-        temp = pressure.temperature_c
-        if pressure_fresh:
-            bits |= BARO_BITS
-    a, w, m = imu.accel, imu.gyro, imu.mag
-    return (
-        int(t_us),
-        float(a[0]),
-        float(a[1]),
-        float(a[2]),
-        float(w[0]),
-        float(w[1]),
-        float(w[2]),
-        float(m[0]),
-        float(m[1]),
-        float(m[2]),
-        p_hpa,
-        0.0,
-        alt,
-        temp,
-        bits,
-        0,
-    )
+    if baro_fresh:
+        bits |= BARO_BITS
+    ax, ay, az = _floats(imu.accel)
+    wx, wy, wz = _floats(imu.gyro)
+    mx, my, mz = _floats(imu.mag)
+    p_hpa, alt, temp = pfields
+    return (int(t_us), ax, ay, az, wx, wy, wz, mx, my, mz, p_hpa, 0.0, alt, temp, bits, 0)
 
 
 def hil_sensor_msg(
@@ -321,6 +316,7 @@ class HilServer:
         self._server = open_server(endpoint)
         self._codec = MavCodec(system_id, component_id)
         self._last_pressure: PressureSample | None = None
+        self._pfields: tuple = (None, None, ())  # (pressure sample, spec, their HIL_SENSOR fields)
         self.last_controls: ActuatorControls | None = None
         self.rejections: dict[str, int] = {}
         self._counters = HilCounters()
@@ -417,9 +413,13 @@ class HilServer:
         return self._send(msgs, hold)
 
     def _sensor_args(self, frame: SensorFrame) -> tuple:
-        return hil_sensor_args(
-            frame.t_us, frame.imu, self._last_pressure, frame.pressure is not None, self.pressure_spec
-        )
+        """hil_sensor_args of the frame; the pressure fields computed once per pressure sample (the IMU
+        ticks between two samples repeat the last one)."""
+        p, spec = self._last_pressure, self.pressure_spec
+        if self._pfields[0] is not p or self._pfields[1] is not spec:
+            self._pfields = (p, spec, pressure_fields(p, spec))
+        fresh = p is not None and frame.pressure is not None
+        return _hil_sensor_args(frame.t_us, frame.imu, self._pfields[2], fresh)
 
     def flush(self) -> bool:
         """Send what ``hold`` queued (end of a run). Returns False when nothing was sent."""

@@ -62,6 +62,8 @@ class PlantLike(Protocol):
 #: wait (for the autopilot's answer and its RawCommand: polling, TCP in, MAVLink parse), can (ESC bank:
 #: RawCommand decode, esc.Status out), step (commands, physics, telemetry)
 LOCKSTEP_STAGES = ("sense", "send", "wait", "can", "step")
+#: the stages are timed on one lockstep period (lockstep_every ticks) in every STAGE_SAMPLE_PERIODS
+STAGE_SAMPLE_PERIODS = 4
 
 
 # --------------------------------------------------------------------------------------------- core
@@ -327,6 +329,7 @@ class SimulatorLoop:
         self._status_wall = time.monotonic()
         self._status_sim = 0.0
         self._status_next_sim = status_every_s
+        self._stage_ticks = [0, 0]  # lockstep ticks run, and those of them whose stages were timed
 
     def stop(self) -> None:
         """Ask the loop to finish after the current step (safe from a signal handler)."""
@@ -563,7 +566,9 @@ class SimulatorLoop:
         }
         if self.lockstep and sim > 0:  # where the CPU time went, ms per simulated s
             stages = getattr(self, "lockstep_stages_s", {})
-            out["stages_ms_per_sim_s"] = {k: v * 1e3 / sim for k, v in stages.items()}
+            ticks, timed = self._stage_ticks
+            scale = ticks / timed if timed else 0.0  # the sampled periods stand for all of them
+            out["stages_ms_per_sim_s"] = {k: v * scale * 1e3 / sim for k, v in stages.items()}
         if not self.lockstep:
             out["timing_warmup_s"] = self.timing_warmup_s
             out["step_lateness_ms"] = self.step_timing.summary()
@@ -640,10 +645,16 @@ class SimulatorLoop:
     def _run_lockstep(self, end_us: int | None) -> None:
         core = self.core
         every = self.lockstep_every
-        pc = time.thread_time  # CPU s: what each stage costs, also on a loaded machine
-        st = self.lockstep_stages_s = dict.fromkeys(LOCKSTEP_STAGES, 0.0)  # CPU s per stage (hil bench)
+        # CPU s per stage (hil bench), read on the lockstep periods of a sample grid only: the thread CPU
+        # clock is a system call (~0.5 us), five per tick would cost more than some of the stages
+        st = self.lockstep_stages_s = dict.fromkeys(LOCKSTEP_STAGES, 0.0)
+        window = STAGE_SAMPLE_PERIODS * every  # ticks: the first lockstep period of each window is timed
         esc_tick = getattr(self.esc, "tick", None) or getattr(self.esc, "poll", None)
         while not self._stop and (end_us is None or core.t_us < end_us):
+            timed = (core.t_us // core.period_us) % window < every
+            pc = time.thread_time if timed else float  # float() is 0.0: no clock read
+            self._stage_ticks[0] += 1
+            self._stage_ticks[1] += timed
             t0 = pc()
             frame, truth, truth_due = core.sense()
             self._sync_faults()
@@ -653,8 +664,9 @@ class SimulatorLoop:
             # ticks nobody waits for go out with the next waited one: one send per lockstep period
             self._send(frame, truth, truth_due, hold=not waits)
             t2 = pc()
-            st["sense"] += t1 - t0
-            st["send"] += t2 - t1
+            if timed:
+                st["sense"] += t1 - t0
+                st["send"] += t2 - t1
             answer = None
             if self.hil is not None and not waits:
                 # no wait: the answer (if any) is read and skipped at the next waited step
@@ -669,8 +681,9 @@ class SimulatorLoop:
                 t3 = pc()
                 self._apply_and_step(now)
                 self._status()
-                st["can"] += t3 - t2
-                st["step"] += pc() - t3
+                if timed:
+                    st["can"] += t3 - t2
+                    st["step"] += pc() - t3
                 continue
             if self.hil is not None:
                 answer = self._wait_answer(frame)
@@ -693,6 +706,7 @@ class SimulatorLoop:
             t4 = pc()
             self._apply_and_step(now)
             self._status()
-            st["wait"] += t3 - t2
-            st["can"] += t4 - t3
-            st["step"] += pc() - t4
+            if timed:
+                st["wait"] += t3 - t2
+                st["can"] += t4 - t3
+                st["step"] += pc() - t4
