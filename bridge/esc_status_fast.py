@@ -136,9 +136,13 @@ def broadcast_payload(
     tid = node._next_transfer_id(dtid)
     prio = priority or dronecan.node.DEFAULT_TRANSFER_PRIORITY
     can_id, frames = message_frames(payload, dtid, signature_crc, node.node_id, tid, prio)
-    send = node._can_driver.send
+    driver = node._can_driver
+    send_transfer = getattr(driver, "send_transfer", None)  # bridge.can drivers: the frames in one call
+    if send_transfer is not None:
+        send_transfer(can_id, frames, True)
+        return True
     for data in frames:
-        send(can_id, bytearray(data), extended=True)
+        driver.send(can_id, bytearray(data), extended=True)
     return True
 
 

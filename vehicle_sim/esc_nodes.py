@@ -184,11 +184,13 @@ class EscBank:
 
     def _read(self) -> int:
         n = 0
-        recv, feed = self.driver.receive, self.decoder.feed
-        while True:
-            raw = recv(0)
-            if raw is None:
-                return n
+        feed = self.decoder.feed
+        receive_all = getattr(self.driver, "receive_all", None)
+        if receive_all is not None:  # bridge.can drivers: one transport read for all available frames
+            frames = receive_all()
+        else:
+            frames = iter(lambda: self.driver.receive(0), None)
+        for raw in frames:
             n += 1
             if self.bus_off:
                 self._own["bus_off_dropped"] += 1
@@ -201,6 +203,7 @@ class EscBank:
                     self._answer_info(tr)
             elif tr.data_type_id == _RAW_KEY[1]:
                 self._on_raw_command(tr.payload.cmd)
+        return n
 
     def _on_raw_command(self, cmd: Sequence[int]) -> None:
         vals = list(cmd)  # decoded once for the whole bank

@@ -78,6 +78,19 @@ class BusDriver(AbstractDriver):
         self._tx_hook(frame)
         self.bus.transmit(frame, origin=self)
 
+    def send_transfer(self, can_id: int, datas, extended: bool = True) -> None:
+        """The frames of one transfer in order, as ``send(can_id, data, extended)`` of each would send them,
+        stamped with one clock reading (datas: the frames' payload bytes)."""
+        if self.closed:
+            raise CanBusError(f"driver on {self.bus.spec} is closed")
+        mono, real = time.monotonic(), time.time()
+        transmit = self.bus.transmit
+        for data in datas:
+            frame = CANFrame(can_id, bytearray(data), extended, mono, real)
+            check_frame(frame)
+            self._tx_hook(frame)
+            transmit(frame, origin=self)
+
     def receive(self, timeout: float | None = None) -> CANFrame | None:
         """Next frame or None. timeout 0: never blocks; None: blocks until a frame arrives (seconds)."""
         if not self.queue:
@@ -95,6 +108,19 @@ class BusDriver(AbstractDriver):
         frame = self.queue.popleft()
         self._rx_hook(frame)
         return frame
+
+    def receive_all(self) -> list[CANFrame]:
+        """Every frame available now, never blocking: the queue, then one pump of the transport (what a
+        loop of ``receive(0)`` until None returns, with one empty read of the transport instead of two)."""
+        q = self.queue
+        self.bus.pump()
+        if not q:
+            return []
+        out = list(q)
+        q.clear()
+        for frame in out:
+            self._rx_hook(frame)
+        return out
 
     def close(self) -> None:
         """Detach from the bus (the bus itself stays open; close it with CanBus.close)."""
