@@ -329,7 +329,7 @@ class SimulatorLoop:
         self._status_wall = time.monotonic()
         self._status_sim = 0.0
         self._status_next_sim = status_every_s
-        self._stage_ticks = [0, 0]  # lockstep ticks run, and those of them whose stages were timed
+        self._stage_ticks = [0, 0, 0]  # lockstep ticks run, those whose stages were timed, timed waits
 
     def stop(self) -> None:
         """Ask the loop to finish after the current step (safe from a signal handler)."""
@@ -566,9 +566,13 @@ class SimulatorLoop:
         }
         if self.lockstep and sim > 0:  # where the CPU time went, ms per simulated s
             stages = getattr(self, "lockstep_stages_s", {})
-            ticks, timed = self._stage_ticks
+            ticks, timed, timed_waits = self._stage_ticks
             scale = ticks / timed if timed else 0.0  # the sampled periods stand for all of them
-            out["stages_ms_per_sim_s"] = {k: v * scale * 1e3 / sim for k, v in stages.items()}
+            c = getattr(self, "_clock_probe_s", 0.0) / timed if timed else 0.0  # one read per interval
+            n = {k: timed_waits if k == "wait" else timed for k in stages}
+            out["stages_ms_per_sim_s"] = {
+                k: max(0.0, v - c * n[k]) * scale * 1e3 / sim for k, v in stages.items()
+            }
         if not self.lockstep:
             out["timing_warmup_s"] = self.timing_warmup_s
             out["step_lateness_ms"] = self.step_timing.summary()
@@ -646,8 +650,10 @@ class SimulatorLoop:
         core = self.core
         every = self.lockstep_every
         # CPU s per stage (hil bench), read on the lockstep periods of a sample grid only: the thread CPU
-        # clock is a system call (~0.5 us), five per tick would cost more than some of the stages
+        # clock is a system call (~0.5 us), five per tick would cost more than some of the stages. What a
+        # clock read costs is taken off each interval (else the sampled periods, scaled up, overstate it)
         st = self.lockstep_stages_s = dict.fromkeys(LOCKSTEP_STAGES, 0.0)
+        self._clock_probe_s = 0.0  # sum over the timed ticks of one clock read's cost, read in place
         window = STAGE_SAMPLE_PERIODS * every  # ticks: the first lockstep period of each window is timed
         esc_tick = getattr(self.esc, "tick", None) or getattr(self.esc, "poll", None)
         while not self._stop and (end_us is None or core.t_us < end_us):
@@ -683,7 +689,9 @@ class SimulatorLoop:
                 self._status()
                 if timed:
                     st["can"] += t3 - t2
-                    st["step"] += pc() - t3
+                    t4 = pc()
+                    st["step"] += t4 - t3
+                    self._clock_probe_s += pc() - t4
                 continue
             if self.hil is not None:
                 answer = self._wait_answer(frame)
@@ -707,6 +715,9 @@ class SimulatorLoop:
             self._apply_and_step(now)
             self._status()
             if timed:
+                self._stage_ticks[2] += 1
                 st["wait"] += t3 - t2
                 st["can"] += t4 - t3
-                st["step"] += pc() - t4
+                t5 = pc()
+                st["step"] += t5 - t4
+                self._clock_probe_s += pc() - t5
