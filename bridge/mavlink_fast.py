@@ -70,6 +70,7 @@ class _Plan:
     wire_of_args: operator.itemgetter | None  # flat messages: constructor values -> wire order
     args_of_wire: operator.itemgetter | None  # flat messages: unpacked values -> constructor order
     text_fields: tuple[int, ...]  # constructor indices of char[] fields (NUL-stripped on decode)
+    crc_extra_byte: bytes  # crc_extra as the byte the frame CRC ends with
 
 
 def _plan(cls: type) -> _Plan:
@@ -101,6 +102,7 @@ def _plan(cls: type) -> _Plan:
         operator.itemgetter(*(k for k, _e in wire)) if flat and len(wire) > 1 else None,
         operator.itemgetter(*(tip for tip, _l, _b in fields)) if flat and len(fields) > 1 else None,
         tuple(i for i, (_t, _l, is_bytes) in enumerate(fields) if is_bytes),
+        bytes((cls.crc_extra,)),
     )
 
 
@@ -142,15 +144,15 @@ class FastEncoder:
                 else:
                     flat.append(v)
             payload = p.unpacker.pack(*flat)
-        plen = len(payload)
-        while plen > 1 and payload[plen - 1] == 0:  # MAVLink 2: trailing zeros are not sent
-            plen -= 1
+        plen = len(payload.rstrip(b"\0")) or 1  # MAVLink 2: trailing zeros are not sent (one byte stays)
         mav = self.mav
         msgid = p.msgid
         head = _HEADER.pack(
             _MAGIC_V2, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF, msgid >> 16
         )
         body = head + payload[:plen]
+        if _MCRF4XX is not None:  # = _crc16(body[1:], crc_extra) in one C call
+            return body + _CRC.pack(_MCRF4XX(body[1:] + p.crc_extra_byte))
         return body + _CRC.pack(_crc16(body[1:], p.crc_extra))
 
 
