@@ -212,16 +212,19 @@ class EscBank:
         self._cmd_view = None
         self._own["raw_commands"] += 1
         hosted = 0
+        fresh = False
         for e in self._escs:
             if e.fault == "silent":
                 e.cmd = 0.0
                 hosted += 1
             elif e.index < k:
-                e.cmd = max(-1.0, min(1.0, vals[e.index] / RAW_CMD_MAX))
-                e.fresh = self._fresh = True
+                c = vals[e.index] / RAW_CMD_MAX
+                e.cmd = -1.0 if c < -1.0 else (1.0 if c > 1.0 else c)  # = max(-1, min(1, c)) (c finite)
+                e.fresh = fresh = True
                 hosted += 1
             else:
                 self._own["absent_esc"] += 1  # our ESC's index is beyond this (short) array
+        self._fresh = self._fresh or fresh
         if k > hosted:  # entries for ESC indices no node of ours serves: fine on a shared bus, counted
             self._own["absent_esc"] += sum(1 for j in range(k) if j not in self._index_set)
 

@@ -322,6 +322,8 @@ class SimulatorLoop:
         # ESC telemetry is computed only for the steps after which a Status can be due (sim time grid of
         # the bank's Status period; lockstep only, where the bank's clock is sim time)
         self._telem_period = float(getattr(esc, "status_period_s", 0.0) or 0.0)
+        # the bank's cached read-only command array if it has one (EscBank.commands_view)
+        self._esc_commands = getattr(esc, "commands_view", None) or getattr(esc, "commands", None)
         self._telem_next = 0.0
         self._stop = False
         self._raw_seen = 0
@@ -427,22 +429,20 @@ class SimulatorLoop:
     def _apply_and_step(self, now: float) -> None:
         for node in self.nodes:
             node.poll(now)
-        can = None
-        if self.esc is not None:
-            view = getattr(self.esc, "commands_view", None)  # the bank's cached array (read-only)
-            can = view() if view is not None else self.esc.commands()
-        self.core.set_commands(self.mux.select(can, now))
-        self.core.advance()
+        core = self.core
+        can = self._esc_commands() if self.esc is not None else None
+        core.set_commands(self.mux.select(can, now))
+        core.advance()
         self.counters.steps += 1
-        if not self.core.state_ok():  # never hand NaN on; the plant is broken, say so loudly
+        if not core.state_ok():  # never hand NaN on; the plant is broken, say so loudly
             self.counters.state_resets += 1
-            self.core.plant.reset()
+            core.plant.reset()
         if self.esc is not None:
             if not self.lockstep or self._telem_period <= 0:
                 self._telemetry()
-            elif self.core.t_s + 1e-9 >= self._telem_next:
+            elif core.t_s + 1e-9 >= self._telem_next:
                 self._telemetry()
-                while self._telem_next <= self.core.t_s + 1e-9:
+                while self._telem_next <= core.t_s + 1e-9:
                     self._telem_next += self._telem_period
 
     def _telemetry(self) -> None:
@@ -582,9 +582,15 @@ class SimulatorLoop:
     def _send(self, frame: SensorFrame, truth: Truth, truth_due: bool, hold: bool = False) -> None:
         if self.hil is not None:
             tq = truth if truth_due else None
+            if self.lockstep:  # no latency figures in lockstep: no clock read
+                if hold:
+                    self.hil.send_frame(frame, tq, hold=True)
+                else:
+                    self.hil.send_frame(frame, tq)
+                return
             t_send = time.monotonic()  # the latency clock starts as the bytes go out
             ok = self.hil.send_frame(frame, tq, hold=True) if hold else self.hil.send_frame(frame, tq)
-            if ok and not self.lockstep and frame.imu is not None and self._timing_on():
+            if ok and frame.imu is not None and self._timing_on():
                 self.latency.sent(frame.t_us, t_send)
 
     def _run_realtime(self, end_us: int | None) -> None:
