@@ -72,6 +72,7 @@ _NS = NODE_STATUS()
 RPM_LIMIT = 131071  # Status.rpm is int18
 _STATUS_FIELDS = ("error_count", "voltage", "current", "temperature", "rpm", "power_rating_pct")
 NODE_STATUS_PERIOD_S = 1.0
+_TIMEOUT_MARGIN_S = 1e-6  # _timeouts looks this much before a command can time out (float rounding)
 
 
 @dataclass
@@ -160,6 +161,9 @@ class EscBank:
         self.bus_off = False  # CAN bus-off fault: no frames in or out
         self._now: float | None = None
         self._next_due = -math.inf  # earliest next_status / next_node_status of the ESCs (_publish)
+        self._fresh = False  # some ESC has a command not yet stamped by _timeouts
+        self._cmd_view: np.ndarray | None = None  # commands_view(), None after any command changed
+        self._timeout_check = -math.inf  # _timeouts has nothing to do before this (caller's clock, s)
         self._t0: float | None = None
         self.closed = False
 
@@ -180,11 +184,13 @@ class EscBank:
 
     def _read(self) -> int:
         n = 0
-        recv, feed = self.driver.receive, self.decoder.feed
-        while True:
-            raw = recv(0)
-            if raw is None:
-                return n
+        feed = self.decoder.feed
+        receive_all = getattr(self.driver, "receive_all", None)
+        if receive_all is not None:  # bridge.can drivers: one transport read for all available frames
+            frames = receive_all()
+        else:
+            frames = iter(lambda: self.driver.receive(0), None)
+        for raw in frames:
             n += 1
             if self.bus_off:
                 self._own["bus_off_dropped"] += 1
@@ -197,23 +203,28 @@ class EscBank:
                     self._answer_info(tr)
             elif tr.data_type_id == _RAW_KEY[1]:
                 self._on_raw_command(tr.payload.cmd)
+        return n
 
     def _on_raw_command(self, cmd: Sequence[int]) -> None:
         vals = list(cmd)  # decoded once for the whole bank
         k = len(vals)
         self.raw_command_count += 1
+        self._cmd_view = None
         self._own["raw_commands"] += 1
         hosted = 0
+        fresh = False
         for e in self._escs:
             if e.fault == "silent":
                 e.cmd = 0.0
                 hosted += 1
             elif e.index < k:
-                e.cmd = max(-1.0, min(1.0, vals[e.index] / RAW_CMD_MAX))
-                e.fresh = True
+                c = vals[e.index] / RAW_CMD_MAX
+                e.cmd = -1.0 if c < -1.0 else (1.0 if c > 1.0 else c)  # = max(-1, min(1, c)) (c finite)
+                e.fresh = fresh = True
                 hosted += 1
             else:
                 self._own["absent_esc"] += 1  # our ESC's index is beyond this (short) array
+        self._fresh = self._fresh or fresh
         if k > hosted:  # entries for ESC indices no node of ours serves: fine on a shared bus, counted
             self._own["absent_esc"] += sum(1 for j in range(k) if j not in self._index_set)
 
@@ -248,6 +259,7 @@ class EscBank:
         e = self._escs[i]
         if mode == "silent":
             e.cmd = 0.0
+            self._cmd_view = None
         e.fault = mode
 
     def faults(self) -> list[str | None]:
@@ -268,11 +280,25 @@ class EscBank:
             for e in self._escs:
                 e.next_status = e.next_node_status = None
                 e.last_cmd = now if e.last_cmd is not None else None
-            self._next_due = -math.inf
+            self._next_due = self._timeout_check = -math.inf
         self._now = now
         self._read()
         self._timeouts(now)
         if not self.bus_off:  # bus off: the commands time out as usual; nothing goes out
+            self._publish(now)
+
+    def tick(self, now: float) -> None:
+        """``poll(now)`` without reading the bus: the command timeout and the due Status/NodeStatus only.
+
+        For a lockstep simulator between two waited steps (lockstep_every > 1), where its peer sends
+        nothing that must be read at once: what arrived is read at the next poll()/read() (one recv
+        syscall per waited step instead of one per tick). Same clock rule as poll()."""
+        if self.closed or self._t0 is None or (self._now is not None and now < self._now):
+            self.poll(now)  # first call or a restarted clock: poll() sets the schedules up
+            return
+        self._now = now
+        self._timeouts(now)
+        if not self.bus_off and now >= self._next_due:
             self._publish(now)
 
     def read(self) -> None:
@@ -283,13 +309,23 @@ class EscBank:
             self._read()
 
     def _timeouts(self, now: float) -> None:
+        """Stamp fresh commands with ``now``; zero those older than timeout_s. Skipped (most calls) while no
+        command is fresh and none can have timed out yet (``_timeout_check``, a little early: float-safe)."""
+        if not self._fresh and now < self._timeout_check:
+            return
+        self._fresh = False
+        check = math.inf
         for e in self._escs:
             if e.fresh:
                 e.fresh = False
                 e.last_cmd = now
             elif e.last_cmd is not None and e.cmd != 0.0 and now - e.last_cmd > self.timeout_s:
                 e.cmd = 0.0
+                self._cmd_view = None
                 self._own["timeouts"] += 1
+            if e.last_cmd is not None and e.cmd != 0.0 and e.last_cmd + self.timeout_s < check:
+                check = e.last_cmd + self.timeout_s
+        self._timeout_check = check - _TIMEOUT_MARGIN_S
 
     def _publish(self, now: float) -> None:
         if now < self._next_due:  # no ESC's Status or NodeStatus is due yet (most polls)
@@ -370,11 +406,22 @@ class EscBank:
         """Normalised commands in [-1, 1] per ESC, in the order given (0 before any and after timeout)."""
         return np.array([e.cmd for e in self._escs], dtype=float)
 
+    def commands_view(self) -> np.ndarray:
+        """``commands()`` as one read-only array, built again only after a command changed (a simulator
+        asks every tick; the commands change at the control rate)."""
+        v = self._cmd_view
+        if v is None:
+            v = self._cmd_view = self.commands()
+            v.flags.writeable = False
+        return v
+
     def wait_raw_commands(self, count: int, timeout_s: float) -> bool:
         """Block (select on the bus fd) until raw_command_count >= count or timeout_s passes (wall clock).
 
         Frames read here are dispatched as in poll(); their commands take effect at the next poll(now).
         """
+        if self.raw_command_count >= count:  # already read (the caller's read() while it waited)
+            return True
         deadline = time.monotonic() + max(0.0, timeout_s)
         while True:
             self._read()

@@ -56,6 +56,11 @@ BARO_BITS = (
 )
 
 
+def _floats(x) -> list[float]:
+    """A float64 vector's values as Python floats (ndarray.tolist: no per-element float() call)."""
+    return x.tolist() if isinstance(x, np.ndarray) and x.dtype == np.float64 else [float(v) for v in x]
+
+
 def _i16(x: float) -> int:
     return int(max(-32768, min(32767, round(x))))
 
@@ -75,33 +80,28 @@ def hil_sensor_args(
     Units: m/s^2, rad/s, gauss, abs_pressure hPa, pressure_alt m (water: -depth from the pressure; air: the
     ISA altitude AMSL of the pressure), degC.
     """
+    baro_fresh = pressure is not None and pressure_fresh
+    return _hil_sensor_args(t_us, imu, pressure_fields(pressure, pspec), baro_fresh)
+
+
+def pressure_fields(pressure: PressureSample | None, pspec: PressureSpec) -> tuple[float, float, float]:
+    """HIL_SENSOR's (abs_pressure hPa, pressure_alt m, temperature degC) of a pressure sample (0s: None)."""
+    if pressure is None:
+        return 0.0, 0.0, 0.0
+    p = pressure.abs_pressure_pa
+    return p / 100.0, pspec.altitude_from(p), pressure.temperature_c
+
+
+def _hil_sensor_args(t_us: int, imu: ImuSample, pfields: tuple, baro_fresh: bool) -> tuple:
+    """hil_sensor_args with the pressure fields given (pressure_fields) and the baro bits' condition."""
     bits = (IMU_BITS if imu.fresh else 0) | (MAG_BITS if imu.mag_fresh else 0)
-    p_hpa = alt = temp = 0.0
-    if pressure is not None:
-        p_hpa = pressure.abs_pressure_pa / 100.0
-        alt = pspec.altitude_from(pressure.abs_pressure_pa)
-        temp = pressure.temperature_c
-        if pressure_fresh:
-            bits |= BARO_BITS
-    a, w, m = imu.accel, imu.gyro, imu.mag
-    return (
-        int(t_us),
-        float(a[0]),
-        float(a[1]),
-        float(a[2]),
-        float(w[0]),
-        float(w[1]),
-        float(w[2]),
-        float(m[0]),
-        float(m[1]),
-        float(m[2]),
-        p_hpa,
-        0.0,
-        alt,
-        temp,
-        bits,
-        0,
-    )
+    if baro_fresh:
+        bits |= BARO_BITS
+    ax, ay, az = _floats(imu.accel)
+    wx, wy, wz = _floats(imu.gyro)
+    mx, my, mz = _floats(imu.mag)
+    p_hpa, alt, temp = pfields
+    return (int(t_us), ax, ay, az, wx, wy, wz, mx, my, mz, p_hpa, 0.0, alt, temp, bits, 0)
 
 
 def hil_sensor_msg(
@@ -211,15 +211,15 @@ def hil_state_quaternion_args(truth: Truth, origin: GeoOrigin, g: float = G_STAN
     specific force mG (body FRD)."""
     n, e, d = (float(x) for x in truth.p_ned)
     lat, lon, alt = origin.to_geodetic(n, e, d)
-    v = truth.v_ned
-    f_mg = truth.specific_force_body / g * 1000.0
-    w = truth.nu[3:6]
+    v = _floats(truth.v_ned)
+    fx, fy, fz = _floats(truth.specific_force_body)  # mG below: the same float64 operations as numpy's
+    wx, wy, wz = _floats(truth.nu[3:6])
     return (
         round(truth.t_s * 1e6),
-        [float(x) for x in truth.q_wxyz],
-        float(w[0]),
-        float(w[1]),
-        float(w[2]),
+        _floats(truth.q_wxyz),
+        wx,
+        wy,
+        wz,
         round(lat * 1e7),
         round(lon * 1e7),
         round(alt * 1000.0),
@@ -228,9 +228,9 @@ def hil_state_quaternion_args(truth: Truth, origin: GeoOrigin, g: float = G_STAN
         _i16(v[2] * 100.0),
         0,
         0,
-        _i16(f_mg[0]),
-        _i16(f_mg[1]),
-        _i16(f_mg[2]),
+        _i16(fx / g * 1000.0),
+        _i16(fy / g * 1000.0),
+        _i16(fz / g * 1000.0),
     )
 
 
@@ -259,19 +259,22 @@ def validate_controls(msg, n: int) -> tuple[ActuatorControls | None, str]:
     (values within CONTROL_TOLERANCE beyond are clipped). The unused channels are not range-checked.
     """
     try:
-        raw = np.asarray(msg.controls, dtype=float)
+        vals = msg.controls
+        if type(vals) is not list or not all(type(x) is float for x in vals):
+            raw = np.asarray(vals, dtype=float)  # anything but the decoders' list of floats
+            vals = raw.tolist() if raw.ndim == 1 else None
         t = int(msg.time_usec)
         flags, mode = int(msg.flags), int(msg.mode)
     except (TypeError, ValueError, AttributeError):
         return None, "malformed"
     # plain-Python checks on 16 floats: a few us instead of numpy reductions' ~20 us (50 Hz in lockstep)
-    vals = raw.tolist() if raw.ndim == 1 else None
     if vals is None or len(vals) != MAX_CONTROLS or not all(map(math.isfinite, vals)):
         return None, "non-finite"
     limit = 1.0 + CONTROL_TOLERANCE
-    if any(abs(x) > limit for x in vals[:n]):
+    head = vals[:n]
+    if any(abs(x) > limit for x in head):
         return None, "out-of-range"
-    c = np.minimum(np.maximum(raw[:n], -1.0), 1.0)  # = np.clip for finite values
+    c = np.minimum(np.maximum(np.array(head), -1.0), 1.0)  # = np.clip for finite values
     return ActuatorControls(t, c, flags, mode), ""
 
 
@@ -313,6 +316,7 @@ class HilServer:
         self._server = open_server(endpoint)
         self._codec = MavCodec(system_id, component_id)
         self._last_pressure: PressureSample | None = None
+        self._pfields: tuple = (None, None, ())  # (pressure sample, spec, their HIL_SENSOR fields)
         self.last_controls: ActuatorControls | None = None
         self.rejections: dict[str, int] = {}
         self._counters = HilCounters()
@@ -409,9 +413,13 @@ class HilServer:
         return self._send(msgs, hold)
 
     def _sensor_args(self, frame: SensorFrame) -> tuple:
-        return hil_sensor_args(
-            frame.t_us, frame.imu, self._last_pressure, frame.pressure is not None, self.pressure_spec
-        )
+        """hil_sensor_args of the frame; the pressure fields computed once per pressure sample (the IMU
+        ticks between two samples repeat the last one)."""
+        p, spec = self._last_pressure, self.pressure_spec
+        if self._pfields[0] is not p or self._pfields[1] is not spec:
+            self._pfields = (p, spec, pressure_fields(p, spec))
+        fresh = p is not None and frame.pressure is not None
+        return _hil_sensor_args(frame.t_us, frame.imu, self._pfields[2], fresh)
 
     def flush(self) -> bool:
         """Send what ``hold`` queued (end of a run). Returns False when nothing was sent."""

@@ -64,6 +64,8 @@ class PlantLike(Protocol):
 #: wait (for the autopilot's answer and its RawCommand: polling, TCP in, MAVLink parse), can (ESC bank:
 #: RawCommand decode, esc.Status out), step (commands, physics, telemetry)
 LOCKSTEP_STAGES = ("sense", "send", "wait", "can", "step")
+#: the stages are timed on one lockstep period (lockstep_every ticks) in every STAGE_SAMPLE_PERIODS
+STAGE_SAMPLE_PERIODS = 4
 
 
 # --------------------------------------------------------------------------------------------- core
@@ -236,25 +238,26 @@ def esc_telemetry(
     pm: PowerModel,
     f_max_n: np.ndarray | None = None,
 ) -> list[tuple[float, float, float, float, float]]:
-    """Per thruster (rpm, voltage V, current A, temperature K, power_pct 0..100) from forces and states."""
-    f = np.nan_to_num(np.abs(np.asarray(forces_n, dtype=float)))
+    """Per thruster (rpm, voltage V, current A, temperature K, power_pct 0..100) from forces and states.
+
+    Non-finite forces and states count as their np.nan_to_num values (NaN 0, inf the largest float)."""
+    f = np.abs(np.asarray(forces_n, dtype=float))
+    if not np.isfinite(f).all():  # the rare case only: nan_to_num costs more than the rest together
+        f = np.nan_to_num(f)
     fmax = np.full(f.shape, pm.f_max_n) if f_max_n is None else np.maximum(np.asarray(f_max_n, float), 1e-6)
     p = pm.p_max_w * np.minimum(f / fmax, 1.5) ** 1.5
     i = p / pm.v_nominal
     v = max(0.0, pm.v_nominal - pm.r_internal_ohm * float(i.sum()))
     i = p / max(v, 1.0)
-    s = np.clip(np.nan_to_num(np.asarray(states, dtype=float)), -1.0, 1.0)
-    pct = np.clip(np.abs(np.asarray(commands, dtype=float)) * 100.0, 0.0, 100.0)
-    return [
-        (
-            float(pm.rpm_max * s[k]),
-            v,
-            float(i[k]),
-            pm.water_temp_k + pm.k_per_amp * float(i[k]),
-            float(pct[k]),
-        )
-        for k in range(len(f))
-    ]
+    s = np.asarray(states, dtype=float)
+    if not np.isfinite(s).all():
+        s = np.nan_to_num(s)
+    s = np.minimum(np.maximum(s, -1.0), 1.0)  # = np.clip(s, -1, 1) for these (no NaN left)
+    # = np.clip(|c| * 100, 0, 100) (NaN stays NaN in both)
+    pct = np.minimum(np.maximum(np.abs(np.asarray(commands, dtype=float)) * 100.0, 0.0), 100.0)
+    rpm, amps = (pm.rpm_max * s).tolist(), i.tolist()  # the same float64 products, as Python floats
+    w, kpa = pm.water_temp_k, pm.k_per_amp
+    return [(r, v, a, w + kpa * a, q) for r, a, q in zip(rpm, amps, pct.tolist())]
 
 
 # --------------------------------------------------------------------------------------------- loop
@@ -331,6 +334,8 @@ class SimulatorLoop:
         # ESC telemetry is computed only for the steps after which a Status can be due (sim time grid of
         # the bank's Status period; lockstep only, where the bank's clock is sim time)
         self._telem_period = float(getattr(esc, "status_period_s", 0.0) or 0.0)
+        # the bank's cached read-only command array if it has one (EscBank.commands_view)
+        self._esc_commands = getattr(esc, "commands_view", None) or getattr(esc, "commands", None)
         self._telem_next = 0.0
         self._stop = False
         self._raw_seen = 0
@@ -338,6 +343,7 @@ class SimulatorLoop:
         self._status_wall = time.monotonic()
         self._status_sim = 0.0
         self._status_next_sim = status_every_s
+        self._stage_ticks = [0, 0, 0]  # lockstep ticks run, those whose stages were timed, timed waits
 
     def stop(self) -> None:
         """Ask the loop to finish after the current step (safe from a signal handler)."""
@@ -435,19 +441,20 @@ class SimulatorLoop:
     def _apply_and_step(self, now: float) -> None:
         for node in self.nodes:
             node.poll(now)
-        can = self.esc.commands() if self.esc is not None else None
-        self.core.set_commands(self.mux.select(can, now))
-        self.core.advance()
+        core = self.core
+        can = self._esc_commands() if self.esc is not None else None
+        core.set_commands(self.mux.select(can, now))
+        core.advance()
         self.counters.steps += 1
-        if not self.core.state_ok():  # never hand NaN on; the plant is broken, say so loudly
+        if not core.state_ok():  # never hand NaN on; the plant is broken, say so loudly
             self.counters.state_resets += 1
-            self.core.plant.reset()
+            core.plant.reset()
         if self.esc is not None:
             if not self.lockstep or self._telem_period <= 0:
                 self._telemetry()
-            elif self.core.t_s + 1e-9 >= self._telem_next:
+            elif core.t_s + 1e-9 >= self._telem_next:
                 self._telemetry()
-                while self._telem_next <= self.core.t_s + 1e-9:
+                while self._telem_next <= core.t_s + 1e-9:
                     self._telem_next += self._telem_period
 
     def _telemetry(self) -> None:
@@ -509,6 +516,8 @@ class SimulatorLoop:
         return " ".join(parts)
 
     def _status(self, force: bool = False) -> None:
+        if self.lockstep and not force and self.core.t_s < self._status_next_sim - 1e-9:
+            return  # not due (lockstep: sim time), as below without reading the clock
         now = time.monotonic()
         wall = now - self._status_wall
         due = (
@@ -569,7 +578,13 @@ class SimulatorLoop:
         }
         if self.lockstep and sim > 0:  # where the CPU time went, ms per simulated s
             stages = getattr(self, "lockstep_stages_s", {})
-            out["stages_ms_per_sim_s"] = {k: v * 1e3 / sim for k, v in stages.items()}
+            ticks, timed, timed_waits = self._stage_ticks
+            scale = ticks / timed if timed else 0.0  # the sampled periods stand for all of them
+            c = getattr(self, "_clock_probe_s", 0.0) / timed if timed else 0.0  # one read per interval
+            n = {k: timed_waits if k == "wait" else timed for k in stages}
+            out["stages_ms_per_sim_s"] = {
+                k: max(0.0, v - c * n[k]) * scale * 1e3 / sim for k, v in stages.items()
+            }
         if not self.lockstep:
             out["timing_warmup_s"] = self.timing_warmup_s
             out["step_lateness_ms"] = self.step_timing.summary()
@@ -579,9 +594,15 @@ class SimulatorLoop:
     def _send(self, frame: SensorFrame, truth: Truth, truth_due: bool, hold: bool = False) -> None:
         if self.hil is not None:
             tq = truth if truth_due else None
+            if self.lockstep:  # no latency figures in lockstep: no clock read
+                if hold:
+                    self.hil.send_frame(frame, tq, hold=True)
+                else:
+                    self.hil.send_frame(frame, tq)
+                return
             t_send = time.monotonic()  # the latency clock starts as the bytes go out
             ok = self.hil.send_frame(frame, tq, hold=True) if hold else self.hil.send_frame(frame, tq)
-            if ok and not self.lockstep and frame.imu is not None and self._timing_on():
+            if ok and frame.imu is not None and self._timing_on():
                 self.latency.sent(frame.t_us, t_send)
 
     def _run_realtime(self, end_us: int | None) -> None:
@@ -646,9 +667,18 @@ class SimulatorLoop:
     def _run_lockstep(self, end_us: int | None) -> None:
         core = self.core
         every = self.lockstep_every
-        pc = time.thread_time  # CPU s: what each stage costs, also on a loaded machine
-        st = self.lockstep_stages_s = dict.fromkeys(LOCKSTEP_STAGES, 0.0)  # CPU s per stage (hil bench)
+        # CPU s per stage (hil bench), read on the lockstep periods of a sample grid only: the thread CPU
+        # clock is a system call (~0.5 us), five per tick would cost more than some of the stages. What a
+        # clock read costs is taken off each interval (else the sampled periods, scaled up, overstate it)
+        st = self.lockstep_stages_s = dict.fromkeys(LOCKSTEP_STAGES, 0.0)
+        self._clock_probe_s = 0.0  # sum over the timed ticks of one clock read's cost, read in place
+        window = STAGE_SAMPLE_PERIODS * every  # ticks: the first lockstep period of each window is timed
+        esc_tick = getattr(self.esc, "tick", None) or getattr(self.esc, "poll", None)
         while not self._stop and (end_us is None or core.t_us < end_us):
+            timed = (core.t_us // core.period_us) % window < every
+            pc = time.thread_time if timed else float  # float() is 0.0: no clock read
+            self._stage_ticks[0] += 1
+            self._stage_ticks[1] += timed
             t0 = pc()
             frame, truth, truth_due = core.sense()
             self._sync_faults()
@@ -658,22 +688,28 @@ class SimulatorLoop:
             # ticks nobody waits for go out with the next waited one: one send per lockstep period
             self._send(frame, truth, truth_due, hold=not waits)
             t2 = pc()
-            st["sense"] += t1 - t0
-            st["send"] += t2 - t1
+            if timed:
+                st["sense"] += t1 - t0
+                st["send"] += t2 - t1
             answer = None
             if self.hil is not None and not waits:
                 # no wait: the answer (if any) is read and skipped at the next waited step
                 now = core.t_s
                 if self.esc is not None:
-                    self.esc.poll(now)
+                    # the command timeout and the due esc.Status only: nothing the autopilot sends between
+                    # two waited steps must be read at once (it is read at the next one)
+                    esc_tick(now)
                     self.mux.can_count(self.esc.raw_command_count, now)
                 if core.t_us % 100_000 == 0:  # the command port, ten times per sim second
                     self._poll_control()
                 t3 = pc()
                 self._apply_and_step(now)
                 self._status()
-                st["can"] += t3 - t2
-                st["step"] += pc() - t3
+                if timed:
+                    st["can"] += t3 - t2
+                    t4 = pc()
+                    st["step"] += t4 - t3
+                    self._clock_probe_s += pc() - t4
                 continue
             if self.hil is not None:
                 answer = self._wait_answer(frame)
@@ -696,6 +732,10 @@ class SimulatorLoop:
             t4 = pc()
             self._apply_and_step(now)
             self._status()
-            st["wait"] += t3 - t2
-            st["can"] += t4 - t3
-            st["step"] += pc() - t4
+            if timed:
+                self._stage_ticks[2] += 1
+                st["wait"] += t3 - t2
+                st["can"] += t4 - t3
+                t5 = pc()
+                st["step"] += t5 - t4
+                self._clock_probe_s += pc() - t5
