@@ -204,6 +204,8 @@ class AutopilotApp:
         self._last_status = time.monotonic()
         self._last_live_stats = -math.inf
         self.hil_bad_values = 0
+        # lockstep: has the CAN socket been read for the HIL batch being handled (None: not in a batch)
+        self._can_read_in_batch: bool | None = None
 
     # -- parameters --------------------------------------------------------------------------------
     def _register_params(self) -> None:
@@ -353,7 +355,13 @@ class AutopilotApp:
             # _run_lockstep) and is blocked until we answer, so this read sees exactly the frames of the steps
             # before; read on the wall clock (_service) the frames would land at a step, and with an arrival
             # stamp, that depend on the machine's timing.
-            self.can_port.poll(t, max_frames=LOCKSTEP_CAN_MAX_FRAMES)
+            # One batch of HIL messages (one hil.poll()) was sent after every CAN frame of its steps (the
+            # simulator holds the unwaited steps' sensors for the waited one), so the socket is read at the
+            # batch's first HIL_SENSOR only; the later ones dispatch what is queued and run the tickers.
+            read_wire = not self._can_read_in_batch
+            if self._can_read_in_batch is not None:
+                self._can_read_in_batch = True
+            self.can_port.poll(t, max_frames=LOCKSTEP_CAN_MAX_FRAMES, read_wire=read_wire)
         bits = int(msg.fields_updated)
         if bits & (HIL_SENSOR_ACCEL_BITS | HIL_SENSOR_GYRO_BITS):
             mag = [msg.xmag, msg.ymag, msg.zmag] if bits & HIL_SENSOR_MAG_BITS else None
@@ -701,8 +709,10 @@ class AutopilotApp:
                 select.select(fds, [], [], timeout)
             except (OSError, ValueError):
                 time.sleep(0.001)
+            self._can_read_in_batch = False
             for msg in self.hil.poll():
                 self._on_hil(msg)
+            self._can_read_in_batch = None
             now = time.monotonic()
             if not self.config.lockstep and now >= next_tick:
                 scheduled = next_tick

@@ -19,6 +19,7 @@ from bridge.mavlink import Endpoint, MavCodec, mavlink2, parse_endpoint
 
 # Messages the autopilot may use for estimation. HIL_STATE_QUATERNION is deliberately not among them.
 # NAMED_VALUE_INT carries the leak probe ("LEAK" 0/1), see autopilot.failsafe.
+RECV_SIZE = 65536  # bytes per recv() of the HIL link
 SENSOR_MESSAGES = frozenset({"HIL_SENSOR", "ODOMETRY", "HIL_GPS", "SCALED_PRESSURE", "NAMED_VALUE_INT"})
 
 
@@ -100,7 +101,7 @@ class HilClient:
         out = []
         while True:
             try:
-                data = self.sock.recv(65536)
+                data = self.sock.recv(RECV_SIZE)
             except BlockingIOError:
                 break
             except OSError as exc:
@@ -112,8 +113,8 @@ class HilClient:
                 self.close()
                 break
             out.extend(self._parse(data))
-            if self.endpoint.kind == "udp":
-                continue
+            if self.endpoint.kind != "udp" and len(data) < RECV_SIZE:
+                break  # a short TCP read emptied the buffer: no second recv just to be told so
         return out
 
     def _parse(self, data: bytes) -> list:
@@ -148,12 +149,18 @@ class HilClient:
             return
         try:
             if self.endpoint.kind == "tcp":
-                # a lockstep answer must not be dropped: block (briefly) while the TCP buffer is full
-                self.sock.setblocking(True)
+                # a lockstep answer must not be dropped: what the (non-blocking) send leaves, with the TCP
+                # buffer full, is sent blocking (briefly); the usual whole send costs one system call
                 try:
-                    self.sock.sendall(buf)
-                finally:
-                    self.sock.setblocking(False)
+                    sent = self.sock.send(buf)
+                except BlockingIOError:
+                    sent = 0
+                if sent < len(buf):
+                    self.sock.setblocking(True)
+                    try:
+                        self.sock.sendall(buf[sent:])
+                    finally:
+                        self.sock.setblocking(False)
             else:
                 self.sock.send(buf)
             self.counters.sent += 1

@@ -260,6 +260,8 @@ class DroneCanPort:
         self.node = dronecan.node.Node(self.driver, node_id=node_id, node_info=self.node_info, mode=self.mode)
         self.decoder = TransferDecoder(dest_ids={node_id} if node_id else set())
         self._handlers: dict[tuple[int, int], list[Handler]] = {}
+        #: per key: some handler is eager (a PendingTransfer of that key is decoded before dispatch)
+        self._eager_of_lazy: dict[tuple[int, int], bool] = {}
         self._tickers: list[Callable[[float], None]] = []
         self._status_period = node_status_period_s
         self._t0: float | None = None
@@ -287,6 +289,7 @@ class DroneCanPort:
         elif not lazy:
             self.decoder.lazy.discard(key)
         handlers.append(_Lazy(handler) if lazy else handler)
+        self._eager_of_lazy[key] = not all(isinstance(h, _Lazy) for h in handlers)
 
     def add_ticker(self, fn: Callable[[float], None]) -> None:
         """Call fn(now) at the end of every poll (periodic work of the port's users, e.g. requests)."""
@@ -295,20 +298,29 @@ class DroneCanPort:
     def uptime(self, now: float) -> float:
         return 0.0 if self._t0 is None else now - self._t0
 
-    def poll(self, now: float, deadline: float | None = None, max_frames: int | None = None) -> int:
+    def poll(
+        self, now: float, deadline: float | None = None, max_frames: int | None = None, read_wire: bool = True
+    ) -> int:
         """Read every pending frame, dispatch decoded transfers, publish NodeStatus if due; returns frames.
 
         deadline (time.monotonic() s): stop reading there, the rest waits for the next poll (a flooded bus
         then costs the caller a bounded time; the excess overflows the socket buffer, as on a real bus).
         max_frames: read at most this many frames, the rest waits for the next poll: the bound of a caller
         whose polls must not depend on the wall clock (lockstep), where a deadline would make what it
-        sees depend on how fast this machine is at the moment."""
+        sees depend on how fast this machine is at the moment.
+        read_wire False: take only the frames already queued for this port (read from the transport by an
+        earlier poll, or sent by other local drivers), no socket read: the polls of a caller that knows
+        nothing new can have reached the wire since its last poll (lockstep: the later HIL_SENSORs of one
+        batch) then cost no system call; NodeStatus and the tickers run as in any poll."""
         self.now = now
         if self._t0 is None:
             self._t0 = now
             self._next_status = now
         n = 0
-        recv = self.driver.receive
+        recv = self.driver.receive if read_wire else self._queued
+        handlers_of = self._handlers
+        eager = self._eager_of_lazy
+        feed = self.decoder.feed
         while max_frames is None or n < max_frames:
             raw = recv(0)
             if raw is None:
@@ -316,15 +328,15 @@ class DroneCanPort:
             n += 1
             if deadline is not None and n % 16 == 0 and time.monotonic() >= deadline:
                 break
-            tr = self.decoder.feed(raw)
+            tr = feed(raw)
             if tr is None:
                 continue
             key = (SRV if tr.service_not_message else MSG, tr.data_type_id)
-            if isinstance(tr, PendingTransfer) and not all(isinstance(h, _Lazy) for h in self._handlers[key]):
+            if eager.get(key) and isinstance(tr, PendingTransfer):
                 tr = tr.decode()  # an eager handler was added after a lazy one
                 if tr is None:
                     continue
-            for h in self._handlers.get(key, ()):
+            for h in handlers_of.get(key, ()):
                 try:
                     h(tr, now)
                 except Exception:
@@ -344,6 +356,15 @@ class DroneCanPort:
         for fn in self._tickers:
             fn(now)
         return n
+
+    def _queued(self, _timeout: float = 0.0) -> CANFrame | None:
+        """The next frame already queued for this port's driver (no transport read), or None."""
+        q = self.driver.queue
+        if not q:
+            return None
+        frame = q.popleft()
+        self.driver._rx_hook(frame)
+        return frame
 
     def broadcast(self, msg: object, priority: int | None = None) -> None:
         """Broadcast a DSDL message from this node (needs a node id)."""
@@ -528,12 +549,17 @@ class EscStatusListener:
         self._last_now = now
         if not self._pending:
             return
-        due = sorted(
-            (self._next_decode.get(nid, -math.inf), nid)
-            for nid in self._pending
-            if now >= self._next_decode.get(nid, -math.inf)
-        )
-        for _t, nid in due[: self.max_decodes_per_poll]:
+        nd = self._next_decode
+        due = []
+        for nid in self._pending:
+            t_due = nd.get(nid, -math.inf)
+            if now >= t_due:
+                due.append((t_due, nid))
+        if not due:
+            return
+        if len(due) > 1:  # oldest-due first (node id breaks ties); one decode per poll needs only the first
+            due = [min(due)] if self.max_decodes_per_poll == 1 else sorted(due)[: self.max_decodes_per_poll]
+        for _t, nid in due:
             p, t_arrival = self._pending.pop(nid)
             nxt = self._next_decode.get(nid, -math.inf) + self.decode_period_s
             self._next_decode[nid] = nxt if nxt > now else now + self.decode_period_s  # no catch-up burst
