@@ -206,6 +206,7 @@ class AutopilotApp:
         self.hil_bad_values = 0
         # lockstep: has the CAN socket been read for the HIL batch being handled (None: not in a batch)
         self._can_read_in_batch: bool | None = None
+        self._home_ned: tuple | None = None  # ((home lat, lon, alt, origin), its NED) for _home_distance
 
     # -- parameters --------------------------------------------------------------------------------
     def _register_params(self) -> None:
@@ -358,10 +359,12 @@ class AutopilotApp:
             # One batch of HIL messages (one hil.poll()) was sent after every CAN frame of its steps (the
             # simulator holds the unwaited steps' sensors for the waited one), so the socket is read at the
             # batch's first HIL_SENSOR only; the later ones dispatch what is queued and run the tickers.
-            read_wire = not self._can_read_in_batch
-            if self._can_read_in_batch is not None:
+            if self._can_read_in_batch is None:  # not in a batch (a caller of _on_hil): as any poll
+                wire = "drain"
+            else:
+                wire = "none" if self._can_read_in_batch else "once"
                 self._can_read_in_batch = True
-            self.can_port.poll(t, max_frames=LOCKSTEP_CAN_MAX_FRAMES, read_wire=read_wire)
+            self.can_port.poll(t, max_frames=LOCKSTEP_CAN_MAX_FRAMES, wire=wire)
         bits = int(msg.fields_updated)
         if bits & (HIL_SENSOR_ACCEL_BITS | HIL_SENSOR_GYRO_BITS):
             mag = [msg.xmag, msg.ymag, msg.zmag] if bits & HIL_SENSOR_MAG_BITS else None
@@ -406,31 +409,37 @@ class AutopilotApp:
             return None
         out = []
         last = self._last_step.commands if self._last_step is not None else None
+        n_last = 0 if last is None else len(last)
+        arrivals, seen_at = self._esc_arrivals, self._esc_seen
+        latest = self.esc_listener.latest  # EscStatusListener.get(i) is latest.get(i)
+        nodes = self.node_monitor.nodes if self.node_monitor is not None else {}
         for i, th in enumerate(self.vehicle.thrusters):
-            n = self._esc_arrivals.get(th.node_id, 0)
-            count, seen = self._esc_seen[i]
+            n = arrivals.get(th.node_id, 0)
+            count, seen = seen_at[i]
             if n != count:
-                self._esc_seen[i] = (n, t)
+                seen_at[i] = (n, t)
                 seen = t
-            st = self.esc_listener.get(th.esc_index)
-            node = self.node_monitor.nodes.get(th.node_id) if self.node_monitor is not None else None
-            out.append(
-                EscObservation(
-                    last_seen=seen,
-                    error_count=None if st is None else st.error_count,
-                    node_health=None if node is None else node.health,
-                    command=None if last is None or i >= len(last) else float(last[i]),
-                    rpm=None if st is None else float(st.rpm),
-                    rpm_t=None if st is None else st.t,
+            st = latest.get(th.esc_index)
+            node = nodes.get(th.node_id)
+            cmd = float(last[i]) if i < n_last else None
+            if st is None:
+                out.append(EscObservation(seen, None, None if node is None else node.health, cmd))
+            else:
+                out.append(
+                    EscObservation(
+                        seen, st.error_count, None if node is None else node.health, cmd, float(st.rpm), st.t
+                    )
                 )
-            )
         return out
 
     def _home_distance(self, eta: np.ndarray) -> float | None:
         h = self.commander.home
-        if h is None or not np.all(np.isfinite(eta[:2])):
+        if h is None or not (math.isfinite(eta[0]) and math.isfinite(eta[1])):
             return None
-        n, e, _ = self.core.config.origin.to_ned(h.lat_deg, h.lon_deg, h.alt_m)
+        key = (h.lat_deg, h.lon_deg, h.alt_m, self.core.config.origin)
+        if self._home_ned is None or self._home_ned[0] != key:  # home or origin moved: convert once
+            self._home_ned = (key, self.core.config.origin.to_ned(h.lat_deg, h.lon_deg, h.alt_m))
+        n, e, _ = self._home_ned[1]
         return float(math.hypot(eta[0] - n, eta[1] - e))
 
     def announce_failsafe(self, t: float, texts: list[tuple[int, str]]) -> None:

@@ -156,7 +156,7 @@ def param_specs(params: FailsafeParams) -> list[tuple[ParamSpec, object, object]
     return out
 
 
-@dataclass
+@dataclass(slots=True)
 class EscObservation:
     """One ESC as the autopilot sees it on the CAN bus."""
 
@@ -168,7 +168,7 @@ class EscObservation:
     rpm_t: float | None = None  # its arrival time (any clock): a new value marks a fresh rpm sample
 
 
-@dataclass
+@dataclass(slots=True)
 class Observation:
     """What the loop observed at one control step. Times: `t` loop clock (s), `wall` monotonic (s)."""
 
@@ -427,31 +427,49 @@ class FailsafeMonitor:
         return d
 
     def _escs(self, obs: Observation, d: Decision, t: float, surface) -> None:
+        # runs every control step for every thruster: locals instead of attribute chains, and a trigger
+        # whose state does not change is not handed to _edge (what _edge would return then is 0)
         p = self.params
-        escs = list(obs.escs or [])[: self.n]
-        escs += [EscObservation()] * (self.n - len(escs))
+        n = self.n
+        escs = obs.escs or []
+        if len(escs) != n:
+            escs = list(escs)[:n]
+            escs += [EscObservation()] * (n - len(escs))
+        timeout, hold = p.esc_timeout_s, p.esc_error_hold_s
+        last_errors, error_since = self.esc_last_errors, self.esc_error_since
+        triggers = self.triggers
+        names = self._names
+        mask = [True] * n
         for i, esc in enumerate(escs):
-            silent = self._stale(esc.last_seen, t, p.esc_timeout_s)
-            if esc.error_count is not None:
-                prev = self.esc_last_errors[i]
-                if prev is not None and esc.error_count > prev:
-                    self.esc_error_since[i] = t
-                self.esc_last_errors[i] = esc.error_count
-            rising = t - self.esc_error_since[i] < p.esc_error_hold_s
-            bad_node = esc.node_health is not None and esc.node_health >= NODE_HEALTH_ERROR
-            lost = silent or rising or bad_node
-            why = "silent" if silent else "reporting errors"
-            e = self._edge(self._names[i][0], lost, t)
-            if e > 0:
-                d.texts.append((SEV_ERROR, f"Failsafe: ESC {i} lost ({why}), re-allocating"))
-            elif e < 0:
-                d.texts.append((SEV_INFO, f"Failsafe cleared: ESC {i} back, full allocation"))
-            dead = False if lost else self._thruster_dead(i, esc, t, d)
-            stuck = False if lost or dead else self._thruster_stuck(i, esc, t, d)
-            d.thrusters[i] = not (lost or dead or stuck)
-        if not d.thrusters.all() or any(
-            self.active(thr) or self.active(stuck) for _, thr, stuck in self._names
-        ):
+            seen = esc.last_seen
+            silent = seen is not None and t - seen > timeout
+            errors = esc.error_count
+            if errors is not None:
+                prev = last_errors[i]
+                if prev is not None and errors > prev:
+                    error_since[i] = t
+                last_errors[i] = errors
+            health = esc.node_health
+            lost = silent or t - error_since[i] < hold or (health is not None and health >= NODE_HEALTH_ERROR)
+            trig = triggers.get(names[i][0])
+            if trig is None or trig.active != lost:
+                e = self._edge(names[i][0], lost, t)
+                if e > 0:
+                    why = "silent" if silent else "reporting errors"
+                    d.texts.append((SEV_ERROR, f"Failsafe: ESC {i} lost ({why}), re-allocating"))
+                elif e < 0:
+                    d.texts.append((SEV_INFO, f"Failsafe cleared: ESC {i} back, full allocation"))
+            if lost or self._thruster_dead(i, esc, t, d) or self._thruster_stuck(i, esc, t, d):
+                mask[i] = False
+        d.thrusters = np.array(mask, dtype=bool)
+        bad = not all(mask)
+        if not bad:
+            for _, thr, stuck in names:
+                a, b = triggers.get(thr), triggers.get(stuck)
+                if (a is not None and a.active) or (b is not None and b.active):
+                    bad = True
+                    break
+        if bad:
             d.unhealthy |= S_MOTOR_OUTPUTS | S_PROPULSION
         ok = self._rank_ok(d.thrusters)
         e = self._edge("thrust_authority", not ok, t)
@@ -537,8 +555,11 @@ class FailsafeMonitor:
                 d.texts.append((SEV_INFO, f"Failsafe cleared: thruster {i} follows its command again"))
         else:
             self.thr_quiet_since[i] = math.nan
-        self._edge(self._names[i][2], self.thr_stuck[i], t)
-        return self.thr_stuck[i]
+        stuck = self.thr_stuck[i]
+        trig = self.triggers.get(self._names[i][2])
+        if trig is None or trig.active != stuck:
+            self._edge(self._names[i][2], stuck, t)
+        return stuck
 
     def _thruster_dead(self, i: int, esc: EscObservation, t: float, d: Decision) -> bool:
         """True while thruster i is masked for not turning (its ESC alive and commanded, rpm ~ 0)."""
@@ -578,8 +599,12 @@ class FailsafeMonitor:
             self.thr_bad_since[i] = self.thr_ok_since[i] = math.nan
         turning = not math.isnan(self.thr_ok_since[i]) and t - self.thr_ok_since[i] >= p.alive_after_s
         name = self._names[i][1]
-        was = self.active(name)
-        e = self._edge(name, self.thr_dead[i] or (was and not turning), t)
+        trig = self.triggers.get(name)
+        was = trig is not None and trig.active
+        cond = self.thr_dead[i] or (was and not turning)
+        if trig is not None and was == cond:
+            return self.thr_dead[i]  # no edge (what _edge would find)
+        e = self._edge(name, cond, t)
         if e > 0:
             d.texts.append(
                 (

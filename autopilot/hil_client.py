@@ -23,6 +23,10 @@ RECV_SIZE = 65536  # bytes per recv() of the HIL link
 SENSOR_MESSAGES = frozenset({"HIL_SENSOR", "ODOMETRY", "HIL_GPS", "SCALED_PRESSURE", "NAMED_VALUE_INT"})
 
 
+_TRUTH = "HIL_STATE_QUATERNION"
+_TRUTH_IDS = frozenset({mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
+
+
 class HilLinkError(RuntimeError):
     """The HIL link could not be opened (one line: what and how to fix)."""
 
@@ -120,7 +124,14 @@ class HilClient:
     def _parse(self, data: bytes) -> list:
         msgs = []
         before = self.codec.counters.bad_bytes
-        for msg in self.codec.decode(data):
+        # fields-only messages (bridge.mavlink_fast.LiteMessage); truth frames CRC-checked and counted only
+        decoded, skipped = self.codec.decode_lite(data, _TRUTH_IDS)
+        c = self.counters
+        for _msgid, k in skipped.items():
+            c.messages += k
+            c.by_type[_TRUTH] = c.by_type.get(_TRUTH, 0) + k
+            c.truth_dropped += k
+        for msg in decoded:
             kind = msg.get_type()
             self.counters.messages += 1
             self.counters.by_type[kind] = self.counters.by_type.get(kind, 0) + 1

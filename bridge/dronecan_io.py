@@ -117,15 +117,29 @@ class TransferDecoder:
             c["bad_frames"] += 1
             return None
         try:
+            # dronecan's TransferManager.receive_frame, inlined on its own dicts (same keys, same rules): the
+            # tail byte's start bit restarts a transfer, its end bit completes one
             frame = transport.Frame(raw.id, raw.data, raw.ts_monotonic, raw.ts_real, raw.canfd)
-            if not frame.start_of_transfer and frame.transfer_key not in self._tm.active_transfers:
-                c["bad_frames"] += 1  # continuation of a transfer we never saw start
-                return None
-            frames = self._tm.receive_frame(frame)
-            if not frames:
-                if len(self._tm.active_transfers) > MAX_ACTIVE_TRANSFERS:
-                    self._tm.active_transfers.clear()
-                    self._tm.active_transfer_timestamps.clear()
+            tail = frame.bytes[-1]
+            key = (frame.message_id, tail & 0x1F)
+            tm = self._tm
+            active = tm.active_transfers
+            if tail & 0x80:
+                active[key] = parts = [frame]
+            else:
+                parts = active.get(key)
+                if parts is None:
+                    c["bad_frames"] += 1  # continuation of a transfer we never saw start
+                    return None
+                parts.append(frame)
+            if tail & 0x40:
+                frames = active.pop(key)
+                tm.active_transfer_timestamps.pop(key, None)
+            else:
+                tm.active_transfer_timestamps[key] = time.monotonic()
+                if len(active) > MAX_ACTIVE_TRANSFERS:
+                    active.clear()
+                    tm.active_transfer_timestamps.clear()
                 return None
             if (kind, type_id) in self.lazy:
                 return PendingTransfer(self, frames, kind, type_id, _src)
@@ -299,7 +313,7 @@ class DroneCanPort:
         return 0.0 if self._t0 is None else now - self._t0
 
     def poll(
-        self, now: float, deadline: float | None = None, max_frames: int | None = None, read_wire: bool = True
+        self, now: float, deadline: float | None = None, max_frames: int | None = None, wire: str = "drain"
     ) -> int:
         """Read every pending frame, dispatch decoded transfers, publish NodeStatus if due; returns frames.
 
@@ -308,16 +322,26 @@ class DroneCanPort:
         max_frames: read at most this many frames, the rest waits for the next poll: the bound of a caller
         whose polls must not depend on the wall clock (lockstep), where a deadline would make what it
         sees depend on how fast this machine is at the moment.
-        read_wire False: take only the frames already queued for this port (read from the transport by an
-        earlier poll, or sent by other local drivers), no socket read: the polls of a caller that knows
-        nothing new can have reached the wire since its last poll (lockstep: the later HIL_SENSORs of one
-        batch) then cost no system call; NodeStatus and the tickers run as in any poll."""
+        wire: how the transport is read. "drain": until it is empty (frames arriving during the poll are
+        taken too). "once": everything it holds now, in one read, then the queue (no last read just to find
+        it empty). "none": no read, only the frames already queued for this port (moved off the transport by
+        an earlier poll, or sent by other local drivers): for the polls of a caller that knows nothing new
+        can have reached the wire since its last one (lockstep: the later HIL_SENSORs of one batch).
+        NodeStatus and the tickers run as in any poll."""
         self.now = now
         if self._t0 is None:
             self._t0 = now
             self._next_status = now
         n = 0
-        recv = self.driver.receive if read_wire else self._queued
+        if wire == "drain":
+            recv = self.driver.receive
+        elif wire == "once":
+            self.driver.bus.pump()
+            recv = self._queued
+        elif wire == "none":
+            recv = self._queued
+        else:
+            raise ValueError(f"wire must be 'drain', 'once' or 'none', got {wire!r}")
         handlers_of = self._handlers
         eager = self._eager_of_lazy
         feed = self.decoder.feed
@@ -532,6 +556,7 @@ class EscStatusListener:
         self._pending: dict[int, tuple[PendingTransfer, float]] = {}  # source node -> newest undecoded
         self._next_decode: dict[int, float] = {}  # source node -> earliest caller time of its next decode
         self._last_now = -math.inf  # the caller's clock at the last decode pass (a step back resets)
+        self._earliest_due = math.inf  # min of _next_decode over _pending: no decode pass is due before it
         if self.decode_period_s > 0:
             self.port.subscribe(ESC_STATUS, self._on_pending, lazy=True)
             self.port.add_ticker(self._decode_due)
@@ -540,14 +565,18 @@ class EscStatusListener:
 
     def _on_pending(self, p: PendingTransfer, now: float) -> None:
         self.count += 1
-        self._pending[p.source_node_id] = (p, now)
+        nid = p.source_node_id
+        if nid not in self._pending:
+            self._earliest_due = min(self._earliest_due, self._next_decode.get(nid, -math.inf))
+        self._pending[nid] = (p, now)
 
     def _decode_due(self, now: float) -> None:
         """Port ticker: decode the due pending Status messages, oldest-due first, a few per poll."""
         if now < self._last_now:  # the caller's clock restarted (a new lockstep run): restart the schedule
             self._next_decode.clear()
+            self._earliest_due = -math.inf
         self._last_now = now
-        if not self._pending:
+        if not self._pending or now < self._earliest_due:  # nothing pending is due yet
             return
         nd = self._next_decode
         due = []
@@ -566,6 +595,7 @@ class EscStatusListener:
             tr = p.decode(decode_esc_status_frames)  # dronecan's values, ~50x faster (esc_status_fast)
             if tr is not None:
                 self._store(tr, t_arrival)
+        self._earliest_due = min((nd.get(nid, -math.inf) for nid in self._pending), default=math.inf)
 
     def _on_status(self, tr: transport.Transfer, now: float) -> None:
         self.count += 1

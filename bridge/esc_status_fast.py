@@ -82,6 +82,17 @@ def float_from_f16(h: int) -> float:
     return _F32.unpack(_U32.pack(u | ((h & 0x8000) << 16)))[0]
 
 
+_F16_FLOATS: list[float | None] = [None] * 0x10000  # float_from_f16 per bit pattern, filled as met
+
+
+def _f16_float(h: int) -> float:
+    """float_from_f16(h), memoised per bit pattern (an ESC repeats its voltage and temperature patterns)."""
+    v = _F16_FLOATS[h]
+    if v is None:
+        v = _F16_FLOATS[h] = float_from_f16(h)
+    return v
+
+
 def _le16(v: int) -> int:
     return ((v & 0xFF) << 8) | (v >> 8)
 
@@ -178,9 +189,9 @@ def decode_esc_status_frames(frames) -> EscStatusTransfer:
     rb = (acc >> 12) & 0x3FFFF  # as sent: low byte, next byte, top 2 bits
     r = ((rb & 0x3) << 16) | (((rb >> 2) & 0xFF) << 8) | (rb >> 10)
     rpm = r - (1 << 18) if r & 0x20000 else r
-    temp = float_from_f16(_le16((acc >> 30) & 0xFFFF))
-    cur = float_from_f16(_le16((acc >> 46) & 0xFFFF))
-    volt = float_from_f16(_le16((acc >> 62) & 0xFFFF))
+    temp = _f16_float(_le16((acc >> 30) & 0xFFFF))
+    cur = _f16_float(_le16((acc >> 46) & 0xFFFF))
+    volt = _f16_float(_le16((acc >> 62) & 0xFFFF))
     ec = _le32((acc >> 78) & 0xFFFFFFFF)
     return EscStatusTransfer(frames, EscStatusPayload(ec, volt, cur, temp, rpm, pct, idx))
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bridge.mavlink_fast import FastEncoder, split_fast
+from bridge.mavlink_fast import FastEncoder, split_fast, split_lite
 
 __all__ = [
     "Endpoint",
@@ -104,6 +104,19 @@ class MavCodec:
         if FastEncoder.supports(cls):
             return self._fast.encode(cls, args)
         return self.encode(cls(*args))
+
+    def decode_lite(self, data: bytes, skip: frozenset[int] = frozenset()) -> tuple[list, dict[int, int]]:
+        """``decode`` for a consumer that only reads fields: the whole leading frames of the fast types come
+        as bridge.mavlink_fast.LiteMessages (ids in ``skip`` checked and counted, not decoded: returned as
+        {msgid: count}); the rest goes through ``decode`` (pymavlink messages, junk counted as there)."""
+        data = bytes(data)
+        if self._rx.buf_len() != 0:  # pymavlink holds a partial frame: the bytes continue it
+            return self.decode(data), {}
+        fast, skipped, used = split_lite(data, skip)
+        self.counters.messages += len(fast) + sum(skipped.values())
+        if used < len(data):
+            fast.extend(self.decode(data[used:]))
+        return fast, skipped
 
     def decode(self, data: bytes) -> list[mavlink2.MAVLink_message]:
         """Feed bytes; return the complete, CRC-valid messages of known ids. Junk is counted, never raised."""

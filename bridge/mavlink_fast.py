@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-__all__ = ["FAST_TYPES", "FastEncoder", "split_fast"]
+__all__ = ["FAST_TYPES", "FastEncoder", "LiteMessage", "split_fast", "split_lite"]
 
 _MAGIC_V2 = 0xFD
 _HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid lo16, hi8
@@ -194,3 +194,109 @@ def split_fast(data: bytes) -> tuple[list, int]:
         out.append(m)
         i = end
     return out, i
+
+
+# --------------------------------------------------------------------------------------------- light decode
+class LiteMessage:
+    """A decoded HIL-link message without pymavlink's object model: the fields as attributes (the values
+    ``split_fast``'s pymavlink message has), ``get_type()``, the header getters. For a consumer that reads
+    fields only (autopilot.hil_client); anything that re-packs, logs or forwards messages uses split_fast."""
+
+    __slots__ = ("_seq", "_src_component", "_src_system")
+    msgname = ""
+    msg_id = -1  # (not pymavlink's ``id``: HIL_GPS has a field of that name)
+    fieldnames: tuple[str, ...] = ()
+
+    def get_type(self) -> str:
+        return self.msgname
+
+    def get_msgId(self) -> int:
+        return self.msg_id
+
+    def get_srcSystem(self) -> int:
+        return self._src_system
+
+    def get_srcComponent(self) -> int:
+        return self._src_component
+
+    def get_seq(self) -> int:
+        return self._seq
+
+    def to_dict(self) -> dict:
+        return {"mavpackettype": self.msgname, **{k: getattr(self, k) for k in self.fieldnames}}
+
+    def __repr__(self) -> str:
+        return f"{self.msgname} {{{', '.join(f'{k} : {getattr(self, k)}' for k in self.fieldnames)}}}"
+
+
+def _lite_class(cls: type) -> type:
+    """A LiteMessage subclass for pymavlink class ``cls``: slots named as its fields and a constructor
+    __init__(seq, sysid, compid, *fields) compiled once (a loop of setattr calls costs more than decoding)."""
+    names = tuple(cls.fieldnames)
+    if not all(n.isidentifier() for n in names):
+        raise ValueError(f"{cls.__name__}: field names are not identifiers")
+    src = (
+        f"def __init__(self, _seq, _sys, _comp, {', '.join(names)}):\n"
+        "    self._seq, self._src_system, self._src_component = _seq, _sys, _comp\n"
+        + "".join(f"    self.{n} = {n}\n" for n in names)
+    )
+    ns: dict = {}
+    exec(src, ns)  # the source is built from pymavlink's generated field names only
+    return type(
+        "Lite" + cls.__name__.removeprefix("MAVLink_"),
+        (LiteMessage,),
+        {
+            "__slots__": names,
+            "__init__": ns["__init__"],
+            "msgname": cls.msgname,
+            "msg_id": cls.id,
+            "fieldnames": names,
+        },
+    )
+
+
+_LITE: dict[int, type] = {msgid: _lite_class(p.cls) for msgid, p in _PLANS.items()}
+
+
+def split_lite(data: bytes, skip: frozenset[int] = frozenset()) -> tuple[list, dict[int, int], int]:
+    """``split_fast`` with LiteMessages: (messages, {msgid: frames counted but not decoded}, bytes used).
+
+    The same frames are taken and the same checks made (v2 magic, unsigned, a FAST_TYPES id, payload
+    length, whole frame, CRC); it stops where split_fast stops. Frames whose id is in ``skip`` are checked
+    and counted, not decoded (the autopilot's HIL_STATE_QUATERNION: truth it must not use)."""
+    out: list = []
+    skipped: dict[int, int] = {}
+    i, n = 0, len(data)
+    plans = _PLANS
+    lite = _LITE
+    while i + _HDR_LEN + 2 <= n:
+        if data[i] != _MAGIC_V2 or data[i + 2] != 0:
+            break
+        mlen = data[i + 1]
+        end = i + _HDR_LEN + mlen + 2
+        if end > n:
+            break
+        msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
+        p = plans.get(msgid)
+        if p is None or mlen > p.unpacker.size:
+            break
+        crc = data[end - 2] | (data[end - 1] << 8)
+        if crc != _crc16(data[i + 1 : end - 2], p.crc_extra):
+            break
+        if msgid in skip:
+            skipped[msgid] = skipped.get(msgid, 0) + 1
+            i = end
+            continue
+        payload = data[i + _HDR_LEN : end - 2]
+        t = p.unpacker.unpack(payload + bytes(p.unpacker.size - mlen))
+        if p.args_of_wire is not None:
+            args = p.args_of_wire(t)
+            if p.text_fields:
+                args = list(args)
+        else:
+            args = [list(t[tip : tip + length]) if length else t[tip] for tip, length, _b in p.fields]
+        for j in p.text_fields:  # as pymavlink's constructors keep char[] fields: text up to the first NUL
+            args[j] = args[j].split(b"\x00", 1)[0].decode("ascii", errors="replace")
+        out.append(lite[msgid](data[i + 4], data[i + 5], data[i + 6], *args))
+        i = end
+    return out, skipped, i
