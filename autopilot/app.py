@@ -507,7 +507,8 @@ class AutopilotApp:
         flags = 0
         if self.raw_pub is not None and self.config.output == "can":
             cmds = [0.0] * (max(self.esc_indices) + 1)
-            for idx, c in zip(self.esc_indices, step.commands):
+            out = step.commands.tolist() if hasattr(step.commands, "tolist") else step.commands
+            for idx, c in zip(self.esc_indices, out):
                 cmds[idx] = float(c)
             self.raw_pub.publish(cmds)
             flags = CAN_SENT
@@ -597,9 +598,10 @@ class AutopilotApp:
         self._stop = True
 
     def _fds(self, gcs: bool = True) -> list[int]:
-        """Descriptors to wait on: the HIL link, the CAN bus and (gcs=True) the GCS sockets."""
+        """Descriptors to wait on: the HIL link, the CAN bus (real time only), (gcs=True) the GCS sockets."""
         fds = [self.hil.fileno()] + ([e.sock.fileno() for e in self.gcs.link.endpoints] if gcs else [])
-        if self.can_port is not None:
+        # lockstep reads the bus only on HIL_SENSOR time (_on_hil_sensor): its traffic need not wake the loop
+        if self.can_port is not None and not self.config.lockstep:
             fd = self.can_port.fileno() if hasattr(self.can_port, "fileno") else -1
             if fd >= 0:
                 fds.append(fd)

@@ -148,10 +148,13 @@ class HilClient:
     # -- send --------------------------------------------------------------------------------------
     def send_actuators(self, time_usec: int, controls: Sequence[float], flags: int, mode: int = 0) -> None:
         """HIL_ACTUATOR_CONTROLS: `controls` in [-1, 1] (padded to 16), `flags` bit 0 = lockstep."""
+        head = controls[:16]
+        if hasattr(head, "tolist"):  # a numpy array (the core's commands): Python floats in one call
+            head = head.tolist()
         vals = [0.0] * 16
-        for i, c in enumerate(controls[:16]):
+        for i, c in enumerate(head):
             c = float(c)
-            vals[i] = 0.0 if not math.isfinite(c) else max(-1.0, min(1.0, c))
+            vals[i] = (-1.0 if c < -1.0 else 1.0 if c > 1.0 else c) if math.isfinite(c) else 0.0
         args = (int(time_usec), vals, mode, flags)
         self._send(self.codec.encode_args(mavlink2.MAVLink_hil_actuator_controls_message, args))
 

@@ -453,12 +453,10 @@ def to_raw_command(cmds: Sequence[float]) -> list[int]:
     vals = [float(c) for c in cmds]
     if len(vals) > RAW_COMMAND_MAX_LEN:
         raise ValueError(f"RawCommand carries at most {RAW_COMMAND_MAX_LEN} commands, got {len(vals)}")
-    out = []
-    for i, c in enumerate(vals):
-        if not math.isfinite(c):
-            raise ValueError(f"command {i} is not finite: {c}")
-        out.append(round(max(-1.0, min(1.0, c)) * RAW_CMD_MAX))
-    return out
+    if not all(map(math.isfinite, vals)):
+        i = next(i for i, c in enumerate(vals) if not math.isfinite(c))
+        raise ValueError(f"command {i} is not finite: {vals[i]}")
+    return [round((-1.0 if c < -1.0 else 1.0 if c > 1.0 else c) * RAW_CMD_MAX) for c in vals]
 
 
 def from_raw_command(raw: int) -> float:
