@@ -7,10 +7,21 @@ from __future__ import annotations
 import random
 
 import pytest
+from dronecan import transport as dronecan_transport
+from dronecan.driver.common import CANFrame
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.can import VirtualBus
-from bridge.dronecan_io import ESC_STATUS, DroneCanPort, EscStatusListener
+from bridge.dronecan_io import (
+    ESC_STATUS,
+    MSG,
+    NODE_STATUS,
+    DroneCanPort,
+    EscStatusListener,
+    PendingTransfer,
+    TransferDecoder,
+    id_fields,
+)
 from bridge.esc_status_fast import _F16_FLOATS, _f16_float, float_from_f16
 from bridge.mavlink import MavCodec
 from bridge.mavlink_fast import FAST_TYPES, LiteMessage, split_fast, split_lite
@@ -115,3 +126,73 @@ def test_poll_without_wire_read_dispatches_only_queued_frames():
     finally:
         esc_bus.close()
         ap_bus.close()
+
+
+def _reference_feed(stream, wanted):
+    """What TransferDecoder.feed returned before its reassembly was inlined: dronecan's TransferManager."""
+    tm = dronecan_transport.TransferManager()
+    out = []
+    for raw in stream:
+        kind, type_id, _src, _dest = id_fields(raw.id)
+        if not raw.extended or (kind, type_id) not in wanted or not raw.data:
+            out.append(None)
+            continue
+        frame = dronecan_transport.Frame(raw.id, raw.data)
+        if not frame.start_of_transfer and frame.transfer_key not in tm.active_transfers:
+            out.append(None)
+            continue
+        frames = tm.receive_frame(frame)
+        out.append(None if not frames else [bytes(f.bytes) for f in frames])
+    return out, sorted(tm.active_transfers)
+
+
+def test_feed_reassembles_as_dronecans_transfer_manager():
+    """Interleaved multi-frame transfers with lost starts and ends, repeats, empty and base-id frames: the
+    same transfers complete from the same frames, and the same ones are left half done."""
+    rng = random.Random(7)
+    stream = []
+    for k in range(1500):
+        nid = rng.randint(20, 27)
+        if rng.random() < 0.7:
+            msg = ESC_STATUS(
+                error_count=k, voltage=16.0, current=0.5, temperature=300.0, rpm=rng.randint(-9, 9)
+            )
+        else:
+            msg = NODE_STATUS(uptime_sec=k, health=0, mode=0)
+        tr = dronecan_transport.Transfer(payload=msg, source_node_id=nid, transfer_id=rng.randint(0, 31))
+        frames = [(f.message_id, bytes(f.bytes)) for f in tr.to_frames()]
+        r = rng.random()
+        if r < 0.05:
+            frames = frames[1:]
+        elif r < 0.1:
+            frames = frames[:-1]
+        elif r < 0.13:
+            frames = frames + frames
+        elif r < 0.15:
+            frames = [(frames[0][0], b"")]
+        stream += [CANFrame(i, bytearray(b), rng.random() > 0.01) for i, b in frames]
+        if rng.random() < 0.3 and len(stream) > 2:
+            j = rng.randrange(len(stream) - 1)
+            stream[j], stream[-1] = stream[-1], stream[j]
+    dec = TransferDecoder()
+    dec.want(ESC_STATUS)
+    dec.want(NODE_STATUS)
+    dec.lazy.add((MSG, ESC_STATUS.default_dtid))  # kept reassembled (PendingTransfer), as the autopilot does
+    want, half_done = _reference_feed(stream, dec.wanted)
+    completed = 0
+    for raw, ref in zip(stream, want, strict=True):
+        tr = dec.feed(raw)
+        assert (tr is None) == (ref is None)
+        if isinstance(tr, PendingTransfer):
+            assert [bytes(f.bytes) for f in tr._frames] == ref  # the very frames dronecan completed
+            completed += 1
+        elif tr is not None:
+            assert tr.payload.uptime_sec == _node_status_of(ref).uptime_sec
+    assert sorted(dec._tm.active_transfers) == half_done and half_done  # the same transfers left half done
+    assert completed > 500 and dec.counters["frames"] == len(stream) and dec.counters["bad_frames"] > 0
+
+
+def _node_status_of(frames: list[bytes]):
+    tr = dronecan_transport.Transfer()
+    tr.from_frames([dronecan_transport.Frame(NODE_STATUS.default_dtid << 8 | 20, b) for b in frames])
+    return tr.payload
