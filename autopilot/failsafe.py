@@ -242,6 +242,7 @@ class FailsafeMonitor:
         self._thr_rpm_t: list[float | None] = [None] * self.n
         self._overruns: deque[tuple[float, int]] = deque()
         self.last = Decision(thrusters=np.ones(self.n, dtype=bool))
+        self._all_thrusters = self.last.thrusters  # placeholder mask of a step whose _escs() sets its own
 
     # -- helpers -----------------------------------------------------------------------------------------
     def _edge(self, name: str, cond: bool, t: float) -> int:
@@ -290,7 +291,7 @@ class FailsafeMonitor:
     def update(self, obs: Observation) -> Decision:
         """Evaluate every trigger at this step; returns the decision (also kept in `last`)."""
         p = self.params
-        d = Decision(thrusters=np.ones(self.n, dtype=bool))
+        d = Decision(thrusters=self._all_thrusters if obs.escs is not None else np.ones(self.n, dtype=bool))
         want: list[tuple[int, Mode, str]] = []  # (priority, mode, reason): surface 2 beats hold 1
         t = obs.t
 
@@ -525,10 +526,13 @@ class FailsafeMonitor:
             self._thr_rpm_t[i] = esc.rpm_t
             rpm_ts.append(t)
             rpms.append(rpm)
-        for qt, qv in ((cmd_t, cmds), (rpm_ts, rpms)):
-            while qt and t - qt[0] > p.stuck_window_s:
-                qt.popleft()
-                qv.popleft()
+        window = p.stuck_window_s
+        while cmd_t and t - cmd_t[0] > window:
+            cmd_t.popleft()
+            cmds.popleft()
+        while rpm_ts and t - rpm_ts[0] > window:
+            rpm_ts.popleft()
+            rpms.popleft()
         if not self.thr_stuck[i]:
             bad, lo, hi = self._stuck_evidence(i, t)
             if not bad:
