@@ -333,7 +333,9 @@ class DroneCanPort:
             self._t0 = now
             self._next_status = now
         n = 0
-        if wire == "drain":
+        if wire == "none" and not self.driver.queue:
+            recv = None  # nothing queued and no read: straight to NodeStatus and the tickers
+        elif wire == "drain":
             recv = self.driver.receive
         elif wire == "once":
             self.driver.bus.pump()
@@ -345,7 +347,7 @@ class DroneCanPort:
         handlers_of = self._handlers
         eager = self._eager_of_lazy
         feed = self.decoder.feed
-        while max_frames is None or n < max_frames:
+        while recv is not None and (max_frames is None or n < max_frames):
             raw = recv(0)
             if raw is None:
                 break
@@ -508,7 +510,7 @@ class RawCommandPublisher:
             self.port.close()
 
 
-@dataclass
+@dataclass(slots=True)
 class EscStatus:
     """One uavcan.equipment.esc.Status as received: SI units, temperature in K, `t` the caller's clock (s)."""
 
