@@ -204,6 +204,9 @@ class AutopilotApp:
         self._last_status = time.monotonic()
         self._last_live_stats = -math.inf
         self.hil_bad_values = 0
+        # lockstep: has the CAN socket been read for the HIL batch being handled (None: not in a batch)
+        self._can_read_in_batch: bool | None = None
+        self._home_ned: tuple | None = None  # ((home lat, lon, alt, origin), its NED) for _home_distance
 
     # -- parameters --------------------------------------------------------------------------------
     def _register_params(self) -> None:
@@ -353,7 +356,15 @@ class AutopilotApp:
             # _run_lockstep) and is blocked until we answer, so this read sees exactly the frames of the steps
             # before; read on the wall clock (_service) the frames would land at a step, and with an arrival
             # stamp, that depend on the machine's timing.
-            self.can_port.poll(t, max_frames=LOCKSTEP_CAN_MAX_FRAMES)
+            # One batch of HIL messages (one hil.poll()) was sent after every CAN frame of its steps (the
+            # simulator holds the unwaited steps' sensors for the waited one), so the socket is read at the
+            # batch's first HIL_SENSOR only; the later ones dispatch what is queued and run the tickers.
+            if self._can_read_in_batch is None:  # not in a batch (a caller of _on_hil): as any poll
+                wire = "drain"
+            else:
+                wire = "none" if self._can_read_in_batch else "once"
+                self._can_read_in_batch = True
+            self.can_port.poll(t, max_frames=LOCKSTEP_CAN_MAX_FRAMES, wire=wire)
         bits = int(msg.fields_updated)
         if bits & (HIL_SENSOR_ACCEL_BITS | HIL_SENSOR_GYRO_BITS):
             mag = [msg.xmag, msg.ymag, msg.zmag] if bits & HIL_SENSOR_MAG_BITS else None
@@ -398,31 +409,37 @@ class AutopilotApp:
             return None
         out = []
         last = self._last_step.commands if self._last_step is not None else None
+        n_last = 0 if last is None else len(last)
+        arrivals, seen_at = self._esc_arrivals, self._esc_seen
+        latest = self.esc_listener.latest  # EscStatusListener.get(i) is latest.get(i)
+        nodes = self.node_monitor.nodes if self.node_monitor is not None else {}
         for i, th in enumerate(self.vehicle.thrusters):
-            n = self._esc_arrivals.get(th.node_id, 0)
-            count, seen = self._esc_seen[i]
+            n = arrivals.get(th.node_id, 0)
+            count, seen = seen_at[i]
             if n != count:
-                self._esc_seen[i] = (n, t)
+                seen_at[i] = (n, t)
                 seen = t
-            st = self.esc_listener.get(th.esc_index)
-            node = self.node_monitor.nodes.get(th.node_id) if self.node_monitor is not None else None
-            out.append(
-                EscObservation(
-                    last_seen=seen,
-                    error_count=None if st is None else st.error_count,
-                    node_health=None if node is None else node.health,
-                    command=None if last is None or i >= len(last) else float(last[i]),
-                    rpm=None if st is None else float(st.rpm),
-                    rpm_t=None if st is None else st.t,
+            st = latest.get(th.esc_index)
+            node = nodes.get(th.node_id)
+            cmd = float(last[i]) if i < n_last else None
+            if st is None:
+                out.append(EscObservation(seen, None, None if node is None else node.health, cmd))
+            else:
+                out.append(
+                    EscObservation(
+                        seen, st.error_count, None if node is None else node.health, cmd, float(st.rpm), st.t
+                    )
                 )
-            )
         return out
 
     def _home_distance(self, eta: np.ndarray) -> float | None:
         h = self.commander.home
-        if h is None or not np.all(np.isfinite(eta[:2])):
+        if h is None or not (math.isfinite(eta[0]) and math.isfinite(eta[1])):
             return None
-        n, e, _ = self.core.config.origin.to_ned(h.lat_deg, h.lon_deg, h.alt_m)
+        key = (h.lat_deg, h.lon_deg, h.alt_m, self.core.config.origin)
+        if self._home_ned is None or self._home_ned[0] != key:  # home or origin moved: convert once
+            self._home_ned = (key, self.core.config.origin.to_ned(h.lat_deg, h.lon_deg, h.alt_m))
+        n, e, _ = self._home_ned[1]
         return float(math.hypot(eta[0] - n, eta[1] - e))
 
     def announce_failsafe(self, t: float, texts: list[tuple[int, str]]) -> None:
@@ -490,7 +507,8 @@ class AutopilotApp:
         flags = 0
         if self.raw_pub is not None and self.config.output == "can":
             cmds = [0.0] * (max(self.esc_indices) + 1)
-            for idx, c in zip(self.esc_indices, step.commands):
+            out = step.commands.tolist() if hasattr(step.commands, "tolist") else step.commands
+            for idx, c in zip(self.esc_indices, out):
                 cmds[idx] = float(c)
             self.raw_pub.publish(cmds)
             flags = CAN_SENT
@@ -580,9 +598,10 @@ class AutopilotApp:
         self._stop = True
 
     def _fds(self, gcs: bool = True) -> list[int]:
-        """Descriptors to wait on: the HIL link, the CAN bus and (gcs=True) the GCS sockets."""
+        """Descriptors to wait on: the HIL link, the CAN bus (real time only), (gcs=True) the GCS sockets."""
         fds = [self.hil.fileno()] + ([e.sock.fileno() for e in self.gcs.link.endpoints] if gcs else [])
-        if self.can_port is not None:
+        # lockstep reads the bus only on HIL_SENSOR time (_on_hil_sensor): its traffic need not wake the loop
+        if self.can_port is not None and not self.config.lockstep:
             fd = self.can_port.fileno() if hasattr(self.can_port, "fileno") else -1
             if fd >= 0:
                 fds.append(fd)
@@ -701,8 +720,10 @@ class AutopilotApp:
                 select.select(fds, [], [], timeout)
             except (OSError, ValueError):
                 time.sleep(0.001)
+            self._can_read_in_batch = False
             for msg in self.hil.poll():
                 self._on_hil(msg)
+            self._can_read_in_batch = None
             now = time.monotonic()
             if not self.config.lockstep and now >= next_tick:
                 scheduled = next_tick

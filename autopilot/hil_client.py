@@ -19,7 +19,12 @@ from bridge.mavlink import Endpoint, MavCodec, mavlink2, parse_endpoint
 
 # Messages the autopilot may use for estimation. HIL_STATE_QUATERNION is deliberately not among them.
 # NAMED_VALUE_INT carries the leak probe ("LEAK" 0/1), see autopilot.failsafe.
+RECV_SIZE = 65536  # bytes per recv() of the HIL link
 SENSOR_MESSAGES = frozenset({"HIL_SENSOR", "ODOMETRY", "HIL_GPS", "SCALED_PRESSURE", "NAMED_VALUE_INT"})
+
+
+_TRUTH = "HIL_STATE_QUATERNION"
+_TRUTH_IDS = frozenset({mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
 
 
 class HilLinkError(RuntimeError):
@@ -100,7 +105,7 @@ class HilClient:
         out = []
         while True:
             try:
-                data = self.sock.recv(65536)
+                data = self.sock.recv(RECV_SIZE)
             except BlockingIOError:
                 break
             except OSError as exc:
@@ -112,14 +117,21 @@ class HilClient:
                 self.close()
                 break
             out.extend(self._parse(data))
-            if self.endpoint.kind == "udp":
-                continue
+            if self.endpoint.kind != "udp" and len(data) < RECV_SIZE:
+                break  # a short TCP read emptied the buffer: no second recv just to be told so
         return out
 
     def _parse(self, data: bytes) -> list:
         msgs = []
         before = self.codec.counters.bad_bytes
-        for msg in self.codec.decode(data):
+        # fields-only messages (bridge.mavlink_fast.LiteMessage); truth frames CRC-checked and counted only
+        decoded, skipped = self.codec.decode_lite(data, _TRUTH_IDS)
+        c = self.counters
+        for _msgid, k in skipped.items():
+            c.messages += k
+            c.by_type[_TRUTH] = c.by_type.get(_TRUTH, 0) + k
+            c.truth_dropped += k
+        for msg in decoded:
             kind = msg.get_type()
             self.counters.messages += 1
             self.counters.by_type[kind] = self.counters.by_type.get(kind, 0) + 1
@@ -136,10 +148,13 @@ class HilClient:
     # -- send --------------------------------------------------------------------------------------
     def send_actuators(self, time_usec: int, controls: Sequence[float], flags: int, mode: int = 0) -> None:
         """HIL_ACTUATOR_CONTROLS: `controls` in [-1, 1] (padded to 16), `flags` bit 0 = lockstep."""
+        head = controls[:16]
+        if hasattr(head, "tolist"):  # a numpy array (the core's commands): Python floats in one call
+            head = head.tolist()
         vals = [0.0] * 16
-        for i, c in enumerate(controls[:16]):
+        for i, c in enumerate(head):
             c = float(c)
-            vals[i] = 0.0 if not math.isfinite(c) else max(-1.0, min(1.0, c))
+            vals[i] = (-1.0 if c < -1.0 else 1.0 if c > 1.0 else c) if math.isfinite(c) else 0.0
         args = (int(time_usec), vals, mode, flags)
         self._send(self.codec.encode_args(mavlink2.MAVLink_hil_actuator_controls_message, args))
 
@@ -148,12 +163,18 @@ class HilClient:
             return
         try:
             if self.endpoint.kind == "tcp":
-                # a lockstep answer must not be dropped: block (briefly) while the TCP buffer is full
-                self.sock.setblocking(True)
+                # a lockstep answer must not be dropped: what the (non-blocking) send leaves, with the TCP
+                # buffer full, is sent blocking (briefly); the usual whole send costs one system call
                 try:
-                    self.sock.sendall(buf)
-                finally:
-                    self.sock.setblocking(False)
+                    sent = self.sock.send(buf)
+                except BlockingIOError:
+                    sent = 0
+                if sent < len(buf):
+                    self.sock.setblocking(True)
+                    try:
+                        self.sock.sendall(buf[sent:])
+                    finally:
+                        self.sock.setblocking(False)
             else:
                 self.sock.send(buf)
             self.counters.sent += 1

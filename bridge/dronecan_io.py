@@ -117,15 +117,29 @@ class TransferDecoder:
             c["bad_frames"] += 1
             return None
         try:
+            # dronecan's TransferManager.receive_frame, inlined on its own dicts (same keys, same rules): the
+            # tail byte's start bit restarts a transfer, its end bit completes one
             frame = transport.Frame(raw.id, raw.data, raw.ts_monotonic, raw.ts_real, raw.canfd)
-            if not frame.start_of_transfer and frame.transfer_key not in self._tm.active_transfers:
-                c["bad_frames"] += 1  # continuation of a transfer we never saw start
-                return None
-            frames = self._tm.receive_frame(frame)
-            if not frames:
-                if len(self._tm.active_transfers) > MAX_ACTIVE_TRANSFERS:
-                    self._tm.active_transfers.clear()
-                    self._tm.active_transfer_timestamps.clear()
+            tail = frame.bytes[-1]
+            key = (frame.message_id, tail & 0x1F)
+            tm = self._tm
+            active = tm.active_transfers
+            if tail & 0x80:
+                active[key] = parts = [frame]
+            else:
+                parts = active.get(key)
+                if parts is None:
+                    c["bad_frames"] += 1  # continuation of a transfer we never saw start
+                    return None
+                parts.append(frame)
+            if tail & 0x40:
+                frames = active.pop(key)
+                tm.active_transfer_timestamps.pop(key, None)
+            else:
+                tm.active_transfer_timestamps[key] = time.monotonic()
+                if len(active) > MAX_ACTIVE_TRANSFERS:
+                    active.clear()
+                    tm.active_transfer_timestamps.clear()
                 return None
             if (kind, type_id) in self.lazy:
                 return PendingTransfer(self, frames, kind, type_id, _src)
@@ -260,6 +274,8 @@ class DroneCanPort:
         self.node = dronecan.node.Node(self.driver, node_id=node_id, node_info=self.node_info, mode=self.mode)
         self.decoder = TransferDecoder(dest_ids={node_id} if node_id else set())
         self._handlers: dict[tuple[int, int], list[Handler]] = {}
+        #: per key: some handler is eager (a PendingTransfer of that key is decoded before dispatch)
+        self._eager_of_lazy: dict[tuple[int, int], bool] = {}
         self._tickers: list[Callable[[float], None]] = []
         self._status_period = node_status_period_s
         self._t0: float | None = None
@@ -287,6 +303,7 @@ class DroneCanPort:
         elif not lazy:
             self.decoder.lazy.discard(key)
         handlers.append(_Lazy(handler) if lazy else handler)
+        self._eager_of_lazy[key] = not all(isinstance(h, _Lazy) for h in handlers)
 
     def add_ticker(self, fn: Callable[[float], None]) -> None:
         """Call fn(now) at the end of every poll (periodic work of the port's users, e.g. requests)."""
@@ -295,36 +312,57 @@ class DroneCanPort:
     def uptime(self, now: float) -> float:
         return 0.0 if self._t0 is None else now - self._t0
 
-    def poll(self, now: float, deadline: float | None = None, max_frames: int | None = None) -> int:
+    def poll(
+        self, now: float, deadline: float | None = None, max_frames: int | None = None, wire: str = "drain"
+    ) -> int:
         """Read every pending frame, dispatch decoded transfers, publish NodeStatus if due; returns frames.
 
         deadline (time.monotonic() s): stop reading there, the rest waits for the next poll (a flooded bus
         then costs the caller a bounded time; the excess overflows the socket buffer, as on a real bus).
         max_frames: read at most this many frames, the rest waits for the next poll: the bound of a caller
         whose polls must not depend on the wall clock (lockstep), where a deadline would make what it
-        sees depend on how fast this machine is at the moment."""
+        sees depend on how fast this machine is at the moment.
+        wire: how the transport is read. "drain": until it is empty (frames arriving during the poll are
+        taken too). "once": everything it holds now, in one read, then the queue (no last read just to find
+        it empty). "none": no read, only the frames already queued for this port (moved off the transport by
+        an earlier poll, or sent by other local drivers): for the polls of a caller that knows nothing new
+        can have reached the wire since its last one (lockstep: the later HIL_SENSORs of one batch).
+        NodeStatus and the tickers run as in any poll."""
         self.now = now
         if self._t0 is None:
             self._t0 = now
             self._next_status = now
         n = 0
-        recv = self.driver.receive
-        while max_frames is None or n < max_frames:
+        if wire == "none" and not self.driver.queue:
+            recv = None  # nothing queued and no read: straight to NodeStatus and the tickers
+        elif wire == "drain":
+            recv = self.driver.receive
+        elif wire == "once":
+            self.driver.bus.pump()
+            recv = self._queued
+        elif wire == "none":
+            recv = self._queued
+        else:
+            raise ValueError(f"wire must be 'drain', 'once' or 'none', got {wire!r}")
+        handlers_of = self._handlers
+        eager = self._eager_of_lazy
+        feed = self.decoder.feed
+        while recv is not None and (max_frames is None or n < max_frames):
             raw = recv(0)
             if raw is None:
                 break
             n += 1
             if deadline is not None and n % 16 == 0 and time.monotonic() >= deadline:
                 break
-            tr = self.decoder.feed(raw)
+            tr = feed(raw)
             if tr is None:
                 continue
             key = (SRV if tr.service_not_message else MSG, tr.data_type_id)
-            if isinstance(tr, PendingTransfer) and not all(isinstance(h, _Lazy) for h in self._handlers[key]):
+            if eager.get(key) and isinstance(tr, PendingTransfer):
                 tr = tr.decode()  # an eager handler was added after a lazy one
                 if tr is None:
                     continue
-            for h in self._handlers.get(key, ()):
+            for h in handlers_of.get(key, ()):
                 try:
                     h(tr, now)
                 except Exception:
@@ -344,6 +382,15 @@ class DroneCanPort:
         for fn in self._tickers:
             fn(now)
         return n
+
+    def _queued(self, _timeout: float = 0.0) -> CANFrame | None:
+        """The next frame already queued for this port's driver (no transport read), or None."""
+        q = self.driver.queue
+        if not q:
+            return None
+        frame = q.popleft()
+        self.driver._rx_hook(frame)
+        return frame
 
     def broadcast(self, msg: object, priority: int | None = None) -> None:
         """Broadcast a DSDL message from this node (needs a node id)."""
@@ -408,12 +455,10 @@ def to_raw_command(cmds: Sequence[float]) -> list[int]:
     vals = [float(c) for c in cmds]
     if len(vals) > RAW_COMMAND_MAX_LEN:
         raise ValueError(f"RawCommand carries at most {RAW_COMMAND_MAX_LEN} commands, got {len(vals)}")
-    out = []
-    for i, c in enumerate(vals):
-        if not math.isfinite(c):
-            raise ValueError(f"command {i} is not finite: {c}")
-        out.append(round(max(-1.0, min(1.0, c)) * RAW_CMD_MAX))
-    return out
+    if not all(map(math.isfinite, vals)):
+        i = next(i for i, c in enumerate(vals) if not math.isfinite(c))
+        raise ValueError(f"command {i} is not finite: {vals[i]}")
+    return [round((-1.0 if c < -1.0 else 1.0 if c > 1.0 else c) * RAW_CMD_MAX) for c in vals]
 
 
 def from_raw_command(raw: int) -> float:
@@ -465,7 +510,7 @@ class RawCommandPublisher:
             self.port.close()
 
 
-@dataclass
+@dataclass(slots=True)
 class EscStatus:
     """One uavcan.equipment.esc.Status as received: SI units, temperature in K, `t` the caller's clock (s)."""
 
@@ -511,6 +556,7 @@ class EscStatusListener:
         self._pending: dict[int, tuple[PendingTransfer, float]] = {}  # source node -> newest undecoded
         self._next_decode: dict[int, float] = {}  # source node -> earliest caller time of its next decode
         self._last_now = -math.inf  # the caller's clock at the last decode pass (a step back resets)
+        self._earliest_due = math.inf  # min of _next_decode over _pending: no decode pass is due before it
         if self.decode_period_s > 0:
             self.port.subscribe(ESC_STATUS, self._on_pending, lazy=True)
             self.port.add_ticker(self._decode_due)
@@ -519,27 +565,37 @@ class EscStatusListener:
 
     def _on_pending(self, p: PendingTransfer, now: float) -> None:
         self.count += 1
-        self._pending[p.source_node_id] = (p, now)
+        nid = p.source_node_id
+        if nid not in self._pending:
+            self._earliest_due = min(self._earliest_due, self._next_decode.get(nid, -math.inf))
+        self._pending[nid] = (p, now)
 
     def _decode_due(self, now: float) -> None:
         """Port ticker: decode the due pending Status messages, oldest-due first, a few per poll."""
         if now < self._last_now:  # the caller's clock restarted (a new lockstep run): restart the schedule
             self._next_decode.clear()
+            self._earliest_due = -math.inf
         self._last_now = now
-        if not self._pending:
+        if not self._pending or now < self._earliest_due:  # nothing pending is due yet
             return
-        due = sorted(
-            (self._next_decode.get(nid, -math.inf), nid)
-            for nid in self._pending
-            if now >= self._next_decode.get(nid, -math.inf)
-        )
-        for _t, nid in due[: self.max_decodes_per_poll]:
+        nd = self._next_decode
+        due = []
+        for nid in self._pending:
+            t_due = nd.get(nid, -math.inf)
+            if now >= t_due:
+                due.append((t_due, nid))
+        if not due:
+            return
+        if len(due) > 1:  # oldest-due first (node id breaks ties); one decode per poll needs only the first
+            due = [min(due)] if self.max_decodes_per_poll == 1 else sorted(due)[: self.max_decodes_per_poll]
+        for _t, nid in due:
             p, t_arrival = self._pending.pop(nid)
             nxt = self._next_decode.get(nid, -math.inf) + self.decode_period_s
             self._next_decode[nid] = nxt if nxt > now else now + self.decode_period_s  # no catch-up burst
             tr = p.decode(decode_esc_status_frames)  # dronecan's values, ~50x faster (esc_status_fast)
             if tr is not None:
                 self._store(tr, t_arrival)
+        self._earliest_due = min((nd.get(nid, -math.inf) for nid in self._pending), default=math.inf)
 
     def _on_status(self, tr: transport.Transfer, now: float) -> None:
         self.count += 1
