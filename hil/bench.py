@@ -42,6 +42,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from hil import sched_trace
 from hil.sched_probe import spans_overlapping, spans_with_steal
 
 BENCHES = ("physics", "esc", "inprocess", "lockstep", "realtime")
@@ -589,8 +590,11 @@ def set_rt_priority(pids: Sequence[int], priority: int) -> str:
     return ""
 
 
-def run_realtime(vehicle: str = "bluerov2-heavy", minutes: float = 10.0, rt_priority: int = 0) -> dict:
-    """Two processes in real time (50 Hz control) flying the depth step for ``minutes``."""
+def run_realtime(
+    vehicle: str = "bluerov2-heavy", minutes: float = 10.0, rt_priority: int = 0, perf_sched: bool = False
+) -> dict:
+    """Two processes in real time (50 Hz control) flying the depth step for ``minutes``; with
+    ``perf_sched`` the kernel's scheduler trace is recorded beside them (hil.sched_trace)."""
     with tempfile.TemporaryDirectory(prefix="hil-bench-") as d:
         tmp = Path(d)
         stats = tmp / "sim.json"
@@ -613,7 +617,10 @@ def run_realtime(vehicle: str = "bluerov2-heavy", minutes: float = 10.0, rt_prio
                     *("--priority", str(rt_priority), "--out", str(probe_out)),
                 ]
             )
+            perf = sched_trace.start_recording(tmp / "perf.data", minutes * 60.0) if perf_sched else None
             time.sleep(minutes * 60.0)
+            if perf is not None:
+                perf.wait(60.0)
         finally:
             if probe is not None:
                 try:
@@ -625,14 +632,24 @@ def run_realtime(vehicle: str = "bluerov2-heavy", minutes: float = 10.0, rt_prio
         ap = parse_timing_line(st.autopilot.output()) or {}
         sim = json.loads(stats.read_text()) if stats.exists() else {}
         floor = json.loads(probe_out.read_text()) if probe_out.exists() else {}
-    return {"sim": sim, "ap": ap, "prio_note": prio_note, "floor": floor}
+        trace = None
+        if perf_sched:
+            trace = sched_trace.summarize_recording(
+                tmp / "perf.data", probe.pid if probe is not None else -1, ap.get("overrun_spans", [])
+            )
+    return {"sim": sim, "ap": ap, "prio_note": prio_note, "floor": floor, "trace": trace}
 
 
 def bench_realtime(
-    quick: bool, repeats: int, vehicle: str, minutes: float | None, rt_priority: int = 0
+    quick: bool,
+    repeats: int,
+    vehicle: str,
+    minutes: float | None,
+    rt_priority: int = 0,
+    perf_sched: bool = False,
 ) -> list[Row]:
     mins = minutes if minutes is not None else (0.5 if quick else 10.0)
-    r = run_realtime(vehicle, mins, rt_priority)
+    r = run_realtime(vehicle, mins, rt_priority, perf_sched)
     sim, ap = r["sim"], r["ap"]
     nan = math.nan
     lat = sim.get("latency_ms", {})
@@ -723,6 +740,34 @@ def bench_realtime(
             f"p99 {fl.get('oversleep_ms', {}).get('p99', nan):.3f} ms",
         ),
         *steal_rows(fl.get("steal", {}), ap.get("overrun_spans")),
+        *trace_rows(r.get("trace")),
+    ]
+
+
+def trace_rows(trace: dict | None) -> list[Row]:
+    """The perf sched figures (hil.sched_trace.frozen_summary), when --perf-sched asked for them."""
+    if trace is None:
+        return []
+    if not trace.get("available"):
+        return [Row("realtime", "machine: VM pauses (perf sched)", math.nan, "", "", trace.get("why", ""))]
+    return [
+        Row(
+            "realtime",
+            "machine: VM pauses (perf sched)",
+            trace["frozen"],
+            "",
+            "",
+            f"idle probe 'running' > 4 ms, of {trace['slices']} slices; "
+            f"longest {trace['frozen_max_ms']:.1f} ms",
+        ),
+        Row(
+            "realtime",
+            "autopilot missed deadlines in VM pauses",
+            trace["misses_in_frozen"],
+            "",
+            "",
+            f"of {trace['misses']}: the tick's lateness overlaps such a pause",
+        ),
     ]
 
 
@@ -787,6 +832,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="real-time run: SCHED_FIFO priority 1..99 for both processes (needs root or CAP_SYS_NICE; "
         "default 0 = normal scheduling)",
     )
+    ap.add_argument(
+        "--perf-sched",
+        action="store_true",
+        help="realtime: record the kernel's scheduler trace beside the run (needs perf and root)",
+    )
     ap.add_argument("--json", default=None, help="also write the rows as JSON to FILE")
     return ap
 
@@ -822,7 +872,9 @@ def main(argv: list[str] | None = None) -> int:
         "esc": lambda: bench_esc(args.quick, repeats, args.vehicle),
         "inprocess": lambda: bench_inprocess(args.quick, repeats, args.vehicle),
         "lockstep": lambda: bench_lockstep(args.quick, repeats, args.vehicle, args.lockstep_every),
-        "realtime": lambda: bench_realtime(args.quick, repeats, args.vehicle, args.minutes, args.rt_priority),
+        "realtime": lambda: bench_realtime(
+            args.quick, repeats, args.vehicle, args.minutes, args.rt_priority, args.perf_sched
+        ),
     }
     rows: list[Row] = []
     failed = 0

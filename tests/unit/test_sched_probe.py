@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 
-from hil import bench
+from hil import bench, sched_trace
 from hil.sched_probe import (
     StealWindows,
     main,
@@ -110,3 +110,28 @@ def test_autopilot_misses_are_matched_to_steal_windows_across_processes():
 def test_spans_overlapping_counts_each_span_once():
     assert spans_overlapping([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]], [[1.5, 1.6], [1.7, 3.2]]) == 2
     assert spans_overlapping([[1.0, 2.0]], []) == 0
+
+
+TIMEHIST = """           time    cpu  task name                       wait time  sch delay   run time
+                        [tid/pid]                          (msec)     (msec)     (msec)
+--------------- ------  ------------------------------  ---------  ---------  ---------
+   36667.698570 [0001]  <idle>                              0.019      0.000      6.843
+   36667.698831 [0001]  python[12448]                       8.267      3.328      0.261
+   36667.747682 [0001]  python[12463]                       7.105      3.563     48.851
+   36667.748000 [0000]  memfd:sealed-91[28520]              1.000      0.100      0.038
+   36667.749000 [0000]  python[12463]                       0.500      0.010      0.010
+"""
+
+
+def test_perf_timehist_slices_and_the_probes_frozen_ones():
+    sl = sched_trace.run_slices(TIMEHIST, 12463)
+    assert len(sl) == 2 and sl[0][2] == 1
+    assert abs((sl[0][1] - sl[0][0]) * 1e3 - 48.851) < 1e-6
+    # the autopilot missed one tick inside that slice and one long after it
+    s = sched_trace.frozen_summary(sl, [[36667.70, 36667.76], [36670.0, 36670.03]])
+    assert s["frozen"] == 1 and abs(s["frozen_max_ms"] - 48.851) < 1e-6
+    assert s["misses"] == 2 and s["misses_in_frozen"] == 1
+    rows = {r.figure: r for r in bench.trace_rows({"available": True, **s})}
+    assert rows["autopilot missed deadlines in VM pauses"].value == 1
+    assert bench.trace_rows(None) == []
+    assert "perf" in bench.trace_rows({"available": False, "why": "perf is not installed"})[0].note
