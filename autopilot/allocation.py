@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from autopilot.allocation_kernels import allocate_commands, inverse_curves, saturated_allocation, warm_up
-from autopilot.estimation_kernels import all_finite
+from bridge.vector_kernels import all_finite
 
 
 class ThrustAllocator:

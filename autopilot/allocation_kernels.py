@@ -10,6 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from bridge.vector_kernels import clip_unit
+
 
 @njit(cache=True, fastmath=False)
 def saturated_allocation(pinv, tau, f_max, f_min, f_out) -> float:
@@ -55,16 +57,6 @@ def allocate_commands(pinv, tau, f_max, f_min, enabled, f_tab, c_tab, lengths, f
     s = saturated_allocation(pinv, tau, f_max, f_min, f_out)
     inverse_curves(f_out, enabled, f_tab, c_tab, lengths, c_out)
     return s
-
-
-@njit(cache=True, fastmath=False)
-def clip_unit(c) -> None:
-    """c clipped to [-1, 1] in place, as np.clip(c, -1, 1) (NaN stays NaN)."""
-    for i in range(c.shape[0]):
-        if c[i] < -1.0:
-            c[i] = -1.0
-        elif c[i] > 1.0:
-            c[i] = 1.0
 
 
 _warm = False

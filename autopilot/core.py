@@ -26,16 +26,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autopilot.allocation import ThrustAllocator
-from autopilot.allocation_kernels import clip_unit
 from autopilot.commander import Commander
 from autopilot.control.base import Controller, Reference
 from autopilot.control.registry import make_controller
 from autopilot.estimation import NavigationEstimator
-from autopilot.estimation_kernels import all_finite
 from autopilot.gcs.personality import Mode
 from autopilot.guidance import MissionGuidance
 from autopilot.offboard import OffboardSetpoints
 from bridge.geo import DEFAULT_ORIGIN, GeoOrigin, declination_rad
+from bridge.vector_kernels import all_finite, clip_unit
 
 HOLD_MODES = frozenset(
     {Mode.HOLD, Mode.POSITION_HOLD, Mode.DEPTH_HOLD, Mode.STABILIZE, Mode.GUIDED, Mode.CIRCLE}

@@ -21,6 +21,8 @@ import math
 import numpy as np
 from numba import njit
 
+from bridge.vector_kernels import all_finite
+
 
 @njit(cache=True, fastmath=False)
 def imu_step(
@@ -119,15 +121,6 @@ def imu_step(
         p[i, 2, 0] = m20 + m21 * f01 + m22 * f02
         p[i, 2, 1] = m21 + m22 * f12
         p[i, 2, 2] = m22 + qb
-
-
-@njit(cache=True, fastmath=False)
-def all_finite(a) -> bool:
-    """True when every element of the 1-D float array ``a`` is finite (0.2 us vs 2 us for numpy's)."""
-    for i in range(a.shape[0]):
-        if not math.isfinite(a[i]):
-            return False
-    return True
 
 
 @njit(cache=True, fastmath=False)

@@ -35,9 +35,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autopilot.control.base import Reference
-from autopilot.estimation_kernels import all_finite
 from autopilot.mission_items import MissionItem
 from bridge.geo import GeoOrigin
+from bridge.vector_kernels import all_finite
 
 # MAVLink command and frame ids (common.xml)
 MAV_CMD_NAV_WAYPOINT = 16

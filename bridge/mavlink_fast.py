@@ -162,21 +162,8 @@ def split_fast(data: bytes) -> tuple[list, int]:
     Stops (without consuming) at anything else: a byte that is not a v2 magic, a signed or incompatible
     frame, an id outside FAST_TYPES, a payload longer than the type's, a partial frame, a CRC failure."""
     out: list = []
-    i, n = 0, len(data)
-    plans = _PLANS
-    while i + _HDR_LEN + 2 <= n:
-        if data[i] != _MAGIC_V2 or data[i + 2] != 0:
-            break
-        mlen = data[i + 1]
-        end = i + _HDR_LEN + mlen + 2
-        if end > n:
-            break
-        p = plans.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
-        if p is None or mlen > p.unpacker.size:
-            break
-        crc = data[end - 2] | (data[end - 1] << 8)
-        if crc != _crc16(data[i + 1 : end - 2], p.crc_extra):
-            break
+    i = 0
+    for i, end, mlen, crc, p in _checked_frames(data):
         payload = data[i + _HDR_LEN : end - 2]
         t = p.unpacker.unpack(payload + bytes(p.unpacker.size - mlen))
         if p.args_of_wire is not None:
@@ -196,6 +183,29 @@ def split_fast(data: bytes) -> tuple[list, int]:
         out.append(m)
         i = end
     return out, i
+
+
+def _checked_frames(data: bytes):
+    """The leading frames of ``data`` the fast paths handle, as (start, end, payload length, CRC, plan),
+    stopping (the rest unconsumed) at the first that is not: not a v2 magic, signed or incompatible, an id
+    outside FAST_TYPES, a payload longer than the type's, a partial frame, a CRC failure."""
+    i, n = 0, len(data)
+    plans = _PLANS
+    while i + _HDR_LEN + 2 <= n:
+        if data[i] != _MAGIC_V2 or data[i + 2] != 0:
+            return
+        mlen = data[i + 1]
+        end = i + _HDR_LEN + mlen + 2
+        if end > n:
+            return
+        p = plans.get(data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16))
+        if p is None or mlen > p.unpacker.size:
+            return
+        crc = data[end - 2] | (data[end - 1] << 8)
+        if crc != _crc16(data[i + 1 : end - 2], p.crc_extra):
+            return
+        yield i, end, mlen, crc, p
+        i = end
 
 
 # --------------------------------------------------------------------------------------------- light decode
@@ -268,23 +278,10 @@ def split_lite(data: bytes, skip: frozenset[int] = frozenset()) -> tuple[list, d
     and counted, not decoded (the autopilot's HIL_STATE_QUATERNION: truth it must not use)."""
     out: list = []
     skipped: dict[int, int] = {}
-    i, n = 0, len(data)
-    plans = _PLANS
+    i = 0
     lite = _LITE
-    while i + _HDR_LEN + 2 <= n:
-        if data[i] != _MAGIC_V2 or data[i + 2] != 0:
-            break
-        mlen = data[i + 1]
-        end = i + _HDR_LEN + mlen + 2
-        if end > n:
-            break
-        msgid = data[i + 7] | (data[i + 8] << 8) | (data[i + 9] << 16)
-        p = plans.get(msgid)
-        if p is None or mlen > p.unpacker.size:
-            break
-        crc = data[end - 2] | (data[end - 1] << 8)
-        if crc != _crc16(data[i + 1 : end - 2], p.crc_extra):
-            break
+    for i, end, mlen, _crc, p in _checked_frames(data):
+        msgid = p.msgid
         if msgid in skip:
             skipped[msgid] = skipped.get(msgid, 0) + 1
             i = end

@@ -34,9 +34,9 @@ import math
 import numpy as np
 from numba import njit
 
-from vehicle_sim.core_kernels import all_finite as _cmd_finite
-from vehicle_sim.core_kernels import clip_unit as _cmd_clip
-from vehicle_sim.core_kernels import warm_up as _warm_cmd_kernels
+from bridge.vector_kernels import all_finite as _cmd_finite
+from bridge.vector_kernels import clip_unit as _cmd_clip
+from bridge.vector_kernels import warm_up as _warm_cmd_kernels
 from vehicle_sim.surface import solve6, submerged_fraction
 from vehicle_sim.vehicle import VehicleModel
 

@@ -40,8 +40,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from bridge import lockstep as ls
-from vehicle_sim.core_kernels import all_in_unit
-from vehicle_sim.core_kernels import warm_up as warm_command_kernels
+from bridge.vector_kernels import all_in_unit
+from bridge.vector_kernels import warm_up as warm_command_kernels
 from vehicle_sim.dynamics import Plant, RigidBodyPlant
 from vehicle_sim.faults import FaultBoard
 from vehicle_sim.sensors import RateGate, SensorFrame, SensorSuite, Truth, quat_from_euler

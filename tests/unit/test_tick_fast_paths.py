@@ -148,7 +148,7 @@ def test_simulator_core_set_commands_keeps_its_checks(rov):
 
 
 def test_command_kernels_agree_with_numpy():
-    from vehicle_sim.core_kernels import all_finite, all_in_unit, clip_unit
+    from bridge.vector_kernels import all_finite, all_in_unit, clip_unit
 
     rng = np.random.default_rng(11)
     specials = [math.nan, math.inf, -math.inf, 1.0, -1.0, -0.0, 1.0000000000000002, -1.0000000000000002]

@@ -1,6 +1,7 @@
-"""Compiled checks on thruster command vectors (numba): the per-call validation of
-vehicle_sim.simulator.SimulatorCore.set_commands and vehicle_sim.dynamics.Plant.set_thruster_commands in one
-call each instead of several numpy reductions. Commands are normalised, -1..1, one per thruster.
+"""Compiled checks on small 1-D float vectors (numba), shared by the simulator and the autopilot: finite,
+within [-1, 1], clipped to [-1, 1]. One call each instead of several numpy reductions (0.2 us against about
+2 us); used per tick on thruster commands (SimulatorCore.set_commands, Plant.set_thruster_commands,
+AutopilotCore.step) and on the estimator's, guidance's and controllers' input vectors.
 """
 
 from __future__ import annotations
@@ -44,7 +45,8 @@ _warm = False
 
 
 def warm_up() -> None:
-    """Load (or compile) the kernels once per process, when a plant or simulator core is built. Idempotent."""
+    """Load (or compile) the kernels once per process (a plant, simulator core or autopilot core is built).
+    Idempotent."""
     global _warm
     if _warm:
         return
