@@ -204,8 +204,8 @@ class AutopilotApp:
         self._last_status = time.monotonic()
         self._last_live_stats = -math.inf
         self.hil_bad_values = 0
-        # lockstep: has the CAN socket been read for the HIL batch being handled (None: not in a batch)
-        self._can_read_in_batch: bool | None = None
+        # lockstep: the CAN socket is to be read at the next HIL_SENSOR (none since our last answer)
+        self._can_read_due = True
         self._home_ned: tuple | None = None  # ((home lat, lon, alt, origin), its NED) for _home_distance
 
     # -- parameters --------------------------------------------------------------------------------
@@ -356,14 +356,14 @@ class AutopilotApp:
             # _run_lockstep) and is blocked until we answer, so this read sees exactly the frames of the steps
             # before; read on the wall clock (_service) the frames would land at a step, and with an arrival
             # stamp, that depend on the machine's timing.
-            # One batch of HIL messages (one hil.poll()) was sent after every CAN frame of its steps (the
-            # simulator holds the unwaited steps' sensors for the waited one), so the socket is read at the
-            # batch's first HIL_SENSOR only; the later ones dispatch what is queued and run the tickers.
-            if self._can_read_in_batch is None:  # not in a batch (a caller of _on_hil): as any poll
-                wire = "drain"
-            else:
-                wire = "none" if self._can_read_in_batch else "once"
-                self._can_read_in_batch = True
+            # The simulator puts CAN frames on the bus only between receiving an answer of ours and sending
+            # the next HIL_SENSOR (with lockstep_every > 1 it sends nothing on CAN between waited steps, and
+            # each HIL_SENSOR may arrive alone, while it steps the next tick), so the socket is read at the
+            # first HIL_SENSOR after each answer only, whatever the TCP reads' grouping; the later ones
+            # dispatch what is queued and run the tickers (a read there would take frames of later steps
+            # or not, as the two processes' timing has it).
+            wire = "once" if self._can_read_due else "none"
+            self._can_read_due = False
             self.can_port.poll(t, max_frames=LOCKSTEP_CAN_MAX_FRAMES, wire=wire)
         bits = int(msg.fields_updated)
         if bits & (HIL_SENSOR_ACCEL_BITS | HIL_SENSOR_GYRO_BITS):
@@ -393,6 +393,7 @@ class AutopilotApp:
             if due or self.config.lockstep_every <= 1:
                 out = self._last_step.commands if self._last_step is not None else []
                 self.hil.send_actuators(msg.time_usec, out, flags)
+                self._can_read_due = True
 
     # -- failsafes -----------------------------------------------------------------------------------
     def _stamp(self, source: str, t_sample: float) -> None:
@@ -706,6 +707,7 @@ class AutopilotApp:
                 try:
                     self.hil.connect(timeout_s=1.0)
                     self.hil.counters.reconnects += 1
+                    self._can_read_due = True
                 except Exception:
                     self._service(now)
                     continue
@@ -720,10 +722,8 @@ class AutopilotApp:
                 select.select(fds, [], [], timeout)
             except (OSError, ValueError):
                 time.sleep(0.001)
-            self._can_read_in_batch = False
             for msg in self.hil.poll():
                 self._on_hil(msg)
-            self._can_read_in_batch = None
             now = time.monotonic()
             if not self.config.lockstep and now >= next_tick:
                 scheduled = next_tick

@@ -63,6 +63,14 @@ def build_parser() -> argparse.ArgumentParser:
         "N = IMU rate / control rate (5 at 250/50 Hz) with our autopilot",
     )
     ap.add_argument(
+        "--pipeline",
+        choices=("split", "each", "off"),
+        default="split",
+        help="lockstep every N > 1: how the unwaited steps' sensors go out: split (default: held, sent at "
+        "the last unwaited step, so the autopilot works on them while we step on), each (at once), off (all "
+        "with the waited step)",
+    )
+    ap.add_argument(
         "--stats-warmup",
         type=float,
         default=0.0,
@@ -320,6 +328,7 @@ def _build(args: argparse.Namespace):
         out=lambda s: print(s, flush=True),
         f_max_n=parts.f_max,
         lockstep_every=args.lockstep_every,
+        pipeline=args.pipeline,
         timing_warmup_s=max(0.0, args.stats_warmup),
         power=parts.power,
         nodes=tuple(nodes),

@@ -287,18 +287,23 @@ class EscBank:
         if not self.bus_off:  # bus off: the commands time out as usual; nothing goes out
             self._publish(now)
 
-    def tick(self, now: float) -> None:
+    def tick(self, now: float, publish: bool = True) -> None:
         """``poll(now)`` without reading the bus: the command timeout and the due Status/NodeStatus only.
 
         For a lockstep simulator between two waited steps (lockstep_every > 1), where its peer sends
         nothing that must be read at once: what arrived is read at the next poll()/read() (one recv
-        syscall per waited step instead of one per tick). Same clock rule as poll()."""
+        syscall per waited step instead of one per tick). Same clock rule as poll().
+
+        publish=False: the command timeout only; what falls due now goes out with the next poll() (each
+        ESC once, on its own schedule: a pipelined lockstep simulator publishes only right after a waited
+        step's answer, before the next HIL_SENSOR, so its peer reads the frames on sensor time only)."""
         if self.closed or self._t0 is None or (self._now is not None and now < self._now):
-            self.poll(now)  # first call or a restarted clock: poll() sets the schedules up
+            if publish:  # first call or a restarted clock: poll() sets the schedules up (publish=False:
+                self.poll(now)  # the next poll() does, nothing is stamped before it)
             return
         self._now = now
         self._timeouts(now)
-        if not self.bus_off and now >= self._next_due:
+        if publish and not self.bus_off and now >= self._next_due:
             self._publish(now)
 
     def read(self) -> None:

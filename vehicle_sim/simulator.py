@@ -18,6 +18,16 @@ the first HIL_SENSOR (t = 0): every control step then falls on a waited step and
 deterministic while the TCP round trips drop N-fold. A CAN_SENT answer on a non-waited step means the grids
 are not aligned; it is counted (``unaligned_answers``) and makes the run non-deterministic.
 
+Pipelined (``pipeline=True``, the default for N > 1): each HIL_SENSOR goes out as soon as it is made, so the
+autopilot (the other core) parses and estimates ticks k+1..k+N-1 while we step their physics; only the
+waited tick's frame and the control step are on the critical path (``pipeline=False``: the unwaited ticks
+are held and sent in one write with the waited one). For determinism nothing goes on the CAN bus between
+two waited steps: the ESC bank only runs its command timeout there (``EscBank.tick(publish=False)``) and the
+other CAN nodes are polled at waited steps only; right after a waited step's answer the bank publishes what
+fell due since (esc.Status and NodeStatus on the control grid, each ESC once) before the next HIL_SENSOR is
+written (a multicast send is in the local receivers' sockets when sendto returns). The autopilot reads the
+bus once, at the first HIL_SENSOR after each answer (autopilot.app), so it sees exactly those frames.
+
 Faults: the loop pushes the core's FaultBoard to the edges after every change (ESC silent/error and CAN
 bus-off to the ESC bank, the leak probe to the HIL server), prints ``fault start|end LABEL t=...`` lines,
 keeps the active ones in the status line (``faults=...``) and the truth log (``faults`` mask column and fault
@@ -64,6 +74,10 @@ class PlantLike(Protocol):
 #: wait (for the autopilot's answer and its RawCommand: polling, TCP in, MAVLink parse), can (ESC bank:
 #: RawCommand decode, esc.Status out), step (commands, physics, telemetry)
 LOCKSTEP_STAGES = ("sense", "send", "wait", "can", "step")
+#: lockstep_every > 1, how the unwaited ticks' HIL messages go out (module doc): "off" held and sent with the
+#: waited tick (one write per lockstep period), "each" every tick at once, "split" held and sent at the last
+#: unwaited tick, the waited tick in its own write
+PIPELINE_MODES = ("split", "each", "off")
 #: the stages are timed on one lockstep period (lockstep_every ticks) in every STAGE_SAMPLE_PERIODS
 STAGE_SAMPLE_PERIODS = 4
 
@@ -302,6 +316,7 @@ class SimulatorLoop:
         timing_warmup_s: float = 0.0,
         nodes: tuple = (),
         control: Any = None,
+        pipeline: str = "split",
     ) -> None:
         if int(lockstep_every) != lockstep_every or lockstep_every < 1:
             raise ValueError(f"lockstep_every must be a whole number >= 1, got {lockstep_every!r}")
@@ -316,6 +331,11 @@ class SimulatorLoop:
         self.power = power or PowerModel()
         self.f_max_n = f_max_n
         self.lockstep_every = int(lockstep_every)
+        # lockstep_every > 1: every HIL_SENSOR goes out as soon as it is made (the autopilot works on the
+        # unwaited ticks while we step them), CAN frames only right after a waited step's answer (module doc)
+        if pipeline not in PIPELINE_MODES:
+            raise ValueError(f"pipeline must be one of {PIPELINE_MODES}, got {pipeline!r}")
+        self.pipeline = pipeline
         # further CAN nodes of the vehicle (the multicopter's gripper): poll(now) before every step
         self.nodes = tuple(nodes)
         # real time: step lateness and latency are recorded from timing_warmup_s (wall) after a client
@@ -438,9 +458,10 @@ class SimulatorLoop:
             return False
         return time.monotonic() >= self._warm_at
 
-    def _apply_and_step(self, now: float) -> None:
-        for node in self.nodes:
-            node.poll(now)
+    def _apply_and_step(self, now: float, nodes: bool = True) -> None:
+        if nodes:
+            for node in self.nodes:
+                node.poll(now)
         core = self.core
         can = self._esc_commands() if self.esc is not None else None
         core.set_commands(self.mux.select(can, now))
@@ -674,6 +695,14 @@ class SimulatorLoop:
         self._clock_probe_s = 0.0  # sum over the timed ticks of one clock read's cost, read in place
         window = STAGE_SAMPLE_PERIODS * every  # ticks: the first lockstep period of each window is timed
         esc_tick = getattr(self.esc, "tick", None) or getattr(self.esc, "poll", None)
+        # pipelined (module doc): no CAN frame goes out between two waited steps, only the command timeout
+        # runs; the bank publishes what fell due meanwhile at the next waited step, right after the answer
+        piped = every > 1 and self.pipeline != "off"
+        # from this tick of a period (k % every) on, unwaited ticks go out: each at once or all at the last
+        release = 0 if self.pipeline == "each" else every - 1
+        if piped and self.esc is not None:
+            tick = getattr(self.esc, "tick", None)
+            esc_tick = (lambda now: tick(now, publish=False)) if tick is not None else (lambda now: None)
         while not self._stop and (end_us is None or core.t_us < end_us):
             timed = (core.t_us // core.period_us) % window < every
             pc = time.thread_time if timed else float  # float() is 0.0: no clock read
@@ -683,10 +712,12 @@ class SimulatorLoop:
             frame, truth, truth_due = core.sense()
             self._sync_faults()
             self._log()
-            waits = every == 1 or (core.t_us // core.period_us) % every == 0
+            k_in = (core.t_us // core.period_us) % every
+            waits = every == 1 or k_in == 0
             t1 = pc()
-            # ticks nobody waits for go out with the next waited one: one send per lockstep period
-            self._send(frame, truth, truth_due, hold=not waits)
+            # pipelined: each tick's HIL_SENSOR goes out now (the autopilot works on it while we step the
+            # next ones); else the ticks nobody waits for go out with the next waited one in one send
+            self._send(frame, truth, truth_due, hold=not (waits or (piped and k_in >= release)))
             t2 = pc()
             if timed:
                 st["sense"] += t1 - t0
@@ -703,7 +734,7 @@ class SimulatorLoop:
                 if core.t_us % 100_000 == 0:  # the command port, ten times per sim second
                     self._poll_control()
                 t3 = pc()
-                self._apply_and_step(now)
+                self._apply_and_step(now, nodes=not piped)  # pipelined: CAN nodes at waited steps only
                 self._status()
                 if timed:
                     st["can"] += t3 - t2

@@ -1,0 +1,168 @@
+"""Pipelined lockstep (SimulatorLoop pipeline="split"/"each", lockstep_every > 1): the unwaited ticks'
+HIL_SENSORs go out before the waited one, no CAN frame goes on the bus between two waited steps (what falls
+due is published right after the waited step's answer, before the next HIL_SENSOR), the physics is
+bit-identical to the held ("off") way, and EscBank.tick(publish=False) only runs the command timeout."""
+
+from __future__ import annotations
+
+import os
+import random
+
+import numpy as np
+import pytest
+
+from bridge import lockstep as ls
+from bridge.can import open_bus
+from bridge.dronecan_io import RawCommandPublisher
+from vehicle_sim.dynamics import Plant
+from vehicle_sim.esc_nodes import EscBank
+from vehicle_sim.hil_server import ActuatorControls, HilCounters
+from vehicle_sim.sensors import SensorSuite
+from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
+from vehicle_sim.vehicle import load_vehicle
+
+EVERY = 5
+ESCS = [(0, 10, "e0"), (1, 11, "e1"), (3, 13, "e3")]
+
+
+def _bus_name(tag: str) -> str:
+    return f"virtual:{tag}-{os.getpid()}-{random.randrange(1 << 30)}"
+
+
+class PeerHil:
+    """The autopilot's side in one object: answers each waited HIL_SENSOR (t % EVERY == 0) after broadcasting
+    one RawCommand (CAN_SENT), and notes, at every HIL_SENSOR handed to it, whether it went out at once and
+    which frames of the ESC bank reached the bus since the last one."""
+
+    def __init__(self, bus, n_escs: int) -> None:
+        self.pub = RawCommandPublisher(bus, node_id=100)
+        self.listener = bus.driver()
+        self.connected, self.leak, self.last_controls = True, False, None
+        self.counters = HilCounters()
+        # (tick, held, frames of the bank seen since the last HIL_SENSOR)
+        self.sends: list[tuple[int, bool, int]] = []
+        self._answer: ActuatorControls | None = None
+        self.n = n_escs
+
+    def _bank_frames(self) -> int:
+        n = 0
+        while (f := self.listener.receive(0)) is not None:
+            n += f.id & 0x7F != 100  # not the publisher's own RawCommand
+        return n
+
+    def send_frame(self, frame, truth=None, hold=False) -> bool:
+        if frame.imu is not None:
+            k = frame.t_us // 4000
+            self.sends.append((k, hold, self._bank_frames()))
+            if k % EVERY == 0:
+                cmds = [0.6 * np.sin(0.07 * k + j) for j in range(4)]
+                self.pub.publish(cmds)
+                self._answer = ActuatorControls(frame.t_us, np.zeros(self.n), ls.LOCKSTEP | ls.CAN_SENT, 0)
+        return True
+
+    def resend_sensor(self, frame) -> bool:
+        return True
+
+    def flush(self) -> bool:
+        return True
+
+    def poll(self, timeout_s=0.0):
+        out, self._answer = ([self._answer] if self._answer is not None else []), None
+        return out, False
+
+
+def _run(mode: str, seconds: float = 1.0):
+    veh = load_vehicle("bluerov2-heavy")
+    plant = Plant(veh)
+    plant.reset(eta0=[0, 0, 2.0, 0, 0, 0])
+    core = SimulatorCore(plant, SensorSuite(seed=2), len(veh.thrusters))
+    name = _bus_name(mode)
+    sim_bus, ap_bus = open_bus(name), open_bus(name)
+    escs = [(t.esc_index, t.node_id, t.name) for t in veh.thrusters]
+    bank = EscBank(sim_bus, escs, timeout_s=0.5, status_rate_hz=20.0)
+    hil = PeerHil(ap_bus, core.n)
+    loop = SimulatorLoop(
+        core, hil=hil, esc=bank, actuators="can", lockstep=True, lockstep_every=EVERY, pipeline=mode,
+        out=lambda s: None,
+    )  # fmt: skip
+    try:
+        loop.run(duration_s=seconds)
+        return loop, hil, bank, plant.x.copy()
+    finally:
+        for x in (hil.listener, hil.pub, bank, sim_bus, ap_bus):
+            x.close()
+
+
+@pytest.mark.parametrize("mode", ["split", "each"])
+def test_pipelined_sends_early_keeps_can_off_the_bus_between_waited_steps_and_the_same_physics(mode):
+    loop, hil, bank, x = _run(mode)
+    off_loop, off_hil, off_bank, off_x = _run("off")
+    held = [(k, h) for k, h, _ in hil.sends]
+    if mode == "each":
+        assert not any(h for _, h in held)  # every HIL_SENSOR out at once
+    else:  # held up to the last unwaited tick, which sends them; the waited tick in its own write
+        assert all(h == (k % EVERY not in (0, EVERY - 1)) for k, h in held)
+    assert all(h == (k % EVERY != 0) for k, h, _ in off_hil.sends)  # off: all held for the waited tick
+    # the bank's frames reach the bus only between a waited step's answer and the next HIL_SENSOR
+    assert all(n == 0 for k, _, n in hil.sends if k % EVERY != 1)
+    assert sum(n for _, _, n in hil.sends) > 50
+    # the held way published between waited steps too (what this test would catch)
+    assert any(n > 0 for k, _, n in off_hil.sends if k % EVERY != 1)
+    # same rate of esc.Status and NodeStatus, same commands and timeouts: the physics bit for bit
+    c, oc = bank.counters, off_bank.counters
+    assert abs(c["status_sent"] - oc["status_sent"]) <= len(bank.node_ids)
+    assert c["node_status_sent"] == oc["node_status_sent"] and c["raw_commands"] == oc["raw_commands"]
+    assert loop.counters.lockstep_answers == off_loop.counters.lockstep_answers == 50
+    assert loop.counters.lockstep_misses == 0 and loop.counters.can_wait_misses == 0
+    np.testing.assert_array_equal(x, off_x)
+
+
+def test_pipeline_mode_is_checked():
+    veh = load_vehicle("bluerov2-heavy")
+    core = SimulatorCore(Plant(veh), SensorSuite(seed=0), len(veh.thrusters))
+    with pytest.raises(ValueError, match="pipeline must be one of"):
+        SimulatorLoop(core, lockstep=True, lockstep_every=5, pipeline="sometimes")
+
+
+def test_tick_without_publish_times_out_like_poll_and_defers_what_is_due_to_the_next_poll():
+    """Bank A polls every tick; bank B polls only on the waited ticks (every 5th, when commands come) and
+    ticks with publish=False in between: same commands and timeouts at every tick; B's frames only come out
+    at its polls, each ESC at most once per poll, at the same rate as A's."""
+    rigs = []
+    for tag in ("a", "b"):
+        name = _bus_name(tag)
+        sim_bus, ap_bus = open_bus(name), open_bus(name)
+        bank = EscBank(sim_bus, ESCS, timeout_s=0.5, status_rate_hz=20.0)
+        rigs.append((bank, RawCommandPublisher(ap_bus, node_id=100), ap_bus.driver(), (sim_bus, ap_bus)))
+    rng = np.random.default_rng(5)
+    frames_b = []
+    for k in range(600):  # 2.4 s at 4 ms: commands for 1 s, then none (timeout after 0.5 s)
+        now = k * 0.004
+        cmds = rng.uniform(-1, 1, 4).tolist()
+        state = []
+        for which, (bank, pub, listener, _) in enumerate(rigs):
+            if k % 5 == 0 and k < 250:
+                pub.publish(cmds)
+            if which == 0 or k % 5 == 0:
+                bank.poll(now)
+            else:
+                bank.tick(now, publish=False)
+            n = 0
+            while (f := listener.receive(0)) is not None:
+                n += f.id & 0x7F != 100
+            if which == 1:
+                frames_b.append(n)
+                assert n == 0 or k % 5 == 0, k
+                assert n <= 2 * len(ESCS)  # each ESC's Status and NodeStatus at most once
+            state.append((bank.commands().tolist(), bank.counters["timeouts"]))
+        assert state[0] == state[1], k
+    a, b = rigs[0][0].counters, rigs[1][0].counters
+    assert a["timeouts"] == len(ESCS)
+    assert abs(a["status_sent"] - b["status_sent"]) <= len(ESCS) and b["status_sent"] > 100
+    assert a["node_status_sent"] == b["node_status_sent"]
+    for bank, pub, listener, buses in rigs:
+        listener.close()
+        bank.close()
+        pub.close()
+        for x in buses:
+            x.close()
