@@ -166,6 +166,10 @@ class EscBank:
         self._timeout_check = -math.inf  # _timeouts has nothing to do before this (caller's clock, s)
         self._t0: float | None = None
         self.closed = False
+        # GetNodeInfo requests read while this is set are answered at the next poll(), not at once (a
+        # pipelined lockstep simulator: nothing of ours goes on the bus while it waits, vehicle_sim.simulator)
+        self.defer_answers = False
+        self._deferred: list = []
 
     # --- reading and dispatch ---
     @property
@@ -229,6 +233,9 @@ class EscBank:
             self._own["absent_esc"] += sum(1 for j in range(k) if j not in self._index_set)
 
     def _answer_info(self, tr: object) -> None:
+        if self.defer_answers:
+            self._deferred.append(tr)
+            return
         e = self._by_node.get(tr.dest_node_id)  # type: ignore[attr-defined]
         if e is None or e.fault == "silent":
             return
@@ -284,8 +291,22 @@ class EscBank:
         self._now = now
         self._read()
         self._timeouts(now)
+        if self._deferred:
+            self._answer_deferred()
         if not self.bus_off:  # bus off: the commands time out as usual; nothing goes out
             self._publish(now)
+
+    def _answer_deferred(self) -> None:
+        """Answer the GetNodeInfo requests held by ``defer_answers`` in arrival order (dropped if bus off)."""
+        held, self._deferred = self._deferred, []
+        if self.bus_off:
+            return
+        defer, self.defer_answers = self.defer_answers, False
+        try:
+            for tr in held:
+                self._answer_info(tr)
+        finally:
+            self.defer_answers = defer
 
     def tick(self, now: float, publish: bool = True) -> None:
         """``poll(now)`` without reading the bus: the command timeout and the due Status/NodeStatus only.

@@ -701,6 +701,8 @@ class SimulatorLoop:
         # from this tick of a period (k % every) on, unwaited ticks go out: each at once or all at the last
         release = 0 if self.pipeline == "each" else every - 1
         if piped and self.esc is not None:
+            if hasattr(self.esc, "defer_answers"):  # GetNodeInfo read while we wait: answered after it
+                self.esc.defer_answers = True
             tick = getattr(self.esc, "tick", None)
             esc_tick = (lambda now: tick(now, publish=False)) if tick is not None else (lambda now: None)
         while not self._stop and (end_us is None or core.t_us < end_us):

@@ -13,7 +13,7 @@ import pytest
 
 from bridge import lockstep as ls
 from bridge.can import open_bus
-from bridge.dronecan_io import RawCommandPublisher
+from bridge.dronecan_io import NodeMonitor, RawCommandPublisher
 from vehicle_sim.dynamics import Plant
 from vehicle_sim.esc_nodes import EscBank
 from vehicle_sim.hil_server import ActuatorControls, HilCounters
@@ -165,4 +165,32 @@ def test_tick_without_publish_times_out_like_poll_and_defers_what_is_due_to_the_
         bank.close()
         pub.close()
         for x in buses:
+            x.close()
+
+
+def test_deferred_get_node_info_is_answered_at_the_next_poll_only():
+    """defer_answers (set by a pipelined lockstep loop): a GetNodeInfo request read by read() or
+    wait_raw_commands() is answered by the next poll(), so nothing of the bank's goes out while it waits."""
+    name = _bus_name("info")
+    sim_bus, ap_bus = open_bus(name), open_bus(name)
+    bank = EscBank(sim_bus, ESCS, timeout_s=0.5, status_rate_hz=20.0)
+    bank.defer_answers = True
+    pub = RawCommandPublisher(ap_bus, node_id=100)
+    mon = NodeMonitor(pub.port)  # shares the autopilot's node, which asks each new node for GetNodeInfo
+    try:
+        deferred_seen = 0
+        for k in range(40):
+            t = 0.05 * k
+            bank.poll(t)  # what was deferred is answered here
+            answered = bank.counters["info_requests"]
+            pub.poll(t)  # the autopilot reads the bus; NodeStatus seen -> GetNodeInfo requests go out
+            bank.read()  # the simulator waiting: the requests are read, not answered
+            pub.publish([0.1, 0.2, 0.3, 0.4])
+            assert bank.wait_raw_commands(bank.raw_command_count + 1, 1.0)
+            assert bank.counters["info_requests"] == answered  # nothing answered while waiting
+            deferred_seen += len(bank._deferred)
+        assert deferred_seen >= 3 and bank.counters["info_requests"] >= 3
+        assert mon.names() == {10: "e0", 11: "e1", 13: "e3"}  # every request answered in the end
+    finally:
+        for x in (pub, bank, sim_bus, ap_bus):
             x.close()
