@@ -18,12 +18,15 @@ the first HIL_SENSOR (t = 0): every control step then falls on a waited step and
 deterministic while the TCP round trips drop N-fold. A CAN_SENT answer on a non-waited step means the grids
 are not aligned; it is counted (``unaligned_answers``) and makes the run non-deterministic.
 
-Pipelined (``pipeline=True``, the default for N > 1): each HIL_SENSOR goes out as soon as it is made, so the
-autopilot (the other core) parses and estimates ticks k+1..k+N-1 while we step their physics; only the
-waited tick's frame and the control step are on the critical path (``pipeline=False``: the unwaited ticks
-are held and sent in one write with the waited one). For determinism nothing goes on the CAN bus between
-two waited steps: the ESC bank only runs its command timeout there (``EscBank.tick(publish=False)``) and the
-other CAN nodes are polled at waited steps only; right after a waited step's answer the bank publishes what
+Pipelined (N > 1): the unwaited ticks' HIL messages go out before the waited tick's, so the autopilot (the
+other core) parses and estimates ticks k+1..k+N-1 while we step on; only the waited tick's frame and the
+control step stay on the critical path. ``pipeline="split"`` (default): ticks k+1..k+N-1 in one write at
+tick k+N-1, the waited tick k+N in its own (two writes and two peer wake-ups per period); ``"each"``: every
+tick at once (N writes and wake-ups; as fast here, within the noise); ``"off"``: all held and sent with the
+waited tick (one write, no overlap, as before). For determinism nothing goes on the CAN bus between two
+waited steps: the ESC bank only runs its command timeout there (``EscBank.tick(publish=False)``) and the
+other CAN nodes are polled at waited steps only (GetNodeInfo read while we wait is answered after the answer,
+``EscBank.defer_answers``); right after a waited step's answer the bank publishes what
 fell due since (esc.Status and NodeStatus on the control grid, each ESC once) before the next HIL_SENSOR is
 written (a multicast send is in the local receivers' sockets when sendto returns). The autopilot reads the
 bus once, at the first HIL_SENSOR after each answer (autopilot.app), so it sees exactly those frames.
@@ -331,8 +334,7 @@ class SimulatorLoop:
         self.power = power or PowerModel()
         self.f_max_n = f_max_n
         self.lockstep_every = int(lockstep_every)
-        # lockstep_every > 1: every HIL_SENSOR goes out as soon as it is made (the autopilot works on the
-        # unwaited ticks while we step them), CAN frames only right after a waited step's answer (module doc)
+        # lockstep_every > 1: how the unwaited ticks go out (PIPELINE_MODES, module doc)
         if pipeline not in PIPELINE_MODES:
             raise ValueError(f"pipeline must be one of {PIPELINE_MODES}, got {pipeline!r}")
         self.pipeline = pipeline
@@ -717,8 +719,8 @@ class SimulatorLoop:
             k_in = (core.t_us // core.period_us) % every
             waits = every == 1 or k_in == 0
             t1 = pc()
-            # pipelined: each tick's HIL_SENSOR goes out now (the autopilot works on it while we step the
-            # next ones); else the ticks nobody waits for go out with the next waited one in one send
+            # pipelined: the unwaited ticks go out from tick `release` on (the autopilot works on them while
+            # we step on); else the ticks nobody waits for go out with the next waited one in one send
             self._send(frame, truth, truth_due, hold=not (waits or (piped and k_in >= release)))
             t2 = pc()
             if timed:
