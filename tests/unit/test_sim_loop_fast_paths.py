@@ -5,8 +5,6 @@ finite fast path and HIL_STATE_QUATERNION / HIL_ACTUATOR_CONTROLS checks without
 from __future__ import annotations
 
 import math
-import os
-import random
 
 import numpy as np
 import pytest
@@ -27,28 +25,20 @@ from vehicle_sim.hil_server import (
 from vehicle_sim.sensors import ImuSample, PressureSample, PressureSpec, SensorFrame, Truth
 from vehicle_sim.simulator import PowerModel, esc_telemetry
 
-ESCS = [(0, 10, "e0"), (1, 11, "e1"), (3, 13, "e3")]
-
-
-def _bus_name(tag: str) -> str:
-    return f"virtual:{tag}-{os.getpid()}-{random.randrange(1 << 30)}"
+from ._esc_rigs import ESCS, bus_name, esc_rig
 
 
 def test_tick_between_waited_steps_sends_and_times_out_like_poll():
     """Bank A polls every tick; bank B only ticks between the waited ticks (every 5th, when the commands
     come). Both put the same frames on their bus at the same ticks and time their commands out together."""
-    rigs = []
-    for tag in ("a", "b"):
-        name = _bus_name(tag)
-        sim_bus, ap_bus = open_bus(name), open_bus(name)
-        bank = EscBank(sim_bus, ESCS, timeout_s=0.5, status_rate_hz=20.0)
-        rigs.append((bank, RawCommandPublisher(ap_bus, node_id=100), ap_bus.driver(), (sim_bus, ap_bus)))
+    rigs = [esc_rig(tag) for tag in ("a", "b")]
     rng = np.random.default_rng(3)
     for k in range(600):  # 2.4 s at 4 ms: commands for 1 s, then none (timeout after 0.5 s)
         now = k * 0.004
         cmds = rng.uniform(-1, 1, 4).tolist()
         seen = []
-        for which, (bank, pub, listener, _) in enumerate(rigs):
+        for which, r in enumerate(rigs):
+            bank, pub, listener = r.bank, r.pub, r.listener
             if k % 5 == 0 and k < 250:
                 pub.publish(cmds)
             for i in range(len(ESCS)):
@@ -63,17 +53,13 @@ def test_tick_between_waited_steps_sends_and_times_out_like_poll():
                     frames.append((f.id, bytes(f.data)))
             seen.append((frames, bank.commands().tolist(), bank.counters["timeouts"]))
         assert seen[0] == seen[1], k
-    assert rigs[0][0].counters["timeouts"] == len(ESCS) and rigs[0][0].counters["status_sent"] > 100
-    for bank, pub, listener, buses in rigs:
-        listener.close()
-        bank.close()
-        pub.close()
-        for b in buses:
-            b.close()
+    assert rigs[0].bank.counters["timeouts"] == len(ESCS) and rigs[0].bank.counters["status_sent"] > 100
+    for r in rigs:
+        r.close()
 
 
 def test_commands_view_is_read_only_and_follows_every_change():
-    name = _bus_name("view")
+    name = bus_name("view")
     sim_bus, ap_bus = open_bus(name), open_bus(name)
     bank = EscBank(sim_bus, ESCS, timeout_s=0.5, status_rate_hz=20.0)
     pub = RawCommandPublisher(ap_bus, node_id=100)
@@ -95,7 +81,7 @@ def test_commands_view_is_read_only_and_follows_every_change():
 
 
 def test_receive_all_returns_what_a_receive_loop_returns():
-    name = _bus_name("rx")
+    name = bus_name("rx")
     tx_bus, rx_bus = open_bus(name), open_bus(name)
     tx, local = tx_bus.driver(), rx_bus.driver()
     a, b = rx_bus.driver(), rx_bus.driver()

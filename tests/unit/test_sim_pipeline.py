@@ -5,9 +5,6 @@ bit-identical to the held ("off") way, and EscBank.tick(publish=False) only runs
 
 from __future__ import annotations
 
-import os
-import random
-
 import numpy as np
 import pytest
 
@@ -21,12 +18,9 @@ from vehicle_sim.sensors import SensorSuite
 from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
 from vehicle_sim.vehicle import load_vehicle
 
+from ._esc_rigs import ESCS, bus_name, esc_rig
+
 EVERY = 5
-ESCS = [(0, 10, "e0"), (1, 11, "e1"), (3, 13, "e3")]
-
-
-def _bus_name(tag: str) -> str:
-    return f"virtual:{tag}-{os.getpid()}-{random.randrange(1 << 30)}"
 
 
 class PeerHil:
@@ -76,7 +70,7 @@ def _run(mode: str, seconds: float = 1.0):
     plant = Plant(veh)
     plant.reset(eta0=[0, 0, 2.0, 0, 0, 0])
     core = SimulatorCore(plant, SensorSuite(seed=2), len(veh.thrusters))
-    name = _bus_name(mode)
+    name = bus_name(mode)
     sim_bus, ap_bus = open_bus(name), open_bus(name)
     escs = [(t.esc_index, t.node_id, t.name) for t in veh.thrusters]
     bank = EscBank(sim_bus, escs, timeout_s=0.5, status_rate_hz=20.0)
@@ -128,19 +122,15 @@ def test_tick_without_publish_times_out_like_poll_and_defers_what_is_due_to_the_
     """Bank A polls every tick; bank B polls only on the waited ticks (every 5th, when commands come) and
     ticks with publish=False in between: same commands and timeouts at every tick; B's frames only come out
     at its polls, each ESC at most once per poll, at the same rate as A's."""
-    rigs = []
-    for tag in ("a", "b"):
-        name = _bus_name(tag)
-        sim_bus, ap_bus = open_bus(name), open_bus(name)
-        bank = EscBank(sim_bus, ESCS, timeout_s=0.5, status_rate_hz=20.0)
-        rigs.append((bank, RawCommandPublisher(ap_bus, node_id=100), ap_bus.driver(), (sim_bus, ap_bus)))
+    rigs = [esc_rig(tag) for tag in ("a", "b")]
     rng = np.random.default_rng(5)
     frames_b = []
     for k in range(600):  # 2.4 s at 4 ms: commands for 1 s, then none (timeout after 0.5 s)
         now = k * 0.004
         cmds = rng.uniform(-1, 1, 4).tolist()
         state = []
-        for which, (bank, pub, listener, _) in enumerate(rigs):
+        for which, r in enumerate(rigs):
+            bank, pub, listener = r.bank, r.pub, r.listener
             if k % 5 == 0 and k < 250:
                 pub.publish(cmds)
             if which == 0 or k % 5 == 0:
@@ -156,22 +146,18 @@ def test_tick_without_publish_times_out_like_poll_and_defers_what_is_due_to_the_
                 assert n <= 2 * len(ESCS)  # each ESC's Status and NodeStatus at most once
             state.append((bank.commands().tolist(), bank.counters["timeouts"]))
         assert state[0] == state[1], k
-    a, b = rigs[0][0].counters, rigs[1][0].counters
+    a, b = rigs[0].bank.counters, rigs[1].bank.counters
     assert a["timeouts"] == len(ESCS)
     assert abs(a["status_sent"] - b["status_sent"]) <= len(ESCS) and b["status_sent"] > 100
     assert a["node_status_sent"] == b["node_status_sent"]
-    for bank, pub, listener, buses in rigs:
-        listener.close()
-        bank.close()
-        pub.close()
-        for x in buses:
-            x.close()
+    for r in rigs:
+        r.close()
 
 
 def test_deferred_get_node_info_is_answered_at_the_next_poll_only():
     """defer_answers (set by a pipelined lockstep loop): a GetNodeInfo request read by read() or
     wait_raw_commands() is answered by the next poll(), so nothing of the bank's goes out while it waits."""
-    name = _bus_name("info")
+    name = bus_name("info")
     sim_bus, ap_bus = open_bus(name), open_bus(name)
     bank = EscBank(sim_bus, ESCS, timeout_s=0.5, status_rate_hz=20.0)
     bank.defer_answers = True
