@@ -38,8 +38,10 @@ def test_up_shows_status_and_sigterm_leaves_no_process(
     up = spawn(*up_args(free_tcp_port, udp, mcast_bus, tmp_path), name="hil-up")
     up.wait_for("hil up: READY", timeout=60)
     assert f"tcp:127.0.0.1:{free_tcp_port}" in up.output() and mcast_bus in up.output()
-    line = up.wait_for("mode=MANUAL", timeout=30)  # the live status line, from both children
-    assert "disarmed" in line and "esc=CAN" in line and "rtf=" in line
+    # the live status line, from both children: the ESC state turns from none to CAN once the autopilot's
+    # first RawCommand reaches the simulator's bank (the first line may come before that under load)
+    line = up.wait_for("esc=CAN", timeout=30)
+    assert "mode=MANUAL" in line and "disarmed" in line and "rtf=" in line
     tree = descendants(up.pid)
     cmds = " | ".join(cmdline(p) for p in tree)
     assert "vehicle_sim" in cmds and "autopilot" in cmds, cmds
