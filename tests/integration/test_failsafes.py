@@ -199,6 +199,8 @@ class Rig:
         """Between tests on the shared rig: no fault, default failsafe params, nothing active, at depth."""
         self.fault({"target": "all", "mode": "clear"})
         self.gcs.beat = True
+        sys_id = M.MAVLINK_MSG_ID_SYS_STATUS  # back to its default rate, if a test changed it
+        assert self.gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, sys_id, 0) == M.MAV_RESULT_ACCEPTED
         for name, value in BASE_PARAMS.items():
             assert self.gcs.param_set(name, value) == pytest.approx(value)
         self.gcs.until(
@@ -424,6 +426,10 @@ def test_can_bus_off_surfaces_then_escs_return(rig, reliability):
 # --- envelope ----------------------------------------------------------------------------------------------
 def test_depth_limit_surfaces_until_operator_mode(rig, reliability):
     gcs = rig.gcs
+    # SYS_STATUS at 20 Hz: at its default 1 Hz the vehicle can rise the 0.5 m back above the limit between
+    # two of them (seen in CI), and the bit would never show
+    sys_id = M.MAVLINK_MSG_ID_SYS_STATUS
+    assert gcs.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, sys_id, 50_000) == M.MAV_RESULT_ACCEPTED
     gcs.unhealthy_seen = 0
     gcs.param_set("FS_DEPTH_MAX", 1.0)  # the vehicle is at 1.5 m
     gcs.wait_text("beyond FS_DEPTH_MAX", "surfacing")
