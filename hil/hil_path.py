@@ -154,6 +154,19 @@ def _h_param(sc: Scenario) -> str | None:
     return next((p.name for p in ctl.params() if p.name.endswith("_H")), None)
 
 
+def _control_every(sc: Scenario) -> int:
+    """IMU ticks per control step of the scenario (hil.scenario_sim waits on these), 1 when the control period
+    is no whole number of IMU periods."""
+    from vehicle_sim.sensors import RateGate, SensorConfig
+    from vehicle_sim.vehicle import load_vehicle
+
+    vehicle = load_vehicle(sc.vehicle)
+    cfg, _ignored = SensorConfig.from_dict(vehicle.sensors, rho_kg_m3=vehicle.rho_kg_m3, g=vehicle.g)
+    imu_us = RateGate(cfg.imu.rate_hz).period_us
+    ctrl_us = round(1e6 / sc.loop_rate_hz)
+    return ctrl_us // imu_us if imu_us > 0 and ctrl_us % imu_us == 0 else 1
+
+
 def run_hil(
     sc: Scenario,
     out_dir,
@@ -200,6 +213,9 @@ def run_hil(
         rate_hz=sc.loop_rate_hz,
         param_file=str(params),
     )
+    # the autopilot answers control ticks only, the ticks the simulator waits on (hil.scenario_sim
+    # --lockstep-every 0): no answer goes unread
+    cfg.lockstep_every = _control_every(sc)
     cfg.scenario_file = str(scen_file)
     cfg.record = str(out / "sim_record.npz")
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gport}", source_system=GCS_SYSID, dialect="common")
