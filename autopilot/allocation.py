@@ -15,8 +15,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from autopilot.allocation_kernels import allocate_commands, inverse_curves, saturated_allocation, warm_up
+from autopilot.allocation_kernels import (
+    allocate_commands,
+    inverse_curves,
+    masked_tau_commands,
+    saturated_allocation,
+    warm_up,
+)
 from bridge.vector_kernels import all_finite
+
+_F64 = np.dtype(np.float64)
+_ND = np.ndarray
+_ALL_AXES = np.ones(6)  # tau_to_commands' default: every component kept
 
 
 class ThrustAllocator:
@@ -41,6 +51,9 @@ class ThrustAllocator:
             self._f_tab[i, : len(ft)], self._c_tab[i, : len(ct)] = ft, ct
         self.f_max = np.array([abs(float(th.max_forward_n)) for th in thrusters])
         self.f_min = -np.array([abs(float(th.max_reverse_n)) for th in thrusters])
+        self._tabs = np.array([self._f_tab, self._c_tab])  # both tables in one argument of the fused kernel
+        self._lim = np.array([self.f_max, self.f_min])
+        self._f_scratch = np.empty(self.n)  # the fused kernel's forces (never handed out)
         self.enabled = np.ones(self.n, dtype=bool)
         self.last_scale = 1.0
         self._update_pinv()
@@ -102,12 +115,31 @@ class ThrustAllocator:
         inverse_curves(fv, self.enabled, self._f_tab, self._c_tab, self._lengths, c)
         return c
 
-    def tau_to_commands(self, tau) -> tuple[np.ndarray, float]:
-        """Both steps: (c, scale); the same numbers, checks and errors as allocate_with_scale then commands,
-        in one compiled call (the control loop's path)."""
+    def tau_to_commands(self, tau, axes=None) -> tuple[np.ndarray, float]:
+        """Both steps: (c, scale) for tau * axes (axes: 6 weights, 1 = keep the component, 0 = drop it; None:
+        all kept); the same numbers, checks and errors as allocate_with_scale then commands, in one compiled
+        call (the control loop's path). c is a fresh array."""
+        ax = _ALL_AXES if axes is None else axes
+        if (
+            type(tau) is _ND
+            and type(ax) is _ND
+            and tau.dtype is _F64
+            and ax.dtype is _F64
+            and tau.shape == (6,) == ax.shape
+        ):
+            c = np.empty(self.n)
+            s = masked_tau_commands(
+                self.pinv, tau, ax, self._lim, self.enabled, self._tabs, self._lengths, self._f_scratch, c
+            )
+            if s >= 0.0:
+                self.last_scale = s
+                return c, s
+            # not finite: the steps below raise the error (and set last_scale as they always did)
         t = np.asarray(tau, dtype=float).reshape(-1)
         if t.shape != (6,):
             raise ValueError(f"tau must have 6 elements, got {t.shape}")
+        if axes is not None:
+            t = t * axes
         if not all_finite(t):
             raise ValueError("tau is not finite")
         f, c = np.empty(self.n), np.empty(self.n)

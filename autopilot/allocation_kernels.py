@@ -7,6 +7,8 @@ body FRD (N / N m), commands normalised [-1, 1].
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -59,6 +61,28 @@ def allocate_commands(pinv, tau, f_max, f_min, enabled, f_tab, c_tab, lengths, f
     return s
 
 
+TAU_NOT_FINITE = -1.0  # masked_tau_commands' error returns (a scale is never negative)
+F_NOT_FINITE = -2.0
+
+
+@njit(cache=True, fastmath=False)
+def masked_tau_commands(pinv, tau, axes, lim, enabled, tabs, lengths, f_out, c_out) -> float:
+    """The control loop's allocation in one call: t = tau * axes (elementwise; axes 1 = keep), then f_out,
+    c_out and the scale s as allocate_commands(pinv, t, lim[0], lim[1], enabled, tabs[0], tabs[1], lengths)
+    (lim: f_max, f_min in N; tabs: the padded f and c tables). Returns s, or TAU_NOT_FINITE (nothing written)
+    or F_NOT_FINITE (f_out not finite) for the caller to raise."""
+    t = np.empty(6)
+    for j in range(6):
+        t[j] = tau[j] * axes[j]
+        if not math.isfinite(t[j]):
+            return TAU_NOT_FINITE
+    s = allocate_commands(pinv, t, lim[0], lim[1], enabled, tabs[0], tabs[1], lengths, f_out, c_out)
+    for i in range(f_out.shape[0]):
+        if not math.isfinite(f_out[i]):
+            return F_NOT_FINITE
+    return s
+
+
 _warm = False
 
 
@@ -76,5 +100,10 @@ def warm_up() -> None:
     allocate_commands(
         np.zeros((2, 6)), np.zeros(6), np.ones(2), -np.ones(2), np.ones(2, dtype=bool), tab, tab,
         np.array([2, 2], dtype=np.int64), np.empty(2), np.empty(2),
+    )  # fmt: skip
+    masked_tau_commands(
+        np.zeros((2, 6)), np.zeros(6), np.ones(6), np.array([[1.0, 1.0], [-1.0, -1.0]]),
+        np.ones(2, dtype=bool), np.array([tab, tab]), np.array([2, 2], dtype=np.int64), np.empty(2),
+        np.empty(2),
     )  # fmt: skip
     _warm = True

@@ -30,6 +30,7 @@ from autopilot.commander import Commander
 from autopilot.control.base import Controller, Reference
 from autopilot.control.registry import make_controller
 from autopilot.estimation import NavigationEstimator
+from autopilot.estimation_kernels import estimate_finite
 from autopilot.gcs.personality import Mode
 from autopilot.guidance import MissionGuidance
 from autopilot.offboard import OffboardSetpoints
@@ -196,12 +197,18 @@ class AutopilotCore:
         while self._next_control_t <= t + 1e-9:
             self._next_control_t += self.period
         self.steps += 1
-        eta, nu = self.estimator.estimate()
+        est = self.estimator
+        if type(est) is NavigationEstimator:  # estimate and its finite check in one compiled call
+            eta, nu = np.empty(6), np.empty(6)
+            finite = estimate_finite(est.q, est.x, est.omega, eta, nu)
+        else:
+            eta, nu = est.estimate()
+            finite = _finite(eta) and _finite(nu)
         cmd = self.commander
-        self._sync_mission(eta)
-        zero = np.zeros(self.n_thrusters)
-        if not (_finite(eta) and _finite(nu)):
-            out = StepOutput(t, zero, np.zeros(6), 1.0, eta, nu, None)
+        if cmd.mission_version != self._mission_version:
+            self._sync_mission(eta)
+        if not finite:
+            out = StepOutput(t, np.zeros(self.n_thrusters), np.zeros(6), 1.0, eta, nu, None)
             self.last = out
             return out
         mode = cmd.mode
@@ -210,7 +217,7 @@ class AutopilotCore:
             self._on_mode_change(t, eta, mode, armed)
             self._last_mode, self._last_armed = mode, armed
         if not armed or mode in ZERO_THRUST_MODES:
-            out = StepOutput(t, zero, np.zeros(6), 1.0, eta, nu, None)
+            out = StepOutput(t, np.zeros(self.n_thrusters), np.zeros(6), 1.0, eta, nu, None)
             self.last = out
             return out
         if cmd.speed_setpoint is not None and cmd.speed_setpoint != self.guidance.cruise_speed:
@@ -239,30 +246,38 @@ class AutopilotCore:
                 cmd.mission_complete = True
                 finished = True
         ran = False
+        ctrl = self.controller
         if t + 1e-9 >= self._next_ctrl_update_t:
-            self._tau = np.asarray(self.controller.update(t, eta, nu, ref), dtype=float)
-            if not _finite(self._tau):
-                self._tau = np.zeros(6)
-                self.controller.reset()
-            h = float(getattr(self.controller, "h", self.period) or self.period)
+            tau = ctrl.update(t, eta, nu, ref)
+            if not (type(tau) is np.ndarray and tau.dtype is _F64):
+                tau = np.asarray(tau, dtype=float)
+            if not _finite(tau):
+                tau = np.zeros(6)
+                ctrl.reset()
+            self._tau = tau
+            h = float(getattr(ctrl, "h", self.period) or self.period)
             self._next_ctrl_update_t = (
                 t if self._next_ctrl_update_t == -math.inf else self._next_ctrl_update_t
             ) + h
             if self._next_ctrl_update_t <= t:
                 self._next_ctrl_update_t = t + h
             ran = True
-        warnings = list(self.controller.warnings()) if ran and hasattr(self.controller, "warnings") else []
+        warn = getattr(ctrl, "warnings", None) if ran else None
+        warnings = list(warn()) if warn is not None else []
         alloc = self.allocator
-        if type(alloc) is ThrustAllocator:  # both steps in one compiled call, a fresh array
-            commands, scale = alloc.tau_to_commands(self._tau * self.axes)
+        if type(alloc) is ThrustAllocator:  # tau * axes, both steps, clipped: one compiled call, fresh array
+            commands, scale = alloc.tau_to_commands(self._tau, self.axes)
         else:
             f, scale = alloc.allocate_with_scale(self._tau * self.axes)
             commands = np.array(alloc.commands(f), dtype=float)  # a fresh copy, clipped in place below
-        if hasattr(self.controller, "notify_saturation"):
-            self.controller.notify_saturation(scale)
-        clip_unit(commands)  # np.clip(c, -1, 1), compiled
-        out = StepOutput(t, commands, self._tau.copy(), scale, eta, nu, ref, reached, finished, ran, warnings)
-        out.actions = self.guidance.pop_actions()
+            clip_unit(commands)  # np.clip(c, -1, 1), compiled
+        notify = getattr(ctrl, "notify_saturation", None)
+        if notify is not None:
+            notify(scale)
+        actions = self.guidance.pop_actions()
+        out = StepOutput(
+            t, commands, self._tau.copy(), scale, eta, nu, ref, reached, finished, ran, warnings, actions
+        )
         if offboard_notice:
             out.notices.append(offboard_notice)
         self.last = out

@@ -46,11 +46,23 @@ import math
 import numpy as np
 
 from autopilot.estimation_kernels import (
+    N_IMU_PAR,
+    PAR_ACC_MAX,
+    PAR_DECL,
+    PAR_G,
+    PAR_GYR_MAX,
+    PAR_KI,
+    PAR_KMAG,
+    PAR_KP,
+    PAR_QACC,
+    PAR_QBIAS,
     all_finite,
+    axis_update,
     estimate_out,
     imu_sample_ok,
-    imu_step,
-    scalar_update,
+    imu_update,
+    navfix_inputs_plain,
+    navfix_update,
     warm_up,
 )
 from autopilot.kinematics import euler_to_quat, quat_to_rot
@@ -69,6 +81,7 @@ NAVFIX_VEL_MAX = 100.0  # m/s
 MAX_TIME_JUMP_S = 5.0
 TIME_RESYNC_SAMPLES = 50
 _NO_MAG = np.zeros(3)  # placeholder for the compiled IMU step when no magnetometer sample came
+_NO_QUAT = np.zeros(4)  # placeholder for the nav-fix check when the fix has no attitude
 _F64 = np.dtype(np.float64)
 _ND = np.ndarray
 
@@ -106,8 +119,29 @@ SURFACE_ANCHOR_SIGMA_M = 0.5
 SIGMA_COAST_ACC = 0.5  # m/s^2: acceleration a vehicle may have unseen while the IMU is lost (coasting model)
 
 
+def _packed(index: int, doc: str) -> property:
+    """An attribute kept in the packed parameter array of the compiled IMU step
+    (NavigationEstimator._imu_par), so a change (e.g. the GCS's declination parameter) reaches the next
+    sample."""
+
+    def get(self) -> float:
+        return float(self._imu_par[index])
+
+    def set_(self, value: float) -> None:
+        self._imu_par[index] = float(value)
+
+    return property(get, set_, doc=doc)
+
+
 class NavigationEstimator:
     """Fuses IMU, pressure, nav fixes and GPS; estimate() -> (eta, nu). Times t in seconds (any epoch)."""
+
+    k_p = _packed(PAR_KP, "Mahony proportional gain (rad/s)")
+    k_i = _packed(PAR_KI, "Mahony integral (gyro bias) gain (rad/s^2 per rad)")
+    k_mag = _packed(PAR_KMAG, "heading gain of the magnetometer (rad/s per rad)")
+    declination = _packed(PAR_DECL, "magnetic declination, east of true north (rad)")
+    q_acc = _packed(PAR_QACC, "accelerometer white-noise variance density ((m/s^2)^2 s)")
+    q_bias = _packed(PAR_QBIAS, "accelerometer bias random-walk variance density ((m/s^2)^2 / s)")
 
     def __init__(
         self,
@@ -138,6 +172,9 @@ class NavigationEstimator:
             raise ValueError(f"water_density must be > 0 kg/m^3, got {water_density}")
         if not (0.0 <= surface_band_m < 1.0):
             raise ValueError(f"surface_band_m must be in [0, 1) m, got {surface_band_m}")
+        self._imu_par = np.zeros(N_IMU_PAR)  # the compiled IMU step's constants (the properties above)
+        par = self._imu_par
+        par[PAR_G], par[PAR_ACC_MAX], par[PAR_GYR_MAX] = G, IMU_ACCEL_MAX, IMU_GYRO_MAX
         self.surface_band = float(surface_band_m)
         self.rho = float(water_density)
         self.p_atm = float(atmosphere_pa)
@@ -232,6 +269,40 @@ class NavigationEstimator:
 
     def update_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss=None) -> None:
         """IMU sample: specific force (m/s^2), rates (rad/s), optional magnetic field (gauss); body FRD."""
+        # the usual sample (float time, flat float64 arrays of 3, a levelled filter, a regular step): checks
+        # and step in one compiled call, nothing copied; anything else, or a refused sample, takes the
+        # general path below (which names the problem)
+        t_now = self.t_now
+        if (
+            type(t) is float
+            and t_now is not None
+            and abs(t - t_now) <= MAX_TIME_JUMP_S  # NaN/inf fail here
+            and self.attitude_init
+            and type(accel_frd) is _ND
+            and type(gyro_frd) is _ND
+            and accel_frd.dtype is _F64
+            and gyro_frd.dtype is _F64
+            and accel_frd.shape == (3,) == gyro_frd.shape
+        ):
+            t_last = self.t_last
+            t_prev = t_last["imu"]
+            if t_prev is not None and 0.0 < t - t_prev <= 0.5:
+                mag = mag_frd_gauss
+                has_mag = mag is not None
+                plain = not has_mag or (type(mag) is _ND and mag.dtype is _F64 and mag.shape == (3,))
+                if plain and imu_update(
+                    self.q, self.gyro_bias, self.omega, self.x, self.P, accel_frd, gyro_frd,
+                    mag if has_mag else _NO_MAG, has_mag, t - t_prev, self._imu_par,
+                ):  # fmt: skip
+                    self._time_jumps = 0  # _tick's usual case
+                    t_last["imu"] = t
+                    if t > t_now:
+                        self.t_now = t
+                    return
+        self._update_imu(t, accel_frd, gyro_frd, mag_frd_gauss)
+
+    def _update_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss) -> None:
+        """update_imu's general path: every input form, the first samples, gaps, and the errors."""
         t = _finite(t, "imu t")
         try:  # the usual sample: flat float arrays (copied only when needed), the checks in one compiled call
             acc = _flat_f64(accel_frd)
@@ -248,15 +319,8 @@ class NavigationEstimator:
             mag = None if mag_frd_gauss is None else _finite_vec(mag_frd_gauss, 3, "mag")
             if np.abs(acc).max() > IMU_ACCEL_MAX or np.abs(gyr).max() > IMU_GYRO_MAX:
                 raise ValueError(f"IMU sample beyond full scale (16 g, 2000 deg/s): accel {acc}, gyro {gyr}")
-        t_last = self.t_last
-        t_prev = t_last["imu"]
-        t_now = self.t_now
-        if t_now is not None and abs(t - t_now) <= MAX_TIME_JUMP_S:  # _tick's usual case, inline
-            self._time_jumps = 0
-            t_last["imu"] = t
-            self.t_now = max(t_now, t)
-        else:
-            self._tick(t, "imu")
+        t_prev = self.t_last["imu"]
+        self._tick(t, "imu")
         if not self.attitude_init:
             if np.linalg.norm(acc) < 0.5 * G:  # free fall or a dead sensor: no gravity to level on yet
                 return
@@ -269,9 +333,9 @@ class NavigationEstimator:
             return
         # Mahony attitude step + Kalman prediction of the module docstring, compiled (one call, see
         # autopilot.estimation_kernels.imu_step); q, gyro_bias, omega, x, P are updated in place
-        imu_step(
+        imu_update(
             self.q, self.gyro_bias, self.omega, self.x, self.P, acc, gyr, _NO_MAG if mag is None else mag,
-            mag is not None, dt, G, self.k_p, self.k_i, self.k_mag, self.declination, self.q_acc, self.q_bias,
+            mag is not None, dt, self._imu_par,
         )  # fmt: skip
 
     def _apply_quat(self, quat: np.ndarray) -> None:
@@ -291,7 +355,7 @@ class NavigationEstimator:
     # ------------------------------------------------------------------ translation
     def _scalar_update(self, axis: int, idx: int, z: float, r: float, kind: str, gate: bool = True) -> bool:
         may_reject = gate and self._consecutive[kind] < 5
-        return scalar_update(self.x[axis], self.P[axis], idx, float(z), float(r), may_reject)  # compiled
+        return axis_update(self.x, self.P, axis, idx, float(z), float(r), may_reject)  # compiled
 
     def _anchor(self, axis: int, pos: float) -> None:
         self.x[axis, 0] = pos
@@ -299,6 +363,10 @@ class NavigationEstimator:
         self.P[axis, :, 0] = 0.0
         self.P[axis, 0, 0] = self.r_pos
         self.pos_init[axis] = True
+
+    def _pos_all_init(self) -> bool:
+        pi = self.pos_init
+        return bool(pi[0] and pi[1] and pi[2])
 
     def _count(self, kind: str, accepted: bool) -> None:
         if accepted:
@@ -311,16 +379,39 @@ class NavigationEstimator:
     def update_navfix(self, t: float, pos_ned, vel_body, quat=None) -> None:
         """Nav fix (DVL/USBL/INS): NED position (m), body FRD velocity (m/s), optional attitude quaternion
         (scalar-first, body -> NED). Any of pos_ned / vel_body may be None."""
-        t = _finite(t, "navfix t")
-        p = None if pos_ned is None else _finite_vec(pos_ned, 3, "pos_ned")
-        v = None if vel_body is None else _finite_vec(vel_body, 3, "vel_body")
-        qq = None if quat is None else _finite_vec(quat, 4, "quat")
-        if qq is not None and np.linalg.norm(qq) < 0.5:
-            raise ValueError(f"quat is not a unit quaternion: {qq}")
-        if p is not None and np.abs(p).max() > NAVFIX_POS_MAX_M:
-            raise ValueError(f"pos_ned beyond {NAVFIX_POS_MAX_M:g} m from home: {p}")
-        if v is not None and np.abs(v).max() > NAVFIX_VEL_MAX:
-            raise ValueError(f"vel_body beyond {NAVFIX_VEL_MAX:g} m/s: {v}")
+        p, v, qq = pos_ned, vel_body, quat
+        plain = (  # the usual fix: float time, flat float64 arrays (read, never kept), plainly in range
+            type(t) is float
+            and math.isfinite(t)
+            and type(p) is _ND
+            and type(v) is _ND
+            and p.dtype is _F64
+            and v.dtype is _F64
+            and p.shape == (3,) == v.shape
+        )
+        if plain and qq is not None:
+            try:
+                if not (type(qq) is _ND and qq.dtype is _F64 and qq.ndim == 1):
+                    qq = np.array(qq, dtype=float).reshape(-1)
+                plain = qq.shape == (4,)
+            except (TypeError, ValueError):
+                plain = False
+        if not (
+            plain
+            and navfix_inputs_plain(
+                p, v, _NO_QUAT if qq is None else qq, qq is not None, NAVFIX_POS_MAX_M, NAVFIX_VEL_MAX
+            )
+        ):  # the checks one by one, on fresh copies: the error names the first problem
+            t = _finite(t, "navfix t")
+            p = None if pos_ned is None else _finite_vec(pos_ned, 3, "pos_ned")
+            v = None if vel_body is None else _finite_vec(vel_body, 3, "vel_body")
+            qq = None if quat is None else _finite_vec(quat, 4, "quat")
+            if qq is not None and np.linalg.norm(qq) < 0.5:
+                raise ValueError(f"quat is not a unit quaternion: {qq}")
+            if p is not None and np.abs(p).max() > NAVFIX_POS_MAX_M:
+                raise ValueError(f"pos_ned beyond {NAVFIX_POS_MAX_M:g} m from home: {p}")
+            if v is not None and np.abs(v).max() > NAVFIX_VEL_MAX:
+                raise ValueError(f"vel_body beyond {NAVFIX_VEL_MAX:g} m/s: {v}")
         self._coast(t)
         self._tick(t, "navfix")
         if qq is not None:
@@ -341,6 +432,13 @@ class NavigationEstimator:
                     self.P[i, :, 1:] = 0.0
                     self.P[i, 1, 1], self.P[i, 2, 2] = max(self.r_vel, 1.0), 0.1
                 v = None
+        elif p is not None and self._pos_all_init():  # all six updates in one compiled call, same order
+            has_vel = v is not None
+            v_ned = quat_to_rot(self.q) @ v if has_vel else _NO_MAG
+            may_reject = self._consecutive["navfix"] < 5
+            ok = navfix_update(self.x, self.P, p, v_ned, has_vel, self.r_pos, self.r_vel, may_reject)
+            self._count("navfix", ok)
+            return
         elif p is not None:
             for i in range(3):
                 if not self.pos_init[i]:
@@ -364,11 +462,17 @@ class NavigationEstimator:
     def update_pressure(self, t: float, abs_pressure_pa: float) -> None:
         """Absolute pressure (Pa) -> depth measurement on z; at or above the surface (depth <= surface_band_m)
         a one-sided one, z_port <= depth (module docstring)."""
-        t = _finite(t, "pressure t")
-        pa = _finite(abs_pressure_pa, "abs_pressure_pa")
-        if not 0 < pa <= PRESSURE_MAX_PA:
-            raise ValueError(f"abs_pressure_pa must be in (0, {PRESSURE_MAX_PA:g}] Pa, got {pa}")
-        self._coast(t)
+        pa = abs_pressure_pa
+        if not (type(t) is float and type(pa) is float and math.isfinite(t) and 0 < pa <= PRESSURE_MAX_PA):
+            t = _finite(t, "pressure t")
+            pa = _finite(abs_pressure_pa, "abs_pressure_pa")
+            if not 0 < pa <= PRESSURE_MAX_PA:
+                raise ValueError(f"abs_pressure_pa must be in (0, {PRESSURE_MAX_PA:g}] Pa, got {pa}")
+        t_imu = self.t_last["imu"]
+        if t_imu is None or t - t_imu <= self.timeouts["imu"]:  # _coast's usual case: the IMU is alive
+            self._t_coast = None
+        else:
+            self._coast(t)
         depth = self.depth_from_pressure(pa)
         # under water the equality update; at or above the surface (within the band) the one-sided one
         self._vertical_fix(t, depth, self.r_depth, surface=depth <= self.surface_band)
@@ -379,7 +483,14 @@ class NavigationEstimator:
         surface: z_port is at or above the surface, the bound z_port_true <= z_port (module docstring): a
         first reading anchors z loosely (SURFACE_ANCHOR_SIGMA_M); an estimate at or above the bound with a
         fresh nav fix is consistent and kept (counted as accepted); otherwise the ordinary update."""
-        self._tick(t, "pressure")
+        t_now = self.t_now
+        if t_now is not None and abs(t - t_now) <= MAX_TIME_JUMP_S:  # _tick's usual case, inline
+            self._time_jumps = 0
+            self.t_last["pressure"] = t
+            if t > t_now:
+                self.t_now = t
+        else:
+            self._tick(t, "pressure")
         # the port's NED depth offset (skipped for a port at the origin)
         lv = self.pressure_lever
         has_lever = lv[0] != 0.0 or lv[1] != 0.0 or lv[2] != 0.0  # lv.any(), without numpy's reduction call
@@ -395,7 +506,11 @@ class NavigationEstimator:
             if fix_fresh and self.x[2, 0] + lever_z <= z_port:
                 self._count("pressure", True)
                 return
-        self._count("pressure", self._scalar_update(2, 0, z, r, "pressure"))
+        cons = self._consecutive
+        if axis_update(self.x, self.P, 2, 0, float(z), float(r), cons["pressure"] < 5):  # compiled
+            cons["pressure"] = 0  # _count's accepted case
+        else:
+            self._count("pressure", False)
 
     def update_gps(
         self,

@@ -182,6 +182,75 @@ def imu_sample_ok(acc, gyr, mag, has_mag, acc_max, gyr_max) -> bool:
     return True
 
 
+# indices of the packed IMU parameters (NavigationEstimator._imu_par, kept in sync by its properties)
+PAR_G, PAR_KP, PAR_KI, PAR_KMAG, PAR_DECL, PAR_QACC, PAR_QBIAS, PAR_ACC_MAX, PAR_GYR_MAX = range(9)
+N_IMU_PAR = 9
+
+
+@njit(cache=True, fastmath=False)
+def imu_update(q, bias, omega, x, p, acc, gyr, mag, has_mag, dt, par) -> bool:
+    """imu_sample_ok then imu_step in one call: False (nothing changed) when the sample is not finite or
+    beyond full scale, else the step of dt s and True. par: the packed gains (PAR_* indices: g m/s^2, k_p,
+    k_i, k_mag, declination rad, q_acc, q_bias, then the full scales acc_max m/s^2 and gyr_max rad/s)."""
+    if not imu_sample_ok(acc, gyr, mag, has_mag, par[PAR_ACC_MAX], par[PAR_GYR_MAX]):
+        return False
+    imu_step(
+        q, bias, omega, x, p, acc, gyr, mag, has_mag, dt, par[PAR_G], par[PAR_KP], par[PAR_KI], par[PAR_KMAG],
+        par[PAR_DECL], par[PAR_QACC], par[PAR_QBIAS],
+    )  # fmt: skip
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def axis_update(x, p, axis, idx, z, r, may_reject) -> bool:
+    """scalar_update on the filter of NED axis ``axis`` (x: 3 x 3, p: 3 x 3 x 3, in place): no views to
+    build on the Python side."""
+    return scalar_update(x[axis], p[axis], idx, z, r, may_reject)
+
+
+@njit(cache=True, fastmath=False)
+def navfix_update(x, p, pos, v_ned, has_vel, r_pos, r_vel, may_reject) -> bool:
+    """A nav fix on filters that all hold a position: the three position updates (pos: NED m, variance r_pos
+    m^2), then, with has_vel, the three velocity updates (v_ned: NED m/s, variance r_vel), each as
+    scalar_update in that order; True when none was rejected (every update runs either way)."""
+    ok = True
+    for i in range(3):
+        ok &= scalar_update(x[i], p[i], 0, pos[i], r_pos, may_reject)
+    if has_vel:
+        for i in range(3):
+            ok &= scalar_update(x[i], p[i], 1, v_ned[i], r_vel, may_reject)
+    return ok
+
+
+@njit(cache=True, fastmath=False)
+def navfix_inputs_plain(pos, vel, quat, has_quat, pos_max, vel_max) -> bool:
+    """True when a nav fix is plainly acceptable: pos and vel (3 each) finite and within pos_max (m) and
+    vel_max (m/s) per element, and with has_quat the quaternion (4) finite with a squared norm >= 0.2501
+    (clear of the 0.5 norm limit). False asks for the exact checks one by one (they name the problem)."""
+    for i in range(3):
+        if not (abs(pos[i]) <= pos_max and abs(vel[i]) <= vel_max):  # NaN fails too
+            return False
+    if has_quat:
+        n2 = 0.0
+        for i in range(4):
+            if not math.isfinite(quat[i]):
+                return False
+            n2 += quat[i] * quat[i]
+        if not n2 >= 0.2501:
+            return False
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def estimate_finite(q, x, omega, eta, nu) -> bool:
+    """estimate_out, then True when every element of eta and nu is finite (the control loop's check)."""
+    estimate_out(q, x, omega, eta, nu)
+    for i in range(6):
+        if not (math.isfinite(eta[i]) and math.isfinite(nu[i])):
+            return False
+    return True
+
+
 _warm = False
 
 
@@ -201,4 +270,14 @@ def warm_up() -> None:
     imu_sample_ok(z3, z3, z3, True, 1.0, 1.0)
     scalar_update(np.zeros(3), np.eye(3), 0, 0.0, 1.0, True)
     estimate_out(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros((3, 3)), z3, np.empty(6), np.empty(6))
+    estimate_finite(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros((3, 3)), z3, np.empty(6), np.empty(6))
+    par = np.array([9.80665, 0.5, 0.02, 0.3, 0.0, 0.0025, 1e-6, 160.0, 35.0])
+    imu_update(
+        np.array([1.0, 0.0, 0.0, 0.0]), z3.copy(), z3.copy(), np.zeros((3, 3)), np.zeros((3, 3, 3)),
+        np.array([0.0, 0.0, -9.8]), z3.copy(), z3.copy(), True, 0.004, par,
+    )  # fmt: skip
+    p3 = np.tile(np.eye(3), (3, 1, 1))
+    axis_update(np.zeros((3, 3)), p3, 2, 0, 0.0, 1.0, True)
+    navfix_update(np.zeros((3, 3)), p3, z3, z3, True, 1.0, 1.0, True)
+    navfix_inputs_plain(z3, z3, np.array([1.0, 0.0, 0.0, 0.0]), True, 1.0, 1.0)
     _warm = True

@@ -37,7 +37,24 @@ import math
 import numpy as np
 
 from autopilot.control.base import Controller, ParamSpec, Reference
-from autopilot.control.pid_kernel import all_finite, pid_law, warm_up
+from autopilot.control.pid_kernel import (
+    N_PAR,
+    P_BUOY,
+    P_FF_ACC,
+    P_FF_DAMP,
+    P_FF_G,
+    P_IMAX,
+    P_IZONE_R,
+    P_IZONE_T,
+    P_KD,
+    P_KI,
+    P_KP,
+    P_RB,
+    P_RG,
+    P_WEIGHT,
+    pid_step,
+    warm_up,
+)
 
 DOFS = ("X", "Y", "Z", "K", "M", "N")
 WN = (1.0, 1.0, 1.0, 4.0, 4.0, 1.5)  # rad/s per DOF: stiff roll/pitch (small inertia), gentle yaw
@@ -46,6 +63,8 @@ KI_FACTOR = 0.5  # Ki = KI_FACTOR * wn * Kp: integral time constant Kp/Ki = 2 / 
 # m, rad: an error whose P term must stay within the actuators' authority (caps wn on weak DOFs)
 E_NOMINAL = (0.5, 0.5, 0.5, 0.2, 0.2, 0.2)
 IMAX = (10.0, 10.0, 10.0, 2.0, 2.0, 2.0)  # N, N m
+_F64 = np.dtype(np.float64)
+_ND = np.ndarray
 
 
 def _as_matrix(a, n: int = 6) -> np.ndarray:
@@ -149,6 +168,16 @@ class PIDController(Controller):
         self.ki = np.array([v[f"PID_KI_{d}"] for d in DOFS])
         self.kd = np.array([v[f"PID_KD_{d}"] for d in DOFS])
         self.imax = np.array([v[f"PID_IMAX_{d}"] for d in DOFS])
+        # the compiled step's constants in two arrays (pid_kernel.P_* layout), rebuilt on every param change
+        par = np.zeros(N_PAR)
+        par[P_KP : P_KP + 6], par[P_KI : P_KI + 6] = self.kp, self.ki
+        par[P_KD : P_KD + 6], par[P_IMAX : P_IMAX + 6] = self.kd, self.imax
+        par[P_IZONE_T], par[P_IZONE_R] = v["PID_IZONE_T"], v["PID_IZONE_R"]
+        par[P_FF_ACC], par[P_FF_DAMP], par[P_FF_G] = v["PID_FF_ACC"], v["PID_FF_DAMP"], v["PID_FF_G"]
+        par[P_WEIGHT], par[P_BUOY] = self.weight_n, self.buoyancy_n
+        par[P_RG : P_RG + 3], par[P_RB : P_RB + 3] = self.r_g, self.r_b
+        self._par = par
+        self._mats = np.array([self.m, self.d_lin, self.d_quad])
 
     def _on_param_changed(self, name: str, value: float) -> None:
         self._gains()
@@ -172,32 +201,35 @@ class PIDController(Controller):
         self.saturated = bool(scale < 1.0 - 1e-9)
 
     def update(self, t: float, eta: np.ndarray, nu: np.ndarray, ref: Reference) -> np.ndarray:
-        eta = np.asarray(eta, dtype=float).reshape(-1)
-        nu = np.asarray(nu, dtype=float).reshape(-1)
-        r_ = (ref.eta_r, ref.eta_r_dot, ref.eta_r_ddot)
-        if not (
-            eta.shape == (6,) == nu.shape
+        r0, r1, r2 = ref.eta_r, ref.eta_r_dot, ref.eta_r_ddot
+        plain = (  # flat float64 6-vectors (the control loop's): the checks run in the compiled step
+            type(eta) is _ND
+            and type(nu) is _ND
+            and type(r0) is _ND
+            and type(r1) is _ND
+            and type(r2) is _ND
+            and eta.dtype is _F64
+            and nu.dtype is _F64
+            and r0.dtype is _F64
+            and r1.dtype is _F64
+            and r2.dtype is _F64
+            and eta.shape == (6,) == nu.shape
+            and r0.shape == (6,) == r1.shape == r2.shape
             and math.isfinite(t)
-            and all_finite(eta)
-            and all_finite(nu)
-            and all_finite(r_[0])
-            and all_finite(r_[1])
-            and all_finite(r_[2])
-        ):
+        )
+        if not plain or self._in_hold(t):
             eta, nu = self._checked_state(t, eta, nu, ref)  # raises the one-line error
-        if self._in_hold(t):
-            return self.tau.copy()  # zero-order hold between samples
+            if self._in_hold(t):
+                return self.tau.copy()  # zero-order hold between samples
         dt = self._elapsed(t)
-        v = self._values
-        tau, e, e_v = np.empty(6), np.empty(6), np.empty(6)
-        # the law of the module docstring, compiled (autopilot.control.pid_kernel); integral in place
-        pid_law(
-            eta, nu, *r_, self.integral, self.saturated, dt, self.kp, self.ki, self.kd, self.imax,
-            v["PID_IZONE_T"], v["PID_IZONE_R"], v["PID_FF_ACC"], v["PID_FF_DAMP"], v["PID_FF_G"],
-            self.m, self.d_lin, self.d_quad, self.weight_n, self.buoyancy_n, self.r_g, self.r_b, tau, e, e_v,
-        )  # fmt: skip
-        self.tau, self.e, self.e_v, self.t_last = tau, e, e_v, float(t)
-        return tau.copy()
+        out = np.empty((3, 6))  # tau, e, e_v: fresh rows each sample (self.tau is handed out as a copy)
+        # the checks and the law of the module docstring, compiled (autopilot.control.pid_kernel); integral
+        # updated in place
+        if not pid_step(eta, nu, r0, r1, r2, self.integral, self.saturated, dt, self._par, self._mats, out):
+            self._checked_state(t, eta, nu, ref)  # raises the one-line error (nothing changed)
+            raise ValueError(f"{self.name}: non-finite input")  # not reached: _checked_state raised
+        self.tau, self.e, self.e_v, self.t_last = out[0], out[1], out[2], float(t)
+        return out[0].copy()
 
     def telemetry(self) -> dict[str, float]:
         i_term = self.ki * self.integral

@@ -97,6 +97,37 @@ def pid_law(
         tau[i] = ff - kp[i] * e[i] - kd[i] * e_v[i] - ki[i] * ib
 
 
+# layout of the packed parameters of pid_step (PIDController._par): 6-vectors kp, ki, kd, imax, then the
+# scalars izone_t, izone_r, ff_acc, ff_damp, ff_g, weight, buoyancy, then r_g (3) and r_b (3)
+P_KP, P_KI, P_KD, P_IMAX = 0, 6, 12, 18
+P_IZONE_T, P_IZONE_R, P_FF_ACC, P_FF_DAMP, P_FF_G, P_WEIGHT, P_BUOY = range(24, 31)
+P_RG, P_RB = 31, 34
+N_PAR = 37
+
+
+@njit(cache=True, fastmath=False)
+def pid_step(eta, nu, eta_r, eta_r_dot, eta_r_ddot, integral, saturated, dt, par, mats, out) -> bool:
+    """The input checks and pid_law in one call: False (nothing changed) when eta, nu or a reference vector
+    (6 each) holds NaN/inf; else pid_law with the packed parameters par (P_* layout), mats = [M, D_lin,
+    D_quad] (3 x 6 x 6) and out = [tau, e, e_v] (3 x 6, written), and True."""
+    for i in range(6):
+        if not (
+            math.isfinite(eta[i])
+            and math.isfinite(nu[i])
+            and math.isfinite(eta_r[i])
+            and math.isfinite(eta_r_dot[i])
+            and math.isfinite(eta_r_ddot[i])
+        ):
+            return False
+    pid_law(
+        eta, nu, eta_r, eta_r_dot, eta_r_ddot, integral, saturated, dt, par[P_KP:P_KP + 6],
+        par[P_KI:P_KI + 6], par[P_KD:P_KD + 6], par[P_IMAX:P_IMAX + 6], par[P_IZONE_T], par[P_IZONE_R],
+        par[P_FF_ACC], par[P_FF_DAMP], par[P_FF_G], mats[0], mats[1], mats[2], par[P_WEIGHT], par[P_BUOY],
+        par[P_RG:P_RG + 3], par[P_RB:P_RB + 3], out[0], out[1], out[2],
+    )  # fmt: skip
+    return True
+
+
 _warm = False
 
 
@@ -112,4 +143,7 @@ def warm_up() -> None:
         z6, z6, z6, z6, z6, np.zeros(6), False, 0.02, z6, z6, z6, z6, 1.0, 0.2, 1.0, 1.0, 1.0, m6, m6, m6,
         0.0, 0.0, np.zeros(3), np.zeros(3), np.empty(6), np.empty(6), np.empty(6),
     )  # fmt: skip
+    pid_step(
+        z6, z6, z6, z6, z6, np.zeros(6), False, 0.02, np.zeros(N_PAR), np.zeros((3, 6, 6)), np.empty((3, 6))
+    )
     _warm = True
