@@ -41,14 +41,46 @@ def saturated_allocation(pinv, tau, f_max, f_min, f_out) -> float:
 
 
 @njit(cache=True, fastmath=False)
+def interp_increasing(x, xp, fp, n) -> float:
+    """np.interp(x, xp[:n], fp[:n]) for a scalar x and strictly increasing xp[:n]: the same branches and
+    arithmetic as numpy's (and numba's) interp, bit for bit, without its per-call arrays (a bisection finds
+    the one j with xp[j] <= x < xp[j + 1], where numpy's guessed search finds the same j)."""
+    if math.isnan(x):
+        return x
+    if n == 1:
+        return fp[0]
+    if x > xp[n - 1]:
+        return fp[n - 1]
+    if x < xp[0]:
+        return fp[0]
+    lo, hi = 0, n
+    while lo < hi:
+        mid = lo + ((hi - lo) >> 1)
+        if x >= xp[mid]:
+            lo = mid + 1
+        else:
+            hi = mid
+    j = lo - 1
+    if j == n - 1 or xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    r = slope * (x - xp[j]) + fp[j]
+    if math.isnan(r):  # numpy: if NaN one way, try the other
+        r = slope * (x - xp[j + 1]) + fp[j + 1]
+        if math.isnan(r) and fp[j] == fp[j + 1]:
+            r = fp[j]
+    return r
+
+
+@njit(cache=True, fastmath=False)
 def inverse_curves(f, enabled, f_tab, c_tab, lengths, c_out) -> None:
     """c_out[i] = np.interp(f[i], f_tab[i, :len], c_tab[i, :len]) for enabled thrusters with f[i] != 0, else
-    0; clipped to [-1, 1]. f_tab / c_tab: one padded row per thruster, lengths its valid entries."""
+    0; clipped to [-1, 1]. f_tab / c_tab: one padded row per thruster (strictly increasing f), lengths its
+    valid entries."""
     for i in range(f.shape[0]):
         c = 0.0
         if enabled[i] and f[i] != 0.0:
-            ln = lengths[i]
-            c = np.interp(f[i], f_tab[i, :ln], c_tab[i, :ln])
+            c = interp_increasing(f[i], f_tab[i], c_tab[i], lengths[i])
         c_out[i] = min(max(c, -1.0), 1.0)
 
 

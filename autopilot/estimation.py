@@ -63,6 +63,7 @@ from autopilot.estimation_kernels import (
     imu_update,
     navfix_inputs_plain,
     navfix_update,
+    rotation_into,
     warm_up,
 )
 from autopilot.kinematics import euler_to_quat, quat_to_rot
@@ -172,6 +173,7 @@ class NavigationEstimator:
             raise ValueError(f"water_density must be > 0 kg/m^3, got {water_density}")
         if not (0.0 <= surface_band_m < 1.0):
             raise ValueError(f"surface_band_m must be in [0, 1) m, got {surface_band_m}")
+        self._rot = np.empty((3, 3))  # scratch rotation matrix (never handed out)
         self._imu_par = np.zeros(N_IMU_PAR)  # the compiled IMU step's constants (the properties above)
         par = self._imu_par
         par[PAR_G], par[PAR_ACC_MAX], par[PAR_GYR_MAX] = G, IMU_ACCEL_MAX, IMU_GYRO_MAX
@@ -434,7 +436,12 @@ class NavigationEstimator:
                 v = None
         elif p is not None and self._pos_all_init():  # all six updates in one compiled call, same order
             has_vel = v is not None
-            v_ned = quat_to_rot(self.q) @ v if has_vel else _NO_MAG
+            if has_vel:
+                rot = self._rot  # scratch: R(q) as quat_to_rot gives it, then numpy's product as before
+                rotation_into(self.q, rot)
+                v_ned = rot @ v
+            else:
+                v_ned = _NO_MAG
             may_reject = self._consecutive["navfix"] < 5
             ok = navfix_update(self.x, self.P, p, v_ned, has_vel, self.r_pos, self.r_vel, may_reject)
             self._count("navfix", ok)

@@ -242,6 +242,16 @@ def navfix_inputs_plain(pos, vel, quat, has_quat, pos_max, vel_max) -> bool:
 
 
 @njit(cache=True, fastmath=False)
+def rotation_into(q, r) -> None:
+    """r (3 x 3, written) = R_b^n of the scalar-first unit quaternion q: the same expressions as
+    autopilot.kinematics.quat_to_rot, so the same numbers, without building the array in Python."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    r[0, 0], r[0, 1], r[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    r[1, 0], r[1, 1], r[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    r[2, 0], r[2, 1], r[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True, fastmath=False)
 def estimate_finite(q, x, omega, eta, nu) -> bool:
     """estimate_out, then True when every element of eta and nu is finite (the control loop's check)."""
     estimate_out(q, x, omega, eta, nu)
@@ -280,4 +290,5 @@ def warm_up() -> None:
     axis_update(np.zeros((3, 3)), p3, 2, 0, 0.0, 1.0, True)
     navfix_update(np.zeros((3, 3)), p3, z3, z3, True, 1.0, 1.0, True)
     navfix_inputs_plain(z3, z3, np.array([1.0, 0.0, 0.0, 0.0]), True, 1.0, 1.0)
+    rotation_into(np.array([1.0, 0.0, 0.0, 0.0]), np.empty((3, 3)))
     _warm = True
