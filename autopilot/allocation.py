@@ -139,7 +139,8 @@ class ThrustAllocator:
         if t.shape != (6,):
             raise ValueError(f"tau must have 6 elements, got {t.shape}")
         if axes is not None:
-            t = t * axes
+            with np.errstate(invalid="ignore"):  # inf * 0 is NaN: refused just below
+                t = t * axes
         if not all_finite(t):
             raise ValueError("tau is not finite")
         f, c = np.empty(self.n), np.empty(self.n)

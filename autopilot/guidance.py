@@ -35,6 +35,25 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autopilot.control.base import Reference
+from autopilot.guidance_kernels import (
+    EXPONENTS,
+    L_DURATION,
+    L_DYAW,
+    L_E2,
+    L_LENGTH,
+    L_P0,
+    L_T0,
+    L_TACC,
+    L_TCRUISE,
+    L_TMOVE,
+    L_TYAW,
+    L_U,
+    L_V,
+    L_YAW0,
+    N_LEG,
+    leg_reference,
+)
+from autopilot.guidance_kernels import warm_up as _warm_kernels
 from autopilot.mission_items import MissionItem
 from bridge.geo import GeoOrigin
 from bridge.vector_kernels import all_finite
@@ -104,6 +123,13 @@ class _Leg:
         self.t_cruise = max(self.t_cruise, 0.0)
         self.t_move = 2.0 * self.t_acc + self.t_cruise
         self.duration = self.t_yaw + self.t_move
+        par = np.zeros(N_LEG)  # the constants above for the compiled evaluate (guidance_kernels)
+        par[L_T0], par[L_YAW0], par[L_DYAW], par[L_TYAW] = self.t0, self.yaw0, self.dyaw, self.t_yaw
+        par[L_V], par[L_TACC], par[L_TCRUISE], par[L_TMOVE] = self.v, self.t_acc, self.t_cruise, self.t_move
+        par[L_LENGTH], par[L_DURATION] = self.length, self.duration
+        par[L_P0 : L_P0 + 3], par[L_U : L_U + 3] = self._p0f, self._uf
+        par[L_E2 : L_E2 + 4] = EXPONENTS
+        self._par = par
 
     def _ramp(self, tt: float) -> tuple[float, float, float]:
         """Ramp-up from rest: (s, v, a) at time tt in [0, t_acc]."""
@@ -142,6 +168,15 @@ class _Leg:
         )
 
     def evaluate(self, t: float) -> tuple[Reference, bool]:
+        """(reference at time t (s), True once the leg's duration has passed): yaw() and path() on p0 + s u,
+        compiled (guidance_kernels.leg_reference, the same numbers); the three vectors are rows of one fresh
+        array."""
+        out = np.empty((3, 6))
+        done = leg_reference(self._par, float(t), out)
+        return Reference._make(out[0], out[1], out[2]), done
+
+    def evaluate_py(self, t: float) -> tuple[Reference, bool]:
+        """evaluate() in Python (the definition the compiled kernel follows; kept for the tests)."""
         tl = t - self.t0
         yaw, yr, ya = self.yaw(tl)
         s, sd, sdd = self.path(tl - self.t_yaw)
@@ -195,6 +230,7 @@ class MissionGuidance:
         self.launch = np.zeros(3)
         self.launch_yaw = 0.0
         self.mode = "idle"  # idle | mission | hold | rtl | surface
+        _warm_kernels()  # the compiled leg reference is loaded now, not at the first mission step
 
     # ------------------------------------------------------------------ configuration
     @staticmethod
