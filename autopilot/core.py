@@ -198,7 +198,7 @@ class AutopilotCore:
             self._next_control_t += self.period
         self.steps += 1
         est = self.estimator
-        if type(est) is NavigationEstimator:  # estimate and its finite check in one compiled call
+        if type(est) is NavigationEstimator and "estimate" not in est.__dict__:  # estimate + check, compiled
             eta, nu = np.empty(6), np.empty(6)
             finite = estimate_finite(est.q, est.x, est.omega, eta, nu)
         else:

@@ -79,6 +79,8 @@ NAV_COMMANDS = (
     MAV_CMD_NAV_RETURN_TO_LAUNCH,
 )
 MIN_HEADING_LEG_M = 0.5  # horizontal legs shorter than this keep the previous heading
+_F64 = np.dtype(np.float64)
+_ND = np.ndarray
 
 
 def _wrap(a: float) -> float:
@@ -463,7 +465,10 @@ class MissionGuidance:
         """Reference at time t (s) for the vehicle at eta (6, measured). Advances the mission."""
         if not math.isfinite(t):
             raise ValueError(f"t must be finite, got {t}")
-        e = np.asarray(eta, dtype=float).reshape(-1)
+        if type(eta) is _ND and eta.dtype is _F64 and eta.shape == (6,):
+            e = eta  # read only, as the view below would be
+        else:
+            e = np.asarray(eta, dtype=float).reshape(-1)
         if e.shape != (6,) or not all_finite(e):
             raise ValueError("eta must be 6 finite numbers")
         if self._phase == "idle" or not self._targets:

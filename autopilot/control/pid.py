@@ -232,14 +232,15 @@ class PIDController(Controller):
         return out[0].copy()
 
     def telemetry(self) -> dict[str, float]:
-        i_term = self.ki * self.integral
+        e = self.e.tolist()
+        i_term, tau = self.ki * self.integral, self.tau
         return {
-            "pid_ex": float(self.e[0]),
-            "pid_ey": float(self.e[1]),
-            "pid_ez": float(self.e[2]),
-            "pid_epsi": float(self.e[5]),
+            "pid_ex": e[0],
+            "pid_ey": e[1],
+            "pid_ez": e[2],
+            "pid_epsi": e[5],
             "pid_iz": float(i_term[2]),
-            "pid_inorm": float(np.linalg.norm(i_term)),
-            "pid_tau": float(np.linalg.norm(self.tau)),
+            "pid_inorm": math.sqrt(i_term.dot(i_term)),  # np.linalg.norm of a vector: sqrt(x.dot(x))
+            "pid_tau": math.sqrt(tau.dot(tau)),
             "pid_sat": 1.0 if self.saturated else 0.0,
         }

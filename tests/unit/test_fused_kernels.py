@@ -275,6 +275,24 @@ def test_pid_on_arrays_equals_pid_on_lists_and_follows_param_changes():
     assert np.any(a.integral != 0)
 
 
+def test_pid_telemetry_equals_its_numpy_form():
+    from autopilot.control.base import Reference
+    from autopilot.control.pid import PIDController
+    from vehicle_sim.vehicle import load_vehicle
+
+    c = PIDController(load_vehicle("bluerov2-heavy"))
+    rng = np.random.default_rng(8)
+    for k in range(50):
+        c.update(0.02 * k, rng.normal(0, 0.3, 6), rng.normal(0, 0.1, 6), Reference(rng.normal(0, 0.3, 6)))
+        tel, i_term = c.telemetry(), c.ki * c.integral
+        assert tel["pid_inorm"] == float(np.linalg.norm(i_term))
+        assert tel["pid_tau"] == float(np.linalg.norm(c.tau))
+        assert [tel[n] for n in ("pid_ex", "pid_ey", "pid_ez", "pid_epsi")] == [
+            float(c.e[i]) for i in (0, 1, 2, 5)
+        ]
+        assert tel["pid_iz"] == float(i_term[2]) and all(type(v) is float for v in tel.values())
+
+
 def test_pid_refuses_non_finite_input_before_touching_state():
     from autopilot.control.base import Reference
     from autopilot.control.pid import PIDController
