@@ -7,6 +7,8 @@ body FRD (N / N m), commands normalised [-1, 1].
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -39,14 +41,46 @@ def saturated_allocation(pinv, tau, f_max, f_min, f_out) -> float:
 
 
 @njit(cache=True, fastmath=False)
+def interp_increasing(x, xp, fp, n) -> float:
+    """np.interp(x, xp[:n], fp[:n]) for a scalar x and strictly increasing xp[:n]: the same branches and
+    arithmetic as numpy's (and numba's) interp, bit for bit, without its per-call arrays (a bisection finds
+    the one j with xp[j] <= x < xp[j + 1], where numpy's guessed search finds the same j)."""
+    if math.isnan(x):
+        return x
+    if n == 1:
+        return fp[0]
+    if x > xp[n - 1]:
+        return fp[n - 1]
+    if x < xp[0]:
+        return fp[0]
+    lo, hi = 0, n
+    while lo < hi:
+        mid = lo + ((hi - lo) >> 1)
+        if x >= xp[mid]:
+            lo = mid + 1
+        else:
+            hi = mid
+    j = lo - 1
+    if j == n - 1 or xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    r = slope * (x - xp[j]) + fp[j]
+    if math.isnan(r):  # numpy: if NaN one way, try the other
+        r = slope * (x - xp[j + 1]) + fp[j + 1]
+        if math.isnan(r) and fp[j] == fp[j + 1]:
+            r = fp[j]
+    return r
+
+
+@njit(cache=True, fastmath=False)
 def inverse_curves(f, enabled, f_tab, c_tab, lengths, c_out) -> None:
     """c_out[i] = np.interp(f[i], f_tab[i, :len], c_tab[i, :len]) for enabled thrusters with f[i] != 0, else
-    0; clipped to [-1, 1]. f_tab / c_tab: one padded row per thruster, lengths its valid entries."""
+    0; clipped to [-1, 1]. f_tab / c_tab: one padded row per thruster (strictly increasing f), lengths its
+    valid entries."""
     for i in range(f.shape[0]):
         c = 0.0
         if enabled[i] and f[i] != 0.0:
-            ln = lengths[i]
-            c = np.interp(f[i], f_tab[i, :ln], c_tab[i, :ln])
+            c = interp_increasing(f[i], f_tab[i], c_tab[i], lengths[i])
         c_out[i] = min(max(c, -1.0), 1.0)
 
 
@@ -56,6 +90,28 @@ def allocate_commands(pinv, tau, f_max, f_min, enabled, f_tab, c_tab, lengths, f
     same two kernels, so the same numbers); returns the scale s."""
     s = saturated_allocation(pinv, tau, f_max, f_min, f_out)
     inverse_curves(f_out, enabled, f_tab, c_tab, lengths, c_out)
+    return s
+
+
+TAU_NOT_FINITE = -1.0  # masked_tau_commands' error returns (a scale is never negative)
+F_NOT_FINITE = -2.0
+
+
+@njit(cache=True, fastmath=False)
+def masked_tau_commands(pinv, tau, axes, lim, enabled, tabs, lengths, f_out, c_out) -> float:
+    """The control loop's allocation in one call: t = tau * axes (elementwise; axes 1 = keep), then f_out,
+    c_out and the scale s as allocate_commands(pinv, t, lim[0], lim[1], enabled, tabs[0], tabs[1], lengths)
+    (lim: f_max, f_min in N; tabs: the padded f and c tables). Returns s, or TAU_NOT_FINITE (nothing written)
+    or F_NOT_FINITE (f_out not finite) for the caller to raise."""
+    t = np.empty(6)
+    for j in range(6):
+        t[j] = tau[j] * axes[j]
+        if not math.isfinite(t[j]):
+            return TAU_NOT_FINITE
+    s = allocate_commands(pinv, t, lim[0], lim[1], enabled, tabs[0], tabs[1], lengths, f_out, c_out)
+    for i in range(f_out.shape[0]):
+        if not math.isfinite(f_out[i]):
+            return F_NOT_FINITE
     return s
 
 
@@ -76,5 +132,10 @@ def warm_up() -> None:
     allocate_commands(
         np.zeros((2, 6)), np.zeros(6), np.ones(2), -np.ones(2), np.ones(2, dtype=bool), tab, tab,
         np.array([2, 2], dtype=np.int64), np.empty(2), np.empty(2),
+    )  # fmt: skip
+    masked_tau_commands(
+        np.zeros((2, 6)), np.zeros(6), np.ones(6), np.array([[1.0, 1.0], [-1.0, -1.0]]),
+        np.ones(2, dtype=bool), np.array([tab, tab]), np.array([2, 2], dtype=np.int64), np.empty(2),
+        np.empty(2),
     )  # fmt: skip
     _warm = True
