@@ -367,9 +367,11 @@ class AutopilotApp:
             self.can_port.poll(t, max_frames=LOCKSTEP_CAN_MAX_FRAMES, wire=wire)
         bits = int(msg.fields_updated)
         if bits & (HIL_SENSOR_ACCEL_BITS | HIL_SENSOR_GYRO_BITS):
-            mag = [msg.xmag, msg.ymag, msg.zmag] if bits & HIL_SENSOR_MAG_BITS else None
+            # float64 arrays of 3: the estimator's one-call path (lists would take its general one)
+            mag = np.array((msg.xmag, msg.ymag, msg.zmag)) if bits & HIL_SENSOR_MAG_BITS else None
+            acc, gyr = np.array((msg.xacc, msg.yacc, msg.zacc)), np.array((msg.xgyro, msg.ygyro, msg.zgyro))
             try:
-                self.core.on_imu(t, [msg.xacc, msg.yacc, msg.zacc], [msg.xgyro, msg.ygyro, msg.zgyro], mag)
+                self.core.on_imu(t, acc, gyr, mag)
                 self.sensor_seen.add("imu")
                 self._stamp("imu", t)
             except ValueError:

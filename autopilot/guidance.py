@@ -133,61 +133,13 @@ class _Leg:
         par[L_E2 : L_E2 + 4] = EXPONENTS
         self._par = par
 
-    def _ramp(self, tt: float) -> tuple[float, float, float]:
-        """Ramp-up from rest: (s, v, a) at time tt in [0, t_acc]."""
-        ta = self.t_acc
-        if ta <= 0:
-            return 0.0, 0.0, 0.0
-        x = min(max(tt / ta, 0.0), 1.0)
-        return (
-            self.v * ta * (x**3 - 0.5 * x**4),
-            self.v * (3 * x**2 - 2 * x**3),
-            self.v / ta * (6 * x - 6 * x**2),
-        )
-
-    def path(self, tm: float) -> tuple[float, float, float]:
-        """(s, s_dot, s_ddot) at time tm since the start of the translation phase."""
-        if tm <= 0:
-            return 0.0, 0.0, 0.0
-        if tm >= self.t_move:
-            return self.length, 0.0, 0.0
-        if tm < self.t_acc:
-            return self._ramp(tm)
-        if tm < self.t_acc + self.t_cruise:
-            return 0.5 * self.v * self.t_acc + self.v * (tm - self.t_acc), self.v, 0.0
-        s, v, a = self._ramp(self.t_move - tm)
-        return self.length - s, v, -a
-
-    def yaw(self, ty: float) -> tuple[float, float, float]:
-        if self.t_yaw <= 0 or ty >= self.t_yaw:
-            return _wrap(self.yaw0 + self.dyaw), 0.0, 0.0
-        x = max(ty, 0.0) / self.t_yaw
-        d, tt = self.dyaw, self.t_yaw
-        return (
-            _wrap(self.yaw0 + d * (10 * x**3 - 15 * x**4 + 6 * x**5)),
-            d / tt * (30 * x**2 - 60 * x**3 + 30 * x**4),
-            d / tt**2 * (60 * x - 180 * x**2 + 120 * x**3),
-        )
-
     def evaluate(self, t: float) -> tuple[Reference, bool]:
-        """(reference at time t (s), True once the leg's duration has passed): yaw() and path() on p0 + s u,
-        compiled (guidance_kernels.leg_reference, the same numbers); the three vectors are rows of one fresh
-        array."""
+        """(reference at time t (s), True once the leg's duration has passed): the yaw turn, then the path
+        coordinate s on p0 + s u (module docstring), compiled (guidance_kernels.leg_reference); the three
+        vectors are rows of one fresh array."""
         out = np.empty((3, 6))
         done = leg_reference(self._par, float(t), out)
         return Reference._make(out[0], out[1], out[2]), done
-
-    def evaluate_py(self, t: float) -> tuple[Reference, bool]:
-        """evaluate() in Python (the definition the compiled kernel follows; kept for the tests)."""
-        tl = t - self.t0
-        yaw, yr, ya = self.yaw(tl)
-        s, sd, sdd = self.path(tl - self.t_yaw)
-        # p0 + s u, s_dot u, s_ddot u on floats: the same products and sums as numpy's on the 3-vectors
-        (p0, p1, p2), (u0, u1, u2) = self._p0f, self._uf
-        eta = np.array((p0 + s * u0, p1 + s * u1, p2 + s * u2, 0.0, 0.0, yaw))
-        deta = np.array((sd * u0, sd * u1, sd * u2, 0.0, 0.0, yr))
-        ddeta = np.array((sdd * u0, sdd * u1, sdd * u2, 0.0, 0.0, ya))
-        return Reference._make(eta, deta, ddeta), tl >= self.duration
 
 
 class MissionGuidance:
