@@ -236,13 +236,16 @@ def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
 def _run(y, c, nsteps, dt, mats, bp, tp, fout, acc):
     """Advance y in place by nsteps RK4 steps of dt seconds (inputs held)."""
     n = y.shape[0]
+    _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, np.empty((5, n)), np.empty(WORK_LEN))
+
+
+@njit(cache=True, fastmath=False)
+def _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, work):
+    """The RK4 loop of _run: the rows of scr (5, >= n) hold the stages k1..k4 and the trial state, work (>=
+    WORK_LEN) is the _deriv scratch (both only scratch: their contents before and after do not matter)."""
+    n = y.shape[0]
     nthr = n - NX
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    yt = np.empty(n)
-    work = np.empty(WORK_LEN)
+    k1, k2, k3, k4, yt = scr[0], scr[1], scr[2], scr[3], scr[4]
     for _ in range(nsteps):
         for i in range(nthr):  # thrusters without lag: rate-limited jump towards the command
             if tp[i, TP_TAU] <= 0.0:
@@ -301,6 +304,16 @@ def _truth_vector(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
     for j in range(NX):
         out[j] = y[j]
     _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out[NX : NX + 3])
+
+
+@njit(cache=True, fastmath=False)
+def _run_truth(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, g, tv):
+    """_run (the same RK4 steps, on preallocated scratch), then tv = _truth_vector of the new state: the
+    advance and the next tick's truth in one compiled call. scr: (6, max(n, WORK_LEN)) scratch (rows 0-4 the
+    RK4 stages and trial state, row 5 the _deriv work; row 0 is dy of the truth after the steps)."""
+    work = scr[5]
+    _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr[0:5], work)
+    _truth_vector(y, c, mats, bp, tp, scr[0], fout, acc, work, g, tv)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -394,6 +407,7 @@ class RigidBodyPlant:
             raise ValueError("x: quaternion must be non-zero")
         self._y[:NX] = x
         self._y[3:7] /= nq
+        self._tv_ok = False  # Plant's cached truth (Plant.truth_vector) is of the old state
 
     def thruster_commands(self) -> np.ndarray:
         return self._c.copy()
@@ -434,6 +448,10 @@ class Plant(RigidBodyPlant):
         self._steps = 0
         self._t0 = 0.0
         self._vehicle: VehicleModel
+        # keep_truth: advance() also computes the truth vector of the new state (one compiled call for both;
+        # the simulator core sets it, it reads truth_vector() every tick); valid until an input changes
+        self.keep_truth = False
+        self._tv_ok = False
         self._load_params(vehicle)
         self._c = np.zeros(self.n_thrusters)
         self._y = np.zeros(NX + self.n_thrusters)
@@ -480,6 +498,9 @@ class Plant(RigidBodyPlant):
         self._acc = np.zeros(6)
         self._work = np.zeros(WORK_LEN)
         self._g = float(veh.g)
+        self._scr = np.empty((6, max(NX + n, WORK_LEN)))  # _run_truth scratch
+        self._tv = np.empty(NX + 3)  # the truth vector _run_truth wrote, while _tv_ok
+        self._tv_ok = False
         self._adv = (math.nan, 0)  # (duration_s, RK4 substeps) of the last advance(): checked once per value
 
     @property
@@ -508,6 +529,7 @@ class Plant(RigidBodyPlant):
         self._c = np.zeros(self.n_thrusters)
         self._steps = 0
         self._t0 = float(t0)
+        self._tv_ok = False
 
     _finite = staticmethod(finite_vector)
 
@@ -521,6 +543,7 @@ class Plant(RigidBodyPlant):
             raise ValueError(f"thruster commands must be finite, got {arr}")
         _cmd_clip(arr)  # compiled np.clip(arr, -1, 1, out=arr)
         self._c = arr
+        self._tv_ok = False
 
     def set_environment(
         self, current_ned: np.ndarray | None = None, tau_dist_body: np.ndarray | None = None
@@ -532,6 +555,7 @@ class Plant(RigidBodyPlant):
             self._bp[BP_VC : BP_VC + 3] = vc
         if td is not None:
             self._bp[BP_TAUD : BP_TAUD + 6] = td
+        self._tv_ok = False
 
     @property
     def current_ned(self) -> np.ndarray:
@@ -552,7 +576,15 @@ class Plant(RigidBodyPlant):
             self._adv = (duration_s, n)
         if n == 0:
             return
-        _run(self._y, self._c, n, self.dt, self._mats, self._bp, self._tp, self._fout, self._acc)
+        if self.keep_truth:  # the same steps, then the truth of the new state (truth_vector hands it out)
+            _run_truth(
+                self._y, self._c, n, self.dt, self._mats, self._bp, self._tp, self._fout, self._acc,
+                self._scr, self._g, self._tv,
+            )  # fmt: skip
+            self._tv_ok = True
+        else:
+            _run(self._y, self._c, n, self.dt, self._mats, self._bp, self._tp, self._fout, self._acc)
+            self._tv_ok = False
         self._steps += n
 
     def _eval(self) -> np.ndarray:
@@ -573,7 +605,10 @@ class Plant(RigidBodyPlant):
 
     def truth_vector(self) -> np.ndarray:
         """A fresh 16-vector: the state x (13: p NED m, q, nu body FRD) and specific_force_body() (3, m/s^2),
-        in one compiled call (the simulator's truth per tick)."""
+        in one compiled call (the simulator's truth per tick; with keep_truth the one the last advance()
+        wrote, while no input changed since: the same numbers)."""
+        if self._tv_ok:
+            return self._tv.copy()
         out = np.empty(NX + 3)
         _truth_vector(
             self._y, self._c, self._mats, self._bp, self._tp, np.empty_like(self._y), self._fout, self._acc,

@@ -111,8 +111,11 @@ class SimulatorCore:
         self._truth_gate = RateGate(truth_rate_hz)
         # a plant with the 13-state [p, q, nu] (vehicle_sim.dynamics): truth and health read it in one copy
         self._rigid = isinstance(plant, RigidBodyPlant)
-        # vehicle_sim.dynamics.Plant: state and accelerometer truth in one compiled call (truth_vector)
+        # vehicle_sim.dynamics.Plant: state and accelerometer truth in one compiled call (truth_vector), made
+        # by advance() itself (keep_truth: the truth of tick k is the state the advance of tick k-1 left)
         self._tv_plant = plant if type(plant) is Plant else None
+        if self._tv_plant is not None:
+            plant.keep_truth = True
         warm_command_kernels()
 
     @property
@@ -127,7 +130,7 @@ class SimulatorCore:
         """True state now (the quaternion from the plant if it has one, else from eta's ZYX angles)."""
         plant = self.plant
         if plant is self._tv_plant:  # the numbers of the branch below, from one compiled call
-            v = plant.truth_vector()
+            v = plant._tv.copy() if plant._tv_ok else plant.truth_vector()  # = truth_vector(), inline
             return Truth._make(self.t_us * 1e-6, v[0:3], v[3:7], v[7:13], v[13:16])
         if self._rigid:  # the same numbers as below without the Euler angles: p, q, nu of the state
             x = self.plant.x

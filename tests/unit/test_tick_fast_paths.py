@@ -113,6 +113,39 @@ def test_plant_truth_vector_is_state_and_specific_force_bit_for_bit(rov):
         plant.advance(0.004)
 
 
+def test_plant_kept_truth_equals_a_fresh_one_after_every_input_change(rov):
+    """keep_truth: advance() writes the next truth; every writer of state, commands, environment or vehicle
+    drops it (a stale one would differ from the truth computed afresh), and it is handed out as a copy."""
+    from vehicle_sim.dynamics import Plant
+    from vehicle_sim.events import PayloadChange, Trigger
+
+    kept, fresh = Plant(rov), Plant(rov)
+    kept.keep_truth = True
+    payload = PayloadChange("pick", Trigger(at_time_s=0.0), mass_kg=2.0, position_m=np.array([0.1, 0.0, 0.1]))
+    n = kept.n_thrusters
+    changes = [
+        lambda p: p.set_thruster_commands(np.linspace(-0.6, 0.8, n)),
+        lambda p: p.set_environment(current_ned=np.array([0.3, -0.2, 0.05])),
+        lambda p: p.set_environment(tau_dist_body=np.array([5.0, 0.0, -3.0, 0.0, 1.0, 0.5])),
+        lambda p: p.set_state(np.r_[1.0, 2.0, 3.0, 0.9, 0.1, -0.2, 0.3, 0.5, 0.0, 0.1, 0.02, 0.0, -0.1]),
+        lambda p: p.set_vehicle(payload.apply_vehicle(p.vehicle)),
+        lambda p: p.reset(np.array([0.0, 0.0, 2.0, 0.1, 0.0, 1.0]), np.array([0.4, 0.0, 0.0, 0.0, 0.0, 0.2])),
+    ]  # fmt: skip
+    for change in changes:
+        for p in (kept, fresh):
+            p.advance(0.004)
+        np.testing.assert_array_equal(kept.truth_vector(), fresh.truth_vector())
+        for p in (kept, fresh):
+            change(p)
+        np.testing.assert_array_equal(kept.truth_vector(), fresh.truth_vector())
+    kept.advance(0.004)
+    fresh.advance(0.004)
+    v = kept.truth_vector()
+    v[:] = np.nan  # the caller's copy: the kept one is untouched
+    np.testing.assert_array_equal(kept.truth_vector(), fresh.truth_vector())
+    np.testing.assert_array_equal(kept.x, fresh.x)  # the fused advance steps exactly as the plain one
+
+
 def test_plant_advance_still_refuses_a_bad_duration_after_good_ones(rov):
     from vehicle_sim.dynamics import Plant
 
