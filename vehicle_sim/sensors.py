@@ -39,7 +39,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from bridge.geo import DEFAULT_EARTH_FIELD_NED_GAUSS
-from vehicle_sim.sensor_kernels import imu_arith, mag_out, rot_of_quat, warm_up
+from vehicle_sim.sensor_kernels import imu_tick, rot_of_quat, warm_up
 
 G_STANDARD = 9.80665  # m/s^2
 ATMOSPHERE_PA = 101325.0
@@ -246,57 +246,45 @@ class Imu:
     def __init__(self, spec: ImuSpec, rng: np.random.Generator) -> None:
         self.spec = spec
         self.rng = rng
-        # the three biases are rows of one array (one argument of the compiled sample), here as views
-        self._bias = np.zeros((3, 3))
-        self.accel_bias, self.gyro_bias, self.mag_bias = self._bias[0], self._bias[1], self._bias[2]
+        # the state of the compiled sample (vehicle_sim.sensor_kernels.imu_tick), changed in place: rows 0-2
+        # the accel, gyro and mag biases (the attributes below are views of them), row 3 the last mag
+        # output, [4, 0] the time of the last sample (NaN: none yet)
+        self._st = np.zeros((5, 3))
+        self._st[4, 0] = math.nan
+        self._bias = self._st[0:3]
+        self.accel_bias, self.gyro_bias, self.mag_bias = self._st[0], self._st[1], self._st[2]
         self.accel_bias[:] = spec.accel_bias0_std * rng.standard_normal(3)
         self.gyro_bias[:] = spec.gyro_bias0_std * rng.standard_normal(3)
         self._field_ned = np.asarray(spec.earth_field_ned_gauss, dtype=float)
-        self._last_t: float | None = None
-        self._last_mag = np.zeros(3)
-        # the bias random walks that are on (sigma > 0), in draw order; the bias arrays change in place
-        self._walks = [
-            (b, sig)
-            for b, sig in ((self.accel_bias, spec.accel_bias_rw), (self.gyro_bias, spec.gyro_bias_rw),
-                           (self.mag_bias, spec.mag_bias_rw))
-            if sig > 0.0
-        ]  # fmt: skip
+        # walk sigmas (a walk is on where its sigma is > 0), then the white-noise sigmas
         sigs = (spec.accel_bias_rw, spec.gyro_bias_rw, spec.mag_bias_rw)
-        self._walk_sig = np.array(sigs, dtype=float)  # a walk is on where its sigma is > 0
-        self._n_walks = len(self._walks)
+        self._prm = np.array(
+            (*sigs, spec.accel_noise_std, spec.gyro_noise_std, spec.mag_noise_std), dtype=float
+        )  # fmt: skip
+        # the most draws one sample takes: 3 per walk that is on, 9 for accel, gyro and mag
+        self._n_max = 3 * sum(1 for sig in sigs if sig > 0.0) + 9
+        self._no_mag = np.zeros(3)  # mag_body of a sample without the magnetometer (not read)
         self._z = NormalStream(rng)  # every later draw (the turn-on biases above came first)
         warm_up()
 
     def sample(self, truth: Truth, with_mag: bool = True) -> ImuSample:
-        s = self.spec
-        t = truth.t_s
-        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
-        self._last_t = t
-        # The draws of the whole sample, consumed in the order of separate draws (bias walks of accel, gyro,
-        # mag when active, then accel, gyro, mag noise): the same numbers as drawing 3 at a time.
-        walks = self._n_walks if dt > 0.0 else 0
-        # the draws are z[i:...] (NormalStream.reserve, inline)
-        n = 3 * walks + (9 if with_mag else 6)
-        zs = self._z
-        i = zs._i
-        if i + n > zs._buf.shape[0]:
-            zs._refill(n)
+        """The sample at truth.t_s. The draws of the whole sample, consumed in the order of separate draws
+        (bias walks of accel, gyro, mag when on and dt > 0, then accel, gyro, mag noise): the same numbers as
+        drawing 3 at a time. Arithmetic compiled (imu_tick): b += sig sqrt(dt) z; accel = f + b_a + std z;
+        gyro = w + b_g + std z; mag = R^T m_ned + b_m + std z (else the last mag again)."""
+        zs = self._z  # the draws are z[i:...] (NormalStream.reserve, inline; a refill keeps the order,
+        i = zs._i  # so refilling when the most a sample can take does not fit changes no number)
+        if i + self._n_max > zs._buf.shape[0]:
+            zs._refill(self._n_max)
             i = 0
-        zs._i = i + n
-        z = zs._buf
-        accel, gyro = np.empty(3), np.empty(3)
-        # bias walks (in place) and accel/gyro, compiled (vehicle_sim.sensor_kernels): the same arithmetic as
-        # b += sig sqrt(dt) z; accel = f + b_a + std z; gyro = w + b_g + std z
-        k = imu_arith(
-            z, i, math.sqrt(dt) if walks else 0.0, self._walk_sig, self._bias, truth.specific_force_body,
-            truth.nu, s.accel_noise_std, s.gyro_noise_std, accel, gyro,
+        out = np.empty(9)
+        t = truth.t_s
+        # the mag product is numpy's (its rounding, BLAS's), not a kernel's
+        mb = truth.r_nb.T @ self._field_ned if with_mag else self._no_mag
+        zs._i = imu_tick(
+            zs._buf, i, t, with_mag, self._prm, self._st, truth.specific_force_body, truth.nu, mb, out
         )  # fmt: skip
-        if with_mag:
-            mag_body = truth.r_nb.T @ self._field_ned  # numpy's product (its rounding), not a kernel's
-            mag = np.empty(3)
-            mag_out(mag_body, self.mag_bias, s.mag_noise_std, z, k, mag)  # mag_body + b_m + std z
-            self._last_mag = mag
-        return ImuSample._make(t, accel, gyro, self._last_mag.copy(), with_mag, True)
+        return ImuSample._make(t, out[0:3], out[3:6], out[6:9], with_mag, True)
 
 
 # --------------------------------------------------------------------------------------------- pressure

@@ -305,6 +305,10 @@ def test_compiled_imu_arithmetic_equals_numpy_form():
         )
         np.testing.assert_array_equal(got.gyro, tr.nu[3:6] + bg + spec.gyro_noise_std * z[j + 3 : j + 6])
         np.testing.assert_array_equal(fast.mag_bias, bm)
+        if with_mag:  # numpy's product, then bias and noise; the samples between repeat it
+            mag = tr.r_nb.T @ fast._field_ned + bm + spec.mag_noise_std * z[j + 6 : j + 9]
+        np.testing.assert_array_equal(got.mag, mag)
+        assert got.mag_fresh is with_mag and got.t_s == t
 
 
 # ----------------------------------------------------------------------------------- esc.Status, NodeStatus
