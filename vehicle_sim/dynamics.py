@@ -306,14 +306,31 @@ def _truth_vector(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
     _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out[NX : NX + 3])
 
 
+# Packed for _run_truth (one array argument each instead of six, the numba call costs ~60 ns per array):
+# prm = [mats (5 x 6 x 6), bp (BP_LEN), g, tp (n x TP_LEN)], out = [fout (n), acc (6), tv (NX + 3), scratch
+# (6 x max(NX + n, WORK_LEN))]; Plant's _mats, _bp, _tp, _fout, _acc, _tv are views of them.
+PRM_MATS, PRM_BP, PRM_G, PRM_TP = 0, 180, 180 + BP_LEN, 181 + BP_LEN
+
+
 @njit(cache=True, fastmath=False)
-def _run_truth(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, g, tv):
+def _run_truth(y, c, nsteps, dt, prm, out):
     """_run (the same RK4 steps, on preallocated scratch), then tv = _truth_vector of the new state: the
-    advance and the next tick's truth in one compiled call. scr: (6, max(n, WORK_LEN)) scratch (rows 0-4 the
-    RK4 stages and trial state, row 5 the _deriv work; row 0 is dy of the truth after the steps)."""
+    advance and the next tick's truth in one compiled call. prm, out: the packed arrays above (scratch rows
+    0-4 the RK4 stages and trial state, row 5 the _deriv work; row 0 is dy of the truth after the steps)."""
+    n = y.shape[0]
+    nthr = n - NX
+    mats = prm[PRM_MATS:PRM_BP].reshape((5, 6, 6))
+    bp = prm[PRM_BP:PRM_G]
+    tp = prm[PRM_TP : PRM_TP + nthr * TP_LEN].reshape((nthr, TP_LEN))
+    fout = out[0:nthr]
+    acc = out[nthr : nthr + 6]
+    tv = out[nthr + 6 : nthr + 6 + NX + 3]
+    m = max(n, WORK_LEN)
+    k = nthr + 9 + NX
+    scr = out[k : k + 6 * m].reshape((6, m))
     work = scr[5]
     _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr[0:5], work)
-    _truth_vector(y, c, mats, bp, tp, scr[0], fout, acc, work, g, tv)
+    _truth_vector(y, c, mats, bp, tp, scr[0], fout, acc, work, prm[PRM_G], tv)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -463,14 +480,15 @@ class Plant(RigidBodyPlant):
         n = len(veh.thrusters)
         self._vehicle = veh
         self.n_thrusters = n
-        mats = np.zeros((5, 6, 6))
+        prm = np.zeros(PRM_TP + n * TP_LEN)  # the packed parameters (_run_truth); the arrays below are views
+        mats = prm[PRM_MATS:PRM_BP].reshape(5, 6, 6)
         mats[0] = np.linalg.inv(veh.mass_matrix)
         mats[1] = veh.added_mass
         mats[2] = veh.damping_linear
         mats[3] = veh.damping_quadratic
         mats[4] = veh.m_rb
         self._mats = mats
-        bp = np.zeros(BP_LEN)
+        bp = prm[PRM_BP:PRM_G]
         bp[BP_MASS], bp[BP_W], bp[BP_B] = veh.mass_kg, veh.weight_n, veh.buoyancy_n
         bp[BP_RG : BP_RG + 3] = veh.r_g
         bp[BP_RB : BP_RB + 3] = veh.r_b
@@ -479,7 +497,7 @@ class Plant(RigidBodyPlant):
         if hasattr(self, "_bp"):
             bp[BP_VC : BP_TAUD + 6] = self._bp[BP_VC : BP_TAUD + 6]  # keep current and disturbance
         self._bp = bp
-        tp = np.zeros((n, TP_LEN))
+        tp = prm[PRM_TP:].reshape(n, TP_LEN)
         bmat = veh.b_matrix.reshape(6, n)
         for i, t in enumerate(veh.thrusters):
             kp = t.curve.kernel_params()
@@ -494,12 +512,16 @@ class Plant(RigidBodyPlant):
             tp[i, TP_B : TP_B + 6] = bmat[:, i]
         self._tp = tp
         self._bmat = np.ascontiguousarray(bmat)
-        self._fout = np.zeros(n)
-        self._acc = np.zeros(6)
-        self._work = np.zeros(WORK_LEN)
         self._g = float(veh.g)
-        self._scr = np.empty((6, max(NX + n, WORK_LEN)))  # _run_truth scratch
-        self._tv = np.empty(NX + 3)  # the truth vector _run_truth wrote, while _tv_ok
+        prm[PRM_G] = self._g
+        self._prm = prm
+        # the packed outputs and scratch (_run_truth): fout, acc, the truth vector, scratch
+        out = np.zeros(n + 6 + NX + 3 + 6 * max(NX + n, WORK_LEN))
+        self._fout = out[0:n]
+        self._acc = out[n : n + 6]
+        self._tv = out[n + 6 : n + 9 + NX]  # the truth vector _run_truth wrote, while _tv_ok
+        self._out = out
+        self._work = np.zeros(WORK_LEN)
         self._tv_ok = False
         self._adv = (math.nan, 0)  # (duration_s, RK4 substeps) of the last advance(): checked once per value
 
@@ -577,10 +599,7 @@ class Plant(RigidBodyPlant):
         if n == 0:
             return
         if self.keep_truth:  # the same steps, then the truth of the new state (truth_vector hands it out)
-            _run_truth(
-                self._y, self._c, n, self.dt, self._mats, self._bp, self._tp, self._fout, self._acc,
-                self._scr, self._g, self._tv,
-            )  # fmt: skip
+            _run_truth(self._y, self._c, n, self.dt, self._prm, self._out)
             self._tv_ok = True
         else:
             _run(self._y, self._c, n, self.dt, self._mats, self._bp, self._tp, self._fout, self._acc)

@@ -85,6 +85,9 @@ PIPELINE_MODES = ("split", "each", "off")
 STAGE_SAMPLE_PERIODS = 4
 
 
+_F64 = np.dtype(np.float64)
+
+
 # --------------------------------------------------------------------------------------------- core
 class SimulatorCore:
     """Plant + sensors + sim time, stepped one tick (``period_us``, the IMU period) at a time.
@@ -108,6 +111,7 @@ class SimulatorCore:
         self.period_us = sensors.base_period_us
         self.t_us = 0
         self.commands = np.zeros(self.n)
+        self._cmd_bytes = self.commands.tobytes()  # the bits of ``commands`` as set_commands set them
         self._truth_gate = RateGate(truth_rate_hz)
         # a plant with the 13-state [p, q, nu] (vehicle_sim.dynamics): truth and health read it in one copy
         self._rigid = isinstance(plant, RigidBodyPlant)
@@ -116,6 +120,8 @@ class SimulatorCore:
         self._tv_plant = plant if type(plant) is Plant else None
         if self._tv_plant is not None:
             plant.keep_truth = True
+        # sense() builds the truth itself (truth()'s first branch, inline) unless a subclass has a truth()
+        self._inline_truth = self._tv_plant is not None and type(self).truth is SimulatorCore.truth
         warm_command_kernels()
 
     @property
@@ -148,10 +154,16 @@ class SimulatorCore:
 
     def sense(self) -> tuple[SensorFrame, Truth, bool]:
         """Sample the due sensors at the current time. Returns (frame, truth, truth_due)."""
-        truth = self.truth()
         t_us = self.t_us
+        t = t_us * 1e-6
+        if self._inline_truth:  # = self.truth()
+            plant = self.plant
+            v = plant._tv.copy() if plant._tv_ok else plant.truth_vector()
+            truth = Truth._make(t, v[0:3], v[3:7], v[7:13], v[13:16])
+        else:
+            truth = self.truth()
         faults = self.faults
-        faults.update(t_us * 1e-6)
+        faults.update(t)
         frame = faults.filter_frame(self.sensors.sample(t_us, truth))
         gate = self._truth_gate
         return frame, truth, t_us >= gate.next_us and gate.due(t_us)
@@ -159,13 +171,14 @@ class SimulatorCore:
     def set_commands(self, c: np.ndarray) -> None:
         """One command per thruster in [-1, 1]; non-finite entries become 0 (never a NaN inside). Thruster and
         ESC faults change what the plant gets (and ``commands`` shows that)."""
-        c = np.asarray(c, dtype=float).reshape(-1)
+        if type(c) is not np.ndarray or c.dtype is not _F64 or c.ndim != 1:  # else it is already that
+            c = np.asarray(c, dtype=float).reshape(-1)
+        cb = self._cmd_bytes
         if (
             self._rigid
             and not self.faults.active
-            and c.dtype == self.commands.dtype
-            and c.tobytes() == self.commands.tobytes()  # bit for bit (cheaper than numpy's == and all)
-            and self.plant.thruster_commands().tobytes() == self.commands.tobytes()
+            and c.tobytes() == cb  # bit for bit (cheaper than numpy's == and all); both float64
+            and self.plant._c.tobytes() == cb  # = thruster_commands(), without its copy
         ):
             # the commands of the last call (the loop applies them every IMU tick, the autopilot changes
             # them at its control rate), no fault shaping them and the plant holding exactly these: setting
@@ -179,6 +192,7 @@ class SimulatorCore:
             c = np.clip(np.where(np.isfinite(c), c, 0.0), -1.0, 1.0)
         c = self.faults.thrust(c)
         self.commands = c
+        self._cmd_bytes = c.tobytes()
         self.plant.set_thruster_commands(c)
 
     def advance(self) -> None:

@@ -180,6 +180,36 @@ def test_simulator_core_set_commands_keeps_its_checks(rov):
         core.plant.set_thruster_commands(np.full(n, math.nan))
 
 
+def test_simulator_core_repeated_commands_reach_a_reset_plant_and_keep_their_bits(rov):
+    """The same-commands shortcut: nothing changes while the plant holds them; a reset plant (zeros), other
+    bits (-0.0), a list or float32 input and an active fault all go the full way."""
+    from vehicle_sim.dynamics import Plant
+    from vehicle_sim.faults import FaultSpec
+    from vehicle_sim.sensors import SensorSuite
+    from vehicle_sim.simulator import SimulatorCore
+
+    n = len(rov.thrusters)
+    core = SimulatorCore(Plant(rov), SensorSuite(), n)
+    c = np.linspace(-0.5, 0.5, n)
+    core.set_commands(c)
+    c[0] = 0.9  # the caller's array: the core and the plant keep their own copies
+    np.testing.assert_array_equal(core.plant.thruster_commands(), np.linspace(-0.5, 0.5, n))
+    core.set_commands(np.linspace(-0.5, 0.5, n))
+    core.plant.reset()
+    assert not core.plant.thruster_commands().any()
+    core.set_commands(np.linspace(-0.5, 0.5, n))  # the same commands again: the reset plant gets them
+    np.testing.assert_array_equal(core.plant.thruster_commands(), np.linspace(-0.5, 0.5, n))
+    core.set_commands(np.zeros(n))
+    core.set_commands(np.full(n, -0.0))  # equal to 0.0 but other bits: set, as before
+    assert np.signbit(core.commands).all() and np.signbit(core.plant.thruster_commands()).all()
+    core.set_commands([0.25] * n)
+    core.set_commands(np.full(n, 0.25, dtype=np.float32))
+    np.testing.assert_array_equal(core.plant.thruster_commands(), np.full(n, 0.25))
+    core.faults.apply(FaultSpec("thruster", "dead", index=1), 0.0)
+    core.set_commands(np.full(n, 0.25))  # the same commands, but a fault shapes them
+    assert core.plant.thruster_commands()[1] == 0.0 and core.commands[1] == 0.0
+
+
 def test_command_kernels_agree_with_numpy():
     from bridge.vector_kernels import all_finite, all_in_unit, clip_unit
 
