@@ -75,6 +75,19 @@ def imu_tick(z, k0, t, with_mag, prm, st, sf, w, mag_body, out) -> int:
     return k
 
 
+@njit(cache=True, fastmath=False)
+def navfix_arith(z, k, p, nu, std, out) -> None:
+    """The noisy vectors of a navigation fix from the draws z[k : k + 12] (position, velocity, rates,
+    attitude, 3 each): out[0:3] = p + std[0:3] z (NED m), out[3:6] = nu[:3] + std[3] z (body m/s),
+    out[6:9] = nu[3:] + std[4] z (body rad/s), out[9:12] = std[5] z (the attitude error, a body rotation
+    vector, rad). The expressions of the numpy form (one product, one sum per element)."""
+    for j in range(3):
+        out[j] = p[j] + std[j] * z[k + j]
+        out[3 + j] = nu[j] + std[3] * z[k + 3 + j]
+        out[6 + j] = nu[3 + j] + std[4] * z[k + 6 + j]
+        out[9 + j] = std[5] * z[k + 9 + j]
+
+
 _warm = False
 
 
@@ -95,4 +108,5 @@ def warm_up() -> None:
     st[4, 0] = np.nan
     for with_mag in (True, False):
         imu_tick(np.zeros(18), 0, 0.0, with_mag, np.zeros(6), st, z, np.zeros(6), z, np.empty(9))
+    navfix_arith(np.zeros(12), 0, z, np.zeros(6), np.zeros(6), np.empty(12))
     _warm = True

@@ -39,7 +39,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from bridge.geo import DEFAULT_EARTH_FIELD_NED_GAUSS
-from vehicle_sim.sensor_kernels import imu_tick, rot_of_quat, warm_up
+from vehicle_sim.sensor_kernels import imu_tick, navfix_arith, rot_of_quat, warm_up
 
 G_STANDARD = 9.80665  # m/s^2
 ATMOSPHERE_PA = 101325.0
@@ -123,10 +123,12 @@ class NormalStream:
 def _quat_perturb(q_wxyz: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
     """q (x) exp(dtheta / 2): the unit quaternion (scalar first, w >= 0) of R(q) R(dtheta), dtheta a rotation
     vector (rad) in the body frame. Plain arithmetic instead of scipy Rotation objects (same result)."""
-    w, x, y, z = (float(v) for v in q_wxyz)
+    q = q_wxyz.tolist() if type(q_wxyz) is np.ndarray and q_wxyz.dtype == np.float64 else q_wxyz
+    w, x, y, z = (float(v) for v in q)  # tolist: the same floats, at a third of the cost
     n = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / n, x / n, y / n, z / n
-    d0, d1, d2 = (float(v) for v in dtheta)
+    d = dtheta.tolist() if type(dtheta) is np.ndarray and dtheta.dtype == np.float64 else dtheta
+    d0, d1, d2 = (float(v) for v in d)
     ang = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     # sin(ang/2)/ang, with its series near 0 (as scipy's from_rotvec)
     k = 0.5 - ang * ang / 48.0 + ang**4 / 3840.0 if ang <= 1e-3 else math.sin(ang / 2) / ang
@@ -190,6 +192,7 @@ class Truth:
 
 
 _new = object.__new__  # the fast constructors (_make) of the per-tick dataclasses
+_F64 = np.dtype(np.float64)
 
 
 def quat_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
@@ -394,6 +397,9 @@ class PressureSensor:
         self._has_lever = bool(self._lever.any())
         self._step_pa = spec.step_pa  # the spec is frozen: its quantum once
         self._z = NormalStream(rng, block=512)
+        # water, port at the CO: sample() does pressure_from_depth and the two draws inline (the same numbers)
+        self._water_at_co = spec.medium == "water" and not self._has_lever
+        self._rho_g = spec.rho_kg_m3 * spec.g  # = the rho * g of pressure_from_depth (evaluated first there)
 
     def sensor_depth(self, truth: Truth) -> float:
         """Depth of the sensor port, m: CO depth plus the NED z of the lever arm."""
@@ -403,14 +409,25 @@ class PressureSensor:
 
     def sample(self, truth: Truth) -> PressureSample:
         s = self.spec
+        zs = self._z
+        i = zs._i
+        if self._water_at_co and i + 2 <= zs._buf.shape[0]:  # the usual sample: one() twice, inline
+            z0, z1 = zs._buf[i : i + 2].tolist()
+            zs._i = i + 2
+            p = s.atmosphere_pa + self._rho_g * max(0.0, truth.depth_m)  # pressure_from_depth
+            p += s.noise_std_pa * z0
+            step = self._step_pa
+            if step > 0.0:
+                p = s.atmosphere_pa + round((p - s.atmosphere_pa) / step) * step
+            return PressureSample._make(truth.t_s, p, s.temperature_c + s.temperature_noise_std_c * z1)
         z = self.sensor_depth(truth)
         p = s.pressure_at(z)
-        p += s.noise_std_pa * self._z.one()
+        p += s.noise_std_pa * zs.one()
         step = self._step_pa
         if step > 0.0:
             p = s.atmosphere_pa + round((p - s.atmosphere_pa) / step) * step
         t0 = isa_temperature_c(s.home_alt_m - z) if s.medium == "air" else s.temperature_c
-        temp = t0 + s.temperature_noise_std_c * self._z.one()
+        temp = t0 + s.temperature_noise_std_c * zs.one()
         return PressureSample._make(truth.t_s, p, temp)
 
 
@@ -440,6 +457,20 @@ class NavFixSample:
     attitude_std: float
     rate_std: float
 
+    @classmethod
+    def _make(cls, t_s, position_ned, velocity_body, q_wxyz, rates_body, position_std, velocity_std,
+              attitude_std, rate_std) -> NavFixSample:  # fmt: skip
+        """NavFixSample(...) without the frozen-dataclass __init__ (see Truth._make)."""
+        o = _new(cls)
+        d = o.__dict__
+        d["t_s"], d["position_ned"], d["velocity_body"], d["q_wxyz"], d["rates_body"] = (
+            t_s, position_ned, velocity_body, q_wxyz, rates_body
+        )  # fmt: skip
+        d["position_std"], d["velocity_std"], d["attitude_std"], d["rate_std"] = (
+            position_std, velocity_std, attitude_std, rate_std
+        )  # fmt: skip
+        return o
+
 
 class NavFix:
     """Navigation fix: NED position, body velocity, attitude, body rates, each with white noise."""
@@ -448,27 +479,27 @@ class NavFix:
         self.spec = spec
         self.rng = rng
         self._z = NormalStream(rng, block=1200)
+        self._pos_std = np.asarray(spec.position_noise_std_m, dtype=float)  # the spec is frozen
+        # the noise sigmas of navfix_arith: position (3), velocity, rates, attitude
+        sig = (spec.velocity_noise_std_m_s, spec.rate_noise_std_rad_s, spec.attitude_noise_std_rad)
+        self._std = np.array((*self._pos_std, *sig))
 
     def sample(self, truth: Truth) -> NavFixSample:
+        """pos = p + std z, vel = nu[:3] + std z, rates = nu[3:] + std z, q = q (x) exp(std z / 2) (draws in
+        that order; the vectors compiled, navfix_arith: the same products and sums as numpy's)."""
         s = self.spec
-        z = self._z.take(12)  # position, velocity, rates, attitude: 3 each, in that order
-        pos_std = np.asarray(s.position_noise_std_m, dtype=float)
-        pos = truth.p_ned + pos_std * z[0:3]
-        vel = truth.nu[:3] + s.velocity_noise_std_m_s * z[3:6]
-        rates = truth.nu[3:6] + s.rate_noise_std_rad_s * z[6:9]
-        dtheta = s.attitude_noise_std_rad * z[9:12]  # small rotation in the body frame
-        q = _quat_perturb(truth.q_wxyz, dtheta)
-        return NavFixSample(
-            truth.t_s,
-            pos,
-            vel,
-            q,
-            rates,
-            pos_std,
-            s.velocity_noise_std_m_s,
-            s.attitude_noise_std_rad,
-            s.rate_noise_std_rad_s,
-        )
+        zs = self._z
+        buf, i = zs.reserve(12)  # position, velocity, rates, attitude: 3 each, in that order
+        out = np.empty(12)
+        p, nu = truth.p_ned, truth.nu
+        if type(p) is not np.ndarray or type(nu) is not np.ndarray or p.dtype != _F64 or nu.dtype != _F64:
+            p, nu = np.asarray(p, dtype=float), np.asarray(nu, dtype=float)  # as numpy's sums would take them
+        navfix_arith(buf, i, p, nu, self._std, out)
+        q = _quat_perturb(truth.q_wxyz, out[9:12])  # out[9:12]: small rotation in the body frame
+        return NavFixSample._make(
+            truth.t_s, out[0:3], out[3:6], q, out[6:9], self._pos_std.copy(), s.velocity_noise_std_m_s,
+            s.attitude_noise_std_rad, s.rate_noise_std_rad_s,
+        )  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------- GPS
