@@ -111,7 +111,9 @@ def _rigid_kinematics(y, dy):
     return r00, r01, r02, r10, r11, r12, r20, r21, r22
 
 
-@njit(cache=True, fastmath=False)
+# inline="always" (here and on _specific_force, _truth_vector): numba pastes the function into its callers
+# (the same operations, so the same numbers) instead of a call that passes 9-11 arrays (~0.1 us each)
+@njit(cache=True, fastmath=False, inline="always")
 def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
     """dy = f(y). y = [p(3), q(4), v(3), w(3), s(n)]. Also fills fout (thruster forces, N) and acc (nu_dot).
     work: scratch of WORK_LEN floats."""
@@ -278,7 +280,7 @@ def _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, work):
                 y[NX + i] = -1.0
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, inline="always")
 def _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
     """out = accelerometer truth at the CO (body FRD, m/s^2): nu_dot[:3] + w x v - R^T [0, 0, g].
 
@@ -297,7 +299,7 @@ def _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
     out[2] = dy[9] + (p * v - q * u) - g * r22
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, inline="always")
 def _truth_vector(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
     """out[:13] = the state [p, q, nu] (a copy of y[:13]), out[13:16] = _specific_force (the same call, so the
     same numbers): what the simulator's truth needs per tick, in one compiled call instead of two."""
@@ -308,15 +310,16 @@ def _truth_vector(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
 
 # Packed for _run_truth (one array argument each instead of six, the numba call costs ~60 ns per array):
 # prm = [mats (5 x 6 x 6), bp (BP_LEN), g, tp (n x TP_LEN)], out = [fout (n), acc (6), tv (NX + 3), scratch
-# (6 x max(NX + n, WORK_LEN))]; Plant's _mats, _bp, _tp, _fout, _acc, _tv are views of them.
+# (5 x (NX + n) + WORK_LEN)]; Plant's _mats, _bp, _tp, _fout, _acc, _tv are views of them.
 PRM_MATS, PRM_BP, PRM_G, PRM_TP = 0, 180, 180 + BP_LEN, 181 + BP_LEN
 
 
 @njit(cache=True, fastmath=False)
 def _run_truth(y, c, nsteps, dt, prm, out):
     """_run (the same RK4 steps, on preallocated scratch), then tv = _truth_vector of the new state: the
-    advance and the next tick's truth in one compiled call. prm, out: the packed arrays above (scratch rows
-    0-4 the RK4 stages and trial state, row 5 the _deriv work; row 0 is dy of the truth after the steps)."""
+    advance and the next tick's truth in one compiled call. prm, out: the packed arrays above (scratch: 5 x n
+    for the RK4 stages and trial state, the first of them dy of the truth after the steps, then the _deriv
+    work)."""
     n = y.shape[0]
     nthr = n - NX
     mats = prm[PRM_MATS:PRM_BP].reshape((5, 6, 6))
@@ -325,11 +328,10 @@ def _run_truth(y, c, nsteps, dt, prm, out):
     fout = out[0:nthr]
     acc = out[nthr : nthr + 6]
     tv = out[nthr + 6 : nthr + 6 + NX + 3]
-    m = max(n, WORK_LEN)
     k = nthr + 9 + NX
-    scr = out[k : k + 6 * m].reshape((6, m))
-    work = scr[5]
-    _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr[0:5], work)
+    scr = out[k : k + 5 * n].reshape((5, n))  # C-contiguous (a 2-D slice would not be: slower loops)
+    work = out[k + 5 * n : k + 5 * n + WORK_LEN]
+    _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, work)
     _truth_vector(y, c, mats, bp, tp, scr[0], fout, acc, work, prm[PRM_G], tv)
 
 
@@ -516,7 +518,7 @@ class Plant(RigidBodyPlant):
         prm[PRM_G] = self._g
         self._prm = prm
         # the packed outputs and scratch (_run_truth): fout, acc, the truth vector, scratch
-        out = np.zeros(n + 6 + NX + 3 + 6 * max(NX + n, WORK_LEN))
+        out = np.zeros(n + 6 + NX + 3 + 5 * (NX + n) + WORK_LEN)
         self._fout = out[0:n]
         self._acc = out[n : n + 6]
         self._tv = out[n + 6 : n + 9 + NX]  # the truth vector _run_truth wrote, while _tv_ok
