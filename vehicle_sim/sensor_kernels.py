@@ -53,20 +53,21 @@ def mag_out(mag_body, bm, std_m, z, k, out) -> None:
 
 
 @njit(cache=True, fastmath=False)
-def imu_tick(z, k0, t, with_mag, prm, st, sf, w, mag_body, out) -> int:
+def imu_tick(z, k0, t, with_mag, st, sf, w, mag_body, out) -> int:
     """One whole IMU sample at time t (s): out[0:3] accel, out[3:6] gyro, out[6:9] mag (body FRD).
 
-    prm = [sig_a, sig_g, sig_m (bias walks, unit/sqrt(s)), std_a, std_g, std_m (white noise)]; st (5, 3),
-    the IMU's state, changed in place: rows 0-2 the accel, gyro and mag biases, row 3 the last mag output,
-    st[4, 0] the time of the last sample (NaN before the first). dt = t - that time (no walk for dt <= 0 or
-    the first sample), then imu_arith; with_mag: mag = mag_body + b_m + std_m z (mag_out), kept in row 3,
-    else row 3 is repeated. The draws are read from z[k0]; returns the index of the first unused one."""
+    st (7, 3), the IMU's state and numbers (rows 0-4 changed in place): rows 0-2 the accel, gyro and mag
+    biases, row 3 the last mag output, st[4, 0] the time of the last sample (NaN before the first), row 5 the
+    bias walk sigmas (accel, gyro, mag; unit/sqrt(s)), row 6 the white-noise sigmas (accel, gyro, mag).
+    dt = t - that time (no walk for dt <= 0 or the first sample), then imu_arith; with_mag: mag = mag_body +
+    b_m + std_m z (mag_out), kept in row 3, else row 3 is repeated. The draws are read from z[k0]; returns
+    the index of the first unused one."""
     dt = t - st[4, 0]
     sq = math.sqrt(dt) if dt > 0.0 else 0.0  # the first sample: NaN > 0 is False
     st[4, 0] = t
-    k = imu_arith(z, k0, sq, prm[0:3], st, sf, w, prm[3], prm[4], out[0:3], out[3:6])
+    k = imu_arith(z, k0, sq, st[5], st, sf, w, st[6, 0], st[6, 1], out[0:3], out[3:6])
     if with_mag:
-        mag_out(mag_body, st[2], prm[5], z, k, out[6:9])
+        mag_out(mag_body, st[2], st[6, 2], z, k, out[6:9])
         for j in range(3):
             st[3, j] = out[6 + j]
         return k + 3
@@ -104,9 +105,9 @@ def warm_up() -> None:
     )
     rot_of_quat(np.array([1.0, 0.0, 0.0, 0.0]), np.empty((3, 3)))
     mag_out(z, z, 0.0, np.zeros(9), 6, np.empty(3))
-    st = np.zeros((5, 3))
+    st = np.zeros((7, 3))
     st[4, 0] = np.nan
     for with_mag in (True, False):
-        imu_tick(np.zeros(18), 0, 0.0, with_mag, np.zeros(6), st, z, np.zeros(6), z, np.empty(9))
+        imu_tick(np.zeros(18), 0, 0.0, with_mag, st, z, np.zeros(6), z, np.empty(9))
     navfix_arith(np.zeros(12), 0, z, np.zeros(6), np.zeros(6), np.empty(12))
     _warm = True

@@ -251,8 +251,8 @@ class Imu:
         self.rng = rng
         # the state of the compiled sample (vehicle_sim.sensor_kernels.imu_tick), changed in place: rows 0-2
         # the accel, gyro and mag biases (the attributes below are views of them), row 3 the last mag
-        # output, [4, 0] the time of the last sample (NaN: none yet)
-        self._st = np.zeros((5, 3))
+        # output, [4, 0] the time of the last sample (NaN: none yet); rows 5-6 its sigmas (below)
+        self._st = np.zeros((7, 3))
         self._st[4, 0] = math.nan
         self._bias = self._st[0:3]
         self.accel_bias, self.gyro_bias, self.mag_bias = self._st[0], self._st[1], self._st[2]
@@ -261,9 +261,8 @@ class Imu:
         self._field_ned = np.asarray(spec.earth_field_ned_gauss, dtype=float)
         # walk sigmas (a walk is on where its sigma is > 0), then the white-noise sigmas
         sigs = (spec.accel_bias_rw, spec.gyro_bias_rw, spec.mag_bias_rw)
-        self._prm = np.array(
-            (*sigs, spec.accel_noise_std, spec.gyro_noise_std, spec.mag_noise_std), dtype=float
-        )  # fmt: skip
+        self._st[5] = sigs
+        self._st[6] = (spec.accel_noise_std, spec.gyro_noise_std, spec.mag_noise_std)
         # the most draws one sample takes: 3 per walk that is on, 9 for accel, gyro and mag
         self._n_max = 3 * sum(1 for sig in sigs if sig > 0.0) + 9
         self._no_mag = np.zeros(3)  # mag_body of a sample without the magnetometer (not read)
@@ -284,9 +283,7 @@ class Imu:
         t = truth.t_s
         # the mag product is numpy's (its rounding, BLAS's), not a kernel's
         mb = truth.r_nb.T @ self._field_ned if with_mag else self._no_mag
-        zs._i = imu_tick(
-            zs._buf, i, t, with_mag, self._prm, self._st, truth.specific_force_body, truth.nu, mb, out
-        )  # fmt: skip
+        zs._i = imu_tick(zs._buf, i, t, with_mag, self._st, truth.specific_force_body, truth.nu, mb, out)
         return ImuSample._make(t, out[0:3], out[3:6], out[6:9], with_mag, True)
 
 
