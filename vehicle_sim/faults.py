@@ -293,18 +293,19 @@ class FaultBoard:
 
     def filter_frame(self, frame: SensorFrame) -> SensorFrame:
         """The sensor frame as the faulty sensors report it (fields None = no message)."""
-        imu, pressure, navfix, gps = frame.imu, frame.pressure, frame.navfix, frame.gps
         if not self.active:  # no fault: the frame as it is; remember its samples (a freeze holds them)
             last = self._last
-            if imu is not None and getattr(imu, "fresh", True):
+            imu = frame.imu
+            if imu is not None and (imu.fresh if type(imu) is ImuSample else getattr(imu, "fresh", True)):
                 last["imu"] = imu
-            if pressure is not None:
-                last["pressure"] = pressure
-            if navfix is not None:
-                last["nav"] = navfix
-            if gps is not None:
-                last["gps"] = gps
+            if frame.pressure is not None:
+                last["pressure"] = frame.pressure
+            if frame.navfix is not None:
+                last["nav"] = frame.navfix
+            if frame.gps is not None:
+                last["gps"] = frame.gps
             return frame
+        imu, pressure, navfix, gps = frame.imu, frame.pressure, frame.navfix, frame.gps
         imu = self._imu(imu)
         pressure = self._pressure(pressure)
         navfix, gps = self._nav(navfix, gps)

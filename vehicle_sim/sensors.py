@@ -266,6 +266,7 @@ class Imu:
         # the most draws one sample takes: 3 per walk that is on, 9 for accel, gyro and mag
         self._n_max = 3 * sum(1 for sig in sigs if sig > 0.0) + 9
         self._no_mag = np.zeros(3)  # mag_body of a sample without the magnetometer (not read)
+        self._r = np.empty((3, 3))  # Truth.r_nb of the sample with the magnetometer (private scratch)
         self._z = NormalStream(rng)  # every later draw (the turn-on biases above came first)
         warm_up()
 
@@ -281,8 +282,15 @@ class Imu:
             i = 0
         out = np.empty(9)
         t = truth.t_s
-        # the mag product is numpy's (its rounding, BLAS's), not a kernel's
-        mb = truth.r_nb.T @ self._field_ned if with_mag else self._no_mag
+        mb = self._no_mag
+        if with_mag:
+            # R^T m_ned is numpy's product (its rounding, BLAS's), not a kernel's: m_ned @ R is the same BLAS
+            # call as R.T @ m_ned (so the same bits) at half the cost; R = truth.r_nb, into our scratch
+            q = truth.q_wxyz
+            if type(q) is not np.ndarray or q.dtype != _F64:
+                q = np.asarray(q, dtype=float)
+            rot_of_quat(q, self._r)
+            mb = self._field_ned @ self._r
         zs._i = imu_tick(zs._buf, i, t, with_mag, self._st, truth.specific_force_body, truth.nu, mb, out)
         return ImuSample._make(t, out[0:3], out[3:6], out[6:9], with_mag, True)
 

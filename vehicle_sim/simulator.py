@@ -156,8 +156,8 @@ class SimulatorCore:
         """Sample the due sensors at the current time. Returns (frame, truth, truth_due)."""
         t_us = self.t_us
         t = t_us * 1e-6
-        if self._inline_truth:  # = self.truth()
-            plant = self.plant
+        plant = self.plant
+        if self._inline_truth and plant is self._tv_plant:  # = self.truth()
             v = plant._tv.copy() if plant._tv_ok else plant.truth_vector()
             truth = Truth._make(t, v[0:3], v[3:7], v[7:13], v[13:16])
         else:

@@ -76,6 +76,19 @@ def test_navfix_vectors_equal_the_numpy_form_and_its_attitude_the_rotation_produ
     np.testing.assert_array_equal(fix.sample(tr).position_std, std)
 
 
+def test_field_times_rotation_is_numpys_transposed_product_bit_for_bit():
+    """Imu.sample takes m_ned @ R for R.T @ m_ned (the same BLAS call, half the cost): equal bits, checked on
+    many rotations and vectors (another kernel or order would differ in most of them)."""
+    from vehicle_sim.sensors import Truth
+
+    rng = np.random.default_rng(11)
+    for k in range(20000):
+        q = rng.standard_normal(4)
+        r = Truth(0.0, np.zeros(3), q / np.linalg.norm(q), np.zeros(6), np.zeros(3)).r_nb
+        f = np.array([0.134, 0.008, 0.505]) if k % 2 else rng.standard_normal(3)
+        assert (f @ r).tobytes() == (r.T @ f).tobytes()
+
+
 # --------------------------------------------------------------------------------------------- dataclasses
 def test_fast_constructors_build_the_same_frozen_objects():
     from vehicle_sim.sensors import ImuSample, PressureSample, SensorFrame, Truth
