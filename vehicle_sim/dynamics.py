@@ -111,9 +111,7 @@ def _rigid_kinematics(y, dy):
     return r00, r01, r02, r10, r11, r12, r20, r21, r22
 
 
-# inline="always" (here and on _specific_force, _truth_vector): numba pastes the function into its callers
-# (the same operations, so the same numbers) instead of a call that passes 9-11 arrays (~0.1 us each)
-@njit(cache=True, fastmath=False, inline="always")
+@njit(cache=True, fastmath=False)
 def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
     """dy = f(y). y = [p(3), q(4), v(3), w(3), s(n)]. Also fills fout (thruster forces, N) and acc (nu_dot).
     work: scratch of WORK_LEN floats."""
@@ -280,6 +278,9 @@ def _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, work):
                 y[NX + i] = -1.0
 
 
+# inline="always" (here and on _truth_vector): numba pastes the function into its compiled callers (the same
+# operations, so the same numbers) instead of a call that passes 11 arrays (~0.1 us). Not on _deriv: its 8
+# pasted copies would cost ~13 s more of compilation on a cold cache for ~0.3 us a tick.
 @njit(cache=True, fastmath=False, inline="always")
 def _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
     """out = accelerometer truth at the CO (body FRD, m/s^2): nu_dot[:3] + w x v - R^T [0, 0, g].
