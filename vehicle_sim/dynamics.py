@@ -236,13 +236,16 @@ def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
 def _run(y, c, nsteps, dt, mats, bp, tp, fout, acc):
     """Advance y in place by nsteps RK4 steps of dt seconds (inputs held)."""
     n = y.shape[0]
+    _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, np.empty((5, n)), np.empty(WORK_LEN))
+
+
+@njit(cache=True, fastmath=False)
+def _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, work):
+    """The RK4 loop of _run: the rows of scr (5, >= n) hold the stages k1..k4 and the trial state, work (>=
+    WORK_LEN) is the _deriv scratch (both only scratch: their contents before and after do not matter)."""
+    n = y.shape[0]
     nthr = n - NX
-    k1 = np.empty(n)
-    k2 = np.empty(n)
-    k3 = np.empty(n)
-    k4 = np.empty(n)
-    yt = np.empty(n)
-    work = np.empty(WORK_LEN)
+    k1, k2, k3, k4, yt = scr[0], scr[1], scr[2], scr[3], scr[4]
     for _ in range(nsteps):
         for i in range(nthr):  # thrusters without lag: rate-limited jump towards the command
             if tp[i, TP_TAU] <= 0.0:
@@ -275,7 +278,10 @@ def _run(y, c, nsteps, dt, mats, bp, tp, fout, acc):
                 y[NX + i] = -1.0
 
 
-@njit(cache=True, fastmath=False)
+# inline="always" (here and on _truth_vector): numba pastes the function into its compiled callers (the same
+# operations, so the same numbers) instead of a call that passes 11 arrays (~0.1 us). Not on _deriv: its 8
+# pasted copies would cost ~13 s more of compilation on a cold cache for ~0.3 us a tick.
+@njit(cache=True, fastmath=False, inline="always")
 def _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
     """out = accelerometer truth at the CO (body FRD, m/s^2): nu_dot[:3] + w x v - R^T [0, 0, g].
 
@@ -294,13 +300,40 @@ def _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
     out[2] = dy[9] + (p * v - q * u) - g * r22
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, inline="always")
 def _truth_vector(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
     """out[:13] = the state [p, q, nu] (a copy of y[:13]), out[13:16] = _specific_force (the same call, so the
     same numbers): what the simulator's truth needs per tick, in one compiled call instead of two."""
     for j in range(NX):
         out[j] = y[j]
     _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out[NX : NX + 3])
+
+
+# Packed for _run_truth (one array argument each instead of six, the numba call costs ~60 ns per array):
+# prm = [mats (5 x 6 x 6), bp (BP_LEN), g, tp (n x TP_LEN)], out = [fout (n), acc (6), tv (NX + 3), scratch
+# (5 x (NX + n) + WORK_LEN)]; Plant's _mats, _bp, _tp, _fout, _acc, _tv are views of them.
+PRM_MATS, PRM_BP, PRM_G, PRM_TP = 0, 180, 180 + BP_LEN, 181 + BP_LEN
+
+
+@njit(cache=True, fastmath=False)
+def _run_truth(y, c, nsteps, dt, prm, out):
+    """_run (the same RK4 steps, on preallocated scratch), then tv = _truth_vector of the new state: the
+    advance and the next tick's truth in one compiled call. prm, out: the packed arrays above (scratch: 5 x n
+    for the RK4 stages and trial state, the first of them dy of the truth after the steps, then the _deriv
+    work)."""
+    n = y.shape[0]
+    nthr = n - NX
+    mats = prm[PRM_MATS:PRM_BP].reshape((5, 6, 6))
+    bp = prm[PRM_BP:PRM_G]
+    tp = prm[PRM_TP : PRM_TP + nthr * TP_LEN].reshape((nthr, TP_LEN))
+    fout = out[0:nthr]
+    acc = out[nthr : nthr + 6]
+    tv = out[nthr + 6 : nthr + 6 + NX + 3]
+    k = nthr + 9 + NX
+    scr = out[k : k + 5 * n].reshape((5, n))  # C-contiguous (a 2-D slice would not be: slower loops)
+    work = out[k + 5 * n : k + 5 * n + WORK_LEN]
+    _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, work)
+    _truth_vector(y, c, mats, bp, tp, scr[0], fout, acc, work, prm[PRM_G], tv)
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -394,6 +427,7 @@ class RigidBodyPlant:
             raise ValueError("x: quaternion must be non-zero")
         self._y[:NX] = x
         self._y[3:7] /= nq
+        self._tv_ok = False  # Plant's cached truth (Plant.truth_vector) is of the old state
 
     def thruster_commands(self) -> np.ndarray:
         return self._c.copy()
@@ -434,6 +468,10 @@ class Plant(RigidBodyPlant):
         self._steps = 0
         self._t0 = 0.0
         self._vehicle: VehicleModel
+        # keep_truth: advance() also computes the truth vector of the new state (one compiled call for both;
+        # the simulator core sets it, it reads truth_vector() every tick); valid until an input changes
+        self.keep_truth = False
+        self._tv_ok = False
         self._load_params(vehicle)
         self._c = np.zeros(self.n_thrusters)
         self._y = np.zeros(NX + self.n_thrusters)
@@ -445,14 +483,15 @@ class Plant(RigidBodyPlant):
         n = len(veh.thrusters)
         self._vehicle = veh
         self.n_thrusters = n
-        mats = np.zeros((5, 6, 6))
+        prm = np.zeros(PRM_TP + n * TP_LEN)  # the packed parameters (_run_truth); the arrays below are views
+        mats = prm[PRM_MATS:PRM_BP].reshape(5, 6, 6)
         mats[0] = np.linalg.inv(veh.mass_matrix)
         mats[1] = veh.added_mass
         mats[2] = veh.damping_linear
         mats[3] = veh.damping_quadratic
         mats[4] = veh.m_rb
         self._mats = mats
-        bp = np.zeros(BP_LEN)
+        bp = prm[PRM_BP:PRM_G]
         bp[BP_MASS], bp[BP_W], bp[BP_B] = veh.mass_kg, veh.weight_n, veh.buoyancy_n
         bp[BP_RG : BP_RG + 3] = veh.r_g
         bp[BP_RB : BP_RB + 3] = veh.r_b
@@ -461,7 +500,7 @@ class Plant(RigidBodyPlant):
         if hasattr(self, "_bp"):
             bp[BP_VC : BP_TAUD + 6] = self._bp[BP_VC : BP_TAUD + 6]  # keep current and disturbance
         self._bp = bp
-        tp = np.zeros((n, TP_LEN))
+        tp = prm[PRM_TP:].reshape(n, TP_LEN)
         bmat = veh.b_matrix.reshape(6, n)
         for i, t in enumerate(veh.thrusters):
             kp = t.curve.kernel_params()
@@ -476,10 +515,17 @@ class Plant(RigidBodyPlant):
             tp[i, TP_B : TP_B + 6] = bmat[:, i]
         self._tp = tp
         self._bmat = np.ascontiguousarray(bmat)
-        self._fout = np.zeros(n)
-        self._acc = np.zeros(6)
-        self._work = np.zeros(WORK_LEN)
         self._g = float(veh.g)
+        prm[PRM_G] = self._g
+        self._prm = prm
+        # the packed outputs and scratch (_run_truth): fout, acc, the truth vector, scratch
+        out = np.zeros(n + 6 + NX + 3 + 5 * (NX + n) + WORK_LEN)
+        self._fout = out[0:n]
+        self._acc = out[n : n + 6]
+        self._tv = out[n + 6 : n + 9 + NX]  # the truth vector _run_truth wrote, while _tv_ok
+        self._out = out
+        self._work = np.zeros(WORK_LEN)
+        self._tv_ok = False
         self._adv = (math.nan, 0)  # (duration_s, RK4 substeps) of the last advance(): checked once per value
 
     @property
@@ -508,6 +554,7 @@ class Plant(RigidBodyPlant):
         self._c = np.zeros(self.n_thrusters)
         self._steps = 0
         self._t0 = float(t0)
+        self._tv_ok = False
 
     _finite = staticmethod(finite_vector)
 
@@ -521,6 +568,7 @@ class Plant(RigidBodyPlant):
             raise ValueError(f"thruster commands must be finite, got {arr}")
         _cmd_clip(arr)  # compiled np.clip(arr, -1, 1, out=arr)
         self._c = arr
+        self._tv_ok = False
 
     def set_environment(
         self, current_ned: np.ndarray | None = None, tau_dist_body: np.ndarray | None = None
@@ -532,6 +580,7 @@ class Plant(RigidBodyPlant):
             self._bp[BP_VC : BP_VC + 3] = vc
         if td is not None:
             self._bp[BP_TAUD : BP_TAUD + 6] = td
+        self._tv_ok = False
 
     @property
     def current_ned(self) -> np.ndarray:
@@ -552,7 +601,12 @@ class Plant(RigidBodyPlant):
             self._adv = (duration_s, n)
         if n == 0:
             return
-        _run(self._y, self._c, n, self.dt, self._mats, self._bp, self._tp, self._fout, self._acc)
+        if self.keep_truth:  # the same steps, then the truth of the new state (truth_vector hands it out)
+            _run_truth(self._y, self._c, n, self.dt, self._prm, self._out)
+            self._tv_ok = True
+        else:
+            _run(self._y, self._c, n, self.dt, self._mats, self._bp, self._tp, self._fout, self._acc)
+            self._tv_ok = False
         self._steps += n
 
     def _eval(self) -> np.ndarray:
@@ -573,7 +627,10 @@ class Plant(RigidBodyPlant):
 
     def truth_vector(self) -> np.ndarray:
         """A fresh 16-vector: the state x (13: p NED m, q, nu body FRD) and specific_force_body() (3, m/s^2),
-        in one compiled call (the simulator's truth per tick)."""
+        in one compiled call (the simulator's truth per tick; with keep_truth the one the last advance()
+        wrote, while no input changed since: the same numbers)."""
+        if self._tv_ok:
+            return self._tv.copy()
         out = np.empty(NX + 3)
         _truth_vector(
             self._y, self._c, self._mats, self._bp, self._tp, np.empty_like(self._y), self._fout, self._acc,

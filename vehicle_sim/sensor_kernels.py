@@ -8,6 +8,8 @@ Units: m/s^2, rad/s, gauss, body FRD; z are the standard normal draws of the sam
 
 from __future__ import annotations
 
+import math
+
 from numba import njit
 
 
@@ -50,11 +52,48 @@ def mag_out(mag_body, bm, std_m, z, k, out) -> None:
         out[j] = mag_body[j] + bm[j] + std_m * z[k + j]
 
 
+@njit(cache=True, fastmath=False)
+def imu_tick(z, k0, t, with_mag, st, sf, w, mag_body, out) -> int:
+    """One whole IMU sample at time t (s): out[0:3] accel, out[3:6] gyro, out[6:9] mag (body FRD).
+
+    st (7, 3), the IMU's state and numbers (rows 0-4 changed in place): rows 0-2 the accel, gyro and mag
+    biases, row 3 the last mag output, st[4, 0] the time of the last sample (NaN before the first), row 5 the
+    bias walk sigmas (accel, gyro, mag; unit/sqrt(s)), row 6 the white-noise sigmas (accel, gyro, mag).
+    dt = t - that time (no walk for dt <= 0 or the first sample), then imu_arith; with_mag: mag = mag_body +
+    b_m + std_m z (mag_out), kept in row 3, else row 3 is repeated. The draws are read from z[k0]; returns
+    the index of the first unused one."""
+    dt = t - st[4, 0]
+    sq = math.sqrt(dt) if dt > 0.0 else 0.0  # the first sample: NaN > 0 is False
+    st[4, 0] = t
+    k = imu_arith(z, k0, sq, st[5], st, sf, w, st[6, 0], st[6, 1], out[0:3], out[3:6])
+    if with_mag:
+        mag_out(mag_body, st[2], st[6, 2], z, k, out[6:9])
+        for j in range(3):
+            st[3, j] = out[6 + j]
+        return k + 3
+    for j in range(3):
+        out[6 + j] = st[3, j]
+    return k
+
+
+@njit(cache=True, fastmath=False)
+def navfix_arith(z, k, p, nu, std, out) -> None:
+    """The noisy vectors of a navigation fix from the draws z[k : k + 12] (position, velocity, rates,
+    attitude, 3 each): out[0:3] = p + std[0:3] z (NED m), out[3:6] = nu[:3] + std[3] z (body m/s),
+    out[6:9] = nu[3:] + std[4] z (body rad/s), out[9:12] = std[5] z (the attitude error, a body rotation
+    vector, rad). The expressions of the numpy form (one product, one sum per element)."""
+    for j in range(3):
+        out[j] = p[j] + std[j] * z[k + j]
+        out[3 + j] = nu[j] + std[3] * z[k + 3 + j]
+        out[6 + j] = nu[3 + j] + std[4] * z[k + 6 + j]
+        out[9 + j] = std[5] * z[k + 9 + j]
+
+
 _warm = False
 
 
 def warm_up() -> None:
-    """Load (or compile) imu_arith once per process, when the sensors are built. Idempotent."""
+    """Load (or compile) the kernels once per process, when the sensors are built. Idempotent."""
     global _warm
     if _warm:
         return
@@ -66,4 +105,9 @@ def warm_up() -> None:
     )
     rot_of_quat(np.array([1.0, 0.0, 0.0, 0.0]), np.empty((3, 3)))
     mag_out(z, z, 0.0, np.zeros(9), 6, np.empty(3))
+    st = np.zeros((7, 3))
+    st[4, 0] = np.nan
+    for with_mag in (True, False):
+        imu_tick(np.zeros(18), 0, 0.0, with_mag, st, z, np.zeros(6), z, np.empty(9))
+    navfix_arith(np.zeros(12), 0, z, np.zeros(6), np.zeros(6), np.empty(12))
     _warm = True

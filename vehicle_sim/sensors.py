@@ -39,7 +39,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from bridge.geo import DEFAULT_EARTH_FIELD_NED_GAUSS
-from vehicle_sim.sensor_kernels import imu_arith, mag_out, rot_of_quat, warm_up
+from vehicle_sim.sensor_kernels import imu_tick, navfix_arith, rot_of_quat, warm_up
 
 G_STANDARD = 9.80665  # m/s^2
 ATMOSPHERE_PA = 101325.0
@@ -123,10 +123,12 @@ class NormalStream:
 def _quat_perturb(q_wxyz: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
     """q (x) exp(dtheta / 2): the unit quaternion (scalar first, w >= 0) of R(q) R(dtheta), dtheta a rotation
     vector (rad) in the body frame. Plain arithmetic instead of scipy Rotation objects (same result)."""
-    w, x, y, z = (float(v) for v in q_wxyz)
+    q = q_wxyz.tolist() if type(q_wxyz) is np.ndarray and q_wxyz.dtype == np.float64 else q_wxyz
+    w, x, y, z = (float(v) for v in q)  # tolist: the same floats, at a third of the cost
     n = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / n, x / n, y / n, z / n
-    d0, d1, d2 = (float(v) for v in dtheta)
+    d = dtheta.tolist() if type(dtheta) is np.ndarray and dtheta.dtype == np.float64 else dtheta
+    d0, d1, d2 = (float(v) for v in d)
     ang = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     # sin(ang/2)/ang, with its series near 0 (as scipy's from_rotvec)
     k = 0.5 - ang * ang / 48.0 + ang**4 / 3840.0 if ang <= 1e-3 else math.sin(ang / 2) / ang
@@ -190,6 +192,7 @@ class Truth:
 
 
 _new = object.__new__  # the fast constructors (_make) of the per-tick dataclasses
+_F64 = np.dtype(np.float64)
 
 
 def quat_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
@@ -246,57 +249,50 @@ class Imu:
     def __init__(self, spec: ImuSpec, rng: np.random.Generator) -> None:
         self.spec = spec
         self.rng = rng
-        # the three biases are rows of one array (one argument of the compiled sample), here as views
-        self._bias = np.zeros((3, 3))
-        self.accel_bias, self.gyro_bias, self.mag_bias = self._bias[0], self._bias[1], self._bias[2]
+        # the state of the compiled sample (vehicle_sim.sensor_kernels.imu_tick), changed in place: rows 0-2
+        # the accel, gyro and mag biases (the attributes below are views of them), row 3 the last mag
+        # output, [4, 0] the time of the last sample (NaN: none yet); rows 5-6 its sigmas (below)
+        self._st = np.zeros((7, 3))
+        self._st[4, 0] = math.nan
+        self._bias = self._st[0:3]
+        self.accel_bias, self.gyro_bias, self.mag_bias = self._st[0], self._st[1], self._st[2]
         self.accel_bias[:] = spec.accel_bias0_std * rng.standard_normal(3)
         self.gyro_bias[:] = spec.gyro_bias0_std * rng.standard_normal(3)
         self._field_ned = np.asarray(spec.earth_field_ned_gauss, dtype=float)
-        self._last_t: float | None = None
-        self._last_mag = np.zeros(3)
-        # the bias random walks that are on (sigma > 0), in draw order; the bias arrays change in place
-        self._walks = [
-            (b, sig)
-            for b, sig in ((self.accel_bias, spec.accel_bias_rw), (self.gyro_bias, spec.gyro_bias_rw),
-                           (self.mag_bias, spec.mag_bias_rw))
-            if sig > 0.0
-        ]  # fmt: skip
+        # walk sigmas (a walk is on where its sigma is > 0), then the white-noise sigmas
         sigs = (spec.accel_bias_rw, spec.gyro_bias_rw, spec.mag_bias_rw)
-        self._walk_sig = np.array(sigs, dtype=float)  # a walk is on where its sigma is > 0
-        self._n_walks = len(self._walks)
+        self._st[5] = sigs
+        self._st[6] = (spec.accel_noise_std, spec.gyro_noise_std, spec.mag_noise_std)
+        # the most draws one sample takes: 3 per walk that is on, 9 for accel, gyro and mag
+        self._n_max = 3 * sum(1 for sig in sigs if sig > 0.0) + 9
+        self._no_mag = np.zeros(3)  # mag_body of a sample without the magnetometer (not read)
+        self._r = np.empty((3, 3))  # Truth.r_nb of the sample with the magnetometer (private scratch)
         self._z = NormalStream(rng)  # every later draw (the turn-on biases above came first)
         warm_up()
 
     def sample(self, truth: Truth, with_mag: bool = True) -> ImuSample:
-        s = self.spec
-        t = truth.t_s
-        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
-        self._last_t = t
-        # The draws of the whole sample, consumed in the order of separate draws (bias walks of accel, gyro,
-        # mag when active, then accel, gyro, mag noise): the same numbers as drawing 3 at a time.
-        walks = self._n_walks if dt > 0.0 else 0
-        # the draws are z[i:...] (NormalStream.reserve, inline)
-        n = 3 * walks + (9 if with_mag else 6)
-        zs = self._z
-        i = zs._i
-        if i + n > zs._buf.shape[0]:
-            zs._refill(n)
+        """The sample at truth.t_s. The draws of the whole sample, consumed in the order of separate draws
+        (bias walks of accel, gyro, mag when on and dt > 0, then accel, gyro, mag noise): the same numbers as
+        drawing 3 at a time. Arithmetic compiled (imu_tick): b += sig sqrt(dt) z; accel = f + b_a + std z;
+        gyro = w + b_g + std z; mag = R^T m_ned + b_m + std z (else the last mag again)."""
+        zs = self._z  # the draws are z[i:...] (NormalStream.reserve, inline; a refill keeps the order,
+        i = zs._i  # so refilling when the most a sample can take does not fit changes no number)
+        if i + self._n_max > zs._buf.shape[0]:
+            zs._refill(self._n_max)
             i = 0
-        zs._i = i + n
-        z = zs._buf
-        accel, gyro = np.empty(3), np.empty(3)
-        # bias walks (in place) and accel/gyro, compiled (vehicle_sim.sensor_kernels): the same arithmetic as
-        # b += sig sqrt(dt) z; accel = f + b_a + std z; gyro = w + b_g + std z
-        k = imu_arith(
-            z, i, math.sqrt(dt) if walks else 0.0, self._walk_sig, self._bias, truth.specific_force_body,
-            truth.nu, s.accel_noise_std, s.gyro_noise_std, accel, gyro,
-        )  # fmt: skip
+        out = np.empty(9)
+        t = truth.t_s
+        mb = self._no_mag
         if with_mag:
-            mag_body = truth.r_nb.T @ self._field_ned  # numpy's product (its rounding), not a kernel's
-            mag = np.empty(3)
-            mag_out(mag_body, self.mag_bias, s.mag_noise_std, z, k, mag)  # mag_body + b_m + std z
-            self._last_mag = mag
-        return ImuSample._make(t, accel, gyro, self._last_mag.copy(), with_mag, True)
+            # R^T m_ned is numpy's product (its rounding, BLAS's), not a kernel's: m_ned @ R is the same BLAS
+            # call as R.T @ m_ned (so the same bits) at half the cost; R = truth.r_nb, into our scratch
+            q = truth.q_wxyz
+            if type(q) is not np.ndarray or q.dtype != _F64:
+                q = np.asarray(q, dtype=float)
+            rot_of_quat(q, self._r)
+            mb = self._field_ned @ self._r
+        zs._i = imu_tick(zs._buf, i, t, with_mag, self._st, truth.specific_force_body, truth.nu, mb, out)
+        return ImuSample._make(t, out[0:3], out[3:6], out[6:9], with_mag, True)
 
 
 # --------------------------------------------------------------------------------------------- pressure
@@ -406,6 +402,9 @@ class PressureSensor:
         self._has_lever = bool(self._lever.any())
         self._step_pa = spec.step_pa  # the spec is frozen: its quantum once
         self._z = NormalStream(rng, block=512)
+        # water, port at the CO: sample() does pressure_from_depth and the two draws inline (the same numbers)
+        self._water_at_co = spec.medium == "water" and not self._has_lever
+        self._rho_g = spec.rho_kg_m3 * spec.g  # = the rho * g of pressure_from_depth (evaluated first there)
 
     def sensor_depth(self, truth: Truth) -> float:
         """Depth of the sensor port, m: CO depth plus the NED z of the lever arm."""
@@ -415,14 +414,25 @@ class PressureSensor:
 
     def sample(self, truth: Truth) -> PressureSample:
         s = self.spec
+        zs = self._z
+        i = zs._i
+        if self._water_at_co and i + 2 <= zs._buf.shape[0]:  # the usual sample: one() twice, inline
+            z0, z1 = zs._buf[i : i + 2].tolist()
+            zs._i = i + 2
+            p = s.atmosphere_pa + self._rho_g * max(0.0, truth.depth_m)  # pressure_from_depth
+            p += s.noise_std_pa * z0
+            step = self._step_pa
+            if step > 0.0:
+                p = s.atmosphere_pa + round((p - s.atmosphere_pa) / step) * step
+            return PressureSample._make(truth.t_s, p, s.temperature_c + s.temperature_noise_std_c * z1)
         z = self.sensor_depth(truth)
         p = s.pressure_at(z)
-        p += s.noise_std_pa * self._z.one()
+        p += s.noise_std_pa * zs.one()
         step = self._step_pa
         if step > 0.0:
             p = s.atmosphere_pa + round((p - s.atmosphere_pa) / step) * step
         t0 = isa_temperature_c(s.home_alt_m - z) if s.medium == "air" else s.temperature_c
-        temp = t0 + s.temperature_noise_std_c * self._z.one()
+        temp = t0 + s.temperature_noise_std_c * zs.one()
         return PressureSample._make(truth.t_s, p, temp)
 
 
@@ -452,6 +462,20 @@ class NavFixSample:
     attitude_std: float
     rate_std: float
 
+    @classmethod
+    def _make(cls, t_s, position_ned, velocity_body, q_wxyz, rates_body, position_std, velocity_std,
+              attitude_std, rate_std) -> NavFixSample:  # fmt: skip
+        """NavFixSample(...) without the frozen-dataclass __init__ (see Truth._make)."""
+        o = _new(cls)
+        d = o.__dict__
+        d["t_s"], d["position_ned"], d["velocity_body"], d["q_wxyz"], d["rates_body"] = (
+            t_s, position_ned, velocity_body, q_wxyz, rates_body
+        )  # fmt: skip
+        d["position_std"], d["velocity_std"], d["attitude_std"], d["rate_std"] = (
+            position_std, velocity_std, attitude_std, rate_std
+        )  # fmt: skip
+        return o
+
 
 class NavFix:
     """Navigation fix: NED position, body velocity, attitude, body rates, each with white noise."""
@@ -460,27 +484,27 @@ class NavFix:
         self.spec = spec
         self.rng = rng
         self._z = NormalStream(rng, block=1200)
+        self._pos_std = np.asarray(spec.position_noise_std_m, dtype=float)  # the spec is frozen
+        # the noise sigmas of navfix_arith: position (3), velocity, rates, attitude
+        sig = (spec.velocity_noise_std_m_s, spec.rate_noise_std_rad_s, spec.attitude_noise_std_rad)
+        self._std = np.array((*self._pos_std, *sig))
 
     def sample(self, truth: Truth) -> NavFixSample:
+        """pos = p + std z, vel = nu[:3] + std z, rates = nu[3:] + std z, q = q (x) exp(std z / 2) (draws in
+        that order; the vectors compiled, navfix_arith: the same products and sums as numpy's)."""
         s = self.spec
-        z = self._z.take(12)  # position, velocity, rates, attitude: 3 each, in that order
-        pos_std = np.asarray(s.position_noise_std_m, dtype=float)
-        pos = truth.p_ned + pos_std * z[0:3]
-        vel = truth.nu[:3] + s.velocity_noise_std_m_s * z[3:6]
-        rates = truth.nu[3:6] + s.rate_noise_std_rad_s * z[6:9]
-        dtheta = s.attitude_noise_std_rad * z[9:12]  # small rotation in the body frame
-        q = _quat_perturb(truth.q_wxyz, dtheta)
-        return NavFixSample(
-            truth.t_s,
-            pos,
-            vel,
-            q,
-            rates,
-            pos_std,
-            s.velocity_noise_std_m_s,
-            s.attitude_noise_std_rad,
-            s.rate_noise_std_rad_s,
-        )
+        zs = self._z
+        buf, i = zs.reserve(12)  # position, velocity, rates, attitude: 3 each, in that order
+        out = np.empty(12)
+        p, nu = truth.p_ned, truth.nu
+        if type(p) is not np.ndarray or type(nu) is not np.ndarray or p.dtype != _F64 or nu.dtype != _F64:
+            p, nu = np.asarray(p, dtype=float), np.asarray(nu, dtype=float)  # as numpy's sums would take them
+        navfix_arith(buf, i, p, nu, self._std, out)
+        q = _quat_perturb(truth.q_wxyz, out[9:12])  # out[9:12]: small rotation in the body frame
+        return NavFixSample._make(
+            truth.t_s, out[0:3], out[3:6], q, out[6:9], self._pos_std.copy(), s.velocity_noise_std_m_s,
+            s.attitude_noise_std_rad, s.rate_noise_std_rad_s,
+        )  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------- GPS
@@ -662,6 +686,9 @@ class SensorSuite:
         }
         g = self._gates
         self._g = (g["imu"], g["mag"], g["pressure"], g["navfix"], g["gps"])
+        # before this time (us) none of the slower gates (mag, pressure, fix, GPS) is due: the usual tick
+        # samples the IMU only, without asking them (their next times change only when they fire)
+        self._slow_next_us = 0
 
     @property
     def base_period_us(self) -> int:
@@ -673,8 +700,11 @@ class SensorSuite:
         # a gate is asked only when its time has come (due() is then True): fewer calls, the same answers
         imu = None
         if t_us >= gi.next_us and gi.due(t_us):
-            imu = self.imu.sample(truth, with_mag=t_us >= gm.next_us and gm.due(t_us))
+            if t_us < self._slow_next_us:  # the usual tick: the IMU alone (no other gate's time has come)
+                return SensorFrame._make(t_us, self.imu.sample(truth, False), None, None, None)
+            imu = self.imu.sample(truth, t_us >= gm.next_us and gm.due(t_us))
         pressure = self.pressure.sample(truth) if t_us >= gp.next_us and gp.due(t_us) else None
         navfix = self.navfix.sample(truth) if t_us >= gn.next_us and gn.due(t_us) else None
         gps = self.gps.sample(truth) if t_us >= gg.next_us and gg.due(t_us) else None
+        self._slow_next_us = min(gm.next_us, gp.next_us, gn.next_us, gg.next_us)
         return SensorFrame._make(t_us, imu, pressure, navfix, gps)

@@ -45,6 +45,79 @@ def test_sensor_suite_noise_equals_drawing_per_sample_from_the_spawned_streams()
         assert (s.abs_pressure_pa, s.temperature_c) == (p, temp)
 
 
+def test_navfix_vectors_equal_the_numpy_form_and_its_attitude_the_rotation_product():
+    """Compiled fix vectors: bit for bit the numpy sums of the same draws; the attitude is q R(std z) (scipy,
+    to round-off) with w >= 0; the samples own their arrays."""
+    from scipy.spatial.transform import Rotation
+
+    from vehicle_sim.sensors import NavFix, NavFixSpec, Truth, _quat_perturb, quat_from_euler
+
+    spec = NavFixSpec(position_noise_std_m=(0.05, 0.07, 0.02), attitude_noise_std_rad=0.3)
+    fix = NavFix(spec, np.random.default_rng(5))
+    ref = np.random.default_rng(5)
+    kept = []
+    for k in range(300):  # beyond one block of draws
+        q = quat_from_euler(0.1 * k, -0.2, 0.3 * k)
+        tr = Truth(0.1 * k, np.array([1.0, -2.0, 0.5 * k]), q, np.linspace(-1, 1, 6) * k, np.zeros(3))
+        got = fix.sample(tr)
+        z = ref.standard_normal(12)
+        std = np.asarray(spec.position_noise_std_m)
+        np.testing.assert_array_equal(got.position_ned, tr.p_ned + std * z[0:3])
+        np.testing.assert_array_equal(got.velocity_body, tr.nu[:3] + spec.velocity_noise_std_m_s * z[3:6])
+        np.testing.assert_array_equal(got.rates_body, tr.nu[3:6] + spec.rate_noise_std_rad_s * z[6:9])
+        dtheta = spec.attitude_noise_std_rad * z[9:12]
+        np.testing.assert_array_equal(got.q_wxyz, _quat_perturb(list(q), list(dtheta)))
+        x, y, zq, w = (Rotation.from_quat([*q[1:], q[0]]) * Rotation.from_rotvec(dtheta)).as_quat()
+        want = np.array([w, x, y, zq]) * (1.0 if w >= 0 else -1.0)
+        np.testing.assert_allclose(got.q_wxyz, want, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(got.position_std, std)
+        kept.append(got)
+    kept[0].position_std[:] = 0.0  # one sample's array: the next samples' are their own
+    np.testing.assert_array_equal(fix.sample(tr).position_std, std)
+
+
+def test_field_times_rotation_is_numpys_transposed_product_bit_for_bit():
+    """Imu.sample takes m_ned @ R for R.T @ m_ned (the same BLAS call, half the cost): equal bits, checked on
+    many rotations and vectors (another kernel or order would differ in most of them)."""
+    from vehicle_sim.sensors import Truth
+
+    rng = np.random.default_rng(11)
+    for k in range(20000):
+        q = rng.standard_normal(4)
+        r = Truth(0.0, np.zeros(3), q / np.linalg.norm(q), np.zeros(6), np.zeros(3)).r_nb
+        f = np.array([0.134, 0.008, 0.505]) if k % 2 else rng.standard_normal(3)
+        assert (f @ r).tobytes() == (r.T @ f).tobytes()
+
+
+def test_sensor_suite_usual_tick_shortcut_gives_the_frames_of_asking_every_gate():
+    """The IMU-only shortcut (no slower gate asked before its time) gives the frames of asking every gate
+    each tick, also on irregular and coarse ticks."""
+    from vehicle_sim.sensors import SensorSuite, Truth
+
+    fast, ref = SensorSuite(seed=4), SensorSuite(seed=4)
+    gates = ref._g
+    rng = np.random.default_rng(0)
+    t_us = 0
+    for k in range(3000):
+        t_us += 4000 if k % 97 else int(rng.integers(1, 60000))  # mostly the IMU tick, now and then not
+        tr = Truth(t_us * 1e-6, np.array([0.0, 0.0, 0.1 + 1e-4 * k]), np.array([1.0, 0, 0, 0]), np.zeros(6),
+                   np.array([0.0, 0.0, -9.8]))  # fmt: skip
+        got = fast.sample(t_us, tr)
+        due = [g.due(t_us) for g in gates]  # every gate asked, every tick
+        want_imu = ref.imu.sample(tr, due[1]) if due[0] else None
+        want = (
+            want_imu,
+            ref.pressure.sample(tr) if due[2] else None,
+            ref.navfix.sample(tr) if due[3] else None,
+            ref.gps.sample(tr) if due[4] else None,
+        )
+        for a, b in zip((got.imu, got.pressure, got.navfix, got.gps), want):
+            assert (a is None) == (b is None)
+            if a is not None:
+                for f in dataclasses.fields(a):
+                    np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name))
+
+
 # --------------------------------------------------------------------------------------------- dataclasses
 def test_fast_constructors_build_the_same_frozen_objects():
     from vehicle_sim.sensors import ImuSample, PressureSample, SensorFrame, Truth
@@ -113,6 +186,39 @@ def test_plant_truth_vector_is_state_and_specific_force_bit_for_bit(rov):
         plant.advance(0.004)
 
 
+def test_plant_kept_truth_equals_a_fresh_one_after_every_input_change(rov):
+    """keep_truth: advance() writes the next truth; every writer of state, commands, environment or vehicle
+    drops it (a stale one would differ from the truth computed afresh), and it is handed out as a copy."""
+    from vehicle_sim.dynamics import Plant
+    from vehicle_sim.events import PayloadChange, Trigger
+
+    kept, fresh = Plant(rov), Plant(rov)
+    kept.keep_truth = True
+    payload = PayloadChange("pick", Trigger(at_time_s=0.0), mass_kg=2.0, position_m=np.array([0.1, 0.0, 0.1]))
+    n = kept.n_thrusters
+    changes = [
+        lambda p: p.set_thruster_commands(np.linspace(-0.6, 0.8, n)),
+        lambda p: p.set_environment(current_ned=np.array([0.3, -0.2, 0.05])),
+        lambda p: p.set_environment(tau_dist_body=np.array([5.0, 0.0, -3.0, 0.0, 1.0, 0.5])),
+        lambda p: p.set_state(np.r_[1.0, 2.0, 3.0, 0.9, 0.1, -0.2, 0.3, 0.5, 0.0, 0.1, 0.02, 0.0, -0.1]),
+        lambda p: p.set_vehicle(payload.apply_vehicle(p.vehicle)),
+        lambda p: p.reset(np.array([0.0, 0.0, 2.0, 0.1, 0.0, 1.0]), np.array([0.4, 0.0, 0.0, 0.0, 0.0, 0.2])),
+    ]  # fmt: skip
+    for change in changes:
+        for p in (kept, fresh):
+            p.advance(0.004)
+        np.testing.assert_array_equal(kept.truth_vector(), fresh.truth_vector())
+        for p in (kept, fresh):
+            change(p)
+        np.testing.assert_array_equal(kept.truth_vector(), fresh.truth_vector())
+    kept.advance(0.004)
+    fresh.advance(0.004)
+    v = kept.truth_vector()
+    v[:] = np.nan  # the caller's copy: the kept one is untouched
+    np.testing.assert_array_equal(kept.truth_vector(), fresh.truth_vector())
+    np.testing.assert_array_equal(kept.x, fresh.x)  # the fused advance steps exactly as the plain one
+
+
 def test_plant_advance_still_refuses_a_bad_duration_after_good_ones(rov):
     from vehicle_sim.dynamics import Plant
 
@@ -145,6 +251,36 @@ def test_simulator_core_set_commands_keeps_its_checks(rov):
         core.set_commands(np.zeros(n + 1))
     with pytest.raises(ValueError, match="finite"):
         core.plant.set_thruster_commands(np.full(n, math.nan))
+
+
+def test_simulator_core_repeated_commands_reach_a_reset_plant_and_keep_their_bits(rov):
+    """The same-commands shortcut: nothing changes while the plant holds them; a reset plant (zeros), other
+    bits (-0.0), a list or float32 input and an active fault all go the full way."""
+    from vehicle_sim.dynamics import Plant
+    from vehicle_sim.faults import FaultSpec
+    from vehicle_sim.sensors import SensorSuite
+    from vehicle_sim.simulator import SimulatorCore
+
+    n = len(rov.thrusters)
+    core = SimulatorCore(Plant(rov), SensorSuite(), n)
+    c = np.linspace(-0.5, 0.5, n)
+    core.set_commands(c)
+    c[0] = 0.9  # the caller's array: the core and the plant keep their own copies
+    np.testing.assert_array_equal(core.plant.thruster_commands(), np.linspace(-0.5, 0.5, n))
+    core.set_commands(np.linspace(-0.5, 0.5, n))
+    core.plant.reset()
+    assert not core.plant.thruster_commands().any()
+    core.set_commands(np.linspace(-0.5, 0.5, n))  # the same commands again: the reset plant gets them
+    np.testing.assert_array_equal(core.plant.thruster_commands(), np.linspace(-0.5, 0.5, n))
+    core.set_commands(np.zeros(n))
+    core.set_commands(np.full(n, -0.0))  # equal to 0.0 but other bits: set, as before
+    assert np.signbit(core.commands).all() and np.signbit(core.plant.thruster_commands()).all()
+    core.set_commands([0.25] * n)
+    core.set_commands(np.full(n, 0.25, dtype=np.float32))
+    np.testing.assert_array_equal(core.plant.thruster_commands(), np.full(n, 0.25))
+    core.faults.apply(FaultSpec("thruster", "dead", index=1), 0.0)
+    core.set_commands(np.full(n, 0.25))  # the same commands, but a fault shapes them
+    assert core.plant.thruster_commands()[1] == 0.0 and core.commands[1] == 0.0
 
 
 def test_command_kernels_agree_with_numpy():
