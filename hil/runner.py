@@ -283,31 +283,45 @@ class RunResult:
 
 
 class _Recorder:
-    """Collects one row per control step."""
+    """Collects one row per control step. ``add`` takes eta and nu; ``add_state`` the plant's 13-state x
+    (p NED m, q scalar-first, nu body FRD) instead, turned into eta and nu by ``arrays()`` with the plant's
+    own conversion (vehicle_sim.dynamics.euler_from_quat: the numbers of Plant.eta()), after the loop. A row
+    keeps the step's arrays as they are (the autopilot hands out fresh ones each step; the reference's are
+    copied) and becomes float columns in ``arrays()``."""
+
+    _COLS = ("t", "eta", "nu", "eta_est", "nu_est", "eta_ref", "eta_ref_dot", "tau", "commands", "forces",
+             "scale")  # fmt: skip
 
     def __init__(self, n_thr: int) -> None:
-        self.rows: dict[str, list] = {
-            k: [] for k in ("t", "eta", "nu", "eta_est", "nu_est", "eta_ref", "eta_ref_dot", "tau",
-                            "commands", "forces", "scale")
-        }  # fmt: skip
+        self._rows: list[tuple] = []  # (t, eta or x, nu or None, eta_est, nu_est, eta_r, eta_r_dot, tau, ...)
         self.tele: dict[str, list[float]] = {}
+        # the telemetry names of the last row, in order, when it filled every column (the usual row repeats
+        # them: its values go straight to their columns); None: the next row takes the general path
+        self._tele_keys: tuple | None = None
+        self._tele_cols: list[list[float]] = []
         self.n = n_thr
 
     def add(self, t: float, eta, nu, out, forces, telemetry: dict[str, float]) -> None:
-        r = self.rows
-        r["t"].append(t)
-        r["eta"].append(np.asarray(eta, float))
-        r["nu"].append(np.asarray(nu, float))
-        r["eta_est"].append(np.asarray(out.eta, float))
-        r["nu_est"].append(np.asarray(out.nu, float))
+        self._add(t, np.asarray(eta, float), np.asarray(nu, float), out, forces, telemetry)
+
+    def add_state(self, t: float, x: np.ndarray, out, forces, telemetry: dict[str, float]) -> None:
+        """A row from the plant's state x (13, a copy the caller does not keep)."""
+        self._add(t, x, None, out, forces, telemetry)
+
+    def _add(self, t: float, eta, nu, out, forces, telemetry: dict[str, float]) -> None:
         ref = out.ref
-        r["eta_ref"].append(ref.eta_r.copy() if ref is not None else np.full(6, np.nan))
-        r["eta_ref_dot"].append(ref.eta_r_dot.copy() if ref is not None else np.full(6, np.nan))
-        r["tau"].append(np.asarray(out.tau, float))
-        r["commands"].append(np.asarray(out.commands, float))
-        r["forces"].append(np.asarray(forces, float))
-        r["scale"].append(float(out.scale))
-        k = len(r["t"]) - 1
+        if ref is not None:
+            r, rd = ref.eta_r.copy(), ref.eta_r_dot.copy()
+        else:
+            r = rd = _NAN6
+        row = (t, eta, nu, out.eta, out.nu, r, rd, out.tau, out.commands, forces, float(out.scale))
+        self._rows.append(row)
+        keys = tuple(telemetry)
+        if keys == self._tele_keys:  # the columns of the last row, in the same order
+            for col, v in zip(self._tele_cols, telemetry.values()):
+                col.append(float(v))
+            return
+        k = len(self._rows) - 1
         tele = self.tele
         for name, v in telemetry.items():
             col = tele.get(name)
@@ -318,12 +332,25 @@ class _Recorder:
             for col in tele.values():
                 if len(col) < k + 1:
                     col.append(math.nan)
+        self._tele_keys = keys if len(tele) == len(telemetry) else None
+        self._tele_cols = [tele[name] for name in keys]
 
     def arrays(self) -> dict[str, np.ndarray]:
-        out = {k: np.array(v, dtype=float) for k, v in self.rows.items()}
+        cols = list(zip(*self._rows)) if self._rows else [()] * len(self._COLS)
+        if any(n is None for n in cols[2]):  # add_state rows: eta and nu from the state x
+            from vehicle_sim.dynamics import euler_from_quat
+
+            xs = cols[1]
+            cols[1] = [x if n is not None else np.concatenate([x[0:3], euler_from_quat(x[3:7])])
+                       for x, n in zip(xs, cols[2])]  # fmt: skip
+            cols[2] = [n if n is not None else x[7:13] for x, n in zip(xs, cols[2])]
+        out = {k: np.array(v, dtype=float) for k, v in zip(self._COLS, cols)}
         for name, col in self.tele.items():
             out[f"tele_{name}"] = np.array(col, dtype=float)
         return out
+
+
+_NAN6 = np.full(6, np.nan)  # the reference row of a step without one (never changed: rows only read it)
 
 
 def _f32(x) -> float:
@@ -331,21 +358,31 @@ def _f32(x) -> float:
 
 
 _F64 = np.dtype(np.float64)
-_f32_round = None  # hil.wire_kernels.f32_round, loaded by run_inprocess (numba only when a run needs it)
+_ND = np.ndarray
+_S3 = (3,)
+# hil.wire_kernels' kernels, loaded by run_inprocess (numba only when a run needs it): f32_round, f32_imu,
+# quantize_raw; None: the numpy expressions of the same numbers
+_f32_round = None
+_f32_imu = None
+_quantize_raw = None
 
 
 def _f32v(a) -> np.ndarray:
     """a through float32 (a HIL message field) as a fresh float64 array."""
-    if _f32_round is not None and type(a) is np.ndarray and a.dtype is _F64 and a.ndim == 1:
+    if _f32_round is not None and type(a) is _ND and a.dtype is _F64 and a.ndim == 1:
         out = np.empty(a.shape[0])
         _f32_round(a, out)  # compiled, the same rounding
         return out
     return np.asarray(a, dtype=np.float32).astype(float)
 
 
-def feed_frame(core, frame, origin: GeoOrigin, pspec) -> None:
+def _vec3(a) -> bool:
+    return type(a) is _ND and a.dtype is _F64 and a.shape == _S3
+
+
+def feed_frame(core, frame, origin: GeoOrigin, pspec=None) -> None:
     """Hand one sensor frame to AutopilotCore as autopilot.app does from the HIL messages (float32 wire
-    values; pressure through hPa; GPS through degE7 / mm)."""
+    values; pressure through hPa; GPS through degE7 / mm). pspec: unused (kept for callers)."""
     t = frame.t_us * 1e-6
     nf = frame.navfix
     if nf is not None:
@@ -357,14 +394,24 @@ def feed_frame(core, frame, origin: GeoOrigin, pspec) -> None:
     imu = frame.imu
     if imu is not None:
         if getattr(imu, "fresh", True):  # False: IMU dropout fault (no accel/gyro bits in HIL_SENSOR)
-            mag = _f32v(imu.mag) if imu.mag_fresh else None
-            core.on_imu(t, _f32v(imu.accel), _f32v(imu.gyro), mag)
+            acc, gyr, mag = imu.accel, imu.gyro, imu.mag
+            if _f32_imu is not None and _vec3(acc) and _vec3(gyr) and _vec3(mag):
+                w = np.empty(9)  # fresh per sample: the estimator may keep what it gets
+                _f32_imu(acc, gyr, mag, w)  # one compiled call, the numbers of _f32v on each
+                core.on_imu(t, w[0:3], w[3:6], w[6:9] if imu.mag_fresh else None)
+            else:
+                core.on_imu(t, _f32v(acc), _f32v(gyr), _f32v(mag) if imu.mag_fresh else None)
         if frame.pressure is not None:
             core.on_pressure(t, _f32(frame.pressure.abs_pressure_pa / 100.0) * 100.0)
 
 
 def quantize_commands(c: np.ndarray) -> np.ndarray:
-    """What an ESC receives over esc.RawCommand: round(c * 8191) / 8191 (architecture.md, Thrusters)."""
+    """What an ESC receives over esc.RawCommand: round(c * 8191) / 8191 (architecture.md, Thrusters), as a
+    fresh array (round half to even, clipped to +-1)."""
+    if _quantize_raw is not None and type(c) is _ND and c.dtype is _F64 and c.ndim == 1:
+        out = np.empty(c.shape[0])
+        _quantize_raw(c, out)  # compiled, the same numbers
+        return out
     return (
         np.clip(np.round(np.asarray(c, dtype=float) * RAW_CMD_MAX), -RAW_CMD_MAX, RAW_CMD_MAX) / RAW_CMD_MAX
     )
@@ -450,17 +497,18 @@ def run_inprocess(
     controller sees the true state, as in the seeds' simulations)."""
     from hil import wire_kernels
     from hil.sim_side import build_sim_core
+    from vehicle_sim.dynamics import RigidBodyPlant
 
-    global _f32_round
+    global _f32_round, _f32_imu, _quantize_raw
     wire_kernels.warm_up()
-    _f32_round = wire_kernels.f32_round
+    wk = wire_kernels
+    _f32_round, _f32_imu, _quantize_raw = wk.f32_round, wk.f32_imu, wk.quantize_raw
     if feedback not in ("estimate", "truth"):
         raise ValueError(f"feedback must be 'estimate' or 'truth', got {feedback!r}")
     core = build_autopilot(sc)
     sim = build_sim_core(sc, core.period)
     if feedback == "truth":
         core.estimator = TruthFeedback(core.estimator, sim.plant)
-    pspec = sim.sensors.config.pressure
     origin = core.config.origin
     rec = _Recorder(sim.n)
     end_us = sim.start_us + round(sc.duration_s * 1e6)
@@ -471,35 +519,60 @@ def run_inprocess(
     if sc.reference is not None:
         stream = SetpointStream(sc.reference, sim.start_us, round(core.period * 1e6), sc.duration_s)
     cmds = np.zeros(sim.n)
+    # the loop's fixed parts, looked up once
+    plant, faults, fired = sim.plant, sim.faults, sim.fired
+    sense, advance, set_commands = sim.sense, sim.advance, sim.set_commands
+    control_due, step = core.control_due, core.step
+    start_us = sim.start_us
+    rigid = isinstance(plant, RigidBodyPlant)  # record its 13-state (eta, nu built after the loop)
+    # set_commands with the array of its last call changes nothing when no fault shapes the commands and the
+    # plant's held commands were not touched since (a warm-up tick resets the plant, an event may swap its
+    # thrusters): then the call is left out. last_set: the array of the last call made with no fault active.
+    last_set = None
+    n_fired = 0
     wall0 = time.perf_counter()
-    while sim.t_us < end_us:
-        frame, _truth, _due = sim.sense()
-        t = sim.t_s
-        if sim.t_us == 0:
-            # the wire loses the first tick's ODOMETRY / HIL_GPS: the simulator sends them before the
-            # autopilot has connected and re-sends only HIL_SENSOR (vehicle_sim.simulator._wait_answer)
-            frame = dataclasses.replace(frame, navfix=None, gps=None)
-        if not started and sim.t_us >= sim.start_us:
-            eta_hold = held_estimate(core)
-        feed_frame(core, frame, origin, pspec)
-        if not started and sim.t_us >= sim.start_us:
-            start_scenario(core, sc, t)
-            started = True
-        if core.control_due(t):
+    t_us = sim.t_us
+    while t_us < end_us:
+        frame, _truth, _due = sense()
+        t = t_us * 1e-6  # sim.t_s
+        if started:
+            feed_frame(core, frame, origin)
+        else:
+            if t_us == 0:
+                # the wire loses the first tick's ODOMETRY / HIL_GPS: the simulator sends them before the
+                # autopilot has connected and re-sends only HIL_SENSOR (vehicle_sim.simulator._wait_answer)
+                frame = dataclasses.replace(frame, navfix=None, gps=None)
+            at_start = t_us >= start_us
+            if at_start:
+                eta_hold = held_estimate(core)
+            feed_frame(core, frame, origin)
+            if at_start:
+                start_scenario(core, sc, t)
+                started = True
+        if control_due(t):
             if started and stream is not None:  # each set-point arrives just in time (the wire's values)
                 for _stamp, msgs in stream.until(t):
                     for m in wire_roundtrip(msgs):
                         core.offboard.on_message(m, t)
-            out = core.step(t)
+            out = step(t)
             cmds = quantize_commands(out.commands)
             if started:
-                p = sim.plant
-                rec.add(sim.t_rel_s, p.eta(), p.nu(), out, p.thruster_forces(), core.controller.telemetry())
-                bar.update(sim.t_rel_s)
+                t_rel = (t_us - start_us) * 1e-6  # sim.t_rel_s
+                tele = core.controller.telemetry()
+                if rigid:
+                    rec.add_state(t_rel, plant.x, out, plant.thruster_forces(), tele)
+                else:
+                    rec.add(t_rel, plant.eta(), plant.nu(), out, plant.thruster_forces(), tele)
+                if bar.enabled:
+                    bar.update(t_rel)
                 if on_progress is not None:
-                    on_progress(sim.t_rel_s)
-        sim.set_commands(cmds)
-        sim.advance()
+                    on_progress(t_rel)
+        if cmds is not last_set or faults.active or t_us <= start_us or len(fired) != n_fired or not rigid:
+            set_commands(cmds)
+            last_set = None if faults.active else cmds
+            n_fired = len(fired)
+        advance()
+        t_us = sim.t_us
     wall = time.perf_counter() - wall0
     bar.update(sc.duration_s, force=True)
     bar.done()

@@ -55,9 +55,11 @@ class ScenarioSimCore(SimulatorCore):
             self.t_us += self.period_us
             self.plant.reset(self.eta0, self.nu0, t0=self.t_s)
             return
-        for name in self.events.update(self.plant):
-            self.fired.append((self.t_rel_s, name))
-        super().advance()
+        now = self.events.update(self.plant)
+        if now:
+            t_rel = self.t_rel_s
+            self.fired.extend([(t_rel, name) for name in now])
+        SimulatorCore.advance(self)
 
 
 def build_sim_core(sc: Scenario, control_period_s: float) -> ScenarioSimCore:

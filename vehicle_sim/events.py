@@ -290,6 +290,10 @@ def events_from_list(items: list[dict[str, Any]]) -> list[Event]:
     return [event_from_dict(d) for d in items]
 
 
+_ND = np.ndarray
+_F64 = np.dtype(np.float64)
+
+
 class EventRunner:
     """Fires events on a Plant and maintains the disturbance wrench and current they create.
 
@@ -320,15 +324,18 @@ class EventRunner:
     def update(self, plant) -> list[str]:
         """Fire due events, refresh disturbances; returns the names of the events fired now."""
         t = plant.t
-        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
-        self._last_t = t
         if not (self.pending or self._biases or self._kicks or self._commands):
             # nothing can fire or change: the wrench is the base one (set again only if the plant's differs)
+            self._last_t = t
             held = getattr(plant, "tau_dist_body", None)
             base = self.base_tau_body
-            if held is None or base.tobytes() != np.asarray(held, dtype=float).tobytes():
+            if type(held) is not _ND or held.dtype is not _F64:  # the plant's copy: float64 already
+                held = None if held is None else np.asarray(held, dtype=float)
+            if held is None or base.tobytes() != held.tobytes():
                 plant.set_environment(tau_dist_body=base.copy())
             return []
+        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
+        self._last_t = t
         pos = plant.x[:3]
         now: list[str] = []
         still: list[Event] = []
