@@ -376,33 +376,52 @@ def _f32v(a) -> np.ndarray:
     return np.asarray(a, dtype=np.float32).astype(float)
 
 
-def _vec3(a) -> bool:
-    return type(a) is _ND and a.dtype is _F64 and a.shape == _S3
-
-
 def feed_frame(core, frame, origin: GeoOrigin, pspec=None) -> None:
     """Hand one sensor frame to AutopilotCore as autopilot.app does from the HIL messages (float32 wire
-    values; pressure through hPa; GPS through degE7 / mm). pspec: unused (kept for callers)."""
-    t = frame.t_us * 1e-6
-    nf = frame.navfix
-    if nf is not None:
-        core.on_navfix(t, _f32v(nf.position_ned), _f32v(nf.velocity_body), list(_f32v(nf.q_wxyz)))
-    g = frame.gps
-    if g is not None:
-        lat, lon, alt = origin.to_geodetic(*[float(v) for v in g.position_ned])
-        core.on_gps(t, round(lat * 1e7) * 1e-7, round(lon * 1e7) * 1e-7, round(alt * 1000.0) * 1e-3)
-    imu = frame.imu
-    if imu is not None:
-        if getattr(imu, "fresh", True):  # False: IMU dropout fault (no accel/gyro bits in HIL_SENSOR)
-            acc, gyr, mag = imu.accel, imu.gyro, imu.mag
-            if _f32_imu is not None and _vec3(acc) and _vec3(gyr) and _vec3(mag):
-                w = np.empty(9)  # fresh per sample: the estimator may keep what it gets
-                _f32_imu(acc, gyr, mag, w)  # one compiled call, the numbers of _f32v on each
-                core.on_imu(t, w[0:3], w[3:6], w[6:9] if imu.mag_fresh else None)
-            else:
-                core.on_imu(t, _f32v(acc), _f32v(gyr), _f32v(mag) if imu.mag_fresh else None)
-        if frame.pressure is not None:
-            core.on_pressure(t, _f32(frame.pressure.abs_pressure_pa / 100.0) * 100.0)
+    values; pressure through hPa; GPS through degE7 / mm). pspec: unused (kept for callers). A loop feeding
+    every tick uses ``frame_feeder(core, origin)`` (the same, its lookups done once)."""
+    frame_feeder(core, origin)(frame)
+
+
+def frame_feeder(core, origin: GeoOrigin) -> Callable[[Any], None]:
+    """feed(frame): feed_frame(core, frame, origin) with the autopilot's inputs and the kernels looked up
+    once. An IMU sample goes through float32 in one compiled call (hil.wire_kernels.f32_imu: the numbers of
+    _f32v on accel, gyro and mag) into a fresh 9-vector, handed on as three views (the estimator may keep
+    them: nothing writes that vector again)."""
+    on_imu, on_pressure, on_navfix, on_gps = core.on_imu, core.on_pressure, core.on_navfix, core.on_gps
+    f32_imu, empty, nd, f64, s3 = _f32_imu, np.empty, _ND, _F64, _S3
+
+    def feed(frame) -> None:
+        t = frame.t_us * 1e-6
+        nf = frame.navfix
+        if nf is not None:
+            on_navfix(t, _f32v(nf.position_ned), _f32v(nf.velocity_body), list(_f32v(nf.q_wxyz)))
+        g = frame.gps
+        if g is not None:
+            lat, lon, alt = origin.to_geodetic(*[float(v) for v in g.position_ned])
+            on_gps(t, round(lat * 1e7) * 1e-7, round(lon * 1e7) * 1e-7, round(alt * 1000.0) * 1e-3)
+        imu = frame.imu
+        if imu is not None:
+            if getattr(imu, "fresh", True):  # False: IMU dropout fault (no accel/gyro bits in HIL_SENSOR)
+                acc, gyr, mag = imu.accel, imu.gyro, imu.mag
+                if (
+                    f32_imu is not None
+                    and type(acc) is nd
+                    and type(gyr) is nd
+                    and type(mag) is nd
+                    and acc.dtype is gyr.dtype is mag.dtype is f64
+                    and acc.shape == gyr.shape == mag.shape == s3
+                ):
+                    w = empty(9)
+                    f32_imu(acc, gyr, mag, w)
+                    on_imu(t, w[0:3], w[3:6], w[6:9] if imu.mag_fresh else None)
+                else:
+                    on_imu(t, _f32v(acc), _f32v(gyr), _f32v(mag) if imu.mag_fresh else None)
+            p = frame.pressure
+            if p is not None:
+                on_pressure(t, float(np.float32(p.abs_pressure_pa / 100.0)) * 100.0)
+
+    return feed
 
 
 def quantize_commands(c: np.ndarray) -> np.ndarray:
@@ -522,6 +541,7 @@ def run_inprocess(
     # the loop's fixed parts, looked up once
     plant, faults, fired = sim.plant, sim.faults, sim.fired
     sense, advance, set_commands = sim.sense, sim.advance, sim.set_commands
+    feed = frame_feeder(core, origin)
     control_due, step = core.control_due, core.step
     start_us = sim.start_us
     rigid = isinstance(plant, RigidBodyPlant)  # record its 13-state (eta, nu built after the loop)
@@ -536,7 +556,7 @@ def run_inprocess(
         frame, _truth, _due = sense()
         t = t_us * 1e-6  # sim.t_s
         if started:
-            feed_frame(core, frame, origin)
+            feed(frame)
         else:
             if t_us == 0:
                 # the wire loses the first tick's ODOMETRY / HIL_GPS: the simulator sends them before the
@@ -545,10 +565,11 @@ def run_inprocess(
             at_start = t_us >= start_us
             if at_start:
                 eta_hold = held_estimate(core)
-            feed_frame(core, frame, origin)
+            feed(frame)
             if at_start:
                 start_scenario(core, sc, t)
                 started = True
+                sense = sim.sense  # after the start tick: ScenarioSimCore.sense is SimulatorCore.sense
         if control_due(t):
             if started and stream is not None:  # each set-point arrives just in time (the wire's values)
                 for _stamp, msgs in stream.until(t):
@@ -567,9 +588,9 @@ def run_inprocess(
                     bar.update(t_rel)
                 if on_progress is not None:
                     on_progress(t_rel)
-        if cmds is not last_set or faults.active or t_us <= start_us or len(fired) != n_fired or not rigid:
+        if cmds is not last_set or faults.active or t_us <= start_us or len(fired) != n_fired:
             set_commands(cmds)
-            last_set = None if faults.active else cmds
+            last_set = cmds if rigid and not faults.active else None
             n_fired = len(fired)
         advance()
         t_us = sim.t_us

@@ -44,8 +44,11 @@ class ScenarioSimCore(SimulatorCore):
         return (self.t_us - self.start_us) * 1e-6
 
     def sense(self):
+        """SimulatorCore.sense, the gate called first when the start tick is sensed. From then on the
+        instance's ``sense`` is SimulatorCore.sense itself (no check per tick)."""
         if not self._gated and self.t_us >= self.start_us:
             self._gated = True
+            self.sense = super().sense  # type: ignore[method-assign]
             if self.gate is not None:
                 self.gate()
         return super().sense()
