@@ -47,6 +47,9 @@ from vehicle_sim.environment import MarkovBias
 from vehicle_sim.faults import EVENT_KEYS, FaultSpec, FaultSpecError, parse_fault_spec
 from vehicle_sim.vehicle import VehicleModel
 
+_ND = np.ndarray
+_F64 = np.dtype(np.float64)
+
 
 class EventError(ValueError):
     """A bad event table; one-line message."""
@@ -93,7 +96,10 @@ class Trigger:
         if self.at_time_s is not None and t >= self.at_time_s - 1e-9:
             return True
         if self.at_position_ned is not None:
-            if float(np.linalg.norm(np.asarray(position_ned) - self.at_position_ned)) <= self.radius_m:
+            d = np.asarray(position_ned) - self.at_position_ned
+            # np.linalg.norm's own arithmetic for a float64 vector, sqrt(d . d), without its checks
+            dist = math.sqrt(d.dot(d)) if d.dtype is _F64 and d.ndim == 1 else float(np.linalg.norm(d))
+            if dist <= self.radius_m:
                 return True
         return self.on_command is not None and self.on_command in commands
 
@@ -290,10 +296,6 @@ def events_from_list(items: list[dict[str, Any]]) -> list[Event]:
     return [event_from_dict(d) for d in items]
 
 
-_ND = np.ndarray
-_F64 = np.dtype(np.float64)
-
-
 class EventRunner:
     """Fires events on a Plant and maintains the disturbance wrench and current they create.
 
@@ -336,27 +338,34 @@ class EventRunner:
             return []
         dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
         self._last_t = t
-        pos = plant.x[:3]
         now: list[str] = []
-        still: list[Event] = []
-        for ev in self.pending:
-            if ev.trigger.is_met(t, pos, self._commands):
-                self._fire(ev, plant, t)
-                now.append(ev.name)
-                self.fired.append((t, ev.name))
-            else:
-                still.append(ev)
-        self.pending = still
+        if self.pending:
+            pos = plant.x[:3]
+            still: list[Event] = []
+            for ev in self.pending:
+                if ev.trigger.is_met(t, pos, self._commands):
+                    self._fire(ev, plant, t)
+                    now.append(ev.name)
+                    self.fired.append((t, ev.name))
+                else:
+                    still.append(ev)
+            self.pending = still
         self._commands.clear()
-        tau = self.base_tau_body.copy()
-        for b in self._biases:
-            tau += b.step(dt)
-        self._kicks = [(t0, k) for t0, k in self._kicks if t < t0 + k.duration_s - 1e-12]
-        for _, k in self._kicks:
-            tau += k.wrench_body
+        base = self.base_tau_body
+        if self._biases or self._kicks:
+            tau = base.copy()
+            for b in self._biases:
+                tau += b.step(dt)
+            self._kicks = [(t0, k) for t0, k in self._kicks if t < t0 + k.duration_s - 1e-12]
+            for _, k in self._kicks:
+                tau += k.wrench_body
+        else:  # only triggers to watch: the wrench is the base one (handed over as a copy, as above)
+            tau = base
         held = getattr(plant, "tau_dist_body", None)
-        if held is None or tau.tobytes() != np.asarray(held, dtype=float).tobytes():  # unchanged: no call
-            plant.set_environment(tau_dist_body=tau)
+        if type(held) is not _ND or held.dtype is not _F64:  # the plant's copy: float64 already
+            held = None if held is None else np.asarray(held, dtype=float)
+        if held is None or tau.tobytes() != held.tobytes():  # unchanged: no call
+            plant.set_environment(tau_dist_body=tau if tau is not base else base.copy())
         return now
 
     def _fire(self, ev: Event, plant, t: float) -> None:
