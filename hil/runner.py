@@ -243,11 +243,15 @@ class Progress:
         self.enabled = enabled
         self._wall0 = time.monotonic()
         self._last_pct = -1
+        self._next_t = (
+            -math.inf
+        )  # below this t the percentage has not changed (set a little early, never late)
 
     def update(self, t_s: float, force: bool = False) -> None:
-        if not self.enabled:
+        if not self.enabled or (t_s < self._next_t and not force):
             return
         pct = int(100 * min(max(t_s / self.total, 0.0), 1.0))
+        self._next_t = (pct + 1) * self.total / 100.0 * (1.0 - 1e-9) if t_s >= 0.0 else -math.inf
         if pct == self._last_pct and not force:
             return
         self._last_pct = pct

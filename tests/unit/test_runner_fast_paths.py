@@ -232,3 +232,20 @@ def test_sense_gate_runs_once_at_the_start_tick():
         core.advance()
     assert seen == [core.start_us]
     assert core.sense.__func__ is SimulatorCore.sense  # after the start: no gate check per tick
+
+
+def test_progress_prints_every_percentage_once():
+    import io
+    import re
+
+    from hil.runner import Progress
+
+    for total, step in ((150.0, 0.02), (3.0, 0.02), (7.3, 0.004)):
+        buf = io.StringIO()
+        bar = Progress(total, stream=buf)
+        n = round(total / step)
+        for k in range(n + 1):
+            bar.update(k * step)
+        pcts = [int(m) for m in re.findall(r"\]\s+(\d+)%", buf.getvalue())]
+        expected = sorted({int(100 * min(max(k * step / total, 0.0), 1.0)) for k in range(n + 1)})
+        assert pcts == expected
