@@ -44,8 +44,11 @@ class ScenarioSimCore(SimulatorCore):
         return (self.t_us - self.start_us) * 1e-6
 
     def sense(self):
+        """SimulatorCore.sense, the gate called first when the start tick is sensed. From then on the
+        instance's ``sense`` is SimulatorCore.sense itself (no check per tick)."""
         if not self._gated and self.t_us >= self.start_us:
             self._gated = True
+            self.sense = super().sense  # type: ignore[method-assign]
             if self.gate is not None:
                 self.gate()
         return super().sense()
@@ -55,9 +58,11 @@ class ScenarioSimCore(SimulatorCore):
             self.t_us += self.period_us
             self.plant.reset(self.eta0, self.nu0, t0=self.t_s)
             return
-        for name in self.events.update(self.plant):
-            self.fired.append((self.t_rel_s, name))
-        super().advance()
+        now = self.events.update(self.plant)
+        if now:
+            t_rel = self.t_rel_s
+            self.fired.extend([(t_rel, name) for name in now])
+        SimulatorCore.advance(self)
 
 
 def build_sim_core(sc: Scenario, control_period_s: float) -> ScenarioSimCore:

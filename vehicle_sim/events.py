@@ -47,6 +47,9 @@ from vehicle_sim.environment import MarkovBias
 from vehicle_sim.faults import EVENT_KEYS, FaultSpec, FaultSpecError, parse_fault_spec
 from vehicle_sim.vehicle import VehicleModel
 
+_ND = np.ndarray
+_F64 = np.dtype(np.float64)
+
 
 class EventError(ValueError):
     """A bad event table; one-line message."""
@@ -93,7 +96,10 @@ class Trigger:
         if self.at_time_s is not None and t >= self.at_time_s - 1e-9:
             return True
         if self.at_position_ned is not None:
-            if float(np.linalg.norm(np.asarray(position_ned) - self.at_position_ned)) <= self.radius_m:
+            d = np.asarray(position_ned) - self.at_position_ned
+            # np.linalg.norm's own arithmetic for a float64 vector, sqrt(d . d), without its checks
+            dist = math.sqrt(d.dot(d)) if d.dtype is _F64 and d.ndim == 1 else float(np.linalg.norm(d))
+            if dist <= self.radius_m:
                 return True
         return self.on_command is not None and self.on_command in commands
 
@@ -320,36 +326,46 @@ class EventRunner:
     def update(self, plant) -> list[str]:
         """Fire due events, refresh disturbances; returns the names of the events fired now."""
         t = plant.t
-        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
-        self._last_t = t
         if not (self.pending or self._biases or self._kicks or self._commands):
             # nothing can fire or change: the wrench is the base one (set again only if the plant's differs)
+            self._last_t = t
             held = getattr(plant, "tau_dist_body", None)
             base = self.base_tau_body
-            if held is None or base.tobytes() != np.asarray(held, dtype=float).tobytes():
+            if type(held) is not _ND or held.dtype is not _F64:  # the plant's copy: float64 already
+                held = None if held is None else np.asarray(held, dtype=float)
+            if held is None or base.tobytes() != held.tobytes():
                 plant.set_environment(tau_dist_body=base.copy())
             return []
-        pos = plant.x[:3]
+        dt = 0.0 if self._last_t is None else max(0.0, t - self._last_t)
+        self._last_t = t
         now: list[str] = []
-        still: list[Event] = []
-        for ev in self.pending:
-            if ev.trigger.is_met(t, pos, self._commands):
-                self._fire(ev, plant, t)
-                now.append(ev.name)
-                self.fired.append((t, ev.name))
-            else:
-                still.append(ev)
-        self.pending = still
+        if self.pending:
+            pos = plant.x[:3]
+            still: list[Event] = []
+            for ev in self.pending:
+                if ev.trigger.is_met(t, pos, self._commands):
+                    self._fire(ev, plant, t)
+                    now.append(ev.name)
+                    self.fired.append((t, ev.name))
+                else:
+                    still.append(ev)
+            self.pending = still
         self._commands.clear()
-        tau = self.base_tau_body.copy()
-        for b in self._biases:
-            tau += b.step(dt)
-        self._kicks = [(t0, k) for t0, k in self._kicks if t < t0 + k.duration_s - 1e-12]
-        for _, k in self._kicks:
-            tau += k.wrench_body
+        base = self.base_tau_body
+        if self._biases or self._kicks:
+            tau = base.copy()
+            for b in self._biases:
+                tau += b.step(dt)
+            self._kicks = [(t0, k) for t0, k in self._kicks if t < t0 + k.duration_s - 1e-12]
+            for _, k in self._kicks:
+                tau += k.wrench_body
+        else:  # only triggers to watch: the wrench is the base one (handed over as a copy, as above)
+            tau = base
         held = getattr(plant, "tau_dist_body", None)
-        if held is None or tau.tobytes() != np.asarray(held, dtype=float).tobytes():  # unchanged: no call
-            plant.set_environment(tau_dist_body=tau)
+        if type(held) is not _ND or held.dtype is not _F64:  # the plant's copy: float64 already
+            held = None if held is None else np.asarray(held, dtype=float)
+        if held is None or tau.tobytes() != held.tobytes():  # unchanged: no call
+            plant.set_environment(tau_dist_body=tau if tau is not base else base.copy())
         return now
 
     def _fire(self, ev: Event, plant, t: float) -> None:
