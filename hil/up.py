@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import signal
 import sys
 import time
@@ -51,6 +52,12 @@ def add_stack_options(ap: argparse.ArgumentParser, lockstep_default: bool = Fals
         "--lockstep", dest="lockstep", action="store_true", default=lockstep_default, help="lockstep time"
     )
     ls.add_argument("--real-time", dest="lockstep", action="store_false", help="real time (wall clock)")
+    g.add_argument(
+        "--speed",
+        type=float,
+        default=None,
+        help="lockstep: at most X sim s per wall s (PX4_SIM_SPEED_FACTOR; default: as fast as it runs)",
+    )
     g.add_argument("--seed", type=int, default=0, help="sensor noise seed (default 0)")
     g.add_argument("--params", default=None, help="autopilot parameter file (default: per-user state file)")
     g.add_argument("--truth-log", default=None, help="simulator truth log FILE.npz or .csv (written at stop)")
@@ -95,6 +102,14 @@ def config_from_args(args: argparse.Namespace) -> StackConfig:
             f"HIL port {args.hil_port} (TCP) is in use: another `hil up` or simulator runs; stop it "
             f"or pick a free port with --hil-port {args.hil_port + 1}"
         )
+    speed = getattr(args, "speed", None)
+    if speed is not None:
+        if not (math.isfinite(speed) and speed > 0):
+            raise UserError(f"--speed {speed:g} must be a number > 0 (sim s per wall s), e.g. --speed 2")
+        if not args.lockstep:
+            raise UserError(
+                f"--speed {speed:g} needs --lockstep (a real-time run goes at 1x); add --lockstep"
+            )
     control_port = getattr(args, "control_port", None)
     if control_port == 0:
         control_port = free_udp_port()
@@ -113,7 +128,14 @@ def config_from_args(args: argparse.Namespace) -> StackConfig:
         param_file=args.params,
         truth_log=args.truth_log,
         status_every=1.0,
+        speed=speed or 0.0,
     )
+
+
+def _time_mode(cfg: StackConfig) -> str:
+    if not cfg.lockstep:
+        return "real time"
+    return f"lockstep, at most {cfg.speed:g}x real time" if cfg.speed > 0 else "lockstep"
 
 
 def endpoints_text(cfg: StackConfig) -> str:
@@ -123,7 +145,7 @@ def endpoints_text(cfg: StackConfig) -> str:
         bus += f" (CAN over UDP multicast 239.65.82.{bus.split(':')[1]}:57732, loopback only)"
     lines = [
         f"  vehicle    {cfg.vehicle}, controller {cfg.controller}, personality {cfg.personality}, "
-        f"{'lockstep' if cfg.lockstep else 'real time'}",
+        f"{_time_mode(cfg)}",
         f"  HIL        tcp:127.0.0.1:{cfg.hil_port} (simulator listens, autopilot connects)",
         f"  CAN bus    {bus}",
         f"  GCS        udp:127.0.0.1:{gcs} (QGroundControl listens here)",

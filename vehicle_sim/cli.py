@@ -63,6 +63,13 @@ def build_parser() -> argparse.ArgumentParser:
         "N = IMU rate / control rate (5 at 250/50 Hz) with our autopilot",
     )
     ap.add_argument(
+        "--speed",
+        type=_positive("--speed"),
+        default=None,
+        help="lockstep: at most X sim s per wall s, as PX4_SIM_SPEED_FACTOR (default: as fast as the "
+        "autopilot answers); e.g. 2 when MAVSDK or a GCS must see short modes",
+    )
+    ap.add_argument(
         "--pipeline",
         choices=("split", "each", "off"),
         default="split",
@@ -232,6 +239,10 @@ def _build(args: argparse.Namespace):
     from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
     from vehicle_sim.truth_log import TruthLog
 
+    if args.speed is not None and not args.lockstep:
+        raise _UsageError(
+            f"--speed {args.speed:g} needs --lockstep (a real-time run goes at 1x); add --lockstep"
+        )
     multicopter = vehicle_kind(args.vehicle) == "multicopter"
     parts = _multicopter_parts(args) if multicopter else _underwater_parts(args)
     try:
@@ -329,6 +340,7 @@ def _build(args: argparse.Namespace):
         f_max_n=parts.f_max,
         lockstep_every=args.lockstep_every,
         pipeline=args.pipeline,
+        speed=args.speed or 0.0,
         timing_warmup_s=max(0.0, args.stats_warmup),
         power=parts.power,
         nodes=tuple(nodes),

@@ -18,6 +18,11 @@ the first HIL_SENSOR (t = 0): every control step then falls on a waited step and
 deterministic while the TCP round trips drop N-fold. A CAN_SENT answer on a non-waited step means the grids
 are not aligned; it is counted (``unaligned_answers``) and makes the run non-deterministic.
 
+``speed = X`` (lockstep only; default 0 = none) caps the run at X simulated s per wall s, as
+PX4_SIM_SPEED_FACTOR does for PX4 SITL: before each waited step the loop sleeps until the wall clock has
+caught up (timing.SpeedCap). For real-time agents on the far side (MAVSDK, a GCS on 1 Hz HEARTBEATs),
+whose view of a mode that lasts 4 sim s must not shrink with the machine's speed.
+
 Pipelined (N > 1): the unwaited ticks' HIL messages go out before the waited tick's, so the autopilot (the
 other core) parses and estimates ticks k+1..k+N-1 while we step on; only the waited tick's frame and the
 control step stay on the critical path. ``pipeline="split"`` (default): ticks k+1..k+N-1 in one write at
@@ -58,7 +63,7 @@ from bridge.vector_kernels import warm_up as warm_command_kernels
 from vehicle_sim.dynamics import Plant, RigidBodyPlant
 from vehicle_sim.faults import FaultBoard
 from vehicle_sim.sensors import RateGate, SensorFrame, SensorSuite, Truth, quat_from_euler
-from vehicle_sim.timing import LatencyTracker, StepTiming
+from vehicle_sim.timing import LatencyTracker, SpeedCap, StepTiming
 from vehicle_sim.truth_log import TruthLog
 
 
@@ -337,6 +342,7 @@ class SimulatorLoop:
         nodes: tuple = (),
         control: Any = None,
         pipeline: str = "split",
+        speed: float = 0.0,
     ) -> None:
         if int(lockstep_every) != lockstep_every or lockstep_every < 1:
             raise ValueError(f"lockstep_every must be a whole number >= 1, got {lockstep_every!r}")
@@ -351,6 +357,8 @@ class SimulatorLoop:
         self.power = power or PowerModel()
         self.f_max_n = f_max_n
         self.lockstep_every = int(lockstep_every)
+        # lockstep: at most `speed` sim s per wall s (timing.SpeedCap); 0 = as fast as the answers come
+        self.speed_cap = SpeedCap(speed) if speed > 0 else None
         # lockstep_every > 1: how the unwaited ticks go out (PIPELINE_MODES, module doc)
         if pipeline not in PIPELINE_MODES:
             raise ValueError(f"pipeline must be one of {PIPELINE_MODES}, got {pipeline!r}")
@@ -673,6 +681,13 @@ class SimulatorLoop:
                 deadline = time.monotonic()
             self._status()
 
+    def _hold_back(self, delay_s: float) -> None:
+        """Sleep delay_s (the speed cap) in slices of at most 0.1 s, ending early on stop."""
+        end = time.monotonic() + delay_s
+        while delay_s > 0 and not self._stop:
+            time.sleep(min(delay_s, 0.1))
+            delay_s = end - time.monotonic()
+
     def _wait_answer(self, frame: SensorFrame) -> Any:
         """Block until the lockstep answer for ``frame.t_us`` arrives (or stop). Returns it or None.
 
@@ -724,7 +739,10 @@ class SimulatorLoop:
                 self.esc.defer_answers = True
             tick = getattr(self.esc, "tick", None)
             esc_tick = (lambda now: tick(now, publish=False)) if tick is not None else (lambda now: None)
+        cap = self.speed_cap
         while not self._stop and (end_us is None or core.t_us < end_us):
+            if cap is not None and (core.t_us // core.period_us) % every == 0:
+                self._hold_back(cap.delay(core.t_s, time.monotonic()))
             timed = (core.t_us // core.period_us) % window < every
             pc = time.thread_time if timed else float  # float() is 0.0: no clock read
             self._stage_ticks[0] += 1

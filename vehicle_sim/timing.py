@@ -126,3 +126,36 @@ class StepTiming:
         out["missed"] = self.missed
         out["period_ms"] = self.period_s * 1e3
         return out
+
+
+class SpeedCap:
+    """Lockstep speed limit: at most ``speed`` simulated s per wall s (what PX4_SIM_SPEED_FACTOR does for
+    PX4 SITL). Lockstep alone runs as fast as the autopilot answers; a real-time agent on the other side (a
+    GCS, MAVSDK with its 1 Hz HEARTBEAT-based flight mode) then sees a 4 s take-off last half a wall second.
+
+    ``delay(sim_s, wall_s)`` (both s, any origin): how long to sleep before the step at sim time ``sim_s``
+    so that sim time since the anchor is at most ``speed`` times wall time since it. The first call anchors.
+    A run that falls behind the cap by more than ``slack_s`` wall s (a slow autopilot, a paused process)
+    re-anchors there instead of racing to catch up, so the cap never shows as a burst faster than ``speed``.
+    """
+
+    def __init__(self, speed: float, slack_s: float = 0.1) -> None:
+        if not (math.isfinite(speed) and speed > 0):
+            raise ValueError(f"speed must be a finite number > 0 (sim s per wall s), got {speed!r}")
+        self.speed = float(speed)
+        self.slack_s = float(slack_s)
+        self._anchor: tuple[float, float] | None = None
+        self.slept_s = 0.0  # total delay handed out (s): how much the cap held the run back
+
+    def delay(self, sim_s: float, wall_s: float) -> float:
+        if self._anchor is None:
+            self._anchor = (sim_s, wall_s)
+            return 0.0
+        sim0, wall0 = self._anchor
+        d = wall0 + (sim_s - sim0) / self.speed - wall_s
+        if d < -self.slack_s:
+            self._anchor = (sim_s, wall_s)
+            return 0.0
+        d = max(d, 0.0)
+        self.slept_s += d
+        return d

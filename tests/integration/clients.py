@@ -239,9 +239,12 @@ class PymavlinkGcs:
         self.conn.close()
 
 
-def quad_stack(tmp_path: Path, hil_port: int, gcs_port: int, bus: str, controller: str) -> Stack:
+def quad_stack(
+    tmp_path: Path, hil_port: int, gcs_port: int, bus: str, controller: str, speed: float = 0.0
+) -> Stack:
     """vehicle_sim quad-x + the autopilot (``controller``, PX4 personality) in lockstep at 250 Hz, rotors on
-    ``bus``; params and the truth log (truth.npz) in ``tmp_path``. Started; the caller stops it."""
+    ``bus``, at most ``speed`` x real time (0: as fast as it runs); params and the truth log (truth.npz) in
+    ``tmp_path``. Started; the caller stops it."""
     cfg = StackConfig(
         vehicle="quad-x",
         controller=controller,
@@ -252,5 +255,6 @@ def quad_stack(tmp_path: Path, hil_port: int, gcs_port: int, bus: str, controlle
         rate_hz=250.0,
         param_file=str(tmp_path / "params.json"),
         truth_log=str(tmp_path / "truth.npz"),
+        speed=speed,
     )
     return Stack(cfg).start()

@@ -86,7 +86,12 @@ def test_hil_port_in_use_is_one_clear_line(spawn, free_tcp_port, free_udp_ports,
 
 @pytest.mark.parametrize(
     "extra, needle",
-    [(["--controller", "nope"], "unknown controller 'nope'"), (["--vehicle", "no-such-rov"], "--vehicle")],
+    [
+        (["--controller", "nope"], "unknown controller 'nope'"),
+        (["--vehicle", "no-such-rov"], "--vehicle"),
+        (["--real-time", "--speed", "2"], "--speed 2 needs --lockstep"),
+        (["--lockstep", "--speed", "-1"], "--speed -1 must be a number > 0"),
+    ],
 )
 def test_bad_names_are_refused_before_starting(
     spawn, free_tcp_port, free_udp_ports, mcast_bus, tmp_path, extra, needle

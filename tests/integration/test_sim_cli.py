@@ -59,6 +59,8 @@ def test_port_in_use(spawn, free_tcp_port):
         (["--truth-log", "x.txt"], [".npz or .csv"]),
         (["--actuators", "can"], ["CAN bus"]),
         (["--no-such-option"], ["--no-such-option"]),
+        (["--speed", "2"], ["--speed", "--lockstep"]),
+        (["--lockstep", "--speed", "0"], ["--speed", "> 0"]),
     ],
 )
 def test_bad_arguments_one_line_with_fix(spawn, free_tcp_port, args, words):
@@ -166,3 +168,38 @@ def test_lockstep_over_can_with_can_sent_flag(spawn, free_tcp_port, mcast_bus, t
     assert z[-1] - z[0] > 0.05  # HIL controls were zero: the dive came over CAN
     st = listener.get(4)
     assert st is not None and st.rpm > 0 and st.current > 0 and 14.0 < st.voltage <= 16.0
+
+
+def _answer_every_sensor(port: int, until_exit) -> tuple[int, float]:
+    """Autopilot side of a lockstep run: answer each HIL_SENSOR at once (zero controls) until until_exit()
+    holds; (HIL_SENSORs answered, wall s from the first one to the process's exit)."""
+    cli = Client(port)
+    steps, first = 0, None
+    try:
+        while not until_exit():
+            try:
+                msgs = cli.recv(0.5)
+            except ConnectionError:  # the simulator closed the link at the end of --duration
+                break
+            for m in msgs:
+                if m.get_type() == "HIL_SENSOR":
+                    first = first if first is not None else time.monotonic()
+                    cli.controls([0.0] * 8, t=m.time_usec, flags=ls.make_flags(True, False))
+                    steps += 1
+    finally:
+        cli.close()
+    return steps, time.monotonic() - (first or time.monotonic())
+
+
+def test_lockstep_speed_cap_holds_the_run_to_x_real_time(spawn, free_tcp_port):
+    """--speed 2: 2 sim s take at least 1 wall s however fast the answers come (a lower bound only: the
+    machine's speed can make it longer, never shorter)."""
+    p = spawn(
+        "-m", "vehicle_sim", "--bus", "none", "--hil", f"tcp:{free_tcp_port}", "--lockstep",
+        "--speed", "2", "--duration", "2.0", "--status-every", "1.0", name="vehicle-sim",
+    )  # fmt: skip
+    p.wait_for("READY", timeout=30)
+    steps, wall = _answer_every_sensor(free_tcp_port, lambda: p.proc.poll() is not None)
+    assert p.proc.wait(15) == 0, p.output()
+    assert steps >= 500  # 2 s at 250 Hz (plus re-sends)
+    assert wall >= 2.0 / 2.0 - 0.02, f"2 sim s in {wall:.3f} wall s: faster than --speed 2"
