@@ -40,7 +40,9 @@ class StackConfig:
     status_every: float = 0.0
     lockstep_every: int = 1  # lockstep: the simulator waits (and the autopilot answers) every N IMU steps
     control_port: int | None = None  # the simulator's live fault command port (UDP, `hil fault`); None: off
-    speed: float = 0.0  # lockstep: at most this many sim s per wall s (vehicle-sim --speed); 0: no cap
+    speed_factor: float = (
+        0.0  # lockstep: at most this many sim s per wall s (vehicle-sim --speed-factor); 0: no cap
+    )
 
     def __post_init__(self) -> None:
         if int(self.lockstep_every) != self.lockstep_every or self.lockstep_every < 1:
@@ -65,8 +67,8 @@ class StackConfig:
             argv.append("--lockstep")
             if self.lockstep_every > 1:
                 argv += ["--lockstep-every", str(self.lockstep_every)]
-            if self.speed > 0:
-                argv += ["--speed", repr(float(self.speed))]
+            if self.speed_factor > 0:
+                argv += ["--speed-factor", repr(float(self.speed_factor))]
         if self.truth_log:
             argv += ["--truth-log", self.truth_log]
         if self.status_every:

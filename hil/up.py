@@ -53,7 +53,7 @@ def add_stack_options(ap: argparse.ArgumentParser, lockstep_default: bool = Fals
     )
     ls.add_argument("--real-time", dest="lockstep", action="store_false", help="real time (wall clock)")
     g.add_argument(
-        "--speed",
+        "--speed-factor",
         type=float,
         default=None,
         help="lockstep: at most X sim s per wall s (PX4_SIM_SPEED_FACTOR; default: as fast as it runs)",
@@ -102,13 +102,15 @@ def config_from_args(args: argparse.Namespace) -> StackConfig:
             f"HIL port {args.hil_port} (TCP) is in use: another `hil up` or simulator runs; stop it "
             f"or pick a free port with --hil-port {args.hil_port + 1}"
         )
-    speed = getattr(args, "speed", None)
+    speed = getattr(args, "speed_factor", None)
     if speed is not None:
         if not (math.isfinite(speed) and speed > 0):
-            raise UserError(f"--speed {speed:g} must be a number > 0 (sim s per wall s), e.g. --speed 2")
+            raise UserError(
+                f"--speed-factor {speed:g} must be a number > 0 (sim s per wall s), e.g. --speed-factor 2"
+            )
         if not args.lockstep:
             raise UserError(
-                f"--speed {speed:g} needs --lockstep (a real-time run goes at 1x); add --lockstep"
+                f"--speed-factor {speed:g} needs --lockstep (a real-time run goes at 1x); add --lockstep"
             )
     control_port = getattr(args, "control_port", None)
     if control_port == 0:
@@ -128,14 +130,14 @@ def config_from_args(args: argparse.Namespace) -> StackConfig:
         param_file=args.params,
         truth_log=args.truth_log,
         status_every=1.0,
-        speed=speed or 0.0,
+        speed_factor=speed or 0.0,
     )
 
 
 def _time_mode(cfg: StackConfig) -> str:
     if not cfg.lockstep:
         return "real time"
-    return f"lockstep, at most {cfg.speed:g}x real time" if cfg.speed > 0 else "lockstep"
+    return f"lockstep, at most {cfg.speed_factor:g}x real time" if cfg.speed_factor > 0 else "lockstep"
 
 
 def endpoints_text(cfg: StackConfig) -> str:

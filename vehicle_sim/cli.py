@@ -63,8 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
         "N = IMU rate / control rate (5 at 250/50 Hz) with our autopilot",
     )
     ap.add_argument(
-        "--speed",
-        type=_positive("--speed"),
+        "--speed-factor",
+        type=_positive("--speed-factor"),
         default=None,
         help="lockstep: at most X sim s per wall s, as PX4_SIM_SPEED_FACTOR (default: as fast as the "
         "autopilot answers); e.g. 2 when MAVSDK or a GCS must see short modes",
@@ -239,9 +239,10 @@ def _build(args: argparse.Namespace):
     from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
     from vehicle_sim.truth_log import TruthLog
 
-    if args.speed is not None and not args.lockstep:
+    if args.speed_factor is not None and not args.lockstep:
         raise _UsageError(
-            f"--speed {args.speed:g} needs --lockstep (a real-time run goes at 1x); add --lockstep"
+            f"--speed-factor {args.speed_factor:g} needs --lockstep (a real-time run goes at 1x); "
+            "add --lockstep"
         )
     multicopter = vehicle_kind(args.vehicle) == "multicopter"
     parts = _multicopter_parts(args) if multicopter else _underwater_parts(args)
@@ -340,7 +341,7 @@ def _build(args: argparse.Namespace):
         f_max_n=parts.f_max,
         lockstep_every=args.lockstep_every,
         pipeline=args.pipeline,
-        speed=args.speed or 0.0,
+        speed=args.speed_factor or 0.0,
         timing_warmup_s=max(0.0, args.stats_warmup),
         power=parts.power,
         nodes=tuple(nodes),

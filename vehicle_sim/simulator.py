@@ -18,10 +18,10 @@ the first HIL_SENSOR (t = 0): every control step then falls on a waited step and
 deterministic while the TCP round trips drop N-fold. A CAN_SENT answer on a non-waited step means the grids
 are not aligned; it is counted (``unaligned_answers``) and makes the run non-deterministic.
 
-``speed = X`` (lockstep only; default 0 = none) caps the run at X simulated s per wall s, as
-PX4_SIM_SPEED_FACTOR does for PX4 SITL: before each waited step the loop sleeps until the wall clock has
-caught up (timing.SpeedCap). For real-time agents on the far side (MAVSDK, a GCS on 1 Hz HEARTBEATs),
-whose view of a mode that lasts 4 sim s must not shrink with the machine's speed.
+``speed = X`` (vehicle-sim --speed-factor X; lockstep only; default 0 = none) caps the run at X simulated
+s per wall s, as PX4_SIM_SPEED_FACTOR does for PX4 SITL: before each waited step the loop sleeps until the
+wall clock has caught up (timing.SpeedCap). For real-time agents on the far side (MAVSDK, a GCS on 1 Hz
+HEARTBEATs), whose view of a mode that lasts 4 sim s must not shrink with the machine's speed.
 
 Pipelined (N > 1): the unwaited ticks' HIL messages go out before the waited tick's, so the autopilot (the
 other core) parses and estimates ticks k+1..k+N-1 while we step on; only the waited tick's frame and the

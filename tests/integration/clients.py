@@ -240,11 +240,11 @@ class PymavlinkGcs:
 
 
 def quad_stack(
-    tmp_path: Path, hil_port: int, gcs_port: int, bus: str, controller: str, speed: float = 0.0
+    tmp_path: Path, hil_port: int, gcs_port: int, bus: str, controller: str, speed_factor: float = 0.0
 ) -> Stack:
     """vehicle_sim quad-x + the autopilot (``controller``, PX4 personality) in lockstep at 250 Hz, rotors on
-    ``bus``, at most ``speed`` x real time (0: as fast as it runs); params and the truth log (truth.npz) in
-    ``tmp_path``. Started; the caller stops it."""
+    ``bus``, at most ``speed_factor`` x real time (0: as fast as it runs); params and the truth log
+    (truth.npz) in ``tmp_path``. Started; the caller stops it."""
     cfg = StackConfig(
         vehicle="quad-x",
         controller=controller,
@@ -255,6 +255,6 @@ def quad_stack(
         rate_hz=250.0,
         param_file=str(tmp_path / "params.json"),
         truth_log=str(tmp_path / "truth.npz"),
-        speed=speed,
+        speed_factor=speed_factor,
     )
     return Stack(cfg).start()

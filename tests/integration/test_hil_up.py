@@ -21,6 +21,17 @@ def up_args(tcp: int, udp: list[int], bus: str, tmp_path, *extra: str) -> list[s
     ]  # fmt: skip
 
 
+def wait_line(proc, parts: tuple[str, ...], timeout: float) -> str:
+    """The first output line of `proc` that contains every one of `parts` (AssertionError after timeout s)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for line in proc.output().splitlines():
+            if all(p in line for p in parts):
+                return line
+        time.sleep(0.2)
+    raise AssertionError(f"no line with {parts} in {timeout} s:\n{proc.output()[-2000:]}")
+
+
 def wait_gone(pids: list[int], timeout: float = 15.0) -> list[int]:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -39,9 +50,10 @@ def test_up_shows_status_and_sigterm_leaves_no_process(
     up.wait_for("hil up: READY", timeout=60)
     assert f"tcp:127.0.0.1:{free_tcp_port}" in up.output() and mcast_bus in up.output()
     # the live status line, from both children: the ESC state turns from none to CAN once the autopilot's
-    # first RawCommand reaches the simulator's bank (the first line may come before that under load)
-    line = up.wait_for("esc=CAN", timeout=30)
-    assert "mode=MANUAL" in line and "disarmed" in line and "rtf=" in line
+    # first RawCommand reaches the simulator's bank, the mode once the autopilot's status is read (under load
+    # either may come a line later than the other: CI printed "mode=? ... esc=CAN" once)
+    line = wait_line(up, ("esc=CAN", "mode=MANUAL"), timeout=30)
+    assert "disarmed" in line and "rtf=" in line
     tree = descendants(up.pid)
     cmds = " | ".join(cmdline(p) for p in tree)
     assert "vehicle_sim" in cmds and "autopilot" in cmds, cmds
@@ -89,8 +101,8 @@ def test_hil_port_in_use_is_one_clear_line(spawn, free_tcp_port, free_udp_ports,
     [
         (["--controller", "nope"], "unknown controller 'nope'"),
         (["--vehicle", "no-such-rov"], "--vehicle"),
-        (["--real-time", "--speed", "2"], "--speed 2 needs --lockstep"),
-        (["--lockstep", "--speed", "-1"], "--speed -1 must be a number > 0"),
+        (["--real-time", "--speed-factor", "2"], "--speed-factor 2 needs --lockstep"),
+        (["--lockstep", "--speed-factor", "-1"], "--speed-factor -1 must be a number > 0"),
     ],
 )
 def test_bad_names_are_refused_before_starting(

@@ -59,8 +59,8 @@ def test_port_in_use(spawn, free_tcp_port):
         (["--truth-log", "x.txt"], [".npz or .csv"]),
         (["--actuators", "can"], ["CAN bus"]),
         (["--no-such-option"], ["--no-such-option"]),
-        (["--speed", "2"], ["--speed", "--lockstep"]),
-        (["--lockstep", "--speed", "0"], ["--speed", "> 0"]),
+        (["--speed-factor", "2"], ["--speed-factor", "--lockstep"]),
+        (["--lockstep", "--speed-factor", "0"], ["--speed-factor", "> 0"]),
     ],
 )
 def test_bad_arguments_one_line_with_fix(spawn, free_tcp_port, args, words):
@@ -191,15 +191,15 @@ def _answer_every_sensor(port: int, until_exit) -> tuple[int, float]:
     return steps, time.monotonic() - (first or time.monotonic())
 
 
-def test_lockstep_speed_cap_holds_the_run_to_x_real_time(spawn, free_tcp_port):
-    """--speed 2: 2 sim s take at least 1 wall s however fast the answers come (a lower bound only: the
+def test_lockstep_speed_factor_holds_the_run_to_x_real_time(spawn, free_tcp_port):
+    """--speed-factor 2: 2 sim s take at least 1 wall s however fast the answers come (a lower bound only: the
     machine's speed can make it longer, never shorter)."""
     p = spawn(
         "-m", "vehicle_sim", "--bus", "none", "--hil", f"tcp:{free_tcp_port}", "--lockstep",
-        "--speed", "2", "--duration", "2.0", "--status-every", "1.0", name="vehicle-sim",
+        "--speed-factor", "2", "--duration", "2.0", "--status-every", "1.0", name="vehicle-sim",
     )  # fmt: skip
     p.wait_for("READY", timeout=30)
     steps, wall = _answer_every_sensor(free_tcp_port, lambda: p.proc.poll() is not None)
     assert p.proc.wait(15) == 0, p.output()
     assert steps >= 500  # 2 s at 250 Hz (plus re-sends)
-    assert wall >= 2.0 / 2.0 - 0.02, f"2 sim s in {wall:.3f} wall s: faster than --speed 2"
+    assert wall >= 2.0 / 2.0 - 0.02, f"2 sim s in {wall:.3f} wall s: faster than --speed-factor 2"

@@ -50,6 +50,8 @@ VERTICAL = slice(4, 8)  # bluerov2-heavy thrusters 5..8 are the vertical ones (v
 # IMU at the control rate (see the module docstring): what is under test is the wire, not the IMU rate
 SIM_RATES = ["--imu-rate", "50"]
 REPLY_S = 60.0 if IN_VM else 20.0  # wall s for one answer of the autopilot (default of Gcs requests)
+SPEED_FACTOR = 4.0  # lockstep at most 4x real time (vehicle-sim --speed-factor): see the test
+ARMED_NEAR_SURFACE_M = 0.1  # truth depth when the autopilot armed: the step starts from the surface
 WALL_S = 150.0 if IN_VM else 60.0  # wall-clock budget of the mission (generous; sim time is what counts)
 
 
@@ -224,6 +226,9 @@ def test_depth_step_over_can(bus, tmp_path: Path, free_tcp_port, free_udp_ports)
         param_file=str(tmp_path / "params.json"),
         truth_log=str(truth),
         status_every=0.25,  # sim s in lockstep: the test's sim clock (sim_clock)
+        # uncapped, lockstep ran at 32x on a fast host: the hull sank to 0.45 m in the 18 sim s the GCS took
+        # to arm, and the step was not driven; at 4x the GCS exchange costs ~2 sim s (the VM runs below 1x)
+        speed_factor=SPEED_FACTOR,
         # thrust from RawCommands only, so HIL_ACTUATOR_CONTROLS cannot mask a dead CAN path
         sim_args=["--actuators", "can", *SIM_RATES],
     )
@@ -264,6 +269,8 @@ def test_depth_step_over_can(bus, tmp_path: Path, free_tcp_port, free_udp_ports)
     err = np.abs(z[hold] - DEPTH_M)
     assert err.max() < TOL_M, f"truth depth left {DEPTH_M} +- {TOL_M} m while holding: worst {err.max():.3f}"
     assert abs(z[0]) < 0.1, f"the vehicle did not start at the surface (z {z[0]:.2f} m)"
+    z_armed = float(z[min(np.searchsorted(t, flight["t_start_s"]), len(z) - 1)])
+    assert abs(z_armed) < ARMED_NEAR_SURFACE_M, f"the hull had sunk to {z_armed:.2f} m before it was armed"
     # the depth was driven, not sunk into
     assert np.abs(forces[:, VERTICAL]).max() > 1.0, "the vertical thrusters never produced thrust"
     raw = int(st["can_raw_commands"])

@@ -1,4 +1,4 @@
-"""vehicle_sim.timing.SpeedCap: the lockstep speed limit (vehicle-sim --speed), on a fake clock."""
+"""vehicle_sim.timing.SpeedCap: the lockstep speed limit (vehicle-sim --speed-factor), on a fake clock."""
 
 from __future__ import annotations
 
