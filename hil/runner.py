@@ -243,9 +243,8 @@ class Progress:
         self.enabled = enabled
         self._wall0 = time.monotonic()
         self._last_pct = -1
-        self._next_t = (
-            -math.inf
-        )  # below this t the percentage has not changed (set a little early, never late)
+        # below this t the percentage has not changed (set a little early, never late)
+        self._next_t = -math.inf
 
     def update(self, t_s: float, force: bool = False) -> None:
         if not self.enabled or (t_s < self._next_t and not force):

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-RAW_CMD_MAX = 8191.0  # esc.RawCommand full scale (int14)
+from hil.runner import RAW_CMD_MAX  # esc.RawCommand full scale (int14): the runner's numpy path uses it too
 
 
 @njit(cache=True, fastmath=False)
