@@ -147,7 +147,7 @@ def endpoints_text(cfg: StackConfig) -> str:
         bus += f" (CAN over UDP multicast 239.65.82.{bus.split(':')[1]}:57732, loopback only)"
     lines = [
         f"  vehicle    {cfg.vehicle}, controller {cfg.controller}, personality {cfg.personality}, "
-        f"{_time_mode(cfg)}",
+        + _time_mode(cfg),
         f"  HIL        tcp:127.0.0.1:{cfg.hil_port} (simulator listens, autopilot connects)",
         f"  CAN bus    {bus}",
         f"  GCS        udp:127.0.0.1:{gcs} (QGroundControl listens here)",

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from bridge import lockstep as ls
-from tests.integration.test_hil_link import Client
+from tests.integration.test_hil_link import Client, lockstep_client, start_sim
 from vehicle_sim.truth_log import load_truth_log
 
 pytestmark = pytest.mark.integration
@@ -170,36 +170,13 @@ def test_lockstep_over_can_with_can_sent_flag(spawn, free_tcp_port, mcast_bus, t
     assert st is not None and st.rpm > 0 and st.current > 0 and 14.0 < st.voltage <= 16.0
 
 
-def _answer_every_sensor(port: int, until_exit) -> tuple[int, float]:
-    """Autopilot side of a lockstep run: answer each HIL_SENSOR at once (zero controls) until until_exit()
-    holds; (HIL_SENSORs answered, wall s from the first one to the process's exit)."""
-    cli = Client(port)
-    steps, first = 0, None
-    try:
-        while not until_exit():
-            try:
-                msgs = cli.recv(0.5)
-            except ConnectionError:  # the simulator closed the link at the end of --duration
-                break
-            for m in msgs:
-                if m.get_type() == "HIL_SENSOR":
-                    first = first if first is not None else time.monotonic()
-                    cli.controls([0.0] * 8, t=m.time_usec, flags=ls.make_flags(True, False))
-                    steps += 1
-    finally:
-        cli.close()
-    return steps, time.monotonic() - (first or time.monotonic())
-
-
 def test_lockstep_speed_factor_holds_the_run_to_x_real_time(spawn, free_tcp_port):
     """--speed-factor 2: 2 sim s take at least 1 wall s however fast the answers come (a lower bound only: the
     machine's speed can make it longer, never shorter)."""
-    p = spawn(
-        "-m", "vehicle_sim", "--bus", "none", "--hil", f"tcp:{free_tcp_port}", "--lockstep",
-        "--speed-factor", "2", "--duration", "2.0", "--status-every", "1.0", name="vehicle-sim",
-    )  # fmt: skip
-    p.wait_for("READY", timeout=30)
-    steps, wall = _answer_every_sensor(free_tcp_port, lambda: p.proc.poll() is not None)
+    p = start_sim(spawn, free_tcp_port, "--lockstep", "--speed-factor", "2", "--duration", "2.0")
+    t0 = time.monotonic()
+    steps = len(lockstep_client(free_tcp_port, 500))  # every step of the 2 sim s, answered at once
+    wall = time.monotonic() - t0
     assert p.proc.wait(15) == 0, p.output()
     assert steps >= 500  # 2 s at 250 Hz (plus re-sends)
     assert wall >= 2.0 / 2.0 - 0.02, f"2 sim s in {wall:.3f} wall s: faster than --speed-factor 2"
