@@ -1,0 +1,1 @@
+"""Developer tools: behaviour checks for refactors."""
