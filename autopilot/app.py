@@ -7,7 +7,7 @@
 Timing:
 - lockstep: the simulator's HIL_SENSOR.time_usec is the clock. Every HIL_SENSOR is answered with
   HIL_ACTUATOR_CONTROLS(time_usec echoed, LOCKSTEP); on control periods (every 1/loop_rate of sensor time)
-  the core steps first and one RawCommand is broadcast, flagged CAN_SENT (bridge.lockstep).
+  the core steps first and one RawCommand is broadcast, flagged CAN_SENT (bridge.mavlink.lockstep).
 - real time: a deadline-based fixed-rate loop on the monotonic clock (FixedRateScheduler semantics, but
   waiting in select() so sensor and GCS traffic is served while waiting). Each control step also sends
   HIL_ACTUATOR_CONTROLS (no LOCKSTEP bit) carrying the time_usec of the newest sensor sample used, so the
@@ -28,13 +28,12 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from autopilot import multicopter_app
 from autopilot.commander import Commander
 from autopilot.control.base import ParamSpec
 from autopilot.control.registry import available_controllers
 from autopilot.core import AutopilotCore, CoreConfig, StepOutput
-from autopilot.estimation_air import gps_kwargs
-from autopilot.failsafe import (
+from autopilot.estimation.air import gps_kwargs
+from autopilot.failsafe.monitor import (
     S_GEOFENCE,
     S_PROPULSION,
     S_XY_CONTROL,
@@ -48,10 +47,11 @@ from autopilot.failsafe import (
 )
 from autopilot.gcs.server import GcsConfig, GcsServer
 from autopilot.gcs.view import EscTelemetry, VehicleView
-from autopilot.hil_client import HilClient
+from autopilot.io.hil_client import HilClient
+from autopilot.kinds.multicopter import app_face as multicopter_app
 from autopilot.timing import SensorPhaseLock, TickStats
-from bridge.geo import DEFAULT_ORIGIN
-from bridge.lockstep import CAN_SENT, LOCKSTEP
+from bridge.mavlink.lockstep import CAN_SENT, LOCKSTEP
+from common.geo import DEFAULT_ORIGIN
 
 HIL_SENSOR_ACCEL_BITS = 0b111
 HIL_SENSOR_GYRO_BITS = 0b111000
@@ -87,7 +87,7 @@ class AppConfig:
     bus: str = "mcast:0"  # 'none' = HIL_ACTUATOR_CONTROLS only
     output: str = "can"  # can | mavlink (thruster commands path)
     lockstep: bool = False
-    # None: the vehicle kind's rate and baseline (autopilot.vehicle_description)
+    # None: the vehicle kind's rate and baseline (vehicles.description)
     loop_rate_hz: float | None = None
     controller: str | None = None
     personality: str = "px4"
@@ -108,7 +108,7 @@ class AutopilotApp:
     """Owns the sockets; everything numerical is in AutopilotCore."""
 
     def __init__(self, config: AppConfig) -> None:
-        from autopilot import vehicle_description as vd  # the vehicle *description* only
+        from vehicles import description as vd
 
         self.config = config
         self.vehicle = vd.load_description(config.vehicle)
@@ -119,8 +119,9 @@ class AutopilotApp:
         self.commander = Commander()
         core_class = AutopilotCore
         if self.air:
-            from autopilot.multicopter_core import MulticopterCore as core_class
-        # autopilot.failsafe (underwater vehicles; the multicopter has none yet, see docs/failsafes.md)
+            from autopilot.kinds.multicopter.core import MulticopterCore as core_class
+        # autopilot.failsafe.monitor (underwater vehicles; the multicopter has none yet, see
+        # docs/failsafes.md)
         self.failsafe = FailsafeMonitor(
             b_matrix=None if self.air else self.vehicle.b_matrix,
             n_thrusters=len(self.vehicle.rotors) if self.air else None,
@@ -148,7 +149,9 @@ class AutopilotApp:
             commander=self.commander,
         )
         self.pos_source = "gps" if self.air else "navfix"  # the position fix that gives home and AHRS health
-        self.payload = None  # multicopter: autopilot.payload.CanPayloadRelease when on a CAN bus
+        self.payload = (
+            None  # multicopter: autopilot.kinds.multicopter.payload.CanPayloadRelease when on a CAN bus
+        )
         self.release_servo = 9.0  # PLD_SERVO
         self.gcs.setpoint_handler = lambda msg: self.core.offboard.on_message(msg, self.loop_time())
         self._register_params()
@@ -156,7 +159,8 @@ class AutopilotApp:
             self.commander.add_pre_arm_check(name, check)
         self.hil = HilClient(config.hil)
         self.can_port = self.raw_pub = self.esc_listener = self.node_monitor = None
-        # failsafes (autopilot.failsafe): arrival times of each source on the loop clock (sensor time in
+        # failsafes (autopilot.failsafe.monitor): arrival times of each source on the loop clock (sensor time
+        # in
         # lockstep, monotonic since start in real time), ESC Status arrivals per node, the leak probe
         self.failsafe_decision = Decision(thrusters=np.ones(self.failsafe.n, dtype=bool))
         self._loop_start = time.monotonic()
@@ -165,7 +169,7 @@ class AutopilotApp:
         self._esc_seen: list[tuple[int, float | None]] = [(0, None)] * self.failsafe.n
         self.leak = False
         if config.bus != "none":
-            from bridge.dronecan_io import (
+            from bridge.dronecan.port import (
                 ESC_STATUS,
                 DroneCanPort,
                 EscStatusListener,
@@ -182,7 +186,7 @@ class AutopilotApp:
             self.node_monitor = NodeMonitor(self.can_port, query_info=False)
             self.can_port.subscribe(ESC_STATUS, self._on_esc_status_arrival, lazy=True)
             if self.air:
-                from autopilot.payload import CanPayloadRelease
+                from autopilot.kinds.multicopter.payload import CanPayloadRelease
 
                 self.payload = CanPayloadRelease(self.can_port, len(self.vehicle.payloads))
         if self.air:
@@ -453,7 +457,7 @@ class AutopilotApp:
 
     def _failsafe_step(self, t: float) -> None:
         """Feed the failsafe monitor and apply its decision (before the core steps at loop time t)."""
-        if self.air:  # the multicopter's own (RTL / LAND, no surfacing): autopilot.multicopter_failsafe
+        if self.air:  # the multicopter's own (RTL / LAND, no surfacing): autopilot.failsafe.multicopter
             multicopter_app.failsafe_step(self, t)
             return
         eta, _ = self.core.estimator.estimate()

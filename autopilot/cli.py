@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from autopilot.app import AppConfig, AutopilotApp, default_param_file, install_signal_handlers
-from bridge.cli_args import whole as _whole
+from common.cli_args import whole as _whole
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -12,7 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from autopilot.gcs.personality import Mode
-from autopilot.mission_items import MissionItem
+from autopilot.guidance.mission_items import MissionItem
 
 FORCE_ARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that skips pre-arm checks (PX4 / ArduPilot)
 
@@ -55,7 +55,8 @@ class Commander:
     pre_arm_checks: list[tuple[str, PreArmCheck]] = field(default_factory=list)
     modes_need_mission: frozenset[Mode] = frozenset({Mode.MISSION})
     modes_need_home: frozenset[Mode] = frozenset({Mode.RTL})
-    # failsafe state (autopilot.failsafe): the mode a failsafe put the vehicle in (until the operator picks a
+    # failsafe state (autopilot.failsafe.monitor): the mode a failsafe put the vehicle in (until the operator
+    # picks a
     # mode), why, whether any failsafe trigger is active, and whether position modes are refused (no nav fix)
     failsafe_mode: Mode | None = None
     failsafe_reason: str = ""

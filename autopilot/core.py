@@ -9,7 +9,8 @@ which the GCS face changes; the core reads it every step.
 Modes (autopilot.gcs.personality.Mode) and what the core does in each while armed:
 - MISSION: follow the mission (MissionGuidance); on completion the mission is marked complete and the
   vehicle holds its last point (PX4 goes to AUTO.LOITER).
-- GUIDED (PX4 OFFBOARD, ArduSub GUIDED): follow the GCS's set-points (autopilot.offboard); the pose at
+- GUIDED (PX4 OFFBOARD, ArduSub GUIDED): follow the GCS's set-points (autopilot.guidance.offboard); the pose
+at
   entry until the first one; a lost set-point stream switches to HOLD.
 - HOLD, POSITION_HOLD, DEPTH_HOLD, STABILIZE, CIRCLE: hold the pose captured at mode entry
   (STABILIZE/DEPTH_HOLD hold depth and attitude; without pilot input holding the point too is the safe
@@ -25,17 +26,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.allocation import ThrustAllocator
+from autopilot.allocation.thrusters import ThrustAllocator
 from autopilot.commander import Commander
 from autopilot.control.base import Controller, Reference
 from autopilot.control.registry import make_controller
-from autopilot.estimation import NavigationEstimator
-from autopilot.estimation_kernels import estimate_finite
+from autopilot.estimation.kernels import estimate_finite
+from autopilot.estimation.navigation import NavigationEstimator
 from autopilot.gcs.personality import Mode
-from autopilot.guidance import MissionGuidance
-from autopilot.offboard import OffboardSetpoints
-from bridge.geo import DEFAULT_ORIGIN, GeoOrigin, declination_rad
-from bridge.vector_kernels import all_finite, clip_unit
+from autopilot.guidance.mission import MissionGuidance
+from autopilot.guidance.offboard import OffboardSetpoints
+from common.checks import all_finite, clip_unit
+from common.geo import DEFAULT_ORIGIN, GeoOrigin, declination_rad
 
 HOLD_MODES = frozenset(
     {Mode.HOLD, Mode.POSITION_HOLD, Mode.DEPTH_HOLD, Mode.STABILIZE, Mode.GUIDED, Mode.CIRCLE}
@@ -95,7 +96,9 @@ class AutopilotCore:
         self.estimator = self._new_estimator()
         self.allocator = self._new_allocator()
         self.guidance = self._new_guidance()
-        self.offboard = OffboardSetpoints()  # GUIDED (PX4 OFFBOARD): the GCS set-points, autopilot.offboard
+        self.offboard = (
+            OffboardSetpoints()
+        )  # GUIDED (PX4 OFFBOARD): the GCS set-points, autopilot.guidance.offboard
         self.controller: Controller = make_controller(self.config.controller, vehicle)
         self.n_thrusters = self.allocator.n
         self._next_control_t: float | None = None
@@ -109,7 +112,8 @@ class AutopilotCore:
         self.steps = 0
         self.axes = np.ones(6)  # failsafe degradation: 1 = this tau component is controlled (X Y Z K M N)
 
-    # -- failsafe degradations (autopilot.failsafe) ----------------------------------------------------
+    # -- failsafe degradations (autopilot.failsafe.monitor)
+    # ----------------------------------------------------
     def set_thrusters_enabled(self, mask) -> bool:
         """Allocate over the thrusters where mask is true (a lost ESC's column removed from the
         pseudo-inverse); True when the mask changed."""

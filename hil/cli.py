@@ -14,16 +14,22 @@ import sys
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("vehicle_sim.cli", "run the simulated vehicle alone (same options as `vehicle-sim`)"),
     "autopilot": ("autopilot.cli", "run the autopilot alone (same options as `hil-autopilot`)"),
-    "up": ("hil.up", "start vehicle_sim and the autopilot, supervised, and show a live status line"),
-    "demo": ("hil.demo", "start the stack and fly the built-in mission through MAVSDK"),
-    "mission": ("hil.mission", "upload and fly a QGroundControl .plan or WPL mission file through MAVSDK"),
-    "scenario": ("hil.scenario_cli", "run a scenario file (lockstep, deterministic) and write a run folder"),
-    "report": ("hil.report", "regenerate the report of a run folder"),
-    "compare": ("hil.compare", "run several controllers on one scenario and compare them"),
-    "bench": ("hil.bench", "run the benchmarks and print a table"),
-    "doctor": ("hil.doctor", "check this machine: dependencies, ports, CAN buses"),
-    "fault": ("hil.fault_cli", "inject or clear a fault in a running simulator (its control port)"),
-    "vcan-vm": ("hil.vcan_vm", "run a command inside a throw-away QEMU VM that has a real vcan0"),
+    "up": ("hil.commands.up", "start vehicle_sim and the autopilot, supervised, and show a live status line"),
+    "demo": ("hil.commands.demo", "start the stack and fly the built-in mission through MAVSDK"),
+    "mission": (
+        "hil.commands.mission",
+        "upload and fly a QGroundControl .plan or WPL mission file through MAVSDK",
+    ),
+    "scenario": (
+        "hil.commands.scenario",
+        "run a scenario file (lockstep, deterministic) and write a run folder",
+    ),
+    "report": ("hil.analysis.report", "regenerate the report of a run folder"),
+    "compare": ("hil.commands.compare", "run several controllers on one scenario and compare them"),
+    "bench": ("hil.commands.bench", "run the benchmarks and print a table"),
+    "doctor": ("hil.commands.doctor", "check this machine: dependencies, ports, CAN buses"),
+    "fault": ("hil.commands.fault", "inject or clear a fault in a running simulator (its control port)"),
+    "vcan-vm": ("hil.devtools.vcan_vm", "run a command inside a throw-away QEMU VM that has a real vcan0"),
 }
 
 

@@ -14,7 +14,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from hil.process import ManagedProcess
+from hil.run.process import ManagedProcess
 
 
 def _free_port(kind: int) -> int:

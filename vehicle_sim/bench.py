@@ -11,8 +11,8 @@ import time
 
 import numpy as np
 
-from vehicle_sim.dynamics import Plant
-from vehicle_sim.vehicle import load_vehicle
+from vehicle_sim.physics.dynamics import Plant
+from vehicles.model import load_vehicle
 
 
 def bench_physics(

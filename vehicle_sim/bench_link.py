@@ -16,13 +16,13 @@ import time
 
 import numpy as np
 
-from bridge import lockstep as ls
-from bridge.mavlink import Endpoint, MavCodec, mavlink2
-from vehicle_sim.dynamics import Plant
-from vehicle_sim.hil_server import HilServer
-from vehicle_sim.sensors import SensorConfig, SensorSuite
+from bridge.mavlink import lockstep as ls
+from bridge.mavlink.link import Endpoint, MavCodec, mavlink2
+from vehicle_sim.faces.px4_hil import HilServer
+from vehicle_sim.physics.dynamics import Plant
+from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
 from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
-from vehicle_sim.vehicle import load_vehicle
+from vehicles.model import load_vehicle
 
 
 def _core(vehicle: str) -> SimulatorCore:

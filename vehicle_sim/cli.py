@@ -4,8 +4,9 @@ Prints where it listens (HIL endpoint, CAN bus, ESC node ids), then a line with 
 once per wall second (real time) or every --status-every sim seconds (lockstep). SIGTERM / SIGINT stop it
 cleanly (sockets closed, truth log written), exit code 0. Bad arguments: one line with the fix, exit 2.
 
-Faults (vehicle_sim.faults): ``--control-port PORT`` opens the live fault command port (UDP JSON on
-127.0.0.1, vehicle_sim.fault_control; 0 = a free port, printed as ``control=udp:127.0.0.1:PORT`` on the READY
+Faults (vehicle_sim.faults.board): ``--control-port PORT`` opens the live fault command port (UDP JSON on
+127.0.0.1, vehicle_sim.faults.control_port; 0 = a free port, printed as ``control=udp:127.0.0.1:PORT`` on the
+READY
 line); ``--faults FILE.toml`` schedules the file's ``[[events]]`` fault tables (``at_s`` in sim seconds).
 """
 
@@ -22,8 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bridge.cli_args import positive as _positive
-from bridge.cli_args import whole as _whole
+from common.cli_args import positive as _positive
+from common.cli_args import whole as _whole
 
 DESCRIPTION = (
     "Simulated vehicle (underwater or multicopter): 6-DOF physics, sensors, PX4-style HIL link, "
@@ -154,9 +155,9 @@ class _VehicleParts:
 
 
 def _underwater_parts(args: argparse.Namespace) -> _VehicleParts:
-    from vehicle_sim.dynamics import Plant
-    from vehicle_sim.sensors import SensorConfig
-    from vehicle_sim.vehicle import VehicleFileError, load_vehicle
+    from vehicle_sim.physics.dynamics import Plant
+    from vehicle_sim.sensors.suite import SensorConfig
+    from vehicles.model import VehicleFileError, load_vehicle
 
     try:
         vehicle = load_vehicle(args.vehicle)
@@ -187,8 +188,8 @@ def _underwater_parts(args: argparse.Namespace) -> _VehicleParts:
 
 def _multicopter_parts(args: argparse.Namespace) -> _VehicleParts:
     from vehicle_sim import multicopter_sim as ms
-    from vehicle_sim.vehicle import VehicleFileError
-    from vehicle_sim.wind_config import parse_wind_option
+    from vehicle_sim.physics.wind import parse_wind_option
+    from vehicles.model import VehicleFileError
 
     try:
         model = ms.load(args.vehicle)
@@ -232,10 +233,10 @@ def _check_physics_rate(args: argparse.Namespace, cfg) -> None:
 
 def _build(args: argparse.Namespace):
     """Create plant, sensors, HIL server, ESC bank (and gripper) and loop. Raises _UsageError with a fix."""
-    from bridge.mavlink import parse_endpoint
-    from vehicle_sim.hil_server import HilServer
+    from bridge.mavlink.link import parse_endpoint
+    from vehicle_sim.faces.px4_hil import HilServer
     from vehicle_sim.multicopter_sim import vehicle_kind
-    from vehicle_sim.sensors import SensorSuite
+    from vehicle_sim.sensors.suite import SensorSuite
     from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
     from vehicle_sim.truth_log import TruthLog
 
@@ -285,7 +286,7 @@ def _build(args: argparse.Namespace):
         raise _UsageError(f"--esc-status-rate {args.esc_status_rate:g} is outside 10..1000 Hz; use e.g. 20")
     if args.bus.strip().lower() != "none":
         from bridge.can import CanBusError
-        from vehicle_sim.esc_nodes import EscBank
+        from vehicle_sim.faces.esc_nodes import EscBank
 
         try:
             esc = EscBank(args.bus, parts.escs, status_rate_hz=args.esc_status_rate)
@@ -294,7 +295,7 @@ def _build(args: argparse.Namespace):
             raise _UsageError(f"--bus: {e}; use mcast:N (N 0..255), socketcan:IFACE, or none") from None
         resources.append(esc)
         if multicopter:
-            from vehicle_sim.gripper_node import GripperNode
+            from vehicle_sim.faces.gripper_node import GripperNode
 
             def release() -> str:
                 p = plant.release_payload()
@@ -314,7 +315,7 @@ def _build(args: argparse.Namespace):
         raise _UsageError("--actuators can needs a CAN bus; give --bus mcast:N or use --actuators mavlink")
     control = None
     if args.control_port is not None:
-        from vehicle_sim.fault_control import ControlPort
+        from vehicle_sim.faults.control_port import ControlPort
 
         if not 0 <= args.control_port <= 65535:
             for r in resources:
@@ -354,7 +355,7 @@ def _load_faults(path: str, n_thrusters: int) -> list:
     """(at_s, FaultSpec) of every fault table in ``path``'s [[events]]; _UsageError naming the problem."""
     import tomllib
 
-    from vehicle_sim.events import EventError, FaultEvent, event_from_dict
+    from vehicle_sim.physics.events import EventError, FaultEvent, event_from_dict
 
     try:
         with open(path, "rb") as f:

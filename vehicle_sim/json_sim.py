@@ -4,8 +4,8 @@
     python -m vehicle_sim.json_sim --port 0 --bench 4000     # lockstep round trips per second
 
 ArduSub SITL (``--model JSON:127.0.0.1``) sends servo packets to UDP ``--port``; each new frame steps the
-Fossen plant (vehicle_sim.dynamics.Plant) by 1 / frame_rate and answers with the true state
-(vehicle_sim.ardupilot_json; SITL adds its own sensor noise). Thruster commands come from the servo pwm
+Fossen plant (vehicle_sim.physics.dynamics.Plant) by 1 / frame_rate and answers with the true state
+(vehicle_sim.faces.ardupilot_json; SITL adds its own sensor noise). Thruster commands come from the servo pwm
 through the vehicle file's [ardusub] motor map, or, for the motors given by ``--can-motors`` and while
 their ESC bank has received an esc.RawCommand within ``--can-timeout`` s of sim time, from DroneCAN
 (ArduSub's CAN ESC output) through our simulated ESC nodes, which report rpm/V/A/temperature back.
@@ -28,11 +28,11 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from vehicle_sim.ardupilot_json import DEFAULT_PORT, JsonServer, JsonState, PwmMapping
-from vehicle_sim.dynamics import Plant
+from vehicle_sim.faces.ardupilot_json import DEFAULT_PORT, JsonServer, JsonState, PwmMapping
+from vehicle_sim.physics.dynamics import Plant
 from vehicle_sim.simulator import PowerModel, esc_telemetry
 from vehicle_sim.truth_log import TruthLog
-from vehicle_sim.vehicle import VehicleModel
+from vehicles.model import VehicleModel
 
 MIN_PHYSICS_RATE_HZ = 1000.0
 
@@ -86,7 +86,7 @@ class CommandMux:
 
 
 class PlantPhysics:
-    """The FramePhysics of vehicle_sim.ardupilot_json.JsonServer on a dynamics.Plant.
+    """The FramePhysics of vehicle_sim.faces.ardupilot_json.JsonServer on a dynamics.Plant.
 
     start_ned: initial position (NED m from home; home is at the surface, z = depth), heading psi0 (rad).
     physics_rate_hz: None = auto_physics_rate(first frame rate after each reset).
@@ -242,7 +242,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def bench(physics: PlantPhysics, server: JsonServer, frames: int, rate: int = 400) -> str:
     """Time ``frames`` lockstep round trips (servo packet -> step -> JSON) over loopback in this process."""
-    from vehicle_sim.ardupilot_json import decode_state, encode_servo
+    from vehicle_sim.faces.ardupilot_json import decode_state, encode_servo
 
     cli = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     cli.bind(("127.0.0.1", 0))
@@ -277,7 +277,7 @@ def _fail(msg: str) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from vehicle_sim.vehicle import VehicleFileError, load_vehicle
+    from vehicles.model import VehicleFileError, load_vehicle
 
     args = build_parser().parse_args(argv)
     try:
@@ -293,7 +293,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     can_thr: list[int] = []
     if args.bus.strip().lower() != "none":
         from bridge.can import CanBusError
-        from vehicle_sim.esc_nodes import EscBank
+        from vehicle_sim.faces.esc_nodes import EscBank
 
         try:
             motors = parse_motors(args.can_motors, len(mapping.motors))

@@ -3,13 +3,14 @@
 `python -m vehicle_sim --vehicle quad-x` picks this path when the vehicle file says kind = "multicopter"
 (vehicle_sim.cli); the underwater path is untouched. What differs from the underwater vehicle:
 
-- plant: vehicle_sim.multicopter.MulticopterPlant (quaternion quadrotor, seed 004 eqs. 5-8, first-order motor
-  lag, ground contact), wind from the file's [wind] table or --wind (vehicle_sim.wind_config);
+- plant: vehicle_sim.physics.multicopter.MulticopterPlant (quaternion quadrotor, seed 004 eqs. 5-8,
+first-order motor
+  lag, ground contact), wind from the file's [wind] table or --wind (vehicle_sim.physics.wind);
 - sensors: barometer in air (ISA pressure at home altitude - z; HIL_SENSOR pressure_alt = ISA altitude),
   GPS everywhere (no surface limit), IMU and magnetometer as for the underwater vehicles, the ODOMETRY fix
   kept (an external-vision/RTK-class fix the house estimator fuses);
 - ESC telemetry: rpm from the rotor speed state, power from momentum theory on a 6S pack;
-- a gripper node (vehicle_sim.gripper_node) on the ESC bank's bus releasing the file's payloads.
+- a gripper node (vehicle_sim.faces.gripper_node) on the ESC bank's bus releasing the file's payloads.
 """
 
 from __future__ import annotations
@@ -20,12 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from vehicle_sim.multicopter import MulticopterPlant
-from vehicle_sim.multicopter_model import MulticopterModel, load_multicopter
-from vehicle_sim.sensors import SensorConfig
+from vehicle_sim.physics.multicopter import MulticopterPlant
+from vehicle_sim.physics.wind import wind_from_table
+from vehicle_sim.sensors.suite import SensorConfig
 from vehicle_sim.simulator import PowerModel
-from vehicle_sim.vehicle import VEHICLE_DIR
-from vehicle_sim.wind_config import wind_from_table
+from vehicles.model import VEHICLE_DIR
+from vehicles.multicopter import MulticopterModel, load_multicopter
 
 # 6S LiPo (22.2 V), 18-inch props: ~1.1 kW per rotor at 50 N (momentum theory, figure of merit ~0.6)
 QUAD_POWER = PowerModel(

@@ -2,7 +2,8 @@
 
 ``SimulatorCore`` has no sockets and no clock: ``sense()`` samples the due sensors at the current sim time,
 ``set_commands(c)`` applies thruster commands (-1..1), ``advance()`` steps the physics one tick (the IMU
-period, integer microseconds). A scenario can drive it directly. ``faults`` (vehicle_sim.faults.FaultBoard) is
+period, integer microseconds). A scenario can drive it directly. ``faults``
+(vehicle_sim.faults.board.FaultBoard) is
 applied at the edges of the core: ``sense()`` returns the frame as the faulty sensors report it,
 ``set_commands`` hands the plant the thrust of dead/stuck thrusters and silent ESCs.
 
@@ -39,7 +40,8 @@ bus once, at the first HIL_SENSOR after each answer (autopilot.app), so it sees 
 Faults: the loop pushes the core's FaultBoard to the edges after every change (ESC silent/error and CAN
 bus-off to the ESC bank, the leak probe to the HIL server), prints ``fault start|end LABEL t=...`` lines,
 keeps the active ones in the status line (``faults=...``) and the truth log (``faults`` mask column and fault
-records), and serves the live command port (vehicle_sim.fault_control) while it waits. In lockstep a bus-off
+records), and serves the live command port (vehicle_sim.faults.control_port) while it waits. In lockstep a
+bus-off
 skips the CAN_SENT wait (no RawCommand can arrive).
 
 Real time: every step's lateness against its deadline and the sensor-to-command latency are recorded
@@ -57,18 +59,18 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from bridge import lockstep as ls
-from bridge.vector_kernels import all_in_unit
-from bridge.vector_kernels import warm_up as warm_command_kernels
-from vehicle_sim.dynamics import Plant, RigidBodyPlant
-from vehicle_sim.faults import FaultBoard
-from vehicle_sim.sensors import RateGate, SensorFrame, SensorSuite, Truth, quat_from_euler
+from bridge.mavlink import lockstep as ls
+from common.checks import all_in_unit
+from common.checks import warm_up as warm_command_kernels
+from vehicle_sim.faults.board import FaultBoard
+from vehicle_sim.physics.dynamics import Plant, RigidBodyPlant
+from vehicle_sim.sensors.suite import RateGate, SensorFrame, SensorSuite, Truth, quat_from_euler
 from vehicle_sim.timing import LatencyTracker, SpeedCap, StepTiming
 from vehicle_sim.truth_log import TruthLog
 
 
 class PlantLike(Protocol):
-    """What the simulator needs from vehicle_sim.dynamics.Plant (SI, NED / body FRD)."""
+    """What the simulator needs from vehicle_sim.physics.dynamics.Plant (SI, NED / body FRD)."""
 
     def set_thruster_commands(self, c: np.ndarray) -> None: ...
     def advance(self, duration_s: float) -> None: ...
@@ -118,9 +120,11 @@ class SimulatorCore:
         self.commands = np.zeros(self.n)
         self._cmd_bytes = self.commands.tobytes()  # the bits of ``commands`` as set_commands set them
         self._truth_gate = RateGate(truth_rate_hz)
-        # a plant with the 13-state [p, q, nu] (vehicle_sim.dynamics): truth and health read it in one copy
+        # a plant with the 13-state [p, q, nu] (vehicle_sim.physics.dynamics): truth and health read it in
+        # one copy
         self._rigid = isinstance(plant, RigidBodyPlant)
-        # vehicle_sim.dynamics.Plant: state and accelerometer truth in one compiled call (truth_vector), made
+        # vehicle_sim.physics.dynamics.Plant: state and accelerometer truth in one compiled call
+        # (truth_vector), made
         # by advance() itself (keep_truth: the truth of tick k is the state the advance of tick k-1 left)
         self._tv_plant = plant if type(plant) is Plant else None
         if self._tv_plant is not None:
@@ -370,7 +374,7 @@ class SimulatorLoop:
         self.timing_warmup_s = float(timing_warmup_s)
         self._warm_at: float | None = None
         self.counters = LoopCounters()
-        self.control = control  # vehicle_sim.fault_control.ControlPort or None
+        self.control = control  # vehicle_sim.faults.control_port.ControlPort or None
         self._fault_rev = 0
         self._fault_logged = 0
         self.step_timing = StepTiming(core.period_s)

@@ -3,7 +3,8 @@
 Columns: t (s), eta = x y z phi theta psi (NED m, rad ZYX), nu = u v w p q r (body FRD m/s, rad/s),
 thruster forces (N, one per thruster), then the vehicle's extra columns (e.g. ``mass_kg``, the multicopter's
 total mass: its payload releases show there), then ``faults`` (bit mask of the targets with an active fault,
-vehicle_sim.faults.TARGET_BITS: imu 1, pressure 2, nav 4, esc 8, thruster 16, can 32, leak 64). The fault
+vehicle_sim.faults.board.TARGET_BITS: imu 1, pressure 2, nav 4, esc 8, thruster 16, can 32, leak 64). The
+fault
 records (when each fault started and ended, sim s) go to the .npz as ``fault_t``, ``fault_label``,
 ``fault_what`` ("start" | "end") and to FILE.faults.csv next to a .csv log.
 

@@ -43,7 +43,7 @@ import numpy as np
 
 from autopilot.control.base import Controller, ParamSpec, Reference
 from autopilot.control.regressors import check_inputs, positive_damping
-from autopilot.kinematics import jacobian, jacobian_inv, wrap_angle
+from common.frames import jacobian, jacobian_inv, wrap_angle
 
 DOF_NAMES = ("X", "Y", "Z", "K", "M", "N")
 # seed 002 Table 1, per DOF index: (KP, KI, KD, Gamma, M0, D0, G0)

@@ -39,7 +39,7 @@ import numpy as np
 
 from autopilot.control.base import Controller, ParamSpec, Reference
 from autopilot.control.regressors import RigidBodyModel, check_inputs, coriolis_matrix
-from autopilot.kinematics import jacobian, jacobian_inv, wrap_angle
+from common.frames import jacobian, jacobian_inv, wrap_angle
 
 DOFS = ("X", "Y", "Z", "K", "M", "N")
 TAU_SAT_SEED003 = (7.00, 9.49, 9.49, 0.95, 4.75, 4.75)  # section 3, N / N m

@@ -42,7 +42,7 @@ import numpy as np
 
 from autopilot.control.base import Controller, ParamSpec, Reference
 from autopilot.control.regressors import N_DTAC_TERMS, check_inputs, dtac_regressors
-from autopilot.kinematics import jacobian, jacobian_inv, wrap_angle
+from common.frames import jacobian, jacobian_inv, wrap_angle
 
 DOFS = ("X", "Y", "Z", "K", "M", "N")
 # Seed 000 section 7 case study

@@ -36,7 +36,7 @@ import scipy.linalg
 
 from autopilot.control.base import Controller, ParamSpec, Reference
 from autopilot.control.regressors import check_inputs, positive_damping
-from autopilot.kinematics import jacobian, wrap_angle
+from common.frames import jacobian, wrap_angle
 
 DOF_NAMES = ("X", "Y", "Z", "K", "M", "N")
 TABLE2 = {2: (0.4, 10000.0), 4: (0.3, 1300.0)}  # DOF index: (k, Gamma), seed 002 Table 2

@@ -36,7 +36,7 @@ from autopilot.control.backstepping import actuator_limits, dob_step
 from autopilot.control.base import ParamSpec, Reference
 from autopilot.control.pid import PIDController
 from autopilot.control.regressors import RigidBodyModel
-from autopilot.kinematics import jacobian_inv
+from common.frames import jacobian_inv
 
 
 class PIDDOBController(PIDController):

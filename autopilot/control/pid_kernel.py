@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import njit
 
-from bridge.vector_kernels import all_finite  # one kernel for both modules
+from common.checks import all_finite  # one kernel for both modules
 
 
 @njit(cache=True, fastmath=False)

@@ -13,7 +13,8 @@ tau = [0, 0, -T, K, M, N]. m is the QP_MASS parameter (default: the vehicle's ta
 the z integral absorbs a mass error (slowly: that is what stsmc's estimator is for).
 Default gains: position wn 1.5 rad/s (xy) and 2 rad/s (z), zeta 1, Ki = 0.1 wn^3; attitude 6 / 3 rad/s
   per rad;
-rates 20 / 8 1/s, Kwi 5 / 2 1/s^2; tuned on quad-x with vehicle_sim.multicopter (tests/unit/test_stsmc.py).
+rates 20 / 8 1/s, Kwi 5 / 2 1/s^2; tuned on quad-x with vehicle_sim.physics.multicopter
+(tests/unit/test_stsmc.py).
 Sample time h = 0.004 s.
 """
 
@@ -24,7 +25,7 @@ import math
 import numpy as np
 
 from autopilot.control.base import Controller, ParamSpec, Reference
-from autopilot.kinematics import rot_nb
+from common.frames import rot_nb
 
 E3 = np.array([0.0, 0.0, 1.0])
 IMAX_POS = 3.0  # m/s^2, clamp of the position-integral contribution
@@ -37,7 +38,7 @@ def _vee(m: np.ndarray) -> np.ndarray:
 
 
 class QuadPIDController(Controller):
-    """Cascaded PID for a vehicle_sim.multicopter_model.MulticopterModel (mass_kg, inertia, g; payloads)."""
+    """Cascaded PID for a vehicles.multicopter.MulticopterModel (mass_kg, inertia, g; payloads)."""
 
     name = "quad_pid"
 

@@ -50,7 +50,7 @@ def available_controllers() -> list[str]:
 
 
 def make_controller(name: str, vehicle) -> Controller:
-    """Controller `name` for `vehicle` (a vehicle_sim.vehicle.VehicleModel). ValueError for unknown names."""
+    """Controller `name` for `vehicle` (a vehicles.model.VehicleModel). ValueError for unknown names."""
     key = str(name).strip().lower()
     if key not in _FACTORIES:
         raise ValueError(f"unknown controller {name!r}; known: {', '.join(available_controllers())}")

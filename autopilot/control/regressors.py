@@ -2,7 +2,7 @@
 
 Frames (DESIGN.md): eta = [x, y, z, phi, theta, psi] (NED m, ZYX rad); nu = [u, v, w, p, q, r] (body FRD m/s,
 rad/s); generalised forces body FRD (N, N m) about the body origin CO. Pure functions and one small data
-class, no state. J(eta) and g(eta) come from autopilot.kinematics; this module adds C(nu) (from a mass
+class, no state. J(eta) and g(eta) come from common.frames; this module adds C(nu) (from a mass
 matrix, Fossen 2011 eq. 3.46 / 6.43 form), D(nu) (linear + quadratic, positive sign) and the regressor
 vectors phi_i of seed 000
 eq. (31) (r = sum_i U_i phi_i).
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.kinematics import cross3, restoring_forces
+from common.frames import cross3, restoring_forces
 
 N_DTAC_TERMS = 15  # seed 000 eq. (31): U_1 .. U_15
 
@@ -83,7 +83,7 @@ class RigidBodyModel:
 
     @classmethod
     def from_vehicle(cls, vehicle) -> RigidBodyModel:
-        """From a vehicle_sim.vehicle.VehicleModel (the description only, never the simulator's truth)."""
+        """From a vehicles.model.VehicleModel (the description only, never the simulator's truth)."""
         return cls(
             m=np.asarray(vehicle.mass_matrix, dtype=float).copy(),
             d_lin=positive_damping(vehicle.damping_linear),

@@ -45,7 +45,8 @@ Blocks (signs re-derived, shared/seeds/READINGS.md):
   wind. STS_DIST = 2: the older excitation (STS_DITHER m/s^2 at STS_FDITHER Hz on U) with a recursive
   least-squares fit of 1/m (stsmc_parts.DitherDisturbanceEstimator). Measured numbers in docs/multicopter.md.
 - Thrust that acted (ours): when the caller tells `rotor_thrusts` after each step (MulticopterCore,
-  hil.seed004.run_delivery: the set-points of the commands sent), (16) and the release observer use the sum
+  hil.papers.seed004.run_delivery: the set-points of the commands sent), (16) and the release observer use
+  the sum
   of those thrusts each lagged like its motor (motor_time_constant_s on sqrt(F)) times R33, instead of the
   commanded u1 (see _acting_thrust: a yaw step dips the sum although the mixer keeps it).
 
@@ -75,7 +76,7 @@ from autopilot.control.stsmc_parts import (
     sqrt_sign,
     x13_from_yaw,
 )
-from autopilot.kinematics import euler_to_quat, rot_nb
+from common.frames import euler_to_quat, rot_nb
 
 C1TC1 = np.array([[1.806, 1.158], [1.158, 2.532]])  # READINGS.md: reproduces the paper's P1
 SIGMA_MAX = np.array([3.0, 3.0, 1.0])  # N, N, N m (u2, u3 in N; u4 in N m)
@@ -103,7 +104,7 @@ def _quad_a(k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 class STSMCController(Controller):
-    """Seed-004 controller for a multicopter described by a vehicle_sim.multicopter_model.MulticopterModel
+    """Seed-004 controller for a multicopter described by a vehicles.multicopter.MulticopterModel
     (or anything with mass_kg, inertia, arm_m, rotor_inertia, g; total_mass_kg / max_rotor_thrust_n /
     n_rotors / motor_time_constant_s optional)."""
 
@@ -176,7 +177,7 @@ class STSMCController(Controller):
         )
         self.rotor_momentum = 0.0  # sum spin_i w_i (rad/s), told by the mixer; 0 when unknown
         # per-rotor thrusts (N) of the commands sent after the last update, told by the caller
-        # (MulticopterCore, hil.seed004.run_delivery); consumed by the next update; None = unknown
+        # (MulticopterCore, hil.papers.seed004.run_delivery); consumed by the next update; None = unknown
         self.rotor_thrusts: np.ndarray | None = None
         self._status: list[str] = []
         self._gains()

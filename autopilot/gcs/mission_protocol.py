@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.commander import Commander
 from autopilot.gcs.mission_store import MissionStore
-from autopilot.mission_items import MissionItem
+from autopilot.guidance.mission_items import MissionItem
 
 M = mavlink
 MISSION = M.MAV_MISSION_TYPE_MISSION

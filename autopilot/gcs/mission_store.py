@@ -15,7 +15,7 @@ import math
 from pathlib import Path
 
 from autopilot.gcs.params import write_json_atomic
-from autopilot.mission_items import MissionItem
+from autopilot.guidance.mission_items import MissionItem
 
 VERSION = 1
 _FIELDS = [f.name for f in dataclasses.fields(MissionItem)]

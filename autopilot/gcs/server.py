@@ -212,7 +212,7 @@ class GcsServer:
     def _handle(self, msg, src, now: float) -> None:
         t = msg.get_type()
         if t == "HEARTBEAT" and msg.type == M.MAV_TYPE_GCS:
-            self.gcs_heartbeat_t = now  # GCS presence, for the GCS-loss failsafe (autopilot.failsafe)
+            self.gcs_heartbeat_t = now  # GCS presence, for the GCS-loss failsafe (autopilot.failsafe.monitor)
             return
         if t in ("HEARTBEAT", "SYSTEM_TIME", "RADIO_STATUS", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"):
             return  # GCS presence / pilot input: the loop may read these later; nothing to answer

@@ -21,7 +21,7 @@ from autopilot.gcs.params import ParamSpec
 from autopilot.gcs.personality import Mode
 from autopilot.gcs.server import GcsConfig, GcsServer
 from autopilot.gcs.view import EscTelemetry, VehicleView
-from bridge.geo import DEFAULT_ORIGIN
+from common.geo import DEFAULT_ORIGIN
 
 SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO

@@ -174,7 +174,7 @@ class TelemetryBuilder:
             base |= M.MAV_MODE_FLAG_STABILIZE_ENABLED
         if c.mode in AUTO_MODES:
             base |= M.MAV_MODE_FLAG_GUIDED_ENABLED | M.MAV_MODE_FLAG_AUTO_ENABLED
-        status = c.system_state()  # EMERGENCY / CRITICAL under a failsafe (autopilot.failsafe)
+        status = c.system_state()  # EMERGENCY / CRITICAL under a failsafe (autopilot.failsafe.monitor)
         return M.MAVLink_heartbeat_message(
             self.mav_type, self.personality.autopilot, base, self.personality.encode(c.mode), status, 3
         )

@@ -45,7 +45,7 @@ def _send(args: argparse.Namespace) -> int:
 
 
 def _esc(args: argparse.Namespace) -> int:
-    from bridge.dronecan_io import DroneCanPort, EscStatusListener, RawCommandPublisher
+    from bridge.dronecan.port import DroneCanPort, EscStatusListener, RawCommandPublisher
 
     cmds = [float(c) for c in args.cmd.split(",")] if args.cmd else []
     port = DroneCanPort(args.bus, node_id=args.node_id, name="org.hilstack.can-tool")

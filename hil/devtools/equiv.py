@@ -1,15 +1,20 @@
-"""Behaviour check for refactors: every shipped scenario, in process and over the HIL path, against recorded digests.
+"""Behaviour check for refactors: every shipped scenario, in process and over the HIL path, against recorded
+digests.
 
 `python -m hil.devtools.equiv` runs each bundled scenario (hil/scenarios/*.toml, the multicopter delivery ones
-included) through the public command `hil scenario run NAME --path P` in a fresh process and digests what the run
+included) through the public command `hil scenario run NAME --path P` in a fresh process and digests what the
+run
 produced: every array of its .npz files (dtype, shape and bytes), metrics.json and the deterministic part of
-run.json (events, info; not the wall time). It compares them with `equiv_digests.json` beside this file and prints
+run.json (events, info; not the wall time). It compares them with `equiv_digests.json` beside this file and
+prints
 one line per run: `same`, or the files and arrays that differ. Exit 0 only when all are the same.
 
-Why through the command line: the check must mean the same before and after a change of the code's layout, so it
+Why through the command line: the check must mean the same before and after a change of the code's layout, so
+it
 touches nothing inside the packages. Options: `--record` writes the digests (do this only at a head whose
 behaviour is the reference, and say which in the commit); `--only NAME[,NAME]`, `--path inprocess|hil`;
-`--keep DIR` keeps the run folders, and `--compare DIR_A DIR_B` then reports, array by array, the largest relative
+`--keep DIR` keeps the run folders, and `--compare DIR_A DIR_B` then reports, array by array, the largest
+relative
 difference between two kept sets (to show that a stated difference is round-off).
 """
 
@@ -30,8 +35,10 @@ import numpy as np
 DIGESTS = Path(__file__).with_name("equiv_digests.json")
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 PATHS = ("inprocess", "hil")
-# run.json keys that depend on the wall clock or on where the run folder is.
+REPO = Path(__file__).resolve().parents[2]
+# run.json keys that depend on the wall clock, and info keys that depend on the free bus a run was given.
 WALL_KEYS = {"wall_s", "speed_x_real_time"}
+INFO_KEYS = {"total_wall_s", "bus"}
 
 
 def scenario_names() -> list[str]:
@@ -61,7 +68,12 @@ def digest_run(folder: Path) -> dict[str, str]:
     r = folder / "run.json"
     if r.is_file():
         run = json.loads(r.read_text())
-        out["run.json"] = _digest_json({k: v for k, v in run.items() if k not in WALL_KEYS})
+        run = {k: v for k, v in run.items() if k not in WALL_KEYS}
+        if isinstance(run.get("info"), dict):
+            run["info"] = {k: v for k, v in run["info"].items() if k not in INFO_KEYS}
+        if isinstance(run.get("vehicle"), str) and run["vehicle"].startswith(str(REPO)):
+            run["vehicle"] = Path(run["vehicle"]).relative_to(REPO).as_posix()  # where the checkout is
+        out["run.json"] = _digest_json(run)
     return out
 
 

@@ -16,7 +16,7 @@ import time
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 
-from hil.stack import Stack, StackConfig
+from hil.run.stack import Stack, StackConfig
 
 
 def first_helper(default_timeout_s: float) -> Callable:
@@ -135,11 +135,11 @@ class MavProxy:
 
 
 def ned_mission_items(waypoints_ned, speed_m_s: float, acceptance_radius_m: float, **fields) -> list:
-    """MAVSDK MissionItems (stop at each) for waypoints (north, east, down) in m from bridge.geo's default
+    """MAVSDK MissionItems (stop at each) for waypoints (north, east, down) in m from common.geo's default
     origin; altitude = -down; ``fields`` are further MissionItem fields (e.g. yaw_deg)."""
     from mavsdk.plugins.mission import MissionItem
 
-    from bridge.geo import DEFAULT_ORIGIN
+    from common.geo import DEFAULT_ORIGIN
 
     items = []
     for n, e, d in waypoints_ned:

@@ -6,7 +6,8 @@ A test that tries a fault or a hostile input carries ``@pytest.mark.reliability`
         reliability.record("GCS fuzz", "random bytes on the GCS port", "loop rate kept, answers", "49.8 Hz")
 
 The rows travel on the test report (``user_properties``, key ``reliability``) with the test's outcome, so
-``python -m hil.reliability`` (which runs ``pytest -m reliability`` with ``hil.reliability_plugin``) can write
+``python -m hil.devtools.reliability`` (which runs ``pytest -m reliability`` with
+``hil.devtools.reliability_plugin``) can write
 docs/reliability.md; in an ordinary run they are just ignored.
 """
 

@@ -13,7 +13,7 @@ import struct
 
 import pytest
 
-from vehicle_sim.ardupilot_json import JsonState, decode_state, encode_servo
+from vehicle_sim.faces.ardupilot_json import JsonState, decode_state, encode_servo
 
 pytestmark = pytest.mark.integration
 
@@ -117,7 +117,7 @@ def test_can_commands_drive_the_vertical_thrusters(spawn, free_udp_port, mcast_b
     """Motors 5-8 on CAN (esc indices 4-7). The client plays ArduSub with CAN ESCs: one esc.RawCommand per
     frame (0.25 on the verticals) while the servo pwm stays at 1500; the vehicle dives and the ESC nodes
     report rpm for the verticals only."""
-    from bridge.dronecan_io import DroneCanPort, EscStatusListener, RawCommandPublisher
+    from bridge.dronecan.port import DroneCanPort, EscStatusListener, RawCommandPublisher
 
     p = _start(spawn, free_udp_port, "--bus", mcast_bus, "--can-motors", "5-8")
     port = DroneCanPort(mcast_bus, node_id=10, name="test.ardusub")

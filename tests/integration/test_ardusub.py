@@ -1,7 +1,7 @@
 """Real ArduSub SITL on vehicle_sim's JSON face (issue 8), judged on vehicle_sim's truth log.
 
 Needs an ArduSub SITL binary in $ARDUSUB_BIN (build: docs/ardusub.md); skipped with the reason otherwise.
-Each test runs `python -m hil.ardusub_fly CHECK` (json_sim + ArduSub + a pymavlink GCS) inside a private
+Each test runs `python -m hil.run.ardusub_fly CHECK` (json_sim + ArduSub + a pymavlink GCS) inside a private
 network namespace when `unshare -rn` works (SITL listens on all interfaces), else on this host's loopback.
 Slow: ArduSub boots, its EKF settles, then the flight runs in real time (SIM_SPEEDUP 1), 1-5 min each.
 """
@@ -17,7 +17,7 @@ import time
 
 import pytest
 
-from hil.ardusub import netns_argv, netns_available
+from hil.run.ardusub import netns_argv, netns_available
 from tests.integration._hil_procs import HIL, cmdline, descendants, gone
 
 BIN = os.environ.get("ARDUSUB_BIN", "")
@@ -33,7 +33,7 @@ NETNS = netns_available() if BIN else False
 
 def fly(check: str, tmp_path, timeout: float = 900.0) -> dict:
     out = tmp_path / f"{check}.json"
-    argv = [sys.executable, "-m", "hil.ardusub_fly", check, "--json", str(out), "--ardusub", BIN]
+    argv = [sys.executable, "-m", "hil.run.ardusub_fly", check, "--json", str(out), "--ardusub", BIN]
     r = subprocess.run(netns_argv(argv) if NETNS else argv, capture_output=True, text=True, timeout=timeout)
     assert out.exists(), f"no result: rc {r.returncode}\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}"
     res = json.loads(out.read_text())

@@ -1,5 +1,5 @@
 """ESC nodes over a real CAN bus between two processes: the ESC bank runs in a child process
-(`python -m vehicle_sim.esc_nodes run`), this test process is the autopilot side (bridge.dronecan_io).
+(`python -m vehicle_sim.faces.esc_nodes run`), this test process is the autopilot side (bridge.dronecan.port).
 
 Parametrized over mcast (here) and socketcan:vcan0 (skipped with the reason when the kernel has no vcan0;
 runs in the vcan VM of CI).
@@ -13,7 +13,7 @@ import time
 import pytest
 
 from bridge.can import socketcan_available
-from bridge.dronecan_io import DroneCanPort, EscStatusListener, NodeMonitor, RawCommandPublisher
+from bridge.dronecan.port import DroneCanPort, EscStatusListener, NodeMonitor, RawCommandPublisher
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
@@ -41,7 +41,7 @@ def can_spec(request):
 def esc_bank_process(spawn, can_spec):
     p = spawn(
         "-m",
-        "vehicle_sim.esc_nodes",
+        "vehicle_sim.faces.esc_nodes",
         "run",
         "--bus",
         can_spec,
@@ -133,7 +133,7 @@ def test_esc_nodes_show_in_monitor_with_node_info(esc_bank_process, autopilot):
 
 def test_client_process_drives_in_process_bank(spawn, can_spec):
     """The other way round: the bank lives here (lockstep style, wait_raw_commands), the client is a child."""
-    from vehicle_sim.esc_nodes import EscBank
+    from vehicle_sim.faces.esc_nodes import EscBank
 
     bank = EscBank(can_spec, [(0, 20, "org.hilstack.esc0"), (1, 21, "org.hilstack.esc1")])
     try:

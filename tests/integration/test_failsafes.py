@@ -1,6 +1,7 @@
-"""Issue 9 failsafes on the whole stack: vehicle_sim + the real autopilot (hil.stack.Stack, lockstep, free
+"""Issue 9 failsafes on the whole stack: vehicle_sim + the real autopilot (hil.run.stack.Stack, lockstep, free
 loopback ports, a private mcast CAN bus), a raw pymavlink GCS, faults from the simulator's live control port
-(vehicle_sim --control-port, hil.fault_cli.send_fault). One test per fault: the expected failsafe (STATUSTEXT,
+(vehicle_sim --control-port, hil.commands.fault.send_fault). One test per fault: the expected failsafe
+(STATUSTEXT,
 HEARTBEAT mode and system_status, SYS_STATUS bits) and the recovery afterwards.
 
 The vehicle dives on a one-waypoint mission (2 m, long hold) before each fault. Times are wall seconds; the
@@ -22,9 +23,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.gcs.personality import Mode, get_personality
-from bridge.geo import DEFAULT_ORIGIN
-from hil.fault_cli import send_fault
-from hil.stack import Stack, StackConfig
+from common.geo import DEFAULT_ORIGIN
+from hil.commands.fault import send_fault
+from hil.run.stack import Stack, StackConfig
 from tests.integration.clients import PymavlinkGcs, StatusTexts
 
 pytestmark = [pytest.mark.integration, pytest.mark.can, pytest.mark.reliability]

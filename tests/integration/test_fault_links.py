@@ -1,5 +1,6 @@
 """Link faults with the real processes: a pymavlink GCS talks to the real autopilot (vehicle-sim behind it)
-through bridge.relay.UdpRelay with 20 % loss, delay, jitter and 20 % reordering each way, and still arms and
+through hil.devtools.relay.UdpRelay with 20 % loss, delay, jitter and 20 % reordering each way, and still
+arms and
 disarms (commands acked after retries); then the simulator is killed (SIGKILL) and restarted on the same HIL
 port, and the autopilot reconnects on its own: the new simulator counts its HIL_ACTUATOR_CONTROLS and the
 GCS keeps getting telemetry through the lossy link. And the HIL link itself on UDP through a lossy,
@@ -16,8 +17,8 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from bridge.relay import ImpairmentConfig, UdpRelay
-from hil.stack import Stack, StackConfig
+from hil.devtools.relay import ImpairmentConfig, UdpRelay
+from hil.run.stack import Stack, StackConfig
 from tests.integration.test_sim_faults import recorder
 
 pytestmark = [pytest.mark.integration, pytest.mark.can, pytest.mark.reliability]
@@ -135,7 +136,7 @@ def test_hil_link_over_lossy_reordering_udp(tmp_path, free_udp_ports, mcast_bus,
     """The HIL link on UDP (vehicle-sim --hil udp:) through the relay with 10 % loss, 5+-2 ms delay and 10 %
     reordering each way, real time: both processes keep running, the autopilot keeps answering (the sim counts
     its HIL_ACTUATOR_CONTROLS and its RawCommands on CAN) and nothing is rejected as malformed."""
-    from hil.process import ManagedProcess
+    from hil.run.process import ManagedProcess
 
     record = recorder(request)
     hil_port, gcs_port = free_udp_ports(2)

@@ -17,7 +17,7 @@ import time
 
 import pytest
 
-from hil.stack import Stack, StackConfig
+from hil.run.stack import Stack, StackConfig
 from tests.integration._probes import ProbeGcs, loop_rate, rate_between, read_stats, sim_time
 
 pytestmark = [pytest.mark.integration, pytest.mark.reliability]

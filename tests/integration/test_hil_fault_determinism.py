@@ -1,5 +1,5 @@
 """HIL-path lockstep runs with thruster and ESC faults are deterministic: the same scenario twice through the
-two-process stack (hil.scenario_sim + the autopilot process, MAVLink HIL link over TCP, thrusters on an
+two-process stack (hil.run.scenario_sim + the autopilot process, MAVLink HIL link over TCP, thrusters on an
 mcast: CAN bus) gives bit-identical arrays and the same failsafe announcements at the same sim times.
 
 The autopilot judges dead/stuck thrusters from decoded esc.Status rpm samples and silent ESCs from Status
@@ -14,9 +14,9 @@ import tomllib
 import numpy as np
 import pytest
 
-from hil.metrics import compute_metrics
-from hil.runner import run_hil
-from hil.scenario import parse_scenario
+from hil.analysis.metrics import compute_metrics
+from hil.run.inprocess import run_hil
+from hil.scenarios.model import parse_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 

@@ -9,8 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from bridge import lockstep as ls
-from bridge.mavlink import MavCodec, mavlink2
+from bridge.mavlink import lockstep as ls
+from bridge.mavlink.link import MavCodec, mavlink2
 from vehicle_sim.truth_log import load_truth_log
 
 pytestmark = pytest.mark.integration

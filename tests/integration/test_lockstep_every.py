@@ -9,8 +9,8 @@ import socket
 import numpy as np
 import pytest
 
-from bridge import lockstep as ls
-from hil.stack import Stack, StackConfig
+from bridge.mavlink import lockstep as ls
+from hil.run.stack import Stack, StackConfig
 from tests.integration.test_hil_link import Client, start_sim
 from vehicle_sim.truth_log import load_truth_log
 

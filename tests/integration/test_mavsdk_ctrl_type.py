@@ -17,7 +17,7 @@ The stack starts each vehicle at z = 0 and the mission starts after MAVSDK has c
 seen a local position: seconds of simulated time, more under load. ac-rov (0.95 N) and auv-6dof (7 N) are
 positively buoyant; without a free surface in the simulator they rose out of the water meanwhile (auv-6dof
 at 0.18 m/s: 2 m above the surface after 12 s, where the pressure sensor reads 0 m), the estimate left the
-truth and the dive back took longer than the mission deadline. With vehicle_sim.surface they float at
+truth and the dive back took longer than the mission deadline. With vehicle_sim.physics.surface they float at
 their floating depth (0.095 m and 0.091 m) however long the wait, and the missions start from there.
 The multicopter controllers (quad_pid, stsmc) fly a MAVSDK mission in test_quad_missions.py.
 """
@@ -31,7 +31,7 @@ import numpy as np
 import pytest
 
 from autopilot.control.registry import available_controllers
-from hil.stack import Stack, StackConfig
+from hil.run.stack import Stack, StackConfig
 from tests.integration.clients import first_helper, mavsdk_autopilot, ned_mission_items
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]

@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from bridge.geo import DEFAULT_ORIGIN
-from hil.stack import Stack, StackConfig
+from common.geo import DEFAULT_ORIGIN
+from hil.run.stack import Stack, StackConfig
 from tests.integration._probes import ProbeGcs, read_stats
 from tests.integration.test_fuzz import fuzz_seed
 
@@ -51,7 +51,7 @@ while True:
 MISSION_WRITER = """
 import sys
 from autopilot.gcs.mission_store import MissionStore
-from autopilot.mission_items import MissionItem
+from autopilot.guidance.mission_items import MissionItem
 store = MissionStore(sys.argv[1])
 items = store.load()
 g = int(-items[0].z) if items else 0
@@ -147,7 +147,7 @@ def test_tlog_writer_loses_at_most_a_second(tmp_path, reliability):
     script = """
 import sys, time
 from pymavlink.dialects.v20 import ardupilotmega as M
-from hil.tlog import TlogWriter
+from hil.analysis.tlog import TlogWriter
 w = TlogWriter(sys.argv[1])
 print("READY", flush=True)
 k = 0
@@ -179,7 +179,7 @@ while True:
     assert lost_s <= 1.0, f"the tlog lost {lost_s:.2f} s"
     reliability.record(
         "Nothing lost",
-        "kill -9 of a process writing a .tlog (hil.tlog.TlogWriter, a record every ~5 ms)",
+        "kill -9 of a process writing a .tlog (hil.analysis.tlog.TlogWriter, a record every ~5 ms)",
         "the file reads back with pymavlink up to at most 1 s before the kill",
         f"{n} records in order, the last one {lost_s * 1e3:.0f} ms before the kill",
     )
@@ -224,7 +224,7 @@ class RawCommandWatch(threading.Thread):
 
     def __init__(self, bus: str) -> None:
         super().__init__(daemon=True)
-        from bridge.dronecan_io import RAW_COMMAND, DroneCanPort
+        from bridge.dronecan.port import RAW_COMMAND, DroneCanPort
 
         self.port = DroneCanPort(bus, node_id=None, name="test.watch")
         self.seen: list[tuple[float, int, list[float]]] = []

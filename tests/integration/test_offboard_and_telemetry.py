@@ -21,7 +21,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.gcs.personality import PX4_AUTO_SUB, PX4_MAIN, px4_custom_mode
-from hil.stack import Stack, StackConfig
+from hil.run.stack import Stack, StackConfig
 from tests.integration.clients import StatusTexts
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]

@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-from bridge.geo import DEFAULT_ORIGIN
+from common.geo import DEFAULT_ORIGIN
 from tests.integration.clients import (
     PymavlinkGcs,
     first_helper,

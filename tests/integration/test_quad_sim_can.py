@@ -13,8 +13,8 @@ import time
 import numpy as np
 import pytest
 
-from bridge.dronecan_io import DroneCanPort, EscStatusListener, RawCommandPublisher
-from vehicle_sim.gripper_node import ACTUATOR_STATUS, ARRAY_COMMAND, COMMAND_TYPE_UNITLESS
+from bridge.dronecan.port import DroneCanPort, EscStatusListener, RawCommandPublisher
+from vehicle_sim.faces.gripper_node import ACTUATOR_STATUS, ARRAY_COMMAND, COMMAND_TYPE_UNITLESS
 from vehicle_sim.truth_log import load_truth_log
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]

@@ -1,5 +1,7 @@
-"""bridge.relay between real processes: a pymavlink GCS talks to the GCS stand-in (autopilot.gcs.standin)
-through `python -m bridge.relay` with loss, delay, jitter, reordering and duplicates, unsigned and signed.
+"""hil.devtools.relay between real processes: a pymavlink GCS talks to the GCS stand-in
+(autopilot.gcs.standin)
+through `python -m hil.devtools.relay` with loss, delay, jitter, reordering and duplicates, unsigned and
+signed.
 A GCS that retries (as every real one does) still reads every parameter and gets its command through."""
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ def start(spawn, free_udp_ports, tmp_path, key: bool):
     spawn(*args, name="standin").wait_for("GCS face ready", timeout=20)
     relay = spawn(
         "-m",
-        "bridge.relay",
+        "hil.devtools.relay",
         "--listen",
         str(rport),
         "--to",
@@ -106,8 +108,8 @@ def test_gcs_through_lossy_relay(spawn, free_udp_ports, tmp_path, key):
 def test_hil_link_through_stalling_tcp_relay(tmp_path, free_tcp_port, free_udp_ports, mcast_bus):
     """The lockstep HIL link through a TCP relay that delays every byte 2 ms and stalls 0.2 s every
     second: both processes ride the stalls out (no disconnect) and the vehicle keeps reporting."""
-    from bridge.relay import TcpRelay
-    from hil.stack import Stack, StackConfig
+    from hil.devtools.relay import TcpRelay
+    from hil.run.stack import Stack, StackConfig
 
     gcs_port = free_udp_ports(1)[0]
     relay = TcpRelay(0, ("127.0.0.1", free_tcp_port), delay=0.002, stall_every=1.0, stall=0.2).start()

@@ -1,4 +1,5 @@
-"""Issue 4: a scenario through the HIL path (hil.scenario_sim + the autopilot process, lockstep, MAVLink HIL
+"""Issue 4: a scenario through the HIL path (hil.run.scenario_sim + the autopilot process, lockstep, MAVLink
+HIL
 link + mcast: CAN, the runner as the GCS over MAVLink) gives the same metrics as the in-process path, and
 its run folder holds a real GCS-side telemetry log."""
 
@@ -10,9 +11,9 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from hil.metrics import compute_metrics
-from hil.runner import run_hil, run_inprocess
-from hil.scenario import parse_scenario
+from hil.analysis.metrics import compute_metrics
+from hil.run.inprocess import run_hil, run_inprocess
+from hil.scenarios.model import parse_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 

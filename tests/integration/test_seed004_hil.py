@@ -1,9 +1,9 @@
-"""The seed-004 delivery through the real stack (hil.seed004_hil): vehicle_sim quad-x and the autopilot
+"""The seed-004 delivery through the real stack (hil.papers.seed004_hil): vehicle_sim quad-x and the autopilot
 (stsmc) in lockstep, mcast CAN, a pymavlink GCS uploading the checkpoints as a mission with three DO_GRIPPER
 items, calm air or the paper's wind from the mission start.
 
 Asserted (issue 6's acceptance, through the stack): the mass estimate sts_mhat is within 5 % of the truth
-mass within 2 s after each release and stays there until the next one (hil.seed004_hil.mass_metrics
+mass within 2 s after each release and stays there until the next one (hil.papers.seed004_hil.mass_metrics
 convergence < 2 s), in calm air and in the paper's wind with the disturbance observer (STS_DIST = 1); in calm
 air the adaptive controller's truth altitude RMSE is below half the non-adaptive one's (STS_ADAPT = 0 with
 the take-off mass 9.46 kg, STS_DIST = 0: the paper's Fig. 3 red curve). Measured 18:50-19:00 UTC (load 1-2):
@@ -18,7 +18,7 @@ import json
 import numpy as np
 import pytest
 
-from hil.seed004_hil import run_hil_delivery
+from hil.papers.seed004_hil import run_hil_delivery
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
@@ -95,9 +95,10 @@ def test_seed004_paper_wind_mass_within_5_percent_in_2_s(tmp_path, free_tcp_port
 
 
 def test_mass_metrics_on_a_known_record():
-    """Convergence and error windows of hil.seed004_hil.mass_metrics on a hand-made record: truth steps at
+    """Convergence and error windows of hil.papers.seed004_hil.mass_metrics on a hand-made record: truth
+    steps at
     1 s and 3 s; the estimate reaches 5 % of the first step 0.5 s late and never reaches the second."""
-    from hil.seed004_hil import mass_metrics, release_times
+    from hil.papers.seed004_hil import mass_metrics, release_times
 
     t = np.arange(0.0, 6.0, 0.01)
     truth = np.where(t < 1.0, 10.0, np.where(t < 3.0, 8.0, 4.0))
@@ -113,8 +114,8 @@ def test_mass_metrics_on_a_known_record():
 def test_delivery_mission_items_and_calm_before_the_wind():
     """CP0..CP4 as five waypoints (y flips to east) with a DO_GRIPPER release after CP1, CP2 and CP3; the
     paper's wind is calm before its t0_s (its e^(-0.5 t) term would blow up at negative times)."""
-    from hil.seed004_hil import MAV_CMD_DO_GRIPPER, MAV_CMD_NAV_WAYPOINT, delivery_mission
-    from vehicle_sim.wind_config import PaperWind
+    from hil.papers.seed004_hil import MAV_CMD_DO_GRIPPER, MAV_CMD_NAV_WAYPOINT, delivery_mission
+    from vehicle_sim.physics.wind import PaperWind
 
     items = delivery_mission([(0, 0, 5), (1, 0, 5), (1, 1, 5), (0, 1, 5), (0, 0, 5)])
     cmds = [it.command for it in items[1:]]

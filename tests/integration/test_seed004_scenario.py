@@ -9,14 +9,14 @@ import json
 
 import pytest
 
-from hil.scenario import ScenarioError, available_scenarios, load_scenario
-from hil.seed004_scenario import is_delivery_scenario, load_delivery, parse_delivery
+from hil.scenarios.delivery import is_delivery_scenario, load_delivery, parse_delivery
+from hil.scenarios.model import ScenarioError, available_scenarios, load_scenario
 
 pytestmark = [pytest.mark.integration]
 
 
 def test_seed004_delivery_scenario_run(tmp_path, capsys):
-    from hil.scenario_cli import main
+    from hil.commands.scenario import main
 
     out = tmp_path / "run"
     assert main(["run", "seed004-delivery", "--out", str(out), "--no-progress"]) == 0

@@ -1,4 +1,4 @@
-"""Issue 9, MAVLink 2 signing on the real autopilot (hil.stack.Stack: vehicle_sim + autopilot processes on
+"""Issue 9, MAVLink 2 signing on the real autopilot (hil.run.stack.Stack: vehicle_sim + autopilot processes on
 free loopback ports and a private mcast bus): a pymavlink GCS (signed, unsigned, wrong key, replay),
 MAVProxy's signing module (`signing setup` over an unsigned link, `signing key` against a key file), and
 MAVSDK 4.x without a key (sees telemetry, refused on writes)."""
@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from hil.stack import Stack, StackConfig
+from hil.run.stack import Stack, StackConfig
 from tests.integration.clients import MavProxy, PymavlinkGcs, first_helper, mavsdk_autopilot
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]

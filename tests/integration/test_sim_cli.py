@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from bridge import lockstep as ls
+from bridge.mavlink import lockstep as ls
 from tests.integration.test_hil_link import Client, lockstep_client, start_sim
 from vehicle_sim.truth_log import load_truth_log
 
@@ -109,7 +109,7 @@ def test_sigint_exits_cleanly(spawn, free_tcp_port):
 @pytest.mark.can
 def test_lockstep_over_can_with_can_sent_flag(spawn, free_tcp_port, mcast_bus, tmp_path):
     """The autopilot side publishes one RawCommand per step, then answers with LOCKSTEP|CAN_SENT."""
-    from bridge.dronecan_io import EscStatusListener, RawCommandPublisher
+    from bridge.dronecan.port import EscStatusListener, RawCommandPublisher
 
     log = tmp_path / "truth.npz"
     p = spawn(
@@ -131,7 +131,7 @@ def test_lockstep_over_can_with_can_sent_flag(spawn, free_tcp_port, mcast_bus, t
         name="vehicle-sim",
     )
     p.wait_for("READY", timeout=30)
-    from vehicle_sim.vehicle import load_vehicle
+    from vehicles.model import load_vehicle
 
     for t in load_vehicle("bluerov2-heavy").thrusters:  # every ESC node id is announced
         assert f"esc{t.esc_index}/node{t.node_id}" in p.output()

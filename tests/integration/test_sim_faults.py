@@ -21,13 +21,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from bridge import lockstep as ls
-from bridge.dronecan_io import ESC_STATUS, NODE_STATUS, DroneCanPort, RawCommandPublisher
-from bridge.mavlink import MavCodec, mavlink2
-from hil.fault_cli import send_fault
+from bridge.dronecan.port import ESC_STATUS, NODE_STATUS, DroneCanPort, RawCommandPublisher
+from bridge.mavlink import lockstep as ls
+from bridge.mavlink.link import MavCodec, mavlink2
+from hil.commands.fault import send_fault
 from tests.integration._hil_procs import HIL
-from vehicle_sim.faults import TARGET_BITS
-from vehicle_sim.hil_server import BARO_BITS, IMU_BITS
+from vehicle_sim.faces.px4_hil import BARO_BITS, IMU_BITS
+from vehicle_sim.faults.board import TARGET_BITS
 
 pytestmark = [pytest.mark.integration, pytest.mark.can, pytest.mark.reliability]
 

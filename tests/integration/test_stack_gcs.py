@@ -1,4 +1,5 @@
-"""Issue 3 acceptance of the GCS face on the WHOLE stack: vehicle_sim + the real autopilot (hil.stack.Stack on
+"""Issue 3 acceptance of the GCS face on the WHOLE stack: vehicle_sim + the real autopilot
+(hil.run.stack.Stack on
 free ports and a private mcast bus), driven by MAVProxy (subprocess, stdin) and a raw pymavlink GCS.
 
 What is judged on the physics (the simulator's truth log): depth hold after `mode ALT_HOLD`, missions flown
@@ -20,8 +21,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.gcs.esc_messages import decode_esc_status
-from bridge.geo import DEFAULT_ORIGIN
-from hil.stack import Stack, StackConfig
+from common.geo import DEFAULT_ORIGIN
+from hil.run.stack import Stack, StackConfig
 from tests.integration.clients import MavProxy, PymavlinkGcs, StatusTexts
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]

@@ -15,8 +15,8 @@ import math
 import numpy as np
 import pytest
 
-from bridge.geo import DEFAULT_ORIGIN
-from hil.stack import Stack, StackConfig
+from common.geo import DEFAULT_ORIGIN
+from hil.run.stack import Stack, StackConfig
 from tests.integration.clients import first_helper, mavsdk_autopilot
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]

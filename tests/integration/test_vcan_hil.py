@@ -1,6 +1,6 @@
 """A short HIL run with the thrusters on a real SocketCAN vcan0 (issue 7).
 
-vehicle_sim and the autopilot run as two processes (the argv of hil.stack.StackConfig, started together
+vehicle_sim and the autopilot run as two processes (the argv of hil.run.stack.StackConfig, started together
 because each takes a minute to import in the VM), in lockstep so the slow Python of the vcan VM cannot
 break the control loop; the simulator takes its thrust from CAN only (--actuators can). A pymavlink GCS
 uploads a one-waypoint mission straight down to DEPTH_M below the start, arms and starts it, and waits for
@@ -35,9 +35,9 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from bridge.can import socketcan_available
-from bridge.geo import DEFAULT_ORIGIN
-from hil.process import ManagedProcess
-from hil.stack import Stack, StackConfig
+from common.geo import DEFAULT_ORIGIN
+from hil.run.process import ManagedProcess
+from hil.run.stack import Stack, StackConfig
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 

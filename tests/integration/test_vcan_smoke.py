@@ -21,7 +21,8 @@ pytestmark = [
     pytest.mark.vcan,
     pytest.mark.skipif(
         not Path(f"/sys/class/net/{IFACE}").exists() and not os.environ.get("HIL_VCAN_VM"),
-        reason=f"no {IFACE} here: run inside the VM with `python -m hil.vcan_vm -- python -m pytest -m vcan`",
+        reason=f"no {IFACE} here: run inside the VM with "
+        "`python -m hil.devtools.vcan_vm -- python -m pytest -m vcan`",
     ),
 ]
 

@@ -1,4 +1,4 @@
-"""Integration tests of the vcan VM tool (hil.vcan_vm): real QEMU boots, real 9p shares, real vcan0.
+"""Integration tests of the vcan VM tool (hil.devtools.vcan_vm): real QEMU boots, real 9p shares, real vcan0.
 
 Skips (saying what to install) where QEMU or a static busybox is missing. The first run on a machine
 fetches the kernel into the cache (~10 s to 1.5 min, once); each boot then takes ~3-5 s plus the command.
@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from hil import vcan_vm
-from hil import vcan_vm_image as img
+from hil.devtools import vcan_vm
+from hil.devtools import vcan_vm_image as img
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -50,7 +50,7 @@ def test_cli_runs_the_command_with_vcan0_up_and_returns_its_exit_code(image, tmp
         "exit 7\n"
     )
     try:
-        argv = [sys.executable, "-m", "hil.vcan_vm", "--out", str(tmp_path), "--", "sh", str(check)]
+        argv = [sys.executable, "-m", "hil.devtools.vcan_vm", "--out", str(tmp_path), "--", "sh", str(check)]
         r = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, timeout=120, check=False)
     finally:
         probe.unlink(missing_ok=True)

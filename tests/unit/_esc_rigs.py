@@ -8,8 +8,8 @@ import random
 from dataclasses import dataclass
 
 from bridge.can import open_bus
-from bridge.dronecan_io import RawCommandPublisher
-from vehicle_sim.esc_nodes import EscBank
+from bridge.dronecan.port import RawCommandPublisher
+from vehicle_sim.faces.esc_nodes import EscBank
 
 #: (thruster index, node id, name) of the bank's ESCs
 ESCS = [(0, 10, "e0"), (1, 11, "e1"), (3, 13, "e3")]

@@ -8,9 +8,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from autopilot.allocation import ThrustAllocator
-from vehicle_sim.thrust_curves import LinearCurve
-from vehicle_sim.vehicle import load_vehicle
+from autopilot.allocation.thrusters import ThrustAllocator
+from vehicles.model import load_vehicle
+from vehicles.thrust_curves import LinearCurve
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +107,7 @@ def test_bad_tau_is_a_clear_error_and_state_kept(rov, bad):
 
 def test_tabulated_inverse_is_accurate():
     """The allocator's tabulated inverse against each curve's force(): force error < 0.01 N."""
-    from vehicle_sim.thrust_curves import PropellerCurve, T200Curve, TanhCurve
+    from vehicles.thrust_curves import PropellerCurve, T200Curve, TanhCurve
 
     for curve in (T200Curve(), PropellerCurve(k1=0.01, k2=0.001, n_max=50.0), TanhCurve(u_max=5.0)):
         veh = SimpleNamespace(

@@ -9,7 +9,7 @@ import pytest
 from autopilot.control.ansf import ANSFController, restoring_regressor
 from autopilot.control.base import Reference
 from autopilot.control.registry import make_controller
-from vehicle_sim.vehicle import load_vehicle
+from vehicles.model import load_vehicle
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +76,7 @@ def test_more_dofs_and_bad_input(rov):
 
 def test_guard_is_announced_once():
     """ANSF_PMAX guard: an estimate driven into it is held there, with one warning (drained)."""
-    from vehicle_sim.vehicle import load_vehicle
+    from vehicles.model import load_vehicle
 
     c = ANSFController(load_vehicle("ac-rov"))
     c.set_param("ANSF_PMAX", 1.5)

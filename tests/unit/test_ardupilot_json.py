@@ -9,7 +9,7 @@ import struct
 import numpy as np
 import pytest
 
-from vehicle_sim.ardupilot_json import (
+from vehicle_sim.faces.ardupilot_json import (
     MAGIC_16,
     MAGIC_32,
     FrameTracker,
@@ -25,7 +25,7 @@ from vehicle_sim.ardupilot_json import (
     euler_zyx,
 )
 from vehicle_sim.json_sim import CommandMux, PlantPhysics, auto_physics_rate, parse_motors
-from vehicle_sim.vehicle import load_vehicle
+from vehicles.model import load_vehicle
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +85,7 @@ def test_state_is_newline_framed_json_with_the_mandatory_fields():
 
 
 def test_attitude_matches_the_plant_euler_angles():
-    from vehicle_sim.dynamics import euler_from_quat, quat_from_euler
+    from vehicle_sim.physics.dynamics import euler_from_quat, quat_from_euler
 
     for ang in ([0.1, -0.4, 2.5], [-3.0, 1.2, -0.2], [0.0, 0.0, -3.1]):
         q = quat_from_euler(*ang)

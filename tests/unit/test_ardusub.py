@@ -1,4 +1,5 @@
-"""hil.ardusub / hil.ardusub_fly / hil.ardusub_compare pure parts, and json_sim's frame-time accounting
+"""hil.run.ardusub / hil.run.ardusub_fly / hil.papers.ardusub_compare pure parts, and json_sim's frame-time
+accounting
 (what a real ArduSub SITL revealed: its frame rate follows 1 / our timestamp step)."""
 
 from __future__ import annotations
@@ -9,7 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil.ardusub import (
+from hil.papers.ardusub_compare import finish_time, mission_figures
+from hil.run.ardusub import (
     ArduSubConfig,
     ArduSubError,
     ardupilot_defaults,
@@ -17,11 +19,10 @@ from hil.ardusub import (
     netns_argv,
     param_lines,
 )
-from hil.ardusub_compare import finish_time, mission_figures
-from hil.ardusub_fly import M_PER_1E7_DEG, ned_to_global
-from vehicle_sim.ardupilot_json import PwmMapping
+from hil.run.ardusub_fly import M_PER_1E7_DEG, ned_to_global
+from vehicle_sim.faces.ardupilot_json import PwmMapping
 from vehicle_sim.json_sim import PlantPhysics
-from vehicle_sim.vehicle import load_vehicle
+from vehicles.model import load_vehicle
 
 
 def _params(text: str) -> dict[str, float]:
@@ -125,7 +126,7 @@ def test_timestamp_follows_the_asked_frame_time_not_the_substep_grid():
 
 
 def test_compare_table_has_a_column_per_figure():
-    from hil.ardusub_compare import table
+    from hil.papers.ardusub_compare import table
 
     row = {"who": "x", "waypoints_reached": 5, "rmse_m": 0.1, "worst_m": 0.2, "time_to_finish_s": None}
     lines = table([{**row, "thrust_n_s": 10.0}, {"who": "y", "skipped": "no"}]).splitlines()

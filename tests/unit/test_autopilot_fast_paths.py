@@ -1,5 +1,6 @@
 """The autopilot's lockstep fast paths give what the slow ones gave: the light HIL decoder
-(bridge.mavlink_fast split_lite, MavCodec.decode_lite) against split_fast and pymavlink, the memoised float16
+(bridge.mavlink.fast_codec split_lite, MavCodec.decode_lite) against split_fast and pymavlink, the memoised
+float16
 table of the esc.Status decoder, and DroneCanPort.poll(wire="none" / "once")."""
 
 from __future__ import annotations
@@ -12,7 +13,8 @@ from dronecan.driver.common import CANFrame
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.can import VirtualBus
-from bridge.dronecan_io import (
+from bridge.dronecan.esc_status_fast import _F16_FLOATS, _f16_float, float_from_f16
+from bridge.dronecan.port import (
     ESC_STATUS,
     MSG,
     NODE_STATUS,
@@ -22,9 +24,8 @@ from bridge.dronecan_io import (
     TransferDecoder,
     id_fields,
 )
-from bridge.esc_status_fast import _F16_FLOATS, _f16_float, float_from_f16
-from bridge.mavlink import MavCodec
-from bridge.mavlink_fast import FAST_TYPES, LiteMessage, split_fast, split_lite
+from bridge.mavlink.fast_codec import FAST_TYPES, LiteMessage, split_fast, split_lite
+from bridge.mavlink.link import MavCodec
 from tests.unit.test_mavlink_fast import _fields, _random_args, _stream
 
 TRUTH = frozenset({mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})

@@ -11,7 +11,7 @@ import pytest
 from autopilot.control.backstepping import TAU_SAT_SEED003, BacksteppingController, dob_step
 from autopilot.control.base import Reference
 from autopilot.control.registry import make_controller
-from vehicle_sim.vehicle import load_vehicle
+from vehicles.model import load_vehicle
 
 
 @pytest.fixture(scope="module")

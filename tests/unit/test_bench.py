@@ -7,7 +7,7 @@ import math
 import pytest
 
 from autopilot.timing import SensorPhaseLock, TickStats, percentiles_ms
-from hil.bench import (
+from hil.commands.bench import (
     Row,
     _names,
     fmt_value,

@@ -7,7 +7,7 @@ from autopilot.commander import Commander
 from autopilot.gcs.commands import CommandHandler
 from autopilot.gcs.personality import Mode, get_personality
 from autopilot.gcs.telemetry import StreamScheduler
-from autopilot.mission_items import MissionItem
+from autopilot.guidance.mission_items import MissionItem
 from tests.unit._gcs_wire import wire
 
 

@@ -1,4 +1,5 @@
-"""Short in-process closed loops of the seeds' controllers with vehicle_sim.dynamics.Plant (true state, or
+"""Short in-process closed loops of the seeds' controllers with vehicle_sim.physics.dynamics.Plant (true
+state, or
 with Gaussian measurement noise): dtac on seed-uuv (a payload pick-up), backstepping on auv-6dof (sine path
 with a constant disturbance), l1 and ansf on ac-rov (depth ramp 0 -> 0.8 m in 40 s and a buoyancy change)."""
 
@@ -9,15 +10,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from autopilot.allocation import ThrustAllocator
+from autopilot.allocation.thrusters import ThrustAllocator
 from autopilot.control.ansf import ANSFController
 from autopilot.control.backstepping import BacksteppingController
 from autopilot.control.base import Reference
 from autopilot.control.dtac import DTACController
 from autopilot.control.l1 import L1Controller
-from autopilot.kinematics import wrap_angle
-from vehicle_sim.dynamics import Plant
-from vehicle_sim.vehicle import load_vehicle
+from common.frames import wrap_angle
+from vehicle_sim.physics.dynamics import Plant
+from vehicles.model import load_vehicle
 
 
 def _run(ctl, veh, duration, ref_fn, eta0, events=(), noise=None, seed=0):
@@ -167,7 +168,8 @@ def test_l1_depth_and_buoyancy_change():
 
 def test_ansf_depth_converges_with_routh_stable_gains():
     """ac-rov, Table 1 initial values and gains except K_D = 2 (Table 1's K_D = 0.05 breaks K_D K_P > K_I, see
-    test_ansf.py). The run starts at z = 0, half out of the water (vehicle_sim.surface): the vehicle first
+    test_ansf.py). The run starts at z = 0, half out of the water (vehicle_sim.physics.surface): the vehicle
+    first
     drops to 0.3 m (W - B/2 = 14 N down, the thrusters give 2 N) and the adaptation recovers. Measured depth
     error at 20/40/60/80/100 s: -299, 101, -45, 2, 3 mm; max 7 mm after 80 s, 2.6 mm after 100 s (without the
     surface the vehicle flew 0.18 m out of the water first: 25, -36, 1, -1 mm; K_D = 0.5: a slow creep;

@@ -12,12 +12,12 @@ import pytest
 from autopilot.commander import Commander
 from autopilot.core import AutopilotCore, CoreConfig
 from autopilot.gcs.personality import Mode
-from autopilot.mission_items import MissionItem
-from bridge.geo import DEFAULT_ORIGIN
-from vehicle_sim.dynamics import Plant
-from vehicle_sim.sensors import SensorSuite
+from autopilot.guidance.mission_items import MissionItem
+from common.geo import DEFAULT_ORIGIN
+from vehicle_sim.physics.dynamics import Plant
+from vehicle_sim.sensors.suite import SensorSuite
 from vehicle_sim.simulator import SimulatorCore
-from vehicle_sim.vehicle import load_vehicle
+from vehicles.model import load_vehicle
 
 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 MAV_CMD_NAV_WAYPOINT = 16

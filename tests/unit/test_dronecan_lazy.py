@@ -8,8 +8,8 @@ import random
 import pytest
 
 from bridge.can import open_bus
-from bridge.dronecan_io import ESC_STATUS, DroneCanPort, EscStatusListener, PendingTransfer
-from vehicle_sim.esc_nodes import EscBank
+from bridge.dronecan.port import ESC_STATUS, DroneCanPort, EscStatusListener, PendingTransfer
+from vehicle_sim.faces.esc_nodes import EscBank
 
 ESCS = [(i, 10 + i, f"org.hilstack.esc{i}") for i in range(8)]
 
@@ -156,7 +156,7 @@ def test_pending_transfer_decodes_once():
     from dronecan import transport
     from dronecan.driver.common import CANFrame
 
-    from bridge.dronecan_io import MSG, TransferDecoder, dtid
+    from bridge.dronecan.port import MSG, TransferDecoder, dtid
 
     dec = TransferDecoder(wanted={(MSG, dtid(ESC_STATUS))})
     dec.lazy.add((MSG, dtid(ESC_STATUS)))
@@ -202,7 +202,7 @@ def test_poll_max_frames_reads_the_rest_at_the_next_poll(buses):
 
 
 def test_bank_read_takes_commands_and_publishes_nothing(buses):
-    from bridge.dronecan_io import RawCommandPublisher
+    from bridge.dronecan.port import RawCommandPublisher
 
     sim_bus, ap_bus = buses
     bank = EscBank(sim_bus, ESCS, status_rate_hz=20.0)

@@ -12,8 +12,8 @@ from autopilot.control.base import Reference
 from autopilot.control.dtac import CASE_KV, CASE_MLO, DTACController
 from autopilot.control.registry import make_controller
 from autopilot.control.regressors import dtac_regressors
-from autopilot.kinematics import jacobian, jacobian_inv
-from vehicle_sim.vehicle import load_vehicle
+from common.frames import jacobian, jacobian_inv
+from vehicles.model import load_vehicle
 
 
 @pytest.fixture(scope="module")

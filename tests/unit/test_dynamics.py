@@ -1,4 +1,5 @@
-"""Acceptance tests of the 6-DOF plant (vehicle_sim.dynamics). Linearised models are in each docstring."""
+"""Acceptance tests of the 6-DOF plant (vehicle_sim.physics.dynamics). Linearised models are in each
+docstring."""
 
 from __future__ import annotations
 
@@ -7,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from vehicle_sim.dynamics import Plant, euler_from_quat, quat_from_euler, quat_to_rot
-from vehicle_sim.thrust_curves import T200Curve
-from vehicle_sim.vehicle import load_vehicle, parse_vehicle
+from vehicle_sim.physics.dynamics import Plant, euler_from_quat, quat_from_euler, quat_to_rot
+from vehicles.model import load_vehicle, parse_vehicle
+from vehicles.thrust_curves import T200Curve
 
 
 def simple_vehicle(**over) -> dict:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vehicle_sim.environment import Current, MarkovBias
+from vehicle_sim.physics.environment import Current, MarkovBias
 
 A_N = [0.35, 0.47, 0.47, 0.05, 0.24, 0.24]  # seed 003 case 2
 

@@ -1,4 +1,5 @@
-"""vehicle_sim.esc_nodes.EscBank and bridge.dronecan_io on the in-process bus (sim time, deterministic)."""
+"""vehicle_sim.faces.esc_nodes.EscBank and bridge.dronecan.port on the in-process bus (sim time,
+deterministic)."""
 
 from __future__ import annotations
 
@@ -11,14 +12,14 @@ import pytest
 from dronecan import transport
 
 from bridge.can import open_bus
-from bridge.dronecan_io import (
+from bridge.dronecan.port import (
     EscStatusListener,
     NodeMonitor,
     RawCommandPublisher,
     from_raw_command,
     to_raw_command,
 )
-from vehicle_sim.esc_nodes import EscBank
+from vehicle_sim.faces.esc_nodes import EscBank
 
 NS = dronecan.uavcan.protocol.NodeStatus()
 ESCS = [(0, 10, "org.hilstack.esc0"), (1, 11, "org.hilstack.esc1"), (3, 13, "org.hilstack.esc3")]

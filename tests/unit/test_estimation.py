@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.estimation import G, NavigationEstimator
-from autopilot.kinematics import euler_to_quat, quat_to_rot, wrap_angle
+from autopilot.estimation.navigation import G, NavigationEstimator
+from common.frames import euler_to_quat, quat_to_rot, wrap_angle
 
-FIELD_NED = np.array([0.134, 0.008, 0.505])  # gauss, as vehicle_sim.sensors
+FIELD_NED = np.array([0.134, 0.008, 0.505])  # gauss, as vehicle_sim.sensors.suite
 DECL = math.atan2(FIELD_NED[1], FIELD_NED[0])
 
 
@@ -155,7 +155,7 @@ def test_health_follows_the_newest_sample():
 
 
 def test_gps_fix_sets_horizontal_position():
-    from bridge.geo import DEFAULT_ORIGIN
+    from common.geo import DEFAULT_ORIGIN
 
     est = NavigationEstimator()
     lat, lon, _ = DEFAULT_ORIGIN.to_geodetic(10.0, -4.0, 0.0)
@@ -168,14 +168,14 @@ def test_closed_loop_with_plant_and_sensors():
     """PID steering by the estimate (not truth) through a 3-leg mission, simulated sensors at their default
     rates (IMU 250 Hz, pressure 50 Hz, nav fix 10 Hz). Bounds (estimate - truth, after 5 s): position 0.15 m
     horizontal, 0.02 m depth; roll/pitch 0.01 rad, yaw 0.03 rad; velocity 0.06 m/s; rates 0.015 rad/s."""
-    from autopilot.allocation import ThrustAllocator
+    from autopilot.allocation.thrusters import ThrustAllocator
     from autopilot.control.pid import PIDController
-    from autopilot.guidance import MissionGuidance
-    from autopilot.mission_items import MissionItem
-    from bridge.geo import DEFAULT_ORIGIN
-    from vehicle_sim.dynamics import Plant
-    from vehicle_sim.sensors import SensorSuite, Truth
-    from vehicle_sim.vehicle import load_vehicle
+    from autopilot.guidance.mission import MissionGuidance
+    from autopilot.guidance.mission_items import MissionItem
+    from common.geo import DEFAULT_ORIGIN
+    from vehicle_sim.physics.dynamics import Plant
+    from vehicle_sim.sensors.suite import SensorSuite, Truth
+    from vehicles.model import load_vehicle
 
     veh = load_vehicle("bluerov2-heavy")
     plant = Plant(veh)

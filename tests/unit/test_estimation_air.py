@@ -1,4 +1,4 @@
-"""AirNavigationEstimator's output predictor (autopilot.estimation_air): the controller's position and
+"""AirNavigationEstimator's output predictor (autopilot.estimation.air): the controller's position and
 velocity follow the IMU without lag, while the Kalman filter's correction steps at each fix are spread over
 output_tau_* (issue 6: the 10 Hz velocity-fix steps spiked stsmc's differenced-velocity observer)."""
 
@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from autopilot.estimation_air import AirNavigationEstimator, isa_pressure_pa
-from bridge.geo import DEFAULT_ORIGIN
+from autopilot.estimation.air import AirNavigationEstimator, isa_pressure_pa
+from common.geo import DEFAULT_ORIGIN
 
 G = 9.80665
 H = 0.004  # 250 Hz IMU

@@ -1,4 +1,4 @@
-"""The compiled IMU step (autopilot.estimation_kernels.imu_step) against a plain numpy statement of the same
+"""The compiled IMU step (autopilot.estimation.kernels.imu_step) against a plain numpy statement of the same
 equations (Mahony attitude + bias, per-axis Kalman prediction)."""
 
 from __future__ import annotations
@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 
-from autopilot.estimation_kernels import imu_step
-from autopilot.kinematics import quat_mul, quat_to_rot
+from autopilot.estimation.kernels import imu_step
+from common.frames import quat_mul, quat_to_rot
 
 G = 9.80665
 

@@ -9,10 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.estimation import G, NavigationEstimator
-from autopilot.kinematics import euler_to_quat, quat_to_rot
+from autopilot.estimation.navigation import G, NavigationEstimator
+from common.frames import euler_to_quat, quat_to_rot
 
-FIELD_NED = np.array([0.134, 0.008, 0.505])  # gauss, as vehicle_sim.sensors
+FIELD_NED = np.array([0.134, 0.008, 0.505])  # gauss, as vehicle_sim.sensors.suite
 RHO = 997.0
 P_ATM = 101325.0
 STEP_PA = RHO * G * 0.002  # the MS5837 model's 2 mm output quantum

@@ -5,9 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vehicle_sim.dynamics import Plant
-from vehicle_sim.events import EventError, EventRunner, Kick, Trigger, event_from_dict, events_from_list
-from vehicle_sim.vehicle import load_vehicle
+from vehicle_sim.physics.dynamics import Plant
+from vehicle_sim.physics.events import (
+    EventError,
+    EventRunner,
+    Kick,
+    Trigger,
+    event_from_dict,
+    events_from_list,
+)
+from vehicles.model import load_vehicle
 
 PICKUP = {  # seed 000: 10 kgf sample at A' (point mass at (0.6, 0, 0.25) reproduces eq. 86)
     "type": "payload", "name": "sample at A'", "action": "pickup", "mass_kg": 10.0,

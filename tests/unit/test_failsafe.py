@@ -1,4 +1,5 @@
-"""FailsafeMonitor (autopilot.failsafe): every trigger's action, edge behaviour, recovery; the Commander's
+"""FailsafeMonitor (autopilot.failsafe.monitor): every trigger's action, edge behaviour, recovery; the
+Commander's
 failsafe mode changes and heartbeat state; re-allocation without a lost thruster; degraded control axes;
 the estimator coasting without an IMU."""
 
@@ -9,11 +10,11 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.allocation import ThrustAllocator
+from autopilot.allocation.thrusters import ThrustAllocator
 from autopilot.commander import MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY, Commander
 from autopilot.core import AutopilotCore
-from autopilot.estimation import NavigationEstimator
-from autopilot.failsafe import (
+from autopilot.estimation.navigation import NavigationEstimator
+from autopilot.failsafe.monitor import (
     AXES_FULL,
     AXES_HEAVE_ONLY,
     AXES_NO_XY,
@@ -32,7 +33,7 @@ from autopilot.failsafe import (
 )
 from autopilot.gcs.params import ParamError, ParamRegistry
 from autopilot.gcs.personality import Mode
-from vehicle_sim.vehicle import load_vehicle
+from vehicles.model import load_vehicle
 
 
 @pytest.fixture(scope="module")

@@ -24,7 +24,7 @@ def test_mcast_crc_equals_dronecan_crc16_on_random_bodies():
 # --------------------------------------------------------------------------------------------- PID law
 def _pid_numpy(c, t, eta, nu, ref):
     """The PID law in its numpy form (the controller's update() before autopilot.control.pid_kernel)."""
-    from autopilot.kinematics import cross3, jacobian_inv, restoring_forces, rot_nb, t_theta_inv, wrap_angle
+    from common.frames import cross3, jacobian_inv, restoring_forces, rot_nb, t_theta_inv, wrap_angle
 
     if c._in_hold(t):
         return c.tau.copy()
@@ -64,7 +64,7 @@ def _pid_numpy(c, t, eta, nu, ref):
 def test_compiled_pid_law_equals_numpy_form(vehicle):
     from autopilot.control.base import Reference
     from autopilot.control.pid import PIDController
-    from vehicle_sim.vehicle import load_vehicle
+    from vehicles.model import load_vehicle
 
     veh = load_vehicle(vehicle)
     fast, ref_c = PIDController(veh), PIDController(veh)
@@ -89,7 +89,7 @@ def test_compiled_pid_law_equals_numpy_form(vehicle):
 def test_compiled_pid_still_refuses_bad_input():
     from autopilot.control.base import Reference
     from autopilot.control.pid import PIDController
-    from vehicle_sim.vehicle import load_vehicle
+    from vehicles.model import load_vehicle
 
     c = PIDController(load_vehicle("bluerov2-heavy"))
     with pytest.raises(ValueError, match="non-finite"):
@@ -106,8 +106,8 @@ def test_compiled_pid_still_refuses_bad_input():
 # --------------------------------------------------------------------------------------------- allocation
 @pytest.mark.parametrize("vehicle", ["bluerov2-heavy", "ac-rov", "auv-6dof"])
 def test_compiled_allocation_equals_numpy_form(vehicle):
-    from autopilot.allocation import ThrustAllocator
-    from vehicle_sim.vehicle import load_vehicle
+    from autopilot.allocation.thrusters import ThrustAllocator
+    from vehicles.model import load_vehicle
 
     al = ThrustAllocator(load_vehicle(vehicle))
     rng = np.random.default_rng(5)
@@ -140,7 +140,7 @@ def test_raw_command_frames_byte_identical_to_dronecan():
     import dronecan
     from dronecan import transport
 
-    from bridge.raw_command_fast import raw_command_frames
+    from bridge.dronecan.raw_command_fast import raw_command_frames
 
     rng = random.Random(11)
     cases = [[], [0], [8191], [-8192], [-1, 1], [8191] * 20, [-8192] * 20]
@@ -165,7 +165,7 @@ def test_raw_command_publisher_frames_equal_dronecan_node_broadcast():
     import os
 
     from bridge.can import open_bus
-    from bridge.dronecan_io import RAW_COMMAND, DroneCanPort, RawCommandPublisher
+    from bridge.dronecan.port import RAW_COMMAND, DroneCanPort, RawCommandPublisher
 
     name = f"virtual:fast-{os.getpid()}-{random.random()}"
     bus_fast, bus_ref = open_bus(name + "a"), open_bus(name + "b")
@@ -193,7 +193,7 @@ def test_fast_broadcast_of_esc_status_and_node_status_equals_node_broadcast():
     import dronecan
 
     from bridge.can import open_bus
-    from bridge.raw_command_fast import broadcast
+    from bridge.dronecan.raw_command_fast import broadcast
 
     name = f"virtual:bc-{os.getpid()}-{random.random()}"
     buses = open_bus(name + "a"), open_bus(name + "b")
@@ -221,7 +221,7 @@ def test_raw_command_fast_decoder_agrees_with_dronecan_on_good_and_bad_transfers
     import dronecan
     from dronecan import transport
 
-    from bridge.raw_command_fast import decode_raw_command_frames
+    from bridge.dronecan.raw_command_fast import decode_raw_command_frames
 
     rng = random.Random(9)
     cases = [[rng.randint(-8192, 8191) for _ in range(rng.randint(0, 20))] for _ in range(200)]
@@ -258,8 +258,8 @@ def test_raw_command_fast_decoder_agrees_with_dronecan_on_good_and_bad_transfers
 
 # ----------------------------------------------------------------------------------------- sensors, estimator
 def test_compiled_estimate_equals_numpy_form():
-    from autopilot.estimation import NavigationEstimator
-    from autopilot.kinematics import quat_to_euler, quat_to_rot
+    from autopilot.estimation.navigation import NavigationEstimator
+    from common.frames import quat_to_euler, quat_to_rot
 
     est = NavigationEstimator()
     rng = np.random.default_rng(8)
@@ -276,7 +276,7 @@ def test_compiled_estimate_equals_numpy_form():
 
 
 def test_compiled_imu_arithmetic_equals_numpy_form():
-    from vehicle_sim.sensors import Imu, ImuSpec, Truth, quat_from_euler
+    from vehicle_sim.sensors.suite import Imu, ImuSpec, Truth, quat_from_euler
 
     spec = ImuSpec(accel_bias_rw=4e-4, gyro_bias_rw=4e-5, mag_bias_rw=1e-4, accel_bias0_std=0.01)
     fast = Imu(spec, np.random.default_rng(1))
@@ -334,7 +334,7 @@ def test_float16_conversions_bit_identical_to_dronecan():
 
     from dronecan import transport
 
-    from bridge.esc_status_fast import f16_from_float, float_from_f16
+    from bridge.dronecan.esc_status_fast import f16_from_float, float_from_f16
 
     for h in range(1 << 16):  # every float16 pattern back to a float (NaN payloads included)
         a, b = transport.f32_from_f16(h), float_from_f16(h)
@@ -353,7 +353,7 @@ def test_float16_conversions_bit_identical_to_dronecan():
 def test_esc_status_and_node_status_payloads_byte_identical_to_dronecan():
     import dronecan
 
-    from bridge.esc_status_fast import esc_status_payload, node_status_payload
+    from bridge.dronecan.esc_status_fast import esc_status_payload, node_status_payload
 
     rng = random.Random(13)
     ints = [0, 1, 5, 31, 32, 127, 128, 131071, 131072, -131072, -131073, 2**32 - 1, 2**32, -1, -(2**40)]
@@ -394,8 +394,8 @@ def test_esc_bank_status_frames_equal_dronecan_node_broadcast():
     import dronecan
 
     from bridge.can import open_bus
-    from bridge.dronecan_io import fill_node_status
-    from vehicle_sim.esc_nodes import EscBank
+    from bridge.dronecan.port import fill_node_status
+    from vehicle_sim.faces.esc_nodes import EscBank
 
     name = f"virtual:escfast-{os.getpid()}-{random.random()}"
     bus_bank, bus_ref = open_bus(name + "a"), open_bus(name + "b")
@@ -439,7 +439,7 @@ def test_broadcast_payload_leaves_can_fd_nodes_to_dronecan():
     import dronecan
 
     from bridge.can import open_bus
-    from bridge.esc_status_fast import ESC_STATUS_CRC, ESC_STATUS_DTID, broadcast_payload
+    from bridge.dronecan.esc_status_fast import ESC_STATUS_CRC, ESC_STATUS_DTID, broadcast_payload
 
     bus = open_bus(f"virtual:fd-{os.getpid()}-{random.random()}")
     node = dronecan.node.Node(bus.driver(), node_id=30)
@@ -456,7 +456,7 @@ def test_esc_status_fast_decoder_agrees_with_dronecan_on_good_and_bad_transfers(
     import dronecan
     from dronecan import transport
 
-    from bridge.esc_status_fast import decode_esc_status_frames
+    from bridge.dronecan.esc_status_fast import decode_esc_status_frames
 
     rng = random.Random(14)
     fields = ("error_count", "voltage", "current", "temperature", "rpm", "power_rating_pct", "esc_index")
@@ -509,8 +509,8 @@ def test_esc_status_listener_with_fast_decoder_stores_dronecan_values():
     import os
 
     from bridge.can import open_bus
-    from bridge.dronecan_io import DroneCanPort, EscStatusListener
-    from vehicle_sim.esc_nodes import EscBank
+    from bridge.dronecan.port import DroneCanPort, EscStatusListener
+    from vehicle_sim.faces.esc_nodes import EscBank
 
     name = f"virtual:escl-{os.getpid()}-{random.random()}"
     bus_a, bus_b = open_bus(name), open_bus(name)
@@ -539,8 +539,8 @@ def test_imu_input_checks_in_one_compiled_call_agree_with_the_step_by_step_check
     the one-by-one checks do, with the same error, and leaves the same state."""
     import math
 
-    import autopilot.estimation as est_mod
-    from autopilot.estimation import IMU_ACCEL_MAX, IMU_GYRO_MAX, NavigationEstimator
+    import autopilot.estimation.navigation as est_mod
+    from autopilot.estimation.navigation import IMU_ACCEL_MAX, IMU_GYRO_MAX, NavigationEstimator
 
     rng = np.random.default_rng(15)
     good = [0.0, 0.3, -9.8]

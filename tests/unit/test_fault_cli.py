@@ -10,12 +10,12 @@ import threading
 import pytest
 
 from hil.cli import UserError
-from hil.fault_cli import main as fault_main
-from hil.stack import StackConfig
-from hil.supervisor import StatusBoard
-from hil.up import add_stack_options, config_from_args, endpoints_text
-from vehicle_sim.fault_control import ControlPort
-from vehicle_sim.faults import FaultBoard
+from hil.commands.fault import main as fault_main
+from hil.commands.up import add_stack_options, config_from_args, endpoints_text
+from hil.run.stack import StackConfig
+from hil.run.supervisor import StatusBoard
+from vehicle_sim.faults.board import FaultBoard
+from vehicle_sim.faults.control_port import ControlPort
 
 
 @pytest.fixture

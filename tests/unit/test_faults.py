@@ -1,4 +1,4 @@
-"""vehicle_sim.faults (FaultBoard, spec parser), fault events, the control-port handler, the ESC bank's
+"""vehicle_sim.faults.board (FaultBoard, spec parser), fault events, the control-port handler, the ESC bank's
 faults, the LEAK message and the truth log's fault records. Sim time only: deterministic."""
 
 from __future__ import annotations
@@ -14,12 +14,11 @@ import numpy as np
 import pytest
 
 from bridge.can import open_bus
-from bridge.dronecan_io import EscStatusListener, NodeMonitor, RawCommandPublisher
-from bridge.mavlink import MavCodec
-from vehicle_sim.esc_nodes import EscBank
-from vehicle_sim.events import EventError, EventRunner, FaultEvent, event_from_dict
-from vehicle_sim.fault_control import ControlPort, handle_request
-from vehicle_sim.faults import (
+from bridge.dronecan.port import EscStatusListener, NodeMonitor, RawCommandPublisher
+from bridge.mavlink.link import MavCodec
+from vehicle_sim.faces.esc_nodes import EscBank
+from vehicle_sim.faces.px4_hil import BARO_BITS, IMU_BITS, MAG_BITS, hil_sensor_msg, leak_msg
+from vehicle_sim.faults.board import (
     SPIKE_PROBABILITY,
     TARGET_BITS,
     FaultBoard,
@@ -27,8 +26,9 @@ from vehicle_sim.faults import (
     FaultSpecError,
     parse_fault_spec,
 )
-from vehicle_sim.hil_server import BARO_BITS, IMU_BITS, MAG_BITS, hil_sensor_msg, leak_msg
-from vehicle_sim.sensors import PressureSpec, SensorSuite, Truth
+from vehicle_sim.faults.control_port import ControlPort, handle_request
+from vehicle_sim.physics.events import EventError, EventRunner, FaultEvent, event_from_dict
+from vehicle_sim.sensors.suite import PressureSpec, SensorSuite, Truth
 from vehicle_sim.truth_log import TruthLog, load_truth_log
 
 NS = dronecan.uavcan.protocol.NodeStatus()

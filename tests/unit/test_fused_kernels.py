@@ -24,9 +24,9 @@ def _same(a, b) -> bool:
 def test_interp_increasing_is_numpys_interp_bit_for_bit():
     from numba import njit
 
-    from autopilot.allocation import ThrustAllocator
-    from autopilot.allocation_kernels import interp_increasing
-    from vehicle_sim.vehicle import load_vehicle
+    from autopilot.allocation.kernels import interp_increasing
+    from autopilot.allocation.thrusters import ThrustAllocator
+    from vehicles.model import load_vehicle
 
     @njit
     def numba_interp(x, xp, fp):
@@ -54,8 +54,8 @@ def test_interp_increasing_is_numpys_interp_bit_for_bit():
 
 @pytest.mark.parametrize("vehicle", ["bluerov2-heavy", "ac-rov"])
 def test_masked_allocation_equals_the_two_steps_on_tau_times_axes(vehicle):
-    from autopilot.allocation import ThrustAllocator
-    from vehicle_sim.vehicle import load_vehicle
+    from autopilot.allocation.thrusters import ThrustAllocator
+    from vehicles.model import load_vehicle
 
     a = ThrustAllocator(load_vehicle(vehicle))
     rng = np.random.default_rng(1)
@@ -74,8 +74,8 @@ def test_masked_allocation_equals_the_two_steps_on_tau_times_axes(vehicle):
 
 
 def test_allocation_still_refuses_bad_tau():
-    from autopilot.allocation import ThrustAllocator
-    from vehicle_sim.vehicle import load_vehicle
+    from autopilot.allocation.thrusters import ThrustAllocator
+    from vehicles.model import load_vehicle
 
     a = ThrustAllocator(load_vehicle("bluerov2-heavy"))
     with pytest.raises(ValueError, match="tau is not finite"):
@@ -88,9 +88,10 @@ def test_allocation_still_refuses_bad_tau():
 
 # --------------------------------------------------------------------------------------------- guidance
 def _python_leg(leg, t: float):
-    """The leg profile of autopilot.guidance's docstring in Python (what _Leg.evaluate computed before it was
+    """The leg profile of autopilot.guidance.mission's docstring in Python (what _Leg.evaluate computed
+    before it was
     compiled): (eta_r, eta_r_dot, eta_r_ddot as float lists, done)."""
-    from autopilot.guidance import _wrap
+    from autopilot.guidance.mission import _wrap
 
     def ramp(tt):
         ta = leg.t_acc
@@ -136,7 +137,7 @@ def _python_leg(leg, t: float):
 
 
 def test_compiled_leg_reference_equals_the_python_profile_bit_for_bit():
-    from autopilot.guidance import _Leg
+    from autopilot.guidance.mission import _Leg
 
     rng = np.random.default_rng(7)
     for k in range(150):
@@ -170,7 +171,7 @@ def _state(est):
 
 def test_update_imu_fast_path_equals_the_general_path():
     """Arrays (the fused compiled call) and lists (the general path, fresh copies) give the same state."""
-    from autopilot.estimation import NavigationEstimator
+    from autopilot.estimation.navigation import NavigationEstimator
 
     fast, slow = NavigationEstimator(k_mag=0.3), NavigationEstimator(k_mag=0.3)
     for t, acc, gyr, mag in _imu_stream(600):
@@ -186,7 +187,7 @@ def test_update_imu_fast_path_equals_the_general_path():
 
 
 def test_refused_imu_sample_changes_nothing_and_names_the_problem():
-    from autopilot.estimation import NavigationEstimator
+    from autopilot.estimation.navigation import NavigationEstimator
 
     est = NavigationEstimator()
     for t, acc, gyr, mag in _imu_stream(50):
@@ -209,7 +210,7 @@ def test_refused_imu_sample_changes_nothing_and_names_the_problem():
 def test_gains_set_after_construction_reach_the_compiled_step():
     """k_p .. declination live in the packed array of the compiled step: a GCS change (app.py sets
     declination) acts on the next sample as a constructor argument would."""
-    from autopilot.estimation import NavigationEstimator
+    from autopilot.estimation.navigation import NavigationEstimator
 
     changed, built = NavigationEstimator(), NavigationEstimator(k_p=0.9, k_mag=0.5, mag_declination_rad=0.2)
     changed.k_p, changed.k_mag, changed.declination = 0.9, 0.5, 0.2
@@ -222,7 +223,7 @@ def test_gains_set_after_construction_reach_the_compiled_step():
 
 
 def _fixed_estimators():
-    from autopilot.estimation import NavigationEstimator
+    from autopilot.estimation.navigation import NavigationEstimator
 
     ests = [NavigationEstimator(k_quat=0.5), NavigationEstimator(k_quat=0.5)]
     for e in ests:
@@ -273,7 +274,7 @@ def test_bad_navfix_is_refused_with_its_reason_and_changes_nothing(pos, vel, qua
 
 
 def test_estimate_with_the_finite_check_equals_estimate():
-    from autopilot.estimation_kernels import estimate_finite
+    from autopilot.estimation.kernels import estimate_finite
 
     est, _ = _fixed_estimators()
     eta, nu = np.empty(6), np.empty(6)
@@ -285,8 +286,8 @@ def test_estimate_with_the_finite_check_equals_estimate():
 
 
 def test_rotation_into_is_quat_to_rot():
-    from autopilot.estimation_kernels import rotation_into
-    from autopilot.kinematics import quat_to_rot
+    from autopilot.estimation.kernels import rotation_into
+    from common.frames import quat_to_rot
 
     rng = np.random.default_rng(2)
     r = np.empty((3, 3))
@@ -300,7 +301,7 @@ def test_rotation_into_is_quat_to_rot():
 def test_pid_on_arrays_equals_pid_on_lists_and_follows_param_changes():
     from autopilot.control.base import Reference
     from autopilot.control.pid import PIDController
-    from vehicle_sim.vehicle import load_vehicle
+    from vehicles.model import load_vehicle
 
     veh = load_vehicle("bluerov2-heavy")
     a, b = PIDController(veh), PIDController(veh)
@@ -326,7 +327,7 @@ def test_pid_on_arrays_equals_pid_on_lists_and_follows_param_changes():
 def test_pid_telemetry_equals_its_numpy_form():
     from autopilot.control.base import Reference
     from autopilot.control.pid import PIDController
-    from vehicle_sim.vehicle import load_vehicle
+    from vehicles.model import load_vehicle
 
     c = PIDController(load_vehicle("bluerov2-heavy"))
     rng = np.random.default_rng(8)
@@ -344,7 +345,7 @@ def test_pid_telemetry_equals_its_numpy_form():
 def test_pid_refuses_non_finite_input_before_touching_state():
     from autopilot.control.base import Reference
     from autopilot.control.pid import PIDController
-    from vehicle_sim.vehicle import load_vehicle
+    from vehicles.model import load_vehicle
 
     c = PIDController(load_vehicle("bluerov2-heavy"))
     c.update(0.0, np.full(6, 0.1), np.zeros(6), Reference(np.zeros(6)))
@@ -364,8 +365,8 @@ def test_core_step_hands_out_fresh_arrays_every_step():
     """The recorder keeps StepOutput's arrays: no step may reuse (and so overwrite) an earlier one's."""
     from autopilot.commander import Commander
     from autopilot.core import AutopilotCore, CoreConfig
-    from hil.bench import depth_step_mission
-    from vehicle_sim.vehicle import load_vehicle
+    from hil.commands.bench import depth_step_mission
+    from vehicles.model import load_vehicle
 
     core = AutopilotCore(load_vehicle("bluerov2-heavy"), Commander(), CoreConfig())
     outs = []

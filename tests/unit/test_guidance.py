@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.guidance import MissionGuidance
-from autopilot.mission_items import MissionItem
-from bridge.geo import DEFAULT_ORIGIN, GeoOrigin
+from autopilot.guidance.mission import MissionGuidance
+from autopilot.guidance.mission_items import MissionItem
+from common.geo import DEFAULT_ORIGIN, GeoOrigin
 
 O = DEFAULT_ORIGIN
 

@@ -8,9 +8,9 @@ import time
 
 import pytest
 
-from autopilot.hil_client import HilClient, HilLinkError
-from bridge.lockstep import LOCKSTEP
-from bridge.mavlink import MavCodec, mavlink2
+from autopilot.io.hil_client import HilClient, HilLinkError
+from bridge.mavlink.link import MavCodec, mavlink2
+from bridge.mavlink.lockstep import LOCKSTEP
 
 
 @pytest.fixture

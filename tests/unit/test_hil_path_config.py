@@ -1,9 +1,10 @@
-"""hil.hil_path's lockstep setting: the autopilot answers exactly the ticks hil.scenario_sim waits on."""
+"""hil.run.hil_path's lockstep setting: the autopilot answers exactly the ticks hil.run.scenario_sim waits
+on."""
 
 import dataclasses
 
-from hil.hil_path import _control_every
-from hil.scenario import load_scenario
+from hil.run.hil_path import _control_every
+from hil.scenarios.model import load_scenario
 
 
 def test_control_every_is_imu_ticks_per_control_step():

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega
 
-from bridge import lockstep as ls
-from bridge.mavlink import MavCodec, mavlink2, parse_endpoint
-from vehicle_sim.hil_server import (
+from bridge.mavlink import lockstep as ls
+from bridge.mavlink.link import MavCodec, mavlink2, parse_endpoint
+from vehicle_sim.faces.px4_hil import (
     BARO_BITS,
     IMU_BITS,
     MAG_BITS,
@@ -22,7 +22,7 @@ from vehicle_sim.hil_server import (
     odometry_msg,
     validate_controls,
 )
-from vehicle_sim.sensors import (
+from vehicle_sim.sensors.suite import (
     G_STANDARD,
     ImuSample,
     NavFix,
@@ -122,7 +122,7 @@ def test_hil_state_quaternion_units():
         np.array([0.5, 0, 0, 0, 0, 0]),
         np.array([0.0, 0.0, -G_STANDARD]),
     )
-    from bridge.geo import DEFAULT_ORIGIN
+    from common.geo import DEFAULT_ORIGIN
 
     m = hil_state_quaternion_msg(truth, DEFAULT_ORIGIN)
     assert m.alt == -4000  # mm, altitude = -depth
@@ -260,8 +260,8 @@ def test_core_rejects_nan_commands_into_zeros_and_wrong_length():
 
 
 def test_core_with_the_real_plant_at_rest():
-    from vehicle_sim.dynamics import Plant
-    from vehicle_sim.vehicle import load_vehicle
+    from vehicle_sim.physics.dynamics import Plant
+    from vehicles.model import load_vehicle
 
     veh = load_vehicle("bluerov2-heavy")
     plant = Plant(veh)
@@ -306,11 +306,10 @@ def test_esc_telemetry_is_finite_and_monotone_in_force():
 
 
 def test_send_frame_fast_path_bytes_equal_pymavlink_of_the_builders():
-    """HilServer frames its messages with bridge.mavlink_fast: the bytes of a real core's frames equal
+    """HilServer frames its messages with bridge.mavlink.fast_codec: the bytes of a real core's frames equal
     pymavlink's encoding of the same builders' messages (every sensor type, truth, the leak probe)."""
-    from bridge.geo import DEFAULT_ORIGIN
-    from vehicle_sim.dynamics import Plant
-    from vehicle_sim.hil_server import (
+    from common.geo import DEFAULT_ORIGIN
+    from vehicle_sim.faces.px4_hil import (
         hil_gps_args,
         hil_gps_msg,
         hil_sensor_args,
@@ -324,8 +323,9 @@ def test_send_frame_fast_path_bytes_equal_pymavlink_of_the_builders():
         scaled_pressure_args,
         scaled_pressure_msg,
     )
-    from vehicle_sim.sensors import PressureSpec
-    from vehicle_sim.vehicle import load_vehicle
+    from vehicle_sim.physics.dynamics import Plant
+    from vehicle_sim.sensors.suite import PressureSpec
+    from vehicles.model import load_vehicle
 
     veh = load_vehicle("bluerov2-heavy")
     plant = Plant(veh)

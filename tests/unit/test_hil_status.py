@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hil.supervisor import StatusBoard, parse_kv
-from hil.track import distance_to_polyline, track_metrics
+from hil.analysis.track import distance_to_polyline, track_metrics
+from hil.run.supervisor import StatusBoard, parse_kv
 
 SIM = (
     "status t=2.004s rtf=1.00 connected=yes src=can sent=483 controls_ok=64 can_raw_commands=64 "

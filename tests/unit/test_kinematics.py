@@ -1,11 +1,11 @@
-"""autopilot.kinematics: rotations, Jacobian, quaternions, and g(eta) against the simulator's dynamics."""
+"""common.frames: rotations, Jacobian, quaternions, and g(eta) against the simulator's dynamics."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from autopilot.kinematics import (
+from common.frames import (
     cross3,
     euler_to_quat,
     jacobian,
@@ -35,8 +35,8 @@ def test_rotation_and_jacobian_consistency():
 
 def test_restoring_forces_match_the_plant():
     """At rest with thrusters off, the plant's nu_dot must be -M^-1 g(eta) with our g(eta)."""
-    from vehicle_sim.dynamics import Plant
-    from vehicle_sim.vehicle import load_vehicle
+    from vehicle_sim.physics.dynamics import Plant
+    from vehicles.model import load_vehicle
 
     veh = load_vehicle("bluerov2-heavy")
     plant = Plant(veh)

@@ -9,7 +9,7 @@ import pytest
 from autopilot.control.base import Reference
 from autopilot.control.l1 import L1Controller, proj
 from autopilot.control.registry import make_controller
-from vehicle_sim.vehicle import load_vehicle
+from vehicles.model import load_vehicle
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +119,7 @@ def test_more_dofs_and_bad_input(rov):
 def test_projection_bound_is_announced_once():
     """Gradient law (L1_LAW 1) with tiny bounds: the estimates ride them; one warning per estimate and DOF
     (drained), none while they stay there."""
-    from vehicle_sim.vehicle import load_vehicle
+    from vehicles.model import load_vehicle
 
     c = L1Controller(load_vehicle("ac-rov"))
     c.set_param("L1_LAW", 1.0)

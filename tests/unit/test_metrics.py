@@ -1,4 +1,4 @@
-"""hil.metrics on synthetic runs whose metrics are known in closed form."""
+"""hil.analysis.metrics on synthetic runs whose metrics are known in closed form."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hil.metrics import compute_metrics, pose_errors, time_to_stay_inside, velocity_errors
+from hil.analysis.metrics import compute_metrics, pose_errors, time_to_stay_inside, velocity_errors
 
 DT = 0.02
 
@@ -95,7 +95,7 @@ def test_time_to_stay_inside_none_when_still_outside_at_the_end():
 
 
 def test_velocity_error_zero_when_body_velocity_matches_reference_rate():
-    from autopilot.kinematics import jacobian
+    from common.frames import jacobian
 
     eta = np.array([[1.0, 2.0, 3.0, 0.1, -0.2, 0.7]] * 4)
     nu = np.array([[0.3, -0.1, 0.05, 0.01, 0.02, -0.03]] * 4)

@@ -1,4 +1,4 @@
-"""Mission file parsers (hil.mission_files): .plan JSON and QGC WPL 110 text, and their one-line errors."""
+"""Mission file parsers (hil.missions.files): .plan JSON and QGC WPL 110 text, and their one-line errors."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 
 import pytest
 
-from bridge.geo import DEFAULT_ORIGIN
-from hil.mission_files import (
+from common.geo import DEFAULT_ORIGIN
+from hil.missions.files import (
     MissionFileError,
     bundled_missions,
     load_mission,

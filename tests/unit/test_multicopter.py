@@ -1,4 +1,5 @@
-"""The quaternion quadrotor plant (vehicle_sim.multicopter) against closed-form cases (seed 004 eqs. 5-8)."""
+"""The quaternion quadrotor plant (vehicle_sim.physics.multicopter) against closed-form cases (seed 004 eqs.
+5-8)."""
 
 from __future__ import annotations
 
@@ -7,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from vehicle_sim.multicopter import DrydenWind, MulticopterPlant, paper_wind
-from vehicle_sim.multicopter_model import load_multicopter, parse_multicopter
-from vehicle_sim.vehicle import VehicleFileError
+from vehicle_sim.physics.multicopter import DrydenWind, MulticopterPlant, paper_wind
+from vehicles.model import VehicleFileError
+from vehicles.multicopter import load_multicopter, parse_multicopter
 
 QUAD = load_multicopter("quad-x")
 

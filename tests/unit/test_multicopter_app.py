@@ -1,4 +1,5 @@
-"""The multicopter command handlers (autopilot.multicopter_app) and the payload release on an in-process CAN
+"""The multicopter command handlers (autopilot.kinds.multicopter.app_face) and the payload release on an
+in-process CAN
 bus: a second DroneCAN node plays the gripper (receives the ArrayCommand, answers actuator.Status)."""
 
 from __future__ import annotations
@@ -10,19 +11,19 @@ import dronecan
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from autopilot import multicopter_app
 from autopilot.commander import Commander
 from autopilot.core import CoreConfig
 from autopilot.gcs.commands import CommandHandler
 from autopilot.gcs.personality import Mode, get_personality
 from autopilot.gcs.telemetry import StreamScheduler
-from autopilot.mission_items import MissionItem
-from autopilot.multicopter_core import MulticopterCore
-from autopilot.payload import ARRAY_COMMAND, CanPayloadRelease
+from autopilot.guidance.mission_items import MissionItem
+from autopilot.kinds.multicopter import app_face as multicopter_app
+from autopilot.kinds.multicopter.core import MulticopterCore
+from autopilot.kinds.multicopter.payload import ARRAY_COMMAND, CanPayloadRelease
 from bridge.can import open_bus
-from bridge.dronecan_io import DroneCanPort
+from bridge.dronecan.port import DroneCanPort
 from tests.unit._gcs_wire import wire
-from vehicle_sim.multicopter_model import load_multicopter
+from vehicles.multicopter import load_multicopter
 
 STATUS = dronecan.uavcan.equipment.actuator.Status
 

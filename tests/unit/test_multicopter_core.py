@@ -1,4 +1,5 @@
-"""MulticopterCore in-process: the quad-x plant (vehicle_sim.multicopter, the neighbour faked here without
+"""MulticopterCore in-process: the quad-x plant (vehicle_sim.physics.multicopter, the neighbour faked here
+without
 its process) feeds synthetic IMU / barometer / GPS samples to the core, whose rotor commands drive the plant.
 
 Checks the PX4 flight phases end to end with no sockets: take-off -> HOLD, a mission with NAV_TAKEOFF,
@@ -15,10 +16,12 @@ import pytest
 
 from autopilot.commander import Commander
 from autopilot.core import CoreConfig
-from autopilot.estimation_air import isa_altitude_m, isa_pressure_pa
+from autopilot.estimation.air import isa_altitude_m, isa_pressure_pa
 from autopilot.gcs.personality import Mode, get_personality, px4_custom_mode
-from autopilot.mission_items import MissionItem
-from autopilot.multicopter import (
+from autopilot.guidance.mission_items import MissionItem
+from autopilot.kinds.multicopter.core import MulticopterCore
+from autopilot.kinds.multicopter.payload import PayloadCounter
+from autopilot.kinds.multicopter.pieces import (
     IDLE_COMMAND,
     LANDED_IN_AIR,
     LANDED_LANDING,
@@ -26,11 +29,9 @@ from autopilot.multicopter import (
     LANDED_TAKEOFF,
     LandDetector,
 )
-from autopilot.multicopter_core import MulticopterCore
-from autopilot.payload import PayloadCounter
-from bridge.geo import DEFAULT_ORIGIN
-from vehicle_sim.multicopter import MulticopterPlant
-from vehicle_sim.multicopter_model import load_multicopter
+from common.geo import DEFAULT_ORIGIN
+from vehicle_sim.physics.multicopter import MulticopterPlant
+from vehicles.multicopter import load_multicopter
 
 H = 0.004
 MAG_NED = np.array([0.2, 0.0, 0.4])  # gauss, declination 0
@@ -222,7 +223,7 @@ def test_px4_multicopter_modes():
 
 def test_leading_release_item_waits_for_the_mission():
     """A DO_GRIPPER before any NAV item is due when the mission is flown, not when it is uploaded in HOLD."""
-    from autopilot.air_guidance import AirGuidance
+    from autopilot.guidance.air import AirGuidance
 
     g = AirGuidance(DEFAULT_ORIGIN)
     eta = np.zeros(6)

@@ -1,10 +1,9 @@
-"""MulticopterFailsafe (autopilot.multicopter_failsafe): GCS link loss -> RTL, barometer or battery loss ->
+"""MulticopterFailsafe (autopilot.failsafe.multicopter): GCS link loss -> RTL, barometer or battery loss ->
 LAND, once per cause, only armed and in the air, LAND not replaced by RTL, recoveries announced."""
 
 from __future__ import annotations
 
-from autopilot.gcs.personality import Mode
-from autopilot.multicopter_failsafe import (
+from autopilot.failsafe.multicopter import (
     ACT_LAND,
     ACT_OFF,
     ACT_WARN,
@@ -14,6 +13,7 @@ from autopilot.multicopter_failsafe import (
     MulticopterFailsafeParams,
     MulticopterObservation,
 )
+from autopilot.gcs.personality import Mode
 
 
 def _obs(t, gcs_last=0.0, pressure_last=None, battery_v=22.0, in_air=True, armed=True):

@@ -1,4 +1,5 @@
-"""autopilot.offboard: OFFBOARD set-points -> Reference (type_mask, frames, stamps, extrapolation, loss)."""
+"""autopilot.guidance.offboard: OFFBOARD set-points -> Reference (type_mask, frames, stamps, extrapolation,
+loss)."""
 
 from __future__ import annotations
 
@@ -11,8 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from autopilot.control.base import Reference
 from autopilot.core import AutopilotCore
 from autopilot.gcs.personality import Mode
-from autopilot.kinematics import euler_to_quat
-from autopilot.offboard import (
+from autopilot.guidance.offboard import (
     ACC_IGNORE,
     ATTITUDE_IGNORE,
     MAV_FRAME_LOCAL_NED,
@@ -21,7 +21,8 @@ from autopilot.offboard import (
     YAW_RATE_IGNORE,
     OffboardSetpoints,
 )
-from hil.runner import setpoint_messages, wire_roundtrip
+from common.frames import euler_to_quat
+from hil.run.inprocess import setpoint_messages, wire_roundtrip
 
 
 def pos_msg(ms=0, frame=MAV_FRAME_LOCAL_NED, mask=0, p=(1.0, 2.0, 3.0), v=(0.0, 0.0, 0.0), a=(0.0, 0.0, 0.0),
@@ -128,7 +129,7 @@ def test_wire_setpoints_reproduce_the_reference():
 def test_core_follows_setpoints_and_holds_when_they_stop():
     """AutopilotCore in GUIDED: the set-point is the reference; 1 s (OFB timeout) without set-points
     switches to HOLD with a notice, holding where the vehicle is."""
-    from vehicle_sim.vehicle import load_vehicle
+    from vehicles.model import load_vehicle
 
     core = AutopilotCore(load_vehicle("bluerov2-heavy"))
     core.estimator.estimate = lambda: (np.zeros(6), np.zeros(6))

@@ -8,15 +8,15 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.allocation import ThrustAllocator
+from autopilot.allocation.thrusters import ThrustAllocator
 from autopilot.control.base import Reference
 from autopilot.control.pid import PIDController
 from autopilot.control.registry import available_controllers, make_controller
-from autopilot.guidance import MissionGuidance
-from autopilot.kinematics import restoring_forces, wrap_angle
-from autopilot.mission_items import MissionItem
-from bridge.geo import DEFAULT_ORIGIN
-from vehicle_sim.vehicle import load_vehicle
+from autopilot.guidance.mission import MissionGuidance
+from autopilot.guidance.mission_items import MissionItem
+from common.frames import restoring_forces, wrap_angle
+from common.geo import DEFAULT_ORIGIN
+from vehicles.model import load_vehicle
 
 
 @pytest.fixture(scope="module")
@@ -133,7 +133,7 @@ def _wp(seq: int, n: float, e: float, depth: float) -> MissionItem:
 
 
 def _fly_square(rov, current, side=4.0):
-    from vehicle_sim.dynamics import Plant
+    from vehicle_sim.physics.dynamics import Plant
 
     plant = Plant(rov)
     plant.reset(np.zeros(6))
@@ -174,7 +174,7 @@ def test_closed_loop_depth_only_vehicle():
     """ac-rov acts on depth and pitch only (rank-2 B): PID + pinv allocation still hold depth and pitch.
     Starts 0.2 m deep, just under water (at z = 0 half the hull is out and the surface model drops it 0.2 m
     before the thrusters can hold it: that is the surface, not the allocation, tests/unit/test_surface.py)."""
-    from vehicle_sim.dynamics import Plant
+    from vehicle_sim.physics.dynamics import Plant
 
     veh = load_vehicle("ac-rov")
     plant = Plant(veh)

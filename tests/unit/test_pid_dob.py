@@ -8,7 +8,7 @@ import pytest
 from autopilot.control.base import Reference
 from autopilot.control.pid import PIDController
 from autopilot.control.registry import make_controller
-from vehicle_sim.vehicle import load_vehicle
+from vehicles.model import load_vehicle
 
 
 @pytest.fixture
@@ -50,8 +50,8 @@ def test_observer_learns_a_constant_disturbance(auv):
     """Closed loop (vehicle_sim Plant, true state, the vehicle file's 0.25 s actuators) holding a point with
     a constant body disturbance d: d_hat converges to d (within 5 % of its largest entry) and the position
     error stays below 5 cm after 20 s."""
-    from autopilot.allocation import ThrustAllocator
-    from vehicle_sim.dynamics import Plant
+    from autopilot.allocation.thrusters import ThrustAllocator
+    from vehicle_sim.physics.dynamics import Plant
 
     plant = Plant(auv)
     eta0 = np.array([0.0, 0.0, 2.0, 0.0, 0.0, 0.0])

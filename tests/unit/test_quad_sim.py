@@ -10,22 +10,22 @@ import dronecan
 import numpy as np
 import pytest
 
-from bridge.dronecan_io import DroneCanPort
+from bridge.dronecan.port import DroneCanPort
 from vehicle_sim import multicopter_sim as ms
-from vehicle_sim.gripper_node import (
+from vehicle_sim.faces.gripper_node import (
     ACTUATOR_STATUS,
     ARRAY_COMMAND,
     COMMAND_TYPE_UNITLESS,
     GripperNode,
     ReleaseLatch,
 )
-from vehicle_sim.hil_server import hil_sensor_msg
-from vehicle_sim.multicopter import MulticopterPlant
-from vehicle_sim.multicopter_model import load_multicopter
-from vehicle_sim.sensors import PressureSensor, PressureSpec, SensorSuite, isa_altitude, isa_pressure
+from vehicle_sim.faces.px4_hil import hil_sensor_msg
+from vehicle_sim.physics.multicopter import MulticopterPlant
+from vehicle_sim.physics.wind import PaperWind, parse_wind_option, wind_from_table
+from vehicle_sim.sensors.suite import PressureSensor, PressureSpec, SensorSuite, isa_altitude, isa_pressure
 from vehicle_sim.simulator import SimulatorCore
 from vehicle_sim.truth_log import TruthLog, load_truth_log
-from vehicle_sim.wind_config import PaperWind, parse_wind_option, wind_from_table
+from vehicles.multicopter import load_multicopter
 
 QUAD = load_multicopter("quad-x")
 

@@ -1,4 +1,4 @@
-"""bridge.relay: the pure impairment model (seeded statistics and ordering) and the UDP/TCP relays over
+"""hil.devtools.relay: the pure impairment model (seeded statistics and ordering) and the UDP/TCP relays over
 loopback with ephemeral ports."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from bridge.relay import (
+from hil.devtools.relay import (
     Impairment,
     ImpairmentConfig,
     TcpRelay,

@@ -9,10 +9,10 @@ import tomllib
 import numpy as np
 import pytest
 
-from hil import reproductions as R
-from hil.compare import table
-from hil.runner import reference_at, sine_path_reference
-from hil.scenario import ScenarioError, load_scenario, parse_scenario
+from hil.commands.compare import table
+from hil.papers import reproductions as R
+from hil.run.inprocess import reference_at, sine_path_reference
+from hil.scenarios.model import ScenarioError, load_scenario, parse_scenario
 
 
 def test_seed002_step_metrics_hand_case():
@@ -104,7 +104,7 @@ def test_sine_path_reference_matches_seed003_geometry():
 def test_relative_vehicle_path_is_resolved_beside_the_scenario():
     sc = load_scenario("seed000-sampling")
     assert sc.vehicle.endswith("hil/scenarios/vehicles/seed-uuv-ideal.toml") and sc.vehicle.startswith("/")
-    from vehicle_sim.vehicle import load_vehicle
+    from vehicles.model import load_vehicle
 
     v = load_vehicle(sc.vehicle)
     assert v.name == "seed-uuv" and all(t.time_constant_s == 0.0 for t in v.thrusters)

@@ -1,4 +1,5 @@
-"""The in-process runner's per-tick shortcuts (hil.runner, hil.wire_kernels, hil.sim_side, vehicle_sim.events)
+"""The in-process runner's per-tick shortcuts (hil.run.inprocess, hil.run.wire_kernels, hil.run.sim_side,
+vehicle_sim.physics.events)
 give the numbers of the plain code they replace: float32 wire rounding of a whole IMU sample in one call,
 RawCommand quantisation, set_commands left out when it would change nothing, the recorder's eta/nu built from
 the plant state after the loop, the position trigger's distance."""
@@ -9,7 +10,7 @@ import math
 
 import numpy as np
 
-from hil.scenario import parse_scenario
+from hil.scenarios.model import parse_scenario
 
 SPECIAL = [math.nan, math.inf, -math.inf, -0.0, 0.0, 3.4028235e38, 3.4028236e38, 1e-46, -1e300]
 
@@ -25,7 +26,7 @@ def _same(a, b) -> bool:
 
 
 def test_f32_imu_rounds_each_vector_like_numpys_cast():
-    from hil.wire_kernels import f32_imu
+    from hil.run.wire_kernels import f32_imu
 
     rng = np.random.default_rng(5)
     rows = [rng.standard_normal(9) * s for s in (1e-40, 1e-3, 1.0, 9.81, 1e5, 1e38, 1e39)]
@@ -39,7 +40,8 @@ def test_f32_imu_rounds_each_vector_like_numpys_cast():
 
 
 def test_quantize_commands_compiled_equals_numpy_expression():
-    from hil import runner, wire_kernels
+    from hil.run import inprocess as runner
+    from hil.run import wire_kernels
 
     def ref(c):
         with np.errstate(invalid="ignore"):
@@ -87,9 +89,10 @@ class _Inputs:
 
 
 def test_frame_feeder_hands_on_the_wire_values():
-    from bridge.geo import DEFAULT_ORIGIN
-    from hil import runner, wire_kernels
-    from vehicle_sim.sensors import ImuSample, NavFixSample, PressureSample, SensorFrame
+    from common.geo import DEFAULT_ORIGIN
+    from hil.run import inprocess as runner
+    from hil.run import wire_kernels
+    from vehicle_sim.sensors.suite import ImuSample, NavFixSample, PressureSample, SensorFrame
 
     wire_kernels.warm_up()
     runner._f32_round, runner._f32_imu = wire_kernels.f32_round, wire_kernels.f32_imu
@@ -123,9 +126,9 @@ def test_frame_feeder_hands_on_the_wire_values():
 
 
 def test_recorder_state_rows_equal_eta_nu_rows():
-    from hil.runner import _Recorder
-    from vehicle_sim.dynamics import Plant
-    from vehicle_sim.vehicle import load_vehicle
+    from hil.run.inprocess import _Recorder
+    from vehicle_sim.physics.dynamics import Plant
+    from vehicles.model import load_vehicle
 
     class Out:
         eta = nu = tau = np.arange(6.0)
@@ -148,7 +151,7 @@ def test_recorder_state_rows_equal_eta_nu_rows():
 
 
 def test_position_trigger_decides_like_linalg_norm():
-    from vehicle_sim.events import Trigger
+    from vehicle_sim.physics.events import Trigger
 
     rng = np.random.default_rng(11)
     target = np.array([6.0, 0.0, 3.0])
@@ -181,9 +184,9 @@ BASE = {
 def test_runner_shortcuts_change_no_number(monkeypatch):
     """The same run with the shortcuts off (set_commands every tick, eta and nu from the plant each step):
     bit for bit the same arrays and events; with them on, set_commands is left out on most ticks."""
-    import vehicle_sim.dynamics as dynamics
-    from hil.runner import run_inprocess
-    from hil.sim_side import ScenarioSimCore
+    import vehicle_sim.physics.dynamics as dynamics
+    from hil.run.inprocess import run_inprocess
+    from hil.run.sim_side import ScenarioSimCore
 
     calls = {"n": 0}
     plain_set = ScenarioSimCore.set_commands
@@ -219,7 +222,7 @@ def test_runner_shortcuts_change_no_number(monkeypatch):
 
 
 def test_sense_gate_runs_once_at_the_start_tick():
-    from hil.sim_side import build_sim_core
+    from hil.run.sim_side import build_sim_core
     from vehicle_sim.simulator import SimulatorCore
 
     sc = parse_scenario(BASE)
@@ -238,7 +241,7 @@ def test_progress_prints_every_percentage_once():
     import io
     import re
 
-    from hil.runner import Progress
+    from hil.run.inprocess import Progress
 
     for total, step in ((150.0, 0.02), (3.0, 0.02), (7.3, 0.004)):
         buf = io.StringIO()

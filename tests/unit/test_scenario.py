@@ -1,5 +1,7 @@
-"""Scenario files (hil.scenario), the in-process runner (hil.runner) and the run folder (hil.report,
-hil.tlog, hil.scenario_cli): loading with one-line errors, reference paths, determinism, events, reports."""
+"""Scenario files (hil.scenarios.model), the in-process runner (hil.run.inprocess) and the run folder
+(hil.analysis.report,
+hil.analysis.tlog, hil.commands.scenario): loading with one-line errors, reference paths, determinism,
+events, reports."""
 
 from __future__ import annotations
 
@@ -9,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from hil.scenario import ScenarioError, available_scenarios, load_scenario, parse_scenario
+from hil.scenarios.model import ScenarioError, available_scenarios, load_scenario, parse_scenario
 
 BASE = {
     "name": "tiny",
@@ -83,7 +85,7 @@ def test_event_times_are_shifted_to_simulator_time():
 
 
 def test_sine_reference_derivatives_match_finite_differences():
-    from hil.runner import reference_at
+    from hil.run.inprocess import reference_at
 
     sc = parse_scenario(scen(mission=None, reference={
         "type": "sine", "rate": [0.2, 0, 0, 0, 0, 0], "amplitude": [0, 1.0, 0.3, 0, 0, 0],
@@ -97,7 +99,7 @@ def test_sine_reference_derivatives_match_finite_differences():
 
 
 def test_step_reference():
-    from hil.runner import reference_at
+    from hil.run.inprocess import reference_at
 
     sc = parse_scenario(scen(mission=None, reference={"type": "steps", "steps": [
         {"at_s": 1.0, "eta": [0, 0, 2, 0, 0, 0]}, {"at_s": 2.0, "eta": [0, 0, 3, 0, 0, 0]}]}))  # fmt: skip
@@ -105,7 +107,7 @@ def test_step_reference():
 
 
 def test_quantize_commands_like_raw_command():
-    from hil.runner import quantize_commands
+    from hil.run.inprocess import quantize_commands
 
     q = quantize_commands(np.array([0.5, -1.2, 1e-5, 0.99999]))
     assert np.allclose(q * 8191, np.round(q * 8191))
@@ -113,13 +115,13 @@ def test_quantize_commands_like_raw_command():
 
 
 def _metrics(res, sc):
-    from hil.metrics import compute_metrics
+    from hil.analysis.metrics import compute_metrics
 
     return compute_metrics(res.arrays, res.events, sc.metrics.settle_band, sc.metrics.after_s)
 
 
 def test_inprocess_run_is_deterministic_and_events_act():
-    from hil.runner import run_inprocess
+    from hil.run.inprocess import run_inprocess
 
     sc = parse_scenario(scen())
     a, b = run_inprocess(sc, progress=False), run_inprocess(sc, progress=False)
@@ -143,7 +145,7 @@ def test_inprocess_run_is_deterministic_and_events_act():
 
 
 def test_different_seed_changes_the_run():
-    from hil.runner import run_inprocess
+    from hil.run.inprocess import run_inprocess
 
     a = run_inprocess(parse_scenario(scen(seed=1)), progress=False)
     b = run_inprocess(parse_scenario(scen(seed=2)), progress=False)
@@ -153,8 +155,9 @@ def test_different_seed_changes_the_run():
 def test_cli_run_writes_a_run_folder_and_report_regenerates(tmp_path, capsys):
     from pymavlink import mavutil
 
-    from hil import report, scenario_cli
+    from hil.analysis import report
     from hil.cli import UserError
+    from hil.commands import scenario as scenario_cli
 
     f = tmp_path / "tiny.toml"
     f.write_text(

@@ -1,12 +1,13 @@
-"""Fault events in a scenario file reach the simulator core of both run paths (hil.sim_side.build_sim_core):
+"""Fault events in a scenario file reach the simulator core of both run paths
+(hil.run.sim_side.build_sim_core):
 at_s is scenario time (after the warm-up), and the frame the autopilot gets shows the fault in its window."""
 
 from __future__ import annotations
 
 import pytest
 
-from hil.scenario import ScenarioError, parse_scenario
-from hil.sim_side import build_sim_core
+from hil.run.sim_side import build_sim_core
+from hil.scenarios.model import ScenarioError, parse_scenario
 
 BASE = {
     "name": "faults",

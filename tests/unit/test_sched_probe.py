@@ -1,12 +1,14 @@
-"""hil.sched_probe: the idle sleeper that gives the machine's scheduling floor beside the real-time bench."""
+"""hil.devtools.sched_probe: the idle sleeper that gives the machine's scheduling floor beside the real-time
+bench."""
 
 from __future__ import annotations
 
 import json
 import os
 
-from hil import bench, sched_trace
-from hil.sched_probe import (
+from hil.commands import bench
+from hil.devtools import sched_trace
+from hil.devtools.sched_probe import (
     StealWindows,
     main,
     measure,

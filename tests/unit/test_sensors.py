@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from vehicle_sim.sensors import (
+from vehicle_sim.sensors.suite import (
     ATMOSPHERE_PA,
     G_STANDARD,
     RHO_FRESH,

@@ -11,18 +11,18 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.can import open_bus
-from bridge.dronecan_io import RawCommandPublisher
-from bridge.geo import DEFAULT_ORIGIN
-from bridge.mavlink import parse_endpoint
-from vehicle_sim.esc_nodes import EscBank
-from vehicle_sim.hil_server import (
+from bridge.dronecan.port import RawCommandPublisher
+from bridge.mavlink.link import parse_endpoint
+from common.geo import DEFAULT_ORIGIN
+from vehicle_sim.faces.esc_nodes import EscBank
+from vehicle_sim.faces.px4_hil import (
     HilServer,
     _i16,
     hil_sensor_args,
     hil_state_quaternion_args,
     validate_controls,
 )
-from vehicle_sim.sensors import ImuSample, PressureSample, PressureSpec, SensorFrame, Truth
+from vehicle_sim.sensors.suite import ImuSample, PressureSample, PressureSpec, SensorFrame, Truth
 from vehicle_sim.simulator import PowerModel, esc_telemetry
 
 from ._esc_rigs import ESCS, bus_name, esc_rig

@@ -8,15 +8,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bridge import lockstep as ls
 from bridge.can import open_bus
-from bridge.dronecan_io import NodeMonitor, RawCommandPublisher
-from vehicle_sim.dynamics import Plant
-from vehicle_sim.esc_nodes import EscBank
-from vehicle_sim.hil_server import ActuatorControls, HilCounters
-from vehicle_sim.sensors import SensorSuite
+from bridge.dronecan.port import NodeMonitor, RawCommandPublisher
+from bridge.mavlink import lockstep as ls
+from vehicle_sim.faces.esc_nodes import EscBank
+from vehicle_sim.faces.px4_hil import ActuatorControls, HilCounters
+from vehicle_sim.physics.dynamics import Plant
+from vehicle_sim.sensors.suite import SensorSuite
 from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
-from vehicle_sim.vehicle import load_vehicle
+from vehicles.model import load_vehicle
 
 from ._esc_rigs import ESCS, bus_name, esc_rig
 

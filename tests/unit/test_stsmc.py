@@ -1,5 +1,5 @@
 """The seed-004 controller (autopilot.control.stsmc): equations on hand-computed cases, then the in-process
-seed-004 delivery (hil.seed004) in calm air and in the paper's wind. The closed-loop runs are shared
+seed-004 delivery (hil.papers.seed004) in calm air and in the paper's wind. The closed-loop runs are shared
 (module fixtures), ~1-3 s each."""
 
 from __future__ import annotations
@@ -9,16 +9,16 @@ import math
 import numpy as np
 import pytest
 
+from autopilot.allocation.quad_mixer import QuadMixer
 from autopilot.control.base import Reference
-from autopilot.control.quad_mixer import QuadMixer
 from autopilot.control.quad_pid import QuadPIDController
 from autopilot.control.registry import make_controller
 from autopilot.control.stsmc import C1TC1, STSMCController
 from autopilot.control.stsmc_parts import SuperTwistingMassEstimator, b22, hinf_riccati, x13_from_yaw
-from autopilot.kinematics import euler_to_quat
-from hil.seed004 import RELEASE_TIMES, delivery_reference, run_delivery
-from vehicle_sim.multicopter import MulticopterPlant, paper_wind
-from vehicle_sim.multicopter_model import load_multicopter
+from common.frames import euler_to_quat
+from hil.papers.seed004 import RELEASE_TIMES, delivery_reference, run_delivery
+from vehicle_sim.physics.multicopter import MulticopterPlant, paper_wind
+from vehicles.multicopter import load_multicopter
 
 QUAD = load_multicopter("quad-x")
 G = 9.81

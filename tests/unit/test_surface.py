@@ -1,4 +1,4 @@
-"""The simulator's free-surface model (vehicle_sim.surface, used by vehicle_sim.dynamics)."""
+"""The simulator's free-surface model (vehicle_sim.physics.surface, used by vehicle_sim.physics.dynamics)."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from tests.unit.test_dynamics import simple_vehicle
-from vehicle_sim.dynamics import Plant
-from vehicle_sim.surface import floating_depth, solve6, submerged_fraction
-from vehicle_sim.vehicle import VehicleFileError, load_vehicle, parse_vehicle
+from vehicle_sim.physics.dynamics import Plant
+from vehicle_sim.physics.surface import floating_depth, solve6, submerged_fraction
+from vehicles.model import VehicleFileError, load_vehicle, parse_vehicle
 
 
 def test_submerged_fraction_is_linear_in_the_hull_band():

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vehicle_sim.dynamics import Plant
-from vehicle_sim.thrust_curves import (
+from vehicle_sim.physics.dynamics import Plant
+from vehicles.model import parse_vehicle
+from vehicles.thrust_curves import (
     T200_V_PEAK,
     LinearCurve,
     PropellerCurve,
@@ -14,7 +15,6 @@ from vehicle_sim.thrust_curves import (
     TanhCurve,
     curve_from_dict,
 )
-from vehicle_sim.vehicle import parse_vehicle
 
 CURVES = [
     LinearCurve(1 / 12, 12.0),

@@ -13,7 +13,7 @@ import pytest
 
 # --------------------------------------------------------------------------------------------- noise stream
 def test_normal_stream_hands_out_the_generators_numbers_in_order_across_refills():
-    from vehicle_sim.sensors import NormalStream
+    from vehicle_sim.sensors.suite import NormalStream
 
     stream = NormalStream(np.random.default_rng(42), block=7)  # a small block: many refills
     ref = np.random.default_rng(42)
@@ -31,7 +31,7 @@ def test_normal_stream_hands_out_the_generators_numbers_in_order_across_refills(
 
 def test_sensor_suite_noise_equals_drawing_per_sample_from_the_spawned_streams():
     """Pressure noise drawn from the block stream equals two scalar draws per sample from its Generator."""
-    from vehicle_sim.sensors import PressureSensor, PressureSpec, Truth
+    from vehicle_sim.sensors.suite import PressureSensor, PressureSpec, Truth
 
     spec = PressureSpec(resolution_m=0.0)
     sensor = PressureSensor(spec, np.random.default_rng(3))
@@ -50,7 +50,7 @@ def test_navfix_vectors_equal_the_numpy_form_and_its_attitude_the_rotation_produ
     to round-off) with w >= 0; the samples own their arrays."""
     from scipy.spatial.transform import Rotation
 
-    from vehicle_sim.sensors import NavFix, NavFixSpec, Truth, _quat_perturb, quat_from_euler
+    from vehicle_sim.sensors.suite import NavFix, NavFixSpec, Truth, _quat_perturb, quat_from_euler
 
     spec = NavFixSpec(position_noise_std_m=(0.05, 0.07, 0.02), attitude_noise_std_rad=0.3)
     fix = NavFix(spec, np.random.default_rng(5))
@@ -79,7 +79,7 @@ def test_navfix_vectors_equal_the_numpy_form_and_its_attitude_the_rotation_produ
 def test_field_times_rotation_is_numpys_transposed_product_bit_for_bit():
     """Imu.sample takes m_ned @ R for R.T @ m_ned (the same BLAS call, half the cost): equal bits, checked on
     many rotations and vectors (another kernel or order would differ in most of them)."""
-    from vehicle_sim.sensors import Truth
+    from vehicle_sim.sensors.suite import Truth
 
     rng = np.random.default_rng(11)
     for k in range(20000):
@@ -92,7 +92,7 @@ def test_field_times_rotation_is_numpys_transposed_product_bit_for_bit():
 def test_sensor_suite_usual_tick_shortcut_gives_the_frames_of_asking_every_gate():
     """The IMU-only shortcut (no slower gate asked before its time) gives the frames of asking every gate
     each tick, also on irregular and coarse ticks."""
-    from vehicle_sim.sensors import SensorSuite, Truth
+    from vehicle_sim.sensors.suite import SensorSuite, Truth
 
     fast, ref = SensorSuite(seed=4), SensorSuite(seed=4)
     gates = ref._g
@@ -120,7 +120,7 @@ def test_sensor_suite_usual_tick_shortcut_gives_the_frames_of_asking_every_gate(
 
 # --------------------------------------------------------------------------------------------- dataclasses
 def test_fast_constructors_build_the_same_frozen_objects():
-    from vehicle_sim.sensors import ImuSample, PressureSample, SensorFrame, Truth
+    from vehicle_sim.sensors.suite import ImuSample, PressureSample, SensorFrame, Truth
 
     a, q, nu = np.arange(3.0), np.array([1.0, 0, 0, 0]), np.arange(6.0)
     pairs = [
@@ -150,7 +150,7 @@ def test_reference_make_equals_the_checked_constructor():
 
 
 def test_truth_r_nb_equals_the_quaternion_formula():
-    from vehicle_sim.sensors import Truth, quat_from_euler
+    from vehicle_sim.sensors.suite import Truth, quat_from_euler
 
     for k in range(50):
         q = quat_from_euler(0.1 * k, -0.05 * k, 0.3 * k) * (1.0 + 1e-3 * k)  # not normalised either
@@ -168,13 +168,13 @@ def test_truth_r_nb_equals_the_quaternion_formula():
 # --------------------------------------------------------------------------------------------- plant
 @pytest.fixture(scope="module")
 def rov():
-    from vehicle_sim.vehicle import load_vehicle
+    from vehicles.model import load_vehicle
 
     return load_vehicle("bluerov2-heavy")
 
 
 def test_plant_truth_vector_is_state_and_specific_force_bit_for_bit(rov):
-    from vehicle_sim.dynamics import Plant
+    from vehicle_sim.physics.dynamics import Plant
 
     plant = Plant(rov)
     plant.reset(np.array([0.0, 0.0, 1.0, 0.1, -0.1, 0.5]), np.array([0.2, 0.0, 0.1, 0.01, 0.0, 0.05]))
@@ -189,8 +189,8 @@ def test_plant_truth_vector_is_state_and_specific_force_bit_for_bit(rov):
 def test_plant_kept_truth_equals_a_fresh_one_after_every_input_change(rov):
     """keep_truth: advance() writes the next truth; every writer of state, commands, environment or vehicle
     drops it (a stale one would differ from the truth computed afresh), and it is handed out as a copy."""
-    from vehicle_sim.dynamics import Plant
-    from vehicle_sim.events import PayloadChange, Trigger
+    from vehicle_sim.physics.dynamics import Plant
+    from vehicle_sim.physics.events import PayloadChange, Trigger
 
     kept, fresh = Plant(rov), Plant(rov)
     kept.keep_truth = True
@@ -220,7 +220,7 @@ def test_plant_kept_truth_equals_a_fresh_one_after_every_input_change(rov):
 
 
 def test_plant_advance_still_refuses_a_bad_duration_after_good_ones(rov):
-    from vehicle_sim.dynamics import Plant
+    from vehicle_sim.physics.dynamics import Plant
 
     plant = Plant(rov)
     plant.advance(0.004)
@@ -234,8 +234,8 @@ def test_plant_advance_still_refuses_a_bad_duration_after_good_ones(rov):
 
 
 def test_simulator_core_set_commands_keeps_its_checks(rov):
-    from vehicle_sim.dynamics import Plant
-    from vehicle_sim.sensors import SensorSuite
+    from vehicle_sim.physics.dynamics import Plant
+    from vehicle_sim.sensors.suite import SensorSuite
     from vehicle_sim.simulator import SimulatorCore
 
     n = len(rov.thrusters)
@@ -256,9 +256,9 @@ def test_simulator_core_set_commands_keeps_its_checks(rov):
 def test_simulator_core_repeated_commands_reach_a_reset_plant_and_keep_their_bits(rov):
     """The same-commands shortcut: nothing changes while the plant holds them; a reset plant (zeros), other
     bits (-0.0), a list or float32 input and an active fault all go the full way."""
-    from vehicle_sim.dynamics import Plant
-    from vehicle_sim.faults import FaultSpec
-    from vehicle_sim.sensors import SensorSuite
+    from vehicle_sim.faults.board import FaultSpec
+    from vehicle_sim.physics.dynamics import Plant
+    from vehicle_sim.sensors.suite import SensorSuite
     from vehicle_sim.simulator import SimulatorCore
 
     n = len(rov.thrusters)
@@ -284,7 +284,7 @@ def test_simulator_core_repeated_commands_reach_a_reset_plant_and_keep_their_bit
 
 
 def test_command_kernels_agree_with_numpy():
-    from bridge.vector_kernels import all_finite, all_in_unit, clip_unit
+    from common.checks import all_finite, all_in_unit, clip_unit
 
     rng = np.random.default_rng(11)
     specials = [math.nan, math.inf, -math.inf, 1.0, -1.0, -0.0, 1.0000000000000002, -1.0000000000000002]
@@ -302,7 +302,7 @@ def test_command_kernels_agree_with_numpy():
 
 # --------------------------------------------------------------------------------------------- allocation
 def test_fused_tau_to_commands_equals_the_two_steps(rov):
-    from autopilot.allocation import ThrustAllocator
+    from autopilot.allocation.thrusters import ThrustAllocator
 
     alloc = ThrustAllocator(rov)
     rng = np.random.default_rng(5)
@@ -325,7 +325,7 @@ def test_fused_tau_to_commands_equals_the_two_steps(rov):
 
 # --------------------------------------------------------------------------------------------- runner
 def test_f32_round_equals_numpys_cast():
-    from hil.wire_kernels import f32_round
+    from hil.run.wire_kernels import f32_round
 
     rng = np.random.default_rng(2)
     for scale in (1e-42, 1e-8, 1.0, 1e4, 1e38, 1e39):
@@ -340,7 +340,7 @@ def test_f32_round_equals_numpys_cast():
 
 
 def test_recorder_back_fills_columns_that_appear_or_pause():
-    from hil.runner import _Recorder
+    from hil.run.inprocess import _Recorder
 
     class Out:
         eta = nu = tau = np.zeros(6)
@@ -360,8 +360,8 @@ def test_recorder_back_fills_columns_that_appear_or_pause():
 
 
 def test_events_idle_path_restores_the_base_wrench(rov):
-    from vehicle_sim.dynamics import Plant
-    from vehicle_sim.events import EventRunner
+    from vehicle_sim.physics.dynamics import Plant
+    from vehicle_sim.physics.events import EventRunner
 
     plant = Plant(rov)
     base = np.array([1.0, 0, 0, 0, 0, 0.5])
@@ -377,7 +377,7 @@ def test_events_idle_path_restores_the_base_wrench(rov):
 
 # --------------------------------------------------------------------------------------------- estimator
 def test_update_imu_without_copies_leaves_the_callers_arrays_alone():
-    from autopilot.estimation import NavigationEstimator
+    from autopilot.estimation.navigation import NavigationEstimator
 
     a, b = NavigationEstimator(), NavigationEstimator()
     rng = np.random.default_rng(4)

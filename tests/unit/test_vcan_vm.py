@@ -7,8 +7,8 @@ import lzma
 
 import pytest
 
-from hil import vcan_vm
-from hil import vcan_vm_image as img
+from hil.devtools import vcan_vm
+from hil.devtools import vcan_vm_image as img
 
 
 def _parse_newc(data: bytes) -> list[tuple[str, int, bytes, tuple[int, int]]]:

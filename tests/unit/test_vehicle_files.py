@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vehicle_sim.vehicle import VehicleFileError, available_vehicles, load_vehicle
+from vehicles.model import VehicleFileError, available_vehicles, load_vehicle
 
 NAMES = ["ac-rov", "auv-6dof", "bluerov2-heavy", "seed-uuv"]
 

@@ -1,0 +1,183 @@
+"""The autopilot's end of the HIL link: a MAVLink 2 client of the simulator (PX4 simulator API).
+
+The simulator listens (TCP 4560 by default, UDP as an option); we connect, read HIL_SENSOR, ODOMETRY, HIL_GPS
+(and HIL_STATE_QUATERNION, which is truth: counted and dropped here so nothing downstream steers by it),
+and answer with HIL_ACTUATOR_CONTROLS. Non-blocking: the loop selects on `fileno()` and calls `poll()`.
+On real hardware this link is a serial MAVLink port to a sensor board; nothing else in the autopilot changes.
+"""
+
+from __future__ import annotations
+
+import errno
+import math
+import socket
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from bridge.mavlink.link import Endpoint, MavCodec, mavlink2, parse_endpoint
+
+# Messages the autopilot may use for estimation. HIL_STATE_QUATERNION is deliberately not among them.
+# NAMED_VALUE_INT carries the leak probe ("LEAK" 0/1), see autopilot.failsafe.monitor.
+RECV_SIZE = 65536  # bytes per recv() of the HIL link
+SENSOR_MESSAGES = frozenset({"HIL_SENSOR", "ODOMETRY", "HIL_GPS", "SCALED_PRESSURE", "NAMED_VALUE_INT"})
+
+
+_TRUTH = "HIL_STATE_QUATERNION"
+_TRUTH_IDS = frozenset({mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
+
+
+class HilLinkError(RuntimeError):
+    """The HIL link could not be opened (one line: what and how to fix)."""
+
+
+@dataclass
+class HilCounters:
+    messages: int = 0
+    bad_bytes: int = 0
+    truth_dropped: int = 0
+    ignored: int = 0
+    reconnects: int = 0
+    sent: int = 0
+    by_type: dict[str, int] = field(default_factory=dict)
+
+
+class HilClient:
+    """MAVLink client of the simulator's HIL link."""
+
+    def __init__(
+        self, endpoint: str | Endpoint = "tcp:127.0.0.1:4560", sysid: int = 1, compid: int = 1
+    ) -> None:
+        try:
+            self.endpoint = endpoint if isinstance(endpoint, Endpoint) else parse_endpoint(endpoint)
+        except ValueError as exc:
+            raise HilLinkError(f"{exc} (give the simulator's address, e.g. tcp:127.0.0.1:4560)") from None
+        self.codec = MavCodec(sysid, compid)
+        self.sock: socket.socket | None = None
+        self.counters = HilCounters()
+
+    # -- connection --------------------------------------------------------------------------------
+    def connect(self, timeout_s: float = 30.0) -> None:
+        """Connect (TCP) or open (UDP), retrying until the simulator listens or `timeout_s` passes."""
+        deadline = time.monotonic() + timeout_s
+        addr = (self.endpoint.host, self.endpoint.port)
+        while True:
+            try:
+                if self.endpoint.kind == "tcp":
+                    s = socket.create_connection(addr, timeout=1.0)
+                    s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                else:
+                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                    s.connect(addr)
+                    # the simulator learns our address from the first datagram
+                    hb = mavlink2.MAVLink_heartbeat_message(
+                        mavlink2.MAV_TYPE_SUBMARINE, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 0, 3
+                    )
+                    s.send(self.codec.encode(hb))
+                s.setblocking(False)
+                self.sock = s
+                return
+            except OSError as exc:
+                if time.monotonic() >= deadline:
+                    raise HilLinkError(
+                        f"cannot reach the simulator at {self.endpoint} ({exc.strerror or exc}): "
+                        "start vehicle-sim first or pass --hil with its address"
+                    ) from None
+                time.sleep(0.1)
+
+    def fileno(self) -> int:
+        return self.sock.fileno() if self.sock else -1
+
+    def close(self) -> None:
+        if self.sock:
+            self.sock.close()
+            self.sock = None
+
+    @property
+    def connected(self) -> bool:
+        return self.sock is not None
+
+    # -- receive -----------------------------------------------------------------------------------
+    def poll(self) -> list:
+        """Read everything waiting (non-blocking) and return the parsed sensor messages in arrival order."""
+        if self.sock is None:
+            return []
+        out = []
+        while True:
+            try:
+                data = self.sock.recv(RECV_SIZE)
+            except BlockingIOError:
+                break
+            except OSError as exc:
+                if exc.errno in (errno.ECONNREFUSED,) and self.endpoint.kind == "udp":
+                    break
+                self.close()
+                break
+            if not data:  # TCP peer closed
+                self.close()
+                break
+            out.extend(self._parse(data))
+            if self.endpoint.kind != "udp" and len(data) < RECV_SIZE:
+                break  # a short TCP read emptied the buffer: no second recv just to be told so
+        return out
+
+    def _parse(self, data: bytes) -> list:
+        msgs = []
+        before = self.codec.counters.bad_bytes
+        # fields-only messages (bridge.mavlink.fast_codec.LiteMessage); truth frames CRC-checked and counted
+        # only
+        decoded, skipped = self.codec.decode_lite(data, _TRUTH_IDS)
+        c = self.counters
+        for _msgid, k in skipped.items():
+            c.messages += k
+            c.by_type[_TRUTH] = c.by_type.get(_TRUTH, 0) + k
+            c.truth_dropped += k
+        for msg in decoded:
+            kind = msg.get_type()
+            self.counters.messages += 1
+            self.counters.by_type[kind] = self.counters.by_type.get(kind, 0) + 1
+            if kind == "HIL_STATE_QUATERNION":
+                self.counters.truth_dropped += 1  # truth is for logs only: never steer by it
+                continue
+            if kind not in SENSOR_MESSAGES:
+                self.counters.ignored += 1
+                continue
+            msgs.append(msg)
+        self.counters.bad_bytes += self.codec.counters.bad_bytes - before
+        return msgs
+
+    # -- send --------------------------------------------------------------------------------------
+    def send_actuators(self, time_usec: int, controls: Sequence[float], flags: int, mode: int = 0) -> None:
+        """HIL_ACTUATOR_CONTROLS: `controls` in [-1, 1] (padded to 16), `flags` bit 0 = lockstep."""
+        head = controls[:16]
+        if hasattr(head, "tolist"):  # a numpy array (the core's commands): Python floats in one call
+            head = head.tolist()
+        vals = [0.0] * 16
+        for i, c in enumerate(head):
+            c = float(c)
+            vals[i] = (-1.0 if c < -1.0 else 1.0 if c > 1.0 else c) if math.isfinite(c) else 0.0
+        args = (int(time_usec), vals, mode, flags)
+        self._send(self.codec.encode_args(mavlink2.MAVLink_hil_actuator_controls_message, args))
+
+    def _send(self, buf: bytes) -> None:
+        if self.sock is None:
+            return
+        try:
+            if self.endpoint.kind == "tcp":
+                # a lockstep answer must not be dropped: what the (non-blocking) send leaves, with the TCP
+                # buffer full, is sent blocking (briefly); the usual whole send costs one system call
+                try:
+                    sent = self.sock.send(buf)
+                except BlockingIOError:
+                    sent = 0
+                if sent < len(buf):
+                    self.sock.setblocking(True)
+                    try:
+                        self.sock.sendall(buf[sent:])
+                    finally:
+                        self.sock.setblocking(False)
+            else:
+                self.sock.send(buf)
+            self.counters.sent += 1
+        except OSError:
+            self.close()

@@ -1,0 +1,215 @@
+"""Fast DroneCAN codecs of the two messages an ESC sends: uavcan.equipment.esc.Status (1034) and
+uavcan.protocol.NodeStatus (341), payload bytes built and read with integer arithmetic and ``struct``.
+
+dronecan stays the reference: ``esc_status_payload`` / ``node_status_payload`` give the bytes of
+``msg._pack(tao=True)`` (zero-padded to whole bytes) and ``decode_esc_status_frames`` the values
+``transport.Transfer.from_frames`` decodes, with the same checks (tests/unit/test_fast_paths.py compares them
+over random and edge-case values). dronecan's object model costs ~25 us per float16 field set and ~0.2 ms per
+Status decoded; these take a few microseconds. The rules followed (DSDL v0, as dronecan implements them):
+
+- fields in declaration order, each an n-bit unsigned pattern (two's complement for signed ints) written
+  least significant byte first, every byte MSB first, the top (n mod 8) bits last; the fields are
+  concatenated MSB first and the message zero-padded to whole bytes;
+- saturated casts: integers clamp to their range, float16 clamps to +-65504 (so +-inf become +-65504, NaN
+  stays NaN), then libuavcan's float32 -> float16 conversion (dronecan.transport.f16_from_f32) on the value
+  rounded to float32; float16 -> float32 as dronecan.transport.f32_from_f16;
+- esc.Status: uint32 error_count, float16 voltage, current, temperature, int18 rpm, uint7 power_rating_pct,
+  uint5 esc_index (110 bits, 14 bytes, a 3-frame transfer); NodeStatus: uint32 uptime_sec, uint2 health,
+  uint3 mode, uint3 sub_mode, uint16 vendor_specific_status_code (7 bytes, one frame).
+
+Integer fields take ints (``operator.index``: bool and numpy integers too); anything else raises TypeError,
+and the caller then goes through dronecan (which refuses it as well, or knows better).
+"""
+
+from __future__ import annotations
+
+import operator
+import struct
+
+import dronecan
+
+from bridge.dronecan.raw_command_fast import FastTransfer, message_frames, transfer_payload
+
+ESC_STATUS = dronecan.uavcan.equipment.esc.Status
+NODE_STATUS = dronecan.uavcan.protocol.NodeStatus
+ESC_STATUS_DTID = ESC_STATUS.default_dtid  # 1034
+ESC_STATUS_CRC = ESC_STATUS.base_crc
+NODE_STATUS_DTID = NODE_STATUS.default_dtid  # 341
+NODE_STATUS_CRC = NODE_STATUS.base_crc
+ESC_STATUS_BITS = 110
+F16_MAX = 65504.0  # largest finite float16: the saturated cast's bound
+
+_F32 = struct.Struct("<f")
+_U32 = struct.Struct("<I")
+_MAGIC_F16 = 2.0**-112  # libuavcan's magic (15 << 23 as float32 bits)
+_MAGIC_F32 = 2.0**112  # (254 - 15) << 23 as float32 bits
+_WAS_INF_NAN = 2.0**16  # (127 + 16) << 23 as float32 bits
+_index = operator.index
+
+
+def _sat(v: int, lo: int, hi: int) -> int:
+    return lo if v < lo else hi if v > hi else v
+
+
+def f16_from_float(x: float) -> int:
+    """float16 bits of ``x`` after dronecan's saturated cast: libuavcan's conversion of the float32 nearest
+    to min(max(x, -65504), 65504) (NaN kept; dronecan.transport.f16_from_f32, bit for bit)."""
+    x = float(x)
+    if x > F16_MAX:
+        x = F16_MAX
+    elif x < -F16_MAX:
+        x = -F16_MAX
+    u = _U32.unpack(_F32.pack(x))[0]
+    sign = u & 0x80000000
+    u ^= sign
+    if u >= 0x7F800000:  # NaN (inf cannot reach here after the cast)
+        out = 0x7FFF if u > 0x7F800000 else 0x7C00
+    else:
+        f = _F32.unpack(_U32.pack(u & 0xFFFFF000))[0] * _MAGIC_F16
+        u = _U32.unpack(_F32.pack(f))[0] + 0x1000
+        if u > 0x0F800000:
+            u = 0x0F800000
+        out = (u >> 13) & 0xFFFF
+    return out | (sign >> 16)
+
+
+def float_from_f16(h: int) -> float:
+    """The float (a float32 value) of float16 bits ``h`` (dronecan.transport.f32_from_f16, bit for bit)."""
+    f = _F32.unpack(_U32.pack((h & 0x7FFF) << 13))[0] * _MAGIC_F32
+    u = _U32.unpack(_F32.pack(f))[0]
+    if f >= _WAS_INF_NAN:
+        u |= 0xFF << 23
+    return _F32.unpack(_U32.pack(u | ((h & 0x8000) << 16)))[0]
+
+
+_F16_FLOATS: list[float | None] = [None] * 0x10000  # float_from_f16 per bit pattern, filled as met
+
+
+def _f16_float(h: int) -> float:
+    """float_from_f16(h), memoised per bit pattern (an ESC repeats its voltage and temperature patterns)."""
+    v = _F16_FLOATS[h]
+    if v is None:
+        v = _F16_FLOATS[h] = float_from_f16(h)
+    return v
+
+
+def _le16(v: int) -> int:
+    return ((v & 0xFF) << 8) | (v >> 8)
+
+
+def _le32(v: int) -> int:
+    return ((v & 0xFF) << 24) | (((v >> 8) & 0xFF) << 16) | (((v >> 16) & 0xFF) << 8) | (v >> 24)
+
+
+def esc_status_payload(
+    error_count: int,
+    voltage: float,
+    current: float,
+    temperature: float,
+    rpm: int,
+    power_rating_pct: int,
+    esc_index: int,
+) -> bytes:
+    """The 14 payload bytes of esc.Status (V, A, K as float16; rpm int18; percent uint7; index uint5)."""
+    ec = _sat(_index(error_count), 0, 0xFFFFFFFF)
+    r = _sat(_index(rpm), -(1 << 17), (1 << 17) - 1) & 0x3FFFF
+    pct = _sat(_index(power_rating_pct), 0, 127)
+    idx = _sat(_index(esc_index), 0, 31)
+    acc = _le32(ec)
+    acc = (acc << 16) | _le16(f16_from_float(voltage))
+    acc = (acc << 16) | _le16(f16_from_float(current))
+    acc = (acc << 16) | _le16(f16_from_float(temperature))
+    acc = (acc << 18) | ((r & 0xFF) << 10) | (((r >> 8) & 0xFF) << 2) | (r >> 16)
+    acc = (acc << 7) | pct
+    acc = (acc << 5) | idx
+    return (acc << 2).to_bytes(14, "big")  # 110 bits + 2 bits of padding
+
+
+def node_status_payload(uptime_sec: int, health: int, mode: int, sub_mode: int = 0, vendor: int = 0) -> bytes:
+    """The 7 payload bytes of NodeStatus (uptime s uint32, health uint2, mode uint3, sub_mode uint3, vendor
+    specific status code uint16)."""
+    acc = _le32(_sat(_index(uptime_sec), 0, 0xFFFFFFFF))
+    acc = (acc << 2) | _sat(_index(health), 0, 3)
+    acc = (acc << 3) | _sat(_index(mode), 0, 7)
+    acc = (acc << 3) | _sat(_index(sub_mode), 0, 7)
+    acc = (acc << 16) | _le16(_sat(_index(vendor), 0, 0xFFFF))
+    return acc.to_bytes(7, "big")
+
+
+def broadcast_payload(
+    node, payload: bytes, dtid: int, signature_crc: int, priority: int | None = None
+) -> bool:
+    """Send the DSDL ``payload`` of a message of type ``dtid`` from a dronecan Node as node.broadcast would
+    (the node's own transfer-id counter, classic CAN frames). False, nothing sent, for nodes this does not
+    handle (CAN FD, transfer hooks, anonymous): the caller then uses node.broadcast."""
+    if getattr(node, "_send_canfd", True) or node._transfer_hook_dispatcher._hooks or not node.node_id:
+        return False
+    tid = node._next_transfer_id(dtid)
+    prio = priority or dronecan.node.DEFAULT_TRANSFER_PRIORITY
+    can_id, frames = message_frames(payload, dtid, signature_crc, node.node_id, tid, prio)
+    driver = node._can_driver
+    send_transfer = getattr(driver, "send_transfer", None)  # bridge.can drivers: the frames in one call
+    if send_transfer is not None:
+        send_transfer(can_id, frames, True)
+        return True
+    for data in frames:
+        driver.send(can_id, bytearray(data), extended=True)
+    return True
+
+
+# --------------------------------------------------------------------------------------------- decoding
+class EscStatusPayload:
+    """The fields of a decoded esc.Status, named as dronecan's (temperature in K)."""
+
+    __slots__ = (
+        "current", "error_count", "esc_index", "power_rating_pct", "rpm", "temperature", "voltage",
+    )  # fmt: skip
+
+    def __init__(self, error_count, voltage, current, temperature, rpm, power_rating_pct, esc_index) -> None:
+        self.error_count, self.voltage, self.current = error_count, voltage, current
+        self.temperature, self.rpm = temperature, rpm
+        self.power_rating_pct, self.esc_index = power_rating_pct, esc_index
+
+
+class EscStatusTransfer(FastTransfer):
+    """A received esc.Status: payload (EscStatusPayload)."""
+
+    __slots__ = ()
+    data_type_id = ESC_STATUS_DTID
+
+
+def decode_esc_status_frames(frames) -> EscStatusTransfer:
+    """The esc.Status of reassembled classic-CAN dronecan transport.Frames, with Transfer.from_frames' checks
+    (tail bytes, toggle, transfer CRC, at least 110 payload bits; extra bytes ignored). ValueError otherwise;
+    CAN FD frames too (the caller then uses dronecan)."""
+    if any(f.canfd for f in frames):
+        raise ValueError("CAN FD transfer: decode with dronecan")
+    data = transfer_payload(frames, ESC_STATUS_CRC)
+    if 8 * len(data) < ESC_STATUS_BITS:
+        raise ValueError(f"{len(data)}-byte payload is too short for esc.Status")
+    acc = int.from_bytes(data[:14], "big") >> 2
+    idx = acc & 0x1F
+    pct = (acc >> 5) & 0x7F
+    rb = (acc >> 12) & 0x3FFFF  # as sent: low byte, next byte, top 2 bits
+    r = ((rb & 0x3) << 16) | (((rb >> 2) & 0xFF) << 8) | (rb >> 10)
+    rpm = r - (1 << 18) if r & 0x20000 else r
+    temp = _f16_float(_le16((acc >> 30) & 0xFFFF))
+    cur = _f16_float(_le16((acc >> 46) & 0xFFFF))
+    volt = _f16_float(_le16((acc >> 62) & 0xFFFF))
+    ec = _le32((acc >> 78) & 0xFFFFFFFF)
+    return EscStatusTransfer(frames, EscStatusPayload(ec, volt, cur, temp, rpm, pct, idx))
+
+
+__all__ = [
+    "ESC_STATUS_CRC",
+    "ESC_STATUS_DTID",
+    "NODE_STATUS_CRC",
+    "NODE_STATUS_DTID",
+    "EscStatusTransfer",
+    "broadcast_payload",
+    "decode_esc_status_frames",
+    "esc_status_payload",
+    "f16_from_float",
+    "float_from_f16",
+    "node_status_payload",
+]

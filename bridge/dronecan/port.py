@@ -1,0 +1,713 @@
+"""DroneCAN endpoints the autopilot and the tests use, on a bridge.can bus.
+
+- `TransferDecoder`: CAN frames -> decoded dronecan Transfers, filtering by data type *before*
+  reassembly so uninteresting traffic costs almost nothing; counts unknown ids and bad frames.
+- `DroneCanPort`: one local node (its own driver, one decoder): subscribe by DSDL type, `poll(now)`
+  dispatches, answers GetNodeInfo, publishes NodeStatus at 1 Hz when it has a node id.
+- `RawCommandPublisher`: normalised commands [-1, 1] -> uavcan.equipment.esc.RawCommand (1030), int14.
+- `EscStatusListener`: latest uavcan.equipment.esc.Status (1034) per esc_index.
+- `NodeMonitor`: nodes seen via uavcan.protocol.NodeStatus (341), with GetNodeInfo names.
+
+Everything is non-blocking: `poll(now)` reads what is there; `now` is the caller's clock in seconds
+(sim time in lockstep, monotonic in real time), used for NodeStatus timing and "last seen" stamps.
+Encoding and decoding are the dronecan package's (transport.Transfer, TransferManager).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import dronecan
+from dronecan import transport
+from dronecan.driver.common import CANFrame
+from dronecan.dsdl import CompoundType
+from dronecan.node import DEFAULT_TRANSFER_PRIORITY
+
+from bridge.can import BusDriver, CanBus, as_bus
+from bridge.dronecan.esc_status_fast import decode_esc_status_frames
+from bridge.dronecan.raw_command_fast import RAW_COMMAND_DTID, decode_raw_command_frames, raw_command_frames
+
+uavcan = dronecan.uavcan
+RAW_COMMAND = uavcan.equipment.esc.RawCommand
+ESC_STATUS = uavcan.equipment.esc.Status
+NODE_STATUS = uavcan.protocol.NodeStatus
+GET_NODE_INFO = uavcan.protocol.GetNodeInfo
+
+#: int14 range of RawCommand.cmd and the scale of a normalised command (architecture.md: round(c * 8191)).
+RAW_CMD_MAX = 8191
+RAW_CMD_MIN = -8192
+RAW_COMMAND_MAX_LEN = 20
+#: Transfers waiting for more frames beyond this many are dropped (a lost end frame must not leak memory).
+MAX_ACTIVE_TRANSFERS = 256
+
+MSG = CompoundType.KIND_MESSAGE
+SRV = CompoundType.KIND_SERVICE
+
+
+def dtid(dtype: object) -> int:
+    """Default data type id of a DSDL type (e.g. RawCommand -> 1030)."""
+    return dtype.default_dtid  # type: ignore[attr-defined]
+
+
+def id_fields(can_id: int) -> tuple[int, int, int, int]:
+    """(kind, data_type_id, source_node_id, dest_node_id) from a 29-bit DroneCAN CAN id.
+
+    DroneCAN/UAVCAN v0 id layout: priority 28..24, service bit 7, source node 6..0; message: type id
+    23..8 (anonymous: 2 bits 9..8); service: type id 23..16, request bit 15, dest node 14..8. dest is 0
+    for messages. Only used to filter before the dronecan decoder does the real work.
+    """
+    src = can_id & 0x7F
+    if can_id & 0x80:
+        return SRV, (can_id >> 16) & 0xFF, src, (can_id >> 8) & 0x7F
+    if src == 0:
+        return MSG, (can_id >> 8) & 0x3, 0, 0
+    return MSG, (can_id >> 8) & 0xFFFF, src, 0
+
+
+class TransferDecoder:
+    """Reassemble and decode DroneCAN transfers of wanted types; count the rest.
+
+    wanted: set of (kind, data_type_id) to decode; `dest_ids` (optional) restricts services to those
+    destination node ids. counters: frames, decoded, unknown_id (non-extended or a type id dronecan does
+    not know), ignored (known type, not wanted), bad_frames (empty, bad tail/CRC/payload).
+    """
+
+    def __init__(self, wanted: set[tuple[int, int]] | None = None, dest_ids: set[int] | None = None) -> None:
+        self.wanted = set(wanted or ())
+        #: keys reassembled (dronecan TransferManager) but not decoded: feed returns a PendingTransfer
+        self.lazy: set[tuple[int, int]] = set()
+        self.dest_ids = dest_ids
+        #: decode esc.RawCommand with bridge.dronecan.raw_command_fast (the same checks and values as
+        # dronecan's
+        #: Transfer.from_frames, ~15x faster; the transfer is a RawCommandTransfer then)
+        self.fast_raw_command = False
+        self._tm = transport.TransferManager()
+        self.counters: dict[str, int] = {
+            "frames": 0,
+            "decoded": 0,
+            "unknown_id": 0,
+            "ignored": 0,
+            "bad_frames": 0,
+        }
+
+    def want(self, dtype: object, kind: int | None = None) -> None:
+        self.wanted.add((dtype.kind if kind is None else kind, dtid(dtype)))  # type: ignore[attr-defined]
+
+    def feed(self, raw: CANFrame) -> transport.Transfer | None:
+        """One CAN frame in; a decoded Transfer out when it completes one, else None. Never raises."""
+        c = self.counters
+        c["frames"] += 1
+        if not raw.extended:
+            c["unknown_id"] += 1
+            return None
+        kind, type_id, _src, dest = id_fields(raw.id)
+        if (kind, type_id) not in self.wanted:
+            if (type_id, kind) in dronecan.DATATYPES:
+                c["ignored"] += 1
+            else:
+                c["unknown_id"] += 1
+            return None
+        if kind == SRV and self.dest_ids is not None and dest not in self.dest_ids:
+            c["ignored"] += 1
+            return None
+        if not raw.data:
+            c["bad_frames"] += 1
+            return None
+        try:
+            # dronecan's TransferManager.receive_frame, inlined on its own dicts (same keys, same rules): the
+            # tail byte's start bit restarts a transfer, its end bit completes one
+            frame = transport.Frame(raw.id, raw.data, raw.ts_monotonic, raw.ts_real, raw.canfd)
+            tail = frame.bytes[-1]
+            key = (frame.message_id, tail & 0x1F)
+            tm = self._tm
+            active = tm.active_transfers
+            if tail & 0x80:
+                active[key] = parts = [frame]
+            else:
+                parts = active.get(key)
+                if parts is None:
+                    c["bad_frames"] += 1  # continuation of a transfer we never saw start
+                    return None
+                parts.append(frame)
+            if tail & 0x40:
+                frames = active.pop(key)
+                tm.active_transfer_timestamps.pop(key, None)
+            else:
+                tm.active_transfer_timestamps[key] = time.monotonic()
+                if len(active) > MAX_ACTIVE_TRANSFERS:
+                    active.clear()
+                    tm.active_transfer_timestamps.clear()
+                return None
+            if (kind, type_id) in self.lazy:
+                return PendingTransfer(self, frames, kind, type_id, _src)
+            if self.fast_raw_command and kind == MSG and type_id == RAW_COMMAND_DTID:
+                tr = decode_raw_command_frames(frames)
+            else:
+                tr = transport.Transfer()
+                tr.from_frames(frames)
+        except Exception:  # dronecan raises TransferError, ValueError, IndexError... on garbage
+            c["bad_frames"] += 1
+            return None
+        c["decoded"] += 1
+        return tr
+
+    def decode(self, frames: list, fast: Callable[[list], object] | None = None) -> transport.Transfer | None:
+        """The dronecan Transfer of reassembled ``frames`` (CRC checked, payload decoded) or None (counted
+        in bad_frames). Never raises. fast: a decoder of the transfer's type with dronecan's checks and values
+        (bridge.dronecan.esc_status_fast.decode_esc_status_frames) tried first; dronecan decodes what it
+        refuses."""
+        try:
+            tr = None
+            if fast is not None:
+                try:
+                    tr = fast(frames)
+                except ValueError:
+                    tr = None  # damaged, or a form the fast decoder leaves to dronecan: dronecan judges
+            if tr is None:
+                tr = transport.Transfer()
+                tr.from_frames(frames)
+        except Exception:
+            self.counters["bad_frames"] += 1
+            return None
+        self.counters["decoded"] += 1
+        return tr
+
+
+class PendingTransfer:
+    """A reassembled transfer of a lazily decoded type: who sent what, decoded only on ``decode()``.
+
+    kind (MSG/SRV), data_type_id and source_node_id come from the CAN id; ``decode()`` runs dronecan's
+    Transfer.from_frames (transfer CRC + DSDL payload, ~0.2 ms for an esc.Status) once and caches it."""
+
+    __slots__ = ("_decoder", "_done", "_frames", "_tr", "data_type_id", "kind", "source_node_id")
+
+    def __init__(
+        self, decoder: TransferDecoder | None, frames: list, kind: int, data_type_id: int, src: int
+    ) -> None:
+        self._decoder, self._frames = decoder, frames
+        self.kind, self.data_type_id, self.source_node_id = kind, data_type_id, src
+        self._tr: transport.Transfer | None = None
+        self._done = False
+
+    @classmethod
+    def of(cls, tr: transport.Transfer) -> PendingTransfer:
+        """An already decoded Transfer seen as a PendingTransfer (for lazy handlers of an eager type)."""
+        p = cls(None, [], SRV if tr.service_not_message else MSG, tr.data_type_id, tr.source_node_id)
+        p._tr, p._done = tr, True
+        return p
+
+    @property
+    def service_not_message(self) -> bool:
+        return self.kind == SRV
+
+    def decode(self, fast: Callable[[list], object] | None = None) -> transport.Transfer | None:
+        """The decoded transfer (cached; None if damaged). fast: see TransferDecoder.decode."""
+        if not self._done and self._decoder is not None:
+            self._done = True
+            self._tr = self._decoder.decode(self._frames, fast)
+            self._frames = []
+        return self._tr
+
+
+def node_info_response(
+    name: str,
+    node_id: int,
+    sw_version: tuple[int, int] = (0, 1),
+    hw_version: tuple[int, int] = (1, 0),
+    unique_id: bytes | None = None,
+) -> object:
+    """A uavcan.protocol.GetNodeInfo.Response for a hil-stack node (unique id: 16 bytes, hash of name+id)."""
+    info = GET_NODE_INFO.Response()
+    info.name = name.encode()[:80]
+    info.software_version.major, info.software_version.minor = sw_version
+    info.hardware_version.major, info.hardware_version.minor = hw_version
+    uid = (
+        unique_id
+        if unique_id is not None
+        else hashlib.blake2b(f"{name}/{node_id}".encode(), digest_size=16).digest()
+    )
+    if len(uid) != 16:
+        raise ValueError("unique_id must be 16 bytes")
+    info.hardware_version.unique_id = list(uid)
+    return info
+
+
+def fill_node_status(msg: object, uptime_s: float, health: int, mode: int, vendor: int = 0) -> object:
+    """Fill a NodeStatus (or GetNodeInfo.Response.status) compound; uptime in whole seconds."""
+    msg.uptime_sec = max(0, min(int(uptime_s), 0xFFFFFFFF))  # type: ignore[attr-defined]
+    msg.health = health  # type: ignore[attr-defined]
+    msg.mode = mode  # type: ignore[attr-defined]
+    msg.vendor_specific_status_code = vendor  # type: ignore[attr-defined]
+    return msg
+
+
+Handler = Callable[[transport.Transfer, float], None]
+
+
+class DroneCanPort:
+    """One local DroneCAN node on a bus, polled by the caller (no threads).
+
+    node_id None makes a passive listener (it can still decode everything but sends nothing except
+    what its users publish, which then needs a node id). With a node id it publishes NodeStatus every
+    `node_status_period_s` of the caller's clock and answers GetNodeInfo.
+    """
+
+    def __init__(
+        self,
+        bus: str | CanBus,
+        node_id: int | None = None,
+        name: str = "org.hilstack.node",
+        node_status_period_s: float | None = 1.0,
+    ) -> None:
+        if node_id is not None and not 1 <= int(node_id) <= 127:
+            raise ValueError(f"DroneCAN node id must be 1..127, got {node_id}")
+        self.bus, self._owns_bus = as_bus(bus)
+        self.driver: BusDriver = self.bus.driver()
+        self.node_id = node_id
+        self.name = name
+        self.health = NODE_STATUS().HEALTH_OK
+        self.mode = NODE_STATUS().MODE_OPERATIONAL
+        self.node_info = node_info_response(name, node_id or 0)
+        # The Node is used for sending only (transfer ids, framing); we never spin it: poll() reads.
+        self.node = dronecan.node.Node(self.driver, node_id=node_id, node_info=self.node_info, mode=self.mode)
+        self.decoder = TransferDecoder(dest_ids={node_id} if node_id else set())
+        self._handlers: dict[tuple[int, int], list[Handler]] = {}
+        #: per key: some handler is eager (a PendingTransfer of that key is decoded before dispatch)
+        self._eager_of_lazy: dict[tuple[int, int], bool] = {}
+        self._tickers: list[Callable[[float], None]] = []
+        self._status_period = node_status_period_s
+        self._t0: float | None = None
+        self._next_status: float | None = None
+        self._request_tid: dict[tuple[int, int], int] = {}
+        self.now = 0.0
+        if node_id:
+            self.subscribe(GET_NODE_INFO, self._on_get_node_info, kind=SRV)
+
+    @property
+    def counters(self) -> dict[str, int]:
+        return self.decoder.counters
+
+    def subscribe(self, dtype: object, handler: Handler, kind: int | None = None, lazy: bool = False) -> None:
+        """Call handler(transfer, now) for each decoded transfer of `dtype` (services: those to us).
+
+        lazy: the handler gets a PendingTransfer instead (reassembled, decoded when it calls .decode()),
+        for types whose content is needed at a lower rate than it arrives. A type keeps lazy decoding only
+        while every handler of it is lazy; eager handlers of a lazy type get the decoded Transfer."""
+        key = (dtype.kind if kind is None else kind, dtid(dtype))  # type: ignore[attr-defined]
+        self.decoder.wanted.add(key)
+        handlers = self._handlers.setdefault(key, [])
+        if lazy and (not handlers or key in self.decoder.lazy):
+            self.decoder.lazy.add(key)
+        elif not lazy:
+            self.decoder.lazy.discard(key)
+        handlers.append(_Lazy(handler) if lazy else handler)
+        self._eager_of_lazy[key] = not all(isinstance(h, _Lazy) for h in handlers)
+
+    def add_ticker(self, fn: Callable[[float], None]) -> None:
+        """Call fn(now) at the end of every poll (periodic work of the port's users, e.g. requests)."""
+        self._tickers.append(fn)
+
+    def uptime(self, now: float) -> float:
+        return 0.0 if self._t0 is None else now - self._t0
+
+    def poll(
+        self, now: float, deadline: float | None = None, max_frames: int | None = None, wire: str = "drain"
+    ) -> int:
+        """Read every pending frame, dispatch decoded transfers, publish NodeStatus if due; returns frames.
+
+        deadline (time.monotonic() s): stop reading there, the rest waits for the next poll (a flooded bus
+        then costs the caller a bounded time; the excess overflows the socket buffer, as on a real bus).
+        max_frames: read at most this many frames, the rest waits for the next poll: the bound of a caller
+        whose polls must not depend on the wall clock (lockstep), where a deadline would make what it
+        sees depend on how fast this machine is at the moment.
+        wire: how the transport is read. "drain": until it is empty (frames arriving during the poll are
+        taken too). "once": everything it holds now, in one read, then the queue (no last read just to find
+        it empty). "none": no read, only the frames already queued for this port (moved off the transport by
+        an earlier poll, or sent by other local drivers): for the polls of a caller that knows nothing new
+        can have reached the wire since its last one (lockstep: the later HIL_SENSORs of one batch).
+        NodeStatus and the tickers run as in any poll."""
+        self.now = now
+        if self._t0 is None:
+            self._t0 = now
+            self._next_status = now
+        n = 0
+        if wire == "none" and not self.driver.queue:
+            recv = None  # nothing queued and no read: straight to NodeStatus and the tickers
+        elif wire == "drain":
+            recv = self.driver.receive
+        elif wire == "once":
+            self.driver.bus.pump()
+            recv = self._queued
+        elif wire == "none":
+            recv = self._queued
+        else:
+            raise ValueError(f"wire must be 'drain', 'once' or 'none', got {wire!r}")
+        handlers_of = self._handlers
+        eager = self._eager_of_lazy
+        feed = self.decoder.feed
+        while recv is not None and (max_frames is None or n < max_frames):
+            raw = recv(0)
+            if raw is None:
+                break
+            n += 1
+            if deadline is not None and n % 16 == 0 and time.monotonic() >= deadline:
+                break
+            tr = feed(raw)
+            if tr is None:
+                continue
+            key = (SRV if tr.service_not_message else MSG, tr.data_type_id)
+            if eager.get(key) and isinstance(tr, PendingTransfer):
+                tr = tr.decode()  # an eager handler was added after a lazy one
+                if tr is None:
+                    continue
+            for h in handlers_of.get(key, ()):
+                try:
+                    h(tr, now)
+                except Exception:
+                    self.decoder.counters["handler_errors"] = (
+                        self.decoder.counters.get("handler_errors", 0) + 1
+                    )
+        if (
+            self.node_id
+            and self._status_period
+            and self._next_status is not None
+            and now >= self._next_status
+        ):
+            self.broadcast(fill_node_status(NODE_STATUS(), self.uptime(now), self.health, self.mode))
+            self._next_status += self._status_period
+            if self._next_status <= now:  # caller's clock jumped: do not burst
+                self._next_status = now + self._status_period
+        for fn in self._tickers:
+            fn(now)
+        return n
+
+    def _queued(self, _timeout: float = 0.0) -> CANFrame | None:
+        """The next frame already queued for this port's driver (no transport read), or None."""
+        q = self.driver.queue
+        if not q:
+            return None
+        frame = q.popleft()
+        self.driver._rx_hook(frame)
+        return frame
+
+    def broadcast(self, msg: object, priority: int | None = None) -> None:
+        """Broadcast a DSDL message from this node (needs a node id)."""
+        self.node.broadcast(msg, priority=priority)
+
+    def request(self, payload: object, dest_node_id: int, priority: int = 30) -> None:
+        """Send a service request (responses arrive through subscribe(Type, h, kind=SRV))."""
+        if not self.node_id:
+            raise ValueError("a passive port (node_id None) cannot send service requests")
+        key = (dtid(payload._type), dest_node_id)  # type: ignore[attr-defined]
+        tid = self._request_tid.get(key, 0)
+        self._request_tid[key] = (tid + 1) & 0x1F
+        tr = transport.Transfer(
+            payload=payload,
+            source_node_id=self.node_id,
+            dest_node_id=dest_node_id,
+            transfer_id=tid,
+            transfer_priority=priority,
+            service_not_message=True,
+            request_not_response=True,
+        )
+        for f in tr.to_frames():
+            self.driver.send(f.message_id, f.bytes, extended=True)
+
+    def _on_get_node_info(self, tr: transport.Transfer, now: float) -> None:
+        if not tr.request_not_response or not 1 <= int(tr.source_node_id) <= 127:
+            return  # a response, or a request from an anonymous node (invalid: nobody to answer)
+        fill_node_status(self.node_info.status, self.uptime(now), self.health, self.mode)
+        self.node.respond(self.node_info, tr.source_node_id, tr.transfer_id, tr.transfer_priority)
+
+    def close(self) -> None:
+        self.driver.close()
+        if self._owns_bus:
+            self.bus.close()
+
+
+class _Lazy:
+    """A lazy subscriber: gets a PendingTransfer (an already decoded one when the type is eager)."""
+
+    __slots__ = ("fn",)
+
+    def __init__(self, fn: Callable[[PendingTransfer, float], None]) -> None:
+        self.fn = fn
+
+    def __call__(self, tr: object, now: float) -> None:
+        if not isinstance(tr, PendingTransfer):  # decoded already (an eager subscriber of the same type)
+            tr = PendingTransfer.of(tr)  # type: ignore[arg-type]
+        self.fn(tr, now)
+
+
+def _port(bus: str | CanBus | DroneCanPort, node_id: int | None, name: str) -> tuple[DroneCanPort, bool]:
+    if isinstance(bus, DroneCanPort):
+        return bus, False
+    return DroneCanPort(bus, node_id=node_id, name=name), True
+
+
+def to_raw_command(cmds: Sequence[float]) -> list[int]:
+    """Normalised commands in [-1, 1] -> int14 RawCommand values round(c * 8191), clipped to +-8191.
+
+    Raises ValueError on non-finite values or more than 20 channels (RawCommand's capacity).
+    """
+    vals = [float(c) for c in cmds]
+    if len(vals) > RAW_COMMAND_MAX_LEN:
+        raise ValueError(f"RawCommand carries at most {RAW_COMMAND_MAX_LEN} commands, got {len(vals)}")
+    if not all(map(math.isfinite, vals)):
+        i = next(i for i, c in enumerate(vals) if not math.isfinite(c))
+        raise ValueError(f"command {i} is not finite: {vals[i]}")
+    return [round((-1.0 if c < -1.0 else 1.0 if c > 1.0 else c) * RAW_CMD_MAX) for c in vals]
+
+
+def from_raw_command(raw: int) -> float:
+    """int14 RawCommand value -> normalised command in [-1, 1] (cmd / 8191, -8192 clipped)."""
+    return max(-1.0, min(1.0, raw / RAW_CMD_MAX))
+
+
+class RawCommandPublisher:
+    """Broadcasts uavcan.equipment.esc.RawCommand from node `node_id` (the autopilot's ESC output)."""
+
+    def __init__(
+        self,
+        bus: str | CanBus | DroneCanPort,
+        node_id: int = 100,
+        name: str = "org.hilstack.autopilot",
+        priority: int | None = None,
+    ) -> None:
+        self.port, self._owns = _port(bus, node_id, name)
+        if not self.port.node_id:
+            raise ValueError("RawCommandPublisher needs a port with a node id")
+        self.priority = priority
+        self.sent = 0
+
+    def publish(self, cmds: Sequence[float]) -> list[int]:
+        """Broadcast one RawCommand of the normalised commands (index = esc_index); returns the int14s.
+
+        Classic CAN without transfer hooks (always, here): the frames come from
+        bridge.dronecan.raw_command_fast,
+        byte-identical to dronecan's encoder, with the transfer id from the dronecan node's own counter;
+        otherwise the dronecan node encodes them."""
+        raw = to_raw_command(cmds)
+        node = self.port.node
+        if getattr(node, "_send_canfd", True) or node._transfer_hook_dispatcher._hooks:
+            self.port.broadcast(RAW_COMMAND(cmd=raw), priority=self.priority)
+        else:
+            tid = node._next_transfer_id(RAW_COMMAND_DTID)
+            prio = self.priority or DEFAULT_TRANSFER_PRIORITY
+            can_id, frames = raw_command_frames(raw, self.port.node_id, tid, prio)
+            send = self.port.driver.send
+            for data in frames:
+                send(can_id, bytearray(data), extended=True)
+        self.sent += 1
+        return raw
+
+    def poll(self, now: float) -> int:
+        return self.port.poll(now)
+
+    def close(self) -> None:
+        if self._owns:
+            self.port.close()
+
+
+@dataclass(slots=True)
+class EscStatus:
+    """One uavcan.equipment.esc.Status as received: SI units, temperature in K, `t` the caller's clock (s)."""
+
+    esc_index: int
+    node_id: int
+    rpm: int
+    voltage: float
+    current: float
+    temperature_k: float
+    power_rating_pct: int
+    error_count: int
+    t: float
+
+
+class EscStatusListener:
+    """Latest esc.Status per esc_index (and how many arrived).
+
+    decode_period_s = 0 (default): every Status is decoded as it arrives. > 0: Status messages are
+    reassembled as they arrive but decoded (dronecan's Transfer.from_frames, ~0.2 ms each in Python) at
+    most once per ``decode_period_s`` of the caller's clock per sending node, the newest one, and at most
+    ``max_decodes_per_poll`` per port poll (spreading the cost instead of a burst of n ESCs). `count`
+    counts every Status received; `latest`/`get` give the last decoded one (t = its arrival time). For the
+    autopilot, whose only use of ESC telemetry is the GCS (ESC streams at <= 5 Hz).
+    """
+
+    def __init__(
+        self,
+        bus: str | CanBus | DroneCanPort,
+        node_id: int | None = None,
+        name: str = "org.hilstack.esc-listener",
+        decode_period_s: float = 0.0,
+        max_decodes_per_poll: int = 1,
+    ) -> None:
+        if not (math.isfinite(decode_period_s) and decode_period_s >= 0):
+            raise ValueError(f"decode_period_s must be >= 0 s, got {decode_period_s}")
+        if int(max_decodes_per_poll) < 1:
+            raise ValueError(f"max_decodes_per_poll must be >= 1, got {max_decodes_per_poll}")
+        self.port, self._owns = _port(bus, node_id, name)
+        self.latest: dict[int, EscStatus] = {}
+        self.count = 0
+        self.decode_period_s = float(decode_period_s)
+        self.max_decodes_per_poll = int(max_decodes_per_poll)
+        self._pending: dict[int, tuple[PendingTransfer, float]] = {}  # source node -> newest undecoded
+        self._next_decode: dict[int, float] = {}  # source node -> earliest caller time of its next decode
+        self._last_now = -math.inf  # the caller's clock at the last decode pass (a step back resets)
+        self._earliest_due = math.inf  # min of _next_decode over _pending: no decode pass is due before it
+        if self.decode_period_s > 0:
+            self.port.subscribe(ESC_STATUS, self._on_pending, lazy=True)
+            self.port.add_ticker(self._decode_due)
+        else:
+            self.port.subscribe(ESC_STATUS, self._on_status)
+
+    def _on_pending(self, p: PendingTransfer, now: float) -> None:
+        self.count += 1
+        nid = p.source_node_id
+        if nid not in self._pending:
+            self._earliest_due = min(self._earliest_due, self._next_decode.get(nid, -math.inf))
+        self._pending[nid] = (p, now)
+
+    def _decode_due(self, now: float) -> None:
+        """Port ticker: decode the due pending Status messages, oldest-due first, a few per poll."""
+        if now < self._last_now:  # the caller's clock restarted (a new lockstep run): restart the schedule
+            self._next_decode.clear()
+            self._earliest_due = -math.inf
+        self._last_now = now
+        if not self._pending or now < self._earliest_due:  # nothing pending is due yet
+            return
+        nd = self._next_decode
+        due = []
+        for nid in self._pending:
+            t_due = nd.get(nid, -math.inf)
+            if now >= t_due:
+                due.append((t_due, nid))
+        if not due:
+            return
+        if len(due) > 1:  # oldest-due first (node id breaks ties); one decode per poll needs only the first
+            due = [min(due)] if self.max_decodes_per_poll == 1 else sorted(due)[: self.max_decodes_per_poll]
+        for _t, nid in due:
+            p, t_arrival = self._pending.pop(nid)
+            nxt = self._next_decode.get(nid, -math.inf) + self.decode_period_s
+            self._next_decode[nid] = nxt if nxt > now else now + self.decode_period_s  # no catch-up burst
+            tr = p.decode(decode_esc_status_frames)  # dronecan's values, ~50x faster (esc_status_fast)
+            if tr is not None:
+                self._store(tr, t_arrival)
+        self._earliest_due = min((nd.get(nid, -math.inf) for nid in self._pending), default=math.inf)
+
+    def _on_status(self, tr: transport.Transfer, now: float) -> None:
+        self.count += 1
+        self._store(tr, now)
+
+    def _store(self, tr: transport.Transfer, now: float) -> None:
+        m = tr.payload
+        self.latest[int(m.esc_index)] = EscStatus(
+            esc_index=int(m.esc_index),
+            node_id=int(tr.source_node_id),
+            rpm=int(m.rpm),
+            voltage=float(m.voltage),
+            current=float(m.current),
+            temperature_k=float(m.temperature),
+            power_rating_pct=int(m.power_rating_pct),
+            error_count=int(m.error_count),
+            t=now,
+        )
+
+    def poll(self, now: float) -> int:
+        return self.port.poll(now)
+
+    def get(self, esc_index: int) -> EscStatus | None:
+        return self.latest.get(esc_index)
+
+    def close(self) -> None:
+        if self._owns:
+            self.port.close()
+
+
+@dataclass
+class NodeEntry:
+    """A node seen on the bus: NodeStatus fields, `last_seen` (caller's clock, s), GetNodeInfo name."""
+
+    node_id: int
+    health: int
+    mode: int
+    uptime_s: int
+    vendor_status: int
+    last_seen: float
+    name: str | None = None
+    sw_version: tuple[int, int] | None = None
+    unique_id: bytes | None = None
+    info_requests: int = 0
+    next_request: float = field(default=0.0, repr=False)
+
+
+class NodeMonitor:
+    """Nodes seen via NodeStatus; with a node id (and query_info) asks each new node for GetNodeInfo."""
+
+    def __init__(
+        self,
+        bus: str | CanBus | DroneCanPort,
+        node_id: int | None = None,
+        query_info: bool = True,
+        name: str = "org.hilstack.monitor",
+        retry_s: float = 1.0,
+        max_requests: int = 3,
+    ) -> None:
+        self.port, self._owns = _port(bus, node_id, name)
+        self.nodes: dict[int, NodeEntry] = {}
+        self.query_info = query_info and bool(self.port.node_id)
+        self.retry_s = retry_s
+        self.max_requests = max_requests
+        self.port.subscribe(NODE_STATUS, self._on_status)
+        if self.query_info:
+            self.port.subscribe(GET_NODE_INFO, self._on_info, kind=SRV)
+            self.port.add_ticker(self._request_missing_info)
+
+    def _on_status(self, tr: transport.Transfer, now: float) -> None:
+        m = tr.payload
+        nid = int(tr.source_node_id)
+        e = self.nodes.get(nid)
+        if e is None:
+            e = self.nodes[nid] = NodeEntry(nid, 0, 0, 0, 0, now, next_request=now)
+        e.health, e.mode, e.uptime_s = int(m.health), int(m.mode), int(m.uptime_sec)
+        e.vendor_status, e.last_seen = int(m.vendor_specific_status_code), now
+
+    def _on_info(self, tr: transport.Transfer, now: float) -> None:
+        if tr.request_not_response:
+            return
+        m = tr.payload
+        nid = int(tr.source_node_id)
+        e = self.nodes.get(nid)
+        if e is None:
+            e = self.nodes[nid] = NodeEntry(
+                nid, int(m.status.health), int(m.status.mode), int(m.status.uptime_sec), 0, now
+            )
+        e.name = bytes(m.name).decode(errors="replace")
+        e.sw_version = (int(m.software_version.major), int(m.software_version.minor))
+        e.unique_id = bytes(m.hardware_version.unique_id)
+
+    def _request_missing_info(self, now: float) -> None:
+        for e in self.nodes.values():
+            if e.name is None and e.info_requests < self.max_requests and now >= e.next_request:
+                e.info_requests += 1
+                e.next_request = now + self.retry_s
+                try:
+                    self.port.request(GET_NODE_INFO.Request(), e.node_id)
+                except Exception:  # bus trouble: retried at the next due poll
+                    self.port.counters["send_errors"] = self.port.counters.get("send_errors", 0) + 1
+
+    def poll(self, now: float) -> int:
+        """Poll the port (which also sends due GetNodeInfo requests); returns frames read."""
+        return self.port.poll(now)
+
+    def names(self) -> dict[int, str | None]:
+        return {nid: e.name for nid, e in self.nodes.items()}
+
+    def close(self) -> None:
+        if self._owns:
+            self.port.close()

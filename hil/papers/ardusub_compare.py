@@ -1,0 +1,210 @@
+"""The same BlueROV2 Heavy mission flown by ArduSub's controllers and by ours, on the same physics.
+
+    python -m hil.papers.ardusub_compare [--ardusub PATH] [--controllers pid,...] [--out
+    docs/ardusub-results.md]
+
+ArduSub: SITL on vehicle_sim's JSON face (hil.run.ardusub_fly ``auto``: the 3 m square of
+hil/scenarios/bluerov2-square.toml at 2 m depth, uploaded with pymavlink, WPNAV_SPEED 30 cm/s,
+WPNAV_RADIUS 30 cm), run in a private network namespace when possible. Ours: the scenario in-process
+(hil.run.inprocess.run_inprocess, lockstep) for each controller that supports the vehicle, started at the
+depth
+ArduSub's vehicle had when AUTO began (it sinks while SITL's GPS and EKF origin settle, ~65 s).
+
+Both are judged on vehicle_sim's truth with the same code: tracking error = distance to the planned
+polyline (hil.analysis.track), from the closest approach to waypoint 1 to reaching the last; time to finish =
+mission start to being within the acceptance radius (0.3 m) of every waypoint in turn; thrust used =
+integral of the sum of |thruster force| (N s) over that time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ACCEPT_M = 0.3
+NOTES = """
+Reading the table (measured 2026-12-13; ArduSub built from blitzy-public-samples/ardupilot-blitzy 2598e9d4b2):
+- Same plant, thrusters and mission; different navigation: ArduSub flies on its EKF3 with SITL's GPS,
+  compass, IMU and baro noise (its defaults), ours on our estimator with our sensor models (seed 0).
+- ArduSub keeps moving through the corners and finishes first; ours pause at each corner (pid: about
+  14 s between arriving at a corner and leaving it; not traced further), hence ~122 s. Our trackers stay
+  within 4 cm of the path, ArduSub within 21 cm (WPNAV_SPEED 30 cm/s, WPNAV_RADIUS 30 cm).
+- ansf and l1 reach waypoint 1 only: with the mission path they hold there (little thrust used); not
+  investigated here. Time to finish "-" = the last waypoint was not reached in the scenario's 150 s.
+"""
+SCENARIO = "bluerov2-square"
+
+
+def finish_time(t: np.ndarray, pos: np.ndarray, wps: np.ndarray, accept_m: float, t0: float) -> float | None:
+    """First time (s) >= t0 at which the truth has been within accept_m of every waypoint in order."""
+    k, i = 0, int(np.searchsorted(t, t0))
+    while k < len(wps):
+        d = np.linalg.norm(pos[i:] - wps[k], axis=1)
+        hit = np.flatnonzero(d <= accept_m)
+        if hit.size == 0:
+            return None
+        i += int(hit[0])
+        k += 1
+    return float(t[i])
+
+
+def finish_count(t: np.ndarray, pos: np.ndarray, wps: np.ndarray, accept_m: float, t0: float) -> int:
+    """How many waypoints the truth reached in order (within accept_m) from t0."""
+    k, i = 0, int(np.searchsorted(t, t0))
+    while k < len(wps):
+        hit = np.flatnonzero(np.linalg.norm(pos[i:] - wps[k], axis=1) <= accept_m)
+        if hit.size == 0:
+            break
+        i += int(hit[0])
+        k += 1
+    return k
+
+
+def mission_figures(t, pos, forces, wps, t0: float, accept_m: float = ACCEPT_M) -> dict[str, Any]:
+    """RMSE / worst tracking error (m), time to finish (s) and thrust used (N s) from t0 (mission start)."""
+    from hil.analysis.track import track_metrics
+
+    t, pos, forces, wps = (np.asarray(a, dtype=float) for a in (t, pos, forces, wps))
+    tf = finish_time(t, pos, wps, accept_m, t0)
+    end = tf if tf is not None else float(t[-1])
+    w = (t >= t0) & (t <= end)
+    impulse = float(np.sum(np.abs(forces[w]).sum(axis=1)[:-1] * np.diff(t[w])))
+    # tracking from the closest approach to waypoint 1 (within 20 s of first entering its radius), so the
+    # approach itself (accept_m away by definition) is not counted as a tracking error
+    d1 = np.linalg.norm(pos - wps[0], axis=1)
+    inside = np.flatnonzero(w & (d1 <= accept_m))
+    if inside.size:
+        near = inside[t[inside] <= t[inside[0]] + 20.0]
+        w &= t >= t[near[np.argmin(d1[near])]]
+    m = track_metrics(t[w], pos[w], wps, accept_m)
+    return {
+        "rmse_m": m.rms_m,
+        "worst_m": m.max_m,
+        "time_to_finish_s": None if tf is None else tf - t0,
+        "thrust_n_s": impulse,
+        "waypoints_reached": finish_count(t, pos, wps, accept_m, t0),
+    }
+
+
+def run_ardusub(binary: str, netns: bool, keep: Path) -> dict[str, Any]:
+    """hil.run.ardusub_fly auto in a subprocess (inside a network namespace when asked); its JSON + truth."""
+    from hil.run.ardusub import netns_argv
+
+    keep.mkdir(parents=True, exist_ok=True)
+    code = (
+        "import json,sys; from pathlib import Path; from hil.run.ardusub_fly import run_check; "
+        f"o = run_check('auto', Path({binary!r}), workdir=Path({str(keep)!r})); "
+        "print('RESULT ' + json.dumps(o, default=float))"
+    )
+    argv = [sys.executable, "-c", code]
+    r = subprocess.run(netns_argv(argv) if netns else argv, capture_output=True, text=True, timeout=1800)
+    line = next((ln for ln in r.stdout.splitlines() if ln.startswith("RESULT ")), None)
+    if line is None:
+        raise RuntimeError(f"ArduSub run failed: {(r.stderr or r.stdout).strip().splitlines()[-1:]}")
+    return json.loads(line[len("RESULT ") :])
+
+
+def run_ours(controllers: list[str], start_eta: np.ndarray) -> list[dict[str, Any]]:
+    from hil.papers.reproductions import variant
+    from hil.run.inprocess import run_inprocess
+    from hil.scenarios.model import load_scenario
+
+    sc = load_scenario(SCENARIO)
+    wps = np.array(sc.mission.waypoints, dtype=float)
+    rows = []
+    for name in controllers:
+        row: dict[str, Any] = {"who": f"ours: {name}"}
+        try:
+            v = variant(sc, controller=name)
+        except ValueError as e:
+            row["skipped"] = str(e).splitlines()[0]
+            rows.append(row)
+            continue
+        v.eta0 = np.array(start_eta, dtype=float)
+        r = run_inprocess(v, progress=False)
+        a = r.arrays
+        row.update(mission_figures(a["t"], a["eta"][:, :3], a["forces"], wps, 0.0))
+        rows.append(row)
+    return rows
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    def f(v, fmt):
+        return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
+
+    out = [
+        "| flown by | waypoints reached | RMSE (m) | worst (m) | time to finish (s) | thrust used (N s) |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in rows:
+        if "skipped" in r:
+            out.append(f"| {r['who']} | skipped: {r['skipped']} | | | | |")
+            continue
+        out.append(
+            f"| {r['who']} | {r['waypoints_reached']}/5 | {f(r['rmse_m'], '.3f')} | "
+            f"{f(r['worst_m'], '.3f')} | {f(r['time_to_finish_s'], '.1f')} | {f(r['thrust_n_s'], '.0f')} |"
+        )
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from autopilot.control.registry import available_controllers
+    from hil.run.ardusub import ArduSubError, find_binary, netns_available
+    from vehicle_sim.truth_log import load_truth_log
+
+    ap = argparse.ArgumentParser(
+        prog="python -m hil.papers.ardusub_compare", description=__doc__.split("\n\n")[0]
+    )
+    ap.add_argument("--ardusub", default=None, help="ArduSub SITL binary (default $ARDUSUB_BIN)")
+    ap.add_argument("--controllers", default="all", help="our controllers, comma separated (default all)")
+    ap.add_argument(
+        "--out", default=None, help="write the markdown table here (e.g. docs/ardusub-results.md)"
+    )
+    ap.add_argument("--keep", default="runs/ardusub-compare", help="folder for ArduSub's truth log and files")
+    args = ap.parse_args(argv)
+    try:
+        binary = find_binary(args.ardusub)
+    except ArduSubError as e:
+        print(f"ardusub_compare: {e}", file=sys.stderr)
+        return 2
+    names = available_controllers() if args.controllers == "all" else args.controllers.split(",")
+    keep = Path(args.keep).resolve()
+    netns = netns_available()
+    a = run_ardusub(str(binary), netns, keep)
+    (keep / "ardusub-auto.json").write_text(json.dumps(a, default=float, indent=1) + "\n")
+    if a.get("t_auto") is None:
+        print(f"ardusub_compare: ArduSub did not fly the mission: {a.get('error')}", file=sys.stderr)
+        return 1
+    tr = load_truth_log(keep / "truth.npz")
+    wps = np.array(a["waypoints_ned"], dtype=float)
+    row = {"who": "ArduSub 4.7.0-dev (SITL, its own EKF and controllers)"}
+    row.update(mission_figures(tr["t"], tr["eta"][:, :3], tr["thruster_forces"], wps, a["t_auto"]))
+    i0 = int(np.searchsorted(tr["t"], a["t_auto"]))
+    start = tr["eta"][min(i0, len(tr["t"]) - 1)].copy()
+    rows = [row, *run_ours(names, start)]
+    text = (
+        f"Mission: {SCENARIO} (3 m square at 2 m depth, 0.3 m/s, acceptance 0.3 m), start depth "
+        f"{start[2]:.2f} m, vehicle bluerov2-heavy, physics vehicle_sim (same for all rows); "
+        f"ArduSub in a network namespace: {netns}; load {os.getloadavg()[0]:.1f}.\n\n{table(rows)}\n"
+    )
+    print(text)
+    if args.out:
+        Path(args.out).write_text(
+            "# ArduSub vs our controllers on the same physics\n\n"
+            "Generated by `python -m hil.papers.ardusub_compare --out docs/ardusub-results.md` "
+            "(definitions: its "
+            "docstring).\n\n" + text + NOTES
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,294 @@
+"""The seeds' reproductions: scenario variants, the papers' figures of merit and the papers' numbers.
+
+Pure metric functions (arrays in, dicts out; scenario time t in s, eta NED m / ZYX rad, forces N) and thin
+runners around hil.run.inprocess.run_inprocess. Used by hil.papers.results (docs/results.md),
+hil.commands.compare and
+tests/integration/test_seed_reproductions.py.
+
+- seed 000 (Jordan and Bustamante, section 7, Figs. 3 and 5): start-up transient, path errors after the
+  pick-up at A' and the deposit at B', thrust reaction of one horizontal and one vertical thruster; the
+  section 5.5 sweep over the sample time h.
+- seed 002 (Maalouf et al., Table 3): settling time to 5 % of the final value, maximum overshoot, RMSE as the
+  paper computes it (RMS of y - final set-point, READINGS.md), recovery time after the kick.
+- seed 003 (von Ellenrieder, Table 4): ITAE = integral of t |e| dt per DOF (hil.analysis.metrics).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import Any
+
+import numpy as np
+
+from hil.analysis.metrics import compute_metrics, pose_errors
+from hil.scenarios.model import Scenario, load_scenario
+
+DEG = math.pi / 180.0
+
+# ------------------------------------------------------------------------------------------ the papers
+SEED000_PAPER = {"startup_s": 5.0, "pos_err_m": 0.02, "att_err_rad": 0.01, "h_lost_s": None}
+#: Table 3 of seed 002: {scenario: {controller: {dof: {metric: value}}}} (s, %, m, rad)
+SEED002_TABLE3 = {
+    "nominal": {
+        "ansf": {"z": {"settling_s": 85.0, "overshoot_pct": 0.0, "rmse": 0.253},
+                 "theta": {"settling_s": 65.0, "overshoot_pct": 0.0, "rmse": 5.6 * DEG}},
+        "l1": {"z": {"settling_s": 75.0, "overshoot_pct": 0.0, "rmse": 0.244},
+               "theta": {"settling_s": 40.0, "overshoot_pct": 0.0, "rmse": 5.1 * DEG}},
+    },
+    "kick": {
+        "ansf": {"z": {"recovery_s": 15.0, "overshoot_pct": 0.0, "rmse": 0.058},
+                 "theta": {"recovery_s": 15.0, "overshoot_pct": 50.0, "rmse": 0.6 * DEG}},
+        "l1": {"z": {"recovery_s": 10.0, "overshoot_pct": 6.0, "rmse": 0.027},
+               "theta": {"recovery_s": 10.0, "overshoot_pct": 50.0, "rmse": 1.5 * DEG}},
+    },
+    "buoyancy": {
+        "ansf": {"z": {"settling_s": 95.0, "overshoot_pct": 0.0, "rmse": 0.301},
+                 "theta": {"settling_s": 85.0, "overshoot_pct": 0.0, "rmse": 5.3 * DEG}},
+        "l1": {"z": {"settling_s": 75.0, "overshoot_pct": 0.0, "rmse": 0.261},
+               "theta": {"settling_s": 40.0, "overshoot_pct": 0.0, "rmse": 5.3 * DEG}},
+    },
+}  # fmt: skip
+#: Table 4 of seed 003: ITAE (m s^2 for N E D, rad s^2 for phi theta psi) per case
+SEED003_TABLE4 = {
+    1: [3.80, 1.02, 0.00, 0.00, 0.00, 0.19],
+    2: [4.87, 1.49, 0.35, 0.08, 0.45, 0.62],
+    3: [33.5, 24.5, 1.80, 0.53, 2.28, 12.4],
+    4: [166.0, 643.0, 0.00, 0.00, 0.00, 340.0],
+}
+SEED003_CASES = {1: "backstepping, no disturbance", 2: "backstepping, Markov disturbances",
+                 3: "backstepping, disturbances x5",
+                 4: "PID + disturbance observer (pid_dob), no disturbance"}  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------------ variants
+def variant(
+    sc: Scenario,
+    controller: str | None = None,
+    gains: dict[str, float] | None = None,
+    h: float | None = None,
+    duration_s: float | None = None,
+) -> Scenario:
+    """A copy of the scenario with another controller (its defaults unless gains are given; the scenario's
+    own gains are dropped when the controller changes), sample time h (s) or duration (s). Gains are checked
+    as at load time: ValueError naming the condition a gain breaks."""
+    out = copy.deepcopy(sc)
+    if controller is not None and controller != sc.controller.name:
+        out.controller.name = controller
+        out.controller.gains = {}
+        out.controller.h = None
+    if gains:
+        out.controller.gains.update(gains)
+    if h is not None:
+        out.controller.h = float(h)
+    if duration_s is not None:
+        out.duration_s = float(duration_s)
+    from autopilot.control.registry import make_controller
+    from vehicles.model import load_vehicle
+
+    ctl = make_controller(out.controller.name, load_vehicle(out.vehicle))
+    for k, v in out.controller.gains.items():
+        ctl.set_param(k, v)
+    if out.controller.h is not None:
+        _check_h(ctl, out.controller.h)
+    return out
+
+
+def _check_h(ctl, h: float) -> None:
+    """Set the controller's sample time through its parameter (so the stability conditions are checked)."""
+    for p in ctl.params():
+        if p.name.endswith("_H"):
+            ctl.set_param(p.name, h)
+            return
+    ctl.h = h
+
+
+def run(sc: Scenario | str, feedback: str = "estimate", **kw) -> tuple[Any, dict[str, Any]]:
+    """(RunResult, hil.analysis.metrics dict) of an in-process run. sc: a Scenario or a bundled name; kw:
+    variant()."""
+    from hil.run.inprocess import run_inprocess
+
+    if isinstance(sc, str):
+        sc = load_scenario(sc)
+    if kw:
+        sc = variant(sc, **kw)
+    r = run_inprocess(sc, progress=False, feedback=feedback)
+    m = compute_metrics(r.arrays, r.events, sc.metrics.settle_band, sc.metrics.after_s)
+    return r, m
+
+
+# ------------------------------------------------------------------------------------------ seed 000
+def seed000_metrics(
+    a: dict[str, np.ndarray],
+    events: list[tuple[float, str]],
+    window_s: float = 20.0,
+    pos_band_m: float = 0.05,
+    att_band_rad: float = 0.05,
+    horizontal: int = 0,
+    vertical: int = 4,
+) -> dict[str, Any]:
+    """Seed 000 Figs. 3 and 5 as numbers.
+
+    startup_s: time from the start after which every position error stays below pos_band_m and every attitude
+    error below att_band_rad until the first event (the start-up transient; the paper: over within ~5 s).
+    Per event (window [t_e, t_e + window_s]): max and RMS position / attitude error components (paper: within
+    ~0.02 m and ~0.01 rad), and the thrust reaction of one horizontal and one vertical thruster (indices into
+    forces): the change of the mean force (N) from [t_e - 2, t_e] to [t_e + 1, t_e + 3] and the time (s) until
+    the force first moves half of that change (paper: at once)."""
+    t = np.asarray(a["t"], float)
+    e = pose_errors(a["eta"], a["eta_ref"])
+    f = np.asarray(a["forces"], float)
+    evs = sorted(events or [])
+    t_first = evs[0][0] if evs else float(t[-1]) + 1.0
+    sel = t < t_first
+    bad = (np.abs(e[sel, :3]).max(axis=1) > pos_band_m) | (np.abs(e[sel, 3:]).max(axis=1) > att_band_rad)
+    ts = t[sel]
+    if not bad.any():
+        startup = 0.0
+    else:
+        last = int(np.nonzero(bad)[0][-1])
+        startup = float(ts[last + 1]) if last + 1 < len(ts) else None
+    out: dict[str, Any] = {"startup_s": startup, "events": []}
+    for te, name in evs:
+        w = (t >= te) & (t <= te + window_s)
+        row = {
+            "event": name,
+            "t_s": te,
+            "pos_max_m": float(np.abs(e[w, :3]).max()),
+            "att_max_rad": float(np.abs(e[w, 3:]).max()),
+            "pos_rms_m": float(np.sqrt(np.mean(e[w, :3] ** 2))),
+            "att_rms_rad": float(np.sqrt(np.mean(e[w, 3:] ** 2))),
+        }
+        for label, j in (("horizontal", horizontal), ("vertical", vertical)):
+            before = f[(t >= te - 2.0) & (t < te), j].mean()
+            after = f[(t >= te + 1.0) & (t <= te + 3.0), j].mean()
+            d = after - before
+            react = None
+            if abs(d) > 1e-9:
+                moved = np.nonzero((t >= te) & (np.sign(d) * (f[:, j] - before) >= 0.5 * abs(d)))[0]
+                react = float(t[moved[0]] - te) if moved.size else None
+            row[f"thrust_{label}_change_n"] = float(d)
+            row[f"thrust_{label}_react_s"] = react
+        out["events"].append(row)
+    after_start = t >= (startup if startup is not None else 5.0)
+    out["pos_max_after_startup_m"] = float(np.abs(e[after_start, :3]).max())
+    out["att_max_after_startup_rad"] = float(np.abs(e[after_start, 3:]).max())
+    if "tele_dt_fbrate" in a:
+        fb = np.asarray(a["tele_dt_fbrate"], float)
+        out["fallback_rate"] = float(fb[np.isfinite(fb)][-1]) if np.any(np.isfinite(fb)) else None
+    if "tele_Unorm" in a:
+        un = np.asarray(a["tele_Unorm"], float)
+        out["u_norm_end"] = float(un[np.isfinite(un)][-1]) if np.any(np.isfinite(un)) else None
+    return out
+
+
+def seed000_h_sweep(
+    hs=(0.05, 0.1, 0.2, 0.25, 0.3, 0.35, 0.38, 0.4),
+    duration_s: float = 65.0,
+    lost_m: float = 1.0,
+    scenario: str = "seed000-sampling",
+    feedback: str = "estimate",
+) -> list[dict[str, Any]]:
+    """Section 5.5: the mission cut to duration_s (through the pick-up at A'), once per h (s). Per h: max
+    position / attitude error after 5 s, the fallback rate, and lost = max position error > lost_m; an h
+    that breaks (67)-(69) is refused by the controller (refused = the message)."""
+    base = load_scenario(scenario)
+    rows = []
+    for h in hs:
+        row: dict[str, Any] = {"h_s": float(h)}
+        try:
+            sc = variant(base, h=h, duration_s=duration_s)
+        except ValueError as e:
+            row["refused"] = str(e)
+            rows.append(row)
+            continue
+        r, _m = run(sc, feedback=feedback)
+        a = r.arrays
+        e = pose_errors(a["eta"], a["eta_ref"])
+        sel = a["t"] >= 5.0
+        pe = np.abs(e[sel, :3])
+        row["pos_max_m"] = float(np.nanmax(pe)) if np.all(np.isfinite(pe)) else math.inf
+        row["att_max_rad"] = float(np.nanmax(np.abs(e[sel, 3:])))
+        row["pos_rms_m"] = float(np.sqrt(np.mean(e[sel, :3] ** 2)))
+        fb = a.get("tele_dt_fbrate")
+        row["fallback_rate"] = float(fb[-1]) if fb is not None and np.isfinite(fb[-1]) else None
+        row["lost"] = bool(not math.isfinite(row["pos_max_m"]) or row["pos_max_m"] > lost_m)
+        rows.append(row)
+    return rows
+
+
+# ------------------------------------------------------------------------------------------ seed 002
+def seed002_dof_metrics(
+    t: np.ndarray,
+    y: np.ndarray,
+    y_final: float,
+    t_start: float,
+    step: float,
+    band: float,
+    t_event: float | None = None,
+) -> dict[str, Any]:
+    """Table 3 figures of one DOF (y: m or rad). settling_s: from t_start until |y - y_final| <= band stays
+    (None: never); overshoot_pct: the largest excursion past y_final in the step's direction after t_start,
+    in % of |step|; rmse: RMS(y - y_final) over the run (the paper's RMSE, READINGS.md). With t_event (the
+    kick): recovery_s from t_event until |y - y_final| <= band stays, peak_m: the largest |y - y_final| after
+    it, overshoot_pct: the excursion to the other side of y_final in % of that peak, rmse over
+    [t_event, end]."""
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    err = y - y_final
+    out: dict[str, Any] = {}
+
+    def stay(t0: float) -> float | None:
+        sel = t >= t0
+        bad = np.abs(err[sel]) > band
+        if not bad.any():
+            return 0.0
+        last = int(np.nonzero(bad)[0][-1])
+        ts = t[sel]
+        return float(ts[last + 1] - t0) if last + 1 < len(ts) else None
+
+    if t_event is None:
+        sel = t >= t_start
+        out["settling_s"] = stay(t_start)
+        s = 1.0 if step >= 0 else -1.0
+        past = s * err[sel]
+        out["overshoot_pct"] = 100.0 * max(0.0, float(past.max())) / abs(step) if past.size and step else 0.0
+        out["rmse"] = float(np.sqrt(np.mean(err**2)))
+    else:
+        sel = t >= t_event
+        e = err[sel]
+        k = int(np.argmax(np.abs(e)))
+        peak = float(e[k])
+        out["peak"] = abs(peak)
+        out["recovery_s"] = stay(t_event)
+        other = -np.sign(peak) * e[k:]
+        out["overshoot_pct"] = 100.0 * max(0.0, float(other.max())) / abs(peak) if abs(peak) > 1e-12 else 0.0
+        out["rmse"] = float(np.sqrt(np.mean(e**2)))
+    return out
+
+
+def seed002_metrics(a: dict[str, np.ndarray], events, kind: str) -> dict[str, dict[str, Any]]:
+    """Table 3 rows for depth z and pitch theta of a seed002-{nominal,kick,buoyancy} run (kind). Bands: 5 %
+    of the final value (0.04 m; pitch 0.5 deg = 5 % of 10 deg, also for the kick where the final pitch is
+    0)."""
+    t, eta = a["t"], a["eta"]
+    ref_end = a["eta_ref"][-1]
+    zf, thf = float(ref_end[2]), float(ref_end[4])
+    zband, thband = 0.05 * abs(zf), 0.05 * 10.0 * DEG
+    if kind == "kick":
+        te = [e[0] for e in events if "kick" in e[1].lower()]
+        if not te:
+            raise ValueError("seed002 kick run without a kick event")
+        return {
+            "z": seed002_dof_metrics(t, eta[:, 2], zf, 0.0, zf - eta[0, 2], zband, te[0]),
+            "theta": seed002_dof_metrics(t, eta[:, 4], thf, 0.0, 10.0 * DEG, thband, te[0]),
+        }
+    return {
+        "z": seed002_dof_metrics(t, eta[:, 2], zf, 0.0, zf - float(a["eta_ref"][0, 2]), zband),
+        "theta": seed002_dof_metrics(t, eta[:, 4], thf, 100.0, thf, thband),
+    }
+
+
+# ------------------------------------------------------------------------------------------ seed 003
+def seed003_itae(m: dict[str, Any]) -> list[float]:
+    """ITAE per DOF (N, E, D, phi, theta, psi) from a hil.analysis.metrics dict."""
+    return [m["dof"][d]["itae"] for d in ("x", "y", "z", "phi", "theta", "psi")]

@@ -1,0 +1,304 @@
+"""ArduSub SITL on vehicle_sim's physics: find the binary, write its parameters, start both processes.
+
+ArduPilot's ``ardusub`` SITL binary (built with ArduPilot's own instructions, see docs/ardusub.md; this
+project contains no ArduPilot code) runs with ``--model JSON`` and sends its servo outputs to
+``python -m vehicle_sim.json_sim``, which steps our Fossen BlueROV2 Heavy in lockstep and answers with the
+true state. ``ArduSubStack`` starts both as managed processes (own process groups, always stopped):
+
+- frame VECTORED_6DOF (FRAME_CONFIG 2), motors 1..8 on SERVO1..8, 1100..1900 us (our ``[ardusub]`` table);
+- home at sea level (``--home LAT,LON,0,HDG``): ArduSub's depth is its simulated barometer's;
+- defaults: ArduPilot's ``Tools/autotest/default_params/sub-6dof.parm`` when the binary sits in an
+  ArduPilot build tree, then our overlay (``param_lines``); parameters persist in ``workdir/eeprom.bin``;
+- optionally the DroneCAN ESC parameters (``can=True``): CAN_P1_DRIVER 1, CAN_D1_PROTOCOL 1 (DroneCAN),
+  SIM_CAN_TYPE1 1 (multicast bus ``mcast:0``), CAN_D1_UC_ESC_BM / _RV = all motors, reversible. Set
+  over MAVLink these need two reboots (CAN_D1_UC_* only exist once the driver runs); from a defaults file
+  one boot is enough (ArduPilot applies the file's defaults to a parameter subtree when it is created;
+  measured: ESC telemetry on the first boot). Our ESC nodes (json_sim ``--bus mcast:0``) take ArduSub's
+  esc.RawCommand and answer with esc.Status.
+
+SITL listens on TCP ``5760 + 10 * instance`` (and 5762, 5763, UDP 5501 + ...) on all interfaces: tests run
+it in a private network namespace (``netns_argv``).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hil.run.process import ManagedProcess
+from hil.run.stack import StackError
+
+ENV_BIN = "ARDUSUB_BIN"
+DEFAULT_HOME = (47.397742, 8.545594, 0.0, 0.0)  # lat, lon (deg), altitude 0 m = the surface, heading (deg)
+SUB_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "CIRCLE": 7, "SURFACE": 9}
+SUB_MODES.update({"POSHOLD": 16, "MANUAL": 19})
+CAN_BUS = "mcast:0"  # SIM_CAN_TYPE1 = 1: ArduPilot SITL's CAN 1 is multicast bus 0 (239.65.82.0:57732)
+
+
+class ArduSubError(StackError):
+    """ArduSub SITL cannot run (one line: what and how to fix)."""
+
+
+def find_binary(path: str | None = None) -> Path:
+    """The ArduSub SITL binary: ``path``, else $ARDUSUB_BIN. Raises ArduSubError saying how to get one."""
+    text = path or os.environ.get(ENV_BIN, "")
+    if not text:
+        raise ArduSubError(
+            f"no ArduSub SITL binary: pass --ardusub PATH or set {ENV_BIN} (build it with ArduPilot's "
+            "`./waf configure --board sitl && ./waf sub`, see docs/ardusub.md)"
+        )
+    p = Path(text).expanduser()
+    if not (p.is_file() and os.access(p, os.X_OK)):
+        raise ArduSubError(f"ArduSub SITL binary {str(p)!r} is not an executable file (see docs/ardusub.md)")
+    return p.resolve()
+
+
+def ardupilot_defaults(binary: Path) -> Path | None:
+    """ArduPilot's sub-6dof.parm if ``binary`` is ``<ardupilot>/build/sitl/bin/ardusub``, else None."""
+    for root in binary.parents:
+        f = root / "Tools" / "autotest" / "default_params" / "sub-6dof.parm"
+        if f.is_file():
+            return f
+    return None
+
+
+def param_lines(can: bool = False, quiet_sensors: bool = False, extra: dict[str, float] | None = None) -> str:
+    """Our parameter overlay (ArduPilot .parm text) for the BlueROV2 Heavy on vehicle_sim.
+
+    can: DroneCAN ESCs for all 8 motors (reversible); quiet_sensors: no SITL sensor noise (comparisons).
+    """
+    p: dict[str, float] = {"FRAME_CONFIG": 2, "MOT_PWM_MIN": 1100, "MOT_PWM_MAX": 1900}
+    for n in range(1, 9):
+        p.update({f"SERVO{n}_FUNCTION": 32 + n, f"SERVO{n}_MIN": 1100, f"SERVO{n}_MAX": 1900})
+        p.update({f"SERVO{n}_TRIM": 1500, f"MOT_{n}_DIRECTION": 1})
+    p["BARO_SPEC_GRAV"] = 1.0
+    if quiet_sensors:
+        p.update({"SIM_ACC1_RND": 0, "SIM_ACC2_RND": 0, "SIM_GYR1_RND": 0, "SIM_GYR2_RND": 0})
+        p.update({"SIM_BARO_RND": 0, "SIM_MAG_RND": 0})
+    if can:
+        p.update({"CAN_P1_DRIVER": 1, "CAN_D1_PROTOCOL": 1, "SIM_CAN_TYPE1": 1})
+        p.update({"CAN_D1_UC_ESC_BM": 255, "CAN_D1_UC_ESC_RV": 255})
+    p.update(extra or {})
+    return "".join(f"{k} {v:g}\n" for k, v in p.items())
+
+
+def netns_available() -> bool:
+    """True when ``unshare -rn`` (an unprivileged user + network namespace) works on this machine."""
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return False
+    try:
+        r = subprocess.run(
+            ["unshare", "-rn", "ip", "link", "set", "lo", "up"], capture_output=True, timeout=20
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return r.returncode == 0
+
+
+def netns_argv(argv: list[str]) -> list[str]:
+    """``argv`` run inside a new private network namespace with loopback up and multicast routed to lo
+    (CAN over UDP multicast). Nothing in it is reachable from outside, nothing outside from it."""
+    script = 'ip link set lo up && ip route add 239.0.0.0/8 dev lo && exec "$@"'
+    return ["unshare", "-rn", "sh", "-c", script, "sh", *argv]
+
+
+@dataclass
+class ArduSubConfig:
+    """One ArduSub SITL + json_sim pair. Ports: SITL's TCP 5760 + 10 * instance; json_sim on json_port."""
+
+    binary: Path
+    workdir: Path | None = None  # None: a temporary directory (removed at stop)
+    vehicle: str = "bluerov2-heavy"
+    home: tuple[float, float, float, float] = DEFAULT_HOME
+    instance: int = 0
+    json_port: int = 9002
+    can: bool = False
+    quiet_sensors: bool = False
+    params: dict[str, float] = field(default_factory=dict)
+    truth_log: str | None = None
+    gcs_udp: list[int] = field(default_factory=list)  # extra SITL outputs: udpclient:127.0.0.1:PORT
+    speedup: float = 1.0
+    status_every: float = 5.0
+    start_depth_m: float = 0.0
+
+    @property
+    def tcp_port(self) -> int:
+        return 5760 + 10 * self.instance
+
+    def sim_argv(self) -> list[str]:
+        argv = [sys.executable, "-m", "vehicle_sim.json_sim", "--vehicle", self.vehicle]
+        argv += ["--port", str(self.json_port), "--status-every", str(self.status_every)]
+        argv += ["--start-depth", str(self.start_depth_m)]
+        if self.can:
+            argv += ["--bus", CAN_BUS, "--can-motors", "all"]
+        if self.truth_log:
+            argv += ["--truth-log", self.truth_log]
+        return argv
+
+    def sitl_argv(self, workdir: Path, defaults: list[Path]) -> list[str]:
+        lat, lon, alt, hdg = self.home  # full precision: 6 digits of 47.397742 move home by 4.7 m
+        home = f"{lat:.8f},{lon:.8f},{alt:g},{hdg:g}"
+        argv = [str(self.binary), "--model", "JSON:127.0.0.1", "--sim-port-out", str(self.json_port)]
+        argv += ["--home", home, "-I", str(self.instance), "--defaults", ",".join(map(str, defaults))]
+        argv += ["--serial0", f"tcp:{self.tcp_port}", "--speedup", f"{self.speedup:g}"]
+        for k, port in enumerate(self.gcs_udp[:2]):
+            argv += [f"--serial{k + 1}", f"udpclient:127.0.0.1:{port}"]
+        return argv
+
+
+class ArduSubStack:
+    """json_sim + ArduSub SITL (see module docstring). ``start()`` returns when SITL talks to our physics."""
+
+    def __init__(self, cfg: ArduSubConfig, env: dict[str, str] | None = None) -> None:
+        self.cfg = cfg
+        self.env = dict(os.environ if env is None else env)
+        self.env.setdefault("PYTHONUNBUFFERED", "1")
+        self.sim: ManagedProcess | None = None
+        self.sitl: ManagedProcess | None = None
+        self._tmp: tempfile.TemporaryDirectory | None = None
+        self.workdir = cfg.workdir
+
+    def _prepare(self) -> list[Path]:
+        if self.workdir is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="ardusub-")
+            self.workdir = Path(self._tmp.name)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        ours = self.workdir / "hil-ardusub.parm"
+        ours.write_text(param_lines(self.cfg.can, self.cfg.quiet_sensors, self.cfg.params))
+        base = ardupilot_defaults(self.cfg.binary)
+        return [base, ours] if base is not None else [ours]
+
+    def start_sim(self, timeout: float = 120.0) -> ManagedProcess:
+        self.sim = ManagedProcess(self.cfg.sim_argv(), env=self.env, name="json-sim")
+        try:
+            self.sim.wait_for("READY", timeout=timeout)
+        except (RuntimeError, TimeoutError) as e:
+            raise ArduSubError(f"json_sim did not start: {_last_line(e, self.sim)}") from None
+        return self.sim
+
+    def start_sitl(self, timeout: float = 120.0) -> ManagedProcess:
+        defaults = self._prepare()
+        assert self.workdir is not None
+        argv = self.cfg.sitl_argv(self.workdir, defaults)
+        self.sitl = ManagedProcess(argv, env=self.env, name="ardusub", cwd=str(self.workdir))
+        try:
+            self.sitl.wait_for("JSON control interface set", timeout=timeout)
+        except (RuntimeError, TimeoutError) as e:
+            raise ArduSubError(f"ArduSub SITL did not start: {_last_line(e, self.sitl)}") from None
+        return self.sitl
+
+    def start(self, timeout: float = 120.0) -> ArduSubStack:
+        try:
+            self.start_sim(timeout)
+            self.start_sitl(timeout)
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def stop(self) -> None:
+        for p in (self.sitl, self.sim):
+            if p is not None:
+                p.stop()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+
+    def pids(self) -> list[int]:
+        return [p.pid for p in (self.sim, self.sitl) if p is not None]
+
+    def __enter__(self) -> ArduSubStack:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+def _last_line(e: BaseException, p: ManagedProcess | None) -> str:
+    out = p.output().strip().splitlines() if p is not None else []
+    return out[-1] if out else str(e).splitlines()[0]
+
+
+def endpoints_text(cfg: ArduSubConfig) -> str:
+    lines = [
+        f"  vehicle    {cfg.vehicle} on vehicle_sim (JSON physics udp:127.0.0.1:{cfg.json_port})",
+        f"  autopilot  ArduSub SITL {cfg.binary} (frame vectored_6dof, home {cfg.home[0]:g},{cfg.home[1]:g} "
+        "at sea level)",
+        f"  GCS        tcp:127.0.0.1:{cfg.tcp_port} (mavproxy.py --master tcp:127.0.0.1:{cfg.tcp_port}; "
+        "QGroundControl: a TCP link)",
+    ]
+    lines += [
+        f"  GCS        udp:127.0.0.1:{p} (SITL sends here; QGroundControl listens)" for p in cfg.gcs_udp
+    ]
+    if cfg.can:
+        lines.append(f"  CAN bus    {CAN_BUS}: ArduSub's DroneCAN ESC commands -> our ESC nodes")
+    lines.append(
+        "  note       SITL listens on all interfaces (TCP 5760.., UDP 5501..): use a private network"
+    )
+    return "\n".join(lines)
+
+
+def up_main(args, note=print) -> int:
+    """`hil up --autopilot ardusub-sitl`: json_sim + ArduSub SITL until Ctrl-C / SIGTERM / --duration.
+
+    args: the `hil up` namespace (vehicle, gcs_port, status_every, duration, ardusub, ardusub_can,
+    ardusub_instance). A child that exits ends the run with exit 1 and its last output line."""
+    import time
+
+    from hil.cli import UserError
+    from hil.commands.up import Stopped, stop_signals
+    from hil.run.stack import port_in_use
+
+    try:
+        binary = find_binary(args.ardusub)
+    except ArduSubError as e:
+        raise UserError(str(e)) from None
+    cfg = ArduSubConfig(
+        binary, vehicle=args.vehicle, instance=args.ardusub_instance, can=args.ardusub_can,
+        json_port=9002 + 10 * args.ardusub_instance, gcs_udp=[args.gcs_port], truth_log=args.truth_log,
+        status_every=args.status_every,
+    )  # fmt: skip
+    if port_in_use(cfg.tcp_port):
+        raise UserError(
+            f"TCP {cfg.tcp_port} is in use (another SITL?): pick --ardusub-instance N (port 5760+10N)"
+        )
+    if port_in_use(cfg.json_port, socket.SOCK_DGRAM):
+        raise UserError(f"UDP {cfg.json_port} is in use (another json_sim?): pick --ardusub-instance N")
+    stack = ArduSubStack(cfg)
+    rc = 0
+    with stop_signals():
+        try:
+            note(f"hil up: starting ArduSub SITL on vehicle_sim (Ctrl-C stops all)\n{endpoints_text(cfg)}")
+            stack.start()
+            note(f"hil up: READY (json-sim pid {stack.sim.pid}, ardusub pid {stack.sitl.pid})")
+            t0 = next_status = time.monotonic()
+            while True:
+                now = time.monotonic()
+                dead = [p for p in (stack.sim, stack.sitl) if p is not None and not p.alive()]
+                if dead:
+                    last = (dead[0].output().strip().splitlines() or ["(no output)"])[-1]
+                    note(f"hil up: {dead[0].name} exited ({dead[0].proc.returncode}): {last}")
+                    rc = 1
+                    break
+                if now >= next_status and stack.sim is not None:
+                    next_status = now + args.status_every
+                    lines = [ln for ln in stack.sim.output().splitlines() if ln.startswith("json-sim: t=")]
+                    if lines:
+                        note("status " + lines[-1][len("json-sim: ") :])
+                if args.duration is not None and now - t0 >= args.duration:
+                    break
+                time.sleep(0.1)
+        except ArduSubError as e:
+            raise UserError(str(e)) from None
+        except Stopped as s:
+            note(f"hil up: {s}: stopping")
+        finally:
+            stack.stop()
+    note("hil up: stopped")
+    return rc

@@ -1,0 +1,635 @@
+"""Scenario runners: the in-process lockstep loop (no transport) and the HIL path (two processes).
+
+In-process (``run_inprocess``): ScenarioSimCore (hil.run.sim_side) and AutopilotCore in one loop, in the order
+the lockstep HIL link imposes (docs/architecture.md): each IMU tick the simulator samples the due sensors, the
+autopilot takes them as it would from ODOMETRY / HIL_GPS / HIL_SENSOR (float32 wire values, pressure in
+hPa), runs a control step when one is due, and the thruster commands (int14-quantised like
+esc.RawCommand) act during the next physics tick. At the start (after the warm-up) the runner arms the
+vehicle and starts the mission -- what a GCS does over MAVLink on the HIL path. A reference path goes in as
+the set-points a GCS streams in OFFBOARD (SetpointStream: SET_POSITION_TARGET_LOCAL_NED + SET_ATTITUDE_TARGET
+per control step, stamped with sim time, decoded from their wire bytes), the same ones the HIL path sends.
+
+HIL path (``run_hil``): the same scenario on hil.run.stack.Stack in lockstep -- the scenario simulator process
+(hil.run.scenario_sim: vehicle_sim's loop + the scenario's events and warm-up) and the real autopilot process
+over the HIL TCP link and an mcast: CAN bus. The runner is the GCS: it uploads the mission over MAVLink,
+arms, switches to MISSION (or streams the reference's set-points and switches to OFFBOARD) and writes the
+GCS-side telemetry log.
+
+Both return a RunResult whose arrays are sampled at the control rate in scenario time (s after the start):
+t, eta / nu (truth), eta_est / nu_est, eta_ref / eta_ref_dot, tau, commands, forces (N per thruster),
+scale and the controller's telemetry() values (``tele_<name>``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from autopilot.control.base import Reference
+from autopilot.guidance.mission_items import MissionItem
+from common.geo import DEFAULT_ORIGIN, GeoOrigin
+from hil.scenarios.model import ReferenceSpec, Scenario
+
+MAV_CMD_NAV_WAYPOINT = 16
+MAV_CMD_DO_CHANGE_SPEED = 178
+MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
+RAW_CMD_MAX = 8191
+
+
+# --------------------------------------------------------------------------------------------- mission
+def mission_items(sc: Scenario, origin: GeoOrigin = DEFAULT_ORIGIN) -> list[MissionItem]:
+    """The scenario's mission as MAVLink items (what a GCS uploads): DO_CHANGE_SPEED, then one
+    NAV_WAYPOINT per waypoint (GLOBAL_RELATIVE_ALT_INT: lat/lon degE7, alt = -depth m; param1 hold s,
+    param2 acceptance radius m, param4 NaN = heading along the leg)."""
+    m = sc.mission
+    if m is None:
+        raise ValueError(f"scenario {sc.name} has no mission")
+    items = [MissionItem(0, 2, MAV_CMD_DO_CHANGE_SPEED, param1=1.0, param2=m.speed_m_s, param3=-1.0)]
+    for n, e, d in m.waypoints_ned(origin):
+        lat, lon, _ = origin.to_geodetic(float(n), float(e), 0.0)
+        items.append(
+            MissionItem(
+                len(items),
+                MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                MAV_CMD_NAV_WAYPOINT,
+                param1=m.hold_s,
+                param2=m.acceptance_radius_m,
+                param4=math.nan,
+                x=round(lat * 1e7),
+                y=round(lon * 1e7),
+                z=-float(d),
+            )
+        )
+    return items
+
+
+# ----------------------------------------------------------------------------------------- reference paths
+def sine_path_reference(p: dict[str, float], t: float) -> Reference:
+    """Seed 003's path at time t (s): north x(t) ramps its speed up over ramp_s (constant acceleration), then
+    cruises at speed_m_s; east y = A sin(k x), k = 2 pi periods / length_m; depth constant; heading tangent
+    to the path, psi = atan2(y_dot, x_dot), with its exact first derivative (second left at zero)."""
+    v, tr, a = p["speed_m_s"], p["ramp_s"], p["amplitude_m"]
+    k = 2.0 * math.pi * p["periods"] / p["length_m"]
+    if tr > 0 and t < tr:
+        x, xd, xdd = v * t * t / (2.0 * tr), v * t / tr, v / tr
+    else:
+        x, xd, xdd = v * (t - tr / 2.0), v, 0.0
+    y = a * math.sin(k * x)
+    yd = a * k * math.cos(k * x) * xd
+    ydd = -a * k * k * math.sin(k * x) * xd * xd + a * k * math.cos(k * x) * xdd
+    psi = math.atan2(yd, xd) if xd > 1e-9 else math.atan(a * k)
+    den = xd * xd + yd * yd
+    psid = (xd * ydd - yd * xdd) / den if den > 1e-12 else 0.0
+    return Reference(
+        np.array([x, y, p["depth_m"], 0.0, 0.0, psi]),
+        np.array([xd, yd, 0.0, 0.0, 0.0, psid]),
+        np.array([xdd, ydd, 0.0, 0.0, 0.0, 0.0]),
+    )
+
+
+def reference_at(spec: ReferenceSpec, t: float) -> Reference:
+    """eta_r, eta_r_dot, eta_r_ddot of a reference path at scenario time t (s). Ramps: linear from the
+    previous set-point to the ramp's eta over [at_s, at_s + over_s], constant rate, zero acceleration."""
+    if spec.type == "steps":
+        eta = spec.eta0.copy() if spec.eta0 is not None else np.zeros(6)
+        for at, e in spec.steps:
+            if t + 1e-9 >= at:
+                eta = e.copy()
+        return Reference(eta)
+    if spec.type == "sine_path":
+        return sine_path_reference(spec.path, t)
+    if spec.type == "ramps":
+        eta = spec.eta0.copy() if spec.eta0 is not None else np.zeros(6)
+        d1 = np.zeros(6)
+        for at, over, e in spec.ramps:
+            if t + 1e-9 < at:
+                break
+            if over <= 0.0 or t >= at + over:
+                eta = e.copy()
+                d1 = np.zeros(6)
+            else:
+                frac = (t - at) / over
+                d1 = (e - eta) / over
+                eta = eta + frac * (e - eta)
+                break
+        return Reference(eta, d1, np.zeros(6))
+    w = 2.0 * math.pi / spec.period_s
+    arg = w * t + spec.phase_rad
+    eta = spec.offset + spec.rate * t + spec.amplitude * np.sin(arg)
+    d1 = spec.rate + spec.amplitude * w * np.cos(arg)
+    d2 = -spec.amplitude * w * w * np.sin(arg)
+    if spec.yaw_along_path:
+        vn, ve, an, ae = d1[0], d1[1], d2[0], d2[1]
+        v2 = vn * vn + ve * ve
+        if v2 > 1e-12:
+            eta[5] = math.atan2(ve, vn)
+            d1[5] = (vn * ae - ve * an) / v2
+            d2[5] = 0.0  # second derivative of the heading left out (small on gentle paths)
+    return Reference(eta, d1, d2)
+
+
+def replay_mission_reference(
+    sc: Scenario,
+    t: np.ndarray,
+    eta: np.ndarray,
+    start_s: float,
+    eta_start: np.ndarray | None = None,
+    origin: GeoOrigin = DEFAULT_ORIGIN,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The mission reference (eta_r, eta_r_dot per sample) of autopilot.guidance.mission.MissionGuidance,
+    replayed on
+    the given trajectory (scenario time t s, eta (n, 6) truth): the metric reference of both paths, so the
+    in-process and the HIL runs are judged against the same definition. eta_start: the autopilot's estimate
+    reported just before the start (held_estimate; the first leg starts from it, its heading sets the first
+    turn); default eta[0]. It differs from what the autopilot flew by the last sensor update before its
+    first armed step (sub-millimetre) and by the acceptance checks (truth instead of the estimate).
+    arrays["eta_ref_autopilot"] of an in-process run holds the reference the autopilot actually used."""
+    from autopilot.core import CoreConfig
+    from autopilot.guidance.mission import MissionGuidance
+
+    if sc.mission is None:
+        n = len(t)
+        refs = [reference_at(sc.reference, float(tk)) for tk in t]
+        return (
+            np.array([r.eta_r for r in refs]).reshape(n, 6),
+            np.array([r.eta_r_dot for r in refs]).reshape(n, 6),
+        )
+    c = CoreConfig()
+    g = MissionGuidance(origin, cruise_speed=c.cruise_speed, acceptance_radius=c.acceptance_radius)
+    out_r, out_d = np.full((len(t), 6), np.nan), np.full((len(t), 6), np.nan)
+    if len(t) == 0:
+        return out_r, out_d
+    e0 = np.asarray(eta[0] if eta_start is None else eta_start, dtype=float)
+    g.load(mission_items(sc, origin), e0)
+    for k in range(len(t)):
+        r = g.reference(float(t[k]) + start_s, e0 if k == 0 else eta[k])
+        out_r[k], out_d[k] = r.eta_r, r.eta_r_dot
+    return out_r, out_d
+
+
+# ------------------------------------------------------------------------------- reference set-points
+def setpoint_messages(ref: Reference, time_boot_ms: int) -> list:
+    """The MAVLink set-points a GCS streams for one sample of a reference (autopilot.guidance.offboard):
+    SET_POSITION_TARGET_LOCAL_NED (x, y, z, velocity, acceleration, yaw, yaw rate; MAV_FRAME_LOCAL_NED,
+    nothing ignored) and SET_ATTITUDE_TARGET (roll and pitch as a quaternion, the Euler rates as body rates
+    through T_Theta^-1; thrust ignored). time_boot_ms: the autopilot's clock at which they apply (ms)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from autopilot.guidance.offboard import MAV_FRAME_LOCAL_NED
+    from common.frames import euler_to_quat, t_theta_inv
+
+    e, d, a = ref.eta_r, ref.eta_r_dot, ref.eta_r_ddot
+    pos = mav.MAVLink_set_position_target_local_ned_message(
+        int(time_boot_ms), 1, 1, MAV_FRAME_LOCAL_NED, 0, *e[:3], *d[:3], *a[:3], e[5], d[5]
+    )
+    q = euler_to_quat(e[3], e[4], e[5])
+    w = t_theta_inv(e[3], e[4]) @ d[3:]
+    att = mav.MAVLink_set_attitude_target_message(
+        int(time_boot_ms), 1, 1, mav.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE, list(q), *w, 0.0
+    )
+    return [pos, att]
+
+
+class SetpointStream:
+    """The set-points of a reference-path scenario, one pair per control step from the start, stamped with
+    the autopilot's clock (= sim time in lockstep): step k applies at start_us + k period_us and carries
+    reference_at(k period). `until(t_s)` yields the pairs stamped up to t_s (s), in order, each once."""
+
+    def __init__(self, spec: ReferenceSpec, start_us: int, period_us: int, duration_s: float) -> None:
+        self.spec, self.start_us, self.period_us = spec, int(start_us), int(period_us)
+        self.n = math.floor(duration_s * 1e6 / self.period_us + 1e-9) + 2  # one past the end
+        self.k = 0
+
+    def stamp_s(self, k: int) -> float:
+        return (self.start_us + k * self.period_us) * 1e-6
+
+    def until(self, t_s: float):
+        while self.k < self.n and self.stamp_s(self.k) <= t_s + 1e-9:
+            k = self.k
+            self.k += 1
+            ref = reference_at(self.spec, k * self.period_us * 1e-6)
+            yield self.stamp_s(k), setpoint_messages(ref, (self.start_us + k * self.period_us) // 1000)
+
+    @property
+    def done(self) -> bool:
+        return self.k >= self.n
+
+
+def wire_roundtrip(msgs: list) -> list:
+    """The messages as the autopilot decodes them (MAVLink 2 pack + parse: float32 fields)."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    enc = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+    enc.WIRE_PROTOCOL_VERSION = "2.0"
+    dec = mav.MAVLink(None)
+    return [dec.decode(bytearray(m.pack(enc))) for m in msgs]
+
+
+# --------------------------------------------------------------------------------------------- progress
+class Progress:
+    """A plain-text progress bar on stderr: [#####-----]  50%  t=45.0/90.0 s  210x real time."""
+
+    def __init__(self, total_s: float, label: str = "", stream=None, width: int = 30, enabled: bool = True):
+        self.total = max(float(total_s), 1e-9)
+        self.label = label
+        self.stream = sys.stderr if stream is None else stream
+        self.width = width
+        self.enabled = enabled
+        self._wall0 = time.monotonic()
+        self._last_pct = -1
+        # below this t the percentage has not changed (set a little early, never late)
+        self._next_t = -math.inf
+
+    def update(self, t_s: float, force: bool = False) -> None:
+        if not self.enabled or (t_s < self._next_t and not force):
+            return
+        pct = int(100 * min(max(t_s / self.total, 0.0), 1.0))
+        self._next_t = (pct + 1) * self.total / 100.0 * (1.0 - 1e-9) if t_s >= 0.0 else -math.inf
+        if pct == self._last_pct and not force:
+            return
+        self._last_pct = pct
+        wall = time.monotonic() - self._wall0
+        rtf = t_s / wall if wall > 0 else 0.0
+        n = pct * self.width // 100
+        bar = "#" * n + "-" * (self.width - n)
+        self.stream.write(f"\r{self.label}[{bar}] {pct:3d}%  t={t_s:6.1f}/{self.total:.1f} s  {rtf:6.0f}x")
+        self.stream.flush()
+
+    def done(self) -> None:
+        if self.enabled:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+# --------------------------------------------------------------------------------------------- results
+@dataclass
+class RunResult:
+    """Arrays (control rate, scenario time) and facts about the run."""
+
+    arrays: dict[str, np.ndarray]
+    events: list[tuple[float, str]] = field(default_factory=list)  # (scenario time s, name)
+    path: str = "inprocess"
+    wall_s: float = 0.0
+    sim_s: float = 0.0
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def speed(self) -> float:
+        """Simulated seconds per wall second."""
+        return self.sim_s / self.wall_s if self.wall_s > 0 else math.inf
+
+
+class _Recorder:
+    """Collects one row per control step. ``add`` takes eta and nu; ``add_state`` the plant's 13-state x
+    (p NED m, q scalar-first, nu body FRD) instead, turned into eta and nu by ``arrays()`` with the plant's
+    own conversion (vehicle_sim.physics.dynamics.euler_from_quat: the numbers of Plant.eta()), after the
+    loop. A row
+    keeps the step's arrays as they are (the autopilot hands out fresh ones each step; the reference's are
+    copied) and becomes float columns in ``arrays()``."""
+
+    _COLS = ("t", "eta", "nu", "eta_est", "nu_est", "eta_ref", "eta_ref_dot", "tau", "commands", "forces",
+             "scale")  # fmt: skip
+
+    def __init__(self, n_thr: int) -> None:
+        self._rows: list[tuple] = []  # (t, eta or x, nu or None, eta_est, nu_est, eta_r, eta_r_dot, tau, ...)
+        self.tele: dict[str, list[float]] = {}
+        # the telemetry names of the last row, in order, when it filled every column (the usual row repeats
+        # them: its values go straight to their columns); None: the next row takes the general path
+        self._tele_keys: tuple | None = None
+        self._tele_cols: list[list[float]] = []
+        self.n = n_thr
+
+    def add(self, t: float, eta, nu, out, forces, telemetry: dict[str, float]) -> None:
+        self._add(t, np.asarray(eta, float), np.asarray(nu, float), out, forces, telemetry)
+
+    def add_state(self, t: float, x: np.ndarray, out, forces, telemetry: dict[str, float]) -> None:
+        """A row from the plant's state x (13, a copy the caller does not keep)."""
+        self._add(t, x, None, out, forces, telemetry)
+
+    def _add(self, t: float, eta, nu, out, forces, telemetry: dict[str, float]) -> None:
+        ref = out.ref
+        if ref is not None:
+            r, rd = ref.eta_r.copy(), ref.eta_r_dot.copy()
+        else:
+            r = rd = _NAN6
+        row = (t, eta, nu, out.eta, out.nu, r, rd, out.tau, out.commands, forces, float(out.scale))
+        self._rows.append(row)
+        keys = tuple(telemetry)
+        if keys == self._tele_keys:  # the columns of the last row, in the same order
+            for col, v in zip(self._tele_cols, telemetry.values()):
+                col.append(float(v))
+            return
+        k = len(self._rows) - 1
+        tele = self.tele
+        for name, v in telemetry.items():
+            col = tele.get(name)
+            if col is None:  # a new column: NaN for the rows before it (built only then, not every row)
+                col = tele[name] = [math.nan] * k
+            col.append(float(v))
+        if len(tele) != len(telemetry):  # a column this row did not fill
+            for col in tele.values():
+                if len(col) < k + 1:
+                    col.append(math.nan)
+        self._tele_keys = keys if len(tele) == len(telemetry) else None
+        self._tele_cols = [tele[name] for name in keys]
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        cols = list(zip(*self._rows)) if self._rows else [()] * len(self._COLS)
+        if any(n is None for n in cols[2]):  # add_state rows: eta and nu from the state x
+            from vehicle_sim.physics.dynamics import euler_from_quat
+
+            xs = cols[1]
+            cols[1] = [x if n is not None else np.concatenate([x[0:3], euler_from_quat(x[3:7])])
+                       for x, n in zip(xs, cols[2])]  # fmt: skip
+            cols[2] = [n if n is not None else x[7:13] for x, n in zip(xs, cols[2])]
+        out = {k: np.array(v, dtype=float) for k, v in zip(self._COLS, cols)}
+        for name, col in self.tele.items():
+            out[f"tele_{name}"] = np.array(col, dtype=float)
+        return out
+
+
+_NAN6 = np.full(6, np.nan)  # the reference row of a step without one (never changed: rows only read it)
+
+
+def _f32(x) -> float:
+    return float(np.float32(x))
+
+
+_F64 = np.dtype(np.float64)
+_ND = np.ndarray
+_S3 = (3,)
+# hil.run.wire_kernels' kernels, loaded by run_inprocess (numba only when a run needs it): f32_round, f32_imu,
+# quantize_raw; None: the numpy expressions of the same numbers
+_f32_round = None
+_f32_imu = None
+_quantize_raw = None
+
+
+def _f32v(a) -> np.ndarray:
+    """a through float32 (a HIL message field) as a fresh float64 array."""
+    if _f32_round is not None and type(a) is _ND and a.dtype is _F64 and a.ndim == 1:
+        out = np.empty(a.shape[0])
+        _f32_round(a, out)  # compiled, the same rounding
+        return out
+    return np.asarray(a, dtype=np.float32).astype(float)
+
+
+def feed_frame(core, frame, origin: GeoOrigin, pspec=None) -> None:
+    """Hand one sensor frame to AutopilotCore as autopilot.app does from the HIL messages (float32 wire
+    values; pressure through hPa; GPS through degE7 / mm). pspec: unused (kept for callers). A loop feeding
+    every tick uses ``frame_feeder(core, origin)`` (the same, its lookups done once)."""
+    frame_feeder(core, origin)(frame)
+
+
+def frame_feeder(core, origin: GeoOrigin) -> Callable[[Any], None]:
+    """feed(frame): feed_frame(core, frame, origin) with the autopilot's inputs and the kernels looked up
+    once. An IMU sample goes through float32 in one compiled call (hil.run.wire_kernels.f32_imu: the numbers
+    of
+    _f32v on accel, gyro and mag) into a fresh 9-vector, handed on as three views (the estimator may keep
+    them: nothing writes that vector again)."""
+    on_imu, on_pressure, on_navfix, on_gps = core.on_imu, core.on_pressure, core.on_navfix, core.on_gps
+    f32_imu, empty, nd, f64, s3 = _f32_imu, np.empty, _ND, _F64, _S3
+
+    def feed(frame) -> None:
+        t = frame.t_us * 1e-6
+        nf = frame.navfix
+        if nf is not None:
+            on_navfix(t, _f32v(nf.position_ned), _f32v(nf.velocity_body), list(_f32v(nf.q_wxyz)))
+        g = frame.gps
+        if g is not None:
+            lat, lon, alt = origin.to_geodetic(*[float(v) for v in g.position_ned])
+            on_gps(t, round(lat * 1e7) * 1e-7, round(lon * 1e7) * 1e-7, round(alt * 1000.0) * 1e-3)
+        imu = frame.imu
+        if imu is not None:
+            if getattr(imu, "fresh", True):  # False: IMU dropout fault (no accel/gyro bits in HIL_SENSOR)
+                acc, gyr, mag = imu.accel, imu.gyro, imu.mag
+                if (
+                    f32_imu is not None
+                    and type(acc) is nd
+                    and type(gyr) is nd
+                    and type(mag) is nd
+                    and acc.dtype is gyr.dtype is mag.dtype is f64
+                    and acc.shape == gyr.shape == mag.shape == s3
+                ):
+                    w = empty(9)
+                    f32_imu(acc, gyr, mag, w)
+                    on_imu(t, w[0:3], w[3:6], w[6:9] if imu.mag_fresh else None)
+                else:
+                    on_imu(t, _f32v(acc), _f32v(gyr), _f32v(mag) if imu.mag_fresh else None)
+            p = frame.pressure
+            if p is not None:
+                on_pressure(t, float(np.float32(p.abs_pressure_pa / 100.0)) * 100.0)
+
+    return feed
+
+
+def quantize_commands(c: np.ndarray) -> np.ndarray:
+    """What an ESC receives over esc.RawCommand: round(c * 8191) / 8191 (architecture.md, Thrusters), as a
+    fresh array (round half to even, clipped to +-1)."""
+    if _quantize_raw is not None and type(c) is _ND and c.dtype is _F64 and c.ndim == 1:
+        out = np.empty(c.shape[0])
+        _quantize_raw(c, out)  # compiled, the same numbers
+        return out
+    return (
+        np.clip(np.round(np.asarray(c, dtype=float) * RAW_CMD_MAX), -RAW_CMD_MAX, RAW_CMD_MAX) / RAW_CMD_MAX
+    )
+
+
+def build_autopilot(sc: Scenario):
+    """AutopilotCore for the scenario: controller, gains, h, loop rate, water density (what the autopilot
+    process gets from --controller, --rate and its parameter file)."""
+    from autopilot.commander import Commander
+    from autopilot.core import AutopilotCore, CoreConfig
+    from vehicles.model import load_vehicle
+
+    vehicle = load_vehicle(sc.vehicle)
+    cfg = CoreConfig(
+        controller=sc.controller.name,
+        loop_rate_hz=sc.loop_rate_hz,
+        origin=DEFAULT_ORIGIN,
+        water_density=water_density(sc),
+    )
+    core = AutopilotCore(vehicle, Commander(), cfg)
+    for k, v in sc.controller.gains.items():
+        core.controller.set_param(k, v)
+    if sc.controller.h is not None:
+        core.controller.h = sc.controller.h
+    return core
+
+
+def water_density(sc: Scenario) -> float:
+    """kg/m^3 the autopilot uses for depth from pressure (its WATER_RHO): the scenario's, else the vehicle
+    file's (the operator sets WATER_RHO to the water the vehicle is in)."""
+    from vehicles.model import load_vehicle
+
+    return float(sc.water_density if sc.water_density is not None else load_vehicle(sc.vehicle).rho_kg_m3)
+
+
+def start_scenario(core, sc: Scenario, t_start: float) -> None:
+    """Arm and start: the mission (MISSION mode) or the reference path (GUIDED, path guidance)."""
+    from autopilot.gcs.personality import Mode
+
+    cmd = core.commander
+    if sc.mission is not None:
+        cmd.replace_mission(mission_items(sc))
+        cmd.arm(force=True)
+        ok, why = cmd.start_mission(0)
+        if not ok:
+            raise RuntimeError(why)
+    else:  # the reference arrives as stamped set-points (run_inprocess feeds them, as hil.run.hil_path does)
+        core.offboard.stamped = True
+        cmd.arm(force=True)
+        cmd.set_mode(Mode.GUIDED)
+
+
+def held_estimate(core) -> np.ndarray:
+    """The autopilot's estimate (eta, 6) as its GCS face reports it while the HIL simulator holds before the
+    start tick (LOCAL_POSITION_NED x y z and ATTITUDE roll pitch yaw, float32): the start point of the
+    replayed metric reference on both paths."""
+    eta, _ = core.estimator.estimate()
+    return _f32v(eta)
+
+
+class TruthFeedback:
+    """In the place of the autopilot's estimator output: the plant's true eta (NED m, ZYX rad) and nu (body
+    FRD m/s, rad/s) -- the full-state feedback the seeds' simulations assume. In-process runs only."""
+
+    def __init__(self, estimator, plant) -> None:
+        self._est, self._plant = estimator, plant
+
+    def __getattr__(self, name):  # everything else (sensor inputs, status) goes to the real estimator
+        return getattr(self._est, name)
+
+    def estimate(self):
+        return self._plant.eta().copy(), self._plant.nu().copy()
+
+
+def run_inprocess(
+    sc: Scenario,
+    progress: bool = True,
+    on_progress: Callable[[float], None] | None = None,
+    feedback: str = "estimate",
+) -> RunResult:
+    """Run the scenario in one process, lockstep, no transport. Deterministic: same scenario, same arrays.
+    feedback: "estimate" (the autopilot's estimator, as on the HIL path) or "truth" (TruthFeedback: the
+    controller sees the true state, as in the seeds' simulations)."""
+    from hil.run import wire_kernels
+    from hil.run.sim_side import build_sim_core
+    from vehicle_sim.physics.dynamics import RigidBodyPlant
+
+    global _f32_round, _f32_imu, _quantize_raw
+    wire_kernels.warm_up()
+    wk = wire_kernels
+    _f32_round, _f32_imu, _quantize_raw = wk.f32_round, wk.f32_imu, wk.quantize_raw
+    if feedback not in ("estimate", "truth"):
+        raise ValueError(f"feedback must be 'estimate' or 'truth', got {feedback!r}")
+    core = build_autopilot(sc)
+    sim = build_sim_core(sc, core.period)
+    if feedback == "truth":
+        core.estimator = TruthFeedback(core.estimator, sim.plant)
+    origin = core.config.origin
+    rec = _Recorder(sim.n)
+    end_us = sim.start_us + round(sc.duration_s * 1e6)
+    bar = Progress(sc.duration_s, f"{sc.name} (in-process) ", enabled=progress)
+    started = False
+    eta_hold = None
+    stream = None
+    if sc.reference is not None:
+        stream = SetpointStream(sc.reference, sim.start_us, round(core.period * 1e6), sc.duration_s)
+    cmds = np.zeros(sim.n)
+    # the loop's fixed parts, looked up once
+    plant, faults, fired = sim.plant, sim.faults, sim.fired
+    sense, advance, set_commands = sim.sense, sim.advance, sim.set_commands
+    feed = frame_feeder(core, origin)
+    control_due, step = core.control_due, core.step
+    start_us = sim.start_us
+    rigid = isinstance(plant, RigidBodyPlant)  # record its 13-state (eta, nu built after the loop)
+    # set_commands with the array of its last call changes nothing when no fault shapes the commands and the
+    # plant's held commands were not touched since (a warm-up tick resets the plant, an event may swap its
+    # thrusters): then the call is left out. last_set: the array of the last call made with no fault active.
+    last_set = None
+    n_fired = 0
+    wall0 = time.perf_counter()
+    t_us = sim.t_us
+    while t_us < end_us:
+        frame, _truth, _due = sense()
+        t = t_us * 1e-6  # sim.t_s
+        if started:
+            feed(frame)
+        else:
+            if t_us == 0:
+                # the wire loses the first tick's ODOMETRY / HIL_GPS: the simulator sends them before the
+                # autopilot has connected and re-sends only HIL_SENSOR (vehicle_sim.simulator._wait_answer)
+                frame = dataclasses.replace(frame, navfix=None, gps=None)
+            at_start = t_us >= start_us
+            if at_start:
+                eta_hold = held_estimate(core)
+            feed(frame)
+            if at_start:
+                start_scenario(core, sc, t)
+                started = True
+                sense = sim.sense  # after the start tick: ScenarioSimCore.sense is SimulatorCore.sense
+        if control_due(t):
+            if started and stream is not None:  # each set-point arrives just in time (the wire's values)
+                for _stamp, msgs in stream.until(t):
+                    for m in wire_roundtrip(msgs):
+                        core.offboard.on_message(m, t)
+            out = step(t)
+            cmds = quantize_commands(out.commands)
+            if started:
+                t_rel = (t_us - start_us) * 1e-6  # sim.t_rel_s
+                tele = core.controller.telemetry()
+                if rigid:
+                    rec.add_state(t_rel, plant.x, out, plant.thruster_forces(), tele)
+                else:
+                    rec.add(t_rel, plant.eta(), plant.nu(), out, plant.thruster_forces(), tele)
+                if bar.enabled:
+                    bar.update(t_rel)
+                if on_progress is not None:
+                    on_progress(t_rel)
+        if cmds is not last_set or faults.active or t_us <= start_us or len(fired) != n_fired:
+            set_commands(cmds)
+            last_set = cmds if rigid and not faults.active else None
+            n_fired = len(fired)
+        advance()
+        t_us = sim.t_us
+    wall = time.perf_counter() - wall0
+    bar.update(sc.duration_s, force=True)
+    bar.done()
+    arrays = rec.arrays()
+    arrays["eta_ref_autopilot"] = arrays["eta_ref"]
+    arrays["eta_ref"], arrays["eta_ref_dot"] = replay_mission_reference(
+        sc,
+        arrays["t"],
+        arrays["eta"],
+        sim.start_us * 1e-6,
+        eta_hold if started else None,
+    )
+    return RunResult(
+        arrays,
+        list(sim.fired),
+        "inprocess",
+        wall,
+        end_us * 1e-6,  # simulated s, warm-up included (it is stepped too)
+        {
+            "warmup_s": sim.start_us * 1e-6,
+            "imu_period_s": sim.period_s,
+            "control_period_s": core.period,
+            "feedback": feedback,
+        },
+    )
+
+
+def run_hil(sc: Scenario, out_dir, bus: str | None = None, progress: bool = True, **ports) -> RunResult:
+    """The scenario through two processes (see the module docstring; hil.run.hil_path does the work).
+    ports: hil_port (TCP), gcs_port (UDP); free ones by default."""
+    from hil.run.hil_path import run_hil as _run
+
+    return _run(sc, out_dir, bus=bus, progress=progress, **ports)

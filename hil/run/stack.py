@@ -1,0 +1,176 @@
+"""Start the simulated vehicle and the autopilot as two real processes wired together.
+
+`Stack` is what `hil up`, `hil demo`, the benchmarks and the integration tests use, so they all start the
+same thing the same way: vehicle_sim listening on the HIL port, the autopilot connecting to it, thrusters
+on a CAN bus, the GCS face on UDP. Ports and bus are parameters; tests pass free ones.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hil.run.process import ManagedProcess
+
+
+class StackError(RuntimeError):
+    """A stack could not start (one line: what and how to fix)."""
+
+
+@dataclass
+class StackConfig:
+    """Everything that differs between two stacks. Ports are loopback UDP/TCP ports."""
+
+    vehicle: str = "bluerov2-heavy"
+    controller: str = "pid"
+    personality: str = "px4"
+    hil_port: int = 4560
+    gcs_ports: list[int] = field(default_factory=lambda: [14550, 14540])
+    bus: str = "mcast:0"
+    lockstep: bool = False
+    seed: int = 0
+    rate_hz: float | None = None  # None: the autopilot's default for the vehicle kind (50 Hz, quad 250 Hz)
+    param_file: str | None = None
+    truth_log: str | None = None
+    sim_args: list[str] = field(default_factory=list)
+    autopilot_args: list[str] = field(default_factory=list)
+    status_every: float = 0.0
+    lockstep_every: int = 1  # lockstep: the simulator waits (and the autopilot answers) every N IMU steps
+    control_port: int | None = None  # the simulator's live fault command port (UDP, `hil fault`); None: off
+    speed_factor: float = (
+        0.0  # lockstep: at most this many sim s per wall s (vehicle-sim --speed-factor); 0: no cap
+    )
+
+    def __post_init__(self) -> None:
+        if int(self.lockstep_every) != self.lockstep_every or self.lockstep_every < 1:
+            raise ValueError(f"lockstep_every must be a whole number >= 1, got {self.lockstep_every!r}")
+        self.lockstep_every = int(self.lockstep_every)
+
+    def sim_argv(self) -> list[str]:
+        argv = [
+            sys.executable,
+            "-m",
+            "vehicle_sim",
+            "--vehicle",
+            self.vehicle,
+            "--hil",
+            f"tcp:{self.hil_port}",
+            "--bus",
+            self.bus,
+            "--seed",
+            str(self.seed),
+        ]
+        if self.lockstep:
+            argv.append("--lockstep")
+            if self.lockstep_every > 1:
+                argv += ["--lockstep-every", str(self.lockstep_every)]
+            if self.speed_factor > 0:
+                argv += ["--speed-factor", repr(float(self.speed_factor))]
+        if self.truth_log:
+            argv += ["--truth-log", self.truth_log]
+        if self.status_every:
+            argv += ["--status-every", str(self.status_every)]
+        if self.control_port is not None:
+            argv += ["--control-port", str(self.control_port)]
+        return argv + list(self.sim_args)
+
+    def autopilot_argv(self) -> list[str]:
+        argv = [
+            sys.executable,
+            "-m",
+            "autopilot",
+            "--vehicle",
+            self.vehicle,
+            "--hil",
+            f"tcp:127.0.0.1:{self.hil_port}",
+            "--bus",
+            self.bus,
+            "--controller",
+            self.controller,
+            "--personality",
+            self.personality,
+        ]
+        if self.rate_hz is not None:
+            argv += ["--rate", str(self.rate_hz)]
+        for p in self.gcs_ports:
+            argv += ["--gcs", f"udpout:127.0.0.1:{p}"]
+        if self.lockstep:
+            argv.append("--lockstep")
+            if self.lockstep_every > 1:
+                argv += ["--lockstep-every", str(self.lockstep_every)]
+        if self.param_file:
+            argv += ["--params", self.param_file]
+        if self.status_every:
+            argv += ["--status-every", str(self.status_every)]
+        return argv + list(self.autopilot_args)
+
+
+def port_in_use(port: int, kind: int = socket.SOCK_STREAM) -> bool:
+    """True when a loopback port cannot be bound (someone else listens there)."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return True
+    return False
+
+
+def free_udp_port() -> int:
+    """A loopback UDP port that is free now (the OS picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Stack:
+    """vehicle_sim + autopilot as two managed processes (own process groups, always cleaned up)."""
+
+    def __init__(self, config: StackConfig, env: dict[str, str] | None = None) -> None:
+        self.config = config
+        self.env = dict(os.environ if env is None else env)
+        self.env.setdefault("PYTHONUNBUFFERED", "1")
+        self.sim: ManagedProcess | None = None
+        self.autopilot: ManagedProcess | None = None
+
+    def check_ports(self) -> None:
+        if port_in_use(self.config.hil_port):
+            raise StackError(
+                f"HIL port {self.config.hil_port} is in use (another simulator running?): "
+                "stop it or pick another port with --hil-port"
+            )
+
+    def start_sim(self, timeout: float = 60.0) -> ManagedProcess:
+        self.sim = ManagedProcess(self.config.sim_argv(), env=self.env, name="vehicle-sim")
+        self.sim.wait_for("READY", timeout=timeout)
+        return self.sim
+
+    def start_autopilot(self, timeout: float = 60.0) -> ManagedProcess:
+        self.autopilot = ManagedProcess(self.config.autopilot_argv(), env=self.env, name="autopilot")
+        self.autopilot.wait_for("READY", timeout=timeout)
+        return self.autopilot
+
+    def start(self, timeout: float = 60.0) -> Stack:
+        self.check_ports()
+        if self.config.param_file:
+            Path(self.config.param_file).parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.start_sim(timeout)
+            self.start_autopilot(timeout)
+        except Exception:
+            self.stop()
+            raise
+        return self
+
+    def stop(self) -> None:
+        for p in (self.autopilot, self.sim):
+            if p is not None:
+                p.stop()
+
+    def __enter__(self) -> Stack:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

@@ -1,0 +1,440 @@
+"""HIL link, simulator side: PX4's simulator MAVLink API (MAVLink 2, common dialect).
+
+The simulator listens (TCP 4560 on 127.0.0.1 by default, UDP as an option); the autopilot is the client.
+Out: HIL_SENSOR (IMU + abs_pressure in hPa, ``fields_updated`` = only the fields sampled for this message),
+ODOMETRY (the navigation fix: frame MAV_FRAME_LOCAL_NED, child MAV_FRAME_BODY_FRD, body velocity),
+HIL_GPS (surface only), SCALED_PRESSURE, HIL_STATE_QUATERNION (truth, for logs). In: HIL_ACTUATOR_CONTROLS
+(controls -1..1 per thruster, flags per bridge.mavlink.lockstep). The leak probe: NAMED_VALUE_INT name "LEAK",
+value 0/1 (``HilServer.leak``), once per LEAK_PERIOD_US of sim time and at once on a change or a new client,
+sent before the tick's HIL_SENSOR.
+
+Robustness: junk bytes, CRC failures, unknown ids, NaN/inf or out-of-range controls are ignored and counted
+(``HilServer.counters``); nothing here raises on bad input. A client may disconnect and reconnect.
+
+The message builders (``hil_sensor_msg`` ...) are pure functions of sensor samples: SI in, MAVLink units out
+(hPa, degE7, mm, cm/s, mG, cdegC).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bridge.mavlink.link import Endpoint, MavCodec, mavlink2, open_server
+from common.geo import DEFAULT_ORIGIN, GeoOrigin
+from vehicle_sim.sensors.suite import (
+    G_STANDARD,
+    GpsSample,
+    ImuSample,
+    NavFixSample,
+    PressureSample,
+    PressureSpec,
+    SensorFrame,
+    Truth,
+)
+
+LEAK_PERIOD_US = 1_000_000  # NAMED_VALUE_INT "LEAK" rate: 1 Hz of sim time
+MAX_CONTROLS = 16  # HIL_ACTUATOR_CONTROLS.controls length
+CONTROL_TOLERANCE = 1e-6  # |c| up to 1 + this is clipped to 1; beyond it the message is rejected
+
+_F = mavlink2
+IMU_BITS = (
+    _F.HIL_SENSOR_UPDATED_XACC
+    | _F.HIL_SENSOR_UPDATED_YACC
+    | _F.HIL_SENSOR_UPDATED_ZACC
+    | _F.HIL_SENSOR_UPDATED_XGYRO
+    | _F.HIL_SENSOR_UPDATED_YGYRO
+    | _F.HIL_SENSOR_UPDATED_ZGYRO
+)
+MAG_BITS = _F.HIL_SENSOR_UPDATED_XMAG | _F.HIL_SENSOR_UPDATED_YMAG | _F.HIL_SENSOR_UPDATED_ZMAG
+BARO_BITS = (
+    _F.HIL_SENSOR_UPDATED_ABS_PRESSURE
+    | _F.HIL_SENSOR_UPDATED_PRESSURE_ALT
+    | _F.HIL_SENSOR_UPDATED_TEMPERATURE
+)
+
+
+def _floats(x) -> list[float]:
+    """A float64 vector's values as Python floats (ndarray.tolist: no per-element float() call)."""
+    return x.tolist() if isinstance(x, np.ndarray) and x.dtype == np.float64 else [float(v) for v in x]
+
+
+def _i16(x: float) -> int:
+    return int(max(-32768, min(32767, round(x))))
+
+
+def _u16(x: float, unknown: int = 65535) -> int:
+    if not math.isfinite(x):
+        return unknown
+    return int(max(0, min(65534, round(x))))
+
+
+# --------------------------------------------------------------------------------------------- builders
+def hil_sensor_args(
+    t_us: int, imu: ImuSample, pressure: PressureSample | None, pressure_fresh: bool, pspec: PressureSpec
+) -> tuple:
+    """HIL_SENSOR at ``t_us``. ``pressure`` is the latest pressure sample (sent with its bits only if fresh).
+
+    Units: m/s^2, rad/s, gauss, abs_pressure hPa, pressure_alt m (water: -depth from the pressure; air: the
+    ISA altitude AMSL of the pressure), degC.
+    """
+    baro_fresh = pressure is not None and pressure_fresh
+    return _hil_sensor_args(t_us, imu, pressure_fields(pressure, pspec), baro_fresh)
+
+
+def pressure_fields(pressure: PressureSample | None, pspec: PressureSpec) -> tuple[float, float, float]:
+    """HIL_SENSOR's (abs_pressure hPa, pressure_alt m, temperature degC) of a pressure sample (0s: None)."""
+    if pressure is None:
+        return 0.0, 0.0, 0.0
+    p = pressure.abs_pressure_pa
+    return p / 100.0, pspec.altitude_from(p), pressure.temperature_c
+
+
+def _hil_sensor_args(t_us: int, imu: ImuSample, pfields: tuple, baro_fresh: bool) -> tuple:
+    """hil_sensor_args with the pressure fields given (pressure_fields) and the baro bits' condition."""
+    bits = (IMU_BITS if imu.fresh else 0) | (MAG_BITS if imu.mag_fresh else 0)
+    if baro_fresh:
+        bits |= BARO_BITS
+    ax, ay, az = _floats(imu.accel)
+    wx, wy, wz = _floats(imu.gyro)
+    mx, my, mz = _floats(imu.mag)
+    p_hpa, alt, temp = pfields
+    return (int(t_us), ax, ay, az, wx, wy, wz, mx, my, mz, p_hpa, 0.0, alt, temp, bits, 0)
+
+
+def hil_sensor_msg(
+    t_us: int, imu: ImuSample, pressure: PressureSample | None, pressure_fresh: bool, pspec: PressureSpec
+) -> mavlink2.MAVLink_hil_sensor_message:
+    """The message of ``hil_sensor_args`` (same arguments)."""
+    return mavlink2.MAVLink_hil_sensor_message(*hil_sensor_args(t_us, imu, pressure, pressure_fresh, pspec))
+
+
+def leak_args(t_us: int, leak: bool) -> tuple:
+    """NAMED_VALUE_INT "LEAK" = 1 (leak detected) or 0; time_boot_ms = sim time."""
+    return (int(t_us // 1000) & 0xFFFFFFFF, b"LEAK", int(bool(leak)))
+
+
+def leak_msg(t_us: int, leak: bool) -> mavlink2.MAVLink_named_value_int_message:
+    """The message of ``leak_args`` (same arguments)."""
+    return mavlink2.MAVLink_named_value_int_message(*leak_args(t_us, leak))
+
+
+def _upper_tri_diag(diag: np.ndarray) -> list[float]:
+    """21-element row-major upper triangle of a 6x6 covariance with the given diagonal."""
+    out = [0.0] * 21
+    idx = 0
+    for r in range(6):
+        for c in range(r, 6):
+            if r == c:
+                out[idx] = float(diag[r])
+            idx += 1
+    return out
+
+
+def odometry_args(fix: NavFixSample) -> tuple:
+    """ODOMETRY of the navigation fix: position NED (m), q body FRD -> NED, velocity and rates body FRD."""
+    pos_var = np.concatenate([fix.position_std**2, np.full(3, fix.attitude_std**2)])
+    vel_var = np.concatenate([np.full(3, fix.velocity_std**2), np.full(3, fix.rate_std**2)])
+    p, v, w = fix.position_ned, fix.velocity_body, fix.rates_body
+    return (
+        round(fix.t_s * 1e6),
+        _F.MAV_FRAME_LOCAL_NED,
+        _F.MAV_FRAME_BODY_FRD,
+        float(p[0]),
+        float(p[1]),
+        float(p[2]),
+        [float(x) for x in fix.q_wxyz],
+        float(v[0]),
+        float(v[1]),
+        float(v[2]),
+        float(w[0]),
+        float(w[1]),
+        float(w[2]),
+        _upper_tri_diag(pos_var),
+        _upper_tri_diag(vel_var),
+        0,
+        _F.MAV_ESTIMATOR_TYPE_VISION,
+        100,
+    )
+
+
+def odometry_msg(fix: NavFixSample) -> mavlink2.MAVLink_odometry_message:
+    """The message of ``odometry_args`` (same arguments)."""
+    return mavlink2.MAVLink_odometry_message(*odometry_args(fix))
+
+
+def hil_gps_args(gps: GpsSample, origin: GeoOrigin) -> tuple:
+    """HIL_GPS: 3D fix, lat/lon degE7, alt mm AMSL (-depth), eph/epv and velocities in cm(/s), cog cdeg."""
+    n, e, d = (float(x) for x in gps.position_ned)
+    lat, lon, alt = origin.to_geodetic(n, e, d)
+    vn, ve, vd = (float(x) for x in gps.velocity_ned)
+    speed = math.hypot(vn, ve)
+    cog = _u16((math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0) if speed > 0.05 else 65535
+    return (
+        round(gps.t_s * 1e6),
+        3,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        round(alt * 1000.0),
+        _u16(gps.horizontal_std_m * 100.0),
+        _u16(gps.vertical_std_m * 100.0),
+        _u16(speed * 100.0),
+        _i16(vn * 100.0),
+        _i16(ve * 100.0),
+        _i16(vd * 100.0),
+        min(cog, 35999) if cog != 65535 else cog,
+        int(gps.satellites),
+        0,
+        0,
+    )
+
+
+def hil_gps_msg(gps: GpsSample, origin: GeoOrigin) -> mavlink2.MAVLink_hil_gps_message:
+    """The message of ``hil_gps_args`` (same arguments)."""
+    return mavlink2.MAVLink_hil_gps_message(*hil_gps_args(gps, origin))
+
+
+def scaled_pressure_args(p: PressureSample) -> tuple:
+    """SCALED_PRESSURE: press_abs hPa, temperature cdegC, time_boot_ms = sim time."""
+    return (int(p.t_s * 1000.0), p.abs_pressure_pa / 100.0, 0.0, _i16(p.temperature_c * 100.0), 0)
+
+
+def scaled_pressure_msg(p: PressureSample) -> mavlink2.MAVLink_scaled_pressure_message:
+    """The message of ``scaled_pressure_args`` (same arguments)."""
+    return mavlink2.MAVLink_scaled_pressure_message(*scaled_pressure_args(p))
+
+
+def hil_state_quaternion_args(truth: Truth, origin: GeoOrigin, g: float = G_STANDARD) -> tuple:
+    """HIL_STATE_QUATERNION (truth): q body->NED, body rates rad/s, lat/lon degE7, alt mm, v NED cm/s,
+    specific force mG (body FRD)."""
+    n, e, d = (float(x) for x in truth.p_ned)
+    lat, lon, alt = origin.to_geodetic(n, e, d)
+    v = _floats(truth.v_ned)
+    fx, fy, fz = _floats(truth.specific_force_body)  # mG below: the same float64 operations as numpy's
+    wx, wy, wz = _floats(truth.nu[3:6])
+    return (
+        round(truth.t_s * 1e6),
+        _floats(truth.q_wxyz),
+        wx,
+        wy,
+        wz,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        round(alt * 1000.0),
+        _i16(v[0] * 100.0),
+        _i16(v[1] * 100.0),
+        _i16(v[2] * 100.0),
+        0,
+        0,
+        _i16(fx / g * 1000.0),
+        _i16(fy / g * 1000.0),
+        _i16(fz / g * 1000.0),
+    )
+
+
+def hil_state_quaternion_msg(
+    truth: Truth, origin: GeoOrigin, g: float = G_STANDARD
+) -> mavlink2.MAVLink_hil_state_quaternion_message:
+    """The message of ``hil_state_quaternion_args`` (same arguments)."""
+    return mavlink2.MAVLink_hil_state_quaternion_message(*hil_state_quaternion_args(truth, origin, g))
+
+
+# --------------------------------------------------------------------------------------------- inbound
+@dataclass(frozen=True)
+class ActuatorControls:
+    """A validated HIL_ACTUATOR_CONTROLS: controls (n thrusters, each in [-1, 1]), time_usec, flags, mode."""
+
+    time_usec: int
+    controls: np.ndarray
+    flags: int
+    mode: int
+
+
+def validate_controls(msg, n: int) -> tuple[ActuatorControls | None, str]:
+    """Check a HIL_ACTUATOR_CONTROLS message. Returns (controls, "") or (None, reason).
+
+    All 16 channels must be finite (a NaN anywhere is a broken sender); the first ``n`` must lie in [-1, 1]
+    (values within CONTROL_TOLERANCE beyond are clipped). The unused channels are not range-checked.
+    """
+    try:
+        vals = msg.controls
+        if type(vals) is not list or not all(type(x) is float for x in vals):
+            raw = np.asarray(vals, dtype=float)  # anything but the decoders' list of floats
+            vals = raw.tolist() if raw.ndim == 1 else None
+        t = int(msg.time_usec)
+        flags, mode = int(msg.flags), int(msg.mode)
+    except (TypeError, ValueError, AttributeError):
+        return None, "malformed"
+    # plain-Python checks on 16 floats: a few us instead of numpy reductions' ~20 us (50 Hz in lockstep)
+    if vals is None or len(vals) != MAX_CONTROLS or not all(map(math.isfinite, vals)):
+        return None, "non-finite"
+    limit = 1.0 + CONTROL_TOLERANCE
+    head = vals[:n]
+    if any(abs(x) > limit for x in head):
+        return None, "out-of-range"
+    c = np.minimum(np.maximum(np.array(head), -1.0), 1.0)  # = np.clip for finite values
+    return ActuatorControls(t, c, flags, mode), ""
+
+
+@dataclass
+class HilCounters:
+    """What the link did. bad_bytes: junk/CRC-failed bytes; rejected_controls: NaN/inf/out-of-range."""
+
+    bad_bytes: int = 0
+    bad_frames: int = 0
+    unknown_messages: int = 0
+    other_messages: int = 0
+    accepted_controls: int = 0
+    rejected_controls: int = 0
+    sent_messages: int = 0
+    connections: int = 0
+    disconnects: int = 0
+
+
+class HilServer:
+    """The simulator's end of the HIL link: binds ``endpoint``, sends sensor frames, receives controls.
+
+    n_controls: number of thrusters (the first n control channels). origin: home for lat/lon.
+    Raises OSError on bind failure (port in use); nothing after construction raises on bad input.
+    """
+
+    def __init__(
+        self,
+        endpoint: Endpoint,
+        n_controls: int,
+        pressure_spec: PressureSpec | None = None,
+        origin: GeoOrigin = DEFAULT_ORIGIN,
+        system_id: int = 1,
+        component_id: int = 51,
+    ) -> None:
+        self.endpoint = endpoint
+        self.n_controls = int(n_controls)
+        self.pressure_spec = pressure_spec or PressureSpec()
+        self.origin = origin
+        self._server = open_server(endpoint)
+        self._codec = MavCodec(system_id, component_id)
+        self._last_pressure: PressureSample | None = None
+        self._pfields: tuple = (None, None, ())  # (pressure sample, spec, their HIL_SENSOR fields)
+        self.last_controls: ActuatorControls | None = None
+        self.rejections: dict[str, int] = {}
+        self._counters = HilCounters()
+        self._held: list[bytes] = []
+        self._held_count = 0
+        self.leak = False  # the simulated leak probe (vehicle_sim.faults.board "leak" target)
+        self._leak_sent: tuple[int, bool] | None = None  # (t_us, value) of the last LEAK message
+
+    # -- state
+    @property
+    def address(self) -> tuple[str, int]:
+        return self._server.address
+
+    @property
+    def connected(self) -> bool:
+        return self._server.connected
+
+    @property
+    def counters(self) -> HilCounters:
+        c, k = self._counters, self._codec.counters
+        c.bad_bytes, c.bad_frames, c.unknown_messages = k.bad_bytes, k.bad_frames, k.unknown_messages
+        c.connections, c.disconnects = self._server.connections, self._server.disconnects
+        return c
+
+    # -- inbound
+    def poll(self, timeout_s: float = 0.0) -> tuple[list[ActuatorControls], bool]:
+        """Read what arrived within ``timeout_s``. Returns (validated controls in order, new client?)."""
+        data, new_client = self._server.poll(timeout_s)
+        if new_client:
+            self._codec.reset_parser()
+            self._leak_sent = None  # tell the new client the probe state at once
+        out: list[ActuatorControls] = []
+        if not data:
+            return out, new_client
+        for msg in self._codec.decode(data):
+            if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+                self._counters.other_messages += 1
+                continue
+            ctl, why = validate_controls(msg, self.n_controls)
+            if ctl is None:
+                self._counters.rejected_controls += 1
+                self.rejections[why] = self.rejections.get(why, 0) + 1
+                continue
+            self._counters.accepted_controls += 1
+            self.last_controls = ctl
+            out.append(ctl)
+        return out, new_client
+
+    # -- outbound
+    def _send(self, msgs: list, hold: bool = False) -> bool:
+        """msgs: (message class, constructor args) pairs, framed by the codec's fast path."""
+        if not self._server.connected:
+            self._held.clear()
+            self._held_count = 0
+            return False
+        if msgs:
+            enc = self._codec.encode_args
+            self._held.extend([enc(cls, args) for cls, args in msgs])
+            self._held_count += len(msgs)
+        if hold or not self._held:
+            return bool(msgs)
+        ok = self._server.send(b"".join(self._held))
+        if ok:
+            self._counters.sent_messages += self._held_count
+        self._held.clear()
+        self._held_count = 0
+        return ok
+
+    def send_frame(self, frame: SensorFrame, truth: Truth | None = None, hold: bool = False) -> bool:
+        """Send one tick, in the lockstep order: ODOMETRY, HIL_GPS, SCALED_PRESSURE, HIL_STATE_QUATERNION,
+        then HIL_SENSOR (only when the IMU was sampled). Returns False when no client is connected.
+
+        hold: queue the bytes and send them with the next send that does not hold (one syscall for
+        several ticks: lockstep_every > 1, where nobody waits for the held ticks)."""
+        msgs: list = []
+        if frame.navfix is not None:
+            msgs.append((_F.MAVLink_odometry_message, odometry_args(frame.navfix)))
+        if frame.gps is not None:
+            msgs.append((_F.MAVLink_hil_gps_message, hil_gps_args(frame.gps, self.origin)))
+        if frame.pressure is not None:
+            self._last_pressure = frame.pressure
+            msgs.append((_F.MAVLink_scaled_pressure_message, scaled_pressure_args(frame.pressure)))
+        if truth is not None:
+            msgs.append(
+                (_F.MAVLink_hil_state_quaternion_message, hil_state_quaternion_args(truth, self.origin))
+            )
+        if frame.imu is not None and self._server.connected:
+            last = self._leak_sent
+            if last is None or last[1] != self.leak or frame.t_us - last[0] >= LEAK_PERIOD_US:
+                msgs.append((_F.MAVLink_named_value_int_message, leak_args(frame.t_us, self.leak)))
+                self._leak_sent = (frame.t_us, self.leak)
+        if frame.imu is not None:
+            msgs.append((_F.MAVLink_hil_sensor_message, self._sensor_args(frame)))
+        return self._send(msgs, hold)
+
+    def _sensor_args(self, frame: SensorFrame) -> tuple:
+        """hil_sensor_args of the frame; the pressure fields computed once per pressure sample (the IMU
+        ticks between two samples repeat the last one)."""
+        p, spec = self._last_pressure, self.pressure_spec
+        if self._pfields[0] is not p or self._pfields[1] is not spec:
+            self._pfields = (p, spec, pressure_fields(p, spec))
+        fresh = p is not None and frame.pressure is not None
+        return _hil_sensor_args(frame.t_us, frame.imu, self._pfields[2], fresh)
+
+    def flush(self) -> bool:
+        """Send what ``hold`` queued (end of a run). Returns False when nothing was sent."""
+        return self._send([])
+
+    def resend_sensor(self, frame: SensorFrame) -> bool:
+        """Re-send the HIL_SENSOR of ``frame`` (lockstep: for a client that connected while we waited)."""
+        if frame.imu is None:
+            return False
+        return self._send([(_F.MAVLink_hil_sensor_message, self._sensor_args(frame))])
+
+    def fds(self) -> list:
+        """The sockets to select on for inbound traffic (listening socket and the client, or the UDP one)."""
+        srv = self._server
+        return [x for x in (getattr(srv, n, None) for n in ("_listen", "_client", "_sock")) if x is not None]
+
+    def close(self) -> None:
+        self._server.close()

@@ -1,0 +1,658 @@
+"""Fossen 6-DOF underwater vehicle dynamics with thrusters, in one numba-compiled fixed-step RK4 loop.
+
+Model (Fossen 2011, "Handbook of Marine Craft Hydrodynamics and Motion Control", eqs. 8.1-8.3 / 10.1; seed 000
+eqs. (1)-(2)), body FRD about the body origin CO, earth NED:
+
+    p_n_dot = R(q) v                                         (NED m/s)
+    q_dot   = 1/2 q (x) [0, w]                               (scalar-first, body FRD -> NED, renormalised)
+    M_RB nu_dot + C_RB(nu) nu + M_A nu_r_dot + C_A(nu_r) nu_r + D(nu_r) nu_r + g(q) = tau + tau_dist
+
+with nu = [v; w], nu_r = nu - nu_c, nu_c = [R^T v_c; 0] for an irrotational current v_c (NED), so
+nu_r_dot = nu_dot - nu_c_dot with nu_c_dot = [-w x R^T v_c; 0] (v_c constant over a call), hence
+M nu_dot = tau + tau_dist - C_RB(nu) nu - C_A(nu_r) nu_r - D(nu_r) nu_r - g + M_A nu_c_dot,  M = M_RB + M_A.
+
+- C_RB(nu) nu from the Newton-Euler equations about CO (Fossen 2011 eqs. 3.19-3.20):
+  [m (w x v + w x (w x r_g)); w x (I_o w) + m r_g x (w x v)].
+- C_A(nu_r) nu_r (Fossen 2011 eq. 6.43, general symmetric M_A): with a = M_A nu_r = [a1; a2],
+  [w x a1; v_r x a1 + w x a2]. Both are energy-neutral (nu' C nu = 0).
+- D(nu_r) nu_r = D_l nu_r + D_q (|nu_r| .* nu_r).
+- g(q) = -[f_g + f_b; r_g x f_g + r_b x f_b], f_g = R^T [0 0 W], f_b = -R^T [0 0 B] (Fossen 2011 eq. 4.6).
+- Free surface (vehicle_sim.physics.surface, vehicles that set [surface] hull_height_m): with the submerged
+fraction
+  f(z) in [0, 1], B -> f B, D -> f D, M_A -> f M_A (so M = M_RB + f M_A, solved per evaluation when f < 1).
+  f = 1 under water (z >= h/2), where every term is exactly the fully submerged one.
+- Thrusters: lagged normalised command s_i, T_i s_i_dot = c_i - s_i, |s_i_dot| <= rate_i; force
+  f_i = clip(curve_i(s_i, va_i), -max_reverse_i, max_forward_i), va_i = d_i . (v_r + w x r_i);
+  tau = B f, B columns [d_i; r_i x d_i] (seed 000 eq. 7). s is integrated in the same RK4 as the body.
+
+Inputs (commands c, current, tau_dist) are held constant over each `advance` call (zero-order hold).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from common.checks import all_finite as _cmd_finite
+from common.checks import clip_unit as _cmd_clip
+from common.checks import warm_up as _warm_cmd_kernels
+from vehicle_sim.physics.surface import solve6, submerged_fraction
+from vehicles.model import VehicleModel
+
+NX = 13
+WORK_LEN = 54  # _deriv scratch: nu_r, rhs, M_A nu_r (18) and a 6x6 mass matrix (36)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Compiled core
+
+
+@njit(cache=True, fastmath=False)
+def _curve_force(kind, p0, p1, p2, s, va):
+    """Force (N) of one thruster at lagged command s and advance speed va; formulas of thrust_curves.py."""
+    if kind == 0:  # linear
+        return p0 * s
+    elif kind == 1:  # propeller, seed 000 eq. (8)
+        n = s * p2
+        return p0 * abs(n) * n - p1 * abs(n) * va
+    elif kind == 2:  # T200 polynomial held flat beyond V*
+        v = min(max(s, -p1), p1)
+        v2 = v * v
+        return p0 * v * (8.9 + v2 * (176.0 + v2 * (-404.1 + v2 * (389.9 - 140.3 * v2))))
+    else:  # tanh, seed 003 eq. (9)
+        return p0 * math.tanh(p1 * s)
+
+
+# Packed parameters (few arguments keep the numba call overhead low; the Python call advances many steps):
+# mats (5, 6, 6): M^-1, M_A, D_l, D_q, M_RB.
+# bp (28): mass, W, B, r_g (3), r_b (3), I_o (9, row-major), v_c NED (3), tau_dist (6), hull height (m, 0 = no
+# surface model).
+# tp (n, 21): r_i (3), d_i (3), curve kind, curve p0..p3, max_forward, max_reverse, T, rate, B column (6).
+BP_MASS, BP_W, BP_B, BP_RG, BP_RB, BP_IO, BP_VC, BP_TAUD, BP_HULL, BP_LEN = 0, 1, 2, 3, 6, 9, 18, 21, 27, 28
+TP_POS, TP_DIR, TP_KIND, TP_PAR, TP_FMAX, TP_FREV, TP_TAU, TP_RATE, TP_B, TP_LEN = (
+    0,
+    3,
+    6,
+    7,
+    11,
+    12,
+    13,
+    14,
+    15,
+    21,
+)
+
+
+@njit(cache=True, fastmath=False)
+def _rigid_kinematics(y, dy):
+    """Kinematics of the 13-state y = [p (3, NED m), q (4, scalar-first body FRD -> NED), v (3, body m/s),
+    w (3, body rad/s)]: writes dy[0:3] = R v (NED m/s) and dy[3:7] = q_dot = 1/2 q (x) [0, w]; returns R
+    (body FRD -> NED) as its nine elements, row by row."""
+    qw, qx, qy, qz = y[3], y[4], y[5], y[6]
+    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r01 = 2.0 * (qx * qy - qw * qz)
+    r02 = 2.0 * (qx * qz + qw * qy)
+    r10 = 2.0 * (qx * qy + qw * qz)
+    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+    r12 = 2.0 * (qy * qz - qw * qx)
+    r20 = 2.0 * (qx * qz - qw * qy)
+    r21 = 2.0 * (qy * qz + qw * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    u, v, w = y[7], y[8], y[9]
+    p, q, r = y[10], y[11], y[12]
+    dy[0] = r00 * u + r01 * v + r02 * w
+    dy[1] = r10 * u + r11 * v + r12 * w
+    dy[2] = r20 * u + r21 * v + r22 * w
+    dy[3] = -0.5 * (qx * p + qy * q + qz * r)
+    dy[4] = 0.5 * (qw * p + qy * r - qz * q)
+    dy[5] = 0.5 * (qw * q - qx * r + qz * p)
+    dy[6] = 0.5 * (qw * r + qx * q - qy * p)
+    return r00, r01, r02, r10, r11, r12, r20, r21, r22
+
+
+@njit(cache=True, fastmath=False)
+def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
+    """dy = f(y). y = [p(3), q(4), v(3), w(3), s(n)]. Also fills fout (thruster forces, N) and acc (nu_dot).
+    work: scratch of WORK_LEN floats."""
+    # rotation body -> NED and kinematics
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rigid_kinematics(y, dy)
+    frac = submerged_fraction(y[2], bp[BP_HULL])  # 1.0 under water: every term below unchanged
+    u, v, w = y[7], y[8], y[9]
+    p, q, r = y[10], y[11], y[12]
+    # current in body, relative velocity
+    vn0, vn1, vn2 = bp[BP_VC], bp[BP_VC + 1], bp[BP_VC + 2]
+    vcx = r00 * vn0 + r10 * vn1 + r20 * vn2
+    vcy = r01 * vn0 + r11 * vn1 + r21 * vn2
+    vcz = r02 * vn0 + r12 * vn1 + r22 * vn2
+    ur, vr, wr = u - vcx, v - vcy, w - vcz
+    nur = work[0:6]
+    rhs = work[6:12]
+    a = work[12:18]
+    nur[0], nur[1], nur[2], nur[3], nur[4], nur[5] = ur, vr, wr, p, q, r
+    for k in range(6):
+        rhs[k] = bp[BP_TAUD + k]
+    # thrusters
+    nthr = tp.shape[0]
+    for i in range(nthr):
+        px, py, pz = tp[i, 0], tp[i, 1], tp[i, 2]
+        # velocity of the thruster through the water: v_r + w x r_i
+        lx = ur + (q * pz - r * py)
+        ly = vr + (r * px - p * pz)
+        lz = wr + (p * py - q * px)
+        va = tp[i, 3] * lx + tp[i, 4] * ly + tp[i, 5] * lz
+        si = y[NX + i]
+        f = _curve_force(int(tp[i, TP_KIND]), tp[i, TP_PAR], tp[i, TP_PAR + 1], tp[i, TP_PAR + 2], si, va)
+        if f > tp[i, TP_FMAX]:
+            f = tp[i, TP_FMAX]
+        elif f < -tp[i, TP_FREV]:
+            f = -tp[i, TP_FREV]
+        fout[i] = f
+        for k in range(6):
+            rhs[k] += tp[i, TP_B + k] * f
+        tau = tp[i, TP_TAU]
+        if tau > 0.0:
+            sd = (c[i] - si) / tau
+            rate = tp[i, TP_RATE]
+            if sd > rate:
+                sd = rate
+            elif sd < -rate:
+                sd = -rate
+            dy[NX + i] = sd
+        else:
+            dy[NX + i] = 0.0
+    # C_RB(nu) nu (Newton-Euler about CO)
+    mass = bp[BP_MASS]
+    gx, gy, gz = bp[BP_RG], bp[BP_RG + 1], bp[BP_RG + 2]
+    wvx = q * w - r * v
+    wvy = r * u - p * w
+    wvz = p * v - q * u
+    wgx = q * gz - r * gy
+    wgy = r * gx - p * gz
+    wgz = p * gy - q * gx
+    rhs[0] -= mass * (wvx + (q * wgz - r * wgy))
+    rhs[1] -= mass * (wvy + (r * wgx - p * wgz))
+    rhs[2] -= mass * (wvz + (p * wgy - q * wgx))
+    io = BP_IO
+    iwx = bp[io] * p + bp[io + 1] * q + bp[io + 2] * r
+    iwy = bp[io + 3] * p + bp[io + 4] * q + bp[io + 5] * r
+    iwz = bp[io + 6] * p + bp[io + 7] * q + bp[io + 8] * r
+    rhs[3] -= (q * iwz - r * iwy) + mass * (gy * wvz - gz * wvy)
+    rhs[4] -= (r * iwx - p * iwz) + mass * (gz * wvx - gx * wvz)
+    rhs[5] -= (p * iwy - q * iwx) + mass * (gx * wvy - gy * wvx)
+    # C_A(nu_r) nu_r, damping
+    for k in range(6):
+        s1 = 0.0
+        s2 = 0.0
+        for j in range(6):
+            nj = nur[j]
+            s1 += mats[1, k, j] * nj
+            s2 += (mats[2, k, j] + mats[3, k, j] * abs(nj)) * nj
+        a[k] = frac * s1
+        rhs[k] -= frac * s2
+    rhs[0] -= q * a[2] - r * a[1]
+    rhs[1] -= r * a[0] - p * a[2]
+    rhs[2] -= p * a[1] - q * a[0]
+    rhs[3] -= (vr * a[2] - wr * a[1]) + (q * a[5] - r * a[4])
+    rhs[4] -= (wr * a[0] - ur * a[2]) + (r * a[3] - p * a[5])
+    rhs[5] -= (ur * a[1] - vr * a[0]) + (p * a[4] - q * a[3])
+    # M_A nu_c_dot, nu_c_dot = [-w x v_cb; 0]
+    ncx = -(q * vcz - r * vcy)
+    ncy = -(r * vcx - p * vcz)
+    ncz = -(p * vcy - q * vcx)
+    for k in range(6):
+        rhs[k] += frac * (mats[1, k, 0] * ncx + mats[1, k, 1] * ncy + mats[1, k, 2] * ncz)
+    # restoring: k = R^T e3 (down axis in body)
+    kx, ky, kz = r20, r21, r22
+    wgt = bp[BP_W]
+    buoy = bp[BP_B] * frac
+    bx, by, bz = bp[BP_RB], bp[BP_RB + 1], bp[BP_RB + 2]
+    fz = wgt - buoy  # net downward force (N)
+    rhs[0] += fz * kx
+    rhs[1] += fz * ky
+    rhs[2] += fz * kz
+    # moments r_g x (W k) - r_b x (B k)
+    rhs[3] += wgt * (gy * kz - gz * ky) - buoy * (by * kz - bz * ky)
+    rhs[4] += wgt * (gz * kx - gx * kz) - buoy * (bz * kx - bx * kz)
+    rhs[5] += wgt * (gx * ky - gy * kx) - buoy * (bx * ky - by * kx)
+    if frac == 1.0:
+        for k in range(6):
+            s1 = 0.0
+            for j in range(6):
+                s1 += mats[0, k, j] * rhs[j]
+            acc[k] = s1
+            dy[7 + k] = s1
+    else:  # M = M_RB + f M_A changes with the depth: solve M nu_dot = rhs
+        mm = work[18:54].reshape((6, 6))
+        for k in range(6):
+            for j in range(6):
+                mm[k, j] = mats[4, k, j] + frac * mats[1, k, j]
+        solve6(mm, rhs, acc)
+        for k in range(6):
+            dy[7 + k] = acc[k]
+
+
+@njit(cache=True, fastmath=False)
+def _run(y, c, nsteps, dt, mats, bp, tp, fout, acc):
+    """Advance y in place by nsteps RK4 steps of dt seconds (inputs held)."""
+    n = y.shape[0]
+    _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, np.empty((5, n)), np.empty(WORK_LEN))
+
+
+@njit(cache=True, fastmath=False)
+def _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, work):
+    """The RK4 loop of _run: the rows of scr (5, >= n) hold the stages k1..k4 and the trial state, work (>=
+    WORK_LEN) is the _deriv scratch (both only scratch: their contents before and after do not matter)."""
+    n = y.shape[0]
+    nthr = n - NX
+    k1, k2, k3, k4, yt = scr[0], scr[1], scr[2], scr[3], scr[4]
+    for _ in range(nsteps):
+        for i in range(nthr):  # thrusters without lag: rate-limited jump towards the command
+            if tp[i, TP_TAU] <= 0.0:
+                d = c[i] - y[NX + i]
+                lim = tp[i, TP_RATE] * dt
+                if d > lim:
+                    d = lim
+                elif d < -lim:
+                    d = -lim
+                y[NX + i] += d
+        _deriv(y, c, mats, bp, tp, k1, fout, acc, work)
+        for j in range(n):
+            yt[j] = y[j] + 0.5 * dt * k1[j]
+        _deriv(yt, c, mats, bp, tp, k2, fout, acc, work)
+        for j in range(n):
+            yt[j] = y[j] + 0.5 * dt * k2[j]
+        _deriv(yt, c, mats, bp, tp, k3, fout, acc, work)
+        for j in range(n):
+            yt[j] = y[j] + dt * k3[j]
+        _deriv(yt, c, mats, bp, tp, k4, fout, acc, work)
+        for j in range(n):
+            y[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        nq = math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5] + y[6] * y[6])
+        for j in range(3, 7):
+            y[j] /= nq
+        for i in range(nthr):
+            if y[NX + i] > 1.0:
+                y[NX + i] = 1.0
+            elif y[NX + i] < -1.0:
+                y[NX + i] = -1.0
+
+
+# inline="always" (here and on _truth_vector): numba pastes the function into its compiled callers (the same
+# operations, so the same numbers) instead of a call that passes 11 arrays (~0.1 us). Not on _deriv: its 8
+# pasted copies would cost ~13 s more of compilation on a cold cache for ~0.3 us a tick.
+@njit(cache=True, fastmath=False, inline="always")
+def _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
+    """out = accelerometer truth at the CO (body FRD, m/s^2): nu_dot[:3] + w x v - R^T [0, 0, g].
+
+    One compiled call (derivative, cross product and gravity in body) instead of several numpy ones."""
+    _deriv(y, c, mats, bp, tp, dy, fout, acc, work)
+    u, v, w = y[7], y[8], y[9]
+    p, q, r = y[10], y[11], y[12]
+    nq = math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5] + y[6] * y[6])
+    qw, qx, qy, qz = y[3] / nq, y[4] / nq, y[5] / nq, y[6] / nq
+    # third row of R (body -> NED): R^T [0, 0, g] = g * R[2, :]
+    r20 = 2.0 * (qx * qz - qw * qy)
+    r21 = 2.0 * (qy * qz + qw * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    out[0] = dy[7] + (q * w - r * v) - g * r20
+    out[1] = dy[8] + (r * u - p * w) - g * r21
+    out[2] = dy[9] + (p * v - q * u) - g * r22
+
+
+@njit(cache=True, fastmath=False, inline="always")
+def _truth_vector(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
+    """out[:13] = the state [p, q, nu] (a copy of y[:13]), out[13:16] = _specific_force (the same call, so the
+    same numbers): what the simulator's truth needs per tick, in one compiled call instead of two."""
+    for j in range(NX):
+        out[j] = y[j]
+    _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out[NX : NX + 3])
+
+
+# Packed for _run_truth (one array argument each instead of six, the numba call costs ~60 ns per array):
+# prm = [mats (5 x 6 x 6), bp (BP_LEN), g, tp (n x TP_LEN)], out = [fout (n), acc (6), tv (NX + 3), scratch
+# (5 x (NX + n) + WORK_LEN)]; Plant's _mats, _bp, _tp, _fout, _acc, _tv are views of them.
+PRM_MATS, PRM_BP, PRM_G, PRM_TP = 0, 180, 180 + BP_LEN, 181 + BP_LEN
+
+
+@njit(cache=True, fastmath=False)
+def _run_truth(y, c, nsteps, dt, prm, out):
+    """_run (the same RK4 steps, on preallocated scratch), then tv = _truth_vector of the new state: the
+    advance and the next tick's truth in one compiled call. prm, out: the packed arrays above (scratch: 5 x n
+    for the RK4 stages and trial state, the first of them dy of the truth after the steps, then the _deriv
+    work)."""
+    n = y.shape[0]
+    nthr = n - NX
+    mats = prm[PRM_MATS:PRM_BP].reshape((5, 6, 6))
+    bp = prm[PRM_BP:PRM_G]
+    tp = prm[PRM_TP : PRM_TP + nthr * TP_LEN].reshape((nthr, TP_LEN))
+    fout = out[0:nthr]
+    acc = out[nthr : nthr + 6]
+    tv = out[nthr + 6 : nthr + 6 + NX + 3]
+    k = nthr + 9 + NX
+    scr = out[k : k + 5 * n].reshape((5, n))  # C-contiguous (a 2-D slice would not be: slower loops)
+    work = out[k + 5 * n : k + 5 * n + WORK_LEN]
+    _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, work)
+    _truth_vector(y, c, mats, bp, tp, scr[0], fout, acc, work, prm[PRM_G], tv)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Small pure helpers (frames)
+
+
+def quat_to_rot(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix body FRD -> NED from a scalar-first unit quaternion."""
+    w, x, y, z = q / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def quat_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
+    """Scalar-first quaternion of ZYX Euler angles (rad): R = Rz(psi) Ry(theta) Rx(phi)."""
+    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+    return np.array(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
+
+
+def euler_from_quat(q: np.ndarray) -> np.ndarray:
+    """ZYX Euler angles [phi, theta, psi] (rad) of a scalar-first quaternion."""
+    w, x, y, z = (float(v) for v in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.array([phi, theta, psi])
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Plant
+
+
+def finite_vector(a, n: int, what: str) -> np.ndarray:
+    """A fresh float copy of `a` flattened to n values; ValueError naming `what` if the length is wrong or a
+    value is NaN/inf."""
+    arr = np.asarray(a, dtype=float).reshape(-1)
+    if arr.shape != (n,):
+        raise ValueError(f"{what} must have {n} values, got {arr.shape[0]}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what} must be finite, got {arr}")
+    return arr.copy()
+
+
+class RigidBodyPlant:
+    """State and output methods shared by the plants with the 13-state rigid body (Plant, MulticopterPlant).
+
+    A subclass keeps y = [p_n (3, NED m), q (4, scalar-first body FRD -> NED), nu (6, body FRD: u v w m/s,
+    p q r rad/s), actuator states...] in `_y`, the held commands in `_c`, time t = `_t0` + `_steps` * `dt`
+    (s), and defines `_eval()` -> dy/dt at the current state and inputs.
+    """
+
+    _y: np.ndarray
+    _c: np.ndarray
+    _t0: float
+    _steps: int
+    dt: float
+
+    def _eval(self) -> np.ndarray:  # pragma: no cover - every subclass defines it
+        raise NotImplementedError
+
+    # -- state ------------------------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        return self._t0 + self._steps * self.dt
+
+    @property
+    def x(self) -> np.ndarray:
+        return self._y[:NX].copy()
+
+    def set_state(self, x: np.ndarray) -> None:
+        """Set the 13-state directly (q is renormalised)."""
+        x = finite_vector(x, NX, "x")
+        nq = np.linalg.norm(x[3:7])
+        if nq < 1e-9:
+            raise ValueError("x: quaternion must be non-zero")
+        self._y[:NX] = x
+        self._y[3:7] /= nq
+        self._tv_ok = False  # Plant's cached truth (Plant.truth_vector) is of the old state
+
+    def thruster_commands(self) -> np.ndarray:
+        return self._c.copy()
+
+    # -- outputs ----------------------------------------------------------------------------------------
+    def eta(self) -> np.ndarray:
+        """[x, y, z (NED m), phi, theta, psi (rad, ZYX)]."""
+        return np.concatenate([self._y[0:3], euler_from_quat(self._y[3:7])])
+
+    def nu(self) -> np.ndarray:
+        """[u, v, w (m/s), p, q, r (rad/s)], body FRD."""
+        return self._y[7:13].copy()
+
+    def quaternion(self) -> np.ndarray:
+        return self._y[3:7].copy()
+
+    def rotation(self) -> np.ndarray:
+        """Body FRD -> NED rotation matrix."""
+        return quat_to_rot(self._y[3:7])
+
+    def nu_dot(self) -> np.ndarray:
+        """d nu / dt (body components, 6) at the current state and inputs."""
+        return self._eval()[7:13].copy()
+
+
+class Plant(RigidBodyPlant):
+    """Simulated vehicle: state, inputs and the compiled integrator.
+
+    State x (13) = [p_n (3, NED m), q (4, scalar-first body FRD -> NED), nu (6, body FRD: u v w m/s, p q r
+    rad/s)]; plus the lagged normalised thruster commands (thruster_states()). Time t in s.
+    """
+
+    def __init__(self, vehicle: VehicleModel, physics_rate_hz: float = 1000.0) -> None:
+        if not (math.isfinite(physics_rate_hz) and physics_rate_hz > 0):
+            raise ValueError(f"physics_rate_hz must be positive and finite, got {physics_rate_hz!r}")
+        self.physics_rate_hz = float(physics_rate_hz)
+        self.dt = 1.0 / self.physics_rate_hz
+        self._steps = 0
+        self._t0 = 0.0
+        self._vehicle: VehicleModel
+        # keep_truth: advance() also computes the truth vector of the new state (one compiled call for both;
+        # the simulator core sets it, it reads truth_vector() every tick); valid until an input changes
+        self.keep_truth = False
+        self._tv_ok = False
+        self._load_params(vehicle)
+        self._c = np.zeros(self.n_thrusters)
+        self._y = np.zeros(NX + self.n_thrusters)
+        self.reset()
+        _warm_cmd_kernels()
+
+    # -- parameters -------------------------------------------------------------------------------------
+    def _load_params(self, veh: VehicleModel) -> None:
+        n = len(veh.thrusters)
+        self._vehicle = veh
+        self.n_thrusters = n
+        prm = np.zeros(PRM_TP + n * TP_LEN)  # the packed parameters (_run_truth); the arrays below are views
+        mats = prm[PRM_MATS:PRM_BP].reshape(5, 6, 6)
+        mats[0] = np.linalg.inv(veh.mass_matrix)
+        mats[1] = veh.added_mass
+        mats[2] = veh.damping_linear
+        mats[3] = veh.damping_quadratic
+        mats[4] = veh.m_rb
+        self._mats = mats
+        bp = prm[PRM_BP:PRM_G]
+        bp[BP_MASS], bp[BP_W], bp[BP_B] = veh.mass_kg, veh.weight_n, veh.buoyancy_n
+        bp[BP_RG : BP_RG + 3] = veh.r_g
+        bp[BP_RB : BP_RB + 3] = veh.r_b
+        bp[BP_IO : BP_IO + 9] = np.asarray(veh.inertia, dtype=float).reshape(9)
+        bp[BP_HULL] = veh.hull_height_m
+        if hasattr(self, "_bp"):
+            bp[BP_VC : BP_TAUD + 6] = self._bp[BP_VC : BP_TAUD + 6]  # keep current and disturbance
+        self._bp = bp
+        tp = prm[PRM_TP:].reshape(n, TP_LEN)
+        bmat = veh.b_matrix.reshape(6, n)
+        for i, t in enumerate(veh.thrusters):
+            kp = t.curve.kernel_params()
+            tp[i, TP_POS : TP_POS + 3] = t.position
+            tp[i, TP_DIR : TP_DIR + 3] = t.direction
+            tp[i, TP_KIND] = kp[0]
+            tp[i, TP_PAR : TP_PAR + 4] = kp[1:]
+            tp[i, TP_FMAX] = t.max_forward_n
+            tp[i, TP_FREV] = t.max_reverse_n
+            tp[i, TP_TAU] = t.time_constant_s
+            tp[i, TP_RATE] = min(t.rate_limit_per_s, 1e12)
+            tp[i, TP_B : TP_B + 6] = bmat[:, i]
+        self._tp = tp
+        self._bmat = np.ascontiguousarray(bmat)
+        self._g = float(veh.g)
+        prm[PRM_G] = self._g
+        self._prm = prm
+        # the packed outputs and scratch (_run_truth): fout, acc, the truth vector, scratch
+        out = np.zeros(n + 6 + NX + 3 + 5 * (NX + n) + WORK_LEN)
+        self._fout = out[0:n]
+        self._acc = out[n : n + 6]
+        self._tv = out[n + 6 : n + 9 + NX]  # the truth vector _run_truth wrote, while _tv_ok
+        self._out = out
+        self._work = np.zeros(WORK_LEN)
+        self._tv_ok = False
+        self._adv = (math.nan, 0)  # (duration_s, RK4 substeps) of the last advance(): checked once per value
+
+    @property
+    def vehicle(self) -> VehicleModel:
+        return self._vehicle
+
+    def set_vehicle(self, vehicle: VehicleModel) -> None:
+        """Swap the vehicle description (events: mass/CG/buoyancy change), keeping state and time.
+        Thruster states are kept when the thruster count is unchanged, else reset to 0."""
+        n_old = self.n_thrusters
+        self._load_params(vehicle)
+        if self.n_thrusters != n_old:
+            self._y = np.concatenate([self._y[:NX], np.zeros(self.n_thrusters)])
+            self._c = np.zeros(self.n_thrusters)
+
+    # -- state (t, x, set_state, thruster_commands: RigidBodyPlant) -------------------------------------
+    def reset(self, eta0: np.ndarray | None = None, nu0: np.ndarray | None = None, t0: float = 0.0) -> None:
+        """Set eta (6: x y z NED m, phi theta psi rad ZYX) and nu (6, body); thrusters at rest; t = t0."""
+        eta = np.zeros(6) if eta0 is None else self._finite(eta0, 6, "eta0")
+        nu = np.zeros(6) if nu0 is None else self._finite(nu0, 6, "nu0")
+        y = np.zeros(NX + self.n_thrusters)
+        y[0:3] = eta[:3]
+        y[3:7] = quat_from_euler(*eta[3:])
+        y[7:13] = nu
+        self._y = y
+        self._c = np.zeros(self.n_thrusters)
+        self._steps = 0
+        self._t0 = float(t0)
+        self._tv_ok = False
+
+    _finite = staticmethod(finite_vector)
+
+    # -- inputs -----------------------------------------------------------------------------------------
+    def set_thruster_commands(self, c: np.ndarray) -> None:
+        """Normalised commands (n, in [-1, 1]; clipped). NaN/inf or a wrong length raise ValueError."""
+        arr = np.array(c, dtype=float).reshape(-1)  # a fresh copy: clipped in place below
+        if arr.shape != (self.n_thrusters,):
+            raise ValueError(f"thruster commands must have {self.n_thrusters} values, got {arr.shape[0]}")
+        if not _cmd_finite(arr):  # compiled np.isfinite(arr).all()
+            raise ValueError(f"thruster commands must be finite, got {arr}")
+        _cmd_clip(arr)  # compiled np.clip(arr, -1, 1, out=arr)
+        self._c = arr
+        self._tv_ok = False
+
+    def set_environment(
+        self, current_ned: np.ndarray | None = None, tau_dist_body: np.ndarray | None = None
+    ) -> None:
+        """Ocean current (NED, m/s) and body disturbance wrench (6, N / N m); None leaves a value as is."""
+        vc = None if current_ned is None else self._finite(current_ned, 3, "current_ned")
+        td = None if tau_dist_body is None else self._finite(tau_dist_body, 6, "tau_dist_body")
+        if vc is not None:
+            self._bp[BP_VC : BP_VC + 3] = vc
+        if td is not None:
+            self._bp[BP_TAUD : BP_TAUD + 6] = td
+        self._tv_ok = False
+
+    @property
+    def current_ned(self) -> np.ndarray:
+        return self._bp[BP_VC : BP_VC + 3].copy()
+
+    @property
+    def tau_dist_body(self) -> np.ndarray:
+        return self._bp[BP_TAUD : BP_TAUD + 6].copy()
+
+    # -- integration ------------------------------------------------------------------------------------
+    def advance(self, duration_s: float) -> None:
+        """Integrate round(duration_s * rate) RK4 substeps with inputs held (ZOH)."""
+        last_s, n = self._adv
+        if duration_s != last_s:  # the simulator passes the same tick every time: check and round it once
+            if not (math.isfinite(duration_s) and duration_s >= 0):
+                raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
+            n = round(duration_s * self.physics_rate_hz)
+            self._adv = (duration_s, n)
+        if n == 0:
+            return
+        if self.keep_truth:  # the same steps, then the truth of the new state (truth_vector hands it out)
+            _run_truth(self._y, self._c, n, self.dt, self._prm, self._out)
+            self._tv_ok = True
+        else:
+            _run(self._y, self._c, n, self.dt, self._mats, self._bp, self._tp, self._fout, self._acc)
+            self._tv_ok = False
+        self._steps += n
+
+    def _eval(self) -> np.ndarray:
+        dy = np.zeros_like(self._y)
+        _deriv(self._y, self._c, self._mats, self._bp, self._tp, dy, self._fout, self._acc, self._work)
+        return dy
+
+    # -- outputs (eta, nu, quaternion, rotation, nu_dot: RigidBodyPlant) --------------------------------
+    def specific_force_body(self) -> np.ndarray:
+        """Accelerometer at CO (FRD, m/s^2): a_CO - g, a_CO = v_dot + w x v; at rest [0, 0, -g]."""
+        out = np.empty(3)
+        dy = np.empty_like(self._y)
+        _specific_force(
+            self._y, self._c, self._mats, self._bp, self._tp, dy, self._fout, self._acc, self._work,
+            float(self._vehicle.g), out,
+        )  # fmt: skip
+        return out
+
+    def truth_vector(self) -> np.ndarray:
+        """A fresh 16-vector: the state x (13: p NED m, q, nu body FRD) and specific_force_body() (3, m/s^2),
+        in one compiled call (the simulator's truth per tick; with keep_truth the one the last advance()
+        wrote, while no input changed since: the same numbers)."""
+        if self._tv_ok:
+            return self._tv.copy()
+        out = np.empty(NX + 3)
+        _truth_vector(
+            self._y, self._c, self._mats, self._bp, self._tp, np.empty_like(self._y), self._fout, self._acc,
+            self._work, self._g, out,
+        )  # fmt: skip
+        return out
+
+    def thruster_forces(self) -> np.ndarray:
+        """Thruster forces (N) at the current state (after curve and limits)."""
+        self._eval()
+        return self._fout.copy()
+
+    def thruster_states(self) -> np.ndarray:
+        """Lagged normalised commands (what the motors actually do), in [-1, 1]."""
+        return self._y[NX:].copy()
+
+    def tau_thrusters(self) -> np.ndarray:
+        """B f (6, body) at the current state."""
+        return self._bmat @ self.thruster_forces()
+
+    def kinetic_energy(self) -> float:
+        """1/2 nu' M nu (J), M = M_RB + M_A (relative to still water; exact invariant without forces)."""
+        nu = self._y[7:13]
+        return 0.5 * float(nu @ self._vehicle.mass_matrix @ nu)
