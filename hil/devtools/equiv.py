@@ -39,6 +39,16 @@ REPO = Path(__file__).resolve().parents[2]
 # run.json keys that depend on the wall clock, and info keys that depend on the free bus a run was given.
 WALL_KEYS = {"wall_s", "speed_x_real_time"}
 INFO_KEYS = {"total_wall_s", "bus"}
+# Runs that cannot be bit-identical, and why: the multicopter delivery over the HIL path runs the simulator
+# and
+# the autopilot in lockstep, but the ground station that arms and starts the mission is a real-time agent, so
+# the
+# mission starts at a sim time that varies by tens of ms from run to run (10.011 s and 10.056 s at one head).
+# For these the numbers of hil_metrics.json are compared with a tolerance (TOL_ABS + TOL_REL * size) that is
+# about twice that spread: it catches a changed behaviour, not round-off.
+TOLERANT = {"seed004-delivery/hil", "seed004-delivery-calm/hil"}
+TOLERANT_SKIP = {"wall_s", "samples", "mission_start_s"}
+TOL_ABS, TOL_REL = 0.05, 0.05
 
 
 def scenario_names() -> list[str]:
@@ -77,7 +87,37 @@ def digest_run(folder: Path) -> dict[str, str]:
     return out
 
 
-def run_one(name: str, path: str, folder: Path) -> tuple[dict[str, str], str]:
+def _leaves(obj, prefix=""):
+    """(dotted key, number) for every number in a JSON object."""
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if k not in TOLERANT_SKIP:
+                yield from _leaves(v, f"{prefix}{k}.")
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            yield from _leaves(v, f"{prefix}{i}.")
+    elif isinstance(obj, int | float) and not isinstance(obj, bool):
+        yield prefix.rstrip("."), float(obj)
+
+
+def numbers_run(folder: Path) -> dict[str, float]:
+    """The numbers of a run folder's hil_metrics.json (the TOLERANT runs)."""
+    return dict(_leaves(json.loads((folder / "hil_metrics.json").read_text())))
+
+
+def diff_numbers(want: dict[str, float], got: dict[str, float]) -> list[str]:
+    """Keys whose numbers differ beyond the tolerance, are missing or are new."""
+    keys = sorted(set(want) | set(got))
+    return [
+        k
+        for k in keys
+        if k not in want
+        or k not in got
+        or abs(want[k] - got[k]) > TOL_ABS + TOL_REL * max(abs(want[k]), abs(got[k]))
+    ]
+
+
+def run_one(name: str, path: str, folder: Path) -> tuple[dict, str]:
     """Run one scenario on one path into folder; (digests, error text or '')."""
     cmd = [sys.executable, "-m", "hil", "scenario", "run", name, "--path", path, "--out", str(folder)]
     cmd.append("--no-progress")
@@ -85,7 +125,7 @@ def run_one(name: str, path: str, folder: Path) -> tuple[dict[str, str], str]:
     if p.returncode != 0:
         tail = (p.stderr or p.stdout).strip().splitlines()[-1:] or ["(no output)"]
         return {}, f"exit {p.returncode}: {tail[0]}"
-    return digest_run(folder), ""
+    return (numbers_run(folder) if f"{name}/{path}" in TOLERANT else digest_run(folder)), ""
 
 
 def diff(want: dict[str, str], got: dict[str, str]) -> list[str]:
@@ -168,8 +208,15 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{key}: no recorded digests")
                 bad += 1
                 continue
-            d = diff(recorded[key], got)
-            print(f"{key}: " + ("same" if not d else f"DIFFERS in {', '.join(d)}"))
+            if key in TOLERANT:
+                d = diff_numbers(recorded[key], got)
+                print(
+                    f"{key}: "
+                    + ("within tolerance" if not d else f"DIFFERS beyond tolerance in {', '.join(d)}")
+                )
+            else:
+                d = diff(recorded[key], got)
+                print(f"{key}: " + ("same" if not d else f"DIFFERS in {', '.join(d)}"))
             bad += bool(d)
     if args.record:
         DIGESTS.write_text(json.dumps(recorded, indent=1, sort_keys=True) + "\n")
