@@ -168,6 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--record", action="store_true", help="write the digests instead of checking them")
     ap.add_argument("--only", default=None, help="comma-separated scenario names")
     ap.add_argument("--path", choices=PATHS, default=None, help="one path only")
+    ap.add_argument("--exclude", default="", help="comma-separated NAME/PATH runs to leave out")
     ap.add_argument("--keep", default=None, help="keep the run folders under this folder")
     ap.add_argument("--jobs", type=int, default=2, help="runs at once (default 2)")
     ap.add_argument("--compare", nargs=2, metavar=("DIR_A", "DIR_B"), help="compare two kept sets")
@@ -184,7 +185,8 @@ def main(argv: list[str] | None = None) -> int:
         names = wanted
     paths = [args.path] if args.path else list(PATHS)
     recorded = json.loads(DIGESTS.read_text()) if DIGESTS.is_file() else {}
-    runs = [(n, p) for n in names for p in paths]
+    excluded = set(filter(None, args.exclude.split(",")))
+    runs = [(n, p) for n in names for p in paths if f"{n}/{p}" not in excluded]
     base = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="hil-equiv-"))
     t0 = time.monotonic()
 
