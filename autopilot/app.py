@@ -50,7 +50,7 @@ from autopilot.gcs.view import EscTelemetry, VehicleView
 from autopilot.io.hil_client import HilClient
 from autopilot.kinds.multicopter import app_face as multicopter_app
 from autopilot.timing import SensorPhaseLock, TickStats
-from bridge.mavlink.lockstep import CAN_SENT, LOCKSTEP
+from bridge.mavlink.hil_contract import CAN_SENT, LOCKSTEP
 from common.geo import DEFAULT_ORIGIN
 
 HIL_SENSOR_ACCEL_BITS = 0b111

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from bridge.mavlink import lockstep as ls
+from bridge.mavlink import hil_contract as ls
 from bridge.mavlink.link import Endpoint, MavCodec, mavlink2
 from vehicle_sim.faces.px4_hil import HilServer
 from vehicle_sim.physics.dynamics import Plant

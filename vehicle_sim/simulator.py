@@ -59,7 +59,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from bridge.mavlink import lockstep as ls
+from bridge.mavlink import hil_contract as ls
 from common.checks import all_in_unit
 from common.checks import warm_up as warm_command_kernels
 from vehicle_sim.faults.board import FaultBoard

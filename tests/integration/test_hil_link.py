@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from bridge.mavlink import lockstep as ls
+from bridge.mavlink import hil_contract as ls
 from bridge.mavlink.link import MavCodec, mavlink2
 from vehicle_sim.truth_log import load_truth_log
 

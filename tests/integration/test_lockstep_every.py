@@ -9,7 +9,7 @@ import socket
 import numpy as np
 import pytest
 
-from bridge.mavlink import lockstep as ls
+from bridge.mavlink import hil_contract as ls
 from hil.run.stack import Stack, StackConfig
 from tests.integration.test_hil_link import Client, start_sim
 from vehicle_sim.truth_log import load_truth_log

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from bridge.mavlink import lockstep as ls
+from bridge.mavlink import hil_contract as ls
 from tests.integration.test_hil_link import Client, lockstep_client, start_sim
 from vehicle_sim.truth_log import load_truth_log
 

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from bridge.dronecan.port import ESC_STATUS, NODE_STATUS, DroneCanPort, RawCommandPublisher
-from bridge.mavlink import lockstep as ls
+from bridge.mavlink import hil_contract as ls
 from bridge.mavlink.link import MavCodec, mavlink2
 from hil.commands.fault import send_fault
 from tests.integration._hil_procs import HIL

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega
 
-from bridge.mavlink import lockstep as ls
+from bridge.mavlink import hil_contract as ls
 from bridge.mavlink.link import MavCodec, mavlink2, parse_endpoint
 from vehicle_sim.faces.px4_hil import (
     BARO_BITS,

@@ -10,7 +10,7 @@ import pytest
 
 from bridge.can import open_bus
 from bridge.dronecan.port import NodeMonitor, RawCommandPublisher
-from bridge.mavlink import lockstep as ls
+from bridge.mavlink import hil_contract as ls
 from vehicle_sim.faces.esc_nodes import EscBank
 from vehicle_sim.faces.px4_hil import ActuatorControls, HilCounters
 from vehicle_sim.physics.dynamics import Plant

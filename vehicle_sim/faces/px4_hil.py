@@ -4,7 +4,7 @@ The simulator listens (TCP 4560 on 127.0.0.1 by default, UDP as an option); the 
 Out: HIL_SENSOR (IMU + abs_pressure in hPa, ``fields_updated`` = only the fields sampled for this message),
 ODOMETRY (the navigation fix: frame MAV_FRAME_LOCAL_NED, child MAV_FRAME_BODY_FRD, body velocity),
 HIL_GPS (surface only), SCALED_PRESSURE, HIL_STATE_QUATERNION (truth, for logs). In: HIL_ACTUATOR_CONTROLS
-(controls -1..1 per thruster, flags per bridge.mavlink.lockstep). The leak probe: NAMED_VALUE_INT name "LEAK",
+(controls -1..1 per thruster, flags per bridge.mavlink.hil_contract). Leak probe: NAMED_VALUE_INT "LEAK",
 value 0/1 (``HilServer.leak``), once per LEAK_PERIOD_US of sim time and at once on a change or a new client,
 sent before the tick's HIL_SENSOR.
 
@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bridge.mavlink.hil_contract import BARO_BITS, IMU_BITS, MAG_BITS
 from bridge.mavlink.link import Endpoint, MavCodec, mavlink2, open_server
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
 from vehicle_sim.sensors.suite import (
@@ -40,20 +41,6 @@ MAX_CONTROLS = 16  # HIL_ACTUATOR_CONTROLS.controls length
 CONTROL_TOLERANCE = 1e-6  # |c| up to 1 + this is clipped to 1; beyond it the message is rejected
 
 _F = mavlink2
-IMU_BITS = (
-    _F.HIL_SENSOR_UPDATED_XACC
-    | _F.HIL_SENSOR_UPDATED_YACC
-    | _F.HIL_SENSOR_UPDATED_ZACC
-    | _F.HIL_SENSOR_UPDATED_XGYRO
-    | _F.HIL_SENSOR_UPDATED_YGYRO
-    | _F.HIL_SENSOR_UPDATED_ZGYRO
-)
-MAG_BITS = _F.HIL_SENSOR_UPDATED_XMAG | _F.HIL_SENSOR_UPDATED_YMAG | _F.HIL_SENSOR_UPDATED_ZMAG
-BARO_BITS = (
-    _F.HIL_SENSOR_UPDATED_ABS_PRESSURE
-    | _F.HIL_SENSOR_UPDATED_PRESSURE_ALT
-    | _F.HIL_SENSOR_UPDATED_TEMPERATURE
-)
 
 
 def _floats(x) -> list[float]:

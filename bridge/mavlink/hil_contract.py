@@ -1,0 +1,88 @@
+"""The HIL link contract: what the simulator and the autopilot say to each other (PX4 simulator API).
+
+Both ends, the in-process runner and the tests import this module, so a bit or a unit is written once.
+
+Simulator -> autopilot (``SIM_TO_AUTOPILOT``):
+
+- HIL_SENSOR: IMU and barometer. ``fields_updated`` names only the fields sampled for this message, in the
+  groups below (``ACCEL_BITS`` ...). Units: xacc..zacc m/s^2 (FRD body), xgyro..zgyro rad/s, xmag..zmag
+  gauss, abs_pressure hPa, pressure_alt m, temperature degC, ``time_usec`` the sensor time in us.
+- ODOMETRY: the navigation fix (frame MAV_FRAME_LOCAL_NED, child MAV_FRAME_BODY_FRD): position m, body
+  velocity m/s, attitude quaternion.
+- HIL_GPS (at the surface only): lat/lon degE7, alt mm, velocities cm/s.
+- SCALED_PRESSURE: press_abs hPa, temperature cdegC.
+- NAMED_VALUE_INT ``LEAK_NAME`` (value 0/1): the leak probe.
+- HIL_STATE_QUATERNION: truth, for logs only; the autopilot counts it and never steers by it (``TRUTH``).
+
+Autopilot -> simulator (``AUTOPILOT_TO_SIM``):
+
+- HIL_ACTUATOR_CONTROLS: ``controls`` normalised to [-1, 1] per thruster or motor (16 slots), ``flags`` the
+  lockstep bits below, ``time_usec`` echoing the HIL_SENSOR it answers.
+- HEARTBEAT: over UDP, the client's first datagram, from which the simulator learns its address.
+
+Lockstep: the simulator owns time. For each lockstep period it sends HIL_SENSOR(time_usec = t) and steps the
+physics only after the autopilot answered with HIL_ACTUATOR_CONTROLS(time_usec == t, flags & LOCKSTEP).
+
+- ``LOCKSTEP = 1`` (bit 0): the answer belongs to the lockstep exchange of step ``time_usec`` (PX4's bit).
+- ``CAN_SENT = 2`` (bit 1, this project's extension): before answering, the autopilot broadcast exactly one
+  esc.RawCommand for this step; the simulator also waits (bounded) until its ESC nodes received it.
+
+Times are integer microseconds (MAVLink ``time_usec``) to keep the step arithmetic exact.
+"""
+
+from __future__ import annotations
+
+from pymavlink.dialects.v20 import common as _mav
+
+SIM_TO_AUTOPILOT = frozenset(
+    {"HIL_SENSOR", "ODOMETRY", "HIL_GPS", "SCALED_PRESSURE", "NAMED_VALUE_INT", "HIL_STATE_QUATERNION"}
+)
+AUTOPILOT_TO_SIM = frozenset({"HIL_ACTUATOR_CONTROLS", "HEARTBEAT"})
+TRUTH = "HIL_STATE_QUATERNION"  # sent for logs; never an estimator input
+SENSOR_MESSAGES = SIM_TO_AUTOPILOT - {TRUTH}  # what the autopilot may estimate from
+LEAK_NAME = "LEAK"  # NAMED_VALUE_INT name of the leak probe (value 0 dry, 1 wet)
+MAX_CONTROLS = 16  # HIL_ACTUATOR_CONTROLS.controls length
+
+# HIL_SENSOR fields_updated groups (HIL_SENSOR_UPDATED_FLAGS)
+ACCEL_BITS = _mav.HIL_SENSOR_UPDATED_XACC | _mav.HIL_SENSOR_UPDATED_YACC | _mav.HIL_SENSOR_UPDATED_ZACC
+GYRO_BITS = _mav.HIL_SENSOR_UPDATED_XGYRO | _mav.HIL_SENSOR_UPDATED_YGYRO | _mav.HIL_SENSOR_UPDATED_ZGYRO
+IMU_BITS = ACCEL_BITS | GYRO_BITS
+MAG_BITS = _mav.HIL_SENSOR_UPDATED_XMAG | _mav.HIL_SENSOR_UPDATED_YMAG | _mav.HIL_SENSOR_UPDATED_ZMAG
+ABS_PRESSURE_BIT = _mav.HIL_SENSOR_UPDATED_ABS_PRESSURE  # the bit a reader of abs_pressure tests
+BARO_BITS = ABS_PRESSURE_BIT | _mav.HIL_SENSOR_UPDATED_PRESSURE_ALT | _mav.HIL_SENSOR_UPDATED_TEMPERATURE
+
+# HIL_ACTUATOR_CONTROLS flags
+LOCKSTEP = 1
+CAN_SENT = 2
+
+DEFAULT_PERIOD_US = 4000  # the IMU period at 250 Hz
+
+
+def make_flags(lockstep: bool = True, can_sent: bool = False) -> int:
+    """Flags word of a HIL_ACTUATOR_CONTROLS answer."""
+    return (LOCKSTEP if lockstep else 0) | (CAN_SENT if can_sent else 0)
+
+
+def is_lockstep(flags: int) -> bool:
+    """True when bit 0 (LOCKSTEP) is set."""
+    return bool(int(flags) & LOCKSTEP)
+
+
+def can_sent(flags: int) -> bool:
+    """True when bit 1 (CAN_SENT) is set."""
+    return bool(int(flags) & CAN_SENT)
+
+
+def answers_step(time_usec: int, flags: int, step_time_usec: int) -> bool:
+    """True when HIL_ACTUATOR_CONTROLS(time_usec, flags) answers HIL_SENSOR(step_time_usec) in lockstep."""
+    return is_lockstep(flags) and int(time_usec) == int(step_time_usec)
+
+
+def period_us(rate_hz: float) -> int:
+    """Lockstep period in whole microseconds for a sensor rate in Hz (rounded; must be >= 1 us)."""
+    if not rate_hz > 0.0 or rate_hz == float("inf"):
+        raise ValueError(f"rate must be a positive finite number of Hz, got {rate_hz!r}")
+    p = round(1e6 / rate_hz)
+    if p < 1:
+        raise ValueError(f"rate {rate_hz} Hz gives a period below 1 us")
+    return int(p)
