@@ -29,6 +29,7 @@ from dronecan.node import DEFAULT_TRANSFER_PRIORITY
 
 from bridge.can import BusDriver, CanBus, as_bus
 from bridge.dronecan.esc_status_fast import decode_esc_status_frames
+from bridge.dronecan.esc_wire import raw_command
 from bridge.dronecan.raw_command_fast import RAW_COMMAND_DTID, decode_raw_command_frames, raw_command_frames
 
 uavcan = dronecan.uavcan
@@ -37,10 +38,6 @@ ESC_STATUS = uavcan.equipment.esc.Status
 NODE_STATUS = uavcan.protocol.NodeStatus
 GET_NODE_INFO = uavcan.protocol.GetNodeInfo
 
-#: int14 range of RawCommand.cmd and the scale of a normalised command (architecture.md: round(c * 8191)).
-RAW_CMD_MAX = 8191
-RAW_CMD_MIN = -8192
-RAW_COMMAND_MAX_LEN = 20
 #: Transfers waiting for more frames beyond this many are dropped (a lost end frame must not leak memory).
 MAX_ACTIVE_TRANSFERS = 256
 
@@ -449,25 +446,6 @@ def _port(bus: str | CanBus | DroneCanPort, node_id: int | None, name: str) -> t
     return DroneCanPort(bus, node_id=node_id, name=name), True
 
 
-def to_raw_command(cmds: Sequence[float]) -> list[int]:
-    """Normalised commands in [-1, 1] -> int14 RawCommand values round(c * 8191), clipped to +-8191.
-
-    Raises ValueError on non-finite values or more than 20 channels (RawCommand's capacity).
-    """
-    vals = [float(c) for c in cmds]
-    if len(vals) > RAW_COMMAND_MAX_LEN:
-        raise ValueError(f"RawCommand carries at most {RAW_COMMAND_MAX_LEN} commands, got {len(vals)}")
-    if not all(map(math.isfinite, vals)):
-        i = next(i for i, c in enumerate(vals) if not math.isfinite(c))
-        raise ValueError(f"command {i} is not finite: {vals[i]}")
-    return [round((-1.0 if c < -1.0 else 1.0 if c > 1.0 else c) * RAW_CMD_MAX) for c in vals]
-
-
-def from_raw_command(raw: int) -> float:
-    """int14 RawCommand value -> normalised command in [-1, 1] (cmd / 8191, -8192 clipped)."""
-    return max(-1.0, min(1.0, raw / RAW_CMD_MAX))
-
-
 class RawCommandPublisher:
     """Broadcasts uavcan.equipment.esc.RawCommand from node `node_id` (the autopilot's ESC output)."""
 
@@ -491,7 +469,7 @@ class RawCommandPublisher:
         bridge.dronecan.raw_command_fast,
         byte-identical to dronecan's encoder, with the transfer id from the dronecan node's own counter;
         otherwise the dronecan node encodes them."""
-        raw = to_raw_command(cmds)
+        raw = raw_command(cmds)
         node = self.port.node
         if getattr(node, "_send_canfd", True) or node._transfer_hook_dispatcher._hooks:
             self.port.broadcast(RAW_COMMAND(cmd=raw), priority=self.priority)

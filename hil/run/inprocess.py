@@ -34,13 +34,13 @@ import numpy as np
 
 from autopilot.control.base import Reference
 from autopilot.guidance.mission_items import MissionItem
+from bridge.dronecan import esc_wire
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
 from hil.scenarios.model import ReferenceSpec, Scenario
 
 MAV_CMD_NAV_WAYPOINT = 16
 MAV_CMD_DO_CHANGE_SPEED = 178
 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-RAW_CMD_MAX = 8191
 
 
 # --------------------------------------------------------------------------------------------- mission
@@ -437,9 +437,7 @@ def quantize_commands(c: np.ndarray) -> np.ndarray:
         out = np.empty(c.shape[0])
         _quantize_raw(c, out)  # compiled, the same numbers
         return out
-    return (
-        np.clip(np.round(np.asarray(c, dtype=float) * RAW_CMD_MAX), -RAW_CMD_MAX, RAW_CMD_MAX) / RAW_CMD_MAX
-    )
+    return esc_wire.quantize(c)
 
 
 def build_autopilot(sc: Scenario):

@@ -12,12 +12,11 @@ import pytest
 from dronecan import transport
 
 from bridge.can import open_bus
+from bridge.dronecan.esc_wire import command_from_raw, raw_command
 from bridge.dronecan.port import (
     EscStatusListener,
     NodeMonitor,
     RawCommandPublisher,
-    from_raw_command,
-    to_raw_command,
 )
 from vehicle_sim.faces.esc_nodes import EscBank
 
@@ -39,12 +38,12 @@ def rig():
 
 
 def test_raw_command_scaling():
-    assert to_raw_command([0.0, 1.0, -1.0, 0.5, 2.0, -3.0]) == [0, 8191, -8191, 4096, 8191, -8191]
-    assert from_raw_command(-8192) == -1.0 and from_raw_command(8191) == 1.0
+    assert raw_command([0.0, 1.0, -1.0, 0.5, 2.0, -3.0]) == [0, 8191, -8191, 4096, 8191, -8191]
+    assert command_from_raw(-8192) == -1.0 and command_from_raw(8191) == 1.0
     with pytest.raises(ValueError):
-        to_raw_command([0.0, float("nan")])
+        raw_command([0.0, float("nan")])
     with pytest.raises(ValueError):
-        to_raw_command([0.0] * 21)
+        raw_command([0.0] * 21)
 
 
 def test_commands_follow_raw_command_by_esc_index(rig):

@@ -51,14 +51,13 @@ from bridge.dronecan.esc_status_fast import (
     esc_status_payload,
     node_status_payload,
 )
+from bridge.dronecan.esc_wire import RAW_COMMAND_MAX_LEN, command_from_raw
 from bridge.dronecan.port import (
     ESC_STATUS,
     GET_NODE_INFO,
     MSG,
     NODE_STATUS,
-    RAW_CMD_MAX,
     RAW_COMMAND,
-    RAW_COMMAND_MAX_LEN,
     SRV,
     TransferDecoder,
     dtid,
@@ -225,8 +224,7 @@ class EscBank:
                 e.cmd = 0.0
                 hosted += 1
             elif e.index < k:
-                c = vals[e.index] / RAW_CMD_MAX
-                e.cmd = -1.0 if c < -1.0 else (1.0 if c > 1.0 else c)  # = max(-1, min(1, c)) (c finite)
+                e.cmd = command_from_raw(vals[e.index])
                 e.fresh = fresh = True
                 hosted += 1
             else:
