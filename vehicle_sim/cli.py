@@ -233,7 +233,7 @@ def _check_physics_rate(args: argparse.Namespace, cfg) -> None:
 
 def _build(args: argparse.Namespace):
     """Create plant, sensors, HIL server, ESC bank (and gripper) and loop. Raises _UsageError with a fix."""
-    from bridge.mavlink.link import parse_endpoint
+    from bridge.mavlink.endpoint import parse_endpoint
     from vehicle_sim.faces.px4_hil import HilServer
     from vehicle_sim.multicopter_sim import vehicle_kind
     from vehicle_sim.sensors.suite import SensorSuite

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.gcs.signing import Signing, VerifyingParser
+from bridge.mavlink.endpoint import Endpoint, parse_endpoint
 
 PEER_TIMEOUT_S = 30.0  # a learned peer silent for this long is dropped (static targets never are)
 MAX_DATAGRAMS_PER_POLL = 500
@@ -40,26 +41,22 @@ class LinkStats:
     peers_dropped: int = 0  # learned peers pushed out by newer ones (MAX_PEERS)
 
 
-def parse_endpoint(spec: str) -> tuple[str, str, int]:
-    """'udpout:127.0.0.1:14550' -> ('udpout', '127.0.0.1', 14550). ValueError with a reason otherwise."""
-    parts = spec.strip().split(":")
-    if len(parts) == 2 and parts[0] in ("udpin", "udpout"):
-        parts = [parts[0], "127.0.0.1", parts[1]]
-    if len(parts) != 3 or parts[0] not in ("udpin", "udpout"):
-        raise ValueError(f"endpoint {spec!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
-    try:
-        port = int(parts[2])
-    except ValueError:
-        raise ValueError(f"endpoint {spec!r}: port must be an integer") from None
-    if not 0 < port < 65536:
-        raise ValueError(f"endpoint {spec!r}: port out of range")
-    return parts[0], parts[1] or "127.0.0.1", port
+GCS_SCHEMES = ("udpin", "udpout")
+
+
+def gcs_endpoint(text: str) -> Endpoint:
+    """Parse a GCS endpoint (``udpin:[HOST:]PORT`` or ``udpout:[HOST:]PORT``, HOST 127.0.0.1 by default)."""
+    e = parse_endpoint(text)
+    if e.kind not in GCS_SCHEMES:
+        raise ValueError(f"GCS endpoint {text!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
+    return e
 
 
 @dataclass
-class Endpoint:
-    spec: str
-    kind: str
+class Channel:
+    """An open GCS endpoint: its socket, its static target (udpout) and the peers it learned."""
+
+    endpoint: Endpoint
     sock: socket.socket
     target: tuple[str, int] | None
     peers: dict[tuple[str, int], float] = field(default_factory=dict)
@@ -82,7 +79,7 @@ class UdpLink:
         self.encoder.WIRE_PROTOCOL_VERSION = "2.0"
         self.signing: Signing | None = None
         self.stats = LinkStats()
-        self.endpoints: list[Endpoint] = []
+        self.endpoints: list[Channel] = []
         if signing is not None:
             self.set_signing(signing)
         try:
@@ -93,16 +90,17 @@ class UdpLink:
             raise
 
     @staticmethod
-    def _open(spec: str) -> Endpoint:
-        kind, host, port = parse_endpoint(spec)
+    def _open(spec: str) -> Channel:
+        e = gcs_endpoint(spec)
+        kind, host, port = e.kind, e.host, e.port
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setblocking(False)
         if kind == "udpin":
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             sock.bind((host, port))
-            return Endpoint(spec, kind, sock, None)
+            return Channel(e, sock, None)
         sock.bind(("127.0.0.1" if host.startswith("127.") or host == "localhost" else "0.0.0.0", 0))
-        return Endpoint(spec, kind, sock, (socket.gethostbyname(host), port))
+        return Channel(e, sock, (socket.gethostbyname(host), port))
 
     def set_signing(self, signing: Signing | None) -> None:
         """Share one signing state between the encoder and every peer's parser (None: no signing)."""
@@ -120,7 +118,7 @@ class UdpLink:
         self.endpoints = []
 
     # --- receive ------------------------------------------------------------------------------------
-    def recv(self, deadline: float | None = None) -> list[tuple[object, Endpoint, tuple[str, int]]]:
+    def recv(self, deadline: float | None = None) -> list[tuple[object, Channel, tuple[str, int]]]:
         """The MAVLink messages waiting now (non-blocking): [(msg, endpoint, sender address)]. With a
         `deadline` (monotonic s) reading stops there; what is left is read at the next call."""
         if not self.endpoints:
@@ -154,7 +152,7 @@ class UdpLink:
                     e.parsers.pop(addr, None)
         return out
 
-    def _learn_peer(self, e: Endpoint, addr: tuple[str, int], now: float) -> None:
+    def _learn_peer(self, e: Channel, addr: tuple[str, int], now: float) -> None:
         if addr not in e.peers and len(e.peers) >= MAX_PEERS:
             oldest = min(e.peers, key=e.peers.get)
             del e.peers[oldest]
@@ -162,7 +160,7 @@ class UdpLink:
             self.stats.peers_dropped += 1
         e.peers[addr] = now
 
-    def _parse(self, e: Endpoint, addr: tuple[str, int], data: bytes) -> list:
+    def _parse(self, e: Channel, addr: tuple[str, int], data: bytes) -> list:
         parser = e.parsers.get(addr)
         if parser is None:
             if self.signing is not None:
@@ -200,7 +198,7 @@ class UdpLink:
             self.signing.refresh_clock()
         return msg.pack(self.encoder)
 
-    def send(self, msg, only: tuple[Endpoint, tuple[str, int]] | None = None) -> None:
+    def send(self, msg, only: tuple[Channel, tuple[str, int]] | None = None) -> None:
         """Pack once and send to every destination (or only to one endpoint/address)."""
         buf = self.pack(msg)
         if only is not None:
@@ -210,7 +208,7 @@ class UdpLink:
             for dest in e.destinations():
                 self._sendto(e, buf, dest)
 
-    def _sendto(self, e: Endpoint, buf: bytes, dest: tuple[str, int]) -> None:
+    def _sendto(self, e: Channel, buf: bytes, dest: tuple[str, int]) -> None:
         try:
             e.sock.sendto(buf, dest)
             self.stats.tx_packets += 1

@@ -15,7 +15,9 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from bridge.mavlink.link import Endpoint, MavCodec, mavlink2, parse_endpoint
+from bridge.mavlink.endpoint import Endpoint, open_client, parse_endpoint, transport
+from bridge.mavlink.link import MavCodec, mavlink2
+from bridge.mavlink.transports.serial import SerialMissing
 
 # Messages the autopilot may use for estimation. HIL_STATE_QUATERNION is deliberately not among them.
 # NAMED_VALUE_INT carries the leak probe ("LEAK" 0/1), see autopilot.failsafe.monitor.
@@ -50,6 +52,7 @@ class HilClient:
     ) -> None:
         try:
             self.endpoint = endpoint if isinstance(endpoint, Endpoint) else parse_endpoint(endpoint)
+            self._datagram = transport(self.endpoint).datagram  # UDP: one recv is one datagram
         except ValueError as exc:
             raise HilLinkError(f"{exc} (give the simulator's address, e.g. tcp:127.0.0.1:4560)") from None
         self.codec = MavCodec(sysid, compid)
@@ -58,18 +61,13 @@ class HilClient:
 
     # -- connection --------------------------------------------------------------------------------
     def connect(self, timeout_s: float = 30.0) -> None:
-        """Connect (TCP) or open (UDP), retrying until the simulator listens or `timeout_s` passes."""
+        """Connect through the endpoint's transport, retrying until the simulator listens or `timeout_s`
+        passes."""
         deadline = time.monotonic() + timeout_s
-        addr = (self.endpoint.host, self.endpoint.port)
         while True:
             try:
-                if self.endpoint.kind == "tcp":
-                    s = socket.create_connection(addr, timeout=1.0)
-                    s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                else:
-                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                    s.connect(addr)
-                    # the simulator learns our address from the first datagram
+                s = open_client(self.endpoint)
+                if self._datagram:  # the simulator learns our address from the first datagram
                     hb = mavlink2.MAVLink_heartbeat_message(
                         mavlink2.MAV_TYPE_SUBMARINE, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 0, 3
                     )
@@ -77,6 +75,8 @@ class HilClient:
                 s.setblocking(False)
                 self.sock = s
                 return
+            except (ValueError, SerialMissing) as exc:  # the endpoint cannot be a client, or lacks pyserial
+                raise HilLinkError(str(exc)) from None
             except OSError as exc:
                 if time.monotonic() >= deadline:
                     raise HilLinkError(
@@ -109,7 +109,7 @@ class HilClient:
             except BlockingIOError:
                 break
             except OSError as exc:
-                if exc.errno in (errno.ECONNREFUSED,) and self.endpoint.kind == "udp":
+                if exc.errno in (errno.ECONNREFUSED,) and self._datagram:
                     break
                 self.close()
                 break
@@ -117,7 +117,7 @@ class HilClient:
                 self.close()
                 break
             out.extend(self._parse(data))
-            if self.endpoint.kind != "udp" and len(data) < RECV_SIZE:
+            if not self._datagram and len(data) < RECV_SIZE:
                 break  # a short TCP read emptied the buffer: no second recv just to be told so
         return out
 
@@ -163,7 +163,7 @@ class HilClient:
         if self.sock is None:
             return
         try:
-            if self.endpoint.kind == "tcp":
+            if not self._datagram:
                 # a lockstep answer must not be dropped: what the (non-blocking) send leaves, with the TCP
                 # buffer full, is sent blocking (briefly); the usual whole send costs one system call
                 try:

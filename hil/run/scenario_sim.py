@@ -23,7 +23,7 @@ import numpy as np
 
 
 def main(argv: list[str] | None = None) -> int:
-    from bridge.mavlink.link import parse_endpoint
+    from bridge.mavlink.endpoint import parse_endpoint
     from hil.run.sim_side import build_sim_core
     from hil.scenarios.model import ScenarioError, load_scenario
     from vehicle_sim.faces.esc_nodes import EscBank

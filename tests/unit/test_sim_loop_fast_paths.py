@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.can import open_bus
 from bridge.dronecan.port import RawCommandPublisher
-from bridge.mavlink.link import parse_endpoint
+from bridge.mavlink.endpoint import parse_endpoint
 from common.geo import DEFAULT_ORIGIN
 from vehicle_sim.faces.esc_nodes import EscBank
 from vehicle_sim.faces.px4_hil import (

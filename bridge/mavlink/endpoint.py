@@ -1,0 +1,116 @@
+"""One endpoint type for every MAVLink link of the project, and the registry of its transports.
+
+An endpoint is ``SCHEME:HOST:PORT`` (or ``SCHEME:PORT``, HOST then the caller's default, 127.0.0.1), or
+``serial:DEVICE:BAUD``. ``TRANSPORTS`` maps each scheme to its transport (bridge/mavlink/transports/, one
+module per family); ``open_server`` and ``open_client`` open an endpoint through it, so a new transport is one
+module plus one registry entry. The schemes:
+
+- ``tcp:HOST:PORT``: a TCP client of HOST:PORT (the autopilot); on the serving side, a listener there
+  (the simulator's ``tcp:4560``).
+- ``tcpin:HOST:PORT``: a TCP listener.
+- ``udp:HOST:PORT``: a UDP client sending to HOST:PORT; on the serving side, bound there.
+- ``udpin:HOST:PORT``: bound there, replying to whoever talks (the GCS face).
+- ``udpout:HOST:PORT``: sending to HOST:PORT (the GCS face's QGC or MAVSDK peer).
+- ``serial:DEVICE:BAUD``: a UART (pyserial, an optional dependency).
+
+Loopback by default: nothing here sends traffic off the machine unless a caller names another host.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+from bridge.mavlink.transports.serial import SERIAL
+from bridge.mavlink.transports.tcp import TCP, TCPIN
+from bridge.mavlink.transports.udp import UDP, UDPIN, UDPOUT
+
+DEFAULT_HOST = "127.0.0.1"
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """A parsed endpoint: ``kind`` the scheme (a key of TRANSPORTS), ``host`` the address (for serial, the
+    device), ``port`` the port (for serial, the baud rate)."""
+
+    kind: str
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.host}:{self.port}"
+
+
+class Transport(Protocol):
+    """What a transport module registers (see bridge/mavlink/transports/__init__.py)."""
+
+    datagram: bool  # True: one recv is one datagram (UDP); False: a byte stream (TCP, serial)
+
+    def serve(self, endpoint: Endpoint): ...  # the serving side: poll(timeout) -> (bytes, new), send, close
+
+    def connect(self, endpoint: Endpoint): ...  # the client side: a socket-like stream
+
+
+TRANSPORTS: dict[str, Transport] = {
+    "tcp": TCP,
+    "tcpin": TCPIN,
+    "udp": UDP,
+    "udpin": UDPIN,
+    "udpout": UDPOUT,
+    "serial": SERIAL,
+}
+#: schemes whose text after the scheme is DEVICE:BAUD (any other is [HOST:]PORT, port 0..65535)
+DEVICE_SCHEMES = {"serial"}
+
+
+def _bad(text: str, why: str) -> ValueError:
+    known = ", ".join(sorted(TRANSPORTS))
+    return ValueError(f"bad endpoint {text!r}: {why} (known schemes: {known}; e.g. tcp:127.0.0.1:4560)")
+
+
+def parse_endpoint(text: str, host: str = DEFAULT_HOST) -> Endpoint:
+    """Parse ``SCHEME:[HOST:]PORT`` or ``serial:DEVICE:BAUD``; ``host`` is the default HOST.
+
+    Raises a one-line ValueError naming the text and the known schemes.
+    """
+    scheme, sep, rest = str(text).strip().partition(":")
+    scheme = scheme.lower()
+    if not sep or scheme not in TRANSPORTS:
+        raise _bad(text, f"unknown scheme {scheme!r}" if sep else "no SCHEME: prefix")
+    if scheme in DEVICE_SCHEMES:
+        device, sep, baud = rest.rpartition(":")
+        if not sep or not device or not baud.isdigit() or int(baud) < 1:
+            raise _bad(text, f"expected {scheme}:DEVICE:BAUD (e.g. {scheme}:/dev/ttyUSB0:921600)")
+        return Endpoint(scheme, device, int(baud))
+    parts = rest.split(":")
+    if len(parts) == 1:
+        addr, port_s = host, parts[0]
+    elif len(parts) == 2:
+        addr, port_s = parts[0] or host, parts[1]
+    else:
+        raise _bad(text, f"expected {scheme}:PORT or {scheme}:HOST:PORT")
+    try:
+        port = int(port_s)
+    except ValueError:
+        raise _bad(text, "the port must be a number 0..65535") from None
+    if not 0 <= port <= 65535:
+        raise _bad(text, "the port must be 0..65535")
+    return Endpoint(scheme, addr, port)
+
+
+def transport(endpoint: Endpoint) -> Transport:
+    """The registered transport of ``endpoint.kind`` (ValueError naming the known schemes otherwise)."""
+    try:
+        return TRANSPORTS[endpoint.kind]
+    except KeyError:
+        raise _bad(str(endpoint), f"unknown scheme {endpoint.kind!r}") from None
+
+
+def open_server(endpoint: Endpoint):
+    """The serving side of ``endpoint`` (the simulator): raises OSError, e.g. EADDRINUSE, when it is taken."""
+    return transport(endpoint).serve(endpoint)
+
+
+def open_client(endpoint: Endpoint):
+    """The client side of ``endpoint`` (the autopilot): a socket-like stream; OSError when unreachable."""
+    return transport(endpoint).connect(endpoint)

@@ -1,0 +1,154 @@
+"""bridge.mavlink.endpoint: the one endpoint syntax, its errors, a toy transport run through the registry."""
+
+from __future__ import annotations
+
+import socket
+
+import pytest
+
+from autopilot.gcs.link import gcs_endpoint
+from autopilot.io.hil_client import HilClient, HilLinkError
+from bridge.mavlink import endpoint as ep
+from bridge.mavlink.endpoint import TRANSPORTS, Endpoint, open_client, open_server, parse_endpoint
+from bridge.mavlink.link import MavCodec, mavlink2
+from bridge.mavlink.transports import serial as serial_transport
+
+
+@pytest.mark.parametrize(
+    ("text", "want"),
+    [
+        ("tcp:4560", ("tcp", "127.0.0.1", 4560)),  # vehicle-sim --hil
+        ("tcp:127.0.0.1:4560", ("tcp", "127.0.0.1", 4560)),  # hil-autopilot --hil
+        ("TCP:10.0.0.2:4560", ("tcp", "10.0.0.2", 4560)),
+        ("tcpin:0.0.0.0:4560", ("tcpin", "0.0.0.0", 4560)),
+        ("udp:14560", ("udp", "127.0.0.1", 14560)),
+        ("udpin:14550", ("udpin", "127.0.0.1", 14550)),  # the GCS face
+        ("udpout:127.0.0.1:14550", ("udpout", "127.0.0.1", 14550)),
+        ("udpout::14550", ("udpout", "127.0.0.1", 14550)),
+        ("tcp:127.0.0.1:0", ("tcp", "127.0.0.1", 0)),
+        ("serial:/dev/ttyUSB0:921600", ("serial", "/dev/ttyUSB0", 921600)),
+    ],
+)
+def test_parse(text, want):
+    e = parse_endpoint(text)
+    assert (e.kind, e.host, e.port) == want
+    assert parse_endpoint(str(e)) == e
+
+
+def test_default_host():
+    assert parse_endpoint("tcp:4560", host="0.0.0.0").host == "0.0.0.0"
+
+
+@pytest.mark.parametrize(
+    "bad",
+    ["tcp", "4560", "ftp:1", "tcp:x", "tcp:70000", "tcp:-1", "tcp:a:b:c", "serial:1", "serial:/dev/x:fast"],
+)
+def test_bad_text_is_one_line_naming_it_and_the_schemes(bad):
+    with pytest.raises(ValueError) as info:
+        parse_endpoint(bad)
+    msg = str(info.value)
+    assert "\n" not in msg and repr(bad) in msg and "known schemes: " in msg
+    for scheme in TRANSPORTS:
+        assert scheme in msg
+
+
+def test_gcs_endpoints_are_udp_in_or_out():
+    assert gcs_endpoint("udpin:14550") == Endpoint("udpin", "127.0.0.1", 14550)
+    with pytest.raises(ValueError, match="udpin:HOST:PORT or udpout:HOST:PORT"):
+        gcs_endpoint("tcp:14550")
+
+
+def test_roles_a_scheme_cannot_take():
+    with pytest.raises(ValueError, match=r"tcp:127\.0\.0\.1:5"):
+        open_client(parse_endpoint("tcpin:5"))
+    with pytest.raises(ValueError, match=r"udpin:127\.0\.0\.1:5"):
+        open_server(parse_endpoint("udpout:5"))
+    with pytest.raises(HilLinkError, match="listens"):
+        HilClient("tcpin:5").connect(timeout_s=0.1)
+
+
+def test_serial_without_pyserial_is_one_clear_line(monkeypatch):
+    def missing(name):
+        raise ImportError(name)
+
+    monkeypatch.setattr(serial_transport.importlib, "import_module", missing)
+    with pytest.raises(serial_transport.SerialMissing, match="optional dependency: pip install pyserial"):
+        open_client(parse_endpoint("serial:/dev/ttyUSB0:921600"))
+    with pytest.raises(HilLinkError, match="pyserial"):
+        HilClient("serial:/dev/ttyUSB0:921600").connect(timeout_s=0.1)
+
+
+def test_serial_client_over_a_pyserial_loopback():
+    pytest.importorskip("serial")
+    stream = open_client(Endpoint("serial", "loop://", 115200))
+    try:
+        stream.setblocking(False)
+        with pytest.raises(BlockingIOError):
+            stream.recv(64)
+        stream.sendall(b"abc")
+        assert stream.recv(64) == b"abc"
+    finally:
+        stream.close()
+
+
+class _PairServer:
+    """The serving side of the toy transport: one end of a socketpair."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.sock.setblocking(False)
+
+    def poll(self, timeout_s: float = 0.0) -> tuple[bytes, bool]:
+        try:
+            return self.sock.recv(65536), False
+        except BlockingIOError:
+            return b"", False
+
+    def send(self, data: bytes) -> bool:
+        self.sock.sendall(data)
+        return True
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class _PairTransport:
+    """A toy transport: ``pair:NAME:0`` is a socketpair, the server one end and the client the other."""
+
+    datagram = False
+
+    def __init__(self) -> None:
+        self.ends: dict[str, tuple[socket.socket, socket.socket]] = {}
+
+    def _pair(self, endpoint: Endpoint) -> tuple[socket.socket, socket.socket]:
+        return self.ends.setdefault(endpoint.host, socket.socketpair())
+
+    def serve(self, endpoint: Endpoint) -> _PairServer:
+        return _PairServer(self._pair(endpoint)[0])
+
+    def connect(self, endpoint: Endpoint) -> socket.socket:
+        return self._pair(endpoint)[1]
+
+
+def test_a_toy_transport_registered_carries_the_hil_exchange(monkeypatch):
+    monkeypatch.setitem(ep.TRANSPORTS, "pair", _PairTransport())
+    e = parse_endpoint("pair:link0:0")
+    server = open_server(e)
+    client = HilClient("pair:link0:0")
+    client.connect(timeout_s=1.0)
+    try:
+        sim = MavCodec(1, 200)
+        imu = mavlink2.MAVLink_hil_sensor_message(
+            4000, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0.2, 0.0, 0.4, 1013.0, 0.0, 0.0, 15.0, 0b111111, 0
+        )
+        assert server.send(sim.encode(imu))
+        msgs = client.poll()
+        assert [m.get_type() for m in msgs] == ["HIL_SENSOR"] and msgs[0].time_usec == 4000
+        client.send_actuators(4000, [0.5, -0.25], flags=1)
+        data, _ = server.poll()
+        (answer,) = sim.decode(data)
+        assert answer.get_type() == "HIL_ACTUATOR_CONTROLS" and answer.time_usec == 4000
+        assert list(answer.controls[:3]) == [0.5, -0.25, 0.0] and answer.flags == 1
+    finally:
+        client.close()
+        server.close()
