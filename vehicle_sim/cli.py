@@ -233,7 +233,7 @@ def _check_physics_rate(args: argparse.Namespace, cfg) -> None:
 
 def _build(args: argparse.Namespace):
     """Create plant, sensors, HIL server, ESC bank (and gripper) and loop. Raises _UsageError with a fix."""
-    from bridge.mavlink.endpoint import parse_endpoint
+    from bridge.mavlink.endpoint import parse_server_endpoint
     from vehicle_sim.faces.px4_hil import HilServer
     from vehicle_sim.multicopter_sim import vehicle_kind
     from vehicle_sim.sensors.suite import SensorSuite
@@ -248,7 +248,7 @@ def _build(args: argparse.Namespace):
     multicopter = vehicle_kind(args.vehicle) == "multicopter"
     parts = _multicopter_parts(args) if multicopter else _underwater_parts(args)
     try:
-        endpoint = parse_endpoint(args.hil, args.hil_host)
+        endpoint = parse_server_endpoint(args.hil, args.hil_host)
     except ValueError as e:
         raise _UsageError(f"--hil: {e}") from None
     cfg = parts.cfg.with_rates(args.imu_rate, args.pressure_rate, args.navfix_rate)

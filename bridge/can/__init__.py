@@ -1,4 +1,4 @@
-"""CAN buses for hil-stack: `open_bus("mcast:N" | "socketcan:IFACE" | "virtual:NAME") -> CanBus`.
+"""CAN buses for hil-stack: `open_bus("mcast:N" | "socketcan:IFACE" | "virtual:NAME") -> CanBus`, by BACKENDS.
 
 A CanBus hands out dronecan-compatible drivers (`bus.driver()`) so several dronecan Nodes in one process
 share one bus and hear each other's frames. See bridge/can/driver.py for the model, mcast.py for the
@@ -14,6 +14,7 @@ from .socketcan import SocketCanBus, socketcan_available
 from .virtual import VirtualBus
 
 __all__ = [
+    "BACKENDS",
     "BusDriver",
     "CanBus",
     "CanBusError",
@@ -28,26 +29,23 @@ __all__ = [
 ]
 
 
+#: CAN backends by the NAME of a 'NAME:ARG' spec; a new backend is one module with a CanBus subclass and one
+#: entry here (see tests/unit/test_can_bus.py for a toy one)
+BACKENDS: dict[str, type[CanBus]] = {"mcast": McastBus, "socketcan": SocketCanBus, "virtual": VirtualBus}
+
+
 def open_bus(spec: str) -> CanBus:
-    """Open a bus from its spec: 'mcast:N' (N 0..255, 'mcast:' = 0), 'socketcan:IFACE', 'virtual:NAME'.
+    """Open a bus from its spec 'NAME:ARG', NAME a key of BACKENDS: 'mcast:N' (N 0..255, 'mcast:' = 0),
+    'socketcan:IFACE', 'virtual:NAME'.
 
     Raises CanBusError with a one-line reason when the spec is bad or the bus cannot be opened.
     """
-    from .mcast import parse_bus_number
-
-    if not isinstance(spec, str) or ":" not in spec:
-        raise CanBusError(f"bad CAN bus spec {spec!r}: use mcast:N, socketcan:IFACE or virtual:NAME")
-    kind, _, arg = spec.partition(":")
-    kind = kind.strip().lower()
-    if kind == "mcast":
-        return McastBus(parse_bus_number(arg.strip()))
-    if kind == "socketcan":
-        return SocketCanBus(arg.strip())
-    if kind == "virtual":
-        return VirtualBus(arg.strip())
-    raise CanBusError(
-        f"unknown CAN bus kind {kind!r} in {spec!r}: use mcast:N, socketcan:IFACE or virtual:NAME"
-    )
+    name, sep, arg = spec.partition(":") if isinstance(spec, str) else ("", "", "")
+    backend = BACKENDS.get(name.strip().lower()) if sep else None
+    if backend is None:
+        known = ", ".join(b.spec_syntax for b in BACKENDS.values())
+        raise CanBusError(f"unknown CAN bus spec {spec!r}: use one of {known}")
+    return backend.from_spec(arg)
 
 
 def as_bus(bus: str | CanBus) -> tuple[CanBus, bool]:

@@ -137,6 +137,8 @@ class CanBus(ABC):
     """
 
     spec: str
+    #: how a spec of this backend reads (for errors and help), e.g. "virtual:NAME"
+    spec_syntax: str = "NAME:ARG"
 
     def __init__(self, spec: str) -> None:
         self.spec = spec
@@ -144,6 +146,12 @@ class CanBus(ABC):
         self._drivers: list[BusDriver] = []
         self._lock = threading.RLock()
         self.closed = False
+
+    @classmethod
+    def from_spec(cls, arg: str) -> CanBus:
+        """Open the bus named by the text after ``NAME:`` in a spec (a backend with a structured argument
+        overrides this to parse it)."""
+        return cls(arg.strip())
 
     # --- transport (subclasses) ---
     @abstractmethod

@@ -99,6 +99,13 @@ def parse_bus_number(arg: str) -> int:
 class McastBus(CanBus):
     """Bus N over UDP multicast on loopback (see module docstring)."""
 
+    spec_syntax = "mcast:N"
+
+    @classmethod
+    def from_spec(cls, arg: str) -> McastBus:
+        """'mcast:N' (N 0..255; 'mcast:' is bus 0)."""
+        return cls(parse_bus_number(arg.strip()))
+
     def __init__(self, bus_number: int = 0) -> None:
         super().__init__(f"mcast:{bus_number}")
         self.bus_number = bus_number

@@ -37,6 +37,8 @@ def socketcan_available(iface: str) -> tuple[bool, str]:
 class SocketCanBus(CanBus):
     """Bus on SocketCAN interface `iface` (e.g. vcan0, can0). Classic CAN unless fd=True."""
 
+    spec_syntax = "socketcan:IFACE"
+
     def __init__(self, iface: str, fd: bool = False) -> None:
         super().__init__(f"socketcan:{iface}")
         ok, reason = socketcan_available(iface)

@@ -13,7 +13,8 @@ import sys
 import time
 from collections.abc import Sequence
 
-from . import open_bus
+from bridge.can import open_bus
+from bridge.dronecan.port import DroneCanPort, EscStatusListener, RawCommandPublisher
 
 
 def _monitor(args: argparse.Namespace) -> int:
@@ -45,8 +46,6 @@ def _send(args: argparse.Namespace) -> int:
 
 
 def _esc(args: argparse.Namespace) -> int:
-    from bridge.dronecan.port import DroneCanPort, EscStatusListener, RawCommandPublisher
-
     cmds = [float(c) for c in args.cmd.split(",")] if args.cmd else []
     port = DroneCanPort(args.bus, node_id=args.node_id, name="org.hilstack.can-tool")
     pub, listener = RawCommandPublisher(port), EscStatusListener(port)

@@ -21,6 +21,8 @@ _registry_lock = threading.Lock()
 class VirtualBus(CanBus):
     """One attachment to the in-process bus `name`."""
 
+    spec_syntax = "virtual:NAME"
+
     def __init__(self, name: str) -> None:
         if not name:
             raise CanBusError("virtual bus needs a name: virtual:NAME")

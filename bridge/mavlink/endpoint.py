@@ -45,6 +45,8 @@ class Transport(Protocol):
     """What a transport module registers (see bridge/mavlink/transports/__init__.py)."""
 
     datagram: bool  # True: one recv is one datagram (UDP); False: a byte stream (TCP, serial)
+    serves: bool  # it can be the serving side (the simulator's)
+    connects: bool  # it can be the client side (the autopilot's)
 
     def serve(self, endpoint: Endpoint): ...  # the serving side: poll(timeout) -> (bytes, new), send, close
 
@@ -92,10 +94,20 @@ def parse_endpoint(text: str, host: str = DEFAULT_HOST) -> Endpoint:
     try:
         port = int(port_s)
     except ValueError:
-        raise _bad(text, "the port must be a number 0..65535") from None
+        raise _bad(text, f"the port must be a number 0..65535, e.g. {scheme}:4560") from None
     if not 0 <= port <= 65535:
-        raise _bad(text, "the port must be 0..65535")
+        raise _bad(text, f"the port must be 0..65535, e.g. {scheme}:4560")
     return Endpoint(scheme, addr, port)
+
+
+def parse_server_endpoint(text: str, host: str = DEFAULT_HOST) -> Endpoint:
+    """``parse_endpoint`` for the serving side: a scheme whose transport cannot serve is refused first."""
+    scheme = str(text).strip().partition(":")[0].lower()
+    t = TRANSPORTS.get(scheme)
+    if t is not None and not t.serves:
+        servers = ", ".join(sorted(k for k, v in TRANSPORTS.items() if v.serves))
+        raise _bad(text, f"{scheme} cannot serve the link; serve it over tcp or udp ({servers})")
+    return parse_endpoint(text, host)
 
 
 def transport(endpoint: Endpoint) -> Transport:

@@ -12,7 +12,8 @@ import pytest
 from dronecan.driver.common import CANFrame
 from dronecan.dsdl.common import crc16_from_bytes
 
-from bridge.can import CanBusError, decode_packet, encode_packet, open_bus, socketcan_available
+from bridge import can as can_pkg
+from bridge.can import CanBus, CanBusError, decode_packet, encode_packet, open_bus, socketcan_available
 from bridge.can.mcast import MCAST_PORT, MalformedPacket
 
 
@@ -24,6 +25,60 @@ def test_bad_specs_raise_clear_errors():
     for spec in ["", "mcast", "mcast:x", "mcast:300", "bogus:1", "virtual:"]:
         with pytest.raises(CanBusError):
             open_bus(spec)
+
+
+def test_unknown_backend_is_one_line_listing_the_known_ones():
+    with pytest.raises(CanBusError) as info:
+        open_bus("bogus:1")
+    msg = str(info.value)
+    assert "\n" not in msg and "'bogus:1'" in msg
+    assert all(name in msg for name in can_pkg.BACKENDS)
+
+
+class _LoopBus(CanBus):
+    """A toy backend: frames sent come back on the same attachment (a socketpair makes its fileno)."""
+
+    spec_syntax = "loop:NAME"
+
+    def __init__(self, name: str) -> None:
+        super().__init__(f"loop:{name}")
+        self._r, self._w = socket.socketpair()
+        self._r.setblocking(False)
+        self._frames: list[CANFrame] = []
+
+    def fileno(self) -> int:
+        return self._r.fileno()
+
+    def _wire_send(self, frame: CANFrame) -> None:
+        self._frames.append(frame)
+        self._w.send(b"x")
+
+    def _wire_recv(self) -> list[CANFrame]:
+        try:
+            self._r.recv(4096)
+        except BlockingIOError:
+            pass
+        out, self._frames = self._frames, []
+        return out
+
+    def _close_transport(self) -> None:
+        self._r.close()
+        self._w.close()
+
+
+def test_a_toy_backend_registered_opens_by_spec(monkeypatch):
+    monkeypatch.setitem(can_pkg.BACKENDS, "loop", _LoopBus)
+    bus = open_bus("loop:a")
+    try:
+        assert isinstance(bus, _LoopBus) and bus.spec == "loop:a"
+        a, b = bus.driver(), bus.driver()
+        a.send(0x123, b"\x01", extended=True)
+        frames = b.receive_all()  # the local copy, then the one the toy wire looped back
+        assert [(f.id, bytes(f.data)) for f in frames] == [(0x123, b"\x01")] * 2
+    finally:
+        bus.close()
+    with pytest.raises(CanBusError, match="loop:NAME"):
+        open_bus("nope:1")
 
 
 def test_socketcan_reports_reason_when_unavailable():

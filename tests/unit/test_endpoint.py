@@ -152,3 +152,18 @@ def test_a_toy_transport_registered_carries_the_hil_exchange(monkeypatch):
     finally:
         client.close()
         server.close()
+
+
+def test_the_serving_side_refuses_a_scheme_that_cannot_serve():
+    assert ep.parse_server_endpoint("tcp:4560") == Endpoint("tcp", "127.0.0.1", 4560)
+    for text in ("serial:/dev/ttyS0", "serial:/dev/ttyS0:115200", "udpout:5"):
+        with pytest.raises(ValueError, match="cannot serve the link; serve it over tcp or udp"):
+            ep.parse_server_endpoint(text)
+    with pytest.raises(ValueError, match="known schemes"):
+        ep.parse_server_endpoint("ftp:1")
+
+
+def test_every_transport_says_which_sides_it_can_be():
+    for t in TRANSPORTS.values():
+        assert isinstance(t.datagram, bool) and isinstance(t.serves, bool) and isinstance(t.connects, bool)
+        assert t.serves or t.connects

@@ -58,6 +58,7 @@ class SerialTransport:
     """``serial:DEVICE:BAUD``: ``endpoint.host`` the device (or pyserial URL), ``endpoint.port`` the baud."""
 
     datagram = False
+    serves, connects = False, True
 
     def serve(self, endpoint):
         raise ValueError(f"{endpoint}: serving the HIL link over a UART is not provided yet (issue 17)")

@@ -120,6 +120,7 @@ class TcpTransport:
     """``tcp:``: connect as a client, or listen when a server is asked for (the simulator's ``tcp:4560``)."""
 
     datagram = False
+    serves = connects = True
 
     def serve(self, endpoint) -> TcpServer:
         return TcpServer(endpoint.host, endpoint.port)
@@ -130,6 +131,8 @@ class TcpTransport:
 
 class TcpInTransport(TcpTransport):
     """``tcpin:``: listen on HOST:PORT only (a client of it gives ``tcp:HOST:PORT``)."""
+
+    connects = False
 
     def connect(self, endpoint) -> socket.socket:
         raise ValueError(f"{endpoint} listens; connect to it with tcp:{endpoint.host}:{endpoint.port}")

@@ -86,6 +86,7 @@ class UdpTransport:
     """``udp:``: send to HOST:PORT as a client, or bind there when a server is asked for."""
 
     datagram = True
+    serves = connects = True
 
     def serve(self, endpoint) -> UdpServer:
         return UdpServer(endpoint.host, endpoint.port)
@@ -97,12 +98,16 @@ class UdpTransport:
 class UdpInTransport(UdpTransport):
     """``udpin:``: bind HOST:PORT and answer whoever talks (a client of it gives ``udpout:HOST:PORT``)."""
 
+    connects = False
+
     def connect(self, endpoint) -> socket.socket:
         raise ValueError(f"{endpoint} listens; send to it with udpout:{endpoint.host}:{endpoint.port}")
 
 
 class UdpOutTransport(UdpTransport):
     """``udpout:``: send to HOST:PORT (a client; a server binds with udp: or udpin:)."""
+
+    serves = False
 
     def serve(self, endpoint) -> UdpServer:
         raise ValueError(f"{endpoint} sends to a peer; a server binds udpin:{endpoint.host}:{endpoint.port}")
