@@ -109,6 +109,14 @@ class BusDriver(AbstractDriver):
         self._rx_hook(frame)
         return frame
 
+    def queued(self) -> CANFrame | None:
+        """The next frame already queued for this driver (no transport read), or None."""
+        if not self.queue:
+            return None
+        frame = self.queue.popleft()
+        self._rx_hook(frame)  # dronecan's AbstractDriver hook of this driver: its IO hooks see the frame
+        return frame
+
     def receive_all(self) -> list[CANFrame]:
         """Every frame available now, never blocking: the queue, then one pump of the transport (what a
         loop of ``receive(0)`` until None returns, with one empty read of the transport instead of two)."""

@@ -28,6 +28,7 @@ import struct
 
 import dronecan
 
+from bridge.dronecan.node_access import classic_transfer_id
 from bridge.dronecan.raw_command_fast import FastTransfer, message_frames, transfer_payload
 
 ESC_STATUS = dronecan.uavcan.equipment.esc.Status
@@ -142,12 +143,12 @@ def broadcast_payload(
     """Send the DSDL ``payload`` of a message of type ``dtid`` from a dronecan Node as node.broadcast would
     (the node's own transfer-id counter, classic CAN frames). False, nothing sent, for nodes this does not
     handle (CAN FD, transfer hooks, anonymous): the caller then uses node.broadcast."""
-    if getattr(node, "_send_canfd", True) or node._transfer_hook_dispatcher._hooks or not node.node_id:
+    tid = classic_transfer_id(node, dtid)
+    if tid is None:
         return False
-    tid = node._next_transfer_id(dtid)
     prio = priority or dronecan.node.DEFAULT_TRANSFER_PRIORITY
     can_id, frames = message_frames(payload, dtid, signature_crc, node.node_id, tid, prio)
-    driver = node._can_driver
+    driver = node.can_driver
     send_transfer = getattr(driver, "send_transfer", None)  # bridge.can drivers: the frames in one call
     if send_transfer is not None:
         send_transfer(can_id, frames, True)

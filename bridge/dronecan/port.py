@@ -30,6 +30,7 @@ from dronecan.node import DEFAULT_TRANSFER_PRIORITY
 from bridge.can import BusDriver, CanBus, as_bus
 from bridge.dronecan.esc_status_fast import decode_esc_status_frames
 from bridge.dronecan.esc_wire import raw_command
+from bridge.dronecan.node_access import classic_transfer_id
 from bridge.dronecan.raw_command_fast import RAW_COMMAND_DTID, decode_raw_command_frames, raw_command_frames
 
 uavcan = dronecan.uavcan
@@ -384,12 +385,7 @@ class DroneCanPort:
 
     def _queued(self, _timeout: float = 0.0) -> CANFrame | None:
         """The next frame already queued for this port's driver (no transport read), or None."""
-        q = self.driver.queue
-        if not q:
-            return None
-        frame = q.popleft()
-        self.driver._rx_hook(frame)
-        return frame
+        return self.driver.queued()
 
     def broadcast(self, msg: object, priority: int | None = None) -> None:
         """Broadcast a DSDL message from this node (needs a node id)."""
@@ -399,7 +395,7 @@ class DroneCanPort:
         """Send a service request (responses arrive through subscribe(Type, h, kind=SRV))."""
         if not self.node_id:
             raise ValueError("a passive port (node_id None) cannot send service requests")
-        key = (dtid(payload._type), dest_node_id)  # type: ignore[attr-defined]
+        key = (dtid(dronecan.get_dronecan_data_type(payload)), dest_node_id)
         tid = self._request_tid.get(key, 0)
         self._request_tid[key] = (tid + 1) & 0x1F
         tr = transport.Transfer(
@@ -466,15 +462,13 @@ class RawCommandPublisher:
         """Broadcast one RawCommand of the normalised commands (index = esc_index); returns the int14s.
 
         Classic CAN without transfer hooks (always, here): the frames come from
-        bridge.dronecan.raw_command_fast,
-        byte-identical to dronecan's encoder, with the transfer id from the dronecan node's own counter;
-        otherwise the dronecan node encodes them."""
+        bridge.dronecan.raw_command_fast, byte-identical to dronecan's encoder, with the transfer id from the
+        dronecan node's own counter (``classic_transfer_id``); otherwise the dronecan node encodes them."""
         raw = raw_command(cmds)
-        node = self.port.node
-        if getattr(node, "_send_canfd", True) or node._transfer_hook_dispatcher._hooks:
+        tid = classic_transfer_id(self.port.node, RAW_COMMAND_DTID)
+        if tid is None:
             self.port.broadcast(RAW_COMMAND(cmd=raw), priority=self.priority)
         else:
-            tid = node._next_transfer_id(RAW_COMMAND_DTID)
             prio = self.priority or DEFAULT_TRANSFER_PRIORITY
             can_id, frames = raw_command_frames(raw, self.port.node_id, tid, prio)
             send = self.port.driver.send

@@ -20,8 +20,9 @@ import binascii
 from collections.abc import Sequence
 
 import dronecan
-from dronecan import transport
 from dronecan.node import DEFAULT_TRANSFER_PRIORITY
+
+from bridge.dronecan.node_access import classic_transfer_id, message_payload
 
 RAW_COMMAND = dronecan.uavcan.equipment.esc.RawCommand
 RAW_COMMAND_DTID = RAW_COMMAND.default_dtid  # 1030
@@ -72,21 +73,22 @@ def raw_command_frames(
 def broadcast(node, msg, priority: int | None = None) -> None:
     """What ``node.broadcast(msg, priority)`` of a dronecan Node sends, without its per-call Transfer object
     (data type signature, bit-string framing and a Python CRC: ~60 % of its cost): the payload is still
-    dronecan's own DSDL encoding (msg._pack), the transfer id comes from the node's own counter. CAN FD
-    nodes and nodes with transfer hooks go through node.broadcast."""
-    if getattr(node, "_send_canfd", True) or node._transfer_hook_dispatcher._hooks or not node.node_id:
+    dronecan's own DSDL encoding (node_access.message_payload), the transfer id comes from the node's own
+    counter. CAN FD nodes, nodes with transfer hooks and anonymous nodes go through node.broadcast."""
+    t = dronecan.get_dronecan_data_type(msg)
+    tid = classic_transfer_id(node, t.default_dtid)
+    if tid is None:
         node.broadcast(msg, priority=priority)
         return
-    t = dronecan.get_dronecan_data_type(msg)
-    bits = msg._pack(tao=True)
-    if len(bits) & 7:
-        bits += "0" * (8 - (len(bits) & 7))
-    payload = bytes(transport.bytes_from_bits(bits))
-    tid = node._next_transfer_id(t.default_dtid)
     can_id, frames = message_frames(
-        payload, t.default_dtid, t.base_crc, node.node_id, tid, priority or DEFAULT_TRANSFER_PRIORITY
+        message_payload(msg),
+        t.default_dtid,
+        t.base_crc,
+        node.node_id,
+        tid,
+        priority or DEFAULT_TRANSFER_PRIORITY,
     )
-    send = node._can_driver.send
+    send = node.can_driver.send
     for data in frames:
         send(can_id, bytearray(data), extended=True)
 

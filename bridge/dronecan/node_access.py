@@ -1,0 +1,36 @@
+"""The dronecan internals the fast DroneCAN paths need, each read in one function because dronecan offers no
+public API for it (the rest of bridge.dronecan uses dronecan's public API only).
+"""
+
+from __future__ import annotations
+
+import dronecan
+from dronecan import transport
+
+
+def classic_transfer_id(node: dronecan.node.Node, data_type_id: int) -> int | None:
+    """The node's next transfer id of ``data_type_id`` when it broadcasts classic CAN with no transfer hook
+    and a node id, so frames built outside it are what its ``broadcast`` would send; None otherwise (the
+    node must encode: the caller uses ``node.broadcast``).
+
+    Reads three Node internals: ``_send_canfd`` (dronecan has only the setter ``set_canfd``),
+    ``_transfer_hook_dispatcher._hooks`` (``add_transfer_hook`` returns a remover; nothing tells whether a
+    hook is set) and ``_next_transfer_id`` (the per-type counter ``broadcast`` uses: taking it keeps one
+    transfer-id sequence whichever path sends).
+    """
+    if getattr(node, "_send_canfd", True) or node._transfer_hook_dispatcher._hooks or not node.node_id:
+        return None
+    return node._next_transfer_id(data_type_id)
+
+
+def message_payload(msg: object) -> bytes:
+    """The DSDL payload bytes of message ``msg`` as a classic-CAN broadcast carries it (tail array
+    optimisation, zero-padded to whole bytes), by dronecan's own encoder.
+
+    Calls ``msg._pack``: dronecan's only public route to these bytes is building a ``transport.Transfer``,
+    which also computes the data type signature (most of its cost) that a broadcast's frames do not carry.
+    """
+    bits = msg._pack(tao=True)  # type: ignore[attr-defined]
+    if len(bits) & 7:
+        bits += "0" * (8 - (len(bits) & 7))
+    return bytes(transport.bytes_from_bits(bits))
