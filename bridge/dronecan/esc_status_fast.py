@@ -19,6 +19,10 @@ Status decoded; these take a few microseconds. The rules followed (DSDL v0, as d
 
 Integer fields take ints (``operator.index``: bool and numpy integers too); anything else raises TypeError,
 and the caller then goes through dronecan (which refuses it as well, or knows better).
+
+The layouts above are checked against dronecan's own DSDL metadata at import (``dsdl_layout`` equal to
+``ESC_STATUS_LAYOUT`` / ``NODE_STATUS_LAYOUT``); ids and signature CRCs come from it. A type whose DSDL
+differs goes to dronecan whole: ``broadcast_payload`` refuses it and ``decode_esc_status_frames`` raises.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ import struct
 import dronecan
 
 from bridge.dronecan.node_access import classic_transfer_id
-from bridge.dronecan.raw_command_fast import FastTransfer, message_frames, transfer_payload
+from bridge.dronecan.raw_command_fast import FastTransfer, dsdl_layout, message_frames, transfer_payload
 
 ESC_STATUS = dronecan.uavcan.equipment.esc.Status
 NODE_STATUS = dronecan.uavcan.protocol.NodeStatus
@@ -37,7 +41,30 @@ ESC_STATUS_DTID = ESC_STATUS.default_dtid  # 1034
 ESC_STATUS_CRC = ESC_STATUS.base_crc
 NODE_STATUS_DTID = NODE_STATUS.default_dtid  # 341
 NODE_STATUS_CRC = NODE_STATUS.base_crc
-ESC_STATUS_BITS = 110
+ESC_STATUS_BITS = ESC_STATUS.get_max_bitlen()  # 110
+
+#: what esc_status_payload / node_status_payload and decode_esc_status_frames implement
+ESC_STATUS_LAYOUT = (
+    ("error_count", "uint", 32, "saturated"),
+    ("voltage", "float", 16, "saturated"),
+    ("current", "float", 16, "saturated"),
+    ("temperature", "float", 16, "saturated"),
+    ("rpm", "int", 18, "saturated"),
+    ("power_rating_pct", "uint", 7, "saturated"),
+    ("esc_index", "uint", 5, "saturated"),
+)
+NODE_STATUS_LAYOUT = (
+    ("uptime_sec", "uint", 32, "saturated"),
+    ("health", "uint", 2, "saturated"),
+    ("mode", "uint", 3, "saturated"),
+    ("sub_mode", "uint", 3, "saturated"),
+    ("vendor_specific_status_code", "uint", 16, "saturated"),
+)
+#: data type ids whose DSDL matches the codec here (the others are dronecan's alone)
+PLAN_OK = {
+    ESC_STATUS_DTID: dsdl_layout(ESC_STATUS) == ESC_STATUS_LAYOUT,
+    NODE_STATUS_DTID: dsdl_layout(NODE_STATUS) == NODE_STATUS_LAYOUT,
+}
 F16_MAX = 65504.0  # largest finite float16: the saturated cast's bound
 
 _F32 = struct.Struct("<f")
@@ -142,7 +169,10 @@ def broadcast_payload(
 ) -> bool:
     """Send the DSDL ``payload`` of a message of type ``dtid`` from a dronecan Node as node.broadcast would
     (the node's own transfer-id counter, classic CAN frames). False, nothing sent, for nodes this does not
-    handle (CAN FD, transfer hooks, anonymous): the caller then uses node.broadcast."""
+    handle (CAN FD, transfer hooks, anonymous, a type whose DSDL the codec does not match): the caller then
+    uses node.broadcast."""
+    if not PLAN_OK.get(dtid, True):
+        return False
     tid = classic_transfer_id(node, dtid)
     if tid is None:
         return False
@@ -183,8 +213,8 @@ def decode_esc_status_frames(frames) -> EscStatusTransfer:
     """The esc.Status of reassembled classic-CAN dronecan transport.Frames, with Transfer.from_frames' checks
     (tail bytes, toggle, transfer CRC, at least 110 payload bits; extra bytes ignored). ValueError otherwise;
     CAN FD frames too (the caller then uses dronecan)."""
-    if any(f.canfd for f in frames):
-        raise ValueError("CAN FD transfer: decode with dronecan")
+    if any(f.canfd for f in frames) or not PLAN_OK[ESC_STATUS_DTID]:
+        raise ValueError("CAN FD transfer or a DSDL the codec does not match: decode with dronecan")
     data = transfer_payload(frames, ESC_STATUS_CRC)
     if 8 * len(data) < ESC_STATUS_BITS:
         raise ValueError(f"{len(data)}-byte payload is too short for esc.Status")

@@ -31,7 +31,12 @@ from bridge.can import BusDriver, CanBus, as_bus
 from bridge.dronecan.esc_status_fast import decode_esc_status_frames
 from bridge.dronecan.esc_wire import raw_command
 from bridge.dronecan.node_access import classic_transfer_id
-from bridge.dronecan.raw_command_fast import RAW_COMMAND_DTID, decode_raw_command_frames, raw_command_frames
+from bridge.dronecan.raw_command_fast import (
+    RAW_COMMAND_DTID,
+    RAW_COMMAND_PLAN_OK,
+    decode_raw_command_frames,
+    raw_command_frames,
+)
 
 uavcan = dronecan.uavcan
 RAW_COMMAND = uavcan.equipment.esc.RawCommand
@@ -142,9 +147,13 @@ class TransferDecoder:
                 return None
             if (kind, type_id) in self.lazy:
                 return PendingTransfer(self, frames, kind, type_id, _src)
+            tr = None
             if self.fast_raw_command and kind == MSG and type_id == RAW_COMMAND_DTID:
-                tr = decode_raw_command_frames(frames)
-            else:
+                try:
+                    tr = decode_raw_command_frames(frames)
+                except ValueError:  # damaged, or a form the fast decoder leaves to dronecan: dronecan judges
+                    tr = None
+            if tr is None:
                 tr = transport.Transfer()
                 tr.from_frames(frames)
         except Exception:  # dronecan raises TransferError, ValueError, IndexError... on garbage
@@ -465,7 +474,7 @@ class RawCommandPublisher:
         bridge.dronecan.raw_command_fast, byte-identical to dronecan's encoder, with the transfer id from the
         dronecan node's own counter (``classic_transfer_id``); otherwise the dronecan node encodes them."""
         raw = raw_command(cmds)
-        tid = classic_transfer_id(self.port.node, RAW_COMMAND_DTID)
+        tid = classic_transfer_id(self.port.node, RAW_COMMAND_DTID) if RAW_COMMAND_PLAN_OK else None
         if tid is None:
             self.port.broadcast(RAW_COMMAND(cmd=raw), priority=self.priority)
         else:

@@ -12,6 +12,11 @@ compares them over random commands, lengths, node ids, priorities and transfer i
   type's signature CRC) in front, little endian, 7 bytes per frame;
 - tail byte per frame: start (0x80), end (0x40), toggle (0x20, starting cleared) and the transfer id (5 bits);
 - CAN id (29 bit): priority << 24 | data type id << 8 | source node id.
+
+The plan is checked against dronecan's own DSDL metadata at import (``dsdl_layout`` of the type equal to
+``RAW_COMMAND_LAYOUT``); data type id and signature CRC come from it. Anything the plan does not cover goes
+to dronecan: CAN FD transfers, nodes with transfer hooks, and every RawCommand if the DSDL differs
+(``RAW_COMMAND_PLAN_OK`` False).
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import binascii
 from collections.abc import Sequence
 
 import dronecan
+from dronecan.dsdl import ArrayType, PrimitiveType
 from dronecan.node import DEFAULT_TRANSFER_PRIORITY
 
 from bridge.dronecan.node_access import classic_transfer_id, message_payload
@@ -27,6 +33,34 @@ from bridge.dronecan.node_access import classic_transfer_id, message_payload
 RAW_COMMAND = dronecan.uavcan.equipment.esc.RawCommand
 RAW_COMMAND_DTID = RAW_COMMAND.default_dtid  # 1030
 _SIGNATURE_CRC = RAW_COMMAND.base_crc  # the transfer CRC's seed (dronecan: data_type_crc)
+
+_KINDS = {
+    PrimitiveType.KIND_BOOLEAN: "bool",
+    PrimitiveType.KIND_UNSIGNED_INT: "uint",
+    PrimitiveType.KIND_SIGNED_INT: "int",
+    PrimitiveType.KIND_FLOAT: "float",
+}
+_CASTS = {PrimitiveType.CAST_MODE_SATURATED: "saturated", PrimitiveType.CAST_MODE_TRUNCATED: "truncated"}
+
+
+def _type_layout(t) -> tuple:
+    if isinstance(t, PrimitiveType):
+        return (_KINDS.get(t.kind, t.kind), t.bitlen, _CASTS.get(t.cast_mode, t.cast_mode))
+    if isinstance(t, ArrayType):
+        mode = "dynamic" if t.mode == ArrayType.MODE_DYNAMIC else "static"
+        return ("array", mode, t.max_size, _type_layout(t.value_type))
+    return (type(t).__name__,)  # a nested compound: no fast codec handles one
+
+
+def dsdl_layout(dtype) -> tuple:
+    """A DSDL message type's fields as dronecan's parser describes them: ((name, kind, bits, cast) ...), an
+    array as (name, "array", mode, max size, element). The fast codecs compare their plans with it."""
+    return tuple((f.name, *_type_layout(f.type)) for f in dtype.fields)
+
+
+#: what raw_command_payload and decode_raw_command_frames implement
+RAW_COMMAND_LAYOUT = (("cmd", "array", "dynamic", 20, ("int", 14, "saturated")),)
+RAW_COMMAND_PLAN_OK = dsdl_layout(RAW_COMMAND) == RAW_COMMAND_LAYOUT
 
 
 def raw_command_payload(raw: Sequence[int]) -> bytes:
@@ -164,7 +198,11 @@ def transfer_payload(frames, signature_crc: int) -> bytes:
 
 def decode_raw_command_frames(frames) -> RawCommandTransfer:
     """The RawCommand of reassembled dronecan transport.Frames (what Transfer.from_frames accepts and
-    decodes, with the same checks: tail bytes, toggle, transfer CRC, int14 payload). ValueError otherwise."""
+    decodes, with the same checks: tail bytes, toggle, transfer CRC, int14 payload). ValueError otherwise;
+    also for CAN FD frames (no tail array optimisation there) or a RawCommand DSDL the plan does not match:
+    the caller then decodes with dronecan."""
+    if not RAW_COMMAND_PLAN_OK or any(f.canfd for f in frames):
+        raise ValueError("a RawCommand form the fast decoder leaves to dronecan")
     data = transfer_payload(frames, _SIGNATURE_CRC)
     nbits = 8 * len(data)
     n = nbits // 14
