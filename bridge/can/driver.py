@@ -109,6 +109,14 @@ class BusDriver(AbstractDriver):
         self._rx_hook(frame)
         return frame
 
+    def queued(self) -> CANFrame | None:
+        """The next frame already queued for this driver (no transport read), or None."""
+        if not self.queue:
+            return None
+        frame = self.queue.popleft()
+        self._rx_hook(frame)  # dronecan's AbstractDriver hook of this driver: its IO hooks see the frame
+        return frame
+
     def receive_all(self) -> list[CANFrame]:
         """Every frame available now, never blocking: the queue, then one pump of the transport (what a
         loop of ``receive(0)`` until None returns, with one empty read of the transport instead of two)."""
@@ -137,6 +145,8 @@ class CanBus(ABC):
     """
 
     spec: str
+    #: how a spec of this backend reads (for errors and help), e.g. "virtual:NAME"
+    spec_syntax: str = "NAME:ARG"
 
     def __init__(self, spec: str) -> None:
         self.spec = spec
@@ -144,6 +154,12 @@ class CanBus(ABC):
         self._drivers: list[BusDriver] = []
         self._lock = threading.RLock()
         self.closed = False
+
+    @classmethod
+    def from_spec(cls, arg: str) -> CanBus:
+        """Open the bus named by the text after ``NAME:`` in a spec (a backend with a structured argument
+        overrides this to parse it)."""
+        return cls(arg.strip())
 
     # --- transport (subclasses) ---
     @abstractmethod

@@ -29,7 +29,14 @@ from dronecan.node import DEFAULT_TRANSFER_PRIORITY
 
 from bridge.can import BusDriver, CanBus, as_bus
 from bridge.dronecan.esc_status_fast import decode_esc_status_frames
-from bridge.dronecan.raw_command_fast import RAW_COMMAND_DTID, decode_raw_command_frames, raw_command_frames
+from bridge.dronecan.esc_wire import raw_command
+from bridge.dronecan.node_access import classic_transfer_id
+from bridge.dronecan.raw_command_fast import (
+    RAW_COMMAND_DTID,
+    RAW_COMMAND_PLAN_OK,
+    decode_raw_command_frames,
+    raw_command_frames,
+)
 
 uavcan = dronecan.uavcan
 RAW_COMMAND = uavcan.equipment.esc.RawCommand
@@ -37,10 +44,6 @@ ESC_STATUS = uavcan.equipment.esc.Status
 NODE_STATUS = uavcan.protocol.NodeStatus
 GET_NODE_INFO = uavcan.protocol.GetNodeInfo
 
-#: int14 range of RawCommand.cmd and the scale of a normalised command (architecture.md: round(c * 8191)).
-RAW_CMD_MAX = 8191
-RAW_CMD_MIN = -8192
-RAW_COMMAND_MAX_LEN = 20
 #: Transfers waiting for more frames beyond this many are dropped (a lost end frame must not leak memory).
 MAX_ACTIVE_TRANSFERS = 256
 
@@ -144,9 +147,13 @@ class TransferDecoder:
                 return None
             if (kind, type_id) in self.lazy:
                 return PendingTransfer(self, frames, kind, type_id, _src)
+            tr = None
             if self.fast_raw_command and kind == MSG and type_id == RAW_COMMAND_DTID:
-                tr = decode_raw_command_frames(frames)
-            else:
+                try:
+                    tr = decode_raw_command_frames(frames)
+                except ValueError:  # damaged, or a form the fast decoder leaves to dronecan: dronecan judges
+                    tr = None
+            if tr is None:
                 tr = transport.Transfer()
                 tr.from_frames(frames)
         except Exception:  # dronecan raises TransferError, ValueError, IndexError... on garbage
@@ -387,12 +394,7 @@ class DroneCanPort:
 
     def _queued(self, _timeout: float = 0.0) -> CANFrame | None:
         """The next frame already queued for this port's driver (no transport read), or None."""
-        q = self.driver.queue
-        if not q:
-            return None
-        frame = q.popleft()
-        self.driver._rx_hook(frame)
-        return frame
+        return self.driver.queued()
 
     def broadcast(self, msg: object, priority: int | None = None) -> None:
         """Broadcast a DSDL message from this node (needs a node id)."""
@@ -402,7 +404,7 @@ class DroneCanPort:
         """Send a service request (responses arrive through subscribe(Type, h, kind=SRV))."""
         if not self.node_id:
             raise ValueError("a passive port (node_id None) cannot send service requests")
-        key = (dtid(payload._type), dest_node_id)  # type: ignore[attr-defined]
+        key = (dtid(dronecan.get_dronecan_data_type(payload)), dest_node_id)
         tid = self._request_tid.get(key, 0)
         self._request_tid[key] = (tid + 1) & 0x1F
         tr = transport.Transfer(
@@ -449,25 +451,6 @@ def _port(bus: str | CanBus | DroneCanPort, node_id: int | None, name: str) -> t
     return DroneCanPort(bus, node_id=node_id, name=name), True
 
 
-def to_raw_command(cmds: Sequence[float]) -> list[int]:
-    """Normalised commands in [-1, 1] -> int14 RawCommand values round(c * 8191), clipped to +-8191.
-
-    Raises ValueError on non-finite values or more than 20 channels (RawCommand's capacity).
-    """
-    vals = [float(c) for c in cmds]
-    if len(vals) > RAW_COMMAND_MAX_LEN:
-        raise ValueError(f"RawCommand carries at most {RAW_COMMAND_MAX_LEN} commands, got {len(vals)}")
-    if not all(map(math.isfinite, vals)):
-        i = next(i for i, c in enumerate(vals) if not math.isfinite(c))
-        raise ValueError(f"command {i} is not finite: {vals[i]}")
-    return [round((-1.0 if c < -1.0 else 1.0 if c > 1.0 else c) * RAW_CMD_MAX) for c in vals]
-
-
-def from_raw_command(raw: int) -> float:
-    """int14 RawCommand value -> normalised command in [-1, 1] (cmd / 8191, -8192 clipped)."""
-    return max(-1.0, min(1.0, raw / RAW_CMD_MAX))
-
-
 class RawCommandPublisher:
     """Broadcasts uavcan.equipment.esc.RawCommand from node `node_id` (the autopilot's ESC output)."""
 
@@ -488,15 +471,13 @@ class RawCommandPublisher:
         """Broadcast one RawCommand of the normalised commands (index = esc_index); returns the int14s.
 
         Classic CAN without transfer hooks (always, here): the frames come from
-        bridge.dronecan.raw_command_fast,
-        byte-identical to dronecan's encoder, with the transfer id from the dronecan node's own counter;
-        otherwise the dronecan node encodes them."""
-        raw = to_raw_command(cmds)
-        node = self.port.node
-        if getattr(node, "_send_canfd", True) or node._transfer_hook_dispatcher._hooks:
+        bridge.dronecan.raw_command_fast, byte-identical to dronecan's encoder, with the transfer id from the
+        dronecan node's own counter (``classic_transfer_id``); otherwise the dronecan node encodes them."""
+        raw = raw_command(cmds)
+        tid = classic_transfer_id(self.port.node, RAW_COMMAND_DTID) if RAW_COMMAND_PLAN_OK else None
+        if tid is None:
             self.port.broadcast(RAW_COMMAND(cmd=raw), priority=self.priority)
         else:
-            tid = node._next_transfer_id(RAW_COMMAND_DTID)
             prio = self.priority or DEFAULT_TRANSFER_PRIORITY
             can_id, frames = raw_command_frames(raw, self.port.node_id, tid, prio)
             send = self.port.driver.send
