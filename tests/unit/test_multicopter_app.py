@@ -1,6 +1,6 @@
-"""The multicopter command handlers (autopilot.kinds.multicopter.app_face) and the payload release on an
-in-process CAN
-bus: a second DroneCAN node plays the gripper (receives the ArrayCommand, answers actuator.Status)."""
+"""The multicopter profile's command handlers (autopilot.kinds.multicopter.profile) and the payload release on
+an in-process CAN bus: a second DroneCAN node plays the gripper (receives the ArrayCommand, answers
+actuator.Status)."""
 
 from __future__ import annotations
 
@@ -17,9 +17,10 @@ from autopilot.gcs.commands import CommandHandler
 from autopilot.gcs.personality import Mode, get_personality
 from autopilot.gcs.telemetry import StreamScheduler
 from autopilot.guidance.mission_items import MissionItem
-from autopilot.kinds.multicopter import app_face as multicopter_app
 from autopilot.kinds.multicopter.core import MulticopterCore
-from autopilot.kinds.multicopter.payload import ARRAY_COMMAND, CanPayloadRelease
+from autopilot.kinds.multicopter.payload import ARRAY_COMMAND
+from autopilot.kinds.multicopter.profile import MulticopterProfile
+from autopilot.kinds.profile import KindParts
 from bridge.can import open_bus
 from bridge.dronecan.port import DroneCanPort
 from tests.unit._gcs_wire import wire
@@ -54,11 +55,10 @@ def rig():
     model = load_multicopter("quad-x")
     commander = Commander()
     core = MulticopterCore(model, commander, CoreConfig(controller="quad_pid", loop_rate_hz=250.0))
-    app = SimpleNamespace(
-        gcs=_Gcs(commander), commander=commander, core=core, release_servo=9.0, payload=None
-    )
-    app.payload = CanPayloadRelease(ap_port, len(model.payloads))
-    multicopter_app.register_commands(app)
+    gcs = _Gcs(commander)
+    profile = MulticopterProfile(KindParts(model, commander, core, gcs.statustext, ap_port, None))
+    profile.register_commands(gcs.commands)
+    app = SimpleNamespace(gcs=gcs, commander=commander, core=core, profile=profile, payload=profile.payload)
     yield app, ap_port, grip, got
     ap_port.close()
     grip.close()
@@ -138,7 +138,7 @@ def test_mission_release_item_refused_keeps_going(rig):
     app, *_ = rig
     app.payload.counter.sent = 3
     item = MissionItem(5, M.MAV_FRAME_MISSION, M.MAV_CMD_DO_GRIPPER, param1=1, param2=0)
-    multicopter_app.run_actions(app, [item])
+    app.profile.run_actions([item])
     sev, text = app.gcs.texts[-1]
     assert sev == M.MAV_SEVERITY_WARNING and text.startswith("Mission item 5:") and "no payload left" in text
 

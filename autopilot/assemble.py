@@ -1,0 +1,171 @@
+"""Building the autopilot process's parts from its AppConfig: the vehicle and its kind profile, the core, the
+GCS face with its parameters and pre-arm checks, the CAN port with the ESC feedback, the sensor source and
+the actuator sinks. autopilot.app runs the loop over what `assemble` returns.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from autopilot.commander import Commander
+from autopilot.control.base import ParamSpec
+from autopilot.control.registry import available_controllers
+from autopilot.core import CoreConfig
+from autopilot.failsafe.monitor import param_specs
+from autopilot.gcs.server import GcsConfig, GcsServer
+from autopilot.io.esc_feedback import EscFeedback
+from autopilot.io.hil_client import HilClient
+from autopilot.io.hil_source import HilSource
+from autopilot.io.sink import HilActuatorSink, RawCommandSink
+from autopilot.kinds.profile import KindParts
+from autopilot.kinds.registry import profile_class
+from bridge.dronecan.port import DroneCanPort, RawCommandPublisher
+from common.geo import DEFAULT_ORIGIN
+from vehicles import description as vd
+
+
+@dataclass
+class Parts:
+    """The autopilot process's parts (see the module docstring). `sinks` take each control step's commands;
+    `answer` then tells the source which sensor time they belong to (and carries the sinks' flags)."""
+
+    vehicle: object
+    profile: object
+    commander: Commander
+    core: object
+    gcs: GcsServer
+    can_port: DroneCanPort | None
+    esc: EscFeedback | None
+    source: HilSource
+    sinks: list
+    answer: HilActuatorSink
+
+
+def assemble(config) -> Parts:
+    """Parts for an AppConfig; fills config.controller and config.loop_rate_hz with the kind's defaults."""
+    vehicle = vd.load_description(config.vehicle)
+    kind = getattr(vehicle, "kind", "underwater")
+    profile_cls = profile_class(kind)
+    config.controller = config.controller or vd.default_controller(kind)
+    config.loop_rate_hz = config.loop_rate_hz or vd.default_rate_hz(kind)
+    commander = Commander()
+    core_config = CoreConfig(
+        controller=config.controller,
+        loop_rate_hz=config.loop_rate_hz,
+        origin=DEFAULT_ORIGIN,
+        item0_is_home=config.personality == "ardusub",
+    )
+    core = profile_cls.core_class(vehicle, commander, core_config)
+    commander.home = None
+    gcs = GcsServer(
+        GcsConfig(
+            endpoints=list(config.gcs),
+            personality=config.personality,
+            param_file=config.param_file,
+            signing_key_file=config.signing_key_file,
+            mav_type=profile_cls.mav_type,
+            vehicle_kind=kind,
+        ),
+        commander=commander,
+    )
+    units = getattr(vehicle, "thrusters", None) or vehicle.rotors
+    esc_indices = [u.esc_index for u in units]  # per allocator output, its ESC slot on the bus
+    can_port = esc = None
+    sinks: list = []
+    if config.bus != "none":
+        can_port = DroneCanPort(config.bus, node_id=config.node_id, name="org.hilstack.autopilot")
+        raw = RawCommandPublisher(can_port)
+        esc = EscFeedback(can_port, esc_indices, commanded=config.output == "can")
+        if config.output == "can":
+            sinks.append(RawCommandSink(raw, esc_indices))
+    profile = profile_cls(KindParts(vehicle, commander, core, gcs.statustext, can_port, esc))
+    register_params(gcs.params, core, profile)
+    client = HilClient(config.hil)
+    profile.register_commands(gcs.commands)
+    return Parts(
+        vehicle,
+        profile,
+        commander,
+        core,
+        gcs,
+        can_port,
+        esc,
+        HilSource(client),
+        sinks,
+        HilActuatorSink(client),
+    )
+
+
+def register_params(reg, core, profile) -> None:
+    """The GCS face's parameters: controller choice, guidance, the kind's, declination, failsafes, offboard,
+    the controller's gains."""
+    names = available_controllers()
+    reg.add(
+        ParamSpec(
+            "CTRL_TYPE",
+            float(names.index(core.config.controller)),
+            0,
+            len(names) - 1,
+            "",
+            "controller: " + ", ".join(f"{i}={n}" for i, n in enumerate(names)),
+        ),
+        getter=lambda: float(available_controllers().index(core.config.controller)),
+        setter=lambda v: set_ctrl_type(reg, core, v),
+    )
+    reg.add(
+        ParamSpec("WPNAV_SPEED", core.guidance.cruise_speed, 0.01, 5.0, "m/s", "mission cruise speed"),
+        getter=lambda: core.guidance.cruise_speed,
+        setter=lambda v: core.guidance.set_speed(v),
+    )
+    reg.add(
+        ParamSpec("WPNAV_RADIUS", core.guidance.acceptance_radius, 0.05, 20.0, "m", "acceptance radius"),
+        getter=lambda: core.guidance.acceptance_radius,
+        setter=lambda v: setattr(core.guidance, "acceptance_radius", float(v)),
+    )
+    for spec, getter, setter in profile.kind_params():
+        reg.add(spec, getter=getter, setter=setter)
+    reg.add(
+        ParamSpec(
+            "COMPASS_DEC",
+            core.estimator.declination,
+            -math.pi,
+            math.pi,
+            "rad",
+            "magnetic declination, east of true north (ArduPilot's name)",
+        ),
+        getter=lambda: core.estimator.declination,
+        setter=lambda v: setattr(core.estimator, "declination", float(v)),
+    )
+    for spec, getter, setter in param_specs(profile.monitor.params):
+        reg.add(spec, getter=getter, setter=setter)
+    ofb = core.offboard
+    reg.add(
+        ParamSpec("OFB_TIMEOUT", ofb.timeout_s, 0.05, 60.0, "s", "offboard set-point loss -> HOLD after"),
+        getter=lambda: ofb.timeout_s,
+        setter=lambda v: setattr(ofb, "timeout_s", float(v)),
+    )
+    reg.add(
+        ParamSpec("OFB_STAMPED", 0.0, 0.0, 1.0, "", "1: set-points apply at their time_boot_ms"),
+        getter=lambda: float(ofb.stamped),
+        setter=lambda v: setattr(ofb, "stamped", bool(round(v))),
+    )
+    reg.add_controller(core.controller)
+
+
+def set_ctrl_type(reg, core, value: float) -> None:
+    """CTRL_TYPE written: switch the core's controller and register the new one's gains."""
+    names = available_controllers()
+    idx = round(value)
+    if not 0 <= idx < len(names):
+        raise ValueError(f"CTRL_TYPE must be 0..{len(names) - 1} ({', '.join(names)})")
+    if names[idx] == core.config.controller:
+        return
+    ctrl = core.set_controller(names[idx])
+    for spec in ctrl.params():
+        if spec.name not in reg:
+            reg.add(
+                spec,
+                getter=lambda n=spec.name: core.controller.get_param(n),
+                setter=lambda v, n=spec.name: core.controller.set_param(n, v),
+            )

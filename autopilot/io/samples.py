@@ -1,0 +1,97 @@
+"""Sensor samples as the autopilot's loop receives them, each stamped with its sensor time.
+
+Times `t` are the sensor's own clock in s (the simulator's sim time over the HIL link; a board's clock on
+real hardware). Frames and units are the project's: body FRD, earth NED, SI (m/s^2, rad/s, gauss, Pa, m,
+m/s), geodetic degrees and metres above the ellipsoid for GPS. A SensorSource (autopilot.io.source) turns its
+wire into these; the loop hands them to the core and to the failsafes' arrival stamps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(slots=True)
+class ImuSample:
+    """Accelerometer (m/s^2) and gyro (rad/s) in body FRD, magnetometer (gauss, None when not measured)."""
+
+    t: float
+    accel: np.ndarray
+    gyro: np.ndarray
+    mag: np.ndarray | None = None
+
+
+@dataclass(slots=True)
+class PressureSample:
+    """Absolute pressure (Pa)."""
+
+    t: float
+    pressure_pa: float
+
+
+@dataclass(slots=True)
+class NavFixSample:
+    """Navigation fix (DVL/USBL-style): position NED (m), velocity body FRD (m/s), attitude quaternion
+    [w, x, y, z] (None when the fix carries none)."""
+
+    t: float
+    pos_ned: np.ndarray
+    vel_body: np.ndarray
+    quat: list | None = None
+
+
+@dataclass(slots=True)
+class GpsSample:
+    """A 3-D GPS fix: latitude, longitude (deg), altitude (m); velocity NED (m/s) and accuracies (m), None
+    when the receiver does not say."""
+
+    t: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    vel_ned: list | None = None
+    eph_m: float | None = None
+    epv_m: float | None = None
+
+    def accuracy_kwargs(self) -> dict:
+        """The accuracy and velocity keywords of an estimator's update_gps (only those the fix carries)."""
+        kw: dict = {}
+        if self.vel_ned is not None:
+            kw["vel_ned"] = self.vel_ned
+        if self.eph_m is not None:
+            kw["eph_m"] = self.eph_m
+        if self.epv_m is not None:
+            kw["epv_m"] = self.epv_m
+        return kw
+
+
+@dataclass(slots=True)
+class LeakSample:
+    """The leak probe: True = water inside."""
+
+    t: float
+    leak: bool
+
+
+@dataclass(slots=True)
+class EscStatusSample:
+    """One ESC's report: its slot on the bus, rpm, voltage (V), current (A), temperature (K), error count."""
+
+    t: float
+    esc_index: int
+    rpm: float
+    voltage: float
+    current: float
+    temperature_k: float
+    error_count: int = 0
+
+
+@dataclass(slots=True)
+class SensorFrame:
+    """End of one sensor instant: every sample of time `t` (s; `time_usec`, the source's integer stamp) has
+    been given. The loop's clock advances here; in lockstep the source waits for the answer to this frame."""
+
+    t: float
+    time_usec: int

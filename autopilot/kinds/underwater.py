@@ -1,0 +1,117 @@
+"""The underwater kind (vehicle file kind = "underwater", the default): AutopilotCore with the navigation fix,
+the underwater failsafes (autopilot.failsafe.monitor: lost sources, ESCs, leak, fence, depth) and WATER_RHO.
+
+No payload actions: a mission's release item is refused with a STATUSTEXT.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from autopilot.control.base import ParamSpec
+from autopilot.core import AutopilotCore
+from autopilot.failsafe.monitor import Decision, FailsafeMonitor, Observation
+from autopilot.kinds.profile import KindParts, LoopFacts, announce
+
+MAV_SEVERITY_WARNING = mavlink.MAV_SEVERITY_WARNING
+
+
+def health_check(estimator, name: str, what: str):
+    """A pre-arm check: None while the estimator's `name` source is healthy, else "no <what>"."""
+    return lambda: None if estimator.health.get(name, False) else f"no {what}"
+
+
+class UnderwaterProfile:
+    """KindProfile of an underwater vehicle (autopilot.kinds.profile)."""
+
+    kind = "underwater"
+    core_class = AutopilotCore
+    mav_type = mavlink.MAV_TYPE_SUBMARINE
+    position_source = "navfix"
+
+    def __init__(self, parts: KindParts) -> None:
+        self.parts = parts
+        self.core = parts.core
+        self.commander = parts.commander
+        self.monitor = FailsafeMonitor(b_matrix=parts.vehicle.b_matrix)
+        self.decision = Decision(thrusters=np.ones(self.monitor.n, dtype=bool))
+        self._home_ned: tuple | None = None  # ((home lat, lon, alt, origin), its NED) for _home_distance
+
+    def kind_params(self) -> list:
+        est = self.core.estimator
+        spec = ParamSpec("WATER_RHO", est.rho, 900.0, 1100.0, "kg/m^3", "water density for depth")
+        return [(spec, lambda: self.core.estimator.rho, self._set_rho)]
+
+    def _set_rho(self, v: float) -> None:
+        self.core.estimator.rho = float(v)
+
+    def register_commands(self, handler) -> None:
+        """None of its own: the generic handler's commands."""
+
+    def pre_arm_checks(self, leak) -> list:
+        est = self.core.estimator
+        return [
+            ("imu", health_check(est, "imu", "IMU data")),
+            ("pressure", health_check(est, "pressure", "pressure sensor data")),
+            ("navfix", health_check(est, "navfix", "navigation fix")),
+            ("leak", lambda: "leak detected" if leak() else None),
+        ]
+
+    def gps_kwargs(self, sample) -> dict:
+        return {}
+
+    def _home_distance(self, eta: np.ndarray) -> float | None:
+        h = self.commander.home
+        if h is None or not (math.isfinite(eta[0]) and math.isfinite(eta[1])):
+            return None
+        origin = self.core.config.origin
+        key = (h.lat_deg, h.lon_deg, h.alt_m, origin)
+        if self._home_ned is None or self._home_ned[0] != key:  # home or origin moved: convert once
+            self._home_ned = (key, origin.to_ned(h.lat_deg, h.lon_deg, h.alt_m))
+        n, e, _ = self._home_ned[1]
+        return float(math.hypot(eta[0] - n, eta[1] - e))
+
+    def failsafe_step(self, t: float, facts: LoopFacts) -> None:
+        eta, _ = self.core.estimator.estimate()
+        c = self.commander
+        esc = self.parts.esc
+        obs = Observation(
+            t=t,
+            wall=time.monotonic(),
+            armed=c.armed,
+            mode=c.mode,
+            gcs_last=facts.gcs_last,
+            imu_last=facts.sensor_last.get("imu"),
+            pressure_last=facts.sensor_last.get("pressure"),
+            nav_last=facts.sensor_last.get("nav"),
+            escs=None
+            if esc is None
+            else esc.observations(t, self.parts.vehicle.thrusters, facts.last_commands),
+            leak=facts.leak,
+            depth_m=float(eta[2]),
+            home_distance_m=self._home_distance(eta),
+            overruns=facts.overruns,
+        )
+        d = self.decision = self.monitor.update(obs)
+        statustext = self.parts.statustext
+        announce(statustext, t, d.texts)
+        c.degraded = bool(d.active)
+        c.position_lost = d.position_lost
+        if d.mode is not None and c.failsafe_set_mode(d.mode, d.reason):
+            statustext(MAV_SEVERITY_WARNING, f"Failsafe mode {d.mode.value}: {d.reason}")
+        self.core.set_thrusters_enabled(d.thrusters)
+        self.core.set_axes(d.axes)
+
+    def after_step(self, step) -> None:
+        if step.actions:
+            self.parts.statustext(MAV_SEVERITY_WARNING, "Mission: no payload release on this vehicle")
+
+    def telemetry(self, tele: dict) -> dict:
+        return tele
+
+    def landed_state(self) -> int:
+        return 0
