@@ -24,7 +24,6 @@ import gc
 import json
 import math
 import select
-import signal
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,9 +32,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.assemble import Parts, assemble
 from autopilot.gcs.params import write_json_atomic
-from autopilot.io.samples import GpsSample, ImuSample, LeakSample, NavFixSample, PressureSample, SensorFrame
+from autopilot.io.intake import SensorIntake
+from autopilot.io.samples import SensorFrame
 from autopilot.kinds.profile import LoopFacts
-from autopilot.status_view import build_view
+from autopilot.status_view import build_view, stream_due
 from autopilot.timing import SensorPhaseLock, TickStats
 from bridge.mavlink.lockstep import LOCKSTEP
 
@@ -85,39 +85,22 @@ class AutopilotApp:
     def __init__(self, config: AppConfig, parts: Parts | None = None) -> None:
         self.config = config
         p = self.parts = parts or assemble(config)
-        self.vehicle, self.profile, self.commander, self.core, self.gcs = (
-            p.vehicle, p.profile, p.commander, p.core, p.gcs
-        )  # fmt: skip
-        self.can_port, self.esc, self.source, self.sinks, self.answer = (
-            p.can_port,
-            p.esc,
-            p.source,
-            p.sinks,
-            p.answer,
-        )
+        self.vehicle, self.profile, self.commander, self.core = p.vehicle, p.profile, p.commander, p.core
+        self.gcs, self.can_port, self.esc = p.gcs, p.can_port, p.esc
+        self.source, self.sinks, self.answer = p.source, p.sinks, p.answer
         self.gcs.setpoint_handler = lambda msg: self.core.offboard.on_message(msg, self.loop_time())
-        for name, check in self.profile.pre_arm_checks(lambda: self.leak):
+        self.intake = SensorIntake(self.core, self.profile.gps_kwargs, self._on_frame, config.lockstep)
+        for name, check in self.profile.pre_arm_checks(lambda: self.intake.leak):
             self.commander.add_pre_arm_check(name, check)
-        # failsafes: arrival times of each source on the loop clock (sensor time in lockstep, monotonic since
-        # start in real time), the leak probe; the sources heard so far (GCS health bits, home)
-        self.leak, self.sensor_last, self.sensor_seen = False, {}, set()
-        self.last_sensor_us, self.last_sensor_t = 0, math.nan
-        self.overruns = self.hil_bad_values = 0
+        self.last_sensor_us, self.last_sensor_t = 0, math.nan  # the newest SensorFrame
+        self.overruns = 0
         self.tick_stats = TickStats(1.0 / config.loop_rate_hz, skip=round(2.0 * config.loop_rate_hz))
         self.phase_lock = SensorPhaseLock() if config.phase_lock and not config.lockstep else None
         self._last_step = None
         self._stop = False
-        self._t0 = self._loop_start = self._last_status = time.monotonic()
+        self._t0 = self._last_status = time.monotonic()
         self._last_gcs = self._last_can = self._last_view = self._last_live_stats = -math.inf
         self._can_read_due = True  # lockstep: read the CAN socket at the next frame (none since our answer)
-        self._feed = {
-            ImuSample: self._on_imu,
-            PressureSample: self._on_pressure,
-            NavFixSample: self._on_navfix,
-            GpsSample: self._on_gps,
-            LeakSample: self._on_leak,
-            SensorFrame: self._on_frame,
-        }
 
     def loop_time(self) -> float:
         """The autopilot's clock (s), the one its time_boot_ms reports and control steps run on: the
@@ -126,60 +109,17 @@ class AutopilotApp:
             return self.last_sensor_t if math.isfinite(self.last_sensor_t) else 0.0
         return time.monotonic() - self._t0
 
-    # -- samples -------------------------------------------------------------------------------------
-    def feed(self, samples: list) -> None:
-        """Hand samples (autopilot.io.samples, in time order) to the core; a value the estimator refuses
-        (NaN/inf, malformed) is counted in hil_bad_values and dropped."""
-        feed = self._feed
-        for s in samples:
-            try:
-                feed[s.__class__](s)
-            except ValueError:
-                self.hil_bad_values += 1
-
-    def _stamp(self, source: str, t_sample: float) -> None:
-        """A sample of `source` arrived: its time on the loop clock (lockstep: the sample's sensor time)."""
-        t = t_sample if self.config.lockstep else time.monotonic() - self._loop_start
-        if math.isfinite(t):
-            self.sensor_last[source] = t
-
-    def _on_imu(self, s: ImuSample) -> None:
-        self.core.on_imu(s.t, s.accel, s.gyro, s.mag)
-        self.sensor_seen.add("imu")
-        self._stamp("imu", s.t)
-
-    def _on_pressure(self, s: PressureSample) -> None:
-        self.core.on_pressure(s.t, s.pressure_pa)
-        self.sensor_seen.add("pressure")
-        self._stamp("pressure", s.t)
-
-    def _on_navfix(self, s: NavFixSample) -> None:
-        self.core.on_navfix(s.t, s.pos_ned, s.vel_body, s.quat)
-        self.sensor_seen.add("navfix")
-        self._stamp("nav", s.t)
-
-    def _on_gps(self, s: GpsSample) -> None:
-        self.core.on_gps(s.t, s.lat_deg, s.lon_deg, s.alt_m, **self.profile.gps_kwargs(s))
-        self.sensor_seen.add("gps")
-
-    def _on_leak(self, s: LeakSample) -> None:
-        self.leak = s.leak
-        self.sensor_seen.add("leak")
-
+    # -- sensor frames and control ------------------------------------------------------------------------
     def _on_frame(self, s: SensorFrame) -> None:
         """The end of a sensor instant: the clock moves; in lockstep, step when due and answer."""
         t = s.t
         if self.config.lockstep and self.can_port is not None:
-            # lockstep: the CAN bus is read here, on sensor time, before this step's control. The simulator
-            # sends step k's esc.Status before HIL_SENSOR k+1 (vehicle_sim.simulator _run_lockstep) and is
-            # blocked until we answer, so this read sees exactly the frames of the steps before; read on the
-            # wall clock (_service) the frames would land at a step, and with an arrival stamp, that depend on
-            # the machine's timing. The simulator puts CAN frames on the bus only between receiving an answer
-            # of ours and sending the next HIL_SENSOR (with lockstep_every > 1 it sends nothing on CAN between
-            # waited steps, and each HIL_SENSOR may arrive alone, while it steps the next tick), so the socket
-            # is read at the first frame after each answer only, whatever the TCP reads' grouping; the later
-            # ones dispatch what is queued and run the tickers (a read there would take frames of later steps
-            # or not, as the two processes' timing has it).
+            # lockstep: the bus is read on sensor time, before this step's control: the simulator sends step
+            # k's esc.Status before HIL_SENSOR k+1 and waits for our answer, so this read sees exactly the
+            # frames of the steps before (on the wall clock, _service, what a step sees would depend on the
+            # machine's timing). The socket is read at the first frame after each answer only (the simulator
+            # puts frames on the bus only between our answer and its next HIL_SENSOR), whatever the TCP
+            # reads' grouping; later frames dispatch what is queued and run the tickers.
             wire = "once" if self._can_read_due else "none"
             self._can_read_due = False
             self.can_port.poll(t, max_frames=LOCKSTEP_CAN_MAX_FRAMES, wire=wire)
@@ -201,7 +141,8 @@ class AutopilotApp:
     def _control_step(self, t: float) -> int:
         """Failsafes, the core at loop time t, the GCS notices, the sinks; returns the sinks' flags."""
         last = self._last_step.commands if self._last_step is not None else None
-        facts = LoopFacts(self.gcs.gcs_heartbeat_t, self.sensor_last, self.leak, self.overruns, last)
+        it = self.intake
+        facts = LoopFacts(self.gcs.gcs_heartbeat_t, it.last, it.leak, self.overruns, last)
         self.profile.failsafe_step(t, facts)
         step = self._last_step = self.core.step(t)
         for seq in step.reached:
@@ -229,7 +170,7 @@ class AutopilotApp:
             self.esc,
             int(self.loop_time() * 1000),
             self._last_step,
-            self.sensor_seen,
+            self.intake.seen,
         )
 
     # -- main loop ------------------------------------------------------------------------------------------
@@ -254,12 +195,12 @@ class AutopilotApp:
             self.can_port.poll(now, deadline=time.monotonic() + CAN_RX_BUDGET_S)
         if now - self._last_gcs >= GCS_POLL_PERIOD_S:
             self._last_gcs = now
-            if self.commander.home is None and self.profile.position_source in self.sensor_seen:
+            if self.commander.home is None and self.profile.position_source in self.intake.seen:
                 o = self.core.config.origin
                 self.commander.set_home(o.lat_deg, o.lon_deg, o.alt_m)
             # the view (estimator, ESC telemetry, controller figures) only when a stream goes out now or the
             # last one is stale: most 4 ms polls only receive, and REQUEST_MESSAGE answers use the last view
-            fresh = self._gcs_stream_due(now) or now - self._last_view >= VIEW_MAX_AGE_S
+            fresh = stream_due(self.gcs.scheduler, now) or now - self._last_view >= VIEW_MAX_AGE_S
             if fresh:
                 self._last_view = now
             self.gcs.poll(now, self._view() if fresh else None)
@@ -270,17 +211,6 @@ class AutopilotApp:
             self._last_live_stats = now
             self._write_stats(self.live_stats(now), fsync=False)
 
-    def _gcs_stream_due(self, now: float) -> bool:
-        """True when the GCS stream scheduler will send some message at `now` (s), without consuming it."""
-        sch = self.gcs.scheduler
-        nxt = sch.next_due
-        for mid, iv in sch.interval.items():
-            if iv > 0:
-                t = nxt.get(mid)
-                if t is None or now >= t:
-                    return True
-        return False
-
     def status_line(self) -> str:
         eta, _ = self.core.estimator.estimate()
         c, src = self.commander, self.source.counters()
@@ -289,7 +219,7 @@ class AutopilotApp:
             f"autopilot: t={self.last_sensor_t:8.2f}s mode={c.mode.value} armed={int(c.armed)} "
             f"depth={depth:6.2f}m steps={self.core.steps} overruns={self.overruns} "
             f"tick_late_p99={self.tick_stats.recent_p99_ms():.2f}ms "
-            f"hil_msgs={src['messages']} hil_bad={src['bad_bytes'] + self.hil_bad_values} "
+            f"hil_msgs={src['messages']} hil_bad={src['bad_bytes'] + self.intake.bad_values} "
             f"mission={c.mission_current}/{len(c.mission)} "
             f"failsafe={','.join(self.profile.decision.active) or '-'}"
         )
@@ -340,7 +270,7 @@ class AutopilotApp:
         """Wait on the descriptors, feed the source's samples, tick (real time), service the GCS and CAN."""
         lockstep, source = self.config.lockstep, self.source
         next_tick = time.monotonic() + period
-        start = self._loop_start = time.monotonic()
+        start = self.intake.loop_start = time.monotonic()
         while not self._stop:
             now = time.monotonic()
             if self.config.duration_s is not None and now - start >= self.config.duration_s:
@@ -362,7 +292,7 @@ class AutopilotApp:
                 select.select(source.fds() if guarded else self._fds(gcs=gcs_wait <= 0), [], [], timeout)
             except (OSError, ValueError):
                 time.sleep(0.001)
-            self.feed(source.poll(now))
+            self.intake.feed(source.poll(now))
             now = time.monotonic()
             if not lockstep and now >= next_tick:
                 scheduled = next_tick
@@ -409,7 +339,7 @@ class AutopilotApp:
             "mode": self.commander.mode.value,
             "hil_messages": src["messages"],
             "hil_bad_bytes": src["bad_bytes"],
-            "hil_bad_values": self.hil_bad_values,
+            "hil_bad_values": self.intake.bad_values,
             "hil_reconnects": src["reconnects"],
             "gcs_rx_packets": link.rx_packets,
             "gcs_rx_messages": link.rx_messages,
@@ -441,13 +371,3 @@ class AutopilotApp:
         self.gcs.close()
         if self.can_port is not None:
             self.can_port.close()
-
-
-def install_signal_handlers(app: AutopilotApp) -> None:
-    signal.signal(signal.SIGTERM, app.request_stop)
-    signal.signal(signal.SIGINT, app.request_stop)
-
-
-def default_param_file(vehicle: str) -> str:
-    base = Path.home() / ".local" / "state" / "hil-stack"
-    return str(base / f"autopilot-{vehicle}.params.json")

@@ -13,6 +13,7 @@ from autopilot.control.base import ParamSpec
 from autopilot.control.registry import available_controllers
 from autopilot.core import CoreConfig
 from autopilot.failsafe.monitor import param_specs
+from autopilot.gcs.commands import CommandResult
 from autopilot.gcs.server import GcsConfig, GcsServer
 from autopilot.io.esc_feedback import EscFeedback
 from autopilot.io.hil_client import HilClient
@@ -82,7 +83,7 @@ def assemble(config) -> Parts:
     profile = profile_cls(KindParts(vehicle, commander, core, gcs.statustext, can_port, esc))
     register_params(gcs.params, core, profile)
     client = HilClient(config.hil)
-    profile.register_commands(gcs.commands)
+    register_kind_commands(gcs.commands, profile.commands())
     return Parts(
         vehicle,
         profile,
@@ -169,3 +170,17 @@ def set_ctrl_type(reg, core, value: float) -> None:
                 getter=lambda n=spec.name: core.controller.get_param(n),
                 setter=lambda v, n=spec.name: core.controller.set_param(n, v),
             )
+
+
+def register_kind_commands(handler, commands: dict) -> None:
+    """A kind's commands (autopilot.kinds.profile.KindCommand by MAV_CMD id) on the GCS command handler: an
+    answer becomes the COMMAND_ACK (its notice a STATUSTEXT); None leaves the command to the generic one."""
+    for cmd, fn in commands.items():
+
+        def handle(p: list, cmd=cmd, fn=fn) -> CommandResult:
+            res = fn(p)
+            if res is None:
+                return handler.builtin(cmd, p)
+            return CommandResult(res[0], notice=res[1])
+
+        handler.register(cmd, handle)

@@ -3,10 +3,25 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+from pathlib import Path
 
-from autopilot.app import AppConfig, AutopilotApp, default_param_file, install_signal_handlers
+from autopilot.app import AppConfig, AutopilotApp
+from autopilot.control.registry import available_controllers
 from common.cli_args import whole as _whole
+
+
+def default_param_file(vehicle: str) -> str:
+    """Where the parameters of a vehicle are kept between runs (~/.local/state/hil-stack)."""
+    base = Path.home() / ".local" / "state" / "hil-stack"
+    return str(base / f"autopilot-{vehicle}.params.json")
+
+
+def install_signal_handlers(app: AutopilotApp) -> None:
+    """SIGTERM and SIGINT stop the loop cleanly (timing report, sockets closed)."""
+    signal.signal(signal.SIGTERM, app.request_stop)
+    signal.signal(signal.SIGINT, app.request_stop)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -71,8 +86,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    from autopilot.control.registry import available_controllers
-
     controller = args.controller
     if controller is not None and controller not in available_controllers():
         print(

@@ -18,9 +18,15 @@ from typing import Protocol
 import numpy as np
 
 from autopilot.failsafe.monitor import Decision, FailsafeMonitor
-from autopilot.io.esc_feedback import EscFeedback
+
+# MAVLink ids (common.xml): the kinds speak them as numbers, without the wire's dialect
+MAV_SEVERITY_WARNING, MAV_SEVERITY_INFO = 4, 6
+ACCEPTED, DENIED, UNSUPPORTED = 0, 2, 3  # MAV_RESULT
 
 Statustext = Callable[[int, str], None]  # (MAV_SEVERITY, text) -> STATUSTEXT to the GCS
+# a kind's command handler: COMMAND_LONG params (7) -> (MAV_RESULT, notice or None), or None to leave the
+# command to the generic handler
+KindCommand = Callable[[list], "tuple[int, str | None] | None"]
 
 
 @dataclass(slots=True)
@@ -39,14 +45,14 @@ class LoopFacts:
 @dataclass(slots=True)
 class KindParts:
     """The parts a profile is built on: commander, core, GCS statustext, the CAN port (None without a bus)
-    and its ESC feedback (None without a bus)."""
+    and its ESC feedback (autopilot.io.esc_feedback.EscFeedback, None without a bus)."""
 
     vehicle: object
     commander: object
     core: object
     statustext: Statustext
     can_port: object | None
-    esc: EscFeedback | None
+    esc: object | None
 
 
 class KindProfile(Protocol):
@@ -54,7 +60,7 @@ class KindProfile(Protocol):
     whose `decision` the SYS_STATUS bits report."""
 
     kind: str
-    mav_type: int
+    mav_type: int  # MAV_TYPE of the heartbeat
     position_source: str  # "gps" | "navfix": the fix that gives home and AHRS health
     monitor: FailsafeMonitor
     decision: Decision
@@ -62,8 +68,8 @@ class KindProfile(Protocol):
     def kind_params(self) -> list:
         """(ParamSpec, getter, setter) of this kind, registered after the guidance parameters."""
 
-    def register_commands(self, handler) -> None:
-        """Register this kind's COMMAND_LONG handlers on the GCS command handler."""
+    def commands(self) -> dict:
+        """This kind's commands: MAV_CMD id -> KindCommand (put on the GCS face by autopilot.assemble)."""
 
     def pre_arm_checks(self, leak: Callable[[], bool]) -> list:
         """(name, check) pairs for Commander.add_pre_arm_check; a check returns None or the reason."""

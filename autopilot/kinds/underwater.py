@@ -10,14 +10,13 @@ import math
 import time
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.control.base import ParamSpec
 from autopilot.core import AutopilotCore
 from autopilot.failsafe.monitor import Decision, FailsafeMonitor, Observation
-from autopilot.kinds.profile import KindParts, LoopFacts, announce
+from autopilot.kinds.profile import MAV_SEVERITY_WARNING, KindParts, LoopFacts, announce
 
-MAV_SEVERITY_WARNING = mavlink.MAV_SEVERITY_WARNING
+MAV_TYPE_SUBMARINE = 12  # MAVLink common.xml
 
 
 def health_check(estimator, name: str, what: str):
@@ -30,7 +29,7 @@ class UnderwaterProfile:
 
     kind = "underwater"
     core_class = AutopilotCore
-    mav_type = mavlink.MAV_TYPE_SUBMARINE
+    mav_type = MAV_TYPE_SUBMARINE
     position_source = "navfix"
 
     def __init__(self, parts: KindParts) -> None:
@@ -49,8 +48,9 @@ class UnderwaterProfile:
     def _set_rho(self, v: float) -> None:
         self.core.estimator.rho = float(v)
 
-    def register_commands(self, handler) -> None:
+    def commands(self) -> dict:
         """None of its own: the generic handler's commands."""
+        return {}
 
     def pre_arm_checks(self, leak) -> list:
         est = self.core.estimator

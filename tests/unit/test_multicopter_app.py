@@ -11,6 +11,7 @@ import dronecan
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from autopilot.assemble import register_kind_commands
 from autopilot.commander import Commander
 from autopilot.core import CoreConfig
 from autopilot.gcs.commands import CommandHandler
@@ -57,7 +58,7 @@ def rig():
     core = MulticopterCore(model, commander, CoreConfig(controller="quad_pid", loop_rate_hz=250.0))
     gcs = _Gcs(commander)
     profile = MulticopterProfile(KindParts(model, commander, core, gcs.statustext, ap_port, None))
-    profile.register_commands(gcs.commands)
+    register_kind_commands(gcs.commands, profile.commands())
     app = SimpleNamespace(gcs=gcs, commander=commander, core=core, profile=profile, payload=profile.payload)
     yield app, ap_port, grip, got
     ap_port.close()

@@ -24,19 +24,30 @@ import math
 import time
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.commander import FORCE_ARM_MAGIC
 from autopilot.control.base import ParamSpec
 from autopilot.failsafe.monitor import Decision, FailsafeMonitor
 from autopilot.failsafe.multicopter import MulticopterFailsafe, MulticopterObservation
-from autopilot.gcs.commands import ACCEPTED, DENIED, UNSUPPORTED, CommandResult
 from autopilot.gcs.personality import Mode
+from autopilot.guidance.mission import MAV_CMD_DO_GRIPPER, MAV_CMD_DO_SET_SERVO
 from autopilot.kinds.multicopter.core import MulticopterCore
 from autopilot.kinds.multicopter.payload import CanPayloadRelease
-from autopilot.kinds.profile import KindParts, LoopFacts, announce
+from autopilot.kinds.profile import (
+    ACCEPTED,
+    DENIED,
+    MAV_SEVERITY_INFO,
+    MAV_SEVERITY_WARNING,
+    UNSUPPORTED,
+    KindParts,
+    LoopFacts,
+    announce,
+)
 from autopilot.kinds.underwater import health_check
 
+# MAVLink ids (common.xml)
+MAV_TYPE_QUADROTOR = 2
+MAV_CMD_NAV_LAND, MAV_CMD_NAV_TAKEOFF, MAV_CMD_COMPONENT_ARM_DISARM = 21, 22, 400
 GRIPPER_ACTION_RELEASE, GRIPPER_ACTION_GRAB = 0, 1
 SERVO_OPEN_PWM, SERVO_CLOSED_PWM = 1700.0, 1300.0
 DEFAULT_RELEASE_SERVO = 9.0  # PLD_SERVO
@@ -55,7 +66,7 @@ class MulticopterProfile:
 
     kind = "multicopter"
     core_class = MulticopterCore
-    mav_type = M.MAV_TYPE_QUADROTOR
+    mav_type = MAV_TYPE_QUADROTOR
     position_source = "gps"
 
     def __init__(self, parts: KindParts) -> None:
@@ -69,7 +80,6 @@ class MulticopterProfile:
         self.payload = (
             None if parts.can_port is None else CanPayloadRelease(parts.can_port, len(parts.vehicle.payloads))
         )
-        self.handler = None
 
     # -- parameters --------------------------------------------------------------------------------
     def kind_params(self) -> list:
@@ -121,56 +131,56 @@ class MulticopterProfile:
         return sample.accuracy_kwargs()
 
     # -- commands ----------------------------------------------------------------------------------
-    def register_commands(self, handler) -> None:
-        """Take-off, land, release and the in-air disarm guard on the GCS command handler."""
-        self.handler = handler
-        handler.register(M.MAV_CMD_COMPONENT_ARM_DISARM, self._arm_disarm)
-        handler.register(M.MAV_CMD_NAV_TAKEOFF, self._takeoff)
-        handler.register(M.MAV_CMD_NAV_LAND, self._land)
-        handler.register(M.MAV_CMD_DO_GRIPPER, self._gripper)
-        handler.register(M.MAV_CMD_DO_SET_SERVO, self._servo)
+    def commands(self) -> dict:
+        """Take-off, land, release and the in-air disarm guard (KindCommand each)."""
+        return {
+            MAV_CMD_COMPONENT_ARM_DISARM: self._arm_disarm,
+            MAV_CMD_NAV_TAKEOFF: self._takeoff,
+            MAV_CMD_NAV_LAND: self._land,
+            MAV_CMD_DO_GRIPPER: self._gripper,
+            MAV_CMD_DO_SET_SERVO: self._servo,
+        }
 
-    def _takeoff(self, p: list) -> CommandResult:
+    def _takeoff(self, p: list) -> tuple[int, str | None]:
         commander, core = self.commander, self.core
         if not commander.armed:
-            return CommandResult(DENIED, notice="Takeoff denied: arm first")
+            return DENIED, "Takeoff denied: arm first"
         alt = None
         if _finite(p[6]):
             home = commander.home.alt_m if commander.home else core.config.origin.alt_m
             alt = float(p[6]) - home
             if not 0.5 <= alt <= 500.0:
-                return CommandResult(DENIED, notice=f"Takeoff denied: altitude {alt:.1f} m above home")
+                return DENIED, f"Takeoff denied: altitude {alt:.1f} m above home"
         core.request_takeoff(alt)
         ok, why = commander.set_mode(Mode.TAKEOFF)
-        return CommandResult(ACCEPTED if ok else DENIED, notice=None if ok else why)
+        return (ACCEPTED, None) if ok else (DENIED, why)
 
-    def _land(self, p: list) -> CommandResult:
+    def _land(self, p: list) -> tuple[int, str | None]:
         ok, why = self.commander.set_mode(Mode.LAND)
-        return CommandResult(ACCEPTED if ok else DENIED, notice=None if ok else why)
+        return (ACCEPTED, None) if ok else (DENIED, why)
 
-    def _gripper(self, p: list) -> CommandResult:
+    def _gripper(self, p: list) -> tuple[int, str | None]:
         if not _finite(p[1]) or p[1] not in (GRIPPER_ACTION_RELEASE, GRIPPER_ACTION_GRAB):
-            return CommandResult(DENIED, notice="Gripper: param2 must be 0 (release) or 1 (grab)")
+            return DENIED, "Gripper: param2 must be 0 (release) or 1 (grab)"
         if p[1] == GRIPPER_ACTION_GRAB:
-            return CommandResult(
-                DENIED, notice="Gripper: grab not supported (loads are put on on the ground)"
-            )
+            return DENIED, "Gripper: grab not supported (loads are put on on the ground)"
         return self._release_result()
 
-    def _servo(self, p: list) -> CommandResult:
+    def _servo(self, p: list) -> tuple[int, str | None]:
         if not _finite(p[0], p[1]):
-            return CommandResult(DENIED, notice="Set servo: servo and PWM must be finite")
+            return DENIED, "Set servo: servo and PWM must be finite"
         if round(p[0]) != round(self.release_servo):
-            return CommandResult(UNSUPPORTED, notice=f"Set servo: servo {p[0]:g} is not mapped (PLD_SERVO)")
+            return UNSUPPORTED, f"Set servo: servo {p[0]:g} is not mapped (PLD_SERVO)"
         if p[1] >= SERVO_OPEN_PWM:
             return self._release_result()
-        return CommandResult(ACCEPTED if p[1] <= SERVO_CLOSED_PWM else DENIED)
+        return (ACCEPTED if p[1] <= SERVO_CLOSED_PWM else DENIED), None
 
-    def _arm_disarm(self, p: list) -> CommandResult:
+    def _arm_disarm(self, p: list) -> tuple[int, str | None] | None:
+        """Disarming in the air is refused unless forced; the rest is the generic handler's (None)."""
         forced = _finite(p[1]) and int(p[1]) == FORCE_ARM_MAGIC
         if _finite(p[0]) and p[0] == 0.0 and self.commander.armed and not self.core.landed and not forced:
-            return CommandResult(DENIED, notice="Disarm denied: in air (land first, or force it)")
-        return self.handler.builtin(M.MAV_CMD_COMPONENT_ARM_DISARM, p)
+            return DENIED, "Disarm denied: in air (land first, or force it)"
+        return None
 
     def release(self) -> tuple[bool, str]:
         """Release the next payload now: (ok, one-line notice). Tells the controller (stsmc's
@@ -182,22 +192,23 @@ class MulticopterProfile:
             self.core.controller.notify_release()
         return ok, text
 
-    def _release_result(self) -> CommandResult:
+    def _release_result(self) -> tuple[int, str | None]:
         ok, text = self.release()
         if ok:
-            self.parts.statustext(M.MAV_SEVERITY_INFO, text)
-        return CommandResult(ACCEPTED if ok else DENIED, notice=None if ok else text)
+            self.parts.statustext(MAV_SEVERITY_INFO, text)
+        return (ACCEPTED, None) if ok else (DENIED, text)
 
     def run_actions(self, actions: list) -> None:
-        """Mission action items that came due (DO_GRIPPER, DO_SET_SERVO): a refusal is a STATUSTEXT, the
-        mission goes on."""
+        """Mission action items that came due (guidance.mission.ACTION_COMMANDS: DO_GRIPPER, DO_SET_SERVO): a
+        refusal is a STATUSTEXT, the mission goes on."""
+        table = self.commands()
         for it in actions:
             p = [it.param1, it.param2, it.param3, it.param4, 0.0, 0.0, 0.0]
-            fn = None if self.handler is None else self.handler.extra.get(int(it.command))
-            res = CommandResult(UNSUPPORTED, notice="unsupported") if fn is None else fn(p)
-            if res.notice:
-                sev = M.MAV_SEVERITY_WARNING if res.result != ACCEPTED else M.MAV_SEVERITY_INFO
-                self.parts.statustext(sev, f"Mission item {it.seq}: {res.notice}")
+            fn = table.get(int(it.command))
+            result, notice = (UNSUPPORTED, "unsupported") if fn is None else fn(p)
+            if notice:
+                sev = MAV_SEVERITY_WARNING if result != ACCEPTED else MAV_SEVERITY_INFO
+                self.parts.statustext(sev, f"Mission item {it.seq}: {notice}")
 
     # -- the loop's hooks --------------------------------------------------------------------------
     def failsafe_step(self, t: float, facts: LoopFacts) -> None:
@@ -224,7 +235,7 @@ class MulticopterProfile:
         self.run_actions(step.actions)
         events = self.core.events
         while events:
-            self.parts.statustext(M.MAV_SEVERITY_INFO, events.pop(0))
+            self.parts.statustext(MAV_SEVERITY_INFO, events.pop(0))
 
     def telemetry(self, tele: dict) -> dict:
         if self.payload is not None:  # payloads released, as the gripper reports (-1: not heard yet)

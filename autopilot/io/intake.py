@@ -1,0 +1,75 @@
+"""SensorIntake: samples from a SensorSource (autopilot.io.samples) into the core's estimator, with the
+bookkeeping the failsafes and the GCS face read: each source's last arrival, the sources heard so far, the
+leak probe, the samples the estimator refused.
+
+Arrival times are on the loop clock: the sample's sensor time in lockstep, monotonic s since `loop_start` in
+real time. A SensorFrame goes to `on_frame` (the loop's clock and control step).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+from autopilot.io.samples import GpsSample, ImuSample, LeakSample, NavFixSample, PressureSample, SensorFrame
+
+
+class SensorIntake:
+    """Feeds `core` (on_imu, on_pressure, on_navfix, on_gps); `gps_kwargs(sample)` gives the kind's
+    update_gps keywords; `on_frame(frame)` is called for each SensorFrame."""
+
+    def __init__(self, core, gps_kwargs: Callable, on_frame: Callable, lockstep: bool) -> None:
+        self.core = core
+        self.gps_kwargs = gps_kwargs
+        self.lockstep = lockstep
+        self.loop_start = time.monotonic()  # real time: arrivals are stamped in s since this
+        self.last: dict[str, float] = {}  # source ("imu", "pressure", "nav") -> last arrival, loop s
+        self.seen: set[str] = set()  # sources heard: "imu", "pressure", "navfix", "gps", "leak"
+        self.leak = False
+        self.bad_values = 0  # samples the estimator refused (NaN/inf, malformed)
+        self._feed = {
+            ImuSample: self._imu,
+            PressureSample: self._pressure,
+            NavFixSample: self._navfix,
+            GpsSample: self._gps,
+            LeakSample: self._leak,
+            SensorFrame: on_frame,
+        }
+
+    def feed(self, samples: list) -> None:
+        """Hand samples (in time order) on; a ValueError (a value refused) counts in bad_values."""
+        feed = self._feed
+        for s in samples:
+            try:
+                feed[s.__class__](s)
+            except ValueError:
+                self.bad_values += 1
+
+    def _stamp(self, source: str, t_sample: float) -> None:
+        t = t_sample if self.lockstep else time.monotonic() - self.loop_start
+        if math.isfinite(t):
+            self.last[source] = t
+
+    def _imu(self, s: ImuSample) -> None:
+        self.core.on_imu(s.t, s.accel, s.gyro, s.mag)
+        self.seen.add("imu")
+        self._stamp("imu", s.t)
+
+    def _pressure(self, s: PressureSample) -> None:
+        self.core.on_pressure(s.t, s.pressure_pa)
+        self.seen.add("pressure")
+        self._stamp("pressure", s.t)
+
+    def _navfix(self, s: NavFixSample) -> None:
+        self.core.on_navfix(s.t, s.pos_ned, s.vel_body, s.quat)
+        self.seen.add("navfix")
+        self._stamp("nav", s.t)
+
+    def _gps(self, s: GpsSample) -> None:
+        self.core.on_gps(s.t, s.lat_deg, s.lon_deg, s.alt_m, **self.gps_kwargs(s))
+        self.seen.add("gps")
+
+    def _leak(self, s: LeakSample) -> None:
+        self.leak = s.leak
+        self.seen.add("leak")

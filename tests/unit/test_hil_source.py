@@ -1,0 +1,75 @@
+"""HilSource's decoding (autopilot.io.hil_source): HIL messages -> samples in SI units, a SensorFrame after
+each HIL_SENSOR's samples; and the actuator sinks (autopilot.io.sink)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from autopilot.io import hil_source as hs
+from autopilot.io.samples import GpsSample, ImuSample, LeakSample, NavFixSample, PressureSample, SensorFrame
+from autopilot.io.sink import RawCommandSink
+from bridge.mavlink.lockstep import CAN_SENT, LOCKSTEP
+
+
+def decode(msg) -> list:
+    out: list = []
+    hs.DECODERS[msg.get_type()](msg, out)
+    return out
+
+
+def hil_sensor(bits: int, time_usec: int = 1_500_000):
+    return M.MAVLink_hil_sensor_message(
+        time_usec, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0.2, 0.0, 0.4, 1013.25, 0.0, 0.0, 20.0, bits, 0
+    )
+
+
+def test_hil_sensor_gives_imu_pressure_then_its_frame():
+    bits = (
+        hs.HIL_SENSOR_ACCEL_BITS
+        | hs.HIL_SENSOR_GYRO_BITS
+        | hs.HIL_SENSOR_MAG_BITS
+        | hs.HIL_SENSOR_ABS_PRESSURE
+    )
+    imu, prs, frame = decode(hil_sensor(bits))
+    assert isinstance(imu, ImuSample) and imu.t == pytest.approx(1.5)
+    assert imu.accel.dtype == np.float64 and imu.mag is not None
+    assert isinstance(prs, PressureSample) and prs.pressure_pa == pytest.approx(101325.0)
+    assert isinstance(frame, SensorFrame) and frame.time_usec == 1_500_000
+    imu, frame = decode(hil_sensor(hs.HIL_SENSOR_ACCEL_BITS | hs.HIL_SENSOR_GYRO_BITS))
+    assert imu.mag is None and isinstance(frame, SensorFrame)
+    assert [type(s) for s in decode(hil_sensor(0))] == [SensorFrame]
+
+
+def test_gps_odometry_leak():
+    gps = M.MAVLink_hil_gps_message(
+        2_000_000, 3, 473977420, 85455940, 488000, 65535, 150, 20, 10, -30, 40, 0, 9
+    )
+    (s,) = decode(gps)
+    assert (
+        isinstance(s, GpsSample) and s.lat_deg == pytest.approx(47.397742) and s.alt_m == pytest.approx(488.0)
+    )
+    assert s.eph_m is None and s.epv_m == pytest.approx(1.5)
+    assert s.accuracy_kwargs() == {"vel_ned": [0.1, -0.3, 0.4], "epv_m": 1.5}
+    gps.fix_type = 2
+    assert decode(gps) == []
+    odo = M.MAVLink_odometry_message(
+        3_000_000, 1, 12, 1.0, 2.0, 3.0, [0.0] * 4, 0.1, 0.2, 0.3, 0, 0, 0, [0.0] * 21, [0.0] * 21, 0, 0, 0
+    )
+    (n,) = decode(odo)
+    assert isinstance(n, NavFixSample) and n.quat is None and list(n.pos_ned) == [1.0, 2.0, 3.0]
+    (leak,) = decode(M.MAVLink_named_value_int_message(4000, b"LEAK", 1))
+    assert isinstance(leak, LeakSample) and leak.leak
+    assert decode(M.MAVLink_named_value_int_message(4000, b"OTHER", 1)) == []
+
+
+def test_raw_command_sink_maps_outputs_to_esc_slots():
+    class Publisher:
+        def publish(self, cmds):
+            self.cmds = cmds
+
+    pub = Publisher()
+    sink = RawCommandSink(pub, [2, 0, 1])
+    assert sink.send(10, np.array([0.5, -0.25, 1.0]), LOCKSTEP) == LOCKSTEP | CAN_SENT
+    assert pub.cmds == [-0.25, 1.0, 0.5]
