@@ -28,18 +28,15 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
-
 from autopilot.assemble import Parts, assemble
 from autopilot.gcs.params import write_json_atomic
 from autopilot.io.intake import SensorIntake
 from autopilot.io.samples import SensorFrame
-from autopilot.kinds.profile import LoopFacts
+from autopilot.kinds.profile import MAV_SEVERITY_INFO, MAV_SEVERITY_WARNING, LoopFacts
 from autopilot.status_view import build_view, stream_due
 from autopilot.timing import SensorPhaseLock, TickStats
 from bridge.mavlink.lockstep import LOCKSTEP
 
-MAV_SEVERITY_WARNING, MAV_SEVERITY_INFO = mavlink.MAV_SEVERITY_WARNING, mavlink.MAV_SEVERITY_INFO
 GCS_POLL_PERIOD_S = 0.004
 VIEW_MAX_AGE_S = 0.1  # rebuild the GCS view at least this often (s) even when no stream is due
 # real time: GCS and CAN servicing (view, telemetry, ESC Status decoding: up to a few ms in bursts) is
