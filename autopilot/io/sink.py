@@ -1,7 +1,8 @@
 """ActuatorSink: where a control step's commands go (normalised, one per allocator output, -1..1).
 
 `send(time_usec, commands, flags) -> flags`: the sink puts the commands on its wire and returns `flags` with
-its own bits added (bridge.mavlink.hil_contract: CAN_SENT when a RawCommand went out), so the sink after it can
+its own bits added (bridge.mavlink.hil_contract: CAN_SENT when a RawCommand went out), so the sink after it
+can
 carry them. The loop sends each control step to its command sinks, then to its answer sink: the link that
 tells the sensor source which sensor time the commands belong to (in lockstep, the answer the simulator waits
 for, sent on every answered frame).
