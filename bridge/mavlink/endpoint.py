@@ -44,6 +44,7 @@ class Endpoint:
 class Transport(Protocol):
     """What a transport module registers (see bridge/mavlink/transports/__init__.py)."""
 
+    address: str  # "HOST:PORT" ([HOST:]PORT, port 0..65535) or "DEVICE:BAUD": the text after the scheme
     datagram: bool  # True: one recv is one datagram (UDP); False: a byte stream (TCP, serial)
     serves: bool  # it can be the serving side (the simulator's)
     connects: bool  # it can be the client side (the autopilot's)
@@ -61,8 +62,6 @@ TRANSPORTS: dict[str, Transport] = {
     "udpout": UDPOUT,
     "serial": SERIAL,
 }
-#: schemes whose text after the scheme is DEVICE:BAUD (any other is [HOST:]PORT, port 0..65535)
-DEVICE_SCHEMES = {"serial"}
 
 
 def _bad(text: str, why: str) -> ValueError:
@@ -79,7 +78,7 @@ def parse_endpoint(text: str, host: str = DEFAULT_HOST) -> Endpoint:
     scheme = scheme.lower()
     if not sep or scheme not in TRANSPORTS:
         raise _bad(text, f"unknown scheme {scheme!r}" if sep else "no SCHEME: prefix")
-    if scheme in DEVICE_SCHEMES:
+    if TRANSPORTS[scheme].address == "DEVICE:BAUD":
         device, sep, baud = rest.rpartition(":")
         if not sep or not device or not baud.isdigit() or int(baud) < 1:
             raise _bad(text, f"expected {scheme}:DEVICE:BAUD (e.g. {scheme}:/dev/ttyUSB0:921600)")

@@ -115,7 +115,9 @@ class _PairServer:
 class _PairTransport:
     """A toy transport: ``pair:NAME:0`` is a socketpair, the server one end and the client the other."""
 
+    address = "HOST:PORT"
     datagram = False
+    serves = connects = True
 
     def __init__(self) -> None:
         self.ends: dict[str, tuple[socket.socket, socket.socket]] = {}
@@ -167,3 +169,4 @@ def test_every_transport_says_which_sides_it_can_be():
     for t in TRANSPORTS.values():
         assert isinstance(t.datagram, bool) and isinstance(t.serves, bool) and isinstance(t.connects, bool)
         assert t.serves or t.connects
+        assert t.address in ("HOST:PORT", "DEVICE:BAUD")

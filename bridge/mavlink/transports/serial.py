@@ -57,6 +57,7 @@ class SerialStream:
 class SerialTransport:
     """``serial:DEVICE:BAUD``: ``endpoint.host`` the device (or pyserial URL), ``endpoint.port`` the baud."""
 
+    address = "DEVICE:BAUD"
     datagram = False
     serves, connects = False, True
 

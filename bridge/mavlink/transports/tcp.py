@@ -119,6 +119,7 @@ def connect_tcp(host: str, port: int) -> socket.socket:
 class TcpTransport:
     """``tcp:``: connect as a client, or listen when a server is asked for (the simulator's ``tcp:4560``)."""
 
+    address = "HOST:PORT"
     datagram = False
     serves = connects = True
 

@@ -85,6 +85,7 @@ def connect_udp(host: str, port: int) -> socket.socket:
 class UdpTransport:
     """``udp:``: send to HOST:PORT as a client, or bind there when a server is asked for."""
 
+    address = "HOST:PORT"
     datagram = True
     serves = connects = True
 
