@@ -29,9 +29,8 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.commander import Commander
-from autopilot.control.base import ParamSpec
 from autopilot.control.registry import available_controllers
-from autopilot.core import AutopilotCore, CoreConfig, StepOutput
+from autopilot.core import AutopilotCore, CoreConfig
 from autopilot.estimation.air import gps_kwargs
 from autopilot.failsafe.monitor import (
     S_GEOFENCE,
@@ -50,6 +49,7 @@ from autopilot.gcs.view import EscTelemetry, VehicleView
 from autopilot.io.hil_client import HilClient
 from autopilot.kinds.multicopter import app_face as multicopter_app
 from autopilot.timing import SensorPhaseLock, TickStats
+from autopilot.types import ParamSpec, StepOutput
 from bridge.mavlink.lockstep import CAN_SENT, LOCKSTEP
 from common.geo import DEFAULT_ORIGIN
 

@@ -11,8 +11,8 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from autopilot.gcs.personality import Mode
 from autopilot.guidance.mission_items import MissionItem
+from autopilot.types import Mode
 
 FORCE_ARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that skips pre-arm checks (PX4 / ArduPilot)
 

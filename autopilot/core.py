@@ -6,7 +6,7 @@ their own timestamps (s); `step(t)` runs one control period at loop time `t` (s)
 thruster commands. The vehicle's modes, arming and mission live in the Commander (autopilot.commander),
 which the GCS face changes; the core reads it every step.
 
-Modes (autopilot.gcs.personality.Mode) and what the core does in each while armed:
+Modes (autopilot.types.Mode) and what the core does in each while armed:
 - MISSION: follow the mission (MissionGuidance); on completion the mission is marked complete and the
   vehicle holds its last point (PX4 goes to AUTO.LOITER).
 - GUIDED (PX4 OFFBOARD, ArduSub GUIDED): follow the GCS's set-points (autopilot.guidance.offboard); the pose
@@ -28,13 +28,13 @@ import numpy as np
 
 from autopilot.allocation.thrusters import ThrustAllocator
 from autopilot.commander import Commander
-from autopilot.control.base import Controller, Reference
+from autopilot.control.base import Controller
 from autopilot.control.registry import make_controller
 from autopilot.estimation.kernels import estimate_finite
 from autopilot.estimation.navigation import NavigationEstimator
-from autopilot.gcs.personality import Mode
 from autopilot.guidance.mission import MissionGuidance
 from autopilot.guidance.offboard import OffboardSetpoints
+from autopilot.types import Mode, StepOutput
 from common.checks import all_finite, clip_unit
 from common.geo import DEFAULT_ORIGIN, GeoOrigin, declination_rad
 
@@ -64,25 +64,6 @@ class CoreConfig:
     acceptance_radius: float = 0.3
     item0_is_home: bool = False  # ArduPilot convention (mission item 0 = home); PX4: item 0 is a waypoint
     mag_declination_rad: float = field(default_factory=declination_rad)  # east of true north, at the home
-
-
-@dataclass
-class StepOutput:
-    """What one control step produced (for the wire, the GCS and the logs)."""
-
-    t: float
-    commands: np.ndarray  # normalised thruster commands [-1, 1]
-    tau: np.ndarray  # commanded generalised force (6, body), before saturation scaling
-    scale: float  # saturation scale applied to the allocation (1 = none)
-    eta: np.ndarray  # measured eta used
-    nu: np.ndarray  # measured nu used
-    ref: Reference | None
-    reached: list[int] = field(default_factory=list)
-    finished: bool = False
-    controller_ran: bool = False
-    warnings: list[str] = field(default_factory=list)  # the controller's new warnings (for STATUSTEXT)
-    actions: list = field(default_factory=list)  # mission action items due now (DO_GRIPPER, DO_SET_SERVO)
-    notices: list[str] = field(default_factory=list)  # the loop's own warnings (offboard loss; STATUSTEXT)
 
 
 class AutopilotCore:

@@ -41,8 +41,9 @@ import math
 
 import numpy as np
 
-from autopilot.control.base import Controller, ParamSpec, Reference
+from autopilot.control.base import Controller
 from autopilot.control.regressors import check_inputs, positive_damping
+from autopilot.types import ParamSpec, Reference
 from common.frames import jacobian, jacobian_inv, wrap_angle
 
 DOF_NAMES = ("X", "Y", "Z", "K", "M", "N")

@@ -37,8 +37,9 @@ import math
 
 import numpy as np
 
-from autopilot.control.base import Controller, ParamSpec, Reference
+from autopilot.control.base import Controller
 from autopilot.control.regressors import RigidBodyModel, check_inputs, coriolis_matrix
+from autopilot.types import ParamSpec, Reference
 from common.frames import jacobian, jacobian_inv, wrap_angle
 
 DOFS = ("X", "Y", "Z", "K", "M", "N")

@@ -10,75 +10,12 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
 
 import numpy as np
 
-MAX_PARAM_NAME = 16  # MAVLink PARAM_VALUE.param_id
+from autopilot.types import ParamSpec, Reference
+
 MAX_TELEMETRY_NAME = 10  # MAVLink NAMED_VALUE_FLOAT.name
-
-
-def _vec6(a, what: str) -> np.ndarray:
-    v = np.asarray(a, dtype=float).reshape(-1)
-    if v.shape != (6,):
-        raise ValueError(f"{what} must have 6 elements, got shape {np.shape(a)}")
-    return v
-
-
-@dataclass
-class Reference:
-    """Desired motion in the earth frame: eta_r (6, NED m / ZYX rad), its first and second time derivatives
-    (m/s, rad/s; m/s^2, rad/s^2). Derivatives default to zero (a set-point)."""
-
-    eta_r: np.ndarray
-    eta_r_dot: np.ndarray = field(default_factory=lambda: np.zeros(6))
-    eta_r_ddot: np.ndarray = field(default_factory=lambda: np.zeros(6))
-
-    def __post_init__(self) -> None:
-        self.eta_r = _vec6(self.eta_r, "eta_r")
-        self.eta_r_dot = _vec6(self.eta_r_dot, "eta_r_dot")
-        self.eta_r_ddot = _vec6(self.eta_r_ddot, "eta_r_ddot")
-
-    @classmethod
-    def _make(cls, eta_r: np.ndarray, eta_r_dot: np.ndarray, eta_r_ddot: np.ndarray) -> Reference:
-        """Reference(...) without the checks, for callers that hand in fresh flat float arrays of 6 (guidance,
-        every control step): the same object, 4x cheaper."""
-        o = object.__new__(cls)
-        d = o.__dict__
-        d["eta_r"], d["eta_r_dot"], d["eta_r_ddot"] = eta_r, eta_r_dot, eta_r_ddot
-        return o
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One tunable parameter as it travels over MAVLink (name <= 16 chars) with its range and SI unit."""
-
-    name: str
-    default: float
-    minimum: float
-    maximum: float
-    unit: str = ""
-    doc: str = ""
-
-    def __post_init__(self) -> None:
-        if not self.name or len(self.name) > MAX_PARAM_NAME:
-            raise ValueError(f"param name {self.name!r} must be 1..{MAX_PARAM_NAME} chars")
-        if not (self.minimum <= self.default <= self.maximum):
-            rng = f"{self.minimum}..{self.maximum}"
-            raise ValueError(f"param {self.name}: default {self.default} outside {rng}")
-
-    def check(self, value: float) -> float:
-        """Return value as float, or raise ValueError with a one-line reason."""
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            raise ValueError(f"{self.name}: {value!r} is not a number") from None
-        if not math.isfinite(v):
-            raise ValueError(f"{self.name}: {v} is not finite")
-        if not (self.minimum <= v <= self.maximum):
-            rng = f"[{self.minimum}, {self.maximum}] {self.unit}".rstrip()
-            raise ValueError(f"{self.name}: {v} outside {rng}")
-        return v
 
 
 class Controller(ABC):

@@ -40,8 +40,9 @@ import math
 
 import numpy as np
 
-from autopilot.control.base import Controller, ParamSpec, Reference
+from autopilot.control.base import Controller
 from autopilot.control.regressors import N_DTAC_TERMS, check_inputs, dtac_regressors
+from autopilot.types import ParamSpec, Reference
 from common.frames import jacobian, jacobian_inv, wrap_angle
 
 DOFS = ("X", "Y", "Z", "K", "M", "N")

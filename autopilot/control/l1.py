@@ -34,8 +34,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from autopilot.control.base import Controller, ParamSpec, Reference
+from autopilot.control.base import Controller
 from autopilot.control.regressors import check_inputs, positive_damping
+from autopilot.types import ParamSpec, Reference
 from common.frames import jacobian, wrap_angle
 
 DOF_NAMES = ("X", "Y", "Z", "K", "M", "N")

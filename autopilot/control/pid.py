@@ -37,7 +37,7 @@ import math
 
 import numpy as np
 
-from autopilot.control.base import Controller, ParamSpec, Reference
+from autopilot.control.base import Controller
 from autopilot.control.pid_kernel import (
     N_PAR,
     P_BUOY,
@@ -56,6 +56,7 @@ from autopilot.control.pid_kernel import (
     pid_step,
     warm_up,
 )
+from autopilot.types import ParamSpec, Reference
 
 DOFS = ("X", "Y", "Z", "K", "M", "N")
 WN = (1.0, 1.0, 1.0, 4.0, 4.0, 1.5)  # rad/s per DOF: stiff roll/pitch (small inertia), gentle yaw

@@ -33,9 +33,9 @@ import math
 import numpy as np
 
 from autopilot.control.backstepping import actuator_limits, dob_step
-from autopilot.control.base import ParamSpec, Reference
 from autopilot.control.pid import PIDController
 from autopilot.control.regressors import RigidBodyModel
+from autopilot.types import ParamSpec, Reference
 from common.frames import jacobian_inv
 
 

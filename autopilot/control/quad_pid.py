@@ -24,7 +24,8 @@ import math
 
 import numpy as np
 
-from autopilot.control.base import Controller, ParamSpec, Reference
+from autopilot.control.base import Controller
+from autopilot.types import ParamSpec, Reference
 from common.frames import rot_nb
 
 E3 = np.array([0.0, 0.0, 1.0])

@@ -64,7 +64,7 @@ import math
 
 import numpy as np
 
-from autopilot.control.base import Controller, ParamSpec, Reference
+from autopilot.control.base import Controller
 from autopilot.control.stsmc_parts import (
     S_FLIP,
     DesiredQuaternionEstimator,
@@ -76,6 +76,7 @@ from autopilot.control.stsmc_parts import (
     sqrt_sign,
     x13_from_yaw,
 )
+from autopilot.types import ParamSpec, Reference
 from common.frames import euler_to_quat, rot_nb
 
 C1TC1 = np.array([[1.806, 1.158], [1.158, 2.532]])  # READINGS.md: reproduces the paper's P1

@@ -63,8 +63,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.gcs.params import ParamSpec
-from autopilot.gcs.personality import Mode
+from autopilot.types import Mode, ParamSpec
 
 # MAV_SEVERITY
 SEV_EMERGENCY, SEV_ALERT, SEV_CRITICAL, SEV_ERROR, SEV_WARNING, SEV_NOTICE, SEV_INFO = 0, 1, 2, 3, 4, 5, 6

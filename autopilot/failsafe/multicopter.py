@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from autopilot.gcs.personality import Mode
+from autopilot.types import Mode
 
 SEV_CRITICAL, SEV_WARNING, SEV_INFO = 2, 4, 6  # MAV_SEVERITY
 ACT_OFF, ACT_WARN, ACT_RTL, ACT_LAND = 0, 1, 2, 3

@@ -9,22 +9,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.commander import FORCE_ARM_MAGIC, Commander
-from autopilot.gcs.personality import Mode, Personality
+from autopilot.gcs.personality import Personality
 from autopilot.gcs.telemetry import StreamScheduler
+from autopilot.types import ACCEPTED, DENIED, FAILED, UNSUPPORTED, CommandResult, Mode
 
 M = mavlink
-ACCEPTED, DENIED, FAILED, UNSUPPORTED = (
-    M.MAV_RESULT_ACCEPTED,
-    M.MAV_RESULT_DENIED,
-    M.MAV_RESULT_FAILED,
-    M.MAV_RESULT_UNSUPPORTED,
-)
-
 CAPABILITIES = (
     M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -34,13 +27,6 @@ CAPABILITIES = (
     | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
 )
 FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255  # 0.1.0 release (FIRMWARE_VERSION_TYPE_OFFICIAL)
-
-
-@dataclass
-class CommandResult:
-    result: int
-    messages: list = field(default_factory=list)  # sent after the ACK
-    notice: str | None = None  # STATUSTEXT text
 
 
 def _finite(*vals: float) -> bool:

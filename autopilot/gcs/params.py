@@ -1,6 +1,6 @@
 """Parameter registry: every gain and setting the GCS may read and write, with bounds and persistence.
 
-The loop fills it from `Controller.params()` (objects with name, default, minimum, maximum, unit, doc) and its
+The loop fills it from `Controller.params()` (autopilot.types.ParamSpec) and its
 own vehicle settings (e.g. CTRL_TYPE). Values are floats in the unit of each spec (SI). Names are at most 16
 characters (MAVLink param_id). The store is a JSON file ``{"NAME": value}`` written atomically (temp file in
 the same directory, fsync, rename), so a crash never leaves a half-written file and a restart keeps values.
@@ -17,36 +17,22 @@ import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Protocol
 
-
-class ParamError(ValueError):
-    """A refused parameter read or write; the message is a one-line reason for the operator."""
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """Description of one parameter (same fields as autopilot.control's ParamSpec)."""
-
-    name: str
-    default: float
-    minimum: float = -math.inf
-    maximum: float = math.inf
-    unit: str = ""
-    doc: str = ""
+from autopilot.types import ParamError, ParamSpec
 
 
 class HasParams(Protocol):
     """What a controller offers (autopilot.control.Controller)."""
 
-    def params(self) -> list[Any]: ...
+    def params(self) -> list[ParamSpec]: ...
     def get_param(self, name: str) -> float: ...
     def set_param(self, name: str, value: float) -> None: ...
 
 
 @dataclass
 class _Entry:
-    spec: Any
+    spec: ParamSpec
     value: float
     getter: Callable[[], float] | None
     setter: Callable[[float], None] | None
@@ -68,7 +54,7 @@ class ParamRegistry:
     # --- registration -------------------------------------------------------------------------------
     def add(
         self,
-        spec: Any,
+        spec: ParamSpec,
         getter: Callable[[], float] | None = None,
         setter: Callable[[float], None] | None = None,
     ) -> None:
@@ -117,7 +103,7 @@ class ParamRegistry:
             raise ParamError(f"no parameter with index {index}")
         return self._order[index]
 
-    def spec(self, name: str) -> Any:
+    def spec(self, name: str) -> ParamSpec:
         return self._entry(name).spec
 
     def get(self, name: str) -> float:
@@ -132,16 +118,7 @@ class ParamRegistry:
     def set(self, name: str, value: float, persist: bool = True) -> float:
         """Validate and apply a value; returns the value now in force. Raises ParamError (state unchanged)."""
         e = self._entry(name)
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            raise ParamError(f"{name}: value {value!r} is not a number") from None
-        if not math.isfinite(v):
-            raise ParamError(f"{name}: value must be finite")
-        lo, hi = float(e.spec.minimum), float(e.spec.maximum)
-        if not lo <= v <= hi:
-            unit = f" {e.spec.unit}" if getattr(e.spec, "unit", "") else ""
-            raise ParamError(f"{name}: {v:g} out of range [{lo:g}, {hi:g}]{unit}")
+        v = e.spec.check(value)
         if e.setter is not None:
             try:
                 e.setter(v)

@@ -13,29 +13,11 @@ number then gives the nearest mode, not the original); `decode` returns None for
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-
-class Mode(enum.Enum):
-    """Internal vehicle modes (one set, whatever the personality)."""
-
-    MANUAL = "MANUAL"  # pilot thrust straight to the allocator
-    STABILIZE = "STABILIZE"  # attitude held, pilot thrust
-    ACRO = "ACRO"  # body rates held
-    DEPTH_HOLD = "DEPTH_HOLD"  # depth and attitude held
-    POSITION_HOLD = "POSITION_HOLD"  # position, depth and heading held, pilot nudges
-    HOLD = "HOLD"  # hold the current point (PX4 AUTO.LOITER)
-    MISSION = "MISSION"  # follow the uploaded mission
-    GUIDED = "GUIDED"  # external setpoints (PX4 OFFBOARD, ArduSub GUIDED)
-    RTL = "RTL"  # return to home
-    SURFACE = "SURFACE"  # rise to the surface (PX4 AUTO.LAND on an underwater vehicle)
-    CIRCLE = "CIRCLE"  # circle a point (ArduSub CIRCLE)
-    TAKEOFF = "TAKEOFF"  # multicopter: climb to the take-off altitude, then HOLD (PX4 AUTO.TAKEOFF)
-    LAND = "LAND"  # multicopter: descend, detect the touchdown, disarm (PX4 AUTO.LAND)
-
+from autopilot.types import Mode
 
 # PX4 main modes and AUTO sub modes (px4_custom_mode.h).
 PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6, "STABILIZED": 7}

@@ -30,11 +30,12 @@ from autopilot.gcs.commands import CAPABILITIES, FLIGHT_SW_VERSION, CommandHandl
 from autopilot.gcs.link import UdpLink
 from autopilot.gcs.mission_protocol import MissionProtocol, validate_item
 from autopilot.gcs.mission_store import MissionStore, MissionStoreError, mission_path
-from autopilot.gcs.params import ParamError, ParamRegistry
+from autopilot.gcs.params import ParamRegistry
 from autopilot.gcs.personality import get_personality
 from autopilot.gcs.signing import Signing
 from autopilot.gcs.telemetry import MSG_NAMES, StreamScheduler, TelemetryBuilder
 from autopilot.gcs.view import VehicleView
+from autopilot.types import ParamError
 
 M = mavlink
 DEFAULT_ENDPOINTS = ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540"]

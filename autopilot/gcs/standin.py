@@ -17,10 +17,9 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.commander import Home
-from autopilot.gcs.params import ParamSpec
-from autopilot.gcs.personality import Mode
 from autopilot.gcs.server import GcsConfig, GcsServer
 from autopilot.gcs.view import EscTelemetry, VehicleView
+from autopilot.types import Mode, ParamSpec
 from common.geo import DEFAULT_ORIGIN
 
 SENSORS = (

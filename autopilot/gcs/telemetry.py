@@ -13,8 +13,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.commander import Commander
 from autopilot.gcs import esc_messages
-from autopilot.gcs.personality import Mode, Personality
+from autopilot.gcs.personality import Personality
 from autopilot.gcs.view import VehicleView
+from autopilot.types import Mode
 
 M = mavlink
 

@@ -34,7 +34,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.control.base import Reference
 from autopilot.guidance.kernels import (
     EXPONENTS,
     L_DURATION,
@@ -55,6 +54,7 @@ from autopilot.guidance.kernels import (
 )
 from autopilot.guidance.kernels import warm_up as _warm_kernels
 from autopilot.guidance.mission_items import MissionItem
+from autopilot.types import Reference
 from common.checks import all_finite
 from common.geo import GeoOrigin
 
@@ -139,7 +139,7 @@ class _Leg:
         vectors are rows of one fresh array."""
         out = np.empty((3, 6))
         done = leg_reference(self._par, float(t), out)
-        return Reference._make(out[0], out[1], out[2]), done
+        return Reference(out[0], out[1], out[2]), done
 
 
 class MissionGuidance:
@@ -411,7 +411,7 @@ class MissionGuidance:
     def _hold_ref(self) -> Reference:
         if self._last_ref is None:
             return Reference(np.zeros(6))
-        return Reference._make(self._last_ref.eta_r.copy(), np.zeros(6), np.zeros(6))
+        return Reference(self._last_ref.eta_r.copy(), np.zeros(6), np.zeros(6))
 
     def reference(self, t: float, eta) -> Reference:
         """Reference at time t (s) for the vehicle at eta (6, measured). Advances the mission."""

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.control.base import Reference
+from autopilot.types import Reference
 from common.frames import quat_to_euler, t_theta
 
 MAV_FRAME_LOCAL_NED = 1

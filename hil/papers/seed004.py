@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autopilot.allocation.quad_mixer import QuadMixer
-from autopilot.control.base import Controller, Reference
+from autopilot.control.base import Controller
+from autopilot.types import Reference
 from vehicle_sim.physics.multicopter import MulticopterPlant
 from vehicles.multicopter import MulticopterModel, load_multicopter
 

@@ -32,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from autopilot.control.base import Reference
 from autopilot.guidance.mission_items import MissionItem
+from autopilot.types import Reference
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
 from hil.scenarios.model import ReferenceSpec, Scenario
 
@@ -474,7 +474,7 @@ def water_density(sc: Scenario) -> float:
 
 def start_scenario(core, sc: Scenario, t_start: float) -> None:
     """Arm and start: the mission (MISSION mode) or the reference path (GUIDED, path guidance)."""
-    from autopilot.gcs.personality import Mode
+    from autopilot.types import Mode
 
     cmd = core.commander
     if sc.mission is not None:

@@ -22,7 +22,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from autopilot.gcs.personality import Mode, get_personality
+from autopilot.gcs.personality import get_personality
+from autopilot.types import Mode
 from common.geo import DEFAULT_ORIGIN
 from hil.commands.fault import send_fault
 from hil.run.stack import Stack, StackConfig

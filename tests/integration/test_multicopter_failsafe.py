@@ -15,7 +15,8 @@ import time
 
 import pytest
 
-from autopilot.gcs.personality import Mode, get_personality
+from autopilot.gcs.personality import get_personality
+from autopilot.types import Mode
 from tests.integration.clients import quad_stack
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]

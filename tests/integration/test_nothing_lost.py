@@ -34,7 +34,8 @@ N_PARAMS = 200
 
 PARAM_WRITER = f"""
 import sys
-from autopilot.gcs.params import ParamRegistry, ParamSpec
+from autopilot.gcs.params import ParamRegistry
+from autopilot.types import ParamSpec
 reg = ParamRegistry(sys.argv[1])
 for i in range({N_PARAMS}):
     reg.add(ParamSpec(f"P{{i:03d}}", 0.0, -1e9, 1e9))

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from autopilot.control.ansf import ANSFController, restoring_regressor
-from autopilot.control.base import Reference
 from autopilot.control.registry import make_controller
+from autopilot.types import Reference
 from vehicles.model import load_vehicle
 
 

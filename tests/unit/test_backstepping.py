@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from autopilot.control.backstepping import TAU_SAT_SEED003, BacksteppingController, dob_step
-from autopilot.control.base import Reference
 from autopilot.control.registry import make_controller
+from autopilot.types import Reference
 from vehicles.model import load_vehicle
 
 

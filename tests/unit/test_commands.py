@@ -5,9 +5,10 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.commander import Commander
 from autopilot.gcs.commands import CommandHandler
-from autopilot.gcs.personality import Mode, get_personality
+from autopilot.gcs.personality import get_personality
 from autopilot.gcs.telemetry import StreamScheduler
 from autopilot.guidance.mission_items import MissionItem
+from autopilot.types import Mode
 from tests.unit._gcs_wire import wire
 
 

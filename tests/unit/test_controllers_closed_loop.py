@@ -13,9 +13,9 @@ import pytest
 from autopilot.allocation.thrusters import ThrustAllocator
 from autopilot.control.ansf import ANSFController
 from autopilot.control.backstepping import BacksteppingController
-from autopilot.control.base import Reference
 from autopilot.control.dtac import DTACController
 from autopilot.control.l1 import L1Controller
+from autopilot.types import Reference
 from common.frames import wrap_angle
 from vehicle_sim.physics.dynamics import Plant
 from vehicles.model import load_vehicle

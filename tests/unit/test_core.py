@@ -11,8 +11,8 @@ import pytest
 
 from autopilot.commander import Commander
 from autopilot.core import AutopilotCore, CoreConfig
-from autopilot.gcs.personality import Mode
 from autopilot.guidance.mission_items import MissionItem
+from autopilot.types import Mode
 from common.geo import DEFAULT_ORIGIN
 from vehicle_sim.physics.dynamics import Plant
 from vehicle_sim.sensors.suite import SensorSuite

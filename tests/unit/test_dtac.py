@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from autopilot.control.base import Reference
 from autopilot.control.dtac import CASE_KV, CASE_MLO, DTACController
 from autopilot.control.registry import make_controller
 from autopilot.control.regressors import dtac_regressors
+from autopilot.types import Reference
 from common.frames import jacobian, jacobian_inv
 from vehicles.model import load_vehicle
 

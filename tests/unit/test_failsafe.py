@@ -31,8 +31,8 @@ from autopilot.failsafe.monitor import (
     Observation,
     param_specs,
 )
-from autopilot.gcs.params import ParamError, ParamRegistry
-from autopilot.gcs.personality import Mode
+from autopilot.gcs.params import ParamRegistry
+from autopilot.types import Mode, ParamError
 from vehicles.model import load_vehicle
 
 

@@ -62,8 +62,8 @@ def _pid_numpy(c, t, eta, nu, ref):
 
 @pytest.mark.parametrize("vehicle", ["bluerov2-heavy", "auv-6dof", "seed-uuv"])
 def test_compiled_pid_law_equals_numpy_form(vehicle):
-    from autopilot.control.base import Reference
     from autopilot.control.pid import PIDController
+    from autopilot.types import Reference
     from vehicles.model import load_vehicle
 
     veh = load_vehicle(vehicle)
@@ -87,8 +87,8 @@ def test_compiled_pid_law_equals_numpy_form(vehicle):
 
 
 def test_compiled_pid_still_refuses_bad_input():
-    from autopilot.control.base import Reference
     from autopilot.control.pid import PIDController
+    from autopilot.types import Reference
     from vehicles.model import load_vehicle
 
     c = PIDController(load_vehicle("bluerov2-heavy"))

@@ -299,8 +299,8 @@ def test_rotation_into_is_quat_to_rot():
 
 # --------------------------------------------------------------------------------------------- PID
 def test_pid_on_arrays_equals_pid_on_lists_and_follows_param_changes():
-    from autopilot.control.base import Reference
     from autopilot.control.pid import PIDController
+    from autopilot.types import Reference
     from vehicles.model import load_vehicle
 
     veh = load_vehicle("bluerov2-heavy")
@@ -325,8 +325,8 @@ def test_pid_on_arrays_equals_pid_on_lists_and_follows_param_changes():
 
 
 def test_pid_telemetry_equals_its_numpy_form():
-    from autopilot.control.base import Reference
     from autopilot.control.pid import PIDController
+    from autopilot.types import Reference
     from vehicles.model import load_vehicle
 
     c = PIDController(load_vehicle("bluerov2-heavy"))
@@ -343,8 +343,8 @@ def test_pid_telemetry_equals_its_numpy_form():
 
 
 def test_pid_refuses_non_finite_input_before_touching_state():
-    from autopilot.control.base import Reference
     from autopilot.control.pid import PIDController
+    from autopilot.types import Reference
     from vehicles.model import load_vehicle
 
     c = PIDController(load_vehicle("bluerov2-heavy"))

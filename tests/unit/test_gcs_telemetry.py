@@ -5,7 +5,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.commander import Commander, Home
-from autopilot.gcs.personality import Mode, get_personality
+from autopilot.gcs.personality import get_personality
 from autopilot.gcs.telemetry import (
     StreamScheduler,
     TelemetryBuilder,
@@ -13,6 +13,7 @@ from autopilot.gcs.telemetry import (
     rotation_ned_from_body,
 )
 from autopilot.gcs.view import EscTelemetry, VehicleView
+from autopilot.types import Mode
 
 
 def test_scheduler_rates_and_interval_changes():

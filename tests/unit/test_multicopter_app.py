@@ -14,12 +14,13 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from autopilot.commander import Commander
 from autopilot.core import CoreConfig
 from autopilot.gcs.commands import CommandHandler
-from autopilot.gcs.personality import Mode, get_personality
+from autopilot.gcs.personality import get_personality
 from autopilot.gcs.telemetry import StreamScheduler
 from autopilot.guidance.mission_items import MissionItem
 from autopilot.kinds.multicopter import app_face as multicopter_app
 from autopilot.kinds.multicopter.core import MulticopterCore
 from autopilot.kinds.multicopter.payload import ARRAY_COMMAND, CanPayloadRelease
+from autopilot.types import Mode
 from bridge.can import open_bus
 from bridge.dronecan.port import DroneCanPort
 from tests.unit._gcs_wire import wire

@@ -17,7 +17,7 @@ import pytest
 from autopilot.commander import Commander
 from autopilot.core import CoreConfig
 from autopilot.estimation.air import isa_altitude_m, isa_pressure_pa
-from autopilot.gcs.personality import Mode, get_personality, px4_custom_mode
+from autopilot.gcs.personality import get_personality, px4_custom_mode
 from autopilot.guidance.mission_items import MissionItem
 from autopilot.kinds.multicopter.core import MulticopterCore
 from autopilot.kinds.multicopter.payload import PayloadCounter
@@ -29,6 +29,7 @@ from autopilot.kinds.multicopter.pieces import (
     LANDED_TAKEOFF,
     LandDetector,
 )
+from autopilot.types import Mode
 from common.geo import DEFAULT_ORIGIN
 from vehicle_sim.physics.multicopter import MulticopterPlant
 from vehicles.multicopter import load_multicopter

@@ -13,7 +13,7 @@ from autopilot.failsafe.multicopter import (
     MulticopterFailsafeParams,
     MulticopterObservation,
 )
-from autopilot.gcs.personality import Mode
+from autopilot.types import Mode
 
 
 def _obs(t, gcs_last=0.0, pressure_last=None, battery_v=22.0, in_air=True, armed=True):

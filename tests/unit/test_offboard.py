@@ -9,9 +9,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from autopilot.control.base import Reference
 from autopilot.core import AutopilotCore
-from autopilot.gcs.personality import Mode
 from autopilot.guidance.offboard import (
     ACC_IGNORE,
     ATTITUDE_IGNORE,
@@ -21,6 +19,7 @@ from autopilot.guidance.offboard import (
     YAW_RATE_IGNORE,
     OffboardSetpoints,
 )
+from autopilot.types import Mode, Reference
 from common.frames import euler_to_quat
 from hil.run.inprocess import setpoint_messages, wire_roundtrip
 

@@ -3,7 +3,8 @@ import math
 
 import pytest
 
-from autopilot.gcs.params import ParamError, ParamRegistry, ParamSpec
+from autopilot.gcs.params import ParamRegistry
+from autopilot.types import ParamError, ParamSpec
 
 
 class FakeController:

@@ -4,7 +4,8 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from autopilot.gcs.personality import Mode, get_personality, px4_custom_mode
+from autopilot.gcs.personality import get_personality, px4_custom_mode
+from autopilot.types import Mode
 
 
 def test_px4_custom_mode_layout():

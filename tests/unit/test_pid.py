@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from autopilot.allocation.thrusters import ThrustAllocator
-from autopilot.control.base import Reference
 from autopilot.control.pid import PIDController
 from autopilot.control.registry import available_controllers, make_controller
 from autopilot.guidance.mission import MissionGuidance
 from autopilot.guidance.mission_items import MissionItem
+from autopilot.types import Reference
 from common.frames import restoring_forces, wrap_angle
 from common.geo import DEFAULT_ORIGIN
 from vehicles.model import load_vehicle

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from autopilot.control.base import Reference
 from autopilot.control.pid import PIDController
 from autopilot.control.registry import make_controller
+from autopilot.types import Reference
 from vehicles.model import load_vehicle
 
 

@@ -13,7 +13,6 @@ import time
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from autopilot.gcs.params import ParamSpec
 from autopilot.gcs.server import GcsConfig, GcsServer
 from autopilot.gcs.signing import (
     Signing,
@@ -25,6 +24,7 @@ from autopilot.gcs.signing import (
     passphrase_to_key,
     save_key_file,
 )
+from autopilot.types import ParamSpec
 
 KEY = bytes(range(32))
 OTHER = bytes(range(100, 132))

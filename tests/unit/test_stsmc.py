@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from autopilot.allocation.quad_mixer import QuadMixer
-from autopilot.control.base import Reference
 from autopilot.control.quad_pid import QuadPIDController
 from autopilot.control.registry import make_controller
 from autopilot.control.stsmc import C1TC1, STSMCController
 from autopilot.control.stsmc_parts import SuperTwistingMassEstimator, b22, hinf_riccati, x13_from_yaw
+from autopilot.types import Reference
 from common.frames import euler_to_quat
 from hil.papers.seed004 import RELEASE_TIMES, delivery_reference, run_delivery
 from vehicle_sim.physics.multicopter import MulticopterPlant, paper_wind

@@ -140,7 +140,7 @@ def test_fast_constructors_build_the_same_frozen_objects():
 
 
 def test_reference_make_equals_the_checked_constructor():
-    from autopilot.control.base import Reference
+    from autopilot.types import Reference
 
     e, d, dd = np.arange(6.0), np.ones(6), np.zeros(6)
     fast, ref = Reference._make(e, d, dd), Reference(e, d, dd)

@@ -22,10 +22,8 @@ import time
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.commander import FORCE_ARM_MAGIC
-from autopilot.control.base import ParamSpec
 from autopilot.failsafe.multicopter import MulticopterFailsafe, MulticopterObservation
-from autopilot.gcs.commands import ACCEPTED, DENIED, UNSUPPORTED, CommandResult
-from autopilot.gcs.personality import Mode
+from autopilot.types import ACCEPTED, DENIED, UNSUPPORTED, CommandResult, Mode, ParamSpec
 
 GRIPPER_ACTION_RELEASE, GRIPPER_ACTION_GRAB = 0, 1
 SERVO_OPEN_PWM, SERVO_CLOSED_PWM = 1700.0, 1300.0

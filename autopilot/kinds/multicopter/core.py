@@ -27,9 +27,8 @@ import math
 import numpy as np
 
 from autopilot.commander import Commander
-from autopilot.core import AutopilotCore, CoreConfig, StepOutput
+from autopilot.core import AutopilotCore, CoreConfig
 from autopilot.estimation.air import AirNavigationEstimator
-from autopilot.gcs.personality import Mode
 from autopilot.guidance.air import AirGuidance
 from autopilot.kinds.multicopter.pieces import (
     IDLE_COMMAND,
@@ -40,6 +39,7 @@ from autopilot.kinds.multicopter.pieces import (
     LandDetector,
     MixerAllocator,
 )
+from autopilot.types import Mode, StepOutput
 
 LIFTOFF_M = 0.3  # m above the launch point: airborne
 WARNING_REPEAT_S = 5.0  # the same controller warning at most this often (s)
