@@ -29,7 +29,12 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.commander import Commander
-from autopilot.control.registry import available_controllers
+from autopilot.control.registry import (
+    controller_of_ctrl_type,
+    ctrl_type_doc,
+    ctrl_type_of,
+    next_free_ctrl_type,
+)
 from autopilot.core import AutopilotCore, CoreConfig
 from autopilot.estimation.air import gps_kwargs
 from autopilot.failsafe.monitor import (
@@ -215,17 +220,16 @@ class AutopilotApp:
     # -- parameters --------------------------------------------------------------------------------
     def _register_params(self) -> None:
         reg = self.gcs.params
-        names = available_controllers()
         reg.add(
             ParamSpec(
                 "CTRL_TYPE",
-                float(names.index(self.config.controller)),
+                float(ctrl_type_of(self.config.controller)),
                 0,
-                len(names) - 1,
+                next_free_ctrl_type() - 1,
                 "",
-                "controller: " + ", ".join(f"{i}={n}" for i, n in enumerate(names)),
+                "controller: " + ctrl_type_doc(),
             ),
-            getter=lambda: float(available_controllers().index(self.core.config.controller)),
+            getter=lambda: float(ctrl_type_of(self.core.config.controller)),
             setter=self._set_ctrl_type,
         )
         reg.add(
@@ -287,13 +291,10 @@ class AutopilotApp:
         return time.monotonic() - self._t0
 
     def _set_ctrl_type(self, value: float) -> None:
-        names = available_controllers()
-        idx = round(value)
-        if not 0 <= idx < len(names):
-            raise ValueError(f"CTRL_TYPE must be 0..{len(names) - 1} ({', '.join(names)})")
-        if names[idx] == self.core.config.controller:
+        name = controller_of_ctrl_type(round(value))
+        if name == self.core.config.controller:
             return
-        ctrl = self.core.set_controller(names[idx])
+        ctrl = self.core.set_controller(name)
         reg = self.gcs.params
         for spec in ctrl.params():
             if spec.name not in reg:

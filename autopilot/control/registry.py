@@ -1,64 +1,146 @@
-"""Controller registry: build a controller by name for a vehicle description."""
+"""Controller registry: every controller by name, with its stable CTRL_TYPE id and the vehicle kind it fits.
+
+CTRL_TYPE (the GCS parameter that picks the controller, saved in parameter files) holds the controller's id
+from the table below. An id never changes and is never reused, so a saved choice keeps its meaning when
+controllers are added; a new controller takes the next free id, written out in its entry.
+
+The ids of the first eight controllers are the positions they had in the sorted list of names, which is
+what CTRL_TYPE held in parameter files of format 1 (files without a "_format" key): for those names the two
+numberings agree, so such a file means the same today. `ctrl_type_from_format1` states that rule for the
+parameter registry (autopilot.gcs.params), which upgrades old files when it reads them.
+
+A controller is named by "module:Class" and imported when first built: the laws pull in scipy.signal and
+compiled kernels (stsmc alone takes about half a second to import), which a vehicle that flies another
+law should not pay for at every start.
+"""
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
+from dataclasses import dataclass
 
 from autopilot.control.base import Controller
 
-
-def _make_pid(vehicle) -> Controller:
-    from autopilot.control.pid import PIDController
-
-    return PIDController(vehicle)
+UNDERWATER, MULTICOPTER = "underwater", "multicopter"
 
 
-def _make_seed(module: str, cls: str) -> Callable[..., Controller]:
-    """Lazy factory (issue 5 controllers): autopilot.control.<module>.<cls>(vehicle)."""
+@dataclass(frozen=True)
+class ControllerEntry:
+    """One registered controller: its CTRL_TYPE id, name (lower case), the vehicle kind it fits and how to
+    build it: a factory `f(vehicle) -> Controller` or a "module:Class" path imported when first needed."""
 
-    def make(vehicle) -> Controller:
-        import importlib
+    ctrl_type: int
+    name: str
+    kind: str
+    target: str | Callable[..., Controller]
 
-        return getattr(importlib.import_module(f"autopilot.control.{module}"), cls)(vehicle)
-
-    return make
-
-
-_FACTORIES: dict[str, Callable[..., Controller]] = {
-    "pid": _make_pid,
-    "pid_dob": _make_seed("pid_dob", "PIDDOBController"),
-    "dtac": _make_seed("dtac", "DTACController"),
-    "backstepping": _make_seed("backstepping", "BacksteppingController"),
-    "l1": _make_seed("l1", "L1Controller"),
-    "ansf": _make_seed("ansf", "ANSFController"),
-    "stsmc": _make_seed("stsmc", "STSMCController"),
-    "quad_pid": _make_seed("quad_pid", "QuadPIDController"),
-}
+    def build(self, vehicle) -> Controller:
+        target = self.target
+        if isinstance(target, str):
+            module, _, attr = target.partition(":")
+            target = getattr(importlib.import_module(module), attr)
+        return target(vehicle)
 
 
-# Controllers for one kind of vehicle only (vehicle file `kind`); the others fit any underwater vehicle.
-_KINDS: dict[str, str] = {"stsmc": "multicopter", "quad_pid": "multicopter"}
+_ENTRIES: dict[str, ControllerEntry] = {}
 
 
-def register_controller(name: str, factory: Callable[..., Controller]) -> None:
-    """Add a controller factory `factory(vehicle) -> Controller` under `name` (lower case)."""
-    _FACTORIES[name.lower()] = factory
+def register_controller(
+    name: str, target: str | Callable[..., Controller], ctrl_type: int, kind: str = UNDERWATER
+) -> ControllerEntry:
+    """Add a controller under `name` (lower case) with the CTRL_TYPE id `ctrl_type` (the next free one: see
+    `next_free_ctrl_type`). ValueError (one line) when the name or the id is taken."""
+    key = name.strip().lower()
+    if key in _ENTRIES:
+        raise ValueError(f"controller {key!r} is registered already (CTRL_TYPE {_ENTRIES[key].ctrl_type})")
+    taken = {e.ctrl_type: e.name for e in _ENTRIES.values()}
+    if int(ctrl_type) != ctrl_type or ctrl_type < 0 or ctrl_type in taken:
+        why = f"taken by {taken[ctrl_type]!r}" if ctrl_type in taken else "not a whole number >= 0"
+        raise ValueError(f"CTRL_TYPE id {ctrl_type!r} for controller {key!r}: {why}")
+    if kind not in (UNDERWATER, MULTICOPTER):
+        raise ValueError(f"controller {key!r}: kind {kind!r} is neither {UNDERWATER} nor {MULTICOPTER}")
+    entry = ControllerEntry(int(ctrl_type), key, kind, target)
+    _ENTRIES[key] = entry
+    return entry
+
+
+def unregister_controller(name: str) -> None:
+    """Remove a controller (for tests that register a toy one); its id stays unused by the table below."""
+    _ENTRIES.pop(name.strip().lower(), None)
+
+
+# The table. Append only: a new controller gets the next free id, and an id is never given to another.
+register_controller("ansf", "autopilot.control.ansf:ANSFController", ctrl_type=0)
+register_controller("backstepping", "autopilot.control.backstepping:BacksteppingController", ctrl_type=1)
+register_controller("dtac", "autopilot.control.dtac:DTACController", ctrl_type=2)
+register_controller("l1", "autopilot.control.l1:L1Controller", ctrl_type=3)
+register_controller("pid", "autopilot.control.pid:PIDController", ctrl_type=4)
+register_controller("pid_dob", "autopilot.control.pid_dob:PIDDOBController", ctrl_type=5)
+register_controller("quad_pid", "autopilot.control.quad_pid:QuadPIDController", ctrl_type=6, kind=MULTICOPTER)
+register_controller("stsmc", "autopilot.control.stsmc:STSMCController", ctrl_type=7, kind=MULTICOPTER)
+
+# CTRL_TYPE in a parameter file of format 1: the index into these names, sorted (the set of that format).
+FORMAT1_NAMES = ("ansf", "backstepping", "dtac", "l1", "pid", "pid_dob", "quad_pid", "stsmc")
 
 
 def available_controllers() -> list[str]:
-    return sorted(_FACTORIES)
+    """Names of every registered controller, sorted."""
+    return sorted(_ENTRIES)
+
+
+def controller_ids() -> dict[str, int]:
+    """name -> CTRL_TYPE id of every registered controller, in id order."""
+    return {e.name: e.ctrl_type for e in sorted(_ENTRIES.values(), key=lambda e: e.ctrl_type)}
+
+
+def next_free_ctrl_type() -> int:
+    """The id a newly added controller takes: one above the highest registered."""
+    return max((e.ctrl_type for e in _ENTRIES.values()), default=-1) + 1
+
+
+def ctrl_type_of(name: str) -> int:
+    """CTRL_TYPE id of controller `name`; ValueError (one line) for unknown names."""
+    return _entry(name).ctrl_type
+
+
+def controller_of_ctrl_type(value: float) -> str:
+    """Name of the controller whose CTRL_TYPE id is `value`; ValueError (one line, listing the ids) else."""
+    for e in _ENTRIES.values():
+        if e.ctrl_type == value:
+            return e.name
+    raise ValueError(f"{value:g} names no controller ({ctrl_type_doc()})")
+
+
+def ctrl_type_doc() -> str:
+    """'id=name' of every controller, in id order (the CTRL_TYPE parameter's documentation)."""
+    return ", ".join(f"{i}={n}" for n, i in controller_ids().items())
+
+
+def ctrl_type_from_format1(value: float) -> float:
+    """CTRL_TYPE id for a value saved in a format-1 parameter file (an index into FORMAT1_NAMES); a value
+    that was never valid there is handed back unchanged (the registry refuses it as it would any)."""
+    i = round(value)
+    if i != value or not 0 <= i < len(FORMAT1_NAMES) or FORMAT1_NAMES[i] not in _ENTRIES:
+        return value
+    return float(ctrl_type_of(FORMAT1_NAMES[i]))
+
+
+def _entry(name: str) -> ControllerEntry:
+    key = str(name).strip().lower()
+    if key not in _ENTRIES:
+        raise ValueError(f"unknown controller {name!r}; known: {', '.join(available_controllers())}")
+    return _ENTRIES[key]
 
 
 def make_controller(name: str, vehicle) -> Controller:
-    """Controller `name` for `vehicle` (a vehicles.model.VehicleModel). ValueError for unknown names."""
-    key = str(name).strip().lower()
-    if key not in _FACTORIES:
-        raise ValueError(f"unknown controller {name!r}; known: {', '.join(available_controllers())}")
-    kind = getattr(vehicle, "kind", "underwater")
-    if _KINDS.get(key, "underwater") != kind:
-        fits = [n for n in available_controllers() if _KINDS.get(n, "underwater") == kind]
+    """Controller `name` for `vehicle` (a vehicles.model.VehicleModel or MulticopterModel). ValueError (one
+    line) for unknown names and for a controller of another vehicle kind."""
+    entry = _entry(name)
+    kind = getattr(vehicle, "kind", UNDERWATER)
+    if entry.kind != kind:
+        fits = [e.name for e in sorted(_ENTRIES.values(), key=lambda e: e.name) if e.kind == kind]
         raise ValueError(
-            f"controller {name!r} is for {_KINDS.get(key, 'underwater')} vehicles, not {kind}; "
-            f"use one of: {', '.join(fits)}"
+            f"controller {name!r} is for {entry.kind} vehicles, not {kind}; use one of: {', '.join(fits)}"
         )
-    return _FACTORIES[key](vehicle)
+    return entry.build(vehicle)

@@ -1,8 +1,8 @@
 """Parameter registry: every gain and setting the GCS may read and write, with bounds and persistence.
 
-The loop fills it from `Controller.params()` (autopilot.types.ParamSpec) and its
-own vehicle settings (e.g. CTRL_TYPE). Values are floats in the unit of each spec (SI). Names are at most 16
-characters (MAVLink param_id). The store is a JSON file ``{"NAME": value}`` written atomically (temp file in
+The loop fills it from `Controller.params()` (autopilot.types.ParamSpec) and its own vehicle settings (e.g.
+CTRL_TYPE). Values are floats in the unit of each spec (SI). Names are at most 16 characters (MAVLink
+param_id). The store is a JSON file ``{"NAME": value, ..., "_format": 2}`` written atomically (temp file in
 the same directory, fsync, rename), so a crash never leaves a half-written file and a restart keeps values.
 
 Pure apart from `load`/`save`.
@@ -19,7 +19,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+from autopilot.control.registry import ctrl_type_from_format1
 from autopilot.types import ParamError, ParamSpec
+
+# The file's format, kept under this key: 1 (no key) CTRL_TYPE is an index into the sorted controller names of
+# that time; 2 CTRL_TYPE is the controller's registry id (autopilot.control.registry). A format-1 file is
+# upgraded when read.
+FORMAT_KEY = "_format"
+FILE_FORMAT = 2
 
 
 class HasParams(Protocol):
@@ -149,6 +156,7 @@ class ParamRegistry:
             return
         data = dict(self._stored)
         data.update(self.values())
+        data[FORMAT_KEY] = FILE_FORMAT
         write_json_atomic(self.path, data)
 
     @staticmethod
@@ -159,10 +167,13 @@ class ParamRegistry:
             return {}
         if not isinstance(raw, dict):
             return {}
+        fmt = raw.pop(FORMAT_KEY, 1)
         out: dict[str, float] = {}
         for k, v in raw.items():
             if isinstance(k, str) and isinstance(v, int | float) and math.isfinite(float(v)):
                 out[k] = float(v)
+        if fmt == 1 and "CTRL_TYPE" in out:
+            out["CTRL_TYPE"] = ctrl_type_from_format1(out["CTRL_TYPE"])
         return out
 
 

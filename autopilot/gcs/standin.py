@@ -17,6 +17,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.commander import Home
+from autopilot.control.registry import ctrl_type_doc, ctrl_type_of, next_free_ctrl_type
 from autopilot.gcs.server import GcsConfig, GcsServer
 from autopilot.gcs.view import EscTelemetry, VehicleView
 from autopilot.types import Mode, ParamSpec
@@ -35,7 +36,7 @@ SENSORS = (
 def vehicle_params(server: GcsServer) -> None:
     """A few settings like the loop's own, so param tests have something to read and write."""
     for spec in (
-        ParamSpec("CTRL_TYPE", 0, 0, 3, "", "0 PID, 1 speed-gradient, 2 L1, 3 backstepping"),
+        ParamSpec("CTRL_TYPE", ctrl_type_of("pid"), 0, next_free_ctrl_type() - 1, "", ctrl_type_doc()),
         ParamSpec("CTRL_KP", 5.0, 0.0, 100.0, "1/s", "position gain Kp (seed 000 sec. 7)"),
         ParamSpec("CTRL_KV_SURGE", 300.0, 0.0, 5000.0, "N s/m", "Kv surge (seed 000 sec. 7)"),
         ParamSpec("CTRL_H", 0.2, 0.001, 1.0, "s", "controller sample time h"),

@@ -72,7 +72,8 @@ def read_generation(kind: str, path: Path) -> int:
 
         data = json.loads(path.read_text())  # raises on a torn file
         gens = {v for k, v in data.items() if k.startswith("P")}
-        assert len(data) == N_PARAMS and len(gens) == 1, f"mixed or short parameter file: {len(data)}, {gens}"
+        n = sum(k.startswith("P") for k in data)
+        assert n == N_PARAMS and len(gens) == 1, f"mixed or short parameter file: {n}, {gens}"
         return int(gens.pop())
     from autopilot.gcs.mission_store import MissionStore
 
