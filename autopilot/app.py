@@ -28,14 +28,16 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+import vehicles
 from autopilot.commander import Commander
 from autopilot.control.registry import (
     controller_of_ctrl_type,
     ctrl_type_doc,
     ctrl_type_of,
+    default_controller,
     next_free_ctrl_type,
 )
-from autopilot.core import AutopilotCore, CoreConfig
+from autopilot.core import AutopilotCore, CoreConfig, default_rate_hz
 from autopilot.estimation.air import gps_kwargs
 from autopilot.failsafe.monitor import (
     S_GEOFENCE,
@@ -92,7 +94,7 @@ class AppConfig:
     bus: str = "mcast:0"  # 'none' = HIL_ACTUATOR_CONTROLS only
     output: str = "can"  # can | mavlink (thruster commands path)
     lockstep: bool = False
-    # None: the vehicle kind's rate and baseline (vehicles.description)
+    # None: the vehicle kind's rate and baseline (autopilot.control.registry, autopilot.core)
     loop_rate_hz: float | None = None
     controller: str | None = None
     personality: str = "px4"
@@ -113,14 +115,12 @@ class AutopilotApp:
     """Owns the sockets; everything numerical is in AutopilotCore."""
 
     def __init__(self, config: AppConfig) -> None:
-        from vehicles import description as vd
-
         self.config = config
-        self.vehicle = vd.load_description(config.vehicle)
-        kind = getattr(self.vehicle, "kind", "underwater")
+        self.vehicle = vehicles.load(config.vehicle)
+        kind = self.vehicle.kind
         self.air = kind == "multicopter"
-        config.controller = config.controller or vd.default_controller(kind)
-        config.loop_rate_hz = config.loop_rate_hz or vd.default_rate_hz(kind)
+        config.controller = config.controller or default_controller(kind)
+        config.loop_rate_hz = config.loop_rate_hz or default_rate_hz(kind)
         self.commander = Commander()
         core_class = AutopilotCore
         if self.air:

@@ -52,6 +52,15 @@ def _finite(a) -> bool:
     return bool(np.all(np.isfinite(a)))
 
 
+# Control loop rate (Hz) of each vehicle kind: 50 underwater, 250 for a multicopter (its controllers' h: 4 ms)
+DEFAULT_RATE_HZ = {"underwater": 50.0, "multicopter": 250.0}
+
+
+def default_rate_hz(kind: str) -> float:
+    """The control loop rate (Hz) of a vehicle kind ('underwater' or 'multicopter')."""
+    return DEFAULT_RATE_HZ[kind]
+
+
 @dataclass
 class CoreConfig:
     """Settings of the core. Rates in Hz, speeds in m/s, distances in m, density kg/m^3."""

@@ -157,7 +157,8 @@ class _VehicleParts:
 def _underwater_parts(args: argparse.Namespace) -> _VehicleParts:
     from vehicle_sim.physics.dynamics import Plant
     from vehicle_sim.sensors.suite import SensorConfig
-    from vehicles.model import VehicleFileError, load_vehicle
+    from vehicles.files import VehicleFileError
+    from vehicles.model import load_vehicle
 
     try:
         vehicle = load_vehicle(args.vehicle)
@@ -189,7 +190,7 @@ def _underwater_parts(args: argparse.Namespace) -> _VehicleParts:
 def _multicopter_parts(args: argparse.Namespace) -> _VehicleParts:
     from vehicle_sim import multicopter_sim as ms
     from vehicle_sim.physics.wind import parse_wind_option
-    from vehicles.model import VehicleFileError
+    from vehicles.files import VehicleFileError
 
     try:
         model = ms.load(args.vehicle)
@@ -233,19 +234,23 @@ def _check_physics_rate(args: argparse.Namespace, cfg) -> None:
 
 def _build(args: argparse.Namespace):
     """Create plant, sensors, HIL server, ESC bank (and gripper) and loop. Raises _UsageError with a fix."""
+    import vehicles
     from bridge.mavlink.link import parse_endpoint
     from vehicle_sim.faces.px4_hil import HilServer
-    from vehicle_sim.multicopter_sim import vehicle_kind
     from vehicle_sim.sensors.suite import SensorSuite
     from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
     from vehicle_sim.truth_log import TruthLog
+    from vehicles.files import VehicleFileError
 
     if args.speed_factor is not None and not args.lockstep:
         raise _UsageError(
             f"--speed-factor {args.speed_factor:g} needs --lockstep (a real-time run goes at 1x); "
             "add --lockstep"
         )
-    multicopter = vehicle_kind(args.vehicle) == "multicopter"
+    try:
+        multicopter = vehicles.kind(args.vehicle) == "multicopter"
+    except VehicleFileError as e:
+        raise _UsageError(f"--vehicle: {e}") from None
     parts = _multicopter_parts(args) if multicopter else _underwater_parts(args)
     try:
         endpoint = parse_endpoint(args.hil, args.hil_host)

@@ -277,7 +277,8 @@ def _fail(msg: str) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from vehicles.model import VehicleFileError, load_vehicle
+    from vehicles.files import VehicleFileError
+    from vehicles.model import load_vehicle
 
     args = build_parser().parse_args(argv)
     try:

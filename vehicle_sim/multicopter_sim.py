@@ -25,7 +25,7 @@ from vehicle_sim.physics.multicopter import MulticopterPlant
 from vehicle_sim.physics.wind import wind_from_table
 from vehicle_sim.sensors.suite import SensorConfig
 from vehicle_sim.simulator import PowerModel
-from vehicles.model import VEHICLE_DIR
+from vehicles.files import VEHICLE_DIR
 from vehicles.multicopter import MulticopterModel, load_multicopter
 
 # 6S LiPo (22.2 V), 18-inch props: ~1.1 kW per rotor at 50 N (momentum theory, figure of merit ~0.6)
@@ -40,16 +40,6 @@ def vehicle_file(name_or_path: str) -> Path:
     if p.suffix == ".toml" or "/" in name_or_path:
         return p
     return VEHICLE_DIR / f"{name_or_path}.toml"
-
-
-def vehicle_kind(name_or_path: str) -> str | None:
-    """The file's kind ("multicopter", "underwater", ...), None when the file is missing or unreadable."""
-    try:
-        with vehicle_file(name_or_path).open("rb") as fh:
-            kind = tomllib.load(fh).get("kind", "underwater")
-    except (OSError, tomllib.TOMLDecodeError):
-        return None
-    return str(kind)
 
 
 def file_wind_table(name_or_path: str) -> dict | None:

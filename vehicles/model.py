@@ -25,20 +25,14 @@ File layout (see vehicles/*.toml for commented examples)::
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from vehicles.files import VehicleFileError, read
 from vehicles.thrust_curves import ThrustCurve, curve_from_dict
-
-VEHICLE_DIR = Path(__file__).resolve().parent
-
-
-class VehicleFileError(ValueError):
-    """A vehicle file is missing, unparsable or inconsistent. The message is one line: what and how to fix."""
 
 
 def skew(a: np.ndarray) -> np.ndarray:
@@ -155,27 +149,6 @@ class VehicleModel:
 
 # ---------------------------------------------------------------------------------------------------------
 # Loading
-
-
-def available_vehicles() -> list[str]:
-    """Names of the bundled vehicle files (vehicles/*.toml)."""
-    return sorted(p.stem for p in VEHICLE_DIR.glob("*.toml"))
-
-
-def _resolve(name_or_path: str | Path) -> Path:
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists() or "/" in str(name_or_path):
-        if not p.is_file():
-            raise VehicleFileError(
-                f"vehicle file {str(p)!r} not found; give an existing .toml path or a name"
-            )
-        return p
-    cand = VEHICLE_DIR / f"{name_or_path}.toml"
-    if not cand.is_file():
-        raise VehicleFileError(
-            f"unknown vehicle {str(name_or_path)!r}; known vehicles: {available_vehicles()}"
-        )
-    return cand
 
 
 def _num(
@@ -318,7 +291,7 @@ def parse_vehicle(data: dict[str, Any], fname: str = "<dict>") -> VehicleModel:
     """Build a VehicleModel from an already-parsed TOML dict. Raises VehicleFileError (one line)."""
     if data.get("kind") == "multicopter":
         raise VehicleFileError(
-            f"{fname}: a multicopter file: load it with vehicles.multicopter.load_multicopter "
+            f"{fname}: a multicopter file: load it with vehicles.load "
             "(the underwater simulator and autopilot take kind = 'underwater' vehicles)"
         )
     extra = set(data) - _TOP_KEYS
@@ -399,13 +372,6 @@ def parse_vehicle(data: dict[str, Any], fname: str = "<dict>") -> VehicleModel:
 
 
 def load_vehicle(name_or_path: str | Path) -> VehicleModel:
-    """Load a bundled vehicle by name (see available_vehicles()) or a .toml file by path."""
-    path = _resolve(name_or_path)
-    try:
-        with path.open("rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as e:
-        raise VehicleFileError(f"{path}: not valid TOML ({str(e).splitlines()[0]}); fix the syntax") from None
-    except OSError as e:
-        raise VehicleFileError(f"{path}: cannot read ({e.strerror})") from None
+    """Load an underwater vehicle by bundled name or .toml path. VehicleFileError (one line)."""
+    path, data = read(name_or_path)
     return parse_vehicle(data, str(path))

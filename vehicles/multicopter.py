@@ -24,15 +24,15 @@ File layout (vehicles/quad-x.toml)::
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from vehicles.model import VEHICLE_DIR, VehicleFileError, _vec
+from vehicles.files import VehicleFileError, read
 from vehicles.model import _num as _read_num
+from vehicles.model import _vec
 
 
 @dataclass(frozen=True)
@@ -114,19 +114,6 @@ class MulticopterModel:
 
     def copy(self, **changes: Any) -> MulticopterModel:
         return replace(self, **changes)
-
-
-def available_multicopters() -> list[str]:
-    """Names of bundled vehicle files whose kind is multicopter."""
-    out = []
-    for p in sorted(VEHICLE_DIR.glob("*.toml")):
-        try:
-            with p.open("rb") as fh:
-                if tomllib.load(fh).get("kind") == "multicopter":
-                    out.append(p.stem)
-        except (OSError, tomllib.TOMLDecodeError):
-            continue
-    return out
 
 
 def _num(d: dict, key: str, where: str, **kw) -> float:
@@ -218,17 +205,6 @@ def parse_multicopter(data: dict[str, Any], fname: str = "<dict>") -> Multicopte
 
 
 def load_multicopter(name_or_path: str | Path) -> MulticopterModel:
-    """Load a bundled multicopter by name (e.g. 'quad-x') or a .toml path. VehicleFileError (one line)."""
-    p = Path(name_or_path)
-    if not (p.suffix == ".toml" or "/" in str(name_or_path)):
-        p = VEHICLE_DIR / f"{name_or_path}.toml"
-    if not p.is_file():
-        raise VehicleFileError(
-            f"multicopter {str(name_or_path)!r} not found; known: {available_multicopters()}"
-        )
-    try:
-        with p.open("rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as e:
-        raise VehicleFileError(f"{p}: not valid TOML ({str(e).splitlines()[0]})") from None
-    return parse_multicopter(data, str(p))
+    """Load a multicopter by bundled name (e.g. 'quad-x') or .toml path. VehicleFileError (one line)."""
+    path, data = read(name_or_path)
+    return parse_multicopter(data, str(path))

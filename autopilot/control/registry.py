@@ -84,6 +84,15 @@ register_controller("stsmc", "autopilot.control.stsmc:STSMCController", ctrl_typ
 FORMAT1_NAMES = ("ansf", "backstepping", "dtac", "l1", "pid", "pid_dob", "quad_pid", "stsmc")
 
 
+# The baseline law of each vehicle kind: what a vehicle flies when no controller is asked for.
+DEFAULT_CONTROLLERS = {UNDERWATER: "pid", MULTICOPTER: "quad_pid"}
+
+
+def default_controller(kind: str) -> str:
+    """The baseline controller of a vehicle kind ('underwater' or 'multicopter')."""
+    return DEFAULT_CONTROLLERS[kind]
+
+
 def available_controllers() -> list[str]:
     """Names of every registered controller, sorted."""
     return sorted(_ENTRIES)

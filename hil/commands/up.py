@@ -87,12 +87,11 @@ def config_from_args(args: argparse.Namespace) -> StackConfig:
             f"unknown controller {args.controller!r}; use --controller with one of: "
             f"{', '.join(available_controllers())}"
         )
-    from vehicle_sim.multicopter_sim import vehicle_kind
-    from vehicles.model import VehicleFileError, load_vehicle
-    from vehicles.multicopter import load_multicopter
+    import vehicles
+    from vehicles.files import VehicleFileError
 
     try:
-        (load_multicopter if vehicle_kind(args.vehicle) == "multicopter" else load_vehicle)(args.vehicle)
+        vehicles.load(args.vehicle)
     except VehicleFileError as e:
         raise UserError(f"--vehicle: {str(e).splitlines()[0]}") from None
     if not (args.bus.startswith(("mcast:", "socketcan:")) or args.bus == "none"):

@@ -120,7 +120,7 @@ def parse_delivery(data: dict[str, Any], source: str = "<dict>") -> DeliveryScen
     """DeliveryScenario from a parsed TOML table; ScenarioError (one line) on any problem."""
     from autopilot.control.registry import available_controllers
     from vehicle_sim.physics.wind import wind_from_table
-    from vehicles.model import VehicleFileError
+    from vehicles.files import VehicleFileError
     from vehicles.multicopter import load_multicopter
 
     src = source

@@ -358,7 +358,9 @@ def resolve_vehicle(vehicle: str, base_dir: Path | None) -> str:
 def parse_scenario(data: dict[str, Any], source: str = "<dict>", base_dir: Path | None = None) -> Scenario:
     """Scenario from a parsed TOML table. Raises ScenarioError (one line) on any problem. base_dir: the
     folder relative vehicle paths are resolved against (the scenario file's folder)."""
-    from vehicles.model import VehicleFileError, available_vehicles, load_vehicle
+    from vehicles.files import VehicleFileError
+    from vehicles.files import available as available_vehicles
+    from vehicles.model import load_vehicle
 
     src = source
     if not isinstance(data, dict):

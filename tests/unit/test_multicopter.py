@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from vehicle_sim.physics.multicopter import DrydenWind, MulticopterPlant, paper_wind
-from vehicles.model import VehicleFileError
+from vehicles.files import VehicleFileError
 from vehicles.multicopter import load_multicopter, parse_multicopter
 
 QUAD = load_multicopter("quad-x")
@@ -43,7 +43,7 @@ def test_bad_vehicle_file_gives_one_line_error():
     }
     with pytest.raises(VehicleFileError, match="spin"):
         parse_multicopter(data)
-    with pytest.raises(VehicleFileError, match="not found"):
+    with pytest.raises(VehicleFileError, match="unknown vehicle"):
         load_multicopter("no-such-quad")
 
 

@@ -8,7 +8,8 @@ import pytest
 from tests.unit.test_dynamics import simple_vehicle
 from vehicle_sim.physics.dynamics import Plant
 from vehicle_sim.physics.surface import floating_depth, solve6, submerged_fraction
-from vehicles.model import VehicleFileError, load_vehicle, parse_vehicle
+from vehicles.files import VehicleFileError
+from vehicles.model import load_vehicle, parse_vehicle
 
 
 def test_submerged_fraction_is_linear_in_the_hull_band():

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from vehicles.model import VehicleFileError, available_vehicles, load_vehicle
+from vehicles.files import VehicleFileError
+from vehicles.files import available as available_vehicles
+from vehicles.model import load_vehicle
 
 NAMES = ["ac-rov", "auv-6dof", "bluerov2-heavy", "seed-uuv"]
 
@@ -125,3 +127,25 @@ def test_unknown_name_lists_known_vehicles():
     assert "bluerov2-heavy" in str(e.value) and "\n" not in str(e.value)
     with pytest.raises(VehicleFileError):
         load_vehicle("/nonexistent/dir/x.toml")
+
+
+def test_load_tells_the_kind_of_any_file_anywhere(tmp_path):
+    import shutil
+
+    import vehicles
+    from vehicles.files import VEHICLE_DIR
+
+    assert vehicles.load("bluerov2-heavy").kind == "underwater" == vehicles.kind("bluerov2-heavy")
+    assert vehicles.load("quad-x").kind == "multicopter" == vehicles.kind("quad-x")
+    copy = tmp_path / "elsewhere" / "my-quad.toml"
+    copy.parent.mkdir()
+    shutil.copy(VEHICLE_DIR / "quad-x.toml", copy)
+    assert vehicles.load(str(copy)).kind == "multicopter"
+    for bad, needle in [("no-such-vehicle", "unknown vehicle"), (str(tmp_path / "none.toml"), "not found")]:
+        with pytest.raises(VehicleFileError, match=needle) as e:
+            vehicles.kind(bad)
+        assert "\n" not in str(e.value)
+    odd = tmp_path / "odd.toml"
+    odd.write_text('kind = "boat"\n')
+    with pytest.raises(VehicleFileError, match="kind 'boat'"):
+        vehicles.load(odd)
