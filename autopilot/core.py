@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from autopilot.allocation.base import Allocator
 from autopilot.allocation.thrusters import ThrustAllocator
 from autopilot.commander import Commander
 from autopilot.control.base import Controller
@@ -35,7 +36,7 @@ from autopilot.estimation.navigation import NavigationEstimator
 from autopilot.guidance.mission import MissionGuidance
 from autopilot.guidance.offboard import OffboardSetpoints
 from autopilot.types import Mode, StepOutput
-from common.checks import all_finite, clip_unit
+from common.checks import all_finite
 from common.geo import DEFAULT_ORIGIN, GeoOrigin, declination_rad
 
 HOLD_MODES = frozenset(
@@ -84,7 +85,7 @@ class AutopilotCore:
         self.commander = commander or Commander()
         self.period = 1.0 / float(self.config.loop_rate_hz)
         self.estimator = self._new_estimator()
-        self.allocator = self._new_allocator()
+        self.allocator: Allocator = self._new_allocator()
         self.guidance = self._new_guidance()
         self.offboard = (
             OffboardSetpoints()
@@ -135,7 +136,7 @@ class AutopilotCore:
             mag_declination_rad=self.config.mag_declination_rad,
         )
 
-    def _new_allocator(self):
+    def _new_allocator(self) -> Allocator:
         return ThrustAllocator(self.vehicle)
 
     def _new_guidance(self) -> MissionGuidance:
@@ -258,13 +259,7 @@ class AutopilotCore:
             ran = True
         warn = getattr(ctrl, "warnings", None) if ran else None
         warnings = list(warn()) if warn is not None else []
-        alloc = self.allocator
-        if type(alloc) is ThrustAllocator:  # tau * axes, both steps, clipped: one compiled call, fresh array
-            commands, scale = alloc.tau_to_commands(self._tau, self.axes)
-        else:
-            f, scale = alloc.allocate_with_scale(self._tau * self.axes)
-            commands = np.array(alloc.commands(f), dtype=float)  # a fresh copy, clipped in place below
-            clip_unit(commands)  # np.clip(c, -1, 1), compiled
+        commands, scale = self.allocator.tau_to_commands(self._tau, self.axes)
         notify = getattr(ctrl, "notify_saturation", None)
         if notify is not None:
             notify(scale)

@@ -16,6 +16,8 @@ import math
 
 import numpy as np
 
+from common.checks import clip_unit
+
 
 class QuadMixer:
     """Mixer of a vehicles.multicopter.MulticopterModel (any number of rotors >= 4)."""
@@ -72,3 +74,39 @@ class QuadMixer:
     @staticmethod
     def hover_command(model, mass_kg: float) -> float:
         return math.sqrt(mass_kg * model.g / model.n_rotors / model.thrust_coeff) / model.omega_max
+
+
+class MixerAllocator:
+    """A multicopter's allocator (autopilot.allocation.base.Allocator) over QuadMixer: tau (6, body FRD) ->
+    rotor thrusts (N) with the moment scale, thrusts -> normalised rotor commands [0, 1] (RawCommand / 8191).
+    Every rotor is always needed: a flat multicopter cannot fly on fewer."""
+
+    def __init__(self, model) -> None:
+        self.mixer = QuadMixer(model)
+        self.n = self.mixer.n
+        self.enabled = np.ones(self.n, dtype=bool)
+
+    def set_enabled(self, mask) -> None:
+        if not np.all(np.asarray(mask, dtype=bool)):
+            raise ValueError("a multicopter's mixer cannot allocate without one of its rotors")
+
+    def tau_to_commands(self, tau: np.ndarray, axes: np.ndarray) -> tuple[np.ndarray, float]:
+        f, scale = self.allocate_with_scale(tau * axes)
+        commands = np.array(self.commands(f), dtype=float)  # a fresh copy, clipped in place
+        clip_unit(commands)
+        return commands, scale
+
+    def allocate_with_scale(self, tau) -> tuple[np.ndarray, float]:
+        return self.mixer.thrusts(tau)
+
+    def commands(self, thrusts: np.ndarray) -> np.ndarray:
+        f = np.clip(np.asarray(thrusts, dtype=float), 0.0, self.mixer.f_max)
+        return np.sqrt(f / self.mixer.kt) / self.mixer.w_max
+
+    def rotor_momentum(self) -> float:
+        return self.mixer.rotor_momentum()
+
+    def thrusts_of(self, commands: np.ndarray) -> np.ndarray:
+        """Rotor thrust set-points (N) of normalised commands: kT (w_max c)^2 (what the ESCs are told)."""
+        c = np.clip(np.asarray(commands, dtype=float), 0.0, 1.0)
+        return self.mixer.kt * (self.mixer.w_max * c) ** 2

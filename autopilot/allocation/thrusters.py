@@ -16,7 +16,8 @@ from __future__ import annotations
 import numpy as np
 
 from autopilot.allocation.kernels import (
-    allocate_commands,
+    F_NOT_FINITE,
+    TAU_NOT_FINITE,
     inverse_curves,
     masked_tau_commands,
     saturated_allocation,
@@ -24,13 +25,12 @@ from autopilot.allocation.kernels import (
 )
 from common.checks import all_finite
 
-_F64 = np.dtype(np.float64)
-_ND = np.ndarray
 _ALL_AXES = np.ones(6)  # tau_to_commands' default: every component kept
 
 
 class ThrustAllocator:
-    """Pseudo-inverse allocation with direction-preserving saturation over the enabled thrusters."""
+    """Pseudo-inverse allocation with direction-preserving saturation over the enabled thrusters (an
+    autopilot.allocation.base.Allocator)."""
 
     def __init__(self, vehicle) -> None:
         b = np.asarray(vehicle.b_matrix, dtype=float)
@@ -115,39 +115,20 @@ class ThrustAllocator:
         inverse_curves(fv, self.enabled, self._f_tab, self._c_tab, self._lengths, c)
         return c
 
-    def tau_to_commands(self, tau, axes=None) -> tuple[np.ndarray, float]:
-        """Both steps: (c, scale) for tau * axes (axes: 6 weights, 1 = keep the component, 0 = drop it; None:
-        all kept); the same numbers, checks and errors as allocate_with_scale then commands, in one compiled
-        call (the control loop's path). c is a fresh array."""
-        ax = _ALL_AXES if axes is None else axes
-        if (
-            type(tau) is _ND
-            and type(ax) is _ND
-            and tau.dtype is _F64
-            and ax.dtype is _F64
-            and tau.shape == (6,) == ax.shape
-        ):
-            c = np.empty(self.n)
-            s = masked_tau_commands(
-                self.pinv, tau, ax, self._lim, self.enabled, self._tabs, self._lengths, self._f_scratch, c
-            )
-            if s >= 0.0:
-                self.last_scale = s
-                return c, s
-            # not finite: the steps below raise the error (and set last_scale as they always did)
-        t = np.asarray(tau, dtype=float).reshape(-1)
-        if t.shape != (6,):
-            raise ValueError(f"tau must have 6 elements, got {t.shape}")
-        if axes is not None:
-            with np.errstate(invalid="ignore"):  # inf * 0 is NaN: refused just below
-                t = t * axes
-        if not all_finite(t):
-            raise ValueError("tau is not finite")
-        f, c = np.empty(self.n), np.empty(self.n)
-        s = allocate_commands(
-            self.pinv, t, self.f_max, self.f_min, self.enabled, self._f_tab, self._c_tab, self._lengths, f, c
+    def tau_to_commands(self, tau: np.ndarray, axes: np.ndarray = _ALL_AXES) -> tuple[np.ndarray, float]:
+        """Both steps in one compiled call, the control loop's path: (c, scale) for tau * axes, the numbers of
+        allocate_with_scale then commands. tau, axes: flat float64 arrays of 6 (axes: 1 = keep the component,
+        0 = drop it; default all kept). c is a fresh array. ValueError (one line) for a wrong shape or a tau *
+        axes that is not finite."""
+        if tau.shape != (6,) or axes.shape != (6,):
+            raise ValueError(f"tau and axes must have 6 elements, got {tau.shape} and {axes.shape}")
+        c = np.empty(self.n)
+        s = masked_tau_commands(
+            self.pinv, tau, axes, self._lim, self.enabled, self._tabs, self._lengths, self._f_scratch, c
         )
-        self.last_scale = s
-        if not all_finite(f):
+        if s == TAU_NOT_FINITE:
+            raise ValueError("tau is not finite")
+        if s == F_NOT_FINITE:
             raise ValueError("f is not finite")
+        self.last_scale = s
         return c, s

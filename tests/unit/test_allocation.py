@@ -119,3 +119,24 @@ def test_tabulated_inverse_is_accurate():
         f = np.linspace(-0.999 * f_max, 0.999 * f_max, 501)
         c = np.array([a.commands(np.array([fi]))[0] for fi in f])
         assert np.max(np.abs(np.asarray(curve.force(c)) - f)) < 0.01
+
+
+def test_both_allocators_are_strategies_of_one_interface():
+    from autopilot.allocation.base import Allocator
+    from autopilot.allocation.quad_mixer import MixerAllocator
+    from vehicles.multicopter import load_multicopter
+
+    quad = load_multicopter("quad-x")
+    mixer = MixerAllocator(quad)
+    thrusters = ThrustAllocator(load_vehicle("bluerov2-heavy"))
+    for alloc in (mixer, thrusters):
+        assert all(callable(getattr(alloc, m)) for m in ("tau_to_commands", "set_enabled"))
+        assert alloc.enabled.shape == (alloc.n,) and alloc.enabled.all()
+    a: Allocator = mixer  # the core's view
+    tau, axes = np.array([0.0, 0.0, -15.0, 0.2, -0.1, 0.05]), np.ones(6)
+    c, s = a.tau_to_commands(tau, axes)
+    f, s_ref = mixer.mixer.thrusts(tau)
+    assert s == s_ref and np.array_equal(c, np.clip(mixer.commands(f), -1.0, 1.0))
+    assert c is not a.tau_to_commands(tau, axes)[0] and ((c >= 0) & (c <= 1)).all()
+    with pytest.raises(ValueError, match="rotors"):
+        mixer.set_enabled([True, False, True, True])

@@ -65,7 +65,7 @@ def test_masked_allocation_equals_the_two_steps_on_tau_times_axes(vehicle):
         c, s = a.tau_to_commands(tau, axes)
         f, s_ref = a.allocate_with_scale(tau * axes)
         assert s == s_ref and _same(c, a.commands(f))
-        c2, s2 = a.tau_to_commands(list(tau * axes))  # the general path (a list)
+        c2, s2 = a.tau_to_commands(tau * axes)  # the axes applied before: the same numbers
         assert s2 == s and _same(c2, c)
         assert a.last_scale == s
     c1, _ = a.tau_to_commands(np.ones(6))
@@ -353,7 +353,7 @@ def test_pid_refuses_non_finite_input_before_touching_state():
     with pytest.raises(ValueError, match="non-finite t, eta or nu"):
         c.update(0.02, np.array([0, 0, np.nan, 0, 0, 0.0]), np.zeros(6), Reference(np.zeros(6)))
     with pytest.raises(ValueError, match="non-finite reference"):
-        bad = Reference._make(np.zeros(6), np.zeros(6), np.full(6, np.inf))
+        bad = Reference(np.zeros(6), np.zeros(6), np.full(6, np.inf))
         c.update(0.02, np.zeros(6), np.zeros(6), bad)
     with pytest.raises(ValueError, match="non-finite t, eta or nu"):
         c.update(math.inf, np.zeros(6), np.zeros(6), Reference(np.zeros(6)))

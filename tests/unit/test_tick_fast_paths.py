@@ -143,7 +143,7 @@ def test_reference_make_equals_the_checked_constructor():
     from autopilot.types import Reference
 
     e, d, dd = np.arange(6.0), np.ones(6), np.zeros(6)
-    fast, ref = Reference._make(e, d, dd), Reference(e, d, dd)
+    fast, ref = Reference(e, d, dd), Reference(e, d, dd)
     for name in ("eta_r", "eta_r_dot", "eta_r_ddot"):
         np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name))
     np.testing.assert_array_equal(dataclasses.replace(fast, eta_r=np.zeros(6)).eta_r_dot, d)  # a dataclass

@@ -2,7 +2,7 @@
 
 The pipeline of AutopilotCore with the air pieces: AirNavigationEstimator (barometer + GPS + IMU),
 AirGuidance (take-off, landing, RTL), the rotor mixer as allocator
-(autopilot.kinds.multicopter.pieces.MixerAllocator) and
+(autopilot.allocation.quad_mixer.MixerAllocator) and
 the flight phases PX4 has:
 
 - armed on the ground (landed) in any mode but TAKEOFF or an unfinished MISSION: rotors at idle
@@ -26,6 +26,7 @@ import math
 
 import numpy as np
 
+from autopilot.allocation.quad_mixer import MixerAllocator
 from autopilot.commander import Commander
 from autopilot.core import AutopilotCore, CoreConfig
 from autopilot.estimation.air import AirNavigationEstimator
@@ -37,7 +38,6 @@ from autopilot.kinds.multicopter.pieces import (
     LANDED_ON_GROUND,
     LANDED_TAKEOFF,
     LandDetector,
-    MixerAllocator,
 )
 from autopilot.types import Mode, StepOutput
 

@@ -1,4 +1,4 @@
-"""Multicopter pieces of the autopilot pipeline: the mixer as the core's allocator and the land detector.
+"""Multicopter pieces of the autopilot pipeline: the land detector and the MAV_LANDED_STATE numbers.
 
 Pure: no I/O, no clock (times passed in, s). Frames: body FRD, earth NED (z down), SI units.
 """
@@ -9,35 +9,9 @@ import math
 
 import numpy as np
 
-from autopilot.allocation.quad_mixer import QuadMixer
-
 # MAV_LANDED_STATE (MAVLink common)
 LANDED_UNDEFINED, LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 0, 1, 2, 3, 4
 IDLE_COMMAND = 0.15  # normalised rotor command while armed on the ground (PX4's spinning idle)
-
-
-class MixerAllocator:
-    """AutopilotCore's allocator interface over QuadMixer: tau (6, body FRD) -> rotor thrusts (N) with the
-    moment scale, thrusts -> normalised rotor commands [0, 1] (RawCommand / 8191)."""
-
-    def __init__(self, model) -> None:
-        self.mixer = QuadMixer(model)
-        self.n = self.mixer.n
-
-    def allocate_with_scale(self, tau) -> tuple[np.ndarray, float]:
-        return self.mixer.thrusts(tau)
-
-    def commands(self, thrusts: np.ndarray) -> np.ndarray:
-        f = np.clip(np.asarray(thrusts, dtype=float), 0.0, self.mixer.f_max)
-        return np.sqrt(f / self.mixer.kt) / self.mixer.w_max
-
-    def rotor_momentum(self) -> float:
-        return self.mixer.rotor_momentum()
-
-    def thrusts_of(self, commands: np.ndarray) -> np.ndarray:
-        """Rotor thrust set-points (N) of normalised commands: kT (w_max c)^2 (what the ESCs are told)."""
-        c = np.clip(np.asarray(commands, dtype=float), 0.0, 1.0)
-        return self.mixer.kt * (self.mixer.w_max * c) ** 2
 
 
 class LandDetector:
