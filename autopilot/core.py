@@ -31,7 +31,6 @@ from autopilot.allocation.thrusters import ThrustAllocator
 from autopilot.commander import Commander
 from autopilot.control.base import Controller
 from autopilot.control.registry import make_controller
-from autopilot.estimation.kernels import estimate_finite
 from autopilot.estimation.navigation import NavigationEstimator
 from autopilot.guidance.mission import MissionGuidance
 from autopilot.guidance.offboard import OffboardSetpoints
@@ -43,14 +42,6 @@ HOLD_MODES = frozenset(
     {Mode.HOLD, Mode.POSITION_HOLD, Mode.DEPTH_HOLD, Mode.STABILIZE, Mode.GUIDED, Mode.CIRCLE}
 )
 ZERO_THRUST_MODES = frozenset({Mode.MANUAL, Mode.ACRO})
-_F64 = np.dtype(np.float64)
-
-
-def _finite(a) -> bool:
-    """True when every element of a is finite (compiled for the usual flat float64 array)."""
-    if type(a) is np.ndarray and a.dtype is _F64 and a.ndim == 1:
-        return all_finite(a)
-    return bool(np.all(np.isfinite(a)))
 
 
 # Control loop rate (Hz) of each vehicle kind: 50 underwater, 250 for a multicopter (its controllers' h: 4 ms)
@@ -192,13 +183,8 @@ class AutopilotCore:
         while self._next_control_t <= t + 1e-9:
             self._next_control_t += self.period
         self.steps += 1
-        est = self.estimator
-        if type(est) is NavigationEstimator and "estimate" not in est.__dict__:  # estimate + check, compiled
-            eta, nu = np.empty(6), np.empty(6)
-            finite = estimate_finite(est.q, est.x, est.omega, eta, nu)
-        else:
-            eta, nu = est.estimate()
-            finite = _finite(eta) and _finite(nu)
+        eta, nu = self.estimator.estimate()  # fresh flat float64 arrays of 6
+        finite = all_finite(eta) and all_finite(nu)
         cmd = self.commander
         if cmd.mission_version != self._mission_version:
             self._sync_mission(eta)
@@ -243,10 +229,8 @@ class AutopilotCore:
         ran = False
         ctrl = self.controller
         if t + 1e-9 >= self._next_ctrl_update_t:
-            tau = ctrl.update(t, eta, nu, ref)
-            if not (type(tau) is np.ndarray and tau.dtype is _F64):
-                tau = np.asarray(tau, dtype=float)
-            if not _finite(tau):
+            tau = np.asarray(ctrl.update(t, eta, nu, ref), dtype=float)  # the controller's own array
+            if not all_finite(tau):
                 tau = np.zeros(6)
                 ctrl.reset()
             self._tau = tau

@@ -65,8 +65,6 @@ KI_FACTOR = 0.5  # Ki = KI_FACTOR * wn * Kp: integral time constant Kp/Ki = 2 / 
 # m, rad: an error whose P term must stay within the actuators' authority (caps wn on weak DOFs)
 E_NOMINAL = (0.5, 0.5, 0.5, 0.2, 0.2, 0.2)
 IMAX = (10.0, 10.0, 10.0, 2.0, 2.0, 2.0)  # N, N m
-_F64 = np.dtype(np.float64)
-_ND = np.ndarray
 
 
 def _as_matrix(a, n: int = 6) -> np.ndarray:
@@ -203,25 +201,13 @@ class PIDController(Controller):
         self.saturated = bool(scale < 1.0 - 1e-9)
 
     def update(self, t: float, eta: np.ndarray, nu: np.ndarray, ref: Reference) -> np.ndarray:
+        """tau for eta, nu (flat float64 arrays of 6) and ref at time t (s); the finite checks of eta, nu and
+        ref run in the compiled step, which refuses bad input before touching the state."""
         r0, r1, r2 = ref.eta_r, ref.eta_r_dot, ref.eta_r_ddot
-        plain = (  # flat float64 6-vectors (the control loop's): the checks run in the compiled step
-            type(eta) is _ND
-            and type(nu) is _ND
-            and type(r0) is _ND
-            and type(r1) is _ND
-            and type(r2) is _ND
-            and eta.dtype is _F64
-            and nu.dtype is _F64
-            and r0.dtype is _F64
-            and r1.dtype is _F64
-            and r2.dtype is _F64
-            and eta.shape == (6,) == nu.shape
-            and r0.shape == (6,) == r1.shape == r2.shape
-            and math.isfinite(t)
-        )
-        if not plain or self._in_hold(t):
-            eta, nu = self._checked_state(t, eta, nu, ref)  # raises the one-line error
-            if self._in_hold(t):
+        in_hold = self._in_hold(t)
+        if in_hold or not math.isfinite(t) or eta.shape != (6,) or nu.shape != (6,):
+            self._checked_state(t, eta, nu, ref)  # raises the one-line error for bad input
+            if in_hold:
                 return self.tau.copy()  # zero-order hold between samples
         dt = self._elapsed(t)
         out = np.empty((3, 6))  # tau, e, e_v: fresh rows each sample (self.tau is handed out as a copy)

@@ -252,16 +252,6 @@ def rotation_into(q, r) -> None:
     r[2, 0], r[2, 1], r[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
 
 
-@njit(cache=True, fastmath=False)
-def estimate_finite(q, x, omega, eta, nu) -> bool:
-    """estimate_out, then True when every element of eta and nu is finite (the control loop's check)."""
-    estimate_out(q, x, omega, eta, nu)
-    for i in range(6):
-        if not (math.isfinite(eta[i]) and math.isfinite(nu[i])):
-            return False
-    return True
-
-
 _warm = False
 
 
@@ -281,7 +271,6 @@ def warm_up() -> None:
     imu_sample_ok(z3, z3, z3, True, 1.0, 1.0)
     scalar_update(np.zeros(3), np.eye(3), 0, 0.0, 1.0, True)
     estimate_out(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros((3, 3)), z3, np.empty(6), np.empty(6))
-    estimate_finite(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros((3, 3)), z3, np.empty(6), np.empty(6))
     par = np.array([9.80665, 0.5, 0.02, 0.3, 0.0, 0.0025, 1e-6, 160.0, 35.0])
     imu_update(
         np.array([1.0, 0.0, 0.0, 0.0]), z3.copy(), z3.copy(), np.zeros((3, 3)), np.zeros((3, 3, 3)),

@@ -79,8 +79,6 @@ NAV_COMMANDS = (
     MAV_CMD_NAV_RETURN_TO_LAUNCH,
 )
 MIN_HEADING_LEG_M = 0.5  # horizontal legs shorter than this keep the previous heading
-_F64 = np.dtype(np.float64)
-_ND = np.ndarray
 
 
 def _wrap(a: float) -> float:
@@ -414,13 +412,11 @@ class MissionGuidance:
         return Reference(self._last_ref.eta_r.copy(), np.zeros(6), np.zeros(6))
 
     def reference(self, t: float, eta) -> Reference:
-        """Reference at time t (s) for the vehicle at eta (6, measured). Advances the mission."""
+        """Reference at time t (s) for the vehicle at eta (a flat float64 array of 6, measured). Advances the
+        mission."""
         if not math.isfinite(t):
             raise ValueError(f"t must be finite, got {t}")
-        if type(eta) is _ND and eta.dtype is _F64 and eta.shape == (6,):
-            e = eta  # read only, as the view below would be
-        else:
-            e = np.asarray(eta, dtype=float).reshape(-1)
+        e = eta  # a flat float64 array (read only)
         if e.shape != (6,) or not all_finite(e):
             raise ValueError("eta must be 6 finite numbers")
         if self._phase == "idle" or not self._targets:

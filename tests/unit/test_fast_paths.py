@@ -93,7 +93,7 @@ def test_compiled_pid_still_refuses_bad_input():
 
     c = PIDController(load_vehicle("bluerov2-heavy"))
     with pytest.raises(ValueError, match="non-finite"):
-        c.update(0.0, [0, 0, np.nan, 0, 0, 0], np.zeros(6), Reference(np.zeros(6)))
+        c.update(0.0, np.array([0, 0, np.nan, 0, 0, 0]), np.zeros(6), Reference(np.zeros(6)))
     with pytest.raises(ValueError, match="6 elements"):
         c.update(0.0, np.zeros(5), np.zeros(6), Reference(np.zeros(6)))
     bad = Reference(np.zeros(6))

@@ -273,18 +273,6 @@ def test_bad_navfix_is_refused_with_its_reason_and_changes_nothing(pos, vel, qua
         assert (a == b) if isinstance(a, dict) else _same(a, b)
 
 
-def test_estimate_with_the_finite_check_equals_estimate():
-    from autopilot.estimation.kernels import estimate_finite
-
-    est, _ = _fixed_estimators()
-    eta, nu = np.empty(6), np.empty(6)
-    assert estimate_finite(est.q, est.x, est.omega, eta, nu)
-    e2, n2 = est.estimate()
-    assert _same(eta, e2) and _same(nu, n2)
-    est.x[1, 1] = np.nan
-    assert not estimate_finite(est.q, est.x, est.omega, eta, nu)
-
-
 def test_rotation_into_is_quat_to_rot():
     from autopilot.estimation.kernels import rotation_into
     from common.frames import quat_to_rot
