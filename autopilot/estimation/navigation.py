@@ -83,16 +83,12 @@ MAX_TIME_JUMP_S = 5.0
 TIME_RESYNC_SAMPLES = 50
 _NO_MAG = np.zeros(3)  # placeholder for the compiled IMU step when no magnetometer sample came
 _NO_QUAT = np.zeros(4)  # placeholder for the nav-fix check when the fix has no attitude
-_F64 = np.dtype(np.float64)
-_ND = np.ndarray
 
 
-def _flat_f64(a) -> np.ndarray:
-    """a itself when it is already a flat float64 array of 3 (the usual sample: nothing here keeps or changes
-    it, so no copy is needed), else a fresh flat float copy (np.array: may raise TypeError/ValueError)."""
-    if type(a) is _ND and a.dtype is _F64 and a.shape == (3,):
-        return a
-    return np.array(a, dtype=float).reshape(-1)
+def _flat(a) -> np.ndarray:
+    """a as a flat float array (a itself, viewed, when it is one already: nothing here keeps or changes it);
+    TypeError/ValueError when it cannot be one."""
+    return np.asarray(a, dtype=float).reshape(-1)
 
 
 def _finite_vec(a, n: int, what: str) -> np.ndarray:
@@ -271,45 +267,47 @@ class NavigationEstimator:
 
     def update_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss=None) -> None:
         """IMU sample: specific force (m/s^2), rates (rad/s), optional magnetic field (gauss); body FRD."""
-        # the usual sample (float time, flat float64 arrays of 3, a levelled filter, a regular step): checks
-        # and step in one compiled call, nothing copied; anything else, or a refused sample, takes the
-        # general path below (which names the problem)
+        # a regular step of a levelled filter: checks and step in one compiled call, the arrays read in place
+        # (the edges hand flat float64 arrays, which asarray passes through); the first samples, gaps and
+        # refused samples take _update_imu (which names the problem)
+        try:
+            tf = float(t)
+            acc = np.asarray(accel_frd, dtype=float)
+            gyr = np.asarray(gyro_frd, dtype=float)
+            mag = None if mag_frd_gauss is None else np.asarray(mag_frd_gauss, dtype=float)
+        except (TypeError, ValueError):
+            acc = None
         t_now = self.t_now
         if (
-            type(t) is float
+            acc is not None
             and t_now is not None
-            and abs(t - t_now) <= MAX_TIME_JUMP_S  # NaN/inf fail here
+            and abs(tf - t_now) <= MAX_TIME_JUMP_S  # NaN/inf fail here
             and self.attitude_init
-            and type(accel_frd) is _ND
-            and type(gyro_frd) is _ND
-            and accel_frd.dtype is _F64
-            and gyro_frd.dtype is _F64
-            and accel_frd.shape == (3,) == gyro_frd.shape
+            and acc.shape == (3,) == gyr.shape
+            and (mag is None or mag.shape == (3,))
         ):
             t_last = self.t_last
             t_prev = t_last["imu"]
-            if t_prev is not None and 0.0 < t - t_prev <= 0.5:
-                mag = mag_frd_gauss
+            if t_prev is not None and 0.0 < tf - t_prev <= 0.5:
                 has_mag = mag is not None
-                plain = not has_mag or (type(mag) is _ND and mag.dtype is _F64 and mag.shape == (3,))
-                if plain and imu_update(
-                    self.q, self.gyro_bias, self.omega, self.x, self.P, accel_frd, gyro_frd,
-                    mag if has_mag else _NO_MAG, has_mag, t - t_prev, self._imu_par,
+                if imu_update(
+                    self.q, self.gyro_bias, self.omega, self.x, self.P, acc, gyr,
+                    mag if has_mag else _NO_MAG, has_mag, tf - t_prev, self._imu_par,
                 ):  # fmt: skip
                     self._time_jumps = 0  # _tick's usual case
-                    t_last["imu"] = t
-                    if t > t_now:
-                        self.t_now = t
+                    t_last["imu"] = tf
+                    if tf > t_now:
+                        self.t_now = tf
                     return
         self._update_imu(t, accel_frd, gyro_frd, mag_frd_gauss)
 
     def _update_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss) -> None:
-        """update_imu's general path: every input form, the first samples, gaps, and the errors."""
+        """update_imu's other cases: the first samples, gaps, and the errors."""
         t = _finite(t, "imu t")
-        try:  # the usual sample: flat float arrays (copied only when needed), the checks in one compiled call
-            acc = _flat_f64(accel_frd)
-            gyr = _flat_f64(gyro_frd)
-            mag = None if mag_frd_gauss is None else _flat_f64(mag_frd_gauss)
+        try:  # a well-formed sample: the checks in one compiled call
+            acc = _flat(accel_frd)
+            gyr = _flat(gyro_frd)
+            mag = None if mag_frd_gauss is None else _flat(mag_frd_gauss)
             ok = acc.shape == gyr.shape == (3,) and (mag is None or mag.shape == (3,))
             ok = ok and imu_sample_ok(acc, gyr, _NO_MAG if mag is None else mag, mag is not None,
                                       IMU_ACCEL_MAX, IMU_GYRO_MAX)  # fmt: skip
@@ -381,23 +379,22 @@ class NavigationEstimator:
     def update_navfix(self, t: float, pos_ned, vel_body, quat=None) -> None:
         """Nav fix (DVL/USBL/INS): NED position (m), body FRD velocity (m/s), optional attitude quaternion
         (scalar-first, body -> NED). Any of pos_ned / vel_body may be None."""
-        p, v, qq = pos_ned, vel_body, quat
-        plain = (  # the usual fix: float time, flat float64 arrays (read, never kept), plainly in range
-            type(t) is float
-            and math.isfinite(t)
-            and type(p) is _ND
-            and type(v) is _ND
-            and p.dtype is _F64
-            and v.dtype is _F64
-            and p.shape == (3,) == v.shape
-        )
-        if plain and qq is not None:
-            try:
-                if not (type(qq) is _ND and qq.dtype is _F64 and qq.ndim == 1):
-                    qq = np.array(qq, dtype=float).reshape(-1)
-                plain = qq.shape == (4,)
-            except (TypeError, ValueError):
-                plain = False
+        # the usual fix (flat arrays of 3 and 4, which asarray passes through or converts, plainly in range)
+        # is checked in one compiled call; anything else takes the checks one by one (they name the problem)
+        try:
+            t = float(t)
+            p = None if pos_ned is None else np.asarray(pos_ned, dtype=float)
+            v = None if vel_body is None else np.asarray(vel_body, dtype=float)
+            qq = None if quat is None else np.asarray(quat, dtype=float)
+            plain = (
+                math.isfinite(t)
+                and p is not None
+                and v is not None
+                and p.shape == (3,) == v.shape
+                and (qq is None or qq.shape == (4,))
+            )
+        except (TypeError, ValueError):
+            plain = False
         if not (
             plain
             and navfix_inputs_plain(
@@ -469,8 +466,13 @@ class NavigationEstimator:
     def update_pressure(self, t: float, abs_pressure_pa: float) -> None:
         """Absolute pressure (Pa) -> depth measurement on z; at or above the surface (depth <= surface_band_m)
         a one-sided one, z_port <= depth (module docstring)."""
-        pa = abs_pressure_pa
-        if not (type(t) is float and type(pa) is float and math.isfinite(t) and 0 < pa <= PRESSURE_MAX_PA):
+        try:
+            tf, pa = float(t), float(abs_pressure_pa)
+        except (TypeError, ValueError):
+            tf, pa = math.nan, math.nan  # the checks below name the problem
+        if math.isfinite(tf) and 0 < pa <= PRESSURE_MAX_PA:
+            t = tf
+        else:
             t = _finite(t, "pressure t")
             pa = _finite(abs_pressure_pa, "abs_pressure_pa")
             if not 0 < pa <= PRESSURE_MAX_PA:

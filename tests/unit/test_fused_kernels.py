@@ -286,7 +286,7 @@ def test_rotation_into_is_quat_to_rot():
 
 
 # --------------------------------------------------------------------------------------------- PID
-def test_pid_on_arrays_equals_pid_on_lists_and_follows_param_changes():
+def test_pid_is_a_function_of_its_inputs_and_follows_param_changes():
     from autopilot.control.pid import PIDController
     from autopilot.types import Reference
     from vehicles.model import load_vehicle
@@ -305,7 +305,7 @@ def test_pid_on_arrays_equals_pid_on_lists_and_follows_param_changes():
         eta_r = rng.normal(0, [1, 1, 1, 0.05, 0.05, 2])
         ref = Reference(eta_r, rng.normal(0, 0.1, 6), rng.normal(0, 0.01, 6))
         ta = a.update(t, eta, nu, ref)
-        tb = b.update(t, list(eta), list(nu), ref)  # the general path (lists)
+        tb = b.update(t, eta.copy(), nu.copy(), ref)  # other arrays of the same numbers
         assert _same(ta, tb) and _same(a.integral, b.integral) and _same(a.e, b.e) and _same(a.e_v, b.e_v)
         ta[0] = 1e9  # the caller's copy: the controller's state is not touched
         assert a.tau[0] != 1e9
