@@ -366,13 +366,29 @@ class STSMCController(Controller):
         eta, nu = self._checked_state(t, eta, nu, ref)
         if self._in_hold(t):
             return self.tau.copy()  # zero-order hold between samples
-        h = self.h
-        v = self._values
-        g = self.g
-        adapt = self.adaptive
         eta_house, ref_house = eta, ref
         eta, ref = self._in_yaw_frame(eta, ref)
-        # -- house frames -> paper frames (z up)
+        pos, vel, xq, w_b = self._paper_state(eta, nu)
+        pr, vr, ar = S_FLIP * ref.eta_r[:3], S_FLIP * ref.eta_r_dot[:3], S_FLIP * ref.eta_r_ddot[:3]
+        psi_r = -ref.eta_r[5]
+        u1, u_alt, m_hat = self._altitude(t, pos, vel, pr, vr, ar, xq)
+        xd = self._attitude_set_point(pos, vel, pr, vr, ar, psi_r, u1, m_hat, xq)
+        u, z6, w_d = self._attitude_and_rates(xd, xq, w_b)
+        moments_flu = np.array([self.arm * u[0], self.arm * u[1], self.c_yaw * u[2]])
+        m_frd = S_FLIP * moments_flu
+        self.tau = np.array([0.0, 0.0, -u1, m_frd[0], m_frd[1], m_frd[2]])
+        self.t_last = float(t)
+        self.u1, self.u_alt, self.xd, self.z6, self.w_d = u1, u_alt, xd, z6, w_d
+        eta, ref = eta_house, ref_house
+        dpsi = math.atan2(math.sin(ref.eta_r[5] - eta[5]), math.cos(ref.eta_r[5] - eta[5]))
+        self.err = np.array([ref.eta_r[0] - eta[0], ref.eta_r[1] - eta[1], ref.eta_r[2] - eta[2], dpsi])
+        return self.tau.copy()
+
+    def _paper_state(
+        self, eta: np.ndarray, nu: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """House frames (NED, FRD) -> the paper's (z up): position and velocity (NWU m, m/s), the attitude
+        quaternion x (kept continuous in time) and the body rates (FLU rad/s)."""
         r_nb = rot_nb(eta[3], eta[4], eta[5])
         vel = S_FLIP * (r_nb @ nu[:3])  # earth NWU velocity
         pos = S_FLIP * eta[:3]
@@ -383,11 +399,14 @@ class STSMCController(Controller):
         if float(xq @ ref_q) < 0:
             xq = -xq
         self._xq_prev = xq
+        return pos, vel, xq, S_FLIP * nu[3:]
+
+    def _altitude(self, t, pos, vel, pr, vr, ar, xq) -> tuple[float, float, float]:
+        """Altitude law (14)-(16) and the mass and disturbance estimators: (u1 thrust N, u_alt m/s^2, m_hat
+        kg used)."""
+        v = self._values
+        g = self.g
         x1, x3, x5, x13 = xq
-        w_b = S_FLIP * nu[3:]
-        pr, vr, ar = S_FLIP * ref.eta_r[:3], S_FLIP * ref.eta_r_dot[:3], S_FLIP * ref.eta_r_ddot[:3]
-        psi_r = -ref.eta_r[5]
-        # -- altitude (14)-(16)
         zeta1 = np.array([pr[2] - pos[2], vr[2] - vel[2]])
         v1 = -float(self.p1[1] @ zeta1)
         w8_hat = self._w8_hat()
@@ -403,7 +422,7 @@ class STSMCController(Controller):
         # caller tells the rotor thrusts, the lagged thrust that acted over the last interval
         phi_acting = self._acting_thrust()
         self._r33_prev = r33
-        self.mass_est.step(h, vel[2], thrust_up, u_alt, adapt, w8_hat, phi_acting)
+        self.mass_est.step(self.h, vel[2], thrust_up, u_alt, self.adaptive, w8_hat, phi_acting)
         if self.mass_est.clamped and not self._was_clamped:
             self._status.append(
                 f"stsmc: mass estimate clamped to [{self.mass_est.m_min:.2f}, {self.mass_est.m_max:.2f}] kg"
@@ -414,16 +433,21 @@ class STSMCController(Controller):
         elif self.disturbance_mode == 2:
             seed = self.mass_est.m_hat if v["STS_WSEED"] >= 0.5 else None
             self.dist_est.step(vel[2], thrust_up, g, seed)
-        # -- horizontal (21)-(25)
+        return u1, u_alt, m_hat
+
+    def _attitude_set_point(self, pos, vel, pr, vr, ar, psi_r, u1, m_hat, xq) -> np.ndarray:
+        """Horizontal law (21)-(25): the attitude set-point [x3d, x5d, x13r] that tilts the thrust towards
+        the horizontal reference, the tilt limited to STS_TILT, the yaw from psi_r."""
+        x1, _x3, _x5, x13 = xq
         zeta21 = np.array([pr[0] - pos[0], pr[1] - pos[1], vr[0] - vel[0], vr[1] - vel[1]])
         v21 = -(self.p21[2:, :] @ zeta21)
         hxy = ar[:2] + self.k21 @ zeta21 - v21
-        u1_eff = max(u1, 0.2 * m_hat * g)
+        u1_eff = max(u1, 0.2 * m_hat * self.g)
         # B21^-1 of (2 u1 / m_hat) [[x13, x1], [-x1, x13]] in closed form (det = k^2 (x1^2 + x13^2))
         kb = 2.0 * u1_eff / m_hat
         det = kb * max(x1 * x1 + x13 * x13, 1e-6)
         x35d = np.array([x13 * hxy[0] - x1 * hxy[1], x1 * hxy[0] + x13 * hxy[1]]) / det
-        lim = math.sin(0.5 * v["STS_TILT"])
+        lim = math.sin(0.5 * self._values["STS_TILT"])
         n35 = float(np.linalg.norm(x35d))
         if n35 > lim:
             x35d *= lim / n35
@@ -433,8 +457,14 @@ class STSMCController(Controller):
         x1d = math.sqrt(max(1.0 - float(x35d @ x35d) - x13r * x13r, 0.0))
         if x1d * x1 + x13r * x13 < 0.0:
             x13r = -x13r
-        xd = np.array([x35d[0], x35d[1], x13r])
-        # -- attitude kinematics (26)-(35)
+        return np.array([x35d[0], x35d[1], x13r])
+
+    def _attitude_and_rates(self, xd, xq, w_b) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Attitude kinematics (26)-(35) -> the rate set-point w_d, then the adaptive super-twisting body-rate
+        law (36)-(38): (u the three moment inputs, z6 = w_d - w_b, w_d), rad/s."""
+        h = self.h
+        v = self._values
+        _x1, x3, x5, x13 = xq
         z5 = xd - np.array([x3, x5, x13])
         bq = b22(xq)
         f5 = self.att_est.f_hat(w_b) if self.att_est.started else np.zeros(3)
@@ -445,7 +475,6 @@ class STSMCController(Controller):
             a = 1.0 - math.exp(-h / 0.02)
             self.w_d_dot += a * ((w_d - self.w_d_prev) / h - self.w_d_dot)
         self.w_d_prev = w_d
-        # -- body rates (36)-(38)
         z6 = w_d - w_b
         om = self.rotor_momentum
         p, qq, r = w_b
@@ -457,7 +486,7 @@ class STSMCController(Controller):
         sgn6 = np.sign(z6)
         u = gam6 @ self.theta6 + self.lam6 * sqrt_sign(z6) + self.sigma
         self.sigma = np.clip(self.sigma + h * self.m6 * sgn6, -SIGMA_MAX, SIGMA_MAX)
-        if adapt:
+        if self.adaptive:
             nom = self.theta6_nominal(self.mass_est.m_hat)
             sdz = np.where(np.abs(z6) > v["STS_DZ6"], sgn6, 0.0)
             th = self.theta6 + h * (
@@ -467,15 +496,7 @@ class STSMCController(Controller):
             self.theta6 = np.clip(th, nom - span, nom + span)
             for i in (0, 3, 6):  # the 1/b entries stay positive
                 self.theta6[i] = max(self.theta6[i], 0.25 * nom[i])
-        moments_flu = np.array([self.arm * u[0], self.arm * u[1], self.c_yaw * u[2]])
-        m_frd = S_FLIP * moments_flu
-        self.tau = np.array([0.0, 0.0, -u1, m_frd[0], m_frd[1], m_frd[2]])
-        self.t_last = float(t)
-        self.u1, self.u_alt, self.xd, self.z6, self.w_d = u1, u_alt, xd, z6, w_d
-        eta, ref = eta_house, ref_house
-        dpsi = math.atan2(math.sin(ref.eta_r[5] - eta[5]), math.cos(ref.eta_r[5] - eta[5]))
-        self.err = np.array([ref.eta_r[0] - eta[0], ref.eta_r[1] - eta[1], ref.eta_r[2] - eta[2], dpsi])
-        return self.tau.copy()
+        return u, z6, w_d
 
     @property
     def m_hat(self) -> float:

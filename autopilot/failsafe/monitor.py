@@ -289,7 +289,6 @@ class FailsafeMonitor:
     # -- the step ------------------------------------------------------------------------------------------
     def update(self, obs: Observation) -> Decision:
         """Evaluate every trigger at this step; returns the decision (also kept in `last`)."""
-        p = self.params
         d = Decision(thrusters=self._all_thrusters if obs.escs is not None else np.ones(self.n, dtype=bool))
         want: list[tuple[int, Mode, str]] = []  # (priority, mode, reason): surface 2 beats hold 1
         t = obs.t
@@ -297,7 +296,21 @@ class FailsafeMonitor:
         def surface(reason: str) -> None:
             want.append((2, Mode.SURFACE, reason))
 
-        # --- sensors (loop clock) ---
+        nav_lost = self._sensors(obs, d, t, want, surface)
+        if obs.escs is not None:
+            self._escs(obs, d, t, surface)
+        self._gcs_link(obs, d, t, want, surface, nav_lost)
+        self._envelope(obs, d, t, surface)
+        self._loop_timing(obs, d, t)
+        d.active = [n for n, trig in self.triggers.items() if trig.active]
+        if want and obs.armed:
+            _prio, d.mode, d.reason = max(want, key=lambda w: w[0])
+        self.last = d
+        return d
+
+    def _sensors(self, obs: Observation, d: Decision, t: float, want: list, surface) -> bool:
+        """IMU, nav fix and pressure sensor freshness (loop clock); returns whether the nav fix is lost."""
+        p = self.params
         imu_lost = self._stale(obs.imu_last, t, p.imu_timeout_s)
         e = self._edge("imu", imu_lost, t)
         if e > 0:
@@ -338,12 +351,11 @@ class FailsafeMonitor:
                 d.axes = AXES_NO_XY
         if press_lost:
             d.unhealthy |= S_PRESSURE
+        return nav_lost
 
-        # --- thrusters ---
-        if obs.escs is not None:
-            self._escs(obs, d, t, surface)
-
-        # --- GCS link (wall clock) ---
+    def _gcs_link(self, obs: Observation, d: Decision, t: float, want: list, surface, nav_lost: bool) -> None:
+        """GCS heartbeat loss (wall clock): warn, hold (depth hold without a nav fix) or surface."""
+        p = self.params
         gcs_lost = p.gcs_enable > 0 and self._stale(obs.gcs_last, obs.wall, p.gcs_timeout_s)
         e = self._edge("gcs", gcs_lost, t)
         if e > 0:
@@ -358,7 +370,9 @@ class FailsafeMonitor:
         elif e < 0:
             d.texts.append((SEV_INFO, "Failsafe cleared: GCS heartbeat back"))
 
-        # --- envelope ---
+    def _envelope(self, obs: Observation, d: Decision, t: float, surface) -> None:
+        """Depth limit, geofence and leak, each with its hysteresis."""
+        p = self.params
         depth = obs.depth_m
         if self.active("depth"):
             too_deep = (
@@ -406,7 +420,9 @@ class FailsafeMonitor:
         if obs.leak:
             d.unhealthy_ext |= SX_LEAK
 
-        # --- loop timing ---
+    def _loop_timing(self, obs: Observation, d: Decision, t: float) -> None:
+        """Control loop overruns per second above FS_OVR_RATE: a warning."""
+        p = self.params
         rate = self._overrun_rate(t, obs.overruns)
         if self.active("overruns"):
             over = p.overrun_rate > 0 and rate > 0.5 * p.overrun_rate
@@ -419,12 +435,6 @@ class FailsafeMonitor:
             )
         elif e < 0:
             d.texts.append((SEV_INFO, "Control loop overruns back to normal"))
-
-        d.active = [n for n, trig in self.triggers.items() if trig.active]
-        if want and obs.armed:
-            _prio, d.mode, d.reason = max(want, key=lambda w: w[0])
-        self.last = d
-        return d
 
     def _escs(self, obs: Observation, d: Decision, t: float, surface) -> None:
         # runs every control step for every thruster: locals instead of attribute chains, and a trigger
