@@ -289,6 +289,7 @@ def _thruster(i: int, t: Any, fname: str) -> ThrusterSpec:
 
 def parse_vehicle(data: dict[str, Any], fname: str = "<dict>") -> VehicleModel:
     """Build a VehicleModel from an already-parsed TOML dict. Raises VehicleFileError (one line)."""
+    # long: a table-like parser, one block per TOML table in file order; split, it would scatter the layout
     if data.get("kind") == "multicopter":
         raise VehicleFileError(
             f"{fname}: a multicopter file: load it with vehicles.load "

@@ -123,6 +123,7 @@ def _num(d: dict, key: str, where: str, **kw) -> float:
 
 def parse_multicopter(data: dict[str, Any], fname: str = "<dict>") -> MulticopterModel:
     """Build a MulticopterModel from a parsed TOML dict. Raises VehicleFileError (one line)."""
+    # long: a table-like parser, one block per TOML table in file order; split, it would scatter the layout
     if data.get("kind") != "multicopter":
         raise VehicleFileError(f"{fname}: kind must be 'multicopter', got {data.get('kind')!r}")
     for tab in ("rigid_body", "motor"):

@@ -35,6 +35,8 @@ def imu_step(
     acc: specific force (m/s^2), gyr: rates (rad/s), mag: field (gauss, used when has_mag), body FRD.
     g: gravity (m/s^2); k_p, k_i, k_mag, declination (rad): filter gains; q_acc, q_bias: noise densities
     ((m/s^2)^2 s, (m/s^2)^2 / s)."""
+    # long: one compiled kernel kept whole: it runs for every IMU sample, and split it would pay a call per
+    # part and hand the new attitude from the Mahony step to the Kalman prediction through arrays
     qw, qx, qy, qz = q[0], q[1], q[2], q[3]
     # R = R_b^n of q; row 2 is R' e_z (the estimated body "down"), rows 0-1 rotate mag to the earth frame
     r00 = 1 - 2 * (qy * qy + qz * qz)

@@ -46,6 +46,60 @@ def vehicle_params(server: GcsServer) -> None:
         server.params.add(spec)
 
 
+def _fly_mission(server: GcsServer, eta: np.ndarray, dt: float, reached_sent: int) -> tuple[np.ndarray, int]:
+    """One loop period of the stand-in's kinematic vehicle: towards the current mission item at up to
+    0.5 m/s while armed in MISSION (eta changed in place, NED m / rad); returns (NED velocity m/s, the last
+    item reported reached)."""
+    c = server.commander
+    speed = np.zeros(3)
+    if c.armed and c.mode is Mode.MISSION and c.mission and c.mission_current < len(c.mission):
+        item = c.mission[c.mission_current]
+        n, e, d = DEFAULT_ORIGIN.to_ned(item.lat_deg, item.lon_deg, item.z) if item.frame != 2 else eta[:3]
+        delta = np.array([n, e, d]) - eta[:3]
+        dist = float(np.linalg.norm(delta))
+        if dist < 0.5:
+            if reached_sent != c.mission_current:
+                server.mission_item_reached(c.mission_current)
+                reached_sent = c.mission_current
+            if c.mission_current + 1 < len(c.mission):
+                c.mission_current += 1
+            else:
+                c.mission_complete = True
+        else:
+            speed = delta / dist * min(0.5, dist / dt)
+            eta[5] = math.atan2(delta[1], delta[0])
+    eta[:3] += speed * dt
+    return speed, reached_sent
+
+
+def _view(eta: np.ndarray, speed: np.ndarray, boot_s: float, armed: bool) -> VehicleView:
+    """What the GCS face shows of the stand-in: its pose, body velocity and fixed plausible telemetry."""
+    lat, lon, alt = DEFAULT_ORIGIN.to_geodetic(*eta[:3])
+    c, s = math.cos(eta[5]), math.sin(eta[5])
+    nu = np.array([speed[0] * c + speed[1] * s, -speed[0] * s + speed[1] * c, speed[2], 0, 0, 0])
+    return VehicleView(
+        time_boot_ms=int(boot_s * 1000),
+        eta=eta.copy(),
+        nu=nu,
+        lat_deg=lat,
+        lon_deg=lon,
+        alt_m=alt,
+        battery_voltage=16.2,
+        battery_current=2.0,
+        battery_remaining=90,
+        esc=[EscTelemetry(1000, 16.0, 1.0, 25.0) for _ in range(8)],
+        actuators=[0.0] * 8,
+        sensors_present=SENSORS,
+        sensors_enabled=SENSORS,
+        sensors_health=SENSORS,
+        pressure_hpa=1013.25 + 100.5 * max(eta[2], 0.0),
+        gps_fix_type=3 if eta[2] < 0.2 else 0,
+        satellites=10,
+        controller_telemetry={"u8_norm": 0.1, "mass_hat": 60.0},
+        landed_state=mavlink.MAV_LANDED_STATE_IN_AIR if armed else mavlink.MAV_LANDED_STATE_ON_GROUND,
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--endpoint", action="append", default=None, help="udpout:HOST:PORT or udpin:HOST:PORT")
@@ -78,59 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     reached_sent = -1
     while time.monotonic() - t0 < args.duration:
         now = time.monotonic()
-        c = server.commander
-        speed = np.zeros(3)
-        if c.armed and c.mode is Mode.MISSION and c.mission and c.mission_current < len(c.mission):
-            item = c.mission[c.mission_current]
-            n, e, d = origin.to_ned(item.lat_deg, item.lon_deg, item.z) if item.frame != 2 else eta[:3]
-            delta = np.array([n, e, d]) - eta[:3]
-            dist = float(np.linalg.norm(delta))
-            if dist < 0.5:
-                if reached_sent != c.mission_current:
-                    server.mission_item_reached(c.mission_current)
-                    reached_sent = c.mission_current
-                if c.mission_current + 1 < len(c.mission):
-                    c.mission_current += 1
-                else:
-                    c.mission_complete = True
-            else:
-                speed = delta / dist * min(0.5, dist / dt)
-                eta[5] = math.atan2(delta[1], delta[0])
-        eta[:3] += speed * dt
-        lat, lon, alt = origin.to_geodetic(*eta[:3])
-        psi = eta[5]
-        nu = np.array(
-            [
-                speed[0] * math.cos(psi) + speed[1] * math.sin(psi),
-                -speed[0] * math.sin(psi) + speed[1] * math.cos(psi),
-                speed[2],
-                0,
-                0,
-                0,
-            ]
-        )
-        view = VehicleView(
-            time_boot_ms=int((now - t0) * 1000),
-            eta=eta.copy(),
-            nu=nu,
-            lat_deg=lat,
-            lon_deg=lon,
-            alt_m=alt,
-            battery_voltage=16.2,
-            battery_current=2.0,
-            battery_remaining=90,
-            esc=[EscTelemetry(1000, 16.0, 1.0, 25.0) for _ in range(8)],
-            actuators=[0.0] * 8,
-            sensors_present=SENSORS,
-            sensors_enabled=SENSORS,
-            sensors_health=SENSORS,
-            pressure_hpa=1013.25 + 100.5 * max(eta[2], 0.0),
-            gps_fix_type=3 if eta[2] < 0.2 else 0,
-            satellites=10,
-            controller_telemetry={"u8_norm": 0.1, "mass_hat": 60.0},
-            landed_state=mavlink.MAV_LANDED_STATE_IN_AIR if c.armed else mavlink.MAV_LANDED_STATE_ON_GROUND,
-        )
-        server.poll(now, view)
+        speed, reached_sent = _fly_mission(server, eta, dt, reached_sent)
+        server.poll(now, _view(eta, speed, now - t0, server.commander.armed))
         time.sleep(max(0.0, dt - (time.monotonic() - now)))
     server.close()
     return 0
