@@ -62,8 +62,8 @@ class ThrustAllocator:
     @staticmethod
     def _inverse_table(curve, n: int = 4001) -> tuple[np.ndarray, np.ndarray]:
         """(f_tab, c_tab): the curve sampled on a uniform command grid at va = 0, strictly increasing
-        part only (the T200's flat top beyond V* is dropped). np.interp over it inverts the curve in ~us
-        instead of the curve's own bisection (~0.5 ms per call); force error < 0.01 N (see the tests)."""
+        part only (the T200's flat top beyond V* is dropped). np.interp over it inverts the curve at a
+        fraction of the cost of the curve's own bisection; force error < 0.01 N (see the tests)."""
         c = np.linspace(-1.0, 1.0, n)
         f = np.asarray(curve.force(c), dtype=float)
         keep = np.concatenate(([True], np.diff(f) > 0))

@@ -1,9 +1,9 @@
 """Compiled per-sample law of autopilot.control.pid.PIDController (numba, one call per control sample).
 
-The equations of the PID module docstring written out on scalars and 6-vectors, so one sample costs a few
-microseconds instead of ~40 numpy calls (~150 us). Frames/units as there: eta NED m / ZYX rad, nu body FRD
+The equations of the PID module docstring written out on scalars and 6-vectors, so one sample is one compiled
+call rather than some forty small numpy operations. Frames/units as there: eta NED m / ZYX rad, nu body FRD
 m/s, rad/s, tau body FRD N / N m. The result agrees with the numpy form to rounding (summation order only;
-tests/unit/test_fast_paths.py compares both).
+tests/unit/test_fast_paths.py keeps the numpy form as its oracle).
 """
 
 from __future__ import annotations

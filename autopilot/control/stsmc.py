@@ -33,7 +33,7 @@ Blocks (signs re-derived, shared/seeds/READINGS.md):
   And a projection of theta6 onto nominal +- STS_TH6SPAN |nominal| (default 1: each entry within 0..2x its
   nominal, inertia known to a factor of 2). Why (measured through the HIL stack, docs/multicopter.md): a step
   of the mission's reference acceleration (AirGuidance's 1.5 m/s^2 leg starts) spikes w_d_dot to 30 rad/s^2,
-  (38) then drives 1/b1, 1/b2 to the old 8x bound within 0.25 s, and the w_d_dot feed-forward at 9x its
+  (38) then drives 1/b1, 1/b2 to an 8x bound within 0.25 s, and the w_d_dot feed-forward at 9x its
   nominal gain holds a 6 Hz pitch limit cycle (q std 5 rad/s, rotor thrusts swinging 1..48 N) through the
   rest of the flight; its thrust ripple and the w^2 rectification (mean thrust 7.5 N below the command)
   were what biased the release identification of the mass by +10..+40 %. In-process (smooth min-jerk

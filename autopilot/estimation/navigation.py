@@ -9,10 +9,10 @@ Hamel, Pflimlin 2008, IEEE TAC 53(5)): omega_mes = sum_i k_i v_i x v_hat_i,
 q_dot = 1/2 q (x) (gyro - b + k_P omega_mes), b_dot = -k_I omega_mes. Chosen over an EKF because a slow
 underwater vehicle is nearly non-accelerating (gravity is a clean reference for roll/pitch), the filter has
 two gains with a direct meaning (a crossover frequency ~k_P rad/s and a bias time constant ~k_P/k_I s), needs
-no matrix inversion (about 10 us per IMU sample here, position filter included: the inner step is
-compiled with numba, autopilot.estimation.kernels), and converges from any
-initial attitude. The magnetometer corrects heading only (its horizontal projection in the estimated earth
-frame), so the field's inclination and disturbances never tilt roll/pitch.
+no matrix inversion (so the whole IMU step, position filter included, is one compiled numba call:
+autopilot.estimation.kernels), and converges from any initial attitude. The magnetometer corrects heading
+only (its horizontal projection in the estimated earth frame), so the field's inclination and disturbances
+never tilt roll/pitch.
 An attitude from the nav fix (ODOMETRY quaternion, an AHRS/INS on the real vehicle) is blended in as a further
 vector pair when given. The accelerometer correction is gated off while | |f| - g | > 1.5 m/s^2 (manoeuvres,
 impacts).
@@ -33,7 +33,7 @@ applied as an ordinary depth update (the active constraint, projected onto its b
 update). Without a fresh nav fix nothing else bounds z (IMU drift would run it up into the air unseen), and a
 vehicle cannot stay above the water unsupported, so the reading is then applied as an ordinary update too. A
 first reading in the band anchors z at d with a loose variance (SURFACE_ANCHOR_SIGMA_M), since the vehicle may
-be anywhere above. Readings deeper than the band take exactly the equality update as before (bit-identical).
+be anywhere above. Readings deeper than the band take the ordinary (equality) depth update.
 
 Default noise figures (override in the constructor): nav-fix position 0.1 m, nav-fix velocity 0.02 m/s,
 depth 0.02 m, accelerometer white noise 0.05 m/s^2, bias random walk 1e-3 m/s^2/sqrt(s).
@@ -434,7 +434,7 @@ class NavigationEstimator:
         elif p is not None and self._pos_all_init():  # all six updates in one compiled call, same order
             has_vel = v is not None
             if has_vel:
-                rot = self._rot  # scratch: R(q) as quat_to_rot gives it, then numpy's product as before
+                rot = self._rot  # scratch: R(q) as quat_to_rot gives it, then numpy's product
                 rotation_into(self.q, rot)
                 v_ned = rot @ v
             else:
