@@ -59,7 +59,7 @@ class AppConfig:
     bus: str = "mcast:0"  # 'none' = HIL_ACTUATOR_CONTROLS only
     output: str = "can"  # can | mavlink (thruster commands path)
     lockstep: bool = False
-    # None: the vehicle kind's rate and baseline (vehicles.description)
+    # None: the vehicle kind's rate and baseline (autopilot.control.registry, autopilot.core)
     loop_rate_hz: float | None = None
     controller: str | None = None
     personality: str = "px4"

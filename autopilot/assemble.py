@@ -8,12 +8,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import vehicles
 from autopilot.commander import Commander
-from autopilot.control.base import ParamSpec
-from autopilot.control.registry import available_controllers
-from autopilot.core import CoreConfig
+from autopilot.control.registry import (
+    controller_of_ctrl_type,
+    ctrl_type_doc,
+    ctrl_type_of,
+    default_controller,
+    next_free_ctrl_type,
+)
+from autopilot.core import CoreConfig, default_rate_hz
 from autopilot.failsafe.monitor import param_specs
-from autopilot.gcs.commands import CommandResult
 from autopilot.gcs.server import GcsConfig, GcsServer
 from autopilot.io.esc_feedback import EscFeedback
 from autopilot.io.hil_client import HilClient
@@ -21,9 +26,9 @@ from autopilot.io.hil_source import HilSource
 from autopilot.io.sink import HilActuatorSink, RawCommandSink
 from autopilot.kinds.profile import KindParts
 from autopilot.kinds.registry import profile_class
+from autopilot.types import CommandResult, ParamSpec
 from bridge.dronecan.port import DroneCanPort, RawCommandPublisher
 from common.geo import DEFAULT_ORIGIN
-from vehicles import description as vd
 
 
 @dataclass
@@ -45,11 +50,11 @@ class Parts:
 
 def assemble(config) -> Parts:
     """Parts for an AppConfig; fills config.controller and config.loop_rate_hz with the kind's defaults."""
-    vehicle = vd.load_description(config.vehicle)
-    kind = getattr(vehicle, "kind", "underwater")
+    vehicle = vehicles.load(config.vehicle)
+    kind = vehicle.kind
     profile_cls = profile_class(kind)
-    config.controller = config.controller or vd.default_controller(kind)
-    config.loop_rate_hz = config.loop_rate_hz or vd.default_rate_hz(kind)
+    config.controller = config.controller or default_controller(kind)
+    config.loop_rate_hz = config.loop_rate_hz or default_rate_hz(kind)
     commander = Commander()
     core_config = CoreConfig(
         controller=config.controller,
@@ -101,17 +106,16 @@ def assemble(config) -> Parts:
 def register_params(reg, core, profile) -> None:
     """The GCS face's parameters: controller choice, guidance, the kind's, declination, failsafes, offboard,
     the controller's gains."""
-    names = available_controllers()
     reg.add(
         ParamSpec(
             "CTRL_TYPE",
-            float(names.index(core.config.controller)),
+            float(ctrl_type_of(core.config.controller)),
             0,
-            len(names) - 1,
+            next_free_ctrl_type() - 1,
             "",
-            "controller: " + ", ".join(f"{i}={n}" for i, n in enumerate(names)),
+            "controller: " + ctrl_type_doc(),
         ),
-        getter=lambda: float(available_controllers().index(core.config.controller)),
+        getter=lambda: float(ctrl_type_of(core.config.controller)),
         setter=lambda v: set_ctrl_type(reg, core, v),
     )
     reg.add(
@@ -156,13 +160,10 @@ def register_params(reg, core, profile) -> None:
 
 def set_ctrl_type(reg, core, value: float) -> None:
     """CTRL_TYPE written: switch the core's controller and register the new one's gains."""
-    names = available_controllers()
-    idx = round(value)
-    if not 0 <= idx < len(names):
-        raise ValueError(f"CTRL_TYPE must be 0..{len(names) - 1} ({', '.join(names)})")
-    if names[idx] == core.config.controller:
+    name = controller_of_ctrl_type(round(value))
+    if name == core.config.controller:
         return
-    ctrl = core.set_controller(names[idx])
+    ctrl = core.set_controller(name)
     for spec in ctrl.params():
         if spec.name not in reg:
             reg.add(

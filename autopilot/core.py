@@ -6,7 +6,7 @@ their own timestamps (s); `step(t)` runs one control period at loop time `t` (s)
 thruster commands. The vehicle's modes, arming and mission live in the Commander (autopilot.commander),
 which the GCS face changes; the core reads it every step.
 
-Modes (autopilot.gcs.personality.Mode) and what the core does in each while armed:
+Modes (autopilot.types.Mode) and what the core does in each while armed:
 - MISSION: follow the mission (MissionGuidance); on completion the mission is marked complete and the
   vehicle holds its last point (PX4 goes to AUTO.LOITER).
 - GUIDED (PX4 OFFBOARD, ArduSub GUIDED): follow the GCS's set-points (autopilot.guidance.offboard); the pose
@@ -26,30 +26,31 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from autopilot.allocation.base import Allocator
 from autopilot.allocation.thrusters import ThrustAllocator
 from autopilot.commander import Commander
-from autopilot.control.base import Controller, Reference
+from autopilot.control.base import Controller
 from autopilot.control.registry import make_controller
-from autopilot.estimation.kernels import estimate_finite
 from autopilot.estimation.navigation import NavigationEstimator
-from autopilot.gcs.personality import Mode
 from autopilot.guidance.mission import MissionGuidance
 from autopilot.guidance.offboard import OffboardSetpoints
-from common.checks import all_finite, clip_unit
+from autopilot.types import Mode, StepOutput
+from common.checks import all_finite
 from common.geo import DEFAULT_ORIGIN, GeoOrigin, declination_rad
 
 HOLD_MODES = frozenset(
     {Mode.HOLD, Mode.POSITION_HOLD, Mode.DEPTH_HOLD, Mode.STABILIZE, Mode.GUIDED, Mode.CIRCLE}
 )
 ZERO_THRUST_MODES = frozenset({Mode.MANUAL, Mode.ACRO})
-_F64 = np.dtype(np.float64)
 
 
-def _finite(a) -> bool:
-    """True when every element of a is finite (compiled for the usual flat float64 array)."""
-    if type(a) is np.ndarray and a.dtype is _F64 and a.ndim == 1:
-        return all_finite(a)
-    return bool(np.all(np.isfinite(a)))
+# Control loop rate (Hz) of each vehicle kind: 50 underwater, 250 for a multicopter (its controllers' h: 4 ms)
+DEFAULT_RATE_HZ = {"underwater": 50.0, "multicopter": 250.0}
+
+
+def default_rate_hz(kind: str) -> float:
+    """The control loop rate (Hz) of a vehicle kind ('underwater' or 'multicopter')."""
+    return DEFAULT_RATE_HZ[kind]
 
 
 @dataclass
@@ -66,25 +67,6 @@ class CoreConfig:
     mag_declination_rad: float = field(default_factory=declination_rad)  # east of true north, at the home
 
 
-@dataclass
-class StepOutput:
-    """What one control step produced (for the wire, the GCS and the logs)."""
-
-    t: float
-    commands: np.ndarray  # normalised thruster commands [-1, 1]
-    tau: np.ndarray  # commanded generalised force (6, body), before saturation scaling
-    scale: float  # saturation scale applied to the allocation (1 = none)
-    eta: np.ndarray  # measured eta used
-    nu: np.ndarray  # measured nu used
-    ref: Reference | None
-    reached: list[int] = field(default_factory=list)
-    finished: bool = False
-    controller_ran: bool = False
-    warnings: list[str] = field(default_factory=list)  # the controller's new warnings (for STATUSTEXT)
-    actions: list = field(default_factory=list)  # mission action items due now (DO_GRIPPER, DO_SET_SERVO)
-    notices: list[str] = field(default_factory=list)  # the loop's own warnings (offboard loss; STATUSTEXT)
-
-
 class AutopilotCore:
     """The autopilot's pure pipeline. Owns estimator, guidance, controller and allocator."""
 
@@ -94,7 +76,7 @@ class AutopilotCore:
         self.commander = commander or Commander()
         self.period = 1.0 / float(self.config.loop_rate_hz)
         self.estimator = self._new_estimator()
-        self.allocator = self._new_allocator()
+        self.allocator: Allocator = self._new_allocator()
         self.guidance = self._new_guidance()
         self.offboard = (
             OffboardSetpoints()
@@ -145,7 +127,7 @@ class AutopilotCore:
             mag_declination_rad=self.config.mag_declination_rad,
         )
 
-    def _new_allocator(self):
+    def _new_allocator(self) -> Allocator:
         return ThrustAllocator(self.vehicle)
 
     def _new_guidance(self) -> MissionGuidance:
@@ -201,13 +183,8 @@ class AutopilotCore:
         while self._next_control_t <= t + 1e-9:
             self._next_control_t += self.period
         self.steps += 1
-        est = self.estimator
-        if type(est) is NavigationEstimator and "estimate" not in est.__dict__:  # estimate + check, compiled
-            eta, nu = np.empty(6), np.empty(6)
-            finite = estimate_finite(est.q, est.x, est.omega, eta, nu)
-        else:
-            eta, nu = est.estimate()
-            finite = _finite(eta) and _finite(nu)
+        eta, nu = self.estimator.estimate()  # fresh flat float64 arrays of 6
+        finite = all_finite(eta) and all_finite(nu)
         cmd = self.commander
         if cmd.mission_version != self._mission_version:
             self._sync_mission(eta)
@@ -252,10 +229,8 @@ class AutopilotCore:
         ran = False
         ctrl = self.controller
         if t + 1e-9 >= self._next_ctrl_update_t:
-            tau = ctrl.update(t, eta, nu, ref)
-            if not (type(tau) is np.ndarray and tau.dtype is _F64):
-                tau = np.asarray(tau, dtype=float)
-            if not _finite(tau):
+            tau = np.asarray(ctrl.update(t, eta, nu, ref), dtype=float)  # the controller's own array
+            if not all_finite(tau):
                 tau = np.zeros(6)
                 ctrl.reset()
             self._tau = tau
@@ -268,13 +243,7 @@ class AutopilotCore:
             ran = True
         warn = getattr(ctrl, "warnings", None) if ran else None
         warnings = list(warn()) if warn is not None else []
-        alloc = self.allocator
-        if type(alloc) is ThrustAllocator:  # tau * axes, both steps, clipped: one compiled call, fresh array
-            commands, scale = alloc.tau_to_commands(self._tau, self.axes)
-        else:
-            f, scale = alloc.allocate_with_scale(self._tau * self.axes)
-            commands = np.array(alloc.commands(f), dtype=float)  # a fresh copy, clipped in place below
-            clip_unit(commands)  # np.clip(c, -1, 1), compiled
+        commands, scale = self.allocator.tau_to_commands(self._tau, self.axes)
         notify = getattr(ctrl, "notify_saturation", None)
         if notify is not None:
             notify(scale)

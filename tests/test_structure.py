@@ -163,7 +163,6 @@ def _third_party(name: str) -> set[str]:
     return out
 
 
-@NOT_YET
 def test_the_core_imports_neither_the_ground_station_face_nor_pymavlink():
     """Transitively: nothing the core reaches imports autopilot.gcs or pymavlink."""
     seen, todo, bad = set(), [m for m in modules() if _is_within(m, CORE)], []

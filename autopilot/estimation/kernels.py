@@ -35,6 +35,8 @@ def imu_step(
     acc: specific force (m/s^2), gyr: rates (rad/s), mag: field (gauss, used when has_mag), body FRD.
     g: gravity (m/s^2); k_p, k_i, k_mag, declination (rad): filter gains; q_acc, q_bias: noise densities
     ((m/s^2)^2 s, (m/s^2)^2 / s)."""
+    # long: one compiled kernel kept whole: it runs for every IMU sample, and split it would pay a call per
+    # part and hand the new attitude from the Mahony step to the Kalman prediction through arrays
     qw, qx, qy, qz = q[0], q[1], q[2], q[3]
     # R = R_b^n of q; row 2 is R' e_z (the estimated body "down"), rows 0-1 rotate mag to the earth frame
     r00 = 1 - 2 * (qy * qy + qz * qz)
@@ -252,16 +254,6 @@ def rotation_into(q, r) -> None:
     r[2, 0], r[2, 1], r[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
 
 
-@njit(cache=True, fastmath=False)
-def estimate_finite(q, x, omega, eta, nu) -> bool:
-    """estimate_out, then True when every element of eta and nu is finite (the control loop's check)."""
-    estimate_out(q, x, omega, eta, nu)
-    for i in range(6):
-        if not (math.isfinite(eta[i]) and math.isfinite(nu[i])):
-            return False
-    return True
-
-
 _warm = False
 
 
@@ -281,7 +273,6 @@ def warm_up() -> None:
     imu_sample_ok(z3, z3, z3, True, 1.0, 1.0)
     scalar_update(np.zeros(3), np.eye(3), 0, 0.0, 1.0, True)
     estimate_out(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros((3, 3)), z3, np.empty(6), np.empty(6))
-    estimate_finite(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros((3, 3)), z3, np.empty(6), np.empty(6))
     par = np.array([9.80665, 0.5, 0.02, 0.3, 0.0, 0.0025, 1e-6, 160.0, 35.0])
     imu_update(
         np.array([1.0, 0.0, 0.0, 0.0]), z3.copy(), z3.copy(), np.zeros((3, 3)), np.zeros((3, 3, 3)),

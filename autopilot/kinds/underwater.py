@@ -11,10 +11,10 @@ import time
 
 import numpy as np
 
-from autopilot.control.base import ParamSpec
 from autopilot.core import AutopilotCore
 from autopilot.failsafe.monitor import Decision, FailsafeMonitor, Observation
 from autopilot.kinds.profile import MAV_SEVERITY_WARNING, KindParts, LoopFacts, announce
+from autopilot.types import ParamSpec
 
 MAV_TYPE_SUBMARINE = 12  # MAVLink common.xml
 

@@ -34,7 +34,8 @@ N_PARAMS = 200
 
 PARAM_WRITER = f"""
 import sys
-from autopilot.gcs.params import ParamRegistry, ParamSpec
+from autopilot.gcs.params import ParamRegistry
+from autopilot.types import ParamSpec
 reg = ParamRegistry(sys.argv[1])
 for i in range({N_PARAMS}):
     reg.add(ParamSpec(f"P{{i:03d}}", 0.0, -1e9, 1e9))
@@ -71,7 +72,8 @@ def read_generation(kind: str, path: Path) -> int:
 
         data = json.loads(path.read_text())  # raises on a torn file
         gens = {v for k, v in data.items() if k.startswith("P")}
-        assert len(data) == N_PARAMS and len(gens) == 1, f"mixed or short parameter file: {len(data)}, {gens}"
+        n = sum(k.startswith("P") for k in data)
+        assert n == N_PARAMS and len(gens) == 1, f"mixed or short parameter file: {n}, {gens}"
         return int(gens.pop())
     from autopilot.gcs.mission_store import MissionStore
 

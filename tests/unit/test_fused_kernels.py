@@ -65,7 +65,7 @@ def test_masked_allocation_equals_the_two_steps_on_tau_times_axes(vehicle):
         c, s = a.tau_to_commands(tau, axes)
         f, s_ref = a.allocate_with_scale(tau * axes)
         assert s == s_ref and _same(c, a.commands(f))
-        c2, s2 = a.tau_to_commands(list(tau * axes))  # the general path (a list)
+        c2, s2 = a.tau_to_commands(tau * axes)  # the axes applied before: the same numbers
         assert s2 == s and _same(c2, c)
         assert a.last_scale == s
     c1, _ = a.tau_to_commands(np.ones(6))
@@ -273,18 +273,6 @@ def test_bad_navfix_is_refused_with_its_reason_and_changes_nothing(pos, vel, qua
         assert (a == b) if isinstance(a, dict) else _same(a, b)
 
 
-def test_estimate_with_the_finite_check_equals_estimate():
-    from autopilot.estimation.kernels import estimate_finite
-
-    est, _ = _fixed_estimators()
-    eta, nu = np.empty(6), np.empty(6)
-    assert estimate_finite(est.q, est.x, est.omega, eta, nu)
-    e2, n2 = est.estimate()
-    assert _same(eta, e2) and _same(nu, n2)
-    est.x[1, 1] = np.nan
-    assert not estimate_finite(est.q, est.x, est.omega, eta, nu)
-
-
 def test_rotation_into_is_quat_to_rot():
     from autopilot.estimation.kernels import rotation_into
     from common.frames import quat_to_rot
@@ -298,9 +286,9 @@ def test_rotation_into_is_quat_to_rot():
 
 
 # --------------------------------------------------------------------------------------------- PID
-def test_pid_on_arrays_equals_pid_on_lists_and_follows_param_changes():
-    from autopilot.control.base import Reference
+def test_pid_is_a_function_of_its_inputs_and_follows_param_changes():
     from autopilot.control.pid import PIDController
+    from autopilot.types import Reference
     from vehicles.model import load_vehicle
 
     veh = load_vehicle("bluerov2-heavy")
@@ -317,7 +305,7 @@ def test_pid_on_arrays_equals_pid_on_lists_and_follows_param_changes():
         eta_r = rng.normal(0, [1, 1, 1, 0.05, 0.05, 2])
         ref = Reference(eta_r, rng.normal(0, 0.1, 6), rng.normal(0, 0.01, 6))
         ta = a.update(t, eta, nu, ref)
-        tb = b.update(t, list(eta), list(nu), ref)  # the general path (lists)
+        tb = b.update(t, eta.copy(), nu.copy(), ref)  # other arrays of the same numbers
         assert _same(ta, tb) and _same(a.integral, b.integral) and _same(a.e, b.e) and _same(a.e_v, b.e_v)
         ta[0] = 1e9  # the caller's copy: the controller's state is not touched
         assert a.tau[0] != 1e9
@@ -325,8 +313,8 @@ def test_pid_on_arrays_equals_pid_on_lists_and_follows_param_changes():
 
 
 def test_pid_telemetry_equals_its_numpy_form():
-    from autopilot.control.base import Reference
     from autopilot.control.pid import PIDController
+    from autopilot.types import Reference
     from vehicles.model import load_vehicle
 
     c = PIDController(load_vehicle("bluerov2-heavy"))
@@ -343,8 +331,8 @@ def test_pid_telemetry_equals_its_numpy_form():
 
 
 def test_pid_refuses_non_finite_input_before_touching_state():
-    from autopilot.control.base import Reference
     from autopilot.control.pid import PIDController
+    from autopilot.types import Reference
     from vehicles.model import load_vehicle
 
     c = PIDController(load_vehicle("bluerov2-heavy"))
@@ -353,7 +341,7 @@ def test_pid_refuses_non_finite_input_before_touching_state():
     with pytest.raises(ValueError, match="non-finite t, eta or nu"):
         c.update(0.02, np.array([0, 0, np.nan, 0, 0, 0.0]), np.zeros(6), Reference(np.zeros(6)))
     with pytest.raises(ValueError, match="non-finite reference"):
-        bad = Reference._make(np.zeros(6), np.zeros(6), np.full(6, np.inf))
+        bad = Reference(np.zeros(6), np.zeros(6), np.full(6, np.inf))
         c.update(0.02, np.zeros(6), np.zeros(6), bad)
     with pytest.raises(ValueError, match="non-finite t, eta or nu"):
         c.update(math.inf, np.zeros(6), np.zeros(6), Reference(np.zeros(6)))

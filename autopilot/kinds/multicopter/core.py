@@ -2,7 +2,7 @@
 
 The pipeline of AutopilotCore with the air pieces: AirNavigationEstimator (barometer + GPS + IMU),
 AirGuidance (take-off, landing, RTL), the rotor mixer as allocator
-(autopilot.kinds.multicopter.pieces.MixerAllocator) and
+(autopilot.allocation.quad_mixer.MixerAllocator) and
 the flight phases PX4 has:
 
 - armed on the ground (landed) in any mode but TAKEOFF or an unfinished MISSION: rotors at idle
@@ -26,10 +26,10 @@ import math
 
 import numpy as np
 
+from autopilot.allocation.quad_mixer import MixerAllocator
 from autopilot.commander import Commander
-from autopilot.core import AutopilotCore, CoreConfig, StepOutput
+from autopilot.core import AutopilotCore, CoreConfig
 from autopilot.estimation.air import AirNavigationEstimator
-from autopilot.gcs.personality import Mode
 from autopilot.guidance.air import AirGuidance
 from autopilot.kinds.multicopter.pieces import (
     IDLE_COMMAND,
@@ -38,8 +38,8 @@ from autopilot.kinds.multicopter.pieces import (
     LANDED_ON_GROUND,
     LANDED_TAKEOFF,
     LandDetector,
-    MixerAllocator,
 )
+from autopilot.types import Mode, StepOutput
 
 LIFTOFF_M = 0.3  # m above the launch point: airborne
 WARNING_REPEAT_S = 5.0  # the same controller warning at most this often (s)

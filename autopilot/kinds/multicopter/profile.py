@@ -26,10 +26,8 @@ import time
 import numpy as np
 
 from autopilot.commander import FORCE_ARM_MAGIC
-from autopilot.control.base import ParamSpec
 from autopilot.failsafe.monitor import Decision, FailsafeMonitor
 from autopilot.failsafe.multicopter import MulticopterFailsafe, MulticopterObservation
-from autopilot.gcs.personality import Mode
 from autopilot.guidance.mission import MAV_CMD_DO_GRIPPER, MAV_CMD_DO_SET_SERVO
 from autopilot.kinds.multicopter.core import MulticopterCore
 from autopilot.kinds.multicopter.payload import CanPayloadRelease
@@ -44,6 +42,7 @@ from autopilot.kinds.profile import (
     announce,
 )
 from autopilot.kinds.underwater import health_check
+from autopilot.types import Mode, ParamSpec
 
 # MAVLink ids (common.xml)
 MAV_TYPE_QUADROTOR = 2
