@@ -62,9 +62,10 @@ import numpy as np
 from bridge.mavlink import lockstep as ls
 from common.checks import all_in_unit
 from common.checks import warm_up as warm_command_kernels
+from common.frames import euler_to_quat
 from vehicle_sim.faults.board import FaultBoard
 from vehicle_sim.physics.dynamics import Plant, RigidBodyPlant
-from vehicle_sim.sensors.suite import RateGate, SensorFrame, SensorSuite, Truth, quat_from_euler
+from vehicle_sim.sensors.suite import RateGate, SensorFrame, SensorSuite, Truth
 from vehicle_sim.timing import LatencyTracker, SpeedCap, StepTiming
 from vehicle_sim.truth_log import TruthLog
 
@@ -152,7 +153,11 @@ class SimulatorCore:
             return Truth(self.t_s, x[0:3], x[3:7], x[7:13], self.plant.specific_force_body())
         eta = np.asarray(self.plant.eta(), dtype=float)
         qf = getattr(self.plant, "quaternion", None) or getattr(self.plant, "q", None)
-        q = np.asarray(qf(), dtype=float) if callable(qf) else quat_from_euler(eta[3], eta[4], eta[5])
+        if callable(qf):
+            q = np.asarray(qf(), dtype=float)
+        else:  # a plant without a quaternion: the one of eta's angles, w >= 0
+            q = euler_to_quat(eta[3], eta[4], eta[5])
+            q = -q if q[0] < 0.0 else q
         return Truth(
             self.t_s,
             eta[:3].copy(),

@@ -14,6 +14,7 @@ import numpy as np
 from numba import njit
 
 from common.checks import all_finite  # one kernel for both modules
+from common.frames import euler_rot9, t_theta_inv9
 
 
 @njit(cache=True, fastmath=False)
@@ -25,18 +26,18 @@ def pid_law(
     tau, e (body error), e_v (body velocity error), all 6-vectors, in place. saturated: the allocator scaled
     the last tau down (conditional integration)."""
     phi, theta, psi = eta[3], eta[4], eta[5]
-    cf, sf = math.cos(phi), math.sin(phi)
+    cf, sf = math.cos(phi), math.sin(phi)  # for g(eta) below
     ct, st = math.cos(theta), math.sin(theta)
-    cp, sp = math.cos(psi), math.sin(psi)
-    # R = R_b^n (ZYX); rt = R^T
+    rm = euler_rot9(phi, theta, psi)  # R = R_b^n (ZYX); rt = R^T
     rt = np.empty((3, 3))
-    rt[0, 0], rt[1, 0], rt[2, 0] = cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st
-    rt[0, 1], rt[1, 1], rt[2, 1] = sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf
-    rt[0, 2], rt[1, 2], rt[2, 2] = -st, ct * sf, ct * cf
+    rt[0, 0], rt[1, 0], rt[2, 0] = rm[0], rm[1], rm[2]
+    rt[0, 1], rt[1, 1], rt[2, 1] = rm[3], rm[4], rm[5]
+    rt[0, 2], rt[1, 2], rt[2, 2] = rm[6], rm[7], rm[8]
     ti = np.empty((3, 3))  # T_Theta^-1
-    ti[0, 0], ti[0, 1], ti[0, 2] = 1.0, 0.0, -st
-    ti[1, 0], ti[1, 1], ti[1, 2] = 0.0, cf, ct * sf
-    ti[2, 0], ti[2, 1], ti[2, 2] = 0.0, -sf, ct * cf
+    tm = t_theta_inv9(phi, theta)
+    ti[0, 0], ti[0, 1], ti[0, 2] = tm[0], tm[1], tm[2]
+    ti[1, 0], ti[1, 1], ti[1, 2] = tm[3], tm[4], tm[5]
+    ti[2, 0], ti[2, 1], ti[2, 2] = tm[6], tm[7], tm[8]
     err = np.empty(6)
     for i in range(3):
         err[i] = eta[i] - eta_r[i]

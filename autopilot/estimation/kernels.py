@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit
 
 from common.checks import all_finite
+from common.frames import quat_euler3, quat_mul4, quat_rot9, quat_unit4
 
 
 @njit(cache=True, fastmath=False)
@@ -37,15 +38,7 @@ def imu_step(
     ((m/s^2)^2 s, (m/s^2)^2 / s)."""
     qw, qx, qy, qz = q[0], q[1], q[2], q[3]
     # R = R_b^n of q; row 2 is R' e_z (the estimated body "down"), rows 0-1 rotate mag to the earth frame
-    r00 = 1 - 2 * (qy * qy + qz * qz)
-    r01 = 2 * (qx * qy - qw * qz)
-    r02 = 2 * (qx * qz + qw * qy)
-    r10 = 2 * (qx * qy + qw * qz)
-    r11 = 1 - 2 * (qx * qx + qz * qz)
-    r12 = 2 * (qy * qz - qw * qx)
-    r20 = 2 * (qx * qz - qw * qy)
-    r21 = 2 * (qy * qz + qw * qx)
-    r22 = 1 - 2 * (qx * qx + qy * qy)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rot9(qw, qx, qy, qz)
     wm0 = 0.0
     wm1 = 0.0
     wm2 = 0.0
@@ -78,17 +71,13 @@ def imu_step(
         cw = math.cos(ang / 2)
         s = math.sin(ang / 2) / nw
         bw, bx, by, bz = cw, s * w0, s * w1, s * w2
-        nw_ = qw * bw - qx * bx - qy * by - qz * bz  # q (x) dq (Hamilton)
-        nx_ = qw * bx + qx * bw + qy * bz - qz * by
-        ny_ = qw * by - qx * bz + qy * bw + qz * bx
-        nz_ = qw * bz + qx * by - qy * bx + qz * bw
-        nq = math.sqrt(nw_ * nw_ + nx_ * nx_ + ny_ * ny_ + nz_ * nz_)
-        qw, qx, qy, qz = nw_ / nq, nx_ / nq, ny_ / nq, nz_ / nq
+        qw, qx, qy, qz = quat_unit4(*quat_mul4(qw, qx, qy, qz, bw, bx, by, bz))  # q (x) dq, normalised
         q[0], q[1], q[2], q[3] = qw, qx, qy, qz
     # --- translation prediction with the new attitude: a_ned = R f + [0, 0, g]
-    a0 = (1 - 2 * (qy * qy + qz * qz)) * ax + 2 * (qx * qy - qw * qz) * ay + 2 * (qx * qz + qw * qy) * az
-    a1 = 2 * (qx * qy + qw * qz) * ax + (1 - 2 * (qx * qx + qz * qz)) * ay + 2 * (qy * qz - qw * qx) * az
-    a2 = 2 * (qx * qz - qw * qy) * ax + 2 * (qy * qz + qw * qx) * ay + (1 - 2 * (qx * qx + qy * qy)) * az + g
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rot9(qw, qx, qy, qz)
+    a0 = r00 * ax + r01 * ay + r02 * az
+    a1 = r10 * ax + r11 * ay + r12 * az
+    a2 = r20 * ax + r21 * ay + r22 * az + g
     a = (a0, a1, a2)
     f01 = dt
     f02 = -0.5 * dt * dt
@@ -155,12 +144,8 @@ def estimate_out(q, x, omega, eta, nu) -> None:
     """eta = [p (x[:, 0]), ZYX Euler of q], nu = [R(q)' v (x[:, 1]), omega], written in place (6 each)."""
     w, qx, qy, qz = q[0], q[1], q[2], q[3]
     eta[0], eta[1], eta[2] = x[0, 0], x[1, 0], x[2, 0]
-    eta[3] = math.atan2(2.0 * (w * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-    eta[4] = math.asin(max(-1.0, min(1.0, 2.0 * (w * qy - qz * qx))))
-    eta[5] = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    r00, r01, r02 = 1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - w * qz), 2 * (qx * qz + w * qy)
-    r10, r11, r12 = 2 * (qx * qy + w * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - w * qx)
-    r20, r21, r22 = 2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), 1 - 2 * (qx * qx + qy * qy)
+    eta[3], eta[4], eta[5] = quat_euler3(w, qx, qy, qz)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rot9(w, qx, qy, qz)
     v0, v1, v2 = x[0, 1], x[1, 1], x[2, 1]
     nu[0] = r00 * v0 + r10 * v1 + r20 * v2
     nu[1] = r01 * v0 + r11 * v1 + r21 * v2
@@ -243,16 +228,6 @@ def navfix_inputs_plain(pos, vel, quat, has_quat, pos_max, vel_max) -> bool:
 
 
 @njit(cache=True, fastmath=False)
-def rotation_into(q, r) -> None:
-    """r (3 x 3, written) = R_b^n of the scalar-first unit quaternion q: the same expressions as
-    common.frames.quat_to_rot, so the same numbers, without building the array in Python."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    r[0, 0], r[0, 1], r[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-    r[1, 0], r[1, 1], r[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-    r[2, 0], r[2, 1], r[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-
-
-@njit(cache=True, fastmath=False)
 def estimate_finite(q, x, omega, eta, nu) -> bool:
     """estimate_out, then True when every element of eta and nu is finite (the control loop's check)."""
     estimate_out(q, x, omega, eta, nu)
@@ -291,5 +266,4 @@ def warm_up() -> None:
     axis_update(np.zeros((3, 3)), p3, 2, 0, 0.0, 1.0, True)
     navfix_update(np.zeros((3, 3)), p3, z3, z3, True, 1.0, 1.0, True)
     navfix_inputs_plain(z3, z3, np.array([1.0, 0.0, 0.0, 0.0]), True, 1.0, 1.0)
-    rotation_into(np.array([1.0, 0.0, 0.0, 0.0]), np.empty((3, 3)))
     _warm = True

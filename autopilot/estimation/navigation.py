@@ -63,10 +63,9 @@ from autopilot.estimation.kernels import (
     imu_update,
     navfix_inputs_plain,
     navfix_update,
-    rotation_into,
     warm_up,
 )
-from common.frames import euler_to_quat, quat_to_rot
+from common.frames import euler_to_quat, quat_to_rot, quat_to_rot_into
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
 
 G = 9.80665  # standard gravity, m/s^2
@@ -437,8 +436,8 @@ class NavigationEstimator:
         elif p is not None and self._pos_all_init():  # all six updates in one compiled call, same order
             has_vel = v is not None
             if has_vel:
-                rot = self._rot  # scratch: R(q) as quat_to_rot gives it, then numpy's product as before
-                rotation_into(self.q, rot)
+                rot = self._rot  # scratch: R(q) (quat_to_rot's numbers), then numpy's product
+                quat_to_rot_into(self.q, rot)
                 v_ned = rot @ v
             else:
                 v_ned = _NO_MAG

@@ -15,6 +15,7 @@ from autopilot.commander import Commander
 from autopilot.gcs import esc_messages
 from autopilot.gcs.personality import Mode, Personality
 from autopilot.gcs.view import VehicleView
+from common.frames import euler_to_quat, rot_nb
 
 M = mavlink
 
@@ -102,38 +103,6 @@ class StreamScheduler:
         return out
 
 
-def rotation_ned_from_body(phi: float, theta: float, psi: float) -> np.ndarray:
-    """R(Theta) = Rz(psi) Ry(theta) Rx(phi), body FRD -> NED (Fossen 2011 eq. 2.18)."""
-    cf, sf, ct, st, cp, sp = (
-        math.cos(phi),
-        math.sin(phi),
-        math.cos(theta),
-        math.sin(theta),
-        math.cos(psi),
-        math.sin(psi),
-    )
-    return np.array(
-        [
-            [cp * ct, -sp * cf + cp * st * sf, sp * sf + cp * cf * st],
-            [sp * ct, cp * cf + sf * st * sp, -cp * sf + st * sp * cf],
-            [-st, ct * sf, ct * cf],
-        ]
-    )
-
-
-def quaternion_from_euler(phi: float, theta: float, psi: float) -> list[float]:
-    """Scalar-first unit quaternion [w, x, y, z] of ZYX Euler angles."""
-    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
-    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
-    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
-    return [
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ]
-
-
 def _i(v: float, lo: int, hi: int) -> int:
     """Round and clip to an integer wire field (NaN -> 0)."""
     if not math.isfinite(v):
@@ -210,11 +179,11 @@ class TelemetryBuilder:
 
     def _attitude_quaternion(self, v: VehicleView) -> list:
         e, n = v.eta, v.nu
-        q = quaternion_from_euler(e[3], e[4], e[5])
+        q = euler_to_quat(e[3], e[4], e[5]).tolist()
         return [M.MAVLink_attitude_quaternion_message(v.time_boot_ms, *q, n[3], n[4], n[5], [0.0] * 4)]
 
     def _ned_velocity(self, v: VehicleView) -> np.ndarray:
-        return rotation_ned_from_body(v.eta[3], v.eta[4], v.eta[5]) @ np.asarray(v.nu[:3], dtype=float)
+        return rot_nb(v.eta[3], v.eta[4], v.eta[5]) @ np.asarray(v.nu[:3], dtype=float)
 
     def _global_position_int(self, v: VehicleView) -> list:
         vel = self._ned_velocity(v)

@@ -34,6 +34,7 @@ import numpy as np
 
 from autopilot.control.base import Reference
 from autopilot.guidance.mission_items import MissionItem
+from common.frames import euler_to_quat, t_theta_inv, unit_quat_to_euler
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
 from hil.scenarios.model import ReferenceSpec, Scenario
 
@@ -183,7 +184,6 @@ def setpoint_messages(ref: Reference, time_boot_ms: int) -> list:
     from pymavlink.dialects.v20 import ardupilotmega as mav
 
     from autopilot.guidance.offboard import MAV_FRAME_LOCAL_NED
-    from common.frames import euler_to_quat, t_theta_inv
 
     e, d, a = ref.eta_r, ref.eta_r_dot, ref.eta_r_ddot
     pos = mav.MAVLink_set_position_target_local_ned_message(
@@ -289,7 +289,7 @@ class RunResult:
 class _Recorder:
     """Collects one row per control step. ``add`` takes eta and nu; ``add_state`` the plant's 13-state x
     (p NED m, q scalar-first, nu body FRD) instead, turned into eta and nu by ``arrays()`` with the plant's
-    own conversion (vehicle_sim.physics.dynamics.euler_from_quat: the numbers of Plant.eta()), after the
+    own conversion (common.frames.unit_quat_to_euler: the numbers of Plant.eta()), after the
     loop. A row
     keeps the step's arrays as they are (the autopilot hands out fresh ones each step; the reference's are
     copied) and becomes float columns in ``arrays()``."""
@@ -343,10 +343,8 @@ class _Recorder:
     def arrays(self) -> dict[str, np.ndarray]:
         cols = list(zip(*self._rows)) if self._rows else [()] * len(self._COLS)
         if any(n is None for n in cols[2]):  # add_state rows: eta and nu from the state x
-            from vehicle_sim.physics.dynamics import euler_from_quat
-
             xs = cols[1]
-            cols[1] = [x if n is not None else np.concatenate([x[0:3], euler_from_quat(x[3:7])])
+            cols[1] = [x if n is not None else np.concatenate([x[0:3], unit_quat_to_euler(x[3:7])])
                        for x, n in zip(xs, cols[2])]  # fmt: skip
             cols[2] = [n if n is not None else x[7:13] for x, n in zip(xs, cols[2])]
         out = {k: np.array(v, dtype=float) for k, v in zip(self._COLS, cols)}

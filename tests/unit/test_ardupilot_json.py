@@ -85,13 +85,13 @@ def test_state_is_newline_framed_json_with_the_mandatory_fields():
 
 
 def test_attitude_matches_the_plant_euler_angles():
-    from vehicle_sim.physics.dynamics import euler_from_quat, quat_from_euler
+    from common.frames import euler_to_quat, unit_quat_to_euler
 
     for ang in ([0.1, -0.4, 2.5], [-3.0, 1.2, -0.2], [0.0, 0.0, -3.1]):
-        q = quat_from_euler(*ang)
-        assert np.allclose(euler_zyx(q), euler_from_quat(q), atol=1e-9)
+        q = euler_to_quat(*ang)
+        assert np.allclose(euler_zyx(q), unit_quat_to_euler(q), atol=1e-9)
         assert np.allclose(euler_zyx(q), ang, atol=1e-9)
-    obj = json.loads(encode_state(_state(quaternion=quat_from_euler(0.2, 0.1, -1.0))))
+    obj = json.loads(encode_state(_state(quaternion=euler_to_quat(0.2, 0.1, -1.0))))
     assert np.allclose(obj["attitude"], [0.2, 0.1, -1.0])
 
 

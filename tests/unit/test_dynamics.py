@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from vehicle_sim.physics.dynamics import Plant, euler_from_quat, quat_from_euler, quat_to_rot
+from common.frames import euler_to_quat, quat_to_rot, unit_quat_to_euler
+from vehicle_sim.physics.dynamics import Plant
 from vehicles.model import load_vehicle, parse_vehicle
 from vehicles.thrust_curves import T200Curve
 
@@ -228,8 +229,8 @@ def test_quaternion_euler_roundtrip():
     rng = np.random.default_rng(3)
     for _ in range(50):
         e = rng.uniform([-3, -1.5, -3], [3, 1.5, 3])
-        q = quat_from_euler(*e)
-        assert np.allclose(euler_from_quat(q), e, atol=1e-9)
+        q = euler_to_quat(*e)
+        assert np.allclose(unit_quat_to_euler(q), e, atol=1e-9)
         r = quat_to_rot(q)
         assert np.allclose(r @ r.T, np.eye(3), atol=1e-12)
 

@@ -276,7 +276,8 @@ def test_compiled_estimate_equals_numpy_form():
 
 
 def test_compiled_imu_arithmetic_equals_numpy_form():
-    from vehicle_sim.sensors.suite import Imu, ImuSpec, Truth, quat_from_euler
+    from common.frames import euler_to_quat
+    from vehicle_sim.sensors.suite import Imu, ImuSpec, Truth
 
     spec = ImuSpec(accel_bias_rw=4e-4, gyro_bias_rw=4e-5, mag_bias_rw=1e-4, accel_bias0_std=0.01)
     fast = Imu(spec, np.random.default_rng(1))
@@ -288,7 +289,7 @@ def test_compiled_imu_arithmetic_equals_numpy_form():
     for k in range(100):
         t = 0.004 * k
         tr = Truth(
-            t, np.zeros(3), quat_from_euler(0.1, -0.2, 0.3 * k), np.arange(6) * 0.1, np.array([0, 0.1, -9.8])
+            t, np.zeros(3), euler_to_quat(0.1, -0.2, 0.3 * k), np.arange(6) * 0.1, np.array([0, 0.1, -9.8])
         )
         with_mag = k % 5 == 0
         got = fast.sample(tr, with_mag)

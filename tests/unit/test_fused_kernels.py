@@ -285,15 +285,14 @@ def test_estimate_with_the_finite_check_equals_estimate():
     assert not estimate_finite(est.q, est.x, est.omega, eta, nu)
 
 
-def test_rotation_into_is_quat_to_rot():
-    from autopilot.estimation.kernels import rotation_into
-    from common.frames import quat_to_rot
+def test_quat_to_rot_into_is_quat_to_rot():
+    from common.frames import quat_to_rot, quat_to_rot_into
 
     rng = np.random.default_rng(2)
     r = np.empty((3, 3))
     for _ in range(2000):
         q = rng.normal(size=4)
-        rotation_into(q, r)
+        quat_to_rot_into(q, r)
         assert _same(r, quat_to_rot(q))
 
 

@@ -9,10 +9,9 @@ from autopilot.gcs.personality import Mode, get_personality
 from autopilot.gcs.telemetry import (
     StreamScheduler,
     TelemetryBuilder,
-    quaternion_from_euler,
-    rotation_ned_from_body,
 )
 from autopilot.gcs.view import EscTelemetry, VehicleView
+from common.frames import euler_to_quat, rot_nb
 
 
 def test_scheduler_rates_and_interval_changes():
@@ -30,9 +29,9 @@ def test_scheduler_rates_and_interval_changes():
 
 
 def test_kinematics_helpers():
-    q = quaternion_from_euler(0.1, -0.2, 2.0)
+    q = euler_to_quat(0.1, -0.2, 2.0)
     assert np.linalg.norm(q) == pytest.approx(1.0)
-    r = rotation_ned_from_body(0.0, 0.0, math.pi / 2)
+    r = rot_nb(0.0, 0.0, math.pi / 2)
     assert r @ np.array([1.0, 0, 0]) == pytest.approx([0, 1.0, 0], abs=1e-12)  # surge heading east
 
 

@@ -11,6 +11,7 @@ from pymavlink.dialects.v20 import ardupilotmega
 
 from bridge.mavlink import lockstep as ls
 from bridge.mavlink.link import MavCodec, mavlink2, parse_endpoint
+from common.frames import euler_to_quat
 from vehicle_sim.faces.px4_hil import (
     BARO_BITS,
     IMU_BITS,
@@ -32,7 +33,6 @@ from vehicle_sim.sensors.suite import (
     SensorConfig,
     SensorSuite,
     Truth,
-    quat_from_euler,
 )
 from vehicle_sim.simulator import ActuatorMux, PowerModel, SimulatorCore, SimulatorLoop, esc_telemetry
 
@@ -94,7 +94,7 @@ def test_messages_survive_the_wire_and_odometry_frames_are_right():
         Truth(
             1.5,
             np.array([1.0, 2.0, 3.0]),
-            quat_from_euler(0, 0, 0.3),
+            euler_to_quat(0, 0, 0.3),
             np.array([0.2, 0, 0, 0, 0, 0.1]),
             np.array([0.0, 0.0, -G_STANDARD]),
         )
@@ -118,7 +118,7 @@ def test_hil_state_quaternion_units():
     truth = Truth(
         2.0,
         np.array([0.0, 0.0, 4.0]),
-        quat_from_euler(0, 0, 0),
+        euler_to_quat(0, 0, 0),
         np.array([0.5, 0, 0, 0, 0, 0]),
         np.array([0.0, 0.0, -G_STANDARD]),
     )

@@ -6,7 +6,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
+from common.frames import euler_to_quat
 from vehicle_sim.sensors.suite import (
     ATMOSPHERE_PA,
     G_STANDARD,
@@ -26,13 +28,12 @@ from vehicle_sim.sensors.suite import (
     Truth,
     depth_from_pressure,
     pressure_from_depth,
-    quat_from_euler,
 )
 
 
 def at_rest(t: float = 0.0, depth: float = 1.0, psi: float = 0.0, g: float = G_STANDARD) -> Truth:
     return Truth(
-        t, np.array([0.0, 0.0, depth]), quat_from_euler(0.0, 0.0, psi), np.zeros(6), np.array([0.0, 0.0, -g])
+        t, np.array([0.0, 0.0, depth]), euler_to_quat(0.0, 0.0, psi), np.zeros(6), np.array([0.0, 0.0, -g])
     )
 
 
@@ -126,7 +127,7 @@ def test_navfix_noise_matches_spec():
     truth = Truth(
         0.0,
         np.array([10.0, -3.0, 4.0]),
-        quat_from_euler(0.1, -0.2, 1.0),
+        euler_to_quat(0.1, -0.2, 1.0),
         np.array([0.3, 0.0, 0.1, 0.0, 0.0, 0.05]),
         np.array([0.0, 0.0, -G_STANDARD]),
     )
@@ -205,5 +206,6 @@ def test_rotation_matrix_matches_scipy():
     r = np.random.default_rng(9)
     for _ in range(20):
         phi, theta, psi = r.uniform(-3, 3, 3)
-        t = Truth(0.0, np.zeros(3), quat_from_euler(phi, theta, psi), np.zeros(6), np.zeros(3))
-        np.testing.assert_allclose(t.r_nb, t.rotation.as_matrix(), atol=1e-12)
+        t = Truth(0.0, np.zeros(3), euler_to_quat(phi, theta, psi), np.zeros(6), np.zeros(3))
+        w, x, y, z = t.q_wxyz
+        np.testing.assert_allclose(t.r_nb, Rotation.from_quat([x, y, z, w]).as_matrix(), atol=1e-12)

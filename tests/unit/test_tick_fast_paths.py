@@ -50,14 +50,15 @@ def test_navfix_vectors_equal_the_numpy_form_and_its_attitude_the_rotation_produ
     to round-off) with w >= 0; the samples own their arrays."""
     from scipy.spatial.transform import Rotation
 
-    from vehicle_sim.sensors.suite import NavFix, NavFixSpec, Truth, _quat_perturb, quat_from_euler
+    from common.frames import euler_to_quat
+    from vehicle_sim.sensors.suite import NavFix, NavFixSpec, Truth, _quat_perturb
 
     spec = NavFixSpec(position_noise_std_m=(0.05, 0.07, 0.02), attitude_noise_std_rad=0.3)
     fix = NavFix(spec, np.random.default_rng(5))
     ref = np.random.default_rng(5)
     kept = []
     for k in range(300):  # beyond one block of draws
-        q = quat_from_euler(0.1 * k, -0.2, 0.3 * k)
+        q = euler_to_quat(0.1 * k, -0.2, 0.3 * k)
         tr = Truth(0.1 * k, np.array([1.0, -2.0, 0.5 * k]), q, np.linspace(-1, 1, 6) * k, np.zeros(3))
         got = fix.sample(tr)
         z = ref.standard_normal(12)
@@ -150,10 +151,11 @@ def test_reference_make_equals_the_checked_constructor():
 
 
 def test_truth_r_nb_equals_the_quaternion_formula():
-    from vehicle_sim.sensors.suite import Truth, quat_from_euler
+    from common.frames import euler_to_quat
+    from vehicle_sim.sensors.suite import Truth
 
     for k in range(50):
-        q = quat_from_euler(0.1 * k, -0.05 * k, 0.3 * k) * (1.0 + 1e-3 * k)  # not normalised either
+        q = euler_to_quat(0.1 * k, -0.05 * k, 0.3 * k) * (1.0 + 1e-3 * k)  # not normalised either
         w, x, y, z = (float(v) for v in q)
         ref = np.array([
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],

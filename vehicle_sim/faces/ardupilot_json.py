@@ -39,6 +39,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from common.frames import quat_to_euler
+
 MAGIC_16 = 18458
 MAGIC_32 = 29569
 _HEADER = struct.Struct("<HHI")
@@ -124,11 +126,7 @@ def _vec(a: np.ndarray, n: int, what: str) -> list[float]:
 def euler_zyx(q: np.ndarray) -> list[float]:
     """[roll, pitch, yaw] (rad, ZYX) of a scalar-first unit quaternion body FRD -> NED (Fossen 2011 eq. 2.69
     read backwards); pitch is clipped to +-pi/2 at the singularity."""
-    w, x, y, z = (float(v) for v in np.asarray(q, dtype=float) / np.linalg.norm(q))
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return [roll, pitch, yaw]
+    return list(quat_to_euler(np.asarray(q, dtype=float) / np.linalg.norm(q)))
 
 
 def encode_state(s: JsonState) -> bytes:

@@ -38,6 +38,7 @@ from numba import njit
 from common.checks import all_finite as _cmd_finite
 from common.checks import clip_unit as _cmd_clip
 from common.checks import warm_up as _warm_cmd_kernels
+from common.frames import euler_to_quat, quat_rot9, quat_to_rot, quat_unit4, unit_quat_to_euler
 from vehicle_sim.physics.surface import solve6, submerged_fraction
 from vehicles.model import VehicleModel
 
@@ -91,15 +92,7 @@ def _rigid_kinematics(y, dy):
     w (3, body rad/s)]: writes dy[0:3] = R v (NED m/s) and dy[3:7] = q_dot = 1/2 q (x) [0, w]; returns R
     (body FRD -> NED) as its nine elements, row by row."""
     qw, qx, qy, qz = y[3], y[4], y[5], y[6]
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r01 = 2.0 * (qx * qy - qw * qz)
-    r02 = 2.0 * (qx * qz + qw * qy)
-    r10 = 2.0 * (qx * qy + qw * qz)
-    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r12 = 2.0 * (qy * qz - qw * qx)
-    r20 = 2.0 * (qx * qz - qw * qy)
-    r21 = 2.0 * (qy * qz + qw * qx)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rot9(qw, qx, qy, qz)
     u, v, w = y[7], y[8], y[9]
     p, q, r = y[10], y[11], y[12]
     dy[0] = r00 * u + r01 * v + r02 * w
@@ -269,9 +262,7 @@ def _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, work):
         _deriv(yt, c, mats, bp, tp, k4, fout, acc, work)
         for j in range(n):
             y[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-        nq = math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5] + y[6] * y[6])
-        for j in range(3, 7):
-            y[j] /= nq
+        y[3], y[4], y[5], y[6] = quat_unit4(y[3], y[4], y[5], y[6])
         for i in range(nthr):
             if y[NX + i] > 1.0:
                 y[NX + i] = 1.0
@@ -290,12 +281,9 @@ def _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
     _deriv(y, c, mats, bp, tp, dy, fout, acc, work)
     u, v, w = y[7], y[8], y[9]
     p, q, r = y[10], y[11], y[12]
-    nq = math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5] + y[6] * y[6])
-    qw, qx, qy, qz = y[3] / nq, y[4] / nq, y[5] / nq, y[6] / nq
+    qw, qx, qy, qz = quat_unit4(y[3], y[4], y[5], y[6])
     # third row of R (body -> NED): R^T [0, 0, g] = g * R[2, :]
-    r20 = 2.0 * (qx * qz - qw * qy)
-    r21 = 2.0 * (qy * qz + qw * qx)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    r20, r21, r22 = quat_rot9(qw, qx, qy, qz)[6:9]
     out[0] = dy[7] + (q * w - r * v) - g * r20
     out[1] = dy[8] + (r * u - p * w) - g * r21
     out[2] = dy[9] + (p * v - q * u) - g * r22
@@ -335,48 +323,6 @@ def _run_truth(y, c, nsteps, dt, prm, out):
     work = out[k + 5 * n : k + 5 * n + WORK_LEN]
     _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, work)
     _truth_vector(y, c, mats, bp, tp, scr[0], fout, acc, work, prm[PRM_G], tv)
-
-
-# ---------------------------------------------------------------------------------------------------------
-# Small pure helpers (frames)
-
-
-def quat_to_rot(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix body FRD -> NED from a scalar-first unit quaternion."""
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def quat_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
-    """Scalar-first quaternion of ZYX Euler angles (rad): R = Rz(psi) Ry(theta) Rx(phi)."""
-    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
-    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
-    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
-    return np.array(
-        [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ]
-    )
-
-
-def euler_from_quat(q: np.ndarray) -> np.ndarray:
-    """ZYX Euler angles [phi, theta, psi] (rad) of a scalar-first quaternion."""
-    w, x, y, z = (float(v) for v in q)
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / n, x / n, y / n, z / n
-    phi = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    theta = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    psi = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.array([phi, theta, psi])
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -436,7 +382,7 @@ class RigidBodyPlant:
     # -- outputs ----------------------------------------------------------------------------------------
     def eta(self) -> np.ndarray:
         """[x, y, z (NED m), phi, theta, psi (rad, ZYX)]."""
-        return np.concatenate([self._y[0:3], euler_from_quat(self._y[3:7])])
+        return np.concatenate([self._y[0:3], unit_quat_to_euler(self._y[3:7])])
 
     def nu(self) -> np.ndarray:
         """[u, v, w (m/s), p, q, r (rad/s)], body FRD."""
@@ -446,8 +392,9 @@ class RigidBodyPlant:
         return self._y[3:7].copy()
 
     def rotation(self) -> np.ndarray:
-        """Body FRD -> NED rotation matrix."""
-        return quat_to_rot(self._y[3:7])
+        """Body FRD -> NED rotation matrix of the state's quaternion, normalised (numpy's norm) first."""
+        q = self._y[3:7]
+        return quat_to_rot(q / np.linalg.norm(q))
 
     def nu_dot(self) -> np.ndarray:
         """d nu / dt (body components, 6) at the current state and inputs."""
@@ -549,7 +496,7 @@ class Plant(RigidBodyPlant):
         nu = np.zeros(6) if nu0 is None else self._finite(nu0, 6, "nu0")
         y = np.zeros(NX + self.n_thrusters)
         y[0:3] = eta[:3]
-        y[3:7] = quat_from_euler(*eta[3:])
+        y[3:7] = euler_to_quat(*eta[3:])
         y[7:13] = nu
         self._y = y
         self._c = np.zeros(self.n_thrusters)

@@ -38,7 +38,8 @@ from collections.abc import Callable
 import numpy as np
 from numba import njit
 
-from vehicle_sim.physics.dynamics import RigidBodyPlant, _rigid_kinematics, quat_from_euler
+from common.frames import euler_to_quat
+from vehicle_sim.physics.dynamics import RigidBodyPlant, _rigid_kinematics
 from vehicle_sim.physics.dynamics import finite_vector as _finite
 from vehicles.multicopter import MulticopterModel, PayloadSpec
 
@@ -395,7 +396,7 @@ class MulticopterPlant(RigidBodyPlant):
         nu = np.zeros(6) if nu0 is None else _finite(nu0, 6, "nu0")
         y = np.zeros(NX + self.n_rotors)
         y[0:3] = eta[:3]
-        y[3:7] = quat_from_euler(*eta[3:])
+        y[3:7] = euler_to_quat(*eta[3:])
         y[7:13] = nu
         self._c = np.zeros(self.n_rotors)
         if hover:

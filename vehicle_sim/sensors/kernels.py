@@ -1,6 +1,6 @@
 """Compiled arithmetic of vehicle_sim.sensors.suite.Imu.sample (numba): bias random walks and the noisy
-outputs,
-the quaternion's rotation matrix (Truth.r_nb) and the magnetometer output.
+outputs and
+the magnetometer output.
 
 The same operations, in the same order, as the numpy form (so the same numbers: tests/unit/test_sensors.py
 and tests/unit/test_fast_paths.py); one call instead of ~10 small-array numpy operations per IMU sample.
@@ -34,16 +34,6 @@ def imu_arith(z, k0, sq, sig, bias, sf, w, std_a, std_g, acc, gyr) -> int:
         acc[j] = sf[j] + ba[j] + std_a * z[k + j]
         gyr[j] = w[3 + j] + bg[j] + std_g * z[k + 3 + j]
     return k + 6
-
-
-@njit(cache=True, fastmath=False)
-def rot_of_quat(q, r) -> None:
-    """r (3 x 3, written) = rotation matrix body FRD -> NED of the quaternion q = [w, x, y, z] (taken as it
-    is, not normalised): the expressions of vehicle_sim.sensors.suite.Truth.r_nb (Fossen 2021, eq. 2.72)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    r[0, 0], r[0, 1], r[0, 2] = 1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)
-    r[1, 0], r[1, 1], r[1, 2] = 2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)
-    r[2, 0], r[2, 1], r[2, 2] = 2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)
 
 
 @njit(cache=True, fastmath=False)
@@ -104,7 +94,6 @@ def warm_up() -> None:
     imu_arith(
         np.zeros(15), 0, 0.1, np.ones(3), np.zeros((3, 3)), z, np.zeros(6), 0.0, 0.0, np.empty(3), np.empty(3)
     )
-    rot_of_quat(np.array([1.0, 0.0, 0.0, 0.0]), np.empty((3, 3)))
     mag_out(z, z, 0.0, np.zeros(9), 6, np.empty(3))
     st = np.zeros((7, 3))
     st[4, 0] = np.nan

@@ -36,10 +36,10 @@ from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
+from common.frames import quat_mul4, quat_to_rot_into, quat_unit4
 from common.geo import DEFAULT_EARTH_FIELD_NED_GAUSS
-from vehicle_sim.sensors.kernels import imu_tick, navfix_arith, rot_of_quat, warm_up
+from vehicle_sim.sensors.kernels import imu_tick, navfix_arith, warm_up
 
 G_STANDARD = 9.80665  # m/s^2
 ATMOSPHERE_PA = 101325.0
@@ -122,23 +122,13 @@ class NormalStream:
 
 def _quat_perturb(q_wxyz: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
     """q (x) exp(dtheta / 2): the unit quaternion (scalar first, w >= 0) of R(q) R(dtheta), dtheta a rotation
-    vector (rad) in the body frame. Plain arithmetic instead of scipy Rotation objects (same result)."""
-    q = q_wxyz.tolist() if type(q_wxyz) is np.ndarray and q_wxyz.dtype == np.float64 else q_wxyz
-    w, x, y, z = (float(v) for v in q)  # tolist: the same floats, at a third of the cost
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / n, x / n, y / n, z / n
-    d = dtheta.tolist() if type(dtheta) is np.ndarray and dtheta.dtype == np.float64 else dtheta
-    d0, d1, d2 = (float(v) for v in d)
+    vector (rad) in the body frame; q is normalised first."""
+    w, x, y, z = quat_unit4(*(float(v) for v in q_wxyz))
+    d0, d1, d2 = (float(v) for v in dtheta)
     ang = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     # sin(ang/2)/ang, with its series near 0 (as scipy's from_rotvec)
     k = 0.5 - ang * ang / 48.0 + ang**4 / 3840.0 if ang <= 1e-3 else math.sin(ang / 2) / ang
-    bw, bx, by, bz = math.cos(ang / 2), k * d0, k * d1, k * d2
-    out = np.array([
-        w * bw - x * bx - y * by - z * bz,
-        w * bx + x * bw + y * bz - z * by,
-        w * by - x * bz + y * bw + z * bx,
-        w * bz + x * by - y * bx + z * bw,
-    ])  # fmt: skip
+    out = np.array(quat_mul4(w, x, y, z, math.cos(ang / 2), k * d0, k * d1, k * d2))
     return -out if out[0] < 0.0 else out
 
 
@@ -168,17 +158,11 @@ class Truth:
         return o
 
     @property
-    def rotation(self) -> Rotation:
-        w, x, y, z = self.q_wxyz
-        return Rotation.from_quat([x, y, z, w])
-
-    @property
     def r_nb(self) -> np.ndarray:
         """Rotation matrix body FRD -> NED (3x3) of the unit quaternion (Fossen 2021, eq. 2.72; compiled:
         vehicle_sim.sensors.kernels.rot_of_quat, the same arithmetic on floats)."""
         r = np.empty((3, 3))
-        q = self.q_wxyz
-        rot_of_quat(q if type(q) is np.ndarray and q.dtype == np.float64 else np.asarray(q, dtype=float), r)
+        quat_to_rot_into(np.asarray(self.q_wxyz, dtype=np.float64), r)
         return r
 
     @property
@@ -193,13 +177,6 @@ class Truth:
 
 _new = object.__new__  # the fast constructors (_make) of the per-tick dataclasses
 _F64 = np.dtype(np.float64)
-
-
-def quat_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
-    """ZYX Euler angles (rad) -> scalar-first quaternion body FRD -> NED."""
-    x, y, z, w = Rotation.from_euler("ZYX", [psi, theta, phi]).as_quat()
-    q = np.array([w, x, y, z])
-    return q if w >= 0.0 else -q
 
 
 # --------------------------------------------------------------------------------------------- IMU
@@ -290,7 +267,7 @@ class Imu:
             q = truth.q_wxyz
             if type(q) is not np.ndarray or q.dtype != _F64:
                 q = np.asarray(q, dtype=float)
-            rot_of_quat(q, self._r)
+            quat_to_rot_into(q, self._r)
             mb = self._field_ned @ self._r
         zs._i = imu_tick(zs._buf, i, t, with_mag, self._st, truth.specific_force_body, truth.nu, mb, out)
         return ImuSample._make(t, out[0:3], out[3:6], out[6:9], with_mag, True)
