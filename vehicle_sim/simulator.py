@@ -65,7 +65,8 @@ from common.checks import warm_up as warm_command_kernels
 from common.frames import euler_to_quat
 from vehicle_sim.faults.board import FaultBoard
 from vehicle_sim.physics.dynamics import Plant, RigidBodyPlant
-from vehicle_sim.sensors.suite import RateGate, SensorFrame, SensorSuite, Truth
+from vehicle_sim.sensors.suite import RateGate, SensorFrame, SensorSuite
+from vehicle_sim.sensors.truth import Truth
 from vehicle_sim.timing import LatencyTracker, SpeedCap, StepTiming
 from vehicle_sim.truth_log import TruthLog
 

@@ -174,7 +174,8 @@ def test_closed_loop_with_plant_and_sensors():
     from autopilot.guidance.mission_items import MissionItem
     from common.geo import DEFAULT_ORIGIN
     from vehicle_sim.physics.dynamics import Plant
-    from vehicle_sim.sensors.suite import SensorSuite, Truth
+    from vehicle_sim.sensors.suite import SensorSuite
+    from vehicle_sim.sensors.truth import Truth
     from vehicles.model import load_vehicle
 
     veh = load_vehicle("bluerov2-heavy")

@@ -277,7 +277,8 @@ def test_compiled_estimate_equals_numpy_form():
 
 def test_compiled_imu_arithmetic_equals_numpy_form():
     from common.frames import euler_to_quat
-    from vehicle_sim.sensors.suite import Imu, ImuSpec, Truth
+    from vehicle_sim.sensors.imu import Imu, ImuSpec
+    from vehicle_sim.sensors.truth import Truth
 
     spec = ImuSpec(accel_bias_rw=4e-4, gyro_bias_rw=4e-5, mag_bias_rw=1e-4, accel_bias0_std=0.01)
     fast = Imu(spec, np.random.default_rng(1))

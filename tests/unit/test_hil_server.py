@@ -23,17 +23,11 @@ from vehicle_sim.faces.px4_hil import (
     odometry_msg,
     validate_controls,
 )
-from vehicle_sim.sensors.suite import (
-    G_STANDARD,
-    ImuSample,
-    NavFix,
-    NavFixSpec,
-    PressureSample,
-    PressureSpec,
-    SensorConfig,
-    SensorSuite,
-    Truth,
-)
+from vehicle_sim.sensors.imu import ImuSample
+from vehicle_sim.sensors.navfix import NavFix, NavFixSpec
+from vehicle_sim.sensors.pressure import G_STANDARD, PressureSample, PressureSpec
+from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
+from vehicle_sim.sensors.truth import Truth
 from vehicle_sim.simulator import ActuatorMux, PowerModel, SimulatorCore, SimulatorLoop, esc_telemetry
 
 
@@ -324,7 +318,7 @@ def test_send_frame_fast_path_bytes_equal_pymavlink_of_the_builders():
         scaled_pressure_msg,
     )
     from vehicle_sim.physics.dynamics import Plant
-    from vehicle_sim.sensors.suite import PressureSpec
+    from vehicle_sim.sensors.pressure import PressureSpec
     from vehicles.model import load_vehicle
 
     veh = load_vehicle("bluerov2-heavy")

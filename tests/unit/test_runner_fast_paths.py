@@ -92,7 +92,10 @@ def test_frame_feeder_hands_on_the_wire_values():
     from common.geo import DEFAULT_ORIGIN
     from hil.run import inprocess as runner
     from hil.run import wire_kernels
-    from vehicle_sim.sensors.suite import ImuSample, NavFixSample, PressureSample, SensorFrame
+    from vehicle_sim.sensors.imu import ImuSample
+    from vehicle_sim.sensors.navfix import NavFixSample
+    from vehicle_sim.sensors.pressure import PressureSample
+    from vehicle_sim.sensors.suite import SensorFrame
 
     wire_kernels.warm_up()
     runner._f32_round, runner._f32_imu = wire_kernels.f32_round, wire_kernels.f32_imu

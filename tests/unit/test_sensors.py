@@ -9,26 +9,21 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from common.frames import euler_to_quat
-from vehicle_sim.sensors.suite import (
+from vehicle_sim.sensors.gps import Gps, GpsSpec
+from vehicle_sim.sensors.imu import Imu, ImuSpec
+from vehicle_sim.sensors.navfix import NavFix, NavFixSpec
+from vehicle_sim.sensors.pressure import (
     ATMOSPHERE_PA,
     G_STANDARD,
     RHO_FRESH,
     RHO_SALT,
-    Gps,
-    GpsSpec,
-    Imu,
-    ImuSpec,
-    NavFix,
-    NavFixSpec,
     PressureSensor,
     PressureSpec,
-    RateGate,
-    SensorConfig,
-    SensorSuite,
-    Truth,
     depth_from_pressure,
     pressure_from_depth,
 )
+from vehicle_sim.sensors.suite import RateGate, SensorConfig, SensorSuite
+from vehicle_sim.sensors.truth import Truth
 
 
 def at_rest(t: float = 0.0, depth: float = 1.0, psi: float = 0.0, g: float = G_STANDARD) -> Truth:

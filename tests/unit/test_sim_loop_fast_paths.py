@@ -22,7 +22,10 @@ from vehicle_sim.faces.px4_hil import (
     hil_state_quaternion_args,
     validate_controls,
 )
-from vehicle_sim.sensors.suite import ImuSample, PressureSample, PressureSpec, SensorFrame, Truth
+from vehicle_sim.sensors.imu import ImuSample
+from vehicle_sim.sensors.pressure import PressureSample, PressureSpec
+from vehicle_sim.sensors.suite import SensorFrame
+from vehicle_sim.sensors.truth import Truth
 from vehicle_sim.simulator import PowerModel, esc_telemetry
 
 from ._esc_rigs import ESCS, bus_name, esc_rig

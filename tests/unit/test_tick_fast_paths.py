@@ -13,7 +13,7 @@ import pytest
 
 # --------------------------------------------------------------------------------------------- noise stream
 def test_normal_stream_hands_out_the_generators_numbers_in_order_across_refills():
-    from vehicle_sim.sensors.suite import NormalStream
+    from vehicle_sim.sensors.noise import NormalStream
 
     stream = NormalStream(np.random.default_rng(42), block=7)  # a small block: many refills
     ref = np.random.default_rng(42)
@@ -31,7 +31,8 @@ def test_normal_stream_hands_out_the_generators_numbers_in_order_across_refills(
 
 def test_sensor_suite_noise_equals_drawing_per_sample_from_the_spawned_streams():
     """Pressure noise drawn from the block stream equals two scalar draws per sample from its Generator."""
-    from vehicle_sim.sensors.suite import PressureSensor, PressureSpec, Truth
+    from vehicle_sim.sensors.pressure import PressureSensor, PressureSpec
+    from vehicle_sim.sensors.truth import Truth
 
     spec = PressureSpec(resolution_m=0.0)
     sensor = PressureSensor(spec, np.random.default_rng(3))
@@ -51,7 +52,8 @@ def test_navfix_vectors_equal_the_numpy_form_and_its_attitude_the_rotation_produ
     from scipy.spatial.transform import Rotation
 
     from common.frames import euler_to_quat
-    from vehicle_sim.sensors.suite import NavFix, NavFixSpec, Truth, _quat_perturb
+    from vehicle_sim.sensors.navfix import NavFix, NavFixSpec, _quat_perturb
+    from vehicle_sim.sensors.truth import Truth
 
     spec = NavFixSpec(position_noise_std_m=(0.05, 0.07, 0.02), attitude_noise_std_rad=0.3)
     fix = NavFix(spec, np.random.default_rng(5))
@@ -80,7 +82,7 @@ def test_navfix_vectors_equal_the_numpy_form_and_its_attitude_the_rotation_produ
 def test_field_times_rotation_is_numpys_transposed_product_bit_for_bit():
     """Imu.sample takes m_ned @ R for R.T @ m_ned (the same BLAS call, half the cost): equal bits, checked on
     many rotations and vectors (another kernel or order would differ in most of them)."""
-    from vehicle_sim.sensors.suite import Truth
+    from vehicle_sim.sensors.truth import Truth
 
     rng = np.random.default_rng(11)
     for k in range(20000):
@@ -93,7 +95,8 @@ def test_field_times_rotation_is_numpys_transposed_product_bit_for_bit():
 def test_sensor_suite_usual_tick_shortcut_gives_the_frames_of_asking_every_gate():
     """The IMU-only shortcut (no slower gate asked before its time) gives the frames of asking every gate
     each tick, also on irregular and coarse ticks."""
-    from vehicle_sim.sensors.suite import SensorSuite, Truth
+    from vehicle_sim.sensors.suite import SensorSuite
+    from vehicle_sim.sensors.truth import Truth
 
     fast, ref = SensorSuite(seed=4), SensorSuite(seed=4)
     gates = ref._g
@@ -121,7 +124,10 @@ def test_sensor_suite_usual_tick_shortcut_gives_the_frames_of_asking_every_gate(
 
 # --------------------------------------------------------------------------------------------- dataclasses
 def test_fast_constructors_build_the_same_frozen_objects():
-    from vehicle_sim.sensors.suite import ImuSample, PressureSample, SensorFrame, Truth
+    from vehicle_sim.sensors.imu import ImuSample
+    from vehicle_sim.sensors.pressure import PressureSample
+    from vehicle_sim.sensors.suite import SensorFrame
+    from vehicle_sim.sensors.truth import Truth
 
     a, q, nu = np.arange(3.0), np.array([1.0, 0, 0, 0]), np.arange(6.0)
     pairs = [
@@ -152,7 +158,7 @@ def test_reference_make_equals_the_checked_constructor():
 
 def test_truth_r_nb_equals_the_quaternion_formula():
     from common.frames import euler_to_quat
-    from vehicle_sim.sensors.suite import Truth
+    from vehicle_sim.sensors.truth import Truth
 
     for k in range(50):
         q = euler_to_quat(0.1 * k, -0.05 * k, 0.3 * k) * (1.0 + 1e-3 * k)  # not normalised either

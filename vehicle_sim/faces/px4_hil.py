@@ -24,16 +24,12 @@ import numpy as np
 
 from bridge.mavlink.link import Endpoint, MavCodec, mavlink2, open_server
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
-from vehicle_sim.sensors.suite import (
-    G_STANDARD,
-    GpsSample,
-    ImuSample,
-    NavFixSample,
-    PressureSample,
-    PressureSpec,
-    SensorFrame,
-    Truth,
-)
+from vehicle_sim.sensors.gps import GpsSample
+from vehicle_sim.sensors.imu import ImuSample
+from vehicle_sim.sensors.navfix import NavFixSample
+from vehicle_sim.sensors.pressure import G_STANDARD, PressureSample, PressureSpec
+from vehicle_sim.sensors.suite import SensorFrame
+from vehicle_sim.sensors.truth import Truth
 
 LEAK_PERIOD_US = 1_000_000  # NAMED_VALUE_INT "LEAK" rate: 1 Hz of sim time
 MAX_CONTROLS = 16  # HIL_ACTUATOR_CONTROLS.controls length

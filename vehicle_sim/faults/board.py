@@ -39,7 +39,8 @@ from typing import Any
 
 import numpy as np
 
-from vehicle_sim.sensors.suite import ImuSample, SensorFrame
+from vehicle_sim.sensors.imu import ImuSample
+from vehicle_sim.sensors.suite import SensorFrame
 
 TARGET_MODES: dict[str, tuple[str, ...]] = {
     "imu": ("dropout", "freeze", "spike", "bias"),

@@ -1,0 +1,165 @@
+"""Simulated absolute pressure sensor: depth in water (hydrostatic) or barometric altitude in air (ISA).
+
+Absolute pressure = atmosphere + rho g depth (or the ISA troposphere at home_alt_m - z) + white noise,
+quantised to the part's resolution. Pa, m, degC.
+
+Default numbers:
+
+- Pressure, TE MS5837-30BA at OSR 8192: RMS resolution 0.2 mbar (20 Pa) -> noise 20 Pa, output quantised to
+  2 mm of water (rho g 0.002 m, about 19.6 Pa in fresh water), 50 Hz, water temperature 15 degC +- 0.01.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from vehicle_sim.sensors.noise import NormalStream
+from vehicle_sim.sensors.truth import Truth
+
+G_STANDARD = 9.80665  # m/s^2
+ATMOSPHERE_PA = 101325.0
+RHO_FRESH = 997.0  # kg/m^3
+RHO_SALT = 1025.0  # kg/m^3
+_new = object.__new__  # the fast constructor (_make) of the per-tick dataclasses
+
+
+@dataclass(frozen=True)
+class PressureSpec:
+    """Absolute pressure sensor (MS5837-30BA class). Pa, m, degC; position_body_m: sensor lever arm (FRD)."""
+
+    rate_hz: float = 50.0
+    rho_kg_m3: float = RHO_FRESH
+    g: float = G_STANDARD
+    atmosphere_pa: float = ATMOSPHERE_PA
+    resolution_m: float = 0.002  # output quantum, metres of water
+    noise_std_pa: float = 20.0
+    temperature_c: float = 15.0
+    temperature_noise_std_c: float = 0.01
+    position_body_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # "water": hydrostatic (the underwater default); "air": ISA troposphere at home_alt_m - z (barometer)
+    medium: str = "water"
+    home_alt_m: float = 0.0  # air: altitude AMSL of the NED origin, m
+
+    def __post_init__(self) -> None:
+        if self.medium not in ("water", "air"):
+            raise ValueError(f"pressure medium must be 'water' or 'air', got {self.medium!r}")
+
+    @property
+    def step_pa(self) -> float:
+        """Output quantum in Pa (rho g resolution; in air the resolution is metres of air at sea level)."""
+        rho = ISA_RHO0 if self.medium == "air" else self.rho_kg_m3
+        return rho * self.g * self.resolution_m
+
+    def pressure_at(self, z_ned_m: float) -> float:
+        """Absolute pressure (Pa) at NED z (m, down) of the sensor: hydrostatic or ISA by ``medium``."""
+        if self.medium == "air":
+            return isa_pressure(self.home_alt_m - z_ned_m)
+        return pressure_from_depth(z_ned_m, self.rho_kg_m3, self.g, self.atmosphere_pa)
+
+    def altitude_from(self, p_abs_pa: float) -> float:
+        """pressure_alt (m) of HIL_SENSOR: ISA altitude AMSL in air, -depth in water."""
+        if self.medium == "air":
+            return isa_altitude(p_abs_pa)
+        return -depth_from_pressure(p_abs_pa, self.rho_kg_m3, self.g, self.atmosphere_pa)
+
+
+@dataclass(frozen=True)
+class PressureSample:
+    """abs_pressure_pa: Pa (absolute); temperature_c: degC."""
+
+    t_s: float
+    abs_pressure_pa: float
+    temperature_c: float
+
+    @classmethod
+    def _make(cls, t_s, abs_pressure_pa, temperature_c) -> PressureSample:
+        """PressureSample(...) without the frozen-dataclass __init__ (see Truth._make)."""
+        o = _new(cls)
+        d = o.__dict__
+        d["t_s"], d["abs_pressure_pa"], d["temperature_c"] = t_s, abs_pressure_pa, temperature_c
+        return o
+
+
+def pressure_from_depth(
+    depth_m: float, rho: float, g: float = G_STANDARD, p_atm: float = ATMOSPHERE_PA
+) -> float:
+    """Hydrostatic absolute pressure, Pa, at ``depth_m`` (m, positive down; above the surface: atmosphere)."""
+    return p_atm + rho * g * max(0.0, depth_m)
+
+
+# ISA troposphere (ICAO Doc 7488): p = p0 (1 - L h / T0)^(g0 M / (R L)), valid to 11 km
+ISA_T0_K = 288.15
+ISA_LAPSE_K_M = 0.0065
+ISA_EXPONENT = G_STANDARD * 0.0289644 / (8.3144598 * ISA_LAPSE_K_M)  # 5.2559
+ISA_RHO0 = 1.225  # kg/m^3 at sea level
+
+
+def isa_pressure(alt_m: float) -> float:
+    """ISA static pressure (Pa) at geopotential altitude alt_m (m AMSL, -500..11000)."""
+    h = min(max(float(alt_m), -500.0), 11000.0)
+    return ATMOSPHERE_PA * (1.0 - ISA_LAPSE_K_M * h / ISA_T0_K) ** ISA_EXPONENT
+
+
+def isa_altitude(p_abs_pa: float) -> float:
+    """Inverse of ``isa_pressure``: altitude (m AMSL) of a static pressure (Pa, > 0)."""
+    return (
+        ISA_T0_K / ISA_LAPSE_K_M * (1.0 - (max(float(p_abs_pa), 1.0) / ATMOSPHERE_PA) ** (1.0 / ISA_EXPONENT))
+    )
+
+
+def isa_temperature_c(alt_m: float) -> float:
+    """ISA temperature (degC) at alt_m (m AMSL)."""
+    return ISA_T0_K - ISA_LAPSE_K_M * min(max(float(alt_m), -500.0), 11000.0) - 273.15
+
+
+def depth_from_pressure(
+    p_abs_pa: float, rho: float, g: float = G_STANDARD, p_atm: float = ATMOSPHERE_PA
+) -> float:
+    """Inverse of ``pressure_from_depth``: depth in m (positive down) from absolute pressure in Pa."""
+    return (p_abs_pa - p_atm) / (rho * g)
+
+
+class PressureSensor:
+    """Absolute pressure = atmosphere + rho g depth + noise, quantised to ``resolution_m`` of water."""
+
+    def __init__(self, spec: PressureSpec, rng: np.random.Generator) -> None:
+        self.spec = spec
+        self.rng = rng
+        self._lever = np.asarray(spec.position_body_m, dtype=float)
+        self._has_lever = bool(self._lever.any())
+        self._step_pa = spec.step_pa  # the spec is frozen: its quantum once
+        self._z = NormalStream(rng, block=512)
+        # water, port at the CO: sample() does pressure_from_depth and the two draws inline (the same numbers)
+        self._water_at_co = spec.medium == "water" and not self._has_lever
+        self._rho_g = spec.rho_kg_m3 * spec.g  # = the rho * g of pressure_from_depth (evaluated first there)
+
+    def sensor_depth(self, truth: Truth) -> float:
+        """Depth of the sensor port, m: CO depth plus the NED z of the lever arm."""
+        if not self._has_lever:
+            return truth.depth_m
+        return truth.depth_m + float(truth.r_nb[2] @ self._lever)
+
+    def sample(self, truth: Truth) -> PressureSample:
+        s = self.spec
+        zs = self._z
+        i = zs._i
+        if self._water_at_co and i + 2 <= zs._buf.shape[0]:  # the usual sample: one() twice, inline
+            z0, z1 = zs._buf[i : i + 2].tolist()
+            zs._i = i + 2
+            p = s.atmosphere_pa + self._rho_g * max(0.0, truth.depth_m)  # pressure_from_depth
+            p += s.noise_std_pa * z0
+            step = self._step_pa
+            if step > 0.0:
+                p = s.atmosphere_pa + round((p - s.atmosphere_pa) / step) * step
+            return PressureSample._make(truth.t_s, p, s.temperature_c + s.temperature_noise_std_c * z1)
+        z = self.sensor_depth(truth)
+        p = s.pressure_at(z)
+        p += s.noise_std_pa * zs.one()
+        step = self._step_pa
+        if step > 0.0:
+            p = s.atmosphere_pa + round((p - s.atmosphere_pa) / step) * step
+        t0 = isa_temperature_c(s.home_alt_m - z) if s.medium == "air" else s.temperature_c
+        temp = t0 + s.temperature_noise_std_c * zs.one()
+        return PressureSample._make(truth.t_s, p, temp)
