@@ -64,7 +64,7 @@ from common.checks import all_in_unit
 from common.checks import warm_up as warm_command_kernels
 from common.frames import euler_to_quat
 from vehicle_sim.faults.board import FaultBoard
-from vehicle_sim.physics.dynamics import Plant, RigidBodyPlant
+from vehicle_sim.physics.dynamics import RigidBodyPlant
 from vehicle_sim.sensors.suite import RateGate, SensorFrame, SensorSuite
 from vehicle_sim.sensors.truth import Truth
 from vehicle_sim.timing import LatencyTracker, SpeedCap, StepTiming
@@ -122,17 +122,12 @@ class SimulatorCore:
         self.commands = np.zeros(self.n)
         self._cmd_bytes = self.commands.tobytes()  # the bits of ``commands`` as set_commands set them
         self._truth_gate = RateGate(truth_rate_hz)
-        # a plant with the 13-state [p, q, nu] (vehicle_sim.physics.dynamics): truth and health read it in
-        # one copy
+        # a plant with the 13-state [p, q, nu] (vehicle_sim.physics.dynamics.RigidBodyPlant): truth and health
+        # read the state, the truth as truth_vector() hands it out; keep_truth: a plant that can compute the
+        # truth of the new state within advance() does so (the truth of tick k is the state tick k-1 left)
         self._rigid = isinstance(plant, RigidBodyPlant)
-        # vehicle_sim.physics.dynamics.Plant: state and accelerometer truth in one compiled call
-        # (truth_vector), made
-        # by advance() itself (keep_truth: the truth of tick k is the state the advance of tick k-1 left)
-        self._tv_plant = plant if type(plant) is Plant else None
-        if self._tv_plant is not None:
+        if self._rigid:
             plant.keep_truth = True
-        # sense() builds the truth itself (truth()'s first branch, inline) unless a subclass has a truth()
-        self._inline_truth = self._tv_plant is not None and type(self).truth is SimulatorCore.truth
         warm_command_kernels()
 
     @property
@@ -145,13 +140,9 @@ class SimulatorCore:
 
     def truth(self) -> Truth:
         """True state now (the quaternion from the plant if it has one, else from eta's ZYX angles)."""
-        plant = self.plant
-        if plant is self._tv_plant:  # the numbers of the branch below, from one compiled call
-            v = plant._tv.copy() if plant._tv_ok else plant.truth_vector()  # = truth_vector(), inline
-            return Truth._make(self.t_us * 1e-6, v[0:3], v[3:7], v[7:13], v[13:16])
-        if self._rigid:  # the same numbers as below without the Euler angles: p, q, nu of the state
-            x = self.plant.x
-            return Truth(self.t_s, x[0:3], x[3:7], x[7:13], self.plant.specific_force_body())
+        if self._rigid:  # p, q, nu of the state and the specific force, without the Euler angles
+            v = self.plant.truth_vector()
+            return Truth(self.t_us * 1e-6, v[0:3], v[3:7], v[7:13], v[13:16])
         eta = np.asarray(self.plant.eta(), dtype=float)
         qf = getattr(self.plant, "quaternion", None) or getattr(self.plant, "q", None)
         if callable(qf):
@@ -170,15 +161,9 @@ class SimulatorCore:
     def sense(self) -> tuple[SensorFrame, Truth, bool]:
         """Sample the due sensors at the current time. Returns (frame, truth, truth_due)."""
         t_us = self.t_us
-        t = t_us * 1e-6
-        plant = self.plant
-        if self._inline_truth and plant is self._tv_plant:  # = self.truth()
-            v = plant._tv.copy() if plant._tv_ok else plant.truth_vector()
-            truth = Truth._make(t, v[0:3], v[3:7], v[7:13], v[13:16])
-        else:
-            truth = self.truth()
+        truth = self.truth()
         faults = self.faults
-        faults.update(t)
+        faults.update(t_us * 1e-6)
         frame = faults.filter_frame(self.sensors.sample(t_us, truth))
         gate = self._truth_gate
         return frame, truth, t_us >= gate.next_us and gate.due(t_us)
@@ -186,8 +171,9 @@ class SimulatorCore:
     def set_commands(self, c: np.ndarray) -> None:
         """One command per thruster in [-1, 1]; non-finite entries become 0 (never a NaN inside). Thruster and
         ESC faults change what the plant gets (and ``commands`` shows that)."""
-        if type(c) is not np.ndarray or c.dtype is not _F64 or c.ndim != 1:  # else it is already that
-            c = np.asarray(c, dtype=float).reshape(-1)
+        c = np.asarray(c, dtype=np.float64)
+        if c.ndim != 1:
+            c = c.reshape(-1)
         cb = self._cmd_bytes
         if (
             self._rigid

@@ -123,27 +123,19 @@ def test_sensor_suite_usual_tick_shortcut_gives_the_frames_of_asking_every_gate(
 
 
 # --------------------------------------------------------------------------------------------- dataclasses
-def test_fast_constructors_build_the_same_frozen_objects():
+def test_sample_records_are_slotted_dataclasses():
     from vehicle_sim.sensors.imu import ImuSample
     from vehicle_sim.sensors.pressure import PressureSample
     from vehicle_sim.sensors.suite import SensorFrame
     from vehicle_sim.sensors.truth import Truth
 
     a, q, nu = np.arange(3.0), np.array([1.0, 0, 0, 0]), np.arange(6.0)
-    pairs = [
-        (Truth._make(1.0, a, q, nu, a), Truth(1.0, a, q, nu, a)),
-        (ImuSample._make(1.0, a, a, a, False, True), ImuSample(1.0, a, a, a, False, True)),
-        (PressureSample._make(1.0, 1e5, 15.0), PressureSample(1.0, 1e5, 15.0)),
-        (SensorFrame._make(4000, None, None, None, None), SensorFrame(4000)),
-    ]
-    for fast, ref in pairs:
-        assert type(fast) is type(ref)
-        for f in dataclasses.fields(ref):
-            got, want = getattr(fast, f.name), getattr(ref, f.name)
-            assert got is want or got == want
-        with pytest.raises(dataclasses.FrozenInstanceError):
-            setattr(fast, "t_s" if hasattr(fast, "t_s") else "t_us", 2.0)
-    assert dataclasses.replace(pairs[3][0], imu=pairs[1][0]).imu is pairs[1][0]
+    records = [Truth(1.0, a, q, nu, a), ImuSample(1.0, a, a, a, False, True), PressureSample(1.0, 1e5, 15.0),
+               SensorFrame(4000)]  # fmt: skip
+    for r in records:
+        assert not hasattr(r, "__dict__")  # slots: cheap to build once per tick
+    assert records[0].q_wxyz is q and records[1].mag_fresh is False and records[3].imu is None
+    assert dataclasses.replace(records[3], imu=records[1]).imu is records[1]
 
 
 def test_reference_make_equals_the_checked_constructor():

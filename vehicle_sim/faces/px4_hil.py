@@ -255,10 +255,8 @@ def validate_controls(msg, n: int) -> tuple[ActuatorControls | None, str]:
     (values within CONTROL_TOLERANCE beyond are clipped). The unused channels are not range-checked.
     """
     try:
-        vals = msg.controls
-        if type(vals) is not list or not all(type(x) is float for x in vals):
-            raw = np.asarray(vals, dtype=float)  # anything but the decoders' list of floats
-            vals = raw.tolist() if raw.ndim == 1 else None
+        raw = np.asarray(msg.controls, dtype=np.float64)
+        vals = raw.tolist() if raw.ndim == 1 else None
         t = int(msg.time_usec)
         flags, mode = int(msg.flags), int(msg.mode)
     except (TypeError, ValueError, AttributeError):

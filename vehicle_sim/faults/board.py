@@ -297,7 +297,7 @@ class FaultBoard:
         if not self.active:  # no fault: the frame as it is; remember its samples (a freeze holds them)
             last = self._last
             imu = frame.imu
-            if imu is not None and (imu.fresh if type(imu) is ImuSample else getattr(imu, "fresh", True)):
+            if imu is not None and imu.fresh:
                 last["imu"] = imu
             if frame.pressure is not None:
                 last["pressure"] = frame.pressure

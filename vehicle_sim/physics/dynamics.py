@@ -353,6 +353,9 @@ class RigidBodyPlant:
     _t0: float
     _steps: int
     dt: float
+    #: a request of the simulator: compute the truth of the new state within advance() where the plant can
+    #: (Plant: one compiled call for both); truth_vector() then hands that out
+    keep_truth: bool = False
 
     def _eval(self) -> np.ndarray:  # pragma: no cover - every subclass defines it
         raise NotImplementedError
@@ -399,6 +402,14 @@ class RigidBodyPlant:
     def nu_dot(self) -> np.ndarray:
         """d nu / dt (body components, 6) at the current state and inputs."""
         return self._eval()[7:13].copy()
+
+    def specific_force_body(self) -> np.ndarray:  # pragma: no cover - every subclass defines it
+        raise NotImplementedError
+
+    def truth_vector(self) -> np.ndarray:
+        """A fresh 16-vector: the state x (13: p NED m, q, nu body FRD) and specific_force_body() (3, m/s^2):
+        the simulator's truth per tick."""
+        return np.concatenate((self._y[:NX], self.specific_force_body()))
 
 
 class Plant(RigidBodyPlant):

@@ -47,9 +47,6 @@ from vehicle_sim.faults.board import EVENT_KEYS, FaultSpec, FaultSpecError, pars
 from vehicle_sim.physics.environment import MarkovBias
 from vehicles.model import VehicleModel
 
-_ND = np.ndarray
-_F64 = np.dtype(np.float64)
-
 
 class EventError(ValueError):
     """A bad event table; one-line message."""
@@ -96,9 +93,8 @@ class Trigger:
         if self.at_time_s is not None and t >= self.at_time_s - 1e-9:
             return True
         if self.at_position_ned is not None:
-            d = np.asarray(position_ned) - self.at_position_ned
-            # np.linalg.norm's own arithmetic for a float64 vector, sqrt(d . d), without its checks
-            dist = math.sqrt(d.dot(d)) if d.dtype is _F64 and d.ndim == 1 else float(np.linalg.norm(d))
+            d = (np.asarray(position_ned, dtype=np.float64) - self.at_position_ned).reshape(-1)
+            dist = math.sqrt(d.dot(d))  # the arithmetic of np.linalg.norm for a vector, without its checks
             if dist <= self.radius_m:
                 return True
         return self.on_command is not None and self.on_command in commands
@@ -333,8 +329,7 @@ class EventRunner:
             self._last_t = t
             held = getattr(plant, "tau_dist_body", None)
             base = self.base_tau_body
-            if type(held) is not _ND or held.dtype is not _F64:  # the plant's copy: float64 already
-                held = None if held is None else np.asarray(held, dtype=float)
+            held = None if held is None else np.asarray(held, dtype=np.float64)
             if held is None or base.tobytes() != held.tobytes():
                 plant.set_environment(tau_dist_body=base.copy())
             return []
@@ -364,8 +359,7 @@ class EventRunner:
         else:  # only triggers to watch: the wrench is the base one (handed over as a copy, as above)
             tau = base
         held = getattr(plant, "tau_dist_body", None)
-        if type(held) is not _ND or held.dtype is not _F64:  # the plant's copy: float64 already
-            held = None if held is None else np.asarray(held, dtype=float)
+        held = None if held is None else np.asarray(held, dtype=np.float64)
         if held is None or tau.tobytes() != held.tobytes():  # unchanged: no call
             plant.set_environment(tau_dist_body=tau if tau is not base else base.copy())
         return now

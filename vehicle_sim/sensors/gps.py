@@ -29,7 +29,7 @@ class GpsSpec:
     satellites: int = 10
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class GpsSample:
     """position_ned: m from the home origin (NED; convert to lat/lon at the wire); velocity_ned: m/s."""
 

@@ -31,8 +31,6 @@ from vehicle_sim.sensors.noise import NormalStream
 from vehicle_sim.sensors.truth import Truth
 
 EARTH_FIELD_NED_GAUSS = DEFAULT_EARTH_FIELD_NED_GAUSS  # at the default home (common.geo)
-_F64 = np.dtype(np.float64)
-_new = object.__new__  # the fast constructor (_make) of the per-tick dataclasses
 
 
 # --------------------------------------------------------------------------------------------- kernels
@@ -127,7 +125,7 @@ class ImuSpec:
     earth_field_ned_gauss: tuple[float, float, float] = EARTH_FIELD_NED_GAUSS
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class ImuSample:
     """accel: specific force m/s^2, gyro: rad/s, mag: gauss; all body FRD. mag_fresh: sampled now.
     fresh: accel/gyro valid (False only during an IMU dropout fault, vehicle_sim.faults.board: fields are
@@ -139,16 +137,6 @@ class ImuSample:
     mag: np.ndarray
     mag_fresh: bool = True
     fresh: bool = True
-
-    @classmethod
-    def _make(cls, t_s, accel, gyro, mag, mag_fresh=True, fresh=True) -> ImuSample:
-        """ImuSample(...) without the frozen-dataclass __init__ (see Truth._make)."""
-        o = _new(cls)
-        d = o.__dict__
-        d["t_s"], d["accel"], d["gyro"], d["mag"], d["mag_fresh"], d["fresh"] = (
-            t_s, accel, gyro, mag, mag_fresh, fresh
-        )  # fmt: skip
-        return o
 
 
 class Imu:
@@ -194,10 +182,7 @@ class Imu:
         if with_mag:
             # R^T m_ned is numpy's product (its rounding, BLAS's), not a kernel's: m_ned @ R is the same BLAS
             # call as R.T @ m_ned (so the same bits) at half the cost; R = truth.r_nb, into our scratch
-            q = truth.q_wxyz
-            if type(q) is not np.ndarray or q.dtype != _F64:
-                q = np.asarray(q, dtype=float)
-            quat_to_rot_into(q, self._r)
+            quat_to_rot_into(np.asarray(truth.q_wxyz, dtype=np.float64), self._r)
             mb = self._field_ned @ self._r
         zs._i = imu_tick(zs._buf, i, t, with_mag, self._st, truth.specific_force_body, truth.nu, mb, out)
-        return ImuSample._make(t, out[0:3], out[3:6], out[6:9], with_mag, True)
+        return ImuSample(t, out[0:3], out[3:6], out[6:9], with_mag, True)

@@ -19,9 +19,6 @@ from common.frames import quat_mul4, quat_unit4
 from vehicle_sim.sensors.noise import NormalStream
 from vehicle_sim.sensors.truth import Truth
 
-_F64 = np.dtype(np.float64)
-_new = object.__new__  # the fast constructor (_make) of the per-tick dataclasses
-
 
 @njit(cache=True, fastmath=False)
 def navfix_arith(z, k, p, nu, std, out) -> None:
@@ -59,7 +56,7 @@ class NavFixSpec:
     rate_noise_std_rad_s: float = 0.002
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class NavFixSample:
     """position_ned: m NED; velocity_body: m/s FRD; q_wxyz body->NED; rates_body rad/s FRD; *_std 1-sigma."""
 
@@ -72,20 +69,6 @@ class NavFixSample:
     velocity_std: float
     attitude_std: float
     rate_std: float
-
-    @classmethod
-    def _make(cls, t_s, position_ned, velocity_body, q_wxyz, rates_body, position_std, velocity_std,
-              attitude_std, rate_std) -> NavFixSample:  # fmt: skip
-        """NavFixSample(...) without the frozen-dataclass __init__ (see Truth._make)."""
-        o = _new(cls)
-        d = o.__dict__
-        d["t_s"], d["position_ned"], d["velocity_body"], d["q_wxyz"], d["rates_body"] = (
-            t_s, position_ned, velocity_body, q_wxyz, rates_body
-        )  # fmt: skip
-        d["position_std"], d["velocity_std"], d["attitude_std"], d["rate_std"] = (
-            position_std, velocity_std, attitude_std, rate_std
-        )  # fmt: skip
-        return o
 
 
 class NavFix:
@@ -107,12 +90,10 @@ class NavFix:
         zs = self._z
         buf, i = zs.reserve(12)  # position, velocity, rates, attitude: 3 each, in that order
         out = np.empty(12)
-        p, nu = truth.p_ned, truth.nu
-        if type(p) is not np.ndarray or type(nu) is not np.ndarray or p.dtype != _F64 or nu.dtype != _F64:
-            p, nu = np.asarray(p, dtype=float), np.asarray(nu, dtype=float)  # as numpy's sums would take them
+        p, nu = np.asarray(truth.p_ned, dtype=np.float64), np.asarray(truth.nu, dtype=np.float64)
         navfix_arith(buf, i, p, nu, self._std, out)
         q = _quat_perturb(truth.q_wxyz, out[9:12])  # out[9:12]: small rotation in the body frame
-        return NavFixSample._make(
+        return NavFixSample(
             truth.t_s, out[0:3], out[3:6], q, out[6:9], self._pos_std.copy(), s.velocity_noise_std_m_s,
             s.attitude_noise_std_rad, s.rate_noise_std_rad_s,
         )  # fmt: skip

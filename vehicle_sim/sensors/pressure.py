@@ -22,7 +22,6 @@ G_STANDARD = 9.80665  # m/s^2
 ATMOSPHERE_PA = 101325.0
 RHO_FRESH = 997.0  # kg/m^3
 RHO_SALT = 1025.0  # kg/m^3
-_new = object.__new__  # the fast constructor (_make) of the per-tick dataclasses
 
 
 @dataclass(frozen=True)
@@ -65,21 +64,13 @@ class PressureSpec:
         return -depth_from_pressure(p_abs_pa, self.rho_kg_m3, self.g, self.atmosphere_pa)
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class PressureSample:
     """abs_pressure_pa: Pa (absolute); temperature_c: degC."""
 
     t_s: float
     abs_pressure_pa: float
     temperature_c: float
-
-    @classmethod
-    def _make(cls, t_s, abs_pressure_pa, temperature_c) -> PressureSample:
-        """PressureSample(...) without the frozen-dataclass __init__ (see Truth._make)."""
-        o = _new(cls)
-        d = o.__dict__
-        d["t_s"], d["abs_pressure_pa"], d["temperature_c"] = t_s, abs_pressure_pa, temperature_c
-        return o
 
 
 def pressure_from_depth(
@@ -153,7 +144,7 @@ class PressureSensor:
             step = self._step_pa
             if step > 0.0:
                 p = s.atmosphere_pa + round((p - s.atmosphere_pa) / step) * step
-            return PressureSample._make(truth.t_s, p, s.temperature_c + s.temperature_noise_std_c * z1)
+            return PressureSample(truth.t_s, p, s.temperature_c + s.temperature_noise_std_c * z1)
         z = self.sensor_depth(truth)
         p = s.pressure_at(z)
         p += s.noise_std_pa * zs.one()
@@ -162,4 +153,4 @@ class PressureSensor:
             p = s.atmosphere_pa + round((p - s.atmosphere_pa) / step) * step
         t0 = isa_temperature_c(s.home_alt_m - z) if s.medium == "air" else s.temperature_c
         temp = t0 + s.temperature_noise_std_c * zs.one()
-        return PressureSample._make(truth.t_s, p, temp)
+        return PressureSample(truth.t_s, p, temp)

@@ -22,8 +22,6 @@ from vehicle_sim.sensors.navfix import NavFix, NavFixSample, NavFixSpec
 from vehicle_sim.sensors.pressure import PressureSample, PressureSensor, PressureSpec
 from vehicle_sim.sensors.truth import Truth
 
-_new = object.__new__  # the fast constructor (_make) of the per-tick dataclasses
-
 
 # --------------------------------------------------------------------------------------------- scheduling
 class RateGate:
@@ -138,7 +136,7 @@ class SensorConfig:
         return c
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class SensorFrame:
     """What was sampled at one tick. Fields are None when that sensor was not due (or GPS submerged)."""
 
@@ -147,14 +145,6 @@ class SensorFrame:
     pressure: PressureSample | None = None
     navfix: NavFixSample | None = None
     gps: GpsSample | None = None
-
-    @classmethod
-    def _make(cls, t_us, imu, pressure, navfix, gps) -> SensorFrame:
-        """SensorFrame(...) without the frozen-dataclass __init__ (see Truth._make)."""
-        o = _new(cls)
-        d = o.__dict__
-        d["t_us"], d["imu"], d["pressure"], d["navfix"], d["gps"] = t_us, imu, pressure, navfix, gps
-        return o
 
 
 class SensorSuite:
@@ -194,10 +184,10 @@ class SensorSuite:
         imu = None
         if t_us >= gi.next_us and gi.due(t_us):
             if t_us < self._slow_next_us:  # the usual tick: the IMU alone (no other gate's time has come)
-                return SensorFrame._make(t_us, self.imu.sample(truth, False), None, None, None)
+                return SensorFrame(t_us, self.imu.sample(truth, False), None, None, None)
             imu = self.imu.sample(truth, t_us >= gm.next_us and gm.due(t_us))
         pressure = self.pressure.sample(truth) if t_us >= gp.next_us and gp.due(t_us) else None
         navfix = self.navfix.sample(truth) if t_us >= gn.next_us and gn.due(t_us) else None
         gps = self.gps.sample(truth) if t_us >= gg.next_us and gg.due(t_us) else None
         self._slow_next_us = min(gm.next_us, gp.next_us, gn.next_us, gg.next_us)
-        return SensorFrame._make(t_us, imu, pressure, navfix, gps)
+        return SensorFrame(t_us, imu, pressure, navfix, gps)

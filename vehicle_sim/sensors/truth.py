@@ -11,10 +11,8 @@ import numpy as np
 
 from common.frames import quat_to_rot_into
 
-_new = object.__new__  # the fast constructor (_make) of the per-tick dataclasses
 
-
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Truth:
     """True state handed to the sensors.
 
@@ -27,16 +25,6 @@ class Truth:
     q_wxyz: np.ndarray
     nu: np.ndarray
     specific_force_body: np.ndarray
-
-    @classmethod
-    def _make(cls, t_s, p_ned, q_wxyz, nu, specific_force_body) -> Truth:
-        """The same object as Truth(...), built without the frozen-dataclass __init__ (4x cheaper; the
-        simulator's per-tick path, where the fields are known to be right)."""
-        o = _new(cls)
-        d = o.__dict__
-        d["t_s"], d["p_ned"], d["q_wxyz"], d["nu"] = t_s, p_ned, q_wxyz, nu
-        d["specific_force_body"] = specific_force_body
-        return o
 
     @property
     def r_nb(self) -> np.ndarray:
