@@ -18,13 +18,29 @@ import gc
 import json
 import signal
 import sys
+import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from bridge.can import CanBusError
+from bridge.mavlink.link import parse_endpoint
 from common.cli_args import positive as _positive
 from common.cli_args import whole as _whole
+from vehicle_sim import multicopter_sim as ms
+from vehicle_sim.faces.esc_nodes import EscBank
+from vehicle_sim.faces.gripper_node import GripperNode
+from vehicle_sim.faces.px4_hil import HilServer
+from vehicle_sim.faults.control_port import ControlPort
+from vehicle_sim.multicopter_sim import vehicle_kind
+from vehicle_sim.physics.dynamics import Plant
+from vehicle_sim.physics.events import EventError, FaultEvent, event_from_dict
+from vehicle_sim.physics.wind import parse_wind_option
+from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
+from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
+from vehicle_sim.truth_log import TruthLog
+from vehicles.model import VehicleFileError, load_vehicle
 
 DESCRIPTION = (
     "Simulated vehicle (underwater or multicopter): 6-DOF physics, sensors, PX4-style HIL link, "
@@ -42,6 +58,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    # long: one flat list of the options in --help order; a split would only scatter it
     ap = _Parser(prog="vehicle-sim", description=DESCRIPTION)
     ap.add_argument("--vehicle", default="bluerov2-heavy", help="bundled vehicle name or .toml path")
     ap.add_argument(
@@ -155,9 +172,6 @@ class _VehicleParts:
 
 
 def _underwater_parts(args: argparse.Namespace) -> _VehicleParts:
-    from vehicle_sim.physics.dynamics import Plant
-    from vehicle_sim.sensors.suite import SensorConfig
-    from vehicles.model import VehicleFileError, load_vehicle
 
     try:
         vehicle = load_vehicle(args.vehicle)
@@ -187,9 +201,6 @@ def _underwater_parts(args: argparse.Namespace) -> _VehicleParts:
 
 
 def _multicopter_parts(args: argparse.Namespace) -> _VehicleParts:
-    from vehicle_sim import multicopter_sim as ms
-    from vehicle_sim.physics.wind import parse_wind_option
-    from vehicles.model import VehicleFileError
 
     try:
         model = ms.load(args.vehicle)
@@ -233,13 +244,6 @@ def _check_physics_rate(args: argparse.Namespace, cfg) -> None:
 
 def _build(args: argparse.Namespace):
     """Create plant, sensors, HIL server, ESC bank (and gripper) and loop. Raises _UsageError with a fix."""
-    from bridge.mavlink.link import parse_endpoint
-    from vehicle_sim.faces.px4_hil import HilServer
-    from vehicle_sim.multicopter_sim import vehicle_kind
-    from vehicle_sim.sensors.suite import SensorSuite
-    from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
-    from vehicle_sim.truth_log import TruthLog
-
     if args.speed_factor is not None and not args.lockstep:
         raise _UsageError(
             f"--speed-factor {args.speed_factor:g} needs --lockstep (a real-time run goes at 1x); "
@@ -252,7 +256,6 @@ def _build(args: argparse.Namespace):
     except ValueError as e:
         raise _UsageError(f"--hil: {e}") from None
     cfg = parts.cfg.with_rates(args.imu_rate, args.pressure_rate, args.navfix_rate)
-    plant = parts.plant
     n = len(parts.escs)
     truth_log = None
     if args.truth_log:
@@ -261,75 +264,13 @@ def _build(args: argparse.Namespace):
         except ValueError as e:
             raise _UsageError(f"--truth-log: {e}") from None
     scheduled = _load_faults(args.faults, n) if args.faults else []
-    core = SimulatorCore(plant, SensorSuite(cfg, seed=args.seed), n, fault_seed=args.seed)
+    core = SimulatorCore(parts.plant, SensorSuite(cfg, seed=args.seed), n, fault_seed=args.seed)
     for at_s, spec in scheduled:
         core.faults.schedule(spec, at_s)
-    resources: list = []
-    try:
-        hil = HilServer(endpoint, n, cfg.pressure)
-    except OSError as e:
-        if e.errno == errno.EADDRINUSE:
-            raise _UsageError(
-                f"--hil: {endpoint.kind} port {endpoint.port} on {endpoint.host} is already in use "
-                "(another vehicle-sim or PX4 SITL?); stop it or pick another, e.g. "
-                f"--hil {endpoint.kind}:{endpoint.port + 1}"
-            ) from None
-        raise _UsageError(
-            f"--hil: cannot bind {endpoint.host}:{endpoint.port} ({e.strerror}); "
-            "use --hil-host 127.0.0.1 and a free port"
-        ) from None
-    resources.append(hil)
-    esc = None
-    nodes: list = []
-    if not 10.0 <= args.esc_status_rate <= 1000.0:
-        hil.close()
-        raise _UsageError(f"--esc-status-rate {args.esc_status_rate:g} is outside 10..1000 Hz; use e.g. 20")
-    if args.bus.strip().lower() != "none":
-        from bridge.can import CanBusError
-        from vehicle_sim.faces.esc_nodes import EscBank
-
-        try:
-            esc = EscBank(args.bus, parts.escs, status_rate_hz=args.esc_status_rate)
-        except (CanBusError, ValueError, OSError) as e:
-            hil.close()
-            raise _UsageError(f"--bus: {e}; use mcast:N (N 0..255), socketcan:IFACE, or none") from None
-        resources.append(esc)
-        if multicopter:
-            from vehicle_sim.faces.gripper_node import GripperNode
-
-            def release() -> str:
-                p = plant.release_payload()
-                return f"{p.name} {p.mass_kg:g} kg (mass now {plant.mass_kg:g} kg)"
-
-            gripper = GripperNode(
-                esc.bus,
-                release,
-                node_id=args.gripper_node,
-                warn=lambda s: print(f"vehicle-sim: warning: {s}", flush=True),
-            )
-            nodes.append(gripper)
-            resources.append(gripper)
-    if args.actuators == "can" and esc is None:
-        for r in resources:
-            r.close()
-        raise _UsageError("--actuators can needs a CAN bus; give --bus mcast:N or use --actuators mavlink")
-    control = None
-    if args.control_port is not None:
-        from vehicle_sim.faults.control_port import ControlPort
-
-        if not 0 <= args.control_port <= 65535:
-            for r in resources:
-                r.close()
-            raise _UsageError(f"--control-port {args.control_port} is not a port (0..65535; 0 = a free one)")
-        try:
-            control = ControlPort(args.control_port)
-        except OSError as e:
-            for r in resources:
-                r.close()
-            raise _UsageError(
-                f"--control-port: cannot bind UDP 127.0.0.1:{args.control_port} ({e.strerror}); "
-                "pick another port or 0 for a free one"
-            ) from None
+    hil = _open_hil(endpoint, n, cfg)
+    resources: list = [hil]
+    esc, nodes = _open_can(args, parts, multicopter, resources)
+    control = _open_control_port(args, resources)
     loop = SimulatorLoop(
         core,
         hil=hil,
@@ -351,11 +292,85 @@ def _build(args: argparse.Namespace):
     return parts, endpoint, hil, esc, loop, truth_log, cfg
 
 
+def _open_hil(endpoint, n: int, cfg) -> HilServer:
+    """The HIL server bound to ``endpoint``; _UsageError with a fix when the port is taken or not bindable."""
+    try:
+        return HilServer(endpoint, n, cfg.pressure)
+    except OSError as e:
+        if e.errno == errno.EADDRINUSE:
+            raise _UsageError(
+                f"--hil: {endpoint.kind} port {endpoint.port} on {endpoint.host} is already in use "
+                "(another vehicle-sim or PX4 SITL?); stop it or pick another, e.g. "
+                f"--hil {endpoint.kind}:{endpoint.port + 1}"
+            ) from None
+        raise _UsageError(
+            f"--hil: cannot bind {endpoint.host}:{endpoint.port} ({e.strerror}); "
+            "use --hil-host 127.0.0.1 and a free port"
+        ) from None
+
+
+def _close_all(resources: list) -> None:
+    for r in resources:
+        r.close()
+
+
+def _open_can(args: argparse.Namespace, parts: _VehicleParts, multicopter: bool, resources: list):
+    """(esc, nodes): the ESC bank on --bus (None for 'none') and, for a multicopter, its gripper node; each
+    opened one is appended to ``resources``. On a bad option every resource is closed and _UsageError
+    raised."""
+    if not 10.0 <= args.esc_status_rate <= 1000.0:
+        _close_all(resources)
+        raise _UsageError(f"--esc-status-rate {args.esc_status_rate:g} is outside 10..1000 Hz; use e.g. 20")
+    esc = None
+    nodes: list = []
+    if args.bus.strip().lower() != "none":
+        try:
+            esc = EscBank(args.bus, parts.escs, status_rate_hz=args.esc_status_rate)
+        except (CanBusError, ValueError, OSError) as e:
+            _close_all(resources)
+            raise _UsageError(f"--bus: {e}; use mcast:N (N 0..255), socketcan:IFACE, or none") from None
+        resources.append(esc)
+        if multicopter:
+            plant = parts.plant
+
+            def release() -> str:
+                p = plant.release_payload()
+                return f"{p.name} {p.mass_kg:g} kg (mass now {plant.mass_kg:g} kg)"
+
+            gripper = GripperNode(
+                esc.bus,
+                release,
+                node_id=args.gripper_node,
+                warn=lambda s: print(f"vehicle-sim: warning: {s}", flush=True),
+            )
+            nodes.append(gripper)
+            resources.append(gripper)
+    if args.actuators == "can" and esc is None:
+        _close_all(resources)
+        raise _UsageError("--actuators can needs a CAN bus; give --bus mcast:N or use --actuators mavlink")
+    return esc, nodes
+
+
+def _open_control_port(args: argparse.Namespace, resources: list) -> ControlPort | None:
+    """The live fault command port of --control-port (None without it); on a bad port every resource is
+    closed and _UsageError raised."""
+    if args.control_port is None:
+        return None
+    if not 0 <= args.control_port <= 65535:
+        _close_all(resources)
+        raise _UsageError(f"--control-port {args.control_port} is not a port (0..65535; 0 = a free one)")
+    try:
+        return ControlPort(args.control_port)
+    except OSError as e:
+        _close_all(resources)
+        raise _UsageError(
+            f"--control-port: cannot bind UDP 127.0.0.1:{args.control_port} ({e.strerror}); "
+            "pick another port or 0 for a free one"
+        ) from None
+
+
 def _load_faults(path: str, n_thrusters: int) -> list:
     """(at_s, FaultSpec) of every fault table in ``path``'s [[events]]; _UsageError naming the problem."""
-    import tomllib
-
-    from vehicle_sim.physics.events import EventError, FaultEvent, event_from_dict
 
     try:
         with open(path, "rb") as f:

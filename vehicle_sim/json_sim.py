@@ -28,11 +28,20 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from vehicle_sim.faces.ardupilot_json import DEFAULT_PORT, JsonServer, JsonState, PwmMapping
+from bridge.can import CanBusError
+from vehicle_sim.faces.ardupilot_json import (
+    DEFAULT_PORT,
+    JsonServer,
+    JsonState,
+    PwmMapping,
+    decode_state,
+    encode_servo,
+)
+from vehicle_sim.faces.esc_nodes import EscBank
 from vehicle_sim.physics.dynamics import Plant
 from vehicle_sim.simulator import PowerModel, esc_telemetry
 from vehicle_sim.truth_log import TruthLog
-from vehicles.model import VehicleModel
+from vehicles.model import VehicleFileError, VehicleModel, load_vehicle
 
 MIN_PHYSICS_RATE_HZ = 1000.0
 
@@ -242,7 +251,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def bench(physics: PlantPhysics, server: JsonServer, frames: int, rate: int = 400) -> str:
     """Time ``frames`` lockstep round trips (servo packet -> step -> JSON) over loopback in this process."""
-    from vehicle_sim.faces.ardupilot_json import decode_state, encode_servo
 
     cli = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     cli.bind(("127.0.0.1", 0))
@@ -277,8 +285,6 @@ def _fail(msg: str) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from vehicles.model import VehicleFileError, load_vehicle
-
     args = build_parser().parse_args(argv)
     try:
         vehicle = load_vehicle(args.vehicle)
@@ -292,9 +298,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     esc = None
     can_thr: list[int] = []
     if args.bus.strip().lower() != "none":
-        from bridge.can import CanBusError
-        from vehicle_sim.faces.esc_nodes import EscBank
-
         try:
             motors = parse_motors(args.can_motors, len(mapping.motors))
         except ValueError as e:
@@ -339,6 +342,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             if esc is not None:
                 esc.close()
         return 0
+    return _serve(args, vehicle, mapping, physics, server, esc, can_thr)
+
+
+def _serve(args, vehicle, mapping, physics: PlantPhysics, server: JsonServer, esc, can_thr: list[int]) -> int:
+    """Announce READY, answer SITL until SIGTERM / SIGINT or --duration, then close everything; returns 0."""
     stop = []
     old = {s: signal.signal(s, lambda *_: stop.append(1)) for s in (signal.SIGTERM, signal.SIGINT)}
     host, port = server.address

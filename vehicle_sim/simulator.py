@@ -715,7 +715,20 @@ class SimulatorLoop:
         else:
             self.counters.lockstep_misses += 1
 
+    def _unwaited_esc_tick(self, piped: bool):
+        """What the ESC bank does at a tick nobody waits for: its tick (or poll); pipelined, the command
+        timeout alone (publish=False) and GetNodeInfo answers deferred to the waited steps."""
+        esc_tick = getattr(self.esc, "tick", None) or getattr(self.esc, "poll", None)
+        if piped and self.esc is not None:
+            if hasattr(self.esc, "defer_answers"):  # GetNodeInfo read while we wait: answered after it
+                self.esc.defer_answers = True
+            tick = getattr(self.esc, "tick", None)
+            esc_tick = (lambda now: tick(now, publish=False)) if tick is not None else (lambda now: None)
+        return esc_tick
+
     def _run_lockstep(self, end_us: int | None) -> None:
+        # long: one pass per tick of the lockstep protocol (sense, send, wait, CAN, step), clocks inline,
+        # read top to bottom as the protocol; split, each stage would cost a call per tick
         core = self.core
         every = self.lockstep_every
         # CPU s per stage (hil bench), read on the lockstep periods of a sample grid only: the thread CPU
@@ -724,17 +737,12 @@ class SimulatorLoop:
         st = self.lockstep_stages_s = dict.fromkeys(LOCKSTEP_STAGES, 0.0)
         self._clock_probe_s = 0.0  # sum over the timed ticks of one clock read's cost, read in place
         window = STAGE_SAMPLE_PERIODS * every  # ticks: the first lockstep period of each window is timed
-        esc_tick = getattr(self.esc, "tick", None) or getattr(self.esc, "poll", None)
         # pipelined (module doc): no CAN frame goes out between two waited steps, only the command timeout
         # runs; the bank publishes what fell due meanwhile at the next waited step, right after the answer
         piped = every > 1 and self.pipeline != "off"
         # from this tick of a period (k % every) on, unwaited ticks go out: each at once or all at the last
         release = 0 if self.pipeline == "each" else every - 1
-        if piped and self.esc is not None:
-            if hasattr(self.esc, "defer_answers"):  # GetNodeInfo read while we wait: answered after it
-                self.esc.defer_answers = True
-            tick = getattr(self.esc, "tick", None)
-            esc_tick = (lambda now: tick(now, publish=False)) if tick is not None else (lambda now: None)
+        esc_tick = self._unwaited_esc_tick(piped)
         cap = self.speed_cap
         while not self._stop and (end_us is None or core.t_us < end_us):
             if cap is not None and (core.t_us // core.period_us) % every == 0:

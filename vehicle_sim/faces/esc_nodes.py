@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import dronecan
 import numpy as np
 
-from bridge.can import CanBus, as_bus
+from bridge.can import CanBus, as_bus, open_bus
 from bridge.dronecan.esc_status_fast import (
     ESC_STATUS_CRC,
     ESC_STATUS_DTID,
@@ -60,6 +60,7 @@ from bridge.dronecan.port import (
     RAW_COMMAND,
     RAW_COMMAND_MAX_LEN,
     SRV,
+    RawCommandPublisher,
     TransferDecoder,
     dtid,
     fill_node_status,
@@ -551,8 +552,6 @@ def _run(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     """Time RawCommand handling on an in-process bus: us per RawCommand (decode + dispatch, no Status due)."""
-    from bridge.can import open_bus
-    from bridge.dronecan.port import RawCommandPublisher
 
     bus_a, bus_b = open_bus("virtual:esc-bench"), open_bus("virtual:esc-bench")
     n_esc = args.escs_n

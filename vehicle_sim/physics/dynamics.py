@@ -109,6 +109,7 @@ def _rigid_kinematics(y, dy):
 def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
     """dy = f(y). y = [p(3), q(4), v(3), w(3), s(n)]. Also fills fout (thruster forces, N) and acc (nu_dot).
     work: scratch of WORK_LEN floats."""
+    # long: the compiled right-hand side of the RK4 loop, kept whole for speed (one numba function, no calls)
     # rotation body -> NED and kinematics
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rigid_kinematics(y, dy)
     frac = submerged_fraction(y[2], bp[BP_HULL])  # 1.0 under water: every term below unchanged

@@ -75,6 +75,7 @@ NX = 13
 def _deriv(y, c, bp, rp, dy, fout):
     """dy = f(y). y = [p(3) NED, q(4), v(3) body, Omega(3) body, w(n) rotor speeds]. fout: rotor thrusts
     (N)."""
+    # long: the compiled right-hand side of the RK4 loop, kept whole for speed (one numba function, no calls)
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rigid_kinematics(y, dy)
     u, v, w = y[7], y[8], y[9]
     p, q, r = y[10], y[11], y[12]
