@@ -29,7 +29,7 @@ other core) parses and estimates ticks k+1..k+N-1 while we step on; only the wai
 control step stay on the critical path. ``pipeline="split"`` (default): ticks k+1..k+N-1 in one write at
 tick k+N-1, the waited tick k+N in its own (two writes and two peer wake-ups per period); ``"each"``: every
 tick at once (N writes and wake-ups; as fast here, within the noise); ``"off"``: all held and sent with the
-waited tick (one write, no overlap, as before). For determinism nothing goes on the CAN bus between two
+waited tick (one write, no overlap). For determinism nothing goes on the CAN bus between two
 waited steps: the ESC bank only runs its command timeout there (``EscBank.tick(publish=False)``) and the
 other CAN nodes are polled at waited steps only (GetNodeInfo read while we wait is answered after the answer,
 ``EscBank.defer_answers``); right after a waited step's answer the bank publishes what

@@ -122,9 +122,6 @@ class PressureSensor:
         self._has_lever = bool(self._lever.any())
         self._step_pa = spec.step_pa  # the spec is frozen: its quantum once
         self._z = NormalStream(rng, block=512)
-        # water, port at the CO: sample() does pressure_from_depth and the two draws inline (the same numbers)
-        self._water_at_co = spec.medium == "water" and not self._has_lever
-        self._rho_g = spec.rho_kg_m3 * spec.g  # = the rho * g of pressure_from_depth (evaluated first there)
 
     def sensor_depth(self, truth: Truth) -> float:
         """Depth of the sensor port, m: CO depth plus the NED z of the lever arm."""
@@ -133,24 +130,14 @@ class PressureSensor:
         return truth.depth_m + float(truth.r_nb[2] @ self._lever)
 
     def sample(self, truth: Truth) -> PressureSample:
+        """Pressure at the port's depth plus noise, quantised; temperature plus noise (two draws, in that
+        order)."""
         s = self.spec
         zs = self._z
-        i = zs._i
-        if self._water_at_co and i + 2 <= zs._buf.shape[0]:  # the usual sample: one() twice, inline
-            z0, z1 = zs._buf[i : i + 2].tolist()
-            zs._i = i + 2
-            p = s.atmosphere_pa + self._rho_g * max(0.0, truth.depth_m)  # pressure_from_depth
-            p += s.noise_std_pa * z0
-            step = self._step_pa
-            if step > 0.0:
-                p = s.atmosphere_pa + round((p - s.atmosphere_pa) / step) * step
-            return PressureSample(truth.t_s, p, s.temperature_c + s.temperature_noise_std_c * z1)
         z = self.sensor_depth(truth)
-        p = s.pressure_at(z)
-        p += s.noise_std_pa * zs.one()
+        p = s.pressure_at(z) + s.noise_std_pa * zs.one()
         step = self._step_pa
         if step > 0.0:
             p = s.atmosphere_pa + round((p - s.atmosphere_pa) / step) * step
         t0 = isa_temperature_c(s.home_alt_m - z) if s.medium == "air" else s.temperature_c
-        temp = t0 + s.temperature_noise_std_c * zs.one()
-        return PressureSample(truth.t_s, p, temp)
+        return PressureSample(truth.t_s, p, t0 + s.temperature_noise_std_c * zs.one())
