@@ -132,6 +132,24 @@ def quat_to_rot_into(q, r) -> None:
     _put9(quat_rot9(q[0], q[1], q[2], q[3]), r)
 
 
+_warm = False
+
+
+def warm_up() -> None:
+    """Load (or compile) the kernels once per process, before a timed loop (a first call from a loop would
+    pay it there). Idempotent."""
+    global _warm
+    if _warm:
+        return
+    r = np.empty((3, 3))
+    quat_to_rot_into(np.array([1.0, 0.0, 0.0, 0.0]), r)
+    rot_nb_into(0.0, 0.0, 0.0, r)
+    quat_euler3(*quat_unit4(*quat_mul4(*euler_quat4(0.0, 0.0, 0.0), 1.0, 0.0, 0.0, 0.0)))
+    t_theta9(0.0, 0.0)
+    t_theta_inv9(0.0, 0.0)
+    _warm = True
+
+
 # ------------------------------------------------------------------------------------------ Python wrappers
 def wrap_angle(a):
     """Wrap an angle (rad, scalar or array) to [-pi, pi)."""

@@ -24,6 +24,7 @@ from numba import njit
 
 from common.checks import all_finite
 from common.frames import quat_euler3, quat_mul4, quat_rot9, quat_unit4
+from common.frames import warm_up as _warm_frames
 
 
 @njit(cache=True, fastmath=False)
@@ -266,4 +267,5 @@ def warm_up() -> None:
     axis_update(np.zeros((3, 3)), p3, 2, 0, 0.0, 1.0, True)
     navfix_update(np.zeros((3, 3)), p3, z3, z3, True, 1.0, 1.0, True)
     navfix_inputs_plain(z3, z3, np.array([1.0, 0.0, 0.0, 0.0]), True, 1.0, 1.0)
+    _warm_frames()  # quat_to_rot_into of the navigation fix
     _warm = True

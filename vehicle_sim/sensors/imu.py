@@ -26,6 +26,7 @@ import numpy as np
 from numba import njit
 
 from common.frames import quat_to_rot_into
+from common.frames import warm_up as _warm_frames
 from common.geo import DEFAULT_EARTH_FIELD_NED_GAUSS
 from vehicle_sim.sensors.noise import NormalStream
 from vehicle_sim.sensors.truth import Truth
@@ -104,6 +105,7 @@ def warm_up() -> None:
     st[4, 0] = np.nan
     for with_mag in (True, False):
         imu_tick(np.zeros(18), 0, 0.0, with_mag, st, z, np.zeros(6), z, np.empty(9))
+    _warm_frames()
     _warm = True
 
 
