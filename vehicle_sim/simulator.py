@@ -29,7 +29,7 @@ other core) parses and estimates ticks k+1..k+N-1 while we step on; only the wai
 control step stay on the critical path. ``pipeline="split"`` (default): ticks k+1..k+N-1 in one write at
 tick k+N-1, the waited tick k+N in its own (two writes and two peer wake-ups per period); ``"each"``: every
 tick at once (N writes and wake-ups; as fast here, within the noise); ``"off"``: all held and sent with the
-waited tick (one write, no overlap, as before). For determinism nothing goes on the CAN bus between two
+waited tick (one write, no overlap). For determinism nothing goes on the CAN bus between two
 waited steps: the ESC bank only runs its command timeout there (``EscBank.tick(publish=False)``) and the
 other CAN nodes are polled at waited steps only (GetNodeInfo read while we wait is answered after the answer,
 ``EscBank.defer_answers``); right after a waited step's answer the bank publishes what
@@ -62,9 +62,11 @@ import numpy as np
 from bridge.mavlink import hil_contract as ls
 from common.checks import all_in_unit
 from common.checks import warm_up as warm_command_kernels
+from common.frames import euler_to_quat
 from vehicle_sim.faults.board import FaultBoard
-from vehicle_sim.physics.dynamics import Plant, RigidBodyPlant
-from vehicle_sim.sensors.suite import RateGate, SensorFrame, SensorSuite, Truth, quat_from_euler
+from vehicle_sim.physics.dynamics import RigidBodyPlant
+from vehicle_sim.sensors.suite import RateGate, SensorFrame, SensorSuite
+from vehicle_sim.sensors.truth import Truth
 from vehicle_sim.timing import LatencyTracker, SpeedCap, StepTiming
 from vehicle_sim.truth_log import TruthLog
 
@@ -120,17 +122,12 @@ class SimulatorCore:
         self.commands = np.zeros(self.n)
         self._cmd_bytes = self.commands.tobytes()  # the bits of ``commands`` as set_commands set them
         self._truth_gate = RateGate(truth_rate_hz)
-        # a plant with the 13-state [p, q, nu] (vehicle_sim.physics.dynamics): truth and health read it in
-        # one copy
+        # a plant with the 13-state [p, q, nu] (vehicle_sim.physics.dynamics.RigidBodyPlant): truth and health
+        # read the state, the truth as truth_vector() hands it out; keep_truth: a plant that can compute the
+        # truth of the new state within advance() does so (the truth of tick k is the state tick k-1 left)
         self._rigid = isinstance(plant, RigidBodyPlant)
-        # vehicle_sim.physics.dynamics.Plant: state and accelerometer truth in one compiled call
-        # (truth_vector), made
-        # by advance() itself (keep_truth: the truth of tick k is the state the advance of tick k-1 left)
-        self._tv_plant = plant if type(plant) is Plant else None
-        if self._tv_plant is not None:
+        if self._rigid:
             plant.keep_truth = True
-        # sense() builds the truth itself (truth()'s first branch, inline) unless a subclass has a truth()
-        self._inline_truth = self._tv_plant is not None and type(self).truth is SimulatorCore.truth
         warm_command_kernels()
 
     @property
@@ -143,16 +140,16 @@ class SimulatorCore:
 
     def truth(self) -> Truth:
         """True state now (the quaternion from the plant if it has one, else from eta's ZYX angles)."""
-        plant = self.plant
-        if plant is self._tv_plant:  # the numbers of the branch below, from one compiled call
-            v = plant._tv.copy() if plant._tv_ok else plant.truth_vector()  # = truth_vector(), inline
-            return Truth._make(self.t_us * 1e-6, v[0:3], v[3:7], v[7:13], v[13:16])
-        if self._rigid:  # the same numbers as below without the Euler angles: p, q, nu of the state
-            x = self.plant.x
-            return Truth(self.t_s, x[0:3], x[3:7], x[7:13], self.plant.specific_force_body())
+        if self._rigid:  # p, q, nu of the state and the specific force, without the Euler angles
+            v = self.plant.truth_vector()
+            return Truth(self.t_us * 1e-6, v[0:3], v[3:7], v[7:13], v[13:16])
         eta = np.asarray(self.plant.eta(), dtype=float)
         qf = getattr(self.plant, "quaternion", None) or getattr(self.plant, "q", None)
-        q = np.asarray(qf(), dtype=float) if callable(qf) else quat_from_euler(eta[3], eta[4], eta[5])
+        if callable(qf):
+            q = np.asarray(qf(), dtype=float)
+        else:  # a plant without a quaternion: the one of eta's angles, w >= 0
+            q = euler_to_quat(eta[3], eta[4], eta[5])
+            q = -q if q[0] < 0.0 else q
         return Truth(
             self.t_s,
             eta[:3].copy(),
@@ -164,15 +161,9 @@ class SimulatorCore:
     def sense(self) -> tuple[SensorFrame, Truth, bool]:
         """Sample the due sensors at the current time. Returns (frame, truth, truth_due)."""
         t_us = self.t_us
-        t = t_us * 1e-6
-        plant = self.plant
-        if self._inline_truth and plant is self._tv_plant:  # = self.truth()
-            v = plant._tv.copy() if plant._tv_ok else plant.truth_vector()
-            truth = Truth._make(t, v[0:3], v[3:7], v[7:13], v[13:16])
-        else:
-            truth = self.truth()
+        truth = self.truth()
         faults = self.faults
-        faults.update(t)
+        faults.update(t_us * 1e-6)
         frame = faults.filter_frame(self.sensors.sample(t_us, truth))
         gate = self._truth_gate
         return frame, truth, t_us >= gate.next_us and gate.due(t_us)
@@ -180,8 +171,9 @@ class SimulatorCore:
     def set_commands(self, c: np.ndarray) -> None:
         """One command per thruster in [-1, 1]; non-finite entries become 0 (never a NaN inside). Thruster and
         ESC faults change what the plant gets (and ``commands`` shows that)."""
-        if type(c) is not np.ndarray or c.dtype is not _F64 or c.ndim != 1:  # else it is already that
-            c = np.asarray(c, dtype=float).reshape(-1)
+        c = np.asarray(c, dtype=np.float64)
+        if c.ndim != 1:
+            c = c.reshape(-1)
         cb = self._cmd_bytes
         if (
             self._rigid
@@ -723,7 +715,20 @@ class SimulatorLoop:
         else:
             self.counters.lockstep_misses += 1
 
+    def _unwaited_esc_tick(self, piped: bool):
+        """What the ESC bank does at a tick nobody waits for: its tick (or poll); pipelined, the command
+        timeout alone (publish=False) and GetNodeInfo answers deferred to the waited steps."""
+        esc_tick = getattr(self.esc, "tick", None) or getattr(self.esc, "poll", None)
+        if piped and self.esc is not None:
+            if hasattr(self.esc, "defer_answers"):  # GetNodeInfo read while we wait: answered after it
+                self.esc.defer_answers = True
+            tick = getattr(self.esc, "tick", None)
+            esc_tick = (lambda now: tick(now, publish=False)) if tick is not None else (lambda now: None)
+        return esc_tick
+
     def _run_lockstep(self, end_us: int | None) -> None:
+        # long: one pass per tick of the lockstep protocol (sense, send, wait, CAN, step), clocks inline,
+        # read top to bottom as the protocol; split, each stage would cost a call per tick
         core = self.core
         every = self.lockstep_every
         # CPU s per stage (hil bench), read on the lockstep periods of a sample grid only: the thread CPU
@@ -732,17 +737,12 @@ class SimulatorLoop:
         st = self.lockstep_stages_s = dict.fromkeys(LOCKSTEP_STAGES, 0.0)
         self._clock_probe_s = 0.0  # sum over the timed ticks of one clock read's cost, read in place
         window = STAGE_SAMPLE_PERIODS * every  # ticks: the first lockstep period of each window is timed
-        esc_tick = getattr(self.esc, "tick", None) or getattr(self.esc, "poll", None)
         # pipelined (module doc): no CAN frame goes out between two waited steps, only the command timeout
         # runs; the bank publishes what fell due meanwhile at the next waited step, right after the answer
         piped = every > 1 and self.pipeline != "off"
         # from this tick of a period (k % every) on, unwaited ticks go out: each at once or all at the last
         release = 0 if self.pipeline == "each" else every - 1
-        if piped and self.esc is not None:
-            if hasattr(self.esc, "defer_answers"):  # GetNodeInfo read while we wait: answered after it
-                self.esc.defer_answers = True
-            tick = getattr(self.esc, "tick", None)
-            esc_tick = (lambda now: tick(now, publish=False)) if tick is not None else (lambda now: None)
+        esc_tick = self._unwaited_esc_tick(piped)
         cap = self.speed_cap
         while not self._stop and (end_us is None or core.t_us < end_us):
             if cap is not None and (core.t_us // core.period_us) % every == 0:

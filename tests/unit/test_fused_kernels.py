@@ -273,15 +273,14 @@ def test_bad_navfix_is_refused_with_its_reason_and_changes_nothing(pos, vel, qua
         assert (a == b) if isinstance(a, dict) else _same(a, b)
 
 
-def test_rotation_into_is_quat_to_rot():
-    from autopilot.estimation.kernels import rotation_into
-    from common.frames import quat_to_rot
+def test_quat_to_rot_into_is_quat_to_rot():
+    from common.frames import quat_to_rot, quat_to_rot_into
 
     rng = np.random.default_rng(2)
     r = np.empty((3, 3))
     for _ in range(2000):
         q = rng.normal(size=4)
-        rotation_into(q, r)
+        quat_to_rot_into(q, r)
         assert _same(r, quat_to_rot(q))
 
 

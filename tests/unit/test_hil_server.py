@@ -12,6 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega
 from bridge.mavlink import hil_contract as ls
 from bridge.mavlink.endpoint import parse_endpoint
 from bridge.mavlink.link import MavCodec, mavlink2
+from common.frames import euler_to_quat
 from vehicle_sim.faces.px4_hil import (
     BARO_BITS,
     IMU_BITS,
@@ -23,18 +24,11 @@ from vehicle_sim.faces.px4_hil import (
     odometry_msg,
     validate_controls,
 )
-from vehicle_sim.sensors.suite import (
-    G_STANDARD,
-    ImuSample,
-    NavFix,
-    NavFixSpec,
-    PressureSample,
-    PressureSpec,
-    SensorConfig,
-    SensorSuite,
-    Truth,
-    quat_from_euler,
-)
+from vehicle_sim.sensors.imu import ImuSample
+from vehicle_sim.sensors.navfix import NavFix, NavFixSpec
+from vehicle_sim.sensors.pressure import G_STANDARD, PressureSample, PressureSpec
+from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
+from vehicle_sim.sensors.truth import Truth
 from vehicle_sim.simulator import ActuatorMux, PowerModel, SimulatorCore, SimulatorLoop, esc_telemetry
 
 
@@ -95,7 +89,7 @@ def test_messages_survive_the_wire_and_odometry_frames_are_right():
         Truth(
             1.5,
             np.array([1.0, 2.0, 3.0]),
-            quat_from_euler(0, 0, 0.3),
+            euler_to_quat(0, 0, 0.3),
             np.array([0.2, 0, 0, 0, 0, 0.1]),
             np.array([0.0, 0.0, -G_STANDARD]),
         )
@@ -119,7 +113,7 @@ def test_hil_state_quaternion_units():
     truth = Truth(
         2.0,
         np.array([0.0, 0.0, 4.0]),
-        quat_from_euler(0, 0, 0),
+        euler_to_quat(0, 0, 0),
         np.array([0.5, 0, 0, 0, 0, 0]),
         np.array([0.0, 0.0, -G_STANDARD]),
     )
@@ -325,7 +319,7 @@ def test_send_frame_fast_path_bytes_equal_pymavlink_of_the_builders():
         scaled_pressure_msg,
     )
     from vehicle_sim.physics.dynamics import Plant
-    from vehicle_sim.sensors.suite import PressureSpec
+    from vehicle_sim.sensors.pressure import PressureSpec
     from vehicles.model import load_vehicle
 
     veh = load_vehicle("bluerov2-heavy")

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import dronecan
 import numpy as np
 
-from bridge.can import CanBus, as_bus
+from bridge.can import CanBus, as_bus, open_bus
 from bridge.dronecan.esc_status_fast import (
     ESC_STATUS_CRC,
     ESC_STATUS_DTID,
@@ -59,6 +59,7 @@ from bridge.dronecan.port import (
     NODE_STATUS,
     RAW_COMMAND,
     SRV,
+    RawCommandPublisher,
     TransferDecoder,
     dtid,
     fill_node_status,
@@ -549,8 +550,6 @@ def _run(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     """Time RawCommand handling on an in-process bus: us per RawCommand (decode + dispatch, no Status due)."""
-    from bridge.can import open_bus
-    from bridge.dronecan.port import RawCommandPublisher
 
     bus_a, bus_b = open_bus("virtual:esc-bench"), open_bus("virtual:esc-bench")
     n_esc = args.escs_n

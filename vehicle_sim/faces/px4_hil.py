@@ -26,16 +26,12 @@ from bridge.mavlink.endpoint import Endpoint, open_server
 from bridge.mavlink.hil_contract import BARO_BITS, IMU_BITS, MAG_BITS
 from bridge.mavlink.link import MavCodec, mavlink2
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
-from vehicle_sim.sensors.suite import (
-    G_STANDARD,
-    GpsSample,
-    ImuSample,
-    NavFixSample,
-    PressureSample,
-    PressureSpec,
-    SensorFrame,
-    Truth,
-)
+from vehicle_sim.sensors.gps import GpsSample
+from vehicle_sim.sensors.imu import ImuSample
+from vehicle_sim.sensors.navfix import NavFixSample
+from vehicle_sim.sensors.pressure import G_STANDARD, PressureSample, PressureSpec
+from vehicle_sim.sensors.suite import SensorFrame
+from vehicle_sim.sensors.truth import Truth
 
 LEAK_PERIOD_US = 1_000_000  # NAMED_VALUE_INT "LEAK" rate: 1 Hz of sim time
 MAX_CONTROLS = 16  # HIL_ACTUATOR_CONTROLS.controls length
@@ -247,10 +243,8 @@ def validate_controls(msg, n: int) -> tuple[ActuatorControls | None, str]:
     (values within CONTROL_TOLERANCE beyond are clipped). The unused channels are not range-checked.
     """
     try:
-        vals = msg.controls
-        if type(vals) is not list or not all(type(x) is float for x in vals):
-            raw = np.asarray(vals, dtype=float)  # anything but the decoders' list of floats
-            vals = raw.tolist() if raw.ndim == 1 else None
+        raw = np.asarray(msg.controls, dtype=np.float64)
+        vals = raw.tolist() if raw.ndim == 1 else None
         t = int(msg.time_usec)
         flags, mode = int(msg.flags), int(msg.mode)
     except (TypeError, ValueError, AttributeError):

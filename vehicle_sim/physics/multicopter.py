@@ -38,7 +38,8 @@ from collections.abc import Callable
 import numpy as np
 from numba import njit
 
-from vehicle_sim.physics.dynamics import RigidBodyPlant, _rigid_kinematics, quat_from_euler
+from common.frames import euler_to_quat
+from vehicle_sim.physics.dynamics import RigidBodyPlant, _rigid_kinematics
 from vehicle_sim.physics.dynamics import finite_vector as _finite
 from vehicles.multicopter import MulticopterModel, PayloadSpec
 
@@ -74,6 +75,7 @@ NX = 13
 def _deriv(y, c, bp, rp, dy, fout):
     """dy = f(y). y = [p(3) NED, q(4), v(3) body, Omega(3) body, w(n) rotor speeds]. fout: rotor thrusts
     (N)."""
+    # long: the compiled right-hand side of the RK4 loop, kept whole for speed (one numba function, no calls)
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rigid_kinematics(y, dy)
     u, v, w = y[7], y[8], y[9]
     p, q, r = y[10], y[11], y[12]
@@ -395,7 +397,7 @@ class MulticopterPlant(RigidBodyPlant):
         nu = np.zeros(6) if nu0 is None else _finite(nu0, 6, "nu0")
         y = np.zeros(NX + self.n_rotors)
         y[0:3] = eta[:3]
-        y[3:7] = quat_from_euler(*eta[3:])
+        y[3:7] = euler_to_quat(*eta[3:])
         y[7:13] = nu
         self._c = np.zeros(self.n_rotors)
         if hover:
