@@ -10,6 +10,8 @@ import argparse
 import importlib
 import sys
 
+from hil.errors import UserError
+
 # name -> (module, help). Each module has main(argv: list[str]) -> int.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("vehicle_sim.cli", "run the simulated vehicle alone (same options as `vehicle-sim`)"),
@@ -31,10 +33,6 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "fault": ("hil.commands.fault", "inject or clear a fault in a running simulator (its control port)"),
     "vcan-vm": ("hil.devtools.vcan_vm", "run a command inside a throw-away QEMU VM that has a real vcan0"),
 }
-
-
-class UserError(Exception):
-    """An error the user can fix: printed as one line, exit code 2."""
 
 
 def main(argv: list[str] | None = None) -> int:

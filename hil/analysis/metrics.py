@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from common.frames import jacobian_inv
+
 DOF_NAMES = ("x", "y", "z", "phi", "theta", "psi")
 VEL_NAMES = ("u", "v", "w", "p", "q", "r")
 
@@ -43,7 +45,6 @@ def pose_errors(eta: np.ndarray, eta_ref: np.ndarray) -> np.ndarray:
 
 def velocity_errors(eta: np.ndarray, nu: np.ndarray, eta_ref_dot: np.ndarray) -> np.ndarray:
     """e_v = nu - J(eta)^-1 eta_r_dot (n, 6), body FRD m/s, rad/s."""
-    from common.frames import jacobian_inv
 
     out = np.full(np.shape(nu), np.nan)
     for k in range(len(nu)):

@@ -23,6 +23,10 @@ from typing import Any
 import numpy as np
 
 from hil.analysis.metrics import DOF_NAMES, compute_metrics, summary_line
+from hil.analysis.plots import make_plots
+from hil.analysis.tlog import synthesize_tlog
+from hil.errors import UserError
+from vehicles.model import load_vehicle
 
 RUN_JSON, ARRAYS, METRICS, TLOG, REPORT = (
     "run.json",
@@ -49,8 +53,6 @@ def _dump(path: Path, data: Any) -> None:
 
 def write_run(result, scenario, out_dir: str | Path, scenario_text: str | None = None) -> Path:
     """Write the run folder of a RunResult (hil.run.inprocess) and its report. Returns the folder."""
-    from hil.analysis.tlog import synthesize_tlog
-    from vehicles.model import load_vehicle
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -107,7 +109,6 @@ def load_run(run_dir: str | Path) -> tuple[dict, dict[str, np.ndarray]]:
 
 def regenerate(run_dir: str | Path) -> Path:
     """Recompute metrics.json, the plots and report.md from run.json + arrays.npz. Returns report.md."""
-    from hil.analysis.plots import make_plots
 
     d = Path(run_dir)
     run, a = load_run(d)
@@ -195,7 +196,6 @@ def render_markdown(run: dict, m: dict, pngs: list[Path]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """`hil report RUN_DIR`: regenerate the report of a run folder."""
-    from hil.cli import UserError
 
     ap = argparse.ArgumentParser(prog="hil report", description="regenerate the report of a run folder")
     ap.add_argument("run_dir", help="the folder `hil scenario run` wrote")

@@ -43,8 +43,25 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from autopilot.cli import build_parser as autopilot_parser
+from autopilot.commander import Commander
+from autopilot.core import AutopilotCore, CoreConfig
+from autopilot.guidance.mission_items import MissionItem
+from bridge.can import open_bus
+from bridge.dronecan.esc_status_fast import decode_esc_status_frames, esc_status_payload
+from bridge.dronecan.port import ESC_STATUS, DroneCanPort, EscStatusListener, RawCommandPublisher
+from common.geo import DEFAULT_ORIGIN
 from hil.devtools import sched_trace
 from hil.devtools.sched_probe import spans_overlapping, spans_with_steal
+from hil.run.inprocess import run_inprocess as run_scenario
+from hil.run.stack import Stack, StackConfig
+from hil.scenarios.model import load_scenario
+from vehicle_sim.bench import bench_physics as run
+from vehicle_sim.faces.esc_nodes import EscBank
+from vehicle_sim.physics.dynamics import Plant
+from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
+from vehicle_sim.simulator import SimulatorCore
+from vehicles.model import load_vehicle
 
 BENCHES = ("physics", "esc", "inprocess", "lockstep", "realtime")
 
@@ -168,8 +185,6 @@ def parse_timing_line(text: str, prefix: str = "autopilot: timing ") -> dict | N
 
 # --------------------------------------------------------------------------------------------- 1 physics
 def bench_physics(quick: bool, repeats: int, vehicle: str) -> list[Row]:
-    from vehicle_sim.bench import bench_physics as run
-
     r = run(vehicle, sim_seconds=2.0 if quick else 10.0, repeats=repeats)
     note = f"{r['n_thrusters']} thrusters, median of {r['repeats']}"
     return [
@@ -183,12 +198,6 @@ def bench_esc(quick: bool, repeats: int, vehicle: str) -> list[Row]:
     """RawCommand decode + dispatch in the simulator's ESC bank, bank poll with Status due, Status decode
     in the autopilot's DroneCAN port (all on an in-process virtual bus: CPU cost only)."""
     from dronecan import transport
-
-    from bridge.can import open_bus
-    from bridge.dronecan.esc_status_fast import decode_esc_status_frames, esc_status_payload
-    from bridge.dronecan.port import ESC_STATUS, DroneCanPort, EscStatusListener, RawCommandPublisher
-    from vehicle_sim.faces.esc_nodes import EscBank
-    from vehicles.model import load_vehicle
 
     veh = load_vehicle(vehicle)
     escs = [(t.esc_index, t.node_id, t.name) for t in veh.thrusters]
@@ -287,8 +296,6 @@ def bench_esc(quick: bool, repeats: int, vehicle: str) -> list[Row]:
 # --------------------------------------------------------------------------------------------- 3 in-process
 def depth_step_mission(depth_m: float = 2.0, north_m: float = 0.0):
     """One waypoint ``depth_m`` below the origin (and ``north_m`` north): a depth step as a mission."""
-    from autopilot.guidance.mission_items import MissionItem
-    from common.geo import DEFAULT_ORIGIN
 
     lat, lon, _ = DEFAULT_ORIGIN.to_geodetic(north_m, 0.0, 0.0)
     return [MissionItem(0, 6, 16, 1, 1, 0.0, 0.3, 0.0, 0.0, round(lat * 1e7), round(lon * 1e7), -depth_m)]
@@ -300,12 +307,6 @@ def run_inprocess(vehicle: str = "bluerov2-heavy", sim_seconds: float = 20.0, se
     Returns sim_s, wall_s, real_time_factor, us per simulated second of: sense (sim sensors + truth),
     feed (autopilot estimator updates), control (AutopilotCore.step), advance (physics), final depth (m).
     """
-    from autopilot.commander import Commander
-    from autopilot.core import AutopilotCore, CoreConfig
-    from vehicle_sim.physics.dynamics import Plant
-    from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
-    from vehicle_sim.simulator import SimulatorCore
-    from vehicles.model import load_vehicle
 
     veh = load_vehicle(vehicle)
     cfg, _ = SensorConfig.from_dict(veh.sensors, rho_kg_m3=veh.rho_kg_m3, g=veh.g)
@@ -400,8 +401,6 @@ def bench_scenario(name: str, repeats: int) -> list[Row]:
     """hil.run.inprocess.run_inprocess of a bundled scenario (what `hil scenario run` does: float32 wire
     values,
     events, recording of every control step): simulated s per wall s, median of ``repeats``."""
-    from hil.run.inprocess import run_inprocess as run_scenario
-    from hil.scenarios.model import load_scenario
 
     sc = load_scenario(name)
     r = median_runs(lambda: {"x": run_scenario(sc, progress=False).speed}, repeats)
@@ -417,9 +416,7 @@ def _free_port(kind: int) -> int:
 
 
 def _autopilot_supports(flag: str) -> bool:
-    from autopilot.cli import build_parser
-
-    return any(flag in a.option_strings for a in build_parser()._actions)
+    return any(flag in a.option_strings for a in autopilot_parser()._actions)
 
 
 def gcs_start_mission(port: int, items, timeout_s: float = 60.0) -> str:
@@ -475,8 +472,6 @@ def gcs_start_mission(port: int, items, timeout_s: float = 60.0) -> str:
 def _stack(
     lockstep: bool, vehicle: str, tmp: Path, sim_args: list[str], ap_args: list[str], lockstep_every: int = 1
 ):
-    from hil.run.stack import Stack, StackConfig
-
     cfg = StackConfig(
         lockstep_every=lockstep_every,
         vehicle=vehicle,

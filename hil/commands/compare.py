@@ -22,6 +22,14 @@ from typing import Any
 
 import numpy as np
 
+from autopilot.control.registry import available_controllers
+from hil.analysis.metrics import compute_metrics, pose_errors
+from hil.errors import UserError
+from hil.papers.reproductions import variant
+from hil.run.hil_path import run_hil
+from hil.run.inprocess import run_inprocess
+from hil.scenarios.model import ScenarioError, load_scenario
+
 DOF_NAMES = ("x", "y", "z", "phi", "theta", "psi")
 LOST_M = 10.0
 
@@ -45,9 +53,6 @@ def run_compare(sc, controllers: list[str], path: str = "inprocess", out_dir: Pa
                 feedback: str = "estimate") -> list[dict[str, Any]]:  # fmt: skip
     """One row per controller: {"controller", "status" (ok | skipped | failed | lost), "reason", "metrics",
     "arrays"}. Runs sequentially (deterministic)."""
-    from hil.analysis.metrics import compute_metrics
-    from hil.papers.reproductions import variant
-    from hil.run.inprocess import run_hil, run_inprocess
 
     rows = []
     for name in controllers:
@@ -109,8 +114,6 @@ def plot_overlays(rows: list[dict[str, Any]], dofs: list[str], out_dir: Path, ti
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from hil.analysis.metrics import pose_errors
-
     out_dir.mkdir(parents=True, exist_ok=True)
     ran = [r for r in rows if r["arrays"] is not None]
     paths = []
@@ -146,14 +149,10 @@ def _jsonable(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hil.cli import UserError
-    from hil.scenarios.model import ScenarioError, load_scenario
-
     args = _parser().parse_args(argv)
     names = [c.strip().lower() for c in args.controllers.split(",") if c.strip()]
     if not names:
         raise UserError("--controllers needs at least one name, e.g. --controllers pid,dtac")
-    from autopilot.control.registry import available_controllers
 
     unknown = [n for n in names if n not in available_controllers()]
     if unknown:

@@ -21,7 +21,13 @@ from pathlib import Path
 import numpy as np
 
 from hil.analysis.track import TrackMetrics, track_metrics, waypoints_ned
+from hil.commands.mission import mission_or_refuse, progress_printer, run_flight, start_stack, stop_stack
+from hil.commands.up import add_stack_options, config_from_args, endpoints_text, parser
+from hil.errors import UserError
 from hil.missions.files import Mission, bundled_missions
+from hil.run.signals import Stopped, stop_signals
+from hil.run.supervisor import Supervisor
+from vehicle_sim.truth_log import load_truth_log
 
 DEMO_MISSION = "square"
 ACCEPT_M = 0.5
@@ -93,18 +99,6 @@ def write_report(run_dir: Path, mission: Mission, flight, metrics: TrackMetrics 
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hil.cli import UserError
-    from hil.commands.mission import mission_or_refuse, progress_printer, run_flight, start_stack, stop_stack
-    from hil.commands.up import (
-        Stopped,
-        add_stack_options,
-        config_from_args,
-        endpoints_text,
-        parser,
-        stop_signals,
-    )
-    from hil.run.supervisor import Supervisor
-
     ap = parser("hil demo", "start the stack and fly the built-in mission through MAVSDK")
     ap.add_argument("--run-dir", default=None, help="run folder (default ./runs/demo-<timestamp>)")
     ap.add_argument(
@@ -159,8 +153,6 @@ def main(argv: list[str] | None = None) -> int:
     metrics = None
     truth = Path(cfg.truth_log)
     if truth.exists():
-        from vehicle_sim.truth_log import load_truth_log
-
         data = load_truth_log(truth)
         pos = data["eta"][:, :3]
         if len(pos):

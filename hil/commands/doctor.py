@@ -13,10 +13,14 @@ from __future__ import annotations
 import importlib
 import os
 import random
-import shutil
 import socket
 import sys
 from dataclasses import dataclass
+
+from bridge.can import CanBusError, open_bus, socketcan_available
+from hil.commands.up import parser
+from hil.devtools.vcan_vm import find_qemu
+from hil.devtools.vcan_vm_image import APT_HINT
 
 REQUIRED_PACKAGES = [
     ("numpy", "numpy"),
@@ -99,7 +103,6 @@ def check_udp_port(port: int, what: str) -> Check:
 
 def check_mcast(bus_number: int | None = None, timeout_s: float = 2.0) -> Check:
     """Round trip of one CAN frame between two sockets of a private mcast bus (loopback only)."""
-    from bridge.can import CanBusError, open_bus
 
     n = bus_number if bus_number is not None else random.Random(os.urandom(8)).randint(200, 250)
     spec = f"mcast:{n}"
@@ -126,8 +129,6 @@ def check_mcast(bus_number: int | None = None, timeout_s: float = 2.0) -> Check:
 
 
 def check_socketcan(iface: str = "vcan0") -> Check:
-    from bridge.can import socketcan_available
-
     ok, reason = socketcan_available(iface)
     if ok:
         return Check(f"CAN socketcan:{iface}", "OK", "usable (--bus socketcan:vcan0)", required=False)
@@ -141,11 +142,6 @@ def check_socketcan(iface: str = "vcan0") -> Check:
 
 
 def check_qemu() -> Check:
-    try:
-        from hil.devtools.vcan_vm import find_qemu
-        from hil.devtools.vcan_vm_image import APT_HINT
-    except Exception:
-        find_qemu, APT_HINT = (lambda: shutil.which("qemu-system-x86_64")), "install qemu-system-x86"
     exe = find_qemu()
     if exe:
         return Check("qemu (vcan VM)", "OK", exe, required=False)
@@ -171,8 +167,6 @@ def run_checks(hil_port: int = 4560, gcs_port: int = 14550, api_port: int = 1454
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hil.commands.up import parser
-
     ap = parser("hil doctor", "check this machine: Python, packages, ports, CAN buses, qemu")
     ap.add_argument("--hil-port", type=int, default=4560)
     ap.add_argument("--gcs-port", type=int, default=14550)

@@ -18,6 +18,8 @@ import argparse
 import json
 import socket
 
+from hil.commands.up import parser
+from hil.errors import UserError
 from vehicle_sim.faults.board import TARGET_MODES
 
 
@@ -53,9 +55,6 @@ def build_request(args: argparse.Namespace) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hil.cli import UserError
-    from hil.commands.up import parser
-
     targets = ", ".join(f"{t} ({'|'.join(m)})" for t, m in TARGET_MODES.items())
     ap = parser("hil fault", "inject or clear a fault in a running simulator (its --control-port)")
     ap.add_argument("--port", type=int, required=True, help="the simulator's control port (hil up prints it)")

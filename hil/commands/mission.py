@@ -20,7 +20,17 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from common.geo import GeoOrigin
+from hil.commands.up import (
+    add_stack_options,
+    config_from_args,
+    endpoints_text,
+    parser,
+    start_supervised,
+)
+from hil.errors import UserError
 from hil.missions.files import Mission, MissionFileError, load_mission, resolve_mission
+from hil.run.signals import Stopped, stop_signals
+from hil.run.supervisor import Supervisor
 
 
 @dataclass
@@ -227,7 +237,6 @@ class _Poller:
 def mission_or_refuse(name_or_path: str) -> Mission:
     """A bundled mission name or a mission file -> Mission; a bad one raises hil.cli.UserError
     ("refused: ...")."""
-    from hil.cli import UserError
 
     try:
         return load_mission(resolve_mission(name_or_path))
@@ -236,10 +245,8 @@ def mission_or_refuse(name_or_path: str) -> Mission:
 
 
 def start_stack(sup) -> _Poller:
-    """Start a hil.run.supervisor.Supervisor (hil.commands.up.start_supervised; Stopped on a stop signal),
-    then poll it
-    from a thread; stop both with stop_stack."""
-    from hil.commands.up import start_supervised
+    """Start a hil.run.supervisor.Supervisor (hil.commands.up.start_supervised; hil.run.signals.Stopped on a
+    stop signal), then poll it from a thread; stop both with stop_stack."""
 
     start_supervised(sup)
     return _Poller(sup)
@@ -254,17 +261,6 @@ def stop_stack(sup, poller: _Poller | None) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hil.cli import UserError
-    from hil.commands.up import (
-        Stopped,
-        add_stack_options,
-        config_from_args,
-        endpoints_text,
-        parser,
-        stop_signals,
-    )
-    from hil.run.supervisor import Supervisor
-
     ap = parser("hil mission", "upload and fly a QGroundControl .plan or WPL mission through MAVSDK")
     ap.add_argument("file", help="mission file (.plan or QGC WPL 110), or a bundled name: square, lawnmower")
     ap.add_argument("--connect", default="udpin://0.0.0.0:14540", help="MAVSDK connection URL of the stack")

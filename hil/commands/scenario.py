@@ -12,6 +12,11 @@ import argparse
 import sys
 from pathlib import Path
 
+from hil import scenarios
+from hil.errors import UserError
+from hil.run.scenario_run import run_scenario
+from hil.scenarios.model import ScenarioError
+
 
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hil scenario", description="deterministic scenario runs")
@@ -32,55 +37,21 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hil.cli import UserError
-    from hil.scenarios.model import ScenarioError, available_scenarios, load_scenario
-
     args = _parser().parse_args(argv)
-    from hil.scenarios import delivery
-
-    if args.action == "run" and delivery.is_delivery_scenario(args.scenario):  # the multicopter runner
-        return delivery.main_run(args.scenario, args.path, Path(args.out) if args.out else None)
     if args.action == "list":
-        for name in available_scenarios(delivery.KIND):
+        for name in scenarios.available():
             try:
-                d = delivery.load_delivery(name)
+                sc = scenarios.load(name)
             except ScenarioError as e:
                 print(f"{name:24s} (broken: {e})")
                 continue
-            ctrl = d.runs[0].controller if d.runs else "-"
-            print(f"{name:24s} {d.vehicle:16s} {ctrl:6s} {'delivery':18s} {d.description}")
-        for name in available_scenarios():
-            sc = load_scenario(name)
-            kind = "mission" if sc.mission is not None else f"reference ({sc.reference.type})"
-            veh = Path(sc.vehicle).stem if sc.vehicle.endswith(".toml") else sc.vehicle
-            print(f"{name:24s} {veh:16s} {sc.controller.name:6s} {kind:18s} {sc.description}")
+            veh, ctrl, what = sc.listing()
+            print(f"{name:24s} {veh:16s} {ctrl:6s} {what:18s} {sc.description}")
         return 0
     try:
-        sc = load_scenario(args.scenario)
+        sc = scenarios.load(args.scenario)
     except ScenarioError as e:
         raise UserError(str(e)) from None
     out = Path(args.out) if args.out else Path("runs") / f"{sc.name}-{args.path}"
-    from hil.analysis.report import write_run
-    from hil.run.inprocess import run_hil, run_inprocess
-
-    try:
-        if args.path == "inprocess":
-            result = run_inprocess(sc, progress=not args.no_progress)
-        else:
-            result = run_hil(sc, out, bus=args.bus, progress=not args.no_progress)
-    except ValueError as e:
-        raise UserError(str(e)) from None
-    except (RuntimeError, TimeoutError, OSError) as e:  # a process or the link failed: one line
-        first = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise UserError(f"{args.path} run failed: {first} (process logs in {out})") from None
-    write_run(result, sc, out, sc.text or None)
-    from hil.analysis.metrics import compute_metrics, summary_line
-
-    m = compute_metrics(result.arrays, result.events, sc.metrics.settle_band, sc.metrics.after_s)
-    print(
-        f"hil scenario: {sc.name} [{result.path}] {summary_line(m)}; "
-        f"{result.sim_s:.1f} sim s in {result.wall_s:.1f} wall s = {result.speed:.0f}x real time; "
-        f"run folder {out}",
-        file=sys.stdout,
-    )
+    print(run_scenario(sc, args.path, out, bus=args.bus, progress=not args.no_progress), file=sys.stdout)
     return 0

@@ -10,26 +10,23 @@ The option set and `config_from_args` are shared with `hil demo` and `hil missio
 from __future__ import annotations
 
 import argparse
-import contextlib
 import math
-import signal
 import sys
 import time
-from collections.abc import Iterator
 
+from autopilot.control.registry import available_controllers
+from hil.errors import UserError
+from hil.run.ardusub import up_main
+from hil.run.signals import Stopped, stop_signals
 from hil.run.stack import StackConfig, StackError, free_udp_port, port_in_use
 from hil.run.supervisor import Supervisor
-
-
-class Stopped(BaseException):
-    """Raised in the main thread by SIGTERM / SIGINT / SIGHUP (BaseException: not swallowed by except
-    Exception)."""
+from vehicle_sim.multicopter_sim import vehicle_kind
+from vehicles.model import VehicleFileError, load_vehicle
+from vehicles.multicopter import load_multicopter
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message: str) -> None:
-        from hil.cli import UserError
-
         raise UserError(f"{message} (see hil {self.prog.split()[-1]} --help)")
 
 
@@ -72,7 +69,6 @@ def add_stack_options(ap: argparse.ArgumentParser, lockstep_default: bool = Fals
 
 def config_from_args(args: argparse.Namespace) -> StackConfig:
     """Validate names and ports (UserError with the fix) and build the StackConfig."""
-    from hil.cli import UserError
 
     for name in ("hil_port", "gcs_port", "api_port"):
         v = getattr(args, name)
@@ -80,16 +76,12 @@ def config_from_args(args: argparse.Namespace) -> StackConfig:
             raise UserError(f"--{name.replace('_', '-')} {v} is not a port (1..65535)")
     if len({args.hil_port, args.gcs_port, args.api_port}) < 3:
         raise UserError("--hil-port, --gcs-port and --api-port must be three different ports")
-    from autopilot.control.registry import available_controllers
 
     if args.controller not in available_controllers():
         raise UserError(
             f"unknown controller {args.controller!r}; use --controller with one of: "
             f"{', '.join(available_controllers())}"
         )
-    from vehicle_sim.multicopter_sim import vehicle_kind
-    from vehicles.model import VehicleFileError, load_vehicle
-    from vehicles.multicopter import load_multicopter
 
     try:
         (load_multicopter if vehicle_kind(args.vehicle) == "multicopter" else load_vehicle)(args.vehicle)
@@ -158,28 +150,9 @@ def endpoints_text(cfg: StackConfig) -> str:
     return "\n".join(lines)
 
 
-@contextlib.contextmanager
-def stop_signals() -> Iterator[None]:
-    """Turn SIGTERM / SIGINT / SIGHUP into `Stopped` in the main thread; restore the handlers after."""
-
-    def handler(signum, frame):
-        for s in sigs:  # a second signal during shutdown is ignored
-            signal.signal(s, signal.SIG_IGN)
-        raise Stopped(signal.Signals(signum).name)
-
-    sigs = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
-    old = {s: signal.signal(s, handler) for s in sigs}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
 def start_supervised(sup: Supervisor) -> Supervisor:
     """Start both children of `sup`; a child that fails to start becomes a UserError with its own line.
     Create `sup` before calling, so a signal during the start still finds it to stop (no orphans)."""
-    from hil.cli import UserError
 
     try:
         sup.start()
@@ -202,8 +175,6 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--ardusub-instance", type=int, default=0, help="SITL instance N: TCP 5760+10N (0)")
     args = ap.parse_args(argv)
     if args.autopilot == "ardusub-sitl":
-        from hil.run.ardusub import up_main
-
         return up_main(args)
     cfg = config_from_args(args)
     tty = sys.stdout.isatty()

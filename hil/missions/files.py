@@ -21,6 +21,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from autopilot.guidance.mission_items import MissionItem
+
 NAV_WAYPOINT = 16
 NAV_LOITER_TIME = 19
 DO_CHANGE_SPEED = 178
@@ -101,7 +103,6 @@ class Mission:
         """The autopilot's wire-form ``autopilot.guidance.mission_items.MissionItem`` list (NAV_WAYPOINT in
         frame
         GLOBAL_RELATIVE_ALT_INT, a DO_CHANGE_SPEED before each waypoint whose speed changes)."""
-        from autopilot.guidance.mission_items import MissionItem
 
         out: list = []
         speed: float | None = None

@@ -29,6 +29,14 @@ from typing import Any
 
 import numpy as np
 
+from autopilot.control.registry import available_controllers
+from hil.analysis.track import track_metrics
+from hil.papers.reproductions import variant
+from hil.run.ardusub import ArduSubError, find_binary, netns_argv, netns_available
+from hil.run.inprocess import run_inprocess
+from hil.scenarios.model import load_scenario
+from vehicle_sim.truth_log import load_truth_log
+
 ACCEPT_M = 0.3
 NOTES = """
 Reading the table (measured 2026-12-13; ArduSub built from blitzy-public-samples/ardupilot-blitzy 2598e9d4b2):
@@ -70,7 +78,6 @@ def finish_count(t: np.ndarray, pos: np.ndarray, wps: np.ndarray, accept_m: floa
 
 def mission_figures(t, pos, forces, wps, t0: float, accept_m: float = ACCEPT_M) -> dict[str, Any]:
     """RMSE / worst tracking error (m), time to finish (s) and thrust used (N s) from t0 (mission start)."""
-    from hil.analysis.track import track_metrics
 
     t, pos, forces, wps = (np.asarray(a, dtype=float) for a in (t, pos, forces, wps))
     tf = finish_time(t, pos, wps, accept_m, t0)
@@ -96,7 +103,6 @@ def mission_figures(t, pos, forces, wps, t0: float, accept_m: float = ACCEPT_M) 
 
 def run_ardusub(binary: str, netns: bool, keep: Path) -> dict[str, Any]:
     """hil.run.ardusub_fly auto in a subprocess (inside a network namespace when asked); its JSON + truth."""
-    from hil.run.ardusub import netns_argv
 
     keep.mkdir(parents=True, exist_ok=True)
     code = (
@@ -113,10 +119,6 @@ def run_ardusub(binary: str, netns: bool, keep: Path) -> dict[str, Any]:
 
 
 def run_ours(controllers: list[str], start_eta: np.ndarray) -> list[dict[str, Any]]:
-    from hil.papers.reproductions import variant
-    from hil.run.inprocess import run_inprocess
-    from hil.scenarios.model import load_scenario
-
     sc = load_scenario(SCENARIO)
     wps = np.array(sc.mission.waypoints, dtype=float)
     rows = []
@@ -156,10 +158,6 @@ def table(rows: list[dict[str, Any]]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from autopilot.control.registry import available_controllers
-    from hil.run.ardusub import ArduSubError, find_binary, netns_available
-    from vehicle_sim.truth_log import load_truth_log
-
     ap = argparse.ArgumentParser(
         prog="python -m hil.papers.ardusub_compare", description=__doc__.split("\n\n")[0]
     )

@@ -21,8 +21,11 @@ from typing import Any
 
 import numpy as np
 
+from autopilot.control.registry import make_controller
 from hil.analysis.metrics import compute_metrics, pose_errors
+from hil.run.inprocess import run_inprocess
 from hil.scenarios.model import Scenario, load_scenario
+from vehicles.model import load_vehicle
 
 DEG = math.pi / 180.0
 
@@ -83,8 +86,6 @@ def variant(
         out.controller.h = float(h)
     if duration_s is not None:
         out.duration_s = float(duration_s)
-    from autopilot.control.registry import make_controller
-    from vehicles.model import load_vehicle
 
     ctl = make_controller(out.controller.name, load_vehicle(out.vehicle))
     for k, v in out.controller.gains.items():
@@ -106,7 +107,6 @@ def _check_h(ctl, h: float) -> None:
 def run(sc: Scenario | str, feedback: str = "estimate", **kw) -> tuple[Any, dict[str, Any]]:
     """(RunResult, hil.analysis.metrics dict) of an in-process run. sc: a Scenario or a bundled name; kw:
     variant()."""
-    from hil.run.inprocess import run_inprocess
 
     if isinstance(sc, str):
         sc = load_scenario(sc)

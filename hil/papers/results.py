@@ -22,7 +22,11 @@ from typing import Any
 
 import numpy as np
 
+from hil.analysis.metrics import compute_metrics, pose_errors
 from hil.papers import reproductions as R
+from hil.run.hil_path import run_hil
+from hil.run.inprocess import run_inprocess
+from hil.scenarios.model import load_scenario
 
 DEG = 180.0 / math.pi
 ANSF_STABLE = {"ANSF_KD_Z": 2.0, "ANSF_KD_M": 2.0}  # K_D K_P > K_I on both DOFs (docs/controllers.md)
@@ -49,7 +53,6 @@ def _plt():
 def plot_seed000(r, img: Path) -> Path:
     """Fig. 3 / Fig. 5 style: position and attitude path errors, thrust of t1 (horizontal) and t5"
     " (vertical)."""
-    from hil.analysis.metrics import pose_errors
 
     plt = _plt()
     a = r.arrays
@@ -126,8 +129,6 @@ def plot_seed002(kind: str, runs: dict[str, Any], img: Path) -> Path:
 
 
 def plot_seed003(runs: dict[str, Any], img: Path) -> Path:
-    from hil.analysis.metrics import pose_errors
-
     plt = _plt()
     fig, ax = plt.subplots(2, 1, figsize=(9, 6))
     for label, r in runs.items():
@@ -479,10 +480,6 @@ def section_hil(max_s: float | None) -> tuple[str, dict]:
     ITAE and max error (the scenario's metric DOFs). max_s: cut each run to this many s (None = full)."""
     import re
     import tempfile
-
-    from hil.analysis.metrics import compute_metrics
-    from hil.run.inprocess import run_hil, run_inprocess
-    from hil.scenarios.model import load_scenario
 
     lines = [
         "## HIL path against in-process",

@@ -28,6 +28,9 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.guidance.mission_items import MissionItem
+from common.geo import DEFAULT_ORIGIN
+from hil.run.stack import Stack, StackConfig
+from hil.scenarios.delivery import load_delivery
 
 MAV_FRAME_MISSION = 2
 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
@@ -45,7 +48,6 @@ def delivery_mission(checkpoints_zup, holds_s=(0.0, 0.0, 1.0, 2.0, 8.0), speed=0
     """Mission items: cruise speed, then per checkpoint a waypoint (paper z-up x, y, z -> north x, east -y,
     relative altitude z; hold holds_s[i] s) and a DO_GRIPPER release after CP1, CP2 and CP3 (they run when
     the waypoint is reached and its hold is over)."""
-    from common.geo import DEFAULT_ORIGIN
 
     items: list[MissionItem] = [
         MissionItem(0, MAV_FRAME_MISSION, MAV_CMD_DO_CHANGE_SPEED, param1=1.0, param2=speed, param3=-1.0)
@@ -218,8 +220,6 @@ def run_hil_delivery(
 ) -> dict:
     """Fly the delivery through the stack; writes out/hil.npz and out/hil_metrics.json, returns the metrics.
     wind: "paper" (starts at sim t0_s) or "none". flight_s: sim s after the mission start to record."""
-    from hil.run.stack import Stack, StackConfig
-    from hil.scenarios.delivery import load_delivery
 
     sc = load_delivery(scenario) if isinstance(scenario, str) else scenario
     out.mkdir(parents=True, exist_ok=True)

@@ -31,8 +31,10 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hil.errors import UserError
 from hil.run.process import ManagedProcess
-from hil.run.stack import StackError
+from hil.run.signals import Stopped, stop_signals
+from hil.run.stack import StackError, port_in_use
 
 ENV_BIN = "ARDUSUB_BIN"
 DEFAULT_HOME = (47.397742, 8.545594, 0.0, 0.0)  # lat, lon (deg), altitude 0 m = the surface, heading (deg)
@@ -250,10 +252,6 @@ def up_main(args, note=print) -> int:
     args: the `hil up` namespace (vehicle, gcs_port, status_every, duration, ardusub, ardusub_can,
     ardusub_instance). A child that exits ends the run with exit 1 and its last output line."""
     import time
-
-    from hil.cli import UserError
-    from hil.commands.up import Stopped, stop_signals
-    from hil.run.stack import port_in_use
 
     try:
         binary = find_binary(args.ardusub)

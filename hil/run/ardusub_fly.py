@@ -31,7 +31,17 @@ from typing import Any
 
 import numpy as np
 
-from hil.run.ardusub import DEFAULT_HOME, SUB_MODES, ArduSubConfig, ArduSubError, ArduSubStack, find_binary
+from hil.papers.ardusub_compare import mission_figures
+from hil.run.ardusub import (
+    DEFAULT_HOME,
+    SUB_MODES,
+    ArduSubConfig,
+    ArduSubError,
+    ArduSubStack,
+    find_binary,
+    netns_argv,
+)
+from vehicle_sim.truth_log import load_truth_log
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
@@ -212,8 +222,6 @@ class SubLink:
 
 
 def _truth(path: Path) -> dict[str, np.ndarray]:
-    from vehicle_sim.truth_log import load_truth_log
-
     return load_truth_log(path)
 
 
@@ -301,7 +309,6 @@ def check_auto(link: SubLink, out: dict, wps=SQUARE_NED, timeout_s: float = 400.
 
 def judge_auto(tr, out: dict, accept_m: float = 0.3) -> None:
     """Every waypoint reported reached; figures on the truth (hil.papers.ardusub_compare.mission_figures)."""
-    from hil.papers.ardusub_compare import mission_figures
 
     out["ok"] = out["t_done"] is not None and len(out["reached"]) == len(out["waypoints_ned"])
     if out["t_done"] is None:
@@ -410,8 +417,6 @@ def run_check(name: str, binary: Path, workdir: Path | None = None, json_port: i
 
 
 def main(argv: list[str] | None = None) -> int:
-    from hil.run.ardusub import netns_argv
-
     ap = argparse.ArgumentParser(prog="python -m hil.run.ardusub_fly", description=__doc__.split("\n\n")[0])
     ap.add_argument("check", choices=sorted(CHECKS))
     ap.add_argument("--ardusub", default=None, help="ArduSub SITL binary (default $ARDUSUB_BIN)")

@@ -42,17 +42,14 @@ from pathlib import Path
 
 import numpy as np
 
+from autopilot.control.registry import make_controller
 from hil.analysis.tlog import TlogWriter
-from hil.run.inprocess import (
-    Progress,
-    RunResult,
-    SetpointStream,
-    mission_items,
-    replay_mission_reference,
-    water_density,
-)
+from hil.run.gcs_side import SetpointStream, mission_items, replay_mission_reference, water_density
+from hil.run.result import Progress, RunResult
 from hil.run.stack import Stack, StackConfig
 from hil.scenarios.model import Scenario
+from vehicle_sim.sensors.suite import RateGate, SensorConfig
+from vehicles.model import load_vehicle
 
 GCS_SYSID = 255
 MAV_CMD_COMPONENT_ARM_DISARM = 400
@@ -152,8 +149,6 @@ def _command(conn, tlog: TlogWriter, cmd: int, *params: float) -> None:
 
 def _h_param(sc: Scenario) -> str | None:
     """The name of the controller's sample-time parameter (DT_H, L1_H, ...), None if it has none."""
-    from autopilot.control.registry import make_controller
-    from vehicles.model import load_vehicle
 
     ctl = make_controller(sc.controller.name, load_vehicle(sc.vehicle))
     return next((p.name for p in ctl.params() if p.name.endswith("_H")), None)
@@ -163,8 +158,6 @@ def _control_every(sc: Scenario) -> int:
     """IMU ticks per control step of the scenario (hil.run.scenario_sim waits on these), 1 when the control
     period
     is no whole number of IMU periods."""
-    from vehicle_sim.sensors.suite import RateGate, SensorConfig
-    from vehicles.model import load_vehicle
 
     vehicle = load_vehicle(sc.vehicle)
     cfg, _ignored = SensorConfig.from_dict(vehicle.sensors, rho_kg_m3=vehicle.rho_kg_m3, g=vehicle.g)

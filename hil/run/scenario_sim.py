@@ -21,15 +21,15 @@ import threading
 
 import numpy as np
 
+from bridge.mavlink.link import parse_endpoint
+from hil.run.sim_side import build_sim_core
+from hil.scenarios.model import ScenarioError, load_scenario
+from vehicle_sim.faces.esc_nodes import EscBank
+from vehicle_sim.faces.px4_hil import HilServer
+from vehicle_sim.simulator import SimulatorLoop
+
 
 def main(argv: list[str] | None = None) -> int:
-    from bridge.mavlink.link import parse_endpoint
-    from hil.run.sim_side import build_sim_core
-    from hil.scenarios.model import ScenarioError, load_scenario
-    from vehicle_sim.faces.esc_nodes import EscBank
-    from vehicle_sim.faces.px4_hil import HilServer
-    from vehicle_sim.simulator import SimulatorLoop
-
     ap = argparse.ArgumentParser(prog="hil-scenario-sim")
     ap.add_argument("scenario")
     ap.add_argument("--hil", required=True, help="tcp:PORT")

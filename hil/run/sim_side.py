@@ -17,7 +17,11 @@ from collections.abc import Callable
 import numpy as np
 
 from hil.scenarios.model import Scenario
+from vehicle_sim.physics.dynamics import Plant
+from vehicle_sim.physics.events import EventRunner, events_from_list
+from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
 from vehicle_sim.simulator import SimulatorCore
+from vehicles.model import load_vehicle
 
 PHYSICS_RATE_HZ = 1000.0  # vehicle_sim's default RK4 rate
 
@@ -69,10 +73,6 @@ def build_sim_core(sc: Scenario, control_period_s: float) -> ScenarioSimCore:
     """Plant, sensors (seeded), events and warm-up of a scenario. The warm-up is rounded up to a whole
     number of control periods so the start falls on the autopilot's control grid (and moved one control
     period further when it would fall on a navigation-fix tick)."""
-    from vehicle_sim.physics.dynamics import Plant
-    from vehicle_sim.physics.events import EventRunner, events_from_list
-    from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
-    from vehicles.model import load_vehicle
 
     vehicle = load_vehicle(sc.vehicle)
     cfg, _ignored = SensorConfig.from_dict(vehicle.sensors, rho_kg_m3=vehicle.rho_kg_m3, g=vehicle.g)

@@ -8,9 +8,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from hil.run.inprocess import (
-    RAW_CMD_MAX,  # esc.RawCommand full scale (int14): the runner's numpy path uses it too
-)
+from bridge.dronecan.port import RAW_CMD_MAX
 
 
 @njit(cache=True, fastmath=False)

@@ -25,27 +25,24 @@
     converge_within_s = 2.0             # "within 5 % within 2 s after each release"
     window_after_s = 2.0                # max error windows start this long after each release
 
-`hil scenario run seed004-delivery` runs it in-process (hil.papers.seed004.run_delivery: plant, mixer and
-controller in one loop, lockstep by construction) and writes the run folder: metrics.json, report.md,
-runs.npz, tracking.png (the paper's Fig. 3) and mass.png (Fig. 6). `--path hil` flies the first run through
-the real stack (hil.papers.seed004_hil: simulator + autopilot, the checkpoints as a mission with DO_GRIPPER
-items)
-and writes hil_metrics.json, report.md and mass.png. Errors: ScenarioError with one line.
+This module is the loader (parse_delivery, load_delivery: a DeliveryScenario, ScenarioError with one line);
+hil.run.delivery runs it (`hil scenario run seed004-delivery`: in process, or `--path hil` through the real
+stack) and writes its run folder.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import time
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
-import numpy as np
-
-from hil.scenarios.model import ScenarioError, _bundled_dir, scenario_kind
+from autopilot.control.registry import available_controllers, make_controller
+from hil.scenarios.model import ScenarioError, bundled_dir
+from vehicle_sim.physics.wind import wind_from_table
+from vehicles.model import VehicleFileError
+from vehicles.multicopter import load_multicopter
 
 KIND = "multicopter-delivery"
 TOP = {
@@ -87,22 +84,18 @@ class DeliveryScenario:
     window_after_s: float = 2.0
     source: str = ""
     text: str = ""
+    kind: ClassVar[str] = KIND  # the scenario file's `kind` (hil.scenarios.KINDS)
+
+    def listing(self) -> tuple[str, str, str]:
+        """(vehicle, controller, what it flies) for `hil scenario list`."""
+        return self.vehicle, self.runs[0].controller if self.runs else "-", "delivery"
 
 
 def _file(name_or_path: str) -> Path:
     p = Path(name_or_path)
     if p.suffix == ".toml" or "/" in name_or_path:
         return p
-    return Path(str(_bundled_dir())) / f"{name_or_path}.toml"
-
-
-def is_delivery_scenario(name_or_path: str) -> bool:
-    """True when the bundled name or file is a multicopter-delivery scenario."""
-    p = _file(name_or_path)
-    try:
-        return scenario_kind(p.read_bytes()) == KIND
-    except OSError:
-        return False
+    return Path(str(bundled_dir())) / f"{name_or_path}.toml"
 
 
 def _num(d: dict, key: str, src: str, default: float | None = None, positive: bool = False) -> float:
@@ -118,10 +111,6 @@ def _num(d: dict, key: str, src: str, default: float | None = None, positive: bo
 
 def parse_delivery(data: dict[str, Any], source: str = "<dict>") -> DeliveryScenario:
     """DeliveryScenario from a parsed TOML table; ScenarioError (one line) on any problem."""
-    from autopilot.control.registry import available_controllers
-    from vehicle_sim.physics.wind import wind_from_table
-    from vehicles.model import VehicleFileError
-    from vehicles.multicopter import load_multicopter
 
     src = source
     extra = set(data) - TOP
@@ -190,7 +179,7 @@ def parse_delivery(data: dict[str, Any], source: str = "<dict>") -> DeliveryScen
     )
     for spec in sc.runs:  # unknown gains fail at load time, not mid-run
         try:
-            _controller(spec, model)
+            run_controller(spec, model)
         except ValueError as e:
             raise ScenarioError(f"{src}: run {spec.label!r}: {e}") from None
     return sc
@@ -210,9 +199,9 @@ def load_delivery(name_or_path: str) -> DeliveryScenario:
     return sc
 
 
-def _controller(spec: RunSpec, model):
-    from autopilot.control.registry import make_controller
-
+def run_controller(spec: RunSpec, model):
+    """The controller of one run, made for the multicopter model with the run's gains (ValueError: a gain
+    the controller does not have)."""
     c = make_controller(spec.controller, model)
     known = {p.name for p in c.params()}
     for k, v in spec.gains.items():
@@ -222,148 +211,3 @@ def _controller(spec: RunSpec, model):
             )
         c.set_param(k, float(v))
     return c
-
-
-# ------------------------------------------------------------------------------------------------ running
-def run_all(sc: DeliveryScenario) -> dict[str, Any]:
-    """Fly every run of the scenario in-process; returns {label: RunLog} and the wall time."""
-    from hil.papers.seed004 import delivery_reference, run_delivery
-    from vehicle_sim.physics.wind import wind_from_table
-    from vehicles.multicopter import load_multicopter
-
-    model = load_multicopter(sc.vehicle)
-    logs = {}
-    t0 = time.monotonic()
-    for spec in sc.runs:
-        c = _controller(spec, model)
-        logs[spec.label] = run_delivery(
-            c,
-            model,
-            wind=wind_from_table(sc.wind),  # a fresh wind object per run (Dryden is stateful)
-            duration_s=sc.duration_s,
-            releases=tuple(r[0] for r in sc.releases),
-            release_names=[r[1] for r in sc.releases],
-            notify_release=spec.notify_release,
-            reference=lambda t: delivery_reference(t, sc.leg_s, sc.psi_r, sc.checkpoints),
-        )
-    return {"logs": logs, "wall_s": time.monotonic() - t0}
-
-
-def run_metrics(sc: DeliveryScenario, log) -> dict[str, Any]:
-    """Per run: RMSE (x, y, z, psi; m, rad), convergence time after each release (s; inf = never), the
-    largest relative mass error from window_after_s after each release to the next."""
-    times = tuple(r[0] for r in sc.releases)
-    ends = [*times[1:], sc.duration_s]
-    windows = [(t + sc.window_after_s, e - 1e-6) for t, e in zip(times, ends)]
-    conv = log.convergence_times(sc.tolerance, times) if times else []
-    err = [log.max_mass_error([w]) for w in windows]
-    finite = bool(np.all(np.isfinite(log.m_hat)))
-    return {
-        "rmse": log.rmse(),
-        "convergence_s": conv,
-        "max_mass_error": err if finite else [],
-        "mass_estimate": finite,
-        "converged_within": finite and all(c <= sc.converge_within_s for c in conv),
-        "within_tolerance": finite and all(e <= sc.tolerance for e in err),
-    }
-
-
-def _fmt_list(xs, fmt: str) -> str:
-    return ", ".join("never" if not math.isfinite(x) else format(x, fmt) for x in xs) or "-"
-
-
-def write_delivery_run(sc: DeliveryScenario, result: dict[str, Any], out: Path) -> dict[str, Any]:
-    """The run folder: metrics.json, report.md, runs.npz, tracking.png (Fig. 3), mass.png (Fig. 6)."""
-    from hil.papers.seed004 import plot_mass, plot_tracking
-
-    out.mkdir(parents=True, exist_ok=True)
-    logs = result["logs"]
-    metrics = {label: run_metrics(sc, log) for label, log in logs.items()}
-    (out / "metrics.json").write_text(
-        json.dumps({"scenario": sc.name, "runs": metrics}, indent=1, default=float)
-    )
-    arrays = {}
-    for i, log in enumerate(logs.values()):
-        for k in ("t", "eta", "eta_r", "m_true", "m_hat", "w8_true", "w8_hat"):
-            arrays[f"run{i}_{k}"] = getattr(log, k)
-    np.savez(out / "runs.npz", labels=np.array(list(logs)), **arrays)
-    wind = (sc.wind or {}).get("model", "none")
-    plot_tracking(logs, str(out / "tracking.png"), f"{sc.name}: tracking (wind {wind}), cf. seed 004 Fig. 3")
-    plot_mass(logs, str(out / "mass.png"), f"{sc.name}: mass estimate (wind {wind}), cf. seed 004 Fig. 6")
-    lines = [
-        f"# {sc.name}",
-        "",
-        sc.description,
-        "",
-        f"Vehicle {sc.vehicle}, wind {wind}, releases at {', '.join(f'{t:g} s' for t, _ in sc.releases)}; "
-        f"in-process (plant + mixer + controller in one loop), {result['wall_s']:.1f} s wall "
-        f"for {len(logs)} runs.",
-        "",
-        "| run | RMSE x / y / z (m) | RMSE psi (rad) | convergence after each release (s) | "
-        f"max mass error from {sc.window_after_s:g} s after each release |",
-        "|---|---|---|---|---|",
-    ]
-    for label, m in metrics.items():
-        r = m["rmse"]
-        lines.append(
-            f"| {label} | {r['x']:.3f} / {r['y']:.3f} / {r['z']:.3f} | {r['psi']:.4f} | "
-            f"{_fmt_list(m['convergence_s'], '.2f')} | "
-            f"{_fmt_list([100 * e for e in m['max_mass_error']], '.1f')} % |"
-        )
-    lines += ["", "![tracking](tracking.png)", "", "![mass](mass.png)", ""]
-    (out / "report.md").write_text("\n".join(lines))
-    return metrics
-
-
-def summary(sc: DeliveryScenario, metrics: dict[str, Any]) -> str:
-    label, m = next(iter(metrics.items()))
-    err = max(m["max_mass_error"]) if m["max_mass_error"] else math.nan
-    conv = max(m["convergence_s"]) if m["convergence_s"] else math.nan
-    r = m["rmse"]
-    return (
-        f"{label}: RMSE x/y/z {r['x']:.3f}/{r['y']:.3f}/{r['z']:.3f} m, mass error <= {100 * err:.1f} %, "
-        f"converged within {conv:.2f} s of each release"
-    )
-
-
-def main_run(name: str, path: str, out: Path | None) -> int:
-    """`hil scenario run` for a delivery scenario (hil.commands.scenario dispatches here)."""
-    from hil.cli import UserError
-
-    try:
-        sc = load_delivery(name)
-    except ScenarioError as e:
-        raise UserError(str(e)) from None
-    out = out or Path("runs") / f"{sc.name}-{path}"
-    if path == "hil":
-        return _main_hil(sc, out)
-    result = run_all(sc)
-    metrics = write_delivery_run(sc, result, out)
-    sim_s = sc.duration_s * len(sc.runs)
-    print(
-        f"hil scenario: {sc.name} [inprocess] {summary(sc, metrics)}; {sim_s:.0f} sim s in "
-        f"{result['wall_s']:.1f} wall s = {sim_s / max(result['wall_s'], 1e-9):.0f}x real time; "
-        f"run folder {out}"
-    )
-    return 0
-
-
-def _main_hil(sc: DeliveryScenario, out: Path) -> int:
-    """--path hil: the scenario's first run through the real stack (hil.papers.seed004_hil: simulator +
-    autopilot in
-    lockstep, the checkpoints as a mission with DO_GRIPPER items); writes hil_metrics.json and report.md."""
-    from hil.cli import UserError
-    from hil.papers.seed004_hil import run_hil_delivery, summary, write_hil_report
-
-    spec = sc.runs[0]
-    if spec.controller != "stsmc":
-        raise UserError(
-            f"{sc.name}: --path hil flies stsmc only (its mass estimate is the metric), got {spec.controller}"
-        )
-    model = (sc.wind or {}).get("model", "none")
-    if model not in ("none", "paper"):
-        raise UserError(f"{sc.name}: --path hil supports wind none or paper, got {model!r}")
-    met = run_hil_delivery(out, model, gains=dict(spec.gains), scenario=sc)
-    write_hil_report(sc, met, out)
-    print(f"hil scenario: {sc.name} [hil] {spec.label}: {summary(met)}; run folder {out}")
-    return 0

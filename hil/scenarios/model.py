@@ -66,9 +66,13 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
+
+from autopilot.control.registry import available_controllers, make_controller
+from vehicle_sim.physics.events import EventError, event_from_dict
+from vehicles.model import VehicleFileError, available_vehicles, load_vehicle
 
 DOF_NAMES = ("x", "y", "z", "phi", "theta", "psi")
 TOP_KEYS = {
@@ -153,6 +157,13 @@ class Scenario:
     metrics: MetricsSpec = field(default_factory=MetricsSpec)
     source: str = "<dict>"
     text: str = ""  # the TOML text as loaded (copied into run folders)
+    kind: ClassVar[str] = "vehicle"  # the scenario file's `kind` (hil.scenarios.KINDS)
+
+    def listing(self) -> tuple[str, str, str]:
+        """(vehicle, controller, what it flies) for `hil scenario list`."""
+        what = "mission" if self.mission is not None else f"reference ({self.reference.type})"
+        veh = Path(self.vehicle).stem if self.vehicle.endswith(".toml") else self.vehicle
+        return veh, self.controller.name, what
 
     def events_shifted(self, shift_s: float) -> list[dict[str, Any]]:
         """Event tables with at_time_s (a fault: at_s) moved by shift_s (scenario time -> simulator time)."""
@@ -214,8 +225,6 @@ def _table(d: dict, key: str, src: str, allowed: set[str]) -> dict:
 
 
 def _parse_controller(d: dict, src: str) -> ControllerSpec:
-    from autopilot.control.registry import available_controllers
-
     t = _table(d, "controller", src, {"name", "h", "gains"})
     name = str(t.get("name", "pid")).strip().lower()
     known = available_controllers()
@@ -313,8 +322,6 @@ def _parse_reference(d: dict, src: str, eta0: np.ndarray) -> ReferenceSpec:
 
 
 def _parse_events(d: dict, src: str) -> list[dict[str, Any]]:
-    from vehicle_sim.physics.events import EventError, event_from_dict
-
     evs = d.get("events", [])
     if not isinstance(evs, list):
         raise ScenarioError(f"{src}: events must be an array of tables ([[events]])")
@@ -358,7 +365,6 @@ def resolve_vehicle(vehicle: str, base_dir: Path | None) -> str:
 def parse_scenario(data: dict[str, Any], source: str = "<dict>", base_dir: Path | None = None) -> Scenario:
     """Scenario from a parsed TOML table. Raises ScenarioError (one line) on any problem. base_dir: the
     folder relative vehicle paths are resolved against (the scenario file's folder)."""
-    from vehicles.model import VehicleFileError, available_vehicles, load_vehicle
 
     src = source
     if not isinstance(data, dict):
@@ -415,8 +421,6 @@ def parse_scenario(data: dict[str, Any], source: str = "<dict>", base_dir: Path 
 
 def _check_gains(sc: Scenario) -> None:
     """Unknown or out-of-range gain names fail at load time, not mid-run."""
-    from autopilot.control.registry import make_controller
-    from vehicles.model import load_vehicle
 
     ctrl = make_controller(sc.controller.name, load_vehicle(sc.vehicle))
     known = [p.name for p in ctrl.params()]
@@ -432,7 +436,7 @@ def _check_gains(sc: Scenario) -> None:
 
 
 # --------------------------------------------------------------------------------------------- lookup
-def _bundled_dir():
+def bundled_dir():
     return resources.files("hil") / "scenarios"
 
 
@@ -448,7 +452,7 @@ def scenario_kind(raw: bytes) -> str:
 
 def available_scenarios(kind: str = "vehicle") -> list[str]:
     """Names of the bundled scenarios (hil/scenarios/*.toml) of one kind (default: this module's format)."""
-    d = _bundled_dir()
+    d = bundled_dir()
     try:
         files = [p for p in d.iterdir() if p.name.endswith(".toml")]
     except (FileNotFoundError, NotADirectoryError):
@@ -466,14 +470,14 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         source, raw = str(p), p.read_bytes()
         base_dir = p.resolve().parent
     else:
-        f = _bundled_dir() / f"{text}.toml"
+        f = bundled_dir() / f"{text}.toml"
         if not f.is_file():
             known = available_scenarios()
             raise ScenarioError(
                 f"unknown scenario {text!r}; known: {', '.join(known) or '(none)'} (or give a .toml path)"
             )
         source, raw = f"{text}.toml", f.read_bytes()
-        base_dir = Path(str(_bundled_dir()))
+        base_dir = Path(str(bundled_dir()))
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from hil.analysis.metrics import compute_metrics
-from hil.run.inprocess import run_hil
+from hil.run.hil_path import run_hil
 from hil.scenarios.model import parse_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]

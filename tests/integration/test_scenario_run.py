@@ -12,7 +12,8 @@ import pytest
 from pymavlink import mavutil
 
 from hil.analysis.metrics import compute_metrics
-from hil.run.inprocess import run_hil, run_inprocess
+from hil.run.hil_path import run_hil
+from hil.run.inprocess import run_inprocess
 from hil.scenarios.model import parse_scenario
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]

@@ -9,7 +9,8 @@ import json
 
 import pytest
 
-from hil.scenarios.delivery import is_delivery_scenario, load_delivery, parse_delivery
+from hil.scenarios import kind_of
+from hil.scenarios.delivery import KIND, load_delivery, parse_delivery
 from hil.scenarios.model import ScenarioError, available_scenarios, load_scenario
 
 pytestmark = [pytest.mark.integration]
@@ -39,7 +40,7 @@ def test_seed004_delivery_scenario_run(tmp_path, capsys):
 
 
 def test_delivery_scenarios_are_kept_apart_and_bad_files_give_one_line():
-    assert is_delivery_scenario("seed004-delivery") and is_delivery_scenario("seed004-delivery-calm")
+    assert kind_of("seed004-delivery") == kind_of("seed004-delivery-calm") == KIND
     assert "seed004-delivery" not in available_scenarios()  # the vehicle-scenario loader never sees it
     with pytest.raises(ScenarioError, match="run it with `hil scenario run`"):
         load_scenario("seed004-delivery")

@@ -162,7 +162,8 @@ def test_seed003_case1_through_the_estimator():
 def test_seed000_hil_path_matches_inprocess(tmp_path, mcast_bus, free_tcp_port, free_udp_ports):
     """seed000-sampling cut to 60 s (through the pick-up at A') through both paths: the metrics agree within
     1 % (issue 5)."""
-    from hil.run.inprocess import run_hil, run_inprocess
+    from hil.run.hil_path import run_hil
+    from hil.run.inprocess import run_inprocess
 
     sc = load_scenario("seed000-sampling")
     sc.duration_s = 60.0
@@ -217,7 +218,8 @@ def test_reference_path_hil_matches_inprocess(name, duration_s, subs, tmp_path, 
     """A reference path through the HIL path: the runner streams it as stamped OFFBOARD set-points over
     MAVLink; every set-point arrives before its step (late = 0) and the metrics agree with the in-process
     run within 1 % (issue 5; in practice they are identical)."""
-    from hil.run.inprocess import run_hil, run_inprocess
+    from hil.run.hil_path import run_hil
+    from hil.run.inprocess import run_inprocess
 
     sc = _shortened(name, duration_s, *subs)
     inproc = run_inprocess(sc, progress=False)
@@ -240,8 +242,8 @@ def test_reference_path_hil_matches_inprocess(name, duration_s, subs, tmp_path, 
 def test_hil_compare_runs_skips_and_plots(tmp_path, capsys):
     """`hil compare` on seed002-nominal cut to 15 s: l1 and pid run, quad_pid (a multicopter controller) is
     skipped with the reason, the overlay plots and compare.json are written; an unknown name is one line."""
-    from hil.cli import UserError
     from hil.commands.compare import main
+    from hil.errors import UserError
 
     text = load_scenario("seed002-nominal").text.replace("duration_s = 200.0", "duration_s = 15.0")
     f = tmp_path / "short.toml"

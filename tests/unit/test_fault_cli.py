@@ -9,9 +9,9 @@ import threading
 
 import pytest
 
-from hil.cli import UserError
 from hil.commands.fault import main as fault_main
 from hil.commands.up import add_stack_options, config_from_args, endpoints_text
+from hil.errors import UserError
 from hil.run.stack import StackConfig
 from hil.run.supervisor import StatusBoard
 from vehicle_sim.faults.board import FaultBoard

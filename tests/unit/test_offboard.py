@@ -22,7 +22,7 @@ from autopilot.guidance.offboard import (
     OffboardSetpoints,
 )
 from common.frames import euler_to_quat
-from hil.run.inprocess import setpoint_messages, wire_roundtrip
+from hil.run.gcs_side import setpoint_messages, wire_roundtrip
 
 
 def pos_msg(ms=0, frame=MAV_FRAME_LOCAL_NED, mask=0, p=(1.0, 2.0, 3.0), v=(0.0, 0.0, 0.0), a=(0.0, 0.0, 0.0),

@@ -11,7 +11,7 @@ import pytest
 
 from hil.commands.compare import table
 from hil.papers import reproductions as R
-from hil.run.inprocess import reference_at, sine_path_reference
+from hil.run.gcs_side import reference_at, sine_path_reference
 from hil.scenarios.model import ScenarioError, load_scenario, parse_scenario
 
 

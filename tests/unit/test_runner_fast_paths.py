@@ -184,7 +184,7 @@ BASE = {
 def test_runner_shortcuts_change_no_number(monkeypatch):
     """The same run with the shortcuts off (set_commands every tick, eta and nu from the plant each step):
     bit for bit the same arrays and events; with them on, set_commands is left out on most ticks."""
-    import vehicle_sim.physics.dynamics as dynamics
+    import hil.run.inprocess as inprocess
     from hil.run.inprocess import run_inprocess
     from hil.run.sim_side import ScenarioSimCore
 
@@ -204,7 +204,7 @@ def test_runner_shortcuts_change_no_number(monkeypatch):
         pass
 
     with monkeypatch.context() as m:
-        m.setattr(dynamics, "RigidBodyPlant", NotThisPlant)
+        m.setattr(inprocess, "RigidBodyPlant", NotThisPlant)
         calls["n"] = 0
         plain = run_inprocess(sc, progress=False)
     n_plain = calls["n"]
@@ -241,7 +241,7 @@ def test_progress_prints_every_percentage_once():
     import io
     import re
 
-    from hil.run.inprocess import Progress
+    from hil.run.result import Progress
 
     for total, step in ((150.0, 0.02), (3.0, 0.02), (7.3, 0.004)):
         buf = io.StringIO()

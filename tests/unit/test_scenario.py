@@ -85,7 +85,7 @@ def test_event_times_are_shifted_to_simulator_time():
 
 
 def test_sine_reference_derivatives_match_finite_differences():
-    from hil.run.inprocess import reference_at
+    from hil.run.gcs_side import reference_at
 
     sc = parse_scenario(scen(mission=None, reference={
         "type": "sine", "rate": [0.2, 0, 0, 0, 0, 0], "amplitude": [0, 1.0, 0.3, 0, 0, 0],
@@ -99,7 +99,7 @@ def test_sine_reference_derivatives_match_finite_differences():
 
 
 def test_step_reference():
-    from hil.run.inprocess import reference_at
+    from hil.run.gcs_side import reference_at
 
     sc = parse_scenario(scen(mission=None, reference={"type": "steps", "steps": [
         {"at_s": 1.0, "eta": [0, 0, 2, 0, 0, 0]}, {"at_s": 2.0, "eta": [0, 0, 3, 0, 0, 0]}]}))  # fmt: skip
@@ -156,8 +156,8 @@ def test_cli_run_writes_a_run_folder_and_report_regenerates(tmp_path, capsys):
     from pymavlink import mavutil
 
     from hil.analysis import report
-    from hil.cli import UserError
     from hil.commands import scenario as scenario_cli
+    from hil.errors import UserError
 
     f = tmp_path / "tiny.toml"
     f.write_text(
