@@ -15,16 +15,23 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
 from hil.analysis.metrics import DOF_NAMES, VEL_NAMES, pose_errors, velocity_errors
 
 DEG = 180.0 / np.pi
-plt.rcParams.update({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3, "figure.dpi": 100})
+
+
+def _pyplot():
+    """matplotlib.pyplot on the Agg backend in this module's style. Imported lazily (a heavy
+    third-party package): `hil scenario list` and the runners never load it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3, "figure.dpi": 100})
+    return plt
 
 
 def _events(ax, events, label: bool = False) -> None:
@@ -43,6 +50,7 @@ def _unwrap_nan(a: np.ndarray) -> np.ndarray:
 
 
 def _save(fig, path: Path) -> Path:
+    plt = _pyplot()
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -50,6 +58,7 @@ def _save(fig, path: Path) -> Path:
 
 
 def plot_tracking(a: dict, events, path: Path, title: str = "") -> Path:
+    plt = _pyplot()
     t, eta, ref = a["t"], a["eta"], a["eta_ref"]
     fig = plt.figure(figsize=(11, 6))
     ax0 = fig.add_subplot(1, 2, 1)
@@ -87,6 +96,7 @@ def plot_tracking(a: dict, events, path: Path, title: str = "") -> Path:
 
 
 def plot_pose_errors(a: dict, events, path: Path, title: str = "") -> Path:
+    plt = _pyplot()
     t = a["t"]
     e = pose_errors(a["eta"], a["eta_ref"])
     fig, axes = plt.subplots(6, 1, sharex=True, figsize=(9, 9))
@@ -103,6 +113,7 @@ def plot_pose_errors(a: dict, events, path: Path, title: str = "") -> Path:
 
 
 def plot_velocity_errors(a: dict, events, path: Path, title: str = "") -> Path:
+    plt = _pyplot()
     t = a["t"]
     ev = velocity_errors(a["eta"], a["nu"], a["eta_ref_dot"])
     fig, axes = plt.subplots(6, 1, sharex=True, figsize=(9, 9))
@@ -119,6 +130,7 @@ def plot_velocity_errors(a: dict, events, path: Path, title: str = "") -> Path:
 
 
 def plot_thrust(a: dict, events, path: Path, title: str = "", names: list[str] | None = None) -> Path:
+    plt = _pyplot()
     t, f = a["t"], a["forces"]
     n = f.shape[1]
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(9, 6), gridspec_kw={"height_ratios": [4, 1]})
@@ -138,6 +150,7 @@ def plot_thrust(a: dict, events, path: Path, title: str = "", names: list[str] |
 
 
 def plot_adaptive(a: dict, events, path: Path, title: str = "") -> Path:
+    plt = _pyplot()
     t = a["t"]
     keys = sorted(k for k in a if k.startswith("tele_"))
     n = max(len(keys), 1)
