@@ -21,20 +21,14 @@ KINDS: dict[str, Callable[[str], Any]] = {
 }
 
 
-def _file(name_or_path: str) -> Path | None:
-    """The scenario file a name or path means (None: no such file)."""
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or p.exists() or "/" in name_or_path:
-        return p if p.is_file() else None
-    f = Path(str(model.bundled_dir())) / f"{name_or_path}.toml"
-    return f if f.is_file() else None
-
-
 def kind_of(name_or_path: str | Path) -> str:
-    """The kind of a bundled name or scenario file ("vehicle" when it has no `kind` or cannot be read: that
-    loader then says what is wrong)."""
-    f = _file(str(name_or_path))
-    return "vehicle" if f is None else model.scenario_kind(f.read_bytes())
+    """The kind of a bundled name or scenario file ("vehicle" when it has no `kind` or there is no such file:
+    that loader then says what is wrong)."""
+    try:
+        f, _, _ = model.scenario_file(name_or_path)
+    except ScenarioError:
+        return "vehicle"
+    return model.scenario_kind(f.read_bytes())
 
 
 def load(name_or_path: str | Path):

@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from autopilot.control.registry import available_controllers, make_controller
-from hil.scenarios.model import ScenarioError, bundled_dir
+from hil.scenarios.model import ControllerSpec, Scenario, ScenarioError, scenario_file
 from vehicle_sim.physics.wind import wind_from_table
 from vehicles.model import VehicleFileError
 from vehicles.multicopter import load_multicopter
@@ -68,34 +68,25 @@ class RunSpec:
 
 
 @dataclass
-class DeliveryScenario:
-    name: str
-    description: str
-    vehicle: str
-    duration_s: float
-    checkpoints: list[tuple[float, float, float]]
-    leg_s: float
-    psi_r: float
-    wind: dict[str, Any] | None
-    releases: list[tuple[float, str | None]]
-    runs: list[RunSpec]
+class DeliveryScenario(Scenario):
+    """A Scenario (name, vehicle, duration, description; controller: the main run's; events: the release
+    tables) with what a delivery flight adds: the checkpoints and their minimum-jerk legs, the wind, the
+    releases in time order, several runs over the same plant and wind, and the mass-estimate metrics."""
+
+    checkpoints: list[tuple[float, float, float]] = field(default_factory=list)  # paper z-up (x, y, z) m
+    leg_s: float = 4.0
+    psi_r: float = 0.0
+    wind: dict[str, Any] | None = None
+    releases: list[tuple[float, str | None]] = field(default_factory=list)  # (at s, payload or None)
+    runs: list[RunSpec] = field(default_factory=list)
     tolerance: float = 0.05
     converge_within_s: float = 2.0
     window_after_s: float = 2.0
-    source: str = ""
-    text: str = ""
     kind: ClassVar[str] = KIND  # the scenario file's `kind` (hil.scenarios.KINDS)
 
     def listing(self) -> tuple[str, str, str]:
         """(vehicle, controller, what it flies) for `hil scenario list`."""
         return self.vehicle, self.runs[0].controller if self.runs else "-", "delivery"
-
-
-def _file(name_or_path: str) -> Path:
-    p = Path(name_or_path)
-    if p.suffix == ".toml" or "/" in name_or_path:
-        return p
-    return Path(str(bundled_dir())) / f"{name_or_path}.toml"
 
 
 def _num(d: dict, key: str, src: str, default: float | None = None, positive: bool = False) -> float:
@@ -166,6 +157,10 @@ def parse_delivery(data: dict[str, Any], source: str = "<dict>") -> DeliveryScen
         description=str(data.get("description", "")),
         vehicle=vehicle,
         duration_s=_num(data, "duration_s", src, positive=True),
+        controller=ControllerSpec(runs[0].controller, gains=dict(runs[0].gains))
+        if runs
+        else ControllerSpec(),
+        events=[dict(ev) for ev in data.get("events", [])],
         checkpoints=checkpoints,
         leg_s=_num(ref, "leg_s", f"{src}: [reference]", 4.0, positive=True),
         psi_r=_num(ref, "psi_r", f"{src}: [reference]", 0.0),
@@ -186,9 +181,8 @@ def parse_delivery(data: dict[str, Any], source: str = "<dict>") -> DeliveryScen
 
 
 def load_delivery(name_or_path: str) -> DeliveryScenario:
-    p = _file(name_or_path)
-    if not p.is_file():
-        raise ScenarioError(f"scenario file {p} not found")
+    """A delivery scenario by bundled name or path (hil.scenarios.model.scenario_file finds it)."""
+    p, _, _ = scenario_file(name_or_path)
     raw = p.read_bytes()
     try:
         data = tomllib.loads(raw.decode("utf-8"))

@@ -460,24 +460,29 @@ def available_scenarios(kind: str = "vehicle") -> list[str]:
     return sorted(p.name[:-5] for p in files if scenario_kind(p.read_bytes()) == kind)
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """A bundled scenario by name, or a TOML file by path. ScenarioError (one line) when unknown or bad."""
+def scenario_file(name_or_path: str | Path) -> tuple[Path, str, Path]:
+    """The file a bundled name or a path means: (file, source name for messages, folder relative paths in it
+    start from). A .toml suffix, a slash or an existing path is a path; anything else a bundled name.
+    ScenarioError (one line) when there is no such file."""
     text = str(name_or_path)
     p = Path(text)
     if p.suffix == ".toml" or p.exists() or "/" in text:
         if not p.is_file():
             raise ScenarioError(f"scenario file {text} not found")
-        source, raw = str(p), p.read_bytes()
-        base_dir = p.resolve().parent
-    else:
-        f = bundled_dir() / f"{text}.toml"
-        if not f.is_file():
-            known = available_scenarios()
-            raise ScenarioError(
-                f"unknown scenario {text!r}; known: {', '.join(known) or '(none)'} (or give a .toml path)"
-            )
-        source, raw = f"{text}.toml", f.read_bytes()
-        base_dir = Path(str(bundled_dir()))
+        return p, str(p), p.resolve().parent
+    f = bundled_dir() / f"{text}.toml"
+    if not f.is_file():
+        known = available_scenarios()
+        raise ScenarioError(
+            f"unknown scenario {text!r}; known: {', '.join(known) or '(none)'} (or give a .toml path)"
+        )
+    return Path(str(f)), f"{text}.toml", Path(str(bundled_dir()))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A bundled scenario by name, or a TOML file by path. ScenarioError (one line) when unknown or bad."""
+    f, source, base_dir = scenario_file(name_or_path)
+    raw = f.read_bytes()
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
