@@ -166,18 +166,10 @@ def _control_every(sc: Scenario) -> int:
     return ctrl_us // imu_us if imu_us > 0 and ctrl_us % imu_us == 0 else 1
 
 
-def run_hil(
-    sc: Scenario,
-    out_dir,
-    bus: str | None = None,
-    progress: bool = True,
-    hil_port: int | None = None,
-    gcs_port: int | None = None,
-) -> RunResult:
-    """Run the scenario over the two-process stack; see the module docstring. Ports (loopback) and the CAN
-    bus default to free ones."""
-    from pymavlink import mavutil
-
+def _write_inputs(sc: Scenario, out: Path) -> tuple[Path, Path]:
+    """The two files the processes read from the run folder: scenario.toml (the simulator) and
+    autopilot.params.json (the controller's gains, OFB_STAMPED for a reference path, its sample time,
+    WATER_RHO)."""
     extra: dict[str, float] = {}
     if sc.mission is None:
         extra["OFB_STAMPED"] = 1.0  # the set-points below apply at their time_boot_ms (= sim time)
@@ -187,7 +179,6 @@ def run_hil(
             print("hil scenario: note: the controller has no sample-time parameter; HIL uses its default")
         else:
             extra[h_param] = float(sc.controller.h)
-    out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     scen_file = out / "scenario.toml"
     if sc.text:
@@ -200,7 +191,12 @@ def run_hil(
         raise ValueError(f"scenario {sc.name}: no file text to hand to the simulator process")
     params = out / "autopilot.params.json"
     params.write_text(json.dumps({**sc.controller.gains, **extra, "WATER_RHO": water_density(sc)}))
-    gport = gcs_port or _free_port(socket.SOCK_DGRAM)
+    return scen_file, params
+
+
+def _stack_config(
+    sc: Scenario, out: Path, scen_file: Path, params: Path, bus: str | None, hil_port: int | None, gport: int
+) -> _ScenarioStackConfig:
     cfg = _ScenarioStackConfig(
         vehicle=sc.vehicle,
         controller=sc.controller.name,
@@ -217,79 +213,78 @@ def run_hil(
     cfg.lockstep_every = _control_every(sc)
     cfg.scenario_file = str(scen_file)
     cfg.record = str(out / "sim_record.npz")
-    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gport}", source_system=GCS_SYSID, dialect="common")
-    tlog = TlogWriter(out / "telemetry.tlog")
-    stack = Stack(cfg)
-    bar = Progress(sc.duration_s, f"{sc.name} (hil) ", enabled=progress)
-    wall0 = time.perf_counter()
-    try:
-        stack.start(timeout=90.0)
-        _wait_msg(conn, tlog, {"HEARTBEAT"}, 30.0)
-        hold_line = stack.sim.wait_for("WAITING start", timeout=60.0)
-        _LATEST.clear()
-        stream = None
-        if sc.mission is not None:
-            _upload_mission(conn, tlog, mission_items(sc))
-        else:
-            start_us = round(float(re.search(r"t=([0-9.]+)", hold_line).group(1)) * 1e6)
-            stream = SetpointStream(sc.reference, start_us, round(1e6 / sc.loop_rate_hz), sc.duration_s)
-            _send_setpoints(conn, tlog, stream, start_us * 1e-6 + SETPOINT_AHEAD_S, pace=True)
-        # drain what was queued before the hold, then take the estimate reported while holding
-        t_hold = time.monotonic() + 0.5
-        while time.monotonic() < t_hold:
-            m = conn.recv_match(blocking=True, timeout=0.05)
-            if m is not None:
-                tlog.write(m.get_msgbuf(), int(time.time() * 1e6))
-        _LATEST.clear()
-        _wait_msg(conn, tlog, {"LOCAL_POSITION_NED"}, 10.0)
-        _wait_msg(conn, tlog, {"ATTITUDE"}, 10.0)
-        lp, att = _LATEST["LOCAL_POSITION_NED"], _LATEST["ATTITUDE"]
-        eta_start = np.array([lp.x, lp.y, lp.z, att.roll, att.pitch, att.yaw], dtype=float)
-        _command(conn, tlog, MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-        if stream is None:
-            _command(conn, tlog, MAV_CMD_MISSION_START, 0.0, 0.0)
-        else:  # OFFBOARD (PX4 custom main mode 6): the streamed set-points become the reference
-            _command(conn, tlog, MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_OFFBOARD, 0)
-        stack.sim.signal(signal.SIGUSR1)
-        wall_go = time.perf_counter()
-        deadline = time.monotonic() + max(120.0, sc.duration_s * 2.0)
-        seen = 0
-        sim_t = -math.inf
-        while time.monotonic() < deadline:
-            m = conn.recv_match(blocking=True, timeout=0.05 if stream is None else 0.005)
-            if m is not None:
-                tlog.write(m.get_msgbuf(), int(time.time() * 1e6))
-                ms = getattr(m, "time_boot_ms", None)  # the autopilot's clock: sim time in lockstep
-                if ms is not None and m.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED"):
-                    sim_t = max(sim_t, ms * 1e-3)
-            lines = list(stack.sim.lines)
-            for line in lines[seen:]:
-                if line.startswith("status t="):
-                    try:
-                        st = float(line.split()[1][2:-1])
-                        sim_t = max(sim_t, st)
-                        bar.update(st - sc.warmup_s)
-                    except ValueError:
-                        pass
-            seen = len(lines)
-            if stream is not None and not stream.done:
-                _send_setpoints(conn, tlog, stream, max(sim_t, stream.stamp_s(0)) + SETPOINT_AHEAD_S)
-            if any("DONE" in ln for ln in lines[-3:]) or not stack.sim.alive():
-                break
-        else:
-            raise TimeoutError(f"the HIL run of {sc.name} did not finish in time")
-        stack.sim.wait_for("DONE", timeout=10.0)
-        wall_run = time.perf_counter() - wall_go
-    finally:
-        stack.stop()
-        tlog.close()
-        conn.close()
-        for proc, name in ((stack.sim, "sim.log"), (stack.autopilot, "autopilot.log")):
-            if proc is not None:
-                (out / name).write_text(proc.output() + "\n")
-    wall = time.perf_counter() - wall0
-    bar.update(sc.duration_s, force=True)
-    bar.done()
+    return cfg
+
+
+def _prepare_and_start(conn, tlog, stack: Stack, sc: Scenario) -> tuple[SetpointStream | None, np.ndarray]:
+    """As the GCS, while the simulator holds: upload the mission (or stream the first set-points), take the
+    estimate reported while holding, arm, start (MISSION_START, or OFFBOARD), release the simulator.
+    Returns the set-point stream (None for a mission) and the estimate at the start."""
+    _wait_msg(conn, tlog, {"HEARTBEAT"}, 30.0)
+    hold_line = stack.sim.wait_for("WAITING start", timeout=60.0)
+    _LATEST.clear()
+    stream = None
+    if sc.mission is not None:
+        _upload_mission(conn, tlog, mission_items(sc))
+    else:
+        start_us = round(float(re.search(r"t=([0-9.]+)", hold_line).group(1)) * 1e6)
+        stream = SetpointStream(sc.reference, start_us, round(1e6 / sc.loop_rate_hz), sc.duration_s)
+        _send_setpoints(conn, tlog, stream, start_us * 1e-6 + SETPOINT_AHEAD_S, pace=True)
+    # drain what was queued before the hold, then take the estimate reported while holding
+    t_hold = time.monotonic() + 0.5
+    while time.monotonic() < t_hold:
+        m = conn.recv_match(blocking=True, timeout=0.05)
+        if m is not None:
+            tlog.write(m.get_msgbuf(), int(time.time() * 1e6))
+    _LATEST.clear()
+    _wait_msg(conn, tlog, {"LOCAL_POSITION_NED"}, 10.0)
+    _wait_msg(conn, tlog, {"ATTITUDE"}, 10.0)
+    lp, att = _LATEST["LOCAL_POSITION_NED"], _LATEST["ATTITUDE"]
+    eta_start = np.array([lp.x, lp.y, lp.z, att.roll, att.pitch, att.yaw], dtype=float)
+    _command(conn, tlog, MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    if stream is None:
+        _command(conn, tlog, MAV_CMD_MISSION_START, 0.0, 0.0)
+    else:  # OFFBOARD (PX4 custom main mode 6): the streamed set-points become the reference
+        _command(conn, tlog, MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_OFFBOARD, 0)
+    stack.sim.signal(signal.SIGUSR1)
+    return stream, eta_start
+
+
+def _follow(conn, tlog, stack: Stack, sc: Scenario, stream: SetpointStream | None, bar: Progress) -> None:
+    """Log the telemetry, draw the progress from the simulator's status lines and keep the set-points ahead
+    of sim time until the simulator says DONE (TimeoutError when it does not in time)."""
+    deadline = time.monotonic() + max(120.0, sc.duration_s * 2.0)
+    seen = 0
+    sim_t = -math.inf
+    while time.monotonic() < deadline:
+        m = conn.recv_match(blocking=True, timeout=0.05 if stream is None else 0.005)
+        if m is not None:
+            tlog.write(m.get_msgbuf(), int(time.time() * 1e6))
+            ms = getattr(m, "time_boot_ms", None)  # the autopilot's clock: sim time in lockstep
+            if ms is not None and m.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED"):
+                sim_t = max(sim_t, ms * 1e-3)
+        lines = list(stack.sim.lines)
+        for line in lines[seen:]:
+            if line.startswith("status t="):
+                try:
+                    st = float(line.split()[1][2:-1])
+                    sim_t = max(sim_t, st)
+                    bar.update(st - sc.warmup_s)
+                except ValueError:
+                    pass
+        seen = len(lines)
+        if stream is not None and not stream.done:
+            _send_setpoints(conn, tlog, stream, max(sim_t, stream.stamp_s(0)) + SETPOINT_AHEAD_S)
+        if any("DONE" in ln for ln in lines[-3:]) or not stack.sim.alive():
+            break
+    else:
+        raise TimeoutError(f"the HIL run of {sc.name} did not finish in time")
+    stack.sim.wait_for("DONE", timeout=10.0)
+
+
+def _result(sc: Scenario, out: Path, eta_start: np.ndarray, info: dict, wall_run: float) -> RunResult:
+    """The RunResult from the simulator's record (truth, commands, forces, events) and the autopilot's log
+    (its offboard counters); the estimate and tau are not on the wire (NaN)."""
     rec = np.load(out / "sim_record.npz")
     t = rec["t"]
     start_s = float(rec["start_s"])
@@ -310,8 +305,7 @@ def run_hil(
         "scale": np.full(n, math.nan),
     }
     events = [(float(a), str(b)) for a, b in zip(rec["event_t"], rec["event_name"])]
-    # speed of the lockstep run itself (start signal to DONE), like the in-process figure (no set-up)
-    info = {"bus": cfg.bus, "total_wall_s": wall, "warmup_s": start_s}
+    info = {**info, "warmup_s": start_s}
     ap_log = (out / "autopilot.log").read_text() if (out / "autopilot.log").exists() else ""
     found = re.findall(r"autopilot: offboard (\{.*\})", ap_log)
     if found:
@@ -319,3 +313,44 @@ def run_hil(
             found[-1]
         )  # received / applied / late / bad ... (autopilot.guidance.offboard)
     return RunResult(arrays, events, "hil", wall_run, sc.duration_s, info)
+
+
+def run_hil(
+    sc: Scenario,
+    out_dir,
+    bus: str | None = None,
+    progress: bool = True,
+    hil_port: int | None = None,
+    gcs_port: int | None = None,
+) -> RunResult:
+    """Run the scenario over the two-process stack; see the module docstring. Ports (loopback) and the CAN
+    bus default to free ones."""
+    from pymavlink import mavutil  # lazy, third-party: loaded only by a run over the HIL path
+
+    out = Path(out_dir)
+    scen_file, params = _write_inputs(sc, out)
+    gport = gcs_port or _free_port(socket.SOCK_DGRAM)
+    cfg = _stack_config(sc, out, scen_file, params, bus, hil_port, gport)
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gport}", source_system=GCS_SYSID, dialect="common")
+    tlog = TlogWriter(out / "telemetry.tlog")
+    stack = Stack(cfg)
+    bar = Progress(sc.duration_s, f"{sc.name} (hil) ", enabled=progress)
+    wall0 = time.perf_counter()
+    try:
+        stack.start(timeout=90.0)
+        stream, eta_start = _prepare_and_start(conn, tlog, stack, sc)
+        wall_go = time.perf_counter()
+        _follow(conn, tlog, stack, sc, stream, bar)
+        wall_run = time.perf_counter() - wall_go
+    finally:
+        stack.stop()
+        tlog.close()
+        conn.close()
+        for proc, name in ((stack.sim, "sim.log"), (stack.autopilot, "autopilot.log")):
+            if proc is not None:
+                (out / name).write_text(proc.output() + "\n")
+    wall = time.perf_counter() - wall0
+    bar.update(sc.duration_s, force=True)
+    bar.done()
+    # speed of the lockstep run itself (start signal to DONE), like the in-process figure (no set-up)
+    return _result(sc, out, eta_start, {"bus": cfg.bus, "total_wall_s": wall}, wall_run)

@@ -44,6 +44,7 @@ from hil.run.gcs_side import (
 )
 from hil.run.result import Progress, RunResult
 from hil.run.sim_side import build_sim_core
+from hil.run.wire_kernels import f32_imu, f32_round
 from hil.scenarios.model import Scenario
 from vehicle_sim.physics.dynamics import RigidBodyPlant, euler_from_quat
 from vehicles.model import load_vehicle
@@ -125,40 +126,33 @@ def _f32(x) -> float:
     return float(np.float32(x))
 
 
+# hil.run.wire_kernels.quantize_raw, set by run_inprocess, and the types quantize_commands takes it for
+_quantize_raw = None
 _F64 = np.dtype(np.float64)
 _ND = np.ndarray
-_S3 = (3,)
-# hil.run.wire_kernels' kernels, loaded by run_inprocess (numba only when a run needs it): f32_round, f32_imu,
-# quantize_raw; None: the numpy expressions of the same numbers
-_f32_round = None
-_f32_imu = None
-_quantize_raw = None
 
 
-def _f32v(a) -> np.ndarray:
-    """a through float32 (a HIL message field) as a fresh float64 array."""
-    if _f32_round is not None and type(a) is _ND and a.dtype is _F64 and a.ndim == 1:
-        out = np.empty(a.shape[0])
-        _f32_round(a, out)  # compiled, the same rounding
-        return out
-    return np.asarray(a, dtype=np.float32).astype(float)
+def _f32v(a: np.ndarray) -> np.ndarray:
+    """a (a float64 vector) through float32 (a HIL message field), as a fresh float64 array."""
+    out = np.empty(a.shape[0])
+    f32_round(a, out)
+    return out
 
 
-def feed_frame(core, frame, origin: GeoOrigin, pspec=None) -> None:
+def feed_frame(core, frame, origin: GeoOrigin) -> None:
     """Hand one sensor frame to AutopilotCore as autopilot.app does from the HIL messages (float32 wire
-    values; pressure through hPa; GPS through degE7 / mm). pspec: unused (kept for callers). A loop feeding
-    every tick uses ``frame_feeder(core, origin)`` (the same, its lookups done once)."""
+    values; pressure through hPa; GPS through degE7 / mm). A loop feeding every tick uses
+    ``frame_feeder(core, origin)`` (the same, its lookups done once)."""
     frame_feeder(core, origin)(frame)
 
 
 def frame_feeder(core, origin: GeoOrigin) -> Callable[[Any], None]:
-    """feed(frame): feed_frame(core, frame, origin) with the autopilot's inputs and the kernels looked up
-    once. An IMU sample goes through float32 in one compiled call (hil.run.wire_kernels.f32_imu: the numbers
-    of
-    _f32v on accel, gyro and mag) into a fresh 9-vector, handed on as three views (the estimator may keep
-    them: nothing writes that vector again)."""
+    """feed(frame): feed_frame(core, frame, origin) with the autopilot's inputs looked up once. The
+    simulator's samples are float64 vectors (vehicle_sim.sensors.suite). An IMU sample goes through float32
+    in one compiled call (hil.run.wire_kernels.f32_imu) into a fresh 9-vector, handed on as three views (the
+    estimator may keep them: nothing writes that vector again)."""
     on_imu, on_pressure, on_navfix, on_gps = core.on_imu, core.on_pressure, core.on_navfix, core.on_gps
-    f32_imu, empty, nd, f64, s3 = _f32_imu, np.empty, _ND, _F64, _S3
+    empty = np.empty
 
     def feed(frame) -> None:
         t = frame.t_us * 1e-6
@@ -171,21 +165,10 @@ def frame_feeder(core, origin: GeoOrigin) -> Callable[[Any], None]:
             on_gps(t, round(lat * 1e7) * 1e-7, round(lon * 1e7) * 1e-7, round(alt * 1000.0) * 1e-3)
         imu = frame.imu
         if imu is not None:
-            if getattr(imu, "fresh", True):  # False: IMU dropout fault (no accel/gyro bits in HIL_SENSOR)
-                acc, gyr, mag = imu.accel, imu.gyro, imu.mag
-                if (
-                    f32_imu is not None
-                    and type(acc) is nd
-                    and type(gyr) is nd
-                    and type(mag) is nd
-                    and acc.dtype is gyr.dtype is mag.dtype is f64
-                    and acc.shape == gyr.shape == mag.shape == s3
-                ):
-                    w = empty(9)
-                    f32_imu(acc, gyr, mag, w)
-                    on_imu(t, w[0:3], w[3:6], w[6:9] if imu.mag_fresh else None)
-                else:
-                    on_imu(t, _f32v(acc), _f32v(gyr), _f32v(mag) if imu.mag_fresh else None)
+            if imu.fresh:  # False: IMU dropout fault (no accel/gyro bits in HIL_SENSOR)
+                w = empty(9)
+                f32_imu(imu.accel, imu.gyro, imu.mag, w)
+                on_imu(t, w[0:3], w[3:6], w[6:9] if imu.mag_fresh else None)
             p = frame.pressure
             if p is not None:
                 on_pressure(t, float(np.float32(p.abs_pressure_pa / 100.0)) * 100.0)
@@ -271,11 +254,10 @@ def run_inprocess(
     """Run the scenario in one process, lockstep, no transport. Deterministic: same scenario, same arrays.
     feedback: "estimate" (the autopilot's estimator, as on the HIL path) or "truth" (TruthFeedback: the
     controller sees the true state, as in the seeds' simulations)."""
-
-    global _f32_round, _f32_imu, _quantize_raw
+    # long: one tick loop with its lookups bound to locals once; split into per-tick calls it costs speed
+    global _quantize_raw
     wire_kernels.warm_up()
-    wk = wire_kernels
-    _f32_round, _f32_imu, _quantize_raw = wk.f32_round, wk.f32_imu, wk.quantize_raw
+    _quantize_raw = wire_kernels.quantize_raw
     if feedback not in ("estimate", "truth"):
         raise ValueError(f"feedback must be 'estimate' or 'truth', got {feedback!r}")
     core = build_autopilot(sc)
@@ -351,14 +333,16 @@ def run_inprocess(
     wall = time.perf_counter() - wall0
     bar.update(sc.duration_s, force=True)
     bar.done()
+    return _result(sc, rec, sim, core, wall, end_us, eta_hold if started else None, feedback)
+
+
+def _result(sc: Scenario, rec, sim, core, wall: float, end_us: int, eta_hold, feedback: str) -> RunResult:
+    """The RunResult of a finished in-process run: the recorded arrays, the autopilot's reference kept as
+    eta_ref_autopilot and the metric reference replayed on the truth (hil.run.gcs_side)."""
     arrays = rec.arrays()
     arrays["eta_ref_autopilot"] = arrays["eta_ref"]
     arrays["eta_ref"], arrays["eta_ref_dot"] = replay_mission_reference(
-        sc,
-        arrays["t"],
-        arrays["eta"],
-        sim.start_us * 1e-6,
-        eta_hold if started else None,
+        sc, arrays["t"], arrays["eta"], sim.start_us * 1e-6, eta_hold
     )
     return RunResult(
         arrays,

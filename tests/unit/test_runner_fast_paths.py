@@ -91,11 +91,8 @@ class _Inputs:
 def test_frame_feeder_hands_on_the_wire_values():
     from common.geo import DEFAULT_ORIGIN
     from hil.run import inprocess as runner
-    from hil.run import wire_kernels
     from vehicle_sim.sensors.suite import ImuSample, NavFixSample, PressureSample, SensorFrame
 
-    wire_kernels.warm_up()
-    runner._f32_round, runner._f32_imu = wire_kernels.f32_round, wire_kernels.f32_imu
     rng = np.random.default_rng(3)
     acc, gyr, mag = rng.standard_normal(3) * 9.8, rng.standard_normal(3) * 0.1, rng.standard_normal(3) * 0.4
     p = 101325.0 + 9806.65 * 2.123456789
@@ -109,11 +106,6 @@ def test_frame_feeder_hands_on_the_wire_values():
         assert _same(a, _f32_ref(acc)) and _same(g, _f32_ref(gyr))
         assert (m is None) if not mag_fresh else _same(m, _f32_ref(mag))
         assert fake.calls[1] == ("pressure", 0.004, float(np.float32(p / 100.0)) * 100.0)
-        # a sample that is not three float64 arrays takes the per-vector path: the same numbers
-        fake2 = _Inputs()
-        listed = ImuSample(0.004, list(acc), list(gyr), list(mag), mag_fresh=mag_fresh)
-        runner.frame_feeder(fake2, DEFAULT_ORIGIN)(SensorFrame(4000, listed, None, None, None))
-        assert all(_same(x, y) for x, y in zip(fake.calls[0][2:4], fake2.calls[0][2:4]))
     dropped = ImuSample(0.008, np.zeros(3), np.zeros(3), np.zeros(3), mag_fresh=False, fresh=False)
     q = np.array([1.0, 0.0, 0.0, 0.0])
     nav = NavFixSample(
