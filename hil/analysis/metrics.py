@@ -90,6 +90,58 @@ def _jump(j: tuple[float, np.ndarray, np.ndarray], i: int) -> float:
     return abs(float(wrap(d) if i >= 3 else d))
 
 
+def _overshoot_pct(t: np.ndarray, ei: np.ndarray, i: int, jumps, band_i: float) -> float | None:
+    """Largest overshoot (% of the step) of DOF i's error ei past each set-point jump larger than the band,
+    until the next jump; None without such a jump."""
+    overs = []
+    for tj, old, new in jumps:
+        step = wrap(new[i] - old[i]) if i >= 3 else new[i] - old[i]
+        if abs(step) <= band_i:
+            continue
+        nxt = [j[0] for j in jumps if j[0] > tj + 1e-9]
+        sel = (t >= tj - 1e-9) & (t < (nxt[0] if nxt else math.inf))
+        past = np.sign(step) * ei[sel]
+        overs.append(100.0 * max(0.0, float(np.nanmax(past))) / abs(step) if past.size else 0.0)
+    return max(overs) if overs else None
+
+
+def _event_recoveries(t: np.ndarray, ei: np.ndarray, band_i: float, evs) -> list[dict[str, Any]]:
+    """Per event (time order): the time DOF i's error ei takes to stay inside the band and its peak, up to
+    the next event."""
+    rec = []
+    for k, (te, en) in enumerate(evs):
+        t_next = evs[k + 1][0] if k + 1 < len(evs) else math.inf
+        sel = (t >= te - 1e-9) & (t < t_next)
+        peak = float(np.nanmax(np.abs(ei[sel]))) if np.any(sel) else None
+        rec.append(
+            {
+                "event": en,
+                "t_s": te,
+                "recovery_time_s": time_to_stay_inside(t, ei, band_i, te, t_next),
+                "peak_error_after": _clean(peak),
+            }
+        )
+    return rec
+
+
+def _thrust_metrics(t: np.ndarray, f: np.ndarray) -> dict[str, Any]:
+    """Per thruster mean, peak (N) and impulse (N s) of the absolute forces f (n, thrusters), and totals."""
+    thrust: dict[str, Any] = {"per_thruster": []}
+    if f.size and len(t) > 1:
+        for j in range(f.shape[1]):
+            thrust["per_thruster"].append(
+                {
+                    "mean_abs_n": float(np.mean(f[:, j])),
+                    "peak_abs_n": float(np.max(f[:, j])),
+                    "impulse_n_s": float(np.trapezoid(f[:, j], t)),
+                }
+            )
+        thrust["total_impulse_n_s"] = float(sum(p["impulse_n_s"] for p in thrust["per_thruster"]))
+        thrust["mean_total_n"] = float(np.mean(f.sum(axis=1)))
+        thrust["peak_total_n"] = float(np.max(f.sum(axis=1)))
+    return thrust
+
+
 def compute_metrics(
     arrays: dict[str, np.ndarray],
     events: list[tuple[float, str]] | None = None,
@@ -132,45 +184,10 @@ def compute_metrics(
             settle = [time_to_stay_inside(t, e[:, i], band[i], s0, s1) for s0, s1 in mine]
             d["settling_time_s"] = None if any(s is None for s in settle) else max(settle)
             d["settled"] = all(s is not None for s in settle)
-        overs = []
-        for tj, old, new in jumps:
-            step = wrap(new[i] - old[i]) if i >= 3 else new[i] - old[i]
-            if abs(step) <= band[i]:
-                continue
-            nxt = [j[0] for j in jumps if j[0] > tj + 1e-9]
-            sel = (t >= tj - 1e-9) & (t < (nxt[0] if nxt else math.inf))
-            past = np.sign(step) * e[sel, i]
-            overs.append(100.0 * max(0.0, float(np.nanmax(past))) / abs(step) if past.size else 0.0)
-        d["overshoot_pct"] = max(overs) if overs else None
-        rec = []
-        for k, (te, en) in enumerate(evs):
-            t_next = evs[k + 1][0] if k + 1 < len(evs) else math.inf
-            sel = (t >= te - 1e-9) & (t < t_next)
-            peak = float(np.nanmax(np.abs(e[sel, i]))) if np.any(sel) else None
-            rec.append(
-                {
-                    "event": en,
-                    "t_s": te,
-                    "recovery_time_s": time_to_stay_inside(t, e[:, i], band[i], te, t_next),
-                    "peak_error_after": _clean(peak),
-                }
-            )
-        d["events"] = rec
+        d["overshoot_pct"] = _overshoot_pct(t, e[:, i], i, jumps, band[i])
+        d["events"] = _event_recoveries(t, e[:, i], band[i], evs)
         per_dof[name] = d
-    f = np.abs(np.asarray(arrays["forces"], float))
-    thrust: dict[str, Any] = {"per_thruster": []}
-    if f.size and len(t) > 1:
-        for j in range(f.shape[1]):
-            thrust["per_thruster"].append(
-                {
-                    "mean_abs_n": float(np.mean(f[:, j])),
-                    "peak_abs_n": float(np.max(f[:, j])),
-                    "impulse_n_s": float(np.trapezoid(f[:, j], t)),
-                }
-            )
-        thrust["total_impulse_n_s"] = float(sum(p["impulse_n_s"] for p in thrust["per_thruster"]))
-        thrust["mean_total_n"] = float(np.mean(f.sum(axis=1)))
-        thrust["peak_total_n"] = float(np.max(f.sum(axis=1)))
+    thrust = _thrust_metrics(t, np.abs(np.asarray(arrays["forces"], float)))
     sat = np.asarray(arrays.get("scale", np.ones(len(t))), float)
     pos_err = np.linalg.norm(e[valid, :3], axis=1)
     return {

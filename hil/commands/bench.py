@@ -194,11 +194,27 @@ def bench_physics(quick: bool, repeats: int, vehicle: str) -> list[Row]:
 
 
 # --------------------------------------------------------------------------------------------- 2 ESC bank
+def _time_esc_status_codec(n: int) -> tuple[float, float]:
+    """The fast esc.Status codec alone (bridge.dronecan.esc_status_fast): s for n payload encodes and for
+    n decodes of one Status's frames."""
+    from dronecan import transport
+
+    st = ESC_STATUS(esc_index=3, error_count=2, voltage=15.9, current=12.3, temperature=301.0, rpm=-2500)
+    st.power_rating_pct = 40
+    frames = transport.Transfer(payload=st, source_node_id=12, transfer_id=5).to_frames()
+    t0 = time.perf_counter()
+    for k in range(n):
+        esc_status_payload(k, 15.9, 12.3 + k * 1e-3, 301.0, -2500, 40, 3)
+    t_enc = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(n):
+        decode_esc_status_frames(frames)
+    return t_enc, time.perf_counter() - t0
+
+
 def bench_esc(quick: bool, repeats: int, vehicle: str) -> list[Row]:
     """RawCommand decode + dispatch in the simulator's ESC bank, bank poll with Status due, Status decode
     in the autopilot's DroneCAN port (all on an in-process virtual bus: CPU cost only)."""
-    from dronecan import transport
-
     veh = load_vehicle(vehicle)
     escs = [(t.esc_index, t.node_id, t.name) for t in veh.thrusters]
     n = 300 if quick else 2000
@@ -250,19 +266,7 @@ def bench_esc(quick: bool, repeats: int, vehicle: str) -> list[Row]:
         for b in (bus_a, bus_b, bus_c):
             b.close()
         del listener, lazy
-        # the fast esc.Status codec alone (bridge.dronecan.esc_status_fast): payload bytes, and frames ->
-        # values
-        st = ESC_STATUS(esc_index=3, error_count=2, voltage=15.9, current=12.3, temperature=301.0, rpm=-2500)
-        st.power_rating_pct = 40
-        frames = transport.Transfer(payload=st, source_node_id=12, transfer_id=5).to_frames()
-        t0 = time.perf_counter()
-        for k in range(n):
-            esc_status_payload(k, 15.9, 12.3 + k * 1e-3, 301.0, -2500, 40, 3)
-        t_enc = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        for _ in range(n):
-            decode_esc_status_frames(frames)
-        t_dec = time.perf_counter() - t0
+        t_enc, t_dec = _time_esc_status_codec(n)
         return {
             "fast_encode_us": t_enc / n * 1e6,
             "fast_decode_us": t_dec / n * 1e6,
@@ -274,8 +278,11 @@ def bench_esc(quick: bool, repeats: int, vehicle: str) -> list[Row]:
             "frames": got_frames,
         }
 
-    r = median_runs(once, repeats)
-    note = f"{len(escs)} ESCs, median of {r['repeats']}"
+    return _esc_rows(median_runs(once, repeats), len(escs))
+
+
+def _esc_rows(r: dict, n_escs: int) -> list[Row]:
+    note = f"{n_escs} ESCs, median of {r['repeats']}"
     return [
         Row("esc", "RawCommand decode+dispatch", r["raw_us"], "us", "", note),
         Row("esc", "bank poll per 4 ms step", r["poll_us"], "us", "", "Status 20 Hz/ESC + NodeStatus 1 Hz"),
@@ -649,15 +656,24 @@ def bench_realtime(
     mins = minutes if minutes is not None else (0.5 if quick else 10.0)
     r = run_realtime(vehicle, mins, rt_priority, perf_sched)
     sim, ap = r["sim"], r["ap"]
-    nan = math.nan
-    lat = sim.get("latency_ms", {})
     fl = r.get("floor", {})
-    sl = sim.get("step_lateness_ms", {})
-    al = ap.get("lateness_ms", {})
-    ai = ap.get("interval_dev_ms", {})
     note = f"{mins:g} min, 50 Hz control, 250 Hz IMU"
     note += f", SCHED_FIFO {rt_priority}" if rt_priority and not r["prio_note"] else ""
     note += f"; {r['prio_note']}" if r["prio_note"] else ""
+    return [
+        *_autopilot_rt_rows(ap, note),
+        *_sim_rt_rows(sim),
+        *_machine_rt_rows(fl),
+        *steal_rows(fl.get("steal", {}), ap.get("overrun_spans")),
+        *trace_rows(r.get("trace")),
+    ]
+
+
+def _autopilot_rt_rows(ap: dict, note: str) -> list[Row]:
+    """The autopilot's deadlines, tick lateness, period error and where its tick time goes."""
+    nan = math.nan
+    al = ap.get("lateness_ms", {})
+    ai = ap.get("interval_dev_ms", {})
     return [
         Row("realtime", "autopilot missed deadlines", ap.get("overruns", nan), "", "== 0", note),
         Row(
@@ -694,6 +710,15 @@ def bench_realtime(
             "",
             f"max {ap.get('service_ms', {}).get('max', nan):.2f} ms per servicing",
         ),
+    ]
+
+
+def _sim_rt_rows(sim: dict) -> list[Row]:
+    """The simulator's step deadlines and work, and the sensor -> command latency it measured."""
+    nan = math.nan
+    lat = sim.get("latency_ms", {})
+    sl = sim.get("step_lateness_ms", {})
+    return [
         Row("realtime", "sim missed deadlines", sl.get("missed", nan), "", "== 0", "4 ms steps"),
         Row("realtime", "sim step lateness p99", sl.get("p99", nan), "ms", "<= 1", ""),
         Row("realtime", "sim step lateness max", sl.get("max", nan), "ms", "", ""),
@@ -721,6 +746,13 @@ def bench_realtime(
             "<= 5",
             "HIL_SENSOR -> RawCommand",
         ),
+    ]
+
+
+def _machine_rt_rows(fl: dict) -> list[Row]:
+    """The machine's floor: how late an idle sleeper at the same priority wakes (hil.devtools.sched_probe)."""
+    nan = math.nan
+    return [
         Row(
             "realtime",
             "machine: idle sleeper late > 4 ms",
@@ -738,8 +770,6 @@ def bench_realtime(
             "",
             f"p99 {fl.get('oversleep_ms', {}).get('p99', nan):.3f} ms",
         ),
-        *steal_rows(fl.get("steal", {}), ap.get("overrun_spans")),
-        *trace_rows(r.get("trace")),
     ]
 
 

@@ -98,6 +98,41 @@ def write_report(run_dir: Path, mission: Mission, flight, metrics: TrackMetrics 
     return path
 
 
+def _truth_metrics(truth: Path, mission: Mission, run_dir: Path) -> TrackMetrics | None:
+    """The track against the mission from the simulator's truth log (and track.png); None without a log."""
+    if not truth.exists():
+        return None
+    data = load_truth_log(truth)
+    pos = data["eta"][:, :3]
+    if not len(pos):
+        return None
+    wps = waypoints_ned(mission.waypoints)
+    metrics = track_metrics(data["t"], pos, wps, ACCEPT_M)
+    plot_track(run_dir / "track.png", data["t"], pos, wps, f"hil demo: {Path(mission.source).name}")
+    return metrics
+
+
+def _write_summary(path: Path, flight, metrics: TrackMetrics | None, total_s: float) -> None:
+    """summary.json: what MAVSDK saw of the flight and, with a truth log, what the vehicle really did."""
+    summary = {
+        "finished": flight.finished,
+        "waypoints": flight.total,
+        "reached_mavsdk": flight.reached,
+        "flight_s": round(flight.duration_s, 2),
+        "total_s": round(total_s, 2),
+        "error": flight.error,
+    }
+    if metrics is not None:
+        summary |= {
+            "reached_truth": metrics.reached,
+            "max_depth_m": round(metrics.max_depth_m, 3),
+            "tracking_rms_m": round(metrics.rms_m, 4),
+            "tracking_max_m": round(metrics.max_m, 4),
+            "closest_m": [round(c, 4) for c in metrics.closest_m],
+        }
+    path.write_text(json.dumps(summary, indent=2) + "\n")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = parser("hil demo", "start the stack and fly the built-in mission through MAVSDK")
     ap.add_argument("--run-dir", default=None, help="run folder (default ./runs/demo-<timestamp>)")
@@ -150,33 +185,9 @@ def main(argv: list[str] | None = None) -> int:
         print()
     if flight is None:
         return 130
-    metrics = None
-    truth = Path(cfg.truth_log)
-    if truth.exists():
-        data = load_truth_log(truth)
-        pos = data["eta"][:, :3]
-        if len(pos):
-            wps = waypoints_ned(mission.waypoints)
-            metrics = track_metrics(data["t"], pos, wps, ACCEPT_M)
-            plot_track(run_dir / "track.png", data["t"], pos, wps, f"hil demo: {Path(mission.source).name}")
+    metrics = _truth_metrics(Path(cfg.truth_log), mission, run_dir)
     report = write_report(run_dir, mission, flight, metrics, cfg)
-    summary = {
-        "finished": flight.finished,
-        "waypoints": flight.total,
-        "reached_mavsdk": flight.reached,
-        "flight_s": round(flight.duration_s, 2),
-        "total_s": round(time.monotonic() - t_start, 2),
-        "error": flight.error,
-    }
-    if metrics is not None:
-        summary |= {
-            "reached_truth": metrics.reached,
-            "max_depth_m": round(metrics.max_depth_m, 3),
-            "tracking_rms_m": round(metrics.rms_m, 4),
-            "tracking_max_m": round(metrics.max_m, 4),
-            "closest_m": [round(c, 4) for c in metrics.closest_m],
-        }
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    _write_summary(run_dir / "summary.json", flight, metrics, time.monotonic() - t_start)
     print(
         f"hil demo: {'FINISHED' if flight.finished else 'NOT FINISHED'} "
         f"{flight.reached}/{flight.total} waypoints in {flight.duration_s:.0f} s"

@@ -86,6 +86,7 @@ async def fly(
 ) -> FlightResult:
     """Upload `mission`, arm, start, wait until finished (or timeout / `stop` set -> hold). `show` gets a
     progress line about twice a second. Errors end up in FlightResult.error (one line)."""
+    # long: one MAVSDK session; its plugins, watcher tasks and shared state live exactly as long as it
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission import MissionAsync

@@ -157,6 +157,7 @@ def plot_seed003(runs: dict[str, Any], img: Path) -> Path:
 
 # ------------------------------------------------------------------------------------------ sections
 def section_seed000(img: Path, quick: bool) -> tuple[str, dict]:
+    # long: one section of docs/results.md, its text in reading order beside the numbers it quotes
     r, m = R.run("seed000-sampling")
     s = R.seed000_metrics(r.arrays, r.events)
     pngs = [plot_seed000(r, img)]
@@ -254,6 +255,7 @@ def _seed002_runs(kind: str, quick: bool) -> dict[str, Any]:
 
 
 def section_seed002(img: Path, quick: bool) -> tuple[str, dict]:
+    # long: one section of docs/results.md, its text in reading order beside the numbers it quotes
     lines = [
         "## Seed 002: L1 and ANSF on ac-rov, depth and pitch (Table 3)",
         "",
@@ -343,6 +345,7 @@ def section_seed002(img: Path, quick: bool) -> tuple[str, dict]:
 
 
 def section_seed003(img: Path, quick: bool) -> tuple[str, dict]:
+    # long: one section of docs/results.md, its text in reading order beside the numbers it quotes
     lines = [
         "## Seed 003: backstepping on auv-6dof, the sine path (Table 4)",
         "",

@@ -207,6 +207,29 @@ class _Gcs:
         self.conn.close()
 
 
+def _fly(gcs: _Gcs, sc, t0_s: float, flight_s: float) -> float:
+    """As the GCS: ask for the estimate at 100 Hz, upload the mission, arm just before t0_s (autopilot
+    clock), start the mission at t0_s and record flight_s of it. Returns the mission start (autopilot s)."""
+    gcs.wait({"HEARTBEAT"}, 60.0)
+    gcs.command(MAV_CMD_SET_MESSAGE_INTERVAL, NAMED_VALUE_FLOAT_ID, 10_000)  # 100 Hz of the estimate
+    gcs.upload(delivery_mission(sc.checkpoints))
+    gcs.wait({"ATTITUDE"}, 30.0)
+    if gcs.t_ap > t0_s - 0.5:
+        raise SystemExit(
+            f"seed004-hil: the autopilot clock passed {t0_s - 0.5:g} s before arming; raise --t0"
+        )
+    while gcs.t_ap < t0_s - 0.5:
+        gcs.pump()
+    gcs.command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    while gcs.t_ap < t0_s:
+        gcs.pump()
+    gcs.command(MAV_CMD_MISSION_START, 0.0, 0.0)
+    t_start = gcs.t_ap
+    while gcs.t_ap < t_start + flight_s:
+        gcs.pump()
+    return t_start
+
+
 def run_hil_delivery(
     out: Path,
     wind: str = "paper",
@@ -242,23 +265,7 @@ def run_hil_delivery(
     gcs = _Gcs(gcs_port)
     wall0 = time.monotonic()
     try:
-        gcs.wait({"HEARTBEAT"}, 60.0)
-        gcs.command(MAV_CMD_SET_MESSAGE_INTERVAL, NAMED_VALUE_FLOAT_ID, 10_000)  # 100 Hz of the estimate
-        gcs.upload(delivery_mission(sc.checkpoints))
-        gcs.wait({"ATTITUDE"}, 30.0)
-        if gcs.t_ap > t0_s - 0.5:
-            raise SystemExit(
-                f"seed004-hil: the autopilot clock passed {t0_s - 0.5:g} s before arming; raise --t0"
-            )
-        while gcs.t_ap < t0_s - 0.5:
-            gcs.pump()
-        gcs.command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-        while gcs.t_ap < t0_s:
-            gcs.pump()
-        gcs.command(MAV_CMD_MISSION_START, 0.0, 0.0)
-        t_start = gcs.t_ap
-        while gcs.t_ap < t_start + flight_s:
-            gcs.pump()
+        t_start = _fly(gcs, sc, t0_s, flight_s)
     finally:
         gcs.close()
         stack.stop()

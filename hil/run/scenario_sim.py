@@ -29,7 +29,7 @@ from vehicle_sim.faces.px4_hil import HilServer
 from vehicle_sim.simulator import SimulatorLoop
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hil-scenario-sim")
     ap.add_argument("scenario")
     ap.add_argument("--hil", required=True, help="tcp:PORT")
@@ -43,7 +43,22 @@ def main(argv: list[str] | None = None) -> int:
         default=0,
         help="wait for the autopilot every N IMU ticks (0: every control tick, 1: every tick)",
     )
-    args = ap.parse_args(argv)
+    return ap
+
+
+def _save_record(path: str, rows: dict[str, list], core) -> None:
+    """The run's record for hil.run.hil_path: the control-rate rows, the events fired, the start (sim s)."""
+    np.savez(
+        path,
+        **{k: np.array(v, dtype=float) for k, v in rows.items()},
+        event_t=np.array([t for t, _ in core.fired], dtype=float),
+        event_name=np.array([n for _, n in core.fired], dtype=str),
+        start_s=np.array(core.start_us * 1e-6),
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     try:
         sc = load_scenario(args.scenario)
     except ScenarioError as e:
@@ -113,13 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         hil.close()
         esc.close()
-        np.savez(
-            args.record,
-            **{k: np.array(v, dtype=float) for k, v in rows.items()},
-            event_t=np.array([t for t, _ in core.fired], dtype=float),
-            event_name=np.array([n for _, n in core.fired], dtype=str),
-            start_s=np.array(core.start_us * 1e-6),
-        )
+        _save_record(args.record, rows, core)
         print(f"hil-scenario-sim: DONE t={core.t_rel_s:.3f}", flush=True)
     return 0
 
