@@ -1,6 +1,6 @@
 """Plots of a run in the style of the seeds' figures (matplotlib, Agg backend, PNG files).
 
-Each function takes the run arrays (hil.run.inprocess.RunResult.arrays; scenario time t in s) and writes one
+Each function takes the run arrays (hil.run.result.RunResult.arrays; scenario time t in s) and writes one
 PNG:
 - tracking.png: top view (north vs east) of truth and reference, and x, y, z, psi over time;
 - pose_errors.png: position (m) and attitude (deg) errors per DOF, e = eta - eta_r;

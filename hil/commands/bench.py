@@ -10,8 +10,7 @@ Benchmarks (names for --only / --skip):
 - physics:   Plant.advance alone (numba RK4 at 1 kHz, 8 thrusters): us per RK4 step, real-time factor.
 - esc:       the simulator's ESC bank: us to decode + dispatch one esc.RawCommand; us per bank poll with
              Status due; us to decode one esc.Status with dronecan and with bridge.dronecan.esc_status_fast
-             (what the
-             autopilot uses), and to encode its payload (what the bank uses).
+             (what the autopilot uses), and to encode its payload (what the bank uses).
 - inprocess: SimulatorCore + AutopilotCore in one loop, no transport (250 Hz IMU, 50 Hz control, a depth
              step mission): simulated s per wall s, and where the wall time goes (ms per sim s); without
              --quick also the bluerov2-square scenario through hil.run.inprocess (`hil scenario run`).
@@ -406,8 +405,7 @@ def bench_inprocess(quick: bool, repeats: int, vehicle: str) -> list[Row]:
 
 def bench_scenario(name: str, repeats: int) -> list[Row]:
     """hil.run.inprocess.run_inprocess of a bundled scenario (what `hil scenario run` does: float32 wire
-    values,
-    events, recording of every control step): simulated s per wall s, median of ``repeats``."""
+    values, events, recording of every control step): simulated s per wall s, median of ``repeats``."""
 
     sc = load_scenario(name)
     r = median_runs(lambda: {"x": run_scenario(sc, progress=False).speed}, repeats)

@@ -236,7 +236,7 @@ class _Poller:
 
 
 def mission_or_refuse(name_or_path: str) -> Mission:
-    """A bundled mission name or a mission file -> Mission; a bad one raises hil.cli.UserError
+    """A bundled mission name or a mission file -> Mission; a bad one raises hil.errors.UserError
     ("refused: ...")."""
 
     try:

@@ -2,9 +2,8 @@
 
 Runs ``pytest -m reliability`` (tests/integration by default) in a child interpreter with the plugin
 ``hil.devtools.reliability_plugin``, which collects the rows the tests record through the ``reliability``
-fixture
-(tests/integration/conftest.py): category, fault or hostile input tried, what was expected, what was observed,
-and the test's outcome. Writes them as a Markdown table with the date and the commit.
+fixture (tests/integration/conftest.py): category, fault or hostile input tried, what was expected, what was
+observed, and the test's outcome. Writes them as a Markdown table with the date and the commit.
 
     python -m hil.devtools.reliability                       # run and write docs/reliability.md
     python -m hil.devtools.reliability --from-json rows.json # only render rows collected earlier

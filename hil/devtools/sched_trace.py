@@ -1,10 +1,9 @@
 """The kernel's own record of the real-time bench: `perf sched` beside the loops (hil bench --perf-sched).
 
 The idle probe (hil.devtools.sched_probe) sleeps 1 ms at a time, so each of its run slices is a few
-microseconds
-of Python. When the kernel's scheduler trace shows it *running* for milliseconds, the guest's clock advanced
-while its virtual CPU executed nothing: the host paused the VM (or that vCPU). A guest-side steal counter
-does not always see such pauses; the trace does. This module starts the recording and reads
+microseconds of Python. When the kernel's scheduler trace shows it *running* for milliseconds, the guest's
+clock advanced while its virtual CPU executed nothing: the host paused the VM (or that vCPU). A guest-side
+steal counter does not always see such pauses; the trace does. This module starts the recording and reads
 `perf sched timehist`.
 
     perf sched record -k CLOCK_MONOTONIC -a -o FILE -- sleep SECONDS

@@ -1,9 +1,8 @@
 """Build and cache the boot image of the vcan VM: a Debian kernel and a busybox initramfs.
 
 The VM (see hil.devtools.vcan_vm) boots a stock Debian ``linux-image-6.1.*-amd64`` kernel (not the cloud
-variant: it
-has no CAN) with a tiny initramfs holding a static busybox, the virtio/9p/CAN modules and an ``/init`` that
-mounts the host's ``/`` read-only over 9p, brings ``lo`` and ``vcan0`` up and runs one script.
+variant: it has no CAN) with a tiny initramfs holding a static busybox, the virtio/9p/CAN modules and an
+``/init`` that mounts the host's ``/`` read-only over 9p, brings ``lo`` and ``vcan0`` up and runs one script.
 
 Everything is cached under ``$HIL_VCAN_CACHE`` (default ``~/.cache/hil-stack/vcan-vm``):
 

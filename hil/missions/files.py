@@ -101,8 +101,7 @@ class Mission:
 
     def to_mission_items(self, default_acceptance_m: float = 0.5) -> list:
         """The autopilot's wire-form ``autopilot.guidance.mission_items.MissionItem`` list (NAV_WAYPOINT in
-        frame
-        GLOBAL_RELATIVE_ALT_INT, a DO_CHANGE_SPEED before each waypoint whose speed changes)."""
+        frame GLOBAL_RELATIVE_ALT_INT, a DO_CHANGE_SPEED before each waypoint whose speed changes)."""
 
         out: list = []
         speed: float | None = None

@@ -7,8 +7,7 @@ ArduSub: SITL on vehicle_sim's JSON face (hil.run.ardusub_fly ``auto``: the 3 m 
 hil/scenarios/bluerov2-square.toml at 2 m depth, uploaded with pymavlink, WPNAV_SPEED 30 cm/s,
 WPNAV_RADIUS 30 cm), run in a private network namespace when possible. Ours: the scenario in-process
 (hil.run.inprocess.run_inprocess, lockstep) for each controller that supports the vehicle, started at the
-depth
-ArduSub's vehicle had when AUTO began (it sinks while SITL's GPS and EKF origin settle, ~65 s).
+depth ArduSub's vehicle had when AUTO began (it sinks while SITL's GPS and EKF origin settle, ~65 s).
 
 Both are judged on vehicle_sim's truth with the same code: tracking error = distance to the planned
 polyline (hil.analysis.track), from the closest approach to waypoint 1 to reaching the last; time to finish =

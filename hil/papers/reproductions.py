@@ -2,8 +2,7 @@
 
 Pure metric functions (arrays in, dicts out; scenario time t in s, eta NED m / ZYX rad, forces N) and thin
 runners around hil.run.inprocess.run_inprocess. Used by hil.papers.results (docs/results.md),
-hil.commands.compare and
-tests/integration/test_seed_reproductions.py.
+hil.commands.compare and tests/integration/test_seed_reproductions.py.
 
 - seed 000 (Jordan and Bustamante, section 7, Figs. 3 and 5): start-up transient, path errors after the
   pick-up at A' and the deposit at B', thrust reaction of one horizontal and one vertical thruster; the

@@ -4,11 +4,10 @@ docs/results.md.
 Runs the seeds' scenarios in-process (deterministic: the same files give the same numbers), then each one
 through the HIL path too (two processes; the comparison table), computes the
 papers' figures of merit (hil.papers.reproductions) and writes our tables beside the papers' tables, with the
-plots
-(PNG) under docs/img/. The prose around the tables (what reproduced, what did not and why) is part of this
-module, so a regenerated page says the same things as the numbers it shows; where a sentence quotes a
-number, the number comes from the run. --quick skips the h sweep and the ANSF gain variant.
-Units: m, rad (tables show deg where the paper does), s, N.
+plots (PNG) under docs/img/. The prose around the tables (what reproduced, what did not and why) is part of
+this module, so a regenerated page says the same things as the numbers it shows; where a sentence quotes a
+number, the number comes from the run. --quick skips the h sweep and the ANSF gain variant. Units: m, rad
+(tables show deg where the paper does), s, N.
 """
 
 from __future__ import annotations

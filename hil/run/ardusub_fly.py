@@ -3,10 +3,10 @@
     python -m hil.run.ardusub_fly manual|althold|auto|can [--ardusub PATH] [--json OUT] [--netns]
 
 Each check starts its own ``hil.run.ardusub.ArduSubStack`` (json_sim writing a truth log + ArduSub SITL),
-talks
-MAVLink to SITL's TCP port as a GCS (heartbeat 1 Hz, MANUAL_CONTROL 10 Hz: ArduSub's pilot input), flies,
-stops the stack and prints one JSON object with the measured figures (``ok`` says whether the acceptance
-held). ``--netns`` re-runs the command inside a private network namespace (SITL listens on all interfaces).
+talks MAVLink to SITL's TCP port as a GCS (heartbeat 1 Hz, MANUAL_CONTROL 10 Hz: ArduSub's pilot input),
+flies, stops the stack and prints one JSON object with the measured figures (``ok`` says whether the
+acceptance held). ``--netns`` re-runs the command inside a private network namespace (SITL listens on all
+interfaces).
 
 Checks (issue 8):
 - manual:  arm in MANUAL, 8 s of MANUAL_CONTROL z = 200 (down): the true depth must grow.

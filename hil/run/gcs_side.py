@@ -125,13 +125,13 @@ def replay_mission_reference(
     origin: GeoOrigin = DEFAULT_ORIGIN,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The mission reference (eta_r, eta_r_dot per sample) of autopilot.guidance.mission.MissionGuidance,
-    replayed on
-    the given trajectory (scenario time t s, eta (n, 6) truth): the metric reference of both paths, so the
-    in-process and the HIL runs are judged against the same definition. eta_start: the autopilot's estimate
-    reported just before the start (held_estimate; the first leg starts from it, its heading sets the first
-    turn); default eta[0]. It differs from what the autopilot flew by the last sensor update before its
-    first armed step (sub-millimetre) and by the acceptance checks (truth instead of the estimate).
-    arrays["eta_ref_autopilot"] of an in-process run holds the reference the autopilot actually used."""
+    replayed on the given trajectory (scenario time t s, eta (n, 6) truth): the metric reference of both
+    paths, so the in-process and the HIL runs are judged against the same definition. eta_start: the
+    autopilot's estimate reported just before the start (held_estimate; the first leg starts from it, its
+    heading sets the first turn); default eta[0]. It differs from what the autopilot flew by the last sensor
+    update before its first armed step (sub-millimetre) and by the acceptance checks (truth instead of the
+    estimate). arrays["eta_ref_autopilot"] of an in-process run holds the reference the autopilot actually
+    used."""
 
     if sc.mission is None:
         n = len(t)

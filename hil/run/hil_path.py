@@ -1,30 +1,25 @@
 """The HIL path of a scenario run: two processes on hil.run.stack.Stack (lockstep, MAVLink HIL link + mcast:
-CAN),
-the runner acting as the GCS over MAVLink.
+CAN), the runner acting as the GCS over MAVLink.
 
 Sequence: start hil.run.scenario_sim (the scenario's simulator: events, warm-up, seeds) and the autopilot
-process
-(controller + gains from a parameter file) -> wait until the simulator holds at the start tick -> upload the
-mission (MISSION_COUNT / MISSION_REQUEST_INT / MISSION_ITEM_INT / MISSION_ACK), arm
+process (controller + gains from a parameter file) -> wait until the simulator holds at the start tick ->
+upload the mission (MISSION_COUNT / MISSION_REQUEST_INT / MISSION_ITEM_INT / MISSION_ACK), arm
 (MAV_CMD_COMPONENT_ARM_DISARM) and MAV_CMD_MISSION_START -> SIGUSR1 to the simulator, which starts at the same
-sim time as the in-process path -> wait for its DONE -> stop the stack. The simulator waits for the
-autopilot on control ticks only (SimulatorLoop lockstep_every = IMU rate / control rate, when available),
-which keeps the run deterministic and cuts the TCP round trips five-fold. Everything the autopilot sends to
-the GCS is written to telemetry.tlog (wall-clock timestamps). Truth, commands and forces come from the
-simulator's record; the metric reference is the mission guidance replayed on the truth
-(hil.run.inprocess.replay_mission_reference), as for the in-process path, from the estimate the autopilot
-reported
-(ATTITUDE, LOCAL_POSITION_NED) while the simulator held at the start tick.
+sim time as the in-process path -> wait for its DONE -> stop the stack. The simulator waits for the autopilot
+on control ticks only (SimulatorLoop lockstep_every = IMU rate / control rate, when available), which keeps
+the run deterministic and cuts the TCP round trips five-fold. Everything the autopilot sends to the GCS is
+written to telemetry.tlog (wall-clock timestamps). Truth, commands and forces come from the simulator's
+record; the metric reference is the mission guidance replayed on the truth
+(hil.run.gcs_side.replay_mission_reference), as for the in-process path, from the estimate the autopilot
+reported (ATTITUDE, LOCAL_POSITION_NED) while the simulator held at the start tick.
 
 Reference paths (seed 002/003) go over MAVLink as OFFBOARD set-points (autopilot.guidance.offboard): the
-parameter
-file sets OFB_STAMPED = 1, the runner streams hil.run.inprocess.SetpointStream (one
-SET_POSITION_TARGET_LOCAL_NED +
-SET_ATTITUDE_TARGET per control step, time_boot_ms = the sim time it applies at) SETPOINT_AHEAD_S ahead of
-the simulator's clock (its status lines and the autopilot's time_boot_ms), arms and switches to OFFBOARD
-(MAV_CMD_DO_SET_MODE, PX4 main mode 6) instead of uploading a mission. The autopilot's exit line
-`autopilot: offboard {...}` lands in RunResult.info["offboard"]: late = 0 means every set-point was there
-before its step (the run is then the in-process run, message for message).
+parameter file sets OFB_STAMPED = 1, the runner streams hil.run.gcs_side.SetpointStream (one
+SET_POSITION_TARGET_LOCAL_NED + SET_ATTITUDE_TARGET per control step, time_boot_ms = the sim time it applies
+at) SETPOINT_AHEAD_S ahead of the simulator's clock (its status lines and the autopilot's time_boot_ms), arms
+and switches to OFFBOARD (MAV_CMD_DO_SET_MODE, PX4 main mode 6) instead of uploading a mission. The
+autopilot's exit line `autopilot: offboard {...}` lands in RunResult.info["offboard"]: late = 0 means every
+set-point was there before its step (the run is then the in-process run, message for message).
 """
 
 from __future__ import annotations
@@ -156,8 +151,7 @@ def _h_param(sc: Scenario) -> str | None:
 
 def _control_every(sc: Scenario) -> int:
     """IMU ticks per control step of the scenario (hil.run.scenario_sim waits on these), 1 when the control
-    period
-    is no whole number of IMU periods."""
+    period is no whole number of IMU periods."""
 
     vehicle = load_vehicle(sc.vehicle)
     cfg, _ignored = SensorConfig.from_dict(vehicle.sensors, rho_kg_m3=vehicle.rho_kg_m3, g=vehicle.g)

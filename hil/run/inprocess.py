@@ -1,23 +1,18 @@
-"""Scenario runners: the in-process lockstep loop (no transport) and the HIL path (two processes).
+"""The in-process scenario runner: the lockstep loop with no transport.
 
-In-process (``run_inprocess``): ScenarioSimCore (hil.run.sim_side) and AutopilotCore in one loop, in the order
-the lockstep HIL link imposes (docs/architecture.md): each IMU tick the simulator samples the due sensors, the
+``run_inprocess``: ScenarioSimCore (hil.run.sim_side) and AutopilotCore in one loop, in the order the
+lockstep HIL link imposes (docs/architecture.md): each IMU tick the simulator samples the due sensors, the
 autopilot takes them as it would from ODOMETRY / HIL_GPS / HIL_SENSOR (float32 wire values, pressure in
 hPa), runs a control step when one is due, and the thruster commands (int14-quantised like
 esc.RawCommand) act during the next physics tick. At the start (after the warm-up) the runner arms the
-vehicle and starts the mission -- what a GCS does over MAVLink on the HIL path. A reference path goes in as
-the set-points a GCS streams in OFFBOARD (SetpointStream: SET_POSITION_TARGET_LOCAL_NED + SET_ATTITUDE_TARGET
-per control step, stamped with sim time, decoded from their wire bytes), the same ones the HIL path sends.
+vehicle and starts the mission -- what a GCS does over MAVLink on the HIL path (hil.run.hil_path). A
+reference path goes in as the set-points a GCS streams in OFFBOARD (hil.run.gcs_side.SetpointStream:
+SET_POSITION_TARGET_LOCAL_NED + SET_ATTITUDE_TARGET per control step, stamped with sim time, decoded from
+their wire bytes), the same ones the HIL path sends.
 
-HIL path (``run_hil``): the same scenario on hil.run.stack.Stack in lockstep -- the scenario simulator process
-(hil.run.scenario_sim: vehicle_sim's loop + the scenario's events and warm-up) and the real autopilot process
-over the HIL TCP link and an mcast: CAN bus. The runner is the GCS: it uploads the mission over MAVLink,
-arms, switches to MISSION (or streams the reference's set-points and switches to OFFBOARD) and writes the
-GCS-side telemetry log.
-
-Both return a RunResult whose arrays are sampled at the control rate in scenario time (s after the start):
-t, eta / nu (truth), eta_est / nu_est, eta_ref / eta_ref_dot, tau, commands, forces (N per thruster),
-scale and the controller's telemetry() values (``tele_<name>``).
+It returns a hil.run.result.RunResult whose arrays are sampled at the control rate in scenario time (s after
+the start): t, eta / nu (truth), eta_est / nu_est, eta_ref / eta_ref_dot, tau, commands, forces (N per
+thruster), scale and the controller's telemetry() values (``tele_<name>``), as the HIL path's does.
 """
 
 from __future__ import annotations
@@ -56,9 +51,8 @@ class _Recorder:
     """Collects one row per control step. ``add`` takes eta and nu; ``add_state`` the plant's 13-state x
     (p NED m, q scalar-first, nu body FRD) instead, turned into eta and nu by ``arrays()`` with the plant's
     own conversion (vehicle_sim.physics.dynamics.euler_from_quat: the numbers of Plant.eta()), after the
-    loop. A row
-    keeps the step's arrays as they are (the autopilot hands out fresh ones each step; the reference's are
-    copied) and becomes float columns in ``arrays()``."""
+    loop. A row keeps the step's arrays as they are (the autopilot hands out fresh ones each step; the
+    reference's are copied) and becomes float columns in ``arrays()``."""
 
     _COLS = ("t", "eta", "nu", "eta_est", "nu_est", "eta_ref", "eta_ref_dot", "tau", "commands", "forces",
              "scale")  # fmt: skip

@@ -1,6 +1,5 @@
 """`python -m hil.run.scenario_sim SCENARIO --hil tcp:PORT --bus mcast:N --record FILE.npz`: the simulator
-process
-of a HIL scenario run.
+process of a HIL scenario run.
 
 vehicle_sim's lockstep loop (HIL server + DroneCAN ESC bank) around the scenario's ScenarioSimCore
 (hil.run.sim_side: warm-up hold, events, seeded sensors). At the start tick it prints ``WAITING start`` and

@@ -86,7 +86,7 @@ def build_sim_core(sc: Scenario, control_period_s: float) -> ScenarioSimCore:
     if nav_us > 0 and start_us % nav_us == 0:
         # not on a navigation-fix tick: the estimate the autopilot reports while the HIL simulator holds at
         # the start is then the one its first armed step uses (up to one IMU/pressure update), so the HIL
-        # path knows where the first mission leg starts (hil.run.inprocess.replay_mission_reference)
+        # path knows where the first mission leg starts (hil.run.gcs_side.replay_mission_reference)
         start_us += ctrl_us
     events = EventRunner(events_from_list(sc.events_shifted(start_us * 1e-6)))
     return ScenarioSimCore(plant, sensors, len(vehicle.thrusters), events, sc.eta0, sc.nu0, start_us)
