@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -480,9 +482,6 @@ def section_hil(max_s: float | None) -> tuple[str, dict]:
     """Each scenario in-process and through the HIL path (hil.run.hil_path: two processes, lockstep, MAVLink +
     mcast CAN), both with the autopilot's estimator: the largest relative difference of the per-DOF RMSE,
     ITAE and max error (the scenario's metric DOFs). max_s: cut each run to this many s (None = full)."""
-    import re
-    import tempfile
-
     lines = [
         "## HIL path against in-process",
         "",

@@ -28,6 +28,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -251,8 +252,6 @@ def up_main(args, note=print) -> int:
 
     args: the `hil up` namespace (vehicle, gcs_port, status_every, duration, ardusub, ardusub_can,
     ardusub_instance). A child that exits ends the run with exit 1 and its last output line."""
-    import time
-
     try:
         binary = find_binary(args.ardusub)
     except ArduSubError as e:
