@@ -116,10 +116,6 @@ class _Recorder:
 _NAN6 = np.full(6, np.nan)  # the reference row of a step without one (never changed: rows only read it)
 
 
-def _f32(x) -> float:
-    return float(np.float32(x))
-
-
 # hil.run.wire_kernels.quantize_raw, set by run_inprocess, and the types quantize_commands takes it for
 _quantize_raw = None
 _F64 = np.dtype(np.float64)

@@ -192,7 +192,7 @@ def _shortened(name: str, duration_s: float, *subs: tuple[str, str]):
     for old, new in subs:
         assert old in text
         text = text.replace(old, new)
-    out = hs.parse_scenario(tomllib.loads(text), f"{name}.toml", Path(hs.__file__).parent / "scenarios")
+    out = hs.parse_scenario(tomllib.loads(text), f"{name}.toml", Path(str(hs.bundled_dir())))
     out.text = text
     return out
 
