@@ -137,7 +137,6 @@ def import_circles() -> list[list[str]]:
     return out
 
 
-@NOT_YET
 def test_no_import_circles():
     assert import_circles() == []
 
@@ -180,7 +179,6 @@ def test_the_core_imports_neither_the_ground_station_face_nor_pymavlink():
 GATE = re.compile(r"\btype\([\w.]+\)\s+is\b")
 
 
-@NOT_YET
 def test_no_type_is_path_gates():
     bad = [
         f"{m}:{i}"
@@ -191,7 +189,6 @@ def test_no_type_is_path_gates():
     assert bad == []
 
 
-@NOT_YET
 def test_no_function_local_imports_of_project_modules():
     bad = [
         f"{m}:{ln} -> {t}"
@@ -202,7 +199,6 @@ def test_no_function_local_imports_of_project_modules():
     assert bad == []
 
 
-@NOT_YET
 def test_long_functions_say_why():
     bad = []
     for m, p in modules().items():

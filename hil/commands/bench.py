@@ -10,8 +10,7 @@ Benchmarks (names for --only / --skip):
 - physics:   Plant.advance alone (numba RK4 at 1 kHz, 8 thrusters): us per RK4 step, real-time factor.
 - esc:       the simulator's ESC bank: us to decode + dispatch one esc.RawCommand; us per bank poll with
              Status due; us to decode one esc.Status with dronecan and with bridge.dronecan.esc_status_fast
-             (what the
-             autopilot uses), and to encode its payload (what the bank uses).
+             (what the autopilot uses), and to encode its payload (what the bank uses).
 - inprocess: SimulatorCore + AutopilotCore in one loop, no transport (250 Hz IMU, 50 Hz control, a depth
              step mission): simulated s per wall s, and where the wall time goes (ms per sim s); without
              --quick also the bluerov2-square scenario through hil.run.inprocess (`hil scenario run`).
@@ -43,8 +42,25 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from autopilot.cli import build_parser as autopilot_parser
+from autopilot.commander import Commander
+from autopilot.core import AutopilotCore, CoreConfig
+from autopilot.guidance.mission_items import MissionItem
+from bridge.can import open_bus
+from bridge.dronecan.esc_status_fast import decode_esc_status_frames, esc_status_payload
+from bridge.dronecan.port import ESC_STATUS, DroneCanPort, EscStatusListener, RawCommandPublisher
+from common.geo import DEFAULT_ORIGIN
 from hil.devtools import sched_trace
 from hil.devtools.sched_probe import spans_overlapping, spans_with_steal
+from hil.run.inprocess import run_inprocess as run_scenario
+from hil.run.stack import Stack, StackConfig
+from hil.scenarios.model import load_scenario
+from vehicle_sim.bench import bench_physics as run
+from vehicle_sim.faces.esc_nodes import EscBank
+from vehicle_sim.physics.dynamics import Plant
+from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
+from vehicle_sim.simulator import SimulatorCore
+from vehicles.model import load_vehicle
 
 BENCHES = ("physics", "esc", "inprocess", "lockstep", "realtime")
 
@@ -168,8 +184,6 @@ def parse_timing_line(text: str, prefix: str = "autopilot: timing ") -> dict | N
 
 # --------------------------------------------------------------------------------------------- 1 physics
 def bench_physics(quick: bool, repeats: int, vehicle: str) -> list[Row]:
-    from vehicle_sim.bench import bench_physics as run
-
     r = run(vehicle, sim_seconds=2.0 if quick else 10.0, repeats=repeats)
     note = f"{r['n_thrusters']} thrusters, median of {r['repeats']}"
     return [
@@ -179,17 +193,27 @@ def bench_physics(quick: bool, repeats: int, vehicle: str) -> list[Row]:
 
 
 # --------------------------------------------------------------------------------------------- 2 ESC bank
+def _time_esc_status_codec(n: int) -> tuple[float, float]:
+    """The fast esc.Status codec alone (bridge.dronecan.esc_status_fast): s for n payload encodes and for
+    n decodes of one Status's frames."""
+    from dronecan import transport
+
+    st = ESC_STATUS(esc_index=3, error_count=2, voltage=15.9, current=12.3, temperature=301.0, rpm=-2500)
+    st.power_rating_pct = 40
+    frames = transport.Transfer(payload=st, source_node_id=12, transfer_id=5).to_frames()
+    t0 = time.perf_counter()
+    for k in range(n):
+        esc_status_payload(k, 15.9, 12.3 + k * 1e-3, 301.0, -2500, 40, 3)
+    t_enc = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(n):
+        decode_esc_status_frames(frames)
+    return t_enc, time.perf_counter() - t0
+
+
 def bench_esc(quick: bool, repeats: int, vehicle: str) -> list[Row]:
     """RawCommand decode + dispatch in the simulator's ESC bank, bank poll with Status due, Status decode
     in the autopilot's DroneCAN port (all on an in-process virtual bus: CPU cost only)."""
-    from dronecan import transport
-
-    from bridge.can import open_bus
-    from bridge.dronecan.esc_status_fast import decode_esc_status_frames, esc_status_payload
-    from bridge.dronecan.port import ESC_STATUS, DroneCanPort, EscStatusListener, RawCommandPublisher
-    from vehicle_sim.faces.esc_nodes import EscBank
-    from vehicles.model import load_vehicle
-
     veh = load_vehicle(vehicle)
     escs = [(t.esc_index, t.node_id, t.name) for t in veh.thrusters]
     n = 300 if quick else 2000
@@ -241,19 +265,7 @@ def bench_esc(quick: bool, repeats: int, vehicle: str) -> list[Row]:
         for b in (bus_a, bus_b, bus_c):
             b.close()
         del listener, lazy
-        # the fast esc.Status codec alone (bridge.dronecan.esc_status_fast): payload bytes, and frames ->
-        # values
-        st = ESC_STATUS(esc_index=3, error_count=2, voltage=15.9, current=12.3, temperature=301.0, rpm=-2500)
-        st.power_rating_pct = 40
-        frames = transport.Transfer(payload=st, source_node_id=12, transfer_id=5).to_frames()
-        t0 = time.perf_counter()
-        for k in range(n):
-            esc_status_payload(k, 15.9, 12.3 + k * 1e-3, 301.0, -2500, 40, 3)
-        t_enc = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        for _ in range(n):
-            decode_esc_status_frames(frames)
-        t_dec = time.perf_counter() - t0
+        t_enc, t_dec = _time_esc_status_codec(n)
         return {
             "fast_encode_us": t_enc / n * 1e6,
             "fast_decode_us": t_dec / n * 1e6,
@@ -265,8 +277,11 @@ def bench_esc(quick: bool, repeats: int, vehicle: str) -> list[Row]:
             "frames": got_frames,
         }
 
-    r = median_runs(once, repeats)
-    note = f"{len(escs)} ESCs, median of {r['repeats']}"
+    return _esc_rows(median_runs(once, repeats), len(escs))
+
+
+def _esc_rows(r: dict, n_escs: int) -> list[Row]:
+    note = f"{n_escs} ESCs, median of {r['repeats']}"
     return [
         Row("esc", "RawCommand decode+dispatch", r["raw_us"], "us", "", note),
         Row("esc", "bank poll per 4 ms step", r["poll_us"], "us", "", "Status 20 Hz/ESC + NodeStatus 1 Hz"),
@@ -287,8 +302,6 @@ def bench_esc(quick: bool, repeats: int, vehicle: str) -> list[Row]:
 # --------------------------------------------------------------------------------------------- 3 in-process
 def depth_step_mission(depth_m: float = 2.0, north_m: float = 0.0):
     """One waypoint ``depth_m`` below the origin (and ``north_m`` north): a depth step as a mission."""
-    from autopilot.guidance.mission_items import MissionItem
-    from common.geo import DEFAULT_ORIGIN
 
     lat, lon, _ = DEFAULT_ORIGIN.to_geodetic(north_m, 0.0, 0.0)
     return [MissionItem(0, 6, 16, 1, 1, 0.0, 0.3, 0.0, 0.0, round(lat * 1e7), round(lon * 1e7), -depth_m)]
@@ -300,12 +313,6 @@ def run_inprocess(vehicle: str = "bluerov2-heavy", sim_seconds: float = 20.0, se
     Returns sim_s, wall_s, real_time_factor, us per simulated second of: sense (sim sensors + truth),
     feed (autopilot estimator updates), control (AutopilotCore.step), advance (physics), final depth (m).
     """
-    from autopilot.commander import Commander
-    from autopilot.core import AutopilotCore, CoreConfig
-    from vehicle_sim.physics.dynamics import Plant
-    from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
-    from vehicle_sim.simulator import SimulatorCore
-    from vehicles.model import load_vehicle
 
     veh = load_vehicle(vehicle)
     cfg, _ = SensorConfig.from_dict(veh.sensors, rho_kg_m3=veh.rho_kg_m3, g=veh.g)
@@ -398,10 +405,7 @@ def bench_inprocess(quick: bool, repeats: int, vehicle: str) -> list[Row]:
 
 def bench_scenario(name: str, repeats: int) -> list[Row]:
     """hil.run.inprocess.run_inprocess of a bundled scenario (what `hil scenario run` does: float32 wire
-    values,
-    events, recording of every control step): simulated s per wall s, median of ``repeats``."""
-    from hil.run.inprocess import run_inprocess as run_scenario
-    from hil.scenarios.model import load_scenario
+    values, events, recording of every control step): simulated s per wall s, median of ``repeats``."""
 
     sc = load_scenario(name)
     r = median_runs(lambda: {"x": run_scenario(sc, progress=False).speed}, repeats)
@@ -417,9 +421,7 @@ def _free_port(kind: int) -> int:
 
 
 def _autopilot_supports(flag: str) -> bool:
-    from autopilot.cli import build_parser
-
-    return any(flag in a.option_strings for a in build_parser()._actions)
+    return any(flag in a.option_strings for a in autopilot_parser()._actions)
 
 
 def gcs_start_mission(port: int, items, timeout_s: float = 60.0) -> str:
@@ -475,8 +477,6 @@ def gcs_start_mission(port: int, items, timeout_s: float = 60.0) -> str:
 def _stack(
     lockstep: bool, vehicle: str, tmp: Path, sim_args: list[str], ap_args: list[str], lockstep_every: int = 1
 ):
-    from hil.run.stack import Stack, StackConfig
-
     cfg = StackConfig(
         lockstep_every=lockstep_every,
         vehicle=vehicle,
@@ -654,15 +654,24 @@ def bench_realtime(
     mins = minutes if minutes is not None else (0.5 if quick else 10.0)
     r = run_realtime(vehicle, mins, rt_priority, perf_sched)
     sim, ap = r["sim"], r["ap"]
-    nan = math.nan
-    lat = sim.get("latency_ms", {})
     fl = r.get("floor", {})
-    sl = sim.get("step_lateness_ms", {})
-    al = ap.get("lateness_ms", {})
-    ai = ap.get("interval_dev_ms", {})
     note = f"{mins:g} min, 50 Hz control, 250 Hz IMU"
     note += f", SCHED_FIFO {rt_priority}" if rt_priority and not r["prio_note"] else ""
     note += f"; {r['prio_note']}" if r["prio_note"] else ""
+    return [
+        *_autopilot_rt_rows(ap, note),
+        *_sim_rt_rows(sim),
+        *_machine_rt_rows(fl),
+        *steal_rows(fl.get("steal", {}), ap.get("overrun_spans")),
+        *trace_rows(r.get("trace")),
+    ]
+
+
+def _autopilot_rt_rows(ap: dict, note: str) -> list[Row]:
+    """The autopilot's deadlines, tick lateness, period error and where its tick time goes."""
+    nan = math.nan
+    al = ap.get("lateness_ms", {})
+    ai = ap.get("interval_dev_ms", {})
     return [
         Row("realtime", "autopilot missed deadlines", ap.get("overruns", nan), "", "== 0", note),
         Row(
@@ -699,6 +708,15 @@ def bench_realtime(
             "",
             f"max {ap.get('service_ms', {}).get('max', nan):.2f} ms per servicing",
         ),
+    ]
+
+
+def _sim_rt_rows(sim: dict) -> list[Row]:
+    """The simulator's step deadlines and work, and the sensor -> command latency it measured."""
+    nan = math.nan
+    lat = sim.get("latency_ms", {})
+    sl = sim.get("step_lateness_ms", {})
+    return [
         Row("realtime", "sim missed deadlines", sl.get("missed", nan), "", "== 0", "4 ms steps"),
         Row("realtime", "sim step lateness p99", sl.get("p99", nan), "ms", "<= 1", ""),
         Row("realtime", "sim step lateness max", sl.get("max", nan), "ms", "", ""),
@@ -726,6 +744,13 @@ def bench_realtime(
             "<= 5",
             "HIL_SENSOR -> RawCommand",
         ),
+    ]
+
+
+def _machine_rt_rows(fl: dict) -> list[Row]:
+    """The machine's floor: how late an idle sleeper at the same priority wakes (hil.devtools.sched_probe)."""
+    nan = math.nan
+    return [
         Row(
             "realtime",
             "machine: idle sleeper late > 4 ms",
@@ -743,8 +768,6 @@ def bench_realtime(
             "",
             f"p99 {fl.get('oversleep_ms', {}).get('p99', nan):.3f} ms",
         ),
-        *steal_rows(fl.get("steal", {}), ap.get("overrun_spans")),
-        *trace_rows(r.get("trace")),
     ]
 
 

@@ -21,6 +21,8 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from autopilot.guidance.mission_items import MissionItem
+
 NAV_WAYPOINT = 16
 NAV_LOITER_TIME = 19
 DO_CHANGE_SPEED = 178
@@ -99,9 +101,7 @@ class Mission:
 
     def to_mission_items(self, default_acceptance_m: float = 0.5) -> list:
         """The autopilot's wire-form ``autopilot.guidance.mission_items.MissionItem`` list (NAV_WAYPOINT in
-        frame
-        GLOBAL_RELATIVE_ALT_INT, a DO_CHANGE_SPEED before each waypoint whose speed changes)."""
-        from autopilot.guidance.mission_items import MissionItem
+        frame GLOBAL_RELATIVE_ALT_INT, a DO_CHANGE_SPEED before each waypoint whose speed changes)."""
 
         out: list = []
         speed: float | None = None

@@ -7,8 +7,7 @@ ArduSub: SITL on vehicle_sim's JSON face (hil.run.ardusub_fly ``auto``: the 3 m 
 hil/scenarios/bluerov2-square.toml at 2 m depth, uploaded with pymavlink, WPNAV_SPEED 30 cm/s,
 WPNAV_RADIUS 30 cm), run in a private network namespace when possible. Ours: the scenario in-process
 (hil.run.inprocess.run_inprocess, lockstep) for each controller that supports the vehicle, started at the
-depth
-ArduSub's vehicle had when AUTO began (it sinks while SITL's GPS and EKF origin settle, ~65 s).
+depth ArduSub's vehicle had when AUTO began (it sinks while SITL's GPS and EKF origin settle, ~65 s).
 
 Both are judged on vehicle_sim's truth with the same code: tracking error = distance to the planned
 polyline (hil.analysis.track), from the closest approach to waypoint 1 to reaching the last; time to finish =
@@ -28,6 +27,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from autopilot.control.registry import available_controllers
+from hil.analysis.track import track_metrics
+from hil.papers.reproductions import variant
+from hil.run.ardusub import ArduSubError, find_binary, netns_argv, netns_available
+from hil.run.inprocess import run_inprocess
+from hil.scenarios.model import load_scenario
+from vehicle_sim.truth_log import load_truth_log
 
 ACCEPT_M = 0.3
 NOTES = """
@@ -70,7 +77,6 @@ def finish_count(t: np.ndarray, pos: np.ndarray, wps: np.ndarray, accept_m: floa
 
 def mission_figures(t, pos, forces, wps, t0: float, accept_m: float = ACCEPT_M) -> dict[str, Any]:
     """RMSE / worst tracking error (m), time to finish (s) and thrust used (N s) from t0 (mission start)."""
-    from hil.analysis.track import track_metrics
 
     t, pos, forces, wps = (np.asarray(a, dtype=float) for a in (t, pos, forces, wps))
     tf = finish_time(t, pos, wps, accept_m, t0)
@@ -96,7 +102,6 @@ def mission_figures(t, pos, forces, wps, t0: float, accept_m: float = ACCEPT_M) 
 
 def run_ardusub(binary: str, netns: bool, keep: Path) -> dict[str, Any]:
     """hil.run.ardusub_fly auto in a subprocess (inside a network namespace when asked); its JSON + truth."""
-    from hil.run.ardusub import netns_argv
 
     keep.mkdir(parents=True, exist_ok=True)
     code = (
@@ -113,10 +118,6 @@ def run_ardusub(binary: str, netns: bool, keep: Path) -> dict[str, Any]:
 
 
 def run_ours(controllers: list[str], start_eta: np.ndarray) -> list[dict[str, Any]]:
-    from hil.papers.reproductions import variant
-    from hil.run.inprocess import run_inprocess
-    from hil.scenarios.model import load_scenario
-
     sc = load_scenario(SCENARIO)
     wps = np.array(sc.mission.waypoints, dtype=float)
     rows = []
@@ -156,10 +157,6 @@ def table(rows: list[dict[str, Any]]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from autopilot.control.registry import available_controllers
-    from hil.run.ardusub import ArduSubError, find_binary, netns_available
-    from vehicle_sim.truth_log import load_truth_log
-
     ap = argparse.ArgumentParser(
         prog="python -m hil.papers.ardusub_compare", description=__doc__.split("\n\n")[0]
     )

@@ -2,8 +2,7 @@
 
 Pure metric functions (arrays in, dicts out; scenario time t in s, eta NED m / ZYX rad, forces N) and thin
 runners around hil.run.inprocess.run_inprocess. Used by hil.papers.results (docs/results.md),
-hil.commands.compare and
-tests/integration/test_seed_reproductions.py.
+hil.commands.compare and tests/integration/test_seed_reproductions.py.
 
 - seed 000 (Jordan and Bustamante, section 7, Figs. 3 and 5): start-up transient, path errors after the
   pick-up at A' and the deposit at B', thrust reaction of one horizontal and one vertical thruster; the
@@ -21,8 +20,11 @@ from typing import Any
 
 import numpy as np
 
+from autopilot.control.registry import make_controller
 from hil.analysis.metrics import compute_metrics, pose_errors
+from hil.run.inprocess import run_inprocess
 from hil.scenarios.model import Scenario, load_scenario
+from vehicles.model import load_vehicle
 
 DEG = math.pi / 180.0
 
@@ -83,8 +85,6 @@ def variant(
         out.controller.h = float(h)
     if duration_s is not None:
         out.duration_s = float(duration_s)
-    from autopilot.control.registry import make_controller
-    from vehicles.model import load_vehicle
 
     ctl = make_controller(out.controller.name, load_vehicle(out.vehicle))
     for k, v in out.controller.gains.items():
@@ -106,7 +106,6 @@ def _check_h(ctl, h: float) -> None:
 def run(sc: Scenario | str, feedback: str = "estimate", **kw) -> tuple[Any, dict[str, Any]]:
     """(RunResult, hil.analysis.metrics dict) of an in-process run. sc: a Scenario or a bundled name; kw:
     variant()."""
-    from hil.run.inprocess import run_inprocess
 
     if isinstance(sc, str):
         sc = load_scenario(sc)

@@ -4,25 +4,30 @@ docs/results.md.
 Runs the seeds' scenarios in-process (deterministic: the same files give the same numbers), then each one
 through the HIL path too (two processes; the comparison table), computes the
 papers' figures of merit (hil.papers.reproductions) and writes our tables beside the papers' tables, with the
-plots
-(PNG) under docs/img/. The prose around the tables (what reproduced, what did not and why) is part of this
-module, so a regenerated page says the same things as the numbers it shows; where a sentence quotes a
-number, the number comes from the run. --quick skips the h sweep and the ANSF gain variant.
-Units: m, rad (tables show deg where the paper does), s, N.
+plots (PNG) under docs/img/. The prose around the tables (what reproduced, what did not and why) is part of
+this module, so a regenerated page says the same things as the numbers it shows; where a sentence quotes a
+number, the number comes from the run. --quick skips the h sweep and the ANSF gain variant. Units: m, rad
+(tables show deg where the paper does), s, N.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hil.analysis.metrics import compute_metrics, pose_errors
 from hil.papers import reproductions as R
+from hil.run.hil_path import run_hil
+from hil.run.inprocess import run_inprocess
+from hil.scenarios.model import load_scenario
 
 DEG = 180.0 / math.pi
 ANSF_STABLE = {"ANSF_KD_Z": 2.0, "ANSF_KD_M": 2.0}  # K_D K_P > K_I on both DOFs (docs/controllers.md)
@@ -49,7 +54,6 @@ def _plt():
 def plot_seed000(r, img: Path) -> Path:
     """Fig. 3 / Fig. 5 style: position and attitude path errors, thrust of t1 (horizontal) and t5"
     " (vertical)."""
-    from hil.analysis.metrics import pose_errors
 
     plt = _plt()
     a = r.arrays
@@ -126,8 +130,6 @@ def plot_seed002(kind: str, runs: dict[str, Any], img: Path) -> Path:
 
 
 def plot_seed003(runs: dict[str, Any], img: Path) -> Path:
-    from hil.analysis.metrics import pose_errors
-
     plt = _plt()
     fig, ax = plt.subplots(2, 1, figsize=(9, 6))
     for label, r in runs.items():
@@ -156,6 +158,7 @@ def plot_seed003(runs: dict[str, Any], img: Path) -> Path:
 
 # ------------------------------------------------------------------------------------------ sections
 def section_seed000(img: Path, quick: bool) -> tuple[str, dict]:
+    # long: one section of docs/results.md, its text in reading order beside the numbers it quotes
     r, m = R.run("seed000-sampling")
     s = R.seed000_metrics(r.arrays, r.events)
     pngs = [plot_seed000(r, img)]
@@ -253,6 +256,7 @@ def _seed002_runs(kind: str, quick: bool) -> dict[str, Any]:
 
 
 def section_seed002(img: Path, quick: bool) -> tuple[str, dict]:
+    # long: one section of docs/results.md, its text in reading order beside the numbers it quotes
     lines = [
         "## Seed 002: L1 and ANSF on ac-rov, depth and pitch (Table 3)",
         "",
@@ -342,6 +346,7 @@ def section_seed002(img: Path, quick: bool) -> tuple[str, dict]:
 
 
 def section_seed003(img: Path, quick: bool) -> tuple[str, dict]:
+    # long: one section of docs/results.md, its text in reading order beside the numbers it quotes
     lines = [
         "## Seed 003: backstepping on auv-6dof, the sine path (Table 4)",
         "",
@@ -477,13 +482,6 @@ def section_hil(max_s: float | None) -> tuple[str, dict]:
     """Each scenario in-process and through the HIL path (hil.run.hil_path: two processes, lockstep, MAVLink +
     mcast CAN), both with the autopilot's estimator: the largest relative difference of the per-DOF RMSE,
     ITAE and max error (the scenario's metric DOFs). max_s: cut each run to this many s (None = full)."""
-    import re
-    import tempfile
-
-    from hil.analysis.metrics import compute_metrics
-    from hil.run.inprocess import run_hil, run_inprocess
-    from hil.scenarios.model import load_scenario
-
     lines = [
         "## HIL path against in-process",
         "",

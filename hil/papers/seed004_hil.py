@@ -28,6 +28,9 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.guidance.mission_items import MissionItem
+from common.geo import DEFAULT_ORIGIN
+from hil.run.stack import Stack, StackConfig
+from hil.scenarios.delivery import load_delivery
 
 MAV_FRAME_MISSION = 2
 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
@@ -45,7 +48,6 @@ def delivery_mission(checkpoints_zup, holds_s=(0.0, 0.0, 1.0, 2.0, 8.0), speed=0
     """Mission items: cruise speed, then per checkpoint a waypoint (paper z-up x, y, z -> north x, east -y,
     relative altitude z; hold holds_s[i] s) and a DO_GRIPPER release after CP1, CP2 and CP3 (they run when
     the waypoint is reached and its hold is over)."""
-    from common.geo import DEFAULT_ORIGIN
 
     items: list[MissionItem] = [
         MissionItem(0, MAV_FRAME_MISSION, MAV_CMD_DO_CHANGE_SPEED, param1=1.0, param2=speed, param3=-1.0)
@@ -205,6 +207,29 @@ class _Gcs:
         self.conn.close()
 
 
+def _fly(gcs: _Gcs, sc, t0_s: float, flight_s: float) -> float:
+    """As the GCS: ask for the estimate at 100 Hz, upload the mission, arm just before t0_s (autopilot
+    clock), start the mission at t0_s and record flight_s of it. Returns the mission start (autopilot s)."""
+    gcs.wait({"HEARTBEAT"}, 60.0)
+    gcs.command(MAV_CMD_SET_MESSAGE_INTERVAL, NAMED_VALUE_FLOAT_ID, 10_000)  # 100 Hz of the estimate
+    gcs.upload(delivery_mission(sc.checkpoints))
+    gcs.wait({"ATTITUDE"}, 30.0)
+    if gcs.t_ap > t0_s - 0.5:
+        raise SystemExit(
+            f"seed004-hil: the autopilot clock passed {t0_s - 0.5:g} s before arming; raise --t0"
+        )
+    while gcs.t_ap < t0_s - 0.5:
+        gcs.pump()
+    gcs.command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+    while gcs.t_ap < t0_s:
+        gcs.pump()
+    gcs.command(MAV_CMD_MISSION_START, 0.0, 0.0)
+    t_start = gcs.t_ap
+    while gcs.t_ap < t_start + flight_s:
+        gcs.pump()
+    return t_start
+
+
 def run_hil_delivery(
     out: Path,
     wind: str = "paper",
@@ -218,8 +243,6 @@ def run_hil_delivery(
 ) -> dict:
     """Fly the delivery through the stack; writes out/hil.npz and out/hil_metrics.json, returns the metrics.
     wind: "paper" (starts at sim t0_s) or "none". flight_s: sim s after the mission start to record."""
-    from hil.run.stack import Stack, StackConfig
-    from hil.scenarios.delivery import load_delivery
 
     sc = load_delivery(scenario) if isinstance(scenario, str) else scenario
     out.mkdir(parents=True, exist_ok=True)
@@ -242,23 +265,7 @@ def run_hil_delivery(
     gcs = _Gcs(gcs_port)
     wall0 = time.monotonic()
     try:
-        gcs.wait({"HEARTBEAT"}, 60.0)
-        gcs.command(MAV_CMD_SET_MESSAGE_INTERVAL, NAMED_VALUE_FLOAT_ID, 10_000)  # 100 Hz of the estimate
-        gcs.upload(delivery_mission(sc.checkpoints))
-        gcs.wait({"ATTITUDE"}, 30.0)
-        if gcs.t_ap > t0_s - 0.5:
-            raise SystemExit(
-                f"seed004-hil: the autopilot clock passed {t0_s - 0.5:g} s before arming; raise --t0"
-            )
-        while gcs.t_ap < t0_s - 0.5:
-            gcs.pump()
-        gcs.command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
-        while gcs.t_ap < t0_s:
-            gcs.pump()
-        gcs.command(MAV_CMD_MISSION_START, 0.0, 0.0)
-        t_start = gcs.t_ap
-        while gcs.t_ap < t_start + flight_s:
-            gcs.pump()
+        t_start = _fly(gcs, sc, t0_s, flight_s)
     finally:
         gcs.close()
         stack.stop()

@@ -1,6 +1,5 @@
 """`python -m hil.run.scenario_sim SCENARIO --hil tcp:PORT --bus mcast:N --record FILE.npz`: the simulator
-process
-of a HIL scenario run.
+process of a HIL scenario run.
 
 vehicle_sim's lockstep loop (HIL server + DroneCAN ESC bank) around the scenario's ScenarioSimCore
 (hil.run.sim_side: warm-up hold, events, seeded sensors). At the start tick it prints ``WAITING start`` and
@@ -21,15 +20,15 @@ import threading
 
 import numpy as np
 
+from bridge.mavlink.endpoint import parse_endpoint
+from hil.run.sim_side import build_sim_core
+from hil.scenarios.model import ScenarioError, load_scenario
+from vehicle_sim.faces.esc_nodes import EscBank
+from vehicle_sim.faces.px4_hil import HilServer
+from vehicle_sim.simulator import SimulatorLoop
 
-def main(argv: list[str] | None = None) -> int:
-    from bridge.mavlink.endpoint import parse_endpoint
-    from hil.run.sim_side import build_sim_core
-    from hil.scenarios.model import ScenarioError, load_scenario
-    from vehicle_sim.faces.esc_nodes import EscBank
-    from vehicle_sim.faces.px4_hil import HilServer
-    from vehicle_sim.simulator import SimulatorLoop
 
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hil-scenario-sim")
     ap.add_argument("scenario")
     ap.add_argument("--hil", required=True, help="tcp:PORT")
@@ -43,7 +42,22 @@ def main(argv: list[str] | None = None) -> int:
         default=0,
         help="wait for the autopilot every N IMU ticks (0: every control tick, 1: every tick)",
     )
-    args = ap.parse_args(argv)
+    return ap
+
+
+def _save_record(path: str, rows: dict[str, list], core) -> None:
+    """The run's record for hil.run.hil_path: the control-rate rows, the events fired, the start (sim s)."""
+    np.savez(
+        path,
+        **{k: np.array(v, dtype=float) for k, v in rows.items()},
+        event_t=np.array([t for t, _ in core.fired], dtype=float),
+        event_name=np.array([n for _, n in core.fired], dtype=str),
+        start_s=np.array(core.start_us * 1e-6),
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     try:
         sc = load_scenario(args.scenario)
     except ScenarioError as e:
@@ -113,13 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         hil.close()
         esc.close()
-        np.savez(
-            args.record,
-            **{k: np.array(v, dtype=float) for k, v in rows.items()},
-            event_t=np.array([t for t, _ in core.fired], dtype=float),
-            event_name=np.array([n for _, n in core.fired], dtype=str),
-            start_s=np.array(core.start_us * 1e-6),
-        )
+        _save_record(args.record, rows, core)
         print(f"hil-scenario-sim: DONE t={core.t_rel_s:.3f}", flush=True)
     return 0
 

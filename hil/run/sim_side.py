@@ -17,7 +17,11 @@ from collections.abc import Callable
 import numpy as np
 
 from hil.scenarios.model import Scenario
+from vehicle_sim.physics.dynamics import Plant
+from vehicle_sim.physics.events import EventRunner, events_from_list
+from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
 from vehicle_sim.simulator import SimulatorCore
+from vehicles.model import load_vehicle
 
 PHYSICS_RATE_HZ = 1000.0  # vehicle_sim's default RK4 rate
 
@@ -69,10 +73,6 @@ def build_sim_core(sc: Scenario, control_period_s: float) -> ScenarioSimCore:
     """Plant, sensors (seeded), events and warm-up of a scenario. The warm-up is rounded up to a whole
     number of control periods so the start falls on the autopilot's control grid (and moved one control
     period further when it would fall on a navigation-fix tick)."""
-    from vehicle_sim.physics.dynamics import Plant
-    from vehicle_sim.physics.events import EventRunner, events_from_list
-    from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
-    from vehicles.model import load_vehicle
 
     vehicle = load_vehicle(sc.vehicle)
     cfg, _ignored = SensorConfig.from_dict(vehicle.sensors, rho_kg_m3=vehicle.rho_kg_m3, g=vehicle.g)
@@ -86,7 +86,7 @@ def build_sim_core(sc: Scenario, control_period_s: float) -> ScenarioSimCore:
     if nav_us > 0 and start_us % nav_us == 0:
         # not on a navigation-fix tick: the estimate the autopilot reports while the HIL simulator holds at
         # the start is then the one its first armed step uses (up to one IMU/pressure update), so the HIL
-        # path knows where the first mission leg starts (hil.run.inprocess.replay_mission_reference)
+        # path knows where the first mission leg starts (hil.run.gcs_side.replay_mission_reference)
         start_us += ctrl_us
     events = EventRunner(events_from_list(sc.events_shifted(start_us * 1e-6)))
     return ScenarioSimCore(plant, sensors, len(vehicle.thrusters), events, sc.eta0, sc.nu0, start_us)

@@ -66,9 +66,15 @@ import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
+
+from autopilot.control.registry import available_controllers, make_controller
+from vehicle_sim.physics.events import EventError, event_from_dict
+from vehicles.files import VehicleFileError
+from vehicles.files import available as available_vehicles
+from vehicles.model import load_vehicle
 
 DOF_NAMES = ("x", "y", "z", "phi", "theta", "psi")
 TOP_KEYS = {
@@ -153,6 +159,13 @@ class Scenario:
     metrics: MetricsSpec = field(default_factory=MetricsSpec)
     source: str = "<dict>"
     text: str = ""  # the TOML text as loaded (copied into run folders)
+    kind: ClassVar[str] = "vehicle"  # the scenario file's `kind` (hil.scenarios.KINDS)
+
+    def listing(self) -> tuple[str, str, str]:
+        """(vehicle, controller, what it flies) for `hil scenario list`."""
+        what = "mission" if self.mission is not None else f"reference ({self.reference.type})"
+        veh = Path(self.vehicle).stem if self.vehicle.endswith(".toml") else self.vehicle
+        return veh, self.controller.name, what
 
     def events_shifted(self, shift_s: float) -> list[dict[str, Any]]:
         """Event tables with at_time_s (a fault: at_s) moved by shift_s (scenario time -> simulator time)."""
@@ -214,8 +227,6 @@ def _table(d: dict, key: str, src: str, allowed: set[str]) -> dict:
 
 
 def _parse_controller(d: dict, src: str) -> ControllerSpec:
-    from autopilot.control.registry import available_controllers
-
     t = _table(d, "controller", src, {"name", "h", "gains"})
     name = str(t.get("name", "pid")).strip().lower()
     known = available_controllers()
@@ -313,8 +324,6 @@ def _parse_reference(d: dict, src: str, eta0: np.ndarray) -> ReferenceSpec:
 
 
 def _parse_events(d: dict, src: str) -> list[dict[str, Any]]:
-    from vehicle_sim.physics.events import EventError, event_from_dict
-
     evs = d.get("events", [])
     if not isinstance(evs, list):
         raise ScenarioError(f"{src}: events must be an array of tables ([[events]])")
@@ -358,9 +367,6 @@ def resolve_vehicle(vehicle: str, base_dir: Path | None) -> str:
 def parse_scenario(data: dict[str, Any], source: str = "<dict>", base_dir: Path | None = None) -> Scenario:
     """Scenario from a parsed TOML table. Raises ScenarioError (one line) on any problem. base_dir: the
     folder relative vehicle paths are resolved against (the scenario file's folder)."""
-    from vehicles.files import VehicleFileError
-    from vehicles.files import available as available_vehicles
-    from vehicles.model import load_vehicle
 
     src = source
     if not isinstance(data, dict):
@@ -417,8 +423,6 @@ def parse_scenario(data: dict[str, Any], source: str = "<dict>", base_dir: Path 
 
 def _check_gains(sc: Scenario) -> None:
     """Unknown or out-of-range gain names fail at load time, not mid-run."""
-    from autopilot.control.registry import make_controller
-    from vehicles.model import load_vehicle
 
     ctrl = make_controller(sc.controller.name, load_vehicle(sc.vehicle))
     known = [p.name for p in ctrl.params()]
@@ -434,7 +438,7 @@ def _check_gains(sc: Scenario) -> None:
 
 
 # --------------------------------------------------------------------------------------------- lookup
-def _bundled_dir():
+def bundled_dir():
     return resources.files("hil") / "scenarios"
 
 
@@ -450,7 +454,7 @@ def scenario_kind(raw: bytes) -> str:
 
 def available_scenarios(kind: str = "vehicle") -> list[str]:
     """Names of the bundled scenarios (hil/scenarios/*.toml) of one kind (default: this module's format)."""
-    d = _bundled_dir()
+    d = bundled_dir()
     try:
         files = [p for p in d.iterdir() if p.name.endswith(".toml")]
     except (FileNotFoundError, NotADirectoryError):
@@ -458,24 +462,29 @@ def available_scenarios(kind: str = "vehicle") -> list[str]:
     return sorted(p.name[:-5] for p in files if scenario_kind(p.read_bytes()) == kind)
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """A bundled scenario by name, or a TOML file by path. ScenarioError (one line) when unknown or bad."""
+def scenario_file(name_or_path: str | Path) -> tuple[Path, str, Path]:
+    """The file a bundled name or a path means: (file, source name for messages, folder relative paths in it
+    start from). A .toml suffix, a slash or an existing path is a path; anything else a bundled name.
+    ScenarioError (one line) when there is no such file."""
     text = str(name_or_path)
     p = Path(text)
     if p.suffix == ".toml" or p.exists() or "/" in text:
         if not p.is_file():
             raise ScenarioError(f"scenario file {text} not found")
-        source, raw = str(p), p.read_bytes()
-        base_dir = p.resolve().parent
-    else:
-        f = _bundled_dir() / f"{text}.toml"
-        if not f.is_file():
-            known = available_scenarios()
-            raise ScenarioError(
-                f"unknown scenario {text!r}; known: {', '.join(known) or '(none)'} (or give a .toml path)"
-            )
-        source, raw = f"{text}.toml", f.read_bytes()
-        base_dir = Path(str(_bundled_dir()))
+        return p, str(p), p.resolve().parent
+    f = bundled_dir() / f"{text}.toml"
+    if not f.is_file():
+        known = available_scenarios()
+        raise ScenarioError(
+            f"unknown scenario {text!r}; known: {', '.join(known) or '(none)'} (or give a .toml path)"
+        )
+    return Path(str(f)), f"{text}.toml", Path(str(bundled_dir()))
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A bundled scenario by name, or a TOML file by path. ScenarioError (one line) when unknown or bad."""
+    f, source, base_dir = scenario_file(name_or_path)
+    raw = f.read_bytes()
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:

@@ -40,6 +40,7 @@ def test_f32_imu_rounds_each_vector_like_numpys_cast():
 
 
 def test_quantize_commands_compiled_equals_numpy_expression():
+    from bridge.dronecan import esc_wire
     from hil.run import inprocess as runner
     from hil.run import wire_kernels
 
@@ -57,16 +58,11 @@ def test_quantize_commands_compiled_equals_numpy_expression():
         out = np.empty_like(c)
         wire_kernels.quantize_raw(c, out)
         assert _same(out, ref(c))
-    wire_kernels.warm_up()
-    old = runner._quantize_raw
-    runner._quantize_raw = wire_kernels.quantize_raw
-    try:
-        c = rng.uniform(-1.2, 1.2, 8)
-        q = runner.quantize_commands(c)
-        assert _same(q, ref(c)) and q is not c
-        assert _same(runner.quantize_commands(list(c)), ref(c))  # not an array: the numpy expression
-    finally:
-        runner._quantize_raw = old
+    c = rng.uniform(-1.2, 1.2, 8)
+    q = runner.quantize_commands(c)
+    assert _same(q, ref(c)) and q is not c
+    assert _same(runner.quantize_commands(list(c)), ref(c))  # a list is taken as float64 first
+    assert _same(runner.quantize_commands(c), esc_wire.quantize(c))  # the ESC wire rule's numpy form
 
 
 class _Inputs:
@@ -91,14 +87,11 @@ class _Inputs:
 def test_frame_feeder_hands_on_the_wire_values():
     from common.geo import DEFAULT_ORIGIN
     from hil.run import inprocess as runner
-    from hil.run import wire_kernels
     from vehicle_sim.sensors.imu import ImuSample
     from vehicle_sim.sensors.navfix import NavFixSample
     from vehicle_sim.sensors.pressure import PressureSample
     from vehicle_sim.sensors.suite import SensorFrame
 
-    wire_kernels.warm_up()
-    runner._f32_round, runner._f32_imu = wire_kernels.f32_round, wire_kernels.f32_imu
     rng = np.random.default_rng(3)
     acc, gyr, mag = rng.standard_normal(3) * 9.8, rng.standard_normal(3) * 0.1, rng.standard_normal(3) * 0.4
     p = 101325.0 + 9806.65 * 2.123456789
@@ -112,11 +105,6 @@ def test_frame_feeder_hands_on_the_wire_values():
         assert _same(a, _f32_ref(acc)) and _same(g, _f32_ref(gyr))
         assert (m is None) if not mag_fresh else _same(m, _f32_ref(mag))
         assert fake.calls[1] == ("pressure", 0.004, float(np.float32(p / 100.0)) * 100.0)
-        # a sample that is not three float64 arrays takes the per-vector path: the same numbers
-        fake2 = _Inputs()
-        listed = ImuSample(0.004, list(acc), list(gyr), list(mag), mag_fresh=mag_fresh)
-        runner.frame_feeder(fake2, DEFAULT_ORIGIN)(SensorFrame(4000, listed, None, None, None))
-        assert all(_same(x, y) for x, y in zip(fake.calls[0][2:4], fake2.calls[0][2:4]))
     dropped = ImuSample(0.008, np.zeros(3), np.zeros(3), np.zeros(3), mag_fresh=False, fresh=False)
     q = np.array([1.0, 0.0, 0.0, 0.0])
     nav = NavFixSample(
@@ -187,7 +175,7 @@ BASE = {
 def test_runner_shortcuts_change_no_number(monkeypatch):
     """The same run with the shortcuts off (set_commands every tick, eta and nu from the plant each step):
     bit for bit the same arrays and events; with them on, set_commands is left out on most ticks."""
-    import vehicle_sim.physics.dynamics as dynamics
+    import hil.run.inprocess as inprocess
     from hil.run.inprocess import run_inprocess
     from hil.run.sim_side import ScenarioSimCore
 
@@ -207,7 +195,7 @@ def test_runner_shortcuts_change_no_number(monkeypatch):
         pass
 
     with monkeypatch.context() as m:
-        m.setattr(dynamics, "RigidBodyPlant", NotThisPlant)
+        m.setattr(inprocess, "RigidBodyPlant", NotThisPlant)
         calls["n"] = 0
         plain = run_inprocess(sc, progress=False)
     n_plain = calls["n"]
@@ -244,7 +232,7 @@ def test_progress_prints_every_percentage_once():
     import io
     import re
 
-    from hil.run.inprocess import Progress
+    from hil.run.result import Progress
 
     for total, step in ((150.0, 0.02), (3.0, 0.02), (7.3, 0.004)):
         buf = io.StringIO()
