@@ -12,8 +12,6 @@ import re
 from functools import cache
 from pathlib import Path
 
-import pytest
-
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("common", "vehicles", "bridge", "autopilot", "vehicle_sim", "hil")
 # The autopilot's pure core: what the loop runs, with no wire and no ground station.
@@ -29,13 +27,9 @@ CORE = (
     "autopilot.kinds",
 )
 # Function-local imports of project modules allowed, and why: none. Optional third-party packages imported
-# lazily
-# are not project modules and are not counted here.
+# lazily are not project modules and are not counted here.
 LOCAL_IMPORT_OK: set[tuple[str, str]] = set()
 MAX_FUNCTION_LINES = 80
-# Rules not yet met while issue 15's redesign lands: strict, so a rule that starts to hold fails until its
-# mark goes.
-NOT_YET = pytest.mark.xfail(strict=True, reason="issue 15 redesign in progress")
 LONG_MARK = "# long:"  # a function over MAX_FUNCTION_LINES says why in a comment that starts so
 
 
