@@ -123,7 +123,7 @@ class StepOutput:
     notices: list[str] = field(default_factory=list)  # the loop's own warnings (offboard loss; STATUSTEXT)
 
 
-# MAV_RESULT (MAVLink common.xml), the result codes of COMMAND_ACK; tests/unit/test_types.py checks them
+# MAV_RESULT (MAVLink common.xml), the result codes of COMMAND_ACK; tests/autopilot/test_types.py checks them
 # against pymavlink's dialect.
 ACCEPTED, DENIED, UNSUPPORTED, FAILED = 0, 2, 3, 4
 

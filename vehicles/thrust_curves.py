@@ -36,7 +36,7 @@ KIND_T200 = 2
 KIND_TANH = 3
 
 _T200_COEF = np.array([-140.3, 0.0, 389.9, 0.0, -404.1, 0.0, 176.0, 0.0, 8.9, 0.0])  # highest power first
-T200_V_PEAK = 0.9716561711867742  # root of F'(V) on (0, 1]; checked in tests/unit/test_thrust_curves.py
+T200_V_PEAK = 0.9716561711867742  # root of F'(V) on (0, 1]; checked in tests/vehicles/test_thrust_curves.py
 
 
 def _t200_poly(v: np.ndarray | float) -> np.ndarray:

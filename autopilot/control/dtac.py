@@ -29,7 +29,8 @@ Per sample (seed 000 section 4, algorithm of section 6; readings of /work/shared
   excursion in warnings() (a drained list of strings the loop turns into STATUSTEXT).
 - Design conditions (67)-(69), refused in set_param: (2/h) I > Kp >= 0 and (2/h) M_lo > Kv >= 0 (diagonal).
 
-A consequence (READINGS.md, reproduced in tests/unit/test_dtac.py): with the corrected b and the case-study
+A consequence (READINGS.md, reproduced in tests/autopilot/control/test_dtac.py): with the corrected b and the
+case-study
 gains (h Kp = I, h K*_v = I) b'b - 4ac = -4 h^2 |e_n+1|^2 <= 0, so (72) is taken on every step, tau becomes
 -(1/h) M_lo (w + s) - p_hat and a_n = 0: the U_i never move.
 """

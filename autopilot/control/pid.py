@@ -25,7 +25,8 @@ stiff against the coupling of the vertical thrusters), 1.5 rad/s in yaw, zeta = 
 error zone (PID_IZONE_T 1 m, PID_IZONE_R 0.2 rad), which stops the wind-up of a large set-point step (10-40 %
 overshoot on a 2 m step without it). Tuned in closed loop with vehicle_sim.physics.dynamics.Plant for
 bluerov2-heavy
-on a 4 m square mission at 0.25 m/s (tests/unit/test_pid.py): max tracking error 5 mm in still water, 0.15 m
+on a 4 m square mission at 0.25 m/s (tests/autopilot/control/test_pid.py): max tracking error 5 mm in still
+water, 0.15 m
 (RMS 5 cm) in a 0.11 m/s current (measured; wn = 0.8 gave 0.3 m, wn = 1.2 gave 0.12 m but larger thrust peaks
 on steps).
 Sample time h = 0.02 s: between samples update() holds the last tau.

@@ -14,7 +14,7 @@ the z integral absorbs a mass error (slowly: that is what stsmc's estimator is f
 Default gains: position wn 1.5 rad/s (xy) and 2 rad/s (z), zeta 1, Ki = 0.1 wn^3; attitude 6 / 3 rad/s
   per rad;
 rates 20 / 8 1/s, Kwi 5 / 2 1/s^2; tuned on quad-x with vehicle_sim.physics.multicopter
-(tests/unit/test_stsmc.py).
+(tests/autopilot/control/test_stsmc.py).
 Sample time h = 0.004 s.
 """
 

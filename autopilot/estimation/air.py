@@ -5,7 +5,8 @@ depth sensor and a DVL/USBL fix.
   reference compensated for the vehicle's own acceleration: a multicopter's accelerometer measures
   f = R^T (a - g e3), mostly thrust, so the filter levels on f - R^T a_gps, a_gps the NED acceleration from
   successive GPS velocities low-passed with `accel_tau_s`. (Uncompensated, 1.5 m/s^2 legs gave 4.4 deg peak
-  roll/pitch errors in tests/unit/test_multicopter_core.py's set-up; see docs/multicopter-autopilot.md.)
+  roll/pitch errors in tests/autopilot/kinds/test_multicopter_core.py's set-up; see
+  docs/multicopter-autopilot.md.)
   The translation prediction still integrates the raw f.
 - Height: barometric altitude by the ISA troposphere (ICAO Doc 7488), h = T0 / L (1 - (p / p0)^(1 / 5.2559)),
   p0 = 101325 Pa, T0 = 288.15 K, L = 0.0065 K/m; z = -(h - h_home) (NED, m, down; h_home = the origin's

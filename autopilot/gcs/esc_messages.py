@@ -2,7 +2,7 @@
 lack them, and PX4 GCSs read ESC telemetry from these two (the ArduSub face sends ESC_TELEMETRY_1_TO_4).
 
 Wire layout (fields sorted by type size, as MAVLink requires; CRC_EXTRA computed from the definitions with
-pymavlink.generator.mavcrc and checked in tests/unit/test_gcs_telemetry.py):
+pymavlink.generator.mavcrc and checked in tests/autopilot/gcs/test_gcs_telemetry.py):
 
 - ESC_STATUS: time_usec u64 (us), rpm i32[4] (rpm, signed: negative = reversed), voltage f32[4] (V),
   current f32[4] (A), index u8 (first ESC of this message). 57 bytes, CRC_EXTRA 10.

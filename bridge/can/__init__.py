@@ -30,7 +30,7 @@ __all__ = [
 
 
 #: CAN backends by the NAME of a 'NAME:ARG' spec; a new backend is one module with a CanBus subclass and one
-#: entry here (see tests/unit/test_can_bus.py for a toy one)
+#: entry here (see tests/bridge/can/test_can_bus.py for a toy one)
 BACKENDS: dict[str, type[CanBus]] = {"mcast": McastBus, "socketcan": SocketCanBus, "virtual": VirtualBus}
 
 

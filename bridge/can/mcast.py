@@ -37,7 +37,7 @@ _MAGIC_CRC = struct.Struct("<HH")
 
 def crc16_ccitt(data: bytes) -> int:
     """CRC-16-CCITT (poly 0x1021, init 0xFFFF, no reflection, no final xor) of ``data``: the same value as
-    dronecan.dsdl.common.crc16_from_bytes (tests/unit/test_can_bus.py proves it), computed in C by
+    dronecan.dsdl.common.crc16_from_bytes (tests/bridge/can/test_can_bus.py proves it), computed in C by
     binascii.crc_hqx (0.07 us instead of 10 us for a 14-byte body)."""
     return binascii.crc_hqx(data, 0xFFFF)
 

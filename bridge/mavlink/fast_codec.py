@@ -14,7 +14,8 @@ CRC-16/MCRF4XX with crc_extra):
   at the first byte it does not handle and returns the offset, and the caller gives the rest to pymavlink
   (junk, CRC failures, signing, other ids, partial frames: all counted by pymavlink's robust parser).
 
-tests/unit/test_mavlink_fast.py proves both against pymavlink's encoder and decoder for every type here.
+tests/bridge/mavlink/test_mavlink_fast.py proves both against pymavlink's encoder and decoder for every type
+here.
 """
 
 from __future__ import annotations

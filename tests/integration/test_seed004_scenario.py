@@ -1,7 +1,8 @@
 """`hil scenario run seed004-delivery` (the scenario file, in-process): the run folder's metrics show the
 paper's estimator biased by the wind (> 15 %, reported), the disturbance observer within 5 % of the true mass
 and converged within 2 s of each release, adaptation beating adaptation off in z, and the plots written.
-The calm-air claims on the same flights are in tests/unit/test_stsmc.py (run_delivery directly)."""
+The calm-air claims on the same flights are in tests/autopilot/control/test_stsmc.py (run_delivery
+directly)."""
 
 from __future__ import annotations
 

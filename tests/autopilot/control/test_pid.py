@@ -173,7 +173,8 @@ def test_closed_loop_square_mission_still_water(name):
 def test_closed_loop_depth_only_vehicle():
     """ac-rov acts on depth and pitch only (rank-2 B): PID + pinv allocation still hold depth and pitch.
     Starts 0.2 m deep, just under water (at z = 0 half the hull is out and the surface model drops it 0.2 m
-    before the thrusters can hold it: that is the surface, not the allocation, tests/unit/test_surface.py)."""
+    before the thrusters can hold it: that is the surface, not the allocation,
+    tests/vehicle_sim/physics/test_surface.py)."""
     from vehicle_sim.physics.dynamics import Plant
 
     veh = load_vehicle("ac-rov")

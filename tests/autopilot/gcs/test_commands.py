@@ -9,7 +9,7 @@ from autopilot.gcs.personality import get_personality
 from autopilot.gcs.telemetry import StreamScheduler
 from autopilot.guidance.mission_items import MissionItem
 from autopilot.types import Mode
-from tests.unit._gcs_wire import wire
+from tests.autopilot.gcs._gcs_wire import wire
 
 
 def make(personality="px4"):

@@ -26,7 +26,7 @@ from bridge.dronecan.port import (
 )
 from bridge.mavlink.fast_codec import FAST_TYPES, LiteMessage, split_fast, split_lite
 from bridge.mavlink.link import MavCodec
-from tests.unit.test_mavlink_fast import _fields, _random_args, _stream
+from tests.bridge.mavlink.test_mavlink_fast import _fields, _random_args, _stream
 
 TRUTH = frozenset({mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
 

@@ -11,14 +11,13 @@ import pytest
 from bridge.can import open_bus
 from bridge.dronecan.port import NodeMonitor, RawCommandPublisher
 from bridge.mavlink import hil_contract as ls
+from tests.vehicle_sim._esc_rigs import ESCS, bus_name, esc_rig
 from vehicle_sim.faces.esc_nodes import EscBank
 from vehicle_sim.faces.px4_hil import ActuatorControls, HilCounters
 from vehicle_sim.physics.dynamics import Plant
 from vehicle_sim.sensors.suite import SensorSuite
 from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
 from vehicles.model import load_vehicle
-
-from ._esc_rigs import ESCS, bus_name, esc_rig
 
 EVERY = 5
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.unit.test_dynamics import simple_vehicle
+from tests.vehicle_sim.physics.test_dynamics import simple_vehicle
 from vehicle_sim.physics.dynamics import Plant
 from vehicle_sim.physics.surface import floating_depth, solve6, submerged_fraction
 from vehicles.files import VehicleFileError

@@ -14,6 +14,7 @@ from bridge.can import open_bus
 from bridge.dronecan.port import RawCommandPublisher
 from bridge.mavlink.endpoint import parse_endpoint
 from common.geo import DEFAULT_ORIGIN
+from tests.vehicle_sim._esc_rigs import ESCS, bus_name, esc_rig
 from vehicle_sim.faces.esc_nodes import EscBank
 from vehicle_sim.faces.px4_hil import (
     HilServer,
@@ -27,8 +28,6 @@ from vehicle_sim.sensors.pressure import PressureSample, PressureSpec
 from vehicle_sim.sensors.suite import SensorFrame
 from vehicle_sim.sensors.truth import Truth
 from vehicle_sim.simulator import PowerModel, esc_telemetry
-
-from ._esc_rigs import ESCS, bus_name, esc_rig
 
 
 def test_tick_between_waited_steps_sends_and_times_out_like_poll():

@@ -25,7 +25,7 @@ from autopilot.kinds.profile import KindParts
 from autopilot.types import Mode
 from bridge.can import open_bus
 from bridge.dronecan.port import DroneCanPort
-from tests.unit._gcs_wire import wire
+from tests.autopilot.gcs._gcs_wire import wire
 from vehicles.multicopter import load_multicopter
 
 STATUS = dronecan.uavcan.equipment.actuator.Status

@@ -4,7 +4,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.commander import Commander
 from autopilot.gcs.mission_protocol import MissionProtocol
-from tests.unit._gcs_wire import wire
+from tests.autopilot.gcs._gcs_wire import wire
 
 FRAME, WP = M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_NAV_WAYPOINT
 
