@@ -155,11 +155,10 @@ class ANSFController(Controller):
 
     def update(self, t: float, eta: np.ndarray, nu: np.ndarray, ref: Reference) -> np.ndarray:
         eta, nu = check_inputs(self.name, t, eta, nu, ref)
-        h = self.h
-        if self._in_hold(t):
+        sample = self._sample(t)
+        if sample is None:
             return self.tau.copy()
-        first = self.t_last is None
-        dt = self._elapsed(t, floor=h)
+        first, dt = sample
         v = self._values
         idx = list(self.dofs)
         jm, jinv = jacobian(eta), jacobian_inv(eta)

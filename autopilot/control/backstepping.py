@@ -190,12 +190,11 @@ class BacksteppingController(Controller):
     # -- the law ---------------------------------------------------------------------------------------------
     def update(self, t: float, eta: np.ndarray, nu: np.ndarray, ref: Reference) -> np.ndarray:
         eta, nu = check_inputs(self.name, t, eta, nu, ref)
-        h = self.h
-        if self._in_hold(t):
+        sample = self._sample(t)
+        if sample is None:
             return self.tau.copy()
-        first = self.t_last is None
-        dt = self._elapsed(t, floor=h)
-        v = self._values
+        first, dt = sample
+        h, v = self.h, self._values
         mdl = self.model
         jm, jinv = jacobian(eta), jacobian_inv(eta)
         et = eta - ref.eta_r

@@ -97,6 +97,13 @@ class Controller(ABC):
         t_last = self.t_last
         return t_last is not None and t_last <= t < t_last + self.h * (1 - 1e-6)
 
+    def _sample(self, t: float) -> tuple[bool, float] | None:
+        """None while t is inside the current sample (keep the last tau); else (first sample?, time since the
+        last sample, at least h): the start of a sampled law's update."""
+        if self._in_hold(t):
+            return None
+        return self.t_last is None, self._elapsed(t, floor=self.h)
+
     def _elapsed(self, t: float, floor: float = 0.0) -> float:
         """Time since the last sample (s) clamped to [floor, 5 h] (a late call is not a huge step); `floor`
         on the first call."""

@@ -123,8 +123,10 @@ def _deg_to_e7(v: float, frame: int) -> int:
     return int(max(min(round(v * scale), 2**31 - 1), -(2**31)))
 
 
-def item_int_msg(item: MissionItem, target: tuple[int, int], current: bool):
-    return M.MAVLink_mission_item_int_message(
+def _item_fields(item: MissionItem, target: tuple[int, int], current: bool, scale: float | None) -> tuple:
+    """MISSION_ITEM(_INT)'s fields in wire order; scale None keeps x, y as integers (the _INT form)."""
+    x, y = (item.x, item.y) if scale is None else (item.x * scale, item.y * scale)
+    return (
         target[0],
         target[1],
         item.seq,
@@ -136,32 +138,20 @@ def item_int_msg(item: MissionItem, target: tuple[int, int], current: bool):
         item.param2,
         item.param3,
         item.param4,
-        item.x,
-        item.y,
+        x,
+        y,
         item.z,
         item.mission_type,
     )
+
+
+def item_int_msg(item: MissionItem, target: tuple[int, int], current: bool):
+    return M.MAVLink_mission_item_int_message(*_item_fields(item, target, current, None))
 
 
 def item_float_msg(item: MissionItem, target: tuple[int, int], current: bool):
     scale = 1e-7 if item.frame in GLOBAL_FRAMES else 1e-4
-    return M.MAVLink_mission_item_message(
-        target[0],
-        target[1],
-        item.seq,
-        item.frame,
-        item.command,
-        int(current),
-        item.autocontinue,
-        item.param1,
-        item.param2,
-        item.param3,
-        item.param4,
-        item.x * scale,
-        item.y * scale,
-        item.z,
-        item.mission_type,
-    )
+    return M.MAVLink_mission_item_message(*_item_fields(item, target, current, scale))
 
 
 @dataclass
