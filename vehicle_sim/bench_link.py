@@ -17,8 +17,8 @@ import time
 import numpy as np
 
 from bridge.mavlink import hil_contract as ls
+from bridge.mavlink.codec import MavCodec, mavlink2
 from bridge.mavlink.endpoint import Endpoint
-from bridge.mavlink.link import MavCodec, mavlink2
 from vehicle_sim.faces.px4_hil import HilServer
 from vehicle_sim.physics.dynamics import Plant
 from vehicle_sim.sensors.suite import SensorConfig, SensorSuite

@@ -15,8 +15,8 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from bridge.mavlink.codec import MavCodec, mavlink2
 from bridge.mavlink.endpoint import Endpoint, open_client, parse_endpoint, transport
-from bridge.mavlink.link import MavCodec, mavlink2
 from bridge.mavlink.transports.serial import SerialMissing
 
 # Messages the autopilot may use for estimation. HIL_STATE_QUATERNION is deliberately not among them.

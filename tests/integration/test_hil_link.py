@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bridge.mavlink import hil_contract as ls
-from bridge.mavlink.link import MavCodec, mavlink2
+from bridge.mavlink.codec import MavCodec, mavlink2
 from vehicle_sim.truth_log import load_truth_log
 
 pytestmark = pytest.mark.integration

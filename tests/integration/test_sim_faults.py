@@ -23,7 +23,7 @@ import pytest
 
 from bridge.dronecan.port import ESC_STATUS, NODE_STATUS, DroneCanPort, RawCommandPublisher
 from bridge.mavlink import hil_contract as ls
-from bridge.mavlink.link import MavCodec, mavlink2
+from bridge.mavlink.codec import MavCodec, mavlink2
 from hil.commands.fault import send_fault
 from tests.integration._hil_procs import HIL
 from vehicle_sim.faces.px4_hil import BARO_BITS, IMU_BITS

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from bridge.mavlink.codec import MavCodec, mavlink2
 from bridge.mavlink.endpoint import Endpoint, open_server
 from bridge.mavlink.hil_contract import BARO_BITS, IMU_BITS, MAG_BITS
-from bridge.mavlink.link import MavCodec, mavlink2
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
 from vehicle_sim.sensors.gps import GpsSample
 from vehicle_sim.sensors.imu import ImuSample

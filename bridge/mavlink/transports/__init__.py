@@ -5,5 +5,5 @@ the text after its scheme reads), ``datagram`` (True when a read is one whole da
 ``serves`` and ``connects`` (which sides it can be),
 ``serve(endpoint)`` (the simulator's side: a server with ``poll``/``send``/``close``) and
 ``connect(endpoint)`` (the client's side: a socket-like stream with ``recv``/``send``/``sendall``/
-``setblocking``/``fileno``/``close``). They move bytes only; the MAVLink codec is bridge.mavlink.link.
+``setblocking``/``fileno``/``close``). They move bytes only; the MAVLink codec is bridge.mavlink.codec.
 """

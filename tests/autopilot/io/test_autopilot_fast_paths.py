@@ -24,8 +24,8 @@ from bridge.dronecan.port import (
     TransferDecoder,
     id_fields,
 )
+from bridge.mavlink.codec import MavCodec
 from bridge.mavlink.fast_codec import FAST_TYPES, LiteMessage, split_fast, split_lite
-from bridge.mavlink.link import MavCodec
 from tests.bridge.mavlink.test_mavlink_fast import _fields, _random_args, _stream
 
 TRUTH = frozenset({mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})

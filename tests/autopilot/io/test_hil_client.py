@@ -9,8 +9,8 @@ import time
 import pytest
 
 from autopilot.io.hil_client import HilClient, HilLinkError
+from bridge.mavlink.codec import MavCodec, mavlink2
 from bridge.mavlink.hil_contract import LOCKSTEP
-from bridge.mavlink.link import MavCodec, mavlink2
 
 
 @pytest.fixture

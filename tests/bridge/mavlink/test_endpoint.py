@@ -9,8 +9,8 @@ import pytest
 from autopilot.gcs.link import gcs_endpoint
 from autopilot.io.hil_client import HilClient, HilLinkError
 from bridge.mavlink import endpoint as ep
+from bridge.mavlink.codec import MavCodec, mavlink2
 from bridge.mavlink.endpoint import TRANSPORTS, Endpoint, open_client, open_server, parse_endpoint
-from bridge.mavlink.link import MavCodec, mavlink2
 from bridge.mavlink.transports import serial as serial_transport
 
 

@@ -9,8 +9,8 @@ import struct
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from bridge.mavlink.codec import MavCodec
 from bridge.mavlink.fast_codec import FAST_TYPES, FastEncoder, split_fast
-from bridge.mavlink.link import MavCodec
 
 _RANGES = {"B": (0, 255), "b": (-128, 127), "H": (0, 65535), "h": (-32768, 32767)}
 _RANGES |= {"I": (0, 2**32 - 1), "i": (-(2**31), 2**31 - 1), "Q": (0, 2**64 - 1), "q": (-(2**63), 2**63 - 1)}

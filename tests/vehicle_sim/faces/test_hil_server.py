@@ -10,8 +10,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega
 
 from bridge.mavlink import hil_contract as ls
+from bridge.mavlink.codec import MavCodec, mavlink2
 from bridge.mavlink.endpoint import parse_endpoint
-from bridge.mavlink.link import MavCodec, mavlink2
 from common.frames import euler_to_quat
 from vehicle_sim.faces.px4_hil import (
     BARO_BITS,

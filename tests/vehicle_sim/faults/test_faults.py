@@ -15,7 +15,7 @@ import pytest
 
 from bridge.can import open_bus
 from bridge.dronecan.port import EscStatusListener, NodeMonitor, RawCommandPublisher
-from bridge.mavlink.link import MavCodec
+from bridge.mavlink.codec import MavCodec
 from vehicle_sim.faces.esc_nodes import EscBank
 from vehicle_sim.faces.px4_hil import BARO_BITS, IMU_BITS, MAG_BITS, hil_sensor_msg, leak_msg
 from vehicle_sim.faults.board import (
