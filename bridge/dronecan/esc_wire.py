@@ -6,8 +6,8 @@ bus as ``raw = round(c * 8191)``, c first clipped to [-1, 1] (so raw is in -8191
 to even (Python ``round``, numpy ``np.round``), so the publisher, the ESC nodes and the in-process runner,
 which all use this module, agree to the bit.
 
-The scalar forms serve the publisher and the ESC nodes (one RawCommand at a time); the array forms serve the
-in-process runner, which models the wire without sending it (NaN stays NaN there, -0.0 stays -0.0).
+The scalar forms serve the publisher and the ESC nodes (one RawCommand at a time); ``quantize`` (compiled)
+serves the in-process runner, which models the wire without sending it.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 
 RAW_CMD_MAX = 8191  # full scale of a normalised command, and the largest int14 cmd value
 RAW_CMD_MIN = -8192  # the smallest int14 cmd value
@@ -47,19 +48,33 @@ def raw_command(cmds: Sequence[float]) -> list[int]:
     return [raw_from_command(c) for c in vals]
 
 
-def raw_from_commands(c: np.ndarray) -> np.ndarray:
-    """Array form of ``raw_from_command``: clip(round(c * 8191), -8191, 8191) as float64 values."""
-    return np.clip(np.round(np.asarray(c, dtype=float) * RAW_CMD_MAX), -RAW_CMD_MAX, RAW_CMD_MAX)
+@njit(cache=True, fastmath=False)
+def quantize_into(c, out) -> None:
+    """out[i] = clip(rint(c[i] * 8191), -8191, 8191) / 8191 for a float64 vector c: what an ESC receives."""
+    for i in range(c.shape[0]):
+        v = np.rint(c[i] * RAW_CMD_MAX)
+        if v > RAW_CMD_MAX:
+            v = RAW_CMD_MAX
+        elif v < -RAW_CMD_MAX:
+            v = -RAW_CMD_MAX
+        out[i] = v / RAW_CMD_MAX
 
 
-def commands_from_raw(raw: np.ndarray) -> np.ndarray:
-    """Array form of ``command_from_raw``: raw / 8191 clipped to [-1, 1]."""
-    return np.clip(np.asarray(raw, dtype=float) / RAW_CMD_MAX, -1.0, 1.0)
+def quantize(c) -> np.ndarray:
+    """What an ESC receives for normalised commands ``c``: round(c * 8191) / 8191 clipped to +-1, as a new
+    float64 array (half to even; NaN stays NaN, -0.0 stays -0.0)."""
+    c = np.ascontiguousarray(c, dtype=np.float64)
+    out = np.empty(c.shape[0])
+    quantize_into(c, out)
+    return out
 
 
-def quantize(c: np.ndarray) -> np.ndarray:
-    """What an ESC receives for normalised commands ``c``: round(c * 8191) / 8191 clipped to +-1, a new array.
+_warm = False
 
-    ``commands_from_raw(raw_from_commands(c))`` without its clip, which cannot change a value here.
-    """
-    return raw_from_commands(c) / RAW_CMD_MAX
+
+def warm_up() -> None:
+    """Load (or compile) quantize_into once per process, before a timed loop. Idempotent."""
+    global _warm
+    if not _warm:
+        quantize_into(np.zeros(3), np.empty(3))
+        _warm = True

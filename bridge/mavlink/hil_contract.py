@@ -28,10 +28,17 @@ physics only after the autopilot answered with HIL_ACTUATOR_CONTROLS(time_usec =
   esc.RawCommand for this step; the simulator also waits (bounded) until its ESC nodes received it.
 
 Times are integer microseconds (MAVLink ``time_usec``) to keep the step arithmetic exact.
+
+What the link does to values (``imu_on_wire``, ``f32_on_wire``, ``pressure_on_wire``, ``gps_on_wire``): the
+float32 fields and the integer units above, as the receiving end reads them back. The in-process scenario
+runner, which models the link without sending it, feeds the autopilot through these, so both run paths see
+the same numbers; tests/bridge/mavlink/test_hil_contract.py holds each against a pymavlink round trip.
 """
 
 from __future__ import annotations
 
+import numpy as np
+from numba import njit
 from pymavlink.dialects.v20 import common as _mav
 
 SIM_TO_AUTOPILOT = frozenset(
@@ -86,3 +93,44 @@ def period_us(rate_hz: float) -> int:
     if p < 1:
         raise ValueError(f"rate {rate_hz} Hz gives a period below 1 us")
     return int(p)
+
+
+# --------------------------------------------------------------------------------- values through the wire
+@njit(cache=True, fastmath=False)
+def f32_on_wire(a, out) -> None:
+    """out[i] = float64(float32(a[i])): a vector through float32 fields (ODOMETRY position, velocity, q),
+    rounded to nearest, ties to even."""
+    for i in range(a.shape[0]):
+        out[i] = np.float32(a[i])
+
+
+@njit(cache=True, fastmath=False)
+def imu_on_wire(accel, gyro, mag, out) -> None:
+    """One IMU sample through HIL_SENSOR's float32 fields: out (9) = [accel (3), gyro (3), mag (3)], each
+    float64(float32(x)) (mag may be any 3-vector when the sample has none)."""
+    for i in range(3):
+        out[i] = np.float32(accel[i])
+        out[3 + i] = np.float32(gyro[i])
+        out[6 + i] = np.float32(mag[i])
+
+
+def pressure_on_wire(pa: float) -> float:
+    """An absolute pressure (Pa) through HIL_SENSOR.abs_pressure (float32 hPa), back in Pa."""
+    return float(np.float32(pa / 100.0)) * 100.0
+
+
+def gps_on_wire(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+    """A position through HIL_GPS (lat/lon int degE7, alt int mm), back in deg, deg, m."""
+    return round(lat_deg * 1e7) * 1e-7, round(lon_deg * 1e7) * 1e-7, round(alt_m * 1000.0) * 1e-3
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Load (or compile) the compiled wire values once per process, before a timed loop. Idempotent."""
+    global _warm
+    if not _warm:
+        f32_on_wire(np.zeros(3), np.empty(3))
+        imu_on_wire(np.zeros(3), np.zeros(3), np.zeros(3), np.empty(9))
+        _warm = True

@@ -28,9 +28,11 @@ import numpy as np
 from autopilot.commander import Commander
 from autopilot.core import AutopilotCore, CoreConfig
 from autopilot.types import Mode
+from bridge.dronecan import esc_wire
+from bridge.mavlink import hil_contract
+from bridge.mavlink.hil_contract import f32_on_wire, gps_on_wire, imu_on_wire, pressure_on_wire
 from common.frames import unit_quat_to_euler
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
-from hil.run import wire_kernels
 from hil.run.gcs_side import (
     SetpointStream,
     mission_items,
@@ -40,7 +42,6 @@ from hil.run.gcs_side import (
 )
 from hil.run.result import Progress, RunResult
 from hil.run.sim_side import build_sim_core
-from hil.run.wire_kernels import f32_imu, f32_round
 from hil.scenarios.model import Scenario
 from vehicle_sim.physics.dynamics import RigidBodyPlant
 from vehicles.model import load_vehicle
@@ -118,7 +119,7 @@ _NAN6 = np.full(6, np.nan)  # the reference row of a step without one (never cha
 def _f32v(a: np.ndarray) -> np.ndarray:
     """a (a float64 vector) through float32 (a HIL message field), as a fresh float64 array."""
     out = np.empty(a.shape[0])
-    f32_round(a, out)
+    f32_on_wire(a, out)
     return out
 
 
@@ -132,7 +133,8 @@ def feed_frame(core, frame, origin: GeoOrigin) -> None:
 def frame_feeder(core, origin: GeoOrigin) -> Callable[[Any], None]:
     """feed(frame): feed_frame(core, frame, origin) with the autopilot's inputs looked up once. The
     simulator's samples are float64 vectors (vehicle_sim.sensors.suite). An IMU sample goes through float32
-    in one compiled call (hil.run.wire_kernels.f32_imu) into a fresh 9-vector, handed on as three views (the
+    in one compiled call (bridge.mavlink.hil_contract.imu_on_wire: what HIL_SENSOR does to it) into a fresh
+    9-vector, handed on as three views (the
     estimator may keep them: nothing writes that vector again)."""
     on_imu, on_pressure, on_navfix, on_gps = core.on_imu, core.on_pressure, core.on_navfix, core.on_gps
     empty = np.empty
@@ -145,28 +147,18 @@ def frame_feeder(core, origin: GeoOrigin) -> Callable[[Any], None]:
         g = frame.gps
         if g is not None:
             lat, lon, alt = origin.to_geodetic(*[float(v) for v in g.position_ned])
-            on_gps(t, round(lat * 1e7) * 1e-7, round(lon * 1e7) * 1e-7, round(alt * 1000.0) * 1e-3)
+            on_gps(t, *gps_on_wire(lat, lon, alt))
         imu = frame.imu
         if imu is not None:
             if imu.fresh:  # False: IMU dropout fault (no accel/gyro bits in HIL_SENSOR)
                 w = empty(9)
-                f32_imu(imu.accel, imu.gyro, imu.mag, w)
+                imu_on_wire(imu.accel, imu.gyro, imu.mag, w)
                 on_imu(t, w[0:3], w[3:6], w[6:9] if imu.mag_fresh else None)
             p = frame.pressure
             if p is not None:
-                on_pressure(t, float(np.float32(p.abs_pressure_pa / 100.0)) * 100.0)
+                on_pressure(t, pressure_on_wire(p.abs_pressure_pa))
 
     return feed
-
-
-def quantize_commands(c: np.ndarray) -> np.ndarray:
-    """What an ESC receives over esc.RawCommand: round(c * 8191) / 8191 (architecture.md, Thrusters), as a
-    fresh array (round half to even, clipped to +-1): the compiled form of bridge.dronecan.esc_wire.quantize,
-    which the tests hold it against."""
-    c = np.ascontiguousarray(c, dtype=np.float64)
-    out = np.empty(c.shape[0])
-    wire_kernels.quantize_raw(c, out)
-    return out
 
 
 def build_autopilot(sc: Scenario):
@@ -236,7 +228,8 @@ def run_inprocess(
     feedback: "estimate" (the autopilot's estimator, as on the HIL path) or "truth" (TruthFeedback: the
     controller sees the true state, as in the seeds' simulations)."""
     # long: one tick loop with its lookups bound to locals once; split into per-tick calls it costs speed
-    wire_kernels.warm_up()
+    hil_contract.warm_up()
+    esc_wire.warm_up()
     if feedback not in ("estimate", "truth"):
         raise ValueError(f"feedback must be 'estimate' or 'truth', got {feedback!r}")
     core = build_autopilot(sc)
@@ -291,7 +284,7 @@ def run_inprocess(
                     for m in wire_roundtrip(msgs):
                         core.offboard.on_message(m, t)
             out = step(t)
-            cmds = quantize_commands(out.commands)
+            cmds = esc_wire.quantize(out.commands)  # what the ESCs receive over esc.RawCommand
             if started:
                 t_rel = (t_us - start_us) * 1e-6  # sim.t_rel_s
                 tele = core.controller.telemetry()

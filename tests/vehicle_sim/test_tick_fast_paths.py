@@ -324,21 +324,6 @@ def test_fused_tau_to_commands_equals_the_two_steps(rov):
 
 
 # --------------------------------------------------------------------------------------------- runner
-def test_f32_round_equals_numpys_cast():
-    from hil.run.wire_kernels import f32_round
-
-    rng = np.random.default_rng(2)
-    for scale in (1e-42, 1e-8, 1.0, 1e4, 1e38, 1e39):
-        a = rng.standard_normal(2000) * scale
-        a[:7] = [math.nan, math.inf, -math.inf, -0.0, 0.0, 3.4028235e38, 3.4028236e38]
-        out = np.empty_like(a)
-        f32_round(a, out)
-        with np.errstate(over="ignore"):
-            ref = np.asarray(a, dtype=np.float32).astype(float)
-        np.testing.assert_array_equal(out, ref)
-        assert np.array_equal(np.signbit(out), np.signbit(ref))
-
-
 def test_recorder_back_fills_columns_that_appear_or_pause():
     from hil.run.inprocess import _Recorder
 

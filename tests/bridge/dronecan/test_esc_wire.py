@@ -1,4 +1,5 @@
-"""bridge.dronecan.esc_wire: the int14 RawCommand rule, scalar and array forms agreeing to the bit."""
+"""bridge.dronecan.esc_wire: the int14 RawCommand rule; the compiled quantiser against the numpy expression of
+the rule (its oracle, here) and against the scalar forms, to the bit."""
 
 from __future__ import annotations
 
@@ -34,16 +35,30 @@ def test_raw_command_checks():
         w.raw_command([0.0] * (w.RAW_COMMAND_MAX_LEN + 1))
 
 
-def test_array_forms_equal_the_scalar_forms():
+SPECIAL = [np.nan, np.inf, -np.inf, -0.0, 0.0, 3.4028235e38, 1e-46, -1e300]
+
+
+def _oracle(c) -> np.ndarray:
+    """The rule in numpy: clip(round(c * 8191), -8191, 8191) / 8191."""
+    with np.errstate(invalid="ignore"):
+        return np.clip(np.round(np.asarray(c, dtype=float) * 8191), -8191, 8191) / 8191
+
+
+def _same(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.tobytes() == b.tobytes()  # bit for bit (NaN, -0.0 included)
+
+
+def test_quantize_is_the_numpy_rule_and_the_scalar_rule():
     rng = np.random.default_rng(3)
     t = _ties()
-    for c in (rng.uniform(-1.5, 1.5, 500), t, np.nextafter(t, np.inf), np.nextafter(t, -np.inf)):
-        raw = w.raw_from_commands(c)
-        assert raw.tolist() == [float(w.raw_from_command(float(x))) for x in c]
-        back = w.commands_from_raw(raw)
-        assert back.tolist() == [w.command_from_raw(int(r)) for r in raw]
-        assert np.array_equal(w.quantize(c), back)
-    assert w.commands_from_raw(np.array([w.RAW_CMD_MIN])).tolist() == [-1.0]
+    cases = [rng.uniform(-1.5, 1.5, 500), t, np.nextafter(t, np.inf), np.nextafter(t, -np.inf)]
+    for c in cases:
+        q = w.quantize(c)
+        assert _same(q, _oracle(c)) and q is not c
+        assert q.tolist() == [w.command_from_raw(w.raw_from_command(float(x))) for x in c]
+    assert _same(w.quantize(np.array(SPECIAL)), _oracle(SPECIAL))
+    assert _same(w.quantize(list(t)), _oracle(t))  # a list is taken as float64 first
 
 
 def test_quantize_keeps_nan_and_signed_zero():

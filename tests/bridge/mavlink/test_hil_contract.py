@@ -1,8 +1,15 @@
-"""The HIL link contract: the field groups are the autopilot's literals, the lockstep helpers' truth table."""
+"""The HIL link contract: the field groups are the autopilot's literals, the lockstep helpers' truth table,
+and
+what the link does to values is what a pymavlink round trip does (and, for the compiled ones, numpy's
+cast)."""
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mav
 
 from bridge.mavlink import hil_contract as hc
 
@@ -37,3 +44,66 @@ def test_period_us():
     for bad in (0.0, -1.0, float("inf"), float("nan"), 3e6):
         with pytest.raises(ValueError):
             hc.period_us(bad)
+
+
+SPECIAL = [math.nan, math.inf, -math.inf, -0.0, 0.0, 3.4028235e38, 3.4028236e38, 1e-46, -1e300]
+
+
+def _f32_oracle(a) -> np.ndarray:
+    with np.errstate(over="ignore"):
+        return np.asarray(a, dtype=np.float32).astype(float)
+
+
+def _same(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.shape == b.shape and a.tobytes() == b.tobytes()  # bit for bit (NaN, -0.0 included)
+
+
+def _roundtrip(msg):
+    enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    enc.WIRE_PROTOCOL_VERSION = "2.0"
+    return mav.MAVLink(None).decode(bytearray(msg.pack(enc)))
+
+
+def test_f32_on_wire_is_numpys_float32_cast():
+    rng = np.random.default_rng(2)
+    for scale in (1e-42, 1e-8, 1.0, 1e4, 1e38, 1e39):
+        a = rng.standard_normal(2000) * scale
+        a[:7] = SPECIAL[:7]
+        out = np.empty_like(a)
+        hc.f32_on_wire(a, out)
+        assert _same(out, _f32_oracle(a))
+
+
+def test_imu_on_wire_rounds_each_vector_like_numpys_cast():
+    rng = np.random.default_rng(5)
+    rows = [rng.standard_normal(9) * s for s in (1e-40, 1e-3, 1.0, 9.81, 1e5, 1e38, 1e39)]
+    rows += [
+        np.array(SPECIAL[k : k + 9] + [0.5] * (9 - len(SPECIAL[k : k + 9]))) for k in range(len(SPECIAL))
+    ]
+    for v in rows:
+        out = np.full(9, 7.0)
+        hc.imu_on_wire(v[0:3].copy(), v[3:6].copy(), v[6:9].copy(), out)
+        assert _same(out, _f32_oracle(v))
+
+
+def test_the_wire_values_are_a_pymavlink_round_trip():
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        acc, gyr, mag = rng.normal(0, 9.81, 3), rng.normal(0, 1, 3), rng.normal(0, 0.5, 3)
+        pa = float(rng.uniform(9e4, 4e5))
+        got = _roundtrip(
+            mav.MAVLink_hil_sensor_message(1, *acc, *gyr, *mag, pa / 100.0, 0, 0, 20.0, 0x1FFF, 0)
+        )
+        out = np.empty(9)
+        hc.imu_on_wire(acc, gyr, mag, out)
+        wire = [got.xacc, got.yacc, got.zacc, got.xgyro, got.ygyro, got.zgyro, got.xmag, got.ymag, got.zmag]
+        assert out.tolist() == wire
+        assert hc.pressure_on_wire(pa) == float(got.abs_pressure) * 100.0  # the autopilot's hPa -> Pa
+        lat, lon, alt = float(rng.uniform(-80, 80)), float(rng.uniform(-179, 179)), float(rng.uniform(-50, 5))
+        g = _roundtrip(
+            mav.MAVLink_hil_gps_message(
+                1, 3, round(lat * 1e7), round(lon * 1e7), round(alt * 1000.0), 100, 100, 0, 0, 0, 0, 0, 10
+            )
+        )
+        assert hc.gps_on_wire(lat, lon, alt) == (g.lat * 1e-7, g.lon * 1e-7, g.alt * 1e-3)  # hil_source's

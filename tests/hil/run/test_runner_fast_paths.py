@@ -1,7 +1,7 @@
-"""The in-process runner's per-tick shortcuts (hil.run.inprocess, hil.run.wire_kernels, hil.run.sim_side,
+"""The in-process runner's per-tick shortcuts (hil.run.inprocess, hil.run.sim_side,
 vehicle_sim.physics.events)
-give the numbers of the plain code they replace: float32 wire rounding of a whole IMU sample in one call,
-RawCommand quantisation, set_commands left out when it would change nothing, the recorder's eta/nu built from
+give the numbers of the plain code they replace: set_commands left out when it would change nothing, the
+recorder's eta/nu built from
 the plant state after the loop, the position trigger's distance."""
 
 from __future__ import annotations
@@ -23,46 +23,6 @@ def _f32_ref(a) -> np.ndarray:
 def _same(a, b) -> bool:
     a, b = np.asarray(a), np.asarray(b)
     return a.shape == b.shape and a.tobytes() == b.tobytes()  # bit for bit (NaN, -0.0 included)
-
-
-def test_f32_imu_rounds_each_vector_like_numpys_cast():
-    from hil.run.wire_kernels import f32_imu
-
-    rng = np.random.default_rng(5)
-    rows = [rng.standard_normal(9) * s for s in (1e-40, 1e-3, 1.0, 9.81, 1e5, 1e38, 1e39)]
-    rows += [
-        np.array(SPECIAL[k : k + 9] + [0.5] * (9 - len(SPECIAL[k : k + 9]))) for k in range(len(SPECIAL))
-    ]
-    for v in rows:
-        out = np.full(9, 7.0)
-        f32_imu(v[0:3].copy(), v[3:6].copy(), v[6:9].copy(), out)
-        assert _same(out, _f32_ref(v))
-
-
-def test_quantize_commands_compiled_equals_numpy_expression():
-    from bridge.dronecan import esc_wire
-    from hil.run import inprocess as runner
-    from hil.run import wire_kernels
-
-    def ref(c):
-        with np.errstate(invalid="ignore"):
-            return np.clip(np.round(np.asarray(c, dtype=float) * 8191), -8191, 8191) / 8191
-
-    rng = np.random.default_rng(7)
-    ties = (
-        np.arange(-8195, 8195) + 0.5
-    ) / 8191  # c * 8191 at (or one rounding from) a half: round half to even
-    cases = [rng.uniform(-1.5, 1.5, 8) for _ in range(300)]
-    cases += [ties, np.nextafter(ties, np.inf), np.nextafter(ties, -np.inf), np.array(SPECIAL)]
-    for c in cases:
-        out = np.empty_like(c)
-        wire_kernels.quantize_raw(c, out)
-        assert _same(out, ref(c))
-    c = rng.uniform(-1.2, 1.2, 8)
-    q = runner.quantize_commands(c)
-    assert _same(q, ref(c)) and q is not c
-    assert _same(runner.quantize_commands(list(c)), ref(c))  # a list is taken as float64 first
-    assert _same(runner.quantize_commands(c), esc_wire.quantize(c))  # the ESC wire rule's numpy form
 
 
 class _Inputs:

@@ -106,14 +106,6 @@ def test_step_reference():
     assert [reference_at(sc.reference, t).eta_r[2] for t in (0.5, 1.0, 1.5, 2.5)] == [1.0, 2.0, 2.0, 3.0]
 
 
-def test_quantize_commands_like_raw_command():
-    from hil.run.inprocess import quantize_commands
-
-    q = quantize_commands(np.array([0.5, -1.2, 1e-5, 0.99999]))
-    assert np.allclose(q * 8191, np.round(q * 8191))
-    assert q[1] == -1.0 and q[2] == 0.0
-
-
 def _metrics(res, sc):
     from hil.analysis.metrics import compute_metrics
 
