@@ -83,3 +83,10 @@ def spawn() -> Iterator:
     yield start
     for p in reversed(procs):
         p.stop()
+
+
+@pytest.fixture(scope="module")
+def rov():
+    from vehicles.model import load_vehicle
+
+    return load_vehicle("bluerov2-heavy")

@@ -1,4 +1,4 @@
-"""AutopilotCore in-process: modes, arming, missions, controller sample time, bad input.
+"""AutopilotCore in-process: modes, arming, missions, controller sample time, bad input, fresh output arrays.
 
 The neighbours are real (vehicle_sim Plant and SensorSuite) but wired directly, without transport: this is the
 pure pipeline the autopilot process and the scenario runner share.
@@ -14,6 +14,8 @@ from autopilot.core import AutopilotCore, CoreConfig
 from autopilot.guidance.mission_items import MissionItem
 from autopilot.types import Mode
 from common.geo import DEFAULT_ORIGIN
+from tests.autopilot._streams import imu_stream
+from tests.bits import same_bits
 from vehicle_sim.physics.dynamics import Plant
 from vehicle_sim.sensors.suite import SensorSuite
 from vehicle_sim.simulator import SimulatorCore
@@ -128,3 +130,30 @@ def test_controller_runs_at_its_own_sample_time():
     assert len(loop.outputs) == pytest.approx(100, abs=1)
     assert len(ran) == pytest.approx(10, abs=1)
     assert np.allclose(np.diff(ran), 0.2, atol=1e-6)
+
+
+def test_core_step_hands_out_fresh_arrays_every_step():
+    """The recorder keeps StepOutput's arrays: no step may reuse (and so overwrite) an earlier one's."""
+    from autopilot.commander import Commander
+    from autopilot.core import AutopilotCore, CoreConfig
+    from hil.commands.bench import depth_step_mission
+    from vehicles.model import load_vehicle
+
+    core = AutopilotCore(load_vehicle("bluerov2-heavy"), Commander(), CoreConfig())
+    outs = []
+    for t, acc, gyr, mag in imu_stream(500):
+        core.on_imu(t, acc, gyr, mag)
+        core.on_pressure(t, 101325.0 + 997.0 * 9.80665 * 0.5)
+        if abs(t - 0.2) < 1e-9:
+            core.commander.replace_mission(depth_step_mission())
+            core.commander.start_mission()
+            core.commander.arm(force=True)
+        if core.control_due(t):
+            out = core.step(t)
+            outs.append((out, [x.copy() for x in (out.commands, out.tau, out.eta, out.nu)]))
+    assert sum(o.controller_ran for o, _ in outs) > 10
+    for out, saved in outs:  # nothing handed out earlier was changed by a later step
+        for x, y in zip((out.commands, out.tau, out.eta, out.nu), saved, strict=True):
+            assert same_bits(x, y)
+    ids = {id(a) for o, _ in outs for a in (o.commands, o.tau, o.eta, o.nu)}
+    assert len(ids) == 4 * len(outs)

@@ -1,7 +1,9 @@
-"""autopilot.types: the one ParamSpec range check and the MAV_RESULT codes against pymavlink's dialect."""
+"""autopilot.types: the one ParamSpec range check and the MAV_RESULT codes against pymavlink's dialect; Reference."""
 
+import dataclasses
 import math
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
@@ -34,3 +36,13 @@ def test_param_spec_refuses_bad_names_and_defaults():
     with pytest.raises(ValueError, match="outside"):
         ParamSpec("KP", 5.0, 0.0, 1.0)
     assert ParamSpec("FREE", 1e9).check(-1e9) == -1e9  # unbounded by default
+
+
+def test_reference_make_equals_the_checked_constructor():
+    from autopilot.types import Reference
+
+    e, d, dd = np.arange(6.0), np.ones(6), np.zeros(6)
+    fast, ref = Reference(e, d, dd), Reference(e, d, dd)
+    for name in ("eta_r", "eta_r_dot", "eta_r_ddot"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name))
+    np.testing.assert_array_equal(dataclasses.replace(fast, eta_r=np.zeros(6)).eta_r_dot, d)  # a dataclass

@@ -1,4 +1,4 @@
-"""common.frames: rotations, Jacobian, quaternions, and g(eta) against the simulator's dynamics."""
+"""common.frames: rotations, Jacobian, quaternions, and g(eta) against the simulator's dynamics, quat_to_rot_into."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from common.frames import (
     rot_nb,
     wrap_angle,
 )
+from tests.bits import same_bits
 
 
 def test_rotation_and_jacobian_consistency():
@@ -44,3 +45,14 @@ def test_restoring_forces_match_the_plant():
     plant.reset(eta)
     g = restoring_forces(eta, veh.weight_n, veh.buoyancy_n, veh.r_g, veh.r_b)
     np.testing.assert_allclose(plant.nu_dot(), -np.linalg.solve(veh.mass_matrix, g), atol=1e-9)
+
+
+def test_quat_to_rot_into_is_quat_to_rot():
+    from common.frames import quat_to_rot, quat_to_rot_into
+
+    rng = np.random.default_rng(2)
+    r = np.empty((3, 3))
+    for _ in range(2000):
+        q = rng.normal(size=4)
+        quat_to_rot_into(q, r)
+        assert same_bits(r, quat_to_rot(q))

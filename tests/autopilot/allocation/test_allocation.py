@@ -1,14 +1,17 @@
 """ThrustAllocator: minimum-norm allocation (seed 000 eq. 7), direction-preserving saturation, ESC loss,
-rank-deficient B, inverse thrust curves."""
+rank-deficient B, inverse thrust curves; the compiled allocation, the fused tau -> commands and the
+exact interpolation against their numpy forms."""
 
 from __future__ import annotations
 
+import math
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from autopilot.allocation.thrusters import ThrustAllocator
+from tests.bits import same_bits
 from vehicles.model import load_vehicle
 from vehicles.thrust_curves import LinearCurve
 
@@ -140,3 +143,124 @@ def test_both_allocators_are_strategies_of_one_interface():
     assert c is not a.tau_to_commands(tau, axes)[0] and ((c >= 0) & (c <= 1)).all()
     with pytest.raises(ValueError, match="rotors"):
         mixer.set_enabled([True, False, True, True])
+
+
+@pytest.mark.parametrize("vehicle", ["bluerov2-heavy", "ac-rov", "auv-6dof"])
+def test_compiled_allocation_equals_numpy_form(vehicle):
+    from autopilot.allocation.thrusters import ThrustAllocator
+    from vehicles.model import load_vehicle
+
+    al = ThrustAllocator(load_vehicle(vehicle))
+    rng = np.random.default_rng(5)
+    saw_saturation = False
+    for k in range(300):
+        if k == 150 and al.n > 2:
+            mask = np.ones(al.n, dtype=bool)
+            mask[1] = False
+            al.set_enabled(mask)
+        tau = rng.normal(0, 60.0 if k % 3 else 5.0, 6)
+        f, s = al.allocate_with_scale(tau)
+        f_ref = al.pinv @ tau  # the numpy form of the allocator before allocation_kernels
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(f_ref > 0, al.f_max / f_ref, np.where(f_ref < 0, al.f_min / f_ref, np.inf))
+        s_ref = max(float(min(1.0, np.min(ratio))), 0.0)
+        assert s == pytest.approx(s_ref, rel=1e-13)
+        np.testing.assert_allclose(f, f_ref * s_ref, rtol=1e-12, atol=1e-12)
+        saw_saturation |= s < 1.0
+        c = al.commands(f)
+        c_ref = np.zeros(al.n)
+        for i, (f_tab, c_tab) in enumerate(al._tables):
+            if al.enabled[i] and f[i] != 0.0:
+                c_ref[i] = np.interp(f[i], f_tab, c_tab)
+        np.testing.assert_array_equal(c, np.clip(c_ref, -1.0, 1.0))
+    assert saw_saturation
+
+
+def test_fused_tau_to_commands_equals_the_two_steps(rov):
+    from autopilot.allocation.thrusters import ThrustAllocator
+
+    alloc = ThrustAllocator(rov)
+    rng = np.random.default_rng(5)
+    for k in range(300):
+        tau = rng.normal(0, 10 ** (k % 4), 6)
+        f, s = alloc.allocate_with_scale(tau)
+        c_ref = alloc.commands(f)
+        c, s2 = alloc.tau_to_commands(tau)
+        assert s == s2 == alloc.last_scale
+        np.testing.assert_array_equal(c, c_ref)
+    mask = np.ones(alloc.n, dtype=bool)
+    mask[2] = False
+    alloc.set_enabled(mask)
+    c, _ = alloc.tau_to_commands(np.array([10.0, 0, 5.0, 0, 0, 1.0]))
+    assert c[2] == 0.0
+    for bad, msg in ((np.array([math.nan, 0, 0, 0, 0, 0]), "tau is not finite"), (np.zeros(5), "6 elements")):
+        with pytest.raises(ValueError, match=msg):
+            alloc.tau_to_commands(bad)
+
+
+VEHICLES = ["bluerov2-heavy", "ac-rov", "auv-6dof", "seed-uuv"]
+
+
+def test_interp_increasing_is_numpys_interp_bit_for_bit():
+    from numba import njit
+
+    from autopilot.allocation.kernels import interp_increasing
+    from autopilot.allocation.thrusters import ThrustAllocator
+    from vehicles.model import load_vehicle
+
+    @njit
+    def numba_interp(x, xp, fp):
+        return np.interp(x, xp, fp)
+
+    rng = np.random.default_rng(0)
+    for name in VEHICLES:
+        a = ThrustAllocator(load_vehicle(name))
+        for i in range(a.n):
+            ln = int(a._lengths[i])
+            xp, fp = a._f_tab[i, :ln].copy(), a._c_tab[i, :ln].copy()
+            xs = np.concatenate(
+                [
+                    rng.uniform(1.1 * xp[0], 1.1 * xp[-1], 2000),
+                    xp[::37],  # exactly on a sample
+                    xp[:40] + 1e-12,
+                    [xp[0], xp[-1], np.nan, np.inf, -np.inf, 0.0, -0.0],
+                ]
+            )
+            for x in xs:
+                got = interp_increasing(float(x), a._f_tab[i], a._c_tab[i], ln)
+                assert same_bits(got, numba_interp(float(x), xp, fp)), (name, i, x)
+                assert same_bits(got, np.interp(float(x), xp, fp)), (name, i, x)
+
+
+@pytest.mark.parametrize("vehicle", ["bluerov2-heavy", "ac-rov"])
+def test_masked_allocation_equals_the_two_steps_on_tau_times_axes(vehicle):
+    from autopilot.allocation.thrusters import ThrustAllocator
+    from vehicles.model import load_vehicle
+
+    a = ThrustAllocator(load_vehicle(vehicle))
+    rng = np.random.default_rng(1)
+    for k in range(300):
+        tau = rng.normal(0, [40, 40, 40, 5, 5, 5])
+        axes = np.ones(6) if k % 3 else (rng.uniform(size=6) > 0.5).astype(float)
+        c, s = a.tau_to_commands(tau, axes)
+        f, s_ref = a.allocate_with_scale(tau * axes)
+        assert s == s_ref and same_bits(c, a.commands(f))
+        c2, s2 = a.tau_to_commands(tau * axes)  # the axes applied before: the same numbers
+        assert s2 == s and same_bits(c2, c)
+        assert a.last_scale == s
+    c1, _ = a.tau_to_commands(np.ones(6))
+    c2, _ = a.tau_to_commands(np.ones(6))
+    assert c1 is not c2  # a fresh array each call
+
+
+def test_allocation_still_refuses_bad_tau():
+    from autopilot.allocation.thrusters import ThrustAllocator
+    from vehicles.model import load_vehicle
+
+    a = ThrustAllocator(load_vehicle("bluerov2-heavy"))
+    with pytest.raises(ValueError, match="tau is not finite"):
+        a.tau_to_commands(np.array([0, 0, np.nan, 0, 0, 0.0]))
+    with pytest.raises(ValueError, match="tau is not finite"):  # inf on a dropped axis: inf * 0 is NaN
+        a.tau_to_commands(np.array([np.inf, 0, 0, 0, 0, 0.0]), np.array([0.0, 1, 1, 1, 1, 1]))
+    with pytest.raises(ValueError, match="6 elements"):
+        a.tau_to_commands(np.zeros(5), np.ones(6))

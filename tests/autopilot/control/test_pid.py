@@ -1,5 +1,6 @@
 """PID baseline: parameter API, frames of the error, feed-forward, anti-windup, bad input, closed loop with
-the Plant (bluerov2-heavy) on a square mission."""
+the Plant (bluerov2-heavy) on a square mission; the compiled law and its telemetry against the numpy form
+(kept here as the oracle)."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from autopilot.guidance.mission_items import MissionItem
 from autopilot.types import Reference
 from common.frames import restoring_forces, wrap_angle
 from common.geo import DEFAULT_ORIGIN
+from tests.bits import same_bits
 from vehicles.model import load_vehicle
 
 
@@ -205,3 +207,151 @@ def test_closed_loop_square_mission_in_current(rov):
     assert err[:, :2].max() < 0.25
     assert np.sqrt((err[:, :2] ** 2).mean()) < 0.08
     assert err[:, 2].max() < 0.03
+
+
+def _pid_numpy(c, t, eta, nu, ref):
+    """The PID law in its numpy form (the controller's update() before autopilot.control.pid_kernel)."""
+    from common.frames import cross3, jacobian_inv, restoring_forces, rot_nb, t_theta_inv, wrap_angle
+
+    if c._in_hold(t):
+        return c.tau.copy()
+    dt = c._elapsed(t)
+    v = c._values
+    jinv = jacobian_inv(eta)
+    r = rot_nb(eta[3], eta[4], eta[5])
+    err = eta - ref.eta_r
+    err[3:] = wrap_angle(err[3:])
+    e = jinv @ err
+    nu_r = jinv @ ref.eta_r_dot
+    e_v = nu - nu_r
+    a_r = np.zeros(6)
+    a_r[:3] = r.T @ ref.eta_r_ddot[:3] - cross3(nu[3:], r.T @ ref.eta_r_dot[:3])
+    a_r[3:] = t_theta_inv(eta[3], eta[4]) @ ref.eta_r_ddot[3:]
+    if dt > 0:
+        zone = np.repeat([v["PID_IZONE_T"], v["PID_IZONE_R"]], 3)
+        e_int = np.concatenate((err[:3], e[3:]))
+        new_i = c.integral + np.where(np.abs(e_int) <= zone, e_int, 0.0) * dt
+        if c.saturated:
+            grow = np.abs(new_i) > np.abs(c.integral)
+            new_i = np.where(grow, c.integral, new_i)
+        c.integral = new_i
+        c._clamp_integral()
+    ff = (
+        v["PID_FF_ACC"] * (c.m @ a_r)
+        + v["PID_FF_DAMP"] * (c.d_lin @ nu_r + c.d_quad @ (np.abs(nu_r) * nu_r))
+        + v["PID_FF_G"] * restoring_forces(eta, c.weight_n, c.buoyancy_n, c.r_g, c.r_b)
+    )
+    i_body = np.concatenate((r.T @ c.integral[:3], c.integral[3:]))
+    tau = ff - c.kp * e - c.kd * e_v - c.ki * i_body
+    c.tau, c.e, c.e_v, c.t_last = tau, e, e_v, float(t)
+    return tau.copy()
+
+
+@pytest.mark.parametrize("vehicle", ["bluerov2-heavy", "auv-6dof", "seed-uuv"])
+def test_compiled_pid_law_equals_numpy_form(vehicle):
+    from autopilot.control.pid import PIDController
+    from autopilot.types import Reference
+    from vehicles.model import load_vehicle
+
+    veh = load_vehicle(vehicle)
+    fast, ref_c = PIDController(veh), PIDController(veh)
+    rng = np.random.default_rng(3)
+    for k in range(400):
+        t = 0.02 * k
+        eta = rng.normal(0, [2, 2, 2, 0.3, 0.3, 3.5])
+        nu = rng.normal(0, [0.3, 0.3, 0.3, 0.2, 0.2, 0.2])
+        ref = Reference(rng.normal(0, [2, 2, 2, 0.1, 0.1, 3]), rng.normal(0, 0.2, 6), rng.normal(0, 0.05, 6))
+        if k % 50 == 0:
+            ref = Reference(eta + rng.normal(0, 0.05, 6))  # inside the integration zone
+        sat = bool(k % 7 == 0)
+        fast.saturated = ref_c.saturated = sat
+        a = fast.update(t, eta, nu, ref)
+        b = _pid_numpy(ref_c, t, eta.copy(), nu.copy(), ref)
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(fast.integral, ref_c.integral, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(fast.e, ref_c.e, rtol=1e-12, atol=1e-14)
+    assert np.any(fast.integral != 0)
+
+
+def test_compiled_pid_still_refuses_bad_input():
+    from autopilot.control.pid import PIDController
+    from autopilot.types import Reference
+    from vehicles.model import load_vehicle
+
+    c = PIDController(load_vehicle("bluerov2-heavy"))
+    with pytest.raises(ValueError, match="non-finite"):
+        c.update(0.0, np.array([0, 0, np.nan, 0, 0, 0]), np.zeros(6), Reference(np.zeros(6)))
+    with pytest.raises(ValueError, match="6 elements"):
+        c.update(0.0, np.zeros(5), np.zeros(6), Reference(np.zeros(6)))
+    bad = Reference(np.zeros(6))
+    bad.eta_r_dot[2] = np.inf
+    with pytest.raises(ValueError, match="non-finite reference"):
+        c.update(0.0, np.zeros(6), np.zeros(6), bad)
+    assert c.t_last is None and not c.integral.any()
+
+
+def test_pid_is_a_function_of_its_inputs_and_follows_param_changes():
+    from autopilot.control.pid import PIDController
+    from autopilot.types import Reference
+    from vehicles.model import load_vehicle
+
+    veh = load_vehicle("bluerov2-heavy")
+    a, b = PIDController(veh), PIDController(veh)
+    rng = np.random.default_rng(3)
+    for k in range(300):
+        if k == 100:
+            for c in (a, b):
+                c.set_param("PID_KP_Z", 2.5 * c.get_param("PID_KP_Z"))
+                c.set_param("PID_FF_G", 0.5)
+                c.set_param("PID_IZONE_T", 5.0)
+        t = 0.02 * k
+        eta, nu = rng.normal(0, [1, 1, 1, 0.1, 0.1, 2]), rng.normal(0, 0.1, 6)
+        eta_r = rng.normal(0, [1, 1, 1, 0.05, 0.05, 2])
+        ref = Reference(eta_r, rng.normal(0, 0.1, 6), rng.normal(0, 0.01, 6))
+        ta = a.update(t, eta, nu, ref)
+        tb = b.update(t, eta.copy(), nu.copy(), ref)  # other arrays of the same numbers
+        assert (
+            same_bits(ta, tb)
+            and same_bits(a.integral, b.integral)
+            and same_bits(a.e, b.e)
+            and same_bits(a.e_v, b.e_v)
+        )
+        ta[0] = 1e9  # the caller's copy: the controller's state is not touched
+        assert a.tau[0] != 1e9
+    assert np.any(a.integral != 0)
+
+
+def test_pid_telemetry_equals_its_numpy_form():
+    from autopilot.control.pid import PIDController
+    from autopilot.types import Reference
+    from vehicles.model import load_vehicle
+
+    c = PIDController(load_vehicle("bluerov2-heavy"))
+    rng = np.random.default_rng(8)
+    for k in range(50):
+        c.update(0.02 * k, rng.normal(0, 0.3, 6), rng.normal(0, 0.1, 6), Reference(rng.normal(0, 0.3, 6)))
+        tel, i_term = c.telemetry(), c.ki * c.integral
+        assert tel["pid_inorm"] == float(np.linalg.norm(i_term))
+        assert tel["pid_tau"] == float(np.linalg.norm(c.tau))
+        assert [tel[n] for n in ("pid_ex", "pid_ey", "pid_ez", "pid_epsi")] == [
+            float(c.e[i]) for i in (0, 1, 2, 5)
+        ]
+        assert tel["pid_iz"] == float(i_term[2]) and all(type(v) is float for v in tel.values())
+
+
+def test_pid_refuses_non_finite_input_before_touching_state():
+    from autopilot.control.pid import PIDController
+    from autopilot.types import Reference
+    from vehicles.model import load_vehicle
+
+    c = PIDController(load_vehicle("bluerov2-heavy"))
+    c.update(0.0, np.full(6, 0.1), np.zeros(6), Reference(np.zeros(6)))
+    integral, t_last = c.integral.copy(), c.t_last
+    with pytest.raises(ValueError, match="non-finite t, eta or nu"):
+        c.update(0.02, np.array([0, 0, np.nan, 0, 0, 0.0]), np.zeros(6), Reference(np.zeros(6)))
+    with pytest.raises(ValueError, match="non-finite reference"):
+        bad = Reference(np.zeros(6), np.zeros(6), np.full(6, np.inf))
+        c.update(0.02, np.zeros(6), np.zeros(6), bad)
+    with pytest.raises(ValueError, match="non-finite t, eta or nu"):
+        c.update(math.inf, np.zeros(6), np.zeros(6), Reference(np.zeros(6)))
+    assert same_bits(c.integral, integral) and c.t_last == t_last

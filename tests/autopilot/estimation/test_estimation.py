@@ -1,5 +1,5 @@
 """NavigationEstimator: attitude (Mahony) with gyro bias, depth from pressure, nav-fix/IMU fusion, gating, bad
-input, health; and a closed loop with the Plant and the simulated sensors (bounds stated in each test)."""
+input, health; the compiled update, check and estimate paths against the general ones; and a closed loop with the Plant and the simulated sensors (bounds stated in each test)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,8 @@ import pytest
 
 from autopilot.estimation.navigation import G, NavigationEstimator
 from common.frames import euler_to_quat, quat_to_rot, wrap_angle
+from tests.autopilot._streams import imu_stream
+from tests.bits import same_bits
 
 FIELD_NED = np.array([0.134, 0.008, 0.505])  # gauss, as vehicle_sim.sensors.suite
 DECL = math.atan2(FIELD_NED[1], FIELD_NED[0])
@@ -223,3 +225,199 @@ def test_closed_loop_with_plant_and_sensors():
     assert err[:, 5].max() < 0.03
     assert err[:, 6:9].max() < 0.06
     assert err[:, 9:].max() < 0.015
+
+
+def test_compiled_estimate_equals_numpy_form():
+    from autopilot.estimation.navigation import NavigationEstimator
+    from common.frames import quat_to_euler, quat_to_rot
+
+    est = NavigationEstimator()
+    rng = np.random.default_rng(8)
+    for _ in range(200):
+        q = rng.normal(size=4)
+        est.q = q / np.linalg.norm(q)
+        est.x = rng.normal(size=(3, 3))
+        est.omega = rng.normal(size=3)
+        eta, nu = est.estimate()
+        np.testing.assert_allclose(eta[:3], est.x[:, 0], rtol=0, atol=0)
+        np.testing.assert_allclose(eta[3:], quat_to_euler(est.q), rtol=1e-14, atol=1e-15)
+        np.testing.assert_allclose(nu[:3], quat_to_rot(est.q).T @ est.x[:, 1], rtol=1e-13, atol=1e-15)
+        np.testing.assert_array_equal(nu[3:], est.omega)
+
+
+def test_imu_input_checks_in_one_compiled_call_agree_with_the_step_by_step_checks(monkeypatch):
+    """update_imu's fused input check (estimation_kernels.imu_sample_ok) accepts and refuses exactly what
+    the one-by-one checks do, with the same error, and leaves the same state."""
+    import math
+
+    import autopilot.estimation.navigation as est_mod
+    from autopilot.estimation.navigation import IMU_ACCEL_MAX, IMU_GYRO_MAX, NavigationEstimator
+
+    rng = np.random.default_rng(15)
+    good = [0.0, 0.3, -9.8]
+    bad_values = [math.nan, math.inf, -math.inf, 1.01 * IMU_ACCEL_MAX, -1.01 * IMU_GYRO_MAX, 1e300]
+    cases = []
+    for k in range(600):
+        acc = list(rng.normal(0, 2, 3) + np.array([0, 0, -9.8]))
+        gyr = list(rng.normal(0, 0.3, 3))
+        mag = list(rng.normal(0, 0.3, 3)) if k % 3 else None
+        j = k % 10
+        if j == 1:
+            acc[k % 3] = bad_values[k % len(bad_values)]
+        elif j == 2:
+            gyr[k % 3] = bad_values[(k + 1) % len(bad_values)]
+        elif j == 3 and mag is not None:
+            mag[k % 3] = math.nan
+        elif j == 4:
+            acc = acc[:2]  # wrong length
+        elif j == 5:
+            gyr = ["a", 0, 0]  # not numbers
+        elif j == 6:
+            acc[0], gyr = math.nan, [0.0, 0.0]  # two problems: the first one is named
+        elif j == 7:
+            acc = np.array(acc, dtype=np.float32)  # other array types
+        cases.append((0.004 * k, acc, gyr, mag))
+    fast, ref = NavigationEstimator(), NavigationEstimator()
+    for t, acc, gyr, mag in cases:
+        outcomes = []
+        for est, fused in ((fast, True), (ref, False)):
+            with monkeypatch.context() as m:
+                if not fused:
+                    m.setattr(est_mod, "imu_sample_ok", lambda *a: False)  # the step-by-step path only
+                try:
+                    est.update_imu(t, acc, gyr, mag)
+                    outcomes.append("ok")
+                except ValueError as e:
+                    outcomes.append(str(e))
+        assert outcomes[0] == outcomes[1], (t, acc, gyr, mag)
+        np.testing.assert_array_equal(fast.q, ref.q)
+        np.testing.assert_array_equal(fast.x, ref.x)
+    assert fast.attitude_init and fast.update_imu(1.0, good, [0, 0, 0]) is None
+
+
+def test_update_imu_without_copies_leaves_the_callers_arrays_alone():
+    from autopilot.estimation.navigation import NavigationEstimator
+
+    a, b = NavigationEstimator(), NavigationEstimator()
+    rng = np.random.default_rng(4)
+    for k in range(200):
+        acc = np.array([0.0, 0.0, -9.8]) + rng.normal(0, 0.05, 3)
+        gyr = rng.normal(0, 0.01, 3)
+        mag = np.array([0.13, 0.01, 0.5]) if k % 5 == 0 else None
+        kept = (acc.copy(), gyr.copy())
+        a.update_imu(0.004 * k, acc, gyr, mag)
+        b.update_imu(0.004 * k, list(acc), list(gyr), None if mag is None else list(mag))  # copied path
+        np.testing.assert_array_equal(acc, kept[0])
+        np.testing.assert_array_equal(gyr, kept[1])
+        assert a.omega is not gyr
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_array_equal(a.P, b.P)
+
+
+def _state(est):
+    return [est.q, est.gyro_bias, est.omega, est.x, est.P]
+
+
+def test_update_imu_fast_path_equals_the_general_path():
+    """Arrays (the fused compiled call) and lists (the general path, fresh copies) give the same state."""
+    from autopilot.estimation.navigation import NavigationEstimator
+
+    fast, slow = NavigationEstimator(k_mag=0.3), NavigationEstimator(k_mag=0.3)
+    for t, acc, gyr, mag in imu_stream(600):
+        fast.update_imu(t, acc, gyr, mag)
+        slow.update_imu(t, list(acc), list(gyr), None if mag is None else list(mag))
+        if t > 0.2 and t < 0.21:  # a fix and a depth in between, on both
+            for e in (fast, slow):
+                e.update_navfix(t, np.array([1.0, 2.0, 3.0]), np.array([0.1, 0.0, 0.0]))
+                e.update_pressure(t, 101325.0 + 997.0 * 9.80665 * 3.0)
+    for a, b in zip(_state(fast), _state(slow), strict=True):
+        assert same_bits(a, b)
+    assert fast.t_now == slow.t_now and fast.t_last == slow.t_last
+
+
+def test_refused_imu_sample_changes_nothing_and_names_the_problem():
+    from autopilot.estimation.navigation import NavigationEstimator
+
+    est = NavigationEstimator()
+    for t, acc, gyr, mag in imu_stream(50):
+        est.update_imu(t, acc, gyr, mag)
+    before = [a.copy() for a in _state(est)] + [dict(est.t_last), est.t_now]
+    t = 0.004 * 51
+    with pytest.raises(ValueError, match="gyro is not finite"):
+        est.update_imu(t, np.array([0.0, 0.0, -9.8]), np.array([0.0, np.nan, 0.0]))
+    with pytest.raises(ValueError, match="beyond full scale"):
+        est.update_imu(t, np.array([0.0, 0.0, -9.8 * 20]), np.zeros(3))
+    with pytest.raises(ValueError, match="mag is not finite"):
+        est.update_imu(t, np.array([0.0, 0.0, -9.8]), np.zeros(3), np.array([np.inf, 0.0, 0.0]))
+    with pytest.raises(ValueError, match="imu t is not finite"):
+        est.update_imu(math.nan, np.array([0.0, 0.0, -9.8]), np.zeros(3))
+    after = [a.copy() for a in _state(est)] + [dict(est.t_last), est.t_now]
+    for a, b in zip(before, after, strict=True):
+        assert (a == b) if isinstance(a, dict | float) else same_bits(a, b)
+
+
+def test_gains_set_after_construction_reach_the_compiled_step():
+    """k_p .. declination live in the packed array of the compiled step: a GCS change (app.py sets
+    declination) acts on the next sample as a constructor argument would."""
+    from autopilot.estimation.navigation import NavigationEstimator
+
+    changed, built = NavigationEstimator(), NavigationEstimator(k_p=0.9, k_mag=0.5, mag_declination_rad=0.2)
+    changed.k_p, changed.k_mag, changed.declination = 0.9, 0.5, 0.2
+    assert (changed.k_p, changed.k_mag, changed.declination) == (0.9, 0.5, 0.2)
+    for t, acc, gyr, mag in imu_stream(300, seed=9):
+        changed.update_imu(t, acc, gyr, mag)
+        built.update_imu(t, acc, gyr, mag)
+    for a, b in zip(_state(changed), _state(built), strict=True):
+        assert same_bits(a, b)
+
+
+def _fixed_estimators():
+    from autopilot.estimation.navigation import NavigationEstimator
+
+    ests = [NavigationEstimator(k_quat=0.5), NavigationEstimator(k_quat=0.5)]
+    for e in ests:
+        for t, acc, gyr, mag in imu_stream(100):
+            e.update_imu(t, acc, gyr, mag)
+    return ests
+
+
+def test_navfix_and_pressure_fast_paths_equal_the_general_path():
+    fast, slow = _fixed_estimators()
+    rng = np.random.default_rng(11)
+    for k in range(200):
+        t = 0.4 + 0.02 * k
+        p, v = rng.normal(0, [2, 2, 0.5]) + np.array([0.0, 0.0, 3.0]), rng.normal(0, 0.2, 3)
+        q = np.array([1.0, 0.01, -0.02, 0.03])
+        q = q / np.linalg.norm(q)
+        fast.update_navfix(t, p, v, q if k % 2 else None)
+        slow.update_navfix(t, list(p), list(v), (list(q) if k % 2 else None))
+        pa = 101325.0 + 997.0 * 9.80665 * (3.0 + 0.01 * rng.normal())
+        fast.update_pressure(t, pa)
+        slow.update_pressure(np.float64(t), np.float64(pa))  # numpy scalars: the general path
+    for a, b in zip(_state(fast), _state(slow), strict=True):
+        assert same_bits(a, b)
+    assert fast.rejects == slow.rejects and fast.t_last == slow.t_last
+
+
+@pytest.mark.parametrize(
+    ("pos", "vel", "quat", "match"),
+    [
+        ([0, np.nan, 0], [0, 0, 0], None, "pos_ned is not finite"),
+        ([0, 0, 0], [0, 0, np.inf], None, "vel_body is not finite"),
+        ([0, 0, 2e6], [0, 0, 0], None, "pos_ned beyond"),
+        ([0, 0, 0], [0, 200.0, 0], None, "vel_body beyond"),
+        ([0, 0, 0], [0, 0, 0], [0.1, 0.0, 0.0, 0.0], "not a unit quaternion"),
+        ([0, 0, 0], [0, 0, 0], [1.0, 0.0, np.nan, 0.0], "quat is not finite"),
+        ([0, 0, 0], [0, 0, 0], [1.0, 0.0, 0.0], "quat must have 4 elements"),
+    ],
+)
+def test_bad_navfix_is_refused_with_its_reason_and_changes_nothing(pos, vel, quat, match):
+    est, _ = _fixed_estimators()
+    before = [a.copy() for a in _state(est)] + [dict(est.t_last)]
+    q = None if quat is None else np.array(quat, dtype=float)
+    with pytest.raises(ValueError, match=match):
+        est.update_navfix(1.0, np.array(pos, dtype=float), np.array(vel, dtype=float), q)
+    after = [a.copy() for a in _state(est)] + [dict(est.t_last)]
+    for a, b in zip(before, after, strict=True):
+        assert (a == b) if isinstance(a, dict) else same_bits(a, b)

@@ -1,4 +1,4 @@
-"""bridge.can: bus specs, the mcast wire codec, local delivery between drivers, malformed packets."""
+"""bridge.can: bus specs, the mcast wire codec and its CRC against dronecan's, local delivery between drivers, malformed packets."""
 
 from __future__ import annotations
 
@@ -14,7 +14,8 @@ from dronecan.dsdl.common import crc16_from_bytes
 
 from bridge import can as can_pkg
 from bridge.can import CanBus, CanBusError, decode_packet, encode_packet, open_bus, socketcan_available
-from bridge.can.mcast import MCAST_PORT, MalformedPacket
+from bridge.can.mcast import MCAST_PORT, MalformedPacket, crc16_ccitt
+from tests.vehicle_sim._esc_rigs import bus_name
 
 
 def _name() -> str:
@@ -219,3 +220,31 @@ def test_mcast_counts_garbage(mcast_bus):
     finally:
         a.close()
         b.close()
+
+
+def test_mcast_crc_equals_dronecan_crc16_on_random_bodies():
+    rng = random.Random(7)
+    for n in [0, 1, 2, 6, 14, 64, 74, *range(3, 80, 7)]:
+        for _ in range(20):
+            body = bytes(rng.randrange(256) for _ in range(n))
+            assert crc16_ccitt(body) == crc16_from_bytes(body)
+    assert crc16_ccitt(b"123456789") == 0x29B1  # the check value of CRC-16-CCITT-FALSE
+
+
+def test_receive_all_returns_what_a_receive_loop_returns():
+    name = bus_name("rx")
+    tx_bus, rx_bus = open_bus(name), open_bus(name)
+    tx, local = tx_bus.driver(), rx_bus.driver()
+    a, b = rx_bus.driver(), rx_bus.driver()
+    for k in range(40):
+        tx.send(0x1000 + k, bytearray([k, k + 1]), extended=True)
+        if k % 7 == 0:  # a frame from a driver of the same bus object (queued directly)
+            local.send(0x2000 + k, bytearray([k]), extended=True)
+    got_a = [(f.id, bytes(f.data)) for f in a.receive_all()]
+    got_b = []
+    while (f := b.receive(0)) is not None:
+        got_b.append((f.id, bytes(f.data)))
+    assert got_a == got_b and len(got_a) == 46
+    assert a.receive_all() == []
+    for x in (tx, local, a, b, tx_bus, rx_bus):
+        x.close()

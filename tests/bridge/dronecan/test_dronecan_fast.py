@@ -1,6 +1,7 @@
 """The fast DroneCAN codecs' plans against dronecan's own DSDL metadata, and what they hand back to dronecan.
 
-Their byte-for-byte equivalence with dronecan is proven in tests/bridge/dronecan/test_fast_paths.py.
+Their byte-for-byte equivalence with dronecan is proven in test_raw_command_fast.py and
+test_esc_status_fast.py.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""bridge.mavlink.fast_codec is byte-identical to pymavlink: encoder, decoder, and MavCodec streams with
-junk."""
+"""bridge.mavlink.fast_codec is byte-identical to pymavlink: encoder, decoder, the light decoder
+(split_lite, MavCodec.decode_lite), and MavCodec streams with junk."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.mavlink.codec import MavCodec
-from bridge.mavlink.fast_codec import FAST_TYPES, FastEncoder, split_fast
+from bridge.mavlink.fast_codec import FAST_TYPES, FastEncoder, LiteMessage, split_fast, split_lite
 
 _RANGES = {"B": (0, 255), "b": (-128, 127), "H": (0, 65535), "h": (-32768, 32767)}
 _RANGES |= {"I": (0, 2**32 - 1), "i": (-(2**31), 2**31 - 1), "Q": (0, 2**64 - 1), "q": (-(2**63), 2**63 - 1)}
@@ -153,3 +153,62 @@ def test_codec_encode_args_matches_encode():
     assert a.encode_args(mavlink2.MAVLink_attitude_message, att) == b.encode(
         mavlink2.MAVLink_attitude_message(*att)
     )
+
+
+TRUTH = frozenset({mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
+
+
+def _view(m) -> tuple:
+    return (m.get_type(), _fields(m), m.get_seq(), m.get_srcSystem(), m.get_srcComponent())
+
+
+@pytest.mark.parametrize("cls", FAST_TYPES, ids=lambda c: c.msgname)
+def test_split_lite_gives_split_fast_fields(cls):
+    rng = random.Random(cls.id + 1)
+    for trial in range(200):
+        mav = mavlink2.MAVLink(None, rng.randint(0, 255), rng.randint(0, 255))
+        mav.seq = rng.randint(0, 255)
+        args = _random_args(cls, rng, (0.0, 0.5, 0.9, 1.0)[trial % 4])
+        buf = bytes(cls(*args).pack(mav))
+        (want,), used = split_fast(buf)
+        got, skipped, used_lite = split_lite(buf)
+        assert used_lite == used == len(buf) and skipped == {}
+        (m,) = got
+        assert isinstance(m, LiteMessage) and m.get_msgId() == cls.id
+        assert _view(m) == _view(want), trial
+        assert m.to_dict() == want.to_dict()
+
+
+def test_split_lite_stops_where_split_fast_stops_and_skips_only_valid_frames():
+    mav = mavlink2.MAVLink(None, 1, 1)
+    a = bytes(mavlink2.MAVLink_named_value_int_message(5, b"LEAK", 1).pack(mav))
+    q = bytes(mavlink2.MAVLink_hil_state_quaternion_message(1, [1, 0, 0, 0], *([0] * 14)).pack(mav))
+    other = bytes(mavlink2.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav))
+    bad_q = bytearray(q)
+    bad_q[-1] ^= 0xFF
+    for tail in (other, bytes(bad_q), b"\x00junk", q[:-3]):
+        data = a + q + a + tail
+        msgs, skipped, used = split_lite(data, TRUTH)
+        assert [m.get_type() for m in msgs] == ["NAMED_VALUE_INT"] * 2
+        assert skipped == {mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION: 1}
+        assert used == split_fast(data)[1] == 2 * len(a) + len(q)
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 64, 100_000])
+def test_decode_lite_stream_equals_decode_any_chunking(chunk):
+    data, _ = _stream(random.Random(chunk + 5))
+    ref, lite = MavCodec(), MavCodec()
+    want, got, n_skipped = [], [], 0
+    for i in range(0, len(data), chunk):
+        want.extend(ref.decode(data[i : i + chunk]))
+        msgs, skipped = lite.decode_lite(data[i : i + chunk], TRUTH)
+        got.extend(msgs)
+        n_skipped += sum(skipped.values())
+    # the same messages in the same order, truth frames left out where the light path took them whole (a
+    # truth frame split across chunks comes through pymavlink, decoded); the same counters
+    not_truth = [_view(m) for m in want if m.get_type() != "HIL_STATE_QUATERNION"]
+    assert [_view(m) for m in got if m.get_type() != "HIL_STATE_QUATERNION"] == not_truth
+    n_truth = sum(m.get_type() == "HIL_STATE_QUATERNION" for m in want)
+    assert n_truth > 0 and n_skipped + sum(m.get_type() == "HIL_STATE_QUATERNION" for m in got) == n_truth
+    assert (chunk == 100_000) <= (n_skipped >= 1)  # the stream's first truth frame comes before any junk
+    assert lite.counters == ref.counters

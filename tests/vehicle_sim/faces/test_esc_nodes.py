@@ -1,5 +1,5 @@
 """vehicle_sim.faces.esc_nodes.EscBank and bridge.dronecan.port on the in-process bus (sim time,
-deterministic)."""
+deterministic): tick vs poll, the commands view, status frames against dronecan's Node.broadcast."""
 
 from __future__ import annotations
 
@@ -18,6 +18,8 @@ from bridge.dronecan.port import (
     NodeMonitor,
     RawCommandPublisher,
 )
+from tests.vehicle_sim._esc_rigs import ESCS as RIG_ESCS
+from tests.vehicle_sim._esc_rigs import bus_name, esc_rig
 from vehicle_sim.faces.esc_nodes import EscBank
 
 NS = dronecan.uavcan.protocol.NodeStatus()
@@ -202,3 +204,102 @@ def test_clock_restart_keeps_publishing(rig):
     listener.poll(1.0)
     assert listener.count >= n + 3 * 15
     listener.close()
+
+
+def test_esc_bank_status_frames_equal_dronecan_node_broadcast():
+    """What the bank puts on the bus for esc.Status and NodeStatus is what dronecan's Node.broadcast of the
+    same messages puts there (ids, transfer-id sequence, bytes), faults and clamped values included."""
+    import os
+
+    import dronecan
+
+    from bridge.can import open_bus
+    from bridge.dronecan.port import fill_node_status
+    from vehicle_sim.faces.esc_nodes import EscBank
+
+    name = f"virtual:escfast-{os.getpid()}-{random.random()}"
+    bus_bank, bus_ref = open_bus(name + "a"), open_bus(name + "b")
+    rx_bank, rx_ref = bus_bank.driver(), bus_ref.driver()
+    bank = EscBank(bus_bank, [(0, 21, "e0"), (3, 22, "e3")], status_rate_hz=50.0, stagger=False)
+    ref_nodes = [dronecan.node.Node(bus_ref.driver(), node_id=n) for n in (21, 22)]
+    rng = np.random.default_rng(6)
+    t0 = 0.0
+    for k in range(120):  # past the transfer id wrap; NodeStatus once per s
+        now = t0 + 0.02 * k
+        if k == 60:
+            bank.set_fault(1, "error")
+        for i in range(2):
+            bank.set_telemetry(i, *rng.uniform([-2e5, 0, -10, 250, -5], [2e5, 30, 90, 400, 140]))
+        due = [(e.next_status is None or now >= e.next_status) for e in bank._escs]
+        ns_due = [(e.next_node_status is None or now >= e.next_node_status) for e in bank._escs]
+        bank.poll(now)
+        for i, (e, node) in enumerate(zip(bank._escs, ref_nodes)):
+            if not due[i]:
+                continue
+            st = dronecan.uavcan.equipment.esc.Status(esc_index=e.index, error_count=e.error_count)
+            st.voltage, st.current, st.temperature = e.voltage, e.current, e.temperature_k
+            st.rpm, st.power_rating_pct = e.rpm, e.power_pct
+            node.broadcast(st)
+            if ns_due[i]:
+                health = bank._health(e)
+                node.broadcast(fill_node_status(dronecan.uavcan.protocol.NodeStatus(), now - t0, health, 0))
+        got, want = [], []
+        while (f := rx_bank.receive(0)) is not None:
+            got.append((f.id, bytes(f.data), f.extended))
+        while (f := rx_ref.receive(0)) is not None:
+            want.append((f.id, bytes(f.data), f.extended))
+        assert got == want and (got or not any(due)), k
+    assert bank.counters["status_sent"] > 200 and bank.counters["node_status_sent"] >= 4
+    bank.close()
+
+
+def test_tick_between_waited_steps_sends_and_times_out_like_poll():
+    """Bank A polls every tick; bank B only ticks between the waited ticks (every 5th, when the commands
+    come). Both put the same frames on their bus at the same ticks and time their commands out together."""
+    rigs = [esc_rig(tag) for tag in ("a", "b")]
+    rng = np.random.default_rng(3)
+    for k in range(600):  # 2.4 s at 4 ms: commands for 1 s, then none (timeout after 0.5 s)
+        now = k * 0.004
+        cmds = rng.uniform(-1, 1, 4).tolist()
+        seen = []
+        for which, r in enumerate(rigs):
+            bank, pub, listener = r.bank, r.pub, r.listener
+            if k % 5 == 0 and k < 250:
+                pub.publish(cmds)
+            for i in range(len(RIG_ESCS)):
+                bank.set_telemetry(i, 1000.0 * cmds[i], 16.0, 3.0 + i, 300.0, 40.0)
+            if which == 0 or k % 5 == 0:
+                bank.poll(now)
+            else:
+                bank.tick(now)
+            frames = []
+            while (f := listener.receive(0)) is not None:
+                if f.id & 0x7F != 100:  # not the publisher's own RawCommand
+                    frames.append((f.id, bytes(f.data)))
+            seen.append((frames, bank.commands().tolist(), bank.counters["timeouts"]))
+        assert seen[0] == seen[1], k
+    assert rigs[0].bank.counters["timeouts"] == len(RIG_ESCS) and rigs[0].bank.counters["status_sent"] > 100
+    for r in rigs:
+        r.close()
+
+
+def test_commands_view_is_read_only_and_follows_every_change():
+    name = bus_name("view")
+    sim_bus, ap_bus = open_bus(name), open_bus(name)
+    bank = EscBank(sim_bus, RIG_ESCS, timeout_s=0.5, status_rate_hz=20.0)
+    pub = RawCommandPublisher(ap_bus, node_id=100)
+    v0 = bank.commands_view()
+    assert v0.tolist() == [0.0, 0.0, 0.0] and not v0.flags.writeable
+    assert bank.commands_view() is v0  # nothing changed: the same array
+    pub.publish([0.5, -0.25, 0.0, 1.0])
+    bank.poll(0.0)
+    np.testing.assert_array_equal(bank.commands_view(), bank.commands())
+    assert bank.commands_view()[2] == pytest.approx(1.0)
+    bank.set_fault(1, "silent")
+    assert bank.commands_view()[1] == 0.0
+    bank.poll(0.6)  # the others time out
+    assert bank.commands_view().tolist() == [0.0, 0.0, 0.0]
+    with pytest.raises(ValueError):
+        bank.commands_view()[0] = 1.0
+    for x in (bank, pub, sim_bus, ap_bus):
+        x.close()

@@ -1,4 +1,4 @@
-"""HIL message builders, control validation, the MAVLink codec, lockstep flags and the in-process loop."""
+"""HIL message builders (against their plain forms), control validation, the MAVLink codec, lockstep flags and the in-process loop."""
 
 from __future__ import annotations
 
@@ -8,18 +8,24 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega
+from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.mavlink import hil_contract as ls
-from bridge.mavlink.codec import MavCodec, mavlink2
+from bridge.mavlink.codec import MavCodec
 from bridge.mavlink.endpoint import parse_endpoint
 from common.frames import euler_to_quat
+from common.geo import DEFAULT_ORIGIN
 from vehicle_sim.faces.px4_hil import (
     BARO_BITS,
     IMU_BITS,
     MAG_BITS,
     ActuatorControls,
     HilCounters,
+    HilServer,
+    _i16,
+    hil_sensor_args,
     hil_sensor_msg,
+    hil_state_quaternion_args,
     hil_state_quaternion_msg,
     odometry_msg,
     validate_controls,
@@ -27,7 +33,7 @@ from vehicle_sim.faces.px4_hil import (
 from vehicle_sim.sensors.imu import ImuSample
 from vehicle_sim.sensors.navfix import NavFix, NavFixSpec
 from vehicle_sim.sensors.pressure import G_STANDARD, PressureSample, PressureSpec
-from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
+from vehicle_sim.sensors.suite import SensorConfig, SensorFrame, SensorSuite
 from vehicle_sim.sensors.truth import Truth
 from vehicle_sim.simulator import ActuatorMux, PowerModel, SimulatorCore, SimulatorLoop, esc_telemetry
 
@@ -387,3 +393,61 @@ def test_validate_controls_equals_the_numpy_rule_on_random_inputs():
         else:
             assert why == "" and got.controls.dtype == np.float64
             np.testing.assert_array_equal(got.controls, np.clip(raw[:8], -1.0, 1.0))
+
+
+def test_hil_sensor_args_of_the_server_equal_the_plain_function():
+    """HilServer computes the pressure fields once per pressure sample; the IMU ticks in between repeat
+    them, as hil_sensor_args does from the last sample."""
+    srv = HilServer(parse_endpoint("tcp:127.0.0.1:0"), 8, PressureSpec())
+    rng = np.random.default_rng(4)
+    last = None
+    try:
+        for k in range(200):
+            imu = ImuSample(k * 0.004, rng.normal(0, 3, 3), rng.normal(0, 0.3, 3), rng.normal(0, 0.5, 3),
+                            mag_fresh=k % 2 == 0, fresh=k % 50 != 7)  # fmt: skip
+            pressure = PressureSample(k * 0.004, 101325.0 + rng.normal(0, 5e4), 10.0) if k % 5 == 3 else None
+            if k == 120:
+                srv.pressure_spec = PressureSpec(medium="air")  # a new spec: fields again
+            frame = SensorFrame(k * 4000, imu, pressure)
+            srv.send_frame(frame)  # not connected: nothing goes out, the last pressure is kept
+            last = pressure or last
+            want = hil_sensor_args(frame.t_us, imu, last, pressure is not None, srv.pressure_spec)
+            assert srv._sensor_args(frame) == want, k
+    finally:
+        srv.close()
+
+
+def test_hil_state_quaternion_args_equal_the_numpy_form():
+    rng = np.random.default_rng(6)
+    g = 9.80665
+    for k in range(300):
+        q = rng.normal(size=4)
+        truth = Truth(k * 0.02, rng.normal(0, 50, 3), q / np.linalg.norm(q), rng.normal(0, 2, 6),
+                      rng.normal(0, 20, 3))  # fmt: skip
+        args = hil_state_quaternion_args(truth, DEFAULT_ORIGIN, g)
+        v, f_mg, w = truth.v_ned, truth.specific_force_body / g * 1000.0, truth.nu[3:6]
+        assert args[1] == [float(x) for x in truth.q_wxyz]
+        assert args[2:5] == (float(w[0]), float(w[1]), float(w[2]))
+        assert args[8:11] == tuple(_i16(v[j] * 100.0) for j in range(3))
+        assert args[13:16] == tuple(_i16(f_mg[j]) for j in range(3))
+
+
+def test_validate_controls_takes_lists_tuples_arrays_and_ints_alike():
+    vals = [0.5, -1.0000004, 0.0, 1.0] + [0.0] * 12
+    msg = mavlink2.MAVLink_hil_actuator_controls_message(7, vals, 1, 0)
+    ref, why = validate_controls(msg, 4)
+    assert why == "" and ref.controls.tolist() == [0.5, -1.0, 0.0, 1.0]
+    for form in (tuple(vals), np.array(vals), [1, -1, 0, 1] + [0] * 12):
+        m = mavlink2.MAVLink_hil_actuator_controls_message(7, [0.0] * 16, 1, 0)
+        m.controls = form
+        got, why = validate_controls(m, 4)
+        assert why == "" and got.controls.dtype == np.float64
+        assert got.controls.tolist() == (
+            [1.0, -1.0, 0.0, 1.0] if isinstance(form, list) else ref.controls.tolist()
+        )
+    m.controls = [0.0] * 15 + [float("nan")]
+    assert validate_controls(m, 4) == (None, "non-finite")
+    m.controls = [0.0, 1.01] + [0.0] * 14
+    assert validate_controls(m, 4) == (None, "out-of-range")
+    m.controls = [[0.0] * 16]
+    assert validate_controls(m, 4) == (None, "non-finite")

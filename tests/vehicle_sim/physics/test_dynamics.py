@@ -1,5 +1,5 @@
 """Acceptance tests of the 6-DOF plant (vehicle_sim.physics.dynamics). Linearised models are in each
-docstring."""
+docstring. The truth vector, the kept truth and the duration check."""
 
 from __future__ import annotations
 
@@ -244,3 +244,63 @@ def test_bench_reports_figures(capsys):
     main(["ac-rov", "0.1"])
     out = capsys.readouterr().out
     assert "us/step" in out and "real-time factor" in out
+
+
+def test_plant_truth_vector_is_state_and_specific_force_bit_for_bit(rov):
+    from vehicle_sim.physics.dynamics import Plant
+
+    plant = Plant(rov)
+    plant.reset(np.array([0.0, 0.0, 1.0, 0.1, -0.1, 0.5]), np.array([0.2, 0.0, 0.1, 0.01, 0.0, 0.05]))
+    plant.set_thruster_commands(np.linspace(-0.5, 0.5, plant.n_thrusters))
+    for _ in range(40):
+        v = plant.truth_vector()
+        np.testing.assert_array_equal(v[:13], plant.x)
+        np.testing.assert_array_equal(v[13:], plant.specific_force_body())
+        plant.advance(0.004)
+
+
+def test_plant_kept_truth_equals_a_fresh_one_after_every_input_change(rov):
+    """keep_truth: advance() writes the next truth; every writer of state, commands, environment or vehicle
+    drops it (a stale one would differ from the truth computed afresh), and it is handed out as a copy."""
+    from vehicle_sim.physics.dynamics import Plant
+    from vehicle_sim.physics.events import PayloadChange, Trigger
+
+    kept, fresh = Plant(rov), Plant(rov)
+    kept.keep_truth = True
+    payload = PayloadChange("pick", Trigger(at_time_s=0.0), mass_kg=2.0, position_m=np.array([0.1, 0.0, 0.1]))
+    n = kept.n_thrusters
+    changes = [
+        lambda p: p.set_thruster_commands(np.linspace(-0.6, 0.8, n)),
+        lambda p: p.set_environment(current_ned=np.array([0.3, -0.2, 0.05])),
+        lambda p: p.set_environment(tau_dist_body=np.array([5.0, 0.0, -3.0, 0.0, 1.0, 0.5])),
+        lambda p: p.set_state(np.r_[1.0, 2.0, 3.0, 0.9, 0.1, -0.2, 0.3, 0.5, 0.0, 0.1, 0.02, 0.0, -0.1]),
+        lambda p: p.set_vehicle(payload.apply_vehicle(p.vehicle)),
+        lambda p: p.reset(np.array([0.0, 0.0, 2.0, 0.1, 0.0, 1.0]), np.array([0.4, 0.0, 0.0, 0.0, 0.0, 0.2])),
+    ]  # fmt: skip
+    for change in changes:
+        for p in (kept, fresh):
+            p.advance(0.004)
+        np.testing.assert_array_equal(kept.truth_vector(), fresh.truth_vector())
+        for p in (kept, fresh):
+            change(p)
+        np.testing.assert_array_equal(kept.truth_vector(), fresh.truth_vector())
+    kept.advance(0.004)
+    fresh.advance(0.004)
+    v = kept.truth_vector()
+    v[:] = np.nan  # the caller's copy: the kept one is untouched
+    np.testing.assert_array_equal(kept.truth_vector(), fresh.truth_vector())
+    np.testing.assert_array_equal(kept.x, fresh.x)  # the fused advance steps exactly as the plain one
+
+
+def test_plant_advance_still_refuses_a_bad_duration_after_good_ones(rov):
+    from vehicle_sim.physics.dynamics import Plant
+
+    plant = Plant(rov)
+    plant.advance(0.004)
+    plant.advance(0.004)
+    assert plant.t == pytest.approx(0.008)
+    for bad in (math.nan, -0.004, math.inf):
+        with pytest.raises(ValueError, match="duration_s"):
+            plant.advance(bad)
+    plant.advance(0.002)
+    assert plant.t == pytest.approx(0.010)

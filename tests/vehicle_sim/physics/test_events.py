@@ -1,4 +1,5 @@
-"""Events: payload pick-up/release (seed 000), buoyancy change and kick (seed 002), Markov bias (seed 003)."""
+"""Events: payload pick-up/release (seed 000), buoyancy change and kick (seed 002), Markov bias (seed 003); the position
+trigger's distance and the idle path's base wrench."""
 
 from __future__ import annotations
 
@@ -155,3 +156,32 @@ def test_release_more_than_carried_is_refused():
     assert isinstance(
         event_from_dict({"type": "kick", "wrench_body": [0] * 6, "trigger": {"at_time_s": 0}}), Kick
     )
+
+
+def test_events_idle_path_restores_the_base_wrench(rov):
+    from vehicle_sim.physics.dynamics import Plant
+    from vehicle_sim.physics.events import EventRunner
+
+    plant = Plant(rov)
+    base = np.array([1.0, 0, 0, 0, 0, 0.5])
+    ev = EventRunner([], base_tau_body=base)
+    assert ev.update(plant) == []
+    np.testing.assert_array_equal(plant.tau_dist_body, base)
+    plant.set_environment(tau_dist_body=np.zeros(6))  # someone else changed it: the next update restores it
+    ev.update(plant)
+    np.testing.assert_array_equal(plant.tau_dist_body, base)
+    ev.base_tau_body[0] = 7.0  # the wrench handed to the plant is a copy, not the runner's own array
+    assert plant.tau_dist_body[0] == 1.0
+
+
+def test_position_trigger_decides_like_linalg_norm():
+    from vehicle_sim.physics.events import Trigger
+
+    rng = np.random.default_rng(11)
+    target = np.array([6.0, 0.0, 3.0])
+    for _ in range(2000):
+        pos = target + rng.standard_normal(3) * rng.choice([1e-3, 0.1, 1.0])
+        d = float(np.linalg.norm(pos - target))
+        for r in (d, np.nextafter(d, 0.0), np.nextafter(d, 1.0), 0.1):
+            trig = Trigger(at_position_ned=target, radius_m=float(r))
+            assert trig.is_met(0.0, pos, set()) == (d <= r)

@@ -1,7 +1,9 @@
-"""Sensor models: gravity in the IMU, pressure <-> depth, noise levels, rates, GPS at the surface, seeds."""
+"""Sensor models: gravity in the IMU, pressure <-> depth, noise levels, rates, GPS at the surface, seeds, slotted
+sample records."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import replace
 
 import numpy as np
@@ -204,3 +206,18 @@ def test_rotation_matrix_matches_scipy():
         t = Truth(0.0, np.zeros(3), euler_to_quat(phi, theta, psi), np.zeros(6), np.zeros(3))
         w, x, y, z = t.q_wxyz
         np.testing.assert_allclose(t.r_nb, Rotation.from_quat([x, y, z, w]).as_matrix(), atol=1e-12)
+
+
+def test_sample_records_are_slotted_dataclasses():
+    from vehicle_sim.sensors.imu import ImuSample
+    from vehicle_sim.sensors.pressure import PressureSample
+    from vehicle_sim.sensors.suite import SensorFrame
+    from vehicle_sim.sensors.truth import Truth
+
+    a, q, nu = np.arange(3.0), np.array([1.0, 0, 0, 0]), np.arange(6.0)
+    records = [Truth(1.0, a, q, nu, a), ImuSample(1.0, a, a, a, False, True), PressureSample(1.0, 1e5, 15.0),
+               SensorFrame(4000)]  # fmt: skip
+    for r in records:
+        assert not hasattr(r, "__dict__")  # slots: cheap to build once per tick
+    assert records[0].q_wxyz is q and records[1].mag_fresh is False and records[3].imu is None
+    assert dataclasses.replace(records[3], imu=records[1]).imu is records[1]

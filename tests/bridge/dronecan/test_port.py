@@ -1,19 +1,17 @@
-"""The autopilot's lockstep fast paths give what the slow ones gave: the light HIL decoder
-(bridge.mavlink.fast_codec split_lite, MavCodec.decode_lite) against split_fast and pymavlink, the memoised
-float16
-table of the esc.Status decoder, and DroneCanPort.poll(wire="none" / "once")."""
+"""bridge.dronecan.port: the RawCommand publisher against dronecan's Node.broadcast, the esc.Status
+listener against dronecan's decoding, DroneCanPort.poll without a wire read, and TransferDecoder's
+reassembly against dronecan's transfer manager."""
 
 from __future__ import annotations
 
 import random
 
+import numpy as np
 import pytest
 from dronecan import transport as dronecan_transport
 from dronecan.driver.common import CANFrame
-from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.can import VirtualBus
-from bridge.dronecan.esc_status_fast import _F16_FLOATS, _f16_float, float_from_f16
 from bridge.dronecan.port import (
     ESC_STATUS,
     MSG,
@@ -24,76 +22,64 @@ from bridge.dronecan.port import (
     TransferDecoder,
     id_fields,
 )
-from bridge.mavlink.codec import MavCodec
-from bridge.mavlink.fast_codec import FAST_TYPES, LiteMessage, split_fast, split_lite
-from tests.bridge.mavlink.test_mavlink_fast import _fields, _random_args, _stream
-
-TRUTH = frozenset({mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
 
 
-def _view(m) -> tuple:
-    return (m.get_type(), _fields(m), m.get_seq(), m.get_srcSystem(), m.get_srcComponent())
+def test_raw_command_publisher_frames_equal_dronecan_node_broadcast():
+    """The publisher's fast path puts on the bus what dronecan's Node.broadcast puts there (same ids, same
+    transfer-id sequence), and the simulator side decodes it with dronecan."""
+    import os
+
+    from bridge.can import open_bus
+    from bridge.dronecan.port import RAW_COMMAND, DroneCanPort, RawCommandPublisher
+
+    name = f"virtual:fast-{os.getpid()}-{random.random()}"
+    bus_fast, bus_ref = open_bus(name + "a"), open_bus(name + "b")
+    rx_fast, rx_ref = bus_fast.driver(), bus_ref.driver()
+    pub = RawCommandPublisher(bus_fast, node_id=42)
+    ref = DroneCanPort(bus_ref, node_id=42, name="org.hilstack.autopilot")
+    rng = np.random.default_rng(2)
+    for _ in range(70):  # past the 5-bit transfer id wrap
+        cmds = list(rng.uniform(-1.1, 1.1, 8))
+        raw = pub.publish(cmds)
+        ref.broadcast(RAW_COMMAND(cmd=raw))
+        got, want = [], []
+        while (f := rx_fast.receive(0)) is not None:
+            got.append((f.id, bytes(f.data), f.extended))
+        while (f := rx_ref.receive(0)) is not None:
+            want.append((f.id, bytes(f.data), f.extended))
+        assert got == want and len(got) == 3
+    pub.close()
+    ref.close()
 
 
-@pytest.mark.parametrize("cls", FAST_TYPES, ids=lambda c: c.msgname)
-def test_split_lite_gives_split_fast_fields(cls):
-    rng = random.Random(cls.id + 1)
-    for trial in range(200):
-        mav = mavlink2.MAVLink(None, rng.randint(0, 255), rng.randint(0, 255))
-        mav.seq = rng.randint(0, 255)
-        args = _random_args(cls, rng, (0.0, 0.5, 0.9, 1.0)[trial % 4])
-        buf = bytes(cls(*args).pack(mav))
-        (want,), used = split_fast(buf)
-        got, skipped, used_lite = split_lite(buf)
-        assert used_lite == used == len(buf) and skipped == {}
-        (m,) = got
-        assert isinstance(m, LiteMessage) and m.get_msgId() == cls.id
-        assert _view(m) == _view(want), trial
-        assert m.to_dict() == want.to_dict()
+def test_esc_status_listener_with_fast_decoder_stores_dronecan_values():
+    """The autopilot's lazy listener decodes with the fast decoder and stores what dronecan decodes."""
+    import os
 
+    from bridge.can import open_bus
+    from bridge.dronecan.port import DroneCanPort, EscStatusListener
+    from vehicle_sim.faces.esc_nodes import EscBank
 
-def test_split_lite_stops_where_split_fast_stops_and_skips_only_valid_frames():
-    mav = mavlink2.MAVLink(None, 1, 1)
-    a = bytes(mavlink2.MAVLink_named_value_int_message(5, b"LEAK", 1).pack(mav))
-    q = bytes(mavlink2.MAVLink_hil_state_quaternion_message(1, [1, 0, 0, 0], *([0] * 14)).pack(mav))
-    other = bytes(mavlink2.MAVLink_attitude_message(1, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav))
-    bad_q = bytearray(q)
-    bad_q[-1] ^= 0xFF
-    for tail in (other, bytes(bad_q), b"\x00junk", q[:-3]):
-        data = a + q + a + tail
-        msgs, skipped, used = split_lite(data, TRUTH)
-        assert [m.get_type() for m in msgs] == ["NAMED_VALUE_INT"] * 2
-        assert skipped == {mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION: 1}
-        assert used == split_fast(data)[1] == 2 * len(a) + len(q)
-
-
-@pytest.mark.parametrize("chunk", [1, 7, 64, 100_000])
-def test_decode_lite_stream_equals_decode_any_chunking(chunk):
-    data, _ = _stream(random.Random(chunk + 5))
-    ref, lite = MavCodec(), MavCodec()
-    want, got, n_skipped = [], [], 0
-    for i in range(0, len(data), chunk):
-        want.extend(ref.decode(data[i : i + chunk]))
-        msgs, skipped = lite.decode_lite(data[i : i + chunk], TRUTH)
-        got.extend(msgs)
-        n_skipped += sum(skipped.values())
-    # the same messages in the same order, truth frames left out where the light path took them whole (a
-    # truth frame split across chunks comes through pymavlink, decoded); the same counters
-    not_truth = [_view(m) for m in want if m.get_type() != "HIL_STATE_QUATERNION"]
-    assert [_view(m) for m in got if m.get_type() != "HIL_STATE_QUATERNION"] == not_truth
-    n_truth = sum(m.get_type() == "HIL_STATE_QUATERNION" for m in want)
-    assert n_truth > 0 and n_skipped + sum(m.get_type() == "HIL_STATE_QUATERNION" for m in got) == n_truth
-    assert (chunk == 100_000) <= (n_skipped >= 1)  # the stream's first truth frame comes before any junk
-    assert lite.counters == ref.counters
-
-
-def test_f16_table_is_float_from_f16_for_every_pattern():
-    import math
-
-    for h in range(0x10000):
-        a, b = _f16_float(h), float_from_f16(h)
-        assert a == b or (math.isnan(a) and math.isnan(b)), h
-        assert _F16_FLOATS[h] is not None
+    name = f"virtual:escl-{os.getpid()}-{random.random()}"
+    bus_a, bus_b = open_bus(name), open_bus(name)
+    bank = EscBank(bus_a, [(0, 31, "e0"), (1, 32, "e1")], status_rate_hz=20.0, stagger=False)
+    port_fast = DroneCanPort(bus_b, node_id=90, name="org.hilstack.t")
+    fast = EscStatusListener(port_fast, decode_period_s=0.01, max_decodes_per_poll=4)
+    port_ref = DroneCanPort(open_bus(name), node_id=91, name="org.hilstack.r")
+    ref = EscStatusListener(port_ref)  # eager: dronecan's Transfer.from_frames
+    for k in range(50):
+        now = 0.05 * k
+        bank.set_telemetry(0, 1234.0 - 60 * k, 15.9, 3.3 + k, 301.7, 42.0)
+        bank.set_telemetry(1, -800.0, 16.1, 0.01 * k, 299.0, 7.0, error=k % 10 == 0)
+        bank.poll(now)
+        fast.poll(now)
+        ref.poll(now)
+        for i in (0, 1):
+            a, b = fast.get(i), ref.get(i)
+            assert a is not None and a == b, (k, i)
+    assert fast.count == ref.count >= 90
+    for x in (bank, port_fast, port_ref):
+        x.close()
 
 
 def test_poll_without_wire_read_dispatches_only_queued_frames():

@@ -1,0 +1,98 @@
+"""vehicle_sim.simulator: SimulatorCore.set_commands (its checks, repeated commands, faults) and
+esc_telemetry against its numpy form."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from vehicle_sim.simulator import PowerModel, esc_telemetry
+
+
+def test_simulator_core_set_commands_keeps_its_checks(rov):
+    from vehicle_sim.physics.dynamics import Plant
+    from vehicle_sim.sensors.suite import SensorSuite
+    from vehicle_sim.simulator import SimulatorCore
+
+    n = len(rov.thrusters)
+    core = SimulatorCore(Plant(rov), SensorSuite(), n)
+    c = np.full(n, 0.25)
+    c[0], c[1], c[2] = math.nan, 3.0, -math.inf
+    core.set_commands(c)
+    want = np.full(n, 0.25)
+    want[0], want[1], want[2] = 0.0, 1.0, 0.0
+    np.testing.assert_array_equal(core.commands, want)
+    np.testing.assert_array_equal(core.plant.thruster_commands(), want)
+    with pytest.raises(ValueError, match="thruster commands"):
+        core.set_commands(np.zeros(n + 1))
+    with pytest.raises(ValueError, match="finite"):
+        core.plant.set_thruster_commands(np.full(n, math.nan))
+
+
+def test_simulator_core_repeated_commands_reach_a_reset_plant_and_keep_their_bits(rov):
+    """The same-commands shortcut: nothing changes while the plant holds them; a reset plant (zeros), other
+    bits (-0.0), a list or float32 input and an active fault all go the full way."""
+    from vehicle_sim.faults.board import FaultSpec
+    from vehicle_sim.physics.dynamics import Plant
+    from vehicle_sim.sensors.suite import SensorSuite
+    from vehicle_sim.simulator import SimulatorCore
+
+    n = len(rov.thrusters)
+    core = SimulatorCore(Plant(rov), SensorSuite(), n)
+    c = np.linspace(-0.5, 0.5, n)
+    core.set_commands(c)
+    c[0] = 0.9  # the caller's array: the core and the plant keep their own copies
+    np.testing.assert_array_equal(core.plant.thruster_commands(), np.linspace(-0.5, 0.5, n))
+    core.set_commands(np.linspace(-0.5, 0.5, n))
+    core.plant.reset()
+    assert not core.plant.thruster_commands().any()
+    core.set_commands(np.linspace(-0.5, 0.5, n))  # the same commands again: the reset plant gets them
+    np.testing.assert_array_equal(core.plant.thruster_commands(), np.linspace(-0.5, 0.5, n))
+    core.set_commands(np.zeros(n))
+    core.set_commands(np.full(n, -0.0))  # equal to 0.0 but other bits: set, as before
+    assert np.signbit(core.commands).all() and np.signbit(core.plant.thruster_commands()).all()
+    core.set_commands([0.25] * n)
+    core.set_commands(np.full(n, 0.25, dtype=np.float32))
+    np.testing.assert_array_equal(core.plant.thruster_commands(), np.full(n, 0.25))
+    core.faults.apply(FaultSpec("thruster", "dead", index=1), 0.0)
+    core.set_commands(np.full(n, 0.25))  # the same commands, but a fault shapes them
+    assert core.plant.thruster_commands()[1] == 0.0 and core.commands[1] == 0.0
+
+
+def _esc_telemetry_reference(forces, states, commands, pm, f_max_n):
+    """The numpy form (nan_to_num and clip on every call)."""
+    f = np.nan_to_num(np.abs(np.asarray(forces, dtype=float)))
+    fmax = np.full(f.shape, pm.f_max_n) if f_max_n is None else np.maximum(np.asarray(f_max_n, float), 1e-6)
+    p = pm.p_max_w * np.minimum(f / fmax, 1.5) ** 1.5
+    i = p / pm.v_nominal
+    v = max(0.0, pm.v_nominal - pm.r_internal_ohm * float(i.sum()))
+    i = p / max(v, 1.0)
+    s = np.clip(np.nan_to_num(np.asarray(states, dtype=float)), -1.0, 1.0)
+    pct = np.clip(np.abs(np.asarray(commands, dtype=float)) * 100.0, 0.0, 100.0)
+    return [
+        (
+            float(pm.rpm_max * s[k]),
+            v,
+            float(i[k]),
+            pm.water_temp_k + pm.k_per_amp * float(i[k]),
+            float(pct[k]),
+        )
+        for k in range(len(f))
+    ]
+
+
+def test_esc_telemetry_equals_the_numpy_form_also_for_non_finite_inputs():
+    pm = PowerModel()
+    rng = np.random.default_rng(5)
+    for trial in range(500):
+        f, s, c = rng.normal(0, 40, 8), rng.normal(0, 0.8, 8), rng.normal(0, 0.7, 8)
+        if trial % 3 == 0:
+            f[trial % 8] = (np.nan, np.inf, -np.inf)[trial % 9 // 3]
+        if trial % 5 == 0:
+            s[(trial + 1) % 8] = (np.nan, np.inf, -np.inf)[trial % 3]
+        fmax = None if trial % 2 else np.abs(rng.normal(40, 5, 8))
+        got = esc_telemetry(f, s, c, pm, fmax)
+        assert repr(got) == repr(_esc_telemetry_reference(f, s, c, pm, fmax)), trial
+        assert all(math.isfinite(x) for row in got for x in row)
