@@ -1,4 +1,5 @@
-"""autopilot.types: the one ParamSpec range check and the MAV_RESULT codes against pymavlink's dialect; Reference."""
+"""autopilot.types: the one ParamSpec range check and the MAV_RESULT codes against pymavlink's dialect;
+Reference."""
 
 import dataclasses
 import math

@@ -1,4 +1,5 @@
-"""common.frames: rotations, Jacobian, quaternions, and g(eta) against the simulator's dynamics, quat_to_rot_into."""
+"""common.frames: rotations, Jacobian, quaternions, and g(eta) against the simulator's dynamics,
+quat_to_rot_into."""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
 """NavigationEstimator: attitude (Mahony) with gyro bias, depth from pressure, nav-fix/IMU fusion, gating, bad
-input, health; the compiled update, check and estimate paths against the general ones; and a closed loop with the Plant and the simulated sensors (bounds stated in each test)."""
+input, health; the compiled update, check and estimate paths against the general ones; and a closed loop with
+the Plant and the simulated sensors (bounds stated in each test)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
 """MissionGuidance: legs at cruise speed with continuous position/velocity/acceleration, heading rules, speed
-changes, acceptance, loiter, home item, RTL, surface, hold, set_current, bad input; the compiled leg reference against the Python profile (its oracle)."""
+changes, acceptance, loiter, home item, RTL, surface, hold, set_current, bad input; the compiled leg reference
+against the Python profile (its oracle)."""
 
 from __future__ import annotations
 

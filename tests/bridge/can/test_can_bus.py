@@ -1,4 +1,5 @@
-"""bridge.can: bus specs, the mcast wire codec and its CRC against dronecan's, local delivery between drivers, malformed packets."""
+"""bridge.can: bus specs, the mcast wire codec and its CRC against dronecan's, local delivery between drivers,
+malformed packets."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""HIL message builders (against their plain forms), control validation, the MAVLink codec, lockstep flags and the in-process loop."""
+"""HIL message builders (against their plain forms), control validation, the MAVLink codec, lockstep flags and
+the in-process loop."""
 
 from __future__ import annotations
 

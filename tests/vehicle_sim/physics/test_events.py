@@ -1,5 +1,5 @@
-"""Events: payload pick-up/release (seed 000), buoyancy change and kick (seed 002), Markov bias (seed 003); the position
-trigger's distance and the idle path's base wrench."""
+"""Events: payload pick-up/release (seed 000), buoyancy change and kick (seed 002), Markov bias (seed 003);
+the position trigger's distance and the idle path's base wrench."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
-"""Sensor models: gravity in the IMU, pressure <-> depth, noise levels, rates, GPS at the surface, seeds, slotted
-sample records."""
+"""Sensor models: gravity in the IMU, pressure <-> depth, noise levels, rates, GPS at the surface, seeds,
+slotted sample records."""
 
 from __future__ import annotations
 
