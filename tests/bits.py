@@ -3,7 +3,13 @@ numpy form."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+# float64 values at the edges of float32: NaN, infinities, signed zeros, the largest float32 and the first
+# value past it, a float32 subnormal underflow, a float64 overflow
+SPECIAL_F32 = [math.nan, math.inf, -math.inf, -0.0, 0.0, 3.4028235e38, 3.4028236e38, 1e-46, -1e300]
 
 
 def same_bytes(a, b) -> bool:

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from bridge.dronecan import esc_wire as w
+from tests.bits import same_bytes
 
 
 def _ties() -> np.ndarray:
@@ -44,21 +45,16 @@ def _oracle(c) -> np.ndarray:
         return np.clip(np.round(np.asarray(c, dtype=float) * 8191), -8191, 8191) / 8191
 
 
-def _same(a, b) -> bool:
-    a, b = np.asarray(a), np.asarray(b)
-    return a.shape == b.shape and a.tobytes() == b.tobytes()  # bit for bit (NaN, -0.0 included)
-
-
 def test_quantize_is_the_numpy_rule_and_the_scalar_rule():
     rng = np.random.default_rng(3)
     t = _ties()
     cases = [rng.uniform(-1.5, 1.5, 500), t, np.nextafter(t, np.inf), np.nextafter(t, -np.inf)]
     for c in cases:
         q = w.quantize(c)
-        assert _same(q, _oracle(c)) and q is not c
+        assert same_bytes(q, _oracle(c)) and q is not c
         assert q.tolist() == [w.command_from_raw(w.raw_from_command(float(x))) for x in c]
-    assert _same(w.quantize(np.array(SPECIAL)), _oracle(SPECIAL))
-    assert _same(w.quantize(list(t)), _oracle(t))  # a list is taken as float64 first
+    assert same_bytes(w.quantize(np.array(SPECIAL)), _oracle(SPECIAL))
+    assert same_bytes(w.quantize(list(t)), _oracle(t))  # a list is taken as float64 first
 
 
 def test_quantize_keeps_nan_and_signed_zero():

@@ -5,13 +5,13 @@ cast)."""
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from bridge.mavlink import hil_contract as hc
+from tests.bits import SPECIAL_F32 as SPECIAL
+from tests.bits import f32_oracle, same_bytes
 
 
 def test_field_groups_are_the_hil_sensor_updated_bits():
@@ -46,19 +46,6 @@ def test_period_us():
             hc.period_us(bad)
 
 
-SPECIAL = [math.nan, math.inf, -math.inf, -0.0, 0.0, 3.4028235e38, 3.4028236e38, 1e-46, -1e300]
-
-
-def _f32_oracle(a) -> np.ndarray:
-    with np.errstate(over="ignore"):
-        return np.asarray(a, dtype=np.float32).astype(float)
-
-
-def _same(a, b) -> bool:
-    a, b = np.asarray(a), np.asarray(b)
-    return a.shape == b.shape and a.tobytes() == b.tobytes()  # bit for bit (NaN, -0.0 included)
-
-
 def _roundtrip(msg):
     enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
     enc.WIRE_PROTOCOL_VERSION = "2.0"
@@ -72,7 +59,7 @@ def test_f32_on_wire_is_numpys_float32_cast():
         a[:7] = SPECIAL[:7]
         out = np.empty_like(a)
         hc.f32_on_wire(a, out)
-        assert _same(out, _f32_oracle(a))
+        assert same_bytes(out, f32_oracle(a))
 
 
 def test_imu_on_wire_rounds_each_vector_like_numpys_cast():
@@ -84,7 +71,7 @@ def test_imu_on_wire_rounds_each_vector_like_numpys_cast():
     for v in rows:
         out = np.full(9, 7.0)
         hc.imu_on_wire(v[0:3].copy(), v[3:6].copy(), v[6:9].copy(), out)
-        assert _same(out, _f32_oracle(v))
+        assert same_bytes(out, f32_oracle(v))
 
 
 def test_the_wire_values_are_a_pymavlink_round_trip():
