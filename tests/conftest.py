@@ -14,6 +14,7 @@ from collections.abc import Iterator
 
 import pytest
 
+from bridge.can import socketcan_available
 from hil.run.process import ManagedProcess
 
 
@@ -63,6 +64,18 @@ def free_udp_ports():
 def mcast_bus() -> str:
     """A CAN-over-UDP-multicast bus of this test alone (bus 0 is left to ArduPilot SITL and users)."""
     return f"mcast:{random.Random(os.urandom(8)).randint(20, 250)}"
+
+
+@pytest.fixture(params=["mcast", pytest.param("socketcan:vcan0", marks=pytest.mark.vcan)])
+def can_spec(request):
+    """A CAN bus spec: this test's mcast bus, or socketcan:vcan0 (skipped with the reason where the kernel
+    has no vcan0)."""
+    if request.param == "mcast":
+        return request.getfixturevalue("mcast_bus")
+    ok, reason = socketcan_available(request.param.partition(":")[2])
+    if not ok:
+        pytest.skip(reason)
+    return request.param
 
 
 @pytest.fixture

@@ -12,7 +12,6 @@ import time
 
 import pytest
 
-from bridge.can import socketcan_available
 from bridge.dronecan.port import DroneCanPort, EscStatusListener, NodeMonitor, RawCommandPublisher
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
@@ -25,16 +24,6 @@ IN_VM = bool(os.environ.get("HIL_VCAN_VM"))
 STARTUP_S = 180.0 if IN_VM else 60.0
 BANK_LIFETIME_S = 120.0 if IN_VM else 60.0
 CLIENT_LIFETIME_S = 40.0 if IN_VM else 20.0
-
-
-@pytest.fixture(params=["mcast", pytest.param("socketcan:vcan0", marks=pytest.mark.vcan)])
-def can_spec(request):
-    if request.param == "mcast":
-        return request.getfixturevalue("mcast_bus")
-    ok, reason = socketcan_available(request.param.partition(":")[2])
-    if not ok:
-        pytest.skip(reason)
-    return request.param
 
 
 @pytest.fixture

@@ -173,16 +173,6 @@ def test_dronecan_nodes_share_a_virtual_bus():
         bus.close()
 
 
-@pytest.fixture(params=["mcast", pytest.param("socketcan:vcan0", marks=pytest.mark.vcan)])
-def can_spec(request):
-    if request.param == "mcast":
-        return request.getfixturevalue("mcast_bus")
-    ok, reason = socketcan_available(request.param.partition(":")[2])
-    if not ok:
-        pytest.skip(reason)
-    return request.param
-
-
 @pytest.mark.can
 def test_bus_delivers_between_connections(can_spec):
     a, b = open_bus(can_spec), open_bus(can_spec)
