@@ -158,6 +158,24 @@ def ned_mission_items(waypoints_ned, speed_m_s: float, acceptance_radius_m: floa
     return items
 
 
+def gcs_stats_config(tmp_path: Path, hil_port: int, udp_ports: list[int], bus: str, **fields):
+    """A real-time stack (lockstep off, parameters in tmp_path) with a GCS port on the stack's side
+    (udp_ports[0]), a udpin GCS port of the autopilot (udp_ports[1]) and its live stats file; ``fields`` are
+    further StackConfig fields. Returns (config, the autopilot's GCS port, the stats file's path)."""
+    mp_port, gcs_port = udp_ports
+    stats = tmp_path / "ap-stats.json"
+    cfg = StackConfig(
+        hil_port=hil_port,
+        gcs_ports=[mp_port],
+        bus=bus,
+        lockstep=False,
+        param_file=str(tmp_path / "params.json"),
+        autopilot_args=["--gcs", f"udpin:127.0.0.1:{gcs_port}", "--stats-file", str(stats)],
+        **fields,
+    )
+    return cfg, gcs_port, stats
+
+
 class StatusTexts(list):
     """The STATUSTEXTs a GCS heard, in order, with MAVLink 2 chunks (id != 0, 50 characters each but the
     last) joined into one text: call add(m) for every STATUSTEXT message."""

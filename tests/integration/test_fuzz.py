@@ -17,8 +17,9 @@ import time
 
 import pytest
 
-from hil.run.stack import Stack, StackConfig
+from hil.run.stack import Stack
 from tests.integration._probes import ProbeGcs, loop_rate, rate_between, read_stats, sim_time
+from tests.integration.clients import gcs_stats_config
 
 pytestmark = [pytest.mark.integration, pytest.mark.reliability]
 
@@ -37,17 +38,8 @@ def fuzz_seed() -> int:
 @pytest.fixture
 def rt_stack(tmp_path, free_tcp_port, free_udp_ports, mcast_bus):
     """Real-time sim + autopilot (50 Hz, CAN on a private mcast bus), a udpin GCS port and a stats file."""
-    mp_port, gcs_port = free_udp_ports(2)
-    stats = tmp_path / "ap-stats.json"
-    cfg = StackConfig(
-        hil_port=free_tcp_port,
-        gcs_ports=[mp_port],
-        bus=mcast_bus,
-        lockstep=False,
-        rate_hz=RATE_HZ,
-        param_file=str(tmp_path / "params.json"),
-        status_every=1.0,
-        autopilot_args=["--gcs", f"udpin:127.0.0.1:{gcs_port}", "--stats-file", str(stats)],
+    cfg, gcs_port, stats = gcs_stats_config(
+        tmp_path, free_tcp_port, free_udp_ports(2), mcast_bus, rate_hz=RATE_HZ, status_every=1.0
     )
     s = Stack(cfg)
     s.start()

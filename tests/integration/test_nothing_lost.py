@@ -23,8 +23,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from common.geo import DEFAULT_ORIGIN
-from hil.run.stack import Stack, StackConfig
+from hil.run.stack import Stack
 from tests.integration._probes import ProbeGcs, read_stats
+from tests.integration.clients import gcs_stats_config
 from tests.integration.test_fuzz import fuzz_seed
 
 pytestmark = [pytest.mark.integration, pytest.mark.reliability]
@@ -252,16 +253,8 @@ def test_autopilot_restart_mid_mission_comes_back_disarmed(
     """Real sim + autopilot + pymavlink GCS: arm, start a mission, kill -9 the autopilot while the thrusters
     run, restart it: it comes back disarmed (no SAFETY_ARMED), commands zero thrust, keeps the mission, and
     its stats file (rewritten every second) survived the kill."""
-    mp_port, gcs_port = free_udp_ports(2)
-    stats = tmp_path / "ap-stats.json"
-    cfg = StackConfig(
-        hil_port=free_tcp_port,
-        gcs_ports=[mp_port],
-        bus=mcast_bus,
-        lockstep=False,
-        param_file=str(tmp_path / "params.json"),
-        status_every=0.5,
-        autopilot_args=["--gcs", f"udpin:127.0.0.1:{gcs_port}", "--stats-file", str(stats)],
+    cfg, gcs_port, stats = gcs_stats_config(
+        tmp_path, free_tcp_port, free_udp_ports(2), mcast_bus, status_every=0.5
     )
     watch = RawCommandWatch(mcast_bus)
     watch.start()
