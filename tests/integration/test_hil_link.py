@@ -199,8 +199,9 @@ def test_udp_option(spawn, free_udp_port):
     cli.close()
 
 
-def lockstep_client(port: int, steps: int, can_flag: bool = False) -> list[int]:
-    """Answer ``steps`` HIL_SENSORs with deterministic controls; return the time_usec sequence."""
+def answer_hil_sensors(port: int, steps: int, answer) -> list[int]:
+    """Read ``steps`` HIL_SENSORs from the simulator at ``port``, calling answer(cli, time_usec) after each;
+    return the time_usec sequence."""
     cli = Client(port)
     times: list[int] = []
     while len(times) < steps:
@@ -211,11 +212,20 @@ def lockstep_client(port: int, steps: int, can_flag: bool = False) -> list[int]:
                 continue
             t = m.time_usec
             times.append(t)
-            k = t // 4000
-            c = [0.3 * np.sin(0.05 * k), 0.0, 0.0, 0.0, 0.5, 0.5, -0.2, -0.2]
-            cli.controls(c, t=t, flags=ls.make_flags(True, can_flag))
+            answer(cli, t)
     cli.close()
     return times
+
+
+def lockstep_client(port: int, steps: int, can_flag: bool = False) -> list[int]:
+    """Answer ``steps`` HIL_SENSORs with deterministic controls; return the time_usec sequence."""
+
+    def answer(cli: Client, t: int) -> None:
+        k = t // 4000
+        c = [0.3 * np.sin(0.05 * k), 0.0, 0.0, 0.0, 0.5, 0.5, -0.2, -0.2]
+        cli.controls(c, t=t, flags=ls.make_flags(True, can_flag))
+
+    return answer_hil_sensors(port, steps, answer)
 
 
 def test_lockstep_one_step_per_answer_and_waits_without_answer(spawn, free_tcp_port):

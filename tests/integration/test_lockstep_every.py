@@ -11,7 +11,7 @@ import pytest
 
 from bridge.mavlink import hil_contract as ls
 from hil.run.stack import Stack, StackConfig
-from tests.integration.test_hil_link import Client, start_sim
+from tests.integration.test_hil_link import Client, answer_hil_sensors, start_sim
 from vehicle_sim.truth_log import load_truth_log
 
 pytestmark = pytest.mark.integration
@@ -23,23 +23,17 @@ PERIOD_US = 4000
 def sparse_client(port: int, steps: int) -> tuple[list[int], int]:
     """Answer only HIL_SENSORs on the waited grid (k % EVERY == 0) with controls f(t); return the sensor
     times seen and how many HIL_SENSORs were sent to us before we answered (per answer, at most EVERY)."""
-    cli = Client(port)
-    times: list[int] = []
     answered = 0
-    while len(times) < steps:
-        msgs = cli.recv(5.0)
-        assert msgs, f"no HIL_SENSOR after {len(times)} steps"
-        for m in msgs:
-            if m.get_type() != "HIL_SENSOR":
-                continue
-            t = m.time_usec
-            times.append(t)
-            k = t // PERIOD_US
-            if k % EVERY == 0:
-                c = [0.4 * np.sin(0.02 * k), 0.0, 0.0, 0.0, 0.5, 0.5, -0.3, -0.3]
-                cli.controls(c, t=t, flags=ls.LOCKSTEP)
-                answered += 1
-    cli.close()
+
+    def answer(cli: Client, t: int) -> None:
+        nonlocal answered
+        k = t // PERIOD_US
+        if k % EVERY == 0:
+            c = [0.4 * np.sin(0.02 * k), 0.0, 0.0, 0.0, 0.5, 0.5, -0.3, -0.3]
+            cli.controls(c, t=t, flags=ls.LOCKSTEP)
+            answered += 1
+
+    times = answer_hil_sensors(port, steps, answer)
     return times, answered
 
 
