@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import os
 import re
 import subprocess
@@ -44,6 +45,47 @@ async def mavsdk_autopilot(port: int, timeout_s: float) -> AsyncIterator:
     async with Mavsdk(cfg) as m:
         await m.add_any_connection(f"udpin://127.0.0.1:{port}")
         yield await m.first_autopilot(timeout_s=timeout_s)
+
+
+@contextlib.asynccontextmanager
+async def grpc_drone(port: int, grpc_port: int, connect_timeout_s: float) -> AsyncIterator:
+    """A mavsdk_grpc System (its mavsdk_server on grpc_port) listening on udpin://127.0.0.1:port; yields it
+    once connected (asyncio.TimeoutError after connect_timeout_s) and stops its server on the way out."""
+    from mavsdk_grpc import System
+
+    drone = System(port=grpc_port)
+    try:
+        await drone.connect(system_address=f"udpin://127.0.0.1:{port}")
+        await first_helper(connect_timeout_s)(drone.core.connection_state(), lambda s: s.is_connected)
+        yield drone
+    finally:
+        drone._stop_mavsdk_server()
+
+
+def grpc_mission_items(waypoints, speed_m_s: float, is_fly_through: bool, acceptance_radius_m: float) -> list:
+    """mavsdk_grpc MissionItems for (lat, lon, relative alt) waypoints, everything else unset (NaN, NONE)."""
+    from mavsdk_grpc.mission import MissionItem
+
+    nan = math.nan
+    return [
+        MissionItem(
+            lat,
+            lon,
+            alt,
+            speed_m_s,
+            is_fly_through,
+            nan,
+            nan,
+            MissionItem.CameraAction.NONE,
+            nan,
+            nan,
+            acceptance_radius_m,
+            nan,
+            nan,
+            MissionItem.VehicleAction.NONE,
+        )
+        for lat, lon, alt in waypoints
+    ]
 
 
 class MavProxy:

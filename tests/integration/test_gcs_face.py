@@ -12,7 +12,14 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as M
 
-from tests.integration.clients import MavProxy, PymavlinkGcs, first_helper, mavsdk_autopilot
+from tests.integration.clients import (
+    MavProxy,
+    PymavlinkGcs,
+    first_helper,
+    grpc_drone,
+    grpc_mission_items,
+    mavsdk_autopilot,
+)
 
 pytestmark = pytest.mark.integration
 
@@ -122,38 +129,15 @@ async def _mavsdk_native(port: int) -> dict:
 
 
 async def _mavsdk_grpc(port: int, grpc_port: int) -> dict:
-    from mavsdk_grpc import System
-    from mavsdk_grpc.mission import MissionItem, MissionPlan
+    from mavsdk_grpc.mission import MissionPlan
     from mavsdk_grpc.telemetry import FlightMode
 
     out: dict = {}
-    drone = System(port=grpc_port)
-    try:
-        await drone.connect(system_address=f"udpin://127.0.0.1:{port}")
-        await _first(drone.core.connection_state(), lambda s: s.is_connected, 15)
+    async with grpc_drone(port, grpc_port, connect_timeout_s=15) as drone:
         out["position"] = await _first(drone.telemetry.position())
         out["attitude"] = await _first(drone.telemetry.attitude_euler())
         out["mode0"] = await _first(drone.telemetry.flight_mode())
-        nan = math.nan
-        items = [
-            MissionItem(
-                lat,
-                lon,
-                alt,
-                0.5,
-                True,
-                nan,
-                nan,
-                MissionItem.CameraAction.NONE,
-                nan,
-                nan,
-                1.0,
-                nan,
-                nan,
-                MissionItem.VehicleAction.NONE,
-            )
-            for lat, lon, alt in WAYPOINTS
-        ]
+        items = grpc_mission_items(WAYPOINTS, 0.5, True, 1.0)
         await drone.mission.upload_mission(MissionPlan(items))
         out["downloaded"] = (await drone.mission.download_mission()).mission_items
         await drone.action.arm()
@@ -162,8 +146,6 @@ async def _mavsdk_grpc(port: int, grpc_port: int) -> dict:
         out["hold"] = await _first(drone.telemetry.flight_mode(), lambda f: f == FlightMode.HOLD)
         await drone.mission.start_mission()
         out["mission"] = await _first(drone.telemetry.flight_mode(), lambda f: f == FlightMode.MISSION)
-    finally:
-        drone._stop_mavsdk_server()
     return out
 
 

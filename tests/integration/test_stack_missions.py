@@ -17,7 +17,7 @@ import pytest
 
 from common.geo import DEFAULT_ORIGIN
 from hil.run.stack import Stack, StackConfig
-from tests.integration.clients import first_helper, mavsdk_autopilot
+from tests.integration.clients import first_helper, grpc_drone, grpc_mission_items, mavsdk_autopilot
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
@@ -82,39 +82,16 @@ async def fly_native(port: int) -> dict:
 
 
 async def fly_grpc(port: int, grpc_port: int) -> dict:
-    from mavsdk_grpc import System
-    from mavsdk_grpc.mission import MissionItem, MissionPlan
+    from mavsdk_grpc.mission import MissionPlan
 
     out: dict = {}
-    drone = System(port=grpc_port)
-    try:
-        await drone.connect(system_address=f"udpin://127.0.0.1:{port}")
-        await _first(drone.core.connection_state(), lambda s: s.is_connected, 20)
+    async with grpc_drone(port, grpc_port, connect_timeout_s=20) as drone:
         out["position"] = await _first(drone.telemetry.position())
         out["attitude"] = await _first(drone.telemetry.attitude_euler())
         out["armed0"] = await _first(drone.telemetry.armed())
         out["mode0"] = await _first(drone.telemetry.flight_mode())
         await _first(drone.telemetry.health(), lambda h: h.is_local_position_ok, 30)
-        nan = math.nan
-        items = [
-            MissionItem(
-                lat,
-                lon,
-                alt,
-                SPEED,
-                False,
-                nan,
-                nan,
-                MissionItem.CameraAction.NONE,
-                nan,
-                nan,
-                ACCEPT_M,
-                nan,
-                nan,
-                MissionItem.VehicleAction.NONE,
-            )
-            for lat, lon, alt in waypoints_geo()
-        ]
+        items = grpc_mission_items(waypoints_geo(), SPEED, False, ACCEPT_M)
         await drone.mission.upload_mission(MissionPlan(items))
         await drone.action.arm()
         await drone.mission.start_mission()
@@ -122,8 +99,6 @@ async def fly_grpc(port: int, grpc_port: int) -> dict:
         out["progress"] = (progress.current, progress.total)
         out["finished"] = await drone.mission.is_mission_finished()
         await drone.action.disarm()
-    finally:
-        drone._stop_mavsdk_server()
     return out
 
 
