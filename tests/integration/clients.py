@@ -88,6 +88,21 @@ def grpc_mission_items(waypoints, speed_m_s: float, is_fly_through: bool, accept
     ]
 
 
+def bare_app(hil_port: int, gcs_port: int, tmp_path: Path):
+    """The real AutopilotApp with no simulator behind it: HIL client to tcp:127.0.0.1:hil_port, no CAN bus,
+    its GCS face on udpin:127.0.0.1:gcs_port, parameters in tmp_path."""
+    from autopilot.app import AppConfig, AutopilotApp
+
+    return AutopilotApp(
+        AppConfig(
+            hil=f"tcp:127.0.0.1:{hil_port}",
+            bus="none",
+            gcs=[f"udpin:127.0.0.1:{gcs_port}"],
+            param_file=str(tmp_path / "p.json"),
+        )
+    )
+
+
 class MavProxy:
     """MAVProxy (sysid 255, the given --default-modules) on udpin:127.0.0.1:port, driven through stdin.
 

@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 from autopilot.gcs.esc_messages import decode_esc_status
 from common.geo import DEFAULT_ORIGIN
 from hil.run.stack import Stack, StackConfig
-from tests.integration.clients import MavProxy, PymavlinkGcs, StatusTexts
+from tests.integration.clients import MavProxy, PymavlinkGcs, StatusTexts, bare_app
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
@@ -291,17 +291,9 @@ def test_ctrl_type_param_and_controller_flag(make_stack, tmp_path):
 
 def test_ctrl_type_doc_lists_controllers(free_udp_port, free_tcp_port, tmp_path):
     """The CTRL_TYPE spec's doc lists 'index=name' of every registered controller (param metadata)."""
-    from autopilot.app import AppConfig, AutopilotApp
     from autopilot.control.registry import available_controllers
 
-    app = AutopilotApp(
-        AppConfig(
-            hil=f"tcp:127.0.0.1:{free_tcp_port}",
-            bus="none",
-            gcs=[f"udpin:127.0.0.1:{free_udp_port}"],
-            param_file=str(tmp_path / "p.json"),
-        )
-    )
+    app = bare_app(free_tcp_port, free_udp_port, tmp_path)
     try:
         doc = app.gcs.params.spec("CTRL_TYPE").doc
         for i, n in enumerate(available_controllers()):
@@ -592,16 +584,7 @@ def test_prearm_state_on_the_wire(make_stack):
 def test_arming_refused_without_sensors(free_udp_port, free_tcp_port, tmp_path):
     """The real AutopilotApp with no simulator behind it (GCS face serviced by hand): PREARM_CHECK unhealthy,
     ARM denied with the reasons in a STATUSTEXT, state unchanged."""
-    from autopilot.app import AppConfig, AutopilotApp
-
-    app = AutopilotApp(
-        AppConfig(
-            hil=f"tcp:127.0.0.1:{free_tcp_port}",
-            bus="none",
-            gcs=[f"udpin:127.0.0.1:{free_udp_port}"],
-            param_file=str(tmp_path / "p.json"),
-        )
-    )
+    app = bare_app(free_tcp_port, free_udp_port, tmp_path)
     gcs = Gcs(free_udp_port)
     stop = threading.Event()
 
