@@ -3,7 +3,7 @@
 The equations of the PID module docstring written out on scalars and 6-vectors, so one sample is one compiled
 call rather than some forty small numpy operations. Frames/units as there: eta NED m / ZYX rad, nu body FRD
 m/s, rad/s, tau body FRD N / N m. The result agrees with the numpy form to rounding (summation order only;
-tests/bridge/dronecan/test_fast_paths.py keeps the numpy form as its oracle).
+tests/autopilot/control/test_pid.py keeps the numpy form as its oracle).
 """
 
 from __future__ import annotations

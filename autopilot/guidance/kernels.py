@@ -5,7 +5,7 @@ The same profile as the guidance module docstring, written out on scalars: a qui
 then the path coordinate s with smoothstep speed ramps and a cruise; eta_r = [p0 + s u, 0, 0, psi] (NED m,
 ZYX rad) and its first two time derivatives. Every expression is the Python one, term for term (powers as
 math.pow, the same libm pow that Python's ``x**n`` calls; min/max as Python's two-argument builtins), so the
-numbers are the same bit for bit (tests/autopilot/test_fused_kernels.py compares both).
+numbers are the same bit for bit (tests/autopilot/guidance/test_guidance.py compares both).
 """
 
 from __future__ import annotations

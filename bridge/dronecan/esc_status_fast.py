@@ -3,7 +3,8 @@ uavcan.protocol.NodeStatus (341), payload bytes built and read with integer arit
 
 dronecan stays the reference: ``esc_status_payload`` / ``node_status_payload`` give the bytes of
 ``msg._pack(tao=True)`` (zero-padded to whole bytes) and ``decode_esc_status_frames`` the values
-``transport.Transfer.from_frames`` decodes, with the same checks (tests/bridge/dronecan/test_fast_paths.py
+``transport.Transfer.from_frames`` decodes, with the same checks
+(tests/bridge/dronecan/test_esc_status_fast.py
 compares them
 over random and edge-case values). dronecan's object model costs ~25 us per float16 field set and ~0.2 ms per
 Status decoded; these take a few microseconds. The rules followed (DSDL v0, as dronecan implements them):

@@ -3,7 +3,7 @@ broadcast of any message with dronecan's own payload encoding and a compact fram
 
 The dronecan package stays the reference: this module produces the same bytes as
 ``dronecan.transport.Transfer(payload=RawCommand(cmd=...), ...).to_frames()``
-(tests/bridge/dronecan/test_fast_paths.py
+(tests/bridge/dronecan/test_raw_command_fast.py
 compares them over random commands, lengths, node ids, priorities and transfer ids) in ~10 us instead of
 ~250 us, because RawCommand is one tail-optimised array of int14 and needs no general DSDL machinery:
 
