@@ -10,7 +10,7 @@ of MissionGuidance:
 - landing (MAV_CMD_NAV_LAND item or command, LAND mode, the end of RTL): a horizontal leg to the landing
   point (item lat/lon, or here) and then a descent at `land_speed` whose reference keeps going down through
   the ground (`LAND_DEPTH_M` below the start): the touchdown is found by the core's land detector
-  (autopilot.kinds.multicopter.pieces.LandDetector), which then disarms; the target is never "reached".
+  (autopilot.kinds.multicopter.land_detector.LandDetector), which then disarms; the target is never "reached".
 - return to launch: climb to `rtl_alt_m` above the launch point if lower, fly there, land.
 
 Targets carry a kind ('takeoff', 'land', 'wp'): `current_kind` tells the core which phase it is in (PX4's

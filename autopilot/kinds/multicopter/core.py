@@ -31,7 +31,7 @@ from autopilot.commander import Commander
 from autopilot.core import AutopilotCore, CoreConfig
 from autopilot.estimation.air import AirNavigationEstimator
 from autopilot.guidance.air import AirGuidance
-from autopilot.kinds.multicopter.pieces import (
+from autopilot.kinds.multicopter.land_detector import (
     IDLE_COMMAND,
     LANDED_IN_AIR,
     LANDED_LANDING,

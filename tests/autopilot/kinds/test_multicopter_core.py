@@ -20,8 +20,7 @@ from autopilot.estimation.air import isa_altitude_m, isa_pressure_pa
 from autopilot.gcs.personality import get_personality, px4_custom_mode
 from autopilot.guidance.mission_items import MissionItem
 from autopilot.kinds.multicopter.core import MulticopterCore
-from autopilot.kinds.multicopter.payload import PayloadCounter
-from autopilot.kinds.multicopter.pieces import (
+from autopilot.kinds.multicopter.land_detector import (
     IDLE_COMMAND,
     LANDED_IN_AIR,
     LANDED_LANDING,
@@ -29,6 +28,7 @@ from autopilot.kinds.multicopter.pieces import (
     LANDED_TAKEOFF,
     LandDetector,
 )
+from autopilot.kinds.multicopter.payload import PayloadCounter
 from autopilot.types import Mode
 from common.geo import DEFAULT_ORIGIN
 from vehicle_sim.physics.multicopter import MulticopterPlant

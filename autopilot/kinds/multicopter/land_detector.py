@@ -1,4 +1,4 @@
-"""Multicopter pieces of the autopilot pipeline: the land detector and the MAV_LANDED_STATE numbers.
+"""The multicopter's land detector and the MAV_LANDED_STATE numbers.
 
 Pure: no I/O, no clock (times passed in, s). Frames: body FRD, earth NED (z down), SI units.
 """
