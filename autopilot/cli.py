@@ -32,7 +32,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--vehicle", default="bluerov2-heavy", help="vehicle file name or path (default bluerov2-heavy)"
     )
     p.add_argument(
-        "--hil", default="tcp:127.0.0.1:4560", help="simulator HIL endpoint tcp:HOST:PORT or udp:HOST:PORT"
+        "--hil",
+        default="tcp:127.0.0.1:4560",
+        help="simulator HIL endpoint tcp:HOST:PORT, udp:HOST:PORT or serial:DEVICE:BAUD",
     )
     p.add_argument("--bus", default="mcast:0", help="thruster CAN bus: mcast:N, socketcan:IFACE, or none")
     p.add_argument(

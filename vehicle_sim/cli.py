@@ -27,6 +27,7 @@ import numpy as np
 import vehicles
 from bridge.can import CanBusError
 from bridge.mavlink.endpoint import parse_server_endpoint
+from bridge.mavlink.transports.serial import SerialMissing
 from common.cli_args import positive as _positive
 from common.cli_args import whole as _whole
 from vehicle_sim import multicopter_sim as ms
@@ -67,7 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
         default="mcast:0",
         help="CAN bus for the ESC nodes: mcast:N, socketcan:IFACE, virtual:NAME, or 'none' (default mcast:0)",
     )
-    ap.add_argument("--hil", default="tcp:4560", help="HIL link: tcp:PORT (default tcp:4560) or udp:PORT")
+    ap.add_argument(
+        "--hil", default="tcp:4560", help="HIL link: tcp:PORT (default), udp:PORT, serial:DEVICE:BAUD"
+    )
     ap.add_argument("--hil-host", default="127.0.0.1", help="address to bind the HIL link (default loopback)")
     ap.add_argument("--imu-rate", type=_positive("--imu-rate"), default=None, help="IMU Hz (250)")
     ap.add_argument("--pressure-rate", type=_positive("--pressure-rate"), default=None, help="Hz (50)")
@@ -300,7 +303,13 @@ def _open_hil(endpoint, n: int, cfg) -> HilServer:
     """The HIL server bound to ``endpoint``; _UsageError with a fix when the port is taken or not bindable."""
     try:
         return HilServer(endpoint, n, cfg.pressure)
+    except SerialMissing as e:
+        raise _UsageError(f"--hil: {e}") from None
     except OSError as e:
+        if endpoint.kind == "serial":
+            why = e.strerror or e
+            fix = "check the cable and the name (/dev/ttyACM*, /dev/ttyUSB*)"
+            raise _UsageError(f"--hil: {why}; {fix}") from None
         if e.errno == errno.EADDRINUSE:
             raise _UsageError(
                 f"--hil: {endpoint.kind} port {endpoint.port} on {endpoint.host} is already in use "

@@ -11,7 +11,10 @@ module plus one registry entry. The schemes:
 - ``udp:HOST:PORT``: a UDP client sending to HOST:PORT; on the serving side, bound there.
 - ``udpin:HOST:PORT``: bound there, replying to whoever talks (the GCS face).
 - ``udpout:HOST:PORT``: sending to HOST:PORT (the GCS face's QGC or MAVSDK peer).
-- ``serial:DEVICE:BAUD``: a UART (pyserial, an optional dependency).
+- ``serial:DEVICE:BAUD``: a UART (pyserial, an optional dependency), either side: the simulator's HIL link to
+  a flight controller in HITL (``serial:/dev/ttyACM0:921600``), the GCS face on a telemetry radio
+  (``serial:/dev/ttyUSB0:57600``), the autopilot's HIL client. Writes are paced to ``BAUD / 10`` bytes per
+  second (bridge/mavlink/transports/serial.py).
 
 Loopback by default: nothing here sends traffic off the machine unless a caller names another host.
 """
@@ -105,7 +108,7 @@ def parse_server_endpoint(text: str, host: str = DEFAULT_HOST) -> Endpoint:
     t = TRANSPORTS.get(scheme)
     if t is not None and not t.serves:
         servers = ", ".join(sorted(k for k, v in TRANSPORTS.items() if v.serves))
-        raise _bad(text, f"{scheme} cannot serve the link; serve it over tcp or udp ({servers})")
+        raise _bad(text, f"{scheme} cannot serve the link; serve it over one of {servers}")
     return parse_endpoint(text, host)
 
 

@@ -78,17 +78,10 @@ def test_serial_without_pyserial_is_one_clear_line(monkeypatch):
         HilClient("serial:/dev/ttyUSB0:921600").connect(timeout_s=0.1)
 
 
-def test_serial_client_over_a_pyserial_loopback():
+def test_serial_client_of_a_device_that_is_not_there_retries_then_says_so(tmp_path):
     pytest.importorskip("serial")
-    stream = open_client(Endpoint("serial", "loop://", 115200))
-    try:
-        stream.setblocking(False)
-        with pytest.raises(BlockingIOError):
-            stream.recv(64)
-        stream.sendall(b"abc")
-        assert stream.recv(64) == b"abc"
-    finally:
-        stream.close()
+    with pytest.raises(HilLinkError, match="cannot reach the simulator at serial:"):
+        HilClient(f"serial:{tmp_path / 'ttyNONE'}:921600").connect(timeout_s=0.2)
 
 
 class _PairServer:
@@ -158,9 +151,12 @@ def test_a_toy_transport_registered_carries_the_hil_exchange(monkeypatch):
 
 def test_the_serving_side_refuses_a_scheme_that_cannot_serve():
     assert ep.parse_server_endpoint("tcp:4560") == Endpoint("tcp", "127.0.0.1", 4560)
-    for text in ("serial:/dev/ttyS0", "serial:/dev/ttyS0:115200", "udpout:5"):
-        with pytest.raises(ValueError, match="cannot serve the link; serve it over tcp or udp"):
-            ep.parse_server_endpoint(text)
+    hitl = Endpoint("serial", "/dev/ttyACM0", 921600)
+    assert ep.parse_server_endpoint("serial:/dev/ttyACM0:921600") == hitl
+    with pytest.raises(ValueError, match="cannot serve the link; serve it over"):
+        ep.parse_server_endpoint("udpout:5")
+    with pytest.raises(ValueError, match="serial:DEVICE:BAUD"):
+        ep.parse_server_endpoint("serial:/dev/ttyS0")
     with pytest.raises(ValueError, match="known schemes"):
         ep.parse_server_endpoint("ftp:1")
 
