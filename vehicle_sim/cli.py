@@ -33,7 +33,7 @@ from common.cli_args import whole as _whole
 from vehicle_sim import multicopter_sim as ms
 from vehicle_sim.faces.esc_nodes import EscBank
 from vehicle_sim.faces.gripper_node import GripperNode
-from vehicle_sim.faces.px4_hil import HilServer
+from vehicle_sim.faces.px4_hil import HIL_PROFILES, HilServer
 from vehicle_sim.faults.control_port import ControlPort
 from vehicle_sim.physics.dynamics import Plant
 from vehicle_sim.physics.events import EventError, FaultEvent, event_from_dict
@@ -70,6 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--hil", default="tcp:4560", help="HIL link: tcp:PORT (default), udp:PORT, serial:DEVICE:BAUD"
+    )
+    ap.add_argument(
+        "--hil-profile",
+        choices=HIL_PROFILES,
+        default="full",
+        help="HIL message set: full (default) or lean (only what PX4 HITL uses: fits 460800 baud)",
     )
     ap.add_argument("--hil-host", default="127.0.0.1", help="address to bind the HIL link (default loopback)")
     ap.add_argument("--imu-rate", type=_positive("--imu-rate"), default=None, help="IMU Hz (250)")
@@ -274,7 +280,7 @@ def _build(args: argparse.Namespace):
     core = SimulatorCore(parts.plant, SensorSuite(cfg, seed=args.seed), n, fault_seed=args.seed)
     for at_s, spec in scheduled:
         core.faults.schedule(spec, at_s)
-    hil = _open_hil(endpoint, n, cfg)
+    hil = _open_hil(endpoint, n, cfg, args.hil_profile)
     resources: list = [hil]
     esc, nodes = _open_can(args, parts, multicopter, resources)
     control = _open_control_port(args, resources)
@@ -299,10 +305,10 @@ def _build(args: argparse.Namespace):
     return parts, endpoint, hil, esc, loop, truth_log, cfg
 
 
-def _open_hil(endpoint, n: int, cfg) -> HilServer:
+def _open_hil(endpoint, n: int, cfg, profile: str = "full") -> HilServer:
     """The HIL server bound to ``endpoint``; _UsageError with a fix when the port is taken or not bindable."""
     try:
-        return HilServer(endpoint, n, cfg.pressure)
+        return HilServer(endpoint, n, cfg.pressure, profile=profile)
     except SerialMissing as e:
         raise _UsageError(f"--hil: {e}") from None
     except OSError as e:

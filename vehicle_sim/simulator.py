@@ -541,6 +541,9 @@ class SimulatorLoop:
                 f"rejected_controls={h.rejected_controls}",
                 f"connects={h.connections}",
             ]
+            link = getattr(self.hil, "link_stats", lambda: None)()
+            if link is not None:  # a serial link: its byte budget's load, queue and drops
+                parts += link.status_parts()
         if self.esc is not None:
             parts += [f"can_{k}={v}" for k, v in dict(self.esc.counters).items()]
             parts.append(f"can_raw_commands={self.esc.raw_command_count}")
@@ -574,6 +577,8 @@ class SimulatorLoop:
         self._status_wall, self._status_sim = now, self.core.t_s
         while self._status_next_sim <= self.core.t_s + 1e-9:
             self._status_next_sim += self.status_every_s
+        for note in getattr(self.hil, "notices", lambda: [])():  # board seen, link over budget, device lost
+            self.out(f"vehicle-sim: {note}")
         self.out(self.status_line())
 
     # -- loops

@@ -36,6 +36,10 @@ from vehicle_sim.sensors.truth import Truth
 LEAK_PERIOD_US = 1_000_000  # NAMED_VALUE_INT "LEAK" rate: 1 Hz of sim time
 MAX_CONTROLS = 16  # HIL_ACTUATOR_CONTROLS.controls length
 CONTROL_TOLERANCE = 1e-6  # |c| up to 1 + this is clipped to 1; beyond it the message is rejected
+# message sets (vehicle-sim --hil-profile; byte budgets in docs/px4-hitl.md). lean: what PX4's mavlink
+# receiver uses in HITL (HIL_SENSOR, HIL_GPS, ODOMETRY) and our leak probe; full adds SCALED_PRESSURE (PX4
+# ignores it; the pressure is in HIL_SENSOR) and HIL_STATE_QUATERNION (truth: PX4 logs it as ground truth)
+HIL_PROFILES = ("full", "lean")
 
 _F = mavlink2
 
@@ -290,7 +294,14 @@ class HilServer:
         origin: GeoOrigin = DEFAULT_ORIGIN,
         system_id: int = 1,
         component_id: int = 51,
+        profile: str = "full",
     ) -> None:
+        if profile not in HIL_PROFILES:
+            raise ValueError(f"HIL profile must be one of {', '.join(HIL_PROFILES)}, got {profile!r}")
+        self.profile = profile
+        self._extras = profile == "full"  # SCALED_PRESSURE and the truth stream
+        self.board: str | None = None  # the peer's first HEARTBEAT, said once per new peer (notices)
+        self._notices: list[str] = []
         self.endpoint = endpoint
         self.n_controls = int(n_controls)
         self.pressure_spec = pressure_spec or PressureSpec()
@@ -330,12 +341,15 @@ class HilServer:
         if new_client:
             self._codec.reset_parser()
             self._leak_sent = None  # tell the new client the probe state at once
+            self.board = None
         out: list[ActuatorControls] = []
         if not data:
             return out, new_client
         for msg in self._codec.decode(data):
             if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
                 self._counters.other_messages += 1
+                if self.board is None and msg.get_type() == "HEARTBEAT":
+                    self._saw_board(msg)
                 continue
             ctl, why = validate_controls(msg, self.n_controls)
             if ctl is None:
@@ -346,6 +360,28 @@ class HilServer:
             self.last_controls = ctl
             out.append(ctl)
         return out, new_client
+
+    def _saw_board(self, hb) -> None:
+        hil = "on" if hb.base_mode & _F.MAV_MODE_FLAG_HIL_ENABLED else "off"
+        ap = _F.enums["MAV_AUTOPILOT"].get(hb.autopilot)
+        vt = _F.enums["MAV_TYPE"].get(hb.type)
+        self.board = (
+            f"sysid {hb.get_srcSystem()} autopilot {ap.name if ap else hb.autopilot} "
+            f"type {vt.name if vt else hb.type} HIL mode {hil}"
+        )
+        self._notices.append(f"board on {self.endpoint}: HEARTBEAT {self.board}")
+
+    def notices(self) -> list[str]:
+        """One-line notices since the last call: a board (a HEARTBEAT) seen on the link; from a serial link
+        also its byte budget exceeded or kept again, the device lost or back."""
+        out, self._notices = self._notices, []
+        more = getattr(self._server, "notices", None)
+        return out + (more() if more is not None else [])
+
+    def link_stats(self):
+        """The serial link's SerialStats (budget, load, queued, dropped), None on TCP/UDP."""
+        stats = getattr(self._server, "stats", None)
+        return stats() if stats is not None else None
 
     # -- outbound
     def _send(self, msgs: list, hold: bool = False) -> bool:
@@ -380,8 +416,9 @@ class HilServer:
             msgs.append((_F.MAVLink_hil_gps_message, hil_gps_args(frame.gps, self.origin)))
         if frame.pressure is not None:
             self._last_pressure = frame.pressure
-            msgs.append((_F.MAVLink_scaled_pressure_message, scaled_pressure_args(frame.pressure)))
-        if truth is not None:
+            if self._extras:
+                msgs.append((_F.MAVLink_scaled_pressure_message, scaled_pressure_args(frame.pressure)))
+        if truth is not None and self._extras:
             msgs.append(
                 (_F.MAVLink_hil_state_quaternion_message, hil_state_quaternion_args(truth, self.origin))
             )

@@ -122,6 +122,21 @@ class SerialStats:
     disconnects: int = 0  # the device went away (EOF, EIO)
     load: float = 0.0  # offered bytes / budget over the last full LOAD_WINDOW_S (1.0 = the link is full)
 
+    @property
+    def over_budget(self) -> bool:
+        return self.load > 1.0
+
+    def status_parts(self) -> list[str]:
+        """The status-line fields of the link (vehicle_sim's status line, the GCS face's)."""
+        parts = [
+            f"link_load={self.load:.2f}",
+            f"link_queued={self.queued}",
+            f"link_dropped={self.bytes_dropped}",
+        ]
+        if self.over_budget:
+            parts.append("link=OVER-BUDGET")
+        return parts
+
 
 class SerialPort:
     """A serial device paced to its baud rate's byte budget, reopened when it comes back.
@@ -289,6 +304,9 @@ class SerialServer:
         self._heard = -1e18  # when bytes last arrived
         self._reopened = True  # the first poll reports the open port as a new client
         self.peer: str | None = None  # the device while bytes come from it
+        self._over = False  # the last load window was over the budget (a notice on each change)
+        self._was_open = True
+        self._notices: list[str] = []
 
     @property
     def address(self) -> tuple[str, int]:
@@ -313,9 +331,39 @@ class SerialServer:
     def stats(self) -> SerialStats:
         return self.port.stats
 
+    def notices(self) -> list[str]:
+        """One-line notices since the last call: the link went over its byte budget or back under it, the
+        device went away or came back."""
+        st, out = self.port.stats, self._notices
+        self._notices = []
+        if st.over_budget != self._over:
+            self._over = st.over_budget
+            b = self.port.budget
+            if self._over:
+                out.append(
+                    f"{self.endpoint}: over its byte budget: offered {st.load * b / 1000:.1f} kB/s, the line "
+                    f"carries {b / 1000:.1f} kB/s (baud/10); whole writes are dropped (link_dropped); use a "
+                    "faster baud rate or a leaner message set"
+                )
+            else:
+                out.append(f"{self.endpoint}: within its byte budget again (load {st.load:.2f})")
+        return out
+
+    def _track_open(self) -> None:
+        is_open = self.port.is_open
+        if is_open != self._was_open:
+            self._was_open = is_open
+            n = self.port.stats.connections
+            self._notices.append(
+                f"{self.endpoint}: device back (open #{n})"
+                if is_open
+                else f"{self.endpoint}: device lost ({self.port.last_error}); reopening it every {REOPEN_S} s"
+            )
+
     def poll(self, timeout_s: float = 0.0) -> tuple[bytes, bool]:
         """Wait up to ``timeout_s`` for bytes, send what the budget allows. Returns (bytes, new peer?)."""
         port = self.port
+        self._track_open()
         if not port.is_open:
             if port.reopen_due():
                 self._reopened = True
@@ -332,6 +380,7 @@ class SerialServer:
         port.pump()
         data = port.read()
         now = self._clock()
+        self._track_open()
         new, self._reopened = self._reopened and port.is_open, False
         if data:
             new = new or now - self._heard >= PEER_SILENCE_S
