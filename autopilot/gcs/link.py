@@ -1,9 +1,15 @@
-"""UDP MAVLink endpoints of the GCS face: non-blocking, several at once, replies to whoever talks.
+"""MAVLink endpoints of the GCS face (UDP, serial): non-blocking, several at once, replies to whoever talks.
 
-Endpoint specs:
+Endpoint specs (bridge.mavlink.endpoint's syntax, as every link of the project):
 - ``udpout:HOST:PORT`` sends to HOST:PORT from an ephemeral local port (QGC/MAVProxy on 14550, MAVSDK
   ``udpin://0.0.0.0:14540``); whatever answers on that socket becomes a peer too.
 - ``udpin:HOST:PORT`` listens on HOST:PORT (default host 127.0.0.1) and sends to every address heard from.
+- ``serial:DEVICE:BAUD`` a serial port (a telemetry radio such as a SiK pair at 57600, a USB cable): one
+  peer, the device (bridge.mavlink.transports.serial.SerialPort: writes paced to BAUD / 10 bytes per
+  second, a bounded queue, whole messages dropped and counted beyond it, the device reopened when it comes
+  back). Its telemetry streams are thinned to fit the line (``SerialChannel``): streams may use
+  STREAM_SHARE of the byte budget, measured every SCALE_WINDOW_S; every stream but HEARTBEAT is sent at
+  ``scale`` times its rate, and a change of scale is announced as a STATUSTEXT (``UdpLink.notices``).
 
 `recv()` reads with select timeout 0; malformed bytes are counted, never raised. Loopback by default.
 
@@ -24,10 +30,23 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.gcs.signing import Signing, VerifyingParser
 from bridge.mavlink.endpoint import Endpoint, parse_endpoint
+from bridge.mavlink.transports.serial import PEER_SILENCE_S, SerialPort
 
 PEER_TIMEOUT_S = 30.0  # a learned peer silent for this long is dropped (static targets never are)
 MAX_DATAGRAMS_PER_POLL = 500
 MAX_PEERS = 8  # learned peers per endpoint (a GCS, MAVSDK, MAVProxy...); more are sent nothing
+# a serial GCS link: telemetry streams may fill half the line's byte budget. A SiK radio pair shares its air
+# rate (64 kbit/s by default for a 57600 serial rate) between both directions in time slots, and the rest
+# carries what must not wait: command acks, parameter and mission transfers, STATUSTEXT
+STREAM_SHARE = 0.5
+SCALE_WINDOW_S = 2.0  # the offered stream load is measured over this long before the scale is set again
+# scaling starting or ending is announced, and a new scale that differs from the announced one by 25 % or more
+SCALE_NOTICE_STEP = 0.25
+GCS_QUEUE_S = 0.5  # a serial GCS link queues up to 0.5 s of line time (bursts: parameter lists, missions)
+# streams may fill half the queue: the other half is kept for acks, parameters, mission items and STATUSTEXT,
+# so a link that is over its budget (before the first rescale, or when the GCS asks for more) loses streams
+STREAM_QUEUE_SHARE = 0.5
+UNTHINNED = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT})  # presence: always at its own rate
 
 
 @dataclass
@@ -41,14 +60,17 @@ class LinkStats:
     peers_dropped: int = 0  # learned peers pushed out by newer ones (MAX_PEERS)
 
 
-GCS_SCHEMES = ("udpin", "udpout")
+GCS_SCHEMES = ("udpin", "udpout", "serial")
 
 
 def gcs_endpoint(text: str) -> Endpoint:
-    """Parse a GCS endpoint (``udpin:[HOST:]PORT`` or ``udpout:[HOST:]PORT``, HOST 127.0.0.1 by default)."""
+    """Parse a GCS endpoint (``udpin:[HOST:]PORT``, ``udpout:[HOST:]PORT``, HOST 127.0.0.1 by default, or
+    ``serial:DEVICE:BAUD``)."""
     e = parse_endpoint(text)
     if e.kind not in GCS_SCHEMES:
-        raise ValueError(f"GCS endpoint {text!r}: expected udpin:HOST:PORT or udpout:HOST:PORT")
+        raise ValueError(
+            f"GCS endpoint {text!r}: expected udpin:HOST:PORT, udpout:HOST:PORT or serial:DEVICE:BAUD"
+        )
     return e
 
 
@@ -69,8 +91,84 @@ class Channel:
         return out
 
 
+class SerialChannel:
+    """An open serial GCS endpoint: the paced port, one stream parser, the stream thinning (module doc).
+
+    ``addr`` stands for the one peer, the device, where a UDP channel has addresses."""
+
+    def __init__(self, endpoint: Endpoint, port: SerialPort, clock=time.monotonic) -> None:
+        self.endpoint, self.port, self.sock = endpoint, port, port  # sock: what the loop selects on
+        self.addr = ("serial", endpoint.host)
+        self.target = None
+        self.peers: dict = {}
+        self.parser: mavlink.MAVLink | None = None
+        self.scale = 1.0  # streams go out at this fraction of their rates
+        self.streams_dropped = 0  # stream messages refused because the queue was past STREAM_QUEUE_SHARE
+        self.announced = 1.0
+        self._credit: dict[int, float] = {}
+        self._clock = clock
+        self._window0 = clock()
+        self._stream_bytes = 0
+        self._heard = -1e18  # when bytes last came from the device
+
+    def heard(self, now: float) -> str | None:
+        """Bytes came in: a ground station that starts talking after PEER_SILENCE_S of silence is told
+        the current scale (the notice went out before it listened)."""
+        new = now - self._heard >= PEER_SILENCE_S
+        self._heard = now
+        return self.notice() if new and self.scale < 1.0 else None
+
+    def notice(self, offered: float | None = None) -> str:
+        if self.scale == 1.0:
+            return f"Telemetry on {self.endpoint.host}: full rates"
+        load = (
+            f" ({offered / 1000:.1f} of {STREAM_SHARE * self.port.budget / 1000:.1f} kB/s)" if offered else ""
+        )
+        return (
+            f"Telemetry rates at {self.scale * 100:.0f}% to fit {self.endpoint.host} at "
+            f"{self.endpoint.port} baud{load}"
+        )
+
+    def destinations(self) -> list:
+        return [self.addr]
+
+    def write(self, buf: bytes, mid: int | None) -> bool:
+        """Send ``buf``; a stream message (``mid`` given) only as often as the scale lets it through."""
+        if mid is not None and mid not in UNTHINNED:
+            self._stream_bytes += len(buf)
+            credit = self._credit.get(mid, 1.0) + self.scale
+            if credit < 1.0:
+                self._credit[mid] = credit
+                return True  # thinned: not sent, as planned
+            self._credit[mid] = credit - 1.0
+            port = self.port
+            if port.stats.queued + len(buf) > STREAM_QUEUE_SHARE * port.queue_limit:
+                self.streams_dropped += 1  # the rest of the queue is kept for what must not wait
+                return False
+        return self.port.write(buf)
+
+    def rescale(self) -> str | None:
+        """Every SCALE_WINDOW_S: the scale that fits the offered streams into STREAM_SHARE of the budget.
+        Returns the notice to announce when it moved by SCALE_NOTICE_STEP (or back to full rates)."""
+        now = self._clock()
+        span = now - self._window0
+        if span < SCALE_WINDOW_S:
+            return None
+        offered = self._stream_bytes / span  # B/s of streams at full rates (thinned ones included)
+        self._window0, self._stream_bytes = now, 0
+        room = STREAM_SHARE * self.port.budget
+        self.scale = 1.0 if offered <= room else max(0.01, room / offered)
+        old = self.announced
+        crossed = (self.scale < 1.0) != (old < 1.0)  # into or out of scaling: always said
+        if not crossed and abs(self.scale - old) < SCALE_NOTICE_STEP * old:
+            return None
+        self.announced = self.scale
+        return self.notice(offered)
+
+
 class UdpLink:
-    """A set of UDP endpoints sharing one MAVLink 2 encoder (sysid/compid, sequence numbers)."""
+    """A set of GCS endpoints (UDP sockets, serial ports) sharing one MAVLink 2 encoder (sysid/compid,
+    sequence numbers). ``notices``: STATUSTEXT texts for the server to send (stream rates scaled)."""
 
     def __init__(
         self, endpoints: list[str], sysid: int = 1, compid: int = 1, signing: Signing | None = None
@@ -79,7 +177,8 @@ class UdpLink:
         self.encoder.WIRE_PROTOCOL_VERSION = "2.0"
         self.signing: Signing | None = None
         self.stats = LinkStats()
-        self.endpoints: list[Channel] = []
+        self.endpoints: list[Channel | SerialChannel] = []
+        self.notices: list[str] = []
         if signing is not None:
             self.set_signing(signing)
         try:
@@ -90,9 +189,11 @@ class UdpLink:
             raise
 
     @staticmethod
-    def _open(spec: str) -> Channel:
+    def _open(spec: str) -> Channel | SerialChannel:
         e = gcs_endpoint(spec)
         kind, host, port = e.kind, e.host, e.port
+        if kind == "serial":
+            return SerialChannel(e, SerialPort(host, port, queue_s=GCS_QUEUE_S))
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setblocking(False)
         if kind == "udpin":
@@ -107,10 +208,19 @@ class UdpLink:
         self.signing = signing
         self.encoder.signing = signing.state if signing is not None else mavlink.MAVLinkSigning()
         for e in self.endpoints:
-            e.parsers.clear()
+            if isinstance(e, SerialChannel):
+                e.parser = None
+            else:
+                e.parsers.clear()
 
     def local_ports(self) -> list[int]:
-        return [e.sock.getsockname()[1] for e in self.endpoints]
+        return [e.sock.getsockname()[1] for e in self.endpoints if isinstance(e, Channel)]
+
+    def room(self) -> int:
+        """Bytes that can be sent now without a serial queue dropping them (large on UDP-only links)."""
+        serial = [e.port for e in self.endpoints if isinstance(e, SerialChannel)]
+        rooms = [p.queue_limit - p.stats.queued for p in serial if p.is_open]
+        return min(rooms) if rooms else 1 << 30
 
     def close(self) -> None:
         for e in self.endpoints:
@@ -125,8 +235,12 @@ class UdpLink:
             return []
         out = []
         now = time.monotonic()
-        ready, _, _ = select.select([e.sock for e in self.endpoints], [], [], 0)
-        for e in self.endpoints:
+        serial = [e for e in self.endpoints if isinstance(e, SerialChannel)]
+        for e in serial:
+            out += self._recv_serial(e, now)
+        udp = [e for e in self.endpoints if isinstance(e, Channel)]
+        ready, _, _ = select.select([e.sock for e in udp], [], [], 0) if udp else ([], [], [])
+        for e in udp:
             if e.sock not in ready:
                 continue
             for _ in range(MAX_DATAGRAMS_PER_POLL):
@@ -150,6 +264,47 @@ class UdpLink:
                 if now - seen > PEER_TIMEOUT_S:
                     del e.peers[addr]
                     e.parsers.pop(addr, None)
+        return out
+
+    def _recv_serial(self, e: SerialChannel, now: float) -> list:
+        """A serial channel: reopen a returned device, send what its budget allows, read and parse (a byte
+        stream: a frame may span reads, so its parser keeps its buffer), rescale its streams."""
+        port = e.port
+        if not port.is_open and port.reopen_due():
+            e.parser = None
+        port.pump()
+        data = port.read()
+        notice = e.rescale()
+        if notice:
+            self.notices.append(notice)
+        if not data:
+            return []
+        notice = e.heard(now)
+        if notice:
+            self.notices.append(notice)
+        self.stats.rx_packets += 1
+        if e.parser is None:
+            if self.signing is not None:
+                e.parser = VerifyingParser(None)
+                e.parser.signing = self.signing.state
+            else:
+                e.parser = mavlink.MAVLink(None)
+            e.parser.robust_parsing = True
+        try:
+            msgs = e.parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises MAVError / struct.error on some garbage
+            self.stats.rx_bad += 1
+            msgs = []
+        out = []
+        for m in msgs:
+            t = m.get_type()
+            if t == "BAD_DATA":
+                self.stats.rx_bad += 1
+            elif t.startswith("UNKNOWN"):
+                self.stats.rx_unknown += 1
+            else:
+                self.stats.rx_messages += 1
+                out.append((m, e, e.addr))
         return out
 
     def _learn_peer(self, e: Channel, addr: tuple[str, int], now: float) -> None:
@@ -198,17 +353,25 @@ class UdpLink:
             self.signing.refresh_clock()
         return msg.pack(self.encoder)
 
-    def send(self, msg, only: tuple[Channel, tuple[str, int]] | None = None) -> None:
-        """Pack once and send to every destination (or only to one endpoint/address)."""
+    def send(self, msg, only: tuple | None = None, stream: bool = False) -> None:
+        """Pack once and send to every destination (or only to one endpoint/address). ``stream``: a
+        telemetry stream message, which a serial channel may thin to fit its line."""
         buf = self.pack(msg)
+        mid = msg.get_msgId() if stream else None
         if only is not None:
-            self._sendto(only[0], buf, only[1])
+            self._sendto(only[0], buf, only[1], mid)
             return
         for e in self.endpoints:
             for dest in e.destinations():
-                self._sendto(e, buf, dest)
+                self._sendto(e, buf, dest, mid)
 
-    def _sendto(self, e: Channel, buf: bytes, dest: tuple[str, int]) -> None:
+    def _sendto(self, e, buf: bytes, dest, mid: int | None = None) -> None:
+        if isinstance(e, SerialChannel):
+            if e.write(buf, mid):
+                self.stats.tx_packets += 1
+            else:  # the device is away or its queue is full: dropped, counted (the port counts bytes)
+                self.stats.tx_errors += 1
+            return
         try:
             e.sock.sendto(buf, dest)
             self.stats.tx_packets += 1

@@ -40,6 +40,7 @@ from autopilot.types import ParamError
 M = mavlink
 DEFAULT_ENDPOINTS = ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540"]
 PARAMS_PER_POLL = 40
+PARAM_VALUE_BYTES = 37  # a PARAM_VALUE frame: 25-byte payload + MAVLink 2 header 10 + CRC 2 (unsigned)
 MAX_STATUSTEXT = 200  # chars; longer texts are cut (4 STATUSTEXT chunks)
 SIGNING_NOTICE_PERIOD_S = 10.0  # at most one "ignored unsigned messages" STATUSTEXT per this many s
 RX_BUDGET_S = 0.0015  # reading and parsing per poll stops after this long (a flood waits in the socket)
@@ -172,7 +173,7 @@ class GcsServer:
         for mid in self.scheduler.due(now):
             try:
                 for out in self.builder.build(MSG_NAMES[mid], self.view):
-                    self.link.send(out)
+                    self.link.send(out, stream=True)
             except Exception:
                 self.stats.handler_errors += 1
         while self._text_queue:
@@ -287,6 +288,8 @@ class GcsServer:
     def _drain_notices(self) -> None:
         while self.mission.notices:
             self.statustext(M.MAV_SEVERITY_WARNING, self.mission.notices.pop(0))
+        while self.link.notices:  # a serial link's stream rates scaled to fit its baud rate
+            self.statustext(M.MAV_SEVERITY_NOTICE, self.link.notices.pop(0))
 
     # --- params --------------------------------------------------------------------------------------
     def _param_msg(self, name: str):
@@ -296,7 +299,8 @@ class GcsServer:
         )
 
     def _send_params(self) -> None:
-        for _ in range(min(PARAMS_PER_POLL, len(self._param_queue))):
+        fit = self.link.room() // PARAM_VALUE_BYTES  # a serial link takes what its queue holds, no more
+        for _ in range(min(PARAMS_PER_POLL, len(self._param_queue), fit)):
             idx = self._param_queue.popleft()
             if idx < len(self.params):
                 self.link.send(self._param_msg(self.params.name_at(idx)))

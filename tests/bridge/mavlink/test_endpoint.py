@@ -52,9 +52,10 @@ def test_bad_text_is_one_line_naming_it_and_the_schemes(bad):
         assert scheme in msg
 
 
-def test_gcs_endpoints_are_udp_in_or_out():
+def test_gcs_endpoints_are_udp_in_or_out_or_serial():
     assert gcs_endpoint("udpin:14550") == Endpoint("udpin", "127.0.0.1", 14550)
-    with pytest.raises(ValueError, match="udpin:HOST:PORT or udpout:HOST:PORT"):
+    assert gcs_endpoint("serial:/dev/ttyUSB0:57600") == Endpoint("serial", "/dev/ttyUSB0", 57600)
+    with pytest.raises(ValueError, match="udpin:HOST:PORT, udpout:HOST:PORT or serial:DEVICE:BAUD"):
         gcs_endpoint("tcp:14550")
 
 
