@@ -55,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--gcs",
         action="append",
         default=None,
-        help="GCS endpoint (repeatable): udpout:HOST:PORT or udpin:HOST:PORT "
+        help="GCS endpoint (repeatable): udpout:HOST:PORT, udpin:HOST:PORT or serial:DEVICE:BAUD "
         "(default udpout:127.0.0.1:14550 and udpout:127.0.0.1:14540)",
     )
     p.add_argument("--params", default=None, help="parameter file (default ~/.local/state/hil-stack/...)")
