@@ -369,7 +369,8 @@ class HilServer:
             f"sysid {hb.get_srcSystem()} autopilot {ap.name if ap else hb.autopilot} "
             f"type {vt.name if vt else hb.type} HIL mode {hil}"
         )
-        self._notices.append(f"board on {self.endpoint}: HEARTBEAT {self.board}")
+        hint = "" if hil == "on" else " (PX4 reads HIL_SENSOR only in HIL mode: set SYS_HITL = 1 and reboot)"
+        self._notices.append(f"board on {self.endpoint}: HEARTBEAT {self.board}{hint}")
 
     def notices(self) -> list[str]:
         """One-line notices since the last call: a board (a HEARTBEAT) seen on the link; from a serial link
