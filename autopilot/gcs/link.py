@@ -119,15 +119,13 @@ class SerialChannel:
         return self.notice() if new and self.scale < 1.0 else None
 
     def notice(self, offered: float | None = None) -> str:
+        """The STATUSTEXT of the current scale: one 50-character chunk (the link it arrives on is the one it
+        is about), e.g. "Telemetry at 62% rate: 57600 baud (4.6/2.9 kB/s)"."""
         if self.scale == 1.0:
-            return f"Telemetry on {self.endpoint.host}: full rates"
-        load = (
-            f" ({offered / 1000:.1f} of {STREAM_SHARE * self.port.budget / 1000:.1f} kB/s)" if offered else ""
-        )
-        return (
-            f"Telemetry rates at {self.scale * 100:.0f}% to fit {self.endpoint.host} at "
-            f"{self.endpoint.port} baud{load}"
-        )
+            return f"Telemetry at full rate: {self.endpoint.port} baud"
+        room = STREAM_SHARE * self.port.budget
+        load = f" ({offered / 1000:.1f}/{room / 1000:.1f} kB/s)" if offered else ""
+        return f"Telemetry at {self.scale * 100:.0f}% rate: {self.endpoint.port} baud{load}"
 
     def destinations(self) -> list:
         return [self.addr]

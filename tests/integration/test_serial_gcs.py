@@ -1,6 +1,6 @@
 """The GCS face on a telemetry radio (issue 17, Links): the autopilot's ``--gcs serial:DEVICE:57600`` on one
 end of a pty cable with a SiK radio's serial rate (57600 baud: 5.76 kB/s each way) that drops 1 byte in 1000,
-pymavlink as the ground station on the other end. The default streams (~3.2 kB/s) plus ATTITUDE at 50 Hz,
+pymavlink as the ground station on the other end. The default streams (~3.2 kB/s) plus ATTITUDE at 100 Hz,
 which the ground station asks for (SET_MESSAGE_INTERVAL), do not fit the half of the line streams may use
 (2.9 kB/s), so they are scaled down and a STATUSTEXT says so; HEARTBEAT keeps its 1 Hz; a command is
 acknowledged and the whole parameter list comes through (missing ones re-read, as MAVProxy and QGC do)
@@ -22,7 +22,7 @@ pytestmark = [pytest.mark.integration]
 BAUD = 57600
 DROP = 1e-3  # ~4 % of 40-byte frames lost: a radio at the edge of its range
 STREAM_SHARE = 0.5  # autopilot.gcs.link.STREAM_SHARE
-ATTITUDE_HZ = 50.0
+ATTITUDE_HZ = 100.0  # asked for by the ground station: streams well over their share whatever the load
 STREAMS = {"ATTITUDE", "ATTITUDE_QUATERNION", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "VFR_HUD",
            "SCALED_PRESSURE", "SERVO_OUTPUT_RAW", "NAMED_VALUE_FLOAT", "SYS_STATUS", "BATTERY_STATUS",
            "EXTENDED_SYS_STATE", "GPS_RAW_INT", "MISSION_CURRENT", "HOME_POSITION", "HEARTBEAT",
@@ -71,9 +71,14 @@ def test_gcs_on_a_57600_radio_gets_scaled_streams_a_statustext_commands_and_para
                 elif time.monotonic() - t0 >= 4.0 and m.get_type() in STREAMS:
                     counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
                     sizes[m.get_type()] = sizes.get(m.get_type(), 0) + len(m.get_msgbuf())
-            said = "".join(texts)
-            match = re.search(r"Telemetry rates at (\d+)% to fit \S+ at 57600 baud", said)
-            assert match, texts
+            pattern = r"Telemetry at (\d+)% rate: 57600 baud"
+            if not any(re.search(pattern, t) for t in texts):  # the loss took it: a GCS that talks again
+                time.sleep(2.2)  # after a silence is told again
+                gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, 8, 0, 0, 0)
+                m = gcs.recv_match(type="STATUSTEXT", blocking=True, timeout=3)
+                texts.append(m.text if m is not None else "")
+            match = next((re.search(pattern, t) for t in texts if re.search(pattern, t)), None)
+            assert match, (texts, counts)
             scale = int(match.group(1)) / 100
             assert 0.3 < scale < 0.9
             assert 2 <= counts["HEARTBEAT"] <= 4  # 1 Hz over 3 s: never thinned
@@ -116,4 +121,4 @@ def test_gcs_on_a_57600_radio_gets_scaled_streams_a_statustext_commands_and_para
             gcs.close()
         ap.stop()
         sim.stop()
-        assert link.stats["ab"].dropped > 0 and link.stats["ba"].dropped > 0
+        assert link.stats["ab"].dropped > 0  # the loss hit the telemetry (the uplink is too small)

@@ -41,7 +41,7 @@ def test_streams_are_thinned_to_their_share_of_the_line_and_heartbeat_never(tmp_
             ch.port.pump()
         note = ch.rescale()
         assert ch.scale == pytest.approx(0.5)
-        assert note == f"Telemetry rates at 50% to fit {tmp_path / 'ttyA'} at 9600 baud (1.0 of 0.5 kB/s)"
+        assert note == "Telemetry at 50% rate: 9600 baud (1.0/0.5 kB/s)"
         sent0 = ch.port.stats.bytes_offered
         for k in range(48):  # the same offer again, and two HEARTBEATs
             ch.write(frame, ATT)
@@ -53,7 +53,7 @@ def test_streams_are_thinned_to_their_share_of_the_line_and_heartbeat_never(tmp_
         assert offered == 40 * (24 + 1 + 2)  # half the ATTITUDE frames (+1: the credit left), every HEARTBEAT
         assert ch.rescale() is None and ch.scale == pytest.approx(0.5)  # kept: no second notice
         clock.t += 2.0
-        assert ch.rescale() == f"Telemetry on {tmp_path / 'ttyA'}: full rates"  # nothing offered: full again
+        assert ch.rescale() == "Telemetry at full rate: 9600 baud"  # nothing offered: full again
         ch.port.close()
 
 
@@ -78,7 +78,7 @@ def test_a_ground_station_that_starts_talking_late_is_told_the_scale(tmp_path):
         clock.t += 0.5
         assert ch.heard(clock.t) is None  # the same ground station, talking on
         clock.t += 10.0
-        assert ch.heard(clock.t).startswith("Telemetry rates at 40% to fit")
+        assert ch.heard(clock.t) == "Telemetry at 40% rate: 9600 baud"
         ch.port.close()
 
 
