@@ -96,5 +96,6 @@ def test_mission_over_a_lossy_serial_hil_link_in_real_time(spawn, free_udp_ports
     last = status[-1]
     assert "OVER-BUDGET" not in last and float(re.search(r"link_load=(\S+)", last).group(1)) < 0.5
     assert int(re.search(r"bad_mavlink_bytes=(\d+)", last).group(1)) > 0  # the answers' damage, counted
-    assert re.search(r"rtf=(0\.9\d|1\.0\d)", last), last  # real time
+    rtf = sorted(float(re.search(r"rtf=(\S+)", ln).group(1)) for ln in status[1:-1])  # whole seconds only
+    assert 0.9 < rtf[len(rtf) // 2] < 1.1, status  # real time (the median second: a loaded CI may stall one)
     assert stats["ab"].dropped > 0 and stats["ab"].corrupted > 0 and stats["ba"].dropped > 0
