@@ -52,7 +52,10 @@ class HilClient:
     ) -> None:
         try:
             self.endpoint = endpoint if isinstance(endpoint, Endpoint) else parse_endpoint(endpoint)
-            self._datagram = transport(self.endpoint).datagram  # UDP: one recv is one datagram
+            t = transport(self.endpoint)
+            self._datagram = t.datagram  # UDP: one recv is one datagram
+            # UDP, serial: the simulator learns of us from our first bytes (a HEARTBEAT at connect)
+            self._announce = not getattr(t, "connection", True)
         except ValueError as exc:
             raise HilLinkError(f"{exc} (give the simulator's address, e.g. tcp:127.0.0.1:4560)") from None
         self.codec = MavCodec(sysid, compid)
@@ -67,9 +70,14 @@ class HilClient:
         while True:
             try:
                 s = open_client(self.endpoint)
-                if self._datagram:  # the simulator learns our address from the first datagram
+                if self._announce:  # the simulator learns of us (UDP: our address) from our first bytes
                     hb = mavlink2.MAVLink_heartbeat_message(
-                        mavlink2.MAV_TYPE_SUBMARINE, mavlink2.MAV_AUTOPILOT_PX4, 0, 0, 0, 3
+                        mavlink2.MAV_TYPE_SUBMARINE,
+                        mavlink2.MAV_AUTOPILOT_PX4,
+                        mavlink2.MAV_MODE_FLAG_HIL_ENABLED,  # a HIL client, as PX4 in HITL says it is
+                        0,
+                        0,
+                        3,
                     )
                     s.send(self.codec.encode(hb))
                 s.setblocking(False)

@@ -49,6 +49,7 @@ class Transport(Protocol):
 
     address: str  # "HOST:PORT" ([HOST:]PORT, port 0..65535) or "DEVICE:BAUD": the text after the scheme
     datagram: bool  # True: one recv is one datagram (UDP); False: a byte stream (TCP, serial)
+    connection: bool  # True: the server learns of a client by its connection (TCP); False: by its first bytes
     serves: bool  # it can be the serving side (the simulator's)
     connects: bool  # it can be the client side (the autopilot's)
 

@@ -455,6 +455,7 @@ class SerialTransport:
 
     address = "DEVICE:BAUD"
     datagram = False
+    connection = False
     serves = connects = True
 
     def serve(self, endpoint) -> SerialServer:

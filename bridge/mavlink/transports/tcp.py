@@ -121,6 +121,7 @@ class TcpTransport:
 
     address = "HOST:PORT"
     datagram = False
+    connection = True
     serves = connects = True
 
     def serve(self, endpoint) -> TcpServer:

@@ -87,6 +87,7 @@ class UdpTransport:
 
     address = "HOST:PORT"
     datagram = True
+    connection = False
     serves = connects = True
 
     def serve(self, endpoint) -> UdpServer:

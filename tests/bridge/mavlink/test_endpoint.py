@@ -165,5 +165,6 @@ def test_the_serving_side_refuses_a_scheme_that_cannot_serve():
 def test_every_transport_says_which_sides_it_can_be():
     for t in TRANSPORTS.values():
         assert isinstance(t.datagram, bool) and isinstance(t.serves, bool) and isinstance(t.connects, bool)
+        assert isinstance(t.connection, bool)
         assert t.serves or t.connects
         assert t.address in ("HOST:PORT", "DEVICE:BAUD")
