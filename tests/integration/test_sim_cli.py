@@ -53,6 +53,8 @@ def test_port_in_use(spawn, free_tcp_port):
         (["--bus", "can0"], ["--bus", "mcast:N"]),
         (["--bus", "mcast:999"], ["--bus"]),
         (["--hil", "serial:/dev/ttyS0"], ["--hil", "serial:DEVICE:BAUD"]),
+        (["--hil", "serial:/nonexistent/ttyACM0:921600"], ["--hil", "cannot open serial device", "ttyACM*"]),
+        (["--hil-profile", "tiny"], ["--hil-profile"]),
         (["--hil", "tcp:abc"], ["--hil", "tcp:4560"]),
         (["--imu-rate", "-5"], ["--imu-rate"]),
         (["--truth-log", "/nonexistent-dir/x.npz"], ["--truth-log"]),
