@@ -1,6 +1,7 @@
 """The autopilot's end of the HIL link: a MAVLink 2 client of the simulator (PX4 simulator API).
 
-The simulator listens (TCP 4560 by default, UDP as an option); we connect, read HIL_SENSOR, ODOMETRY, HIL_GPS
+The simulator listens (TCP 4560 by default, UDP or a serial port as options); we connect (on UDP and serial
+announcing ourselves with a HEARTBEAT, as those have no connection), read HIL_SENSOR, ODOMETRY, HIL_GPS
 (and HIL_STATE_QUATERNION, which is truth: counted and dropped here so nothing downstream steers by it),
 and answer with HIL_ACTUATOR_CONTROLS. Non-blocking: the loop selects on `fileno()` and calls `poll()`.
 On real hardware this link is a serial MAVLink port to a sensor board; nothing else in the autopilot changes.

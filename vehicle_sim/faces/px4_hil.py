@@ -1,6 +1,7 @@
 """HIL link, simulator side: PX4's simulator MAVLink API (MAVLink 2, common dialect).
 
-The simulator listens (TCP 4560 on 127.0.0.1 by default, UDP as an option); the autopilot is the client.
+The simulator listens (TCP 4560 on 127.0.0.1 by default, UDP or a serial port for HITL as options: any
+bridge.mavlink.endpoint); the autopilot is the client.
 Out: HIL_SENSOR (IMU + abs_pressure in hPa, ``fields_updated`` = only the fields sampled for this message),
 ODOMETRY (the navigation fix: frame MAV_FRAME_LOCAL_NED, child MAV_FRAME_BODY_FRD, body velocity),
 HIL_GPS (surface only), SCALED_PRESSURE, HIL_STATE_QUATERNION (truth, for logs). In: HIL_ACTUATOR_CONTROLS
