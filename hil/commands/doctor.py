@@ -218,7 +218,7 @@ def hardware_checks(args) -> list[Check]:
             board_serial = ep.kind == "serial"
             serial_needed = (ep.host,) if board_serial else ()
         except ValueError as e:
-            return [Check(f"board {args.board}", FAIL, str(e))]
+            return [Check("board", FAIL, str(e))]
     can_ifaces = ()
     if args.can and args.can.startswith("socketcan:"):
         can_ifaces = (args.can.partition(":")[2],)
@@ -233,9 +233,7 @@ def hardware_checks(args) -> list[Check]:
     checks += guarded("CAN interfaces", check_can_interfaces, can_ifaces)
     if args.board:
         window = args.rate_window
-        checks += guarded(
-            f"board {args.board}", check_board, args.board, args.board_timeout, window, not args.listen_only
-        )
+        checks += guarded("board", check_board, args.board, args.board_timeout, window, not args.listen_only)
     if args.can:
         checks += guarded(f"CAN bus {args.can}", check_can_nodes, args.can, args.can_listen, args.vehicle)
     return checks

@@ -121,24 +121,30 @@ def check_board(
     request: bool = True,
 ) -> list[Check]:
     """The board's HEARTBEAT on `link`, then its streams' rates (requested first unless `request` is off)."""
-    name = f"board {link}"
+    name = "board"
     try:
         address, kw = mavutil_address(link)
     except (ValueError, KeyError) as e:
-        return [Check(name, FAIL, str(e))]
+        return [Check(name, FAIL, f"{link}: {e}")]
     try:
         conn = mavutil.mavlink_connection(address, source_system=255, source_component=190, **kw)
     except ImportError as e:
-        return [Check(name, FAIL, f"{e}: serial links need pyserial: pip install 'hil-stack[companion]'")]
+        return [
+            Check(name, FAIL, f"{link}: {e}: serial links need pyserial: pip install 'hil-stack[companion]'")
+        ]
     except Exception as e:  # OSError, pyserial's SerialException, a refused TCP connection: one line each
-        return [Check(name, FAIL, f"cannot open: {str(e).splitlines()[0] if str(e) else type(e).__name__}")]
+        return [
+            Check(
+                name, FAIL, f"{link}: cannot open: {str(e).splitlines()[0] if str(e) else type(e).__name__}"
+            )
+        ]
     try:
-        return _probe(conn, name, timeout_s, window_s, request)
+        return _probe(conn, link, timeout_s, window_s, request)
     finally:
         conn.close()
 
 
-def _probe(conn, name: str, timeout_s: float, window_s: float, request: bool) -> list[Check]:
+def _probe(conn, link: str, timeout_s: float, window_s: float, request: bool) -> list[Check]:
     mav = conn.mav
     hb = _wait_heartbeat(conn, timeout_s)
     if hb is None:
@@ -148,8 +154,8 @@ def _probe(conn, name: str, timeout_s: float, window_s: float, request: bool) ->
             if got
             else "nothing received: wrong port, board not powered, or its MAVLink port not on this link?"
         )
-        return [Check(name, FAIL, f"no HEARTBEAT in {timeout_s:g} s; {hint}")]
-    out = [Check(name, OK, f"HEARTBEAT from {_heartbeat_text(hb, mav)}")]
+        return [Check("board", FAIL, f"{link}: no HEARTBEAT in {timeout_s:g} s; {hint}")]
+    out = [Check("board", OK, f"{link}: HEARTBEAT from {_heartbeat_text(hb, mav)}")]
     profile = AUTOPILOTS.get(hb.autopilot)
     if profile is None:
         out.append(

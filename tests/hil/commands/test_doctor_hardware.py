@@ -38,7 +38,10 @@ def test_board_and_esc_nodes_all_ok(spawn, mcast_bus):
         board.stop()
     assert r.returncode == 0, r.stdout + r.stderr
     out = r.stdout
-    assert f"ok    board {board.link()}" in out and "HEARTBEAT from ArduPilot SUBMARINE" in out
+    assert (
+        f"ok    board                      {board.link()}: HEARTBEAT" in out
+        and "HEARTBEAT from ArduPilot SUBMARINE" in out
+    )
     for stream in ("SCALED_IMU2", "SCALED_PRESSURE2", "ATTITUDE", "SYSTEM_TIME"):
         assert f"ok    stream {stream}" in out, out
     assert f"ok    serial {board.path}" in out and "free, read/write ok" in out
@@ -53,7 +56,7 @@ def test_missing_devices_fail_without_a_traceback():
     assert "Traceback" not in r.stderr, r.stderr
     out = r.stdout
     assert "fail  serial /dev/ttyACM99" in out and "no such device" in out
-    assert "fail  board serial:/dev/ttyACM99:115200" in out and "cannot open" in out
+    assert "fail  board                      serial:/dev/ttyACM99:115200: cannot open" in out
     assert "fail  CAN can9" in out and "no such interface" in out
     assert "fail  CAN bus socketcan:can9" in out
     assert "check(s) failed" in out.splitlines()[-1]

@@ -64,7 +64,7 @@ def test_judging_rates():
 def test_an_ardusub_board_obeys_the_requests(board):
     b = board({"SCALED_IMU2": 4.0, "SCALED_PRESSURE2": 1.0})
     lines = _by_name(check_board(b.link(), timeout_s=5.0, window_s=WINDOW_S))
-    head = lines[f"board {b.link()}"]
+    head = lines["board"]
     assert head.level == OK and "ArduPilot SUBMARINE, system 1 component 1, disarmed" in head.text
     assert [n for n, _ in b.requests] == [s.name for s in PROFILES["ArduPilot"]]
     assert dict(b.requests)["SCALED_IMU2"] == pytest.approx(20000.0)  # 50 Hz as an interval in us
@@ -87,7 +87,7 @@ def test_listen_only_sends_no_request(board):
     b = board({"HIGHRES_IMU": 50.0, "SCALED_PRESSURE": 10.0}, identity=PX4)
     lines = _by_name(check_board(b.link(), timeout_s=5.0, window_s=WINDOW_S, request=False))
     assert b.requests == []
-    assert "PX4 SUBMARINE" in lines[f"board {b.link()}"].text
+    assert "PX4 SUBMARINE" in lines["board"].text
     assert lines["stream HIGHRES_IMU"].level == OK and lines["stream SCALED_PRESSURE"].level == OK
     assert "request" not in lines["stream HIGHRES_IMU"].text
 
@@ -95,7 +95,7 @@ def test_listen_only_sends_no_request(board):
 def test_a_silent_port_fails_with_the_reason(board):
     b = board({}, heartbeat=False)
     (c,) = check_board(b.link(), timeout_s=1.0, window_s=WINDOW_S)
-    assert c.level == FAIL and "no HEARTBEAT in 1 s; nothing received" in c.text, c
+    assert c.level == FAIL and "no HEARTBEAT in 1 s; nothing received" in c.text and c.name == "board", c
 
 
 def test_garbage_at_the_wrong_baud_rate_is_told_apart():
@@ -126,6 +126,6 @@ def test_garbage_at_the_wrong_baud_rate_is_told_apart():
 
 def test_a_missing_device_or_bad_link_is_one_line():
     (c,) = check_board("serial:/dev/ttyACM99:115200", timeout_s=1.0)
-    assert c.level == FAIL and c.text.startswith("cannot open"), c
+    assert c.level == FAIL and c.text.startswith("serial:/dev/ttyACM99:115200: cannot open"), c
     (c,) = check_board("ttyACM0", timeout_s=1.0)
     assert c.level == FAIL and "known schemes" in c.text
