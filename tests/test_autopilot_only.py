@@ -8,7 +8,7 @@ Three witnesses, cheapest first:
   from their installed metadata and linked from this interpreter's site-packages, and only the autopilot's
   packages (autopilot, bridge, common, vehicles) plus hil for `hil doctor --hardware`: vehicle_sim,
   matplotlib and mavsdk are not importable there, and the autopilot starts;
-- (slow: ~20 s here, network or pip cache) `pip install .` into a fresh venv, no extras: the installed
+- (slow: ~35 s on a quiet machine, ~130 s on a loaded one, most of it pip; needs the package index or a warm pip cache) `pip install .` into a fresh venv, no extras: the installed
   distribution list has no matplotlib and no mavsdk, and the console script `hil-autopilot` starts.
 """
 
@@ -123,6 +123,45 @@ def test_help_and_a_short_start_with_them_blocked(tmp_path):
         peer.close()
     _assert_started(r)
     assert _ours_blocked(r.stderr) == [], _ours_blocked(r.stderr)
+
+
+# ---------------------------------------------------------------- the extras
+
+
+# extras that `./run test` ('.[test]') may leave out; empty: the README's one-command set-up gets everything
+NOT_PULLED_BY_TEST: tuple[str, ...] = ()
+
+
+def extras() -> dict[str, set[str]]:
+    """Each extra's requirement names, with the project's own extras (hil-stack[a,b]) expanded."""
+    data = tomllib.loads((ROOT / "pyproject.toml").read_text())
+    raw = {k: [Requirement(r) for r in v] for k, v in data["project"]["optional-dependencies"].items()}
+    me = data["project"]["name"]
+
+    def names(extra: str, seen: frozenset = frozenset()) -> set[str]:
+        out = set()
+        for r in raw[extra]:
+            if r.name == me:
+                for sub in r.extras - seen:
+                    out |= names(sub, seen | {extra})
+            else:
+                out.add(r.name.lower())
+        return out
+
+    return {k: names(k) for k in raw}
+
+
+def test_the_base_install_leaves_the_simulation_extras_out_and_test_pulls_everything():
+    base = {r.name.lower() for r in base_requirements()}
+    assert base.isdisjoint({"matplotlib", "mavsdk", "pyserial"}), base
+    ex = extras()
+    assert {"matplotlib", "mavsdk"} <= ex["sim"] and "pyserial" in ex["companion"]
+    for name, reqs in ex.items():
+        if name not in ("test", *NOT_PULLED_BY_TEST):
+            assert reqs <= ex["test"], (
+                f"'.[test]' (./run) misses the extra {name!r}: {sorted(reqs - ex['test'])}"
+            )
+            assert reqs <= ex["all"], f"'.[all]' misses the extra {name!r}: {sorted(reqs - ex['all'])}"
 
 
 # ---------------------------------------------------------------- a venv of the base dependencies only
