@@ -8,8 +8,11 @@ Three witnesses, cheapest first:
   from their installed metadata and linked from this interpreter's site-packages, and only the autopilot's
   packages (autopilot, bridge, common, vehicles) plus hil for `hil doctor --hardware`: vehicle_sim,
   matplotlib and mavsdk are not importable there, and the autopilot starts;
-- (slow: ~35 s on a quiet machine, ~130 s on a loaded one, most of it pip; needs the package index or a warm pip cache) `pip install .` into a fresh venv, no extras: the installed
-  distribution list has no matplotlib and no mavsdk, and the console script `hil-autopilot` starts.
+- `pip install .` into a fresh venv, no extras: the installed distribution list has no matplotlib and no
+  mavsdk, and the console script `hil-autopilot` starts. Marked slow: ~35 s on a quiet machine, ~130 s on
+  a loaded one, most of it pip; it needs the package index or a warm pip cache.
+
+And the extras: `.[test]` (what ./run installs) and `.[all]` pull every other extra.
 """
 
 from __future__ import annotations
