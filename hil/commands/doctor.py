@@ -21,6 +21,7 @@ from bridge.can import CanBusError, open_bus, socketcan_available
 from hil.commands.up import parser
 from hil.devtools.vcan_vm import find_qemu
 from hil.devtools.vcan_vm_image import APT_HINT
+from hil.run.stack import port_in_use
 
 REQUIRED_PACKAGES = [
     ("numpy", "numpy"),
@@ -73,16 +74,14 @@ def check_package(module: str, dist: str, required: bool = True, why: str = "") 
 
 
 def check_tcp_port(port: int, what: str) -> Check:
-    """The HIL port must be free for the simulator to listen."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return Check(
-                f"port {port}/tcp",
-                "PROBLEM",
-                f"{what} port in use (another simulator or `hil up`?); stop it or use `hil up --hil-port N`",
-            )
+    """The HIL port must be free for the simulator to listen (TIME_WAIT left by a stopped stack is free:
+    hil.run.stack.port_in_use probes as the simulator binds)."""
+    if port_in_use(port):
+        return Check(
+            f"port {port}/tcp",
+            "PROBLEM",
+            f"{what} port in use (another simulator or `hil up`?); stop it or use `hil up --hil-port N`",
+        )
     return Check(f"port {port}/tcp", "OK", f"free ({what})")
 
 

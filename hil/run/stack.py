@@ -109,10 +109,22 @@ class StackConfig:
 
 
 def port_in_use(port: int, kind: int = socket.SOCK_STREAM) -> bool:
-    """True when a loopback port cannot be bound (someone else listens there)."""
+    """True when a loopback port cannot be taken the way its server takes it (someone else is there).
+
+    TCP: bound and listened on with SO_REUSEADDR, as the simulator's HIL server
+    (bridge.mavlink.transports.tcp) does, so the TIME_WAIT connections a stopped or crashed stack leaves on
+    the port for 60 s (Linux's TCP_TIMEWAIT_LEN) do not count: only a live listener or a socket bound
+    without the option does. UDP has no TIME_WAIT: bound plainly (SO_REUSEADDR there would let the probe
+    share a port whose owner set it too, and call a port in use free).
+    """
     with socket.socket(socket.AF_INET, kind) as s:
         try:
-            s.bind(("127.0.0.1", port))
+            if kind == socket.SOCK_STREAM:
+                s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+                s.bind(("127.0.0.1", port))
+                s.listen(1)
+            else:
+                s.bind(("127.0.0.1", port))
         except OSError:
             return True
     return False
