@@ -219,6 +219,7 @@ class AutopilotApp:
             f"hil_msgs={src['messages']} hil_bad={src['bad_bytes'] + self.intake.bad_values} "
             f"mission={c.mission_current}/{len(c.mission)} "
             f"failsafe={','.join(self.profile.decision.active) or '-'}"
+            + ("" if self.esc is None else " " + self.esc.status_fields())
         )
 
     def _connect_first(self) -> None:

@@ -67,6 +67,9 @@ def build_view(core, commander, profile, esc, time_boot_ms: int, step, seen: set
     enabled &= ~fs.disabled
     present_ext = SX_LEAK if "leak" in seen else 0
     escs = [] if esc is None else esc.telemetry()
+    can = {} if esc is None else esc.can_counters()
+    if not any(can.values()):
+        can = {}  # no fault yet (every count 0, CAN_STATE 0 = ok): NAMED_VALUE_INT starts with the first
     return VehicleView(
         time_boot_ms=time_boot_ms,
         eta=eta,
@@ -87,6 +90,7 @@ def build_view(core, commander, profile, esc, time_boot_ms: int, step, seen: set
         pressure_hpa=core.estimator.pressure_pa(float(eta[2])) / 100.0,
         gps_fix_type=3 if health.get("gps") else 0,
         controller_telemetry=profile.telemetry(dict(core.controller.telemetry())),
+        can_counters=can,
         landed_state=profile.landed_state(),
     )
 

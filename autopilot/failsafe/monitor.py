@@ -18,6 +18,13 @@ ArduSub and PX4 (`FailsafeParams`, registered as GCS parameters by the app):
 - ESC i lost: no esc.Status for esc_timeout_s, or NodeStatus health ERROR or worse, or esc.Status
   error_count rising -> warn; allocation over the remaining thrusters (pseudo-inverse without its column);
   surface if the rest cannot act on every DOF the full set could. ESC back -> full allocation.
+- CAN bus fault (the bus the ESCs are on): at least can_fail_frac of the frames sent over the last
+  can_window_s refused (ENOBUFS, interface down, adapter gone), or the bus bus-off or down -> every ESC on
+  it counts as lost at once (as a silent ESC, without waiting esc_timeout_s for their Status to stop):
+  no thruster left to allocate over, so the thrust-authority rule surfaces. Cleared once a whole window
+  passes without a refused frame and the bus is neither bus-off nor down. Fewer failures, error frames or an
+  error-warning / error-passive controller -> a warning (held can_warn_hold_s after the last one, so an
+  intermittent fault is announced once, not every time).
 - thruster dead: its ESC reports (almost) no rpm while commanded for dead_after_s -> as a lost ESC; every
   dead_retry_s the thruster is given back on trial, declared back once it turns with its command.
 - thruster stuck: over stuck_window_s its command moved over at least stuck_cmd_span while its ESC's fresh
@@ -117,6 +124,11 @@ class FailsafeParams:
     stuck_cmd_span: float = 0.2  # ... (of the -1..1 command) ...
     stuck_rpm_tol: float = 20.0  # ... while its rpm spans less than this (0.5 % of a T200 3800 rpm) ...
     stuck_confirm_s: float = 1.0  # ... for this long (a healthy rpm catches up with a late command) is stuck
+    # CAN bus: 3 frames per 8-ESC RawCommand (docs/can.md): a quarter of the frames refused breaks more than
+    # half the transfers (0.75^3 = 0.42 intact), so the ESCs get under half their commands
+    can_fail_frac: float = 0.25
+    can_window_s: float = 0.5  # 25 control steps at 50 Hz: ~75 RawCommand frames judged
+    can_warn_hold_s: float = 5.0
     depth_hysteresis_m: float = 0.5
     fence_hysteresis_m: float = 1.0
 
@@ -168,6 +180,17 @@ class EscObservation:
 
 
 @dataclass(slots=True)
+class CanObservation:
+    """The thrusters' CAN bus as the autopilot sees it (bridge.can.BusHealth): monotonic counts."""
+
+    tx_frames: int = 0  # frames the bus took
+    tx_errors: int = 0  # frames it refused
+    error_frames: int = 0
+    state: str = "ok"  # ok | error-warning | error-passive | bus-off | down
+    last_error: str = ""
+
+
+@dataclass(slots=True)
 class Observation:
     """What the loop observed at one control step. Times: `t` loop clock (s), `wall` monotonic (s)."""
 
@@ -184,6 +207,7 @@ class Observation:
     depth_m: float = math.nan  # estimated depth (m, positive down)
     home_distance_m: float | None = None  # horizontal distance from home (m), None without a home
     overruns: int = 0  # control-loop overruns so far (monotonic counter)
+    can: CanObservation | None = None  # the ESCs' bus; None: no CAN
 
 
 @dataclass
@@ -240,6 +264,8 @@ class FailsafeMonitor:
         self._rank_cache: dict[bytes, bool] = {}  # thruster mask -> full rank (the B matrix is fixed)
         self._thr_rpm_t: list[float | None] = [None] * self.n
         self._overruns: deque[tuple[float, int]] = deque()
+        self._can_hist: deque[tuple[float, int, int, int]] = deque()  # (t, attempts, refused, error frames)
+        self._can_warn_t = -math.inf  # loop time of the newest CAN error seen
         self.last = Decision(thrusters=np.ones(self.n, dtype=bool))
         self._all_thrusters = self.last.thrusters  # placeholder mask of a step whose _escs() sets its own
 
@@ -297,8 +323,9 @@ class FailsafeMonitor:
             want.append((2, Mode.SURFACE, reason))
 
         nav_lost = self._sensors(obs, d, t, want, surface)
+        bus_fault = self._can_bus(obs, d, t)
         if obs.escs is not None:
-            self._escs(obs, d, t, surface)
+            self._escs(obs, d, t, surface, bus_fault)
         self._gcs_link(obs, d, t, want, surface, nav_lost)
         self._envelope(obs, d, t, surface)
         self._loop_timing(obs, d, t)
@@ -436,9 +463,49 @@ class FailsafeMonitor:
         elif e < 0:
             d.texts.append((SEV_INFO, "Control loop overruns back to normal"))
 
-    def _escs(self, obs: Observation, d: Decision, t: float, surface) -> None:
+    def _can_bus(self, obs: Observation, d: Decision, t: float) -> bool:
+        """CAN bus faults (module docstring): True while every ESC on the bus counts as lost."""
+        c = obs.can
+        if c is None:
+            return False
+        p = self.params
+        q = self._can_hist
+        q.append((t, c.tx_frames + c.tx_errors, c.tx_errors, c.error_frames))
+        while len(q) > 2 and t - q[1][0] >= p.can_window_s:  # q[0]: the newest reading a window ago
+            q.popleft()
+        t0, attempts0, refused0, frames0 = q[0]
+        attempts, refused = c.tx_frames + c.tx_errors - attempts0, c.tx_errors - refused0
+        error_frames = c.error_frames - frames0
+        cut = c.state in ("bus-off", "down")
+        if self.active("can"):
+            fault = cut or refused > 0
+        else:
+            fault = cut or (attempts > 0 and refused >= p.can_fail_frac * attempts)
+        e = self._edge("can", fault, t)
+        if e > 0:
+            why = f"{c.state}" if cut else f"{refused}/{attempts} frames refused"
+            detail = f" ({c.last_error})" if c.last_error else ""
+            d.texts.append((SEV_ERROR, f"Failsafe: CAN bus {why}{detail}, ESCs unreachable"))
+        elif e < 0:
+            d.texts.append((SEV_INFO, "Failsafe cleared: CAN bus back, ESCs reachable"))
+        if refused > 0 or error_frames > 0 or c.state in ("error-warning", "error-passive"):
+            if not fault and not self.active("can_errors"):
+                what = f"{refused} send failures" if refused else f"{error_frames} error frames"
+                if c.state != "ok":
+                    what += f", {c.state}"
+                d.texts.append(
+                    (SEV_WARNING, f"CAN bus: {what} in {t - t0:.1f} s ({c.last_error or c.state})")
+                )
+            self._can_warn_t = t
+        self._edge("can_errors", t - self._can_warn_t < p.can_warn_hold_s, t)
+        if fault:
+            d.unhealthy |= S_MOTOR_OUTPUTS | S_PROPULSION
+        return fault
+
+    def _escs(self, obs: Observation, d: Decision, t: float, surface, bus_fault: bool = False) -> None:
         # runs every control step for every thruster: locals instead of attribute chains, and a trigger
-        # whose state does not change is not handed to _edge (what _edge would return then is 0)
+        # whose state does not change is not handed to _edge (what _edge would return then is 0). While the
+        # bus is at fault every ESC is masked; their own loss texts are left out (the bus text says it)
         p = self.params
         n = self.n
         escs = obs.escs or []
@@ -464,12 +531,12 @@ class FailsafeMonitor:
             trig = triggers.get(names[i][0])
             if trig is None or trig.active != lost:
                 e = self._edge(names[i][0], lost, t)
-                if e > 0:
+                if e > 0 and not bus_fault:
                     why = "silent" if silent else "reporting errors"
                     d.texts.append((SEV_ERROR, f"Failsafe: ESC {i} lost ({why}), re-allocating"))
                 elif e < 0:
                     d.texts.append((SEV_INFO, f"Failsafe cleared: ESC {i} back, full allocation"))
-            if lost or self._thruster_dead(i, esc, t, d) or self._thruster_stuck(i, esc, t, d):
+            if lost or self._thruster_dead(i, esc, t, d) or self._thruster_stuck(i, esc, t, d) or bus_fault:
                 mask[i] = False
         d.thrusters = np.array(mask, dtype=bool)
         bad = not all(mask)

@@ -40,6 +40,7 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "ESC_INFO": 1.0,
     "MISSION_CURRENT": 1.0,
     "NAMED_VALUE_FLOAT": 5.0,
+    "NAMED_VALUE_INT": 1.0,  # the CAN bus fault counters, sent only once there is one (VehicleView)
 }
 AUTO_MODES = frozenset(
     {Mode.MISSION, Mode.GUIDED, Mode.RTL, Mode.HOLD, Mode.SURFACE, Mode.CIRCLE, Mode.TAKEOFF, Mode.LAND}
@@ -104,6 +105,10 @@ class StreamScheduler:
         return out
 
 
+#: SYS_STATUS.errors_comm ("communication errors (UART, I2C, SPI, CAN)"): the CAN counters it sums
+COMM_ERROR_COUNTERS = ("CAN_TXERR", "CAN_ERRFR", "CAN_RXERR")
+
+
 def _i(v: float, lo: int, hi: int) -> int:
     """Round and clip to an integer wire field (NaN -> 0)."""
     if not math.isfinite(v):
@@ -163,7 +168,7 @@ class TelemetryBuilder:
                 _i(v.battery_current * 100, -1, 32767),
                 _i(v.battery_remaining, -1, 100),
                 0,
-                0,
+                _i(sum(v.can_counters.get(k, 0) for k in COMM_ERROR_COUNTERS), 0, 65535),  # errors_comm
                 0,
                 0,
                 0,
@@ -361,6 +366,12 @@ class TelemetryBuilder:
     def _mission_current(self, v: VehicleView) -> list:
         c = self.commander
         return [M.MAVLink_mission_current_message(c.mission_current, len(c.mission), c.mission_state(), 0)]
+
+    def _named_value_int(self, v: VehicleView) -> list:
+        return [
+            M.MAVLink_named_value_int_message(v.time_boot_ms, name[:10].encode(), _i(n, -(2**31), 2**31 - 1))
+            for name, n in v.can_counters.items()
+        ]
 
     def _named_value_float(self, v: VehicleView) -> list:
         out = []

@@ -50,6 +50,8 @@ class VehicleView:
     gps_fix_type: int = 0  # GPS_FIX_TYPE (0 no GPS; a fix only when surfaced)
     satellites: int = 0
     controller_telemetry: dict[str, float] = field(default_factory=dict)
+    # the thrusters' CAN bus fault counters (NAMED_VALUE_INT name -> count); empty while there are none
+    can_counters: dict[str, int] = field(default_factory=dict)
     landed_state: int = 0  # MAV_LANDED_STATE
     cpu_load: float = 0.0  # 0..1
     status_texts: list[tuple[int, str]] = field(default_factory=list)  # (MAV_SEVERITY, text); drained by poll

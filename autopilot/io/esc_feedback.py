@@ -2,16 +2,18 @@
 
 It feeds the GCS (battery and ESC telemetry, streams <= 5 Hz: each ESC's Status decoded at most every 0.05 s,
 20 Hz, the ESCs' Status rate) and the thruster failsafes (autopilot.failsafe.monitor: every esc.Status
-counted per sending node, not decoded, and its NodeStatus health, against the command sent).
-Times are the port's clock (s): sensor time in lockstep, monotonic in real time.
+counted per sending node, not decoded, and its NodeStatus health, against the command sent), and the bus's
+own faults (refused frames, error frames, bus-off: bridge.can.BusHealth) to the CAN failsafe, the status
+line and telemetry. Times are the port's clock (s): sensor time in lockstep, monotonic in real time.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
-from autopilot.failsafe.monitor import EscObservation
+from autopilot.failsafe.monitor import CanObservation, EscObservation
 from autopilot.gcs.view import EscTelemetry
+from bridge.can.driver import STATES
 from bridge.dronecan.port import ESC_STATUS, DroneCanPort, EscStatusListener, NodeMonitor
 
 ESC_DECODE_PERIOD_S = 0.05
@@ -24,6 +26,7 @@ class EscFeedback:
     def __init__(self, port: DroneCanPort, esc_indices: Sequence[int], commanded: bool) -> None:
         self.esc_indices = list(esc_indices)
         self.commanded = commanded
+        self.bus = port.bus
         self.listener = EscStatusListener(port, decode_period_s=ESC_DECODE_PERIOD_S)
         self.node_monitor = NodeMonitor(port, query_info=False)
         self._arrivals: dict[int, int] = {}
@@ -60,6 +63,33 @@ class EscFeedback:
             else:
                 out.append(EscObservation(seen, st.error_count, health, cmd, float(st.rpm), st.t))
         return out
+
+    def can_observation(self) -> CanObservation | None:
+        """The bus's fault counters for the CAN failsafe; None when our commands do not go on this bus."""
+        if not self.commanded:
+            return None
+        h = self.bus.health()
+        return CanObservation(h.tx_frames, h.tx_errors, h.error_frames, h.state, h.last_error)
+
+    def can_counters(self) -> dict[str, int]:
+        """The bus's fault counters by their telemetry names (NAMED_VALUE_INT, <= 10 characters) and state
+        code (CAN_STATE: index in bridge.can.driver.STATES, 0 ok .. 4 down)."""
+        h = self.bus.health()
+        return {
+            "CAN_TXERR": h.tx_errors,
+            "CAN_ENOBUF": h.tx_enobufs,
+            "CAN_DOWN": h.tx_down,
+            "CAN_ERRFR": h.error_frames,
+            "CAN_BUSOFF": h.bus_off,
+            "CAN_RXERR": h.rx_errors,
+            "CAN_STATE": STATES.index(h.state) if h.state in STATES else -1,
+        }
+
+    def status_fields(self) -> str:
+        """The bus's state and fault counters as the autopilot's status line shows them (and `hil up`'s
+        status board reads them): 'can=STATE can_txerr=N can_errfr=N can_busoff=N'."""
+        h = self.bus.health()
+        return f"can={h.state} can_txerr={h.tx_errors} can_errfr={h.error_frames} can_busoff={h.bus_off}"
 
     def telemetry(self) -> list[EscTelemetry]:
         """Per allocator output: its ESC's last rpm, voltage (V), current (A), temperature (deg C)."""

@@ -41,7 +41,9 @@ class RawCommandSink:
         for idx, c in zip(self.esc_indices, out):
             cmds[idx] = float(c)
         self.publisher.publish(cmds)
-        return flags | CAN_SENT
+        # CAN_SENT only when the bus took the whole RawCommand: a lockstep simulator then waits for it; one
+        # the bus refused (counted there, judged by the CAN failsafe) it would wait for in vain
+        return flags | CAN_SENT if self.publisher.last_ok else flags
 
 
 class HilActuatorSink:

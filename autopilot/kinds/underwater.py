@@ -95,6 +95,7 @@ class UnderwaterProfile:
             depth_m=float(eta[2]),
             home_distance_m=self._home_distance(eta),
             overruns=facts.overruns,
+            can=None if esc is None else esc.can_observation(),
         )
         d = self.decision = self.monitor.update(obs)
         statustext = self.parts.statustext

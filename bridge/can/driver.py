@@ -7,16 +7,26 @@ and to every *other* driver of the same bus, as on a real bus where every node h
 own. Frames read from the wire are queued on every driver.
 
 Reading is pull-based and single-threaded: `pump()` drains the transport without blocking; a driver's
-`receive(timeout)` pumps, then waits on `fileno()` with select. No background thread or subprocess.
+`receive(timeout)` pumps, then waits on `fileno()` with select (a backend without a descriptor, fileno()
+-1, is polled: `wait` sleeps POLL_PERIOD_S slices).
+
+Faults never raise out of `transmit`: a frame the transport refuses (ENOBUFS: the interface's queue or the
+adapter is full; ENETDOWN/ENODEV/EIO: the interface is down or the adapter gone; anything else) is counted
+by kind, remembered in `last_error` and dropped, as a real controller drops what it cannot send, and
+`transmit` returns False. Error frames (SocketCAN's CAN_ERR_*) and receive errors are counted the same way
+and move `state` (ok, error-warning, error-passive, bus-off, down). `health()` is the snapshot the
+autopilot's CAN failsafe and its status line read (autopilot.io.esc_feedback).
 """
 
 from __future__ import annotations
 
+import errno
 import select
 import threading
 import time
 from abc import ABC, abstractmethod
 from collections import deque
+from dataclasses import dataclass
 
 from dronecan.driver.common import AbstractDriver, CANFrame, DriverError
 
@@ -27,6 +37,55 @@ CANFD_MAX_DATA = 64
 CANFD_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
 #: Per-driver receive queue bound: a driver nobody reads drops its oldest frames instead of growing.
 DRIVER_QUEUE_LEN = 20000
+#: A backend without a descriptor is polled this often while a reader waits (s): 1 ms, a quarter of the
+#: autopilot's 4 ms CAN poll period (autopilot.app.CAN_POLL_PERIOD_S), so waiting adds <= 1 ms of latency.
+POLL_PERIOD_S = 0.001
+
+#: errno values of a send that mean "the interface is down or gone" (ip link set down, adapter unplugged)
+DOWN_ERRNOS = frozenset({errno.ENETDOWN, errno.ENODEV, errno.ENXIO, errno.EIO, errno.ENETUNREACH})
+
+# SocketCAN error frame classes (linux/can/error.h: the CAN id bits of a frame with CAN_ERR_FLAG)
+CAN_ERR_CRTL = 0x004  # controller problems, detail in data[1]
+CAN_ERR_BUSOFF = 0x040
+CAN_ERR_RESTARTED = 0x100
+# data[1] of a CAN_ERR_CRTL frame
+CAN_ERR_CRTL_WARNING = 0x04 | 0x08  # RX or TX error counter reached the warning level (96)
+CAN_ERR_CRTL_PASSIVE = 0x10 | 0x20  # RX or TX error counter reached the error-passive level (128)
+CAN_ERR_CRTL_ACTIVE = 0x40  # back to error-active
+
+#: Bus states, worst last (`CanBus.state`)
+STATES = ("ok", "error-warning", "error-passive", "bus-off", "down")
+
+
+def send_error_kind(ex: BaseException) -> str:
+    """'enobufs' (no buffer space: queue or adapter full), 'down' (interface down or gone) or 'other', from
+    an OSError's errno or python-can's CanError.error_code, of `ex` or of the exception it wraps (python-can
+    and pyserial re-raise an OSError as their own error without its errno)."""
+    code, seen = None, 0
+    e: BaseException | None = ex
+    while e is not None and code is None and seen < 8:
+        code = getattr(e, "errno", None) or getattr(e, "error_code", None)
+        e, seen = e.__cause__ or e.__context__, seen + 1
+    if code == errno.ENOBUFS or code == errno.EAGAIN:
+        return "enobufs"
+    if code in DOWN_ERRNOS:
+        return "down"
+    return "other"
+
+
+@dataclass(frozen=True, slots=True)
+class BusHealth:
+    """One reading of a bus's fault counters (monotonic counts since it opened) and its state."""
+
+    tx_frames: int  # frames handed to the transport
+    tx_errors: int  # frames the transport refused (every kind)
+    tx_enobufs: int
+    tx_down: int
+    error_frames: int  # SocketCAN error frames received
+    bus_off: int  # bus-off events (error frames with CAN_ERR_BUSOFF)
+    rx_errors: int  # receive calls that failed
+    state: str  # one of STATES
+    last_error: str  # one line: the newest fault, '' before any
 
 
 class CanBusError(DriverError):
@@ -141,7 +200,8 @@ class CanBus(ABC):
     """A CAN bus of one transport shared by local drivers.
 
     counters: rx_frames (from the wire), tx_frames (to the wire), malformed (bad packets from the wire,
-    e.g. bad magic/CRC/length on mcast), tx_errors, dropped (driver queue overflow).
+    e.g. bad magic/CRC/length on mcast), tx_errors (frames the wire refused, all kinds) with its kinds
+    tx_enobufs / tx_down / tx_other, error_frames, bus_off, rx_errors; dropped (driver queue overflow).
     """
 
     spec: str
@@ -150,7 +210,20 @@ class CanBus(ABC):
 
     def __init__(self, spec: str) -> None:
         self.spec = spec
-        self.counters: dict[str, int] = {"rx_frames": 0, "tx_frames": 0, "malformed": 0, "tx_errors": 0}
+        self.counters: dict[str, int] = {
+            "rx_frames": 0,
+            "tx_frames": 0,
+            "malformed": 0,
+            "tx_errors": 0,
+            "tx_enobufs": 0,
+            "tx_down": 0,
+            "tx_other": 0,
+            "error_frames": 0,
+            "bus_off": 0,
+            "rx_errors": 0,
+        }
+        self.state = "ok"
+        self.last_error = ""
         self._drivers: list[BusDriver] = []
         self._lock = threading.RLock()
         self.closed = False
@@ -172,7 +245,8 @@ class CanBus(ABC):
 
     @abstractmethod
     def fileno(self) -> int:
-        """Descriptor readable when `_wire_recv` has something (for select/poll)."""
+        """Descriptor readable when `_wire_recv` has something (for select/poll); -1 when the transport has
+        none (then it is polled)."""
 
     def _close_transport(self) -> None:  # noqa: B027 - optional hook
         """Release the transport."""
@@ -192,20 +266,79 @@ class CanBus(ABC):
             if driver in self._drivers:
                 self._drivers.remove(driver)
 
-    def transmit(self, frame: CANFrame, origin: BusDriver | None = None) -> None:
-        """Send `frame` to the wire and to every local driver except `origin`."""
+    def transmit(self, frame: CANFrame, origin: BusDriver | None = None) -> bool:
+        """Send `frame` to the wire and to every local driver except `origin`; False (counted, see the
+        module docstring) when the wire refused it: then no local driver hears it either."""
         if self.closed:
             raise CanBusError(f"bus {self.spec} is closed")
         with self._lock:
             try:
                 self._wire_send(frame)
             except OSError as ex:
-                self.counters["tx_errors"] += 1
-                raise CanBusError(f"send on {self.spec} failed: {ex}") from ex
+                self.note_send_failure(ex)
+                return False
             self.counters["tx_frames"] += 1
+            if self.state == "down":  # the interface takes frames again
+                self.state = "ok"
             for d in self._drivers:
                 if d is not origin:
                     d._enqueue(frame)
+        return True
+
+    # --- faults (the transports report them here; any thread) ---
+    def note_send_failure(self, ex: BaseException) -> None:
+        """Count one frame the transport refused, by kind (send_error_kind)."""
+        kind = send_error_kind(ex)
+        with self._lock:
+            c = self.counters
+            c["tx_errors"] += 1
+            c["tx_" + kind] += 1
+            self.last_error = f"send: {_one_line(ex)}"
+            if kind == "down":
+                self.state = "down"
+
+    def note_rx_error(self, ex: BaseException) -> None:
+        """Count one failed receive (an interface going down reports ENETDOWN once on its sockets)."""
+        with self._lock:
+            self.counters["rx_errors"] += 1
+            self.last_error = f"receive: {_one_line(ex)}"
+            if send_error_kind(ex) == "down":
+                self.state = "down"
+
+    def note_error_frame(self, can_id: int, data: bytes) -> None:
+        """Count one SocketCAN error frame (can_id: its error class bits) and move the state."""
+        cls = can_id & 0x1FFFFFFF
+        with self._lock:
+            self.counters["error_frames"] += 1
+            self.last_error = f"error frame class {cls:#05x}"
+            if cls & CAN_ERR_BUSOFF:
+                self.counters["bus_off"] += 1
+                self.state = "bus-off"
+                self.last_error = f"bus-off (error frame class {cls:#05x})"
+            elif cls & CAN_ERR_RESTARTED:
+                self.state = "ok"
+            elif cls & CAN_ERR_CRTL and len(data) > 1 and self.state != "bus-off":
+                if data[1] & CAN_ERR_CRTL_PASSIVE:
+                    self.state = "error-passive"
+                elif data[1] & CAN_ERR_CRTL_WARNING:
+                    self.state = max(self.state, "error-warning", key=STATES.index)
+                elif data[1] & CAN_ERR_CRTL_ACTIVE:
+                    self.state = "ok"
+
+    def health(self) -> BusHealth:
+        """The fault counters and state now."""
+        c = self.counters
+        return BusHealth(
+            c["tx_frames"],
+            c["tx_errors"],
+            c["tx_enobufs"],
+            c["tx_down"],
+            c["error_frames"],
+            c["bus_off"],
+            c["rx_errors"],
+            self.state,
+            self.last_error,
+        )
 
     def pump(self) -> int:
         """Move every frame available on the transport to all local drivers; returns the count."""
@@ -215,17 +348,24 @@ class CanBus(ABC):
             frames = self._wire_recv()
             if frames:
                 self.counters["rx_frames"] += len(frames)
+                if self.state in ("bus-off", "down"):  # frames from the bus: the controller is back on it
+                    self.state = "ok"
                 for d in self._drivers:
                     for f in frames:
                         d._enqueue(f)
             return len(frames)
 
     def wait(self, timeout: float | None) -> bool:
-        """Block until the transport is readable or `timeout` s pass; True if readable."""
+        """Block until the transport is readable or `timeout` s pass; True if readable (a backend without a
+        descriptor: after one POLL_PERIOD_S slice, True: maybe readable, pump to see)."""
         if self.closed:
             return False
+        fd = self.fileno()
+        if fd < 0:
+            time.sleep(POLL_PERIOD_S if timeout is None else max(0.0, min(timeout, POLL_PERIOD_S)))
+            return True
         try:
-            r, _, _ = select.select([self.fileno()], [], [], timeout)
+            r, _, _ = select.select([fd], [], [], timeout)
         except (OSError, ValueError):
             return False
         return bool(r)
@@ -252,3 +392,8 @@ class CanBus(ABC):
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.spec}>"
+
+
+def _one_line(ex: BaseException) -> str:
+    text = str(ex).strip().splitlines()
+    return (text[0] if text else type(ex).__name__)[:120]

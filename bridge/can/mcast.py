@@ -142,11 +142,8 @@ class McastBus(CanBus):
         return self._rx.fileno()
 
     def _wire_send(self, frame: CANFrame) -> None:
-        pkt = encode_packet(frame)
-        try:
-            self._tx.sendto(pkt, self._addr)
-        except BlockingIOError:  # socket buffer full: a real bus would also lose the frame
-            self.counters["tx_errors"] += 1
+        # a full socket buffer (BlockingIOError, EAGAIN) is refused like a full CAN queue: counted as enobufs
+        self._tx.sendto(encode_packet(frame), self._addr)
 
     def _wire_recv(self) -> list[CANFrame]:
         out: list[CANFrame] = []
@@ -158,7 +155,7 @@ class McastBus(CanBus):
                 break
             except OSError as ex:  # never let a socket error kill the caller's loop: count it
                 if ex.errno not in (errno.EAGAIN, errno.EINTR, errno.ECONNREFUSED):
-                    self.counters["rx_errors"] = self.counters.get("rx_errors", 0) + 1
+                    self.note_rx_error(ex)
                 break
             if addr[1] == self._own_port and addr[0] == _LOOPBACK:
                 continue

@@ -3,10 +3,16 @@
 `socketcan_available(iface)` says whether the kernel has CAN and the interface exists, with a one-line
 reason when not (this development machine has no CAN at all: tests skip with that reason; the vcan VM of
 CI runs them). Frames received from another local socket come with is_rx=False in python-can: we ignore it.
+
+Sends never wait: python-can's send with timeout 0 (a full socket buffer is refused at once and counted as
+the kernel's ENOBUFS is). python-can enables error frames on the socket (CAN_RAW_ERR_FILTER): they are
+counted and move the bus state (bridge.can.driver), as do receive errors (an interface going down reports
+ENETDOWN on its sockets).
 """
 
 from __future__ import annotations
 
+import errno
 import socket
 
 from dronecan.driver.common import CANFrame
@@ -64,21 +70,25 @@ class SocketCanBus(CanBus):
             is_fd=bool(frame.canfd),
         )
         try:
-            self._bus.send(msg, timeout=0.01)
+            self._bus.send(msg, timeout=0)
         except self._can.CanError as ex:
-            raise OSError(str(ex)) from ex
+            # python-can's "Transmit buffer full" (socket not writable) has no errno: the same condition
+            raise OSError(getattr(ex, "error_code", None) or errno.ENOBUFS, str(ex)) from ex
 
     def _wire_recv(self) -> list[CANFrame]:
         out: list[CANFrame] = []
         while True:
             try:
                 msg = self._bus.recv(timeout=0)
-            except self._can.CanError:
-                self.counters["malformed"] += 1
+            except self._can.CanError as ex:
+                self.note_rx_error(ex)
                 break
             if msg is None:
                 break
-            if msg.is_error_frame or msg.is_remote_frame:
+            if msg.is_error_frame:
+                self.note_error_frame(msg.arbitration_id, bytes(msg.data))
+                continue
+            if msg.is_remote_frame:  # DroneCAN sends none
                 self.counters["malformed"] += 1
                 continue
             out.append(CANFrame(msg.arbitration_id, bytearray(msg.data), msg.is_extended_id, canfd=msg.is_fd))

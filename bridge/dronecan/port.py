@@ -466,14 +466,19 @@ class RawCommandPublisher:
             raise ValueError("RawCommandPublisher needs a port with a node id")
         self.priority = priority
         self.sent = 0
+        #: the last publish went out whole (the bus refused none of its frames: bridge.can.driver)
+        self.last_ok = True
 
     def publish(self, cmds: Sequence[float]) -> list[int]:
         """Broadcast one RawCommand of the normalised commands (index = esc_index); returns the int14s.
+        Never raises for a bus fault: a refused frame is counted by the bus and `last_ok` turns False.
 
         Classic CAN without transfer hooks (always, here): the frames come from
         bridge.dronecan.raw_command_fast, byte-identical to dronecan's encoder, with the transfer id from the
         dronecan node's own counter (``classic_transfer_id``); otherwise the dronecan node encodes them."""
         raw = raw_command(cmds)
+        counters = self.port.bus.counters
+        refused = counters["tx_errors"]
         tid = classic_transfer_id(self.port.node, RAW_COMMAND_DTID) if RAW_COMMAND_PLAN_OK else None
         if tid is None:
             self.port.broadcast(RAW_COMMAND(cmd=raw), priority=self.priority)
@@ -484,6 +489,7 @@ class RawCommandPublisher:
             for data in frames:
                 send(can_id, bytearray(data), extended=True)
         self.sent += 1
+        self.last_ok = counters["tx_errors"] == refused
         return raw
 
     def poll(self, now: float) -> int:

@@ -42,7 +42,11 @@ def add_stack_options(ap: argparse.ArgumentParser, lockstep_default: bool = Fals
     g.add_argument("--hil-port", type=int, default=4560, help="simulator HIL TCP port (default 4560)")
     g.add_argument("--gcs-port", type=int, default=14550, help="GCS (QGroundControl) UDP port (14550)")
     g.add_argument("--api-port", type=int, default=14540, help="MAVSDK / API UDP port (14540)")
-    g.add_argument("--bus", default="mcast:0", help="thruster CAN bus: mcast:N or socketcan:IFACE (mcast:0)")
+    g.add_argument(
+        "--bus",
+        default="mcast:0",
+        help="thruster CAN bus: mcast:N, socketcan:IFACE or pythoncan:INTERFACE:CHANNEL[@BITRATE] (mcast:0)",
+    )
     ls = g.add_mutually_exclusive_group()
     ls.add_argument(
         "--lockstep", dest="lockstep", action="store_true", default=lockstep_default, help="lockstep time"
@@ -86,8 +90,11 @@ def config_from_args(args: argparse.Namespace) -> StackConfig:
         vehicles.load(args.vehicle)
     except VehicleFileError as e:
         raise UserError(f"--vehicle: {str(e).splitlines()[0]}") from None
-    if not (args.bus.startswith(("mcast:", "socketcan:")) or args.bus == "none"):
-        raise UserError(f"--bus {args.bus!r}: use mcast:N (0..255) or socketcan:IFACE (see `hil doctor`)")
+    if not (args.bus.startswith(("mcast:", "socketcan:", "pythoncan:")) or args.bus == "none"):
+        raise UserError(
+            f"--bus {args.bus!r}: use mcast:N (0..255), socketcan:IFACE or "
+            "pythoncan:INTERFACE:CHANNEL[@BITRATE] (see `hil doctor`, docs/can.md)"
+        )
     if port_in_use(args.hil_port):
         raise UserError(
             f"HIL port {args.hil_port} (TCP) is in use: another `hil up` or simulator runs; stop it "

@@ -8,7 +8,8 @@ the caller stops everything. `stop()` SIGTERMs each child's process group (then 
 processes of a child (grandchildren) go too.
 
 `StatusBoard` turns the children's status lines into the one live line `hil up` shows: sim time (s),
-real-time factor, mode, armed, depth (m, positive down, the autopilot's estimate), ESC command rate.
+real-time factor, mode, armed, depth (m, positive down, the autopilot's estimate), ESC command rate, the
+autopilot's CAN bus state with its fault counters once one is not 0 (refused frames, error frames, bus-off).
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ class StatusBoard:
     depth_m: float | None = None
     mission: str | None = None
     faults: str | None = None  # the simulator's active faults ("esc1:silent,..."; "none")
+    can: dict[str, str] = field(default_factory=dict)  # the autopilot's CAN bus state and fault counters
     _last_raw: tuple[float, int] | None = field(default=None, repr=False)
 
     def feed(self, line: str, now: float | None = None) -> None:
@@ -77,6 +79,7 @@ class StatusBoard:
             self.armed = kv.get("armed") == "1" if "armed" in kv else None
             self.depth_m = _float(kv.get("depth"))
             self.mission = kv.get("mission")
+            self.can = {k: v for k, v in kv.items() if k == "can" or k.startswith("can_")}
 
     def line(self) -> str:
         def f(v, fmt):
@@ -90,9 +93,13 @@ class StatusBoard:
             esc = f"{self.source} (no CAN commands)"
         armed = "?" if self.armed is None else ("ARMED" if self.armed else "disarmed")
         faults = f" FAULTS={self.faults}" if self.faults not in (None, "none") else ""
+        can = ""  # the bus state; its fault counters once one is not 0
+        if "can" in self.can:
+            counts = [f"{k[4:]}={v}" for k, v in self.can.items() if k != "can" and v != "0"]
+            can = f" can={self.can['can']}" + "".join(" " + c for c in counts)
         return (
             f"t={f(self.sim_t_s, '.1f')}s rtf={f(self.rtf, '.2f')} mode={self.mode or '?'} {armed} "
-            f"depth={f(self.depth_m, '.2f')}m mission={self.mission or '?'} esc={esc}{faults}"
+            f"depth={f(self.depth_m, '.2f')}m mission={self.mission or '?'} esc={esc}{can}{faults}"
         )
 
 

@@ -62,6 +62,8 @@ def test_gps_odometry_leak():
 
 def test_raw_command_sink_maps_outputs_to_esc_slots():
     class Publisher:
+        last_ok = True
+
         def publish(self, cmds):
             self.cmds = cmds
 
@@ -69,3 +71,5 @@ def test_raw_command_sink_maps_outputs_to_esc_slots():
     sink = RawCommandSink(pub, [2, 0, 1])
     assert sink.send(10, np.array([0.5, -0.25, 1.0]), LOCKSTEP) == LOCKSTEP | CAN_SENT
     assert pub.cmds == [-0.25, 1.0, 0.5]
+    pub.last_ok = False  # the bus refused a frame of it: no CAN_SENT, a lockstep simulator must not wait
+    assert sink.send(11, np.array([0.5, -0.25, 1.0]), LOCKSTEP) == LOCKSTEP

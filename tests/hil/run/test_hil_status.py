@@ -34,6 +34,14 @@ def test_board_combines_both_children():
     assert "mode=MISSION" in line and "ARMED" in line and "depth=1.08m" in line and "CAN 50 cmd/s" in line
 
 
+def test_board_shows_the_can_state_and_the_fault_counters_that_are_not_zero():
+    b = StatusBoard()
+    b.feed(AP + " failsafe=- can=ok can_txerr=0 can_errfr=0 can_busoff=0")
+    assert b.line().endswith("can=ok")
+    b.feed(AP + " failsafe=can,esc0 can=down can_txerr=37 can_errfr=0 can_busoff=1")
+    assert "can=down txerr=37 busoff=1" in b.line() and "errfr" not in b.line()
+
+
 def test_board_survives_garbage_values():
     b = StatusBoard()
     b.feed("status t=abc rtf=nan? src=mavlink can_raw_commands=x")

@@ -1,0 +1,189 @@
+"""bridge.can fault counting: refused frames (ENOBUFS, interface down, other) never raise out of a send, are
+counted by kind and move the bus state; SocketCAN error frames (bus-off, error-passive, restarted) and
+receive errors likewise. The SocketCAN bus is driven by a fake python-can neighbour (this machine has no
+AF_CAN; the vcan VM runs the real one: tests/integration/test_vcan_hil.py)."""
+
+from __future__ import annotations
+
+import errno
+import os
+import random
+
+import can
+import pytest
+from dronecan.driver.common import CANFrame
+
+from bridge.can import CanBus, SocketCanBus, open_bus
+from bridge.can.driver import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED, send_error_kind
+from bridge.dronecan.port import DroneCanPort, RawCommandPublisher
+
+
+class _Refusing(CanBus):
+    """A backend whose wire refuses frames with `self.refuse` (an errno) while it is set."""
+
+    spec_syntax = "refusing:NAME"
+
+    def __init__(self, name: str = "x") -> None:
+        super().__init__(f"refusing:{name}")
+        self.refuse: int | None = None
+        self.wire: list[CANFrame] = []
+
+    def fileno(self) -> int:
+        return -1
+
+    def _wire_send(self, frame: CANFrame) -> None:
+        if self.refuse is not None:
+            raise OSError(self.refuse, os.strerror(self.refuse))
+        self.wire.append(frame)
+
+    def _wire_recv(self) -> list[CANFrame]:
+        return []
+
+
+def test_a_refused_frame_is_counted_and_reaches_nobody():
+    bus = _Refusing()
+    a, b = bus.driver(), bus.driver()
+    frame = CANFrame(0x10, bytearray(b"x"), True)
+    bus.refuse = errno.ENOBUFS
+    assert bus.transmit(frame, origin=a) is False  # no exception
+    assert not b.queue and not bus.wire
+    bus.refuse = errno.ENETDOWN
+    a.send(0x10, b"x", extended=True)  # through a dronecan driver: no exception either
+    h = bus.health()
+    assert (h.tx_errors, h.tx_enobufs, h.tx_down, h.tx_frames, h.state) == (2, 1, 1, 0, "down")
+    assert "Network is down" in h.last_error
+    bus.refuse = None
+    assert bus.transmit(frame, origin=a) and len(b.queue) == 1
+    assert bus.health().state == "ok"  # the interface takes frames again
+
+
+def test_publisher_and_node_status_survive_enobufs():
+    bus = _Refusing()
+    port = DroneCanPort(bus, node_id=10)
+    pub = RawCommandPublisher(port)
+    bus.refuse = errno.ENOBUFS
+    pub.publish([0.2] * 8)
+    assert pub.last_ok is False
+    port.poll(0.0)  # NodeStatus due: its broadcast is refused too, silently
+    port.poll(1.5)
+    assert bus.health().tx_enobufs >= 4  # 3 RawCommand frames + NodeStatus
+    bus.refuse = None
+    pub.publish([0.2] * 8)
+    assert pub.last_ok and len(bus.wire) == 3
+
+
+def test_send_error_kinds_follow_the_errno_through_wrappers():
+    try:
+        try:
+            raise OSError(errno.EIO, "Input/output error")
+        except OSError:
+            raise can.CanOperationError("Could not write to serial device") from None
+    except can.CanOperationError as wrapped:
+        assert send_error_kind(wrapped) == "down"  # found on __context__
+    assert send_error_kind(can.CanOperationError("x", errno.ENOBUFS)) == "enobufs"
+    assert send_error_kind(BlockingIOError(errno.EAGAIN, "full")) == "enobufs"
+    assert send_error_kind(ValueError("odd")) == "other"
+
+
+class _FakePythonCanSocket:
+    """What python-can's SocketcanBus gives our SocketCanBus: scripted sends and receives."""
+
+    def __init__(self) -> None:
+        self.send_errors: list[can.CanError] = []
+        self.rx: list[object] = []
+        self.sent: list[can.Message] = []
+        self.timeouts: list[float | None] = []
+
+    def send(self, msg, timeout=None):
+        self.timeouts.append(timeout)
+        if self.send_errors:
+            raise self.send_errors.pop(0)
+        self.sent.append(msg)
+
+    def recv(self, timeout=None):
+        if not self.rx:
+            return None
+        item = self.rx.pop(0)
+        if isinstance(item, Exception):
+            raise item
+        return item
+
+    def fileno(self):
+        return -1
+
+    def shutdown(self):
+        pass
+
+
+@pytest.fixture
+def socketcan():
+    """A SocketCanBus on a fake python-can socket (no AF_CAN needed)."""
+    bus = SocketCanBus.__new__(SocketCanBus)
+    CanBus.__init__(bus, "socketcan:fake0")
+    bus._can, bus._bus, bus.iface = can, _FakePythonCanSocket(), "fake0"
+    yield bus
+    bus.close()
+
+
+def _error_frame(cls: int, data: bytes = bytes(8)) -> can.Message:
+    return can.Message(arbitration_id=cls, is_error_frame=True, data=data, is_extended_id=False)
+
+
+def test_socketcan_enobufs_never_waits_and_is_counted(socketcan):
+    fake = socketcan._bus
+    fake.send_errors = [can.CanOperationError("Failed to transmit: No buffer space", errno.ENOBUFS)]
+    fake.send_errors.append(can.CanOperationError("Transmit buffer full"))  # no errno: the socket was full
+    d = socketcan.driver()
+    d.send(0x10, b"a", extended=True)
+    d.send(0x10, b"b", extended=True)
+    d.send(0x10, b"c", extended=True)
+    assert fake.timeouts == [0, 0, 0], "a send must not wait for the socket"
+    h = socketcan.health()
+    assert (h.tx_enobufs, h.tx_frames, len(fake.sent)) == (2, 1, 1)
+
+
+def test_socketcan_error_frames_move_the_state(socketcan):
+    fake = socketcan._bus
+    fake.rx = [
+        _error_frame(CAN_ERR_CRTL, bytes([0, 0x08, 0, 0, 0, 0, 0, 0])),  # TX warning
+        can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=True),
+    ]
+    frames = socketcan._wire_recv()
+    assert len(frames) == 1 and socketcan.state == "error-warning"
+    fake.rx = [_error_frame(CAN_ERR_CRTL, bytes([0, 0x20, 0, 0, 0, 0, 0, 0]))]  # TX passive
+    socketcan._wire_recv()
+    assert socketcan.state == "error-passive"
+    fake.rx = [_error_frame(CAN_ERR_BUSOFF)]
+    socketcan._wire_recv()
+    h = socketcan.health()
+    assert (h.state, h.bus_off, h.error_frames) == ("bus-off", 1, 3) and "bus-off" in h.last_error
+    fake.rx = [_error_frame(CAN_ERR_RESTARTED)]
+    socketcan._wire_recv()
+    assert socketcan.state == "ok"
+    fake.rx = [can.CanOperationError("Failed to receive: Network is down", errno.ENETDOWN)]
+    assert socketcan._wire_recv() == []
+    assert socketcan.state == "down" and socketcan.health().rx_errors == 1
+    fake.rx = [can.Message(arbitration_id=0x1, data=b"", is_extended_id=True)]
+    socketcan.pump()  # frames from the bus again: the interface is back up
+    assert socketcan.state == "ok"
+
+
+def test_mcast_full_socket_buffer_counts_as_enobufs():
+    bus = open_bus(f"mcast:{random.randint(20, 250)}")
+    try:
+
+        class _Full:
+            def sendto(self, *_a):
+                raise BlockingIOError(errno.EAGAIN, "Resource temporarily unavailable")
+
+            def close(self):
+                pass
+
+        real, bus._tx = bus._tx, _Full()
+        try:
+            assert bus.transmit(CANFrame(0x1, bytearray(), True)) is False
+        finally:
+            bus._tx = real
+        assert bus.health().tx_enobufs == 1 and bus.health().tx_frames == 0
+    finally:
+        bus.close()
