@@ -207,6 +207,8 @@ class CanBus(ABC):
     spec: str
     #: how a spec of this backend reads (for errors and help), e.g. "virtual:NAME"
     spec_syntax: str = "NAME:ARG"
+    #: `_wire_send` returning means the frame is on the wire (False: it was only queued, see note_send_ok)
+    sends_are_final: bool = True
 
     def __init__(self, spec: str) -> None:
         self.spec = spec
@@ -278,7 +280,7 @@ class CanBus(ABC):
                 self.note_send_failure(ex)
                 return False
             self.counters["tx_frames"] += 1
-            if self.state == "down":  # the interface takes frames again
+            if self.sends_are_final and self.state == "down":  # the interface takes frames again
                 self.state = "ok"
             for d in self._drivers:
                 if d is not origin:
@@ -286,6 +288,14 @@ class CanBus(ABC):
         return True
 
     # --- faults (the transports report them here; any thread) ---
+    def note_send_ok(self) -> None:
+        """A frame reached the wire: an interface that was down takes frames again (for a backend whose
+        `_wire_send` only queues, `sends_are_final` False, its sender calls this)."""
+        if self.state == "down":
+            with self._lock:
+                if self.state == "down":
+                    self.state = "ok"
+
     def note_send_failure(self, ex: BaseException) -> None:
         """Count one frame the transport refused, by kind (send_error_kind)."""
         kind = send_error_kind(ex)

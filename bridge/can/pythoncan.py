@@ -14,7 +14,12 @@ wait for an adapter. Sends go into a bounded queue (TX_QUEUE_LEN) that one sende
 `send(msg, timeout=SEND_TIMEOUT_S)`; a full queue or a failed send is counted like a refused frame
 (bridge.can.driver: enobufs / down / other) and the frame is dropped. Receives stay on the caller's thread,
 never blocking (`recv(timeout=0)`): on the interface's descriptor where it has one (select), polled where
-it has none (virtual, pcan, kvaser on most systems): `fileno()` is then -1 and readers poll.
+it has none (virtual, pcan, kvaser on most systems) or once a receive failed (an unplugged adapter's tty
+stays readable): `fileno()` is then -1 and readers poll.
+
+Not done: reopening an adapter that went away (a replugged USB adapter is a new device: restart the
+autopilot); slcan adapters report no transmit failures over python-can (its slcan interface ignores the
+adapter's BEL replies), so on slcan only tty failures (unplug, stall) count as refused frames.
 """
 
 from __future__ import annotations
@@ -95,6 +100,7 @@ class PythonCanBus(CanBus):
     """A bus on one python-can interface (see the module docstring)."""
 
     spec_syntax = "pythoncan:INTERFACE:CHANNEL[@BITRATE]"
+    sends_are_final = False  # _wire_send queues for the sender thread, which reports the outcome
 
     @classmethod
     def from_spec(cls, arg: str) -> PythonCanBus:
@@ -161,6 +167,8 @@ class PythonCanBus(CanBus):
                 self._bus.send(msg, timeout=SEND_TIMEOUT_S)
             except Exception as ex:  # CanError (error_code = errno where known), SerialTimeoutException...
                 self.note_send_failure(ex)
+            else:
+                self.note_send_ok()
 
     def tx_pending(self) -> int:
         """Frames waiting for the sender thread."""
@@ -174,6 +182,9 @@ class PythonCanBus(CanBus):
                 msg = recv(timeout=0)
             except Exception as ex:  # CanError, SerialException (adapter unplugged)...
                 self.note_rx_error(ex)
+                # a hung-up tty stays readable for ever: waiting on it would spin the caller's loop, so
+                # the bus is polled from now on (fileno() -1)
+                self._fd = -1
                 break
             if msg is None:
                 break

@@ -131,6 +131,11 @@ def test_send_failures_in_the_adapter_are_counted_by_kind():
         assert _wait(lambda: bus.health().tx_errors == 3)
         h = bus.health()
         assert (h.tx_enobufs, h.tx_down, bus.counters["tx_other"]) == (1, 1, 1)
+        # queued is not sent: the state stays down until the adapter really takes a frame again
+        assert h.state == "down"
+        del bus._bus.send  # python-can's own send again
+        assert bus.transmit(CANFrame(0x10, bytearray(b"x"), True))
+        assert _wait(lambda: bus.health().state == "ok")
     finally:
         bus.close()
 
