@@ -4,6 +4,8 @@ python -m bridge.can.tools monitor --bus mcast:1 [--duration 5]        # print f
 python -m bridge.can.tools send --bus mcast:1 --id 0x1404060a --data 0102c0 [--std]
 python -m bridge.can.tools esc --bus mcast:1 --cmd 0.5,-0.2 [--rate 50] [--duration 5] [--node-id 100]
     # publish RawCommand at --rate Hz, print each esc.Status as "status esc=I node=N rpm=R ..."
+python -m bridge.can.tools load --bus mcast:1 [--duration 10] [--bitrate 1000000]
+    # count the frames on the bus per DroneCAN type and what they cost at --bitrate (bridge.can.load)
 """
 
 from __future__ import annotations
@@ -13,8 +15,11 @@ import sys
 import time
 from collections.abc import Sequence
 
+import dronecan
+
 from bridge.can import open_bus
-from bridge.dronecan.port import DroneCanPort, EscStatusListener, RawCommandPublisher
+from bridge.can.load import bus_load, frame_bits
+from bridge.dronecan.port import SRV, DroneCanPort, EscStatusListener, RawCommandPublisher, id_fields
 
 
 def _monitor(args: argparse.Namespace) -> int:
@@ -75,6 +80,45 @@ def _esc(args: argparse.Namespace) -> int:
     return 0
 
 
+def _type_name(frame) -> str:
+    """The DroneCAN data type of a frame (from its CAN id), e.g. 'uavcan.equipment.esc.RawCommand'."""
+    if not frame.extended:
+        return "11-bit id"
+    kind, type_id, _src, _dest = id_fields(frame.id)
+    t = dronecan.DATATYPES.get((type_id, kind))
+    return (t.full_name if t is not None else f"type {type_id}") + (" (service)" if kind == SRV else "")
+
+
+def _load(args: argparse.Namespace) -> int:
+    bus = open_bus(args.bus)
+    d = bus.driver()
+    frames = []
+    t0 = time.monotonic()
+    t_end = t0 + args.duration
+    while (now := time.monotonic()) < t_end:
+        bus.wait(min(0.05, t_end - now))
+        frames += d.receive_all()
+    seconds = time.monotonic() - t0
+    bus.close()
+    total = bus_load(frames, seconds, args.bitrate)
+    print(f"{len(frames)} frames in {seconds:.2f} s on {args.bus}; at {args.bitrate} bit/s:")
+    by_type: dict[str, list] = {}
+    for f in frames:
+        by_type.setdefault(_type_name(f), []).append(f)
+    for name, fs in sorted(by_type.items(), key=lambda kv: -len(kv[1])):
+        part = bus_load(fs, seconds, args.bitrate)
+        mean = sum(map(frame_bits, fs)) / len(fs)
+        print(
+            f"  {name:45s} {part.frames_per_s:8.1f} frames/s  {mean:6.1f} bits/frame  "
+            f"{part.bits_per_s / 1000:8.1f} kbit/s  {100 * part.fraction:5.2f} %"
+        )
+    print(
+        f"  {'total':45s} {total.frames_per_s:8.1f} frames/s  {'':16s} "
+        f"{total.bits_per_s / 1000:8.1f} kbit/s  {100 * total.fraction:5.2f} %"
+    )
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bridge.can.tools")
     sub = ap.add_subparsers(dest="cmd_name", required=True)
@@ -92,8 +136,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     e.add_argument("--rate", type=float, default=50.0)
     e.add_argument("--duration", type=float, default=5.0)
     e.add_argument("--node-id", type=int, default=100)
+    lo = sub.add_parser("load")
+    lo.add_argument("--bus", required=True)
+    lo.add_argument("--duration", type=float, default=10.0)
+    lo.add_argument("--bitrate", type=int, default=1_000_000)
     args = ap.parse_args(argv)
-    return {"monitor": _monitor, "send": _send, "esc": _esc}[args.cmd_name](args)
+    return {"monitor": _monitor, "send": _send, "esc": _esc, "load": _load}[args.cmd_name](args)
 
 
 if __name__ == "__main__":

@@ -13,6 +13,13 @@ autopilot believes:
 - the simulator counted a RawCommand per control step on the bus, took its thrust from CAN (src=can), and
   no lockstep wait for CAN timed out.
 
+On vcan0 the run goes on with the bus's faults, in the middle of it (issue 17): `ip link set vcan0 down` for
+FAULT_S sim s, then up; then a root qdisc `pfifo limit 0` on vcan0 (every frame dropped by the kernel's
+queue: sends fail with the real ENOBUFS) for FAULT_S, then removed. Each time the autopilot must stay up,
+its CAN failsafe act (STATUSTEXT "Failsafe: CAN bus down" / "... frames refused (... No buffer space ...)",
+HEARTBEAT mode SURFACE) and clear when the bus is back, and the counters show it (NAMED_VALUE_INT CAN_DOWN,
+CAN_ENOBUF; the autopilot's status line can_txerr). The depth is judged up to the first fault.
+
 Parametrized over socketcan:vcan0 (marked vcan: skips without vcan0, fails inside the VM if it is unusable;
 runs in the vcan VM of CI, `.ci/vcan-stage`) and an mcast bus (runs everywhere, ~4 s, so the test itself is
 checked on every machine). The IMU runs at the 50 Hz control rate: one lockstep exchange per control step,
@@ -25,6 +32,8 @@ from __future__ import annotations
 import math
 import os
 import re
+import shutil
+import subprocess
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -34,10 +43,13 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from autopilot.gcs.personality import get_personality
+from autopilot.types import Mode
 from bridge.can import socketcan_available
 from common.geo import DEFAULT_ORIGIN
 from hil.run.process import ManagedProcess
 from hil.run.stack import Stack, StackConfig
+from tests.integration.clients import StatusTexts
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
@@ -53,6 +65,11 @@ REPLY_S = 60.0 if IN_VM else 20.0  # wall s for one answer of the autopilot (def
 SPEED_FACTOR = 4.0  # lockstep at most 4x real time (vehicle-sim --speed-factor): see the test
 ARMED_NEAR_SURFACE_M = 0.1  # truth depth when the autopilot armed: the step starts from the surface
 WALL_S = 150.0 if IN_VM else 60.0  # wall-clock budget of the mission (generous; sim time is what counts)
+FAULT_S = 1.0  # sim s each bus fault lasts (the failsafe acts within can_window_s = 0.5 s)
+# RawCommands the simulator waited for in vain: a frame sent just before `ip link set vcan0 down` that the
+# simulator's socket never read (one per fault at most, both faults: 2; and the same at each return)
+FAULT_WAIT_MISSES = 4
+PX4 = get_personality("px4")
 
 
 @pytest.fixture(params=[pytest.param("socketcan:vcan0", marks=pytest.mark.vcan), "mcast"])
@@ -83,6 +100,8 @@ class Gcs:
         self.mav = self.conn.mav
         self._last_hb = 0.0
         self.seen: dict[str, int] = {}
+        self.texts = StatusTexts()
+        self.named: dict[str, int] = {}
 
     def recv(self, types: list[str], timeout: float):
         """Next message of one of `types` from system 1 within `timeout` wall s, else None."""
@@ -96,6 +115,10 @@ class Gcs:
             if m is None or m.get_srcSystem() != 1:
                 continue
             self.seen[m.get_type()] = self.seen.get(m.get_type(), 0) + 1
+            if m.get_type() == "STATUSTEXT":
+                self.texts.add(m)
+            elif m.get_type() == "NAMED_VALUE_INT":
+                self.named[m.name] = m.value
             if m.get_type() in types:
                 return m
         return None
@@ -115,6 +138,16 @@ class Gcs:
             f"no {what or '/'.join(types)} from the autopilot in {timeout:.0f} s; "
             f"received from it: {dict(sorted(self.seen.items()))}; sending to {self.conn.last_address}"
         )
+
+    def wait_text(self, since: int, *parts: str) -> int:
+        """Index of the first STATUSTEXT from `since` on that holds every one of `parts` (WALL_S at most)."""
+        deadline = time.monotonic() + WALL_S
+        while time.monotonic() < deadline:
+            for i in range(since, len(self.texts)):
+                if all(p in self.texts[i] for p in parts):
+                    return i
+            self.recv([], 0.2)
+        raise AssertionError(f"no STATUSTEXT with {parts} in {WALL_S:.0f} s; texts {self.texts[since:]}")
 
     def command(self, cmd: int, *params: float, timeout: float = 0.0) -> int:
         """COMMAND_LONG to system 1 (resent with confirmation + 1 until acked); returns the ACK result."""
@@ -180,6 +213,56 @@ def fly_depth_step(gcs: Gcs, depth_m: float, sim_time: Callable[[], float]) -> d
     return {"reached_seq": reached.seq, "t_start_s": t_start, "t_reached_s": t_reached}
 
 
+def _sh(*argv: str) -> subprocess.CompletedProcess:
+    exe = shutil.which(argv[0]) or shutil.which(argv[0], path="/usr/sbin:/sbin")
+    assert exe, f"{argv[0]} not found (iproute2)"
+    return subprocess.run([exe, *argv[1:]], capture_output=True, text=True, timeout=60, check=False)
+
+
+def _hold_sim(gcs: Gcs, sim_time: Callable[[], float], dt: float) -> None:
+    """Serve the GCS link until the simulator is `dt` sim s further."""
+    t_end, deadline = sim_time() + dt, time.monotonic() + WALL_S
+    while sim_time() < t_end:
+        assert time.monotonic() < deadline, f"the simulation stalled at t={sim_time():.2f} s"
+        gcs.recv([], 0.2)
+
+
+def vcan_faults(gcs: Gcs, sim_time: Callable[[], float], autopilot) -> dict:
+    """vcan0 down for FAULT_S, up; then every frame dropped by a pfifo of limit 0 (ENOBUFS) for FAULT_S,
+    removed: each time the CAN failsafe must act (text, SURFACE) and clear. Returns what was seen."""
+    out: dict = {"t_fault_s": sim_time()}
+    n = len(gcs.texts)
+    r = _sh("ip", "link", "set", "vcan0", "down")
+    assert r.returncode == 0, r.stderr
+    try:
+        i = gcs.wait_text(n, "Failsafe: CAN bus down", "ESCs unreachable")
+        out["down_text"] = gcs.texts[i]
+        gcs.wait(
+            ["HEARTBEAT"], WALL_S, lambda m: PX4.decode(m.custom_mode) is Mode.SURFACE, "HEARTBEAT SURFACE"
+        )
+        _hold_sim(gcs, sim_time, FAULT_S)
+        assert autopilot.alive(), autopilot.output()[-2000:]
+    finally:
+        _sh("ip", "link", "set", "vcan0", "up")
+    n = gcs.wait_text(n, "Failsafe cleared: CAN bus back")
+    r = _sh("tc", "qdisc", "add", "dev", "vcan0", "root", "pfifo", "limit", "0")
+    assert r.returncode == 0, f"tc qdisc add failed: {r.stderr.strip()}"
+    try:
+        i = gcs.wait_text(n, "Failsafe: CAN bus", "frames refused", "No buffer space")
+        out["enobufs_text"] = gcs.texts[i]
+        _hold_sim(gcs, sim_time, FAULT_S)
+        assert autopilot.alive(), autopilot.output()[-2000:]
+    finally:
+        _sh("tc", "qdisc", "del", "dev", "vcan0", "root")
+    gcs.wait_text(i, "Failsafe cleared: CAN bus back")
+    deadline = time.monotonic() + WALL_S  # NAMED_VALUE_INT at 1 Hz (wall)
+    while not (gcs.named.get("CAN_DOWN", 0) > 0 and gcs.named.get("CAN_ENOBUF", 0) > 0):
+        assert time.monotonic() < deadline, f"CAN counters not in telemetry: {gcs.named}"
+        gcs.recv([], 0.2)
+    out["named"] = dict(gcs.named)
+    return out
+
+
 def sim_clock(sim) -> Callable[[], float]:
     """Latest sim time (s) from the simulator's status lines (printed every status_every sim s)."""
 
@@ -239,6 +322,9 @@ def test_depth_step_over_can(bus, tmp_path: Path, free_tcp_port, free_udp_ports)
         startup = start_both(stack, timeout=240 if IN_VM else 60)
         t_fly = time.monotonic()
         flight = fly_depth_step(gcs, DEPTH_M, sim_clock(stack.sim))
+        faults = (
+            vcan_faults(gcs, sim_clock(stack.sim), stack.autopilot) if bus.startswith("socketcan") else {}
+        )
     except BaseException:
         stack.stop()
         print("--- vehicle-sim\n" + (stack.sim.output()[-3000:] if stack.sim else ""))
@@ -247,9 +333,11 @@ def test_depth_step_over_can(bus, tmp_path: Path, free_tcp_port, free_udp_ports)
     finally:
         gcs.close()
     wall = time.monotonic() - t_fly
+    alive = stack.autopilot.alive()
     stack.stop()  # SIGTERM: the simulator prints a last status line and writes the truth log
     sim_out = stack.sim.output()
     st = last_status(sim_out)
+    ap_out = stack.autopilot.output()
 
     data = np.load(truth)
     t, z, forces = data["t"], data["eta"][:, 2], data["thruster_forces"]
@@ -261,11 +349,16 @@ def test_depth_step_over_can(bus, tmp_path: Path, free_tcp_port, free_udp_ports)
         f"armed at t={flight['t_start_s']:.2f} s, reached at t={flight['t_reached_s']:.2f} s, "
         f"RawCommands {st.get('can_raw_commands')}, z(t): "
         + " ".join(f"{k}:{z[min(np.searchsorted(t, k), len(z) - 1)]:.2f}" for k in range(int(sim_s) + 1))
+        + (f"; faults from t={faults['t_fault_s']:.2f} s: {faults}" if faults else "")
     )
     assert flight["reached_seq"] == 0
-    # the sim clock read when REACHED arrived lags by up to one status period: judge from SETTLE_S later
-    hold = t >= flight["t_reached_s"] + SETTLE_S
-    assert hold.any() and t[-1] - t[hold][0] >= HOLD_S - SETTLE_S - 0.3, f"truth log ends at {sim_s:.2f} s"
+    # the sim clock read when REACHED arrived lags by up to one status period: judge from SETTLE_S later,
+    # up to the first bus fault (then the vehicle surfaces)
+    t_end = faults.get("t_fault_s", math.inf)
+    hold = (t >= flight["t_reached_s"] + SETTLE_S) & (t < t_end)
+    assert hold.any() and t[hold][-1] - t[hold][0] >= HOLD_S - SETTLE_S - 0.3, (
+        f"truth log ends at {sim_s:.2f} s"
+    )
     err = np.abs(z[hold] - DEPTH_M)
     assert err.max() < TOL_M, f"truth depth left {DEPTH_M} +- {TOL_M} m while holding: worst {err.max():.3f}"
     assert abs(z[0]) < 0.1, f"the vehicle did not start at the surface (z {z[0]:.2f} m)"
@@ -274,8 +367,16 @@ def test_depth_step_over_can(bus, tmp_path: Path, free_tcp_port, free_udp_ports)
     # the depth was driven, not sunk into
     assert np.abs(forces[:, VERTICAL]).max() > 1.0, "the vertical thrusters never produced thrust"
     raw = int(st["can_raw_commands"])
-    # one RawCommand per autopilot step (50 Hz) at least over the armed part of the run
-    assert raw >= 50 * (sim_s - flight["t_start_s"]) * 0.9, f"only {raw} RawCommands in {sim_s:.1f} sim s"
+    # one RawCommand per autopilot step (50 Hz) at least over the armed part of the run (up to the faults)
+    armed_s = min(sim_s, t_end) - flight["t_start_s"]
+    assert raw >= 50 * armed_s * 0.9, f"only {raw} RawCommands in {armed_s:.1f} armed sim s"
     assert st["src"] == "can", f"simulator thrust source {st['src']!r}, not CAN"
-    assert int(st["can_wait_misses"]) == 0, f"lockstep waits for CAN timed out: {st}"
+    misses = FAULT_WAIT_MISSES if faults else 0
+    assert int(st["can_wait_misses"]) <= misses, f"lockstep waits for CAN timed out: {st}"
     assert int(st.get("can_bad_frames", 0)) == 0, st
+    if faults:  # the autopilot lived through both faults and counted them
+        assert alive, ap_out[-2000:]
+        assert "Traceback" not in ap_out, ap_out[-3000:]
+        txerr = [int(v) for v in re.findall(r"\bcan_txerr=(\d+)", ap_out)]
+        assert txerr and txerr[-1] > 0, ap_out[-1500:]
+        assert re.findall(r"\bcan=(\S+)", ap_out)[-1] == "ok", "the bus is back: its state must be ok"
