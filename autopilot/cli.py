@@ -34,7 +34,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--hil", default="tcp:127.0.0.1:4560", help="simulator HIL endpoint tcp:HOST:PORT or udp:HOST:PORT"
     )
-    p.add_argument("--bus", default="mcast:0", help="thruster CAN bus: mcast:N, socketcan:IFACE, or none")
+    p.add_argument(
+        "--bus",
+        default="mcast:0",
+        help="thruster CAN bus: mcast:N, socketcan:IFACE, pythoncan:INTERFACE:CHANNEL[@BITRATE] "
+        "(docs/can.md), or none",
+    )
     p.add_argument(
         "--output",
         choices=["can", "mavlink"],
