@@ -109,9 +109,9 @@ def test_unplugged_adapter_surfaces_and_the_autopilot_stays_up(
     gcs = Gcs(gcs_port)
     try:
         stack.start()
-        assert adapter.bitrate == 1_000_000 and adapter.is_open, adapter.commands[:5]
         gcs.send_heartbeat()
         gcs.wait("HEARTBEAT", 30)
+        assert adapter.bitrate == 1_000_000 and adapter.is_open, adapter.commands[:5]
         deadline = time.monotonic() + 30
         while gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) != M.MAV_RESULT_ACCEPTED:
             assert time.monotonic() < deadline, f"arming refused: {gcs.texts[-3:]}"
