@@ -374,7 +374,8 @@ def test_depth_step_over_can(bus, tmp_path: Path, free_tcp_port, free_udp_ports)
     misses = FAULT_WAIT_MISSES if faults else 0
     assert int(st["can_wait_misses"]) <= misses, f"lockstep waits for CAN timed out: {st}"
     assert int(st.get("can_bad_frames", 0)) == 0, st
-    if faults:  # the autopilot lived through both faults and counted them
+    if faults:  # the autopilot lived through both faults and counted them (and so did the simulator)
+        assert int(st["can_tx_refused"]) > 0, st
         assert alive, ap_out[-2000:]
         assert "Traceback" not in ap_out, ap_out[-3000:]
         txerr = [int(v) for v in re.findall(r"\bcan_txerr=(\d+)", ap_out)]

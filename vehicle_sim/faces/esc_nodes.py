@@ -177,7 +177,8 @@ class EscBank:
     # --- reading and dispatch ---
     @property
     def counters(self) -> dict[str, int]:
-        """raw_commands, absent_esc, timeouts, unknown_id, bad_frames, ignored, info_requests, malformed..."""
+        """raw_commands, absent_esc, timeouts, unknown_id, bad_frames, ignored, info_requests, malformed,
+        tx_refused..."""
         d = self.decoder.counters
         out = dict(self._own)
         out.update(
@@ -186,6 +187,7 @@ class EscBank:
             ignored=d["ignored"],
             frames=d["frames"],
             malformed=self.bus.counters["malformed"],
+            tx_refused=self.bus.counters["tx_errors"],  # frames the bus refused (bridge.can never raises)
         )
         return out
 
