@@ -8,12 +8,14 @@ from __future__ import annotations
 import errno
 import os
 import random
+import shutil
+import subprocess
 
 import can
 import pytest
 from dronecan.driver.common import CANFrame
 
-from bridge.can import CanBus, SocketCanBus, open_bus
+from bridge.can import CanBus, SocketCanBus, open_bus, socketcan_available
 from bridge.can.driver import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED, send_error_kind
 from bridge.dronecan.port import DroneCanPort, RawCommandPublisher
 
@@ -187,3 +189,55 @@ def test_mcast_full_socket_buffer_counts_as_enobufs():
         assert bus.health().tx_enobufs == 1 and bus.health().tx_frames == 0
     finally:
         bus.close()
+
+
+# --- the real kernel (vcan VM) -----------------------------------------------------------------------------
+def _sh(*argv: str) -> subprocess.CompletedProcess:
+    exe = shutil.which(argv[0]) or shutil.which(argv[0], path="/usr/sbin:/sbin")
+    if exe is None:
+        pytest.skip(f"{argv[0]} (iproute2) not found")
+    return subprocess.run([exe, *argv[1:]], capture_output=True, text=True, timeout=60, check=False)
+
+
+@pytest.mark.vcan
+def test_vcan0_down_and_a_dropping_qdisc_are_counted_never_raised():
+    ok, reason = socketcan_available("vcan0")
+    if not ok:
+        if os.environ.get("HIL_VCAN_VM"):
+            pytest.fail(f"inside the vcan VM but vcan0 is unusable: {reason}")
+        pytest.skip(f"{reason}; run inside the VM: .ci/vcan-stage (see docs/vcan-vm.md)")
+    a, b = open_bus("socketcan:vcan0"), open_bus("socketcan:vcan0")
+    da, db = a.driver(), b.driver()
+    try:
+        da.send(0x10, b"up", extended=True)
+        assert db.receive(5.0) is not None and a.health().state == "ok"
+        assert _sh("ip", "link", "set", "vcan0", "down").returncode == 0
+        try:
+            da.send(0x10, b"x", extended=True)  # ENETDOWN: counted, no exception
+            h = a.health()
+            assert (h.tx_down, h.state) == (1, "down") and "Network is down" in h.last_error, h
+            b.pump()  # the reader's socket reports ENETDOWN once
+            assert b.health().rx_errors == 1 and b.health().state == "down"
+        finally:
+            assert _sh("ip", "link", "set", "vcan0", "up").returncode == 0
+        da.send(0x10, b"back", extended=True)
+        assert a.health().state == "ok"
+        got = db.receive(5.0)
+        assert got is not None and bytes(got.data) == b"back"
+        # a root qdisc that keeps nothing: the kernel drops each frame and the send fails with ENOBUFS
+        r = _sh("tc", "qdisc", "add", "dev", "vcan0", "root", "pfifo", "limit", "0")
+        assert r.returncode == 0, r.stderr
+        try:
+            for _ in range(3):
+                da.send(0x10, b"q", extended=True)
+            h = a.health()
+            assert h.tx_enobufs == 3 and h.state == "ok", h
+            assert "No buffer space" in h.last_error
+            assert db.receive(0.2) is None  # nothing reached the bus
+        finally:
+            _sh("tc", "qdisc", "del", "dev", "vcan0", "root")
+        da.send(0x10, b"ok", extended=True)
+        assert db.receive(5.0) is not None and a.health().tx_errors == 4
+    finally:
+        a.close()
+        b.close()
