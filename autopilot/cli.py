@@ -9,6 +9,7 @@ from pathlib import Path
 
 from autopilot.app import AppConfig, AutopilotApp
 from autopilot.control.registry import available_controllers
+from bridge.can import CanBusError
 from common.cli_args import whole as _whole
 
 
@@ -125,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         app = AutopilotApp(cfg)
-    except (ValueError, OSError, RuntimeError) as exc:
+    except (ValueError, OSError, RuntimeError, CanBusError) as exc:  # CanBusError: --bus cannot be opened
         print(f"hil-autopilot: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
     install_signal_handlers(app)
