@@ -13,12 +13,13 @@ autopilot believes:
 - the simulator counted a RawCommand per control step on the bus, took its thrust from CAN (src=can), and
   no lockstep wait for CAN timed out.
 
-On vcan0 the run goes on with the bus's faults, in the middle of it (issue 17): `ip link set vcan0 down` for
-FAULT_S sim s, then up; then a root qdisc `pfifo limit 0` on vcan0 (every frame dropped by the kernel's
-queue: sends fail with the real ENOBUFS) for FAULT_S, then removed. Each time the autopilot must stay up,
-its CAN failsafe act (STATUSTEXT "Failsafe: CAN bus down" / "... frames refused (... No buffer space ...)",
-HEARTBEAT mode SURFACE) and clear when the bus is back, and the counters show it (NAMED_VALUE_INT CAN_DOWN,
-CAN_ENOBUF; the autopilot's status line can_txerr). The depth is judged up to the first fault.
+On vcan0 the run goes on with the bus's faults, in the middle of it (issue 17): `ip link set vcan0 down`
+until the failsafe acted and FAULT_S sim s more, then up; then a root qdisc `pfifo limit 0` on vcan0
+(every frame dropped by the kernel's queue: sends fail with the real ENOBUFS) likewise, then removed.
+Each time the autopilot must stay up, its CAN failsafe act (STATUSTEXT "Failsafe: CAN bus down" / "...
+frames refused (... No buffer space ...)", HEARTBEAT mode SURFACE) and clear when the bus is back, and
+the counters show it (NAMED_VALUE_INT CAN_DOWN, CAN_ENOBUF; the autopilot's status line can_txerr; the
+simulator's can_tx_refused). The depth is judged up to the first fault.
 
 Parametrized over socketcan:vcan0 (marked vcan: skips without vcan0, fails inside the VM if it is unusable;
 runs in the vcan VM of CI, `.ci/vcan-stage`) and an mcast bus (runs everywhere, ~4 s, so the test itself is
@@ -65,7 +66,7 @@ REPLY_S = 60.0 if IN_VM else 20.0  # wall s for one answer of the autopilot (def
 SPEED_FACTOR = 4.0  # lockstep at most 4x real time (vehicle-sim --speed-factor): see the test
 ARMED_NEAR_SURFACE_M = 0.1  # truth depth when the autopilot armed: the step starts from the surface
 WALL_S = 150.0 if IN_VM else 60.0  # wall-clock budget of the mission (generous; sim time is what counts)
-FAULT_S = 1.0  # sim s each bus fault lasts (the failsafe acts within can_window_s = 0.5 s)
+FAULT_S = 0.5  # sim s each bus fault lasts once the failsafe acted (its clearing window is 0.5 s too)
 # RawCommands the simulator waited for in vain: a frame sent just before `ip link set vcan0 down` that the
 # simulator's socket never read (one per fault at most, both faults: 2; and the same at each return)
 FAULT_WAIT_MISSES = 4
@@ -297,7 +298,8 @@ def last_status(output: str) -> dict[str, str]:
     return dict(re.findall(r"(\w+)=(\S+)", lines[-1]))
 
 
-@pytest.mark.timeout(420 if IN_VM else 120)  # in the VM: 1.5-4 min, by the host's load
+# in the VM: 1.5-4 min by the host's load, plus the bus-fault phases: ~2.5 sim s, 50 s at the slowest rtf seen
+@pytest.mark.timeout(480 if IN_VM else 120)
 def test_depth_step_over_can(bus, tmp_path: Path, free_tcp_port, free_udp_ports):
     gcs_port = free_udp_ports(1)[0]
     truth = tmp_path / "truth.npz"
