@@ -9,6 +9,7 @@ from pathlib import Path
 
 from autopilot.app import AppConfig, AutopilotApp
 from autopilot.control.registry import available_controllers
+from bridge.can import CanBusError
 from common.cli_args import whole as _whole
 
 
@@ -36,7 +37,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="tcp:127.0.0.1:4560",
         help="simulator HIL endpoint tcp:HOST:PORT, udp:HOST:PORT or serial:DEVICE:BAUD",
     )
-    p.add_argument("--bus", default="mcast:0", help="thruster CAN bus: mcast:N, socketcan:IFACE, or none")
+    p.add_argument(
+        "--bus",
+        default="mcast:0",
+        help="thruster CAN bus: mcast:N, socketcan:IFACE, pythoncan:INTERFACE:CHANNEL[@BITRATE] "
+        "(docs/can.md), or none",
+    )
     p.add_argument(
         "--output",
         choices=["can", "mavlink"],
@@ -122,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         app = AutopilotApp(cfg)
-    except (ValueError, OSError, RuntimeError) as exc:
+    except (ValueError, OSError, RuntimeError, CanBusError) as exc:  # CanBusError: --bus cannot be opened
         print(f"hil-autopilot: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
     install_signal_handlers(app)

@@ -34,6 +34,7 @@ from hil.hardware.can_links import check_can_interfaces
 from hil.hardware.can_nodes import LISTEN_S, check_can_nodes
 from hil.hardware.check import FAIL, OK, WARN, Check, guarded
 from hil.hardware.serial_ports import check_serial_ports
+from hil.run.stack import port_in_use
 
 # the autopilot's (the base install, pyproject.toml [project] dependencies): (module, distribution)
 AUTOPILOT_PACKAGES = [
@@ -80,16 +81,14 @@ def check_package(module: str, dist: str, missing: str = FAIL, why: str = "", ex
 
 
 def check_tcp_port(port: int, what: str) -> Check:
-    """The HIL port must be free for the simulator to listen."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return Check(
-                f"port {port}/tcp",
-                FAIL,
-                f"{what} port in use (another simulator or `hil up`?); stop it or use `hil up --hil-port N`",
-            )
+    """The HIL port must be free for the simulator to listen (TIME_WAIT left by a stopped stack is free:
+    hil.run.stack.port_in_use probes as the simulator binds)."""
+    if port_in_use(port):
+        return Check(
+            f"port {port}/tcp",
+            FAIL,
+            f"{what} port in use (another simulator or `hil up`?); stop it or use `hil up --hil-port N`",
+        )
     return Check(f"port {port}/tcp", OK, f"free ({what})")
 
 
