@@ -89,6 +89,20 @@ def build_parser() -> argparse.ArgumentParser:
         "autopilot answers); e.g. 2 when MAVSDK or a GCS must see short modes",
     )
     ap.add_argument(
+        "--free-run",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="lockstep start-up: auto (default: wait <= 10 s for the client's first answer, then step "
+        "without waiting until it answers, as PX4 needs), on (from the first step), off (always wait)",
+    )
+    ap.add_argument(
+        "--baro",
+        choices=("water", "air"),
+        default="water",
+        help="HIL_SENSOR pressure: water (default: as the depth sensor reads it) or air (the air pressure at "
+        "the same height, for PX4's EKF2; docs/px4.md)",
+    )
+    ap.add_argument(
         "--pipeline",
         choices=("split", "each", "off"),
         default="split",
@@ -271,7 +285,7 @@ def _build(args: argparse.Namespace):
     core = SimulatorCore(parts.plant, SensorSuite(cfg, seed=args.seed), n, fault_seed=args.seed)
     for at_s, spec in scheduled:
         core.faults.schedule(spec, at_s)
-    hil = _open_hil(endpoint, n, cfg)
+    hil = _open_hil(endpoint, n, cfg, args.baro)
     resources: list = [hil]
     esc, nodes = _open_can(args, parts, multicopter, resources)
     control = _open_control_port(args, resources)
@@ -288,6 +302,7 @@ def _build(args: argparse.Namespace):
         lockstep_every=args.lockstep_every,
         pipeline=args.pipeline,
         speed=args.speed_factor or 0.0,
+        free_run=args.free_run,
         timing_warmup_s=max(0.0, args.stats_warmup),
         power=parts.power,
         nodes=tuple(nodes),
@@ -296,10 +311,10 @@ def _build(args: argparse.Namespace):
     return parts, endpoint, hil, esc, loop, truth_log, cfg
 
 
-def _open_hil(endpoint, n: int, cfg) -> HilServer:
+def _open_hil(endpoint, n: int, cfg, baro: str = "water") -> HilServer:
     """The HIL server bound to ``endpoint``; _UsageError with a fix when the port is taken or not bindable."""
     try:
-        return HilServer(endpoint, n, cfg.pressure)
+        return HilServer(endpoint, n, cfg.pressure, baro=baro)
     except OSError as e:
         if e.errno == errno.EADDRINUSE:
             raise _UsageError(

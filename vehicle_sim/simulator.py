@@ -45,7 +45,29 @@ bus-off
 skips the CAN_SENT wait (no RawCommand can arrive).
 
 Real time: every step's lateness against its deadline and the sensor-to-command latency are recorded
-(vehicle_sim.timing); ``timing_stats()`` returns them.
+(vehicle_sim.timing); ``timing_stats()`` returns them. Every HIL_ACTUATOR_CONTROLS is applied whatever its
+flags (PX4 SITL built with lockstep sets LOCKSTEP even when we run in real time; PX4 HITL sends 0).
+
+Start-up (as PX4's own simulators, Gazebo and jMAVSim, start): with a HIL server the loop's first lockstep
+period (``lockstep_every`` ticks; real time: one tick) is physics alone, so the first HIL_SENSOR has
+time_usec = one lockstep period (4000 us at 250 Hz) and never 0, which PX4 takes for "no time". In lockstep
+a client is then either answering or free-run (``free_run``, FREE_RUN_MODES):
+
+- "auto" (default): the first HIL_SENSOR's answer is waited for as any other, but for at most
+  FIRST_ANSWER_WAIT_S wall s after the client connected, and only until the client asks for
+  HIL_STATE_QUATERNION (PX4's simulator_mavlink does on connecting). A client that answers in time (our
+  autopilot) is in strict lockstep from the first step: nothing depends on wall time, runs stay
+  bit-identical. A client that does not (PX4 answers only once its estimator and controllers run, ~1761
+  steps in) is free-run: each step is sent and stepped without waiting, at real-time pace (``speed`` if set),
+  because PX4's modules start on its clock and take the IMU samples at the rate they come; answers that
+  arrive are applied. Its first LOCKSTEP answer ends the free-run: from the next waited step on, strict
+  lockstep; answers to the free-run steps that are still on their way are counted (``free_run_answers``),
+  not misses. A new client starts this again.
+- "on": free-run from the first step (hil/run/px4.py, which knows it starts PX4); "off": wait for the first
+  answer however long it takes (the behaviour before the start-up existed).
+
+Where the free-run ends depends on wall time, so a PX4 run's start is not bit-identical between runs; the
+strict lockstep after it is.
 """
 
 from __future__ import annotations
@@ -92,6 +114,16 @@ LOCKSTEP_STAGES = ("sense", "send", "wait", "can", "step")
 PIPELINE_MODES = ("split", "each", "off")
 #: the stages are timed on one lockstep period (lockstep_every ticks) in every STAGE_SAMPLE_PERIODS
 STAGE_SAMPLE_PERIODS = 4
+#: lockstep start-up (module doc "Start-up"): "auto" waits for the client's first answer at most
+#: FIRST_ANSWER_WAIT_S (or until it asks for the truth, as PX4 does), then free-runs until it answers;
+#: "on" free-runs from the first step; "off" waits for the first answer however long it takes
+FREE_RUN_MODES = ("auto", "on", "off")
+#: wall s the "auto" start-up waits for a client's first answer before free-running. Our autopilot answers
+#: its first HIL_SENSOR within milliseconds of connecting (it warms its kernels before it connects), so 10 s
+#: is three orders of magnitude of margin on a loaded machine; a client that is still silent then is
+#: waiting for its own clock to run (PX4 asks for the truth on connecting and is free-run at once)
+FIRST_ANSWER_WAIT_S = 10.0
+_FREE_RUN = object()  # _wait_answer's verdict: the client will not answer yet, free-run
 
 
 _F64 = np.dtype(np.float64)
@@ -157,6 +189,13 @@ class SimulatorCore:
             np.asarray(self.plant.nu(), dtype=float),
             np.asarray(self.plant.specific_force_body(), dtype=float),
         )
+
+    def set_truth_rate(self, rate_hz: float) -> None:
+        """Hand out the Truth (HIL_STATE_QUATERNION) at ``rate_hz`` from the next tick on; 0 = never."""
+        if rate_hz > 0.0 and math.isfinite(rate_hz):
+            self._truth_gate = RateGate(rate_hz, start_us=self.t_us)
+        else:
+            self._truth_gate.next_us = 1 << 62  # never due
 
     def sense(self) -> tuple[SensorFrame, Truth, bool]:
         """Sample the due sensors at the current time. Returns (frame, truth, truth_due)."""
@@ -308,6 +347,8 @@ class LoopCounters:
     skipped_answers: int = 0  # lockstep_every > 1: answers to steps we did not wait for (expected)
     unaligned_answers: int = 0  # lockstep_every > 1: a CAN_SENT answer to a step we did not wait for
     state_resets: int = 0  # plant produced a non-finite state (should never happen)
+    free_run_steps: int = 0  # lockstep start-up: steps sent without waiting, before the client's first answer
+    free_run_answers: int = 0  # answers to steps before the first waited one (the client catching up)
     extra: dict[str, int] = field(default_factory=dict)
 
 
@@ -339,9 +380,23 @@ class SimulatorLoop:
         control: Any = None,
         pipeline: str = "split",
         speed: float = 0.0,
+        free_run: str = "auto",
+        first_answer_wait_s: float = FIRST_ANSWER_WAIT_S,
     ) -> None:
         if int(lockstep_every) != lockstep_every or lockstep_every < 1:
             raise ValueError(f"lockstep_every must be a whole number >= 1, got {lockstep_every!r}")
+        if free_run not in FREE_RUN_MODES:
+            raise ValueError(f"free_run must be one of {', '.join(FREE_RUN_MODES)}, got {free_run!r}")
+        # lockstep start-up (module doc): the mode, whether the current client has answered, since when
+        # (monotonic s) it has been waited for, whether the loop free-runs, the last free-run step (us)
+        self.free_run = free_run
+        self.first_answer_wait_s = float(first_answer_wait_s)
+        self._answered = False
+        self._first_wait_t: float | None = None
+        self._free_running = False
+        self._free_until_us = -1
+        self._free_pace: SpeedCap | None = None
+        self._truth_rate: float | None = None  # the truth rate last handed to the core (client's request)
         self.core, self.hil, self.esc = core, hil, esc
         self.mux = ActuatorMux(actuators, core.n)
         self.lockstep = lockstep
@@ -422,6 +477,7 @@ class SimulatorLoop:
         ctls, new = ([], False)
         if self.hil is not None:
             ctls, new = self.hil.poll(timeout_s)
+            self._truth_request()
             for c in ctls:
                 if not ls.is_lockstep(c.flags) or not self.lockstep:
                     self.mux.mavlink(c.controls, now)
@@ -469,10 +525,17 @@ class SimulatorLoop:
             self.mux.can_count(self.esc.raw_command_count, now)
         if self.hil is not None:
             ctls, _new = self.hil.poll(0.0)
-            for c in ctls:
-                if not ls.is_lockstep(c.flags):
-                    self.mux.mavlink(c.controls, now)
-                    self.latency.controls(c.time_usec, ls.can_sent(c.flags), now)
+            self._truth_request()
+            for c in ctls:  # whatever the flags (module doc): PX4 SITL sets LOCKSTEP, HITL does not
+                self.mux.mavlink(c.controls, now)
+                self.latency.controls(c.time_usec, ls.can_sent(c.flags), now)
+
+    def _truth_request(self) -> None:
+        """Hand the HIL_STATE_QUATERNION rate the client asked for (HilServer.truth_rate_hz) to the core."""
+        r = getattr(self.hil, "truth_rate_hz", None)
+        if r is not None and r != self._truth_rate:
+            self._truth_rate = r
+            self.core.set_truth_rate(r)
 
     def _timing_on(self) -> bool:
         if self._warm_at is None:
@@ -552,6 +615,8 @@ class SimulatorLoop:
                 f"lockstep_misses={c.lockstep_misses}",
                 f"can_wait_misses={c.can_wait_misses}",
             ]
+            if c.free_run_steps or self._free_running:
+                parts.append(f"free_run_steps={c.free_run_steps}{'(running)' if self._free_running else ''}")
         else:
             parts.append(f"overruns={c.overruns}")
         if c.state_resets:
@@ -586,6 +651,8 @@ class SimulatorLoop:
         if self.esc is not None:
             self._raw_seen = self.esc.raw_command_count
         try:
+            if self.hil is not None and self.core.t_us == 0:
+                self._lead_in(self.lockstep_every if self.lockstep else 1)
             if self.lockstep:
                 self._run_lockstep(end_us)
             else:
@@ -618,6 +685,8 @@ class SimulatorLoop:
             "can_wait_misses": c.can_wait_misses,
             "skipped_answers": c.skipped_answers,
             "unaligned_answers": c.unaligned_answers,
+            "free_run_steps": c.free_run_steps,
+            "free_run_answers": c.free_run_answers,
             "overruns": c.overruns,
         }
         if self.lockstep and sim > 0:  # where the CPU time went, ms per simulated s
@@ -677,6 +746,52 @@ class SimulatorLoop:
                 deadline = time.monotonic()
             self._status()
 
+    def _lead_in(self, ticks: int) -> None:
+        """The first ``ticks`` ticks: physics alone (no sensors, no messages, no commands yet), so the first
+        HIL_SENSOR is stamped one lockstep period and not 0 (module doc "Start-up")."""
+        core = self.core
+        for _ in range(int(ticks)):
+            if self._stop:
+                return
+            self._sync_faults()
+            self._log()
+            self._apply_and_step(core.t_s if self.lockstep else time.monotonic())
+
+    def _free_run_tick(self, frame: SensorFrame, truth: Truth, truth_due: bool) -> None:
+        """One free-run step (module doc "Start-up"): paced, sent, whatever answers arrived applied, stepped.
+        The client's first LOCKSTEP answer ends the free-run."""
+        core = self.core
+        if self._free_pace is None:
+            self._free_pace = SpeedCap(self.speed_cap.speed if self.speed_cap is not None else 1.0)
+        self._hold_back(self._free_pace.delay(core.t_s, time.monotonic()))
+        self._send(frame, truth, truth_due)
+        now = core.t_s
+        ctls, _new = self._service(0.0, now)
+        for c in ctls:
+            self.mux.mavlink(c.controls, now)
+            if ls.is_lockstep(c.flags):
+                self.counters.free_run_answers += 1
+                self._answered = True
+                self._free_running = False
+        self._free_until_us = core.t_us
+        self.counters.free_run_steps += 1
+        if not self._free_running:
+            self.out(f"lockstep: first answer at t={core.t_s:.3f}s after {self.counters.free_run_steps} "
+                     "free-run steps; strict lockstep from the next step")  # fmt: skip
+        self._apply_and_step(now)
+        self._status()
+
+    def _first_wait_over(self, now: float) -> bool:
+        """auto start-up: True when the client has not answered and will not (module doc "Start-up")."""
+        hil = self.hil
+        if self._answered or self.free_run == "off" or hil is None or not hil.connected:
+            return False
+        if self.free_run == "on" or getattr(hil, "requested_truth", False):
+            return True
+        if self._first_wait_t is None:
+            self._first_wait_t = now
+        return now - self._first_wait_t >= self.first_answer_wait_s
+
     def _hold_back(self, delay_s: float) -> None:
         """Sleep delay_s (the speed cap) in slices of at most 0.1 s, ending early on stop."""
         end = time.monotonic() + delay_s
@@ -687,27 +802,35 @@ class SimulatorLoop:
     def _wait_answer(self, frame: SensorFrame) -> Any:
         """Block until the lockstep answer for ``frame.t_us`` arrives (or stop). Returns it or None.
 
-        With lockstep_every > 1, answers to earlier (not waited) steps are expected and skipped."""
+        With lockstep_every > 1, answers to earlier (not waited) steps are expected and skipped. Before the
+        client's first answer the wait may end in ``_FREE_RUN`` (module doc "Start-up")."""
         last_status = time.monotonic()
         while not self._stop:
             now = time.monotonic()
             ctls, new = self._service(0.05, self.core.t_s)
             if new and self.hil is not None:
                 self.hil.resend_sensor(frame)
+                self._answered, self._first_wait_t = False, None  # a new client starts up again
             for c in ctls:
                 if ls.answers_step(c.time_usec, c.flags, frame.t_us):
                     self.counters.lockstep_answers += 1
+                    self._answered, self._free_running = True, False
                     return c
                 if ls.is_lockstep(c.flags):
                     self._other_answer(c, frame.t_us)
+            if not self._answered and self._first_wait_over(now):
+                return _FREE_RUN
             if now - last_status >= max(1.0, self.status_every_s):
                 last_status = now
                 self.out(self.status_line() + " waiting=lockstep-answer")
         return None
 
     def _other_answer(self, c: Any, waited_us: int) -> None:
-        """A lockstep answer that is not the one we wait for: skipped (lockstep_every > 1) or a miss."""
-        if self.lockstep_every > 1 and int(c.time_usec) < waited_us:
+        """A lockstep answer that is not the one we wait for: a free-run step's (the client catching up),
+        skipped (lockstep_every > 1) or a miss."""
+        if int(c.time_usec) <= self._free_until_us:
+            self.counters.free_run_answers += 1
+        elif self.lockstep_every > 1 and int(c.time_usec) < waited_us:
             self.counters.skipped_answers += 1
             if ls.can_sent(c.flags):  # a control step on a step we did not wait for: grids not aligned
                 self.counters.unaligned_answers += 1
@@ -755,6 +878,9 @@ class SimulatorLoop:
             frame, truth, truth_due = core.sense()
             self._sync_faults()
             self._log()
+            if self._free_running and self.hil is not None and self.hil.connected:
+                self._free_run_tick(frame, truth, truth_due)  # (no client: wait for one, as below)
+                continue
             k_in = (core.t_us // core.period_us) % every
             waits = every == 1 or k_in == 0
             t1 = pc()
@@ -789,6 +915,15 @@ class SimulatorLoop:
                 answer = self._wait_answer(frame)
                 if answer is None:  # stopped while waiting
                     break
+                if answer is _FREE_RUN:  # the client will not answer yet: this step was sent, step on
+                    self.out(f"lockstep: no answer from the client yet at t={core.t_s:.3f}s: free-run "
+                             "until its first answer")  # fmt: skip
+                    self._free_running = True
+                    self._free_until_us = core.t_us
+                    self.counters.free_run_steps += 1
+                    self._apply_and_step(core.t_s)
+                    self._status()
+                    continue
                 if ls.can_sent(answer.flags) and self.esc is not None and not core.faults.bus_off:
                     target = self._raw_seen + 1
                     if not self.esc.wait_raw_commands(target, self.can_wait_s):

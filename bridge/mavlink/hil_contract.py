@@ -18,10 +18,17 @@ Autopilot -> simulator (``AUTOPILOT_TO_SIM``):
 
 - HIL_ACTUATOR_CONTROLS: ``controls`` normalised to [-1, 1] per thruster or motor (16 slots), ``flags`` the
   lockstep bits below, ``time_usec`` echoing the HIL_SENSOR it answers.
-- HEARTBEAT: over UDP, the client's first datagram, from which the simulator learns its address.
+- HEARTBEAT: over UDP, the client's first datagram, from which the simulator learns its address. PX4's
+  simulator_mavlink sends one on connecting over TCP too (the simulator counts it).
+- COMMAND_LONG MAV_CMD_SET_MESSAGE_INTERVAL (``SET_MESSAGE_INTERVAL``): PX4 asks for HIL_STATE_QUATERNION
+  (param1 = its message id, param2 = the interval in us, 5000 = 200 Hz; -1 off, 0 the default) right after
+  connecting; the simulator sends the truth at that rate from then on. Our autopilot never sends it.
 
 Lockstep: the simulator owns time. For each lockstep period it sends HIL_SENSOR(time_usec = t) and steps the
 physics only after the autopilot answered with HIL_ACTUATOR_CONTROLS(time_usec == t, flags & LOCKSTEP).
+The first HIL_SENSOR is at one lockstep period (``time_usec`` 0 is "no time" to PX4). A client that does not
+answer before its own modules run (PX4: its first answer comes ~7 sim s in) is free-run until its first
+LOCKSTEP answer (vehicle_sim.simulator, "Start-up"); in real time the flags are not looked at.
 
 - ``LOCKSTEP = 1`` (bit 0): the answer belongs to the lockstep exchange of step ``time_usec`` (PX4's bit).
 - ``CAN_SENT = 2`` (bit 1, this project's extension): before answering, the autopilot broadcast exactly one
@@ -44,7 +51,7 @@ from pymavlink.dialects.v20 import common as _mav
 SIM_TO_AUTOPILOT = frozenset(
     {"HIL_SENSOR", "ODOMETRY", "HIL_GPS", "SCALED_PRESSURE", "NAMED_VALUE_INT", "HIL_STATE_QUATERNION"}
 )
-AUTOPILOT_TO_SIM = frozenset({"HIL_ACTUATOR_CONTROLS", "HEARTBEAT"})
+AUTOPILOT_TO_SIM = frozenset({"HIL_ACTUATOR_CONTROLS", "HEARTBEAT", "COMMAND_LONG"})
 TRUTH = "HIL_STATE_QUATERNION"  # sent for logs; never an estimator input
 SENSOR_MESSAGES = SIM_TO_AUTOPILOT - {TRUTH}  # what the autopilot may estimate from
 LEAK_NAME = "LEAK"  # NAMED_VALUE_INT name of the leak probe (value 0 dry, 1 wet)
@@ -63,6 +70,24 @@ LOCKSTEP = 1
 CAN_SENT = 2
 
 DEFAULT_PERIOD_US = 4000  # the IMU period at 250 Hz
+
+# client -> simulator requests (PX4's simulator_mavlink)
+SET_MESSAGE_INTERVAL = _mav.MAV_CMD_SET_MESSAGE_INTERVAL  # 511, in COMMAND_LONG
+HIL_STATE_QUATERNION_ID = _mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION  # 115
+
+
+def truth_rate_request(command: int, param1: float, param2: float) -> float | None:
+    """The HIL_STATE_QUATERNION rate (Hz) a COMMAND_LONG asks for, or None when it asks for something else.
+
+    SET_MESSAGE_INTERVAL(param1 = 115, param2 = interval us): 1e6 / interval; -1 (off) gives 0.0; 0 (the
+    default) gives None (keep the current rate)."""
+    if int(command) != SET_MESSAGE_INTERVAL or round(param1) != HIL_STATE_QUATERNION_ID:
+        return None
+    if not (param2 == param2) or param2 == 0:  # NaN or "default"
+        return None
+    if param2 < 0:
+        return 0.0
+    return 1e6 / float(param2)
 
 
 def make_flags(lockstep: bool = True, can_sent: bool = False) -> int:

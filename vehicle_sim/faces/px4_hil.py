@@ -4,7 +4,9 @@ The simulator listens (TCP 4560 on 127.0.0.1 by default, UDP as an option); the 
 Out: HIL_SENSOR (IMU + abs_pressure in hPa, ``fields_updated`` = only the fields sampled for this message),
 ODOMETRY (the navigation fix: frame MAV_FRAME_LOCAL_NED, child MAV_FRAME_BODY_FRD, body velocity),
 HIL_GPS (surface only), SCALED_PRESSURE, HIL_STATE_QUATERNION (truth, for logs). In: HIL_ACTUATOR_CONTROLS
-(controls -1..1 per thruster, flags per bridge.mavlink.hil_contract). Leak probe: NAMED_VALUE_INT "LEAK",
+(controls -1..1 per thruster, flags per bridge.mavlink.hil_contract), HEARTBEAT (counted) and COMMAND_LONG
+SET_MESSAGE_INTERVAL for HIL_STATE_QUATERNION (PX4 asks for 200 Hz on connecting: ``truth_rate_hz``, which
+the loop hands to the core). Leak probe: NAMED_VALUE_INT "LEAK",
 value 0/1 (``HilServer.leak``), once per LEAK_PERIOD_US of sim time and at once on a change or a new client,
 sent before the tick's HIL_SENSOR.
 
@@ -13,6 +15,13 @@ Robustness: junk bytes, CRC failures, unknown ids, NaN/inf or out-of-range contr
 
 The message builders (``hil_sensor_msg`` ...) are pure functions of sensor samples: SI in, MAVLink units out
 (hPa, degE7, mm, cm/s, mG, cdegC).
+
+Barometer (``baro``, ``BARO_MODES``): what HIL_SENSOR's abs_pressure / pressure_alt report for a water
+pressure sensor. ``water`` (default): the water pressure as the sensor reads it (a Bar30; our autopilot
+estimates depth from it). ``air``: the pressure an air barometer would read at the same height
+(vehicle_sim.sensors.pressure.equivalent_air_pressure), for PX4: its EKF2 turns abs_pressure into an ISA
+altitude, so water pressure reads -933 m at 1.17 m depth and fails its height checks (docs/px4.md).
+SCALED_PRESSURE keeps the water pressure in both.
 """
 
 from __future__ import annotations
@@ -24,18 +33,25 @@ import numpy as np
 
 from bridge.mavlink.codec import MavCodec, mavlink2
 from bridge.mavlink.endpoint import Endpoint, open_server
-from bridge.mavlink.hil_contract import BARO_BITS, IMU_BITS, MAG_BITS
+from bridge.mavlink.hil_contract import BARO_BITS, IMU_BITS, MAG_BITS, truth_rate_request
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
 from vehicle_sim.sensors.gps import GpsSample
 from vehicle_sim.sensors.imu import ImuSample
 from vehicle_sim.sensors.navfix import NavFixSample
-from vehicle_sim.sensors.pressure import G_STANDARD, PressureSample, PressureSpec
+from vehicle_sim.sensors.pressure import (
+    G_STANDARD,
+    PressureSample,
+    PressureSpec,
+    equivalent_air_pressure,
+    isa_altitude,
+)
 from vehicle_sim.sensors.suite import SensorFrame
 from vehicle_sim.sensors.truth import Truth
 
 LEAK_PERIOD_US = 1_000_000  # NAMED_VALUE_INT "LEAK" rate: 1 Hz of sim time
 MAX_CONTROLS = 16  # HIL_ACTUATOR_CONTROLS.controls length
 CONTROL_TOLERANCE = 1e-6  # |c| up to 1 + this is clipped to 1; beyond it the message is rejected
+BARO_MODES = ("water", "air")  # HIL_SENSOR's pressure: as the water sensor reads it, or as air (module doc)
 
 _F = mavlink2
 
@@ -57,22 +73,33 @@ def _u16(x: float, unknown: int = 65535) -> int:
 
 # --------------------------------------------------------------------------------------------- builders
 def hil_sensor_args(
-    t_us: int, imu: ImuSample, pressure: PressureSample | None, pressure_fresh: bool, pspec: PressureSpec
+    t_us: int,
+    imu: ImuSample,
+    pressure: PressureSample | None,
+    pressure_fresh: bool,
+    pspec: PressureSpec,
+    baro: str = "water",
 ) -> tuple:
     """HIL_SENSOR at ``t_us``. ``pressure`` is the latest pressure sample (sent with its bits only if fresh).
 
     Units: m/s^2, rad/s, gauss, abs_pressure hPa, pressure_alt m (water: -depth from the pressure; air: the
-    ISA altitude AMSL of the pressure), degC.
+    ISA altitude AMSL of the pressure), degC. baro: BARO_MODES (module doc).
     """
     baro_fresh = pressure is not None and pressure_fresh
-    return _hil_sensor_args(t_us, imu, pressure_fields(pressure, pspec), baro_fresh)
+    return _hil_sensor_args(t_us, imu, pressure_fields(pressure, pspec, baro), baro_fresh)
 
 
-def pressure_fields(pressure: PressureSample | None, pspec: PressureSpec) -> tuple[float, float, float]:
-    """HIL_SENSOR's (abs_pressure hPa, pressure_alt m, temperature degC) of a pressure sample (0s: None)."""
+def pressure_fields(
+    pressure: PressureSample | None, pspec: PressureSpec, baro: str = "water"
+) -> tuple[float, float, float]:
+    """HIL_SENSOR's (abs_pressure hPa, pressure_alt m, temperature degC) of a pressure sample (0s: None).
+    baro "air": a water sample as the equivalent air pressure and its ISA altitude (module doc)."""
     if pressure is None:
         return 0.0, 0.0, 0.0
     p = pressure.abs_pressure_pa
+    if baro == "air" and pspec.medium == "water":
+        pa = equivalent_air_pressure(p, pspec)
+        return pa / 100.0, isa_altitude(pa), pressure.temperature_c
     return p / 100.0, pspec.altitude_from(p), pressure.temperature_c
 
 
@@ -273,13 +300,19 @@ class HilCounters:
     sent_messages: int = 0
     connections: int = 0
     disconnects: int = 0
+    heartbeats: int = 0  # HEARTBEATs from the client (PX4 sends one on connecting)
+    truth_requests: int = 0  # SET_MESSAGE_INTERVAL for HIL_STATE_QUATERNION (PX4 asks on connecting)
 
 
 class HilServer:
     """The simulator's end of the HIL link: binds ``endpoint``, sends sensor frames, receives controls.
 
-    n_controls: number of thrusters (the first n control channels). origin: home for lat/lon.
-    Raises OSError on bind failure (port in use); nothing after construction raises on bad input.
+    n_controls: number of thrusters (the first n control channels). origin: home for lat/lon. baro: one of
+    BARO_MODES (module doc). Raises OSError on bind failure (port in use), ValueError on a bad baro; nothing
+    after construction raises on bad input.
+
+    ``truth_rate_hz``: the HIL_STATE_QUATERNION rate the client asked for (None: it did not ask, 0: off);
+    ``requested_truth`` is True once the current client asked (PX4's simulator_mavlink does on connecting).
     """
 
     def __init__(
@@ -290,7 +323,13 @@ class HilServer:
         origin: GeoOrigin = DEFAULT_ORIGIN,
         system_id: int = 1,
         component_id: int = 51,
+        baro: str = "water",
     ) -> None:
+        if baro not in BARO_MODES:
+            raise ValueError(f"baro must be one of {', '.join(BARO_MODES)}, got {baro!r}")
+        self.baro = baro
+        self.truth_rate_hz: float | None = None
+        self.requested_truth = False
         self.endpoint = endpoint
         self.n_controls = int(n_controls)
         self.pressure_spec = pressure_spec or PressureSpec()
@@ -330,12 +369,13 @@ class HilServer:
         if new_client:
             self._codec.reset_parser()
             self._leak_sent = None  # tell the new client the probe state at once
+            self.requested_truth = False
         out: list[ActuatorControls] = []
         if not data:
             return out, new_client
         for msg in self._codec.decode(data):
             if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
-                self._counters.other_messages += 1
+                self._other(msg)
                 continue
             ctl, why = validate_controls(msg, self.n_controls)
             if ctl is None:
@@ -346,6 +386,25 @@ class HilServer:
             self.last_controls = ctl
             out.append(ctl)
         return out, new_client
+
+    def _other(self, msg) -> None:
+        """A message that is not a control: HEARTBEAT and the truth-rate request are taken, the rest
+        counted."""
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            self._counters.heartbeats += 1
+            return
+        if kind == "COMMAND_LONG":
+            try:
+                hz = truth_rate_request(msg.command, float(msg.param1), float(msg.param2))
+            except (TypeError, ValueError, AttributeError):
+                hz = None
+            if hz is not None and math.isfinite(hz):
+                self.truth_rate_hz = hz
+                self.requested_truth = True
+                self._counters.truth_requests += 1
+                return
+        self._counters.other_messages += 1
 
     # -- outbound
     def _send(self, msgs: list, hold: bool = False) -> bool:
@@ -399,7 +458,7 @@ class HilServer:
         ticks between two samples repeat the last one)."""
         p, spec = self._last_pressure, self.pressure_spec
         if self._pfields[0] is not p or self._pfields[1] is not spec:
-            self._pfields = (p, spec, pressure_fields(p, spec))
+            self._pfields = (p, spec, pressure_fields(p, spec, self.baro))
         fresh = p is not None and frame.pressure is not None
         return _hil_sensor_args(frame.t_us, frame.imu, self._pfields[2], fresh)
 

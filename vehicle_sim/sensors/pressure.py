@@ -112,6 +112,17 @@ def depth_from_pressure(
     return (p_abs_pa - p_atm) / (rho * g)
 
 
+def equivalent_air_pressure(p_abs_pa: float, spec: PressureSpec) -> float:
+    """The pressure an air barometer reads at the height a water pressure sample gives (Pa): the ISA pressure
+    at ``spec.home_alt_m`` minus the sample's depth. A barometric altimeter fed with it (PX4's EKF2) reads
+    -depth above home, where the water pressure itself reads ~800 m of air per metre of water. A spec whose
+    medium is air is returned unchanged."""
+    if spec.medium == "air":
+        return float(p_abs_pa)
+    d = depth_from_pressure(p_abs_pa, spec.rho_kg_m3, spec.g, spec.atmosphere_pa)
+    return isa_pressure(spec.home_alt_m - max(0.0, d))
+
+
 class PressureSensor:
     """Absolute pressure = atmosphere + rho g depth + noise, quantised to ``resolution_m`` of water."""
 

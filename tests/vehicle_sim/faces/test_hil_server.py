@@ -242,14 +242,15 @@ def test_lockstep_loop_steps_once_per_answer_and_counts_stale_answers():
     )
     loop.run(duration_s=0.1)
     assert core.t_us == 100_000
-    assert hil.sent == list(range(0, 100_000, 4000))  # exactly one HIL_SENSOR per period
-    assert loop.counters.lockstep_answers == 25
-    assert loop.counters.lockstep_misses == 25  # the stale answer before each right one
-    # commands followed the answers: +0.75 for 10 steps, then -1.0
+    # exactly one HIL_SENSOR per period, the first at one period (the first tick is physics alone)
+    assert hil.sent == list(range(4000, 100_000, 4000))
+    assert loop.counters.lockstep_answers == 24
+    assert loop.counters.lockstep_misses == 24  # the stale answer before each right one
+    # commands followed the answers: 0 for the lead-in tick, +0.75 for 9 steps, then -1.0
     dt = 0.004
-    w = 0.75 * dt * 10 - 1.0 * dt * 15
+    w = 0.75 * dt * 9 - 1.0 * dt * 15
     assert plant.w == pytest.approx(w)
-    assert any("lockstep_misses=25" in s for s in lines)
+    assert any("lockstep_misses=24" in s for s in lines)
 
 
 def test_core_rejects_nan_commands_into_zeros_and_wrong_length():
