@@ -389,12 +389,8 @@ class SimulatorLoop:
             raise ValueError(f"free_run must be one of {', '.join(FREE_RUN_MODES)}, got {free_run!r}")
         # lockstep start-up (module doc): the mode, whether the current client has answered, since when
         # (monotonic s) it has been waited for, whether the loop free-runs, the last free-run step (us)
-        self.free_run = free_run
-        self.first_answer_wait_s = float(first_answer_wait_s)
-        self._answered = False
-        self._first_wait_t: float | None = None
-        self._free_running = False
-        self._free_until_us = -1
+        self.free_run, self.first_answer_wait_s = free_run, float(first_answer_wait_s)
+        self._answered, self._first_wait_t, self._free_running, self._free_until_us = False, None, False, -1
         self._free_pace: SpeedCap | None = None
         self._truth_rate: float | None = None  # the truth rate last handed to the core (client's request)
         self.core, self.hil, self.esc = core, hil, esc
