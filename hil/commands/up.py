@@ -17,6 +17,7 @@ import time
 import vehicles
 from autopilot.control.registry import available_controllers
 from hil.errors import UserError
+from hil.run import px4
 from hil.run.ardusub import up_main
 from hil.run.signals import Stopped, stop_signals
 from hil.run.stack import StackConfig, StackError, free_udp_port, port_in_use
@@ -167,14 +168,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="stop after S wall seconds (default: never)")
     g = ap.add_argument_group("ArduSub SITL (hil/run/ardusub.py, docs/ardusub.md)")
     g.add_argument(
-        "--autopilot", choices=["hil", "ardusub-sitl"], default="hil", help="our autopilot or ArduSub"
+        "--autopilot",
+        choices=["hil", "ardusub-sitl", "px4-sitl"],
+        default="hil",
+        help="our autopilot, ArduSub SITL or PX4 SITL",
     )
     g.add_argument("--ardusub", default=None, help="ArduSub SITL binary (default $ARDUSUB_BIN)")
     g.add_argument("--ardusub-can", action="store_true", help="ArduSub drives our ESC nodes over DroneCAN")
     g.add_argument("--ardusub-instance", type=int, default=0, help="SITL instance N: TCP 5760+10N (0)")
+    g = ap.add_argument_group("PX4 SITL (hil/run/px4.py, docs/px4.md)")
+    g.add_argument("--px4", default=None, help="PX4 SITL binary build/px4_sitl_default/bin/px4 ($PX4_BIN)")
+    g.add_argument("--px4-instance", type=int, default=None, help="PX4 instance 1..9 (default: a free one)")
     args = ap.parse_args(argv)
     if args.autopilot == "ardusub-sitl":
         return up_main(args)
+    if args.autopilot == "px4-sitl":
+        return px4.up_main(args)
     cfg = config_from_args(args)
     tty = sys.stdout.isatty()
 
