@@ -53,12 +53,13 @@ def test_lockstep_every_n_is_deterministic_and_waits_once_per_n_steps(spawn, tmp
             spawn, port, "--lockstep", "--lockstep-every", str(EVERY), "--seed", "3",
             "--duration", "0.6", "--truth-log", str(log), "--stats-file", str(stats),
         )  # fmt: skip
-        times, answered = sparse_client(port, 150)
+        # the first lockstep period (EVERY ticks) is physics alone: HIL_SENSORs from tick EVERY on
+        times, answered = sparse_client(port, 150 - EVERY)
         assert p.proc.wait(15) == 0, p.output()
-        assert answered == 150 // EVERY
-        assert times[:150] == list(range(0, 150 * PERIOD_US, PERIOD_US))  # every step sent, in order
+        assert answered == 150 // EVERY - 1
+        assert times[: 150 - EVERY] == list(range(EVERY * PERIOD_US, 150 * PERIOD_US, PERIOD_US))  # in order
         st = json.loads(stats.read_text())
-        assert st["lockstep_answers"] == 150 // EVERY and st["lockstep_misses"] == 0
+        assert st["lockstep_answers"] == 150 // EVERY - 1 and st["lockstep_misses"] == 0
         assert st["lockstep_every"] == EVERY and st["steps"] == 150
         logs.append(load_truth_log(log))
     a, b = logs
@@ -71,11 +72,12 @@ def test_the_sim_does_not_run_past_a_waited_step_without_its_answer(spawn, free_
     start_sim(spawn, free_tcp_port, "--lockstep", "--lockstep-every", str(EVERY))
     cli = Client(free_tcp_port)
     seen = [m.time_usec for m in cli.collect(0.8) if m.get_type() == "HIL_SENSOR"]
-    assert seen and set(seen) == {0}  # step 0 is waited: only (re-sends of) t = 0
-    cli.controls([0.0] * 8, t=0, flags=ls.LOCKSTEP)
+    # the first lockstep period is physics alone; step 5 (the first HIL_SENSOR, t = 20 ms) is waited
+    assert seen and set(seen) == {EVERY * PERIOD_US}
+    cli.controls([0.0] * 8, t=EVERY * PERIOD_US, flags=ls.LOCKSTEP)
     seen = [m.time_usec for m in cli.collect(0.8) if m.get_type() == "HIL_SENSOR"]
-    # steps 1..5 come without waiting; step 5 (t = 20 ms) is waited again
-    assert sorted(set(seen)) == [k * PERIOD_US for k in range(1, EVERY + 1)]
+    # steps 6..10 come without waiting; step 10 (t = 40 ms) is waited again
+    assert sorted(set(seen)) == [k * PERIOD_US for k in range(EVERY + 1, 2 * EVERY + 1)]
     cli.close()
 
 
@@ -98,7 +100,7 @@ def test_real_autopilot_with_lockstep_every_has_no_misses(tmp_path, free_tcp_por
         st.stop()
     s = json.loads(stats.read_text())
     assert s["sim_s"] == pytest.approx(3.0)
-    assert s["lockstep_answers"] == round(3.0 / 0.004 / EVERY)
+    assert s["lockstep_answers"] == round(3.0 / 0.004 / EVERY) - 1  # the first period is physics alone
     assert s["lockstep_misses"] == 0 and s["unaligned_answers"] == 0 and s["can_wait_misses"] == 0
 
 

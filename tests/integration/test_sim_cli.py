@@ -141,7 +141,7 @@ def test_lockstep_over_can_with_can_sent_flag(spawn, free_tcp_port, mcast_bus, t
     cli = Client(free_tcp_port)
     steps = 0
     try:
-        while steps < 250:
+        while steps < 249:  # 250 ticks, the first physics alone
             msgs = cli.recv(5.0)
             assert msgs, f"stalled after {steps} steps:\n{p.output()[-2000:]}"
             for m in msgs:
@@ -163,7 +163,7 @@ def test_lockstep_over_can_with_can_sent_flag(spawn, free_tcp_port, mcast_bus, t
     out = p.output()
     status = [ln for ln in out.splitlines() if ln.startswith("status")][-1]
     assert int(re.search(r"can_wait_misses=(\d+)", status).group(1)) == 0, status
-    assert int(re.search(r"can_raw_commands=(\d+)", status).group(1)) >= 250
+    assert int(re.search(r"can_raw_commands=(\d+)", status).group(1)) >= 249
     z = load_truth_log(log)["eta"][:, 2]
     assert z[-1] - z[0] > 0.05  # HIL controls were zero: the dive came over CAN
     st = listener.get(4)
@@ -175,8 +175,9 @@ def test_lockstep_speed_factor_holds_the_run_to_x_real_time(spawn, free_tcp_port
     machine's speed can make it longer, never shorter)."""
     p = start_sim(spawn, free_tcp_port, "--lockstep", "--speed-factor", "2", "--duration", "2.0")
     t0 = time.monotonic()
-    steps = len(lockstep_client(free_tcp_port, 500))  # every step of the 2 sim s, answered at once
+    # every step of the 2 sim s (the first tick physics alone), answered at once
+    steps = len(lockstep_client(free_tcp_port, 499))
     wall = time.monotonic() - t0
     assert p.proc.wait(15) == 0, p.output()
-    assert steps >= 500  # 2 s at 250 Hz (plus re-sends)
+    assert steps >= 499  # 2 s at 250 Hz (plus re-sends)
     assert wall >= 2.0 / 2.0 - 0.02, f"2 sim s in {wall:.3f} wall s: faster than --speed-factor 2"
