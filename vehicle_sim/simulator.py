@@ -49,7 +49,8 @@ Real time: every step's lateness against its deadline and the sensor-to-command 
 flags (PX4 SITL built with lockstep sets LOCKSTEP even when we run in real time; PX4 HITL sends 0).
 
 Start-up (as PX4's own simulators, Gazebo and jMAVSim, start): with a HIL server the loop's first lockstep
-period (``lockstep_every`` ticks; real time: one tick) is physics alone, so the first HIL_SENSOR has
+period (``lockstep_every`` ticks; real time: one tick) is sensed and stepped but not sent (no commands can
+have come yet), so the first HIL_SENSOR has
 time_usec = one lockstep period (4000 us at 250 Hz) and never 0, which PX4 takes for "no time". In lockstep
 a client is then either answering or free-run (``free_run``, FREE_RUN_MODES):
 
@@ -743,12 +744,14 @@ class SimulatorLoop:
             self._status()
 
     def _lead_in(self, ticks: int) -> None:
-        """The first ``ticks`` ticks: physics alone (no sensors, no messages, no commands yet), so the first
-        HIL_SENSOR is stamped one lockstep period and not 0 (module doc "Start-up")."""
+        """The first ``ticks`` ticks: sensed (so every sensor's noise stream is where the in-process runner,
+        which models the wire, has it) and stepped with no command, but nothing sent, so the first HIL_SENSOR
+        is stamped one lockstep period and not 0 (module doc "Start-up")."""
         core = self.core
         for _ in range(int(ticks)):
             if self._stop:
                 return
+            core.sense()
             self._sync_faults()
             self._log()
             self._apply_and_step(core.t_s if self.lockstep else time.monotonic())
