@@ -231,7 +231,7 @@ def lockstep_client(port: int, steps: int, can_flag: bool = False) -> list[int]:
 def test_lockstep_one_step_per_answer_and_waits_without_answer(spawn, free_tcp_port):
     p = start_sim(spawn, free_tcp_port, "--lockstep")
     times = lockstep_client(free_tcp_port, 150)
-    assert times[0] == 4000  # the first HIL_SENSOR at one period (the first tick is physics alone)
+    assert times[0] == 4000  # the first HIL_SENSOR at one period (the first tick is not sent)
     assert np.all(np.diff(times) == 4000)  # exactly one period per answered HIL_SENSOR
     # no answer: the simulator does not run ahead
     cli = Client(free_tcp_port)
@@ -255,7 +255,7 @@ def test_two_lockstep_runs_with_the_same_seed_give_identical_truth(spawn, free_t
         port = free_tcp_port if run == 0 else _another_port()
         log = tmp_path / f"truth{run}.npz"
         p = start_sim(spawn, port, "--lockstep", "--seed", "5", "--duration", "0.6", "--truth-log", str(log))
-        lockstep_client(port, 149)  # 150 ticks, the first physics alone
+        lockstep_client(port, 149)  # 150 ticks, the first not sent
         assert p.proc.wait(15) == 0, p.output()
         logs.append(load_truth_log(log))
     a, b = logs

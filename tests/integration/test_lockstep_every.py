@@ -53,7 +53,7 @@ def test_lockstep_every_n_is_deterministic_and_waits_once_per_n_steps(spawn, tmp
             spawn, port, "--lockstep", "--lockstep-every", str(EVERY), "--seed", "3",
             "--duration", "0.6", "--truth-log", str(log), "--stats-file", str(stats),
         )  # fmt: skip
-        # the first lockstep period (EVERY ticks) is physics alone: HIL_SENSORs from tick EVERY on
+        # the first lockstep period (EVERY ticks) is not sent: HIL_SENSORs from tick EVERY on
         times, answered = sparse_client(port, 150 - EVERY)
         assert p.proc.wait(15) == 0, p.output()
         assert answered == 150 // EVERY - 1
@@ -72,7 +72,7 @@ def test_the_sim_does_not_run_past_a_waited_step_without_its_answer(spawn, free_
     start_sim(spawn, free_tcp_port, "--lockstep", "--lockstep-every", str(EVERY))
     cli = Client(free_tcp_port)
     seen = [m.time_usec for m in cli.collect(0.8) if m.get_type() == "HIL_SENSOR"]
-    # the first lockstep period is physics alone; step 5 (the first HIL_SENSOR, t = 20 ms) is waited
+    # the first lockstep period is not sent; step 5 (the first HIL_SENSOR, t = 20 ms) is waited
     assert seen and set(seen) == {EVERY * PERIOD_US}
     cli.controls([0.0] * 8, t=EVERY * PERIOD_US, flags=ls.LOCKSTEP)
     seen = [m.time_usec for m in cli.collect(0.8) if m.get_type() == "HIL_SENSOR"]
@@ -100,7 +100,7 @@ def test_real_autopilot_with_lockstep_every_has_no_misses(tmp_path, free_tcp_por
         st.stop()
     s = json.loads(stats.read_text())
     assert s["sim_s"] == pytest.approx(3.0)
-    assert s["lockstep_answers"] == round(3.0 / 0.004 / EVERY) - 1  # the first period is physics alone
+    assert s["lockstep_answers"] == round(3.0 / 0.004 / EVERY) - 1  # the first period is not sent
     assert s["lockstep_misses"] == 0 and s["unaligned_answers"] == 0 and s["can_wait_misses"] == 0
 
 

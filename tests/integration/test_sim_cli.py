@@ -141,7 +141,7 @@ def test_lockstep_over_can_with_can_sent_flag(spawn, free_tcp_port, mcast_bus, t
     cli = Client(free_tcp_port)
     steps = 0
     try:
-        while steps < 249:  # 250 ticks, the first physics alone
+        while steps < 249:  # 250 ticks, the first not sent
             msgs = cli.recv(5.0)
             assert msgs, f"stalled after {steps} steps:\n{p.output()[-2000:]}"
             for m in msgs:
@@ -175,7 +175,7 @@ def test_lockstep_speed_factor_holds_the_run_to_x_real_time(spawn, free_tcp_port
     machine's speed can make it longer, never shorter)."""
     p = start_sim(spawn, free_tcp_port, "--lockstep", "--speed-factor", "2", "--duration", "2.0")
     t0 = time.monotonic()
-    # every step of the 2 sim s (the first tick physics alone), answered at once
+    # every step of the 2 sim s (the first tick not sent), answered at once
     steps = len(lockstep_client(free_tcp_port, 499))
     wall = time.monotonic() - t0
     assert p.proc.wait(15) == 0, p.output()

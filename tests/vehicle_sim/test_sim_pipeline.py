@@ -105,7 +105,7 @@ def test_pipelined_sends_early_keeps_can_off_the_bus_between_waited_steps_and_th
     c, oc = bank.counters, off_bank.counters
     assert abs(c["status_sent"] - oc["status_sent"]) <= len(bank.node_ids)
     assert c["node_status_sent"] == oc["node_status_sent"] and c["raw_commands"] == oc["raw_commands"]
-    # 250 ticks, the first lockstep period physics alone (the first HIL_SENSOR at tick 5): 49 waited
+    # 250 ticks, the first lockstep period not sent (the first HIL_SENSOR at tick 5): 49 waited
     assert loop.counters.lockstep_answers == off_loop.counters.lockstep_answers == 49
     assert loop.counters.lockstep_misses == 0 and loop.counters.can_wait_misses == 0
     np.testing.assert_array_equal(x, off_x)

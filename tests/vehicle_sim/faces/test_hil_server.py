@@ -242,7 +242,7 @@ def test_lockstep_loop_steps_once_per_answer_and_counts_stale_answers():
     )
     loop.run(duration_s=0.1)
     assert core.t_us == 100_000
-    # exactly one HIL_SENSOR per period, the first at one period (the first tick is physics alone)
+    # exactly one HIL_SENSOR per period, the first at one period (the first tick is not sent)
     assert hil.sent == list(range(4000, 100_000, 4000))
     assert loop.counters.lockstep_answers == 24
     assert loop.counters.lockstep_misses == 24  # the stale answer before each right one
