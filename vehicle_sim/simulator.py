@@ -50,9 +50,9 @@ flags (PX4 SITL built with lockstep sets LOCKSTEP even when we run in real time;
 
 Start-up (as PX4's own simulators, Gazebo and jMAVSim, start): with a HIL server the loop's first lockstep
 period (``lockstep_every`` ticks; real time: one tick) is sensed and stepped but not sent (no commands can
-have come yet), so the first HIL_SENSOR has
-time_usec = one lockstep period (4000 us at 250 Hz) and never 0, which PX4 takes for "no time". In lockstep
-a client is then either answering or free-run (``free_run``, FREE_RUN_MODES):
+have come yet), so the first HIL_SENSOR has time_usec = one lockstep period (4000 us at 250 Hz) and never 0,
+which PX4 takes for "no time". In lockstep a client is then either answering or free-run (``free_run``,
+FREE_RUN_MODES):
 
 - "auto" (default): the first HIL_SENSOR's answer is waited for as any other, but for at most
   FIRST_ANSWER_WAIT_S wall s after the client connected, and only until the client asks for
