@@ -49,10 +49,11 @@ Real time: every step's lateness against its deadline and the sensor-to-command 
 flags (PX4 SITL built with lockstep sets LOCKSTEP even when we run in real time; PX4 HITL sends 0).
 
 Start-up (as PX4's own simulators, Gazebo and jMAVSim, start): with a HIL server the loop's first lockstep
-period (``lockstep_every`` ticks; real time: one tick) is sensed and stepped but not sent (no commands can
+period (``lockstep_every`` ticks; real time: one tick) is physics alone (no sensor sampled, no command can
 have come yet), so the first HIL_SENSOR has time_usec = one lockstep period (4000 us at 250 Hz) and never 0,
-which PX4 takes for "no time". In lockstep a client is then either answering or free-run (``free_run``,
-FREE_RUN_MODES):
+which PX4 takes for "no time", and, as the first sample of every sensor, it carries all of them (our
+autopilot's estimator takes its initial heading from the first IMU sample's magnetometer). In lockstep a
+client is then either answering or free-run (``free_run``, FREE_RUN_MODES):
 
 - "auto" (default): the first HIL_SENSOR's answer is waited for as any other, but for at most
   FIRST_ANSWER_WAIT_S wall s after the client connected, and only until the client asks for
@@ -744,14 +745,13 @@ class SimulatorLoop:
             self._status()
 
     def _lead_in(self, ticks: int) -> None:
-        """The first ``ticks`` ticks: sensed (so every sensor's noise stream is where the in-process runner,
-        which models the wire, has it) and stepped with no command, but nothing sent, so the first HIL_SENSOR
-        is stamped one lockstep period and not 0 (module doc "Start-up")."""
+        """The first ``ticks`` ticks: physics alone (no sensor sampled, no command, nothing sent), so the
+        first HIL_SENSOR is stamped one lockstep period and not 0 and carries every sensor (module doc
+        "Start-up")."""
         core = self.core
         for _ in range(int(ticks)):
             if self._stop:
                 return
-            core.sense()
             self._sync_faults()
             self._log()
             self._apply_and_step(core.t_s if self.lockstep else time.monotonic())

@@ -260,21 +260,20 @@ def run_inprocess(
     n_fired = 0
     wall0 = time.perf_counter()
     t_us = sim.t_us
-    # the wire's first lockstep period (one control period: the HIL path waits on control ticks) is sensed
-    # and stepped but not sent, so the first HIL_SENSOR is not stamped 0 (vehicle_sim.simulator "Start-up")
+    # the wire's first lockstep period (one control period: the HIL path waits on control ticks) is physics
+    # alone, so the first HIL_SENSOR is not stamped 0 (vehicle_sim.simulator "Start-up")
     ctrl_us = round(core.period * 1e6)
     lead_us = ctrl_us if ctrl_us % sim.period_us == 0 else sim.period_us
+    while t_us < lead_us:  # no sensor sampled, no command can have come yet
+        set_commands(cmds)
+        advance()
+        t_us = sim.t_us
     while t_us < end_us:
         frame, _truth, _due = sense()
         t = t_us * 1e-6  # sim.t_s
         if started:
             feed(frame)
         else:
-            if t_us < lead_us:  # no command can have come yet
-                set_commands(cmds)
-                advance()
-                t_us = sim.t_us
-                continue
             if t_us == lead_us:
                 # the wire loses the first sent tick's ODOMETRY / HIL_GPS: the simulator sends them before the
                 # autopilot has connected and re-sends only HIL_SENSOR (vehicle_sim.simulator._wait_answer)
