@@ -20,6 +20,7 @@ from autopilot.control.registry import (
 from autopilot.core import CoreConfig, default_rate_hz
 from autopilot.failsafe.monitor import param_specs
 from autopilot.gcs.server import GcsConfig, GcsServer
+from autopilot.guidance.mission import HEADING_PARAM
 from autopilot.io.esc_feedback import EscFeedback
 from autopilot.io.hil_client import HilClient
 from autopilot.io.hil_source import HilSource
@@ -127,6 +128,11 @@ def register_params(reg, core, profile) -> None:
         ParamSpec("WPNAV_RADIUS", core.guidance.acceptance_radius, 0.05, 20.0, "m", "acceptance radius"),
         getter=lambda: core.guidance.acceptance_radius,
         setter=lambda v: setattr(core.guidance, "acceptance_radius", float(v)),
+    )
+    reg.add(  # the mission heading mode (autopilot.guidance.mission)
+        HEADING_PARAM,
+        getter=lambda: float(core.guidance.heading_mode),
+        setter=lambda v: core.guidance.set_heading_mode(v),
     )
     for spec, getter, setter in profile.kind_params():
         reg.add(spec, getter=getter, setter=setter)

@@ -28,6 +28,9 @@ MAV_STATE_STANDBY, MAV_STATE_ACTIVE, MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY = 3
 
 PreArmCheck = Callable[[], str | None]
 """A pre-arm check returns None when fine, else a one-line reason (e.g. 'no navigation fix')."""
+MissionCheck = Callable[[list[MissionItem]], str | None]
+"""A mission check returns None when the vehicle can fly the items, else a one-line reason (the core installs
+one: a depth/pitch law cannot fly a horizontal mission)."""
 
 
 @dataclass
@@ -53,6 +56,7 @@ class Commander:
     speed_setpoint: float | None = None  # m/s, from DO_CHANGE_SPEED; None = mission/default speed
     mission_version: int = 0  # bumped on every mission change so the loop can reload guidance
     pre_arm_checks: list[tuple[str, PreArmCheck]] = field(default_factory=list)
+    mission_check: MissionCheck | None = None  # asked at upload (autopilot.gcs) and before MISSION mode
     modes_need_mission: frozenset[Mode] = frozenset({Mode.MISSION})
     modes_need_home: frozenset[Mode] = frozenset({Mode.RTL})
     # failsafe state (autopilot.failsafe.monitor): the mode a failsafe put the vehicle in (until the operator
@@ -98,9 +102,22 @@ class Commander:
         return True, "Disarmed"
 
     # --- modes --------------------------------------------------------------------------------------
+    def check_mission(self, items: list[MissionItem]) -> str | None:
+        """None when the vehicle can fly `items`, else the one-line reason (a failing check counts as one)."""
+        if self.mission_check is None or not items:
+            return None
+        try:
+            return self.mission_check(list(items))
+        except Exception as exc:
+            return f"mission check error: {exc}"
+
     def set_mode(self, mode: Mode) -> tuple[bool, str]:
         if mode in self.modes_need_mission and not self.mission:
             return False, f"{mode.value} denied: no mission"
+        if mode is Mode.MISSION and self.mode is not Mode.MISSION:
+            why = self.check_mission(self.mission)
+            if why:
+                return False, f"{mode.value} denied: {why}"
         if mode in self.modes_need_home and self.home is None:
             return False, f"{mode.value} denied: no home position"
         if mode in self.modes_need_position and self.position_lost:

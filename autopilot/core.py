@@ -30,9 +30,10 @@ from autopilot.allocation.base import Allocator
 from autopilot.allocation.thrusters import ThrustAllocator
 from autopilot.commander import Commander
 from autopilot.control.base import Controller
-from autopilot.control.registry import make_controller
+from autopilot.control.registry import controlled_dofs, make_controller
 from autopilot.estimation.navigation import NavigationEstimator
-from autopilot.guidance.mission import MissionGuidance
+from autopilot.guidance.limits import controller_limits
+from autopilot.guidance.mission import MissionGuidance, unflyable_reason
 from autopilot.guidance.offboard import OffboardSetpoints
 from autopilot.types import Mode, StepOutput
 from common.checks import all_finite
@@ -82,6 +83,7 @@ class AutopilotCore:
             OffboardSetpoints()
         )  # GUIDED (PX4 OFFBOARD): the GCS set-points, autopilot.guidance.offboard
         self.controller: Controller = make_controller(self.config.controller, vehicle)
+        self.commander.mission_check = self.mission_problem
         self.n_thrusters = self.allocator.n
         self._next_control_t: float | None = None
         self._next_ctrl_update_t = -math.inf
@@ -120,6 +122,10 @@ class AutopilotCore:
                 self.guidance.hold(eta)
         return True
 
+    def mission_problem(self, items) -> str | None:
+        """Why this controller cannot fly `items` (the Commander's mission check), or None."""
+        return unflyable_reason(self.guidance, controlled_dofs(self.controller), self.controller.name, items)
+
     def _new_estimator(self) -> NavigationEstimator:
         return NavigationEstimator(
             water_density=self.config.water_density,
@@ -136,6 +142,7 @@ class AutopilotCore:
             cruise_speed=self.config.cruise_speed,
             acceptance_radius=self.config.acceptance_radius,
             item0_is_home=self.config.item0_is_home,
+            limits=controller_limits(self.vehicle, self.config.controller),
         )
 
     # -- configuration ------------------------------------------------------------------------------
@@ -153,6 +160,10 @@ class AutopilotCore:
         self.controller = new
         self.config.controller = name
         self._next_ctrl_update_t = -math.inf
+        if (
+            getattr(self.vehicle, "kind", "underwater") == "underwater"
+        ):  # the mission's limits follow the law (from the next stop on)
+            self.guidance.limits = controller_limits(self.vehicle, name)
         return new
 
     # -- sensor inputs (timestamps in s, sim/sensor clock) ------------------------------------------------

@@ -17,6 +17,7 @@ law should not pay for at every start.
 from __future__ import annotations
 
 import importlib
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -34,6 +35,7 @@ class ControllerEntry:
     name: str
     kind: str
     target: str | Callable[..., Controller]
+    bandwidth_rad_s: float = 1.0  # closed-loop position bandwidth at the default gains (mission guidance)
 
     def build(self, vehicle) -> Controller:
         target = self.target
@@ -47,10 +49,16 @@ _ENTRIES: dict[str, ControllerEntry] = {}
 
 
 def register_controller(
-    name: str, target: str | Callable[..., Controller], ctrl_type: int, kind: str = UNDERWATER
+    name: str,
+    target: str | Callable[..., Controller],
+    ctrl_type: int,
+    kind: str = UNDERWATER,
+    bandwidth_rad_s: float = 1.0,
 ) -> ControllerEntry:
     """Add a controller under `name` (lower case) with the CTRL_TYPE id `ctrl_type` (the next free one: see
-    `next_free_ctrl_type`). ValueError (one line) when the name or the id is taken."""
+    `next_free_ctrl_type`) and the closed-loop position bandwidth of its default gains (rad/s; the mission
+    guidance's shortest ramp is 2 / bandwidth, autopilot.guidance.limits). ValueError (one line) when the name
+    or the id is taken."""
     key = name.strip().lower()
     if key in _ENTRIES:
         raise ValueError(f"controller {key!r} is registered already (CTRL_TYPE {_ENTRIES[key].ctrl_type})")
@@ -60,7 +68,9 @@ def register_controller(
         raise ValueError(f"CTRL_TYPE id {ctrl_type!r} for controller {key!r}: {why}")
     if kind not in (UNDERWATER, MULTICOPTER):
         raise ValueError(f"controller {key!r}: kind {kind!r} is neither {UNDERWATER} nor {MULTICOPTER}")
-    entry = ControllerEntry(int(ctrl_type), key, kind, target)
+    if not (bandwidth_rad_s > 0 and math.isfinite(bandwidth_rad_s)):
+        raise ValueError(f"controller {key!r}: bandwidth {bandwidth_rad_s!r} rad/s is not > 0")
+    entry = ControllerEntry(int(ctrl_type), key, kind, target, float(bandwidth_rad_s))
     _ENTRIES[key] = entry
     return entry
 
@@ -71,14 +81,28 @@ def unregister_controller(name: str) -> None:
 
 
 # The table. Append only: a new controller gets the next free id, and an id is never given to another.
-register_controller("ansf", "autopilot.control.ansf:ANSFController", ctrl_type=0)
-register_controller("backstepping", "autopilot.control.backstepping:BacksteppingController", ctrl_type=1)
-register_controller("dtac", "autopilot.control.dtac:DTACController", ctrl_type=2)
-register_controller("l1", "autopilot.control.l1:L1Controller", ctrl_type=3)
-register_controller("pid", "autopilot.control.pid:PIDController", ctrl_type=4)
-register_controller("pid_dob", "autopilot.control.pid_dob:PIDDOBController", ctrl_type=5)
-register_controller("quad_pid", "autopilot.control.quad_pid:QuadPIDController", ctrl_type=6, kind=MULTICOPTER)
-register_controller("stsmc", "autopilot.control.stsmc:STSMCController", ctrl_type=7, kind=MULTICOPTER)
+# Bandwidths (rad/s, from the default gains in each module's docstring): ansf K_P,z = 0.42 with K_D,z = 0.05
+# (~0.4); backstepping Lambda = 0.5 /s on eta_t (its s-loop Kd / M = 1 /s is faster); dtac h Kp = 1
+# (dead-beat at h = 0.2 s) taken as 1 rad/s; l1 k_z = 0.4 (C(s) = k / (s + k)); pid and pid_dob w_n = 1
+# rad/s in X, Y, Z; quad_pid and stsmc w_n = 1.5 rad/s in x, y.
+register_controller("ansf", "autopilot.control.ansf:ANSFController", ctrl_type=0, bandwidth_rad_s=0.4)
+register_controller(
+    "backstepping", "autopilot.control.backstepping:BacksteppingController", ctrl_type=1, bandwidth_rad_s=0.5
+)
+register_controller("dtac", "autopilot.control.dtac:DTACController", ctrl_type=2, bandwidth_rad_s=1.0)
+register_controller("l1", "autopilot.control.l1:L1Controller", ctrl_type=3, bandwidth_rad_s=0.4)
+register_controller("pid", "autopilot.control.pid:PIDController", ctrl_type=4, bandwidth_rad_s=1.0)
+register_controller("pid_dob", "autopilot.control.pid_dob:PIDDOBController", ctrl_type=5, bandwidth_rad_s=1.0)
+register_controller(
+    "quad_pid",
+    "autopilot.control.quad_pid:QuadPIDController",
+    ctrl_type=6,
+    kind=MULTICOPTER,
+    bandwidth_rad_s=1.5,
+)
+register_controller(
+    "stsmc", "autopilot.control.stsmc:STSMCController", ctrl_type=7, kind=MULTICOPTER, bandwidth_rad_s=1.5
+)
 
 # CTRL_TYPE in a parameter file of format 1: the index into these names, sorted (the set of that format).
 FORMAT1_NAMES = ("ansf", "backstepping", "dtac", "l1", "pid", "pid_dob", "quad_pid", "stsmc")
@@ -106,6 +130,21 @@ def controller_ids() -> dict[str, int]:
 def next_free_ctrl_type() -> int:
     """The id a newly added controller takes: one above the highest registered."""
     return max((e.ctrl_type for e in _ENTRIES.values()), default=-1) + 1
+
+
+def controller_bandwidth(name: str) -> float:
+    """Closed-loop position bandwidth (rad/s) of controller `name` at its default gains; ValueError for
+    unknown names."""
+    return _entry(name).bandwidth_rad_s
+
+
+ALL_DOFS = (0, 1, 2, 3, 4, 5)
+
+
+def controlled_dofs(controller: Controller) -> tuple[int, ...]:
+    """The DOFs (0..5 = X Y Z K M N) a controller acts on: its `dofs` attribute (the seeds' depth/pitch laws,
+    ansf and l1, default to (2, 4)), else all six."""
+    return tuple(int(d) for d in getattr(controller, "dofs", ALL_DOFS))
 
 
 def ctrl_type_of(name: str) -> int:

@@ -274,6 +274,9 @@ class MissionProtocol:
         up.last_request = now
         if len(up.items) < up.count:
             return [self._request(up)]
+        why = self.commander.check_mission(up.items)  # e.g. a depth/pitch law and a horizontal mission
+        if why:
+            return [self._fail(up, M.MAV_MISSION_ERROR, why)]
         self.upload = None
         self._replace(up.items)
         self.stats.uploads_ok += 1

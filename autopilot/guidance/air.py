@@ -118,8 +118,7 @@ class AirGuidance(MissionGuidance):
         if math.isfinite(nxt.pos[2]):
             z = min(z, float(nxt.pos[2]))
         self._targets.insert(self._idx, self._takeoff_target(-1, e[:2], z))
-        self._leg = None
-        self._phase = "leg"
+        self._restart()
 
     def complete_landing(self) -> int:
         """The land detector found the touchdown: the landing target counts as reached and the plan ends.

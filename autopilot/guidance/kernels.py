@@ -1,11 +1,20 @@
-"""Compiled reference of one mission leg (autopilot.guidance.mission._Leg.evaluate), one call per control
+"""Compiled evaluation of a mission plan (autopilot.guidance.planner.Plan) at time t, one call per control
 step.
 
-The same profile as the guidance module docstring, written out on scalars: a quintic rest-to-rest yaw turn,
-then the path coordinate s with smoothstep speed ramps and a cruise; eta_r = [p0 + s u, 0, 0, psi] (NED m,
-ZYX rad) and its first two time derivatives. Every expression is the Python one, term for term (powers as
-math.pow, the same libm pow that Python's ``x**n`` calls; min/max as Python's two-argument builtins), so the
-numbers are the same bit for bit (tests/autopilot/guidance/test_guidance.py compares both).
+A plan is two tables of rows:
+
+- pieces (N_PIECE floats each): a time window [t0, t0 + T) in which the velocity is v = A + B S(x), x = (t -
+  t0) / T, S(x) = 3 x^2 - 2 x^3 (smoothstep). So p = p0 + T (A x + B (x^3 - x^4 / 2)), a = B 6 x (1 - x) / T:
+  acceleration zero at both ends, velocity and position continuous when the rows chain (the planner makes
+  them). One form covers a speed ramp (A = v0 u, B = (v1 - v0) u), a cruise (B = 0) and a corner blend (A = v
+  u1, B = v (u2 - u1)).
+- turns (N_TURN floats each): heading psi0 + d Q(x) over [t0, t0 + T), Q(x) = 10 x^3 - 15 x^4 + 6 x^5 (rest to
+  rest, peak rate 1.875 d / T, peak acceleration 5.77 d / T^2); turns follow each other, each starting from
+  where the last ended.
+
+Before the first row the start state holds (zero acceleration), after the last the end state (heading wrapped
+to [-pi, pi)). Roll and pitch are zero. The plain numpy reference of the same formulas is
+tests/autopilot/guidance/test_kernels.py's oracle.
 """
 
 from __future__ import annotations
@@ -15,79 +24,66 @@ import math
 import numpy as np
 from numba import njit
 
-# layout of a leg's packed constants (_Leg._par)
-L_T0, L_YAW0, L_DYAW, L_TYAW, L_V, L_TACC, L_TCRUISE, L_TMOVE, L_LENGTH, L_DURATION = range(10)
-L_P0, L_U = 10, 13  # 3 each: start point (NED m) and unit direction
-# the exponents 2..5, read from the array: LLVM turns a literal pow(x, 2.0) into x * x, which differs from
-# Python's x**2 (libm pow) in the last bit now and then; an exponent it cannot see keeps the libm call
-L_E2 = 16
-N_LEG = 20
-EXPONENTS = (2.0, 3.0, 4.0, 5.0)
+# a piece: window, start position (NED m), A and B (NED m/s)
+P_T0, P_T, P_P0, P_A, P_B = 0, 1, 2, 5, 8
+N_PIECE = 11
+# a turn: window, start heading and change (rad)
+Y_T0, Y_T, Y_PSI0, Y_D = 0, 1, 2, 3
+N_TURN = 4
 
 
 @njit(cache=True, fastmath=False)
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+def _find(rows, n, t) -> int:
+    """Index of the last row with t0 <= t among the first n (-1 when t is before them all)."""
+    lo, hi = 0, n
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if rows[mid, 0] <= t:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo - 1
 
 
 @njit(cache=True, fastmath=False)
-def _ramp(v, ta, tt, e2, e3, e4):
-    """Ramp-up from rest at speed v over ta s: (s, v, a) at tt (_Leg._ramp); e2..e4: the exponents 2..4."""
-    if ta <= 0:
-        return 0.0, 0.0, 0.0
-    x = tt / ta
-    if 0.0 > x:  # max(x, 0.0)
-        x = 0.0
-    if 1.0 < x:  # min(x, 1.0)
-        x = 1.0
-    return (
-        v * ta * (math.pow(x, e3) - 0.5 * math.pow(x, e4)),
-        v * (3 * math.pow(x, e2) - 2 * math.pow(x, e3)),
-        v / ta * (6 * x - 6 * math.pow(x, e2)),
-    )
-
-
-@njit(cache=True, fastmath=False)
-def leg_reference(par, t, out) -> bool:
-    """out (3 x 6, written) = [eta_r, eta_r_dot, eta_r_ddot] of the leg with constants par (L_* layout) at
-    time t (s); True once the leg's duration has passed (_Leg.evaluate)."""
-    tl = t - par[L_T0]
-    e2, e3, e4, e5 = par[L_E2], par[L_E2 + 1], par[L_E2 + 2], par[L_E2 + 3]
-    # yaw turn (_Leg.yaw)
-    yaw0, d, tt = par[L_YAW0], par[L_DYAW], par[L_TYAW]
-    if tt <= 0 or tl >= tt:
-        yaw, yr, ya = _wrap(yaw0 + d), 0.0, 0.0
+def plan_reference(pieces, n_pieces, turns, n_turns, psi_start, t, out) -> None:
+    """out (3 x 6, written) = [eta_r, eta_r_dot, eta_r_ddot] of the plan at time t (s): the first n_pieces
+    rows of pieces, the first n_turns of turns, psi_start the heading before the first turn (rad)."""
+    k = _find(pieces, n_pieces, t)
+    if k < 0:
+        k, x = 0, 0.0
     else:
-        x = tl
-        if 0.0 > x:  # max(ty, 0.0)
-            x = 0.0
-        x = x / tt
-        x2, x3, x4, x5 = math.pow(x, e2), math.pow(x, e3), math.pow(x, e4), math.pow(x, e5)
-        yaw = _wrap(yaw0 + d * (10 * x3 - 15 * x4 + 6 * x5))
-        yr = d / tt * (30 * x2 - 60 * x3 + 30 * x4)
-        ya = d / math.pow(tt, e2) * (60 * x - 180 * x2 + 120 * x3)
-    # translation (_Leg.path)
-    tm = tl - tt
-    v, t_acc, t_cruise, t_move, length = par[L_V], par[L_TACC], par[L_TCRUISE], par[L_TMOVE], par[L_LENGTH]
-    if tm <= 0:
-        s, sd, sdd = 0.0, 0.0, 0.0
-    elif tm >= t_move:
-        s, sd, sdd = length, 0.0, 0.0
-    elif tm < t_acc:
-        s, sd, sdd = _ramp(v, t_acc, tm, e2, e3, e4)
-    elif tm < t_acc + t_cruise:
-        s, sd, sdd = 0.5 * v * t_acc + v * (tm - t_acc), v, 0.0
-    else:
-        s, sd, sdd = _ramp(v, t_acc, t_move - tm, e2, e3, e4)
-        s, sdd = length - s, -sdd
+        x = (t - pieces[k, P_T0]) / pieces[k, P_T] if pieces[k, P_T] > 0 else 1.0
+        if x > 1.0:
+            x = 1.0
+    tt = pieces[k, P_T]
+    x2 = x * x
+    x3 = x2 * x
+    s = 3.0 * x2 - 2.0 * x3
+    ii = x3 - 0.5 * x3 * x
+    ds = 6.0 * x * (1.0 - x) / tt if tt > 0 else 0.0
     for i in range(3):
-        u = par[L_U + i]
-        out[0, i] = par[L_P0 + i] + s * u
-        out[1, i] = sd * u
-        out[2, i] = sdd * u
+        a, b = pieces[k, P_A + i], pieces[k, P_B + i]
+        out[0, i] = pieces[k, P_P0 + i] + tt * (a * x + b * ii)
+        out[1, i] = a + b * s
+        out[2, i] = b * ds
+    j = _find(turns, n_turns, t)
+    if j < 0:
+        psi, r, ra = psi_start, 0.0, 0.0
+    else:
+        ty, d = turns[j, Y_T], turns[j, Y_D]
+        y = (t - turns[j, Y_T0]) / ty if ty > 0 else 1.0
+        if y >= 1.0:
+            psi, r, ra = turns[j, Y_PSI0] + d, 0.0, 0.0
+        else:
+            y2 = y * y
+            y3 = y2 * y
+            psi = turns[j, Y_PSI0] + d * (10.0 * y3 - 15.0 * y3 * y + 6.0 * y3 * y2)
+            r = d / ty * (30.0 * y2 - 60.0 * y3 + 30.0 * y2 * y2)
+            ra = d / (ty * ty) * (60.0 * y - 180.0 * y2 + 120.0 * y3)
     out[0, 3] = out[0, 4] = out[1, 3] = out[1, 4] = out[2, 3] = out[2, 4] = 0.0
-    out[0, 5], out[1, 5], out[2, 5] = yaw, yr, ya
-    return tl >= par[L_DURATION]
+    out[0, 5] = (psi + math.pi) % (2.0 * math.pi) - math.pi
+    out[1, 5], out[2, 5] = r, ra
 
 
 _warm = False
@@ -98,8 +94,9 @@ def warm_up() -> None:
     global _warm
     if _warm:
         return
-    par = np.zeros(N_LEG)
-    par[L_TYAW], par[L_V], par[L_TACC], par[L_TMOVE], par[L_LENGTH] = 1.0, 0.25, 7.5, 20.0, 4.0
-    par[L_E2 : L_E2 + 4] = EXPONENTS
-    leg_reference(par, 0.5, np.empty((3, 6)))
+    pieces = np.zeros((1, N_PIECE))
+    pieces[0, P_T] = 1.0
+    turns = np.zeros((1, N_TURN))
+    turns[0, Y_T] = 1.0
+    plan_reference(pieces, 1, turns, 1, 0.0, 0.5, np.empty((3, 6)))
     _warm = True

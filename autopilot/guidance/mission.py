@@ -1,24 +1,35 @@
 """Mission guidance: MISSION items -> smooth reference (eta_r, eta_r_dot, eta_r_ddot) in NED / ZYX Euler.
 
 Legs: each NAV item is a straight leg from the previous target (or the vehicle, for the first leg and after a
-mode change) to its position, flown rest-to-rest in two phases:
+mode change) to its position. Waypoints are passed without stopping (MAV_CMD_NAV_WAYPOINT param1 = 0, as PX4
+and ArduSub read it): the legs are blended through the corner inside the acceptance radius at a speed the
+vehicle's limits allow (autopilot.guidance.planner; limits from autopilot.guidance.limits). The vehicle comes
+to rest at a stop: the last target, an item with a hold time (NAV_WAYPOINT param1 > 0, NAV_LOITER_TIME,
+NAV_LOITER_UNLIM), an item followed by an action (DO_GRIPPER, DO_SET_SERVO: released at rest over the point),
+the synthetic targets of RTL / SURFACE / HOLD and the multicopter's take-off and landing. Position, velocity
+and acceleration are continuous (what a PID with acceleration feed-forward and the seeds' adaptive laws, which
+difference eta_r, need); the compiled kernel (autopilot.guidance.kernels) evaluates the plan.
 
-1. turn: yaw goes from its previous reference to the leg's heading with a quintic rest-to-rest profile
-   psi(tau) = psi0 + d (10 tau^3 - 15 tau^4 + 6 tau^5), duration 1.875 |d| / yaw_rate (peak rate = yaw_rate);
-2. translate: the path coordinate s runs 0 -> L with a smoothstep speed ramp (v = V (3 tau^2 - 2 tau^3) over
-   T_a = 1.5 V / a_max, so the peak acceleration is a_max and the acceleration is continuous, zero at both
-   ends of the ramp), a cruise at V, and the mirrored ramp down. Short legs lower V to sqrt(a_max L / 1.5).
+Heading (WP_YAW_MODE, `heading_mode`), turned while moving, rate and acceleration limited (quintic turns,
+queued one after the other):
+  0 item: the item's yaw (NAV_WAYPOINT param4, deg) from the start of the leg to it; NaN: along the track
+    (PX4 MIS_YAWMODE 0, "heading as set by waypoint");
+  1 next: towards the next waypoint, turning when the target changes (PX4 MIS_YAWMODE 1, ArduSub
+    WP_YAW_BEHAVIOR 1);
+  2 along: along the track, each turn centred on the corner (ArduSub WP_YAW_BEHAVIOR 3, "along GPS course");
+  3 held: the heading the mission started with (ArduSub WP_YAW_BEHAVIOR 0, "never change yaw").
+Legs shorter than 0.5 m horizontally keep the last heading. A HOLD's own heading is always kept.
 
-Position, velocity and acceleration are therefore continuous (jerk is bounded), which is what a PID with
-acceleration feed-forward or the seeds' adaptive laws (which difference eta_r) need. Heading is along the leg
-(MAV_CMD_NAV_WAYPOINT param4 = NaN, or legs shorter than 0.5 m horizontally keep the last heading) or the
-item's yaw (param4, degrees). Depth = -altitude (DESIGN.md). Cruise speed 0.25 m/s by default (seed 000 case
-study), changed by MAV_CMD_DO_CHANGE_SPEED (param2 m/s; <= 0 means no change) from the next leg on.
+Speed: 0.25 m/s by default (seed 000 case study); a MAV_CMD_DO_CHANGE_SPEED item (param2 m/s; <= 0 means no
+change) sets it from the leg after it; `set_speed` (the GCS's DO_CHANGE_SPEED, WPNAV_SPEED) re-plans the
+leg being flown: at once during a cruise, else at the end of the ramp or blend under way (where the
+acceleration is zero), so the reference stays smooth.
 
-A target is reached when the reference has arrived and the vehicle is inside the acceptance radius (m; per
-item from NAV_WAYPOINT param2 when > 0). Then it holds for the item's time (NAV_WAYPOINT param1,
-NAV_LOITER_TIME param1, s; NAV_LOITER_UNLIM forever) and moves on. After the last item the reference holds the
-last target and `finished` is True.
+A stop is reached when the reference has arrived and the vehicle is inside the acceptance radius (m; per item
+from NAV_WAYPOINT param2 when > 0); it then holds for the item's time and moves on. A waypoint passed without
+stopping counts as reached when the vehicle comes inside its radius, or at the latest when the next stop is
+reached. After the last item the reference holds the last target and `finished` is True. Depth = -altitude
+(DESIGN.md).
 
 Frames: MAV_FRAME_GLOBAL and GLOBAL_INT (alt AMSL), GLOBAL_RELATIVE_ALT(_INT) (alt relative to home),
 LOCAL_NED (x, y in m * 1e4 as MissionItem stores them, z = altitude as for the others). lat = lon = 0 on a NAV
@@ -34,27 +45,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.guidance.kernels import (
-    EXPONENTS,
-    L_DURATION,
-    L_DYAW,
-    L_E2,
-    L_LENGTH,
-    L_P0,
-    L_T0,
-    L_TACC,
-    L_TCRUISE,
-    L_TMOVE,
-    L_TYAW,
-    L_U,
-    L_V,
-    L_YAW0,
-    N_LEG,
-    leg_reference,
-)
+from autopilot.guidance.kernels import P_A, P_B, plan_reference
 from autopilot.guidance.kernels import warm_up as _warm_kernels
+from autopilot.guidance.limits import DEFAULT, MotionLimits
 from autopilot.guidance.mission_items import MissionItem
-from autopilot.types import Reference
+from autopilot.guidance.planner import Plan, _Rows, as_plan, plan_chain, plan_turns
+from autopilot.types import ParamSpec, Reference
 from common.checks import all_finite
 from common.geo import GeoOrigin
 
@@ -79,6 +75,17 @@ NAV_COMMANDS = (
     MAV_CMD_NAV_RETURN_TO_LAUNCH,
 )
 MIN_HEADING_LEG_M = 0.5  # horizontal legs shorter than this keep the previous heading
+MIN_LEG_M = 1e-6  # a leg shorter than this is no leg (the target is where the reference is): no corner
+HEADING_ITEM, HEADING_NEXT, HEADING_ALONG, HEADING_HOLD = 0, 1, 2, 3  # WP_YAW_MODE (module docstring)
+HEADING_MODES = {HEADING_ITEM: "item", HEADING_NEXT: "next", HEADING_ALONG: "along", HEADING_HOLD: "held"}
+HEADING_PARAM = ParamSpec(  # the GCS parameter that picks the heading mode (autopilot.assemble registers it)
+    "WP_YAW_MODE",
+    float(HEADING_ITEM),
+    0,
+    max(HEADING_MODES),
+    "",
+    "mission heading: " + ", ".join(f"{k}={v}" for k, v in HEADING_MODES.items()),
+)
 
 
 def _wrap(a: float) -> float:
@@ -97,49 +104,6 @@ class _Target:
     actions: list = field(default_factory=list)  # MissionItems (DO_GRIPPER...) to run once reached
 
 
-class _Leg:
-    """Rest-to-rest leg p0 -> p1 at cruise speed v with peak acceleration a, preceded by a yaw turn."""
-
-    def __init__(
-        self, t0: float, p0, p1, yaw0: float, yaw1: float, v: float, a: float, yaw_rate: float
-    ) -> None:
-        self.t0 = t0
-        self.p0 = np.asarray(p0, dtype=float).copy()
-        self.p1 = np.asarray(p1, dtype=float).copy()
-        d = self.p1 - self.p0
-        self.length = float(np.linalg.norm(d))
-        self.u = d / self.length if self.length > 1e-9 else np.zeros(3)
-        self._p0f, self._uf = self.p0.tolist(), self.u.tolist()  # as floats for evaluate()
-        self.yaw0 = yaw0
-        self.dyaw = _wrap(yaw1 - yaw0)
-        self.t_yaw = 1.875 * abs(self.dyaw) / yaw_rate if yaw_rate > 0 else 0.0
-        v = max(v, 1e-6)
-        if 1.5 * v * v / a > self.length:  # short leg: no cruise phase
-            v = math.sqrt(a * self.length / 1.5)
-        self.v = v
-        self.t_acc = 1.5 * v / a if v > 0 else 0.0
-        ramp = 0.5 * v * self.t_acc
-        self.t_cruise = (self.length - 2.0 * ramp) / v if v > 1e-9 else 0.0
-        self.t_cruise = max(self.t_cruise, 0.0)
-        self.t_move = 2.0 * self.t_acc + self.t_cruise
-        self.duration = self.t_yaw + self.t_move
-        par = np.zeros(N_LEG)  # the constants above for the compiled evaluate (guidance_kernels)
-        par[L_T0], par[L_YAW0], par[L_DYAW], par[L_TYAW] = self.t0, self.yaw0, self.dyaw, self.t_yaw
-        par[L_V], par[L_TACC], par[L_TCRUISE], par[L_TMOVE] = self.v, self.t_acc, self.t_cruise, self.t_move
-        par[L_LENGTH], par[L_DURATION] = self.length, self.duration
-        par[L_P0 : L_P0 + 3], par[L_U : L_U + 3] = self._p0f, self._uf
-        par[L_E2 : L_E2 + 4] = EXPONENTS
-        self._par = par
-
-    def evaluate(self, t: float) -> tuple[Reference, bool]:
-        """(reference at time t (s), True once the leg's duration has passed): the yaw turn, then the path
-        coordinate s on p0 + s u (module docstring), compiled (guidance_kernels.leg_reference); the three
-        vectors are rows of one fresh array."""
-        out = np.empty((3, 6))
-        done = leg_reference(self._par, float(t), out)
-        return Reference(out[0], out[1], out[2]), done
-
-
 class MissionGuidance:
     """Turns MissionItems into smooth references; see the module docstring for the profile and the rules."""
 
@@ -148,31 +112,44 @@ class MissionGuidance:
         origin: GeoOrigin,
         cruise_speed: float = 0.25,
         acceptance_radius: float = 0.3,
-        max_accel: float = 0.05,
-        yaw_rate: float = 0.2,
+        max_accel: float | None = None,
+        yaw_rate: float | None = None,
         item0_is_home: bool = False,
         acceptance_axes=(True, True, True),
+        limits: MotionLimits | None = None,
+        heading_mode: int = HEADING_ITEM,
     ) -> None:
-        """cruise_speed m/s, acceptance_radius m, max_accel m/s^2 (peak along a leg), yaw_rate rad/s (peak),
-        acceptance_axes: which NED axes count in the acceptance distance (e.g. depth only for a depth/pitch
-        vehicle)."""
+        """cruise_speed m/s, acceptance_radius m, limits (MotionLimits; default limits.DEFAULT) with
+        max_accel m/s^2 and yaw_rate rad/s overriding its accel and yaw_rate when given, acceptance_axes:
+        which NED axes count in the acceptance distance (e.g. depth only for a depth/pitch vehicle),
+        heading_mode: WP_YAW_MODE (module docstring)."""
         self.origin = origin
         self._check_speed(cruise_speed)
-        for name, val in (("acceptance_radius", acceptance_radius), ("max_accel", max_accel)):
-            if not (math.isfinite(val) and val > 0):
-                raise ValueError(f"{name} must be > 0, got {val}")
-        if not (math.isfinite(yaw_rate) and yaw_rate > 0):
-            raise ValueError(f"yaw_rate must be > 0 rad/s, got {yaw_rate}")
+        if not (math.isfinite(acceptance_radius) and acceptance_radius > 0):
+            raise ValueError(f"acceptance_radius must be > 0, got {acceptance_radius}")
+        lim = limits or DEFAULT
+        if max_accel is not None or yaw_rate is not None:
+            lim = MotionLimits(
+                lim.accel if max_accel is None else float(max_accel),
+                lim.min_ramp_s,
+                lim.yaw_rate if yaw_rate is None else float(yaw_rate),
+                lim.yaw_accel,
+            )
+        self.limits = lim  # used from the next plan on
         self.cruise_speed = float(cruise_speed)
         self.acceptance_radius = float(acceptance_radius)
-        self.max_accel = float(max_accel)
-        self.yaw_rate = float(yaw_rate)
+        self.heading_mode = self._check_heading_mode(heading_mode)
         self.item0_is_home = bool(item0_is_home)
         self.axes = np.asarray(acceptance_axes, dtype=bool)
         self._targets: list[_Target] = []
-        self._idx = 0
-        self._leg: _Leg | None = None
-        self._phase = "idle"  # idle | leg | approach | hold | done
+        self._idx = 0  # the first target not yet reached
+        self._plan: Plan | None = None  # the reference from the current start to the next stop
+        self._chain0 = 0  # target index of the plan's first leg
+        self._stop = 0  # target index of the plan's stop
+        self._ref_leg = 0  # leg of the plan the reference is on (0 = the first)
+        self._replan_t: float | None = None  # a new cruise speed: re-plan at this time
+        self._from_ref = False  # the next plan starts from the last reference (else from the vehicle)
+        self._phase = "idle"  # idle | plan | approach | hold | done
         self._hold_until = 0.0
         self._reached: list[int] = []
         self._last_ref: Reference | None = None
@@ -182,18 +159,42 @@ class MissionGuidance:
         self.launch = np.zeros(3)
         self.launch_yaw = 0.0
         self.mode = "idle"  # idle | mission | hold | rtl | surface
-        _warm_kernels()  # the compiled leg reference is loaded now, not at the first mission step
+        _warm_kernels()  # the compiled plan reference is loaded now, not at the first mission step
 
     # ------------------------------------------------------------------ configuration
+    @property
+    def max_accel(self) -> float:
+        return self.limits.accel
+
+    @property
+    def yaw_rate(self) -> float:
+        return self.limits.yaw_rate
+
     @staticmethod
     def _check_speed(v: float) -> None:
         if not (isinstance(v, int | float) and math.isfinite(v) and 0 < v <= 5.0):
             raise ValueError(f"speed must be in (0, 5] m/s, got {v}")
 
+    @staticmethod
+    def _check_heading_mode(mode) -> int:
+        if mode not in HEADING_MODES:
+            raise ValueError(f"heading mode must be one of {HEADING_MODES}, got {mode!r}")
+        return int(mode)
+
+    def set_heading_mode(self, mode: float) -> None:
+        """WP_YAW_MODE (0 item, 1 next, 2 along, 3 held); used from the next plan (the next stop) on."""
+        self.heading_mode = self._check_heading_mode(round(mode))
+
     def set_speed(self, v: float) -> None:
-        """New cruise speed (m/s), used from the next leg on (the current leg keeps its smooth profile)."""
+        """New cruise speed (m/s), taking effect on the leg being flown: the plan is remade from the next
+        moment the reference cruises or ends a blend (acceleration zero there, so the reference stays
+        smooth)."""
         self._check_speed(v)
+        if float(v) == self.cruise_speed:
+            return
         self.cruise_speed = float(v)
+        if self._phase == "plan" and self._plan is not None:
+            self._replan_t = -math.inf  # found at the next reference() call (it knows the time)
 
     def _item_pos(self, it: MissionItem, prev: np.ndarray) -> np.ndarray:
         if it.frame in (MAV_FRAME_GLOBAL, MAV_FRAME_GLOBAL_INT):  # altitude AMSL
@@ -276,12 +277,28 @@ class MissionGuidance:
         self.launch = eta0[:3].copy()
         self.launch_yaw = float(eta0[5])
         self._idx = 0
-        self._leg = None
+        self._restart()
         self._reached = []
         self._start_actions = start_actions  # due when the mission is flown (not on upload in HOLD)
-        self._phase = "leg" if targets else "done"
+        self._phase = "plan" if targets else "done"
         self._resume = None
         self.mode = "mission"
+
+    def horizontal_items(self, items: list[MissionItem]) -> list[int]:
+        """Seqs of the NAV items whose target lies more than its acceptance radius away horizontally from the
+        target before it: what a vehicle that cannot move horizontally could not fly. ValueError as load()
+        for items it cannot read."""
+        probe = MissionGuidance(self.origin, self.cruise_speed, self.acceptance_radius)
+        probe.item0_is_home = self.item0_is_home
+        probe.load(items, np.zeros(6))
+        tgs = [tg for tg in probe._targets if np.all(np.isfinite(tg.pos[:2]))]
+        out = []
+        for k in range(1, len(tgs)):
+            a, b = tgs[k - 1], tgs[k]
+            far = math.hypot(*(b.pos[:2] - a.pos[:2])) > (b.radius or self.acceptance_radius)
+            if far and b.seq >= 0 and b.seq not in out:
+                out.append(b.seq)
+        return out
 
     # ------------------------------------------------------------------ state
     @property
@@ -331,8 +348,7 @@ class MissionGuidance:
                 self._targets = targets
                 self._resume = None
                 self._idx = i
-                self._leg = None
-                self._phase = "leg"
+                self._restart()
                 self.mode = "mission"
                 return
         known = sorted({t.seq for t in targets if t.seq >= 0})
@@ -343,8 +359,7 @@ class MissionGuidance:
             self._resume = (self._targets, self._idx)
         self._targets = targets
         self._idx = 0
-        self._leg = None
-        self._phase = "leg"
+        self._restart()
         self.mode = mode
 
     def hold(self, eta) -> None:
@@ -361,8 +376,9 @@ class MissionGuidance:
             raise ValueError("no mission to resume")
         self._targets, self._idx = saved
         self._resume = None
-        self._leg = None
-        self._phase = "leg" if self._idx < len(self._targets) else "done"
+        self._restart()
+        if self._idx >= len(self._targets):
+            self._phase = "done"
         self.mode = "mission"
 
     def return_to_launch(self) -> None:
@@ -382,29 +398,164 @@ class MissionGuidance:
         )
 
     # ------------------------------------------------------------------ reference
-    def _start_leg(self, t: float, eta: np.ndarray) -> None:
-        tg = self._targets[self._idx]
-        if self._last_ref is not None and self._leg is not None:
-            p0 = self._last_ref.eta_r[:3].copy()
-            yaw0 = float(self._last_ref.eta_r[5])
+    def _restart(self, from_ref: bool = False) -> None:
+        """Plan afresh at the next reference() call, from the vehicle (or from the last reference)."""
+        self._plan = None
+        self._replan_t = None
+        self._from_ref = from_ref
+        self._phase = "plan"
+
+    def _passes(self, j: int) -> bool:
+        """True when target j is a corner to blend through (module docstring: what makes a stop)."""
+        tg = self._targets[j]
+        return (
+            tg.kind == "wp"
+            and tg.seq >= 0
+            and tg.hold_s == 0
+            and not tg.actions
+            and j + 1 < len(self._targets)
+            and self._targets[j + 1].kind == "wp"
+        )
+
+    def _chain(self, first: int, start: np.ndarray) -> tuple[list[int], list[np.ndarray]]:
+        """Target indices and positions from target `first` to the next stop; NaN components of a target
+        (RTL depth, SURFACE north/east) become the previous point's. A zero-length leg ends the chain."""
+        idx, pts, prev = [], [], start
+        j = first
+        while True:
+            tg = self._targets[j]
+            tg.pos = np.where(np.isfinite(tg.pos), tg.pos, prev)
+            if float(np.linalg.norm(tg.pos - prev)) < MIN_LEG_M:
+                if idx:
+                    return idx, pts  # the previous target is a stop after all
+                return [j], [tg.pos]  # the reference is there already
+            idx.append(j)
+            pts.append(tg.pos)
+            prev = tg.pos
+            if not self._passes(j):
+                return idx, pts
+            j += 1
+
+    def _heading_wishes(self, idx: list[int], pts: list[np.ndarray], start: np.ndarray, t0: float,
+                        leg_end: list[float]) -> list[tuple[float, float, bool]]:  # fmt: skip
+        """(time, heading, centred) per leg of a plan, by the heading mode (module docstring)."""
+        out = []
+        prev = start
+        for k, (j, p) in enumerate(zip(idx, pts)):
+            tg = self._targets[j]
+            t_leg = t0 if k == 0 else leg_end[k - 1]
+            dx, dy = p[0] - prev[0], p[1] - prev[1]
+            prev = p
+            along = math.atan2(dy, dx) if math.hypot(dx, dy) >= MIN_HEADING_LEG_M else None
+            mode = self.heading_mode
+            if math.isfinite(tg.yaw) and (tg.seq < 0 or mode == HEADING_ITEM):
+                out.append((t_leg, tg.yaw, False))
+            elif mode == HEADING_HOLD or along is None:
+                continue
+            else:
+                out.append((t_leg, along, mode != HEADING_NEXT and k > 0))
+        return out
+
+    def _speeds(self, idx: list[int], first_speed: float) -> list[float]:
+        out, v = [], first_speed
+        for k, j in enumerate(idx):
+            sp = self._targets[j].speed
+            if k > 0 and sp is not None:
+                v = sp
+            out.append(v)
+        return out
+
+    def _new_plan(self, t: float, start: np.ndarray, s0: float, psi0: float, first: int, kept_turns,
+                  first_speed: float) -> None:  # fmt: skip
+        """Plan from `start` (moving at s0 along the leg to target `first`) to the next stop."""
+        idx, pts = self._chain(first, start)
+        lim = self.limits
+        if float(np.linalg.norm(pts[0] - start)) < MIN_LEG_M:  # already there: turn only
+            rows, leg_end = _Rows(t, pts[0]), [t]
         else:
-            p0 = eta[:3].copy()
-            yaw0 = float(eta[5])
-        p1 = np.where(np.isfinite(tg.pos), tg.pos, p0)  # NaN components: keep (RTL depth, surface xy)
-        tg.pos = p1
+            radii = [self._targets[j].radius or self.acceptance_radius for j in idx]
+            rows, leg_end = plan_chain(t, start, s0, pts, self._speeds(idx, first_speed), radii, lim)
+        wishes = self._heading_wishes(idx, pts, start, t, leg_end)
+        turns = plan_turns(t, psi0, kept_turns, wishes, lim)
+        self._plan = as_plan(rows, leg_end, turns, psi0 if not kept_turns else self._plan.psi_start)
+        self._chain0, self._stop, self._ref_leg = idx[0], idx[-1], 0
+        self._replan_t = None
+
+    def _start_plan(self, t: float, eta: np.ndarray) -> None:
+        if self._from_ref and self._last_ref is not None:
+            start, psi0 = self._last_ref.eta_r[:3].copy(), float(self._last_ref.eta_r[5])
+        else:
+            start, psi0 = eta[:3].copy(), float(eta[5])
+        tg = self._targets[self._idx]
         if tg.speed is not None:
             self.cruise_speed = tg.speed
-        if math.isfinite(tg.yaw):
-            yaw1 = tg.yaw
-        else:
-            dx, dy = p1[0] - p0[0], p1[1] - p0[1]
-            yaw1 = math.atan2(dy, dx) if math.hypot(dx, dy) >= MIN_HEADING_LEG_M else yaw0
-        self._leg = _Leg(t, p0, p1, yaw0, yaw1, self.cruise_speed, self.max_accel, self.yaw_rate)
-        self._phase = "leg"
+        self._new_plan(t, start, 0.0, psi0, self._idx, [], self.cruise_speed)
+
+    def _replan_for_speed(self, t: float) -> None:
+        """The cruise speed changed: remake the plan from a moment of zero acceleration (set_speed)."""
+        plan = self._plan
+        k = plan.piece_at(t)
+        if self._replan_t == -math.inf:  # first call after set_speed: find that moment
+            self._replan_t = None
+            for j in range(k, plan.n_pieces - 1):
+                row = plan.pieces[j]
+                cruise = not np.any(row[P_B : P_B + 3]) and np.any(row[P_A : P_A + 3])
+                if cruise:
+                    self._replan_t = max(t, float(row[0]))
+                    break
+                if j + 1 < plan.n_pieces - 1 and plan.piece_leg[j + 1] != plan.piece_leg[j]:
+                    self._replan_t = plan.piece_end(j)  # the end of a blend: on the next leg
+                    break
+            if self._replan_t is None:
+                return  # nothing left to speed up or slow down before the stop: the next plan takes it
+        if t < self._replan_t:
+            return
+        tr = self._replan_t
+        j = plan.piece_at(tr)
+        out = np.empty((3, 6))
+        plan_reference(plan.pieces, plan.n_pieces, plan.turns, plan.n_turns, plan.psi_start, tr, out)
+        start, vel = out[0, :3].copy(), out[1, :3]
+        leg = plan.piece_leg[j]
+        kept = [list(r) for r in plan.turns[: plan.n_turns] if r[0] < tr]
+        psi0 = plan.psi_start
+        self._new_plan(
+            tr, start, float(np.linalg.norm(vel)), psi0, self._chain0 + leg, kept, self.cruise_speed
+        )
 
     def _accepted(self, eta: np.ndarray, tg: _Target) -> bool:
         d = (eta[:3] - tg.pos) * self.axes
         return float(np.linalg.norm(d)) <= (tg.radius or self.acceptance_radius)
+
+    def _mark_reached(self, upto: int) -> None:
+        """Targets self._idx .. upto (inclusive) are reached: report them, queue their actions."""
+        for j in range(self._idx, upto + 1):
+            tg = self._targets[j]
+            if tg.seq >= 0:
+                self._reached.append(tg.seq)
+            self._actions.extend(tg.actions)
+        self._idx = upto + 1
+
+    def _follow(self, t: float, e: np.ndarray) -> Reference:
+        """One step along the plan: the reference, the leg it is on, the corners the vehicle passed."""
+        if self._replan_t is not None:
+            self._replan_for_speed(t)
+        plan = self._plan
+        out = np.empty((3, 6))
+        plan_reference(plan.pieces, plan.n_pieces, plan.turns, plan.n_turns, plan.psi_start, t, out)
+        ref = Reference(out[0], out[1], out[2])
+        last_leg = self._stop - self._chain0
+        while self._ref_leg < last_leg and t >= plan.leg_end[self._ref_leg]:
+            self._ref_leg += 1
+            sp = self._targets[self._chain0 + self._ref_leg].speed
+            if sp is not None and self._replan_t is None:
+                self.cruise_speed = sp
+        for j in range(self._idx, min(self._chain0 + self._ref_leg, self._stop - 1) + 1):
+            if self._accepted(e, self._targets[j]):
+                self._mark_reached(j)
+                break
+        if t >= plan.t_end:
+            self._phase = "approach"
+        return ref
 
     def _hold_ref(self) -> Reference:
         if self._last_ref is None:
@@ -429,31 +580,46 @@ class MissionGuidance:
         for _ in range(len(self._targets) + 2):  # a few zero-length transitions may chain in one call
             if self._phase == "done":
                 return self._hold_ref()
-            if self._leg is None:
-                self._start_leg(t, e)
-            tg = self._targets[self._idx]
-            if self._phase == "leg":
-                ref, done = self._leg.evaluate(t)
+            if self._phase == "plan":
+                if self._plan is None:
+                    self._start_plan(t, e)
+                ref = self._follow(t, e)
                 self._last_ref = ref
-                if not done:
+                if self._phase == "plan":
                     return ref
-                self._phase = "approach"
+            tg = self._targets[self._stop]
             if self._phase == "approach":
                 if not self._accepted(e, tg):
                     return self._hold_ref()
-                if tg.seq >= 0:
-                    self._reached.append(tg.seq)
-                self._actions.extend(tg.actions)
+                self._mark_reached(self._stop)
+                self._idx = self._stop  # still the current item while it holds
                 self._hold_until = t + tg.hold_s
                 self._phase = "hold"
             if self._phase == "hold":
                 if t < self._hold_until:
                     return self._hold_ref()
-                self._idx += 1
+                self._idx = self._stop + 1
                 if self._idx >= len(self._targets):
                     self._phase = "done"
                     return self._hold_ref()
-                self._phase = "leg"
-                # the next leg starts from the last reference (continuous); keep self._leg as the marker
-                self._start_leg(t, e)
+                self._restart(from_ref=True)  # the next plan starts from the last reference (continuous)
         return self._hold_ref()
+
+
+def unflyable_reason(guidance: MissionGuidance, dofs, law: str, items: list[MissionItem]) -> str | None:
+    """Why a controller acting on `dofs` (0..5 = X Y Z K M N) cannot fly `items`, or None: a law that does not
+    control X and Y (the seeds' depth/pitch laws on ac-rov) cannot fly a mission that moves horizontally. The
+    reason names the items (the GCS shows it as STATUSTEXT)."""
+    if 0 in dofs and 1 in dofs:
+        return None
+    try:
+        seqs = guidance.horizontal_items(items)
+    except ValueError:
+        return None  # load() refuses these items with its own reason later
+    if not seqs:
+        return None
+    names = ", ".join("XYZKMN"[d] for d in dofs)
+    return (
+        f"this vehicle cannot move horizontally: controller {law} controls {names} only; "
+        f"items {', '.join(map(str, seqs))} move horizontally"
+    )

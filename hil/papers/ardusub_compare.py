@@ -130,7 +130,14 @@ def run_ours(controllers: list[str], start_eta: np.ndarray) -> list[dict[str, An
             rows.append(row)
             continue
         v.eta0 = np.array(start_eta, dtype=float)
-        r = run_inprocess(v, progress=False)
+        try:
+            r = run_inprocess(v, progress=False)
+        except (
+            RuntimeError
+        ) as e:  # the autopilot refused the mission (a depth/pitch law: no horizontal moves)
+            row["skipped"] = f"mission refused: {e}"
+            rows.append(row)
+            continue
         a = r.arrays
         row.update(mission_figures(a["t"], a["eta"][:, :3], a["forces"], wps, 0.0))
         rows.append(row)

@@ -10,6 +10,7 @@ import math
 import numpy as np
 
 from autopilot.core import CoreConfig
+from autopilot.guidance.limits import controller_limits
 from autopilot.guidance.mission import MissionGuidance
 from autopilot.guidance.mission_items import MissionItem
 from autopilot.guidance.offboard import MAV_FRAME_LOCAL_NED
@@ -141,7 +142,10 @@ def replay_mission_reference(
             np.array([r.eta_r_dot for r in refs]).reshape(n, 6),
         )
     c = CoreConfig()
-    g = MissionGuidance(origin, cruise_speed=c.cruise_speed, acceptance_radius=c.acceptance_radius)
+    lim = controller_limits(load_vehicle(sc.vehicle), sc.controller.name)  # the core's (AutopilotCore)
+    g = MissionGuidance(
+        origin, cruise_speed=c.cruise_speed, acceptance_radius=c.acceptance_radius, limits=lim
+    )
     out_r, out_d = np.full((len(t), 6), np.nan), np.full((len(t), 6), np.nan)
     if len(t) == 0:
         return out_r, out_d

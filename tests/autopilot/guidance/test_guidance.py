@@ -1,6 +1,6 @@
 """MissionGuidance: legs at cruise speed with continuous position/velocity/acceleration, heading rules, speed
 changes, acceptance, loiter, home item, RTL, surface, hold, set_current, bad input; the compiled leg reference
-against the Python profile (its oracle)."""
+limits (autopilot.guidance.limits.DEFAULT)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ import pytest
 from autopilot.guidance.mission import MissionGuidance
 from autopilot.guidance.mission_items import MissionItem
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
-from tests.bits import same_bits
 
 O = DEFAULT_ORIGIN
 
@@ -213,71 +212,3 @@ def test_set_current_ends_a_hold():
     _, refs, reached = fly(g)
     assert [s for s, _ in reached] == [2]
     np.testing.assert_allclose(refs[-1, :3], [6, 0, 1], atol=0.02)
-
-
-def _python_leg(leg, t: float):
-    """The leg profile of autopilot.guidance.mission's docstring in Python (what _Leg.evaluate computed
-    before it was
-    compiled): (eta_r, eta_r_dot, eta_r_ddot as float lists, done)."""
-    from autopilot.guidance.mission import _wrap
-
-    def ramp(tt):
-        ta = leg.t_acc
-        if ta <= 0:
-            return 0.0, 0.0, 0.0
-        x = min(max(tt / ta, 0.0), 1.0)
-        v = leg.v
-        return v * ta * (x**3 - 0.5 * x**4), v * (3 * x**2 - 2 * x**3), v / ta * (6 * x - 6 * x**2)
-
-    def path(tm):
-        if tm <= 0:
-            return 0.0, 0.0, 0.0
-        if tm >= leg.t_move:
-            return leg.length, 0.0, 0.0
-        if tm < leg.t_acc:
-            return ramp(tm)
-        if tm < leg.t_acc + leg.t_cruise:
-            return 0.5 * leg.v * leg.t_acc + leg.v * (tm - leg.t_acc), leg.v, 0.0
-        s, v, a = ramp(leg.t_move - tm)
-        return leg.length - s, v, -a
-
-    def yaw(ty):
-        if leg.t_yaw <= 0 or ty >= leg.t_yaw:
-            return _wrap(leg.yaw0 + leg.dyaw), 0.0, 0.0
-        x = max(ty, 0.0) / leg.t_yaw
-        d, tt = leg.dyaw, leg.t_yaw
-        return (
-            _wrap(leg.yaw0 + d * (10 * x**3 - 15 * x**4 + 6 * x**5)),
-            d / tt * (30 * x**2 - 60 * x**3 + 30 * x**4),
-            d / tt**2 * (60 * x - 180 * x**2 + 120 * x**3),
-        )
-
-    tl = t - leg.t0
-    psi, r, rd = yaw(tl)
-    s, sd, sdd = path(tl - leg.t_yaw)
-    p, u = leg.p0.tolist(), leg.u.tolist()
-    return (
-        [p[i] + s * u[i] for i in range(3)] + [0.0, 0.0, psi],
-        [sd * u[i] for i in range(3)] + [0.0, 0.0, r],
-        [sdd * u[i] for i in range(3)] + [0.0, 0.0, rd],
-        tl >= leg.duration,
-    )
-
-
-def test_compiled_leg_reference_equals_the_python_profile_bit_for_bit():
-    from autopilot.guidance.mission import _Leg
-
-    rng = np.random.default_rng(7)
-    for k in range(150):
-        p0 = rng.normal(0, 5, 3)
-        p1 = p0 + (rng.normal(0, 3, 3) if k % 5 else np.zeros(3))  # some zero-length legs (turn only)
-        leg = _Leg(
-            rng.uniform(0, 100), p0, p1, rng.uniform(-4, 4), rng.uniform(-4, 4), rng.uniform(0.05, 1.5),
-            rng.uniform(0.01, 0.2), rng.uniform(0.05, 0.5),
-        )  # fmt: skip
-        special = [leg.t0, leg.t0 + leg.t_yaw, leg.t0 + leg.duration, leg.t0 + leg.t_yaw + leg.t_acc]
-        for t in np.concatenate([leg.t0 + rng.uniform(-1, leg.duration + 2, 200), special]):
-            (a, da), (*b, db) = leg.evaluate(float(t)), _python_leg(leg, float(t))
-            assert da == db
-            for x, y in zip((a.eta_r, a.eta_r_dot, a.eta_r_ddot), b):
-                assert same_bits(x, np.array(y)), (k, t)
