@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from autopilot.guidance.limits import RAMP_BANDWIDTHS, MotionLimits
 from autopilot.guidance.mission import MissionGuidance, _Target
 from autopilot.guidance.mission_items import MissionItem
 from common.geo import GeoOrigin
@@ -32,6 +33,7 @@ MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
 LAND_DEPTH_M = 50.0  # the landing descent aims this far below its start (the land detector ends it)
 LAND_RADIUS_M = 1e-3  # a landing target is never accepted by distance
+QUAD_BANDWIDTH_RAD_S = 1.5  # quad_pid's (and stsmc's) x, y position bandwidth (autopilot.control.registry)
 
 
 class AirGuidance(MissionGuidance):
@@ -51,8 +53,10 @@ class AirGuidance(MissionGuidance):
         rtl_alt_m: float = 10.0,
     ) -> None:
         """Defaults: PX4's MPC_TKO_SPEED 1.5 m/s, MPC_LAND_SPEED 0.7 m/s, MIS_TAKEOFF_ALT 2.5 m; cruise 3 m/s,
-        1.5 m/s^2 peak acceleration, 1 rad/s peak yaw rate, RTL altitude 10 m (chosen for a test field)."""
-        super().__init__(origin, cruise_speed, acceptance_radius, max_accel, yaw_rate, item0_is_home)
+        1.5 m/s^2 peak acceleration, 1 rad/s peak yaw rate, RTL altitude 10 m (chosen for a test field); the
+        shortest ramp 2 / 1.5 s from quad_pid's 1.5 rad/s position bandwidth (autopilot.guidance.limits)."""
+        lim = MotionLimits(max_accel, RAMP_BANDWIDTHS / QUAD_BANDWIDTH_RAD_S, yaw_rate)
+        super().__init__(origin, cruise_speed, acceptance_radius, item0_is_home=item0_is_home, limits=lim)
         self.takeoff_speed = float(takeoff_speed)
         self.land_speed = float(land_speed)
         self.takeoff_alt_m = float(takeoff_alt_m)
