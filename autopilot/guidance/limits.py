@@ -6,16 +6,19 @@ min_ramp_s (s, shortest speed change or corner blend), yaw_rate (rad/s, peak hea
 
 Derivation for an underwater vehicle (`vehicle_limits`; docs/guidance.md has the numbers of each vehicle):
 
-- accel = THRUST_SHARE * min_i (F_i / M_ii) over the translational DOFs a thruster acts on, F_i the largest
-  force the thrusters give alone on DOF i (autopilot.control.pid.actuator_authority: sum_j |B_ij| min(f_fwd,
-  f_rev)) and M_ii the rigid-body plus added mass (autopilot.control.pid.vehicle_mass_matrix). THRUST_SHARE =
-  0.1: the reference's own acceleration takes a tenth of the thrust; the rest is left to the feedback (an
-  error of E_NOMINAL 0.5 m at the PID's Kp = M wn^2 asks for 10 N on bluerov2-heavy), to the drag at cruise
-  (17 N at 0.3 m/s on bluerov2-heavy, a fifth of its 87 N in X) and to the vertical thrusters' trim (W - B).
-  bluerov2-heavy: min(86.6 / 19.9, 86.6 / 20.6, 122.4 / 32.2) * 0.1 = 0.38 m/s^2.
-- yaw_accel = THRUST_SHARE * N_max / (I_zz + N_rdot) (same reasoning; bluerov2-heavy 0.1 * 23.1 / 0.59 = 3.9
-  rad/s^2), and yaw_rate the rate whose yaw drag D_l r + D_q r^2 takes THRUST_SHARE of N_max
-  (bluerov2-heavy 0.66 rad/s).
+- accel (horizontal) = THRUST_SHARE * min(F_X / M_XX, F_Y / M_YY) and accel_z = THRUST_SHARE * (F_Z - |W - B|)
+  / M_ZZ, F_i the largest force the thrusters give alone on DOF i (autopilot.control.pid.actuator_authority:
+  sum_j |B_ij| min(f_fwd, f_rev)), M_ii the rigid-body plus added mass (pid.vehicle_mass_matrix), W - B the
+  trim the vertical thrusters hold. Horizontal uses the weaker of X and Y because the heading turns the body
+  axes under a north/east leg. THRUST_SHARE = 0.5: half of the thrust for the reference's own acceleration,
+  the other half for the drag at cruise (bluerov2-heavy: 17 N of its 87 N in X at 0.3 m/s) and the feedback
+  (an error of E_NOMINAL 0.5 m at the PID's Kp = M w_n^2 asks 10 N). bluerov2-heavy: 0.5 * 86.6 / 20.6 = 2.1
+  m/s^2 horizontal, 0.5 * (122.4 - 1.0) / 32.2 = 1.9 vertical; auv-6dof (7 N of X, 9.5 N of Y and Z, 7 N of
+  it the buoyancy) 0.072 and 0.019.
+- yaw_accel = YAW_SHARE * N_max / (I_zz + N_rdot) and yaw_rate the rate whose yaw drag D_l r + D_q r^2 takes
+  YAW_SHARE of N_max (bluerov2-heavy 3.9 rad/s^2, 0.65 rad/s). YAW_SHARE = 0.1: the heading turns while the
+  vehicle translates, and on vectored thrusters the yaw moment comes out of the same thrusters as surge and
+  sway.
 - min_ramp_s = 2 / w_c, w_c the controller's closed-loop position bandwidth (rad/s, the registry's
   `bandwidth_rad_s`, autopilot.control.registry): a smoothstep ramp's acceleration rises over half its
   duration, and asking for it faster than the loop's time constant 1 / w_c leaves a lag error instead of a
@@ -35,26 +38,42 @@ import numpy as np
 from autopilot.control.pid import actuator_authority, vehicle_mass_matrix
 from autopilot.control.registry import controller_bandwidth
 
-THRUST_SHARE = 0.1  # share of the thrust authority the reference's acceleration may use (module docstring)
+THRUST_SHARE = 0.5  # share of the thrust authority the reference's acceleration may use (module docstring)
+YAW_SHARE = 0.1  # share of the yaw moment a heading turn may use (module docstring)
 RAMP_BANDWIDTHS = 2.0  # min_ramp_s = this / bandwidth (the acceleration rises over half the ramp)
 
 
 @dataclass(frozen=True)
 class MotionLimits:
-    """Peak acceleration (m/s^2), shortest ramp (s), peak yaw rate (rad/s) and yaw acceleration (rad/s^2)."""
+    """Peak horizontal acceleration (m/s^2), shortest ramp (s), peak yaw rate (rad/s), yaw acceleration
+    (rad/s^2) and peak vertical acceleration (m/s^2; None: as the horizontal)."""
 
     accel: float
     min_ramp_s: float = 0.0
     yaw_rate: float = 0.2
     yaw_accel: float = math.inf
+    accel_z: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("accel", "yaw_rate", "yaw_accel"):
+        if self.accel_z is None:
+            object.__setattr__(self, "accel_z", self.accel)
+        for name in ("accel", "yaw_rate", "yaw_accel", "accel_z"):
             v = getattr(self, name)
             if not (v > 0 and not math.isnan(v)):
                 raise ValueError(f"motion limit {name} must be > 0, got {v}")
         if not (math.isfinite(self.min_ramp_s) and self.min_ramp_s >= 0):
             raise ValueError(f"motion limit min_ramp_s must be >= 0 s, got {self.min_ramp_s}")
+
+    def accel_along(self, d) -> float:
+        """The largest acceleration (m/s^2) along direction d (NED, any length): its horizontal part within
+        accel, its vertical part within accel_z, its magnitude within the larger of the two."""
+        h, z = math.hypot(float(d[0]), float(d[1])), abs(float(d[2]))
+        n = math.hypot(h, z)
+        if n <= 0:
+            return self.accel
+        box_h = self.accel * n / h if h > 0 else math.inf
+        box_z = self.accel_z * n / z if z > 0 else math.inf
+        return min(box_h, box_z, max(self.accel, self.accel_z))
 
 
 # The profile of a guidance built without a vehicle: 0.05 m/s^2 and 0.2 rad/s (seed 000's gentle legs), no
@@ -78,16 +97,20 @@ def vehicle_limits(vehicle, bandwidth_rad_s: float) -> MotionLimits:
     if not np.any(auth > 0):
         return DEFAULT
     m = np.diag(vehicle_mass_matrix(vehicle))
-    acc = [auth[i] / m[i] for i in range(3) if auth[i] > 0 and m[i] > 0]
-    accel = float(THRUST_SHARE * min(acc)) if acc else DEFAULT.accel
+    trim = abs(float(vehicle.weight_n) - float(vehicle.buoyancy_n))
+    spare = [auth[0], auth[1], max(auth[2] - trim, 0.0)]
+    acc = [THRUST_SHARE * spare[i] / m[i] for i in range(3) if spare[i] > 0 and m[i] > 0]
+    acc_h = [THRUST_SHARE * spare[i] / m[i] for i in range(2) if spare[i] > 0 and m[i] > 0]
+    accel = float(min(acc_h)) if acc_h else (float(min(acc)) if acc else DEFAULT.accel)
+    accel_z = float(THRUST_SHARE * spare[2] / m[2]) if spare[2] > 0 and m[2] > 0 else accel
     yaw_rate, yaw_accel = DEFAULT.yaw_rate, DEFAULT.yaw_accel
     if auth[5] > 0 and m[5] > 0:
-        n = THRUST_SHARE * float(auth[5])
+        n = YAW_SHARE * float(auth[5])
         yaw_accel = n / float(m[5])
         dl = abs(float(np.diag(np.asarray(vehicle.damping_linear, dtype=float))[5]))
         dq = abs(float(np.diag(np.asarray(vehicle.damping_quadratic, dtype=float))[5]))
         yaw_rate = min(_drag_rate(dl, dq, n), math.pi)  # at most half a turn per second
-    return MotionLimits(accel, RAMP_BANDWIDTHS / float(bandwidth_rad_s), yaw_rate, yaw_accel)
+    return MotionLimits(accel, RAMP_BANDWIDTHS / float(bandwidth_rad_s), yaw_rate, yaw_accel, accel_z)
 
 
 def controller_limits(vehicle, controller: str) -> MotionLimits:

@@ -16,7 +16,7 @@ corner (at the middle) e = 0.09375 v T |u2 - u1| (the integral of S over [0, 1/2
   T = max(1.5 v |du| / a_max, min_ramp_s)   (acceleration and bandwidth limits),
   e <= BLEND_SHARE * acceptance radius       (the blend stays well inside the radius),
   v T / 2 <= L / 2 for both legs             (a blend takes at most half of each leg),
-which for 90 deg at 0.3 m/s on bluerov2-heavy (0.38 m/s^2, 2 s) is the cruise speed: T = 2 s, e = 8 cm.
+which for 90 deg at 0.3 m/s on bluerov2-heavy (2.1 m/s^2, 2 s) is the cruise speed: T = 2 s, e = 8 cm.
 
 Speed on a leg: from the entry speed to the cruise speed and down to the exit speed with smoothstep ramps of
 T = max(1.5 |dv| / a_max, min_ramp_s) (peak acceleration a_max), covering (v0 + v1) / 2 T; corner speeds are
@@ -45,38 +45,38 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def ramp_time(v0: float, v1: float, lim: MotionLimits) -> float:
-    """Duration (s) of a smoothstep speed change v0 -> v1 (m/s) within the limits (0 when equal)."""
+def ramp_time(v0: float, v1: float, a: float, t_min: float) -> float:
+    """Duration (s) of a smoothstep speed change v0 -> v1 (m/s) with peak acceleration <= a (m/s^2) and at
+    least t_min s (0 when equal)."""
     dv = abs(v1 - v0)
     if dv <= 1e-12:
         return 0.0
-    return max(1.5 * dv / lim.accel, lim.min_ramp_s)
+    return max(1.5 * dv / a, t_min)
 
 
-def ramp_distance(v0: float, v1: float, lim: MotionLimits) -> float:
-    return 0.5 * (v0 + v1) * ramp_time(v0, v1, lim)
+def ramp_distance(v0: float, v1: float, a: float, t_min: float) -> float:
+    return 0.5 * (v0 + v1) * ramp_time(v0, v1, a, t_min)
 
 
-def blend_time(v: float, du: float, lim: MotionLimits) -> float:
+def blend_time(v: float, du: float, a: float, t_min: float) -> float:
     if du < MIN_DU or v <= 0:
         return 0.0
-    return max(DU_A * v * du / lim.accel, lim.min_ramp_s)
+    return max(DU_A * v * du / a, t_min)
 
 
 def corner_speed(
-    v_max: float, du: float, radius: float, l_in: float, l_out: float, lim: MotionLimits
+    v_max: float, du: float, radius: float, l_in: float, l_out: float, a: float, t_min: float
 ) -> float:
-    """The largest speed (m/s) <= v_max at which a corner of |u2 - u1| = du is blended within the limits, the
-    radius share and half of each leg (module docstring)."""
+    """The largest speed (m/s) <= v_max at which a corner of |u2 - u1| = du is blended with peak acceleration
+    <= a and a blend of >= t_min s, within the radius share and half of each leg (module docstring)."""
     if du < MIN_DU:
         return v_max
     d = BLEND_SHARE * radius
     half = 0.5 * min(l_in, l_out)  # v T / 2 <= half  ->  v T <= 2 half
-    t_min = lim.min_ramp_s
     cands = [
         v_max,
-        math.sqrt(d * lim.accel / (DU_E * DU_A * du * du)),
-        math.sqrt(2 * half * lim.accel / (DU_A * du)),
+        math.sqrt(d * a / (DU_E * DU_A * du * du)),
+        math.sqrt(2 * half * a / (DU_A * du)),
     ]
     if t_min > 0:
         cands += [d / (DU_E * du * t_min), 2 * half / t_min]
@@ -177,14 +177,17 @@ def plan_chain(
     u = [(pts[i + 1] - pts[i]) / np.linalg.norm(pts[i + 1] - pts[i]) for i in range(n)]
     length = [float(np.linalg.norm(pts[i + 1] - pts[i])) for i in range(n)]
     du = [float(np.linalg.norm(u[i + 1] - u[i])) for i in range(n - 1)]
+    tm = lim.min_ramp_s
+    a_leg = [lim.accel_along(u[i]) for i in range(n)]  # along each leg, and across each corner
+    a_c = [lim.accel_along(u[i + 1] - u[i]) for i in range(n - 1)]
     # node speeds: c[0] start, c[i] at corner i (end of leg i-1), c[n] = 0 at the stop
     c = [float(s0)] + [
-        corner_speed(min(speeds[i], speeds[i + 1]), du[i], radii[i], length[i], length[i + 1], lim)
+        corner_speed(min(speeds[i], speeds[i + 1]), du[i], radii[i], length[i], length[i + 1], a_c[i], tm)
         for i in range(n - 1)
     ] + [0.0]  # fmt: skip
 
     def half(i: int, v: float) -> float:  # blend half-length at node i (1..n-1) at speed v
-        return 0.0 if i <= 0 or i >= n else 0.5 * v * blend_time(v, du[i - 1], lim)
+        return 0.0 if i <= 0 or i >= n else 0.5 * v * blend_time(v, du[i - 1], a_c[i - 1], tm)
 
     def straight_len(i: int, v_in: float, v_out: float) -> float:  # what the blends leave of leg i
         return length[i] - half(i, v_in) - half(i + 1, v_out)
@@ -192,34 +195,38 @@ def plan_chain(
     for i in range(n - 1, 0, -1):  # backward: leg i must slow from c[i] to c[i + 1]
         if c[i] > c[i + 1]:
             c[i] = _fit(
-                c[i + 1], c[i], lambda v, i=i: ramp_distance(v, c[i + 1], lim) <= straight_len(i, v, c[i + 1])
+                c[i + 1],
+                c[i],
+                lambda v, i=i: ramp_distance(v, c[i + 1], a_leg[i], tm) <= straight_len(i, v, c[i + 1]),
             )
     for i in range(n - 1):  # forward: leg i must speed up from c[i] to c[i + 1]
         if c[i + 1] > c[i]:
             c[i + 1] = _fit(
-                c[i], c[i + 1], lambda v, i=i: ramp_distance(c[i], v, lim) <= straight_len(i, c[i], v)
+                c[i],
+                c[i + 1],
+                lambda v, i=i: ramp_distance(c[i], v, a_leg[i], tm) <= straight_len(i, c[i], v),
             )
     rows = _Rows(t0, pts[0])
     leg_end = []
     for i in range(n):
-        v0, v1, vc = c[i], c[i + 1], max(speeds[i], c[i + 1])
+        v0, v1, vc, a = c[i], c[i + 1], max(speeds[i], c[i + 1]), a_leg[i]
         s = max(straight_len(i, v0, v1), 0.0)
-        if v0 <= vc and ramp_distance(v0, vc, lim) + ramp_distance(vc, v1, lim) > s:  # short leg: lower peak
+        if v0 <= vc and ramp_distance(v0, vc, a, tm) + ramp_distance(vc, v1, a, tm) > s:  # short: lower peak
 
-            def fits(w, v0=v0, v1=v1, s=s):
-                return ramp_distance(v0, w, lim) + ramp_distance(w, v1, lim) <= s
+            def fits(w, v0=v0, v1=v1, s=s, a=a):
+                return ramp_distance(v0, w, a, tm) + ramp_distance(w, v1, a, tm) <= s
 
             vc = _fit(max(v0, v1), vc, fits)
-        d_up, d_down = ramp_distance(v0, vc, lim), ramp_distance(vc, v1, lim)
+        d_up, d_down = ramp_distance(v0, vc, a, tm), ramp_distance(vc, v1, a, tm)
         if d_up + d_down > s + 1e-12:  # only when the start speed cannot be shed in time: steeper ramp
             rows.straight(u[i], v0, v1, 2.0 * s / max(v0 + v1, 1e-9), i)
         else:
-            rows.straight(u[i], v0, vc, ramp_time(v0, vc, lim), i)
+            rows.straight(u[i], v0, vc, ramp_time(v0, vc, a, tm), i)
             if vc > 1e-9:
                 rows.straight(u[i], vc, vc, (s - d_up - d_down) / vc, i)
-            rows.straight(u[i], vc, v1, ramp_time(vc, v1, lim), i)
+            rows.straight(u[i], vc, v1, ramp_time(vc, v1, a, tm), i)
         if i < n - 1:
-            tb = blend_time(v1, du[i], lim)
+            tb = blend_time(v1, du[i], a_c[i], tm)
             if tb > 0:  # one piece from v1 u[i] to v1 u[i + 1], centred on the corner
                 leg_end.append(rows.t + 0.5 * tb)
                 rows.add(tb, v1 * u[i], v1 * (u[i + 1] - u[i]), i)

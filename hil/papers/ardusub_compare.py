@@ -45,7 +45,7 @@ Reading the table (ArduSub measured 2026-12-13, built from blitzy-public-samples
 - Same plant, thrusters and mission; different navigation: ArduSub flies on its EKF3 with SITL's GPS,
   compass, IMU and baro noise (its defaults), ours on our estimator with our sensor models (seed 0).
 - Both keep moving through the corners. Ours blend each corner inside half the acceptance radius at the
-  speed the vehicle's limits allow (docs/guidance.md: 0.38 m/s^2 from the thrust and mass, ramps >= 2 /
+  speed the vehicle's limits allow (docs/guidance.md: 2.1 m/s^2 from the thrust and mass, ramps >= 2 /
   bandwidth), so pid's corners are flown at the full 0.3 m/s; backstepping's slower loop (0.5 rad/s: 4 s
   ramps) rounds them wider (worst 11 cm). Before, each leg was rest-to-rest with a yaw turn in place (~14 s
   per corner, 121.8 s in all).
