@@ -81,16 +81,16 @@ def unregister_controller(name: str) -> None:
 
 
 # The table. Append only: a new controller gets the next free id, and an id is never given to another.
-# Bandwidths (rad/s, from the default gains in each module's docstring): ansf K_P,z = 0.42 with K_D,z = 0.05
-# (~0.4); backstepping Lambda = 0.5 /s on eta_t (its s-loop Kd / M = 1 /s is faster); dtac h Kp = 1
-# (dead-beat at h = 0.2 s) taken as 1 rad/s; l1 k_z = 0.4 (C(s) = k / (s + k)); pid and pid_dob w_n = 1
-# rad/s in X, Y, Z; quad_pid and stsmc w_n = 1.5 rad/s in x, y.
-register_controller("ansf", "autopilot.control.ansf:ANSFController", ctrl_type=0, bandwidth_rad_s=0.4)
+# Bandwidths (rad/s, from the default gains in each module's docstring): ansf sqrt(K_P,z) = sqrt(0.42) = 0.65
+# (its error obeys e'' + K_D e' + K_P e = 0); backstepping Lambda = 0.5 /s on eta_t (its s-loop Kd / M = 1 /s
+# is faster); dtac h Kp = 1 (dead-beat at h = 0.2 s) taken as 1 rad/s; l1 the reference model's double pole
+# w_m = 0.5 rad/s (L1_WM); pid and pid_dob w_n = 1 rad/s in X, Y, Z; quad_pid and stsmc w_n = 1.5 rad/s.
+register_controller("ansf", "autopilot.control.ansf:ANSFController", ctrl_type=0, bandwidth_rad_s=0.65)
 register_controller(
     "backstepping", "autopilot.control.backstepping:BacksteppingController", ctrl_type=1, bandwidth_rad_s=0.5
 )
 register_controller("dtac", "autopilot.control.dtac:DTACController", ctrl_type=2, bandwidth_rad_s=1.0)
-register_controller("l1", "autopilot.control.l1:L1Controller", ctrl_type=3, bandwidth_rad_s=0.4)
+register_controller("l1", "autopilot.control.l1:L1Controller", ctrl_type=3, bandwidth_rad_s=0.5)
 register_controller("pid", "autopilot.control.pid:PIDController", ctrl_type=4, bandwidth_rad_s=1.0)
 register_controller("pid_dob", "autopilot.control.pid_dob:PIDDOBController", ctrl_type=5, bandwidth_rad_s=1.0)
 register_controller(
