@@ -160,10 +160,8 @@ class AutopilotCore:
         self.controller = new
         self.config.controller = name
         self._next_ctrl_update_t = -math.inf
-        if (
-            getattr(self.vehicle, "kind", "underwater") == "underwater"
-        ):  # the mission's limits follow the law (from the next stop on)
-            self.guidance.limits = controller_limits(self.vehicle, name)
+        if getattr(self.vehicle, "kind", "underwater") == "underwater":  # limits follow the law
+            self.guidance.limits = controller_limits(self.vehicle, name)  # from the next stop on
         return new
 
     # -- sensor inputs (timestamps in s, sim/sensor clock) ------------------------------------------------
