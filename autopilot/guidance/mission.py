@@ -523,8 +523,15 @@ class MissionGuidance:
         )
 
     def _accepted(self, eta: np.ndarray, tg: _Target) -> bool:
-        d = (eta[:3] - tg.pos) * self.axes
-        return float(np.linalg.norm(d)) <= (tg.radius or self.acceptance_radius)
+        """The vehicle inside the target's acceptance radius (on the acceptance axes); scalar arithmetic,
+        as it runs every control step."""
+        p, ax, r = tg.pos, self.axes, tg.radius or self.acceptance_radius
+        d2 = 0.0
+        for i in range(3):
+            if ax[i]:
+                d = float(eta[i]) - float(p[i])
+                d2 += d * d
+        return d2 <= r * r
 
     def _mark_reached(self, upto: int) -> None:
         """Targets self._idx .. upto (inclusive) are reached: report them, queue their actions."""
