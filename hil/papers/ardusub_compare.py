@@ -18,6 +18,7 @@ integral of the sum of |thruster force| (N s) over that time.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -49,9 +50,12 @@ Reading the table (ArduSub measured {run}, built from blitzy-public-samples/ardu
   bandwidth), so pid's corners are flown at the full 0.3 m/s; backstepping's slower loop (0.5 rad/s: 4 s
   ramps) rounds them wider (worst 11 cm). Before, each leg was rest-to-rest with a yaw turn in place (~14 s
   per corner, 121.8 s in all).
-- Thrust: cruising at 0.3 m/s costs ~36 N of summed thruster force on this vehicle (~120 N s per metre: drag
-  plus the vertical thrusters holding the pitch moment of the horizontal ones), so the 12 m square at the
-  mission's 0.3 m/s needs more than ArduSub's ~1120 N s; at 0.2 m/s pid finishes in 62.0 s with 1071 N s.
+- Speed and thrust: ArduSub did not fly at its WPNAV_SPEED of 30 cm/s: its truth shows 12.7 m in 70.6 s
+  (mean 0.18 m/s, 90 % of the samples below 0.21 m/s, never above 0.23). Cruising at 0.3 m/s costs ~36 N of
+  summed thruster force on this vehicle (~120 N s per metre: drag plus the vertical thrusters holding the
+  pitch moment of the horizontal ones), so ours at the mission's 0.3 m/s use more thrust than ArduSub at its
+  ~0.2 m/s. Flown at 0.2 m/s too (the "at 0.2 m/s" rows: the mission's DO_CHANGE_SPEED set to 0.2), pid and
+  backstepping still finish before ArduSub and use less thrust; dtac's sampled law costs ~20 N even at rest.
 - ansf and l1 control depth and pitch only: the autopilot refuses this horizontal mission (MISSION_ACK error
   and STATUSTEXT at upload, MISSION mode denied for a stored one) instead of holding at waypoint 1.
   Time to finish "-" = the last waypoint was not reached in the scenario's 150 s.
@@ -126,30 +130,36 @@ def run_ardusub(binary: str, netns: bool, keep: Path) -> dict[str, Any]:
     return json.loads(line[len("RESULT ") :])
 
 
-def run_ours(controllers: list[str], start_eta: np.ndarray) -> list[dict[str, Any]]:
+def run_ours(
+    controllers: list[str], start_eta: np.ndarray, speeds: tuple[float | None, ...] = (None,)
+) -> list[dict[str, Any]]:
+    """One row per controller and speed (m/s; None: the mission's 0.3 m/s, else its DO_CHANGE_SPEED set to
+    that), flown in process from start_eta; a skip reason for a controller that does not fit or whose
+    mission the autopilot refuses."""
     sc = load_scenario(SCENARIO)
     wps = np.array(sc.mission.waypoints, dtype=float)
     rows = []
     for name in controllers:
-        row: dict[str, Any] = {"who": f"ours: {name}"}
-        try:
-            v = variant(sc, controller=name)
-        except ValueError as e:
-            row["skipped"] = str(e).splitlines()[0]
+        for speed in speeds:
+            row: dict[str, Any] = {"who": f"ours: {name}" + ("" if speed is None else f" at {speed:g} m/s")}
+            try:
+                v = variant(sc, controller=name)
+            except ValueError as e:
+                row["skipped"] = str(e).splitlines()[0]
+                rows.append(row)
+                break
+            v.eta0 = np.array(start_eta, dtype=float)
+            if speed is not None:
+                v.mission = dataclasses.replace(v.mission, speed_m_s=float(speed))
+            try:
+                r = run_inprocess(v, progress=False)
+            except RuntimeError as e:  # the autopilot refused the mission (a depth/pitch law)
+                row["skipped"] = f"mission refused: {e}"
+                rows.append(row)
+                break
+            a = r.arrays
+            row.update(mission_figures(a["t"], a["eta"][:, :3], a["forces"], wps, 0.0))
             rows.append(row)
-            continue
-        v.eta0 = np.array(start_eta, dtype=float)
-        try:
-            r = run_inprocess(v, progress=False)
-        except (
-            RuntimeError
-        ) as e:  # the autopilot refused the mission (a depth/pitch law: no horizontal moves)
-            row["skipped"] = f"mission refused: {e}"
-            rows.append(row)
-            continue
-        a = r.arrays
-        row.update(mission_figures(a["t"], a["eta"][:, :3], a["forces"], wps, 0.0))
-        rows.append(row)
     return rows
 
 
@@ -183,6 +193,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--keep", default="runs/ardusub-compare", help="folder for ArduSub's truth log and files")
     ap.add_argument(
+        "--also-at",
+        default="",
+        metavar="SPEEDS",
+        help="comma-separated cruise speeds (m/s) to fly ours at as well, e.g. 0.2 (ArduSub's flown speed)",
+    )
+    ap.add_argument(
         "--reuse-ardusub",
         default=None,
         metavar="MD",
@@ -191,8 +207,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
     names = available_controllers() if args.controllers == "all" else args.controllers.split(",")
+    try:
+        speeds = (None, *(float(x) for x in args.also_at.split(",") if x.strip()))
+    except ValueError:
+        print(f"ardusub_compare: --also-at {args.also_at!r}: give speeds in m/s, e.g. 0.2", file=sys.stderr)
+        return 2
     if args.reuse_ardusub:
-        return _reuse(Path(args.reuse_ardusub), names, args.out)
+        return _reuse(Path(args.reuse_ardusub), names, args.out, speeds)
     try:
         binary = find_binary(args.ardusub)
     except ArduSubError as e:
@@ -211,7 +232,7 @@ def main(argv: list[str] | None = None) -> int:
     row.update(mission_figures(tr["t"], tr["eta"][:, :3], tr["thruster_forces"], wps, a["t_auto"]))
     i0 = int(np.searchsorted(tr["t"], a["t_auto"]))
     start = tr["eta"][min(i0, len(tr["t"]) - 1)].copy()
-    rows = [row, *run_ours(names, start)]
+    rows = [row, *run_ours(names, start, speeds)]
     text = (
         f"Mission: {SCENARIO} (3 m square at 2 m depth, 0.3 m/s, acceptance 0.3 m), start depth "
         f"{start[2]:.2f} m, vehicle bluerov2-heavy, physics vehicle_sim (same for all rows); "
@@ -227,13 +248,13 @@ def _write(out: str | None, text: str, run: str) -> None:
     if out:
         Path(out).write_text(
             "# ArduSub vs our controllers on the same physics\n\n"
-            "Generated by `python -m hil.papers.ardusub_compare --out docs/ardusub-results.md` "
+            "Generated by `python -m hil.papers.ardusub_compare --also-at 0.2 --out docs/ardusub-results.md` "
             "(definitions: its docstring; `--reuse-ardusub docs/ardusub-results.md` keeps ArduSub's row "
             "where no SITL binary is at hand).\n\n" + text + NOTES.format(run=run)
         )
 
 
-def _reuse(md: Path, names: list[str], out: str | None) -> int:
+def _reuse(md: Path, names: list[str], out: str | None, speeds: tuple[float | None, ...] = (None,)) -> int:
     """Ours rerun from ArduSub's start depth, ArduSub's row (and the run's notes) copied from `md`."""
     try:
         old = md.read_text()
@@ -248,7 +269,7 @@ def _reuse(md: Path, names: list[str], out: str | None) -> int:
         return 2
     start = np.zeros(6)
     start[2] = float(m.group(1))
-    ours = table(run_ours(names, start)).splitlines()
+    ours = table(run_ours(names, start, speeds)).splitlines()
     text = (
         f"Mission: {SCENARIO} (3 m square at 2 m depth, 0.3 m/s, acceptance 0.3 m), start depth "
         f"{start[2]:.2f} m, vehicle bluerov2-heavy, physics vehicle_sim (same for all rows); "
