@@ -18,11 +18,14 @@ integral of the sum of |thruster force| (N s) over that time.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
+import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -37,15 +40,25 @@ from hil.scenarios.model import load_scenario
 from vehicle_sim.truth_log import load_truth_log
 
 ACCEPT_M = 0.3
+ARDUSUB_RUN = "2026-12-24"  # the date of the ArduSub SITL run in docs/ardusub-results.md
 NOTES = """
-Reading the table (measured 2026-12-13; ArduSub built from blitzy-public-samples/ardupilot-blitzy 2598e9d4b2):
+Reading the table (ArduSub measured {run}, built from blitzy-public-samples/ardupilot-blitzy 2598e9d4b2):
 - Same plant, thrusters and mission; different navigation: ArduSub flies on its EKF3 with SITL's GPS,
   compass, IMU and baro noise (its defaults), ours on our estimator with our sensor models (seed 0).
-- ArduSub keeps moving through the corners and finishes first; ours pause at each corner (pid: about
-  14 s between arriving at a corner and leaving it; not traced further), hence ~122 s. Our trackers stay
-  within 4 cm of the path, ArduSub within 21 cm (WPNAV_SPEED 30 cm/s, WPNAV_RADIUS 30 cm).
-- ansf and l1 reach waypoint 1 only: with the mission path they hold there (little thrust used); not
-  investigated here. Time to finish "-" = the last waypoint was not reached in the scenario's 150 s.
+- Both keep moving through the corners. Ours blend each corner inside half the acceptance radius at the
+  speed the vehicle's limits allow (docs/guidance.md: 2.1 m/s^2 from the thrust and mass, ramps >= 2 /
+  bandwidth), so pid's corners are flown at the full 0.3 m/s; backstepping's slower loop (0.5 rad/s: 4 s
+  ramps) rounds them wider (worst 11 cm). Before, each leg was rest-to-rest with a yaw turn in place (~14 s
+  per corner, 121.8 s in all).
+- Speed and thrust: ArduSub did not fly at its WPNAV_SPEED of 30 cm/s: its truth shows 12.7 m in 70.6 s
+  (mean 0.18 m/s, 90 % of the samples below 0.21 m/s, never above 0.23). Cruising at 0.3 m/s costs ~36 N of
+  summed thruster force on this vehicle (~120 N s per metre: drag plus the vertical thrusters holding the
+  pitch moment of the horizontal ones), so ours at the mission's 0.3 m/s use more thrust than ArduSub at its
+  ~0.2 m/s. Flown at 0.2 m/s too (the "at 0.2 m/s" rows: the mission's DO_CHANGE_SPEED set to 0.2), pid and
+  backstepping still finish before ArduSub and use less thrust; dtac's sampled law costs ~20 N even at rest.
+- ansf and l1 control depth and pitch only: the autopilot refuses this horizontal mission (MISSION_ACK error
+  and STATUSTEXT at upload, MISSION mode denied for a stored one) instead of holding at waypoint 1.
+  Time to finish "-" = the last waypoint was not reached in the scenario's 150 s.
 """
 SCENARIO = "bluerov2-square"
 
@@ -117,23 +130,36 @@ def run_ardusub(binary: str, netns: bool, keep: Path) -> dict[str, Any]:
     return json.loads(line[len("RESULT ") :])
 
 
-def run_ours(controllers: list[str], start_eta: np.ndarray) -> list[dict[str, Any]]:
+def run_ours(
+    controllers: list[str], start_eta: np.ndarray, speeds: tuple[float | None, ...] = (None,)
+) -> list[dict[str, Any]]:
+    """One row per controller and speed (m/s; None: the mission's 0.3 m/s, else its DO_CHANGE_SPEED set to
+    that), flown in process from start_eta; a skip reason for a controller that does not fit or whose
+    mission the autopilot refuses."""
     sc = load_scenario(SCENARIO)
     wps = np.array(sc.mission.waypoints, dtype=float)
     rows = []
     for name in controllers:
-        row: dict[str, Any] = {"who": f"ours: {name}"}
-        try:
-            v = variant(sc, controller=name)
-        except ValueError as e:
-            row["skipped"] = str(e).splitlines()[0]
+        for speed in speeds:
+            row: dict[str, Any] = {"who": f"ours: {name}" + ("" if speed is None else f" at {speed:g} m/s")}
+            try:
+                v = variant(sc, controller=name)
+            except ValueError as e:
+                row["skipped"] = str(e).splitlines()[0]
+                rows.append(row)
+                break
+            v.eta0 = np.array(start_eta, dtype=float)
+            if speed is not None:
+                v.mission = dataclasses.replace(v.mission, speed_m_s=float(speed))
+            try:
+                r = run_inprocess(v, progress=False)
+            except RuntimeError as e:  # the autopilot refused the mission (a depth/pitch law)
+                row["skipped"] = f"mission refused: {e}"
+                rows.append(row)
+                break
+            a = r.arrays
+            row.update(mission_figures(a["t"], a["eta"][:, :3], a["forces"], wps, 0.0))
             rows.append(row)
-            continue
-        v.eta0 = np.array(start_eta, dtype=float)
-        r = run_inprocess(v, progress=False)
-        a = r.arrays
-        row.update(mission_figures(a["t"], a["eta"][:, :3], a["forces"], wps, 0.0))
-        rows.append(row)
     return rows
 
 
@@ -166,13 +192,33 @@ def main(argv: list[str] | None = None) -> int:
         "--out", default=None, help="write the markdown table here (e.g. docs/ardusub-results.md)"
     )
     ap.add_argument("--keep", default="runs/ardusub-compare", help="folder for ArduSub's truth log and files")
+    ap.add_argument(
+        "--also-at",
+        default="",
+        metavar="SPEEDS",
+        help="comma-separated cruise speeds (m/s) to fly ours at as well, e.g. 0.2 (ArduSub's flown speed)",
+    )
+    ap.add_argument(
+        "--reuse-ardusub",
+        default=None,
+        metavar="MD",
+        help="no SITL run: take ArduSub's row and start depth from this earlier output (e.g. "
+        "docs/ardusub-results.md) and rerun ours only",
+    )
     args = ap.parse_args(argv)
+    names = available_controllers() if args.controllers == "all" else args.controllers.split(",")
+    try:
+        speeds = (None, *(float(x) for x in args.also_at.split(",") if x.strip()))
+    except ValueError:
+        print(f"ardusub_compare: --also-at {args.also_at!r}: give speeds in m/s, e.g. 0.2", file=sys.stderr)
+        return 2
+    if args.reuse_ardusub:
+        return _reuse(Path(args.reuse_ardusub), names, args.out, speeds)
     try:
         binary = find_binary(args.ardusub)
     except ArduSubError as e:
         print(f"ardusub_compare: {e}", file=sys.stderr)
         return 2
-    names = available_controllers() if args.controllers == "all" else args.controllers.split(",")
     keep = Path(args.keep).resolve()
     netns = netns_available()
     a = run_ardusub(str(binary), netns, keep)
@@ -186,20 +232,53 @@ def main(argv: list[str] | None = None) -> int:
     row.update(mission_figures(tr["t"], tr["eta"][:, :3], tr["thruster_forces"], wps, a["t_auto"]))
     i0 = int(np.searchsorted(tr["t"], a["t_auto"]))
     start = tr["eta"][min(i0, len(tr["t"]) - 1)].copy()
-    rows = [row, *run_ours(names, start)]
+    rows = [row, *run_ours(names, start, speeds)]
     text = (
         f"Mission: {SCENARIO} (3 m square at 2 m depth, 0.3 m/s, acceptance 0.3 m), start depth "
         f"{start[2]:.2f} m, vehicle bluerov2-heavy, physics vehicle_sim (same for all rows); "
         f"ArduSub in a network namespace: {netns}; load {os.getloadavg()[0]:.1f}.\n\n{table(rows)}\n"
     )
     print(text)
-    if args.out:
-        Path(args.out).write_text(
+    _write(args.out, text, time.strftime("%Y-%m-%d"))
+    return 0
+
+
+def _write(out: str | None, text: str, run: str) -> None:
+    """The markdown file: title, how it is made, the run's line and table, the notes (ArduSub's run date)."""
+    if out:
+        Path(out).write_text(
             "# ArduSub vs our controllers on the same physics\n\n"
-            "Generated by `python -m hil.papers.ardusub_compare --out docs/ardusub-results.md` "
-            "(definitions: its "
-            "docstring).\n\n" + text + NOTES
+            "Generated by `python -m hil.papers.ardusub_compare --also-at 0.2 --out docs/ardusub-results.md` "
+            "(definitions: its docstring; `--reuse-ardusub docs/ardusub-results.md` keeps ArduSub's row "
+            "where no SITL binary is at hand).\n\n" + text + NOTES.format(run=run)
         )
+
+
+def _reuse(md: Path, names: list[str], out: str | None, speeds: tuple[float | None, ...] = (None,)) -> int:
+    """Ours rerun from ArduSub's start depth, ArduSub's row (and the run's notes) copied from `md`."""
+    try:
+        old = md.read_text()
+    except OSError as e:
+        print(f"ardusub_compare: cannot read {md}: {e.strerror}", file=sys.stderr)
+        return 2
+    row = next((ln for ln in old.splitlines() if ln.startswith("| ArduSub")), None)
+    m = re.search(r"start depth ([0-9.]+) m", old)
+    ns = re.search(r"network namespace: (\w+)", old)
+    if row is None or m is None:
+        print(f"ardusub_compare: {md} holds no ArduSub row or start depth", file=sys.stderr)
+        return 2
+    start = np.zeros(6)
+    start[2] = float(m.group(1))
+    ours = table(run_ours(names, start, speeds)).splitlines()
+    text = (
+        f"Mission: {SCENARIO} (3 m square at 2 m depth, 0.3 m/s, acceptance 0.3 m), start depth "
+        f"{start[2]:.2f} m, vehicle bluerov2-heavy, physics vehicle_sim (same for all rows); "
+        f"ArduSub in a network namespace: {ns.group(1) if ns else '?'}; ArduSub's row kept from {md.name} "
+        f"(its run of {ARDUSUB_RUN}), ours rerun {time.strftime('%Y-%m-%d')} (load "
+        f"{os.getloadavg()[0]:.1f}).\n\n" + "\n".join([*ours[:2], row, *ours[2:]]) + "\n"
+    )
+    print(text)
+    _write(out, text, ARDUSUB_RUN)
     return 0
 
 
