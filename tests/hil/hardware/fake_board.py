@@ -80,7 +80,7 @@ class FakeBoard(threading.Thread):
                 )
             for name, hz in list(self.rates.items()):
                 if hz > 0 and now >= due.setdefault(name, now):
-                    due[name] = max(due[name] + 1.0 / hz, now - 0.1)
+                    due[name] = max(due[name] + 1.0 / hz, now - 1.0)  # a stall catches up (loaded CI)
                     self.mav.send(_message(self.mav, name, t_ms))
             self._read()
             time.sleep(0.001)
