@@ -57,7 +57,8 @@ class AppConfig:
     vehicle: str = "bluerov2-heavy"
     hil: str = "tcp:127.0.0.1:4560"
     bus: str = "mcast:0"  # 'none' = HIL_ACTUATOR_CONTROLS only
-    output: str = "can"  # can | mavlink (thruster commands path)
+    output: str = "can"  # can | mavlink | pwm (thruster commands path; pwm: through the board, --sensors fc:)
+    sensors: str = "hil"  # hil (the HIL link, --hil) or fc:LINK[,profile=...] (autopilot.io.board)
     lockstep: bool = False
     # None: the vehicle kind's rate and baseline (autopilot.control.registry, autopilot.core)
     loop_rate_hz: float | None = None

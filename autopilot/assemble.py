@@ -20,9 +20,13 @@ from autopilot.control.registry import (
 from autopilot.core import CoreConfig, default_rate_hz
 from autopilot.failsafe.monitor import param_specs
 from autopilot.gcs.server import GcsConfig, GcsServer
+from autopilot.io.board.link import BoardLink
+from autopilot.io.board.profiles import profile as board_profile
+from autopilot.io.board.source import BoardSource, parse_sensors
 from autopilot.io.esc_feedback import EscFeedback
 from autopilot.io.hil_client import HilClient
 from autopilot.io.hil_source import HilSource
+from autopilot.io.pwm_sink import ArduSubOverrideSink, Px4ActuatorSink
 from autopilot.io.sink import HilActuatorSink, RawCommandSink
 from autopilot.kinds.profile import KindParts
 from autopilot.kinds.registry import profile_class
@@ -43,9 +47,16 @@ class Parts:
     gcs: GcsServer
     can_port: DroneCanPort | None
     esc: EscFeedback | None
-    source: HilSource
+    source: object  # a SensorSource (autopilot.io.source): HilSource or BoardSource
     sinks: list
-    answer: HilActuatorSink
+    answer: object  # an ActuatorSink: HilActuatorSink, or NoAnswer (a board is answered by nobody)
+
+
+class NoAnswer:
+    """The answer sink of a source nobody answers (a flight controller's streams): sends nothing."""
+
+    def send(self, time_usec: int, commands, flags: int) -> int:
+        return flags
 
 
 def assemble(config) -> Parts:
@@ -87,20 +98,40 @@ def assemble(config) -> Parts:
             sinks.append(RawCommandSink(raw, esc_indices))
     profile = profile_cls(KindParts(vehicle, commander, core, gcs.statustext, can_port, esc))
     register_params(gcs.params, core, profile)
-    client = HilClient(config.hil)
     register_kind_commands(gcs.commands, profile.commands())
-    return Parts(
-        vehicle,
-        profile,
-        commander,
-        core,
-        gcs,
-        can_port,
-        esc,
-        HilSource(client),
-        sinks,
-        HilActuatorSink(client),
+    if getattr(config, "sensors", "hil") != "hil":
+        source, answer = board_parts(config, vehicle, core, commander, sinks)
+    else:
+        if config.output == "pwm":
+            raise ValueError("--thrusters pwm drives the flight controller's outputs: give --sensors fc:LINK")
+        client = HilClient(config.hil)
+        source, answer = HilSource(client), HilActuatorSink(client)
+    return Parts(vehicle, profile, commander, core, gcs, can_port, esc, source, sinks, answer)
+
+
+def board_parts(config, vehicle, core, commander, sinks: list) -> tuple:
+    """(BoardSource, NoAnswer) for --sensors fc:LINK (autopilot.io.board), its pre-arm check on the
+    Commander, and with --thrusters pwm the board's PWM sink appended to `sinks`. The loop runs on its own
+    clock (no phase lock, no lockstep: a board streams at its own rates in real time)."""
+    if config.lockstep:
+        raise ValueError("--lockstep needs the simulator's HIL link; a flight controller runs in real time")
+    if config.output == "mavlink":
+        raise ValueError("--thrusters mavlink answers the HIL link; with --sensors fc: use can or pwm")
+    link_spec, opts = parse_sensors(config.sensors)
+    prof = board_profile(opts.get("profile", "ardusub"), opts.get("imu", ""), int(opts.get("baro", 0) or 0))
+    config.phase_lock = False
+    source = BoardSource(
+        BoardLink(link_spec),
+        prof,
+        attitude_from_board=opts.get("attitude") == "board",
+        depth_of=lambda: float(core.estimator.estimate()[0][2]),
     )
+    commander.add_pre_arm_check("board", source.pre_arm)
+    if config.output == "pwm":
+        specs = [t.pwm for t in vehicle.thrusters]
+        sink_cls = ArduSubOverrideSink if prof.name == "ardusub" else Px4ActuatorSink
+        sinks.append(sink_cls(source.link, specs, lambda: source.board_sysid))
+    return source, NoAnswer()
 
 
 def register_params(reg, core, profile) -> None:

@@ -37,9 +37,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bus", default="mcast:0", help="thruster CAN bus: mcast:N, socketcan:IFACE, or none")
     p.add_argument(
         "--output",
-        choices=["can", "mavlink"],
+        "--thrusters",
+        dest="output",
+        choices=["can", "mavlink", "pwm"],
         default="can",
-        help="thruster command path: DroneCAN RawCommand (default) or HIL_ACTUATOR_CONTROLS",
+        help="thruster command path: DroneCAN RawCommand (default), HIL_ACTUATOR_CONTROLS, or pwm: the "
+        "flight controller's outputs (ArduSub RC_CHANNELS_OVERRIDE, PX4 DO_SET_ACTUATOR; with --sensors fc:)",
+    )
+    p.add_argument(
+        "--sensors",
+        default="hil",
+        help="sensor source: hil (the simulator's HIL link, --hil; default) or "
+        "fc:LINK[,profile=ardusub|px4][,imu=SCALED_IMU2][,baro=2][,attitude=filter|board]: a flight "
+        "controller's streams, e.g. fc:serial:/dev/ttyACM0:115200,profile=ardusub (docs/hardware.md)",
     )
     p.add_argument("--lockstep", action="store_true", help="take time from HIL_SENSOR and answer every step")
     p.add_argument(
@@ -104,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         hil=args.hil,
         bus=args.bus,
         output=args.output,
+        sensors=args.sensors,
         lockstep=args.lockstep,
         loop_rate_hz=args.rate,
         controller=controller,

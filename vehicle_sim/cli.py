@@ -30,6 +30,8 @@ from bridge.mavlink.endpoint import parse_server_endpoint
 from common.cli_args import positive as _positive
 from common.cli_args import whole as _whole
 from vehicle_sim import multicopter_sim as ms
+from vehicle_sim.faces.board.face import BoardFace
+from vehicle_sim.faces.board.options import parse_board_options
 from vehicle_sim.faces.esc_nodes import EscBank
 from vehicle_sim.faces.gripper_node import GripperNode
 from vehicle_sim.faces.px4_hil import HilServer
@@ -69,6 +71,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--hil", default="tcp:4560", help="HIL link: tcp:PORT (default tcp:4560) or udp:PORT")
     ap.add_argument("--hil-host", default="127.0.0.1", help="address to bind the HIL link (default loopback)")
+    ap.add_argument(
+        "--board",
+        choices=("ardusub", "px4"),
+        default=None,
+        help="play a flight controller (its normal streams, a DVL, PWM outputs) on --board-link instead of "
+        "the HIL link (vehicle_sim.faces.board)",
+    )
+    ap.add_argument("--board-link", default=None, help="--board: the link, e.g. tcp:5770 or serial:DEV:BAUD")
+    ap.add_argument(
+        "--board-option",
+        action="append",
+        default=None,
+        help="--board: KEY=VALUE (repeatable): dvl=on|off, legacy=1, max_rate=HZ, drift_ppm=X, boot_s=S, "
+        "rc_timeout=S (vehicle_sim.faces.board.options)",
+    )
     ap.add_argument("--imu-rate", type=_positive("--imu-rate"), default=None, help="IMU Hz (250)")
     ap.add_argument("--pressure-rate", type=_positive("--pressure-rate"), default=None, help="Hz (50)")
     ap.add_argument("--navfix-rate", type=_positive("--navfix-rate"), default=None, help="fix Hz (10)")
@@ -271,7 +288,7 @@ def _build(args: argparse.Namespace):
     core = SimulatorCore(parts.plant, SensorSuite(cfg, seed=args.seed), n, fault_seed=args.seed)
     for at_s, spec in scheduled:
         core.faults.schedule(spec, at_s)
-    hil = _open_hil(endpoint, n, cfg)
+    hil = _open_board(args, n) if args.board else _open_hil(endpoint, n, cfg)
     resources: list = [hil]
     esc, nodes = _open_can(args, parts, multicopter, resources)
     control = _open_control_port(args, resources)
@@ -311,6 +328,25 @@ def _open_hil(endpoint, n: int, cfg) -> HilServer:
             f"--hil: cannot bind {endpoint.host}:{endpoint.port} ({e.strerror}); "
             "use --hil-host 127.0.0.1 and a free port"
         ) from None
+
+
+def _open_board(args: argparse.Namespace, n: int) -> BoardFace:
+    """The BoardFace of --board on --board-link (real time, an underwater vehicle); _UsageError with a fix."""
+    if args.lockstep:
+        raise _UsageError("--board plays a flight controller in real time; drop --lockstep")
+    if not args.board_link:
+        raise _UsageError(
+            "--board needs --board-link, e.g. --board-link tcp:5770 or serial:/dev/ttyS1:115200"
+        )
+    try:
+        opts = parse_board_options(args.board_option)
+        link = parse_server_endpoint(args.board_link, args.hil_host)
+        vehicle = load_vehicle(args.vehicle)
+        return BoardFace(link, args.board, [t.pwm for t in vehicle.thrusters][:n], **opts)
+    except VehicleFileError as e:
+        raise _UsageError(f"--board: {e} (the board face flies underwater vehicles)") from None
+    except (ValueError, OSError) as e:
+        raise _UsageError(f"--board-link: {e}") from None
 
 
 def _close_all(resources: list) -> None:
@@ -434,6 +470,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
     host, port = hil.address
+    if args.board:
+        endpoint = hil.endpoint
+        print(f"vehicle-sim: board {args.board} on {endpoint}", flush=True)
     print(
         f"vehicle-sim: vehicle {parts.name} ({len(parts.escs)} {parts.label}), "
         f"physics {args.physics_rate:g} Hz, IMU {cfg.imu.rate_hz:g} Hz, "

@@ -15,7 +15,8 @@ File layout (see vehicles/*.toml for commented examples)::
     [hydrodynamics] added_mass, damping_linear, damping_quadratic (6 diag or 6x6)
     [[thrusters]] name, position_m, direction (or wrench = 6-vector, generalised actuator), curve = {...},
                   max_forward_n, max_reverse_n (optional: from the curve), time_constant_s, rate_limit_per_s,
-                  esc_index, node_id
+                  esc_index, node_id, pwm = { channel, reversed, deadband_us } (optional: the PWM path)
+    [pwm] neutral_us, range_us, deadband_us (optional: every thruster's PWM defaults, see PwmSpec)
     [sensors] ... plain numbers (read by vehicle_sim.sensors.suite)
     [ardusub] ... output mapping for the ArduSub personality
     [surface] hull_height_m (optional: the free-surface model of vehicle_sim.physics.surface; without it the
@@ -40,6 +41,48 @@ def skew(a: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
 
 
+#: PWM defaults (a Blue Robotics Basic ESC / T200, the reference vehicle's): 1500 us stops, 1100..1900 us is
+#: full reverse..full forward (+-400 us), and +-25 us around 1500 us is the ESC's dead-band (Basic ESC
+#: datasheet: "1500 us stopped, +-25 us deadband")
+PWM_NEUTRAL_US, PWM_RANGE_US, PWM_DEADBAND_US = 1500, 400, 25
+
+
+@dataclass(frozen=True)
+class PwmSpec:
+    """How a thruster is driven by a PWM pulse (the flight controller's output, autopilot.io.pwm_sink).
+
+    channel: the RC / output channel (1-based; ArduSub SERVOn with SERVOn_FUNCTION = RCINn, PX4 actuator
+    set n). reversed: the ESC or propeller is wired so that a pulse above neutral pushes against
+    `direction`. neutral_us, range_us: the stop pulse and the full-scale span each way (us). deadband_us:
+    the ESC does not turn while |pulse - neutral| <= deadband_us; the autopilot jumps over it.
+    """
+
+    channel: int
+    reversed: bool = False
+    neutral_us: int = PWM_NEUTRAL_US
+    range_us: int = PWM_RANGE_US
+    deadband_us: int = PWM_DEADBAND_US
+
+    def pulse_us(self, c: float) -> int:
+        """The pulse (us) for a normalised command c in [-1, 1] (NaN: neutral): 0 is neutral, any other
+        command starts past the dead-band, so |c| maps linearly onto deadband..range on its side."""
+        c = float(c)
+        if not math.isfinite(c) or c == 0.0:
+            return self.neutral_us
+        c = max(-1.0, min(1.0, -c if self.reversed else c))
+        mag = self.deadband_us + abs(c) * (self.range_us - self.deadband_us)
+        return round(self.neutral_us + math.copysign(mag, c))
+
+    def command(self, pulse_us: float) -> float:
+        """What the ESC makes of a pulse, as a normalised command (the inverse of pulse_us): 0 inside the
+        dead-band, else linear to +-1 at neutral +- range (clipped)."""
+        x = float(pulse_us) - self.neutral_us
+        if not math.isfinite(x) or abs(x) <= self.deadband_us:
+            return 0.0
+        c = math.copysign(min(1.0, (abs(x) - self.deadband_us) / (self.range_us - self.deadband_us)), x)
+        return -c if self.reversed else c
+
+
 @dataclass
 class ThrusterSpec:
     """One thruster (or generalised actuator).
@@ -51,6 +94,7 @@ class ThrusterSpec:
     normalised command (0 = none). rate_limit_per_s: max |dc/dt| of the lagged command (1/s, inf = none).
     esc_index: index in esc.RawCommand.cmd and HIL_ACTUATOR_CONTROLS.controls.
     node_id: DroneCAN node id (default 20 + index; 10 is the autopilot's, as on ArduPilot).
+    pwm: the PWM path's channel, reversal and dead-band (PwmSpec; channel default index + 1).
     """
 
     name: str
@@ -64,6 +108,7 @@ class ThrusterSpec:
     esc_index: int
     node_id: int
     wrench: np.ndarray | None = None
+    pwm: PwmSpec | None = None
 
     @property
     def b_column(self) -> np.ndarray:
@@ -229,6 +274,7 @@ _TOP_KEYS = {
     "sensors",
     "ardusub",
     "surface",
+    "pwm",
 }
 _THR_KEYS = {
     "name",
@@ -242,10 +288,39 @@ _THR_KEYS = {
     "rate_limit_per_s",
     "esc_index",
     "node_id",
+    "pwm",
 }
+_PWM_KEYS = {"channel", "reversed", "neutral_us", "range_us", "deadband_us"}
 
 
-def _thruster(i: int, t: Any, fname: str) -> ThrusterSpec:
+def _pwm_int(d: dict, key: str, where: str, default: int, lo: int, hi: int) -> int:
+    v = d.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise VehicleFileError(f"{where}: {key} must be an integer in {lo}..{hi}, got {v!r}")
+    return int(v)
+
+
+def _pwm(i: int, t: dict, base: dict, where: str) -> PwmSpec:
+    """A thruster's PwmSpec from its `pwm` table over the file's [pwm] defaults."""
+    d = t.get("pwm", {})
+    if not isinstance(d, dict):
+        raise VehicleFileError(f"{where}: pwm must be a table, e.g. pwm = {{ channel = 1 }}")
+    extra = set(d) - _PWM_KEYS
+    if extra:
+        raise VehicleFileError(f"{where}: pwm: unknown keys {sorted(extra)}; allowed {sorted(_PWM_KEYS)}")
+    merged = {**base, **d}
+    rev = merged.get("reversed", False)
+    if not isinstance(rev, bool):
+        raise VehicleFileError(f"{where}: pwm.reversed must be true or false, got {rev!r}")
+    # 1..18: RC_CHANNELS_OVERRIDE carries 18 channels
+    channel = _pwm_int(merged, "channel", where + ": pwm", i + 1, 1, 18)
+    neutral = _pwm_int(merged, "neutral_us", where + ": pwm", PWM_NEUTRAL_US, 800, 2200)
+    span = _pwm_int(merged, "range_us", where + ": pwm", PWM_RANGE_US, 50, 1000)
+    dead = _pwm_int(merged, "deadband_us", where + ": pwm", PWM_DEADBAND_US, 0, span - 1)
+    return PwmSpec(channel, rev, neutral, span, dead)
+
+
+def _thruster(i: int, t: Any, fname: str, pwm_base: dict | None = None) -> ThrusterSpec:
     where = f"{fname}: thrusters[{i}]"
     if not isinstance(t, dict):
         raise VehicleFileError(f"{where}: must be a [[thrusters]] table")
@@ -284,7 +359,8 @@ def _thruster(i: int, t: Any, fname: str) -> ThrusterSpec:
         )
     if not 1 <= node <= 127:
         raise VehicleFileError(f"{where}: node_id must be in 1..127 (DroneCAN), got {node}")
-    return ThrusterSpec(name, pos, d, curve, fmax, frev, tc, rl, int(esc), int(node), wrench)
+    pwm = _pwm(i, t, pwm_base or {}, where)
+    return ThrusterSpec(name, pos, d, curve, fmax, frev, tc, rl, int(esc), int(node), wrench, pwm)
 
 
 def parse_vehicle(data: dict[str, Any], fname: str = "<dict>") -> VehicleModel:
@@ -329,11 +405,19 @@ def parse_vehicle(data: dict[str, Any], fname: str = "<dict>") -> VehicleModel:
     thr = data.get("thrusters", [])
     if not isinstance(thr, list):
         raise VehicleFileError(f"{fname}: thrusters must be an array of [[thrusters]] tables")
-    thrusters = [_thruster(i, t, fname) for i, t in enumerate(thr)]
+    pwm_base = data.get("pwm", {})
+    if not isinstance(pwm_base, dict) or "channel" in pwm_base:
+        raise VehicleFileError(
+            f"{fname}: [pwm] must be a table of defaults (neutral_us, range_us, deadband_us)"
+        )
+    thrusters = [_thruster(i, t, fname, pwm_base) for i, t in enumerate(thr)]
     for key in ("name", "esc_index", "node_id"):
         vals = [getattr(t, key) for t in thrusters]
         if len(set(vals)) != len(vals):
             raise VehicleFileError(f"{fname}: thruster {key} values must be unique, got {vals}")
+    channels = [t.pwm.channel for t in thrusters]
+    if len(set(channels)) != len(channels):
+        raise VehicleFileError(f"{fname}: thruster pwm channels must be unique, got {channels}")
     sensors = data.get("sensors", {})
     ardusub = data.get("ardusub", {})
     if not isinstance(sensors, dict) or not isinstance(ardusub, dict):

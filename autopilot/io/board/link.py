@@ -1,0 +1,157 @@
+"""BoardLink: the autopilot's MAVLink connection to a flight controller (the sensor board), any endpoint.
+
+One byte stream (serial:DEVICE:BAUD for a USB or UART port, tcp:HOST:PORT or udp:HOST:PORT for a board
+behind a router such as BlueOS's mavlink-router), parsed with pymavlink's ardupilotmega dialect (a superset
+of common: VISION_POSITION_DELTA and AHRS2 live there). Non-blocking: the loop selects on `fileno()` and
+calls `poll()`; what it sends (stream requests, HEARTBEAT, TIMESYNC, RC_CHANNELS_OVERRIDE, actuator
+commands) goes out at once and a failing send closes the link, which the loop reopens.
+
+Identity: system 255, component 191 (MAV_COMP_ID_ONBOARD_COMPUTER). ArduSub takes RC_CHANNELS_OVERRIDE only
+from the system id in its SYSID_MYGCS parameter, 255 by default (docs/hardware.md).
+"""
+
+from __future__ import annotations
+
+import errno
+import time
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as apm
+
+from bridge.mavlink.endpoint import Endpoint, open_client, parse_endpoint, transport
+from bridge.mavlink.transports.serial import SerialMissing
+
+RECV_SIZE = 65536
+GCS_SYSID = 255  # ArduPilot's SYSID_MYGCS default
+COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+
+
+class BoardLinkError(RuntimeError):
+    """The board link could not be opened (one line: what and how to fix)."""
+
+
+@dataclass
+class BoardCounters:
+    messages: int = 0
+    bad_bytes: int = 0
+    reconnects: int = 0
+    sent: int = 0
+    send_errors: int = 0
+    by_type: dict[str, int] = field(default_factory=dict)
+
+
+class BoardLink:
+    """MAVLink link to the board: connect, poll() -> messages, send(msg)."""
+
+    def __init__(self, endpoint: str | Endpoint, sysid: int = GCS_SYSID, compid: int = COMPANION_COMPID):
+        try:
+            self.endpoint = endpoint if isinstance(endpoint, Endpoint) else parse_endpoint(endpoint)
+            self._datagram = transport(self.endpoint).datagram
+        except ValueError as exc:
+            raise BoardLinkError(
+                f"{exc} (give the flight controller's port, e.g. serial:/dev/ttyACM0:115200)"
+            ) from None
+        self.sysid, self.compid = sysid, compid
+        self._tx = apm.MAVLink(None, sysid, compid)
+        self._tx.WIRE_PROTOCOL_VERSION = "2.0"
+        self._new_parser()
+        self.sock = None
+        self.counters = BoardCounters()
+
+    def _new_parser(self) -> None:
+        self._rx = apm.MAVLink(None, self.sysid, self.compid)
+        self._rx.robust_parsing = True
+
+    # -- connection
+    def connect(self, timeout_s: float = 5.0) -> None:
+        """Open the endpoint, retrying until it answers or `timeout_s` passes (BoardLinkError then)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                s = open_client(self.endpoint)
+                s.setblocking(False)
+                self.sock = s
+                self._new_parser()
+                return
+            except (ValueError, SerialMissing) as exc:
+                raise BoardLinkError(str(exc)) from None
+            except OSError as exc:
+                if time.monotonic() >= deadline:
+                    raise BoardLinkError(
+                        f"cannot open the flight controller link {self.endpoint} ({exc.strerror or exc}): "
+                        "check the cable / port, or pass --sensors fc:LINK with its address"
+                    ) from None
+                time.sleep(0.1)
+
+    @property
+    def connected(self) -> bool:
+        return self.sock is not None
+
+    def fileno(self) -> int:
+        return self.sock.fileno() if self.sock is not None else -1
+
+    def close(self) -> None:
+        if self.sock is not None:
+            try:
+                self.sock.close()
+            finally:
+                self.sock = None
+
+    # -- receive
+    def poll(self) -> list:
+        """Everything waiting, parsed (CRC-valid messages of known ids, in arrival order)."""
+        out: list = []
+        while self.sock is not None:
+            try:
+                data = self.sock.recv(RECV_SIZE)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:
+                if exc.errno == errno.ECONNREFUSED and self._datagram:
+                    break
+                self.close()
+                break
+            if not data:
+                self.close()
+                break
+            out.extend(self._parse(data))
+            if not self._datagram and len(data) < RECV_SIZE:
+                break
+        return out
+
+    def _parse(self, data: bytes) -> list:
+        c = self.counters
+        try:
+            msgs = self._rx.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some corrupt headers despite robust_parsing
+            c.bad_bytes += len(data)
+            self._new_parser()
+            return []
+        good = []
+        for m in msgs:
+            kind = m.get_type()
+            if kind == "BAD_DATA" or kind.startswith("UNKNOWN"):
+                c.bad_bytes += len(getattr(m, "data", b"") or b"")
+                continue
+            c.messages += 1
+            c.by_type[kind] = c.by_type.get(kind, 0) + 1
+            good.append(m)
+        return good
+
+    # -- send
+    def send(self, msg) -> bool:
+        """Send one message; False when the link is down (a failed send closes it)."""
+        if self.sock is None:
+            return False
+        buf = bytes(msg.pack(self._tx))
+        try:
+            self.sock.send(buf)
+        except (BlockingIOError, InterruptedError):
+            self.counters.send_errors += 1  # the link is full: this message is dropped, the next goes
+            return False
+        except OSError:
+            self.counters.send_errors += 1
+            self.close()
+            return False
+        self.counters.sent += 1
+        return True

@@ -1,0 +1,102 @@
+"""Issue 17 acceptance: the autopilot fed only by a flight controller's streams flies a MAVSDK mission.
+
+vehicle_sim plays the board (`--board ardusub|px4 --board-link ...`: SCALED_IMU2 / SCALED_PRESSURE2 /
+ATTITUDE / SYSTEM_TIME and the DVL's VISION_POSITION_DELTA / GLOBAL_VISION_POSITION_ESTIMATE for ArduSub,
+HIGHRES_IMU / SCALED_PRESSURE / ATTITUDE_QUATERNION / ODOMETRY for PX4, 1 Hz until the autopilot requests its
+rates); the autopilot reads nothing else (`--sensors fc:LINK`), real time, its own 50 Hz clock. Thrusters go
+once over DroneCAN (the simulator's ESC nodes on an mcast bus) and once through the board's PWM outputs
+(ArduSub RC_CHANNELS_OVERRIDE, PX4 DO_SET_ACTUATOR; `--thrusters pwm --bus none`). MAVSDK uploads four
+waypoints, arms, starts and waits for the end; the simulator's truth log must pass within the acceptance
+radius of each waypoint.
+
+The square is 1.5 m a side at 1-1.5 m depth (instead of test_stack_missions' 3 m) so that a real-time flight
+stays within ~40 s of wall time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from hil.run.stack import Stack, StackConfig
+from tests.integration.clients import first_helper, mavsdk_autopilot, ned_mission_items
+
+pytestmark = [pytest.mark.integration]
+
+ACCEPT_M = 0.25
+SPEED = 0.5
+WAYPOINTS_NED = [(0.6, 0.0, 0.5), (0.6, 0.6, 0.6), (0.0, 0.6, 0.6), (0.0, 0.0, 0.5)]
+_first = first_helper(15.0)
+
+
+async def fly(port: int) -> dict:
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.mission import MissionAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    from mavsdk.plugins.mission import MissionPlan
+
+    out: dict = {}
+    async with mavsdk_autopilot(port, timeout_s=20.0) as system:
+        assert system is not None, "MAVSDK saw no autopilot"
+        tel, act, mis = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
+        await _first(tel.subscribe_health(), lambda h: h.is_local_position_ok, 30)
+        await mis.upload_mission(MissionPlan(ned_mission_items(WAYPOINTS_NED, SPEED, ACCEPT_M, yaw_deg=0.0)))
+        for _ in range(20):  # pre-arm waits for the board's streams to reach their rates
+            try:
+                await act.arm()
+                break
+            except Exception as exc:  # ActionError: "Arming denied: board: ..." until the rates are up
+                out["arm_refusal"] = str(exc)
+                await asyncio.sleep(0.5)
+        await mis.start_mission()
+        progress = await _first(mis.subscribe_mission_progress(), lambda p: p.current == p.total, 60)
+        out["progress"] = (progress.current, progress.total)
+        await act.disarm()
+    return out
+
+
+def truth_min_distances(truth_file) -> list[float]:
+    pos = np.load(truth_file)["eta"][:, :3]
+    return [float(np.min(np.linalg.norm(pos - np.array(wp), axis=1))) for wp in WAYPOINTS_NED]
+
+
+def board_link(kind: str, port: int) -> tuple[str, str]:
+    """(the simulator's --board-link, the autopilot's LINK) for a transport."""
+    return f"tcp:{port}", f"tcp:127.0.0.1:{port}"
+
+
+@pytest.mark.parametrize(
+    "profile,thrusters",
+    [
+        ("ardusub", "can"),
+        ("px4", "pwm"),
+        pytest.param("ardusub", "pwm", marks=pytest.mark.slow),
+        pytest.param("px4", "can", marks=pytest.mark.slow),
+    ],
+)
+def test_board_mission(profile, thrusters, tmp_path, free_tcp_ports, free_udp_ports, mcast_bus):
+    hil_port, link_port = free_tcp_ports(2)
+    gcs_port = free_udp_ports(1)[0]
+    sim_link, ap_link = board_link("tcp", link_port)
+    bus = mcast_bus if thrusters == "can" else "none"
+    cfg = StackConfig(
+        hil_port=hil_port,
+        gcs_ports=[gcs_port],
+        bus=bus,
+        lockstep=False,
+        param_file=str(tmp_path / "params.json"),
+        truth_log=str(tmp_path / "truth.npz"),
+        sim_args=["--board", profile, "--board-link", sim_link],
+        autopilot_args=["--sensors", f"fc:{ap_link},profile={profile}", "--thrusters", thrusters],
+    )
+    stack = Stack(cfg)
+    stack.start()
+    try:
+        out = asyncio.run(fly(gcs_port))
+    finally:
+        stack.stop()
+    assert out["progress"] == (len(WAYPOINTS_NED), len(WAYPOINTS_NED))
+    dists = truth_min_distances(tmp_path / "truth.npz")
+    assert all(d < ACCEPT_M for d in dists), f"truth missed waypoints: closest approaches {dists} m"
