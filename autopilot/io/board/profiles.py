@@ -1,8 +1,9 @@
 """Board profiles: which of a flight controller's streams the autopilot reads, at what rates, and for what.
 
-`profile(name, imu=..., baro=...)` gives a BoardProfile: its streams (message, MAVLink id, the rate we
-ask for, the rate below which pre-arm refuses, its role and decoder), the HEARTBEAT it expects and, for older ArduSub
-that ignores SET_MESSAGE_INTERVAL, the REQUEST_DATA_STREAM groups that carry the same messages. The DVL's
+`profile(name, imu=..., baro=...)` gives a BoardProfile: its streams (message, MAVLink id, the rate we ask
+for, the rate below which pre-arm refuses, its role and decoder), the HEARTBEAT it expects and, for older
+ArduSub that ignores SET_MESSAGE_INTERVAL, the REQUEST_DATA_STREAM groups that carry the same messages.
+The DVL's
 messages (`DVL_STREAMS`) are not requested: the DVL driver pushes them at the DVL's rate.
 
 Rates (requested; pre-arm minimum = half of it: at half rate the estimator still gets a sample every other
