@@ -3,8 +3,9 @@
 vehicle_sim plays the board (`--board ardusub|px4 --board-link ...`: SCALED_IMU2 / SCALED_PRESSURE2 /
 ATTITUDE / SYSTEM_TIME and the DVL's VISION_POSITION_DELTA / GLOBAL_VISION_POSITION_ESTIMATE for ArduSub,
 HIGHRES_IMU / SCALED_PRESSURE / ATTITUDE_QUATERNION / ODOMETRY for PX4, 1 Hz until the autopilot requests its
-rates); the autopilot reads nothing else (`--sensors fc:LINK`), real time, its own 50 Hz clock. Thrusters go
-once over DroneCAN (the simulator's ESC nodes on an mcast bus) and once through the board's PWM outputs
+rates) on one end of a pty serial cable (tests/serial_link.py, the byte budget of a UART: 115200 baud for
+ArduSub, 921600 for PX4); the autopilot on the other end reads nothing else (`--sensors fc:serial:...`),
+real time, on its own 50 Hz clock. Thrusters go once over DroneCAN (the simulator's ESC nodes on an mcast bus) and once through the board's PWM outputs
 (ArduSub RC_CHANNELS_OVERRIDE, PX4 DO_SET_ACTUATOR; `--thrusters pwm --bus none`). MAVSDK uploads four
 waypoints, arms, starts and waits for the end; the simulator's truth log must pass within the acceptance
 radius of each waypoint.
@@ -22,7 +23,9 @@ import pytest
 
 from hil.run.stack import Stack, StackConfig
 from tests.integration.clients import first_helper, mavsdk_autopilot, ned_mission_items
+from tests.serial_link import PtySerialLink
 
+pytest.importorskip("serial")
 pytestmark = [pytest.mark.integration]
 
 ACCEPT_M = 0.25
@@ -62,9 +65,11 @@ def truth_min_distances(truth_file) -> list[float]:
     return [float(np.min(np.linalg.norm(pos - np.array(wp), axis=1))) for wp in WAYPOINTS_NED]
 
 
-def board_link(kind: str, port: int) -> tuple[str, str]:
-    """(the simulator's --board-link, the autopilot's LINK) for a transport."""
-    return f"tcp:{port}", f"tcp:127.0.0.1:{port}"
+# ArduSub's SERIAL0_BAUD default (a Navigator's or Pixhawk's USB port as BlueOS opens it); PX4 talks on its
+# USB port (CDC ACM, 921600 nominal). The PX4 path also flies at 115200, but at ~83 % of its 11.5 kB/s
+# (measured 7.4 kB/s board -> autopilot averaged over a run, 9.5 kB/s in the mission: HIGHRES_IMU 3.7,
+# ODOMETRY 2.4, a COMMAND_ACK per DO_SET_ACTUATOR 2.2), too close to the budget for a loaded CI machine
+BAUD = {"ardusub": 115200, "px4": 921600}
 
 
 @pytest.mark.parametrize(
@@ -76,10 +81,18 @@ def board_link(kind: str, port: int) -> tuple[str, str]:
         pytest.param("px4", "can", marks=pytest.mark.slow),
     ],
 )
-def test_board_mission(profile, thrusters, tmp_path, free_tcp_ports, free_udp_ports, mcast_bus):
-    hil_port, link_port = free_tcp_ports(2)
+def test_board_mission(profile, thrusters, tmp_path, free_tcp_port, free_udp_ports, mcast_bus):
     gcs_port = free_udp_ports(1)[0]
-    sim_link, ap_link = board_link("tcp", link_port)
+    with PtySerialLink(tmp_path, BAUD[profile]) as link:
+        out, stats = _fly_over(link, profile, thrusters, tmp_path, free_tcp_port, gcs_port, mcast_bus)
+    assert out["progress"] == (len(WAYPOINTS_NED), len(WAYPOINTS_NED))
+    dists = truth_min_distances(tmp_path / "truth.npz")
+    assert all(d < ACCEPT_M for d in dists), f"truth missed waypoints: closest approaches {dists} m"
+    assert stats["ab"].read > 0 and stats["ba"].read > 0  # both ways went over the pty cable
+
+
+def _fly_over(link, profile, thrusters, tmp_path, hil_port, gcs_port, mcast_bus):
+    sim_link, ap_link = link.endpoint("a"), link.endpoint("b")
     bus = mcast_bus if thrusters == "can" else "none"
     cfg = StackConfig(
         hil_port=hil_port,
@@ -97,6 +110,4 @@ def test_board_mission(profile, thrusters, tmp_path, free_tcp_ports, free_udp_po
         out = asyncio.run(fly(gcs_port))
     finally:
         stack.stop()
-    assert out["progress"] == (len(WAYPOINTS_NED), len(WAYPOINTS_NED))
-    dists = truth_min_distances(tmp_path / "truth.npz")
-    assert all(d < ACCEPT_M for d in dists), f"truth missed waypoints: closest approaches {dists} m"
+    return out, dict(link.stats)

@@ -22,6 +22,9 @@ from bridge.mavlink.endpoint import Endpoint, open_client, parse_endpoint, trans
 from bridge.mavlink.transports.serial import SerialMissing
 
 RECV_SIZE = 65536
+# what may wait to be written (bytes): ~0.35 s of a 115200-baud link, 8 control steps of RC_CHANNELS_OVERRIDE
+# and the stream requests; beyond it a new message is dropped whole rather than sent late
+OUT_QUEUE_BYTES = 4096
 GCS_SYSID = 255  # ArduPilot's SYSID_MYGCS default
 COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 
@@ -56,6 +59,7 @@ class BoardLink:
         self._tx.WIRE_PROTOCOL_VERSION = "2.0"
         self._new_parser()
         self.sock = None
+        self._out = bytearray()
         self.counters = BoardCounters()
 
     def _new_parser(self) -> None:
@@ -71,6 +75,7 @@ class BoardLink:
                 s = open_client(self.endpoint)
                 s.setblocking(False)
                 self.sock = s
+                self._out.clear()
                 self._new_parser()
                 return
             except (ValueError, SerialMissing) as exc:
@@ -99,7 +104,10 @@ class BoardLink:
 
     # -- receive
     def poll(self) -> list:
-        """Everything waiting, parsed (CRC-valid messages of known ids, in arrival order)."""
+        """Everything waiting, parsed (CRC-valid messages of known ids, in arrival order); what waits to be
+        written goes first."""
+        if self._out:
+            self.flush()
         out: list = []
         while self.sock is not None:
             try:
@@ -140,18 +148,32 @@ class BoardLink:
 
     # -- send
     def send(self, msg) -> bool:
-        """Send one message; False when the link is down (a failed send closes it)."""
+        """Queue one message and write what the link takes now; False when the link is down or the queue
+        is full (the message is dropped whole, counted). A stream that takes part of a write (a full pty or
+        socket buffer) keeps the rest queued, so no frame is cut on the wire."""
         if self.sock is None:
             return False
-        buf = bytes(msg.pack(self._tx))
-        try:
-            self.sock.send(buf)
-        except (BlockingIOError, InterruptedError):
-            self.counters.send_errors += 1  # the link is full: this message is dropped, the next goes
-            return False
-        except OSError:
+        if len(self._out) > OUT_QUEUE_BYTES:
             self.counters.send_errors += 1
-            self.close()
+            self.flush()
             return False
+        self._out += msg.pack(self._tx)
         self.counters.sent += 1
-        return True
+        return self.flush()
+
+    def flush(self) -> bool:
+        """Write what is queued as far as the link takes it; False when the link failed (closed)."""
+        while self._out and self.sock is not None:
+            try:
+                n = self.sock.send(bytes(self._out))
+            except (BlockingIOError, InterruptedError):
+                return True
+            except OSError:
+                self.counters.send_errors += 1
+                self._out.clear()
+                self.close()
+                return False
+            if not n:
+                return True
+            del self._out[:n]
+        return self.sock is not None

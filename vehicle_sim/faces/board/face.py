@@ -169,11 +169,9 @@ class BoardFace:
 
     def fds(self) -> list:
         srv = self._server
-        return [
-            x
-            for x in (getattr(srv, n, None) for n in ("_listen", "_client", "_sock", "_port"))
-            if x is not None
-        ]
+        if hasattr(srv, "fds"):  # a transport that says (the serial port)
+            return srv.fds()
+        return [x for x in (getattr(srv, n, None) for n in ("_listen", "_client", "_sock")) if x is not None]
 
     # -- outbound
     def _due(self, name: str, t_us: int) -> bool:
