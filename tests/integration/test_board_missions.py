@@ -5,10 +5,10 @@ ATTITUDE / SYSTEM_TIME and the DVL's VISION_POSITION_DELTA / GLOBAL_VISION_POSIT
 HIGHRES_IMU / SCALED_PRESSURE / ATTITUDE_QUATERNION / ODOMETRY for PX4, 1 Hz until the autopilot requests its
 rates) on one end of a pty serial cable (tests/serial_link.py, the byte budget of a UART: 115200 baud for
 ArduSub, 921600 for PX4); the autopilot on the other end reads nothing else (`--sensors fc:serial:...`),
-real time, on its own 50 Hz clock. Thrusters go once over DroneCAN (the simulator's ESC nodes on an mcast bus) and once through the board's PWM outputs
-(ArduSub RC_CHANNELS_OVERRIDE, PX4 DO_SET_ACTUATOR; `--thrusters pwm --bus none`). MAVSDK uploads four
-waypoints, arms, starts and waits for the end; the simulator's truth log must pass within the acceptance
-radius of each waypoint.
+real time, on its own 50 Hz clock. Thrusters go once over DroneCAN (the simulator's ESC nodes on an mcast
+bus) and once through the board's PWM outputs (ArduSub RC_CHANNELS_OVERRIDE, PX4 DO_SET_ACTUATOR;
+`--thrusters pwm --bus none`). MAVSDK uploads four waypoints, arms, starts and waits for the end; the
+simulator's truth log must pass within the acceptance radius of each waypoint.
 
 The square is 1.5 m a side at 1-1.5 m depth (instead of test_stack_missions' 3 m) so that a real-time flight
 stays within ~40 s of wall time.
