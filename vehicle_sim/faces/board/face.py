@@ -130,6 +130,9 @@ class BoardFace:
         self._hz_seen: dict[str, float] = {}
         self._next_hb_us = 0
         self._imu = self._pressure = self._fix = None
+        # a stream goes out only with a sample taken since its last message: a sensor that drops out (the
+        # fault board's dropout) drops out of the stream, as a dead I2C sensor leaves ArduPilot's
+        self._imu_new = self._pressure_new = False
         self._truth: Truth | None = None
         self._last_fix_t: float | None = None
         self.t_us = 0
@@ -191,10 +194,10 @@ class BoardFace:
     def send_frame(self, frame: SensorFrame, truth: Truth | None = None, hold: bool = False) -> bool:
         """One sim tick: the messages that fell due (module docstring). False when no client is connected."""
         t_us = self.t_us = frame.t_us
-        if frame.imu is not None:
-            self._imu = frame.imu
+        if frame.imu is not None and frame.imu.fresh:
+            self._imu, self._imu_new = frame.imu, True
         if frame.pressure is not None:
-            self._pressure = frame.pressure
+            self._pressure, self._pressure_new = frame.pressure, True
         if truth is not None:
             self._truth = truth
         msgs: list = []
@@ -224,9 +227,11 @@ class BoardFace:
     def _ardusub_msgs(self, t_us: int, tb: float) -> list:
         out = []
         imu, p, truth = self._imu, self._pressure, self._truth
-        if imu is not None and imu.fresh and self._due("SCALED_IMU2", t_us):
+        if self._imu_new and self._due("SCALED_IMU2", t_us):
+            self._imu_new = False
             out.append(m.scaled_imu_msg(apm.MAVLink_scaled_imu2_message, tb, imu.accel, imu.gyro, imu.mag))
-        if p is not None and self._due("SCALED_PRESSURE2", t_us):
+        if self._pressure_new and self._due("SCALED_PRESSURE2", t_us):
+            self._pressure_new = False
             out.append(m.scaled_pressure_msg(apm.MAVLink_scaled_pressure2_message, tb, p.abs_pressure_pa,
                                              p.temperature_c))  # fmt: skip
         if self._due("SCALED_PRESSURE", t_us):
@@ -240,9 +245,11 @@ class BoardFace:
     def _px4_msgs(self, t_us: int, tb: float) -> list:
         out = []
         imu, p, truth, fix = self._imu, self._pressure, self._truth, self._fix
-        if imu is not None and imu.fresh and self._due("HIGHRES_IMU", t_us):
+        if self._imu_new and self._due("HIGHRES_IMU", t_us):
+            self._imu_new = False
             out.append(m.highres_imu_msg(tb, imu.accel, imu.gyro, imu.mag, True))
-        if p is not None and self._due("SCALED_PRESSURE", t_us):
+        if self._pressure_new and self._due("SCALED_PRESSURE", t_us):
+            self._pressure_new = False
             out.append(m.scaled_pressure_msg(apm.MAVLink_scaled_pressure_message, tb, p.abs_pressure_pa,
                                              p.temperature_c))  # fmt: skip
         if truth is not None and self._due("ATTITUDE_QUATERNION", t_us):
