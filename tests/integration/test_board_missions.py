@@ -66,9 +66,9 @@ def truth_min_distances(truth_file) -> list[float]:
 
 
 # ArduSub's SERIAL0_BAUD default (a Navigator's or Pixhawk's USB port as BlueOS opens it); PX4 talks on its
-# USB port (CDC ACM, 921600 nominal). The PX4 path also flies at 115200, but at ~83 % of its 11.5 kB/s
-# (measured 7.4 kB/s board -> autopilot averaged over a run, 9.5 kB/s in the mission: HIGHRES_IMU 3.7,
-# ODOMETRY 2.4, a COMMAND_ACK per DO_SET_ACTUATOR 2.2), too close to the budget for a loaded CI machine
+# USB port (CDC ACM, 921600 nominal). The PX4 path also flew at 115200 here, but near its 11.5 kB/s budget
+# (computed at full rates 9.5 kB/s board -> autopilot: HIGHRES_IMU 3.7, ODOMETRY 2.4, a COMMAND_ACK per
+# DO_SET_ACTUATOR 2.2), too little margin for a loaded CI machine (docs/hardware.md has the measured loads)
 BAUD = {"ardusub": 115200, "px4": 921600}
 
 
