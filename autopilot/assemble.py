@@ -118,7 +118,12 @@ def board_parts(config, vehicle, core, commander, sinks: list) -> tuple:
     if config.output == "mavlink":
         raise ValueError("--thrusters mavlink answers the HIL link; with --sensors fc: use can or pwm")
     link_spec, opts = parse_sensors(config.sensors)
-    prof = board_profile(opts.get("profile", "ardusub"), opts.get("imu", ""), int(opts.get("baro", 0) or 0))
+    prof = board_profile(
+        opts.get("profile", "ardusub"),
+        opts.get("imu", ""),
+        int(opts.get("baro", 0) or 0),
+        opts.get("nav", ""),
+    )
     config.phase_lock = False
     source = BoardSource(
         BoardLink(link_spec),

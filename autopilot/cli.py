@@ -50,8 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--sensors",
         default="hil",
         help="sensor source: hil (the simulator's HIL link, --hil; default) or "
-        "fc:LINK[,profile=ardusub|px4][,imu=SCALED_IMU2][,baro=2][,attitude=filter|board]: a flight "
-        "controller's streams, e.g. fc:serial:/dev/ttyACM0:115200,profile=ardusub (docs/hardware.md)",
+        "fc:LINK[,profile=ardusub|px4][,imu=SCALED_IMU2][,baro=2][,nav=dvl|board][,attitude=filter|board]: a "
+        "flight controller's streams, e.g. fc:serial:/dev/ttyACM0:115200,profile=ardusub (docs/hardware.md)",
     )
     p.add_argument("--lockstep", action="store_true", help="take time from HIL_SENSOR and answer every step")
     p.add_argument(

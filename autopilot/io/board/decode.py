@@ -23,6 +23,7 @@ Units at the wire and here (MAVLink common.xml and ArduPilot's GCS_Common.cpp):
   a NED one as common.xml says; we read it as body FRD, as that driver sends it.
 - DISTANCE_SENSOR: current_distance cm, orientation (MAV_SENSOR_ROTATION_PITCH_270 = 25: looking down).
 - SYSTEM_TIME: time_boot_ms (the board's time base), time_unix_usec.
+- LOCAL_POSITION_NED (nav=board): the board's own estimate, x, y, z m and vx, vy, vz m/s in local NED.
 """
 
 from __future__ import annotations
@@ -85,6 +86,15 @@ class Range:
     t: float
     distance_m: float
     orientation: int
+
+
+@dataclass(slots=True)
+class LocalPosition:
+    """LOCAL_POSITION_NED: the board's own position estimate (m) and NED velocity (m/s)."""
+
+    t: float
+    pos_ned: np.ndarray
+    vel_ned: np.ndarray
 
 
 @dataclass(slots=True)
@@ -183,6 +193,13 @@ def odometry(msg, t: float) -> list:
     if vel is not None and not np.all(np.isfinite(vel)):
         vel = None
     return [NavFixSample(t, pos, vel, (q / np.linalg.norm(q)).tolist() if has_q else None)]
+
+
+def local_position(msg, t: float) -> list:
+    """LOCAL_POSITION_NED -> LocalPosition (ArduSub's EKF: its DVL or GPS fused; m, m/s NED)."""
+    pos = np.array((msg.x, msg.y, msg.z), dtype=float)
+    vel = np.array((msg.vx, msg.vy, msg.vz), dtype=float)
+    return [LocalPosition(t, pos, vel)] if np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) else []
 
 
 def vision_position_delta(msg, t: float) -> list:

@@ -15,7 +15,9 @@ control step, below it the board or the link is not delivering):
   two channels per reading, so ~25 Hz is its ceiling; depth control has ~1 Hz bandwidth.
 - attitude 10 Hz (only used with attitude=board or for DVL dead reckoning), SYSTEM_TIME 1 Hz (reboot and
   time base), the enclosure barometer 2 Hz (status only).
-- PX4's ODOMETRY 10 Hz: the navigation fix rate of the HIL link (vehicle_sim.sensors.navfix, 10 Hz).
+- nav=board (ardusub): LOCAL_POSITION_NED 10 Hz, ArduSub's own estimate (with a DVL wired to ArduSub, the
+  BlueOS default, it is the DVL's fused position); PX4's ODOMETRY 10 Hz: the navigation fix rate of the HIL
+  link (vehicle_sim.sensors.navfix, 10 Hz).
 
 ArduPilot's stream groups (GCS_Common.cpp): RAW_SENSORS (1) = RAW_IMU, SCALED_IMU2/3, SCALED_PRESSURE/2/3;
 EXTRA1 (10) = ATTITUDE, AHRS2; EXTRA3 (12) = AHRS, SYSTEM_TIME, ...
@@ -73,7 +75,7 @@ ARDUSUB_IMUS = {"RAW_IMU": 27, "SCALED_IMU2": 116, "SCALED_IMU3": 129}
 ARDUSUB_BAROS = {1: ("SCALED_PRESSURE", 29), 2: ("SCALED_PRESSURE2", 137), 3: ("SCALED_PRESSURE3", 143)}
 
 
-def _ardusub(imu: str, baro: int) -> BoardProfile:
+def _ardusub(imu: str, baro: int, nav: str = "dvl") -> BoardProfile:
     if imu not in ARDUSUB_IMUS:
         raise ValueError(f"imu={imu}: the ardusub profile reads one of {', '.join(ARDUSUB_IMUS)}")
     if baro not in ARDUSUB_BAROS:
@@ -90,6 +92,12 @@ def _ardusub(imu: str, baro: int) -> BoardProfile:
         streams.append(Stream("SCALED_PRESSURE", 29, ENCLOSURE_HZ, 0.0, "enclosure", d.stamp_ms,
                               d.enclosure_pressure))  # fmt: skip
     streams.append(Stream("AHRS2", 178, 0.0, 0.0, "attitude2", lambda m: None, d.attitude_euler))
+    if nav == "board":  # ArduSub's own estimate as the fix (a DVL wired to ArduSub, or SITL's GPS)
+        streams.append(Stream("LOCAL_POSITION_NED", 32, NAV_HZ, 0.0, "nav", d.stamp_ms, d.local_position))
+    elif nav != "dvl":
+        raise ValueError(
+            f"nav={nav}: the fix comes from the DVL's messages (dvl) or ArduSub's estimate (board)"
+        )
     groups = (
         (MAV_DATA_STREAM_RAW_SENSORS, IMU_HZ),
         (MAV_DATA_STREAM_EXTRA1, ATTITUDE_HZ),
@@ -115,13 +123,16 @@ def _px4(imu: str, baro: int) -> BoardProfile:
 PROFILES = {"ardusub": _ardusub, "px4": _px4}
 
 
-def profile(name: str, imu: str = "", baro: int = 0) -> BoardProfile:
-    """The named profile with its options (imu: the IMU message, baro: the water sensor's index);
-    ValueError (one line) for an unknown name or option."""
+def profile(name: str, imu: str = "", baro: int = 0, nav: str = "dvl") -> BoardProfile:
+    """The named profile with its options (imu: the IMU message, baro: the water sensor's index, nav
+    (ardusub): dvl = the DVL's messages, board = ArduSub's LOCAL_POSITION_NED); ValueError (one line) for an
+    unknown name or option."""
     try:
         make = PROFILES[name]
     except KeyError:
         raise ValueError(f"profile={name}: known profiles are {', '.join(PROFILES)}") from None
     if name == "ardusub":
-        return make(imu or "SCALED_IMU2", baro or 2)
+        return make(imu or "SCALED_IMU2", baro or 2, nav or "dvl")
+    if nav not in ("", "dvl"):
+        raise ValueError(f"nav={nav}: the px4 profile's fix is its ODOMETRY")
     return make(imu, baro)

@@ -1,8 +1,8 @@
 """BoardSource: a real flight controller's normal streams (and a DVL's) as the autopilot's SensorSource.
 
-`hil-autopilot --sensors fc:LINK[,profile=ardusub|px4][,imu=NAME][,baro=N][,attitude=board]` reads the
-board of autopilot.io.board.profiles over a BoardLink (autopilot.io.board.link) instead of the simulator's
-HIL link. Each poll:
+`hil-autopilot --sensors fc:LINK[,profile=ardusub|px4][,imu=NAME][,baro=N][,nav=dvl|board][,attitude=board]`
+reads the board of autopilot.io.board.profiles over a BoardLink (autopilot.io.board.link) instead of the
+simulator's HIL link. Each poll:
 
 - decodes the profile's streams and the DVL's messages (autopilot.io.board.decode, pure) into ImuSample,
   PressureSample and NavFixSample (the DVL through autopilot.io.board.dvl, PX4's ODOMETRY directly), their
@@ -34,12 +34,13 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from autopilot.io.board.clock import BoardClock
-from autopilot.io.board.decode import Attitude, Enclosure, imu_scale_known
+from autopilot.io.board.decode import Attitude, Enclosure, LocalPosition, imu_scale_known
 from autopilot.io.board.dvl import DvlFusion
 from autopilot.io.board.link import BoardLink
 from autopilot.io.board.profiles import DVL_STREAMS, BoardProfile
 from autopilot.io.board.streams import StreamMonitor
 from autopilot.io.samples import ImuSample, NavFixSample, PressureSample, SensorFrame
+from common.frames import quat_to_rot
 
 HEARTBEAT_PERIOD_S = 1.0  # ours to the board (a GCS's rate; ArduSub's GCS failsafe waits 5 s by default)
 TIMESYNC_PERIOD_S = 1.0
@@ -59,7 +60,7 @@ def parse_sensors(spec: str) -> tuple[str, dict[str, str]]:
                          "(e.g. fc:serial:/dev/ttyACM0:115200,profile=ardusub)")  # fmt: skip
     link, *opts = text[3:].split(",")
     options: dict[str, str] = {}
-    allowed = {"profile", "imu", "baro", "attitude"}
+    allowed = {"profile", "imu", "baro", "attitude", "nav"}
     for o in opts:
         key, sep, val = o.partition("=")
         if not sep or key not in allowed:
@@ -242,6 +243,10 @@ class BoardSource:
                 self.dvl.set_attitude(rec.q)
         elif isinstance(rec, Enclosure):
             self.enclosure_pa = rec.pressure_pa
+        elif isinstance(rec, LocalPosition):  # NED velocity into the body with the board's attitude
+            q = self._board_q
+            vel = None if q is None or host - q[0] > ATTITUDE_MAX_AGE_S else quat_to_rot(q[1]).T @ rec.vel_ned
+            out.append(self._with_attitude(NavFixSample(rec.t, rec.pos_ned, vel, None), host))
         else:  # DVL records
             out.extend(self._with_attitude(f, host) for f in self.dvl.feed(rec))
 

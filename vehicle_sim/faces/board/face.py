@@ -6,7 +6,8 @@ counters). What goes out, from the sensor models' samples (vehicle_sim.faces.boa
 
 - ardusub: HEARTBEAT 1 Hz (ArduPilot, submarine), SCALED_IMU2 (the latest IMU sample), SCALED_PRESSURE2
   (the water pressure sensor, the Bar30), SCALED_PRESSURE (the enclosure: 1 atm + 20 hPa, sealed), ATTITUDE
-  (the true attitude: the board's AHRS modelled as exact) and SYSTEM_TIME, each at the rate the client set
+  (the true attitude: the board's AHRS modelled as exact), LOCAL_POSITION_NED (ArduSub's estimate, modelled
+  as the latest navigation fix) and SYSTEM_TIME, each at the rate the client set
   (vehicle_sim.faces.board.streams: 1 Hz until asked);
 - px4: HEARTBEAT (PX4), HIGHRES_IMU, SCALED_PRESSURE (the water sensor), ATTITUDE_QUATERNION, ODOMETRY (the
   navigation fix as PX4's estimate);
@@ -238,6 +239,9 @@ class BoardFace:
             out.append(m.scaled_pressure_msg(apm.MAVLink_scaled_pressure_message, tb, ENCLOSURE_PA, 30.0))
         if truth is not None and self._due("ATTITUDE", t_us):
             out.append(m.attitude_msg(tb, truth.q_wxyz, truth.nu[3:6]))
+        fix = self._fix
+        if fix is not None and self._due("LOCAL_POSITION_NED", t_us):  # ArduSub's estimate: the latest fix
+            out.append(m.local_position_msg(tb, fix.position_ned, fix.q_wxyz, fix.velocity_body))
         if self._due("SYSTEM_TIME", t_us):
             out.append(m.system_time_msg(tb, self.unix0 + t_us * 1e-6))
         return out

@@ -22,7 +22,7 @@ import math
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
-from common.frames import quat_to_euler
+from common.frames import quat_to_euler, quat_to_rot
 
 G0 = 9.80665  # ArduPilot's GRAVITY_MSS: the mG scale
 HIGHRES_IMU_BITS = 0x1FF  # accel, gyro, mag (bits 0-8)
@@ -74,6 +74,13 @@ def attitude_quaternion_msg(t_board_s: float, q, rates) -> apm.MAVLink_attitude_
     """ATTITUDE_QUATERNION: q1..q4 = w, x, y, z, body rates (rad/s)."""
     qq, w = [float(v) for v in q], [float(v) for v in rates]
     return apm.MAVLink_attitude_quaternion_message(_ms(t_board_s), *qq, *w, [0.0, 0.0, 0.0, 0.0])
+
+
+def local_position_msg(t_board_s: float, pos, q, vel_body) -> apm.MAVLink_local_position_ned_message:
+    """LOCAL_POSITION_NED: position and velocity in NED (the body velocity rotated by q)."""
+    v = quat_to_rot(np.asarray(q, dtype=float)) @ np.asarray(vel_body, dtype=float)
+    p = [float(x) for x in pos]
+    return apm.MAVLink_local_position_ned_message(_ms(t_board_s), *p, *(float(x) for x in v))
 
 
 def system_time_msg(t_board_s: float, unix_s: float) -> apm.MAVLink_system_time_message:

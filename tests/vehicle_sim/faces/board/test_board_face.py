@@ -88,6 +88,7 @@ def test_requested_rates_prearm_and_samples_on_the_host_clock(rig):
         "SCALED_PRESSURE": 2.0,
         "ATTITUDE": 10.0,
         "SYSTEM_TIME": 1.0,
+        "LOCAL_POSITION_NED": 1.0,  # not asked for with nav=dvl: stays at its start-up rate
     }
     r.run(3.0)
     rates = r.source.stream_rates(r.now)
@@ -108,6 +109,21 @@ def test_requested_rates_prearm_and_samples_on_the_host_clock(rig):
     assert r.source.counters()["timesyncs"] >= 3 and r.source.counters()["altitude_m"] == pytest.approx(
         30.0 - depth, abs=0.08
     )  # the last 5 Hz fix
+
+
+def test_nav_board_takes_ardusubs_local_position_as_the_fix(free_tcp_port):
+    r = Rig(free_tcp_port, "ardusub")
+    try:
+        r.source = BoardSource(r.source.link, profile("ardusub", nav="board"), clock=lambda: r.now)
+        r.source.monitor.restart()
+        r.run(2.0)
+        assert r.face.rates.hz["LOCAL_POSITION_NED"] == 10.0
+        fixes = [s for s in r.samples if isinstance(s, NavFixSample) and s.quat is None]
+        assert len(fixes) >= 10 and fixes[-1].vel_body is not None
+        truth_v = r.core.plant.nu()[:3]
+        assert fixes[-1].vel_body == pytest.approx(truth_v, abs=0.05)
+    finally:
+        r.close()
 
 
 def test_legacy_ardusub_gets_its_rates_from_request_data_stream(rig):
