@@ -10,8 +10,11 @@ bus) and once through the board's PWM outputs (ArduSub RC_CHANNELS_OVERRIDE, PX4
 `--thrusters pwm --bus none`). MAVSDK uploads four waypoints, arms, starts and waits for the end; the
 simulator's truth log must pass within the acceptance radius of each waypoint.
 
-The square is 1.5 m a side at 1-1.5 m depth (instead of test_stack_missions' 3 m) so that a real-time flight
-stays within ~40 s of wall time.
+The square is 0.5 m a side at 0.4-0.5 m depth with a 0.2 m acceptance radius, flown at a fixed heading (yaw
+0: no turns), instead of test_stack_missions' 3 m square: the guidance's legs are rest-to-rest with a
+0.05 m/s^2 peak acceleration (autopilot.guidance.mission), ~7.6 s for 0.5 m, so a real-time flight of four
+legs takes ~31 s (a test ~41 s of wall time with the start-up). Two of the four profile x thruster pairs run
+by default (both profiles, both thruster paths); the other two are marked slow.
 """
 
 from __future__ import annotations
@@ -28,9 +31,9 @@ from tests.serial_link import PtySerialLink
 pytest.importorskip("serial")
 pytestmark = [pytest.mark.integration]
 
-ACCEPT_M = 0.25
+ACCEPT_M = 0.2
 SPEED = 0.5
-WAYPOINTS_NED = [(0.6, 0.0, 0.5), (0.6, 0.6, 0.6), (0.0, 0.6, 0.6), (0.0, 0.0, 0.5)]
+WAYPOINTS_NED = [(0.5, 0.0, 0.4), (0.5, 0.5, 0.5), (0.0, 0.5, 0.5), (0.0, 0.0, 0.4)]
 _first = first_helper(15.0)
 
 
