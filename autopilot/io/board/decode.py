@@ -23,7 +23,8 @@ Units at the wire and here (MAVLink common.xml and ArduPilot's GCS_Common.cpp):
   a NED one as common.xml says; we read it as body FRD, as that driver sends it.
 - DISTANCE_SENSOR: current_distance cm, orientation (MAV_SENSOR_ROTATION_PITCH_270 = 25: looking down).
 - SYSTEM_TIME: time_boot_ms (the board's time base), time_unix_usec.
-- LOCAL_POSITION_NED (nav=board): the board's own estimate, x, y, z m and vx, vy, vz m/s in local NED.
+- GLOBAL_POSITION_INT (nav=board): the board's own estimate, lat/lon degE7, relative_alt mm above home,
+  vx, vy, vz cm/s NED; HOME_POSITION / GPS_GLOBAL_ORIGIN: its home, degE7 and mm AMSL.
 """
 
 from __future__ import annotations
@@ -89,12 +90,25 @@ class Range:
 
 
 @dataclass(slots=True)
-class LocalPosition:
-    """LOCAL_POSITION_NED: the board's own position estimate (m) and NED velocity (m/s)."""
+class GlobalPosition:
+    """GLOBAL_POSITION_INT: the board's own estimate: lat, lon (deg), altitude above home (m), NED velocity
+    (m/s)."""
 
     t: float
-    pos_ned: np.ndarray
+    lat_deg: float
+    lon_deg: float
+    rel_alt_m: float
     vel_ned: np.ndarray
+
+
+@dataclass(slots=True)
+class Home:
+    """HOME_POSITION or GPS_GLOBAL_ORIGIN: the board's home (deg, deg, m AMSL), its NED origin."""
+
+    t: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
 
 
 @dataclass(slots=True)
@@ -195,11 +209,19 @@ def odometry(msg, t: float) -> list:
     return [NavFixSample(t, pos, vel, (q / np.linalg.norm(q)).tolist() if has_q else None)]
 
 
-def local_position(msg, t: float) -> list:
-    """LOCAL_POSITION_NED -> LocalPosition (ArduSub's EKF: its DVL or GPS fused; m, m/s NED)."""
-    pos = np.array((msg.x, msg.y, msg.z), dtype=float)
-    vel = np.array((msg.vx, msg.vy, msg.vz), dtype=float)
-    return [LocalPosition(t, pos, vel)] if np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) else []
+def global_position(msg, t: float) -> list:
+    """GLOBAL_POSITION_INT -> GlobalPosition (ArduSub's EKF: its DVL or GPS fused): degE7, mm, cm/s."""
+    lat, lon = int(msg.lat) * 1e-7, int(msg.lon) * 1e-7
+    if lat == 0.0 and lon == 0.0:  # no position yet
+        return []
+    vel = np.array((msg.vx, msg.vy, msg.vz), dtype=float) * 0.01
+    return [GlobalPosition(t, lat, lon, int(msg.relative_alt) * 1e-3, vel)]
+
+
+def home_position(msg, t: float) -> list:
+    """HOME_POSITION / GPS_GLOBAL_ORIGIN -> Home: degE7, mm AMSL."""
+    lat, lon = int(msg.latitude) * 1e-7, int(msg.longitude) * 1e-7
+    return [Home(t, lat, lon, int(msg.altitude) * 1e-3)] if (lat or lon) else []
 
 
 def vision_position_delta(msg, t: float) -> list:

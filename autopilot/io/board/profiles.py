@@ -15,9 +15,9 @@ control step, below it the board or the link is not delivering):
   two channels per reading, so ~25 Hz is its ceiling; depth control has ~1 Hz bandwidth.
 - attitude 10 Hz (only used with attitude=board or for DVL dead reckoning), SYSTEM_TIME 1 Hz (reboot and
   time base), the enclosure barometer 2 Hz (status only).
-- nav=board (ardusub): LOCAL_POSITION_NED 10 Hz, ArduSub's own estimate (with a DVL wired to ArduSub, the
-  BlueOS default, it is the DVL's fused position); PX4's ODOMETRY 10 Hz: the navigation fix rate of the HIL
-  link (vehicle_sim.sensors.navfix, 10 Hz).
+- nav=board (ardusub): GLOBAL_POSITION_INT 10 Hz, ArduSub's own estimate (with a DVL wired to ArduSub, the
+  BlueOS default, it is the DVL's fused position), taken relative to its HOME_POSITION (1 Hz); PX4's ODOMETRY
+  10 Hz: the navigation fix rate of the HIL link (vehicle_sim.sensors.navfix, 10 Hz).
 
 ArduPilot's stream groups (GCS_Common.cpp): RAW_SENSORS (1) = RAW_IMU, SCALED_IMU2/3, SCALED_PRESSURE/2/3;
 EXTRA1 (10) = ATTITUDE, AHRS2; EXTRA3 (12) = AHRS, SYSTEM_TIME, ...
@@ -93,7 +93,9 @@ def _ardusub(imu: str, baro: int, nav: str = "dvl") -> BoardProfile:
                               d.enclosure_pressure))  # fmt: skip
     streams.append(Stream("AHRS2", 178, 0.0, 0.0, "attitude2", lambda m: None, d.attitude_euler))
     if nav == "board":  # ArduSub's own estimate as the fix (a DVL wired to ArduSub, or SITL's GPS)
-        streams.append(Stream("LOCAL_POSITION_NED", 32, NAV_HZ, 0.0, "nav", d.stamp_ms, d.local_position))
+        streams.append(Stream("GLOBAL_POSITION_INT", 33, NAV_HZ, 0.0, "nav", d.stamp_ms, d.global_position))
+        streams.append(Stream("HOME_POSITION", 242, TIME_HZ, 0.0, "home", d.stamp_us, d.home_position))
+        streams.append(Stream("GPS_GLOBAL_ORIGIN", 49, 0.0, 0.0, "home", d.stamp_us, d.home_position))
     elif nav != "dvl":
         raise ValueError(
             f"nav={nav}: the fix comes from the DVL's messages (dvl) or ArduSub's estimate (board)"

@@ -31,16 +31,18 @@ import math
 import time
 from collections.abc import Callable
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from autopilot.io.board.clock import BoardClock
-from autopilot.io.board.decode import Attitude, Enclosure, LocalPosition, imu_scale_known
+from autopilot.io.board.decode import Attitude, Enclosure, GlobalPosition, Home, imu_scale_known
 from autopilot.io.board.dvl import DvlFusion
 from autopilot.io.board.link import BoardLink
 from autopilot.io.board.profiles import DVL_STREAMS, BoardProfile
 from autopilot.io.board.streams import StreamMonitor
 from autopilot.io.samples import ImuSample, NavFixSample, PressureSample, SensorFrame
 from common.frames import quat_to_rot
+from common.geo import GeoOrigin
 
 HEARTBEAT_PERIOD_S = 1.0  # ours to the board (a GCS's rate; ArduSub's GCS failsafe waits 5 s by default)
 TIMESYNC_PERIOD_S = 1.0
@@ -105,6 +107,7 @@ class BoardSource:
         self._sent_hb = self._sent_sync = -math.inf
         self._board_q: tuple[float, object] | None = None  # (host t, q) of the board's attitude
         self.enclosure_pa: float | None = None
+        self.board_home: GeoOrigin | None = None  # nav=board: the board's home, its estimate's NED origin
         self._connects = 0
         self.reboots = 0
         self.refused = 0  # messages of unknown scale (PX4's RAW_IMU) or refused by a decoder
@@ -243,12 +246,25 @@ class BoardSource:
                 self.dvl.set_attitude(rec.q)
         elif isinstance(rec, Enclosure):
             self.enclosure_pa = rec.pressure_pa
-        elif isinstance(rec, LocalPosition):  # NED velocity into the body with the board's attitude
-            q = self._board_q
-            vel = None if q is None or host - q[0] > ATTITUDE_MAX_AGE_S else quat_to_rot(q[1]).T @ rec.vel_ned
-            out.append(self._with_attitude(NavFixSample(rec.t, rec.pos_ned, vel, None), host))
+        elif isinstance(rec, Home):
+            self.board_home = GeoOrigin(rec.lat_deg, rec.lon_deg, rec.alt_m)
+        elif isinstance(rec, GlobalPosition):
+            out += self._global_fix(rec, host)
         else:  # DVL records
             out.extend(self._with_attitude(f, host) for f in self.dvl.feed(rec))
+
+    def _global_fix(self, rec: GlobalPosition, host: float) -> list:
+        """nav=board: the board's position in NED from its home (our origin stands for the board's home), the
+        NED velocity into the body with the board's attitude. Nothing before the home is known."""
+        home = self.board_home
+        if home is None:
+            self.refused += 1
+            return []
+        n, e, _ = home.to_ned(rec.lat_deg, rec.lon_deg, home.alt_m)
+        q = self._board_q
+        vel = None if q is None or host - q[0] > ATTITUDE_MAX_AGE_S else quat_to_rot(q[1]).T @ rec.vel_ned
+        fix = NavFixSample(rec.t, np.array((n, e, -rec.rel_alt_m)), vel, None)
+        return [self._with_attitude(fix, host)]
 
     def _with_attitude(self, fix: NavFixSample, host: float) -> NavFixSample:
         if not self.attitude_from_board:

@@ -4,11 +4,11 @@
 loop polls it through the same methods as vehicle_sim.faces.px4_hil.HilServer: send_frame, poll, fds,
 counters). What goes out, from the sensor models' samples (vehicle_sim.faces.board.messages):
 
-- ardusub: HEARTBEAT 1 Hz (ArduPilot, submarine), SCALED_IMU2 (the latest IMU sample), SCALED_PRESSURE2
-  (the water pressure sensor, the Bar30), SCALED_PRESSURE (the enclosure: 1 atm + 20 hPa, sealed), ATTITUDE
-  (the true attitude: the board's AHRS modelled as exact), LOCAL_POSITION_NED (ArduSub's estimate, modelled
-  as the latest navigation fix) and SYSTEM_TIME, each at the rate the client set
-  (vehicle_sim.faces.board.streams: 1 Hz until asked);
+- ardusub: HEARTBEAT 1 Hz (ArduPilot, submarine), SCALED_IMU2 (the latest IMU sample), SCALED_PRESSURE2 (the
+  water pressure sensor, the Bar30), SCALED_PRESSURE (the enclosure: 1 atm + 20 hPa, sealed), ATTITUDE (the
+  true attitude: the board's AHRS modelled as exact), GLOBAL_POSITION_INT (ArduSub's estimate, modelled as the
+  latest navigation fix) with HOME_POSITION (the home: common.geo's default origin) and SYSTEM_TIME, each at
+  the rate the client set (vehicle_sim.faces.board.streams: 1 Hz until asked);
 - px4: HEARTBEAT (PX4), HIGHRES_IMU, SCALED_PRESSURE (the water sensor), ATTITUDE_QUATERNION, ODOMETRY (the
   navigation fix as PX4's estimate);
 - the DVL (component 197, as the Water Linked driver; ardusub by default): at each navigation fix,
@@ -42,6 +42,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from bridge.mavlink.endpoint import Endpoint, open_server
+from common.geo import DEFAULT_ORIGIN
 from vehicle_sim.faces.board import messages as m
 from vehicle_sim.faces.board.streams import StreamRates
 from vehicle_sim.sensors.suite import SensorFrame
@@ -146,6 +147,7 @@ class BoardFace:
             False  # the loop's fault board sets it; a real ArduSub shows it in SYS_STATUS (not modelled)
         )
         self.unix0 = time.time()
+        self.origin = DEFAULT_ORIGIN  # the home of GLOBAL_POSITION_INT / HOME_POSITION
 
     def _new_parser(self) -> None:
         self._rx = apm.MAVLink(None, BOARD_SYSID, BOARD_COMPID)
@@ -240,8 +242,12 @@ class BoardFace:
         if truth is not None and self._due("ATTITUDE", t_us):
             out.append(m.attitude_msg(tb, truth.q_wxyz, truth.nu[3:6]))
         fix = self._fix
-        if fix is not None and self._due("LOCAL_POSITION_NED", t_us):  # ArduSub's estimate: the latest fix
-            out.append(m.local_position_msg(tb, fix.position_ned, fix.q_wxyz, fix.velocity_body))
+        if fix is not None and self._due("GLOBAL_POSITION_INT", t_us):  # ArduSub's estimate: the latest fix
+            out.append(
+                m.global_position_msg(tb, self.origin, fix.position_ned, fix.q_wxyz, fix.velocity_body)
+            )
+        if self._due("HOME_POSITION", t_us):
+            out.append(m.home_position_msg(self.origin))
         if self._due("SYSTEM_TIME", t_us):
             out.append(m.system_time_msg(tb, self.unix0 + t_us * 1e-6))
         return out

@@ -76,11 +76,34 @@ def attitude_quaternion_msg(t_board_s: float, q, rates) -> apm.MAVLink_attitude_
     return apm.MAVLink_attitude_quaternion_message(_ms(t_board_s), *qq, *w, [0.0, 0.0, 0.0, 0.0])
 
 
-def local_position_msg(t_board_s: float, pos, q, vel_body) -> apm.MAVLink_local_position_ned_message:
-    """LOCAL_POSITION_NED: position and velocity in NED (the body velocity rotated by q)."""
+def global_position_msg(
+    t_board_s: float, origin, pos, q, vel_body
+) -> apm.MAVLink_global_position_int_message:
+    """GLOBAL_POSITION_INT: lat/lon degE7 of the NED position from `origin` (common.geo.GeoOrigin, the
+    home), alt mm AMSL, relative_alt mm above home, NED velocity cm/s (the body velocity rotated by q)."""
     v = quat_to_rot(np.asarray(q, dtype=float)) @ np.asarray(vel_body, dtype=float)
-    p = [float(x) for x in pos]
-    return apm.MAVLink_local_position_ned_message(_ms(t_board_s), *p, *(float(x) for x in v))
+    n, e, dn = (float(x) for x in pos)
+    lat, lon, alt = origin.to_geodetic(n, e, dn)
+    vx, vy, vz = (round(float(x) * 100.0) for x in v)
+    return apm.MAVLink_global_position_int_message(
+        _ms(t_board_s),
+        round(lat * 1e7),
+        round(lon * 1e7),
+        round(alt * 1e3),
+        round(-dn * 1e3),
+        vx,
+        vy,
+        vz,
+        65535,
+    )
+
+
+def home_position_msg(origin) -> apm.MAVLink_home_position_message:
+    """HOME_POSITION: the home (degE7, mm AMSL), local position 0, identity attitude."""
+    return apm.MAVLink_home_position_message(
+        round(origin.lat_deg * 1e7), round(origin.lon_deg * 1e7), round(origin.alt_m * 1e3),
+        0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+    )  # fmt: skip
 
 
 def system_time_msg(t_board_s: float, unix_s: float) -> apm.MAVLink_system_time_message:

@@ -88,7 +88,8 @@ def test_requested_rates_prearm_and_samples_on_the_host_clock(rig):
         "SCALED_PRESSURE": 2.0,
         "ATTITUDE": 10.0,
         "SYSTEM_TIME": 1.0,
-        "LOCAL_POSITION_NED": 1.0,  # not asked for with nav=dvl: stays at its start-up rate
+        "GLOBAL_POSITION_INT": 1.0,  # not asked for with nav=dvl: they stay at their start-up rates
+        "HOME_POSITION": 1.0,
     }
     r.run(3.0)
     rates = r.source.stream_rates(r.now)
@@ -111,17 +112,19 @@ def test_requested_rates_prearm_and_samples_on_the_host_clock(rig):
     )  # the last 5 Hz fix
 
 
-def test_nav_board_takes_ardusubs_local_position_as_the_fix(free_tcp_port):
+def test_nav_board_takes_ardusubs_global_position_as_the_fix(free_tcp_port):
     r = Rig(free_tcp_port, "ardusub")
     try:
         r.source = BoardSource(r.source.link, profile("ardusub", nav="board"), clock=lambda: r.now)
         r.source.monitor.restart()
         r.run(2.0)
-        assert r.face.rates.hz["LOCAL_POSITION_NED"] == 10.0
+        assert r.face.rates.hz["GLOBAL_POSITION_INT"] == 10.0
+        assert r.source.board_home is not None
         fixes = [s for s in r.samples if isinstance(s, NavFixSample) and s.quat is None]
         assert len(fixes) >= 10 and fixes[-1].vel_body is not None
-        truth_v = r.core.plant.nu()[:3]
-        assert fixes[-1].vel_body == pytest.approx(truth_v, abs=0.05)
+        truth_v, truth_p = r.core.plant.nu()[:3], r.core.plant.eta()[:3]
+        assert fixes[-1].vel_body == pytest.approx(truth_v, abs=0.05)  # cm/s on the wire
+        assert fixes[-1].pos_ned == pytest.approx(truth_p, abs=0.1)  # degE7 = 1 cm; the 5 Hz fix's noise
     finally:
         r.close()
 
