@@ -37,7 +37,9 @@ WAYPOINTS_NED = [(0.5, 0.0, 0.4), (0.5, 0.5, 0.5), (0.0, 0.5, 0.5), (0.0, 0.0, 0
 _first = first_helper(15.0)
 
 
-async def fly(port: int) -> dict:
+async def fly(port: int, hold_s: float = 0.0, arm_within_s: float = 10.0) -> dict:
+    """Upload the waypoints, arm (retrying for arm_within_s while pre-arm refuses), fly them; then hold_s s in
+    the hold that ends a mission; disarm."""
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission import MissionAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -49,16 +51,21 @@ async def fly(port: int) -> dict:
         tel, act, mis = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
         await _first(tel.subscribe_health(), lambda h: h.is_local_position_ok, 30)
         await mis.upload_mission(MissionPlan(ned_mission_items(WAYPOINTS_NED, SPEED, ACCEPT_M, yaw_deg=0.0)))
-        for _ in range(20):  # pre-arm waits for the board's streams to reach their rates
+        for _ in range(
+            round(arm_within_s / 0.5)
+        ):  # pre-arm waits for the board's streams to reach their rates
             try:
                 await act.arm()
                 break
             except Exception as exc:  # ActionError: "Arming denied: board: ..." until the rates are up
                 out["arm_refusal"] = str(exc)
                 await asyncio.sleep(0.5)
+        else:
+            raise AssertionError(f"arming refused for {arm_within_s:g} s: {out['arm_refusal']}")
         await mis.start_mission()
         progress = await _first(mis.subscribe_mission_progress(), lambda p: p.current == p.total, 60)
         out["progress"] = (progress.current, progress.total)
+        await asyncio.sleep(hold_s)
         await act.disarm()
     return out
 

@@ -179,6 +179,8 @@ class BoardSource:
             want = AUTOPILOT_NAMES.get(self.profile.autopilot, str(self.profile.autopilot))
             out.append(f"board: HEARTBEAT says {got}, profile {self.profile.name} expects {want}")
         out += self.monitor.problems(now)
+        if "home" in {s.role for s in self.profile.streams} and self.board_home is None:
+            out.append("board: no HOME_POSITION yet (its position estimate has no origin)")
         return "; ".join(out) or None
 
     def stream_rates(self, now: float | None = None) -> dict[str, float]:
@@ -255,7 +257,9 @@ class BoardSource:
 
     def _global_fix(self, rec: GlobalPosition, host: float) -> list:
         """nav=board: the board's position in NED from its home (our origin stands for the board's home), the
-        NED velocity into the body with the board's attitude. Nothing before the home is known."""
+        NED velocity into the body with the board's attitude. Nothing before the home is known. The fix's
+        depth is our pressure depth (depth_of) when known: the board's relative altitude is on its own
+        reference (ArduSub SITL's read 0.02 m with its Bar30 at 0.65 m), the water sensor is the same."""
         home = self.board_home
         if home is None:
             self.refused += 1
@@ -263,7 +267,9 @@ class BoardSource:
         n, e, _ = home.to_ned(rec.lat_deg, rec.lon_deg, home.alt_m)
         q = self._board_q
         vel = None if q is None or host - q[0] > ATTITUDE_MAX_AGE_S else quat_to_rot(q[1]).T @ rec.vel_ned
-        fix = NavFixSample(rec.t, np.array((n, e, -rec.rel_alt_m)), vel, None)
+        z = self.dvl.depth_of() if self.dvl.depth_of is not None else None
+        z = z if z is not None and math.isfinite(z) else -rec.rel_alt_m
+        fix = NavFixSample(rec.t, np.array((n, e, z)), vel, None)
         return [self._with_attitude(fix, host)]
 
     def _with_attitude(self, fix: NavFixSample, host: float) -> NavFixSample:
