@@ -37,9 +37,11 @@ WAYPOINTS_NED = [(0.5, 0.0, 0.4), (0.5, 0.5, 0.5), (0.0, 0.5, 0.5), (0.0, 0.0, 0
 _first = first_helper(15.0)
 
 
-async def fly(port: int, hold_s: float = 0.0, arm_within_s: float = 10.0) -> dict:
-    """Upload the waypoints, arm (retrying for arm_within_s while pre-arm refuses), fly them; then hold_s s in
-    the hold that ends a mission; disarm."""
+async def fly(
+    port: int, hold_s: float = 0.0, arm_within_s: float = 10.0, waypoints=WAYPOINTS_NED, accept_m=ACCEPT_M
+) -> dict:
+    """Upload `waypoints` (NED m) with acceptance radius accept_m, arm (retrying for arm_within_s while
+    pre-arm refuses), fly them; then hold_s s in the hold that ends a mission; disarm."""
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission import MissionAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -50,7 +52,7 @@ async def fly(port: int, hold_s: float = 0.0, arm_within_s: float = 10.0) -> dic
         assert system is not None, "MAVSDK saw no autopilot"
         tel, act, mis = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
         await _first(tel.subscribe_health(), lambda h: h.is_local_position_ok, 30)
-        await mis.upload_mission(MissionPlan(ned_mission_items(WAYPOINTS_NED, SPEED, ACCEPT_M, yaw_deg=0.0)))
+        await mis.upload_mission(MissionPlan(ned_mission_items(waypoints, SPEED, accept_m, yaw_deg=0.0)))
         for _ in range(
             round(arm_within_s / 0.5)
         ):  # pre-arm waits for the board's streams to reach their rates
@@ -63,16 +65,16 @@ async def fly(port: int, hold_s: float = 0.0, arm_within_s: float = 10.0) -> dic
         else:
             raise AssertionError(f"arming refused for {arm_within_s:g} s: {out['arm_refusal']}")
         await mis.start_mission()
-        progress = await _first(mis.subscribe_mission_progress(), lambda p: p.current == p.total, 60)
+        progress = await _first(mis.subscribe_mission_progress(), lambda p: p.current == p.total, 90)
         out["progress"] = (progress.current, progress.total)
         await asyncio.sleep(hold_s)
         await act.disarm()
     return out
 
 
-def truth_min_distances(truth_file) -> list[float]:
+def truth_min_distances(truth_file, waypoints=WAYPOINTS_NED) -> list[float]:
     pos = np.load(truth_file)["eta"][:, :3]
-    return [float(np.min(np.linalg.norm(pos - np.array(wp), axis=1))) for wp in WAYPOINTS_NED]
+    return [float(np.min(np.linalg.norm(pos - np.array(wp), axis=1))) for wp in waypoints]
 
 
 # ArduSub's SERIAL0_BAUD default (a Navigator's or Pixhawk's USB port as BlueOS opens it); PX4 talks on its

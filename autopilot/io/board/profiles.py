@@ -16,8 +16,9 @@ control step, below it the board or the link is not delivering):
 - attitude 10 Hz (only used with attitude=board or for DVL dead reckoning), SYSTEM_TIME 1 Hz (reboot and
   time base), the enclosure barometer 2 Hz (status only).
 - nav=board (ardusub): GLOBAL_POSITION_INT 10 Hz, ArduSub's own estimate (with a DVL wired to ArduSub, the
-  BlueOS default, it is the DVL's fused position), taken relative to its HOME_POSITION (1 Hz); PX4's ODOMETRY
-  10 Hz: the navigation fix rate of the HIL link (vehicle_sim.sensors.navfix, 10 Hz).
+  BlueOS default, it is the DVL's fused position), taken relative to its EKF origin (GPS_GLOBAL_ORIGIN 1 Hz;
+  its first HOME_POSITION until then); PX4's ODOMETRY 10 Hz: the navigation fix rate of the HIL link
+  (vehicle_sim.sensors.navfix, 10 Hz).
 
 ArduPilot's stream groups (GCS_Common.cpp): RAW_SENSORS (1) = RAW_IMU, SCALED_IMU2/3, SCALED_PRESSURE/2/3;
 EXTRA1 (10) = ATTITUDE, AHRS2; EXTRA3 (12) = AHRS, SYSTEM_TIME, ...
@@ -94,8 +95,10 @@ def _ardusub(imu: str, baro: int, nav: str = "dvl") -> BoardProfile:
     streams.append(Stream("AHRS2", 178, 0.0, 0.0, "attitude2", lambda m: None, d.attitude_euler))
     if nav == "board":  # ArduSub's own estimate as the fix (a DVL wired to ArduSub, or SITL's GPS)
         streams.append(Stream("GLOBAL_POSITION_INT", 33, NAV_HZ, 0.0, "nav", d.stamp_ms, d.global_position))
+        # the EKF origin is fixed once set; ArduPilot moves its home with the vehicle while disarmed (and
+        # ArduSub stays disarmed here), so the home is only a stand-in until the origin is known
+        streams.append(Stream("GPS_GLOBAL_ORIGIN", 49, TIME_HZ, 0.0, "origin", d.stamp_us, d.home_position))
         streams.append(Stream("HOME_POSITION", 242, TIME_HZ, 0.0, "home", d.stamp_us, d.home_position))
-        streams.append(Stream("GPS_GLOBAL_ORIGIN", 49, 0.0, 0.0, "home", d.stamp_us, d.home_position))
     elif nav != "dvl":
         raise ValueError(
             f"nav={nav}: the fix comes from the DVL's messages (dvl) or ArduSub's estimate (board)"

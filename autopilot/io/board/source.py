@@ -107,7 +107,8 @@ class BoardSource:
         self._sent_hb = self._sent_sync = -math.inf
         self._board_q: tuple[float, object] | None = None  # (host t, q) of the board's attitude
         self.enclosure_pa: float | None = None
-        self.board_home: GeoOrigin | None = None  # nav=board: the board's home, its estimate's NED origin
+        self.board_home: GeoOrigin | None = None  # nav=board: the board's origin, its estimate's NED origin
+        self._origin_known = False
         self._connects = 0
         self.reboots = 0
         self.refused = 0  # messages of unknown scale (PX4's RAW_IMU) or refused by a decoder
@@ -179,8 +180,8 @@ class BoardSource:
             want = AUTOPILOT_NAMES.get(self.profile.autopilot, str(self.profile.autopilot))
             out.append(f"board: HEARTBEAT says {got}, profile {self.profile.name} expects {want}")
         out += self.monitor.problems(now)
-        if "home" in {s.role for s in self.profile.streams} and self.board_home is None:
-            out.append("board: no HOME_POSITION yet (its position estimate has no origin)")
+        if "origin" in {s.role for s in self.profile.streams} and self.board_home is None:
+            out.append("board: no GPS_GLOBAL_ORIGIN yet (its position estimate has no origin)")
         return "; ".join(out) or None
 
     def stream_rates(self, now: float | None = None) -> dict[str, float]:
@@ -248,8 +249,12 @@ class BoardSource:
                 self.dvl.set_attitude(rec.q)
         elif isinstance(rec, Enclosure):
             self.enclosure_pa = rec.pressure_pa
-        elif isinstance(rec, Home):
-            self.board_home = GeoOrigin(rec.lat_deg, rec.lon_deg, rec.alt_m)
+        elif isinstance(rec, Home):  # the EKF origin (fixed), else the first home (ArduPilot moves it)
+            if role == "origin" and not self._origin_known:
+                self._origin_known = True
+                self.board_home = GeoOrigin(rec.lat_deg, rec.lon_deg, rec.alt_m)
+            elif role == "home" and self.board_home is None:
+                self.board_home = GeoOrigin(rec.lat_deg, rec.lon_deg, rec.alt_m)
         elif isinstance(rec, GlobalPosition):
             out += self._global_fix(rec, host)
         else:  # DVL records

@@ -248,6 +248,8 @@ class BoardFace:
             )
         if self._due("HOME_POSITION", t_us):
             out.append(m.home_position_msg(self.origin))
+        if self._due("GPS_GLOBAL_ORIGIN", t_us):
+            out.append(m.gps_origin_msg(self.origin))
         if self._due("SYSTEM_TIME", t_us):
             out.append(m.system_time_msg(tb, self.unix0 + t_us * 1e-6))
         return out

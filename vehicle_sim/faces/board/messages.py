@@ -98,6 +98,13 @@ def global_position_msg(
     )
 
 
+def gps_origin_msg(origin) -> apm.MAVLink_gps_global_origin_message:
+    """GPS_GLOBAL_ORIGIN: the EKF origin (degE7, mm AMSL)."""
+    return apm.MAVLink_gps_global_origin_message(
+        round(origin.lat_deg * 1e7), round(origin.lon_deg * 1e7), round(origin.alt_m * 1e3), 0
+    )
+
+
 def home_position_msg(origin) -> apm.MAVLink_home_position_message:
     """HOME_POSITION: the home (degE7, mm AMSL), local position 0, identity attitude."""
     return apm.MAVLink_home_position_message(

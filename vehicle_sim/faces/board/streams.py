@@ -23,6 +23,7 @@ ARDUSUB = {
     "SYSTEM_TIME": (2, EXTRA3),
     "GLOBAL_POSITION_INT": (33, POSITION),
     "HOME_POSITION": (242, None),
+    "GPS_GLOBAL_ORIGIN": (49, None),
 }
 PX4 = {
     "HIGHRES_IMU": (105, None),

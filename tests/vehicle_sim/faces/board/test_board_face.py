@@ -90,6 +90,7 @@ def test_requested_rates_prearm_and_samples_on_the_host_clock(rig):
         "SYSTEM_TIME": 1.0,
         "GLOBAL_POSITION_INT": 1.0,  # not asked for with nav=dvl: they stay at their start-up rates
         "HOME_POSITION": 1.0,
+        "GPS_GLOBAL_ORIGIN": 1.0,
     }
     r.run(3.0)
     rates = r.source.stream_rates(r.now)
