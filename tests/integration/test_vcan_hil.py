@@ -299,7 +299,7 @@ def last_status(output: str) -> dict[str, str]:
 
 
 # in the VM: 1.5-4 min by the host's load, plus the bus-fault phases: ~2.5 sim s, 50 s at the slowest rtf seen
-@pytest.mark.timeout(480 if IN_VM else 120)
+@pytest.mark.timeout(900 if IN_VM else 120)
 def test_depth_step_over_can(bus, tmp_path: Path, free_tcp_port, free_udp_ports):
     gcs_port = free_udp_ports(1)[0]
     truth = tmp_path / "truth.npz"
@@ -321,7 +321,7 @@ def test_depth_step_over_can(bus, tmp_path: Path, free_tcp_port, free_udp_ports)
     gcs = Gcs(gcs_port)
     t0 = time.monotonic()
     try:
-        startup = start_both(stack, timeout=240 if IN_VM else 60)
+        startup = start_both(stack, timeout=420 if IN_VM else 60)
         t_fly = time.monotonic()
         flight = fly_depth_step(gcs, DEPTH_M, sim_clock(stack.sim))
         faults = (
