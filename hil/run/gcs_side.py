@@ -34,14 +34,14 @@ def mission_items(sc: Scenario, origin: GeoOrigin = DEFAULT_ORIGIN) -> list[Miss
     if m is None:
         raise ValueError(f"scenario {sc.name} has no mission")
     items = [MissionItem(0, 2, MAV_CMD_DO_CHANGE_SPEED, param1=1.0, param2=m.speed_m_s, param3=-1.0)]
-    for n, e, d in m.waypoints_ned(origin):
+    for (n, e, d), hold_s in zip(m.waypoints_ned(origin), m.holds(), strict=True):
         lat, lon, _ = origin.to_geodetic(float(n), float(e), 0.0)
         items.append(
             MissionItem(
                 len(items),
                 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                 MAV_CMD_NAV_WAYPOINT,
-                param1=m.hold_s,
+                param1=hold_s,
                 param2=m.acceptance_radius_m,
                 param4=math.nan,
                 x=round(lat * 1e7),

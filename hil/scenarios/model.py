@@ -27,7 +27,7 @@ A scenario is a TOML file (bundled ones live in hil/scenarios/NAME.toml):
     frame = "ned"                       # "ned": [north, east, depth] m; "geo": [lat deg, lon deg, depth m]
     speed_m_s = 0.25
     acceptance_radius_m = 0.3
-    hold_s = 0.0                        # hold at each waypoint, s
+    hold_s = 0.0                        # hold at each waypoint, s; or a list, one hold per waypoint
     waypoints = [[4, 0, 2], [4, 4, 2]]
 
     # ... or a reference path (on the HIL path it goes to the autopilot as OFFBOARD set-points over MAVLink)
@@ -103,7 +103,13 @@ class MissionSpec:
     frame: str = "ned"
     speed_m_s: float = 0.25
     acceptance_radius_m: float = 0.3
-    hold_s: float = 0.0
+    hold_s: float | tuple[float, ...] = 0.0  # every waypoint's hold (s), or one per waypoint
+
+    def holds(self) -> list[float]:
+        """The hold (s) at each waypoint: a waypoint without one is passed without stopping (guidance)."""
+        if isinstance(self.hold_s, tuple):
+            return list(self.hold_s)
+        return [float(self.hold_s)] * len(self.waypoints)
 
     def waypoints_ned(self, origin) -> np.ndarray:
         """(n, 3) NED metres from the geodetic origin (common.geo.GeoOrigin)."""
@@ -261,8 +267,18 @@ def _parse_mission(d: dict, src: str) -> MissionSpec:
         frame,
         speed,
         _num(t, "acceptance_radius_m", where, 0.3, positive=True),
-        _num(t, "hold_s", where, 0.0, nonneg=True),
+        _holds(t, where, len(arr)),
     )
+
+
+def _holds(t: dict, where: str, n: int) -> float | tuple[float, ...]:
+    """mission.hold_s: one number for every waypoint, or a list of n numbers >= 0 (one per waypoint)."""
+    v = t.get("hold_s", 0.0)
+    if not isinstance(v, list):
+        return _num(t, "hold_s", where, 0.0, nonneg=True)
+    if len(v) != n:
+        raise ScenarioError(f"{where}.hold_s has {len(v)} holds for {n} waypoints: give one per waypoint")
+    return tuple(_num({"hold_s": x}, "hold_s", f"{where}[{i}]", nonneg=True) for i, x in enumerate(v))
 
 
 def _parse_reference(d: dict, src: str, eta0: np.ndarray) -> ReferenceSpec:

@@ -11,6 +11,7 @@ import math
 import numpy as np
 import pytest
 
+from hil.run.gcs_side import mission_items
 from hil.scenarios.model import ScenarioError, available_scenarios, load_scenario, parse_scenario
 
 BASE = {
@@ -56,6 +57,8 @@ def test_bundled_scenarios_load():
         (scen(events=[{"type": "teleport", "trigger": {"at_time_s": 1}}]), "unknown type 'teleport'"),
         (scen(extra=1), "unknown keys ['extra']"),
         (scen(mission=None, reference={"type": "sine", "period_s": 0}), "period_s must be > 0"),
+        (scen(mission={"waypoints": [[0, 0, 1], [1, 0, 1]], "hold_s": [3.0]}), "1 holds for 2 waypoints"),
+        (scen(mission={"waypoints": [[0, 0, 1]], "hold_s": [-1.0]}), "must be >= 0"),
     ],
 )
 def test_bad_scenarios_fail_with_one_line(data, needle):
@@ -63,6 +66,15 @@ def test_bad_scenarios_fail_with_one_line(data, needle):
         parse_scenario(data, "x.toml")
     msg = str(ei.value)
     assert needle in msg and "\n" not in msg
+
+
+def test_holds_per_waypoint_reach_the_mission_items():
+    """hold_s as a list holds only where it says (NAV_WAYPOINT param1); a number holds at every waypoint."""
+    wps = [[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [1.0, 1.0, 1.0]]
+    each = parse_scenario(scen(mission={"waypoints": wps, "hold_s": [0.0, 3.0, 0.0]}), "x.toml")
+    assert [it.param1 for it in mission_items(each)[1:]] == [0.0, 3.0, 0.0]
+    every = parse_scenario(scen(mission={"waypoints": wps, "hold_s": 2.0}), "x.toml")
+    assert [it.param1 for it in mission_items(every)[1:]] == [2.0, 2.0, 2.0]
 
 
 def test_unknown_scenario_name_lists_known_ones():
