@@ -28,6 +28,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     ),
     "report": ("hil.analysis.report", "regenerate the report of a run folder"),
     "compare": ("hil.commands.compare", "run several controllers on one scenario and compare them"),
+    "sweep": ("hil.commands.sweep", "run a Monte Carlo sweep of a scenario (local processes or Ray)"),
+    "tune": ("hil.commands.tune", "tune a controller's gains with Optuna over sampled scenarios"),
     "bench": ("hil.commands.bench", "run the benchmarks and print a table"),
     "doctor": ("hil.commands.doctor", "check this machine: dependencies, ports, CAN buses"),
     "fault": ("hil.commands.fault", "inject or clear a fault in a running simulator (its control port)"),

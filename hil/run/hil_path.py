@@ -192,7 +192,7 @@ def _stack_config(
     sc: Scenario, out: Path, scen_file: Path, params: Path, bus: str | None, hil_port: int | None, gport: int
 ) -> _ScenarioStackConfig:
     cfg = _ScenarioStackConfig(
-        vehicle=sc.vehicle,
+        vehicle=sc.autopilot_vehicle or sc.vehicle,  # the autopilot's (the simulator reads the scenario file)
         controller=sc.controller.name,
         hil_port=hil_port or _free_port(socket.SOCK_STREAM),
         gcs_ports=[gport],

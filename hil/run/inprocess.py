@@ -163,9 +163,10 @@ def frame_feeder(core, origin: GeoOrigin) -> Callable[[Any], None]:
 
 def build_autopilot(sc: Scenario):
     """AutopilotCore for the scenario: controller, gains, h, loop rate, water density (what the autopilot
-    process gets from --controller, --rate and its parameter file)."""
+    process gets from --controller, --rate and its parameter file); its model from [autopilot] vehicle when
+    the scenario gives one (a model error), else from the simulated vehicle."""
 
-    vehicle = load_vehicle(sc.vehicle)
+    vehicle = load_vehicle(sc.autopilot_vehicle or sc.vehicle)
     cfg = CoreConfig(
         controller=sc.controller.name,
         loop_rate_hz=sc.loop_rate_hz,

@@ -17,6 +17,8 @@ A scenario is a TOML file (bundled ones live in hil/scenarios/NAME.toml):
     [autopilot]
     loop_rate_hz = 50.0                 # control loop rate (IMU rate comes from the vehicle file)
     water_density = 1025.0              # kg/m^3 for depth from pressure (WATER_RHO); default: the vehicle's
+    vehicle = "model.toml"              # optional: the vehicle file the autopilot builds its model from (a
+                                        # model error: hil.sweeps); default: the simulated vehicle
 
     [initial]
     eta = [0, 0, 0, 0, 0, 0]            # NED m, ZYX rad
@@ -149,6 +151,7 @@ class Scenario:
     seed: int = 0
     loop_rate_hz: float = 50.0
     water_density: float | None = None  # kg/m^3 the autopilot assumes; None = the vehicle file's rho
+    autopilot_vehicle: str | None = None  # the vehicle file of the autopilot's model; None = `vehicle`
     eta0: np.ndarray = field(default_factory=lambda: np.zeros(6))
     nu0: np.ndarray = field(default_factory=lambda: np.zeros(6))
     mission: MissionSpec | None = None
@@ -392,7 +395,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<dict>", base_dir: Path 
     init = _table(data, "initial", src, {"eta", "nu"})
     eta0 = _vec(init["eta"], 6, f"{src}: initial.eta") if "eta" in init else np.zeros(6)
     nu0 = _vec(init["nu"], 6, f"{src}: initial.nu") if "nu" in init else np.zeros(6)
-    ap = _table(data, "autopilot", src, {"loop_rate_hz", "water_density"})
+    ap = _table(data, "autopilot", src, {"loop_rate_hz", "water_density", "vehicle"})
     sc = Scenario(
         name=str(data.get("name", Path(source).stem)),
         description=str(data.get("description", "")),
@@ -411,6 +414,8 @@ def parse_scenario(data: dict[str, Any], source: str = "<dict>", base_dir: Path 
         metrics=_parse_metrics(data, src),
         source=source,
     )
+    if "vehicle" in ap:
+        sc.autopilot_vehicle = _model_vehicle(str(ap["vehicle"]), base_dir, src)
     if ("mission" in data) == ("reference" in data):
         raise ScenarioError(f"{src}: give exactly one of [mission] or [reference]")
     if "mission" in data:
@@ -421,10 +426,20 @@ def parse_scenario(data: dict[str, Any], source: str = "<dict>", base_dir: Path 
     return sc
 
 
+def _model_vehicle(vehicle: str, base_dir: Path | None, src: str) -> str:
+    """[autopilot] vehicle: the file the autopilot's model is built from, resolved like `vehicle`."""
+    vehicle = resolve_vehicle(vehicle, base_dir)
+    try:
+        load_vehicle(vehicle)
+    except VehicleFileError as e:
+        raise ScenarioError(f"{src}: autopilot.vehicle {vehicle!r}: {e}") from None
+    return vehicle
+
+
 def _check_gains(sc: Scenario) -> None:
     """Unknown or out-of-range gain names fail at load time, not mid-run."""
 
-    ctrl = make_controller(sc.controller.name, load_vehicle(sc.vehicle))
+    ctrl = make_controller(sc.controller.name, load_vehicle(sc.autopilot_vehicle or sc.vehicle))
     known = [p.name for p in ctrl.params()]
     for k, v in sc.controller.gains.items():
         if k not in known:
