@@ -128,8 +128,9 @@ def open_ledger(spec: SweepSpec, out: Path, resume: bool) -> Ledger:
         led.close()
         raise SpecError(f"{out}: its ledger was made by another spec; give a new --out (or the same spec)")
     elif not resume and led.count():
+        n = led.count()
         led.close()
-        raise SpecError(f"{out} already holds {led.count()} runs of this sweep; --resume {out} to finish it")
+        raise SpecError(f"{out} already holds {n} runs of this sweep; --resume {out} to finish it")
     return led
 
 
