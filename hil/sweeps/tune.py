@@ -22,8 +22,7 @@ The spec is a sweep spec (its scenario, axes, [set], criteria) with a [tune] tab
 A trial's objective: the mean over its runs of sum(weight x metric) (+ `penalty` when the run breaks a
 constraint); a run without a value of a metric (error, diverged) costs 2 x penalty. The study is an Optuna
 SQLite storage (DIR/study.db): `hil tune SPEC --out DIR` again resumes it up to `trials`. The first trial
-is the
-controller's defaults (when they lie in the ranges), so the study knows where it starts. Trials run
+is the controller's defaults (when they lie in the ranges), so the study knows where it starts. Trials run
 `workers` at a time, their runs spread over the backend. Outputs in DIR: tuned.params.json (the autopilot's
 --params file), holdout.csv (every held-out run with the defaults and with the tuned gains) and
 report.md (the held-out comparison, the optimisation history plot).
