@@ -19,6 +19,9 @@ Benchmarks (names for --only / --skip):
              each process, and the CPU time of the simulator loop's stages (ms per sim s).
 - realtime:  the two processes in real time at 50 Hz for --minutes: missed deadlines and step lateness
              of both loops, sensor-to-command latency (HIL_SENSOR sent -> RawCommand from it received).
+- sweep:     `hil sweep` of 60 s in-process bluerov2 runs: runs/h with 1 and 2 pool workers, Ray against the
+             pool, a --sweep-runs sweep end to end, the per-run overhead, 1000 runs' wall (hil.sweeps.bench).
+- sweep-hil: the same runs over --path hil (two processes each): runs/h with 1 and 2 workers.
 
 Figures are medians of repeats where repeats make sense. The machine is shared: compare ratios within one
 run. Nothing here asserts; the table says which targets held.
@@ -55,6 +58,8 @@ from hil.devtools.sched_probe import spans_overlapping, spans_with_steal
 from hil.run.inprocess import run_inprocess as run_scenario
 from hil.run.stack import Stack, StackConfig
 from hil.scenarios.model import load_scenario
+from hil.sweeps.bench import bench_sweep as sweep_figures
+from hil.sweeps.bench import bench_sweep_hil as sweep_hil_figures
 from vehicle_sim.bench import bench_physics as run
 from vehicle_sim.faces.esc_nodes import EscBank
 from vehicle_sim.physics.dynamics import Plant
@@ -62,7 +67,7 @@ from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
 from vehicle_sim.simulator import SimulatorCore
 from vehicles.model import load_vehicle
 
-BENCHES = ("physics", "esc", "inprocess", "lockstep", "realtime")
+BENCHES = ("physics", "esc", "inprocess", "lockstep", "realtime", "sweep", "sweep-hil")
 
 
 # --------------------------------------------------------------------------------------------- table
@@ -864,6 +869,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="realtime: record the kernel's scheduler trace beside the run (needs perf and root)",
     )
+    ap.add_argument("--sweep-runs", type=int, default=None,
+                    help="sweep: runs of the end-to-end sweep (default 200, quick 40)")  # fmt: skip
     ap.add_argument("--json", default=None, help="also write the rows as JSON to FILE")
     return ap
 
@@ -902,6 +909,8 @@ def main(argv: list[str] | None = None) -> int:
         "realtime": lambda: bench_realtime(
             args.quick, repeats, args.vehicle, args.minutes, args.rt_priority, args.perf_sched
         ),
+        "sweep": lambda: [Row("sweep", *f) for f in sweep_figures(args.quick, args.sweep_runs)],
+        "sweep-hil": lambda: [Row("sweep-hil", *f) for f in sweep_hil_figures(args.quick)],
     }
     rows: list[Row] = []
     failed = 0

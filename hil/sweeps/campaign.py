@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import shlex
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -136,29 +137,41 @@ def open_ledger(spec: SweepSpec, out: Path, resume: bool) -> Ledger:
 
 def run_sweep(spec: SweepSpec, out: Path, backend: str = "pool", workers: int = 2, resume: bool = False,
               address: str | None = None, progress: bool = True, ship_code: bool = False,
-              report: bool = True) -> list[dict[str, Any]]:  # fmt: skip
-    """Run the sweep into out (ledger, rows.parquet, rows.csv, report.md + PNGs); every row, by run."""
+              report: bool = True,
+              timing: dict[str, float] | None = None) -> list[dict[str, Any]]:  # fmt: skip
+    """Run the sweep into out (ledger, rows.parquet, rows.csv, report.md + PNGs); every row, by run.
+    timing (filled when given): wall s of the plan, the backend's start, the runs, the export + report."""
     out = Path(out)
+    t = timing if timing is not None else {}
+    t0 = time.perf_counter()
     led = open_ledger(spec, out, resume)
     try:
         pl = plan(spec, out / "variants")
+        t["plan_s"] = time.perf_counter() - t0
         todo = [k for k in range(spec.n_runs) if k not in led.done()]
         bar = SweepProgress(spec.n_runs, spec.n_runs - len(todo), f"{spec.name} ", enabled=progress)
         if todo:
+            t1 = time.perf_counter()
             be = make_backend(backend, workers, pl.base, address, ship_code)
+            t["start_s"] = time.perf_counter() - t1
+            t1 = time.perf_counter()
             try:
                 for _tag, row in be.run([task(pl, k) for k in todo]):
                     led.add(row)
                     bar.update(row["status"])
             finally:
+                t["runs_s"] = time.perf_counter() - t1
                 be.close()
         bar.finish()
         rows = led.rows()
     finally:
         led.close()
+    t1 = time.perf_counter()
     export(rows, [a.name for a in spec.axes], pl.metrics, out)
     if report:
         write_report(spec, rows, pl.metrics, out)
+    t["export_report_s"] = time.perf_counter() - t1
+    t["total_s"] = time.perf_counter() - t0
     return rows
 
 
