@@ -169,7 +169,7 @@ def run_sweep(spec: SweepSpec, out: Path, backend: str = "pool", workers: int = 
     t1 = time.perf_counter()
     export(rows, [a.name for a in spec.axes], pl.metrics, out)
     if report:
-        write_report(spec, rows, pl.metrics, out)
+        write_report(spec, rows, pl.metrics, out, vehicle_kind=pl.base.kind == "vehicle")
     t["export_report_s"] = time.perf_counter() - t1
     t["total_s"] = time.perf_counter() - t0
     return rows

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from hil.sweeps.spec import SweepSpec
-from hil.sweeps.stats import percentiles, status_counts, wilson, worst
+from hil.sweeps.stats import criterion_shares, percentiles, status_counts, wilson, worst
 
 MAX_PLOTTED = 6  # metrics per figure (the first ones of the spec's list)
 MAX_BOXES = 12  # a categorical axis with more distinct values than this gets no box plot
@@ -100,6 +100,35 @@ def _plots(rows: list[dict[str, Any]], axes: list[str], metrics: list[str], out:
     return names
 
 
+def _share(k: int, n: int) -> str:
+    lo, hi = wilson(k, n)
+    return f"{k}/{n} = {100 * k / n:.0f} % ({100 * lo:.0f}-{100 * hi:.0f})" if n else "-"
+
+
+def _shares(spec: SweepSpec, rows: list[dict[str, Any]], axes: list[str]) -> list[str]:
+    """The share of runs within each criterion and ok, overall and per value of each categorical axis
+    (the table "how often within the paper's figure" per controller)."""
+    if not spec.criteria or not rows:
+        return []
+    groups: list[tuple[str, list[dict[str, Any]]]] = [("all runs", rows)]
+    for a in axes:
+        if not _numeric(rows, a):
+            cats = sorted({str(r["values"].get(a)) for r in rows})
+            if len(cats) <= MAX_BOXES:
+                groups += [(f"{a} = {c}", [r for r in rows if str(r["values"].get(a)) == c]) for c in cats]
+    head = [str(c) for c in spec.criteria]
+    lines = ["Share of runs within each criterion, and ok (95 % Wilson interval in brackets, %):", "",
+             "| runs | " + " | ".join(f"`{h}`" for h in head) + " | ok |",
+             "|---|" + "---|" * (len(head) + 1)]  # fmt: skip
+    for label, rs in groups:
+        sh = criterion_shares(rs, spec.criteria)
+        ok = sum(r["status"] == "ok" for r in rs)
+        lines.append(
+            f"| {label} | " + " | ".join(_share(*sh[h]) for h in head) + f" | {_share(ok, len(rs))} |"
+        )
+    return [*lines, ""]
+
+
 def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Counts and the pass rate with its 95 % interval."""
     c = status_counts(rows)
@@ -109,8 +138,9 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def write_report(spec: SweepSpec, rows: list[dict[str, Any]], metrics: list[str], out: Path,
-                 extra: list[str] | None = None, plots: bool = True) -> Path:  # fmt: skip
-    """report.md (and its PNGs) in out; its path."""
+                 plots: bool = True, vehicle_kind: bool = True) -> Path:  # fmt: skip
+    """report.md (and its PNGs) in out; its path. vehicle_kind False: a delivery sweep (no divergence
+    check, no sensor-noise seed)."""
     axes = [a.name for a in spec.axes]
     s = summary(rows)
     lo, hi = s["ci95"]
@@ -119,18 +149,23 @@ def write_report(spec: SweepSpec, rows: list[dict[str, Any]], metrics: list[str]
         lines += [spec.description, ""]
     lines += [
         f"Scenario `{Path(spec.scenario).name}`, path {spec.path}, {spec.n_runs} runs "
-        f"({spec.grid_points} grid point(s) x {spec.samples} samples), sweep seed {spec.seed}, "
-        f"sensor noise seed {spec.noise_seed}. Axes: " + (", ".join(f"`{a}`" for a in axes) or "none") + ".",
+        f"({spec.grid_points} grid point(s) x {spec.samples} samples), sweep seed {spec.seed}"
+        + (", " if vehicle_kind else ". ")
+        + (f"sensor noise seed {spec.noise_seed}. " if vehicle_kind else "")
+        + "Axes: "
+        + (", ".join(f"`{a}`" for a in axes) or "none")
+        + ".",
         "",
         "Criteria (all must hold for ok): "
         + ("; ".join(f"`{c}`" for c in spec.criteria) or "none")
-        + f"; diverged: position error beyond {spec.diverged_m:g} m.",
+        + (f"; diverged: position error beyond {spec.diverged_m:g} m." if vehicle_kind else "."),
         "",
         "| runs | ok | failed | diverged | error | pass rate | 95 % interval (Wilson) |",
         "|---|---|---|---|---|---|---|",
         f"| {s['runs']} | {s['ok']} | {s['failed']} | {s['diverged']} | {s['error']} | "
         f"{100 * s['pass_rate']:.1f} % | {100 * lo:.1f} - {100 * hi:.1f} % |",
         "",
+        *_shares(spec, rows, axes),
         "## Metrics (over the runs that gave a value)",
         "",
         "| metric | n | mean | p5 | p50 | p95 | max |",
@@ -154,8 +189,6 @@ def write_report(spec: SweepSpec, rows: list[dict[str, Any]], metrics: list[str]
         )
     lines += ["", "Replay one run with its full run folder:", ""]
     lines += [f"    {r['replay']}" for r in worst(rows, by, min(spec.worst, 3))]
-    if extra:
-        lines += ["", *extra]
     out.mkdir(parents=True, exist_ok=True)
     if plots and rows:
         lines += ["", "## Plots", ""]

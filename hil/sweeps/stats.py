@@ -31,6 +31,11 @@ def status_counts(rows: list[dict[str, Any]]) -> dict[str, int]:
     return out
 
 
+def criterion_shares(rows: list[dict[str, Any]], criteria) -> dict[str, tuple[int, int]]:
+    """{criterion text: (runs where it holds, runs)} (a run without the metric's value does not hold it)."""
+    return {str(c): (sum(c.holds(r["metrics"].get(c.metric)) for r in rows), len(rows)) for c in criteria}
+
+
 def metric_values(rows: list[dict[str, Any]], name: str) -> np.ndarray:
     """The finite values of one metric over the rows."""
     v = [r["metrics"].get(name) for r in rows]
