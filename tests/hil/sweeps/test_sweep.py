@@ -11,7 +11,7 @@ import pyarrow.csv as pacsv
 import pyarrow.parquet as pq
 import pytest
 
-from hil.sweeps.campaign import run_sweep
+from hil.sweeps.campaign import replay, run_sweep
 from hil.sweeps.rows import deterministic
 from hil.sweeps.spec import SpecError, load_spec
 
@@ -71,3 +71,16 @@ def test_a_resume_with_another_spec_or_a_rerun_into_a_full_folder_is_refused(wri
     other = load_spec(write_spec(spec_text(samples=2), "other.toml"))
     with pytest.raises(SpecError, match="made by another spec"):
         run_sweep(other, tmp_path / "s", workers=0, progress=False, resume=True)
+
+
+def test_a_rows_replay_command_flies_that_run_again_with_its_run_folder(write_spec, tmp_path):
+    spec = load_spec(write_spec(spec_text(samples=1)))
+    rows = run_sweep(spec, tmp_path / "s", workers=0, progress=False, report=False)
+    k = 1
+    assert f"--replay {k} " in rows[k]["replay"]
+    summary = replay(spec, k, tmp_path / "replay")
+    assert "run folder" in summary
+    m = json.loads((tmp_path / "replay" / "metrics.json").read_text())
+    assert m["position_rmse_m"] == rows[k]["metrics"]["position_rmse_m"]  # the same run, bit for bit
+    assert m["dof"]["z"]["max_abs"] == rows[k]["metrics"]["dof.z.max_abs"]
+    assert (tmp_path / "replay" / "report.md").exists() and (tmp_path / "replay" / "arrays.npz").exists()
