@@ -3,7 +3,8 @@ the engines' per-task overhead), rows come back as runs finish, in any order.
 
 - ``PoolBackend``: concurrent.futures' process pool over this machine's cores (spawned workers: a fresh
   interpreter each, no state forked from the coordinator), each warmed once by its initializer
-  (hil.sweeps.runner.warm_up: numba's kernels loaded once per worker, not once per run).
+  (hil.sweeps.runner.warm_up: numba's kernels loaded once per worker, not once per run), its numeric
+  libraries single-threaded (ONE_THREAD).
 - ``RayBackend``: the same tasks as Ray remote functions (num_cpus = 1 each). No address: a local Ray
   instance with `workers` CPUs; an address (`ray start --head` printed it): that cluster, every CPU of it.
   Each Ray worker process warms itself on its first task. The project must be importable on every node
@@ -18,6 +19,7 @@ coordinator's ledger is never far behind the workers.
 from __future__ import annotations
 
 import multiprocessing
+import os
 from collections.abc import Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
@@ -27,6 +29,9 @@ from hil.sweeps.runner import RunTask, execute, warm_up
 from hil.sweeps.variant import Base
 
 PROJECT_PACKAGES = ("hil", "vehicle_sim", "autopilot", "bridge", "vehicles", "common")
+# one run per core: a worker's numeric libraries run single-threaded (as Ray sets OMP_NUM_THREADS=1 for its
+# workers), else two workers' BLAS / numba thread pools fight over the same cores
+ONE_THREAD = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 IN_FLIGHT_PER_WORKER = 2
 
 
@@ -54,6 +59,8 @@ class PoolBackend:
 
     def __init__(self, workers: int, base: Base | None = None) -> None:
         self.workers = max(1, int(workers))
+        for var in ONE_THREAD:  # spawned workers inherit this environment (set before they start)
+            os.environ.setdefault(var, "1")
         self._pool = ProcessPoolExecutor(
             self.workers,
             mp_context=multiprocessing.get_context("spawn"),

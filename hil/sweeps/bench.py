@@ -55,7 +55,7 @@ def _rate(spec: SweepSpec, workers: int, backend: str = "pool") -> tuple[float, 
 def bench_sweep(quick: bool = False, runs: int | None = None) -> list[Figure]:
     """The in-process sweep figures (see the module docstring)."""
     spec = bench_spec()
-    n = 8 if quick else 40  # runs per throughput figure: enough that the pool's start is a small share
+    n = 8 if quick else 80  # runs per throughput figure: the pool's start (~1-2 s) under 10 % of the phase
     big = runs or (40 if quick else 200)
     pl = plan(_sub(spec, 1), check_all=False)
     warm_up(pl.base)
