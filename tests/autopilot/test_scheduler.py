@@ -77,9 +77,14 @@ def test_bad_rate_rejected(rate):
 
 
 def test_real_clock_runs():
+    """On the real clock the ticks stay on the 2 ms grid; a stall of a loaded machine skips whole periods,
+    and each skipped one is counted (so the grid index is 5 plus the skips, never off the grid)."""
     s = FixedRateScheduler(500.0)
     t0 = s.wait_next()
     for _ in range(5):
         t = s.wait_next()
-    assert t == pytest.approx(t0 + 5 * 0.002, abs=1e-9)
-    assert s.stats()["ticks"] == 6
+    st = s.stats()
+    k = round((t - t0) / 0.002)
+    assert t == pytest.approx(t0 + k * 0.002, abs=1e-9)
+    assert k == 5 + st["skipped"]
+    assert st["ticks"] == 6
