@@ -27,14 +27,12 @@ import shutil
 import socket
 import subprocess
 import sys
-import tempfile
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from hil.errors import UserError
+from hil.run.firmware import FirmwareStack, supervise
 from hil.run.process import ManagedProcess
-from hil.run.signals import Stopped, stop_signals
 from hil.run.stack import StackError, port_in_use
 
 ENV_BIN = "ARDUSUB_BIN"
@@ -155,77 +153,26 @@ class ArduSubConfig:
         return argv
 
 
-class ArduSubStack:
+class ArduSubStack(FirmwareStack):
     """json_sim + ArduSub SITL (see module docstring). ``start()`` returns when SITL talks to our physics."""
 
-    def __init__(self, cfg: ArduSubConfig, env: dict[str, str] | None = None) -> None:
-        self.cfg = cfg
-        self.env = dict(os.environ if env is None else env)
-        self.env.setdefault("PYTHONUNBUFFERED", "1")
-        self.sim: ManagedProcess | None = None
-        self.sitl: ManagedProcess | None = None
-        self._tmp: tempfile.TemporaryDirectory | None = None
-        self.workdir = cfg.workdir
+    error = ArduSubError
+    sim_name = "json-sim"
+    tmp_prefix = "ardusub-"
 
     def _prepare(self) -> list[Path]:
-        if self.workdir is None:
-            self._tmp = tempfile.TemporaryDirectory(prefix="ardusub-")
-            self.workdir = Path(self._tmp.name)
-        self.workdir.mkdir(parents=True, exist_ok=True)
-        ours = self.workdir / "hil-ardusub.parm"
+        workdir = self.scratch()
+        ours = workdir / "hil-ardusub.parm"
         ours.write_text(param_lines(self.cfg.can, self.cfg.quiet_sensors, self.cfg.params))
         base = ardupilot_defaults(self.cfg.binary)
         return [base, ours] if base is not None else [ours]
 
-    def start_sim(self, timeout: float = 120.0) -> ManagedProcess:
-        self.sim = ManagedProcess(self.cfg.sim_argv(), env=self.env, name="json-sim")
-        try:
-            self.sim.wait_for("READY", timeout=timeout)
-        except (RuntimeError, TimeoutError) as e:
-            raise ArduSubError(f"json_sim did not start: {_last_line(e, self.sim)}") from None
-        return self.sim
-
-    def start_sitl(self, timeout: float = 120.0) -> ManagedProcess:
+    def start_firmware(self, timeout: float = 120.0) -> ManagedProcess:
         defaults = self._prepare()
-        assert self.workdir is not None
         argv = self.cfg.sitl_argv(self.workdir, defaults)
-        self.sitl = ManagedProcess(argv, env=self.env, name="ardusub", cwd=str(self.workdir))
-        try:
-            self.sitl.wait_for("JSON control interface set", timeout=timeout)
-        except (RuntimeError, TimeoutError) as e:
-            raise ArduSubError(f"ArduSub SITL did not start: {_last_line(e, self.sitl)}") from None
-        return self.sitl
-
-    def start(self, timeout: float = 120.0) -> ArduSubStack:
-        try:
-            self.start_sim(timeout)
-            self.start_sitl(timeout)
-        except BaseException:
-            self.stop()
-            raise
-        return self
-
-    def stop(self) -> None:
-        for p in (self.sitl, self.sim):
-            if p is not None:
-                p.stop()
-        if self._tmp is not None:
-            self._tmp.cleanup()
-            self._tmp = None
-
-    def pids(self) -> list[int]:
-        return [p.pid for p in (self.sim, self.sitl) if p is not None]
-
-    def __enter__(self) -> ArduSubStack:
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
-
-def _last_line(e: BaseException, p: ManagedProcess | None) -> str:
-    out = p.output().strip().splitlines() if p is not None else []
-    return out[-1] if out else str(e).splitlines()[0]
+        self.firmware = ManagedProcess(argv, env=self.env, name="ardusub", cwd=str(self.workdir))
+        self._await(self.firmware, "JSON control interface set", timeout, "ArduSub SITL did not start")
+        return self.firmware
 
 
 def endpoints_text(cfg: ArduSubConfig) -> str:
@@ -267,35 +214,10 @@ def up_main(args, note=print) -> int:
         )
     if port_in_use(cfg.json_port, socket.SOCK_DGRAM):
         raise UserError(f"UDP {cfg.json_port} is in use (another json_sim?): pick --ardusub-instance N")
-    stack = ArduSubStack(cfg)
-    rc = 0
-    with stop_signals():
-        try:
-            note(f"hil up: starting ArduSub SITL on vehicle_sim (Ctrl-C stops all)\n{endpoints_text(cfg)}")
-            stack.start()
-            note(f"hil up: READY (json-sim pid {stack.sim.pid}, ardusub pid {stack.sitl.pid})")
-            t0 = next_status = time.monotonic()
-            while True:
-                now = time.monotonic()
-                dead = [p for p in (stack.sim, stack.sitl) if p is not None and not p.alive()]
-                if dead:
-                    last = (dead[0].output().strip().splitlines() or ["(no output)"])[-1]
-                    note(f"hil up: {dead[0].name} exited ({dead[0].proc.returncode}): {last}")
-                    rc = 1
-                    break
-                if now >= next_status and stack.sim is not None:
-                    next_status = now + args.status_every
-                    lines = [ln for ln in stack.sim.output().splitlines() if ln.startswith("json-sim: t=")]
-                    if lines:
-                        note("status " + lines[-1][len("json-sim: ") :])
-                if args.duration is not None and now - t0 >= args.duration:
-                    break
-                time.sleep(0.1)
-        except ArduSubError as e:
-            raise UserError(str(e)) from None
-        except Stopped as s:
-            note(f"hil up: {s}: stopping")
-        finally:
-            stack.stop()
-    note("hil up: stopped")
-    return rc
+    banner = f"hil up: starting ArduSub SITL on vehicle_sim (Ctrl-C stops all)\n{endpoints_text(cfg)}"
+    return supervise(ArduSubStack(cfg), banner, _status, args.duration, args.status_every, note)
+
+
+def _status(line: str) -> str | None:
+    """json_sim's status line as `hil up` prints it."""
+    return "status " + line[len("json-sim: ") :] if line.startswith("json-sim: t=") else None

@@ -29,14 +29,12 @@ import fcntl
 import os
 import socket
 import sys
-import tempfile
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from hil.errors import UserError
+from hil.run.firmware import FirmwareStack, last_line, supervise
 from hil.run.process import ManagedProcess
-from hil.run.signals import Stopped, stop_signals
 from hil.run.stack import StackError, port_in_use
 from vehicles.model import load_vehicle
 
@@ -191,77 +189,35 @@ class Px4Config:
         return env
 
 
-class Px4Stack:
+class Px4Stack(FirmwareStack):
     """vehicle_sim + PX4 SITL (module doc). ``start()`` returns when PX4's first lockstep answer arrived."""
 
-    def __init__(self, cfg: Px4Config, env: dict[str, str] | None = None) -> None:
-        self.cfg = cfg
-        self.env = dict(os.environ if env is None else env)
-        self.env.setdefault("PYTHONUNBUFFERED", "1")
-        self.sim: ManagedProcess | None = None
-        self.px4: ManagedProcess | None = None
-        self._tmp: tempfile.TemporaryDirectory | None = None
-        self.workdir = cfg.workdir
+    error = Px4Error
+    sim_name = "vehicle-sim"
+
+    @property
+    def tmp_prefix(self) -> str:
+        return f"px4-i{self.cfg.instance}-"
 
     def _prepare(self) -> Path:
-        if self.workdir is None:
-            self._tmp = tempfile.TemporaryDirectory(prefix=f"px4-i{self.cfg.instance}-")
-            self.workdir = Path(self._tmp.name)
-        self.workdir.mkdir(parents=True, exist_ok=True)
-        rc_dir = self.workdir / "hil-rc"
+        rc_dir = self.scratch() / "hil-rc"
         rc_dir.mkdir(exist_ok=True)
         (rc_dir / "px4-rc.mavlink").write_text(mavlink_rc(self.cfg.gcs, self.cfg.api))
         return rc_dir
 
-    def start_sim(self, timeout: float = 120.0) -> ManagedProcess:
-        self.sim = ManagedProcess(self.cfg.sim_argv(), env=self.env, name="vehicle-sim")
-        try:
-            self.sim.wait_for("READY", timeout=timeout)
-        except (RuntimeError, TimeoutError) as e:
-            raise Px4Error(f"vehicle_sim did not start: {_last_line(e, self.sim)}") from None
-        return self.sim
-
-    def start_px4(self, timeout: float = 120.0) -> ManagedProcess:
+    def start_firmware(self, timeout: float = 120.0) -> ManagedProcess:
         rc_dir = self._prepare()
         env = self.cfg.px4_env(self.env, rc_dir)
-        self.px4 = ManagedProcess(self.cfg.px4_argv(), env=env, name="px4", cwd=str(self.workdir))
+        self.firmware = ManagedProcess(self.cfg.px4_argv(), env=env, name="px4", cwd=str(self.workdir))
         assert self.sim is not None
-        try:
+        try:  # the simulator says when PX4 answered; what PX4 printed last says why it did not
             self.sim.wait_for("lockstep: first answer", timeout=timeout)
         except (RuntimeError, TimeoutError) as e:
-            raise Px4Error(f"PX4 SITL did not answer: {_last_line(e, self.px4)}") from None
-        return self.px4
+            raise Px4Error(f"PX4 SITL did not answer: {last_line(e, self.firmware)}") from None
+        return self.firmware
 
     def start(self, timeout: float = 180.0) -> Px4Stack:
-        try:
-            self.start_sim(timeout)
-            self.start_px4(timeout)
-        except BaseException:
-            self.stop()
-            raise
-        return self
-
-    def stop(self) -> None:
-        for p in (self.px4, self.sim):
-            if p is not None:
-                p.stop()
-        if self._tmp is not None:
-            self._tmp.cleanup()
-            self._tmp = None
-
-    def pids(self) -> list[int]:
-        return [p.pid for p in (self.sim, self.px4) if p is not None]
-
-    def __enter__(self) -> Px4Stack:
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
-
-
-def _last_line(e: BaseException, p: ManagedProcess | None) -> str:
-    out = p.output().strip().splitlines() if p is not None else []
-    return out[-1] if out else str(e).splitlines()[0]
+        return super().start(timeout)
 
 
 def endpoints_text(cfg: Px4Config) -> str:
@@ -300,35 +256,6 @@ def up_main(args, note=print) -> int:
         binary, instance=n, speed_factor=args.speed_factor or 0.0, truth_log=args.truth_log,
         status_every=args.status_every, seed=args.seed,
     )  # fmt: skip
-    stack = Px4Stack(cfg)
-    rc = 0
-    with stop_signals():
-        try:
-            note(f"hil up: starting PX4 SITL on vehicle_sim (Ctrl-C stops all)\n{endpoints_text(cfg)}")
-            stack.start()
-            note(f"hil up: READY (vehicle-sim pid {stack.sim.pid}, px4 pid {stack.px4.pid})")
-            t0 = next_status = time.monotonic()
-            while True:
-                now = time.monotonic()
-                dead = [p for p in (stack.sim, stack.px4) if p is not None and not p.alive()]
-                if dead:
-                    last = (dead[0].output().strip().splitlines() or ["(no output)"])[-1]
-                    note(f"hil up: {dead[0].name} exited ({dead[0].proc.returncode}): {last}")
-                    rc = 1
-                    break
-                if now >= next_status and stack.sim is not None:
-                    next_status = now + args.status_every
-                    lines = [ln for ln in stack.sim.output().splitlines() if ln.startswith("status ")]
-                    if lines:
-                        note(lines[-1])
-                if args.duration is not None and now - t0 >= args.duration:
-                    break
-                time.sleep(0.1)
-        except Px4Error as e:
-            raise UserError(str(e)) from None
-        except Stopped as s:
-            note(f"hil up: {s}: stopping")
-        finally:
-            stack.stop()
-    note("hil up: stopped")
-    return rc
+    banner = f"hil up: starting PX4 SITL on vehicle_sim (Ctrl-C stops all)\n{endpoints_text(cfg)}"
+    status = lambda line: line if line.startswith("status ") else None  # noqa: E731 (vehicle_sim's own)
+    return supervise(Px4Stack(cfg), banner, status, args.duration, args.status_every, note)
