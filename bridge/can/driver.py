@@ -315,6 +315,16 @@ class CanBus(ABC):
             if send_error_kind(ex) == "down":
                 self.state = "down"
 
+    def take_message(self, msg, out: list[CANFrame]) -> None:
+        """One python-can Message received (socketcan, pythoncan): an error frame is counted and moves the
+        state, a remote frame is counted as malformed (DroneCAN sends none), a data frame goes to `out`."""
+        if msg.is_error_frame:
+            self.note_error_frame(msg.arbitration_id, bytes(msg.data))
+        elif msg.is_remote_frame:
+            self.counters["malformed"] += 1
+        else:
+            out.append(CANFrame(msg.arbitration_id, bytearray(msg.data), msg.is_extended_id, canfd=msg.is_fd))
+
     def note_error_frame(self, can_id: int, data: bytes) -> None:
         """Count one SocketCAN error frame (can_id: its error class bits) and move the state."""
         cls = can_id & 0x1FFFFFFF

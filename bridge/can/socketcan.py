@@ -85,13 +85,7 @@ class SocketCanBus(CanBus):
                 break
             if msg is None:
                 break
-            if msg.is_error_frame:
-                self.note_error_frame(msg.arbitration_id, bytes(msg.data))
-                continue
-            if msg.is_remote_frame:  # DroneCAN sends none
-                self.counters["malformed"] += 1
-                continue
-            out.append(CANFrame(msg.arbitration_id, bytearray(msg.data), msg.is_extended_id, canfd=msg.is_fd))
+            self.take_message(msg, out)
         return out
 
     def _close_transport(self) -> None:
