@@ -45,6 +45,7 @@ from bridge.mavlink.endpoint import Endpoint, open_server
 from common.geo import DEFAULT_ORIGIN
 from vehicle_sim.faces.board import messages as m
 from vehicle_sim.faces.board.streams import StreamRates
+from vehicle_sim.faces.px4_hil import ActuatorControls, HilCounters
 from vehicle_sim.sensors.suite import SensorFrame
 from vehicle_sim.sensors.truth import Truth
 
@@ -64,29 +65,10 @@ HEARTBEAT_US = 1_000_000
 RC_CHANNELS = 18
 
 
-@dataclass(frozen=True)
-class BoardControls:
-    """Thruster commands from the board's outputs, shaped as the HIL server's controls (no lockstep)."""
-
-    time_usec: int
-    controls: np.ndarray
-    flags: int = 0
-    mode: int = 0
-
-
 @dataclass
-class BoardCounters:
-    """What the link did (names as vehicle_sim.faces.px4_hil.HilCounters, for the status line)."""
+class BoardCounters(HilCounters):
+    """What the link did: the HIL server's counters (the status line's names) and the board's requests."""
 
-    bad_bytes: int = 0
-    bad_frames: int = 0
-    unknown_messages: int = 0
-    other_messages: int = 0
-    accepted_controls: int = 0
-    rejected_controls: int = 0
-    sent_messages: int = 0
-    connections: int = 0
-    disconnects: int = 0
     interval_requests: int = 0
     group_requests: int = 0
     timesyncs: int = 0
@@ -407,7 +389,7 @@ class BoardFace:
             self._expired_sent = False
         self._last_handed = now
         cmds = np.array([spec.command(p) for spec, p in zip(self.pwm, self.pulses())])
-        return [BoardControls(0, cmds)]
+        return [ActuatorControls(0, cmds, 0, 0)]  # shaped as the HIL server's controls, no lockstep
 
     def close(self) -> None:
         self._server.close()
