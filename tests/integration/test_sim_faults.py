@@ -249,7 +249,8 @@ def test_faults_appear_at_the_interfaces_and_end_on_time(
     w = drive(free_tcp_port, mcast_bus, free_udp_port)
     sim.wait_for("stopped", timeout=30)
     out = sim.output()
-    assert len(w.sensors) == round(DURATION_S / 0.004)
+    # a HIL_SENSOR per 4 ms step: the first at one period (4 ms, PX4 refuses 0), last DURATION_S - 4 ms
+    assert w.sensors[0][0] == pytest.approx(0.004) and len(w.sensors) == round(DURATION_S / 0.004) - 1
 
     # IMU dropout [0.4, 0.6): HIL_SENSOR still every step (the clock), without the IMU bits
     for t, m in w.sensors:
@@ -341,7 +342,8 @@ def test_faults_appear_at_the_interfaces_and_end_on_time(
     # NAMED_VALUE_INT LEAK at once on every change and at least once per sim second
     changes = [(round(t, 3), v) for (t, v), (_, v0) in zip(w.leak[1:], w.leak) if v != v0]
     assert changes == [(2.0, 1), (3.0, 0), (round(CLI_LEAK_AT_S + 0.004, 3), 1)]
-    assert w.leak[0] == (pytest.approx(0.004), 0) and np.all(np.diff([t for t, _ in w.leak]) <= 1.0 + 1e-9)
+    # the probe's state comes with the second HIL_SENSOR (8 ms)
+    assert w.leak[0] == (pytest.approx(0.008), 0) and np.all(np.diff([t for t, _ in w.leak]) <= 1.0 + 1e-9)
     code, text = w.acks["cli"]
     assert code == 0 and '"ok": true' in text and "leak:on" in text
     code, text = w.acks["cli_bad"]
