@@ -44,6 +44,8 @@ the same numbers; tests/bridge/mavlink/test_hil_contract.py holds each against a
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 from pymavlink.dialects.v20 import common as _mav
@@ -80,10 +82,13 @@ def truth_rate_request(command: int, param1: float, param2: float) -> float | No
     """The HIL_STATE_QUATERNION rate (Hz) a COMMAND_LONG asks for, or None when it asks for something else.
 
     SET_MESSAGE_INTERVAL(param1 = 115, param2 = interval us): 1e6 / interval; -1 (off) gives 0.0; 0 (the
-    default) gives None (keep the current rate)."""
+    default) gives None (keep the current rate). A request with a non-finite param1 or param2 (hostile or
+    corrupt input) asks for nothing: None."""
+    if not (math.isfinite(param1) and math.isfinite(param2)):
+        return None
     if int(command) != SET_MESSAGE_INTERVAL or round(param1) != HIL_STATE_QUATERNION_ID:
         return None
-    if not (param2 == param2) or param2 == 0:  # NaN or "default"
+    if param2 == 0:  # "default"
         return None
     if param2 < 0:
         return 0.0

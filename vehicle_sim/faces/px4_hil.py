@@ -435,7 +435,7 @@ class HilServer:
         if kind == "COMMAND_LONG":
             try:
                 hz = truth_rate_request(msg.command, float(msg.param1), float(msg.param2))
-            except (TypeError, ValueError, AttributeError):
+            except (TypeError, ValueError, AttributeError, OverflowError):  # hostile fields: no request
                 hz = None
             if hz is not None and math.isfinite(hz):
                 self.truth_rate_hz = hz

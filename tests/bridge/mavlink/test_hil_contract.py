@@ -5,6 +5,8 @@ cast)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
@@ -94,3 +96,16 @@ def test_the_wire_values_are_a_pymavlink_round_trip():
             )
         )
         assert hc.gps_on_wire(lat, lon, alt) == (g.lat * 1e-7, g.lon * 1e-7, g.alt * 1e-3)  # hil_source's
+
+
+def test_truth_rate_request_reads_set_message_interval_and_refuses_hostile_fields():
+    """PX4 asks for HIL_STATE_QUATERNION at 200 Hz on connecting; a fuzzed COMMAND_LONG with NaN or inf in
+    its params (a simulator crash once: round(inf)) asks for nothing."""
+    smi, hsq, truth_rate_request = hc.SET_MESSAGE_INTERVAL, hc.HIL_STATE_QUATERNION_ID, hc.truth_rate_request
+    assert truth_rate_request(smi, hsq, 5000.0) == 200.0
+    assert truth_rate_request(smi, hsq, -1.0) == 0.0
+    assert truth_rate_request(smi, hsq, 0.0) is None
+    assert truth_rate_request(smi, 30.0, 5000.0) is None
+    for bad in (math.inf, -math.inf, math.nan):
+        assert truth_rate_request(smi, bad, 5000.0) is None
+        assert truth_rate_request(smi, hsq, bad) is None
