@@ -375,11 +375,15 @@ def test_depth_step_over_can(bus, tmp_path: Path, free_tcp_port, free_udp_ports)
     assert st["src"] == "can", f"simulator thrust source {st['src']!r}, not CAN"
     misses = FAULT_WAIT_MISSES if faults else 0
     assert int(st["can_wait_misses"]) <= misses, f"lockstep waits for CAN timed out: {st}"
-    assert int(st.get("can_bad_frames", 0)) == 0, st
+    # a RawCommand is 3 frames: with frames refused (ENOBUFS) some transfers reach the ESCs cut short, which
+    # their decoder counts as bad frames (at most one per refused frame); without faults there is none
+    bad_frames = int(st.get("can_bad_frames", 0))
+    assert bad_frames == 0 or faults, st
     if faults:  # the autopilot lived through both faults and counted them (and so did the simulator)
         assert int(st["can_tx_refused"]) > 0, st
         assert alive, ap_out[-2000:]
         assert "Traceback" not in ap_out, ap_out[-3000:]
         txerr = [int(v) for v in re.findall(r"\bcan_txerr=(\d+)", ap_out)]
         assert txerr and txerr[-1] > 0, ap_out[-1500:]
+        assert bad_frames <= txerr[-1], (bad_frames, txerr[-1])
         assert re.findall(r"\bcan=(\S+)", ap_out)[-1] == "ok", "the bus is back: its state must be ok"
