@@ -11,6 +11,8 @@ from hil.run.stack import Stack, StackConfig, port_in_use
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
+TRIES = 4
+
 
 def _plain_bind_refused(port: int) -> bool:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
@@ -27,12 +29,19 @@ def test_restart_right_after_a_stop(tmp_path, free_tcp_port, free_udp_ports, mca
         gcs_ports=free_udp_ports(1),
         bus=mcast_bus,
         param_file=str(tmp_path / "params.json"),
+        status_every=0.2,
     )
-    first = Stack(cfg).start()
-    first.autopilot.wait_for("READY", timeout=30)  # connected over the HIL port: a connection to leave
-    first.sim.stop()  # the simulator goes first, as in a crash: its end of the HIL connection closes actively
-    first.stop()
-    assert _plain_bind_refused(free_tcp_port), "no TIME_WAIT left on the HIL port: nothing is proved"
+    # a simulator that exits with unread bytes from the autopilot closes with RST and leaves no TIME_WAIT:
+    # try a few stops until one leaves it (the first does, nearly always)
+    for _ in range(TRIES):
+        first = Stack(cfg).start()
+        first.sim.wait_for("connected=yes", timeout=30)  # the HIL connection is up: one to leave behind
+        first.sim.stop()  # the simulator goes first, as in a crash: its end closes actively
+        first.stop()
+        if _plain_bind_refused(free_tcp_port):
+            break
+    else:
+        pytest.fail(f"no TIME_WAIT left on the HIL port in {TRIES} stops: nothing is proved")
     assert not port_in_use(free_tcp_port), "a stopped stack's port must count as free"
     second = Stack(cfg)
     try:
