@@ -293,17 +293,7 @@ class UdpLink:
         except Exception:  # pymavlink raises MAVError / struct.error on some garbage
             self.stats.rx_bad += 1
             msgs = []
-        out = []
-        for m in msgs:
-            t = m.get_type()
-            if t == "BAD_DATA":
-                self.stats.rx_bad += 1
-            elif t.startswith("UNKNOWN"):
-                self.stats.rx_unknown += 1
-            else:
-                self.stats.rx_messages += 1
-                out.append((m, e, e.addr))
-        return out
+        return [(m, e, e.addr) for m in count_parsed(msgs, self.stats)]
 
     def _learn_peer(self, e: Channel, addr: tuple[str, int], now: float) -> None:
         if addr not in e.peers and len(e.peers) >= MAX_PEERS:
@@ -323,7 +313,6 @@ class UdpLink:
                 parser = mavlink.MAVLink(None)
             parser.robust_parsing = True
             e.parsers[addr] = parser
-        good = []
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raises MAVError / struct.error on some garbage
@@ -334,16 +323,7 @@ class UdpLink:
             self.stats.rx_bad += 1
         parser.buf = bytearray()
         parser.buf_index = 0
-        for m in msgs:
-            t = m.get_type()
-            if t == "BAD_DATA":
-                self.stats.rx_bad += 1
-            elif t.startswith("UNKNOWN"):
-                self.stats.rx_unknown += 1
-            else:
-                self.stats.rx_messages += 1
-                good.append(m)
-        return good
+        return count_parsed(msgs, self.stats)
 
     # --- send ------------------------------------------------------------------------------------------
     def pack(self, msg) -> bytes:
@@ -375,3 +355,19 @@ class UdpLink:
             self.stats.tx_packets += 1
         except OSError:  # nobody listening (ECONNREFUSED), buffer full: drop, count, carry on
             self.stats.tx_errors += 1
+
+
+def count_parsed(msgs, stats) -> list:
+    """The good messages of a parse, counted in `stats` (bad data, unknown ids, good messages): one rule for
+    every GCS channel."""
+    good = []
+    for m in msgs:
+        t = m.get_type()
+        if t == "BAD_DATA":
+            stats.rx_bad += 1
+        elif t.startswith("UNKNOWN"):
+            stats.rx_unknown += 1
+        else:
+            stats.rx_messages += 1
+            good.append(m)
+    return good
