@@ -34,7 +34,8 @@ from hil.hardware.check import FAIL, OK, WARN, Check
 ACHIEVED = 0.8  # fraction of the wanted rate that counts as achieved (module docstring)
 HEARTBEAT_TIMEOUT_S = 5.0  # boards send HEARTBEAT at 1 Hz: five missed ones
 WINDOW_S = 4.0  # 40 samples of a 10 Hz stream: one lost at an edge is 2.5 %
-SETTLE_S = 0.5  # after the requests, before counting: the board applies new intervals at its next slot
+SETTLE_S = 1.2  # after the requests, before counting: a board applies a new interval at the stream's next
+# slot, up to 1 s away for the 1 Hz streams it starts with; 0.2 s for the COMMAND_ACKs to arrive
 
 
 @dataclass(frozen=True)

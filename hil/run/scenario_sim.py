@@ -106,6 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         hil=hil,
         esc=esc,
         lockstep=True,
+        free_run="off",  # the client is our autopilot: its first answer is waited for however long it takes
         status_every_s=args.status_every,
         out=lambda s: print(s, flush=True),
         f_max_n=np.array([t.max_forward_n for t in vehicle.thrusters], dtype=float),

@@ -64,7 +64,9 @@ class StackConfig:
             str(self.seed),
         ]
         if self.lockstep:
-            argv.append("--lockstep")
+            # the client is our autopilot: wait for its first answer however long a loaded machine takes
+            # (the simulator's "auto" start-up free-runs after 10 wall s: the run would depend on wall time)
+            argv += ["--lockstep", "--free-run", "off"]
             if self.lockstep_every > 1:
                 argv += ["--lockstep-every", str(self.lockstep_every)]
             if self.speed_factor > 0:
