@@ -28,14 +28,13 @@ from __future__ import annotations
 import fcntl
 import os
 import socket
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from hil.errors import UserError
 from hil.run.firmware import FirmwareStack, last_line, supervise
 from hil.run.process import ManagedProcess
-from hil.run.stack import StackError, port_in_use
+from hil.run.stack import StackError, port_in_use, simulator_argv
 from vehicles.model import load_vehicle
 
 ENV_BIN = "PX4_BIN"
@@ -155,24 +154,12 @@ class Px4Config:
         return self.api_port if self.api_port is not None else API_PORT_BASE + self.instance
 
     def sim_argv(self) -> list[str]:
-        argv = [
-            sys.executable,
-            "-m",
-            "vehicle_sim",
-            "--vehicle",
-            self.vehicle,
-            "--hil",
-            f"tcp:{self.sim_port}",
-        ]
-        argv += ["--lockstep", "--free-run", "on", "--baro", "air", "--bus", "none", "--actuators", "mavlink"]
-        argv += ["--status-every", f"{self.status_every:g}", "--seed", str(self.seed)]
-        if self.speed_factor > 0:
-            argv += ["--speed-factor", f"{self.speed_factor:g}"]
-        if self.truth_log:
-            argv += ["--truth-log", self.truth_log]
-        if self.stats_file:
-            argv += ["--stats-file", self.stats_file]
-        return argv
+        argv = simulator_argv(
+            self.vehicle, self.sim_port, seed=self.seed, lockstep=True, free_run="on",
+            speed_factor=self.speed_factor, truth_log=self.truth_log, status_every=self.status_every,
+            stats_file=self.stats_file,
+        )  # fmt: skip
+        return [*argv, "--baro", "air", "--bus", "none", "--actuators", "mavlink"]
 
     def px4_argv(self) -> list[str]:
         return [str(self.binary), "-i", str(self.instance), "-d", str(rootfs_of(self.binary))]

@@ -16,6 +16,39 @@ from pathlib import Path
 from hil.run.process import ManagedProcess
 
 
+def simulator_argv(
+    vehicle: str,
+    hil_port: int,
+    *,
+    seed: int = 0,
+    lockstep: bool = False,
+    free_run: str = "off",
+    lockstep_every: int = 1,
+    speed_factor: float = 0.0,
+    truth_log: str | None = None,
+    status_every: float = 0.0,
+    stats_file: str | None = None,
+) -> list[str]:
+    """The vehicle_sim command line every launcher shares (our stack, PX4 SITL): the HIL server on loopback
+    TCP ``hil_port``; in lockstep the start-up mode ``free_run`` (vehicle_sim.simulator "Start-up"), the
+    wait grid and the speed cap; 0 / None leave an option out."""
+    argv = [sys.executable, "-m", "vehicle_sim", "--vehicle", vehicle, "--hil", f"tcp:{hil_port}"]
+    argv += ["--seed", str(seed)]
+    if lockstep:
+        argv += ["--lockstep", "--free-run", free_run]
+        if lockstep_every > 1:
+            argv += ["--lockstep-every", str(lockstep_every)]
+        if speed_factor > 0:
+            argv += ["--speed-factor", repr(float(speed_factor))]
+    if truth_log:
+        argv += ["--truth-log", truth_log]
+    if status_every:
+        argv += ["--status-every", f"{status_every:g}"]
+    if stats_file:
+        argv += ["--stats-file", stats_file]
+    return argv
+
+
 class StackError(RuntimeError):
     """A stack could not start (one line: what and how to fix)."""
 
@@ -50,31 +83,14 @@ class StackConfig:
         self.lockstep_every = int(self.lockstep_every)
 
     def sim_argv(self) -> list[str]:
-        argv = [
-            sys.executable,
-            "-m",
-            "vehicle_sim",
-            "--vehicle",
-            self.vehicle,
-            "--hil",
-            f"tcp:{self.hil_port}",
-            "--bus",
-            self.bus,
-            "--seed",
-            str(self.seed),
-        ]
-        if self.lockstep:
-            # the client is our autopilot: wait for its first answer however long a loaded machine takes
-            # (the simulator's "auto" start-up free-runs after 10 wall s: the run would depend on wall time)
-            argv += ["--lockstep", "--free-run", "off"]
-            if self.lockstep_every > 1:
-                argv += ["--lockstep-every", str(self.lockstep_every)]
-            if self.speed_factor > 0:
-                argv += ["--speed-factor", repr(float(self.speed_factor))]
-        if self.truth_log:
-            argv += ["--truth-log", self.truth_log]
-        if self.status_every:
-            argv += ["--status-every", str(self.status_every)]
+        # the client is our autopilot: wait for its first answer however long a loaded machine takes (the
+        # simulator's "auto" start-up free-runs after 10 wall s, and the run would then depend on wall time)
+        argv = simulator_argv(
+            self.vehicle, self.hil_port, seed=self.seed, lockstep=self.lockstep, free_run="off",
+            lockstep_every=self.lockstep_every, speed_factor=self.speed_factor, truth_log=self.truth_log,
+            status_every=self.status_every,
+        )  # fmt: skip
+        argv += ["--bus", self.bus]
         if self.control_port is not None:
             argv += ["--control-port", str(self.control_port)]
         return argv + list(self.sim_args)
