@@ -191,28 +191,34 @@ class MavProxy:
         self.proc.wait(5)
 
 
+def geo_mission_items(
+    waypoints_geo, speed_m_s: float, acceptance_radius_m: float, is_fly_through: bool = False, **fields
+) -> list:
+    """MAVSDK MissionItems for (lat, lon, relative altitude) waypoints; ``fields`` are further MissionItem
+    fields (e.g. yaw_deg)."""
+    from mavsdk.plugins.mission import MissionItem
+
+    return [
+        MissionItem(
+            latitude_deg=lat,
+            longitude_deg=lon,
+            relative_altitude_m=alt,
+            speed_m_s=speed_m_s,
+            is_fly_through=is_fly_through,
+            acceptance_radius_m=acceptance_radius_m,
+            **fields,
+        )
+        for lat, lon, alt in waypoints_geo
+    ]
+
+
 def ned_mission_items(waypoints_ned, speed_m_s: float, acceptance_radius_m: float, **fields) -> list:
     """MAVSDK MissionItems (stop at each) for waypoints (north, east, down) in m from common.geo's default
     origin; altitude = -down; ``fields`` are further MissionItem fields (e.g. yaw_deg)."""
-    from mavsdk.plugins.mission import MissionItem
-
     from common.geo import DEFAULT_ORIGIN
 
-    items = []
-    for n, e, d in waypoints_ned:
-        lat, lon, _ = DEFAULT_ORIGIN.to_geodetic(n, e, 0.0)
-        items.append(
-            MissionItem(
-                latitude_deg=lat,
-                longitude_deg=lon,
-                relative_altitude_m=-d,
-                speed_m_s=speed_m_s,
-                is_fly_through=False,
-                acceptance_radius_m=acceptance_radius_m,
-                **fields,
-            )
-        )
-    return items
+    geo = [(*DEFAULT_ORIGIN.to_geodetic(n, e, 0.0)[:2], -d) for n, e, d in waypoints_ned]
+    return geo_mission_items(geo, speed_m_s, acceptance_radius_m, **fields)
 
 
 def gcs_stats_config(tmp_path: Path, hil_port: int, udp_ports: list[int], bus: str, **fields):

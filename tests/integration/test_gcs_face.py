@@ -16,6 +16,7 @@ from tests.integration.clients import (
     MavProxy,
     PymavlinkGcs,
     first_helper,
+    geo_mission_items,
     grpc_drone,
     grpc_mission_items,
     mavsdk_autopilot,
@@ -93,7 +94,7 @@ async def _mavsdk_native(port: int) -> dict:
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission import MissionAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-    from mavsdk.plugins.mission import MissionItem, MissionPlan
+    from mavsdk.plugins.mission import MissionPlan
     from mavsdk.plugins.telemetry import FlightMode
 
     out: dict = {}
@@ -104,17 +105,7 @@ async def _mavsdk_native(port: int) -> dict:
         out["attitude"] = await _first(tel.subscribe_attitude_euler())
         out["armed0"] = await _first(tel.subscribe_armed())
         out["mode0"] = await _first(tel.subscribe_flight_mode())
-        items = [
-            MissionItem(
-                latitude_deg=lat,
-                longitude_deg=lon,
-                relative_altitude_m=alt,
-                speed_m_s=0.5,
-                is_fly_through=True,
-                acceptance_radius_m=1.0,
-            )
-            for lat, lon, alt in WAYPOINTS
-        ]
+        items = geo_mission_items(WAYPOINTS, 0.5, 1.0, is_fly_through=True)
         await mis.upload_mission(MissionPlan(items))
         out["downloaded"] = (await mis.download_mission()).mission_items
         await act.arm()

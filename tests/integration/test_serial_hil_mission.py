@@ -14,8 +14,7 @@ import re
 import numpy as np
 import pytest
 
-from common.geo import DEFAULT_ORIGIN
-from tests.integration.clients import first_helper, mavsdk_autopilot
+from tests.integration.clients import first_helper, mavsdk_autopilot, ned_mission_items
 from tests.serial_link import PtySerialLink
 
 pytest.importorskip("serial")
@@ -32,33 +31,18 @@ WAYPOINTS_NED = [(1.0, 0.0, 0.6), (2.0, 0.0, 0.6)]  # short and straight: the fl
 _first = first_helper(15.0)
 
 
-def _geo(n: float, e: float, d: float) -> tuple[float, float, float]:
-    lat, lon, _ = DEFAULT_ORIGIN.to_geodetic(n, e, 0.0)
-    return lat, lon, -d
-
-
 async def _fly(port: int) -> dict:
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission import MissionAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-    from mavsdk.plugins.mission import MissionItem, MissionPlan
+    from mavsdk.plugins.mission import MissionPlan
 
     out: dict = {}
     async with mavsdk_autopilot(port, timeout_s=20.0) as system:
         assert system is not None, "MAVSDK saw no autopilot"
         tel, act, mis = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
         await _first(tel.subscribe_health(), lambda h: h.is_local_position_ok, 20)
-        items = [
-            MissionItem(
-                latitude_deg=lat,
-                longitude_deg=lon,
-                relative_altitude_m=alt,
-                speed_m_s=SPEED,
-                is_fly_through=False,
-                acceptance_radius_m=ACCEPT_M,
-            )
-            for lat, lon, alt in (_geo(*wp) for wp in WAYPOINTS_NED)
-        ]
+        items = ned_mission_items(WAYPOINTS_NED, SPEED, ACCEPT_M)
         await mis.upload_mission(MissionPlan(items))
         await act.arm()
         await mis.start_mission()

@@ -17,7 +17,13 @@ import pytest
 
 from common.geo import DEFAULT_ORIGIN
 from hil.run.stack import Stack, StackConfig
-from tests.integration.clients import first_helper, grpc_drone, grpc_mission_items, mavsdk_autopilot
+from tests.integration.clients import (
+    first_helper,
+    geo_mission_items,
+    grpc_drone,
+    grpc_mission_items,
+    mavsdk_autopilot,
+)
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
@@ -49,7 +55,7 @@ async def fly_native(port: int) -> dict:
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mission import MissionAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-    from mavsdk.plugins.mission import MissionItem, MissionPlan
+    from mavsdk.plugins.mission import MissionPlan
 
     out: dict = {}
     async with mavsdk_autopilot(port, timeout_s=20.0) as system:
@@ -60,17 +66,7 @@ async def fly_native(port: int) -> dict:
         out["armed0"] = await _first(tel.subscribe_armed())
         out["mode0"] = await _first(tel.subscribe_flight_mode())
         await _first(tel.subscribe_health(), lambda h: h.is_local_position_ok, 30)
-        items = [
-            MissionItem(
-                latitude_deg=lat,
-                longitude_deg=lon,
-                relative_altitude_m=alt,
-                speed_m_s=SPEED,
-                is_fly_through=False,
-                acceptance_radius_m=ACCEPT_M,
-            )
-            for lat, lon, alt in waypoints_geo()
-        ]
+        items = geo_mission_items(waypoints_geo(), SPEED, ACCEPT_M)
         await mis.upload_mission(MissionPlan(items))
         await act.arm()
         await mis.start_mission()
