@@ -30,9 +30,9 @@ Per sample (seed 000 section 4, algorithm of section 6; readings of /work/shared
 - Design conditions (67)-(69), refused in set_param: (2/h) I > Kp >= 0 and (2/h) M_lo > Kv >= 0 (diagonal).
 
 A consequence (READINGS.md, reproduced in tests/autopilot/control/test_dtac.py): with the corrected b and the
-case-study
-gains (h Kp = I, h K*_v = I) b'b - 4ac = -4 h^2 |e_n+1|^2 <= 0, so (72) is taken on every step, tau becomes
--(1/h) M_lo (w + s) - p_hat and a_n = 0: the U_i never move.
+case-study gains (h Kp = I, h K*_v = I) b'b - 4ac = -4 h^2 |e_n+1|^2 <= 0, so (72) is taken on every step, tau
+becomes -(1/h) M_lo (w + s) - p_hat and a_n = 0: the U_i never move. The gains on other vehicles keep away
+from that point (RECIPE_HK).
 """
 
 from __future__ import annotations
@@ -47,12 +47,38 @@ from autopilot.types import ParamSpec, Reference
 from common.frames import jacobian, jacobian_inv, wrap_angle
 
 DOFS = ("X", "Y", "Z", "K", "M", "N")
-# Seed 000 section 7 case study
+# Seed 000 section 7 case study: h (section 7.2), Kp and Kv (90), the lower bound M_lo (85)
 CASE_H = 0.2
 CASE_KP = (5.0,) * 6
 CASE_KV = (300.0, 300.0, 300.0, 25.0, 50.0, 50.0)
 CASE_MLO = (60.0, 60.0, 60.0, 5.0, 10.0, 10.0)
-M_LO_FRACTION = 0.5  # other vehicles: M_lo = this x diag(M) (the case study's 60 / 118 kg is ~0.5)
+# Other vehicles. M_lo = diag(M_RB), the rigid-body mass and inertia of the vehicle file without added mass:
+# seed 000 section 6 step 1 ("for instance M = Mb") and section 8 (the body's own inertia is a lower bound,
+# as M_A >= 0). Gains: h Kp = h K*_v = RECIPE_HK I (K*_v = M_lo^-1 Kv), derived below (RECIPE_HK).
+#
+# Why not the case study's h Kp = h K*_v = I. Completing the square in (41) with a = h^2 and the corrected b
+# of (43), b = 2h beta, beta = (I - h K*_v) w + h M_lo^-1 (p_hat - r), and c of (44) (Delta J = 0) gives
+#     (b'b - 4ac) / (4 h^2) = |(I - h K*_v) w_n|^2 + |(I - h Kp) e_n|^2 - |e_n+1|^2        (e_n+1 predicted)
+# (c = |e_n+1|^2 - |(I - h Kp) e|^2 + |beta|^2 - |(I - h K*_v) w|^2, since h (J w + eta_r_dot) +
+# (eta_r - eta_r,n+1) + (I - h Kp) e = e + h J nu + eta_r - eta_r,n+1 = e_n+1). At h Kp = h K*_v = I the
+# first two terms vanish, so the roots are complex on every sample with e_n+1 != 0: the fallback (72) is
+# taken, tau no longer depends on any U_i and the gradient (57) is zero (READINGS.md; the U_i never move).
+# With e_n+1 ~ (I - h Kp) e + h J w (the prediction (19) with nu = J^-1 (eta_r_dot - Kp e) + w) the real
+# branch needs, for h Kp = h K*_v = k I,
+#     (1 - k)^2 |w|^2 >= h^2 |J w|^2 + 2 h (1 - k) e' J w,
+# i.e. (1 - k)^2 > h^2 on average (the cross term changes sign with the noise): k < 1 - h. Within (67)-(69)
+# (0 <= k < 2) we take k = 1/2, the middle of the contracting range 0 < k <= 1: each sample still removes
+# half of the position and velocity error (the case study removes all of it, which is what leaves no room
+# for the quadratic), and the real branch holds for every h < 1/2 s with a margin 1/4 - h^2 (at h = 0.2 s:
+# 0.21 against a cross term of order h |e| |w|). It is the case study's own point at h = 0.1 s
+# (h Kp = 0.1 x 5, h K*_v = 0.1 x 300/60): seed000-adaptive flies that. Measured on bluerov2-square (h =
+# 0.2 s): fallback on 0.1 % of the samples, U_i moving; with k = 1 on 100 % and U_i = 0 (docs/results.md).
+RECIPE_HK = 0.5
+# Projection radius of each U_i (section 5.3 asks for a bound, gives none): chosen 2000, about 4x the
+# largest ideal |U*_i|_F on seed-uuv (U*_10 = -D_q,z, 450 N s^2/m^2; -D_l 143; the C_i entries <= 190 kg),
+# so the ball holds the ideal values with margin and only stops a noise drift. Units of U_i vary with i
+# (N s/m, N s^2/m^2, N); on bluerov2-heavy (largest ideal: D_q,y = 217) it is looser still.
+DT_UMAX = 2000.0
 
 
 def _wrap_eta(e: np.ndarray) -> np.ndarray:
@@ -72,10 +98,10 @@ class DTACController(Controller):
         h0 = CASE_H if h is None else float(h)
         if is_case:
             kp, kv, mlo = CASE_KP, CASE_KV, CASE_MLO
-        else:  # same recipe as the case study: M_lo ~ half of M, Kv = M_lo / h (section 5.4), h Kp = I
-            mlo = tuple(float(M_LO_FRACTION * m) for m in np.diag(np.asarray(vehicle.mass_matrix)))
-            kv = tuple(m / h0 for m in mlo)
-            kp = (1.0 / h0,) * 6
+        else:  # M_lo = diag(M_RB), h Kp = h K*_v = RECIPE_HK I (module constants: sources and derivation)
+            mlo = tuple(float(m) for m in np.diag(np.asarray(vehicle.m_rb)))
+            kv = tuple(RECIPE_HK * m / h0 for m in mlo)
+            kp = (RECIPE_HK / h0,) * 6
         specs = [ParamSpec("DT_H", h0, 1e-3, 5.0, "s", "sample time h (seed 000 section 7: 0.2 s)")]
         for i, d in enumerate(DOFS):
             unit_m = "kg" if i < 3 else "kg m^2"
@@ -88,7 +114,7 @@ class DTACController(Controller):
             ParamSpec("DT_GAMMA", 1.0, 0.0, 1e6, "", "adaptation gain Gamma_i = DT_GAMMA I (eq. 62)"),
             ParamSpec("DT_BREAD", 0.0, 0.0, 1.0, "", "b of (43): 0 corrected (h^2), 1 as printed (2h)"),
             ParamSpec("DT_GRAD", 0.0, 0.0, 1.0, "", "gradient: 0 eq. (57), 1 without the tau2 term"),
-            ParamSpec("DT_UMAX", 2000.0, 0.0, 1e9, "", "projection radius of each U_i (Frobenius)"),
+            ParamSpec("DT_UMAX", DT_UMAX, 0.0, 1e9, "", "projection radius of each U_i (Frobenius)"),
             ParamSpec("DT_LEAK", 0.0, 0.0, 1.0, "", "leakage per sample: U <- (1 - DT_LEAK) U"),
             ParamSpec("DT_TACT", 0.0, 0.0, 10.0, "s", "thruster lag in p_hat (45); 0 = paper"),
         ]

@@ -116,7 +116,7 @@ def test_variant_refuses_gains_that_break_a_condition():
         R.variant(sc, h=0.45)
     v = R.variant(sc, controller="pid", duration_s=5.0)
     assert v.controller.name == "pid" and v.controller.h is None and v.duration_s == 5.0
-    assert sc.controller.name == "dtac" and sc.duration_s == 170.0  # the original is untouched
+    assert sc.controller.name == "dtac" and sc.duration_s == 150.0  # the original is untouched
 
 
 def test_compare_table_marks_skipped_rows():
