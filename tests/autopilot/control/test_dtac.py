@@ -198,3 +198,37 @@ def test_hold_and_bad_input(uuv):
     np.testing.assert_array_equal(
         c1.update(0.2, np.zeros(6), np.zeros(6), ref), c2.update(0.2, np.zeros(6), np.zeros(6), ref)
     )
+
+
+def test_discriminant_identity_behind_the_recipe(uuv):
+    """The derivation of RECIPE_HK (autopilot/control/dtac.py): (b'b - 4ac) / (4 h^2) = |(I - h K*_v) w|^2 +
+    |(I - h Kp) e|^2 - |e_n+1|^2 with e_n+1 the prediction (19), on a random state and U_i, at h = 0.1 and
+    0.2 (case-study gains)."""
+    rng = np.random.default_rng(7)
+    for h in (0.1, 0.2):
+        c = DTACController(uuv, h=h)
+        c.set_param("DT_GAMMA", 0.0)
+        c.u[:] = rng.normal(0, 2.0, c.u.shape)
+        ref = Reference(rng.normal(0, 0.3, 6), rng.normal(0, 0.1, 6), rng.normal(0, 0.02, 6))
+        eta, nu = rng.normal(0, 0.3, 6), rng.normal(0, 0.1, 6)
+        c.update(0.0, eta, nu, ref)
+        kp, kvs = c.kp, c.kv / c.m_lo
+        e = eta - ref.eta_r
+        ji = jacobian_inv(eta)
+        w = nu - ji @ ref.eta_r_dot + ji @ (kp * e)
+        e1 = eta + h * jacobian(eta) @ nu - (ref.eta_r + h * ref.eta_r_dot + 0.5 * h * h * ref.eta_r_ddot)
+        wv, ep = (1 - h * kvs) * w, (1 - h * kp) * e
+        expect = 4 * h * h * (wv @ wv + ep @ ep - e1 @ e1)
+        assert c.disc == pytest.approx(expect, rel=1e-9, abs=1e-12)
+
+
+def test_recipe_on_other_vehicles_takes_the_real_branch():
+    """Other vehicles: M_lo = diag(M_RB) (section 6 step 1), h Kp = h K*_v = I/2; a step off the reference at
+    rest takes the real roots (46) and moves U_14 (the g1 column), where the case-study point would not."""
+    v = load_vehicle("bluerov2-heavy")
+    c = DTACController(v)
+    np.testing.assert_allclose(c.m_lo, np.diag(v.m_rb))
+    np.testing.assert_allclose(c.h * c.kp, 0.5)
+    np.testing.assert_allclose(c.h * c.kv / c.m_lo, 0.5)
+    c.update(0.0, np.zeros(6), np.zeros(6), Reference([0.1, 0, 0, 0, 0, 0]))
+    assert not c.fallback and c.disc > 0.0 and np.abs(c.u[13]).max() > 0.0
