@@ -29,7 +29,22 @@ from vehicles.model import load_vehicle
 DEG = math.pi / 180.0
 
 # ------------------------------------------------------------------------------------------ the papers
-SEED000_PAPER = {"startup_s": 5.0, "pos_err_m": 0.02, "att_err_rad": 0.01, "h_lost_s": None}
+#: Seed 000 section 7.3 and Fig. 3. startup_s: "the longest transient took about 5 (s)". Per event, the peak
+#: path error read off Fig. 3's axes (pick-up column: x, y, z within 0.02 m, theta down to -0.02 rad, ticks
+#: 0.01 m / 0.01 rad apart; deposit column: within 0.02 m, theta within 0.01 rad, ticks 0.01 m / 5 mrad):
+#: we read each peak to one tick (tick_m, tick_rad). holds_*: the text's "only a few centimeters or a few
+#: hundredths of a radian", "a few" read as at most 5. lost_att_rad: 30 deg, where seed 001 says the norm of
+#: J rises considerably (and the law's gain with it); lost_pos_m: chosen, the vehicle's own length (1.0 m,
+#: vehicles/seed-uuv.toml) off the path.
+SEED000_PAPER = {
+    "startup_s": 5.0,
+    "pick": {"pos_err_m": 0.02, "att_err_rad": 0.02, "tick_m": 0.01, "tick_rad": 0.01},
+    "drop": {"pos_err_m": 0.02, "att_err_rad": 0.01, "tick_m": 0.01, "tick_rad": 0.005},
+    "holds_pos_m": 0.05,
+    "holds_att_rad": 0.05,
+    "lost_pos_m": 1.0,
+    "lost_att_rad": math.radians(30.0),
+}
 #: Table 3 of seed 002: {scenario: {controller: {dof: {metric: value}}}} (s, %, m, rad)
 SEED002_TABLE3 = {
     "nominal": {
@@ -133,7 +148,12 @@ def seed000_metrics(
     Per event (window [t_e, t_e + window_s]): max and RMS position / attitude error components (paper: within
     ~0.02 m and ~0.01 rad), and the thrust reaction of one horizontal and one vertical thruster (indices into
     forces): the change of the mean force (N) from [t_e - 2, t_e] to [t_e + 1, t_e + 3] and the time (s) until
-    the force first moves half of that change (paper: at once)."""
+    the force first moves half of that change (paper: at once).
+
+    floor_m / floor_rad (per DOF): the largest error of the same run away from the events (t >= 5 s, outside
+    [t_e - 1, t_e + window_s]): the level our navigation noise sets, which the paper does not share (it gives
+    no noise figures). Per event pos_added_m / att_added_rad: the largest (event max - floor) over the
+    position / attitude DOFs, the error the mass change adds; compared with Fig. 3's peak (SEED000_PAPER)."""
     t = np.asarray(a["t"], float)
     e = pose_errors(a["eta"], a["eta_ref"])
     f = np.asarray(a["forces"], float)
@@ -147,7 +167,16 @@ def seed000_metrics(
     else:
         last = int(np.nonzero(bad)[0][-1])
         startup = float(ts[last + 1]) if last + 1 < len(ts) else None
-    out: dict[str, Any] = {"startup_s": startup, "events": []}
+    quiet = t >= 5.0
+    for te, _n in evs:
+        quiet &= ~((t >= te - 1.0) & (t <= te + window_s))
+    floor = np.abs(e[quiet]).max(axis=0) if quiet.any() else np.zeros(6)
+    out: dict[str, Any] = {
+        "startup_s": startup,
+        "events": [],
+        "floor_m": [float(x) for x in floor[:3]],
+        "floor_rad": [float(x) for x in floor[3:]],
+    }
     for te, name in evs:
         w = (t >= te) & (t <= te + window_s)
         row = {
@@ -158,6 +187,10 @@ def seed000_metrics(
             "pos_rms_m": float(np.sqrt(np.mean(e[w, :3] ** 2))),
             "att_rms_rad": float(np.sqrt(np.mean(e[w, 3:] ** 2))),
         }
+        peak = np.abs(e[w]).max(axis=0)
+        row["peak_dof"] = [float(x) for x in peak]
+        row["pos_added_m"] = float((peak[:3] - floor[:3]).max())
+        row["att_added_rad"] = float((peak[3:] - floor[3:]).max())
         for label, j in (("horizontal", horizontal), ("vertical", vertical)):
             before = f[(t >= te - 2.0) & (t < te), j].mean()
             after = f[(t >= te + 1.0) & (t <= te + 3.0), j].mean()
@@ -178,20 +211,64 @@ def seed000_metrics(
     if "tele_Unorm" in a:
         un = np.asarray(a["tele_Unorm"], float)
         out["u_norm_end"] = float(un[np.isfinite(un)][-1]) if np.any(np.isfinite(un)) else None
+    if "tele_U8norm" in a:
+        u8 = np.asarray(a["tele_U8norm"], float)
+        out["u8_norm_max"] = float(np.nanmax(u8)) if np.any(np.isfinite(u8)) else None
     return out
 
 
+def seed000_verdict(pos_max_m: float, att_max_rad: float) -> str:
+    """'holds' (within the paper's "a few centimeters or a few hundredths of a radian"), 'lost' (off the path
+    by the vehicle's length, or an attitude past 30 deg, or non-finite) or 'degraded' (bounded, in between);
+    thresholds in SEED000_PAPER."""
+    p = SEED000_PAPER
+    if not (math.isfinite(pos_max_m) and math.isfinite(att_max_rad)):
+        return "lost"
+    if pos_max_m > p["lost_pos_m"] or att_max_rad > p["lost_att_rad"]:
+        return "lost"
+    if pos_max_m <= p["holds_pos_m"] and att_max_rad <= p["holds_att_rad"]:
+        return "holds"
+    return "degraded"
+
+
+def seed000_fallback_poles(m: float, m_lo: float, d_lin: float, k_restore: float, h: float, kp: float):
+    """|poles| (sorted, largest first) of one DOF of the dtac loop in its fallback form (72) with U_i = 0:
+    tau_n = -(1/h) M_lo (w + s) - p_hat, w = v + Kp e, s = Kp h v (prediction (19) at a set-point), p_hat =
+    M_lo (v_n - v_n-1)/h - tau_n-1 (45), on m v' = tau - d_lin v - k_restore e held over h (exact zero-order
+    hold). State (e, v, v_n-1, tau_n-1). Units: kg (or kg m^2), N s/m, N/m, s, 1/s."""
+    a = np.array([[0.0, 1.0], [-k_restore / m, -d_lin / m]])
+    z = np.zeros((3, 3))
+    z[:2, :2], z[:2, 2] = a * h, np.array([0.0, h / m])
+    ex, term = np.eye(3), np.eye(3)
+    for k in range(1, 40):  # exp of a 3x3 with |z| < 1 by its series
+        term = term @ z / k
+        ex = ex + term
+    ad, bd = ex[:2, :2], ex[:2, 2]
+    gain = np.array([-(m_lo / h) * kp, -(m_lo / h) * (2.0 + h * kp), m_lo / h, 1.0])
+    t = np.zeros((4, 4))
+    t[:2, :2] = ad
+    t[:2, :] += np.outer(bd, gain)
+    t[2, 1] = 1.0
+    t[3, :] = gain
+    return sorted(np.abs(np.linalg.eigvals(t)), reverse=True)
+
+
 def seed000_h_sweep(
-    hs=(0.05, 0.1, 0.2, 0.25, 0.3, 0.35, 0.38, 0.4),
+    hs=(0.05, 0.1, 0.2, 0.25, 0.28, 0.3, 0.35, 0.38, 0.4),
     duration_s: float = 65.0,
-    lost_m: float = 1.0,
     scenario: str = "seed000-sampling",
     feedback: str = "estimate",
+    seed: int | None = None,
 ) -> list[dict[str, Any]]:
     """Section 5.5: the mission cut to duration_s (through the pick-up at A'), once per h (s). Per h: max
-    position / attitude error after 5 s, the fallback rate, and lost = max position error > lost_m; an h
-    that breaks (67)-(69) is refused by the controller (refused = the message)."""
+    position / attitude error after 5 s, the fallback rate and the verdict (seed000_verdict: holds, degraded,
+    lost; lost = verdict 'lost'); an h that breaks (67)-(69) is refused by the controller (refused = the
+    message). feedback: 'estimate' (the autopilot's estimator on the noisy sensors) or 'truth' (the true
+    state, no noise); seed: the sensor noise seed (None: the scenario's)."""
     base = load_scenario(scenario)
+    if seed is not None:
+        base = copy.deepcopy(base)
+        base.seed = int(seed)
     rows = []
     for h in hs:
         row: dict[str, Any] = {"h_s": float(h)}
@@ -205,13 +282,15 @@ def seed000_h_sweep(
         a = r.arrays
         e = pose_errors(a["eta"], a["eta_ref"])
         sel = a["t"] >= 5.0
-        pe = np.abs(e[sel, :3])
-        row["pos_max_m"] = float(np.nanmax(pe)) if np.all(np.isfinite(pe)) else math.inf
-        row["att_max_rad"] = float(np.nanmax(np.abs(e[sel, 3:])))
+        pe, ae = np.abs(e[sel, :3]), np.abs(e[sel, 3:])
+        row["pos_max_m"] = float(pe.max()) if np.all(np.isfinite(pe)) else math.inf
+        row["att_max_rad"] = float(ae.max()) if np.all(np.isfinite(ae)) else math.inf
+        row["att_dof"] = ("phi", "theta", "psi")[int(np.argmax(ae.max(axis=0)))]
         row["pos_rms_m"] = float(np.sqrt(np.mean(e[sel, :3] ** 2)))
         fb = a.get("tele_dt_fbrate")
         row["fallback_rate"] = float(fb[-1]) if fb is not None and np.isfinite(fb[-1]) else None
-        row["lost"] = bool(not math.isfinite(row["pos_max_m"]) or row["pos_max_m"] > lost_m)
+        row["verdict"] = seed000_verdict(row["pos_max_m"], row["att_max_rad"])
+        row["lost"] = row["verdict"] == "lost"
         rows.append(row)
     return rows
 
