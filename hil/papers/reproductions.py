@@ -153,7 +153,8 @@ def seed000_metrics(
     floor_m / floor_rad (per DOF): the largest error of the same run away from the events (t >= 5 s, outside
     [t_e - 1, t_e + window_s]): the level our navigation noise sets, which the paper does not share (it gives
     no noise figures). Per event pos_added_m / att_added_rad: the largest (event max - floor) over the
-    position / attitude DOFs, the error the mass change adds; compared with Fig. 3's peak (SEED000_PAPER)."""
+    position / attitude DOFs (0 if none exceeds its floor), the error the mass change adds; compared with
+    Fig. 3's peak (SEED000_PAPER)."""
     t = np.asarray(a["t"], float)
     e = pose_errors(a["eta"], a["eta_ref"])
     f = np.asarray(a["forces"], float)
@@ -189,8 +190,8 @@ def seed000_metrics(
         }
         peak = np.abs(e[w]).max(axis=0)
         row["peak_dof"] = [float(x) for x in peak]
-        row["pos_added_m"] = float((peak[:3] - floor[:3]).max())
-        row["att_added_rad"] = float((peak[3:] - floor[3:]).max())
+        row["pos_added_m"] = max(0.0, float((peak[:3] - floor[:3]).max()))
+        row["att_added_rad"] = max(0.0, float((peak[3:] - floor[3:]).max()))
         for label, j in (("horizontal", horizontal), ("vertical", vertical)):
             before = f[(t >= te - 2.0) & (t < te), j].mean()
             after = f[(t >= te + 1.0) & (t <= te + 3.0), j].mean()

@@ -13,6 +13,7 @@ number, the number comes from the run. --quick skips the h sweep and the ANSF ga
 from __future__ import annotations
 
 import argparse
+import copy
 import math
 import re
 import sys
@@ -28,6 +29,7 @@ from hil.papers import reproductions as R
 from hil.run.hil_path import run_hil
 from hil.run.inprocess import run_inprocess
 from hil.scenarios.model import load_scenario
+from vehicles.model import load_vehicle
 
 DEG = 180.0 / math.pi
 ANSF_STABLE = {"ANSF_KD_Z": 2.0, "ANSF_KD_M": 2.0}  # K_D K_P > K_I on both DOFs (docs/controllers.md)
@@ -52,8 +54,7 @@ def _plt():
 
 
 def plot_seed000(r, img: Path) -> Path:
-    """Fig. 3 / Fig. 5 style: position and attitude path errors, thrust of t1 (horizontal) and t5"
-    " (vertical)."""
+    """Fig. 3 / Fig. 5 style: position and attitude path errors, thrust of t1 (horizontal), t5 (vertical)."""
 
     plt = _plt()
     a = r.arrays
@@ -80,20 +81,68 @@ def plot_seed000(r, img: Path) -> Path:
     return p
 
 
-def plot_h_sweep(rows, img: Path) -> Path:
+def plot_seed000_adaptation(runs: dict[str, Any], img: Path) -> Path:
+    """Fig. 6 style: the norms ||U_i||_F over time (U_8 bold, as the paper plots it), and the tracking each
+    run gives (|position error|, |attitude error|), for the paper's h = 0.2 s and for seed000-adaptive."""
     plt = _plt()
-    ok = [r for r in rows if "refused" not in r]
-    fig, ax = plt.subplots(1, 1, figsize=(6, 3.5))
-    ax.semilogy([r["h_s"] for r in ok], [r["pos_max_m"] for r in ok], "o-", label="max |e| position (m)")
-    ax.semilogy([r["h_s"] for r in ok], [r["att_max_rad"] for r in ok], "s-", label="max |e| attitude (rad)")
-    for r in rows:
-        if "refused" in r:
-            ax.axvline(r["h_s"], color="tab:red", ls="--", lw=1)
-            ax.annotate("refused (67)", (r["h_s"], 0.5), xycoords=("data", "axes fraction"), rotation=90,
-                        fontsize=7, color="tab:red")  # fmt: skip
-    ax.set_xlabel("h (s)")
+    fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    styles = ("-", "--", ":")
+    for k, (label, r) in enumerate(runs.items()):
+        a = r.arrays
+        for i in range(1, 16):
+            key = f"tele_U{i}norm"
+            if key not in a:
+                continue
+            if i == 8:
+                ax[0].plot(a["t"], a[key], "k" + styles[k], lw=1.6, label=f"U_8, {label}")
+            elif k == len(runs) - 1 or np.nanmax(a[key]) > 0:
+                ax[0].plot(
+                    a["t"],
+                    a[key],
+                    styles[k],
+                    lw=0.7,
+                    alpha=0.8,
+                    label=f"U_{i}" if k == len(runs) - 1 else None,
+                )
+        e = pose_errors(a["eta"], a["eta_ref"])
+        ax[1].plot(a["t"], np.linalg.norm(e[:, :3], axis=1), styles[k], lw=0.8, label=label)
+        ax[2].plot(a["t"], np.linalg.norm(e[:, 3:], axis=1), styles[k], lw=0.8, label=label)
+    ax[0].set_ylabel("||U_i||_F")
+    ax[0].set_yscale("symlog", linthresh=1e-3)
+    ax[0].legend(fontsize=6, ncol=5)
+    ax[1].set_ylabel("|position error| (m)")
+    ax[2].set_ylabel("|attitude error| (rad)")
+    for x in ax:
+        x.grid(True, alpha=0.3)
+        for te, _n in next(iter(runs.values())).events:
+            x.axvline(te, color="tab:red", ls=":", lw=1)
+    ax[1].legend(fontsize=7)
+    ax[0].set_title("seed 000 Fig. 6: the adaptive matrices U_i and the tracking they give")
+    ax[-1].set_xlabel("t (s after the start)")
+    fig.tight_layout()
+    p = img / "seed000_adaptation.png"
+    fig.savefig(p, dpi=90)
+    plt.close(fig)
+    return p
+
+
+def plot_h_sweep(sweeps: dict[str, list], img: Path) -> Path:
+    plt = _plt()
+    fig, ax = plt.subplots(1, 1, figsize=(6.5, 3.8))
+    for (label, rows), mk in zip(sweeps.items(), ("o", "s"), strict=False):
+        ok = [r for r in rows if "refused" not in r]
+        hs = [r["h_s"] for r in ok]
+        ax.semilogy(hs, [r["pos_max_m"] for r in ok], mk + "-", label=f"max |e| position (m), {label}")
+        ax.semilogy(hs, [r["att_max_rad"] for r in ok], mk + "--", label=f"max |e| attitude (rad), {label}")
+        for r in rows:
+            if "refused" in r:
+                ax.axvline(r["h_s"], color="tab:red", ls="--", lw=1)
+    p0 = R.SEED000_PAPER
+    ax.axhline(p0["holds_att_rad"], color="tab:green", ls=":", lw=1, label="holds (0.05 m / 0.05 rad)")
+    ax.axhline(p0["lost_att_rad"], color="tab:red", ls=":", lw=1, label="lost (30 deg)")
+    ax.set_xlabel("h (s); dashed red: refused by (67)")
     ax.set_title("seed 000 section 5.5: sweep over h (first 65 s, pick-up at A')")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=6)
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
     p = img / "seed000_h_sweep.png"
@@ -157,92 +206,269 @@ def plot_seed003(runs: dict[str, Any], img: Path) -> Path:
 
 
 # ------------------------------------------------------------------------------------------ sections
+def _seed000_physics(sc) -> dict[str, float]:
+    """The figures the seed 000 text quotes, from the scenario's vehicle and events (not from a run): the
+    pick-up's net pitch moment and pitch inertia, the deposit's net heave force and heave mass, the open-loop
+    drift over one and two samples of h = 0.2 s, and the largest |pole| of the fallback loop in heave and
+    pitch (hil.papers.reproductions.seed000_fallback_poles) before the pick-up, after it and after the
+    deposit."""
+    v = load_vehicle(sc.vehicle)
+    pick, drop = (ev for ev in sc.events if ev.get("type") == "payload")
+    g, rho = v.g, v.rho_kg_m3
+    m_net = pick["mass_kg"] - rho * pick.get("volume_m3", 0.0)
+    moment = m_net * g * pick["position_m"][0]
+    mm = np.diag(v.mass_matrix)
+    iy = mm[4] + pick["added_mass_delta"][4]
+    iy += pick["mass_kg"] * (pick["position_m"][0] ** 2 + pick["position_m"][2] ** 2)
+    mz_pick = mm[2] + pick["mass_kg"] + pick["added_mass_delta"][2]
+    force = (drop["mass_kg"] - rho * drop.get("volume_m3", 0.0)) * g
+    mz_drop = mz_pick - drop["mass_kg"] - drop["added_mass_delta"][2]
+    dl = np.asarray(v.damping_linear, float)
+    h, kp, dl = 0.2, 5.0, (np.diag(dl) if dl.ndim == 2 else dl)
+    zgw = v.r_g[2] * v.mass_kg * g
+    out = {"moment": moment, "iy": iy, "force": force, "mz_drop": mz_drop}
+    out["pitch_1h"] = 0.5 * moment / iy * h**2
+    out["pitch_2h"] = 0.5 * moment / iy * (2 * h) ** 2
+    out["heave_1h"] = 0.5 * force / mz_drop * h**2
+    out["heave_2h"] = 0.5 * force / mz_drop * (2 * h) ** 2
+    for key, m in (("z0", mm[2]), ("z_pick", mz_pick), ("z_drop", mz_drop)):
+        out[f"pole_{key}"] = float(R.seed000_fallback_poles(m, 60.0, dl[2], 0.0, h, kp)[0])
+    out["ratio_z0"] = mm[2] / 60.0
+    out["pole_z_15"] = float(R.seed000_fallback_poles(1.5 * 60.0, 60.0, dl[2], 0.0, h, kp)[0])
+    out["pole_pitch"] = float(R.seed000_fallback_poles(iy, 10.0, dl[4], zgw, h, kp)[0])
+    return out
+
+
+def _seed000_realistic(name: str):
+    """seed000-sampling on vehicles/seed-uuv.toml (the vehicle file's 0.1 s motor lag and 5/s rate limit)."""
+    sc = copy.deepcopy(load_scenario(name))
+    sc.vehicle = "seed-uuv"
+    return R.run(sc)
+
+
 def section_seed000(img: Path, quick: bool) -> tuple[str, dict]:
     # long: one section of docs/results.md, its text in reading order beside the numbers it quotes
-    r, m = R.run("seed000-sampling")
-    s = R.seed000_metrics(r.arrays, r.events)
-    pngs = [plot_seed000(r, img)]
-    pick, drop = s["events"]
+    P = R.SEED000_PAPER
+    sc = load_scenario("seed000-sampling")
+    runs = {
+        "paper's gains, h = 0.2 s": R.run("seed000-sampling"),
+        "seed000-adaptive, h = 0.1 s": R.run("seed000-adaptive"),
+        "h = 0.2 s, seed-uuv's 0.1 s thruster lag": _seed000_realistic("seed000-sampling"),
+    }
+    mets = {k: R.seed000_metrics(r.arrays, r.events) for k, (r, _m) in runs.items()}
+    rmse = {k: m["position_rmse_m"] for k, (_r, m) in runs.items()}
+    cols = list(runs)
+    pngs = [plot_seed000(runs[cols[0]][0], img)]
+    pngs.append(plot_seed000_adaptation({k: runs[k][0] for k in cols[:2]}, img))
+    ph = _seed000_physics(sc)
+    s, sa, sr = (mets[k] for k in cols)
+
+    def ev(m, i, key, fmt=".3f"):
+        evs = m["events"]
+        return _f(evs[i][key], fmt) if len(evs) > i else "-"
+
+    def row(label, paper, key_fn):
+        return f"| {label} | {paper} | " + " | ".join(key_fn(mets[k]) for k in cols) + " |"
+
+    pk, dp = P["pick"], P["drop"]
     lines = [
-        "## Seed 000: dtac on seed-uuv, the sampling mission (`seed000-sampling`)",
+        "## Seed 000: dtac on seed-uuv, the sampling mission (`seed000-sampling`, `seed000-adaptive`)",
         "",
-        "Fig. 2 mission as a loop 1 m deep (O -> A (6, 0) -> A' 3 m deep -> A -> B (6, 6) -> B' -> B -> (0,"
-        " 6) ->"
-        " O, 0.25 m/s, 3 s rests at every waypoint), +10 kgf at A' (86, 88), -20 kgf at B' (87, 89),"
-        " case-study"
-        " gains (90)-(91), h = 0.2 s, lower bound (85), U_i = 0 at the start, the vehicle file's sensor noise"
-        " (2 cm / 1 cm/s navigation fix), ideal thrusters (`hil/scenarios/vehicles/seed-uuv-ideal.toml`: the"
-        " paper applies the control through a zero-order hold to the ODE; with seed-uuv's assumed 0.1 s motor"
-        " lag and 5/s rate limit the same law oscillates by 5-20 cm, docs/controllers.md).",
+        "Fig. 2's mission, scaled: a loop 1 m deep, O -> A (6, 0) -> A' 3 m deep -> A -> B (6, 6) -> B' ->"
+        " B ->"
+        " (0, 6) -> O at 0.25 m/s (section 7.1), 3 s rests only at A' and B' (the paper's \"short periods of"
+        " rest\"; the other corners are passed without stopping, issue 20's guidance), +10 kgf at A' placed"
+        " at"
+        " (0.6, 0, 0.25) m as (86) implies (a pitch trim moment of"
+        f" {ph['moment']:.1f} N m with the sample's 4 L of buoyancy), -20 kgf at B' (87), added-mass changes"
+        " (88), (89). Case-study gains (90)-(91), h = 0.2 s, lower bound (85), U_i = 0 at the start, 0.2"
+        " rad off"
+        " in roll, pitch and yaw at t = 0 (Fig. 3's start-up column), the vehicle file's sensor noise (2 cm /"
+        " 1 cm/s navigation fix), ideal thrusters (`hil/scenarios/vehicles/seed-uuv-ideal.toml`: the paper"
+        " applies the control through a zero-order hold to the ODE). Fig. 2 has 20 m legs and 5 m / 10 m"
+        " dives"
+        " with the events near 420 s and 1050 s; we fly 6 m legs and 2 m dives (events near 33 s and 78 s):"
+        " Figs. 3-6 measure the start-up and the 20 s after each mass change, the straight cruise between"
+        " them"
+        " only adds run time (each test runs two noise seeds), and 20 m legs at 0.25 m/s would put A' at"
+        " ~100 s, not 420 s, so Fig. 2's times cannot be rebuilt from the text anyway (the scenario file's"
+        " header).",
         "",
-        "| figure of merit | paper (Figs. 3, 5) | ours |",
-        "|---|---|---|",
-        f"| start-up transient (errors inside 5 cm / 0.05 rad) | about 5 s | {_f(s['startup_s'], '.1f')} s |",
-        f"| after the pick-up at A' (20 s window): max position / attitude error | ~0.02 m / ~0.01 rad |"
-        f" {_f(pick['pos_max_m'], '.3f')} m / {_f(pick['att_max_rad'], '.4f')} rad |",
-        f"| after the deposit at B': max position / attitude error | ~0.02 m / ~0.01 rad |"
-        f" {_f(drop['pos_max_m'], '.3f')} m / {_f(drop['att_max_rad'], '.4f')} rad |",
-        f"| thrust change of t1 (horizontal) / t5 (vertical) at A' | reacts at once |"
-        f" {_f(pick['thrust_horizontal_change_n'], '.2f')} N /"
-        f" {_f(pick['thrust_vertical_change_n'], '.1f')} N,"
-        f" half of it after {_f(pick['thrust_horizontal_react_s'], '.2f')} / "
-        f"{_f(pick['thrust_vertical_react_s'], '.2f')} s |",
-        f"| the same at B' | reacts at once | {_f(drop['thrust_horizontal_change_n'], '.2f')} N /"
-        f" {_f(drop['thrust_vertical_change_n'], '.1f')} N, after"
-        f" {_f(drop['thrust_horizontal_react_s'], '.2f')}"
-        f" / {_f(drop['thrust_vertical_react_s'], '.2f')} s |",
-        f"| position RMSE over the mission | - | {_f(m['position_rmse_m'], '.4f')} m |",
-        "| fallback (72) rate; norm of all U_i at the end | Fig. 6 shows U_8 moving |"
-        f" {_f(s['fallback_rate'])};"
-        f" {_f(s['u_norm_end'], '.2g')} |",
+        "Columns: the paper's gains at its h = 0.2 s; `seed000-adaptive`, the same mission at h = 0.1 s"
+        " with the"
+        " same gains (h Kp = h K*_v = I/2, where the adaptive law takes part); the paper's h on seed-uuv's"
+        " vehicle file with its assumed 0.1 s motor lag and 5/s rate limit (the realistic plant). Peaks in a"
+        ' 20 s window after each event; "added" = the peak minus the same DOF\'s largest error elsewhere in'
+        " the run after 5 s (the noise floor: the paper gives no noise figures, our 2 cm fix sets a floor of"
+        f" {max(s['floor_m']):.3f} m / {max(s['floor_rad']):.3f} rad here). Fig. 3's peaks are read to one"
+        " tick of its axes.",
+        "",
+        "| figure of merit | paper (Figs. 3, 5, 6) | " + " | ".join(cols) + " |",
+        "|---|---|" + "---|" * len(cols),
+        row(
+            "start-up transient (errors inside 5 cm / 0.05 rad), s",
+            "about 5 s",
+            lambda m: _f(m["startup_s"], ".2f"),
+        ),
+        row(
+            "pick-up at A': peak position / attitude error",
+            f"{pk['pos_err_m']:g} m / {pk['att_err_rad']:g} rad",
+            lambda m: f"{ev(m, 0, 'pos_max_m')} m / {ev(m, 0, 'att_max_rad')} rad",
+        ),
+        row(
+            "pick-up: error added over the floor (position / attitude)",
+            f"<= {pk['pos_err_m'] + pk['tick_m']:g} m / {pk['att_err_rad'] + pk['tick_rad']:g} rad",
+            lambda m: f"{ev(m, 0, 'pos_added_m')} m / {ev(m, 0, 'att_added_rad')} rad",
+        ),
+        row(
+            "deposit at B': peak position / attitude error",
+            f"{dp['pos_err_m']:g} m / {dp['att_err_rad']:g} rad",
+            lambda m: f"{ev(m, 1, 'pos_max_m')} m / {ev(m, 1, 'att_max_rad')} rad",
+        ),
+        row(
+            "deposit: error added over the floor",
+            f"<= {dp['pos_err_m'] + dp['tick_m']:g} m / {dp['att_err_rad'] + dp['tick_rad']:g} rad",
+            lambda m: f"{ev(m, 1, 'pos_added_m')} m / {ev(m, 1, 'att_added_rad')} rad",
+        ),
+        row(
+            "t5 (vertical) thrust change at A' / B', N; half of it after (s)",
+            "reacts at once",
+            lambda m: (
+                f"{ev(m, 0, 'thrust_vertical_change_n', '.1f')} /"
+                f" {ev(m, 1, 'thrust_vertical_change_n', '.1f')};"
+                f" {ev(m, 0, 'thrust_vertical_react_s', '.2f')} /"
+                f" {ev(m, 1, 'thrust_vertical_react_s', '.2f')}"
+            ),
+        ),
+        "| position RMSE over the mission, m | - | " + " | ".join(_f(rmse[k], ".4f") for k in cols) + " |",
+        row(
+            "fallback (72) rate; max ||U_8||_F; ||U|| at the end",
+            "Fig. 6: U_8 moves",
+            lambda m: (
+                f"{_f(m.get('fallback_rate'), '.3f')}; {_f(m.get('u8_norm_max'), '.2g')};"
+                f" {_f(m.get('u_norm_end'), '.2g')}"
+            ),
+        ),
         "",
         f"![seed000](img/{pngs[0].name})",
         "",
-        "What reproduced: the start-up transient is over at once (our vehicle starts on the path at rest"
-        " and the"
-        " reference starts from rest, so there is little to overcome - easier than the paper's start), the"
-        " errors after the pick-up are at the paper's level (the max is set by our 2 cm navigation noise"
-        " times"
-        " the law's gain M_lo Kp / h), and both thrusters take their new level within one or two samples.",
+        f"![seed000 Fig. 6](img/{pngs[1].name})",
         "",
-        "What did not: after the 20 kgf deposit the heave error peaks above 0.02 m (the weight leaves in one"
-        " physics step; the loop needs a few samples of h = 0.2 s to see it through p_hat), and - as"
-        " READINGS.md and docs/controllers.md predict - the adaptation does not take part: with h Kp ="
-        " h K*_v = I every sample takes the complex-root fallback (72), where the gradient (57) is exactly"
-        " zero, so the U_i stay at 0 and the good behaviour comes from the measured-acceleration term p_hat.",
+        "What reproduced:",
+        f"- The start-up: the 0.2 rad attitude offsets are gone in {_f(s['startup_s'], '.2f')} s (paper:"
+        " about"
+        " 5 s, its longest transient). With U_i = 0 the law in its fallback form (72) is a one-sample"
+        " correction, so nothing has to be learnt first.",
+        f"- The pick-up's position error stays at the noise floor (added {ev(s, 0, 'pos_added_m')} m), and"
+        " both"
+        ' thrusters take their new level within one or two samples ("immediately").',
+        f"- The deposit's attitude: added {ev(s, 1, 'att_added_rad')} rad over the floor (Fig. 3: 0.01 rad,"
+        " read to 5 mrad).",
+        "- At h = 0.1 s (`seed000-adaptive`) the error each event adds is within Fig. 3's peaks in every DOF"
+        f" (pick-up {ev(sa, 0, 'pos_added_m')} m / {ev(sa, 0, 'att_added_rad')} rad, deposit"
+        f" {ev(sa, 1, 'pos_added_m')} m / {ev(sa, 1, 'att_added_rad')} rad), the real roots (46) are used"
+        f" (fallback rate {_f(sa.get('fallback_rate'), '.3f')}) and the U_i move (Fig. 6 plot). Their norms"
+        f" stay small (max ||U_8||_F {_f(sa.get('u8_norm_max'), '.2g')}, all U_i together"
+        f" {_f(sa.get('u_norm_end'), '.2g')} at the end; U_14, U_15, the restoring terms, move most) against"
+        " ideal values of tens to hundreds (-D, -C_i, -B): with Gamma_i = I (91) the gradient (57) carries"
+        " M_lo^-1 twice, so the tracking still comes from p_hat (45), not from a learnt model. Fig. 6's"
+        " scale is not in the text, so we cannot say whether the paper's U_8 moved more.",
+        "",
+        "What did not, with the measured reason:",
+        f"- The pick-up's pitch at h = 0.2 s: {ev(s, 0, 'att_max_rad')} rad against Fig. 3's 0.02 rad. The"
+        f" sample's {ph['moment']:.1f} N m acts open-loop until the next sample measures it through p_hat"
+        f" (45), and one more sample corrects it: on {ph['iy']:.1f} kg m^2 that is between"
+        f" {ph['pitch_1h']:.3f} rad (one sample) and {ph['pitch_2h']:.3f} rad (two). The reference plant of"
+        " tests/autopilot/control/test_dtac_reference_plant.py (the paper's equations, no simulator, no"
+        " noise, the sample without buoyancy) checks the same response against a one-DOF loop and these"
+        " bounds. The bound scales with h^2: at h = 0.1 s the peak is"
+        f" {ev(sa, 0, 'att_max_rad')} rad. So Fig. 3's 0.02 rad at h = 0.2 s needs a smaller moment (a"
+        " sample nearer CO than (86) implies) or a larger pitch inertia than the paper's numbers give us.",
+        f"- The deposit's heave at h = 0.2 s: {ev(s, 1, 'pos_max_m')} m against 0.02 m. The"
+        f" {ph['force']:.0f} N released drift {ph['heave_1h']:.3f}-{ph['heave_2h']:.3f} m over one to two"
+        " samples, and the loop then rings: in the fallback form the heave loop's poles depend on"
+        f" M_z / M_lo,z, which seed-uuv's chosen heave added mass (110 kg) makes {ph['ratio_z0']:.1f}; the"
+        f" largest |pole| is {ph['pole_z0']:.3f} before the pick-up, {ph['pole_z_pick']:.3f} with the sample"
+        f" and {ph['pole_z_drop']:.3f} after the deposit (per sample; > 1 is a growing oscillation that the"
+        f" quadratic damping bounds; pitch: {ph['pole_pitch']:.3f}). At M_z / M_lo,z = 1.5 it would be"
+        f" {ph['pole_z_15']:.2f}. The paper's vehicle model (Jordan and Bustamante 2009c) is not available:"
+        " its added mass in heave is the likely difference.",
+        "- Fig. 6 at the paper's gains: the U_i never move (norm"
+        f" {_f(s.get('u_norm_end'), '.1g')}). With the corrected b of (43), h Kp = h K*_v = I makes"
+        " b'b - 4ac = -4 h^2 |e_n+1|^2 on every sample, so (72) is taken, tau depends on no U_i and the"
+        " gradient (57) is zero (READINGS.md; autopilot/control/dtac.py derives the general form,"
+        " (b'b - 4ac)/(4h^2) = |(I - h K*_v) w|^2 + |(I - h Kp) e|^2 - |e_n+1|^2). The controller's recipe on"
+        " other vehicles therefore uses h Kp = h K*_v = I/2.",
+        f"- The realistic plant (last column): with the 0.1 s motor lag the same law oscillates (RMSE"
+        f" {_f(rmse[cols[2]], '.3f')} m against {_f(rmse[cols[0]], '.3f')} m on ideal thrusters; pick-up"
+        f" {ev(sr, 0, 'pos_max_m')} m / {ev(sr, 0, 'att_max_rad')} rad): the one-sample correction assumes"
+        " the"
+        " thrust it asked for is applied over the whole sample. That is why the scenario uses ideal"
+        " thrusters, as the paper does.",
         "",
     ]
+    out = {"seed000": s, "seed000_adaptive": sa, "seed000_realistic": sr, "seed000_physics": ph}
     if not quick:
-        rows = R.seed000_h_sweep()
-        pngs.append(plot_h_sweep(rows, img))
+        sweeps = {
+            "estimator": R.seed000_h_sweep(feedback="estimate"),
+            "true state": R.seed000_h_sweep(feedback="truth"),
+        }
+        out["seed000_sweeps"] = sweeps
+        pngs.append(plot_h_sweep(sweeps, img))
         lines += [
             "### Section 5.5: the sweep over h (the mission's first 65 s, through the pick-up)",
             "",
-            "| h (s) | max position error after 5 s (m) | max attitude error (rad) | position RMSE (m) |"
-            " fallback rate | lost |",
-            "|---|---|---|---|---|---|",
+            "Verdict: holds = max position error <= 0.05 m and attitude <= 0.05 rad after 5 s (the paper's"
+            ' "a few centimeters or a few hundredths of a radian"); lost = off the path by more than the'
+            " vehicle's length (1 m) or an attitude error past 30 deg (where seed 001 says J's norm rises"
+            " considerably); degraded = bounded, in between. The same plant and noise seed through the"
+            " autopilot's estimator and with the true state (no noise).",
+            "",
+            "| h (s) | estimator: max position (m) / attitude (rad) | fallback rate | verdict |"
+            " true state: max position / attitude | fallback rate | verdict |",
+            "|---|---|---|---|---|---|---|",
         ]
-        for row in rows:
-            if "refused" in row:
-                lines.append(f"| {row['h_s']:g} | refused: {row['refused']} | | | | |")
-            else:
-                lines.append(
-                    f"| {row['h_s']:g} | {_f(row['pos_max_m'], '.3f')} | {_f(row['att_max_rad'], '.3f')} |"
-                    f" {_f(row['pos_rms_m'], '.4f')} | {_f(row['fallback_rate'], '.2f')} |"
-                    f" {'yes' if row['lost'] else 'no'} |"
-                )
+        for re_, rt in zip(sweeps["estimator"], sweeps["true state"], strict=True):
+            if "refused" in re_:
+                lines.append(f"| {re_['h_s']:g} | refused: {re_['refused']} | | | | | |")
+                continue
+            cells = []
+            for r_ in (re_, rt):
+                cells += [
+                    f"{_f(r_['pos_max_m'], '.3f')} / {_f(r_['att_max_rad'], '.3f')} ({r_['att_dof']})",
+                    _f(r_["fallback_rate"], ".2f"),
+                    r_["verdict"],
+                ]
+            lines.append(f"| {re_['h_s']:g} | " + " | ".join(cells) + " |")
+        est = {r_["h_s"]: r_ for r_ in sweeps["estimator"] if "refused" not in r_}
+        tru = {r_["h_s"]: r_ for r_ in sweeps["true state"] if "refused" not in r_}
+        worst_h = max(est, key=lambda h: est[h]["att_max_rad"])
+        first_bad = min((h for h in est if est[h]["verdict"] != "holds"), default=None)
         lines += [
             "",
             f"![h sweep](img/{pngs[-1].name})",
             "",
-            "The paper warns that the loop loses stability for large h. Here the gain conditions (67)-(69)"
-            " refuse h >= 2/Kp = 0.4 s before the loop is lost; below that the loop holds, with the"
-            " attitude error growing at some h (non-monotone: the real-root branch (46) and the fallback"
-            " alternate differently at each h). READINGS.md reported the loop lost from h = 0.28 s in a"
-            " first simulation; that did not reproduce in our plant (with the estimator and noise).",
+            "The gain conditions (67)-(69) refuse h >= 2/Kp = 0.4 s. Below that the loop is not lost at any h"
+            f" (nothing diverges), but it no longer holds from h = {_f(first_bad, 'g')} s: the attitude error"
+            f" peaks at h = {worst_h:g} s ({_f(est[worst_h]['att_max_rad'], '.2f')} rad with the estimator,"
+            f" {_f(tru[worst_h]['att_max_rad'], '.2f')} rad with the true state), always in"
+            f" {est[worst_h]['att_dof']} and right after the pick-up. The growth is the open-loop drift of"
+            " the"
+            " sample's moment over one to two samples (~h^2), and it is not monotone because the pick-up"
+            " falls at a different point within the sample, and the real branch (46) and the fallback (72)"
+            " alternate differently, at each h. READINGS.md reported the loop lost from h = 0.28 s; measured"
+            " here, the true state (no noise, no estimator) and the estimator give the same verdict at every"
+            f" h (at 0.28 s: {est.get(0.28, {}).get('verdict', '-')} /"
+            f" {tru.get(0.28, {}).get('verdict', '-')};"
+            f" attitude {_f(est.get(0.28, {}).get('att_max_rad'), '.3f')} /"
+            f" {_f(tru.get(0.28, {}).get('att_max_rad'), '.3f')} rad), so noise is not why that loss does not"
+            " appear: the plant is. READINGS' simulation was not this plant (its vehicle and thrust limits"
+            " are"
+            " not recorded), and the heave margin above (|pole| near 1) is the place where a plant with"
+            " less damping would lose the loop.",
             "",
         ]
-    return "\n".join(lines), {"seed000": s}
+    return "\n".join(lines), out
 
 
 def _seed002_runs(kind: str, quick: bool) -> dict[str, Any]:
