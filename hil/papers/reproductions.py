@@ -254,6 +254,39 @@ def seed000_fallback_poles(m: float, m_lo: float, d_lin: float, k_restore: float
     return sorted(np.abs(np.linalg.eigvals(t)), reverse=True)
 
 
+def seed000_physics(sc: Scenario) -> dict[str, float]:
+    """The figures the seed 000 text quotes, from the scenario's vehicle and events (not from a run): the
+    pick-up's net pitch moment and pitch inertia, the deposit's net heave force and heave mass, the open-loop
+    drift over one and two samples of h = 0.2 s, and the largest |pole| of the fallback loop in heave and
+    pitch (hil.papers.reproductions.seed000_fallback_poles) before the pick-up, after it and after the
+    deposit."""
+    v = load_vehicle(sc.vehicle)
+    pick, drop = (ev for ev in sc.events if ev.get("type") == "payload")
+    g, rho = v.g, v.rho_kg_m3
+    m_net = pick["mass_kg"] - rho * pick.get("volume_m3", 0.0)
+    moment = m_net * g * pick["position_m"][0]
+    mm = np.diag(v.mass_matrix)
+    iy = mm[4] + pick["added_mass_delta"][4]
+    iy += pick["mass_kg"] * (pick["position_m"][0] ** 2 + pick["position_m"][2] ** 2)
+    mz_pick = mm[2] + pick["mass_kg"] + pick["added_mass_delta"][2]
+    force = (drop["mass_kg"] - rho * drop.get("volume_m3", 0.0)) * g
+    mz_drop = mz_pick - drop["mass_kg"] - drop["added_mass_delta"][2]
+    dl = np.asarray(v.damping_linear, float)
+    h, kp, dl = 0.2, 5.0, (np.diag(dl) if dl.ndim == 2 else dl)
+    zgw = v.r_g[2] * v.mass_kg * g
+    out = {"moment": moment, "iy": iy, "force": force, "mz_drop": mz_drop}
+    out["pitch_1h"] = 0.5 * moment / iy * h**2
+    out["pitch_2h"] = 0.5 * moment / iy * (2 * h) ** 2
+    out["heave_1h"] = 0.5 * force / mz_drop * h**2
+    out["heave_2h"] = 0.5 * force / mz_drop * (2 * h) ** 2
+    for key, m in (("z0", mm[2]), ("z_pick", mz_pick), ("z_drop", mz_drop)):
+        out[f"pole_{key}"] = float(seed000_fallback_poles(m, 60.0, dl[2], 0.0, h, kp)[0])
+    out["ratio_z0"] = mm[2] / 60.0
+    out["pole_z_15"] = float(seed000_fallback_poles(1.5 * 60.0, 60.0, dl[2], 0.0, h, kp)[0])
+    out["pole_pitch"] = float(seed000_fallback_poles(iy, 10.0, dl[4], zgw, h, kp)[0])
+    return out
+
+
 def seed000_h_sweep(
     hs=(0.05, 0.1, 0.2, 0.25, 0.28, 0.3, 0.35, 0.38, 0.4),
     duration_s: float = 65.0,

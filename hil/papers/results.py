@@ -29,7 +29,6 @@ from hil.papers import reproductions as R
 from hil.run.hil_path import run_hil
 from hil.run.inprocess import run_inprocess
 from hil.scenarios.model import load_scenario
-from vehicles.model import load_vehicle
 
 DEG = 180.0 / math.pi
 ANSF_STABLE = {"ANSF_KD_Z": 2.0, "ANSF_KD_M": 2.0}  # K_D K_P > K_I on both DOFs (docs/controllers.md)
@@ -206,39 +205,6 @@ def plot_seed003(runs: dict[str, Any], img: Path) -> Path:
 
 
 # ------------------------------------------------------------------------------------------ sections
-def _seed000_physics(sc) -> dict[str, float]:
-    """The figures the seed 000 text quotes, from the scenario's vehicle and events (not from a run): the
-    pick-up's net pitch moment and pitch inertia, the deposit's net heave force and heave mass, the open-loop
-    drift over one and two samples of h = 0.2 s, and the largest |pole| of the fallback loop in heave and
-    pitch (hil.papers.reproductions.seed000_fallback_poles) before the pick-up, after it and after the
-    deposit."""
-    v = load_vehicle(sc.vehicle)
-    pick, drop = (ev for ev in sc.events if ev.get("type") == "payload")
-    g, rho = v.g, v.rho_kg_m3
-    m_net = pick["mass_kg"] - rho * pick.get("volume_m3", 0.0)
-    moment = m_net * g * pick["position_m"][0]
-    mm = np.diag(v.mass_matrix)
-    iy = mm[4] + pick["added_mass_delta"][4]
-    iy += pick["mass_kg"] * (pick["position_m"][0] ** 2 + pick["position_m"][2] ** 2)
-    mz_pick = mm[2] + pick["mass_kg"] + pick["added_mass_delta"][2]
-    force = (drop["mass_kg"] - rho * drop.get("volume_m3", 0.0)) * g
-    mz_drop = mz_pick - drop["mass_kg"] - drop["added_mass_delta"][2]
-    dl = np.asarray(v.damping_linear, float)
-    h, kp, dl = 0.2, 5.0, (np.diag(dl) if dl.ndim == 2 else dl)
-    zgw = v.r_g[2] * v.mass_kg * g
-    out = {"moment": moment, "iy": iy, "force": force, "mz_drop": mz_drop}
-    out["pitch_1h"] = 0.5 * moment / iy * h**2
-    out["pitch_2h"] = 0.5 * moment / iy * (2 * h) ** 2
-    out["heave_1h"] = 0.5 * force / mz_drop * h**2
-    out["heave_2h"] = 0.5 * force / mz_drop * (2 * h) ** 2
-    for key, m in (("z0", mm[2]), ("z_pick", mz_pick), ("z_drop", mz_drop)):
-        out[f"pole_{key}"] = float(R.seed000_fallback_poles(m, 60.0, dl[2], 0.0, h, kp)[0])
-    out["ratio_z0"] = mm[2] / 60.0
-    out["pole_z_15"] = float(R.seed000_fallback_poles(1.5 * 60.0, 60.0, dl[2], 0.0, h, kp)[0])
-    out["pole_pitch"] = float(R.seed000_fallback_poles(iy, 10.0, dl[4], zgw, h, kp)[0])
-    return out
-
-
 def _seed000_realistic(name: str):
     """seed000-sampling on vehicles/seed-uuv.toml (the vehicle file's 0.1 s motor lag and 5/s rate limit)."""
     sc = copy.deepcopy(load_scenario(name))
@@ -260,7 +226,7 @@ def section_seed000(img: Path, quick: bool) -> tuple[str, dict]:
     cols = list(runs)
     pngs = [plot_seed000(runs[cols[0]][0], img)]
     pngs.append(plot_seed000_adaptation({k: runs[k][0] for k in cols[:2]}, img))
-    ph = _seed000_physics(sc)
+    ph = R.seed000_physics(sc)
     s, sa, sr = (mets[k] for k in cols)
 
     def ev(m, i, key, fmt=".3f"):
@@ -444,28 +410,30 @@ def section_seed000(img: Path, quick: bool) -> tuple[str, dict]:
         tru = {r_["h_s"]: r_ for r_ in sweeps["true state"] if "refused" not in r_}
         worst_h = max(est, key=lambda h: est[h]["att_max_rad"])
         first_bad = min((h for h in est if est[h]["verdict"] != "holds"), default=None)
+        same = [h for h in est if h in tru and est[h]["verdict"] == tru[h]["verdict"]]
+        same_txt = "at every h" if len(same) == len(est) else f"at {len(same)} of the {len(est)} h"
+        dofs = sorted({est[h]["att_dof"] for h in est if h >= 0.1})
+        e28, t28 = est.get(0.28, {}), tru.get(0.28, {})
         lines += [
             "",
             f"![h sweep](img/{pngs[-1].name})",
             "",
             "The gain conditions (67)-(69) refuse h >= 2/Kp = 0.4 s. Below that the loop is not lost at any h"
-            f" (nothing diverges), but it no longer holds from h = {_f(first_bad, 'g')} s: the attitude error"
-            f" peaks at h = {worst_h:g} s ({_f(est[worst_h]['att_max_rad'], '.2f')} rad with the estimator,"
-            f" {_f(tru[worst_h]['att_max_rad'], '.2f')} rad with the true state), always in"
-            f" {est[worst_h]['att_dof']} and right after the pick-up. The growth is the open-loop drift of"
-            " the"
-            " sample's moment over one to two samples (~h^2), and it is not monotone because the pick-up"
-            " falls at a different point within the sample, and the real branch (46) and the fallback (72)"
-            " alternate differently, at each h. READINGS.md reported the loop lost from h = 0.28 s; measured"
-            " here, the true state (no noise, no estimator) and the estimator give the same verdict at every"
-            f" h (at 0.28 s: {est.get(0.28, {}).get('verdict', '-')} /"
-            f" {tru.get(0.28, {}).get('verdict', '-')};"
-            f" attitude {_f(est.get(0.28, {}).get('att_max_rad'), '.3f')} /"
-            f" {_f(tru.get(0.28, {}).get('att_max_rad'), '.3f')} rad), so noise is not why that loss does not"
-            " appear: the plant is. READINGS' simulation was not this plant (its vehicle and thrust limits"
-            " are"
-            " not recorded), and the heave margin above (|pole| near 1) is the place where a plant with"
-            " less damping would lose the loop.",
+            f" (nothing diverges), but it no longer holds from h = {_f(first_bad, 'g')} s (at the paper's"
+            " 0.2 s by the pick-up's pitch alone, above): the attitude error peaks at"
+            f" h = {worst_h:g} s ({_f(est[worst_h]['att_max_rad'], '.2f')} rad with the estimator,"
+            f" {_f(tru[worst_h]['att_max_rad'], '.2f')} rad with the true state), in {', '.join(dofs)} at"
+            " every h from 0.1 s, right after the pick-up. The growth is the open-loop drift of the sample's"
+            " moment over one to two samples (~h^2); it is not monotone because the pick-up falls at a"
+            " different point within the sample, and the real branch (46) and the fallback (72) alternate"
+            " differently, at each h. READINGS.md reported the loop lost from h = 0.28 s. Measured here, the"
+            f" true state (no noise, no estimator) and the estimator give the same verdict {same_txt} (at"
+            f" 0.28 s: {e28.get('verdict', '-')} / {t28.get('verdict', '-')}, attitude"
+            f" {_f(e28.get('att_max_rad'), '.3f')} / {_f(t28.get('att_max_rad'), '.3f')} rad), so noise is"
+            " not"
+            " why that loss does not appear here: the plant is. READINGS' simulation was not this plant (its"
+            " vehicle and thrust limits are not recorded); the heave loop's margin above (|pole| near 1)"
+            " shows how close the law is to losing a plant with more heave added mass or less damping.",
             "",
         ]
     return "\n".join(lines), out

@@ -28,40 +28,7 @@ def _run(name: str, feedback: str = "estimate", **kw):
     return _CACHE[key]
 
 
-# ------------------------------------------------------------------------------------------------ seed 000
-def test_seed000_sampling_mission():
-    """Fig. 2 mission, dtac h = 0.2 s, noisy measures. Paper (Figs. 3, 5): start-up over within ~5 s, errors
-    within ~0.02 m / 0.01 rad after the mass changes, thrust reacts at once. Measured: start-up 0 s (the
-    errors never leave 5 cm / 0.05 rad), after the pick-up 24 mm / 0.011 rad, after the deposit 57 mm
-    (heave, 20 kgf released) / 0.010 rad, thrust moves half its change within 1-2 samples."""
-    r, _m = _run("seed000-sampling")
-    assert [n for _, n in r.events] == ["sample picked up at A'", "equipment deposited at B'"]
-    s = R.seed000_metrics(r.arrays, r.events)
-    assert s["startup_s"] is not None and s["startup_s"] <= R.SEED000_PAPER["startup_s"]
-    pick, drop = s["events"]
-    # pick-up: the paper's 0.02 m / 0.01 rad with 1.5x for our sensor noise (2 cm navigation fix)
-    assert pick["pos_max_m"] <= 1.5 * R.SEED000_PAPER["pos_err_m"]
-    assert pick["att_max_rad"] <= 1.5 * R.SEED000_PAPER["att_err_rad"]
-    # deposit: does not meet 0.02 m (heave peak ~57 mm when 20 kgf leave at once); asserted as seen
-    assert drop["pos_max_m"] < 0.08 and drop["att_max_rad"] <= 1.5 * R.SEED000_PAPER["att_err_rad"]
-    for ev in (pick, drop):  # "reacts at once": half of the new thrust within two samples of h = 0.2 s
-        assert abs(ev["thrust_vertical_change_n"]) > 5.0
-        assert ev["thrust_vertical_react_s"] is not None and ev["thrust_vertical_react_s"] <= 0.4
-        assert ev["thrust_horizontal_react_s"] is not None and ev["thrust_horizontal_react_s"] <= 0.4
-    # the READINGS consequence: h Kp = h K*_v = I makes every sample take the fallback (72), U_i stay 0
-    assert s["fallback_rate"] == 1.0 and s["u_norm_end"] < 1e-9
-
-
-def test_seed000_h_sweep_refuses_and_holds():
-    """Section 5.5, shortened to 30 s of the mission (the first leg and the dive, no payload change).
-    h = 0.4 s breaks (67) (2/h = Kp = 5) and is refused, naming the condition. READINGS reported the loop
-    lost from h = 0.28 s; here it holds up to 0.38 s (docs/results.md), asserted as seen."""
-    rows = R.seed000_h_sweep(hs=(0.1, 0.38, 0.4), duration_s=30.0)
-    by_h = {r["h_s"]: r for r in rows}
-    assert "(67)" in by_h[0.4]["refused"]
-    assert not by_h[0.1]["lost"] and by_h[0.1]["pos_max_m"] < 0.05
-    assert not by_h[0.38]["lost"] and by_h[0.38]["pos_max_m"] < 0.3
-    assert by_h[0.1]["fallback_rate"] < 0.5  # away from h = 1/Kp the real root (46) is used
+# seed 000/001: tests/integration/test_seed000_reproductions.py
 
 
 # ------------------------------------------------------------------------------------------------ seed 002
