@@ -155,6 +155,7 @@ def seed000_metrics(
     no noise figures). Per event pos_added_m / att_added_rad: the largest (event max - floor) over the
     position / attitude DOFs (0 if none exceeds its floor), the error the mass change adds; compared with
     Fig. 3's peak (SEED000_PAPER)."""
+    # long: Figs. 3 and 5 in one pass over the run (start-up, noise floor, each event), read top to bottom
     t = np.asarray(a["t"], float)
     e = pose_errors(a["eta"], a["eta_ref"])
     f = np.asarray(a["forces"], float)
