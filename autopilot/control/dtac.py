@@ -111,7 +111,7 @@ class DTACController(Controller):
                 ParamSpec(f"DT_MLO_{d}", mlo[i], 1e-6, 1e7, unit_m, f"lower bound of M, {d} (eq. 57)"),
             ]
         specs += [
-            ParamSpec("DT_GAMMA", 1.0, 0.0, 1e6, "", "adaptation gain Gamma_i = DT_GAMMA I (eq. 62)"),
+            ParamSpec("DT_GAMMA", 1.0, 0.0, 1e6, "", "adaptation gain Gamma_i = DT_GAMMA I (62); 1 = (91)"),
             ParamSpec("DT_BREAD", 0.0, 0.0, 1.0, "", "b of (43): 0 corrected (h^2), 1 as printed (2h)"),
             ParamSpec("DT_GRAD", 0.0, 0.0, 1.0, "", "gradient: 0 eq. (57), 1 without the tau2 term"),
             ParamSpec("DT_UMAX", DT_UMAX, 0.0, 1e9, "", "projection radius of each U_i (Frobenius)"),

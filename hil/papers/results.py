@@ -222,6 +222,11 @@ def section_seed000(img: Path, quick: bool) -> tuple[str, dict]:
         "h = 0.2 s, seed-uuv's 0.1 s thruster lag": _seed000_realistic("seed000-sampling"),
     }
     mets = {k: R.seed000_metrics(r.arrays, r.events) for k, (r, _m) in runs.items()}
+    every = copy.deepcopy(sc)  # rests at every waypoint, as before the per-waypoint holds (issue 20)
+    every.mission.hold_s = 3.0
+    n_unheld = sum(1 for x in sc.mission.holds() if x == 0.0)
+    r_every, m_every = R.run(every)
+    s_every = R.seed000_metrics(r_every.arrays, r_every.events)
     rmse = {k: m["position_rmse_m"] for k, (_r, m) in runs.items()}
     cols = list(runs)
     pngs = [plot_seed000(runs[cols[0]][0], img)]
@@ -319,6 +324,17 @@ def section_seed000(img: Path, quick: bool) -> tuple[str, dict]:
         f"![seed000](img/{pngs[0].name})",
         "",
         f"![seed000 Fig. 6](img/{pngs[1].name})",
+        "",
+        "Rests only at A' and B' (issue 20: waypoints are passed unless the item asks for a hold) against 3 s"
+        " at every waypoint on the same seed: position RMSE"
+        f" {_f(rmse[cols[0]], '.4f')} m against {_f(m_every['position_rmse_m'], '.4f')} m; pick-up peak"
+        f" {ev(s, 0, 'pos_max_m')} m / {ev(s, 0, 'att_max_rad')} rad against"
+        f" {ev(s_every, 0, 'pos_max_m')} m / {ev(s_every, 0, 'att_max_rad')} rad; deposit"
+        f" {ev(s, 1, 'pos_max_m')} m / {ev(s, 1, 'att_max_rad')} rad against {ev(s_every, 1, 'pos_max_m')}"
+        " m /"
+        f" {ev(s_every, 1, 'att_max_rad')} rad. The mission ends earlier (the reference reaches O"
+        f" {n_unheld * 3.0:.0f} s sooner); the events' figures move with the timing: each mass change falls"
+        " at another point within the 0.2 s sample, which sets the open-loop drift (below).",
         "",
         "What reproduced:",
         f"- The start-up: the 0.2 rad attitude offsets are gone in {_f(s['startup_s'], '.2f')} s (paper:"
