@@ -41,7 +41,6 @@ from autopilot.io.board.link import BoardLink
 from autopilot.io.board.profiles import DVL_STREAMS, BoardProfile
 from autopilot.io.board.streams import StreamMonitor
 from autopilot.io.samples import ImuSample, NavFixSample, PressureSample, SensorFrame
-from common.frames import quat_to_rot
 from common.geo import GeoOrigin
 
 HEARTBEAT_PERIOD_S = 1.0  # ours to the board (a GCS's rate; ArduSub's GCS failsafe waits 5 s by default)
@@ -261,20 +260,22 @@ class BoardSource:
             out.extend(self._with_attitude(f, host) for f in self.dvl.feed(rec))
 
     def _global_fix(self, rec: GlobalPosition, host: float) -> list:
-        """nav=board: the board's position in NED from its home (our origin stands for the board's home), the
-        NED velocity into the body with the board's attitude. Nothing before the home is known. The fix's
-        depth is our pressure depth (depth_of) when known: the board's relative altitude is on its own
+        """nav=board: the board's position in NED from its origin (our origin stands for the board's), as a
+        position-only fix: our filter makes the velocity from it and the IMU. GLOBAL_POSITION_INT's velocity
+        is not taken: from ArduSub SITL (GPS fused by EKF3) it disagreed with the truth by 0.3 m/s rms (up to
+        0.58 m/s) and as much with the rate of change of its own position, while that position was within
+        0.03-0.04 m rms of the truth (docs/hardware.md); fused at the nav fix's 0.02 m/s it steered our
+        velocity estimate, and the mission overshot by up to 1 m. Nothing before the origin is known. The
+        fix's depth is our pressure depth (depth_of) when known: the board's relative altitude is on its own
         reference (ArduSub SITL's read 0.02 m with its Bar30 at 0.65 m), the water sensor is the same."""
         home = self.board_home
         if home is None:
             self.refused += 1
             return []
         n, e, _ = home.to_ned(rec.lat_deg, rec.lon_deg, home.alt_m)
-        q = self._board_q
-        vel = None if q is None or host - q[0] > ATTITUDE_MAX_AGE_S else quat_to_rot(q[1]).T @ rec.vel_ned
         z = self.dvl.depth_of() if self.dvl.depth_of is not None else None
         z = z if z is not None and math.isfinite(z) else -rec.rel_alt_m
-        fix = NavFixSample(rec.t, np.array((n, e, z)), vel, None)
+        fix = NavFixSample(rec.t, np.array((n, e, z)), None, None)
         return [self._with_attitude(fix, host)]
 
     def _with_attitude(self, fix: NavFixSample, host: float) -> NavFixSample:

@@ -121,10 +121,11 @@ def test_nav_board_takes_ardusubs_global_position_as_the_fix(free_tcp_port):
         r.run(2.0)
         assert r.face.rates.hz["GLOBAL_POSITION_INT"] == 10.0
         assert r.source.board_home is not None
-        fixes = [s for s in r.samples if isinstance(s, NavFixSample) and s.quat is None]
-        assert len(fixes) >= 10 and fixes[-1].vel_body is not None
-        truth_v, truth_p = r.core.plant.nu()[:3], r.core.plant.eta()[:3]
-        assert fixes[-1].vel_body == pytest.approx(truth_v, abs=0.05)  # cm/s on the wire
+        # position only: ArduSub's GLOBAL_POSITION_INT velocity is not taken (BoardSource._global_fix); the
+        # fixes with a velocity are the simulated DVL's (5 Hz)
+        fixes = [s for s in r.samples if isinstance(s, NavFixSample) and s.vel_body is None]
+        assert len(fixes) >= 10
+        truth_p = r.core.plant.eta()[:3]
         assert fixes[-1].pos_ned == pytest.approx(truth_p, abs=0.1)  # degE7 = 1 cm; the 5 Hz fix's noise
     finally:
         r.close()
