@@ -177,6 +177,9 @@ class AutopilotCore:
     def on_gps(self, t: float, lat_deg: float, lon_deg: float, alt_m: float, **kw) -> None:
         self.estimator.update_gps(t, lat_deg, lon_deg, alt_m, **kw)
 
+    def on_range(self, t: float, range_m: float, sigma_m: float) -> None:
+        self.estimator.update_range_down(t, range_m, sigma_m)
+
     # -- control ----------------------------------------------------------------------------------------
     def control_due(self, t: float) -> bool:
         """True when a control period starts at or before t (fixed grid from the first call, no drift)."""

@@ -113,6 +113,10 @@ def _finite(x, what: str) -> float:
 # A first pressure reading at the surface bounds z from below only: the 1-sigma (m) of the z it anchors.
 SURFACE_ANCHOR_SIGMA_M = 0.5
 SIGMA_COAST_ACC = 0.5  # m/s^2: acceleration a vehicle may have unseen while the IMU is lost (coasting model)
+# update_range_down: the bottom's depth changes under a moving vehicle as a random walk of this density
+# (m/sqrt(s)): a 10 % slope under a 0.5 m/s vehicle changes it by 0.05 m per s
+BOTTOM_WALK_M = 0.05
+RANGE_MAX_M = 1000.0  # a down-looking range beyond this is broken (a DVL's bottom lock ends near 50-200 m)
 
 
 def _packed(index: int, doc: str) -> property:
@@ -203,6 +207,8 @@ class NavigationEstimator:
         self.rejected_total = 0
         self._time_jumps = 0
         self._t_coast: float | None = None
+        self.bottom: tuple[float, float, float] | None = None  # update_range_down: (t, depth m, variance)
+        self.range_used = self.range_rejects = 0
 
     def _coast(self, t: float) -> None:
         """Without IMU samples (lost for longer than its timeout) the Kalman prediction that imu_step makes
@@ -519,6 +525,43 @@ class NavigationEstimator:
             cons["pressure"] = 0  # _count's accepted case
         else:
             self._count("pressure", False)
+
+    def update_range_down(self, t: float, range_m: float, sigma_m: float) -> None:
+        """A down-looking range to the bottom (DVL altitude, echosounder: MAVLink DISTANCE_SENSOR with
+        orientation PITCH_270), m along the body z axis, 1-sigma sigma_m. Its vertical part h = range x the
+        body z axis' down component. While the pressure depth is fresh (within its timeout) it learns the
+        bottom's depth z_b = z + h (a scalar Kalman filter, z_b a random walk of BOTTOM_WALK_M: a sloping
+        bottom is followed); while the pressure is lost and a bottom is known it measures depth,
+        z = z_b - h (variance sigma_m^2 + z_b's), so depth stays measured (a flat bottom assumed from then
+        on). Not a health source: the failsafes still see the pressure lost."""
+        t, rng, sig = _finite(t, "range t"), _finite(range_m, "range_m"), _finite(sigma_m, "range sigma_m")
+        if not (0.0 < rng <= RANGE_MAX_M and sig > 0.0):
+            raise ValueError(f"range must be in (0, {RANGE_MAX_M:g}] m and its sigma > 0: {rng}, {sig}")
+        if not (self.attitude_init and self.pos_init[2]):
+            return
+        down = float(quat_to_rot(self.q)[2, 2])  # the body z axis' NED down component
+        if down < 0.5:  # tilted beyond 60 deg: the beam does not see the bottom below
+            return
+        h, r = rng * down, sig**2
+        t_p = self.t_last["pressure"]
+        pressure_fresh = t_p is not None and t - t_p <= self.timeouts["pressure"]
+        if pressure_fresh:
+            zb, var_b = float(self.x[2, 0]) + h, float(self.P[2, 0, 0]) + r
+            if self.bottom is not None:
+                t_b, zb0, var0 = self.bottom
+                var0 += BOTTOM_WALK_M**2 * max(t - t_b, 0.0)
+                k = var0 / (var0 + var_b)
+                zb, var_b = zb0 + k * (zb - zb0), (1.0 - k) * var0
+            self.bottom = (t, zb, var_b)
+            return
+        if self.bottom is None:
+            return
+        _, zb, var_b = self.bottom
+        self._coast(t)
+        if axis_update(self.x, self.P, 2, 0, zb - h, r + var_b, True):  # compiled, 5-sigma gate
+            self.range_used += 1
+        else:
+            self.range_rejects += 1
 
     def update_gps(
         self,

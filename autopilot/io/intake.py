@@ -12,7 +12,15 @@ import math
 import time
 from collections.abc import Callable
 
-from autopilot.io.samples import GpsSample, ImuSample, LeakSample, NavFixSample, PressureSample, SensorFrame
+from autopilot.io.samples import (
+    GpsSample,
+    ImuSample,
+    LeakSample,
+    NavFixSample,
+    PressureSample,
+    RangeSample,
+    SensorFrame,
+)
 
 
 class SensorIntake:
@@ -25,7 +33,7 @@ class SensorIntake:
         self.lockstep = lockstep
         self.loop_start = time.monotonic()  # real time: arrivals are stamped in s since this
         self.last: dict[str, float] = {}  # source ("imu", "pressure", "nav") -> last arrival, loop s
-        self.seen: set[str] = set()  # sources heard: "imu", "pressure", "navfix", "gps", "leak"
+        self.seen: set[str] = set()  # sources heard: "imu", "pressure", "navfix", "gps", "range", "leak"
         self.leak = False
         self.bad_values = 0  # samples the estimator refused (NaN/inf, malformed)
         self._feed = {
@@ -33,6 +41,7 @@ class SensorIntake:
             PressureSample: self._pressure,
             NavFixSample: self._navfix,
             GpsSample: self._gps,
+            RangeSample: self._range,
             LeakSample: self._leak,
             SensorFrame: on_frame,
         }
@@ -69,6 +78,10 @@ class SensorIntake:
     def _gps(self, s: GpsSample) -> None:
         self.core.on_gps(s.t, s.lat_deg, s.lon_deg, s.alt_m, **self.gps_kwargs(s))
         self.seen.add("gps")
+
+    def _range(self, s: RangeSample) -> None:
+        self.core.on_range(s.t, s.range_m, s.sigma_m)
+        self.seen.add("range")
 
     def _leak(self, s: LeakSample) -> None:
         self.leak = s.leak

@@ -43,6 +43,16 @@ class NavFixSample:
 
 
 @dataclass(slots=True)
+class RangeSample:
+    """A down-looking range to the bottom (m along the body z axis) and its 1-sigma (m): a DVL's altitude
+    (MAVLink DISTANCE_SENSOR, orientation PITCH_270)."""
+
+    t: float
+    range_m: float
+    sigma_m: float
+
+
+@dataclass(slots=True)
 class GpsSample:
     """A 3-D GPS fix: latitude, longitude (deg), altitude (m); velocity NED (m/s) and accuracies (m), None
     when the receiver does not say."""

@@ -21,7 +21,9 @@ Units at the wire and here (MAVLink common.xml and ArduPilot's GCS_Common.cpp):
 - GLOBAL_VISION_POSITION_ESTIMATE: x, y, z m in the local NED frame, roll, pitch, yaw rad; usec.
 - VISION_SPEED_ESTIMATE: x, y, z m/s. The Water Linked driver puts the DVL's own (body) velocity in it, not
   a NED one as common.xml says; we read it as body FRD, as that driver sends it.
-- DISTANCE_SENSOR: current_distance cm, orientation (MAV_SENSOR_ROTATION_PITCH_270 = 25: looking down).
+- DISTANCE_SENSOR: current_distance, min/max_distance cm, orientation (MAV_SENSOR_ROTATION_PITCH_270 = 25:
+  looking down), covariance cm^2 (0 or UINT8_MAX: unknown), signal_quality (MAVLink 2 extension: 0 unknown,
+  1 invalid, 100 perfect).
 - SYSTEM_TIME: time_boot_ms (the board's time base), time_unix_usec.
 - GLOBAL_POSITION_INT (nav=board): the board's own estimate, lat/lon degE7, relative_alt mm above home,
   vx, vy, vz cm/s NED; HOME_POSITION / GPS_GLOBAL_ORIGIN: its home, degE7 and mm AMSL.
@@ -42,6 +44,11 @@ HIGHRES_ACCEL_BITS, HIGHRES_GYRO_BITS, HIGHRES_MAG_BITS = 0x7, 0x38, 0x1C0
 MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD, MAV_FRAME_LOCAL_FRD = 1, 12, 20
 SENSOR_ROTATION_DOWN = 25  # MAV_SENSOR_ROTATION_PITCH_270: a down-looking range sensor (altitude)
 UINT16_UNKNOWN = 65535
+UINT8_UNKNOWN = 255
+SIGNAL_INVALID = 1  # DISTANCE_SENSOR.signal_quality: 1 = invalid signal (0 = unknown, 100 = perfect)
+# the 1-sigma (m) of a range whose covariance is not given: above the 0.06 m that the field's cm^2 range
+# tops out at in common.xml ("max standard deviation is 6 cm"), the Water Linked driver sends 0 (unknown)
+RANGE_SIGMA_UNKNOWN_M = 0.1
 
 
 # ------------------------------------------------------------------------------------------- records
@@ -82,11 +89,12 @@ class DvlSpeed:
 
 @dataclass(slots=True)
 class Range:
-    """DISTANCE_SENSOR: distance (m) along `orientation` (MAV_SENSOR_ORIENTATION)."""
+    """DISTANCE_SENSOR: distance (m) along `orientation` (MAV_SENSOR_ORIENTATION), its 1-sigma (m)."""
 
     t: float
     distance_m: float
     orientation: int
+    sigma_m: float = RANGE_SIGMA_UNKNOWN_M
 
 
 @dataclass(slots=True)
@@ -250,12 +258,17 @@ def vision_speed(msg, t: float) -> list:
 
 
 def distance_sensor(msg, t: float) -> list:
-    """DISTANCE_SENSOR -> Range (cm -> m); outside [min, max] (the sensor's "no reading") dropped."""
+    """DISTANCE_SENSOR -> Range (cm -> m, covariance cm^2 -> sigma m); outside [min, max] (the sensor's "no
+    reading"), 0 cm, or an invalid signal_quality: dropped."""
     d = int(msg.current_distance)
     lo, hi = int(msg.min_distance), int(msg.max_distance)
-    if d == UINT16_UNKNOWN or d < lo or (hi and d > hi):
+    if d == UINT16_UNKNOWN or d <= 0 or d < lo or (hi and d > hi):
         return []
-    return [Range(t, d * 0.01, int(msg.orientation))]
+    if int(getattr(msg, "signal_quality", 0) or 0) == SIGNAL_INVALID:
+        return []
+    cov = int(msg.covariance)
+    sigma = RANGE_SIGMA_UNKNOWN_M if cov in (0, UINT8_UNKNOWN) else math.sqrt(cov) * 0.01
+    return [Range(t, d * 0.01, int(msg.orientation), sigma)]
 
 
 def imu_scale_known(msg_name: str, autopilot: int | None) -> bool:

@@ -17,8 +17,8 @@ What we make of them (pure: records in, NavFixSamples out, autopilot.io.samples)
   measures no depth; without it, the dead-reckoned z.
 - deltas with a confidence below `min_confidence` and reports while no attitude is known are dropped
   (counted in `rejected`).
-- DISTANCE_SENSOR looking down sets `altitude_m` (no consumer in the estimator yet: it is shown in the
-  board's counters).
+- DISTANCE_SENSOR looking down sets `altitude_m` (the board's counters); the source also hands it to the
+  estimator as a RangeSample (autopilot.io.board.source).
 """
 
 from __future__ import annotations

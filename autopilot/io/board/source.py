@@ -11,6 +11,8 @@ simulator's HIL link. Each poll:
   Linked driver stamps them from three different clocks, or not at all: those take their arrival time);
 - feeds the TIMESYNC answers to the board's clock, and re-requests every stream after the board rebooted
   (its boot time went backwards);
+- hands a down-looking DISTANCE_SENSOR on as a RangeSample (the estimator's bottom-relative depth,
+  autopilot.estimation.navigation.update_range_down);
 - ends the batch with a SensorFrame at the newest IMU sample's time (the loop's clock does not follow it:
   the control loop runs on its own clock at its own rate, autopilot.app, real time only);
 - sends what is due: HEARTBEAT and TIMESYNC once per s, the stream requests of
@@ -35,12 +37,20 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from autopilot.io.board.clock import BoardClock
-from autopilot.io.board.decode import Attitude, Enclosure, GlobalPosition, Home, imu_scale_known
+from autopilot.io.board.decode import (
+    SENSOR_ROTATION_DOWN,
+    Attitude,
+    Enclosure,
+    GlobalPosition,
+    Home,
+    Range,
+    imu_scale_known,
+)
 from autopilot.io.board.dvl import DvlFusion
 from autopilot.io.board.link import BoardLink
 from autopilot.io.board.profiles import DVL_STREAMS, BoardProfile
 from autopilot.io.board.streams import StreamMonitor
-from autopilot.io.samples import ImuSample, NavFixSample, PressureSample, SensorFrame
+from autopilot.io.samples import ImuSample, NavFixSample, PressureSample, RangeSample, SensorFrame
 from common.geo import GeoOrigin
 
 HEARTBEAT_PERIOD_S = 1.0  # ours to the board (a GCS's rate; ArduSub's GCS failsafe waits 5 s by default)
@@ -256,6 +266,10 @@ class BoardSource:
                 self.board_home = GeoOrigin(rec.lat_deg, rec.lon_deg, rec.alt_m)
         elif isinstance(rec, GlobalPosition):
             out += self._global_fix(rec, host)
+        elif isinstance(rec, Range):  # the altitude above the bottom: to the estimator (and the counters)
+            self.dvl.feed(rec)
+            if rec.orientation == SENSOR_ROTATION_DOWN:
+                out.append(RangeSample(rec.t, rec.distance_m, rec.sigma_m))
         else:  # DVL records
             out.extend(self._with_attitude(f, host) for f in self.dvl.feed(rec))
 

@@ -19,7 +19,7 @@ from autopilot.io.board.link import BoardLink
 from autopilot.io.board.profiles import profile
 from autopilot.io.board.source import BoardSource
 from autopilot.io.pwm_sink import ArduSubOverrideSink, Px4ActuatorSink
-from autopilot.io.samples import ImuSample, NavFixSample, PressureSample
+from autopilot.io.samples import ImuSample, NavFixSample, PressureSample, RangeSample
 from bridge.mavlink.endpoint import parse_server_endpoint
 from vehicle_sim.faces.board.face import BoardFace
 from vehicle_sim.physics.dynamics import Plant
@@ -111,6 +111,8 @@ def test_requested_rates_prearm_and_samples_on_the_host_clock(rig):
     assert r.source.counters()["timesyncs"] >= 3 and r.source.counters()["altitude_m"] == pytest.approx(
         30.0 - depth, abs=0.08
     )  # the last 5 Hz fix
+    ranges = [s for s in r.samples if isinstance(s, RangeSample)]  # the DVL's altitude, to the estimator
+    assert len(ranges) >= 10 and ranges[-1].range_m == pytest.approx(30.0 - depth, abs=0.08)
 
 
 def test_nav_board_takes_ardusubs_global_position_as_the_fix(free_tcp_port):
