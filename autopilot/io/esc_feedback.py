@@ -87,9 +87,13 @@ class EscFeedback:
 
     def status_fields(self) -> str:
         """The bus's state and fault counters as the autopilot's status line shows them (and `hil up`'s
-        status board reads them): 'can=STATE can_txerr=N can_errfr=N can_busoff=N'."""
+        status board reads them): 'can=STATE can_txerr=N can_errfr=N can_busoff=N', and can_reopens=N on a
+        bus that reopens a lost adapter (bridge.can.pythoncan)."""
         h = self.bus.health()
-        return f"can={h.state} can_txerr={h.tx_errors} can_errfr={h.error_frames} can_busoff={h.bus_off}"
+        reopens = self.bus.counters.get("reopens")
+        return f"can={h.state} can_txerr={h.tx_errors} can_errfr={h.error_frames} can_busoff={h.bus_off}" + (
+            "" if reopens is None else f" can_reopens={reopens}"
+        )
 
     def telemetry(self) -> list[EscTelemetry]:
         """Per allocator output: its ESC's last rpm, voltage (V), current (A), temperature (deg C)."""

@@ -7,7 +7,10 @@ python-can's own slcan driver, real time. The vehicle is armed in DEPTH_HOLD wit
 (--actuators can); then the adapter is unplugged (the pty's master closed: the autopilot's writes fail with
 EIO, its reads with an error). Judged from outside: the autopilot process lives on and keeps its HEARTBEAT;
 STATUSTEXT "Failsafe: CAN bus down ..."; HEARTBEAT mode SURFACE; NAMED_VALUE_INT CAN_TXERR > 0 and
-SYS_STATUS errors_comm > 0; its status line says can=down with refused frames counted.
+SYS_STATUS errors_comm > 0; its status line says can=down with refused frames counted. Then the adapter is
+plugged back (a new pty behind the same /dev/serial/by-id-style link): the autopilot reopens it by itself,
+"Failsafe cleared: CAN bus back", the status line says can=ok with the reopen counted, and its RawCommands
+reach the bus again.
 """
 
 from __future__ import annotations
@@ -92,7 +95,7 @@ def test_unplugged_adapter_surfaces_and_the_autopilot_stays_up(
     tmp_path, free_tcp_port, free_udp_ports, mcast_bus, reliability
 ):
     wire = open_bus(mcast_bus)
-    adapter = SlcanAdapter(wire)
+    adapter = SlcanAdapter(wire, link=str(tmp_path / "usb-CANable_if00"))
     spec = f"pythoncan:slcan:{adapter.path}@1M,sleep_after_open=0"
     out_port, gcs_port = free_udp_ports(2)
     cfg = StackConfig(
@@ -141,7 +144,14 @@ def test_unplugged_adapter_surfaces_and_the_autopilot_stays_up(
         ]  # and stays down (nothing to take frames)
         refused = int(_status(out, "can_txerr")[-1])
         assert refused > 0
-        assert "Traceback" not in out
+        adapter.replug()
+        sent = adapter.to_bus
+        gcs.until(lambda: gcs.text("Failsafe cleared: CAN bus back") is not None, 15, "CAN failsafe cleared")
+        gcs.until(lambda: adapter.to_bus > sent + 50, 5, "RawCommands through the replugged adapter")
+        gcs.until(lambda: _status(stack.autopilot.output(), "can")[-1:] == ["ok"], 5, "status can=ok")
+        out = stack.autopilot.output()
+        assert int(_status(out, "can_reopens")[-1]) == 1, out[-800:]
+        assert stack.autopilot.alive() and "Traceback" not in out
     except BaseException:
         print("--- autopilot\n" + (stack.autopilot.output()[-3000:] if stack.autopilot else ""))
         print("--- vehicle-sim\n" + (stack.sim.output()[-1500:] if stack.sim else ""))
@@ -156,5 +166,6 @@ def test_unplugged_adapter_surfaces_and_the_autopilot_stays_up(
         "slcan USB-CAN adapter unplugged mid-run (armed, DEPTH_HOLD)",
         "autopilot stays up; CAN failsafe: ESCs unreachable -> SURFACE; counters in telemetry and status",
         f"alive, 'Failsafe: CAN bus down', SURFACE, CAN_TXERR {gcs.named.get('CAN_TXERR')}, "
-        f"errors_comm {gcs.errors_comm}, status can=down can_txerr={refused}",
+        f"errors_comm {gcs.errors_comm}, status can=down can_txerr={refused}; replugged: reopened, "
+        "'Failsafe cleared: CAN bus back', can=ok",
     )

@@ -10,7 +10,10 @@ The protocol as CANable / Lawicel adapters speak it (commands end with CR; OK is
 - frames from the bus go to the host as `t...`/`T...` + CR while open.
 
 Faults: `unplug()` closes the pty's master side, as pulling the USB plug removes the tty: the host's next
-write fails with EIO and its reads with an error.
+write fails with EIO and its reads with an error. With `link` (a path, as /dev/serial/by-id/... names a USB
+adapter) the host opens the adapter through that symlink: `unplug()` also removes it, `replug()` makes a
+new pty (a new /dev/pts/N, as a replugged adapter may get a new ttyACMn) and points the link at it, the
+adapter closed and its bit rate unset as after power-up.
 """
 
 from __future__ import annotations
@@ -32,11 +35,9 @@ OK, ERROR = b"\r", b"\a"
 class SlcanAdapter:
     """The emulated adapter: `path` is the host's tty; `bus` the CAN side (frames bridged both ways)."""
 
-    def __init__(self, bus: CanBus) -> None:
-        self.master, slave = os.openpty()
-        tty.setraw(slave)
-        self.path = os.ttyname(slave)
-        self._slave = slave  # kept open so the host's open/close never hangs the pty up
+    def __init__(self, bus: CanBus, link: str | None = None) -> None:
+        self._link = link
+        self._new_pty()
         self.bus = bus
         self.driver = bus.driver()
         self.bitrate: int | None = None
@@ -47,8 +48,22 @@ class SlcanAdapter:
         self.to_host = 0
         self._stop = False
         self._lock = threading.Lock()
+        self.plugs = 1
         self._thread = threading.Thread(target=self._run, name="slcan-adapter", daemon=True)
         self._thread.start()
+
+    def _new_pty(self) -> None:
+        self.master, slave = os.openpty()
+        tty.setraw(slave)
+        self._slave = slave  # kept open so the host's open/close never hangs the pty up
+        self.tty = os.ttyname(slave)
+        if self._link is None:
+            self.path = self.tty
+            return
+        tmp = f"{self._link}.new"
+        os.symlink(self.tty, tmp)
+        os.replace(tmp, self._link)
+        self.path = self._link
 
     # --- the host side -----------------------------------------------------------------------------------
     def _reply(self, data: bytes) -> None:
@@ -142,11 +157,28 @@ class SlcanAdapter:
 
     # --- faults and teardown --------------------------------------------------------------------------------
     def unplug(self) -> None:
-        """Pull the plug: the pty's master closes (the host's writes then fail with EIO)."""
+        """Pull the plug: the pty's master closes (the host's writes then fail with EIO); the link goes."""
         with self._lock:
             if self.master >= 0:
                 os.close(self.master)
                 self.master = -1
+            if self._link is not None and os.path.lexists(self._link):
+                os.unlink(self._link)
+
+    def replug(self) -> None:
+        """Plug it back (needs `link`): a new pty behind the same link, the adapter closed, as powered up."""
+        assert self._link is not None, "replug needs the adapter opened through a link"
+        self._thread.join(timeout=2.0)
+        try:
+            os.close(self._slave)
+        except OSError:
+            pass
+        with self._lock:
+            self._new_pty()
+            self.is_open, self.bitrate = False, None
+            self.plugs += 1
+        self._thread = threading.Thread(target=self._run, name="slcan-adapter", daemon=True)
+        self._thread.start()
 
     def close(self) -> None:
         self._stop = True

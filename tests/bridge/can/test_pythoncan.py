@@ -117,7 +117,7 @@ def test_a_stalled_adapter_never_blocks_the_sender_and_overflow_is_counted():
 
 def test_send_failures_in_the_adapter_are_counted_by_kind():
     bus = PythonCanBus("virtual", _name())
-    codes = iter([errno.ENOBUFS, errno.ENETDOWN, None])
+    codes = iter([errno.ENOBUFS, None, errno.ENETDOWN])
 
     def failing(msg, timeout=None):
         raise can.CanOperationError("Failed to transmit", next(codes))
@@ -129,9 +129,10 @@ def test_send_failures_in_the_adapter_are_counted_by_kind():
         assert _wait(lambda: bus.health().tx_errors == 3)
         h = bus.health()
         assert (h.tx_enobufs, h.tx_down, bus.counters["tx_other"]) == (1, 1, 1)
-        # queued is not sent: the state stays down until the adapter really takes a frame again
+        # queued is not sent: the state stays down until the adapter really takes a frame again; "down"
+        # (ENETDOWN) has the adapter reopened (a fresh python-can bus, its own send)
         assert h.state == "down"
-        del bus._bus.send  # python-can's own send again
+        assert _wait(lambda: bus.counters["reopens"] == 1) and not bus.reopening
         assert bus.transmit(CANFrame(0x10, bytearray(b"x"), True))
         assert _wait(lambda: bus.health().state == "ok")
     finally:
@@ -203,3 +204,45 @@ def test_an_unplugged_slcan_adapter_is_counted_never_raised(adapter):
         assert "send" in h.last_error
     finally:
         bus.close()
+
+
+def test_an_unplugged_slcan_adapter_is_reopened_when_it_comes_back(tmp_path):
+    side = open_bus(f"virtual:{_name()}")
+    adapter = SlcanAdapter(side, link=str(tmp_path / "usb-CANable-if00"))  # as /dev/serial/by-id/ names it
+    bus = _slcan(adapter)
+    try:
+        port = DroneCanPort(bus, node_id=10)
+        pub = RawCommandPublisher(port)
+        far = adapter.bus.driver()
+
+        def run(seconds: float) -> None:  # the control loop: publish and poll at ~100 Hz
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                pub.publish([0.1] * 8)
+                port.poll(time.monotonic())
+                time.sleep(0.01)
+
+        run(0.2)
+        assert _wait(lambda: adapter.to_bus >= 3)
+        adapter.unplug()
+        run(1.5)  # gone: down, every send refused at once (the failsafe's input), reopen attempts fail
+        h = bus.health()
+        assert h.state == "down" and bus.reopening and h.tx_down > 10
+        tries = bus.counters["reopen_attempts"]
+        assert tries >= 1 and bus.counters["reopens"] == 0, bus.counters
+        refused = h.tx_errors
+        adapter.replug()  # a new pty behind the same name
+        assert _wait(lambda: (run(0.05), bus.counters["reopens"] == 1)[1], timeout=10.0), bus.counters
+        assert _wait(lambda: (run(0.05), adapter.is_open and adapter.bitrate == 1_000_000)[1])
+        far.receive_all()
+        run(0.3)
+        assert bus.health().state == "ok" and not bus.reopening
+        assert len(far.receive_all()) >= 3  # RawCommands reach the bus again
+        h = bus.health()
+        run(0.3)
+        assert bus.health().tx_errors == h.tx_errors  # none refused any more
+        assert h.tx_errors >= refused and bus.counters["reopen_attempts"] >= tries
+    finally:
+        bus.close()
+        adapter.close()
+        side.close()
