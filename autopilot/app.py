@@ -221,6 +221,7 @@ class AutopilotApp:
             f"mission={c.mission_current}/{len(c.mission)} "
             f"failsafe={','.join(self.profile.decision.active) or '-'}"
             + ("" if self.esc is None else " " + self.esc.status_fields())
+            + (f" {board()}" if (board := getattr(self.source, "status_fields", None)) else "")
         )
 
     def _connect_first(self) -> None:

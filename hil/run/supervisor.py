@@ -9,7 +9,8 @@ processes of a child (grandchildren) go too.
 
 `StatusBoard` turns the children's status lines into the one live line `hil up` shows: sim time (s),
 real-time factor, mode, armed, depth (m, positive down, the autopilot's estimate), ESC command rate, the
-autopilot's CAN bus state with its fault counters once one is not 0 (refused frames, error frames, bus-off).
+autopilot's CAN bus state with its fault counters once one is not 0 (refused frames, error frames, bus-off),
+and with a flight controller as the sensor board its state, HEARTBEAT age, link and stream rates.
 """
 
 from __future__ import annotations
@@ -55,6 +56,7 @@ class StatusBoard:
     mission: str | None = None
     faults: str | None = None  # the simulator's active faults ("esc1:silent,..."; "none")
     can: dict[str, str] = field(default_factory=dict)  # the autopilot's CAN bus state and fault counters
+    board: dict[str, str] = field(default_factory=dict)  # its sensor board (autopilot.io.board), if any
     _last_raw: tuple[float, int] | None = field(default=None, repr=False)
 
     def feed(self, line: str, now: float | None = None) -> None:
@@ -80,6 +82,7 @@ class StatusBoard:
             self.depth_m = _float(kv.get("depth"))
             self.mission = kv.get("mission")
             self.can = {k: v for k, v in kv.items() if k == "can" or k.startswith("can_")}
+            self.board = {k: v for k, v in kv.items() if k == "board" or k.startswith("board_")}
 
     def line(self) -> str:
         def f(v, fmt):
@@ -97,9 +100,11 @@ class StatusBoard:
         if "can" in self.can:
             counts = [f"{k[4:]}={v}" for k, v in self.can.items() if k != "can" and v != "0"]
             can = f" can={self.can['can']}" + "".join(" " + c for c in counts)
+        board = "" if "board" not in self.board else " board=" + self.board["board"]
+        board += "".join(f" {k[6:]}={v}" for k, v in self.board.items() if k != "board")
         return (
             f"t={f(self.sim_t_s, '.1f')}s rtf={f(self.rtf, '.2f')} mode={self.mode or '?'} {armed} "
-            f"depth={f(self.depth_m, '.2f')}m mission={self.mission or '?'} esc={esc}{can}{faults}"
+            f"depth={f(self.depth_m, '.2f')}m mission={self.mission or '?'} esc={esc}{can}{board}{faults}"
         )
 
 

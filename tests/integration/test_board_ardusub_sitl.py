@@ -29,6 +29,7 @@ import pytest
 
 from hil.run.ardusub import ArduSubConfig, ArduSubError, ArduSubStack, find_binary
 from hil.run.process import ManagedProcess
+from hil.run.supervisor import parse_kv
 from tests.integration.test_board_missions import fly, truth_min_distances
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
@@ -71,12 +72,16 @@ def test_ardusub_sitl_as_the_board_flies_a_mission(tmp_path, free_udp_ports, mca
     try:
         argv = [sys.executable, "-m", "autopilot", "--vehicle", "bluerov2-heavy", "--bus", mcast_bus,
                 "--sensors", f"fc:tcp:127.0.0.1:{cfg.tcp_port},profile=ardusub,nav=board",
-                "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--params", str(tmp_path / "p.json")]  # fmt: skip
+                "--gcs", f"udpout:127.0.0.1:{gcs_port}", "--params", str(tmp_path / "p.json"),
+                "--status-every", "1"]  # fmt: skip
         ap = ManagedProcess(argv, env={**os.environ, "PYTHONUNBUFFERED": "1"}, name="autopilot")
         ap.wait_for("READY", timeout=60)
         # ArduSub SITL sets its EKF origin (GPS) ~18 s after start: no fix, no arming before
         flight = fly(gcs_port, hold_s=1.0, arm_within_s=60.0, waypoints=WAYPOINTS, accept_m=ACCEPT_M)
         out = asyncio.run(flight)
+        # the board as the status line (and so `hil up`) shows it, with ArduSub's achieved rates
+        status = [ln for ln in ap.output().splitlines() if ln.startswith("autopilot: t=")][-1]
+        board = parse_kv(status)
     finally:
         if ap is not None:
             ap.stop()
@@ -88,3 +93,6 @@ def test_ardusub_sitl_as_the_board_flies_a_mission(tmp_path, free_udp_ports, mca
     assert out["progress"] == (len(WAYPOINTS), len(WAYPOINTS)), pace
     dists = truth_min_distances(tmp_path / "t.npz", WAYPOINTS)
     assert all(d < ACCEPT_M for d in dists), f"truth missed waypoints: closest approaches {dists} m; {pace}"
+    assert board["board"] == "ok" and board["board_link"] == f"tcp:127.0.0.1:{cfg.tcp_port}", status
+    rates = dict(kv.split(":") for kv in board["board_rates"].split(","))
+    assert float(rates["imu"]) >= 25 and float(rates["pressure"]) >= 10 and float(rates["nav"]) >= 5, status

@@ -193,6 +193,27 @@ class BoardSource:
             out.append("board: no GPS_GLOBAL_ORIGIN yet (its position estimate has no origin)")
         return "; ".join(out) or None
 
+    def status_fields(self, now: float | None = None) -> str:
+        """The board in the autopilot's status line (and so in `hil up`'s, hil.run.supervisor):
+        'board=STATE board_hb=AGEs board_link=LINK board_rates=ROLE:HZ,...'. STATE: ok (pre-arm passes),
+        no-link, no-heartbeat, or degraded (pre-arm names why); AGE: s since its last HEARTBEAT (- before
+        one); the rates (Hz) of the streams pre-arm checks and of the board's nav fix (nav=board, PX4's
+        ODOMETRY), by role (imu, pressure, nav)."""
+        now = self._clock() if now is None else now
+        age = now - self._heartbeat_t
+        if not self.link.connected:
+            state = "no-link"
+        elif age > HEARTBEAT_TIMEOUT_S:
+            state = "no-heartbeat"
+        else:
+            state = "ok" if self.pre_arm(now) is None else "degraded"
+        rates = self.monitor.rates(now)
+        shown = [s for s in self.profile.streams if s.min_hz > 0 or s.role == "nav"]
+        roles = [s.role if [t.role for t in shown].count(s.role) == 1 else s.name for s in shown]
+        text = ",".join(f"{r}:{rates.get(s.name, 0.0):.0f}" for r, s in zip(roles, shown, strict=True))
+        hb = f"{age:.1f}s" if math.isfinite(age) else "-"
+        return f"board={state} board_hb={hb} board_link={self.endpoint} board_rates={text or '-'}"
+
     def stream_rates(self, now: float | None = None) -> dict[str, float]:
         """Achieved rate (Hz) of every stream seen or wanted (for status lines and hil doctor)."""
         return self.monitor.rates(self._clock() if now is None else now)

@@ -42,6 +42,17 @@ def test_board_shows_the_can_state_and_the_fault_counters_that_are_not_zero():
     assert "can=down txerr=37 busoff=1" in b.line() and "errfr" not in b.line()
 
 
+def test_board_shows_the_sensor_board_of_a_hardware_autopilot():
+    b = StatusBoard()
+    b.feed(AP + " can=ok can_txerr=0")
+    assert "board" not in b.line()  # the simulator's HIL link: no board
+    b.feed(AP + " can=ok board=degraded board_hb=0.4s board_link=serial:/dev/ttyACM0:115200 "
+           "board_rates=imu:22,pressure:20")  # fmt: skip
+    assert b.line().endswith(
+        "can=ok board=degraded hb=0.4s link=serial:/dev/ttyACM0:115200 rates=imu:22,pressure:20"
+    )
+
+
 def test_board_survives_garbage_values():
     b = StatusBoard()
     b.feed("status t=abc rtf=nan? src=mavlink can_raw_commands=x")

@@ -81,6 +81,7 @@ def rig(free_tcp_port):
 def test_requested_rates_prearm_and_samples_on_the_host_clock(rig):
     r = rig("ardusub")
     assert r.face.rates.hz["SCALED_IMU2"] == 1.0
+    assert r.source.status_fields(r.now).startswith("board=no-heartbeat board_hb=- board_link=tcp:127.0.0.1:")
     r.run(0.5)
     assert r.face.rates.hz == {
         "SCALED_IMU2": 50.0,
@@ -97,6 +98,8 @@ def test_requested_rates_prearm_and_samples_on_the_host_clock(rig):
     assert rates["SCALED_IMU2"] == pytest.approx(50.0, abs=1.0)
     assert rates["SCALED_PRESSURE2"] == pytest.approx(20.0, abs=1.0)
     assert r.source.pre_arm(r.now) is None
+    fields = r.source.status_fields(r.now)  # the status line's (hil up's) view of the board
+    assert fields.startswith("board=ok board_hb=") and fields.endswith(" board_rates=imu:50,pressure:20")
     imu = [s for s in r.samples if isinstance(s, ImuSample)]
     # the board stamps on its boot clock (sim time + 12.345 s); the source maps it back onto the host's
     # TIMESYNC: answered at the next 4 ms tick of this rig, so within half a tick
@@ -150,6 +153,8 @@ def test_pre_arm_names_what_a_capped_board_delivers_and_a_wrong_autopilot(rig):
     why = r.source.pre_arm(r.now)
     assert "board: SCALED_IMU2 at 5.0 Hz (need >= 25 Hz)" in why
     assert "board: SCALED_PRESSURE2 at 5.0 Hz (need >= 10 Hz)" in why
+    fields = r.source.status_fields(r.now)
+    assert fields.startswith("board=degraded ") and fields.endswith(" board_rates=imu:5,pressure:5")
 
 
 def test_a_px4_board_read_as_ardusub_is_refused(rig):
