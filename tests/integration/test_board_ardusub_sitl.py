@@ -14,7 +14,10 @@ SITL's parameters for this (BoardSitlConfig.params, reasons in docs/hardware.md 
 board"): SIM_BARO_RND / SIM_BAR2_RND 0.02 m (SITL's default 0.2 m of uniform noise is ~50 times a Bar30's),
 SIM_RATE_HZ 400 (one physics frame per ArduSub loop instead of 1200: a third of json_sim's work, so SITL
 keeps real time on a loaded machine; our autopilot runs on the wall clock, a board slower than real time
-is a different vehicle to it). The pace SITL kept is in every failure message.
+is a different vehicle to it). The pace SITL kept is in every failure message. A second run (marked slow)
+has SITL at 0.6 of real time (`--speedup 0.6`), as a loaded machine made it here (0.24-1.06 measured): the
+board clock mapping must keep the board's own pace (autopilot.io.board.clock, max_drift), else its 20 ms
+IMU steps read as 33 ms and each TIMESYNC moves its times on by 0.4 s.
 """
 
 from __future__ import annotations
@@ -56,13 +59,14 @@ def _binary():
         pytest.skip(str(e))
 
 
-def test_ardusub_sitl_as_the_board_flies_a_mission(tmp_path, free_udp_ports, mcast_bus):
+@pytest.mark.parametrize("speedup", [1.0, pytest.param(0.6, marks=pytest.mark.slow)])
+def test_ardusub_sitl_as_the_board_flies_a_mission(speedup, tmp_path, free_udp_ports, mcast_bus):
     binary = _binary()
     gcs_port, json_port = free_udp_ports(2)
     instance = 4 + int.from_bytes(os.urandom(1), "little") % 20  # TCP 5800..5990: off the default 5760
     cfg = BoardSitlConfig(
         binary=binary, instance=instance, json_port=json_port, truth_log=str(tmp_path / "t.npz"),
-        params=dict(SITL_PARAMS),
+        params=dict(SITL_PARAMS), speedup=speedup,
     )  # fmt: skip
     cfg.bus = mcast_bus
     stack = ArduSubStack(cfg)

@@ -14,6 +14,15 @@ A TIMESYNC round trip (our send time, the board's time, our receive time) gives 
 latency bias (midpoint of the round trip, error <= rtt / 2); while one younger than `window_s` with a round
 trip under `sync_rtt_max_s` is known it is used instead.
 
+Rate: a candidate is an upper bound of the offset (latency >= 0), so a smaller target (a less-delayed
+message, a TIMESYNC under the one-way figure) is taken at once, but the offset rises towards a larger one
+(the window forgot its least-delayed message, or a board slower than the host) by at most `max_drift`
+s per host s: 1e-3, 20 times a 50 ppm crystal, so a real board's drift is followed while a board that is
+not real time keeps its own pace in the mapped times (ArduSub SITL at 0.6 of real time would otherwise be
+mapped onto the host's pace: its 20 ms IMU steps read as 33 ms, and each TIMESYNC moved its times 0.4 s
+on). A board slower than real time so falls behind the host clock in the mapped times, by (1 - pace) s
+per s; what needs the host clock (freshness, failsafes) uses the arrival instead.
+
 Jumps: a stamp that goes backwards (the board rebooted, a 32-bit ms counter wrapped) or runs ahead of the
 host clock by more than `jump_s` (a board time reset forward) restarts the estimate at that sample
 (`jumps` counts them). A late message is not a jump: its candidate is larger than the offset and the minimum
@@ -31,6 +40,7 @@ from collections import deque
 WINDOW_S = 5.0  # the minimum of the one-way candidates is taken over this long (see the module docstring)
 JUMP_S = 0.5  # a stamp this far ahead of the host clock's progress is a new time base, not latency
 SYNC_RTT_MAX_S = 0.05  # a TIMESYNC round trip longer than this (s) is not trusted (queued on the link)
+MAX_DRIFT = 1e-3  # s per s: the fastest the offset rises (module docstring: 20 x a 50 ppm crystal)
 MONOTONIC_STEP_S = 1e-6  # a stamp that would not move the mapped time forward moves it by this much
 
 
@@ -38,13 +48,20 @@ class BoardClock:
     """Board stamps (s) -> host monotonic s (see the module docstring)."""
 
     def __init__(
-        self, window_s: float = WINDOW_S, jump_s: float = JUMP_S, sync_rtt_max_s: float = SYNC_RTT_MAX_S
+        self,
+        window_s: float = WINDOW_S,
+        jump_s: float = JUMP_S,
+        sync_rtt_max_s: float = SYNC_RTT_MAX_S,
+        max_drift: float = MAX_DRIFT,
     ) -> None:
         self.window_s, self.jump_s, self.sync_rtt_max_s = (
             float(window_s),
             float(jump_s),
             float(sync_rtt_max_s),
         )
+        self.max_drift = float(max_drift)
+        self._off: float | None = None  # the offset handed out (target, rate-limited upwards)
+        self._t_off = -math.inf  # host s of its last update
         self._oneway: deque[tuple[float, float]] = deque()  # (arrival host s, candidate offset s)
         self._sync: tuple[float, float] | None = None  # (host s of the round trip's end, offset s)
         self._last_board: float | None = None
@@ -55,6 +72,10 @@ class BoardClock:
     @property
     def offset(self) -> float | None:
         """The current offset (host s - board s), None before the first sample."""
+        return self._off
+
+    def _target(self) -> float | None:
+        """The offset the samples say: a fresh TIMESYNC's, else the least-delayed one-way candidate."""
         if self._sync is not None and (
             not self._oneway or self._oneway[-1][0] - self._sync[0] <= self.window_s
         ):
@@ -66,7 +87,19 @@ class BoardClock:
     def _restart(self) -> None:
         self._oneway.clear()
         self._sync = None
+        self._off = None
         self.jumps += 1
+
+    def _update(self, host_s: float) -> None:
+        """Move the offset to the target: down at once, up by at most max_drift per host s."""
+        target = self._target()
+        if target is None:
+            return
+        if self._off is None or target <= self._off:
+            self._off = target
+        else:
+            self._off += min(target - self._off, self.max_drift * max(host_s - self._t_off, 0.0))
+        self._t_off = host_s
 
     def observe(self, board_s: float, arrival_s: float) -> float:
         """A message stamped `board_s` arrived at host time `arrival_s`: update the offset, return the
@@ -86,6 +119,7 @@ class BoardClock:
         q.append((arrival_s, cand))
         while q and arrival_s - q[0][0] > self.window_s:
             q.popleft()
+        self._update(arrival_s)
         return self.to_host(board_s)
 
     def observe_sync(self, board_s: float, sent_s: float, received_s: float) -> bool:
@@ -95,6 +129,7 @@ class BoardClock:
         if not (math.isfinite(board_s) and 0.0 <= rtt <= self.sync_rtt_max_s):
             return False
         self._sync = (received_s, 0.5 * (sent_s + received_s) - board_s)
+        self._update(received_s)
         return True
 
     def to_host(self, board_s: float) -> float:

@@ -63,3 +63,18 @@ def test_timesync_gives_the_offset_without_the_latency_bias():
     assert c.observe_sync(0.25, 100.2495, 100.2505)  # round trip 1 ms around board 0.25 s
     assert c.offset == pytest.approx(100.0)
     assert not c.observe_sync(0.3, 100.0, 100.2)  # a 200 ms round trip is not trusted
+
+
+def test_a_board_slower_than_real_time_keeps_its_own_pace_through_timesyncs():
+    # ArduSub SITL at 0.6 of real time: 50 Hz stamps every 20 ms of board time, 33 ms apart on the host
+    c = BoardClock()
+    got = []
+    for k in range(1500):  # 30 board s, 50 host s
+        board, host = k * 0.02, 100.0 + k * 0.02 / 0.6 + 0.002
+        got.append(c.observe(board, host))
+        if k % 50 == 0:  # a TIMESYNC answered each board second, 1 ms round trip
+            c.observe_sync(board, host - 0.0005, host + 0.0005)
+    steps = np.diff(got)
+    assert np.all(steps == pytest.approx(0.02, rel=0.06))  # board steps, not host ones (33 ms)
+    assert np.max(steps) < 0.03  # no TIMESYNC jumps the times on (0.4 s a second otherwise)
+    assert c.jumps == 0
