@@ -11,6 +11,8 @@ simulator's HIL link. Each poll:
   Linked driver stamps them from three different clocks, or not at all: those take their arrival time);
 - feeds the TIMESYNC answers to the board's clock, and re-requests every stream after the board rebooted
   (its boot time went backwards);
+- hands a down-looking DISTANCE_SENSOR on as a RangeSample (the estimator's bottom-relative depth,
+  autopilot.estimation.navigation.update_range_down);
 - ends the batch with a SensorFrame at the newest IMU sample's time (the loop's clock does not follow it:
   the control loop runs on its own clock at its own rate, autopilot.app, real time only);
 - sends what is due: HEARTBEAT and TIMESYNC once per s, the stream requests of
@@ -35,13 +37,20 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from autopilot.io.board.clock import BoardClock
-from autopilot.io.board.decode import Attitude, Enclosure, GlobalPosition, Home, imu_scale_known
+from autopilot.io.board.decode import (
+    SENSOR_ROTATION_DOWN,
+    Attitude,
+    Enclosure,
+    GlobalPosition,
+    Home,
+    Range,
+    imu_scale_known,
+)
 from autopilot.io.board.dvl import DvlFusion
 from autopilot.io.board.link import BoardLink
 from autopilot.io.board.profiles import DVL_STREAMS, BoardProfile
 from autopilot.io.board.streams import StreamMonitor
-from autopilot.io.samples import ImuSample, NavFixSample, PressureSample, SensorFrame
-from common.frames import quat_to_rot
+from autopilot.io.samples import ImuSample, NavFixSample, PressureSample, RangeSample, SensorFrame
 from common.geo import GeoOrigin
 
 HEARTBEAT_PERIOD_S = 1.0  # ours to the board (a GCS's rate; ArduSub's GCS failsafe waits 5 s by default)
@@ -184,6 +193,27 @@ class BoardSource:
             out.append("board: no GPS_GLOBAL_ORIGIN yet (its position estimate has no origin)")
         return "; ".join(out) or None
 
+    def status_fields(self, now: float | None = None) -> str:
+        """The board in the autopilot's status line (and so in `hil up`'s, hil.run.supervisor):
+        'board=STATE board_hb=AGEs board_link=LINK board_rates=ROLE:HZ,...'. STATE: ok (pre-arm passes),
+        no-link, no-heartbeat, or degraded (pre-arm names why); AGE: s since its last HEARTBEAT (- before
+        one); the rates (Hz) of the streams pre-arm checks and of the board's nav fix (nav=board, PX4's
+        ODOMETRY), by role (imu, pressure, nav)."""
+        now = self._clock() if now is None else now
+        age = now - self._heartbeat_t
+        if not self.link.connected:
+            state = "no-link"
+        elif age > HEARTBEAT_TIMEOUT_S:
+            state = "no-heartbeat"
+        else:
+            state = "ok" if self.pre_arm(now) is None else "degraded"
+        rates = self.monitor.rates(now)
+        shown = [s for s in self.profile.streams if s.min_hz > 0 or s.role == "nav"]
+        roles = [s.role if [t.role for t in shown].count(s.role) == 1 else s.name for s in shown]
+        text = ",".join(f"{r}:{rates.get(s.name, 0.0):.0f}" for r, s in zip(roles, shown, strict=True))
+        hb = f"{age:.1f}s" if math.isfinite(age) else "-"
+        return f"board={state} board_hb={hb} board_link={self.endpoint} board_rates={text or '-'}"
+
     def stream_rates(self, now: float | None = None) -> dict[str, float]:
         """Achieved rate (Hz) of every stream seen or wanted (for status lines and hil doctor)."""
         return self.monitor.rates(self._clock() if now is None else now)
@@ -257,24 +287,30 @@ class BoardSource:
                 self.board_home = GeoOrigin(rec.lat_deg, rec.lon_deg, rec.alt_m)
         elif isinstance(rec, GlobalPosition):
             out += self._global_fix(rec, host)
+        elif isinstance(rec, Range):  # the altitude above the bottom: to the estimator (and the counters)
+            self.dvl.feed(rec)
+            if rec.orientation == SENSOR_ROTATION_DOWN:
+                out.append(RangeSample(rec.t, rec.distance_m, rec.sigma_m))
         else:  # DVL records
             out.extend(self._with_attitude(f, host) for f in self.dvl.feed(rec))
 
     def _global_fix(self, rec: GlobalPosition, host: float) -> list:
-        """nav=board: the board's position in NED from its home (our origin stands for the board's home), the
-        NED velocity into the body with the board's attitude. Nothing before the home is known. The fix's
-        depth is our pressure depth (depth_of) when known: the board's relative altitude is on its own
+        """nav=board: the board's position in NED from its origin (our origin stands for the board's), as a
+        position-only fix: our filter makes the velocity from it and the IMU. GLOBAL_POSITION_INT's velocity
+        is not taken: from ArduSub SITL (GPS fused by EKF3) it disagreed with the truth by 0.3 m/s rms (up to
+        0.58 m/s) and as much with the rate of change of its own position, while that position was within
+        0.03-0.04 m rms of the truth (docs/hardware.md); fused at the nav fix's 0.02 m/s it steered our
+        velocity estimate, and the mission overshot by up to 1 m. Nothing before the origin is known. The
+        fix's depth is our pressure depth (depth_of) when known: the board's relative altitude is on its own
         reference (ArduSub SITL's read 0.02 m with its Bar30 at 0.65 m), the water sensor is the same."""
         home = self.board_home
         if home is None:
             self.refused += 1
             return []
         n, e, _ = home.to_ned(rec.lat_deg, rec.lon_deg, home.alt_m)
-        q = self._board_q
-        vel = None if q is None or host - q[0] > ATTITUDE_MAX_AGE_S else quat_to_rot(q[1]).T @ rec.vel_ned
         z = self.dvl.depth_of() if self.dvl.depth_of is not None else None
         z = z if z is not None and math.isfinite(z) else -rec.rel_alt_m
-        fix = NavFixSample(rec.t, np.array((n, e, z)), vel, None)
+        fix = NavFixSample(rec.t, np.array((n, e, z)), None, None)
         return [self._with_attitude(fix, host)]
 
     def _with_attitude(self, fix: NavFixSample, host: float) -> NavFixSample:

@@ -19,7 +19,7 @@ from autopilot.io.board.link import BoardLink
 from autopilot.io.board.profiles import profile
 from autopilot.io.board.source import BoardSource
 from autopilot.io.pwm_sink import ArduSubOverrideSink, Px4ActuatorSink
-from autopilot.io.samples import ImuSample, NavFixSample, PressureSample
+from autopilot.io.samples import ImuSample, NavFixSample, PressureSample, RangeSample
 from bridge.mavlink.endpoint import parse_server_endpoint
 from vehicle_sim.faces.board.face import BoardFace
 from vehicle_sim.physics.dynamics import Plant
@@ -81,6 +81,7 @@ def rig(free_tcp_port):
 def test_requested_rates_prearm_and_samples_on_the_host_clock(rig):
     r = rig("ardusub")
     assert r.face.rates.hz["SCALED_IMU2"] == 1.0
+    assert r.source.status_fields(r.now).startswith("board=no-heartbeat board_hb=- board_link=tcp:127.0.0.1:")
     r.run(0.5)
     assert r.face.rates.hz == {
         "SCALED_IMU2": 50.0,
@@ -97,6 +98,8 @@ def test_requested_rates_prearm_and_samples_on_the_host_clock(rig):
     assert rates["SCALED_IMU2"] == pytest.approx(50.0, abs=1.0)
     assert rates["SCALED_PRESSURE2"] == pytest.approx(20.0, abs=1.0)
     assert r.source.pre_arm(r.now) is None
+    fields = r.source.status_fields(r.now)  # the status line's (hil up's) view of the board
+    assert fields.startswith("board=ok board_hb=") and fields.endswith(" board_rates=imu:50,pressure:20")
     imu = [s for s in r.samples if isinstance(s, ImuSample)]
     # the board stamps on its boot clock (sim time + 12.345 s); the source maps it back onto the host's
     # TIMESYNC: answered at the next 4 ms tick of this rig, so within half a tick
@@ -111,6 +114,8 @@ def test_requested_rates_prearm_and_samples_on_the_host_clock(rig):
     assert r.source.counters()["timesyncs"] >= 3 and r.source.counters()["altitude_m"] == pytest.approx(
         30.0 - depth, abs=0.08
     )  # the last 5 Hz fix
+    ranges = [s for s in r.samples if isinstance(s, RangeSample)]  # the DVL's altitude, to the estimator
+    assert len(ranges) >= 10 and ranges[-1].range_m == pytest.approx(30.0 - depth, abs=0.08)
 
 
 def test_nav_board_takes_ardusubs_global_position_as_the_fix(free_tcp_port):
@@ -121,10 +126,11 @@ def test_nav_board_takes_ardusubs_global_position_as_the_fix(free_tcp_port):
         r.run(2.0)
         assert r.face.rates.hz["GLOBAL_POSITION_INT"] == 10.0
         assert r.source.board_home is not None
-        fixes = [s for s in r.samples if isinstance(s, NavFixSample) and s.quat is None]
-        assert len(fixes) >= 10 and fixes[-1].vel_body is not None
-        truth_v, truth_p = r.core.plant.nu()[:3], r.core.plant.eta()[:3]
-        assert fixes[-1].vel_body == pytest.approx(truth_v, abs=0.05)  # cm/s on the wire
+        # position only: ArduSub's GLOBAL_POSITION_INT velocity is not taken (BoardSource._global_fix); the
+        # fixes with a velocity are the simulated DVL's (5 Hz)
+        fixes = [s for s in r.samples if isinstance(s, NavFixSample) and s.vel_body is None]
+        assert len(fixes) >= 10
+        truth_p = r.core.plant.eta()[:3]
         assert fixes[-1].pos_ned == pytest.approx(truth_p, abs=0.1)  # degE7 = 1 cm; the 5 Hz fix's noise
     finally:
         r.close()
@@ -147,6 +153,8 @@ def test_pre_arm_names_what_a_capped_board_delivers_and_a_wrong_autopilot(rig):
     why = r.source.pre_arm(r.now)
     assert "board: SCALED_IMU2 at 5.0 Hz (need >= 25 Hz)" in why
     assert "board: SCALED_PRESSURE2 at 5.0 Hz (need >= 10 Hz)" in why
+    fields = r.source.status_fields(r.now)
+    assert fields.startswith("board=degraded ") and fields.endswith(" board_rates=imu:5,pressure:5")
 
 
 def test_a_px4_board_read_as_ardusub_is_refused(rig):
