@@ -24,6 +24,15 @@ Derivation for an underwater vehicle (`vehicle_limits`; docs/guidance.md has the
   duration, and asking for it faster than the loop's time constant 1 / w_c leaves a lag error instead of a
   tracked acceleration. PID (w_n = 1 rad/s): 2 s.
 
+- thrust_offsets (rad, heading minus course): the headings off the track at which cruising needs the least
+  summed thruster force, for WP_YAW_MODE 4 (autopilot.guidance.mission). Cost of a heading offset o at speed
+  V: sum_j |f_j| with f = pinv(B) tau (the allocator's minimum-norm forces) and tau the drag D_l v + D_q |v| v
+  of the body velocity v = V [cos(-o), sin(-o)] (moments zero: the vertical thrusters hold the pitch and roll
+  moments of the horizontal ones). Kept: the local minima on a 1 deg grid within 1 % of the least, at V =
+  CRUISE_REF_M_S. bluerov2-heavy: +-38, +-142 deg (17.6 N at 0.25 m/s against 26.0 N nose first: a vectored
+  thruster pair pushes along its own axis); a vehicle whose cost is least nose first (auv-6dof) keeps 0 and
+  180 deg; one that cannot translate horizontally (ac-rov) (0.0,).
+
 A DOF no thruster acts on (ac-rov's X, Y, N) sets no limit; a vehicle with no thruster at all falls back to
 DEFAULT (the old fixed profile). Pure: no I/O.
 """
@@ -41,6 +50,8 @@ from autopilot.control.registry import controller_bandwidth
 THRUST_SHARE = 0.5  # share of the thrust authority the reference's acceleration may use (module docstring)
 YAW_SHARE = 0.1  # share of the yaw moment a heading turn may use (module docstring)
 RAMP_BANDWIDTHS = 2.0  # min_ramp_s = this / bandwidth (the acceleration rises over half the ramp)
+CRUISE_REF_M_S = 0.25  # the speed thrust_offsets are found at: MissionGuidance's default cruise (seed 000)
+OFFSET_TOLERANCE = 0.01  # thrust_offsets keeps minima within this share of the least cost (grid ties)
 
 
 @dataclass(frozen=True)
@@ -53,6 +64,7 @@ class MotionLimits:
     yaw_rate: float = 0.2
     yaw_accel: float = math.inf
     accel_z: float | None = None
+    thrust_offsets: tuple[float, ...] = (0.0,)  # rad, heading - course with the least cruise thrust
 
     def __post_init__(self) -> None:
         if self.accel_z is None:
@@ -63,6 +75,10 @@ class MotionLimits:
                 raise ValueError(f"motion limit {name} must be > 0, got {v}")
         if not (math.isfinite(self.min_ramp_s) and self.min_ramp_s >= 0):
             raise ValueError(f"motion limit min_ramp_s must be >= 0 s, got {self.min_ramp_s}")
+        offs = tuple(float(o) for o in self.thrust_offsets)
+        if not offs or not all(math.isfinite(o) for o in offs):
+            raise ValueError(f"motion limit thrust_offsets must be finite angles (rad), got {offs}")
+        object.__setattr__(self, "thrust_offsets", offs)
 
     def accel_along(self, d) -> float:
         """The largest acceleration (m/s^2) along direction d (NED, any length): its horizontal part within
@@ -88,6 +104,42 @@ def _drag_rate(d_lin: float, d_quad: float, force: float) -> float:
     return force / d_lin if d_lin > 1e-12 else math.inf
 
 
+def _diag6(a) -> np.ndarray:
+    m = np.asarray(a, dtype=float)
+    return np.abs(np.diag(m) if m.ndim == 2 else m.reshape(-1))
+
+
+def cruise_thrust(vehicle, offset_rad: float, speed_m_s: float) -> float:
+    """Summed thruster force (N) to cruise at speed_m_s with the heading offset_rad off the course (module
+    docstring: the allocator's pinv forces for the drag); inf when the thrusters cannot give that force."""
+    return _cruise_costs(vehicle, np.array([float(offset_rad)]), speed_m_s)[0]
+
+
+def _cruise_costs(vehicle, offsets: np.ndarray, speed_m_s: float) -> np.ndarray:
+    """cruise_thrust for each offset (rad) of an array, one pseudo-inverse for all."""
+    b = np.asarray(vehicle.b_matrix, dtype=float)
+    dl, dq = _diag6(vehicle.damping_linear), _diag6(vehicle.damping_quadratic)
+    v = speed_m_s * np.stack([np.cos(-offsets), np.sin(-offsets)])  # (2, n) body velocities
+    tau = np.zeros((6, offsets.size))
+    tau[:2] = dl[:2, None] * v + dq[:2, None] * np.abs(v) * v
+    f = np.linalg.pinv(b, rcond=1e-9) @ tau
+    ok = np.all(np.abs(b @ f - tau) <= 1e-6 * np.maximum(1.0, np.abs(tau).max(axis=0)), axis=0)
+    return np.where(ok, np.abs(f).sum(axis=0), np.inf)
+
+
+def thrust_offsets(vehicle, speed_m_s: float = CRUISE_REF_M_S) -> tuple[float, ...]:
+    """The heading offsets (rad, in (-pi, pi], heading - course) with the least cruise thrust (module
+    docstring); (0.0,) when no heading lets the vehicle translate."""
+    deg = np.arange(-179, 181)
+    cost = _cruise_costs(vehicle, np.radians(deg.astype(float)), speed_m_s)
+    best = float(cost.min())
+    if not math.isfinite(best) or best <= 0:
+        return (0.0,)
+    left, right = np.roll(cost, 1), np.roll(cost, -1)
+    keep = (cost <= left) & (cost <= right) & (cost <= best * (1.0 + OFFSET_TOLERANCE))
+    return tuple(math.radians(float(d)) for d in deg[keep])
+
+
 def vehicle_limits(vehicle, bandwidth_rad_s: float) -> MotionLimits:
     """MotionLimits of an underwater vehicle (vehicles.model.VehicleModel) flown by a controller of
     closed-loop bandwidth `bandwidth_rad_s` (module docstring)."""
@@ -110,7 +162,10 @@ def vehicle_limits(vehicle, bandwidth_rad_s: float) -> MotionLimits:
         dl = abs(float(np.diag(np.asarray(vehicle.damping_linear, dtype=float))[5]))
         dq = abs(float(np.diag(np.asarray(vehicle.damping_quadratic, dtype=float))[5]))
         yaw_rate = min(_drag_rate(dl, dq, n), math.pi)  # at most half a turn per second
-    return MotionLimits(accel, RAMP_BANDWIDTHS / float(bandwidth_rad_s), yaw_rate, yaw_accel, accel_z)
+    offsets = thrust_offsets(vehicle) if getattr(vehicle, "b_matrix", None) is not None else (0.0,)
+    return MotionLimits(
+        accel, RAMP_BANDWIDTHS / float(bandwidth_rad_s), yaw_rate, yaw_accel, accel_z, offsets
+    )
 
 
 def controller_limits(vehicle, controller: str) -> MotionLimits:

@@ -17,7 +17,10 @@ queued one after the other):
   1 next: towards the next waypoint, turning when the target changes (PX4 MIS_YAWMODE 1, ArduSub
     WP_YAW_BEHAVIOR 1);
   2 along: along the track, each turn centred on the corner (ArduSub WP_YAW_BEHAVIOR 3, "along GPS course");
-  3 held: the heading the mission started with (ArduSub WP_YAW_BEHAVIOR 0, "never change yaw").
+  3 held: the heading the mission started with (ArduSub WP_YAW_BEHAVIOR 0, "never change yaw");
+  4 thrust: off the track by the offset that needs the least thrust at cruise (limits.thrust_offsets, from
+    the vehicle's thrusters and drag: bluerov2-heavy 38 deg, a vectored pair pushing along its own axis), the
+    one nearest the last heading, so a square is flown at one heading; each turn centred on the corner.
 Legs shorter than 0.5 m horizontally keep the last heading. A HOLD's own heading is always kept.
 
 Speed: 0.25 m/s by default (seed 000 case study); a MAV_CMD_DO_CHANGE_SPEED item (param2 m/s; <= 0 means no
@@ -45,7 +48,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.guidance.kernels import P_A, P_B, plan_reference
+from autopilot.guidance.kernels import P_A, P_B, Y_D, Y_PSI0, plan_reference
 from autopilot.guidance.kernels import warm_up as _warm_kernels
 from autopilot.guidance.limits import DEFAULT, MotionLimits
 from autopilot.guidance.mission_items import MissionItem
@@ -76,8 +79,14 @@ NAV_COMMANDS = (
 )
 MIN_HEADING_LEG_M = 0.5  # horizontal legs shorter than this keep the previous heading
 MIN_LEG_M = 1e-6  # a leg shorter than this is no leg (the target is where the reference is): no corner
-HEADING_ITEM, HEADING_NEXT, HEADING_ALONG, HEADING_HOLD = 0, 1, 2, 3  # WP_YAW_MODE (module docstring)
-HEADING_MODES = {HEADING_ITEM: "item", HEADING_NEXT: "next", HEADING_ALONG: "along", HEADING_HOLD: "held"}
+HEADING_ITEM, HEADING_NEXT, HEADING_ALONG, HEADING_HOLD, HEADING_THRUST = 0, 1, 2, 3, 4  # WP_YAW_MODE
+HEADING_MODES = {
+    HEADING_ITEM: "item",
+    HEADING_NEXT: "next",
+    HEADING_ALONG: "along",
+    HEADING_HOLD: "held",
+    HEADING_THRUST: "thrust",
+}
 HEADING_PARAM = ParamSpec(  # the GCS parameter that picks the heading mode (autopilot.assemble registers it)
     "WP_YAW_MODE",
     float(HEADING_ITEM),
@@ -90,6 +99,13 @@ HEADING_PARAM = ParamSpec(  # the GCS parameter that picks the heading mode (aut
 
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _nearest(psi: float, course: float, offsets: tuple[float, ...]) -> float:
+    """course + the offset (rad) nearest to heading psi: the least turn to a thrust-efficient heading (the
+    first offset on a tie), as psi + the turn so the queued turns keep their direction."""
+    turns = [_wrap(course + o - psi) for o in offsets]
+    return psi + min(turns, key=abs)
 
 
 @dataclass
@@ -182,7 +198,8 @@ class MissionGuidance:
         return int(mode)
 
     def set_heading_mode(self, mode: float) -> None:
-        """WP_YAW_MODE (0 item, 1 next, 2 along, 3 held); used from the next plan (the next stop) on."""
+        """WP_YAW_MODE (0 item, 1 next, 2 along, 3 held, 4 thrust); used from the next plan (the next stop)
+        on."""
         self.heading_mode = self._check_heading_mode(round(mode))
 
     def set_speed(self, v: float) -> None:
@@ -437,8 +454,9 @@ class MissionGuidance:
             j += 1
 
     def _heading_wishes(self, idx: list[int], pts: list[np.ndarray], start: np.ndarray, t0: float,
-                        leg_end: list[float]) -> list[tuple[float, float, bool]]:  # fmt: skip
-        """(time, heading, centred) per leg of a plan, by the heading mode (module docstring)."""
+                        leg_end: list[float], psi: float) -> list[tuple[float, float, bool]]:  # fmt: skip
+        """(time, heading, centred) per leg of a plan, by the heading mode (module docstring); psi: the
+        heading (rad) the plan's turns start from."""
         out = []
         prev = start
         for k, (j, p) in enumerate(zip(idx, pts)):
@@ -452,8 +470,12 @@ class MissionGuidance:
                 out.append((t_leg, tg.yaw, False))
             elif mode == HEADING_HOLD or along is None:
                 continue
+            elif mode == HEADING_THRUST:
+                out.append((t_leg, _nearest(psi, along, self.limits.thrust_offsets), k > 0))
             else:
                 out.append((t_leg, along, mode != HEADING_NEXT and k > 0))
+            if out:
+                psi = out[-1][1]
         return out
 
     def _speeds(self, idx: list[int], first_speed: float) -> list[float]:
@@ -475,7 +497,8 @@ class MissionGuidance:
         else:
             radii = [self._targets[j].radius or self.acceptance_radius for j in idx]
             rows, leg_end = plan_chain(t, start, s0, pts, self._speeds(idx, first_speed), radii, lim)
-        wishes = self._heading_wishes(idx, pts, start, t, leg_end)
+        psi = psi0 if not kept_turns else kept_turns[-1][Y_PSI0] + kept_turns[-1][Y_D]
+        wishes = self._heading_wishes(idx, pts, start, t, leg_end, psi)
         turns = plan_turns(t, psi0, kept_turns, wishes, lim)
         self._plan = as_plan(rows, leg_end, turns, psi0 if not kept_turns else self._plan.psi_start)
         self._chain0, self._stop, self._ref_leg = idx[0], idx[-1], 0

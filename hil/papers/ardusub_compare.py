@@ -12,7 +12,17 @@ depth ArduSub's vehicle had when AUTO began (it sinks while SITL's GPS and EKF o
 Both are judged on vehicle_sim's truth with the same code: tracking error = distance to the planned
 polyline (hil.analysis.track), from the closest approach to waypoint 1 to reaching the last; time to finish =
 mission start to being within the acceptance radius (0.3 m) of every waypoint in turn; thrust used =
-integral of the sum of |thruster force| (N s) over that time.
+integral of the sum of |thruster force| (N s) over that time. The forces are the plant's (vehicle_sim's
+thruster states after its T200 curve and motor lag, the same model for ArduSub's PWM and our commands),
+sampled every 20 ms on both sides; ArduSub's interval starts when it enters AUTO, ours when the mission
+starts.
+
+Where the thrust goes (the second table, same interval): the horizontal (t1-t4) and vertical (t5-t8)
+thrusters' shares; jitter = the share of the thrust above 0.5 Hz (1 - the impulse of the forces low-passed by
+a zero-phase 2nd-order Butterworth at 0.5 Hz over the impulse of the forces: noise-driven commands); thrust
+per metre of the truth's path, against the floor of cruising nose first at the mean speed
+(autopilot.guidance.limits.cruise_thrust: the drag through the allocator's forces, the vertical thrusters
+holding the pitch moment of the horizontal ones 8.5 cm below the centre).
 """
 
 from __future__ import annotations
@@ -30,16 +40,21 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.signal import butter, filtfilt
 
 from autopilot.control.registry import available_controllers
+from autopilot.guidance.limits import cruise_thrust
+from autopilot.guidance.mission import HEADING_MODES, HEADING_THRUST
 from hil.analysis.track import track_metrics
 from hil.papers.reproductions import variant
 from hil.run.ardusub import ArduSubError, find_binary, netns_argv, netns_available
 from hil.run.inprocess import run_inprocess
 from hil.scenarios.model import load_scenario
 from vehicle_sim.truth_log import load_truth_log
+from vehicles.model import load_vehicle
 
 ACCEPT_M = 0.3
+JITTER_HZ = 0.5  # the corners and ramps of a 0.2-0.3 m/s mission change the forces over >= 2 s; above: noise
 ARDUSUB_RUN = "2026-12-24"  # the date of the ArduSub SITL run in docs/ardusub-results.md
 NOTES = """
 Reading the table (ArduSub measured {run}, built from blitzy-public-samples/ardupilot-blitzy 2598e9d4b2):
@@ -110,6 +125,33 @@ def mission_figures(t, pos, forces, wps, t0: float, accept_m: float = ACCEPT_M) 
         "time_to_finish_s": None if tf is None else tf - t0,
         "thrust_n_s": impulse,
         "waypoints_reached": finish_count(t, pos, wps, accept_m, t0),
+        **thrust_breakdown(t, pos, forces, t0, end),
+    }
+
+
+def thrust_breakdown(t, pos, forces, t0: float, end: float) -> dict[str, float]:
+    """Where the thrust of [t0, end] goes (module docstring): horizontal / vertical thrusters (N s), jitter
+    (share above JITTER_HZ), path length (m) and mean speed (m/s) of the truth."""
+    w = (t >= t0) & (t <= end)
+    dt = np.diff(t[w])
+
+    def impulse(f):
+        return float(np.sum(np.abs(f[w]).sum(axis=1)[:-1] * dt)) if dt.size else 0.0
+
+    total = impulse(forces)
+    period = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    smooth = forces
+    if period > 0 and t.size > 12:
+        b, a = butter(2, JITTER_HZ * 2.0 * period)
+        smooth = filtfilt(b, a, forces, axis=0)
+    path = float(np.linalg.norm(np.diff(pos[w], axis=0), axis=1).sum()) if dt.size else 0.0
+    span = float(end - t0)
+    return {
+        "horizontal_n_s": impulse(forces[:, :4]),
+        "vertical_n_s": impulse(forces[:, 4:]),
+        "jitter": 1.0 - impulse(smooth) / total if total > 0 else 0.0,
+        "path_m": path,
+        "mean_speed_m_s": path / span if span > 0 else 0.0,
     }
 
 
@@ -131,17 +173,25 @@ def run_ardusub(binary: str, netns: bool, keep: Path) -> dict[str, Any]:
 
 
 def run_ours(
-    controllers: list[str], start_eta: np.ndarray, speeds: tuple[float | None, ...] = (None,)
+    controllers: list[str],
+    start_eta: np.ndarray,
+    speeds: tuple[float | None, ...] = (None,),
+    yaw_modes: tuple[int, ...] = (),
 ) -> list[dict[str, Any]]:
     """One row per controller and speed (m/s; None: the mission's 0.3 m/s, else its DO_CHANGE_SPEED set to
-    that), flown in process from start_eta; a skip reason for a controller that does not fit or whose
-    mission the autopilot refuses."""
+    that), then one per heading mode (WP_YAW_MODE, at the mission's speed; the default is 0), flown in
+    process from start_eta; a skip reason for a controller that does not fit or whose mission the autopilot
+    refuses."""
     sc = load_scenario(SCENARIO)
     wps = np.array(sc.mission.waypoints, dtype=float)
+    flights = [(sp, None) for sp in speeds] + [(None, m) for m in yaw_modes]
     rows = []
     for name in controllers:
-        for speed in speeds:
-            row: dict[str, Any] = {"who": f"ours: {name}" + ("" if speed is None else f" at {speed:g} m/s")}
+        for speed, mode in flights:
+            who = f"ours: {name}" + ("" if speed is None else f" at {speed:g} m/s")
+            if mode is not None:
+                who += f", WP_YAW_MODE {mode} ({HEADING_MODES[mode]})"
+            row: dict[str, Any] = {"who": who}
             try:
                 v = variant(sc, controller=name)
             except ValueError as e:
@@ -151,8 +201,9 @@ def run_ours(
             v.eta0 = np.array(start_eta, dtype=float)
             if speed is not None:
                 v.mission = dataclasses.replace(v.mission, speed_m_s=float(speed))
+            setup = None if mode is None else (lambda core, m=mode: core.guidance.set_heading_mode(m))
             try:
-                r = run_inprocess(v, progress=False)
+                r = run_inprocess(v, progress=False, setup=setup)
             except RuntimeError as e:  # the autopilot refused the mission (a depth/pitch law)
                 row["skipped"] = f"mission refused: {e}"
                 rows.append(row)
@@ -182,6 +233,27 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out)
 
 
+def breakdown_table(rows: list[dict[str, Any]], vehicle: str = "bluerov2-heavy") -> str:
+    """The second table (module docstring) for the rows that flew."""
+    veh = load_vehicle(vehicle)
+    out = [
+        "| flown by | mean speed (m/s) | horizontal thrusters (N s) | vertical thrusters (N s) | jitter > "
+        f"{JITTER_HZ:g} Hz | thrust per metre (N s/m) | nose-first cruise floor at that speed (N s/m) |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in rows:
+        if "skipped" in r or "horizontal_n_s" not in r:
+            continue
+        v = r["mean_speed_m_s"]
+        floor = cruise_thrust(veh, 0.0, v) / v if v > 0 else math.nan
+        per_m = r["thrust_n_s"] / r["path_m"] if r["path_m"] > 0 else math.nan
+        out.append(
+            f"| {r['who']} | {v:.3f} | {r['horizontal_n_s']:.0f} | {r['vertical_n_s']:.0f} | "
+            f"{100 * r['jitter']:.1f} % | {per_m:.0f} | {floor:.0f} |"
+        )
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m hil.papers.ardusub_compare", description=__doc__.split("\n\n")[0]
@@ -199,6 +271,12 @@ def main(argv: list[str] | None = None) -> int:
         help="comma-separated cruise speeds (m/s) to fly ours at as well, e.g. 0.2 (ArduSub's flown speed)",
     )
     ap.add_argument(
+        "--yaw-modes",
+        default="",
+        metavar="MODES",
+        help=f"comma-separated WP_YAW_MODE values to fly ours with as well, e.g. {HEADING_THRUST} (thrust)",
+    )
+    ap.add_argument(
         "--reuse-ardusub",
         default=None,
         metavar="MD",
@@ -212,8 +290,16 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:
         print(f"ardusub_compare: --also-at {args.also_at!r}: give speeds in m/s, e.g. 0.2", file=sys.stderr)
         return 2
+    try:
+        modes = tuple(int(x) for x in args.yaw_modes.split(",") if x.strip())
+        if any(m not in HEADING_MODES for m in modes):
+            raise ValueError
+    except ValueError:
+        print(f"ardusub_compare: --yaw-modes {args.yaw_modes!r}: give WP_YAW_MODE values, one of "
+              f"{sorted(HEADING_MODES)}", file=sys.stderr)  # fmt: skip
+        return 2
     if args.reuse_ardusub:
-        return _reuse(Path(args.reuse_ardusub), names, args.out, speeds)
+        return _reuse(Path(args.reuse_ardusub), names, args.out, speeds, modes)
     try:
         binary = find_binary(args.ardusub)
     except ArduSubError as e:
@@ -232,11 +318,12 @@ def main(argv: list[str] | None = None) -> int:
     row.update(mission_figures(tr["t"], tr["eta"][:, :3], tr["thruster_forces"], wps, a["t_auto"]))
     i0 = int(np.searchsorted(tr["t"], a["t_auto"]))
     start = tr["eta"][min(i0, len(tr["t"]) - 1)].copy()
-    rows = [row, *run_ours(names, start, speeds)]
+    rows = [row, *run_ours(names, start, speeds, modes)]
     text = (
         f"Mission: {SCENARIO} (3 m square at 2 m depth, 0.3 m/s, acceptance 0.3 m), start depth "
         f"{start[2]:.2f} m, vehicle bluerov2-heavy, physics vehicle_sim (same for all rows); "
-        f"ArduSub in a network namespace: {netns}; load {os.getloadavg()[0]:.1f}.\n\n{table(rows)}\n"
+        f"ArduSub in a network namespace: {netns}; load {os.getloadavg()[0]:.1f}.\n\n{table(rows)}\n\n"
+        f"Where the thrust goes (same interval):\n\n{breakdown_table(rows)}\n"
     )
     print(text)
     _write(args.out, text, time.strftime("%Y-%m-%d"))
@@ -248,20 +335,29 @@ def _write(out: str | None, text: str, run: str) -> None:
     if out:
         Path(out).write_text(
             "# ArduSub vs our controllers on the same physics\n\n"
-            "Generated by `python -m hil.papers.ardusub_compare --also-at 0.2 --out docs/ardusub-results.md` "
+            "Generated by `python -m hil.papers.ardusub_compare --also-at 0.2 --yaw-modes 4 --out "
+            "docs/ardusub-results.md` "
             "(definitions: its docstring; `--reuse-ardusub docs/ardusub-results.md` keeps ArduSub's row "
             "where no SITL binary is at hand).\n\n" + text + NOTES.format(run=run)
         )
 
 
-def _reuse(md: Path, names: list[str], out: str | None, speeds: tuple[float | None, ...] = (None,)) -> int:
-    """Ours rerun from ArduSub's start depth, ArduSub's row (and the run's notes) copied from `md`."""
+def _reuse(
+    md: Path,
+    names: list[str],
+    out: str | None,
+    speeds: tuple[float | None, ...] = (None,),
+    modes: tuple[int, ...] = (),
+) -> int:
+    """Ours rerun from ArduSub's start depth, ArduSub's rows (both tables, and the run's notes) copied from
+    `md`."""
     try:
         old = md.read_text()
     except OSError as e:
         print(f"ardusub_compare: cannot read {md}: {e.strerror}", file=sys.stderr)
         return 2
-    row = next((ln for ln in old.splitlines() if ln.startswith("| ArduSub")), None)
+    kept = [ln for ln in old.splitlines() if ln.startswith("| ArduSub")]
+    row = kept[0] if kept else None
     m = re.search(r"start depth ([0-9.]+) m", old)
     ns = re.search(r"network namespace: (\w+)", old)
     if row is None or m is None:
@@ -269,13 +365,15 @@ def _reuse(md: Path, names: list[str], out: str | None, speeds: tuple[float | No
         return 2
     start = np.zeros(6)
     start[2] = float(m.group(1))
-    ours = table(run_ours(names, start, speeds)).splitlines()
+    rows = run_ours(names, start, speeds, modes)
+    ours, parts = table(rows).splitlines(), breakdown_table(rows).splitlines()
     text = (
         f"Mission: {SCENARIO} (3 m square at 2 m depth, 0.3 m/s, acceptance 0.3 m), start depth "
         f"{start[2]:.2f} m, vehicle bluerov2-heavy, physics vehicle_sim (same for all rows); "
         f"ArduSub in a network namespace: {ns.group(1) if ns else '?'}; ArduSub's row kept from {md.name} "
         f"(its run of {ARDUSUB_RUN}), ours rerun {time.strftime('%Y-%m-%d')} (load "
-        f"{os.getloadavg()[0]:.1f}).\n\n" + "\n".join([*ours[:2], row, *ours[2:]]) + "\n"
+        f"{os.getloadavg()[0]:.1f}).\n\n" + "\n".join([*ours[:2], row, *ours[2:]]) + "\n\n"
+        "Where the thrust goes (same interval):\n\n" + "\n".join([*parts[:2], *kept[1:2], *parts[2:]]) + "\n"
     )
     print(text)
     _write(out, text, ARDUSUB_RUN)

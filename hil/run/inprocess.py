@@ -224,16 +224,20 @@ def run_inprocess(
     progress: bool = True,
     on_progress: Callable[[float], None] | None = None,
     feedback: str = "estimate",
+    setup: Callable[[AutopilotCore], None] | None = None,
 ) -> RunResult:
     """Run the scenario in one process, lockstep, no transport. Deterministic: same scenario, same arrays.
     feedback: "estimate" (the autopilot's estimator, as on the HIL path) or "truth" (TruthFeedback: the
-    controller sees the true state, as in the seeds' simulations)."""
+    controller sees the true state, as in the seeds' simulations). setup: called with the built core before
+    the start, for a setting a GCS would make first (e.g. the heading mode of WP_YAW_MODE)."""
     # long: one tick loop with its lookups bound to locals once; split into per-tick calls it costs speed
     hil_contract.warm_up()
     esc_wire.warm_up()
     if feedback not in ("estimate", "truth"):
         raise ValueError(f"feedback must be 'estimate' or 'truth', got {feedback!r}")
     core = build_autopilot(sc)
+    if setup is not None:
+        setup(core)
     sim = build_sim_core(sc, core.period)
     if feedback == "truth":
         core.estimator = TruthFeedback(core.estimator, sim.plant)

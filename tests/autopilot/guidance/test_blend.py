@@ -16,6 +16,7 @@ from autopilot.guidance.mission import (
     HEADING_HOLD,
     HEADING_ITEM,
     HEADING_NEXT,
+    HEADING_THRUST,
     MissionGuidance,
 )
 from autopilot.guidance.planner import BLEND_SHARE
@@ -122,6 +123,23 @@ def test_held_heading_and_item_yaw():
     _, refs, _ = fly(g, eta0=[0, 0, 2, 0, 0, 0], dt=0.05)
     k = np.argmin(np.abs(refs[:, 0] - 2.0))  # on the leg to item 1: its yaw, turned while moving
     assert refs[k, 5] == pytest.approx(math.pi / 2, abs=1e-6)
+
+
+def test_thrust_heading_flies_every_leg_off_its_course_with_small_turns():
+    """WP_YAW_MODE 4: the first leg turns to the least-thrust offset nearest the start heading (-38 deg, the
+    first on the tie); at each 90 deg corner the nearest offset off the next course is 14 deg away (-52 deg =
+    90 - 142), so the square is flown between -38 and -52 deg (14 deg turns instead of 90), every leg 38 or
+    142 deg off its course (a vectored thruster pair nearly along the track)."""
+    g = square(heading_mode=HEADING_THRUST)
+    ts, refs, reached = fly(g, eta0=[0, 0, 1.66, 0, 0, 0], dt=0.02)
+    assert [s for s, _ in reached] == [0, 1, 2, 3, 4]
+    late = refs[ts > 5.0, 5]
+    assert late.min() >= math.radians(-52) - 1e-9 and late.max() <= math.radians(-38) + 1e-9
+    for k in range(4):
+        a, b = np.asarray(SQUARE[k], float), np.asarray(SQUARE[k + 1], float)
+        course = math.atan2(b[1] - a[1], b[0] - a[0])
+        off = math.degrees(math.remainder(_heading_on_leg(ts, refs, a, b) - course, 2 * math.pi))
+        assert round(abs(off)) in (38, 142), (k, off)
 
 
 def test_gcs_speed_change_takes_effect_on_the_current_leg():

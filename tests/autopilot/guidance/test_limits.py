@@ -7,7 +7,14 @@ import math
 
 import pytest
 
-from autopilot.guidance.limits import DEFAULT, MotionLimits, controller_limits, vehicle_limits
+from autopilot.guidance.limits import (
+    DEFAULT,
+    MotionLimits,
+    controller_limits,
+    cruise_thrust,
+    thrust_offsets,
+    vehicle_limits,
+)
 from vehicles.model import load_vehicle
 
 
@@ -43,3 +50,21 @@ def test_fallbacks_and_refusals():
         MotionLimits(-1.0)
     with pytest.raises(ValueError, match="min_ramp_s"):
         MotionLimits(0.1, min_ramp_s=math.nan)
+
+
+def test_thrust_offsets_point_a_vectored_pair_along_the_track():
+    """bluerov2-heavy's horizontal thrusters sit at 45 deg: cruising 38 deg off the track (sway drag makes it
+    less than 45) needs a third less summed thrust than nose first, on either side and backwards; a vehicle
+    whose least cost is nose first (auv-6dof) keeps 0 and 180 deg; one that cannot translate keeps (0,)."""
+    rov = load_vehicle("bluerov2-heavy")
+    offs = controller_limits(rov, "pid").thrust_offsets
+    assert sorted(round(math.degrees(o)) for o in offs) == [-142, -38, 38, 142]
+    nose, best = cruise_thrust(rov, 0.0, 0.3), cruise_thrust(rov, offs[0], 0.3)
+    assert nose == pytest.approx(35.7, abs=0.2)  # 17 N of drag: 24 N horizontal + 12 N holding the pitch
+    assert best < 0.76 * nose
+    assert all(cruise_thrust(rov, math.radians(d), 0.3) >= best for d in range(-180, 180, 5))
+    assert [round(math.degrees(o)) for o in thrust_offsets(load_vehicle("auv-6dof"))] == [0, 180]
+    assert thrust_offsets(load_vehicle("ac-rov")) == (0.0,)
+    assert math.isinf(cruise_thrust(load_vehicle("ac-rov"), 0.0, 0.3))
+    with pytest.raises(ValueError, match="thrust_offsets"):
+        MotionLimits(0.1, thrust_offsets=(math.nan,))
