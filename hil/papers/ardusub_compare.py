@@ -57,20 +57,29 @@ ACCEPT_M = 0.3
 JITTER_HZ = 0.5  # the corners and ramps of a 0.2-0.3 m/s mission change the forces over >= 2 s; above: noise
 ARDUSUB_RUN = "2026-12-24"  # the date of the ArduSub SITL run in docs/ardusub-results.md
 NOTES = """
-Reading the table (ArduSub measured {run}, built from blitzy-public-samples/ardupilot-blitzy 2598e9d4b2):
+Reading the tables (ArduSub measured {run}, built from blitzy-public-samples/ardupilot-blitzy 2598e9d4b2):
 - Same plant, thrusters and mission; different navigation: ArduSub flies on its EKF3 with SITL's GPS,
-  compass, IMU and baro noise (its defaults), ours on our estimator with our sensor models (seed 0).
+  compass, IMU and baro noise (its defaults), ours on our estimator with our sensor models (seed 0). The
+  thrust is the same measure on both sides: the plant's thruster forces (the T200 curve and motor lag for
+  ArduSub's PWM and our commands alike), every 20 ms, from the mission start (ArduSub: AUTO) to the finish.
 - Both keep moving through the corners. Ours blend each corner inside half the acceptance radius at the
   speed the vehicle's limits allow (docs/guidance.md: 2.1 m/s^2 from the thrust and mass, ramps >= 2 /
   bandwidth), so pid's corners are flown at the full 0.3 m/s; backstepping's slower loop (0.5 rad/s: 4 s
   ramps) rounds them wider (worst 11 cm). Before, each leg was rest-to-rest with a yaw turn in place (~14 s
   per corner, 121.8 s in all).
-- Speed and thrust: ArduSub did not fly at its WPNAV_SPEED of 30 cm/s: its truth shows 12.7 m in 70.6 s
-  (mean 0.18 m/s, 90 % of the samples below 0.21 m/s, never above 0.23). Cruising at 0.3 m/s costs ~36 N of
-  summed thruster force on this vehicle (~120 N s per metre: drag plus the vertical thrusters holding the
-  pitch moment of the horizontal ones), so ours at the mission's 0.3 m/s use more thrust than ArduSub at its
-  ~0.2 m/s. Flown at 0.2 m/s too (the "at 0.2 m/s" rows: the mission's DO_CHANGE_SPEED set to 0.2), pid and
-  backstepping still finish before ArduSub and use less thrust; dtac's sampled law costs ~20 N even at rest.
+- Where the thrust goes: the drag of the speed flown. ArduSub did not fly at its WPNAV_SPEED of 30 cm/s
+  (mean 0.18 m/s, never above 0.25), ours do. Nose first, cruising costs sum |f| = 2.1 x the surge drag (the
+  four 45 deg thrusters give 1.41 F_X, the verticals 0.71 F_X holding the pitch moment of the horizontal ones,
+  8.5 cm below the centre): 113 N s per metre at 0.28 m/s against 82 at 0.175, the "nose-first cruise floor"
+  column, and every nose-first row sits on it. Not noise (jitter above 0.5 Hz: 0.3 % of pid's thrust, the same
+  thrust with the true state fed back), not the corners (cheaper per second than the cruise), not the
+  allocation (the pseudo-inverse's sum |f| equals the L1-optimal one for these demands).
+- WP_YAW_MODE 4 (thrust, docs/guidance.md) flies each leg 38 deg off its course, where a vectored thruster
+  pair pushes nearly along the track: a third less thrust at the same speed, so at the mission's 0.3 m/s pid,
+  dtac and backstepping finish before ArduSub with less thrust and RMSE <= 0.03 m. The "at 0.2 m/s" rows (the
+  mission's DO_CHANGE_SPEED set to 0.2) fly nose first at about ArduSub's speed: pid and backstepping use less
+  thrust than ArduSub there too; dtac's law differences the estimated velocity, and its share above 0.5 Hz
+  (the estimator's velocity noise through M_lo / h) is what it spends more.
 - ansf and l1 control depth and pitch only: the autopilot refuses this horizontal mission (MISSION_ACK error
   and STATUSTEXT at upload, MISSION mode denied for a stored one) instead of holding at waypoint 1.
   Time to finish "-" = the last waypoint was not reached in the scenario's 150 s.

@@ -9,6 +9,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from scipy.optimize import linprog
 
 from autopilot.allocation.thrusters import ThrustAllocator
 from tests.bits import same_bits
@@ -264,3 +265,26 @@ def test_allocation_still_refuses_bad_tau():
         a.tau_to_commands(np.array([np.inf, 0, 0, 0, 0, 0.0]), np.array([0.0, 1, 1, 1, 1, 1]))
     with pytest.raises(ValueError, match="6 elements"):
         a.tau_to_commands(np.zeros(5), np.ones(6))
+
+
+@pytest.mark.parametrize(
+    "tau",
+    [
+        [17.0, 0, 0, 0, 0, 0],  # bluerov2-square's cruise at 0.3 m/s, nose first
+        [17.0, 0, -0.98, 0, 0, 0.4],  # ... with the W - B trim and the corners' mean yaw moment
+        [9.25, 14.2, -0.98, 0, 0, 0],  # cruising 45 deg off the track (WP_YAW_MODE 4)
+        [0, 0, 0, 0, 1.43, 0],  # the pitch moment of 17 N of horizontal thrust, 8.5 cm below the centre
+        [0, 5.0, 0, 0.3, 0, 0],
+    ],
+)
+def test_the_minimum_norm_forces_spend_the_least_summed_thrust(rov, tau):
+    """Thrust used is sum |f| (hil.papers.ardusub_compare): on bluerov2-heavy the pseudo-inverse's forces for
+    the demands of a mission spend no more than the L1-optimal allocation (a linear programme over the same B
+    and limits): no thruster pair fights another beyond what the demand needs."""
+    a = ThrustAllocator(rov)
+    f = a.allocate(np.array(tau))
+    n = a.n
+    lp = linprog(np.ones(2 * n), A_eq=np.hstack([a.b, -a.b]), b_eq=tau, bounds=[(0, 30.6)] * (2 * n))
+    assert lp.success
+    np.testing.assert_allclose(a.b @ f, tau, atol=1e-9)
+    assert np.abs(f).sum() <= lp.fun * (1 + 1e-6)
