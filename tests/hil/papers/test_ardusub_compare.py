@@ -27,7 +27,7 @@ def test_ours_beat_ardusubs_time_and_refuse_what_they_cannot_fly(tmp_path, capsy
     argv = ["--reuse-ardusub", str(md), "--controllers", "pid,l1", "--yaw-modes", "4", "--out", str(out)]
     assert ac.main(argv) == 0
     text = out.read_text()
-    main, parts = text.split("Where the thrust goes")
+    main, parts = text.split("Where the thrust goes (same interval)")
     rows = {ln.split(" | ")[0][2:]: ln.split(" | ") for ln in main.splitlines() if ln.startswith("| ")}
     assert rows["ArduSub 4.7.0-dev (SITL, its own EKF and controllers)"][4] == "70.8"  # kept as it was
     pid = rows["ours: pid"]
