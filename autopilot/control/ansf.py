@@ -28,11 +28,17 @@ the parameters are theta_j = [M_j, D_j, G_j] (mass or inertia, linear damping, r
 - The integral stops growing while the allocator reports saturation (notify_saturation(scale < 1)).
 - Finding: with exact model cancellation E = int(eta_t) dt obeys E''' + K_D E'' + K_P E' + K_I E = 0 per
   DOF, stable only if K_D K_P > K_I (Routh). Table 1 breaks it (z: 0.05 x 0.42 = 0.021 < 0.055; theta: 0.01 <
-  0.055), so on our ac-rov model the depth limit-cycles (+-0.2 m, held by the quadratic damping). We keep
-  Table 1 as the default (it is the paper's) and announce the violation in warnings() (drained list of
-  strings, for STATUSTEXT) and
-  in
-  telemetry an_routh (0 = violated); K_D = 0.5 makes both DOFs converge.
+  0.055), so on our ac-rov model the depth limit-cycles (held by the quadratic damping), on the shipped plant
+  (box skin friction) and on one whose damping equals Table 1's initial estimates alike (docs/results.md). We
+  keep Table 1 as the default (it is the paper's) and announce the violation in warnings() (drained list of
+  strings, for STATUSTEXT) and in telemetry an_routh (0 = violated). Routh needs K_D > K_I / K_P = 0.13 (z)
+  and 0.275 (theta); K_D = 2 on both settles the depth (docs/results.md, row `ansf K_D=2`), K_D = 0.5 meets
+  Routh but creeps (docs/controllers.md).
+- Defaults that are not the paper's (chosen): ANSF_PMAX = 1000, far above every Table 1 value (1 kg at most),
+  only stops a diverging estimate before it overflows; the mass floor (1 % of the initial value) keeps the
+  mass estimate positive (a negative one inverts the commanded acceleration); on DOFs other than z and theta
+  (K_P, K_I, K_D, Gamma) = (0.4, 0.05, 0.5, 0.2): Table 1's depth Gamma, gains of Table 1's order that meet
+  Routh (0.5 x 0.4 = 0.2 > 0.05).
 """
 
 from __future__ import annotations
@@ -52,7 +58,8 @@ TABLE1 = {
     2: (0.42, 0.055, 0.05, 0.2, 1.0, 0.2, -0.7),  # (W - B) sign: see the module docstring
     4: (0.2, 0.055, 0.05, 1.0, 0.117, 0.01, 0.055),
 }
-C0, C1 = 0.1, 0.05
+C0, C1 = 0.1, 0.05  # c0, c1 of y_A (22), seed 002 Table 1
+OTHER_DOF = (0.4, 0.05, 0.5, 0.2)  # (K_P, K_I, K_D, Gamma) off z and theta: chosen (module docstring)
 
 
 def restoring_regressor(eta: np.ndarray) -> np.ndarray:
@@ -85,7 +92,7 @@ class ANSFController(Controller):
         ]
         for j in self.dofs:
             n = DOF_NAMES[j]
-            kp, ki, kd, gam, m0, d0, g0 = TABLE1.get(j, (0.4, 0.05, 0.5, 0.2, m[j], d[j], g_desc[j]))
+            kp, ki, kd, gam, m0, d0, g0 = TABLE1.get(j, (*OTHER_DOF, m[j], d[j], g_desc[j]))
             if getattr(vehicle, "name", "") != "ac-rov":  # Table 1's initial values describe ac-rov only
                 m0, d0, g0 = m[j], d[j], g_desc[j]
             specs += [

@@ -15,7 +15,8 @@ sample (own sample time h, param BS_H; between samples tau is held):
 - Virtual control (22): tau(u) = z + alpha2 - d_hat, so z = tau(u) - alpha2 + d_hat.
 - Control law (32): u_c = u + T (d tau/du)^-1 (alpha2_dot - d_hat_dot - J^-1 s - Kz z), d tau/du =
   diag(sech^2(u_i / u_iM)); alpha2_dot and d_hat_dot are backward differences low-passed with time constant
-  BS_TF. u_c is clipped to +-3 u_iM (what the actuator model of vehicle_sim reaches at a command of 1).
+  BS_TF. u_c is clipped to +-range u_iM (range = the tanh curves' gain: what vehicle_sim's actuator reaches
+  at a command of 1; actuator_model).
 - Disturbance observer (33)-(34): d_hat = q + K0 M v; q_dot = -K0 q - K0 [-C(v) v - D(v) v - g(eta) + tau(u) +
   K0 M v] (forward Euler at h).
 - Output: tau(u_c) = u_M tanh(u_c / u_M), the force the actuators settle to; through vehicle_sim's tanh curve
@@ -27,8 +28,36 @@ sample (own sample time h, param BS_H; between samples tau is held):
   min(lambda_min(Kp Lambda) / lambda_max(Kp), lambda_min(Kz), lambda_min(K0 - 1),
       (lambda_D,min + lambda_min(Kd) - 1) / lambda_M,max).
 
-Gains are not in the paper; ours (docs/controllers.md): Lambda = 0.5 /s; Kp = 0.25 M_ii, Kd = max(1, M_ii) per
-DOF; Kz = 4 /s; K0 = 2 /s; h = 0.01 s (the actuator time constant 0.25 s is 25 samples).
+The actuator model comes from the vehicle file (actuator_model): T = the thrusters' time constant (auv-6dof:
+0.25 s, seed 003's T), u_M = their authority per DOF, and the command range of u_c = the tanh curves' gain
+(vehicle_sim's TanhCurve u = gain u_M c: 3 on auv-6dof). A vehicle whose thrusters are not tanh actuators of
+one DOF each (bluerov2-heavy: T200 thrusters through an allocation) does not fit (9); the controller then
+keeps the range 3 (chosen: tanh(3) = 0.995, the law may ask for all of u_M) and announces the mismatch in
+warnings() at its first step (STATUSTEXT).
+
+Gains are not in the paper; each default follows a design rule from Lambda, the mass matrix and T (chosen,
+docs/controllers.md):
+- Lambda = 0.5 /s (LAMBDA_DEFAULT): the path loop's time constant 2 s is 8 x seed 003's actuator T = 0.25 s,
+  so the cascade's outer loop is well slower than the actuator loop it commands, and on the 1 m/s sine path
+  the commands stay inside the saturation (docs/controllers.md: stiffer Lambda clips u_c).
+- Kp = M_ii Lambda^2: the eta_t loop's natural frequency sqrt(Kp / M_ii) equals Lambda.
+- Kd = max(1, 2 Lambda M_ii): the s loop's pole Kd / M_ii at 2 Lambda (twice as fast as the eta_t loop),
+  floored at 1 so that (48) holds on the light rotational DOFs (lambda_D,min >= 0).
+- Kz = 1 / T: the actuator-error loop z at the actuator's own bandwidth (4 /s on auv-6dof).
+- K0 = max(2, 1 / (2 T)) /s: the observer's time constant twice the actuator's (its estimate is cancelled
+  through the actuators, it need not be faster than them), at least twice (47)'s bound K0 > 1. auv-6dof: 2 /s
+  (0.5 s, between the path loop's 2 s and the actuator's 0.25 s); bluerov2-heavy (T = 0.05 s): 10 /s, which
+  halves the pitch excursion of a 2 kg payload (docs/controllers.md).
+- BS_TF = T / 5 (0.05 s on auv-6dof, 5 samples of h = 0.01 s): smooths the backward differences' noise while
+  adding little lag inside the actuator loop.
+- rho = 0.5 N/s: the RMS rate of seed 003 case 2's largest disturbance component as sampled at h = 0.01 s
+  (a_n sqrt(0.01 s) / 0.01 s = 0.047 / 0.1 = 0.47 N/s; scenario seed003-case2); case 3's x5 gives 2.5 N/s,
+  for which our gains do not meet (49) (mu = 0.0015 < 2.5^2 / 4 / B0 = 0.011).
+- B0 = 1/2 sum_i u_M,i^2 (auv-6dof: 138): a bound of V3 at the start when the vehicle starts at rest on the
+  path: eta_t = s = 0, the actuators at rest, so V3(0) = 1/2 |z(0)|^2 + 1/2 |d(0)|^2 with z(0) = -g(eta0),
+  inside B0 whenever the restoring force is within the actuators' range (auv-6dof: 1/2 7^2 + case 2's
+  1/2 |b0|^2 = 25). Then (49) asks mu > rho^2 / (4 B0) = 4.5e-4 (mu = 0.0015 on auv-6dof).
+h = 0.01 s (the actuator time constant 0.25 s is 25 samples).
 """
 
 from __future__ import annotations
@@ -44,7 +73,10 @@ from common.frames import jacobian, jacobian_inv, wrap_angle
 
 DOFS = ("X", "Y", "Z", "K", "M", "N")
 TAU_SAT_SEED003 = (7.00, 9.49, 9.49, 0.95, 4.75, 4.75)  # section 3, N / N m
-U_CMD_RANGE = 3.0  # |u_c| <= 3 u_M (vehicle_sim TanhCurve gain)
+T_SEED003 = 0.25  # s, seed 003's actuator time constant (when the vehicle gives none)
+U_CMD_RANGE = 3.0  # |u_c| <= 3 u_M when the thrusters are not tanh curves (chosen: module docstring)
+LAMBDA_DEFAULT = 0.5  # 1/s (module docstring)
+K0_MIN, RHO_DEFAULT = 2.0, 0.5  # 1/s, N/s (module docstring)
 
 
 def actuator_limits(vehicle) -> np.ndarray:
@@ -63,6 +95,37 @@ def actuator_limits(vehicle) -> np.ndarray:
             return um
         return np.where(um > 0, um, TAU_SAT_SEED003)
     return np.array(TAU_SAT_SEED003)
+
+
+def actuator_model(vehicle) -> tuple[float, float, str | None]:
+    """(T s, command range, mismatch) of the vehicle's thrusters for (7) and (9): T = their largest
+    time_constant_s (seed 003's 0.25 s when none is given), the range = the tanh curves' common gain when
+    every thruster is a tanh curve acting on one DOF alone (then tau(u_c) maps exactly onto the plant), else
+    U_CMD_RANGE with mismatch = one line saying why the thrusters do not fit seed 003's model."""
+    ths = list(getattr(vehicle, "thrusters", []) or [])
+    if not ths:
+        return T_SEED003, U_CMD_RANGE, None
+    t_act = max(float(getattr(th, "time_constant_s", 0.0) or 0.0) for th in ths) or T_SEED003
+    b = np.asarray(getattr(vehicle, "b_matrix", np.zeros((6, 0))), dtype=float)
+    gains = {
+        float(getattr(th.curve, "gain", math.nan)) for th in ths if getattr(th.curve, "kind", "") == "tanh"
+    }
+    one_dof = b.shape == (6, len(ths)) and all(
+        np.count_nonzero(np.abs(b[:, j]) > 1e-12) == 1 for j in range(len(ths))
+    )
+    if one_dof and len(gains) == 1 and all(getattr(th.curve, "kind", "") == "tanh" for th in ths):
+        return t_act, gains.pop(), None
+    name = getattr(vehicle, "name", "the vehicle")
+    kinds = sorted({str(getattr(th.curve, "kind", "?")) for th in ths})
+    return (
+        t_act,
+        U_CMD_RANGE,
+        (
+            f"backstepping: {name}'s thrusters ({', '.join(kinds)}{'' if one_dof else ', allocated'}) are"
+            f" not seed 003's one-DOF tanh actuators (9); u_M tanh(u / u_M) with T = {t_act:g} s only"
+            " approximates them"
+        ),
+    )
 
 
 def dob_step(
@@ -91,27 +154,39 @@ class BacksteppingController(Controller):
         super().__init__()
         self.model = RigidBodyModel.from_vehicle(vehicle)
         self.u_max = actuator_limits(vehicle)
+        t_act, self.u_cmd_range, mismatch = actuator_model(vehicle)
+        self._warnings: list[str] = [mismatch] if mismatch else []
         md = np.diag(self.model.m)
+        lam, k0 = LAMBDA_DEFAULT, max(K0_MIN, 0.5 / t_act)
         self.lam_d_min = float(np.linalg.eigvalsh(0.5 * (self.model.d_lin + self.model.d_lin.T)).min())
         self.lam_m_max = float(np.linalg.eigvalsh(0.5 * (self.model.m + self.model.m.T)).max())
         specs = [
             ParamSpec("BS_H", float(h), 1e-4, 1.0, "s", "sample time"),
-            ParamSpec("BS_T", 0.25, 1e-3, 10.0, "s", "actuator time constant T (eq. 7; seed 003: 0.25 s)"),
-            ParamSpec("BS_TF", 0.05, 0.0, 10.0, "s", "low-pass of the alpha2 / d_hat derivatives"),
-            ParamSpec("BS_RHO", 0.5, 0.0, 1e6, "N/s", "bound rho of |d_dot| in C_d = rho^2/2 (eq. 49)"),
-            ParamSpec("BS_B0", 1000.0, 1e-9, 1e12, "", "level B0 of V3 (eq. 49)"),
+            ParamSpec("BS_T", t_act, 1e-3, 10.0, "s", "actuator time constant T (eq. 7; the thrusters')"),
+            ParamSpec(
+                "BS_TF", t_act / 5.0, 0.0, 10.0, "s", "low-pass of the alpha2 / d_hat derivatives (T/5)"
+            ),
+            ParamSpec(
+                "BS_RHO", RHO_DEFAULT, 0.0, 1e6, "N/s", "bound rho of |d_dot| in C_d = rho^2/2 (eq. 49)"
+            ),
+            ParamSpec("BS_B0", 0.5 * float(np.sum(self.u_max**2)), 1e-9, 1e12, "", "level B0 of V3 (eq. 49)"),
         ]
         for i, d in enumerate(DOFS):
             lin = i < 3
             u_p, u_f = ("m", "N") if lin else ("rad", "N m")
             specs += [
-                ParamSpec(f"BS_LAM_{d}", 0.5, 0.0, 100.0, "1/s", f"Lambda, {d} (eq. 15)"),
-                ParamSpec(f"BS_KP_{d}", float(0.25 * md[i]), 0.0, 1e6, f"{u_f}/{u_p}", f"Kp, {d} (eq. 23)"),
+                ParamSpec(f"BS_LAM_{d}", lam, 0.0, 100.0, "1/s", f"Lambda, {d} (eq. 15)"),
+                ParamSpec(f"BS_KP_{d}", float(md[i] * lam**2), 0.0, 1e6, f"{u_f}/{u_p}", f"Kp, {d} (eq. 23)"),
                 ParamSpec(
-                    f"BS_KD_{d}", float(max(1.0, md[i])), 0.0, 1e6, f"{u_f} s/{u_p}", f"Kd, {d} (eq. 23)"
+                    f"BS_KD_{d}",
+                    float(max(1.0, 2 * lam * md[i])),
+                    0.0,
+                    1e6,
+                    f"{u_f} s/{u_p}",
+                    f"Kd, {d} (23)",
                 ),
-                ParamSpec(f"BS_KZ_{d}", 4.0, 0.0, 1e4, "1/s", f"Kz, {d} (eq. 31)"),
-                ParamSpec(f"BS_K0_{d}", 2.0, 0.0, 1e4, "1/s", f"observer gain K0, {d} (eq. 33)"),
+                ParamSpec(f"BS_KZ_{d}", 1.0 / t_act, 0.0, 1e4, "1/s", f"Kz, {d} (eq. 31; 1/T)"),
+                ParamSpec(f"BS_K0_{d}", k0, 0.0, 1e4, "1/s", f"observer gain K0, {d} (eq. 33)"),
             ]
         self._add_params(specs)
         self._gains()
@@ -165,6 +240,11 @@ class BacksteppingController(Controller):
 
     def _on_param_changed(self, name: str, value: float) -> None:
         self._gains()
+
+    def warnings(self) -> list[str]:
+        """New warnings since the last call (drained): the vehicle's thrusters do not fit (7)/(9)."""
+        out, self._warnings = self._warnings, []
+        return out
 
     # -- state -----------------------------------------------------------------------------------------------
     def reset(self) -> None:
@@ -226,7 +306,7 @@ class BacksteppingController(Controller):
         sech2 = np.maximum(sech2, 1e-6)
         t_act = v["BS_T"]
         u_c = self.u + t_act / sech2 * (self.alpha2_dot - self.d_hat_dot - jinv @ s - self.kz * z)  # (32)
-        lim = U_CMD_RANGE * self.u_max
+        lim = self.u_cmd_range * self.u_max
         clipped = np.abs(u_c) > lim
         u_c = np.clip(u_c, -lim, lim)
         tau_out = self.tau_of_u(u_c)

@@ -6,8 +6,8 @@ Frames and units (DESIGN.md): eta (NED m, ZYX rad), nu (body FRD), tau (body FRD
 
 - Model (31)-(32), Remark 1: A = [[0, I], [0, -D M^-1]], B_m = [0; M^-1] with the constant M_j = M_ii and
   D_j = D_l,ii of the vehicle description (body values used in the earth frame, Remark 1). u_m = -k_m x with
-  k_m placing a double pole at -w_m per DOF (k_m = [M w_m^2, 2 M w_m - D]; the paper gives no k_m), so
-  A_m = A - B_m k_m is Hurwitz.
+  k_m placing a double pole at -w_m per DOF (k_m = [M w_m^2, 2 M w_m - D]; the paper gives no k_m; w_m =
+  0.5 rad/s chosen, WM_DEFAULT), so A_m = A - B_m k_m is Hurwitz.
 - Predictor (28): x_hat_dot = A_m x_hat + B_m (u_a + theta_hat ||x||_inf + sigma_hat) (omega = I, not adapted,
   as in the paper's experiments).
 - Adaptation, two laws (READINGS.md; L1_LAW):
@@ -23,8 +23,8 @@ Frames and units (DESIGN.md): eta (NED m, ZYX rad), nu (body FRD), tau (body FRD
     (Lavretsky) onto |theta_j| <= L1_THMAX, |sigma_j| <= L1_SGMAX (epsilon 0.1).
 - Control law (30): u_a = -k D(s) (eta_hat_l - k_g r), D(s) = 1/s (so C(s) = k / (s + k)), eta_hat_l = u_a +
   theta_hat ||x||_inf + sigma_hat (sigma_hat included, READINGS.md), k_g = -(C A_m^-1 B_m)^-1, r = eta_d of
-  the controlled DOFs. Table 2: k_z = 0.4, k_theta = 0.3, Gamma_z = 10000, Gamma_theta = 1300; estimates start
-  at 0.
+  the controlled DOFs. Table 2: k_z = 0.4, k_theta = 0.3, Gamma_z = 10000, Gamma_theta = 1300 (Gamma is used
+  by the gradient law, L1_LAW 1, only); estimates start at 0.
 - Output: u = u_m + u_a (earth-frame generalised force on the controlled DOFs), tau = J(eta)^T u (the paper's
   u = K^-1 T^-1 J^T (u_a + u_m) before the thruster mapping, which the allocator does).
 """
@@ -41,7 +41,22 @@ from common.frames import jacobian, wrap_angle
 
 DOF_NAMES = ("X", "Y", "Z", "K", "M", "N")
 TABLE2 = {2: (0.4, 10000.0), 4: (0.3, 1300.0)}  # DOF index: (k, Gamma), seed 002 Table 2
+# Table 2's Gamma enters only the gradient law (29), L1_LAW = 1; the default piecewise-constant law has no
+# adaptation gain (its rate is set by the sample time Ts, READINGS.md).
+#: Chosen (the paper gives no k_m): the reference model's double pole, rad/s, on every DOF (depth and pitch
+#: alike). It settles (5 %) in 4.74 / w_m = 9.5 s, well inside the paper's 40 s ramps and 40-75 s settling
+#: times, and its state feedback k_m = [M w_m^2, 2 M w_m - D] stays far inside the actuators: on ac-rov a 10
+#: cm depth error asks 0.11 N of the 2 N heave, a 10 deg pitch error 0.005 N m of the 0.12 N m the two 1 N
+#: thrusters at +-0.06 m give. Faster poles raise the gain of the estimator's noise in u_m.
+WM_DEFAULT = 0.5
+#: Chosen: Lavretsky's projection tolerance epsilon; the outward adaptation fades out over the last 5 % of the
+#: bound (from bound / sqrt(1 + eps) = 0.95 bound).
 PROJ_EPS = 0.1
+#: Chosen projection bounds of the gradient law (L1_LAW 1): 5 N (sigma_hat) and 5 N per unit of ||x||_inf
+#: (theta_hat; ||x|| is about 1 m or rad here) are 2.5x ac-rov's total vertical thrust (2 x 1 N): an estimate
+#: beyond what the thrusters can cancel is of no use to (30), and the margin keeps the bound away from a
+#: converging estimate (W - B = -0.95 N).
+THMAX_DEFAULT, SGMAX_DEFAULT = 5.0, 5.0
 
 
 def proj(theta: np.ndarray, y: np.ndarray, bound: float, eps: float = PROJ_EPS) -> np.ndarray:
@@ -71,16 +86,16 @@ class L1Controller(Controller):
             ParamSpec("L1_LAW", 0.0, 0.0, 1.0, "", "adaptation: 0 piecewise-constant, 1 gradient (29)"),
             ParamSpec("L1_NSUB", 20.0, 1.0, 10000.0, "", "Euler substeps per sample (L1_LAW 1)"),
             ParamSpec("L1_Q", 0.01, 1e-9, 1e6, "", "Q = L1_Q I of the Lyapunov equation (L1_LAW 1)"),
-            ParamSpec("L1_THMAX", 5.0, 1e-9, 1e6, "", "projection bound of |theta_hat|"),
-            ParamSpec("L1_SGMAX", 5.0, 1e-9, 1e6, "N", "projection bound of |sigma_hat|"),
+            ParamSpec("L1_THMAX", THMAX_DEFAULT, 1e-9, 1e6, "", "projection bound of |theta_hat|"),
+            ParamSpec("L1_SGMAX", SGMAX_DEFAULT, 1e-9, 1e6, "N", "projection bound of |sigma_hat|"),
         ]
         for j in self.dofs:
             k, gam = TABLE2.get(j, (0.4, 10000.0))
             n = DOF_NAMES[j]
             specs += [
                 ParamSpec(f"L1_K_{n}", k, 1e-6, 1e4, "1/s", f"filter gain k, {n} (eq. 30, Table 2)"),
-                ParamSpec(f"L1_GAM_{n}", gam, 0.0, 1e9, "", f"adaptation gain Gamma, {n} (Table 2)"),
-                ParamSpec(f"L1_WM_{n}", 0.5, 1e-3, 100.0, "rad/s", f"A_m double pole w_m, {n}"),
+                ParamSpec(f"L1_GAM_{n}", gam, 0.0, 1e9, "", f"Gamma, {n} (Table 2; L1_LAW 1 only)"),
+                ParamSpec(f"L1_WM_{n}", WM_DEFAULT, 1e-3, 100.0, "rad/s", f"A_m double pole w_m, {n}"),
             ]
         self._add_params(specs)
         self._gains()

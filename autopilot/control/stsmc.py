@@ -106,8 +106,8 @@ def _quad_a(k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 class STSMCController(Controller):
     """Seed-004 controller for a multicopter described by a vehicles.multicopter.MulticopterModel
-    (or anything with mass_kg, inertia, arm_m, rotor_inertia, g; total_mass_kg / max_rotor_thrust_n /
-    n_rotors / motor_time_constant_s optional)."""
+    (or anything with mass_kg, inertia, arm_m, rotor_inertia, g; max_rotor_thrust_n / n_rotors /
+    motor_time_constant_s optional). The payload list is not read: the load is unknown to the law."""
 
     name = "stsmc"
 
@@ -117,7 +117,6 @@ class STSMCController(Controller):
         self.vehicle = vehicle
         self.g = float(getattr(vehicle, "g", 9.81))
         m_nom = float(vehicle.mass_kg)
-        m_tot = float(getattr(vehicle, "total_mass_kg", m_nom))
         self.m_nom = m_nom
         self.inertia_nom = np.diag(np.asarray(vehicle.inertia, dtype=float))
         self.arm = float(getattr(vehicle, "arm_m", 0.25))
@@ -127,6 +126,13 @@ class STSMCController(Controller):
         n_rot = int(getattr(vehicle, "n_rotors", 4))
         self.u1_max = float(getattr(vehicle, "max_rotor_thrust_n", math.inf)) * n_rot
         self.motor_tau = float(getattr(vehicle, "motor_time_constant_s", 0.0))
+        # m_hat's bounds use only the airframe, not the payload list (the load is unknown, seed 004): the
+        # upper bound is the heaviest total mass the rotors can hold up, u1_max / g (quad-x: 200 N / 9.81 =
+        # 20.4 kg; any estimate above it describes a vehicle that could not be flying); without a thrust
+        # limit, 3 x the airframe (chosen: the thrust-to-weight ratio of a typical delivery multicopter).
+        # The lower bound is half the airframe's own mass (chosen: the airframe never leaves, and an
+        # estimate below half of it is already far outside any payload change; it keeps 1/m_hat finite).
+        m_lift = self.u1_max / self.g if math.isfinite(self.u1_max) else 3.0 * m_nom
         self._add_params(
             [
                 ParamSpec("STS_K11", 9.0, 0.1, 100.0, "1/s^2", "altitude gain k11 (15)"),
@@ -138,7 +144,7 @@ class STSMCController(Controller):
                 ParamSpec("STS_ALPHA", 30.0, 0.1, 500.0, "m/s^3", "ST observer alpha (16)"),
                 ParamSpec("STS_M0", m_nom, 0.01, 1000.0, "kg", "initial mass estimate"),
                 ParamSpec("STS_MMIN", 0.5 * m_nom, 0.01, 1000.0, "kg", "lower bound of m_hat"),
-                ParamSpec("STS_MMAX", 1.5 * m_tot, 0.01, 1000.0, "kg", "upper bound of m_hat"),
+                ParamSpec("STS_MMAX", m_lift, 0.01, 1000.0, "kg", "upper bound of m_hat (max thrust / g)"),
                 ParamSpec("STS_K21P", 4.0, 0.1, 50.0, "1/s^2", "horizontal gain k21,1 = k21,2 (23)"),
                 ParamSpec("STS_K21V", 3.0, 0.1, 50.0, "1/s", "horizontal gain k21,3 = k21,4 (23)"),
                 ParamSpec("STS_KAPPA21", 0.35, 0.05, 0.99, "", "H-inf attenuation kappa21 (25)"),

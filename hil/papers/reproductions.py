@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import copy
 import math
+import tempfile
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -24,6 +26,7 @@ from autopilot.control.registry import make_controller
 from hil.analysis.metrics import compute_metrics, pose_errors
 from hil.run.inprocess import run_inprocess
 from hil.scenarios.model import Scenario, load_scenario
+from vehicles.files import resolve as resolve_vehicle_file
 from vehicles.model import load_vehicle
 
 DEG = math.pi / 180.0
@@ -91,6 +94,37 @@ def variant(
         ctl.set_param(k, v)
     if out.controller.h is not None:
         _check_h(ctl, out.controller.h)
+    return out
+
+
+#: ac-rov with Table 1's *initial ANSF estimates* as the plant's linear heave and pitch damping (the plant of
+#: earlier runs; ANSF then starts with exact damping cancellation). The shipped ac-rov has the box's skin
+#: friction instead (vehicles/ac-rov.toml header).
+ACROV_TABLE1_DAMPING = (
+    (
+        "damping_linear = [0.3, 0.3, 0.025, 0.01, 5e-5, 0.01]",
+        "damping_linear = [0.3, 0.3, 0.2, 0.01, 0.01, 0.01]",
+    ),
+)
+
+
+def vehicle_variant(sc: Scenario, subs: tuple[tuple[str, str], ...], tag: str) -> Scenario:
+    """A copy of the scenario whose simulated vehicle (and the autopilot's model of it) is the scenario's
+    vehicle file with text substitutions (old, new), written to a temporary file named after tag. ValueError
+    when an old text is not in the file (the file changed: the variant would silently be the original)."""
+    src = resolve_vehicle_file(sc.vehicle)
+    text = src.read_text()
+    for old, new in subs:
+        if old not in text:
+            raise ValueError(f"vehicle_variant {tag}: {old!r} is not in {src}")
+        text = text.replace(old, new)
+    out_dir = Path(tempfile.mkdtemp(prefix="hil-vehicle-"))
+    path = out_dir / f"{src.stem}-{tag}.toml"
+    path.write_text(text)
+    load_vehicle(path)  # a bad substitution fails here, with the vehicle file's one-line error
+    out = copy.deepcopy(sc)
+    out.vehicle = str(path)
+    out.autopilot_vehicle = None
     return out
 
 
@@ -225,13 +259,16 @@ def seed002_dof_metrics(
     step: float,
     band: float,
     t_event: float | None = None,
+    y_ref: np.ndarray | None = None,
 ) -> dict[str, Any]:
     """Table 3 figures of one DOF (y: m or rad). settling_s: from t_start until |y - y_final| <= band stays
-    (None: never); overshoot_pct: the largest excursion past y_final in the step's direction after t_start,
-    in % of |step|; rmse: RMS(y - y_final) over the run (the paper's RMSE, READINGS.md). With t_event (the
-    kick): recovery_s from t_event until |y - y_final| <= band stays, peak_m: the largest |y - y_final| after
-    it, overshoot_pct: the excursion to the other side of y_final in % of that peak, rmse over
-    [t_event, end]."""
+    (None: never); overshoot_pct: the largest excursion in the step's direction after t_start, past y_final
+    or, on the way in, past the moving reference y_ref (when given), in % of |step|; rmse: RMS(y - y_final)
+    over the run (the paper's RMSE, READINGS.md) and rmse_ref: the same of y_ref (what perfect tracking would
+    score: the part of the RMSE that the run's length and the ramps set, whatever the law). With t_event (the
+    kick):
+    recovery_s from t_event until |y - y_final| <= band stays, peak_m: the largest |y - y_final| after it,
+    overshoot_pct: the excursion to the other side of y_final in % of that peak, rmse over [t_event, end]."""
     t, y = np.asarray(t, float), np.asarray(y, float)
     err = y - y_final
     out: dict[str, Any] = {}
@@ -250,8 +287,12 @@ def seed002_dof_metrics(
         out["settling_s"] = stay(t_start)
         s = 1.0 if step >= 0 else -1.0
         past = s * err[sel]
+        if y_ref is not None:  # beyond the reference on the way in counts too
+            past = np.maximum(past, s * (y[sel] - np.asarray(y_ref, float)[sel]))
         out["overshoot_pct"] = 100.0 * max(0.0, float(past.max())) / abs(step) if past.size and step else 0.0
         out["rmse"] = float(np.sqrt(np.mean(err**2)))
+        if y_ref is not None:
+            out["rmse_ref"] = float(np.sqrt(np.mean((np.asarray(y_ref, float) - y_final) ** 2)))
     else:
         sel = t >= t_event
         e = err[sel]
@@ -268,9 +309,11 @@ def seed002_dof_metrics(
 def seed002_metrics(a: dict[str, np.ndarray], events, kind: str) -> dict[str, dict[str, Any]]:
     """Table 3 rows for depth z and pitch theta of a seed002-{nominal,kick,buoyancy} run (kind). Bands: 5 %
     of the final value (0.04 m; pitch 0.5 deg = 5 % of 10 deg, also for the kick where the final pitch is
-    0)."""
+    0). The RMSE is over the whole run (its length is the scenario's duration_s: 200 s for nominal and
+    buoyancy, both ramps and 60 s after the pitch ramp's end), from the kick to the end for the kick."""
     t, eta = a["t"], a["eta"]
-    ref_end = a["eta_ref"][-1]
+    ref = np.asarray(a["eta_ref"], float)
+    ref_end = ref[-1]
     zf, thf = float(ref_end[2]), float(ref_end[4])
     zband, thband = 0.05 * abs(zf), 0.05 * 10.0 * DEG
     if kind == "kick":
@@ -282,8 +325,8 @@ def seed002_metrics(a: dict[str, np.ndarray], events, kind: str) -> dict[str, di
             "theta": seed002_dof_metrics(t, eta[:, 4], thf, 0.0, 10.0 * DEG, thband, te[0]),
         }
     return {
-        "z": seed002_dof_metrics(t, eta[:, 2], zf, 0.0, zf - float(a["eta_ref"][0, 2]), zband),
-        "theta": seed002_dof_metrics(t, eta[:, 4], thf, 100.0, thf, thband),
+        "z": seed002_dof_metrics(t, eta[:, 2], zf, 0.0, zf - float(ref[0, 2]), zband, y_ref=ref[:, 2]),
+        "theta": seed002_dof_metrics(t, eta[:, 4], thf, 100.0, thf, thband, y_ref=ref[:, 4]),
     }
 
 

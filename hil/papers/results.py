@@ -246,30 +246,79 @@ def section_seed000(img: Path, quick: bool) -> tuple[str, dict]:
 
 
 def _seed002_runs(kind: str, quick: bool) -> dict[str, Any]:
-    runs = {
-        "l1": R.run(f"seed002-{kind}", controller="l1")[0],
-        "ansf": R.run(f"seed002-{kind}", controller="ansf")[0],
-    }
+    runs = {"l1": R.run(f"seed002-{kind}", controller="l1")[0]}
+    if kind == "nominal":
+        runs["l1, true state"] = R.run(f"seed002-{kind}", controller="l1", feedback="truth")[0]
+    runs["ansf"] = R.run(f"seed002-{kind}", controller="ansf")[0]
     if not quick:
         runs["ansf K_D=2 (ours)"] = R.run(f"seed002-{kind}", controller="ansf", gains=ANSF_STABLE)[0]
     return runs
 
 
+def _seed002_plant_rows(shipped: dict[str, Any], quick: bool) -> tuple[list[str], dict[str, Any]]:
+    """ANSF on the shipped ac-rov (box skin friction) and on ac-rov with Table 1's initial estimates as its
+    damping (exact cancellation at the start), nominal scenario: one table row per plant and gains."""
+    t1 = R.vehicle_variant(load_scenario("seed002-nominal"), R.ACROV_TABLE1_DAMPING, "table1-damping")
+    rows = [("shipped: Zw 0.025, Mq 5e-5 (skin friction)", "Table 1", shipped["ansf"])]
+    out: dict[str, Any] = {}
+    r = R.run(t1, controller="ansf")[0]
+    rows.append(
+        (
+            "Zw 0.2, Mq 0.01 (Table 1's initial estimates)",
+            "Table 1",
+            R.seed002_metrics(r.arrays, r.events, "nominal"),
+        )
+    )
+    if not quick:
+        rows.insert(1, ("shipped", "K_D = 2 (ours)", shipped["ansf K_D=2 (ours)"]))
+        r = R.run(t1, controller="ansf", gains=ANSF_STABLE)[0]
+        rows.append(
+            (
+                "Table 1's initial estimates",
+                "K_D = 2 (ours)",
+                R.seed002_metrics(r.arrays, r.events, "nominal"),
+            )
+        )
+    lines = [
+        "#### ANSF and the plant's damping (nominal)",
+        "",
+        "| plant linear damping | gains | z settling (s) | z overshoot (%) | z RMSE (m) | theta settling (s)"
+        " | theta overshoot (%) | theta RMSE (deg) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for plant, gains, m in rows:
+        lines.append(
+            f"| {plant} | {gains} | {_f(m['z']['settling_s'], '.1f')} |"
+            f" {_f(m['z']['overshoot_pct'], '.1f')} |"
+            f" {_f(m['z']['rmse'], '.3f')} | {_f(m['theta']['settling_s'], '.1f')} |"
+            f" {_f(m['theta']['overshoot_pct'], '.1f')} | {_f(m['theta']['rmse'], '.2f', DEG)} |"
+        )
+        out[f"{plant} / {gains}"] = m
+    return [*lines, ""], out
+
+
 def section_seed002(img: Path, quick: bool) -> tuple[str, dict]:
     # long: one section of docs/results.md, its text in reading order beside the numbers it quotes
+    dur = load_scenario("seed002-nominal").duration_s
     lines = [
         "## Seed 002: L1 and ANSF on ac-rov, depth and pitch (Table 3)",
         "",
-        "Scenarios `seed002-nominal` (depth 0.05 -> 0.8 m in 40 s; pitch 0 -> 10 deg from t = 100 s in 40 s),"
-        " `seed002-kick` (depth 0.8 m, pitch 0, 2 N down for 1 s at t = 120 s; the paper kicks at 245 s, we"
-        " kick earlier to keep the run short - both controllers are at rest by then) and `seed002-buoyancy`"
-        " (the nominal ramps with +0.2 N of buoyancy from the start). Table 2 / Table 1 gains, estimates as"
-        " the"
-        " paper starts them. Settling: from the ramp start until |y - final| stays within 5 % of the final"
-        " value (0.04 m; pitch 0.5 deg). Overshoot in % of the step; after the kick in % of the kick's peak"
-        " error. RMSE as the paper computes it (READINGS.md): RMS(y - final set-point) over the whole run"
-        " (nominal, buoyancy; 200 s) or from the kick to the end (kick). Recovery: from the kick until the"
-        " depth stays within 0.04 m.",
+        "Scenarios `seed002-nominal` (depth from the float depth 0.095 m to 0.8 m in 40 s; pitch 0 -> 10 deg"
+        " from t = 100 s in 40 s), `seed002-kick` (depth 0.8 m, pitch 0, 2 N down for 1 s at t = 120 s; the"
+        " paper kicks at 245 s, we kick earlier to keep the run short - L1 is at rest by then) and"
+        " `seed002-buoyancy` (the nominal ramps with +0.2 N of buoyancy from the start). Each run starts as"
+        " the paper's vehicle does: floating at rest at the surface (our free surface,"
+        " vehicle_sim.physics.surface: the centre 0.095 m deep with W / B of the 0.203 m hull submerged), the"
+        " reference starting there. Table 2 / Table 1 gains, estimates as the paper starts them. The"
+        " autopilot's estimator unless a column says `true state`. Settling: from the ramp start until"
+        " |y - final| stays within 5 % of the final value (0.04 m; pitch 0.5 deg). Overshoot in % of the"
+        " step: the largest excursion past the final set-point or, on the way in, past the moving reference;"
+        " after the kick in % of the kick's peak error. RMSE as the paper computes it (READINGS.md):"
+        f" RMS(y - final set-point) over the whole run ({dur:g} s for nominal and buoyancy: both ramps and"
+        " 60 s after the pitch ramp's end) or from the kick to the end (kick); the paper does not give"
+        " its run length, and this RMSE depends on it, so the row `RMSE of the reference` gives what"
+        " perfect tracking would score over our run. Recovery: from the kick until the depth stays within"
+        " 0.04 m.",
         "",
     ]
     out: dict[str, Any] = {}
@@ -296,6 +345,15 @@ def section_seed002(img: Path, quick: bool) -> tuple[str, dict]:
         lines.append(f"| {t_name}: ours (paper) | {cells(t_key, 1.0, '.1f')} |")
         lines.append(f"| max overshoot (%) | {cells('overshoot_pct', 1.0, '.1f')} |")
         lines.append(f"| RMSE (m; deg) | {cells('rmse', DEG, '.3g')} |")
+        if kind != "kick":
+            lines.append(
+                "| RMSE of the reference (perfect tracking) | "
+                + " | ".join(
+                    f"{_f(m['z']['rmse_ref'], '.3g')} | {_f(m['theta']['rmse_ref'], '.3g', DEG)}"
+                    for m in ms.values()
+                )
+                + " |"
+            )
         if kind == "kick":
             lines.append(
                 "| kick peak error (m; deg) | "
@@ -305,39 +363,65 @@ def section_seed002(img: Path, quick: bool) -> tuple[str, dict]:
                 + " |"
             )
         lines += ["", f"![seed002 {kind}](img/{pngs.name})", ""]
-    l1n, l1b = out["nominal"]["l1"], out["buoyancy"]["l1"]
+        if kind == "nominal":
+            plant_lines, plant = _seed002_plant_rows(ms, quick)
+            lines += plant_lines
+            out["plant"] = plant
+    l1n, l1b, l1t = out["nominal"]["l1"], out["buoyancy"]["l1"], out["nominal"]["l1, true state"]
     an, ab = out["nominal"]["ansf"], out["buoyancy"]["ansf"]
+    t1 = out["plant"]["Zw 0.2, Mq 0.01 (Table 1's initial estimates) / Table 1"]
+    kl = out["kick"]["l1"]
+    th_floor, th_paper = l1n["theta"]["rmse_ref"], R.SEED002_TABLE3["nominal"]["l1"]["theta"]["rmse"]
+    kd2 = out["nominal"].get("ansf K_D=2 (ours)")
+    kd2_text = (
+        " The rows `ansf K_D=2 (ours)` (not the paper's gains) show the law with the Routh condition met: the"
+        f" depth settles ({_f(kd2['z']['settling_s'], '.1f')} s), the pitch still overshoots"
+        f" ({_f(kd2['theta']['overshoot_pct'], '.0f')} %) and does not settle within 0.5 deg."
+        if kd2
+        else ""
+    )
     lines += [
         "What reproduced: L1 settles in depth faster than the paper's 75 s"
         f" ({_f(l1n['z']['settling_s'], '.1f')} s) without significant overshoot"
-        f" ({_f(l1n['z']['overshoot_pct'], '.1f')} %), recovers from the kick within about the paper's 10 s"
-        f" ({_f(out['kick']['l1']['z']['recovery_s'], '.1f')} s) and faster than ANSF, and its response"
-        " does not"
-        f" change with the buoyancy (depth settling {_f(l1b['z']['settling_s'], '.1f')} s against"
-        f" {_f(l1n['z']['settling_s'], '.1f')} s nominal) - the paper's main finding.",
+        f" ({_f(l1n['z']['overshoot_pct'], '.1f')} %, the estimator's 3 mm depth noise past the reference),"
+        " recovers from the kick faster than ANSF, and its response does not change with the buoyancy (depth"
+        f" settling {_f(l1b['z']['settling_s'], '.1f')} s against {_f(l1n['z']['settling_s'], '.1f')} s"
+        " nominal) - the paper's main finding. Its depth RMSE is the paper's"
+        f" ({_f(l1n['z']['rmse'], '.3f')} m against 0.244 m; buoyancy {_f(l1b['z']['rmse'], '.3f')} against"
+        " 0.261 m), but most of it is the ramp itself: perfect tracking would score"
+        f" {_f(l1n['z']['rmse_ref'], '.3f')} m over our run. The estimator and the true state give the same"
+        f" depth figures within a few %: settling {_f(l1n['z']['settling_s'], '.1f')} /"
+        f" {_f(l1t['z']['settling_s'], '.1f')} s, RMSE {_f(l1n['z']['rmse'], '.3f')} /"
+        f" {_f(l1t['z']['rmse'], '.3f')} m (the float start leaves no start-up transient for the estimator).",
         "",
         "What did not, and why:",
         f"- L1's pitch settles in {_f(l1n['theta']['settling_s'], '.1f')} s after the ramp start, not the"
-        " paper's"
-        " 40 s (= the ramp's end): our k_m (double pole at 0.5 rad/s, the paper gives none) and the missing"
-        " ramp feed-forward in (30) leave a 2-3 deg lag during the ramp.",
+        " paper's 40 s (= the ramp's end): our k_m (double pole at 0.5 rad/s, chosen: the paper gives none)"
+        " and the missing ramp feed-forward in (30) leave a 2-3 deg lag during the ramp.",
+        f"- Pitch RMSE: {_f(l1n['theta']['rmse'], '.2f', DEG)} deg against the paper's 5.1 deg, but perfect"
+        f" tracking alone would score {_f(th_floor, '.2f', DEG)} deg over our {dur:g} s (the pitch is held at"
+        " 0 for the first 100 s against a final 10 deg): the figure measures the run's length more than the"
+        " law. Measured this way the paper's 5.1 deg needs a run of about"
+        f" {dur * (th_floor / th_paper) ** 2:.0f} s with perfect tracking; the paper does not give its run"
+        " length (its kick at 245 s suggests runs longer than ours).",
         "- ANSF with Table 1's gains does not settle: K_D K_P < K_I on both DOFs, so the integral loop is"
-        " unstable with exact cancellation and the depth limit-cycles (held by the quadratic damping;"
+        " unstable and the depth limit-cycles (held by the quadratic damping;"
         f" overshoot {_f(an['z']['overshoot_pct'], '.0f')} %, RMSE {_f(an['z']['rmse'], '.3f')} m; with the"
-        f" buoyancy change {_f(ab['z']['rmse'], '.3f')} m). The paper's ANSF settled in 85 s, so its gains"
-        " must"
-        " be scaled differently from the printed ones or its pool loop had damping we do not model. The row"
-        " `ansf K_D=2 (ours)` (not the paper's gains) shows the law with the Routh condition met.",
-        "- RMSE: the scenarios start 0.05 m deep with the 0.203 m hull partly out of the water; the 0.95 N"
-        " buoyant vehicle, with L1's estimates at zero, settles at its float depth (0.095 m) until the"
-        " controller takes over, as in a pool: the simulator has a free surface (vehicle_sim.physics.surface,"
-        " docs/architecture.md). Our nominal depth RMSE (L1"
-        f" {_f(l1n['z']['rmse'], '.3f')} m) is below the paper's 0.244 m; that is not a win of the law: our"
-        " pool has no waves, tether or thruster dead-band (last bullet).",
-        "- The kick: our 2 N x 1 s kick gives 15-20 cm with L1 as in the paper, but ANSF (oscillating) starts"
-        " from a limit cycle, so its recovery time mostly measures the cycle. L1 overshoots the set-point on"
-        f" the way back by {_f(out['kick']['l1']['z']['overshoot_pct'], '.0f')} % of the kick's peak (paper:"
-        " 6 %); the paper's pitch, 50 % in both, was hit by its kick too, ours is a pure heave force.",
+        f" buoyancy change {_f(ab['z']['rmse'], '.3f')} m). The plant's damping is ours, so the table above"
+        " runs ANSF on two plants: the shipped ac-rov, whose linear damping is the box's laminar skin"
+        " friction at these speeds (vehicles/ac-rov.toml; the form drag is its quadratic term), and one whose"
+        " damping equals Table 1's initial estimates (ANSF then starts with exact cancellation). The limit"
+        f" cycle is there on both (z overshoot {_f(an['z']['overshoot_pct'], '.0f')} % and"
+        f" {_f(t1['z']['overshoot_pct'], '.0f')} %): it is the gains, not the cancellation. The paper's ANSF"
+        " settled in 85 s, so its gains must be scaled differently from the printed ones or its pool loop had"
+        " damping we do not model." + kd2_text,
+        f"- The kick: our 2 N x 1 s kick gives {_f(kl['z']['peak'], '.2f')} m with L1 (paper: 15 cm); L1"
+        f" recovers in {_f(kl['z']['recovery_s'], '.1f')} s (paper: 10 s) and overshoots the set-point on"
+        f" the way back by {_f(kl['z']['overshoot_pct'], '.0f')} % of the kick's peak (paper: 6 %; not"
+        " investigated further: the filter C(s) = k / (s + k) of (30), k_z = 0.4 /s, is the slowest part of"
+        " the loop). ANSF"
+        " starts from its limit cycle, so its recovery time mostly measures the cycle. The paper's pitch"
+        " overshoot, 50 % in both, was hit by its kick too; ours is a pure heave force.",
         "- Our simulator is easier than the pool in one respect: the controllers' model (M, D_l) is the"
         " vehicle file's exactly, with no thruster dead-band or tether.",
         "",

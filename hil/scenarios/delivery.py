@@ -137,6 +137,10 @@ def parse_delivery(data: dict[str, Any], source: str = "<dict>") -> DeliveryScen
         releases.append((_num(ev, "at_s", w), payload))
     if len(releases) > len(names):
         raise ScenarioError(f"{src}: {len(releases)} releases but {vehicle} carries {len(names)} payloads")
+    named = [p for _, p in releases if p is not None]
+    twice = sorted({p for p in named if named.count(p) > 1})
+    if twice:  # a payload released twice would release more mass than the vehicle carries, at fire time
+        raise ScenarioError(f"{src}: payload(s) {', '.join(twice)} released more than once; each leaves once")
     runs = []
     for i, r in enumerate(data.get("runs", [{"label": "stsmc"}])):
         w = f"{src}: runs[{i}]"

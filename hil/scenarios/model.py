@@ -342,15 +342,31 @@ def _parse_reference(d: dict, src: str, eta0: np.ndarray) -> ReferenceSpec:
     return spec
 
 
-def _parse_events(d: dict, src: str) -> list[dict[str, Any]]:
+def _parse_events(d: dict, src: str, vehicle=None) -> list[dict[str, Any]]:
+    """The [[events]] tables, each checked by vehicle_sim.physics.events. With the vehicle: the events that
+    change it (payload, buoyancy) are applied once at load time, timed ones in time order and the others
+    after them in file order, so a release of more mass than the vehicle carries (or a payload that would
+    break its mass matrix) is refused here, with the event's one-line reason, not when the event fires."""
     evs = d.get("events", [])
     if not isinstance(evs, list):
         raise ScenarioError(f"{src}: events must be an array of tables ([[events]])")
+    built = []
     for ev in evs:
         try:
-            event_from_dict(ev)
+            built.append(event_from_dict(ev))
         except EventError as e:
             raise ScenarioError(f"{src}: {e}") from None
+    if vehicle is not None:
+        timed = sorted(
+            (e for e in built if e.trigger.at_time_s is not None), key=lambda e: e.trigger.at_time_s
+        )
+        order = timed + [e for e in built if e.trigger.at_time_s is None]
+        v = vehicle
+        for e in order:
+            try:
+                v = e.apply_vehicle(v) or v
+            except EventError as err:
+                raise ScenarioError(f"{src}: events: {err} (refused at load time)") from None
     return [dict(ev) for ev in evs]
 
 
@@ -426,7 +442,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<dict>", base_dir: Path 
         controller=_parse_controller(data, src),
         eta0=eta0,
         nu0=nu0,
-        events=_parse_events(data, src),
+        events=_parse_events(data, src, load_vehicle(vehicle)),
         metrics=_parse_metrics(data, src),
         source=source,
     )

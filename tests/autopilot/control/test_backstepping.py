@@ -27,6 +27,35 @@ def test_limits_names_registry(auv):
     assert isinstance(make_controller("backstepping", auv), BacksteppingController)
 
 
+def test_defaults_follow_the_design_rules(auv):
+    """Kp = M_ii Lambda^2, Kd = max(1, 2 Lambda M_ii), Kz = 1/T, BS_TF = T/5 with T the thrusters' time
+    constant (auv-6dof: 0.25 s = seed 003's T), and (49) met with a margin (mu > 3 x C_d / (2 B0), not
+    vacuous)."""
+    c = BacksteppingController(auv)
+    md = np.diag(c.model.m)
+    for i, d in enumerate(("X", "Y", "Z", "K", "M", "N")):
+        lam = c.get_param(f"BS_LAM_{d}")
+        assert c.get_param(f"BS_KP_{d}") == pytest.approx(md[i] * lam**2)
+        assert c.get_param(f"BS_KD_{d}") == pytest.approx(max(1.0, 2 * lam * md[i]))
+        assert c.get_param(f"BS_KZ_{d}") == pytest.approx(1.0 / 0.25)
+        assert c.get_param(f"BS_K0_{d}") == 2.0  # max(2, 1 / (2 T))
+    assert c.get_param("BS_T") == 0.25 and c.get_param("BS_TF") == pytest.approx(0.05)
+    bound = 0.5 * c.get_param("BS_RHO") ** 2 / (2 * c.get_param("BS_B0"))
+    assert 3 * bound < c.mu() < 10 * bound
+    assert c.u_cmd_range == 3.0 and c.warnings() == []  # the tanh curves' gain; the actuators fit (9)
+
+
+def test_thruster_vehicle_gets_its_time_constant_and_a_warning():
+    """bluerov2-heavy's T200 thrusters through an allocation: T = their 0.05 s (Kz = 1/T, K0 = 1/(2T)), and
+    the mismatch with seed 003's tanh actuators is announced once (warnings() drains)."""
+    c = BacksteppingController(load_vehicle("bluerov2-heavy"))
+    assert c.get_param("BS_T") == pytest.approx(0.05) and c.get_param("BS_KZ_X") == pytest.approx(20.0)
+    assert c.get_param("BS_K0_M") == pytest.approx(10.0)  # K0 = 1 / (2 T)
+    w = c.warnings()
+    assert len(w) == 1 and "not seed 003's one-DOF tanh actuators" in w[0] and "\n" not in w[0]
+    assert c.warnings() == []
+
+
 def test_gain_conditions_refused(auv):
     c = BacksteppingController(auv)
     with pytest.raises(ValueError, match=r"\(47\)"):
@@ -35,7 +64,8 @@ def test_gain_conditions_refused(auv):
         c.set_param("BS_KD_K", 0.5)  # lambda_D,min = 0.1 (roll linear damping): Kd > 0.9
     with pytest.raises(ValueError, match=r"\(49\)"):
         c.set_param("BS_B0", 1e-6)  # C_d / (2 B0) = 0.125 / 2e-6 >> mu
-    assert c.get_param("BS_K0_Y") == 2.0 and c.get_param("BS_KD_K") == 1.0 and c.get_param("BS_B0") == 1000.0
+    b0 = 0.5 * sum(x * x for x in TAU_SAT_SEED003)  # the design rule B0 = 1/2 sum u_M^2
+    assert c.get_param("BS_K0_Y") == 2.0 and c.get_param("BS_KD_K") == 1.0 and c.get_param("BS_B0") == b0
     assert c.mu() > 0.5 * c.get_param("BS_RHO") ** 2 / (2 * c.get_param("BS_B0"))
     c.set_param("BS_K0_Y", 1.5)
 

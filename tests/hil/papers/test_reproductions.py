@@ -28,6 +28,20 @@ def test_seed002_step_metrics_hand_case():
     assert m["rmse"] == pytest.approx(math.sqrt(np.mean((y - 1.0) ** 2)))
 
 
+def test_seed002_overshoot_counts_the_way_in():
+    """The reference ramps 0 -> 1 over [0, 10] s; y runs 0.3 ahead of it at 5 s (0.8 against 0.5) and never
+    passes 1: the overshoot is 30 % with the reference given, 0 % against the final set-point alone. rmse_ref
+    is the reference's own RMS distance from 1 (what perfect tracking would score)."""
+    t = np.arange(0.0, 20.01, 0.5)
+    ref = np.minimum(t / 10, 1.0)
+    y = ref.copy()
+    y[t == 5.0] = 0.8
+    with_ref = R.seed002_dof_metrics(t, y, 1.0, 0.0, 1.0, 0.06, y_ref=ref)
+    assert with_ref["overshoot_pct"] == pytest.approx(30.0)
+    assert R.seed002_dof_metrics(t, y, 1.0, 0.0, 1.0, 0.06)["overshoot_pct"] == pytest.approx(0.0)
+    assert with_ref["rmse_ref"] == pytest.approx(math.sqrt(np.mean((ref - 1.0) ** 2)))
+
+
 def test_seed002_kick_metrics_hand_case():
     """Final 0.8; a kick at 5 s takes y to 0.95 (peak 0.15), then 0.78 (2 cm past, 13 %), then 0.8."""
     t = np.arange(0.0, 20.01, 1.0)

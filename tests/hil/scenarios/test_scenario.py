@@ -59,6 +59,42 @@ def test_bundled_scenarios_load():
         (scen(mission=None, reference={"type": "sine", "period_s": 0}), "period_s must be > 0"),
         (scen(mission={"waypoints": [[0, 0, 1], [1, 0, 1]], "hold_s": [3.0]}), "1 holds for 2 waypoints"),
         (scen(mission={"waypoints": [[0, 0, 1]], "hold_s": [-1.0]}), "must be >= 0"),
+        # a release of more mass than the vehicle carries is refused at load time, not when it fires
+        (
+            scen(
+                events=[
+                    {
+                        "type": "payload",
+                        "action": "release",
+                        "mass_kg": 20.0,
+                        "name": "drop",
+                        "trigger": {"at_time_s": 1},
+                    }
+                ]
+            ),
+            "drop: releasing 20.0 kg leaves mass",
+        ),
+        (
+            scen(
+                events=[
+                    {
+                        "type": "payload",
+                        "action": "pickup",
+                        "mass_kg": 5.0,
+                        "name": "grab",
+                        "trigger": {"at_time_s": 2},
+                    },
+                    {
+                        "type": "payload",
+                        "action": "release",
+                        "mass_kg": 15.0,
+                        "name": "drop",
+                        "trigger": {"at_time_s": 1},
+                    },
+                ]
+            ),
+            "refused at load time",
+        ),
     ],
 )
 def test_bad_scenarios_fail_with_one_line(data, needle):

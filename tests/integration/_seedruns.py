@@ -1,0 +1,57 @@
+"""The seed reproduction runs of tests/integration/test_seed00[23]_reproductions.py: in-process runs reduced
+to their figures of merit, several at once on a pool of two worker processes (the CI machine's two cores), so
+that asserting every finding on two noise seeds costs little more wall time than one.
+
+A run is a Spec (scenario name, feedback, noise seed, controller, gains, vehicle substitutions); figures()
+runs the specs not yet cached and returns their figures (small dicts, cheap to send between processes).
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any, NamedTuple
+
+from hil.papers import reproductions as R
+from hil.scenarios.model import load_scenario
+
+WORKERS = 2
+_CACHE: dict[Spec, dict[str, Any]] = {}
+
+
+class Spec(NamedTuple):
+    name: str
+    feedback: str = "estimate"
+    seed: int = 0
+    controller: str | None = None
+    gains: tuple[tuple[str, float], ...] = ()
+    vehicle: str = ""  # "" = the scenario's; "table1-damping" = R.ACROV_TABLE1_DAMPING
+
+
+def _figures(spec: Spec) -> dict[str, Any]:
+    sc = load_scenario(spec.name)
+    if spec.vehicle == "table1-damping":
+        sc = R.vehicle_variant(sc, R.ACROV_TABLE1_DAMPING, spec.vehicle)
+    sc.seed = spec.seed
+    r, m = R.run(sc, feedback=spec.feedback, controller=spec.controller, gains=dict(spec.gains) or None)
+    out: dict[str, Any] = {"metrics": m, "events": [n for _, n in r.events]}
+    if spec.name.startswith("seed002-"):
+        out["seed002"] = R.seed002_metrics(r.arrays, r.events, spec.name.split("-", 1)[1])
+    if spec.name.startswith("seed003-"):
+        out["itae"] = R.seed003_itae(m)
+    return out
+
+
+def figures(*specs: Spec) -> list[dict[str, Any]]:
+    """The figures of each spec, in order; the missing ones run on the pool (fork: the parent's imports and
+    compiled kernels are inherited)."""
+    todo = [s for s in dict.fromkeys(specs) if s not in _CACHE]
+    if len(todo) == 1:
+        _CACHE[todo[0]] = _figures(todo[0])
+    elif todo:
+        with ProcessPoolExecutor(
+            min(WORKERS, len(todo)), mp_context=multiprocessing.get_context("fork")
+        ) as ex:
+            for s, f in zip(todo, ex.map(_figures, todo), strict=True):
+                _CACHE[s] = f
+    return [_CACHE[s] for s in specs]
