@@ -25,6 +25,7 @@ import numpy as np
 
 from hil.analysis.metrics import compute_metrics, pose_errors
 from hil.papers import reproductions as R
+from hil.papers.seed004 import motor_lag_sweep
 from hil.run.hil_path import run_hil
 from hil.run.inprocess import run_inprocess
 from hil.scenarios.model import load_scenario
@@ -539,6 +540,54 @@ def section_seed003(img: Path, quick: bool) -> tuple[str, dict]:
     return "\n".join(lines), out
 
 
+def section_seed004_lag(img: Path, quick: bool) -> tuple[str, dict]:
+    """The seed 004 law on plants with a slower motor than quad-x's 0.02 s (hil.papers.seed004)."""
+    rows = motor_lag_sweep()
+    lines = [
+        "## Multicopter (seed 004): the motor lag the law needs",
+        "",
+        "quad-x's motor time constant is 0.02 s (vehicles/quad-x.toml; chosen, the paper models no motor):"
+        " a plant choice, and a fast motor for a 10 kg quadrotor. The calm delivery"
+        " (`seed004-delivery-calm`'s main run: stsmc, STS_DIST = 1) on slower motors, the controller's"
+        " rotor-lag model told the plant's T (as the vehicle file would tell it) or kept at 0.02 s."
+        " Convergence: s after each release until the mass estimate stays within 5 % (never = not before"
+        " the next release or the end).",
+        "",
+        "| plant motor T (s) | controller's T (s) | RMSE x / y / z (m) | mass convergence (s) |"
+        " max tilt (rad) |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        head = f"| {r['plant_t_s']:g} | {r['controller_t_s']:g} |"
+        if "lost" in r:
+            lines.append(f"{head} lost: {r['lost']} | - | - |")
+            continue
+        e, conv = (
+            r["rmse"],
+            ", ".join("never" if not math.isfinite(c) else f"{c:.2f}" for c in r["convergence_s"]),
+        )
+        lines.append(
+            f"{head} {e['x']:.3f} / {e['y']:.3f} / {e['z']:.3f} | {conv} | {r['max_tilt_rad']:.3f} |"
+        )
+
+    def cases(sel) -> str:
+        told = [f"{r['plant_t_s']:g} s (model {r['controller_t_s']:g} s)" for r in rows if sel(r)]
+        return ", ".join(told) or "none"
+
+    def conv_ok(r) -> bool:
+        return "lost" not in r and all(math.isfinite(c) for c in r["convergence_s"])
+
+    lines += [
+        "",
+        f"Every release identified within 5 %: {cases(conv_ok)}. Tracking held but the mass estimate did not"
+        f" converge: {cases(lambda r: 'lost' not in r and not conv_ok(r))}. Lost:"
+        f" {cases(lambda r: 'lost' in r)}. So the law needs its rotor-lag model to match the motor, and a"
+        " motor not much slower than the shipped one.",
+        "",
+    ]
+    return "\n".join(lines), {"seed004_lag": rows}
+
+
 HEADER = """# Results: the seeds' scenarios reproduced (issue 5)
 
 Regenerate with `python -m hil.papers.results` (deterministic; about {minutes} min on this machine, most of it
@@ -637,7 +686,7 @@ def generate(out: Path, img: Path, quick: bool = False, hil_s: float | None = No
     img.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     parts, nums = [], {}
-    sections = [section_seed000, section_seed002, section_seed003]
+    sections = [section_seed000, section_seed002, section_seed003, section_seed004_lag]
     if hil_s != 0:
         sections.append(lambda img, quick: section_hil(hil_s))
     for fn in sections:

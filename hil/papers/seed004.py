@@ -13,6 +13,7 @@ Runs take ~1-2 s of CPU each (controller in Python at 250 Hz, plant in numba at 
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -20,6 +21,7 @@ import numpy as np
 
 from autopilot.allocation.quad_mixer import QuadMixer
 from autopilot.control.base import Controller
+from autopilot.control.stsmc import STSMCController
 from autopilot.types import Reference
 from vehicle_sim.physics.multicopter import MulticopterPlant
 from vehicles.multicopter import MulticopterModel, load_multicopter
@@ -262,3 +264,34 @@ def plot_mass(runs: dict[str, RunLog], path: str, title: str = "") -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+#: (plant motor T s, T the controller is built with s): the shipped 0.02 s, the realistic 0.03-0.05 s of a
+#: motor + ESC of this size (the controller told, as a vehicle file would tell it), 0.05 s with the controller
+#: keeping 0.02 s, and 0.08 s
+MOTOR_LAG_CASES = ((0.02, 0.02), (0.03, 0.03), (0.05, 0.05), (0.05, 0.02), (0.08, 0.08))
+
+
+def motor_lag_sweep(cases=MOTOR_LAG_CASES, gains: dict[str, float] | None = None) -> list[dict]:
+    """The calm delivery with stsmc (gains, default STS_DIST = 1: the scenario's main run) on quad-x with
+    another motor time constant in the plant and in the controller's model (cases: (plant T, controller T)
+    s). Per case: RMSE x / y / z (m), the mass convergence times (s, inf = never), the largest roll/pitch
+    (rad), or lost = the reason when the state went non-finite (the vehicle tumbled)."""
+    base = load_multicopter("quad-x")
+    rows = []
+    for plant_t, ctl_t in cases:
+        model = dataclasses.replace(base, motor_time_constant_s=float(plant_t))
+        ctl = STSMCController(dataclasses.replace(base, motor_time_constant_s=float(ctl_t)))
+        for k, v in (gains or {"STS_DIST": 1.0}).items():
+            ctl.set_param(k, v)
+        row: dict = {"plant_t_s": float(plant_t), "controller_t_s": float(ctl_t)}
+        try:
+            log = run_delivery(ctl, model=model)
+        except ValueError as e:
+            row["lost"] = str(e)
+        else:
+            row["rmse"] = log.rmse()
+            row["convergence_s"] = log.convergence_times()
+            row["max_tilt_rad"] = float(np.abs(log.eta[:, 3:5]).max())
+        rows.append(row)
+    return rows

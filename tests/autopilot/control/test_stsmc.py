@@ -4,6 +4,7 @@ seed-004 delivery (hil.papers.seed004) in calm air and in the paper's wind. The 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -434,3 +435,15 @@ def test_acting_thrust_lags_each_rotor_and_dips_on_a_differential_step():
         c.rotor_thrusts = np.array([10.0, 10.0, 2.0, 2.0])
         seq.append(c._acting_thrust())
     assert min(seq) < 23.5 and seq[-1] == pytest.approx(24.0, abs=0.1)
+
+
+def test_mass_bounds_come_from_the_airframe_not_the_payload_list():
+    """STS_MMAX = max thrust / g (quad-x: 4 x 50 N / 9.81 = 20.4 kg), the same with the payload list emptied:
+    the law is not told the load (seed 004 calls it unknown)."""
+    m = load_multicopter("quad-x")
+    c = STSMCController(m)
+    assert np.isclose(c.get_param("STS_MMAX"), m.max_rotor_thrust_n * m.n_rotors / m.g)
+    assert np.isclose(c.get_param("STS_MMAX"), 200.0 / 9.81, rtol=1e-3)
+    bare = STSMCController(dataclasses.replace(m, payloads=[]))
+    assert bare.get_param("STS_MMAX") == c.get_param("STS_MMAX")
+    assert bare.get_param("STS_MMIN") == c.get_param("STS_MMIN") == 0.5 * m.mass_kg
