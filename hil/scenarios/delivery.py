@@ -100,6 +100,30 @@ def _num(d: dict, key: str, src: str, default: float | None = None, positive: bo
     return float(v)
 
 
+def _parse_releases(
+    data: dict[str, Any], src: str, vehicle: str, names: list[str]
+) -> list[tuple[float, str | None]]:
+    """The release events as (at s, payload or None), refused at load time when they name an unknown
+    payload, release more payloads than the vehicle carries or one payload twice (each would fail only when
+    the event fires)."""
+    releases: list[tuple[float, str | None]] = []
+    for i, ev in enumerate(data.get("events", [])):
+        w = f"{src}: events[{i}]"
+        if ev.get("type") != "release":
+            raise ScenarioError(f"{w}: type must be 'release', got {ev.get('type')!r}")
+        payload = ev.get("payload")
+        if payload is not None and payload not in names:
+            raise ScenarioError(f"{w}: payload {payload!r} is not in {vehicle}; its payloads: {names}")
+        releases.append((_num(ev, "at_s", w), payload))
+    if len(releases) > len(names):
+        raise ScenarioError(f"{src}: {len(releases)} releases but {vehicle} carries {len(names)} payloads")
+    named = [p for _, p in releases if p is not None]
+    twice = sorted({p for p in named if named.count(p) > 1})
+    if twice:  # a payload released twice would release more mass than the vehicle carries, at fire time
+        raise ScenarioError(f"{src}: payload(s) {', '.join(twice)} released more than once; each leaves once")
+    return releases
+
+
 def parse_delivery(data: dict[str, Any], source: str = "<dict>") -> DeliveryScenario:
     """DeliveryScenario from a parsed TOML table; ScenarioError (one line) on any problem."""
 
@@ -125,22 +149,7 @@ def parse_delivery(data: dict[str, Any], source: str = "<dict>") -> DeliveryScen
         wind_from_table(data.get("wind"), f"{src}: [wind]")
     except ValueError as e:
         raise ScenarioError(str(e)) from None
-    names = [p.name for p in model.payloads]
-    releases: list[tuple[float, str | None]] = []
-    for i, ev in enumerate(data.get("events", [])):
-        w = f"{src}: events[{i}]"
-        if ev.get("type") != "release":
-            raise ScenarioError(f"{w}: type must be 'release', got {ev.get('type')!r}")
-        payload = ev.get("payload")
-        if payload is not None and payload not in names:
-            raise ScenarioError(f"{w}: payload {payload!r} is not in {vehicle}; its payloads: {names}")
-        releases.append((_num(ev, "at_s", w), payload))
-    if len(releases) > len(names):
-        raise ScenarioError(f"{src}: {len(releases)} releases but {vehicle} carries {len(names)} payloads")
-    named = [p for _, p in releases if p is not None]
-    twice = sorted({p for p in named if named.count(p) > 1})
-    if twice:  # a payload released twice would release more mass than the vehicle carries, at fire time
-        raise ScenarioError(f"{src}: payload(s) {', '.join(twice)} released more than once; each leaves once")
+    releases = _parse_releases(data, src, vehicle, [p.name for p in model.payloads])
     runs = []
     for i, r in enumerate(data.get("runs", [{"label": "stsmc"}])):
         w = f"{src}: runs[{i}]"

@@ -52,6 +52,10 @@ def test_delivery_scenarios_are_kept_apart_and_bad_files_give_one_line():
     for bad, needle in (
         ({"events": [{"type": "release", "at_s": 8.0, "payload": "m9"}]}, "payload 'm9' is not in quad-x"),
         ({"events": [{"type": "release", "at_s": t} for t in (1.0, 2.0, 3.0, 4.0)]}, "carries 3 payloads"),
+        (
+            {"events": [{"type": "release", "at_s": t, "payload": "m2"} for t in (1.0, 2.0)]},
+            "m2 released more",
+        ),
         ({"wind": {"model": "gale"}}, "model 'gale' unknown"),
         ({"runs": [{"controller": "stsmc", "gains": {"NOPE": 1}}]}, "has no gain 'NOPE'"),
         ({"reference": {"checkpoints_zup_m": [[0, 5]]}}, "checkpoints_zup_m must be"),
