@@ -74,3 +74,25 @@ def test_seed003_case1_through_the_estimator():
     for f in figures(*(Spec("seed003-case1", seed=s) for s in (0, 1))):
         assert f["metrics"]["position_max_m"] < 0.2
         assert 100.0 <= f["itae"][0] <= 400.0  # does not reproduce
+
+
+#: backstepping with the actuator model fitted to auv-6dof's tanh actuators (T = 0.25 s, Kz = 4, K0 = 2,
+#: BS_TF = 0.05), what it used on every vehicle before it read T from the vehicle file's thrusters
+AUV_FITTED = tuple(
+    sorted({**{f"BS_KZ_{d}": 4.0 for d in "XYZKMN"}, **{f"BS_K0_{d}": 2.0 for d in "XYZKMN"},
+            "BS_T": 0.25, "BS_TF": 0.05}.items())
+)  # fmt: skip
+
+
+def test_backstepping_on_a_thruster_vehicle_with_a_payload():
+    """Not a seed figure: backstepping on bluerov2-heavy (T200 thrusters) flying bluerov2-square, a 2 kg
+    payload picked up at 30 s 0.2 m ahead of the centre (3.9 N m nose-down). With T, Kz and K0 from the
+    vehicle's 0.05 s thrusters the pitch excursion is at most 0.6x the one of the auv-6dof-fitted model
+    (measured 0.36 against 0.73 rad: the observer's K0 = 1/(2T) = 10 /s against 2 /s), and the mission still
+    finishes within issue 20's 70.8 s (measured 48.5 s)."""
+    new, old = figures(
+        Spec("bluerov2-square", controller="backstepping", event="payload-2kg"),
+        Spec("bluerov2-square", controller="backstepping", event="payload-2kg", gains=AUV_FITTED),
+    )
+    assert new["max_abs_att_after_event"][1] < 0.6 * old["max_abs_att_after_event"][1]
+    assert new["mission"]["waypoints_reached"] == 5 and new["mission"]["time_to_finish_s"] <= 70.8
