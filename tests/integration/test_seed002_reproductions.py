@@ -85,10 +85,12 @@ def test_seed002_ansf_table1_gains_limit_cycle(vehicle):
     settle in depth within the paper's 85 s: it limit-cycles, with a depth overshoot of 64-67 % on the shipped
     ac-rov (box skin friction) and 45-57 % on the plant whose damping is Table 1's initial estimates (exact
     cancellation at the start): asserted in [35, 80] % on both, so the cycle is the gains', not the
-    plant's. With K_D = 2 (Routh met; not the paper's gains) the depth settles within 60 s on both."""
+    plant's. With K_D = 2 (Routh met; not the paper's gains) the depth settles within the paper's ANSF figure,
+    85 s, on both (ours 53-55 s): the law itself can meet Table 3 once the gains meet Routh."""
     for m in _t3("seed002-nominal", "ansf", vehicle=vehicle):
         zs = m["z"]["settling_s"]
         assert zs is None or zs > R.SEED002_TABLE3["nominal"]["ansf"]["z"]["settling_s"]
         assert 35.0 <= m["z"]["overshoot_pct"] <= 80.0  # does not reproduce
     for m in _t3("seed002-nominal", "ansf", vehicle=vehicle, gains=KD2):
-        assert m["z"]["settling_s"] is not None and m["z"]["settling_s"] < 60.0
+        paper = R.SEED002_TABLE3["nominal"]["ansf"]["z"]["settling_s"]
+        assert m["z"]["settling_s"] is not None and m["z"]["settling_s"] <= paper
