@@ -594,9 +594,9 @@ Regenerate with `python -m hil.papers.results` (deterministic; about {minutes} m
 the HIL-path comparison at the end; `--hil-s 0` skips it).
 Compare controllers on one scenario: `hil compare SCENARIO --controllers pid,dtac,l1,ansf,backstepping`.
 Controllers: docs/controllers.md. Scenarios: hil/scenarios/seed*.toml (each file's comments give the choices
-the papers leave open). Tests: tests/integration/test_seed_reproductions.py, test_seed002_reproductions.py and
-test_seed003_reproductions.py assert each row below with the tolerance and its reason written in the test, or,
-where a finding does not reproduce, the band of what we measure, on two noise seeds.
+the papers leave open). Tests: tests/integration/test_seed*_reproductions.py (one file per seed; the HIL-path
+checks in test_seed_reproductions.py) assert each row below with the tolerance and its reason written in the
+test, or, where a finding does not reproduce, the band of what we measure, on two noise seeds.
 
 Every scenario also runs through the full HIL path (simulator and autopilot processes, MAVLink HIL link +
 mcast CAN, lockstep): the last section compares the two paths scenario by scenario. Reference paths go to the
