@@ -81,6 +81,18 @@ RECIPE_HK = 0.5
 DT_UMAX = 2000.0
 
 
+def recipe_tact(vehicle) -> float:
+    """DT_TACT of the recipe: the median first-order lag of the vehicle file's thrusters (0 without any).
+
+    The paper's (45) takes the thrust of the last interval as tau_n-1, which holds for its ideal actuators
+    (seed-uuv keeps DT_TACT = 0). Behind a lagging thruster the applied thrust is the lag's mean instead;
+    modelling it removes the thrust error the law otherwise reads as a disturbance and answers at the
+    sample rate. Measured on bluerov2-square at 0.2 m/s nose first (docs/ardusub-results.md): thrust
+    1203 -> 1082 N s with 0.05 s, the share of the thrust above 0.5 Hz 10.4 % -> 1.8 %."""
+    lags = [float(t.time_constant_s) for t in getattr(vehicle, "thrusters", ())]
+    return float(np.median(lags)) if lags else 0.0
+
+
 def _wrap_eta(e: np.ndarray) -> np.ndarray:
     out = e.copy()
     out[3:] = wrap_angle(out[3:])
@@ -97,11 +109,12 @@ class DTACController(Controller):
         is_case = vehicle is None or getattr(vehicle, "name", "") == "seed-uuv"
         h0 = CASE_H if h is None else float(h)
         if is_case:
-            kp, kv, mlo = CASE_KP, CASE_KV, CASE_MLO
+            kp, kv, mlo, tact = CASE_KP, CASE_KV, CASE_MLO, 0.0
         else:  # M_lo = diag(M_RB), h Kp = h K*_v = RECIPE_HK I (module constants: sources and derivation)
             mlo = tuple(float(m) for m in np.diag(np.asarray(vehicle.m_rb)))
             kv = tuple(RECIPE_HK * m / h0 for m in mlo)
             kp = (RECIPE_HK / h0,) * 6
+            tact = recipe_tact(vehicle)
         specs = [ParamSpec("DT_H", h0, 1e-3, 5.0, "s", "sample time h (seed 000 section 7: 0.2 s)")]
         for i, d in enumerate(DOFS):
             unit_m = "kg" if i < 3 else "kg m^2"
@@ -116,7 +129,7 @@ class DTACController(Controller):
             ParamSpec("DT_GRAD", 0.0, 0.0, 1.0, "", "gradient: 0 eq. (57), 1 without the tau2 term"),
             ParamSpec("DT_UMAX", DT_UMAX, 0.0, 1e9, "", "projection radius of each U_i (Frobenius)"),
             ParamSpec("DT_LEAK", 0.0, 0.0, 1.0, "", "leakage per sample: U <- (1 - DT_LEAK) U"),
-            ParamSpec("DT_TACT", 0.0, 0.0, 10.0, "s", "thruster lag in p_hat (45); 0 = paper"),
+            ParamSpec("DT_TACT", tact, 0.0, 10.0, "s", "thruster lag in p_hat (45); 0 = paper"),
         ]
         self._add_params(specs)
         self._gains()

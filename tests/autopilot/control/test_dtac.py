@@ -232,3 +232,24 @@ def test_recipe_on_other_vehicles_takes_the_real_branch():
     np.testing.assert_allclose(c.h * c.kv / c.m_lo, 0.5)
     c.update(0.0, np.zeros(6), np.zeros(6), Reference([0.1, 0, 0, 0, 0, 0]))
     assert not c.fallback and c.disc > 0.0 and np.abs(c.u[13]).max() > 0.0
+
+
+def test_recipe_models_the_thrusters_lag_and_the_case_study_does_not():
+    """DT_TACT of the recipe is the vehicle file's thruster lag (seed-uuv's ideal thrusters keep the paper's
+    tau_n-1); the modelled applied thrust is the mean of that first-order lag over the interval, checked
+    against a fine Euler integration of T x' = u - x."""
+    v = load_vehicle("bluerov2-heavy")
+    c = DTACController(v)
+    lag = c._values["DT_TACT"]
+    assert lag == pytest.approx(v.thrusters[0].time_constant_s) and lag > 0.0
+    assert DTACController(load_vehicle("seed-uuv"))._values["DT_TACT"] == 0.0
+    c.tau_act = np.zeros(6)
+    c.tau = np.array([10.0, 0, 0, 0, 0, 0])
+    dt, n = 0.2, 200_000
+    x, acc = 0.0, 0.0
+    for _ in range(n):
+        acc += x * (dt / n)
+        x += (10.0 - x) * (dt / n) / lag
+    mean = c._applied_mean(dt)
+    assert mean[0] == pytest.approx(acc / dt, rel=1e-4)
+    assert c.tau_act[0] == pytest.approx(x, rel=1e-4)
