@@ -4,6 +4,7 @@
     hil bench --quick               # all, shortened (about a minute)
     hil bench --only physics,inprocess --repeats 5
     hil bench --only realtime --minutes 2
+    hil bench --only lockstep,inprocess --peer ardusub   # ArduSub SITL's top speed alternated with ours
 
 Benchmarks (names for --only / --skip):
 
@@ -22,6 +23,11 @@ Benchmarks (names for --only / --skip):
 - sweep:     `hil sweep` of 60 s in-process bluerov2 runs: runs/h with 1 and 2 pool workers, Ray against the
              pool, a --sweep-runs sweep end to end, the per-run overhead, 1000 runs' wall (hil.sweeps.bench).
 - sweep-hil: the same runs over --path hil (two processes each): runs/h with 1 and 2 workers.
+
+--peer ardusub (binary from --ardusub or $ARDUSUB_BIN) measures ArduSub SITL flying its own physics flat
+out (hil.run.ardusub_speed: sim time from its time_boot_ms over --peer-seconds wall s) after each of our
+lockstep and in-process runs, so both see the same minutes of the machine, and prints our speed figures
+over its median.
 
 Figures are medians of repeats where repeats make sense. The machine is shared: compare ratios within one
 run. Nothing here asserts; the table says which targets held.
@@ -55,6 +61,9 @@ from bridge.dronecan.port import ESC_STATUS, DroneCanPort, EscStatusListener, Ra
 from common.geo import DEFAULT_ORIGIN
 from hil.devtools import sched_trace
 from hil.devtools.sched_probe import spans_overlapping, spans_with_steal
+from hil.run.ardusub import ArduSubError
+from hil.run.ardusub import find_binary as find_ardusub
+from hil.run.ardusub_speed import measure as measure_ardusub
 from hil.run.inprocess import run_inprocess as run_scenario
 from hil.run.stack import Stack, StackConfig
 from hil.scenarios.model import load_scenario
@@ -68,6 +77,7 @@ from vehicle_sim.simulator import SimulatorCore
 from vehicles.model import load_vehicle
 
 BENCHES = ("physics", "esc", "inprocess", "lockstep", "realtime", "sweep", "sweep-hil")
+PEERS = ("ardusub",)
 
 
 # --------------------------------------------------------------------------------------------- table
@@ -148,9 +158,15 @@ def format_table(rows: Sequence[Row]) -> str:
     return "\n".join(out)
 
 
-def median_runs(fn: Callable[[], dict], repeats: int) -> dict:
-    """Run ``fn`` ``repeats`` times; the median of every numeric key (other keys from the last run)."""
-    runs = [fn() for _ in range(max(1, int(repeats)))]
+def median_runs(fn: Callable[[], dict], repeats: int, between: Callable[[], None] | None = None) -> dict:
+    """Run ``fn`` ``repeats`` times; the median of every numeric key (other keys from the last run).
+
+    between: called after each run (``--peer``: the peer's measurement, so ours and its alternate)."""
+    runs = []
+    for _ in range(max(1, int(repeats))):
+        runs.append(fn())
+        if between is not None:
+            between()
     out = dict(runs[-1])
     for k, v in runs[-1].items():
         if isinstance(v, (int, float)) and not isinstance(v, bool):
@@ -381,9 +397,11 @@ def run_inprocess(vehicle: str = "bluerov2-heavy", sim_seconds: float = 20.0, se
     }
 
 
-def bench_inprocess(quick: bool, repeats: int, vehicle: str) -> list[Row]:
+def bench_inprocess(
+    quick: bool, repeats: int, vehicle: str, between: Callable[[], None] | None = None
+) -> list[Row]:
     secs = 5.0 if quick else 20.0
-    r = median_runs(lambda: run_inprocess(vehicle, secs), repeats)
+    r = median_runs(lambda: run_inprocess(vehicle, secs), repeats, between)
     note = f"{secs:g} sim s depth step, median of {r['repeats']}"
     ms = 1e-3
     staged = sum(r[k] for k in ("sense_us_per_s", "feed_us_per_s", "control_us_per_s", "advance_us_per_s"))
@@ -405,15 +423,15 @@ def bench_inprocess(quick: bool, repeats: int, vehicle: str) -> list[Row]:
         Row("inprocess", "  physics advance", r["advance_us_per_s"] * ms, "ms/sim s", "", "1000 RK4 steps"),
         Row("inprocess", "  loop itself", rest, "ms/sim s", "", "the rest"),
         Row("inprocess", "depth reached", r["depth_m"], "m", "", "mission: 2 m (sanity check)"),
-    ] + ([] if quick else bench_scenario("bluerov2-square", repeats))
+    ] + ([] if quick else bench_scenario("bluerov2-square", repeats, between))
 
 
-def bench_scenario(name: str, repeats: int) -> list[Row]:
+def bench_scenario(name: str, repeats: int, between: Callable[[], None] | None = None) -> list[Row]:
     """hil.run.inprocess.run_inprocess of a bundled scenario (what `hil scenario run` does: float32 wire
     values, events, recording of every control step): simulated s per wall s, median of ``repeats``."""
 
     sc = load_scenario(name)
-    r = median_runs(lambda: {"x": run_scenario(sc, progress=False).speed}, repeats)
+    r = median_runs(lambda: {"x": run_scenario(sc, progress=False).speed}, repeats, between)
     note = f"{sc.duration_s:g} s scenario + warm-up, recorder on, median of {r['repeats']}"
     return [Row("inprocess", f"scenario {name} (runner)", r["x"], "x", ">= 200", note)]
 
@@ -548,12 +566,16 @@ def _last_sim_time(text: str) -> float:
     return math.ceil(max(ts)) if ts else 0.0
 
 
-def bench_lockstep(quick: bool, repeats: int, vehicle: str, every: int) -> list[Row]:
+def bench_lockstep(
+    quick: bool, repeats: int, vehicle: str, every: int, between: Callable[[], None] | None = None
+) -> list[Row]:
     secs = 10.0 if quick else 30.0
     rows = []
     base = run_lockstep(vehicle, secs, every=1, esc_rate_hz=20.0)
+    if between is not None:
+        between()
     fast = (
-        median_runs(lambda: run_lockstep(vehicle, secs, every=every, esc_rate_hz=10.0), repeats)
+        median_runs(lambda: run_lockstep(vehicle, secs, every=every, esc_rate_hz=10.0), repeats, between)
         if every > 1
         else base
     )
@@ -845,6 +867,44 @@ def steal_rows(steal: dict, ap_spans: list | None = None) -> list[Row]:
     )
 
 
+# --------------------------------------------------------------------------------------------- peer
+# Our figures set beside the peer's: (bench, figure) of our row -> the ratio row's name.
+PEER_RATIOS = (
+    ("lockstep", "two processes (sim s/wall s)", "two processes, control grid"),
+    ("lockstep", "two processes, every step", "two processes, every IMU tick"),
+    ("inprocess", "sim s per wall s", "in process, bench loop"),
+    ("inprocess", "scenario bluerov2-square (runner)", "in process, scenario runner"),
+)
+
+
+class PeerRuns:
+    """The peer's measurements (hil.run.ardusub_speed), one after each of our runs, and its table rows."""
+
+    def __init__(self, binary: Path, wall_s: float, measure: Callable[..., dict] = measure_ardusub) -> None:
+        self.binary, self.wall_s, self._measure = binary, wall_s, measure
+        self.runs: list[dict] = []
+
+    def measure_once(self) -> None:
+        print(f"hil bench: peer ArduSub SITL for {self.wall_s:g} wall s ...", file=sys.stderr, flush=True)
+        self.runs.append(self._measure(self.binary, wall_s=self.wall_s))
+
+    def rows(self, ours: Sequence[Row]) -> list[Row]:
+        """The peer's median speed and CPU, then each of our speed figures over it (> 1: ours is faster)."""
+        speeds = [r["real_time_factor"] for r in self.runs]
+        x = statistics.median(speeds)
+        cpu = statistics.median(r["cpu_ms_per_sim_s"] for r in self.runs)
+        each = ", ".join(fmt_value(v) for v in speeds)
+        rows = [
+            Row("peer", "ArduSub SITL top speed", x, "x", "", f"own physics, streams quiet; runs {each}"),
+            Row("peer", "  ArduSub CPU", cpu, "ms/sim s", "", f"median of {len(self.runs)}"),
+        ]
+        by_name = {(r.bench, r.figure): r.value for r in ours}
+        for bench, figure, name in PEER_RATIOS:
+            if (bench, figure) in by_name:
+                rows.append(Row("peer", f"ours / ArduSub: {name}", by_name[bench, figure] / x, "x", "", ""))
+        return rows
+
+
 # --------------------------------------------------------------------------------------------- main
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="hil bench", description=__doc__.split("\n")[0])
@@ -871,6 +931,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--sweep-runs", type=int, default=None,
                     help="sweep: runs of the end-to-end sweep (default 200, quick 40)")  # fmt: skip
+    ap.add_argument(
+        "--peer",
+        choices=PEERS,
+        default=None,
+        help="also measure a peer's top speed, alternated with our lockstep and in-process runs, and print "
+        "our figures' ratios to it (ardusub: ArduSub SITL with its own physics; binary from --ardusub or "
+        "$ARDUSUB_BIN)",
+    )
+    ap.add_argument("--ardusub", default=None, help="--peer ardusub: the ArduSub SITL binary")
+    ap.add_argument(
+        "--peer-seconds", type=float, default=None, help="wall s of each peer measurement (30, quick 10)"
+    )
     ap.add_argument("--json", default=None, help="also write the rows as JSON to FILE")
     return ap
 
@@ -901,11 +973,19 @@ def main(argv: list[str] | None = None) -> int:
         print("hil bench: --lockstep-every must be >= 1", file=sys.stderr)
         return 2
     repeats = args.repeats or (1 if args.quick else 3)
+    peer = None
+    if args.peer:
+        try:
+            peer = PeerRuns(find_ardusub(args.ardusub), args.peer_seconds or (10.0 if args.quick else 30.0))
+        except ArduSubError as e:
+            print(f"hil bench: {e}", file=sys.stderr)
+            return 2
+    between = peer.measure_once if peer is not None else None
     runners: dict[str, Callable[[], list[Row]]] = {
         "physics": lambda: bench_physics(args.quick, repeats, args.vehicle),
         "esc": lambda: bench_esc(args.quick, repeats, args.vehicle),
-        "inprocess": lambda: bench_inprocess(args.quick, repeats, args.vehicle),
-        "lockstep": lambda: bench_lockstep(args.quick, repeats, args.vehicle, args.lockstep_every),
+        "inprocess": lambda: bench_inprocess(args.quick, repeats, args.vehicle, between),
+        "lockstep": lambda: bench_lockstep(args.quick, repeats, args.vehicle, args.lockstep_every, between),
         "realtime": lambda: bench_realtime(
             args.quick, repeats, args.vehicle, args.minutes, args.rt_priority, args.perf_sched
         ),
@@ -925,6 +1005,14 @@ def main(argv: list[str] | None = None) -> int:
             failed += 1
             rows.append(Row(name, "FAILED", math.nan, "", "", f"{type(e).__name__}: {str(e)[:90]}"))
         print(f"hil bench: {name} done in {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
+    if peer is not None:
+        try:
+            while len(peer.runs) < repeats:  # neither lockstep nor inprocess ran: the peer alone
+                peer.measure_once()
+            rows += peer.rows(rows)
+        except Exception as e:
+            failed += 1
+            rows.append(Row("peer", "FAILED", math.nan, "", "", f"{type(e).__name__}: {str(e)[:90]}"))
     print(format_table(rows))
     if args.json:
         Path(args.json).write_text(
