@@ -244,8 +244,7 @@ class SimulatorCore:
 
     def state_ok(self) -> bool:
         if self._rigid:
-            x = self.plant.x
-            return bool(np.isfinite(x).all() and x[3:7] @ x[3:7] > 0.0)
+            return self.plant.state_ok()
         return bool(np.all(np.isfinite(self.plant.eta())) and np.all(np.isfinite(self.plant.nu())))
 
 

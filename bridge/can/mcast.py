@@ -7,13 +7,17 @@ Bus N is group 239.65.82.N, UDP port 57732. One packet carries one CAN frame, li
 
 Unlike the stock driver this runs in-process (no I/O subprocess, no 10 ms select loop) and stays on the
 machine: it joins the group on 127.0.0.1, sends with IP_MULTICAST_IF 127.0.0.1 and TTL 0, with loopback on,
-and SO_REUSEADDR/SO_REUSEPORT so any number of processes share a bus. Our own packets are recognised by the
-source port of our send socket and discarded.
+and SO_REUSEADDR/SO_REUSEPORT so any number of processes share a bus. Loopback hands every packet we send
+back to our own receive socket too; those are dropped in the kernel by a classic BPF socket filter on the
+receive socket (source 127.0.0.1 and the port of our send socket, ``own_packet_filter``), so a node that
+sends 250 frames per s does not pay 250 extra recvfrom calls for them. Where the filter cannot be attached
+(not Linux) the same test runs on each received packet.
 """
 
 from __future__ import annotations
 
 import binascii
+import ctypes
 import errno
 import socket
 import struct
@@ -44,6 +48,38 @@ def crc16_ccitt(data: bytes) -> int:
 
 class MalformedPacket(ValueError):
     """A UDP packet that is not a valid CAN-over-multicast frame."""
+
+
+SO_ATTACH_FILTER = getattr(socket, "SO_ATTACH_FILTER", 26)  # Linux <asm-generic/socket.h>
+_BPF = struct.Struct("HBBI")  # struct sock_filter: code, jt, jf, k
+_SKF_NET_OFF = 0xFFF00000  # SKF_NET_OFF (-0x100000): offsets from the IP header instead of the UDP one
+
+
+def own_packet_filter(ip: str, port: int) -> list[tuple[int, int, int, int]]:
+    """Classic BPF program (code, jt, jf, k) for a UDP socket: drop packets from ``ip``:``port``, take the
+    rest whole. A UDP socket's filter sees the packet from its UDP header: offset 0 is the source port,
+    the IPv4 source address is 12 bytes into the IP header (SKF_NET_OFF + 12)."""
+    (addr,) = struct.unpack("!I", socket.inet_aton(ip))
+    return [
+        (0x28, 0, 0, 0),  # ldh [0]                 A = UDP source port
+        (0x15, 0, 3, port),  # jeq #port, next, accept
+        (0x20, 0, 0, _SKF_NET_OFF + 12),  # ld [net + 12]   A = IPv4 source address
+        (0x15, 0, 1, addr),  # jeq #addr, drop, accept
+        (0x06, 0, 0, 0),  # drop: ret #0
+        (0x06, 0, 0, 0xFFFFFFFF),  # accept: ret #-1 (the whole packet)
+    ]
+
+
+def attach_filter(sock: socket.socket, program: list[tuple[int, int, int, int]]) -> bool:
+    """SO_ATTACH_FILTER ``program`` to ``sock`` (the kernel copies it); False where it is refused."""
+    raw = b"".join(_BPF.pack(*ins) for ins in program)
+    buf = ctypes.create_string_buffer(raw, len(raw))
+    fprog = struct.pack("HL", len(program), ctypes.addressof(buf))  # struct sock_fprog: len, pointer
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_ATTACH_FILTER, fprog)
+    except OSError:
+        return False
+    return True
 
 
 def group_of(bus_number: int) -> str:
@@ -137,6 +173,7 @@ class McastBus(CanBus):
             ) from ex
         self._rx, self._tx = rx, tx
         self._own_port = tx.getsockname()[1]
+        self.kernel_filter = attach_filter(rx, own_packet_filter(_LOOPBACK, self._own_port))
 
     def fileno(self) -> int:
         return self._rx.fileno()
@@ -157,7 +194,7 @@ class McastBus(CanBus):
                 if ex.errno not in (errno.EAGAIN, errno.EINTR, errno.ECONNREFUSED):
                     self.note_rx_error(ex)
                 break
-            if addr[1] == self._own_port and addr[0] == _LOOPBACK:
+            if addr[1] == self._own_port and addr[0] == _LOOPBACK:  # only where the filter is refused
                 continue
             try:
                 out.append(decode_packet(data))

@@ -228,6 +228,16 @@ def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
 
 
 @njit(cache=True, fastmath=False)
+def _state_ok(y, nx) -> bool:
+    """The first ``nx`` entries of y (the 13-state) all finite and its quaternion y[3:7] not zero: the
+    answer of np.isfinite(y[:nx]).all() and y[3:7] @ y[3:7] > 0 in one call (0.2 us instead of 5 per tick)."""
+    for i in range(nx):
+        if not math.isfinite(y[i]):
+            return False
+    return y[3] * y[3] + y[4] * y[4] + y[5] * y[5] + y[6] * y[6] > 0.0
+
+
+@njit(cache=True, fastmath=False)
 def _run(y, c, nsteps, dt, mats, bp, tp, fout, acc):
     """Advance y in place by nsteps RK4 steps of dt seconds (inputs held)."""
     n = y.shape[0]
@@ -370,6 +380,10 @@ class RigidBodyPlant:
     def x(self) -> np.ndarray:
         return self._y[:NX].copy()
 
+    def state_ok(self) -> bool:
+        """The 13-state is finite and its quaternion not zero (the simulator checks it every tick)."""
+        return _state_ok(self._y, NX)
+
     def set_state(self, x: np.ndarray) -> None:
         """Set the 13-state directly (q is renormalised)."""
         x = finite_vector(x, NX, "x")
@@ -437,6 +451,7 @@ class Plant(RigidBodyPlant):
         self._y = np.zeros(NX + self.n_thrusters)
         self.reset()
         _warm_cmd_kernels()
+        _state_ok(self._y, NX)  # compile / load from the cache now, not in the first tick
 
     # -- parameters -------------------------------------------------------------------------------------
     def _load_params(self, veh: VehicleModel) -> None:

@@ -7,6 +7,7 @@ import os
 import random
 import socket
 import struct
+import time
 
 import dronecan
 import pytest
@@ -15,7 +16,7 @@ from dronecan.dsdl.common import crc16_from_bytes
 
 from bridge import can as can_pkg
 from bridge.can import CanBus, CanBusError, decode_packet, encode_packet, open_bus, socketcan_available
-from bridge.can.mcast import MCAST_PORT, MalformedPacket, crc16_ccitt
+from bridge.can.mcast import MCAST_PORT, MalformedPacket, crc16_ccitt, own_packet_filter
 from tests.vehicle_sim._esc_rigs import bus_name
 
 
@@ -211,6 +212,44 @@ def test_mcast_counts_garbage(mcast_bus):
     finally:
         a.close()
         b.close()
+
+
+@pytest.mark.can
+def test_mcast_own_packets_never_reach_the_receive_socket(mcast_bus):
+    """The kernel filter: our own looped-back packets are dropped before the socket queue (no recvfrom for
+    them), a peer's packets from 127.0.0.1 with another port and a foreign sender's all pass."""
+    a, b = open_bus(mcast_bus), open_bus(mcast_bus)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        assert a.kernel_filter and b.kernel_filter  # Linux: attached
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+        s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+        frame = encode_packet(CANFrame(0x55, bytearray(b"x"), True))
+        for _ in range(3):
+            a._tx.sendto(frame, a._addr)
+        b._tx.sendto(frame, b._addr)
+        s.sendto(frame, (a.group, MCAST_PORT))
+        got = []
+        deadline = time.monotonic() + 2.0
+        while len(got) < 2 and time.monotonic() < deadline:
+            try:
+                got.append(a._rx.recvfrom(100)[1][1])  # the raw socket: what the kernel queued
+            except BlockingIOError:
+                time.sleep(0.01)
+        time.sleep(0.05)
+        with pytest.raises(BlockingIOError):
+            a._rx.recvfrom(100)  # nothing more: a's three own packets were never queued
+        assert sorted(got) == sorted([b._own_port, s.getsockname()[1]])
+    finally:
+        s.close()
+        a.close()
+        b.close()
+
+
+def test_own_packet_filter_program():
+    prog = own_packet_filter("127.0.0.1", 4321)
+    assert prog[1] == (0x15, 0, 3, 4321) and prog[3] == (0x15, 0, 1, 0x7F000001)
+    assert prog[-2] == (0x06, 0, 0, 0) and prog[-1] == (0x06, 0, 0, 0xFFFFFFFF)
 
 
 def test_mcast_crc_equals_dronecan_crc16_on_random_bodies():
