@@ -114,8 +114,10 @@ LOCKSTEP_STAGES = ("sense", "send", "wait", "can", "step")
 #: waited tick (one write per lockstep period), "each" every tick at once, "split" held and sent at the last
 #: unwaited tick, the waited tick in its own write
 PIPELINE_MODES = ("split", "each", "off")
-#: the stages are timed on one lockstep period (lockstep_every ticks) in every STAGE_SAMPLE_PERIODS
-STAGE_SAMPLE_PERIODS = 4
+#: the stages are timed on one lockstep period (lockstep_every ticks) in every STAGE_SAMPLE_PERIODS: 16
+#: gives ~94 timed periods in the bench's 30 sim s at 50 Hz (a mean within a few %), and its thread-CPU
+#: clock reads (a system call here, ~2 us: 6 per timed tick) cost ~0.1 ms per sim s instead of 0.8 at 4
+STAGE_SAMPLE_PERIODS = 16
 #: lockstep start-up (module doc "Start-up"): "auto" waits for the client's first answer at most
 #: FIRST_ANSWER_WAIT_S (or until it asks for the truth, as PX4 does), then free-runs until it answers;
 #: "on" free-runs from the first step; "off" waits for the first answer however long it takes

@@ -13,6 +13,7 @@ from hil.commands.bench import (
     fmt_value,
     format_table,
     judge,
+    main,
     median_runs,
     parse_timing_line,
     status_rtfs,
@@ -150,6 +151,19 @@ def test_median_runs_takes_the_median_of_numbers():
     vals = iter([{"x": 3.0, "name": "a"}, {"x": 1.0, "name": "b"}, {"x": 2.0, "name": "c"}])
     r = median_runs(lambda: next(vals), 3)
     assert r["x"] == 2.0 and r["name"] == "c" and r["repeats"] == 3
+
+
+def test_median_runs_alternates_with_between():
+    order: list[str] = []
+    median_runs(lambda: order.append("ours") or {"x": 1.0}, 3, between=lambda: order.append("peer"))
+    assert order == ["ours", "peer"] * 3
+
+
+def test_peer_without_a_binary_is_a_one_line_error(monkeypatch, capsys):
+    monkeypatch.delenv("ARDUSUB_BIN", raising=False)
+    assert main(["--only", "physics", "--peer", "ardusub"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "ARDUSUB_BIN" in err[0]
 
 
 def test_status_rtfs_and_timing_line_parsing():
