@@ -902,6 +902,18 @@ class PeerRuns:
         for bench, figure, name in PEER_RATIOS:
             if (bench, figure) in by_name:
                 rows.append(Row("peer", f"ours / ArduSub: {name}", by_name[bench, figure] / x, "x", "", ""))
+        # sim s per CPU s, ours over its: what a shared machine's load disturbs least (wall speed is what
+        # CPU the others leave; CPU time per sim s is the work)
+        peer_per_cpu = 1e3 / cpu if cpu > 0 else math.nan
+        two = [by_name.get(("lockstep", f"  {p} CPU")) for p in ("simulator", "autopilot")]
+        if None not in two and sum(two) > 0:
+            rows.append(Row("peer", "ours / ArduSub per CPU s: two processes", 1e3 / sum(two) / peer_per_cpu,
+                            "x", "", "sim s per CPU s of both processes over ArduSub's"))  # fmt: skip
+        if ("inprocess", "sim s per CPU s") in by_name:
+            per_cpu = by_name["inprocess", "sim s per CPU s"]
+            rows.append(
+                Row("peer", "ours / ArduSub per CPU s: in process", per_cpu / peer_per_cpu, "x", "", "")
+            )
         return rows
 
 

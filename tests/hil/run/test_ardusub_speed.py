@@ -64,6 +64,9 @@ def test_peer_rows_divide_our_speeds_by_the_peers_median():
         Row("lockstep", "two processes (sim s/wall s)", 20.0),
         Row("lockstep", "two processes, every step", 10.0),
         Row("inprocess", "sim s per wall s", 200.0),
+        Row("inprocess", "sim s per CPU s", 300.0),
+        Row("lockstep", "  simulator CPU", 30.0),
+        Row("lockstep", "  autopilot CPU", 20.0),
     ]
     rows = {r.figure: r.value for r in peer.rows(ours)}
     assert rows["ArduSub SITL top speed"] == 40.0  # median of 40, 20, 50
@@ -71,6 +74,9 @@ def test_peer_rows_divide_our_speeds_by_the_peers_median():
     assert rows["ours / ArduSub: two processes, every IMU tick"] == pytest.approx(0.25)
     assert rows["ours / ArduSub: in process, bench loop"] == pytest.approx(5.0)
     assert "ours / ArduSub: in process, scenario runner" not in rows  # not run: no ratio
+    # per CPU s: ArduSub 10 ms per sim s = 100 sim s per CPU s; ours 50 ms (20 sim s per CPU s) and 300
+    assert rows["ours / ArduSub per CPU s: two processes"] == pytest.approx(0.2)
+    assert rows["ours / ArduSub per CPU s: in process"] == pytest.approx(3.0)
 
 
 @pytest.mark.skipif(
