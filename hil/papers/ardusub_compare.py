@@ -77,9 +77,9 @@ Reading the tables (ArduSub measured {run}, built from blitzy-public-samples/ard
 - WP_YAW_MODE 4 (thrust, docs/guidance.md) flies each leg 38 deg off its course, where a vectored thruster
   pair pushes nearly along the track: a third less thrust at the same speed, so at the mission's 0.3 m/s pid,
   dtac and backstepping finish before ArduSub with less thrust and RMSE <= 0.03 m. The "at 0.2 m/s" rows (the
-  mission's DO_CHANGE_SPEED set to 0.2) fly nose first at about ArduSub's speed: pid and backstepping use less
-  thrust than ArduSub there too; dtac's law differences the estimated velocity, and its share above 0.5 Hz
-  (the estimator's velocity noise through M_lo / h) is what it spends more.
+  mission's DO_CHANGE_SPEED set to 0.2) fly nose first at about ArduSub's speed: pid, dtac and backstepping
+  use less thrust than ArduSub there too (dtac since its recipe models the thrusters' lag, DT_TACT: without it
+  the estimator's velocity noise through M_lo / h put 10 % of its thrust above 0.5 Hz).
 - ansf and l1 control depth and pitch only: the autopilot refuses this horizontal mission (MISSION_ACK error
   and STATUSTEXT at upload, MISSION mode denied for a stored one) instead of holding at waypoint 1.
   Time to finish "-" = the last waypoint was not reached in the scenario's 150 s.
