@@ -29,6 +29,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from bridge.can import CanBusError
+from common.frames import quat_rot9, quat_unit4
 from vehicle_sim.faces.ardupilot_json import (
     DEFAULT_PORT,
     JsonServer,
@@ -38,6 +39,7 @@ from vehicle_sim.faces.ardupilot_json import (
     encode_servo,
 )
 from vehicle_sim.faces.esc_nodes import EscBank
+from vehicle_sim.json_sim_frame import make_server
 from vehicle_sim.physics.dynamics import Plant
 from vehicle_sim.simulator import PowerModel, esc_telemetry
 from vehicle_sim.truth_log import TruthLog
@@ -152,14 +154,19 @@ class PlantPhysics:
         self.t_frame = 0.0
         self._next_truth = 0.0
 
-    def step(self, pwm: Sequence[int], dt_s: float) -> None:
-        """Apply the frame's pwm (and fresh CAN commands); integrate dt_s (whole substeps, at least 1)."""
+    def prepare_rate(self, dt_s: float) -> None:
+        """Fix the physics rate from the first frame's step dt_s (auto_physics_rate), if it is pending."""
         if self._rate_pending:
             rate = auto_physics_rate(1.0 / dt_s)
             if rate != self.plant.physics_rate_hz:
                 self.plant = Plant(self.vehicle, physics_rate_hz=rate)
                 self.plant.reset(self.eta0)
             self._rate_pending = False
+
+    def step(self, pwm: Sequence[int], dt_s: float) -> None:
+        """Apply the frame's pwm (and fresh CAN commands); integrate dt_s (whole substeps, at least 1)."""
+        if self._rate_pending:
+            self.prepare_rate(dt_s)
         t = self.plant.t
         can = None
         if self.esc is not None:
@@ -200,9 +207,17 @@ class PlantPhysics:
             gyro=nu[3:6],
             accel_body=p.specific_force_body(),
             position=p.x[0:3],
-            velocity=p.rotation() @ nu[0:3],
+            velocity=ned_velocity(p.quaternion(), nu[0:3]),
             quaternion=p.quaternion(),
         )
+
+
+def ned_velocity(q: np.ndarray, v_body: np.ndarray) -> np.ndarray:
+    """R(q / |q|) v_body (NED m/s), summed row by row in index order: the numbers json_sim_frame's kernel
+    computes (numpy's matmul may sum in another order and differ in the last bit)."""
+    r = quat_rot9(*quat_unit4(*(float(x) for x in q)))
+    u, v, w = (float(x) for x in v_body)
+    return np.array([r[3 * i] * u + r[3 * i + 1] * v + r[3 * i + 2] * w for i in range(3)])
 
 
 # --------------------------------------------------------------------------------------------- process
@@ -325,7 +340,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.truth_log:
             physics.truth = TruthLog(args.truth_log)
             physics.truth_every_s = max(0.0, args.truth_every)
-        server = JsonServer(physics, args.host, args.port, check=mapping.check)
+        server = make_server(physics, args.host, args.port)
     except OSError as e:
         if esc is not None:
             esc.close()
@@ -365,8 +380,10 @@ def _serve(args, vehicle, mapping, physics: PlantPhysics, server: JsonServer, es
     next_status = time.monotonic() + args.status_every if args.status_every > 0 else math.inf
     try:
         while not stop and time.monotonic() < t_end:
-            server.poll(0.05)
-            if esc is not None:
+            if esc is None:
+                server.serve(1000)  # at most ~0.1 s of frames, or 0.05 s without one, between checks
+            else:
+                server.poll(0.05)
                 esc.poll(physics.t)  # keep the nodes alive (NodeStatus, GetNodeInfo) between frames
             now = time.monotonic()
             if now >= next_status:

@@ -39,7 +39,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from common.frames import quat_to_euler
+from common.frames import unit_quat_to_euler
 
 MAGIC_16 = 18458
 MAGIC_32 = 29569
@@ -124,9 +124,10 @@ def _vec(a: np.ndarray, n: int, what: str) -> list[float]:
 
 
 def euler_zyx(q: np.ndarray) -> list[float]:
-    """[roll, pitch, yaw] (rad, ZYX) of a scalar-first unit quaternion body FRD -> NED (Fossen 2011 eq. 2.69
-    read backwards); pitch is clipped to +-pi/2 at the singularity."""
-    return list(quat_to_euler(np.asarray(q, dtype=float) / np.linalg.norm(q)))
+    """[roll, pitch, yaw] (rad, ZYX) of a scalar-first quaternion body FRD -> NED, normalised first (Fossen
+    2011 eq. 2.69 read backwards; common.frames.unit_quat_to_euler, the plant's own attitude); pitch is
+    clipped to +-pi/2 at the singularity."""
+    return unit_quat_to_euler(np.asarray(q, dtype=float)).tolist()
 
 
 def encode_state(s: JsonState) -> bytes:
@@ -306,10 +307,15 @@ class FramePhysics(Protocol):
 class JsonServer:
     """UDP face of the JSON interface. ``poll(timeout_s)`` waits up to timeout_s for datagrams, handles all
     that are queued (lockstep: step / resend / reset), replies to each sender and returns how many frames
-    it stepped. Never raises on bad input: bad packets are counted in ``counters`` by reason.
+    it stepped. ``serve(max_datagrams)`` is the loop's form: one blocking receive per datagram (a lockstep
+    peer sends the next frame only after our answer, so there is never a queue to drain), returning after
+    max_datagrams or ``RECV_TIMEOUT_S`` without one. Never raises on bad input: bad packets are counted in
+    ``counters`` by reason. Datagrams land in one preallocated buffer (``_handle_into``).
 
     check: optional validation of the pwm (e.g. ``PwmMapping.check``) raising PacketError('pwm').
     """
+
+    RECV_TIMEOUT_S = 0.05  # serve()'s longest wait: how late the loop sees a stop request or a status time
 
     def __init__(
         self,
@@ -323,8 +329,13 @@ class JsonServer:
         self.check = check
         self.max_dt_s = float(max_dt_s)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setblocking(False)
         self.sock.bind((host, int(port)))
+        # blocking in Python's sense (one recvfrom syscall, no poll before it), bounded by the kernel's
+        # SO_RCVTIMEO; poll() reads with MSG_DONTWAIT
+        tv = int(self.RECV_TIMEOUT_S * 1e6)
+        timeval = struct.pack("ll", tv // 1_000_000, tv % 1_000_000)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, timeval)
+        self._buf = bytearray(2048)
         self.address = self.sock.getsockname()
         self.tracker = FrameTracker()
         self.peer: tuple[str, int] | None = None
@@ -357,14 +368,34 @@ class JsonServer:
             ready, _, _ = select.select([self.sock], [], [], timeout_s)
             if not ready:
                 return 0
+        recv, buf = self.sock.recvfrom_into, self._buf
         while True:
             try:
-                data, addr = self.sock.recvfrom(2048)
+                n, addr = recv(buf, 0, socket.MSG_DONTWAIT)
             except (BlockingIOError, InterruptedError):
                 return stepped
             except OSError:  # e.g. ICMP port unreachable reported on a UDP socket: keep serving
                 continue
-            stepped += self.handle(data, addr)
+            stepped += self._handle_into(n, addr)
+
+    def serve(self, max_datagrams: int = 1000) -> int:
+        """Handle datagrams as they come (one blocking receive each) until max_datagrams were handled or
+        none came for RECV_TIMEOUT_S; returns how many frames it stepped."""
+        stepped = 0
+        recv, buf, handle = self.sock.recvfrom_into, self._buf, self._handle_into
+        for _ in range(max_datagrams):
+            try:
+                n, addr = recv(buf)
+            except (BlockingIOError, InterruptedError):  # SO_RCVTIMEO passed (or a signal: the loop checks)
+                break
+            except OSError:  # e.g. ICMP port unreachable reported on a UDP socket: keep serving
+                continue
+            stepped += handle(n, addr)
+        return stepped
+
+    def _handle_into(self, nbytes: int, addr: tuple[str, int]) -> int:
+        """The datagram in the receive buffer (nbytes long); returns 1 if it stepped the physics."""
+        return self.handle(bytes(self._buf[:nbytes]), addr)
 
     def handle(self, data: bytes, addr: tuple[str, int]) -> int:
         """One datagram (public for tests); returns 1 if it stepped the physics."""

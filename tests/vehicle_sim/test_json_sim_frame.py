@@ -1,0 +1,165 @@
+"""json_sim's compiled frame path against the general one: the same datagrams in, the same bytes out.
+
+Two servers (the general JsonServer over PlantPhysics, and FastJsonServer) on their own plants get one
+sequence of datagrams over loopback: random pwm on 16 and 32 channels, no-pulse frames, a resend, frames lost
+on the way, every kind of bad packet, a SITL restart, a frame-rate change and a diverged state. Every reply
+must be byte-identical and every counter, the plant time, the lost frames, no_pulse and the truth log equal.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import struct
+
+import numpy as np
+import pytest
+
+from vehicle_sim.faces.ardupilot_json import JsonServer, PwmMapping, encode_servo, encode_state
+from vehicle_sim.json_sim import PlantPhysics
+from vehicle_sim.json_sim_frame import REPLY, FastJsonServer, encode_reply, make_server
+from vehicles.model import load_vehicle
+
+
+class _Log:
+    """A TruthLog stand-in that keeps the rows (the file format is TruthLog's own test)."""
+
+    def __init__(self) -> None:
+        self.rows: list[np.ndarray] = []
+
+    def append(self, t, eta, nu, f) -> None:
+        self.rows.append(np.concatenate([[t], eta, nu, f]))
+
+
+def _pair(start_depth: float = 0.5):
+    veh = load_vehicle("bluerov2-heavy")
+    out = []
+    for cls in ("general", "fast"):
+        mp = PwmMapping.from_vehicle(veh)
+        ph = PlantPhysics(veh, mp, start_ned=(0.0, 0.0, start_depth))
+        ph.truth, ph.truth_every_s = _Log(), 0.01
+        srv = (
+            JsonServer(ph, "127.0.0.1", 0, check=mp.check)
+            if cls == "general"
+            else FastJsonServer(ph, "127.0.0.1", 0)
+        )
+        out.append((ph, srv))
+    return out
+
+
+def _sequence(rng: np.random.Generator) -> list[tuple[bytes, str]]:
+    """(datagram, what) in order; what names the case for the failure message."""
+    seq: list[tuple[bytes, str]] = []
+    count = 0
+
+    def frame(rate=1200, n=16, pwm=None, step=1, what="frame"):
+        nonlocal count
+        count += step
+        p = pwm if pwm is not None else [int(v) for v in rng.integers(1100, 1901, n)]
+        seq.append((encode_servo(rate, count, p), what))
+
+    for _ in range(150):
+        frame()
+    frame(pwm=[0] * 16, what="no pulse")
+    frame(pwm=[1500, 0, 1700, 1500, 0, 1500, 1500, 1100] + [0] * 8, what="some no pulse")
+    seq.append((seq[-1][0], "resend"))
+    frame(step=4, what="three lost")
+    seq += [
+        (b"\x1a\x48", "short"),
+        (struct.pack("<HHI", 1234, 1200, count + 1) + bytes(32), "magic"),
+        (encode_servo(1200, count + 1, [1500] * 16)[:-2], "length"),
+        (encode_servo(0, count + 1, [1500] * 16), "frame_rate"),
+        (encode_servo(1200, count + 1, [1500] * 3 + [65535] + [1500] * 12), "pwm"),
+        (encode_servo(1200, count + 1, [1500] * 7 + [400] + [1500] * 8), "pwm low"),
+    ]
+    for _ in range(40):
+        frame(n=32, what="32 channels")
+    for _ in range(40):
+        frame(rate=1199, what="1199 Hz")
+    for _ in range(30):
+        frame(rate=400, what="400 Hz")
+    count = 0  # SITL restarted: counts from 1 again
+    for _ in range(60):
+        frame(rate=400, what="after restart")
+    for _ in range(30):
+        frame(what="1200 Hz again")
+    return seq
+
+
+def _exchange(srv, cli, data: bytes) -> bytes | None:
+    cli.sendto(data, srv.address)
+    srv.poll(1.0)
+    try:
+        return cli.recv(65536)
+    except TimeoutError:
+        return None
+
+
+def test_fast_path_answers_byte_for_byte_like_the_general_path():
+    (ph_a, a), (ph_b, b) = _pair()
+    seq = _sequence(np.random.default_rng(7))
+    clis = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    for c in clis:
+        c.bind(("127.0.0.1", 0))
+        c.settimeout(0.05)
+    try:
+        stepped = 0
+        for k, (data, what) in enumerate(seq):
+            if k == 120:  # a diverged state: both reset and answer the start state
+                for ph in (ph_a, ph_b):
+                    ph.plant._y[7] = np.nan
+            ra, rb = (_exchange(s, c, data) for s, c in zip((a, b), clis, strict=True))
+            assert ra == rb, f"datagram {k} ({what}): {ra!r} != {rb!r}"
+            stepped += ra is not None and what not in ("resend",)
+        assert stepped > 300
+        assert a.counters == b.counters
+        assert a.counters["physics_errors"] == 1 and a.counters["restarts"] == 1
+        assert a.counters["repeats"] == 1 and a.lost_frames == b.lost_frames == 3
+        assert a.bad_packets == b.bad_packets == 6
+        assert ph_a.mapping.no_pulse == ph_b.mapping.no_pulse == 2
+        assert (ph_a.t, ph_a.t_frame, ph_a.resets) == (ph_b.t, ph_b.t_frame, ph_b.resets)
+        assert a.frame_rate == b.frame_rate == 1200
+        assert len(ph_a.truth.rows) == len(ph_b.truth.rows) > 10
+        np.testing.assert_array_equal(np.array(ph_a.truth.rows), np.array(ph_b.truth.rows))
+    finally:
+        for s in (a, b):
+            s.close()
+        for c in clis:
+            c.close()
+
+
+def test_reply_template_is_encode_states_json():
+    """REPLY % floats == encode_state for awkward floats (repr's exponent forms, -0.0, tiny, huge)."""
+    (ph, _), (_, srv) = _pair()
+    rng = np.random.default_rng(3)
+    for vals in (
+        rng.normal(size=20) * 10.0 ** rng.integers(-12, 12, 20),
+        np.array([-0.0, 1e-7, 5e-324, 1e22, 123456789.125, -1.5e-300] + [0.1] * 14),
+    ):
+        s = ph.state()
+        st = type(s)(
+            timestamp=vals[0], gyro=vals[1:4], accel_body=vals[4:7], position=vals[7:10],
+            velocity=vals[10:13], quaternion=vals[13:17],
+        )  # fmt: skip
+        ref = encode_state(st)
+        obj = json.loads(ref)
+        rv = vals.copy()
+        rv[17:20] = obj["attitude"]  # encode_state derives the attitude from the quaternion
+        assert encode_reply(rv) == ref
+        assert REPLY.count("%r") == 20
+    srv.close()
+
+
+def test_make_server_keeps_the_general_path_with_esc_nodes():
+    veh = load_vehicle("bluerov2-heavy")
+    mp = PwmMapping.from_vehicle(veh)
+    ph = PlantPhysics(veh, mp)
+    srv = make_server(ph, "127.0.0.1", 0)
+    assert isinstance(srv, FastJsonServer)
+    srv.close()
+    ph.esc = object()  # any bank: the fast path refuses it
+    with pytest.raises(ValueError):
+        FastJsonServer(ph)
+    srv = make_server(ph, "127.0.0.1", 0)
+    assert not isinstance(srv, FastJsonServer)
+    srv.close()

@@ -1,0 +1,303 @@
+"""json_sim's hot path: one compiled call per servo packet, from the received bytes to the reply's numbers.
+
+ArduSub SITL sends a servo packet per physics frame (1200 Hz) and waits for our answer, so the pair's speed
+is the sum of both sides' per-frame cost. The general path (``JsonServer.handle`` + ``PlantPhysics``) spends
+about 100 us per frame in some 200 Python calls (decode, pwm mapping, command mux, plant calls, seven numpy
+arrays and a dict for json.dumps). ``FastJsonServer`` does the same work as
+
+    recvfrom_into(preallocated buffer) -> _frame (numba: validate, classify, pwm -> commands, RK4 substeps,
+    state, attitude, velocity) -> REPLY % floats -> sendto
+
+with no per-frame Python objects beyond the address tuple, the float list and the reply bytes. The reply
+text comes from one %-template whose fields are ``%r`` of Python floats: the same ``float.__repr__`` that
+json.dumps writes, in the same field order and separators as ``encode_state`` (byte-identical:
+tests/vehicle_sim/test_json_sim_frame.py checks both paths frame by frame, bad packets, repeats and
+restarts included). Rare events (a restart, the first frame's physics rate, a diverged state, a truth-log
+row) go back to PlantPhysics in Python.
+
+It serves PlantPhysics without ESC nodes: with a CAN bus every frame polls the DroneCAN nodes in Python,
+so ``json_sim`` keeps the general path there.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from common.frames import quat_euler3, quat_rot9, quat_unit4
+from vehicle_sim.faces.ardupilot_json import (
+    MAGIC_16,
+    MAGIC_32,
+    PWM_VALID_US,
+    JsonServer,
+    encode_state,
+)
+from vehicle_sim.physics.dynamics import NX, PRM_G, PRM_TP, TP_LEN, WORK_LEN, _rk4_steps, _truth_vector
+
+# _frame's return codes (>= 0) and bad-packet codes (< 0, BAD_CODES gives the counter's reason)
+STEPPED, REPEAT, RESTART, NEED_RATE, DIVERGED = 0, 1, 2, 3, 4
+BAD_CODES = {-1: "short", -2: "magic", -3: "length", -4: "frame_rate", -5: "pwm"}
+
+# ist (int64): the integer state kept between frames
+I_LAST, I_HAVE_LAST, I_LOST, I_NO_PULSE, I_STEPS, I_SKIP_CLASSIFY, I_RATE, I_NMOT, I_LEN = range(9)
+# fst (float64): t_frame (s, the sum of the asked-for steps), the plant's t0 (s), substep (s), rate (Hz),
+# max step (s), the rate is set (1.0) or pending (0.0), pwm neutral and range (us)
+F_TFRAME, F_T0, F_DT, F_RATE, F_MAXDT, F_RATE_OK, F_NEUTRAL, F_RANGE, F_LEN = range(9)
+# rv: the reply's 20 numbers in encode_state's order
+RV_LEN = 20
+
+REPLY = (
+    '\n{"timestamp":%r,"imu":{"gyro":[%r,%r,%r],"accel_body":[%r,%r,%r]},"position":[%r,%r,%r],'
+    '"velocity":[%r,%r,%r],"quaternion":[%r,%r,%r,%r],"attitude":[%r,%r,%r]}\n'
+)
+
+
+@njit(cache=True, fastmath=False)
+def _frame(u16, nbytes, ist, fst, mot, y, c, prm, out, rv):
+    """One servo packet in u16 (little-endian uint16 view of the receive buffer, nbytes long): returns a
+    code (module constants). STEPPED: y advanced, rv = the reply's numbers.
+
+    mot (3, n_motors) int64: servo channel index, thruster index, direction. The checks and their order are
+    decode_servo's and PwmMapping.check's; the commands PwmMapping.commands'; the stepping PlantPhysics.step's
+    (whole substeps up to t_frame); the numbers PlantPhysics.state's and encode_state's."""
+    # long: the whole frame in one compiled function (each split costs a call with a dozen arrays)
+    if nbytes < 8:
+        return -1
+    magic = u16[0]
+    if magic == MAGIC_16:
+        nch = 16
+    elif magic == MAGIC_32:
+        nch = 32
+    else:
+        return -2
+    if nbytes != 8 + 2 * nch:
+        return -3
+    rate = u16[1]
+    if rate == 0:
+        return -4
+    nmot = ist[I_NMOT]
+    for k in range(nmot):
+        ch = mot[0, k]
+        if ch >= nch:
+            return -5
+        p = u16[4 + ch]
+        if p != 0 and not (PWM_VALID_US[0] <= p <= PWM_VALID_US[1]):
+            return -5
+    if fst[F_RATE_OK] == 0.0:
+        return NEED_RATE
+    count = np.int64(u16[2]) | (np.int64(u16[3]) << 16)
+    if ist[I_SKIP_CLASSIFY]:
+        ist[I_SKIP_CLASSIFY] = 0
+    elif ist[I_HAVE_LAST]:
+        last = ist[I_LAST]
+        ist[I_LAST] = count
+        if count == last:
+            return REPEAT
+        if count < last:
+            return RESTART
+        ist[I_LOST] += count - last - 1
+    else:
+        ist[I_HAVE_LAST] = 1
+        ist[I_LAST] = count
+    ist[I_RATE] = rate
+    # pwm -> commands (PwmMapping.commands; the mux and the plant clip again: no-ops on these values)
+    nthr = c.shape[0]
+    for i in range(nthr):
+        c[i] = 0.0
+    zero = False
+    for k in range(nmot):
+        p = float(u16[4 + mot[0, k]])
+        v = (p - fst[F_NEUTRAL]) / fst[F_RANGE]
+        if v > 1.0:
+            v = 1.0
+        elif v < -1.0:
+            v = -1.0
+        v = v * mot[2, k]
+        if p == 0.0:
+            zero = True
+            v = 0.0
+        c[mot[1, k]] = v
+    if zero:
+        ist[I_NO_PULSE] += 1
+    # whole substeps up to the asked-for time (PlantPhysics.step)
+    dt_s = min(1.0 / rate, fst[F_MAXDT])
+    fst[F_TFRAME] += dt_s
+    t_plant = fst[F_T0] + ist[I_STEPS] * fst[F_DT]
+    n = round((fst[F_TFRAME] - t_plant) * fst[F_RATE])
+    n_y = y.shape[0]
+    mats = prm[0:180].reshape((5, 6, 6))
+    bp = prm[180:PRM_G]
+    tp = prm[PRM_TP : PRM_TP + nthr * TP_LEN].reshape((nthr, TP_LEN))
+    fout = out[0:nthr]
+    acc = out[nthr : nthr + 6]
+    tv = out[nthr + 6 : nthr + 6 + NX + 3]
+    k0 = nthr + 9 + NX
+    scr = out[k0 : k0 + 5 * n_y].reshape((5, n_y))
+    work = out[k0 + 5 * n_y : k0 + 5 * n_y + WORK_LEN]
+    if n > 0:
+        # Plant.advance(n / rate): round(n / rate * rate) substeps (n itself, an exact small integer)
+        m = round(n / fst[F_RATE] * fst[F_RATE])
+        _rk4_steps(y, c, m, fst[F_DT], mats, bp, tp, fout, acc, scr, work)
+        ist[I_STEPS] += m
+    _truth_vector(y, c, mats, bp, tp, scr[0], fout, acc, work, prm[PRM_G], tv)
+    # the reply (PlantPhysics.state, encode_state)
+    qw, qx, qy, qz = quat_unit4(y[3], y[4], y[5], y[6])
+    r = quat_rot9(qw, qx, qy, qz)
+    u, v, w = y[7], y[8], y[9]
+    rv[0] = fst[F_TFRAME]
+    rv[1], rv[2], rv[3] = y[10], y[11], y[12]
+    rv[4], rv[5], rv[6] = tv[NX], tv[NX + 1], tv[NX + 2]
+    rv[7], rv[8], rv[9] = y[0], y[1], y[2]
+    rv[10] = r[0] * u + r[1] * v + r[2] * w
+    rv[11] = r[3] * u + r[4] * v + r[5] * w
+    rv[12] = r[6] * u + r[7] * v + r[8] * w
+    rv[13], rv[14], rv[15], rv[16] = y[3], y[4], y[5], y[6]
+    rv[17], rv[18], rv[19] = quat_euler3(qw, qx, qy, qz)
+    for j in range(RV_LEN):
+        if not math.isfinite(rv[j]):
+            return DIVERGED
+    for j in range(NX):
+        if not math.isfinite(y[j]):
+            return DIVERGED
+    return STEPPED
+
+
+def encode_reply(rv: np.ndarray) -> bytes:
+    """The reply datagram of _frame's numbers: encode_state's bytes (same template, same float repr)."""
+    return (REPLY % tuple(rv.tolist())).encode()
+
+
+class FastJsonServer(JsonServer):
+    """JsonServer with _frame as its datagram handler, for a PlantPhysics without ESC nodes.
+
+    The counters, lost_frames and the physics' t_frame / plant time / no_pulse are written back by
+    ``sync()``, which poll() and serve() call before returning (the status line reads them)."""
+
+    def __init__(self, physics, host: str = "127.0.0.1", port: int = 0, max_dt_s: float = 0.1) -> None:
+        if physics.esc is not None:
+            raise ValueError("FastJsonServer serves a PlantPhysics without ESC nodes")
+        super().__init__(physics, host, port, check=physics.mapping.check, max_dt_s=max_dt_s)
+        mp = physics.mapping
+        self._u16 = np.frombuffer(self._buf, dtype="<u2")
+        self._mot = np.array([mp._ch, mp._thr, mp._dir.astype(np.int64)], dtype=np.int64).reshape(3, -1)
+        self._ist = np.zeros(I_LEN, dtype=np.int64)
+        self._ist[I_NMOT] = self._mot.shape[1]
+        self._fst = np.zeros(F_LEN)
+        self._fst[F_MAXDT] = self.max_dt_s
+        self._fst[F_NEUTRAL], self._fst[F_RANGE] = mp.neutral_us, mp.range_us
+        self._rv = np.zeros(RV_LEN)
+        self._bad = {k: f"bad_{r}" for k, r in BAD_CODES.items()}
+        self._no_pulse0 = mp.no_pulse
+        self._bind_plant()
+
+    def _bind_plant(self) -> None:
+        """Point the kernel at the plant's current arrays (Plant.reset and a new physics rate replace them).
+
+        The plant's private arrays are its packed state, parameters and scratch (dynamics._run_truth's); this
+        is the one place outside dynamics that uses them, to step in place without a copy."""
+        ph = self.physics
+        p = ph.plant
+        self._plant = p
+        self._y, self._c, self._prm, self._out = p._y, p._c, p._prm, p._out
+        f = self._fst
+        f[F_TFRAME], f[F_T0], f[F_DT], f[F_RATE] = ph.t_frame, p._t0, p.dt, p.physics_rate_hz
+        f[F_RATE_OK] = 0.0 if ph._rate_pending else 1.0
+        self._ist[I_STEPS] = p._steps
+
+    def warm_up(self) -> None:
+        """Compile (or load) _frame now: one bad packet, not counted."""
+        args = (self._ist, self._fst, self._mot, self._y, self._c, self._prm, self._out, self._rv)
+        _frame(self._u16, 0, *args)
+
+    def poll(self, timeout_s: float = 0.0) -> int:
+        stepped = super().poll(timeout_s)
+        self.sync()
+        return stepped
+
+    def serve(self, max_datagrams: int = 1000) -> int:
+        stepped = super().serve(max_datagrams)
+        self.sync()
+        return stepped
+
+    def sync(self) -> None:
+        """Write the kernel's state back to the Python objects (physics, plant, tracker, mapping)."""
+        ph, ist = self.physics, self._ist
+        ph.t_frame = float(self._fst[F_TFRAME])
+        self._plant._steps = int(ist[I_STEPS])
+        self.tracker.lost_frames = int(ist[I_LOST])
+        self.tracker.last = int(ist[I_LAST]) if ist[I_HAVE_LAST] else None
+        ph.mapping.no_pulse = self._no_pulse0 + int(ist[I_NO_PULSE])
+        if ist[I_RATE]:
+            self.frame_rate = int(ist[I_RATE])
+
+    def _handle_into(self, nbytes: int, addr) -> int:
+        """One datagram in the receive buffer; returns 1 if it stepped the physics."""
+        # long: the rare branches (restart, first rate, divergence, a repeat before any answer) beside the
+        # hot one, so the hot path is a single call and a send
+        ist = self._ist
+        while True:
+            code = _frame(
+                self._u16, nbytes, ist, self._fst, self._mot, self._y, self._c, self._prm, self._out, self._rv
+            )
+            if code == STEPPED:
+                self.peer = addr
+                reply = (REPLY % tuple(self._rv.tolist())).encode()
+                self.counters["frames"] += 1
+                self._last_reply = reply
+                self._send(reply, addr)
+                ph = self.physics
+                if ph.truth is not None and self._rv[0] >= ph._next_truth - 1e-9:
+                    self._truth_row()
+                return 1
+            if code < 0:
+                self.counters[self._bad[code]] += 1
+                return 0
+            if code == REPEAT:
+                self.peer = addr
+                if self._last_reply is not None:
+                    self.counters["repeats"] += 1
+                    self._send(self._last_reply, addr)
+                    return 0
+                ist[I_SKIP_CLASSIFY] = 1
+            elif code == NEED_RATE:
+                self.sync()
+                self.physics.prepare_rate(min(1.0 / float(self._u16[1]), self.max_dt_s))
+                self._bind_plant()
+            elif code == RESTART:
+                self.counters["restarts"] += 1
+                self._reset_physics()
+                ist[I_SKIP_CLASSIFY] = 1
+            else:  # DIVERGED: reset rather than send garbage (JsonServer.handle)
+                self.peer = addr
+                self.counters["physics_errors"] += 1
+                ph = self.physics
+                if ph.truth is not None and self._rv[0] >= ph._next_truth - 1e-9:
+                    self._truth_row()  # PlantPhysics.step logs the frame before state() finds it diverged
+                self._reset_physics()
+                reply = encode_state(self.physics.state())
+                self.counters["frames"] += 1
+                self._last_reply = reply
+                self._send(reply, addr)
+                return 1
+
+    def _reset_physics(self) -> None:
+        self.sync()
+        self.physics.reset()
+        self._bind_plant()
+
+    def _truth_row(self) -> None:
+        ph, p = self.physics, self._plant
+        t = float(self._rv[0])
+        ph._next_truth = t + ph.truth_every_s
+        ph.truth.append(t, p.eta(), p.nu(), p.thruster_forces())
+
+
+def make_server(physics, host: str, port: int) -> JsonServer:
+    """The server json_sim runs: FastJsonServer without ESC nodes (warmed up), else the general one."""
+    if physics.esc is None:
+        srv = FastJsonServer(physics, host, port)
+        srv.warm_up()
+        return srv
+    return JsonServer(physics, host, port, check=physics.mapping.check)
