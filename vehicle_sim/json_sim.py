@@ -376,6 +376,8 @@ def _serve(args, vehicle, mapping, physics: PlantPhysics, server: JsonServer, es
     print(f"json-sim: READY json=udp:{host}:{port} bus={args.bus}", flush=True)
     gc.collect()
     gc.freeze()
+    speed = _Speed()
+    speed(physics.t)
     t_end = time.monotonic() + args.duration if args.duration > 0 else math.inf
     next_status = time.monotonic() + args.status_every if args.status_every > 0 else math.inf
     try:
@@ -388,7 +390,7 @@ def _serve(args, vehicle, mapping, physics: PlantPhysics, server: JsonServer, es
             now = time.monotonic()
             if now >= next_status:
                 next_status = now + args.status_every
-                print(_status(server, physics), flush=True)
+                print(_status(server, physics, speed), flush=True)
     except KeyboardInterrupt:
         pass
     finally:
@@ -405,13 +407,28 @@ def _serve(args, vehicle, mapping, physics: PlantPhysics, server: JsonServer, es
     return 0
 
 
-def _status(server: JsonServer, physics: PlantPhysics) -> str:
+class _Speed:
+    """Sim s per wall s since the previous status line (the lockstep pair's achieved speed)."""
+
+    def __init__(self) -> None:
+        self.last: tuple[float, float] | None = None
+
+    def __call__(self, t_sim: float) -> str:
+        now = time.monotonic()
+        last, self.last = self.last, (now, t_sim)
+        if last is None or now - last[0] <= 0:
+            return ""
+        return f" speed={(t_sim - last[1]) / (now - last[0]):.1f}x"
+
+
+def _status(server: JsonServer, physics: PlantPhysics, speed=None) -> str:
     z = float(physics.plant.x[2])
     c = dict(server.counters, lost_frames=server.lost_frames, no_pulse=physics.mapping.no_pulse)
     if physics.esc is not None:
         c.update(can_frames=physics.can_frames, can_raw_commands=physics.esc.raw_command_count)
     text = " ".join(f"{k}={v}" for k, v in c.items())
-    return f"json-sim: t={physics.t:.3f}s depth={z:.3f}m rate={server.frame_rate} {text}"
+    sp = speed(physics.t) if speed is not None else ""
+    return f"json-sim: t={physics.t:.3f}s{sp} depth={z:.3f}m rate={server.frame_rate} {text}"
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ it in a private network namespace (``netns_argv``).
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import socket
@@ -124,7 +125,8 @@ class ArduSubConfig:
     params: dict[str, float] = field(default_factory=dict)
     truth_log: str | None = None
     gcs_udp: list[int] = field(default_factory=list)  # extra SITL outputs: udpclient:127.0.0.1:PORT
-    speedup: float = 1.0
+    speedup: float = 1.0  # SITL's --speedup: at most this many sim s per wall s (the pair is lockstep)
+    frame_rate_hz: float | None = None  # SIM_RATE_HZ, physics frames per sim s (None: SITL's, 1200 Hz)
     status_every: float = 5.0
     start_depth_m: float = 0.0
 
@@ -163,7 +165,8 @@ class ArduSubStack(FirmwareStack):
     def _prepare(self) -> list[Path]:
         workdir = self.scratch()
         ours = workdir / "hil-ardusub.parm"
-        ours.write_text(param_lines(self.cfg.can, self.cfg.quiet_sensors, self.cfg.params))
+        rate = {} if self.cfg.frame_rate_hz is None else {"SIM_RATE_HZ": self.cfg.frame_rate_hz}
+        ours.write_text(param_lines(self.cfg.can, self.cfg.quiet_sensors, {**rate, **self.cfg.params}))
         base = ardupilot_defaults(self.cfg.binary)
         return [base, ours] if base is not None else [ours]
 
@@ -188,6 +191,8 @@ def endpoints_text(cfg: ArduSubConfig) -> str:
     ]
     if cfg.can:
         lines.append(f"  CAN bus    {CAN_BUS}: ArduSub's DroneCAN ESC commands -> our ESC nodes")
+    pace = "real time" if cfg.speedup == 1 else f"at most {cfg.speedup:g}x real time (SITL --speedup)"
+    lines.append(f"  time       lockstep, {pace}")
     lines.append(
         "  note       SITL listens on all interfaces (TCP 5760.., UDP 5501..): use a private network"
     )
@@ -198,7 +203,13 @@ def up_main(args, note=print) -> int:
     """`hil up --autopilot ardusub-sitl`: json_sim + ArduSub SITL until Ctrl-C / SIGTERM / --duration.
 
     args: the `hil up` namespace (vehicle, gcs_port, status_every, duration, ardusub, ardusub_can,
-    ardusub_instance). A child that exits ends the run with exit 1 and its last output line."""
+    ardusub_instance, speed_factor). The pair is always lockstep (SITL waits for each physics answer), so
+    ``--speed-factor X`` is SITL's ``--speedup X``: at most X sim s per wall s, as fast as the pair runs
+    (json_sim's status line shows the speed reached). A child that exits ends the run with exit 1 and its
+    last output line."""
+    speed = getattr(args, "speed_factor", None)
+    if speed is not None and not (math.isfinite(speed) and speed > 0):
+        raise UserError(f"--speed-factor {speed:g} must be a number > 0 (sim s per wall s), e.g. 10")
     try:
         binary = find_binary(args.ardusub)
     except ArduSubError as e:
@@ -206,7 +217,7 @@ def up_main(args, note=print) -> int:
     cfg = ArduSubConfig(
         binary, vehicle=args.vehicle, instance=args.ardusub_instance, can=args.ardusub_can,
         json_port=9002 + 10 * args.ardusub_instance, gcs_udp=[args.gcs_port], truth_log=args.truth_log,
-        status_every=args.status_every,
+        status_every=args.status_every, speedup=speed or 1.0,
     )  # fmt: skip
     if port_in_use(cfg.tcp_port):
         raise UserError(

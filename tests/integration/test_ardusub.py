@@ -107,3 +107,45 @@ def test_hil_up_ardusub_sitl_prints_endpoints_and_stops_clean(tmp_path):
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
+
+
+@pytest.mark.timeout(300)
+def test_hil_up_ardusub_speed_factor_runs_sitl_faster_than_real_time(tmp_path):
+    """--speed-factor is SITL's --speedup: the pair's status line must show more than real time (the option
+    used to be accepted and ignored: 1.0x). 1.5x is far below what the pair reaches on a loaded 2-core
+    machine (5-12x measured, docs/ardusub.md) and far above the 1.0x of the option ignored."""
+    argv = [HIL, "up", "--autopilot", "ardusub-sitl", "--ardusub", BIN, "--status-every", "2"]
+    argv += ["--speed-factor", "10"]
+    p = subprocess.Popen(
+        netns_argv(argv) if NETNS else argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        start_new_session=True,
+    )  # fmt: skip
+    lines: list[str] = []
+    speeds: list[float] = []
+    try:
+        assert p.stdout is not None
+        deadline = time.monotonic() + 200
+        while time.monotonic() < deadline and len(speeds) < 3:
+            ln = p.stdout.readline()
+            if not ln:
+                break
+            lines.append(ln)
+            if ln.startswith("status t=") and " speed=" in ln:
+                speeds.append(float(ln.split(" speed=")[1].split("x")[0]))
+        text = "".join(lines)
+        assert "lockstep, at most 10x real time" in text, text
+        assert len(speeds) == 3, text
+        assert max(speeds) > 1.5, text
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(60) == 0
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+
+
+def test_hil_up_ardusub_refuses_a_bad_speed_factor():
+    r = subprocess.run(
+        [HIL, "up", "--autopilot", "ardusub-sitl", "--ardusub", BIN, "--speed-factor", "0"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert r.returncode != 0 and "--speed-factor 0 must be a number > 0" in r.stderr, r.stderr
