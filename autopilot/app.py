@@ -75,6 +75,7 @@ class AppConfig:
     # waits only every N steps (vehicle-sim --lockstep-every N): answer control steps only
     stats_file: str | None = None  # at exit write the loop's timing figures (JSON) here
     signing_key_file: str | None = None  # MAVLink 2 signing key (hex, base64 or passphrase); see gcs.signing
+    gcs_clock: str = "wall"  # the GCS face's streams and GCS-loss age: "wall" or "sim" (autopilot.gcs.server)
 
 
 class AutopilotApp:
@@ -140,7 +141,8 @@ class AutopilotApp:
         """Failsafes, the core at loop time t, the GCS notices, the sinks; returns the sinks' flags."""
         last = self._last_step.commands if self._last_step is not None else None
         it = self.intake
-        facts = LoopFacts(self.gcs.gcs_heartbeat_t, it.last, it.leak, self.overruns, last)
+        gcs_last = self.gcs.gcs_heartbeat_ref(time.monotonic(), t)  # gcs_heartbeat_t on the wall clock
+        facts = LoopFacts(gcs_last, it.last, it.leak, self.overruns, last)
         self.profile.failsafe_step(t, facts)
         step = self._last_step = self.core.step(t)
         for seq in step.reached:
@@ -191,17 +193,20 @@ class AutopilotApp:
         ):
             self._last_can = now
             self.can_port.poll(now, deadline=time.monotonic() + CAN_RX_BUDGET_S)
-        if now - self._last_gcs >= GCS_POLL_PERIOD_S:
+        sim_now = self.loop_time()
+        # every GCS_POLL_PERIOD_S wall s, and on a sim-time face every GCS_POLL_PERIOD_S of sim time too
+        if now - self._last_gcs >= GCS_POLL_PERIOD_S or self.gcs.sim_poll_due(sim_now, GCS_POLL_PERIOD_S):
             self._last_gcs = now
             if self.commander.home is None and self.profile.position_source in self.intake.seen:
                 o = self.core.config.origin
                 self.commander.set_home(o.lat_deg, o.lon_deg, o.alt_m)
             # the view (estimator, ESC telemetry, controller figures) only when a stream goes out now or the
             # last one is stale: most 4 ms polls only receive, and REQUEST_MESSAGE answers use the last view
-            fresh = stream_due(self.gcs.scheduler, now) or now - self._last_view >= VIEW_MAX_AGE_S
+            snow = self.gcs.stream_now(now, sim_now)  # = now on the GCS face's default wall clock
+            fresh = stream_due(self.gcs.scheduler, snow) or snow - self._last_view >= VIEW_MAX_AGE_S
             if fresh:
-                self._last_view = now
-            self.gcs.poll(now, self._view() if fresh else None)
+                self._last_view = snow
+            self.gcs.poll(now, self._view() if fresh else None, sim_now)
         if self.config.status_every_s and now - self._last_status >= self.config.status_every_s:
             self._last_status = now
             print(self.status_line(), flush=True)

@@ -82,6 +82,7 @@ def assemble(config) -> Parts:
             personality=config.personality,
             param_file=config.param_file,
             signing_key_file=config.signing_key_file,
+            clock=config.gcs_clock,
             mav_type=profile_cls.mav_type,
             vehicle_kind=kind,
         ),

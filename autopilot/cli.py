@@ -25,6 +25,12 @@ def install_signal_handlers(app: AutopilotApp) -> None:
     signal.signal(signal.SIGINT, app.request_stop)
 
 
+GCS_CLOCK_HELP = (
+    "lockstep: the GCS face's streams, heartbeats and GCS-loss timeout on the wall clock (default) "
+    "or on sim time as PX4 SITL in lockstep (a MAVSDK mission at full lockstep speed; docs/gcs-clock.md)"
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="hil-autopilot", description="hil-stack autopilot (MAVLink vehicle + HIL client)"
@@ -94,6 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="MAVLink 2 signing key file: 32 bytes as hex or base64, or a passphrase (sha256, as MAVProxy); "
         "with a key, unsigned commands, mission and parameter writes are refused",
     )
+    p.add_argument("--gcs-clock", choices=["wall", "sim"], default="wall", help=GCS_CLOCK_HELP)
     p.add_argument(
         "--no-phase-lock",
         action="store_true",
@@ -117,6 +124,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.rate is not None and not (args.rate > 0 and args.rate <= 1000):
         print("hil-autopilot: --rate must be in (0, 1000] Hz", file=sys.stderr)
         return 2
+    if args.gcs_clock == "sim" and not args.lockstep:
+        print("hil-autopilot: --gcs-clock sim needs --lockstep (in real time the two agree)", file=sys.stderr)
+        return 2
     cfg = AppConfig(
         vehicle=args.vehicle,
         hil=args.hil,
@@ -136,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         lockstep_every=args.lockstep_every,
         stats_file=args.stats_file,
         signing_key_file=args.signing_key_file,
+        gcs_clock=args.gcs_clock,
     )
     try:
         app = AutopilotApp(cfg)

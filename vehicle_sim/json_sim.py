@@ -1,7 +1,7 @@
 """vehicle_sim as ArduPilot SITL's physics over the JSON interface (docs/ardusub.md).
 
     python -m vehicle_sim.json_sim --vehicle bluerov2-heavy --port 9002 [--bus mcast:N] [--can-motors 1-8]
-    python -m vehicle_sim.json_sim --port 0 --bench 4000     # lockstep round trips per second
+    python -m vehicle_sim.json_sim --port 0 --bench 4000 [--bench-rate 1200]    # round trips per second
 
 ArduSub SITL (``--model JSON:127.0.0.1``) sends servo packets to UDP ``--port``; each new frame steps the
 Fossen plant (vehicle_sim.physics.dynamics.Plant) by 1 / frame_rate and answers with the true state
@@ -9,6 +9,10 @@ Fossen plant (vehicle_sim.physics.dynamics.Plant) by 1 / frame_rate and answers 
 through the vehicle file's [ardusub] motor map, or, for the motors given by ``--can-motors`` and while
 their ESC bank has received an esc.RawCommand within ``--can-timeout`` s of sim time, from DroneCAN
 (ArduSub's CAN ESC output) through our simulated ESC nodes, which report rpm/V/A/temperature back.
+
+Speed: without a CAN bus each frame is one compiled call (vehicle_sim.json_sim_frame.FastJsonServer,
+byte-identical to the general path, which serves CAN runs): ArduSub's 1200 frames per sim s are what
+limits the pair's speed, so the per-frame cost is the figure that matters (docs/ardusub.md).
 
 Time: the plant integrates at a fixed rate; by default the smallest multiple of the first frame_rate that
 is >= 1000 Hz (1200 Hz for SIM_RATE_HZ 400), so every frame is a whole number of RK4 substeps and the
@@ -262,6 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--status-every", type=float, default=5.0, help="status line period, s wall (0 = off)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many wall seconds (0 = run)")
     p.add_argument("--bench", type=int, default=0, help="time N frames from an in-process client")
+    p.add_argument("--bench-rate", type=int, default=400, help="--bench frame rate, Hz (ArduSub SITL: 1200)")
     return p
 
 
@@ -309,6 +314,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(f"--vehicle: {e}")
     if args.physics_rate < 0 or not math.isfinite(args.physics_rate):
         return _fail(f"--physics-rate {args.physics_rate} must be >= 0 (0 = auto)")
+    if not 1 <= args.bench_rate <= 65535:
+        return _fail(f"--bench-rate {args.bench_rate} must be 1..65535 Hz (a uint16 frame_rate)")
     if not math.isfinite(args.start_depth):
         return _fail("--start-depth must be finite")
     esc = None
@@ -352,7 +359,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     if args.bench > 0:
         try:
-            print(bench(physics, server, args.bench), flush=True)
+            print(bench(physics, server, args.bench, rate=args.bench_rate), flush=True)
         finally:
             server.close()
             if esc is not None:

@@ -4,12 +4,23 @@
                                  personality="px4", param_file="params.json"))
     server.params.add_controller(controller)          # gains as MAVLink params
     server.commander.add_pre_arm_check("nav", check)   # callables returning None or a reason
-    every step: server.poll(now, view)                 # now: monotonic s; view: VehicleView
+    every step: server.poll(now, view, sim_now)        # now: monotonic s; view: VehicleView
 
 `poll` reads every socket with select timeout 0, answers commands / mission / params / ping / timesync /
-FTP, resends stalled mission requests and sends the telemetry that is due. Bad input is counted in
-`stats` and never raises. With a signing key (GcsConfig.signing_key_file or SETUP_SIGNING, see
-autopilot.gcs.signing) telemetry is signed and unauthenticated writes are dropped unanswered.
+FTP, resends stalled mission requests and sends the telemetry that is due.
+
+Clocks (GcsConfig.clock): "wall" (default) runs everything on `now`, the monotonic clock. "sim" is what PX4
+SITL does in lockstep: the streams (HEARTBEAT included) are due on `sim_now`, the loop's sensor time, so
+a GCS sees 1 heartbeat and 20 ATTITUDE per simulated second however fast the lockstep runs, and the
+GCS-loss age (`gcs_heartbeat_ref`) counts simulated seconds. Two things stay on the wall clock because the
+GCS does: a HEARTBEAT goes out at least every HEARTBEAT_KEEPALIVE_S wall s (MAVSDK drops a vehicle after
+~3 wall s without one: a paused or slow simulator must not look like a lost link), and the GCS loss needs
+the timeout to have passed in wall s too (a GCS heartbeats once per wall s: at 20x that is every 20
+simulated s, which is not a lost link). Protocol timers (mission resends, notices) stay on `now`.
+
+Bad input is counted in `stats` and never raises. With a signing key (GcsConfig.signing_key_file or
+SETUP_SIGNING, see autopilot.gcs.signing) telemetry is signed and unauthenticated writes are dropped
+unanswered.
 The loop reads the Commander (armed, mode, mission, speed) and reports progress
 with `mission_item_reached(seq)` and `statustext(...)`.
 """
@@ -38,12 +49,17 @@ from autopilot.gcs.view import VehicleView
 from autopilot.types import ParamError
 
 M = mavlink
+HEARTBEAT_ID = M.MAVLINK_MSG_ID_HEARTBEAT
 DEFAULT_ENDPOINTS = ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540"]
 PARAMS_PER_POLL = 40
 PARAM_VALUE_BYTES = 37  # a PARAM_VALUE frame: 25-byte payload + MAVLink 2 header 10 + CRC 2 (unsigned)
 MAX_STATUSTEXT = 200  # chars; longer texts are cut (4 STATUSTEXT chunks)
 SIGNING_NOTICE_PERIOD_S = 10.0  # at most one "ignored unsigned messages" STATUSTEXT per this many s
 RX_BUDGET_S = 0.0015  # reading and parsing per poll stops after this long (a flood waits in the socket)
+# clock "sim": a HEARTBEAT at least this often in wall s (MAVSDK's connection timeout is ~3 s, QGC's 3.5 s:
+# one per wall second is what a real vehicle sends, so a paused simulator keeps the link up)
+HEARTBEAT_KEEPALIVE_S = 1.0
+CLOCKS = ("wall", "sim")
 
 # MAVLink FTP (we have no file system to offer: every request gets a NAK so clients fall back at once)
 FTP_OP_TERMINATE, FTP_OP_RESET, FTP_OP_ACK, FTP_OP_NAK = 1, 2, 128, 129
@@ -76,6 +92,8 @@ class GcsConfig:
     # without one, a key set by SETUP_SIGNING is kept in `<param_file>.signing-key` (memory only if no
     # param file) and loaded from there at the next start.
     signing_key_file: str | Path | None = None
+    # "wall" or "sim": the clock of the streams and of the GCS-loss age (module docstring)
+    clock: str = "wall"
 
 
 @dataclass
@@ -96,6 +114,9 @@ class GcsServer:
         params: ParamRegistry | None = None,
     ) -> None:
         self.config = config or GcsConfig()
+        if self.config.clock not in CLOCKS:
+            raise ValueError(f"GCS clock must be one of {', '.join(CLOCKS)}, got {self.config.clock!r}")
+        self.sim_clock = self.config.clock == "sim"
         self.personality = get_personality(self.config.personality, self.config.vehicle_kind)
         self.commander = commander or Commander()
         self.params = params if params is not None else ParamRegistry(self.config.param_file)
@@ -107,6 +128,9 @@ class GcsServer:
         self.view = VehicleView()
         self.stats = ServerStats()
         self.gcs_heartbeat_t: float | None = None  # `now` of poll (monotonic s) at the newest GCS heartbeat
+        self.gcs_heartbeat_sim_t: float | None = None  # `sim_now` then (clock "sim")
+        self._heartbeat_wall = -math.inf  # clock "sim": `now` of our last HEARTBEAT
+        self._sim_now: float | None = None
         # SET_POSITION_TARGET_LOCAL_NED / SET_ATTITUDE_TARGET for us go here (the loop's OFFBOARD set-points)
         self.setpoint_handler = None
         self._param_queue: deque[int] = deque()
@@ -152,8 +176,31 @@ class GcsServer:
         self.link.close()
 
     # --- loop interface ------------------------------------------------------------------------------
-    def poll(self, now: float, view: VehicleView | None = None) -> None:
-        """One non-blocking step: receive and answer, then send what is due. `now` in s (monotonic)."""
+    def stream_now(self, now: float, sim_now: float | None) -> float:
+        """The time the streams are due on: sim_now with clock "sim" (when given), else now."""
+        return sim_now if self.sim_clock and sim_now is not None else now
+
+    def sim_poll_due(self, sim_now: float, period_s: float) -> bool:
+        """Clock "sim": True when the last poll is period_s of sim time old (the loop then polls on sim time
+        as well as on the wall clock, so a stream gets its rate per sim s at any lockstep speed)."""
+        last = self._sim_now
+        return self.sim_clock and (last is None or sim_now - last >= period_s)
+
+    def gcs_heartbeat_ref(self, now: float, sim_now: float | None) -> float | None:
+        """The newest GCS heartbeat as a time on the monotonic clock for the GCS-loss failsafe, which takes
+        `now - ref` as the heartbeat's age. Clock "wall": gcs_heartbeat_t. Clock "sim": the age is the
+        smaller of its wall and simulated ages, so the link counts as lost only when both passed the
+        timeout (module docstring). now: monotonic s; sim_now: the loop's time (s)."""
+        if not self.sim_clock or sim_now is None or self.gcs_heartbeat_sim_t is None:
+            return self.gcs_heartbeat_t
+        assert self.gcs_heartbeat_t is not None
+        age = min(now - self.gcs_heartbeat_t, sim_now - self.gcs_heartbeat_sim_t)
+        return now - age
+
+    def poll(self, now: float, view: VehicleView | None = None, sim_now: float | None = None) -> None:
+        """One non-blocking step: receive and answer, then send what is due. `now` in s (monotonic);
+        sim_now: the loop's time (s, the sensor time in lockstep), the streams' clock with clock "sim"."""
+        self._sim_now = sim_now
         if view is not None:
             self.view = view
             while view.status_texts:
@@ -170,7 +217,17 @@ class GcsServer:
             self.link.send(out)
         self._drain_notices()
         self._send_params()
-        for mid in self.scheduler.due(now):
+        due = self.scheduler.due(self.stream_now(now, sim_now))
+        if self.sim_clock:
+            if HEARTBEAT_ID in due:
+                self._heartbeat_wall = now
+            elif (
+                self.scheduler.interval.get(HEARTBEAT_ID, 0) > 0
+                and now - self._heartbeat_wall >= HEARTBEAT_KEEPALIVE_S
+            ):
+                due.append(HEARTBEAT_ID)  # the wall-clock keepalive (module docstring)
+                self._heartbeat_wall = now
+        for mid in due:
             try:
                 for out in self.builder.build(MSG_NAMES[mid], self.view):
                     self.link.send(out, stream=True)
@@ -215,6 +272,7 @@ class GcsServer:
         t = msg.get_type()
         if t == "HEARTBEAT" and msg.type == M.MAV_TYPE_GCS:
             self.gcs_heartbeat_t = now  # GCS presence, for the GCS-loss failsafe (autopilot.failsafe.monitor)
+            self.gcs_heartbeat_sim_t = self._sim_now
             return
         if t in ("HEARTBEAT", "SYSTEM_TIME", "RADIO_STATUS", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE"):
             return  # GCS presence / pilot input: the loop may read these later; nothing to answer

@@ -130,13 +130,15 @@ def config_from_args(args: argparse.Namespace) -> StackConfig:
         truth_log=args.truth_log,
         status_every=1.0,
         speed_factor=speed or 0.0,
+        gcs_clock="sim" if args.lockstep else "wall",  # lockstep: a MAVSDK mission at full speed (PX4 SITL's)
     )
 
 
 def _time_mode(cfg: StackConfig) -> str:
     if not cfg.lockstep:
         return "real time"
-    return f"lockstep, at most {cfg.speed_factor:g}x real time" if cfg.speed_factor > 0 else "lockstep"
+    mode = f"lockstep, at most {cfg.speed_factor:g}x real time" if cfg.speed_factor > 0 else "lockstep"
+    return mode + (", GCS face on sim time" if cfg.gcs_clock == "sim" else "")
 
 
 def endpoints_text(cfg: StackConfig) -> str:

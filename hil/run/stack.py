@@ -43,6 +43,7 @@ class StackConfig:
     speed_factor: float = (
         0.0  # lockstep: at most this many sim s per wall s (vehicle-sim --speed-factor); 0: no cap
     )
+    gcs_clock: str = "wall"  # lockstep: the autopilot's --gcs-clock (wall or sim)
 
     def __post_init__(self) -> None:
         if int(self.lockstep_every) != self.lockstep_every or self.lockstep_every < 1:
@@ -103,6 +104,8 @@ class StackConfig:
             argv.append("--lockstep")
             if self.lockstep_every > 1:
                 argv += ["--lockstep-every", str(self.lockstep_every)]
+            if self.gcs_clock != "wall":
+                argv += ["--gcs-clock", self.gcs_clock]
         if self.param_file:
             argv += ["--params", self.param_file]
         if self.status_every:
