@@ -40,6 +40,13 @@ ENV_BIN = "ARDUSUB_BIN"
 DEFAULT_HOME = (47.397742, 8.545594, 0.0, 0.0)  # lat, lon (deg), altitude 0 m = the surface, heading (deg)
 SUB_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "CIRCLE": 7, "SURFACE": 9}
 SUB_MODES.update({"POSHOLD": 16, "MANUAL": 19})
+# Faster than real time, SITL's physics frames at ArduSub's own 400 Hz loop (SCHED_LOOP_RATE) instead of
+# SIM_RATE_HZ's 1200: the pair's speed is set by the per-frame cost of both processes (a UDP round trip each
+# frame), and ArduSub changes its servo outputs only once per loop, so the two extra frames of each loop
+# held the same pwm. Our plant still integrates at 1200 Hz (3 RK4 substeps per frame). Measured in one
+# sitting (docs/ardusub.md): 28-52x instead of 14-22x; the auto mission at 10x tracked to RMSE 0.137 m
+# (1200 Hz: 0.136 m), ALT_HOLD at 1x held within 0.022 m (1200 Hz: 0.017 m).
+FAST_FRAME_RATE_HZ = 400.0
 CAN_BUS = "mcast:0"  # SIM_CAN_TYPE1 = 1: ArduPilot SITL's CAN 1 is multicast bus 0 (239.65.82.0:57732)
 
 
@@ -192,7 +199,8 @@ def endpoints_text(cfg: ArduSubConfig) -> str:
     if cfg.can:
         lines.append(f"  CAN bus    {CAN_BUS}: ArduSub's DroneCAN ESC commands -> our ESC nodes")
     pace = "real time" if cfg.speedup == 1 else f"at most {cfg.speedup:g}x real time (SITL --speedup)"
-    lines.append(f"  time       lockstep, {pace}")
+    frames = "" if cfg.frame_rate_hz is None else f", physics frames {cfg.frame_rate_hz:g} Hz (SIM_RATE_HZ)"
+    lines.append(f"  time       lockstep, {pace}{frames}")
     lines.append(
         "  note       SITL listens on all interfaces (TCP 5760.., UDP 5501..): use a private network"
     )
@@ -205,8 +213,8 @@ def up_main(args, note=print) -> int:
     args: the `hil up` namespace (vehicle, gcs_port, status_every, duration, ardusub, ardusub_can,
     ardusub_instance, speed_factor). The pair is always lockstep (SITL waits for each physics answer), so
     ``--speed-factor X`` is SITL's ``--speedup X``: at most X sim s per wall s, as fast as the pair runs
-    (json_sim's status line shows the speed reached). A child that exits ends the run with exit 1 and its
-    last output line."""
+    (json_sim's status line shows the speed reached); above 1, with FAST_FRAME_RATE_HZ physics frames. A
+    child that exits ends the run with exit 1 and its last output line."""
     speed = getattr(args, "speed_factor", None)
     if speed is not None and not (math.isfinite(speed) and speed > 0):
         raise UserError(f"--speed-factor {speed:g} must be a number > 0 (sim s per wall s), e.g. 10")
@@ -218,6 +226,7 @@ def up_main(args, note=print) -> int:
         binary, vehicle=args.vehicle, instance=args.ardusub_instance, can=args.ardusub_can,
         json_port=9002 + 10 * args.ardusub_instance, gcs_udp=[args.gcs_port], truth_log=args.truth_log,
         status_every=args.status_every, speedup=speed or 1.0,
+        frame_rate_hz=FAST_FRAME_RATE_HZ if (speed or 1.0) > 1.0 else None,
     )  # fmt: skip
     if port_in_use(cfg.tcp_port):
         raise UserError(

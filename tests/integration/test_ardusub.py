@@ -112,8 +112,9 @@ def test_hil_up_ardusub_sitl_prints_endpoints_and_stops_clean(tmp_path):
 @pytest.mark.timeout(300)
 def test_hil_up_ardusub_speed_factor_runs_sitl_faster_than_real_time(tmp_path):
     """--speed-factor is SITL's --speedup: the pair's status line must show more than real time (the option
-    used to be accepted and ignored: 1.0x). 1.5x is far below what the pair reaches on a loaded 2-core
-    machine (5-12x measured, docs/ardusub.md) and far above the 1.0x of the option ignored."""
+    used to be accepted and ignored: 1.0x), with 400 Hz physics frames. 1.5x is far below what the pair
+    reaches on a loaded 2-core machine (10x, the cap, measured) and far above the 1.0x of the option
+    ignored."""
     argv = [HIL, "up", "--autopilot", "ardusub-sitl", "--ardusub", BIN, "--status-every", "2"]
     argv += ["--speed-factor", "10"]
     p = subprocess.Popen(
@@ -133,7 +134,8 @@ def test_hil_up_ardusub_speed_factor_runs_sitl_faster_than_real_time(tmp_path):
             if ln.startswith("status t=") and " speed=" in ln:
                 speeds.append(float(ln.split(" speed=")[1].split("x")[0]))
         text = "".join(lines)
-        assert "lockstep, at most 10x real time" in text, text
+        assert "lockstep, at most 10x real time (SITL --speedup), physics frames 400 Hz" in text, text
+        assert " rate=400 " in lines[-1], lines[-1]  # SITL follows SIM_RATE_HZ 400
         assert len(speeds) == 3, text
         assert max(speeds) > 1.5, text
         p.send_signal(signal.SIGTERM)
