@@ -1,7 +1,7 @@
 """vehicle_sim as ArduPilot SITL's physics over the JSON interface (docs/ardusub.md).
 
     python -m vehicle_sim.json_sim --vehicle bluerov2-heavy --port 9002 [--bus mcast:N] [--can-motors 1-8]
-    python -m vehicle_sim.json_sim --port 0 --bench 4000     # lockstep round trips per second
+    python -m vehicle_sim.json_sim --port 0 --bench 4000 [--bench-rate 1200]    # round trips per second
 
 ArduSub SITL (``--model JSON:127.0.0.1``) sends servo packets to UDP ``--port``; each new frame steps the
 Fossen plant (vehicle_sim.physics.dynamics.Plant) by 1 / frame_rate and answers with the true state
@@ -9,6 +9,10 @@ Fossen plant (vehicle_sim.physics.dynamics.Plant) by 1 / frame_rate and answers 
 through the vehicle file's [ardusub] motor map, or, for the motors given by ``--can-motors`` and while
 their ESC bank has received an esc.RawCommand within ``--can-timeout`` s of sim time, from DroneCAN
 (ArduSub's CAN ESC output) through our simulated ESC nodes, which report rpm/V/A/temperature back.
+
+Speed: without a CAN bus each frame is one compiled call (vehicle_sim.json_sim_frame.FastJsonServer,
+byte-identical to the general path, which serves CAN runs): ArduSub's 1200 frames per sim s are what
+limits the pair's speed, so the per-frame cost is the figure that matters (docs/ardusub.md).
 
 Time: the plant integrates at a fixed rate; by default the smallest multiple of the first frame_rate that
 is >= 1000 Hz (1200 Hz for SIM_RATE_HZ 400), so every frame is a whole number of RK4 substeps and the
@@ -29,6 +33,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from bridge.can import CanBusError
+from common.frames import quat_rot9, quat_unit4
 from vehicle_sim.faces.ardupilot_json import (
     DEFAULT_PORT,
     JsonServer,
@@ -38,6 +43,7 @@ from vehicle_sim.faces.ardupilot_json import (
     encode_servo,
 )
 from vehicle_sim.faces.esc_nodes import EscBank
+from vehicle_sim.json_sim_frame import make_server
 from vehicle_sim.physics.dynamics import Plant
 from vehicle_sim.simulator import PowerModel, esc_telemetry
 from vehicle_sim.truth_log import TruthLog
@@ -152,14 +158,19 @@ class PlantPhysics:
         self.t_frame = 0.0
         self._next_truth = 0.0
 
-    def step(self, pwm: Sequence[int], dt_s: float) -> None:
-        """Apply the frame's pwm (and fresh CAN commands); integrate dt_s (whole substeps, at least 1)."""
+    def prepare_rate(self, dt_s: float) -> None:
+        """Fix the physics rate from the first frame's step dt_s (auto_physics_rate), if it is pending."""
         if self._rate_pending:
             rate = auto_physics_rate(1.0 / dt_s)
             if rate != self.plant.physics_rate_hz:
                 self.plant = Plant(self.vehicle, physics_rate_hz=rate)
                 self.plant.reset(self.eta0)
             self._rate_pending = False
+
+    def step(self, pwm: Sequence[int], dt_s: float) -> None:
+        """Apply the frame's pwm (and fresh CAN commands); integrate dt_s (whole substeps, at least 1)."""
+        if self._rate_pending:
+            self.prepare_rate(dt_s)
         t = self.plant.t
         can = None
         if self.esc is not None:
@@ -200,9 +211,17 @@ class PlantPhysics:
             gyro=nu[3:6],
             accel_body=p.specific_force_body(),
             position=p.x[0:3],
-            velocity=p.rotation() @ nu[0:3],
+            velocity=ned_velocity(p.quaternion(), nu[0:3]),
             quaternion=p.quaternion(),
         )
+
+
+def ned_velocity(q: np.ndarray, v_body: np.ndarray) -> np.ndarray:
+    """R(q / |q|) v_body (NED m/s), summed row by row in index order: the numbers json_sim_frame's kernel
+    computes (numpy's matmul may sum in another order and differ in the last bit)."""
+    r = quat_rot9(*quat_unit4(*(float(x) for x in q)))
+    u, v, w = (float(x) for x in v_body)
+    return np.array([r[3 * i] * u + r[3 * i + 1] * v + r[3 * i + 2] * w for i in range(3)])
 
 
 # --------------------------------------------------------------------------------------------- process
@@ -247,6 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--status-every", type=float, default=5.0, help="status line period, s wall (0 = off)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many wall seconds (0 = run)")
     p.add_argument("--bench", type=int, default=0, help="time N frames from an in-process client")
+    p.add_argument("--bench-rate", type=int, default=400, help="--bench frame rate, Hz (ArduSub SITL: 1200)")
     return p
 
 
@@ -294,6 +314,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _fail(f"--vehicle: {e}")
     if args.physics_rate < 0 or not math.isfinite(args.physics_rate):
         return _fail(f"--physics-rate {args.physics_rate} must be >= 0 (0 = auto)")
+    if not 1 <= args.bench_rate <= 65535:
+        return _fail(f"--bench-rate {args.bench_rate} must be 1..65535 Hz (a uint16 frame_rate)")
     if not math.isfinite(args.start_depth):
         return _fail("--start-depth must be finite")
     esc = None
@@ -325,7 +347,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.truth_log:
             physics.truth = TruthLog(args.truth_log)
             physics.truth_every_s = max(0.0, args.truth_every)
-        server = JsonServer(physics, args.host, args.port, check=mapping.check)
+        server = make_server(physics, args.host, args.port)
     except OSError as e:
         if esc is not None:
             esc.close()
@@ -337,7 +359,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     if args.bench > 0:
         try:
-            print(bench(physics, server, args.bench), flush=True)
+            print(bench(physics, server, args.bench, rate=args.bench_rate), flush=True)
         finally:
             server.close()
             if esc is not None:
@@ -361,17 +383,21 @@ def _serve(args, vehicle, mapping, physics: PlantPhysics, server: JsonServer, es
     print(f"json-sim: READY json=udp:{host}:{port} bus={args.bus}", flush=True)
     gc.collect()
     gc.freeze()
+    speed = _Speed()
+    speed(physics.t)
     t_end = time.monotonic() + args.duration if args.duration > 0 else math.inf
     next_status = time.monotonic() + args.status_every if args.status_every > 0 else math.inf
     try:
         while not stop and time.monotonic() < t_end:
-            server.poll(0.05)
-            if esc is not None:
+            if esc is None:
+                server.serve(1000)  # at most ~0.1 s of frames, or 0.05 s without one, between checks
+            else:
+                server.poll(0.05)
                 esc.poll(physics.t)  # keep the nodes alive (NodeStatus, GetNodeInfo) between frames
             now = time.monotonic()
             if now >= next_status:
                 next_status = now + args.status_every
-                print(_status(server, physics), flush=True)
+                print(_status(server, physics, speed), flush=True)
     except KeyboardInterrupt:
         pass
     finally:
@@ -388,13 +414,28 @@ def _serve(args, vehicle, mapping, physics: PlantPhysics, server: JsonServer, es
     return 0
 
 
-def _status(server: JsonServer, physics: PlantPhysics) -> str:
+class _Speed:
+    """Sim s per wall s since the previous status line (the lockstep pair's achieved speed)."""
+
+    def __init__(self) -> None:
+        self.last: tuple[float, float] | None = None
+
+    def __call__(self, t_sim: float) -> str:
+        now = time.monotonic()
+        last, self.last = self.last, (now, t_sim)
+        if last is None or now - last[0] <= 0:
+            return ""
+        return f" speed={(t_sim - last[1]) / (now - last[0]):.1f}x"
+
+
+def _status(server: JsonServer, physics: PlantPhysics, speed=None) -> str:
     z = float(physics.plant.x[2])
     c = dict(server.counters, lost_frames=server.lost_frames, no_pulse=physics.mapping.no_pulse)
     if physics.esc is not None:
         c.update(can_frames=physics.can_frames, can_raw_commands=physics.esc.raw_command_count)
     text = " ".join(f"{k}={v}" for k, v in c.items())
-    return f"json-sim: t={physics.t:.3f}s depth={z:.3f}m rate={server.frame_rate} {text}"
+    sp = speed(physics.t) if speed is not None else ""
+    return f"json-sim: t={physics.t:.3f}s{sp} depth={z:.3f}m rate={server.frame_rate} {text}"
 
 
 if __name__ == "__main__":

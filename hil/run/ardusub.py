@@ -22,6 +22,7 @@ it in a private network namespace (``netns_argv``).
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import socket
@@ -39,6 +40,13 @@ ENV_BIN = "ARDUSUB_BIN"
 DEFAULT_HOME = (47.397742, 8.545594, 0.0, 0.0)  # lat, lon (deg), altitude 0 m = the surface, heading (deg)
 SUB_MODES = {"STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "CIRCLE": 7, "SURFACE": 9}
 SUB_MODES.update({"POSHOLD": 16, "MANUAL": 19})
+# Faster than real time, SITL's physics frames at ArduSub's own 400 Hz loop (SCHED_LOOP_RATE) instead of
+# SIM_RATE_HZ's 1200: the pair's speed is set by the per-frame cost of both processes (a UDP round trip each
+# frame), and ArduSub changes its servo outputs only once per loop, so the two extra frames of each loop
+# held the same pwm. Our plant still integrates at 1200 Hz (3 RK4 substeps per frame). Measured in one
+# sitting (docs/ardusub.md): 28-52x instead of 14-22x; the auto mission at 10x tracked to RMSE 0.137 m
+# (1200 Hz: 0.136 m), ALT_HOLD at 1x held within 0.022 m (1200 Hz: 0.017 m).
+FAST_FRAME_RATE_HZ = 400.0
 CAN_BUS = "mcast:0"  # SIM_CAN_TYPE1 = 1: ArduPilot SITL's CAN 1 is multicast bus 0 (239.65.82.0:57732)
 
 
@@ -124,7 +132,8 @@ class ArduSubConfig:
     params: dict[str, float] = field(default_factory=dict)
     truth_log: str | None = None
     gcs_udp: list[int] = field(default_factory=list)  # extra SITL outputs: udpclient:127.0.0.1:PORT
-    speedup: float = 1.0
+    speedup: float = 1.0  # SITL's --speedup: at most this many sim s per wall s (the pair is lockstep)
+    frame_rate_hz: float | None = None  # SIM_RATE_HZ, physics frames per sim s (None: SITL's, 1200 Hz)
     status_every: float = 5.0
     start_depth_m: float = 0.0
 
@@ -163,7 +172,8 @@ class ArduSubStack(FirmwareStack):
     def _prepare(self) -> list[Path]:
         workdir = self.scratch()
         ours = workdir / "hil-ardusub.parm"
-        ours.write_text(param_lines(self.cfg.can, self.cfg.quiet_sensors, self.cfg.params))
+        rate = {} if self.cfg.frame_rate_hz is None else {"SIM_RATE_HZ": self.cfg.frame_rate_hz}
+        ours.write_text(param_lines(self.cfg.can, self.cfg.quiet_sensors, {**rate, **self.cfg.params}))
         base = ardupilot_defaults(self.cfg.binary)
         return [base, ours] if base is not None else [ours]
 
@@ -188,6 +198,9 @@ def endpoints_text(cfg: ArduSubConfig) -> str:
     ]
     if cfg.can:
         lines.append(f"  CAN bus    {CAN_BUS}: ArduSub's DroneCAN ESC commands -> our ESC nodes")
+    pace = "real time" if cfg.speedup == 1 else f"at most {cfg.speedup:g}x real time (SITL --speedup)"
+    frames = "" if cfg.frame_rate_hz is None else f", physics frames {cfg.frame_rate_hz:g} Hz (SIM_RATE_HZ)"
+    lines.append(f"  time       lockstep, {pace}{frames}")
     lines.append(
         "  note       SITL listens on all interfaces (TCP 5760.., UDP 5501..): use a private network"
     )
@@ -198,7 +211,13 @@ def up_main(args, note=print) -> int:
     """`hil up --autopilot ardusub-sitl`: json_sim + ArduSub SITL until Ctrl-C / SIGTERM / --duration.
 
     args: the `hil up` namespace (vehicle, gcs_port, status_every, duration, ardusub, ardusub_can,
-    ardusub_instance). A child that exits ends the run with exit 1 and its last output line."""
+    ardusub_instance, speed_factor). The pair is always lockstep (SITL waits for each physics answer), so
+    ``--speed-factor X`` is SITL's ``--speedup X``: at most X sim s per wall s, as fast as the pair runs
+    (json_sim's status line shows the speed reached); above 1, with FAST_FRAME_RATE_HZ physics frames. A
+    child that exits ends the run with exit 1 and its last output line."""
+    speed = getattr(args, "speed_factor", None)
+    if speed is not None and not (math.isfinite(speed) and speed > 0):
+        raise UserError(f"--speed-factor {speed:g} must be a number > 0 (sim s per wall s), e.g. 10")
     try:
         binary = find_binary(args.ardusub)
     except ArduSubError as e:
@@ -206,7 +225,8 @@ def up_main(args, note=print) -> int:
     cfg = ArduSubConfig(
         binary, vehicle=args.vehicle, instance=args.ardusub_instance, can=args.ardusub_can,
         json_port=9002 + 10 * args.ardusub_instance, gcs_udp=[args.gcs_port], truth_log=args.truth_log,
-        status_every=args.status_every,
+        status_every=args.status_every, speedup=speed or 1.0,
+        frame_rate_hz=FAST_FRAME_RATE_HZ if (speed or 1.0) > 1.0 else None,
     )  # fmt: skip
     if port_in_use(cfg.tcp_port):
         raise UserError(
