@@ -143,7 +143,7 @@ async def fly(
                     dist = None
                     if state["lat"] is not None and cur < len(mission):
                         dist = distance_to(mission.waypoints[cur], state["lat"], state["lon"], state["depth"])
-                    show(progress_text(cur, len(mission), dist, state["depth"], t))
+                    show(progress_text(cur, len(mission), dist, state["depth"], t), cur)
                 if prog_task in done:
                     res.reached = len(mission)
                     res.finished = await mis.is_mission_finished()
@@ -177,17 +177,19 @@ def quiet_mavsdk(verbose: bool = False) -> None:
     log_subscribe(handler)
 
 
-def progress_printer(tty: bool, every_s: float = 5.0) -> Callable[[str], None]:
-    """A `show` callback: redraws one line on a terminal; elsewhere (logs, CI) prints every `every_s` s."""
-    last = [-math.inf]
+def progress_printer(tty: bool, every_s: float = 5.0) -> Callable[..., None]:
+    """A `show(line, step)` callback: redraws one line on a terminal; elsewhere (logs, CI) prints a line when
+    the waypoint `step` changes and otherwise every `every_s` s (a lockstep mission may pass a waypoint in
+    less than a second of wall time)."""
+    last = [-math.inf, None]
 
-    def show(line: str) -> None:
+    def show(line: str, step: int | None = None) -> None:
         if tty:
             print(f"\r\033[K{line}", end="", flush=True)
             return
         now = time.monotonic()
-        if now - last[0] >= every_s:
-            last[0] = now
+        if now - last[0] >= every_s or step != last[1]:
+            last[0], last[1] = now, step
             print(line, flush=True)
 
     return show

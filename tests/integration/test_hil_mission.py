@@ -4,6 +4,7 @@ is refused with one line before anything starts."""
 from __future__ import annotations
 
 import json
+import re
 import signal
 
 import pytest
@@ -28,7 +29,10 @@ def test_shipped_plan_flies_to_completion(spawn, free_tcp_port, free_udp_ports, 
     out = mis.output()
     assert rc == 0, out[-3000:]
     assert "3 waypoints (plan)" in out and "finished 3/3 waypoints" in out
-    assert "waypoint 1/3" in out  # the progress line
+    # the progress line, one per waypoint at least (in lockstep the sim clock may pass the first waypoint
+    # between two polls of the 0.5 s wall-clock progress loop)
+    shown = {int(k) for k in re.findall(r"waypoint (\d)/3", out)}
+    assert shown and shown <= {1, 2, 3}, out[-3000:]
     depth = float(out.split("max depth ")[1].split()[0])
     assert 2.5 < depth < 3.5  # dive.plan goes to 3 m
     tree = descendants(up.pid)
