@@ -21,9 +21,10 @@ import numpy as np
 
 from autopilot.allocation.quad_mixer import QuadMixer
 from autopilot.control.base import Controller
+from autopilot.control.quad_pid import QuadPIDController
 from autopilot.control.stsmc import STSMCController
 from autopilot.types import Reference
-from vehicle_sim.physics.multicopter import MulticopterPlant
+from vehicle_sim.physics.multicopter import MulticopterPlant, paper_wind
 from vehicles.multicopter import MulticopterModel, load_multicopter
 
 CHECKPOINTS_PAPER = [(0.0, 0.0, 5.0), (1.0, 0.0, 5.0), (1.0, 1.0, 5.0), (0.0, 1.0, 5.0), (0.0, 0.0, 5.0)]
@@ -294,4 +295,66 @@ def motor_lag_sweep(cases=MOTOR_LAG_CASES, gains: dict[str, float] | None = None
             row["convergence_s"] = log.convergence_times()
             row["max_tilt_rad"] = float(np.abs(log.eta[:, 3:5]).max())
         rows.append(row)
+    return rows
+
+
+def _stsmc(**gains: float) -> Callable[[MulticopterModel], Controller]:
+    def make(model: MulticopterModel) -> Controller:
+        ctl = STSMCController(model)
+        for k, v in gains.items():
+            ctl.set_param(k, v)
+        return ctl
+
+    return make
+
+
+def _quad_pid(model: MulticopterModel) -> Controller:
+    return QuadPIDController(model)
+
+
+#: The in-process delivery table of docs/multicopter.md: (label, paper wind?, controller factory). STSMC's
+#: defaults: STS_DIST = 0 (the paper's estimator alone), STS_M0 = the empty mass 2.45 kg; quad_pid's force law
+#: uses the take-off mass 9.46 kg and a z integral (QP_KI_F).
+DELIVERY_RUNS: tuple[tuple[str, bool, Callable[[MulticopterModel], Controller]], ...] = (
+    ("calm, adaptive, m_hat(0) = 2.45", False, _stsmc()),
+    ("calm, adaptive, m_hat(0) = 9.46", False, _stsmc(STS_M0=9.46)),
+    ("calm, adaptation off, m_hat = 9.46", False, _stsmc(STS_ADAPT=0, STS_M0=9.46)),
+    ("calm, adaptation off, m_hat = 2.45", False, _stsmc(STS_ADAPT=0)),
+    ("calm, quad_pid (mass 9.46, z integral)", False, _quad_pid),
+    ("calm, adaptive + dither RLS (STS_DIST = 2)", False, _stsmc(STS_DIST=2)),
+    ("calm, adaptive + release observer (STS_DIST = 1)", False, _stsmc(STS_DIST=1)),
+    ("paper wind, adaptive (the paper)", True, _stsmc()),
+    ("paper wind, adaptive + dither RLS (STS_DIST = 2)", True, _stsmc(STS_DIST=2)),
+    ("paper wind, adaptive + release observer (STS_DIST = 1)", True, _stsmc(STS_DIST=1)),
+    ("paper wind, adaptation off (9.46)", True, _stsmc(STS_ADAPT=0, STS_M0=9.46)),
+)
+
+#: max-error windows start this long after each release (the scenario files' window_after_s)
+WINDOW_AFTER_S = 2.0
+
+
+def delivery_table(runs=DELIVERY_RUNS, duration_s: float = 24.0) -> list[dict]:
+    """Fly each run of `runs` (label, paper wind?, controller factory) on quad-x; per run: label, wind
+    (bool), rmse (x/y/z/psi m, rad over the whole run), convergence_s per release (inf = never, None
+    without a mass estimate), max_err per window from WINDOW_AFTER_S after each release to the next (None
+    without a mass estimate), and the log (RunLog)."""
+    model = load_multicopter("quad-x")
+    ends = [*RELEASE_TIMES[1:], duration_s]
+    # the window ends one step before the next release (at the release step m has changed, m_hat not yet)
+    windows = [(t + WINDOW_AFTER_S, e - 1e-6) for t, e in zip(RELEASE_TIMES, ends)]
+    rows = []
+    for label, windy, make in runs:
+        wind = paper_wind if windy else None
+        log = run_delivery(make(model), model=model, wind=wind, duration_s=duration_s)
+        has_m = bool(np.all(np.isfinite(log.m_hat)))
+        rows.append(
+            {
+                "label": label,
+                "wind": windy,
+                "rmse": log.rmse(),
+                "convergence_s": log.convergence_times() if has_m else None,
+                "max_err": [log.max_mass_error([w]) for w in windows] if has_m else None,
+                "log": log,
+            }
+        )
     return rows
