@@ -321,11 +321,18 @@ class PymavlinkGcs:
 
 
 def quad_stack(
-    tmp_path: Path, hil_port: int, gcs_port: int, bus: str, controller: str, speed_factor: float = 0.0
+    tmp_path: Path,
+    hil_port: int,
+    gcs_port: int,
+    bus: str,
+    controller: str,
+    speed_factor: float = 0.0,
+    gcs_clock: str = "wall",
 ) -> Stack:
     """vehicle_sim quad-x + the autopilot (``controller``, PX4 personality) in lockstep at 250 Hz, rotors on
-    ``bus``, at most ``speed_factor`` x real time (0: as fast as it runs); params and the truth log
-    (truth.npz) in ``tmp_path``. Started; the caller stops it."""
+    ``bus``, at most ``speed_factor`` x real time (0: as fast as it runs), the GCS face on ``gcs_clock``
+    (autopilot --gcs-clock); params and the truth log (truth.npz) in ``tmp_path``. Started; the caller stops
+    it."""
     cfg = StackConfig(
         vehicle="quad-x",
         controller=controller,
@@ -337,5 +344,6 @@ def quad_stack(
         param_file=str(tmp_path / "params.json"),
         truth_log=str(tmp_path / "truth.npz"),
         speed_factor=speed_factor,
+        gcs_clock=gcs_clock,
     )
     return Stack(cfg).start()

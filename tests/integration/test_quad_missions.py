@@ -33,9 +33,10 @@ SPEED = 3.0
 ALT_M = 5.0
 WAYPOINTS_NED = [(6.0, 0.0, -ALT_M), (6.0, 6.0, -ALT_M), (0.0, 6.0, -ALT_M)]  # north, east, down (m)
 _first = first_helper(30.0)
-# MAVSDK's flight mode comes from the 1 Hz (wall) HEARTBEAT: uncapped, lockstep ran here at 7x real time and
-# the 4 sim s of AUTO.TAKEOFF fell between two heartbeats. At 2x it lasts 2 wall s (--speed-factor 2).
-MAVSDK_SPEED = 2.0
+# MAVSDK's flight mode comes from HEARTBEAT: on the GCS face's sim clock (`hil up --lockstep`'s) it comes once
+# per sim second, so the 4 sim s of AUTO.TAKEOFF show at any speed and the MAVSDK flights run uncapped (0).
+MAVSDK_SPEED = 0.0
+MAVSDK_CLOCK = "sim"
 
 
 async def fly(port: int, yaw_deg: float = math.nan) -> dict:
@@ -77,7 +78,15 @@ async def fly(port: int, yaw_deg: float = math.nan) -> dict:
 @pytest.mark.parametrize("controller", ["quad_pid", "stsmc"])
 def test_mavsdk_takeoff_mission_land(tmp_path, free_tcp_port, free_udp_port, mcast_bus, controller):
     """Both controllers fly the legs heading along them (yaw NaN: 0 -> 90 -> 180 deg, through the wrap)."""
-    s = quad_stack(tmp_path, free_tcp_port, free_udp_port, mcast_bus, controller, speed_factor=MAVSDK_SPEED)
+    s = quad_stack(
+        tmp_path,
+        free_tcp_port,
+        free_udp_port,
+        mcast_bus,
+        controller,
+        speed_factor=MAVSDK_SPEED,
+        gcs_clock=MAVSDK_CLOCK,
+    )
     try:
         out = asyncio.run(fly(free_udp_port))
     finally:
@@ -139,7 +148,15 @@ RTL_WP = (8.0, 0.0, -3.0)
 def test_mavsdk_return_to_launch(tmp_path, free_tcp_port, free_udp_port, mcast_bus):
     """Mission start on the ground (vertical climb first), one waypoint at 3 m, then RTL: climb to
     RTL_RETURN_ALT (6 m, set through MAVSDK), fly home, land, disarm."""
-    s = quad_stack(tmp_path, free_tcp_port, free_udp_port, mcast_bus, "quad_pid", speed_factor=MAVSDK_SPEED)
+    s = quad_stack(
+        tmp_path,
+        free_tcp_port,
+        free_udp_port,
+        mcast_bus,
+        "quad_pid",
+        speed_factor=MAVSDK_SPEED,
+        gcs_clock=MAVSDK_CLOCK,
+    )
     try:
         out = asyncio.run(fly_rtl(free_udp_port))
     finally:
