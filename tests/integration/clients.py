@@ -17,6 +17,7 @@ import time
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 
+from autopilot.gcs.personality import get_personality
 from hil.run.stack import Stack, StackConfig
 
 
@@ -318,6 +319,53 @@ class PymavlinkGcs:
 
     def close(self) -> None:
         self.conn.close()
+
+
+class RecordingGcs(PymavlinkGcs):
+    """A PymavlinkGcs that keeps what it hears: a subclass's pump(timeout) reads one message (sending its
+    heartbeat when due) and records what it needs, with STATUSTEXTs in ``self.texts`` (StatusTexts) and
+    the newest vehicle HEARTBEAT in ``self.hb``; waiting, polling a condition and finding a text come from
+    here."""
+
+    def __init__(self, port: int) -> None:
+        super().__init__(port)
+        self.texts = StatusTexts()
+        self.hb = None
+
+    def pump(self, timeout: float = 0.1):  # pragma: no cover - subclasses
+        raise NotImplementedError
+
+    def wait(self, mtype, timeout: float = 10.0, cond=None):
+        """The next message of type(s) ``mtype`` (and ``cond``) within ``timeout`` s, else AssertionError."""
+        types = {mtype} if isinstance(mtype, str) else set(mtype)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            m = self.pump()
+            if m is not None and m.get_type() in types and (cond is None or cond(m)):
+                return m
+        raise AssertionError(f"no {mtype} in {timeout} s; texts {self.texts[-6:]}")
+
+    def until(self, pred, timeout: float, what: str) -> None:
+        """Pump until pred() holds; AssertionError naming ``what`` after ``timeout`` s."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if pred():
+                return
+            self.pump()
+        raise AssertionError(f"{what} not seen in {timeout} s; mode {self.mode()}, texts {self.texts[-6:]}")
+
+    def text(self, *parts: str) -> str | None:
+        """The first STATUSTEXT heard that contains every one of ``parts``."""
+        return next((t for t in self.texts if all(p in t for p in parts)), None)
+
+    def wait_text(self, *parts: str, timeout: float = 20.0) -> str:
+        """Pump until a STATUSTEXT containing every one of ``parts`` is heard; returns it."""
+        self.until(lambda: self.text(*parts) is not None, timeout, f"STATUSTEXT {parts}")
+        return self.text(*parts)
+
+    def mode(self):
+        """The vehicle's mode from its newest HEARTBEAT (PX4's custom_mode), None before one."""
+        return None if self.hb is None else get_personality("px4").decode(self.hb.custom_mode)
 
 
 def quad_stack(

@@ -26,20 +26,18 @@ from autopilot.types import Mode
 from bridge.can import open_bus
 from hil.run.stack import Stack, StackConfig
 from tests.bridge.can._slcan_adapter import SlcanAdapter
-from tests.integration.clients import PymavlinkGcs, StatusTexts
+from tests.integration.clients import RecordingGcs
 
 pytestmark = [pytest.mark.integration, pytest.mark.can, pytest.mark.reliability]
 
 PX4 = get_personality("px4")
 
 
-class Gcs(PymavlinkGcs):
+class Gcs(RecordingGcs):
     """Keeps the STATUSTEXTs, the newest HEARTBEAT, the NAMED_VALUE_INTs and SYS_STATUS it heard."""
 
     def __init__(self, port: int) -> None:
         super().__init__(port)
-        self.texts = StatusTexts()
-        self.hb = None
         self.hb_count = 0
         self.named: dict[str, int] = {}
         self.errors_comm = 0
@@ -62,29 +60,6 @@ class Gcs(PymavlinkGcs):
         elif t == "SYS_STATUS":
             self.errors_comm = max(self.errors_comm, m.errors_comm)
         return m
-
-    def wait(self, mtype, timeout: float = 10.0, cond=None):
-        types = {mtype} if isinstance(mtype, str) else set(mtype)
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            m = self.pump()
-            if m is not None and m.get_type() in types and (cond is None or cond(m)):
-                return m
-        raise AssertionError(f"no {mtype} in {timeout} s; texts {self.texts[-6:]}")
-
-    def until(self, pred, timeout: float, what: str) -> None:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if pred():
-                return
-            self.pump()
-        raise AssertionError(f"{what} not seen in {timeout} s; mode {self.mode()}, texts {self.texts[-6:]}")
-
-    def text(self, *parts: str) -> str | None:
-        return next((t for t in self.texts if all(p in t for p in parts)), None)
-
-    def mode(self) -> Mode | None:
-        return None if self.hb is None else PX4.decode(self.hb.custom_mode)
 
 
 def _status(out: str, key: str) -> list[str]:

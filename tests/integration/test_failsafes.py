@@ -27,7 +27,7 @@ from autopilot.types import Mode
 from common.geo import DEFAULT_ORIGIN
 from hil.commands.fault import send_fault
 from hil.run.stack import Stack, StackConfig
-from tests.integration.clients import PymavlinkGcs, StatusTexts
+from tests.integration.clients import RecordingGcs
 
 pytestmark = [pytest.mark.integration, pytest.mark.can, pytest.mark.reliability]
 
@@ -37,14 +37,12 @@ DIVE_M = 1.5
 S = M  # MAV_SYS_STATUS_* bits
 
 
-class Gcs(PymavlinkGcs):
+class Gcs(RecordingGcs):
     """A pymavlink GCS that keeps what it heard: STATUSTEXTs (chunks joined), the newest vehicle HEARTBEAT
     and SYS_STATUS. `beat` False stops its heartbeats (a GCS link loss) while it still listens."""
 
     def __init__(self, port: int) -> None:
         super().__init__(port)
-        self.texts = StatusTexts()
-        self.hb = None
         self.sys = None
         self.beat = True
         self._last_beat = 0.0
@@ -66,34 +64,6 @@ class Gcs(PymavlinkGcs):
             self.sys = m
             self.unhealthy_seen |= m.onboard_control_sensors_present & ~m.onboard_control_sensors_health
         return m
-
-    def wait(self, mtype, timeout: float = 10.0, cond=None):
-        types = {mtype} if isinstance(mtype, str) else set(mtype)
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            m = self.pump()
-            if m is not None and m.get_type() in types and (cond is None or cond(m)):
-                return m
-        raise AssertionError(f"no {mtype} in {timeout} s; texts {self.texts[-6:]}")
-
-    def until(self, pred, timeout: float, what: str) -> None:
-        """Pump until pred() holds; AssertionError naming `what` after `timeout` s."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if pred():
-                return
-            self.pump()
-        raise AssertionError(f"{what} not seen in {timeout} s; mode {self.mode()}, texts {self.texts[-6:]}")
-
-    def text(self, *parts: str) -> str | None:
-        return next((t for t in self.texts if all(p in t for p in parts)), None)
-
-    def wait_text(self, *parts: str, timeout: float = 20.0) -> str:
-        self.until(lambda: self.text(*parts) is not None, timeout, f"STATUSTEXT {parts}")
-        return self.text(*parts)
-
-    def mode(self) -> Mode | None:
-        return None if self.hb is None else PX4.decode(self.hb.custom_mode)
 
     def state(self) -> int | None:
         return None if self.hb is None else self.hb.system_status
