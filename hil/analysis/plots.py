@@ -20,9 +20,11 @@ import numpy as np
 from hil.analysis.metrics import DOF_NAMES, VEL_NAMES, pose_errors, velocity_errors
 
 DEG = 180.0 / np.pi
+#: the figures committed under docs/ (results.md, multicopter.md): readable in the page, small in git
+DOC_DPI = 90
 
 
-def _pyplot():
+def pyplot():
     """matplotlib.pyplot on the Agg backend in this module's style. Imported lazily (a heavy
     third-party package): `hil scenario list` and the runners never load it."""
     import matplotlib
@@ -49,16 +51,16 @@ def _unwrap_nan(a: np.ndarray) -> np.ndarray:
     return out
 
 
-def _save(fig, path: Path) -> Path:
-    plt = _pyplot()
+def save_figure(fig, path: Path, dpi: float | None = None) -> Path:
+    """Lay out, write (PNG; ``dpi`` None: the style's 100) and close a figure; returns ``path``."""
     fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    fig.savefig(path, dpi=dpi)
+    pyplot().close(fig)
     return path
 
 
 def plot_tracking(a: dict, events, path: Path, title: str = "") -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     t, eta, ref = a["t"], a["eta"], a["eta_ref"]
     fig = plt.figure(figsize=(11, 6))
     ax0 = fig.add_subplot(1, 2, 1)
@@ -92,11 +94,11 @@ def plot_tracking(a: dict, events, path: Path, title: str = "") -> Path:
         if j == 3:
             ax.set_xlabel("t (s)")
     fig.suptitle(title)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_pose_errors(a: dict, events, path: Path, title: str = "") -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     t = a["t"]
     e = pose_errors(a["eta"], a["eta_ref"])
     fig, axes = plt.subplots(6, 1, sharex=True, figsize=(9, 9))
@@ -109,11 +111,11 @@ def plot_pose_errors(a: dict, events, path: Path, title: str = "") -> Path:
         _events(ax, events, label=(i == 0))
     axes[-1].set_xlabel("t (s)")
     fig.suptitle(title or "position and attitude errors, e = eta - eta_r")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_velocity_errors(a: dict, events, path: Path, title: str = "") -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     t = a["t"]
     ev = velocity_errors(a["eta"], a["nu"], a["eta_ref_dot"])
     fig, axes = plt.subplots(6, 1, sharex=True, figsize=(9, 9))
@@ -126,11 +128,11 @@ def plot_velocity_errors(a: dict, events, path: Path, title: str = "") -> Path:
         _events(ax, events, label=(i == 0))
     axes[-1].set_xlabel("t (s)")
     fig.suptitle(title or "body velocity errors, e_v = nu - J(eta)^-1 eta_r_dot")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_thrust(a: dict, events, path: Path, title: str = "", names: list[str] | None = None) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     t, f = a["t"], a["forces"]
     n = f.shape[1]
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(9, 6), gridspec_kw={"height_ratios": [4, 1]})
@@ -146,11 +148,11 @@ def plot_thrust(a: dict, events, path: Path, title: str = "", names: list[str] |
     axes[1].set_ylim(-0.05, 1.1)
     axes[1].set_xlabel("t (s)")
     fig.suptitle(title or "thrust per thruster")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_adaptive(a: dict, events, path: Path, title: str = "") -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     t = a["t"]
     keys = sorted(k for k in a if k.startswith("tele_"))
     n = max(len(keys), 1)
@@ -163,7 +165,7 @@ def plot_adaptive(a: dict, events, path: Path, title: str = "") -> Path:
         _events(ax, events)
     axes[-1, 0].set_xlabel("t (s)")
     fig.suptitle(title or "controller states (telemetry)")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def make_plots(a: dict, events, out_dir: Path, title: str = "", thruster_names=None) -> list[Path]:

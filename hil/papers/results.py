@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from hil.analysis.metrics import compute_metrics, pose_errors
+from hil.analysis.plots import DOC_DPI, pyplot, save_figure
 from hil.papers import reproductions as R
 from hil.papers.seed004 import RELEASE_TIMES, delivery_table, motor_lag_sweep
 from hil.run.hil_path import run_hil
@@ -46,19 +47,10 @@ def _f(x, fmt: str = ".3g", scale: float = 1.0) -> str:
 
 
 # ------------------------------------------------------------------------------------------ plots
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_seed000(r, img: Path) -> Path:
     """Fig. 3 / Fig. 5 style: position and attitude path errors, thrust of t1 (horizontal), t5 (vertical)."""
 
-    plt = _plt()
+    plt = pyplot()
     a = r.arrays
     e = pose_errors(a["eta"], a["eta_ref"])
     fig, ax = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
@@ -76,17 +68,13 @@ def plot_seed000(r, img: Path) -> Path:
             ax[k].axvline(te, color="tab:red", ls=":", lw=1)
     ax[0].set_title("seed000-sampling: dtac h = 0.2 s on seed-uuv (ideal thrusters), noisy measures")
     ax[-1].set_xlabel("t (s after the start)")
-    fig.tight_layout()
-    p = img / "seed000_sampling.png"
-    fig.savefig(p, dpi=90)
-    plt.close(fig)
-    return p
+    return save_figure(fig, img / "seed000_sampling.png", DOC_DPI)
 
 
 def plot_seed000_adaptation(runs: dict[str, Any], img: Path) -> Path:
     """Fig. 6 style: the norms ||U_i||_F over time (U_8 bold, as the paper plots it), and the tracking each
     run gives (|position error|, |attitude error|), for the paper's h = 0.2 s and for seed000-adaptive."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     styles = ("-", "--", ":")
     for k, (label, r) in enumerate(runs.items()):
@@ -121,15 +109,11 @@ def plot_seed000_adaptation(runs: dict[str, Any], img: Path) -> Path:
     ax[1].legend(fontsize=7)
     ax[0].set_title("seed 000 Fig. 6: the adaptive matrices U_i and the tracking they give")
     ax[-1].set_xlabel("t (s after the start)")
-    fig.tight_layout()
-    p = img / "seed000_adaptation.png"
-    fig.savefig(p, dpi=90)
-    plt.close(fig)
-    return p
+    return save_figure(fig, img / "seed000_adaptation.png", DOC_DPI)
 
 
 def plot_h_sweep(sweeps: dict[str, list], img: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(1, 1, figsize=(6.5, 3.8))
     for (label, rows), mk in zip(sweeps.items(), ("o", "s"), strict=False):
         ok = [r for r in rows if "refused" not in r]
@@ -146,15 +130,11 @@ def plot_h_sweep(sweeps: dict[str, list], img: Path) -> Path:
     ax.set_title("seed 000 section 5.5: sweep over h (first 65 s, pick-up at A')")
     ax.legend(fontsize=6)
     ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    p = img / "seed000_h_sweep.png"
-    fig.savefig(p, dpi=90)
-    plt.close(fig)
-    return p
+    return save_figure(fig, img / "seed000_h_sweep.png", DOC_DPI)
 
 
 def plot_seed002(kind: str, runs: dict[str, Any], img: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
     first = True
     for name, r in runs.items():
@@ -173,15 +153,11 @@ def plot_seed002(kind: str, runs: dict[str, Any], img: Path) -> Path:
         x.grid(True, alpha=0.3)
         x.legend(fontsize=7)
     ax[0].set_title(f"seed002-{kind} on ac-rov")
-    fig.tight_layout()
-    p = img / f"seed002_{kind}.png"
-    fig.savefig(p, dpi=90)
-    plt.close(fig)
-    return p
+    return save_figure(fig, img / f"seed002_{kind}.png", DOC_DPI)
 
 
 def plot_seed003(runs: dict[str, Any], img: Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(2, 1, figsize=(9, 6))
     for label, r in runs.items():
         a = r.arrays
@@ -200,11 +176,7 @@ def plot_seed003(runs: dict[str, Any], img: Path) -> Path:
         x.grid(True, alpha=0.3)
         x.legend(fontsize=7)
     ax[0].set_title("seed003 cases on auv-6dof (full-state feedback)")
-    fig.tight_layout()
-    p = img / "seed003_cases.png"
-    fig.savefig(p, dpi=90)
-    plt.close(fig)
-    return p
+    return save_figure(fig, img / "seed003_cases.png", DOC_DPI)
 
 
 # ------------------------------------------------------------------------------------------ sections

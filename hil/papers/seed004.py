@@ -24,6 +24,7 @@ from autopilot.control.base import Controller
 from autopilot.control.quad_pid import QuadPIDController
 from autopilot.control.stsmc import STSMCController
 from autopilot.types import Reference
+from hil.analysis.plots import DOC_DPI, pyplot, save_figure
 from vehicle_sim.physics.multicopter import MulticopterPlant, paper_wind
 from vehicles.multicopter import MulticopterModel, load_multicopter
 
@@ -176,40 +177,9 @@ def run_delivery(
     )
 
 
-def plot_runs(runs: dict[str, RunLog], path: str) -> None:
-    """Figs. 3 and 6 of the paper: z, x, y, psi tracking and the mass estimate, one line per run (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(5, 1, figsize=(8, 12), sharex=True)
-    first = next(iter(runs.values()))
-    labels = [("z up (m)", 2, -1.0), ("x (m)", 0, 1.0), ("y (m)", 1, 1.0), ("psi (rad)", 5, 1.0)]
-    for ax, (lab, i, s) in zip(axes[:4], labels):
-        ax.plot(first.t, s * first.eta_r[:, i], "k--", label="reference")
-        for name, r in runs.items():
-            ax.plot(r.t, s * r.eta[:, i], label=name)
-        ax.set_ylabel(lab)
-    axes[0].legend(fontsize=7)
-    axes[4].plot(first.t, first.m_true, "k--", label="true mass")
-    for name, r in runs.items():
-        if np.all(np.isfinite(r.m_hat)):
-            axes[4].plot(r.t, r.m_hat, label=name)
-    axes[4].set_ylabel("mass (kg)")
-    axes[4].set_xlabel("t (s)")
-    axes[4].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-
-
 def plot_tracking(runs: dict[str, RunLog], path: str, title: str = "") -> None:
     """The paper's Fig. 3: tracking of z (up), x, y and psi, one line per run, the reference dashed (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
     first = next(iter(runs.values()))
@@ -229,17 +199,12 @@ def plot_tracking(runs: dict[str, RunLog], path: str, title: str = "") -> None:
     axes[-1].set_xlabel("t (s)")
     if title:
         fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, DOC_DPI)
 
 
 def plot_mass(runs: dict[str, RunLog], path: str, title: str = "") -> None:
     """The paper's Fig. 6: each run's mass estimate against the true mass, and w8 true / estimated (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
     first = next(iter(runs.values()))
@@ -262,9 +227,7 @@ def plot_mass(runs: dict[str, RunLog], path: str, title: str = "") -> None:
     axes[1].grid(alpha=0.3)
     if title:
         fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
+    save_figure(fig, path, DOC_DPI)
 
 
 #: (plant motor T s, T the controller is built with s): the shipped 0.02 s, the realistic 0.03-0.05 s of a
