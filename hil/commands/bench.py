@@ -27,7 +27,8 @@ Benchmarks (names for --only / --skip):
 --peer ardusub (binary from --ardusub or $ARDUSUB_BIN) measures ArduSub SITL flying its own physics flat
 out (hil.run.ardusub_speed: sim time from its time_boot_ms over --peer-seconds wall s) after each of our
 lockstep and in-process runs, so both see the same minutes of the machine, and prints our speed figures
-over its median.
+over its median; after each such run it also measures ArduSub SITL flying our physics (json_sim's JSON
+face, hil.run.ardusub_speed.measure_pair) and prints that pair's speed over ArduSub's own.
 
 Figures are medians of repeats where repeats make sense. The machine is shared: compare ratios within one
 run. Nothing here asserts; the table says which targets held.
@@ -64,6 +65,7 @@ from hil.devtools.sched_probe import spans_overlapping, spans_with_steal
 from hil.run.ardusub import ArduSubError
 from hil.run.ardusub import find_binary as find_ardusub
 from hil.run.ardusub_speed import measure as measure_ardusub
+from hil.run.ardusub_speed import measure_pair as measure_ardusub_pair
 from hil.run.inprocess import run_inprocess as run_scenario
 from hil.run.stack import Stack, StackConfig
 from hil.scenarios.model import load_scenario
@@ -878,15 +880,30 @@ PEER_RATIOS = (
 
 
 class PeerRuns:
-    """The peer's measurements (hil.run.ardusub_speed), one after each of our runs, and its table rows."""
+    """The peer's measurements (hil.run.ardusub_speed), one after each of our runs, and its table rows.
 
-    def __init__(self, binary: Path, wall_s: float, measure: Callable[..., dict] = measure_ardusub) -> None:
-        self.binary, self.wall_s, self._measure = binary, wall_s, measure
+    Each measurement is ArduSub SITL on its own physics, then ArduSub SITL flying our physics (json_sim's
+    JSON face) right after it, so the pair's speed is set beside ArduSub's own top speed of the same
+    minutes (the issue's target: the pair at half or more of it)."""
+
+    def __init__(
+        self,
+        binary: Path,
+        wall_s: float,
+        measure: Callable[..., dict] = measure_ardusub,
+        measure_pair: Callable[..., dict] | None = measure_ardusub_pair,
+    ) -> None:
+        self.binary, self.wall_s, self._measure, self._measure_pair = binary, wall_s, measure, measure_pair
         self.runs: list[dict] = []
+        self.pairs: list[dict] = []
 
     def measure_once(self) -> None:
         print(f"hil bench: peer ArduSub SITL for {self.wall_s:g} wall s ...", file=sys.stderr, flush=True)
         self.runs.append(self._measure(self.binary, wall_s=self.wall_s))
+        if self._measure_pair is not None:
+            print(f"hil bench: ArduSub SITL on json_sim for {self.wall_s:g} wall s ...", file=sys.stderr,
+                  flush=True)  # fmt: skip
+            self.pairs.append(self._measure_pair(self.binary, wall_s=self.wall_s))
 
     def rows(self, ours: Sequence[Row]) -> list[Row]:
         """The peer's median speed and CPU, then each of our speed figures over it (> 1: ours is faster)."""
@@ -898,6 +915,7 @@ class PeerRuns:
             Row("peer", "ArduSub SITL top speed", x, "x", "", f"own physics, streams quiet; runs {each}"),
             Row("peer", "  ArduSub CPU", cpu, "ms/sim s", "", f"median of {len(self.runs)}"),
         ]
+        rows += self.pair_rows()
         by_name = {(r.bench, r.figure): r.value for r in ours}
         for bench, figure, name in PEER_RATIOS:
             if (bench, figure) in by_name:
@@ -915,6 +933,30 @@ class PeerRuns:
                 Row("peer", "ours / ArduSub per CPU s: in process", per_cpu / peer_per_cpu, "x", "", "")
             )
         return rows
+
+    def pair_rows(self) -> list[Row]:
+        """ArduSub on json_sim: its speed, both processes' CPU, and its speed over ArduSub's own top speed of
+        the same round (median of the rounds' ratios; target 0.5, issue 21)."""
+        if not self.pairs:
+            return []
+        speeds = [r["real_time_factor"] for r in self.pairs]
+        each = ", ".join(fmt_value(v) for v in speeds)
+        rate = self.pairs[-1].get("frame_rate_hz", math.nan)
+        ratios = [p["real_time_factor"] / r["real_time_factor"] for p, r in zip(self.pairs, self.runs)]
+        sim_cpu = statistics.median(r["sim_cpu_ms_per_sim_s"] for r in self.pairs)
+        sub_cpu = statistics.median(r["cpu_ms_per_sim_s"] for r in self.pairs)
+        n = f"median of {len(self.pairs)}"
+        own_cpu = statistics.median(r["cpu_ms_per_sim_s"] for r in self.runs)
+        return [
+            Row("peer", "ArduSub SITL on our physics (JSON face)", statistics.median(speeds), "x", "",
+                f"json_sim, {fmt_value(rate)} Hz frames, lockstep; runs {each}"),
+            Row("peer", "  json_sim CPU", sim_cpu, "ms/sim s", "", n),
+            Row("peer", "  ArduSub CPU on our physics", sub_cpu, "ms/sim s", "", n),
+            Row("peer", "on our physics / ArduSub top speed", statistics.median(ratios), "x", ">= 0.5",
+                "median of each round's pair over its own-physics run"),
+            Row("peer", "on our physics / ArduSub per CPU s", own_cpu / (sim_cpu + sub_cpu), "x", "",
+                "sim s per CPU s of json_sim + ArduSub over ArduSub's own"),
+        ]  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------- main

@@ -28,6 +28,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -47,6 +48,12 @@ SUB_MODES.update({"POSHOLD": 16, "MANUAL": 19})
 # sitting (docs/ardusub.md): 28-52x instead of 14-22x; the auto mission at 10x tracked to RMSE 0.137 m
 # (1200 Hz: 0.136 m), ALT_HOLD at 1x held within 0.022 m (1200 Hz: 0.017 m).
 FAST_FRAME_RATE_HZ = 400.0
+# Above real time both processes run on one CPU (ArduSubConfig.cpu): the pair is strict lockstep (one always
+# waits for the other), so a second CPU buys no parallelism, only a cross-CPU wake-up per datagram (an
+# inter-processor interrupt and an idle vCPU woken on this VM; finish_task_switch was 23-32 % of both
+# processes' samples in `perf record`). Measured in one sitting at 400 Hz frames: 38.8 -> 45.8x and 29.8 ->
+# 40.4x, with less CPU per sim s on both sides (json_sim 9.0 -> 7.6 ms, ArduSub 15.4 -> 13.0 ms).
+CPU_SAMPLE_S = 0.2  # how long pick_cpu watches /proc/stat: a few scheduler ticks (4 ms each at HZ 250)
 CAN_BUS = "mcast:0"  # SIM_CAN_TYPE1 = 1: ArduPilot SITL's CAN 1 is multicast bus 0 (239.65.82.0:57732)
 
 
@@ -97,6 +104,47 @@ def param_lines(can: bool = False, quiet_sensors: bool = False, extra: dict[str,
     return "".join(f"{k} {v:g}\n" for k, v in p.items())
 
 
+def cpu_busy_ticks(proc_stat: str) -> dict[int, int]:
+    """Per CPU, the ticks not idle (all but idle and iowait) of a /proc/stat text."""
+    out = {}
+    for ln in proc_stat.splitlines():
+        name, *vals = ln.split() or [""]
+        if name.startswith("cpu") and name[3:].isdigit():
+            v = [int(x) for x in vals]
+            out[int(name[3:])] = sum(v) - v[3] - (v[4] if len(v) > 4 else 0)
+    return out
+
+
+def least_busy(before: str, after: str, allowed: set[int]) -> int:
+    """The allowed CPU with the fewest busy ticks between two /proc/stat texts (ties: the highest number,
+    away from CPU 0's interrupts)."""
+    a, b = cpu_busy_ticks(before), cpu_busy_ticks(after)
+    return min(sorted(allowed), key=lambda c: (b.get(c, 0) - a.get(c, 0), -c))
+
+
+def pick_cpu(sample_s: float = CPU_SAMPLE_S) -> int:
+    """The least busy CPU this process may run on, over ``sample_s`` s of /proc/stat (Linux)."""
+    stat = Path("/proc/stat")
+    before = stat.read_text()
+    time.sleep(sample_s)
+    return least_busy(before, stat.read_text(), os.sched_getaffinity(0))
+
+
+def pin_to_cpu(pid: int, cpu: int) -> None:
+    """Put every thread of process ``pid`` on CPU ``cpu`` (threads made later inherit their maker's mask).
+    A process or thread that is gone already is skipped."""
+    for _ in range(2):  # a thread started while the first pass ran is caught by the second
+        try:
+            tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        except FileNotFoundError:
+            return
+        for tid in tids:
+            try:
+                os.sched_setaffinity(tid, {cpu})
+            except (ProcessLookupError, PermissionError):
+                pass
+
+
 def netns_available() -> bool:
     """True when ``unshare -rn`` (an unprivileged user + network namespace) works on this machine."""
     if shutil.which("unshare") is None or shutil.which("ip") is None:
@@ -123,6 +171,9 @@ class ArduSubConfig:
 
     binary: Path
     workdir: Path | None = None  # None: a temporary directory (removed at stop)
+    # SITL's --model: JSON:<ip> flies our physics (json_sim on json_port); a SITL model name (e.g.
+    # "vectored_6dof") flies ArduSub's own, with no json_sim (hil.run.ardusub_speed's peer figure)
+    model: str = "JSON:127.0.0.1"
     vehicle: str = "bluerov2-heavy"
     home: tuple[float, float, float, float] = DEFAULT_HOME
     instance: int = 0
@@ -136,6 +187,7 @@ class ArduSubConfig:
     frame_rate_hz: float | None = None  # SIM_RATE_HZ, physics frames per sim s (None: SITL's, 1200 Hz)
     status_every: float = 5.0
     start_depth_m: float = 0.0
+    cpu: int | None = None  # run both processes on this CPU (see FAST_FRAME_RATE_HZ's note); None: anywhere
 
     @property
     def tcp_port(self) -> int:
@@ -151,11 +203,20 @@ class ArduSubConfig:
             argv += ["--truth-log", self.truth_log]
         return argv
 
+    @property
+    def json_physics(self) -> bool:
+        """True when SITL flies our physics (the JSON model), False for one of its own models."""
+        return self.model.startswith("JSON")
+
     def sitl_argv(self, workdir: Path, defaults: list[Path]) -> list[str]:
         lat, lon, alt, hdg = self.home  # full precision: 6 digits of 47.397742 move home by 4.7 m
         home = f"{lat:.8f},{lon:.8f},{alt:g},{hdg:g}"
-        argv = [str(self.binary), "--model", "JSON:127.0.0.1", "--sim-port-out", str(self.json_port)]
-        argv += ["--home", home, "-I", str(self.instance), "--defaults", ",".join(map(str, defaults))]
+        argv = [str(self.binary), "--model", self.model]
+        if self.json_physics:
+            argv += ["--sim-port-out", str(self.json_port)]
+        argv += ["--home", home, "-I", str(self.instance)]
+        if defaults:
+            argv += ["--defaults", ",".join(map(str, defaults))]
         argv += ["--serial0", f"tcp:{self.tcp_port}", "--speedup", f"{self.speedup:g}"]
         for k, port in enumerate(self.gcs_udp[:2]):
             argv += [f"--serial{k + 1}", f"udpclient:127.0.0.1:{port}"]
@@ -182,6 +243,10 @@ class ArduSubStack(FirmwareStack):
         argv = self.cfg.sitl_argv(self.workdir, defaults)
         self.firmware = ManagedProcess(argv, env=self.env, name="ardusub", cwd=str(self.workdir))
         self._await(self.firmware, "JSON control interface set", timeout, "ArduSub SITL did not start")
+        if self.cfg.cpu is not None:
+            for p in (self.sim, self.firmware):
+                if p is not None:
+                    pin_to_cpu(p.pid, self.cfg.cpu)
         return self.firmware
 
 
@@ -213,8 +278,9 @@ def up_main(args, note=print) -> int:
     args: the `hil up` namespace (vehicle, gcs_port, status_every, duration, ardusub, ardusub_can,
     ardusub_instance, speed_factor). The pair is always lockstep (SITL waits for each physics answer), so
     ``--speed-factor X`` is SITL's ``--speedup X``: at most X sim s per wall s, as fast as the pair runs
-    (json_sim's status line shows the speed reached); above 1, with FAST_FRAME_RATE_HZ physics frames. A
-    child that exits ends the run with exit 1 and its last output line."""
+    (json_sim's status line shows the speed reached); above 1, with FAST_FRAME_RATE_HZ physics frames and
+    both processes on the least busy CPU (pick_cpu). A child that exits ends the run with exit 1 and its
+    last output line."""
     speed = getattr(args, "speed_factor", None)
     if speed is not None and not (math.isfinite(speed) and speed > 0):
         raise UserError(f"--speed-factor {speed:g} must be a number > 0 (sim s per wall s), e.g. 10")
@@ -227,6 +293,7 @@ def up_main(args, note=print) -> int:
         json_port=9002 + 10 * args.ardusub_instance, gcs_udp=[args.gcs_port], truth_log=args.truth_log,
         status_every=args.status_every, speedup=speed or 1.0,
         frame_rate_hz=FAST_FRAME_RATE_HZ if (speed or 1.0) > 1.0 else None,
+        cpu=pick_cpu() if (speed or 1.0) > 1.0 else None,
     )  # fmt: skip
     if port_in_use(cfg.tcp_port):
         raise UserError(

@@ -1,19 +1,34 @@
-"""hil.run.ardusub_speed (the peer of `hil bench --peer ardusub`) and the bench's peer rows.
+"""hil.run.ardusub_speed (the peer of `hil bench --peer ardusub`: ArduSub alone and ArduSub on json_sim) and
+the bench's peer rows.
 
-The window arithmetic and the ratio rows are pure; the measurement itself runs the real ArduSub SITL binary
-for a few wall seconds when $ARDUSUB_BIN names one (skipped with the reason otherwise)."""
+The window arithmetic, the command lines and the ratio rows are pure; the measurements themselves run the
+real ArduSub SITL binary for a few wall seconds when $ARDUSUB_BIN names one (skipped with the reason
+otherwise)."""
 
 from __future__ import annotations
 
 import math
 import os
+import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import pytest
 
 from hil.commands.bench import PeerRuns, Row
-from hil.run.ardusub_speed import SpeedWindow, cpu_seconds, measure, sitl_argv
+from hil.run.ardusub import FAST_FRAME_RATE_HZ, cpu_busy_ticks, least_busy, pick_cpu, pin_to_cpu
+from hil.run.ardusub_speed import (
+    JSON_PORT,
+    SpeedWindow,
+    cpu_seconds,
+    free_instance,
+    measure,
+    measure_pair,
+    own_physics_config,
+    pair_config,
+)
 
 BIN = os.environ.get("ARDUSUB_BIN", "")
 
@@ -46,18 +61,70 @@ def test_cpu_seconds_reads_this_process_from_proc():
     assert 0.1 <= b - a <= 2.0  # /proc ticks are 10 ms: 0.2 s of spinning shows as ~0.2 s
 
 
-def test_sitl_argv_runs_the_binary_with_its_own_submarine_physics():
-    argv = sitl_argv(Path("/x/ardusub"), 4, [Path("/d/sub-6dof.parm")], 1000.0)
+def test_own_physics_argv_runs_the_binary_with_its_own_submarine_physics(tmp_path):
+    cfg = own_physics_config(Path("/x/ardusub"), 4, 1000.0)
+    argv = cfg.sitl_argv(tmp_path, [Path("/d/sub-6dof.parm")])
     assert argv[0] == "/x/ardusub" and "sim_vehicle.py" not in " ".join(argv)
-    assert argv[argv.index("--model") + 1] == "vectored_6dof"
-    assert argv[argv.index("--speedup") + 1] == "1000" and argv[argv.index("-I") + 1] == "4"
-    assert argv[argv.index("--defaults") + 1] == "/d/sub-6dof.parm" and "--wipe" in argv
+    a = dict(zip(argv[1::2], argv[2::2]))
+    assert a["--model"] == "vectored_6dof" and "--sim-port-out" not in a  # no json_sim: no JSON port
+    assert a["--speedup"] == "1000" and a["-I"] == "4" and a["--serial0"] == "tcp:5800"
+    assert a["--defaults"] == "/d/sub-6dof.parm"
+    assert "--defaults" not in cfg.sitl_argv(tmp_path, [])  # outside an ArduPilot tree: SITL's own
+
+
+def test_pair_argv_flies_json_sim_at_the_fast_frame_rate_on_one_cpu(tmp_path):
+    cfg = pair_config(Path("/x/ardusub"), 5, 1000.0, same_cpu=True)
+    a = dict(zip(argv := cfg.sitl_argv(tmp_path, [tmp_path / "a.parm"]), argv[1:]))
+    assert a["--model"] == "JSON:127.0.0.1" and a["--sim-port-out"] == str(JSON_PORT + 50)
+    assert a["--speedup"] == "1000" and a["-I"] == "5"
+    sim = cfg.sim_argv()
+    assert (
+        sim[sim.index("--port") + 1] == str(JSON_PORT + 50) and sim[sim.index("--status-every") + 1] == "0.0"
+    )
+    assert cfg.frame_rate_hz == FAST_FRAME_RATE_HZ and cfg.cpu in os.sched_getaffinity(0)
+    assert pair_config(Path("/x/ardusub"), 5, same_cpu=False).cpu is None
+
+
+def test_free_instance_skips_an_instance_whose_json_port_is_taken():
+    n = free_instance()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", JSON_PORT + 10 * n))
+        assert free_instance(first=n) > n
+
+
+def test_least_busy_cpu_counts_all_but_idle_and_iowait_ticks():
+    before = "cpu  10 0 10 100 5 0 0 0 0 0\ncpu0 5 0 5 50 0 0 0 0 0 0\ncpu1 5 0 5 50 5 0 0 0 0 0\nintr 1 2\n"
+    # cpu0: +40 user; cpu1: +50 iowait and +30 idle (waiting, not busy) and +5 system
+    after = "cpu  0 0 0 0 0 0 0 0 0 0\ncpu0 45 0 5 50 0 0 0 0 0 0\ncpu1 5 0 10 80 55 0 0 0 0 0\n"
+    assert cpu_busy_ticks(before) == {0: 10, 1: 10}
+    assert least_busy(before, after, {0, 1}) == 1
+    assert least_busy(before, after, {0}) == 0  # only what this process may run on
+    assert least_busy(before, before, {0, 1}) == 1  # a tie: away from CPU 0
+    assert pick_cpu(0.01) in os.sched_getaffinity(0)
+
+
+def test_pin_to_cpu_moves_every_thread_of_a_process():
+    code = (
+        "import threading, time; [threading.Thread(target=time.sleep, args=(30,)).start() for _ in range(3)]"
+    )
+    child = subprocess.Popen([sys.executable, "-c", code + "; time.sleep(30)"])
+    try:
+        time.sleep(0.5)
+        cpu = max(os.sched_getaffinity(0))
+        pin_to_cpu(child.pid, cpu)
+        tids = os.listdir(f"/proc/{child.pid}/task")
+        assert len(tids) >= 4 and all(os.sched_getaffinity(int(t)) == {cpu} for t in tids)
+    finally:
+        child.kill()
+        child.wait()
+    pin_to_cpu(child.pid, cpu)  # gone: nothing to do, no error
 
 
 def test_peer_rows_divide_our_speeds_by_the_peers_median():
     speeds = iter([40.0, 20.0, 50.0])
     peer = PeerRuns(Path("/x"), 1.0, measure=lambda b, wall_s: {"real_time_factor": next(speeds),
-                                                                 "cpu_ms_per_sim_s": 10.0})  # fmt: skip
+                                                                 "cpu_ms_per_sim_s": 10.0},
+                    measure_pair=None)  # fmt: skip
     for _ in range(3):
         peer.measure_once()
     ours = [
@@ -77,6 +144,27 @@ def test_peer_rows_divide_our_speeds_by_the_peers_median():
     # per CPU s: ArduSub 10 ms per sim s = 100 sim s per CPU s; ours 50 ms (20 sim s per CPU s) and 300
     assert rows["ours / ArduSub per CPU s: two processes"] == pytest.approx(0.2)
     assert rows["ours / ArduSub per CPU s: in process"] == pytest.approx(3.0)
+    assert "ArduSub SITL on our physics (JSON face)" not in rows  # no pair measured: no pair rows
+
+
+def test_pair_rows_set_each_pair_beside_its_own_rounds_top_speed():
+    own = iter([80.0, 40.0, 60.0])
+    pair = iter([40.0, 30.0, 20.0])
+    peer = PeerRuns(
+        Path("/x"), 1.0,
+        measure=lambda b, wall_s: {"real_time_factor": next(own), "cpu_ms_per_sim_s": 12.0},
+        measure_pair=lambda b, wall_s: {"real_time_factor": next(pair), "cpu_ms_per_sim_s": 14.0,
+                                        "sim_cpu_ms_per_sim_s": 6.0, "frame_rate_hz": 400.0},
+    )  # fmt: skip
+    for _ in range(3):
+        peer.measure_once()
+    rows = {r.figure: r for r in peer.rows([])}
+    assert rows["ArduSub SITL on our physics (JSON face)"].value == 30.0  # median of 40, 30, 20
+    assert rows["  json_sim CPU"].value == 6.0 and rows["  ArduSub CPU on our physics"].value == 14.0
+    # each round's ratio (0.5, 0.75, 0.333), then their median: not 30 / 60 of the medians
+    ratio = rows["on our physics / ArduSub top speed"]
+    assert ratio.value == pytest.approx(0.5) and ratio.ok is True  # the issue's target: >= 0.5
+    assert rows["on our physics / ArduSub per CPU s"].value == pytest.approx(12.0 / 20.0)
 
 
 @pytest.mark.skipif(
@@ -88,3 +176,15 @@ def test_measure_runs_ardusub_sitl_faster_than_real_time():
     assert r["real_time_factor"] > 2.0  # --speedup 1000: flat out; real time would be 1.0
     assert r["sim_s"] == pytest.approx(r["real_time_factor"] * r["wall_s"])
     assert 0 < r["cpu_ms_per_sim_s"] < 1000  # > 2x real time on 2 cores: < 1 CPU s per sim s
+
+
+@pytest.mark.skipif(
+    not (BIN and os.access(BIN, os.X_OK)), reason="ARDUSUB_BIN is not set to an ArduSub SITL binary"
+)
+def test_measure_pair_runs_ardusub_on_json_sim_faster_than_real_time():
+    """Both processes counted: a pair that did not run lockstep (json_sim idle) would show ~0 json_sim CPU;
+    2x is far below what the pair reaches (30-48x measured on the loaded 2-core VM) and above real time."""
+    r = measure_pair(Path(BIN), wall_s=3.0)
+    assert r["samples"] >= 3 and r["real_time_factor"] > 2.0
+    assert 0 < r["sim_cpu_ms_per_sim_s"] < 1000 and 0 < r["cpu_ms_per_sim_s"] < 1000
+    assert r["frame_rate_hz"] == FAST_FRAME_RATE_HZ and r["cpu"] in os.sched_getaffinity(0)
