@@ -52,6 +52,9 @@ REPLY = (
     '\n{"timestamp":%r,"imu":{"gyro":[%r,%r,%r],"accel_body":[%r,%r,%r]},"position":[%r,%r,%r],'
     '"velocity":[%r,%r,%r],"quaternion":[%r,%r,%r,%r],"attitude":[%r,%r,%r]}\n'
 )
+# the same template as bytes: bytes' %r is ascii(repr(x)), for a float its repr, so no str is built and
+# encoded per frame
+REPLY_BYTES = REPLY.encode()
 
 
 @njit(cache=True, fastmath=False)
@@ -166,7 +169,7 @@ def _frame(u16, nbytes, ist, fst, mot, y, c, prm, out, rv):
 
 def encode_reply(rv: np.ndarray) -> bytes:
     """The reply datagram of _frame's numbers: encode_state's bytes (same template, same float repr)."""
-    return (REPLY % tuple(rv.tolist())).encode()
+    return REPLY_BYTES % tuple(rv.tolist())
 
 
 class FastJsonServer(JsonServer):
@@ -216,11 +219,6 @@ class FastJsonServer(JsonServer):
         self.sync()
         return stepped
 
-    def serve(self, max_datagrams: int = 1000) -> int:
-        stepped = super().serve(max_datagrams)
-        self.sync()
-        return stepped
-
     def sync(self) -> None:
         """Write the kernel's state back to the Python objects (physics, plant, tracker, mapping)."""
         ph, ist = self.physics, self._ist
@@ -232,18 +230,90 @@ class FastJsonServer(JsonServer):
         if ist[I_RATE]:
             self.frame_rate = int(ist[I_RATE])
 
+    def serve(self, max_datagrams: int = 1000) -> int:
+        """JsonServer.serve with the lockstep case inline: a new frame (no truth-log row due) is one
+        receive, one _frame call, the reply's bytes and one send, counted in locals; every other datagram
+        goes through _handle_code. Returns how many frames it stepped."""
+        # long: the hot loop keeps its arrays, functions and counts in locals (an attribute or dict access
+        # per frame costs about as much as the arithmetic it guards)
+        stepped = 0
+        left = max_datagrams
+        recv, send, buf, tmpl, counters = (
+            self.sock.recvfrom_into,
+            self.sock.sendto,
+            self._buf,
+            REPLY_BYTES,
+            self.counters,
+        )
+        while left > 0:
+            # the plant's arrays change on a restart or a new physics rate: bound again after each rare case
+            u16, ist, fst, mot, rv = self._u16, self._ist, self._fst, self._mot, self._rv
+            y, c, prm, out = self._y, self._c, self._prm, self._out
+            truth = self.physics.truth is not None
+            frames = replies = errors = 0
+            reply = addr = rare = None
+            while left > 0:
+                left -= 1
+                try:
+                    n, a = recv(buf)
+                except (
+                    BlockingIOError,
+                    InterruptedError,
+                ):  # SO_RCVTIMEO passed (or a signal: the loop checks)
+                    left = -1
+                    break
+                except OSError:  # e.g. ICMP port unreachable reported on a UDP socket: keep serving
+                    continue
+                code = _frame(u16, n, ist, fst, mot, y, c, prm, out, rv)
+                if code != STEPPED or truth:
+                    rare = (code, n, a)
+                    break
+                reply = tmpl % tuple(rv.tolist())
+                try:
+                    send(reply, a)
+                    replies += 1
+                except OSError:
+                    errors += 1
+                frames += 1
+                addr = a
+            if frames:
+                counters["frames"] += frames
+                counters["replies"] += replies
+                counters["send_errors"] += errors
+                self._last_reply, self.peer = reply, addr
+                stepped += frames
+            if rare is not None:
+                stepped += self._handle_code(*rare)
+        self.sync()
+        return stepped
+
     def _handle_into(self, nbytes: int, addr) -> int:
         """One datagram in the receive buffer; returns 1 if it stepped the physics."""
+        return self._handle_code(self._call(nbytes), nbytes, addr)
+
+    def _call(self, nbytes: int) -> int:
+        return _frame(
+            self._u16,
+            nbytes,
+            self._ist,
+            self._fst,
+            self._mot,
+            self._y,
+            self._c,
+            self._prm,
+            self._out,
+            self._rv,
+        )
+
+    def _handle_code(self, code: int, nbytes: int, addr) -> int:
+        """_frame's answer ``code`` for the datagram in the receive buffer; returns 1 if it stepped."""
         # long: the rare branches (restart, first rate, divergence, a repeat before any answer) beside the
-        # hot one, so the hot path is a single call and a send
+        # stepped one, each re-running _frame where the general path would go on with the same datagram
         ist = self._ist
         while True:
-            code = _frame(
-                self._u16, nbytes, ist, self._fst, self._mot, self._y, self._c, self._prm, self._out, self._rv
-            )
             if code == STEPPED:
                 self.peer = addr
-                reply = (REPLY % tuple(self._rv.tolist())).encode()
+                reply = REPLY_BYTES % tuple(self._rv.tolist())
                 self.counters["frames"] += 1
                 self._last_reply = reply
                 self._send(reply, addr)
@@ -281,6 +351,7 @@ class FastJsonServer(JsonServer):
                 self._last_reply = reply
                 self._send(reply, addr)
                 return 1
+            code = self._call(nbytes)
 
     def _reset_physics(self) -> None:
         self.sync()

@@ -17,7 +17,7 @@ import pytest
 
 from vehicle_sim.faces.ardupilot_json import JsonServer, PwmMapping, encode_servo, encode_state
 from vehicle_sim.json_sim import PlantPhysics
-from vehicle_sim.json_sim_frame import REPLY, FastJsonServer, encode_reply, make_server
+from vehicle_sim.json_sim_frame import REPLY, REPLY_BYTES, FastJsonServer, encode_reply, make_server
 from vehicles.model import load_vehicle
 
 
@@ -31,13 +31,14 @@ class _Log:
         self.rows.append(np.concatenate([[t], eta, nu, f]))
 
 
-def _pair(start_depth: float = 0.5):
+def _pair(start_depth: float = 0.5, truth: bool = True):
     veh = load_vehicle("bluerov2-heavy")
     out = []
     for cls in ("general", "fast"):
         mp = PwmMapping.from_vehicle(veh)
         ph = PlantPhysics(veh, mp, start_ned=(0.0, 0.0, start_depth))
-        ph.truth, ph.truth_every_s = _Log(), 0.01
+        if truth:
+            ph.truth, ph.truth_every_s = _Log(), 0.01
         srv = (
             JsonServer(ph, "127.0.0.1", 0, check=mp.check)
             if cls == "general"
@@ -86,17 +87,27 @@ def _sequence(rng: np.random.Generator) -> list[tuple[bytes, str]]:
     return seq
 
 
-def _exchange(srv, cli, data: bytes) -> bytes | None:
+def _exchange(srv, cli, data: bytes, serve: bool) -> bytes | None:
+    """One datagram through poll() (select, then non-blocking reads) or serve(1) (one blocking read: the
+    json_sim loop's form, FastJsonServer's inline lockstep case)."""
     cli.sendto(data, srv.address)
-    srv.poll(1.0)
+    if serve:
+        srv.serve(1)
+    else:
+        srv.poll(1.0)
     try:
         return cli.recv(65536)
     except TimeoutError:
         return None
 
 
-def test_fast_path_answers_byte_for_byte_like_the_general_path():
-    (ph_a, a), (ph_b, b) = _pair()
+@pytest.mark.parametrize(
+    "serve, truth", [(False, True), (True, False), (True, True)], ids=["poll", "serve", "serve-truth-log"]
+)
+def test_fast_path_answers_byte_for_byte_like_the_general_path(serve, truth):
+    """Without a truth log serve() answers new frames in its inline loop, with one through _handle_code:
+    both must be the general path's bytes, counters and plant time."""
+    (ph_a, a), (ph_b, b) = _pair(truth=truth)
     seq = _sequence(np.random.default_rng(7))
     clis = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
     for c in clis:
@@ -108,7 +119,7 @@ def test_fast_path_answers_byte_for_byte_like_the_general_path():
             if k == 120:  # a diverged state: both reset and answer the start state
                 for ph in (ph_a, ph_b):
                     ph.plant._y[7] = np.nan
-            ra, rb = (_exchange(s, c, data) for s, c in zip((a, b), clis, strict=True))
+            ra, rb = (_exchange(s, c, data, serve) for s, c in zip((a, b), clis, strict=True))
             assert ra == rb, f"datagram {k} ({what}): {ra!r} != {rb!r}"
             stepped += ra is not None and what not in ("resend",)
         assert stepped > 300
@@ -119,13 +130,40 @@ def test_fast_path_answers_byte_for_byte_like_the_general_path():
         assert ph_a.mapping.no_pulse == ph_b.mapping.no_pulse == 2
         assert (ph_a.t, ph_a.t_frame, ph_a.resets) == (ph_b.t, ph_b.t_frame, ph_b.resets)
         assert a.frame_rate == b.frame_rate == 1200
-        assert len(ph_a.truth.rows) == len(ph_b.truth.rows) > 10
-        np.testing.assert_array_equal(np.array(ph_a.truth.rows), np.array(ph_b.truth.rows))
+        assert a.tracker.last == b.tracker.last and b.peer == clis[1].getsockname()
+        if truth:
+            assert len(ph_a.truth.rows) == len(ph_b.truth.rows) > 10
+            np.testing.assert_array_equal(np.array(ph_a.truth.rows), np.array(ph_b.truth.rows))
     finally:
         for s in (a, b):
             s.close()
         for c in clis:
             c.close()
+
+
+def test_serve_answers_a_burst_with_a_bad_packet_and_a_resend_inside_it():
+    """serve(n) over datagrams already queued: the inline loop hands the bad packet and the resend to
+    _handle_code and goes on with the next frame, each answered once, in order, as the general path does."""
+    (_, a), (_, b) = _pair(truth=False)
+    burst = [encode_servo(400, k, [1500] * 4 + [1600] * 4 + [1500] * 8) for k in range(1, 6)]
+    burst.insert(2, encode_servo(0, 9, [1500] * 16))  # frame_rate 0: counted, not answered
+    burst.insert(4, burst[3])  # a resend of frame 3: the same reply again
+    replies = []
+    for srv in (a, b):
+        cli = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        cli.bind(("127.0.0.1", 0))
+        cli.settimeout(1.0)
+        for d in burst:
+            cli.sendto(d, srv.address)
+        assert srv.serve(len(burst)) == 5
+        replies.append([cli.recv(65536) for _ in range(6)])
+        cli.close()
+    assert replies[0] == replies[1] and replies[1][3] == replies[1][2]
+    assert a.counters == b.counters and b.counters["frames"] == 5 and b.counters["replies"] == 6
+    assert b.counters["bad_frame_rate"] == 1 and b.counters["repeats"] == 1
+    assert b.serve(3) == 0  # nothing queued: back after SO_RCVTIMEO with nothing stepped
+    for s in (a, b):
+        s.close()
 
 
 def test_reply_template_is_encode_states_json():
@@ -145,8 +183,8 @@ def test_reply_template_is_encode_states_json():
         obj = json.loads(ref)
         rv = vals.copy()
         rv[17:20] = obj["attitude"]  # encode_state derives the attitude from the quaternion
-        assert encode_reply(rv) == ref
-        assert REPLY.count("%r") == 20
+        assert encode_reply(rv) == ref == (REPLY % tuple(rv.tolist())).encode()
+        assert REPLY.count("%r") == 20 and REPLY_BYTES == REPLY.encode()
     srv.close()
 
 
