@@ -265,7 +265,8 @@ def endpoints_text(cfg: ArduSubConfig) -> str:
         lines.append(f"  CAN bus    {CAN_BUS}: ArduSub's DroneCAN ESC commands -> our ESC nodes")
     pace = "real time" if cfg.speedup == 1 else f"at most {cfg.speedup:g}x real time (SITL --speedup)"
     frames = "" if cfg.frame_rate_hz is None else f", physics frames {cfg.frame_rate_hz:g} Hz (SIM_RATE_HZ)"
-    lines.append(f"  time       lockstep, {pace}{frames}")
+    cpu = "" if cfg.cpu is None else f", both processes on CPU {cfg.cpu}"
+    lines.append(f"  time       lockstep, {pace}{frames}{cpu}")
     lines.append(
         "  note       SITL listens on all interfaces (TCP 5760.., UDP 5501..): use a private network"
     )

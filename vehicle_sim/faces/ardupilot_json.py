@@ -12,7 +12,7 @@ Wire (UDP, default port 9002; SITL runs with ``--model JSON:<our ip>``):
   quaternion field, ``attitude`` (roll, pitch, yaw, rad, ZYX; SITL uses the quaternion when it has both).
 
 Lockstep (``FrameTracker``): a new frame_count steps the physics by 1 / frame_rate and replies with the new
-state; a repeated frame_count (SITL resends after 10 s without an answer) gets the last state again without
+state; a repeated frame_count (SITL resends after 1 s without an answer) gets the last state again without
 stepping; a frame_count below the last means SITL restarted: the physics is reset and the frame is stepped as
 the first one. Frames skipped forwards are counted (``lost_frames``) and stepped once (SITL waits for our
 reply to every frame, so a gap only means lost datagrams).

@@ -15,6 +15,7 @@ from hil.run.ardusub import (
     ArduSubConfig,
     ArduSubError,
     ardupilot_defaults,
+    endpoints_text,
     find_binary,
     netns_argv,
     param_lines,
@@ -81,6 +82,13 @@ def test_sitl_argv_home_at_sea_level_ports_and_json_model(tmp_path):
     assert sim[sim.index("--port") + 1] == "9100" and "--bus" not in sim
     can = ArduSubConfig(Path("/x/ardusub"), can=True).sim_argv()
     assert can[can.index("--bus") + 1] == "mcast:0"
+
+
+def test_endpoints_text_says_the_pace_the_frame_rate_and_the_cpu():
+    fast = ArduSubConfig(Path("/x/ardusub"), speedup=10.0, frame_rate_hz=400.0, cpu=1)
+    assert "lockstep, at most 10x real time (SITL --speedup), physics frames 400 Hz (SIM_RATE_HZ), both " \
+        "processes on CPU 1" in endpoints_text(fast)  # fmt: skip
+    assert "lockstep, real time\n" in endpoints_text(ArduSubConfig(Path("/x/ardusub"))) + "\n"
 
 
 def test_netns_argv_wraps_and_routes_multicast():
