@@ -163,13 +163,15 @@ def measure_pair(
 ) -> dict:
     """The same window with ArduSub SITL flying json_sim (hil.run.ardusub.ArduSubStack: both processes,
     lockstep over UDP). Returns measure()'s keys (cpu_ms_per_sim_s is ArduSub's) plus sim_cpu_ms_per_sim_s
-    (json_sim's), frame_rate_hz and cpu (the one both ran on, None with ``same_cpu`` False)."""
+    (json_sim's), frame_rate_hz, cpu (the one both ran on, None with ``same_cpu`` False) and cpus (each
+    process's CPUs at the end of the window)."""
     cfg = pair_config(binary, free_instance(), speedup, frame_rate_hz, same_cpu)
     with ArduSubStack(cfg, env=env) as stack:
         assert stack.sim is not None and stack.firmware is not None
         pids = {"ardusub": stack.firmware.pid, "sim": stack.sim.pid}
         r = _measure_running(cfg, pids, wall_s, start_timeout_s)
-    return r | {"frame_rate_hz": frame_rate_hz, "cpu": cfg.cpu}
+        cpus = {k: sorted(os.sched_getaffinity(p)) for k, p in pids.items()}  # where they ran (main threads)
+    return r | {"frame_rate_hz": frame_rate_hz, "cpu": cfg.cpu, "cpus": cpus}
 
 
 def _measure_running(cfg: ArduSubConfig, pids: dict[str, int], wall_s: float, timeout_s: float) -> dict:

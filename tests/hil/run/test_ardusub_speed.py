@@ -188,3 +188,4 @@ def test_measure_pair_runs_ardusub_on_json_sim_faster_than_real_time():
     assert r["samples"] >= 3 and r["real_time_factor"] > 2.0
     assert 0 < r["sim_cpu_ms_per_sim_s"] < 1000 and 0 < r["cpu_ms_per_sim_s"] < 1000
     assert r["frame_rate_hz"] == FAST_FRAME_RATE_HZ and r["cpu"] in os.sched_getaffinity(0)
+    assert r["cpus"] == {"ardusub": [r["cpu"]], "sim": [r["cpu"]]}  # ArduSubStack pinned both
