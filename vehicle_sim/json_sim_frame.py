@@ -6,14 +6,15 @@ about 100 us per frame in some 200 Python calls (decode, pwm mapping, command mu
 arrays and a dict for json.dumps). ``FastJsonServer`` does the same work as
 
     recvfrom_into(preallocated buffer) -> _frame (numba: validate, classify, pwm -> commands, RK4 substeps,
-    state, attitude, velocity) -> REPLY % floats -> sendto
+    state, attitude, velocity) -> REPLY_BYTES % floats -> sendto
 
-with no per-frame Python objects beyond the address tuple, the float list and the reply bytes. The reply
-text comes from one %-template whose fields are ``%r`` of Python floats: the same ``float.__repr__`` that
-json.dumps writes, in the same field order and separators as ``encode_state`` (byte-identical:
-tests/vehicle_sim/test_json_sim_frame.py checks both paths frame by frame, bad packets, repeats and
-restarts included). Rare events (a restart, the first frame's physics rate, a diverged state, a truth-log
-row) go back to PlantPhysics in Python.
+inline in ``serve()``'s loop (the json_sim loop's form), with no per-frame Python objects beyond the address
+tuple, the float list and the reply bytes. The reply text comes from one %-template whose fields are ``%r``
+of Python floats: the same ``float.__repr__`` that json.dumps writes, in the same field order and
+separators as ``encode_state`` (byte-identical: tests/vehicle_sim/test_json_sim_frame.py checks both paths
+frame by frame, through poll() and serve(), bad packets, repeats and restarts included). Rare events (a
+restart, the first frame's physics rate, a diverged state, a truth-log row) go back to PlantPhysics in
+Python.
 
 It serves PlantPhysics without ESC nodes: with a CAN bus every frame polls the DroneCAN nodes in Python,
 so ``json_sim`` keeps the general path there.
@@ -234,8 +235,8 @@ class FastJsonServer(JsonServer):
         """JsonServer.serve with the lockstep case inline: a new frame (no truth-log row due) is one
         receive, one _frame call, the reply's bytes and one send, counted in locals; every other datagram
         goes through _handle_code. Returns how many frames it stepped."""
-        # long: the hot loop keeps its arrays, functions and counts in locals (an attribute or dict access
-        # per frame costs about as much as the arithmetic it guards)
+        # the hot loop keeps its arrays, functions and counts in locals: an attribute or dict access per
+        # frame costs about as much as the arithmetic it guards
         stepped = 0
         left = max_datagrams
         recv, send, buf, tmpl, counters = (
