@@ -66,6 +66,7 @@ from hil.run.ardusub import ArduSubError
 from hil.run.ardusub import find_binary as find_ardusub
 from hil.run.ardusub_speed import measure as measure_ardusub
 from hil.run.ardusub_speed import measure_pair as measure_ardusub_pair
+from hil.run.cpu import pick_cpu
 from hil.run.inprocess import run_inprocess as run_scenario
 from hil.run.stack import Stack, StackConfig
 from hil.scenarios.model import load_scenario
@@ -500,9 +501,16 @@ def gcs_start_mission(port: int, items, timeout_s: float = 60.0) -> str:
 
 
 def _stack(
-    lockstep: bool, vehicle: str, tmp: Path, sim_args: list[str], ap_args: list[str], lockstep_every: int = 1
+    lockstep: bool,
+    vehicle: str,
+    tmp: Path,
+    sim_args: list[str],
+    ap_args: list[str],
+    lockstep_every: int = 1,
+    cpu: int | None = None,
 ):
     cfg = StackConfig(
+        cpu=cpu,
         lockstep_every=lockstep_every,
         vehicle=vehicle,
         hil_port=_free_port(socket.SOCK_STREAM),
@@ -517,10 +525,15 @@ def _stack(
 
 
 def run_lockstep(
-    vehicle: str = "bluerov2-heavy", sim_seconds: float = 30.0, every: int = 5, esc_rate_hz: float = 10.0
+    vehicle: str = "bluerov2-heavy",
+    sim_seconds: float = 30.0,
+    every: int = 5,
+    esc_rate_hz: float = 10.0,
+    one_cpu: bool = True,
 ) -> dict:
     """Two processes in lockstep flying the depth step; sim s per wall s measured by the simulator from
-    arming to the end (its stats file), plus CPU s of both processes per sim s."""
+    arming to the end (its stats file), plus CPU s of both processes per sim s. one_cpu: both on the least
+    busy CPU (hil.run.cpu), as `hil up --lockstep` runs them."""
     with tempfile.TemporaryDirectory(prefix="hil-bench-") as d:
         tmp = Path(d)
         stats = tmp / "sim.json"
@@ -533,7 +546,8 @@ def run_lockstep(
             f"{esc_rate_hz:g}",
         ]
         ap_args: list[str] = ["--stats-file", str(tmp / "ap.json")]
-        st = _stack(True, vehicle, tmp, sim_args, ap_args, lockstep_every=every)  # both processes get it
+        cpu = pick_cpu() if one_cpu else None
+        st = _stack(True, vehicle, tmp, sim_args, ap_args, lockstep_every=every, cpu=cpu)  # both get every
         st.start()
         try:
             why = gcs_start_mission(st.config.gcs_ports[0], depth_step_mission())
@@ -569,15 +583,24 @@ def _last_sim_time(text: str) -> float:
 
 
 def bench_lockstep(
-    quick: bool, repeats: int, vehicle: str, every: int, between: Callable[[], None] | None = None
+    quick: bool,
+    repeats: int,
+    vehicle: str,
+    every: int,
+    between: Callable[[], None] | None = None,
+    one_cpu: bool = True,
 ) -> list[Row]:
     secs = 10.0 if quick else 30.0
     rows = []
-    base = run_lockstep(vehicle, secs, every=1, esc_rate_hz=20.0)
+    base = run_lockstep(vehicle, secs, every=1, esc_rate_hz=20.0, one_cpu=one_cpu)
     if between is not None:
         between()
     fast = (
-        median_runs(lambda: run_lockstep(vehicle, secs, every=every, esc_rate_hz=10.0), repeats, between)
+        median_runs(
+            lambda: run_lockstep(vehicle, secs, every=every, esc_rate_hz=10.0, one_cpu=one_cpu),
+            repeats,
+            between,
+        )
         if every > 1
         else base
     )
@@ -972,6 +995,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--vehicle", default="bluerov2-heavy", help="vehicle name (default bluerov2-heavy)")
     ap.add_argument("--lockstep-every", type=int, default=5, help="sim --lockstep-every for the fast run (5)")
     ap.add_argument(
+        "--lockstep-cpu",
+        choices=("one", "any"),
+        default="one",
+        help="lockstep: both processes on the least busy CPU (one, as hil up --lockstep) or anywhere (any)",
+    )
+    ap.add_argument(
         "--rt-priority",
         type=int,
         default=0,
@@ -1039,7 +1068,9 @@ def main(argv: list[str] | None = None) -> int:
         "physics": lambda: bench_physics(args.quick, repeats, args.vehicle),
         "esc": lambda: bench_esc(args.quick, repeats, args.vehicle),
         "inprocess": lambda: bench_inprocess(args.quick, repeats, args.vehicle, between),
-        "lockstep": lambda: bench_lockstep(args.quick, repeats, args.vehicle, args.lockstep_every, between),
+        "lockstep": lambda: bench_lockstep(
+            args.quick, repeats, args.vehicle, args.lockstep_every, between, args.lockstep_cpu == "one"
+        ),
         "realtime": lambda: bench_realtime(
             args.quick, repeats, args.vehicle, args.minutes, args.rt_priority, args.perf_sched
         ),

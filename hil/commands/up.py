@@ -19,6 +19,7 @@ from autopilot.control.registry import available_controllers
 from hil.errors import UserError
 from hil.run import px4
 from hil.run.ardusub import up_main
+from hil.run.cpu import pick_cpu
 from hil.run.signals import Stopped, stop_signals
 from hil.run.stack import StackConfig, StackError, free_udp_port, port_in_use
 from hil.run.supervisor import Supervisor
@@ -131,6 +132,8 @@ def config_from_args(args: argparse.Namespace) -> StackConfig:
         status_every=1.0,
         speed_factor=speed or 0.0,
         gcs_clock="sim" if args.lockstep else "wall",  # lockstep: a MAVSDK mission at full speed (PX4 SITL's)
+        # faster than real time, the lockstep pair on one CPU (hil.run.cpu; `hil bench --lockstep-cpu`)
+        cpu=pick_cpu() if args.lockstep and (speed is None or speed > 1.0) else None,
     )
 
 
@@ -138,7 +141,8 @@ def _time_mode(cfg: StackConfig) -> str:
     if not cfg.lockstep:
         return "real time"
     mode = f"lockstep, at most {cfg.speed_factor:g}x real time" if cfg.speed_factor > 0 else "lockstep"
-    return mode + (", GCS face on sim time" if cfg.gcs_clock == "sim" else "")
+    mode += ", GCS face on sim time" if cfg.gcs_clock == "sim" else ""
+    return mode + (f", both processes on CPU {cfg.cpu}" if cfg.cpu is not None else "")
 
 
 def endpoints_text(cfg: StackConfig) -> str:

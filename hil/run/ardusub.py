@@ -28,11 +28,11 @@ import shutil
 import socket
 import subprocess
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from hil.errors import UserError
+from hil.run.cpu import pick_cpu, pin_to_cpu
 from hil.run.firmware import FirmwareStack, supervise
 from hil.run.process import ManagedProcess
 from hil.run.stack import StackError, port_in_use
@@ -53,7 +53,6 @@ FAST_FRAME_RATE_HZ = 400.0
 # inter-processor interrupt and an idle vCPU woken on this VM; finish_task_switch was 23-32 % of both
 # processes' samples in `perf record`). Measured in one sitting at 400 Hz frames: 38.8 -> 45.8x and 29.8 ->
 # 40.4x, with less CPU per sim s on both sides (json_sim 9.0 -> 7.6 ms, ArduSub 15.4 -> 13.0 ms).
-CPU_SAMPLE_S = 0.2  # how long pick_cpu watches /proc/stat: a few scheduler ticks (4 ms each at HZ 250)
 CAN_BUS = "mcast:0"  # SIM_CAN_TYPE1 = 1: ArduPilot SITL's CAN 1 is multicast bus 0 (239.65.82.0:57732)
 
 
@@ -102,47 +101,6 @@ def param_lines(can: bool = False, quiet_sensors: bool = False, extra: dict[str,
         p.update({"CAN_D1_UC_ESC_BM": 255, "CAN_D1_UC_ESC_RV": 255})
     p.update(extra or {})
     return "".join(f"{k} {v:g}\n" for k, v in p.items())
-
-
-def cpu_busy_ticks(proc_stat: str) -> dict[int, int]:
-    """Per CPU, the ticks not idle (all but idle and iowait) of a /proc/stat text."""
-    out = {}
-    for ln in proc_stat.splitlines():
-        name, *vals = ln.split() or [""]
-        if name.startswith("cpu") and name[3:].isdigit():
-            v = [int(x) for x in vals]
-            out[int(name[3:])] = sum(v) - v[3] - (v[4] if len(v) > 4 else 0)
-    return out
-
-
-def least_busy(before: str, after: str, allowed: set[int]) -> int:
-    """The allowed CPU with the fewest busy ticks between two /proc/stat texts (ties: the highest number,
-    away from CPU 0's interrupts)."""
-    a, b = cpu_busy_ticks(before), cpu_busy_ticks(after)
-    return min(sorted(allowed), key=lambda c: (b.get(c, 0) - a.get(c, 0), -c))
-
-
-def pick_cpu(sample_s: float = CPU_SAMPLE_S) -> int:
-    """The least busy CPU this process may run on, over ``sample_s`` s of /proc/stat (Linux)."""
-    stat = Path("/proc/stat")
-    before = stat.read_text()
-    time.sleep(sample_s)
-    return least_busy(before, stat.read_text(), os.sched_getaffinity(0))
-
-
-def pin_to_cpu(pid: int, cpu: int) -> None:
-    """Put every thread of process ``pid`` on CPU ``cpu`` (threads made later inherit their maker's mask).
-    A process or thread that is gone already is skipped."""
-    for _ in range(2):  # a thread started while the first pass ran is caught by the second
-        try:
-            tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-        except FileNotFoundError:
-            return
-        for tid in tids:
-            try:
-                os.sched_setaffinity(tid, {cpu})
-            except (ProcessLookupError, PermissionError):
-                pass
 
 
 def netns_available() -> bool:

@@ -35,8 +35,8 @@ from hil.run.ardusub import (
     ArduSubError,
     ArduSubStack,
     ardupilot_defaults,
-    pick_cpu,
 )
+from hil.run.cpu import pick_cpu
 from hil.run.process import ManagedProcess
 from hil.run.stack import port_in_use
 

@@ -13,6 +13,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hil.run.cpu import pin_to_cpu
 from hil.run.process import ManagedProcess
 
 
@@ -77,6 +78,9 @@ class StackConfig:
         0.0  # lockstep: at most this many sim s per wall s (vehicle-sim --speed-factor); 0: no cap
     )
     gcs_clock: str = "wall"  # lockstep: the autopilot's --gcs-clock (wall or sim)
+    # lockstep: run both processes on this CPU once they are up (hil.run.cpu: a strict lockstep pair gains
+    # nothing from a second CPU but a cross-CPU wake-up per answer); None: wherever the scheduler puts them
+    cpu: int | None = None
 
     def __post_init__(self) -> None:
         if int(self.lockstep_every) != self.lockstep_every or self.lockstep_every < 1:
@@ -178,12 +182,19 @@ class Stack:
     def start_sim(self, timeout: float = 60.0) -> ManagedProcess:
         self.sim = ManagedProcess(self.config.sim_argv(), env=self.env, name="vehicle-sim")
         self.sim.wait_for("READY", timeout=timeout)
+        self._pin(self.sim)
         return self.sim
 
     def start_autopilot(self, timeout: float = 60.0) -> ManagedProcess:
         self.autopilot = ManagedProcess(self.config.autopilot_argv(), env=self.env, name="autopilot")
         self.autopilot.wait_for("READY", timeout=timeout)
+        self._pin(self.autopilot)
         return self.autopilot
+
+    def _pin(self, p: ManagedProcess) -> None:
+        """config.cpu: the process on that CPU once READY (its kernels were compiled on any CPU)."""
+        if self.config.cpu is not None:
+            pin_to_cpu(p.pid, self.config.cpu)
 
     def start(self, timeout: float = 60.0) -> Stack:
         self.check_ports()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import re
 import signal
 import socket
 import time
@@ -70,8 +72,6 @@ def test_crashed_child_is_restarted(spawn, free_tcp_port, free_udp_ports, mcast_
     up.wait_for("hil up: READY", timeout=60)
     tree = descendants(up.pid)
     ap = next(p for p in tree if "-m autopilot" in cmdline(p))
-    import os
-
     os.kill(ap, signal.SIGKILL)
     up.wait_for("autopilot exited (code -9); restarting", timeout=15)
     up.wait_for("autopilot restarted", timeout=60)
@@ -84,6 +84,25 @@ def test_crashed_child_is_restarted(spawn, free_tcp_port, free_udp_ports, mcast_
     up.proc.send_signal(signal.SIGINT)
     assert up.proc.wait(20) == 0
     assert not wait_gone(tree)
+
+
+def test_lockstep_runs_both_processes_on_the_one_cpu_it_names(
+    spawn, free_tcp_port, free_udp_ports, mcast_bus, tmp_path
+):
+    up = spawn(*up_args(free_tcp_port, free_udp_ports(2), mcast_bus, tmp_path, "--lockstep"), name="hil-up")
+    up.wait_for("hil up: READY", timeout=60)
+    m = re.search(r"both processes on CPU (\d+)", up.output())
+    assert m, up.output()[-2000:]
+    cpu = int(m.group(1))
+    assert cpu in os.sched_getaffinity(0)
+    tree = descendants(up.pid)
+    kids = [p for p in tree if "-m vehicle_sim" in cmdline(p) or "-m autopilot" in cmdline(p)]
+    assert len(kids) == 2, [cmdline(p) for p in tree]
+    for pid in kids:  # every thread, the numba and reader threads too
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+        assert all(os.sched_getaffinity(t) == {cpu} for t in tids), (cmdline(pid), cpu)
+    up.proc.send_signal(signal.SIGTERM)
+    assert up.proc.wait(20) == 0
 
 
 def test_hil_port_in_use_is_one_clear_line(spawn, free_tcp_port, free_udp_ports, mcast_bus, tmp_path):
