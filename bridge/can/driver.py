@@ -107,6 +107,27 @@ def check_frame(frame: CANFrame) -> None:
         raise CanBusError(f"classic CAN payload of {n} bytes exceeds 8")
 
 
+class WireFrame(CANFrame):
+    """A CANFrame built by a transport or a batch send: the same attributes, without CANFrame.__init__'s two
+    clock reads and list check per frame (the caller stamps a whole read or transfer with one reading)."""
+
+    MAX_DATA_LENGTH = CAN_MAX_DATA
+
+    def __init__(self, can_id, data, extended, ts_monotonic, ts_real, canfd=False) -> None:
+        self.id, self.data, self.extended = can_id, data, extended
+        self.ts_monotonic, self.ts_real, self.canfd = ts_monotonic, ts_real, canfd
+        if canfd:
+            self.MAX_DATA_LENGTH = CANFD_MAX_DATA
+
+
+def check_data(can_id: int, n: int, extended: bool) -> None:
+    """Raise CanBusError unless a classic frame of id ``can_id`` and ``n`` payload bytes is sendable."""
+    if not 0 <= can_id <= (0x1FFFFFFF if extended else 0x7FF):
+        raise CanBusError(f"CAN id {can_id:#x} out of range for {'extended' if extended else 'base'} id")
+    if n > CAN_MAX_DATA:
+        raise CanBusError(f"classic CAN payload of {n} bytes exceeds 8")
+
+
 class BusDriver(AbstractDriver):
     """A dronecan driver on a shared CanBus: one per dronecan Node (or per reader)."""
 
@@ -121,6 +142,14 @@ class BusDriver(AbstractDriver):
         if len(self.queue) == self.queue.maxlen:
             self.dropped += 1
         self.queue.append(frame)
+
+    def _enqueue_all(self, frames: list) -> None:
+        """``_enqueue`` of each of ``frames`` in one call (the oldest beyond the bound dropped, counted)."""
+        q = self.queue
+        over = len(q) + len(frames) - DRIVER_QUEUE_LEN
+        if over > 0:
+            self.dropped += over
+        q.extend(frames)
 
     def fileno(self) -> int:
         """Descriptor that becomes readable when the bus has wire traffic (select/poll)."""
@@ -137,18 +166,19 @@ class BusDriver(AbstractDriver):
         self._tx_hook(frame)
         self.bus.transmit(frame, origin=self)
 
-    def send_transfer(self, can_id: int, datas, extended: bool = True) -> None:
-        """The frames of one transfer in order, as ``send(can_id, data, extended)`` of each would send them,
-        stamped with one clock reading (datas: the frames' payload bytes)."""
+    def send_transfer(self, can_id: int, datas, extended: bool = True) -> int:
+        """The classic frames of one transfer in order, as ``send(can_id, data, extended)`` of each would send
+        them, in one bus call (CanBus.transmit_frames; datas: the frames' payload bytes). Returns how many
+        the wire refused (counted by the bus, never raised); CanBusError for a frame that cannot be sent."""
+        return self.send_frames([(can_id, d) for d in datas], extended)
+
+    def send_frames(self, frames, extended: bool = True) -> int:
+        """Classic frames ``[(can_id, data), ...]`` in order, in one bus call (CanBus.transmit_frames): what
+        ``send`` of each sends. Returns how many the wire refused; CanBusError (nothing sent) for a frame
+        that cannot be sent or a closed driver."""
         if self.closed:
             raise CanBusError(f"driver on {self.bus.spec} is closed")
-        mono, real = time.monotonic(), time.time()
-        transmit = self.bus.transmit
-        for data in datas:
-            frame = CANFrame(can_id, bytearray(data), extended, mono, real)
-            check_frame(frame)
-            self._tx_hook(frame)
-            transmit(frame, origin=self)
+        return self.bus.transmit_frames(frames, extended, self)
 
     def receive(self, timeout: float | None = None) -> CANFrame | None:
         """Next frame or None. timeout 0: never blocks; None: blocks until a frame arrives (seconds)."""
@@ -287,6 +317,54 @@ class CanBus(ABC):
                     d._enqueue(frame)
         return True
 
+    def transmit_frames(self, frames, extended: bool, origin: BusDriver | None = None) -> int:
+        """``transmit`` of each classic frame ``(can_id, data)`` of ``frames`` in order, in one call: one
+        lock, one clock reading, the wire sent the bytes (``_wire_send_data``, no frame object where the
+        backend needs none), a frame object only for the other local drivers and the origin's IO hooks.
+        Checked first (CanBusError, nothing sent, for a frame that cannot be sent); returns how many the wire
+        refused (each counted, see the module docstring; a refused frame reaches no local driver)."""
+        if self.closed:
+            raise CanBusError(f"bus {self.spec} is closed")
+        for can_id, data in frames:
+            if not 0 <= can_id <= 0x1FFFFFFF or len(data) > CAN_MAX_DATA or not (extended or can_id <= 0x7FF):
+                check_data(can_id, len(data), extended)
+        hooks = origin is not None and origin._io_hooks
+        refused = 0
+        with self._lock:
+            others = [d for d in self._drivers if d is not origin]
+            mono = real = 0.0
+            if others or hooks:
+                mono, real = time.monotonic(), time.time()
+            send = self._wire_send_data
+            final = self.sends_are_final
+            sent = 0
+            for can_id, data in frames:
+                frame = None
+                if hooks:
+                    frame = WireFrame(can_id, bytearray(data), extended, mono, real)
+                    origin._tx_hook(frame)
+                try:
+                    send(can_id, extended, data)
+                except OSError as ex:
+                    self.note_send_failure(ex)
+                    refused += 1
+                    continue
+                sent += 1
+                if final and self.state == "down":  # the interface takes frames again
+                    self.state = "ok"
+                if others:
+                    if frame is None:
+                        frame = WireFrame(can_id, bytearray(data), extended, mono, real)
+                    for d in others:
+                        d._enqueue(frame)
+            self.counters["tx_frames"] += sent
+        return refused
+
+    def _wire_send_data(self, can_id: int, extended: bool, data) -> None:
+        """Put one classic frame on the transport from its fields (a backend that sends bytes overrides this
+        to skip the frame object)."""
+        self._wire_send(WireFrame(can_id, bytearray(data), extended, time.monotonic(), time.time()))
+
     # --- faults (the transports report them here; any thread) ---
     def note_send_ok(self) -> None:
         """A frame reached the wire: an interface that was down takes frames again (for a backend whose
@@ -371,8 +449,7 @@ class CanBus(ABC):
                 if self.state in ("bus-off", "down"):  # frames from the bus: the controller is back on it
                     self.state = "ok"
                 for d in self._drivers:
-                    for f in frames:
-                        d._enqueue(f)
+                    d._enqueue_all(frames)
             return len(frames)
 
     def wait(self, timeout: float | None) -> bool:

@@ -21,10 +21,11 @@ import ctypes
 import errno
 import socket
 import struct
+import time
 
 from dronecan.driver.common import CANFrame
 
-from .driver import CAN_MAX_DATA, CANFD_LENGTHS, CanBus, CanBusError
+from .driver import CAN_MAX_DATA, CANFD_LENGTHS, CanBus, CanBusError, WireFrame
 
 MCAST_ADDRESS_BASE = "239.65.82"
 MCAST_PORT = 57732
@@ -89,27 +90,33 @@ def group_of(bus_number: int) -> str:
     return f"{MCAST_ADDRESS_BASE}.{bus_number}"
 
 
+def packet_of(can_id: int, extended: bool, data, canfd: bool = False) -> bytes:
+    """The UDP payload carrying one CAN frame given by its fields (data: its payload bytes)."""
+    body = _BODY_HDR.pack(MCAST_FLAG_CANFD if canfd else 0, can_id | (_EXT_BIT if extended else 0)) + data
+    return _MAGIC_CRC.pack(MCAST_MAGIC, binascii.crc_hqx(body, 0xFFFF)) + body
+
+
 def encode_packet(frame: CANFrame) -> bytes:
     """The UDP payload carrying `frame`."""
-    message_id = int(frame.id) | (_EXT_BIT if frame.extended else 0)
-    body = _BODY_HDR.pack(MCAST_FLAG_CANFD if frame.canfd else 0, message_id) + bytes(frame.data)
-    return _MAGIC_CRC.pack(MCAST_MAGIC, crc16_ccitt(body)) + body
+    return packet_of(int(frame.id), frame.extended, bytes(frame.data), frame.canfd)
 
 
-def decode_packet(data: bytes) -> CANFrame:
-    """The CAN frame in UDP payload `data`; raises MalformedPacket (bad length, magic, CRC, payload size)."""
-    if len(data) < MCAST_HEADER_LEN:
-        raise MalformedPacket(f"packet of {len(data)} bytes is shorter than the 10-byte header")
-    if len(data) > MCAST_MAX_PKT_LEN:
-        raise MalformedPacket(f"packet of {len(data)} bytes is longer than {MCAST_MAX_PKT_LEN}")
+def decode_packet(data: bytes, ts_monotonic: float | None = None, ts_real: float | None = None) -> CANFrame:
+    """The CAN frame in UDP payload `data`; raises MalformedPacket (bad length, magic, CRC, payload size).
+    ts_*: the frame's time stamps (a reader stamps a whole read with one reading; None: now)."""
+    n = len(data)
+    if n < MCAST_HEADER_LEN:
+        raise MalformedPacket(f"packet of {n} bytes is shorter than the 10-byte header")
+    if n > MCAST_MAX_PKT_LEN:
+        raise MalformedPacket(f"packet of {n} bytes is longer than {MCAST_MAX_PKT_LEN}")
     magic, crc, flags, message_id = _HDR.unpack_from(data)
     if magic != MCAST_MAGIC:
         raise MalformedPacket(f"bad magic {magic:#06x}")
-    if crc != crc16_ccitt(data[4:]):
+    if crc != binascii.crc_hqx(memoryview(data)[4:], 0xFFFF):
         raise MalformedPacket("CRC mismatch")
-    payload = data[MCAST_HEADER_LEN:]
+    payload = bytearray(data[MCAST_HEADER_LEN:])
     canfd = bool(flags & MCAST_FLAG_CANFD)
-    if (canfd and len(payload) not in CANFD_LENGTHS) or (not canfd and len(payload) > CAN_MAX_DATA):
+    if (n > MCAST_HEADER_LEN + CAN_MAX_DATA) if not canfd else (n - MCAST_HEADER_LEN not in CANFD_LENGTHS):
         raise MalformedPacket(
             f"payload of {len(payload)} bytes invalid for {'FD' if canfd else 'classic'} CAN"
         )
@@ -117,7 +124,9 @@ def decode_packet(data: bytes) -> CANFrame:
     can_id = message_id & 0x1FFFFFFF
     if not extended and can_id > 0x7FF:
         raise MalformedPacket(f"base-format id {can_id:#x} exceeds 11 bits")
-    return CANFrame(can_id, bytearray(payload), extended, canfd=canfd)
+    if ts_monotonic is None:
+        ts_monotonic, ts_real = time.monotonic(), time.time()
+    return WireFrame(can_id, payload, extended, ts_monotonic, ts_real, canfd)
 
 
 def parse_bus_number(arg: str) -> int:
@@ -182,9 +191,13 @@ class McastBus(CanBus):
         # a full socket buffer (BlockingIOError, EAGAIN) is refused like a full CAN queue: counted as enobufs
         self._tx.sendto(encode_packet(frame), self._addr)
 
+    def _wire_send_data(self, can_id: int, extended: bool, data) -> None:
+        self._tx.sendto(packet_of(can_id, extended, data), self._addr)
+
     def _wire_recv(self) -> list[CANFrame]:
         out: list[CANFrame] = []
         recv = self._rx.recvfrom
+        mono = real = None  # one time stamp for the whole read, taken at its first packet
         while True:
             try:
                 data, addr = recv(4096)
@@ -196,8 +209,10 @@ class McastBus(CanBus):
                 break
             if addr[1] == self._own_port and addr[0] == _LOOPBACK:  # only where the filter is refused
                 continue
+            if mono is None:
+                mono, real = time.monotonic(), time.time()
             try:
-                out.append(decode_packet(data))
+                out.append(decode_packet(data, mono, real))
             except MalformedPacket:
                 self.counters["malformed"] += 1
         return out

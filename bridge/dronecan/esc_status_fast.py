@@ -35,7 +35,7 @@ import struct
 import dronecan
 
 from bridge.dronecan.node_access import classic_transfer_id
-from bridge.dronecan.raw_command_fast import FastTransfer, dsdl_layout, message_frames, transfer_payload
+from bridge.dronecan.raw_command_fast import FastTransfer, datas_payload, dsdl_layout, message_frames
 
 ESC_STATUS = dronecan.uavcan.equipment.esc.Status
 NODE_STATUS = dronecan.uavcan.protocol.NodeStatus
@@ -211,13 +211,13 @@ class EscStatusTransfer(FastTransfer):
     data_type_id = ESC_STATUS_DTID
 
 
-def decode_esc_status_frames(frames) -> EscStatusTransfer:
-    """The esc.Status of reassembled classic-CAN dronecan transport.Frames, with Transfer.from_frames' checks
-    (tail bytes, toggle, transfer CRC, at least 110 payload bits; extra bytes ignored). ValueError otherwise;
-    CAN FD frames too (the caller then uses dronecan)."""
-    if any(f.canfd for f in frames) or not PLAN_OK[ESC_STATUS_DTID]:
-        raise ValueError("CAN FD transfer or a DSDL the codec does not match: decode with dronecan")
-    data = transfer_payload(frames, ESC_STATUS_CRC)
+def decode_esc_status_datas(message_id: int, datas, ts_monotonic=None, ts_real=None) -> EscStatusTransfer:
+    """The esc.Status of one reassembled classic-CAN transfer given by its frames' data, with
+    Transfer.from_frames' checks (tail bytes, toggle, transfer CRC, at least 110 payload bits; extra bytes
+    ignored). ValueError otherwise, also for a DSDL the codec does not match (then dronecan decodes)."""
+    if not PLAN_OK[ESC_STATUS_DTID]:
+        raise ValueError("a DSDL the codec does not match: decode with dronecan")
+    data = datas_payload(datas, ESC_STATUS_CRC)
     if 8 * len(data) < ESC_STATUS_BITS:
         raise ValueError(f"{len(data)}-byte payload is too short for esc.Status")
     acc = int.from_bytes(data[:14], "big") >> 2
@@ -230,7 +230,62 @@ def decode_esc_status_frames(frames) -> EscStatusTransfer:
     cur = _f16_float(_le16((acc >> 46) & 0xFFFF))
     volt = _f16_float(_le16((acc >> 62) & 0xFFFF))
     ec = _le32((acc >> 78) & 0xFFFFFFFF)
-    return EscStatusTransfer(frames, EscStatusPayload(ec, volt, cur, temp, rpm, pct, idx))
+    payload = EscStatusPayload(ec, volt, cur, temp, rpm, pct, idx)
+    return EscStatusTransfer(message_id, datas, ts_monotonic, ts_real, payload)
+
+
+def decode_esc_status_frames(frames) -> EscStatusTransfer:
+    """``decode_esc_status_datas`` of reassembled dronecan transport.Frames; ValueError for CAN FD frames
+    too (the caller then uses dronecan)."""
+    if not frames or any(f.canfd for f in frames):
+        raise ValueError("CAN FD transfer: decode with dronecan")
+    f0 = frames[0]
+    return decode_esc_status_datas(f0.message_id, [f.bytes for f in frames], f0.ts_monotonic, f0.ts_real)
+
+
+class NodeStatusPayload:
+    """The fields of a decoded NodeStatus, named as dronecan's."""
+
+    __slots__ = ("health", "mode", "sub_mode", "uptime_sec", "vendor_specific_status_code")
+
+    def __init__(self, uptime_sec, health, mode, sub_mode, vendor) -> None:
+        self.uptime_sec, self.health, self.mode, self.sub_mode = uptime_sec, health, mode, sub_mode
+        self.vendor_specific_status_code = vendor
+
+
+class NodeStatusTransfer(FastTransfer):
+    """A received NodeStatus: payload (NodeStatusPayload)."""
+
+    __slots__ = ()
+    data_type_id = NODE_STATUS_DTID
+
+
+def decode_node_status_datas(message_id: int, datas, ts_monotonic=None, ts_real=None) -> NodeStatusTransfer:
+    """The NodeStatus of one reassembled classic-CAN transfer given by its frames' data (7 payload bytes: one
+    frame; a longer transfer's extra bytes ignored, as dronecan does), with Transfer.from_frames' checks.
+    ValueError otherwise (a DSDL the codec does not match too: the caller then uses dronecan)."""
+    if not PLAN_OK[NODE_STATUS_DTID]:
+        raise ValueError("a DSDL the codec does not match: decode with dronecan")
+    data = datas_payload(datas, NODE_STATUS_CRC)
+    if len(data) < 7:
+        raise ValueError(f"{len(data)}-byte payload is too short for NodeStatus")
+    b4 = data[4]
+    payload = NodeStatusPayload(
+        data[0] | (data[1] << 8) | (data[2] << 16) | (data[3] << 24),
+        b4 >> 6,
+        (b4 >> 3) & 7,
+        b4 & 7,
+        data[5] | (data[6] << 8),
+    )
+    return NodeStatusTransfer(message_id, datas, ts_monotonic, ts_real, payload)
+
+
+def decode_node_status_frames(frames) -> NodeStatusTransfer:
+    """``decode_node_status_datas`` of reassembled dronecan transport.Frames (ValueError for CAN FD)."""
+    if not frames or any(f.canfd for f in frames):
+        raise ValueError("CAN FD transfer: decode with dronecan")
+    f0 = frames[0]
+    return decode_node_status_datas(f0.message_id, [f.bytes for f in frames], f0.ts_monotonic, f0.ts_real)
 
 
 __all__ = [
@@ -239,8 +294,12 @@ __all__ = [
     "NODE_STATUS_CRC",
     "NODE_STATUS_DTID",
     "EscStatusTransfer",
+    "NodeStatusTransfer",
     "broadcast_payload",
+    "decode_esc_status_datas",
     "decode_esc_status_frames",
+    "decode_node_status_datas",
+    "decode_node_status_frames",
     "esc_status_payload",
     "f16_from_float",
     "float_from_f16",

@@ -28,13 +28,21 @@ from dronecan.dsdl import CompoundType
 from dronecan.node import DEFAULT_TRANSFER_PRIORITY
 
 from bridge.can import BusDriver, CanBus, as_bus
-from bridge.dronecan.esc_status_fast import decode_esc_status_frames
+from bridge.dronecan.esc_status_fast import (
+    ESC_STATUS_DTID,
+    NODE_STATUS_CRC,
+    NODE_STATUS_DTID,
+    broadcast_payload,
+    decode_esc_status_datas,
+    decode_node_status_datas,
+    node_status_payload,
+)
 from bridge.dronecan.esc_wire import raw_command
 from bridge.dronecan.node_access import classic_transfer_id
 from bridge.dronecan.raw_command_fast import (
     RAW_COMMAND_DTID,
     RAW_COMMAND_PLAN_OK,
-    decode_raw_command_frames,
+    decode_raw_command_datas,
     raw_command_frames,
 )
 
@@ -46,9 +54,20 @@ GET_NODE_INFO = uavcan.protocol.GetNodeInfo
 
 #: Transfers waiting for more frames beyond this many are dropped (a lost end frame must not leak memory).
 MAX_ACTIVE_TRANSFERS = 256
+#: CAN ids whose fields the decoder remembers (a DroneCAN bus carries a few per node; a flood of distinct
+#: ids clears the memo instead of growing it)
+MAX_KNOWN_IDS = 4096
 
 MSG = CompoundType.KIND_MESSAGE
 SRV = CompoundType.KIND_SERVICE
+
+#: the fast decoders by (kind, data type id): fn(can_id, frame datas, ts_monotonic, ts_real) -> a
+#: Transfer-like (bridge.dronecan.raw_command_fast.FastTransfer), ValueError for what dronecan must judge
+FAST: dict[tuple[int, int], Callable] = {
+    (MSG, RAW_COMMAND_DTID): decode_raw_command_datas,
+    (MSG, ESC_STATUS_DTID): decode_esc_status_datas,
+    (MSG, NODE_STATUS_DTID): decode_node_status_datas,
+}
 
 
 def dtid(dtype: object) -> int:
@@ -77,18 +96,24 @@ class TransferDecoder:
     wanted: set of (kind, data_type_id) to decode; `dest_ids` (optional) restricts services to those
     destination node ids. counters: frames, decoded, unknown_id (non-extended or a type id dronecan does
     not know), ignored (known type, not wanted), bad_frames (empty, bad tail/CRC/payload).
+
+    Reassembly follows dronecan's TransferManager.receive_frame (same keys, same rules: the tail byte's start
+    bit restarts a transfer, its end bit completes one; tests/bridge/dronecan/test_port.py) on the CAN
+    frames themselves, no per-frame transport.Frame. A completed transfer of a type in FAST (RawCommand,
+    esc.Status, NodeStatus) is decoded by its fast decoder (dronecan's checks and values, proven against
+    it in tests/bridge/dronecan); dronecan's Transfer.from_frames decodes every other type and what a fast
+    decoder refuses (CAN FD, a DSDL its plan does not match).
     """
 
     def __init__(self, wanted: set[tuple[int, int]] | None = None, dest_ids: set[int] | None = None) -> None:
         self.wanted = set(wanted or ())
-        #: keys reassembled (dronecan TransferManager) but not decoded: feed returns a PendingTransfer
+        #: keys reassembled but not decoded: feed returns a PendingTransfer
         self.lazy: set[tuple[int, int]] = set()
         self.dest_ids = dest_ids
-        #: decode esc.RawCommand with bridge.dronecan.raw_command_fast (the same checks and values as
-        # dronecan's
-        #: Transfer.from_frames, ~15x faster; the transfer is a RawCommandTransfer then)
-        self.fast_raw_command = False
-        self._tm = transport.TransferManager()
+        #: (message id, transfer id) -> the CAN frames of a transfer so far
+        self._active: dict[tuple[int, int], list] = {}
+        #: CAN id -> (kind, type id, source, dest) (id_fields, memoised: a bus carries few distinct ids)
+        self._ids: dict[int, tuple[int, int, int, int]] = {}
         self.counters: dict[str, int] = {
             "frames": 0,
             "decoded": 0,
@@ -107,8 +132,15 @@ class TransferDecoder:
         if not raw.extended:
             c["unknown_id"] += 1
             return None
-        kind, type_id, _src, dest = id_fields(raw.id)
-        if (kind, type_id) not in self.wanted:
+        can_id = raw.id
+        fields = self._ids.get(can_id)
+        if fields is None:
+            if len(self._ids) >= MAX_KNOWN_IDS:
+                self._ids.clear()
+            fields = self._ids[can_id] = id_fields(can_id)
+        kind, type_id, src, dest = fields
+        key = (kind, type_id)
+        if key not in self.wanted:
             if (type_id, kind) in dronecan.DATATYPES:
                 c["ignored"] += 1
             else:
@@ -117,67 +149,53 @@ class TransferDecoder:
         if kind == SRV and self.dest_ids is not None and dest not in self.dest_ids:
             c["ignored"] += 1
             return None
-        if not raw.data:
+        data = raw.data
+        if not data:
             c["bad_frames"] += 1
             return None
-        try:
-            # dronecan's TransferManager.receive_frame, inlined on its own dicts (same keys, same rules): the
-            # tail byte's start bit restarts a transfer, its end bit completes one
-            frame = transport.Frame(raw.id, raw.data, raw.ts_monotonic, raw.ts_real, raw.canfd)
-            tail = frame.bytes[-1]
-            key = (frame.message_id, tail & 0x1F)
-            tm = self._tm
-            active = tm.active_transfers
+        tail = data[-1]
+        active = self._active
+        if tail & 0xC0 == 0xC0:  # a single-frame transfer (start and end): nothing to keep
+            active.pop((can_id, tail & 0x1F), None)
+            frames = [raw]
+        else:
+            tkey = (can_id, tail & 0x1F)
             if tail & 0x80:
-                active[key] = parts = [frame]
+                active[tkey] = parts = [raw]
             else:
-                parts = active.get(key)
+                parts = active.get(tkey)
                 if parts is None:
                     c["bad_frames"] += 1  # continuation of a transfer we never saw start
                     return None
-                parts.append(frame)
-            if tail & 0x40:
-                frames = active.pop(key)
-                tm.active_transfer_timestamps.pop(key, None)
-            else:
-                tm.active_transfer_timestamps[key] = time.monotonic()
+                parts.append(raw)
+            if not tail & 0x40:
                 if len(active) > MAX_ACTIVE_TRANSFERS:
                     active.clear()
-                    tm.active_transfer_timestamps.clear()
                 return None
-            if (kind, type_id) in self.lazy:
-                return PendingTransfer(self, frames, kind, type_id, _src)
-            tr = None
-            if self.fast_raw_command and kind == MSG and type_id == RAW_COMMAND_DTID:
-                try:
-                    tr = decode_raw_command_frames(frames)
-                except ValueError:  # damaged, or a form the fast decoder leaves to dronecan: dronecan judges
-                    tr = None
-            if tr is None:
-                tr = transport.Transfer()
-                tr.from_frames(frames)
-        except Exception:  # dronecan raises TransferError, ValueError, IndexError... on garbage
-            c["bad_frames"] += 1
-            return None
-        c["decoded"] += 1
-        return tr
+            frames = active.pop(tkey)
+        if key in self.lazy:
+            return PendingTransfer(self, frames, kind, type_id, src)
+        return self.decode(frames, key)
 
-    def decode(self, frames: list, fast: Callable[[list], object] | None = None) -> transport.Transfer | None:
-        """The dronecan Transfer of reassembled ``frames`` (CRC checked, payload decoded) or None (counted
-        in bad_frames). Never raises. fast: a decoder of the transfer's type with dronecan's checks and values
-        (bridge.dronecan.esc_status_fast.decode_esc_status_frames) tried first; dronecan decodes what it
-        refuses."""
+    def decode(self, frames: list, key: tuple[int, int]) -> transport.Transfer | None:
+        """The Transfer of one reassembled transfer's CAN ``frames`` of type ``key`` (CRC checked, payload
+        decoded: its FAST decoder, else or when that refuses it dronecan) or None (counted in bad_frames).
+        Never raises."""
         try:
             tr = None
-            if fast is not None:
+            fast = FAST.get(key)
+            if fast is not None and not any(f.canfd for f in frames):
+                f0 = frames[0]
                 try:
-                    tr = fast(frames)
+                    tr = fast(f0.id, [f.data for f in frames], f0.ts_monotonic, f0.ts_real)
                 except ValueError:
                     tr = None  # damaged, or a form the fast decoder leaves to dronecan: dronecan judges
             if tr is None:
                 tr = transport.Transfer()
-                tr.from_frames(frames)
-        except Exception:
+                tr.from_frames(
+                    [transport.Frame(f.id, f.data, f.ts_monotonic, f.ts_real, f.canfd) for f in frames]
+                )
+        except Exception:  # dronecan raises TransferError, ValueError, IndexError... on garbage
             self.counters["bad_frames"] += 1
             return None
         self.counters["decoded"] += 1
@@ -187,8 +205,8 @@ class TransferDecoder:
 class PendingTransfer:
     """A reassembled transfer of a lazily decoded type: who sent what, decoded only on ``decode()``.
 
-    kind (MSG/SRV), data_type_id and source_node_id come from the CAN id; ``decode()`` runs dronecan's
-    Transfer.from_frames (transfer CRC + DSDL payload, ~0.2 ms for an esc.Status) once and caches it."""
+    kind (MSG/SRV), data_type_id and source_node_id come from the CAN id; ``decode()`` decodes it
+    (TransferDecoder.decode: the fast decoder of its type, else dronecan) once and caches it."""
 
     __slots__ = ("_decoder", "_done", "_frames", "_tr", "data_type_id", "kind", "source_node_id")
 
@@ -211,11 +229,11 @@ class PendingTransfer:
     def service_not_message(self) -> bool:
         return self.kind == SRV
 
-    def decode(self, fast: Callable[[list], object] | None = None) -> transport.Transfer | None:
-        """The decoded transfer (cached; None if damaged). fast: see TransferDecoder.decode."""
+    def decode(self) -> transport.Transfer | None:
+        """The decoded transfer (cached; None if damaged)."""
         if not self._done and self._decoder is not None:
             self._done = True
-            self._tr = self._decoder.decode(self._frames, fast)
+            self._tr = self._decoder.decode(self._frames, (self.kind, self.data_type_id))
             self._frames = []
         return self._tr
 
@@ -285,7 +303,12 @@ class DroneCanPort:
         self._handlers: dict[tuple[int, int], list[Handler]] = {}
         #: per key: some handler is eager (a PendingTransfer of that key is decoded before dispatch)
         self._eager_of_lazy: dict[tuple[int, int], bool] = {}
-        self._tickers: list[Callable[[float], None]] = []
+        self._tickers: list[Callable[[float], float | None]] = []
+        self._ticker_due: list[float] = []  # per ticker: the earliest poll time it has work at (its answer)
+        self._prev_now = -math.inf  # the clock of the last poll
+        self._quiet_until = -math.inf  # a "none" poll with nothing queued before this does nothing
+        #: the last poll's clock was behind the one before (a restarted run): for tickers that keep schedules
+        self.clock_went_back = False
         self._status_period = node_status_period_s
         self._t0: float | None = None
         self._next_status: float | None = None
@@ -314,9 +337,13 @@ class DroneCanPort:
         handlers.append(_Lazy(handler) if lazy else handler)
         self._eager_of_lazy[key] = not all(isinstance(h, _Lazy) for h in handlers)
 
-    def add_ticker(self, fn: Callable[[float], None]) -> None:
-        """Call fn(now) at the end of every poll (periodic work of the port's users, e.g. requests)."""
+    def add_ticker(self, fn: Callable[[float], float | None]) -> None:
+        """Call fn(now) at the end of every poll (periodic work of the port's users, e.g. requests). fn may
+        return the earliest clock time it next has work at: polls before it skip fn unless a transfer was
+        dispatched or the clock went back (a "none" poll with nothing queued then costs next to nothing);
+        None: every poll."""
         self._tickers.append(fn)
+        self._ticker_due.append(-math.inf)
 
     def uptime(self, now: float) -> float:
         return 0.0 if self._t0 is None else now - self._t0
@@ -326,8 +353,9 @@ class DroneCanPort:
     ) -> int:
         """Read every pending frame, dispatch decoded transfers, publish NodeStatus if due; returns frames.
 
-        deadline (time.monotonic() s): stop reading there, the rest waits for the next poll (a flooded bus
-        then costs the caller a bounded time; the excess overflows the socket buffer, as on a real bus).
+        deadline (time.monotonic() s, wire "drain"): stop reading there, the rest waits for the next poll (a
+        flooded bus then costs the caller a bounded time; the excess overflows the socket buffer, as on a
+        real bus).
         max_frames: read at most this many frames, the rest waits for the next poll: the bound of a caller
         whose polls must not depend on the wall clock (lockstep), where a deadline would make what it
         sees depend on how fast this machine is at the moment.
@@ -336,61 +364,112 @@ class DroneCanPort:
         it empty). "none": no read, only the frames already queued for this port (moved off the transport by
         an earlier poll, or sent by other local drivers): for the polls of a caller that knows nothing new
         can have reached the wire since its last one (lockstep: the later HIL_SENSORs of one batch).
-        NodeStatus and the tickers run as in any poll."""
-        self.now = now
+        NodeStatus and the due tickers run as in any poll (a "none" poll with nothing queued, no NodeStatus
+        and no ticker due returns at once)."""
+        went_back = now < self._prev_now  # the caller's clock restarted (a new lockstep run)
+        self._prev_now = self.now = now
+        self.clock_went_back = went_back
+        if wire == "none" and not self.driver.queue and now < self._quiet_until and not went_back:
+            return 0  # nothing queued, no read, no NodeStatus and no ticker due: the poll would do nothing
         if self._t0 is None:
             self._t0 = now
             self._next_status = now
         n = 0
-        if wire == "none" and not self.driver.queue:
-            recv = None  # nothing queued and no read: straight to NodeStatus and the tickers
-        elif wire == "drain":
+        if wire == "drain":
             recv = self.driver.receive
-        elif wire == "once":
-            self.driver.bus.pump()
-            recv = self._queued
-        elif wire == "none":
-            recv = self._queued
+            frames = None
+        elif wire == "once" or wire == "none":
+            if wire == "once":
+                self.driver.bus.pump()
+            recv = None
+            frames = self._take_queued(max_frames)
         else:
             raise ValueError(f"wire must be 'drain', 'once' or 'none', got {wire!r}")
-        handlers_of = self._handlers
-        eager = self._eager_of_lazy
-        feed = self.decoder.feed
-        while recv is not None and (max_frames is None or n < max_frames):
-            raw = recv(0)
-            if raw is None:
-                break
-            n += 1
-            if deadline is not None and n % 16 == 0 and time.monotonic() >= deadline:
-                break
-            tr = feed(raw)
-            if tr is None:
-                continue
-            key = (SRV if tr.service_not_message else MSG, tr.data_type_id)
-            if eager.get(key) and isinstance(tr, PendingTransfer):
-                tr = tr.decode()  # an eager handler was added after a lazy one
-                if tr is None:
-                    continue
-            for h in handlers_of.get(key, ()):
-                try:
-                    h(tr, now)
-                except Exception:
-                    self.decoder.counters["handler_errors"] = (
-                        self.decoder.counters.get("handler_errors", 0) + 1
-                    )
+        n, ran = self._dispatch(frames, recv, now, deadline, max_frames) if frames or recv else (0, False)
         if (
             self.node_id
             and self._status_period
             and self._next_status is not None
             and now >= self._next_status
         ):
-            self.broadcast(fill_node_status(NODE_STATUS(), self.uptime(now), self.health, self.mode))
+            self._broadcast_node_status(now)
             self._next_status += self._status_period
             if self._next_status <= now:  # caller's clock jumped: do not burst
                 self._next_status = now + self._status_period
-        for fn in self._tickers:
-            fn(now)
+        quiet = (
+            self._next_status
+            if self.node_id and self._status_period and self._next_status is not None
+            else math.inf
+        )
+        dues = self._ticker_due
+        every = ran or went_back  # a handler ran: a ticker's schedule may have moved
+        for i, fn in enumerate(self._tickers):
+            if every or now >= dues[i]:
+                due = fn(now)
+                dues[i] = -math.inf if due is None else due
+            if dues[i] < quiet:
+                quiet = dues[i]
+        self._quiet_until = quiet
         return n
+
+    def _take_queued(self, max_frames: int | None) -> list:
+        """Up to ``max_frames`` frames off this port's driver queue (all of them for None), in order, with
+        the driver's IO hooks called as its ``queued`` would."""
+        d = self.driver
+        q = d.queue
+        if not q:
+            return []
+        if max_frames is None or len(q) <= max_frames:
+            frames = list(q)
+            q.clear()
+        else:
+            frames = [q.popleft() for _ in range(max_frames)]
+        if d._io_hooks:
+            for f in frames:
+                d._rx_hook(f)
+        return frames
+
+    def _dispatch(
+        self, frames, recv, now: float, deadline: float | None, max_frames: int | None
+    ) -> tuple[int, bool]:
+        """Feed ``frames`` (or what ``recv(0)`` returns until None, at most max_frames, until the deadline)
+        to the decoder and the completed transfers to their handlers; returns (frames read, a transfer was
+        dispatched)."""
+        handlers_of = self._handlers
+        eager = self._eager_of_lazy
+        feed = self.decoder.feed
+        n, ran = 0, False
+        it = frames if frames is not None else iter(lambda: recv(0), None)
+        for raw in it:
+            n += 1
+            tr = feed(raw)
+            if tr is not None:
+                key = (SRV if tr.service_not_message else MSG, tr.data_type_id)
+                if eager.get(key) and isinstance(tr, PendingTransfer):
+                    tr = tr.decode()  # an eager handler was added after a lazy one
+                if tr is not None:
+                    ran = True
+                    for h in handlers_of.get(key, ()):
+                        try:
+                            h(tr, now)
+                        except Exception:
+                            self.decoder.counters["handler_errors"] = (
+                                self.decoder.counters.get("handler_errors", 0) + 1
+                            )
+            if frames is None:
+                if max_frames is not None and n >= max_frames:
+                    break
+                if deadline is not None and n % 16 == 0 and time.monotonic() >= deadline:
+                    break
+        return n, ran
+
+    def _broadcast_node_status(self, now: float) -> None:
+        """Our NodeStatus (uptime, health, mode), fast-encoded (bridge.dronecan.esc_status_fast, dronecan's
+        bytes), through dronecan for a node that path does not handle."""
+        up = max(0, min(int(self.uptime(now)), 0xFFFFFFFF))
+        payload = node_status_payload(up, self.health, self.mode)
+        if not broadcast_payload(self.node, payload, NODE_STATUS_DTID, NODE_STATUS_CRC):
+            self.broadcast(fill_node_status(NODE_STATUS(), self.uptime(now), self.health, self.mode))
 
     def _queued(self, _timeout: float = 0.0) -> CANFrame | None:
         """The next frame already queued for this port's driver (no transport read), or None."""
@@ -475,21 +554,21 @@ class RawCommandPublisher:
 
         Classic CAN without transfer hooks (always, here): the frames come from
         bridge.dronecan.raw_command_fast, byte-identical to dronecan's encoder, with the transfer id from the
-        dronecan node's own counter (``classic_transfer_id``); otherwise the dronecan node encodes them."""
+        dronecan node's own counter (``classic_transfer_id``), and go to the bus in one call
+        (BusDriver.send_transfer); otherwise the dronecan node encodes them."""
         raw = raw_command(cmds)
-        counters = self.port.bus.counters
-        refused = counters["tx_errors"]
-        tid = classic_transfer_id(self.port.node, RAW_COMMAND_DTID) if RAW_COMMAND_PLAN_OK else None
+        port = self.port
+        tid = classic_transfer_id(port.node, RAW_COMMAND_DTID) if RAW_COMMAND_PLAN_OK else None
         if tid is None:
-            self.port.broadcast(RAW_COMMAND(cmd=raw), priority=self.priority)
+            counters = port.bus.counters
+            refused = counters["tx_errors"]
+            port.broadcast(RAW_COMMAND(cmd=raw), priority=self.priority)
+            self.last_ok = counters["tx_errors"] == refused
         else:
             prio = self.priority or DEFAULT_TRANSFER_PRIORITY
-            can_id, frames = raw_command_frames(raw, self.port.node_id, tid, prio)
-            send = self.port.driver.send
-            for data in frames:
-                send(can_id, bytearray(data), extended=True)
+            can_id, frames = raw_command_frames(raw, port.node_id, tid, prio)
+            self.last_ok = port.driver.send_transfer(can_id, frames) == 0  # one bus call for the frames
         self.sent += 1
-        self.last_ok = counters["tx_errors"] == refused
         return raw
 
     def poll(self, now: float) -> int:
@@ -545,7 +624,6 @@ class EscStatusListener:
         self.max_decodes_per_poll = int(max_decodes_per_poll)
         self._pending: dict[int, tuple[PendingTransfer, float]] = {}  # source node -> newest undecoded
         self._next_decode: dict[int, float] = {}  # source node -> earliest caller time of its next decode
-        self._last_now = -math.inf  # the caller's clock at the last decode pass (a step back resets)
         self._earliest_due = math.inf  # min of _next_decode over _pending: no decode pass is due before it
         if self.decode_period_s > 0:
             self.port.subscribe(ESC_STATUS, self._on_pending, lazy=True)
@@ -560,14 +638,16 @@ class EscStatusListener:
             self._earliest_due = min(self._earliest_due, self._next_decode.get(nid, -math.inf))
         self._pending[nid] = (p, now)
 
-    def _decode_due(self, now: float) -> None:
-        """Port ticker: decode the due pending Status messages, oldest-due first, a few per poll."""
-        if now < self._last_now:  # the caller's clock restarted (a new lockstep run): restart the schedule
+    def _decode_due(self, now: float) -> float:
+        """Port ticker: decode the due pending Status messages, oldest-due first, a few per poll; returns the
+        earliest time a pending one is due (inf with none pending: only an arrival brings work)."""
+        if self.port.clock_went_back:  # the caller's clock restarted (a new lockstep run): new schedule
             self._next_decode.clear()
             self._earliest_due = -math.inf
-        self._last_now = now
-        if not self._pending or now < self._earliest_due:  # nothing pending is due yet
-            return
+        if not self._pending:
+            return math.inf
+        if now < self._earliest_due:  # nothing pending is due yet
+            return self._earliest_due
         nd = self._next_decode
         due = []
         for nid in self._pending:
@@ -575,17 +655,18 @@ class EscStatusListener:
             if now >= t_due:
                 due.append((t_due, nid))
         if not due:
-            return
+            return self._earliest_due
         if len(due) > 1:  # oldest-due first (node id breaks ties); one decode per poll needs only the first
             due = [min(due)] if self.max_decodes_per_poll == 1 else sorted(due)[: self.max_decodes_per_poll]
         for _t, nid in due:
             p, t_arrival = self._pending.pop(nid)
             nxt = self._next_decode.get(nid, -math.inf) + self.decode_period_s
             self._next_decode[nid] = nxt if nxt > now else now + self.decode_period_s  # no catch-up burst
-            tr = p.decode(decode_esc_status_frames)  # dronecan's values, ~50x faster (esc_status_fast)
+            tr = p.decode()  # bridge.dronecan.esc_status_fast: dronecan's values, ~50x faster
             if tr is not None:
                 self._store(tr, t_arrival)
         self._earliest_due = min((nd.get(nid, -math.inf) for nid in self._pending), default=math.inf)
+        return self._earliest_due
 
     def _on_status(self, tr: transport.Transfer, now: float) -> None:
         self.count += 1

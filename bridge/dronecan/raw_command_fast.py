@@ -141,13 +141,12 @@ class FastTransfer:
     request_not_response = False
     data_type_id = -1
 
-    def __init__(self, frames, payload) -> None:
-        f0 = frames[0]
-        self.message_id = f0.message_id
-        self.source_node_id = f0.message_id & 0x7F
-        self.transfer_priority = (f0.message_id >> 24) & 0x1F
-        self.transfer_id = f0.bytes[-1] & 0x1F
-        self.ts_monotonic, self.ts_real = f0.ts_monotonic, f0.ts_real
+    def __init__(self, message_id: int, datas, ts_monotonic, ts_real, payload) -> None:
+        self.message_id = message_id
+        self.source_node_id = message_id & 0x7F
+        self.transfer_priority = (message_id >> 24) & 0x1F
+        self.transfer_id = datas[0][-1] & 0x1F
+        self.ts_monotonic, self.ts_real = ts_monotonic, ts_real
         self.payload = payload
 
 
@@ -157,9 +156,6 @@ class RawCommandTransfer(FastTransfer):
     __slots__ = ()
     data_type_id = RAW_COMMAND_DTID
 
-    def __init__(self, frames, cmd: list[int]) -> None:
-        super().__init__(frames, _Cmd(cmd))
-
 
 class _Cmd:
     __slots__ = ("cmd",)
@@ -168,18 +164,23 @@ class _Cmd:
         self.cmd = cmd
 
 
-def transfer_payload(frames, signature_crc: int) -> bytes:
-    """The payload bytes of one reassembled transfer's classic-CAN frames (dronecan transport.Frames), with
-    Transfer.from_frames' checks: one transfer id, start/end/toggle bits of every tail byte and, for a
-    multi-frame transfer, the transfer CRC (CRC-16-CCITT seeded with the data type's ``signature_crc``,
-    little endian in front). ValueError on the first check that fails."""
-    if not frames:
+def datas_payload(datas, signature_crc: int) -> bytes:
+    """The payload bytes of one reassembled classic-CAN transfer given by its frames' data (each ending in its
+    tail byte), with Transfer.from_frames' checks: one transfer id, start/end/toggle bits of every tail byte
+    and, for a multi-frame transfer, the transfer CRC (CRC-16-CCITT seeded with the data type's
+    ``signature_crc``, little endian in front). ValueError on the first check that fails."""
+    if not datas:
         raise ValueError("no frames")
-    tid = frames[0].bytes[-1] & 0x1F
+    last = len(datas) - 1
+    if last == 0:
+        d = datas[0]
+        if not d or (d[-1] & 0xE0) != 0xC0:
+            raise ValueError(f"bad tail byte on a single-frame transfer: {bytes(d[-1:])!r}")
+        return bytes(d[:-1])
+    tid = datas[0][-1] & 0x1F
     toggle = 0
-    last = len(frames) - 1
-    for i, f in enumerate(frames):
-        tail = f.bytes[-1]
+    for i, d in enumerate(datas):
+        tail = d[-1]
         if (
             (tail & 0x1F) != tid
             or bool(tail & 0x80) != (i == 0)
@@ -188,23 +189,27 @@ def transfer_payload(frames, signature_crc: int) -> bytes:
         ):
             raise ValueError(f"bad tail byte {tail:#04x} on frame {i}")
         toggle ^= 0x20
-    data = b"".join(bytes(f.bytes[:-1]) for f in frames)
-    if last > 0:
-        crc = data[0] | (data[1] << 8)
-        data = data[2:]
-        if binascii.crc_hqx(data, signature_crc) != crc:
-            raise ValueError("transfer CRC mismatch")
+    data = b"".join([d[:-1] for d in datas])
+    crc = data[0] | (data[1] << 8)
+    data = data[2:]
+    if binascii.crc_hqx(data, signature_crc) != crc:
+        raise ValueError("transfer CRC mismatch")
     return data
 
 
-def decode_raw_command_frames(frames) -> RawCommandTransfer:
-    """The RawCommand of reassembled dronecan transport.Frames (what Transfer.from_frames accepts and
-    decodes, with the same checks: tail bytes, toggle, transfer CRC, int14 payload). ValueError otherwise;
-    also for CAN FD frames (no tail array optimisation there) or a RawCommand DSDL the plan does not match:
-    the caller then decodes with dronecan."""
-    if not RAW_COMMAND_PLAN_OK or any(f.canfd for f in frames):
+def transfer_payload(frames, signature_crc: int) -> bytes:
+    """``datas_payload`` of reassembled dronecan transport.Frames (classic CAN)."""
+    return datas_payload([f.bytes for f in frames], signature_crc)
+
+
+def decode_raw_command_datas(message_id: int, datas, ts_monotonic=None, ts_real=None) -> RawCommandTransfer:
+    """The RawCommand of one reassembled classic-CAN transfer given by its frames' data (what
+    Transfer.from_frames accepts and decodes, with the same checks: tail bytes, toggle, transfer CRC, int14
+    payload). ValueError otherwise, also for a RawCommand DSDL the plan does not match: the caller then
+    decodes with dronecan."""
+    if not RAW_COMMAND_PLAN_OK:
         raise ValueError("a RawCommand form the fast decoder leaves to dronecan")
-    data = transfer_payload(frames, _SIGNATURE_CRC)
+    data = datas_payload(datas, _SIGNATURE_CRC)
     nbits = 8 * len(data)
     n = nbits // 14
     if nbits - 14 * n >= 8:  # dronecan's tail-array decoder needs 14 bits for any 8 left
@@ -216,4 +221,13 @@ def decode_raw_command_frames(frames) -> RawCommandTransfer:
         acc >>= 14
         u = ((chunk & 0x3F) << 8) | (chunk >> 6)  # stored as low 8 bits then high 6
         cmd[k] = u - 0x4000 if u & 0x2000 else u
-    return RawCommandTransfer(frames, cmd)
+    return RawCommandTransfer(message_id, datas, ts_monotonic, ts_real, _Cmd(cmd))
+
+
+def decode_raw_command_frames(frames) -> RawCommandTransfer:
+    """``decode_raw_command_datas`` of reassembled dronecan transport.Frames; ValueError for CAN FD frames
+    too (no tail array optimisation there: dronecan decodes them)."""
+    if not frames or any(f.canfd for f in frames):
+        raise ValueError("a RawCommand form the fast decoder leaves to dronecan")
+    f0 = frames[0]
+    return decode_raw_command_datas(f0.message_id, [f.bytes for f in frames], f0.ts_monotonic, f0.ts_real)

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import dronecan
 import numpy as np
+from dronecan.node import DEFAULT_TRANSFER_PRIORITY
 
 from bridge.can import CanBus, as_bus, open_bus
 from bridge.dronecan.esc_status_fast import (
@@ -47,11 +48,12 @@ from bridge.dronecan.esc_status_fast import (
     ESC_STATUS_DTID,
     NODE_STATUS_CRC,
     NODE_STATUS_DTID,
-    broadcast_payload,
+    PLAN_OK,
     esc_status_payload,
     node_status_payload,
 )
 from bridge.dronecan.esc_wire import RAW_COMMAND_MAX_LEN, command_from_raw
+from bridge.dronecan.node_access import classic_transfer_id
 from bridge.dronecan.port import (
     ESC_STATUS,
     GET_NODE_INFO,
@@ -66,6 +68,7 @@ from bridge.dronecan.port import (
     node_info_response,
 )
 from bridge.dronecan.raw_command_fast import broadcast as fast_broadcast
+from bridge.dronecan.raw_command_fast import message_frames
 
 _RAW_KEY = (MSG, dtid(RAW_COMMAND))
 _INFO_KEY = (SRV, dtid(GET_NODE_INFO))
@@ -136,10 +139,8 @@ class EscBank:
         # One driver for the whole bank: our own Status frames are not looped back to us, and every
         # incoming frame is read and decoded once.
         self.driver = self.bus.driver()
+        # RawCommand decoded by bridge.dronecan.raw_command_fast (dronecan's values), GetNodeInfo by dronecan
         self.decoder = TransferDecoder(wanted={_RAW_KEY, _INFO_KEY}, dest_ids=set(nids))
-        self.decoder.fast_raw_command = (
-            True  # RawCommand decoded by bridge.dronecan.raw_command_fast (same values)
-        )
         self._escs: list[_Esc] = []
         for i, nid, name in escs:
             info = node_info_response(str(name), int(nid))
@@ -358,9 +359,14 @@ class EscBank:
         self._timeout_check = check - _TIMEOUT_MARGIN_S
 
     def _publish(self, now: float) -> None:
+        """Send every esc.Status and NodeStatus due at ``now``, ESC by ESC (Status, then NodeStatus), as one
+        batch of frames in one bus call (BusDriver.send_frames); a node the fast framing does not handle
+        (see _frames_of) is sent through dronecan in its place in the order."""
         if now < self._next_due:  # no ESC's Status or NodeStatus is due yet (most polls)
             return
         n = len(self._escs)
+        batch: list = []
+        transfers = 0
         for k, e in enumerate(self._escs):
             if e.next_status is None:
                 # stagger: ESC k (position) first at now + k/n of the period, so one poll sends about one
@@ -377,44 +383,77 @@ class EscBank:
             if now >= e.next_status:
                 if e.fault == "error":
                     e.error_count = min(e.error_count + 1, 0xFFFFFFFF)
-                self._send(lambda e=e: self._send_status(e))
+                transfers += 1
+                batch = self._status_frames(e, batch)
                 self._own["status_sent"] += 1
                 e.next_status += self.status_period_s
                 if e.next_status <= now:  # clock jumped: no burst of catch-up messages
                     e.next_status = now + self.status_period_s
             if now >= e.next_node_status:
-                self._send(lambda e=e: self._send_node_status(e, self._uptime(now)))
+                transfers += 1
+                batch = self._node_status_frames(e, self._uptime(now), batch)
                 self._own["node_status_sent"] += 1
                 e.next_node_status += NODE_STATUS_PERIOD_S
                 if e.next_node_status <= now:
                     e.next_node_status = now + NODE_STATUS_PERIOD_S
+        if batch:
+            self._send_batch(batch, transfers)
         # every schedule is past now here: nothing is due before the earliest of them
         self._next_due = min(min(e.next_status, e.next_node_status) for e in self._escs)  # type: ignore[type-var]
 
-    def _send_status(self, e: _Esc) -> None:
-        """ESC e's esc.Status with its current telemetry: payload bytes from bridge.dronecan.esc_status_fast
-        (the bytes
-        dronecan's encoder gives, re-encoded only when a value changed), through dronecan's object model for
-        what that does not handle (a node it cannot send from, a value it refuses)."""
+    def _send_batch(self, batch: list, transfers: int) -> None:
+        """One bus call for ``batch`` ([(can_id, data), ...]); a bus that raises (closed) costs every transfer
+        in it a send error, and the simulator loop goes on."""
+        try:
+            self.driver.send_frames(batch)
+        except Exception:
+            self._own["send_errors"] += transfers
+
+    def _frames_of(self, e: _Esc, payload: bytes | None, dtid: int, crc: int, batch: list) -> list | None:
+        """``batch`` with ESC e's message frames of DSDL ``payload`` appended (bridge.dronecan's framing,
+        dronecan's bytes, e's own transfer-id counter), or None when that framing does not handle e's node
+        (CAN FD, transfer hooks) or there is no payload: then the caller sends through dronecan, after what
+        is batched so far (the order on the bus stays ESC by ESC)."""
+        tid = classic_transfer_id(e.node, dtid) if payload is not None and PLAN_OK.get(dtid, True) else None
+        if tid is None:
+            return None
+        can_id, frames = message_frames(payload, dtid, crc, e.node_id, tid, DEFAULT_TRANSFER_PRIORITY)
+        batch.extend([(can_id, f) for f in frames])
+        return batch
+
+    def _status_frames(self, e: _Esc, batch: list) -> list:
+        """ESC e's esc.Status with its current telemetry appended to ``batch``: payload bytes from
+        bridge.dronecan.esc_status_fast (the bytes dronecan's encoder gives, re-encoded only when a value
+        changed), through dronecan's object model for what that does not handle (a node it cannot frame,
+        a value it refuses). Returns the batch to go on with (a new one after a dronecan send)."""
         vals = (e.error_count, e.voltage, e.current, e.temperature_k, e.rpm, e.power_pct)
         if vals != e.status_vals or e.status_payload is None:
             try:
                 e.status_payload = esc_status_payload(*vals, e.index)
             except (TypeError, ValueError, OverflowError):
                 e.status_payload = None
-        if e.status_payload is None or not broadcast_payload(
-            e.node, e.status_payload, ESC_STATUS_DTID, ESC_STATUS_CRC
-        ):
-            fast_broadcast(e.node, self._status_msg(e))  # = node.broadcast
         e.status_vals = vals
+        out = self._frames_of(e, e.status_payload, ESC_STATUS_DTID, ESC_STATUS_CRC, batch)
+        if out is not None:
+            return out
+        if batch:
+            self._send_batch(batch, 1)
+        self._send(lambda: fast_broadcast(e.node, self._status_msg(e)))  # = node.broadcast
+        return []
 
-    def _send_node_status(self, e: _Esc, uptime_s: float) -> None:
-        """ESC e's NodeStatus (uptime in whole s, health, OPERATIONAL), fast-encoded like esc.Status."""
+    def _node_status_frames(self, e: _Esc, uptime_s: float, batch: list) -> list:
+        """ESC e's NodeStatus (uptime in whole s, health, OPERATIONAL) appended to ``batch``, fast-encoded
+        like esc.Status (through dronecan where that cannot frame it)."""
         up = max(0, min(int(uptime_s), 0xFFFFFFFF))
         payload = node_status_payload(up, self._health(e), _NS.MODE_OPERATIONAL)
-        if not broadcast_payload(e.node, payload, NODE_STATUS_DTID, NODE_STATUS_CRC):
-            ns = fill_node_status(NODE_STATUS(), uptime_s, self._health(e), _NS.MODE_OPERATIONAL)
-            fast_broadcast(e.node, ns)
+        out = self._frames_of(e, payload, NODE_STATUS_DTID, NODE_STATUS_CRC, batch)
+        if out is not None:
+            return out
+        if batch:
+            self._send_batch(batch, 1)
+        ns = fill_node_status(NODE_STATUS(), uptime_s, self._health(e), _NS.MODE_OPERATIONAL)
+        self._send(lambda: fast_broadcast(e.node, ns))
+        return []
 
     @staticmethod
     def _status_msg(e: _Esc) -> object:

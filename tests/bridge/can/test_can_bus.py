@@ -278,3 +278,39 @@ def test_receive_all_returns_what_a_receive_loop_returns():
     assert a.receive_all() == []
     for x in (tx, local, a, b, tx_bus, rx_bus):
         x.close()
+
+
+def test_mcast_batch_sends_one_datagram_per_frame_in_the_stock_layout(mcast_bus):
+    """send_frames over mcast: one UDP datagram per CAN frame, each the stock driver's packet of that frame
+    (encode_packet), in order, read back by another bus as the same frames."""
+    from bridge.can.mcast import packet_of
+
+    tx_bus, rx_bus = open_bus(mcast_bus), open_bus(mcast_bus)
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+    try:
+        raw.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        raw.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        raw.bind((tx_bus.group, MCAST_PORT))
+        raw.setsockopt(
+            socket.IPPROTO_IP,
+            socket.IP_ADD_MEMBERSHIP,
+            socket.inet_aton(tx_bus.group) + socket.inet_aton("127.0.0.1"),
+        )
+        raw.settimeout(2.0)
+        rng = random.Random(5)
+        frames = [(rng.randrange(1 << 29), bytes(rng.randrange(256) for _ in range(rng.randint(0, 8))))
+                  for _ in range(6)]  # fmt: skip
+        assert tx_bus.driver().send_frames(frames) == 0
+        got = [raw.recv(4096) for _ in frames]
+        want = [encode_packet(CANFrame(i, bytearray(d), True)) for i, d in frames]
+        assert got == want == [packet_of(i, True, d) for i, d in frames]
+        rx = rx_bus.driver()
+        deadline = time.monotonic() + 2.0
+        back: list = []
+        while len(back) < len(frames) and time.monotonic() < deadline:
+            back += [(f.id, bytes(f.data), f.extended) for f in rx.receive_all()]
+        assert back == [(i, d, True) for i, d in frames]
+    finally:
+        raw.close()
+        tx_bus.close()
+        rx_bus.close()

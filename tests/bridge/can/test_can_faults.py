@@ -15,7 +15,7 @@ import can
 import pytest
 from dronecan.driver.common import CANFrame
 
-from bridge.can import CanBus, SocketCanBus, open_bus, socketcan_available
+from bridge.can import CanBus, CanBusError, SocketCanBus, open_bus, socketcan_available
 from bridge.can.driver import CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_RESTARTED, send_error_kind
 from bridge.dronecan.port import DroneCanPort, RawCommandPublisher
 
@@ -241,3 +241,63 @@ def test_vcan0_down_and_a_dropping_qdisc_are_counted_never_raised():
     finally:
         a.close()
         b.close()
+
+
+class _Scripted(_Refusing):
+    """A refusing backend whose refusals come from a script: one errno (or None: taken) per frame sent."""
+
+    def __init__(self, script: list[int | None]) -> None:
+        super().__init__("scripted")
+        self.script = list(script)
+
+    def _wire_send(self, frame: CANFrame) -> None:
+        self.refuse = self.script.pop(0) if self.script else None
+        super()._wire_send(frame)
+
+
+def test_transmit_frames_is_transmit_of_each_frame_faults_included():
+    """A batch (CanBus.transmit_frames, what send_transfer and send_frames use) puts on the wire, on the
+    other local drivers, in the counters and in the state exactly what a transmit of each frame does, with
+    ENOBUFS / down / other refusals in the middle of the batch."""
+    rng = random.Random(3)
+    codes = [None, None, None, errno.ENOBUFS, errno.ENETDOWN, errno.EPERM]
+    for trial in range(60):
+        frames = [(rng.randrange(1 << 29), bytes(rng.randrange(256) for _ in range(rng.randint(0, 8))))
+                  for _ in range(rng.randint(1, 7))]  # fmt: skip
+        script = [rng.choice(codes) for _ in frames]
+        runs = []
+        for batch in (False, True):
+            bus = _Scripted(script)
+            a, b, c = bus.driver(), bus.driver(), bus.driver()
+            seen: list = []
+            a.add_io_hook(lambda d, f, seen=seen: seen.append((d, f.id, bytes(f.data))))
+            if batch:
+                refused = a.send_frames(frames)
+            else:
+                refused = sum(not bus.transmit(CANFrame(i, bytearray(d), True), origin=a) for i, d in frames)
+                for i, d in frames:
+                    a._tx_hook(CANFrame(i, bytearray(d), True))
+            runs.append((
+                refused, [(f.id, bytes(f.data), f.extended) for f in bus.wire],
+                [[(f.id, bytes(f.data)) for f in q.queue] for q in (a, b, c)],
+                bus.health(), sorted(seen),
+            ))  # fmt: skip
+        assert runs[0] == runs[1], trial
+    bus = _Refusing()
+    d = bus.driver()
+    with pytest.raises(CanBusError, match="exceeds 8"):  # checked before anything is sent
+        d.send_frames([(0x10, b"ok"), (0x11, bytes(9))])
+    with pytest.raises(CanBusError, match="out of range"):
+        d.send_frames([(0x800, b"")], extended=False)
+    assert bus.wire == [] and bus.health().tx_frames == 0
+
+
+def test_a_full_driver_queue_drops_the_oldest_and_counts_them():
+    from bridge.can.driver import DRIVER_QUEUE_LEN
+
+    bus = _Refusing()
+    d = bus.driver()
+    d.queue.extend([CANFrame(1, bytearray(), True)] * (DRIVER_QUEUE_LEN - 2))
+    fresh = [CANFrame(2, bytearray([k]), True) for k in range(5)]
+    d._enqueue_all(fresh)
+    assert d.dropped == 3 and len(d.queue) == DRIVER_QUEUE_LEN and list(d.queue)[-5:] == fresh

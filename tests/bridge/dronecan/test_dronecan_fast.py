@@ -56,7 +56,6 @@ def test_a_can_fd_raw_command_is_decoded_by_dronecan():
     with pytest.raises(ValueError):
         raw_command_fast.decode_raw_command_frames(fd)
     dec = TransferDecoder(wanted={(dronecan.dsdl.CompoundType.KIND_MESSAGE, RAW_COMMAND.default_dtid)})
-    dec.fast_raw_command = True
     tr = _decoded(dec, fd)
     assert tr is not None and [int(v) for v in tr.payload.cmd] == cmd
 

@@ -164,3 +164,49 @@ def test_f16_table_is_float_from_f16_for_every_pattern():
         a, b = _f16_float(h), float_from_f16(h)
         assert a == b or (math.isnan(a) and math.isnan(b)), h
         assert _F16_FLOATS[h] is not None
+
+
+def test_node_status_fast_decoder_agrees_with_dronecan_on_good_and_bad_transfers():
+    """decode_node_status_frames (the port's NodeStatus path) gives dronecan's values or refuses what
+    dronecan refuses: random and edge values, broken tail bytes, a payload too short, extra bytes."""
+    import dronecan
+    from dronecan import transport
+
+    from bridge.dronecan.esc_status_fast import decode_node_status_frames
+
+    rng = random.Random(15)
+    ns_t = dronecan.uavcan.protocol.NodeStatus
+    fields = ("uptime_sec", "health", "mode", "sub_mode", "vendor_specific_status_code")
+    edges = [0, 1, 2**32 - 1, 2**31]
+    for k in range(400):
+        msg = ns_t(
+            uptime_sec=rng.choice(edges) if k % 5 == 0 else rng.randrange(2**32), health=rng.randint(0, 3),
+            mode=rng.randint(0, 7), sub_mode=rng.randint(0, 7),
+            vendor_specific_status_code=rng.randrange(2**16),
+        )  # fmt: skip
+        (frame,) = transport.Transfer(
+            payload=msg, source_node_id=1 + k % 127, transfer_id=k, transfer_priority=rng.choice([16, 20, 31])
+        ).to_frames()
+        b = bytes(frame.bytes)
+        variants = [
+            b, b[:-1] + bytes([b[-1] ^ 0x20]), b[:-1] + bytes([b[-1] ^ 0x80]), b[:-1] + bytes([b[-1] ^ 0x40]),
+            b[:3] + b[-1:], b[:-1] + b"\x99" + b[-1:],
+        ]  # fmt: skip
+        for j, data in enumerate(variants):
+            fr = [transport.Frame(frame.message_id, bytearray(data))]
+            ref = transport.Transfer()
+            try:
+                ref.from_frames(fr)
+                want = [getattr(ref.payload, n) for n in fields]
+            except Exception:
+                want = None
+            try:
+                tr = decode_node_status_frames(fr)
+                got = [getattr(tr.payload, n) for n in fields]
+                assert (tr.source_node_id, tr.transfer_id, tr.transfer_priority, tr.data_type_id) == (
+                    ref.source_node_id, ref.transfer_id, ref.transfer_priority, ref.data_type_id,
+                )  # fmt: skip
+            except ValueError:
+                got = None
+            assert got == want, (k, j, got, want)
+            assert (want is not None) == (j in (0, 5)), (k, j)  # good and longer decode; broken ones not

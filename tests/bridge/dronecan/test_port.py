@@ -171,11 +171,11 @@ def test_feed_reassembles_as_dronecans_transfer_manager():
         tr = dec.feed(raw)
         assert (tr is None) == (ref is None)
         if isinstance(tr, PendingTransfer):
-            assert [bytes(f.bytes) for f in tr._frames] == ref  # the very frames dronecan completed
+            assert [bytes(f.data) for f in tr._frames] == ref  # the very frames dronecan completed
             completed += 1
         elif tr is not None:
             assert tr.payload.uptime_sec == _node_status_of(ref).uptime_sec
-    assert sorted(dec._tm.active_transfers) == half_done and half_done  # the same transfers left half done
+    assert sorted(dec._active) == half_done and half_done  # the same transfers left half done
     assert completed > 500 and dec.counters["frames"] == len(stream) and dec.counters["bad_frames"] > 0
 
 
@@ -183,3 +183,98 @@ def _node_status_of(frames: list[bytes]):
     tr = dronecan_transport.Transfer()
     tr.from_frames([dronecan_transport.Frame(NODE_STATUS.default_dtid << 8 | 20, b) for b in frames])
     return tr.payload
+
+
+class _EveryPollPort(DroneCanPort):
+    """The reference port: every ticker runs at every poll (none reports when it next has work), so no poll
+    is ever skipped."""
+
+    def add_ticker(self, fn) -> None:
+        super().add_ticker(lambda now: (fn(now), None)[1])
+
+
+def test_quiet_polls_change_nothing_a_poll_every_time_would_do():
+    """The autopilot's lockstep polls ("once" after each answer, "none" at the other sensor frames, a "none"
+    poll with nothing queued and no ticker or NodeStatus due returning at once) leave its ESC feedback
+    (EscStatusListener latest/count, NodeMonitor nodes, per-node arrivals) and its own NodeStatus exactly
+    as a port that runs every ticker at every poll, through a clock restart."""
+    import os
+
+    from bridge.can import open_bus
+    from bridge.dronecan.port import NodeMonitor
+
+    rng = random.Random(21)
+    name = f"virtual:quiet-{os.getpid()}-{random.random()}"
+    sides = []
+    for tag, cls in (("fast", DroneCanPort), ("ref", _EveryPollPort)):
+        bus = open_bus(f"{name}-{tag}")
+        port = cls(bus, node_id=10, name="org.hilstack.autopilot")
+        arrivals: dict[int, int] = {}
+
+        def arrived(p, now, a=arrivals) -> None:
+            a[p.source_node_id] = a.get(p.source_node_id, 0) + 1
+
+        port.subscribe(ESC_STATUS, arrived, lazy=True)
+        listener = EscStatusListener(port, decode_period_s=0.05)
+        monitor = NodeMonitor(port, query_info=False)
+        sides.append((bus, bus.driver(), bus.driver(), port, listener, monitor, arrivals))
+    tid = dict.fromkeys(range(20, 28), 0)
+    t, quiet = 0.0, 0
+    for k in range(3000):
+        if k == 1800:
+            t = 0.3  # a new run on the same port: the clock goes back
+        t = round(t + 0.004, 6)
+        wire = "once" if k % 5 == 0 else "none"
+        if wire == "once":
+            for nid in rng.sample(range(20, 28), rng.choice([0, 1, 1, 2, 3])):
+                msg = (
+                    ESC_STATUS(esc_index=nid - 20, rpm=rng.randint(-3000, 3000), voltage=16.0, error_count=k)
+                    if rng.random() < 0.85
+                    else NODE_STATUS(uptime_sec=k, health=rng.randint(0, 3), mode=0)
+                )
+                frames = dronecan_transport.Transfer(
+                    payload=msg, source_node_id=nid, transfer_id=tid[nid]
+                ).to_frames()
+                tid[nid] = (tid[nid] + 1) & 31
+                for _bus, tx, *_ in sides:
+                    for f in frames:
+                        tx.send(f.message_id, f.bytes, extended=True)
+        got = []
+        for _bus, _tx, rx, port, listener, monitor, arrivals in sides:
+            before = port._quiet_until
+            n = port.poll(t, max_frames=2048, wire=wire)
+            quiet += port is sides[0][3] and wire == "none" and n == 0 and t < before
+            own = [(f.id, bytes(f.data)) for f in rx.receive_all()]
+            got.append((n, dict(listener.latest), listener.count, dict(monitor.nodes), dict(arrivals), own))
+        assert got[0] == got[1], k
+    assert quiet > 1500 and sides[0][4].count > 500 and len(sides[0][5].nodes) == 8  # the fast path ran
+    for bus, _tx, _rx, port, *_ in sides:
+        port.close()
+        bus.close()
+
+
+def test_own_node_status_frames_equal_dronecan_node_broadcast():
+    """The port's NodeStatus (fast-encoded) is what dronecan's Node.broadcast of the same message sends."""
+    import os
+
+    import dronecan
+
+    from bridge.can import open_bus
+    from bridge.dronecan.port import fill_node_status
+
+    name = f"virtual:ns-{os.getpid()}-{random.random()}"
+    bus_fast, bus_ref = open_bus(name + "a"), open_bus(name + "b")
+    rx_fast, rx_ref = bus_fast.driver(), bus_ref.driver()
+    port = DroneCanPort(bus_fast, node_id=10)
+    node = dronecan.node.Node(bus_ref.driver(), node_id=10)
+    for k in range(40):  # past the transfer id wrap
+        port.health = k % 4
+        port.poll(0.5 * k)
+        if k % 2 == 0:
+            node.broadcast(fill_node_status(NODE_STATUS(), 0.5 * k, port.health, port.mode))
+        got = [(f.id, bytes(f.data)) for f in rx_fast.receive_all()]
+        want = [(f.id, bytes(f.data)) for f in rx_ref.receive_all()]
+        assert got == want and len(got) == (k % 2 == 0), k
+    port.close()
+    for b in (bus_fast, bus_ref):
+        b.close()
