@@ -131,6 +131,27 @@ def _le32(v: int) -> int:
     return ((v & 0xFF) << 24) | (((v >> 8) & 0xFF) << 16) | (((v >> 16) & 0xFF) << 8) | (v >> 24)
 
 
+_F16_OF: dict[float, int] = {}  # f16_from_float per nonzero, non-NaN value met (telemetry repeats values)
+_F16_MEMO_MAX = 4096  # values kept before the memo starts again (bounded whatever the caller sends)
+
+
+def _f16_bits(x: float) -> int:
+    """f16_from_float(x), memoised per value (not for 0.0, which equals -0.0 as a key, nor for NaN)."""
+    h = _F16_OF.get(x)
+    if h is None:
+        h = f16_from_float(x)
+        if x != 0.0 and x == x:
+            if len(_F16_OF) >= _F16_MEMO_MAX:
+                _F16_OF.clear()
+            _F16_OF[x] = h
+    return h
+
+
+#: esc.Status as bytes: error_count, voltage, current, temperature (the first 80 bits are whole little-endian
+#: fields), then the 4 bytes of rpm (low byte, next byte, top 2 bits), power_rating_pct and esc_index
+_STATUS = struct.Struct("<IHHHBBBB")
+
+
 def esc_status_payload(
     error_count: int,
     voltage: float,
@@ -145,14 +166,16 @@ def esc_status_payload(
     r = _sat(_index(rpm), -(1 << 17), (1 << 17) - 1) & 0x3FFFF
     pct = _sat(_index(power_rating_pct), 0, 127)
     idx = _sat(_index(esc_index), 0, 31)
-    acc = _le32(ec)
-    acc = (acc << 16) | _le16(f16_from_float(voltage))
-    acc = (acc << 16) | _le16(f16_from_float(current))
-    acc = (acc << 16) | _le16(f16_from_float(temperature))
-    acc = (acc << 18) | ((r & 0xFF) << 10) | (((r >> 8) & 0xFF) << 2) | (r >> 16)
-    acc = (acc << 7) | pct
-    acc = (acc << 5) | idx
-    return (acc << 2).to_bytes(14, "big")  # 110 bits + 2 bits of padding
+    return _STATUS.pack(
+        ec,
+        _f16_bits(voltage),
+        _f16_bits(current),
+        _f16_bits(temperature),
+        r & 0xFF,
+        (r >> 8) & 0xFF,
+        ((r >> 16) << 6) | (pct >> 1),
+        ((pct & 1) << 7) | (idx << 2),  # + 2 bits of padding
+    )
 
 
 def node_status_payload(uptime_sec: int, health: int, mode: int, sub_mode: int = 0, vendor: int = 0) -> bytes:
@@ -220,17 +243,13 @@ def decode_esc_status_datas(message_id: int, datas, ts_monotonic=None, ts_real=N
     data = datas_payload(datas, ESC_STATUS_CRC)
     if 8 * len(data) < ESC_STATUS_BITS:
         raise ValueError(f"{len(data)}-byte payload is too short for esc.Status")
-    acc = int.from_bytes(data[:14], "big") >> 2
-    idx = acc & 0x1F
-    pct = (acc >> 5) & 0x7F
-    rb = (acc >> 12) & 0x3FFFF  # as sent: low byte, next byte, top 2 bits
-    r = ((rb & 0x3) << 16) | (((rb >> 2) & 0xFF) << 8) | (rb >> 10)
+    ec, volt, cur, temp, b10, b11, b12, b13 = _STATUS.unpack_from(data)
+    r = b10 | (b11 << 8) | ((b12 >> 6) << 16)  # as sent: low byte, next byte, top 2 bits
     rpm = r - (1 << 18) if r & 0x20000 else r
-    temp = _f16_float(_le16((acc >> 30) & 0xFFFF))
-    cur = _f16_float(_le16((acc >> 46) & 0xFFFF))
-    volt = _f16_float(_le16((acc >> 62) & 0xFFFF))
-    ec = _le32((acc >> 78) & 0xFFFFFFFF)
-    payload = EscStatusPayload(ec, volt, cur, temp, rpm, pct, idx)
+    pct = ((b12 & 0x3F) << 1) | (b13 >> 7)
+    payload = EscStatusPayload(
+        ec, _f16_float(volt), _f16_float(cur), _f16_float(temp), rpm, pct, (b13 >> 2) & 0x1F
+    )
     return EscStatusTransfer(message_id, datas, ts_monotonic, ts_real, payload)
 
 

@@ -23,6 +23,7 @@ to dronecan: CAN FD transfers, nodes with transfer hooks, and every RawCommand i
 from __future__ import annotations
 
 import binascii
+import functools
 from collections.abc import Sequence
 
 import dronecan
@@ -164,6 +165,13 @@ class _Cmd:
         self.cmd = cmd
 
 
+@functools.lru_cache(maxsize=1024)
+def _tails(n: int, tid: int) -> list[int]:
+    """The tail bytes of an n-frame transfer with transfer id ``tid``: start on the first, end on the last,
+    the toggle bit cleared on the first and alternating (DroneCAN v0). Callers must not change the list."""
+    return [(0x80 if i == 0 else 0) | (0x40 if i == n - 1 else 0) | (0x20 * (i & 1)) | tid for i in range(n)]
+
+
 def datas_payload(datas, signature_crc: int) -> bytes:
     """The payload bytes of one reassembled classic-CAN transfer given by its frames' data (each ending in its
     tail byte), with Transfer.from_frames' checks: one transfer id, start/end/toggle bits of every tail byte
@@ -177,18 +185,11 @@ def datas_payload(datas, signature_crc: int) -> bytes:
         if not d or (d[-1] & 0xE0) != 0xC0:
             raise ValueError(f"bad tail byte on a single-frame transfer: {bytes(d[-1:])!r}")
         return bytes(d[:-1])
-    tid = datas[0][-1] & 0x1F
-    toggle = 0
-    for i, d in enumerate(datas):
-        tail = d[-1]
-        if (
-            (tail & 0x1F) != tid
-            or bool(tail & 0x80) != (i == 0)
-            or bool(tail & 0x40) != (i == last)
-            or (tail & 0x20) != toggle
-        ):
-            raise ValueError(f"bad tail byte {tail:#04x} on frame {i}")
-        toggle ^= 0x20
+    tails = [d[-1] for d in datas]
+    if tails != _tails(last + 1, tails[0] & 0x1F):
+        want = _tails(last + 1, tails[0] & 0x1F)
+        i = next(i for i, (a, b) in enumerate(zip(tails, want)) if a != b)
+        raise ValueError(f"bad tail byte {tails[i]:#04x} on frame {i}")
     data = b"".join([d[:-1] for d in datas])
     crc = data[0] | (data[1] << 8)
     data = data[2:]

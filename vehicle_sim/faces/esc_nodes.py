@@ -520,8 +520,15 @@ class EscBank:
         """
         if not 0 <= i < len(self._escs):
             raise IndexError(f"ESC position {i} outside 0..{len(self._escs) - 1}")
-        vals = (rpm, voltage, current, temperature_k, power_pct)
-        if not all(math.isfinite(float(v)) for v in vals):
+        fin, f = math.isfinite, float
+        if not (
+            fin(f(rpm))
+            and fin(f(voltage))
+            and fin(f(current))
+            and fin(f(temperature_k))
+            and fin(f(power_pct))
+        ):
+            vals = (rpm, voltage, current, temperature_k, power_pct)
             raise ValueError(f"telemetry of ESC {i} must be finite, got {vals}")
         e = self._escs[i]
         e.rpm = int(max(-RPM_LIMIT - 1, min(RPM_LIMIT, round(float(rpm)))))
