@@ -11,7 +11,9 @@ and SO_REUSEADDR/SO_REUSEPORT so any number of processes share a bus. Loopback h
 back to our own receive socket too; those are dropped in the kernel by a classic BPF socket filter on the
 receive socket (source 127.0.0.1 and the port of our send socket, ``own_packet_filter``), so a node that
 sends 250 frames per s does not pay 250 extra recvfrom calls for them. Where the filter cannot be attached
-(not Linux) the same test runs on each received packet.
+(not Linux) the same test runs on each received packet. With the filter on, a read takes every queued
+packet in one recvmmsg call (bridge.can.recvmmsg) instead of a recvfrom per packet and one more that
+finds the socket empty.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import time
 from dronecan.driver.common import CANFrame
 
 from .driver import CAN_MAX_DATA, CANFD_LENGTHS, CanBus, CanBusError, WireFrame
+from .recvmmsg import DatagramReader
 
 MCAST_ADDRESS_BASE = "239.65.82"
 MCAST_PORT = 57732
@@ -183,6 +186,10 @@ class McastBus(CanBus):
         self._rx, self._tx = rx, tx
         self._own_port = tx.getsockname()[1]
         self.kernel_filter = attach_filter(rx, own_packet_filter(_LOOPBACK, self._own_port))
+        # our own packets dropped in the kernel: every datagram read is a peer's, read in batches
+        self._reader = (
+            DatagramReader(rx.fileno()) if self.kernel_filter and DatagramReader.available() else None
+        )
 
     def fileno(self) -> int:
         return self._rx.fileno()
@@ -195,22 +202,39 @@ class McastBus(CanBus):
         self._tx.sendto(packet_of(can_id, extended, data), self._addr)
 
     def _wire_recv(self) -> list[CANFrame]:
-        out: list[CANFrame] = []
+        if self._reader is not None:
+            packets, err = self._reader.read()
+            if err is not None:
+                self._note_recv_error(err)
+            return self._decode_all(packets)
+        packets = []
         recv = self._rx.recvfrom
-        mono = real = None  # one time stamp for the whole read, taken at its first packet
         while True:
             try:
                 data, addr = recv(4096)
             except BlockingIOError:
                 break
-            except OSError as ex:  # never let a socket error kill the caller's loop: count it
-                if ex.errno not in (errno.EAGAIN, errno.EINTR, errno.ECONNREFUSED):
-                    self.note_rx_error(ex)
+            except OSError as ex:
+                self._note_recv_error(ex)
                 break
             if addr[1] == self._own_port and addr[0] == _LOOPBACK:  # only where the filter is refused
                 continue
-            if mono is None:
-                mono, real = time.monotonic(), time.time()
+            packets.append(data)
+        return self._decode_all(packets)
+
+    def _note_recv_error(self, ex: OSError) -> None:
+        """Never let a socket error kill the caller's loop: count it (EAGAIN/EINTR/ECONNREFUSED are not
+        faults)."""
+        if ex.errno not in (errno.EAGAIN, errno.EINTR, errno.ECONNREFUSED):
+            self.note_rx_error(ex)
+
+    def _decode_all(self, packets: list) -> list[CANFrame]:
+        """The CAN frames of one read's packets, stamped with one clock reading; malformed ones counted."""
+        if not packets:
+            return []
+        mono, real = time.monotonic(), time.time()
+        out: list[CANFrame] = []
+        for data in packets:
             try:
                 out.append(decode_packet(data, mono, real))
             except MalformedPacket:

@@ -3,6 +3,7 @@ malformed packets."""
 
 from __future__ import annotations
 
+import errno
 import os
 import random
 import socket
@@ -314,3 +315,69 @@ def test_mcast_batch_sends_one_datagram_per_frame_in_the_stock_layout(mcast_bus)
         raw.close()
         tx_bus.close()
         rx_bus.close()
+
+
+def test_mcast_batched_read_equals_a_recvfrom_read(mcast_bus):
+    """A read through recvmmsg (bridge.can.recvmmsg, where the kernel drops our own packets) returns what the
+    recvfrom loop returns: the same frames in order, more than one batch of them, malformed packets counted
+    alike, each bus's own packets left out."""
+    from bridge.can.recvmmsg import BATCH, DatagramReader
+
+    if not DatagramReader.available():
+        pytest.skip("no recvmmsg here: the recvfrom loop is the only path")
+    tx_bus, fast, plain = open_bus(mcast_bus), open_bus(mcast_bus), open_bus(mcast_bus)
+    assert fast._reader is not None and fast.kernel_filter
+    plain._reader = None
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+    raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+    raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+    try:
+        rng = random.Random(8)
+        good = encode_packet(CANFrame(0x1234, bytearray(b"abc"), True))
+        junk = [b"\x00" * 5, b"\x34\x29" + b"\x00" * 98, b"\x35\x29" + good[2:], good[:-1] + b"\x00"]
+        tx, own_fast, own_plain = tx_bus.driver(), fast.driver(), plain.driver()
+        sent = 0
+        for k in range(2 * BATCH + 17):
+            if k % 23 == 5:
+                raw.sendto(rng.choice(junk), (tx_bus.group, MCAST_PORT))
+            elif k % 31 == 7:  # each bus's own frame: the other bus reads it, its sender does not
+                for d in (own_fast, own_plain):
+                    d.send(0x777, bytearray([k % 256]), extended=True)
+                sent += 1
+            else:
+                tx.send(
+                    rng.randrange(1 << 29),
+                    bytearray(rng.randrange(256) for _ in range(rng.randint(0, 8))),
+                    True,
+                )
+                sent += 1
+        time.sleep(0.2)  # loopback delivery is immediate; a margin for a loaded machine
+        got = [[(f.id, bytes(f.data), f.extended, f.canfd) for f in b._wire_recv()] for b in (fast, plain)]
+        assert got[0] == got[1] and len(got[0]) == sent > 2 * BATCH
+        assert fast.counters["malformed"] == plain.counters["malformed"] > 0
+        assert fast._wire_recv() == [] and fast.counters["rx_errors"] == 0
+    finally:
+        raw.close()
+        for b in (tx_bus, fast, plain):
+            b.close()
+
+
+def test_batched_reader_reports_a_socket_error_instead_of_raising():
+    from bridge.can.recvmmsg import DatagramReader
+
+    if not DatagramReader.available():
+        pytest.skip("no recvmmsg here")
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.setblocking(False)
+    reader = DatagramReader(s.fileno())
+    assert reader.read() == ([], None)  # empty: no error
+    s.sendto(b"one", s.getsockname())
+    s.sendto(b"two", s.getsockname())
+    time.sleep(0.05)
+    assert reader.read() == ([b"one", b"two"], None)
+    fd = os.dup(s.fileno())
+    s.close()
+    os.close(fd)  # the descriptor is gone now
+    packets, err = reader.read()
+    assert packets == [] and isinstance(err, OSError) and err.errno == errno.EBADF
