@@ -34,12 +34,17 @@ class RawCommandSink:
         self.publisher = publisher  # bridge.dronecan.port.RawCommandPublisher
         self.esc_indices = list(esc_indices)
         self._n_slots = max(self.esc_indices) + 1
+        # command i is slot i (the usual layout): the commands go out as they are, no slot list to fill
+        self._identity = self.esc_indices == list(range(len(self.esc_indices)))
 
     def send(self, time_usec: int, commands: Sequence[float], flags: int) -> int:
-        cmds = [0.0] * self._n_slots
-        out = commands.tolist() if hasattr(commands, "tolist") else commands
-        for idx, c in zip(self.esc_indices, out):
-            cmds[idx] = float(c)
+        out = commands.tolist() if hasattr(commands, "tolist") else list(commands)
+        if self._identity and len(out) == self._n_slots:
+            cmds = out  # the publisher converts and checks each value (bridge.dronecan.esc_wire.raw_command)
+        else:
+            cmds = [0.0] * self._n_slots
+            for idx, c in zip(self.esc_indices, out):
+                cmds[idx] = float(c)
         self.publisher.publish(cmds)
         # CAN_SENT only when the bus took the whole RawCommand: a lockstep simulator then waits for it; one
         # the bus refused (counted there, judged by the CAN failsafe) it would wait for in vain

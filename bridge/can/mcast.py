@@ -175,6 +175,7 @@ class McastBus(CanBus):
             tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
             tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
             tx.bind((_LOOPBACK, 0))
+            tx.connect(self._addr)  # one destination: send() skips the address and route per packet (~4 %)
             tx.setblocking(False)
         except OSError as ex:
             for s in (rx, tx):
@@ -196,10 +197,10 @@ class McastBus(CanBus):
 
     def _wire_send(self, frame: CANFrame) -> None:
         # a full socket buffer (BlockingIOError, EAGAIN) is refused like a full CAN queue: counted as enobufs
-        self._tx.sendto(encode_packet(frame), self._addr)
+        self._tx.send(encode_packet(frame))
 
     def _wire_send_data(self, can_id: int, extended: bool, data) -> None:
-        self._tx.sendto(packet_of(can_id, extended, data), self._addr)
+        self._tx.send(packet_of(can_id, extended, data))
 
     def _wire_recv(self) -> list[CANFrame]:
         if self._reader is not None:

@@ -131,22 +131,6 @@ def _le32(v: int) -> int:
     return ((v & 0xFF) << 24) | (((v >> 8) & 0xFF) << 16) | (((v >> 16) & 0xFF) << 8) | (v >> 24)
 
 
-_F16_OF: dict[float, int] = {}  # f16_from_float per nonzero, non-NaN value met (telemetry repeats values)
-_F16_MEMO_MAX = 4096  # values kept before the memo starts again (bounded whatever the caller sends)
-
-
-def _f16_bits(x: float) -> int:
-    """f16_from_float(x), memoised per value (not for 0.0, which equals -0.0 as a key, nor for NaN)."""
-    h = _F16_OF.get(x)
-    if h is None:
-        h = f16_from_float(x)
-        if x != 0.0 and x == x:
-            if len(_F16_OF) >= _F16_MEMO_MAX:
-                _F16_OF.clear()
-            _F16_OF[x] = h
-    return h
-
-
 #: esc.Status as bytes: error_count, voltage, current, temperature (the first 80 bits are whole little-endian
 #: fields), then the 4 bytes of rpm (low byte, next byte, top 2 bits), power_rating_pct and esc_index
 _STATUS = struct.Struct("<IHHHBBBB")
@@ -168,9 +152,9 @@ def esc_status_payload(
     idx = _sat(_index(esc_index), 0, 31)
     return _STATUS.pack(
         ec,
-        _f16_bits(voltage),
-        _f16_bits(current),
-        _f16_bits(temperature),
+        f16_from_float(voltage),
+        f16_from_float(current),
+        f16_from_float(temperature),
         r & 0xFF,
         (r >> 8) & 0xFF,
         ((r >> 16) << 6) | (pct >> 1),

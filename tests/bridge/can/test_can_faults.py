@@ -175,7 +175,7 @@ def test_mcast_full_socket_buffer_counts_as_enobufs():
     try:
 
         class _Full:
-            def sendto(self, *_a):
+            def send(self, *_a):
                 raise BlockingIOError(errno.EAGAIN, "Resource temporarily unavailable")
 
             def close(self):
@@ -184,9 +184,10 @@ def test_mcast_full_socket_buffer_counts_as_enobufs():
         real, bus._tx = bus._tx, _Full()
         try:
             assert bus.transmit(CANFrame(0x1, bytearray(), True)) is False
+            assert bus.driver().send_frames([(0x1, b""), (0x2, b"x")]) == 2  # a batch: each frame counted
         finally:
             bus._tx = real
-        assert bus.health().tx_enobufs == 1 and bus.health().tx_frames == 0
+        assert bus.health().tx_enobufs == 3 and bus.health().tx_frames == 0
     finally:
         bus.close()
 
