@@ -2,12 +2,12 @@
 uavcan.protocol.NodeStatus (341), payload bytes built and read with integer arithmetic and ``struct``.
 
 dronecan stays the reference: ``esc_status_payload`` / ``node_status_payload`` give the bytes of
-``msg._pack(tao=True)`` (zero-padded to whole bytes) and ``decode_esc_status_frames`` the values
+``msg._pack(tao=True)`` (zero-padded to whole bytes) and ``decode_esc_status_datas`` /
+``decode_node_status_datas`` (``*_frames`` for dronecan transport.Frames) the values
 ``transport.Transfer.from_frames`` decodes, with the same checks
-(tests/bridge/dronecan/test_esc_status_fast.py
-compares them
-over random and edge-case values). dronecan's object model costs ~25 us per float16 field set and ~0.2 ms per
-Status decoded; these take a few microseconds. The rules followed (DSDL v0, as dronecan implements them):
+(tests/bridge/dronecan/test_esc_status_fast.py compares them over random and edge-case values).
+dronecan's object model costs ~25 us per float16 field set and ~0.2 ms per Status decoded; these take a
+few microseconds. The rules followed (DSDL v0, as dronecan implements them):
 
 - fields in declaration order, each an n-bit unsigned pattern (two's complement for signed ints) written
   least significant byte first, every byte MSB first, the top (n mod 8) bits last; the fields are

@@ -10,7 +10,9 @@
 
 Everything is non-blocking: `poll(now)` reads what is there; `now` is the caller's clock in seconds
 (sim time in lockstep, monotonic in real time), used for NodeStatus timing and "last seen" stamps.
-Encoding and decoding are the dronecan package's (transport.Transfer, TransferManager).
+RawCommand, esc.Status and NodeStatus are framed, encoded and decoded by bridge.dronecan's fast codecs
+(dronecan's bytes and values, proven against it in tests/bridge/dronecan); every other type by dronecan
+(transport.Transfer, Node.broadcast).
 """
 
 from __future__ import annotations

@@ -19,9 +19,10 @@ at k/n of its 1 s period): the bank's messages are spread over the period rather
 
 Cost: every RawCommand is decoded once (one TransferDecoder for the bank) and dispatched to all ESCs;
 frames of other types are dropped on their CAN id before reassembly; esc.Status and NodeStatus payloads
-are built by bridge.dronecan.esc_status_fast (dronecan's bytes, a few us instead of ~0.1 ms). Time is the
-caller's:
-`poll(now)` with sim time in lockstep or a monotonic clock in real time, so runs are deterministic.
+are built by bridge.dronecan.esc_status_fast (dronecan's bytes, a few us instead of ~0.1 ms) and every
+frame due in one poll goes to the bus in one call (BusDriver.send_frames: still one UDP datagram per CAN
+frame on mcast). Time is the caller's: `poll(now)` with sim time in lockstep or a monotonic clock in real
+time, so runs are deterministic.
 
 Run a bank by itself (integration tests, manual checks):
     python -m vehicle_sim.faces.esc_nodes run --bus mcast:1 --escs 0:10,1:11 --rpm-per-cmd 3000
