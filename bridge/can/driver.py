@@ -239,6 +239,9 @@ class CanBus(ABC):
     spec_syntax: str = "NAME:ARG"
     #: `_wire_send` returning means the frame is on the wire (False: it was only queued, see note_send_ok)
     sends_are_final: bool = True
+    #: the backend sends a frame from its fields (`_wire_send_data`), so a batch builds no frame object for
+    #: the wire (mcast: the packet is made of the id and the bytes)
+    wire_takes_fields: bool = False
 
     def __init__(self, spec: str) -> None:
         self.spec = spec
@@ -319,8 +322,9 @@ class CanBus(ABC):
 
     def transmit_frames(self, frames, extended: bool, origin: BusDriver | None = None) -> int:
         """``transmit`` of each classic frame ``(can_id, data)`` of ``frames`` in order, in one call: one
-        lock, one clock reading, the wire sent the bytes (``_wire_send_data``, no frame object where the
-        backend needs none), a frame object only for the other local drivers and the origin's IO hooks.
+        lock, one clock reading, the wire sent the bytes (``_wire_send_data`` where the backend takes fields,
+        no frame object then), a frame object only for the other local drivers, the origin's IO hooks and
+        a backend that sends frames.
         Checked first (CanBusError, nothing sent, for a frame that cannot be sent); returns how many the wire
         refused (each counted, see the module docstring; a refused frame reaches no local driver)."""
         if self.closed:
@@ -329,22 +333,25 @@ class CanBus(ABC):
             if not 0 <= can_id <= 0x1FFFFFFF or len(data) > CAN_MAX_DATA or not (extended or can_id <= 0x7FF):
                 check_data(can_id, len(data), extended)
         hooks = origin is not None and origin._io_hooks
+        fields = self.wire_takes_fields
         refused = 0
         with self._lock:
             others = [d for d in self._drivers if d is not origin]
+            need_frame = bool(others or hooks or not fields)
             mono = real = 0.0
-            if others or hooks:
+            if need_frame:
                 mono, real = time.monotonic(), time.time()
-            send = self._wire_send_data
             final = self.sends_are_final
             sent = 0
             for can_id, data in frames:
-                frame = None
+                frame = WireFrame(can_id, bytearray(data), extended, mono, real) if need_frame else None
                 if hooks:
-                    frame = WireFrame(can_id, bytearray(data), extended, mono, real)
                     origin._tx_hook(frame)
                 try:
-                    send(can_id, extended, data)
+                    if fields:
+                        self._wire_send_data(can_id, extended, data)
+                    else:
+                        self._wire_send(frame)
                 except OSError as ex:
                     self.note_send_failure(ex)
                     refused += 1
@@ -352,18 +359,14 @@ class CanBus(ABC):
                 sent += 1
                 if final and self.state == "down":  # the interface takes frames again
                     self.state = "ok"
-                if others:
-                    if frame is None:
-                        frame = WireFrame(can_id, bytearray(data), extended, mono, real)
-                    for d in others:
-                        d._enqueue(frame)
+                for d in others:
+                    d._enqueue(frame)
             self.counters["tx_frames"] += sent
         return refused
 
     def _wire_send_data(self, can_id: int, extended: bool, data) -> None:
-        """Put one classic frame on the transport from its fields (a backend that sends bytes overrides this
-        to skip the frame object)."""
-        self._wire_send(WireFrame(can_id, bytearray(data), extended, time.monotonic(), time.time()))
+        """Put one classic frame on the transport from its fields (backends with ``wire_takes_fields``)."""
+        raise NotImplementedError
 
     # --- faults (the transports report them here; any thread) ---
     def note_send_ok(self) -> None:

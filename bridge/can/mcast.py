@@ -148,6 +148,7 @@ class McastBus(CanBus):
     """Bus N over UDP multicast on loopback (see module docstring)."""
 
     spec_syntax = "mcast:N"
+    wire_takes_fields = True  # _wire_send_data builds the packet from the id and bytes
 
     @classmethod
     def from_spec(cls, arg: str) -> McastBus:
