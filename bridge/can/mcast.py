@@ -11,7 +11,9 @@ and SO_REUSEADDR/SO_REUSEPORT so any number of processes share a bus. Loopback h
 back to our own receive socket too; those are dropped in the kernel by a classic BPF socket filter on the
 receive socket (source 127.0.0.1 and the port of our send socket, ``own_packet_filter``), so a node that
 sends 250 frames per s does not pay 250 extra recvfrom calls for them. Where the filter cannot be attached
-(not Linux) the same test runs on each received packet.
+(not Linux) the same test runs on each received packet. With the filter on, a read takes every queued
+packet in one recvmmsg call (bridge.can.recvmmsg) instead of a recvfrom per packet and one more that
+finds the socket empty.
 """
 
 from __future__ import annotations
@@ -21,10 +23,12 @@ import ctypes
 import errno
 import socket
 import struct
+import time
 
 from dronecan.driver.common import CANFrame
 
-from .driver import CAN_MAX_DATA, CANFD_LENGTHS, CanBus, CanBusError
+from .driver import CAN_MAX_DATA, CANFD_LENGTHS, CanBus, CanBusError, WireFrame
+from .recvmmsg import DatagramReader
 
 MCAST_ADDRESS_BASE = "239.65.82"
 MCAST_PORT = 57732
@@ -89,27 +93,33 @@ def group_of(bus_number: int) -> str:
     return f"{MCAST_ADDRESS_BASE}.{bus_number}"
 
 
+def packet_of(can_id: int, extended: bool, data, canfd: bool = False) -> bytes:
+    """The UDP payload carrying one CAN frame given by its fields (data: its payload bytes)."""
+    body = _BODY_HDR.pack(MCAST_FLAG_CANFD if canfd else 0, can_id | (_EXT_BIT if extended else 0)) + data
+    return _MAGIC_CRC.pack(MCAST_MAGIC, binascii.crc_hqx(body, 0xFFFF)) + body
+
+
 def encode_packet(frame: CANFrame) -> bytes:
     """The UDP payload carrying `frame`."""
-    message_id = int(frame.id) | (_EXT_BIT if frame.extended else 0)
-    body = _BODY_HDR.pack(MCAST_FLAG_CANFD if frame.canfd else 0, message_id) + bytes(frame.data)
-    return _MAGIC_CRC.pack(MCAST_MAGIC, crc16_ccitt(body)) + body
+    return packet_of(int(frame.id), frame.extended, bytes(frame.data), frame.canfd)
 
 
-def decode_packet(data: bytes) -> CANFrame:
-    """The CAN frame in UDP payload `data`; raises MalformedPacket (bad length, magic, CRC, payload size)."""
-    if len(data) < MCAST_HEADER_LEN:
-        raise MalformedPacket(f"packet of {len(data)} bytes is shorter than the 10-byte header")
-    if len(data) > MCAST_MAX_PKT_LEN:
-        raise MalformedPacket(f"packet of {len(data)} bytes is longer than {MCAST_MAX_PKT_LEN}")
+def decode_packet(data: bytes, ts_monotonic: float | None = None, ts_real: float | None = None) -> CANFrame:
+    """The CAN frame in UDP payload `data`; raises MalformedPacket (bad length, magic, CRC, payload size).
+    ts_*: the frame's time stamps (a reader stamps a whole read with one reading; None: now)."""
+    n = len(data)
+    if n < MCAST_HEADER_LEN:
+        raise MalformedPacket(f"packet of {n} bytes is shorter than the 10-byte header")
+    if n > MCAST_MAX_PKT_LEN:
+        raise MalformedPacket(f"packet of {n} bytes is longer than {MCAST_MAX_PKT_LEN}")
     magic, crc, flags, message_id = _HDR.unpack_from(data)
     if magic != MCAST_MAGIC:
         raise MalformedPacket(f"bad magic {magic:#06x}")
-    if crc != crc16_ccitt(data[4:]):
+    if crc != binascii.crc_hqx(memoryview(data)[4:], 0xFFFF):
         raise MalformedPacket("CRC mismatch")
-    payload = data[MCAST_HEADER_LEN:]
+    payload = bytearray(data[MCAST_HEADER_LEN:])
     canfd = bool(flags & MCAST_FLAG_CANFD)
-    if (canfd and len(payload) not in CANFD_LENGTHS) or (not canfd and len(payload) > CAN_MAX_DATA):
+    if (n > MCAST_HEADER_LEN + CAN_MAX_DATA) if not canfd else (n - MCAST_HEADER_LEN not in CANFD_LENGTHS):
         raise MalformedPacket(
             f"payload of {len(payload)} bytes invalid for {'FD' if canfd else 'classic'} CAN"
         )
@@ -117,7 +127,9 @@ def decode_packet(data: bytes) -> CANFrame:
     can_id = message_id & 0x1FFFFFFF
     if not extended and can_id > 0x7FF:
         raise MalformedPacket(f"base-format id {can_id:#x} exceeds 11 bits")
-    return CANFrame(can_id, bytearray(payload), extended, canfd=canfd)
+    if ts_monotonic is None:
+        ts_monotonic, ts_real = time.monotonic(), time.time()
+    return WireFrame(can_id, payload, extended, ts_monotonic, ts_real, canfd)
 
 
 def parse_bus_number(arg: str) -> int:
@@ -136,6 +148,7 @@ class McastBus(CanBus):
     """Bus N over UDP multicast on loopback (see module docstring)."""
 
     spec_syntax = "mcast:N"
+    wire_takes_fields = True  # _wire_send_data builds the packet from the id and bytes
 
     @classmethod
     def from_spec(cls, arg: str) -> McastBus:
@@ -163,6 +176,7 @@ class McastBus(CanBus):
             tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
             tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_LOOP, 1)
             tx.bind((_LOOPBACK, 0))
+            tx.connect(self._addr)  # one destination: send() skips the address and route per packet (~4 %)
             tx.setblocking(False)
         except OSError as ex:
             for s in (rx, tx):
@@ -174,30 +188,57 @@ class McastBus(CanBus):
         self._rx, self._tx = rx, tx
         self._own_port = tx.getsockname()[1]
         self.kernel_filter = attach_filter(rx, own_packet_filter(_LOOPBACK, self._own_port))
+        # our own packets dropped in the kernel: every datagram read is a peer's, read in batches
+        self._reader = (
+            DatagramReader(rx.fileno()) if self.kernel_filter and DatagramReader.available() else None
+        )
 
     def fileno(self) -> int:
         return self._rx.fileno()
 
     def _wire_send(self, frame: CANFrame) -> None:
         # a full socket buffer (BlockingIOError, EAGAIN) is refused like a full CAN queue: counted as enobufs
-        self._tx.sendto(encode_packet(frame), self._addr)
+        self._tx.send(encode_packet(frame))
+
+    def _wire_send_data(self, can_id: int, extended: bool, data) -> None:
+        self._tx.send(packet_of(can_id, extended, data))
 
     def _wire_recv(self) -> list[CANFrame]:
-        out: list[CANFrame] = []
+        if self._reader is not None:
+            packets, err = self._reader.read()
+            if err is not None:
+                self._note_recv_error(err)
+            return self._decode_all(packets)
+        packets = []
         recv = self._rx.recvfrom
         while True:
             try:
                 data, addr = recv(4096)
             except BlockingIOError:
                 break
-            except OSError as ex:  # never let a socket error kill the caller's loop: count it
-                if ex.errno not in (errno.EAGAIN, errno.EINTR, errno.ECONNREFUSED):
-                    self.note_rx_error(ex)
+            except OSError as ex:
+                self._note_recv_error(ex)
                 break
             if addr[1] == self._own_port and addr[0] == _LOOPBACK:  # only where the filter is refused
                 continue
+            packets.append(data)
+        return self._decode_all(packets)
+
+    def _note_recv_error(self, ex: OSError) -> None:
+        """Never let a socket error kill the caller's loop: count it (EAGAIN/EINTR/ECONNREFUSED are not
+        faults)."""
+        if ex.errno not in (errno.EAGAIN, errno.EINTR, errno.ECONNREFUSED):
+            self.note_rx_error(ex)
+
+    def _decode_all(self, packets: list) -> list[CANFrame]:
+        """The CAN frames of one read's packets, stamped with one clock reading; malformed ones counted."""
+        if not packets:
+            return []
+        mono, real = time.monotonic(), time.time()
+        out: list[CANFrame] = []
+        for data in packets:
             try:
-                out.append(decode_packet(data))
+                out.append(decode_packet(data, mono, real))
             except MalformedPacket:
                 self.counters["malformed"] += 1
         return out

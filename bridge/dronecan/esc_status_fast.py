@@ -2,12 +2,12 @@
 uavcan.protocol.NodeStatus (341), payload bytes built and read with integer arithmetic and ``struct``.
 
 dronecan stays the reference: ``esc_status_payload`` / ``node_status_payload`` give the bytes of
-``msg._pack(tao=True)`` (zero-padded to whole bytes) and ``decode_esc_status_frames`` the values
+``msg._pack(tao=True)`` (zero-padded to whole bytes) and ``decode_esc_status_datas`` /
+``decode_node_status_datas`` (``*_frames`` for dronecan transport.Frames) the values
 ``transport.Transfer.from_frames`` decodes, with the same checks
-(tests/bridge/dronecan/test_esc_status_fast.py
-compares them
-over random and edge-case values). dronecan's object model costs ~25 us per float16 field set and ~0.2 ms per
-Status decoded; these take a few microseconds. The rules followed (DSDL v0, as dronecan implements them):
+(tests/bridge/dronecan/test_esc_status_fast.py compares them over random and edge-case values).
+dronecan's object model costs ~25 us per float16 field set and ~0.2 ms per Status decoded; these take a
+few microseconds. The rules followed (DSDL v0, as dronecan implements them):
 
 - fields in declaration order, each an n-bit unsigned pattern (two's complement for signed ints) written
   least significant byte first, every byte MSB first, the top (n mod 8) bits last; the fields are
@@ -35,7 +35,7 @@ import struct
 import dronecan
 
 from bridge.dronecan.node_access import classic_transfer_id
-from bridge.dronecan.raw_command_fast import FastTransfer, dsdl_layout, message_frames, transfer_payload
+from bridge.dronecan.raw_command_fast import FastTransfer, datas_payload, dsdl_layout, message_frames
 
 ESC_STATUS = dronecan.uavcan.equipment.esc.Status
 NODE_STATUS = dronecan.uavcan.protocol.NodeStatus
@@ -131,6 +131,11 @@ def _le32(v: int) -> int:
     return ((v & 0xFF) << 24) | (((v >> 8) & 0xFF) << 16) | (((v >> 16) & 0xFF) << 8) | (v >> 24)
 
 
+#: esc.Status as bytes: error_count, voltage, current, temperature (the first 80 bits are whole little-endian
+#: fields), then the 4 bytes of rpm (low byte, next byte, top 2 bits), power_rating_pct and esc_index
+_STATUS = struct.Struct("<IHHHBBBB")
+
+
 def esc_status_payload(
     error_count: int,
     voltage: float,
@@ -145,14 +150,16 @@ def esc_status_payload(
     r = _sat(_index(rpm), -(1 << 17), (1 << 17) - 1) & 0x3FFFF
     pct = _sat(_index(power_rating_pct), 0, 127)
     idx = _sat(_index(esc_index), 0, 31)
-    acc = _le32(ec)
-    acc = (acc << 16) | _le16(f16_from_float(voltage))
-    acc = (acc << 16) | _le16(f16_from_float(current))
-    acc = (acc << 16) | _le16(f16_from_float(temperature))
-    acc = (acc << 18) | ((r & 0xFF) << 10) | (((r >> 8) & 0xFF) << 2) | (r >> 16)
-    acc = (acc << 7) | pct
-    acc = (acc << 5) | idx
-    return (acc << 2).to_bytes(14, "big")  # 110 bits + 2 bits of padding
+    return _STATUS.pack(
+        ec,
+        f16_from_float(voltage),
+        f16_from_float(current),
+        f16_from_float(temperature),
+        r & 0xFF,
+        (r >> 8) & 0xFF,
+        ((r >> 16) << 6) | (pct >> 1),
+        ((pct & 1) << 7) | (idx << 2),  # + 2 bits of padding
+    )
 
 
 def node_status_payload(uptime_sec: int, health: int, mode: int, sub_mode: int = 0, vendor: int = 0) -> bytes:
@@ -211,26 +218,77 @@ class EscStatusTransfer(FastTransfer):
     data_type_id = ESC_STATUS_DTID
 
 
-def decode_esc_status_frames(frames) -> EscStatusTransfer:
-    """The esc.Status of reassembled classic-CAN dronecan transport.Frames, with Transfer.from_frames' checks
-    (tail bytes, toggle, transfer CRC, at least 110 payload bits; extra bytes ignored). ValueError otherwise;
-    CAN FD frames too (the caller then uses dronecan)."""
-    if any(f.canfd for f in frames) or not PLAN_OK[ESC_STATUS_DTID]:
-        raise ValueError("CAN FD transfer or a DSDL the codec does not match: decode with dronecan")
-    data = transfer_payload(frames, ESC_STATUS_CRC)
+def decode_esc_status_datas(message_id: int, datas, ts_monotonic=None, ts_real=None) -> EscStatusTransfer:
+    """The esc.Status of one reassembled classic-CAN transfer given by its frames' data, with
+    Transfer.from_frames' checks (tail bytes, toggle, transfer CRC, at least 110 payload bits; extra bytes
+    ignored). ValueError otherwise, also for a DSDL the codec does not match (then dronecan decodes)."""
+    if not PLAN_OK[ESC_STATUS_DTID]:
+        raise ValueError("a DSDL the codec does not match: decode with dronecan")
+    data = datas_payload(datas, ESC_STATUS_CRC)
     if 8 * len(data) < ESC_STATUS_BITS:
         raise ValueError(f"{len(data)}-byte payload is too short for esc.Status")
-    acc = int.from_bytes(data[:14], "big") >> 2
-    idx = acc & 0x1F
-    pct = (acc >> 5) & 0x7F
-    rb = (acc >> 12) & 0x3FFFF  # as sent: low byte, next byte, top 2 bits
-    r = ((rb & 0x3) << 16) | (((rb >> 2) & 0xFF) << 8) | (rb >> 10)
+    ec, volt, cur, temp, b10, b11, b12, b13 = _STATUS.unpack_from(data)
+    r = b10 | (b11 << 8) | ((b12 >> 6) << 16)  # as sent: low byte, next byte, top 2 bits
     rpm = r - (1 << 18) if r & 0x20000 else r
-    temp = _f16_float(_le16((acc >> 30) & 0xFFFF))
-    cur = _f16_float(_le16((acc >> 46) & 0xFFFF))
-    volt = _f16_float(_le16((acc >> 62) & 0xFFFF))
-    ec = _le32((acc >> 78) & 0xFFFFFFFF)
-    return EscStatusTransfer(frames, EscStatusPayload(ec, volt, cur, temp, rpm, pct, idx))
+    pct = ((b12 & 0x3F) << 1) | (b13 >> 7)
+    payload = EscStatusPayload(
+        ec, _f16_float(volt), _f16_float(cur), _f16_float(temp), rpm, pct, (b13 >> 2) & 0x1F
+    )
+    return EscStatusTransfer(message_id, datas, ts_monotonic, ts_real, payload)
+
+
+def decode_esc_status_frames(frames) -> EscStatusTransfer:
+    """``decode_esc_status_datas`` of reassembled dronecan transport.Frames; ValueError for CAN FD frames
+    too (the caller then uses dronecan)."""
+    if not frames or any(f.canfd for f in frames):
+        raise ValueError("CAN FD transfer: decode with dronecan")
+    f0 = frames[0]
+    return decode_esc_status_datas(f0.message_id, [f.bytes for f in frames], f0.ts_monotonic, f0.ts_real)
+
+
+class NodeStatusPayload:
+    """The fields of a decoded NodeStatus, named as dronecan's."""
+
+    __slots__ = ("health", "mode", "sub_mode", "uptime_sec", "vendor_specific_status_code")
+
+    def __init__(self, uptime_sec, health, mode, sub_mode, vendor) -> None:
+        self.uptime_sec, self.health, self.mode, self.sub_mode = uptime_sec, health, mode, sub_mode
+        self.vendor_specific_status_code = vendor
+
+
+class NodeStatusTransfer(FastTransfer):
+    """A received NodeStatus: payload (NodeStatusPayload)."""
+
+    __slots__ = ()
+    data_type_id = NODE_STATUS_DTID
+
+
+def decode_node_status_datas(message_id: int, datas, ts_monotonic=None, ts_real=None) -> NodeStatusTransfer:
+    """The NodeStatus of one reassembled classic-CAN transfer given by its frames' data (7 payload bytes: one
+    frame; a longer transfer's extra bytes ignored, as dronecan does), with Transfer.from_frames' checks.
+    ValueError otherwise (a DSDL the codec does not match too: the caller then uses dronecan)."""
+    if not PLAN_OK[NODE_STATUS_DTID]:
+        raise ValueError("a DSDL the codec does not match: decode with dronecan")
+    data = datas_payload(datas, NODE_STATUS_CRC)
+    if len(data) < 7:
+        raise ValueError(f"{len(data)}-byte payload is too short for NodeStatus")
+    b4 = data[4]
+    payload = NodeStatusPayload(
+        data[0] | (data[1] << 8) | (data[2] << 16) | (data[3] << 24),
+        b4 >> 6,
+        (b4 >> 3) & 7,
+        b4 & 7,
+        data[5] | (data[6] << 8),
+    )
+    return NodeStatusTransfer(message_id, datas, ts_monotonic, ts_real, payload)
+
+
+def decode_node_status_frames(frames) -> NodeStatusTransfer:
+    """``decode_node_status_datas`` of reassembled dronecan transport.Frames (ValueError for CAN FD)."""
+    if not frames or any(f.canfd for f in frames):
+        raise ValueError("CAN FD transfer: decode with dronecan")
+    f0 = frames[0]
+    return decode_node_status_datas(f0.message_id, [f.bytes for f in frames], f0.ts_monotonic, f0.ts_real)
 
 
 __all__ = [
@@ -239,8 +297,12 @@ __all__ = [
     "NODE_STATUS_CRC",
     "NODE_STATUS_DTID",
     "EscStatusTransfer",
+    "NodeStatusTransfer",
     "broadcast_payload",
+    "decode_esc_status_datas",
     "decode_esc_status_frames",
+    "decode_node_status_datas",
+    "decode_node_status_frames",
     "esc_status_payload",
     "f16_from_float",
     "float_from_f16",

@@ -3,6 +3,7 @@ malformed packets."""
 
 from __future__ import annotations
 
+import errno
 import os
 import random
 import socket
@@ -278,3 +279,105 @@ def test_receive_all_returns_what_a_receive_loop_returns():
     assert a.receive_all() == []
     for x in (tx, local, a, b, tx_bus, rx_bus):
         x.close()
+
+
+def test_mcast_batch_sends_one_datagram_per_frame_in_the_stock_layout(mcast_bus):
+    """send_frames over mcast: one UDP datagram per CAN frame, each the stock driver's packet of that frame
+    (encode_packet), in order, read back by another bus as the same frames."""
+    from bridge.can.mcast import packet_of
+
+    tx_bus, rx_bus = open_bus(mcast_bus), open_bus(mcast_bus)
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+    try:
+        raw.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        raw.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
+        raw.bind((tx_bus.group, MCAST_PORT))
+        raw.setsockopt(
+            socket.IPPROTO_IP,
+            socket.IP_ADD_MEMBERSHIP,
+            socket.inet_aton(tx_bus.group) + socket.inet_aton("127.0.0.1"),
+        )
+        raw.settimeout(2.0)
+        rng = random.Random(5)
+        frames = [(rng.randrange(1 << 29), bytes(rng.randrange(256) for _ in range(rng.randint(0, 8))))
+                  for _ in range(6)]  # fmt: skip
+        assert tx_bus.driver().send_frames(frames) == 0
+        got = [raw.recv(4096) for _ in frames]
+        want = [encode_packet(CANFrame(i, bytearray(d), True)) for i, d in frames]
+        assert got == want == [packet_of(i, True, d) for i, d in frames]
+        rx = rx_bus.driver()
+        deadline = time.monotonic() + 2.0
+        back: list = []
+        while len(back) < len(frames) and time.monotonic() < deadline:
+            back += [(f.id, bytes(f.data), f.extended) for f in rx.receive_all()]
+        assert back == [(i, d, True) for i, d in frames]
+    finally:
+        raw.close()
+        tx_bus.close()
+        rx_bus.close()
+
+
+def test_mcast_batched_read_equals_a_recvfrom_read(mcast_bus):
+    """A read through recvmmsg (bridge.can.recvmmsg, where the kernel drops our own packets) returns what the
+    recvfrom loop returns: the same frames in order, more than one batch of them, malformed packets counted
+    alike, each bus's own packets left out."""
+    from bridge.can.recvmmsg import BATCH, DatagramReader
+
+    if not DatagramReader.available():
+        pytest.skip("no recvmmsg here: the recvfrom loop is the only path")
+    tx_bus, fast, plain = open_bus(mcast_bus), open_bus(mcast_bus), open_bus(mcast_bus)
+    assert fast._reader is not None and fast.kernel_filter
+    plain._reader = None
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+    raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+    raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+    try:
+        rng = random.Random(8)
+        good = encode_packet(CANFrame(0x1234, bytearray(b"abc"), True))
+        junk = [b"\x00" * 5, b"\x34\x29" + b"\x00" * 98, b"\x35\x29" + good[2:], good[:-1] + b"\x00"]
+        tx, own_fast, own_plain = tx_bus.driver(), fast.driver(), plain.driver()
+        sent = 0
+        for k in range(2 * BATCH + 17):
+            if k % 23 == 5:
+                raw.sendto(rng.choice(junk), (tx_bus.group, MCAST_PORT))
+            elif k % 31 == 7:  # each bus's own frame: the other bus reads it, its sender does not
+                for d in (own_fast, own_plain):
+                    d.send(0x777, bytearray([k % 256]), extended=True)
+                sent += 1
+            else:
+                tx.send(
+                    rng.randrange(1 << 29),
+                    bytearray(rng.randrange(256) for _ in range(rng.randint(0, 8))),
+                    True,
+                )
+                sent += 1
+        time.sleep(0.2)  # loopback delivery is immediate; a margin for a loaded machine
+        got = [[(f.id, bytes(f.data), f.extended, f.canfd) for f in b._wire_recv()] for b in (fast, plain)]
+        assert got[0] == got[1] and len(got[0]) == sent > 2 * BATCH
+        assert fast.counters["malformed"] == plain.counters["malformed"] > 0
+        assert fast._wire_recv() == [] and fast.counters["rx_errors"] == 0
+    finally:
+        raw.close()
+        for b in (tx_bus, fast, plain):
+            b.close()
+
+
+def test_batched_reader_reports_a_socket_error_instead_of_raising():
+    from bridge.can.recvmmsg import DatagramReader
+
+    if not DatagramReader.available():
+        pytest.skip("no recvmmsg here")
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.setblocking(False)
+    reader = DatagramReader(s.fileno())
+    assert reader.read() == ([], None)  # empty: no error
+    s.sendto(b"one", s.getsockname())
+    s.sendto(b"two", s.getsockname())
+    time.sleep(0.05)
+    assert reader.read() == ([b"one", b"two"], None)
+    fd = os.dup(s.fileno())
+    s.close()
+    os.close(fd)  # the descriptor is gone now
+    packets, err = reader.read()
+    assert packets == [] and isinstance(err, OSError) and err.errno == errno.EBADF
