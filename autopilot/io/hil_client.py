@@ -16,8 +16,12 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from bridge.mavlink.codec import MavCodec, mavlink2
+import numpy as np
+
+from bridge.mavlink.codec import Frames, MavCodec, accept_mask, mavlink2
 from bridge.mavlink.endpoint import Endpoint, open_client, parse_endpoint, transport
+from bridge.mavlink.hil_frames import HIL_TYPES, PLAN_INDEX, PLANS, encode_controls
+from bridge.mavlink.hil_frames import warm_up as warm_frames
 from bridge.mavlink.transports.serial import SerialMissing
 
 # Messages the autopilot may use for estimation. HIL_STATE_QUATERNION is deliberately not among them.
@@ -26,8 +30,11 @@ RECV_SIZE = 65536  # bytes per recv() of the HIL link
 SENSOR_MESSAGES = frozenset({"HIL_SENSOR", "ODOMETRY", "HIL_GPS", "SCALED_PRESSURE", "NAMED_VALUE_INT"})
 
 
-_TRUTH = "HIL_STATE_QUATERNION"
-_TRUTH_IDS = frozenset({mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
+_ALL_HIL = accept_mask(HIL_TYPES)  # every HIL type through the compiled scan (the truth too: CRC-checked)
+_NAMES = tuple(c.msgname for c in HIL_TYPES)
+_TRUTH_PLAN = PLAN_INDEX[mavlink2.MAVLink_hil_state_quaternion_message]
+_CONTROLS_PLAN = PLAN_INDEX[mavlink2.MAVLink_hil_actuator_controls_message]
+_FRAME_ROOM = 280  # bytes: room for any MAVLink 2 frame
 
 
 class HilLinkError(RuntimeError):
@@ -60,7 +67,11 @@ class HilClient:
         except ValueError as exc:
             raise HilLinkError(f"{exc} (give the simulator's address, e.g. tcp:127.0.0.1:4560)") from None
         self.codec = MavCodec(sysid, compid)
+        self._out = np.zeros(
+            _FRAME_ROOM, np.uint8
+        )  # the answer's frame (HIL_ACTUATOR_CONTROLS: 93 bytes at most)
         self.sock: socket.socket | None = None
+        warm_frames()
         self.counters = HilCounters()
 
     # -- connection --------------------------------------------------------------------------------
@@ -107,8 +118,9 @@ class HilClient:
         return self.sock is not None
 
     # -- receive -----------------------------------------------------------------------------------
-    def poll(self) -> list:
-        """Read everything waiting (non-blocking) and return the parsed sensor messages in arrival order."""
+    def poll(self) -> list[Frames]:
+        """Read everything waiting (non-blocking); the decoded HIL-type frames of each read, in arrival order
+        (bridge.mavlink.codec.Frames; the truth and other types counted here, left to the caller to skip)."""
         if self.sock is None:
             return []
         out = []
@@ -125,48 +137,50 @@ class HilClient:
             if not data:  # TCP peer closed
                 self.close()
                 break
-            out.extend(self._parse(data))
+            frames = self._parse(data)
+            if frames.plans:
+                out.append(frames)
             if not self._datagram and len(data) < RECV_SIZE:
                 break  # a short TCP read emptied the buffer: no second recv just to be told so
         return out
 
-    def _parse(self, data: bytes) -> list:
-        msgs = []
+    def _parse(self, data: bytes) -> Frames:
         before = self.codec.counters.bad_bytes
-        # fields-only messages (bridge.mavlink.fast_codec.LiteMessage); truth frames CRC-checked and counted
-        # only
-        decoded, skipped = self.codec.decode_lite(data, _TRUTH_IDS)
+        frames, others = self.codec.decode_frames(data, _ALL_HIL)  # one compiled scan per read
         c = self.counters
-        for _msgid, k in skipped.items():
-            c.messages += k
-            c.by_type[_TRUTH] = c.by_type.get(_TRUTH, 0) + k
-            c.truth_dropped += k
-        for msg in decoded:
-            kind = msg.get_type()
-            self.counters.messages += 1
-            self.counters.by_type[kind] = self.counters.by_type.get(kind, 0) + 1
-            if kind == "HIL_STATE_QUATERNION":
-                self.counters.truth_dropped += 1  # truth is for logs only: never steer by it
-                continue
-            if kind not in SENSOR_MESSAGES:
-                self.counters.ignored += 1
-                continue
-            msgs.append(msg)
-        self.counters.bad_bytes += self.codec.counters.bad_bytes - before
-        return msgs
+        by_type = c.by_type
+        c.messages += len(frames.plans) + len(others)
+        for p in frames.plans:
+            kind = _NAMES[p]
+            by_type[kind] = by_type.get(kind, 0) + 1
+            if p == _TRUTH_PLAN:
+                c.truth_dropped += 1  # truth is for logs only: never steer by it
+            elif kind not in SENSOR_MESSAGES:
+                c.ignored += 1
+        for m in others:
+            kind = m.get_type()
+            by_type[kind] = by_type.get(kind, 0) + 1
+            c.ignored += 1
+        c.bad_bytes += self.codec.counters.bad_bytes - before
+        return frames
 
     # -- send --------------------------------------------------------------------------------------
     def send_actuators(self, time_usec: int, controls: Sequence[float], flags: int, mode: int = 0) -> None:
-        """HIL_ACTUATOR_CONTROLS: `controls` in [-1, 1] (padded to 16), `flags` bit 0 = lockstep."""
-        head = controls[:16]
-        if hasattr(head, "tolist"):  # a numpy array (the core's commands): Python floats in one call
-            head = head.tolist()
-        vals = [0.0] * 16
-        for i, c in enumerate(head):
-            c = float(c)
-            vals[i] = (-1.0 if c < -1.0 else 1.0 if c > 1.0 else c) if math.isfinite(c) else 0.0
-        args = (int(time_usec), vals, mode, flags)
-        self._send(self.codec.encode_args(mavlink2.MAVLink_hil_actuator_controls_message, args))
+        """HIL_ACTUATOR_CONTROLS: `controls` clamped to [-1, 1] (non-finite: 0; padded to 16), `flags` bit 0 =
+        lockstep; clamped and framed in one compiled call (bridge.mavlink.hil_frames.encode_controls)."""
+        cmd = np.asarray(controls, dtype=np.float64).reshape(-1)
+        seq, sysid, compid = self.codec.header
+        n = encode_controls(
+            self._out, PLANS, _CONTROLS_PLAN, seq, sysid, compid, int(time_usec), cmd, mode, flags
+        )
+        if n < 0:  # a time or flags no field holds: pymavlink's packing judges (and raises)
+            vals = [0.0] * 16
+            for i, c in enumerate(cmd[:16].tolist()):
+                vals[i] = (-1.0 if c < -1.0 else 1.0 if c > 1.0 else c) if math.isfinite(c) else 0.0
+            args = (int(time_usec), vals, mode, flags)
+            self._send(self.codec.encode_args(mavlink2.MAVLink_hil_actuator_controls_message, args))
+            return
+        self._send(self._out[:n].tobytes())
 
     def _send(self, buf: bytes) -> None:
         if self.sock is None:

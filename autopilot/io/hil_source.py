@@ -9,49 +9,62 @@ HilActuatorSink, on the same HilClient).
 
 from __future__ import annotations
 
-import numpy as np
-
 from autopilot.io.hil_client import HilClient
 from autopilot.io.samples import GpsSample, ImuSample, LeakSample, NavFixSample, PressureSample, SensorFrame
-from bridge.mavlink.hil_contract import ABS_PRESSURE_BIT, ACCEL_BITS, GYRO_BITS, MAG_BITS
+from bridge.mavlink.codec import field_slice
+from bridge.mavlink.hil_contract import ABS_PRESSURE_BIT, ACCEL_BITS, GYRO_BITS, LEAK_NAME, MAG_BITS
+from bridge.mavlink.hil_frames import HIL_TYPES
 
 GPS_FIX_3D = 3
 UNKNOWN_ACCURACY_CM = 65535
 
 
-def _hil_sensor(msg, out: list) -> None:
-    t = msg.time_usec * 1e-6
-    bits = int(msg.fields_updated)
+_C = {c.msgname: {n: field_slice(c, n) for n in c.fieldnames} for c in HIL_TYPES}
+_S, _O, _G, _N = _C["HIL_SENSOR"], _C["ODOMETRY"], _C["HIL_GPS"], _C["NAMED_VALUE_INT"]
+_ACC, _GYR, _MAG = (
+    slice(_S["xacc"].start, _S["zacc"].stop),
+    slice(_S["xgyro"].start, _S["zgyro"].stop),
+    slice(_S["xmag"].start, _S["zmag"].stop),
+)
+_BITS, _ABS_P = _S["fields_updated"].start, _S["abs_pressure"].start
+_POS, _VEL, _Q = slice(_O["x"].start, _O["z"].stop), slice(_O["vx"].start, _O["vz"].stop), _O["q"]
+_G_COLS = tuple(_G[n].start for n in ("fix_type", "lat", "lon", "alt", "eph", "epv", "vn", "ve", "vd"))
+_LEAK_NAME = [float(b) for b in (LEAK_NAME.encode() + b"\0")]  # the name's bytes up to its NUL
+_NAME = slice(_N["name"].start, _N["name"].start + len(_LEAK_NAME))
+_TBOOT, _VALUE = _N["time_boot_ms"].start, _N["value"].start
+
+
+# decoders: a frame's wire values (a row of bridge.mavlink.codec.Frames.vals; views of it are kept, it is a
+# fresh array per read) and its exact time_usec -> samples
+def _hil_sensor(row, t_us: int, out: list) -> None:
+    t = t_us * 1e-6
+    bits = int(row[_BITS])
     if bits & (ACCEL_BITS | GYRO_BITS):
-        # float64 arrays of 3: the estimator's one-call path (lists would take its general one)
-        mag = np.array((msg.xmag, msg.ymag, msg.zmag)) if bits & MAG_BITS else None
-        acc, gyr = np.array((msg.xacc, msg.yacc, msg.zacc)), np.array((msg.xgyro, msg.ygyro, msg.zgyro))
-        out.append(ImuSample(t, acc, gyr, mag))
+        # float64 arrays of 3 (views of the read's matrix): the estimator's one-call path
+        out.append(ImuSample(t, row[_ACC], row[_GYR], row[_MAG] if bits & MAG_BITS else None))
     if bits & ABS_PRESSURE_BIT:
-        out.append(PressureSample(t, float(msg.abs_pressure) * 100.0))
-    out.append(SensorFrame(t, int(msg.time_usec)))
+        out.append(PressureSample(t, float(row[_ABS_P]) * 100.0))
+    out.append(SensorFrame(t, t_us))
 
 
-def _odometry(msg, out: list) -> None:
-    q = list(msg.q)
-    pos, vel = np.array([msg.x, msg.y, msg.z]), np.array([msg.vx, msg.vy, msg.vz])
-    out.append(NavFixSample(msg.time_usec * 1e-6, pos, vel, q if any(q) else None))
+def _odometry(row, t_us: int, out: list) -> None:
+    q = row[_Q].tolist()
+    out.append(NavFixSample(t_us * 1e-6, row[_POS], row[_VEL], q if any(q) else None))
 
 
-def _hil_gps(msg, out: list) -> None:
-    if msg.fix_type < GPS_FIX_3D:
+def _hil_gps(row, t_us: int, out: list) -> None:
+    fix, lat, lon, alt, eph, epv, vn, ve, vd = (row[j] for j in _G_COLS)
+    if fix < GPS_FIX_3D:
         return
-    eph = None if msg.eph == UNKNOWN_ACCURACY_CM else msg.eph * 0.01
-    epv = None if msg.epv == UNKNOWN_ACCURACY_CM else msg.epv * 0.01
-    vel = [msg.vn * 0.01, msg.ve * 0.01, msg.vd * 0.01]
-    t = msg.time_usec * 1e-6
-    out.append(GpsSample(t, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, vel, eph, epv))
+    eph = None if eph == UNKNOWN_ACCURACY_CM else float(eph) * 0.01
+    epv = None if epv == UNKNOWN_ACCURACY_CM else float(epv) * 0.01
+    vel = [float(vn) * 0.01, float(ve) * 0.01, float(vd) * 0.01]
+    out.append(GpsSample(t_us * 1e-6, float(lat) * 1e-7, float(lon) * 1e-7, float(alt) * 1e-3, vel, eph, epv))
 
 
-def _named_value_int(msg, out: list) -> None:
-    name = msg.name.decode(errors="replace") if isinstance(msg.name, bytes) else str(msg.name)
-    if name.split("\x00")[0] == "LEAK":
-        out.append(LeakSample(msg.time_boot_ms * 1e-3, int(msg.value) == 1))
+def _named_value_int(row, _t_us: int, out: list) -> None:
+    if row[_NAME].tolist() == _LEAK_NAME:  # the name is "LEAK" (up to its first NUL)
+        out.append(LeakSample(float(row[_TBOOT]) * 1e-3, int(row[_VALUE]) == 1))
 
 
 DECODERS = {
@@ -60,6 +73,7 @@ DECODERS = {
     "HIL_GPS": _hil_gps,
     "NAMED_VALUE_INT": _named_value_int,
 }
+_BY_PLAN = tuple(DECODERS.get(c.msgname) for c in HIL_TYPES)  # the truth and the rest: none
 
 
 class HilSource:
@@ -87,10 +101,12 @@ class HilSource:
 
     def poll(self, now: float) -> list:
         out: list = []
-        for msg in self.client.poll():
-            decode = DECODERS.get(msg.get_type())
-            if decode is not None:
-                decode(msg, out)
+        for frames in self.client.poll():
+            vals, t_us = frames.vals, frames.time_usec
+            for k, p in enumerate(frames.plans):
+                decode = _BY_PLAN[p]
+                if decode is not None:
+                    decode(vals[k], t_us[k], out)
         return out
 
     def counters(self) -> dict:

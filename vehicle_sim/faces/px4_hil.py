@@ -32,9 +32,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bridge.mavlink.codec import MavCodec, mavlink2
+from bridge.mavlink.codec import MavCodec, accept_mask, field_slice, mavlink2
 from bridge.mavlink.endpoint import Endpoint, open_server
 from bridge.mavlink.hil_contract import BARO_BITS, IMU_BITS, MAG_BITS, truth_rate_request
+from bridge.mavlink.hil_frames import PLAN_INDEX, PLANS, encode_hil_sensor
+from bridge.mavlink.hil_frames import warm_up as warm_frames
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
 from vehicle_sim.sensors.gps import GpsSample
 from vehicle_sim.sensors.imu import ImuSample
@@ -59,6 +61,11 @@ HIL_PROFILES = ("full", "lean")
 BARO_MODES = ("water", "air")  # HIL_SENSOR's pressure: as the water sensor reads it, or as air (module doc)
 
 _F = mavlink2
+_SENSOR_PLAN = PLAN_INDEX[_F.MAVLink_hil_sensor_message]
+_CONTROLS_ONLY = accept_mask([_F.MAVLink_hil_actuator_controls_message])  # the rest goes to pymavlink
+_CONTROLS_COLS = field_slice(_F.MAVLink_hil_actuator_controls_message, "controls")
+_MODE_COL = field_slice(_F.MAVLink_hil_actuator_controls_message, "mode").start
+_FRAME_ROOM = 280  # bytes a frame may take in the outgoing buffer (MAVLink 2 at most, with a signature)
 
 
 def _floats(x) -> list[float]:
@@ -268,18 +275,20 @@ class ActuatorControls:
     mode: int
 
 
-def validate_controls(msg, n: int) -> tuple[ActuatorControls | None, str]:
-    """Check a HIL_ACTUATOR_CONTROLS message. Returns (controls, "") or (None, reason).
+def validate_controls(
+    time_usec: int, flags: int, mode: int, controls, n: int
+) -> tuple[ActuatorControls | None, str]:
+    """Check a HIL_ACTUATOR_CONTROLS's fields. Returns (controls, "") or (None, reason).
 
     All 16 channels must be finite (a NaN anywhere is a broken sender); the first ``n`` must lie in [-1, 1]
     (values within CONTROL_TOLERANCE beyond are clipped). The unused channels are not range-checked.
     """
     try:
-        raw = np.asarray(msg.controls, dtype=np.float64)
+        raw = np.asarray(controls, dtype=np.float64)
         vals = raw.tolist() if raw.ndim == 1 else None
-        t = int(msg.time_usec)
-        flags, mode = int(msg.flags), int(msg.mode)
-    except (TypeError, ValueError, AttributeError):
+        t = int(time_usec)
+        flags, mode = int(flags), int(mode)
+    except (TypeError, ValueError, AttributeError, OverflowError):
         return None, "malformed"
     # plain-Python checks on 16 floats: a few us instead of numpy reductions' ~20 us (50 Hz in lockstep)
     if vals is None or len(vals) != MAX_CONTROLS or not all(map(math.isfinite, vals)):
@@ -353,8 +362,10 @@ class HilServer:
         self.last_controls: ActuatorControls | None = None
         self.rejections: dict[str, int] = {}
         self._counters = HilCounters()
-        self._held: list[bytes] = []
+        self._buf = np.zeros(4096, np.uint8)  # the outgoing frames (held ticks too), sent as one write
+        self._pos = 0
         self._held_count = 0
+        warm_frames()
         self.leak = False  # the simulated leak probe (vehicle_sim.faults.board "leak" target)
         self._leak_sent: tuple[int, bool] | None = None  # (t_us, value) of the last LEAK message
 
@@ -386,11 +397,13 @@ class HilServer:
         out: list[ActuatorControls] = []
         if not data:
             return out, new_client
-        for msg in self._codec.decode(data):
-            if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
-                self._other(msg)
-                continue
-            ctl, why = validate_controls(msg, self.n_controls)
+        frames, others = self._codec.decode_frames(data, _CONTROLS_ONLY)
+        for m in others:
+            self._other(m)
+        vals, words = frames.vals, frames.word1 if frames.plans else ()
+        for k, t_us in enumerate(frames.time_usec):  # (every frame here is a HIL_ACTUATOR_CONTROLS)
+            row = vals[k]
+            ctl, why = validate_controls(t_us, words[k], row[_MODE_COL], row[_CONTROLS_COLS], self.n_controls)
             if ctl is None:
                 self._counters.rejected_controls += 1
                 self.rejections[why] = self.rejections.get(why, 0) + 1
@@ -445,23 +458,52 @@ class HilServer:
         self._counters.other_messages += 1
 
     # -- outbound
-    def _send(self, msgs: list, hold: bool = False) -> bool:
-        """msgs: (message class, constructor args) pairs, framed by the codec's fast path."""
+    def _room(self) -> None:
+        """Room for one more frame in the outgoing buffer (it grows when many ticks are held)."""
+        if self._pos + _FRAME_ROOM > self._buf.shape[0]:
+            self._buf = np.concatenate([self._buf, np.zeros(self._buf.shape[0], np.uint8)])
+
+    def _put(self, cls: type, args: tuple) -> None:
+        """Frame one message (constructor args) into the outgoing buffer (bridge.mavlink.codec)."""
+        self._room()
+        self._pos = self._codec.encode_into(self._buf, self._pos, cls, args)
+        self._held_count += 1
+
+    def _put_sensor(self, frame: SensorFrame) -> None:
+        """Frame the HIL_SENSOR of ``frame`` into the outgoing buffer: one compiled call from the IMU
+        sample's arrays (hil_frames.encode_hil_sensor); what it cannot frame goes the general way."""
+        self._room()
+        imu = frame.imu
+        p, spec = self._last_pressure, self.pressure_spec
+        if self._pfields[0] is not p or self._pfields[1] is not spec:  # once per pressure sample
+            self._pfields = (p, spec, np.array(pressure_fields(p, spec, self.baro), dtype=np.float64))
+        bits = (IMU_BITS if imu.fresh else 0) | (MAG_BITS if imu.mag_fresh else 0)
+        if p is not None and frame.pressure is not None:
+            bits |= BARO_BITS
+        seq, sysid, compid = self._codec.header
+        end = encode_hil_sensor(
+            self._buf, self._pos, PLANS, _SENSOR_PLAN, seq, sysid, compid, frame.t_us,
+            imu.accel, imu.gyro, imu.mag, self._pfields[2], bits,
+        )  # fmt: skip
+        if end < 0:
+            args = _hil_sensor_args(frame.t_us, imu, tuple(self._pfields[2].tolist()), bits & BARO_BITS != 0)
+            self._pos = self._codec.encode_into(self._buf, self._pos, _F.MAVLink_hil_sensor_message, args)
+        else:
+            self._pos = end
+        self._held_count += 1
+
+    def _send(self, hold: bool = False, queued: bool = True) -> bool:
+        """Send what the buffer holds unless ``hold``. False when no client is connected; held (or nothing
+        to send): whether this call queued a message (``queued``)."""
         if not self._server.connected:
-            self._held.clear()
-            self._held_count = 0
+            self._pos = self._held_count = 0
             return False
-        if msgs:
-            enc = self._codec.encode_args
-            self._held.extend([enc(cls, args) for cls, args in msgs])
-            self._held_count += len(msgs)
-        if hold or not self._held:
-            return bool(msgs)
-        ok = self._server.send(b"".join(self._held))
+        if hold or not self._pos:
+            return queued
+        ok = self._server.send(self._buf[: self._pos].tobytes())
         if ok:
             self._counters.sent_messages += self._held_count
-        self._held.clear()
-        self._held_count = 0
+        self._pos = self._held_count = 0
         return ok
 
     def send_frame(self, frame: SensorFrame, truth: Truth | None = None, hold: bool = False) -> bool:
@@ -470,46 +512,40 @@ class HilServer:
 
         hold: queue the bytes and send them with the next send that does not hold (one syscall for
         several ticks: lockstep_every > 1, where nobody waits for the held ticks)."""
-        msgs: list = []
+        if not self._server.connected:
+            self._pos = self._held_count = 0
+            if frame.pressure is not None:
+                self._last_pressure = frame.pressure
+            return False
+        before = self._held_count
         if frame.navfix is not None:
-            msgs.append((_F.MAVLink_odometry_message, odometry_args(frame.navfix)))
+            self._put(_F.MAVLink_odometry_message, odometry_args(frame.navfix))
         if frame.gps is not None:
-            msgs.append((_F.MAVLink_hil_gps_message, hil_gps_args(frame.gps, self.origin)))
+            self._put(_F.MAVLink_hil_gps_message, hil_gps_args(frame.gps, self.origin))
         if frame.pressure is not None:
             self._last_pressure = frame.pressure
             if self._extras:
-                msgs.append((_F.MAVLink_scaled_pressure_message, scaled_pressure_args(frame.pressure)))
+                self._put(_F.MAVLink_scaled_pressure_message, scaled_pressure_args(frame.pressure))
         if truth is not None and self._extras:
-            msgs.append(
-                (_F.MAVLink_hil_state_quaternion_message, hil_state_quaternion_args(truth, self.origin))
-            )
-        if frame.imu is not None and self._server.connected:
+            self._put(_F.MAVLink_hil_state_quaternion_message, hil_state_quaternion_args(truth, self.origin))
+        if frame.imu is not None:
             last = self._leak_sent
             if last is None or last[1] != self.leak or frame.t_us - last[0] >= LEAK_PERIOD_US:
-                msgs.append((_F.MAVLink_named_value_int_message, leak_args(frame.t_us, self.leak)))
+                self._put(_F.MAVLink_named_value_int_message, leak_args(frame.t_us, self.leak))
                 self._leak_sent = (frame.t_us, self.leak)
-        if frame.imu is not None:
-            msgs.append((_F.MAVLink_hil_sensor_message, self._sensor_args(frame)))
-        return self._send(msgs, hold)
-
-    def _sensor_args(self, frame: SensorFrame) -> tuple:
-        """hil_sensor_args of the frame; the pressure fields computed once per pressure sample (the IMU
-        ticks between two samples repeat the last one)."""
-        p, spec = self._last_pressure, self.pressure_spec
-        if self._pfields[0] is not p or self._pfields[1] is not spec:
-            self._pfields = (p, spec, pressure_fields(p, spec, self.baro))
-        fresh = p is not None and frame.pressure is not None
-        return _hil_sensor_args(frame.t_us, frame.imu, self._pfields[2], fresh)
+            self._put_sensor(frame)
+        return self._send(hold, self._held_count > before)
 
     def flush(self) -> bool:
         """Send what ``hold`` queued (end of a run). Returns False when nothing was sent."""
-        return self._send([])
+        return self._send(queued=False)
 
     def resend_sensor(self, frame: SensorFrame) -> bool:
         """Re-send the HIL_SENSOR of ``frame`` (lockstep: for a client that connected while we waited)."""
-        if frame.imu is None:
+        if frame.imu is None or not self._server.connected:
             return False
-        return self._send([(_F.MAVLink_hil_sensor_message, self._sensor_args(frame))])
+        self._put_sensor(frame)
+        return self._send()
 
     def fds(self) -> list:
         """The sockets to select on for inbound traffic (listening socket and the client, or the UDP one)."""

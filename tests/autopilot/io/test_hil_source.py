@@ -11,12 +11,16 @@ from autopilot.io import hil_source as hs
 from autopilot.io.samples import GpsSample, ImuSample, LeakSample, NavFixSample, PressureSample, SensorFrame
 from autopilot.io.sink import RawCommandSink
 from bridge.mavlink import hil_contract as hc
+from bridge.mavlink.codec import MavCodec, accept_mask
 from bridge.mavlink.hil_contract import CAN_SENT, LOCKSTEP
+from bridge.mavlink.hil_frames import HIL_TYPES
 
 
 def decode(msg) -> list:
+    """The samples of one message, through the wire: packed, scanned, decoded."""
+    frames, _ = MavCodec().decode_frames(MavCodec().encode(msg), accept_mask(HIL_TYPES))
     out: list = []
-    hs.DECODERS[msg.get_type()](msg, out)
+    hs.DECODERS[msg.get_type()](frames.vals[0], frames.time_usec[0], out)
     return out
 
 

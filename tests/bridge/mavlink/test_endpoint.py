@@ -138,8 +138,8 @@ def test_a_toy_transport_registered_carries_the_hil_exchange(monkeypatch):
             4000, 0.1, 0.2, -9.8, 0.01, 0.02, 0.03, 0.2, 0.0, 0.4, 1013.0, 0.0, 0.0, 15.0, 0b111111, 0
         )
         assert server.send(sim.encode(imu))
-        msgs = client.poll()
-        assert [m.get_type() for m in msgs] == ["HIL_SENSOR"] and msgs[0].time_usec == 4000
+        frames = client.poll()
+        assert [(k, t) for f in frames for k, t in zip(f.kinds(), f.time_usec)] == [("HIL_SENSOR", 4000)]
         client.send_actuators(4000, [0.5, -0.25], flags=1)
         data, _ = server.poll()
         (answer,) = sim.decode(data)

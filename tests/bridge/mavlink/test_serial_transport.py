@@ -152,7 +152,7 @@ def test_hil_exchange_over_a_lossy_serial_cable_counts_the_damage_and_goes_on(tm
         time.sleep(0.1)
         got += client.poll()
         answers = sim.decode(back + server.poll(0.05)[0])
-        times = [m.time_usec for m in got if m.get_type() == "HIL_SENSOR"]
+        times = [t for f in got for k, t in zip(f.kinds(), f.time_usec) if k == "HIL_SENSOR"]
         # 76-byte frames with p(damage) ~ 2e-3 per byte: ~14 % lost; far fewer would mean no damage
         assert 0.6 * n < len(times) < n
         assert times == sorted(times)  # in order, none duplicated

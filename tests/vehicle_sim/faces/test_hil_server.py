@@ -39,6 +39,11 @@ from vehicle_sim.sensors.truth import Truth
 from vehicle_sim.simulator import ActuatorMux, PowerModel, SimulatorCore, SimulatorLoop, esc_telemetry
 
 
+def _validate(msg, n: int):
+    """validate_controls of a HIL_ACTUATOR_CONTROLS message's fields."""
+    return validate_controls(msg.time_usec, msg.flags, msg.mode, msg.controls, n)
+
+
 def controls_msg(values, t=0, flags=0):
     c = list(values) + [0.0] * (16 - len(values))
     return mavlink2.MAVLink_hil_actuator_controls_message(t, c, 0, flags)
@@ -46,7 +51,7 @@ def controls_msg(values, t=0, flags=0):
 
 # ------------------------------------------------------------------------------------------ validation
 def test_valid_controls_accepted_and_slightly_over_one_clipped():
-    ctl, why = validate_controls(controls_msg([0.5, -1.0, 1.0 + 1e-9], t=42, flags=1), 3)
+    ctl, why = _validate(controls_msg([0.5, -1.0, 1.0 + 1e-9], t=42, flags=1), 3)
     assert why == "" and ctl.time_usec == 42 and ctl.flags == 1
     np.testing.assert_array_equal(ctl.controls, [0.5, -1.0, 1.0])
 
@@ -62,7 +67,7 @@ def test_valid_controls_accepted_and_slightly_over_one_clipped():
     ],
 )
 def test_bad_controls_rejected(values, reason):
-    ctl, why = validate_controls(controls_msg(values), 8)
+    ctl, why = _validate(controls_msg(values), 8)
     assert ctl is None and why == reason
 
 
@@ -309,8 +314,9 @@ def test_esc_telemetry_is_finite_and_monotone_in_force():
 
 
 def test_send_frame_fast_path_bytes_equal_pymavlink_of_the_builders():
-    """HilServer frames its messages with bridge.mavlink.fast_codec: the bytes of a real core's frames equal
-    pymavlink's encoding of the same builders' messages (every sensor type, truth, the leak probe)."""
+    """HilServer frames its messages with bridge.mavlink.hil_frames (through MavCodec): the bytes of a real
+    core's frames equal pymavlink's encoding of the same builders' messages (every sensor type, truth, the
+    leak probe)."""
     from common.geo import DEFAULT_ORIGIN
     from vehicle_sim.faces.px4_hil import (
         hil_gps_args,
@@ -386,7 +392,7 @@ def test_validate_controls_equals_the_numpy_rule_on_random_inputs():
             rng.choice([rng.uniform(-1.2, 1.2), 1.0 + 5e-7, -1.0 - 5e-7, np.nan, np.inf, 0.0])
             for _ in range(16)
         ]
-        got, why = validate_controls(controls_msg(v), 8)
+        got, why = _validate(controls_msg(v), 8)
         raw = np.asarray(v, dtype=float)
         if not np.all(np.isfinite(raw)):
             assert (got, why) == (None, "non-finite")
@@ -397,10 +403,12 @@ def test_validate_controls_equals_the_numpy_rule_on_random_inputs():
             np.testing.assert_array_equal(got.controls, np.clip(raw[:8], -1.0, 1.0))
 
 
-def test_hil_sensor_args_of_the_server_equal_the_plain_function():
-    """HilServer computes the pressure fields once per pressure sample; the IMU ticks in between repeat
-    them, as hil_sensor_args does from the last sample."""
+def test_hil_sensor_of_the_server_equals_pymavlink_of_the_plain_function():
+    """HilServer frames HIL_SENSOR in one compiled call, the pressure fields computed once per pressure
+    sample; its bytes equal pymavlink's encoding of hil_sensor_args from the last sample (dropouts, the
+    magnetometer's own rate, a new pressure spec)."""
     srv = HilServer(parse_endpoint("tcp:127.0.0.1:0"), 8, PressureSpec())
+    ref = MavCodec(1, 51)
     rng = np.random.default_rng(4)
     last = None
     try:
@@ -414,7 +422,9 @@ def test_hil_sensor_args_of_the_server_equal_the_plain_function():
             srv.send_frame(frame)  # not connected: nothing goes out, the last pressure is kept
             last = pressure or last
             want = hil_sensor_args(frame.t_us, imu, last, pressure is not None, srv.pressure_spec)
-            assert srv._sensor_args(frame) == want, k
+            srv._put_sensor(frame)
+            assert srv._buf[: srv._pos].tobytes() == ref.encode(mavlink2.MAVLink_hil_sensor_message(*want))
+            srv._pos = srv._held_count = 0
     finally:
         srv.close()
 
@@ -437,19 +447,19 @@ def test_hil_state_quaternion_args_equal_the_numpy_form():
 def test_validate_controls_takes_lists_tuples_arrays_and_ints_alike():
     vals = [0.5, -1.0000004, 0.0, 1.0] + [0.0] * 12
     msg = mavlink2.MAVLink_hil_actuator_controls_message(7, vals, 1, 0)
-    ref, why = validate_controls(msg, 4)
+    ref, why = _validate(msg, 4)
     assert why == "" and ref.controls.tolist() == [0.5, -1.0, 0.0, 1.0]
     for form in (tuple(vals), np.array(vals), [1, -1, 0, 1] + [0] * 12):
         m = mavlink2.MAVLink_hil_actuator_controls_message(7, [0.0] * 16, 1, 0)
         m.controls = form
-        got, why = validate_controls(m, 4)
+        got, why = _validate(m, 4)
         assert why == "" and got.controls.dtype == np.float64
         assert got.controls.tolist() == (
             [1.0, -1.0, 0.0, 1.0] if isinstance(form, list) else ref.controls.tolist()
         )
     m.controls = [0.0] * 15 + [float("nan")]
-    assert validate_controls(m, 4) == (None, "non-finite")
+    assert _validate(m, 4) == (None, "non-finite")
     m.controls = [0.0, 1.01] + [0.0] * 14
-    assert validate_controls(m, 4) == (None, "out-of-range")
+    assert _validate(m, 4) == (None, "out-of-range")
     m.controls = [[0.0] * 16]
-    assert validate_controls(m, 4) == (None, "non-finite")
+    assert _validate(m, 4) == (None, "non-finite")
