@@ -147,6 +147,7 @@ class MavCodec:
 
     def __post_init__(self) -> None:
         self._tx = mavlink2.MAVLink(None, self.src_system, self.src_component)
+        self._hdr = (self._tx.seq, self._tx.srcSystem, self._tx.srcComponent)
         self._buf = np.zeros(_MAX_FRAME, np.uint8)
         self.reset_parser()
 
@@ -156,9 +157,9 @@ class MavCodec:
 
     @property
     def header(self) -> tuple[int, int, int]:
-        """(seq, sysid, compid) of the frames this codec writes."""
-        tx = self._tx
-        return tx.seq, tx.srcSystem, tx.srcComponent
+        """(seq, sysid, compid) of the frames this codec writes (fixed: pymavlink's ``pack`` never advances
+        the sender's seq, so neither does the compiled path)."""
+        return self._hdr
 
     def encode(self, msg: mavlink2.MAVLink_message) -> bytes:
         """Pack one message as a MAVLink 2 frame (pymavlink)."""
