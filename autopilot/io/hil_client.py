@@ -35,6 +35,7 @@ _NAMES = tuple(c.msgname for c in HIL_TYPES)
 _TRUTH_PLAN = PLAN_INDEX[mavlink2.MAVLink_hil_state_quaternion_message]
 _CONTROLS_PLAN = PLAN_INDEX[mavlink2.MAVLink_hil_actuator_controls_message]
 _FRAME_ROOM = 280  # bytes: room for any MAVLink 2 frame
+_EXACT = 2**53  # integers the compiled encoder takes (a float64 holds them exactly; hil_frames)
 
 
 class HilLinkError(RuntimeError):
@@ -169,15 +170,16 @@ class HilClient:
         """HIL_ACTUATOR_CONTROLS: `controls` clamped to [-1, 1] (non-finite: 0; padded to 16), `flags` bit 0 =
         lockstep; clamped and framed in one compiled call (bridge.mavlink.hil_frames.encode_controls)."""
         cmd = np.asarray(controls, dtype=np.float64).reshape(-1)
-        seq, sysid, compid = self.codec.header
-        n = encode_controls(
-            self._out, PLANS, _CONTROLS_PLAN, seq, sysid, compid, int(time_usec), cmd, mode, flags
-        )
-        if n < 0:  # a time or flags no field holds: pymavlink's packing judges (and raises)
+        t = int(time_usec)
+        n = -1
+        if 0 <= t < _EXACT and 0 <= flags < _EXACT and 0 <= mode < 256:  # else no int64 argument holds it
+            seq, sysid, compid = self.codec.header
+            n = encode_controls(self._out, PLANS, _CONTROLS_PLAN, seq, sysid, compid, t, cmd, mode, flags)
+        if n < 0:  # a time (an echoed hostile one) or flags beyond 2**53: framed by pymavlink (which judges)
             vals = [0.0] * 16
             for i, c in enumerate(cmd[:16].tolist()):
                 vals[i] = (-1.0 if c < -1.0 else 1.0 if c > 1.0 else c) if math.isfinite(c) else 0.0
-            args = (int(time_usec), vals, mode, flags)
+            args = (t, vals, mode, flags)
             self._send(self.codec.encode_args(mavlink2.MAVLink_hil_actuator_controls_message, args))
             return
         self._send(self._out[:n].tobytes())

@@ -68,6 +68,17 @@ def test_actuator_answer_echoes_time_and_clamps_bad_values(link):
     assert all(c == 0.0 for c in m.controls[4:])
 
 
+@pytest.mark.parametrize("t_us", [2**53, 2**63, 2**64 - 1])
+def test_a_hostile_time_is_echoed_exactly(link, t_us):
+    """A time_usec beyond what the compiled encoder takes (a fuzzed HIL_SENSOR's 2**63) is still answered,
+    framed by pymavlink: the same bytes, no exception."""
+    client, peer = link
+    client.send_actuators(t_us, [0.5, 2.0], LOCKSTEP)
+    peer.settimeout(2)
+    (m,) = MavCodec(255, 0).decode(peer.recv(4096))
+    assert m.time_usec == t_us and list(m.controls[:3]) == [0.5, 1.0, 0.0]
+
+
 def test_peer_close_marks_disconnected(link):
     client, peer = link
     peer.close()
