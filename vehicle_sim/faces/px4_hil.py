@@ -290,14 +290,14 @@ def validate_controls(
         flags, mode = int(flags), int(mode)
     except (TypeError, ValueError, AttributeError, OverflowError):
         return None, "malformed"
-    # plain-Python checks on 16 floats: a few us instead of numpy reductions' ~20 us (50 Hz in lockstep)
+    # plain-Python checks on 16 floats (C-level map/min/max): a few us instead of numpy reductions' ~20 us
     if vals is None or len(vals) != MAX_CONTROLS or not all(map(math.isfinite, vals)):
         return None, "non-finite"
     limit = 1.0 + CONTROL_TOLERANCE
     head = vals[:n]
-    if any(abs(x) > limit for x in head):
+    if head and (max(head) > limit or min(head) < -limit):
         return None, "out-of-range"
-    c = np.minimum(np.maximum(np.array(head), -1.0), 1.0)  # = np.clip for finite values
+    c = np.array([-1.0 if x < -1.0 else 1.0 if x > 1.0 else x for x in head])  # = np.clip, -0.0 kept
     return ActuatorControls(t, c, flags, mode), ""
 
 
