@@ -5,6 +5,9 @@ then the SensorFrame of its time_usec; ODOMETRY a NavFixSample; HIL_GPS with a 3
 NAMED_VALUE_INT "LEAK" a LeakSample. Wire units become SI here (hPa -> Pa, degE7 -> deg, mm -> m, cm/s -> m/s,
 cm -> m; 65535 = unknown accuracy). The answer to a frame is HIL_ACTUATOR_CONTROLS (autopilot.io.sink
 HilActuatorSink, on the same HilClient).
+
+A decoder reads one frame's row of wire values (bridge.mavlink.codec.Frames, one compiled scan per TCP read):
+no message object per frame; the IMU, position and velocity arrays are views of the read's fresh matrix.
 """
 
 from __future__ import annotations

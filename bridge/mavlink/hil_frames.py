@@ -5,14 +5,16 @@ Why: at 250 IMU ticks per simulated second the link framed and parsed each messa
 tuples, struct packing, header objects, a message object per frame: ~30 Python objects per HIL_SENSOR on
 each side), a large share of a lockstep run's CPU. Here a message type is a row of ``PLANS``, derived once
 from pymavlink's generated metadata (``unpacker.format``, ``ordered_fieldnames``, ``crc_extra``), and a
-message is its wire-order scalars as float64 (``FIELDS`` of the type: arrays and char[] fields flattened,
-one value per element / byte), which every field of these types holds exactly (float32s, integers below
-2**53; a 64-bit integer field is also handed out exactly, see ``scan_frames``).
+message is its wire-order scalars as float64 (columns by field name in ``FIELD_INDEX``: arrays and char[]
+fields flattened, one value per element / byte), which holds every field of these types exactly (float32s,
+integers below 2**53; the scan also hands out the 64-bit fields exactly, see ``scan_frames``).
 
 - ``encode_frame``: one frame of a type from its wire values (header with seq/sysid/compid, the payload
   with MAVLink 2's truncation of trailing zero bytes (one byte stays), X.25 CRC with crc_extra). Values
   pymavlink's struct packing refuses (a float beyond float32, an integer out of its field's range or not
-  integral) return -1: the caller hands the message to pymavlink, which raises as it always did.
+  integral) and 64-bit integers beyond 2**53 return -1: the caller hands the message to pymavlink, which
+  frames it or raises as it always did. (The one leniency: an integral float in an integer field is
+  framed, where struct would refuse a float; the builders pass ints.)
 - ``encode_hil_sensor``: the per-tick HIL_SENSOR straight from the IMU sample's arrays.
 - ``encode_controls``: the autopilot's HIL_ACTUATOR_CONTROLS, commands clamped to [-1, 1] (non-finite -> 0,
   16 slots) and framed in one call.
@@ -21,8 +23,10 @@ one value per element / byte), which every field of these types holds exactly (f
   array per call, so views of it may be kept); it stops at the first other byte and says where, and the
   caller gives the rest to pymavlink's robust parser (junk, signing, other ids, partial frames).
 
-tests/bridge/mavlink/test_hil_frames.py proves each against pymavlink's encoder and parser on random and edge
-values (trailing zeros, NaN, inf, -0.0, extension fields, seq wrap, partial frames, junk, signed frames).
+tests/bridge/mavlink/test_mavlink_fast.py proves each against pymavlink's encoder and parser on random and
+edge values (trailing zeros, NaN, inf, -0.0, extension fields, seq wrap, 64-bit integers beyond 2**53, partial
+frames, junk, signed frames). Four entry kernels (each adds cold compile time; cache=True makes later
+processes load them); ``warm_up`` loads them where HilServer and HilClient are built, before a timed loop.
 """
 
 from __future__ import annotations
