@@ -33,11 +33,12 @@ def _sensor(t_us: int):
     )
 
 
-def _recv(client: HilClient, n: int, timeout: float = 2.0) -> list:
+def _recv(client: HilClient, n: int, timeout: float = 2.0) -> list[tuple[str, int]]:
+    """(type, time_usec) of the frames the client decodes, until n came or the timeout."""
     out: list = []
     deadline = time.monotonic() + timeout
     while len(out) < n and time.monotonic() < deadline:
-        out += client.poll()
+        out += [(k, t) for f in client.poll() for k, t in zip(f.kinds(), f.time_usec, strict=True)]
         time.sleep(0.005)
     return out
 
@@ -49,9 +50,8 @@ def test_sensor_messages_pass_truth_is_dropped_and_junk_counted(link):
         1, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0
     )
     peer.sendall(sim.encode(truth) + b"garbage-bytes" + sim.encode(_sensor(4000)))
-    msgs = _recv(client, 1)
-    assert [m.get_type() for m in msgs] == ["HIL_SENSOR"]
-    assert msgs[0].time_usec == 4000
+    # the truth frame is decoded (CRC-checked) and counted; the source has no decoder for it
+    assert _recv(client, 2) == [("HIL_STATE_QUATERNION", 1), ("HIL_SENSOR", 4000)]
     assert client.counters.truth_dropped == 1
     assert client.counters.bad_bytes > 0
 
@@ -66,6 +66,17 @@ def test_actuator_answer_echoes_time_and_clamps_bad_values(link):
     assert m.time_usec == 123456 and m.flags == LOCKSTEP
     assert list(m.controls[:4]) == [0.5, 0.0, 1.0, 0.0]
     assert all(c == 0.0 for c in m.controls[4:])
+
+
+@pytest.mark.parametrize("t_us", [2**53, 2**63, 2**64 - 1])
+def test_a_hostile_time_is_echoed_exactly(link, t_us):
+    """A time_usec beyond what the compiled encoder takes (a fuzzed HIL_SENSOR's 2**63) is still answered,
+    framed by pymavlink: the same bytes, no exception."""
+    client, peer = link
+    client.send_actuators(t_us, [0.5, 2.0], LOCKSTEP)
+    peer.settimeout(2)
+    (m,) = MavCodec(255, 0).decode(peer.recv(4096))
+    assert m.time_usec == t_us and list(m.controls[:3]) == [0.5, 1.0, 0.0]
 
 
 def test_peer_close_marks_disconnected(link):
