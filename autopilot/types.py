@@ -103,6 +103,15 @@ class Reference:
         self.eta_r_dot = _vec6(self.eta_r_dot, "eta_r_dot")
         self.eta_r_ddot = _vec6(self.eta_r_ddot, "eta_r_ddot")
 
+    @classmethod
+    def of_rows(cls, rows: np.ndarray) -> Reference:
+        """The Reference whose eta_r, eta_r_dot, eta_r_ddot are the rows of ``rows``, a fresh (3, 6) float64
+        array that a compiled guidance kernel wrote (the shapes the checks of __init__ ensure hold by
+        construction, so they are left out: the guidance makes one every control step)."""
+        ref = object.__new__(cls)
+        ref.eta_r, ref.eta_r_dot, ref.eta_r_ddot = rows[0], rows[1], rows[2]
+        return ref
+
 
 @dataclass
 class StepOutput:

@@ -50,6 +50,7 @@ import numpy as np
 from autopilot.control.base import Controller
 from autopilot.control.regressors import check_inputs, positive_damping
 from autopilot.types import ParamSpec, Reference
+from common.checks import all_finite
 from common.frames import jacobian, jacobian_inv, wrap_angle
 
 DOF_NAMES = ("X", "Y", "Z", "K", "M", "N")
@@ -189,7 +190,7 @@ class ANSFController(Controller):
         theta_new[:, 0] = np.maximum(theta_new[:, 0], 0.01 * self.theta0[:, 0])
         tau = np.zeros(6)
         tau[idx] = tau_j
-        if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(theta_new))):
+        if not (all_finite(tau) and np.all(np.isfinite(theta_new))):  # tau 1-D: compiled; theta 2-D
             raise ValueError("ansf: non-finite control; state kept")
         new_i = self.integral + e * dt
         if self.saturated:

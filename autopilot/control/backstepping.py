@@ -69,6 +69,7 @@ import numpy as np
 from autopilot.control.base import Controller
 from autopilot.control.regressors import RigidBodyModel, check_inputs, coriolis_matrix
 from autopilot.types import ParamSpec, Reference
+from common.checks import all_finite
 from common.frames import jacobian, jacobian_inv, wrap_angle
 
 DOFS = ("X", "Y", "Z", "K", "M", "N")
@@ -310,7 +311,7 @@ class BacksteppingController(Controller):
         clipped = np.abs(u_c) > lim
         u_c = np.clip(u_c, -lim, lim)
         tau_out = self.tau_of_u(u_c)
-        if not (np.all(np.isfinite(tau_out)) and np.all(np.isfinite(q_next))):
+        if not (all_finite(tau_out) and all_finite(q_next)):  # compiled np.all(np.isfinite(.)) (1-D)
             raise ValueError("backstepping: non-finite control; state kept")
         # commit state: observer and actuator model advance over the coming sample
         self.q = q_next

@@ -44,6 +44,7 @@ import numpy as np
 from autopilot.control.base import Controller
 from autopilot.control.regressors import N_DTAC_TERMS, check_inputs, dtac_regressors
 from autopilot.types import ParamSpec, Reference
+from common.checks import all_finite
 from common.frames import jacobian, jacobian_inv, wrap_angle
 
 DOFS = ("X", "Y", "Z", "K", "M", "N")
@@ -253,7 +254,7 @@ class DTACController(Controller):
             self.fallback = True
             self.n_fallback += 1
         tau = tau1 + tau2
-        if not np.all(np.isfinite(tau)):
+        if not all_finite(tau):  # compiled np.all(np.isfinite(tau))
             raise ValueError("dtac: non-finite control (gains or measures out of range); state kept")
         # adaptive law (57), (62)
         an = h * q + (1 - h * kvs) * w

@@ -37,6 +37,7 @@ import scipy.linalg
 from autopilot.control.base import Controller
 from autopilot.control.regressors import check_inputs, positive_damping
 from autopilot.types import ParamSpec, Reference
+from common.checks import all_finite
 from common.frames import jacobian, wrap_angle
 
 DOF_NAMES = ("X", "Y", "Z", "K", "M", "N")
@@ -227,7 +228,7 @@ class L1Controller(Controller):
         full = np.zeros(6)
         full[idx] = u_out
         tau = jacobian(eta).T @ full
-        if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(x_hat_new)) and np.all(np.isfinite(u_a_new))):
+        if not (all_finite(tau) and all_finite(x_hat_new) and all_finite(u_a_new)):  # compiled checks
             raise ValueError("l1: non-finite control; state kept")
         self.x_hat, self.u_a = x_hat_new, u_a_new
         if not law_pwc:

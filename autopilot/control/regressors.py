@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.checks import all_finite
 from common.frames import cross3, restoring_forces
 
 N_DTAC_TERMS = 15  # seed 000 eq. (31): U_1 .. U_15
@@ -133,22 +134,23 @@ def dtac_regressors(eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
 
 
 def check_vec6(a, what: str) -> np.ndarray:
-    """Float 6-vector, finite, or ValueError naming `what`."""
+    """Float 6-vector, finite, or ValueError naming `what` (the finite check compiled: all_finite)."""
     v = np.asarray(a, dtype=float).reshape(-1)
     if v.shape != (6,):
         raise ValueError(f"{what} must have 6 elements, got shape {np.shape(a)}")
-    if not np.all(np.isfinite(v)):
+    if not all_finite(v):
         raise ValueError(f"{what}: non-finite value")
     return v
 
 
 def check_inputs(name: str, t: float, eta, nu, ref) -> tuple[np.ndarray, np.ndarray]:
-    """Validate one controller call (raise ValueError before any state is touched)."""
+    """Validate one controller call (raise ValueError before any state is touched). The finite checks are
+    compiled (common.checks.all_finite, the answer of np.all(np.isfinite(a))): they run every control step."""
     if not math.isfinite(float(t)):
         raise ValueError(f"{name}: non-finite t")
     e = check_vec6(eta, f"{name}: eta")
     n = check_vec6(nu, f"{name}: nu")
     for a in (ref.eta_r, ref.eta_r_dot, ref.eta_r_ddot):
-        if not np.all(np.isfinite(a)):
+        if not all_finite(np.asarray(a, dtype=float).reshape(-1)):
             raise ValueError(f"{name}: non-finite reference")
     return e, n

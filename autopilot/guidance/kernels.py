@@ -1,5 +1,6 @@
 """Compiled evaluation of a mission plan (autopilot.guidance.planner.Plan) at time t, one call per control
-step.
+step, and of the OFFBOARD set-point trajectories (autopilot.guidance.offboard: setpoint_apply per set-point,
+setpoint_reference per control step).
 
 A plan is two tables of rows:
 
@@ -86,11 +87,43 @@ def plan_reference(pieces, n_pieces, turns, n_turns, psi_start, t, out) -> None:
     out[1, 5], out[2, 5] = r, ra
 
 
+# OFFBOARD set-point state (autopilot.guidance.offboard.OffboardSetpoints._st), one column per DOF
+S_P, S_V, S_A, S_T0 = 0, 1, 2, 3  # rows: position, rate, acceleration, the time (s) they apply from
+
+
+@njit(cache=True, fastmath=False)
+def setpoint_apply(st, dofs, pos, rate, acc, stamp) -> None:
+    """Apply one set-point stamped ``stamp`` (s) to the DOFs ``dofs`` of st (4 x 6, in place): its position
+    where finite, else where the DOF's trajectory is at the stamp (p + v dt + a dt^2 / 2); its rate and
+    acceleration where finite, else 0; the stamp as the DOF's new start time."""
+    for k in range(dofs.shape[0]):
+        i = dofs[k]
+        dt = stamp - st[S_T0, i]
+        p_now = st[S_P, i] + st[S_V, i] * dt + 0.5 * st[S_A, i] * dt * dt
+        st[S_P, i] = pos[i] if math.isfinite(pos[i]) else p_now
+        st[S_V, i] = rate[i] if math.isfinite(rate[i]) else 0.0
+        st[S_A, i] = acc[i] if math.isfinite(acc[i]) else 0.0
+        st[S_T0, i] = stamp
+
+
+@njit(cache=True, fastmath=False)
+def setpoint_reference(st, t, out) -> None:
+    """out (3 x 6, written) = [eta_r, eta_r_dot, eta_r_ddot] at time t (s) of the set-point trajectories in
+    st (setpoint_apply): per DOF p + v dt + a dt^2 / 2, v + a dt and a, dt = t - its start time."""
+    for i in range(6):
+        dt = t - st[S_T0, i]
+        a = st[S_A, i]
+        out[0, i] = st[S_P, i] + st[S_V, i] * dt + 0.5 * a * dt * dt
+        out[1, i] = st[S_V, i] + a * dt
+        out[2, i] = a
+
+
 _warm = False
 
 
 def warm_up() -> None:
-    """Load (or compile) the kernel once per process, not at the first step of a mission. Idempotent."""
+    """Load (or compile) the kernels once per process, not at the first step of a mission or of OFFBOARD.
+    Idempotent."""
     global _warm
     if _warm:
         return
@@ -99,4 +132,8 @@ def warm_up() -> None:
     turns = np.zeros((1, N_TURN))
     turns[0, Y_T] = 1.0
     plan_reference(pieces, 1, turns, 1, 0.0, 0.5, np.empty((3, 6)))
+    st = np.zeros((4, 6))
+    z = np.zeros(6)
+    setpoint_apply(st, np.arange(6), z, z, z, 0.0)
+    setpoint_reference(st, 0.0, np.empty((3, 6)))
     _warm = True

@@ -572,7 +572,7 @@ class MissionGuidance:
         plan = self._plan
         out = np.empty((3, 6))
         plan_reference(plan.pieces, plan.n_pieces, plan.turns, plan.n_turns, plan.psi_start, t, out)
-        ref = Reference(out[0], out[1], out[2])
+        ref = Reference.of_rows(out)
         last_leg = self._stop - self._chain0
         while self._ref_leg < last_leg and t >= plan.leg_end[self._ref_leg]:
             self._ref_leg += 1
@@ -588,9 +588,10 @@ class MissionGuidance:
         return ref
 
     def _hold_ref(self) -> Reference:
-        if self._last_ref is None:
-            return Reference(np.zeros(6))
-        return Reference(self._last_ref.eta_r.copy(), np.zeros(6), np.zeros(6))
+        rows = np.zeros((3, 6))  # held still: rates and accelerations zero
+        if self._last_ref is not None:
+            rows[0] = self._last_ref.eta_r
+        return Reference.of_rows(rows)
 
     def reference(self, t: float, eta) -> Reference:
         """Reference at time t (s) for the vehicle at eta (a flat float64 array of 6, measured). Advances the

@@ -39,6 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from autopilot.guidance.kernels import S_A, S_P, S_T0, S_V, setpoint_apply, setpoint_reference
+from autopilot.guidance.kernels import warm_up as _warm_kernels
 from autopilot.types import Reference
 from common.frames import quat_to_euler, t_theta
 
@@ -82,12 +84,23 @@ class Setpoint:
     dofs: tuple[int, ...]  # the DOFs this set-point governs
 
 
+_NAN6 = np.full(6, np.nan)  # copied, never written
+
+
 def _nan6() -> np.ndarray:
-    return np.full(6, np.nan)
+    return _NAN6.copy()
 
 
 def _finite(*vals) -> bool:
-    return all(isinstance(v, int | float) and math.isfinite(v) for v in vals)
+    """Every value a Python int or float (bool included, as isinstance counts it) and finite."""
+    for v in vals:
+        if not (isinstance(v, (int, float)) and math.isfinite(v)):
+            return False
+    return True
+
+
+# the DOFs of the two decoded set-points as the index arrays setpoint_apply takes (made once)
+_DOF_INDEX = {dofs: np.array(dofs, dtype=np.int64) for dofs in ((0, 1, 2, 5), (3, 4))}
 
 
 def decode_position_target(msg, stamp_s: float) -> Setpoint | str:
@@ -153,14 +166,16 @@ class OffboardSetpoints:
         self.stats = OffboardStats()
         self._queue: list[tuple[float, int, Setpoint]] = []  # sorted by (stamp, arrival)
         self._seq = 0
-        self._p = np.zeros(6)
-        self._v = np.zeros(6)
-        self._a = np.zeros(6)
-        self._t = np.zeros(6)  # per DOF: when its (p, v, a) apply from
+        # per DOF (columns): the trajectory's position, rate, acceleration and the time they apply from
+        # (rows S_P, S_V, S_A, S_T0 of the compiled setpoint_apply / setpoint_reference; _p, _v, _a, _t are
+        # its rows)
+        self._st = np.zeros((4, 6))
+        self._p, self._v, self._a, self._t = self._st[S_P], self._st[S_V], self._st[S_A], self._st[S_T0]
         self.engaged = False
         self.last_applied_s: float | None = None  # stamp of the newest applied set-point
         self.last_step_s = -math.inf  # time of the last reference() call
         self.lost = False
+        _warm_kernels()
 
     # -- input -------------------------------------------------------------------------------------
     def on_message(self, msg, now_s: float) -> bool:
@@ -191,7 +206,12 @@ class OffboardSetpoints:
         self.stats.received += 1
         if self.stamped and sp.stamp_s < self.last_step_s - STAMP_TOL_S:
             self.stats.late += 1
-        bisect.insort(self._queue, (sp.stamp_s, self._seq, sp), key=lambda e: (e[0], e[1]))
+        q = self._queue
+        entry = (sp.stamp_s, self._seq, sp)
+        if not q or q[-1][0] <= sp.stamp_s:  # the usual in-order stream: its place is the end (seq grows)
+            q.append(entry)
+        else:
+            bisect.insort(q, entry, key=lambda e: (e[0], e[1]))
         self._seq += 1
         if len(self._queue) > MAX_PENDING:
             del self._queue[0]
@@ -200,10 +220,10 @@ class OffboardSetpoints:
     # -- mode ----------------------------------------------------------------------------------------
     def engage(self, t: float, eta) -> None:
         """Entering OFFBOARD / GUIDED at loop time t: start from the held pose eta (NED m / ZYX rad)."""
-        self._p = np.asarray(eta, dtype=float).copy()
-        self._v = np.zeros(6)
-        self._a = np.zeros(6)
-        self._t = np.full(6, float(t))
+        self._p[:] = np.asarray(eta, dtype=float)
+        self._v[:] = 0.0
+        self._a[:] = 0.0
+        self._t[:] = float(t)
         self.engaged = True
         self.lost = False
         self.last_applied_s = None
@@ -214,18 +234,14 @@ class OffboardSetpoints:
         self.engaged = False
 
     # -- output -------------------------------------------------------------------------------------
-    def _at(self, i: int, t: float) -> tuple[float, float]:
-        dt = t - self._t[i]
-        return self._p[i] + self._v[i] * dt + 0.5 * self._a[i] * dt * dt, self._v[i] + self._a[i] * dt
-
     def _apply(self, sp: Setpoint) -> None:
-        for i in sp.dofs:
-            p_now, _ = self._at(i, sp.stamp_s)
-            p = sp.pos[i] if math.isfinite(sp.pos[i]) else p_now
-            self._p[i] = p
-            self._v[i] = sp.rate[i] if math.isfinite(sp.rate[i]) else 0.0
-            self._a[i] = sp.acc[i] if math.isfinite(sp.acc[i]) else 0.0
-            self._t[i] = sp.stamp_s
+        """The set-point's DOFs take its trajectory from its stamp on (compiled: setpoint_apply)."""
+        dofs = _DOF_INDEX.get(sp.dofs)
+        if dofs is None:  # a Setpoint pushed by hand with other DOFs
+            dofs = np.array(sp.dofs, dtype=np.int64)
+        f64 = np.float64
+        pos, rate, acc = np.asarray(sp.pos, f64), np.asarray(sp.rate, f64), np.asarray(sp.acc, f64)
+        setpoint_apply(self._st, dofs, pos, rate, acc, float(sp.stamp_s))
         self.last_applied_s = sp.stamp_s
         self.stats.applied += 1
 
@@ -244,10 +260,9 @@ class OffboardSetpoints:
         ):
             self.lost = True
             self.stats.lost += 1
-        eta_r, eta_d = np.empty(6), np.empty(6)
-        for i in range(6):
-            eta_r[i], eta_d[i] = self._at(i, t)
-        return Reference(eta_r, eta_d, self._a.copy())
+        out = np.empty((3, 6))
+        setpoint_reference(self._st, float(t), out)  # eta_r, eta_r_dot and a copy of the accelerations
+        return Reference.of_rows(out)
 
     @property
     def pending(self) -> int:

@@ -614,8 +614,12 @@ class Plant(RigidBodyPlant):
         return out
 
     def thruster_forces(self) -> np.ndarray:
-        """Thruster forces (N) at the current state (after curve and limits)."""
-        self._eval()
+        """Thruster forces (N) at the current state (after curve and limits). While the truth the last
+        advance() wrote is valid (keep_truth, no input changed since), its derivative evaluation at this
+        state and these inputs left exactly these forces in the packed outputs: they are handed out without
+        evaluating again (the recorders ask every control step)."""
+        if not self._tv_ok:
+            self._eval()
         return self._fout.copy()
 
     def thruster_states(self) -> np.ndarray:

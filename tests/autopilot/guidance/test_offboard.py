@@ -144,3 +144,70 @@ def test_core_follows_setpoints_and_holds_when_they_stop():
     assert core.commander.mode is Mode.HOLD and 1.0 < t <= 1.0 + 2 * core.period
     assert notices and "lost" in notices[0]
     assert core.step(t + core.period).ref.eta_r[:3] == pytest.approx([0.0, 0.0, 0.0])
+
+
+class _PlainTrajectories:
+    """The oracle of the compiled set-point trajectories (autopilot.guidance.kernels.setpoint_apply and
+    setpoint_reference): the same per-DOF formulas on numpy scalars, one DOF at a time."""
+
+    def __init__(self, eta, t):
+        self.p, self.v, self.a, self.t = np.array(eta, float), np.zeros(6), np.zeros(6), np.full(6, float(t))
+
+    def at(self, i, t):
+        dt = t - self.t[i]
+        return self.p[i] + self.v[i] * dt + 0.5 * self.a[i] * dt * dt, self.v[i] + self.a[i] * dt
+
+    def apply(self, sp):
+        for i in sp.dofs:
+            p_now, _ = self.at(i, sp.stamp_s)
+            self.p[i] = sp.pos[i] if math.isfinite(sp.pos[i]) else p_now
+            self.v[i] = sp.rate[i] if math.isfinite(sp.rate[i]) else 0.0
+            self.a[i] = sp.acc[i] if math.isfinite(sp.acc[i]) else 0.0
+            self.t[i] = sp.stamp_s
+
+    def reference(self, t):
+        pairs = [self.at(i, t) for i in range(6)]
+        return np.array([p for p, _ in pairs]), np.array([d for _, d in pairs]), self.a.copy()
+
+
+def test_compiled_trajectories_equal_the_plain_formulas_bit_for_bit():
+    """Random stamped set-points (ignored groups as NaN, DOFs of both messages, out-of-order stamps) through
+    OffboardSetpoints and through the plain per-DOF formulas: every reference equal to the last bit."""
+    from autopilot.guidance.offboard import Setpoint
+
+    rng = np.random.default_rng(7)
+    eta0 = rng.normal(size=6)
+    off = OffboardSetpoints(stamped=True)
+    off.engage(0.0, eta0)
+    plain = _PlainTrajectories(eta0, 0.0)
+    t = 0.0
+    for k in range(300):
+        t += 0.02
+        for _ in range(int(rng.integers(0, 3))):
+            rows = rng.normal(size=(3, 6))
+            rows[rng.random((3, 6)) < 0.3] = np.nan  # ignored fields: continue / zero
+            dofs = (0, 1, 2, 5) if rng.random() < 0.5 else (3, 4)
+            stamp = t + float(rng.uniform(-0.03, 0.01))  # some late, some due now
+            sp = Setpoint(stamp, rows[0], rows[1], rows[2], dofs)
+            off.push(sp)
+        due = sorted((e for e in off._queue if e[0] <= t + 1e-6), key=lambda e: (e[0], e[1]))
+        for _stamp, _seq, sp in due:
+            plain.apply(sp)
+        ref = off.reference(t)
+        want = plain.reference(t)
+        for got, exp in zip((ref.eta_r, ref.eta_r_dot, ref.eta_r_ddot), want):
+            assert got.tobytes() == exp.tobytes(), k
+    assert off.stats.applied > 200
+
+
+def test_setpoints_out_of_order_are_queued_by_stamp_then_arrival():
+    """push: the in-order append and the sorted insert keep the queue ordered by (stamp, arrival)."""
+    from autopilot.guidance.offboard import Setpoint
+
+    off = OffboardSetpoints(stamped=True)
+    nan = np.full(6, np.nan)
+    for stamp in (0.1, 0.3, 0.2, 0.3, 0.05, 0.3):
+        off.push(Setpoint(stamp, nan, nan, nan, (0,)))
+    keys = [(e[0], e[1]) for e in off._queue]
+    assert keys == sorted(keys) and [k[0] for k in keys] == [0.05, 0.1, 0.2, 0.3, 0.3, 0.3]
+    assert [k[1] for k in keys[3:]] == [1, 3, 5]

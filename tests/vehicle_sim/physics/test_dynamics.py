@@ -260,8 +260,9 @@ def test_plant_truth_vector_is_state_and_specific_force_bit_for_bit(rov):
 
 
 def test_plant_kept_truth_equals_a_fresh_one_after_every_input_change(rov):
-    """keep_truth: advance() writes the next truth; every writer of state, commands, environment or vehicle
-    drops it (a stale one would differ from the truth computed afresh), and it is handed out as a copy."""
+    """keep_truth: advance() writes the next truth (and the thruster forces at the new state); every writer
+    of state, commands, environment or vehicle drops it (a stale one would differ from the truth or forces
+    computed afresh), and it is handed out as a copy."""
     from vehicle_sim.physics.dynamics import Plant
     from vehicle_sim.physics.events import PayloadChange, Trigger
 
@@ -281,8 +282,10 @@ def test_plant_kept_truth_equals_a_fresh_one_after_every_input_change(rov):
         for p in (kept, fresh):
             p.advance(0.004)
         np.testing.assert_array_equal(kept.truth_vector(), fresh.truth_vector())
+        np.testing.assert_array_equal(kept.thruster_forces(), fresh.thruster_forces())
         for p in (kept, fresh):
             change(p)
+        np.testing.assert_array_equal(kept.thruster_forces(), fresh.thruster_forces())
         np.testing.assert_array_equal(kept.truth_vector(), fresh.truth_vector())
     kept.advance(0.004)
     fresh.advance(0.004)
