@@ -6,6 +6,7 @@ and the mission reference replayed on a trajectory (the reference both paths' me
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 
@@ -203,13 +204,37 @@ class SetpointStream:
 
 
 def wire_roundtrip(msgs: list) -> list:
-    """The messages as the autopilot decodes them (MAVLink 2 pack + parse: float32 fields)."""
-    from pymavlink.dialects.v20 import ardupilotmega as mav  # lazy: a mission run never loads the dialect
+    """The messages as the autopilot decodes them from their MAVLink 2 bytes: every float field (and float
+    array, as a list) through float32, the struct conversion pymavlink's pack and parse make; the integer
+    fields as they are (they fit their wire types). The messages are changed in place and returned (a
+    stream makes fresh ones per step). tests/hil/run/test_gcs_side.py checks it field for field against the
+    pymavlink pack + parse it stands for, which costs ~25 us per set-point pair instead of ~3."""
+    for m in msgs:
+        names, f32 = _float_fields(m)
+        vals = []
+        for name in names:
+            v = getattr(m, name)
+            vals.extend(v) if isinstance(v, list | tuple) else vals.append(v)
+        it = iter(f32.unpack(f32.pack(*vals)))
+        for name in names:
+            v = getattr(m, name)
+            setattr(m, name, [next(it) for _ in v] if isinstance(v, list | tuple) else next(it))
+    return msgs
 
-    enc = mav.MAVLink(None, srcSystem=255, srcComponent=190)
-    enc.WIRE_PROTOCOL_VERSION = "2.0"
-    dec = mav.MAVLink(None)
-    return [dec.decode(bytearray(m.pack(enc))) for m in msgs]
+
+_FLOAT_FIELDS: dict[type, tuple[list[str], struct.Struct]] = {}
+
+
+def _float_fields(m) -> tuple[list[str], struct.Struct]:
+    """(the float fields of message m, a little-endian struct of all their float32 values, arrays at their
+    MAVLink length): per message type, made once."""
+    got = _FLOAT_FIELDS.get(type(m))
+    if got is None:
+        length = dict(zip(m.ordered_fieldnames, m.array_lengths))  # array_lengths is in wire order
+        rows = [(n, length[n]) for n, t in zip(m.fieldnames, m.fieldtypes) if t == "float"]
+        count = sum(max(k, 1) for _, k in rows)
+        got = _FLOAT_FIELDS[type(m)] = ([n for n, _ in rows], struct.Struct(f"<{count}f"))
+    return got
 
 
 def water_density(sc: Scenario) -> float:
