@@ -84,11 +84,8 @@ class Setpoint:
     dofs: tuple[int, ...]  # the DOFs this set-point governs
 
 
-_NAN6 = np.full(6, np.nan)  # copied, never written
-
-
-def _nan6() -> np.ndarray:
-    return _NAN6.copy()
+# a decoded set-point's pos, rate, acc (rows) before its fields are set: copied, never written
+_NAN_ROWS = np.full((3, 6), np.nan)
 
 
 def _finite(*vals) -> bool:
@@ -109,7 +106,7 @@ def decode_position_target(msg, stamp_s: float) -> Setpoint | str:
     mask = int(msg.type_mask)
     if int(msg.coordinate_frame) != MAV_FRAME_LOCAL_NED or mask & FORCE_SET:
         return "frame"
-    pos, rate, acc = _nan6(), _nan6(), _nan6()
+    pos, rate, acc = _NAN_ROWS.copy()  # one array, three rows
     groups = (
         (POS_IGNORE, pos, (msg.x, msg.y, msg.z)),
         (VEL_IGNORE, rate, (msg.vx, msg.vy, msg.vz)),
@@ -119,7 +116,7 @@ def decode_position_target(msg, stamp_s: float) -> Setpoint | str:
         if mask & bits != bits:  # a group is used unless all three of its bits are set
             if not _finite(*vals):
                 return "value"
-            out[:3] = vals
+            out[0], out[1], out[2] = vals
     if not mask & YAW_IGNORE:
         if not _finite(msg.yaw):
             return "value"
@@ -134,7 +131,7 @@ def decode_position_target(msg, stamp_s: float) -> Setpoint | str:
 def decode_attitude_target(msg, stamp_s: float) -> Setpoint | str:
     """SET_ATTITUDE_TARGET -> Setpoint for phi, theta (Euler rates from the body rates); or 'value'."""
     mask = int(msg.type_mask)
-    pos, rate, acc = _nan6(), _nan6(), _nan6()
+    pos, rate, acc = _NAN_ROWS.copy()  # one array, three rows
     q = [float(v) for v in msg.q]
     rates = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)
     if not mask & ATTITUDE_IGNORE:

@@ -7,8 +7,8 @@ hPa), runs a control step when one is due, and the thruster commands (int14-quan
 esc.RawCommand) act during the next physics tick. At the start (after the warm-up) the runner arms the
 vehicle and starts the mission -- what a GCS does over MAVLink on the HIL path (hil.run.hil_path). A
 reference path goes in as the set-points a GCS streams in OFFBOARD (hil.run.gcs_side.SetpointStream:
-SET_POSITION_TARGET_LOCAL_NED + SET_ATTITUDE_TARGET per control step, stamped with sim time, decoded from
-their wire bytes), the same ones the HIL path sends.
+SET_POSITION_TARGET_LOCAL_NED + SET_ATTITUDE_TARGET per control step, stamped with sim time, with the float32
+values of their wire bytes: hil.run.gcs_side.wire_roundtrip), the same ones the HIL path sends.
 
 It returns a hil.run.result.RunResult whose arrays are sampled at the control rate in scenario time (s after
 the start): t, eta / nu (truth), eta_est / nu_est, eta_ref / eta_ref_dot, tau, commands, forces (N per
