@@ -211,7 +211,8 @@ class DTACController(Controller):
         e = _wrap_eta(eta - ref.eta_r)  # (22)
         w = nu - jinv @ ref.eta_r_dot + jinv @ (kp * e)  # (23)
         # one-step prediction (19) of the vehicle and Taylor step of the reference
-        eta1 = eta + h * (jacobian(eta) @ nu)
+        jm = jacobian(eta)  # J(eta) of this sample (the prediction and J w below)
+        eta1 = eta + h * (jm @ nu)
         eta_r1 = ref.eta_r + h * ref.eta_r_dot + 0.5 * h * h * ref.eta_r_ddot
         eta_r_dot1 = ref.eta_r_dot + h * ref.eta_r_ddot
         e1 = _wrap_eta(eta1 - eta_r1)
@@ -231,7 +232,7 @@ class DTACController(Controller):
             b = 2 * h * ((1 - h * kvs) * w + h * q)  # (43) corrected
         else:
             b = 2 * h * (1 - h * kvs) * w + 2 * h * q  # (43) as printed
-        vj = jacobian(eta) @ w + ref.eta_r_dot  # J w + eta_r_dot
+        vj = jm @ w + ref.eta_r_dot  # J w + eta_r_dot
         dr = ref.eta_r - eta_r1
         dr[3:] = wrap_angle(dr[3:])
         ekp = (1 - h * kp) * e

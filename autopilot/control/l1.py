@@ -170,10 +170,10 @@ class L1Controller(Controller):
             self._warnings.append(f"l1: {name}_hat of DOF {self.dofs[i]} held at projection bound {bound}")
         self._held = held
 
-    def state(self, eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
-        """x = [eta_j; eta_j_dot] of the controlled DOFs (earth frame)."""
+    def state(self, eta: np.ndarray, nu: np.ndarray, jm: np.ndarray | None = None) -> np.ndarray:
+        """x = [eta_j; eta_j_dot] of the controlled DOFs (earth frame); jm: J(eta) when the caller has it."""
         idx = list(self.dofs)
-        return np.concatenate((eta[idx], (jacobian(eta) @ nu)[idx]))
+        return np.concatenate((eta[idx], ((jacobian(eta) if jm is None else jm) @ nu)[idx]))
 
     # -- the law ---------------------------------------------------------------------------------------------
     def update(self, t: float, eta: np.ndarray, nu: np.ndarray, ref: Reference) -> np.ndarray:
@@ -184,7 +184,8 @@ class L1Controller(Controller):
         v = self._values
         idx = list(self.dofs)
         n = len(idx)
-        x = self.state(eta, nu)
+        jm = jacobian(eta)  # J(eta) of this sample, for the state and the output
+        x = self.state(eta, nu, jm)
         r = ref.eta_r[idx].copy()
         for i, j in enumerate(idx):  # angles: work relative to the measured angle's branch
             if j >= 3:
@@ -227,7 +228,7 @@ class L1Controller(Controller):
         u_out = u_m + self.u_a  # the filter state at this sample (strictly proper D(s): no feed-through)
         full = np.zeros(6)
         full[idx] = u_out
-        tau = jacobian(eta).T @ full
+        tau = jm.T @ full
         if not (all_finite(tau) and all_finite(x_hat_new) and all_finite(u_a_new)):  # compiled checks
             raise ValueError("l1: non-finite control; state kept")
         self.x_hat, self.u_a = x_hat_new, u_a_new
