@@ -42,7 +42,7 @@ import numpy as np
 from autopilot.guidance.kernels import S_A, S_P, S_T0, S_V, setpoint_apply, setpoint_reference
 from autopilot.guidance.kernels import warm_up as _warm_kernels
 from autopilot.types import Reference
-from common.frames import quat_to_euler, t_theta
+from common.frames import quat_euler3, t_theta
 
 MAV_FRAME_LOCAL_NED = 1
 # POSITION_TARGET_TYPEMASK
@@ -138,7 +138,9 @@ def decode_attitude_target(msg, stamp_s: float) -> Setpoint | str:
         n = math.sqrt(sum(v * v for v in q)) if _finite(*q) else math.nan
         if not (math.isfinite(n) and n > 0.5):
             return "value"
-        phi, theta, _psi = quat_to_euler(np.array(q) / n)
+        # the ZYX angles of q / n (each component divided as numpy divides the array; the compiled scalar
+        # kernel quat_to_euler calls)
+        phi, theta, _psi = quat_euler3(q[0] / n, q[1] / n, q[2] / n, q[3] / n)
         pos[3], pos[4] = phi, theta
     need = [i for i, bit in enumerate((ROLL_RATE_IGNORE, PITCH_RATE_IGNORE)) if not mask & bit]
     if need:

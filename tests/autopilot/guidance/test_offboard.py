@@ -211,3 +211,20 @@ def test_setpoints_out_of_order_are_queued_by_stamp_then_arrival():
     keys = [(e[0], e[1]) for e in off._queue]
     assert keys == sorted(keys) and [k[0] for k in keys] == [0.05, 0.1, 0.2, 0.3, 0.3, 0.3]
     assert [k[1] for k in keys[3:]] == [1, 3, 5]
+
+
+def test_attitude_target_angles_are_those_of_the_normalised_quaternion_array():
+    """decode_attitude_target's roll and pitch: bit for bit the ZYX angles of np.array(q) / |q| through
+    common.frames.quat_to_euler (the numpy form it stands for), for quaternions of any accepted norm."""
+    from autopilot.guidance.offboard import decode_attitude_target
+    from common.frames import quat_to_euler
+
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        q = rng.normal(size=4)
+        q *= rng.uniform(0.6, 3.0) / np.linalg.norm(q)
+        msg = mav.MAVLink_set_attitude_target_message(0, 1, 1, 0, list(q), 0.1, -0.2, 0.0, 0.0)
+        sp = decode_attitude_target(msg, 0.0)
+        qf = [float(v) for v in msg.q]
+        phi, theta, _ = quat_to_euler(np.array(qf) / math.sqrt(sum(v * v for v in qf)))
+        assert (sp.pos[3], sp.pos[4]) == (phi, theta)
