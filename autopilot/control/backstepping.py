@@ -66,7 +66,7 @@ import math
 
 import numpy as np
 
-from autopilot.control.base import Controller
+from autopilot.control.base import Controller, vector_norm
 from autopilot.control.regressors import RigidBodyModel, check_inputs, coriolis_matrix
 from autopilot.types import ParamSpec, Reference
 from common.checks import all_finite
@@ -137,12 +137,17 @@ def dob_step(
     k0: np.ndarray,
     model: RigidBodyModel,
     h: float,
+    d_of_nu: np.ndarray | None = None,
+    g_of_eta: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Disturbance observer (33)-(34), one forward-Euler step of h seconds: (d_hat, q_next) (N, N m).
-    d_hat = q + K0 M v; q_dot = -K0 q - K0 [-C(v) v - D(v) v - g(eta) + tau(u) + K0 M v] (K0 diagonal, 6)."""
+    d_hat = q + K0 M v; q_dot = -K0 q - K0 [-C(v) v - D(v) v - g(eta) + tau(u) + K0 M v] (K0 diagonal, 6).
+    d_of_nu, g_of_eta: model.d_matrix(nu) and model.g(eta) when the caller has made them this sample."""
     mv = model.m @ nu
     d_hat = q + k0 * mv
-    q_dot = -k0 * q - k0 * (-model.c_times(nu) - model.d_matrix(nu) @ nu - model.g(eta) + tau_u + k0 * mv)
+    dm = model.d_matrix(nu) if d_of_nu is None else d_of_nu
+    g = model.g(eta) if g_of_eta is None else g_of_eta
+    q_dot = -k0 * q - k0 * (-model.c_times(nu) - dm @ nu - g + tau_u + k0 * mv)
     return d_hat, q + h * q_dot
 
 
@@ -295,7 +300,7 @@ class BacksteppingController(Controller):
         )  # (23)
         # disturbance observer (33)-(34)
         tau_u = self.tau_of_u(self.u)
-        d_hat, q_next = dob_step(self.q, eta, nu, tau_u, self.k0, mdl, h)
+        d_hat, q_next = dob_step(self.q, eta, nu, tau_u, self.k0, mdl, h, dm, g)  # D(nu), g(eta) above
         # filtered derivatives of alpha2 and d_hat
         tf = v["BS_TF"]
         kf = dt / (tf + dt)
@@ -328,8 +333,8 @@ class BacksteppingController(Controller):
             "bs_dy": float(self.d_hat[1]),
             "bs_dz": float(self.d_hat[2]),
             "bs_dn": float(self.d_hat[5]),
-            "bs_dnorm": float(np.linalg.norm(self.d_hat)),
-            "bs_znorm": float(np.linalg.norm(self.z)),
-            "bs_epos": float(np.linalg.norm(self.e[:3])),
+            "bs_dnorm": vector_norm(self.d_hat),
+            "bs_znorm": vector_norm(self.z),
+            "bs_epos": vector_norm(self.e[:3]),
             "bs_clip": float(self.n_clip),
         }

@@ -15,6 +15,15 @@ import numpy as np
 
 from autopilot.types import ParamSpec, Reference
 
+
+def vector_norm(a: np.ndarray) -> float:
+    """The 2-norm of a float array, the number np.linalg.norm(a) returns (numpy computes it as sqrt(x.dot(x))
+    of the array raveled in memory order), without that call's generic overhead: the controllers'
+    telemetry norms run every control step."""
+    x = np.asarray(a).ravel(order="K")
+    return math.sqrt(x.dot(x))
+
+
 MAX_TELEMETRY_NAME = 10  # MAVLink NAMED_VALUE_FLOAT.name
 
 

@@ -41,7 +41,7 @@ import math
 
 import numpy as np
 
-from autopilot.control.base import Controller
+from autopilot.control.base import Controller, vector_norm
 from autopilot.control.regressors import N_DTAC_TERMS, check_inputs, dtac_regressors
 from autopilot.types import ParamSpec, Reference
 from common.checks import all_finite
@@ -313,7 +313,7 @@ class DTACController(Controller):
             "dt_fback": 1.0 if self.fallback else 0.0,
             "dt_fbrate": self.n_fallback / max(self.n_steps, 1),
             "dt_disc": float(self.disc),
-            "dt_tau2": float(np.linalg.norm(self.tau2)),
+            "dt_tau2": vector_norm(self.tau2),
             "dt_proj": float(self.n_proj),
-            "dt_epos": float(np.linalg.norm(self.e[:3])),
+            "dt_epos": vector_norm(self.e[:3]),
         }

@@ -34,7 +34,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from autopilot.control.base import Controller
+from autopilot.control.base import Controller, vector_norm
 from autopilot.control.regressors import check_inputs, positive_damping
 from autopilot.types import ParamSpec, Reference
 from common.checks import all_finite
@@ -245,5 +245,5 @@ class L1Controller(Controller):
             out[f"sigma{i}"] = float(self.sigma[i])
             out[f"omega{i}"] = 1.0  # omega = I, not adapted (Table 2 / docs/controllers.md)
             out[f"l1_ua{i}"] = float(self.u_a[i])
-        out["l1_xtil"] = float(np.linalg.norm(self.x_tilde))
+        out["l1_xtil"] = vector_norm(self.x_tilde)
         return out

@@ -33,6 +33,7 @@ import math
 import numpy as np
 
 from autopilot.control.backstepping import actuator_limits, dob_step
+from autopilot.control.base import vector_norm
 from autopilot.control.pid import PIDController
 from autopilot.control.regressors import RigidBodyModel
 from autopilot.types import ParamSpec, Reference
@@ -113,7 +114,7 @@ class PIDDOBController(PIDController):
                 "pd_dy": float(self.d_hat[1]),
                 "pd_dz": float(self.d_hat[2]),
                 "pd_dn": float(self.d_hat[5]),
-                "pd_dnorm": float(np.linalg.norm(self.d_hat)),
+                "pd_dnorm": vector_norm(self.d_hat),
             }
         )
         return out

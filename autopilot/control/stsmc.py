@@ -64,7 +64,7 @@ import math
 
 import numpy as np
 
-from autopilot.control.base import Controller
+from autopilot.control.base import Controller, vector_norm
 from autopilot.control.stsmc_parts import (
     S_FLIP,
     DesiredQuaternionEstimator,
@@ -519,8 +519,8 @@ class STSMCController(Controller):
             "sts_ey": float(self.err[1]),
             "sts_ez": float(self.err[2]),
             "sts_epsi": float(self.err[3]),
-            "sts_th6": float(np.linalg.norm(self.theta6)),
-            "sts_sig": float(np.linalg.norm(self.sigma)),
+            "sts_th6": vector_norm(self.theta6),
+            "sts_sig": vector_norm(self.sigma),
             "sts_u1": float(self.u1),
             "sts_clamp": 1.0 if self.mass_est.clamped else 0.0,
         }
