@@ -41,9 +41,10 @@ import math
 
 import numpy as np
 
-from autopilot.control.base import Controller
+from autopilot.control.base import Controller, vector_norm
 from autopilot.control.regressors import N_DTAC_TERMS, check_inputs, dtac_regressors
 from autopilot.types import ParamSpec, Reference
+from common.checks import all_finite
 from common.frames import jacobian, jacobian_inv, wrap_angle
 
 DOFS = ("X", "Y", "Z", "K", "M", "N")
@@ -210,7 +211,8 @@ class DTACController(Controller):
         e = _wrap_eta(eta - ref.eta_r)  # (22)
         w = nu - jinv @ ref.eta_r_dot + jinv @ (kp * e)  # (23)
         # one-step prediction (19) of the vehicle and Taylor step of the reference
-        eta1 = eta + h * (jacobian(eta) @ nu)
+        jm = jacobian(eta)  # J(eta) of this sample (the prediction and J w below)
+        eta1 = eta + h * (jm @ nu)
         eta_r1 = ref.eta_r + h * ref.eta_r_dot + 0.5 * h * h * ref.eta_r_ddot
         eta_r_dot1 = ref.eta_r_dot + h * ref.eta_r_ddot
         e1 = _wrap_eta(eta1 - eta_r1)
@@ -230,7 +232,7 @@ class DTACController(Controller):
             b = 2 * h * ((1 - h * kvs) * w + h * q)  # (43) corrected
         else:
             b = 2 * h * (1 - h * kvs) * w + 2 * h * q  # (43) as printed
-        vj = jacobian(eta) @ w + ref.eta_r_dot  # J w + eta_r_dot
+        vj = jm @ w + ref.eta_r_dot  # J w + eta_r_dot
         dr = ref.eta_r - eta_r1
         dr[3:] = wrap_angle(dr[3:])
         ekp = (1 - h * kp) * e
@@ -253,7 +255,7 @@ class DTACController(Controller):
             self.fallback = True
             self.n_fallback += 1
         tau = tau1 + tau2
-        if not np.all(np.isfinite(tau)):
+        if not all_finite(tau):  # compiled np.all(np.isfinite(tau))
             raise ValueError("dtac: non-finite control (gains or measures out of range); state kept")
         # adaptive law (57), (62)
         an = h * q + (1 - h * kvs) * w
@@ -311,7 +313,7 @@ class DTACController(Controller):
             "dt_fback": 1.0 if self.fallback else 0.0,
             "dt_fbrate": self.n_fallback / max(self.n_steps, 1),
             "dt_disc": float(self.disc),
-            "dt_tau2": float(np.linalg.norm(self.tau2)),
+            "dt_tau2": vector_norm(self.tau2),
             "dt_proj": float(self.n_proj),
-            "dt_epos": float(np.linalg.norm(self.e[:3])),
+            "dt_epos": vector_norm(self.e[:3]),
         }

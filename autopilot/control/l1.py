@@ -34,9 +34,10 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from autopilot.control.base import Controller
+from autopilot.control.base import Controller, vector_norm
 from autopilot.control.regressors import check_inputs, positive_damping
 from autopilot.types import ParamSpec, Reference
+from common.checks import all_finite
 from common.frames import jacobian, wrap_angle
 
 DOF_NAMES = ("X", "Y", "Z", "K", "M", "N")
@@ -169,10 +170,10 @@ class L1Controller(Controller):
             self._warnings.append(f"l1: {name}_hat of DOF {self.dofs[i]} held at projection bound {bound}")
         self._held = held
 
-    def state(self, eta: np.ndarray, nu: np.ndarray) -> np.ndarray:
-        """x = [eta_j; eta_j_dot] of the controlled DOFs (earth frame)."""
+    def state(self, eta: np.ndarray, nu: np.ndarray, jm: np.ndarray | None = None) -> np.ndarray:
+        """x = [eta_j; eta_j_dot] of the controlled DOFs (earth frame); jm: J(eta) when the caller has it."""
         idx = list(self.dofs)
-        return np.concatenate((eta[idx], (jacobian(eta) @ nu)[idx]))
+        return np.concatenate((eta[idx], ((jacobian(eta) if jm is None else jm) @ nu)[idx]))
 
     # -- the law ---------------------------------------------------------------------------------------------
     def update(self, t: float, eta: np.ndarray, nu: np.ndarray, ref: Reference) -> np.ndarray:
@@ -183,7 +184,8 @@ class L1Controller(Controller):
         v = self._values
         idx = list(self.dofs)
         n = len(idx)
-        x = self.state(eta, nu)
+        jm = jacobian(eta)  # J(eta) of this sample, for the state and the output
+        x = self.state(eta, nu, jm)
         r = ref.eta_r[idx].copy()
         for i, j in enumerate(idx):  # angles: work relative to the measured angle's branch
             if j >= 3:
@@ -226,8 +228,8 @@ class L1Controller(Controller):
         u_out = u_m + self.u_a  # the filter state at this sample (strictly proper D(s): no feed-through)
         full = np.zeros(6)
         full[idx] = u_out
-        tau = jacobian(eta).T @ full
-        if not (np.all(np.isfinite(tau)) and np.all(np.isfinite(x_hat_new)) and np.all(np.isfinite(u_a_new))):
+        tau = jm.T @ full
+        if not (all_finite(tau) and all_finite(x_hat_new) and all_finite(u_a_new)):  # compiled checks
             raise ValueError("l1: non-finite control; state kept")
         self.x_hat, self.u_a = x_hat_new, u_a_new
         if not law_pwc:
@@ -243,5 +245,5 @@ class L1Controller(Controller):
             out[f"sigma{i}"] = float(self.sigma[i])
             out[f"omega{i}"] = 1.0  # omega = I, not adapted (Table 2 / docs/controllers.md)
             out[f"l1_ua{i}"] = float(self.u_a[i])
-        out["l1_xtil"] = float(np.linalg.norm(self.x_tilde))
+        out["l1_xtil"] = vector_norm(self.x_tilde)
         return out
