@@ -70,6 +70,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from autopilot.failsafe.kernels import (
+    EV_DEAD,
+    EV_ESC_BACK,
+    EV_ESC_LOST,
+    EV_FOLLOWS,
+    EV_MADE,
+    EV_STUCK,
+    EV_STUCK_ON,
+    EV_TURNING,
+)
+from autopilot.failsafe.thrusters import EscBank, EscObservation, ThrusterChecks
 from autopilot.types import Mode, ParamSpec
 
 # MAV_SEVERITY
@@ -84,9 +95,6 @@ S_Z_CONTROL, S_XY_CONTROL, S_MOTOR_OUTPUTS = 1 << 13, 1 << 14, 1 << 15
 S_GEOFENCE, S_AHRS, S_PROPULSION = 1 << 20, 1 << 21, 1 << 30
 # MAV_SYS_STATUS_SENSOR_EXTENDED bits (onboard_control_sensors_*_extended)
 SX_LEAK = 2
-
-# uavcan.protocol.NodeStatus health
-NODE_HEALTH_ERROR = 2
 
 # Control axes the core keeps (tau components X Y Z K M N): what a degradation leaves
 AXES_FULL = (True, True, True, True, True, True)
@@ -168,18 +176,6 @@ def param_specs(params: FailsafeParams) -> list[tuple[ParamSpec, object, object]
 
 
 @dataclass(slots=True)
-class EscObservation:
-    """One ESC as the autopilot sees it on the CAN bus."""
-
-    last_seen: float | None = None  # loop clock s of its newest esc.Status (None: never)
-    error_count: int | None = None  # esc.Status error_count of the newest decoded Status
-    node_health: int | None = None  # uavcan.protocol.NodeStatus health (0 OK .. 3 CRITICAL), None unknown
-    command: float | None = None  # the normalised command last sent to it (-1..1)
-    rpm: float | None = None  # esc.Status rpm of the newest decoded Status
-    rpm_t: float | None = None  # its arrival time (any clock): a new value marks a fresh rpm sample
-
-
-@dataclass(slots=True)
 class CanObservation:
     """The thrusters' CAN bus as the autopilot sees it (bridge.can.BusHealth): monotonic counts."""
 
@@ -202,7 +198,8 @@ class Observation:
     imu_last: float | None = None  # loop clock of the newest IMU sample
     pressure_last: float | None = None
     nav_last: float | None = None
-    escs: list[EscObservation] | None = None  # per thruster (allocation column order); None: no CAN
+    # per thruster (allocation column order): an EscBank (the loop's) or EscObservation list; None: no CAN
+    escs: EscBank | list[EscObservation] | None = None
     leak: bool = False
     depth_m: float = math.nan  # estimated depth (m, positive down)
     home_distance_m: float | None = None  # horizontal distance from home (m), None without a home
@@ -242,32 +239,18 @@ class FailsafeMonitor:
         self.n = int(self.b.shape[1]) if self.b is not None else int(n_thrusters or 0)
         self.full_rank = int(np.linalg.matrix_rank(self.b)) if self.b is not None and self.n else 0
         self.triggers: dict[str, _Trigger] = {}
-        self.esc_error_since: list[float] = [-math.inf] * self.n
-        self.esc_last_errors: list[int | None] = [None] * self.n
-        self.thr_dead = [False] * self.n  # masked for not turning
-        self.thr_dead_at = [math.nan] * self.n
-        self.thr_bad_since = [math.nan] * self.n
-        self.thr_ok_since = [math.nan] * self.n
-        self.thr_stuck = [False] * self.n  # masked for not following its command
-        self.thr_quiet_since = [math.nan] * self.n  # stuck and masked: since when its rpm is ~0
-        self.thr_stuck_bad_since = [math.nan] * self.n
-        self._dead_rpm_t: list[float | None] = [None] * self.n
-        self._cmd_lp = [math.nan] * self.n  # low-passed command per thruster (dead rule)
-        self._cmd_lp_t = [math.nan] * self.n
-        # stuck rule windows per thruster: sample times and values in parallel deques (min/max of the values
-        # then run in C over the deque, no per-step list building)
-        self._thr_cmd_t: list[deque[float]] = [deque() for _ in range(self.n)]
-        self._thr_cmds: list[deque[float]] = [deque() for _ in range(self.n)]
-        self._thr_rpm_ts: list[deque[float]] = [deque() for _ in range(self.n)]
-        self._thr_rpms: list[deque[float]] = [deque() for _ in range(self.n)]  # fresh samples
+        self._checks = ThrusterChecks(self.n)  # ESC lost, dead, stuck: state arrays and the compiled step
+        self._bank = EscBank(self.n)  # an observation given as a list (or another width) is copied here
         self._names = [(f"esc{i}", f"thr{i}", f"stuck{i}") for i in range(self.n)]
         self._rank_cache: dict[bytes, bool] = {}  # thruster mask -> full rank (the B matrix is fixed)
-        self._thr_rpm_t: list[float | None] = [None] * self.n
         self._overruns: deque[tuple[float, int]] = deque()
         self._can_hist: deque[tuple[float, int, int, int]] = deque()  # (t, attempts, refused, error frames)
         self._can_warn_t = -math.inf  # loop time of the newest CAN error seen
         self.last = Decision(thrusters=np.ones(self.n, dtype=bool))
         self._all_thrusters = self.last.thrusters  # placeholder mask of a step whose _escs() sets its own
+        self._mask, self._mask_ok = self.last.thrusters, True  # the allocation mask and its rank check
+        self._active: list[str] = []  # names of the active triggers, rebuilt when one changes
+        self._active_dirty = False
 
     # -- helpers -----------------------------------------------------------------------------------------
     def _edge(self, name: str, cond: bool, t: float) -> int:
@@ -277,9 +260,11 @@ class FailsafeMonitor:
             trig = self.triggers[name] = _Trigger()
         if cond and not trig.active:
             trig.active, trig.since = True, t
+            self._active_dirty = True
             return 1
         if not cond and trig.active:
             trig.active = False
+            self._active_dirty = True
             return -1
         return 0
 
@@ -329,7 +314,10 @@ class FailsafeMonitor:
         self._gcs_link(obs, d, t, want, surface, nav_lost)
         self._envelope(obs, d, t, surface)
         self._loop_timing(obs, d, t)
-        d.active = [n for n, trig in self.triggers.items() if trig.active]
+        if self._active_dirty:  # a trigger changed this step: the active names again, in the dict's order
+            self._active = [n for n, trig in self.triggers.items() if trig.active]
+            self._active_dirty = False
+        d.active = list(self._active)
         if want and obs.armed:
             _prio, d.mode, d.reason = max(want, key=lambda w: w[0])
         self.last = d
@@ -503,53 +491,22 @@ class FailsafeMonitor:
         return fault
 
     def _escs(self, obs: Observation, d: Decision, t: float, surface, bus_fault: bool = False) -> None:
-        # runs every control step for every thruster: locals instead of attribute chains, and a trigger
-        # whose state does not change is not handed to _edge (what _edge would return then is 0). While the
-        # bus is at fault every ESC is masked; their own loss texts are left out (the bus text says it)
-        p = self.params
-        n = self.n
-        escs = obs.escs or []
-        if len(escs) != n:
-            escs = list(escs)[:n]
-            escs += [EscObservation()] * (n - len(escs))
-        timeout, hold = p.esc_timeout_s, p.esc_error_hold_s
-        last_errors, error_since = self.esc_last_errors, self.esc_error_since
-        triggers = self.triggers
-        names = self._names
-        mask = [True] * n
-        for i, esc in enumerate(escs):
-            seen = esc.last_seen
-            silent = seen is not None and t - seen > timeout
-            errors = esc.error_count
-            if errors is not None:
-                prev = last_errors[i]
-                if prev is not None and errors > prev:
-                    error_since[i] = t
-                last_errors[i] = errors
-            health = esc.node_health
-            lost = silent or t - error_since[i] < hold or (health is not None and health >= NODE_HEALTH_ERROR)
-            trig = triggers.get(names[i][0])
-            if trig is None or trig.active != lost:
-                e = self._edge(names[i][0], lost, t)
-                if e > 0 and not bus_fault:
-                    why = "silent" if silent else "reporting errors"
-                    d.texts.append((SEV_ERROR, f"Failsafe: ESC {i} lost ({why}), re-allocating"))
-                elif e < 0:
-                    d.texts.append((SEV_INFO, f"Failsafe cleared: ESC {i} back, full allocation"))
-            if lost or self._thruster_dead(i, esc, t, d) or self._thruster_stuck(i, esc, t, d) or bus_fault:
-                mask[i] = False
-        d.thrusters = np.array(mask, dtype=bool)
-        bad = not all(mask)
-        if not bad:
-            for _, thr, stuck in names:
-                a, b = triggers.get(thr), triggers.get(stuck)
-                if (a is not None and a.active) or (b is not None and b.active):
-                    bad = True
-                    break
-        if bad:
+        """ESC lost, thruster dead and stuck (one compiled call over every thruster: autopilot.failsafe.
+        kernels), the allocation mask and the thrust-authority rule. While the bus is at fault every ESC is
+        masked; their own loss texts are left out (the bus text says it)."""
+        escs = obs.escs
+        bank = escs if isinstance(escs, EscBank) and escs.n == self.n else self._bank.load(escs)
+        checks = self._checks
+        events = checks.step(t, bank, self.params, bus_fault)
+        if events:
+            self._thruster_events(events, d, t, bus_fault)
+        if checks.mask_changed:
+            self._mask = checks.mask  # a new array per change: a decision's mask is never mutated
+            self._mask_ok = self._rank_ok(self._mask)
+        d.thrusters = self._mask
+        if checks.bad:
             d.unhealthy |= S_MOTOR_OUTPUTS | S_PROPULSION
-        ok = self._rank_ok(d.thrusters)
-        e = self._edge("thrust_authority", not ok, t)
+        e = self._edge("thrust_authority", not self._mask_ok, t)
         if e > 0:
             n_ok = int(d.thrusters.sum())
             d.texts.append(
@@ -559,139 +516,50 @@ class FailsafeMonitor:
         elif e < 0:
             d.texts.append((SEV_INFO, "Failsafe cleared: thrust authority back"))
 
-    def _stuck_evidence(self, i: int, t: float) -> tuple[bool, float, float]:
-        """(command moved but rpm did not, or turned the wrong way; command min, max) over the window of
-        thruster i (min, max are 0 when the evidence does not hold)."""
-        p = self.params
-        c, r, rt = self._thr_cmds[i], self._thr_rpms[i], self._thr_rpm_ts[i]
-        if len(r) < 3 or rt[-1] - rt[0] < 0.5 * p.stuck_window_s:
-            return False, 0.0, 0.0
-        if t - rt[-1] > 0.5 * p.stuck_window_s:  # rpm not current
-            return False, 0.0, 0.0
-        # the rpm window (short: fresh samples only) decides which ends of the command window (up to one
-        # sample per control step) are needed; they are scanned only then (the range is returned for the
-        # message when the evidence holds, (0, 0) otherwise)
-        if min(map(abs, r)) < p.dead_rpm:  # not turning: neither still nor the wrong way
-            return False, 0.0, 0.0
-        r_min, r_max = min(r), max(r)
-        bad = False
-        if r_max - r_min < p.stuck_rpm_tol:  # still: stuck if the command moved
-            bad = max(c) - min(c) >= p.stuck_cmd_span
-        # every command of the window one way (and real), every rpm the other: held from before a reversal
-        if not bad and r_max < 0:
-            bad = min(c) >= p.dead_command
-        if not bad and r_min > 0:
-            bad = max(c) <= -p.dead_command
-        return (True, min(c), max(c)) if bad else (False, 0.0, 0.0)
-
-    def _thruster_stuck(self, i: int, esc: EscObservation, t: float, d: Decision) -> bool:
-        """True while thruster i is masked for not following its command (module docstring: stuck)."""
-        p = self.params
-        cmd, rpm = esc.command, esc.rpm
-        if cmd is None or rpm is None or not (math.isfinite(cmd) and math.isfinite(rpm)):
-            return self.thr_stuck[i]
-        cmd_t, cmds, rpm_ts, rpms = (
-            self._thr_cmd_t[i],
-            self._thr_cmds[i],
-            self._thr_rpm_ts[i],
-            self._thr_rpms[i],
-        )
-        cmd_t.append(t)
-        cmds.append(cmd)
-        if esc.rpm_t is not None and esc.rpm_t != self._thr_rpm_t[i]:
-            self._thr_rpm_t[i] = esc.rpm_t
-            rpm_ts.append(t)
-            rpms.append(rpm)
-        window = p.stuck_window_s
-        while cmd_t and t - cmd_t[0] > window:
-            cmd_t.popleft()
-            cmds.popleft()
-        while rpm_ts and t - rpm_ts[0] > window:
-            rpm_ts.popleft()
-            rpms.popleft()
-        if not self.thr_stuck[i]:
-            bad, lo, hi = self._stuck_evidence(i, t)
-            if not bad:
-                self.thr_stuck_bad_since[i] = math.nan
-            elif math.isnan(self.thr_stuck_bad_since[i]):
-                self.thr_stuck_bad_since[i] = t
-            elif t - self.thr_stuck_bad_since[i] >= p.stuck_confirm_s:
-                self.thr_stuck[i], self.thr_quiet_since[i] = True, math.nan
-                d.texts.append(
+    def _thruster_events(self, events: list, d: Decision, t: float, bus_fault: bool) -> None:
+        """The kernel's events in order: triggers made (the dict keeps first-evaluation order, which
+        `active` lists), trigger edges and their texts."""
+        triggers, names, texts = self.triggers, self._names, d.texts
+        for kind, i, a, b, c in events:
+            i = int(i)
+            if kind == EV_MADE:
+                triggers[names[i][int(a)]] = _Trigger()
+                continue
+            self._active_dirty = True
+            if kind == EV_ESC_LOST:
+                self._set(names[i][0], True, t)
+                if not bus_fault:
+                    why = "silent" if a else "reporting errors"
+                    texts.append((SEV_ERROR, f"Failsafe: ESC {i} lost ({why}), re-allocating"))
+            elif kind == EV_ESC_BACK:
+                self._set(names[i][0], False, t)
+                texts.append((SEV_INFO, f"Failsafe cleared: ESC {i} back, full allocation"))
+            elif kind == EV_DEAD:
+                self._set(names[i][1], True, t)
+                texts.append(
                     (
                         SEV_ERROR,
-                        f"Failsafe: thruster {i} stuck (rpm {rpm:.0f} while commanded "
-                        f"{lo:+.2f}..{hi:+.2f}), re-allocating",
+                        f"Failsafe: thruster {i} not turning (rpm {a:.0f} at {b:+.2f}), re-allocating",
                     )
                 )
-        elif abs(rpm) < p.dead_rpm:  # masked: commanded 0, and now it follows
-            if math.isnan(self.thr_quiet_since[i]):
-                self.thr_quiet_since[i] = t
-            if t - self.thr_quiet_since[i] >= p.alive_after_s:
-                self.thr_stuck[i] = False
-                self.thr_stuck_bad_since[i] = math.nan
-                for q in (cmd_t, cmds, rpm_ts, rpms):
-                    q.clear()
-                d.texts.append((SEV_INFO, f"Failsafe cleared: thruster {i} follows its command again"))
-        else:
-            self.thr_quiet_since[i] = math.nan
-        stuck = self.thr_stuck[i]
-        trig = self.triggers.get(self._names[i][2])
-        if trig is None or trig.active != stuck:
-            self._edge(self._names[i][2], stuck, t)
-        return stuck
-
-    def _thruster_dead(self, i: int, esc: EscObservation, t: float, d: Decision) -> bool:
-        """True while thruster i is masked for not turning (its ESC alive and commanded, rpm ~ 0)."""
-        p = self.params
-        cmd, rpm = esc.command, esc.rpm
-        if cmd is not None and math.isfinite(cmd):
-            # the command low-passed over the motor's lag (dead_cmd_tau_s): a command chattering about zero
-            # (an adaptive law at its gains' edge) leaves the rotor still although |c| is large each step
-            dt = t - self._cmd_lp_t[i] if math.isfinite(self._cmd_lp_t[i]) else 0.0
-            a = 1.0 if dt <= 0 else 1.0 - math.exp(-dt / p.dead_cmd_tau_s)
-            self._cmd_lp[i] = (
-                cmd if not math.isfinite(self._cmd_lp[i]) else self._cmd_lp[i] + a * (cmd - self._cmd_lp[i])
-            )
-            self._cmd_lp_t[i] = t
-            cmd = self._cmd_lp[i]
-        commanded = cmd is not None and rpm is not None and math.isfinite(cmd) and abs(cmd) >= p.dead_command
-        # judge on fresh rpm samples only: a Status decoded long ago (its rpm_t unchanged) says nothing about
-        # the command given since (in a fast lockstep run a decoded Status can be a sim second old)
-        fresh = esc.rpm_t is None or esc.rpm_t != self._dead_rpm_t[i]
-        self._dead_rpm_t[i] = esc.rpm_t
-        if not fresh:
-            pass
-        elif commanded and abs(rpm) < p.dead_rpm:
-            if math.isnan(self.thr_bad_since[i]):
-                self.thr_bad_since[i] = t
-            self.thr_ok_since[i] = math.nan
-            if not self.thr_dead[i] and t - self.thr_bad_since[i] >= p.dead_after_s:
-                self.thr_dead[i], self.thr_dead_at[i] = True, t
-        elif commanded:
-            self.thr_bad_since[i] = math.nan
-            if math.isnan(self.thr_ok_since[i]):
-                self.thr_ok_since[i] = t
-        else:
-            self.thr_bad_since[i] = math.nan
-        if self.thr_dead[i] and t - self.thr_dead_at[i] >= p.dead_retry_s:
-            self.thr_dead[i] = False  # on trial: the allocator may use it again; re-detected if still dead
-            self.thr_bad_since[i] = self.thr_ok_since[i] = math.nan
-        turning = not math.isnan(self.thr_ok_since[i]) and t - self.thr_ok_since[i] >= p.alive_after_s
-        name = self._names[i][1]
-        trig = self.triggers.get(name)
-        was = trig is not None and trig.active
-        cond = self.thr_dead[i] or (was and not turning)
-        if trig is not None and was == cond:
-            return self.thr_dead[i]  # no edge (what _edge would find)
-        e = self._edge(name, cond, t)
-        if e > 0:
-            d.texts.append(
-                (
-                    SEV_ERROR,
-                    f"Failsafe: thruster {i} not turning (rpm {rpm:.0f} at {cmd:+.2f}), re-allocating",
+            elif kind == EV_TURNING:
+                self._set(names[i][1], False, t)
+                texts.append((SEV_INFO, f"Failsafe cleared: thruster {i} turning again"))
+            elif kind == EV_STUCK:
+                texts.append(
+                    (
+                        SEV_ERROR,
+                        f"Failsafe: thruster {i} stuck (rpm {a:.0f} while commanded {b:+.2f}..{c:+.2f}), "
+                        "re-allocating",
+                    )
                 )
-            )
-        elif e < 0:
-            d.texts.append((SEV_INFO, f"Failsafe cleared: thruster {i} turning again"))
-        return self.thr_dead[i]
+            elif kind == EV_FOLLOWS:
+                texts.append((SEV_INFO, f"Failsafe cleared: thruster {i} follows its command again"))
+            else:  # EV_STUCK_ON / EV_STUCK_OFF
+                self._set(names[i][2], kind == EV_STUCK_ON, t)
+
+    def _set(self, name: str, active: bool, t: float) -> None:
+        trig = self.triggers[name]
+        trig.active = active
+        if active:
+            trig.since = t

@@ -1,22 +1,39 @@
 """The ESCs' side of the thruster bus as the autopilot reads it: esc.Status per ESC and NodeStatus per node.
 
 It feeds the GCS (battery and ESC telemetry, streams <= 5 Hz: each ESC's Status decoded at most every 0.05 s,
-20 Hz, the ESCs' Status rate) and the thruster failsafes (autopilot.failsafe.monitor: every esc.Status
-counted per sending node, not decoded, and its NodeStatus health, against the command sent), and the bus's
-own faults (refused frames, error frames, bus-off: bridge.can.BusHealth) to the CAN failsafe, the status
-line and telemetry. Times are the port's clock (s): sensor time in lockstep, monotonic in real time.
+20 Hz, the ESCs' Status rate), the thruster failsafes (autopilot.failsafe.monitor: every esc.Status noted
+per sending node, not decoded, its NodeStatus health and the command sent, as one EscBank per control step,
+autopilot.failsafe.thrusters) and the bus's own faults (refused frames, error frames, bus-off:
+bridge.can.BusHealth) to the CAN failsafe, the status line and telemetry. Times are the port's clock (s):
+sensor time in lockstep, monotonic in real time.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from itertools import repeat
 
-from autopilot.failsafe.monitor import CanObservation, EscObservation
+from autopilot.failsafe.kernels import OBS_CMD, OBS_ERRORS, OBS_HEALTH, OBS_RPM, OBS_RPM_T, OBS_SEEN
+from autopilot.failsafe.monitor import CanObservation
+from autopilot.failsafe.thrusters import EscBank
 from autopilot.gcs.view import EscTelemetry
 from bridge.can.driver import STATES
 from bridge.dronecan.port import ESC_STATUS, DroneCanPort, EscStatusListener, NodeMonitor
 
 ESC_DECODE_PERIOD_S = 0.05
+_HEALTH, _NONE = repeat("health"), repeat(None)  # getattr(node or None, "health", None) over map()
+
+
+def _put_status(obs, present, i: int, st) -> None:
+    """Column i's Status values (error count, rpm, its arrival time) from an EscStatus, or none."""
+    have = st is not None
+    for row in (OBS_ERRORS, OBS_RPM, OBS_RPM_T):
+        present[row, i] = have
+    if have:
+        obs[OBS_ERRORS, i], obs[OBS_RPM, i], obs[OBS_RPM_T, i] = st.error_count, st.rpm, st.t
+    else:
+        obs[OBS_ERRORS, i] = obs[OBS_RPM, i] = obs[OBS_RPM_T, i] = math.nan
 
 
 class EscFeedback:
@@ -29,40 +46,68 @@ class EscFeedback:
         self.bus = port.bus
         self.listener = EscStatusListener(port, decode_period_s=ESC_DECODE_PERIOD_S)
         self.node_monitor = NodeMonitor(port, query_info=False)
-        self._arrivals: dict[int, int] = {}
-        self._seen: list[tuple[int, float | None]] = []
+        self._heard: set[int] = set()  # nodes with an esc.Status since the last bank()
+        self._thrusters = None
         port.subscribe(ESC_STATUS, self._on_arrival, lazy=True)
 
     def _on_arrival(self, p, now: float) -> None:
-        self._arrivals[p.source_node_id] = self._arrivals.get(p.source_node_id, 0) + 1
+        self._heard.add(p.source_node_id)
 
-    def observations(self, t: float, thrusters, last_commands) -> list[EscObservation] | None:
-        """Per thruster (vehicle file order): when its node was last heard (loop s), its ESC's error count,
-        node health, the command sent and rpm; None when our commands do not go on this bus."""
+    def _setup(self, thrusters) -> None:
+        """The bank and the per-thruster lookups for this thruster set (the vehicle's: once per run; a new
+        set starts with every ESC unheard)."""
+        self._thrusters = thrusters
+        n = len(thrusters)
+        self._bank = EscBank(n)
+        self._node_ids = [th.node_id for th in thrusters]
+        self._esc_of = [th.esc_index for th in thrusters]
+        self._thr_of_node: dict[int, list[int]] = {}
+        for i, nid in enumerate(self._node_ids):
+            self._thr_of_node.setdefault(nid, []).append(i)
+        self._status: list = [None] * n  # the EscStatus each column was filled from
+        self._health: list = [None] * n
+        self._n_cmd = 0  # columns with a command
+
+    def bank(self, t: float, thrusters, last_commands) -> EscBank | None:
+        """Per thruster (vehicle file order) at loop time t (s), in one EscBank refilled in place: when its
+        node was last heard (the first step that saw a new esc.Status from it), its ESC's error count and
+        rpm (and that Status's arrival time) from the newest decoded Status, node health, the command sent;
+        None when our commands do not go on this bus. Only what changed since the last step is written."""
         if not self.commanded:
             return None
-        if len(self._seen) != len(thrusters):
-            self._seen = [(0, None)] * len(thrusters)
-        out = []
-        n_last = 0 if last_commands is None else len(last_commands)
-        arrivals, seen_at = self._arrivals, self._seen
+        if thrusters is not self._thrusters:
+            self._setup(thrusters)
+        b = self._bank
+        obs, present = b.obs, b.present
+        if self._heard:
+            seen = obs[OBS_SEEN]
+            for nid in self._heard:
+                for i in self._thr_of_node.get(nid, ()):
+                    seen[i] = t
+                    present[OBS_SEEN, i] = True
+            self._heard.clear()
         latest = self.listener.latest  # EscStatusListener.get(i) is latest.get(i)
-        nodes = self.node_monitor.nodes
-        for i, th in enumerate(thrusters):
-            n = arrivals.get(th.node_id, 0)
-            count, seen = seen_at[i]
-            if n != count:
-                seen_at[i] = (n, t)
-                seen = t
-            st = latest.get(th.esc_index)
-            node = nodes.get(th.node_id)
-            cmd = float(last_commands[i]) if i < n_last else None
-            health = None if node is None else node.health
-            if st is None:
-                out.append(EscObservation(seen, None, health, cmd))
-            else:
-                out.append(EscObservation(seen, st.error_count, health, cmd, float(st.rpm), st.t))
-        return out
+        sts = list(map(latest.get, self._esc_of))
+        if sts != self._status:  # a Status decoded since (equal dataclasses carry equal values)
+            for i, (st, old) in enumerate(zip(sts, self._status, strict=True)):
+                if st is not old:
+                    _put_status(obs, present, i, st)
+            self._status = sts
+        health = list(map(getattr, map(self.node_monitor.nodes.get, self._node_ids), _HEALTH, _NONE))
+        if health != self._health:
+            present[OBS_HEALTH] = [h is not None for h in health]
+            obs[OBS_HEALTH] = [math.nan if h is None else h for h in health]
+            self._health = health
+        cmd = obs[OBS_CMD]
+        m = 0 if last_commands is None else min(len(last_commands), len(cmd))
+        if m:
+            cmd[:m] = last_commands[:m]
+        if m != self._n_cmd:  # the commands' count changed (none before the first step)
+            cmd[m:] = math.nan
+            present[OBS_CMD] = False
+            present[OBS_CMD, :m] = True
+            self._n_cmd = m
+        return b
 
     def can_observation(self) -> CanObservation | None:
         """The bus's fault counters for the CAN failsafe; None when our commands do not go on this bus."""

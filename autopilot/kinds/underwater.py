@@ -88,9 +88,7 @@ class UnderwaterProfile:
             imu_last=facts.sensor_last.get("imu"),
             pressure_last=facts.sensor_last.get("pressure"),
             nav_last=facts.sensor_last.get("nav"),
-            escs=None
-            if esc is None
-            else esc.observations(t, self.parts.vehicle.thrusters, facts.last_commands),
+            escs=None if esc is None else esc.bank(t, self.parts.vehicle.thrusters, facts.last_commands),
             leak=facts.leak,
             depth_m=float(eta[2]),
             home_distance_m=self._home_distance(eta),
