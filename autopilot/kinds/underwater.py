@@ -39,6 +39,7 @@ class UnderwaterProfile:
         self.monitor = FailsafeMonitor(b_matrix=parts.vehicle.b_matrix)
         self.decision = Decision(thrusters=np.ones(self.monitor.n, dtype=bool))
         self._home_ned: tuple | None = None  # ((home lat, lon, alt, origin), its NED) for _home_distance
+        self._applied: tuple = (None, None)  # the (mask, axes) objects last handed to the core
 
     def kind_params(self) -> list:
         est = self.core.estimator
@@ -102,8 +103,11 @@ class UnderwaterProfile:
         c.position_lost = d.position_lost
         if d.mode is not None and c.failsafe_set_mode(d.mode, d.reason):
             statustext(MAV_SEVERITY_WARNING, f"Failsafe mode {d.mode.value}: {d.reason}")
-        self.core.set_thrusters_enabled(d.thrusters)
-        self.core.set_axes(d.axes)
+        if d.thrusters is not self._applied[0]:  # the monitor hands the same mask object until it changes
+            self.core.set_thrusters_enabled(d.thrusters)
+        if d.axes is not self._applied[1]:  # one of the monitor's AXES_* tuples
+            self.core.set_axes(d.axes)
+        self._applied = (d.thrusters, d.axes)
 
     def after_step(self, step) -> None:
         if step.actions:
