@@ -41,6 +41,10 @@ ArduSub and PX4 (`FailsafeParams`, registered as GCS parameters by the app):
 
 "hold" is Mode.HOLD (PX4 AUTO.LOITER, ArduSub POSHOLD) while the nav fix is healthy, else DEPTH_HOLD.
 
+The per-thruster rules (ESC lost, thruster dead, thruster stuck) run as one compiled call per control step
+over preallocated arrays (autopilot.failsafe.thrusters.ThrusterChecks, autopilot.failsafe.kernels); an
+`Observation`'s ESCs come as an EscBank (the loop's, refilled in place) or a list of EscObservation.
+
 Choices where ArduSub/PX4 leave room:
 - A trigger acts once, on its rising edge, and only while armed. The failsafe mode stays in effect until
   the operator changes mode (ArduSub: surfacing continues until the pilot picks a mode; PX4 likewise keeps
