@@ -33,7 +33,7 @@ from autopilot.failsafe.monitor import (
     Observation,
 )
 from autopilot.failsafe.thrusters import EscBank, ThrusterChecks
-from autopilot.types import Mode
+from tests.autopilot.failsafe.test_failsafe import healthy
 from vehicles.model import load_vehicle
 
 NODE_HEALTH_ERROR = 2
@@ -366,23 +366,6 @@ def history(seed: int, n: int = 8, steps: int = 1200, dt: float = 0.02):
         yield t, obs, can
 
 
-def observation(t: float, escs, can) -> Observation:
-    return Observation(
-        t=t,
-        wall=t,
-        armed=True,
-        mode=Mode.MISSION,
-        gcs_last=t,
-        imu_last=t,
-        pressure_last=t,
-        nav_last=t,
-        escs=escs,
-        depth_m=2.0,
-        home_distance_m=3.0,
-        can=can,
-    )
-
-
 def decision_key(d: Decision) -> tuple:
     return (
         d.mode,
@@ -445,8 +428,8 @@ def check_same(plain: PlainMonitor, fast: FailsafeMonitor, steps, as_bank: bool 
     said = []
     bank = EscBank(fast.n)
     for k, (t, escs, can) in enumerate(steps):
-        a = plain.update(observation(t, escs, can))
-        b = fast.update(observation(t, bank.load(escs) if as_bank else escs, can))
+        a = plain.update(healthy(t, escs=escs, can=can))
+        b = fast.update(healthy(t, escs=bank.load(escs) if as_bank else escs, can=can))
         ka, kb = decision_key(a), decision_key(b)
         assert ka == kb, f"step {k} t={t:.3f}: plain {ka}\n fast {kb}"
         diff = state_diff(plain, fast)
