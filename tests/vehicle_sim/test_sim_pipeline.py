@@ -180,3 +180,68 @@ def test_deferred_get_node_info_is_answered_at_the_next_poll_only():
     finally:
         for x in (pub, bank, sim_bus, ap_bus):
             x.close()
+
+
+class EveryTickPeer(PeerHil):
+    """PeerHil answering every tick (lockstep_every 1, PX4 style), each answer after one RawCommand."""
+
+    def send_frame(self, frame, truth=None, hold=False) -> bool:
+        if frame.imu is not None:
+            k = frame.t_us // 4000
+            self.sends.append((k, hold, self._bank_frames()))
+            self.pub.publish([0.6 * np.sin(0.07 * k + j) for j in range(4)])
+            self._answer = ActuatorControls(frame.t_us, np.zeros(self.n), ls.LOCKSTEP | ls.CAN_SENT, 0)
+        return True
+
+
+class PollingBank(EscBank):
+    """The oracle: the bank as the loop used it before, a poll() (with its bus read) after every wait."""
+
+    def tick(self, now: float, publish: bool = True) -> None:
+        self.poll(now)
+
+
+def _run_every_tick(bank_cls, seconds: float = 1.0):
+    veh = load_vehicle("bluerov2-heavy")
+    plant = Plant(veh)
+    plant.reset(eta0=[0, 0, 2.0, 0, 0, 0])
+    core = SimulatorCore(plant, SensorSuite(seed=2), len(veh.thrusters))
+    name = bus_name("every1")
+    sim_bus, ap_bus = open_bus(name), open_bus(name)
+    bank = bank_cls(sim_bus, [(t.esc_index, t.node_id, t.name) for t in veh.thrusters], timeout_s=0.5,
+                    status_rate_hz=20.0)  # fmt: skip
+    reads = [0]
+    plain_read = bank._read
+
+    def counted_read() -> int:
+        reads[0] += 1
+        return plain_read()
+
+    bank._read = counted_read
+    hil = EveryTickPeer(ap_bus, core.n)
+    loop = SimulatorLoop(core, hil=hil, esc=bank, actuators="can", lockstep=True, lockstep_every=1,
+                         out=lambda s: None)  # fmt: skip
+    try:
+        loop.run(duration_s=seconds)
+        return loop, bank, reads[0], plant.x.copy(), hil
+    finally:
+        for x in (hil.listener, hil.pub, bank, sim_bus, ap_bus):
+            x.close()
+
+
+def test_every_tick_lockstep_reads_the_bus_once_per_step_and_keeps_the_physics():
+    """Every tick waited: after wait_raw_commands has read this step's RawCommand the loop runs the bank's
+    tick() (command timeout, due Status) instead of a second poll() whose bus read finds nothing: one bus
+    read fewer per step, the same commands, Status frames and physics bit for bit as the polling oracle."""
+    loop, bank, reads, x, hil = _run_every_tick(EscBank)
+    o_loop, o_bank, o_reads, o_x, o_hil = _run_every_tick(PollingBank)
+    steps = loop.counters.lockstep_answers
+    assert steps == o_loop.counters.lockstep_answers > 200
+    assert loop.counters.lockstep_misses == o_loop.counters.lockstep_misses == 0
+    # the oracle's extra (empty) read after each wait but the first (a first tick() is a poll(): schedules)
+    assert o_reads - reads == steps - 1
+    c, oc = bank.counters, o_bank.counters
+    for key in ("raw_commands", "status_sent", "node_status_sent", "timeouts"):
+        assert c[key] == oc[key], key
+    assert [n for *_, n in hil.sends] == [n for *_, n in o_hil.sends]  # the bank's frames, step by step
+    np.testing.assert_array_equal(x, o_x)
