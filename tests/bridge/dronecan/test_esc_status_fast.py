@@ -28,6 +28,27 @@ def _random_float(rng: random.Random) -> float:
     return rng.choice(_F16_EDGES) if rng.random() < 0.2 else rng.uniform(-1, 1) * 10 ** rng.uniform(-9, 5.2)
 
 
+def _fast_and_dronecan(decode, frames, fields) -> tuple[list | None, list | None]:
+    """The payload fields of ``frames`` by the fast ``decode`` and by dronecan's Transfer.from_frames (None
+    where one refuses); where both decode, the transfer's header fields must agree too."""
+    from dronecan import transport
+
+    ref = transport.Transfer()
+    try:
+        ref.from_frames(frames)
+        want = [getattr(ref.payload, n) for n in fields]
+    except Exception:
+        want = None
+    try:
+        tr = decode(frames)
+    except ValueError:
+        return None, want
+    got = [getattr(tr.payload, n) for n in fields]
+    header = ("source_node_id", "transfer_id", "transfer_priority", "data_type_id")
+    assert [getattr(tr, h) for h in header] == [getattr(ref, h) for h in header]
+    return got, want
+
+
 def test_float16_conversions_bit_identical_to_dronecan():
     import math
     import struct
@@ -129,20 +150,7 @@ def test_esc_status_fast_decoder_agrees_with_dronecan_on_good_and_bad_transfers(
         tail_bad[2].bytes[-1] ^= 0x20  # toggle
         variants = [frames, bad, tail_bad, [frames[1], frames[0], frames[2]], frames[:-1], frames[1:]]
         for j, fr in enumerate(variants):
-            ref = transport.Transfer()
-            try:
-                ref.from_frames(fr)
-                want = [getattr(ref.payload, n) for n in fields]
-            except Exception:
-                want = None
-            try:
-                tr = decode_esc_status_frames(fr)
-                got = [getattr(tr.payload, n) for n in fields]
-                assert (tr.source_node_id, tr.transfer_id, tr.transfer_priority) == (
-                    ref.source_node_id, ref.transfer_id, ref.transfer_priority,
-                )  # fmt: skip
-            except ValueError:
-                got = None
+            got, want = _fast_and_dronecan(decode_esc_status_frames, fr, fields)
             if want is None or got is None:
                 assert got is want is None, (k, j)
             else:
@@ -194,19 +202,6 @@ def test_node_status_fast_decoder_agrees_with_dronecan_on_good_and_bad_transfers
         ]  # fmt: skip
         for j, data in enumerate(variants):
             fr = [transport.Frame(frame.message_id, bytearray(data))]
-            ref = transport.Transfer()
-            try:
-                ref.from_frames(fr)
-                want = [getattr(ref.payload, n) for n in fields]
-            except Exception:
-                want = None
-            try:
-                tr = decode_node_status_frames(fr)
-                got = [getattr(tr.payload, n) for n in fields]
-                assert (tr.source_node_id, tr.transfer_id, tr.transfer_priority, tr.data_type_id) == (
-                    ref.source_node_id, ref.transfer_id, ref.transfer_priority, ref.data_type_id,
-                )  # fmt: skip
-            except ValueError:
-                got = None
+            got, want = _fast_and_dronecan(decode_node_status_frames, fr, fields)
             assert got == want, (k, j, got, want)
             assert (want is not None) == (j in (0, 5)), (k, j)  # good and longer decode; broken ones not
