@@ -843,19 +843,6 @@ class SimulatorLoop:
         else:
             self.counters.lockstep_misses += 1
 
-    def _esc_after_wait(self, now: float, bus_read: bool) -> None:
-        """The ESC bank at a waited step, after the answer: poll() (read, command timeout, due Status).
-
-        When wait_raw_commands has just read the bus up to this step's RawCommand, the bank's tick() in its
-        place (the same but the read): that read would find nothing but frames racing it (a recv system
-        call per waited step), which the next step's read() takes. Not while the bank defers GetNodeInfo
-        answers (pipelined): only poll() answers them."""
-        tick = getattr(self.esc, "tick", None) if bus_read else None
-        if tick is not None and not getattr(self.esc, "defer_answers", True):
-            tick(now)
-        else:
-            self.esc.poll(now)
-
     def _unwaited_esc_tick(self, piped: bool):
         """What the ESC bank does at a tick nobody waits for: its tick (or poll); pipelined, the command
         timeout alone (publish=False) and GetNodeInfo answers deferred to the waited steps."""
@@ -910,7 +897,6 @@ class SimulatorLoop:
                 st["sense"] += t1 - t0
                 st["send"] += t2 - t1
             answer = None
-            bus_read = False  # wait_raw_commands has read the bus up to this step's RawCommand
             if self.hil is not None and not waits:
                 # no wait: the answer (if any) is read and skipped at the next waited step
                 now = core.t_s
@@ -948,14 +934,12 @@ class SimulatorLoop:
                     if not self.esc.wait_raw_commands(target, self.can_wait_s):
                         self.counters.can_wait_misses += 1
                         self.counters.lockstep_misses += 1
-                    else:
-                        bus_read = True
                     self._raw_seen = self.esc.raw_command_count
             t3 = pc()
             # lockstep freshness runs on sim time: a command of this very step is fresh
             now = core.t_s
             if self.esc is not None:
-                self._esc_after_wait(now, bus_read)
+                self.esc.poll(now)
                 self.mux.can_count(self.esc.raw_command_count, now)
             if self.hil is not None:
                 self.mux.mavlink(answer.controls, now)
