@@ -221,4 +221,14 @@ def test_payload_release_commands(tmp_path, free_tcp_port, free_udp_port, mcast_
         s.stop()
     mass = np.load(tmp_path / "truth.npz")["mass_kg"]
     assert abs(float(mass[0]) - 9.46) < 1e-6 and abs(float(mass[-1]) - 2.45) < 1e-6
-    assert len(np.unique(np.round(mass, 3))) == 4, "expected three separate releases"
+    # each drop of the truth mass is the next payload(s) in order (1.5, 3.46, 2.05 kg, vehicles/quad-x.toml):
+    # two releases whose commands reach the gripper in one CAN poll land in one tick (two rising edges in
+    # one read), so drops may merge neighbours; pld_rel == 3 above counts the releases themselves
+    levels = [float(m) for k, m in enumerate(np.round(mass, 3)) if k == 0 or m != np.round(mass[k - 1], 3)]
+    drops = np.round(-np.diff(levels), 3).tolist()
+    payloads, i = [1.5, 3.46, 2.05], 0
+    for d in drops:
+        j = next((j for j in range(i + 1, 4) if abs(sum(payloads[i:j]) - d) < 1e-3), None)
+        assert j is not None, f"a drop of {d} kg is not the next payloads {payloads[i:]} (levels {levels})"
+        i = j
+    assert i == 3, f"not every payload left: levels {levels}"
