@@ -35,7 +35,8 @@ import numpy as np
 from bridge.mavlink.codec import MavCodec, accept_mask, field_slice, mavlink2
 from bridge.mavlink.endpoint import Endpoint, open_server
 from bridge.mavlink.hil_contract import BARO_BITS, IMU_BITS, MAG_BITS, truth_rate_request
-from bridge.mavlink.hil_frames import PLAN_INDEX, PLANS, encode_hil_sensor
+from bridge.mavlink.hil_frames import HIL_TYPES as PLANS_CLASSES
+from bridge.mavlink.hil_frames import PLAN_INDEX, PLANS, encode_frame, encode_hil_sensor
 from bridge.mavlink.hil_frames import warm_up as warm_frames
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
 from vehicle_sim.sensors.gps import GpsSample
@@ -62,6 +63,9 @@ BARO_MODES = ("water", "air")  # HIL_SENSOR's pressure: as the water sensor read
 
 _F = mavlink2
 _SENSOR_PLAN = PLAN_INDEX[_F.MAVLink_hil_sensor_message]
+_ODOMETRY_PLAN = PLAN_INDEX[_F.MAVLink_odometry_message]
+_TRUTH_PLAN = PLAN_INDEX[_F.MAVLink_hil_state_quaternion_message]
+_PRESSURE_PLAN = PLAN_INDEX[_F.MAVLink_scaled_pressure_message]  # (wire order = constructor order)
 _CONTROLS_ONLY = accept_mask([_F.MAVLink_hil_actuator_controls_message])  # the rest goes to pymavlink
 _CONTROLS_COLS = field_slice(_F.MAVLink_hil_actuator_controls_message, "controls")
 _MODE_COL = field_slice(_F.MAVLink_hil_actuator_controls_message, "mode").start
@@ -74,7 +78,9 @@ def _floats(x) -> list[float]:
 
 
 def _i16(x: float) -> int:
-    return int(max(-32768, min(32767, round(x))))
+    """x rounded (half to even) and clamped to int16; round() raises on NaN/inf as it always did."""
+    r = round(x)
+    return r if -32768 <= r <= 32767 else (32767 if r > 0 else -32768)  # (chained compares: no calls)
 
 
 def _u16(x: float, unknown: int = 65535) -> int:
@@ -144,43 +150,47 @@ def leak_msg(t_us: int, leak: bool) -> mavlink2.MAVLink_named_value_int_message:
     return mavlink2.MAVLink_named_value_int_message(*leak_args(t_us, leak))
 
 
-def _upper_tri_diag(diag: np.ndarray) -> list[float]:
-    """21-element row-major upper triangle of a 6x6 covariance with the given diagonal."""
+_COV_DIAG = (0, 6, 11, 15, 18, 20)  # the diagonal's places in a 6x6 covariance's row-major upper triangle
+
+
+def _upper_tri_diag(d: list[float]) -> list[float]:
+    """21-element row-major upper triangle of a 6x6 covariance with the diagonal ``d`` (6 floats)."""
     out = [0.0] * 21
-    idx = 0
-    for r in range(6):
-        for c in range(r, 6):
-            if r == c:
-                out[idx] = float(diag[r])
-            idx += 1
+    for i, x in zip(_COV_DIAG, d, strict=True):
+        out[i] = x
     return out
+
+
+def odometry_wire(fix: NavFixSample) -> list:
+    """ODOMETRY's wire-order values (pymavlink's field order: the 64-bit time, floats, then the bytes) of
+    the navigation fix; ``odometry_args`` is the same in constructor order. Plain list building: the
+    encoder frames it in one compiled call (no per-field wire_values pass)."""
+    ps = np.asarray(fix.position_std**2, dtype=np.float64).tolist()
+    a, v, r = float(fix.attitude_std**2), float(fix.velocity_std**2), float(fix.rate_std**2)
+    return [
+        round(fix.t_s * 1e6),
+        *_floats(fix.position_ned)[:3],
+        *_floats(fix.q_wxyz),
+        *_floats(fix.velocity_body)[:3],
+        *_floats(fix.rates_body)[:3],
+        *_upper_tri_diag([*ps, a, a, a]),
+        *_upper_tri_diag([v, v, v, r, r, r]),
+        _F.MAV_FRAME_LOCAL_NED,
+        _F.MAV_FRAME_BODY_FRD,
+        0,
+        _F.MAV_ESTIMATOR_TYPE_VISION,
+        100,
+    ]
+
+
+def _odometry_args_of(w: list) -> tuple:
+    """ODOMETRY's constructor arguments of its wire-order values (odometry_wire)."""
+    return (w[0], w[56], w[57], w[1], w[2], w[3], w[4:8], *w[8:14], w[14:35], w[35:56], w[58], w[59], w[60])
 
 
 def odometry_args(fix: NavFixSample) -> tuple:
     """ODOMETRY of the navigation fix: position NED (m), q body FRD -> NED, velocity and rates body FRD."""
-    pos_var = np.concatenate([fix.position_std**2, np.full(3, fix.attitude_std**2)])
-    vel_var = np.concatenate([np.full(3, fix.velocity_std**2), np.full(3, fix.rate_std**2)])
-    p, v, w = fix.position_ned, fix.velocity_body, fix.rates_body
-    return (
-        round(fix.t_s * 1e6),
-        _F.MAV_FRAME_LOCAL_NED,
-        _F.MAV_FRAME_BODY_FRD,
-        float(p[0]),
-        float(p[1]),
-        float(p[2]),
-        [float(x) for x in fix.q_wxyz],
-        float(v[0]),
-        float(v[1]),
-        float(v[2]),
-        float(w[0]),
-        float(w[1]),
-        float(w[2]),
-        _upper_tri_diag(pos_var),
-        _upper_tri_diag(vel_var),
-        0,
-        _F.MAV_ESTIMATOR_TYPE_VISION,
-        100,
-    )
+    return _odometry_args_of(odometry_wire(fix))
 
 
 def odometry_msg(fix: NavFixSample) -> mavlink2.MAVLink_odometry_message:
@@ -229,32 +239,40 @@ def scaled_pressure_msg(p: PressureSample) -> mavlink2.MAVLink_scaled_pressure_m
     return mavlink2.MAVLink_scaled_pressure_message(*scaled_pressure_args(p))
 
 
-def hil_state_quaternion_args(truth: Truth, origin: GeoOrigin, g: float = G_STANDARD) -> tuple:
-    """HIL_STATE_QUATERNION (truth): q body->NED, body rates rad/s, lat/lon degE7, alt mm, v NED cm/s,
-    specific force mG (body FRD)."""
-    n, e, d = (float(x) for x in truth.p_ned)
+def hil_state_quaternion_wire(truth: Truth, origin: GeoOrigin, g: float = G_STANDARD) -> list:
+    """HIL_STATE_QUATERNION (truth) as its wire-order values (here also the constructor's order, the
+    quaternion flattened): q body->NED, body rates rad/s, lat/lon degE7, alt mm, v NED cm/s, specific force
+    mG (body FRD)."""
+    n, e, d = _floats(truth.p_ned)[:3]
     lat, lon, alt = origin.to_geodetic(n, e, d)
-    v = _floats(truth.v_ned)
+    vn, ve, vd = _floats(truth.v_ned)
     fx, fy, fz = _floats(truth.specific_force_body)  # mG below: the same float64 operations as numpy's
-    wx, wy, wz = _floats(truth.nu[3:6])
-    return (
+    return [
         round(truth.t_s * 1e6),
-        _floats(truth.q_wxyz),
-        wx,
-        wy,
-        wz,
+        *_floats(truth.q_wxyz),
+        *_floats(truth.nu[3:6]),
         round(lat * 1e7),
         round(lon * 1e7),
         round(alt * 1000.0),
-        _i16(v[0] * 100.0),
-        _i16(v[1] * 100.0),
-        _i16(v[2] * 100.0),
+        _i16(vn * 100.0),
+        _i16(ve * 100.0),
+        _i16(vd * 100.0),
         0,
         0,
         _i16(fx / g * 1000.0),
         _i16(fy / g * 1000.0),
         _i16(fz / g * 1000.0),
-    )
+    ]
+
+
+def hil_state_quaternion_args(truth: Truth, origin: GeoOrigin, g: float = G_STANDARD) -> tuple:
+    """``hil_state_quaternion_wire`` in constructor order (the quaternion as a list)."""
+    return _truth_args_of(hil_state_quaternion_wire(truth, origin, g))
+
+
+def _truth_args_of(w: list) -> tuple:
+    """HIL_STATE_QUATERNION's constructor arguments of its wire-order values."""
+    return (w[0], w[1:5], *w[5:])
 
 
 def hil_state_quaternion_msg(
@@ -469,6 +487,23 @@ class HilServer:
         self._pos = self._codec.encode_into(self._buf, self._pos, cls, args)
         self._held_count += 1
 
+    def _put_wire(self, p: int, wire: list, args_of) -> None:
+        """Frame one message of PLANS row ``p`` from its wire-order values in one compiled call
+        (hil_frames.encode_frame); values it cannot frame go the general way (``args_of(wire)``: the
+        constructor arguments, pymavlink judges them)."""
+        self._room()
+        seq, sysid, compid = self._codec.header
+        try:
+            vals = np.array(wire, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError):
+            vals = None
+        end = -1 if vals is None else encode_frame(self._buf, self._pos, PLANS, p, vals, seq, sysid, compid)
+        if end < 0:
+            self._pos = self._codec.encode_into(self._buf, self._pos, PLANS_CLASSES[p], args_of(wire))
+        else:
+            self._pos = end
+        self._held_count += 1
+
     def _put_sensor(self, frame: SensorFrame) -> None:
         """Frame the HIL_SENSOR of ``frame`` into the outgoing buffer: one compiled call from the IMU
         sample's arrays (hil_frames.encode_hil_sensor); what it cannot frame goes the general way."""
@@ -519,15 +554,15 @@ class HilServer:
             return False
         before = self._held_count
         if frame.navfix is not None:
-            self._put(_F.MAVLink_odometry_message, odometry_args(frame.navfix))
+            self._put_wire(_ODOMETRY_PLAN, odometry_wire(frame.navfix), _odometry_args_of)
         if frame.gps is not None:
             self._put(_F.MAVLink_hil_gps_message, hil_gps_args(frame.gps, self.origin))
         if frame.pressure is not None:
             self._last_pressure = frame.pressure
             if self._extras:
-                self._put(_F.MAVLink_scaled_pressure_message, scaled_pressure_args(frame.pressure))
+                self._put_wire(_PRESSURE_PLAN, list(scaled_pressure_args(frame.pressure)), tuple)
         if truth is not None and self._extras:
-            self._put(_F.MAVLink_hil_state_quaternion_message, hil_state_quaternion_args(truth, self.origin))
+            self._put_wire(_TRUTH_PLAN, hil_state_quaternion_wire(truth, self.origin), _truth_args_of)
         if frame.imu is not None:
             last = self._leak_sent
             if last is None or last[1] != self.leak or frame.t_us - last[0] >= LEAK_PERIOD_US:
