@@ -40,9 +40,9 @@ from vehicle_sim.faults.control_port import ControlPort
 from vehicle_sim.physics.dynamics import Plant
 from vehicle_sim.physics.events import EventError, FaultEvent, event_from_dict
 from vehicle_sim.physics.wind import parse_wind_option
+from vehicle_sim.records.truth_log import TruthLog
 from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
 from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
-from vehicle_sim.truth_log import TruthLog
 from vehicles.files import VehicleFileError
 from vehicles.model import load_vehicle
 

@@ -45,7 +45,8 @@ bus-off
 skips the CAN_SENT wait (no RawCommand can arrive).
 
 Real time: every step's lateness against its deadline and the sensor-to-command latency are recorded
-(vehicle_sim.timing); ``timing_stats()`` returns them. Every HIL_ACTUATOR_CONTROLS is applied whatever its
+(vehicle_sim.records.timing);
+``timing_stats()`` returns them. Every HIL_ACTUATOR_CONTROLS is applied whatever its
 flags (PX4 SITL built with lockstep sets LOCKSTEP even when we run in real time; PX4 HITL sends 0).
 
 Start-up (as PX4's own simulators, Gazebo and jMAVSim, start): with a HIL server the loop's first lockstep
@@ -89,10 +90,10 @@ from common.checks import warm_up as warm_command_kernels
 from common.frames import euler_to_quat
 from vehicle_sim.faults.board import FaultBoard
 from vehicle_sim.physics.dynamics import RigidBodyPlant
+from vehicle_sim.records.timing import LatencyTracker, SpeedCap, StepTiming
+from vehicle_sim.records.truth_log import TruthLog
 from vehicle_sim.sensors.suite import RateGate, SensorFrame, SensorSuite
 from vehicle_sim.sensors.truth import Truth
-from vehicle_sim.timing import LatencyTracker, SpeedCap, StepTiming
-from vehicle_sim.truth_log import TruthLog
 
 
 class PlantLike(Protocol):
@@ -496,7 +497,7 @@ class SimulatorLoop:
 
     def _service_rt(self, timeout_s: float) -> None:
         """Real time: wait up to ``timeout_s`` on the HIL link and the CAN bus together, then read both,
-        the ESC bank first (see vehicle_sim.timing.LatencyTracker), timestamping what arrived."""
+        the ESC bank first (see vehicle_sim.records.timing.LatencyTracker), timestamping what arrived."""
         fds = []
         if self.hil is not None:
             fds += list(getattr(self.hil, "fds", lambda: [])())

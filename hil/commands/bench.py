@@ -27,7 +27,7 @@ Benchmarks (names for --only / --skip):
 --peer ardusub (binary from --ardusub or $ARDUSUB_BIN) measures ArduSub SITL flying its own physics flat
 out (hil.run.ardusub_speed: sim time from its time_boot_ms over --peer-seconds wall s) after each of our
 lockstep and in-process runs, so both see the same minutes of the machine, and prints our speed figures
-over its median; after each such run it also measures ArduSub SITL flying our physics (json_sim's JSON
+over its median; after each such run it also measures ArduSub SITL flying our physics (json_physics's JSON
 face, hil.run.ardusub_speed.measure_pair) and prints that pair's speed over ArduSub's own.
 
 Figures are medians of repeats where repeats make sense. The machine is shared: compare ratios within one
@@ -72,8 +72,8 @@ from hil.run.stack import Stack, StackConfig
 from hil.scenarios.model import load_scenario
 from hil.sweeps.bench import bench_sweep as sweep_figures
 from hil.sweeps.bench import bench_sweep_hil as sweep_hil_figures
-from vehicle_sim.bench import bench_physics as run
 from vehicle_sim.faces.esc_nodes import EscBank
+from vehicle_sim.physics.bench import bench_physics as run
 from vehicle_sim.physics.dynamics import Plant
 from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
 from vehicle_sim.simulator import SimulatorCore
@@ -905,7 +905,7 @@ PEER_RATIOS = (
 class PeerRuns:
     """The peer's measurements (hil.run.ardusub_speed), one after each of our runs, and its table rows.
 
-    Each measurement is ArduSub SITL on its own physics, then ArduSub SITL flying our physics (json_sim's
+    Each measurement is ArduSub SITL on its own physics, then ArduSub SITL flying our physics (json_physics's
     JSON face) right after it, so the pair's speed is set beside ArduSub's own top speed of the same
     minutes (the issue's target: the pair at half or more of it)."""
 
@@ -924,7 +924,7 @@ class PeerRuns:
         print(f"hil bench: peer ArduSub SITL for {self.wall_s:g} wall s ...", file=sys.stderr, flush=True)
         self.runs.append(self._measure(self.binary, wall_s=self.wall_s))
         if self._measure_pair is not None:
-            print(f"hil bench: ArduSub SITL on json_sim for {self.wall_s:g} wall s ...", file=sys.stderr,
+            print(f"hil bench: ArduSub SITL on json_physics for {self.wall_s:g} wall s ...", file=sys.stderr,
                   flush=True)  # fmt: skip
             self.pairs.append(self._measure_pair(self.binary, wall_s=self.wall_s))
 
@@ -958,7 +958,8 @@ class PeerRuns:
         return rows
 
     def pair_rows(self) -> list[Row]:
-        """ArduSub on json_sim: its speed, both processes' CPU, and its speed over ArduSub's own top speed of
+        """ArduSub on json_physics: its speed, both processes' CPU, and its speed over ArduSub's own top speed
+        of
         the same round (median of the rounds' ratios; target 0.5, issue 21)."""
         if not self.pairs:
             return []
@@ -972,13 +973,13 @@ class PeerRuns:
         own_cpu = statistics.median(r["cpu_ms_per_sim_s"] for r in self.runs)
         return [
             Row("peer", "ArduSub SITL on our physics (JSON face)", statistics.median(speeds), "x", "",
-                f"json_sim, {fmt_value(rate)} Hz frames, lockstep; runs {each}"),
-            Row("peer", "  json_sim CPU", sim_cpu, "ms/sim s", "", n),
+                f"json_physics, {fmt_value(rate)} Hz frames, lockstep; runs {each}"),
+            Row("peer", "  json_physics CPU", sim_cpu, "ms/sim s", "", n),
             Row("peer", "  ArduSub CPU on our physics", sub_cpu, "ms/sim s", "", n),
             Row("peer", "on our physics / ArduSub top speed", statistics.median(ratios), "x", ">= 0.5",
                 "median of each round's pair over its own-physics run"),
             Row("peer", "on our physics / ArduSub per CPU s", own_cpu / (sim_cpu + sub_cpu), "x", "",
-                "sim s per CPU s of json_sim + ArduSub over ArduSub's own"),
+                "sim s per CPU s of json_physics + ArduSub over ArduSub's own"),
         ]  # fmt: skip
 
 

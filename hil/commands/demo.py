@@ -27,7 +27,7 @@ from hil.errors import UserError
 from hil.missions.files import Mission, bundled_missions
 from hil.run.signals import Stopped, stop_signals
 from hil.run.supervisor import Supervisor
-from vehicle_sim.truth_log import load_truth_log
+from vehicle_sim.records.truth_log import load_truth_log
 
 DEMO_MISSION = "square"
 ACCEPT_M = 0.5

@@ -27,7 +27,7 @@ import sys
 import time
 from pathlib import Path
 
-from vehicle_sim.timing import summarize_ms
+from vehicle_sim.records.timing import summarize_ms
 
 
 def parse_steal_ticks(proc_stat: str) -> int | None:

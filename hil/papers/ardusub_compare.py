@@ -50,7 +50,7 @@ from hil.papers.reproductions import variant
 from hil.run.ardusub import ArduSubError, find_binary, netns_argv, netns_available
 from hil.run.inprocess import run_inprocess
 from hil.scenarios.model import load_scenario
-from vehicle_sim.truth_log import load_truth_log
+from vehicle_sim.records.truth_log import load_truth_log
 from vehicles.model import load_vehicle
 
 ACCEPT_M = 0.3

@@ -35,7 +35,7 @@ from hil.run.inprocess import run_inprocess
 from hil.run.px4 import Px4Config, Px4Error, Px4Stack, choose_instance, find_binary
 from hil.run.px4_fly import Px4Link
 from hil.scenarios.model import load_scenario
-from vehicle_sim.truth_log import load_truth_log
+from vehicle_sim.records.truth_log import load_truth_log
 
 SCENARIO = "bluerov2-square"
 VEHICLE = "bluerov2-heavy-px4"

@@ -2,7 +2,7 @@
 
 ArduPilot's ``ardusub`` SITL binary (built with ArduPilot's own instructions, see docs/ardusub.md; this
 project contains no ArduPilot code) runs with ``--model JSON`` and sends its servo outputs to
-``python -m vehicle_sim.json_sim``, which steps our Fossen BlueROV2 Heavy in lockstep and answers with the
+``python -m vehicle_sim.json_physics``, which steps our Fossen BlueROV2 Heavy in lockstep and answers with the
 true state. ``ArduSubStack`` starts both as managed processes (own process groups, always stopped):
 
 - frame VECTORED_6DOF (FRAME_CONFIG 2), motors 1..8 on SERVO1..8, 1100..1900 us (our ``[ardusub]`` table);
@@ -13,7 +13,7 @@ true state. ``ArduSubStack`` starts both as managed processes (own process group
   SIM_CAN_TYPE1 1 (multicast bus ``mcast:0``), CAN_D1_UC_ESC_BM / _RV = all motors, reversible. Set
   over MAVLink these need two reboots (CAN_D1_UC_* only exist once the driver runs); from a defaults file
   one boot is enough (ArduPilot applies the file's defaults to a parameter subtree when it is created;
-  measured: ESC telemetry on the first boot). Our ESC nodes (json_sim ``--bus mcast:0``) take ArduSub's
+  measured: ESC telemetry on the first boot). Our ESC nodes (json_physics ``--bus mcast:0``) take ArduSub's
   esc.RawCommand and answer with esc.Status.
 
 SITL listens on TCP ``5760 + 10 * instance`` (and 5762, 5763, UDP 5501 + ...) on all interfaces: tests run
@@ -52,7 +52,7 @@ FAST_FRAME_RATE_HZ = 400.0
 # waits for the other), so a second CPU buys no parallelism, only a cross-CPU wake-up per datagram (an
 # inter-processor interrupt and an idle vCPU woken on this VM; finish_task_switch was 23-32 % of both
 # processes' samples in `perf record`). Measured in one sitting at 400 Hz frames: 38.8 -> 45.8x and 29.8 ->
-# 40.4x, with less CPU per sim s on both sides (json_sim 9.0 -> 7.6 ms, ArduSub 15.4 -> 13.0 ms).
+# 40.4x, with less CPU per sim s on both sides (json_physics 9.0 -> 7.6 ms, ArduSub 15.4 -> 13.0 ms).
 CAN_BUS = "mcast:0"  # SIM_CAN_TYPE1 = 1: ArduPilot SITL's CAN 1 is multicast bus 0 (239.65.82.0:57732)
 
 
@@ -125,12 +125,13 @@ def netns_argv(argv: list[str]) -> list[str]:
 
 @dataclass
 class ArduSubConfig:
-    """One ArduSub SITL + json_sim pair. Ports: SITL's TCP 5760 + 10 * instance; json_sim on json_port."""
+    """One ArduSub SITL + json_physics pair. Ports: SITL's TCP 5760 + 10 * instance; json_physics on
+    json_port."""
 
     binary: Path
     workdir: Path | None = None  # None: a temporary directory (removed at stop)
-    # SITL's --model: JSON:<ip> flies our physics (json_sim on json_port); a SITL model name (e.g.
-    # "vectored_6dof") flies ArduSub's own, with no json_sim (hil.run.ardusub_speed's peer figure)
+    # SITL's --model: JSON:<ip> flies our physics (json_physics on json_port); a SITL model name (e.g.
+    # "vectored_6dof") flies ArduSub's own, with no json_physics (hil.run.ardusub_speed's peer figure)
     model: str = "JSON:127.0.0.1"
     vehicle: str = "bluerov2-heavy"
     home: tuple[float, float, float, float] = DEFAULT_HOME
@@ -152,7 +153,7 @@ class ArduSubConfig:
         return 5760 + 10 * self.instance
 
     def sim_argv(self) -> list[str]:
-        argv = [sys.executable, "-m", "vehicle_sim.json_sim", "--vehicle", self.vehicle]
+        argv = [sys.executable, "-m", "vehicle_sim.json_physics", "--vehicle", self.vehicle]
         argv += ["--port", str(self.json_port), "--status-every", str(self.status_every)]
         argv += ["--start-depth", str(self.start_depth_m)]
         if self.can:
@@ -182,7 +183,8 @@ class ArduSubConfig:
 
 
 class ArduSubStack(FirmwareStack):
-    """json_sim + ArduSub SITL (see module docstring). ``start()`` returns when SITL talks to our physics."""
+    """json_physics + ArduSub SITL (see module docstring). ``start()`` returns when SITL talks to our
+    physics."""
 
     error = ArduSubError
     sim_name = "json-sim"
@@ -232,12 +234,12 @@ def endpoints_text(cfg: ArduSubConfig) -> str:
 
 
 def up_main(args, note=print) -> int:
-    """`hil up --autopilot ardusub-sitl`: json_sim + ArduSub SITL until Ctrl-C / SIGTERM / --duration.
+    """`hil up --autopilot ardusub-sitl`: json_physics + ArduSub SITL until Ctrl-C / SIGTERM / --duration.
 
     args: the `hil up` namespace (vehicle, gcs_port, status_every, duration, ardusub, ardusub_can,
     ardusub_instance, speed_factor). The pair is always lockstep (SITL waits for each physics answer), so
     ``--speed-factor X`` is SITL's ``--speedup X``: at most X sim s per wall s, as fast as the pair runs
-    (json_sim's status line shows the speed reached); above 1, with FAST_FRAME_RATE_HZ physics frames and
+    (json_physics's status line shows the speed reached); above 1, with FAST_FRAME_RATE_HZ physics frames and
     both processes on the least busy CPU (pick_cpu). A child that exits ends the run with exit 1 and its
     last output line."""
     speed = getattr(args, "speed_factor", None)
@@ -259,11 +261,11 @@ def up_main(args, note=print) -> int:
             f"TCP {cfg.tcp_port} is in use (another SITL?): pick --ardusub-instance N (port 5760+10N)"
         )
     if port_in_use(cfg.json_port, socket.SOCK_DGRAM):
-        raise UserError(f"UDP {cfg.json_port} is in use (another json_sim?): pick --ardusub-instance N")
+        raise UserError(f"UDP {cfg.json_port} is in use (another json_physics?): pick --ardusub-instance N")
     banner = f"hil up: starting ArduSub SITL on vehicle_sim (Ctrl-C stops all)\n{endpoints_text(cfg)}"
     return supervise(ArduSubStack(cfg), banner, _status, args.duration, args.status_every, note)
 
 
 def _status(line: str) -> str | None:
-    """json_sim's status line as `hil up` prints it."""
+    """json_physics's status line as `hil up` prints it."""
     return "status " + line[len("json-sim: ") :] if line.startswith("json-sim: t=") else None

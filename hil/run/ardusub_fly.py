@@ -2,7 +2,7 @@
 
     python -m hil.run.ardusub_fly manual|althold|auto|can [--ardusub PATH] [--json OUT] [--netns]
 
-Each check starts its own ``hil.run.ardusub.ArduSubStack`` (json_sim writing a truth log + ArduSub SITL),
+Each check starts its own ``hil.run.ardusub.ArduSubStack`` (json_physics writing a truth log + ArduSub SITL),
 talks MAVLink to SITL's TCP port as a GCS (heartbeat 1 Hz, MANUAL_CONTROL 10 Hz: ArduSub's pilot input),
 flies, stops the stack and prints one JSON object with the measured figures (``ok`` says whether the
 acceptance held). ``--netns`` re-runs the command inside a private network namespace (SITL listens on all
@@ -41,7 +41,7 @@ from hil.run.ardusub import (
     find_binary,
     netns_argv,
 )
-from vehicle_sim.truth_log import load_truth_log
+from vehicle_sim.records.truth_log import load_truth_log
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil

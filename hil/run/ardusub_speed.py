@@ -12,7 +12,7 @@ side almost nothing. The binary is started directly (never sim_vehicle.py), in a
 ArduPilot's sub-6dof defaults when it sits in an ArduPilot tree (hil.run.ardusub.ardupilot_defaults), on
 the first SITL instance whose TCP ports are free.
 
-The pair (``measure_pair``): the same binary with ``--model JSON`` flying ``vehicle_sim.json_sim`` (both
+The pair (``measure_pair``): the same binary with ``--model JSON`` flying ``vehicle_sim.json_physics`` (both
 started by hil.run.ardusub.ArduSubStack, the processes `hil up --autopilot ardusub-sitl` runs), at
 ``--speedup`` far above its reach and FAST_FRAME_RATE_HZ physics frames (SIM_RATE_HZ, what `hil up
 --speed-factor X` uses above real time), measured the same way, with the CPU of both processes. Both
@@ -46,7 +46,9 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 SYSTEM_TIME_ID = 2
 TICKS_PER_S = os.sysconf("SC_CLK_TCK")
 OWN_MODEL = "vectored_6dof"  # SITL's own submarine physics (libraries/SITL/SIM_Submarine.cpp)
-JSON_PORT = 9002  # json_sim's UDP port for instance 0 (SITL's default --sim-port-out); + 10 N per instance
+JSON_PORT = (
+    9002  # json_physics's UDP port for instance 0 (SITL's default --sim-port-out); + 10 N per instance
+)
 
 
 @dataclass
@@ -87,7 +89,7 @@ def cpu_seconds(pid: int) -> float:
 
 
 def free_instance(first: int = 3, last: int = 60) -> int:
-    """The first SITL instance (-I N) whose TCP ports 5760/5762/5763 + 10 N and json_sim's UDP 9002 + 10 N
+    """The first SITL instance (-I N) whose TCP ports 5760/5762/5763 + 10 N and json_physics's UDP 9002 + 10 N
     are free on loopback."""
     for n in range(first, last + 1):
         tcp = any(port_in_use(p + 10 * n) for p in (5760, 5762, 5763))
@@ -97,7 +99,7 @@ def free_instance(first: int = 3, last: int = 60) -> int:
 
 
 def own_physics_config(binary: Path, instance: int, speedup: float = SPEEDUP) -> ArduSubConfig:
-    """ArduSub SITL on its own submarine physics (no json_sim), flat out."""
+    """ArduSub SITL on its own submarine physics (no json_physics), flat out."""
     return ArduSubConfig(binary, model=OWN_MODEL, instance=instance, speedup=speedup)
 
 
@@ -108,9 +110,9 @@ def pair_config(
     frame_rate_hz: float = FAST_FRAME_RATE_HZ,
     same_cpu: bool = True,
 ) -> ArduSubConfig:
-    """ArduSub SITL flying json_sim's physics (the JSON face), flat out, as `hil up --speed-factor` runs it
+    """ArduSub SITL flying json_physics (the JSON face), flat out, as `hil up --speed-factor` runs it
     above real time: ``frame_rate_hz`` frames per sim s, both processes on the least busy CPU (unless
-    ``same_cpu`` is False); json_sim's status line off."""
+    ``same_cpu`` is False); json_physics's status line off."""
     return ArduSubConfig(
         binary, instance=instance, json_port=JSON_PORT + 10 * instance, speedup=speedup,
         frame_rate_hz=frame_rate_hz, status_every=0.0, cpu=pick_cpu() if same_cpu else None,
@@ -161,9 +163,9 @@ def measure_pair(
     env: dict[str, str] | None = None,
     same_cpu: bool = True,
 ) -> dict:
-    """The same window with ArduSub SITL flying json_sim (hil.run.ardusub.ArduSubStack: both processes,
+    """The same window with ArduSub SITL flying json_physics (hil.run.ardusub.ArduSubStack: both processes,
     lockstep over UDP). Returns measure()'s keys (cpu_ms_per_sim_s is ArduSub's) plus sim_cpu_ms_per_sim_s
-    (json_sim's), frame_rate_hz, cpu (the one both ran on, None with ``same_cpu`` False) and cpus (each
+    (json_physics's), frame_rate_hz, cpu (the one both ran on, None with ``same_cpu`` False) and cpus (each
     process's CPUs at the end of the window)."""
     cfg = pair_config(binary, free_instance(), speedup, frame_rate_hz, same_cpu)
     with ArduSubStack(cfg, env=env) as stack:

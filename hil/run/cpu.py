@@ -1,6 +1,6 @@
 """Which CPU a lockstep pair runs on: the least busy one, and every thread of both processes put there.
 
-Two processes in strict lockstep (one always waits for the other: ArduSub SITL on json_sim, our simulator
+Two processes in strict lockstep (one always waits for the other: ArduSub SITL on json_physics, our simulator
 and autopilot) gain no parallelism from a second CPU, only a cross-CPU wake-up per message: an
 inter-processor interrupt and an idle virtual CPU woken on this VM (finish_task_switch was 23-32 % of both
 processes' samples in `perf record`, docs/ardusub.md). On one CPU the waiting process's wake-up is a plain

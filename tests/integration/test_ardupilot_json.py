@@ -1,4 +1,4 @@
-"""`python -m vehicle_sim.json_sim` against a test client that speaks ArduPilot SITL's JSON servo packet.
+"""`python -m vehicle_sim.json_physics` against a test client that speaks ArduPilot SITL's JSON servo packet.
 
 The client plays SITL: it sends servo packets (magic 18458, 16 channels, frame_rate 400) to the simulator's
 UDP port and reads the newline-framed JSON state back (lockstep: one reply per packet).
@@ -59,7 +59,7 @@ class SitlClient:
 
 def _start(spawn, port: int, *extra: str):
     p = spawn(
-        "-m", "vehicle_sim.json_sim", "--port", str(port), "--status-every", "0", *extra, name="json-sim"
+        "-m", "vehicle_sim.json_physics", "--port", str(port), "--status-every", "0", *extra, name="json-sim"
     )
     p.wait_for("json-sim: READY", timeout=STARTUP_S)
     return p

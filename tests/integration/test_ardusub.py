@@ -1,7 +1,8 @@
 """Real ArduSub SITL on vehicle_sim's JSON face (issue 8), judged on vehicle_sim's truth log.
 
 Needs an ArduSub SITL binary in $ARDUSUB_BIN (build: docs/ardusub.md); skipped with the reason otherwise.
-Each test runs `python -m hil.run.ardusub_fly CHECK` (json_sim + ArduSub + a pymavlink GCS) inside a private
+Each test runs `python -m hil.run.ardusub_fly CHECK` (json_physics + ArduSub + a pymavlink GCS) inside a
+private
 network namespace when `unshare -rn` works (SITL listens on all interfaces), else on this host's loopback.
 Slow: ArduSub boots, its EKF settles, then the flight runs in real time (SIM_SPEEDUP 1), 1-5 min each.
 """
@@ -97,7 +98,7 @@ def test_hil_up_ardusub_sitl_prints_endpoints_and_stops_clean(tmp_path):
         assert "tcp:127.0.0.1:5760" in text and "hil up: READY" in text, text
         tree = descendants(p.pid)
         cmds = " | ".join(cmdline(c) for c in tree)
-        assert "vehicle_sim.json_sim" in cmds and "ardusub" in cmds, cmds
+        assert "vehicle_sim.json_physics" in cmds and "ardusub" in cmds, cmds
         p.send_signal(signal.SIGTERM)
         assert p.wait(60) == 0
         deadline = time.monotonic() + 15

@@ -1,6 +1,6 @@
-"""CI-always parts of the ArduSub wiring: clear error without a binary; json_sim's CAN bus runs no
+"""CI-always parts of the ArduSub wiring: clear error without a binary; json_physics's CAN bus runs no
 helper process (we use our in-process mcast bus, not the dronecan package's mcast driver, whose I/O
-runs in a separate process), so stopping json_sim leaves nothing behind."""
+runs in a separate process), so stopping json_physics leaves nothing behind."""
 
 from __future__ import annotations
 
@@ -31,11 +31,11 @@ def test_hil_up_ardusub_without_binary_is_one_clear_line(tmp_path):
 
 @pytest.mark.can
 def test_json_sim_on_a_can_bus_has_no_io_subprocess_and_stops_clean(spawn, free_udp_port, mcast_bus):
-    p = spawn("-m", "vehicle_sim.json_sim", "--port", str(free_udp_port), "--bus", mcast_bus,
+    p = spawn("-m", "vehicle_sim.json_physics", "--port", str(free_udp_port), "--bus", mcast_bus,
               "--status-every", "0", name="json-sim")  # fmt: skip
     p.wait_for("json-sim: READY", timeout=90)
     assert "ESC nodes for t1" in p.output()
-    assert children_of(p.pid) == [], "json_sim started a helper process (dronecan mcast I/O?)"
+    assert children_of(p.pid) == [], "json_physics started a helper process (dronecan mcast I/O?)"
     p.signal(signal.SIGTERM)
     p.wait_for("json-sim: stopped", timeout=20)
     assert p.proc.wait(20) == 0

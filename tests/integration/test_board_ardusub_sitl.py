@@ -1,18 +1,18 @@
 """Issue 17 with ArduSub SITL itself as the sensor board (needs ARDUSUB_BIN: skipped without it).
 
-ArduSub SITL runs on vehicle_sim's JSON physics (hil.run.ardusub.ArduSubStack, docs/ardusub.md), json_sim
+ArduSub SITL runs on vehicle_sim's JSON physics (hil.run.ardusub.ArduSubStack, docs/ardusub.md), json_physics
 also hosting our DroneCAN ESC nodes on a private mcast bus (`--can-motors all`: they drive the thrusters
 while their RawCommands are fresh, ArduSub's own outputs stay at 1500 us, disarmed). Our autopilot reads
 only ArduSub's streams on its TCP serial port (`--sensors fc:tcp:...,profile=ardusub,nav=board`:
 SCALED_IMU2, SCALED_PRESSURE2, ATTITUDE, SYSTEM_TIME, and the position of ArduSub's GLOBAL_POSITION_INT
 from its EKF origin as the navigation fix, SITL having no DVL) and commands the ESC nodes. MAVSDK flies a
-1 m square (once ArduSub has an origin, ~18 s after start); json_sim's truth must pass within the
+1 m square (once ArduSub has an origin, ~18 s after start); json_physics's truth must pass within the
 0.2 m acceptance radius of every waypoint (3-D: the depth is ours too, and the heavy vehicle sinks
 ~0.03 m/s uncontrolled).
 
 SITL's parameters for this (BoardSitlConfig.params, reasons in docs/hardware.md "ArduSub SITL as the
 board"): SIM_BARO_RND / SIM_BAR2_RND 0.02 m (SITL's default 0.2 m of uniform noise is ~50 times a Bar30's),
-SIM_RATE_HZ 400 (one physics frame per ArduSub loop instead of 1200: a third of json_sim's work, so SITL
+SIM_RATE_HZ 400 (one physics frame per ArduSub loop instead of 1200: a third of json_physics's work, so SITL
 keeps real time on a loaded machine; our autopilot runs on the wall clock, a board slower than real time
 is a different vehicle to it). The pace SITL kept is in every failure message. A second run (marked slow)
 has SITL at 0.6 of real time (`--speedup 0.6`), as a loaded machine made it here (0.24-1.06 measured): the
@@ -44,7 +44,7 @@ SITL_PARAMS = {"SIM_BARO_RND": 0.02, "SIM_BAR2_RND": 0.02, "SIM_RATE_HZ": 400}
 
 
 class BoardSitlConfig(ArduSubConfig):
-    """ArduSub SITL + json_sim whose ESC nodes are on `bus` (ArduSub itself not on CAN)."""
+    """ArduSub SITL + json_physics whose ESC nodes are on `bus` (ArduSub itself not on CAN)."""
 
     bus: str = "mcast:0"
 

@@ -11,7 +11,7 @@ import pytest
 
 from bridge.mavlink import hil_contract as ls
 from bridge.mavlink.codec import MavCodec, mavlink2
-from vehicle_sim.truth_log import load_truth_log
+from vehicle_sim.records.truth_log import load_truth_log
 
 pytestmark = pytest.mark.integration
 

@@ -190,7 +190,7 @@ while True:
 
 def test_truth_log_survives_kill9(spawn, free_tcp_port, tmp_path, reliability):
     """kill -9 vehicle_sim while it writes a .npz truth log: its journal reads back to within 1 s."""
-    from vehicle_sim.truth_log import journal_path, load_truth_log
+    from vehicle_sim.records.truth_log import journal_path, load_truth_log
 
     log = tmp_path / "truth.npz"
     sim = spawn(

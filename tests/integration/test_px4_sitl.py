@@ -19,7 +19,7 @@ import pytest
 
 from hil.run.px4 import Px4Config, Px4Stack, choose_instance, find_binary
 from hil.run.px4_fly import Px4Link
-from vehicle_sim.truth_log import load_truth_log
+from vehicle_sim.records.truth_log import load_truth_log
 
 BIN = os.environ.get("PX4_BIN", "")
 pytestmark = [

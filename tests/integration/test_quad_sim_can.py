@@ -15,7 +15,7 @@ import pytest
 
 from bridge.dronecan.port import DroneCanPort, EscStatusListener, RawCommandPublisher
 from vehicle_sim.faces.gripper_node import ACTUATOR_STATUS, ARRAY_COMMAND, COMMAND_TYPE_UNITLESS
-from vehicle_sim.truth_log import load_truth_log
+from vehicle_sim.records.truth_log import load_truth_log
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 

@@ -12,7 +12,7 @@ import pytest
 
 from bridge.mavlink import hil_contract as ls
 from tests.integration.test_hil_link import Client, lockstep_client, start_sim
-from vehicle_sim.truth_log import load_truth_log
+from vehicle_sim.records.truth_log import load_truth_log
 
 pytestmark = pytest.mark.integration
 

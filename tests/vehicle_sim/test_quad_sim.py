@@ -22,10 +22,10 @@ from vehicle_sim.faces.gripper_node import (
 from vehicle_sim.faces.px4_hil import hil_sensor_msg
 from vehicle_sim.physics.multicopter import MulticopterPlant
 from vehicle_sim.physics.wind import PaperWind, parse_wind_option, wind_from_table
+from vehicle_sim.records.truth_log import TruthLog, load_truth_log
 from vehicle_sim.sensors.pressure import PressureSensor, PressureSpec, isa_altitude, isa_pressure
 from vehicle_sim.sensors.suite import SensorSuite
 from vehicle_sim.simulator import SimulatorCore
-from vehicle_sim.truth_log import TruthLog, load_truth_log
 from vehicles.multicopter import load_multicopter
 
 QUAD = load_multicopter("quad-x")

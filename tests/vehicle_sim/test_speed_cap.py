@@ -1,4 +1,5 @@
-"""vehicle_sim.timing.SpeedCap: the lockstep speed limit (vehicle-sim --speed-factor), on a fake clock."""
+"""vehicle_sim.records.timing.SpeedCap: the lockstep speed limit (vehicle-sim --speed-factor), on a fake
+clock."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import math
 
 import pytest
 
-from vehicle_sim.timing import SpeedCap
+from vehicle_sim.records.timing import SpeedCap
 
 
 def run(cap: SpeedCap, sim_step_s: float, work_s: float, n: int) -> float:

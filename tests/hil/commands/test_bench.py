@@ -18,7 +18,7 @@ from hil.commands.bench import (
     parse_timing_line,
     status_rtfs,
 )
-from vehicle_sim.timing import LatencyTracker, StepTiming, summarize_ms
+from vehicle_sim.records.timing import LatencyTracker, StepTiming, summarize_ms
 
 
 # --------------------------------------------------------------------------------------------- summaries

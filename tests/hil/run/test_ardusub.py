@@ -1,5 +1,5 @@
-"""hil.run.ardusub / hil.run.ardusub_fly / hil.papers.ardusub_compare pure parts, and json_sim's frame-time
-accounting
+"""hil.run.ardusub / hil.run.ardusub_fly / hil.papers.ardusub_compare pure parts, and
+json_physics's frame-time accounting
 (what a real ArduSub SITL revealed: its frame rate follows 1 / our timestamp step)."""
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from hil.run.ardusub import (
 )
 from hil.run.ardusub_fly import M_PER_1E7_DEG, ned_to_global
 from vehicle_sim.faces.ardupilot_json import PwmMapping
-from vehicle_sim.json_sim import PlantPhysics
+from vehicle_sim.json_physics.server import PlantPhysics
 from vehicles.model import load_vehicle
 
 

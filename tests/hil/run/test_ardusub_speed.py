@@ -1,5 +1,5 @@
-"""hil.run.ardusub_speed (the peer of `hil bench --peer ardusub`: ArduSub alone and ArduSub on json_sim) and
-the bench's peer rows.
+"""hil.run.ardusub_speed (the peer of `hil bench --peer ardusub`: ArduSub alone and ArduSub on
+json_physics) and the bench's peer rows.
 
 The window arithmetic, the command lines and the ratio rows are pure; the measurements themselves run the
 real ArduSub SITL binary for a few wall seconds when $ARDUSUB_BIN names one (skipped with the reason
@@ -64,7 +64,7 @@ def test_own_physics_argv_runs_the_binary_with_its_own_submarine_physics(tmp_pat
     argv = cfg.sitl_argv(tmp_path, [Path("/d/sub-6dof.parm")])
     assert argv[0] == "/x/ardusub" and "sim_vehicle.py" not in " ".join(argv)
     a = dict(zip(argv[1::2], argv[2::2]))
-    assert a["--model"] == "vectored_6dof" and "--sim-port-out" not in a  # no json_sim: no JSON port
+    assert a["--model"] == "vectored_6dof" and "--sim-port-out" not in a  # no json_physics: no JSON port
     assert a["--speedup"] == "1000" and a["-I"] == "4" and a["--serial0"] == "tcp:5800"
     assert a["--defaults"] == "/d/sub-6dof.parm"
     assert "--defaults" not in cfg.sitl_argv(tmp_path, [])  # outside an ArduPilot tree: SITL's own
@@ -130,7 +130,7 @@ def test_pair_rows_set_each_pair_beside_its_own_rounds_top_speed():
         peer.measure_once()
     rows = {r.figure: r for r in peer.rows([])}
     assert rows["ArduSub SITL on our physics (JSON face)"].value == 30.0  # median of 40, 30, 20
-    assert rows["  json_sim CPU"].value == 6.0 and rows["  ArduSub CPU on our physics"].value == 14.0
+    assert rows["  json_physics CPU"].value == 6.0 and rows["  ArduSub CPU on our physics"].value == 14.0
     # each round's ratio (0.5, 0.75, 0.333), then their median: not 30 / 60 of the medians
     ratio = rows["on our physics / ArduSub top speed"]
     assert ratio.value == pytest.approx(0.5) and ratio.ok is True  # the issue's target: >= 0.5
@@ -152,7 +152,7 @@ def test_measure_runs_ardusub_sitl_faster_than_real_time():
     not (BIN and os.access(BIN, os.X_OK)), reason="ARDUSUB_BIN is not set to an ArduSub SITL binary"
 )
 def test_measure_pair_runs_ardusub_on_json_sim_faster_than_real_time():
-    """Both processes counted: a pair that did not run lockstep (json_sim idle) would show ~0 json_sim CPU;
+    """Both processes counted: a pair that did not run lockstep (json_physics idle) would show ~0 CPU there;
     2x is far below what the pair reaches (30-48x measured on the loaded 2-core VM) and above real time."""
     r = measure_pair(Path(BIN), wall_s=3.0)
     assert r["samples"] >= 3 and r["real_time_factor"] > 2.0

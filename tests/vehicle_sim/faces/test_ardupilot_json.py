@@ -24,7 +24,7 @@ from vehicle_sim.faces.ardupilot_json import (
     encode_state,
     euler_zyx,
 )
-from vehicle_sim.json_sim import CommandMux, PlantPhysics, auto_physics_rate, parse_motors
+from vehicle_sim.json_physics.server import CommandMux, PlantPhysics, auto_physics_rate, parse_motors
 from vehicles.model import load_vehicle
 
 

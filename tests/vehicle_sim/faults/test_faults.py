@@ -28,10 +28,10 @@ from vehicle_sim.faults.board import (
 )
 from vehicle_sim.faults.control_port import ControlPort, handle_request
 from vehicle_sim.physics.events import EventError, EventRunner, FaultEvent, event_from_dict
+from vehicle_sim.records.truth_log import TruthLog, load_truth_log
 from vehicle_sim.sensors.pressure import PressureSpec
 from vehicle_sim.sensors.suite import SensorSuite
 from vehicle_sim.sensors.truth import Truth
-from vehicle_sim.truth_log import TruthLog, load_truth_log
 
 NS = dronecan.uavcan.protocol.NodeStatus()
 

@@ -237,7 +237,7 @@ def test_quaternion_euler_roundtrip():
 
 def test_bench_reports_figures(capsys):
     """The benchmark runs and prints us/step and the real-time factor (figures only, no timing assert)."""
-    from vehicle_sim.bench import bench_physics, main
+    from vehicle_sim.physics.bench import bench_physics, main
 
     r = bench_physics("bluerov2-heavy", sim_seconds=0.2, repeats=2)
     assert r["n_thrusters"] == 8 and r["us_per_step"] > 0 and r["real_time_factor"] > 0

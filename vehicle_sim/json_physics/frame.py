@@ -1,4 +1,5 @@
-"""json_sim's hot path: one compiled call per servo packet, from the received bytes to the reply's numbers.
+"""json_physics's hot path: one compiled call per servo packet, from the received bytes to the reply's
+numbers.
 
 ArduSub SITL sends a servo packet per physics frame (1200 Hz) and waits for our answer, so the pair's speed
 is the sum of both sides' per-frame cost. The general path (``JsonServer.handle`` + ``PlantPhysics``) spends
@@ -8,16 +9,16 @@ arrays and a dict for json.dumps). ``FastJsonServer`` does the same work as
     recvfrom_into(preallocated buffer) -> _frame (numba: validate, classify, pwm -> commands, RK4 substeps,
     state, attitude, velocity) -> REPLY_BYTES % floats -> sendto
 
-inline in ``serve()``'s loop (the json_sim loop's form), with no per-frame Python objects beyond the address
-tuple, the float list and the reply bytes. The reply text comes from one %-template whose fields are ``%r``
-of Python floats: the same ``float.__repr__`` that json.dumps writes, in the same field order and
-separators as ``encode_state`` (byte-identical: tests/vehicle_sim/test_json_sim_frame.py checks both paths
-frame by frame, through poll() and serve(), bad packets, repeats and restarts included). Rare events (a
+inline in ``serve()``'s loop (the json_physics loop's form), with no per-frame Python objects beyond the
+address tuple, the float list and the reply bytes. The reply text comes from one %-template whose fields
+are ``%r`` of Python floats: the same ``float.__repr__`` that json.dumps writes, in the same field order
+and separators as ``encode_state`` (byte-identical: tests/vehicle_sim/json_physics/test_frame.py checks both
+paths frame by frame, through poll() and serve(), bad packets, repeats and restarts included). Rare events (a
 restart, the first frame's physics rate, a diverged state, a truth-log row) go back to PlantPhysics in
 Python.
 
 It serves PlantPhysics without ESC nodes: with a CAN bus every frame polls the DroneCAN nodes in Python,
-so ``json_sim`` keeps the general path there.
+so ``json_physics`` keeps the general path there.
 """
 
 from __future__ import annotations
@@ -367,7 +368,7 @@ class FastJsonServer(JsonServer):
 
 
 def make_server(physics, host: str, port: int) -> JsonServer:
-    """The server json_sim runs: FastJsonServer without ESC nodes (warmed up), else the general one."""
+    """The server json_physics runs: FastJsonServer without ESC nodes (warmed up), else the general one."""
     if physics.esc is None:
         srv = FastJsonServer(physics, host, port)
         srv.warm_up()

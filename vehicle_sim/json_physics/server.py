@@ -1,7 +1,7 @@
 """vehicle_sim as ArduPilot SITL's physics over the JSON interface (docs/ardusub.md).
 
-    python -m vehicle_sim.json_sim --vehicle bluerov2-heavy --port 9002 [--bus mcast:N] [--can-motors 1-8]
-    python -m vehicle_sim.json_sim --port 0 --bench 4000 [--bench-rate 1200]    # round trips per second
+    python -m vehicle_sim.json_physics --vehicle bluerov2-heavy --port 9002 [--bus mcast:N] [--can-motors 1-8]
+    python -m vehicle_sim.json_physics --port 0 --bench 4000 [--bench-rate 1200]    # round trips per second
 
 ArduSub SITL (``--model JSON:127.0.0.1``) sends servo packets to UDP ``--port``; each new frame steps the
 Fossen plant (vehicle_sim.physics.dynamics.Plant) by 1 / frame_rate and answers with the true state
@@ -10,7 +10,7 @@ through the vehicle file's [ardusub] motor map, or, for the motors given by ``--
 their ESC bank has received an esc.RawCommand within ``--can-timeout`` s of sim time, from DroneCAN
 (ArduSub's CAN ESC output) through our simulated ESC nodes, which report rpm/V/A/temperature back.
 
-Speed: without a CAN bus each frame is one compiled call (vehicle_sim.json_sim_frame.FastJsonServer,
+Speed: without a CAN bus each frame is one compiled call (vehicle_sim.json_physics.frame.FastJsonServer,
 byte-identical to the general path, which serves CAN runs): ArduSub's 1200 frames per sim s are what
 limits the pair's speed, so the per-frame cost is the figure that matters (docs/ardusub.md).
 
@@ -43,10 +43,10 @@ from vehicle_sim.faces.ardupilot_json import (
     encode_servo,
 )
 from vehicle_sim.faces.esc_nodes import EscBank
-from vehicle_sim.json_sim_frame import make_server
+from vehicle_sim.json_physics.frame import make_server
 from vehicle_sim.physics.dynamics import Plant
+from vehicle_sim.records.truth_log import TruthLog
 from vehicle_sim.simulator import PowerModel, esc_telemetry
-from vehicle_sim.truth_log import TruthLog
 from vehicles.files import VehicleFileError
 from vehicles.model import VehicleModel, load_vehicle
 
@@ -217,7 +217,7 @@ class PlantPhysics:
 
 
 def ned_velocity(q: np.ndarray, v_body: np.ndarray) -> np.ndarray:
-    """R(q / |q|) v_body (NED m/s), summed row by row in index order: the numbers json_sim_frame's kernel
+    """R(q / |q|) v_body (NED m/s), summed row by row in index order: the numbers json_physics.frame's kernel
     computes (numpy's matmul may sum in another order and differ in the last bit)."""
     r = quat_rot9(*quat_unit4(*(float(x) for x in q)))
     u, v, w = (float(x) for x in v_body)
@@ -246,7 +246,9 @@ def parse_motors(text: str, n_motors: int) -> list[int]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m vehicle_sim.json_sim", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m vehicle_sim.json_physics", description=__doc__.split("\n\n")[0]
+    )
     p.add_argument("--vehicle", default="bluerov2-heavy", help="vehicle name or .toml path (needs [ardusub])")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     p.add_argument(

@@ -1,4 +1,4 @@
-"""json_sim's compiled frame path against the general one: the same datagrams in, the same bytes out.
+"""json_physics's compiled frame path against the general one: the same datagrams in, the same bytes out.
 
 Two servers (the general JsonServer over PlantPhysics, and FastJsonServer) on their own plants get one
 sequence of datagrams over loopback: random pwm on 16 and 32 channels, no-pulse frames, a resend, frames lost
@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from vehicle_sim.faces.ardupilot_json import JsonServer, PwmMapping, encode_servo, encode_state
-from vehicle_sim.json_sim import PlantPhysics
-from vehicle_sim.json_sim_frame import REPLY, REPLY_BYTES, FastJsonServer, encode_reply, make_server
+from vehicle_sim.json_physics.frame import REPLY, REPLY_BYTES, FastJsonServer, encode_reply, make_server
+from vehicle_sim.json_physics.server import PlantPhysics
 from vehicles.model import load_vehicle
 
 
@@ -89,7 +89,7 @@ def _sequence(rng: np.random.Generator) -> list[tuple[bytes, str]]:
 
 def _exchange(srv, cli, data: bytes, serve: bool) -> bytes | None:
     """One datagram through poll() (select, then non-blocking reads) or serve(1) (one blocking read: the
-    json_sim loop's form, FastJsonServer's inline lockstep case)."""
+    json_physics loop's form, FastJsonServer's inline lockstep case)."""
     cli.sendto(data, srv.address)
     if serve:
         srv.serve(1)

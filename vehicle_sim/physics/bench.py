@@ -1,6 +1,6 @@
 """Physics benchmark: us per RK4 substep and real-time factor of Plant.advance (compiled kernel).
 
-python -m vehicle_sim.bench [vehicle] [sim_seconds]
+python -m vehicle_sim.physics.bench [vehicle] [sim_seconds]
 """
 
 from __future__ import annotations

@@ -1,0 +1,1 @@
+"""What the simulator loop records: the truth log of every tick and the loop's timing figures."""
