@@ -12,17 +12,15 @@ from __future__ import annotations
 import errno
 import math
 import socket
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from bridge.mavlink.codec import Frames, MavCodec, accept_mask, mavlink2
-from bridge.mavlink.endpoint import Endpoint, open_client, parse_endpoint, transport
+from bridge.mavlink.endpoint import ConnectError, Endpoint, connect_client, parse_endpoint, transport
 from bridge.mavlink.hil_frames import HIL_TYPES, PLAN_INDEX, PLANS, encode_controls
 from bridge.mavlink.hil_frames import warm_up as warm_frames
-from bridge.mavlink.transports.serial import SerialMissing
 
 # Messages the autopilot may use for estimation. HIL_STATE_QUATERNION is deliberately not among them.
 # NAMED_VALUE_INT carries the leak probe ("LEAK" 0/1), see autopilot.failsafe.monitor.
@@ -78,33 +76,23 @@ class HilClient:
     # -- connection --------------------------------------------------------------------------------
     def connect(self, timeout_s: float = 30.0) -> None:
         """Connect through the endpoint's transport, retrying until the simulator listens or `timeout_s`
-        passes."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            try:
-                s = open_client(self.endpoint)
-                if self._announce:  # the simulator learns of us (UDP: our address) from our first bytes
-                    hb = mavlink2.MAVLink_heartbeat_message(
-                        mavlink2.MAV_TYPE_SUBMARINE,
-                        mavlink2.MAV_AUTOPILOT_PX4,
-                        mavlink2.MAV_MODE_FLAG_HIL_ENABLED,  # a HIL client, as PX4 in HITL says it is
-                        0,
-                        0,
-                        3,
-                    )
-                    s.send(self.codec.encode(hb))
-                s.setblocking(False)
-                self.sock = s
-                return
-            except (ValueError, SerialMissing) as exc:  # the endpoint cannot be a client, or lacks pyserial
-                raise HilLinkError(str(exc)) from None
-            except OSError as exc:
-                if time.monotonic() >= deadline:
-                    raise HilLinkError(
-                        f"cannot reach the simulator at {self.endpoint} ({exc.strerror or exc}): "
-                        "start vehicle-sim first or pass --hil with its address"
-                    ) from None
-                time.sleep(0.1)
+        passes (bridge.mavlink.endpoint.connect_client); HilLinkError (one line) then."""
+        hello = b""
+        if self._announce:  # the simulator learns of us (UDP: our address) from our first bytes
+            hb = mavlink2.MAVLink_heartbeat_message(
+                mavlink2.MAV_TYPE_SUBMARINE,
+                mavlink2.MAV_AUTOPILOT_PX4,
+                mavlink2.MAV_MODE_FLAG_HIL_ENABLED,  # a HIL client, as PX4 in HITL says it is
+                0,
+                0,
+                3,
+            )
+            hello = self.codec.encode(hb)
+        try:
+            hint = "start vehicle-sim first or pass --hil with its address"
+            self.sock = connect_client(self.endpoint, timeout_s, "the simulator", hint, hello=hello)
+        except ConnectError as exc:
+            raise HilLinkError(str(exc)) from None
 
     def fileno(self) -> int:
         return self.sock.fileno() if self.sock else -1

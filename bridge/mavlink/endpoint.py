@@ -3,7 +3,8 @@
 An endpoint is ``SCHEME:HOST:PORT`` (or ``SCHEME:PORT``, HOST then the caller's default, 127.0.0.1), or
 ``serial:DEVICE:BAUD``. ``TRANSPORTS`` maps each scheme to its transport (bridge/mavlink/transports/, one
 module per family); ``open_server`` and ``open_client`` open an endpoint through it, so a new transport is one
-module plus one registry entry. The schemes:
+module plus one registry entry; ``connect_client`` is the client side's connect loop (every link that dials
+a peer, the autopilot's HIL client and its flight-controller link, retries through it). The schemes:
 
 - ``tcp:HOST:PORT``: a TCP client of HOST:PORT (the autopilot); on the serving side, a listener there
   (the simulator's ``tcp:4560``).
@@ -21,14 +22,19 @@ Loopback by default: nothing here sends traffic off the machine unless a caller 
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
-from bridge.mavlink.transports.serial import SERIAL
+from bridge.mavlink.transports.serial import SERIAL, SerialMissing
 from bridge.mavlink.transports.tcp import TCP, TCPIN
 from bridge.mavlink.transports.udp import UDP, UDPIN, UDPOUT
 
 DEFAULT_HOST = "127.0.0.1"
+# a refused or absent peer is tried again this often: quick enough that a client started just before its
+# server connects within a tenth of a second of it listening, slow enough to cost nothing while it waits
+RETRY_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -129,3 +135,55 @@ def open_server(endpoint: Endpoint):
 def open_client(endpoint: Endpoint):
     """The client side of ``endpoint`` (the autopilot): a socket-like stream; OSError when unreachable."""
     return transport(endpoint).connect(endpoint)
+
+
+class ConnectError(RuntimeError):
+    """``connect_client`` could not open the link: one line saying what and how to fix. ``reason`` is the
+    last attempt's error in a few words (e.g. "Connection refused"); empty for what no retry mends."""
+
+    def __init__(self, text: str, reason: str = "") -> None:
+        super().__init__(text)
+        self.reason = reason
+
+
+def connect_client(
+    endpoint: Endpoint,
+    timeout_s: float,
+    peer: str = "the peer",
+    hint: str = "",
+    hello: bytes = b"",
+    retry_s: float = RETRY_S,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+):
+    """The client side of ``endpoint``, non-blocking, once the peer answers: tried at once, then every
+    ``retry_s`` until ``timeout_s`` has passed (at least one attempt; the last wait is cut to the deadline).
+
+    ``hello`` is sent on each fresh stream before it is handed out (UDP and serial have no connection: the
+    server learns of a client from its first bytes); a stream whose hello fails is closed and tried again.
+    ConnectError (one line) at once for what no retry mends (the scheme cannot be a client, e.g. ``tcpin:``;
+    pyserial is not installed), and when the time is up: "cannot reach {peer} at {endpoint} ({reason})" and
+    ``: {hint}`` (what the user should do). ``clock`` and ``sleep`` are the monotonic clock and its wait
+    (tests pass their own)."""
+    deadline = clock() + timeout_s
+    while True:
+        stream = None
+        try:
+            stream = open_client(endpoint)
+            if hello:
+                stream.send(hello)
+            stream.setblocking(False)
+            return stream
+        except (ValueError, SerialMissing) as exc:
+            if stream is not None:
+                stream.close()
+            raise ConnectError(str(exc)) from None
+        except OSError as exc:
+            if stream is not None:
+                stream.close()
+            left = deadline - clock()
+            if left <= 0:
+                reason = str(exc.strerror or exc)
+                text = f"cannot reach {peer} at {endpoint} ({reason})" + (f": {hint}" if hint else "")
+                raise ConnectError(text, reason) from None
+            sleep(min(retry_s, left))

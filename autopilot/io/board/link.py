@@ -13,13 +13,11 @@ from the system id in its SYSID_MYGCS parameter, 255 by default (docs/hardware.m
 from __future__ import annotations
 
 import errno
-import time
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
-from bridge.mavlink.endpoint import Endpoint, open_client, parse_endpoint, transport
-from bridge.mavlink.transports.serial import SerialMissing
+from bridge.mavlink.endpoint import ConnectError, Endpoint, connect_client, parse_endpoint, transport
 
 RECV_SIZE = 65536
 # what may wait to be written (bytes): ~0.35 s of a 115200-baud link, 8 control steps of RC_CHANNELS_OVERRIDE
@@ -68,25 +66,15 @@ class BoardLink:
 
     # -- connection
     def connect(self, timeout_s: float = 5.0) -> None:
-        """Open the endpoint, retrying until it answers or `timeout_s` passes (BoardLinkError then)."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            try:
-                s = open_client(self.endpoint)
-                s.setblocking(False)
-                self.sock = s
-                self._out.clear()
-                self._new_parser()
-                return
-            except (ValueError, SerialMissing) as exc:
-                raise BoardLinkError(str(exc)) from None
-            except OSError as exc:
-                if time.monotonic() >= deadline:
-                    raise BoardLinkError(
-                        f"cannot open the flight controller link {self.endpoint} ({exc.strerror or exc}): "
-                        "check the cable / port, or pass --sensors fc:LINK with its address"
-                    ) from None
-                time.sleep(0.1)
+        """Open the endpoint, retrying until it answers or `timeout_s` passes
+        (bridge.mavlink.endpoint.connect_client); BoardLinkError (one line) then."""
+        try:
+            hint = "check the cable / port, or pass --sensors fc:LINK with its address"
+            self.sock = connect_client(self.endpoint, timeout_s, "the flight controller", hint)
+        except ConnectError as exc:
+            raise BoardLinkError(str(exc)) from None
+        self._out.clear()
+        self._new_parser()
 
     @property
     def connected(self) -> bool:

@@ -168,3 +168,114 @@ def test_every_transport_says_which_sides_it_can_be():
         assert isinstance(t.connection, bool)
         assert t.serves or t.connects
         assert t.address in ("HOST:PORT", "DEVICE:BAUD")
+
+
+# -- connect_client: the one connect loop (the HIL client and the board link dial through it) -------------
+class _FakeTime:
+    """A monotonic clock that only sleeps move (the retry schedule without wall-clock bounds)."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+        self.waits: list[float] = []
+
+    def clock(self) -> float:
+        return self.now
+
+    def sleep(self, s: float) -> None:
+        self.waits.append(s)
+        self.now += s
+
+
+class _FlakyStream:
+    """A client stream whose first `fail` sends raise (a peer not there yet); records what it got."""
+
+    def __init__(self, transport) -> None:
+        self.t, self.sent, self.closed, self.blocking = transport, [], False, True
+
+    def send(self, data: bytes) -> int:
+        if self.t.fail > 0:
+            self.t.fail -= 1
+            raise ConnectionRefusedError(111, "Connection refused")
+        self.sent.append(bytes(data))
+        return len(data)
+
+    def setblocking(self, flag: bool) -> None:
+        self.blocking = flag
+
+    def close(self) -> None:
+        self.closed = True
+
+
+class _FlakyTransport:
+    address, datagram, connection, serves, connects = "HOST:PORT", True, False, False, True
+
+    def __init__(self, fail: int) -> None:
+        self.fail, self.streams = fail, []
+
+    def connect(self, endpoint: Endpoint) -> _FlakyStream:
+        self.streams.append(_FlakyStream(self))
+        return self.streams[-1]
+
+
+def test_connect_client_retries_every_interval_up_to_the_deadline_then_says_why(free_tcp_port):
+    ft = _FakeTime()
+    e = parse_endpoint(f"tcp:127.0.0.1:{free_tcp_port}")  # nobody listens: refused at once, every time
+    with pytest.raises(ep.ConnectError) as info:
+        ep.connect_client(e, 0.35, "the simulator", "start it", clock=ft.clock, sleep=ft.sleep)
+    # tried at once, then every RETRY_S; the last wait is cut to the deadline, never beyond it
+    assert ft.waits == pytest.approx([0.1, 0.1, 0.1, 0.05])
+    assert ft.now == pytest.approx(100.35)
+    msg = str(info.value)
+    assert msg == f"cannot reach the simulator at {e} (Connection refused): start it"
+    assert info.value.reason == "Connection refused"
+    ft = _FakeTime()
+    with pytest.raises(ep.ConnectError):
+        ep.connect_client(e, 0.0, clock=ft.clock, sleep=ft.sleep)  # no time: one attempt, no wait
+    assert ft.waits == []
+
+
+def test_connect_client_refuses_what_no_retry_mends_at_once(monkeypatch):
+    ft = _FakeTime()
+    with pytest.raises(ep.ConnectError, match="listens"):
+        ep.connect_client(parse_endpoint("tcpin:5"), 5.0, clock=ft.clock, sleep=ft.sleep)
+
+    def missing(name):
+        raise ImportError(name)
+
+    monkeypatch.setattr(serial_transport.importlib, "import_module", missing)
+    with pytest.raises(ep.ConnectError, match="pip install pyserial"):
+        ep.connect_client(parse_endpoint("serial:/dev/ttyUSB0:921600"), 5.0, clock=ft.clock, sleep=ft.sleep)
+    assert ft.waits == []
+
+
+def test_connect_client_sends_the_hello_and_closes_a_stream_whose_hello_failed(monkeypatch):
+    flaky = _FlakyTransport(fail=2)
+    monkeypatch.setitem(ep.TRANSPORTS, "flaky", flaky)
+    ft = _FakeTime()
+    s = ep.connect_client(parse_endpoint("flaky:7"), 1.0, hello=b"HB", clock=ft.clock, sleep=ft.sleep)
+    assert [x.closed for x in flaky.streams] == [True, True, False] and s is flaky.streams[-1]
+    assert s.sent == [b"HB"] and s.blocking is False and ft.waits == [0.1, 0.1]
+
+
+def test_connect_client_connects_once_the_server_listens(free_tcp_port):
+    """Real sockets: the client dials before the listener exists and gets through when it appears."""
+    e = parse_endpoint(f"tcp:127.0.0.1:{free_tcp_port}")
+    tries = []
+
+    def sleep(s: float) -> None:
+        tries.append(s)
+        if len(tries) == 3:  # the server starts while the client waits
+            listener.bind(("127.0.0.1", free_tcp_port))
+            listener.listen(1)
+
+    listener = socket.socket()
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        s = ep.connect_client(e, 30.0, sleep=sleep)
+        conn, _ = listener.accept()
+        s.send(b"x")
+        assert conn.recv(1) == b"x" and s.getblocking() is False and len(tries) == 3
+        s.close()
+        conn.close()
+    finally:
+        listener.close()
