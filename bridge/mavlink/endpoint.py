@@ -59,7 +59,7 @@ class Transport(Protocol):
     serves: bool  # it can be the serving side (the simulator's)
     connects: bool  # it can be the client side (the autopilot's)
 
-    def serve(self, endpoint: Endpoint): ...  # the serving side: poll(timeout) -> (bytes, new), send, close
+    def serve(self, endpoint: Endpoint): ...  # the server: poll(timeout) -> (bytes, new), send, fds, close
 
     def connect(self, endpoint: Endpoint): ...  # the client side: a socket-like stream
 

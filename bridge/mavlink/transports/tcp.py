@@ -33,6 +33,10 @@ class TcpServer:
     def address(self) -> tuple[str, int]:
         return self._listen.getsockname()
 
+    def fds(self) -> list[socket.socket]:
+        """What to select on for inbound traffic: the listener (a new client) and the client (its bytes)."""
+        return [self._listen] if self._client is None else [self._listen, self._client]
+
     @property
     def connected(self) -> bool:
         return self._client is not None

@@ -26,6 +26,10 @@ class UdpServer:
     def address(self) -> tuple[str, int]:
         return self._sock.getsockname()
 
+    def fds(self) -> list[socket.socket]:
+        """What to select on for inbound traffic: the one bound socket."""
+        return [self._sock]
+
     @property
     def connected(self) -> bool:
         return self.peer is not None

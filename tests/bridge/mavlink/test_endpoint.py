@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import select
 import socket
 
 import pytest
@@ -101,6 +102,9 @@ class _PairServer:
     def send(self, data: bytes) -> bool:
         self.sock.sendall(data)
         return True
+
+    def fds(self) -> list[socket.socket]:
+        return [self.sock]
 
     def close(self) -> None:
         self.sock.close()
@@ -279,3 +283,24 @@ def test_connect_client_connects_once_the_server_listens(free_tcp_port):
         conn.close()
     finally:
         listener.close()
+
+
+def test_the_tcp_and_udp_servers_say_what_to_select_on():
+    """fds(): what a face's loop waits on (the listener, then the client too; UDP's one socket): a client's
+    bytes wake a select on it."""
+    tcp = open_server(parse_endpoint("tcp:127.0.0.1:0"))
+    udp = open_server(parse_endpoint("udp:127.0.0.1:0"))
+    client = socket.create_connection(tcp.address)
+    dgram = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        assert len(tcp.fds()) == 1 and len(udp.fds()) == 1
+        assert select.select(tcp.fds(), [], [], 5.0)[0]  # the pending connection wakes the listener
+        tcp.poll(0.0)  # accepted
+        assert len(tcp.fds()) == 2
+        client.sendall(b"hi")
+        dgram.sendto(b"hi", udp.address)
+        assert select.select(tcp.fds(), [], [], 5.0)[0] and select.select(udp.fds(), [], [], 5.0)[0]
+        assert tcp.poll(0.0)[0] == b"hi" and udp.poll(0.0)[0] == b"hi"
+    finally:
+        for x in (client, dgram, tcp, udp):
+            x.close()

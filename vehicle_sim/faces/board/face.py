@@ -156,10 +156,8 @@ class BoardFace:
         return (t_s + self.boot_s) * (1.0 + self.drift)
 
     def fds(self) -> list:
-        srv = self._server
-        if hasattr(srv, "fds"):  # a transport that says (the serial port)
-            return srv.fds()
-        return [x for x in (getattr(srv, n, None) for n in ("_listen", "_client", "_sock")) if x is not None]
+        """What the loop selects on for inbound traffic (the transport's server says)."""
+        return self._server.fds()
 
     # -- outbound
     def _due(self, name: str, t_us: int) -> bool:
