@@ -1,16 +1,18 @@
 """MAVLink 2 codec of the links: encodes messages and parses byte streams, counting what is not a message.
 
-The codec wraps pymavlink's generated ``common`` dialect (MAVLink 2). The HIL link's types (HIL_TYPES) are
-framed and parsed by the compiled kernels of bridge.mavlink.hil_frames (byte-identical to pymavlink); every
-other type, and every byte the kernels do not take, goes through pymavlink. Parsing is robust: junk bytes,
-CRC failures and unknown message ids come back as counted events, never as exceptions. The bytes travel over
-the transports of bridge.mavlink.endpoint.
+The codec wraps a pymavlink generated dialect (MAVLink 2): ``common`` by default, ``ardupilotmega`` for the
+links that speak ArduPilot's messages (the board face and the board link). The HIL link's types (HIL_TYPES)
+are framed and parsed by the compiled kernels of bridge.mavlink.hil_frames (byte-identical to pymavlink);
+every other type, and every byte the kernels do not take, goes through pymavlink. Parsing is robust: junk
+bytes, CRC failures and unknown message ids come back as counted events, never as exceptions. The bytes
+travel over the transports of bridge.mavlink.endpoint.
 """
 
 from __future__ import annotations
 
 import struct
 from dataclasses import dataclass, field
+from types import ModuleType
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -144,15 +146,16 @@ class MavCodec:
     src_system: int = 1
     src_component: int = 1
     counters: CodecCounters = field(default_factory=CodecCounters)
+    dialect: ModuleType = mavlink2  # the pymavlink dialect packed and parsed (HIL_TYPES are common's classes)
 
     def __post_init__(self) -> None:
-        self._tx = mavlink2.MAVLink(None, self.src_system, self.src_component)
+        self._tx = self.dialect.MAVLink(None, self.src_system, self.src_component)
         self._hdr = (self._tx.seq, self._tx.srcSystem, self._tx.srcComponent)
         self._buf = np.zeros(_MAX_FRAME, np.uint8)
         self.reset_parser()
 
     def reset_parser(self) -> None:
-        self._rx = mavlink2.MAVLink(None, 255, 0)
+        self._rx = self.dialect.MAVLink(None, 255, 0)
         self._rx.robust_parsing = True
 
     @property

@@ -1,10 +1,11 @@
 """BoardLink: the autopilot's MAVLink connection to a flight controller (the sensor board), any endpoint.
 
 One byte stream (serial:DEVICE:BAUD for a USB or UART port, tcp:HOST:PORT or udp:HOST:PORT for a board
-behind a router such as BlueOS's mavlink-router), parsed with pymavlink's ardupilotmega dialect (a superset
-of common: VISION_POSITION_DELTA and AHRS2 live there). Non-blocking: the loop selects on `fileno()` and
-calls `poll()`; what it sends (stream requests, HEARTBEAT, TIMESYNC, RC_CHANNELS_OVERRIDE, actuator
-commands) goes out at once and a failing send closes the link, which the loop reopens.
+behind a router such as BlueOS's mavlink-router), framed and parsed by bridge.mavlink.codec.MavCodec in
+pymavlink's ardupilotmega dialect (a superset of common: VISION_POSITION_DELTA and AHRS2 live there).
+Non-blocking: the loop selects on `fileno()` and calls `poll()`; what it sends (stream requests, HEARTBEAT,
+TIMESYNC, RC_CHANNELS_OVERRIDE, actuator commands) goes out at once and a failing send closes the link,
+which the loop reopens.
 
 Identity: system 255, component 191 (MAV_COMP_ID_ONBOARD_COMPUTER). ArduSub takes RC_CHANNELS_OVERRIDE only
 from the system id in its SYSID_MYGCS parameter, 255 by default (docs/hardware.md).
@@ -17,6 +18,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
+from bridge.mavlink.codec import MavCodec
 from bridge.mavlink.endpoint import ConnectError, Endpoint, connect_client, parse_endpoint, transport
 
 RECV_SIZE = 65536
@@ -35,6 +37,7 @@ class BoardLinkError(RuntimeError):
 class BoardCounters:
     messages: int = 0
     bad_bytes: int = 0
+    unknown: int = 0  # messages of ids the dialect does not know
     reconnects: int = 0
     sent: int = 0
     send_errors: int = 0
@@ -53,16 +56,10 @@ class BoardLink:
                 f"{exc} (give the flight controller's port, e.g. serial:/dev/ttyACM0:115200)"
             ) from None
         self.sysid, self.compid = sysid, compid
-        self._tx = apm.MAVLink(None, sysid, compid)
-        self._tx.WIRE_PROTOCOL_VERSION = "2.0"
-        self._new_parser()
+        self._codec = MavCodec(sysid, compid, dialect=apm)  # packs what we send, parses what the board sends
         self.sock = None
         self._out = bytearray()
         self.counters = BoardCounters()
-
-    def _new_parser(self) -> None:
-        self._rx = apm.MAVLink(None, self.sysid, self.compid)
-        self._rx.robust_parsing = True
 
     # -- connection
     def connect(self, timeout_s: float = 5.0) -> None:
@@ -74,7 +71,7 @@ class BoardLink:
         except ConnectError as exc:
             raise BoardLinkError(str(exc)) from None
         self._out.clear()
-        self._new_parser()
+        self._codec.reset_parser()
 
     @property
     def connected(self) -> bool:
@@ -116,23 +113,15 @@ class BoardLink:
         return out
 
     def _parse(self, data: bytes) -> list:
-        c = self.counters
-        try:
-            msgs = self._rx.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some corrupt headers despite robust_parsing
-            c.bad_bytes += len(data)
-            self._new_parser()
-            return []
-        good = []
+        """The CRC-valid messages of known ids in data (junk and CRC failures counted as bad bytes, unknown
+        ids as unknown)."""
+        c, k = self.counters, self._codec.counters
+        msgs = self._codec.decode(data)
+        c.messages, c.bad_bytes, c.unknown = k.messages, k.bad_bytes, k.unknown_messages
         for m in msgs:
             kind = m.get_type()
-            if kind == "BAD_DATA" or kind.startswith("UNKNOWN"):
-                c.bad_bytes += len(getattr(m, "data", b"") or b"")
-                continue
-            c.messages += 1
             c.by_type[kind] = c.by_type.get(kind, 0) + 1
-            good.append(m)
-        return good
+        return msgs
 
     # -- send
     def send(self, msg) -> bool:
@@ -145,7 +134,7 @@ class BoardLink:
             self.counters.send_errors += 1
             self.flush()
             return False
-        self._out += msg.pack(self._tx)
+        self._out += self._codec.encode(msg)
         self.counters.sent += 1
         return self.flush()
 

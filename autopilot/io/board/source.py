@@ -160,6 +160,7 @@ class BoardSource:
         return {
             "messages": c.messages,
             "bad_bytes": c.bad_bytes,
+            "unknown": c.unknown,
             "reconnects": c.reconnects,
             "sent": c.sent,
             "send_errors": c.send_errors,

@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
+from bridge.mavlink.codec import MavCodec
 from bridge.mavlink.endpoint import Endpoint, open_server
 from common.geo import DEFAULT_ORIGIN
 from vehicle_sim.faces.board import messages as m
@@ -113,9 +114,8 @@ class BoardFace:
         self.rc_override_time_s = float(rc_override_time_s)
         self._wall = wall
         self._server = open_server(endpoint)
-        self._tx = apm.MAVLink(None, BOARD_SYSID, BOARD_COMPID)
-        self._tx_dvl = apm.MAVLink(None, BOARD_SYSID, DVL_COMPID)
-        self._new_parser()
+        self._codec = MavCodec(BOARD_SYSID, BOARD_COMPID, dialect=apm)  # the board's frames; what comes in
+        self._dvl_codec = MavCodec(BOARD_SYSID, DVL_COMPID, dialect=apm)  # the DVL's frames
         self._counters = BoardCounters()
         self._next_us: dict[str, int] = {}
         self._hz_seen: dict[str, float] = {}
@@ -138,10 +138,6 @@ class BoardFace:
         self.unix0 = time.time()
         self.origin = DEFAULT_ORIGIN  # the home of GLOBAL_POSITION_INT / HOME_POSITION
 
-    def _new_parser(self) -> None:
-        self._rx = apm.MAVLink(None, BOARD_SYSID, BOARD_COMPID)
-        self._rx.robust_parsing = True
-
     # -- state
     @property
     def address(self):
@@ -153,7 +149,8 @@ class BoardFace:
 
     @property
     def counters(self) -> BoardCounters:
-        c = self._counters
+        c, k = self._counters, self._codec.counters
+        c.bad_bytes, c.bad_frames, c.unknown_messages = k.bad_bytes, k.bad_frames, k.unknown_messages
         c.connections = getattr(self._server, "connections", c.connections)
         c.disconnects = getattr(self._server, "disconnects", c.disconnects)
         return c
@@ -206,9 +203,8 @@ class BoardFace:
             return False
         if not msgs and not dvl_msgs:
             return True
-        buf = b"".join(
-            [bytes(x.pack(self._tx)) for x in msgs] + [bytes(x.pack(self._tx_dvl)) for x in dvl_msgs]
-        )
+        board, dvl = self._codec.encode, self._dvl_codec.encode
+        buf = b"".join([board(x) for x in msgs] + [dvl(x) for x in dvl_msgs])
         ok = self._server.send(buf)
         if ok:
             self._counters.sent_messages += len(msgs) + len(dvl_msgs)
@@ -279,29 +275,14 @@ class BoardFace:
         """Read what arrived within timeout_s; returns (thruster controls to apply, new client?)."""
         data, new = self._server.poll(timeout_s)
         if new:
-            self._new_parser()
-        c = self._counters
-        if data:
-            try:
-                msgs = self._rx.parse_buffer(data) or []
-            except Exception:
-                c.bad_bytes += len(data)
-                self._new_parser()
-                msgs = []
-            for msg in msgs:
-                self._handle(msg)
+            self._codec.reset_parser()  # a half frame of the old client must not be glued on
+        for msg in self._codec.decode(data):  # junk, CRC failures and unknown ids: counted by the codec
+            self._handle(msg)
         return self._controls(), new
 
     def _handle(self, msg) -> None:
         c = self._counters
         kind = msg.get_type()
-        if kind == "BAD_DATA":
-            c.bad_frames += 1
-            c.bad_bytes += len(getattr(msg, "data", b"") or b"")
-            return
-        if kind.startswith("UNKNOWN"):
-            c.unknown_messages += 1
-            return
         c.by_type[kind] = c.by_type.get(kind, 0) + 1
         if kind == "COMMAND_LONG":
             self._command(msg)
@@ -318,7 +299,7 @@ class BoardFace:
             c.other_messages += 1
 
     def _reply(self, msg) -> None:
-        if self._server.connected and self._server.send(bytes(msg.pack(self._tx))):
+        if self._server.connected and self._server.send(self._codec.encode(msg)):
             self._counters.sent_messages += 1
 
     def _ack(self, command: int, result: int) -> None:

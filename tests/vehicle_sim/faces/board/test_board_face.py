@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.io.board.link import BoardLink
 from autopilot.io.board.profiles import profile
@@ -208,3 +209,27 @@ def test_px4_actuators_are_set_and_held(rig):
     r.controls.clear()
     r.run(1.0)  # PX4 holds the last values: no timeout
     assert r.controls and r.controls[-1].controls == pytest.approx(cmds, abs=1.0 / 375)
+
+
+# junk, then a frame of an id no dialect knows (its CRC unjudgeable), in either direction of the wire
+_JUNK = b"\x00junk\x01"
+_UNKNOWN_ID = bytes([0xFD, 2, 0, 0, 0, 1, 1, 0x60, 0xEA, 0, 7, 7, 0x12, 0x34])  # msgid 60000
+
+
+def test_junk_and_unknown_ids_are_counted_on_both_ends_and_the_streams_go_on(rig):
+    r = rig("ardusub")
+    r.run(0.5)  # the rates are requested and up
+    r.source.link.sock.send(_JUNK + _UNKNOWN_ID)  # autopilot -> board
+    r.face._server.send(_JUNK + _UNKNOWN_ID)  # board -> autopilot
+    before = r.source.counters()["messages"]
+    r.run(1.0)
+    face = r.face.counters
+    assert face.bad_bytes == len(_JUNK) and face.unknown_messages == 1
+    link = r.source.counters()
+    assert link["bad_bytes"] == len(_JUNK) and link["unknown"] == 1
+    assert link["messages"] - before >= 50  # the IMU's 50 Hz alone
+    asks = r.face.counters.interval_requests
+    r.source.link.sock.send(_JUNK)  # a request right behind junk still gets through
+    r.source.link.send(M.MAVLink_command_long_message(1, 1, 511, 0, 116, 40_000, 0, 0, 0, 0, 0))
+    r.run(0.02)
+    assert r.face.counters.interval_requests == asks + 1 and r.face.rates.hz["SCALED_IMU2"] == 25.0
