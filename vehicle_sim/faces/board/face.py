@@ -34,8 +34,9 @@ refused commands are counted.
 Framing is pymavlink's (ardupilotmega dialect), not the HIL face's compiled frames
 (bridge.mavlink.hil_frames): a board streams ~120 messages per sim s (the autopilot's requested rates:
 IMU 50 Hz, water pressure 20 Hz, attitude 10 Hz, the DVL's three at the 10 Hz fix, the rest 1-2 Hz) and only
-in real time, where pymavlink's pack costs ~5 us a message, ~0.7 ms CPU per sim s of the process's ~95 ms;
-the compiled frames would save ~0.4 ms of it (0.4 %), against a second set of plans and wire-order builders.
+in real time, where pymavlink's pack costs 3-5 us a message, 0.4-0.7 ms CPU per sim s of the process's
+~95 ms; the compiled frames would save 0.2-0.4 ms of it (under 0.5 %), against a second set of plans and
+wire-order builders (and the builders themselves, ~0.9 ms, would stay).
 The HIL face's compiled path pays off because lockstep runs it ~250 times per sim s at up to 40x real time.
 """
 
