@@ -11,7 +11,7 @@ Wire (UDP, default port 9002; SITL runs with ``--model JSON:<our ip>``):
   first, body FRD -> NED; ArduPilot's Quaternion(q1..q4) is w x y z) and, for SITL builds older than the
   quaternion field, ``attitude`` (roll, pitch, yaw, rad, ZYX; SITL uses the quaternion when it has both).
 
-Lockstep (``FrameTracker``): a new frame_count steps the physics by 1 / frame_rate and replies with the new
+Lockstep: a new frame_count steps the physics by 1 / frame_rate and replies with the new
 state; a repeated frame_count (SITL resends after 1 s without an answer) gets the last state again without
 stepping; a frame_count below the last means SITL restarted: the physics is reset and the frame is stepped as
 the first one. Frames skipped forwards are counted (``lost_frames``) and stepped once (SITL waits for our
@@ -22,8 +22,10 @@ motor channel outside ``PWM_VALID_US`` (e.g. 65535) are dropped, counted by reas
 pwm 0 is ArduPilot's "no pulse" (every output is 0 until the outputs are initialised, e.g. while SITL boots):
 it is not an error; the PWM mapping turns it into zero thrust and counts it (``no_pulse``).
 
-The pure parts (``decode_servo``, ``encode_servo``, ``encode_state``, ``decode_state``, ``FrameTracker``,
-``PwmMapping``) have no I/O; ``JsonServer`` is the socket edge, driven by ``poll()``.
+The pure parts (``encode_servo``, ``encode_state``, ``decode_state``, ``PwmMapping``) have no I/O;
+``JsonServer`` is the socket edge, driven by ``poll()`` or ``serve()``. The rules above are applied per
+datagram by one compiled function (vehicle_sim.json_physics.frame); their plain form, the reference it is
+proven against byte for byte, is tests/vehicle_sim/json_physics/general_path.py.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ import socket
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
@@ -49,46 +51,6 @@ PACKET_LEN = {m: _HEADER.size + 2 * n for m, n in _CHANNELS.items()}  # 40 and 7
 PWM_VALID_US = (500, 2500)  # anything an ArduPilot servo output can emit (0 = no pulse is handled apart)
 DEFAULT_PORT = 9002
 BAD_REASONS = ("short", "magic", "length", "frame_rate", "pwm")
-
-
-class PacketError(ValueError):
-    """A servo packet that must be ignored; ``reason`` is one of BAD_REASONS."""
-
-    def __init__(self, reason: str, message: str) -> None:
-        super().__init__(message)
-        self.reason = reason
-
-
-@dataclass(frozen=True)
-class ServoPacket:
-    """One SITL output frame: frame_rate (Hz), frame_count, pwm (us, 16 or 32 channels, channel 1 first)."""
-
-    frame_rate: int
-    frame_count: int
-    pwm: tuple[int, ...]
-
-    @property
-    def dt_s(self) -> float:
-        """The time step SITL asks for, s."""
-        return 1.0 / self.frame_rate
-
-
-def decode_servo(data: bytes) -> ServoPacket:
-    """Parse a servo packet. Raises PacketError(reason) for short / wrong magic / wrong length / rate 0."""
-    if len(data) < _HEADER.size:
-        raise PacketError("short", f"servo packet of {len(data)} bytes, need >= {_HEADER.size}")
-    magic, rate, count = _HEADER.unpack_from(data)
-    n = _CHANNELS.get(magic)
-    if n is None:
-        raise PacketError("magic", f"servo packet magic {magic}, expected {MAGIC_16} or {MAGIC_32}")
-    if len(data) != PACKET_LEN[magic]:
-        raise PacketError(
-            "length", f"servo packet of {len(data)} bytes, magic {magic} needs {PACKET_LEN[magic]}"
-        )
-    if rate == 0:
-        raise PacketError("frame_rate", "servo packet with frame_rate 0")
-    pwm = struct.unpack_from(f"<{n}H", data, _HEADER.size)
-    return ServoPacket(int(rate), int(count), tuple(int(p) for p in pwm))
 
 
 def encode_servo(frame_rate: int, frame_count: int, pwm: Sequence[int]) -> bytes:
@@ -165,30 +127,6 @@ def decode_state(data: bytes) -> JsonState:
         raise ValueError(f"JSON state lacks field {e}") from None
 
 
-# --------------------------------------------------------------------------------------------- lockstep
-class FrameTracker:
-    """Classifies frame_counts (pure): 'new', 'repeat' or 'restart' (count went back); counts lost frames."""
-
-    def __init__(self) -> None:
-        self.last: int | None = None
-        self.lost_frames = 0
-
-    def classify(self, frame_count: int) -> str:
-        last = self.last
-        self.last = frame_count
-        if last is None:
-            return "new"
-        if frame_count == last:
-            return "repeat"
-        if frame_count < last:
-            return "restart"
-        self.lost_frames += frame_count - last - 1
-        return "new"
-
-    def reset(self) -> None:
-        self.last = None
-
-
 # ------------------------------------------------------------------------------------- pwm -> thrusters
 @dataclass(frozen=True)
 class MotorMap:
@@ -234,10 +172,11 @@ class PwmMapping:
         self.n_thrusters = int(n_thrusters)
         self.neutral_us = float(neutral_us)
         self.range_us = float(range_us)
-        self.no_pulse = 0
-        self._ch = np.array([m.servo - 1 for m in motors], dtype=int)
-        self._thr = np.array(thr, dtype=int)
-        self._dir = np.array([m.direction for m in motors], dtype=float)
+        self.no_pulse = 0  # frames with a mapped output at 0 (no pulse), counted by the server
+        # per motor, in the map's order: servo channel index (0-based), thruster index, direction (+1 / -1)
+        self.channels = np.array([m.servo - 1 for m in motors], dtype=np.int64)
+        self.thrusters = np.array(thr, dtype=np.int64)
+        self.directions = np.array([m.direction for m in motors], dtype=np.int64)
 
     @classmethod
     def from_vehicle(cls, vehicle: Any) -> PwmMapping:
@@ -270,63 +209,28 @@ class PwmMapping:
             float(table.get("pwm_range_us", 400.0)),
         )
 
-    def check(self, pwm: Sequence[int]) -> None:
-        """Raise PacketError('pwm') if a mapped channel is absent or outside PWM_VALID_US (0 is allowed)."""
-        if len(pwm) <= int(self._ch.max(initial=-1)):
-            raise PacketError(
-                "pwm", f"packet has {len(pwm)} channels, the motor map needs {self._ch.max() + 1}"
-            )
-        lo, hi = PWM_VALID_US
-        for ch in self._ch:
-            p = pwm[ch]
-            if p != 0 and not lo <= p <= hi:
-                raise PacketError("pwm", f"servo {ch + 1}: pwm {p} us outside {lo}..{hi}")
-
-    def commands(self, pwm: Sequence[int]) -> np.ndarray:
-        """Normalised commands (n_thrusters,) for a checked packet's pwm."""
-        p = np.asarray(pwm, dtype=float)[self._ch]
-        c = np.clip((p - self.neutral_us) / self.range_us, -1.0, 1.0) * self._dir
-        zero = p == 0
-        if zero.any():
-            self.no_pulse += 1
-            c[zero] = 0.0
-        out = np.zeros(self.n_thrusters)
-        out[self._thr] = c
-        return out
-
 
 # --------------------------------------------------------------------------------------------- server
-class FramePhysics(Protocol):
-    """What the server drives: reset to the initial state, step by dt with the frame's pwm, report."""
-
-    def reset(self) -> None: ...
-    def step(self, pwm: Sequence[int], dt_s: float) -> None: ...
-    def state(self) -> JsonState: ...
-
-
 class JsonServer:
     """UDP face of the JSON interface. ``poll(timeout_s)`` waits up to timeout_s for datagrams, handles all
     that are queued (lockstep: step / resend / reset), replies to each sender and returns how many frames
     it stepped. ``serve(max_datagrams)`` is the loop's form: one blocking receive per datagram (a lockstep
     peer sends the next frame only after our answer, so there is never a queue to drain), returning after
     max_datagrams or ``RECV_TIMEOUT_S`` without one. Never raises on bad input: bad packets are counted in
-    ``counters`` by reason. Datagrams land in one preallocated buffer (``_handle_into``).
-
-    check: optional validation of the pwm (e.g. ``PwmMapping.check``) raising PacketError('pwm').
+    ``counters`` by reason. Datagrams land in one preallocated buffer; what one does is the subclass's
+    ``_handle_into`` (vehicle_sim.json_physics.frame.FastJsonServer: the compiled frame).
     """
 
     RECV_TIMEOUT_S = 0.05  # serve()'s longest wait: how late the loop sees a stop request or a status time
 
     def __init__(
         self,
-        physics: FramePhysics,
+        physics: Any,
         host: str = "127.0.0.1",
         port: int = DEFAULT_PORT,
-        check: Any = None,
         max_dt_s: float = 0.1,
     ) -> None:
         self.physics = physics
-        self.check = check
         self.max_dt_s = float(max_dt_s)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, int(port)))
@@ -337,7 +241,8 @@ class JsonServer:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, timeval)
         self._buf = bytearray(2048)
         self.address = self.sock.getsockname()
-        self.tracker = FrameTracker()
+        self.lost_frames = 0  # frames skipped forwards (lost datagrams), stepped once
+        self.last_count: int | None = None  # the last frame_count classified
         self.peer: tuple[str, int] | None = None
         self.counters = {
             "frames": 0,
@@ -354,10 +259,6 @@ class JsonServer:
     @property
     def bad_packets(self) -> int:
         return sum(self.counters[f"bad_{r}"] for r in BAD_REASONS)
-
-    @property
-    def lost_frames(self) -> int:
-        return self.tracker.lost_frames
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -395,38 +296,7 @@ class JsonServer:
 
     def _handle_into(self, nbytes: int, addr: tuple[str, int]) -> int:
         """The datagram in the receive buffer (nbytes long); returns 1 if it stepped the physics."""
-        return self.handle(bytes(self._buf[:nbytes]), addr)
-
-    def handle(self, data: bytes, addr: tuple[str, int]) -> int:
-        """One datagram (public for tests); returns 1 if it stepped the physics."""
-        try:
-            pkt = decode_servo(data)
-            if self.check is not None:
-                self.check(pkt.pwm)
-        except PacketError as e:
-            self.counters[f"bad_{e.reason}"] += 1
-            return 0
-        kind = self.tracker.classify(pkt.frame_count)
-        self.peer = addr
-        if kind == "repeat" and self._last_reply is not None:
-            self.counters["repeats"] += 1
-            self._send(self._last_reply, addr)
-            return 0
-        if kind == "restart":
-            self.counters["restarts"] += 1
-            self.physics.reset()
-        self.frame_rate = pkt.frame_rate
-        try:
-            self.physics.step(pkt.pwm, min(pkt.dt_s, self.max_dt_s))
-            reply = encode_state(self.physics.state())
-        except (ValueError, FloatingPointError):  # a diverged state: reset rather than send garbage
-            self.counters["physics_errors"] += 1
-            self.physics.reset()
-            reply = encode_state(self.physics.state())
-        self.counters["frames"] += 1
-        self._last_reply = reply
-        self._send(reply, addr)
-        return 1
+        raise NotImplementedError
 
     def _send(self, reply: bytes, addr: tuple[str, int]) -> None:
         try:

@@ -39,14 +39,21 @@ from vehicle_sim.faces.ardupilot_json import (
 from vehicle_sim.physics.dynamics import NX, PRM_G, PRM_TP, TP_LEN, WORK_LEN, _rk4_steps, _truth_vector
 
 # _frame's return codes (>= 0) and bad-packet codes (< 0, BAD_CODES gives the counter's reason)
-STEPPED, REPEAT, RESTART, NEED_RATE, DIVERGED = 0, 1, 2, 3, 4
+STEPPED, REPEAT, RESTART, NEED_RATE, DIVERGED, POLL_BANK = 0, 1, 2, 3, 4, 5
 BAD_CODES = {-1: "short", -2: "magic", -3: "length", -4: "frame_rate", -5: "pwm"}
 
-# ist (int64): the integer state kept between frames
-I_LAST, I_HAVE_LAST, I_LOST, I_NO_PULSE, I_STEPS, I_SKIP_CLASSIFY, I_RATE, I_NMOT, I_LEN = range(9)
+# ist (int64): the integer state kept between frames; then, from I_LEN, the CAN thrusters' indices.
+# I_BANK: an ESC bank is polled before each new frame steps (POLL_BANK), I_POLLED: it was, for this one;
+# I_CAN_COUNT: the bank's RawCommand count the mux saw last, I_CAN_SEEN: the count after this frame's poll;
+# I_CAN_FRAMES: frames a CAN command drove; I_NCAN: how many thrusters the bank hosts
+(I_LAST, I_HAVE_LAST, I_LOST, I_NO_PULSE, I_STEPS, I_SKIP_CLASSIFY, I_RATE, I_NMOT, I_BANK, I_POLLED,
+ I_CAN_COUNT, I_CAN_SEEN, I_CAN_FRAMES, I_NCAN, I_LEN) = range(15)  # fmt: skip
 # fst (float64): t_frame (s, the sum of the asked-for steps), the plant's t0 (s), substep (s), rate (Hz),
-# max step (s), the rate is set (1.0) or pending (0.0), pwm neutral and range (us)
-F_TFRAME, F_T0, F_DT, F_RATE, F_MAXDT, F_RATE_OK, F_NEUTRAL, F_RANGE, F_LEN = range(9)
+# max step (s), the rate is set (1.0) or pending (0.0), pwm neutral and range (us), the sim time of the last
+# RawCommand count change (s, -inf: none since the start or a reset), the CAN freshness timeout (s), the
+# plant's time before this frame's step (s, the bank's poll time); then, from F_LEN, the bank's commands
+(F_TFRAME, F_T0, F_DT, F_RATE, F_MAXDT, F_RATE_OK, F_NEUTRAL, F_RANGE, F_TCAN, F_CAN_TIMEOUT, F_TPLANT,
+ F_LEN) = range(12)  # fmt: skip
 # rv: the reply's 20 numbers in encode_state's order
 RV_LEN = 20
 
@@ -106,8 +113,13 @@ def _frame(u16, nbytes, ist, fst, mot, y, c, prm, out, rv):
     else:
         ist[I_HAVE_LAST] = 1
         ist[I_LAST] = count
+    t_plant = fst[F_T0] + ist[I_STEPS] * fst[F_DT]
+    if ist[I_BANK] and not ist[I_POLLED]:  # the caller polls the bank at t_plant, then calls again
+        fst[F_TPLANT] = t_plant
+        return POLL_BANK
+    ist[I_POLLED] = 0
     ist[I_RATE] = rate
-    # pwm -> commands (PwmMapping.commands; the mux and the plant clip again: no-ops on these values)
+    # pwm -> commands (the plain form: tests/vehicle_sim/json_physics/general_path.py pwm_commands)
     nthr = c.shape[0]
     for i in range(nthr):
         c[i] = 0.0
@@ -126,10 +138,28 @@ def _frame(u16, nbytes, ist, fst, mot, y, c, prm, out, rv):
         c[mot[1, k]] = v
     if zero:
         ist[I_NO_PULSE] += 1
-    # whole substeps up to the asked-for time (PlantPhysics.step)
+    # the command mux (general_path.CommandMux): the bank's thrusters follow its commands while a new
+    # RawCommand came within the timeout (sim time), then every command finite and in [-1, 1]
+    ncan = ist[I_NCAN]
+    if ncan > 0:
+        if ist[I_CAN_SEEN] != ist[I_CAN_COUNT]:
+            ist[I_CAN_COUNT] = ist[I_CAN_SEEN]
+            fst[F_TCAN] = t_plant
+        if t_plant - fst[F_TCAN] <= fst[F_CAN_TIMEOUT]:
+            for k in range(ncan):
+                c[ist[I_LEN + k]] = fst[F_LEN + k]
+            ist[I_CAN_FRAMES] += 1
+    for i in range(nthr):
+        v = c[i]
+        if not math.isfinite(v):
+            c[i] = 0.0
+        elif v > 1.0:
+            c[i] = 1.0
+        elif v < -1.0:
+            c[i] = -1.0
+    # whole substeps up to the asked-for time (general_path.GeneralPhysics.step)
     dt_s = min(1.0 / rate, fst[F_MAXDT])
     fst[F_TFRAME] += dt_s
-    t_plant = fst[F_T0] + ist[I_STEPS] * fst[F_DT]
     n = round((fst[F_TFRAME] - t_plant) * fst[F_RATE])
     n_y = y.shape[0]
     mats = prm[0:180].reshape((5, 6, 6))
@@ -175,26 +205,41 @@ def encode_reply(rv: np.ndarray) -> bytes:
 
 
 class FastJsonServer(JsonServer):
-    """JsonServer with _frame as its datagram handler, for a PlantPhysics without ESC nodes.
+    """The JsonServer json_physics runs: _frame as its datagram handler, for a PlantPhysics with or without
+    an ESC bank (``physics.esc``, hosting ``physics.can_thrusters``).
 
-    The counters, lost_frames and the physics' t_frame / plant time / no_pulse are written back by
-    ``sync()``, which poll() and serve() call before returning (the status line reads them)."""
+    With a bank, each new frame is two _frame calls: the first classifies it and returns POLL_BANK, then
+    the bank is polled at the plant's time (``EscBank.poll``: its RawCommands read, its due esc.Status and
+    NodeStatus sent), its RawCommand count and commands are handed to the kernel, and the second call steps;
+    after the step the bank gets the new telemetry (``PlantPhysics.telemetry``). A repeat or a bad packet
+    polls nothing, as in the general path.
+
+    The counters, lost_frames and the physics' t_frame / plant time / no_pulse / can_frames are written back
+    by ``sync()``, which poll() and serve() call before returning (the status line reads them)."""
 
     def __init__(self, physics, host: str = "127.0.0.1", port: int = 0, max_dt_s: float = 0.1) -> None:
-        if physics.esc is not None:
-            raise ValueError("FastJsonServer serves a PlantPhysics without ESC nodes")
-        super().__init__(physics, host, port, check=physics.mapping.check, max_dt_s=max_dt_s)
+        super().__init__(physics, host, port, max_dt_s=max_dt_s)
         mp = physics.mapping
+        self.esc = physics.esc
+        can = [int(i) for i in physics.can_thrusters] if self.esc is not None else []
+        self._ncan = len(can)
         self._u16 = np.frombuffer(self._buf, dtype="<u2")
-        self._mot = np.array([mp._ch, mp._thr, mp._dir.astype(np.int64)], dtype=np.int64).reshape(3, -1)
-        self._ist = np.zeros(I_LEN, dtype=np.int64)
+        self._mot = np.array([mp.channels, mp.thrusters, mp.directions], dtype=np.int64).reshape(3, -1)
+        self._ist = np.zeros(I_LEN + self._ncan, dtype=np.int64)
         self._ist[I_NMOT] = self._mot.shape[1]
-        self._fst = np.zeros(F_LEN)
+        self._ist[I_BANK] = 1 if self.esc is not None else 0
+        self._ist[I_NCAN] = self._ncan
+        self._ist[I_LEN:] = can
+        self._fst = np.zeros(F_LEN + self._ncan)
         self._fst[F_MAXDT] = self.max_dt_s
         self._fst[F_NEUTRAL], self._fst[F_RANGE] = mp.neutral_us, mp.range_us
+        self._fst[F_TCAN] = -math.inf
+        self._fst[F_CAN_TIMEOUT] = physics.can_timeout_s
+        self._cmds = self._fst[F_LEN:]  # the bank's commands, in can_thrusters' order
         self._rv = np.zeros(RV_LEN)
         self._bad = {k: f"bad_{r}" for k, r in BAD_CODES.items()}
         self._no_pulse0 = mp.no_pulse
+        self._can_frames0 = physics.can_frames
         self._bind_plant()
 
     def _bind_plant(self) -> None:
@@ -206,6 +251,8 @@ class FastJsonServer(JsonServer):
         p = ph.plant
         self._plant = p
         self._y, self._c, self._prm, self._out = p._y, p._c, p._prm, p._out
+        n = p.n_thrusters
+        self._forces, self._states = self._out[0:n], self._y[NX:]  # _frame's forces after its step
         f = self._fst
         f[F_TFRAME], f[F_T0], f[F_DT], f[F_RATE] = ph.t_frame, p._t0, p.dt, p.physics_rate_hz
         f[F_RATE_OK] = 0.0 if ph._rate_pending else 1.0
@@ -222,13 +269,14 @@ class FastJsonServer(JsonServer):
         return stepped
 
     def sync(self) -> None:
-        """Write the kernel's state back to the Python objects (physics, plant, tracker, mapping)."""
+        """Write the kernel's state back to the Python objects (physics, plant, server, mapping)."""
         ph, ist = self.physics, self._ist
         ph.t_frame = float(self._fst[F_TFRAME])
         self._plant._steps = int(ist[I_STEPS])
-        self.tracker.lost_frames = int(ist[I_LOST])
-        self.tracker.last = int(ist[I_LAST]) if ist[I_HAVE_LAST] else None
+        self.lost_frames = int(ist[I_LOST])
+        self.last_count = int(ist[I_LAST]) if ist[I_HAVE_LAST] else None
         ph.mapping.no_pulse = self._no_pulse0 + int(ist[I_NO_PULSE])
+        ph.can_frames = self._can_frames0 + int(ist[I_CAN_FRAMES])
         if ist[I_RATE]:
             self.frame_rate = int(ist[I_RATE])
 
@@ -320,13 +368,21 @@ class FastJsonServer(JsonServer):
                 self._last_reply = reply
                 self._send(reply, addr)
                 ph = self.physics
+                if self.esc is not None:
+                    ph.telemetry(self._forces, self._states, self._c)
                 if ph.truth is not None and self._rv[0] >= ph._next_truth - 1e-9:
                     self._truth_row()
                 return 1
-            if code < 0:
+            if code == POLL_BANK:
+                esc = self.esc
+                esc.poll(float(self._fst[F_TPLANT]))
+                ist[I_CAN_SEEN] = esc.raw_command_count
+                self._cmds[:] = esc.commands_view()
+                ist[I_POLLED] = ist[I_SKIP_CLASSIFY] = 1
+            elif code < 0:
                 self.counters[self._bad[code]] += 1
                 return 0
-            if code == REPEAT:
+            elif code == REPEAT:
                 self.peer = addr
                 if self._last_reply is not None:
                     self.counters["repeats"] += 1
@@ -345,6 +401,8 @@ class FastJsonServer(JsonServer):
                 self.peer = addr
                 self.counters["physics_errors"] += 1
                 ph = self.physics
+                if self.esc is not None:  # the general path sets the telemetry before it finds the state bad
+                    ph.telemetry(self._forces, self._states, self._c)
                 if ph.truth is not None and self._rv[0] >= ph._next_truth - 1e-9:
                     self._truth_row()  # PlantPhysics.step logs the frame before state() finds it diverged
                 self._reset_physics()
@@ -358,6 +416,7 @@ class FastJsonServer(JsonServer):
     def _reset_physics(self) -> None:
         self.sync()
         self.physics.reset()
+        self._fst[F_TCAN] = -math.inf  # CAN is stale after a reset until the next RawCommand
         self._bind_plant()
 
     def _truth_row(self) -> None:
@@ -367,10 +426,8 @@ class FastJsonServer(JsonServer):
         ph.truth.append(t, p.eta(), p.nu(), p.thruster_forces())
 
 
-def make_server(physics, host: str, port: int) -> JsonServer:
-    """The server json_physics runs: FastJsonServer without ESC nodes (warmed up), else the general one."""
-    if physics.esc is None:
-        srv = FastJsonServer(physics, host, port)
-        srv.warm_up()
-        return srv
-    return JsonServer(physics, host, port, check=physics.mapping.check)
+def make_server(physics, host: str, port: int) -> FastJsonServer:
+    """The server json_physics runs (with or without an ESC bank), warmed up."""
+    srv = FastJsonServer(physics, host, port)
+    srv.warm_up()
+    return srv

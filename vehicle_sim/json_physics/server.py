@@ -1,7 +1,7 @@
 """vehicle_sim as ArduPilot SITL's physics over the JSON interface (docs/ardusub.md).
 
     python -m vehicle_sim.json_physics --vehicle bluerov2-heavy --port 9002 [--bus mcast:N] [--can-motors 1-8]
-    python -m vehicle_sim.json_physics --port 0 --bench 4000 [--bench-rate 1200]    # round trips per second
+    python -m vehicle_sim.json_physics --port 0 --bench 4000 [--bench-rate 1200] [--bus mcast:N]  # frames/s
 
 ArduSub SITL (``--model JSON:127.0.0.1``) sends servo packets to UDP ``--port``; each new frame steps the
 Fossen plant (vehicle_sim.physics.dynamics.Plant) by 1 / frame_rate and answers with the true state
@@ -10,9 +10,10 @@ through the vehicle file's [ardusub] motor map, or, for the motors given by ``--
 their ESC bank has received an esc.RawCommand within ``--can-timeout`` s of sim time, from DroneCAN
 (ArduSub's CAN ESC output) through our simulated ESC nodes, which report rpm/V/A/temperature back.
 
-Speed: without a CAN bus each frame is one compiled call (vehicle_sim.json_physics.frame.FastJsonServer,
-byte-identical to the general path, which serves CAN runs): ArduSub's 1200 frames per sim s are what
-limits the pair's speed, so the per-frame cost is the figure that matters (docs/ardusub.md).
+Speed: each frame is one compiled call (vehicle_sim.json_physics.frame.FastJsonServer; two with ESC nodes,
+which are polled between them), proven byte for byte against the plain general path kept in
+tests/vehicle_sim/json_physics/general_path.py: ArduSub's frames per sim s are what limits the pair's speed,
+so the per-frame cost is the figure that matters (docs/ardusub.md).
 
 Time: the plant integrates at a fixed rate; by default the smallest multiple of the first frame_rate that
 is >= 1000 Hz (1200 Hz for SIM_RATE_HZ 400), so every frame is a whole number of RK4 substeps and the
@@ -33,17 +34,11 @@ from collections.abc import Sequence
 import numpy as np
 
 from bridge.can import CanBusError
+from bridge.dronecan.port import RawCommandPublisher
 from common.frames import quat_rot9, quat_unit4
-from vehicle_sim.faces.ardupilot_json import (
-    DEFAULT_PORT,
-    JsonServer,
-    JsonState,
-    PwmMapping,
-    decode_state,
-    encode_servo,
-)
+from vehicle_sim.faces.ardupilot_json import DEFAULT_PORT, JsonState, PwmMapping, decode_state, encode_servo
 from vehicle_sim.faces.esc_nodes import EscBank
-from vehicle_sim.json_physics.frame import make_server
+from vehicle_sim.json_physics.frame import FastJsonServer, make_server
 from vehicle_sim.physics.dynamics import Plant
 from vehicle_sim.records.truth_log import TruthLog
 from vehicle_sim.simulator import PowerModel, esc_telemetry
@@ -60,53 +55,15 @@ def auto_physics_rate(frame_rate_hz: float, minimum_hz: float = MIN_PHYSICS_RATE
     return frame_rate_hz * max(1, math.ceil(minimum_hz / frame_rate_hz - 1e-9))
 
 
-class CommandMux:
-    """Per-thruster command source: thrusters in ``can_thrusters`` follow the CAN ESC commands while those
-    are fresh (a new RawCommand within ``timeout_s`` of sim time), else, like all others, the JSON pwm.
-
-    ``select(pwm_cmds, can_cmds, t)``: pwm_cmds (n,) normalised; can_cmds (len(can_thrusters),) in the
-    order of can_thrusters, or None without a bus. ``source`` tells what drove each thruster last.
-    """
-
-    def __init__(self, n: int, can_thrusters: Sequence[int] = (), timeout_s: float = 0.5) -> None:
-        self.n = int(n)
-        self.can_thrusters = tuple(int(i) for i in can_thrusters)
-        if any(not 0 <= i < self.n for i in self.can_thrusters) or len(set(self.can_thrusters)) != len(
-            self.can_thrusters
-        ):
-            raise ValueError(
-                f"CAN thruster indices must be unique in 0..{self.n - 1}, got {self.can_thrusters}"
-            )
-        self.timeout_s = float(timeout_s)
-        self._count = 0
-        self._t_can = -math.inf
-        self.source = ["pwm"] * self.n
-
-    def can_count(self, count: int, t: float) -> None:
-        """The ESC bank's RawCommand count at sim time t (s); a change marks CAN fresh."""
-        if count != self._count:
-            self._count, self._t_can = count, t
-
-    def reset(self) -> None:
-        self._t_can = -math.inf
-        self.source = ["pwm"] * self.n
-
-    def select(self, pwm_cmds: np.ndarray, can_cmds: np.ndarray | None, t: float) -> np.ndarray:
-        c = np.asarray(pwm_cmds, dtype=float).copy()
-        self.source = ["pwm"] * self.n
-        if can_cmds is not None and self.can_thrusters and t - self._t_can <= self.timeout_s:
-            for k, i in enumerate(self.can_thrusters):
-                c[i] = float(can_cmds[k])
-                self.source[i] = "can"
-        return np.clip(np.where(np.isfinite(c), c, 0.0), -1.0, 1.0)
-
-
 class PlantPhysics:
-    """The FramePhysics of vehicle_sim.faces.ardupilot_json.JsonServer on a dynamics.Plant.
+    """What FastJsonServer steps: a dynamics.Plant with its start state, frame time and optional ESC bank.
 
     start_ned: initial position (NED m from home; home is at the surface, z = depth), heading psi0 (rad).
     physics_rate_hz: None = auto_physics_rate(first frame rate after each reset).
-    esc: optional EscBank hosting the thrusters ``can_thrusters`` (its ESC order); polled with sim time.
+    esc: optional EscBank hosting the thrusters ``can_thrusters`` (its ESC order); they follow its commands
+    while a RawCommand came within ``can_timeout_s`` of sim time. The per-frame work is FastJsonServer's
+    kernel (json_physics.frame); here are the rare events (reset, the physics rate, the state after a reset)
+    and the ESC telemetry.
     """
 
     def __init__(
@@ -126,8 +83,16 @@ class PlantPhysics:
         self.eta0 = np.array([*map(float, start_ned), 0.0, 0.0, float(psi0)])
         if self.eta0.shape != (6,) or not np.all(np.isfinite(self.eta0)):
             raise ValueError(f"start position must be 3 finite numbers, got {start_ned}")
+        n = len(vehicle.thrusters)
         self.esc = esc
-        self.mux = CommandMux(len(vehicle.thrusters), can_thrusters if esc is not None else (), can_timeout_s)
+        self.can_thrusters = tuple(int(i) for i in can_thrusters) if esc is not None else ()
+        if any(not 0 <= i < n for i in self.can_thrusters) or len(set(self.can_thrusters)) != len(
+            self.can_thrusters
+        ):
+            raise ValueError(f"CAN thruster indices must be unique in 0..{n - 1}, got {self.can_thrusters}")
+        if not (math.isfinite(can_timeout_s) and can_timeout_s >= 0):
+            raise ValueError(f"CAN timeout must be a finite number of s >= 0, got {can_timeout_s}")
+        self.can_timeout_s = float(can_timeout_s)
         self.power = PowerModel()
         self._fmax = np.array([t.max_forward_n for t in vehicle.thrusters], dtype=float)
         self.plant = Plant(vehicle, physics_rate_hz=physics_rate_hz or MIN_PHYSICS_RATE_HZ)
@@ -154,7 +119,6 @@ class PlantPhysics:
         self.resets += 1
         self._rate_pending = self.fixed_rate is None
         self.plant.reset(self.eta0)
-        self.mux.reset()
         self.t_frame = 0.0
         self._next_truth = 0.0
 
@@ -167,38 +131,12 @@ class PlantPhysics:
                 self.plant.reset(self.eta0)
             self._rate_pending = False
 
-    def step(self, pwm: Sequence[int], dt_s: float) -> None:
-        """Apply the frame's pwm (and fresh CAN commands); integrate dt_s (whole substeps, at least 1)."""
-        if self._rate_pending:
-            self.prepare_rate(dt_s)
-        t = self.plant.t
-        can = None
-        if self.esc is not None:
-            self.esc.poll(t)
-            self.mux.can_count(self.esc.raw_command_count, t)
-            can = self.esc.commands()
-        c = self.mux.select(self.mapping.commands(pwm), can, t)
-        self.can_frames += "can" in self.mux.source
-        self.plant.set_thruster_commands(c)
-        # Whole substeps up to the asked-for time; the timestamp is that time (within half a substep of
-        # the plant's). Reporting the plant's quantised time instead locks SITL's frame rate, which follows
-        # 1 / (our timestamp step), at the first rate that quantises to itself (e.g. 1199 Hz -> 1200 Hz).
-        self.t_frame += dt_s
-        n = round((self.t_frame - self.plant.t) * self.plant.physics_rate_hz)
-        if n > 0:
-            self.plant.advance(n / self.plant.physics_rate_hz)
-        if self.esc is not None:
-            self._telemetry(c)
-        if self.truth is not None and self.t_frame >= self._next_truth - 1e-9:
-            self._next_truth = self.t_frame + self.truth_every_s
-            p = self.plant
-            self.truth.append(self.t_frame, p.eta(), p.nu(), p.thruster_forces())
-
-    def _telemetry(self, c: np.ndarray) -> None:
-        tel = esc_telemetry(
-            self.plant.thruster_forces(), self.plant.thruster_states(), c, self.power, self._fmax
-        )
-        for k, i in enumerate(self.mux.can_thrusters):
+    def telemetry(self, forces: np.ndarray, states: np.ndarray, c: np.ndarray) -> None:
+        """The bank's ESCs' next esc.Status figures (rpm, V, A, K, %) from the plant's thruster forces (N),
+        lagged states and commands c after a frame (vehicle_sim.simulator.esc_telemetry, the simulator's
+        own law)."""
+        tel = esc_telemetry(forces, states, c, self.power, self._fmax)
+        for k, i in enumerate(self.can_thrusters):
             self.esc.set_telemetry(k, *tel[i])
 
     def state(self) -> JsonState:
@@ -272,20 +210,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def bench(physics: PlantPhysics, server: JsonServer, frames: int, rate: int = 400) -> str:
-    """Time ``frames`` lockstep round trips (servo packet -> step -> JSON) over loopback in this process."""
+def bench(physics: PlantPhysics, server: FastJsonServer, frames: int, rate: int = 400, bus: str = "") -> str:
+    """Time ``frames`` lockstep round trips (servo packet -> step -> JSON) over loopback in this process.
 
+    With an ESC bank on ``bus`` the client plays ArduSub with DroneCAN ESCs too: one esc.RawCommand (node
+    10, ArduPilot's) before each servo packet, 0.25 on the vertical thrusters, which then drive the dive."""
     cli = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     cli.bind(("127.0.0.1", 0))
     cli.settimeout(2.0)
     addr = ("127.0.0.1", server.address[1])
     pwm = [1500] * 4 + [1600] * 4 + [1500] * 8
+    raw = RawCommandPublisher(bus, node_id=10, name="json_physics.bench") if physics.esc is not None else None
+    cmds = [0.0] * 4 + [0.25] * 4
     lat = np.zeros(frames)
     try:
         t0 = time.perf_counter()
         reply = b""
         for k in range(frames):
             a = time.perf_counter()
+            if raw is not None:
+                raw.publish(cmds)
             cli.sendto(encode_servo(rate, k + 1, pwm), addr)
             server.poll(1.0)
             reply = cli.recv(65536)
@@ -293,12 +237,15 @@ def bench(physics: PlantPhysics, server: JsonServer, frames: int, rate: int = 40
         wall = time.perf_counter() - t0
     finally:
         cli.close()
+        if raw is not None:
+            raw.close()
     s = decode_state(reply)
+    can = f", {physics.can_frames} driven over CAN" if raw is not None else ""
     return (
         f"json-sim bench: {frames} frames at {rate} Hz ({frames / rate:g} s sim) in {wall:.3f} s wall: "
         f"{frames / wall:.0f} frames/s ({frames / rate / wall:.1f}x real time), round trip median "
         f"{np.median(lat) * 1e6:.0f} us, p99 {np.percentile(lat, 99) * 1e6:.0f} us; "
-        f"depth {s.position[2]:.3f} m after the 1600 us dive"
+        f"depth {s.position[2]:.3f} m after the 1600 us dive{can}"
     )
 
 
@@ -361,7 +308,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     if args.bench > 0:
         try:
-            print(bench(physics, server, args.bench, rate=args.bench_rate), flush=True)
+            print(bench(physics, server, args.bench, rate=args.bench_rate, bus=args.bus), flush=True)
         finally:
             server.close()
             if esc is not None:
@@ -370,7 +317,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     return _serve(args, vehicle, mapping, physics, server, esc, can_thr)
 
 
-def _serve(args, vehicle, mapping, physics: PlantPhysics, server: JsonServer, esc, can_thr: list[int]) -> int:
+def _serve(
+    args, vehicle, mapping, physics: PlantPhysics, server: FastJsonServer, esc, can_thr: list[int]
+) -> int:
     """Announce READY, answer SITL until SIGTERM / SIGINT or --duration, then close everything; returns 0."""
     stop = []
     old = {s: signal.signal(s, lambda *_: stop.append(1)) for s in (signal.SIGTERM, signal.SIGINT)}
@@ -391,10 +340,8 @@ def _serve(args, vehicle, mapping, physics: PlantPhysics, server: JsonServer, es
     next_status = time.monotonic() + args.status_every if args.status_every > 0 else math.inf
     try:
         while not stop and time.monotonic() < t_end:
-            if esc is None:
-                server.serve(1000)  # at most ~0.1 s of frames, or 0.05 s without one, between checks
-            else:
-                server.poll(0.05)
+            server.serve(1000)  # at most ~0.1 s of frames, or 0.05 s without one, between checks
+            if esc is not None:
                 esc.poll(physics.t)  # keep the nodes alive (NodeStatus, GetNodeInfo) between frames
             now = time.monotonic()
             if now >= next_status:
@@ -430,7 +377,7 @@ class _Speed:
         return f" speed={(t_sim - last[1]) / (now - last[0]):.1f}x"
 
 
-def _status(server: JsonServer, physics: PlantPhysics, speed=None) -> str:
+def _status(server: FastJsonServer, physics: PlantPhysics, speed=None) -> str:
     z = float(physics.plant.x[2])
     c = dict(server.counters, lost_frames=server.lost_frames, no_pulse=physics.mapping.no_pulse)
     if physics.esc is not None:

@@ -21,8 +21,8 @@ from hil.run.ardusub import (
     param_lines,
 )
 from hil.run.ardusub_fly import M_PER_1E7_DEG, ned_to_global
+from tests.vehicle_sim.json_physics.general_path import GeneralPhysics
 from vehicle_sim.faces.ardupilot_json import PwmMapping
-from vehicle_sim.json_physics.server import PlantPhysics
 from vehicles.model import load_vehicle
 
 
@@ -120,7 +120,7 @@ def test_timestamp_follows_the_asked_frame_time_not_the_substep_grid():
     sync it takes 1 / (our timestamp step) as its next rate. If we reported the plant's whole-substep time
     (1 / 1200 s for a 1 / 1199 s frame) SITL's rate would stay at 1200 Hz forever."""
     heavy = load_vehicle("bluerov2-heavy")
-    ph = PlantPhysics(heavy, PwmMapping.from_vehicle(heavy))
+    ph = GeneralPhysics(heavy, PwmMapping.from_vehicle(heavy))
     t_prev, rate, rates = 0.0, 1200.0, []
     for _ in range(900):
         ph.step([1500] * 16, 1.0 / int(rate))

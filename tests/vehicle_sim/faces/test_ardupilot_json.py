@@ -1,4 +1,7 @@
-"""ArduPilot JSON physics interface: codec, lockstep tracking, pwm mapping, server and plant physics."""
+"""ArduPilot JSON physics interface: codec, pwm mapping, plant physics, and the plain rules (lockstep
+tracking, pwm checks and commands, the command mux, the per-datagram server) of
+tests/vehicle_sim/json_physics/general_path.py, the reference json_physics's compiled frame is proven
+against."""
 
 from __future__ import annotations
 
@@ -9,22 +12,28 @@ import struct
 import numpy as np
 import pytest
 
+from tests.vehicle_sim.json_physics.general_path import (
+    CommandMux,
+    FrameTracker,
+    GeneralJsonServer,
+    GeneralPhysics,
+    PacketError,
+    decode_servo,
+    pwm_check,
+    pwm_commands,
+)
 from vehicle_sim.faces.ardupilot_json import (
     MAGIC_16,
     MAGIC_32,
-    FrameTracker,
-    JsonServer,
     JsonState,
     MotorMap,
-    PacketError,
     PwmMapping,
-    decode_servo,
     decode_state,
     encode_servo,
     encode_state,
     euler_zyx,
 )
-from vehicle_sim.json_physics.server import CommandMux, PlantPhysics, auto_physics_rate, parse_motors
+from vehicle_sim.json_physics.server import auto_physics_rate, parse_motors
 from vehicles.model import load_vehicle
 
 
@@ -113,16 +122,16 @@ def test_frame_tracker():
 def test_pwm_mapping_scaling_and_no_pulse():
     m = PwmMapping([MotorMap(1, 1, 0, 1), MotorMap(2, 3, 2, -1)], n_thrusters=3)
     pwm = [1900, 0, 1300] + [0] * 13
-    assert np.allclose(m.commands(pwm), [1.0, 0.0, 0.5])  # motor 2 reversed, thruster 1 unmapped
-    assert np.allclose(m.commands([2100, 1500, 1500] + [0] * 13), [1.0, 0.0, 0.0])  # clipped
+    assert np.allclose(pwm_commands(m, pwm), [1.0, 0.0, 0.5])  # motor 2 reversed, thruster 1 unmapped
+    assert np.allclose(pwm_commands(m, [2100, 1500, 1500] + [0] * 13), [1.0, 0.0, 0.0])  # clipped
     assert m.no_pulse == 0
-    assert np.allclose(m.commands([0, 1500, 1700] + [0] * 13), [0.0, 0.0, -0.5])
+    assert np.allclose(pwm_commands(m, [0, 1500, 1700] + [0] * 13), [0.0, 0.0, -0.5])
     assert m.no_pulse == 1
-    m.check([0] * 16)  # 0 = no pulse (outputs not initialised) is allowed
+    pwm_check(m, [0] * 16)  # 0 = no pulse (outputs not initialised) is allowed
     with pytest.raises(PacketError) as e:
-        m.check([65535, 1500, 1500] + [0] * 13)
+        pwm_check(m, [65535, 1500, 1500] + [0] * 13)
     assert e.value.reason == "pwm"
-    m.check([1500, 65535, 1500] + [0] * 13)  # unmapped channel: not our business
+    pwm_check(m, [1500, 65535, 1500] + [0] * 13)  # unmapped channel: not our business
 
 
 def test_pwm_mapping_rejects_bad_maps():
@@ -151,7 +160,7 @@ def test_heavy_mapping_follows_ardusub_vectored_6dof_factors(heavy):
 
 def test_heavy_vertical_pwm_dives(heavy):
     m = PwmMapping.from_vehicle(heavy)
-    c = m.commands([1500] * 4 + [1600] * 4 + [0] * 8)
+    c = pwm_commands(m, [1500] * 4 + [1600] * 4 + [0] * 8)
     assert np.allclose(c[:4], 0) and np.allclose(c[4:], 0.25)
     assert (heavy.b_matrix @ np.where(c > 0, 1.0, 0.0))[2] > 0  # +Z body = down
 
@@ -166,14 +175,14 @@ def test_auto_physics_rate():
         auto_physics_rate(0)
 
 
-def _run(ph: PlantPhysics, pwm, frames: int, rate: int = 400) -> JsonState:
+def _run(ph: GeneralPhysics, pwm, frames: int, rate: int = 400) -> JsonState:
     for _ in range(frames):
         ph.step(pwm, 1.0 / rate)
     return ph.state()
 
 
 def test_plant_physics_dives_on_1600_and_resets(heavy):
-    ph = PlantPhysics(heavy, PwmMapping.from_vehicle(heavy))
+    ph = GeneralPhysics(heavy, PwmMapping.from_vehicle(heavy))
     ph.warm_up()
     neutral = _run(ph, [1500] * 16, 400)
     assert neutral.timestamp == pytest.approx(1.0, abs=1e-9)
@@ -235,7 +244,9 @@ class FakePhysics:
 @pytest.fixture
 def served():
     phys = FakePhysics()
-    srv = JsonServer(phys, "127.0.0.1", 0, check=PwmMapping([MotorMap(1, 1, 0, 1)], 1).check)
+    srv = GeneralJsonServer(
+        phys, "127.0.0.1", 0, check=lambda pwm: pwm_check(PwmMapping([MotorMap(1, 1, 0, 1)], 1), pwm)
+    )
     cli = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     cli.bind(("127.0.0.1", 0))
     cli.settimeout(2.0)
@@ -296,7 +307,7 @@ def test_server_takes_32_channel_packets(served):
 
 
 def test_plant_physics_odd_frame_rate_keeps_exact_time(heavy):
-    ph = PlantPhysics(heavy, PwmMapping.from_vehicle(heavy))
+    ph = GeneralPhysics(heavy, PwmMapping.from_vehicle(heavy))
     s = _run(ph, [1500] * 16, 333, rate=333)  # physics at 4 x 333 Hz: whole substeps
     assert ph.plant.physics_rate_hz == pytest.approx(1332)
     assert s.timestamp == pytest.approx(1.0, abs=1e-9)

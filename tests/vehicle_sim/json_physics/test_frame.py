@@ -1,9 +1,11 @@
 """json_physics's compiled frame path against the general one: the same datagrams in, the same bytes out.
 
-Two servers (the general JsonServer over PlantPhysics, and FastJsonServer) on their own plants get one
-sequence of datagrams over loopback: random pwm on 16 and 32 channels, no-pulse frames, a resend, frames lost
-on the way, every kind of bad packet, a SITL restart, a frame-rate change and a diverged state. Every reply
-must be byte-identical and every counter, the plant time, the lost frames, no_pulse and the truth log equal.
+Two servers (the general path of general_path.py, GeneralJsonServer over GeneralPhysics, and FastJsonServer
+over PlantPhysics) on their own plants get one sequence of datagrams over loopback: random pwm on 16 and 32
+channels, no-pulse frames, a resend, frames lost on the way, every kind of bad packet, a SITL restart, a
+frame-rate change and a diverged state. Every reply must be byte-identical and every counter, the plant time,
+the lost frames, no_pulse and the truth log equal. With ESC banks (each on its own in-process CAN bus, fed the
+same RawCommands) the frames each bank puts on its bus must be the same bytes in the same order too.
 """
 
 from __future__ import annotations
@@ -15,7 +17,11 @@ import struct
 import numpy as np
 import pytest
 
-from vehicle_sim.faces.ardupilot_json import JsonServer, PwmMapping, encode_servo, encode_state
+from bridge.can import open_bus
+from bridge.dronecan.port import EscStatusListener, RawCommandPublisher
+from tests.vehicle_sim.json_physics.general_path import GeneralPhysics, general_server
+from vehicle_sim.faces.ardupilot_json import PwmMapping, encode_servo, encode_state
+from vehicle_sim.faces.esc_nodes import EscBank
 from vehicle_sim.json_physics.frame import REPLY, REPLY_BYTES, FastJsonServer, encode_reply, make_server
 from vehicle_sim.json_physics.server import PlantPhysics
 from vehicles.model import load_vehicle
@@ -34,16 +40,12 @@ class _Log:
 def _pair(start_depth: float = 0.5, truth: bool = True):
     veh = load_vehicle("bluerov2-heavy")
     out = []
-    for cls in ("general", "fast"):
+    for general in (True, False):
         mp = PwmMapping.from_vehicle(veh)
-        ph = PlantPhysics(veh, mp, start_ned=(0.0, 0.0, start_depth))
+        ph = (GeneralPhysics if general else PlantPhysics)(veh, mp, start_ned=(0.0, 0.0, start_depth))
         if truth:
             ph.truth, ph.truth_every_s = _Log(), 0.01
-        srv = (
-            JsonServer(ph, "127.0.0.1", 0, check=mp.check)
-            if cls == "general"
-            else FastJsonServer(ph, "127.0.0.1", 0)
-        )
+        srv = general_server(ph) if general else FastJsonServer(ph, "127.0.0.1", 0)
         out.append((ph, srv))
     return out
 
@@ -130,7 +132,7 @@ def test_fast_path_answers_byte_for_byte_like_the_general_path(serve, truth):
         assert ph_a.mapping.no_pulse == ph_b.mapping.no_pulse == 2
         assert (ph_a.t, ph_a.t_frame, ph_a.resets) == (ph_b.t, ph_b.t_frame, ph_b.resets)
         assert a.frame_rate == b.frame_rate == 1200
-        assert a.tracker.last == b.tracker.last and b.peer == clis[1].getsockname()
+        assert a.last_count == b.last_count and b.peer == clis[1].getsockname()
         if truth:
             assert len(ph_a.truth.rows) == len(ph_b.truth.rows) > 10
             np.testing.assert_array_equal(np.array(ph_a.truth.rows), np.array(ph_b.truth.rows))
@@ -188,16 +190,103 @@ def test_reply_template_is_encode_states_json():
     srv.close()
 
 
-def test_make_server_keeps_the_general_path_with_esc_nodes():
-    veh = load_vehicle("bluerov2-heavy")
+def _can_side(veh, spec: str, general: bool, truth: bool):
+    """One side of the CAN comparison: an ESC bank for ArduSub motors 5-8 on its own in-process bus, a
+    publisher playing ArduSub's RawCommands and a sniffer that records every frame on that bus."""
     mp = PwmMapping.from_vehicle(veh)
-    ph = PlantPhysics(veh, mp)
-    srv = make_server(ph, "127.0.0.1", 0)
-    assert isinstance(srv, FastJsonServer)
-    srv.close()
-    ph.esc = object()  # any bank: the fast path refuses it
-    with pytest.raises(ValueError):
-        FastJsonServer(ph)
-    srv = make_server(ph, "127.0.0.1", 0)
-    assert not isinstance(srv, FastJsonServer)
-    srv.close()
+    by_motor = {m.motor: m.thruster for m in mp.motors}
+    can_thr = [by_motor[m] for m in (5, 6, 7, 8)]
+    ths = veh.thrusters
+    # a bank timeout (0.05 s) and a mux freshness (0.03 s) short enough to lapse inside the sequence
+    esc = EscBank(spec, [(ths[i].esc_index, ths[i].node_id, ths[i].name) for i in can_thr], timeout_s=0.05)
+    cls = GeneralPhysics if general else PlantPhysics
+    ph = cls(veh, mp, start_ned=(0.0, 0.0, 0.5), esc=esc, can_thrusters=can_thr, can_timeout_s=0.03)
+    if truth:
+        ph.truth, ph.truth_every_s = _Log(), 0.01
+    srv = general_server(ph) if general else make_server(ph, "127.0.0.1", 0)
+    sniff = open_bus(spec)
+    return ph, srv, esc, RawCommandPublisher(spec, node_id=10, name="test.ardusub"), sniff, sniff.driver()
+
+
+@pytest.mark.parametrize("serve, truth", [(False, True), (True, True)], ids=["poll", "serve"])
+def test_fast_path_with_esc_nodes_matches_the_general_path_on_the_wire_and_the_bus(serve, truth):
+    """The CAN case: ArduSub's RawCommands (all eight, a short array without the last two ESCs, gaps that
+    let the mux and the bank time out) arrive before some frames; both paths must answer the same JSON
+    bytes, put the same esc.Status / NodeStatus frames on their buses in the same order, count the same
+    can_frames and keep the same truth log, through restart and divergence."""
+    veh = load_vehicle("bluerov2-heavy")
+    uid = f"{serve}-{truth}-{id(veh)}"
+    sides = [_can_side(veh, f"virtual:jsoncan-{uid}-{g}", g, truth) for g in (True, False)]
+    seq = _sequence(np.random.default_rng(11))
+    assert seq[270][1] == "after restart" and seq[269][1] == "400 Hz"
+    rng = np.random.default_rng(5)
+    clis = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    for c in clis:
+        c.bind(("127.0.0.1", 0))
+        c.settimeout(0.05)
+    try:
+        bus_frames = 0
+        for k, (data, what) in enumerate(seq):
+            if k == 120:
+                for s in sides:
+                    s[0].plant._y[7] = np.nan
+            cmd = None
+            # gaps at 60-99, 200-259 (sim time > 0.03 s) and right after the restart (at 270: CAN is stale
+            # then, whatever came before)
+            if k < 60 or 100 <= k < 200 or 260 <= k < 270 or k >= 290:
+                n = 6 if 140 <= k < 180 else 8  # a short RawCommand: ESCs 6 and 7 get none (bank timeout)
+                cmd = [float(v) for v in rng.uniform(-1.0, 1.0, n)]
+            replies, frames = [], []
+            for (_, srv, _, pub, _, sd), cli in zip(sides, clis, strict=True):
+                if cmd is not None:
+                    pub.publish(cmd)
+                replies.append(_exchange(srv, cli, data, serve))
+                frames.append([(f.id, bytes(f.data)) for f in sd.receive_all()])
+            assert replies[0] == replies[1], f"datagram {k} ({what}): {replies[0]!r} != {replies[1]!r}"
+            assert frames[0] == frames[1], f"datagram {k} ({what}): the buses differ"
+            bus_frames += len(frames[0])
+        (pa, a, ea, *_), (pb, b, eb, *_) = sides
+        assert a.counters == b.counters and a.counters["physics_errors"] == 1 and a.counters["restarts"] == 1
+        assert pa.can_frames == pb.can_frames and 0 < pb.can_frames < b.counters["frames"]
+        assert ea.counters == eb.counters and eb.counters["timeouts"] > 0 and eb.counters["status_sent"] > 20
+        assert np.array_equal(ea.commands(), eb.commands())
+        assert (pa.t, pa.t_frame, pa.resets) == (pb.t, pb.t_frame, pb.resets)
+        assert bus_frames > 300  # RawCommands and the nodes' Status / NodeStatus
+        if truth:
+            assert len(pa.truth.rows) == len(pb.truth.rows) > 10
+            np.testing.assert_array_equal(np.array(pa.truth.rows), np.array(pb.truth.rows))
+    finally:
+        for _, srv, esc, pub, sniff, _ in sides:
+            srv.close()
+            esc.close()
+            pub.close()
+            sniff.close()
+        for c in clis:
+            c.close()
+
+
+def test_the_nodes_report_the_plants_thrusters_in_their_status():
+    """ArduSub drives the verticals over CAN (pwm neutral) and the esc.Status our nodes put
+    on the bus carry the plant's figures: rpm of the hosted thrusters follows their command's sign (the two
+    pairs turn opposite ways), the voltage sags below the 16 V nominal under load, current flows. The
+    nodes of motors 1-4 (pwm only) are not on the bus."""
+    veh = load_vehicle("bluerov2-heavy")
+    spec = f"virtual:jsontel-{id(veh)}"
+    ph, srv, esc, pub, sniff, _ = _can_side(veh, spec, False, False)
+    listener = EscStatusListener(spec, node_id=11)
+    cli = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    cli.bind(("127.0.0.1", 0))
+    cli.settimeout(1.0)
+    try:
+        for k in range(1, 1201):  # 1 s at 1200 Hz
+            pub.publish([0.0] * 4 + [0.5, -0.5, 0.5, -0.5])
+            assert _exchange(srv, cli, encode_servo(1200, k, [1500] * 16), serve=True) is not None
+            listener.port.poll(k / 1200.0)
+        got = [listener.get(i) for i in range(8)]
+        assert all(g is None for g in got[:4]), got  # motors 1-4 are not on CAN
+        assert [g.rpm > 0 for g in got[4:]] == [True, False, True, False], got
+        assert all(0 < g.voltage < 16.0 and g.current > 0.5 for g in got[4:]), got
+        assert ph.can_frames == 1200 and listener.count >= 4 * 19  # 20 Hz each, the first at its phase
+    finally:
+        for x in (srv, esc, pub, sniff, cli, listener):
+            x.close()
