@@ -1,24 +1,31 @@
-"""json_physics's hot path: one compiled call per servo packet, from the received bytes to the reply's
-numbers.
+"""json_physics's hot path, its only one: one compiled call per servo packet, from the received bytes to the
+reply's numbers (two with an ESC bank on CAN, which is polled between them).
 
-ArduSub SITL sends a servo packet per physics frame (1200 Hz) and waits for our answer, so the pair's speed
-is the sum of both sides' per-frame cost. The general path (``JsonServer.handle`` + ``PlantPhysics``) spends
-about 100 us per frame in some 200 Python calls (decode, pwm mapping, command mux, plant calls, seven numpy
-arrays and a dict for json.dumps). ``FastJsonServer`` does the same work as
+ArduSub SITL sends a servo packet per physics frame (1200 Hz, 400 above real time) and waits for our answer,
+so the pair's speed is the sum of both sides' per-frame cost. The plain form of the rules (decode, pwm checks
+and mapping, frame classification, command mux, plant step, the state in JSON: some 200 Python calls, seven
+numpy arrays and a dict for json.dumps per frame) is kept as the reference in
+tests/vehicle_sim/json_physics/general_path.py. ``FastJsonServer`` does the same work as
 
-    recvfrom_into(preallocated buffer) -> _frame (numba: validate, classify, pwm -> commands, RK4 substeps,
-    state, attitude, velocity) -> REPLY_BYTES % floats -> sendto
+    recvfrom_into(preallocated buffer) -> _frame (numba: validate, classify, pwm -> commands, the CAN mux,
+    RK4 substeps, state, attitude, velocity) -> REPLY_BYTES % floats -> sendto
 
 inline in ``serve()``'s loop (the json_physics loop's form), with no per-frame Python objects beyond the
 address tuple, the float list and the reply bytes. The reply text comes from one %-template whose fields
 are ``%r`` of Python floats: the same ``float.__repr__`` that json.dumps writes, in the same field order
-and separators as ``encode_state`` (byte-identical: tests/vehicle_sim/json_physics/test_frame.py checks both
-paths frame by frame, through poll() and serve(), bad packets, repeats and restarts included). Rare events (a
-restart, the first frame's physics rate, a diverged state, a truth-log row) go back to PlantPhysics in
-Python.
+and separators as ``encode_state``. Rare events (a restart, the first frame's physics rate, a diverged state,
+a truth-log row) go back to PlantPhysics in Python.
 
-It serves PlantPhysics without ESC nodes: with a CAN bus every frame polls the DroneCAN nodes in Python,
-so ``json_physics`` keeps the general path there.
+With ArduSub's DroneCAN ESCs (``--bus``, ``--can-motors``) the first call returns POLL_BANK once the frame
+is classified new: the bank (vehicle_sim.faces.esc_nodes.EscBank, Python) is polled at the plant's time,
+its RawCommand count and commands go into the kernel's state arrays, and the second call muxes and steps;
+after the reply the bank gets the step's telemetry. Each frame then costs what the bank's poll and its
+telemetry cost, plus the compiled frame.
+
+tests/vehicle_sim/json_physics/test_frame.py feeds both paths the same datagrams (and, with ESC banks on
+in-process buses, the same RawCommands) and checks every reply byte for byte, every CAN frame each bank puts
+on its bus, the counters and the truth log, through poll() and serve(), with bad packets, repeats, lost
+frames, restarts, rate changes and a diverged state.
 """
 
 from __future__ import annotations
