@@ -214,11 +214,12 @@ class PwmMapping:
 class JsonServer:
     """UDP face of the JSON interface. ``poll(timeout_s)`` waits up to timeout_s for datagrams, handles all
     that are queued (lockstep: step / resend / reset), replies to each sender and returns how many frames
-    it stepped. ``serve(max_datagrams)`` is the loop's form: one blocking receive per datagram (a lockstep
-    peer sends the next frame only after our answer, so there is never a queue to drain), returning after
-    max_datagrams or ``RECV_TIMEOUT_S`` without one. Never raises on bad input: bad packets are counted in
-    ``counters`` by reason. Datagrams land in one preallocated buffer; what one does is the subclass's
-    ``_handle_into`` (vehicle_sim.json_physics.frame.FastJsonServer: the compiled frame).
+    it stepped. The socket blocks for at most ``RECV_TIMEOUT_S`` per receive (``SO_RCVTIMEO``), for the
+    subclass's ``serve(max_datagrams)``, the loop's form: one blocking receive per datagram (a lockstep peer
+    sends the next frame only after our answer, so there is never a queue to drain). Never raises on bad
+    input: bad packets are counted in ``counters`` by reason. Datagrams land in one preallocated buffer; what
+    one does is the subclass's ``_handle_into`` (vehicle_sim.json_physics.frame.FastJsonServer: the compiled
+    frame).
     """
 
     RECV_TIMEOUT_S = 0.05  # serve()'s longest wait: how late the loop sees a stop request or a status time
@@ -278,21 +279,6 @@ class JsonServer:
             except OSError:  # e.g. ICMP port unreachable reported on a UDP socket: keep serving
                 continue
             stepped += self._handle_into(n, addr)
-
-    def serve(self, max_datagrams: int = 1000) -> int:
-        """Handle datagrams as they come (one blocking receive each) until max_datagrams were handled or
-        none came for RECV_TIMEOUT_S; returns how many frames it stepped."""
-        stepped = 0
-        recv, buf, handle = self.sock.recvfrom_into, self._buf, self._handle_into
-        for _ in range(max_datagrams):
-            try:
-                n, addr = recv(buf)
-            except (BlockingIOError, InterruptedError):  # SO_RCVTIMEO passed (or a signal: the loop checks)
-                break
-            except OSError:  # e.g. ICMP port unreachable reported on a UDP socket: keep serving
-                continue
-            stepped += handle(n, addr)
-        return stepped
 
     def _handle_into(self, nbytes: int, addr: tuple[str, int]) -> int:
         """The datagram in the receive buffer (nbytes long); returns 1 if it stepped the physics."""

@@ -288,9 +288,11 @@ class FastJsonServer(JsonServer):
             self.frame_rate = int(ist[I_RATE])
 
     def serve(self, max_datagrams: int = 1000) -> int:
-        """JsonServer.serve with the lockstep case inline: a new frame (no truth-log row due) is one
-        receive, one _frame call, the reply's bytes and one send, counted in locals; every other datagram
-        goes through _handle_code. Returns how many frames it stepped."""
+        """Handle datagrams as they come (one blocking receive each) until max_datagrams were handled or
+        none came for RECV_TIMEOUT_S; returns how many frames it stepped. The lockstep case is inline: a new
+        frame (no truth-log row due, no ESC bank) is one receive, one _frame call, the reply's bytes and one
+        send, counted in locals; every other datagram (with a bank: every frame, POLL_BANK) goes through
+        _handle_code."""
         # the hot loop keeps its arrays, functions and counts in locals: an attribute or dict access per
         # frame costs about as much as the arithmetic it guards
         stepped = 0

@@ -206,6 +206,21 @@ class GeneralJsonServer(JsonServer):
     def _handle_into(self, nbytes: int, addr) -> int:
         return self.handle(bytes(self._buf[:nbytes]), addr)
 
+    def serve(self, max_datagrams: int = 1000) -> int:
+        """Handle datagrams as they come (one blocking receive each) until max_datagrams were handled or
+        none came for RECV_TIMEOUT_S; returns how many frames it stepped."""
+        stepped = 0
+        recv, buf, handle = self.sock.recvfrom_into, self._buf, self._handle_into
+        for _ in range(max_datagrams):
+            try:
+                n, addr = recv(buf)
+            except (BlockingIOError, InterruptedError):  # SO_RCVTIMEO passed (or a signal: the loop checks)
+                break
+            except OSError:  # e.g. ICMP port unreachable reported on a UDP socket: keep serving
+                continue
+            stepped += handle(n, addr)
+        return stepped
+
     def handle(self, data: bytes, addr) -> int:
         """One datagram; returns 1 if it stepped the physics."""
         try:
