@@ -46,8 +46,6 @@ from common.frames import unit_quat_to_euler
 MAGIC_16 = 18458
 MAGIC_32 = 29569
 _HEADER = struct.Struct("<HHI")
-_CHANNELS = {MAGIC_16: 16, MAGIC_32: 32}
-PACKET_LEN = {m: _HEADER.size + 2 * n for m, n in _CHANNELS.items()}  # 40 and 72 bytes
 PWM_VALID_US = (500, 2500)  # anything an ArduPilot servo output can emit (0 = no pulse is handled apart)
 DEFAULT_PORT = 9002
 BAD_REASONS = ("short", "magic", "length", "frame_rate", "pwm")

@@ -206,11 +206,6 @@ def _frame(u16, nbytes, ist, fst, mot, y, c, prm, out, rv):
     return STEPPED
 
 
-def encode_reply(rv: np.ndarray) -> bytes:
-    """The reply datagram of _frame's numbers: encode_state's bytes (same template, same float repr)."""
-    return REPLY_BYTES % tuple(rv.tolist())
-
-
 class FastJsonServer(JsonServer):
     """The JsonServer json_physics runs: _frame as its datagram handler, for a PlantPhysics with or without
     an ESC bank (``physics.esc``, hosting ``physics.can_thrusters``).

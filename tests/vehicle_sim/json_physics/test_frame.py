@@ -22,7 +22,7 @@ from bridge.dronecan.port import EscStatusListener, RawCommandPublisher
 from tests.vehicle_sim.json_physics.general_path import GeneralPhysics, general_server
 from vehicle_sim.faces.ardupilot_json import PwmMapping, encode_servo, encode_state
 from vehicle_sim.faces.esc_nodes import EscBank
-from vehicle_sim.json_physics.frame import REPLY, REPLY_BYTES, FastJsonServer, encode_reply, make_server
+from vehicle_sim.json_physics.frame import REPLY, REPLY_BYTES, FastJsonServer, make_server
 from vehicle_sim.json_physics.server import PlantPhysics
 from vehicles.model import load_vehicle
 
@@ -185,7 +185,7 @@ def test_reply_template_is_encode_states_json():
         obj = json.loads(ref)
         rv = vals.copy()
         rv[17:20] = obj["attitude"]  # encode_state derives the attitude from the quaternion
-        assert encode_reply(rv) == ref == (REPLY % tuple(rv.tolist())).encode()
+        assert REPLY_BYTES % tuple(rv.tolist()) == ref == (REPLY % tuple(rv.tolist())).encode()
         assert REPLY.count("%r") == 20 and REPLY_BYTES == REPLY.encode()
     srv.close()
 
