@@ -13,7 +13,9 @@ receive socket (source 127.0.0.1 and the port of our send socket, ``own_packet_f
 sends 250 frames per s does not pay 250 extra recvfrom calls for them. Where the filter cannot be attached
 (not Linux) the same test runs on each received packet. With the filter on, a read takes every queued
 packet in one recvmmsg call (bridge.can.recvmmsg) instead of a recvfrom per packet and one more that
-finds the socket empty.
+finds the socket empty, and checks and unpacks the whole batch in one compiled call (``decode_batch``:
+decode_packet's checks, proven against it in tests/bridge/can/test_can_bus.py): no bytes object and no
+per-packet Python checks, only the frame handed on.
 """
 
 from __future__ import annotations
@@ -25,10 +27,12 @@ import socket
 import struct
 import time
 
+import numpy as np
 from dronecan.driver.common import CANFrame
+from numba import njit
 
 from .driver import CAN_MAX_DATA, CANFD_LENGTHS, CanBus, CanBusError, WireFrame
-from .recvmmsg import DatagramReader
+from .recvmmsg import BATCH, SLOT, DatagramReader
 
 MCAST_ADDRESS_BASE = "239.65.82"
 MCAST_PORT = 57732
@@ -132,6 +136,72 @@ def decode_packet(data: bytes, ts_monotonic: float | None = None, ts_real: float
     return WireFrame(can_id, payload, extended, ts_monotonic, ts_real, canfd)
 
 
+def _crc_table() -> np.ndarray:
+    """The 256-entry table of CRC-16-CCITT (poly 0x1021, MSB first), for the compiled batch decoder."""
+    t = np.zeros(256, dtype=np.uint16)
+    for i in range(256):
+        c = i << 8
+        for _ in range(8):
+            c = ((c << 1) ^ 0x1021) if c & 0x8000 else (c << 1)
+        t[i] = c & 0xFFFF
+    return t
+
+
+_CRC_TABLE = _crc_table()
+#: valid CAN FD payload lengths as a lookup (index = length, 0..64)
+_FD_OK = np.array([n in CANFD_LENGTHS for n in range(65)], dtype=np.bool_)
+#: decode_batch's flag bits per frame
+BATCH_EXTENDED, BATCH_CANFD = 1, 2
+
+
+@njit(cache=True)
+def decode_batch(slots, msg_words, n, len_stride, len_off, out):
+    """Check and unpack the ``n`` datagrams of one recvmmsg batch (datagram i: ``slots[i * SLOT:]``, its
+    length ``msg_words[i * len_stride + len_off]``) as decode_packet does: length 10..74 bytes, magic,
+    CRC-16-CCITT over every byte after it, a classic payload <= 8 bytes or a valid CAN FD length, a base id
+    <= 0x7FF. The valid ones, in order, go to the rows of ``out`` (int64, BATCH x 4): CAN id, flags
+    (BATCH_EXTENDED | BATCH_CANFD), offset of the payload in ``slots``, payload bytes; returns how many were
+    valid (the others are malformed). Few arguments: each costs the call time to pass."""
+    crc_table, fd_ok = _CRC_TABLE, _FD_OK
+    k = 0
+    for i in range(n):
+        ln = np.int64(msg_words[i * len_stride + len_off])
+        o = i * SLOT
+        if ln < MCAST_HEADER_LEN or ln > MCAST_MAX_PKT_LEN:
+            continue
+        if (np.int64(slots[o]) | (np.int64(slots[o + 1]) << 8)) != MCAST_MAGIC:
+            continue
+        crc = np.int64(0xFFFF)
+        for j in range(o + 4, o + ln):
+            crc = ((crc << 8) & 0xFFFF) ^ np.int64(crc_table[((crc >> 8) ^ np.int64(slots[j])) & 0xFF])
+        if crc != (np.int64(slots[o + 2]) | (np.int64(slots[o + 3]) << 8)):
+            continue
+        fl = np.int64(slots[o + 4]) | (np.int64(slots[o + 5]) << 8)
+        mid = (
+            np.int64(slots[o + 6])
+            | (np.int64(slots[o + 7]) << 8)
+            | (np.int64(slots[o + 8]) << 16)
+            | (np.int64(slots[o + 9]) << 24)
+        )
+        size = ln - MCAST_HEADER_LEN
+        canfd = (fl & MCAST_FLAG_CANFD) != 0
+        if canfd:
+            if not fd_ok[size]:
+                continue
+        elif size > CAN_MAX_DATA:
+            continue
+        ext = (mid >> 31) & 1
+        can_id = mid & 0x1FFFFFFF
+        if ext == 0 and can_id > 0x7FF:
+            continue
+        out[k, 0] = can_id
+        out[k, 1] = (BATCH_EXTENDED if ext else 0) | (BATCH_CANFD if canfd else 0)
+        out[k, 2] = o + MCAST_HEADER_LEN
+        out[k, 3] = size
+        k += 1
+    return k
+
+
 def parse_bus_number(arg: str) -> int:
     """'' -> 0, '7' -> 7 (the N of 'mcast:N')."""
     if arg == "":
@@ -192,6 +262,12 @@ class McastBus(CanBus):
         self._reader = (
             DatagramReader(rx.fileno()) if self.kernel_filter and DatagramReader.available() else None
         )
+        if self._reader is not None:  # decode_batch's outputs, one slot per datagram of a batch
+            self._b_out = np.zeros((BATCH, 4), dtype=np.int64)
+            self._b_view = memoryview(self._reader.slots)
+            # loads (or compiles, once per machine) decode_batch before any timed loop; reads nothing
+            r = self._reader
+            decode_batch(r.slots, r.msg_words, 0, r.len_stride, r.len_off, self._b_out)
 
     def fileno(self) -> int:
         return self._rx.fileno()
@@ -205,10 +281,7 @@ class McastBus(CanBus):
 
     def _wire_recv(self) -> list[CANFrame]:
         if self._reader is not None:
-            packets, err = self._reader.read()
-            if err is not None:
-                self._note_recv_error(err)
-            return self._decode_all(packets)
+            return self._read_batches()
         packets = []
         recv = self._rx.recvfrom
         while True:
@@ -229,6 +302,34 @@ class McastBus(CanBus):
         faults)."""
         if ex.errno not in (errno.EAGAIN, errno.EINTR, errno.ECONNREFUSED):
             self.note_rx_error(ex)
+
+    def _read_batches(self) -> list[CANFrame]:
+        """Every queued datagram as CAN frames: recvmmsg batches, each checked and unpacked by one
+        decode_batch call, the frames stamped with one clock reading; malformed ones counted, a socket error
+        counted (never raised)."""
+        r = self._reader
+        out: list[CANFrame] = []
+        mono = real = 0.0
+        rows, view = self._b_out, self._b_view
+        words, stride, off = r.msg_words, r.len_stride, r.len_off
+        while True:
+            n, err = r.read_batch()
+            if err is not None:
+                self._note_recv_error(err)
+            if n == 0:
+                return out
+            k = decode_batch(r.slots, words, n, stride, off, rows)
+            if k < n:
+                self.counters["malformed"] += n - k
+            if k:
+                if not out:
+                    mono, real = time.monotonic(), time.time()
+                for can_id, fl, o, ln in rows[:k].tolist():
+                    out.append(
+                        WireFrame(can_id, bytearray(view[o : o + ln]), fl & 1 != 0, mono, real, fl > 1)
+                    )
+            if n < BATCH:
+                return out
 
     def _decode_all(self, packets: list) -> list[CANFrame]:
         """The CAN frames of one read's packets, stamped with one clock reading; malformed ones counted."""

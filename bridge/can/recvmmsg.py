@@ -19,6 +19,8 @@ import os
 import socket
 import sys
 
+import numpy as np
+
 #: bytes per datagram slot: above the largest valid mcast CAN packet (74 bytes, CAN FD), so a longer one still
 #: reads longer than valid (the caller counts it malformed) instead of passing as a truncated valid one
 SLOT = 128
@@ -87,6 +89,21 @@ class DatagramReader:
         self._lens = memoryview(self._msgs).cast("B").cast("I")
         step, off = ctypes.sizeof(_MMsgHdr), _MMsgHdr.len.offset
         self._len_at = [(i * step + off) // 4 for i in range(BATCH)]
+        #: the slots and the message array as numpy arrays over the same memory, for a compiled decoder of a
+        #: whole batch (read_batch): datagram i is slots[i * SLOT:][:msg_words[i * len_stride + len_off]]
+        self.slots = np.frombuffer(self._buf, dtype=np.uint8)
+        self.msg_words = np.frombuffer(self._msgs, dtype=np.uint32)
+        self.len_stride, self.len_off = step // 4, off // 4
+
+    def read_batch(self) -> tuple[int, OSError | None]:
+        """One system call: (datagrams now in the slots, up to BATCH; the error that stopped the read or
+        None). The slots hold them until the next call; fewer than BATCH means the socket is empty now. Never
+        blocks; an empty socket gives (0, None)."""
+        n = _RECVMMSG(self._fd, self._ptr, BATCH, socket.MSG_DONTWAIT, None)
+        if n < 0:
+            e = ctypes.get_errno()
+            return 0, (None if e in _AGAIN else OSError(e, os.strerror(e)))
+        return n, None
 
     def read(self) -> tuple[list[bytes], OSError | None]:
         """(every datagram the socket holds now, in order; the error that stopped the read or None). Never

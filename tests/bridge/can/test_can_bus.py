@@ -381,3 +381,77 @@ def test_batched_reader_reports_a_socket_error_instead_of_raising():
     os.close(fd)  # the descriptor is gone now
     packets, err = reader.read()
     assert packets == [] and isinstance(err, OSError) and err.errno == errno.EBADF
+
+
+def test_decode_batch_equals_decode_packet_on_good_and_damaged_packets():
+    """The compiled batch decoder (the mcast read path) takes exactly the packets decode_packet takes, with
+    the same id, format and payload, and drops the ones it refuses: random frames of every format and
+    length, each also damaged (truncated, extended, magic, CRC, flags, id bits, random bytes)."""
+    import numpy as np
+
+    from bridge.can import mcast
+
+    rng = random.Random(21)
+    slot, batch = mcast.SLOT, mcast.BATCH
+    packets = []
+    for _ in range(3000):
+        canfd = rng.random() < 0.3
+        extended = rng.random() < 0.7
+        n = rng.choice(sorted(mcast.CANFD_LENGTHS)) if canfd else rng.randint(0, 8)
+        can_id = rng.randrange(1 << 29) if extended else rng.randrange(0x800)
+        good = bytearray(
+            mcast.packet_of(can_id, extended, bytes(rng.randrange(256) for _ in range(n)), canfd)
+        )
+        packets.append(bytes(good))
+        bad = bytearray(good)
+        how = rng.randrange(9)
+        if how == 0:
+            bad = bad[: rng.randrange(len(bad))]
+        elif how == 1:
+            bad += bytes(rng.randrange(256) for _ in range(rng.randint(1, 60)))
+        elif how == 2:
+            bad[rng.randrange(2)] ^= 1 << rng.randrange(8)
+        elif how == 3:
+            bad[rng.randrange(4, len(bad))] ^= 1 << rng.randrange(8)
+        else:  # a consistent CRC over changed flags, id or payload bytes: only the frame rules can refuse it
+            body = bytearray(bad[4:])
+            if how == 4:
+                body[0] ^= 1  # CAN FD flag flipped
+            elif how == 5:
+                body[5] ^= 0x80  # the extended bit
+            elif how == 6:
+                body[2 + rng.randrange(4)] = rng.randrange(256)  # id bytes
+            elif how == 7:
+                body += bytes(rng.randint(1, 60))
+            else:
+                body = bytearray(rng.randrange(256) for _ in range(rng.randint(0, 80)))
+            bad = bytearray(struct.pack("<HH", mcast.MCAST_MAGIC, crc16_ccitt(bytes(body)))) + body
+        packets.append(bytes(bad[:slot]))
+    packets += [b"", b"\x34\x29", b"\x00" * 10]
+
+    def oracle(p):
+        try:
+            f = decode_packet(p, 0.0, 0.0)
+        except MalformedPacket:
+            return None
+        return (f.id, f.extended, f.canfd, bytes(f.data))
+
+    slots = np.zeros(batch * slot, dtype=np.uint8)
+    words = np.zeros(batch * 16, dtype=np.uint32)  # one mmsghdr is 16 words; its msg_len at word 14
+    out = np.zeros((batch, 4), dtype=np.int64)
+    seen_good = seen_bad = 0
+    for b0 in range(0, len(packets), batch):
+        chunk = packets[b0 : b0 + batch]
+        for i, p in enumerate(chunk):
+            slots[i * slot : i * slot + len(p)] = np.frombuffer(p, dtype=np.uint8)
+            words[i * 16 + 14] = len(p)
+        k = mcast.decode_batch(slots, words, len(chunk), 16, 14, out)
+        got = [
+            (i, bool(f & mcast.BATCH_EXTENDED), bool(f & mcast.BATCH_CANFD), slots[s : s + n].tobytes())
+            for i, f, s, n in out[:k].tolist()
+        ]
+        want = [w for w in map(oracle, chunk) if w is not None]
+        assert got == want
+        seen_good += len(want)
+        seen_bad += len(chunk) - len(want)
+    assert seen_good > 3000 and seen_bad > 1500  # both sides well exercised
