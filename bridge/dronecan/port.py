@@ -44,8 +44,8 @@ from bridge.dronecan.node_access import classic_transfer_id
 from bridge.dronecan.raw_command_fast import (
     RAW_COMMAND_DTID,
     RAW_COMMAND_PLAN_OK,
+    CommandFramer,
     decode_raw_command_datas,
-    raw_command_frames,
 )
 
 uavcan = dronecan.uavcan
@@ -549,26 +549,30 @@ class RawCommandPublisher:
         self.sent = 0
         #: the last publish went out whole (the bus refused none of its frames: bridge.can.driver)
         self.last_ok = True
+        self._framer = CommandFramer()
 
     def publish(self, cmds: Sequence[float]) -> list[int]:
         """Broadcast one RawCommand of the normalised commands (index = esc_index); returns the int14s.
         Never raises for a bus fault: a refused frame is counted by the bus and `last_ok` turns False.
 
-        Classic CAN without transfer hooks (always, here): the frames come from
-        bridge.dronecan.raw_command_fast, byte-identical to dronecan's encoder, with the transfer id from the
-        dronecan node's own counter (``classic_transfer_id``), and go to the bus in one call
-        (BusDriver.send_transfer); otherwise the dronecan node encodes them."""
-        raw = raw_command(cmds)
+        Classic CAN without transfer hooks (always, here): the int14 values and the frames come from one
+        compiled call (bridge.dronecan.raw_command_fast.CommandFramer, byte-identical to dronecan's encoder),
+        with the transfer id from the dronecan node's own counter (``classic_transfer_id``), and go to the bus
+        in one call (BusDriver.send_transfer); otherwise the dronecan node encodes them."""
         port = self.port
-        tid = classic_transfer_id(port.node, RAW_COMMAND_DTID) if RAW_COMMAND_PLAN_OK else None
+        prio = self.priority or DEFAULT_TRANSFER_PRIORITY
+        if RAW_COMMAND_PLAN_OK:  # the commands checked (ValueError) before the transfer id is taken
+            can_id, frames, raw, tid = self._framer.frames(
+                cmds, lambda: classic_transfer_id(port.node, RAW_COMMAND_DTID), port.node_id, prio
+            )
+        else:
+            raw, tid = raw_command(cmds), None
         if tid is None:
             counters = port.bus.counters
             refused = counters["tx_errors"]
             port.broadcast(RAW_COMMAND(cmd=raw), priority=self.priority)
             self.last_ok = counters["tx_errors"] == refused
         else:
-            prio = self.priority or DEFAULT_TRANSFER_PRIORITY
-            can_id, frames = raw_command_frames(raw, port.node_id, tid, prio)
             self.last_ok = port.driver.send_transfer(can_id, frames) == 0  # one bus call for the frames
         self.sent += 1
         return raw

@@ -14,6 +14,11 @@ compares them over random commands, lengths, node ids, priorities and transfer i
 - tail byte per frame: start (0x80), end (0x40), toggle (0x20, starting cleared) and the transfer id (5 bits);
 - CAN id (29 bit): priority << 24 | data type id << 8 | source node id.
 
+The publisher's path, ``command_frames``, does it all in one compiled call from the normalised commands
+(the int14 rule of bridge.dronecan.esc_wire, the payload, the transfer CRC, the frames with their tail
+bytes) into a preallocated buffer: the same bytes as ``raw_command_frames(raw_command(cmds), ...)``, which
+stays the plain form it is proven against (tests/bridge/dronecan/test_raw_command_fast.py).
+
 The plan is checked against dronecan's own DSDL metadata at import (``dsdl_layout`` of the type equal to
 ``RAW_COMMAND_LAYOUT``); data type id and signature CRC come from it. Anything the plan does not cover goes
 to dronecan: CAN FD transfers, nodes with transfer hooks, and every RawCommand if the DSDL differs
@@ -27,9 +32,12 @@ import functools
 from collections.abc import Sequence
 
 import dronecan
+import numpy as np
 from dronecan.dsdl import ArrayType, PrimitiveType
 from dronecan.node import DEFAULT_TRANSFER_PRIORITY
+from numba import njit
 
+from bridge.dronecan.esc_wire import RAW_CMD_MAX, RAW_COMMAND_MAX_LEN, raw_command
 from bridge.dronecan.node_access import classic_transfer_id, message_payload
 
 RAW_COMMAND = dronecan.uavcan.equipment.esc.RawCommand
@@ -104,6 +112,116 @@ def raw_command_frames(
     """(can_id, [frame data, ...]) of one RawCommand broadcast from ``source_node_id`` (1..127)."""
     payload = raw_command_payload(raw)
     return message_frames(payload, RAW_COMMAND_DTID, _SIGNATURE_CRC, source_node_id, transfer_id, priority)
+
+
+def _crc_table() -> np.ndarray:
+    """CRC-16-CCITT table (poly 0x1021, MSB first): binascii.crc_hqx's CRC, for the compiled framer."""
+    t = np.zeros(256, dtype=np.int64)
+    for i in range(256):
+        c = i << 8
+        for _ in range(8):
+            c = ((c << 1) ^ 0x1021) if c & 0x8000 else (c << 1)
+        t[i] = c & 0xFFFF
+    return t
+
+
+_CRC_TABLE = _crc_table()
+#: RawCommand payload bytes at most (20 int14 values), with the 2-byte transfer CRC: at most 6 frames of 8
+_MAX_FRAMES = -(-(-(-14 * RAW_COMMAND_MAX_LEN // 8) + 2) // 7)
+
+
+@njit(cache=True)
+def _command_frames_into(cmds, signature_crc, raw, payload, out, lens):
+    """Normalised ``cmds`` -> raw (int14: rint(clip(c, -1, 1) * 8191), half to even), the RawCommand payload
+    and the bytes of its classic frames before their tail bytes: frame i is ``out[i, :lens[i]]`` and then
+    its tail; returns the frame count, or -1 (nothing valid written) if a command is not finite. One call:
+    RawCommandPublisher.publish's whole framing but the transfer id, which is taken only after it succeeds."""
+    n = cmds.shape[0]
+    for i in range(n):
+        c = cmds[i]
+        if not np.isfinite(c):
+            return -1
+        if c < -1.0:
+            c = -1.0
+        elif c > 1.0:
+            c = 1.0
+        raw[i] = np.int64(np.rint(c * RAW_CMD_MAX))
+    nbytes = (14 * n + 7) // 8
+    for j in range(nbytes):
+        payload[j] = 0
+    bit = 0  # each value as 14 bits, MSB first: its low 8 bits, then its high 6 (DSDL v0)
+    for i in range(n):
+        u = raw[i] & 0x3FFF
+        v = ((u & 0xFF) << 6) | (u >> 8)
+        for b in range(13, -1, -1):
+            if (v >> b) & 1:
+                payload[bit >> 3] |= 0x80 >> (bit & 7)
+            bit += 1
+    if nbytes <= 7:
+        for j in range(nbytes):
+            out[0, j] = payload[j]
+        lens[0] = nbytes
+        return 1
+    crc = signature_crc
+    for j in range(nbytes):
+        crc = ((crc << 8) & 0xFFFF) ^ _CRC_TABLE[((crc >> 8) ^ payload[j]) & 0xFF]
+    total = nbytes + 2  # the CRC (little endian) in front of the payload
+    nf = (total + 6) // 7
+    for f in range(nf):
+        lo = f * 7
+        hi = min(lo + 7, total)
+        for j in range(lo, hi):
+            out[f, j - lo] = crc & 0xFF if j == 0 else (crc >> 8 if j == 1 else payload[j - 2])
+        lens[f] = hi - lo
+    return nf
+
+
+_TAIL_BYTES = [bytes((i,)) for i in range(256)]
+
+
+class CommandFramer:
+    """RawCommand frames straight from normalised commands, one compiled call per transfer over buffers kept
+    by the instance (one per publisher: the buffers are reused)."""
+
+    def __init__(self) -> None:
+        self._raw = np.zeros(RAW_COMMAND_MAX_LEN, dtype=np.int64)
+        self._payload = np.zeros(RAW_COMMAND_MAX_LEN * 2, dtype=np.int64)
+        self._out = np.zeros((_MAX_FRAMES, 8), dtype=np.uint8)
+        self._lens = np.zeros(_MAX_FRAMES, dtype=np.int64)
+        self.frames(
+            [0.0], lambda: 0
+        )  # loads (or compiles, once per machine) the kernel before any timed loop
+
+    def frames(self, cmds, transfer_id, source_node_id: int = 1, priority: int = 16):
+        """(can_id, [frame data, ...], raw, transfer id) of one RawCommand of normalised ``cmds`` broadcast
+        from ``source_node_id``: ``raw_command_frames(raw_command(cmds), ...)`` and ``raw_command(cmds)``,
+        byte for byte; the same ValueError as raw_command for a non-finite value or more than 20 commands.
+        ``transfer_id()`` is called once the commands are found good and gives the transfer id (None: the
+        caller frames through dronecan; then datas is None)."""
+        try:
+            c = np.asarray(cmds, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError):
+            c = None
+        nf = -1
+        if c is not None and c.ndim == 1 and c.shape[0] <= RAW_COMMAND_MAX_LEN:
+            nf = _command_frames_into(c, _SIGNATURE_CRC, self._raw, self._payload, self._out, self._lens)
+        if nf < 0:
+            raw_command(
+                cmds
+            )  # raises the plain path's one-line error (a value not finite, too many, no number)
+            raise ValueError(f"RawCommand commands must be a flat sequence of finite numbers, got {cmds!r}")
+        raw = self._raw[: c.shape[0]].tolist()
+        tid = transfer_id()
+        if tid is None:
+            return 0, None, raw, None
+        flat = self._out.tobytes()
+        tb = _TAIL_BYTES
+        datas = [
+            flat[8 * i : 8 * i + ln] + tb[t]
+            for i, (ln, t) in enumerate(zip(self._lens[:nf].tolist(), _tails(nf, tid & 0x1F)))
+        ]
+        can_id = ((priority & 0x1F) << 24) | (RAW_COMMAND_DTID << 8) | (source_node_id & 0x7F)
+        return can_id, datas, raw, tid
 
 
 def broadcast(node, msg, priority: int | None = None) -> None:

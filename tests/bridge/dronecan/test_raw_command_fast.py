@@ -96,3 +96,52 @@ def test_raw_command_fast_decoder_agrees_with_dronecan_on_good_and_bad_transfers
                 got = None
             assert got == want, (raw, j)
             assert (want == raw) == (j == 0), (raw, j)  # the good transfer decodes, the damaged ones do not
+
+
+def test_command_framer_equals_raw_command_then_raw_command_frames():
+    """The publisher's one compiled call (CommandFramer) gives the int14 values of esc_wire.raw_command and
+    the frames of raw_command_frames (proven against dronecan above) byte for byte: random commands, the
+    clip edges, exact halves of an int14 step (half to even), -0.0, every length 0..20, lists and arrays;
+    bad input raises raw_command's ValueError without taking a transfer id."""
+    import numpy as np
+    import pytest
+
+    from bridge.dronecan.esc_wire import raw_command
+    from bridge.dronecan.raw_command_fast import CommandFramer, raw_command_frames
+
+    rng = random.Random(21)
+    framer = CommandFramer()
+    edges = [
+        0.0,
+        -0.0,
+        1.0,
+        -1.0,
+        1.5,
+        -7.0,
+        1e300,
+        -1e300,
+        0.5 / 8191,
+        -0.5 / 8191,
+        2.5 / 8191,
+        8190.5 / 8191,
+    ]
+    cases = [[], edges[:20], [1.0] * 20, [-1.0] * 20]
+    cases += [[rng.uniform(-1.3, 1.3) for _ in range(rng.randint(0, 20))] for _ in range(1500)]
+    cases += [
+        [(rng.randint(-8200, 8200) + 0.5) / 8191 for _ in range(rng.randint(1, 20))] for _ in range(300)
+    ]
+    for k, cmds in enumerate(cases):
+        node, tid, prio = rng.randint(1, 127), k % 40, rng.choice([0, 16, 20, 31])
+        raw = raw_command(cmds)
+        want_id, want = raw_command_frames(raw, node, tid, prio)
+        arg = np.array(cmds) if k % 2 else cmds
+        can_id, datas, got_raw, got_tid = framer.frames(arg, lambda t=tid: t, node, prio)
+        assert (can_id, datas, got_raw, got_tid) == (want_id, want, raw, tid), cmds
+    taken = []
+    for bad in ([0.0, float("nan")], [float("inf")], [0.0] * 21, [[0.0, 1.0]], ["x"], 3.0):
+        with pytest.raises((ValueError, TypeError)) as info:
+            framer.frames(bad, lambda: taken.append(1) or 0)
+        with pytest.raises(info.type) as plain:
+            raw_command(bad)
+        assert str(info.value) == str(plain.value)
+    assert taken == []
