@@ -33,9 +33,17 @@ import operator
 import struct
 
 import dronecan
+import numpy as np
+from numba import njit
 
 from bridge.dronecan.node_access import classic_transfer_id
-from bridge.dronecan.raw_command_fast import FastTransfer, datas_payload, dsdl_layout, message_frames
+from bridge.dronecan.raw_command_fast import (
+    _CRC_TABLE,
+    FastTransfer,
+    datas_payload,
+    dsdl_layout,
+    message_frames,
+)
 
 ESC_STATUS = dronecan.uavcan.equipment.esc.Status
 NODE_STATUS = dronecan.uavcan.protocol.NodeStatus
@@ -160,6 +168,101 @@ def esc_status_payload(
         ((r >> 16) << 6) | (pct >> 1),
         ((pct & 1) << 7) | (idx << 2),  # + 2 bits of padding
     )
+
+
+@njit(cache=True)
+def _f16_bits(x):
+    """f16_from_float in compiled form, step for step (float32 roundings by np.float32, bits by view)."""
+    if x > F16_MAX:
+        x = F16_MAX
+    elif x < -F16_MAX:
+        x = -F16_MAX
+    u = np.int64(np.array([np.float32(x)]).view(np.uint32)[0])
+    sign = u & 0x80000000
+    u ^= sign
+    if u >= 0x7F800000:
+        out = 0x7FFF if u > 0x7F800000 else 0x7C00
+    else:
+        f = np.float64(np.array([np.uint32(u & 0xFFFFF000)]).view(np.float32)[0]) * _MAGIC_F16
+        u = np.int64(np.array([np.float32(f)]).view(np.uint32)[0]) + 0x1000
+        if u > 0x0F800000:
+            u = 0x0F800000
+        out = (u >> 13) & 0xFFFF
+    return out | (sign >> 16)
+
+
+@njit(cache=True)
+def _status_frames_into(ec, voltage, current, temperature, rpm, pct, idx, tail0, crc_table, out):
+    """esc.Status's 14 payload bytes (esc_status_payload) and its three classic frames (message_frames: the
+    transfer CRC seeded with the type's signature CRC in front, 7 + 7 + 2 bytes, each with its tail byte;
+    ``tail0``: the transfer id, the toggle and start/end bits are added here) into ``out`` (19 bytes)."""
+    ec = 0 if ec < 0 else (0xFFFFFFFF if ec > 0xFFFFFFFF else ec)
+    r = -(1 << 17) if rpm < -(1 << 17) else ((1 << 17) - 1 if rpm > (1 << 17) - 1 else rpm)
+    r &= 0x3FFFF
+    pct = 0 if pct < 0 else (127 if pct > 127 else pct)
+    idx = 0 if idx < 0 else (31 if idx > 31 else idx)
+    p = np.empty(14, dtype=np.int64)
+    p[0], p[1], p[2], p[3] = ec & 0xFF, (ec >> 8) & 0xFF, (ec >> 16) & 0xFF, (ec >> 24) & 0xFF
+    h = _f16_bits(voltage)
+    p[4], p[5] = h & 0xFF, h >> 8
+    h = _f16_bits(current)
+    p[6], p[7] = h & 0xFF, h >> 8
+    h = _f16_bits(temperature)
+    p[8], p[9] = h & 0xFF, h >> 8
+    p[10], p[11] = r & 0xFF, (r >> 8) & 0xFF
+    p[12] = ((r >> 16) << 6) | (pct >> 1)
+    p[13] = ((pct & 1) << 7) | (idx << 2)
+    crc = np.int64(ESC_STATUS_CRC)
+    for j in range(14):
+        crc = ((crc << 8) & 0xFFFF) ^ crc_table[((crc >> 8) ^ p[j]) & 0xFF]
+    out[0], out[1] = crc & 0xFF, crc >> 8
+    for j in range(5):
+        out[2 + j] = p[j]
+    out[7] = 0x80 | tail0
+    for j in range(7):
+        out[8 + j] = p[5 + j]
+    out[15] = 0x20 | tail0
+    out[16], out[17] = p[12], p[13]
+    out[18] = 0x40 | tail0
+
+
+class StatusFramer:
+    """esc.Status frames from an ESC's telemetry in one compiled call, into a buffer kept by the instance:
+    ``message_frames(esc_status_payload(...), ESC_STATUS_DTID, ESC_STATUS_CRC, ...)``'s frames byte for byte
+    (tests/bridge/dronecan/test_esc_status_fast.py). The simulated ESC bank's per-Status path."""
+
+    def __init__(self) -> None:
+        self._out = np.zeros(19, dtype=np.uint8)
+        self.frames(0, 0.0, 0.0, 0.0, 0, 0, 0, 0)  # loads (or compiles, once per machine) the kernel
+
+    def frames(
+        self,
+        error_count: int,
+        voltage: float,
+        current: float,
+        temperature: float,
+        rpm: int,
+        power_rating_pct: int,
+        esc_index: int,
+        transfer_id: int,
+    ) -> list[bytes]:
+        """The three frames' data of one esc.Status (ints as esc_status_payload takes them: TypeError for a
+        float; values saturated alike)."""
+        out = self._out
+        _status_frames_into(
+            _index(error_count),
+            float(voltage),
+            float(current),
+            float(temperature),
+            _index(rpm),
+            _index(power_rating_pct),
+            _index(esc_index),
+            transfer_id & 0x1F,
+            _CRC_TABLE,
+            out,
+        )
+        b = out.tobytes()
+        return [b[:8], b[8:16], b[16:]]
 
 
 def node_status_payload(uptime_sec: int, health: int, mode: int, sub_mode: int = 0, vendor: int = 0) -> bytes:

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import operator
 import signal
 import sys
 import time
@@ -45,12 +46,11 @@ from dronecan.node import DEFAULT_TRANSFER_PRIORITY
 
 from bridge.can import CanBus, as_bus, open_bus
 from bridge.dronecan.esc_status_fast import (
-    ESC_STATUS_CRC,
     ESC_STATUS_DTID,
     NODE_STATUS_CRC,
     NODE_STATUS_DTID,
     PLAN_OK,
-    esc_status_payload,
+    StatusFramer,
     node_status_payload,
 )
 from bridge.dronecan.esc_wire import RAW_COMMAND_MAX_LEN, command_from_raw
@@ -78,6 +78,8 @@ RPM_LIMIT = 131071  # Status.rpm is int18
 _STATUS_FIELDS = ("error_count", "voltage", "current", "temperature", "rpm", "power_rating_pct")
 NODE_STATUS_PERIOD_S = 1.0
 _TIMEOUT_MARGIN_S = 1e-6  # _timeouts looks this much before a command can time out (float rounding)
+_I64 = 1 << 63  # the compiled Status framer takes ints in int64 (the bank's are far inside: clamped)
+_index = operator.index
 
 
 @dataclass
@@ -99,8 +101,6 @@ class _Esc:
     next_status: float | None = None
     next_node_status: float | None = None
     status_msg: object | None = None  # one esc.Status per ESC, reused: only changed fields are re-encoded
-    status_vals: tuple = ()  # the values of status_payload
-    status_payload: bytes | None = None  # esc.Status payload bytes (bridge.dronecan.esc_status_fast), reused
     status_msg_vals: tuple = ()  # the values set in status_msg (the dronecan fallback)
     fault: str | None = None  # None, "silent" or "error" (vehicle_sim.faults.board)
 
@@ -150,6 +150,7 @@ class EscBank:
             )
             self._escs.append(_Esc(int(i), int(nid), str(name), node, info))
         self._by_node = {e.node_id: e for e in self._escs}
+        self._status_framer = StatusFramer()
         self._index_set = set(idx)
         self._max_index = max(idx)
         self.raw_command_count = 0
@@ -423,20 +424,28 @@ class EscBank:
         return batch
 
     def _status_frames(self, e: _Esc, batch: list) -> list:
-        """ESC e's esc.Status with its current telemetry appended to ``batch``: payload bytes from
-        bridge.dronecan.esc_status_fast (the bytes dronecan's encoder gives, re-encoded only when a value
-        changed), through dronecan's object model for what that does not handle (a node it cannot frame,
-        a value it refuses). Returns the batch to go on with (a new one after a dronecan send)."""
+        """ESC e's esc.Status with its current telemetry appended to ``batch``: its three frames from one
+        compiled call (bridge.dronecan.esc_status_fast.StatusFramer: the bytes dronecan's encoder gives),
+        through dronecan's object model for what that does not handle (a node it cannot frame, a value it
+        refuses). Returns the batch to go on with (a new one after a dronecan send)."""
         vals = (e.error_count, e.voltage, e.current, e.temperature_k, e.rpm, e.power_pct)
-        if vals != e.status_vals or e.status_payload is None:
-            try:
-                e.status_payload = esc_status_payload(*vals, e.index)
-            except (TypeError, ValueError, OverflowError):
-                e.status_payload = None
-        e.status_vals = vals
-        out = self._frames_of(e, e.status_payload, ESC_STATUS_DTID, ESC_STATUS_CRC, batch)
-        if out is not None:
-            return out
+        try:  # what esc_status_payload accepts (ints as ints, int64), checked before a transfer id is taken
+            args = (
+                _index(vals[0]),
+                float(vals[1]),
+                float(vals[2]),
+                float(vals[3]),
+                _index(vals[4]),
+                _index(vals[5]),
+            )
+            ok = -_I64 <= args[0] < _I64 and -_I64 <= args[4] < _I64 and -_I64 <= args[5] < _I64
+        except (TypeError, ValueError, OverflowError):
+            ok = False
+        tid = classic_transfer_id(e.node, ESC_STATUS_DTID) if ok and PLAN_OK[ESC_STATUS_DTID] else None
+        if tid is not None:
+            can_id = (DEFAULT_TRANSFER_PRIORITY << 24) | (ESC_STATUS_DTID << 8) | e.node_id
+            batch.extend([(can_id, f) for f in self._status_framer.frames(*args, e.index, tid)])
+            return batch
         if batch:
             self._send_batch(batch, 1)
         self._send(lambda: fast_broadcast(e.node, self._status_msg(e)))  # = node.broadcast

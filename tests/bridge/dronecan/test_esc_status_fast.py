@@ -205,3 +205,45 @@ def test_node_status_fast_decoder_agrees_with_dronecan_on_good_and_bad_transfers
             got, want = _fast_and_dronecan(decode_node_status_frames, fr, fields)
             assert got == want, (k, j, got, want)
             assert (want is not None) == (j in (0, 5)), (k, j)  # good and longer decode; broken ones not
+
+
+def test_status_framer_equals_payload_then_message_frames():
+    """The ESC bank's one compiled call per esc.Status (StatusFramer) gives the frames of
+    message_frames(esc_status_payload(...)) byte for byte (the payload proven against dronecan above): random
+    and edge values (float16 rounding, subnormals, saturation, +-inf, NaN, -0.0), ints saturated alike,
+    every transfer id."""
+    from bridge.dronecan.esc_status_fast import (
+        ESC_STATUS_CRC,
+        ESC_STATUS_DTID,
+        StatusFramer,
+        esc_status_payload,
+    )
+    from bridge.dronecan.raw_command_fast import message_frames
+
+    rng = random.Random(21)
+    framer = StatusFramer()
+    ints = [0, 1, 5, 31, 32, 127, 128, 131071, 131072, -131072, -131073, 2**32 - 1, 2**32, -1, -(2**40)]
+    floats = [
+        0.0,
+        -0.0,
+        65504.0,
+        65519.99,
+        65520.0,
+        -65520.0,
+        1e-8,
+        -6e-8,
+        6.1e-5,
+        float("inf"),
+        float("-inf"),
+    ]
+    floats += [float("nan"), 2.0**-24, 2.0**-25, 3 * 2.0**-26, 16.0, 300.0, 1e300]
+    for k in range(6000):
+        pick = lambda lo, hi: rng.choice(ints) if rng.random() < 0.3 else rng.randint(lo, hi)  # noqa: E731
+        f = lambda: rng.choice(floats) if rng.random() < 0.2 else _random_float(rng)  # noqa: E731
+        vals = (pick(0, 2**32 - 1), f(), f(), f(), pick(-(2**17), 2**17 - 1), pick(0, 127), pick(0, 31))
+        tid = k % 37
+        node = rng.randint(1, 127)
+        _can_id, want = message_frames(
+            esc_status_payload(*vals), ESC_STATUS_DTID, ESC_STATUS_CRC, node, tid, 16
+        )
+        assert framer.frames(*vals, tid) == want, vals
