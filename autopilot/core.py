@@ -171,6 +171,11 @@ class AutopilotCore:
     def on_pressure(self, t: float, abs_pressure_pa: float) -> None:
         self.estimator.update_pressure(t, abs_pressure_pa)
 
+    def on_imu_pressure(self, t: float, accel_frd, gyro_frd, mag_frd_gauss, abs_pressure_pa: float) -> bool:
+        """on_imu then on_pressure of one instant in one estimator call where it can (True); False: nothing
+        was done, make the two calls (autopilot.estimation.navigation.update_imu_pressure)."""
+        return self.estimator.update_imu_pressure(t, accel_frd, gyro_frd, mag_frd_gauss, abs_pressure_pa)
+
     def on_navfix(self, t: float, pos_ned, vel_body, quat=None) -> None:
         self.estimator.update_navfix(t, pos_ned, vel_body, quat)
 

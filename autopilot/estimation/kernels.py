@@ -198,6 +198,17 @@ def axis_update(x, p, axis, idx, z, r, may_reject) -> bool:
 
 
 @njit(cache=True, fastmath=False)
+def imu_pressure_update(q, bias, omega, x, p, acc, gyr, mag, has_mag, dt, par, z, r, may_reject) -> int:
+    """One sensor instant of IMU and pressure in one call: imu_update, then (when it took the sample) the
+    depth update of the z filter, axis_update(x, p, 2, 0, z, r, may_reject) (z: NED m of the body origin,
+    r: variance m^2). -1: the IMU sample refused, nothing changed; 0: IMU stepped, depth rejected; 1: both
+    taken. The same arithmetic as the two calls one after the other (fastmath off: no contraction)."""
+    if not imu_update(q, bias, omega, x, p, acc, gyr, mag, has_mag, dt, par):
+        return -1
+    return 1 if scalar_update(x[2], p[2], 0, z, r, may_reject) else 0
+
+
+@njit(cache=True, fastmath=False)
 def navfix_update(x, p, pos, v_ned, has_vel, r_pos, r_vel, may_reject) -> bool:
     """A nav fix on filters that all hold a position: the three position updates (pos: NED m, variance r_pos
     m^2), then, with has_vel, the three velocity updates (v_ned: NED m/s, variance r_vel), each as
@@ -256,6 +267,10 @@ def warm_up() -> None:
     )  # fmt: skip
     p3 = np.tile(np.eye(3), (3, 1, 1))
     axis_update(np.zeros((3, 3)), p3, 2, 0, 0.0, 1.0, True)
+    imu_pressure_update(
+        np.array([1.0, 0.0, 0.0, 0.0]), z3.copy(), z3.copy(), np.zeros((3, 3)), np.tile(np.eye(3), (3, 1, 1)),
+        np.array([0.0, 0.0, -9.8]), z3.copy(), z3.copy(), True, 0.004, par, 0.0, 1.0, True,
+    )  # fmt: skip
     navfix_update(np.zeros((3, 3)), p3, z3, z3, True, 1.0, 1.0, True)
     navfix_inputs_plain(z3, z3, np.array([1.0, 0.0, 0.0, 0.0]), True, 1.0, 1.0)
     _warm_frames()  # quat_to_rot_into of the navigation fix

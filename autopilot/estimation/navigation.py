@@ -59,6 +59,7 @@ from autopilot.estimation.kernels import (
     all_finite,
     axis_update,
     estimate_out,
+    imu_pressure_update,
     imu_sample_ok,
     imu_update,
     navfix_inputs_plain,
@@ -142,6 +143,17 @@ class NavigationEstimator:
     declination = _packed(PAR_DECL, "magnetic declination, east of true north (rad)")
     q_acc = _packed(PAR_QACC, "accelerometer white-noise variance density ((m/s^2)^2 s)")
     q_bias = _packed(PAR_QBIAS, "accelerometer bias random-walk variance density ((m/s^2)^2 / s)")
+
+    # update_imu_pressure stands for update_imu + update_pressure only where a class keeps both (and the
+    # depth helpers they use) as defined here; a subclass that changes one gets the two calls instead
+    _fused_methods = ("update_imu", "update_pressure", "depth_from_pressure", "_vertical_fix", "_count")
+    _fuse_imu_pressure = True
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        cls._fuse_imu_pressure = all(
+            getattr(cls, n) is getattr(NavigationEstimator, n) for n in NavigationEstimator._fused_methods
+        )
 
     def __init__(
         self,
@@ -305,6 +317,65 @@ class NavigationEstimator:
                         self.t_now = tf
                     return
         self._update_imu(t, accel_frd, gyro_frd, mag_frd_gauss)
+
+    def update_imu_pressure(self, t: float, accel_frd, gyro_frd, mag_frd_gauss, abs_pressure_pa) -> bool:
+        """An IMU sample and an absolute pressure (Pa) of the same instant t, as update_imu then
+        update_pressure, in one compiled call when both are the regular case (a levelled filter, the IMU
+        interval in (0, 0.5] s, the depth below the surface band, a depth filter already anchored, a port at
+        the origin): True then, with the state of the two calls bit for bit. False: nothing changed (the
+        caller makes the two calls, which handle and name the rest)."""
+        t_now = self.t_now
+        t_prev = self.t_last["imu"]
+        if not self._fuse_imu_pressure or t_now is None or t_prev is None:
+            return False
+        if not self.attitude_init or not self.pos_init[2]:
+            return False
+        try:
+            tf, pa = float(t), float(abs_pressure_pa)
+            acc = np.asarray(accel_frd, dtype=float)
+            gyr = np.asarray(gyro_frd, dtype=float)
+            mag = None if mag_frd_gauss is None else np.asarray(mag_frd_gauss, dtype=float)
+        except (TypeError, ValueError):
+            return False
+        lv = self.pressure_lever
+        if (
+            not abs(tf - t_now) <= MAX_TIME_JUMP_S  # NaN/inf fail here
+            or not 0.0 < tf - t_prev <= 0.5
+            or not 0 < pa <= PRESSURE_MAX_PA
+            or acc.shape != (3,)
+            or gyr.shape != (3,)
+            or (mag is not None and mag.shape != (3,))
+            or lv[0] != 0.0
+            or lv[1] != 0.0
+            or lv[2] != 0.0
+            or not self.timeouts["imu"] >= 0.0  # update_pressure's "IMU alive" (its sample is of time t)
+        ):
+            return False
+        depth = self.depth_from_pressure(pa)
+        if depth <= self.surface_band:  # the one-sided surface update: update_pressure's own path
+            return False
+        has_mag = mag is not None
+        cons = self._consecutive
+        # z = depth - lever_z with a port at the origin (update_pressure's lever_z = 0.0)
+        got = imu_pressure_update(
+            self.q, self.gyro_bias, self.omega, self.x, self.P, acc, gyr, mag if has_mag else _NO_MAG,
+            has_mag, tf - t_prev, self._imu_par, float(depth - 0.0), float(self.r_depth),
+            cons["pressure"] < 5,
+        )  # fmt: skip
+        if got < 0:
+            return False  # the IMU sample refused: nothing changed
+        # update_imu's and _vertical_fix's bookkeeping: both stamps at t, the clock at the newest
+        self._time_jumps = 0
+        self.t_last["imu"] = tf
+        self.t_last["pressure"] = tf
+        if tf > t_now:
+            self.t_now = tf
+        self._t_coast = None
+        if got:
+            cons["pressure"] = 0
+        else:
+            self._count("pressure", False)
+        return True
 
     def _update_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss) -> None:
         """update_imu's other cases: the first samples, gaps, and the errors."""

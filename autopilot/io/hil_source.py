@@ -1,10 +1,11 @@
 """HilSource: the simulator's HIL link (PX4 simulator API) as the autopilot's SensorSource.
 
-HIL_SENSOR gives an ImuSample (when its accel or gyro bits are set), a PressureSample (abs_pressure bit) and
-then the SensorFrame of its time_usec; ODOMETRY a NavFixSample; HIL_GPS with a 3-D fix a GpsSample;
-NAMED_VALUE_INT "LEAK" a LeakSample. Wire units become SI here (hPa -> Pa, degE7 -> deg, mm -> m, cm/s -> m/s,
-cm -> m; 65535 = unknown accuracy). The answer to a frame is HIL_ACTUATOR_CONTROLS (autopilot.io.sink
-HilActuatorSink, on the same HilClient).
+HIL_SENSOR gives one SensorInstant of its time_usec: the IMU part when its accel or gyro bits are set
+(the magnetometer with its bits), the pressure part with the abs_pressure bit (the intake treats it as the
+ImuSample, PressureSample and SensorFrame it stands for); ODOMETRY a NavFixSample; HIL_GPS with a 3-D fix
+a GpsSample; NAMED_VALUE_INT "LEAK" a LeakSample. Wire units become SI here (hPa -> Pa, degE7 -> deg,
+mm -> m, cm/s -> m/s, cm -> m; 65535 = unknown accuracy). The answer to a frame is HIL_ACTUATOR_CONTROLS
+(autopilot.io.sink HilActuatorSink, on the same HilClient).
 
 A decoder reads one frame's row of wire values (bridge.mavlink.codec.Frames, one compiled scan per TCP read):
 no message object per frame; the IMU, position and velocity arrays are views of the read's fresh matrix.
@@ -13,7 +14,7 @@ no message object per frame; the IMU, position and velocity arrays are views of 
 from __future__ import annotations
 
 from autopilot.io.hil_client import HilClient
-from autopilot.io.samples import GpsSample, ImuSample, LeakSample, NavFixSample, PressureSample, SensorFrame
+from autopilot.io.samples import GpsSample, LeakSample, NavFixSample, SensorInstant
 from bridge.mavlink.codec import field_slice
 from bridge.mavlink.hil_contract import ABS_PRESSURE_BIT, ACCEL_BITS, GYRO_BITS, LEAK_NAME, MAG_BITS
 from bridge.mavlink.hil_frames import HIL_TYPES
@@ -42,12 +43,19 @@ _TBOOT, _VALUE = _N["time_boot_ms"].start, _N["value"].start
 def _hil_sensor(row, t_us: int, out: list) -> None:
     t = t_us * 1e-6
     bits = int(row[_BITS])
-    if bits & (ACCEL_BITS | GYRO_BITS):
-        # float64 arrays of 3 (views of the read's matrix): the estimator's one-call path
-        out.append(ImuSample(t, row[_ACC], row[_GYR], row[_MAG] if bits & MAG_BITS else None))
-    if bits & ABS_PRESSURE_BIT:
-        out.append(PressureSample(t, float(row[_ABS_P]) * 100.0))
-    out.append(SensorFrame(t, t_us))
+    imu = bits & (ACCEL_BITS | GYRO_BITS)
+    # one SensorInstant (IMU, pressure, end of the instant) instead of three samples; the IMU arrays are
+    # float64 views of the read's matrix (the estimator's one-call path)
+    out.append(
+        SensorInstant(
+            t,
+            t_us,
+            row[_ACC] if imu else None,
+            row[_GYR] if imu else None,
+            row[_MAG] if imu and bits & MAG_BITS else None,
+            float(row[_ABS_P]) * 100.0 if bits & ABS_PRESSURE_BIT else None,
+        )
+    )
 
 
 def _odometry(row, t_us: int, out: list) -> None:

@@ -20,6 +20,7 @@ from autopilot.io.samples import (
     PressureSample,
     RangeSample,
     SensorFrame,
+    SensorInstant,
 )
 
 
@@ -44,7 +45,12 @@ class SensorIntake:
             RangeSample: self._range,
             LeakSample: self._leak,
             SensorFrame: on_frame,
+            SensorInstant: self._instant,
         }
+        self.on_frame = on_frame
+        # the core's one-call IMU + pressure update (autopilot.core.AutopilotCore.on_imu_pressure); a core
+        # without it gets the two calls
+        self._imu_pressure = getattr(core, "on_imu_pressure", None)
 
     def feed(self, samples: list) -> None:
         """Hand samples (in time order) on; a ValueError (a value refused) counts in bad_values."""
@@ -54,6 +60,32 @@ class SensorIntake:
                 feed[s.__class__](s)
             except ValueError:
                 self.bad_values += 1
+
+    def _instant(self, s: SensorInstant) -> None:
+        """An IMU + pressure instant: what an ImuSample, a PressureSample and a SensorFrame of its parts would
+        do, in that order, with the two estimator updates in one call where the core can (each part's
+        ValueError counted on its own, as for separate samples)."""
+        imu = s.accel is not None
+        prs = s.pressure_pa is not None
+        fused = self._imu_pressure
+        if imu and prs and fused is not None and fused(s.t, s.accel, s.gyro, s.mag, s.pressure_pa):
+            seen = self.seen
+            seen.add("imu")
+            seen.add("pressure")
+            self._stamp("imu", s.t)
+            self._stamp("pressure", s.t)
+        else:
+            if imu:
+                try:
+                    self._imu(s)
+                except ValueError:
+                    self.bad_values += 1
+            if prs:
+                try:
+                    self._pressure(s)
+                except ValueError:
+                    self.bad_values += 1
+        self.on_frame(s)
 
     def _stamp(self, source: str, t_sample: float) -> None:
         t = t_sample if self.lockstep else time.monotonic() - self.loop_start

@@ -105,3 +105,18 @@ class SensorFrame:
 
     t: float
     time_usec: int
+
+
+@dataclass(slots=True)
+class SensorInstant:
+    """One sensor instant of a source that samples its IMU and pressure together (a HIL_SENSOR): the IMU
+    sample (accel/gyro None when not measured, mag None when not measured), the absolute pressure (Pa, None
+    when not measured), then the end of the instant, as ImuSample + PressureSample + SensorFrame would give
+    them, in one object. Its field names are theirs, so each part reads as the sample it stands for."""
+
+    t: float
+    time_usec: int
+    accel: np.ndarray | None
+    gyro: np.ndarray | None
+    mag: np.ndarray | None
+    pressure_pa: float | None

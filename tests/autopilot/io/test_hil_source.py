@@ -8,7 +8,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.io import hil_source as hs
-from autopilot.io.samples import GpsSample, ImuSample, LeakSample, NavFixSample, PressureSample, SensorFrame
+from autopilot.io.samples import GpsSample, LeakSample, NavFixSample, SensorInstant
 from autopilot.io.sink import RawCommandSink
 from bridge.mavlink import hil_contract as hc
 from bridge.mavlink.codec import MavCodec, accept_mask
@@ -30,16 +30,15 @@ def hil_sensor(bits: int, time_usec: int = 1_500_000):
     )
 
 
-def test_hil_sensor_gives_imu_pressure_then_its_frame():
+def test_hil_sensor_gives_one_instant_with_its_parts():
     bits = hc.ACCEL_BITS | hc.GYRO_BITS | hc.MAG_BITS | hc.ABS_PRESSURE_BIT
-    imu, prs, frame = decode(hil_sensor(bits))
-    assert isinstance(imu, ImuSample) and imu.t == pytest.approx(1.5)
-    assert imu.accel.dtype == np.float64 and imu.mag is not None
-    assert isinstance(prs, PressureSample) and prs.pressure_pa == pytest.approx(101325.0)
-    assert isinstance(frame, SensorFrame) and frame.time_usec == 1_500_000
-    imu, frame = decode(hil_sensor(hc.ACCEL_BITS | hc.GYRO_BITS))
-    assert imu.mag is None and isinstance(frame, SensorFrame)
-    assert [type(s) for s in decode(hil_sensor(0))] == [SensorFrame]
+    (s,) = decode(hil_sensor(bits))
+    assert isinstance(s, SensorInstant) and s.t == pytest.approx(1.5) and s.time_usec == 1_500_000
+    assert s.accel.dtype == np.float64 and s.mag is not None and s.pressure_pa == pytest.approx(101325.0)
+    (s,) = decode(hil_sensor(hc.ACCEL_BITS | hc.GYRO_BITS))
+    assert s.accel is not None and s.mag is None and s.pressure_pa is None
+    (s,) = decode(hil_sensor(0))
+    assert s.accel is None and s.gyro is None and s.mag is None and s.pressure_pa is None
 
 
 def test_gps_odometry_leak():

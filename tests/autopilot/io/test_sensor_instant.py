@@ -1,0 +1,203 @@
+"""The one-object HIL_SENSOR path (autopilot.io.hil_source -> SensorInstant -> SensorIntake._instant ->
+AutopilotCore.on_imu_pressure) against the three-sample path it replaced (kept here as the oracle): the same
+estimator state bit for bit, the same bookkeeping, the same frames, sample by sample, over regular instants
+and every case the one-call update hands back (first samples, gaps, time jumps, the surface, refused
+values, rejected depths, a lever arm, an estimator subclass)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from autopilot.core import AutopilotCore, CoreConfig
+from autopilot.estimation.air import AirNavigationEstimator
+from autopilot.estimation.navigation import NavigationEstimator
+from autopilot.io import hil_source as hs
+from autopilot.io.intake import SensorIntake
+from autopilot.io.samples import ImuSample, PressureSample, SensorFrame
+from bridge.mavlink import hil_contract as hc
+from bridge.mavlink.codec import MavCodec, accept_mask
+from bridge.mavlink.hil_frames import HIL_TYPES
+from vehicles import load
+
+RHO_G = 997.0 * 9.80665
+
+
+def _plain_hil_sensor(row, t_us: int, out: list) -> None:
+    """The decoder this path replaced: ImuSample, PressureSample, then the SensorFrame (the oracle)."""
+    t = t_us * 1e-6
+    bits = int(row[hs._BITS])
+    if bits & (hc.ACCEL_BITS | hc.GYRO_BITS):
+        out.append(ImuSample(t, row[hs._ACC], row[hs._GYR], row[hs._MAG] if bits & hc.MAG_BITS else None))
+    if bits & hc.ABS_PRESSURE_BIT:
+        out.append(PressureSample(t, float(row[hs._ABS_P]) * 100.0))
+    out.append(SensorFrame(t, t_us))
+
+
+def _wire(msgs) -> tuple:
+    codec = MavCodec()
+    data = b"".join(codec.encode(m) for m in msgs)
+    frames, _ = MavCodec().decode_frames(data, accept_mask(HIL_TYPES))
+    return frames
+
+
+def _sensor(t_us, acc, gyr, depth_m, bits=None, mag=(0.2, 0.0, 0.4)):
+    hpa = (101325.0 + RHO_G * depth_m) / 100.0 if math.isfinite(depth_m) else depth_m
+    bits = (hc.ACCEL_BITS | hc.GYRO_BITS | hc.MAG_BITS | hc.ABS_PRESSURE_BIT) if bits is None else bits
+    return M.MAVLink_hil_sensor_message(t_us, *acc, *gyr, *mag, hpa, 0.0, 0.0, 20.0, bits, 0)
+
+
+def _stream(rng, n=400, t0_us=1_000_000):
+    """A HIL_SENSOR stream with the cases the one-call path must hand back: a start at the surface, a dive,
+    a gap, a repeated stamp, a time jump, NaN and full-scale samples, missing parts, depth outliers."""
+    msgs = []
+    t_us, depth = t0_us, 0.0
+    for k in range(n):
+        t_us += 4000
+        depth = min(depth + 0.01, 3.0) if k > 20 else 0.0  # at the surface first, then below the band
+        acc = tuple(0.05 * rng.standard_normal(3) + (0.0, 0.0, -9.80665))
+        gyr = tuple(0.01 * rng.standard_normal(3))
+        d = depth + 0.005 * rng.standard_normal()
+        bits = None
+        if k == 60:
+            t_us += 700_000  # a gap beyond 0.5 s: no IMU step
+        if k == 80:
+            t_us -= 4000  # a repeated stamp
+        if k == 100:
+            acc = (math.nan, 0.0, -9.8)  # refused IMU sample
+        if k == 110:
+            acc = (400.0, 0.0, -9.8)  # beyond full scale
+        if k == 120:
+            bits = hc.ACCEL_BITS | hc.GYRO_BITS  # no pressure
+        if k == 130:
+            bits = hc.ABS_PRESSURE_BIT  # pressure only
+        if k == 140:
+            bits = 0
+        if 150 <= k < 160:
+            d = depth + 5.0  # depth outliers: rejected, then taken after 5
+        if k == 170:
+            d = math.nan
+        if k == 180:
+            t_us += 8_000_000  # a time jump beyond 5 s (refused until it resyncs)
+        if k == 200:
+            d = -1.0  # above the surface again
+        msgs.append(_sensor(t_us, acc, gyr, d, bits))
+    return msgs
+
+
+def _state(core: AutopilotCore, it: SensorIntake) -> tuple:
+    e = core.estimator
+    arrays = tuple(a.copy() for a in (e.q, e.gyro_bias, e.omega, e.x, e.P, e.pos_init))
+    scalars = (
+        dict(e.t_last), e.t_now, dict(e.rejects), dict(e._consecutive), e.rejected_total, e._time_jumps,
+        e._t_coast, e.attitude_init, it.bad_values, dict(it.last), set(it.seen),
+    )  # fmt: skip
+    return arrays, scalars
+
+
+def _pair(core_factory):
+    out = []
+    for _ in range(2):
+        core = core_factory()
+        frames: list = []
+        it = SensorIntake(core, lambda s: {}, lambda f, fr=frames: fr.append((f.t, f.time_usec)), True)
+        out.append((core, it, frames))
+    return out
+
+
+def _run(core_factory, msgs):
+    """Feed msgs one frame at a time through both paths; compare after every frame."""
+    (c_new, it_new, f_new), (c_old, it_old, f_old) = _pair(core_factory)
+    frames = _wire(msgs)
+    fused = 0
+    for k, p in enumerate(frames.plans):
+        new: list = []
+        old: list = []
+        hs._BY_PLAN[p](frames.vals[k], frames.time_usec[k], new)
+        _plain_hil_sensor(frames.vals[k], frames.time_usec[k], old)
+        before = c_new.estimator.t_last["imu"]
+        it_new.feed(new)
+        it_old.feed(old)
+        fused += c_new.estimator.t_last["imu"] != before
+        a_new, s_new = _state(c_new, it_new)
+        a_old, s_old = _state(c_old, it_old)
+        for x, y in zip(a_new, a_old, strict=True):
+            assert x.tobytes() == y.tobytes(), f"frame {k}"
+        assert s_new == s_old, f"frame {k}"
+        assert f_new == f_old
+    return fused
+
+
+def test_instants_match_the_three_sample_path_bit_for_bit():
+    vehicle = load("bluerov2-heavy")
+    n = _run(lambda: AutopilotCore(vehicle, config=CoreConfig()), _stream(np.random.default_rng(3)))
+    assert n > 300  # most instants took the one-call path (the rest the two calls)
+
+
+def test_lever_arm_and_subclass_take_the_two_calls_with_the_same_result():
+    vehicle = load("bluerov2-heavy")
+
+    def lever():
+        core = AutopilotCore(vehicle, config=CoreConfig())
+        core.estimator.pressure_lever = np.array([0.1, 0.0, -0.05])
+        return core
+
+    _run(lever, _stream(np.random.default_rng(4), n=120))
+
+    class Tweaked(NavigationEstimator):
+        def update_pressure(self, t, abs_pressure_pa):
+            super().update_pressure(t, abs_pressure_pa + 1.0)
+
+    assert NavigationEstimator._fuse_imu_pressure and not Tweaked._fuse_imu_pressure
+    assert not AirNavigationEstimator._fuse_imu_pressure
+
+
+def test_one_call_update_refuses_without_change_where_it_cannot_stand_for_the_two():
+    e = NavigationEstimator()
+    acc, gyr = np.array([0.0, 0.0, -9.80665]), np.zeros(3)
+    assert not e.update_imu_pressure(0.0, acc, gyr, None, 101325.0 + RHO_G)  # nothing levelled yet
+    e.update_imu(0.0, acc, gyr)
+    e.update_imu(0.004, acc, gyr)
+    e.update_pressure(0.004, 101325.0 + RHO_G)
+    snap = (e.q.copy(), e.x.copy(), e.P.copy(), dict(e.t_last))
+    for t, a, pa in (
+        (0.008, acc, 101325.0),  # at the surface: the one-sided update
+        (0.008, acc, math.nan),
+        (0.008, acc, -5.0),
+        (0.008, np.array([math.nan, 0.0, -9.8]), 101325.0 + RHO_G),  # IMU refused: nothing changed
+        (0.6, acc, 101325.0 + RHO_G),  # IMU gap beyond 0.5 s
+        (0.004, acc, 101325.0 + RHO_G),  # repeated stamp
+        (9.0, acc, 101325.0 + RHO_G),  # time jump
+    ):
+        assert not e.update_imu_pressure(t, a, gyr, None, pa)
+        assert e.q.tobytes() == snap[0].tobytes() and e.x.tobytes() == snap[1].tobytes()
+        assert e.P.tobytes() == snap[2].tobytes() and e.t_last == snap[3]
+    assert e.update_imu_pressure(0.008, acc, gyr, None, 101325.0 + RHO_G)
+    assert e.t_last["imu"] == e.t_last["pressure"] == 0.008 == e.t_now
+
+
+@pytest.mark.parametrize("has_mag", [True, False])
+def test_kernel_equals_its_two_kernels(has_mag):
+    from autopilot.estimation.kernels import axis_update, imu_pressure_update, imu_update
+
+    rng = np.random.default_rng(7)
+    e = NavigationEstimator()
+    for _ in range(50):
+        q = rng.standard_normal(4)
+        q /= np.linalg.norm(q)
+        bias, omega, x = 0.01 * rng.standard_normal(3), np.zeros(3), rng.standard_normal((3, 3))
+        p = np.tile(np.diag(rng.uniform(0.1, 2.0, 3)), (3, 1, 1))
+        acc = np.array([0.0, 0.0, -9.8]) + 0.3 * rng.standard_normal(3)
+        gyr, mag = 0.1 * rng.standard_normal(3), rng.standard_normal(3)
+        z, r, may = float(rng.normal(1.0, 2.0)), 4e-4, bool(rng.integers(2))
+        a = [v.copy() for v in (q, bias, omega, x, p)]
+        b = [v.copy() for v in (q, bias, omega, x, p)]
+        got = imu_pressure_update(*a, acc, gyr, mag, has_mag, 0.004, e._imu_par, z, r, may)
+        ok = imu_update(*b, acc, gyr, mag, has_mag, 0.004, e._imu_par)
+        want = (1 if axis_update(b[3], b[4], 2, 0, z, r, may) else 0) if ok else -1
+        assert got == want
+        for u, v in zip(a, b, strict=True):
+            assert u.tobytes() == v.tobytes()
