@@ -24,6 +24,7 @@ import gc
 import json
 import math
 import select
+import socket
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -100,6 +101,13 @@ class AutopilotApp:
         self._t0 = self._last_status = time.monotonic()
         self._last_gcs = self._last_can = self._last_view = self._last_live_stats = -math.inf
         self._can_read_due = True  # lockstep: read the CAN socket at the next frame (none since our answer)
+        # _fds: the GCS endpoint list and count it was built for, its serial ports (their descriptors can
+        # change), the descriptors the lists were built from, and the lists (without, with the GCS's)
+        self._fd_eps: object = None
+        self._fd_neps = -1
+        self._fd_movable: list = []
+        self._fd_key: tuple | None = None
+        self._fd_lists: tuple[list[int], list[int]] = ([], [])
 
     def loop_time(self) -> float:
         """The autopilot's clock (s), the one its time_boot_ms reports and control steps run on: the
@@ -178,12 +186,27 @@ class AutopilotApp:
         self._stop = True
 
     def _fds(self, gcs: bool = True) -> list[int]:
-        """Descriptors to wait on: the source's, the CAN bus (real time only), (gcs=True) the GCS sockets."""
-        fds = self.source.fds() + ([e.sock.fileno() for e in self.gcs.link.endpoints] if gcs else [])
-        # lockstep reads the bus only on sensor time (_on_frame): its traffic need not wake the loop
-        if self.can_port is not None and not self.config.lockstep:
-            fds.append(self.can_port.fileno() if hasattr(self.can_port, "fileno") else -1)
-        return [fd for fd in fds if fd >= 0]
+        """Descriptors to wait on: the source's, the CAN bus (real time only), (gcs=True) the GCS sockets.
+        The lists are built again only when a descriptor changed (a reconnect, a reopened serial port,
+        another set of GCS endpoints), not for every wait."""
+        eps = self.gcs.link.endpoints
+        if eps is not self._fd_eps or len(eps) != self._fd_neps:  # the GCS endpoints: UDP sockets stay put
+            self._fd_eps, self._fd_neps = eps, len(eps)
+            self._fd_movable = [e for e in eps if not isinstance(e.sock, socket.socket)]  # serial ports
+            self._fd_key = None
+        movable = [e.sock.fileno() for e in self._fd_movable] if self._fd_movable else None
+        key = (self.source.fds(), movable)
+        if key != self._fd_key:
+            self._fd_key = key
+            own = list(key[0])
+            # lockstep reads the bus only on sensor time (_on_frame): its traffic need not wake the loop
+            if self.can_port is not None and not self.config.lockstep:
+                own.append(self.can_port.fileno() if hasattr(self.can_port, "fileno") else -1)
+            self._fd_lists = (
+                [fd for fd in own if fd >= 0],
+                [fd for fd in own + [e.sock.fileno() for e in eps] if fd >= 0],
+            )
+        return self._fd_lists[1 if gcs else 0]
 
     def _service(self, now: float) -> None:
         if (

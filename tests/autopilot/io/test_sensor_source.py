@@ -122,3 +122,23 @@ def test_refused_samples_are_counted_not_fatal(app_parts):
     app.intake.feed(parts.source.poll(0.0))
     assert app.intake.bad_values == 10 and "pressure" not in app.intake.seen
     assert len(parts.answer.sent) == 10
+
+
+def test_wait_set_follows_the_descriptors_without_rebuilding(app_parts):
+    """The loop's select set (AutopilotApp._fds): the same list object while nothing changed; a new source
+    descriptor (a reconnect) or another GCS endpoint list gives a new one with the new descriptors."""
+    config, parts = app_parts
+    source = ToySource(lambda t: 1.0, lambda d: 1e5, 1, lambda: None)
+    fds = [7]
+    source.fds = lambda: list(fds)
+    parts.source, parts.answer = source, RecordingSink()
+    app = AutopilotApp(config, parts)
+    gcs_fd = parts.gcs.link.endpoints[0].sock.fileno()
+    first, alone = app._fds(gcs=True), app._fds(gcs=False)
+    assert first == [7, gcs_fd] and alone == [7]
+    assert app._fds(gcs=True) is first and app._fds(gcs=False) is alone  # not rebuilt per wait
+    fds[0] = 9  # the source reconnected on another descriptor
+    assert app._fds(gcs=True) == [9, gcs_fd] and app._fds(gcs=False) == [9]
+    eps, parts.gcs.link.endpoints = parts.gcs.link.endpoints, []  # no GCS endpoints any more
+    assert app._fds(gcs=True) == [9]
+    parts.gcs.link.endpoints = eps  # (closed by the fixture)
