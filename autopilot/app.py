@@ -89,7 +89,9 @@ class AutopilotApp:
         self.gcs, self.can_port, self.esc = p.gcs, p.can_port, p.esc
         self.source, self.sinks, self.answer = p.source, p.sinks, p.answer
         self.gcs.setpoint_handler = lambda msg: self.core.offboard.on_message(msg, self.loop_time())
-        self.intake = SensorIntake(self.core, self.profile.gps_kwargs, self._on_frame, config.lockstep)
+        # lockstep: a frame whose control step is due reads the estimate (_on_frame); real time: none does
+        reads = self.core.control_step_may_be_due if config.lockstep else None
+        self.intake = SensorIntake(self.core, self.profile.gps_kwargs, self._on_frame, config.lockstep, reads)
         for name, check in self.profile.pre_arm_checks(lambda: self.intake.leak):
             self.commander.add_pre_arm_check(name, check)
         self.last_sensor_us, self.last_sensor_t = 0, math.nan  # the newest SensorFrame

@@ -176,6 +176,11 @@ class AutopilotCore:
         was done, make the two calls (autopilot.estimation.navigation.update_imu_pressure)."""
         return self.estimator.update_imu_pressure(t, accel_frd, gyro_frd, mag_frd_gauss, abs_pressure_pa)
 
+    def on_imu_pressure_run(self, run, k: int, stop: int) -> int:
+        """Instants k.. (< stop) of a SensorRun as on_imu_pressure each, as many as the estimator takes in
+        one call; returns that count (autopilot.estimation.navigation.update_imu_pressure_run)."""
+        return self.estimator.update_imu_pressure_run(run, k, stop)
+
     def on_navfix(self, t: float, pos_ned, vel_body, quat=None) -> None:
         self.estimator.update_navfix(t, pos_ned, vel_body, quat)
 
@@ -191,6 +196,12 @@ class AutopilotCore:
         if self._next_control_t is None:
             self._next_control_t = t
         return t + 1e-9 >= self._next_control_t
+
+    def control_step_may_be_due(self, t: float) -> bool:
+        """What control_due(t) would say, without its side effect; True while the grid has not started (the
+        first control_due starts it)."""
+        nxt = self._next_control_t
+        return nxt is None or t + 1e-9 >= nxt
 
     def step(self, t: float) -> StepOutput:
         """One control period at time t (s). Never raises for bad sensor data: it holds zero thrust."""

@@ -59,6 +59,7 @@ from autopilot.estimation.kernels import (
     all_finite,
     axis_update,
     estimate_out,
+    imu_pressure_run,
     imu_pressure_update,
     imu_sample_ok,
     imu_update,
@@ -186,6 +187,7 @@ class NavigationEstimator:
             raise ValueError(f"surface_band_m must be in [0, 1) m, got {surface_band_m}")
         self._rot = np.empty((3, 3))  # scratch rotation matrix (never handed out)
         self._imu_par = np.zeros(N_IMU_PAR)  # the compiled IMU step's constants (the properties above)
+        self._run_out = np.zeros(4)  # update_imu_pressure_run's results: t_prev, t_now, cons, rejected
         par = self._imu_par
         par[PAR_G], par[PAR_ACC_MAX], par[PAR_GYR_MAX] = G, IMU_ACCEL_MAX, IMU_GYRO_MAX
         self.surface_band = float(surface_band_m)
@@ -376,6 +378,40 @@ class NavigationEstimator:
         else:
             self._count("pressure", False)
         return True
+
+    def update_imu_pressure_run(self, run, k: int, stop: int) -> int:
+        """Instants k, k + 1, ... (< stop) of a SensorRun (autopilot.io.samples: arrays of IMU and pressure
+        instants) as update_imu_pressure each, in one compiled call, for as long as each is its regular case
+        (autopilot.estimation.kernels.imu_pressure_run). Returns how many it took (0: none, nothing
+        changed); the state after them is the one-instant calls' bit for bit."""
+        t_now = self.t_now
+        t_prev = self.t_last["imu"]
+        if not self._fuse_imu_pressure or t_now is None or t_prev is None or k >= stop:
+            return 0
+        lv = self.pressure_lever
+        if not self.attitude_init or not self.pos_init[2] or lv[0] != 0.0 or lv[1] != 0.0 or lv[2] != 0.0:
+            return 0
+        if not self.timeouts["imu"] >= 0.0:  # update_pressure's "IMU alive" (its sample is of time t)
+            return 0
+        cons = self._consecutive
+        out = self._run_out
+        n = imu_pressure_run(
+            self.q, self.gyro_bias, self.omega, self.x, self.P, self._imu_par, run.t, run.accel, run.gyro,
+            run.mag, run.flags, run.imu_mask, run.mag_mask, run.pressure_mask, run.pressure,
+            run.pressure_scale, k, stop, t_prev, t_now, MAX_TIME_JUMP_S, PRESSURE_MAX_PA, self.p_atm,
+            self.rho * G, self.surface_band, float(self.r_depth), cons["pressure"], out,
+        )  # fmt: skip
+        if n:
+            t_last, t_new, n_cons, rejected = out.tolist()
+            self._time_jumps = 0
+            self.t_last["imu"] = self.t_last["pressure"] = t_last
+            self.t_now = t_new
+            self._t_coast = None
+            cons["pressure"] = int(n_cons)
+            if rejected:
+                self.rejects["pressure"] += int(rejected)
+                self.rejected_total += int(rejected)
+        return n
 
     def _update_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss) -> None:
         """update_imu's other cases: the first samples, gaps, and the errors."""

@@ -13,8 +13,10 @@ no message object per frame; the IMU, position and velocity arrays are views of 
 
 from __future__ import annotations
 
+import numpy as np
+
 from autopilot.io.hil_client import HilClient
-from autopilot.io.samples import GpsSample, LeakSample, NavFixSample, SensorInstant
+from autopilot.io.samples import GpsSample, LeakSample, NavFixSample, SensorInstant, SensorRun
 from bridge.mavlink.codec import field_slice
 from bridge.mavlink.hil_contract import ABS_PRESSURE_BIT, ACCEL_BITS, GYRO_BITS, LEAK_NAME, MAG_BITS
 from bridge.mavlink.hil_frames import HIL_TYPES
@@ -78,6 +80,19 @@ def _named_value_int(row, _t_us: int, out: list) -> None:
         out.append(LeakSample(float(row[_TBOOT]) * 1e-3, int(row[_VALUE]) == 1))
 
 
+def _sensor_run(vals, t_us: list[int], rows: list[int]) -> SensorRun:
+    """The HIL_SENSORs of `rows` of one read as one SensorRun (their instants as _hil_sensor gives them):
+    views of the read's rows, no per-instant object."""
+    k0, k1 = rows[0], rows[-1] + 1
+    sub = vals[k0:k1] if k1 - k0 == len(rows) else vals[rows]  # the rows (a fresh matrix when not adjacent)
+    us = [t_us[i] for i in rows]
+    ts = [u * 1e-6 for u in us]
+    return SensorRun(
+        np.array(ts), ts, us, sub[:, _ACC], sub[:, _GYR], sub[:, _MAG], sub[:, _ABS_P], 100.0, sub[:, _BITS],
+        ACCEL_BITS | GYRO_BITS, MAG_BITS, ABS_PRESSURE_BIT,
+    )  # fmt: skip
+
+
 DECODERS = {
     "HIL_SENSOR": _hil_sensor,
     "ODOMETRY": _odometry,
@@ -85,6 +100,7 @@ DECODERS = {
     "NAMED_VALUE_INT": _named_value_int,
 }
 _BY_PLAN = tuple(DECODERS.get(c.msgname) for c in HIL_TYPES)  # the truth and the rest: none
+_SENSOR_PLAN = next(i for i, c in enumerate(HIL_TYPES) if c.msgname == "HIL_SENSOR")
 
 
 class HilSource:
@@ -111,14 +127,33 @@ class HilSource:
         return [fd] if fd >= 0 else []
 
     def poll(self, now: float) -> list:
+        """The samples of every read, in order; a read's HIL_SENSORs with nothing decoded between them (the
+        truth is skipped) as one SensorRun when there are two or more, else a SensorInstant."""
         out: list = []
+        by_plan, sensor = _BY_PLAN, _SENSOR_PLAN
         for frames in self.client.poll():
-            vals, t_us = frames.vals, frames.time_usec
-            for k, p in enumerate(frames.plans):
-                decode = _BY_PLAN[p]
+            vals, t_us, plans = frames.vals, frames.time_usec, frames.plans
+            rows: list[int] = []
+            for k, p in enumerate(plans):
+                if p == sensor:
+                    rows.append(k)
+                    continue
+                decode = by_plan[p]
                 if decode is not None:
+                    if rows:
+                        self._sensors(vals, t_us, rows, out)
+                        rows = []
                     decode(vals[k], t_us[k], out)
+            if rows:
+                self._sensors(vals, t_us, rows, out)
         return out
+
+    @staticmethod
+    def _sensors(vals, t_us, rows: list[int], out: list) -> None:
+        if len(rows) == 1:
+            _hil_sensor(vals[rows[0]], t_us[rows[0]], out)
+        else:
+            out.append(_sensor_run(vals, t_us, rows))
 
     def counters(self) -> dict:
         c = self.client.counters

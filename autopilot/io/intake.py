@@ -21,6 +21,7 @@ from autopilot.io.samples import (
     RangeSample,
     SensorFrame,
     SensorInstant,
+    SensorRun,
 )
 
 
@@ -28,7 +29,14 @@ class SensorIntake:
     """Feeds `core` (on_imu, on_pressure, on_navfix, on_gps); `gps_kwargs(sample)` gives the kind's
     update_gps keywords; `on_frame(frame)` is called for each SensorFrame."""
 
-    def __init__(self, core, gps_kwargs: Callable, on_frame: Callable, lockstep: bool) -> None:
+    def __init__(
+        self,
+        core,
+        gps_kwargs: Callable,
+        on_frame: Callable,
+        lockstep: bool,
+        frame_reads_core: Callable[[float], bool] | None = None,
+    ) -> None:
         self.core = core
         self.gps_kwargs = gps_kwargs
         self.lockstep = lockstep
@@ -46,7 +54,12 @@ class SensorIntake:
             LeakSample: self._leak,
             SensorFrame: on_frame,
             SensorInstant: self._instant,
+            SensorRun: self._run,
         }
+        # True when on_frame at that time may read the core's estimate (a lockstep control step): a run's
+        # instants go to the estimator in one call up to such a frame, never past it; None: never
+        self.frame_reads_core = frame_reads_core
+        self._imu_pressure_run = getattr(core, "on_imu_pressure_run", None)
         self.on_frame = on_frame
         # the core's one-call IMU + pressure update (autopilot.core.AutopilotCore.on_imu_pressure); a core
         # without it gets the two calls
@@ -86,6 +99,37 @@ class SensorIntake:
                 except ValueError:
                     self.bad_values += 1
         self.on_frame(s)
+
+    def _run(self, run: SensorRun) -> None:
+        """A SensorRun: each instant as _instant would take it, in order, with stretches of regular instants
+        handed to the estimator in one call (the core's on_imu_pressure_run) before their frames; a stretch
+        ends at the first frame that may read the estimate (frame_reads_core), so that frame sees exactly
+        the instants up to its own."""
+        n = len(run)
+        ts, us = run.ts, run.time_usec
+        batch, reads, on_frame = self._imu_pressure_run, self.frame_reads_core, self.on_frame
+        k = 0
+        while k < n:
+            stop = n
+            if reads is not None:
+                for r in range(k, n):
+                    if reads(ts[r]):
+                        stop = r + 1
+                        break
+            m = batch(run, k, stop) if batch is not None else 0
+            if m:
+                e = k + m - 1
+                seen = self.seen
+                seen.add("imu")
+                seen.add("pressure")
+                self._stamp("imu", ts[e])
+                self._stamp("pressure", ts[e])
+                for i in range(k, k + m):
+                    on_frame(SensorFrame(ts[i], us[i]))
+                k += m
+            if k < stop:  # an instant the one call does not take: alone, as the source would give it
+                self._instant(run.instant(k))
+                k += 1
 
     def _stamp(self, source: str, t_sample: float) -> None:
         t = t_sample if self.lockstep else time.monotonic() - self.loop_start

@@ -120,3 +120,42 @@ class SensorInstant:
     gyro: np.ndarray | None
     mag: np.ndarray | None
     pressure_pa: float | None
+
+
+@dataclass(slots=True)
+class SensorRun:
+    """Consecutive SensorInstants of one read as arrays, row i = instant i in time order: `t` (s, float64;
+    `ts` the same as a list) and `time_usec`, `accel`, `gyro`, `mag` ((k, 3) float64), `pressure` (k; Pa =
+    pressure * pressure_scale), and `flags` (k, float64 holding integers): instant i measured the IMU when
+    flags & imu_mask, the magnetometer when also flags & mag_mask, the pressure when flags & pressure_mask
+    (a row's values without their part are whatever the wire held). The intake hands a stretch of regular
+    instants to the estimator in one compiled call."""
+
+    t: np.ndarray
+    ts: list[float]
+    time_usec: list[int]
+    accel: np.ndarray
+    gyro: np.ndarray
+    mag: np.ndarray
+    pressure: np.ndarray
+    pressure_scale: float
+    flags: np.ndarray
+    imu_mask: int
+    mag_mask: int
+    pressure_mask: int
+
+    def __len__(self) -> int:
+        return len(self.time_usec)
+
+    def instant(self, i: int) -> SensorInstant:
+        """Instant i alone, as the source would give it by itself."""
+        f = int(self.flags[i])
+        imu = bool(f & self.imu_mask)
+        return SensorInstant(
+            self.ts[i],
+            self.time_usec[i],
+            self.accel[i] if imu else None,
+            self.gyro[i] if imu else None,
+            self.mag[i] if imu and f & self.mag_mask else None,
+            float(self.pressure[i]) * self.pressure_scale if f & self.pressure_mask else None,
+        )

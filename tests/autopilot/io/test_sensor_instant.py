@@ -17,7 +17,7 @@ from autopilot.estimation.air import AirNavigationEstimator
 from autopilot.estimation.navigation import NavigationEstimator
 from autopilot.io import hil_source as hs
 from autopilot.io.intake import SensorIntake
-from autopilot.io.samples import ImuSample, PressureSample, SensorFrame
+from autopilot.io.samples import ImuSample, PressureSample, SensorFrame, SensorRun
 from bridge.mavlink import hil_contract as hc
 from bridge.mavlink.codec import MavCodec, accept_mask
 from bridge.mavlink.hil_frames import HIL_TYPES
@@ -201,3 +201,93 @@ def test_kernel_equals_its_two_kernels(has_mag):
         assert got == want
         for u, v in zip(a, b, strict=True):
             assert u.tobytes() == v.tobytes()
+
+
+class _Grid:
+    """A control grid of `period` s as AutopilotCore's (the first frame starts it): on_frame at a due time
+    records the estimator's state, as a control step would read it."""
+
+    def __init__(self, core, period: float = 0.02) -> None:
+        self.core, self.period, self.next = core, period, None
+        self.seen: list = []
+
+    def may_read(self, t: float) -> bool:
+        return self.next is None or t + 1e-9 >= self.next
+
+    def on_frame(self, f) -> None:
+        if self.next is None:
+            self.next = f.t
+        if f.t + 1e-9 >= self.next:
+            while self.next <= f.t + 1e-9:
+                self.next += self.period
+            e = self.core.estimator
+            self.seen.append((f.time_usec, e.x.tobytes(), e.P.tobytes(), e.q.tobytes(), dict(e.t_last)))
+
+
+class _Client:
+    endpoint = "test"
+
+    def __init__(self, reads) -> None:
+        self.reads = reads
+
+    def poll(self):
+        out, self.reads = self.reads, []
+        return out
+
+
+def _reads(msgs, rng, with_odometry: bool):
+    """The messages as TCP reads of 1-7 instants each (with the truth, and ODOMETRY now and then, between
+    them, as the simulator sends them)."""
+    reads, k = [], 0
+    truth = M.MAVLink_hil_state_quaternion_message(0, [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    odo = M.MAVLink_odometry_message(
+        0, 1, 12, 1.0, 2.0, 2.5, [1.0, 0, 0, 0], 0.1, 0.0, 0.0, 0, 0, 0, [0.0] * 21, [0.0] * 21, 0, 0, 0
+    )
+    while k < len(msgs):
+        n = int(rng.integers(1, 8))
+        part = []
+        for m in msgs[k : k + n]:
+            part.append(m)
+            if rng.random() < 0.3:
+                truth.time_usec = m.time_usec
+                part.append(truth)
+            if with_odometry and rng.random() < 0.1:
+                odo.time_usec = m.time_usec
+                part.append(odo)
+        reads.append(_wire(part))
+        k += n
+    return reads
+
+
+@pytest.mark.parametrize("seed,with_odometry", [(5, False), (6, True)])
+def test_runs_match_the_three_sample_path_at_every_control_frame(seed, with_odometry):
+    """A read's HIL_SENSORs as SensorRuns (HilSource.poll) against the three samples per message fed one by
+    one: the same estimator state and bookkeeping after every read, and at every frame a control step would
+    read it (the stretches stop there), the same state bit for bit."""
+    rng = np.random.default_rng(seed)
+    vehicle = load("bluerov2-heavy")
+    reads = _reads(_stream(np.random.default_rng(seed), n=400), rng, with_odometry)
+    c_new, c_old = AutopilotCore(vehicle, config=CoreConfig()), AutopilotCore(vehicle, config=CoreConfig())
+    g_new, g_old = _Grid(c_new), _Grid(c_old)
+    it_new = SensorIntake(c_new, lambda s: {}, g_new.on_frame, True, g_new.may_read)
+    it_old = SensorIntake(c_old, lambda s: {}, g_old.on_frame, True)
+    src = hs.HilSource(_Client([]))
+    runs = 0
+    for frames in reads:
+        src.client.reads = [frames]
+        new = src.poll(0.0)
+        runs += sum(isinstance(s, SensorRun) for s in new)
+        it_new.feed(new)
+        old: list = []
+        for k, p in enumerate(frames.plans):
+            decode = _plain_hil_sensor if p == hs._SENSOR_PLAN else hs._BY_PLAN[p]
+            if decode is not None:
+                decode(frames.vals[k], frames.time_usec[k], old)
+        it_old.feed(old)
+        a_new, s_new = _state(c_new, it_new)
+        a_old, s_old = _state(c_old, it_old)
+        for x, y in zip(a_new, a_old, strict=True):
+            assert x.tobytes() == y.tobytes()
+        assert s_new == s_old
+    assert runs > 30
+    assert len(g_new.seen) == len(g_old.seen) > 70 and g_new.seen == g_old.seen
