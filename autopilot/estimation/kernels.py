@@ -213,40 +213,48 @@ def imu_pressure_run(
     q, bias, omega, x, p, par, t, acc, gyr, mag, flags, imu_mask, mag_mask, p_mask, pressure, p_scale, k0,
     stop, t_prev, t_now, jump_max, pa_max, p_atm, rho_g, band, r, cons, out,
 ) -> int:  # fmt: skip
-    """Instants k0, k0 + 1, ... (< stop) of IMU and pressure each as imu_pressure_update, for as long as each
-    is the regular case: both parts measured (flags & imu_mask and flags & p_mask; the magnetometer with
-    flags & mag_mask), its time t within jump_max s of the newest (t_now) and 0 < t - t_prev <= 0.5 s after
-    the last IMU sample, the pressure pa = pressure * p_scale (Pa) in (0, pa_max], the depth
-    (pa - p_atm) / rho_g (m) below band, the IMU sample taken; the depth update may reject while fewer
-    than 5 in a row were (cons). Returns the instants taken; out = [t_prev, t_now, cons, rejected] after
-    them. acc, gyr, mag: (k, 3) body FRD (m/s^2, rad/s, gauss); the arithmetic is the one-instant call's
-    (fastmath off)."""
+    """Instants k0, k0 + 1, ... (< stop) each as imu_update (an IMU-only instant) or imu_pressure_update (with
+    pressure), for as long as each is the regular case: the IMU measured (flags & imu_mask; the magnetometer
+    with flags & mag_mask, the pressure with flags & p_mask), its time t within jump_max s of the newest
+    (t_now) and 0 < t - t_prev <= 0.5 s after the last IMU sample, a pressure pa = pressure * p_scale (Pa)
+    in (0, pa_max] with the depth (pa - p_atm) / rho_g (m) below band, the IMU sample taken; the depth
+    update may reject while fewer than 5 in a row were (cons). Returns the instants taken; out = [t_prev,
+    t_now, cons, rejected, the last depth update's t or NaN] after them. acc, gyr, mag: (k, 3) body FRD
+    (m/s^2, rad/s, gauss); the arithmetic is the one-instant calls' (fastmath off)."""
     n = 0
     rejected = 0
+    t_p = math.nan
     for i in range(k0, stop):
         ti = t[i]
         f = np.int64(flags[i])
-        if not ((f & imu_mask) != 0 and (f & p_mask) != 0) or not abs(ti - t_now) <= jump_max:
+        if (f & imu_mask) == 0 or not abs(ti - t_now) <= jump_max:
             break
         dt = ti - t_prev
-        pai = pressure[i] * p_scale
-        if not (0.0 < dt <= 0.5) or not (0.0 < pai <= pa_max):  # NaN fails too
+        if not (0.0 < dt <= 0.5):
             break
-        depth = (pai - p_atm) / rho_g
-        if depth <= band:
-            break
+        has_p = (f & p_mask) != 0
+        depth = 0.0
+        if has_p:
+            pai = pressure[i] * p_scale
+            if not (0.0 < pai <= pa_max):  # NaN fails too
+                break
+            depth = (pai - p_atm) / rho_g
+            if depth <= band:
+                break
         if not imu_update(q, bias, omega, x, p, acc[i], gyr[i], mag[i], (f & mag_mask) != 0, dt, par):
             break
-        if scalar_update(x[2], p[2], 0, depth - 0.0, r, cons < 5):
-            cons = 0
-        else:
-            cons += 1
-            rejected += 1
+        if has_p:
+            if scalar_update(x[2], p[2], 0, depth - 0.0, r, cons < 5):
+                cons = 0
+            else:
+                cons += 1
+                rejected += 1
+            t_p = ti
         t_prev = ti
         if ti > t_now:
             t_now = ti
         n += 1
-    out[0], out[1], out[2], out[3] = t_prev, t_now, cons, rejected
+    out[0], out[1], out[2], out[3], out[4] = t_prev, t_now, cons, rejected, t_p
     return n
 
 
@@ -313,11 +321,11 @@ def warm_up() -> None:
         np.array([1.0, 0.0, 0.0, 0.0]), z3.copy(), z3.copy(), np.zeros((3, 3)), np.tile(np.eye(3), (3, 1, 1)),
         np.array([0.0, 0.0, -9.8]), z3.copy(), z3.copy(), True, 0.004, par, 0.0, 1.0, True,
     )  # fmt: skip
-    row = np.zeros((1, 12))  # strided columns of a (k, n) matrix, as the HIL source's views of its read
+    row = np.zeros((2, 12))  # strided columns of a (k, n) matrix (k >= 2), as the HIL source views its read
     imu_pressure_run(
         np.array([1.0, 0.0, 0.0, 0.0]), z3.copy(), z3.copy(), np.zeros((3, 3)), np.tile(np.eye(3), (3, 1, 1)),
-        par, np.zeros(1), row[:, 0:3], row[:, 3:6], row[:, 6:9], row[:, 9], 1, 2, 4, row[:, 10], 100.0,
-        0, 0, 0.0, 0.0, 5.0, 1.2e8, 101325.0, 9777.0, 0.02, 4e-4, 0, np.zeros(4),
+        par, np.zeros(2), row[:, 0:3], row[:, 3:6], row[:, 6:9], row[:, 9], 1, 2, 4, row[:, 10], 100.0,
+        0, 0, 0.0, 0.0, 5.0, 1.2e8, 101325.0, 9777.0, 0.02, 4e-4, 0, np.zeros(5),
     )  # fmt: skip
     navfix_update(np.zeros((3, 3)), p3, z3, z3, True, 1.0, 1.0, True)
     navfix_inputs_plain(z3, z3, np.array([1.0, 0.0, 0.0, 0.0]), True, 1.0, 1.0)

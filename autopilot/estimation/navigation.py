@@ -187,7 +187,7 @@ class NavigationEstimator:
             raise ValueError(f"surface_band_m must be in [0, 1) m, got {surface_band_m}")
         self._rot = np.empty((3, 3))  # scratch rotation matrix (never handed out)
         self._imu_par = np.zeros(N_IMU_PAR)  # the compiled IMU step's constants (the properties above)
-        self._run_out = np.zeros(4)  # update_imu_pressure_run's results: t_prev, t_now, cons, rejected
+        self._run_out = np.zeros(5)  # update_imu_pressure_run's: t_prev, t_now, cons, rejected, t of depth
         par = self._imu_par
         par[PAR_G], par[PAR_ACC_MAX], par[PAR_GYR_MAX] = G, IMU_ACCEL_MAX, IMU_GYRO_MAX
         self.surface_band = float(surface_band_m)
@@ -381,9 +381,10 @@ class NavigationEstimator:
 
     def update_imu_pressure_run(self, run, k: int, stop: int) -> int:
         """Instants k, k + 1, ... (< stop) of a SensorRun (autopilot.io.samples: arrays of IMU and pressure
-        instants) as update_imu_pressure each, in one compiled call, for as long as each is its regular case
-        (autopilot.estimation.kernels.imu_pressure_run). Returns how many it took (0: none, nothing
-        changed); the state after them is the one-instant calls' bit for bit."""
+        instants) each as update_imu (IMU only) or update_imu_pressure (with pressure), in one compiled call,
+        for as long as each is its regular case (autopilot.estimation.kernels.imu_pressure_run). Returns how
+        many it took (0: none, nothing changed); the state after them is the one-instant calls' bit for
+        bit."""
         t_now = self.t_now
         t_prev = self.t_last["imu"]
         if not self._fuse_imu_pressure or t_now is None or t_prev is None or k >= stop:
@@ -402,15 +403,17 @@ class NavigationEstimator:
             self.rho * G, self.surface_band, float(self.r_depth), cons["pressure"], out,
         )  # fmt: skip
         if n:
-            t_last, t_new, n_cons, rejected = out.tolist()
+            t_last, t_new, n_cons, rejected, t_p = out.tolist()
             self._time_jumps = 0
-            self.t_last["imu"] = self.t_last["pressure"] = t_last
+            self.t_last["imu"] = t_last
             self.t_now = t_new
-            self._t_coast = None
-            cons["pressure"] = int(n_cons)
-            if rejected:
-                self.rejects["pressure"] += int(rejected)
-                self.rejected_total += int(rejected)
+            if t_p == t_p:  # a depth update among them (else NaN): update_pressure's bookkeeping
+                self.t_last["pressure"] = t_p
+                self._t_coast = None
+                cons["pressure"] = int(n_cons)
+                if rejected:
+                    self.rejects["pressure"] += int(rejected)
+                    self.rejected_total += int(rejected)
         return n
 
     def _update_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss) -> None:

@@ -119,11 +119,14 @@ class SensorIntake:
             m = batch(run, k, stop) if batch is not None else 0
             if m:
                 e = k + m - 1
-                seen = self.seen
-                seen.add("imu")
-                seen.add("pressure")
+                self.seen.add("imu")
                 self._stamp("imu", ts[e])
-                self._stamp("pressure", ts[e])
+                flags, mask = run.flags, run.pressure_mask
+                for i in range(e, k - 1, -1):  # the last instant with a pressure: its stamp
+                    if int(flags[i]) & mask:
+                        self.seen.add("pressure")
+                        self._stamp("pressure", ts[i])
+                        break
                 for i in range(k, k + m):
                     on_frame(SensorFrame(ts[i], us[i]))
                 k += m

@@ -50,7 +50,7 @@ def _sensor(t_us, acc, gyr, depth_m, bits=None, mag=(0.2, 0.0, 0.4)):
     return M.MAVLink_hil_sensor_message(t_us, *acc, *gyr, *mag, hpa, 0.0, 0.0, 20.0, bits, 0)
 
 
-def _stream(rng, n=400, t0_us=1_000_000):
+def _stream(rng, n=400, t0_us=1_000_000, pressure_every=1):
     """A HIL_SENSOR stream with the cases the one-call path must hand back: a start at the surface, a dive,
     a gap, a repeated stamp, a time jump, NaN and full-scale samples, missing parts, depth outliers."""
     msgs = []
@@ -61,7 +61,7 @@ def _stream(rng, n=400, t0_us=1_000_000):
         acc = tuple(0.05 * rng.standard_normal(3) + (0.0, 0.0, -9.80665))
         gyr = tuple(0.01 * rng.standard_normal(3))
         d = depth + 0.005 * rng.standard_normal()
-        bits = None
+        bits = None if k % pressure_every == 0 else hc.ACCEL_BITS | hc.GYRO_BITS | hc.MAG_BITS
         if k == 60:
             t_us += 700_000  # a gap beyond 0.5 s: no IMU step
         if k == 80:
@@ -259,20 +259,31 @@ def _reads(msgs, rng, with_odometry: bool):
     return reads
 
 
-@pytest.mark.parametrize("seed,with_odometry", [(5, False), (6, True)])
-def test_runs_match_the_three_sample_path_at_every_control_frame(seed, with_odometry):
+@pytest.mark.parametrize("seed,with_odometry,pressure_every", [(5, False, 1), (6, True, 1), (7, True, 5)])
+def test_runs_match_the_three_sample_path_at_every_control_frame(seed, with_odometry, pressure_every):
     """A read's HIL_SENSORs as SensorRuns (HilSource.poll) against the three samples per message fed one by
     one: the same estimator state and bookkeeping after every read, and at every frame a control step would
     read it (the stretches stop there), the same state bit for bit."""
     rng = np.random.default_rng(seed)
     vehicle = load("bluerov2-heavy")
-    reads = _reads(_stream(np.random.default_rng(seed), n=400), rng, with_odometry)
+    reads = _reads(
+        _stream(np.random.default_rng(seed), n=400, pressure_every=pressure_every), rng, with_odometry
+    )
     c_new, c_old = AutopilotCore(vehicle, config=CoreConfig()), AutopilotCore(vehicle, config=CoreConfig())
     g_new, g_old = _Grid(c_new), _Grid(c_old)
     it_new = SensorIntake(c_new, lambda s: {}, g_new.on_frame, True, g_new.may_read)
     it_old = SensorIntake(c_old, lambda s: {}, g_old.on_frame, True)
     src = hs.HilSource(_Client([]))
     runs = 0
+    taken = [0]
+    batch = c_new.on_imu_pressure_run
+
+    def counted(run, k, stop):
+        n = batch(run, k, stop)
+        taken[0] += n
+        return n
+
+    it_new._imu_pressure_run = counted
     for frames in reads:
         src.client.reads = [frames]
         new = src.poll(0.0)
@@ -291,3 +302,14 @@ def test_runs_match_the_three_sample_path_at_every_control_frame(seed, with_odom
         assert s_new == s_old
     assert runs > 30
     assert len(g_new.seen) == len(g_old.seen) > 70 and g_new.seen == g_old.seen
+    assert taken[0] > 250  # most instants went through the one call
+
+
+def test_the_run_kernel_is_warmed_for_the_views_the_source_hands_it():
+    """warm_up compiles (or loads) imu_pressure_run for the SensorRun's strided views: no other signature
+    appears at the first run of a live link."""
+    from autopilot.estimation import kernels
+
+    kernels.warm_up()
+    test_runs_match_the_three_sample_path_at_every_control_frame(7, True, 5)
+    assert len(kernels.imu_pressure_run.signatures) == 1
