@@ -147,6 +147,9 @@ def warm_up() -> None:
     quat_euler3(*quat_unit4(*quat_mul4(*euler_quat4(0.0, 0.0, 0.0), 1.0, 0.0, 0.0, 0.0)))
     t_theta9(0.0, 0.0)
     t_theta_inv9(0.0, 0.0)
+    # the scalar kernels the Python wrappers call (rot_nb, quat_to_rot: a signature of their own)
+    euler_rot9(0.0, 0.0, 0.0)
+    quat_rot9(1.0, 0.0, 0.0, 0.0)
     _warm = True
 
 

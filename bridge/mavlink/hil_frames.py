@@ -331,5 +331,9 @@ def warm_up() -> None:
     end = encode_frame(buf, end, PLANS, 4, np.zeros(_N_MAX), 0, 1, 1)
     n = encode_controls(buf[end:], PLANS, PLAN_INDEX[mavlink2.MAVLink_hil_actuator_controls_message], 0, 1, 1,
                         4000, z3, 0, 1)  # fmt: skip
-    scan_frames(buf[: end + n], PLANS, np.ones(len(HIL_TYPES), np.bool_))
+    accept = np.ones(len(HIL_TYPES), np.bool_)
+    scan_frames(buf[: end + n], PLANS, accept)
+    # and on a read-only buffer, as MavCodec.decode_frames scans a read (np.frombuffer of its bytes): a
+    # signature of its own, else loaded at the first read (15-30 ms inside a timed loop)
+    scan_frames(np.frombuffer(buf[: end + n].tobytes(), np.uint8), PLANS, accept)
     _warm = True

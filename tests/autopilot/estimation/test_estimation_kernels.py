@@ -4,6 +4,8 @@ equations (Mahony attitude + bias, per-axis Kalman prediction)."""
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 
@@ -80,3 +82,23 @@ def test_bias_is_clipped_and_level_rest_keeps_attitude():
     big = (np.zeros(3), False, 0.004, G, 0.5, 1e6, 0.0, 0.0, 0.0, 0.0)
     imu_step(q, bias, omega, x, p, np.array([3.0, -3.0, -9.0]), np.zeros(3), *big)
     assert np.max(np.abs(bias)) == 0.1
+
+
+def test_the_frames_wrappers_the_loop_calls_are_warmed():
+    """common.frames.warm_up (run by the estimator's) covers the scalar kernels behind quat_to_rot and
+    rot_nb (the estimator's attitude start, the GCS telemetry): in a fresh interpreter, as the autopilot's,
+    their first call loads no signature (numba's first call of a signature costs ms inside the loop)."""
+    code = (
+        "import numpy as np\n"
+        "from autopilot.estimation.navigation import NavigationEstimator\n"
+        "from common import frames\n"
+        "NavigationEstimator()\n"
+        "n = (len(frames.quat_rot9.signatures), len(frames.euler_rot9.signatures))\n"
+        "frames.quat_to_rot(np.array([1.0, 0.0, 0.0, 0.0]))\n"
+        "frames.rot_nb(0.1, 0.2, 0.3)\n"
+        "print(n, (len(frames.quat_rot9.signatures), len(frames.euler_rot9.signatures)))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
+    assert out.stdout.split() == ["(1,", "1)", "(1,", "1)"], out.stdout + out.stderr

@@ -94,3 +94,17 @@ def test_bad_endpoint_and_unreachable_simulator_are_one_line_errors(free_tcp_por
     with pytest.raises(HilLinkError) as e:
         c.connect(timeout_s=0.3)
     assert "start vehicle-sim" in str(e.value) and "\n" not in str(e.value)
+
+
+def test_the_scan_of_a_read_is_warmed_with_the_client():
+    """HilClient warms the compiled scan for what a read hands it (a read-only buffer of the received
+    bytes): decoding the first read loads no other signature inside the loop."""
+    from bridge.mavlink import hil_frames
+
+    c = HilClient("tcp:127.0.0.1:4560")
+    n = len(hil_frames.scan_frames.signatures)
+    msg = mavlink2.MAVLink_hil_sensor_message(
+        4000, 0.0, 0.0, -9.8, 0, 0, 0, 0.2, 0, 0.4, 1013.0, 0, 0, 20.0, 7, 0
+    )
+    frames = c._parse(MavCodec().encode(msg))
+    assert frames.plans and len(hil_frames.scan_frames.signatures) == n
