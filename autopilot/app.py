@@ -219,8 +219,8 @@ class AutopilotApp:
             self._last_can = now
             self.can_port.poll(now, deadline=time.monotonic() + CAN_RX_BUDGET_S)
         sim_now = self.loop_time()
-        # every GCS_POLL_PERIOD_S wall s, and on a sim-time face every GCS_POLL_PERIOD_S of sim time too
-        if now - self._last_gcs >= GCS_POLL_PERIOD_S or self.gcs.sim_poll_due(sim_now, GCS_POLL_PERIOD_S):
+        # every GCS_POLL_PERIOD_S wall s, and on a sim-time face when a stream is due on sim time too
+        if now - self._last_gcs >= GCS_POLL_PERIOD_S or self.gcs.sim_poll_due(sim_now):
             self._last_gcs = now
             if self.commander.home is None and self.profile.position_source in self.intake.seen:
                 o = self.core.config.origin

@@ -180,11 +180,14 @@ class GcsServer:
         """The time the streams are due on: sim_now with clock "sim" (when given), else now."""
         return sim_now if self.sim_clock and sim_now is not None else now
 
-    def sim_poll_due(self, sim_now: float, period_s: float) -> bool:
-        """Clock "sim": True when the last poll is period_s of sim time old (the loop then polls on sim time
-        as well as on the wall clock, so a stream gets its rate per sim s at any lockstep speed)."""
-        last = self._sim_now
-        return self.sim_clock and (last is None or sim_now - last >= period_s)
+    def sim_poll_due(self, sim_now: float) -> bool:
+        """Clock "sim": True when a stream is due at sim_now (or the face was never polled): the loop then
+        polls on sim time as well as on the wall clock, so a stream gets its rate per sim s at any lockstep
+        speed, and no more often than the streams' rates need (receiving and answering go on at the loop's
+        wall-clock period)."""
+        if not self.sim_clock:
+            return False
+        return self._sim_now is None or self.scheduler.any_due(sim_now)
 
     def gcs_heartbeat_ref(self, now: float, sim_now: float | None) -> float | None:
         """The newest GCS heartbeat as a time on the monotonic clock for the GCS-loss failsafe, which takes

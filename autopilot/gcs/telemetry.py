@@ -92,6 +92,16 @@ class StreamScheduler:
         iv = self.interval.get(mid, 0.0)
         return round(iv * 1e6) if iv > 0 else -1
 
+    def any_due(self, now: float) -> bool:
+        """True when due(now) would list a message (nothing is consumed)."""
+        nxt = self.next_due
+        for mid, iv in self.interval.items():
+            if iv > 0:
+                t = nxt.get(mid)
+                if t is None or now >= t:
+                    return True
+        return False
+
     def due(self, now: float) -> list[int]:
         out = []
         for mid, iv in self.interval.items():

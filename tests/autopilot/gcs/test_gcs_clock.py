@@ -9,6 +9,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.gcs.server import HEARTBEAT_KEEPALIVE_S, GcsConfig, GcsServer
+from autopilot.gcs.telemetry import DEFAULT_RATES_HZ
 from autopilot.gcs.view import VehicleView
 
 RATES = {"HEARTBEAT": 1.0, "ATTITUDE": 20.0}
@@ -120,11 +121,17 @@ def test_bad_clock_is_refused():
         GcsServer(GcsConfig(endpoints=[], clock="gps"))
 
 
-def test_a_sim_time_face_asks_to_be_polled_on_sim_time_too(gcs):
+def test_a_sim_time_face_asks_to_be_polled_when_a_stream_is_due_on_sim_time(gcs):
+    """A sim-time face asks for a poll when a stream is due on sim time (so each gets its rate per sim s)
+    and not between (receiving goes on at the loop's wall period); the wall clock face never asks."""
     make, _, _ = gcs
     srv, w = make("sim"), make("wall")
-    assert srv.sim_poll_due(0.0, 0.004)  # never polled
+    assert srv.sim_poll_due(0.0)  # never polled
     srv.poll(100.0, VehicleView(), 10.0)
-    assert not srv.sim_poll_due(10.003, 0.004) and srv.sim_poll_due(10.0041, 0.004)
+    nxt = min(t for mid, t in srv.scheduler.next_due.items() if srv.scheduler.interval[mid] > 0)
+    assert nxt == pytest.approx(10.0 + 1.0 / max(DEFAULT_RATES_HZ.values()))  # ATTITUDE's 20 Hz
+    assert not srv.sim_poll_due(10.004) and not srv.sim_poll_due(nxt - 1e-6) and srv.sim_poll_due(nxt)
+    srv.poll(100.001, VehicleView(), nxt)
+    assert not srv.sim_poll_due(nxt + 0.004)
     w.poll(100.0, VehicleView(), 10.0)
-    assert not w.sim_poll_due(99.0, 0.004)  # the wall clock face: the loop's wall period only
+    assert not w.sim_poll_due(99.0)  # the wall clock face: the loop's wall period only
