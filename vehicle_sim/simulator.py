@@ -89,6 +89,7 @@ from common.checks import all_in_unit
 from common.checks import warm_up as warm_command_kernels
 from common.frames import euler_to_quat
 from vehicle_sim.faults.board import FaultBoard
+from vehicle_sim.fused_tick import FusedTick
 from vehicle_sim.physics.dynamics import RigidBodyPlant
 from vehicle_sim.records.timing import LatencyTracker, SpeedCap, StepTiming
 from vehicle_sim.records.truth_log import TruthLog
@@ -245,6 +246,16 @@ class SimulatorCore:
         self.plant.advance(self.period_us * 1e-6)
         self.t_us += self.period_us
 
+    def plain_tick(self) -> bool:
+        """Whether the tick's calls (truth, sense, set_commands, advance, state_ok) are this class's own, not
+        a subclass's or an instance's wrapper (the scenario runner's warm-up hold, events and recorder): only
+        then may the loop run a tick as one compiled call (vehicle_sim.fused_tick)."""
+        own = SimulatorCore.__dict__
+        return all(
+            getattr(getattr(self, name), "__func__", None) is own[name]
+            for name in ("truth", "sense", "set_commands", "advance", "state_ok")
+        )
+
     def state_ok(self) -> bool:
         if self._rigid:
             return self.plant.state_ok()
@@ -353,6 +364,7 @@ class LoopCounters:
     state_resets: int = 0  # plant produced a non-finite state (should never happen)
     free_run_steps: int = 0  # lockstep start-up: steps sent without waiting, before the client's first answer
     free_run_answers: int = 0  # answers to steps before the first waited one (the client catching up)
+    fused_steps: int = 0  # lockstep ticks run as one compiled call (vehicle_sim.fused_tick)
     extra: dict[str, int] = field(default_factory=dict)
 
 
@@ -552,8 +564,14 @@ class SimulatorLoop:
         can = self._esc_commands() if self.esc is not None else None
         core.set_commands(self.mux.select(can, now))
         core.advance()
+        self._stepped(core.state_ok())
+
+    def _stepped(self, ok: bool) -> None:
+        """After one step of the physics (``ok``: its state check): count it, reset a broken plant, hand the
+        ESC bank its telemetry when due."""
+        core = self.core
         self.counters.steps += 1
-        if not core.state_ok():  # never hand NaN on; the plant is broken, say so loudly
+        if not ok:  # never hand NaN on; the plant is broken, say so loudly
             self.counters.state_resets += 1
             core.plant.reset()
         if self.esc is not None:
@@ -692,6 +710,7 @@ class SimulatorLoop:
             "unaligned_answers": c.unaligned_answers,
             "free_run_steps": c.free_run_steps,
             "free_run_answers": c.free_run_answers,
+            "fused_steps": c.fused_steps,
             "overruns": c.overruns,
         }
         if self.lockstep and sim > 0:  # where the CPU time went, ms per simulated s
@@ -872,6 +891,10 @@ class SimulatorLoop:
         # from this tick of a period (k % every) on, unwaited ticks go out: each at once or all at the last
         release = 0 if self.pipeline == "each" else every - 1
         esc_tick = self._unwaited_esc_tick(piped)
+        # the usual unwaited tick in one compiled call (vehicle_sim.fused_tick; pipelined only: there the
+        # ESC bank's tick does not read the bus and no CAN node is polled, so its commands can be known first)
+        fused = FusedTick.make(core, self.hil) if piped and core.plain_tick() else None
+        board = core.faults
         cap = self.speed_cap
         while not self._stop and (end_us is None or core.t_us < end_us):
             if cap is not None and (core.t_us // core.period_us) % every == 0:
@@ -881,14 +904,40 @@ class SimulatorLoop:
             self._stage_ticks[0] += 1
             self._stage_ticks[1] += timed
             t0 = pc()
+            k_in = (core.t_us // core.period_us) % every
+            waits = every == 1 or k_in == 0
+            if (
+                fused is not None
+                and not waits
+                and core.t_us % 100_000  # (the command port's ticks: the plain way)
+                and board.revision == self._fault_rev
+                and not self._free_running
+            ):
+                # the ESC bank's tick and the commands first (they read neither the plant nor the sensors;
+                # run again, the plain way does the same), then, if fusable, the whole tick in one call
+                now = core.t_s
+                if self.esc is not None:
+                    esc_tick(now)
+                    self.mux.can_count(self.esc.raw_command_count, now)
+                cmds = self.mux.select(self._esc_commands() if self.esc is not None else None, now)
+                if fused.ready(cmds):
+                    self._log()
+                    t1 = pc()
+                    self._stepped(fused.run(hold=k_in < release))
+                    self.counters.fused_steps += 1
+                    self._status()
+                    if timed:  # fused: sense, send and step all in "step"
+                        t2 = pc()
+                        st["can"] += t1 - t0
+                        st["step"] += t2 - t1
+                        self._clock_probe_s += pc() - t2
+                    continue
             frame, truth, truth_due = core.sense()
             self._sync_faults()
             self._log()
             if self._free_running and self.hil is not None and self.hil.connected:
                 self._free_run_tick(frame, truth, truth_due)  # (no client: wait for one, as below)
                 continue
-            k_in = (core.t_us // core.period_us) % every
-            waits = every == 1 or k_in == 0
             t1 = pc()
             # pipelined: the unwaited ticks go out from tick `release` on (the autopilot works on them while
             # we step on); else the ticks nobody waits for go out with the next waited one in one send

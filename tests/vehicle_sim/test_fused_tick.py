@@ -1,0 +1,161 @@
+"""vehicle_sim.fused_tick against the plain tick it replaces: the same draws, IMU state, HIL bytes on a real
+TCP socket, plant state and truth, bit for bit, over ticks where it runs; and it declines (changing nothing)
+on the ticks whose outcome it does not know (a fault, commands that change, a slower sensor or the leak probe
+due, the truth due, no client)."""
+
+from __future__ import annotations
+
+import socket
+
+import numpy as np
+import pytest
+
+from bridge.mavlink.endpoint import parse_endpoint
+from vehicle_sim.faces.px4_hil import HilServer
+from vehicle_sim.faults.board import FaultSpec
+from vehicle_sim.fused_tick import FusedTick
+from vehicle_sim.physics.dynamics import Plant
+from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
+from vehicle_sim.simulator import SimulatorCore
+from vehicles.model import load_vehicle
+
+
+class Twin:
+    """A core and a HIL server with a connected client socket (the bytes as the wire carries them)."""
+
+    def __init__(self, eta0, seed: int = 4) -> None:
+        veh = load_vehicle("bluerov2-heavy")
+        plant = Plant(veh)
+        plant.reset(eta0=eta0)
+        cfg, _ = SensorConfig.from_dict(veh.sensors, rho_kg_m3=veh.rho_kg_m3, g=veh.g)
+        self.core = SimulatorCore(plant, SensorSuite(cfg, seed=seed), len(veh.thrusters))
+        self.hil = HilServer(parse_endpoint("tcp:127.0.0.1:0"), self.core.n, cfg.pressure)
+        self.cli = socket.create_connection(self.hil.address, timeout=5)
+        self.cli.setblocking(False)  # a loopback send is in the peer's socket when it returns
+        for _ in range(100):
+            self.hil.poll(0.01)
+            if self.hil.connected:
+                break
+        assert self.hil.connected
+        self.wire = bytearray()
+
+    def plain(self, cmds, hold: bool) -> bool:
+        """The tick the plain way (the oracle): sense, send, commands, advance, state check."""
+        core = self.core
+        frame, truth, due = core.sense()
+        self.hil.send_frame(frame, truth if due else None, hold=hold)
+        core.set_commands(cmds)
+        core.advance()
+        return core.state_ok()
+
+    def drain(self) -> None:
+        """Send what is queued and read what the client's socket holds."""
+        self.hil.flush()
+        while True:
+            try:
+                data = self.cli.recv(1 << 16)
+            except BlockingIOError:
+                break
+            if not data:
+                break
+            self.wire += data
+
+    def state(self) -> tuple:
+        core, p, imu = self.core, self.core.plant, self.core.sensors.imu
+        return (
+            core.t_us,
+            p._y.tobytes(),
+            p._tv.tobytes(),
+            p._tv_ok,
+            p._steps,
+            imu._st.tobytes(),
+            imu._z._i,
+            imu._z._buf.tobytes(),
+            tuple(g.next_us for g in core.sensors._g),
+            bytes(self.hil._buf[: self.hil._pos]),
+        )
+
+    def close(self) -> None:
+        self.cli.close()
+        self.hil.close()
+
+
+def _commands(k: int, n: int) -> np.ndarray:
+    """Commands of the control grid (every 5th tick), held in between as the loop holds them."""
+    j = k - k % 5
+    return np.array([0.6 * np.sin(0.05 * j + i) for i in range(n)])
+
+
+@pytest.mark.parametrize("eta0", [[0.0, 0.0, 0.1, 0.0, 0.0, 0.0], [1.0, -2.0, 3.0, 0.2, -0.1, 0.7]])
+def test_fused_ticks_equal_the_plain_ticks_bit_for_bit(eta0):
+    """Two twins from one seed; A the plain way every tick, B fused wherever ready() says so (the plain way
+    elsewhere). After every tick: the same state and queued bytes; at the end the same bytes on the wire.
+    At the surface (first case) GPS fixes come too."""
+    a, b = Twin(eta0), Twin(eta0)
+    fused = FusedTick.make(b.core, b.hil)
+    assert fused is not None
+    used = 0
+    try:
+        for k in range(1500):  # 6 s: navfix, pressure, mag, truth, leak and GPS ticks among them
+            cmds = _commands(k, a.core.n)
+            hold = k % 5 != 4
+            oa = a.plain(cmds, hold)
+            if fused.ready(cmds):
+                ob = fused.run(hold)
+                used += 1
+            else:
+                ob = b.plain(cmds, hold)
+            assert oa is ob is True
+            assert a.state() == b.state(), f"tick {k}"
+            if k % 100 == 99:
+                a.drain()
+                b.drain()
+        a.drain()
+        b.drain()
+        assert len(a.wire) > 100_000 and a.wire == b.wire
+        # every tick off the 50 Hz grid: there the pressure, magnetometer and truth are due (and the fix at
+        # 10 Hz, the leak probe at 1 Hz) and the commands change; the plain set_commands then applies them
+        assert used == 1500 * 4 // 5
+    finally:
+        a.close()
+        b.close()
+
+
+def test_fused_tick_declines_what_it_does_not_know_and_changes_nothing():
+    t = Twin([0.0, 0.0, 2.0, 0.0, 0.0, 0.0])
+    fused = FusedTick.make(t.core, t.hil)
+    try:
+        cmds = np.full(t.core.n, 0.2)
+        for _ in range(7):  # past the first pressure/mag/truth/navfix tick and the first leak probe
+            t.plain(cmds, True)
+        assert fused.ready(cmds)
+        before = t.state()
+        assert not fused.ready(cmds + 1e-9)  # new commands: the plain set_commands changes the plant
+        assert not fused.ready(cmds.astype(np.float32))
+        t.core.faults.schedule(FaultSpec("imu", "dropout"), 5.0)  # a fault scheduled: the plain way
+        assert not fused.ready(cmds)
+        t.core.faults._scheduled.clear()
+        t.hil.leak = True  # the leak probe changed: its message goes out with this tick
+        assert not fused.ready(cmds)
+        t.hil.leak = False
+        t.core.set_truth_rate(250.0)  # the truth due at every tick
+        assert not fused.ready(cmds)
+        t.core.set_truth_rate(50.0)
+        assert t.state() == before
+        t.cli.close()  # no client: the plain way (it drops what it would send)
+        for _ in range(20):
+            t.hil.poll(0.01)
+        assert not t.hil.connected and not fused.ready(cmds)
+    finally:
+        t.hil.close()
+
+
+def test_only_the_plain_core_and_the_hil_server_are_fused():
+    t = Twin([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    try:
+        assert t.core.plain_tick()
+        t.core.advance = lambda: None  # an instance's wrapper (the scenario runner's recorder)
+        assert not t.core.plain_tick()
+        assert FusedTick.make(t.core, object()) is None
+    finally:
+        t.close()
