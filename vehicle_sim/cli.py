@@ -42,7 +42,7 @@ from vehicle_sim.physics.events import EventError, FaultEvent, event_from_dict
 from vehicle_sim.physics.wind import parse_wind_option
 from vehicle_sim.records.truth_log import TruthLog
 from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
-from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
+from vehicle_sim.simulator import PIPELINE_MODES, SimulatorCore, SimulatorLoop
 from vehicles.files import VehicleFileError
 from vehicles.model import load_vehicle
 
@@ -130,11 +130,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--pipeline",
-        choices=("split", "each", "off"),
-        default="split",
-        help="lockstep every N > 1: how the unwaited steps' sensors go out: split (default: held, sent at "
-        "the last unwaited step, so the autopilot works on them while we step on), each (at once), off (all "
-        "with the waited step)",
+        choices=PIPELINE_MODES,
+        default="auto",
+        help="lockstep every N > 1: how the unwaited steps' sensors go out: split (held, sent at the last "
+        "unwaited step, so the autopilot works on them while we step on), each (at once), one (all with the "
+        "waited step: one write per period, for a pair on one CPU), auto (default: one when pinned to one "
+        "CPU, else split), off (all with the waited step, the CAN not pipelined)",
     )
     ap.add_argument(
         "--stats-warmup",

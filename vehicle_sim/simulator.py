@@ -26,16 +26,21 @@ HEARTBEATs), whose view of a mode that lasts 4 sim s must not shrink with the ma
 
 Pipelined (N > 1): the unwaited ticks' HIL messages go out before the waited tick's, so the autopilot (the
 other core) parses and estimates ticks k+1..k+N-1 while we step on; only the waited tick's frame and the
-control step stay on the critical path. ``pipeline="split"`` (default): ticks k+1..k+N-1 in one write at
-tick k+N-1, the waited tick k+N in its own (two writes and two peer wake-ups per period); ``"each"``: every
-tick at once (N writes and wake-ups; as fast here, within the noise); ``"off"``: all held and sent with the
-waited tick (one write, no overlap). For determinism nothing goes on the CAN bus between two
-waited steps: the ESC bank only runs its command timeout there (``EscBank.tick(publish=False)``) and the
-other CAN nodes are polled at waited steps only (GetNodeInfo read while we wait is answered after the answer,
-``EscBank.defer_answers``); right after a waited step's answer the bank publishes what
-fell due since (esc.Status and NodeStatus on the control grid, each ESC once) before the next HIL_SENSOR is
-written (a multicast send is in the local receivers' sockets when sendto returns). The autopilot reads the
-bus once, at the first HIL_SENSOR after each answer (autopilot.app), so it sees exactly those frames.
+control step stay on the critical path. ``pipeline="split"``: ticks k+1..k+N-1 in one write at tick k+N-1,
+the waited tick k+N in its own (two writes and two peer wake-ups per period); ``"each"``: every tick at once
+(N writes and wake-ups; as fast here, within the noise); ``"one"``: pipelined on the CAN side as these, but
+all ticks held and sent with the waited tick (one write and one peer wake-up per period: for two processes
+that share one CPU, as ``hil up --lockstep`` and ``hil bench`` pin them, the autopilot cannot work while we
+step, so the overlap buys nothing and the second write and wake-up cost CPU on both sides); ``"auto"``
+(default): "one" when this process may run on one CPU only, else "split"; ``"off"``: all held and sent with
+the waited tick, the CAN not pipelined. For determinism nothing goes on the CAN bus between two waited steps:
+the ESC bank only runs its command timeout there (``EscBank.tick(publish=False)``) and the other CAN nodes are
+polled at waited steps only (GetNodeInfo read while we wait is answered after the answer,
+``EscBank.defer_answers``); right after a waited step's answer the bank publishes what fell due since
+(esc.Status and NodeStatus on the control grid, each ESC once) before the next HIL_SENSOR is written (a
+multicast send is in the local receivers' sockets when sendto returns). The autopilot reads the bus once, at
+the first HIL_SENSOR after each answer (autopilot.app), so it sees exactly those frames (the same frames
+whether the unwaited ticks came in one write or two).
 
 Faults: the loop pushes the core's FaultBoard to the edges after every change (ESC silent/error and CAN
 bus-off to the ESC bank, the leak probe to the HIL server), prints ``fault start|end LABEL t=...`` lines,
@@ -76,6 +81,7 @@ strict lockstep after it is.
 from __future__ import annotations
 
 import math
+import os
 import select
 import time
 from collections.abc import Callable
@@ -114,8 +120,9 @@ class PlantLike(Protocol):
 LOCKSTEP_STAGES = ("sense", "send", "wait", "can", "step")
 #: lockstep_every > 1, how the unwaited ticks' HIL messages go out (module doc): "off" held and sent with the
 #: waited tick (one write per lockstep period), "each" every tick at once, "split" held and sent at the last
-#: unwaited tick, the waited tick in its own write
-PIPELINE_MODES = ("split", "each", "off")
+#: unwaited tick, the waited tick in its own write, "one" all held and sent with the waited tick (the CAN as
+#: "split"), "auto" "one" on a single CPU (os.sched_getaffinity), else "split"
+PIPELINE_MODES = ("auto", "split", "each", "one", "off")
 #: the stages are timed on one lockstep period (lockstep_every ticks) in every STAGE_SAMPLE_PERIODS: 16
 #: gives ~94 timed periods in the bench's 30 sim s at 50 Hz (a mean within a few %), and its thread-CPU
 #: clock reads (a system call here, ~2 us: 6 per timed tick) cost ~0.1 ms per sim s instead of 0.8 at 4
@@ -394,7 +401,7 @@ class SimulatorLoop:
         timing_warmup_s: float = 0.0,
         nodes: tuple = (),
         control: Any = None,
-        pipeline: str = "split",
+        pipeline: str = "auto",
         speed: float = 0.0,
         free_run: str = "auto",
         first_answer_wait_s: float = FIRST_ANSWER_WAIT_S,
@@ -425,6 +432,8 @@ class SimulatorLoop:
         # lockstep_every > 1: how the unwaited ticks go out (PIPELINE_MODES, module doc)
         if pipeline not in PIPELINE_MODES:
             raise ValueError(f"pipeline must be one of {PIPELINE_MODES}, got {pipeline!r}")
+        if pipeline == "auto":
+            pipeline = "one" if len(os.sched_getaffinity(0)) == 1 else "split"
         self.pipeline = pipeline
         # further CAN nodes of the vehicle (the multicopter's gripper): poll(now) before every step
         self.nodes = tuple(nodes)
@@ -874,6 +883,44 @@ class SimulatorLoop:
             esc_tick = (lambda now: tick(now, publish=False)) if tick is not None else (lambda now: None)
         return esc_tick
 
+    def _unwaited_commands(self, esc_tick, now: float) -> np.ndarray:
+        """An unwaited tick's ESC bank tick (the command timeout) and the commands the mux then picks."""
+        if self.esc is None:
+            return self.mux.select(None, now)
+        esc_tick(now)
+        self.mux.can_count(self.esc.raw_command_count, now)
+        return self.mux.select(self._esc_commands(), now)
+
+    def _fused_span(self, fused: FusedTick, esc_tick, k_in: int, release: int, end_us: int | None) -> int:
+        """How many ticks from this fusable one on run in one call: up to the waited tick, while the
+        ticks are held (the last may send), the run does not end before it, none is the command port's, no
+        status line or ESC telemetry falls due after one of them but the last, and their commands (the ESC
+        bank's tick run for each, as the plain way would) are the plant's. Running the bank's tick ahead
+        is exact as long as the block runs whole, which it does unless a state turns non-finite (the plant
+        is reset then anyway)."""
+        core = self.core
+        per, t0 = core.period_us, core.t_us
+        most = fused.span(self.lockstep_every - k_in)
+        if end_us is not None:  # the run ends there (the plain loop's condition)
+            most = min(most, (end_us - t0 + per - 1) // per)
+        cb = core._cmd_bytes
+        m = 1
+        while m < most:
+            t_us = t0 + m * per
+            t_s = t_us * 1e-6  # (the core's t_s at that tick, as the plain way computes it)
+            if (
+                k_in + m - 1 >= release  # the previous tick sends: this one starts a new write
+                or not t_us % 100_000
+                or t_s >= self._status_next_sim - 1e-9  # the previous tick's step would print the status
+                or (self.esc is not None and (self._telem_period <= 0 or t_s + 1e-9 >= self._telem_next))
+            ):
+                break
+            cmds = self._unwaited_commands(esc_tick, t_s)
+            if cmds.dtype != np.float64 or cmds.tobytes() != cb:
+                break
+            m += 1
+        return m
+
     def _run_lockstep(self, end_us: int | None) -> None:
         # long: one pass per tick of the lockstep protocol (sense, send, wait, CAN, step), clocks inline,
         # read top to bottom as the protocol; split, each stage would cost a call per tick
@@ -889,7 +936,7 @@ class SimulatorLoop:
         # runs; the bank publishes what fell due meanwhile at the next waited step, right after the answer
         piped = every > 1 and self.pipeline != "off"
         # from this tick of a period (k % every) on, unwaited ticks go out: each at once or all at the last
-        release = 0 if self.pipeline == "each" else every - 1
+        release = {"each": 0, "one": every}.get(self.pipeline, every - 1)  # ("one": none before the waited)
         esc_tick = self._unwaited_esc_tick(piped)
         # the usual unwaited tick in one compiled call (vehicle_sim.fused_tick; pipelined only: there the
         # ESC bank's tick does not read the bus and no CAN node is polled, so its commands can be known first)
@@ -914,17 +961,24 @@ class SimulatorLoop:
                 and not self._free_running
             ):
                 # the ESC bank's tick and the commands first (they read neither the plant nor the sensors;
-                # run again, the plain way does the same), then, if fusable, the whole tick in one call
+                # run again, the plain way does the same), then, if fusable, this tick and the next ones
+                # (up to the waited one) in one compiled call
                 now = core.t_s
-                if self.esc is not None:
-                    esc_tick(now)
-                    self.mux.can_count(self.esc.raw_command_count, now)
-                cmds = self.mux.select(self._esc_commands() if self.esc is not None else None, now)
+                cmds = self._unwaited_commands(esc_tick, now)
                 if fused.ready(cmds):
                     self._log()
+                    m = (
+                        1
+                        if self.truth_log is not None
+                        else self._fused_span(fused, esc_tick, k_in, release, end_us)
+                    )
                     t1 = pc()
-                    self._stepped(fused.run(hold=k_in < release))
-                    self.counters.fused_steps += 1
+                    done, ok = fused.run(m, hold=k_in + m - 1 < release)
+                    self.counters.steps += done - 1
+                    self._stepped(ok)
+                    self.counters.fused_steps += done
+                    self._stage_ticks[0] += done - 1
+                    self._stage_ticks[1] += (done - 1) * timed
                     self._status()
                     if timed:  # fused: sense, send and step all in "step"
                         t2 = pc()

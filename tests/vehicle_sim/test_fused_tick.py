@@ -86,28 +86,37 @@ def _commands(k: int, n: int) -> np.ndarray:
     return np.array([0.6 * np.sin(0.05 * j + i) for i in range(n)])
 
 
+@pytest.mark.parametrize("block", [False, True])
 @pytest.mark.parametrize("eta0", [[0.0, 0.0, 0.1, 0.0, 0.0, 0.0], [1.0, -2.0, 3.0, 0.2, -0.1, 0.7]])
-def test_fused_ticks_equal_the_plain_ticks_bit_for_bit(eta0):
+def test_fused_ticks_equal_the_plain_ticks_bit_for_bit(eta0, block):
     """Two twins from one seed; A the plain way every tick, B fused wherever ready() says so (the plain way
-    elsewhere). After every tick: the same state and queued bytes; at the end the same bytes on the wire.
-    At the surface (first case) GPS fixes come too."""
+    elsewhere): one tick per call, or (block) as many as span() allows up to the next waited tick. After
+    every call: the same state and queued bytes; at the end the same bytes on the wire. At the surface
+    (first case) GPS fixes come too."""
     a, b = Twin(eta0), Twin(eta0)
     fused = FusedTick.make(b.core, b.hil)
     assert fused is not None
-    used = 0
+    used = calls = 0
+    k = 0
     try:
-        for k in range(1500):  # 6 s: navfix, pressure, mag, truth, leak and GPS ticks among them
+        while k < 1500:  # 6 s: navfix, pressure, mag, truth, leak and GPS ticks among them
             cmds = _commands(k, a.core.n)
-            hold = k % 5 != 4
-            oa = a.plain(cmds, hold)
             if fused.ready(cmds):
-                ob = fused.run(hold)
-                used += 1
+                m = fused.span(5 - k % 5) if block else 1
+                hold = (k + m - 1) % 5 != 4
+                for j in range(m):
+                    assert a.plain(_commands(k + j, a.core.n), hold or j < m - 1)
+                done, ok = fused.run(m, hold)
+                assert (done, ok) == (m, True)
+                used += m
+                calls += 1
             else:
-                ob = b.plain(cmds, hold)
-            assert oa is ob is True
+                m = 1
+                hold = k % 5 != 4
+                assert a.plain(cmds, hold) and b.plain(cmds, hold)
             assert a.state() == b.state(), f"tick {k}"
-            if k % 100 == 99:
+            k += m
+            if k % 100 < m:
                 a.drain()
                 b.drain()
         a.drain()
@@ -116,6 +125,12 @@ def test_fused_ticks_equal_the_plain_ticks_bit_for_bit(eta0):
         # every tick off the 50 Hz grid: there the pressure, magnetometer and truth are due (and the fix at
         # 10 Hz, the leak probe at 1 Hz) and the commands change; the plain set_commands then applies them
         assert used == 1500 * 4 // 5
+        if block:  # the 4 unwaited ticks of a period in one call, but where the IMU's draw stream refills
+            # (a block stops there: at most n_max draws a tick from its 2048-draw blocks)
+            nm = b.core.sensors.imu._n_max
+            assert used // 4 <= calls <= used // 4 + 1500 * nm // 2048 + 1
+        else:
+            assert calls == used
     finally:
         a.close()
         b.close()

@@ -5,6 +5,8 @@ bit-identical to the held ("off") way, and EscBank.tick(publish=False) only runs
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -86,13 +88,15 @@ def _run(mode: str, seconds: float = 1.0):
             x.close()
 
 
-@pytest.mark.parametrize("mode", ["split", "each"])
+@pytest.mark.parametrize("mode", ["split", "each", "one"])
 def test_pipelined_sends_early_keeps_can_off_the_bus_between_waited_steps_and_the_same_physics(mode):
     loop, hil, bank, x = _run(mode)
     off_loop, off_hil, off_bank, off_x = _run("off")
     held = [(k, h) for k, h, _ in hil.sends]
     if mode == "each":
         assert not any(h for _, h in held)  # every HIL_SENSOR out at once
+    elif mode == "one":  # every unwaited tick held for the waited one: one write per period
+        assert all(h == (k % EVERY != 0) for k, h in held)
     else:  # held up to the last unwaited tick, which sends them; the waited tick in its own write
         assert all(h == (k % EVERY not in (0, EVERY - 1)) for k, h in held)
     assert all(h == (k % EVERY != 0) for k, h, _ in off_hil.sends)  # off: all held for the waited tick
@@ -116,6 +120,15 @@ def test_pipeline_mode_is_checked():
     core = SimulatorCore(Plant(veh), SensorSuite(seed=0), len(veh.thrusters))
     with pytest.raises(ValueError, match="pipeline must be one of"):
         SimulatorLoop(core, lockstep=True, lockstep_every=5, pipeline="sometimes")
+
+
+@pytest.mark.parametrize(("cpus", "mode"), [({0}, "one"), ({0, 1}, "split")])
+def test_auto_pipeline_is_one_write_per_period_on_one_cpu(monkeypatch, cpus, mode):
+    """On one CPU the pair cannot overlap: "auto" holds every unwaited tick for the waited one."""
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: cpus)
+    veh = load_vehicle("bluerov2-heavy")
+    core = SimulatorCore(Plant(veh), SensorSuite(seed=0), len(veh.thrusters))
+    assert SimulatorLoop(core, lockstep=True, lockstep_every=5).pipeline == mode
 
 
 def test_tick_without_publish_times_out_like_poll_and_defers_what_is_due_to_the_next_poll():

@@ -476,9 +476,9 @@ class HilServer:
         self._counters.other_messages += 1
 
     # -- outbound
-    def _room(self) -> None:
-        """Room for one more frame in the outgoing buffer (it grows when many ticks are held)."""
-        if self._pos + _FRAME_ROOM > self._buf.shape[0]:
+    def _room(self, frames: int = 1) -> None:
+        """Room for ``frames`` more frames in the outgoing buffer (it grows when many ticks are held)."""
+        while self._pos + frames * _FRAME_ROOM > self._buf.shape[0]:
             self._buf = np.concatenate([self._buf, np.zeros(self._buf.shape[0], np.uint8)])
 
     def _put(self, cls: type, args: tuple) -> None:
