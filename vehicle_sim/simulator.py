@@ -432,9 +432,8 @@ class SimulatorLoop:
         # lockstep_every > 1: how the unwaited ticks go out (PIPELINE_MODES, module doc)
         if pipeline not in PIPELINE_MODES:
             raise ValueError(f"pipeline must be one of {PIPELINE_MODES}, got {pipeline!r}")
-        if pipeline == "auto":
-            pipeline = "one" if len(os.sched_getaffinity(0)) == 1 else "split"
         self.pipeline = pipeline
+        self._new_client = False  # set when a client connects: "auto" is resolved again (pipeline_mode)
         # further CAN nodes of the vehicle (the multicopter's gripper): poll(now) before every step
         self.nodes = tuple(nodes)
         # real time: step lateness and latency are recorded from timing_warmup_s (wall) after a client
@@ -706,6 +705,7 @@ class SimulatorLoop:
         out: dict[str, Any] = {
             "mode": "lockstep" if self.lockstep else "realtime",
             "lockstep_every": self.lockstep_every,
+            "pipeline": self.pipeline_mode(),
             "sim_s": sim,
             "wall_s": wall,
             "real_time_factor": sim / wall if wall > 0 else math.nan,
@@ -843,6 +843,7 @@ class SimulatorLoop:
             now = time.monotonic()
             ctls, new = self._service(0.05, self.core.t_s)
             if new and self.hil is not None:
+                self._new_client = True
                 self.hil.resend_sensor(frame)
                 self._answered, self._first_wait_t = False, None  # a new client starts up again
             for c in ctls:
@@ -882,6 +883,20 @@ class SimulatorLoop:
             tick = getattr(self.esc, "tick", None)
             esc_tick = (lambda now: tick(now, publish=False)) if tick is not None else (lambda now: None)
         return esc_tick
+
+    def pipeline_mode(self) -> str:
+        """The pipeline mode in force now: "auto" is "one" while this process may run on one CPU only, else
+        "split". (hil.run.cpu pins a pair once both are up, after this loop was built: the lockstep loop
+        asks again whenever a client connects.)"""
+        if self.pipeline != "auto":
+            return self.pipeline
+        return "one" if len(os.sched_getaffinity(0)) == 1 else "split"
+
+    def _release(self) -> int:
+        """From this tick of a period (k % lockstep_every) on, unwaited ticks go out: each at once ("each"),
+        none before the waited one ("one"), else all at the last unwaited tick."""
+        every = self.lockstep_every
+        return {"each": 0, "one": every}.get(self.pipeline_mode(), every - 1)
 
     def _unwaited_commands(self, esc_tick, now: float) -> np.ndarray:
         """An unwaited tick's ESC bank tick (the command timeout) and the commands the mux then picks."""
@@ -935,8 +950,7 @@ class SimulatorLoop:
         # pipelined (module doc): no CAN frame goes out between two waited steps, only the command timeout
         # runs; the bank publishes what fell due meanwhile at the next waited step, right after the answer
         piped = every > 1 and self.pipeline != "off"
-        # from this tick of a period (k % every) on, unwaited ticks go out: each at once or all at the last
-        release = {"each": 0, "one": every}.get(self.pipeline, every - 1)  # ("one": none before the waited)
+        release = self._release()  # (asked again when a client connects: the pair may have been pinned)
         esc_tick = self._unwaited_esc_tick(piped)
         # the usual unwaited tick in one compiled call (vehicle_sim.fused_tick; pipelined only: there the
         # ESC bank's tick does not read the bus and no CAN node is polled, so its commands can be known first)
@@ -944,6 +958,9 @@ class SimulatorLoop:
         board = core.faults
         cap = self.speed_cap
         while not self._stop and (end_us is None or core.t_us < end_us):
+            if self._new_client:
+                self._new_client = False
+                release = self._release()
             if cap is not None and (core.t_us // core.period_us) % every == 0:
                 self._hold_back(cap.delay(core.t_s, time.monotonic()))
             timed = (core.t_us // core.period_us) % window < every

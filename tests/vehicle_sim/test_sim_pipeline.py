@@ -128,7 +128,9 @@ def test_auto_pipeline_is_one_write_per_period_on_one_cpu(monkeypatch, cpus, mod
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: cpus)
     veh = load_vehicle("bluerov2-heavy")
     core = SimulatorCore(Plant(veh), SensorSuite(seed=0), len(veh.thrusters))
-    assert SimulatorLoop(core, lockstep=True, lockstep_every=5).pipeline == mode
+    loop = SimulatorLoop(core, lockstep=True, lockstep_every=5)
+    assert loop.pipeline == "auto" and loop.pipeline_mode() == mode
+    assert loop._release() == (5 if mode == "one" else 4)  # "one": no unwaited tick sent before the waited
 
 
 def test_tick_without_publish_times_out_like_poll_and_defers_what_is_due_to_the_next_poll():
