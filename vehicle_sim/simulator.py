@@ -406,6 +406,7 @@ class SimulatorLoop:
         free_run: str = "auto",
         first_answer_wait_s: float = FIRST_ANSWER_WAIT_S,
     ) -> None:
+        # long: the options checked and the state set up, a line or two each, in the order run() uses them
         if int(lockstep_every) != lockstep_every or lockstep_every < 1:
             raise ValueError(f"lockstep_every must be a whole number >= 1, got {lockstep_every!r}")
         if free_run not in FREE_RUN_MODES:
@@ -434,6 +435,10 @@ class SimulatorLoop:
             raise ValueError(f"pipeline must be one of {PIPELINE_MODES}, got {pipeline!r}")
         self.pipeline = pipeline
         self._new_client = False  # set when a client connects: "auto" is resolved again (pipeline_mode)
+        # the fused unwaited ticks (vehicle_sim.fused_tick), built (its kernel loaded or compiled) here,
+        # before the caller says READY, as the other kernels are
+        fusable = lockstep and self.lockstep_every > 1 and pipeline != "off" and core.plain_tick()
+        self._fused = FusedTick.make(core, hil) if fusable else None
         # further CAN nodes of the vehicle (the multicopter's gripper): poll(now) before every step
         self.nodes = tuple(nodes)
         # real time: step lateness and latency are recorded from timing_warmup_s (wall) after a client
@@ -954,7 +959,7 @@ class SimulatorLoop:
         esc_tick = self._unwaited_esc_tick(piped)
         # the usual unwaited tick in one compiled call (vehicle_sim.fused_tick; pipelined only: there the
         # ESC bank's tick does not read the bus and no CAN node is polled, so its commands can be known first)
-        fused = FusedTick.make(core, self.hil) if piped and core.plain_tick() else None
+        fused = self._fused if piped and core.plain_tick() else None  # (a wrapper set since: the plain way)
         board = core.faults
         cap = self.speed_cap
         while not self._stop and (end_us is None or core.t_us < end_us):
