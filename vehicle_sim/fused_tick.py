@@ -1,21 +1,25 @@
-"""The lockstep simulator's usual unwaited tick in one compiled call: IMU sample, HIL_SENSOR frame, physics.
+"""The lockstep simulator's usual unwaited ticks in one compiled call: IMU samples, HIL_SENSORs, physics.
 
 With ``lockstep_every`` N > 1 the simulator runs N - 1 ticks per lockstep period that nobody waits for; at
 250 Hz IMU / 50 Hz control those are IMU-only ticks (the magnetometer, pressure, truth and fix rates fall
-on the waited tick). The plain path spends ~40 us of Python per such tick on objects nothing reads (Truth,
-ImuSample, SensorFrame), layer checks that are all "no" (faults, rate gates, fresh commands) and three
-compiled calls. ``FusedTick.run`` does the same work with one compiled call (``imu_frames_advance``) over the
-arrays the owners already keep: the IMU sample of the kept truth (vehicle_sim.sensors.imu.imu_tick, the
-pre-drawn NormalStream draws), its HIL_SENSOR framed into the HIL server's outgoing buffer
-(bridge.mavlink.hil_frames.encode_hil_sensor) and the RK4 steps with the next tick's truth and the state
-check (vehicle_sim.physics.dynamics._run_truth, _state_ok). The same kernels on the same arrays in the same
-order, so the same bits (tests/vehicle_sim/test_fused_tick.py holds the plain path as the oracle).
+on the waited tick). The plain path spends ~12 us per such tick (in process, of which ~4.3 us is the RK4
+kernel) plus ~7 us of the loop's layers, mostly on objects nothing reads (Truth, ImuSample, SensorFrame and
+their arrays), layer checks that are all "no" (faults, rate gates, fresh commands) and three compiled calls.
+``FusedTick.run`` does the same work for a block of such ticks (up to the waited one) in one compiled call
+(``imu_frames_advance``, ~6.2 us a tick) over the arrays the owners already keep: the IMU sample of the kept
+truth (vehicle_sim.sensors.imu.imu_tick, the pre-drawn NormalStream draws), its HIL_SENSOR framed into the
+HIL server's outgoing buffer (bridge.mavlink.hil_frames.encode_hil_sensor) and the RK4 steps with the next
+tick's truth and the state check (vehicle_sim.physics.dynamics._run_truth, _state_ok). The same kernels on
+the same arrays in the same order, so the same bits (tests/vehicle_sim/test_fused_tick.py holds the plain
+path as the oracle).
 
-It runs only where the plain path's outcome is known (``FusedTick.run`` returns False otherwise and the
-loop takes the plain path): the rigid-body Plant holding its kept truth, no fault active or scheduled and
-the board unchanged, only the IMU due (no magnetometer, pressure, fix, GPS, truth), a connected HilServer
-whose leak probe is not due, and commands equal, bit for bit, to what the plant holds (the ESC bank only
-reads the bus at waited ticks, so they change there).
+It runs only where the plain path's outcome is known (``ready`` and ``span`` say so; else the loop takes the
+plain path): the rigid-body Plant holding its kept truth, no fault active or scheduled and the board
+unchanged, only the IMU due (no magnetometer, pressure, fix, GPS, truth), a connected HilServer whose leak
+probe is not due, commands equal, bit for bit, to what the plant holds (the ESC bank only reads the bus at
+waited ticks, so they change there), and a block stops where the IMU's draw stream would refill (so it
+refills where the plain way does). The loop (SimulatorLoop._fused_span) adds its own limits: the command
+port's, status and telemetry ticks, one write per block.
 
 It reaches into the private arrays of the plant, the IMU, its NormalStream, the rate gates and the HIL
 server on purpose: reading them through accessors would cost the Python calls this module exists to save.
