@@ -31,6 +31,8 @@ import numpy as np
 from dronecan.driver.common import CANFrame
 from numba import njit
 
+from common.crc16 import CRC16_TABLE
+
 from .driver import CAN_MAX_DATA, CANFD_LENGTHS, CanBus, CanBusError, WireFrame
 from .recvmmsg import BATCH, SLOT, DatagramReader
 
@@ -45,13 +47,6 @@ _LOOPBACK = "127.0.0.1"
 _HDR = struct.Struct("<HHHI")
 _BODY_HDR = struct.Struct("<HI")
 _MAGIC_CRC = struct.Struct("<HH")
-
-
-def crc16_ccitt(data: bytes) -> int:
-    """CRC-16-CCITT (poly 0x1021, init 0xFFFF, no reflection, no final xor) of ``data``: the same value as
-    dronecan.dsdl.common.crc16_from_bytes (tests/bridge/can/test_can_bus.py proves it), computed in C by
-    binascii.crc_hqx (0.07 us instead of 10 us for a 14-byte body)."""
-    return binascii.crc_hqx(data, 0xFFFF)
 
 
 class MalformedPacket(ValueError):
@@ -136,18 +131,7 @@ def decode_packet(data: bytes, ts_monotonic: float | None = None, ts_real: float
     return WireFrame(can_id, payload, extended, ts_monotonic, ts_real, canfd)
 
 
-def _crc_table() -> np.ndarray:
-    """The 256-entry table of CRC-16-CCITT (poly 0x1021, MSB first), for the compiled batch decoder."""
-    t = np.zeros(256, dtype=np.uint16)
-    for i in range(256):
-        c = i << 8
-        for _ in range(8):
-            c = ((c << 1) ^ 0x1021) if c & 0x8000 else (c << 1)
-        t[i] = c & 0xFFFF
-    return t
-
-
-_CRC_TABLE = _crc_table()
+_CRC_TABLE = CRC16_TABLE
 #: valid CAN FD payload lengths as a lookup (index = length, 0..64)
 _FD_OK = np.array([n in CANFD_LENGTHS for n in range(65)], dtype=np.bool_)
 #: decode_batch's flag bits per frame

@@ -39,6 +39,7 @@ from numba import njit
 
 from bridge.dronecan.esc_wire import RAW_CMD_MAX, RAW_COMMAND_MAX_LEN, raw_command
 from bridge.dronecan.node_access import classic_transfer_id, message_payload
+from common.crc16 import CRC16_TABLE
 
 RAW_COMMAND = dronecan.uavcan.equipment.esc.RawCommand
 RAW_COMMAND_DTID = RAW_COMMAND.default_dtid  # 1030
@@ -114,18 +115,7 @@ def raw_command_frames(
     return message_frames(payload, RAW_COMMAND_DTID, _SIGNATURE_CRC, source_node_id, transfer_id, priority)
 
 
-def _crc_table() -> np.ndarray:
-    """CRC-16-CCITT table (poly 0x1021, MSB first): binascii.crc_hqx's CRC, for the compiled framer."""
-    t = np.zeros(256, dtype=np.int64)
-    for i in range(256):
-        c = i << 8
-        for _ in range(8):
-            c = ((c << 1) ^ 0x1021) if c & 0x8000 else (c << 1)
-        t[i] = c & 0xFFFF
-    return t
-
-
-_CRC_TABLE = _crc_table()
+_CRC_TABLE = CRC16_TABLE.astype(np.int64)  # the transfer CRC's table, as int64 for the framer's arithmetic
 #: RawCommand payload bytes at most (20 int14 values), with the 2-byte transfer CRC: at most 6 frames of 8
 _MAX_FRAMES = -(-(-(-14 * RAW_COMMAND_MAX_LEN // 8) + 2) // 7)
 

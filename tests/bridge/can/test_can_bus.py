@@ -17,7 +17,8 @@ from dronecan.dsdl.common import crc16_from_bytes
 
 from bridge import can as can_pkg
 from bridge.can import CanBus, CanBusError, decode_packet, encode_packet, open_bus, socketcan_available
-from bridge.can.mcast import MCAST_PORT, MalformedPacket, crc16_ccitt, own_packet_filter
+from bridge.can.mcast import MCAST_PORT, MalformedPacket, own_packet_filter
+from common.crc16 import crc16_ccitt
 from tests.vehicle_sim._esc_rigs import bus_name
 
 
