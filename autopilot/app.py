@@ -256,7 +256,8 @@ class AutopilotApp:
 
     def _connect_first(self) -> None:
         """Connect the sensor source, serving the GCS face meanwhile (a GCS sees the vehicle, unhealthy,
-        while the simulator is not up yet). HilLinkError after `connect_timeout_s` (0: never give up)."""
+        while the simulator or the flight controller is not up yet). HilLinkError after `connect_timeout_s`
+        (0: never give up)."""
         start = time.monotonic()
         said = False
         while not self._stop:
@@ -268,7 +269,7 @@ class AutopilotApp:
                 if self.config.connect_timeout_s and waited >= self.config.connect_timeout_s:
                     raise
                 if not said:
-                    print(f"autopilot: waiting for the simulator at {self.source.endpoint}", flush=True)
+                    print(f"autopilot: waiting for {self.source.peer} at {self.source.endpoint}", flush=True)
                     said = True
                 self._service(time.monotonic())
 

@@ -109,6 +109,7 @@ class HilSource:
     def __init__(self, client: HilClient) -> None:
         self.client = client
         self.endpoint = client.endpoint
+        self.peer = "the simulator"
         self._connects = 0
 
     @property

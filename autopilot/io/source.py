@@ -18,6 +18,7 @@ class SensorSource(Protocol):
     """A supplier of timestamped sensor samples (see the module docstring)."""
 
     endpoint: object  # where it reads from, for the console
+    peer: str  # what is there, for the console: "the simulator", "the flight controller"
 
     @property
     def connected(self) -> bool:

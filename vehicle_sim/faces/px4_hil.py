@@ -584,10 +584,7 @@ class HilServer:
 
     def fds(self) -> list:
         """The sockets to select on for inbound traffic (listening socket and the client, or the UDP one)."""
-        srv = self._server
-        if hasattr(srv, "fds"):  # a transport that says (the serial port)
-            return srv.fds()
-        return [x for x in (getattr(srv, n, None) for n in ("_listen", "_client", "_sock")) if x is not None]
+        return self._server.fds()
 
     def close(self) -> None:
         self._server.close()

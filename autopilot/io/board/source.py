@@ -101,6 +101,7 @@ class BoardSource:
     ) -> None:
         self.link = link
         self.endpoint = link.endpoint
+        self.peer = "the flight controller"
         self.profile = profile
         self.attitude_from_board = attitude_from_board
         self.monitor = StreamMonitor(profile)

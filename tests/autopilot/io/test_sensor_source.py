@@ -24,6 +24,7 @@ class ToySource:
 
     def __init__(self, depth_of_t, pressure_of_depth, n_frames: int, when_done) -> None:
         self.endpoint = "toy:imu+pressure"
+        self.peer = "the toy"
         self.depth_of_t, self.pressure_of_depth = depth_of_t, pressure_of_depth
         self.n_frames, self.when_done = n_frames, when_done
         self.k = 0
