@@ -5,17 +5,13 @@ The link is one of the project's endpoints (`serial:/dev/ttyACM0:115200`, `udpin
 `tcp:HOST:PORT`, ...; bridge.mavlink.endpoint), opened here through pymavlink's mavutil, the well-kept
 client (doctor is a diagnostic, not the hot path). The board's HEARTBEAT (a component that is not a GCS,
 with an autopilot type) picks the profile: ArduPilot (ArduSub) or PX4. Unless told to listen only, doctor
-asks for each stream with MAV_CMD_SET_MESSAGE_INTERVAL at the rate in the table below, as the autopilot
+asks for each stream with MAV_CMD_SET_MESSAGE_INTERVAL at the rate below, as the autopilot
 does at start (on ArduPilot and PX4 the interval holds for this link until reboot), then counts what
 arrives for `window_s`.
 
-Rates wanted, and why:
-- IMU (SCALED_IMU2 / HIGHRES_IMU) 50 Hz: one fresh sample per step of the 50 Hz control loop
-  (`hil-autopilot --rate` default).
-- pressure (SCALED_PRESSURE2, ArduSub's external Bar30 / SCALED_PRESSURE on PX4) 10 Hz: the depth update;
-  the pressure-lost failsafe fires after 1.5 s without one (autopilot/failsafe/monitor.py), 15 samples.
-- ATTITUDE / ATTITUDE_QUATERNION 10 Hz, optional: the board's own attitude beside our filter.
-- SYSTEM_TIME 1 Hz, optional: maps the board's clock onto ours.
+Rates wanted: the autopilot's own (autopilot.io.board.profiles, its default options, where each rate's
+reason is written), for the streams its loop reads (IMU, water pressure, attitude, the board's clock); a
+stream is essential where the autopilot's pre-arm check needs it (a minimum rate above 0).
 A stream counts as achieved at 80 % of the rate wanted: a few-second window cut at arbitrary instants and
 a board's stream scheduler (which runs late under load, as ArduPilot's does) lose a sample or two.
 """
@@ -28,6 +24,7 @@ from dataclasses import dataclass
 
 from pymavlink import mavutil
 
+from autopilot.io.board.profiles import profile as board_profile
 from bridge.mavlink.endpoint import parse_endpoint
 from hil.hardware.check import FAIL, OK, WARN, Check
 
@@ -45,21 +42,18 @@ class Stream:
     essential: bool  # the autopilot cannot arm without it
 
 
-PROFILES: dict[str, tuple[Stream, ...]] = {
-    "ArduPilot": (
-        Stream("SCALED_IMU2", 50.0, True),
-        Stream("SCALED_PRESSURE2", 10.0, True),
-        Stream("ATTITUDE", 10.0, False),
-        Stream("SYSTEM_TIME", 1.0, False),
-    ),
-    "PX4": (
-        Stream("HIGHRES_IMU", 50.0, True),
-        Stream("SCALED_PRESSURE", 10.0, True),
-        Stream("ATTITUDE_QUATERNION", 10.0, False),
-        Stream("SYSTEM_TIME", 1.0, False),
-    ),
-}
 AUTOPILOTS = {3: "ArduPilot", 12: "PX4"}  # MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4
+BOARD_PROFILE = {"ArduPilot": "ardusub", "PX4": "px4"}  # the autopilot's profile of each (--sensors fc:...)
+CHECKED_ROLES = ("imu", "pressure", "attitude", "time")  # the streams the loop reads (module docstring)
+
+
+def wanted_streams(autopilot: str) -> tuple[Stream, ...]:
+    """The streams doctor asks ``autopilot``'s board for and judges: the autopilot profile's, at its rates."""
+    streams = board_profile(BOARD_PROFILE[autopilot]).streams
+    return tuple(Stream(s.name, s.rate_hz, s.min_hz > 0) for s in streams if s.role in CHECKED_ROLES)
+
+
+PROFILES: dict[str, tuple[Stream, ...]] = {name: wanted_streams(name) for name in BOARD_PROFILE}
 
 
 def mavutil_address(link: str) -> tuple[str, dict]:

@@ -11,6 +11,8 @@ from collections import Counter
 
 import pytest
 
+from autopilot.io.board.profiles import IMU_HZ, PRESSURE_HZ
+from autopilot.io.board.profiles import profile as board_profile
 from hil.hardware.board import ACHIEVED, PROFILES, check_board, judge_streams, mavutil_address
 from hil.hardware.check import FAIL, OK, WARN
 from tests.hil.hardware.fake_board import PX4, FakeBoard
@@ -52,7 +54,7 @@ def test_judging_rates():
     counts = Counter({"SCALED_IMU2": 100, "SCALED_PRESSURE2": 10, "SYSTEM_TIME": 2, "VFR_HUD": 8})
     got = _by_name(judge_streams("ArduPilot", counts, 2.0, {"SCALED_IMU2": 0, "SCALED_PRESSURE2": 4}))
     assert got["stream SCALED_IMU2"].level == OK and got["stream SCALED_IMU2"].text.startswith("50.0 Hz")
-    assert got["stream SCALED_PRESSURE2"].level == WARN  # 5 Hz of 10
+    assert got["stream SCALED_PRESSURE2"].level == WARN  # 5 Hz of 20
     assert "request refused (4)" in got["stream SCALED_PRESSURE2"].text
     assert got["stream ATTITUDE"].level == WARN and "request unanswered" in got["stream ATTITUDE"].text
     assert got["stream SYSTEM_TIME"].level == OK
@@ -84,7 +86,7 @@ def test_a_board_that_refuses_keeps_its_rates(board):
 
 
 def test_listen_only_sends_no_request(board):
-    b = board({"HIGHRES_IMU": 50.0, "SCALED_PRESSURE": 10.0}, identity=PX4)
+    b = board({"HIGHRES_IMU": 50.0, "SCALED_PRESSURE": 20.0}, identity=PX4)  # the rates the autopilot asks
     lines = _by_name(check_board(b.link(), timeout_s=5.0, window_s=WINDOW_S, request=False))
     assert b.requests == []
     assert "PX4 SUBMARINE" in lines["board"].text
@@ -129,3 +131,16 @@ def test_a_missing_device_or_bad_link_is_one_line():
     assert c.level == FAIL and c.text.startswith("serial:/dev/ttyACM99:115200: cannot open"), c
     (c,) = check_board("ttyACM0", timeout_s=1.0)
     assert c.level == FAIL and "known schemes" in c.text
+
+
+def test_doctor_wants_what_the_autopilot_asks_for():
+    """One rule: doctor judges the streams the autopilot's board profile requests, at those rates, and calls
+    essential exactly what its pre-arm check needs."""
+    for autopilot, name in (("ArduPilot", "ardusub"), ("PX4", "px4")):
+        asked = {s.name: s for s in board_profile(name).streams}
+        for s in PROFILES[autopilot]:
+            assert s.want_hz == asked[s.name].rate_hz > 0
+            assert s.essential == (asked[s.name].min_hz > 0)
+    ardusub = {s.name: s for s in PROFILES["ArduPilot"]}
+    assert ardusub["SCALED_PRESSURE2"].want_hz == PRESSURE_HZ and ardusub["SCALED_PRESSURE2"].essential
+    assert ardusub["SCALED_IMU2"].want_hz == IMU_HZ and not ardusub["ATTITUDE"].essential
