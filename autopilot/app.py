@@ -34,7 +34,7 @@ from autopilot.gcs.params import write_json_atomic
 from autopilot.io.intake import SensorIntake
 from autopilot.io.samples import SensorFrame
 from autopilot.kinds.profile import MAV_SEVERITY_INFO, MAV_SEVERITY_WARNING, LoopFacts
-from autopilot.status_view import build_view, stream_due
+from autopilot.status_view import build_view
 from autopilot.timing import SensorPhaseLock, TickStats
 from bridge.mavlink.hil_contract import LOCKSTEP
 
@@ -228,7 +228,7 @@ class AutopilotApp:
             # the view (estimator, ESC telemetry, controller figures) only when a stream goes out now or the
             # last one is stale: most 4 ms polls only receive, and REQUEST_MESSAGE answers use the last view
             snow = self.gcs.stream_now(now, sim_now)  # = now on the GCS face's default wall clock
-            fresh = stream_due(self.gcs.scheduler, snow) or snow - self._last_view >= VIEW_MAX_AGE_S
+            fresh = self.gcs.scheduler.any_due(snow) or snow - self._last_view >= VIEW_MAX_AGE_S
             if fresh:
                 self._last_view = snow
             self.gcs.poll(now, self._view() if fresh else None, sim_now)

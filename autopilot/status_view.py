@@ -93,15 +93,3 @@ def build_view(core, commander, profile, esc, time_boot_ms: int, step, seen: set
         can_counters=can,
         landed_state=profile.landed_state(),
     )
-
-
-def stream_due(scheduler, now: float) -> bool:
-    """True when the GCS stream scheduler (autopilot.gcs.telemetry.StreamScheduler) will send some message at
-    `now` (s), without consuming it: the view is rebuilt only then (or when stale)."""
-    nxt = scheduler.next_due
-    for mid, iv in scheduler.interval.items():
-        if iv > 0:
-            t = nxt.get(mid)
-            if t is None or now >= t:
-                return True
-    return False
