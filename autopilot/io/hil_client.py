@@ -9,7 +9,6 @@ On real hardware this link is a serial MAVLink port to a sensor board; nothing e
 
 from __future__ import annotations
 
-import errno
 import math
 import socket
 from collections.abc import Sequence
@@ -17,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from autopilot.io.reads import read_waiting
 from bridge.mavlink.codec import Frames, MavCodec, accept_mask, mavlink2
 from bridge.mavlink.endpoint import ConnectError, Endpoint, connect_client, parse_endpoint, transport
 from bridge.mavlink.hil_frames import HIL_TYPES, PLAN_INDEX, PLANS, encode_controls
@@ -24,7 +24,6 @@ from bridge.mavlink.hil_frames import warm_up as warm_frames
 
 # Messages the autopilot may use for estimation. HIL_STATE_QUATERNION is deliberately not among them.
 # NAMED_VALUE_INT carries the leak probe ("LEAK" 0/1), see autopilot.failsafe.monitor.
-RECV_SIZE = 65536  # bytes per recv() of the HIL link
 SENSOR_MESSAGES = frozenset({"HIL_SENSOR", "ODOMETRY", "HIL_GPS", "SCALED_PRESSURE", "NAMED_VALUE_INT"})
 
 
@@ -112,25 +111,14 @@ class HilClient:
         (bridge.mavlink.codec.Frames; the truth and other types counted here, left to the caller to skip)."""
         if self.sock is None:
             return []
+        reads, up = read_waiting(self.sock, self._datagram)
+        if not up:
+            self.close()
         out = []
-        while True:
-            try:
-                data = self.sock.recv(RECV_SIZE)
-            except BlockingIOError:
-                break
-            except OSError as exc:
-                if exc.errno in (errno.ECONNREFUSED,) and self._datagram:
-                    break
-                self.close()
-                break
-            if not data:  # TCP peer closed
-                self.close()
-                break
+        for data in reads:
             frames = self._parse(data)
             if frames.plans:
                 out.append(frames)
-            if not self._datagram and len(data) < RECV_SIZE:
-                break  # a short TCP read emptied the buffer: no second recv just to be told so
         return out
 
     def _parse(self, data: bytes) -> Frames:

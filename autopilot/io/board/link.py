@@ -13,15 +13,14 @@ from the system id in its SYSID_MYGCS parameter, 255 by default (docs/hardware.m
 
 from __future__ import annotations
 
-import errno
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
+from autopilot.io.reads import read_waiting
 from bridge.mavlink.codec import MavCodec
 from bridge.mavlink.endpoint import ConnectError, Endpoint, connect_client, parse_endpoint, transport
 
-RECV_SIZE = 65536
 # what may wait to be written (bytes): ~0.35 s of a 115200-baud link, 8 control steps of RC_CHANNELS_OVERRIDE
 # and the stream requests; beyond it a new message is dropped whole rather than sent late
 OUT_QUEUE_BYTES = 4096
@@ -93,23 +92,14 @@ class BoardLink:
         written goes first."""
         if self._out:
             self.flush()
+        if self.sock is None:
+            return []
+        reads, up = read_waiting(self.sock, self._datagram)
+        if not up:
+            self.close()
         out: list = []
-        while self.sock is not None:
-            try:
-                data = self.sock.recv(RECV_SIZE)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError as exc:
-                if exc.errno == errno.ECONNREFUSED and self._datagram:
-                    break
-                self.close()
-                break
-            if not data:
-                self.close()
-                break
+        for data in reads:
             out.extend(self._parse(data))
-            if not self._datagram and len(data) < RECV_SIZE:
-                break
         return out
 
     def _parse(self, data: bytes) -> list:
