@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from autopilot.gcs.signing import Signing, VerifyingParser
+from bridge.mavlink.codec import CodecCounters, robust_parse
 from bridge.mavlink.endpoint import Endpoint, parse_endpoint
 from bridge.mavlink.transports.serial import PEER_SILENCE_S, SerialPort
 
@@ -52,12 +53,24 @@ UNTHINNED = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT})  # presence: always at
 @dataclass
 class LinkStats:
     rx_packets: int = 0
-    rx_messages: int = 0
-    rx_bad: int = 0  # bad CRC, garbage, undecodable
-    rx_unknown: int = 0  # valid framing, unknown message id
     tx_packets: int = 0
     tx_errors: int = 0
     peers_dropped: int = 0  # learned peers pushed out by newer ones (MAX_PEERS)
+    parsed: CodecCounters = field(default_factory=CodecCounters)  # what the parsers saw (robust_parse)
+
+    @property
+    def rx_messages(self) -> int:
+        return self.parsed.messages
+
+    @property
+    def rx_bad(self) -> int:
+        """Bad CRC, garbage, undecodable, a frame cut at a datagram's end."""
+        return self.parsed.bad_frames
+
+    @property
+    def rx_unknown(self) -> int:
+        """Valid framing, unknown message id."""
+        return self.parsed.unknown_messages
 
 
 GCS_SCHEMES = ("udpin", "udpout", "serial")
@@ -282,18 +295,22 @@ class UdpLink:
             self.notices.append(notice)
         self.stats.rx_packets += 1
         if e.parser is None:
-            if self.signing is not None:
-                e.parser = VerifyingParser(None)
-                e.parser.signing = self.signing.state
-            else:
-                e.parser = mavlink.MAVLink(None)
-            e.parser.robust_parsing = True
-        try:
-            msgs = e.parser.parse_buffer(data) or []
-        except Exception:  # pymavlink raises MAVError / struct.error on some garbage
-            self.stats.rx_bad += 1
-            msgs = []
-        return [(m, e, e.addr) for m in count_parsed(msgs, self.stats)]
+            e.parser = self._new_parser()
+        msgs, raised = robust_parse(e.parser, data, self.stats.parsed)
+        if raised:  # its state is not to be trusted: the next bytes start a new parser
+            e.parser = None
+        return [(m, e, e.addr) for m in msgs]
+
+    def _new_parser(self) -> mavlink.MAVLink:
+        """A robust parser of one peer's bytes, verifying signatures when signing is on (one replay table
+        for all peers and endpoints)."""
+        if self.signing is not None:
+            parser = VerifyingParser(None)
+            parser.signing = self.signing.state
+        else:
+            parser = mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        return parser
 
     def _learn_peer(self, e: Channel, addr: tuple[str, int], now: float) -> None:
         if addr not in e.peers and len(e.peers) >= MAX_PEERS:
@@ -306,24 +323,14 @@ class UdpLink:
     def _parse(self, e: Channel, addr: tuple[str, int], data: bytes) -> list:
         parser = e.parsers.get(addr)
         if parser is None:
-            if self.signing is not None:
-                parser = VerifyingParser(None)
-                parser.signing = self.signing.state  # one replay table for all peers and endpoints
-            else:
-                parser = mavlink.MAVLink(None)
-            parser.robust_parsing = True
-            e.parsers[addr] = parser
-        try:
-            msgs = parser.parse_buffer(data) or []
-        except Exception:  # pymavlink raises MAVError / struct.error on some garbage
-            self.stats.rx_bad += 1
-            msgs = []
+            parser = e.parsers[addr] = self._new_parser()
+        msgs, _raised = robust_parse(parser, data, self.stats.parsed)
         if len(parser.buf) - parser.buf_index > 0:
             # frames never span UDP datagrams: a truncated tail is bad data and must not eat the next datagram
-            self.stats.rx_bad += 1
+            self.stats.parsed.bad_frames += 1
         parser.buf = bytearray()
         parser.buf_index = 0
-        return count_parsed(msgs, self.stats)
+        return msgs
 
     # --- send ------------------------------------------------------------------------------------------
     def pack(self, msg) -> bytes:
@@ -355,19 +362,3 @@ class UdpLink:
             self.stats.tx_packets += 1
         except OSError:  # nobody listening (ECONNREFUSED), buffer full: drop, count, carry on
             self.stats.tx_errors += 1
-
-
-def count_parsed(msgs, stats) -> list:
-    """The good messages of a parse, counted in `stats` (bad data, unknown ids, good messages): one rule for
-    every GCS channel."""
-    good = []
-    for m in msgs:
-        t = m.get_type()
-        if t == "BAD_DATA":
-            stats.rx_bad += 1
-        elif t.startswith("UNKNOWN"):
-            stats.rx_unknown += 1
-        else:
-            stats.rx_messages += 1
-            good.append(m)
-    return good

@@ -19,7 +19,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.mavlink.hil_frames import FIELD_INDEX, HIL_TYPES, PLAN_INDEX, PLANS, encode_frame, scan_frames
 
-__all__ = ["Frames", "MavCodec", "accept_mask", "mavlink2", "wire_values"]
+__all__ = ["Frames", "MavCodec", "accept_mask", "mavlink2", "robust_parse", "wire_values"]
 
 _N = PLANS.shape[1] - 4  # wire scalars per row of a Frames matrix
 _MAX_FRAME = 280  # bytes: a MAVLink 2 frame's most (10 header + 255 payload + 2 CRC + 13 signature)
@@ -221,27 +221,38 @@ class MavCodec:
         return self._parse(bytes(data))
 
     def _parse(self, data: bytes) -> list:
-        out: list = []
-        if not data:
-            return out
-        try:
-            msgs = self._rx.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some corrupt headers despite robust_parsing
-            self.counters.bad_bytes += len(data)
-            self.counters.bad_frames += 1
+        msgs, raised = robust_parse(self._rx, data, self.counters)
+        if raised:
             self.reset_parser()
-            return out
-        for m in msgs:
-            kind = m.get_type()
-            if kind == "BAD_DATA":
-                self.counters.bad_frames += 1
-                self.counters.bad_bytes += len(getattr(m, "data", b"") or b"")
-            elif kind.startswith("UNKNOWN"):
-                self.counters.unknown_messages += 1
-            else:
-                self.counters.messages += 1
-                out.append(m)
-        return out
+        return msgs
+
+
+def robust_parse(parser, data: bytes, counters: CodecCounters) -> tuple[list, bool]:
+    """pymavlink's robust parse of `data` by `parser` (a dialect's MAVLink with robust_parsing set, or a
+    subclass): (the complete CRC-valid messages of known ids, whether the parser raised), the rest counted
+    in `counters`: bad frames (each BAD_DATA, and a raise as one) with their bytes, unknown ids, messages.
+    pymavlink raises (MAVError, struct.error) on some corrupt headers despite robust_parsing: the whole of
+    `data` counts as bad then and the parser's state is not to be trusted (the caller drops or resets it)."""
+    out: list = []
+    if not data:
+        return out, False
+    try:
+        msgs = parser.parse_buffer(data) or []
+    except Exception:
+        counters.bad_bytes += len(data)
+        counters.bad_frames += 1
+        return out, True
+    for m in msgs:
+        kind = m.get_type()
+        if kind == "BAD_DATA":
+            counters.bad_frames += 1
+            counters.bad_bytes += len(getattr(m, "data", b"") or b"")
+        elif kind.startswith("UNKNOWN"):
+            counters.unknown_messages += 1
+        else:
+            counters.messages += 1
+            out.append(m)
+    return out, False
 
 
 def field_slice(cls: type, name: str) -> slice:
