@@ -39,6 +39,7 @@ from bridge.mavlink.hil_frames import HIL_TYPES as PLANS_CLASSES
 from bridge.mavlink.hil_frames import PLAN_INDEX, PLANS, encode_frame, encode_hil_sensor
 from bridge.mavlink.hil_frames import warm_up as warm_frames
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
+from vehicle_sim.faces.face import SensorFace
 from vehicle_sim.sensors.gps import GpsSample
 from vehicle_sim.sensors.imu import ImuSample
 from vehicle_sim.sensors.navfix import NavFixSample
@@ -336,7 +337,7 @@ class HilCounters:
     truth_requests: int = 0  # SET_MESSAGE_INTERVAL for HIL_STATE_QUATERNION (PX4 asks on connecting)
 
 
-class HilServer:
+class HilServer(SensorFace):
     """The simulator's end of the HIL link: binds ``endpoint``, sends sensor frames, receives controls.
 
     n_controls: number of thrusters (the first n control channels). origin: home for lat/lon. baro: one of

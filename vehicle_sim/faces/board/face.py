@@ -54,6 +54,7 @@ from bridge.mavlink.endpoint import Endpoint, open_server
 from common.geo import DEFAULT_ORIGIN
 from vehicle_sim.faces.board import messages as m
 from vehicle_sim.faces.board.streams import StreamRates
+from vehicle_sim.faces.face import SensorFace
 from vehicle_sim.faces.px4_hil import ActuatorControls, HilCounters
 from vehicle_sim.sensors.suite import SensorFrame
 from vehicle_sim.sensors.truth import Truth
@@ -84,7 +85,7 @@ class BoardCounters(HilCounters):
     by_type: dict = field(default_factory=dict)
 
 
-class BoardFace:
+class BoardFace(SensorFace):
     """The simulated flight controller on `endpoint` (module docstring). `pwm`: one vehicles.model.PwmSpec
     per thruster, in thruster order."""
 
