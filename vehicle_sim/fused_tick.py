@@ -9,7 +9,7 @@ their arrays), layer checks that are all "no" (faults, rate gates, fresh command
 (``imu_frames_advance``, ~6.2 us a tick) over the arrays the owners already keep: the IMU sample of the kept
 truth (vehicle_sim.sensors.imu.imu_tick, the pre-drawn NormalStream draws), its HIL_SENSOR framed into the
 HIL server's outgoing buffer (bridge.mavlink.hil_frames.encode_hil_sensor) and the RK4 steps with the next
-tick's truth and the state check (vehicle_sim.physics.dynamics._run_truth, _state_ok). The same kernels on
+tick's truth and the state check (vehicle_sim.physics.dynamics.run_truth, state_finite). The same kernels on
 the same arrays in the same order, so the same bits (tests/vehicle_sim/test_fused_tick.py holds the plain
 path as the oracle).
 
@@ -21,8 +21,10 @@ waited ticks, so they change there), and a block stops where the IMU's draw stre
 refills where the plain way does). The loop (SimulatorLoop._fused_span) adds its own limits: the command
 port's, status and telemetry ticks, one write per block.
 
-It reaches into the private arrays of the plant, the IMU, its NormalStream, the rate gates and the HIL
-server on purpose: reading them through accessors would cost the Python calls this module exists to save.
+The owners hand out their arrays through one accessor each, once per block: the plant's
+``truth_steps``/``count_steps``, the IMU's ``kernel_state`` with its NormalStream's ``ahead``/``skip_to``/
+``fits``, the HIL server's ``sensor_block``/``end_block``/``leak_due_us``, the suite's ``imu_gate`` and
+``slow_next_us``, the core's ``truth_gate`` and ``cmd_bytes``, the fault board's ``idle``.
 """
 
 from __future__ import annotations
@@ -32,8 +34,8 @@ from numba import njit
 
 from bridge.mavlink.hil_contract import IMU_BITS
 from bridge.mavlink.hil_frames import PLANS, encode_hil_sensor
-from vehicle_sim.faces.px4_hil import _SENSOR_PLAN, LEAK_PERIOD_US, HilServer, pressure_fields
-from vehicle_sim.physics.dynamics import NX, Plant, _run_truth, _state_ok
+from vehicle_sim.faces.px4_hil import SENSOR_PLAN, HilServer
+from vehicle_sim.physics.dynamics import NX, Plant, run_truth, state_finite
 from vehicle_sim.sensors.imu import ImuSample, imu_tick
 from vehicle_sim.sensors.suite import SensorFrame
 
@@ -56,8 +58,8 @@ def imu_frames_advance(
         end = encode_hil_sensor(
             buf, pos, plans, plan, seq, sysid, compid, t_us, imu[0:3], imu[3:6], imu[6:9], pfields, bits
         )
-        _run_truth(y, c, nsteps, dt, prm, out)
-        ok = _state_ok(y, NX)
+        run_truth(y, c, nsteps, dt, prm, out)
+        ok = state_finite(y, NX)
         if end >= 0:
             pos = end
         if end < 0 or not ok:
@@ -73,67 +75,61 @@ class FusedTick:
         self.core, self.hil = core, hil
         sensors = core.sensors
         self._imu = sensors.imu
-        self._gi = sensors._g[0]  # the IMU's rate gate
+        self._gi = sensors.imu_gate
         self.imu = np.empty(9)  # the last fused tick's IMU sample (accel, gyro, mag), scratch
         self._warm()
 
     @staticmethod
     def make(core, hil) -> FusedTick | None:
-        if isinstance(hil, HilServer) and isinstance(core.plant, Plant) and core._rigid:
+        if isinstance(hil, HilServer) and isinstance(core.plant, Plant):
             return FusedTick(core, hil)
         return None
 
     def _warm(self) -> None:
         """Load (or compile) the kernel with arrays of the real ones' types (copies: nothing changes)."""
-        p, imu = self.core.plant, self._imu
-        out = p._out.copy()
-        n = p.n_thrusters
+        y, c, dt, prm, out, _ = self.core.plant.truth_arrays()
+        y, c, out = y.copy(), c.copy(), out.copy()
+        n = c.shape[0]
+        st, _, _ = self._imu.kernel_state()
         imu_frames_advance(
-            np.zeros(64), 0, 4000, 4000, 2, imu._st.copy(), out[n + 6 : n + 9 + NX], np.zeros(1024, np.uint8),
-            0, PLANS, _SENSOR_PLAN, 0, 1, 1, np.zeros(3), IMU_BITS, p._y.copy(), p._c.copy(), 1, p.dt, p._prm,
-            out, self.imu,
+            np.zeros(64), 0, 4000, 4000, 2, st.copy(), out[n + 6 : n + 9 + NX], np.zeros(1024, np.uint8),
+            0, PLANS, SENSOR_PLAN, 0, 1, 1, np.zeros(3), IMU_BITS, y, c, 1, dt, prm, out, self.imu,
         )  # fmt: skip
 
     def ready(self, cmds: np.ndarray) -> bool:
         """Whether the tick at the core's time can be fused (module doc), the commands of this tick being
         ``cmds`` (what the loop hands set_commands). Changes nothing."""
         core, hil = self.core, self.hil
-        plant = core.plant
-        faults = core.faults
         t_us = core.t_us
         if (
-            faults.active
-            or faults._scheduled
-            or not plant._tv_ok
-            or plant._adv[0] != core.period_us * 1e-6  # the tick's RK4 step count not cached yet
-            or plant._adv[1] <= 0  # (no step: advance() leaves the kept truth alone)
+            not core.faults.idle
             or t_us != self._gi.next_us  # the IMU due at this very tick (its due() is then one period on)
-            or t_us >= core.sensors._slow_next_us  # some slower sensor's time has come
-            or t_us >= core._truth_gate.next_us
-            or not hil._server.connected
+            or t_us >= core.sensors.slow_next_us  # some slower sensor's time has come
+            or t_us >= core.truth_gate.next_us
+            or not hil.connected
         ):
             return False
-        last = hil._leak_sent
-        if last is None or last[1] != hil.leak or t_us - last[0] >= LEAK_PERIOD_US:
+        leak = hil.leak_due_us()
+        if leak < 0 or t_us >= leak:
             return False
-        cb = core._cmd_bytes  # the commands as set_commands left them: equal means set_commands does nothing
-        return cmds.dtype == np.float64 and cmds.tobytes() == cb and plant._c.tobytes() == cb
+        # the kept truth valid and the tick's RK4 step count cached, at least one (no step: advance() leaves
+        # the kept truth alone)
+        plant = core.plant
+        if not plant.kept_steps(core.period_us * 1e-6):
+            return False
+        cb = core.cmd_bytes  # the commands as set_commands left them: equal means set_commands does nothing
+        return cmds.dtype == np.float64 and cmds.tobytes() == cb and plant.truth_arrays()[1].tobytes() == cb
 
     def span(self, most: int) -> int:
         """How many ticks from the core's time on, at most ``most``, pass the conditions that depend on time
         alone (after ``ready``): no slower sensor, truth or leak probe due; the IMU's gate steps one period a
-        tick."""
+        tick; a block holds only ticks whose draws fit, so the IMU's draw stream refills where the plain way
+        refills it (at the first tick whose sample might not fit)."""
         core = self.core
         t, per = core.t_us, core.period_us
-        last = self.hil._leak_sent
-        lim = min(core.sensors._slow_next_us, core._truth_gate.next_us, last[0] + LEAK_PERIOD_US)
-        # the IMU's draws: the plain way refills its NormalStream at the first tick whose sample might not
-        # fit (n_max draws); a block holds only ticks that fit, so the stream refills where it would
-        zs, nm = self._imu._z, self._imu._n_max
-        room = zs._buf.shape[0] - zs._i
-        if room < nm:  # the first tick refills (NormalStream._refill: what is left and a new block)
-            room += max(zs.block, nm)
-        return max(1, min(most, (lim - t + per - 1) // per, room // nm))
+        lim = min(core.sensors.slow_next_us, core.truth_gate.next_us, self.hil.leak_due_us())
+        _, draws, n_max = self._imu.kernel_state()
+        return max(1, min(most, (lim - t + per - 1) // per, draws.fits(n_max)))
 
     def run(self, ticks: int, hold: bool) -> tuple[int, bool]:
         """``ticks`` ticks (after ``ready`` and ``span``, their commands the plant's), each: sense, frame,
@@ -143,32 +139,24 @@ class FusedTick:
         plant = core.plant
         per = core.period_us
         t_us = core.t_us
-        imu = self._imu
-        zs = imu._z
-        i = zs._i
-        if i + imu._n_max > zs._buf.shape[0]:  # as the plain first tick (span: the others fit)
-            zs._refill(imu._n_max)
-            i = 0
-        hil._room(ticks)
-        p, spec = hil._last_pressure, hil.pressure_spec
-        if hil._pfields[0] is not p or hil._pfields[1] is not spec:
-            hil._pfields = (p, spec, np.array(pressure_fields(p, spec, hil.baro), dtype=np.float64))
-        seq, sysid, compid = hil._codec.header
-        n = plant._adv[1]
-        zs._i, end, done, ok, framed = imu_frames_advance(
-            zs._buf, i, t_us, per, ticks, imu._st, plant._tv, hil._buf, hil._pos, PLANS, _SENSOR_PLAN, seq,
-            sysid, compid, hil._pfields[2], IMU_BITS, plant._y, plant._c, n, plant.dt, plant._prm, plant._out,
-            self.imu,
+        n = plant.kept_steps(per * 1e-6)
+        y, c, dt, prm, out, tv = plant.truth_arrays()
+        st, draws, n_max = self._imu.kernel_state()
+        z, i = draws.ahead(n_max)  # refilled as the plain first tick would (span: the others fit)
+        buf, pos, pfields, seq, sysid, compid = hil.sensor_block(ticks)
+        k, end, done, ok, framed = imu_frames_advance(
+            z, i, t_us, per, ticks, st, tv, buf, pos, PLANS, SENSOR_PLAN, seq, sysid, compid, pfields,
+            IMU_BITS, y, c, n, dt, prm, out, self.imu,
         )  # fmt: skip
-        plant._steps += done * n  # (the kept truth stays valid: _run_truth wrote that of the new state)
+        draws.skip_to(k)
+        plant.count_steps(done * n)
         self._gi.next_us = t_us + done * per
-        core.faults._t = (t_us + (done - 1) * per) * 1e-6  # FaultBoard.update's clock at the last tick
-        hil._pos = end
-        hil._held_count += done - (not framed)
+        tl = t_us + (done - 1) * per
+        core.faults.update(tl * 1e-6)  # FaultBoard.update's clock at the last tick (idle: nothing else)
+        rest = None
         if not framed:  # values the compiled framing cannot take: pymavlink's way, as the plain path
             v = self.imu.copy()
-            tl = t_us + (done - 1) * per
-            hil._put_sensor(SensorFrame(tl, ImuSample(tl * 1e-6, v[0:3], v[3:6], v[6:9], False, True)))
-        hil._send(hold, True)
+            rest = SensorFrame(tl, ImuSample(tl * 1e-6, v[0:3], v[3:6], v[6:9], False, True))
+        hil.end_block(end, done - (not framed), hold, rest)
         core.t_us = t_us + done * per
         return done, bool(ok)

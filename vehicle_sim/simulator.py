@@ -165,8 +165,8 @@ class SimulatorCore:
         self.period_us = sensors.base_period_us
         self.t_us = 0
         self.commands = np.zeros(self.n)
-        self._cmd_bytes = self.commands.tobytes()  # the bits of ``commands`` as set_commands set them
-        self._truth_gate = RateGate(truth_rate_hz)
+        self.cmd_bytes = self.commands.tobytes()  # the bits of ``commands`` as set_commands set them
+        self.truth_gate = RateGate(truth_rate_hz)
         # a plant with the 13-state [p, q, nu] (vehicle_sim.physics.dynamics.RigidBodyPlant): truth and health
         # read the state, the truth as truth_vector() hands it out; keep_truth: a plant that can compute the
         # truth of the new state within advance() does so (the truth of tick k is the state tick k-1 left)
@@ -206,9 +206,9 @@ class SimulatorCore:
     def set_truth_rate(self, rate_hz: float) -> None:
         """Hand out the Truth (HIL_STATE_QUATERNION) at ``rate_hz`` from the next tick on; 0 = never."""
         if rate_hz > 0.0 and math.isfinite(rate_hz):
-            self._truth_gate = RateGate(rate_hz, start_us=self.t_us)
+            self.truth_gate = RateGate(rate_hz, start_us=self.t_us)
         else:
-            self._truth_gate.next_us = 1 << 62  # never due
+            self.truth_gate.next_us = 1 << 62  # never due
 
     def sense(self) -> tuple[SensorFrame, Truth, bool]:
         """Sample the due sensors at the current time. Returns (frame, truth, truth_due)."""
@@ -217,7 +217,7 @@ class SimulatorCore:
         faults = self.faults
         faults.update(t_us * 1e-6)
         frame = faults.filter_frame(self.sensors.sample(t_us, truth))
-        gate = self._truth_gate
+        gate = self.truth_gate
         return frame, truth, t_us >= gate.next_us and gate.due(t_us)
 
     def set_commands(self, c: np.ndarray) -> None:
@@ -226,7 +226,7 @@ class SimulatorCore:
         c = np.asarray(c, dtype=np.float64)
         if c.ndim != 1:
             c = c.reshape(-1)
-        cb = self._cmd_bytes
+        cb = self.cmd_bytes
         if (
             self._rigid
             and not self.faults.active
@@ -245,7 +245,7 @@ class SimulatorCore:
             c = np.clip(np.where(np.isfinite(c), c, 0.0), -1.0, 1.0)
         c = self.faults.thrust(c)
         self.commands = c
-        self._cmd_bytes = c.tobytes()
+        self.cmd_bytes = c.tobytes()
         self.plant.set_thruster_commands(c)
 
     def advance(self) -> None:
@@ -923,7 +923,7 @@ class SimulatorLoop:
         most = fused.span(self.lockstep_every - k_in)
         if end_us is not None:  # the run ends there (the plain loop's condition)
             most = min(most, (end_us - t0 + per - 1) // per)
-        cb = core._cmd_bytes
+        cb = core.cmd_bytes
         m = 1
         while m < most:
             t_us = t0 + m * per

@@ -62,7 +62,7 @@ HIL_PROFILES = ("full", "lean")
 BARO_MODES = ("water", "air")  # HIL_SENSOR's pressure: as the water sensor reads it, or as air (module doc)
 
 _F = mavlink2
-_SENSOR_PLAN = PLAN_INDEX[_F.MAVLink_hil_sensor_message]
+SENSOR_PLAN = PLAN_INDEX[_F.MAVLink_hil_sensor_message]  # HIL_SENSOR's row of hil_frames.PLANS
 _ODOMETRY_PLAN = PLAN_INDEX[_F.MAVLink_odometry_message]
 _TRUTH_PLAN = PLAN_INDEX[_F.MAVLink_hil_state_quaternion_message]
 _PRESSURE_PLAN = PLAN_INDEX[_F.MAVLink_scaled_pressure_message]  # (wire order = constructor order)
@@ -517,7 +517,7 @@ class HilServer:
             bits |= BARO_BITS
         seq, sysid, compid = self._codec.header
         end = encode_hil_sensor(
-            self._buf, self._pos, PLANS, _SENSOR_PLAN, seq, sysid, compid, frame.t_us,
+            self._buf, self._pos, PLANS, SENSOR_PLAN, seq, sysid, compid, frame.t_us,
             imu.accel, imu.gyro, imu.mag, self._pfields[2], bits,
         )  # fmt: skip
         if end < 0:
@@ -526,6 +526,37 @@ class HilServer:
         else:
             self._pos = end
         self._held_count += 1
+
+    def leak_due_us(self) -> int:
+        """Sim time (us) from which the next tick with an IMU sample also carries the leak probe's
+        NAMED_VALUE_INT (LEAK_PERIOD_US after the last; -1, at once, when none went to this client or the
+        probe changed since): what ``send_frame`` decides per tick, for a caller that frames ticks itself."""
+        last = self._leak_sent
+        if last is None or last[1] != self.leak:
+            return -1
+        return last[0] + LEAK_PERIOD_US
+
+    def sensor_block(self, ticks: int) -> tuple:
+        """For a caller that frames ``ticks`` HIL_SENSORs (no other message) into the outgoing buffer in
+        its own compiled call with hil_frames.encode_hil_sensor (vehicle_sim.fused_tick): (buf, pos,
+        pressure fields, seq, sysid, compid), room made for them and the pressure fields of the last
+        pressure sample (as ``send_frame`` frames them). ``end_block`` then takes the new end."""
+        self._room(ticks)
+        p, spec = self._last_pressure, self.pressure_spec
+        if self._pfields[0] is not p or self._pfields[1] is not spec:
+            self._pfields = (p, spec, np.array(pressure_fields(p, spec, self.baro), dtype=np.float64))
+        seq, sysid, compid = self._codec.header
+        return self._buf, self._pos, self._pfields[2], seq, sysid, compid
+
+    def end_block(self, end: int, framed: int, hold: bool, rest: SensorFrame | None = None) -> bool:
+        """After ``sensor_block``: ``framed`` frames now end at buffer position ``end``; ``rest``, a tick
+        the compiled framing could not take, is framed the general way (pymavlink judges its values); then
+        what the buffer holds is sent unless ``hold`` (as ``send_frame``'s return)."""
+        self._pos = end
+        self._held_count += framed
+        if rest is not None:
+            self._put_sensor(rest)
+        return self._send(hold, True)
 
     def _send(self, hold: bool = False, queued: bool = True) -> bool:
         """Send what the buffer holds unless ``hold``. False when no client is connected; held (or nothing

@@ -233,6 +233,11 @@ class FaultBoard:
             self.log.append((t_s, f.spec.label, "end"))
             self.revision += 1
 
+    @property
+    def idle(self) -> bool:
+        """No fault active and none scheduled: every edge passes its input unchanged."""
+        return not self.active and not self._scheduled
+
     def update(self, t_s: float) -> None:
         """Advance to sim time t_s: start scheduled faults that are due, end the expired ones."""
         self._t = t_s

@@ -228,7 +228,7 @@ def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
 
 
 @njit(cache=True, fastmath=False)
-def _state_ok(y, nx) -> bool:
+def state_finite(y, nx) -> bool:
     """The first ``nx`` entries of y (the 13-state) all finite and its quaternion y[3:7] not zero: the
     answer of np.isfinite(y[:nx]).all() and y[3:7] @ y[3:7] > 0 in one call (0.2 us instead of 5 per tick)."""
     for i in range(nx):
@@ -309,14 +309,14 @@ def _truth_vector(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
     _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out[NX : NX + 3])
 
 
-# Packed for _run_truth (one array argument each instead of six, the numba call costs ~60 ns per array):
+# Packed for run_truth (one array argument each instead of six, the numba call costs ~60 ns per array):
 # prm = [mats (5 x 6 x 6), bp (BP_LEN), g, tp (n x TP_LEN)], out = [fout (n), acc (6), tv (NX + 3), scratch
 # (5 x (NX + n) + WORK_LEN)]; Plant's _mats, _bp, _tp, _fout, _acc, _tv are views of them.
 PRM_MATS, PRM_BP, PRM_G, PRM_TP = 0, 180, 180 + BP_LEN, 181 + BP_LEN
 
 
 @njit(cache=True, fastmath=False)
-def _run_truth(y, c, nsteps, dt, prm, out):
+def run_truth(y, c, nsteps, dt, prm, out):
     """_run (the same RK4 steps, on preallocated scratch), then tv = _truth_vector of the new state: the
     advance and the next tick's truth in one compiled call. prm, out: the packed arrays above (scratch: 5 x n
     for the RK4 stages and trial state, the first of them dy of the truth after the steps, then the _deriv
@@ -382,7 +382,7 @@ class RigidBodyPlant:
 
     def state_ok(self) -> bool:
         """The 13-state is finite and its quaternion not zero (the simulator checks it every tick)."""
-        return _state_ok(self._y, NX)
+        return state_finite(self._y, NX)
 
     def set_state(self, x: np.ndarray) -> None:
         """Set the 13-state directly (q is renormalised)."""
@@ -451,14 +451,14 @@ class Plant(RigidBodyPlant):
         self._y = np.zeros(NX + self.n_thrusters)
         self.reset()
         _warm_cmd_kernels()
-        _state_ok(self._y, NX)  # compile / load from the cache now, not in the first tick
+        state_finite(self._y, NX)  # compile / load from the cache now, not in the first tick
 
     # -- parameters -------------------------------------------------------------------------------------
     def _load_params(self, veh: VehicleModel) -> None:
         n = len(veh.thrusters)
         self._vehicle = veh
         self.n_thrusters = n
-        prm = np.zeros(PRM_TP + n * TP_LEN)  # the packed parameters (_run_truth); the arrays below are views
+        prm = np.zeros(PRM_TP + n * TP_LEN)  # the packed parameters (run_truth); the arrays below are views
         mats = prm[PRM_MATS:PRM_BP].reshape(5, 6, 6)
         mats[0] = np.linalg.inv(veh.mass_matrix)
         mats[1] = veh.added_mass
@@ -493,11 +493,11 @@ class Plant(RigidBodyPlant):
         self._g = float(veh.g)
         prm[PRM_G] = self._g
         self._prm = prm
-        # the packed outputs and scratch (_run_truth): fout, acc, the truth vector, scratch
+        # the packed outputs and scratch (run_truth): fout, acc, the truth vector, scratch
         out = np.zeros(n + 6 + NX + 3 + 5 * (NX + n) + WORK_LEN)
         self._fout = out[0:n]
         self._acc = out[n : n + 6]
-        self._tv = out[n + 6 : n + 9 + NX]  # the truth vector _run_truth wrote, while _tv_ok
+        self._tv = out[n + 6 : n + 9 + NX]  # the truth vector run_truth wrote, while _tv_ok
         self._out = out
         self._work = np.zeros(WORK_LEN)
         self._tv_ok = False
@@ -577,11 +577,31 @@ class Plant(RigidBodyPlant):
         if n == 0:
             return
         if self.keep_truth:  # the same steps, then the truth of the new state (truth_vector hands it out)
-            _run_truth(self._y, self._c, n, self.dt, self._prm, self._out)
+            run_truth(self._y, self._c, n, self.dt, self._prm, self._out)
             self._tv_ok = True
         else:
             _run(self._y, self._c, n, self.dt, self._mats, self._bp, self._tp, self._fout, self._acc)
             self._tv_ok = False
+        self._steps += n
+
+    def kept_steps(self, duration_s: float) -> int:
+        """For a caller that runs advance(duration_s) inside its own compiled call with run_truth on
+        ``truth_arrays`` (vehicle_sim.fused_tick): the RK4 substeps of that advance while the kept truth is
+        valid and advance(duration_s) ran before (its step count checked and known); 0 otherwise, also for
+        an advance of no substep (which leaves the kept truth alone). The caller then says with
+        ``count_steps`` how many it ran."""
+        last_s, n = self._adv
+        return n if self._tv_ok and last_s == duration_s and n > 0 else 0
+
+    def truth_arrays(self) -> tuple:
+        """(y, c, dt, prm, out, tv): run_truth's arguments but the step count, and the kept truth tv (a view
+        of out that run_truth rewrites). The plant's own arrays, valid until the next reset, set_vehicle or
+        set_thruster_commands."""
+        return self._y, self._c, self.dt, self._prm, self._out, self._tv
+
+    def count_steps(self, n: int) -> None:
+        """``n`` RK4 substeps were run on the state outside advance() by run_truth (truth_steps): the
+        plant's clock moves on, the kept truth (of the new state) stays valid."""
         self._steps += n
 
     def _eval(self) -> np.ndarray:

@@ -168,6 +168,13 @@ class Imu:
         self._z = NormalStream(rng)  # every later draw (the turn-on biases above came first)
         warm_up()
 
+    def kernel_state(self) -> tuple[np.ndarray, NormalStream, int]:
+        """(st, draws, n_max) for a caller that runs imu_tick in its own compiled call
+        (vehicle_sim.fused_tick): imu_tick's state array (changed in place), the draw stream
+        (NormalStream.ahead / skip_to) and the most draws one sample takes (a refill where ``sample`` would
+        refill needs them)."""
+        return self._st, self._z, self._n_max
+
     def sample(self, truth: Truth, with_mag: bool = True) -> ImuSample:
         """The sample at truth.t_s. The draws of the whole sample, consumed in the order of separate draws
         (bias walks of accel, gyro, mag when on and dt > 0, then accel, gyro, mag noise): the same numbers as

@@ -43,6 +43,29 @@ class NormalStream:
         self._i = i + n
         return self._buf, i
 
+    def ahead(self, n: int) -> tuple[np.ndarray, int]:
+        """(buf, i) as ``reserve`` gives them, without handing the draws out: buf[i:] holds at least n (a
+        refill where ``reserve(n)`` would refill). For a kernel that reads several samples' draws in place
+        and then says with ``skip_to`` where it stopped."""
+        i = self._i
+        if i + n > self._buf.shape[0]:
+            self._refill(n)
+            i = 0
+        return self._buf, i
+
+    def skip_to(self, i: int) -> None:
+        """The draws before buf[i] (of the buffer ``ahead`` returned) are handed out."""
+        self._i = i
+
+    def fits(self, n: int) -> int:
+        """How many samples of at most n draws each the stream serves from its buffer, taken one by one
+        with a refill only where ``reserve(n)`` would refill: what is left, or, when the first does not fit
+        (it refills: what is left and a new block), that."""
+        room = self._buf.shape[0] - self._i
+        if room < n:
+            room += max(self.block, n)
+        return room // n
+
     def _refill(self, n: int) -> None:
         """The draws not handed out yet, then a new block (at least n in all): the stream's order kept."""
         self._buf = np.concatenate((self._buf[self._i :], self.rng.standard_normal(max(self.block, n))))

@@ -169,9 +169,11 @@ class SensorSuite:
         }
         g = self._gates
         self._g = (g["imu"], g["mag"], g["pressure"], g["navfix"], g["gps"])
+        self.imu_gate = g["imu"]
         # before this time (us) none of the slower gates (mag, pressure, fix, GPS) is due: the usual tick
-        # samples the IMU only, without asking them (their next times change only when they fire)
-        self._slow_next_us = 0
+        # samples the IMU only, without asking them (their next times change only when they fire); read by
+        # vehicle_sim.fused_tick, which samples the IMU-only ticks itself (and steps imu_gate)
+        self.slow_next_us = 0
 
     @property
     def base_period_us(self) -> int:
@@ -183,11 +185,11 @@ class SensorSuite:
         # a gate is asked only when its time has come (due() is then True): fewer calls, the same answers
         imu = None
         if t_us >= gi.next_us and gi.due(t_us):
-            if t_us < self._slow_next_us:  # the usual tick: the IMU alone (no other gate's time has come)
+            if t_us < self.slow_next_us:  # the usual tick: the IMU alone (no other gate's time has come)
                 return SensorFrame(t_us, self.imu.sample(truth, False), None, None, None)
             imu = self.imu.sample(truth, t_us >= gm.next_us and gm.due(t_us))
         pressure = self.pressure.sample(truth) if t_us >= gp.next_us and gp.due(t_us) else None
         navfix = self.navfix.sample(truth) if t_us >= gn.next_us and gn.due(t_us) else None
         gps = self.gps.sample(truth) if t_us >= gg.next_us and gg.due(t_us) else None
-        self._slow_next_us = min(gm.next_us, gp.next_us, gn.next_us, gg.next_us)
+        self.slow_next_us = min(gm.next_us, gp.next_us, gn.next_us, gg.next_us)
         return SensorFrame(t_us, imu, pressure, navfix, gps)
