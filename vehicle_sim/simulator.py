@@ -148,7 +148,18 @@ class SimulatorCore:
 
     truth_rate_hz: how often ``sense()`` hands out a Truth for HIL_STATE_QUATERNION (it is always computed).
     fault_seed: seed of the fault board's spike streams.
+
+    ``plain_tick``: the tick's calls (truth, sense, set_commands, advance, state_ok) are this class's own,
+    so the lockstep loop may run a tick as one compiled call (vehicle_sim.fused_tick). Whoever changes what
+    a tick does sets it False: a wrapper put on an instance (the scenario runner's recorder,
+    hil.run.scenario_sim) and every subclass, which is False unless it says ``plain_tick = True`` itself.
     """
+
+    plain_tick: bool = True
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.plain_tick = bool(cls.__dict__.get("plain_tick", False))
 
     def __init__(
         self,
@@ -252,16 +263,6 @@ class SimulatorCore:
         """Step the physics one tick."""
         self.plant.advance(self.period_us * 1e-6)
         self.t_us += self.period_us
-
-    def plain_tick(self) -> bool:
-        """Whether the tick's calls (truth, sense, set_commands, advance, state_ok) are this class's own, not
-        a subclass's or an instance's wrapper (the scenario runner's warm-up hold, events and recorder): only
-        then may the loop run a tick as one compiled call (vehicle_sim.fused_tick)."""
-        own = SimulatorCore.__dict__
-        return all(
-            getattr(getattr(self, name), "__func__", None) is own[name]
-            for name in ("truth", "sense", "set_commands", "advance", "state_ok")
-        )
 
     def state_ok(self) -> bool:
         if self._rigid:
@@ -437,7 +438,7 @@ class SimulatorLoop:
         self._new_client = False  # set when a client connects: "auto" is resolved again (pipeline_mode)
         # the fused unwaited ticks (vehicle_sim.fused_tick), built (its kernel loaded or compiled) here,
         # before the caller says READY, as the other kernels are
-        fusable = lockstep and self.lockstep_every > 1 and pipeline != "off" and core.plain_tick()
+        fusable = lockstep and self.lockstep_every > 1 and pipeline != "off" and core.plain_tick
         self._fused = FusedTick.make(core, hil) if fusable else None
         # further CAN nodes of the vehicle (the multicopter's gripper): poll(now) before every step
         self.nodes = tuple(nodes)
@@ -959,7 +960,7 @@ class SimulatorLoop:
         esc_tick = self._unwaited_esc_tick(piped)
         # the usual unwaited tick in one compiled call (vehicle_sim.fused_tick; pipelined only: there the
         # ESC bank's tick does not read the bus and no CAN node is polled, so its commands can be known first)
-        fused = self._fused if piped and core.plain_tick() else None  # (a wrapper set since: the plain way)
+        fused = self._fused if piped and core.plain_tick else None  # (a wrapper set since: the plain way)
         board = core.faults
         cap = self.speed_cap
         while not self._stop and (end_us is None or core.t_us < end_us):

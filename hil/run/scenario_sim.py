@@ -93,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         base_advance()
 
     core.advance = advance
+    core.plain_tick = False  # the tick records: not the one compiled call
     vehicle = core.plant.vehicle
     endpoint = parse_endpoint(args.hil, "127.0.0.1")
     hil = HilServer(endpoint, core.n, core.sensors.config.pressure)

@@ -16,7 +16,7 @@ from vehicle_sim.faults.board import FaultSpec
 from vehicle_sim.fused_tick import FusedTick
 from vehicle_sim.physics.dynamics import Plant
 from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
-from vehicle_sim.simulator import SimulatorCore
+from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
 from vehicles.model import load_vehicle
 
 
@@ -165,12 +165,38 @@ def test_fused_tick_declines_what_it_does_not_know_and_changes_nothing():
         t.hil.close()
 
 
+class _Recording(SimulatorCore):
+    """A subclass that changes the tick (as hil.run.sim_side's warm-up hold) and does not say otherwise."""
+
+    def advance(self) -> None:
+        super().advance()
+
+
+class _Declared(SimulatorCore):
+    """A subclass that says its tick is still the plain one."""
+
+    plain_tick = True
+
+
 def test_only_the_plain_core_and_the_hil_server_are_fused():
     t = Twin([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
     try:
-        assert t.core.plain_tick()
-        t.core.advance = lambda: None  # an instance's wrapper (the scenario runner's recorder)
-        assert not t.core.plain_tick()
+        assert t.core.plain_tick
+        t.core.plain_tick = False  # what an instance's wrapper sets (the scenario runner's recorder)
+        assert not t.core.plain_tick and SimulatorCore.plain_tick
+        assert not _Recording.plain_tick and _Declared.plain_tick
         assert FusedTick.make(t.core, object()) is None
+    finally:
+        t.close()
+
+
+def test_a_wrapped_core_runs_the_plain_tick_in_the_lockstep_loop():
+    """A core whose flag says its tick is wrapped gets no fused tick from the loop (the flag, not the
+    method's identity, decides); the plain core does."""
+    t = Twin([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    try:
+        assert SimulatorLoop(t.core, hil=t.hil, lockstep=True, lockstep_every=5)._fused is not None
+        t.core.plain_tick = False
+        assert SimulatorLoop(t.core, hil=t.hil, lockstep=True, lockstep_every=5)._fused is None
     finally:
         t.close()
