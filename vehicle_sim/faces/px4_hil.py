@@ -31,6 +31,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from bridge.mavlink.codec import MavCodec, accept_mask, field_slice, mavlink2
 from bridge.mavlink.endpoint import Endpoint, open_server
@@ -282,6 +283,82 @@ def hil_state_quaternion_msg(
     return mavlink2.MAVLink_hil_state_quaternion_message(*hil_state_quaternion_args(truth, origin, g))
 
 
+@njit(cache=True)
+def _rint(x):
+    """Python's round(x) of a finite float (half to even) as a float64 (np.rint: the same IEEE rounding)."""
+    return np.rint(x)
+
+
+@njit(cache=True)
+def _i16k(x):
+    """_i16 compiled: x rounded half to even, clamped to int16 (x finite)."""
+    r = np.rint(x)
+    return r if -32768.0 <= r <= 32767.0 else (32767.0 if r > 0.0 else -32768.0)
+
+
+@njit(cache=True)
+def tick_frames(
+    buf, pos, plans, seq, sysid, compid, p_t_s, p_pa, p_temp_c, t_s, q, nu, lat, lon, alt, v_ned, sf, g,
+    t_us, accel, gyro, mag, pfields, bits,
+):  # fmt: skip
+    """A tick's SCALED_PRESSURE, HIL_STATE_QUATERNION and HIL_SENSOR framed at buf[pos] in one call: the
+    values of scaled_pressure_args, hil_state_quaternion_wire (lat/lon/alt of origin.to_geodetic and v_ned
+    given: their arithmetic stays Python's and numpy's) and encode_hil_sensor, rounded as Python's round()
+    and int() round them. Returns the end, or -1 when a value is not finite (the Python builders raise
+    there) or a frame cannot be framed: the caller then frames the tick the general way (buf past pos is
+    junk)."""
+    # SCALED_PRESSURE: int(t_s * 1000) (truncation), hPa, 0, cdegC, 0
+    tb, tc = p_t_s * 1000.0, p_temp_c * 100.0
+    if not (np.isfinite(tb) and np.isfinite(tc)):
+        return -1
+    v = np.zeros(5)
+    v[0] = np.trunc(tb)
+    v[1] = p_pa / 100.0
+    v[3] = _i16k(tc)
+    end = encode_frame(buf, pos, plans, _PRESSURE_PLAN, v, seq, sysid, compid)
+    if end < 0:
+        return -1
+    # HIL_STATE_QUATERNION in wire order (hil_state_quaternion_wire)
+    w = np.zeros(19)
+    w[0] = t_s * 1e6
+    # (t, q 1-4, rates 5-7, lat lon alt 8-10, v 11-13, airspeeds 14-15 (0), acc 16-18)
+    w[8], w[9], w[10] = lat * 1e7, lon * 1e7, alt * 1000.0
+    w[11], w[12], w[13] = v_ned[0] * 100.0, v_ned[1] * 100.0, v_ned[2] * 100.0
+    w[16], w[17], w[18] = sf[0] / g * 1000.0, sf[1] / g * 1000.0, sf[2] / g * 1000.0
+    for i in (0, 8, 9, 10, 11, 12, 13, 16, 17, 18):
+        if not np.isfinite(w[i]):
+            return -1
+    w[0], w[8], w[9], w[10] = _rint(w[0]), _rint(w[8]), _rint(w[9]), _rint(w[10])
+    for i in (11, 12, 13, 16, 17, 18):
+        w[i] = _i16k(w[i])
+    for i in range(4):
+        w[1 + i] = q[i]
+    for i in range(3):
+        w[5 + i] = nu[3 + i]
+    end = encode_frame(buf, end, plans, _TRUTH_PLAN, w, seq, sysid, compid)
+    if end < 0:
+        return -1
+    return encode_hil_sensor(
+        buf, end, plans, SENSOR_PLAN, seq, sysid, compid, t_us, accel, gyro, mag, pfields, bits
+    )
+
+
+_tick_frames_warm = False
+
+
+def warm_tick_frames() -> None:
+    """Load (or compile) tick_frames once per process, with arguments of the real calls' types. Idempotent."""
+    global _tick_frames_warm
+    if _tick_frames_warm:
+        return
+    z3 = np.zeros(3)
+    tick_frames(
+        np.zeros(1024, np.uint8), 0, PLANS, 0, 1, 1, 0.004, 1e5, 10.0, 0.004, np.array([1.0, 0, 0, 0]),
+        np.zeros(6), 63.4, 10.4, 0.0, z3, z3, G_STANDARD, 4000, z3, z3, z3, z3, IMU_BITS,
+    )  # fmt: skip
+    _tick_frames_warm = True
+
+
 # --------------------------------------------------------------------------------------------- inbound
 @dataclass(frozen=True)
 class ActuatorControls:
@@ -384,6 +461,7 @@ class HilServer:
         self._pos = 0
         self._held_count = 0
         warm_frames()
+        warm_tick_frames()
         self.leak = False  # the simulated leak probe (vehicle_sim.faults.board "leak" target)
         self._leak_sent: tuple[int, bool] | None = None  # (t_us, value) of the last LEAK message
 
@@ -558,6 +636,30 @@ class HilServer:
             self._put_sensor(rest)
         return self._send(hold, True)
 
+    def _put_tick(self, frame: SensorFrame, truth: Truth) -> bool:
+        """The tick's SCALED_PRESSURE, HIL_STATE_QUATERNION and HIL_SENSOR (``frame`` with its pressure and
+        IMU samples, the pressure the last one) in one compiled call (tick_frames): the same bytes as
+        ``_put_wire``, ``_put_wire`` and ``_put_sensor`` one after the other. False, nothing framed, when a
+        value is one only those can judge."""
+        self._room(3)
+        p, spec, imu = frame.pressure, self.pressure_spec, frame.imu
+        if self._pfields[0] is not p or self._pfields[1] is not spec:  # once per pressure sample
+            self._pfields = (p, spec, np.array(pressure_fields(p, spec, self.baro), dtype=np.float64))
+        bits = (IMU_BITS if imu.fresh else 0) | (MAG_BITS if imu.mag_fresh else 0) | BARO_BITS
+        n, e, d = _floats(truth.p_ned)[:3]
+        lat, lon, alt = self.origin.to_geodetic(n, e, d)
+        seq, sysid, compid = self._codec.header
+        end = tick_frames(
+            self._buf, self._pos, PLANS, seq, sysid, compid, p.t_s, p.abs_pressure_pa, p.temperature_c,
+            truth.t_s, truth.q_wxyz, truth.nu, lat, lon, alt, truth.v_ned, truth.specific_force_body,
+            G_STANDARD, frame.t_us, imu.accel, imu.gyro, imu.mag, self._pfields[2], bits,
+        )  # fmt: skip
+        if end < 0:
+            return False
+        self._pos = end
+        self._held_count += 3
+        return True
+
     def _send(self, hold: bool = False, queued: bool = True) -> bool:
         """Send what the buffer holds unless ``hold``. False when no client is connected; held (or nothing
         to send): whether this call queued a message (``queued``)."""
@@ -590,6 +692,10 @@ class HilServer:
             self._put(_F.MAVLink_hil_gps_message, hil_gps_args(frame.gps, self.origin))
         if frame.pressure is not None:
             self._last_pressure = frame.pressure
+            if truth is not None and frame.imu is not None and self._extras:  # the usual waited tick
+                leak = self.leak_due_us()
+                if 0 <= frame.t_us < leak and self._put_tick(frame, truth):  # (no leak probe due)
+                    return self._send(hold, True)
             if self._extras:
                 self._put_wire(_PRESSURE_PLAN, list(scaled_pressure_args(frame.pressure)), tuple)
         if truth is not None and self._extras:
