@@ -148,7 +148,18 @@ class SimulatorCore:
 
     truth_rate_hz: how often ``sense()`` hands out a Truth for HIL_STATE_QUATERNION (it is always computed).
     fault_seed: seed of the fault board's spike streams.
+
+    ``plain_tick``: the tick's calls (truth, sense, set_commands, advance, state_ok) are this class's own,
+    so the lockstep loop may run a tick as one compiled call (vehicle_sim.fused_tick). Whoever changes what
+    a tick does sets it False: a wrapper put on an instance (the scenario runner's recorder,
+    hil.run.scenario_sim) and every subclass, which is False unless it says ``plain_tick = True`` itself.
     """
+
+    plain_tick: bool = True
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.plain_tick = bool(cls.__dict__.get("plain_tick", False))
 
     def __init__(
         self,
@@ -165,8 +176,8 @@ class SimulatorCore:
         self.period_us = sensors.base_period_us
         self.t_us = 0
         self.commands = np.zeros(self.n)
-        self._cmd_bytes = self.commands.tobytes()  # the bits of ``commands`` as set_commands set them
-        self._truth_gate = RateGate(truth_rate_hz)
+        self.cmd_bytes = self.commands.tobytes()  # the bits of ``commands`` as set_commands set them
+        self.truth_gate = RateGate(truth_rate_hz)
         # a plant with the 13-state [p, q, nu] (vehicle_sim.physics.dynamics.RigidBodyPlant): truth and health
         # read the state, the truth as truth_vector() hands it out; keep_truth: a plant that can compute the
         # truth of the new state within advance() does so (the truth of tick k is the state tick k-1 left)
@@ -206,9 +217,9 @@ class SimulatorCore:
     def set_truth_rate(self, rate_hz: float) -> None:
         """Hand out the Truth (HIL_STATE_QUATERNION) at ``rate_hz`` from the next tick on; 0 = never."""
         if rate_hz > 0.0 and math.isfinite(rate_hz):
-            self._truth_gate = RateGate(rate_hz, start_us=self.t_us)
+            self.truth_gate = RateGate(rate_hz, start_us=self.t_us)
         else:
-            self._truth_gate.next_us = 1 << 62  # never due
+            self.truth_gate.next_us = 1 << 62  # never due
 
     def sense(self) -> tuple[SensorFrame, Truth, bool]:
         """Sample the due sensors at the current time. Returns (frame, truth, truth_due)."""
@@ -217,7 +228,7 @@ class SimulatorCore:
         faults = self.faults
         faults.update(t_us * 1e-6)
         frame = faults.filter_frame(self.sensors.sample(t_us, truth))
-        gate = self._truth_gate
+        gate = self.truth_gate
         return frame, truth, t_us >= gate.next_us and gate.due(t_us)
 
     def set_commands(self, c: np.ndarray) -> None:
@@ -226,7 +237,7 @@ class SimulatorCore:
         c = np.asarray(c, dtype=np.float64)
         if c.ndim != 1:
             c = c.reshape(-1)
-        cb = self._cmd_bytes
+        cb = self.cmd_bytes
         if (
             self._rigid
             and not self.faults.active
@@ -245,23 +256,13 @@ class SimulatorCore:
             c = np.clip(np.where(np.isfinite(c), c, 0.0), -1.0, 1.0)
         c = self.faults.thrust(c)
         self.commands = c
-        self._cmd_bytes = c.tobytes()
+        self.cmd_bytes = c.tobytes()
         self.plant.set_thruster_commands(c)
 
     def advance(self) -> None:
         """Step the physics one tick."""
         self.plant.advance(self.period_us * 1e-6)
         self.t_us += self.period_us
-
-    def plain_tick(self) -> bool:
-        """Whether the tick's calls (truth, sense, set_commands, advance, state_ok) are this class's own, not
-        a subclass's or an instance's wrapper (the scenario runner's warm-up hold, events and recorder): only
-        then may the loop run a tick as one compiled call (vehicle_sim.fused_tick)."""
-        own = SimulatorCore.__dict__
-        return all(
-            getattr(getattr(self, name), "__func__", None) is own[name]
-            for name in ("truth", "sense", "set_commands", "advance", "state_ok")
-        )
 
     def state_ok(self) -> bool:
         if self._rigid:
@@ -437,7 +438,7 @@ class SimulatorLoop:
         self._new_client = False  # set when a client connects: "auto" is resolved again (pipeline_mode)
         # the fused unwaited ticks (vehicle_sim.fused_tick), built (its kernel loaded or compiled) here,
         # before the caller says READY, as the other kernels are
-        fusable = lockstep and self.lockstep_every > 1 and pipeline != "off" and core.plain_tick()
+        fusable = lockstep and self.lockstep_every > 1 and pipeline != "off" and core.plain_tick
         self._fused = FusedTick.make(core, hil) if fusable else None
         # further CAN nodes of the vehicle (the multicopter's gripper): poll(now) before every step
         self.nodes = tuple(nodes)
@@ -923,7 +924,7 @@ class SimulatorLoop:
         most = fused.span(self.lockstep_every - k_in)
         if end_us is not None:  # the run ends there (the plain loop's condition)
             most = min(most, (end_us - t0 + per - 1) // per)
-        cb = core._cmd_bytes
+        cb = core.cmd_bytes
         m = 1
         while m < most:
             t_us = t0 + m * per
@@ -959,7 +960,7 @@ class SimulatorLoop:
         esc_tick = self._unwaited_esc_tick(piped)
         # the usual unwaited tick in one compiled call (vehicle_sim.fused_tick; pipelined only: there the
         # ESC bank's tick does not read the bus and no CAN node is polled, so its commands can be known first)
-        fused = self._fused if piped and core.plain_tick() else None  # (a wrapper set since: the plain way)
+        fused = self._fused if piped and core.plain_tick else None  # (a wrapper set since: the plain way)
         board = core.faults
         cap = self.speed_cap
         while not self._stop and (end_us is None or core.t_us < end_us):
