@@ -334,6 +334,15 @@ class EscBank:
         if publish and not self.bus_off and now >= self._next_due:
             self._publish(now)
 
+    def publishes(self, now: float) -> bool:
+        """Whether ``poll(now)`` would send an esc.Status or NodeStatus (or set their schedules up: the first
+        poll, a restarted clock), read-only. A caller whose telemetry only matters in a Status sent sets it
+        just before the polls this says yes to (vehicle_sim.json_physics.frame): set_telemetry overwrites
+        every Status figure, so the Status sent are the same as with the telemetry set after every step."""
+        if self.closed or self.bus_off:
+            return False
+        return now >= self._next_due or (self._now is not None and now < self._now)
+
     def read(self) -> None:
         """Non-blocking: read and dispatch every frame (RawCommand, GetNodeInfo), publish nothing. For a
         lockstep simulator waiting for its peer's answer: Status due at this step go out with the next poll(),

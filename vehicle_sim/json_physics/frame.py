@@ -18,9 +18,12 @@ a truth-log row) go back to PlantPhysics in Python.
 
 With ArduSub's DroneCAN ESCs (``--bus``, ``--can-motors``) the first call returns POLL_BANK once the frame
 is classified new: the bank (vehicle_sim.faces.esc_nodes.EscBank, Python) is polled at the plant's time,
-its RawCommand count and commands go into the kernel's state arrays, and the second call muxes and steps;
-after the reply the bank gets the step's telemetry. Each frame then costs what the bank's poll and its
-telemetry cost, plus the compiled frame.
+its RawCommand count and commands go into the kernel's state arrays, and the second call muxes and steps.
+The step's telemetry (esc_telemetry and a set_telemetry per ESC, ~40 % of a frame's Python) is handed to the
+bank only before a poll that will send a Status (``EscBank.publishes``: 10-20 Hz against 400 frames per s)
+and before anything replaces the plant's arrays: a Status carries the figures of the frame before its poll
+either way, since set_telemetry overwrites every figure. Each frame then costs the bank's poll plus the
+compiled frame.
 
 tests/vehicle_sim/json_physics/test_frame.py feeds both paths the same datagrams (and, with ESC banks on
 in-process buses, the same RawCommands) and checks every reply byte for byte, every CAN frame each bank puts
@@ -213,7 +216,8 @@ class FastJsonServer(JsonServer):
     With a bank, each new frame is two _frame calls: the first classifies it and returns POLL_BANK, then
     the bank is polled at the plant's time (``EscBank.poll``: its RawCommands read, its due esc.Status and
     NodeStatus sent), its RawCommand count and commands are handed to the kernel, and the second call steps;
-    after the step the bank gets the new telemetry (``PlantPhysics.telemetry``). A repeat or a bad packet
+    the step's telemetry (``PlantPhysics.telemetry``) reaches the bank before the next poll that sends a
+    Status, and at ``sync()``. A repeat or a bad packet
     polls nothing, as in the general path.
 
     The counters, lost_frames and the physics' t_frame / plant time / no_pulse / can_frames are written back
@@ -242,6 +246,9 @@ class FastJsonServer(JsonServer):
         self._bad = {k: f"bad_{r}" for k, r in BAD_CODES.items()}
         self._no_pulse0 = mp.no_pulse
         self._can_frames0 = physics.can_frames
+        # the last stepped frame's telemetry is not yet the bank's: it is handed over (_flush_telemetry)
+        # before a poll that sends a Status (EscBank.publishes) and before the plant's arrays change
+        self._telemetry_due = False
         self._bind_plant()
 
     def _bind_plant(self) -> None:
@@ -270,8 +277,16 @@ class FastJsonServer(JsonServer):
         self.sync()
         return stepped
 
+    def _flush_telemetry(self) -> None:
+        """Hand the bank the telemetry of the last stepped frame (PlantPhysics.telemetry), if not yet done."""
+        if self._telemetry_due:
+            self._telemetry_due = False
+            self.physics.telemetry(self._forces, self._states, self._c)
+
     def sync(self) -> None:
-        """Write the kernel's state back to the Python objects (physics, plant, server, mapping)."""
+        """Write the kernel's state back to the Python objects (physics, plant, server, mapping), the bank's
+        telemetry included (so between calls of poll()/serve() the bank holds the last frame's)."""
+        self._flush_telemetry()
         ph, ist = self.physics, self._ist
         ph.t_frame = float(self._fst[F_TFRAME])
         self._plant._steps = int(ist[I_STEPS])
@@ -372,14 +387,16 @@ class FastJsonServer(JsonServer):
                 self._last_reply = reply
                 self._send(reply, addr)
                 ph = self.physics
-                if self.esc is not None:
-                    ph.telemetry(self._forces, self._states, self._c)
+                self._telemetry_due = self.esc is not None  # set before the next poll that sends a Status
                 if ph.truth is not None and self._rv[0] >= ph._next_truth - 1e-9:
                     self._truth_row()
                 return 1
             if code == POLL_BANK:
                 esc = self.esc
-                esc.poll(float(self._fst[F_TPLANT]))
+                t_poll = float(self._fst[F_TPLANT])
+                if self._telemetry_due and esc.publishes(t_poll):
+                    self._flush_telemetry()
+                esc.poll(t_poll)
                 ist[I_CAN_SEEN] = esc.raw_command_count
                 self._cmds[:] = esc.commands_view()
                 ist[I_POLLED] = ist[I_SKIP_CLASSIFY] = 1
@@ -394,7 +411,7 @@ class FastJsonServer(JsonServer):
                     return 0
                 ist[I_SKIP_CLASSIFY] = 1
             elif code == NEED_RATE:
-                self.sync()
+                self.sync()  # (sets a pending telemetry: the plant's arrays are replaced below)
                 self.physics.prepare_rate(min(1.0 / float(self._u16[1]), self.max_dt_s))
                 self._bind_plant()
             elif code == RESTART:
@@ -405,6 +422,7 @@ class FastJsonServer(JsonServer):
                 self.peer = addr
                 self.counters["physics_errors"] += 1
                 ph = self.physics
+                self._telemetry_due = False
                 if self.esc is not None:  # the general path sets the telemetry before it finds the state bad
                     ph.telemetry(self._forces, self._states, self._c)
                 if ph.truth is not None and self._rv[0] >= ph._next_truth - 1e-9:

@@ -303,3 +303,34 @@ def test_commands_view_is_read_only_and_follows_every_change():
         bank.commands_view()[0] = 1.0
     for x in (bank, pub, sim_bus, ap_bus):
         x.close()
+
+
+def test_publishes_says_whether_a_poll_sends_status():
+    """EscBank.publishes(now) is True exactly for the polls that put an esc.Status or NodeStatus on the bus:
+    the first one, the due ones on each ESC's staggered schedule, a restarted clock; False while bus-off
+    and once closed; asking changes nothing (the frames of a bank asked before every poll are the same)."""
+    rigs = [esc_rig(tag) for tag in ("asked", "plain")]
+    rng = np.random.default_rng(8)
+    times = [0.004 * k for k in range(300)] + [0.3 + 0.004 * k for k in range(50)]  # a restart at 1.2 s
+    said = []
+    for k, now in enumerate(times):
+        seen = []
+        rpm = rng.integers(0, 3000, len(RIG_ESCS)).tolist()
+        for which, r in enumerate(rigs):
+            for i in range(len(RIG_ESCS)):
+                r.bank.set_telemetry(i, float(rpm[i]), 16.0, 3.0, 300.0, 40.0)
+            r.bank.bus_off = 100 <= k < 120
+            if which == 0:
+                said.append(r.bank.publishes(now))
+            r.bank.poll(now)
+            frames = []
+            while (f := r.listener.receive(0)) is not None:
+                if f.id & 0x7F != 100:
+                    frames.append((f.id, bytes(f.data)))
+            seen.append(frames)
+        assert seen[0] == seen[1], k
+        assert said[-1] == bool(seen[0]), (k, now)
+    assert sum(said) > 50 and said[0] and said[300] and not any(said[100:120])
+    for r in rigs:
+        r.close()
+    assert not rigs[0].bank.publishes(10.0)

@@ -290,3 +290,56 @@ def test_the_nodes_report_the_plants_thrusters_in_their_status():
     finally:
         for x in (srv, esc, pub, sniff, cli, listener):
             x.close()
+
+
+def test_bursts_served_in_one_call_put_the_same_status_on_the_bus_as_the_general_path():
+    """serve(n) over bursts of queued datagrams: the fast path hands the bank a stepped frame's telemetry
+    only before a poll that sends a Status (EscBank.publishes) and at sync(), the general path after every
+    step; every esc.Status must still carry the same figures (the frames on both buses equal, burst by
+    burst), through the restart and the divergence inside the sequence."""
+    veh = load_vehicle("bluerov2-heavy")
+    uid = f"burst-{id(veh)}"
+    sides = [_can_side(veh, f"virtual:jsoncan-{uid}-{g}", g, False) for g in (True, False)]
+    seq = _sequence(np.random.default_rng(11))
+    rng = np.random.default_rng(5)
+    clis = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2)]
+    for c in clis:
+        c.bind(("127.0.0.1", 0))
+        c.settimeout(0.05)
+    burst = 20  # ~one Status per 15 frames at 1200 Hz (4 ESCs at 20 Hz): several per burst
+    try:
+        status = 0
+        for k0 in range(0, len(seq), burst):
+            if k0 == 120:
+                for s in sides:
+                    s[0].plant._y[7] = np.nan
+            cmd = [float(v) for v in rng.uniform(-1.0, 1.0, 8)]
+            replies, frames = [], []
+            for (_, srv, _, pub, _, sd), cli in zip(sides, clis, strict=True):
+                pub.publish(cmd)
+                for data, _what in seq[k0 : k0 + burst]:
+                    cli.sendto(data, srv.address)
+                srv.serve(len(seq[k0 : k0 + burst]))
+                got = []
+                while True:
+                    try:
+                        got.append(cli.recv(65536))
+                    except TimeoutError:
+                        break
+                replies.append(got)
+                frames.append([(f.id, bytes(f.data)) for f in sd.receive_all()])
+            assert replies[0] == replies[1], f"burst at {k0}: the replies differ"
+            assert frames[0] == frames[1], f"burst at {k0}: the buses differ"
+            status += sum(1 for cid, _ in frames[1] if (cid >> 8) & 0xFFFF == 1034)
+        (_, a, ea, *_), (_, b, eb, *_) = sides
+        assert a.counters == b.counters and a.counters["physics_errors"] == 1 and a.counters["restarts"] == 1
+        assert ea.counters == eb.counters and status == 3 * eb.counters["status_sent"]  # 3 frames each
+        assert eb.counters["status_sent"] > 30  # ~0.5 sim s of 4 ESCs at 20 Hz: the Status compared
+    finally:
+        for _, srv, esc, pub, sniff, _ in sides:
+            srv.close()
+            esc.close()
+            pub.close()
+            sniff.close()
+        for c in clis:
+            c.close()
