@@ -29,6 +29,7 @@ differs goes to dronecan whole: ``broadcast_payload`` refuses it and ``decode_es
 
 from __future__ import annotations
 
+import math
 import operator
 import struct
 
@@ -263,6 +264,114 @@ class StatusFramer:
         )
         b = out.tobytes()
         return [b[:8], b[8:16], b[16:]]
+
+
+#: bank_publish's per-ESC rows: fault codes, the integer and float figures, the schedule columns
+FAULT_NONE, FAULT_SILENT, FAULT_ERROR = 0, 1, 2
+IV_ERRORS, IV_RPM, IV_PCT, IV_INDEX, IV_NODE, IV_TID_STATUS, IV_TID_NODE, IV_FAULT, IV_LEN = range(9)
+FV_VOLTAGE, FV_CURRENT, FV_TEMP, FV_NEXT_STATUS, FV_NEXT_NODE, FV_LEN = range(6)
+#: bank_publish's scalars (float64): now, status period, NodeStatus period, t0 of the uptime, stagger (1/0);
+#: out: the earliest next due time, Status sent, NodeStatus sent
+SC_NOW, SC_PERIOD, SC_NODE_PERIOD, SC_T0, SC_STAGGER, SC_NEXT_DUE, SC_SENT, SC_NODE_SENT, SC_LEN = range(9)
+#: frames one ESC can put out per publish: a 3-frame esc.Status and a 1-frame NodeStatus
+FRAMES_PER_ESC = 4
+_PRIORITY = dronecan.node.DEFAULT_TRANSFER_PRIORITY & 0x1F
+
+
+@njit(cache=True)
+def bank_publish(sc, iv, fv, crc_table, scratch, frame_ids, frame_data, frame_len, transfers):
+    """The simulated ESC bank's publish at ``sc[SC_NOW]``, ESC by ESC in order (vehicle_sim.faces.esc_nodes):
+    a schedule not yet set (NaN) starts at now + k/n of its period (stagger) or now; a silent ESC sends
+    nothing and its schedules run on; a due esc.Status (an "error" ESC's error_count up by one first) and
+    then a due NodeStatus (uptime in whole s since t0, health ERROR / WARNING after errors / OK, mode
+    OPERATIONAL) are framed with the ESC's transfer ids (taken and advanced), each schedule moved one period
+    on (to now + one period after a clock jump). The classic frames (priority DEFAULT_TRANSFER_PRIORITY) go
+    to frame_ids / frame_data / frame_len in order, each transfer's (ESC position, 0 Status / 1 NodeStatus,
+    its first frame, its frame count) to a row of ``transfers``; returns the transfer count. sc gets the
+    earliest next due time and the sent counts. The bytes are message_frames' of esc_status_payload and
+    node_status_payload (tests/bridge/dronecan/test_esc_status_fast.py)."""
+    # long: the whole schedule and both message framings of every ESC in one compiled call
+    now, period, node_period = sc[SC_NOW], sc[SC_PERIOD], sc[SC_NODE_PERIOD]
+    n = iv.shape[0]
+    nt = 0
+    nf = 0
+    sent = 0
+    node_sent = 0
+    for k in range(n):
+        if math.isnan(fv[k, FV_NEXT_STATUS]):
+            phase = k / n if sc[SC_STAGGER] != 0.0 else 0.0
+            fv[k, FV_NEXT_STATUS] = now + period * phase
+            fv[k, FV_NEXT_NODE] = now + node_period * phase
+        if iv[k, IV_FAULT] == FAULT_SILENT:
+            while fv[k, FV_NEXT_STATUS] <= now:
+                fv[k, FV_NEXT_STATUS] += period
+            while fv[k, FV_NEXT_NODE] <= now:
+                fv[k, FV_NEXT_NODE] += node_period
+            continue
+        if now >= fv[k, FV_NEXT_STATUS]:
+            if iv[k, IV_FAULT] == FAULT_ERROR:
+                iv[k, IV_ERRORS] = min(iv[k, IV_ERRORS] + 1, 0xFFFFFFFF)
+            tid = iv[k, IV_TID_STATUS]
+            iv[k, IV_TID_STATUS] = (tid + 1) & 0x1F
+            _status_frames_into(
+                iv[k, IV_ERRORS],
+                fv[k, FV_VOLTAGE],
+                fv[k, FV_CURRENT],
+                fv[k, FV_TEMP],
+                iv[k, IV_RPM],
+                iv[k, IV_PCT],
+                iv[k, IV_INDEX],
+                tid & 0x1F,
+                crc_table,
+                scratch,
+            )
+            can_id = (_PRIORITY << 24) | (ESC_STATUS_DTID << 8) | iv[k, IV_NODE]
+            for j in range(3):
+                frame_ids[nf + j] = can_id
+            for j in range(16):
+                frame_data[nf + j // 8, j % 8] = scratch[j]
+            for j in range(3):
+                frame_data[nf + 2, j] = scratch[16 + j]
+            frame_len[nf], frame_len[nf + 1], frame_len[nf + 2] = 8, 8, 3
+            transfers[nt, 0], transfers[nt, 1], transfers[nt, 2], transfers[nt, 3] = k, 0, nf, 3
+            nf += 3
+            nt += 1
+            sent += 1
+            fv[k, FV_NEXT_STATUS] += period
+            if fv[k, FV_NEXT_STATUS] <= now:
+                fv[k, FV_NEXT_STATUS] = now + period
+        if now >= fv[k, FV_NEXT_NODE]:
+            up = np.int64(now - sc[SC_T0]) if now - sc[SC_T0] > 0.0 else np.int64(0)
+            up = min(up, 0xFFFFFFFF)
+            if iv[k, IV_FAULT] == FAULT_ERROR:
+                health = 2
+            elif iv[k, IV_ERRORS] != 0:
+                health = 1
+            else:
+                health = 0
+            tid = iv[k, IV_TID_NODE]
+            iv[k, IV_TID_NODE] = (tid + 1) & 0x1F
+            frame_ids[nf] = (_PRIORITY << 24) | (NODE_STATUS_DTID << 8) | iv[k, IV_NODE]
+            frame_len[nf] = 8
+            frame_data[nf, 0], frame_data[nf, 1] = up & 0xFF, (up >> 8) & 0xFF
+            frame_data[nf, 2], frame_data[nf, 3] = (up >> 16) & 0xFF, (up >> 24) & 0xFF
+            frame_data[nf, 4] = health << 6  # mode OPERATIONAL (0), sub_mode 0
+            frame_data[nf, 5], frame_data[nf, 6] = 0, 0  # vendor specific status code 0
+            frame_data[nf, 7] = 0xC0 | (tid & 0x1F)
+            transfers[nt, 0], transfers[nt, 1], transfers[nt, 2], transfers[nt, 3] = k, 1, nf, 1
+            nf += 1
+            nt += 1
+            node_sent += 1
+            fv[k, FV_NEXT_NODE] += node_period
+            if fv[k, FV_NEXT_NODE] <= now:
+                fv[k, FV_NEXT_NODE] = now + node_period
+    due = math.inf
+    for k in range(n):
+        due = min(due, fv[k, FV_NEXT_STATUS], fv[k, FV_NEXT_NODE])
+    sc[SC_NEXT_DUE] = due
+    sc[SC_SENT] = sent
+    sc[SC_NODE_SENT] = node_sent
+    return nt
 
 
 def node_status_payload(uptime_sec: int, health: int, mode: int, sub_mode: int = 0, vendor: int = 0) -> bytes:

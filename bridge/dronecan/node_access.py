@@ -8,6 +8,13 @@ import dronecan
 from dronecan import transport
 
 
+def classic_broadcaster(node: dronecan.node.Node) -> bool:
+    """Whether ``node`` broadcasts classic CAN with no transfer hook and a node id: what
+    ``classic_transfer_id`` asks before it takes an id (the same three internals), without taking one."""
+    hooked = node._transfer_hook_dispatcher._hooks
+    return not (getattr(node, "_send_canfd", True) or hooked or not node.node_id)
+
+
 def classic_transfer_id(node: dronecan.node.Node, data_type_id: int) -> int | None:
     """The node's next transfer id of ``data_type_id`` when it broadcasts classic CAN with no transfer hook
     and a node id, so frames built outside it are what its ``broadcast`` would send; None otherwise (the
@@ -18,7 +25,7 @@ def classic_transfer_id(node: dronecan.node.Node, data_type_id: int) -> int | No
     hook is set) and ``_next_transfer_id`` (the per-type counter ``broadcast`` uses: taking it keeps one
     transfer-id sequence whichever path sends).
     """
-    if getattr(node, "_send_canfd", True) or node._transfer_hook_dispatcher._hooks or not node.node_id:
+    if not classic_broadcaster(node):
         return None
     return node._next_transfer_id(data_type_id)
 

@@ -18,10 +18,12 @@ Status of ESC k (position in `escs`, of n) is due at t0 + (k/n + j) / status_rat
 at k/n of its 1 s period): the bank's messages are spread over the period rather than sent as one burst.
 
 Cost: every RawCommand is decoded once (one TransferDecoder for the bank) and dispatched to all ESCs;
-frames of other types are dropped on their CAN id before reassembly; esc.Status and NodeStatus payloads
-are built by bridge.dronecan.esc_status_fast (dronecan's bytes, a few us instead of ~0.1 ms) and every
-frame due in one poll goes to the bus in one call (BusDriver.send_frames: still one UDP datagram per CAN
-frame on mcast). Time is the caller's: `poll(now)` with sim time in lockstep or a monotonic clock in real
+frames of other types are dropped on their CAN id before reassembly. The ESCs' telemetry, faults,
+schedules and Status / NodeStatus transfer ids are rows of preallocated arrays, and one compiled call
+(bridge.dronecan.esc_status_fast.bank_publish) runs every ESC's schedule and frames every message due
+(dronecan's bytes; tests/vehicle_sim/faces/test_esc_nodes.py against the plain rules framed by dronecan);
+the frames go to the bus in one call (BusDriver.send_frames: still one UDP datagram per CAN frame on
+mcast). Nodes that framing does not cover (CAN FD, transfer hooks) send through dronecan, same schedule. Time is the caller's: `poll(now)` with sim time in lockstep or a monotonic clock in real
 time, so runs are deterministic.
 
 Run a bank by itself (integration tests, manual checks):
@@ -33,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import operator
 import signal
 import sys
 import time
@@ -42,19 +43,42 @@ from dataclasses import dataclass
 
 import dronecan
 import numpy as np
-from dronecan.node import DEFAULT_TRANSFER_PRIORITY
 
 from bridge.can import CanBus, as_bus, open_bus
 from bridge.dronecan.esc_status_fast import (
     ESC_STATUS_DTID,
-    NODE_STATUS_CRC,
+    FAULT_ERROR,
+    FAULT_NONE,
+    FAULT_SILENT,
+    FRAMES_PER_ESC,
+    FV_CURRENT,
+    FV_LEN,
+    FV_NEXT_NODE,
+    FV_NEXT_STATUS,
+    FV_TEMP,
+    FV_VOLTAGE,
+    IV_ERRORS,
+    IV_FAULT,
+    IV_INDEX,
+    IV_LEN,
+    IV_NODE,
+    IV_PCT,
+    IV_RPM,
     NODE_STATUS_DTID,
     PLAN_OK,
-    StatusFramer,
-    node_status_payload,
+    SC_LEN,
+    SC_NEXT_DUE,
+    SC_NODE_PERIOD,
+    SC_NODE_SENT,
+    SC_NOW,
+    SC_PERIOD,
+    SC_SENT,
+    SC_STAGGER,
+    SC_T0,
+    bank_publish,
 )
 from bridge.dronecan.esc_wire import RAW_COMMAND_MAX_LEN, command_from_raw
-from bridge.dronecan.node_access import classic_transfer_id
+from bridge.dronecan.node_access import classic_broadcaster
 from bridge.dronecan.port import (
     ESC_STATUS,
     GET_NODE_INFO,
@@ -68,8 +92,8 @@ from bridge.dronecan.port import (
     fill_node_status,
     node_info_response,
 )
+from bridge.dronecan.raw_command_fast import _CRC_TABLE
 from bridge.dronecan.raw_command_fast import broadcast as fast_broadcast
-from bridge.dronecan.raw_command_fast import message_frames
 
 _RAW_KEY = (MSG, dtid(RAW_COMMAND))
 _INFO_KEY = (SRV, dtid(GET_NODE_INFO))
@@ -78,12 +102,14 @@ RPM_LIMIT = 131071  # Status.rpm is int18
 _STATUS_FIELDS = ("error_count", "voltage", "current", "temperature", "rpm", "power_rating_pct")
 NODE_STATUS_PERIOD_S = 1.0
 _TIMEOUT_MARGIN_S = 1e-6  # _timeouts looks this much before a command can time out (float rounding)
-_I64 = 1 << 63  # the compiled Status framer takes ints in int64 (the bank's are far inside: clamped)
-_index = operator.index
+_FAULT_CODES = {None: FAULT_NONE, "silent": FAULT_SILENT, "error": FAULT_ERROR}
 
 
 @dataclass
 class _Esc:
+    """One ESC's command state; its telemetry, schedules and transfer ids are rows of the bank's arrays."""
+
+    pos: int  # position in the bank (its rows in EscBank._iv / _fv)
     index: int
     node_id: int
     name: str
@@ -92,14 +118,6 @@ class _Esc:
     cmd: float = 0.0
     fresh: bool = False
     last_cmd: float | None = None
-    rpm: int = 0
-    voltage: float = 0.0
-    current: float = 0.0
-    temperature_k: float = 293.15
-    power_pct: int = 0
-    error_count: int = 0
-    next_status: float | None = None
-    next_node_status: float | None = None
     status_msg: object | None = None  # one esc.Status per ESC, reused: only changed fields are re-encoded
     status_msg_vals: tuple = ()  # the values set in status_msg (the dronecan fallback)
     fault: str | None = None  # None, "silent" or "error" (vehicle_sim.faults.board)
@@ -143,14 +161,14 @@ class EscBank:
         # RawCommand decoded by bridge.dronecan.raw_command_fast (dronecan's values), GetNodeInfo by dronecan
         self.decoder = TransferDecoder(wanted={_RAW_KEY, _INFO_KEY}, dest_ids=set(nids))
         self._escs: list[_Esc] = []
-        for i, nid, name in escs:
+        for k, (i, nid, name) in enumerate(escs):
             info = node_info_response(str(name), int(nid))
             node = dronecan.node.Node(
                 self.driver, node_id=int(nid), node_info=info, mode=_NS.MODE_OPERATIONAL
             )
-            self._escs.append(_Esc(int(i), int(nid), str(name), node, info))
+            self._escs.append(_Esc(k, int(i), int(nid), str(name), node, info))
         self._by_node = {e.node_id: e for e in self._escs}
-        self._status_framer = StatusFramer()
+        self._init_publish_state()
         self._index_set = set(idx)
         self._max_index = max(idx)
         self.raw_command_count = 0
@@ -248,7 +266,7 @@ class EscBank:
             return
         self._own["info_requests"] += 1
         now = self._now if self._now is not None else 0.0
-        fill_node_status(e.info.status, self._uptime(now), self._health(e), _NS.MODE_OPERATIONAL)
+        fill_node_status(e.info.status, self._uptime(now), self._health(e.pos), _NS.MODE_OPERATIONAL)
         self._send(lambda: e.node.respond(e.info, tr.source_node_id, tr.transfer_id, tr.transfer_priority))
 
     def _send(self, fn) -> None:
@@ -260,11 +278,11 @@ class EscBank:
     def _uptime(self, now: float) -> float:
         return 0.0 if self._t0 is None else now - self._t0
 
-    @staticmethod
-    def _health(e: _Esc) -> int:
-        if e.fault == "error":
+    def _health(self, k: int) -> int:
+        """NodeStatus health of the ESC at position k: ERROR in fault "error", WARNING after errors, OK."""
+        if self._escs[k].fault == "error":
             return _NS.HEALTH_ERROR
-        return _NS.HEALTH_WARNING if e.error_count else _NS.HEALTH_OK
+        return _NS.HEALTH_WARNING if self._iv[k, IV_ERRORS] else _NS.HEALTH_OK
 
     def set_fault(self, i: int, mode: str | None) -> None:
         """Fault of the ESC at position ``i``: None, "silent" or "error" (see module doc)."""
@@ -275,6 +293,7 @@ class EscBank:
             e.cmd = 0.0
             self._cmd_view = None
         e.fault = mode
+        self._iv[i, IV_FAULT] = _FAULT_CODES[mode]
 
     def faults(self) -> list[str | None]:
         return [e.fault for e in self._escs]
@@ -291,8 +310,8 @@ class EscBank:
             self._t0 = now
         elif self._now is not None and now < self._now:  # the caller's clock restarted: restart schedules
             self._t0 = now
+            self._fv[:, FV_NEXT_STATUS] = self._fv[:, FV_NEXT_NODE] = math.nan
             for e in self._escs:
-                e.next_status = e.next_node_status = None
                 e.last_cmd = now if e.last_cmd is not None else None
             self._next_due = self._timeout_check = -math.inf
         self._now = now
@@ -369,48 +388,66 @@ class EscBank:
                 check = e.last_cmd + self.timeout_s
         self._timeout_check = check - _TIMEOUT_MARGIN_S
 
+    def _init_publish_state(self) -> None:
+        """The arrays bridge.dronecan.esc_status_fast.bank_publish works on (one row per ESC: telemetry,
+        fault, schedules, transfer ids of Status and NodeStatus) and its output buffers, its kernel loaded."""
+        n = len(self._escs)
+        self._iv = np.zeros((n, IV_LEN), dtype=np.int64)
+        self._fv = np.zeros((n, FV_LEN))
+        self._fv[:, FV_TEMP] = 293.15  # 20 degC until the simulator sets a temperature
+        self._fv[:, FV_NEXT_STATUS] = self._fv[:, FV_NEXT_NODE] = math.nan  # set at the first publish
+        for e in self._escs:
+            self._iv[e.pos, IV_INDEX], self._iv[e.pos, IV_NODE] = e.index, e.node_id
+        self._sc = np.zeros(SC_LEN)
+        self._sc[SC_PERIOD], self._sc[SC_NODE_PERIOD] = self.status_period_s, NODE_STATUS_PERIOD_S
+        self._sc[SC_STAGGER] = 1.0 if self.stagger else 0.0
+        self._scratch = np.zeros(19, dtype=np.uint8)
+        self._frame_ids = np.zeros(FRAMES_PER_ESC * n, dtype=np.int64)
+        self._frame_data = np.zeros((FRAMES_PER_ESC * n, 8), dtype=np.uint8)
+        self._frame_len = np.zeros(FRAMES_PER_ESC * n, dtype=np.int64)
+        self._transfers = np.zeros((2 * n, 4), dtype=np.int64)
+        # the frames are ours to build when both DSDL plans hold and every node broadcasts classic CAN with no
+        # transfer hook (node_access.classic_transfer_id's rule); then the transfer-id counters of Status and
+        # NodeStatus are the bank's own (IV_TID_*, its nodes send neither otherwise), else dronecan frames
+        nodes_ok = all(classic_broadcaster(e.node) for e in self._escs)
+        self._fast = PLAN_OK[ESC_STATUS_DTID] and PLAN_OK[NODE_STATUS_DTID] and nodes_ok
+        # loads (or compiles, once per machine) the kernel on copies: the bank's state stays untouched
+        sc = self._sc.copy()
+        sc[SC_NOW] = 0.0
+        bank_publish(sc, self._iv.copy(), self._fv.copy(), _CRC_TABLE, self._scratch, self._frame_ids,
+                     self._frame_data, self._frame_len, self._transfers)  # fmt: skip
+
     def _publish(self, now: float) -> None:
-        """Send every esc.Status and NodeStatus due at ``now``, ESC by ESC (Status, then NodeStatus), as one
-        batch of frames in one bus call (BusDriver.send_frames); a node the fast framing does not handle
-        (see _frames_of) is sent through dronecan in its place in the order."""
+        """Send every esc.Status and NodeStatus due at ``now``, ESC by ESC (Status, then NodeStatus): the
+        schedules, the "error" ESCs' error counts and (``_fast``) the frames of all of them in one compiled
+        call (bank_publish), the frames to the bus in one call (BusDriver.send_frames); otherwise each due
+        message goes through dronecan's broadcast, in the same order."""
         if now < self._next_due:  # no ESC's Status or NodeStatus is due yet (most polls)
             return
-        n = len(self._escs)
-        batch: list = []
-        transfers = 0
-        for k, e in enumerate(self._escs):
-            if e.next_status is None:
-                # stagger: ESC k (position) first at now + k/n of the period, so one poll sends about one
-                # Status instead of a burst of n (deterministic: the caller's clock only)
-                phase = k / n if self.stagger else 0.0
-                e.next_status = now + self.status_period_s * phase
-                e.next_node_status = now + NODE_STATUS_PERIOD_S * phase
-            if e.fault == "silent":  # nothing goes out; keep the schedule running
-                while e.next_status <= now:
-                    e.next_status += self.status_period_s
-                while e.next_node_status <= now:
-                    e.next_node_status += NODE_STATUS_PERIOD_S
-                continue
-            if now >= e.next_status:
-                if e.fault == "error":
-                    e.error_count = min(e.error_count + 1, 0xFFFFFFFF)
-                transfers += 1
-                batch = self._status_frames(e, batch)
-                self._own["status_sent"] += 1
-                e.next_status += self.status_period_s
-                if e.next_status <= now:  # clock jumped: no burst of catch-up messages
-                    e.next_status = now + self.status_period_s
-            if now >= e.next_node_status:
-                transfers += 1
-                batch = self._node_status_frames(e, self._uptime(now), batch)
-                self._own["node_status_sent"] += 1
-                e.next_node_status += NODE_STATUS_PERIOD_S
-                if e.next_node_status <= now:
-                    e.next_node_status = now + NODE_STATUS_PERIOD_S
-        if batch:
-            self._send_batch(batch, transfers)
-        # every schedule is past now here: nothing is due before the earliest of them
-        self._next_due = min(min(e.next_status, e.next_node_status) for e in self._escs)  # type: ignore[type-var]
+        sc = self._sc
+        sc[SC_NOW], sc[SC_T0] = now, self._t0
+        nt = bank_publish(sc, self._iv, self._fv, _CRC_TABLE, self._scratch, self._frame_ids,
+                          self._frame_data, self._frame_len, self._transfers)  # fmt: skip
+        self._next_due = float(sc[SC_NEXT_DUE])
+        if nt == 0:
+            return
+        sent, node_sent = int(sc[SC_SENT]), int(sc[SC_NODE_SENT])
+        self._own["status_sent"] += sent
+        self._own["node_status_sent"] += node_sent
+        if self._fast:
+            nf = int(self._transfers[nt - 1, 2] + self._transfers[nt - 1, 3])
+            ids, lens = self._frame_ids[:nf].tolist(), self._frame_len[:nf].tolist()
+            data = self._frame_data[:nf].tobytes()
+            self._send_batch([(ids[j], data[8 * j : 8 * j + lens[j]]) for j in range(nf)], nt)
+            return
+        for k, kind, _, _ in self._transfers[:nt].tolist():  # dronecan frames them
+            e = self._escs[k]
+            if kind == 0:
+                msg = self._status_msg(k)
+            else:
+                up, health = self._uptime(now), self._health(k)
+                msg = fill_node_status(NODE_STATUS(), up, health, _NS.MODE_OPERATIONAL)
+            self._send(lambda e=e, msg=msg: fast_broadcast(e.node, msg))
 
     def _send_batch(self, batch: list, transfers: int) -> None:
         """One bus call for ``batch`` ([(can_id, data), ...]); a bus that raises (closed) costs every transfer
@@ -420,65 +457,13 @@ class EscBank:
         except Exception:
             self._own["send_errors"] += transfers
 
-    def _frames_of(self, e: _Esc, payload: bytes | None, dtid: int, crc: int, batch: list) -> list | None:
-        """``batch`` with ESC e's message frames of DSDL ``payload`` appended (bridge.dronecan's framing,
-        dronecan's bytes, e's own transfer-id counter), or None when that framing does not handle e's node
-        (CAN FD, transfer hooks) or there is no payload: then the caller sends through dronecan, after what
-        is batched so far (the order on the bus stays ESC by ESC)."""
-        tid = classic_transfer_id(e.node, dtid) if payload is not None and PLAN_OK.get(dtid, True) else None
-        if tid is None:
-            return None
-        can_id, frames = message_frames(payload, dtid, crc, e.node_id, tid, DEFAULT_TRANSFER_PRIORITY)
-        batch.extend([(can_id, f) for f in frames])
-        return batch
-
-    def _status_frames(self, e: _Esc, batch: list) -> list:
-        """ESC e's esc.Status with its current telemetry appended to ``batch``: its three frames from one
-        compiled call (bridge.dronecan.esc_status_fast.StatusFramer: the bytes dronecan's encoder gives),
-        through dronecan's object model for what that does not handle (a node it cannot frame, a value it
-        refuses). Returns the batch to go on with (a new one after a dronecan send)."""
-        vals = (e.error_count, e.voltage, e.current, e.temperature_k, e.rpm, e.power_pct)
-        try:  # what esc_status_payload accepts (ints as ints, int64), checked before a transfer id is taken
-            args = (
-                _index(vals[0]),
-                float(vals[1]),
-                float(vals[2]),
-                float(vals[3]),
-                _index(vals[4]),
-                _index(vals[5]),
-            )
-            ok = -_I64 <= args[0] < _I64 and -_I64 <= args[4] < _I64 and -_I64 <= args[5] < _I64
-        except (TypeError, ValueError, OverflowError):
-            ok = False
-        tid = classic_transfer_id(e.node, ESC_STATUS_DTID) if ok and PLAN_OK[ESC_STATUS_DTID] else None
-        if tid is not None:
-            can_id = (DEFAULT_TRANSFER_PRIORITY << 24) | (ESC_STATUS_DTID << 8) | e.node_id
-            batch.extend([(can_id, f) for f in self._status_framer.frames(*args, e.index, tid)])
-            return batch
-        if batch:
-            self._send_batch(batch, 1)
-        self._send(lambda: fast_broadcast(e.node, self._status_msg(e)))  # = node.broadcast
-        return []
-
-    def _node_status_frames(self, e: _Esc, uptime_s: float, batch: list) -> list:
-        """ESC e's NodeStatus (uptime in whole s, health, OPERATIONAL) appended to ``batch``, fast-encoded
-        like esc.Status (through dronecan where that cannot frame it)."""
-        up = max(0, min(int(uptime_s), 0xFFFFFFFF))
-        payload = node_status_payload(up, self._health(e), _NS.MODE_OPERATIONAL)
-        out = self._frames_of(e, payload, NODE_STATUS_DTID, NODE_STATUS_CRC, batch)
-        if out is not None:
-            return out
-        if batch:
-            self._send_batch(batch, 1)
-        ns = fill_node_status(NODE_STATUS(), uptime_s, self._health(e), _NS.MODE_OPERATIONAL)
-        self._send(lambda: fast_broadcast(e.node, ns))
-        return []
-
-    @staticmethod
-    def _status_msg(e: _Esc) -> object:
-        """ESC e's esc.Status with its current telemetry. The dronecan message is built once and only the
-        fields that changed are set again (each float16 field costs ~25 us to encode in Python)."""
-        vals = (e.error_count, e.voltage, e.current, e.temperature_k, e.rpm, e.power_pct)
+    def _status_msg(self, k: int) -> object:
+        """The esc.Status of the ESC at position k with its current telemetry (dronecan's path). The message
+        is built once and only the fields that changed are set again (each float16 field costs ~25 us to
+        encode in Python)."""
+        e = self._escs[k]
+        iv, fv = self._iv[k].tolist(), self._fv[k].tolist()
+        vals = (iv[IV_ERRORS], fv[FV_VOLTAGE], fv[FV_CURRENT], fv[FV_TEMP], iv[IV_RPM], iv[IV_PCT])
         if e.status_msg is None:
             e.status_msg = ESC_STATUS(esc_index=e.index)
             old: tuple = (None,) * len(vals)
@@ -490,6 +475,23 @@ class EscBank:
                 setattr(msg, name, v)
         e.status_msg_vals = vals
         return msg
+
+    def esc_state(self, i: int) -> dict:
+        """The figures the next esc.Status of the ESC at position ``i`` carries and its schedules (None before
+        the first publish), read-only: error_count, rpm, power_pct, voltage, current, temperature_k,
+        next_status, next_node_status (the caller's clock, s)."""
+        iv, fv = self._iv[i].tolist(), self._fv[i].tolist()
+        nxt, nxt_node = fv[FV_NEXT_STATUS], fv[FV_NEXT_NODE]
+        return {
+            "error_count": iv[IV_ERRORS],
+            "rpm": iv[IV_RPM],
+            "power_pct": iv[IV_PCT],
+            "voltage": fv[FV_VOLTAGE],
+            "current": fv[FV_CURRENT],
+            "temperature_k": fv[FV_TEMP],
+            "next_status": None if math.isnan(nxt) else nxt,
+            "next_node_status": None if math.isnan(nxt_node) else nxt_node,
+        }
 
     def commands(self) -> np.ndarray:
         """Normalised commands in [-1, 1] per ESC, in the order given (0 before any and after timeout)."""
@@ -549,14 +551,14 @@ class EscBank:
         ):
             vals = (rpm, voltage, current, temperature_k, power_pct)
             raise ValueError(f"telemetry of ESC {i} must be finite, got {vals}")
-        e = self._escs[i]
-        e.rpm = int(max(-RPM_LIMIT - 1, min(RPM_LIMIT, round(float(rpm)))))
-        e.voltage = float(voltage)
-        e.current = float(current)
-        e.temperature_k = max(0.0, float(temperature_k))
-        e.power_pct = int(max(0, min(127, round(float(power_pct)))))
+        iv, fv = self._iv, self._fv
+        iv[i, IV_RPM] = int(max(-RPM_LIMIT - 1, min(RPM_LIMIT, round(float(rpm)))))
+        iv[i, IV_PCT] = int(max(0, min(127, round(float(power_pct)))))
+        fv[i, FV_VOLTAGE] = float(voltage)
+        fv[i, FV_CURRENT] = float(current)
+        fv[i, FV_TEMP] = max(0.0, float(temperature_k))
         if error:
-            e.error_count = min(e.error_count + 1, 0xFFFFFFFF)
+            iv[i, IV_ERRORS] = min(int(iv[i, IV_ERRORS]) + 1, 0xFFFFFFFF)
 
     @property
     def node_ids(self) -> list[int]:

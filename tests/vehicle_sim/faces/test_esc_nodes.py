@@ -230,18 +230,20 @@ def test_esc_bank_status_frames_equal_dronecan_node_broadcast():
             bank.set_fault(1, "error")
         for i in range(2):
             bank.set_telemetry(i, *rng.uniform([-2e5, 0, -10, 250, -5], [2e5, 30, 90, 400, 140]))
-        due = [(e.next_status is None or now >= e.next_status) for e in bank._escs]
-        ns_due = [(e.next_node_status is None or now >= e.next_node_status) for e in bank._escs]
+        states = [bank.esc_state(i) for i in range(2)]
+        due = [(s["next_status"] is None or now >= s["next_status"]) for s in states]
+        ns_due = [(s["next_node_status"] is None or now >= s["next_node_status"]) for s in states]
         bank.poll(now)
         for i, (e, node) in enumerate(zip(bank._escs, ref_nodes)):
             if not due[i]:
                 continue
-            st = dronecan.uavcan.equipment.esc.Status(esc_index=e.index, error_count=e.error_count)
-            st.voltage, st.current, st.temperature = e.voltage, e.current, e.temperature_k
-            st.rpm, st.power_rating_pct = e.rpm, e.power_pct
+            s = bank.esc_state(i)  # the error count as sent (an "error" ESC's rises with each Status)
+            st = dronecan.uavcan.equipment.esc.Status(esc_index=e.index, error_count=s["error_count"])
+            st.voltage, st.current, st.temperature = s["voltage"], s["current"], s["temperature_k"]
+            st.rpm, st.power_rating_pct = s["rpm"], s["power_pct"]
             node.broadcast(st)
             if ns_due[i]:
-                health = bank._health(e)
+                health = bank._health(i)
                 node.broadcast(fill_node_status(dronecan.uavcan.protocol.NodeStatus(), now - t0, health, 0))
         got, want = [], []
         while (f := rx_bank.receive(0)) is not None:
@@ -334,3 +336,112 @@ def test_publishes_says_whether_a_poll_sends_status():
     for r in rigs:
         r.close()
     assert not rigs[0].bank.publishes(10.0)
+
+
+class _PlainPublisher:
+    """The bank's publish rules written plainly (the Python form bank_publish replaced), framing through
+    dronecan's Node.broadcast on a reference bus: the oracle of the compiled schedule and frames."""
+
+    def __init__(self, bus, escs, rate_hz: float, stagger: bool) -> None:
+        self.nodes = [dronecan.node.Node(bus.driver(), node_id=nid) for _, nid, _ in escs]
+        self.index = [i for i, _, _ in escs]
+        self.period, self.stagger = 1.0 / rate_hz, stagger
+        n = len(escs)
+        self.tel = [(0, 0.0, 0.0, 293.15, 0) for _ in range(n)]  # rpm, V, A, K, pct
+        self.errors, self.fault = [0] * n, [None] * n
+        self.next_s, self.next_ns = [None] * n, [None] * n
+        self.t0 = self.now = None
+        self.sent = self.node_sent = 0
+
+    def set_telemetry(self, i, rpm, v, a, k, pct) -> None:
+        rpm = int(max(-131072, min(131071, round(rpm))))
+        self.tel[i] = (rpm, v, a, max(0.0, k), int(max(0, min(127, round(pct)))))
+
+    def poll(self, now: float) -> None:
+        if self.t0 is None:
+            self.t0 = now
+        elif now < self.now:
+            self.t0 = now
+            self.next_s = [None] * len(self.nodes)
+            self.next_ns = [None] * len(self.nodes)
+        self.now = now
+        n = len(self.nodes)
+        for k, node in enumerate(self.nodes):
+            if self.next_s[k] is None:
+                phase = k / n if self.stagger else 0.0
+                self.next_s[k], self.next_ns[k] = now + self.period * phase, now + 1.0 * phase
+            if self.fault[k] == "silent":
+                while self.next_s[k] <= now:
+                    self.next_s[k] += self.period
+                while self.next_ns[k] <= now:
+                    self.next_ns[k] += 1.0
+                continue
+            if now >= self.next_s[k]:
+                if self.fault[k] == "error":
+                    self.errors[k] = min(self.errors[k] + 1, 0xFFFFFFFF)
+                rpm, v, a, kel, pct = self.tel[k]
+                st = dronecan.uavcan.equipment.esc.Status(esc_index=self.index[k], error_count=self.errors[k])
+                st.voltage, st.current, st.temperature, st.rpm, st.power_rating_pct = v, a, kel, rpm, pct
+                node.broadcast(st)
+                self.sent += 1
+                self.next_s[k] += self.period
+                if self.next_s[k] <= now:
+                    self.next_s[k] = now + self.period
+            if now >= self.next_ns[k]:
+                health = 2 if self.fault[k] == "error" else (1 if self.errors[k] else 0)
+                up = max(0, min(int(now - self.t0), 0xFFFFFFFF))
+                ns = dronecan.uavcan.protocol.NodeStatus(uptime_sec=up, health=health, mode=0)
+                node.broadcast(ns)
+                self.node_sent += 1
+                self.next_ns[k] += 1.0
+                if self.next_ns[k] <= now:
+                    self.next_ns[k] = now + 1.0
+
+
+@pytest.mark.parametrize(
+    "n, rate_hz, stagger, fast",
+    [(8, 10.0, True, True), (3, 50.0, False, True), (5, 20.0, True, True), (4, 20.0, True, False)],
+    ids=["8x10", "3x50", "5x20", "dronecan-framed"],
+)
+def test_compiled_publish_matches_the_plain_rules_and_dronecans_frames(n, rate_hz, stagger, fast):
+    """The bank's publish (schedules, faults, error counts, uptime, transfer ids, frames: one compiled call)
+    against the plain rules framed by dronecan: the same frames in the same order at every poll over random
+    clocks (steps of 1-60 ms, a jump of 3 s, a restart), faults switched on and off and telemetry beyond
+    every field's range. fast False: the bank's dronecan path (nodes it does not frame for) alike."""
+    name = bus_name(f"plain{n}")
+    bus_bank, bus_ref = open_bus(name + "a"), open_bus(name + "b")
+    rx_bank, rx_ref = bus_bank.driver(), bus_ref.driver()
+    escs = [(i, 30 + i, f"e{i}") for i in range(n)]
+    bank = EscBank(bus_bank, escs, status_rate_hz=rate_hz, stagger=stagger)
+    assert bank._fast
+    bank._fast = fast
+    plain = _PlainPublisher(bus_ref, escs, rate_hz, stagger)
+    rng = np.random.default_rng(n)
+    now = 5.0
+    lo, hi = [-3e5, -1e5, -1e5, -50, -20], [3e5, 1e5, 1e5, 1e5, 200]
+    for k in range(900):
+        now += float(rng.uniform(0.001, 0.06))
+        if k == 400:
+            now += 3.0  # a clock jump: no burst of catch-up messages
+        if k == 600:
+            now = 0.5  # the caller's clock restarted
+        if rng.random() < 0.03:
+            i, mode = int(rng.integers(n)), [None, "silent", "error"][int(rng.integers(3))]
+            bank.set_fault(i, mode)
+            plain.fault[i] = mode
+        for i in range(n):
+            wild = rng.random() < 0.2
+            tel = rng.uniform(lo, hi) if wild else rng.uniform(0, [3e3, 16, 30, 350, 100])
+            bank.set_telemetry(i, *tel)
+            plain.set_telemetry(i, *[float(x) for x in tel])
+        bank.poll(now)
+        plain.poll(now)
+        got = [(f.id, bytes(f.data)) for f in rx_bank.receive_all()]
+        want = [(f.id, bytes(f.data)) for f in rx_ref.receive_all()]
+        assert got == want, (k, now)
+    c = bank.counters
+    assert (c["status_sent"], c["node_status_sent"]) == (plain.sent, plain.node_sent)
+    assert plain.sent > 300 and plain.node_sent > 20 and max(plain.errors) > 0
+    bank.close()
+    for b in (bus_bank, bus_ref):
+        b.close()
