@@ -180,6 +180,15 @@ class BusDriver(AbstractDriver):
             raise CanBusError(f"driver on {self.bus.spec} is closed")
         return self.bus.transmit_frames(frames, extended, self)
 
+    def send_packed(self, ids, data, lens, n: int) -> int:
+        """The first ``n`` classic extended frames of the arrays ``ids`` (int64 CAN ids), ``data`` (n x 8
+        uint8) and ``lens`` (int64 byte counts) in order, in one bus call (CanBus.transmit_packed): what
+        ``send_frames`` of them sends, built from the arrays (a compiled sender builds them there). Returns
+        how many the wire refused; CanBusError (nothing sent) as send_frames."""
+        if self.closed:
+            raise CanBusError(f"driver on {self.bus.spec} is closed")
+        return self.bus.transmit_packed(ids, data, lens, n, self)
+
     def receive(self, timeout: float | None = None) -> CANFrame | None:
         """Next frame or None. timeout 0: never blocks; None: blocks until a frame arrives (seconds)."""
         if not self.queue:
@@ -363,6 +372,15 @@ class CanBus(ABC):
                     d._enqueue(frame)
             self.counters["tx_frames"] += sent
         return refused
+
+    def transmit_packed(self, ids, data, lens, n: int, origin: BusDriver | None = None) -> int:
+        """``transmit_frames`` of the first ``n`` classic extended frames held in arrays
+        (BusDriver.send_packed). Here through transmit_frames; a transport may put them on its wire straight
+        from the arrays (bridge.can.mcast) when no other local driver or IO hook needs frame objects."""
+        ids_l, lens_l, raw = ids[:n].tolist(), lens[:n].tolist(), data[:n].tobytes()
+        w = data.shape[1] if n else 8
+        frames = [(ids_l[j], raw[w * j : w * j + lens_l[j]]) for j in range(n)]
+        return self.transmit_frames(frames, True, origin)
 
     def _wire_send_data(self, can_id: int, extended: bool, data) -> None:
         """Put one classic frame on the transport from its fields (backends with ``wire_takes_fields``)."""

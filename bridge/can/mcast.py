@@ -186,6 +186,37 @@ def decode_batch(slots, msg_words, n, len_stride, len_off, out):
     return k
 
 
+#: bytes per packet slot of encode_batch: the header and a classic frame's 8 data bytes
+PACKET_SLOT = MCAST_HEADER_LEN + CAN_MAX_DATA
+
+
+@njit(cache=True)
+def encode_batch(ids, data, lens, n, out):
+    """The UDP payloads (packet_of) of ``n`` classic extended CAN frames given by arrays (``ids`` int64,
+    ``data`` n x 8 uint8, ``lens`` int64) into ``out`` (uint8, packet i at i * PACKET_SLOT, 10 + lens[i]
+    bytes): magic, CRC-16-CCITT over every byte after it, flags 0, id with the extended bit. Returns n, or
+    -1 at the first frame a classic extended frame cannot be (id over 29 bits, more than 8 bytes): the
+    caller then sends through the checked path, which says why."""
+    crc_table = _CRC_TABLE
+    for i in range(n):
+        can_id, ln = ids[i], lens[i]
+        if can_id < 0 or can_id > 0x1FFFFFFF or ln < 0 or ln > CAN_MAX_DATA:
+            return -1
+        o = i * PACKET_SLOT
+        mid = can_id | _EXT_BIT
+        out[o], out[o + 1] = MCAST_MAGIC & 0xFF, MCAST_MAGIC >> 8
+        out[o + 4], out[o + 5] = 0, 0
+        for j in range(4):
+            out[o + 6 + j] = (mid >> (8 * j)) & 0xFF
+        for j in range(ln):
+            out[o + MCAST_HEADER_LEN + j] = data[i, j]
+        crc = np.int64(0xFFFF)
+        for j in range(o + 4, o + MCAST_HEADER_LEN + ln):
+            crc = ((crc << 8) & 0xFFFF) ^ np.int64(crc_table[((crc >> 8) ^ np.int64(out[j])) & 0xFF])
+        out[o + 2], out[o + 3] = crc & 0xFF, crc >> 8
+    return n
+
+
 def parse_bus_number(arg: str) -> int:
     """'' -> 0, '7' -> 7 (the N of 'mcast:N')."""
     if arg == "":
@@ -252,6 +283,10 @@ class McastBus(CanBus):
             # loads (or compiles, once per machine) decode_batch before any timed loop; reads nothing
             r = self._reader
             decode_batch(r.slots, r.msg_words, 0, r.len_stride, r.len_off, self._b_out)
+        self._tx_buf = np.zeros(BATCH * PACKET_SLOT, dtype=np.uint8)  # encode_batch's packets
+        self._tx_view = memoryview(self._tx_buf)
+        one = np.zeros((1, 8), dtype=np.uint8)  # loads (or compiles) encode_batch; sends nothing
+        encode_batch(np.zeros(1, dtype=np.int64), one, np.zeros(1, dtype=np.int64), 0, self._tx_buf)
 
     def fileno(self) -> int:
         return self._rx.fileno()
@@ -262,6 +297,36 @@ class McastBus(CanBus):
 
     def _wire_send_data(self, can_id: int, extended: bool, data) -> None:
         self._tx.send(packet_of(can_id, extended, data))
+
+    def transmit_packed(self, ids, data, lens, n: int, origin=None) -> int:
+        """CanBus.transmit_packed with the packets built from the arrays in one compiled call (encode_batch)
+        and each sent from its slot (one datagram per frame, as always): no frame object, no bytes per frame.
+        Frames the other local drivers or the origin's IO hooks must see, a batch beyond BATCH frames and
+        one encode_batch refuses go the checked way (CanBus.transmit_packed)."""
+        if self.closed:
+            raise CanBusError(f"bus {self.spec} is closed")
+        hooks = origin is not None and origin._io_hooks
+        if hooks or n > BATCH or any(d is not origin for d in self._drivers):
+            return super().transmit_packed(ids, data, lens, n, origin)
+        buf, view = self._tx_buf, self._tx_view
+        with self._lock:
+            if encode_batch(ids, data, lens, n, buf) < 0:
+                return super().transmit_packed(ids, data, lens, n, origin)
+            send, final = self._tx.send, self.sends_are_final
+            refused = 0
+            o = 0
+            for ln in lens[:n].tolist():
+                try:
+                    send(view[o : o + MCAST_HEADER_LEN + ln])
+                except OSError as ex:
+                    self.note_send_failure(ex)
+                    refused += 1
+                else:
+                    if final and self.state == "down":  # the interface takes frames again
+                        self.state = "ok"
+                o += PACKET_SLOT
+            self.counters["tx_frames"] += n - refused
+        return refused
 
     def _wire_recv(self) -> list[CANFrame]:
         if self._reader is not None:

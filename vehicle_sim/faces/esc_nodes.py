@@ -22,9 +22,10 @@ frames of other types are dropped on their CAN id before reassembly. The ESCs' t
 schedules and Status / NodeStatus transfer ids are rows of preallocated arrays, and one compiled call
 (bridge.dronecan.esc_status_fast.bank_publish) runs every ESC's schedule and frames every message due
 (dronecan's bytes; tests/vehicle_sim/faces/test_esc_nodes.py against the plain rules framed by dronecan);
-the frames go to the bus in one call (BusDriver.send_frames: still one UDP datagram per CAN frame on
-mcast). Nodes that framing does not cover (CAN FD, transfer hooks) send through dronecan, same schedule. Time is the caller's: `poll(now)` with sim time in lockstep or a monotonic clock in real
-time, so runs are deterministic.
+the frames go to the bus from those arrays in one call (BusDriver.send_packed; on mcast the packets are
+built compiled too, still one UDP datagram per CAN frame). Nodes that framing does not cover (CAN FD,
+transfer hooks) send through dronecan on the same schedule. Time is the caller's: `poll(now)` with sim
+time in lockstep or a monotonic clock in real time, so runs are deterministic.
 
 Run a bank by itself (integration tests, manual checks):
     python -m vehicle_sim.faces.esc_nodes run --bus mcast:1 --escs 0:10,1:11 --rpm-per-cmd 3000
@@ -435,10 +436,12 @@ class EscBank:
         self._own["status_sent"] += sent
         self._own["node_status_sent"] += node_sent
         if self._fast:
-            nf = int(self._transfers[nt - 1, 2] + self._transfers[nt - 1, 3])
-            ids, lens = self._frame_ids[:nf].tolist(), self._frame_len[:nf].tolist()
-            data = self._frame_data[:nf].tobytes()
-            self._send_batch([(ids[j], data[8 * j : 8 * j + lens[j]]) for j in range(nf)], nt)
+            tr = self._transfers
+            nf = int(tr[nt - 1, 2] + tr[nt - 1, 3])
+            try:  # the frames from the arrays in one bus call (mcast: the packets built compiled too)
+                self.driver.send_packed(self._frame_ids, self._frame_data, self._frame_len, nf)
+            except Exception:  # a closed bus: every transfer of the batch is a send error; the loop goes on
+                self._own["send_errors"] += nt
             return
         for k, kind, _, _ in self._transfers[:nt].tolist():  # dronecan frames them
             e = self._escs[k]

@@ -456,3 +456,77 @@ def test_decode_batch_equals_decode_packet_on_good_and_damaged_packets():
         seen_good += len(want)
         seen_bad += len(chunk) - len(want)
     assert seen_good > 3000 and seen_bad > 1500  # both sides well exercised
+
+
+def test_encode_batch_packets_equal_packet_of_and_refuse_what_is_not_a_classic_extended_frame():
+    """The compiled packet builder of send_packed (mcast) gives packet_of's bytes for random classic extended
+    frames of every length, and refuses (-1) an id over 29 bits or a frame over 8 bytes."""
+    import numpy as np
+
+    from bridge.can import mcast
+
+    rng = np.random.default_rng(4)
+    n = mcast.BATCH
+    for _ in range(50):
+        ids = rng.integers(0, 1 << 29, n).astype(np.int64)
+        ids[0], ids[1] = 0, (1 << 29) - 1
+        data = rng.integers(0, 256, (n, 8)).astype(np.uint8)
+        lens = rng.integers(0, 9, n).astype(np.int64)
+        out = np.zeros(n * mcast.PACKET_SLOT, dtype=np.uint8)
+        assert mcast.encode_batch(ids, data, lens, n, out) == n
+        for i in range(n):
+            o, ln = i * mcast.PACKET_SLOT, int(lens[i])
+            want = mcast.packet_of(int(ids[i]), True, data[i, :ln].tobytes())
+            assert out[o : o + 10 + ln].tobytes() == want, i
+    one = np.zeros((1, 8), dtype=np.uint8)
+    for can_id, ln in ((1 << 29, 8), (-1, 8), (5, 9), (5, -1)):
+        assert mcast.encode_batch(np.array([can_id]), one, np.array([ln]), 1, np.zeros(18, np.uint8)) == -1
+
+
+def test_send_packed_puts_send_frames_frames_on_the_wire_and_to_local_drivers():
+    """BusDriver.send_packed over mcast (packets from the arrays) and over its checked path (another local
+    driver on the sending bus, which must hear the frames too; an IO hook; a frame too long, refused with
+    send_frames' error and nothing sent): a peer bus reads what send_frames of the same frames puts there,
+    and the bus counts them alike."""
+    import numpy as np
+
+    from bridge.can import mcast
+
+    spec = f"mcast:{random.randrange(100, 200)}"
+    tx_bus, rx_bus = open_bus(spec), open_bus(spec)
+    try:
+        tx, rx = tx_bus.driver(), rx_bus.driver()
+        rng = np.random.default_rng(9)
+        ids = rng.integers(0, 1 << 29, 12).astype(np.int64)
+        data = rng.integers(0, 256, (12, 8)).astype(np.uint8)
+        lens = rng.integers(0, 9, 12).astype(np.int64)
+        frames = [(int(ids[j]), data[j, : lens[j]].tobytes()) for j in range(10)]
+
+        def heard(driver, k):
+            deadline = time.monotonic() + 2.0
+            got = []
+            while len(got) < k and time.monotonic() < deadline:
+                got += [(f.id, bytes(f.data), f.extended) for f in driver.receive_all()]
+            return got
+
+        want = [(i, d, True) for i, d in frames]
+        assert tx.send_packed(ids, data, lens, 10) == 0
+        assert heard(rx, 10) == want and tx_bus.counters["tx_frames"] == 10
+        assert tx.send_frames(frames) == 0 and heard(rx, 10) == want  # the reference: the same on the wire
+        local = tx_bus.driver()  # the checked path: the local driver hears them too
+        assert tx.send_packed(ids, data, lens, 10) == 0
+        assert heard(rx, 10) == want
+        assert [(f.id, bytes(f.data), f.extended) for f in local.receive_all()] == want
+        local.close()
+        seen = []
+        tx.add_io_hook(lambda direction, frame: seen.append((direction, frame.id)))
+        assert tx.send_packed(ids, data, lens, 3) == 0 and heard(rx, 3) == want[:3]
+        assert seen == [("tx", i) for i in ids[:3].tolist()]
+        lens[1] = 9
+        with pytest.raises(CanBusError):
+            tx.send_packed(ids, data.repeat(2, axis=1), lens, 3)
+        assert tx_bus.counters["tx_frames"] == 33 and rx_bus.counters["malformed"] == 0
+        assert isinstance(tx_bus, mcast.McastBus)
+    finally:
+        tx_bus.close()
+        rx_bus.close()
