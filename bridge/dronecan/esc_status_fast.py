@@ -7,7 +7,9 @@ dronecan stays the reference: ``esc_status_payload`` / ``node_status_payload`` g
 ``transport.Transfer.from_frames`` decodes, with the same checks
 (tests/bridge/dronecan/test_esc_status_fast.py compares them over random and edge-case values).
 dronecan's object model costs ~25 us per float16 field set and ~0.2 ms per Status decoded; these take a
-few microseconds. The rules followed (DSDL v0, as dronecan implements them):
+few microseconds. ``bank_publish`` runs a whole simulated ESC bank's publish (every ESC's schedule, the due
+Status and NodeStatus framed) in one compiled call over the bank's arrays. The rules followed (DSDL v0, as
+dronecan implements them):
 
 - fields in declaration order, each an n-bit unsigned pattern (two's complement for signed ints) written
   least significant byte first, every byte MSB first, the top (n mod 8) bits last; the fields are
@@ -288,8 +290,8 @@ def bank_publish(sc, iv, fv, crc_table, scratch, frame_ids, frame_data, frame_le
     on (to now + one period after a clock jump). The classic frames (priority DEFAULT_TRANSFER_PRIORITY) go
     to frame_ids / frame_data / frame_len in order, each transfer's (ESC position, 0 Status / 1 NodeStatus,
     its first frame, its frame count) to a row of ``transfers``; returns the transfer count. sc gets the
-    earliest next due time and the sent counts. The bytes are message_frames' of esc_status_payload and
-    node_status_payload (tests/bridge/dronecan/test_esc_status_fast.py)."""
+    earliest next due time and the sent counts. The frames are dronecan's Node.broadcast's of the same
+    messages (tests/vehicle_sim/faces/test_esc_nodes.py, against the bank's rules written plainly)."""
     # long: the whole schedule and both message framings of every ESC in one compiled call
     now, period, node_period = sc[SC_NOW], sc[SC_PERIOD], sc[SC_NODE_PERIOD]
     n = iv.shape[0]
