@@ -254,18 +254,19 @@ class FastJsonServer(JsonServer):
     def _bind_plant(self) -> None:
         """Point the kernel at the plant's current arrays (Plant.reset and a new physics rate replace them).
 
-        The plant's private arrays are its packed state, parameters and scratch (dynamics._run_truth's); this
-        is the one place outside dynamics that uses them, to step in place without a copy."""
+        The plant's arrays are its packed state, parameters and scratch (Plant.truth_arrays, run_truth's),
+        used in place without a copy; its clock (Plant.clock) kept as a step count, as the plant keeps it."""
         ph = self.physics
         p = ph.plant
         self._plant = p
-        self._y, self._c, self._prm, self._out = p._y, p._c, p._prm, p._out
+        self._y, self._c, _dt, self._prm, self._out, _tv = p.truth_arrays()
+        t0, steps = p.clock()
         n = p.n_thrusters
         self._forces, self._states = self._out[0:n], self._y[NX:]  # _frame's forces after its step
         f = self._fst
-        f[F_TFRAME], f[F_T0], f[F_DT], f[F_RATE] = ph.t_frame, p._t0, p.dt, p.physics_rate_hz
+        f[F_TFRAME], f[F_T0], f[F_DT], f[F_RATE] = ph.t_frame, t0, p.dt, p.physics_rate_hz
         f[F_RATE_OK] = 0.0 if ph._rate_pending else 1.0
-        self._ist[I_STEPS] = p._steps
+        self._ist[I_STEPS] = steps
 
     def warm_up(self) -> None:
         """Compile (or load) _frame now: one bad packet, not counted."""
@@ -289,7 +290,7 @@ class FastJsonServer(JsonServer):
         self._flush_telemetry()
         ph, ist = self.physics, self._ist
         ph.t_frame = float(self._fst[F_TFRAME])
-        self._plant._steps = int(ist[I_STEPS])
+        self._plant.count_steps(int(ist[I_STEPS]) - self._plant.clock()[1])
         self.lost_frames = int(ist[I_LOST])
         self.last_count = int(ist[I_LAST]) if ist[I_HAVE_LAST] else None
         ph.mapping.no_pulse = self._no_pulse0 + int(ist[I_NO_PULSE])

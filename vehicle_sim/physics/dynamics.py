@@ -599,6 +599,11 @@ class Plant(RigidBodyPlant):
         set_thruster_commands."""
         return self._y, self._c, self.dt, self._prm, self._out, self._tv
 
+    def clock(self) -> tuple[float, int]:
+        """(t0 in s, RK4 substeps since): t = t0 + steps * dt, for a compiled caller that keeps the count
+        (vehicle_sim.json_physics.frame) and computes t the same way, bit for bit."""
+        return self._t0, self._steps
+
     def count_steps(self, n: int) -> None:
         """``n`` RK4 substeps were run on the state outside advance() by run_truth (truth_steps): the
         plant's clock moves on, the kept truth (of the new state) stays valid."""
