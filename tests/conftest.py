@@ -7,7 +7,6 @@ fixed ports or fixed CAN bus numbers: every test gets free UDP/TCP ports and its
 from __future__ import annotations
 
 import os
-import random
 import socket
 import sys
 from collections.abc import Iterator
@@ -15,6 +14,7 @@ from collections.abc import Iterator
 import pytest
 
 from bridge.can import socketcan_available
+from bridge.can.mcast import claim_bus
 from hil.run.process import ManagedProcess
 
 
@@ -61,9 +61,11 @@ def free_udp_ports():
 
 
 @pytest.fixture
-def mcast_bus() -> str:
-    """A CAN-over-UDP-multicast bus of this test alone (bus 0 is left to ArduPilot SITL and users)."""
-    return f"mcast:{random.Random(os.urandom(8)).randint(20, 250)}"
+def mcast_bus():
+    """A CAN-over-UDP-multicast bus of this test alone, claimed against every other test, bench and run on
+    the machine (bridge.can.mcast.claim_bus; bus 0 is left to ArduPilot SITL and users)."""
+    with claim_bus() as claim:
+        yield claim.spec
 
 
 @pytest.fixture(params=["mcast", pytest.param("socketcan:vcan0", marks=pytest.mark.vcan)])

@@ -23,6 +23,7 @@ from __future__ import annotations
 import binascii
 import ctypes
 import errno
+import os
 import socket
 import struct
 import time
@@ -227,6 +228,57 @@ def parse_bus_number(arg: str) -> int:
         raise CanBusError(f"mcast bus number must be an integer 0..255, got {arg!r}") from None
     group_of(n)
     return n
+
+
+class BusClaim:
+    """A bus number this process holds for a stack it runs (tests, `hil bench`, a scenario's HIL run), so
+    that two such stacks on one machine never share a bus: two autopilots on one bus command each other's
+    ESCs (measured: a scenario's HIL run beside another on the same bus saw 8875 RawCommands for its 4600
+    control steps and flew another trajectory, with no lockstep miss to tell).
+
+    The claim is an abstract Unix socket named after the number (Linux: gone with the process, no file
+    left behind); `spec` is the bus spec to hand to the stack's processes. Where abstract sockets do not
+    exist the number is only random. Close it (or use it as a context manager) when the stack is stopped.
+    """
+
+    def __init__(self, number: int, lock: socket.socket | None) -> None:
+        self.number = number
+        self.spec = f"mcast:{number}"
+        self._lock = lock
+
+    def close(self) -> None:
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
+
+    def __enter__(self) -> BusClaim:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+CLAIM_NUMBERS = range(20, 251)  # the buses handed out: 0 is ArduPilot SITL's and a user's default
+
+
+def claim_bus(numbers: range = CLAIM_NUMBERS) -> BusClaim:
+    """A bus number no other claim on this machine holds, tried from a random one on; CanBusError (one
+    line) when every number is held."""
+    start = int.from_bytes(os.urandom(2), "little")
+    for k in range(len(numbers)):
+        n = numbers[(start + k) % len(numbers)]
+        lock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) if hasattr(socket, "AF_UNIX") else None
+        if lock is None:
+            return BusClaim(n, None)
+        try:
+            lock.bind(f"\0hil-stack.mcast.{n}")
+        except OSError as ex:
+            lock.close()
+            if ex.errno == errno.EADDRINUSE:
+                continue
+            return BusClaim(n, None)  # no abstract sockets here: a random number, as before
+        return BusClaim(n, lock)
+    raise CanBusError(f"every mcast bus {numbers.start}..{numbers.stop - 1} is claimed by a running stack")
 
 
 class McastBus(CanBus):

@@ -57,6 +57,7 @@ from autopilot.commander import Commander
 from autopilot.core import AutopilotCore, CoreConfig
 from autopilot.guidance.mission_items import MissionItem
 from bridge.can import open_bus
+from bridge.can.mcast import claim_bus
 from bridge.dronecan.esc_status_fast import decode_esc_status_frames, esc_status_payload
 from bridge.dronecan.port import ESC_STATUS, DroneCanPort, EscStatusListener, RawCommandPublisher
 from common.geo import DEFAULT_ORIGIN
@@ -506,6 +507,7 @@ def _stack(
     tmp: Path,
     sim_args: list[str],
     ap_args: list[str],
+    bus: str,
     lockstep_every: int = 1,
     cpu: int | None = None,
 ):
@@ -515,7 +517,7 @@ def _stack(
         vehicle=vehicle,
         hil_port=_free_port(socket.SOCK_STREAM),
         gcs_ports=[_free_port(socket.SOCK_DGRAM)],
-        bus=f"mcast:{random.Random(os.urandom(8)).randint(20, 250)}",
+        bus=bus,
         lockstep=lockstep,
         param_file=str(tmp / "params.json"),
         sim_args=sim_args,
@@ -534,7 +536,7 @@ def run_lockstep(
     """Two processes in lockstep flying the depth step; sim s per wall s measured by the simulator from
     arming to the end (its stats file), plus CPU s of both processes per sim s. one_cpu: both on the least
     busy CPU (hil.run.cpu), as `hil up --lockstep` runs them."""
-    with tempfile.TemporaryDirectory(prefix="hil-bench-") as d:
+    with tempfile.TemporaryDirectory(prefix="hil-bench-") as d, claim_bus() as bus:
         tmp = Path(d)
         stats = tmp / "sim.json"
         sim_args = [
@@ -547,7 +549,7 @@ def run_lockstep(
         ]
         ap_args: list[str] = ["--stats-file", str(tmp / "ap.json")]
         cpu = pick_cpu() if one_cpu else None
-        st = _stack(True, vehicle, tmp, sim_args, ap_args, lockstep_every=every, cpu=cpu)  # both get every
+        st = _stack(True, vehicle, tmp, sim_args, ap_args, bus.spec, lockstep_every=every, cpu=cpu)  # every
         st.start()
         try:
             why = gcs_start_mission(st.config.gcs_ports[0], depth_step_mission())
@@ -650,11 +652,12 @@ def run_realtime(
 ) -> dict:
     """Two processes in real time (50 Hz control) flying the depth step for ``minutes``; with
     ``perf_sched`` the kernel's scheduler trace is recorded beside them (hil.devtools.sched_trace)."""
-    with tempfile.TemporaryDirectory(prefix="hil-bench-") as d:
+    with tempfile.TemporaryDirectory(prefix="hil-bench-") as d, claim_bus() as bus:
         tmp = Path(d)
         stats = tmp / "sim.json"
         warm = min(10.0, minutes * 60.0 / 4)
-        st = _stack(False, vehicle, tmp, ["--stats-file", str(stats), "--stats-warmup", f"{warm:g}"], [])
+        sim_args = ["--stats-file", str(stats), "--stats-warmup", f"{warm:g}"]
+        st = _stack(False, vehicle, tmp, sim_args, [], bus.spec)
         st.start()
         prio_note = ""
         probe_out = tmp / "probe.json"

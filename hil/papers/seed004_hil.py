@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.guidance.mission_items import MissionItem
+from bridge.can.mcast import claim_bus
 from common.geo import DEFAULT_ORIGIN
 from hil.run.stack import Stack, StackConfig
 from hil.scenarios.delivery import load_delivery
@@ -249,12 +250,13 @@ def run_hil_delivery(
     params = out / "autopilot.params.json"
     params.write_text(json.dumps(gains if gains is not None else {"STS_DIST": 1.0}))
     gcs_port = gcs_port or _free_port(socket.SOCK_DGRAM)
+    claim = None if bus else claim_bus()  # a bus of this run alone (bridge.can.mcast.BusClaim)
     cfg = StackConfig(
         vehicle=sc.vehicle,
         controller="stsmc",
         hil_port=hil_port or _free_port(socket.SOCK_STREAM),
         gcs_ports=[gcs_port],
-        bus=bus or f"mcast:{np.random.default_rng().integers(100, 256)}",
+        bus=bus or claim.spec,
         lockstep=True,
         rate_hz=250.0,
         param_file=str(params),
@@ -269,6 +271,8 @@ def run_hil_delivery(
     finally:
         gcs.close()
         stack.stop()
+        if claim is not None:
+            claim.close()
     wall = time.monotonic() - wall0
     truth = np.load(out / "truth.npz")
     mh = np.array(gcs.series["sts_mhat"])

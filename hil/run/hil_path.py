@@ -24,10 +24,9 @@ set-point was there before its step (the run is then the in-process run, message
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
-import os
-import random
 import re
 import signal
 import socket
@@ -38,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from autopilot.control.registry import make_controller
+from bridge.can.mcast import claim_bus
 from hil.analysis.tlog import TlogWriter
 from hil.run.gcs_side import SetpointStream, mission_items, replay_mission_reference, water_density
 from hil.run.result import Progress, RunResult
@@ -189,14 +189,14 @@ def _write_inputs(sc: Scenario, out: Path) -> tuple[Path, Path]:
 
 
 def _stack_config(
-    sc: Scenario, out: Path, scen_file: Path, params: Path, bus: str | None, hil_port: int | None, gport: int
+    sc: Scenario, out: Path, scen_file: Path, params: Path, bus: str, hil_port: int | None, gport: int
 ) -> _ScenarioStackConfig:
     cfg = _ScenarioStackConfig(
         vehicle=sc.autopilot_vehicle or sc.vehicle,  # the autopilot's (the simulator reads the scenario file)
         controller=sc.controller.name,
         hil_port=hil_port or _free_port(socket.SOCK_STREAM),
         gcs_ports=[gport],
-        bus=bus or f"mcast:{random.Random(os.urandom(8)).randint(20, 250)}",
+        bus=bus,
         lockstep=True,
         seed=sc.seed,
         rate_hz=sc.loop_rate_hz,
@@ -324,25 +324,30 @@ def run_hil(
     out = Path(out_dir)
     scen_file, params = _write_inputs(sc, out)
     gport = gcs_port or _free_port(socket.SOCK_DGRAM)
-    cfg = _stack_config(sc, out, scen_file, params, bus, hil_port, gport)
-    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gport}", source_system=GCS_SYSID, dialect="common")
-    tlog = TlogWriter(out / "telemetry.tlog")
-    stack = Stack(cfg)
-    bar = Progress(sc.duration_s, f"{sc.name} (hil) ", enabled=progress)
-    wall0 = time.perf_counter()
-    try:
-        stack.start(timeout=90.0)
-        stream, eta_start = _prepare_and_start(conn, tlog, stack, sc)
-        wall_go = time.perf_counter()
-        _follow(conn, tlog, stack, sc, stream, bar)
-        wall_run = time.perf_counter() - wall_go
-    finally:
-        stack.stop()
-        tlog.close()
-        conn.close()
-        for proc, name in ((stack.sim, "sim.log"), (stack.autopilot, "autopilot.log")):
-            if proc is not None:
-                (out / name).write_text(proc.output() + "\n")
+    with contextlib.ExitStack() as held:
+        if bus is None:  # a bus of this run alone (bridge.can.mcast.BusClaim), held until it is stopped
+            bus = held.enter_context(claim_bus()).spec
+        cfg = _stack_config(sc, out, scen_file, params, bus, hil_port, gport)
+        conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{gport}", source_system=GCS_SYSID, dialect="common"
+        )
+        tlog = TlogWriter(out / "telemetry.tlog")
+        stack = Stack(cfg)
+        bar = Progress(sc.duration_s, f"{sc.name} (hil) ", enabled=progress)
+        wall0 = time.perf_counter()
+        try:
+            stack.start(timeout=90.0)
+            stream, eta_start = _prepare_and_start(conn, tlog, stack, sc)
+            wall_go = time.perf_counter()
+            _follow(conn, tlog, stack, sc, stream, bar)
+            wall_run = time.perf_counter() - wall_go
+        finally:
+            stack.stop()
+            tlog.close()
+            conn.close()
+            for proc, name in ((stack.sim, "sim.log"), (stack.autopilot, "autopilot.log")):
+                if proc is not None:
+                    (out / name).write_text(proc.output() + "\n")
     wall = time.perf_counter() - wall0
     bar.update(sc.duration_s, force=True)
     bar.done()

@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import random
 import socket
 import time
 from pathlib import Path
@@ -24,6 +23,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M
 
 from autopilot.gcs.personality import get_personality
 from autopilot.types import Mode
+from bridge.can.mcast import claim_bus
 from common.geo import DEFAULT_ORIGIN
 from hil.commands.fault import send_fault
 from hil.run.stack import Stack, StackConfig
@@ -130,10 +130,11 @@ class Rig:
         out_port, gcs_port, self.ctl_port = _free_udp_ports(3)
         pf = tmp / "params.json"
         pf.write_text(json.dumps(params or {}))
+        self.bus = claim_bus()  # a bus of this rig alone, held until close()
         self.cfg = StackConfig(
             hil_port=_free_tcp_port(),
             gcs_ports=[out_port],
-            bus=f"mcast:{random.Random(os.urandom(8)).randint(20, 250)}",
+            bus=self.bus.spec,
             lockstep=lockstep,
             param_file=str(pf),
             truth_log=str(tmp / "truth.npz"),
@@ -184,6 +185,7 @@ class Rig:
     def close(self) -> None:
         self.gcs.close()
         self.stack.stop()
+        self.bus.close()
 
 
 BASE_PARAMS = {

@@ -65,16 +65,14 @@ def _failsafe_lines(run_dir) -> list[tuple[float, str]]:
     return [(float(t), what) for t, what in FAILSAFE_LINE.findall(text)]
 
 
-def test_fault_scenario_twice_through_hil_is_identical(tmp_path, mcast_bus, free_tcp_ports, free_udp_ports):
+def test_fault_scenario_twice_through_hil_is_identical(tmp_path, free_tcp_ports, free_udp_ports):
     sc = parse_scenario(tomllib.loads(FAULTS), "fault-determinism.toml")
     sc.text = FAULTS  # the HIL path hands this text to the simulator process
     tcp, udp = free_tcp_ports(2), free_udp_ports(2)
-    bus_n = int(mcast_bus.split(":")[1])
     runs, logs = [], []
-    for k in range(2):  # a bus of its own per run: nothing of the first run can reach the second
-        bus = f"mcast:{20 + (bus_n - 20 + k) % 231}"
+    for k in range(2):  # run_hil claims a bus of its own per run: nothing of the first can reach the second
         out = tmp_path / f"run{k}"
-        runs.append(run_hil(sc, out, bus=bus, progress=False, hil_port=tcp[k], gcs_port=udp[k]))
+        runs.append(run_hil(sc, out, progress=False, hil_port=tcp[k], gcs_port=udp[k]))
         logs.append(_failsafe_lines(out))
     a, b = runs
     # the faults were seen and acted on (else the check below would be vacuous)

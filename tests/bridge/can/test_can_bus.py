@@ -483,7 +483,7 @@ def test_encode_batch_packets_equal_packet_of_and_refuse_what_is_not_a_classic_e
         assert mcast.encode_batch(np.array([can_id]), one, np.array([ln]), 1, np.zeros(18, np.uint8)) == -1
 
 
-def test_send_packed_puts_send_frames_frames_on_the_wire_and_to_local_drivers():
+def test_send_packed_puts_send_frames_frames_on_the_wire_and_to_local_drivers(mcast_bus):
     """BusDriver.send_packed over mcast (packets from the arrays) and over its checked path (another local
     driver on the sending bus, which must hear the frames too; an IO hook; a frame too long, refused with
     send_frames' error and nothing sent): a peer bus reads what send_frames of the same frames puts there,
@@ -492,7 +492,7 @@ def test_send_packed_puts_send_frames_frames_on_the_wire_and_to_local_drivers():
 
     from bridge.can import mcast
 
-    spec = f"mcast:{random.randrange(100, 200)}"
+    spec = mcast_bus
     tx_bus, rx_bus = open_bus(spec), open_bus(spec)
     try:
         tx, rx = tx_bus.driver(), rx_bus.driver()

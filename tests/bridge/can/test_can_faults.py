@@ -170,8 +170,8 @@ def test_socketcan_error_frames_move_the_state(socketcan):
     assert socketcan.state == "ok"
 
 
-def test_mcast_full_socket_buffer_counts_as_enobufs():
-    bus = open_bus(f"mcast:{random.randint(20, 250)}")
+def test_mcast_full_socket_buffer_counts_as_enobufs(mcast_bus):
+    bus = open_bus(mcast_bus)
     try:
 
         class _Full:
