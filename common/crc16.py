@@ -27,3 +27,4 @@ def _table() -> np.ndarray:
 
 
 CRC16_TABLE = _table()
+CRC16_TABLE_I64 = CRC16_TABLE.astype(np.int64)  # the same, as int64 for the framers' integer arithmetic

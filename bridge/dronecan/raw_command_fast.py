@@ -39,7 +39,7 @@ from numba import njit
 
 from bridge.dronecan.esc_wire import RAW_CMD_MAX, RAW_COMMAND_MAX_LEN, raw_command
 from bridge.dronecan.node_access import classic_transfer_id, message_payload
-from common.crc16 import CRC16_TABLE
+from common.crc16 import CRC16_TABLE_I64
 
 RAW_COMMAND = dronecan.uavcan.equipment.esc.RawCommand
 RAW_COMMAND_DTID = RAW_COMMAND.default_dtid  # 1030
@@ -115,7 +115,7 @@ def raw_command_frames(
     return message_frames(payload, RAW_COMMAND_DTID, _SIGNATURE_CRC, source_node_id, transfer_id, priority)
 
 
-_CRC_TABLE = CRC16_TABLE.astype(np.int64)  # the transfer CRC's table, as int64 for the framer's arithmetic
+_CRC_TABLE = CRC16_TABLE_I64  # the transfer CRC's table
 #: RawCommand payload bytes at most (20 int14 values), with the 2-byte transfer CRC: at most 6 frames of 8
 _MAX_FRAMES = -(-(-(-14 * RAW_COMMAND_MAX_LEN // 8) + 2) // 7)
 

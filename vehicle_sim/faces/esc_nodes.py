@@ -93,8 +93,8 @@ from bridge.dronecan.port import (
     fill_node_status,
     node_info_response,
 )
-from bridge.dronecan.raw_command_fast import _CRC_TABLE
 from bridge.dronecan.raw_command_fast import broadcast as fast_broadcast
+from common.crc16 import CRC16_TABLE_I64
 
 _RAW_KEY = (MSG, dtid(RAW_COMMAND))
 _INFO_KEY = (SRV, dtid(GET_NODE_INFO))
@@ -415,7 +415,7 @@ class EscBank:
         # loads (or compiles, once per machine) the kernel on copies: the bank's state stays untouched
         sc = self._sc.copy()
         sc[SC_NOW] = 0.0
-        bank_publish(sc, self._iv.copy(), self._fv.copy(), _CRC_TABLE, self._scratch, self._frame_ids,
+        bank_publish(sc, self._iv.copy(), self._fv.copy(), CRC16_TABLE_I64, self._scratch, self._frame_ids,
                      self._frame_data, self._frame_len, self._transfers)  # fmt: skip
 
     def _publish(self, now: float) -> None:
@@ -427,7 +427,7 @@ class EscBank:
             return
         sc = self._sc
         sc[SC_NOW], sc[SC_T0] = now, self._t0
-        nt = bank_publish(sc, self._iv, self._fv, _CRC_TABLE, self._scratch, self._frame_ids,
+        nt = bank_publish(sc, self._iv, self._fv, CRC16_TABLE_I64, self._scratch, self._frame_ids,
                           self._frame_data, self._frame_len, self._transfers)  # fmt: skip
         self._next_due = float(sc[SC_NEXT_DUE])
         if nt == 0:
