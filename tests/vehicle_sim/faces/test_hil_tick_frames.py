@@ -7,7 +7,6 @@ halves that round to even, values beyond int16 / float32 / int32."""
 
 from __future__ import annotations
 
-import math
 import socket
 
 import numpy as np
@@ -16,6 +15,7 @@ import pytest
 from bridge.mavlink.codec import MavCodec
 from bridge.mavlink.endpoint import parse_endpoint
 from common.geo import DEFAULT_ORIGIN
+from tests.vehicle_sim.faces._edge_values import EDGES, edge_vector
 from vehicle_sim.faces.px4_hil import (
     _PRESSURE_PLAN,
     _TRUTH_PLAN,
@@ -34,16 +34,11 @@ from vehicle_sim.sensors.pressure import PressureSample, PressureSpec
 from vehicle_sim.sensors.suite import SensorFrame
 from vehicle_sim.sensors.truth import Truth
 
-_EDGES = (0.0, -0.0, math.nan, math.inf, -math.inf, 1e39, -1e39, 5e-324, 3.5e5, -3.5e5, 0.125, -0.375, 1e12)
+_EDGES = (*EDGES, 0.125, -0.375, 1e12)
 
 
 def _vec(rng, n: int, scale: float, edges: bool) -> np.ndarray:
-    v = rng.normal(0, scale, n)
-    if edges:
-        for j in range(n):
-            if rng.random() < 0.3:
-                v[j] = _EDGES[rng.integers(len(_EDGES))]
-    return v
+    return edge_vector(rng, n, scale, edges, _EDGES)
 
 
 def _tick(rng, k: int) -> tuple[SensorFrame, Truth]:

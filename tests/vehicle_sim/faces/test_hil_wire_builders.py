@@ -14,6 +14,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from bridge.mavlink.codec import MavCodec
 from bridge.mavlink.endpoint import parse_endpoint
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
+from tests.vehicle_sim.faces._edge_values import EDGES, edge_vector
 from vehicle_sim.faces.px4_hil import _ODOMETRY_PLAN as _ODO_PLAN
 from vehicle_sim.faces.px4_hil import (
     _PRESSURE_PLAN,
@@ -116,16 +117,8 @@ def _bits(x):
     return (type(x).__name__, x)
 
 
-_EDGES = (0.0, -0.0, math.nan, math.inf, -math.inf, 1e39, -1e39, 5e-324, 3.5e5, -3.5e5)
-
-
-def _vec(rng, n: int, scale: float, edges: bool) -> np.ndarray:
-    v = rng.normal(0, scale, n)
-    if edges:
-        for j in range(n):
-            if rng.random() < 0.3:
-                v[j] = _EDGES[rng.integers(len(_EDGES))]
-    return v
+_EDGES = EDGES
+_vec = edge_vector
 
 
 def _truths(rng, count: int):
