@@ -208,6 +208,17 @@ def _can_side(veh, spec: str, general: bool, truth: bool):
     return ph, srv, esc, RawCommandPublisher(spec, node_id=10, name="test.ardusub"), sniff, sniff.driver()
 
 
+def _close_can_sides(sides, clis) -> None:
+    """Close what _can_side opened for each side, and the clients' sockets."""
+    for _, srv, esc, pub, sniff, _ in sides:
+        srv.close()
+        esc.close()
+        pub.close()
+        sniff.close()
+    for c in clis:
+        c.close()
+
+
 @pytest.mark.parametrize("serve, truth", [(False, True), (True, True)], ids=["poll", "serve"])
 def test_fast_path_with_esc_nodes_matches_the_general_path_on_the_wire_and_the_bus(serve, truth):
     """The CAN case: ArduSub's RawCommands (all eight, a short array without the last two ESCs, gaps that
@@ -256,13 +267,7 @@ def test_fast_path_with_esc_nodes_matches_the_general_path_on_the_wire_and_the_b
             assert len(pa.truth.rows) == len(pb.truth.rows) > 10
             np.testing.assert_array_equal(np.array(pa.truth.rows), np.array(pb.truth.rows))
     finally:
-        for _, srv, esc, pub, sniff, _ in sides:
-            srv.close()
-            esc.close()
-            pub.close()
-            sniff.close()
-        for c in clis:
-            c.close()
+        _close_can_sides(sides, clis)
 
 
 def test_the_nodes_report_the_plants_thrusters_in_their_status():
@@ -336,10 +341,4 @@ def test_bursts_served_in_one_call_put_the_same_status_on_the_bus_as_the_general
         assert ea.counters == eb.counters and status == 3 * eb.counters["status_sent"]  # 3 frames each
         assert eb.counters["status_sent"] > 30  # ~0.5 sim s of 4 ESCs at 20 Hz: the Status compared
     finally:
-        for _, srv, esc, pub, sniff, _ in sides:
-            srv.close()
-            esc.close()
-            pub.close()
-            sniff.close()
-        for c in clis:
-            c.close()
+        _close_can_sides(sides, clis)
