@@ -9,8 +9,10 @@ Three witnesses, cheapest first:
   packages (autopilot, bridge, common, vehicles) plus hil for `hil doctor --hardware`: vehicle_sim,
   matplotlib and mavsdk are not importable there, and the autopilot starts;
 - `pip install .` into a fresh venv, no extras: the installed distribution list has no matplotlib and no
-  mavsdk, and the console script `hil-autopilot` starts. Marked slow: ~35 s on a quiet machine, ~130 s on
-  a loaded one, most of it pip; it needs the package index or a warm pip cache.
+  mavsdk, and the console script `hil-autopilot` starts. The venv is made without pip and this
+  interpreter's pip installs into it (`pip --python`): ensurepip's bundled pip 23 took ~60 s for the same
+  install that pip 26 does in ~15 s, and the ensurepip step itself ~14 s (measured on the shared 2-core
+  machine, load ~4). Marked slow; it needs the package index (or PIP_FIND_LINKS holding the wheels).
 
 And the extras: `.[test]` (what ./run installs) and `.[all]` pull every other extra.
 """
@@ -261,9 +263,13 @@ def test_hil_doctor_hardware_runs_in_the_venv(autopilot_venv):
 @pytest.mark.integration
 def test_pip_install_without_extras(tmp_path):
     venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
-    pip = [str(venv / "bin" / "python"), "-m", "pip"]
-    r = _run([*pip, "install", "-q", "--disable-pip-version-check", str(ROOT)], _venv_env(), timeout=600)
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
+    # this interpreter's pip, installing into the fresh venv (see the module docstring for why not the
+    # venv's own); the venv then holds only what the install brought. --no-compile: byte-compiling all of
+    # scipy/numpy/numba (~6 s) is not what this checks; the start below compiles what it imports.
+    pip = [sys.executable, "-m", "pip", "--python", str(venv / "bin" / "python")]
+    install = [*pip, "install", "-q", "--no-compile", "--disable-pip-version-check", str(ROOT)]
+    r = _run(install, _venv_env(), timeout=600)
     assert r.returncode == 0, r.stderr[-3000:]
     listed = _run([*pip, "list", "--format=freeze"], _venv_env()).stdout.lower()
     names = {ln.partition("==")[0] for ln in listed.split()}
