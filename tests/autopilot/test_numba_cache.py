@@ -58,6 +58,7 @@ def _can_unshare() -> bool:
 
 
 @pytest.mark.integration
+@pytest.mark.slow  # compiles every kernel into the empty cache: ~20 s
 @pytest.mark.skipif(not _can_unshare(), reason="needs `unshare -m` (root or user namespaces) for a ro mount")
 def test_autopilot_starts_from_a_read_only_install(tmp_path):
     ro, cache = tmp_path / "ro", tmp_path / "var-cache"

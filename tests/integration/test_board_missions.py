@@ -29,7 +29,7 @@ from tests.integration.clients import first_helper, mavsdk_autopilot, ned_missio
 from tests.serial_link import PtySerialLink
 
 pytest.importorskip("serial")
-pytestmark = [pytest.mark.integration]
+pytestmark = [pytest.mark.integration, pytest.mark.slow]  # ~24 s a flight
 
 ACCEPT_M = 0.2
 SPEED = 0.5
@@ -89,8 +89,8 @@ BAUD = {"ardusub": 115200, "px4": 921600}
     [
         ("ardusub", "can"),
         ("px4", "pwm"),
-        pytest.param("ardusub", "pwm", marks=pytest.mark.slow),
-        pytest.param("px4", "can", marks=pytest.mark.slow),
+        ("ardusub", "pwm"),
+        ("px4", "can"),
     ],
 )
 def test_board_mission(profile, thrusters, tmp_path, free_tcp_port, free_udp_ports, mcast_bus):

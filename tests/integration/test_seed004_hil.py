@@ -63,6 +63,7 @@ def _assert_mass_within_5_percent_within_2_s(met):
     assert all(e < TOL for e in met["max_error"]), met["max_error"]
 
 
+@pytest.mark.slow  # a real-time HIL delivery flight: ~35 s
 @pytest.mark.timeout(420)
 def test_seed004_calm_mass_within_5_percent_in_2_s_and_adaptive_beats_fixed(
     tmp_path, free_tcp_ports, free_udp_ports, mcast_bus
@@ -87,6 +88,7 @@ def test_seed004_calm_mass_within_5_percent_in_2_s_and_adaptive_beats_fixed(
     assert a["xy_path"] < 0.1, a  # and the horizontal path is held while adapting
 
 
+@pytest.mark.slow  # a real-time HIL delivery flight: ~20 s
 @pytest.mark.timeout(240)
 def test_seed004_paper_wind_mass_within_5_percent_in_2_s(tmp_path, free_tcp_port, free_udp_port, mcast_bus):
     met = _fly(tmp_path, "paper", {"STS_DIST": 1.0}, (free_tcp_port, free_udp_port), mcast_bus)

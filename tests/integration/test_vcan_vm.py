@@ -19,7 +19,7 @@ from hil.devtools import vcan_vm_image as img
 
 REPO = Path(__file__).resolve().parents[2]
 
-pytestmark = [pytest.mark.integration, pytest.mark.can]
+pytestmark = [pytest.mark.integration, pytest.mark.can, pytest.mark.slow]  # boots QEMU VMs: ~60 s
 
 if os.environ.get("HIL_VCAN_VM"):
     pytest.skip("already inside the vcan VM (no nested VMs)", allow_module_level=True)

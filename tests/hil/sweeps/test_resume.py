@@ -18,7 +18,7 @@ from hil.sweeps.spec import load_spec
 
 from .conftest import spec_text
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.slow]  # three sweeps of 20 runs: ~20 s
 
 
 def _count(db_path) -> int:
@@ -32,7 +32,10 @@ def _count(db_path) -> int:
 
 
 def test_kill_9_mid_sweep_then_resume_gives_every_row_once(write_spec, tmp_path):
-    spec_path = write_spec(spec_text(samples=15))  # 30 runs of 3 sim s
+    # 20 runs of 3 sim s (10 samples x 2 gains): the kill lands after 5 are done (polled every 20 ms, runs
+    # take ~0.5 s each on 2 workers), so 15 are still to run; more runs would only lengthen the three sweeps,
+    # most of all the uninterrupted in-process one at the end (~1 s a run on a loaded machine).
+    spec_path = write_spec(spec_text(samples=10))
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "hil", "sweep", str(spec_path), "--out", str(out), "--workers", "2"]
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
@@ -44,14 +47,14 @@ def test_kill_9_mid_sweep_then_resume_gives_every_row_once(write_spec, tmp_path)
     os.killpg(p.pid, signal.SIGKILL)  # the sweep and its pool workers, mid-run
     p.wait(10)
     done_at_kill = _count(out / "ledger.sqlite")
-    assert 5 <= done_at_kill < 30, p.stdout.read().decode()[-2000:]
+    assert 5 <= done_at_kill < 20, p.stdout.read().decode()[-2000:]
     r = subprocess.run([*cmd[:5], "--resume", str(out), "--workers", "2", "--no-progress"], env=env,
                        capture_output=True, text=True, timeout=180)  # fmt: skip
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "30 runs" in r.stdout
+    assert "20 runs" in r.stdout
     with sqlite3.connect(out / "ledger.sqlite") as db:
         runs = [k for (k,) in db.execute("SELECT run FROM runs ORDER BY run")]
-    assert runs == list(range(30))  # no duplicate (the primary key), none missing
+    assert runs == list(range(20))  # no duplicate (the primary key), none missing
     spec = load_spec(spec_path)
     resumed = run_sweep(
         spec, out, workers=0, resume=True, progress=False, report=False
