@@ -72,6 +72,7 @@ def check_alive_during(gcs: ProbeGcs, stack: Stack, fuzzer, until: float) -> int
     return n
 
 
+@pytest.mark.slow  # ~18 s of fuzz and flood on a real-time stack
 def test_gcs_port_fuzz_and_flood(rt_stack, spawn, reliability):
     """Random bytes, mutated and valid random MAVLink v1/v2 (bad CRC, wrong lengths, huge ids, NaN fields),
     then a flood of answer-costing requests from 64 source ports: the loop keeps its rate, the vehicle

@@ -265,6 +265,7 @@ class FakeSim(threading.Thread):
         self.listener.close()
 
 
+@pytest.mark.slow  # ~18 s of fuzzed HIL stream
 def test_autopilot_hil_client_fuzz(spawn, free_tcp_port, free_udp_ports, tmp_path, reliability):
     """The autopilot against a fake simulator that laces a valid sensor stream with hostile input."""
     seed = fuzz_seed()

@@ -74,6 +74,7 @@ async def fly(port: int, yaw_deg: float = math.nan) -> dict:
     return out
 
 
+@pytest.mark.slow  # a real-time take-off, mission and landing: ~20 s
 @pytest.mark.timeout(240)
 @pytest.mark.parametrize("controller", ["quad_pid", "stsmc"])
 def test_mavsdk_takeoff_mission_land(tmp_path, free_tcp_port, free_udp_port, mcast_bus, controller):

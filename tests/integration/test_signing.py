@@ -145,6 +145,7 @@ def test_pymavlink_signed_unsigned_wrong_key_replay(make_stack, tmp_path):
 MAVPROXY_MODULES = "signing,arm,cmdlong,mode"  # MAVProxy --default-modules (with signing)
 
 
+@pytest.mark.slow  # MAVProxy and the stack started twice: ~20 s
 def test_mavproxy_signing_setup_then_key_survives_restart(make_stack):
     """`signing setup PASS` over the unsigned link sets the key (trust on first use, saved next to the
     parameter file); MAVProxy then arms signed while an unsigned pymavlink GCS is refused."""
