@@ -41,7 +41,6 @@ from numba import njit
 
 from bridge.dronecan.node_access import classic_transfer_id
 from bridge.dronecan.raw_command_fast import (
-    _CRC_TABLE,
     FastTransfer,
     datas_payload,
     dsdl_layout,
@@ -227,45 +226,6 @@ def _status_frames_into(ec, voltage, current, temperature, rpm, pct, idx, tail0,
     out[15] = 0x20 | tail0
     out[16], out[17] = p[12], p[13]
     out[18] = 0x40 | tail0
-
-
-class StatusFramer:
-    """esc.Status frames from an ESC's telemetry in one compiled call, into a buffer kept by the instance:
-    ``message_frames(esc_status_payload(...), ESC_STATUS_DTID, ESC_STATUS_CRC, ...)``'s frames byte for byte
-    (tests/bridge/dronecan/test_esc_status_fast.py). The simulated ESC bank's per-Status path."""
-
-    def __init__(self) -> None:
-        self._out = np.zeros(19, dtype=np.uint8)
-        self.frames(0, 0.0, 0.0, 0.0, 0, 0, 0, 0)  # loads (or compiles, once per machine) the kernel
-
-    def frames(
-        self,
-        error_count: int,
-        voltage: float,
-        current: float,
-        temperature: float,
-        rpm: int,
-        power_rating_pct: int,
-        esc_index: int,
-        transfer_id: int,
-    ) -> list[bytes]:
-        """The three frames' data of one esc.Status (ints as esc_status_payload takes them: TypeError for a
-        float; values saturated alike)."""
-        out = self._out
-        _status_frames_into(
-            _index(error_count),
-            float(voltage),
-            float(current),
-            float(temperature),
-            _index(rpm),
-            _index(power_rating_pct),
-            _index(esc_index),
-            transfer_id & 0x1F,
-            _CRC_TABLE,
-            out,
-        )
-        b = out.tobytes()
-        return [b[:8], b[8:16], b[16:]]
 
 
 #: bank_publish's per-ESC rows: fault codes, the integer and float figures, the schedule columns

@@ -207,21 +207,32 @@ def test_node_status_fast_decoder_agrees_with_dronecan_on_good_and_bad_transfers
             assert (want is not None) == (j in (0, 5)), (k, j)  # good and longer decode; broken ones not
 
 
-def test_status_framer_equals_payload_then_message_frames():
-    """The ESC bank's one compiled call per esc.Status (StatusFramer) gives the frames of
+def test_status_kernel_equals_payload_then_message_frames():
+    """The kernel bank_publish frames each esc.Status with (_status_frames_into) gives the frames of
     message_frames(esc_status_payload(...)) byte for byte (the payload proven against dronecan above): random
     and edge values (float16 rounding, subnormals, saturation, +-inf, NaN, -0.0), ints saturated alike,
     every transfer id."""
+    import numpy as np
+
     from bridge.dronecan.esc_status_fast import (
         ESC_STATUS_CRC,
         ESC_STATUS_DTID,
-        StatusFramer,
+        _status_frames_into,
         esc_status_payload,
     )
     from bridge.dronecan.raw_command_fast import message_frames
+    from common.crc16 import CRC16_TABLE_I64
+
+    out = np.zeros(19, dtype=np.uint8)
+
+    def frames(ec, voltage, current, temperature, rpm, pct, idx, tid):
+        _status_frames_into(
+            ec, voltage, current, temperature, rpm, pct, idx, tid & 0x1F, CRC16_TABLE_I64, out
+        )
+        b = out.tobytes()
+        return [b[:8], b[8:16], b[16:]]
 
     rng = random.Random(21)
-    framer = StatusFramer()
     ints = [0, 1, 5, 31, 32, 127, 128, 131071, 131072, -131072, -131073, 2**32 - 1, 2**32, -1, -(2**40)]
     floats = [
         0.0,
@@ -246,4 +257,4 @@ def test_status_framer_equals_payload_then_message_frames():
         _can_id, want = message_frames(
             esc_status_payload(*vals), ESC_STATUS_DTID, ESC_STATUS_CRC, node, tid, 16
         )
-        assert framer.frames(*vals, tid) == want, vals
+        assert frames(*vals, tid) == want, vals
