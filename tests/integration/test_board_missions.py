@@ -13,8 +13,9 @@ simulator's truth log must pass within the acceptance radius of each waypoint.
 The square is 0.5 m a side at 0.4-0.5 m depth with a 0.2 m acceptance radius, flown at a fixed heading (yaw
 0: no turns), instead of test_stack_missions' 3 m square: the guidance's legs are rest-to-rest with a
 0.05 m/s^2 peak acceleration (autopilot.guidance.mission), ~7.6 s for 0.5 m, so a real-time flight of four
-legs takes ~31 s (a test ~41 s of wall time with the start-up). Two of the four profile x thruster pairs run
-by default (both profiles, both thruster paths); the other two are marked slow.
+legs takes ~31 s (a test ~24 s of wall time measured, ~41 s on a slow machine). Two of the four profile x
+thruster pairs run by default (both profiles, both thruster paths); the other two are marked slow, so CI runs
+two in each of its streams (.ci/run: the background stream, VM + equiv + slow, was ~210 s the longer).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from tests.integration.clients import first_helper, mavsdk_autopilot, ned_missio
 from tests.serial_link import PtySerialLink
 
 pytest.importorskip("serial")
-pytestmark = [pytest.mark.integration, pytest.mark.slow]  # ~24 s a flight
+pytestmark = [pytest.mark.integration]
 
 ACCEPT_M = 0.2
 SPEED = 0.5
@@ -89,8 +90,8 @@ BAUD = {"ardusub": 115200, "px4": 921600}
     [
         ("ardusub", "can"),
         ("px4", "pwm"),
-        ("ardusub", "pwm"),
-        ("px4", "can"),
+        pytest.param("ardusub", "pwm", marks=pytest.mark.slow),  # ~24 s a flight: CI's second stream
+        pytest.param("px4", "can", marks=pytest.mark.slow),
     ],
 )
 def test_board_mission(profile, thrusters, tmp_path, free_tcp_port, free_udp_ports, mcast_bus):
