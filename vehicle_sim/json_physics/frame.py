@@ -46,7 +46,7 @@ from vehicle_sim.faces.ardupilot_json import (
     JsonServer,
     encode_state,
 )
-from vehicle_sim.physics.dynamics import NX, PRM_G, PRM_TP, TP_LEN, WORK_LEN, _rk4_steps, _truth_vector
+from vehicle_sim.physics.dynamics import NX, PRM_G, PRM_TP, TP_LEN, WORK_LEN, rk4_steps, truth_vector
 
 # _frame's return codes (>= 0) and bad-packet codes (< 0, BAD_CODES gives the counter's reason)
 STEPPED, REPEAT, RESTART, NEED_RATE, DIVERGED, POLL_BANK = 0, 1, 2, 3, 4, 5
@@ -184,9 +184,9 @@ def _frame(u16, nbytes, ist, fst, mot, y, c, prm, out, rv):
     if n > 0:
         # Plant.advance(n / rate): round(n / rate * rate) substeps (n itself, an exact small integer)
         m = round(n / fst[F_RATE] * fst[F_RATE])
-        _rk4_steps(y, c, m, fst[F_DT], mats, bp, tp, fout, acc, scr, work)
+        rk4_steps(y, c, m, fst[F_DT], mats, bp, tp, fout, acc, scr, work)
         ist[I_STEPS] += m
-    _truth_vector(y, c, mats, bp, tp, scr[0], fout, acc, work, prm[PRM_G], tv)
+    truth_vector(y, c, mats, bp, tp, scr[0], fout, acc, work, prm[PRM_G], tv)
     # the reply (PlantPhysics.state, encode_state)
     qw, qx, qy, qz = quat_unit4(y[3], y[4], y[5], y[6])
     r = quat_rot9(qw, qx, qy, qz)

@@ -67,11 +67,15 @@ def _curve_force(kind, p0, p1, p2, s, va):
 
 
 # Packed parameters (few arguments keep the numba call overhead low; the Python call advances many steps):
-# mats (5, 6, 6): M^-1, M_A, D_l, D_q, M_RB.
-# bp (28): mass, W, B, r_g (3), r_b (3), I_o (9, row-major), v_c NED (3), tau_dist (6), hull height (m, 0 = no
-# surface model).
+# mats (5, 6, 6): M^-1, M_A, D_l, D_q, M_RB; _deriv takes it flat (180), matrix g's (k, j) at M_* + 6 k + j.
+# bp (BP_LEN): mass, W, B, r_g (3), r_b (3), I_o (9, row-major), v_c NED (3), tau_dist (6), hull height (m,
+# 0 = no surface model), the two diagonal flags.
 # tp (n, 21): r_i (3), d_i (3), curve kind, curve p0..p3, max_forward, max_reverse, T, rate, B column (6).
-BP_MASS, BP_W, BP_B, BP_RG, BP_RB, BP_IO, BP_VC, BP_TAUD, BP_HULL, BP_LEN = 0, 1, 2, 3, 6, 9, 18, 21, 27, 28
+# BP_DIAG_CA: 1.0 where M_A, D_l and D_q are all diagonal, else 0.0; BP_DIAG_MI: the same of M^-1
+# (diagonal_flags, set when the parameters load).
+BP_MASS, BP_W, BP_B, BP_RG, BP_RB, BP_IO, BP_VC, BP_TAUD, BP_HULL = 0, 1, 2, 3, 6, 9, 18, 21, 27
+BP_DIAG_CA, BP_DIAG_MI, BP_LEN = 28, 29, 30
+M_MINV, M_MA, M_DL, M_DQ, M_RB = 0, 36, 72, 108, 144
 TP_POS, TP_DIR, TP_KIND, TP_PAR, TP_FMAX, TP_FREV, TP_TAU, TP_RATE, TP_B, TP_LEN = (
     0,
     3,
@@ -106,10 +110,43 @@ def _rigid_kinematics(y, dy):
 
 
 @njit(cache=True, fastmath=False)
-def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
-    """dy = f(y). y = [p(3), q(4), v(3), w(3), s(n)]. Also fills fout (thruster forces, N) and acc (nu_dot).
-    work: scratch of WORK_LEN floats."""
-    # long: the compiled right-hand side of the RK4 loop, kept whole for speed (one numba function, no calls)
+def _ca_d_row(mats, k, n0, n1, n2, n3, n4, n5):
+    """Row k of M_A nu_r and of D_l nu_r + D_q (|nu_r| .* nu_r), nu_r = (n0..n5): each a sum from +0.0 over
+    j = 0..5 in order (the general, dense form)."""
+    s1 = 0.0
+    s2 = 0.0
+    nu = (n0, n1, n2, n3, n4, n5)
+    for j in range(6):
+        nj = nu[j]
+        s1 += mats[M_MA + k * 6 + j] * nj
+        s2 += (mats[M_DL + k * 6 + j] + mats[M_DQ + k * 6 + j] * abs(nj)) * nj
+    return s1, s2
+
+
+@njit(cache=True, fastmath=False)
+def _minv_row(mats, k, r0, r1, r2, r3, r4, r5):
+    """Row k of M^-1 rhs, rhs = (r0..r5): a sum from +0.0 over j = 0..5 in order (the general, dense form)."""
+    s = 0.0
+    rhs = (r0, r1, r2, r3, r4, r5)
+    for j in range(6):
+        s += mats[M_MINV + k * 6 + j] * rhs[j]
+    return s
+
+
+@njit(cache=True, fastmath=False)
+def _deriv(y, c, mats, bp, tp, dy, fout, work):
+    """dy = f(y). y = [p(3), q(4), v(3), w(3), s(n)] (nu_dot is dy[7:13]). Also fills fout (thruster forces,
+    N). mats, tp: the packed matrices and thruster table flat (180 and n * TP_LEN: fewer words per call than
+    3-D and 2-D arrays, this being called 4 times a substep); work: scratch of WORK_LEN floats (the
+    free-surface solve's).
+
+    The wrench sum rhs (t0..t5), nu_r and M_A nu_r (a0..a5) are locals (registers, not scratch memory the
+    compiler must reload after every store). Where the plant's parameters say a group is diagonal (BP_DIAG_CA:
+    M_A, D_l and D_q; BP_DIAG_MI: M^-1), its rows are their one diagonal term added to +0.0: the dense row's
+    other terms have coefficient 0.0, so for finite nu_r / rhs they are +-0.0, and a sum from +0.0 is never
+    -0.0, so adding them changes no bit (for a non-finite one the dense sum is NaN where this is not; the
+    state after such a step is non-finite either way: tests/vehicle_sim/physics/test_dynamics_kernel.py)."""
+    # long: the compiled right-hand side of the RK4 loop, kept whole for speed (one numba function)
     # rotation body -> NED and kinematics
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rigid_kinematics(y, dy)
     frac = submerged_fraction(y[2], bp[BP_HULL])  # 1.0 under water: every term below unchanged
@@ -121,34 +158,35 @@ def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
     vcy = r01 * vn0 + r11 * vn1 + r21 * vn2
     vcz = r02 * vn0 + r12 * vn1 + r22 * vn2
     ur, vr, wr = u - vcx, v - vcy, w - vcz
-    nur = work[0:6]
-    rhs = work[6:12]
-    a = work[12:18]
-    nur[0], nur[1], nur[2], nur[3], nur[4], nur[5] = ur, vr, wr, p, q, r
-    for k in range(6):
-        rhs[k] = bp[BP_TAUD + k]
+    t0, t1, t2 = bp[BP_TAUD], bp[BP_TAUD + 1], bp[BP_TAUD + 2]
+    t3, t4, t5 = bp[BP_TAUD + 3], bp[BP_TAUD + 4], bp[BP_TAUD + 5]
     # thrusters
-    nthr = tp.shape[0]
+    nthr = y.shape[0] - NX
     for i in range(nthr):
-        px, py, pz = tp[i, 0], tp[i, 1], tp[i, 2]
+        o = i * TP_LEN  # thruster i's row of tp
+        px, py, pz = tp[o], tp[o + 1], tp[o + 2]
         # velocity of the thruster through the water: v_r + w x r_i
         lx = ur + (q * pz - r * py)
         ly = vr + (r * px - p * pz)
         lz = wr + (p * py - q * px)
-        va = tp[i, 3] * lx + tp[i, 4] * ly + tp[i, 5] * lz
+        va = tp[o + 3] * lx + tp[o + 4] * ly + tp[o + 5] * lz
         si = y[NX + i]
-        f = _curve_force(int(tp[i, TP_KIND]), tp[i, TP_PAR], tp[i, TP_PAR + 1], tp[i, TP_PAR + 2], si, va)
-        if f > tp[i, TP_FMAX]:
-            f = tp[i, TP_FMAX]
-        elif f < -tp[i, TP_FREV]:
-            f = -tp[i, TP_FREV]
+        f = _curve_force(int(tp[o + TP_KIND]), tp[o + TP_PAR], tp[o + TP_PAR + 1], tp[o + TP_PAR + 2], si, va)
+        if f > tp[o + TP_FMAX]:
+            f = tp[o + TP_FMAX]
+        elif f < -tp[o + TP_FREV]:
+            f = -tp[o + TP_FREV]
         fout[i] = f
-        for k in range(6):
-            rhs[k] += tp[i, TP_B + k] * f
-        tau = tp[i, TP_TAU]
+        t0 += tp[o + TP_B] * f
+        t1 += tp[o + TP_B + 1] * f
+        t2 += tp[o + TP_B + 2] * f
+        t3 += tp[o + TP_B + 3] * f
+        t4 += tp[o + TP_B + 4] * f
+        t5 += tp[o + TP_B + 5] * f
+        tau = tp[o + TP_TAU]
         if tau > 0.0:
             sd = (c[i] - si) / tau
-            rate = tp[i, TP_RATE]
+            rate = tp[o + TP_RATE]
             if sd > rate:
                 sd = rate
             elif sd < -rate:
@@ -165,66 +203,101 @@ def _deriv(y, c, mats, bp, tp, dy, fout, acc, work):
     wgx = q * gz - r * gy
     wgy = r * gx - p * gz
     wgz = p * gy - q * gx
-    rhs[0] -= mass * (wvx + (q * wgz - r * wgy))
-    rhs[1] -= mass * (wvy + (r * wgx - p * wgz))
-    rhs[2] -= mass * (wvz + (p * wgy - q * wgx))
+    t0 -= mass * (wvx + (q * wgz - r * wgy))
+    t1 -= mass * (wvy + (r * wgx - p * wgz))
+    t2 -= mass * (wvz + (p * wgy - q * wgx))
     io = BP_IO
     iwx = bp[io] * p + bp[io + 1] * q + bp[io + 2] * r
     iwy = bp[io + 3] * p + bp[io + 4] * q + bp[io + 5] * r
     iwz = bp[io + 6] * p + bp[io + 7] * q + bp[io + 8] * r
-    rhs[3] -= (q * iwz - r * iwy) + mass * (gy * wvz - gz * wvy)
-    rhs[4] -= (r * iwx - p * iwz) + mass * (gz * wvx - gx * wvz)
-    rhs[5] -= (p * iwy - q * iwx) + mass * (gx * wvy - gy * wvx)
-    # C_A(nu_r) nu_r, damping
-    for k in range(6):
-        s1 = 0.0
-        s2 = 0.0
-        for j in range(6):
-            nj = nur[j]
-            s1 += mats[1, k, j] * nj
-            s2 += (mats[2, k, j] + mats[3, k, j] * abs(nj)) * nj
-        a[k] = frac * s1
-        rhs[k] -= frac * s2
-    rhs[0] -= q * a[2] - r * a[1]
-    rhs[1] -= r * a[0] - p * a[2]
-    rhs[2] -= p * a[1] - q * a[0]
-    rhs[3] -= (vr * a[2] - wr * a[1]) + (q * a[5] - r * a[4])
-    rhs[4] -= (wr * a[0] - ur * a[2]) + (r * a[3] - p * a[5])
-    rhs[5] -= (ur * a[1] - vr * a[0]) + (p * a[4] - q * a[3])
-    # M_A nu_c_dot, nu_c_dot = [-w x v_cb; 0]
+    t3 -= (q * iwz - r * iwy) + mass * (gy * wvz - gz * wvy)
+    t4 -= (r * iwx - p * iwz) + mass * (gz * wvx - gx * wvz)
+    t5 -= (p * iwy - q * iwx) + mass * (gx * wvy - gy * wvx)
+    # C_A(nu_r) nu_r, damping: a = f M_A nu_r, rhs -= f D(nu_r) nu_r
+    if bp[BP_DIAG_CA] != 0.0:
+        a0 = frac * (0.0 + mats[M_MA + 0] * ur)
+        t0 -= frac * (0.0 + (mats[M_DL + 0] + mats[M_DQ + 0] * abs(ur)) * ur)
+        a1 = frac * (0.0 + mats[M_MA + 7] * vr)
+        t1 -= frac * (0.0 + (mats[M_DL + 7] + mats[M_DQ + 7] * abs(vr)) * vr)
+        a2 = frac * (0.0 + mats[M_MA + 14] * wr)
+        t2 -= frac * (0.0 + (mats[M_DL + 14] + mats[M_DQ + 14] * abs(wr)) * wr)
+        a3 = frac * (0.0 + mats[M_MA + 21] * p)
+        t3 -= frac * (0.0 + (mats[M_DL + 21] + mats[M_DQ + 21] * abs(p)) * p)
+        a4 = frac * (0.0 + mats[M_MA + 28] * q)
+        t4 -= frac * (0.0 + (mats[M_DL + 28] + mats[M_DQ + 28] * abs(q)) * q)
+        a5 = frac * (0.0 + mats[M_MA + 35] * r)
+        t5 -= frac * (0.0 + (mats[M_DL + 35] + mats[M_DQ + 35] * abs(r)) * r)
+    else:
+        s1, s2 = _ca_d_row(mats, 0, ur, vr, wr, p, q, r)
+        a0 = frac * s1
+        t0 -= frac * s2
+        s1, s2 = _ca_d_row(mats, 1, ur, vr, wr, p, q, r)
+        a1 = frac * s1
+        t1 -= frac * s2
+        s1, s2 = _ca_d_row(mats, 2, ur, vr, wr, p, q, r)
+        a2 = frac * s1
+        t2 -= frac * s2
+        s1, s2 = _ca_d_row(mats, 3, ur, vr, wr, p, q, r)
+        a3 = frac * s1
+        t3 -= frac * s2
+        s1, s2 = _ca_d_row(mats, 4, ur, vr, wr, p, q, r)
+        a4 = frac * s1
+        t4 -= frac * s2
+        s1, s2 = _ca_d_row(mats, 5, ur, vr, wr, p, q, r)
+        a5 = frac * s1
+        t5 -= frac * s2
+    t0 -= q * a2 - r * a1
+    t1 -= r * a0 - p * a2
+    t2 -= p * a1 - q * a0
+    t3 -= (vr * a2 - wr * a1) + (q * a5 - r * a4)
+    t4 -= (wr * a0 - ur * a2) + (r * a3 - p * a5)
+    t5 -= (ur * a1 - vr * a0) + (p * a4 - q * a3)
+    # M_A nu_c_dot, nu_c_dot = [-w x v_cb; 0] (dense: its zero terms' signs reach the free-surface solve)
     ncx = -(q * vcz - r * vcy)
     ncy = -(r * vcx - p * vcz)
     ncz = -(p * vcy - q * vcx)
-    for k in range(6):
-        rhs[k] += frac * (mats[1, k, 0] * ncx + mats[1, k, 1] * ncy + mats[1, k, 2] * ncz)
+    t0 += frac * (mats[M_MA + 0] * ncx + mats[M_MA + 1] * ncy + mats[M_MA + 2] * ncz)
+    t1 += frac * (mats[M_MA + 6] * ncx + mats[M_MA + 7] * ncy + mats[M_MA + 8] * ncz)
+    t2 += frac * (mats[M_MA + 12] * ncx + mats[M_MA + 13] * ncy + mats[M_MA + 14] * ncz)
+    t3 += frac * (mats[M_MA + 18] * ncx + mats[M_MA + 19] * ncy + mats[M_MA + 20] * ncz)
+    t4 += frac * (mats[M_MA + 24] * ncx + mats[M_MA + 25] * ncy + mats[M_MA + 26] * ncz)
+    t5 += frac * (mats[M_MA + 30] * ncx + mats[M_MA + 31] * ncy + mats[M_MA + 32] * ncz)
     # restoring: k = R^T e3 (down axis in body)
     kx, ky, kz = r20, r21, r22
     wgt = bp[BP_W]
     buoy = bp[BP_B] * frac
     bx, by, bz = bp[BP_RB], bp[BP_RB + 1], bp[BP_RB + 2]
     fz = wgt - buoy  # net downward force (N)
-    rhs[0] += fz * kx
-    rhs[1] += fz * ky
-    rhs[2] += fz * kz
+    t0 += fz * kx
+    t1 += fz * ky
+    t2 += fz * kz
     # moments r_g x (W k) - r_b x (B k)
-    rhs[3] += wgt * (gy * kz - gz * ky) - buoy * (by * kz - bz * ky)
-    rhs[4] += wgt * (gz * kx - gx * kz) - buoy * (bz * kx - bx * kz)
-    rhs[5] += wgt * (gx * ky - gy * kx) - buoy * (bx * ky - by * kx)
+    t3 += wgt * (gy * kz - gz * ky) - buoy * (by * kz - bz * ky)
+    t4 += wgt * (gz * kx - gx * kz) - buoy * (bz * kx - bx * kz)
+    t5 += wgt * (gx * ky - gy * kx) - buoy * (bx * ky - by * kx)
     if frac == 1.0:
-        for k in range(6):
-            s1 = 0.0
-            for j in range(6):
-                s1 += mats[0, k, j] * rhs[j]
-            acc[k] = s1
-            dy[7 + k] = s1
+        if bp[BP_DIAG_MI] != 0.0:
+            dy[7 + 0] = 0.0 + mats[M_MINV + 0] * t0
+            dy[7 + 1] = 0.0 + mats[M_MINV + 7] * t1
+            dy[7 + 2] = 0.0 + mats[M_MINV + 14] * t2
+            dy[7 + 3] = 0.0 + mats[M_MINV + 21] * t3
+            dy[7 + 4] = 0.0 + mats[M_MINV + 28] * t4
+            dy[7 + 5] = 0.0 + mats[M_MINV + 35] * t5
+        else:
+            dy[7 + 0] = _minv_row(mats, 0, t0, t1, t2, t3, t4, t5)
+            dy[7 + 1] = _minv_row(mats, 1, t0, t1, t2, t3, t4, t5)
+            dy[7 + 2] = _minv_row(mats, 2, t0, t1, t2, t3, t4, t5)
+            dy[7 + 3] = _minv_row(mats, 3, t0, t1, t2, t3, t4, t5)
+            dy[7 + 4] = _minv_row(mats, 4, t0, t1, t2, t3, t4, t5)
+            dy[7 + 5] = _minv_row(mats, 5, t0, t1, t2, t3, t4, t5)
     else:  # M = M_RB + f M_A changes with the depth: solve M nu_dot = rhs
+        rhs = work[6:12]
+        rhs[0], rhs[1], rhs[2], rhs[3], rhs[4], rhs[5] = t0, t1, t2, t3, t4, t5
         mm = work[18:54].reshape((6, 6))
         for k in range(6):
             for j in range(6):
-                mm[k, j] = mats[4, k, j] + frac * mats[1, k, j]
-        solve6(mm, rhs, acc)
-        for k in range(6):
-            dy[7 + k] = acc[k]
+                mm[k, j] = mats[M_RB + k * 6 + j] + frac * mats[M_MA + k * 6 + j]
+        solve6(mm, rhs, dy[7:13])  # x is written in back substitution only: dy[7:13] may take it
 
 
 @njit(cache=True, fastmath=False)
@@ -238,39 +311,37 @@ def state_finite(y, nx) -> bool:
 
 
 @njit(cache=True, fastmath=False)
-def _run(y, c, nsteps, dt, mats, bp, tp, fout, acc):
-    """Advance y in place by nsteps RK4 steps of dt seconds (inputs held)."""
-    n = y.shape[0]
-    _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, np.empty((5, n)), np.empty(WORK_LEN))
-
-
-@njit(cache=True, fastmath=False)
-def _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, work):
-    """The RK4 loop of _run: the rows of scr (5, >= n) hold the stages k1..k4 and the trial state, work (>=
+def rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, work):
+    """nsteps RK4 steps of dt s of y in place, commands c held; then fout and acc (nu_dot) are those of the
+    last derivative evaluation (unchanged when nsteps is 0). mats (5, 6, 6), bp, tp (n, TP_LEN): the packed
+    parameters above; the rows of scr (5, >= n) hold the stages k1..k4 and the trial state, work (>=
     WORK_LEN) is the _deriv scratch (both only scratch: their contents before and after do not matter)."""
     n = y.shape[0]
     nthr = n - NX
     k1, k2, k3, k4, yt = scr[0], scr[1], scr[2], scr[3], scr[4]
+    tp2 = tp
+    mats = mats.reshape(180)  # flat views for _deriv (module comment at BP_LEN)
+    tp = tp2.reshape(nthr * TP_LEN)
     for _ in range(nsteps):
         for i in range(nthr):  # thrusters without lag: rate-limited jump towards the command
-            if tp[i, TP_TAU] <= 0.0:
+            if tp2[i, TP_TAU] <= 0.0:
                 d = c[i] - y[NX + i]
-                lim = tp[i, TP_RATE] * dt
+                lim = tp2[i, TP_RATE] * dt
                 if d > lim:
                     d = lim
                 elif d < -lim:
                     d = -lim
                 y[NX + i] += d
-        _deriv(y, c, mats, bp, tp, k1, fout, acc, work)
+        _deriv(y, c, mats, bp, tp, k1, fout, work)
         for j in range(n):
             yt[j] = y[j] + 0.5 * dt * k1[j]
-        _deriv(yt, c, mats, bp, tp, k2, fout, acc, work)
+        _deriv(yt, c, mats, bp, tp, k2, fout, work)
         for j in range(n):
             yt[j] = y[j] + 0.5 * dt * k2[j]
-        _deriv(yt, c, mats, bp, tp, k3, fout, acc, work)
+        _deriv(yt, c, mats, bp, tp, k3, fout, work)
         for j in range(n):
             yt[j] = y[j] + dt * k3[j]
-        _deriv(yt, c, mats, bp, tp, k4, fout, acc, work)
+        _deriv(yt, c, mats, bp, tp, k4, fout, work)
         for j in range(n):
             y[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
         y[3], y[4], y[5], y[6] = quat_unit4(y[3], y[4], y[5], y[6])
@@ -279,17 +350,22 @@ def _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, work):
                 y[NX + i] = 1.0
             elif y[NX + i] < -1.0:
                 y[NX + i] = -1.0
+        for k in range(6):
+            acc[k] = k4[7 + k]  # nu_dot of the last evaluation (_deriv writes it into dy)
 
 
-# inline="always" (here and on _truth_vector): numba pastes the function into its compiled callers (the same
+# inline="always" (here and on truth_vector): numba pastes the function into its compiled callers (the same
 # operations, so the same numbers) instead of a call that passes 11 arrays (~0.1 us). Not on _deriv: its 8
 # pasted copies would cost ~13 s more of compilation on a cold cache for ~0.3 us a tick.
 @njit(cache=True, fastmath=False, inline="always")
 def _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
     """out = accelerometer truth at the CO (body FRD, m/s^2): nu_dot[:3] + w x v - R^T [0, 0, g].
 
-    One compiled call (derivative, cross product and gravity in body) instead of several numpy ones."""
-    _deriv(y, c, mats, bp, tp, dy, fout, acc, work)
+    One compiled call (derivative, cross product and gravity in body) instead of several numpy ones; also
+    fills fout and acc (nu_dot) as rk4_steps does."""
+    _deriv(y, c, mats.reshape(180), bp, tp.reshape(tp.shape[0] * TP_LEN), dy, fout, work)
+    for k in range(6):
+        acc[k] = dy[7 + k]
     u, v, w = y[7], y[8], y[9]
     p, q, r = y[10], y[11], y[12]
     qw, qx, qy, qz = quat_unit4(y[3], y[4], y[5], y[6])
@@ -301,7 +377,7 @@ def _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
 
 
 @njit(cache=True, fastmath=False, inline="always")
-def _truth_vector(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
+def truth_vector(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
     """out[:13] = the state [p, q, nu] (a copy of y[:13]), out[13:16] = _specific_force (the same call, so the
     same numbers): what the simulator's truth needs per tick, in one compiled call instead of two."""
     for j in range(NX):
@@ -309,35 +385,52 @@ def _truth_vector(y, c, mats, bp, tp, dy, fout, acc, work, g, out):
     _specific_force(y, c, mats, bp, tp, dy, fout, acc, work, g, out[NX : NX + 3])
 
 
-# Packed for run_truth (one array argument each instead of six, the numba call costs ~60 ns per array):
-# prm = [mats (5 x 6 x 6), bp (BP_LEN), g, tp (n x TP_LEN)], out = [fout (n), acc (6), tv (NX + 3), scratch
-# (5 x (NX + n) + WORK_LEN)]; Plant's _mats, _bp, _tp, _fout, _acc, _tv are views of them.
+# Packed for run_truth and run_steps (one array argument each instead of six, the numba call costs ~60 ns
+# per array): prm = [mats (5 x 6 x 6), bp (BP_LEN), g, tp (n x TP_LEN)], out = [fout (n), acc (6), tv (NX +
+# 3), scratch (5 x (NX + n) + WORK_LEN)]; Plant's _mats, _bp, _tp, _fout, _acc, _tv are views of them.
 PRM_MATS, PRM_BP, PRM_G, PRM_TP = 0, 180, 180 + BP_LEN, 181 + BP_LEN
 
 
 @njit(cache=True, fastmath=False)
-def run_truth(y, c, nsteps, dt, prm, out):
-    """_run (the same RK4 steps, on preallocated scratch), then tv = _truth_vector of the new state: the
-    advance and the next tick's truth in one compiled call. prm, out: the packed arrays above (scratch: 5 x n
-    for the RK4 stages and trial state, the first of them dy of the truth after the steps, then the _deriv
-    work)."""
-    n = y.shape[0]
-    nthr = n - NX
+def _packed(prm, out, nthr):
+    """The views of the packed arrays above for nthr thrusters: mats, bp, tp, fout, acc, tv, scr, work."""
+    n = NX + nthr
     mats = prm[PRM_MATS:PRM_BP].reshape((5, 6, 6))
     bp = prm[PRM_BP:PRM_G]
     tp = prm[PRM_TP : PRM_TP + nthr * TP_LEN].reshape((nthr, TP_LEN))
-    fout = out[0:nthr]
-    acc = out[nthr : nthr + 6]
-    tv = out[nthr + 6 : nthr + 6 + NX + 3]
     k = nthr + 9 + NX
     scr = out[k : k + 5 * n].reshape((5, n))  # C-contiguous (a 2-D slice would not be: slower loops)
     work = out[k + 5 * n : k + 5 * n + WORK_LEN]
-    _rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, work)
-    _truth_vector(y, c, mats, bp, tp, scr[0], fout, acc, work, prm[PRM_G], tv)
+    return mats, bp, tp, out[0:nthr], out[nthr : nthr + 6], out[nthr + 6 : nthr + 6 + NX + 3], scr, work
+
+
+@njit(cache=True, fastmath=False)
+def run_steps(y, c, nsteps, dt, prm, out):
+    """rk4_steps on the packed arrays above (its scratch in out): Plant.advance without the kept truth."""
+    mats, bp, tp, fout, acc, _, scr, work = _packed(prm, out, y.shape[0] - NX)
+    rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, work)
+
+
+@njit(cache=True, fastmath=False)
+def run_truth(y, c, nsteps, dt, prm, out):
+    """run_steps, then tv = truth_vector of the new state: the advance and the next tick's truth in one
+    compiled call. prm, out: the packed arrays above (scratch: 5 x n for the RK4 stages and trial state, the
+    first of them dy of the truth after the steps, then the _deriv work)."""
+    mats, bp, tp, fout, acc, tv, scr, work = _packed(prm, out, y.shape[0] - NX)
+    rk4_steps(y, c, nsteps, dt, mats, bp, tp, fout, acc, scr, work)
+    truth_vector(y, c, mats, bp, tp, scr[0], fout, acc, work, prm[PRM_G], tv)
 
 
 # ---------------------------------------------------------------------------------------------------------
 # Plant
+
+
+def diagonal_flags(mats: np.ndarray) -> tuple[float, float]:
+    """The nonzero pattern _deriv uses, of the packed (5, 6, 6) matrices [M^-1, M_A, D_l, D_q, M_RB]: (1.0 if
+    M_A, D_l and D_q have no nonzero entry off the diagonal else 0.0, the same of M^-1). A -0.0 counts as
+    zero (its terms are +-0.0 as well)."""
+    off = ~np.eye(6, dtype=bool)
+    return float(not np.any(mats[1:4][:, off] != 0.0)), float(not np.any(mats[0][off] != 0.0))
 
 
 def finite_vector(a, n: int, what: str) -> np.ndarray:
@@ -466,12 +559,14 @@ class Plant(RigidBodyPlant):
         mats[3] = veh.damping_quadratic
         mats[4] = veh.m_rb
         self._mats = mats
+        self._mats_flat = prm[PRM_MATS:PRM_BP]
         bp = prm[PRM_BP:PRM_G]
         bp[BP_MASS], bp[BP_W], bp[BP_B] = veh.mass_kg, veh.weight_n, veh.buoyancy_n
         bp[BP_RG : BP_RG + 3] = veh.r_g
         bp[BP_RB : BP_RB + 3] = veh.r_b
         bp[BP_IO : BP_IO + 9] = np.asarray(veh.inertia, dtype=float).reshape(9)
         bp[BP_HULL] = veh.hull_height_m
+        bp[BP_DIAG_CA], bp[BP_DIAG_MI] = diagonal_flags(mats)
         if hasattr(self, "_bp"):
             bp[BP_VC : BP_TAUD + 6] = self._bp[BP_VC : BP_TAUD + 6]  # keep current and disturbance
         self._bp = bp
@@ -489,6 +584,7 @@ class Plant(RigidBodyPlant):
             tp[i, TP_RATE] = min(t.rate_limit_per_s, 1e12)
             tp[i, TP_B : TP_B + 6] = bmat[:, i]
         self._tp = tp
+        self._tp_flat = prm[PRM_TP:]
         self._bmat = np.ascontiguousarray(bmat)
         self._g = float(veh.g)
         prm[PRM_G] = self._g
@@ -580,7 +676,7 @@ class Plant(RigidBodyPlant):
             run_truth(self._y, self._c, n, self.dt, self._prm, self._out)
             self._tv_ok = True
         else:
-            _run(self._y, self._c, n, self.dt, self._mats, self._bp, self._tp, self._fout, self._acc)
+            run_steps(self._y, self._c, n, self.dt, self._prm, self._out)
             self._tv_ok = False
         self._steps += n
 
@@ -611,7 +707,8 @@ class Plant(RigidBodyPlant):
 
     def _eval(self) -> np.ndarray:
         dy = np.zeros_like(self._y)
-        _deriv(self._y, self._c, self._mats, self._bp, self._tp, dy, self._fout, self._acc, self._work)
+        _deriv(self._y, self._c, self._mats_flat, self._bp, self._tp_flat, dy, self._fout, self._work)
+        self._acc[:] = dy[7:13]
         return dy
 
     # -- outputs (eta, nu, quaternion, rotation, nu_dot: RigidBodyPlant) --------------------------------
@@ -632,7 +729,7 @@ class Plant(RigidBodyPlant):
         if self._tv_ok:
             return self._tv.copy()
         out = np.empty(NX + 3)
-        _truth_vector(
+        truth_vector(
             self._y, self._c, self._mats, self._bp, self._tp, np.empty_like(self._y), self._fout, self._acc,
             self._work, self._g, out,
         )  # fmt: skip
