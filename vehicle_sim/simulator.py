@@ -100,7 +100,7 @@ from vehicle_sim.physics.dynamics import RigidBodyPlant
 from vehicle_sim.records.timing import LatencyTracker, SpeedCap, StepTiming
 from vehicle_sim.records.truth_log import TruthLog
 from vehicle_sim.sensors.suite import RateGate, SensorFrame, SensorSuite
-from vehicle_sim.sensors.truth import Truth
+from vehicle_sim.sensors.truth import Truth, VectorTruth
 
 
 class PlantLike(Protocol):
@@ -222,12 +222,29 @@ class SimulatorCore:
             self.truth_gate.next_us = 1 << 62  # never due
 
     def sense(self) -> tuple[SensorFrame, Truth, bool]:
-        """Sample the due sensors at the current time. Returns (frame, truth, truth_due)."""
+        """Sample the due sensors at the current time. Returns (frame, truth, truth_due).
+
+        The sensors read the truth as one 16-vector (Truth.vector); with a rigid-body plant that is the
+        plant's fresh truth_vector() and the Truth handed out a VectorTruth of it (its fields made only when
+        read: most ticks nobody reads it). With no fault active or scheduled and no sensor but the IMU due
+        (4 of 5 ticks at 250 Hz IMU / 50 Hz rest) the fault board is passed by (FaultBoard.quiet; its last
+        IMU sample kept, as filter_frame keeps it)."""
         t_us = self.t_us
-        truth = self.truth()
+        t = t_us * 1e-6
+        if self._rigid:
+            v = self.plant.truth_vector()
+            truth = VectorTruth(t, v)
+        else:
+            truth = self.truth()
+            v = truth.vector()
         faults = self.faults
-        faults.update(t_us * 1e-6)
-        frame = faults.filter_frame(self.sensors.sample(t_us, truth))
+        sensors = self.sensors
+        if faults.quiet(t) and t_us < sensors.slow_next_us:  # the usual tick: no fault, the IMU at most
+            frame = sensors.sample_v(t_us, t, v)
+            if frame.imu is not None:
+                faults.last["imu"] = frame.imu
+        else:
+            frame = faults.filter_frame(sensors.sample_v(t_us, t, v))
         gate = self.truth_gate
         return frame, truth, t_us >= gate.next_us and gate.due(t_us)
 

@@ -189,7 +189,9 @@ class FaultBoard:
         self._scheduled: list[tuple[float, FaultSpec]] = []
         rngs = np.random.SeedSequence([0 if seed is None else int(seed), 0xFA17]).spawn(len(SENSOR_TARGETS))
         self._rng = {t: np.random.default_rng(s) for t, s in zip(SENSOR_TARGETS, rngs)}
-        self._last: dict[str, Any] = {}  # last output sample per sensor (freeze source)
+        # the last output sample per sensor ("imu", "pressure", "nav", "gps"): what a freeze holds. Written by
+        # filter_frame, and by the simulator core's quiet tick (SimulatorCore.sense: no fault, the IMU alone)
+        self.last: dict[str, Any] = {}
         self._last_cmd = np.zeros(self.n)
         self._t = 0.0
         self.revision = 0  # bumps on every start/end (cheap change detection for the edges)
@@ -213,9 +215,9 @@ class FaultBoard:
         end = t_s + spec.duration_s if spec.duration_s > 0 else math.inf
         f = ActiveFault(spec, t_s, end)
         if spec.mode == "freeze":
-            f.held = self._last.get(spec.target)
+            f.held = self.last.get(spec.target)
             if spec.target == "nav":
-                f.held = (self._last.get("nav"), self._last.get("gps"))
+                f.held = (self.last.get("nav"), self.last.get("gps"))
         elif spec.mode == "stuck":
             f.held = float(self._last_cmd[spec.index])
         self.active[spec.key] = f
@@ -237,6 +239,15 @@ class FaultBoard:
     def idle(self) -> bool:
         """No fault active and none scheduled: every edge passes its input unchanged."""
         return not self.active and not self._scheduled
+
+    def quiet(self, t_s: float) -> bool:
+        """``update(t_s)``, and whether no fault is active or scheduled (then only the clock moved, and every
+        edge passes its input unchanged, as ``idle`` says)."""
+        self._t = t_s
+        if not self._scheduled and not self.active:
+            return True
+        self.update(t_s)
+        return False
 
     def update(self, t_s: float) -> None:
         """Advance to sim time t_s: start scheduled faults that are due, end the expired ones."""
@@ -300,7 +311,7 @@ class FaultBoard:
     def filter_frame(self, frame: SensorFrame) -> SensorFrame:
         """The sensor frame as the faulty sensors report it (fields None = no message)."""
         if not self.active:  # no fault: the frame as it is; remember its samples (a freeze holds them)
-            last = self._last
+            last = self.last
             imu = frame.imu
             if imu is not None and imu.fresh:
                 last["imu"] = imu
@@ -318,7 +329,7 @@ class FaultBoard:
         frame = replace(frame, imu=imu, pressure=pressure, navfix=navfix, gps=gps)
         for name, s in (("imu", imu), ("pressure", pressure), ("nav", navfix), ("gps", gps)):
             if s is not None and not (name == "imu" and not getattr(s, "fresh", True)):
-                self._last[name] = s
+                self.last[name] = s
         return frame
 
     def _spike(self, target: str, size: float) -> float:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.frames import quat_to_rot_into
 from vehicle_sim.sensors.noise import NormalStream
 from vehicle_sim.sensors.truth import Truth
 
@@ -53,12 +54,20 @@ class Gps:
         return truth.depth_m < self.spec.max_depth_m
 
     def sample(self, truth: Truth) -> GpsSample | None:
-        """A fix, or None while submerged (the noise stream only advances when a fix is produced)."""
-        if not self.available(truth):
+        """``sample_v`` of truth.vector() at truth.t_s."""
+        return self.sample_v(truth.t_s, truth.vector())
+
+    def sample_v(self, t: float, v: np.ndarray) -> GpsSample | None:
+        """A fix at time t (s) of the truth 16-vector v (Truth.vector's layout), or None while submerged (the
+        noise stream only advances when a fix is produced). pos = p + std z, vel = R(q) nu[:3] + std z
+        (Truth.v_ned: numpy's product)."""
+        if not float(v[2]) < self.spec.max_depth_m:
             return None
         s = self.spec
         z = self._z.take(6)  # position, then velocity
         std = np.array([s.horizontal_std_m, s.horizontal_std_m, s.vertical_std_m])
-        pos = truth.p_ned + std * z[0:3]
-        vel = truth.v_ned + s.velocity_std_m_s * z[3:6]
-        return GpsSample(truth.t_s, pos, vel, s.horizontal_std_m, s.vertical_std_m, s.satellites)
+        pos = v[0:3] + std * z[0:3]
+        r = np.empty((3, 3))
+        quat_to_rot_into(v[3:7], r)
+        vel = r @ v[7:10] + s.velocity_std_m_s * z[3:6]
+        return GpsSample(t, pos, vel, s.horizontal_std_m, s.vertical_std_m, s.satellites)

@@ -88,6 +88,13 @@ def imu_tick(z, k0, t, with_mag, st, sf, w, mag_body, out) -> int:
     return k
 
 
+@njit(cache=True, fastmath=False)
+def imu_tick_v(z, k0, t, with_mag, st, v, mag_body, out) -> int:
+    """imu_tick of the truth 16-vector v (vehicle_sim.sensors.truth.Truth.vector: nu v[7:13], specific force
+    v[13:16]): one call for the sample of a tick."""
+    return imu_tick(z, k0, t, with_mag, st, v[13:16], v[7:13], mag_body, out)
+
+
 _warm = False
 
 
@@ -105,6 +112,7 @@ def warm_up() -> None:
     st[4, 0] = np.nan
     for with_mag in (True, False):
         imu_tick(np.zeros(18), 0, 0.0, with_mag, st, z, np.zeros(6), z, np.empty(9))
+        imu_tick_v(np.zeros(18), 0, 0.0, with_mag, st, np.zeros(16), z, np.empty(9))
     _warm_frames()
     _warm = True
 
@@ -176,22 +184,27 @@ class Imu:
         return self._st, self._z, self._n_max
 
     def sample(self, truth: Truth, with_mag: bool = True) -> ImuSample:
-        """The sample at truth.t_s. The draws of the whole sample, consumed in the order of separate draws
-        (bias walks of accel, gyro, mag when on and dt > 0, then accel, gyro, mag noise): the same numbers as
-        drawing 3 at a time. Arithmetic compiled (imu_tick): b += sig sqrt(dt) z; accel = f + b_a + std z;
-        gyro = w + b_g + std z; mag = R^T m_ned + b_m + std z (else the last mag again)."""
+        """The sample at truth.t_s (``sample_v`` of truth.vector())."""
+        return self.sample_v(truth.t_s, truth.vector(), with_mag)
+
+    def sample_v(self, t: float, v: np.ndarray, with_mag: bool = True) -> ImuSample:
+        """The sample at time t (s) of the truth 16-vector v (Truth.vector's layout, float64). The draws of
+        the whole sample, consumed in the order of separate draws (bias walks of accel, gyro, mag when on and
+        dt > 0, then accel, gyro, mag noise): the same numbers as drawing 3 at a time. Arithmetic compiled
+        (imu_tick_v): b += sig sqrt(dt) z; accel = f + b_a + std z; gyro = w + b_g + std z; mag = R^T m_ned +
+        b_m + std z (else the last mag again)."""
         zs = self._z  # the draws are z[i:...] (NormalStream.reserve, inline; a refill keeps the order,
         i = zs._i  # so refilling when the most a sample can take does not fit changes no number)
         if i + self._n_max > zs._buf.shape[0]:
             zs._refill(self._n_max)
             i = 0
         out = np.empty(9)
-        t = truth.t_s
         mb = self._no_mag
         if with_mag:
             # R^T m_ned is numpy's product (its rounding, BLAS's), not a kernel's: m_ned @ R is the same BLAS
-            # call as R.T @ m_ned (so the same bits) at half the cost; R = truth.r_nb, into our scratch
-            quat_to_rot_into(np.asarray(truth.q_wxyz, dtype=np.float64), self._r)
+            # call as R.T @ m_ned (so the same bits) at half the cost; R of the quaternion v[3:7], into our
+            # scratch (Truth.r_nb's numbers)
+            quat_to_rot_into(v[3:7], self._r)
             mb = self._field_ned @ self._r
-        zs._i = imu_tick(zs._buf, i, t, with_mag, self._st, truth.specific_force_body, truth.nu, mb, out)
+        zs._i = imu_tick_v(zs._buf, i, t, with_mag, self._st, v, mb, out)
         return ImuSample(t, out[0:3], out[3:6], out[6:9], with_mag, True)

@@ -33,16 +33,44 @@ def navfix_arith(z, k, p, nu, std, out) -> None:
         out[9 + j] = std[5] * z[k + 9 + j]
 
 
-def _quat_perturb(q_wxyz: np.ndarray, dtheta: np.ndarray) -> np.ndarray:
-    """q (x) exp(dtheta / 2): the unit quaternion (scalar first, w >= 0) of R(q) R(dtheta), dtheta a rotation
-    vector (rad) in the body frame; q is normalised first."""
-    w, x, y, z = quat_unit4(*(float(v) for v in q_wxyz))
-    d0, d1, d2 = (float(v) for v in dtheta)
+@njit(cache=True, fastmath=False)
+def quat_perturb4(w, x, y, z, d0, d1, d2):
+    """q (x) exp(dtheta / 2): the unit quaternion (scalar first, w >= 0) of R(q) R(dtheta), dtheta = (d0,
+    d1, d2) a rotation vector (rad) in the body frame; q = (w, x, y, z) is normalised first. sin(ang/2)/ang
+    has its series near 0 (as scipy's from_rotvec); ang^4 is pow's (libm's, as Python's ** of a float)."""
+    w, x, y, z = quat_unit4(w, x, y, z)
     ang = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-    # sin(ang/2)/ang, with its series near 0 (as scipy's from_rotvec)
-    k = 0.5 - ang * ang / 48.0 + ang**4 / 3840.0 if ang <= 1e-3 else math.sin(ang / 2) / ang
-    out = np.array(quat_mul4(w, x, y, z, math.cos(ang / 2), k * d0, k * d1, k * d2))
-    return -out if out[0] < 0.0 else out
+    k = 0.5 - ang * ang / 48.0 + math.pow(ang, 4.0) / 3840.0 if ang <= 1e-3 else math.sin(ang / 2) / ang
+    a, b, c, d = quat_mul4(w, x, y, z, math.cos(ang / 2), k * d0, k * d1, k * d2)
+    if a < 0.0:
+        return -a, -b, -c, -d
+    return a, b, c, d
+
+
+@njit(cache=True, fastmath=False)
+def navfix_tick(z, k, v, std, out) -> None:
+    """A whole fix of the truth 16-vector v (vehicle_sim.sensors.truth.Truth.vector) from the draws
+    z[k : k + 12]: out[0:12] as navfix_arith (position, velocity, rates, attitude error), out[12:16] the
+    noisy attitude q (x) exp(err / 2) (quat_perturb4)."""
+    navfix_arith(z, k, v[0:3], v[7:13], std, out)
+    q = quat_perturb4(v[3], v[4], v[5], v[6], out[9], out[10], out[11])
+    for j in range(4):
+        out[12 + j] = q[j]
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Load (or compile) the kernel with the types the sensor passes, once per process, when a NavFix is
+    built. Idempotent."""
+    global _warm
+    if _warm:
+        return
+    v = np.zeros(16)
+    v[3] = 1.0  # a unit quaternion (a zero one divides by zero, as Python's quat_unit4)
+    navfix_tick(np.zeros(12), 0, v, np.zeros(6), np.empty(16))
+    _warm = True
 
 
 @dataclass(frozen=True)
@@ -82,18 +110,21 @@ class NavFix:
         # the noise sigmas of navfix_arith: position (3), velocity, rates, attitude
         sig = (spec.velocity_noise_std_m_s, spec.rate_noise_std_rad_s, spec.attitude_noise_std_rad)
         self._std = np.array((*self._pos_std, *sig))
+        warm_up()
 
     def sample(self, truth: Truth) -> NavFixSample:
-        """pos = p + std z, vel = nu[:3] + std z, rates = nu[3:] + std z, q = q (x) exp(std z / 2) (draws in
-        that order; the vectors compiled, navfix_arith: the same products and sums as numpy's)."""
+        """``sample_v`` of truth.vector() at truth.t_s."""
+        return self.sample_v(truth.t_s, truth.vector())
+
+    def sample_v(self, t: float, v: np.ndarray) -> NavFixSample:
+        """At time t (s) of the truth 16-vector v (Truth.vector's layout): pos = p + std z, vel = nu[:3] +
+        std z, rates = nu[3:] + std z, q = q (x) exp(std z / 2), draws in that order; one compiled call
+        (navfix_tick: the same products and sums as numpy's)."""
         s = self.spec
-        zs = self._z
-        buf, i = zs.reserve(12)  # position, velocity, rates, attitude: 3 each, in that order
-        out = np.empty(12)
-        p, nu = np.asarray(truth.p_ned, dtype=np.float64), np.asarray(truth.nu, dtype=np.float64)
-        navfix_arith(buf, i, p, nu, self._std, out)
-        q = _quat_perturb(truth.q_wxyz, out[9:12])  # out[9:12]: small rotation in the body frame
+        buf, i = self._z.reserve(12)  # position, velocity, rates, attitude: 3 each, in that order
+        out = np.empty(16)
+        navfix_tick(buf, i, v, self._std, out)
         return NavFixSample(
-            truth.t_s, out[0:3], out[3:6], q, out[6:9], self._pos_std.copy(), s.velocity_noise_std_m_s,
+            t, out[0:3], out[3:6], out[12:16], out[6:9], self._pos_std.copy(), s.velocity_noise_std_m_s,
             s.attitude_noise_std_rad, s.rate_noise_std_rad_s,
         )  # fmt: skip

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from common.frames import quat_to_rot_into
 from vehicle_sim.sensors.noise import NormalStream
 from vehicle_sim.sensors.truth import Truth
 
@@ -133,22 +134,41 @@ class PressureSensor:
         self._has_lever = bool(self._lever.any())
         self._step_pa = spec.step_pa  # the spec is frozen: its quantum once
         self._z = NormalStream(rng, block=512)
+        # the usual sensor (water, no lever arm): pressure_from_depth's numbers, read once; rho g is its
+        # first product (p_atm + rho * g * depth multiplies rho by g first), so the same value
+        self._water = spec.medium == "water" and not self._has_lever
+        self._rho_g = spec.rho_kg_m3 * spec.g
 
     def sensor_depth(self, truth: Truth) -> float:
         """Depth of the sensor port, m: CO depth plus the NED z of the lever arm."""
+        return self._depth_v(truth.vector())
+
+    def _depth_v(self, v: np.ndarray) -> float:
         if not self._has_lever:
-            return truth.depth_m
-        return truth.depth_m + float(truth.r_nb[2] @ self._lever)
+            return float(v[2])
+        r = np.empty((3, 3))
+        quat_to_rot_into(v[3:7], r)  # Truth.r_nb
+        return float(v[2]) + float(r[2] @ self._lever)
 
     def sample(self, truth: Truth) -> PressureSample:
+        """``sample_v`` of truth.vector() at truth.t_s."""
+        return self.sample_v(truth.t_s, truth.vector())
+
+    def sample_v(self, t: float, v: np.ndarray) -> PressureSample:
         """Pressure at the port's depth plus noise, quantised; temperature plus noise (two draws, in that
-        order)."""
+        order), at time t (s) of the truth 16-vector v (Truth.vector's layout). In water without a lever arm
+        the expressions of pressure_from_depth inline, in their order."""
         s = self.spec
         zs = self._z
-        z = self.sensor_depth(truth)
-        p = s.pressure_at(z) + s.noise_std_pa * zs.one()
+        if self._water:
+            z = float(v[2])
+            p = s.atmosphere_pa + self._rho_g * (z if z > 0.0 else 0.0)  # max(0.0, z): 0.0 for NaN and -0.0
+        else:
+            z = self._depth_v(v)
+            p = s.pressure_at(z)
+        p = p + s.noise_std_pa * zs.one()
         step = self._step_pa
         if step > 0.0:
             p = s.atmosphere_pa + round((p - s.atmosphere_pa) / step) * step
         t0 = isa_temperature_c(s.home_alt_m - z) if s.medium == "air" else s.temperature_c
-        return PressureSample(truth.t_s, p, t0 + s.temperature_noise_std_c * zs.one())
+        return PressureSample(t, p, t0 + s.temperature_noise_std_c * zs.one())

@@ -181,15 +181,27 @@ class SensorSuite:
         return self._gates["imu"].period_us
 
     def sample(self, t_us: int, truth: Truth) -> SensorFrame:
-        gi, gm, gp, gn, gg = self._g
+        """The due samples at t_us, stamped truth.t_s (``sample_v`` of truth.vector())."""
+        return self.sample_v(t_us, truth.t_s, truth.vector())
+
+    def sample_v(self, t_us: int, t_s: float, v: np.ndarray) -> SensorFrame:
+        """The due samples at t_us (the rate gates' clock), stamped t_s, of the truth 16-vector v
+        (vehicle_sim.sensors.truth.Truth.vector's layout, float64)."""
+        gi = self.imu_gate
+        if t_us < self.slow_next_us:  # the usual tick: no slower gate's time has come, the IMU at most
+            nxt = gi.next_us
+            if t_us < nxt:
+                return SensorFrame(t_us)
+            if t_us == nxt:  # RateGate.due of the tick that is on time
+                gi.next_us = nxt + gi.period_us
+            else:
+                gi.due(t_us)
+            return SensorFrame(t_us, self.imu.sample_v(t_s, v, False))
+        _, gm, gp, gn, gg = self._g
         # a gate is asked only when its time has come (due() is then True): fewer calls, the same answers
-        imu = None
-        if t_us >= gi.next_us and gi.due(t_us):
-            if t_us < self.slow_next_us:  # the usual tick: the IMU alone (no other gate's time has come)
-                return SensorFrame(t_us, self.imu.sample(truth, False), None, None, None)
-            imu = self.imu.sample(truth, t_us >= gm.next_us and gm.due(t_us))
-        pressure = self.pressure.sample(truth) if t_us >= gp.next_us and gp.due(t_us) else None
-        navfix = self.navfix.sample(truth) if t_us >= gn.next_us and gn.due(t_us) else None
-        gps = self.gps.sample(truth) if t_us >= gg.next_us and gg.due(t_us) else None
+        imu = self.imu.sample_v(t_s, v, t_us >= gm.next_us and gm.due(t_us)) if gi.due(t_us) else None
+        pressure = self.pressure.sample_v(t_s, v) if t_us >= gp.next_us and gp.due(t_us) else None
+        navfix = self.navfix.sample_v(t_s, v) if t_us >= gn.next_us and gn.due(t_us) else None
+        gps = self.gps.sample_v(t_s, v) if t_us >= gg.next_us and gg.due(t_us) else None
         self.slow_next_us = min(gm.next_us, gp.next_us, gn.next_us, gg.next_us)
         return SensorFrame(t_us, imu, pressure, navfix, gps)
