@@ -2,10 +2,11 @@
 table), RateGate (integer-microsecond rates), SensorSuite (samples the due sensors for a tick) and
 SensorFrame (what one tick sampled).
 
-Pure numerical core: every sensor (one per module: imu, pressure, navfix, gps) takes the true state
-(vehicle_sim.sensors.truth.Truth) and a time and returns a sample; noise comes from its own seeded
-generator, spawned here from one seed. No clock, no I/O. Time is integer microseconds at the scheduler
-(exact rate arithmetic) and seconds inside the sensors.
+Pure numerical core: every sensor (one per module: imu, pressure, navfix, gps) takes a time and the true
+state as one 16-vector (``sample_v``; the layout of vehicle_sim.sensors.truth.Truth.vector, the plant's
+truth vector) and returns a sample; ``sample(truth)`` is sample_v of a Truth's vector. Noise comes from its
+own seeded generator, spawned here from one seed. No clock, no I/O. Time is integer microseconds at the
+scheduler (exact rate arithmetic) and seconds inside the sensors.
 """
 
 from __future__ import annotations
