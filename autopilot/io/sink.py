@@ -38,10 +38,10 @@ class RawCommandSink:
         self._identity = self.esc_indices == list(range(len(self.esc_indices)))
 
     def send(self, time_usec: int, commands: Sequence[float], flags: int) -> int:
-        out = commands.tolist() if hasattr(commands, "tolist") else list(commands)
-        if self._identity and len(out) == self._n_slots:
-            cmds = out  # the publisher converts and checks each value (bridge.dronecan.esc_wire.raw_command)
+        if self._identity and len(commands) == self._n_slots:
+            cmds = commands  # as they are: the publisher converts and checks each value (its framer)
         else:
+            out = commands.tolist() if hasattr(commands, "tolist") else list(commands)
             cmds = [0.0] * self._n_slots
             for idx, c in zip(self.esc_indices, out):
                 cmds[idx] = float(c)

@@ -30,6 +30,17 @@ def classic_transfer_id(node: dronecan.node.Node, data_type_id: int) -> int | No
     return node._next_transfer_id(data_type_id)
 
 
+def transfer_id_counters(node: dronecan.node.Node) -> dict[int, int] | None:
+    """The node's per-type transfer id counters (data type id -> next id, 0..31) when it broadcasts classic
+    CAN with no transfer hook and a node id, else None: for a sender that reads the next id, frames with
+    it, and stores the id after it (``(id + 1) & 0x1F``) only once the frames are good, as ``broadcast``
+    would have taken it. Reads ``_next_transfer_ids`` (the ``defaultdict(int)`` behind
+    ``_next_transfer_id``: one transfer-id sequence whichever path sends)."""
+    if not classic_broadcaster(node):
+        return None
+    return node._next_transfer_ids
+
+
 def message_payload(msg: object) -> bytes:
     """The DSDL payload bytes of message ``msg`` as a classic-CAN broadcast carries it (tail array
     optimisation, zero-padded to whole bytes), by dronecan's own encoder.

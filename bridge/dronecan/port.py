@@ -40,7 +40,7 @@ from bridge.dronecan.esc_status_fast import (
     node_status_payload,
 )
 from bridge.dronecan.esc_wire import raw_command
-from bridge.dronecan.node_access import classic_transfer_id
+from bridge.dronecan.node_access import transfer_id_counters
 from bridge.dronecan.raw_command_fast import (
     RAW_COMMAND_DTID,
     RAW_COMMAND_PLAN_OK,
@@ -555,25 +555,27 @@ class RawCommandPublisher:
         """Broadcast one RawCommand of the normalised commands (index = esc_index); returns the int14s.
         Never raises for a bus fault: a refused frame is counted by the bus and `last_ok` turns False.
 
-        Classic CAN without transfer hooks (always, here): the int14 values and the frames come from one
-        compiled call (bridge.dronecan.raw_command_fast.CommandFramer, byte-identical to dronecan's encoder),
-        with the transfer id from the dronecan node's own counter (``classic_transfer_id``), and go to the bus
-        in one call (BusDriver.send_transfer); otherwise the dronecan node encodes them."""
+        Classic CAN without transfer hooks (always, here): the int14 values and the whole frames (tail
+        bytes, CAN ids) come from one compiled call into preallocated arrays
+        (bridge.dronecan.raw_command_fast.CommandFramer, byte-identical to dronecan's encoder) with the
+        dronecan node's next transfer id (``transfer_id_counters``: stored on only once the commands are
+        good), and go to the bus from those arrays in one call (BusDriver.send_packed); otherwise the
+        dronecan node encodes them."""
         port = self.port
-        prio = self.priority or DEFAULT_TRANSFER_PRIORITY
-        if RAW_COMMAND_PLAN_OK:  # the commands checked (ValueError) before the transfer id is taken
-            can_id, frames, raw, tid = self._framer.frames(
-                cmds, lambda: classic_transfer_id(port.node, RAW_COMMAND_DTID), port.node_id, prio
-            )
+        counters = transfer_id_counters(port.node) if RAW_COMMAND_PLAN_OK else None
+        if counters is not None:
+            framer = self._framer
+            tid = counters[RAW_COMMAND_DTID]
+            nf = framer.pack(cmds, tid, port.node_id, self.priority or DEFAULT_TRANSFER_PRIORITY)
+            counters[RAW_COMMAND_DTID] = (tid + 1) & 0x1F  # taken only for good commands, as broadcast
+            self.last_ok = port.driver.send_packed(framer.ids, framer.data, framer.lens, nf) == 0
+            raw = framer.raw[: len(cmds)].tolist()
         else:
-            raw, tid = raw_command(cmds), None
-        if tid is None:
-            counters = port.bus.counters
-            refused = counters["tx_errors"]
+            raw = raw_command(cmds)
+            bus_counters = port.bus.counters
+            refused = bus_counters["tx_errors"]
             port.broadcast(RAW_COMMAND(cmd=raw), priority=self.priority)
-            self.last_ok = counters["tx_errors"] == refused
-        else:
-            self.last_ok = port.driver.send_transfer(can_id, frames) == 0  # one bus call for the frames
+            self.last_ok = bus_counters["tx_errors"] == refused
         self.sent += 1
         return raw
 

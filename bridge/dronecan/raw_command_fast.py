@@ -14,10 +14,11 @@ compares them over random commands, lengths, node ids, priorities and transfer i
 - tail byte per frame: start (0x80), end (0x40), toggle (0x20, starting cleared) and the transfer id (5 bits);
 - CAN id (29 bit): priority << 24 | data type id << 8 | source node id.
 
-The publisher's path, ``command_frames``, does it all in one compiled call from the normalised commands
+The publisher's path, ``CommandFramer.pack``, does it all in one compiled call from the normalised commands
 (the int14 rule of bridge.dronecan.esc_wire, the payload, the transfer CRC, the frames with their tail
-bytes) into a preallocated buffer: the same bytes as ``raw_command_frames(raw_command(cmds), ...)``, which
-stays the plain form it is proven against (tests/bridge/dronecan/test_raw_command_fast.py).
+bytes and CAN ids) into preallocated arrays that BusDriver.send_packed sends as they are: the same bytes as
+``raw_command_frames(raw_command(cmds), ...)``, which stays the plain form it is proven against
+(tests/bridge/dronecan/test_raw_command_fast.py).
 
 The plan is checked against dronecan's own DSDL metadata at import (``dsdl_layout`` of the type equal to
 ``RAW_COMMAND_LAYOUT``); data type id and signature CRC come from it. Anything the plan does not cover goes
@@ -166,52 +167,73 @@ def _command_frames_into(cmds, signature_crc, raw, payload, out, lens):
     return nf
 
 
-_TAIL_BYTES = [bytes((i,)) for i in range(256)]
+@njit(cache=True)
+def _command_packed(cmds, signature_crc, can_id, tid, raw, payload, ids, data, lens):
+    """RawCommandPublisher.publish's whole framing in one call: ``_command_frames_into`` and then each
+    frame's tail byte (start on the first, end on the last, the toggle cleared on the first and
+    alternating, the 5-bit transfer id ``tid``) after its bytes and the CAN id ``can_id`` in its row: frame
+    i is ``data[i, :lens[i]]`` of id ``ids[i]``, what BusDriver.send_packed sends. Returns the frame count,
+    or -1 (no frame valid) if a command is not finite."""
+    nf = _command_frames_into(cmds, signature_crc, raw, payload, data, lens)
+    for f in range(nf):
+        tail = tid & 0x1F
+        if f == 0:
+            tail |= 0x80
+        if f == nf - 1:
+            tail |= 0x40
+        if f & 1:
+            tail |= 0x20
+        data[f, lens[f]] = tail
+        lens[f] += 1
+        ids[f] = can_id
+    return nf
 
 
 class CommandFramer:
-    """RawCommand frames straight from normalised commands, one compiled call per transfer over buffers kept
-    by the instance (one per publisher: the buffers are reused)."""
+    """RawCommand frames straight from normalised commands, one compiled call per transfer into arrays kept
+    by the instance (one per publisher: reused): after ``pack``, frame i is ``data[i, :lens[i]]`` with CAN
+    id ``ids[i]`` (BusDriver.send_packed's arrays) and ``raw`` holds the int14 values."""
 
     def __init__(self) -> None:
-        self._raw = np.zeros(RAW_COMMAND_MAX_LEN, dtype=np.int64)
+        self.raw = np.zeros(RAW_COMMAND_MAX_LEN, dtype=np.int64)
         self._payload = np.zeros(RAW_COMMAND_MAX_LEN * 2, dtype=np.int64)
-        self._out = np.zeros((_MAX_FRAMES, 8), dtype=np.uint8)
-        self._lens = np.zeros(_MAX_FRAMES, dtype=np.int64)
-        self.frames(
-            [0.0], lambda: 0
-        )  # loads (or compiles, once per machine) the kernel before any timed loop
+        self.ids = np.zeros(_MAX_FRAMES, dtype=np.int64)
+        self.data = np.zeros((_MAX_FRAMES, 8), dtype=np.uint8)
+        self.lens = np.zeros(_MAX_FRAMES, dtype=np.int64)
+        self.pack([0.0], 0)  # loads (or compiles, once per machine) the kernel before any timed loop
 
-    def frames(self, cmds, transfer_id, source_node_id: int = 1, priority: int = 16):
-        """(can_id, [frame data, ...], raw, transfer id) of one RawCommand of normalised ``cmds`` broadcast
-        from ``source_node_id``: ``raw_command_frames(raw_command(cmds), ...)`` and ``raw_command(cmds)``,
-        byte for byte; the same ValueError as raw_command for a non-finite value or more than 20 commands.
-        ``transfer_id()`` is called once the commands are found good and gives the transfer id (None: the
-        caller frames through dronecan; then datas is None)."""
+    def pack(self, cmds, transfer_id: int, source_node_id: int = 1, priority: int = 16) -> int:
+        """Frame one RawCommand of normalised ``cmds`` broadcast from ``source_node_id`` with
+        ``transfer_id`` into the arrays; returns the frame count. The frames are
+        ``raw_command_frames(raw_command(cmds), ...)`` and ``raw[:len(cmds)]`` is ``raw_command(cmds)``,
+        byte for byte; the same ValueError as raw_command for a non-finite value or more than 20 commands
+        (then the arrays hold nothing valid)."""
         try:
             c = np.asarray(cmds, dtype=np.float64)
         except (TypeError, ValueError, OverflowError):
             c = None
         nf = -1
         if c is not None and c.ndim == 1 and c.shape[0] <= RAW_COMMAND_MAX_LEN:
-            nf = _command_frames_into(c, _SIGNATURE_CRC, self._raw, self._payload, self._out, self._lens)
+            if not c.flags.c_contiguous:  # a strided view: one kernel signature (C arrays) for every caller
+                c = c.copy()
+            can_id = ((priority & 0x1F) << 24) | (RAW_COMMAND_DTID << 8) | (source_node_id & 0x7F)
+            nf = _command_packed(
+                c,
+                _SIGNATURE_CRC,
+                can_id,
+                transfer_id,
+                self.raw,
+                self._payload,
+                self.ids,
+                self.data,
+                self.lens,
+            )
         if nf < 0:
             raw_command(
                 cmds
             )  # raises the plain path's one-line error (a value not finite, too many, no number)
             raise ValueError(f"RawCommand commands must be a flat sequence of finite numbers, got {cmds!r}")
-        raw = self._raw[: c.shape[0]].tolist()
-        tid = transfer_id()
-        if tid is None:
-            return 0, None, raw, None
-        flat = self._out.tobytes()
-        tb = _TAIL_BYTES
-        datas = [
-            flat[8 * i : 8 * i + ln] + tb[t]
-            for i, (ln, t) in enumerate(zip(self._lens[:nf].tolist(), _tails(nf, tid & 0x1F)))
-        ]
-        can_id = ((priority & 0x1F) << 24) | (RAW_COMMAND_DTID << 8) | (source_node_id & 0x7F)
-        return can_id, datas, raw, tid
+        return nf
 
 
 def broadcast(node, msg, priority: int | None = None) -> None:

@@ -52,6 +52,57 @@ def test_raw_command_publisher_frames_equal_dronecan_node_broadcast():
     ref.close()
 
 
+def test_raw_command_publisher_on_mcast_sends_dronecans_frames_and_keeps_its_transfer_ids(mcast_bus):
+    """On a real mcast bus where the publisher's driver is the bus's only one (the packets built compiled
+    from the framer's arrays: BusDriver.send_packed), a peer bus receives dronecan's own frames of each
+    RawCommand (Transfer.to_frames with the node's transfer id, past the 5-bit wrap); a bad command raises
+    raw_command's error, sends nothing and takes no transfer id."""
+    import pytest
+    from dronecan import transport
+    from dronecan.node import DEFAULT_TRANSFER_PRIORITY
+
+    from bridge.can import open_bus
+    from bridge.dronecan.esc_wire import raw_command
+    from bridge.dronecan.port import RAW_COMMAND, RawCommandPublisher
+
+    rx_bus = open_bus(mcast_bus)
+    pub = RawCommandPublisher(open_bus(mcast_bus), node_id=42)
+    rx = rx_bus.driver()
+    rng = np.random.default_rng(5)
+    try:
+        for k in range(70):
+            cmds = rng.uniform(-1.1, 1.1, rng.integers(1, 21))
+            if k == 40:
+                with pytest.raises(ValueError) as info:
+                    pub.publish([0.0, float("nan")])
+                with pytest.raises(ValueError) as plain:
+                    raw_command([0.0, float("nan")])
+                assert str(info.value) == str(plain.value)
+            raw = pub.publish(cmds)
+            assert raw == raw_command(cmds) and pub.last_ok
+            want = [
+                (f.message_id, bytes(f.bytes))
+                for f in transport.Transfer(
+                    payload=RAW_COMMAND(cmd=raw),
+                    source_node_id=42,
+                    transfer_id=k,
+                    transfer_priority=DEFAULT_TRANSFER_PRIORITY,
+                ).to_frames()
+            ]
+            got = []
+            for _ in range(200):  # the datagrams cross the kernel: wait a little for all of them
+                rx_bus.wait(0.01)
+                while (f := rx.receive(0)) is not None:
+                    got.append((f.id, bytes(f.data)))
+                if len(got) >= len(want):
+                    break
+            assert got == want, k
+    finally:
+        pub.close()
+        pub.port.bus.close()
+        rx_bus.close()
+
+
 def test_esc_status_listener_with_fast_decoder_stores_dronecan_values():
     """The autopilot's lazy listener decodes with the fast decoder and stores what dronecan decodes."""
     import os

@@ -99,10 +99,11 @@ def test_raw_command_fast_decoder_agrees_with_dronecan_on_good_and_bad_transfers
 
 
 def test_command_framer_equals_raw_command_then_raw_command_frames():
-    """The publisher's one compiled call (CommandFramer) gives the int14 values of esc_wire.raw_command and
-    the frames of raw_command_frames (proven against dronecan above) byte for byte: random commands, the
-    clip edges, exact halves of an int14 step (half to even), -0.0, every length 0..20, lists and arrays;
-    bad input raises raw_command's ValueError without taking a transfer id."""
+    """The publisher's one compiled call (CommandFramer.pack) gives the int14 values of esc_wire.raw_command
+    and the frames of raw_command_frames (proven against dronecan above) byte for byte, tail bytes (start,
+    end, toggle, transfer id) and CAN ids in its arrays: random commands, the clip edges, exact halves of an
+    int14 step (half to even), -0.0, every length 0..20, lists and arrays, transfer ids past 31; bad input
+    raises raw_command's ValueError."""
     import numpy as np
     import pytest
 
@@ -134,14 +135,15 @@ def test_command_framer_equals_raw_command_then_raw_command_frames():
         node, tid, prio = rng.randint(1, 127), k % 40, rng.choice([0, 16, 20, 31])
         raw = raw_command(cmds)
         want_id, want = raw_command_frames(raw, node, tid, prio)
-        arg = np.array(cmds) if k % 2 else cmds
-        can_id, datas, got_raw, got_tid = framer.frames(arg, lambda t=tid: t, node, prio)
-        assert (can_id, datas, got_raw, got_tid) == (want_id, want, raw, tid), cmds
-    taken = []
+        arg = np.array(cmds) if k % 3 == 1 else np.repeat(cmds, 2)[::2] if k % 3 == 2 else cmds  # strided
+        nf = framer.pack(arg, tid, node, prio)
+        datas = [bytes(framer.data[i, : framer.lens[i]]) for i in range(nf)]
+        assert datas == want, cmds
+        assert framer.ids[:nf].tolist() == [want_id] * nf
+        assert framer.raw[: len(cmds)].tolist() == raw
     for bad in ([0.0, float("nan")], [float("inf")], [0.0] * 21, [[0.0, 1.0]], ["x"], 3.0):
         with pytest.raises((ValueError, TypeError)) as info:
-            framer.frames(bad, lambda: taken.append(1) or 0)
+            framer.pack(bad, 0)
         with pytest.raises(info.type) as plain:
             raw_command(bad)
         assert str(info.value) == str(plain.value)
-    assert taken == []
