@@ -10,6 +10,9 @@ Reading is pull-based and single-threaded: `pump()` drains the transport without
 `receive(timeout)` pumps, then waits on `fileno()` with select (a backend without a descriptor, fileno()
 -1, is polled: `wait` sleeps POLL_PERIOD_S slices).
 
+`receive_packed` reads the same frames into arrays (`PackedFrames`); a transport that can fills them straight
+from its read (mcast, when the driver is its bus's only one: no frame object per frame).
+
 Faults never raise out of `transmit`: a frame the transport refuses (ENOBUFS: the interface's queue or the
 adapter is full; ENETDOWN/ENODEV/EIO: the interface is down or the adapter gone; anything else) is counted
 by kind, remembered in `last_error` and dropped, as a real controller drops what it cannot send, and
@@ -28,6 +31,7 @@ from abc import ABC, abstractmethod
 from collections import deque
 from dataclasses import dataclass
 
+import numpy as np
 from dronecan.driver.common import AbstractDriver, CANFrame, DriverError
 
 #: Largest payload of a classic CAN frame and of a CAN FD frame (bytes).
@@ -52,6 +56,9 @@ CAN_ERR_RESTARTED = 0x100
 CAN_ERR_CRTL_WARNING = 0x04 | 0x08  # RX or TX error counter reached the warning level (96)
 CAN_ERR_CRTL_PASSIVE = 0x10 | 0x20  # RX or TX error counter reached the error-passive level (128)
 CAN_ERR_CRTL_ACTIVE = 0x40  # back to error-active
+
+#: PackedFrames.flags bits (the same as bridge.can.mcast's decode_batch flags)
+PACKED_EXTENDED, PACKED_CANFD = 1, 2
 
 #: Bus states, worst last (`CanBus.state`)
 STATES = ("ok", "error-warning", "error-passive", "bus-off", "down")
@@ -126,6 +133,57 @@ def check_data(can_id: int, n: int, extended: bool) -> None:
         raise CanBusError(f"CAN id {can_id:#x} out of range for {'extended' if extended else 'base'} id")
     if n > CAN_MAX_DATA:
         raise CanBusError(f"classic CAN payload of {n} bytes exceeds 8")
+
+
+class PackedFrames:
+    """Received CAN frames held in arrays (BusDriver.receive_packed): frame i < n has CAN id ``ids[i]``,
+    flags ``flags[i]`` (PACKED_EXTENDED | PACKED_CANFD) and payload ``data[i, :lens[i]]`` (rows of
+    CANFD_MAX_DATA bytes). The arrays grow (``reserve``) and are reused from read to read."""
+
+    def __init__(self, capacity: int = 64) -> None:
+        self.n = 0
+        self._alloc(max(1, int(capacity)))
+
+    def _alloc(self, cap: int) -> None:
+        self.ids = np.zeros(cap, dtype=np.int64)
+        self.flags = np.zeros(cap, dtype=np.int64)
+        self.lens = np.zeros(cap, dtype=np.int64)
+        self.data = np.zeros((cap, CANFD_MAX_DATA), dtype=np.uint8)
+
+    @property
+    def capacity(self) -> int:
+        return self.ids.shape[0]
+
+    def reserve(self, n: int) -> None:
+        """Room for ``n`` frames, the first ``self.n`` kept."""
+        if n > self.capacity:
+            old = (self.ids, self.flags, self.lens, self.data)
+            self._alloc(max(n, 2 * self.capacity))
+            k = self.n
+            for new, o in zip((self.ids, self.flags, self.lens, self.data), old, strict=True):
+                new[:k] = o[:k]
+
+    def fill(self, frames) -> int:
+        """Hold ``frames`` (CANFrames) instead of what was held; returns their count."""
+        self.n = 0
+        self.reserve(len(frames))
+        ids, flags, lens, data = self.ids, self.flags, self.lens, self.data
+        for i, f in enumerate(frames):
+            d = bytes(f.data)
+            ids[i] = f.id
+            flags[i] = (PACKED_EXTENDED if f.extended else 0) | (PACKED_CANFD if f.canfd else 0)
+            lens[i] = len(d)
+            data[i, : len(d)] = np.frombuffer(d, dtype=np.uint8)
+        self.n = len(frames)
+        return self.n
+
+    def frame(self, i: int, ts_monotonic: float = 0.0, ts_real: float = 0.0) -> CANFrame:
+        """Frame i as a CANFrame (for code that reads frame objects)."""
+        fl = int(self.flags[i])
+        data = bytearray(self.data[i, : int(self.lens[i])].tobytes())
+        return WireFrame(
+            int(self.ids[i]), data, bool(fl & PACKED_EXTENDED), ts_monotonic, ts_real, bool(fl & PACKED_CANFD)
+        )
 
 
 class BusDriver(AbstractDriver):
@@ -227,6 +285,17 @@ class BusDriver(AbstractDriver):
         for frame in out:
             self._rx_hook(frame)
         return out
+
+    def receive_packed(self, out: PackedFrames) -> int:
+        """``receive_all`` into ``out``'s arrays (what was held there replaced); returns the count. A
+        transport that can read straight into the arrays does (bridge.can.mcast, when this driver is its
+        bus's only one, with nothing queued and no IO hooks: no frame object at all); otherwise the frames
+        of receive_all are copied in."""
+        if not self.queue and not self._io_hooks:
+            n = self.bus.pump_packed(self, out)
+            if n is not None:
+                return n
+        return out.fill(self.receive_all())
 
     def close(self) -> None:
         """Detach from the bus (the bus itself stays open; close it with CanBus.close)."""
@@ -472,6 +541,18 @@ class CanBus(ABC):
                 for d in self._drivers:
                     d._enqueue_all(frames)
             return len(frames)
+
+    def pump_packed(self, driver: BusDriver, out: PackedFrames) -> int | None:
+        """``pump`` of a bus whose only driver is ``driver``, the frames put straight into ``out`` (not on
+        the driver's queue); returns the count, or None where the transport cannot (this base: always; the
+        caller then pumps and copies)."""
+        return None
+
+    def _note_rx_frames(self, n: int) -> None:
+        """``pump``'s bookkeeping of ``n`` frames read from the wire (n > 0)."""
+        self.counters["rx_frames"] += n
+        if self.state in ("bus-off", "down"):  # frames from the bus: the controller is back on it
+            self.state = "ok"
 
     def wait(self, timeout: float | None) -> bool:
         """Block until the transport is readable or `timeout` s pass; True if readable (a backend without a

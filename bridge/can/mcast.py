@@ -34,7 +34,7 @@ from numba import njit
 
 from common.crc16 import CRC16_TABLE
 
-from .driver import CAN_MAX_DATA, CANFD_LENGTHS, CanBus, CanBusError, WireFrame
+from .driver import CAN_MAX_DATA, CANFD_LENGTHS, CanBus, CanBusError, PackedFrames, WireFrame
 from .recvmmsg import BATCH, SLOT, DatagramReader
 
 MCAST_ADDRESS_BASE = "239.65.82"
@@ -187,6 +187,22 @@ def decode_batch(slots, msg_words, n, len_stride, len_off, out):
     return k
 
 
+@njit(cache=True)
+def decode_batch_into(slots, msg_words, n, len_stride, len_off, rows, ids, flags, lens, data, k0):
+    """``decode_batch`` of one recvmmsg batch with each valid frame copied to row ``k0 + j`` of the arrays of
+    a bridge.can.driver.PackedFrames (id, flags, byte count, payload); ``rows`` is decode_batch's scratch.
+    The caller gives room for ``n`` more rows. Returns how many were valid."""
+    k = decode_batch(slots, msg_words, n, len_stride, len_off, rows)
+    for j in range(k):
+        r = k0 + j
+        ids[r], flags[r], ln = rows[j, 0], rows[j, 1], rows[j, 3]
+        lens[r] = ln
+        o = rows[j, 2]
+        for b in range(ln):
+            data[r, b] = slots[o + b]
+    return k
+
+
 #: bytes per packet slot of encode_batch: the header and a classic frame's 8 data bytes
 PACKET_SLOT = MCAST_HEADER_LEN + CAN_MAX_DATA
 
@@ -335,6 +351,11 @@ class McastBus(CanBus):
             # loads (or compiles, once per machine) decode_batch before any timed loop; reads nothing
             r = self._reader
             decode_batch(r.slots, r.msg_words, 0, r.len_stride, r.len_off, self._b_out)
+            warm = PackedFrames(1)
+            decode_batch_into(
+                r.slots, r.msg_words, 0, r.len_stride, r.len_off, self._b_out,
+                warm.ids, warm.flags, warm.lens, warm.data, 0,
+            )  # fmt: skip
         self._tx_buf = np.zeros(BATCH * PACKET_SLOT, dtype=np.uint8)  # encode_batch's packets
         self._tx_view = memoryview(self._tx_buf)
         one = np.zeros((1, 8), dtype=np.uint8)  # loads (or compiles) encode_batch; sends nothing
@@ -379,6 +400,38 @@ class McastBus(CanBus):
                 o += PACKET_SLOT
             self.counters["tx_frames"] += n - refused
         return refused
+
+    def pump_packed(self, driver, out) -> int | None:
+        """CanBus.pump_packed on a bus read in recvmmsg batches whose only driver is ``driver``: each batch
+        checked, unpacked and copied into ``out`` by one compiled call (decode_batch_into), no frame object;
+        malformed packets and socket errors counted as in pump. None otherwise (a reader without the kernel
+        filter, or other local drivers that need the frames queued)."""
+        r = self._reader
+        if r is None or self.closed or len(self._drivers) != 1 or self._drivers[0] is not driver:
+            return None
+        words, stride, off = r.msg_words, r.len_stride, r.len_off
+        k = 0
+        with self._lock:
+            while True:
+                n, err = r.read_batch()
+                if err is not None:
+                    self._note_recv_error(err)
+                if n == 0:
+                    break
+                out.n = k
+                out.reserve(k + n)
+                got = decode_batch_into(
+                    r.slots, words, n, stride, off, self._b_out, out.ids, out.flags, out.lens, out.data, k
+                )
+                if got < n:
+                    self.counters["malformed"] += n - got
+                k += got
+                if n < BATCH:
+                    break
+            out.n = k
+            if k:
+                self._note_rx_frames(k)
+        return k
 
     def _wire_recv(self) -> list[CANFrame]:
         if self._reader is not None:

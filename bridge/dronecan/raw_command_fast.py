@@ -20,6 +20,11 @@ bytes and CAN ids) into preallocated arrays that BusDriver.send_packed sends as 
 ``raw_command_frames(raw_command(cmds), ...)``, which stays the plain form it is proven against
 (tests/bridge/dronecan/test_raw_command_fast.py).
 
+The ESC bank's read, ``RawCommandIntake``, is the other direction in one compiled call per read: a read's
+frames in arrays (bridge.can.driver.PackedFrames) reassembled with TransferDecoder.feed's rules and decoded
+with decode_raw_command_datas' checks and values (tests/bridge/dronecan/test_raw_command_fast.py proves it
+against a TransferDecoder fed frame by frame); what its checks refuse goes to that decoder (dronecan).
+
 The plan is checked against dronecan's own DSDL metadata at import (``dsdl_layout`` of the type equal to
 ``RAW_COMMAND_LAYOUT``); data type id and signature CRC come from it. Anything the plan does not cover goes
 to dronecan: CAN FD transfers, nodes with transfer hooks, and every RawCommand if the DSDL differs
@@ -38,12 +43,14 @@ from dronecan.dsdl import ArrayType, PrimitiveType
 from dronecan.node import DEFAULT_TRANSFER_PRIORITY
 from numba import njit
 
+from bridge.can.driver import WireFrame
 from bridge.dronecan.esc_wire import RAW_CMD_MAX, RAW_COMMAND_MAX_LEN, raw_command
 from bridge.dronecan.node_access import classic_transfer_id, message_payload
 from common.crc16 import CRC16_TABLE_I64
 
 RAW_COMMAND = dronecan.uavcan.equipment.esc.RawCommand
 RAW_COMMAND_DTID = RAW_COMMAND.default_dtid  # 1030
+MSG_KIND = RAW_COMMAND.kind  # dronecan's CompoundType.KIND_MESSAGE (TransferDecoder's key kind)
 _SIGNATURE_CRC = RAW_COMMAND.base_crc  # the transfer CRC's seed (dronecan: data_type_crc)
 
 _KINDS = {
@@ -234,6 +241,272 @@ class CommandFramer:
             )  # raises the plain path's one-line error (a value not finite, too many, no number)
             raise ValueError(f"RawCommand commands must be a flat sequence of finite numbers, got {cmds!r}")
         return nf
+
+
+#: RawCommand transfers the intake reassembles at once (one per sender and transfer id: a bus carries one or
+#: two; a start frame finding every slot taken clears them all, the decoder's flood guard)
+INTAKE_SLOTS = 64
+#: frames of one RawCommand transfer the intake holds: 32, over 5x the longest RawCommand (6 frames); a longer
+#: transfer (no DroneCAN sender makes one) is counted in bad_frames and dropped
+INTAKE_MAX_FRAMES = 32
+#: int14 values a held transfer can carry ((32 * 7 - 2) * 8 // 14 = 126)
+_INTAKE_MAX_VALUES = 128
+_OVERFLOW = INTAKE_MAX_FRAMES + 1  # a slot's frame count once its transfer grew too long
+
+
+@njit(cache=True)
+def _finish(fdata, flens, nf, signature_crc, cmd_row, buf):
+    """Check and decode one reassembled RawCommand transfer (frames ``fdata[f, :flens[f]]``, f < nf, tail
+    bytes last) as decode_raw_command_datas does; the int14 values go to ``cmd_row``. Returns their count,
+    or -1 where decode_raw_command_datas would raise (the caller hands the transfer to the plain decoder)."""
+    if nf == 1:
+        ln = flens[0]
+        if (fdata[0, ln - 1] & 0xE0) != 0xC0:
+            return -1
+        total = ln - 1
+        for j in range(total):
+            buf[j] = fdata[0, j]
+        start = 0
+    else:
+        tid = fdata[0, flens[0] - 1] & 0x1F
+        total = 0
+        for f in range(nf):
+            ln = flens[f]
+            want = tid | (0x80 if f == 0 else 0) | (0x40 if f == nf - 1 else 0) | (0x20 if f & 1 else 0)
+            if ln == 0 or fdata[f, ln - 1] != want:
+                return -1
+            for j in range(ln - 1):
+                buf[total + j] = fdata[f, j]
+            total += ln - 1
+        if total < 2:
+            return -1
+        crc = signature_crc
+        for j in range(2, total):
+            crc = ((crc << 8) & 0xFFFF) ^ _CRC_TABLE[((crc >> 8) ^ buf[j]) & 0xFF]
+        if crc != (np.int64(buf[0]) | (np.int64(buf[1]) << 8)):
+            return -1
+        start = 2
+    nbits = 8 * (total - start)
+    n = nbits // 14
+    if nbits - 14 * n >= 8:
+        return -1
+    for k in range(n):
+        v = np.int64(0)
+        for b in range(14 * k, 14 * k + 14):  # MSB first
+            v = (v << 1) | ((np.int64(buf[start + (b >> 3)]) >> (7 - (b & 7))) & 1)
+        u = ((v & 0x3F) << 8) | (v >> 6)  # stored as low 8 bits then high 6
+        cmd_row[k] = u - 0x4000 if u & 0x2000 else u
+    return n
+
+
+@njit(cache=True)
+def _intake(ids, flags, lens, data, n, signature_crc, act_key, act_nf, act_len, act_data, out, buf):
+    # long: one pass over a read's frames, the reassembly inlined so that a whole read is one compiled call
+    """One read's frames (PackedFrames arrays, the first ``n``) through the RawCommand reassembly of
+    TransferDecoder.feed (its rules, in a table of INTAKE_SLOTS transfers: ``act_*``) and the checks of
+    decode_raw_command_datas. ``out`` (RawCommandIntake's arrays): ``route[:cnt[5]]`` the indices of the
+    frames that are not classic RawCommands (the caller feeds those to its TransferDecoder), the decoded
+    commands, the transfers the decoder must judge, the completion order and the counters (frames,
+    decoded, bad_frames, commands, refused, other frames)."""
+    route, cmds, cmd_n, order, ref_id, ref_nf, ref_len, ref_data, cnt = out
+    for c in range(6):
+        cnt[c] = 0
+    n_done = 0
+    for i in range(n):
+        can_id = ids[i]
+        if (
+            flags[i] != 1  # classic extended only
+            or (can_id & 0x80) != 0  # a service
+            or (can_id & 0x7F) == 0  # anonymous
+            or ((can_id >> 8) & 0xFFFF) != RAW_COMMAND_DTID
+        ):
+            route[cnt[5]] = i
+            cnt[5] += 1
+            continue
+        cnt[0] += 1
+        ln = lens[i]
+        if ln == 0:
+            cnt[2] += 1
+            continue
+        tail = np.int64(data[i, ln - 1])
+        key = can_id * 32 + (tail & 0x1F)
+        s = -1
+        for j in range(act_key.shape[0]):
+            if act_key[j] == key:
+                s = j
+                break
+        if (tail & 0xC0) == 0xC0:  # single frame: ends any transfer of its key
+            if s >= 0:
+                act_key[s] = -1
+            s = -2
+        elif tail & 0x80:  # start: (re)starts the transfer of its key
+            if s < 0:
+                for j in range(act_key.shape[0]):
+                    if act_key[j] < 0:
+                        s = j
+                        break
+                if s < 0:  # every slot taken: the flood guard
+                    for j in range(act_key.shape[0]):
+                        act_key[j] = -1
+                    s = 0
+            act_key[s] = key
+            act_nf[s] = 0
+        elif s < 0:  # a continuation of a transfer never seen starting
+            cnt[2] += 1
+            continue
+        if s == -2:
+            f_data, f_len, nf = data[i : i + 1], lens[i : i + 1], 1
+        else:
+            k = act_nf[s]
+            if k < INTAKE_MAX_FRAMES:
+                for b in range(ln):
+                    act_data[s, k, b] = data[i, b]
+                act_len[s, k] = ln
+                act_nf[s] = k + 1
+            else:
+                act_nf[s] = _OVERFLOW
+            if not tail & 0x40:
+                continue
+            act_key[s] = -1
+            if act_nf[s] == _OVERFLOW:
+                cnt[2] += 1
+                continue
+            f_data, f_len, nf = act_data[s], act_len[s], act_nf[s]
+        m = _finish(f_data, f_len, nf, signature_crc, cmds[cnt[3]], buf)
+        if m >= 0:
+            cmd_n[cnt[3]] = m
+            order[n_done] = cnt[3]
+            cnt[3] += 1
+            cnt[1] += 1
+        else:
+            r = cnt[4]
+            ref_id[r], ref_nf[r] = can_id, nf
+            for f in range(nf):
+                ref_len[r, f] = f_len[f]
+                for b in range(f_len[f]):
+                    ref_data[r, f, b] = f_data[f, b]
+            order[n_done] = -1 - r
+            cnt[4] += 1
+        n_done += 1
+    return n_done
+
+
+class RawCommandIntake:
+    """RawCommand transfers of a read (a bridge.can.driver.PackedFrames) reassembled and decoded in one
+    compiled call, with TransferDecoder.feed's reassembly rules and decode_raw_command_datas' checks and
+    values (tests/bridge/dronecan/test_raw_command_fast.py proves it against a TransferDecoder over random
+    streams of good, damaged, interleaved and split transfers). After ``feed``: ``events()`` in completion
+    order, ``others()`` the frames that are not classic RawCommands, ``counts`` what TransferDecoder would
+    have counted for the RawCommand frames (frames, decoded, bad_frames)."""
+
+    def __init__(self) -> None:
+        self._act_key = np.full(INTAKE_SLOTS, -1, dtype=np.int64)
+        self._act_nf = np.zeros(INTAKE_SLOTS, dtype=np.int64)
+        self._act_len = np.zeros((INTAKE_SLOTS, INTAKE_MAX_FRAMES), dtype=np.int64)
+        self._act_data = np.zeros((INTAKE_SLOTS, INTAKE_MAX_FRAMES, 64), dtype=np.uint8)
+        self._buf = np.zeros(INTAKE_MAX_FRAMES * 64, dtype=np.int64)
+        self._cnt = np.zeros(6, dtype=np.int64)
+        self._cap = 0
+        self._grow(64)
+        from_ = np.zeros(1, dtype=np.int64)
+        _intake(
+            from_,
+            from_,
+            from_,
+            np.zeros((1, 64), dtype=np.uint8),
+            0,
+            _SIGNATURE_CRC,
+            self._act_key,
+            self._act_nf,
+            self._act_len,
+            self._act_data,
+            self._out,
+            self._buf,
+        )  # fmt: skip  (loads or compiles the kernel before any timed loop)
+        self._n = 0
+        self._done = 0
+
+    def _grow(self, cap: int) -> None:
+        self._cap = cap
+        self._route = np.zeros(cap, dtype=np.int64)
+        self._cmds = np.zeros((cap, _INTAKE_MAX_VALUES), dtype=np.int64)
+        self._cmd_n = np.zeros(cap, dtype=np.int64)
+        self._order = np.zeros(cap, dtype=np.int64)
+        self._ref_id = np.zeros(cap, dtype=np.int64)
+        self._ref_nf = np.zeros(cap, dtype=np.int64)
+        self._ref_len = np.zeros((cap, INTAKE_MAX_FRAMES), dtype=np.int64)
+        self._ref_data = np.zeros((cap, INTAKE_MAX_FRAMES, 64), dtype=np.uint8)
+        self._out = (
+            self._route, self._cmds, self._cmd_n, self._order, self._ref_id, self._ref_nf,
+            self._ref_len, self._ref_data, self._cnt,
+        )  # fmt: skip
+
+    def feed(self, pk) -> int:
+        """Run one read's frames (PackedFrames ``pk``) through; returns the transfers completed."""
+        n = pk.n
+        if n > self._cap:
+            self._grow(max(n, 2 * self._cap))
+        self._n = n
+        self._done = _intake(
+            pk.ids, pk.flags, pk.lens, pk.data, n, _SIGNATURE_CRC,
+            self._act_key, self._act_nf, self._act_len, self._act_data, self._out, self._buf,
+        )  # fmt: skip
+        return self._done
+
+    @property
+    def counts(self) -> tuple[int, int, int]:
+        """(frames, decoded, bad_frames) of the RawCommand frames of the last feed."""
+        c = self._cnt
+        return int(c[0]), int(c[1]), int(c[2])
+
+    def events(self):
+        """The last feed's completed transfers in order: (list of int14, None) decoded, or (None, (can_id,
+        [frame data ...])) a transfer the plain decoder must judge (decode_raw_command_datas refuses it)."""
+        cmds, cmd_n = self._cmds, self._cmd_n
+        for e in self._order[: self._done].tolist():
+            if e >= 0:
+                yield cmds[e, : cmd_n[e]].tolist(), None
+            else:
+                r = -1 - e
+                lens = self._ref_len[r, : self._ref_nf[r]].tolist()
+                rows = self._ref_data[r]
+                yield None, (int(self._ref_id[r]), [bytes(rows[f, :ln]) for f, ln in enumerate(lens)])
+
+    def read(self, pk, decoder) -> tuple[list[list[int]], list]:
+        """One read's frames (PackedFrames ``pk``) decoded as ``decoder`` (a bridge.dronecan.port
+        TransferDecoder that wants RawCommand) would decode them fed one by one, and counted in its counters
+        likewise: (the RawCommands' int14 lists in arrival order, the decoder's transfers of the other
+        frames in order: a RawCommand in CAN FD frames, which dronecan decodes, is among these). A
+        RawCommand the fast checks refuse is judged by ``decoder.decode`` (dronecan)."""
+        self.feed(pk)
+        frames, decoded, bad = self.counts
+        c = decoder.counters
+        c["frames"] += frames
+        c["decoded"] += decoded
+        c["bad_frames"] += bad
+        cmds = []
+        if self._done:
+            key = (MSG_KIND, RAW_COMMAND_DTID)
+            for cmd, refused in self.events():
+                if refused is not None:
+                    can_id, datas = refused
+                    tr = decoder.decode([WireFrame(can_id, bytearray(d), True, 0.0, 0.0) for d in datas], key)
+                    cmd = None if tr is None else list(tr.payload.cmd)
+                if cmd is not None:
+                    cmds.append(cmd)
+        others = []
+        if self._cnt[5]:
+            feed = decoder.feed
+            for i in self.others():
+                tr = feed(pk.frame(i))
+                if tr is not None:
+                    others.append(tr)
+        return cmds, others
+
+    def others(self) -> list[int]:
+        """Indices of the last feed's frames that are not classic RawCommand frames."""
+        k = self._cnt[5]
+        return self._route[:k].tolist() if k else []
 
 
 def broadcast(node, msg, priority: int | None = None) -> None:

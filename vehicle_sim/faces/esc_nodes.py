@@ -17,8 +17,12 @@ nothing (no Status, no NodeStatus, no GetNodeInfo answer) and ignores commands (
 Status of ESC k (position in `escs`, of n) is due at t0 + (k/n + j) / status_rate_hz (NodeStatus likewise
 at k/n of its 1 s period): the bank's messages are spread over the period rather than sent as one burst.
 
-Cost: every RawCommand is decoded once (one TransferDecoder for the bank) and dispatched to all ESCs;
-frames of other types are dropped on their CAN id before reassembly. The ESCs' telemetry, faults,
+Cost: every RawCommand is decoded once for the bank and dispatched to all ESCs. A read's frames arrive in
+arrays (BusDriver.receive_packed: on mcast, with no other local driver, straight from the socket's batch)
+and its RawCommand transfers are reassembled and decoded in one compiled call
+(bridge.dronecan.raw_command_fast.RawCommandIntake: the TransferDecoder's rules and values, proven against
+it); the other frames go through the bank's TransferDecoder, which drops unwanted types on their CAN id
+before reassembly. The ESCs' telemetry, faults,
 schedules and Status / NodeStatus transfer ids are rows of preallocated arrays, and one compiled call
 (bridge.dronecan.esc_status_fast.bank_publish) runs every ESC's schedule and frames every message due
 (dronecan's bytes; tests/vehicle_sim/faces/test_esc_nodes.py against the plain rules framed by dronecan);
@@ -46,6 +50,7 @@ import dronecan
 import numpy as np
 
 from bridge.can import CanBus, as_bus, open_bus
+from bridge.can.driver import PackedFrames
 from bridge.dronecan.esc_status_fast import (
     ESC_STATUS_DTID,
     FAULT_ERROR,
@@ -93,6 +98,7 @@ from bridge.dronecan.port import (
     fill_node_status,
     node_info_response,
 )
+from bridge.dronecan.raw_command_fast import RAW_COMMAND_PLAN_OK, RawCommandIntake
 from bridge.dronecan.raw_command_fast import broadcast as fast_broadcast
 from common.crc16 import CRC16_TABLE_I64
 
@@ -161,6 +167,8 @@ class EscBank:
         self.driver = self.bus.driver()
         # RawCommand decoded by bridge.dronecan.raw_command_fast (dronecan's values), GetNodeInfo by dronecan
         self.decoder = TransferDecoder(wanted={_RAW_KEY, _INFO_KEY}, dest_ids=set(nids))
+        self._rx = PackedFrames()  # each read's frames (BusDriver.receive_packed)
+        self._intake = RawCommandIntake() if RAW_COMMAND_PLAN_OK else None  # None: dronecan decodes them
         self._escs: list[_Esc] = []
         for k, (i, nid, name) in enumerate(escs):
             info = node_info_response(str(name), int(nid))
@@ -214,21 +222,27 @@ class EscBank:
         return out
 
     def _read(self) -> int:
-        n = 0
-        feed = self.decoder.feed
-        receive_all = getattr(self.driver, "receive_all", None)
-        if receive_all is not None:  # bridge.can drivers: one transport read for all available frames
-            frames = receive_all()
+        """Read and dispatch every frame available now; returns how many. The frames arrive in arrays
+        (BusDriver.receive_packed: on mcast with no other local driver, straight from the socket's batch);
+        the RawCommand transfers among them are reassembled and decoded in one compiled call
+        (bridge.dronecan.raw_command_fast.RawCommandIntake, the TransferDecoder's rules and values), every
+        other frame (GetNodeInfo requests, other types) goes through the TransferDecoder."""
+        pk = self._rx
+        n = self.driver.receive_packed(pk)
+        if not n:
+            return 0
+        if self.bus_off:
+            self._own["bus_off_dropped"] += n
+            return n
+        intake = self._intake
+        if intake is not None:
+            cmds, transfers = intake.read(pk, self.decoder)
+            for cmd in cmds:
+                self._on_raw_command(cmd)
         else:
-            frames = iter(lambda: self.driver.receive(0), None)
-        for raw in frames:
-            n += 1
-            if self.bus_off:
-                self._own["bus_off_dropped"] += 1
-                continue
-            tr = feed(raw)
-            if tr is None:
-                continue
+            feed = self.decoder.feed
+            transfers = [tr for i in range(n) if (tr := feed(pk.frame(i))) is not None]
+        for tr in transfers:
             if tr.service_not_message:
                 if tr.request_not_response and tr.data_type_id == _INFO_KEY[1]:
                     self._answer_info(tr)

@@ -530,3 +530,51 @@ def test_send_packed_puts_send_frames_frames_on_the_wire_and_to_local_drivers(mc
     finally:
         tx_bus.close()
         rx_bus.close()
+
+
+def test_receive_packed_straight_from_the_socket_equals_receive_all(mcast_bus):
+    """BusDriver.receive_packed on an mcast bus whose only driver it is (each recvmmsg batch unpacked into
+    the arrays in one compiled call, no frame object) holds the frames receive_all returns on a bus with a
+    second driver (the copied path): the same ids, bytes, formats (base, extended, CAN FD) in order, more
+    than one batch and past the arrays' first size, malformed packets and rx_frames counted alike."""
+    from bridge.can.driver import PackedFrames
+    from bridge.can.recvmmsg import BATCH, DatagramReader
+
+    if not DatagramReader.available():
+        pytest.skip("no recvmmsg here: the copied path is the only one")
+    tx_bus, fast, plain = open_bus(mcast_bus), open_bus(mcast_bus), open_bus(mcast_bus)
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+    raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+    raw.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 0)
+    try:
+        rng = random.Random(3)
+        d_fast, d_plain, _second = fast.driver(), plain.driver(), plain.driver()
+        tx = tx_bus.driver()
+        pk_fast, pk_plain = PackedFrames(8), PackedFrames(8)
+        for n in (0, 1, 5, 2 * BATCH + 9):
+            for k in range(n):
+                if k % 17 == 3:
+                    raw.sendto(b"\x34\x29" + b"\x00" * 20, (tx_bus.group, MCAST_PORT))
+                elif k % 13 == 4:
+                    tx.send_frame(CANFrame(0x7FF & k, bytearray(b"base"), False))
+                elif k % 11 == 2:
+                    tx.send_frame(CANFrame(k, bytearray(range(12)), True, canfd=True))
+                else:
+                    data = bytearray(rng.randrange(256) for _ in range(rng.randint(0, 8)))
+                    tx.send(rng.randrange(1 << 29), data, True)
+            time.sleep(0.2)  # loopback delivery is immediate; a margin for a loaded machine
+            got = []
+            for d, pk in ((d_fast, pk_fast), (d_plain, pk_plain)):
+                m = d.receive_packed(pk)
+                assert m == pk.n
+                got.append([(f.id, bytes(f.data), f.extended, f.canfd) for f in map(pk.frame, range(m))])
+            assert got[0] == got[1]
+            assert len(got[0]) == n - len([k for k in range(n) if k % 17 == 3])
+        assert fast.pump_packed(d_fast, PackedFrames()) == 0  # the straight path was the one taken
+        assert plain.pump_packed(d_plain, PackedFrames()) is None  # a second driver: the copied path
+        assert not d_fast.queue and fast.counters["rx_frames"] == plain.counters["rx_frames"] > 2 * BATCH
+        assert fast.counters["malformed"] == plain.counters["malformed"] > 0
+    finally:
+        raw.close()
+        for b in (tx_bus, fast, plain):
+            b.close()

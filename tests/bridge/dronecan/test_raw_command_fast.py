@@ -147,3 +147,110 @@ def test_command_framer_equals_raw_command_then_raw_command_frames():
         with pytest.raises(info.type) as plain:
             raw_command(bad)
         assert str(info.value) == str(plain.value)
+
+
+def _raw_command_stream(rng):
+    """Frames (can_id, data, extended, canfd) of interleaved RawCommand transfers from three senders, good
+    and damaged (a payload bit flipped, a frame dropped, doubled or swapped, the toggle bit set on a single
+    frame, an empty frame, a continuation never started, a 40-frame transfer), among other traffic
+    (NodeStatus, a GetNodeInfo request, base ids, a CAN FD RawCommand frame)."""
+    import dronecan
+    from dronecan import transport
+
+    RC = dronecan.uavcan.equipment.esc.RawCommand
+    transfers = []
+    for _ in range(120):
+        raw = [rng.randint(-8192, 8191) for _ in range(rng.randint(0, 20))]
+        fr = [
+            (f.message_id, bytearray(f.bytes))
+            for f in transport.Transfer(
+                payload=RC(cmd=raw),
+                source_node_id=rng.choice([1, 42, 127]),
+                transfer_id=rng.randrange(32),
+                transfer_priority=rng.choice([0, 20, 31]),
+            ).to_frames()
+        ]
+        damage = rng.random()
+        if damage < 0.08 and fr[0][1]:
+            fr[0][1][rng.randrange(len(fr[0][1]))] ^= 1 << rng.randrange(8)
+        elif damage < 0.14 and len(fr) > 1:
+            del fr[rng.randrange(len(fr))]
+        elif damage < 0.18:
+            fr.insert(rng.randrange(len(fr) + 1), fr[rng.randrange(len(fr))])
+        elif damage < 0.22 and len(fr) > 2:
+            fr[0], fr[1] = fr[1], fr[0]
+        elif damage < 0.25 and len(fr) == 1:
+            fr[0][1][-1] |= 0x20
+        elif damage < 0.27:
+            fr.insert(rng.randrange(len(fr) + 1), (fr[0][0], bytearray()))
+        elif damage < 0.29:
+            fr.insert(0, (fr[0][0], bytearray([1, 2, 3, 0x20 | (fr[0][1][-1] & 0x1F)])))
+        transfers.append([(i, d, True, False) for i, d in fr])
+    long_id = (20 << 24) | (1030 << 8) | 9
+    tails = [(0x80 if f == 0 else 0x40 if f == 39 else 0) | 0x20 * (f & 1) | 3 for f in range(40)]
+    transfers.append(
+        [(long_id, bytearray([f, 0, 0, 0, 0, 0, 0, t]), True, False) for f, t in enumerate(tails)]
+    )
+    ns = transport.Transfer(
+        payload=dronecan.uavcan.protocol.NodeStatus(uptime_sec=5), source_node_id=12, transfer_id=1
+    ).to_frames()
+    transfers.append([(f.message_id, bytearray(f.bytes), True, False) for f in ns])
+    req = transport.Transfer(
+        payload=dronecan.uavcan.protocol.GetNodeInfo.Request(),
+        source_node_id=100,
+        dest_node_id=10,
+        transfer_id=2,
+        service_not_message=True,
+        request_not_response=True,
+    ).to_frames()
+    transfers.append([(f.message_id, bytearray(f.bytes), True, False) for f in req])
+    transfers.append([(0x123, bytearray(b"\x01\xc0"), False, False)])
+    transfers.append([((20 << 24) | (1030 << 8) | 5, bytearray(b"\x00" * 11 + b"\xc1"), True, True)])
+    stream = []  # the transfers' frames interleaved, each transfer's in its order
+    live = [list(t) for t in transfers]
+    while live:
+        t = rng.choice(live)
+        stream.append(t.pop(0))
+        if not t:
+            live.remove(t)
+    return stream
+
+
+def test_raw_command_intake_decodes_as_the_transfer_decoder_fed_frame_by_frame():
+    """RawCommandIntake.read (one compiled call per read over PackedFrames) gives the RawCommands a
+    TransferDecoder fed the same frames one by one decodes, in order, with the same counters and the same
+    transfers of the other frames (a RawCommand in CAN FD frames, dronecan's to decode, among them):
+    interleaved senders, damaged transfers, transfers split across reads, other traffic
+    (tests/bridge/dronecan/test_port.py proves that decoder against dronecan)."""
+    from bridge.can.driver import PackedFrames, WireFrame
+    from bridge.dronecan.port import MSG, SRV, TransferDecoder
+    from bridge.dronecan.raw_command_fast import RawCommandIntake
+
+    wanted = {(MSG, 1030), (SRV, 1), (MSG, 341)}
+    for seed in range(12):
+        rng = random.Random(seed)
+        stream = _raw_command_stream(rng)
+        plain = TransferDecoder(wanted=set(wanted), dest_ids={10})
+        want_cmds, want_other = [], []
+        for can_id, data, ext, fd in stream:
+            tr = plain.feed(WireFrame(can_id, bytearray(data), ext, 0.0, 0.0, fd))
+            if tr is not None:
+                if not tr.service_not_message and tr.data_type_id == 1030 and not getattr(tr, "canfd", False):
+                    want_cmds.append(list(tr.payload.cmd))
+                else:
+                    want_other.append((tr.data_type_id, tr.source_node_id, tr.transfer_id))
+        fast = TransferDecoder(wanted=set(wanted), dest_ids={10})
+        intake, pk = RawCommandIntake(), PackedFrames(4)
+        got_cmds, got_other = [], []
+        i = 0
+        while i < len(stream):  # reads of 0..70 frames: transfers split across reads, the arrays grown
+            chunk = stream[i : i + rng.choice([0, 1, 2, 3, 5, 8, 70])]
+            i += len(chunk)
+            pk.fill([WireFrame(c, bytearray(d), e, 0.0, 0.0, f) for c, d, e, f in chunk])
+            cmds, others = intake.read(pk, fast)
+            got_cmds += cmds
+            got_other += [(tr.data_type_id, tr.source_node_id, tr.transfer_id) for tr in others]
+        assert got_cmds == want_cmds, seed
+        assert got_other == want_other, seed
+        assert fast.counters == plain.counters, seed
+        assert plain.counters["bad_frames"] > 0 and len(want_cmds) > 60 and want_other
