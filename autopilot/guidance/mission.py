@@ -169,6 +169,7 @@ class MissionGuidance:
         self._hold_until = 0.0
         self._reached: list[int] = []
         self._last_ref: Reference | None = None
+        self._held: tuple[Reference | None, Reference] | None = None  # (_last_ref, its hold) of _hold_ref
         self._resume: tuple[list[_Target], int] | None = None
         self._actions: list[MissionItem] = []  # due action items, drained by pop_actions()
         self._start_actions: list[MissionItem] = []  # action items before the first NAV item
@@ -588,10 +589,17 @@ class MissionGuidance:
         return ref
 
     def _hold_ref(self) -> Reference:
-        rows = np.zeros((3, 6))  # held still: rates and accelerations zero
-        if self._last_ref is not None:
-            rows[0] = self._last_ref.eta_r
-        return Reference.of_rows(rows)
+        """The last reference held still (rates and accelerations zero). One object per last reference, handed
+        out again while it holds (the guidance holds for most steps of a mission; nobody writes into a
+        Reference, and the recorders copy its rows)."""
+        src = self._last_ref
+        held = self._held
+        if held is None or held[0] is not src:
+            rows = np.zeros((3, 6))
+            if src is not None:
+                rows[0] = src.eta_r
+            held = self._held = (src, Reference.of_rows(rows))
+        return held[1]
 
     def reference(self, t: float, eta) -> Reference:
         """Reference at time t (s) for the vehicle at eta (a flat float64 array of 6, measured). Advances the

@@ -11,7 +11,9 @@ import pytest
 
 from autopilot.guidance.mission import MissionGuidance
 from autopilot.guidance.mission_items import MissionItem
+from autopilot.types import Reference
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
+from tests.bits import same_bits
 
 O = DEFAULT_ORIGIN
 
@@ -212,3 +214,46 @@ def test_set_current_ends_a_hold():
     _, refs, reached = fly(g)
     assert [s for s, _ in reached] == [2]
     np.testing.assert_allclose(refs[-1, :3], [6, 0, 1], atol=0.02)
+
+
+def _hold_ref_fresh(g):
+    """The oracle: the hold reference built afresh every call (the code before the hold was kept)."""
+    rows = np.zeros((3, 6))
+    if g._last_ref is not None:
+        rows[0] = g._last_ref.eta_r
+    return Reference.of_rows(rows)
+
+
+def test_the_kept_hold_reference_is_the_fresh_one_bit_for_bit():
+    """A mission with holds, approaches that wait for a lagging vehicle, a hold and RTL on the way: every
+    reference equals, bit for bit, what a twin that builds each hold afresh returns; a new last reference
+    gives a new hold."""
+    items = [wp(0, 2, 1, 1, hold=1.0), wp(1, 2, 3, 2, yaw_deg=90.0), wp(2, 0, 0, 0.5, hold=0.5)]
+    a, b = MissionGuidance(O), MissionGuidance(O)
+    b._hold_ref = lambda: _hold_ref_fresh(b)
+    rng = np.random.default_rng(5)
+    eta = np.zeros(6)
+    for g in (a, b):
+        g.load(items, eta)
+    held_ids, held, t = set(), 0, 0.0
+    for k in range(5000):
+        t += 0.02
+        if k == 900:
+            for g in (a, b):
+                g.hold(eta)
+        if k == 1200:
+            for g in (a, b):
+                g.resume()
+        if k == 2400:
+            for g in (a, b):
+                g.return_to_launch()
+        ra, rb = a.reference(t, eta), b.reference(t, eta)
+        for x, y in ((ra.eta_r, rb.eta_r), (ra.eta_r_dot, rb.eta_r_dot), (ra.eta_r_ddot, rb.eta_r_ddot)):
+            assert same_bits(x, y), k
+        assert a.pop_reached() == b.pop_reached() and a.finished == b.finished
+        if not ra.eta_r_dot.any() and not ra.eta_r_ddot.any():
+            held_ids.add(id(ra))
+            held += 1
+        eta = eta + 0.1 * (ra.eta_r - eta) + rng.normal(0.0, 0.002, 6)  # a vehicle that lags behind
+    # holds kept (a few objects for hundreds of held steps), and renewed with each last reference
+    assert a.finished and held > 500 and 3 <= len(held_ids) < 100, (held, len(held_ids))
