@@ -13,6 +13,13 @@ microseconds instead of tens of numpy calls:
 
 Frames/units: body FRD for acc (m/s^2), gyro (rad/s) and mag (gauss); NED for the translation state (m, m/s,
 m/s^2). Quaternions scalar-first, body -> NED. Every array is updated in place.
+
+The estimator's whole state lives in one float64 array (NavigationEstimator._s, layout S_* below: attitude,
+bias, rate, the three axis filters, the packed gains, the source clocks, counters and the pressure constants),
+so a regular IMU or pressure sample is one compiled call on it (imu_intake, pressure_intake,
+imu_pressure_intake) with the sample's own arrays: no Python bookkeeping, no array built per sample. Those
+three take exactly float64 vectors (explicit signatures, no compile at run time): any other input raises
+numba's TypeError, and the estimator then takes its general path, which converts and checks.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ import math
 
 import numpy as np
 from numba import njit
+from numba import types as nt
 
 from common.checks import all_finite
 from common.frames import quat_euler3, quat_mul4, quat_rot9, quat_unit4
@@ -143,20 +151,6 @@ def scalar_update(x, p, idx, z, r, may_reject) -> bool:
 
 
 @njit(cache=True, fastmath=False)
-def estimate_out(q, x, omega, eta, nu) -> None:
-    """eta = [p (x[:, 0]), ZYX Euler of q], nu = [R(q)' v (x[:, 1]), omega], written in place (6 each)."""
-    w, qx, qy, qz = q[0], q[1], q[2], q[3]
-    eta[0], eta[1], eta[2] = x[0, 0], x[1, 0], x[2, 0]
-    eta[3], eta[4], eta[5] = quat_euler3(w, qx, qy, qz)
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rot9(w, qx, qy, qz)
-    v0, v1, v2 = x[0, 1], x[1, 1], x[2, 1]
-    nu[0] = r00 * v0 + r10 * v1 + r20 * v2
-    nu[1] = r01 * v0 + r11 * v1 + r21 * v2
-    nu[2] = r02 * v0 + r12 * v1 + r22 * v2
-    nu[3], nu[4], nu[5] = omega[0], omega[1], omega[2]
-
-
-@njit(cache=True, fastmath=False)
 def imu_sample_ok(acc, gyr, mag, has_mag, acc_max, gyr_max) -> bool:
     """True when accel and gyro (3 each, and mag when has_mag) are finite and within full scale
     (|a_i| <= acc_max m/s^2, |w_i| <= gyr_max rad/s): update_imu's input checks in one call."""
@@ -197,65 +191,194 @@ def axis_update(x, p, axis, idx, z, r, may_reject) -> bool:
     return scalar_update(x[axis], p[axis], idx, z, r, may_reject)
 
 
+# ----------------------------------------------------------------------------- the estimator's state array
+G = 9.80665  # standard gravity, m/s^2 (the pressure depth's rho g)
+MAX_TIME_JUMP_S = 5.0  # navigation.MAX_TIME_JUMP_S: a stamp this far from the newest is not a regular one
+PRESSURE_MAX_PA = 1.2e8  # navigation.PRESSURE_MAX_PA: deeper than the deepest ocean (~1.1e8 Pa at 11 km)
+NAN = math.nan
+
+# NavigationEstimator._s: the slots of its state (a time NaN = none yet; flags and counts as 0.0 / 1.0 / n)
+S_Q, S_BIAS, S_OMEGA, S_X, S_P = 0, 4, 7, 10, 19  # q (4), gyro bias (3), omega (3), x (3 x 3), P (3 x 3 x 3)
+S_PAR = 46  # the packed gains (N_IMU_PAR, PAR_* offsets)
+S_T_IMU, S_T_PRESSURE, S_T_NAVFIX, S_T_GPS = 55, 56, 57, 58  # each source's last sample time (s)
+S_T_NOW, S_T_COAST, S_JUMPS, S_ATT_INIT = 59, 60, 61, 62  # newest time, coasting time, time jumps, levelled
+S_POS_INIT = 63  # per NED axis: the filter holds a position (3)
+S_CONS, S_REJ, S_REJ_TOTAL = 66, 69, 72  # per source (navfix, gps, pressure): refused in a row, in all; total
+S_P_ATM, S_RHO, S_BAND, S_R_DEPTH, S_LEVER = 73, 74, 75, 76, 77  # Pa, kg/m^3, m, m^2, the port (3, body m)
+N_STATE = 80
+K_NAVFIX, K_GPS, K_PRESSURE = 0, 1, 2  # offsets in S_CONS and S_REJ
+
+
 @njit(cache=True, fastmath=False)
-def imu_pressure_update(q, bias, omega, x, p, acc, gyr, mag, has_mag, dt, par, z, r, may_reject) -> int:
-    """One sensor instant of IMU and pressure in one call: imu_update, then (when it took the sample) the
-    depth update of the z filter, axis_update(x, p, 2, 0, z, r, may_reject) (z: NED m of the body origin,
-    r: variance m^2). -1: the IMU sample refused, nothing changed; 0: IMU stepped, depth rejected; 1: both
-    taken. The same arithmetic as the two calls one after the other (fastmath off: no contraction)."""
-    if not imu_update(q, bias, omega, x, p, acc, gyr, mag, has_mag, dt, par):
-        return -1
-    return 1 if scalar_update(x[2], p[2], 0, z, r, may_reject) else 0
+def _imu_dt(s, t) -> float:
+    """The interval (s) of an IMU sample at t when it is the regular case (a levelled filter, t within
+    MAX_TIME_JUMP_S of the newest time, 0 < t - the last IMU time <= 0.5 s), else -1.0."""
+    if not abs(t - s[S_T_NOW]) <= MAX_TIME_JUMP_S or s[S_ATT_INIT] == 0.0:  # NaN (no time yet) fails too
+        return -1.0
+    dt = t - s[S_T_IMU]
+    return dt if 0.0 < dt <= 0.5 else -1.0
+
+
+@njit(cache=True, fastmath=False)
+def _depth_regular(s, pa, imu_alive) -> float:
+    """The depth (m) of a pressure pa (Pa) when it is the regular case (pa in (0, PRESSURE_MAX_PA], the IMU
+    alive, the port at the origin, the depth filter anchored, the depth below the surface band), else NaN."""
+    if not (0.0 < pa <= PRESSURE_MAX_PA) or not imu_alive:
+        return NAN
+    if s[S_LEVER] != 0.0 or s[S_LEVER + 1] != 0.0 or s[S_LEVER + 2] != 0.0 or s[S_POS_INIT + 2] == 0.0:
+        return NAN
+    depth = (pa - s[S_P_ATM]) / (s[S_RHO] * G)
+    return depth if depth > s[S_BAND] else NAN
+
+
+@njit(cache=True, fastmath=False)
+def _imu_take(s, acc, gyr, mag, has_mag, t, dt) -> bool:
+    """The IMU step of a regular sample (False, nothing changed: not 3-vectors, not finite or beyond full
+    scale) and its bookkeeping: the IMU time t, the newest time, no time jump pending."""
+    if acc.shape[0] != 3 or gyr.shape[0] != 3 or (has_mag and mag.shape[0] != 3):
+        return False
+    if not imu_sample_ok(acc, gyr, mag, has_mag, s[S_PAR + PAR_ACC_MAX], s[S_PAR + PAR_GYR_MAX]):
+        return False
+    par = s[S_PAR : S_PAR + N_IMU_PAR]
+    imu_step(
+        s[S_Q : S_Q + 4], s[S_BIAS : S_BIAS + 3], s[S_OMEGA : S_OMEGA + 3], s[S_X : S_X + 9].reshape((3, 3)),
+        s[S_P : S_P + 27].reshape((3, 3, 3)), acc, gyr, mag, has_mag, dt, par[PAR_G], par[PAR_KP],
+        par[PAR_KI], par[PAR_KMAG], par[PAR_DECL], par[PAR_QACC], par[PAR_QBIAS],
+    )  # fmt: skip
+    s[S_JUMPS] = 0.0
+    s[S_T_IMU] = t
+    if t > s[S_T_NOW]:
+        s[S_T_NOW] = t
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def _depth_take(s, t, depth) -> None:
+    """The depth update (z of the body origin = depth, the port at the origin) of a regular pressure sample
+    at t and its bookkeeping: the pressure time, no coasting; accepted: none rejected in a row, refused (5
+    sigma, while fewer than 5 in a row were): one more in a row and in all."""
+    s[S_T_PRESSURE] = t
+    s[S_T_COAST] = NAN
+    cons = s[S_CONS + K_PRESSURE]
+    x, p = s[S_X : S_X + 9].reshape((3, 3)), s[S_P : S_P + 27].reshape((3, 3, 3))
+    if scalar_update(x[2], p[2], 0, depth - 0.0, s[S_R_DEPTH], cons < 5.0):
+        s[S_CONS + K_PRESSURE] = 0.0
+    else:
+        s[S_CONS + K_PRESSURE] = cons + 1.0
+        s[S_REJ + K_PRESSURE] += 1.0
+        s[S_REJ_TOTAL] += 1.0
+
+
+_C = nt.float64[::1]  # a contiguous float64 vector
+_A = nt.float64[:]  # any float64 vector (strided views)
+_IMU_SIGS = [nt.boolean(_C, v, v, m, nt.float64) for v in (_C, _A) for m in (v, nt.none)]
+_F = nt.float64
+_IMU_P_SIGS = [nt.boolean(_C, v, v, m, _F, _F, _F) for v in (_C, _A) for m in (v, nt.none)]
+
+
+@njit(_IMU_SIGS, cache=True, fastmath=False)
+def imu_intake(s, acc, gyr, mag, t) -> bool:
+    """NavigationEstimator.update_imu of a regular sample on the state s in one call: True, done; False,
+    nothing changed (the first samples, gaps, stale or repeated stamps, refused samples: the general path
+    takes them). acc (m/s^2), gyr (rad/s), mag (gauss or None), body FRD; t (s)."""
+    dt = _imu_dt(s, t)
+    if dt < 0.0:
+        return False
+    if mag is None:
+        return _imu_take(s, acc, gyr, acc, False, t, dt)
+    return _imu_take(s, acc, gyr, mag, True, t, dt)
+
+
+@njit(nt.boolean(_C, nt.float64, nt.float64, nt.float64), cache=True, fastmath=False)
+def pressure_intake(s, t, pa, imu_timeout) -> bool:
+    """NavigationEstimator.update_pressure of a regular sample (t finite and within MAX_TIME_JUMP_S of the
+    newest time, the IMU alive: its last sample at most imu_timeout s old or none yet, then _depth_regular)
+    in one call: True, done; False, nothing changed."""
+    t_imu = s[S_T_IMU]
+    if not abs(t) <= math.inf or not abs(t - s[S_T_NOW]) <= MAX_TIME_JUMP_S:
+        return False
+    if not (t_imu != t_imu or t - t_imu <= imu_timeout):  # the IMU lost: the general path coasts
+        return False
+    depth = _depth_regular(s, pa, True)
+    if depth != depth:
+        return False
+    s[S_JUMPS] = 0.0
+    if t > s[S_T_NOW]:
+        s[S_T_NOW] = t
+    _depth_take(s, t, depth)
+    return True
+
+
+@njit(_IMU_P_SIGS, cache=True, fastmath=False)
+def imu_pressure_intake(s, acc, gyr, mag, t, pa, imu_timeout) -> bool:
+    """imu_intake then pressure_intake of one instant t in one call, when both are the regular case: True,
+    done; False, nothing changed (the caller makes the two calls). imu_timeout (s): the pressure's "IMU
+    alive" holds when it is >= 0, the IMU sample being of the same instant."""
+    dt = _imu_dt(s, t)
+    if dt < 0.0:
+        return False
+    depth = _depth_regular(s, pa, imu_timeout >= 0.0)
+    if depth != depth:
+        return False
+    if mag is None:
+        took = _imu_take(s, acc, gyr, acc, False, t, dt)
+    else:
+        took = _imu_take(s, acc, gyr, mag, True, t, dt)
+    if took:
+        _depth_take(s, t, depth)
+    return took
 
 
 @njit(cache=True, fastmath=False)
 def imu_pressure_run(
-    q, bias, omega, x, p, par, t, acc, gyr, mag, flags, imu_mask, mag_mask, p_mask, pressure, p_scale, k0,
-    stop, t_prev, t_now, jump_max, pa_max, p_atm, rho_g, band, r, cons, out,
-) -> int:  # fmt: skip
-    """Instants k0, k0 + 1, ... (< stop) each as imu_update (an IMU-only instant) or imu_pressure_update (with
-    pressure), for as long as each is the regular case: the IMU measured (flags & imu_mask; the magnetometer
-    with flags & mag_mask, the pressure with flags & p_mask), its time t within jump_max s of the newest
-    (t_now) and 0 < t - t_prev <= 0.5 s after the last IMU sample, a pressure pa = pressure * p_scale (Pa)
-    in (0, pa_max] with the depth (pa - p_atm) / rho_g (m) below band, the IMU sample taken; the depth
-    update may reject while fewer than 5 in a row were (cons). Returns the instants taken; out = [t_prev,
-    t_now, cons, rejected, the last depth update's t or NaN] after them. acc, gyr, mag: (k, 3) body FRD
-    (m/s^2, rad/s, gauss); the arithmetic is the one-instant calls' (fastmath off)."""
+    s, t, acc, gyr, mag, flags, imu_mask, mag_mask, p_mask, pressure, p_scale, k0, stop, imu_timeout
+) -> int:
+    """Instants k0, k0 + 1, ... (< stop) each as imu_intake (an IMU-only instant) or imu_pressure_intake
+    (with pressure) on the state s, for as long as each is the regular case: the IMU measured (flags &
+    imu_mask; the magnetometer with flags & mag_mask, the pressure with flags & p_mask), a pressure pa =
+    pressure * p_scale (Pa). None at all unless the filter is levelled, the depth anchored, the port at the
+    origin and imu_timeout >= 0 (s). Returns the instants taken. acc, gyr, mag: (k, 3) body FRD (m/s^2,
+    rad/s, gauss)."""
+    if s[S_ATT_INIT] == 0.0 or s[S_POS_INIT + 2] == 0.0 or not imu_timeout >= 0.0:
+        return 0
+    if s[S_LEVER] != 0.0 or s[S_LEVER + 1] != 0.0 or s[S_LEVER + 2] != 0.0:
+        return 0
     n = 0
-    rejected = 0
-    t_p = math.nan
     for i in range(k0, stop):
         ti = t[i]
         f = np.int64(flags[i])
-        if (f & imu_mask) == 0 or not abs(ti - t_now) <= jump_max:
+        if (f & imu_mask) == 0:
             break
-        dt = ti - t_prev
-        if not (0.0 < dt <= 0.5):
+        dt = _imu_dt(s, ti)
+        if dt < 0.0:
             break
         has_p = (f & p_mask) != 0
         depth = 0.0
         if has_p:
-            pai = pressure[i] * p_scale
-            if not (0.0 < pai <= pa_max):  # NaN fails too
+            depth = _depth_regular(s, pressure[i] * p_scale, True)
+            if depth != depth:
                 break
-            depth = (pai - p_atm) / rho_g
-            if depth <= band:
-                break
-        if not imu_update(q, bias, omega, x, p, acc[i], gyr[i], mag[i], (f & mag_mask) != 0, dt, par):
+        if not _imu_take(s, acc[i], gyr[i], mag[i], (f & mag_mask) != 0, ti, dt):
             break
         if has_p:
-            if scalar_update(x[2], p[2], 0, depth - 0.0, r, cons < 5):
-                cons = 0
-            else:
-                cons += 1
-                rejected += 1
-            t_p = ti
-        t_prev = ti
-        if ti > t_now:
-            t_now = ti
+            _depth_take(s, ti, depth)
         n += 1
-    out[0], out[1], out[2], out[3], out[4] = t_prev, t_now, cons, rejected, t_p
     return n
+
+
+@njit(cache=True, fastmath=False)
+def estimate_state(s, eta, nu) -> None:
+    """eta = [p (x[:, 0]), ZYX Euler of q], nu = [R(q)' v (x[:, 1]), omega] of the state s, written in place
+    (6 each)."""
+    w, qx, qy, qz = s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3]
+    eta[0], eta[1], eta[2] = s[S_X], s[S_X + 3], s[S_X + 6]
+    eta[3], eta[4], eta[5] = quat_euler3(w, qx, qy, qz)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rot9(w, qx, qy, qz)
+    v0, v1, v2 = s[S_X + 1], s[S_X + 4], s[S_X + 7]
+    nu[0] = r00 * v0 + r10 * v1 + r20 * v2
+    nu[1] = r01 * v0 + r11 * v1 + r21 * v2
+    nu[2] = r02 * v0 + r12 * v1 + r22 * v2
+    nu[3], nu[4], nu[5] = s[S_OMEGA], s[S_OMEGA + 1], s[S_OMEGA + 2]
 
 
 @njit(cache=True, fastmath=False)
@@ -295,8 +418,8 @@ _warm = False
 
 
 def warm_up() -> None:
-    """Load (or compile) imu_step once, at start-up rather than at the first IMU sample (~1 s on a busy
-    machine even from numba's cache). Idempotent."""
+    """Load (or compile) the kernels without explicit signatures once, at start-up rather than at the first
+    sample (~1 s on a busy machine even from numba's cache). Idempotent."""
     global _warm
     if _warm:
         return
@@ -309,7 +432,6 @@ def warm_up() -> None:
     all_finite(z3)
     imu_sample_ok(z3, z3, z3, True, 1.0, 1.0)
     scalar_update(np.zeros(3), np.eye(3), 0, 0.0, 1.0, True)
-    estimate_out(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros((3, 3)), z3, np.empty(6), np.empty(6))
     par = np.array([9.80665, 0.5, 0.02, 0.3, 0.0, 0.0025, 1e-6, 160.0, 35.0])
     imu_update(
         np.array([1.0, 0.0, 0.0, 0.0]), z3.copy(), z3.copy(), np.zeros((3, 3)), np.zeros((3, 3, 3)),
@@ -317,16 +439,11 @@ def warm_up() -> None:
     )  # fmt: skip
     p3 = np.tile(np.eye(3), (3, 1, 1))
     axis_update(np.zeros((3, 3)), p3, 2, 0, 0.0, 1.0, True)
-    imu_pressure_update(
-        np.array([1.0, 0.0, 0.0, 0.0]), z3.copy(), z3.copy(), np.zeros((3, 3)), np.tile(np.eye(3), (3, 1, 1)),
-        np.array([0.0, 0.0, -9.8]), z3.copy(), z3.copy(), True, 0.004, par, 0.0, 1.0, True,
-    )  # fmt: skip
+    st = np.zeros(N_STATE)  # imu_intake & co. are compiled for their signatures at import (from the cache)
+    estimate_state(st, np.empty(6), np.empty(6))
     row = np.zeros((2, 12))  # strided columns of a (k, n) matrix (k >= 2), as the HIL source views its read
-    imu_pressure_run(
-        np.array([1.0, 0.0, 0.0, 0.0]), z3.copy(), z3.copy(), np.zeros((3, 3)), np.tile(np.eye(3), (3, 1, 1)),
-        par, np.zeros(2), row[:, 0:3], row[:, 3:6], row[:, 6:9], row[:, 9], 1, 2, 4, row[:, 10], 100.0,
-        0, 0, 0.0, 0.0, 5.0, 1.2e8, 101325.0, 9777.0, 0.02, 4e-4, 0, np.zeros(5),
-    )  # fmt: skip
+    imu_pressure_run(st, np.zeros(2), row[:, 0:3], row[:, 3:6], row[:, 6:9], row[:, 9], 1, 2, 4, row[:, 10],
+                     100.0, 0, 0, 0.1)  # fmt: skip
     navfix_update(np.zeros((3, 3)), p3, z3, z3, True, 1.0, 1.0, True)
     navfix_inputs_plain(z3, z3, np.array([1.0, 0.0, 0.0, 0.0]), True, 1.0, 1.0)
     _warm_frames()  # quat_to_rot_into of the navigation fix

@@ -42,11 +42,17 @@ depth 0.02 m, accelerometer white noise 0.05 m/s^2, bias random walk 1e-3 m/s^2/
 from __future__ import annotations
 
 import math
+from collections.abc import MutableMapping
 
 import numpy as np
 
 from autopilot.estimation.kernels import (
+    K_GPS,
+    K_NAVFIX,
+    K_PRESSURE,
+    MAX_TIME_JUMP_S,
     N_IMU_PAR,
+    N_STATE,
     PAR_ACC_MAX,
     PAR_DECL,
     PAR_G,
@@ -56,31 +62,57 @@ from autopilot.estimation.kernels import (
     PAR_KP,
     PAR_QACC,
     PAR_QBIAS,
+    PRESSURE_MAX_PA,
+    S_ATT_INIT,
+    S_BAND,
+    S_BIAS,
+    S_CONS,
+    S_JUMPS,
+    S_LEVER,
+    S_OMEGA,
+    S_P,
+    S_P_ATM,
+    S_PAR,
+    S_POS_INIT,
+    S_Q,
+    S_R_DEPTH,
+    S_REJ,
+    S_REJ_TOTAL,
+    S_RHO,
+    S_T_COAST,
+    S_T_GPS,
+    S_T_IMU,
+    S_T_NAVFIX,
+    S_T_NOW,
+    S_T_PRESSURE,
+    S_X,
+    G,
     all_finite,
     axis_update,
-    estimate_out,
+    estimate_state,
+    imu_intake,
+    imu_pressure_intake,
     imu_pressure_run,
-    imu_pressure_update,
     imu_sample_ok,
     imu_update,
     navfix_inputs_plain,
     navfix_update,
+    pressure_intake,
     warm_up,
 )
 from common.frames import euler_to_quat, quat_to_rot, quat_to_rot_into
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
 
-G = 9.80665  # standard gravity, m/s^2
 # Full scale of common MEMS IMUs (+-16 g, +-2000 deg/s): a sample beyond it is broken, not motion. Refusing it
 # (ValueError, counted by the caller) keeps one absurd but finite sample from flinging the Kalman state away.
 IMU_ACCEL_MAX = 16.0 * G  # m/s^2
 IMU_GYRO_MAX = math.radians(2000.0)  # rad/s
-PRESSURE_MAX_PA = 1.2e8  # deeper than the deepest ocean (~1.1e8 Pa at 11 km)
 NAVFIX_POS_MAX_M = 1e6  # a fix 1000 km from home is broken
 NAVFIX_VEL_MAX = 100.0  # m/s
-# A sample stamped this far (s) from the newest time seen is refused, so one bogus stamp cannot make every
-# source look stale forever; this many such samples in a row are a real new time base (a restarted simulator).
-MAX_TIME_JUMP_S = 5.0
+# G (m/s^2), PRESSURE_MAX_PA (deeper than the deepest ocean) and MAX_TIME_JUMP_S come from the kernels: a
+# sample stamped MAX_TIME_JUMP_S (s) from the newest time seen is refused, so one bogus stamp cannot make
+# every source look stale forever; this many such samples in a row are a real new time base (a restarted
+# simulator).
 TIME_RESYNC_SAMPLES = 50
 _NO_MAG = np.zeros(3)  # placeholder for the compiled IMU step when no magnetometer sample came
 _NO_QUAT = np.zeros(4)  # placeholder for the nav-fix check when the fix has no attitude
@@ -122,28 +154,116 @@ RANGE_MAX_M = 1000.0  # a down-looking range beyond this is broken (a DVL's bott
 
 
 def _packed(index: int, doc: str) -> property:
-    """An attribute kept in the packed parameter array of the compiled IMU step
-    (NavigationEstimator._imu_par), so a change (e.g. the GCS's declination parameter) reaches the next
-    sample."""
+    """A number kept in the estimator's state array (NavigationEstimator._s, slot ``index``), so a change
+    (e.g. the GCS's declination parameter) reaches the next compiled update."""
 
     def get(self) -> float:
-        return float(self._imu_par[index])
+        return float(self._s[index])
 
     def set_(self, value: float) -> None:
-        self._imu_par[index] = float(value)
+        self._s[index] = float(value)
 
     return property(get, set_, doc=doc)
+
+
+def _view(start: int, shape: tuple[int, ...], doc: str) -> property:
+    """An array attribute that is a view of the state array's slots start.. (shape): read, it is the live
+    state (writes through); assigned, the value is copied in."""
+    n = math.prod(shape)
+
+    def get(self) -> np.ndarray:
+        return self._s[start : start + n].reshape(shape)
+
+    def set_(self, value) -> None:
+        self._s[start : start + n].reshape(shape)[...] = value
+
+    return property(get, set_, doc=doc)
+
+
+def _stamp(index: int, doc: str) -> property:
+    """A time (s) or None kept in the state array's slot ``index`` (None as NaN)."""
+
+    def get(self) -> float | None:
+        v = float(self._s[index])
+        return None if v != v else v
+
+    def set_(self, value: float | None) -> None:
+        self._s[index] = math.nan if value is None else float(value)
+
+    return property(get, set_, doc=doc)
+
+
+def _count_slot(index: int, doc: str, kind: type = int) -> property:
+    """A count (or, kind=bool, a flag) kept in the state array's slot ``index``."""
+
+    def get(self):
+        return kind(self._s[index])
+
+    def set_(self, value) -> None:
+        self._s[index] = float(value)
+
+    return property(get, set_, doc=doc)
+
+
+class _Slots(MutableMapping):
+    """Named slots of the estimator's state array read and written as a dict (a fixed set of keys): times
+    with None as NaN (ints=False) or counts (ints=True). The compiled updates write the same slots."""
+
+    __slots__ = ("_a", "_at", "_ints")
+
+    def __init__(self, a: np.ndarray, at: dict[str, int], ints: bool) -> None:
+        self._a, self._at, self._ints = a, at, ints
+
+    def __getitem__(self, key: str):
+        v = float(self._a[self._at[key]])
+        if self._ints:
+            return int(v)
+        return None if v != v else v
+
+    def __setitem__(self, key: str, value) -> None:
+        self._a[self._at[key]] = math.nan if value is None else float(value)
+
+    def __delitem__(self, key: str) -> None:
+        raise TypeError(f"the estimator's {key!r} slot cannot be removed")
+
+    def __iter__(self):
+        return iter(self._at)
+
+    def __len__(self) -> int:
+        return len(self._at)
+
+    def __repr__(self) -> str:
+        return repr(dict(self))
 
 
 class NavigationEstimator:
     """Fuses IMU, pressure, nav fixes and GPS; estimate() -> (eta, nu). Times t in seconds (any epoch)."""
 
-    k_p = _packed(PAR_KP, "Mahony proportional gain (rad/s)")
-    k_i = _packed(PAR_KI, "Mahony integral (gyro bias) gain (rad/s^2 per rad)")
-    k_mag = _packed(PAR_KMAG, "heading gain of the magnetometer (rad/s per rad)")
-    declination = _packed(PAR_DECL, "magnetic declination, east of true north (rad)")
-    q_acc = _packed(PAR_QACC, "accelerometer white-noise variance density ((m/s^2)^2 s)")
-    q_bias = _packed(PAR_QBIAS, "accelerometer bias random-walk variance density ((m/s^2)^2 / s)")
+    # the state lives in one array, self._s (autopilot.estimation.kernels: S_* slots), which the compiled
+    # updates change in place; these attributes read and write its slots
+    k_p = _packed(S_PAR + PAR_KP, "Mahony proportional gain (rad/s)")
+    k_i = _packed(S_PAR + PAR_KI, "Mahony integral (gyro bias) gain (rad/s^2 per rad)")
+    k_mag = _packed(S_PAR + PAR_KMAG, "heading gain of the magnetometer (rad/s per rad)")
+    declination = _packed(S_PAR + PAR_DECL, "magnetic declination, east of true north (rad)")
+    q_acc = _packed(S_PAR + PAR_QACC, "accelerometer white-noise variance density ((m/s^2)^2 s)")
+    q_bias = _packed(S_PAR + PAR_QBIAS, "accelerometer bias random-walk variance density ((m/s^2)^2 / s)")
+    rho = _packed(S_RHO, "water density (kg/m^3)")
+    p_atm = _packed(S_P_ATM, "atmospheric pressure (Pa)")
+    surface_band = _packed(S_BAND, "a pressure depth up to this (m) is at or above the surface")
+    r_depth = _packed(S_R_DEPTH, "pressure depth variance (m^2)")
+    q = _view(S_Q, (4,), "attitude quaternion, scalar-first, body -> NED")
+    gyro_bias = _view(S_BIAS, (3,), "estimated gyro bias (rad/s)")
+    omega = _view(S_OMEGA, (3,), "last bias-corrected body rate (rad/s)")
+    x = _view(S_X, (3, 3), "per NED axis: [p, v, b_a] (m, m/s, m/s^2)")
+    P = _view(S_P, (3, 3, 3), "per NED axis: the covariance of x")
+    pos_init = _view(S_POS_INIT, (3,), "per NED axis: 1.0 when the filter holds a position, else 0.0")
+    pressure_lever = _view(S_LEVER, (3,), "pressure port position (body FRD, m)")
+    _imu_par = _view(S_PAR, (N_IMU_PAR,), "the compiled IMU step's packed gains (PAR_* offsets)")
+    t_now = _stamp(S_T_NOW, "the newest sample time seen (s), None before the first")
+    _t_coast = _stamp(S_T_COAST, "the time the coasting prediction reached (s), None while the IMU is alive")
+    _time_jumps = _count_slot(S_JUMPS, "samples in a row refused as time jumps")
+    attitude_init = _count_slot(S_ATT_INIT, "the attitude is levelled", bool)
+    rejected_total = _count_slot(S_REJ_TOTAL, "fixes refused, all sources")
 
     # update_imu_pressure stands for update_imu + update_pressure only where a class keeps both (and the
     # depth helpers they use) as defined here; a subclass that changes one gets the two calls instead
@@ -186,10 +306,13 @@ class NavigationEstimator:
         if not (0.0 <= surface_band_m < 1.0):
             raise ValueError(f"surface_band_m must be in [0, 1) m, got {surface_band_m}")
         self._rot = np.empty((3, 3))  # scratch rotation matrix (never handed out)
-        self._imu_par = np.zeros(N_IMU_PAR)  # the compiled IMU step's constants (the properties above)
-        self._run_out = np.zeros(5)  # update_imu_pressure_run's: t_prev, t_now, cons, rejected, t of depth
-        par = self._imu_par
-        par[PAR_G], par[PAR_ACC_MAX], par[PAR_GYR_MAX] = G, IMU_ACCEL_MAX, IMU_GYRO_MAX
+        self._s = s = np.zeros(N_STATE)  # the whole state (kernels' S_* slots; the properties above)
+        s[S_PAR + PAR_G], s[S_PAR + PAR_ACC_MAX], s[S_PAR + PAR_GYR_MAX] = G, IMU_ACCEL_MAX, IMU_GYRO_MAX
+        stamps = {"imu": S_T_IMU, "pressure": S_T_PRESSURE, "navfix": S_T_NAVFIX, "gps": S_T_GPS}
+        self.t_last = _Slots(s, stamps, False)  # each source's last sample time (s), None before its first
+        kinds = {"navfix": K_NAVFIX, "gps": K_GPS, "pressure": K_PRESSURE}
+        self._consecutive = _Slots(s, {k: S_CONS + i for k, i in kinds.items()}, True)  # refused in a row
+        self.rejects = _Slots(s, {k: S_REJ + i for k, i in kinds.items()}, True)  # refused in all
         self.surface_band = float(surface_band_m)
         self.rho = float(water_density)
         self.p_atm = float(atmosphere_pa)
@@ -198,7 +321,7 @@ class NavigationEstimator:
         self.declination = float(mag_declination_rad)
         self.r_pos, self.r_vel, self.r_depth = sigma_pos**2, sigma_vel**2, sigma_depth**2
         self.q_acc, self.q_bias = sigma_acc**2, sigma_bias**2
-        self.pressure_lever = np.asarray(pressure_lever_body, dtype=float).reshape(3)
+        self.pressure_lever = np.asarray(pressure_lever_body, dtype=float).reshape(3)  # copied into the state
         self.timeouts = {"imu": 0.1, "pressure": 0.5, "navfix": 1.0, "gps": 2.0}
         if timeouts:
             self.timeouts.update(timeouts)
@@ -207,20 +330,22 @@ class NavigationEstimator:
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
+        """The state of a new estimator (the gains and constants are kept)."""
         self.q = np.array([1.0, 0.0, 0.0, 0.0])
         self.gyro_bias = np.zeros(3)
-        self.omega = np.zeros(3)  # last bias-corrected body rate, rad/s
+        self.omega = np.zeros(3)
         self.attitude_init = False
-        self.x = np.zeros((3, 3))  # per NED axis: [p, v, b_a]
+        self.x = np.zeros((3, 3))
         self.P = np.tile(np.diag([1e4, 1.0, 0.1]), (3, 1, 1))
-        self.pos_init = np.zeros(3, dtype=bool)
-        self.t_last: dict[str, float | None] = {"imu": None, "pressure": None, "navfix": None, "gps": None}
-        self.t_now: float | None = None
-        self.rejects = {"navfix": 0, "gps": 0, "pressure": 0}
-        self._consecutive = {"navfix": 0, "gps": 0, "pressure": 0}
+        self.pos_init = np.zeros(3)
+        for k in self.t_last:
+            self.t_last[k] = None
+        self.t_now = None
+        for k in self.rejects:
+            self.rejects[k] = self._consecutive[k] = 0
         self.rejected_total = 0
         self._time_jumps = 0
-        self._t_coast: float | None = None
+        self._t_coast = None
         self.bottom: tuple[float, float, float] | None = None  # update_range_down: (t, depth m, variance)
         self.range_used = self.range_rejects = 0
 
@@ -254,7 +379,8 @@ class NavigationEstimator:
                     f"{kind} time {t:.3f} s jumps {t - self.t_now:+.3f} s from {self.t_now:.3f} s"
                 )
             self.t_now = None  # the stream really moved on: adopt its time
-            self.t_last = dict.fromkeys(self.t_last)
+            for k in self.t_last:
+                self.t_last[k] = None
         self._time_jumps = 0
         self.t_last[kind] = t
         self.t_now = t if self.t_now is None else max(self.t_now, t)
@@ -286,38 +412,15 @@ class NavigationEstimator:
 
     def update_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss=None) -> None:
         """IMU sample: specific force (m/s^2), rates (rad/s), optional magnetic field (gauss); body FRD."""
-        # a regular step of a levelled filter: checks and step in one compiled call, the arrays read in place
-        # (the edges hand flat float64 arrays, which asarray passes through); the first samples, gaps and
-        # refused samples take _update_imu (which names the problem)
+        # a regular step of a levelled filter, checks and bookkeeping included, in one compiled call on the
+        # state array with the caller's float64 vectors read in place; other inputs (lists, other dtypes:
+        # numba's TypeError), the first samples, gaps and refused samples take _update_imu (which converts
+        # and names the problem)
         try:
-            tf = float(t)
-            acc = np.asarray(accel_frd, dtype=float)
-            gyr = np.asarray(gyro_frd, dtype=float)
-            mag = None if mag_frd_gauss is None else np.asarray(mag_frd_gauss, dtype=float)
-        except (TypeError, ValueError):
-            acc = None
-        t_now = self.t_now
-        if (
-            acc is not None
-            and t_now is not None
-            and abs(tf - t_now) <= MAX_TIME_JUMP_S  # NaN/inf fail here
-            and self.attitude_init
-            and acc.shape == (3,) == gyr.shape
-            and (mag is None or mag.shape == (3,))
-        ):
-            t_last = self.t_last
-            t_prev = t_last["imu"]
-            if t_prev is not None and 0.0 < tf - t_prev <= 0.5:
-                has_mag = mag is not None
-                if imu_update(
-                    self.q, self.gyro_bias, self.omega, self.x, self.P, acc, gyr,
-                    mag if has_mag else _NO_MAG, has_mag, tf - t_prev, self._imu_par,
-                ):  # fmt: skip
-                    self._time_jumps = 0  # _tick's usual case
-                    t_last["imu"] = tf
-                    if tf > t_now:
-                        self.t_now = tf
-                    return
+            if imu_intake(self._s, accel_frd, gyro_frd, mag_frd_gauss, t):
+                return
+        except TypeError:
+            pass
         self._update_imu(t, accel_frd, gyro_frd, mag_frd_gauss)
 
     def update_imu_pressure(self, t: float, accel_frd, gyro_frd, mag_frd_gauss, abs_pressure_pa) -> bool:
@@ -326,58 +429,14 @@ class NavigationEstimator:
         interval in (0, 0.5] s, the depth below the surface band, a depth filter already anchored, a port at
         the origin): True then, with the state of the two calls bit for bit. False: nothing changed (the
         caller makes the two calls, which handle and name the rest)."""
-        t_now = self.t_now
-        t_prev = self.t_last["imu"]
-        if not self._fuse_imu_pressure or t_now is None or t_prev is None:
-            return False
-        if not self.attitude_init or not self.pos_init[2]:
+        if not self._fuse_imu_pressure:
             return False
         try:
-            tf, pa = float(t), float(abs_pressure_pa)
-            acc = np.asarray(accel_frd, dtype=float)
-            gyr = np.asarray(gyro_frd, dtype=float)
-            mag = None if mag_frd_gauss is None else np.asarray(mag_frd_gauss, dtype=float)
-        except (TypeError, ValueError):
+            return imu_pressure_intake(
+                self._s, accel_frd, gyro_frd, mag_frd_gauss, t, abs_pressure_pa, self.timeouts["imu"]
+            )
+        except TypeError:  # not float64 vectors and numbers: the two calls convert them
             return False
-        lv = self.pressure_lever
-        if (
-            not abs(tf - t_now) <= MAX_TIME_JUMP_S  # NaN/inf fail here
-            or not 0.0 < tf - t_prev <= 0.5
-            or not 0 < pa <= PRESSURE_MAX_PA
-            or acc.shape != (3,)
-            or gyr.shape != (3,)
-            or (mag is not None and mag.shape != (3,))
-            or lv[0] != 0.0
-            or lv[1] != 0.0
-            or lv[2] != 0.0
-            or not self.timeouts["imu"] >= 0.0  # update_pressure's "IMU alive" (its sample is of time t)
-        ):
-            return False
-        depth = self.depth_from_pressure(pa)
-        if depth <= self.surface_band:  # the one-sided surface update: update_pressure's own path
-            return False
-        has_mag = mag is not None
-        cons = self._consecutive
-        # z = depth - lever_z with a port at the origin (update_pressure's lever_z = 0.0)
-        got = imu_pressure_update(
-            self.q, self.gyro_bias, self.omega, self.x, self.P, acc, gyr, mag if has_mag else _NO_MAG,
-            has_mag, tf - t_prev, self._imu_par, float(depth - 0.0), float(self.r_depth),
-            cons["pressure"] < 5,
-        )  # fmt: skip
-        if got < 0:
-            return False  # the IMU sample refused: nothing changed
-        # update_imu's and _vertical_fix's bookkeeping: both stamps at t, the clock at the newest
-        self._time_jumps = 0
-        self.t_last["imu"] = tf
-        self.t_last["pressure"] = tf
-        if tf > t_now:
-            self.t_now = tf
-        self._t_coast = None
-        if got:
-            cons["pressure"] = 0
-        else:
-            self._count("pressure", False)
-        return True
 
     def update_imu_pressure_run(self, run, k: int, stop: int) -> int:
         """Instants k, k + 1, ... (< stop) of a SensorRun (autopilot.io.samples: arrays of IMU and pressure
@@ -385,36 +444,12 @@ class NavigationEstimator:
         for as long as each is its regular case (autopilot.estimation.kernels.imu_pressure_run). Returns how
         many it took (0: none, nothing changed); the state after them is the one-instant calls' bit for
         bit."""
-        t_now = self.t_now
-        t_prev = self.t_last["imu"]
-        if not self._fuse_imu_pressure or t_now is None or t_prev is None or k >= stop:
+        if not self._fuse_imu_pressure or k >= stop:
             return 0
-        lv = self.pressure_lever
-        if not self.attitude_init or not self.pos_init[2] or lv[0] != 0.0 or lv[1] != 0.0 or lv[2] != 0.0:
-            return 0
-        if not self.timeouts["imu"] >= 0.0:  # update_pressure's "IMU alive" (its sample is of time t)
-            return 0
-        cons = self._consecutive
-        out = self._run_out
-        n = imu_pressure_run(
-            self.q, self.gyro_bias, self.omega, self.x, self.P, self._imu_par, run.t, run.accel, run.gyro,
-            run.mag, run.flags, run.imu_mask, run.mag_mask, run.pressure_mask, run.pressure,
-            run.pressure_scale, k, stop, t_prev, t_now, MAX_TIME_JUMP_S, PRESSURE_MAX_PA, self.p_atm,
-            self.rho * G, self.surface_band, float(self.r_depth), cons["pressure"], out,
+        return imu_pressure_run(
+            self._s, run.t, run.accel, run.gyro, run.mag, run.flags, run.imu_mask, run.mag_mask,
+            run.pressure_mask, run.pressure, run.pressure_scale, k, stop, float(self.timeouts["imu"]),
         )  # fmt: skip
-        if n:
-            t_last, t_new, n_cons, rejected, t_p = out.tolist()
-            self._time_jumps = 0
-            self.t_last["imu"] = t_last
-            self.t_now = t_new
-            if t_p == t_p:  # a depth update among them (else NaN): update_pressure's bookkeeping
-                self.t_last["pressure"] = t_p
-                self._t_coast = None
-                cons["pressure"] = int(n_cons)
-                if rejected:
-                    self.rejects["pressure"] += int(rejected)
-                    self.rejected_total += int(rejected)
-        return n
 
     def _update_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss) -> None:
         """update_imu's other cases: the first samples, gaps, and the errors."""
@@ -581,6 +616,11 @@ class NavigationEstimator:
     def update_pressure(self, t: float, abs_pressure_pa: float) -> None:
         """Absolute pressure (Pa) -> depth measurement on z; at or above the surface (depth <= surface_band_m)
         a one-sided one, z_port <= depth (module docstring)."""
+        try:  # the regular sample: in one compiled call on the state array
+            if pressure_intake(self._s, t, abs_pressure_pa, self.timeouts["imu"]):
+                return
+        except TypeError:  # not numbers numba takes: converted below
+            pass
         try:
             tf, pa = float(t), float(abs_pressure_pa)
         except (TypeError, ValueError):
@@ -708,7 +748,7 @@ class NavigationEstimator:
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """(eta (6): NED m, ZYX rad; nu (6): body m/s, rad/s (gyro minus estimated bias))."""
         eta, nu = np.empty(6), np.empty(6)
-        estimate_out(self.q, self.x, self.omega, eta, nu)  # compiled: p, euler(q); R(q)' v, omega
+        estimate_state(self._s, eta, nu)  # compiled: p, euler(q); R(q)' v, omega
         return eta, nu
 
     def position_sigma(self) -> np.ndarray:

@@ -179,30 +179,6 @@ def test_one_call_update_refuses_without_change_where_it_cannot_stand_for_the_tw
     assert e.t_last["imu"] == e.t_last["pressure"] == 0.008 == e.t_now
 
 
-@pytest.mark.parametrize("has_mag", [True, False])
-def test_kernel_equals_its_two_kernels(has_mag):
-    from autopilot.estimation.kernels import axis_update, imu_pressure_update, imu_update
-
-    rng = np.random.default_rng(7)
-    e = NavigationEstimator()
-    for _ in range(50):
-        q = rng.standard_normal(4)
-        q /= np.linalg.norm(q)
-        bias, omega, x = 0.01 * rng.standard_normal(3), np.zeros(3), rng.standard_normal((3, 3))
-        p = np.tile(np.diag(rng.uniform(0.1, 2.0, 3)), (3, 1, 1))
-        acc = np.array([0.0, 0.0, -9.8]) + 0.3 * rng.standard_normal(3)
-        gyr, mag = 0.1 * rng.standard_normal(3), rng.standard_normal(3)
-        z, r, may = float(rng.normal(1.0, 2.0)), 4e-4, bool(rng.integers(2))
-        a = [v.copy() for v in (q, bias, omega, x, p)]
-        b = [v.copy() for v in (q, bias, omega, x, p)]
-        got = imu_pressure_update(*a, acc, gyr, mag, has_mag, 0.004, e._imu_par, z, r, may)
-        ok = imu_update(*b, acc, gyr, mag, has_mag, 0.004, e._imu_par)
-        want = (1 if axis_update(b[3], b[4], 2, 0, z, r, may) else 0) if ok else -1
-        assert got == want
-        for u, v in zip(a, b, strict=True):
-            assert u.tobytes() == v.tobytes()
-
-
 class _Grid:
     """A control grid of `period` s as AutopilotCore's (the first frame starts it): on_frame at a due time
     records the estimator's state, as a control step would read it."""
