@@ -195,6 +195,8 @@ def axis_update(x, p, axis, idx, z, r, may_reject) -> bool:
 G = 9.80665  # standard gravity, m/s^2 (the pressure depth's rho g)
 MAX_TIME_JUMP_S = 5.0  # navigation.MAX_TIME_JUMP_S: a stamp this far from the newest is not a regular one
 PRESSURE_MAX_PA = 1.2e8  # navigation.PRESSURE_MAX_PA: deeper than the deepest ocean (~1.1e8 Pa at 11 km)
+NAVFIX_POS_MAX_M = 1e6  # navigation.NAVFIX_POS_MAX_M: a fix 1000 km from home is broken
+NAVFIX_VEL_MAX = 100.0  # navigation.NAVFIX_VEL_MAX: m/s
 NAN = math.nan
 
 # NavigationEstimator._s: the slots of its state (a time NaN = none yet; flags and counts as 0.0 / 1.0 / n)
@@ -205,7 +207,8 @@ S_T_NOW, S_T_COAST, S_JUMPS, S_ATT_INIT = 59, 60, 61, 62  # newest time, coastin
 S_POS_INIT = 63  # per NED axis: the filter holds a position (3)
 S_CONS, S_REJ, S_REJ_TOTAL = 66, 69, 72  # per source (navfix, gps, pressure): refused in a row, in all; total
 S_P_ATM, S_RHO, S_BAND, S_R_DEPTH, S_LEVER = 73, 74, 75, 76, 77  # Pa, kg/m^3, m, m^2, the port (3, body m)
-N_STATE = 80
+S_R_POS, S_R_VEL, S_K_QUAT = 80, 81, 82  # nav-fix variances (m^2, (m/s)^2), attitude blend (0..1)
+N_STATE = 83
 K_NAVFIX, K_GPS, K_PRESSURE = 0, 1, 2  # offsets in S_CONS and S_REJ
 
 
@@ -411,6 +414,50 @@ def navfix_inputs_plain(pos, vel, quat, has_quat, pos_max, vel_max) -> bool:
             n2 += quat[i] * quat[i]
         if not n2 >= 0.2501:
             return False
+    return True
+
+
+_NAVFIX_SIGS = [nt.boolean(_C, v, v, _C, m, _F, _F) for v in (_C, _A) for m in (v, nt.none)]
+
+
+@njit(_NAVFIX_SIGS, cache=True, fastmath=False)
+def navfix_intake(s, pos, vel, v_ned, quat, t, imu_timeout) -> bool:
+    """NavigationEstimator.update_navfix of a regular fix on the state s in one call: True, done; False,
+    nothing changed (the general path takes it). Regular: t finite, pos (NED m) and vel (body m/s) both
+    given and plainly acceptable (navfix_inputs_plain, the quaternion too when given), the IMU alive (its
+    last sample at most imu_timeout s old, or none yet: no coasting), t no time jump, the quaternion ignored
+    (none, or a blend gain <= 0), the filter not lost (fewer than 5 fixes refused in a row) and holding a
+    position on every axis. v_ned: vel rotated to NED by the caller (numpy's product, R(q) of s). Then the
+    six updates of navfix_update and their count, as the general path."""
+    if not abs(t) <= math.inf or pos.shape[0] != 3 or vel.shape[0] != 3 or v_ned.shape[0] != 3:
+        return False
+    if quat is None:
+        plain = navfix_inputs_plain(pos, vel, pos, False, NAVFIX_POS_MAX_M, NAVFIX_VEL_MAX)
+    else:
+        plain = quat.shape[0] == 4 and s[S_K_QUAT] <= 0.0
+        plain = plain and navfix_inputs_plain(pos, vel, quat, True, NAVFIX_POS_MAX_M, NAVFIX_VEL_MAX)
+    if not plain:
+        return False
+    t_imu, t_now = s[S_T_IMU], s[S_T_NOW]
+    if not (t_imu != t_imu or t - t_imu <= imu_timeout):  # the IMU lost: the general path coasts
+        return False
+    if t_now == t_now and not abs(t - t_now) <= MAX_TIME_JUMP_S:
+        return False
+    cons = s[S_CONS + K_NAVFIX]
+    if cons >= 5.0 or s[S_POS_INIT] == 0.0 or s[S_POS_INIT + 1] == 0.0 or s[S_POS_INIT + 2] == 0.0:
+        return False
+    s[S_T_COAST] = NAN
+    s[S_JUMPS] = 0.0
+    s[S_T_NAVFIX] = t
+    if t_now != t_now or t > t_now:
+        s[S_T_NOW] = t
+    x, p = s[S_X : S_X + 9].reshape((3, 3)), s[S_P : S_P + 27].reshape((3, 3, 3))
+    if navfix_update(x, p, pos, v_ned, True, s[S_R_POS], s[S_R_VEL], True):  # cons < 5: may reject
+        s[S_CONS + K_NAVFIX] = 0.0
+    else:
+        s[S_CONS + K_NAVFIX] = cons + 1.0
+        s[S_REJ + K_NAVFIX] += 1.0
+        s[S_REJ_TOTAL] += 1.0
     return True
 
 

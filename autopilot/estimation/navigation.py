@@ -53,6 +53,8 @@ from autopilot.estimation.kernels import (
     MAX_TIME_JUMP_S,
     N_IMU_PAR,
     N_STATE,
+    NAVFIX_POS_MAX_M,
+    NAVFIX_VEL_MAX,
     PAR_ACC_MAX,
     PAR_DECL,
     PAR_G,
@@ -68,6 +70,7 @@ from autopilot.estimation.kernels import (
     S_BIAS,
     S_CONS,
     S_JUMPS,
+    S_K_QUAT,
     S_LEVER,
     S_OMEGA,
     S_P,
@@ -76,6 +79,8 @@ from autopilot.estimation.kernels import (
     S_POS_INIT,
     S_Q,
     S_R_DEPTH,
+    S_R_POS,
+    S_R_VEL,
     S_REJ,
     S_REJ_TOTAL,
     S_RHO,
@@ -96,6 +101,7 @@ from autopilot.estimation.kernels import (
     imu_sample_ok,
     imu_update,
     navfix_inputs_plain,
+    navfix_intake,
     navfix_update,
     pressure_intake,
     warm_up,
@@ -107,8 +113,6 @@ from common.geo import DEFAULT_ORIGIN, GeoOrigin
 # (ValueError, counted by the caller) keeps one absurd but finite sample from flinging the Kalman state away.
 IMU_ACCEL_MAX = 16.0 * G  # m/s^2
 IMU_GYRO_MAX = math.radians(2000.0)  # rad/s
-NAVFIX_POS_MAX_M = 1e6  # a fix 1000 km from home is broken
-NAVFIX_VEL_MAX = 100.0  # m/s
 # G (m/s^2), PRESSURE_MAX_PA (deeper than the deepest ocean) and MAX_TIME_JUMP_S come from the kernels: a
 # sample stamped MAX_TIME_JUMP_S (s) from the newest time seen is refused, so one bogus stamp cannot make
 # every source look stale forever; this many such samples in a row are a real new time base (a restarted
@@ -251,6 +255,9 @@ class NavigationEstimator:
     p_atm = _packed(S_P_ATM, "atmospheric pressure (Pa)")
     surface_band = _packed(S_BAND, "a pressure depth up to this (m) is at or above the surface")
     r_depth = _packed(S_R_DEPTH, "pressure depth variance (m^2)")
+    r_pos = _packed(S_R_POS, "nav-fix position variance (m^2)")
+    r_vel = _packed(S_R_VEL, "nav-fix velocity variance ((m/s)^2)")
+    k_quat = _packed(S_K_QUAT, "blend of a nav fix's attitude, 0..1 (0: ignored)")
     q = _view(S_Q, (4,), "attitude quaternion, scalar-first, body -> NED")
     gyro_bias = _view(S_BIAS, (3,), "estimated gyro bias (rad/s)")
     omega = _view(S_OMEGA, (3,), "last bias-corrected body rate (rad/s)")
@@ -529,6 +536,21 @@ class NavigationEstimator:
     def update_navfix(self, t: float, pos_ned, vel_body, quat=None) -> None:
         """Nav fix (DVL/USBL/INS): NED position (m), body FRD velocity (m/s), optional attitude quaternion
         (scalar-first, body -> NED). Any of pos_ned / vel_body may be None."""
+        # the regular fix (float64 vectors, a filter holding a position, the IMU alive) in one compiled call
+        # on the state array, the velocity rotated to NED by numpy first as the general path does
+        if pos_ned is not None and vel_body is not None:
+            try:
+                rot = self._rot
+                quat_to_rot_into(self._s, rot)  # R(q): q is the state's first 4 slots
+                v_ned = rot @ vel_body
+                if navfix_intake(self._s, pos_ned, vel_body, v_ned, quat, t, self.timeouts["imu"]):
+                    return
+            except (TypeError, ValueError):  # not float64 vectors (numba's TypeError) or not 3 of them
+                pass
+        self._update_navfix(t, pos_ned, vel_body, quat)
+
+    def _update_navfix(self, t: float, pos_ned, vel_body, quat) -> None:
+        """update_navfix's other cases: conversions, errors, coasting, attitude blends, anchoring, lost."""
         # the usual fix (flat arrays of 3 and 4, which asarray passes through or converts, plainly in range)
         # is checked in one compiled call; anything else takes the checks one by one (they name the problem)
         try:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from autopilot.estimation.kernels import (
     N_IMU_PAR,
@@ -25,15 +26,125 @@ from autopilot.estimation.kernels import (
     all_finite,
     axis_update,
     imu_sample_ok,
-    imu_update,
     navfix_inputs_plain,
     navfix_update,
     warm_up,
 )
-from common.frames import euler_to_quat, quat_euler3, quat_rot9, quat_to_rot, quat_to_rot_into
+from common.frames import (
+    euler_to_quat,
+    quat_euler3,
+    quat_mul4,
+    quat_rot9,
+    quat_to_rot,
+    quat_to_rot_into,
+    quat_unit4,
+)
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
 
 G = 9.80665  # standard gravity, m/s^2
+
+
+# the compiled IMU step as it was (separate arrays), kept with its oracle
+@njit(cache=True, fastmath=False)
+def imu_step(
+    q, bias, omega, x, p, acc, gyr, mag, has_mag, dt, g, k_p, k_i, k_mag, declination, q_acc, q_bias
+):
+    """One IMU sample of dt s (> 0): attitude q (4), gyro bias (3), bias-corrected rate omega (3) and the
+    translation filters x (3 axes x [p, v, b_a]), p (3 x 3 x 3) are updated in place.
+
+    acc: specific force (m/s^2), gyr: rates (rad/s), mag: field (gauss, used when has_mag), body FRD.
+    g: gravity (m/s^2); k_p, k_i, k_mag, declination (rad): filter gains; q_acc, q_bias: noise densities
+    ((m/s^2)^2 s, (m/s^2)^2 / s)."""
+    # long: one compiled kernel kept whole: it runs for every IMU sample, and split it would pay a call per
+    # part and hand the new attitude from the Mahony step to the Kalman prediction through arrays
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    # R = R_b^n of q; row 2 is R' e_z (the estimated body "down"), rows 0-1 rotate mag to the earth frame
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rot9(qw, qx, qy, qz)
+    wm0 = 0.0
+    wm1 = 0.0
+    wm2 = 0.0
+    ax, ay, az = acc[0], acc[1], acc[2]
+    na = math.sqrt(ax * ax + ay * ay + az * az)
+    if abs(na - g) < 1.5:
+        vm0, vm1, vm2 = -ax / na, -ay / na, -az / na  # measured body "down"
+        wm0 += k_p * (vm1 * r22 - vm2 * r21)  # k_P (v_meas x v_est), v_est = R' e_z = row 2 of R
+        wm1 += k_p * (vm2 * r20 - vm0 * r22)
+        wm2 += k_p * (vm0 * r21 - vm1 * r20)
+    if has_mag and k_mag > 0:
+        me0 = r00 * mag[0] + r01 * mag[1] + r02 * mag[2]
+        me1 = r10 * mag[0] + r11 * mag[1] + r12 * mag[2]
+        if math.hypot(me0, me1) > 1e-6:
+            dpsi = math.atan2(me1, me0) - declination  # psi_hat - psi (mag)
+            dpsi = (dpsi + math.pi) % (2 * math.pi) - math.pi
+            c = -k_mag * dpsi  # R' [0, 0, c]
+            wm0 += r20 * c
+            wm1 += r21 * c
+            wm2 += r22 * c
+    wm = (wm0, wm1, wm2)
+    for i in range(3):
+        b = bias[i] - k_i * wm[i] * dt
+        bias[i] = min(max(b, -0.1), 0.1)  # MEMS gyro bias stays well below 0.1 rad/s
+        omega[i] = gyr[i] - bias[i]
+    w0, w1, w2 = omega[0] + wm0, omega[1] + wm1, omega[2] + wm2
+    nw = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    ang = nw * dt
+    if ang > 1e-12:
+        cw = math.cos(ang / 2)
+        s = math.sin(ang / 2) / nw
+        bw, bx, by, bz = cw, s * w0, s * w1, s * w2
+        qw, qx, qy, qz = quat_unit4(*quat_mul4(qw, qx, qy, qz, bw, bx, by, bz))  # q (x) dq, normalised
+        q[0], q[1], q[2], q[3] = qw, qx, qy, qz
+    # --- translation prediction with the new attitude: a_ned = R f + [0, 0, g]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rot9(qw, qx, qy, qz)
+    a0 = r00 * ax + r01 * ay + r02 * az
+    a1 = r10 * ax + r11 * ay + r12 * az
+    a2 = r20 * ax + r21 * ay + r22 * az + g
+    a = (a0, a1, a2)
+    f01 = dt
+    f02 = -0.5 * dt * dt
+    f12 = -dt
+    qa = q_acc * dt
+    qb = q_bias * dt
+    q00 = qa * dt * dt / 3
+    q01 = qa * dt / 2
+    for i in range(3):
+        u = a[i] - x[i, 2]
+        x[i, 0] += x[i, 1] * dt + 0.5 * u * dt * dt
+        x[i, 1] += u * dt
+        # P <- F P F' + Q with F = [[1, dt, -dt^2/2], [0, 1, -dt], [0, 0, 1]]
+        m00, m01, m02 = p[i, 0, 0], p[i, 0, 1], p[i, 0, 2]
+        m10, m11, m12 = p[i, 1, 0], p[i, 1, 1], p[i, 1, 2]
+        m20, m21, m22 = p[i, 2, 0], p[i, 2, 1], p[i, 2, 2]
+        # T = F P
+        t00 = m00 + f01 * m10 + f02 * m20
+        t01 = m01 + f01 * m11 + f02 * m21
+        t02 = m02 + f01 * m12 + f02 * m22
+        t10 = m10 + f12 * m20
+        t11 = m11 + f12 * m21
+        t12 = m12 + f12 * m22
+        # (F P) F'
+        p[i, 0, 0] = t00 + t01 * f01 + t02 * f02 + q00
+        p[i, 0, 1] = t01 + t02 * f12 + q01
+        p[i, 0, 2] = t02
+        p[i, 1, 0] = t10 + t11 * f01 + t12 * f02 + q01
+        p[i, 1, 1] = t11 + t12 * f12 + qa
+        p[i, 1, 2] = t12
+        p[i, 2, 0] = m20 + m21 * f01 + m22 * f02
+        p[i, 2, 1] = m21 + m22 * f12
+        p[i, 2, 2] = m22 + qb
+
+
+@njit(cache=True, fastmath=False)
+def imu_update(q, bias, omega, x, p, acc, gyr, mag, has_mag, dt, par) -> bool:
+    if not imu_sample_ok(acc, gyr, mag, has_mag, par[PAR_ACC_MAX], par[PAR_GYR_MAX]):
+        return False
+    imu_step(
+        q, bias, omega, x, p, acc, gyr, mag, has_mag, dt, par[PAR_G], par[PAR_KP], par[PAR_KI], par[PAR_KMAG],
+        par[PAR_DECL], par[PAR_QACC], par[PAR_QBIAS],
+    )  # fmt: skip
+    return True
+
+
 # Full scale of common MEMS IMUs (+-16 g, +-2000 deg/s): a sample beyond it is broken, not motion. Refusing it
 # (ValueError, counted by the caller) keeps one absurd but finite sample from flinging the Kalman state away.
 IMU_ACCEL_MAX = 16.0 * G  # m/s^2
