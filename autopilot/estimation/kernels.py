@@ -34,20 +34,47 @@ from common.checks import all_finite
 from common.frames import quat_euler3, quat_mul4, quat_rot9, quat_unit4
 from common.frames import warm_up as _warm_frames
 
+# ----------------------------------------------------------------------------- the estimator's state array
+G = 9.80665  # standard gravity, m/s^2 (the pressure depth's rho g)
+MAX_TIME_JUMP_S = 5.0  # navigation.MAX_TIME_JUMP_S: a stamp this far from the newest is not a regular one
+PRESSURE_MAX_PA = 1.2e8  # navigation.PRESSURE_MAX_PA: deeper than the deepest ocean (~1.1e8 Pa at 11 km)
+NAVFIX_POS_MAX_M = 1e6  # navigation.NAVFIX_POS_MAX_M: a fix 1000 km from home is broken
+NAVFIX_VEL_MAX = 100.0  # navigation.NAVFIX_VEL_MAX: m/s
+NAN = math.nan
+
+# NavigationEstimator._s: the slots of its state (a time NaN = none yet; flags and counts as 0.0 / 1.0 / n)
+S_Q, S_BIAS, S_OMEGA, S_X, S_P = 0, 4, 7, 10, 19  # q (4), gyro bias (3), omega (3), x (3 x 3), P (3 x 3 x 3)
+S_PAR = 46  # the packed gains (N_IMU_PAR, PAR_* offsets)
+S_T_IMU, S_T_PRESSURE, S_T_NAVFIX, S_T_GPS = 55, 56, 57, 58  # each source's last sample time (s)
+S_T_NOW, S_T_COAST, S_JUMPS, S_ATT_INIT = 59, 60, 61, 62  # newest time, coasting time, time jumps, levelled
+S_POS_INIT = 63  # per NED axis: the filter holds a position (3)
+S_CONS, S_REJ, S_REJ_TOTAL = 66, 69, 72  # per source (navfix, gps, pressure): refused in a row, in all; total
+S_P_ATM, S_RHO, S_BAND, S_R_DEPTH, S_LEVER = 73, 74, 75, 76, 77  # Pa, kg/m^3, m, m^2, the port (3, body m)
+S_R_POS, S_R_VEL, S_K_QUAT = 80, 81, 82  # nav-fix variances (m^2, (m/s)^2), attitude blend (0..1)
+N_STATE = 83
+K_NAVFIX, K_GPS, K_PRESSURE = 0, 1, 2  # offsets in S_CONS and S_REJ
+
+
+# indices of the packed IMU parameters (NavigationEstimator._imu_par, kept in sync by its properties)
+PAR_G, PAR_KP, PAR_KI, PAR_KMAG, PAR_DECL, PAR_QACC, PAR_QBIAS, PAR_ACC_MAX, PAR_GYR_MAX = range(9)
+N_IMU_PAR = 9
+
 
 @njit(cache=True, fastmath=False)
-def imu_step(
-    q, bias, omega, x, p, acc, gyr, mag, has_mag, dt, g, k_p, k_i, k_mag, declination, q_acc, q_bias
-):
-    """One IMU sample of dt s (> 0): attitude q (4), gyro bias (3), bias-corrected rate omega (3) and the
-    translation filters x (3 axes x [p, v, b_a]), p (3 x 3 x 3) are updated in place.
+def imu_step(st, acc, gyr, mag, has_mag, dt) -> None:
+    """One IMU sample of dt s (> 0) on the state array st (S_* slots, written in place): attitude q, gyro
+    bias, bias-corrected rate omega and the translation filters x (3 axes x [p, v, b_a]) and P (3 x 3 x 3),
+    with the packed gains of st (PAR_* at S_PAR: g m/s^2, k_P, k_I, k_mag, declination rad, q_acc
+    (m/s^2)^2 s, q_bias (m/s^2)^2 / s). Every slot read and written by its flat index: no views (each would
+    cost a reference count and an array struct per sample).
 
-    acc: specific force (m/s^2), gyr: rates (rad/s), mag: field (gauss, used when has_mag), body FRD.
-    g: gravity (m/s^2); k_p, k_i, k_mag, declination (rad): filter gains; q_acc, q_bias: noise densities
-    ((m/s^2)^2 s, (m/s^2)^2 / s)."""
+    acc: specific force (m/s^2), gyr: rates (rad/s), mag: field (gauss, used when has_mag), body FRD."""
+    par = S_PAR
+    g, k_p, k_i, k_mag = st[par + PAR_G], st[par + PAR_KP], st[par + PAR_KI], st[par + PAR_KMAG]
+    declination, q_acc, q_bias = st[par + PAR_DECL], st[par + PAR_QACC], st[par + PAR_QBIAS]
     # long: one compiled kernel kept whole: it runs for every IMU sample, and split it would pay a call per
     # part and hand the new attitude from the Mahony step to the Kalman prediction through arrays
-    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    qw, qx, qy, qz = st[S_Q + 0], st[S_Q + 1], st[S_Q + 2], st[S_Q + 3]
     # R = R_b^n of q; row 2 is R' e_z (the estimated body "down"), rows 0-1 rotate mag to the earth frame
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rot9(qw, qx, qy, qz)
     wm0 = 0.0
@@ -72,10 +99,10 @@ def imu_step(
             wm2 += r22 * c
     wm = (wm0, wm1, wm2)
     for i in range(3):
-        b = bias[i] - k_i * wm[i] * dt
-        bias[i] = min(max(b, -0.1), 0.1)  # MEMS gyro bias stays well below 0.1 rad/s
-        omega[i] = gyr[i] - bias[i]
-    w0, w1, w2 = omega[0] + wm0, omega[1] + wm1, omega[2] + wm2
+        b = st[S_BIAS + i] - k_i * wm[i] * dt
+        st[S_BIAS + i] = min(max(b, -0.1), 0.1)  # MEMS gyro bias stays well below 0.1 rad/s
+        st[S_OMEGA + i] = gyr[i] - st[S_BIAS + i]
+    w0, w1, w2 = st[S_OMEGA + 0] + wm0, st[S_OMEGA + 1] + wm1, st[S_OMEGA + 2] + wm2
     nw = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
     ang = nw * dt
     if ang > 1e-12:
@@ -83,7 +110,7 @@ def imu_step(
         s = math.sin(ang / 2) / nw
         bw, bx, by, bz = cw, s * w0, s * w1, s * w2
         qw, qx, qy, qz = quat_unit4(*quat_mul4(qw, qx, qy, qz, bw, bx, by, bz))  # q (x) dq, normalised
-        q[0], q[1], q[2], q[3] = qw, qx, qy, qz
+        st[S_Q + 0], st[S_Q + 1], st[S_Q + 2], st[S_Q + 3] = qw, qx, qy, qz
     # --- translation prediction with the new attitude: a_ned = R f + [0, 0, g]
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_rot9(qw, qx, qy, qz)
     a0 = r00 * ax + r01 * ay + r02 * az
@@ -98,13 +125,13 @@ def imu_step(
     q00 = qa * dt * dt / 3
     q01 = qa * dt / 2
     for i in range(3):
-        u = a[i] - x[i, 2]
-        x[i, 0] += x[i, 1] * dt + 0.5 * u * dt * dt
-        x[i, 1] += u * dt
+        u = a[i] - st[S_X + 3 * i + 2]
+        st[S_X + 3 * i + 0] += st[S_X + 3 * i + 1] * dt + 0.5 * u * dt * dt
+        st[S_X + 3 * i + 1] += u * dt
         # P <- F P F' + Q with F = [[1, dt, -dt^2/2], [0, 1, -dt], [0, 0, 1]]
-        m00, m01, m02 = p[i, 0, 0], p[i, 0, 1], p[i, 0, 2]
-        m10, m11, m12 = p[i, 1, 0], p[i, 1, 1], p[i, 1, 2]
-        m20, m21, m22 = p[i, 2, 0], p[i, 2, 1], p[i, 2, 2]
+        m00, m01, m02 = st[S_P + 9 * i + 0], st[S_P + 9 * i + 1], st[S_P + 9 * i + 2]
+        m10, m11, m12 = st[S_P + 9 * i + 3], st[S_P + 9 * i + 4], st[S_P + 9 * i + 5]
+        m20, m21, m22 = st[S_P + 9 * i + 6], st[S_P + 9 * i + 7], st[S_P + 9 * i + 8]
         # T = F P
         t00 = m00 + f01 * m10 + f02 * m20
         t01 = m01 + f01 * m11 + f02 * m21
@@ -113,15 +140,15 @@ def imu_step(
         t11 = m11 + f12 * m21
         t12 = m12 + f12 * m22
         # (F P) F'
-        p[i, 0, 0] = t00 + t01 * f01 + t02 * f02 + q00
-        p[i, 0, 1] = t01 + t02 * f12 + q01
-        p[i, 0, 2] = t02
-        p[i, 1, 0] = t10 + t11 * f01 + t12 * f02 + q01
-        p[i, 1, 1] = t11 + t12 * f12 + qa
-        p[i, 1, 2] = t12
-        p[i, 2, 0] = m20 + m21 * f01 + m22 * f02
-        p[i, 2, 1] = m21 + m22 * f12
-        p[i, 2, 2] = m22 + qb
+        st[S_P + 9 * i + 0] = t00 + t01 * f01 + t02 * f02 + q00
+        st[S_P + 9 * i + 1] = t01 + t02 * f12 + q01
+        st[S_P + 9 * i + 2] = t02
+        st[S_P + 9 * i + 3] = t10 + t11 * f01 + t12 * f02 + q01
+        st[S_P + 9 * i + 4] = t11 + t12 * f12 + qa
+        st[S_P + 9 * i + 5] = t12
+        st[S_P + 9 * i + 6] = m20 + m21 * f01 + m22 * f02
+        st[S_P + 9 * i + 7] = m21 + m22 * f12
+        st[S_P + 9 * i + 8] = m22 + qb
 
 
 @njit(cache=True, fastmath=False)
@@ -139,14 +166,13 @@ def scalar_update(x, p, idx, z, r, may_reject) -> bool:
     x[1] += k1 * innov
     x[2] += k2 * innov
     r0, r1, r2 = p[idx, 0], p[idx, 1], p[idx, 2]
-    n = np.empty((3, 3))
-    for i, k in enumerate((k0, k1, k2)):
-        n[i, 0] = p[i, 0] - k * r0
-        n[i, 1] = p[i, 1] - k * r1
-        n[i, 2] = p[i, 2] - k * r2
-    for i in range(3):
-        for j in range(3):
-            p[i, j] = 0.5 * (n[i, j] + n[j, i])
+    # N = P - K P[idx, :] on scalars (no array per update), then P = (N + N') / 2
+    n00, n01, n02 = p[0, 0] - k0 * r0, p[0, 1] - k0 * r1, p[0, 2] - k0 * r2
+    n10, n11, n12 = p[1, 0] - k1 * r0, p[1, 1] - k1 * r1, p[1, 2] - k1 * r2
+    n20, n21, n22 = p[2, 0] - k2 * r0, p[2, 1] - k2 * r1, p[2, 2] - k2 * r2
+    p[0, 0], p[0, 1], p[0, 2] = 0.5 * (n00 + n00), 0.5 * (n01 + n10), 0.5 * (n02 + n20)
+    p[1, 0], p[1, 1], p[1, 2] = 0.5 * (n10 + n01), 0.5 * (n11 + n11), 0.5 * (n12 + n21)
+    p[2, 0], p[2, 1], p[2, 2] = 0.5 * (n20 + n02), 0.5 * (n21 + n12), 0.5 * (n22 + n22)
     return True
 
 
@@ -165,22 +191,14 @@ def imu_sample_ok(acc, gyr, mag, has_mag, acc_max, gyr_max) -> bool:
     return True
 
 
-# indices of the packed IMU parameters (NavigationEstimator._imu_par, kept in sync by its properties)
-PAR_G, PAR_KP, PAR_KI, PAR_KMAG, PAR_DECL, PAR_QACC, PAR_QBIAS, PAR_ACC_MAX, PAR_GYR_MAX = range(9)
-N_IMU_PAR = 9
-
-
 @njit(cache=True, fastmath=False)
-def imu_update(q, bias, omega, x, p, acc, gyr, mag, has_mag, dt, par) -> bool:
-    """imu_sample_ok then imu_step in one call: False (nothing changed) when the sample is not finite or
-    beyond full scale, else the step of dt s and True. par: the packed gains (PAR_* indices: g m/s^2, k_p,
-    k_i, k_mag, declination rad, q_acc, q_bias, then the full scales acc_max m/s^2 and gyr_max rad/s)."""
-    if not imu_sample_ok(acc, gyr, mag, has_mag, par[PAR_ACC_MAX], par[PAR_GYR_MAX]):
+def imu_update(st, acc, gyr, mag, has_mag, dt) -> bool:
+    """imu_sample_ok then imu_step on the state st in one call: False (nothing changed) when the sample is not
+    finite or beyond full scale (the full scales at S_PAR + PAR_ACC_MAX, PAR_GYR_MAX), else the step of dt s
+    and True."""
+    if not imu_sample_ok(acc, gyr, mag, has_mag, st[S_PAR + PAR_ACC_MAX], st[S_PAR + PAR_GYR_MAX]):
         return False
-    imu_step(
-        q, bias, omega, x, p, acc, gyr, mag, has_mag, dt, par[PAR_G], par[PAR_KP], par[PAR_KI], par[PAR_KMAG],
-        par[PAR_DECL], par[PAR_QACC], par[PAR_QBIAS],
-    )  # fmt: skip
+    imu_step(st, acc, gyr, mag, has_mag, dt)
     return True
 
 
@@ -189,27 +207,6 @@ def axis_update(x, p, axis, idx, z, r, may_reject) -> bool:
     """scalar_update on the filter of NED axis ``axis`` (x: 3 x 3, p: 3 x 3 x 3, in place): no views to
     build on the Python side."""
     return scalar_update(x[axis], p[axis], idx, z, r, may_reject)
-
-
-# ----------------------------------------------------------------------------- the estimator's state array
-G = 9.80665  # standard gravity, m/s^2 (the pressure depth's rho g)
-MAX_TIME_JUMP_S = 5.0  # navigation.MAX_TIME_JUMP_S: a stamp this far from the newest is not a regular one
-PRESSURE_MAX_PA = 1.2e8  # navigation.PRESSURE_MAX_PA: deeper than the deepest ocean (~1.1e8 Pa at 11 km)
-NAVFIX_POS_MAX_M = 1e6  # navigation.NAVFIX_POS_MAX_M: a fix 1000 km from home is broken
-NAVFIX_VEL_MAX = 100.0  # navigation.NAVFIX_VEL_MAX: m/s
-NAN = math.nan
-
-# NavigationEstimator._s: the slots of its state (a time NaN = none yet; flags and counts as 0.0 / 1.0 / n)
-S_Q, S_BIAS, S_OMEGA, S_X, S_P = 0, 4, 7, 10, 19  # q (4), gyro bias (3), omega (3), x (3 x 3), P (3 x 3 x 3)
-S_PAR = 46  # the packed gains (N_IMU_PAR, PAR_* offsets)
-S_T_IMU, S_T_PRESSURE, S_T_NAVFIX, S_T_GPS = 55, 56, 57, 58  # each source's last sample time (s)
-S_T_NOW, S_T_COAST, S_JUMPS, S_ATT_INIT = 59, 60, 61, 62  # newest time, coasting time, time jumps, levelled
-S_POS_INIT = 63  # per NED axis: the filter holds a position (3)
-S_CONS, S_REJ, S_REJ_TOTAL = 66, 69, 72  # per source (navfix, gps, pressure): refused in a row, in all; total
-S_P_ATM, S_RHO, S_BAND, S_R_DEPTH, S_LEVER = 73, 74, 75, 76, 77  # Pa, kg/m^3, m, m^2, the port (3, body m)
-S_R_POS, S_R_VEL, S_K_QUAT = 80, 81, 82  # nav-fix variances (m^2, (m/s)^2), attitude blend (0..1)
-N_STATE = 83
-K_NAVFIX, K_GPS, K_PRESSURE = 0, 1, 2  # offsets in S_CONS and S_REJ
 
 
 @njit(cache=True, fastmath=False)
@@ -240,14 +237,8 @@ def _imu_take(s, acc, gyr, mag, has_mag, t, dt) -> bool:
     scale) and its bookkeeping: the IMU time t, the newest time, no time jump pending."""
     if acc.shape[0] != 3 or gyr.shape[0] != 3 or (has_mag and mag.shape[0] != 3):
         return False
-    if not imu_sample_ok(acc, gyr, mag, has_mag, s[S_PAR + PAR_ACC_MAX], s[S_PAR + PAR_GYR_MAX]):
+    if not imu_update(s, acc, gyr, mag, has_mag, dt):
         return False
-    par = s[S_PAR : S_PAR + N_IMU_PAR]
-    imu_step(
-        s[S_Q : S_Q + 4], s[S_BIAS : S_BIAS + 3], s[S_OMEGA : S_OMEGA + 3], s[S_X : S_X + 9].reshape((3, 3)),
-        s[S_P : S_P + 27].reshape((3, 3, 3)), acc, gyr, mag, has_mag, dt, par[PAR_G], par[PAR_KP],
-        par[PAR_KI], par[PAR_KMAG], par[PAR_DECL], par[PAR_QACC], par[PAR_QBIAS],
-    )  # fmt: skip
     s[S_JUMPS] = 0.0
     s[S_T_IMU] = t
     if t > s[S_T_NOW]:
@@ -471,23 +462,17 @@ def warm_up() -> None:
     if _warm:
         return
     z3 = np.zeros(3)
-    imu_step(
-        np.array([1.0, 0.0, 0.0, 0.0]), z3.copy(), z3.copy(), np.zeros((3, 3)), np.zeros((3, 3, 3)),
-        np.array([0.0, 0.0, -9.8]), z3.copy(), z3.copy(), True, 0.004, 9.80665,
-        0.5, 0.02, 0.3, 0.0, 0.0025, 1e-6,
-    )  # fmt: skip
     all_finite(z3)
     imu_sample_ok(z3, z3, z3, True, 1.0, 1.0)
     scalar_update(np.zeros(3), np.eye(3), 0, 0.0, 1.0, True)
-    par = np.array([9.80665, 0.5, 0.02, 0.3, 0.0, 0.0025, 1e-6, 160.0, 35.0])
-    imu_update(
-        np.array([1.0, 0.0, 0.0, 0.0]), z3.copy(), z3.copy(), np.zeros((3, 3)), np.zeros((3, 3, 3)),
-        np.array([0.0, 0.0, -9.8]), z3.copy(), z3.copy(), True, 0.004, par,
-    )  # fmt: skip
     p3 = np.tile(np.eye(3), (3, 1, 1))
     axis_update(np.zeros((3, 3)), p3, 2, 0, 0.0, 1.0, True)
     st = np.zeros(N_STATE)  # imu_intake & co. are compiled for their signatures at import (from the cache)
     estimate_state(st, np.empty(6), np.empty(6))
+    st[S_PAR : S_PAR + N_IMU_PAR] = (9.80665, 0.5, 0.02, 0.3, 0.0, 0.0025, 1e-6, 160.0, 35.0)
+    imu_update(st, np.array([0.0, 0.0, -9.8]), z3, z3, True, 0.004)  # the general path's (contiguous) vectors
+    row = np.zeros((1, 9))[0]
+    imu_update(st, row[0:3], row[3:6], row[6:9], True, 0.004)  # ... and its flattened views
     row = np.zeros((2, 12))  # strided columns of a (k, n) matrix (k >= 2), as the HIL source views its read
     imu_pressure_run(st, np.zeros(2), row[:, 0:3], row[:, 3:6], row[:, 6:9], row[:, 9], 1, 2, 4, row[:, 10],
                      100.0, 0, 0, 0.1)  # fmt: skip

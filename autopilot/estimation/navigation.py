@@ -490,10 +490,7 @@ class NavigationEstimator:
             return
         # Mahony attitude step + Kalman prediction of the module docstring, compiled (one call, see
         # autopilot.estimation.kernels.imu_step); q, gyro_bias, omega, x, P are updated in place
-        imu_update(
-            self.q, self.gyro_bias, self.omega, self.x, self.P, acc, gyr, _NO_MAG if mag is None else mag,
-            mag is not None, dt, self._imu_par,
-        )  # fmt: skip
+        imu_update(self._s, acc, gyr, _NO_MAG if mag is None else mag, mag is not None, dt)
 
     def _apply_quat(self, quat: np.ndarray) -> None:
         """Blend an external attitude (k_quat = 0: ignored; 1: adopted)."""

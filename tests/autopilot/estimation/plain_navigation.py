@@ -24,10 +24,8 @@ from autopilot.estimation.kernels import (
     PAR_QACC,
     PAR_QBIAS,
     all_finite,
-    axis_update,
     imu_sample_ok,
     navfix_inputs_plain,
-    navfix_update,
     warm_up,
 )
 from common.frames import (
@@ -44,7 +42,54 @@ from common.geo import DEFAULT_ORIGIN, GeoOrigin
 G = 9.80665  # standard gravity, m/s^2
 
 
-# the compiled IMU step as it was (separate arrays), kept with its oracle
+# the compiled pieces as they were (separate arrays, an array per scalar update), kept with the oracle
+@njit(cache=True, fastmath=False)
+def scalar_update(x, p, idx, z, r, may_reject) -> bool:
+    """Scalar Kalman update of one axis filter (x: 3 [p, v, b_a], p: 3 x 3, both in place) with the
+    measurement z of state ``idx`` and variance r: K = P[:, idx] / (P[idx, idx] + r), x += K innov,
+    P <- sym(P - K P[idx, :]). With may_reject, an innovation beyond 5 sigma is refused (returns False,
+    nothing changed)."""
+    innov = z - x[idx]
+    s = p[idx, idx] + r
+    if may_reject and innov * innov / s > 25.0:
+        return False
+    k0, k1, k2 = p[0, idx] / s, p[1, idx] / s, p[2, idx] / s
+    x[0] += k0 * innov
+    x[1] += k1 * innov
+    x[2] += k2 * innov
+    r0, r1, r2 = p[idx, 0], p[idx, 1], p[idx, 2]
+    n = np.empty((3, 3))
+    for i, k in enumerate((k0, k1, k2)):
+        n[i, 0] = p[i, 0] - k * r0
+        n[i, 1] = p[i, 1] - k * r1
+        n[i, 2] = p[i, 2] - k * r2
+    for i in range(3):
+        for j in range(3):
+            p[i, j] = 0.5 * (n[i, j] + n[j, i])
+    return True
+
+
+@njit(cache=True, fastmath=False)
+def axis_update(x, p, axis, idx, z, r, may_reject) -> bool:
+    """scalar_update on the filter of NED axis ``axis`` (x: 3 x 3, p: 3 x 3 x 3, in place): no views to
+    build on the Python side."""
+    return scalar_update(x[axis], p[axis], idx, z, r, may_reject)
+
+
+@njit(cache=True, fastmath=False)
+def navfix_update(x, p, pos, v_ned, has_vel, r_pos, r_vel, may_reject) -> bool:
+    """A nav fix on filters that all hold a position: the three position updates (pos: NED m, variance r_pos
+    m^2), then, with has_vel, the three velocity updates (v_ned: NED m/s, variance r_vel), each as
+    scalar_update in that order; True when none was rejected (every update runs either way)."""
+    ok = True
+    for i in range(3):
+        ok &= scalar_update(x[i], p[i], 0, pos[i], r_pos, may_reject)
+    if has_vel:
+        for i in range(3):
+            ok &= scalar_update(x[i], p[i], 1, v_ned[i], r_vel, may_reject)
+    return ok
+
+
 @njit(cache=True, fastmath=False)
 def imu_step(
     q, bias, omega, x, p, acc, gyr, mag, has_mag, dt, g, k_p, k_i, k_mag, declination, q_acc, q_bias

@@ -1,5 +1,5 @@
-"""The compiled IMU step (autopilot.estimation.kernels.imu_step) against a plain numpy statement of the same
-equations (Mahony attitude + bias, per-axis Kalman prediction)."""
+"""The compiled IMU step (autopilot.estimation.kernels.imu_step, on the estimator's state array) against a
+plain numpy statement of the same equations (Mahony attitude + bias, per-axis Kalman prediction)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,22 @@ import sys
 
 import numpy as np
 
-from autopilot.estimation.kernels import imu_step
+from autopilot.estimation import kernels as K
 from common.frames import quat_mul, quat_to_rot
 
 G = 9.80665
+
+
+def imu_step(q, bias, omega, x, p, acc, gyr, mag, has_mag, dt, g, k_p, k_i, k_mag, decl, q_acc, q_bias):
+    """K.imu_step on a state array holding these arrays and gains; the arrays updated in place from it."""
+    st = np.zeros(K.N_STATE)
+    parts = ((K.S_Q, q), (K.S_BIAS, bias), (K.S_OMEGA, omega), (K.S_X, x), (K.S_P, p))
+    for at, a in parts:
+        st[at : at + a.size] = a.reshape(-1)
+    st[K.S_PAR : K.S_PAR + 7] = (g, k_p, k_i, k_mag, decl, q_acc, q_bias)
+    K.imu_step(st, acc, gyr, mag, has_mag, dt)
+    for at, a in parts:
+        a[...] = st[at : at + a.size].reshape(a.shape)
 
 
 def _reference(q, bias, x, p, acc, gyr, mag, dt, k_p=0.5, k_i=0.02, k_mag=0.3, decl=0.1, qa=0.0025, qb=1e-6):
