@@ -55,7 +55,7 @@ N_STATE = 83
 K_NAVFIX, K_GPS, K_PRESSURE = 0, 1, 2  # offsets in S_CONS and S_REJ
 
 
-# indices of the packed IMU parameters (NavigationEstimator._imu_par, kept in sync by its properties)
+# offsets of the packed IMU gains from S_PAR (NavigationEstimator's k_p .. q_bias properties write them)
 PAR_G, PAR_KP, PAR_KI, PAR_KMAG, PAR_DECL, PAR_QACC, PAR_QBIAS, PAR_ACC_MAX, PAR_GYR_MAX = range(9)
 N_IMU_PAR = 9
 

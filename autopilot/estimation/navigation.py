@@ -51,7 +51,6 @@ from autopilot.estimation.kernels import (
     K_NAVFIX,
     K_PRESSURE,
     MAX_TIME_JUMP_S,
-    N_IMU_PAR,
     N_STATE,
     NAVFIX_POS_MAX_M,
     NAVFIX_VEL_MAX,
@@ -265,7 +264,6 @@ class NavigationEstimator:
     P = _view(S_P, (3, 3, 3), "per NED axis: the covariance of x")
     pos_init = _view(S_POS_INIT, (3,), "per NED axis: 1.0 when the filter holds a position, else 0.0")
     pressure_lever = _view(S_LEVER, (3,), "pressure port position (body FRD, m)")
-    _imu_par = _view(S_PAR, (N_IMU_PAR,), "the compiled IMU step's packed gains (PAR_* offsets)")
     t_now = _stamp(S_T_NOW, "the newest sample time seen (s), None before the first")
     _t_coast = _stamp(S_T_COAST, "the time the coasting prediction reached (s), None while the IMU is alive")
     _time_jumps = _count_slot(S_JUMPS, "samples in a row refused as time jumps")
