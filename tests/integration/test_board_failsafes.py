@@ -14,6 +14,7 @@ sees a stream stop, as with a dead sensor on a real board.
 
 from __future__ import annotations
 
+import re
 import time
 
 import pytest
@@ -66,8 +67,13 @@ def test_pre_arm_names_the_slow_stream_and_its_rate(tmp_path, free_tcp_port, fre
             text = gcs.wait_text("Arming denied")
         finally:
             stack.stop()
-    assert "board: SCALED_IMU2 at 5.0 Hz (need >= 25 Hz)" in text, text
-    assert "board: SCALED_PRESSURE2 at 5.0 Hz (need >= 10 Hz)" in text, text
+    # the board streams at its 5 Hz cap; the autopilot counts arrivals over a 2 s window (window_s of
+    # autopilot/io/board/streams.py), so one arrival more or less at the window's edges (a loaded machine's
+    # jitter) reads 5.0 +- 0.5 Hz
+    for name, need in (("SCALED_IMU2", 25), ("SCALED_PRESSURE2", 10)):
+        m = re.search(rf"board: {name} at ([0-9.]+) Hz \(need >= {need} Hz\)", text)
+        assert m is not None, text
+        assert abs(float(m.group(1)) - 5.0) <= 0.5, text
 
 
 def test_streams_that_stop_trigger_the_failsafes(tmp_path, free_tcp_port, free_udp_ports, mcast_bus):
