@@ -29,7 +29,11 @@ def test_rows_do_not_depend_on_the_worker_count(write_spec, tmp_path):
         == [deterministic(r) for r in two]
         == [deterministic(r) for r in inline]
     )
-    assert len({r["worker"] for r in two}) == 2  # both workers ran some
+    # the runs ran in the pool's processes, not inline (which of the two takes how many is the scheduler's:
+    # on a loaded machine one worker may take all six before the other has started)
+    inline_workers = {r["worker"] for r in inline}
+    workers = {r["worker"] for r in two}
+    assert 1 <= len(workers) <= 2 and not workers & inline_workers, (workers, inline_workers)
     assert len({r["metrics"]["dof.z.max_abs"] for r in two}) == 6  # the axes change every run
     report = (tmp_path / "w2" / "report.md").read_text()
     assert "pass rate" in report and "![histograms.png](histograms.png)" in report
