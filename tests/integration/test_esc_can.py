@@ -8,11 +8,15 @@ runs in the vcan VM of CI).
 from __future__ import annotations
 
 import os
+import sys
 import time
 
 import pytest
 
+from bridge.can import socketcan_available
+from bridge.can.mcast import claim_bus
 from bridge.dronecan.port import DroneCanPort, EscStatusListener, NodeMonitor, RawCommandPublisher
+from hil.run.process import ManagedProcess
 
 pytestmark = [pytest.mark.integration, pytest.mark.can]
 
@@ -22,35 +26,58 @@ RPM_PER_CMD = 3000.0
 # Child lifetimes (s after ready) are upper bounds (teardown stops the children): longer in the VM too.
 IN_VM = bool(os.environ.get("HIL_VCAN_VM"))
 STARTUP_S = 180.0 if IN_VM else 60.0
-BANK_LIFETIME_S = 120.0 if IN_VM else 60.0
+BANK_LIFETIME_S = 360.0 if IN_VM else 180.0  # the bank serves three tests
 CLIENT_LIFETIME_S = 40.0 if IN_VM else 20.0
 
 
-@pytest.fixture
-def esc_bank_process(spawn, can_spec):
-    p = spawn(
-        "-m",
-        "vehicle_sim.faces.esc_nodes",
-        "run",
-        "--bus",
-        can_spec,
-        "--escs",
-        "0:10,1:11",
-        "--rpm-per-cmd",
-        str(RPM_PER_CMD),
-        "--timeout",
-        "0.5",
-        "--duration",
-        str(BANK_LIFETIME_S),
+@pytest.fixture(scope="module", params=["mcast", pytest.param("socketcan:vcan0", marks=pytest.mark.vcan)])
+def bank_bus(request):
+    """The bus of the module's ESC bank process: a claimed mcast bus, or socketcan:vcan0 (skipped with the
+    reason where the kernel has no vcan0)."""
+    if request.param == "mcast":
+        with claim_bus() as claim:
+            yield claim.spec
+        return
+    ok, reason = socketcan_available(request.param.partition(":")[2])
+    if not ok:
+        pytest.skip(reason)
+    yield request.param
+
+
+@pytest.fixture(scope="module")
+def esc_bank_process(bank_bus):
+    """One ESC bank child per bus for the three tests that talk to it: each drives it from its own state (no
+    test relies on what an earlier one left), and a start costs a second here but ~50 s in the vcan VM."""
+    p = ManagedProcess(
+        [
+            sys.executable,
+            "-m",
+            "vehicle_sim.faces.esc_nodes",
+            "run",
+            "--bus",
+            bank_bus,
+            "--escs",
+            "0:10,1:11",
+            "--rpm-per-cmd",
+            str(RPM_PER_CMD),
+            "--timeout",
+            "0.5",
+            "--duration",
+            str(BANK_LIFETIME_S),
+        ],
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
         name="esc-bank",
     )
-    p.wait_for("ESC bank ready", timeout=STARTUP_S)
-    return p
+    try:
+        p.wait_for("ESC bank ready", timeout=STARTUP_S)
+        yield p
+    finally:
+        p.stop()
 
 
 @pytest.fixture
-def autopilot(can_spec):
-    port = DroneCanPort(can_spec, node_id=100, name="org.hilstack.test-autopilot")
+def autopilot(bank_bus):
+    port = DroneCanPort(bank_bus, node_id=100, name="org.hilstack.test-autopilot")
     pub, status, mon = RawCommandPublisher(port), EscStatusListener(port), NodeMonitor(port)
     yield port, pub, status, mon
     port.close()
