@@ -61,8 +61,11 @@ def _hil_sensor(row, t_us: int, out: list) -> None:
 
 
 def _odometry(row, t_us: int, out: list) -> None:
-    q = row[_Q].tolist()
-    out.append(NavFixSample(t_us * 1e-6, row[_POS], row[_VEL], q if any(q) else None))
+    # the quaternion a float64 view like the position and velocity: the estimator's one-call path takes the
+    # three together (a list there costs numba's type resolution and a TypeError, ~100+ us, then the general
+    # path, which converts it to the same float64 values)
+    q = row[_Q]
+    out.append(NavFixSample(t_us * 1e-6, row[_POS], row[_VEL], q if q.any() else None))
 
 
 def _hil_gps(row, t_us: int, out: list) -> None:

@@ -39,7 +39,7 @@ class NavFixSample:
     t: float
     pos_ned: np.ndarray
     vel_body: np.ndarray
-    quat: list | None = None
+    quat: np.ndarray | list | None = None
 
 
 @dataclass(slots=True)

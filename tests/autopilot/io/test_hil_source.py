@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as M
 
+from autopilot.estimation.navigation import NavigationEstimator
 from autopilot.io import hil_source as hs
 from autopilot.io.samples import GpsSample, LeakSample, NavFixSample, SensorInstant
 from autopilot.io.sink import RawCommandSink
@@ -76,3 +77,29 @@ def test_raw_command_sink_maps_outputs_to_esc_slots():
     assert pub.cmds == [-0.25, 1.0, 0.5]
     pub.last_ok = False  # the bus refused a frame of it: no CAN_SENT, a lockstep simulator must not wait
     assert sink.send(11, np.array([0.5, -0.25, 1.0]), LOCKSTEP) == LOCKSTEP
+
+
+def test_odometry_quaternion_takes_the_estimators_one_call_path(monkeypatch):
+    """ODOMETRY's quaternion comes out a float64 array like its position and velocity, so a regular fix is the
+    estimator's one compiled call (a list made numba refuse the call and the general path take every fix), and
+    the estimator's state is the one the list gave (the general path converts it to the same float64s)."""
+    q = [0.99, 0.05, -0.1, 0.05]
+    odo = M.MAVLink_odometry_message(
+        3_000_000, 1, 12, 1.0, 2.0, 3.0, q, 0.1, 0.2, 0.3, 0, 0, 0, [0.0] * 21, [0.0] * 21, 0, 0, 0
+    )
+    (n,) = decode(odo)
+    assert isinstance(n.quat, np.ndarray) and n.quat.dtype == np.float64
+    assert n.quat.tolist() == np.float32(q).astype(float).tolist()  # the wire's float32 values
+    general = []
+    plain = NavigationEstimator._update_navfix
+    monkeypatch.setattr(NavigationEstimator, "_update_navfix", lambda *a: (general.append(1), plain(*a))[1])
+    ests = [NavigationEstimator(), NavigationEstimator()]
+    for e in ests:
+        e.update_imu(2.99, np.array([0.0, 0.0, -9.81]), np.zeros(3), None)
+        e.update_navfix(2.995, n.pos_ned, n.vel_body, n.quat)  # the first fix: held position set up
+    general.clear()
+    ests[0].update_navfix(3.0, n.pos_ned, n.vel_body, n.quat)
+    assert general == []  # the one-call path took it
+    ests[1].update_navfix(3.0, n.pos_ned, n.vel_body, n.quat.tolist())  # the list: the general path
+    assert general == [1]
+    assert np.array_equal(ests[0]._s, ests[1]._s, equal_nan=True)
