@@ -45,7 +45,7 @@ class _Inputs:
         self.calls.append(("pressure", t, p))
 
     def on_navfix(self, t, p, v, q=None):
-        self.calls.append(("navfix", t, np.array(p), np.array(v), np.array(q)))
+        self.calls.append(("navfix", t, np.array(p), np.array(v), np.array(q), q))
 
     def on_gps(self, t, lat, lon, alt):
         self.calls.append(("gps", t, lat, lon, alt))
@@ -81,6 +81,10 @@ def test_frame_feeder_hands_on_the_wire_values():
     runner.feed_frame(fake, SensorFrame(8000, dropped, None, nav, None), DEFAULT_ORIGIN)
     assert [c[0] for c in fake.calls] == ["navfix"]  # an IMU dropout: no accel/gyro reach the autopilot
     assert same_bytes(fake.calls[0][2], f32_oracle(nav.position_ned))
+    # the quaternion a float64 array as the position and velocity (the estimator's one compiled call; a list
+    # made numba refuse it and the general path take every fix)
+    quat = fake.calls[0][5]
+    assert isinstance(quat, np.ndarray) and same_bytes(quat, f32_oracle(q))
 
 
 def test_recorder_state_rows_equal_eta_nu_rows():
