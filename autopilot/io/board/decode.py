@@ -214,7 +214,7 @@ def odometry(msg, t: float) -> list:
         return []
     if vel is not None and not np.all(np.isfinite(vel)):
         vel = None
-    return [NavFixSample(t, pos, vel, (q / np.linalg.norm(q)).tolist() if has_q else None)]
+    return [NavFixSample(t, pos, vel, q / np.linalg.norm(q) if has_q else None)]  # arrays: the one-call path
 
 
 def global_position(msg, t: float) -> list:

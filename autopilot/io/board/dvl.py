@@ -98,7 +98,8 @@ class DvlFusion:
         if self._vel is not None and rec.t - self._vel[0] <= self.vel_max_age_s:
             vel = self._vel[1]
         self.fixes += 1
-        return [NavFixSample(rec.t, rec.pos_ned, vel, None if rec.q is None else rec.q.tolist())]
+        q = None if rec.q is None else np.array(rec.q, dtype=float)  # a float64 copy: the one-call path
+        return [NavFixSample(rec.t, rec.pos_ned, vel, q)]
 
     def _reckon(self, t: float, dpos_body: np.ndarray, vel: np.ndarray) -> list[NavFixSample]:
         if t - self._pos_t <= self.position_max_age_s:

@@ -21,6 +21,8 @@ def test_a_position_estimate_carries_the_freshest_velocity():
     (fix,) = f.feed(DvlPosition(1.05, np.array([1.0, 2.0, 3.0]), EAST))
     assert fix.vel_body == pytest.approx([0.2, 0, 0]) and fix.pos_ned == pytest.approx([1, 2, 3])
     assert fix.quat == pytest.approx(list(EAST))
+    # a float64 array of its own (the estimator's one-call path takes no list; the record's q may be reused)
+    assert isinstance(fix.quat, np.ndarray) and fix.quat.dtype == np.float64 and fix.quat is not EAST
     (fix,) = f.feed(DvlPosition(2.0, np.array([1.0, 2.0, 3.0]), None))
     assert fix.vel_body is None and fix.quat is None  # the velocity is 1 s old
 
