@@ -32,6 +32,7 @@ from autopilot.gcs.signing import Signing, VerifyingParser
 from bridge.mavlink.codec import CodecCounters, robust_parse
 from bridge.mavlink.endpoint import Endpoint, parse_endpoint
 from bridge.mavlink.transports.serial import PEER_SILENCE_S, SerialPort
+from bridge.mavlink.transports.udp import RCVBUF_BYTES
 
 PEER_TIMEOUT_S = 30.0  # a learned peer silent for this long is dropped (static targets never are)
 MAX_DATAGRAMS_PER_POLL = 500
@@ -207,6 +208,7 @@ class UdpLink:
             return SerialChannel(e, SerialPort(host, port, queue_s=GCS_QUEUE_S))
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setblocking(False)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)  # a GCS's bursts (udp.py)
         if kind == "udpin":
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             sock.bind((host, port))

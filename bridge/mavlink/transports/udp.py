@@ -6,6 +6,12 @@ from __future__ import annotations
 import select
 import socket
 
+# Receive buffer of a MAVLink UDP socket: a GCS streams bursts (OFFBOARD set-points ahead of time, a mission
+# upload, a parameter list) that the kernel's default (~208 kB, ~160 datagrams) drops while this process is
+# descheduled for tens of ms on a loaded machine; 1 MiB holds ~800 of them. The kernel caps it at
+# net.core.rmem_max.
+RCVBUF_BYTES = 1 << 20
+
 
 class UdpServer:
     """A bound UDP socket; the peer is whoever sent the last datagram (the autopilot talks first)."""
@@ -13,6 +19,7 @@ class UdpServer:
     def __init__(self, host: str = "127.0.0.1", port: int = 4560) -> None:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
             self._sock.bind((host, port))
         except OSError:
             self._sock.close()
@@ -79,6 +86,7 @@ def connect_udp(host: str, port: int) -> socket.socket:
     """A UDP socket connected to host:port (the server learns our address from our first datagram)."""
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
         s.connect((host, port))
     except OSError:
         s.close()
