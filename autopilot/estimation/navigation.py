@@ -121,6 +121,18 @@ _NO_MAG = np.zeros(3)  # placeholder for the compiled IMU step when no magnetome
 _NO_QUAT = np.zeros(4)  # placeholder for the nav-fix check when the fix has no attitude
 
 
+_F8 = np.dtype(np.float64)  # numpy's own float64 dtype object (arrays made with dtype=float carry it)
+
+
+def _vec64(a, n: int) -> bool:
+    """a is what the compiled intakes take as it is: a writable float64 ndarray of shape (n,) (any stride).
+    The fast calls test this before calling them, so a foreign input (a list, float32, a read-only or 2-D
+    array) goes to the general path for the cost of this test, not of numba's failed type resolution
+    (~100 us). A float64 array whose dtype is another object (byte-swapped, unpickled) fails it too: the
+    general path converts it to the same numbers."""
+    return isinstance(a, np.ndarray) and a.dtype is _F8 and a.shape == (n,) and a.flags.writeable
+
+
 def _flat(a) -> np.ndarray:
     """a as a flat float array (a itself, viewed, when it is one already: nothing here keeps or changes it);
     TypeError/ValueError when it cannot be one."""
@@ -418,14 +430,17 @@ class NavigationEstimator:
     def update_imu(self, t: float, accel_frd, gyro_frd, mag_frd_gauss=None) -> None:
         """IMU sample: specific force (m/s^2), rates (rad/s), optional magnetic field (gauss); body FRD."""
         # a regular step of a levelled filter, checks and bookkeeping included, in one compiled call on the
-        # state array with the caller's float64 vectors read in place; other inputs (lists, other dtypes:
-        # numba's TypeError), the first samples, gaps and refused samples take _update_imu (which converts
-        # and names the problem)
-        try:
-            if imu_intake(self._s, accel_frd, gyro_frd, mag_frd_gauss, t):
-                return
-        except TypeError:
-            pass
+        # state array with the caller's float64 vectors read in place (chosen by _vec64 and a float stamp;
+        # the kernel refuses a non-finite one); other inputs, the first samples, gaps and refused samples
+        # take _update_imu (which converts and names the problem)
+        if (
+            isinstance(t, float)
+            and _vec64(accel_frd, 3)
+            and _vec64(gyro_frd, 3)
+            and (mag_frd_gauss is None or _vec64(mag_frd_gauss, 3))
+            and imu_intake(self._s, accel_frd, gyro_frd, mag_frd_gauss, t)
+        ):
+            return
         self._update_imu(t, accel_frd, gyro_frd, mag_frd_gauss)
 
     def update_imu_pressure(self, t: float, accel_frd, gyro_frd, mag_frd_gauss, abs_pressure_pa) -> bool:
@@ -434,14 +449,18 @@ class NavigationEstimator:
         interval in (0, 0.5] s, the depth below the surface band, a depth filter already anchored, a port at
         the origin): True then, with the state of the two calls bit for bit. False: nothing changed (the
         caller makes the two calls, which handle and name the rest)."""
-        if not self._fuse_imu_pressure:
+        if not (
+            self._fuse_imu_pressure
+            and isinstance(t, float)
+            and isinstance(abs_pressure_pa, float)
+            and _vec64(accel_frd, 3)
+            and _vec64(gyro_frd, 3)
+            and (mag_frd_gauss is None or _vec64(mag_frd_gauss, 3))
+        ):  # not float64 vectors and floats: the two calls convert them
             return False
-        try:
-            return imu_pressure_intake(
-                self._s, accel_frd, gyro_frd, mag_frd_gauss, t, abs_pressure_pa, self.timeouts["imu"]
-            )
-        except TypeError:  # not float64 vectors and numbers: the two calls convert them
-            return False
+        return imu_pressure_intake(
+            self._s, accel_frd, gyro_frd, mag_frd_gauss, t, abs_pressure_pa, float(self.timeouts["imu"])
+        )
 
     def update_imu_pressure_run(self, run, k: int, stop: int) -> int:
         """Instants k, k + 1, ... (< stop) of a SensorRun (autopilot.io.samples: arrays of IMU and pressure
@@ -531,17 +550,20 @@ class NavigationEstimator:
     def update_navfix(self, t: float, pos_ned, vel_body, quat=None) -> None:
         """Nav fix (DVL/USBL/INS): NED position (m), body FRD velocity (m/s), optional attitude quaternion
         (scalar-first, body -> NED). Any of pos_ned / vel_body may be None."""
-        # the regular fix (float64 vectors, a filter holding a position, the IMU alive) in one compiled call
-        # on the state array, the velocity rotated to NED by numpy first as the general path does
-        if pos_ned is not None and vel_body is not None:
-            try:
-                rot = self._rot
-                quat_to_rot_into(self._s, rot)  # R(q): q is the state's first 4 slots
-                v_ned = rot @ vel_body
-                if navfix_intake(self._s, pos_ned, vel_body, v_ned, quat, t, self.timeouts["imu"]):
-                    return
-            except (TypeError, ValueError):  # not float64 vectors (numba's TypeError) or not 3 of them
-                pass
+        # the regular fix (float64 vectors and a float stamp, chosen by _vec64; a filter holding a position,
+        # the IMU alive) in one compiled call on the state array, the velocity rotated to NED by numpy first
+        # as the general path does
+        if (
+            isinstance(t, float)
+            and _vec64(pos_ned, 3)
+            and _vec64(vel_body, 3)
+            and (quat is None or _vec64(quat, 4))
+        ):
+            rot = self._rot
+            quat_to_rot_into(self._s, rot)  # R(q): q is the state's first 4 slots
+            v_ned = rot @ vel_body
+            if navfix_intake(self._s, pos_ned, vel_body, v_ned, quat, t, float(self.timeouts["imu"])):
+                return
         self._update_navfix(t, pos_ned, vel_body, quat)
 
     def _update_navfix(self, t: float, pos_ned, vel_body, quat) -> None:
@@ -633,11 +655,14 @@ class NavigationEstimator:
     def update_pressure(self, t: float, abs_pressure_pa: float) -> None:
         """Absolute pressure (Pa) -> depth measurement on z; at or above the surface (depth <= surface_band_m)
         a one-sided one, z_port <= depth (module docstring)."""
-        try:  # the regular sample: in one compiled call on the state array
-            if pressure_intake(self._s, t, abs_pressure_pa, self.timeouts["imu"]):
-                return
-        except TypeError:  # not numbers numba takes: converted below
-            pass
+        # the regular sample (float stamp and pressure) in one compiled call on the state array; other
+        # inputs are converted below
+        if (
+            isinstance(t, float)
+            and isinstance(abs_pressure_pa, float)
+            and pressure_intake(self._s, t, abs_pressure_pa, float(self.timeouts["imu"]))
+        ):
+            return
         try:
             tf, pa = float(t), float(abs_pressure_pa)
         except (TypeError, ValueError):

@@ -143,7 +143,7 @@ def frame_feeder(core, origin: GeoOrigin) -> Callable[[Any], None]:
         t = frame.t_us * 1e-6
         nf = frame.navfix
         if nf is not None:
-            on_navfix(t, _f32v(nf.position_ned), _f32v(nf.velocity_body), list(_f32v(nf.q_wxyz)))
+            on_navfix(t, _f32v(nf.position_ned), _f32v(nf.velocity_body), _f32v(nf.q_wxyz))
         g = frame.gps
         if g is not None:
             lat, lon, alt = origin.to_geodetic(*[float(v) for v in g.position_ned])
