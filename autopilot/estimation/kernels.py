@@ -270,16 +270,26 @@ _F = nt.float64
 _IMU_P_SIGS = [nt.boolean(_C, v, v, m, _F, _F, _F) for v in (_C, _A) for m in (v, nt.none)]
 
 
+@njit(cache=True, fastmath=False)
+def imu_intake_nomag(s, acc, gyr, t) -> bool:
+    """imu_intake of a sample without a magnetometer reading (mag None): the same step, for a compiled
+    caller that runs the estimator's IMU intake inside its own loop (hil.run.fused_inprocess)."""
+    dt = _imu_dt(s, t)
+    if dt < 0.0:
+        return False
+    return _imu_take(s, acc, gyr, acc, False, t, dt)
+
+
 @njit(_IMU_SIGS, cache=True, fastmath=False)
 def imu_intake(s, acc, gyr, mag, t) -> bool:
     """NavigationEstimator.update_imu of a regular sample on the state s in one call: True, done; False,
     nothing changed (the first samples, gaps, stale or repeated stamps, refused samples: the general path
     takes them). acc (m/s^2), gyr (rad/s), mag (gauss or None), body FRD; t (s)."""
+    if mag is None:
+        return imu_intake_nomag(s, acc, gyr, t)
     dt = _imu_dt(s, t)
     if dt < 0.0:
         return False
-    if mag is None:
-        return _imu_take(s, acc, gyr, acc, False, t, dt)
     return _imu_take(s, acc, gyr, mag, True, t, dt)
 
 

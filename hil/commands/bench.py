@@ -68,6 +68,7 @@ from hil.run.ardusub import find_binary as find_ardusub
 from hil.run.ardusub_speed import measure as measure_ardusub
 from hil.run.ardusub_speed import measure_pair as measure_ardusub_pair
 from hil.run.cpu import pick_cpu
+from hil.run.fused_inprocess import FusedImuTicks
 from hil.run.inprocess import run_inprocess as run_scenario
 from hil.run.stack import Stack, StackConfig
 from hil.scenarios.model import load_scenario
@@ -348,7 +349,9 @@ def run_inprocess(vehicle: str = "bluerov2-heavy", sim_seconds: float = 20.0, se
     cmd = Commander()
     ap = AutopilotCore(veh, cmd, CoreConfig(loop_rate_hz=50.0))
     pc = time.perf_counter
-    t_sense = t_feed = t_ctrl = t_adv = 0.0
+    t_sense = t_feed = t_ctrl = t_adv = t_fused = 0.0
+    # the IMU-only ticks in blocks of one compiled call (hil.run.fused_inprocess; span 0: the plain tick)
+    fused = FusedImuTicks.make(sim, ap, wire=False)
     armed = False
     end_us = round((sim_seconds + 1.0) * 1e6)
     wall0 = pc()
@@ -362,7 +365,14 @@ def run_inprocess(vehicle: str = "bluerov2-heavy", sim_seconds: float = 20.0, se
             armed = True
             timed_from = pc()
             cpu_from = time.process_time()
-            t_sense = t_feed = t_ctrl = t_adv = 0.0
+            t_sense = t_feed = t_ctrl = t_adv = t_fused = 0.0
+        if fused is not None:
+            a = pc()
+            m = fused.span(None, end_us if armed else 1_000_000)
+            if m:
+                fused.run(m)
+                t_fused += pc() - a
+                continue
         a = pc()
         frame, _truth, _due = sim.sense()
         b = pc()
@@ -397,6 +407,7 @@ def run_inprocess(vehicle: str = "bluerov2-heavy", sim_seconds: float = 20.0, se
         "feed_us_per_s": t_feed * per,
         "control_us_per_s": t_ctrl * per,
         "advance_us_per_s": t_adv * per,
+        "fused_us_per_s": t_fused * per,
         "depth_m": float(plant.eta()[2]),
     }
 
@@ -408,7 +419,8 @@ def bench_inprocess(
     r = median_runs(lambda: run_inprocess(vehicle, secs), repeats, between)
     note = f"{secs:g} sim s depth step, median of {r['repeats']}"
     ms = 1e-3
-    staged = sum(r[k] for k in ("sense_us_per_s", "feed_us_per_s", "control_us_per_s", "advance_us_per_s"))
+    staged = sum(r[k] for k in ("sense_us_per_s", "feed_us_per_s", "control_us_per_s", "advance_us_per_s",
+                                "fused_us_per_s"))  # fmt: skip
     rest = r["wall_s"] / r["sim_s"] * 1e3 - staged * ms
     return [
         Row("inprocess", "sim s per wall s", r["real_time_factor"], "x", ">= 200", note),
@@ -425,6 +437,14 @@ def bench_inprocess(
         ),
         Row("inprocess", "  AutopilotCore.step", r["control_us_per_s"] * ms, "ms/sim s", "", "50 steps"),
         Row("inprocess", "  physics advance", r["advance_us_per_s"] * ms, "ms/sim s", "", "1000 RK4 steps"),
+        Row(
+            "inprocess",
+            "  fused IMU-only ticks",
+            r["fused_us_per_s"] * ms,
+            "ms/sim s",
+            "",
+            "sense + estimator + physics of 4 in 5 ticks, one call a block",
+        ),
         Row("inprocess", "  loop itself", rest, "ms/sim s", "", "the rest"),
         Row("inprocess", "depth reached", r["depth_m"], "m", "", "mission: 2 m (sanity check)"),
     ] + ([] if quick else bench_scenario("bluerov2-square", repeats, between))

@@ -33,6 +33,7 @@ from bridge.mavlink import hil_contract
 from bridge.mavlink.hil_contract import f32_on_wire, gps_on_wire, imu_on_wire, pressure_on_wire
 from common.frames import unit_quat_to_euler
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
+from hil.run.fused_inprocess import FusedImuTicks
 from hil.run.gcs_side import (
     SetpointStream,
     mission_items,
@@ -263,6 +264,9 @@ def run_inprocess(
     # thrusters): then the call is left out. last_set: the array of the last call made with no fault active.
     last_set = None
     n_fired = 0
+    # the IMU-only ticks after the start, in blocks of one compiled call where they are the plain ticks'
+    # known case (hil.run.fused_inprocess; span 0: the plain tick)
+    fused = FusedImuTicks.make(sim, core, wire=True)
     wall0 = time.perf_counter()
     t_us = sim.t_us
     # the wire's first lockstep period (one control period: the HIL path waits on control ticks) is physics
@@ -274,6 +278,14 @@ def run_inprocess(
         advance()
         t_us = sim.t_us
     while t_us < end_us:
+        if started and fused is not None:
+            m = fused.span(cmds, end_us)
+            if m:  # the plant holds cmds (set_commands would change nothing) and no event can fire: as below
+                fused.run(m)
+                last_set = cmds if rigid and not faults.active else None
+                n_fired = len(fired)
+                t_us = sim.t_us
+                continue
         frame, _truth, _due = sense()
         t = t_us * 1e-6  # sim.t_s
         if started:

@@ -321,6 +321,19 @@ class EventRunner:
     def command(self, name: str) -> None:
         self._commands.add(str(name))
 
+    def quiet(self, plant) -> bool:
+        """Whether update(plant) would change nothing but its clock: no event pending, no kick, bias or
+        command, the plant holding the base wrench (for a caller that steps quiet ticks itself and then says
+        ``passed``: hil.run.fused_inprocess)."""
+        if self.pending or self._biases or self._kicks or self._commands:
+            return False
+        held = getattr(plant, "tau_dist_body", None)
+        return held is not None and self.base_tau_body.tobytes() == np.asarray(held, np.float64).tobytes()
+
+    def passed(self, t: float) -> None:
+        """Quiet updates were made up to the plant time t (s): the clock update(plant) keeps."""
+        self._last_t = t
+
     def update(self, plant) -> list[str]:
         """Fire due events, refresh disturbances; returns the names of the events fired now."""
         t = plant.t
