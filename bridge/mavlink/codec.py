@@ -158,6 +158,10 @@ class MavCodec:
         self._rx = self.dialect.MAVLink(None, 255, 0)
         self._rx.robust_parsing = True
 
+    def parser_empty(self) -> bool:
+        """True when pymavlink's parser holds no partial frame (decode_frames then scans compiled first)."""
+        return self._rx.buf_len() == 0
+
     @property
     def header(self) -> tuple[int, int, int]:
         """(seq, sysid, compid) of the frames this codec writes (fixed: pymavlink's ``pack`` never advances

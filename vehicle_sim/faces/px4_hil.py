@@ -37,7 +37,7 @@ from bridge.mavlink.codec import MavCodec, accept_mask, field_slice, mavlink2
 from bridge.mavlink.endpoint import Endpoint, open_server
 from bridge.mavlink.hil_contract import BARO_BITS, IMU_BITS, MAG_BITS, truth_rate_request
 from bridge.mavlink.hil_frames import HIL_TYPES as PLANS_CLASSES
-from bridge.mavlink.hil_frames import PLAN_INDEX, PLANS, encode_frame, encode_hil_sensor
+from bridge.mavlink.hil_frames import PLAN_INDEX, PLANS, encode_frame, encode_hil_sensor, scan_frames
 from bridge.mavlink.hil_frames import warm_up as warm_frames
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
 from vehicle_sim.faces.face import SensorFace
@@ -71,6 +71,7 @@ _PRESSURE_PLAN = PLAN_INDEX[_F.MAVLink_scaled_pressure_message]  # (wire order =
 _CONTROLS_ONLY = accept_mask([_F.MAVLink_hil_actuator_controls_message])  # the rest goes to pymavlink
 _CONTROLS_COLS = field_slice(_F.MAVLink_hil_actuator_controls_message, "controls")
 _MODE_COL = field_slice(_F.MAVLink_hil_actuator_controls_message, "mode").start
+_LIMIT = 1.0 + CONTROL_TOLERANCE  # (validate_controls' bound)
 _FRAME_ROOM = 280  # bytes a frame may take in the outgoing buffer (MAVLink 2 at most, with a signature)
 
 
@@ -371,6 +372,42 @@ class ActuatorControls:
     mode: int
 
 
+#: scan_controls' verdict per frame, and validate_controls' reason for each
+CONTROLS_OK, CONTROLS_NON_FINITE, CONTROLS_OUT_OF_RANGE = 0, 1, 2
+_VERDICTS = ("", "non-finite", "out-of-range")
+
+
+@njit(cache=True)
+def scan_controls(data, plans, accept, mode_col, c0, n, limit):
+    """The leading whole HIL_ACTUATOR_CONTROLS frames of data (uint8) as scan_frames finds them (``accept``:
+    that type only), each checked and clipped as validate_controls does, in one call. Returns (bytes used,
+    meta, controls): meta[k] = (verdict: CONTROLS_OK / _NON_FINITE / _OUT_OF_RANGE, time_usec, flags, mode)
+    as int64 (time_usec and flags: the exact bits of the payload's words), controls[k] the first min(n, 16)
+    channels clipped to [-1, 1] (-0.0 kept), valid only where the verdict is OK."""
+    k, used, vals, info = scan_frames(data, plans, accept)
+    m = min(n, 16)
+    meta = np.empty((k, 4), np.int64)
+    out = np.empty((k, m))
+    for f in range(k):
+        meta[f, 1] = info[f, 4]
+        meta[f, 2] = info[f, 5]
+        meta[f, 3] = np.int64(vals[f, mode_col])
+        verdict = CONTROLS_OK
+        for j in range(16):
+            if not np.isfinite(vals[f, c0 + j]):
+                verdict = CONTROLS_NON_FINITE
+                break
+        if verdict == CONTROLS_OK:
+            for j in range(m):
+                x = vals[f, c0 + j]
+                if x > limit or x < -limit:
+                    verdict = CONTROLS_OUT_OF_RANGE
+                    break
+                out[f, j] = -1.0 if x < -1.0 else 1.0 if x > 1.0 else x
+        meta[f, 0] = verdict
+    return used, meta, out
+
+
 def validate_controls(
     time_usec: int, flags: int, mode: int, controls, n: int
 ) -> tuple[ActuatorControls | None, str]:
@@ -463,6 +500,9 @@ class HilServer(SensorFace):
         self._held_count = 0
         warm_frames()
         warm_tick_frames()
+        # loads (or compiles) scan_controls before any timed loop; reads nothing
+        warm = np.zeros(0, np.uint8)
+        scan_controls(warm, PLANS, _CONTROLS_ONLY, _MODE_COL, _CONTROLS_COLS.start, 1, _LIMIT)
         self.leak = False  # the simulated leak probe (vehicle_sim.faults.board "leak" target)
         self._leak_sent: tuple[int, bool] | None = None  # (t_us, value) of the last LEAK message
 
@@ -494,6 +534,23 @@ class HilServer(SensorFace):
         out: list[ActuatorControls] = []
         if not data:
             return out, new_client
+        if self._codec.parser_empty():  # the usual read, only whole controls frames: one compiled call
+            used, meta, ctl = scan_controls(
+                np.frombuffer(data, np.uint8), PLANS, _CONTROLS_ONLY, _MODE_COL, _CONTROLS_COLS.start,
+                self.n_controls, _LIMIT,
+            )  # fmt: skip
+            if used == len(data):
+                self._codec.counters.messages += meta.shape[0]
+                for k, (verdict, t_us, flags, mode) in enumerate(meta.view(np.uint64).tolist()):
+                    if verdict:
+                        why = _VERDICTS[verdict]
+                        self._counters.rejected_controls += 1
+                        self.rejections[why] = self.rejections.get(why, 0) + 1
+                        continue
+                    self._counters.accepted_controls += 1
+                    self.last_controls = c = ActuatorControls(t_us, ctl[k], flags, mode)
+                    out.append(c)
+                return out, new_client
         frames, others = self._codec.decode_frames(data, _CONTROLS_ONLY)
         for m in others:
             self._other(m)
