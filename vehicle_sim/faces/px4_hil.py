@@ -378,33 +378,37 @@ _VERDICTS = ("", "non-finite", "out-of-range")
 
 
 @njit(cache=True)
+def controls_verdict(vals, n, limit, out) -> int:
+    """The rule for one HIL_ACTUATOR_CONTROLS's 16 channels vals: CONTROLS_NON_FINITE when any is not finite
+    (a broken sender), CONTROLS_OUT_OF_RANGE when one of the first min(n, 16) lies beyond +-limit, else
+    CONTROLS_OK with those channels clipped to [-1, 1] into out (-0.0 kept, as np.clip). validate_controls
+    and scan_controls both judge by it."""
+    for j in range(16):
+        if not np.isfinite(vals[j]):
+            return CONTROLS_NON_FINITE
+    for j in range(min(n, 16)):
+        x = vals[j]
+        if x > limit or x < -limit:
+            return CONTROLS_OUT_OF_RANGE
+        out[j] = -1.0 if x < -1.0 else 1.0 if x > 1.0 else x
+    return CONTROLS_OK
+
+
+@njit(cache=True)
 def scan_controls(data, plans, accept, mode_col, c0, n, limit):
     """The leading whole HIL_ACTUATOR_CONTROLS frames of data (uint8) as scan_frames finds them (``accept``:
-    that type only), each checked and clipped as validate_controls does, in one call. Returns (bytes used,
-    meta, controls): meta[k] = (verdict: CONTROLS_OK / _NON_FINITE / _OUT_OF_RANGE, time_usec, flags, mode)
-    as int64 (time_usec and flags: the exact bits of the payload's words), controls[k] the first min(n, 16)
-    channels clipped to [-1, 1] (-0.0 kept), valid only where the verdict is OK."""
+    that type only), each judged by controls_verdict, in one call. Returns (bytes used, meta, controls):
+    meta[k] = (verdict: CONTROLS_OK / _NON_FINITE / _OUT_OF_RANGE, time_usec, flags, mode) as int64 (time_usec
+    and flags: the exact bits of the payload's words), controls[k] the first min(n, 16) channels clipped to
+    [-1, 1] (-0.0 kept), valid only where the verdict is OK."""
     k, used, vals, info = scan_frames(data, plans, accept)
-    m = min(n, 16)
     meta = np.empty((k, 4), np.int64)
-    out = np.empty((k, m))
+    out = np.empty((k, min(n, 16)))
     for f in range(k):
         meta[f, 1] = info[f, 4]
         meta[f, 2] = info[f, 5]
         meta[f, 3] = np.int64(vals[f, mode_col])
-        verdict = CONTROLS_OK
-        for j in range(16):
-            if not np.isfinite(vals[f, c0 + j]):
-                verdict = CONTROLS_NON_FINITE
-                break
-        if verdict == CONTROLS_OK:
-            for j in range(m):
-                x = vals[f, c0 + j]
-                if x > limit or x < -limit:
-                    verdict = CONTROLS_OUT_OF_RANGE
-                    break
-                out[f, j] = -1.0 if x < -1.0 else 1.0 if x > 1.0 else x
-        meta[f, 0] = verdict
+        meta[f, 0] = controls_verdict(vals[f, c0 : c0 + 16], n, limit, out[f])
     return used, meta, out
 
 
@@ -423,14 +427,12 @@ def validate_controls(
         flags, mode = int(flags), int(mode)
     except (TypeError, ValueError, AttributeError, OverflowError):
         return None, "malformed"
-    # plain-Python checks on 16 floats (C-level map/min/max): a few us instead of numpy reductions' ~20 us
-    if vals is None or len(vals) != MAX_CONTROLS or not all(map(math.isfinite, vals)):
+    if vals is None or len(vals) != MAX_CONTROLS:
         return None, "non-finite"
-    limit = 1.0 + CONTROL_TOLERANCE
-    head = vals[:n]
-    if head and (max(head) > limit or min(head) < -limit):
-        return None, "out-of-range"
-    c = np.array([-1.0 if x < -1.0 else 1.0 if x > 1.0 else x for x in head])  # = np.clip, -0.0 kept
+    c = np.empty(min(n, MAX_CONTROLS))
+    verdict = controls_verdict(np.ascontiguousarray(raw), n, _LIMIT, c)
+    if verdict:
+        return None, _VERDICTS[verdict]
     return ActuatorControls(t, c, flags, mode), ""
 
 
@@ -500,9 +502,10 @@ class HilServer(SensorFace):
         self._held_count = 0
         warm_frames()
         warm_tick_frames()
-        # loads (or compiles) scan_controls before any timed loop; reads nothing
+        # loads (or compiles) scan_controls and validate_controls' kernel before any timed loop; reads nothing
         warm = np.zeros(0, np.uint8)
         scan_controls(warm, PLANS, _CONTROLS_ONLY, _MODE_COL, _CONTROLS_COLS.start, 1, _LIMIT)
+        controls_verdict(np.zeros(MAX_CONTROLS), 1, _LIMIT, np.empty(1))
         self.leak = False  # the simulated leak probe (vehicle_sim.faults.board "leak" target)
         self._leak_sent: tuple[int, bool] | None = None  # (t_us, value) of the last LEAK message
 

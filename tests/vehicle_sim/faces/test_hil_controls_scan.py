@@ -1,10 +1,12 @@
 """The HIL server's inbound fast path: a read of whole HIL_ACTUATOR_CONTROLS frames checked and clipped in one
 compiled call (px4_hil.scan_controls) gives what the plain path gives (the oracle below, the server's code
-before it: codec.decode_frames then validate_controls per frame), bit for bit, on random and edge inputs;
-over a real TCP link the server takes a read with other messages or a split frame the plain way."""
+before it: codec.decode_frames then the plain-Python check validate_controls made, kept here as _rule), bit
+for bit, on random and edge inputs; over a real TCP link the server takes a read with other messages or a
+split frame the plain way."""
 
 from __future__ import annotations
 
+import math
 import socket
 import time
 
@@ -16,7 +18,21 @@ from bridge.mavlink.codec import MavCodec
 from bridge.mavlink.endpoint import parse_endpoint
 from bridge.mavlink.hil_frames import PLANS
 from vehicle_sim.faces import px4_hil
-from vehicle_sim.faces.px4_hil import HilServer, scan_controls, validate_controls
+from vehicle_sim.faces.px4_hil import MAX_CONTROLS, HilServer, scan_controls
+
+
+def _rule(controls, n: int) -> tuple[np.ndarray | None, str]:
+    """validate_controls' checks as plain Python (the oracle of px4_hil.controls_verdict): all 16 channels
+    finite, the first n within 1 + CONTROL_TOLERANCE, clipped to [-1, 1] with -0.0 kept."""
+    vals = np.asarray(controls, dtype=np.float64).tolist()
+    if len(vals) != MAX_CONTROLS or not all(map(math.isfinite, vals)):
+        return None, "non-finite"
+    limit = 1.0 + px4_hil.CONTROL_TOLERANCE
+    head = vals[:n]
+    if head and (max(head) > limit or min(head) < -limit):
+        return None, "out-of-range"
+    return np.array([-1.0 if x < -1.0 else 1.0 if x > 1.0 else x for x in head]), ""
+
 
 _TX = MavCodec(7, 1)
 
@@ -35,11 +51,11 @@ def _plain(data: bytes, n: int) -> tuple[list, list[str], int]:
     ok, why_all = [], []
     for k, t_us in enumerate(frames.time_usec):
         row = vals[k]
-        ctl, why = validate_controls(t_us, words[k], row[px4_hil._MODE_COL], row[px4_hil._CONTROLS_COLS], n)
-        if ctl is None:
+        c, why = _rule(row[px4_hil._CONTROLS_COLS], n)
+        if c is None:
             why_all.append(why)
         else:
-            ok.append((ctl.time_usec, ctl.controls.tobytes(), ctl.flags, ctl.mode, ctl.controls.shape))
+            ok.append((int(t_us), c.tobytes(), int(words[k]), int(row[px4_hil._MODE_COL]), c.shape))
     return ok, why_all, codec.counters.messages
 
 
