@@ -37,6 +37,7 @@ from autopilot.kinds.profile import MAV_SEVERITY_INFO, MAV_SEVERITY_WARNING, Loo
 from autopilot.status_view import build_view
 from autopilot.timing import SensorPhaseLock, TickStats
 from bridge.mavlink.hil_contract import LOCKSTEP
+from common.kernel_census import KernelCensus
 
 GCS_POLL_PERIOD_S = 0.004
 VIEW_MAX_AGE_S = 0.1  # rebuild the GCS view at least this often (s) even when no stream is due
@@ -96,6 +97,7 @@ class AutopilotApp:
             self.commander.add_pre_arm_check(name, check)
         self.last_sensor_us, self.last_sensor_t = 0, math.nan  # the newest SensorFrame
         self.overruns = 0
+        self._census: KernelCensus | None = None  # taken at READY (run)
         self.tick_stats = TickStats(1.0 / config.loop_rate_hz, skip=round(2.0 * config.loop_rate_hz))
         self.phase_lock = SensorPhaseLock() if config.phase_lock and not config.lockstep else None
         self._last_step = None
@@ -289,6 +291,7 @@ class AutopilotApp:
             flush=True,
         )
         print("autopilot: READY", flush=True)
+        self._census = KernelCensus()  # every kernel the loop calls is warm by now: late() names a miss
         gc.collect()
         gc.freeze()  # startup objects leave the collector's scans: shorter GC pauses inside the loop
         self._cpu0 = time.process_time()
@@ -347,9 +350,10 @@ class AutopilotApp:
     def timing_stats(self) -> dict:
         """Real-time loop figures: ticks, overruns, tick lateness and interval deviation (ms)."""
         out = self.tick_stats.summary()
-        out["mode"] = "lockstep" if self.config.lockstep else "realtime"
+        out["loop_mode"] = "lockstep" if self.config.lockstep else "realtime"  # "mode" is the flight mode
         out["phase_lock"] = self.phase_lock is not None
         out["cpu_s"] = time.process_time() - getattr(self, "_cpu0", 0.0)
+        out["late_kernels"] = self._census.late() if self._census is not None else []
         if self.phase_lock is not None:
             out["phase_error_ms"] = self.phase_lock.last_error_s * 1e3
         return out
@@ -393,6 +397,8 @@ class AutopilotApp:
         """One line `autopilot: timing {json}` on stdout (and the stats file if configured)."""
         stats = self.timing_stats()
         print(f"autopilot: timing {json.dumps(stats)}", flush=True)
+        if stats["late_kernels"]:  # each one a stall inside the loop: a warm-up missed its signature
+            print(f"autopilot: kernels taken on after READY: {'; '.join(stats['late_kernels'])}", flush=True)
         print(f"autopilot: offboard {json.dumps(self.core.offboard.counters())}", flush=True)
         if self.config.stats_file:
             self._write_stats({**self.live_stats(time.monotonic()), **stats, "final": True})

@@ -45,13 +45,16 @@ _warm = False
 
 
 def warm_up() -> None:
-    """Load (or compile) the kernels once per process (a plant, simulator core or autopilot core is built).
-    Idempotent."""
+    """Load (or compile) the kernels once per process (a plant, simulator core or autopilot core is built),
+    the two tests on writable and on read-only vectors too (a decoded wire payload, np.frombuffer's, is
+    read-only: the simulator's commands from DroneCAN are). Idempotent."""
     global _warm
     if _warm:
         return
     z = np.zeros(2)
-    all_finite(z)
-    all_in_unit(z)
+    frozen = np.frombuffer(z.tobytes(), np.float64)
+    for test in (all_finite, all_in_unit):
+        test(z)
+        test(frozen)
     clip_unit(z)
     _warm = True

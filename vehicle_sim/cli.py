@@ -30,6 +30,7 @@ from bridge.mavlink.endpoint import parse_server_endpoint
 from bridge.mavlink.transports.serial import SerialMissing
 from common.cli_args import positive as _positive
 from common.cli_args import whole as _whole
+from common.kernel_census import KernelCensus
 from vehicle_sim import multicopter_sim as ms
 from vehicle_sim.faces.board.face import BoardFace
 from vehicle_sim.faces.board.options import parse_board_options
@@ -477,11 +478,12 @@ def _mode(args: argparse.Namespace) -> str:
     return "lockstep" if args.lockstep_every == 1 else f"lockstep every {args.lockstep_every} steps"
 
 
-def _write_stats(path: str, loop) -> int:
-    """Write loop.timing_stats() as JSON; returns the exit code (1 when it cannot be written)."""
+def _write_stats(path: str, loop, late_kernels: list[str]) -> int:
+    """Write loop.timing_stats() and the kernels taken on after READY as JSON; returns the exit code (1 when
+    it cannot be written)."""
     try:
         with open(path, "w", encoding="utf-8") as f:
-            json.dump(loop.timing_stats(), f, indent=1, allow_nan=True)
+            json.dump({**loop.timing_stats(), "late_kernels": late_kernels}, f, indent=1, allow_nan=True)
         return 0
     except OSError as e:
         print(f"vehicle-sim: error: cannot write stats file {path}: {e.strerror}", file=sys.stderr)
@@ -530,6 +532,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("vehicle-sim: CAN disabled (--bus none)", flush=True)
     ctl = f" control=udp:127.0.0.1:{loop.control.port}" if loop.control is not None else ""
     print(f"vehicle-sim: READY hil={endpoint.kind}:{host}:{port} bus={args.bus}{ctl}", flush=True)
+    census = KernelCensus()  # every kernel the loop calls is warm by now: late() names a miss
     rc = 0
     gc.collect()
     gc.freeze()  # startup objects (numba, dronecan DSDL tables) leave the GC's scans: shorter pauses
@@ -540,8 +543,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        late = census.late()
+        if late:  # each one a stall inside the loop: a warm-up missed its signature
+            print(f"vehicle-sim: kernels taken on after READY: {'; '.join(late)}", flush=True)
         if args.stats_file:
-            rc = _write_stats(args.stats_file, loop)
+            rc = _write_stats(args.stats_file, loop, late)
         hil.close()
         for node in loop.nodes:
             node.close()

@@ -17,6 +17,7 @@ import math
 import numpy as np
 
 from common.checks import clip_unit
+from common.checks import warm_up as _warm_checks
 
 
 class QuadMixer:
@@ -32,6 +33,7 @@ class QuadMixer:
         self.n = self.a.shape[1]
         self.last_scale = 1.0
         self.last_thrusts = np.zeros(self.n)
+        _warm_checks()  # clip_unit compiled / loaded now, not in the first control step
 
     def thrusts(self, tau: np.ndarray) -> tuple[np.ndarray, float]:
         """Rotor thrusts (N) for tau (6, body FRD; X and Y are ignored: a flat multicopter cannot make them)

@@ -430,7 +430,7 @@ def validate_controls(
     if vals is None or len(vals) != MAX_CONTROLS:
         return None, "non-finite"
     c = np.empty(min(n, MAX_CONTROLS))
-    verdict = controls_verdict(np.ascontiguousarray(raw), n, _LIMIT, c)
+    verdict = controls_verdict(np.array(raw), n, _LIMIT, c)  # a writable copy: the one warmed signature
     if verdict:
         return None, _VERDICTS[verdict]
     return ActuatorControls(t, c, flags, mode), ""
@@ -502,8 +502,9 @@ class HilServer(SensorFace):
         self._held_count = 0
         warm_frames()
         warm_tick_frames()
-        # loads (or compiles) scan_controls and validate_controls' kernel before any timed loop; reads nothing
-        warm = np.zeros(0, np.uint8)
+        # loads (or compiles) scan_controls and validate_controls' kernel before any timed loop, on the types
+        # poll hands them (the received bytes' read-only view; a private float64 copy); reads nothing
+        warm = np.frombuffer(b"", np.uint8)
         scan_controls(warm, PLANS, _CONTROLS_ONLY, _MODE_COL, _CONTROLS_COLS.start, 1, _LIMIT)
         controls_verdict(np.zeros(MAX_CONTROLS), 1, _LIMIT, np.empty(1))
         self.leak = False  # the simulated leak probe (vehicle_sim.faults.board "leak" target)

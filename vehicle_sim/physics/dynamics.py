@@ -544,7 +544,15 @@ class Plant(RigidBodyPlant):
         self._y = np.zeros(NX + self.n_thrusters)
         self.reset()
         _warm_cmd_kernels()
-        state_finite(self._y, NX)  # compile / load from the cache now, not in the first tick
+        # compile / load from the cache now, not in the first tick: the state check and both integrators (no
+        # step, on copies: nothing changes)
+        state_finite(self._y, NX)
+        y, c, out = self._y.copy(), self._c.copy(), self._out.copy()
+        run_steps(y, c, 0, self.dt, self._prm, out)
+        run_truth(y, c, 0, self.dt, self._prm, out)
+        # and _deriv alone (_eval: nu_dot, the truth log's accelerations)
+        mats, bp, tp = self._mats_flat.copy(), self._bp.copy(), self._tp_flat.copy()
+        _deriv(y, c, mats, bp, tp, np.zeros_like(y), self._fout.copy(), self._work.copy())
 
     # -- parameters -------------------------------------------------------------------------------------
     def _load_params(self, veh: VehicleModel) -> None:

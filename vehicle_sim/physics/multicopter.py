@@ -311,6 +311,7 @@ class MulticopterPlant(RigidBodyPlant):
         self._load_params()
         self._fout = np.zeros(self.n_rotors)
         self.reset()
+        self.state_ok()  # its compiled check loaded (or compiled) now, not in the first tick
 
     # -- parameters -------------------------------------------------------------------------------------
     def _load_params(self) -> None:

@@ -1,0 +1,77 @@
+"""Every compiled kernel the loops call is warm before READY (common.kernel_census).
+
+A kernel that meets a new argument type inside a real-time loop compiles there: the simulator's read of
+HIL_ACTUATOR_CONTROLS from the socket's bytes (a read-only array where start-up warmed a writable one) took
+~1 s to compile on a fresh clone, 2-4 s on a loaded machine, and the autopilot's IMU-lost failsafe (1 s)
+surfaced the vehicle it had just armed. Real processes over real sockets: vehicle-sim and the autopilot, a
+pymavlink GCS arms the vehicle and puts it in DEPTH_HOLD (thrust flows: the control and command paths run),
+both are stopped, and both stats files must name no kernel signature taken on after READY (compiled or loaded
+from numba's cache: the census counts both, so the test holds on a warm cache too). Two wirings: thrust over
+MAVLink in real time, thrust over DroneCAN (mcast bus) in lockstep.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as M
+
+from autopilot.gcs.personality import get_personality
+from autopilot.types import Mode
+from hil.run.stack import Stack, StackConfig
+from tests.integration._probes import ProbeGcs
+
+pytestmark = [pytest.mark.integration]
+
+PX4 = get_personality("px4")
+FLY_S = 3.0  # wall s in DEPTH_HOLD: ~150 control steps at 50 Hz, every path of a holding vehicle run
+
+WIRINGS = {
+    "mavlink-realtime": dict(lockstep=False, sim=["--actuators", "mavlink"], ap=["--output", "mavlink"]),
+    "can-lockstep": dict(lockstep=True, sim=["--actuators", "can"], ap=[]),
+}
+
+
+@pytest.mark.parametrize("wiring", sorted(WIRINGS))
+def test_no_kernel_is_compiled_or_loaded_after_ready(
+    wiring, tmp_path, free_tcp_port, free_udp_ports, mcast_bus
+):
+    w = WIRINGS[wiring]
+    out_port, gcs_port = free_udp_ports(2)
+    sim_stats, ap_stats = tmp_path / "sim.json", tmp_path / "ap.json"
+    cfg = StackConfig(
+        hil_port=free_tcp_port,
+        gcs_ports=[out_port],
+        bus=mcast_bus if w["sim"][-1] == "can" else "none",
+        lockstep=w["lockstep"],
+        param_file=str(tmp_path / "params.json"),
+        sim_args=[*w["sim"], "--stats-file", str(sim_stats)],
+        autopilot_args=[*w["ap"], "--gcs", f"udpin:127.0.0.1:{gcs_port}", "--stats-file", str(ap_stats)],
+    )
+    stack = Stack(cfg)
+    gcs = ProbeGcs(gcs_port)
+    gcs.timeout_s = 30.0
+    try:
+        stack.start()
+        gcs.heartbeat()
+        deadline = time.monotonic() + 30
+        while gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) != M.MAV_RESULT_ACCEPTED:  # until a nav fix
+            assert time.monotonic() < deadline, "arming refused for 30 s"
+            time.sleep(0.5)
+        cm = PX4.encode(Mode.DEPTH_HOLD)
+        res = gcs.command(
+            M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, (cm >> 16) & 0xFF, cm >> 24
+        )
+        assert res == M.MAV_RESULT_ACCEPTED
+        end = time.monotonic() + FLY_S
+        while time.monotonic() < end:
+            gcs.heartbeat()  # our heartbeats keep the GCS-loss failsafe quiet
+    finally:
+        gcs.close()
+        stack.stop()
+    sim, ap = json.loads(sim_stats.read_text()), json.loads(ap_stats.read_text())
+    assert ap["armed"] and ap["mode"] == Mode.DEPTH_HOLD.value, (ap["armed"], ap["mode"])  # it flew the hold
+    late = {"vehicle-sim": sim["late_kernels"], "autopilot": ap["late_kernels"]}
+    assert late == {"vehicle-sim": [], "autopilot": []}, late
