@@ -3,8 +3,8 @@ end of a pty cable with a SiK radio's serial rate (57600 baud: 5.76 kB/s each wa
 pymavlink as the ground station on the other end. The default streams (~3.2 kB/s) plus ATTITUDE at 100 Hz,
 which the ground station asks for (SET_MESSAGE_INTERVAL), do not fit the half of the line streams may use
 (2.9 kB/s), so they are scaled down and a STATUSTEXT says so; HEARTBEAT keeps its 1 Hz; a command is
-acknowledged and the whole parameter list comes through (missing ones re-read, as MAVProxy and QGC do)
-while the streams run. Real processes: vehicle-sim (HIL over TCP) and the autopilot."""
+acknowledged and the whole parameter list comes through (asked again after a silence, missing ones re-read,
+as MAVProxy and QGC do) while the streams run. Real processes: vehicle-sim (HIL over TCP) and the autopilot."""
 
 from __future__ import annotations
 
@@ -112,9 +112,12 @@ def test_gcs_on_a_57600_radio_gets_scaled_streams_a_statustext_commands_and_para
                     quiet = time.monotonic()
                     if len(got) == total:
                         break
-                elif total is not None and time.monotonic() - quiet > 1.0:
-                    for idx in sorted(set(range(total)) - set(got))[:10]:
-                        gcs.mav.param_request_read_send(1, 1, b"", idx)
+                elif time.monotonic() - quiet > 1.0:
+                    if total is None:  # the loss took the request (or every answer so far): ask again,
+                        gcs.mav.param_request_list_send(1, 1)  # as QGC and MAVProxy do after a silence
+                    else:
+                        for idx in sorted(set(range(total)) - set(got))[:10]:
+                            gcs.mav.param_request_read_send(1, 1, b"", idx)
                     quiet = time.monotonic()
             assert total and len(got) == total, f"{len(got)} of {total} parameters"
         finally:
