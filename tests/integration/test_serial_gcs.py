@@ -4,7 +4,8 @@ pymavlink as the ground station on the other end. The default streams (~3.2 kB/s
 which the ground station asks for (SET_MESSAGE_INTERVAL), do not fit the half of the line streams may use
 (2.9 kB/s), so they are scaled down and a STATUSTEXT says so; HEARTBEAT keeps its 1 Hz; a command is
 acknowledged and the whole parameter list comes through (asked again after a silence, missing ones re-read,
-as MAVProxy and QGC do) while the streams run. Real processes: vehicle-sim (HIL over TCP) and the autopilot."""
+as MAVProxy and QGC do) while the streams run. Real processes: vehicle-sim (HIL over TCP) and the
+autopilot."""
 
 from __future__ import annotations
 
