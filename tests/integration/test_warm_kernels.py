@@ -4,10 +4,11 @@ A kernel that meets a new argument type inside a real-time loop compiles there: 
 HIL_ACTUATOR_CONTROLS from the socket's bytes (a read-only array where start-up warmed a writable one) took
 ~1 s to compile on a fresh clone, 2-4 s on a loaded machine, and the autopilot's IMU-lost failsafe (1 s)
 surfaced the vehicle it had just armed. Real processes over real sockets: vehicle-sim and the autopilot, a
-pymavlink GCS arms the vehicle and puts it in DEPTH_HOLD (thrust flows: the control and command paths run),
-both are stopped, and both stats files must name no kernel signature taken on after READY (compiled or loaded
-from numba's cache: the census counts both, so the test holds on a warm cache too). Two wirings: thrust over
-MAVLink in real time, thrust over DroneCAN (mcast bus) in lockstep.
+pymavlink GCS arms the vehicle and puts it in DEPTH_HOLD or, a quad, TAKEOFF (thrust flows: the control and
+command paths run), both are stopped, and both stats files must name no kernel signature taken on after READY
+(compiled or loaded from numba's cache: the census counts both, so the test holds on a warm cache too). Three
+wirings: thrust over MAVLink in real time, over DroneCAN (mcast bus) in lockstep, a quad's rotors over
+DroneCAN in lockstep.
 """
 
 from __future__ import annotations
@@ -26,11 +27,23 @@ from tests.integration._probes import ProbeGcs
 pytestmark = [pytest.mark.integration]
 
 PX4 = get_personality("px4")
-FLY_S = 3.0  # wall s in DEPTH_HOLD: ~150 control steps at 50 Hz, every path of a holding vehicle run
+FLY_S = 3.0  # wall s in the mode flown: ~150 control steps at 50 Hz, every path of a holding vehicle run
 
-WIRINGS = {
-    "mavlink-realtime": dict(lockstep=False, sim=["--actuators", "mavlink"], ap=["--output", "mavlink"]),
-    "can-lockstep": dict(lockstep=True, sim=["--actuators", "can"], ap=[]),
+WIRINGS = {  # the mode flown, and the modes it may be in at the end (a take-off ends in HOLD)
+    "mavlink-realtime": dict(
+        lockstep=False, sim=["--actuators", "mavlink"], ap=["--output", "mavlink"], fly=Mode.DEPTH_HOLD
+    ),
+    "can-lockstep": dict(lockstep=True, sim=["--actuators", "can"], ap=[], fly=Mode.DEPTH_HOLD),
+    "quad-can-lockstep": dict(
+        lockstep=True,
+        sim=["--actuators", "can"],
+        ap=[],
+        fly=Mode.TAKEOFF,
+        vehicle="quad-x",
+        controller="quad_pid",
+        rate_hz=250.0,
+        end=(Mode.TAKEOFF, Mode.HOLD),
+    ),
 }
 
 
@@ -41,7 +54,9 @@ def test_no_kernel_is_compiled_or_loaded_after_ready(
     w = WIRINGS[wiring]
     out_port, gcs_port = free_udp_ports(2)
     sim_stats, ap_stats = tmp_path / "sim.json", tmp_path / "ap.json"
+    extra = {k: w[k] for k in ("vehicle", "controller", "rate_hz") if k in w}
     cfg = StackConfig(
+        **extra,
         hil_port=free_tcp_port,
         gcs_ports=[out_port],
         bus=mcast_bus if w["sim"][-1] == "can" else "none",
@@ -60,7 +75,7 @@ def test_no_kernel_is_compiled_or_loaded_after_ready(
         while gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) != M.MAV_RESULT_ACCEPTED:  # until a nav fix
             assert time.monotonic() < deadline, "arming refused for 30 s"
             time.sleep(0.5)
-        cm = PX4.encode(Mode.DEPTH_HOLD)
+        cm = PX4.encode(w["fly"])
         res = gcs.command(
             M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, (cm >> 16) & 0xFF, cm >> 24
         )
@@ -72,6 +87,7 @@ def test_no_kernel_is_compiled_or_loaded_after_ready(
         gcs.close()
         stack.stop()
     sim, ap = json.loads(sim_stats.read_text()), json.loads(ap_stats.read_text())
-    assert ap["armed"] and ap["mode"] == Mode.DEPTH_HOLD.value, (ap["armed"], ap["mode"])  # it flew the hold
+    end = [m.value for m in w.get("end", (w["fly"],))]
+    assert ap["armed"] and ap["mode"] in end, (ap["armed"], ap["mode"])  # it flew what it was told
     late = {"vehicle-sim": sim["late_kernels"], "autopilot": ap["late_kernels"]}
     assert late == {"vehicle-sim": [], "autopilot": []}, late
