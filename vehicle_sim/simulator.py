@@ -242,7 +242,7 @@ class SimulatorCore:
         if faults.quiet(t) and t_us < sensors.slow_next_us:  # the usual tick: no fault, the IMU at most
             frame = sensors.sample_v(t_us, t, v)
             if frame.imu is not None:
-                faults.last["imu"] = frame.imu
+                faults.keep_imu(frame.imu)
         else:
             frame = faults.filter_frame(sensors.sample_v(t_us, t, v))
         gate = self.truth_gate

@@ -139,6 +139,11 @@ def _vec64(a, n: int) -> bool:
     )
 
 
+def _imu64(accel, gyro, mag) -> bool:
+    """The IMU sample's vectors are what the compiled intakes take as they are (_vec64; mag may be None)."""
+    return _vec64(accel, 3) and _vec64(gyro, 3) and (mag is None or _vec64(mag, 3))
+
+
 def _flat(a) -> np.ndarray:
     """a as a flat float array (a itself, viewed, when it is one already: nothing here keeps or changes it);
     TypeError/ValueError when it cannot be one."""
@@ -441,9 +446,7 @@ class NavigationEstimator:
         # take _update_imu (which converts and names the problem)
         if (
             isinstance(t, float)
-            and _vec64(accel_frd, 3)
-            and _vec64(gyro_frd, 3)
-            and (mag_frd_gauss is None or _vec64(mag_frd_gauss, 3))
+            and _imu64(accel_frd, gyro_frd, mag_frd_gauss)
             and imu_intake(self._s, accel_frd, gyro_frd, mag_frd_gauss, t)
         ):
             return
@@ -459,9 +462,7 @@ class NavigationEstimator:
             self._fuse_imu_pressure
             and isinstance(t, float)
             and isinstance(abs_pressure_pa, float)
-            and _vec64(accel_frd, 3)
-            and _vec64(gyro_frd, 3)
-            and (mag_frd_gauss is None or _vec64(mag_frd_gauss, 3))
+            and _imu64(accel_frd, gyro_frd, mag_frd_gauss)
         ):  # not float64 vectors and floats: the two calls convert them
             return False
         return imu_pressure_intake(

@@ -181,7 +181,7 @@ class FusedImuTicks:
         tl = t_us + (sampled - 1) * per  # the last sampled tick
         sim.faults.update(tl * 1e-6)  # FaultBoard.quiet's clock at that tick (idle: nothing else)
         v = self.imu.copy()
-        sim.faults.last["imu"] = ImuSample(tl * 1e-6, v[0:3], v[3:6], v[6:9], False, True)  # as sense does
+        sim.faults.keep_imu(ImuSample(tl * 1e-6, v[0:3], v[3:6], v[6:9], False, True))  # as sense does
         events = self._events
         if done:
             if events is not None:

@@ -190,7 +190,7 @@ class FaultBoard:
         rngs = np.random.SeedSequence([0 if seed is None else int(seed), 0xFA17]).spawn(len(SENSOR_TARGETS))
         self._rng = {t: np.random.default_rng(s) for t, s in zip(SENSOR_TARGETS, rngs)}
         # the last output sample per sensor ("imu", "pressure", "nav", "gps"): what a freeze holds. Written by
-        # filter_frame, and by the simulator core's quiet tick (SimulatorCore.sense: no fault, the IMU alone)
+        # filter_frame, and by keep_imu on the quiet ticks that pass it by (no fault, the IMU alone)
         self.last: dict[str, Any] = {}
         self._last_cmd = np.zeros(self.n)
         self._t = 0.0
@@ -307,6 +307,12 @@ class FaultBoard:
                 c[:] = 0.0
         self._last_cmd = c.copy()
         return c
+
+    def keep_imu(self, imu) -> None:
+        """A quiet tick's IMU sample (no fault active, the IMU alone), which did not go through filter_frame:
+        kept as filter_frame keeps it, the sample a freeze starting later holds (SimulatorCore.sense's
+        shortcut, hil.run.fused_inprocess's blocks)."""
+        self.last["imu"] = imu
 
     def filter_frame(self, frame: SensorFrame) -> SensorFrame:
         """The sensor frame as the faulty sensors report it (fields None = no message)."""
