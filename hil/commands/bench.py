@@ -742,6 +742,15 @@ def bench_realtime(
     ]
 
 
+def _late_row(who: str, stats: dict) -> Row:
+    """The kernel signatures a process took on after READY (common.kernel_census): each a stall in its
+    loop."""
+    late = stats.get("late_kernels")
+    names = "; ".join(k.partition("(")[0].rsplit(".", 1)[-1] for k in late or [])
+    return Row("realtime", f"{who} kernels taken on after READY", math.nan if late is None else len(late), "",
+               "== 0", names)  # fmt: skip
+
+
 def _autopilot_rt_rows(ap: dict, note: str) -> list[Row]:
     """The autopilot's deadlines, tick lateness, period error and where its tick time goes."""
     nan = math.nan
@@ -749,6 +758,7 @@ def _autopilot_rt_rows(ap: dict, note: str) -> list[Row]:
     ai = ap.get("interval_dev_ms", {})
     return [
         Row("realtime", "autopilot missed deadlines", ap.get("overruns", nan), "", "== 0", note),
+        _late_row("autopilot", ap),
         Row(
             "realtime",
             "autopilot tick lateness p50",
@@ -793,6 +803,7 @@ def _sim_rt_rows(sim: dict) -> list[Row]:
     sl = sim.get("step_lateness_ms", {})
     return [
         Row("realtime", "sim missed deadlines", sl.get("missed", nan), "", "== 0", "4 ms steps"),
+        _late_row("sim", sim),
         Row("realtime", "sim step lateness p99", sl.get("p99", nan), "ms", "<= 1", ""),
         Row("realtime", "sim step lateness max", sl.get("max", nan), "ms", "", ""),
         Row(

@@ -47,6 +47,16 @@ def test_realtime_rows_show_the_floor(monkeypatch):
     assert "of 1000 1 ms sleeps" in rows["machine: idle sleeper late > 4 ms"].note
 
 
+def test_realtime_rows_count_the_kernels_taken_on_after_ready(monkeypatch):
+    ap = {"late_kernels": ["vehicle_sim.faces.px4_hil.scan_controls(readonly array(uint8, 1d, C))"]}
+    result = {"sim": {"late_kernels": []}, "ap": ap, "prio_note": "", "floor": {}}
+    monkeypatch.setattr(bench, "run_realtime", lambda *a: result)
+    rows = {r.figure: r for r in bench.bench_realtime(True, 1, "bluerov2-heavy", 0.1)}
+    assert rows["autopilot kernels taken on after READY"].value == 1
+    assert rows["autopilot kernels taken on after READY"].note == "scan_controls"
+    assert rows["sim kernels taken on after READY"].value == 0
+
+
 PROC_STAT = """cpu  100 0 20 900 5 0 7 30 0 0
 cpu0 50 0 10 450 2 0 3 12 0 0
 cpu1 50 0 10 450 3 0 4 18 0 0
