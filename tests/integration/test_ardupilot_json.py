@@ -68,7 +68,10 @@ def _start(spawn, port: int, *extra: str):
 def _final_counters(p) -> dict[str, int]:
     p.signal(signal.SIGTERM)
     p.wait_for("json-sim: stopped", timeout=10.0)
-    line = [ln for ln in p.output().splitlines() if ln.startswith("json-sim: t=")][-1]
+    out = p.output()
+    late = [ln for ln in out.splitlines() if "kernels taken on after READY" in ln]
+    assert not late, late  # every kernel the frames call was warm at READY (common.kernel_census)
+    line = [ln for ln in out.splitlines() if ln.startswith("json-sim: t=")][-1]
     return {k: int(v) for k, v in re.findall(r"(\w+)=(\d+)(?:\s|$)", line)}
 
 

@@ -36,6 +36,7 @@ import numpy as np
 from bridge.can import CanBusError
 from bridge.dronecan.port import RawCommandPublisher
 from common.frames import quat_rot9, quat_unit4
+from common.kernel_census import KernelCensus
 from vehicle_sim.faces.ardupilot_json import DEFAULT_PORT, JsonState, PwmMapping, decode_state, encode_servo
 from vehicle_sim.faces.esc_nodes import EscBank
 from vehicle_sim.json_physics.frame import FastJsonServer, make_server
@@ -332,6 +333,7 @@ def _serve(
         names = ", ".join(vehicle.thrusters[i].name for i in can_thr)
         print(f"json-sim: CAN bus {args.bus}: ESC nodes for {names} (others follow pwm)", flush=True)
     print(f"json-sim: READY json=udp:{host}:{port} bus={args.bus}", flush=True)
+    census = KernelCensus()  # every kernel the frames call is warm by now: late() names a miss
     gc.collect()
     gc.freeze()
     speed = _Speed()
@@ -353,6 +355,9 @@ def _serve(
         for s, h in old.items():
             signal.signal(s, h)
         print(_status(server, physics), flush=True)
+        late = census.late()
+        if late:  # each one a stall between two of SITL's frames: a warm-up missed its signature
+            print(f"json-sim: kernels taken on after READY: {'; '.join(late)}", flush=True)
         server.close()
         if esc is not None:
             esc.close()
