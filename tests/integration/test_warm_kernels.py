@@ -4,16 +4,17 @@ A kernel that meets a new argument type inside a real-time loop compiles there: 
 HIL_ACTUATOR_CONTROLS from the socket's bytes (a read-only array where start-up warmed a writable one) took
 ~1 s to compile on a fresh clone, 2-4 s on a loaded machine, and the autopilot's IMU-lost failsafe (1 s)
 surfaced the vehicle it had just armed. Real processes over real sockets: vehicle-sim and the autopilot, a
-pymavlink GCS arms the vehicle and puts it in DEPTH_HOLD or, a quad, TAKEOFF (thrust flows: the control and
-command paths run), both are stopped, and both stats files must name no kernel signature taken on after READY
-(compiled or loaded from numba's cache: the census counts both, so the test holds on a warm cache too). Three
-wirings: thrust over MAVLink in real time, over DroneCAN (mcast bus) in lockstep, a quad's rotors over
-DroneCAN in lockstep.
+pymavlink GCS arms the vehicle and puts it in DEPTH_HOLD or, a quad, sends it up (NAV_TAKEOFF), so thrust
+flows and the control and command paths run; both are stopped, and both stats files must name no kernel
+signature taken on after READY (compiled or loaded from numba's cache: the census counts both, so the test
+holds on a warm cache too). Three wirings: thrust over MAVLink in real time, over DroneCAN (mcast bus) in
+lockstep, a quad's rotors over DroneCAN in lockstep.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import time
 
 import pytest
@@ -29,7 +30,7 @@ pytestmark = [pytest.mark.integration]
 PX4 = get_personality("px4")
 FLY_S = 3.0  # wall s in the mode flown: ~150 control steps at 50 Hz, every path of a holding vehicle run
 
-WIRINGS = {  # the mode flown, and the modes it may be in at the end (a take-off ends in HOLD)
+WIRINGS = {  # the mode flown, and the modes it may be in at the end (a take-off ends in HOLD, still armed)
     "mavlink-realtime": dict(
         lockstep=False, sim=["--actuators", "mavlink"], ap=["--output", "mavlink"], fly=Mode.DEPTH_HOLD
     ),
@@ -75,10 +76,13 @@ def test_no_kernel_is_compiled_or_loaded_after_ready(
         while gcs.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1) != M.MAV_RESULT_ACCEPTED:  # until a nav fix
             assert time.monotonic() < deadline, "arming refused for 30 s"
             time.sleep(0.5)
-        cm = PX4.encode(w["fly"])
-        res = gcs.command(
-            M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, (cm >> 16) & 0xFF, cm >> 24
-        )
+        if w["fly"] is Mode.TAKEOFF:  # a climb to MIS_TAKEOFF_ALT (NaN altitude), then HOLD in the air
+            res = gcs.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+        else:
+            cm = PX4.encode(w["fly"])
+            res = gcs.command(
+                M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, (cm >> 16) & 0xFF, cm >> 24
+            )
         assert res == M.MAV_RESULT_ACCEPTED
         end = time.monotonic() + FLY_S
         while time.monotonic() < end:
