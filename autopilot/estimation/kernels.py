@@ -263,11 +263,12 @@ def _depth_take(s, t, depth) -> None:
         s[S_REJ_TOTAL] += 1.0
 
 
+# The intakes' signatures: contiguous float64 vectors only (the estimator's _vec64 sends a strided view to
+# the general path), the magnetometer a vector or None: every one compiled at import, two per intake
 _C = nt.float64[::1]  # a contiguous float64 vector
-_A = nt.float64[:]  # any float64 vector (strided views)
-_IMU_SIGS = [nt.boolean(_C, v, v, m, nt.float64) for v in (_C, _A) for m in (v, nt.none)]
 _F = nt.float64
-_IMU_P_SIGS = [nt.boolean(_C, v, v, m, _F, _F, _F) for v in (_C, _A) for m in (v, nt.none)]
+_IMU_SIGS = [nt.boolean(_C, _C, _C, m, _F) for m in (_C, nt.none)]
+_IMU_P_SIGS = [nt.boolean(_C, _C, _C, m, _F, _F, _F) for m in (_C, nt.none)]
 
 
 @njit(cache=True, fastmath=False)
@@ -418,7 +419,7 @@ def navfix_inputs_plain(pos, vel, quat, has_quat, pos_max, vel_max) -> bool:
     return True
 
 
-_NAVFIX_SIGS = [nt.boolean(_C, v, v, _C, m, _F, _F) for v in (_C, _A) for m in (v, nt.none)]
+_NAVFIX_SIGS = [nt.boolean(_C, _C, _C, _C, m, _F, _F) for m in (_C, nt.none)]
 
 
 @njit(_NAVFIX_SIGS, cache=True, fastmath=False)

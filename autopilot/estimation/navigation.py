@@ -125,17 +125,19 @@ _F8 = np.dtype(np.float64)  # numpy's own float64 dtype object (arrays made with
 
 
 def _vec64(a, n: int) -> bool:
-    """a is what the compiled intakes take as it is: a writable native float64 ndarray of shape (n,) (any
-    stride). The fast calls test this before calling them, so a foreign input (a list, float32, a read-only,
-    byte-swapped or 2-D array) goes to the general path for the cost of this test, not of numba's failed type
-    resolution (~100 us); the general path converts it to the same numbers. The dtype is compared by identity
-    first (a few ns) and then by value: the HIL intake's wire rows (bridge.mavlink.codec.Frames) carry a
-    float64 dtype object of their own."""
+    """a is what the compiled intakes take as it is: a writable, contiguous native float64 ndarray of shape
+    (n,). The fast calls test this before calling them, so a foreign input (a list, float32, a read-only,
+    strided, byte-swapped or 2-D array) goes to the general path for the cost of this test, not of numba's
+    failed type resolution (~100 us); the general path converts it to the same numbers. (Strided views are
+    left to it so each intake compiles two signatures, not four: no decoder hands one.) The dtype is compared
+    by identity first (a few ns) and then by value: the HIL intake's wire rows (bridge.mavlink.codec.Frames)
+    carry a float64 dtype object of their own."""
     return (
         isinstance(a, np.ndarray)
         and (a.dtype is _F8 or a.dtype == _F8)
         and a.shape == (n,)
         and a.flags.writeable
+        and a.flags.c_contiguous
     )
 
 

@@ -118,9 +118,12 @@ def test_foreign_inputs_take_the_general_path_with_the_plain_numbers(guards, see
             old.update_navfix(*args), new.update_navfix(*args)
         _same(new, old, (seed, k))
     assert new.attitude_init and all(new.pos_init)
+    # the compiled branch taken: the fused instant, the rarest, is tried at ~250 of the 500 pressure instants
+    # and finds every input regular at ~1 in 7 of them (a vector is regular 9 times in 16, the stamp 19 in 20,
+    # the pressure 3 in 5, the magnetometer None or regular 25 in 32): ~35 calls; the bound is half of that
     for name in ("imu_intake", "pressure_intake", "imu_pressure_intake"):
-        assert guards[name].calls > 50, name  # the compiled branch taken
-    assert guards["navfix_intake"].calls > 10
+        assert guards[name].calls > 17, name
+    assert guards["navfix_intake"].calls > 4  # 50 fixes, ~1 in 5 all regular: ~10 calls, half of that
 
 
 def test_a_list_quaternion_gives_the_array_quaternions_numbers():

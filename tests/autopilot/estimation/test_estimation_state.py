@@ -314,18 +314,24 @@ def test_runs_equal_the_plain_estimator_instant_by_instant(seed):
 
 
 def test_the_intake_kernels_take_only_float64_vectors_and_never_compile_more():
-    """imu_intake & co. are compiled for their listed signatures only: other inputs raise numba's TypeError
-    (the estimator's general path then converts them), so an odd caller cannot make a float32 or integer
-    copy of the step that would compute other numbers."""
+    """imu_intake & co. are compiled for their listed signatures only: other inputs (a strided view too) raise
+    numba's TypeError (the estimator's general path then converts them), so an odd caller cannot make a
+    float32 or integer copy of the step that would compute other numbers."""
     s = np.zeros(kernels.N_STATE)
     v = np.zeros(3)
     n = len(kernels.imu_intake.signatures)
-    for acc in (v.astype(np.float32), [0.0, 0.0, 0.0], np.zeros(3, dtype=int), np.zeros((3, 1))):
+    for acc in (
+        v.astype(np.float32),
+        [0.0, 0.0, 0.0],
+        np.zeros(3, dtype=int),
+        np.zeros((3, 1)),
+        np.zeros(6)[::2],
+    ):
         with pytest.raises(TypeError):
             kernels.imu_intake(s, acc, v, None, 0.0)
     with pytest.raises(TypeError):
         kernels.pressure_intake(s, "1.0", 1e5, 0.1)
-    assert len(kernels.imu_intake.signatures) == n == 4
+    assert len(kernels.imu_intake.signatures) == n == 2  # contiguous vectors, the magnetometer or None
     assert not kernels.imu_intake(s, v, v, None, 0.0)  # a new state: no time yet, not levelled
     assert s.tobytes() == np.zeros(kernels.N_STATE).tobytes()
 
