@@ -147,9 +147,10 @@ def _imu64(accel, gyro, mag) -> bool:
 
 
 def _flat(a) -> np.ndarray:
-    """a as a flat float array (a itself, viewed, when it is one already: nothing here keeps or changes it);
-    TypeError/ValueError when it cannot be one."""
-    return np.asarray(a, dtype=float).reshape(-1)
+    """a as a fresh flat float64 array, writable and contiguous whatever the caller's layout: the one kind the
+    general path's kernels are compiled for, so a foreign input (read-only, strided, byte-swapped) compiles no
+    new signature inside a loop; TypeError/ValueError when it cannot be one."""
+    return np.array(a, dtype=np.float64).reshape(-1)
 
 
 def _finite_vec(a, n: int, what: str) -> np.ndarray:
@@ -577,13 +578,14 @@ class NavigationEstimator:
 
     def _update_navfix(self, t: float, pos_ned, vel_body, quat) -> None:
         """update_navfix's other cases: conversions, errors, coasting, attitude blends, anchoring, lost."""
-        # the usual fix (flat arrays of 3 and 4, which asarray passes through or converts, plainly in range)
-        # is checked in one compiled call; anything else takes the checks one by one (they name the problem)
+        # the usual fix (flat arrays of 3 and 4, copied as fresh contiguous float64 arrays: the one kind the
+        # kernels are compiled for, plainly in range) is checked in one compiled call; anything else takes the
+        # checks one by one (they name the problem)
         try:
             t = float(t)
-            p = None if pos_ned is None else np.asarray(pos_ned, dtype=float)
-            v = None if vel_body is None else np.asarray(vel_body, dtype=float)
-            qq = None if quat is None else np.asarray(quat, dtype=float)
+            p = None if pos_ned is None else np.array(pos_ned, dtype=np.float64)
+            v = None if vel_body is None else np.array(vel_body, dtype=np.float64)
+            qq = None if quat is None else np.array(quat, dtype=np.float64)
             plain = (
                 math.isfinite(t)
                 and p is not None
