@@ -37,7 +37,7 @@ from autopilot.kinds.profile import MAV_SEVERITY_INFO, MAV_SEVERITY_WARNING, Loo
 from autopilot.status_view import build_view
 from autopilot.timing import SensorPhaseLock, TickStats
 from bridge.mavlink.hil_contract import LOCKSTEP
-from common.kernel_census import KernelCensus
+from common.kernel_census import KernelCensus, late_notice
 
 GCS_POLL_PERIOD_S = 0.004
 VIEW_MAX_AGE_S = 0.1  # rebuild the GCS view at least this often (s) even when no stream is due
@@ -397,8 +397,8 @@ class AutopilotApp:
         """One line `autopilot: timing {json}` on stdout (and the stats file if configured)."""
         stats = self.timing_stats()
         print(f"autopilot: timing {json.dumps(stats)}", flush=True)
-        if stats["late_kernels"]:  # each one a stall inside the loop: a warm-up missed its signature
-            print(f"autopilot: kernels taken on after READY: {'; '.join(stats['late_kernels'])}", flush=True)
+        if line := late_notice("autopilot", stats["late_kernels"]):
+            print(line, flush=True)
         print(f"autopilot: offboard {json.dumps(self.core.offboard.counters())}", flush=True)
         if self.config.stats_file:
             self._write_stats({**self.live_stats(time.monotonic()), **stats, "final": True})

@@ -50,3 +50,9 @@ class KernelCensus:
             seen = self._seen.get(k, ())
             out.extend(_name(d, sig) for sig in d.overloads if sig not in seen)
         return sorted(out)
+
+
+def late_notice(who: str, late: list[str]) -> str | None:
+    """The one line a process prints at exit when it took kernels on after READY (each one a stall inside its
+    loop: a warm-up missed that signature); None when it took none."""
+    return f"{who}: kernels taken on after READY: {'; '.join(late)}" if late else None

@@ -30,7 +30,7 @@ from bridge.mavlink.endpoint import parse_server_endpoint
 from bridge.mavlink.transports.serial import SerialMissing
 from common.cli_args import positive as _positive
 from common.cli_args import whole as _whole
-from common.kernel_census import KernelCensus
+from common.kernel_census import KernelCensus, late_notice
 from vehicle_sim import multicopter_sim as ms
 from vehicle_sim.faces.board.face import BoardFace
 from vehicle_sim.faces.board.options import parse_board_options
@@ -544,8 +544,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for s, h in old.items():
             signal.signal(s, h)
         late = census.late()
-        if late:  # each one a stall inside the loop: a warm-up missed its signature
-            print(f"vehicle-sim: kernels taken on after READY: {'; '.join(late)}", flush=True)
+        if line := late_notice("vehicle-sim", late):
+            print(line, flush=True)
         if args.stats_file:
             rc = _write_stats(args.stats_file, loop, late)
         hil.close()

@@ -26,21 +26,22 @@ STAMP = Path("__pycache__") / "hil-kernels.sha256"
 MARKERS = (b"@njit", b"@jit", b"@numba.njit", b"@nb.njit")
 
 
-def kernel_files(root: Path, packages=PACKAGES) -> list[Path]:
-    """The packages' .py files that define a compiled kernel, in a fixed order."""
+def kernel_files(root: Path, packages=PACKAGES) -> list[tuple[Path, bytes]]:
+    """The packages' .py files that define a compiled kernel, with their contents, in a fixed order."""
     out = []
     for pkg in packages:
         for path in sorted((root / pkg).rglob("*.py")):
-            if any(m in path.read_bytes() for m in MARKERS):
-                out.append(path)
+            text = path.read_bytes()
+            if any(m in text for m in MARKERS):
+                out.append((path, text))
     return out
 
 
 def digest(root: Path, packages=PACKAGES) -> str:
     """sha256 over the kernel files' paths (relative to root) and contents."""
     h = hashlib.sha256()
-    for path in kernel_files(root, packages):
-        h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
+    for path, text in kernel_files(root, packages):
+        h.update(str(path.relative_to(root)).encode() + b"\0" + text + b"\0")
     return h.hexdigest()
 
 

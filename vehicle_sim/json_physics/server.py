@@ -36,7 +36,7 @@ import numpy as np
 from bridge.can import CanBusError
 from bridge.dronecan.port import RawCommandPublisher
 from common.frames import quat_rot9, quat_unit4
-from common.kernel_census import KernelCensus
+from common.kernel_census import KernelCensus, late_notice
 from vehicle_sim.faces.ardupilot_json import DEFAULT_PORT, JsonState, PwmMapping, decode_state, encode_servo
 from vehicle_sim.faces.esc_nodes import EscBank
 from vehicle_sim.json_physics.frame import FastJsonServer, make_server
@@ -355,9 +355,8 @@ def _serve(
         for s, h in old.items():
             signal.signal(s, h)
         print(_status(server, physics), flush=True)
-        late = census.late()
-        if late:  # each one a stall between two of SITL's frames: a warm-up missed its signature
-            print(f"json-sim: kernels taken on after READY: {'; '.join(late)}", flush=True)
+        if line := late_notice("json-sim", census.late()):
+            print(line, flush=True)
         server.close()
         if esc is not None:
             esc.close()
