@@ -89,6 +89,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+from numba import njit
 
 from bridge.mavlink import hil_contract as ls
 from common.checks import all_in_unit
@@ -345,6 +346,125 @@ class PowerModel:
     k_per_amp: float = 0.3  # ESC temperature rise per amp, K
 
 
+#: PowerModel's figures in the order telemetry_rows takes them (its ``prm``)
+_PM_FIELDS = ("v_nominal", "r_internal_ohm", "p_max_w", "rpm_max", "water_temp_k", "k_per_amp")
+_F64_MAX = float(np.finfo(np.float64).max)  # what np.nan_to_num makes of inf
+#: thrusters EscTelemetry takes at most: numpy sums up to 128 terms in one pass (_pairwise_sum), a bank
+#: holds at most 20 (a RawCommand's length)
+PAIRWISE_MAX = 128
+
+
+@njit(cache=True)
+def _pairwise_sum(a, lo, n):
+    """sum(a[lo:lo + n]), n <= PAIRWISE_MAX, in numpy's order (its pairwise summation: ``np.add.reduce`` of
+    a contiguous float64 vector), so the total has numpy's bits: sequential below 8 terms, else 8 running
+    sums (numpy halves longer runs, recursively: not needed here, and a recursive kernel's cache crashes)."""
+    if n < 8:
+        s = 0.0
+        for k in range(lo, lo + n):
+            s += a[k]
+        return s
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    k = 8
+    while k < n - n % 8:
+        r0 += a[lo + k]
+        r1 += a[lo + k + 1]
+        r2 += a[lo + k + 2]
+        r3 += a[lo + k + 3]
+        r4 += a[lo + k + 4]
+        r5 += a[lo + k + 5]
+        r6 += a[lo + k + 6]
+        r7 += a[lo + k + 7]
+        k += 8
+    s = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while k < n:
+        s += a[lo + k]
+        k += 1
+    return s
+
+
+@njit(cache=True)
+def telemetry_ratio(x, fmax, r):
+    """r[k] = min(|f_k| / fmax[k], 1.5) of the forces x[0] (NaN counted 0, inf the largest float, as
+    np.nan_to_num counts them; a NaN fmax stays NaN): the load ratio telemetry_rows' power is of."""
+    for k in range(r.shape[0]):
+        f = abs(x[0, k])
+        if f != f:
+            f = 0.0
+        elif f > _F64_MAX:
+            f = _F64_MAX
+        q = f / fmax[k]
+        r[k] = 1.5 if q > 1.5 else q
+
+
+@njit(cache=True)
+def telemetry_rows(pw, x, rpms, prm, tel):
+    """The ESC telemetry rows tel[k] = (rpm, V, A, K, power_pct) of esc_telemetry from pw[k] = (its
+    telemetry_ratio) ** 1.5, the states x[1] and commands x[2] (rpms: the rotor speeds x[3] as the rpm
+    instead of rpm_max * state); prm: PowerModel's _PM_FIELDS. Python's and numpy's arithmetic in their
+    order: max(0.0, v) and max(v, 1.0) as Python's max picks, the current total in numpy's summation order,
+    NaN through np.minimum / np.maximum as they pass it."""
+    vn, r_int, p_max, rpm_max, water, kpa = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+    n = pw.shape[0]
+    p = np.empty(n)
+    for k in range(n):
+        p[k] = p_max * pw[k]
+        tel[k, 2] = p[k] / vn
+    v = vn - r_int * _pairwise_sum(tel[:, 2], 0, n)
+    v = v if v > 0.0 else 0.0
+    d = 1.0 if 1.0 > v else v
+    for k in range(n):
+        if rpms:
+            rpm = x[3, k]
+        else:
+            s = x[1, k]
+            if s != s:
+                s = 0.0
+            s = -1.0 if s < -1.0 else s
+            s = 1.0 if s > 1.0 else s
+            rpm = rpm_max * s
+        a = p[k] / d
+        q = abs(x[2, k]) * 100.0
+        q = 0.0 if q < 0.0 else q
+        q = 100.0 if q > 100.0 else q
+        tel[k, 0], tel[k, 1], tel[k, 2], tel[k, 3], tel[k, 4] = rpm, v, a, water + kpa * a, q
+
+
+class EscTelemetry:
+    """The ESC telemetry of one plant's thrusters, esc_telemetry's figures bit for bit (that plain function
+    is the reference, tests/vehicle_sim/test_simulator.py), for the simulator loop: ~27 us a call there
+    against ~4 us here. Two compiled calls with numpy's power between them (numpy's own: with AVX-512 its
+    vector pow is not libm's, so a compiled pow would change ~5 % of the values by an ulp) fill one (n, 5)
+    float64 array that EscBank.set_telemetry_rows takes whole.
+
+    ``fmax``: the thrusters' full forward thrust (PowerModel.f_max_n when None); ``pm`` the PowerModel. The
+    inputs are copied into one float64 array first (one argument type for the kernels whatever the plant
+    hands out), the arrays are warmed here."""
+
+    def __init__(self, n: int, pm: PowerModel, fmax: np.ndarray | None = None) -> None:
+        if not 1 <= n <= PAIRWISE_MAX:
+            raise ValueError(f"ESC telemetry takes 1..{PAIRWISE_MAX} thrusters, got {n}")
+        self.n = int(n)
+        f = np.full(self.n, pm.f_max_n) if fmax is None else np.maximum(np.asarray(fmax, float), 1e-6)
+        self.fmax = np.array(np.broadcast_to(f, (self.n,)), dtype=np.float64)
+        self.prm = np.array([getattr(pm, k) for k in _PM_FIELDS], dtype=np.float64)
+        self.x = np.zeros((4, self.n))  # forces, states, commands, rotor rpm
+        self.r = np.zeros(self.n)
+        self.tel = np.zeros((self.n, 5))
+        self.compute()  # loads (or compiles) the kernels: one argument type each, with rpms or without
+
+    def compute(self, rpms: np.ndarray | None = None) -> np.ndarray:
+        """The rows of the forces, states and commands set in ``x[0:3]`` (rpms: the rotors' rpm)."""
+        x, r = self.x, self.r
+        if rpms is not None:
+            x[3] = rpms
+        telemetry_ratio(x, self.fmax, r)
+        np.power(r, 1.5, out=r)
+        telemetry_rows(r, x, rpms is not None, self.prm, self.tel)
+        return self.tel
+
+
 def esc_telemetry(
     forces_n: np.ndarray,
     states: np.ndarray,
@@ -445,6 +565,8 @@ class SimulatorLoop:
         self.max_lag_s = max_lag_s
         self.power = power or PowerModel()
         self.f_max_n = f_max_n
+        # the ESC telemetry's arrays and kernels (loaded here, before READY), of the power model and f_max_n
+        self._tm = EscTelemetry(core.n, self.power, f_max_n) if esc is not None else None
         self.lockstep_every = int(lockstep_every)
         # lockstep: at most `speed` sim s per wall s (timing.SpeedCap); 0 = as fast as the answers come
         self.speed_cap = SpeedCap(speed) if speed > 0 else None
@@ -614,18 +736,24 @@ class SimulatorLoop:
                     self._telem_next += self._telem_period
 
     def _telemetry(self) -> None:
-        plant = self.core.plant
-        forces = plant.thruster_forces()
+        """The plant's thruster figures (forces, lagged states, the rotors' rpm where the plant has them)
+        and the commands into the ESC bank's next Status (EscTelemetry's rows, one bulk set on an EscBank)."""
+        core = self.core
+        plant, tm = core.plant, self._tm
+        x = tm.x
+        x[0] = plant.thruster_forces()
         states_f = getattr(plant, "thruster_states", None)
-        states = np.asarray(states_f(), dtype=float).reshape(-1) if callable(states_f) else self.core.commands
-        if states.shape[0] != self.core.n:  # a richer state layout: fall back to the commands
-            states = self.core.commands
+        states = np.asarray(states_f(), dtype=float).reshape(-1) if callable(states_f) else core.commands
+        x[1] = states if states.shape[0] == core.n else core.commands  # a richer state layout: the commands
+        x[2] = core.commands
         rpm_f = getattr(plant, "rotor_rpm", None)  # rotors with their own speed state (multicopter)
-        rpms = np.asarray(rpm_f(), dtype=float) if callable(rpm_f) else None
-        for k, (rpm, v, i, tk, pct) in enumerate(
-            esc_telemetry(forces, states, self.core.commands, self.power, self.f_max_n)
-        ):
-            self.esc.set_telemetry(k, rpm if rpms is None else float(rpms[k]), v, i, tk, pct)
+        tel = tm.compute(rpm_f() if callable(rpm_f) else None)
+        rows = getattr(self.esc, "set_telemetry_rows", None)
+        if rows is not None:
+            rows(tel)
+        else:  # another bank: one row at a time
+            for k, (rpm, v, i, tk, pct) in enumerate(tel.tolist()):
+                self.esc.set_telemetry(k, rpm, v, i, tk, pct)
 
     def _log(self) -> None:
         if self.truth_log is not None:

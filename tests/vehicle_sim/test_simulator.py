@@ -96,3 +96,33 @@ def test_esc_telemetry_equals_the_numpy_form_also_for_non_finite_inputs():
         got = esc_telemetry(f, s, c, pm, fmax)
         assert repr(got) == repr(_esc_telemetry_reference(f, s, c, pm, fmax)), trial
         assert all(math.isfinite(x) for row in got for x in row)
+
+
+def test_esc_telemetry_rows_equal_esc_telemetry_bit_for_bit():
+    """EscTelemetry (the loop's compiled rows) against esc_telemetry (the plain function): the same bits
+    over random forces, states and commands of 1..20 thrusters, with non-finite forces and states, forces
+    beyond full thrust, f_max None, given (and with a NaN or tiny entry) and the rotors' rpm as the rpm."""
+    from vehicle_sim.simulator import EscTelemetry
+
+    rng = np.random.default_rng(11)
+    for trial in range(1500):
+        n = 1 + trial % 20
+        pm = PowerModel() if trial % 4 else PowerModel(v_nominal=25.0, r_internal_ohm=0.5, rpm_max=9000.0)
+        f = rng.normal(0, 40, n) * (10.0 if trial % 11 == 0 else 1.0)
+        s, c = rng.normal(0, 0.8, n), np.clip(rng.normal(0, 0.7, n), -1, 1)
+        if trial % 3 == 0:
+            f[trial % n] = (np.nan, np.inf, -np.inf)[trial % 9 // 3]
+        if trial % 5 == 0:
+            s[(trial + 1) % n] = (np.nan, np.inf, -np.inf)[trial % 3]
+        fmax = None if trial % 2 else np.abs(rng.normal(40, 5, n))
+        if fmax is not None and trial % 13 == 1:
+            fmax[0] = (np.nan, 0.0, 1e-9)[trial % 3]
+        rpms = np.abs(rng.normal(6000, 2000, n)) if trial % 7 == 0 else None
+        tm = EscTelemetry(n, pm, fmax)
+        tm.x[0], tm.x[1], tm.x[2] = f, s, c
+        got = tm.compute(rpms).tolist()
+        want = [list(row) for row in esc_telemetry(f, s, c, pm, fmax)]
+        if rpms is not None:
+            for k in range(n):
+                want[k][0] = float(rpms[k])
+        assert repr(got) == repr(want), trial

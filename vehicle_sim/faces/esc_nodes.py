@@ -48,6 +48,7 @@ from dataclasses import dataclass
 
 import dronecan
 import numpy as np
+from numba import njit
 
 from bridge.can import CanBus, as_bus, open_bus
 from bridge.can.driver import PackedFrames
@@ -110,6 +111,30 @@ _STATUS_FIELDS = ("error_count", "voltage", "current", "temperature", "rpm", "po
 NODE_STATUS_PERIOD_S = 1.0
 _TIMEOUT_MARGIN_S = 1e-6  # _timeouts looks this much before a command can time out (float rounding)
 _FAULT_CODES = {None: FAULT_NONE, "silent": FAULT_SILENT, "error": FAULT_ERROR}
+
+
+@njit(cache=True)
+def store_telemetry(tel, iv, fv):
+    """Rows tel[k] = (rpm, V, A, K, power_pct) into the bank's telemetry of ESC k, as set_telemetry stores
+    them (rpm and pct rounded half to even and clamped, the temperature at least 0 as Python's max(0.0, t)
+    keeps it). Returns -1, or the first row with a non-finite value, nothing stored then."""
+    n = tel.shape[0]
+    for k in range(n):
+        for j in range(5):
+            if not np.isfinite(tel[k, j]):
+                return k
+    for k in range(n):
+        r = np.rint(tel[k, 0])
+        r = float(RPM_LIMIT) if r > RPM_LIMIT else r
+        iv[k, IV_RPM] = int(-RPM_LIMIT - 1.0 if r < -RPM_LIMIT - 1.0 else r)
+        q = np.rint(tel[k, 4])
+        q = 127.0 if q > 127.0 else q
+        iv[k, IV_PCT] = int(0.0 if q < 0.0 else q)
+        fv[k, FV_VOLTAGE] = tel[k, 1]
+        fv[k, FV_CURRENT] = tel[k, 2]
+        t = tel[k, 3]
+        fv[k, FV_TEMP] = t if t > 0.0 else 0.0
+    return -1
 
 
 @dataclass
@@ -431,6 +456,7 @@ class EscBank:
         sc[SC_NOW] = 0.0
         bank_publish(sc, self._iv.copy(), self._fv.copy(), CRC16_TABLE_I64, self._scratch, self._frame_ids,
                      self._frame_data, self._frame_len, self._transfers)  # fmt: skip
+        store_telemetry(np.zeros((n, 5)), self._iv.copy(), self._fv.copy())  # set_telemetry_rows' kernel
 
     def _publish(self, now: float) -> None:
         """Send every esc.Status and NodeStatus due at ``now``, ESC by ESC (Status, then NodeStatus): the
@@ -576,6 +602,19 @@ class EscBank:
         fv[i, FV_TEMP] = max(0.0, float(temperature_k))
         if error:
             iv[i, IV_ERRORS] = min(int(iv[i, IV_ERRORS]) + 1, 0xFFFFFFFF)
+
+    def set_telemetry_rows(self, tel: np.ndarray) -> None:
+        """set_telemetry of every ESC at once, row k = (rpm, V, A, K, power_pct) of the ESC at position k, in
+        one compiled call (store_telemetry; the same stored values). ``tel``: (number of ESCs, 5), best a
+        writable C-contiguous float64 array (anything else is copied into one first: one kernel signature).
+        Raises ValueError on a non-finite value, nothing changed then."""
+        if not (tel.dtype == np.float64 and tel.flags.c_contiguous and tel.flags.writeable):
+            tel = np.array(tel, dtype=np.float64)
+        if tel.shape != (len(self._escs), 5):
+            raise ValueError(f"telemetry rows must be ({len(self._escs)}, 5), got {tel.shape}")
+        bad = store_telemetry(tel, self._iv, self._fv)
+        if bad >= 0:
+            raise ValueError(f"telemetry of ESC {bad} must be finite, got {tuple(tel[bad].tolist())}")
 
     @property
     def node_ids(self) -> list[int]:

@@ -445,3 +445,50 @@ def test_compiled_publish_matches_the_plain_rules_and_dronecans_frames(n, rate_h
     bank.close()
     for b in (bus_bank, bus_ref):
         b.close()
+
+
+def test_bulk_telemetry_stores_and_frames_what_set_telemetry_does():
+    """set_telemetry_rows (one compiled store) against set_telemetry per ESC: the same stored figures and
+    the same esc.Status frames on the wire over random telemetry (in range, beyond every field's range,
+    exact .5 ties of the rounded fields, -0.0, negative temperatures); a non-finite value raises and
+    changes nothing; a Fortran-ordered input is taken as its values."""
+    name = bus_name("rows")
+    bus_a, bus_b = open_bus(name + "a"), open_bus(name + "b")
+    rx_a, rx_b = bus_a.driver(), bus_b.driver()
+    escs = [(i, 30 + i, f"e{i}") for i in range(8)]
+    per_row = EscBank(bus_a, escs, status_rate_hz=50.0)
+    bulk = EscBank(bus_b, escs, status_rate_hz=50.0)
+    rng = np.random.default_rng(21)
+    lo, hi = [-3e5, -1e5, -1e5, -50, -20], [3e5, 1e5, 1e5, 1e5, 200]
+    now = 0.0
+    for k in range(400):
+        now += 0.01
+        wild = k % 4 == 0
+        tel = rng.uniform(lo, hi, (8, 5)) if wild else rng.uniform(0, [3e3, 16, 30, 350, 100], (8, 5))
+        if k % 7 == 0:  # ties and signed zeros
+            tel[:, 0] = rng.integers(-1000, 1000, 8) + 0.5
+            tel[:, 4] = rng.integers(-3, 130, 8) + 0.5
+            tel[k % 8, 3] = -0.0
+            tel[(k + 1) % 8, 0] = -0.0
+        for i in range(8):
+            per_row.set_telemetry(i, *tel[i].tolist())
+        bulk.set_telemetry_rows(tel if k % 3 else np.asfortranarray(tel))
+        np.testing.assert_array_equal(bulk._iv, per_row._iv)
+        assert bulk._fv.tobytes() == per_row._fv.tobytes(), k
+        per_row.poll(now)
+        bulk.poll(now)
+        got = [(f.id, bytes(f.data)) for f in rx_b.receive_all()]
+        assert got == [(f.id, bytes(f.data)) for f in rx_a.receive_all()], k
+    assert bulk.counters["status_sent"] > 300
+    iv, fv = bulk._iv.copy(), bulk._fv.copy()
+    for bad in (np.nan, np.inf, -np.inf):
+        tel = np.full((8, 5), 10.0)
+        tel[5, 2] = bad
+        with pytest.raises(ValueError, match="ESC 5 must be finite"):
+            bulk.set_telemetry_rows(tel)
+        np.testing.assert_array_equal(bulk._iv, iv)
+        assert bulk._fv.tobytes() == fv.tobytes()
+    with pytest.raises(ValueError, match="rows must be"):
+        bulk.set_telemetry_rows(np.zeros((7, 5)))
+    for b in (per_row, bulk, bus_a, bus_b):
+        b.close()
