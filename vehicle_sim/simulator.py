@@ -317,6 +317,16 @@ class ActuatorMux:
         if count != self._can_count:
             self._can_count, self._can_t = count, now
 
+    def steady(self, a: float, b: float, count: int) -> bool:
+        """Whether ``select`` at any time in [a, b] (a <= b) chooses as at ``a`` (no source's freshness ends
+        in between: it only ends as time goes on) and ``can_count(count, t)`` changes nothing."""
+        to = self.timeout_s
+        return (
+            count == self._can_count
+            and (a - self._can_t <= to) == (b - self._can_t <= to)
+            and (a - self._mav_t <= to) == (b - self._mav_t <= to)
+        )
+
     def select(self, can_commands: np.ndarray | None, now: float) -> np.ndarray:
         can_fresh = can_commands is not None and now - self._can_t <= self.timeout_s
         mav_fresh = now - self._mav_t <= self.timeout_s
@@ -1063,25 +1073,43 @@ class SimulatorLoop:
         status line or ESC telemetry falls due after one of them but the last, and their commands (the ESC
         bank's tick run for each, as the plain way would) are the plant's. Running the bank's tick ahead
         is exact as long as the block runs whole, which it does unless a state turns non-finite (the plant
-        is reset then anyway)."""
+        is reset then anyway). The usual block, where the bank's command timeout has nothing to do and no
+        source's freshness ends (EscBank.tick_quiet_until, ActuatorMux.steady), has this tick's commands
+        throughout: the bank's tick and the mux then run once, at its last tick, which leaves the state
+        the calls of every tick would (tests/vehicle_sim/test_fused_span.py holds the tick-by-tick form)."""
         core = self.core
         per, t0 = core.period_us, core.t_us
         most = fused.span(self.lockstep_every - k_in)
         if end_us is not None:  # the run ends there (the plain loop's condition)
             most = min(most, (end_us - t0 + per - 1) // per)
-        cb = core.cmd_bytes
+        esc, mux = self.esc, self.mux
         m = 1
-        while m < most:
+        while m < most:  # the limits of time alone
             t_us = t0 + m * per
             t_s = t_us * 1e-6  # (the core's t_s at that tick, as the plain way computes it)
             if (
                 k_in + m - 1 >= release  # the previous tick sends: this one starts a new write
                 or not t_us % 100_000
                 or t_s >= self._status_next_sim - 1e-9  # the previous tick's step would print the status
-                or (self.esc is not None and (self._telem_period <= 0 or t_s + 1e-9 >= self._telem_next))
+                or (esc is not None and (self._telem_period <= 0 or t_s + 1e-9 >= self._telem_next))
             ):
                 break
-            cmds = self._unwaited_commands(esc_tick, t_s)
+            m += 1
+        if m == 1:
+            return 1
+        last_s = (t0 + (m - 1) * per) * 1e-6
+        quiet_until = getattr(esc, "tick_quiet_until", None)
+        if quiet_until is not None and mux.steady(t0 * 1e-6, last_s, esc.raw_command_count):
+            if last_s < quiet_until():
+                # the bank's command timeout has nothing to do up to the last tick and no source's freshness
+                # ends there: every tick's commands are this one's (the plant's); the last tick's call leaves
+                # what the calls of them all would (the bank's clock, the mux's source)
+                self._unwaited_commands(esc_tick, last_s)
+                return m
+        cb = core.cmd_bytes
+        most, m = m, 1
+        while m < most:  # the commands tick by tick (the bank's tick run for each, as the plain way would)
+            cmds = self._unwaited_commands(esc_tick, (t0 + m * per) * 1e-6)
             if cmds.dtype != np.float64 or cmds.tobytes() != cb:
                 break
             m += 1

@@ -393,6 +393,14 @@ class EscBank:
         if publish and not self.bus_off and now >= self._next_due:
             self._publish(now)
 
+    def tick_quiet_until(self) -> float:
+        """The time before which ``tick(now, publish=False)`` (now not behind the bank's clock) changes
+        nothing but that clock: no command is fresh (to be stamped) and none can time out yet (``_timeouts``'
+        own early look); inf when such a tick changes nothing at all (closed, or before the first poll)."""
+        if self.closed or self._t0 is None:
+            return math.inf
+        return -math.inf if self._fresh else self._timeout_check
+
     def publishes(self, now: float) -> bool:
         """Whether ``poll(now)`` would send an esc.Status or NodeStatus (or set their schedules up: the first
         poll, a restarted clock), read-only. A caller whose telemetry only matters in a Status sent sets it
