@@ -609,6 +609,13 @@ class SimulatorLoop:
         self._telem_period = float(getattr(esc, "status_period_s", 0.0) or 0.0)
         # the bank's cached read-only command array if it has one (EscBank.commands_view)
         self._esc_commands = getattr(esc, "commands_view", None) or getattr(esc, "commands", None)
+        # lockstep: the wait reads the bank (EscBank.read) after each HIL read, so when the answer has come
+        # the peer's RawCommand, sent before it, has been read: the poll after it skips the bus read
+        self._read_in_wait = False
+        if esc is not None:
+            from vehicle_sim.faces.esc_nodes import EscBank
+
+            self._read_in_wait = isinstance(esc, EscBank)
         self._telem_next = 0.0
         self._stop = False
         self._raw_seen = 0
@@ -1239,7 +1246,10 @@ class SimulatorLoop:
             # lockstep freshness runs on sim time: a command of this very step is fresh
             now = core.t_s
             if self.esc is not None:
-                self.esc.poll(now)
+                if self.hil is not None and self._read_in_wait:  # the bus was read after the answer came
+                    self.esc.poll(now, read=False)
+                else:
+                    self.esc.poll(now)
                 self.mux.can_count(self.esc.raw_command_count, now)
             if self.hil is not None:
                 self.mux.mavlink(answer.controls, now)

@@ -195,3 +195,42 @@ def test_deferred_get_node_info_is_answered_at_the_next_poll_only():
     finally:
         for x in (pub, bank, sim_bus, ap_bus):
             x.close()
+
+
+def test_poll_without_read_after_a_read_equals_poll_and_leaves_the_bus_alone():
+    """poll(now, read=False) right after read() (the lockstep loop after its peer's answer): the same
+    commands, timeouts, deferred GetNodeInfo answers and frames on the bus as poll(now); a frame that comes
+    between the two stays on the bus for the next read."""
+    rigs = [esc_rig(tag) for tag in ("full", "noread")]
+    for r in rigs:
+        r.bank.defer_answers = True
+    mons = [NodeMonitor(r.pub.port) for r in rigs]  # ask the new nodes for GetNodeInfo: deferred, answered
+    rng = np.random.default_rng(8)
+    for k in range(300):  # 1.2 s at 4 ms: commands for 0.6 s, then none (timeout after 0.5 s)
+        now = k * 0.004
+        cmds = rng.uniform(-1, 1, 4).tolist()
+        got = []
+        for which, r in enumerate(rigs):
+            r.pub.poll(now)
+            if k < 150:
+                r.pub.publish(cmds)
+            r.bank.read()
+            r.bank.poll(now, read=which == 0)
+            frames = []
+            while (f := r.listener.receive(0)) is not None:
+                if f.id & 0x7F != 100:
+                    frames.append((f.id, bytes(f.data)))
+            c = r.bank.counters
+            got.append((r.bank.commands().tolist(), c["timeouts"], c["status_sent"], len(frames)))
+        assert got[0] == got[1], k
+    assert rigs[1].bank.counters["info_requests"] >= 3
+    assert mons[0].names() == mons[1].names() == {10: "e0", 11: "e1", 13: "e3"}
+    bank = rigs[1].bank
+    count = bank.raw_command_count
+    rigs[1].pub.publish([0.5] * 4)
+    bank.poll(2.0, read=False)
+    assert bank.raw_command_count == count
+    bank.read()
+    assert bank.raw_command_count == count + 1
+    for r in rigs:
+        r.close()

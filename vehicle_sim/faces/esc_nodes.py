@@ -339,10 +339,13 @@ class EscBank:
         return [e.fault for e in self._escs]
 
     # --- public API ---
-    def poll(self, now: float) -> None:
+    def poll(self, now: float, read: bool = True) -> None:
         """Non-blocking: read all frames, dispatch, apply the command timeout, publish due Status/NodeStatus.
 
         now: the caller's clock in s (sim time in lockstep, monotonic in real time); must not go backwards.
+        read=False: the bus is not read (the caller has just read it with ``read()`` and knows nothing can
+        have come since: a lockstep simulator right after its peer's answer, which the peer sends after its
+        RawCommand), which saves a receive system call (~3 us); all else as with read.
         """
         if self.closed:
             return
@@ -355,7 +358,8 @@ class EscBank:
                 e.last_cmd = now if e.last_cmd is not None else None
             self._next_due = self._timeout_check = -math.inf
         self._now = now
-        self._read()
+        if read:
+            self._read()
         self._timeouts(now)
         if self._deferred:
             self._answer_deferred()
