@@ -362,9 +362,11 @@ def warm_tick_frames() -> None:
 
 
 # --------------------------------------------------------------------------------------------- inbound
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class ActuatorControls:
-    """A validated HIL_ACTUATOR_CONTROLS: controls (n thrusters, each in [-1, 1]), time_usec, flags, mode."""
+    """A validated HIL_ACTUATOR_CONTROLS: controls (n thrusters, each in [-1, 1]), time_usec, flags, mode.
+    Not frozen: a frozen dataclass's __init__ costs ~0.8 us (object.__setattr__ per field), this ~0.2, and
+    one is made for every answer; nobody changes one."""
 
     time_usec: int
     controls: np.ndarray
