@@ -126,3 +126,65 @@ def test_esc_telemetry_rows_equal_esc_telemetry_bit_for_bit():
             for k in range(n):
                 want[k][0] = float(rpms[k])
         assert repr(got) == repr(want), trial
+
+
+class _FakePlant:
+    """Thruster figures only: forces, lagged states (or a richer layout, or none) and rotor rpm (or none)."""
+
+    def __init__(self, rng, n: int, states: str, rpm: bool) -> None:
+        self.rng, self.n, self.kind = rng, n, states
+        if rpm:
+            self.rotor_rpm = lambda: np.abs(self.rng.normal(5000.0, 1500.0, self.n))
+        if states != "none":
+            self.thruster_states = self._states
+
+    def _states(self):
+        s = self.rng.normal(0, 0.8, self.n if self.kind == "plain" else 2 * self.n)
+        s[0] = np.nan if self.rng.random() < 0.2 else s[0]
+        return s
+
+    def thruster_forces(self):
+        f = self.rng.normal(0, 40, self.n)
+        f[-1] = np.inf if self.rng.random() < 0.2 else f[-1]
+        return f
+
+
+@pytest.mark.parametrize(
+    "states, rpm", [("plain", False), ("plain", True), ("richer", False), ("none", True)]
+)
+def test_loop_telemetry_stores_what_esc_telemetry_and_set_telemetry_store(states, rpm):
+    """SimulatorLoop._telemetry (EscTelemetry into EscBank.set_telemetry_rows) against the plain way
+    (esc_telemetry, then set_telemetry per ESC with the rotor rpm where the plant has it) on a twin bank and
+    twin plant: the same stored figures bit for bit, for lagged states, a richer state layout (the commands
+    instead), no states, rotor rpm, non-finite forces and states."""
+    from bridge.can import open_bus
+    from tests.vehicle_sim._esc_rigs import bus_name
+    from vehicle_sim.faces.esc_nodes import EscBank
+    from vehicle_sim.sensors.suite import SensorSuite
+    from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
+
+    n = 6
+    escs = [(i, 20 + i, f"e{i}") for i in range(n)]
+    name = bus_name("tel")
+    bus_a, bus_b = open_bus(name + "a"), open_bus(name + "b")
+    bank_a, bank_b = EscBank(bus_a, escs), EscBank(bus_b, escs)
+    fmax = np.linspace(30.0, 50.0, n)
+    pm = PowerModel(rpm_max=5000.0)
+    plant = _FakePlant(np.random.default_rng(4), n, states, rpm)
+    twin = _FakePlant(np.random.default_rng(4), n, states, rpm)
+    core = SimulatorCore(plant, SensorSuite(), n)
+    loop = SimulatorLoop(core, esc=bank_a, lockstep=True, power=pm, f_max_n=fmax, out=lambda s: None)
+    rng = np.random.default_rng(9)
+    for _ in range(200):
+        core.commands = rng.uniform(-1, 1, n)
+        loop._telemetry()
+        f = twin.thruster_forces()
+        s = twin.thruster_states() if states != "none" else core.commands
+        s = s if s.shape[0] == n else core.commands
+        rpms = twin.rotor_rpm() if rpm else None
+        for k, (r, v, i, tk, pct) in enumerate(esc_telemetry(f, s, core.commands, pm, fmax)):
+            bank_b.set_telemetry(k, r if rpms is None else float(rpms[k]), v, i, tk, pct)
+        np.testing.assert_array_equal(bank_a._iv, bank_b._iv)
+        assert bank_a._fv.tobytes() == bank_b._fv.tobytes()
+    for x in (bank_a, bank_b, bus_a, bus_b):
+        x.close()
