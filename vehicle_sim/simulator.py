@@ -611,11 +611,7 @@ class SimulatorLoop:
         self._esc_commands = getattr(esc, "commands_view", None) or getattr(esc, "commands", None)
         # lockstep: the wait reads the bank (EscBank.read) after each HIL read, so when the answer has come
         # the peer's RawCommand, sent before it, has been read: the poll after it skips the bus read
-        self._read_in_wait = False
-        if esc is not None:
-            from vehicle_sim.faces.esc_nodes import EscBank
-
-            self._read_in_wait = isinstance(esc, EscBank)
+        self._read_in_wait = callable(getattr(esc, "read", None))  # as _service asks (EscBank.read)
         self._telem_next = 0.0
         self._stop = False
         self._raw_seen = 0
