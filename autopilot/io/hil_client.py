@@ -32,6 +32,7 @@ _NAMES = tuple(c.msgname for c in HIL_TYPES)
 _TRUTH_PLAN = PLAN_INDEX[mavlink2.MAVLink_hil_state_quaternion_message]
 _CONTROLS_PLAN = PLAN_INDEX[mavlink2.MAVLink_hil_actuator_controls_message]
 _FRAME_ROOM = 280  # bytes: room for any MAVLink 2 frame
+_F64 = np.dtype(np.float64)
 _EXACT = 2**53  # integers the compiled encoder takes (a float64 holds them exactly; hil_frames)
 
 
@@ -68,6 +69,7 @@ class HilClient:
         self._out = np.zeros(
             _FRAME_ROOM, np.uint8
         )  # the answer's frame (HIL_ACTUATOR_CONTROLS: 93 bytes at most)
+        self._out_view = memoryview(self._out)  # its bytes as the socket sends them (no copy per answer)
         self.sock: socket.socket | None = None
         warm_frames()
         self.counters = HilCounters()
@@ -145,7 +147,10 @@ class HilClient:
     def send_actuators(self, time_usec: int, controls: Sequence[float], flags: int, mode: int = 0) -> None:
         """HIL_ACTUATOR_CONTROLS: `controls` clamped to [-1, 1] (non-finite: 0; padded to 16), `flags` bit 0 =
         lockstep; clamped and framed in one compiled call (bridge.mavlink.hil_frames.encode_controls)."""
-        cmd = np.asarray(controls, dtype=np.float64).reshape(-1)
+        if type(controls) is np.ndarray and controls.dtype is _F64 and controls.ndim == 1:
+            cmd = controls  # the core's commands (flat float64) as they are: what asarray would give
+        else:
+            cmd = np.asarray(controls, dtype=np.float64).reshape(-1)
         t = int(time_usec)
         n = -1
         if 0 <= t < _EXACT and 0 <= flags < _EXACT and 0 <= mode < 256:  # else no int64 argument holds it
@@ -158,9 +163,9 @@ class HilClient:
             args = (t, vals, mode, flags)
             self._send(self.codec.encode_args(mavlink2.MAVLink_hil_actuator_controls_message, args))
             return
-        self._send(self._out[:n].tobytes())
+        self._send(self._out_view[:n])
 
-    def _send(self, buf: bytes) -> None:
+    def _send(self, buf: bytes | memoryview) -> None:
         if self.sock is None:
             return
         try:

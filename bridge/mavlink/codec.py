@@ -22,6 +22,7 @@ from bridge.mavlink.hil_frames import FIELD_INDEX, HIL_TYPES, PLAN_INDEX, PLANS,
 __all__ = ["Frames", "MavCodec", "accept_mask", "mavlink2", "robust_parse", "wire_values"]
 
 _N = PLANS.shape[1] - 4  # wire scalars per row of a Frames matrix
+_U64 = (1 << 64) - 1  # x & _U64: an int64 word's bits as the unsigned integer
 _MAX_FRAME = 280  # bytes: a MAVLink 2 frame's most (10 header + 255 payload + 2 CRC + 13 signature)
 
 
@@ -82,6 +83,16 @@ class Frames:
     def __init__(self, plans: list[int], vals: np.ndarray, info: np.ndarray) -> None:
         self.plans, self.vals, self.info = plans, vals, info
         self.time_usec: list[int] = info.view(np.uint64)[:, 4].tolist()
+
+    @classmethod
+    def one(cls, vals: np.ndarray, info: np.ndarray) -> Frames:
+        """``Frames(info[:, 0].tolist(), vals, info)`` of a scan that found one frame (a lockstep tick's usual
+        read), from one ``tolist`` of ``info`` (its int64 word 0 made unsigned: time_usec exactly): the same
+        plans and time_usec for a third of the numpy calls."""
+        f = cls.__new__(cls)
+        p, _seq, _sysid, _compid, w0, _w1 = info.tolist()[0]
+        f.plans, f.vals, f.info, f.time_usec = [p], vals, info, [w0 & _U64]
+        return f
 
     @property
     def word1(self) -> list[int]:
@@ -201,6 +212,8 @@ class MavCodec:
             k, used, vals, info = scan_frames(np.frombuffer(data, np.uint8), PLANS, accept)
             self.counters.messages += k
             if used == len(data):
+                if k == 1:
+                    return Frames.one(vals, info), []
                 return (Frames(info[:, 0].tolist(), vals, info) if k else _NO_FRAMES), []
             rest = data[used:]
         else:

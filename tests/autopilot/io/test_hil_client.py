@@ -6,6 +6,7 @@ import math
 import socket
 import time
 
+import numpy as np
 import pytest
 
 from autopilot.io.hil_client import HilClient, HilLinkError
@@ -66,6 +67,25 @@ def test_actuator_answer_echoes_time_and_clamps_bad_values(link):
     assert m.time_usec == 123456 and m.flags == LOCKSTEP
     assert list(m.controls[:4]) == [0.5, 0.0, 1.0, 0.0]
     assert all(c == 0.0 for c in m.controls[4:])
+
+
+def test_commands_of_any_form_frame_the_same_bytes(link):
+    """The core's flat float64 array is framed as it is; a list, a float32 array, a 2-D array and a tuple
+    are converted first: the same bytes for the same values (NaN, inf, out of range, -0.0, fewer than 16
+    slots, none)."""
+    client, peer = link
+    peer.settimeout(2)
+    values = [0.5, math.nan, 7.0, -math.inf, -0.0, -0.25, math.inf, 0.125]
+    for n in (8, 3, 0):
+        v = values[:n]
+        frames = set()
+        for form in (np.array(v), v, tuple(v), np.array(v, np.float32), np.array(v).reshape(1, -1)):
+            client.send_actuators(4000 + n, form, LOCKSTEP)
+            frames.add(peer.recv(4096))
+        assert len(frames) == 1
+        (m,) = MavCodec(255, 0).decode(frames.pop())
+        want = [0.5, 0.0, 1.0, 0.0, -0.0, -0.25, 0.0, 0.125][:n]
+        assert m.time_usec == 4000 + n and list(m.controls[:n]) == want and not any(m.controls[n:])
 
 
 @pytest.mark.parametrize("t_us", [2**53, 2**63, 2**64 - 1])

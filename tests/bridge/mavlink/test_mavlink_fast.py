@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bridge.mavlink.codec import MavCodec, accept_mask, field_slice, wire_values
+from bridge.mavlink.codec import Frames, MavCodec, accept_mask, field_slice, wire_values
 from bridge.mavlink.hil_frames import (
     HIL_TYPES,
     PLAN_INDEX,
@@ -308,3 +308,14 @@ def test_field_slice_names_the_columns():
     frames, _ = MavCodec().decode_frames(frame, ALL)
     assert frames.vals[0, field_slice(cls, "controls")].tolist() == [0.25] * 16
     assert frames.vals[0, 18] == 3 and frames.word1 == [1] and frames.time_usec == [5]
+
+
+@pytest.mark.parametrize("words", [(0, 0), (5, 7), (2**53 + 1, 1), (-1, -(2**63)), (-(2**62), 2**63 - 1)])
+def test_a_one_frame_scan_gives_the_frames_of_the_general_constructor(words):
+    """Frames.one (a read of one frame) equals Frames(info[:, 0].tolist(), vals, info): plans, time_usec
+    (the int64 word as the unsigned integer, beyond 2**53 and 2**63 too), word1, src."""
+    info = np.array([[3, 250, 1, 51, *words]], dtype=np.int64)
+    vals = np.arange(float(PLANS.shape[1] - 4)).reshape(1, -1)
+    a, b = Frames.one(vals, info), Frames(info[:, 0].tolist(), vals, info)
+    assert (a.plans, a.time_usec, a.word1, a.src, len(a)) == (b.plans, b.time_usec, b.word1, b.src, len(b))
+    assert a.vals is vals and a.info is info and a.time_usec == [words[0] % 2**64]
