@@ -87,8 +87,10 @@ def _sensor_run(vals, t_us: list[int], rows: list[int]) -> SensorRun:
     """The HIL_SENSORs of `rows` of one read as one SensorRun (their instants as _hil_sensor gives them):
     views of the read's rows, no per-instant object."""
     k0, k1 = rows[0], rows[-1] + 1
-    sub = vals[k0:k1] if k1 - k0 == len(rows) else vals[rows]  # the rows (a fresh matrix when not adjacent)
-    us = [t_us[i] for i in rows]
+    if k1 - k0 == len(rows):  # adjacent: views
+        sub, us = vals[k0:k1], t_us[k0:k1]
+    else:  # a truth frame between them: a fresh matrix of the rows (take: vals[rows] for half its cost)
+        sub, us = vals.take(rows, 0), [t_us[i] for i in rows]
     ts = [u * 1e-6 for u in us]
     return SensorRun(
         np.array(ts), ts, us, sub[:, _ACC], sub[:, _GYR], sub[:, _MAG], sub[:, _ABS_P], 100.0, sub[:, _BITS],
