@@ -31,6 +31,11 @@ _ALL_HIL = accept_mask(HIL_TYPES)  # every HIL type through the compiled scan (t
 _NAMES = tuple(c.msgname for c in HIL_TYPES)
 _TRUTH_PLAN = PLAN_INDEX[mavlink2.MAVLink_hil_state_quaternion_message]
 _CONTROLS_PLAN = PLAN_INDEX[mavlink2.MAVLink_hil_actuator_controls_message]
+_TRUTH, _IGNORED = 1, 2
+# per PLANS row: (type name, what else it counts as: _TRUTH, _IGNORED (not a sensor message) or 0)
+_COUNTED = tuple(
+    (n, _TRUTH if p == _TRUTH_PLAN else 0 if n in SENSOR_MESSAGES else _IGNORED) for p, n in enumerate(_NAMES)
+)
 _FRAME_ROOM = 280  # bytes: room for any MAVLink 2 frame
 _F64 = np.dtype(np.float64)
 _EXACT = 2**53  # integers the compiled encoder takes (a float64 holds them exactly; hil_frames)
@@ -128,13 +133,14 @@ class HilClient:
         frames, others = self.codec.decode_frames(data, _ALL_HIL)  # one compiled scan per read
         c = self.counters
         by_type = c.by_type
-        c.messages += len(frames.plans) + len(others)
-        for p in frames.plans:
-            kind = _NAMES[p]
+        plans = frames.plans
+        c.messages += len(plans) + len(others)
+        for p in plans:
+            kind, counted = _COUNTED[p]
             by_type[kind] = by_type.get(kind, 0) + 1
-            if p == _TRUTH_PLAN:
+            if counted == _TRUTH:
                 c.truth_dropped += 1  # truth is for logs only: never steer by it
-            elif kind not in SENSOR_MESSAGES:
+            elif counted == _IGNORED:
                 c.ignored += 1
         for m in others:
             kind = m.get_type()

@@ -98,7 +98,8 @@ class UnderwaterProfile:
         )
         d = self.decision = self.monitor.update(obs)
         statustext = self.parts.statustext
-        announce(statustext, t, d.texts)
+        if d.texts:
+            announce(statustext, t, d.texts)
         c.degraded = bool(d.active)
         c.position_lost = d.position_lost
         if d.mode is not None and c.failsafe_set_mode(d.mode, d.reason):
