@@ -241,9 +241,12 @@ class AutopilotApp:
         ):
             self._last_can = now
             self.can_port.poll(now, deadline=time.monotonic() + CAN_RX_BUDGET_S)
-        sim_now = self.loop_time()
-        # every GCS_POLL_PERIOD_S wall s, and on a sim-time face when a stream is due on sim time too
-        if now - self._last_gcs >= GCS_POLL_PERIOD_S or self.gcs.sim_poll_due(sim_now):
+        # every GCS_POLL_PERIOD_S wall s, and on a sim-time face when a stream is due on sim time too (the
+        # loop's time is read only for a poll or a sim-time face: most passes of the loop do neither)
+        gcs = self.gcs
+        due = now - self._last_gcs >= GCS_POLL_PERIOD_S
+        sim_now = self.loop_time() if due or gcs.sim_clock else math.nan
+        if due or (gcs.sim_clock and gcs.sim_poll_due(sim_now)):
             self._last_gcs = now
             if self.commander.home is None and self.profile.position_source in self.intake.seen:
                 o = self.core.config.origin

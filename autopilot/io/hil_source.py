@@ -119,7 +119,7 @@ class HilSource:
 
     @property
     def connected(self) -> bool:
-        return self.client.connected
+        return self.client.sock is not None  # HilClient.connected, read once per pass of the loop
 
     def connect(self, timeout_s: float) -> None:
         """Connect the link; every connect after the first counts as a reconnect."""
