@@ -105,8 +105,6 @@ class AutopilotApp:
         self._t0 = self._last_status = time.monotonic()
         self._last_gcs = self._last_can = self._last_view = self._last_live_stats = -math.inf
         self._can_read_due = True  # lockstep: read the CAN socket at the next frame (none since our answer)
-        self._can_poll: select.poll | None = None  # _can_wire_waiting: a poll set of the bus descriptor
-        self._can_poll_fd = -1
         # _fds: the GCS endpoint list and count it was built for, its serial ports (their descriptors can
         # change), the descriptors the lists were built from, and the lists (without, with the GCS's)
         self._fd_eps: object = None
@@ -133,13 +131,8 @@ class AutopilotApp:
             # machine's timing). The socket is read at the first frame after each answer only (the simulator
             # puts frames on the bus only between our answer and its next HIL_SENSOR), whatever the TCP
             # reads' grouping; later frames dispatch what is queued and run the tickers.
-            # A transport with nothing to read would give "once" nothing: such a poll is the "none" poll
-            # (which returns at once when nothing is queued or due), for the cost of one poll(2) here.
-            wire = "none"
-            if self._can_read_due:
-                self._can_read_due = False
-                if self._can_wire_waiting():
-                    wire = "once"
+            wire = "once" if self._can_read_due else "none"
+            self._can_read_due = False
             self.can_port.poll(t, max_frames=LOCKSTEP_CAN_MAX_FRAMES, wire=wire)
         self.last_sensor_us = s.time_usec
         self.last_sensor_t = t
@@ -154,20 +147,6 @@ class AutopilotApp:
                 out = self._last_step.commands if self._last_step is not None else []
                 self.answer.send(s.time_usec, out, flags)
                 self._can_read_due = True
-
-    def _can_wire_waiting(self) -> bool:
-        """Whether the CAN transport may hold frames now: its descriptor (BusDriver.fileno, readable when
-        the transport has something) polled without waiting; True when it cannot tell (no descriptor, an
-        error or hang-up on it: the read then meets it as before)."""
-        fileno = getattr(getattr(self.can_port, "driver", None), "fileno", None)
-        fd = fileno() if fileno is not None else -1
-        if fd < 0:
-            return True
-        if fd != self._can_poll_fd:  # a reopened transport: poll(2) takes the new number
-            self._can_poll = select.poll()
-            self._can_poll.register(fd, select.POLLIN)
-            self._can_poll_fd = fd
-        return bool(self._can_poll.poll(0))
 
     # -- control -----------------------------------------------------------------------------------
     def _control_step(self, t: float) -> int:
