@@ -153,7 +153,7 @@ class HilClient:
     def send_actuators(self, time_usec: int, controls: Sequence[float], flags: int, mode: int = 0) -> None:
         """HIL_ACTUATOR_CONTROLS: `controls` clamped to [-1, 1] (non-finite: 0; padded to 16), `flags` bit 0 =
         lockstep; clamped and framed in one compiled call (bridge.mavlink.hil_frames.encode_controls)."""
-        if type(controls) is np.ndarray and controls.dtype is _F64 and controls.ndim == 1:
+        if isinstance(controls, np.ndarray) and controls.dtype is _F64 and controls.ndim == 1:
             cmd = controls  # the core's commands (flat float64) as they are: what asarray would give
         else:
             cmd = np.asarray(controls, dtype=np.float64).reshape(-1)
