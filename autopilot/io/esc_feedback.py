@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from itertools import repeat
+from operator import is_not
 
 from autopilot.failsafe.kernels import OBS_CMD, OBS_ERRORS, OBS_HEALTH, OBS_RPM, OBS_RPM_T, OBS_SEEN
 from autopilot.failsafe.monitor import CanObservation
@@ -88,7 +89,7 @@ class EscFeedback:
             self._heard.clear()
         latest = self.listener.latest  # EscStatusListener.get(i) is latest.get(i)
         sts = list(map(latest.get, self._esc_of))
-        if sts != self._status:  # a Status decoded since (equal dataclasses carry equal values)
+        if any(map(is_not, sts, self._status)):  # a Status stored since (by identity: no field compares)
             for i, (st, old) in enumerate(zip(sts, self._status, strict=True)):
                 if st is not old:
                     _put_status(obs, present, i, st)

@@ -305,6 +305,8 @@ class DroneCanPort:
         self._handlers: dict[tuple[int, int], list[Handler]] = {}
         #: per key: some handler is eager (a PendingTransfer of that key is decoded before dispatch)
         self._eager_of_lazy: dict[tuple[int, int], bool] = {}
+        #: per key whose handlers are all lazy: their functions, called straight with a PendingTransfer
+        self._lazy_fns: dict[tuple[int, int], list[Callable[[PendingTransfer, float], None]]] = {}
         self._tickers: list[Callable[[float], float | None]] = []
         self._ticker_due: list[float] = []  # per ticker: the earliest poll time it has work at (its answer)
         self._prev_now = -math.inf  # the clock of the last poll
@@ -337,7 +339,10 @@ class DroneCanPort:
         elif not lazy:
             self.decoder.lazy.discard(key)
         handlers.append(_Lazy(handler) if lazy else handler)
-        self._eager_of_lazy[key] = not all(isinstance(h, _Lazy) for h in handlers)
+        all_lazy = all(isinstance(h, _Lazy) for h in handlers)
+        self._eager_of_lazy[key] = not all_lazy
+        # a PendingTransfer of an all-lazy key goes to the handlers' own functions (what each _Lazy calls)
+        self._lazy_fns[key] = [h.fn for h in handlers] if all_lazy else []
 
     def add_ticker(self, fn: Callable[[float], float | None]) -> None:
         """Call fn(now) at the end of every poll (periodic work of the port's users, e.g. requests). fn may
@@ -439,6 +444,7 @@ class DroneCanPort:
         dispatched)."""
         handlers_of = self._handlers
         eager = self._eager_of_lazy
+        lazy_fns = self._lazy_fns
         feed = self.decoder.feed
         n, ran = 0, False
         it = frames if frames is not None else iter(lambda: recv(0), None)
@@ -446,12 +452,19 @@ class DroneCanPort:
             n += 1
             tr = feed(raw)
             if tr is not None:
-                key = (SRV if tr.service_not_message else MSG, tr.data_type_id)
-                if eager.get(key) and isinstance(tr, PendingTransfer):
-                    tr = tr.decode()  # an eager handler was added after a lazy one
+                if isinstance(tr, PendingTransfer):
+                    key = (tr.kind, tr.data_type_id)
+                    if eager.get(key):
+                        tr = tr.decode()  # an eager handler was added after a lazy one
+                        handlers = handlers_of.get(key, ())
+                    else:  # every handler lazy: what each _Lazy would call, without the wrapper
+                        handlers = lazy_fns.get(key, ())
+                else:
+                    key = (SRV if tr.service_not_message else MSG, tr.data_type_id)
+                    handlers = handlers_of.get(key, ())
                 if tr is not None:
                     ran = True
-                    for h in handlers_of.get(key, ()):
+                    for h in handlers:
                         try:
                             h(tr, now)
                         except Exception:
@@ -682,16 +695,17 @@ class EscStatusListener:
 
     def _store(self, tr: transport.Transfer, now: float) -> None:
         m = tr.payload
-        self.latest[int(m.esc_index)] = EscStatus(
-            esc_index=int(m.esc_index),
-            node_id=int(tr.source_node_id),
-            rpm=int(m.rpm),
-            voltage=float(m.voltage),
-            current=float(m.current),
-            temperature_k=float(m.temperature),
-            power_rating_pct=int(m.power_rating_pct),
-            error_count=int(m.error_count),
-            t=now,
+        idx = int(m.esc_index)
+        self.latest[idx] = EscStatus(  # positional: EscStatus's field order
+            idx,
+            int(tr.source_node_id),
+            int(m.rpm),
+            float(m.voltage),
+            float(m.current),
+            float(m.temperature),
+            int(m.power_rating_pct),
+            int(m.error_count),
+            now,
         )
 
     def poll(self, now: float) -> int:
