@@ -405,10 +405,29 @@ def decode_esc_status_datas(message_id: int, datas, ts_monotonic=None, ts_real=N
     r = b10 | (b11 << 8) | ((b12 >> 6) << 16)  # as sent: low byte, next byte, top 2 bits
     rpm = r - (1 << 18) if r & 0x20000 else r
     pct = ((b12 & 0x3F) << 1) | (b13 >> 7)
-    payload = EscStatusPayload(
-        ec, _f16_float(volt), _f16_float(cur), _f16_float(temp), rpm, pct, (b13 >> 2) & 0x1F
+    return esc_status_transfer(
+        message_id,
+        datas[0][-1] & 0x1F,
+        ec,
+        volt,
+        cur,
+        temp,
+        rpm,
+        pct,
+        (b13 >> 2) & 0x1F,
+        ts_monotonic,
+        ts_real,
     )
-    return EscStatusTransfer(message_id, datas, ts_monotonic, ts_real, payload)
+
+
+def esc_status_transfer(
+    message_id: int, tid: int, ec, volt, cur, temp, rpm, pct, idx, ts_monotonic=None, ts_real=None
+) -> EscStatusTransfer:
+    """The EscStatusTransfer of a checked esc.Status from its raw fields (the float16 ones as bit patterns),
+    as decode_esc_status_datas and bridge.dronecan.status_intake's accepted transfers give them."""
+    payload = EscStatusPayload(ec, _f16_float(volt), _f16_float(cur), _f16_float(temp), rpm, pct, idx)
+    # FastTransfer reads the transfer id off its first frame's tail byte: a one-byte stand-in carries it
+    return EscStatusTransfer(message_id, ((tid,),), ts_monotonic, ts_real, payload)
 
 
 def decode_esc_status_frames(frames) -> EscStatusTransfer:

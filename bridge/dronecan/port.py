@@ -12,7 +12,11 @@ Everything is non-blocking: `poll(now)` reads what is there; `now` is the caller
 (sim time in lockstep, monotonic in real time), used for NodeStatus timing and "last seen" stamps.
 RawCommand, esc.Status and NodeStatus are framed, encoded and decoded by bridge.dronecan's fast codecs
 (dronecan's bytes and values, proven against it in tests/bridge/dronecan); every other type by dronecan
-(transport.Transfer, Node.broadcast).
+(transport.Transfer, Node.broadcast). A port whose esc.Status handlers are all lazy (the autopilot's:
+autopilot.io.esc_feedback) reads its "once" and "none" polls into arrays and reassembles and checks the
+Status transfers of a whole read in one compiled call (bridge.dronecan.status_intake; the other frames go
+through TransferDecoder.feed, the transfers reach the handlers in the same order with the same values and
+counts: tests/bridge/dronecan/test_status_intake.py).
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from dronecan.dsdl import CompoundType
 from dronecan.node import DEFAULT_TRANSFER_PRIORITY
 
 from bridge.can import BusDriver, CanBus, as_bus
+from bridge.can.driver import PackedFrames, WireFrame
 from bridge.dronecan.esc_status_fast import (
     ESC_STATUS_DTID,
     NODE_STATUS_CRC,
@@ -37,8 +42,10 @@ from bridge.dronecan.esc_status_fast import (
     broadcast_payload,
     decode_esc_status_datas,
     decode_node_status_datas,
+    esc_status_transfer,
     node_status_payload,
 )
+from bridge.dronecan.esc_status_fast import PLAN_OK as STATUS_PLAN_OKS
 from bridge.dronecan.esc_wire import raw_command
 from bridge.dronecan.node_access import transfer_id_counters
 from bridge.dronecan.raw_command_fast import (
@@ -47,6 +54,7 @@ from bridge.dronecan.raw_command_fast import (
     CommandFramer,
     decode_raw_command_datas,
 )
+from bridge.dronecan.status_intake import EV_FRAME, EV_ID, EV_IDX, EV_OK, EV_TID, StatusIntake
 
 uavcan = dronecan.uavcan
 RAW_COMMAND = uavcan.equipment.esc.RawCommand
@@ -62,6 +70,9 @@ MAX_KNOWN_IDS = 4096
 
 MSG = CompoundType.KIND_MESSAGE
 SRV = CompoundType.KIND_SERVICE
+#: esc.Status: a port whose handlers of it are all lazy reads it through bridge.dronecan.status_intake
+_STATUS_KEY = (MSG, ESC_STATUS_DTID)
+STATUS_PLAN_OK = STATUS_PLAN_OKS[ESC_STATUS_DTID]
 
 #: the fast decoders by (kind, data type id): fn(can_id, frame datas, ts_monotonic, ts_real) -> a
 #: Transfer-like (bridge.dronecan.raw_command_fast.FastTransfer), ValueError for what dronecan must judge
@@ -240,6 +251,46 @@ class PendingTransfer:
         return self._tr
 
 
+class _IntakePending(PendingTransfer):
+    """A PendingTransfer of an esc.Status the port's intake reassembled (DroneCanPort._dispatch_packed):
+    ``_fields`` (transfer id and raw fields) when the intake accepted it, decoded on ``decode()`` as the fast
+    decoder decodes it (esc_status_transfer, counted as decoded); else ``_datas`` (its frames' data), which
+    the decoder judges on ``decode()`` (TransferDecoder.decode: the fast decoder, then dronecan) as it would
+    have judged the frames."""
+
+    __slots__ = ("_datas", "_fields", "_id", "_ts")
+
+    def __init__(self, decoder: TransferDecoder, can_id: int, ts: tuple, fields, datas) -> None:
+        # PendingTransfer's fields set here in one call (a Status per ESC per 100 ms goes through this)
+        self._decoder, self._frames, self._tr, self._done = decoder, [], None, False
+        self.kind, self.data_type_id, self.source_node_id = MSG, ESC_STATUS_DTID, can_id & 0x7F
+        self._id, self._ts, self._fields, self._datas = can_id, ts, fields, datas
+
+    def decode(self) -> transport.Transfer | None:
+        if not self._done:
+            self._done = True
+            mono, real = self._ts
+            if self._fields is not None:
+                self._decoder.counters["decoded"] += 1
+                self._tr = esc_status_transfer(self._id, *self._fields, mono, real)
+            else:
+                frames = [WireFrame(self._id, bytearray(d), True, mono, real) for d in self._datas]
+                self._tr = self._decoder.decode(frames, (self.kind, self.data_type_id))
+                self._datas = None
+        return self._tr
+
+
+def _held_status(can_id: int, parts: list) -> bool:
+    """Whether a transfer under way in TransferDecoder's table (its CAN id, its frames) is one the intake
+    reassembles: classic extended esc.Status message frames of a named node."""
+    return (
+        not can_id & 0x80
+        and can_id & 0x7F != 0
+        and (can_id >> 8) & 0xFFFF == ESC_STATUS_DTID
+        and all(f.extended and not f.canfd for f in parts)
+    )
+
+
 def node_info_response(
     name: str,
     node_id: int,
@@ -318,6 +369,11 @@ class DroneCanPort:
         self._next_status: float | None = None
         self._request_tid: dict[tuple[int, int], int] = {}
         self.now = 0.0
+        #: the esc.Status transfers under way are in the intake's table (True) or the decoder's (False)
+        self._packed = False
+        #: the intake and the PackedFrames it reads, made when esc.Status gets its first (lazy) handler
+        self._intake: StatusIntake | None = None
+        self._rx: PackedFrames | None = None
         if node_id:
             self.subscribe(GET_NODE_INFO, self._on_get_node_info, kind=SRV)
 
@@ -343,6 +399,9 @@ class DroneCanPort:
         self._eager_of_lazy[key] = not all_lazy
         # a PendingTransfer of an all-lazy key goes to the handlers' own functions (what each _Lazy calls)
         self._lazy_fns[key] = [h.fn for h in handlers] if all_lazy else []
+        if key == _STATUS_KEY and all_lazy and STATUS_PLAN_OK and self._intake is None:
+            # the intake of "once"/"none" polls, its kernel loaded here, before any timed loop
+            self._intake, self._rx = StatusIntake(), PackedFrames()
 
     def add_ticker(self, fn: Callable[[float], float | None]) -> None:
         """Call fn(now) at the end of every poll (periodic work of the port's users, e.g. requests). fn may
@@ -382,17 +441,24 @@ class DroneCanPort:
             self._t0 = now
             self._next_status = now
         n = 0
-        if wire == "drain":
-            recv = self.driver.receive
-            frames = None
-        elif wire == "once" or wire == "none":
-            if wire == "once":
-                self.driver.bus.pump()
-            recv = None
-            frames = self._take_queued(max_frames)
-        else:
+        if wire != "drain" and wire != "once" and wire != "none":
             raise ValueError(f"wire must be 'drain', 'once' or 'none', got {wire!r}")
-        n, ran = self._dispatch(frames, recv, now, deadline, max_frames) if frames or recv else (0, False)
+        # lazy esc.Status on a "once" / "none" poll: read packed, Status through the intake
+        packed = wire != "drain" and _STATUS_KEY in self.decoder.lazy and STATUS_PLAN_OK
+        if packed != self._packed:  # the Status transfers under way move to the table of this poll's path
+            self._move_held(packed)
+        if packed:
+            n, ran = self._dispatch_packed(self._read_packed(wire, max_frames), now)
+        else:
+            if wire == "drain":
+                recv = self.driver.receive
+                frames = None
+            else:
+                if wire == "once":
+                    self.driver.bus.pump()
+                recv = None
+                frames = self._take_queued(max_frames)
+            n, ran = self._dispatch(frames, recv, now, deadline, max_frames) if frames or recv else (0, False)
         if (
             self.node_id
             and self._status_period
@@ -419,6 +485,106 @@ class DroneCanPort:
         self._quiet_until = quiet
         return n
 
+    def _move_held(self, packed: bool) -> None:
+        """Hand the esc.Status transfers under way to the path that reads on: packed True, from the plain
+        decoder's table to the intake's (StatusIntake, created on first use); False, back. Either table
+        then holds them all, so a transfer split between polls of both paths completes as it would in one."""
+        self._packed = packed
+        active = self.decoder._active
+        if packed:
+            if self._intake is None:
+                self._intake, self._rx = StatusIntake(), PackedFrames()
+            for tkey in [k for k, parts in active.items() if _held_status(k[0], parts)]:
+                if self._intake.hold(tkey[0] * 32 + tkey[1], [bytes(f.data) for f in active[tkey]]):
+                    del active[tkey]
+        elif self._intake is not None:
+            for key, datas in self._intake.held():
+                active[(key >> 5, key & 0x1F)] = [
+                    WireFrame(key >> 5, bytearray(d), True, 0.0, 0.0) for d in datas
+                ]
+            self._intake.clear()
+
+    def _read_packed(self, wire: str, max_frames: int | None) -> PackedFrames:
+        """The frames of a "once" or "none" poll (poll's rules: the transport read once, or not at all, then
+        this driver's queue; at most max_frames, the rest left queued in order) in the port's PackedFrames:
+        straight from the transport's read where it can (BusDriver.receive_packed's rule: nothing queued, no
+        IO hooks, the bus's only driver), else copied from the frames."""
+        d, pk = self.driver, self._rx
+        if wire == "once" and not d.queue and not d._io_hooks:
+            k = d.bus.pump_packed(d, pk)
+            if k is not None:
+                if max_frames is not None and k > max_frames:  # the rest waits in the queue, in order
+                    mono, real = time.monotonic(), time.time()
+                    d._enqueue_all([pk.frame(i, mono, real) for i in range(max_frames, k)])
+                    pk.n = max_frames
+                return pk
+        if wire == "once":
+            d.bus.pump()
+        frames = self._take_queued(max_frames)
+        if frames:
+            pk.fill(frames)
+        else:
+            pk.n = 0
+        return pk
+
+    def _dispatch_packed(self, pk: PackedFrames, now: float) -> tuple[int, bool]:
+        """``_dispatch`` of the frames in ``pk``: the esc.Status frames through the intake (one compiled call,
+        bridge.dronecan.status_intake; counted in the decoder's counters as its feed counts them), every
+        other frame through the decoder's feed; the completed transfers go to their handlers in the order of
+        their last frames, as one frame at a time would. A Status goes to its (all lazy) handlers as an
+        _IntakePending: decoded from the intake's fields, or, one the intake did not accept, by the decoder
+        (TransferDecoder.decode) on its first decode(). Returns (frames, a transfer was dispatched)."""
+        n = pk.n
+        if not n:
+            return 0, False
+        it = self._intake
+        ne = it.feed(pk.ids, pk.flags, pk.lens, pk.data, n)
+        out = it.out
+        c = self.decoder.counters
+        nf, nbad, nr = out[:3].tolist()
+        c["frames"] += nf
+        if nbad:
+            c["bad_frames"] += nbad
+        if not ne and not nr:
+            return n, False
+        ts = mono, real = time.monotonic(), time.time()
+        routed = out[4 : 4 + nr].tolist() if nr else []
+        ran = False
+        deliver = self._deliver
+        decoder = self.decoder
+        feed = decoder.feed
+        # the Status handlers, as _deliver finds them for a PendingTransfer of a lazy key
+        if self._eager_of_lazy.get(_STATUS_KEY):
+            fns = None
+        else:
+            fns = self._lazy_fns.get(_STATUS_KEY, ())
+        j = 0
+        for e, ev in enumerate(it.ev[:ne].tolist() if ne else ()):
+            while j < nr and routed[j] < ev[EV_FRAME]:  # other frames before this Status' last frame
+                tr = feed(pk.frame(routed[j], mono, real))
+                j += 1
+                if tr is not None:
+                    ran = deliver(tr, now) or ran
+            if ev[EV_OK]:
+                p = _IntakePending(decoder, ev[EV_ID], ts, ev[EV_TID : EV_IDX + 1], None)
+            else:
+                p = _IntakePending(decoder, ev[EV_ID], ts, None, it.refer_datas(e))
+            if fns is None:
+                ran = deliver(p, now) or ran
+                continue
+            ran = True  # lazy handlers: delivered as it is
+            for h in fns:
+                try:
+                    h(p, now)
+                except Exception:
+                    c["handler_errors"] = c.get("handler_errors", 0) + 1
+        while j < nr:
+            tr = feed(pk.frame(routed[j], mono, real))
+            j += 1
+            if tr is not None:
+                ran = deliver(tr, now) or ran
+        return n, ran
+
     def _take_queued(self, max_frames: int | None) -> list:
         """Up to ``max_frames`` frames off this port's driver queue (all of them for None), in order, with
         the driver's IO hooks called as its ``queued`` would."""
@@ -442,41 +608,45 @@ class DroneCanPort:
         """Feed ``frames`` (or what ``recv(0)`` returns until None, at most max_frames, until the deadline)
         to the decoder and the completed transfers to their handlers; returns (frames read, a transfer was
         dispatched)."""
-        handlers_of = self._handlers
-        eager = self._eager_of_lazy
-        lazy_fns = self._lazy_fns
         feed = self.decoder.feed
+        deliver = self._deliver
         n, ran = 0, False
         it = frames if frames is not None else iter(lambda: recv(0), None)
         for raw in it:
             n += 1
             tr = feed(raw)
-            if tr is not None:
-                if isinstance(tr, PendingTransfer):
-                    key = (tr.kind, tr.data_type_id)
-                    if eager.get(key):
-                        tr = tr.decode()  # an eager handler was added after a lazy one
-                        handlers = handlers_of.get(key, ())
-                    else:  # every handler lazy: what each _Lazy would call, without the wrapper
-                        handlers = lazy_fns.get(key, ())
-                else:
-                    key = (SRV if tr.service_not_message else MSG, tr.data_type_id)
-                    handlers = handlers_of.get(key, ())
-                if tr is not None:
-                    ran = True
-                    for h in handlers:
-                        try:
-                            h(tr, now)
-                        except Exception:
-                            self.decoder.counters["handler_errors"] = (
-                                self.decoder.counters.get("handler_errors", 0) + 1
-                            )
+            if tr is not None and deliver(tr, now):
+                ran = True
             if frames is None:
                 if max_frames is not None and n >= max_frames:
                     break
                 if deadline is not None and n % 16 == 0 and time.monotonic() >= deadline:
                     break
         return n, ran
+
+    def _deliver(self, tr, now: float) -> bool:
+        """One completed transfer (a decoded one, or a PendingTransfer of a lazy type) to the handlers of its
+        type; False when there was none to deliver (a PendingTransfer decoded for an eager handler that
+        turned out damaged). A handler's exception is counted (handler_errors), never raised."""
+        if isinstance(tr, PendingTransfer):
+            key = (tr.kind, tr.data_type_id)
+            if self._eager_of_lazy.get(key):
+                tr = tr.decode()  # an eager handler was added after a lazy one
+                if tr is None:
+                    return False
+                handlers = self._handlers.get(key, ())
+            else:  # every handler lazy: what each _Lazy would call, without the wrapper
+                handlers = self._lazy_fns.get(key, ())
+        else:
+            key = (SRV if tr.service_not_message else MSG, tr.data_type_id)
+            handlers = self._handlers.get(key, ())
+        for h in handlers:
+            try:
+                h(tr, now)
+            except Exception:
+                c = self.decoder.counters
+                c["handler_errors"] = c.get("handler_errors", 0) + 1
+        return True
 
     def _broadcast_node_status(self, now: float) -> None:
         """Our NodeStatus (uptime, health, mode), fast-encoded (bridge.dronecan.esc_status_fast, dronecan's
