@@ -114,8 +114,7 @@ class EscFeedback:
         """The bus's fault counters for the CAN failsafe; None when our commands do not go on this bus."""
         if not self.commanded:
             return None
-        h = self.bus.health()
-        return CanObservation(h.tx_frames, h.tx_errors, h.error_frames, h.state, h.last_error)
+        return CanObservation(*self.bus.tx_health())
 
     def can_counters(self) -> dict[str, int]:
         """The bus's fault counters by their telemetry names (NAMED_VALUE_INT, <= 10 characters) and state

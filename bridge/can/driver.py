@@ -528,6 +528,12 @@ class CanBus(ABC):
             self.last_error,
         )
 
+    def tx_health(self) -> tuple[int, int, int, str, str]:
+        """(tx_frames, tx_errors, error_frames, state, last_error) now: the fields of ``health()`` the CAN
+        failsafe reads each control step, without building the whole BusHealth."""
+        c = self.counters
+        return c["tx_frames"], c["tx_errors"], c["error_frames"], self.state, self.last_error
+
     def pump(self) -> int:
         """Move every frame available on the transport to all local drivers; returns the count."""
         if self.closed:

@@ -113,3 +113,20 @@ def test_no_bank_without_our_commands_on_the_bus():
     port = DroneCanPort("virtual:test-esc-feedback-2", node_id=100)
     fb = EscFeedback(port, [0], commanded=False)
     assert fb.bank(1.0, [SimpleNamespace(node_id=10, esc_index=0)], np.zeros(1)) is None
+
+
+def test_can_observation_carries_the_bus_health_fields():
+    from autopilot.failsafe.monitor import CanObservation
+
+    port = DroneCanPort("virtual:test-esc-feedback-3", node_id=100)
+    fb = EscFeedback(port, [0], commanded=True)
+    bus = port.bus
+    for step in range(4):
+        h = bus.health()
+        assert fb.can_observation() == CanObservation(
+            h.tx_frames, h.tx_errors, h.error_frames, h.state, h.last_error
+        ), step
+        bus.counters["tx_frames"] += 3
+        bus.note_send_failure(OSError(105, "No buffer space available"))
+        bus.note_error_frame(0x040 if step == 2 else 0x004, bytes([0, 0x10]))
+    assert fb.can_observation().state == "bus-off"

@@ -187,7 +187,9 @@ def test_mcast_full_socket_buffer_counts_as_enobufs(mcast_bus):
             assert bus.driver().send_frames([(0x1, b""), (0x2, b"x")]) == 2  # a batch: each frame counted
         finally:
             bus._tx = real
-        assert bus.health().tx_enobufs == 3 and bus.health().tx_frames == 0
+        h = bus.health()
+        assert h.tx_enobufs == 3 and h.tx_frames == 0
+        assert bus.tx_health() == (h.tx_frames, h.tx_errors, h.error_frames, h.state, h.last_error)
     finally:
         bus.close()
 
