@@ -26,15 +26,23 @@ ESC_DECODE_PERIOD_S = 0.05
 _HEALTH, _NONE = repeat("health"), repeat(None)  # getattr(node or None, "health", None) over map()
 
 
-def _put_status(obs, present, i: int, st) -> None:
-    """Column i's Status values (error count, rpm, its arrival time) from an EscStatus, or none."""
+def _flat(a) -> memoryview:
+    """A C-contiguous array's elements as one flat memoryview over its memory (row r, column i of an
+    r x n array at r * n + i): an element written from a Python float or bool costs no numpy scalar."""
+    return memoryview(a).cast("B").cast(a.dtype.char)
+
+
+def _put_status(obs, present, n: int, i: int, st) -> None:
+    """Column i's Status values (error count, rpm, its arrival time) from an EscStatus, or none, into the
+    flat views (_flat) of an EscBank of n columns (float() of each value: what numpy stores for it)."""
     have = st is not None
-    for row in (OBS_ERRORS, OBS_RPM, OBS_RPM_T):
-        present[row, i] = have
+    present[OBS_ERRORS * n + i] = present[OBS_RPM * n + i] = present[OBS_RPM_T * n + i] = have
     if have:
-        obs[OBS_ERRORS, i], obs[OBS_RPM, i], obs[OBS_RPM_T, i] = st.error_count, st.rpm, st.t
+        obs[OBS_ERRORS * n + i] = float(st.error_count)
+        obs[OBS_RPM * n + i] = float(st.rpm)
+        obs[OBS_RPM_T * n + i] = float(st.t)
     else:
-        obs[OBS_ERRORS, i] = obs[OBS_RPM, i] = obs[OBS_RPM_T, i] = math.nan
+        obs[OBS_ERRORS * n + i] = obs[OBS_RPM * n + i] = obs[OBS_RPM_T * n + i] = math.nan
 
 
 class EscFeedback:
@@ -60,6 +68,7 @@ class EscFeedback:
         self._thrusters = thrusters
         n = len(thrusters)
         self._bank = EscBank(n)
+        self._obs_flat, self._present_flat = _flat(self._bank.obs), _flat(self._bank.present)
         self._node_ids = [th.node_id for th in thrusters]
         self._esc_of = [th.esc_index for th in thrusters]
         self._thr_of_node: dict[int, list[int]] = {}
@@ -80,19 +89,21 @@ class EscFeedback:
             self._setup(thrusters)
         b = self._bank
         obs, present = b.obs, b.present
+        n = len(self._esc_of)
         if self._heard:
-            seen = obs[OBS_SEEN]
+            obs_f, present_f, tf, k0 = self._obs_flat, self._present_flat, float(t), OBS_SEEN * n
             for nid in self._heard:
                 for i in self._thr_of_node.get(nid, ()):
-                    seen[i] = t
-                    present[OBS_SEEN, i] = True
+                    obs_f[k0 + i] = tf
+                    present_f[k0 + i] = True
             self._heard.clear()
         latest = self.listener.latest  # EscStatusListener.get(i) is latest.get(i)
         sts = list(map(latest.get, self._esc_of))
         if any(map(is_not, sts, self._status)):  # a Status stored since (by identity: no field compares)
+            obs_f, present_f = self._obs_flat, self._present_flat
             for i, (st, old) in enumerate(zip(sts, self._status, strict=True)):
                 if st is not old:
-                    _put_status(obs, present, i, st)
+                    _put_status(obs_f, present_f, n, i, st)
             self._status = sts
         health = list(map(getattr, map(self.node_monitor.nodes.get, self._node_ids), _HEALTH, _NONE))
         if health != self._health:
