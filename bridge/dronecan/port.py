@@ -39,6 +39,7 @@ from bridge.dronecan.esc_status_fast import (
     ESC_STATUS_DTID,
     NODE_STATUS_CRC,
     NODE_STATUS_DTID,
+    _f16_float,
     broadcast_payload,
     decode_esc_status_datas,
     decode_node_status_datas,
@@ -268,16 +269,37 @@ class _IntakePending(PendingTransfer):
 
     def decode(self) -> transport.Transfer | None:
         if not self._done:
-            self._done = True
+            self._judge()
+        if self._tr is None and self._fields is not None:
             mono, real = self._ts
-            if self._fields is not None:
-                self._decoder.counters["decoded"] += 1
-                self._tr = esc_status_transfer(self._id, *self._fields, mono, real)
-            else:
-                frames = [WireFrame(self._id, bytearray(d), True, mono, real) for d in self._datas]
-                self._tr = self._decoder.decode(frames, (self.kind, self.data_type_id))
-                self._datas = None
+            self._tr = esc_status_transfer(self._id, *self._fields, mono, real)
         return self._tr
+
+    def _judge(self) -> None:
+        """The first decode's verdict: an accepted Status counted as decoded, a refer decoded (and counted)
+        by the decoder."""
+        self._done = True
+        if self._fields is not None:
+            self._decoder.counters["decoded"] += 1
+        else:
+            mono, real = self._ts
+            frames = [WireFrame(self._id, bytearray(d), True, mono, real) for d in self._datas]
+            self._tr = self._decoder.decode(frames, (self.kind, self.data_type_id))
+            self._datas = None
+
+    def esc_status(self, t: float) -> EscStatus | None:
+        """``status_of(self.decode(), t)`` (EscStatusListener's record of it, arrival time t), counted as
+        decode() counts; for an accepted Status straight from the intake's fields, the values
+        esc_status_transfer gives, without the Transfer and payload objects."""
+        if not self._done:
+            self._judge()
+        f = self._fields
+        if f is None:
+            return None if self._tr is None else status_of(self._tr, t)
+        _tid, ec, volt, cur, temp, rpm, pct, idx = f
+        return EscStatus(
+            idx, self.source_node_id, rpm, _f16_float(volt), _f16_float(cur), _f16_float(temp), pct, ec, t
+        )
 
 
 def _held_status(can_id: int, parts: list) -> bool:
@@ -785,6 +807,22 @@ class EscStatus:
     t: float
 
 
+def status_of(tr: transport.Transfer, t: float) -> EscStatus:
+    """The EscStatus of a decoded esc.Status transfer that arrived at ``t`` (the caller's clock, s)."""
+    m = tr.payload
+    return EscStatus(  # positional: EscStatus's field order
+        int(m.esc_index),
+        int(tr.source_node_id),
+        int(m.rpm),
+        float(m.voltage),
+        float(m.current),
+        float(m.temperature),
+        int(m.power_rating_pct),
+        int(m.error_count),
+        t,
+    )
+
+
 class EscStatusListener:
     """Latest esc.Status per esc_index (and how many arrived).
 
@@ -853,9 +891,14 @@ class EscStatusListener:
             p, t_arrival = self._pending.pop(nid)
             nxt = self._next_decode.get(nid, -math.inf) + self.decode_period_s
             self._next_decode[nid] = nxt if nxt > now else now + self.decode_period_s  # no catch-up burst
-            tr = p.decode()  # bridge.dronecan.esc_status_fast: dronecan's values, ~50x faster
-            if tr is not None:
-                self._store(tr, t_arrival)
+            if type(p) is _IntakePending:  # read packed: its record straight from the intake's fields
+                st = p.esc_status(t_arrival)
+                if st is not None:
+                    self.latest[st.esc_index] = st
+            else:
+                tr = p.decode()  # bridge.dronecan.esc_status_fast: dronecan's values, ~50x faster
+                if tr is not None:
+                    self._store(tr, t_arrival)
         self._earliest_due = min((nd.get(nid, -math.inf) for nid in self._pending), default=math.inf)
         return self._earliest_due
 
@@ -864,19 +907,8 @@ class EscStatusListener:
         self._store(tr, now)
 
     def _store(self, tr: transport.Transfer, now: float) -> None:
-        m = tr.payload
-        idx = int(m.esc_index)
-        self.latest[idx] = EscStatus(  # positional: EscStatus's field order
-            idx,
-            int(tr.source_node_id),
-            int(m.rpm),
-            float(m.voltage),
-            float(m.current),
-            float(m.temperature),
-            int(m.power_rating_pct),
-            int(m.error_count),
-            now,
-        )
+        st = status_of(tr, now)
+        self.latest[st.esc_index] = st
 
     def poll(self, now: float) -> int:
         return self.port.poll(now)

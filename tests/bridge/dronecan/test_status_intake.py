@@ -207,3 +207,38 @@ def test_a_status_longer_than_the_table_holds_is_a_bad_frame():
         assert got == [] and port.counters["bad_frames"] == 1 and port.counters["frames"] == n
     finally:
         port.close()
+
+
+def test_a_lazy_listener_records_the_same_statuses_read_packed_as_read_plain():
+    """EscStatusListener (decode_period_s > 0: its records come from the intake's fields when read packed)
+    polled "none" holds, poll by poll, the records of one polled "drain" (the plain decoder) over the same
+    frames and clock: the same latest Status per ESC, the same count and counters."""
+    from bridge.dronecan.port import EscStatusListener
+
+    for seed in range(4):
+        rng = random.Random(100 + seed)
+        stream = _stream(rng)
+        sides = []
+        for wire in ("none", "drain"):
+            port = DroneCanPort(f"virtual:intake-l-{os.getpid()}-{seed}-{wire}", node_id=None)
+            sides.append((wire, port, EscStatusListener(port, decode_period_s=0.05, max_decodes_per_poll=1)))
+        try:
+            i, t = 0, 0.0
+            while i < len(stream) + 40:
+                chunk = stream[i : i + rng.choice([0, 1, 3, 6])]
+                i += max(1, len(chunk))
+                t += 0.004
+                for wire, port, _listener in sides:
+                    port.driver.queue.extend(
+                        WireFrame(c, bytearray(d), e, 0.0, 0.0, f) for c, d, e, f in chunk
+                    )
+                    port.poll(t, wire=wire)
+                (_, p_packed, packed), (_, p_plain, plain) = sides
+                assert {k: repr(v) for k, v in packed.latest.items()} == {
+                    k: repr(v) for k, v in plain.latest.items()
+                }
+                assert packed.count == plain.count and p_packed.counters == p_plain.counters, (seed, t)
+            assert len(plain.latest) > 10 and p_plain.counters["decoded"] > 30
+        finally:
+            for _wire, port, _listener in sides:
+                port.close()
