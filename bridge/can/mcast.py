@@ -379,7 +379,8 @@ class McastBus(CanBus):
         if self.closed:
             raise CanBusError(f"bus {self.spec} is closed")
         hooks = origin is not None and origin._io_hooks
-        if hooks or n > BATCH or any(d is not origin for d in self._drivers):
+        drivers = self._drivers  # another local driver than the origin needs frame objects
+        if hooks or n > BATCH or (drivers and (len(drivers) > 1 or drivers[0] is not origin)):
             return super().transmit_packed(ids, data, lens, n, origin)
         buf, view = self._tx_buf, self._tx_view
         with self._lock:
