@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from itertools import repeat
-from operator import is_not
 
 from autopilot.failsafe.kernels import OBS_CMD, OBS_ERRORS, OBS_HEALTH, OBS_RPM, OBS_RPM_T, OBS_SEEN
 from autopilot.failsafe.monitor import CanObservation
@@ -75,6 +74,10 @@ class EscFeedback:
         for i, nid in enumerate(self._node_ids):
             self._thr_of_node.setdefault(nid, []).append(i)
         self._status: list = [None] * n  # the EscStatus each column was filled from
+        self._cols_of_esc: dict[int, list[int]] = {}
+        for i, idx in enumerate(self._esc_of):
+            self._cols_of_esc.setdefault(idx, []).append(i)
+        self.listener.stored.update(self._esc_of)  # a new set: every column compared once
         self._health: list = [None] * n
         self._n_cmd = 0  # columns with a command
 
@@ -97,14 +100,17 @@ class EscFeedback:
                     obs_f[k0 + i] = tf
                     present_f[k0 + i] = True
             self._heard.clear()
-        latest = self.listener.latest  # EscStatusListener.get(i) is latest.get(i)
-        sts = list(map(latest.get, self._esc_of))
-        if any(map(is_not, sts, self._status)):  # a Status stored since (by identity: no field compares)
+        stored = self.listener.stored  # the ESCs whose Status was stored since (EscStatusListener.stored)
+        if stored:
+            latest, status, cols = self.listener.latest, self._status, self._cols_of_esc
             obs_f, present_f = self._obs_flat, self._present_flat
-            for i, (st, old) in enumerate(zip(sts, self._status, strict=True)):
-                if st is not old:
-                    _put_status(obs_f, present_f, n, i, st)
-            self._status = sts
+            for idx in stored:
+                st = latest.get(idx)  # EscStatusListener.get(i) is latest.get(i)
+                for i in cols.get(idx, ()):
+                    if st is not status[i]:  # by identity: no field compares
+                        _put_status(obs_f, present_f, n, i, st)
+                        status[i] = st
+            stored.clear()
         health = list(map(getattr, map(self.node_monitor.nodes.get, self._node_ids), _HEALTH, _NONE))
         if health != self._health:
             present[OBS_HEALTH] = [h is not None for h in health]

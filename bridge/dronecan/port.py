@@ -848,6 +848,9 @@ class EscStatusListener:
             raise ValueError(f"max_decodes_per_poll must be >= 1, got {max_decodes_per_poll}")
         self.port, self._owns = _port(bus, node_id, name)
         self.latest: dict[int, EscStatus] = {}
+        #: the esc_index of every Status stored in ``latest`` since its one consumer last cleared it (the
+        #: autopilot's EscFeedback.bank: it rewrites only those columns); at most one entry per ESC
+        self.stored: set[int] = set()
         self.count = 0
         self.decode_period_s = float(decode_period_s)
         self.max_decodes_per_poll = int(max_decodes_per_poll)
@@ -895,6 +898,7 @@ class EscStatusListener:
                 st = p.esc_status(t_arrival)
                 if st is not None:
                     self.latest[st.esc_index] = st
+                    self.stored.add(st.esc_index)
             else:
                 tr = p.decode()  # bridge.dronecan.esc_status_fast: dronecan's values, ~50x faster
                 if tr is not None:
@@ -909,6 +913,7 @@ class EscStatusListener:
     def _store(self, tr: transport.Transfer, now: float) -> None:
         st = status_of(tr, now)
         self.latest[st.esc_index] = st
+        self.stored.add(st.esc_index)
 
     def poll(self, now: float) -> int:
         return self.port.poll(now)

@@ -3,7 +3,8 @@ observations it replaces (`plain_observations`, kept here as the reference: one 
 thruster from arrival counts, the listener's `latest`, the node monitor's `nodes` and the last commands).
 
 Both read the same EscFeedback on a virtual bus through random histories: esc.Status arrivals per node
-(two ESCs on one node included), decoded Status replaced or dropped, nodes appearing and their health
+(two ESCs on one node included), decoded Status replaced or dropped (each noted in the listener's
+`stored`, as it notes every Status it stores), nodes appearing and their health
 changing in place, commands missing, short, long or NaN; the bank must hold the same values step by step.
 """
 
@@ -77,11 +78,14 @@ def test_the_bank_holds_what_the_plain_observations_say():
                 rpm = int(rng.integers(-4000, 4000))
                 errors = int(rng.integers(0, 3))
                 fb.listener.latest[idx] = EscStatus(idx, 10 + idx, rpm, 16.0, 1.0, 300.0, 0, errors, t)
+                fb.listener.stored.add(idx)  # as EscStatusListener notes each Status it stores
             elif r < 0.16:
                 fb.listener.latest.pop(idx, None)
+                fb.listener.stored.add(idx)
             elif r < 0.17 and idx in fb.listener.latest:  # a new object with the same values
                 old = fb.listener.latest[idx]
                 fb.listener.latest[idx] = EscStatus(*(getattr(old, f) for f in EscStatus.__slots__))
+                fb.listener.stored.add(idx)
         for nid in nodes:
             if rng.random() < 0.02:
                 e = fb.node_monitor.nodes.get(nid)

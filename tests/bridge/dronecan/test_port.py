@@ -104,7 +104,8 @@ def test_raw_command_publisher_on_mcast_sends_dronecans_frames_and_keeps_its_tra
 
 
 def test_esc_status_listener_with_fast_decoder_stores_dronecan_values():
-    """The autopilot's lazy listener decodes with the fast decoder and stores what dronecan decodes."""
+    """The autopilot's lazy listener decodes with the fast decoder and stores what dronecan decodes; both
+    note in `stored` the esc_index of each Status they store."""
     import os
 
     from bridge.can import open_bus
@@ -123,8 +124,12 @@ def test_esc_status_listener_with_fast_decoder_stores_dronecan_values():
         bank.set_telemetry(0, 1234.0 - 60 * k, 15.9, 3.3 + k, 301.7, 42.0)
         bank.set_telemetry(1, -800.0, 16.1, 0.01 * k, 299.0, 7.0, error=k % 10 == 0)
         bank.poll(now)
+        before = [dict(x.latest) for x in (fast, ref)]
         fast.poll(now)
         ref.poll(now)
+        for x, was in zip((fast, ref), before, strict=True):  # `stored`: exactly the ESCs stored anew
+            assert x.stored == {i for i, st in x.latest.items() if was.get(i) is not st}, k
+            x.stored.clear()
         for i in (0, 1):
             a, b = fast.get(i), ref.get(i)
             assert a is not None and a == b, (k, i)
