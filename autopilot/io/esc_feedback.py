@@ -79,6 +79,7 @@ class EscFeedback:
             self._cols_of_esc.setdefault(idx, []).append(i)
         self.listener.stored.update(self._esc_of)  # a new set: every column compared once
         self._health: list = [None] * n
+        self._health_version = -1  # NodeMonitor.health_version the health row was read at (-1: never)
         self._n_cmd = 0  # columns with a command
 
     def bank(self, t: float, thrusters, last_commands) -> EscBank | None:
@@ -111,11 +112,14 @@ class EscFeedback:
                         _put_status(obs_f, present_f, n, i, st)
                         status[i] = st
             stored.clear()
-        health = list(map(getattr, map(self.node_monitor.nodes.get, self._node_ids), _HEALTH, _NONE))
-        if health != self._health:
-            present[OBS_HEALTH] = [h is not None for h in health]
-            obs[OBS_HEALTH] = [math.nan if h is None else h for h in health]
-            self._health = health
+        mon = self.node_monitor
+        if mon.health_version != self._health_version:  # a node appeared or its health changed
+            self._health_version = mon.health_version
+            health = list(map(getattr, map(mon.nodes.get, self._node_ids), _HEALTH, _NONE))
+            if health != self._health:
+                present[OBS_HEALTH] = [h is not None for h in health]
+                obs[OBS_HEALTH] = [math.nan if h is None else h for h in health]
+                self._health = health
         cmd = obs[OBS_CMD]
         m = 0 if last_commands is None else min(len(last_commands), len(cmd))
         if m:

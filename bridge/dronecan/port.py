@@ -957,6 +957,9 @@ class NodeMonitor:
     ) -> None:
         self.port, self._owns = _port(bus, node_id, name)
         self.nodes: dict[int, NodeEntry] = {}
+        #: bumped whenever a node appears or its health changes (the autopilot's EscFeedback.bank rereads
+        #: the nodes' health only then)
+        self.health_version = 0
         self.query_info = query_info and bool(self.port.node_id)
         self.retry_s = retry_s
         self.max_requests = max_requests
@@ -969,9 +972,13 @@ class NodeMonitor:
         m = tr.payload
         nid = int(tr.source_node_id)
         e = self.nodes.get(nid)
+        health = int(m.health)
         if e is None:
             e = self.nodes[nid] = NodeEntry(nid, 0, 0, 0, 0, now, next_request=now)
-        e.health, e.mode, e.uptime_s = int(m.health), int(m.mode), int(m.uptime_sec)
+            self.health_version += 1
+        elif e.health != health:
+            self.health_version += 1
+        e.health, e.mode, e.uptime_s = health, int(m.mode), int(m.uptime_sec)
         e.vendor_status, e.last_seen = int(m.vendor_specific_status_code), now
 
     def _on_info(self, tr: transport.Transfer, now: float) -> None:
@@ -984,6 +991,7 @@ class NodeMonitor:
             e = self.nodes[nid] = NodeEntry(
                 nid, int(m.status.health), int(m.status.mode), int(m.status.uptime_sec), 0, now
             )
+            self.health_version += 1
         e.name = bytes(m.name).decode(errors="replace")
         e.sw_version = (int(m.software_version.major), int(m.software_version.minor))
         e.unique_id = bytes(m.hardware_version.unique_id)

@@ -94,6 +94,7 @@ def test_the_bank_holds_what_the_plain_observations_say():
                     fb.node_monitor.nodes[nid] = NodeEntry(nid, health, 0, 0, 0, t)
                 else:
                     e.health = health  # NodeMonitor updates its entries in place
+                fb.node_monitor.health_version += 1  # as NodeMonitor counts a new node or health
         r = rng.random()
         if k == 0 or r < 0.02:
             cmds = None

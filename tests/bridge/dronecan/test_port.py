@@ -334,3 +334,23 @@ def test_own_node_status_frames_equal_dronecan_node_broadcast():
     port.close()
     for b in (bus_fast, bus_ref):
         b.close()
+
+
+def test_node_monitor_health_version_moves_exactly_when_a_node_appears_or_its_health_changes():
+    """EscFeedback.bank rereads the nodes' health only when NodeMonitor.health_version moved: a NodeStatus
+    from a new node or with another health moves it, one repeating a node's health does not."""
+    from types import SimpleNamespace
+
+    from bridge.dronecan.port import NodeMonitor
+
+    monitor = NodeMonitor(VirtualBus(f"hv-{random.randrange(1 << 30)}"), query_info=False)
+    rng = random.Random(5)
+    for k in range(400):
+        nid, health = rng.choice((10, 11, 12)), rng.choice((0, 0, 0, 1, 2))
+        before = (monitor.health_version, {n: e.health for n, e in monitor.nodes.items()})
+        msg = SimpleNamespace(health=health, mode=0, uptime_sec=k, vendor_specific_status_code=0)
+        monitor._on_status(SimpleNamespace(payload=msg, source_node_id=nid), 0.1 * k)
+        changed = before[1].get(nid) != health
+        assert monitor.health_version == before[0] + changed, k
+        assert monitor.nodes[nid].health == health
+    monitor.close()
