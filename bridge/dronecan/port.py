@@ -881,16 +881,22 @@ class EscStatusListener:
         if now < self._earliest_due:  # nothing pending is due yet
             return self._earliest_due
         nd = self._next_decode
-        due = []
-        for nid in self._pending:
-            t_due = nd.get(nid, -math.inf)
-            if now >= t_due:
-                due.append((t_due, nid))
-        if not due:
-            return self._earliest_due
-        if len(due) > 1:  # oldest-due first (node id breaks ties); one decode per poll needs only the first
-            due = [min(due)] if self.max_decodes_per_poll == 1 else sorted(due)[: self.max_decodes_per_poll]
-        for _t, nid in due:
+        pending = self._pending
+        if self.max_decodes_per_poll == 1:  # the oldest-due one only (node id breaks ties): no list
+            first, t_first = None, math.inf
+            for nid in pending:
+                t_due = nd.get(nid, -math.inf)
+                if now >= t_due and (first is None or t_due < t_first or (t_due == t_first and nid < first)):
+                    first, t_first = nid, t_due
+            if first is None:
+                return self._earliest_due
+            due: list = [first]
+        else:
+            due = sorted((nd.get(nid, -math.inf), nid) for nid in pending if now >= nd.get(nid, -math.inf))
+            if not due:
+                return self._earliest_due
+            due = [nid for _t, nid in due[: self.max_decodes_per_poll]]  # oldest-due first, node id ties
+        for nid in due:
             p, t_arrival = self._pending.pop(nid)
             nxt = self._next_decode.get(nid, -math.inf) + self.decode_period_s
             self._next_decode[nid] = nxt if nxt > now else now + self.decode_period_s  # no catch-up burst
@@ -903,8 +909,13 @@ class EscStatusListener:
                 tr = p.decode()  # bridge.dronecan.esc_status_fast: dronecan's values, ~50x faster
                 if tr is not None:
                     self._store(tr, t_arrival)
-        self._earliest_due = min((nd.get(nid, -math.inf) for nid in self._pending), default=math.inf)
-        return self._earliest_due
+        earliest = math.inf
+        for nid in pending:
+            t_due = nd.get(nid, -math.inf)
+            if t_due < earliest:
+                earliest = t_due
+        self._earliest_due = earliest
+        return earliest
 
     def _on_status(self, tr: transport.Transfer, now: float) -> None:
         self.count += 1

@@ -4,6 +4,7 @@ reassembly against dronecan's transfer manager."""
 
 from __future__ import annotations
 
+import math
 import random
 
 import numpy as np
@@ -354,3 +355,52 @@ def test_node_monitor_health_version_moves_exactly_when_a_node_appears_or_its_he
         assert monitor.health_version == before[0] + changed, k
         assert monitor.nodes[nid].health == health
     monitor.close()
+
+
+def _plain_decode_due(pending: dict, next_decode: dict, now: float, most: int) -> tuple[list, float]:
+    """The reference schedule of EscStatusListener._decode_due: the due nodes (now >= their next decode
+    time, -inf for a node never decoded) oldest-due first, node id breaking ties, at most ``most``; then the
+    earliest next decode time of the nodes still pending (inf for none)."""
+    due = sorted(
+        (next_decode.get(nid, -math.inf), nid) for nid in pending if now >= next_decode.get(nid, -math.inf)
+    )
+    picked = [nid for _t, nid in due[:most]]
+    left = [nid for nid in pending if nid not in picked]
+    return picked, min((next_decode.get(nid, -math.inf) for nid in left), default=math.inf)
+
+
+class _Damaged:
+    """A pending Status that notes its decode in ``order`` and turns out damaged (nothing stored: the
+    schedule moves as for a good one)."""
+
+    def __init__(self, nid: int, order: list) -> None:
+        self.nid, self.order = nid, order
+
+    def decode(self):
+        self.order.append(self.nid)
+
+
+@pytest.mark.parametrize("most", [1, 3])
+def test_decode_schedule_picks_as_the_plain_schedule(most):
+    """_decode_due over random pending sets and schedules (ties, never-decoded nodes, node 0, nothing due)
+    decodes the nodes the plain schedule picks, in its order, and returns its next due time."""
+    from bridge.dronecan.port import EscStatusListener
+
+    listener = EscStatusListener(VirtualBus(f"dd-{random.randrange(1 << 30)}"), decode_period_s=0.05,
+                                 max_decodes_per_poll=most)  # fmt: skip
+    rng = random.Random(11 + most)
+    for k in range(2000):
+        nodes = rng.sample(range(0, 12), rng.randint(1, 6))
+        times = [-math.inf, 0.0, 0.01, 0.02, 0.02, 0.05]
+        nd = {nid: rng.choice(times) for nid in nodes if rng.random() < 0.8}
+        order: list[int] = []
+        pending = {nid: (_Damaged(nid, order), 0.0) for nid in nodes}
+        listener._pending, listener._next_decode, listener._earliest_due = dict(pending), dict(nd), -math.inf
+        now = rng.choice([0.0, 0.01, 0.02, 0.03])
+        want, want_due = _plain_decode_due(pending, nd, now, most)
+        got_due = listener._decode_due(now)
+        assert order == want, k
+        assert set(listener._pending) == set(nodes) - set(want), k
+        if want:
+            assert got_due == want_due, k
+    listener.close()
