@@ -251,6 +251,12 @@ class PendingTransfer:
             self._frames = []
         return self._tr
 
+    def esc_status(self, t: float) -> EscStatus | None:
+        """``status_of(self.decode(), t)`` for an esc.Status (EscStatusListener's record of it, arrival time
+        t); None if damaged."""
+        tr = self.decode()
+        return None if tr is None else status_of(tr, t)
+
 
 class _IntakePending(PendingTransfer):
     """A PendingTransfer of an esc.Status the port's intake reassembled (DroneCanPort._dispatch_packed):
@@ -900,15 +906,12 @@ class EscStatusListener:
             p, t_arrival = self._pending.pop(nid)
             nxt = self._next_decode.get(nid, -math.inf) + self.decode_period_s
             self._next_decode[nid] = nxt if nxt > now else now + self.decode_period_s  # no catch-up burst
-            if type(p) is _IntakePending:  # read packed: its record straight from the intake's fields
-                st = p.esc_status(t_arrival)
-                if st is not None:
-                    self.latest[st.esc_index] = st
-                    self.stored.add(st.esc_index)
-            else:
-                tr = p.decode()  # bridge.dronecan.esc_status_fast: dronecan's values, ~50x faster
-                if tr is not None:
-                    self._store(tr, t_arrival)
+            # read packed: the record straight from the intake's fields (_IntakePending); else decoded by
+            # bridge.dronecan.esc_status_fast (dronecan's values, ~50x faster) and recorded
+            st = p.esc_status(t_arrival)
+            if st is not None:
+                self.latest[st.esc_index] = st
+                self.stored.add(st.esc_index)
         earliest = math.inf
         for nid in pending:
             t_due = nd.get(nid, -math.inf)

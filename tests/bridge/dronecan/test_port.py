@@ -370,13 +370,13 @@ def _plain_decode_due(pending: dict, next_decode: dict, now: float, most: int) -
 
 
 class _Damaged:
-    """A pending Status that notes its decode in ``order`` and turns out damaged (nothing stored: the
-    schedule moves as for a good one)."""
+    """A pending Status that notes its decode (``esc_status``) in ``order`` and turns out damaged (nothing
+    stored: the schedule moves as for a good one)."""
 
     def __init__(self, nid: int, order: list) -> None:
         self.nid, self.order = nid, order
 
-    def decode(self):
+    def esc_status(self, t: float):
         self.order.append(self.nid)
 
 
