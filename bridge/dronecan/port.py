@@ -251,6 +251,12 @@ class PendingTransfer:
             self._frames = []
         return self._tr
 
+    def esc_status(self, t: float) -> EscStatus | None:
+        """``status_of(self.decode(), t)`` for an esc.Status (EscStatusListener's record of it, arrival time
+        t); None if damaged."""
+        tr = self.decode()
+        return None if tr is None else status_of(tr, t)
+
 
 class _IntakePending(PendingTransfer):
     """A PendingTransfer of an esc.Status the port's intake reassembled (DroneCanPort._dispatch_packed):
@@ -848,6 +854,9 @@ class EscStatusListener:
             raise ValueError(f"max_decodes_per_poll must be >= 1, got {max_decodes_per_poll}")
         self.port, self._owns = _port(bus, node_id, name)
         self.latest: dict[int, EscStatus] = {}
+        #: the esc_index of every Status stored in ``latest`` since its one consumer last cleared it (the
+        #: autopilot's EscFeedback.bank: it rewrites only those columns); at most one entry per ESC
+        self.stored: set[int] = set()
         self.count = 0
         self.decode_period_s = float(decode_period_s)
         self.max_decodes_per_poll = int(max_decodes_per_poll)
@@ -878,29 +887,38 @@ class EscStatusListener:
         if now < self._earliest_due:  # nothing pending is due yet
             return self._earliest_due
         nd = self._next_decode
-        due = []
-        for nid in self._pending:
-            t_due = nd.get(nid, -math.inf)
-            if now >= t_due:
-                due.append((t_due, nid))
-        if not due:
-            return self._earliest_due
-        if len(due) > 1:  # oldest-due first (node id breaks ties); one decode per poll needs only the first
-            due = [min(due)] if self.max_decodes_per_poll == 1 else sorted(due)[: self.max_decodes_per_poll]
-        for _t, nid in due:
+        pending = self._pending
+        if self.max_decodes_per_poll == 1:  # the oldest-due one only (node id breaks ties): no list
+            first, t_first = None, math.inf
+            for nid in pending:
+                t_due = nd.get(nid, -math.inf)
+                if now >= t_due and (first is None or t_due < t_first or (t_due == t_first and nid < first)):
+                    first, t_first = nid, t_due
+            if first is None:
+                return self._earliest_due
+            due: list = [first]
+        else:
+            due = sorted((nd.get(nid, -math.inf), nid) for nid in pending if now >= nd.get(nid, -math.inf))
+            if not due:
+                return self._earliest_due
+            due = [nid for _t, nid in due[: self.max_decodes_per_poll]]  # oldest-due first, node id ties
+        for nid in due:
             p, t_arrival = self._pending.pop(nid)
             nxt = self._next_decode.get(nid, -math.inf) + self.decode_period_s
             self._next_decode[nid] = nxt if nxt > now else now + self.decode_period_s  # no catch-up burst
-            if type(p) is _IntakePending:  # read packed: its record straight from the intake's fields
-                st = p.esc_status(t_arrival)
-                if st is not None:
-                    self.latest[st.esc_index] = st
-            else:
-                tr = p.decode()  # bridge.dronecan.esc_status_fast: dronecan's values, ~50x faster
-                if tr is not None:
-                    self._store(tr, t_arrival)
-        self._earliest_due = min((nd.get(nid, -math.inf) for nid in self._pending), default=math.inf)
-        return self._earliest_due
+            # read packed: the record straight from the intake's fields (_IntakePending); else decoded by
+            # bridge.dronecan.esc_status_fast (dronecan's values, ~50x faster) and recorded
+            st = p.esc_status(t_arrival)
+            if st is not None:
+                self.latest[st.esc_index] = st
+                self.stored.add(st.esc_index)
+        earliest = math.inf
+        for nid in pending:
+            t_due = nd.get(nid, -math.inf)
+            if t_due < earliest:
+                earliest = t_due
+        self._earliest_due = earliest
+        return earliest
 
     def _on_status(self, tr: transport.Transfer, now: float) -> None:
         self.count += 1
@@ -909,6 +927,7 @@ class EscStatusListener:
     def _store(self, tr: transport.Transfer, now: float) -> None:
         st = status_of(tr, now)
         self.latest[st.esc_index] = st
+        self.stored.add(st.esc_index)
 
     def poll(self, now: float) -> int:
         return self.port.poll(now)
@@ -952,6 +971,9 @@ class NodeMonitor:
     ) -> None:
         self.port, self._owns = _port(bus, node_id, name)
         self.nodes: dict[int, NodeEntry] = {}
+        #: bumped whenever a node appears or its health changes (the autopilot's EscFeedback.bank rereads
+        #: the nodes' health only then)
+        self.health_version = 0
         self.query_info = query_info and bool(self.port.node_id)
         self.retry_s = retry_s
         self.max_requests = max_requests
@@ -964,9 +986,13 @@ class NodeMonitor:
         m = tr.payload
         nid = int(tr.source_node_id)
         e = self.nodes.get(nid)
+        health = int(m.health)
         if e is None:
             e = self.nodes[nid] = NodeEntry(nid, 0, 0, 0, 0, now, next_request=now)
-        e.health, e.mode, e.uptime_s = int(m.health), int(m.mode), int(m.uptime_sec)
+            self.health_version += 1
+        elif e.health != health:
+            self.health_version += 1
+        e.health, e.mode, e.uptime_s = health, int(m.mode), int(m.uptime_sec)
         e.vendor_status, e.last_seen = int(m.vendor_specific_status_code), now
 
     def _on_info(self, tr: transport.Transfer, now: float) -> None:
@@ -979,6 +1005,7 @@ class NodeMonitor:
             e = self.nodes[nid] = NodeEntry(
                 nid, int(m.status.health), int(m.status.mode), int(m.status.uptime_sec), 0, now
             )
+            self.health_version += 1
         e.name = bytes(m.name).decode(errors="replace")
         e.sw_version = (int(m.software_version.major), int(m.software_version.minor))
         e.unique_id = bytes(m.hardware_version.unique_id)

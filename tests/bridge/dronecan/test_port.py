@@ -4,6 +4,7 @@ reassembly against dronecan's transfer manager."""
 
 from __future__ import annotations
 
+import math
 import random
 
 import numpy as np
@@ -104,7 +105,8 @@ def test_raw_command_publisher_on_mcast_sends_dronecans_frames_and_keeps_its_tra
 
 
 def test_esc_status_listener_with_fast_decoder_stores_dronecan_values():
-    """The autopilot's lazy listener decodes with the fast decoder and stores what dronecan decodes."""
+    """The autopilot's lazy listener decodes with the fast decoder and stores what dronecan decodes; both
+    note in `stored` the esc_index of each Status they store."""
     import os
 
     from bridge.can import open_bus
@@ -123,8 +125,12 @@ def test_esc_status_listener_with_fast_decoder_stores_dronecan_values():
         bank.set_telemetry(0, 1234.0 - 60 * k, 15.9, 3.3 + k, 301.7, 42.0)
         bank.set_telemetry(1, -800.0, 16.1, 0.01 * k, 299.0, 7.0, error=k % 10 == 0)
         bank.poll(now)
+        before = [dict(x.latest) for x in (fast, ref)]
         fast.poll(now)
         ref.poll(now)
+        for x, was in zip((fast, ref), before, strict=True):  # `stored`: exactly the ESCs stored anew
+            assert x.stored == {i for i, st in x.latest.items() if was.get(i) is not st}, k
+            x.stored.clear()
         for i in (0, 1):
             a, b = fast.get(i), ref.get(i)
             assert a is not None and a == b, (k, i)
@@ -329,3 +335,72 @@ def test_own_node_status_frames_equal_dronecan_node_broadcast():
     port.close()
     for b in (bus_fast, bus_ref):
         b.close()
+
+
+def test_node_monitor_health_version_moves_exactly_when_a_node_appears_or_its_health_changes():
+    """EscFeedback.bank rereads the nodes' health only when NodeMonitor.health_version moved: a NodeStatus
+    from a new node or with another health moves it, one repeating a node's health does not."""
+    from types import SimpleNamespace
+
+    from bridge.dronecan.port import NodeMonitor
+
+    monitor = NodeMonitor(VirtualBus(f"hv-{random.randrange(1 << 30)}"), query_info=False)
+    rng = random.Random(5)
+    for k in range(400):
+        nid, health = rng.choice((10, 11, 12)), rng.choice((0, 0, 0, 1, 2))
+        before = (monitor.health_version, {n: e.health for n, e in monitor.nodes.items()})
+        msg = SimpleNamespace(health=health, mode=0, uptime_sec=k, vendor_specific_status_code=0)
+        monitor._on_status(SimpleNamespace(payload=msg, source_node_id=nid), 0.1 * k)
+        changed = before[1].get(nid) != health
+        assert monitor.health_version == before[0] + changed, k
+        assert monitor.nodes[nid].health == health
+    monitor.close()
+
+
+def _plain_decode_due(pending: dict, next_decode: dict, now: float, most: int) -> tuple[list, float]:
+    """The reference schedule of EscStatusListener._decode_due: the due nodes (now >= their next decode
+    time, -inf for a node never decoded) oldest-due first, node id breaking ties, at most ``most``; then the
+    earliest next decode time of the nodes still pending (inf for none)."""
+    due = sorted(
+        (next_decode.get(nid, -math.inf), nid) for nid in pending if now >= next_decode.get(nid, -math.inf)
+    )
+    picked = [nid for _t, nid in due[:most]]
+    left = [nid for nid in pending if nid not in picked]
+    return picked, min((next_decode.get(nid, -math.inf) for nid in left), default=math.inf)
+
+
+class _Damaged:
+    """A pending Status that notes its decode (``esc_status``) in ``order`` and turns out damaged (nothing
+    stored: the schedule moves as for a good one)."""
+
+    def __init__(self, nid: int, order: list) -> None:
+        self.nid, self.order = nid, order
+
+    def esc_status(self, t: float):
+        self.order.append(self.nid)
+
+
+@pytest.mark.parametrize("most", [1, 3])
+def test_decode_schedule_picks_as_the_plain_schedule(most):
+    """_decode_due over random pending sets and schedules (ties, never-decoded nodes, node 0, nothing due)
+    decodes the nodes the plain schedule picks, in its order, and returns its next due time."""
+    from bridge.dronecan.port import EscStatusListener
+
+    listener = EscStatusListener(VirtualBus(f"dd-{random.randrange(1 << 30)}"), decode_period_s=0.05,
+                                 max_decodes_per_poll=most)  # fmt: skip
+    rng = random.Random(11 + most)
+    for k in range(2000):
+        nodes = rng.sample(range(0, 12), rng.randint(1, 6))
+        times = [-math.inf, 0.0, 0.01, 0.02, 0.02, 0.05]
+        nd = {nid: rng.choice(times) for nid in nodes if rng.random() < 0.8}
+        order: list[int] = []
+        pending = {nid: (_Damaged(nid, order), 0.0) for nid in nodes}
+        listener._pending, listener._next_decode, listener._earliest_due = dict(pending), dict(nd), -math.inf
+        now = rng.choice([0.0, 0.01, 0.02, 0.03])
+        want, want_due = _plain_decode_due(pending, nd, now, most)
+        got_due = listener._decode_due(now)
+        assert order == want, k
+        assert set(listener._pending) == set(nodes) - set(want), k
+        if want:
+            assert got_due == want_due, k
+    listener.close()
