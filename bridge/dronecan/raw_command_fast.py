@@ -46,6 +46,14 @@ from numba import njit
 from bridge.can.driver import WireFrame
 from bridge.dronecan.esc_wire import RAW_CMD_MAX, RAW_COMMAND_MAX_LEN, raw_command
 from bridge.dronecan.node_access import classic_transfer_id, message_payload
+from bridge.dronecan.reassembly import (
+    TAKE_BAD,
+    TAKE_MORE,
+    TAKE_SINGLE,
+    join_transfer,
+    message_frame_of,
+    take_frame,
+)
 from common.crc16 import CRC16_TABLE_I64
 
 RAW_COMMAND = dronecan.uavcan.equipment.esc.RawCommand
@@ -251,7 +259,6 @@ INTAKE_SLOTS = 64
 INTAKE_MAX_FRAMES = 32
 #: int14 values a held transfer can carry ((32 * 7 - 2) * 8 // 14 = 126)
 _INTAKE_MAX_VALUES = 128
-_OVERFLOW = INTAKE_MAX_FRAMES + 1  # a slot's frame count once its transfer grew too long
 
 
 @njit(cache=True)
@@ -259,33 +266,9 @@ def _finish(fdata, flens, nf, signature_crc, cmd_row, buf):
     """Check and decode one reassembled RawCommand transfer (frames ``fdata[f, :flens[f]]``, f < nf, tail
     bytes last) as decode_raw_command_datas does; the int14 values go to ``cmd_row``. Returns their count,
     or -1 where decode_raw_command_datas would raise (the caller hands the transfer to the plain decoder)."""
-    if nf == 1:
-        ln = flens[0]
-        if (fdata[0, ln - 1] & 0xE0) != 0xC0:
-            return -1
-        total = ln - 1
-        for j in range(total):
-            buf[j] = fdata[0, j]
-        start = 0
-    else:
-        tid = fdata[0, flens[0] - 1] & 0x1F
-        total = 0
-        for f in range(nf):
-            ln = flens[f]
-            want = tid | (0x80 if f == 0 else 0) | (0x40 if f == nf - 1 else 0) | (0x20 if f & 1 else 0)
-            if ln == 0 or fdata[f, ln - 1] != want:
-                return -1
-            for j in range(ln - 1):
-                buf[total + j] = fdata[f, j]
-            total += ln - 1
-        if total < 2:
-            return -1
-        crc = signature_crc
-        for j in range(2, total):
-            crc = ((crc << 8) & 0xFFFF) ^ _CRC_TABLE[((crc >> 8) ^ buf[j]) & 0xFF]
-        if crc != (np.int64(buf[0]) | (np.int64(buf[1]) << 8)):
-            return -1
-        start = 2
+    start, total = join_transfer(fdata, flens, nf, signature_crc, buf)
+    if start < 0:
+        return -1
     nbits = 8 * (total - start)
     n = nbits // 14
     if nbits - 14 * n >= 8:
@@ -314,63 +297,20 @@ def _intake(ids, flags, lens, data, n, signature_crc, act_key, act_nf, act_len, 
     n_done = 0
     for i in range(n):
         can_id = ids[i]
-        if (
-            flags[i] != 1  # classic extended only
-            or (can_id & 0x80) != 0  # a service
-            or (can_id & 0x7F) == 0  # anonymous
-            or ((can_id >> 8) & 0xFFFF) != RAW_COMMAND_DTID
-        ):
+        if not message_frame_of(flags[i], can_id, RAW_COMMAND_DTID):
             route[cnt[5]] = i
             cnt[5] += 1
             continue
         cnt[0] += 1
-        ln = lens[i]
-        if ln == 0:
+        s = take_frame(can_id, data, lens, i, act_key, act_nf, act_len, act_data)
+        if s == TAKE_BAD:
             cnt[2] += 1
             continue
-        tail = np.int64(data[i, ln - 1])
-        key = can_id * 32 + (tail & 0x1F)
-        s = -1
-        for j in range(act_key.shape[0]):
-            if act_key[j] == key:
-                s = j
-                break
-        if (tail & 0xC0) == 0xC0:  # single frame: ends any transfer of its key
-            if s >= 0:
-                act_key[s] = -1
-            s = -2
-        elif tail & 0x80:  # start: (re)starts the transfer of its key
-            if s < 0:
-                for j in range(act_key.shape[0]):
-                    if act_key[j] < 0:
-                        s = j
-                        break
-                if s < 0:  # every slot taken: the flood guard
-                    for j in range(act_key.shape[0]):
-                        act_key[j] = -1
-                    s = 0
-            act_key[s] = key
-            act_nf[s] = 0
-        elif s < 0:  # a continuation of a transfer never seen starting
-            cnt[2] += 1
+        if s == TAKE_MORE:
             continue
-        if s == -2:
+        if s == TAKE_SINGLE:
             f_data, f_len, nf = data[i : i + 1], lens[i : i + 1], 1
         else:
-            k = act_nf[s]
-            if k < INTAKE_MAX_FRAMES:
-                for b in range(ln):
-                    act_data[s, k, b] = data[i, b]
-                act_len[s, k] = ln
-                act_nf[s] = k + 1
-            else:
-                act_nf[s] = _OVERFLOW
-            if not tail & 0x40:
-                continue
-            act_key[s] = -1
-            if act_nf[s] == _OVERFLOW:
-                cnt[2] += 1
-                continue
             f_data, f_len, nf = act_data[s], act_len[s], act_nf[s]
         m = _finish(f_data, f_len, nf, signature_crc, cmds[cnt[3]], buf)
         if m >= 0:

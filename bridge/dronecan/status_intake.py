@@ -28,13 +28,19 @@ import numpy as np
 from numba import njit
 
 from bridge.dronecan.esc_status_fast import ESC_STATUS_BITS, ESC_STATUS_CRC, ESC_STATUS_DTID
-from common.crc16 import CRC16_TABLE_I64
+from bridge.dronecan.reassembly import (
+    TAKE_BAD,
+    TAKE_MORE,
+    TAKE_SINGLE,
+    join_transfer,
+    message_frame_of,
+    take_frame,
+)
 
 #: Status transfers under way at once (one per ESC node and transfer id: a bus of 8 ESCs has 8 at most)
 INTAKE_SLOTS = 64
 #: frames one held transfer may have: 8, over twice a Status's 3
 INTAKE_MAX_FRAMES = 8
-_OVERFLOW = INTAKE_MAX_FRAMES + 1  # a slot's frame count once its transfer grew too long
 #: the payload bytes esc.Status needs (110 bits)
 _MIN_PAYLOAD = (ESC_STATUS_BITS + 7) // 8
 #: an event row: frame index (of its last frame), CAN id, accepted (1) or refer (0), transfer id, the raw
@@ -45,40 +51,15 @@ EV_FRAME, EV_ID, EV_OK, EV_TID, EV_EC, EV_VOLT, EV_CUR, EV_TEMP, EV_RPM, EV_PCT,
 )
 #: counters row: frames (Status frames taken), bad_frames, routed frames, events
 C_FRAMES, C_BAD, C_ROUTED, C_EVENTS = range(4)
-_CRC_TABLE = CRC16_TABLE_I64
 
 
 @njit(cache=True)
 def _check(fdata, flens, nf, ev, buf):
     """Check and decode one reassembled Status transfer (frames ``fdata[f, :flens[f]]``, f < nf) into the
     event row ``ev`` as datas_payload + decode_esc_status_datas accept it; False where either would raise."""
-    if nf == 1:
-        ln = flens[0]
-        if (fdata[0, ln - 1] & 0xE0) != 0xC0:
-            return False
-        total = ln - 1
-        for j in range(total):
-            buf[j] = fdata[0, j]
-        start = 0
-    else:
-        tid = np.int64(fdata[0, flens[0] - 1]) & 0x1F
-        total = 0
-        for f in range(nf):
-            ln = flens[f]
-            want = tid | (0x80 if f == 0 else 0) | (0x40 if f == nf - 1 else 0) | (0x20 if f & 1 else 0)
-            if ln == 0 or np.int64(fdata[f, ln - 1]) != want:
-                return False
-            for j in range(ln - 1):
-                buf[total + j] = fdata[f, j]
-            total += ln - 1
-        if total < 2:
-            return False
-        crc = np.int64(ESC_STATUS_CRC)
-        for j in range(2, total):
-            crc = ((crc << 8) & 0xFFFF) ^ _CRC_TABLE[((crc >> 8) ^ buf[j]) & 0xFF]
-        if crc != (buf[0] | (buf[1] << 8)):
-            return False
-        start = 2
+    start, total = join_transfer(fdata, flens, nf, ESC_STATUS_CRC, buf)
+    if start < 0:
+        return False
     if total - start < _MIN_PAYLOAD:
         return False
     p = start
@@ -106,64 +87,22 @@ def status_intake(ids, flags, lens, data, n, act_key, act_nf, act_len, act_data,
     buf = np.zeros(INTAKE_MAX_FRAMES * 64, dtype=np.int64)
     for i in range(n):
         can_id = ids[i]
-        if (
-            flags[i] != 1  # classic extended only
-            or (can_id & 0x80) != 0  # a service
-            or (can_id & 0x7F) == 0  # anonymous
-            or ((can_id >> 8) & 0xFFFF) != ESC_STATUS_DTID
-        ):
+        if not message_frame_of(flags[i], can_id, ESC_STATUS_DTID):
             out[4 + out[C_ROUTED]] = i
             out[C_ROUTED] += 1
             continue
         out[C_FRAMES] += 1
-        ln = lens[i]
-        if ln == 0:
+        s = take_frame(can_id, data, lens, i, act_key, act_nf, act_len, act_data)
+        if s == TAKE_BAD:
             out[C_BAD] += 1
             continue
-        tail = np.int64(data[i, ln - 1])
-        key = can_id * 32 + (tail & 0x1F)
-        s = -1
-        for j in range(act_key.shape[0]):
-            if act_key[j] == key:
-                s = j
-                break
-        if (tail & 0xC0) == 0xC0:  # single frame: ends any transfer of its key
-            if s >= 0:
-                act_key[s] = -1
-            s = -2
-        elif tail & 0x80:  # start: (re)starts the transfer of its key
-            if s < 0:
-                for j in range(act_key.shape[0]):
-                    if act_key[j] < 0:
-                        s = j
-                        break
-                if s < 0:  # every slot taken: the flood guard
-                    for j in range(act_key.shape[0]):
-                        act_key[j] = -1
-                    s = 0
-            act_key[s] = key
-            act_nf[s] = 0
-        elif s < 0:  # a continuation of a transfer never seen starting
-            out[C_BAD] += 1
+        if s == TAKE_MORE:
             continue
-        if s == -2:
+        if s == TAKE_SINGLE:
             f_data, f_len, nf = data[i : i + 1], lens[i : i + 1], 1
         else:
-            k = act_nf[s]
-            if k < INTAKE_MAX_FRAMES:
-                for b in range(ln):
-                    act_data[s, k, b] = data[i, b]
-                act_len[s, k] = ln
-                act_nf[s] = k + 1
-            else:
-                act_nf[s] = _OVERFLOW
-            if not tail & 0x40:
-                continue
-            act_key[s] = -1
-            if act_nf[s] == _OVERFLOW:
-                out[C_BAD] += 1
-                continue
             f_data, f_len, nf = act_data[s], act_len[s], act_nf[s]
+        tail = np.int64(data[i, lens[i] - 1])
         e = out[C_EVENTS]
         row = ev[e]
         row[EV_FRAME], row[EV_ID], row[EV_TID], row[EV_NF] = i, can_id, tail & 0x1F, nf
