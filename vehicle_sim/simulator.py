@@ -612,6 +612,7 @@ class SimulatorLoop:
         # lockstep: the wait reads the bank (EscBank.read) after each HIL read, so when the answer has come
         # the peer's RawCommand, sent before it, has been read: the poll after it skips the bus read
         self._read_in_wait = callable(getattr(esc, "read", None))  # as _service asks (EscBank.read)
+        self._esc_read = getattr(esc, "read", None) if lockstep else None  # _service's read, looked up once
         self._telem_next = 0.0
         self._stop = False
         self._raw_seen = 0
@@ -651,18 +652,23 @@ class SimulatorLoop:
     # -- I/O servicing
     def _service(self, timeout_s: float, now: float) -> tuple[list, bool]:
         """Poll the HIL link and the ESC bank. ``now``: the mux clock (wall s real time, sim s lockstep)."""
-        self._poll_control()
+        if self.control is not None:
+            self._poll_control()
         ctls, new = ([], False)
-        if self.hil is not None:
-            ctls, new = self.hil.poll(timeout_s)
-            self._truth_request()
+        hil = self.hil
+        if hil is not None:
+            ctls, new = hil.poll(timeout_s)
+            r = getattr(hil, "truth_rate_hz", None)  # (_truth_request, inline: one call less per read)
+            if r is not None and r != self._truth_rate:
+                self._truth_request()
+            lockstep = self.lockstep
             for c in ctls:
-                if not ls.is_lockstep(c.flags) or not self.lockstep:
+                if not (lockstep and int(c.flags) & ls.LOCKSTEP):  # (not ls.is_lockstep or not lockstep)
                     self.mux.mavlink(c.controls, now)
         elif timeout_s > 0:
             time.sleep(timeout_s)
         if self.esc is not None:
-            read = getattr(self.esc, "read", None) if self.lockstep else None
+            read = self._esc_read
             if read is not None:
                 # lockstep (we wait for the answer to the step just sent): read only. Publishing here would
                 # put this step's esc.Status on the bus while the autopilot reads the same step, so which
@@ -1003,6 +1009,7 @@ class SimulatorLoop:
         With lockstep_every > 1, answers to earlier (not waited) steps are expected and skipped. Before the
         client's first answer the wait may end in ``_FREE_RUN`` (module doc "Start-up")."""
         last_status = time.monotonic()
+        t_us, lockstep = int(frame.t_us), ls.LOCKSTEP
         while not self._stop:
             now = time.monotonic()
             ctls, new = self._service(0.05, self.core.t_s)
@@ -1011,12 +1018,12 @@ class SimulatorLoop:
                 self.hil.resend_sensor(frame)
                 self._answered, self._first_wait_t = False, None  # a new client starts up again
             for c in ctls:
-                if ls.answers_step(c.time_usec, c.flags, frame.t_us):
-                    self.counters.lockstep_answers += 1
-                    self._answered, self._free_running = True, False
-                    return c
-                if ls.is_lockstep(c.flags):
-                    self._other_answer(c, frame.t_us)
+                if int(c.flags) & lockstep:  # ls.is_lockstep, then ls.answers_step, inline (one read a wait)
+                    if int(c.time_usec) == t_us:
+                        self.counters.lockstep_answers += 1
+                        self._answered, self._free_running = True, False
+                        return c
+                    self._other_answer(c, t_us)
             if not self._answered and self._first_wait_over(now):
                 return _FREE_RUN
             if now - last_status >= max(1.0, self.status_every_s):
