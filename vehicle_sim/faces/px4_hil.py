@@ -66,6 +66,8 @@ BARO_MODES = ("water", "air")  # HIL_SENSOR's pressure: as the water sensor read
 _F = mavlink2
 SENSOR_PLAN = PLAN_INDEX[_F.MAVLink_hil_sensor_message]  # HIL_SENSOR's row of hil_frames.PLANS
 _ODOMETRY_PLAN = PLAN_INDEX[_F.MAVLink_odometry_message]
+_ODO_FRAME, _ODO_CHILD = float(_F.MAV_FRAME_LOCAL_NED), float(_F.MAV_FRAME_BODY_FRD)  # (odometry_wire's)
+_ODO_ESTIMATOR = float(_F.MAV_ESTIMATOR_TYPE_VISION)
 _TRUTH_PLAN = PLAN_INDEX[_F.MAVLink_hil_state_quaternion_message]
 _PRESSURE_PLAN = PLAN_INDEX[_F.MAVLink_scaled_pressure_message]  # (wire order = constructor order)
 _CONTROLS_ONLY = accept_mask([_F.MAVLink_hil_actuator_controls_message])  # the rest goes to pymavlink
@@ -184,6 +186,42 @@ def odometry_wire(fix: NavFixSample) -> list:
         _F.MAV_ESTIMATOR_TYPE_VISION,
         100,
     ]
+
+
+_ODOMETRY_SIG = (  # odometry_frame's one signature: writable float64 vectors of any layout
+    "int64(uint8[:], int64, int64[:, :], int64, int64, int64, float64, float64[:], float64[:], float64[:], "
+    "float64[:], float64[:], float64, float64, float64)"
+)
+
+
+@njit(_ODOMETRY_SIG, cache=True)
+def odometry_frame(buf, pos, plans, seq, sysid, compid, t_s, p, q, vel, rates, pstd, a, v, r):
+    """ODOMETRY of a navigation fix framed at buf[pos] in one call: odometry_wire's values (its
+    covariances with the variances a, v, r as it squares them, position_std squared as numpy's ``**2``,
+    x * x) straight into hil_frames.encode_frame. Returns the end, or -1 when odometry_wire would judge
+    them (a non-finite time: round() raises; vectors of other lengths) or the frame cannot be framed: the
+    caller then frames the fix the general way. One signature, compiled at import (explicit): a call of
+    other argument types raises TypeError instead of compiling a new one inside the loop."""
+    if p.shape[0] < 3 or q.shape[0] != 4 or vel.shape[0] < 3 or rates.shape[0] < 3 or pstd.shape[0] != 3:
+        return -1
+    t = t_s * 1e6
+    if not np.isfinite(t):
+        return -1
+    w = np.zeros(61)
+    w[0] = np.rint(t)  # round(): half to even
+    for i in range(3):
+        w[1 + i] = p[i]
+        w[8 + i] = vel[i]
+        w[11 + i] = rates[i]
+    for i in range(4):
+        w[4 + i] = q[i]
+    # the covariances' diagonals (_upper_tri_diag's places _COV_DIAG) from wire position 14 and 35
+    w[14], w[20], w[25] = pstd[0] * pstd[0], pstd[1] * pstd[1], pstd[2] * pstd[2]
+    w[29], w[32], w[34] = a, a, a
+    w[35], w[41], w[46] = v, v, v
+    w[50], w[53], w[55] = r, r, r
+    w[56], w[57], w[59], w[60] = _ODO_FRAME, _ODO_CHILD, _ODO_ESTIMATOR, 100.0
+    return encode_frame(buf, pos, plans, _ODOMETRY_PLAN, w, seq, sysid, compid)
 
 
 def _odometry_args_of(w: list) -> tuple:
@@ -646,6 +684,26 @@ class HilServer(SensorFace):
             self._pos = end
         self._held_count += 1
 
+    def _put_odometry(self, fix: NavFixSample) -> None:
+        """Frame the ODOMETRY of ``fix`` into the outgoing buffer in one compiled call (odometry_frame); a fix
+        of other types or values it cannot take goes ``_put_wire``'s way (the same bytes, or pymavlink's
+        judgement)."""
+        self._room()
+        seq, sysid, compid = self._codec.header
+        a, v, r = float(fix.attitude_std**2), float(fix.velocity_std**2), float(fix.rate_std**2)
+        try:
+            end = odometry_frame(
+                self._buf, self._pos, PLANS, seq, sysid, compid, fix.t_s, fix.position_ned, fix.q_wxyz,
+                fix.velocity_body, fix.rates_body, fix.position_std, a, v, r,
+            )  # fmt: skip
+        except TypeError:  # not odometry_frame's signature (read-only or non-float64 vectors, ...)
+            end = -1
+        if end < 0:
+            self._put_wire(_ODOMETRY_PLAN, odometry_wire(fix), _odometry_args_of)
+        else:
+            self._pos = end
+            self._held_count += 1
+
     def _put_sensor(self, frame: SensorFrame) -> None:
         """Frame the HIL_SENSOR of ``frame`` into the outgoing buffer: one compiled call from the IMU
         sample's arrays (hil_frames.encode_hil_sensor); what it cannot frame goes the general way."""
@@ -751,7 +809,7 @@ class HilServer(SensorFace):
             return False
         before = self._held_count
         if frame.navfix is not None:
-            self._put_wire(_ODOMETRY_PLAN, odometry_wire(frame.navfix), _odometry_args_of)
+            self._put_odometry(frame.navfix)
         if frame.gps is not None:
             self._put(_F.MAVLink_hil_gps_message, hil_gps_args(frame.gps, self.origin))
         if frame.pressure is not None:
