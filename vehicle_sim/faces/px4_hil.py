@@ -323,6 +323,15 @@ def hil_state_quaternion_msg(
     return mavlink2.MAVLink_hil_state_quaternion_message(*hil_state_quaternion_args(truth, origin, g))
 
 
+def _geodetic_scales(origin: GeoOrigin) -> tuple[float, float]:
+    """The divisors GeoOrigin.to_geodetic divides north and east by (its meridian radius, its prime-vertical
+    radius times the cosine of the origin's latitude), as it computes them: fixed per origin, so a caller
+    converting every tick computes them once (tests/vehicle_sim/faces/test_hil_tick_frames.py holds
+    to_geodetic as the oracle)."""
+    rm, rn = origin._radii()
+    return rm, rn * math.cos(math.radians(origin.lat_deg))
+
+
 @njit(cache=True)
 def _rint(x):
     """Python's round(x) of a finite float (half to even) as a float64 (np.rint: the same IEEE rounding)."""
@@ -534,6 +543,7 @@ class HilServer(SensorFace):
         self._codec = MavCodec(system_id, component_id)
         self._last_pressure: PressureSample | None = None
         self._pfields: tuple = (None, None, ())  # (pressure sample, spec, their HIL_SENSOR fields)
+        self._geo: tuple = (None, 1.0, 1.0)  # (origin, its _geodetic_scales)
         self.last_controls: ActuatorControls | None = None
         self.rejections: dict[str, int] = {}
         self._counters = HilCounters()
@@ -769,7 +779,11 @@ class HilServer(SensorFace):
             self._pfields = (p, spec, np.array(pressure_fields(p, spec, self.baro), dtype=np.float64))
         bits = (IMU_BITS if imu.fresh else 0) | (MAG_BITS if imu.mag_fresh else 0) | BARO_BITS
         n, e, d = _floats(truth.p_ned)[:3]
-        lat, lon, alt = self.origin.to_geodetic(n, e, d)
+        o, rm, k = self._geo
+        if o is not self.origin:  # once per origin
+            o, rm, k = self._geo = (self.origin, *_geodetic_scales(self.origin))
+        # origin.to_geodetic(n, e, d) with its radii of the origin kept: the same operations, the same bits
+        lat, lon, alt = o.lat_deg + math.degrees(n / rm), o.lon_deg + math.degrees(e / k), o.alt_m - d
         seq, sysid, compid = self._codec.header
         end = tick_frames(
             self._buf, self._pos, PLANS, seq, sysid, compid, p.t_s, p.abs_pressure_pa, p.temperature_c,

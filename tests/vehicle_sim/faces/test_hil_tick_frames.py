@@ -7,6 +7,7 @@ halves that round to even, values beyond int16 / float32 / int32."""
 
 from __future__ import annotations
 
+import math
 import socket
 
 import numpy as np
@@ -14,13 +15,14 @@ import pytest
 
 from bridge.mavlink.codec import MavCodec
 from bridge.mavlink.endpoint import parse_endpoint
-from common.geo import DEFAULT_ORIGIN
+from common.geo import DEFAULT_ORIGIN, GeoOrigin
 from tests.vehicle_sim.faces._edge_values import EDGES, edge_vector
 from vehicle_sim.faces.px4_hil import (
     _PRESSURE_PLAN,
     _TRUTH_PLAN,
     LEAK_PERIOD_US,
     HilServer,
+    _geodetic_scales,
     _truth_args_of,
     hil_sensor_msg,
     hil_state_quaternion_msg,
@@ -138,3 +140,25 @@ def test_send_frame_writes_pymavlink_of_the_plain_messages_on_a_real_socket():
     finally:
         cli.close()
         srv.close()
+
+
+def test_geodetic_scales_give_to_geodetic_bit_for_bit():
+    """_put_tick's geodetic conversion (the origin's divisors kept, _geodetic_scales) is to_geodetic's."""
+    rng = np.random.default_rng(33)
+    for origin in (
+        DEFAULT_ORIGIN,
+        GeoOrigin(-33.9, 151.2, 12.5),
+        GeoOrigin(0.0, -179.9),
+        GeoOrigin(89.9, 0.1),
+    ):
+        rm, k = _geodetic_scales(origin)
+        for j in range(2000):
+            n, e, d = (float(x) for x in edge_vector(rng, 3, 500, j % 4 == 3, _EDGES))
+            want = origin.to_geodetic(n, e, d)
+            got = (
+                origin.lat_deg + math.degrees(n / rm),
+                origin.lon_deg + math.degrees(e / k),
+                origin.alt_m - d,
+            )
+            assert np.array_equal(np.array(got), np.array(want), equal_nan=True), (origin, n, e, d)
+            assert [math.copysign(1, x) for x in got] == [math.copysign(1, x) for x in want]
