@@ -49,10 +49,10 @@ from bridge.dronecan.node_access import classic_transfer_id, message_payload
 from bridge.dronecan.reassembly import (
     TAKE_BAD,
     TAKE_MORE,
-    TAKE_SINGLE,
     join_transfer,
     message_frame_of,
     take_frame,
+    transfer_frames,
 )
 from common.crc16 import CRC16_TABLE_I64
 
@@ -308,10 +308,7 @@ def _intake(ids, flags, lens, data, n, signature_crc, act_key, act_nf, act_len, 
             continue
         if s == TAKE_MORE:
             continue
-        if s == TAKE_SINGLE:
-            f_data, f_len, nf = data[i : i + 1], lens[i : i + 1], 1
-        else:
-            f_data, f_len, nf = act_data[s], act_len[s], act_nf[s]
+        f_data, f_len, nf = transfer_frames(s, i, data, lens, act_data, act_len, act_nf)
         m = _finish(f_data, f_len, nf, signature_crc, cmds[cnt[3]], buf)
         if m >= 0:
             cmd_n[cnt[3]] = m

@@ -83,6 +83,15 @@ def take_frame(can_id, data, lens, i, act_key, act_nf, act_len, act_data):
 
 
 @njit(cache=True)
+def transfer_frames(s, i, data, lens, act_data, act_len, act_nf):
+    """The frames of the transfer take_frame completed (its answer ``s`` for frame ``i``: TAKE_SINGLE or a
+    slot): (bytes per frame, length per frame, frame count), views of the read or of the table."""
+    if s == TAKE_SINGLE:
+        return data[i : i + 1], lens[i : i + 1], 1
+    return act_data[s], act_len[s], act_nf[s]
+
+
+@njit(cache=True)
 def join_transfer(fdata, flens, nf, signature_crc, buf):
     """One reassembled transfer's payload bytes (frames ``fdata[f, :flens[f]]``, f < nf) joined into ``buf``
     (int64) after the checks the plain decoders make: a single frame's tail (start, end, toggle 0), or every

@@ -31,10 +31,10 @@ from bridge.dronecan.esc_status_fast import ESC_STATUS_BITS, ESC_STATUS_CRC, ESC
 from bridge.dronecan.reassembly import (
     TAKE_BAD,
     TAKE_MORE,
-    TAKE_SINGLE,
     join_transfer,
     message_frame_of,
     take_frame,
+    transfer_frames,
 )
 
 #: Status transfers under way at once (one per ESC node and transfer id: a bus of 8 ESCs has 8 at most)
@@ -98,10 +98,7 @@ def status_intake(ids, flags, lens, data, n, act_key, act_nf, act_len, act_data,
             continue
         if s == TAKE_MORE:
             continue
-        if s == TAKE_SINGLE:
-            f_data, f_len, nf = data[i : i + 1], lens[i : i + 1], 1
-        else:
-            f_data, f_len, nf = act_data[s], act_len[s], act_nf[s]
+        f_data, f_len, nf = transfer_frames(s, i, data, lens, act_data, act_len, act_nf)
         tail = np.int64(data[i, lens[i] - 1])
         e = out[C_EVENTS]
         row = ev[e]
