@@ -658,12 +658,10 @@ class SimulatorLoop:
         hil = self.hil
         if hil is not None:
             ctls, new = hil.poll(timeout_s)
-            r = getattr(hil, "truth_rate_hz", None)  # (_truth_request, inline: one call less per read)
-            if r is not None and r != self._truth_rate:
-                self._truth_request()
+            self._truth_request()
             lockstep = self.lockstep
             for c in ctls:
-                if not (lockstep and int(c.flags) & ls.LOCKSTEP):  # (not ls.is_lockstep or not lockstep)
+                if not (lockstep and ls.is_lockstep(c.flags)):
                     self.mux.mavlink(c.controls, now)
         elif timeout_s > 0:
             time.sleep(timeout_s)
@@ -1009,7 +1007,7 @@ class SimulatorLoop:
         With lockstep_every > 1, answers to earlier (not waited) steps are expected and skipped. Before the
         client's first answer the wait may end in ``_FREE_RUN`` (module doc "Start-up")."""
         last_status = time.monotonic()
-        t_us, lockstep = int(frame.t_us), ls.LOCKSTEP
+        t_us = int(frame.t_us)
         while not self._stop:
             now = time.monotonic()
             ctls, new = self._service(0.05, self.core.t_s)
@@ -1018,11 +1016,11 @@ class SimulatorLoop:
                 self.hil.resend_sensor(frame)
                 self._answered, self._first_wait_t = False, None  # a new client starts up again
             for c in ctls:
-                if int(c.flags) & lockstep:  # ls.is_lockstep, then ls.answers_step, inline (one read a wait)
-                    if int(c.time_usec) == t_us:
-                        self.counters.lockstep_answers += 1
-                        self._answered, self._free_running = True, False
-                        return c
+                if ls.answers_step(c.time_usec, c.flags, t_us):
+                    self.counters.lockstep_answers += 1
+                    self._answered, self._free_running = True, False
+                    return c
+                if ls.is_lockstep(c.flags):
                     self._other_answer(c, t_us)
             if not self._answered and self._first_wait_over(now):
                 return _FREE_RUN
