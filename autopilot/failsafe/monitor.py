@@ -276,6 +276,11 @@ class FailsafeMonitor:
         trig = self.triggers.get(name)
         return trig is not None and trig.active
 
+    @staticmethod
+    def _stale(last: float | None, now: float, timeout: float) -> bool:
+        """A source seen once and not for its timeout."""
+        return last is not None and now - last > timeout
+
     def _overrun_rate(self, t: float, count: int) -> float:
         """Overruns per s over the last overrun_window_s of the loop clock."""
         q = self._overruns
@@ -326,17 +331,14 @@ class FailsafeMonitor:
     def _sensors(self, obs: Observation, d: Decision, t: float, want: list, surface) -> bool:
         """IMU, nav fix and pressure sensor freshness (loop clock); returns whether the nav fix is lost."""
         p = self.params
-        # a source is stale when it was seen once and not for its timeout (inline: every control period)
-        last = obs.imu_last
-        imu_lost = last is not None and t - last > p.imu_timeout_s
+        imu_lost = self._stale(obs.imu_last, t, p.imu_timeout_s)
         e = self._edge("imu", imu_lost, t)
         if e > 0:
             d.texts.append((SEV_CRITICAL, "Failsafe: IMU lost, surfacing (heave control only)"))
             surface("IMU lost")
         elif e < 0:
             d.texts.append((SEV_INFO, "Failsafe cleared: IMU back"))
-        last = obs.nav_last
-        nav_lost = last is not None and t - last > p.nav_timeout_s
+        nav_lost = self._stale(obs.nav_last, t, p.nav_timeout_s)
         e = self._edge("nav", nav_lost, t)
         if e > 0:
             d.texts.append((SEV_WARNING, "Failsafe: nav fix lost, depth+heading hold only"))
@@ -344,8 +346,7 @@ class FailsafeMonitor:
                 want.append((1, Mode.DEPTH_HOLD, "nav fix lost"))
         elif e < 0:
             d.texts.append((SEV_INFO, "Failsafe cleared: nav fix back"))
-        last = obs.pressure_last
-        press_lost = last is not None and t - last > p.pressure_timeout_s
+        press_lost = self._stale(obs.pressure_last, t, p.pressure_timeout_s)
         e = self._edge("pressure", press_lost and p.press_enable > 0, t)
         if e > 0:
             act = {1: "warning only", 2: "depth hold on nav fix", 3: "surfacing"}[min(p.press_enable, 3)]
@@ -375,8 +376,7 @@ class FailsafeMonitor:
     def _gcs_link(self, obs: Observation, d: Decision, t: float, want: list, surface, nav_lost: bool) -> None:
         """GCS heartbeat loss (wall clock): warn, hold (depth hold without a nav fix) or surface."""
         p = self.params
-        last = obs.gcs_last
-        gcs_lost = p.gcs_enable > 0 and last is not None and obs.wall - last > p.gcs_timeout_s
+        gcs_lost = p.gcs_enable > 0 and self._stale(obs.gcs_last, obs.wall, p.gcs_timeout_s)
         e = self._edge("gcs", gcs_lost, t)
         if e > 0:
             act = {1: "warning only", 2: "holding", 3: "surfacing"}[min(p.gcs_enable, 3)]
