@@ -85,13 +85,8 @@ class SensorIntake:
             seen = self.seen
             seen.add("imu")
             seen.add("pressure")
-            if self.lockstep:  # _stamp's two stamps: the instant's time
-                if math.isfinite(s.t):
-                    last = self.last
-                    last["imu"] = last["pressure"] = s.t
-            else:
-                self._stamp("imu", s.t)
-                self._stamp("pressure", s.t)
+            self._stamp("imu", s.t)
+            self._stamp("pressure", s.t)
         else:
             if imu:
                 try:
