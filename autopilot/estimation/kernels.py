@@ -281,6 +281,16 @@ def imu_intake_nomag(s, acc, gyr, t) -> bool:
     return _imu_take(s, acc, gyr, acc, False, t, dt)
 
 
+@njit(cache=True, fastmath=False)
+def imu_intake_mag(s, acc, gyr, mag, t) -> bool:
+    """imu_intake of a sample with a magnetometer reading mag, for a compiled caller (as
+    imu_intake_nomag)."""
+    dt = _imu_dt(s, t)
+    if dt < 0.0:
+        return False
+    return _imu_take(s, acc, gyr, mag, True, t, dt)
+
+
 @njit(_IMU_SIGS, cache=True, fastmath=False)
 def imu_intake(s, acc, gyr, mag, t) -> bool:
     """NavigationEstimator.update_imu of a regular sample on the state s in one call: True, done; False,
@@ -288,10 +298,7 @@ def imu_intake(s, acc, gyr, mag, t) -> bool:
     takes them). acc (m/s^2), gyr (rad/s), mag (gauss or None), body FRD; t (s)."""
     if mag is None:
         return imu_intake_nomag(s, acc, gyr, t)
-    dt = _imu_dt(s, t)
-    if dt < 0.0:
-        return False
-    return _imu_take(s, acc, gyr, mag, True, t, dt)
+    return imu_intake_mag(s, acc, gyr, mag, t)
 
 
 @njit(nt.boolean(_C, nt.float64, nt.float64, nt.float64), cache=True, fastmath=False)

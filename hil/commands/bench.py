@@ -366,33 +366,40 @@ def run_inprocess(vehicle: str = "bluerov2-heavy", sim_seconds: float = 20.0, se
             timed_from = pc()
             cpu_from = time.process_time()
             t_sense = t_feed = t_ctrl = t_adv = t_fused = 0.0
+        sensed = False
         if fused is not None:
             a = pc()
             m = fused.span(None, end_us if armed else 1_000_000)
             if m:
                 fused.run(m)
-                t_fused += pc() - a
-                continue
-        a = pc()
-        frame, _truth, _due = sim.sense()
-        b = pc()
-        t = frame.t_us * 1e-6
-        if frame.imu is not None:
-            imu = frame.imu
-            ap.on_imu(t, imu.accel, imu.gyro, imu.mag if imu.mag_fresh else None)
-        if frame.pressure is not None:
-            ap.on_pressure(t, frame.pressure.abs_pressure_pa)
-        if frame.navfix is not None:
-            fx = frame.navfix
-            ap.on_navfix(fx.t_s, fx.position_ned, fx.velocity_body, fx.q_wxyz)
-        c = pc()
+                c = pc()
+                t_fused += c - a
+                sensed = fused.sensed
+                if not sensed:  # no instant after the block (or not sensed: the plain tick next)
+                    continue
+        if sensed:  # the instant's sense and intakes were the block's: its control step and advance
+            t = sim.t_us * 1e-6
+        else:
+            a = pc()
+            frame, _truth, _due = sim.sense()
+            b = pc()
+            t = frame.t_us * 1e-6
+            if frame.imu is not None:
+                imu = frame.imu
+                ap.on_imu(t, imu.accel, imu.gyro, imu.mag if imu.mag_fresh else None)
+            if frame.pressure is not None:
+                ap.on_pressure(t, frame.pressure.abs_pressure_pa)
+            if frame.navfix is not None:
+                fx = frame.navfix
+                ap.on_navfix(fx.t_s, fx.position_ned, fx.velocity_body, fx.q_wxyz)
+            c = pc()
+            t_sense += b - a
+            t_feed += c - b
         if ap.control_due(t):
             sim.set_commands(ap.step(t).commands)
         d = pc()
         sim.advance()
         e = pc()
-        t_sense += b - a
-        t_feed += c - b
         t_ctrl += d - c
         t_adv += e - d
     wall = pc() - (timed_from if timed_from is not None else wall0)
@@ -443,7 +450,7 @@ def bench_inprocess(
             r["fused_us_per_s"] * ms,
             "ms/sim s",
             "",
-            "sense + estimator + physics of 4 in 5 ticks, one call a block",
+            "4 in 5 ticks whole, the control tick's sense + estimator: 2 calls a block",
         ),
         Row("inprocess", "  loop itself", rest, "ms/sim s", "", "the rest"),
         Row("inprocess", "depth reached", r["depth_m"], "m", "", "mission: 2 m (sanity check)"),

@@ -278,6 +278,7 @@ def run_inprocess(
         advance()
         t_us = sim.t_us
     while t_us < end_us:
+        sensed = False
         if started and fused is not None:
             m = fused.span(cmds, end_us)
             if m:  # the plant holds cmds (set_commands would change nothing) and no event can fire: as below
@@ -285,12 +286,15 @@ def run_inprocess(
                 last_set = cmds if rigid and not faults.active else None
                 n_fired = len(fired)
                 t_us = sim.t_us
-                continue
-        frame, _truth, _due = sense()
+                sensed = fused.sensed
+                if not sensed:
+                    continue
         t = t_us * 1e-6  # sim.t_s
         if started:
-            feed(frame)
+            if not sensed:  # else the control instant's sense and feed were the block's
+                feed(sense()[0])
         else:
+            frame, _truth, _due = sense()
             if t_us == lead_us:
                 # the wire loses the first sent tick's ODOMETRY / HIL_GPS: the simulator sends them before the
                 # autopilot has connected and re-sends only HIL_SENSOR (vehicle_sim.simulator._wait_answer)

@@ -183,6 +183,18 @@ class Imu:
         refill needs them)."""
         return self._st, self._z, self._n_max
 
+    def mag_body(self, q: np.ndarray) -> np.ndarray:
+        """The earth field in body FRD (gauss) at the attitude q (4, scalar-first): R^T m_ned, the
+        magnetometer's input (imu_tick's mag_body), a fresh vector."""
+        # numpy's product (its rounding, BLAS's), not a kernel's: m_ned @ R is the same BLAS call as
+        # R.T @ m_ned (so the same bits) at half the cost; R of q into our scratch (Truth.r_nb's numbers)
+        quat_to_rot_into(q, self._r)
+        return self._field_ned @ self._r
+
+    def no_mag(self) -> np.ndarray:
+        """imu_tick's mag_body of a sample without the magnetometer (not read)."""
+        return self._no_mag
+
     def sample(self, truth: Truth, with_mag: bool = True) -> ImuSample:
         """The sample at truth.t_s (``sample_v`` of truth.vector())."""
         return self.sample_v(truth.t_s, truth.vector(), with_mag)
@@ -199,12 +211,6 @@ class Imu:
             zs._refill(self._n_max)
             i = 0
         out = np.empty(9)
-        mb = self._no_mag
-        if with_mag:
-            # R^T m_ned is numpy's product (its rounding, BLAS's), not a kernel's: m_ned @ R is the same BLAS
-            # call as R.T @ m_ned (so the same bits) at half the cost; R of the quaternion v[3:7], into our
-            # scratch (Truth.r_nb's numbers)
-            quat_to_rot_into(v[3:7], self._r)
-            mb = self._field_ned @ self._r
+        mb = self.mag_body(v[3:7]) if with_mag else self._no_mag
         zs._i = imu_tick_v(zs._buf, i, t, with_mag, self._st, v, mb, out)
         return ImuSample(t, out[0:3], out[3:6], out[6:9], with_mag, True)

@@ -11,9 +11,11 @@ Default numbers:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from common.frames import quat_to_rot_into
 from vehicle_sim.sensors.noise import NormalStream
@@ -124,6 +126,25 @@ def equivalent_air_pressure(p_abs_pa: float, spec: PressureSpec) -> float:
     return isa_pressure(spec.home_alt_m - max(0.0, d))
 
 
+@njit(cache=True, fastmath=False)
+def water_sample(z, k, depth, prm, out) -> bool:
+    """PressureSensor.sample_v of the usual sensor (water, no lever arm; prm: kernel_state's numbers) at the
+    body origin's NED depth (m): out[0] the pressure (Pa), out[1] the temperature (degC), from the draws
+    z[k], z[k + 1]; the same expressions in the same order. False, out unchanged: the quantisation's
+    quotient is not finite (sample_v's round() raises for it)."""
+    p = prm[0] + prm[1] * (depth if depth > 0.0 else 0.0)  # max(0.0, depth): 0.0 for NaN and -0.0
+    p = p + prm[2] * z[k]
+    step = prm[3]
+    if step > 0.0:
+        x = (p - prm[0]) / step
+        if not abs(x) < math.inf:
+            return False
+        p = prm[0] + np.rint(x) * step  # round(x) (ties to even) times step: the same float
+    out[0] = p
+    out[1] = prm[4] + prm[5] * z[k + 1]
+    return True
+
+
 class PressureSensor:
     """Absolute pressure = atmosphere + rho g depth + noise, quantised to ``resolution_m`` of water."""
 
@@ -138,6 +159,17 @@ class PressureSensor:
         # first product (p_atm + rho * g * depth multiplies rho by g first), so the same value
         self._water = spec.medium == "water" and not self._has_lever
         self._rho_g = spec.rho_kg_m3 * spec.g
+        # the usual sensor's numbers for a compiled caller (kernel_state): atmosphere, rho g, noise, quantum,
+        # temperature, its noise
+        self._prm = np.array([spec.atmosphere_pa, self._rho_g, spec.noise_std_pa, self._step_pa,
+                              spec.temperature_c, spec.temperature_noise_std_c])  # fmt: skip
+
+    def kernel_state(self) -> tuple[np.ndarray | None, NormalStream]:
+        """(prm, draws) for a caller that samples the usual sensor (water, no lever arm) in its own compiled
+        call (hil.run.fused_inprocess): [atmosphere_pa, rho g, noise_std_pa, step_pa, temperature_c,
+        temperature_noise_std_c] (None for another sensor: air, a lever arm) and the draw stream (two
+        draws a sample, pressure then temperature: NormalStream.ahead / skip_to)."""
+        return (self._prm if self._water else None), self._z
 
     def sensor_depth(self, truth: Truth) -> float:
         """Depth of the sensor port, m: CO depth plus the NED z of the lever arm."""

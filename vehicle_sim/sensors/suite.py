@@ -198,11 +198,35 @@ class SensorSuite:
             else:
                 gi.due(t_us)
             return SensorFrame(t_us, self.imu.sample_v(t_s, v, False))
-        _, gm, gp, gn, gg = self._g
-        # a gate is asked only when its time has come (due() is then True): fewer calls, the same answers
-        imu = self.imu.sample_v(t_s, v, t_us >= gm.next_us and gm.due(t_us)) if gi.due(t_us) else None
-        pressure = self.pressure.sample_v(t_s, v) if t_us >= gp.next_us and gp.due(t_us) else None
-        navfix = self.navfix.sample_v(t_s, v) if t_us >= gn.next_us and gn.due(t_us) else None
-        gps = self.gps.sample_v(t_s, v) if t_us >= gg.next_us and gg.due(t_us) else None
-        self.slow_next_us = min(gm.next_us, gp.next_us, gn.next_us, gg.next_us)
+        i, m, p, n, g = self.due_slow(t_us)
+        imu = self.imu.sample_v(t_s, v, m) if i else None
+        pressure = self.pressure.sample_v(t_s, v) if p else None
+        navfix = self.navfix.sample_v(t_s, v) if n else None
+        gps = self.gps.sample_v(t_s, v) if g else None
         return SensorFrame(t_us, imu, pressure, navfix, gps)
+
+    def due_slow(self, t_us: int) -> tuple[bool, bool, bool, bool, bool]:
+        """Which of IMU, magnetometer, pressure, fix and GPS are due at t_us, a tick at or after
+        ``slow_next_us`` (the gates stepped, ``slow_next_us`` moved on): the schedule of ``sample_v``'s
+        slower ticks, for it and for a caller that samples such a tick itself (hil.run.fused_inprocess)."""
+        gi, gm, gp, gn, gg = self._g
+        # a gate is asked only when its time has come (due() is then True): fewer calls, the same answers;
+        # the magnetometer only with the IMU
+        i = gi.due(t_us)
+        m = i and t_us >= gm.next_us and gm.due(t_us)
+        p = t_us >= gp.next_us and gp.due(t_us)
+        n = t_us >= gn.next_us and gn.due(t_us)
+        g = t_us >= gg.next_us and gg.due(t_us)
+        self.slow_next_us = min(gm.next_us, gp.next_us, gn.next_us, gg.next_us)
+        return i, m, p, n, g
+
+    def imu_pressure_instant(self, t_us: int) -> bool | None:
+        """For a caller that samples ticks itself (hil.run.fused_inprocess) and will have the IMU on time at
+        t_us: at t_us, a tick at or after ``slow_next_us``, the pressure due with no fix or GPS: whether the
+        magnetometer is due too; None for any other tick. Changes nothing."""
+        _, gm, gp, gn, gg = self._g
+        if t_us < self.slow_next_us or t_us < gp.next_us:
+            return None
+        if t_us >= gn.next_us or t_us >= gg.next_us:
+            return None
+        return t_us >= gm.next_us

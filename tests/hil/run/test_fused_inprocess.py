@@ -35,14 +35,20 @@ REFERENCE = {k: v for k, v in QUIET.items() if k != "mission"} | {
 
 
 def _final(sim, core) -> list:
-    """Everything a tick changes, as bytes and numbers."""
+    """Everything a tick changes, as bytes and numbers (the draw streams as the draws not handed out)."""
     est = core.estimator
     est = getattr(est, "_est", est)
-    st, draws, _ = sim.sensors.imu.kernel_state()
+    sensors = sim.sensors
+    st, draws, _ = sensors.imu.kernel_state()
+    _, pdraws = sensors.pressure.kernel_state()
+    last = sim.faults.last
+    imu, pr = last["imu"], last.get("pressure")
     return [
-        sim.plant.x.tobytes(), sim.plant.t, est._s.tobytes(), st.tobytes(), draws._i, draws._buf.tobytes(),
-        sim.t_us, sim.sensors.imu_gate.next_us, sim.faults._t, sim.cmd_bytes,
-        sim.faults.last["imu"].accel.tobytes(), sim.faults.last["imu"].t_s,
+        sim.plant.x.tobytes(), sim.plant.t, est._s.tobytes(), st.tobytes(), draws._buf[draws._i :].tobytes(),
+        pdraws._buf[pdraws._i :].tobytes(), sim.t_us, [g.next_us for g in sensors._g], sensors.slow_next_us,
+        sim.truth_gate.next_us, sim.faults._t, sim.cmd_bytes,
+        imu.t_s, imu.accel.tobytes(), imu.gyro.tobytes(), imu.mag.tobytes(), imu.mag_fresh,
+        None if pr is None else (pr.t_s, pr.abs_pressure_pa, pr.temperature_c, type(pr.abs_pressure_pa)),
     ]  # fmt: skip
 
 
@@ -63,7 +69,7 @@ def _runner(monkeypatch, sc, fused: bool, feedback: str):
         m.setattr(FusedImuTicks, "make", staticmethod(keep_fused))
         r = inprocess.run_inprocess(sc, progress=False, feedback=feedback)
     f, core = made[0]
-    return r, _final(sims[0], core), (f.ticks if f is not None else 0)
+    return r, _final(sims[0], core), (f.ticks if f is not None else 0), (f.instants if f is not None else 0)
 
 
 @pytest.mark.parametrize(
@@ -71,8 +77,8 @@ def _runner(monkeypatch, sc, fused: bool, feedback: str):
 )
 def test_the_runner_with_fused_ticks_equals_the_plain_runner_bit_for_bit(monkeypatch, data, feedback):
     sc = parse_scenario(data)
-    a, fa, n = _runner(monkeypatch, sc, True, feedback)
-    b, fb, n_plain = _runner(monkeypatch, sc, False, feedback)
+    a, fa, n, inst = _runner(monkeypatch, sc, True, feedback)
+    b, fb, n_plain, _ = _runner(monkeypatch, sc, False, feedback)
     assert n_plain == 0
     assert a.events == b.events
     assert sorted(a.arrays) == sorted(b.arrays)
@@ -84,6 +90,8 @@ def test_the_runner_with_fused_ticks_equals_the_plain_runner_bit_for_bit(monkeyp
         assert 0 < n < 0.5 * ticks
     else:  # 4 of 5 ticks after the start (250 Hz IMU, 50 Hz control, slower sensors on control ticks)
         assert 0.75 * ticks <= n <= 0.8 * ticks
+        # the control ticks but the fix's (5 Hz): 9 in 10 instants sensed fused
+        assert 0.85 * ticks / 5 <= inst <= 0.9 * ticks / 5
 
 
 def _bench_run(monkeypatch, fused: bool, secs: float) -> tuple[dict, bytes]:
@@ -117,27 +125,31 @@ def _pair(seed: int = 3):
     return sim, AutopilotCore(veh, Commander(), CoreConfig(loop_rate_hz=50.0))
 
 
-def _drive(sim, ap, fused, end_us: int, poke) -> None:
-    """The bench loop's ticks up to end_us (fused where it can, when fused is given); poke(sim, ap) before
-    the tick at 0.6 s."""
+def _drive(sim, ap, fused, end_us: int, poke, at_us: int = 600_000) -> None:
+    """The bench loop's ticks up to end_us (fused where it can from at_us on, when fused is given);
+    poke(sim, ap) before the tick at at_us."""
     while sim.t_us < end_us:
-        if sim.t_us == 600_000:
+        if sim.t_us == at_us:
             poke(sim, ap)
-        if fused is not None:
+        sensed = False
+        if fused is not None and sim.t_us >= at_us:
             m = fused.span(None, end_us)
             if m:
                 fused.run(m)
-                continue
-        frame, _, _ = sim.sense()
-        t = frame.t_us * 1e-6
-        if frame.imu is not None:
-            imu = frame.imu
-            ap.on_imu(t, imu.accel, imu.gyro, imu.mag if imu.mag_fresh else None)
-        if frame.pressure is not None:
-            ap.on_pressure(t, frame.pressure.abs_pressure_pa)
-        if frame.navfix is not None:
-            fx = frame.navfix
-            ap.on_navfix(fx.t_s, fx.position_ned, fx.velocity_body, fx.q_wxyz)
+                sensed = fused.sensed
+                if not sensed:
+                    continue
+        t = sim.t_us * 1e-6
+        if not sensed:
+            frame, _, _ = sim.sense()
+            if frame.imu is not None:
+                imu = frame.imu
+                ap.on_imu(t, imu.accel, imu.gyro, imu.mag if imu.mag_fresh else None)
+            if frame.pressure is not None:
+                ap.on_pressure(t, frame.pressure.abs_pressure_pa)
+            if frame.navfix is not None:
+                fx = frame.navfix
+                ap.on_navfix(fx.t_s, fx.position_ned, fx.velocity_body, fx.q_wxyz)
         if ap.control_due(t):
             sim.set_commands(ap.step(t).commands)
         sim.advance()
@@ -158,6 +170,59 @@ def test_a_refused_sample_inside_a_block_takes_the_general_path():
         out.append((_final(sim, ap), f.ticks if f is not None else 0))
     assert out[0][0] == out[1][0]
     assert out[0][1] > 0 and ap.estimator.attitude_init
+
+
+def _surface(sim, ap) -> None:
+    sim.plant.truth_arrays()[5][2] = -0.5  # the kept truth's depth: the instant's pressure at the surface
+
+
+@pytest.mark.parametrize(("poke", "with_mag"), [(_unlevel, True), (_unlevel, False), (_surface, True)])
+def test_a_refused_intake_at_the_instant_takes_the_general_path(poke, with_mag):
+    """At a control instant (0.62 s: IMU, pressure and the magnetometer due, no fix; without the
+    magnetometer too) the IMU sample the intake refuses (an unlevelled filter) or the pressure it refuses (at
+    the surface: the one-sided update) is finished the plain way: the same state as the plain loop's."""
+    out = []
+    for use in (True, False):
+        sim, ap = _pair()
+        if not with_mag:
+            sim.sensors._g[1].next_us = 1 << 62  # the magnetometer never due
+        f = FusedImuTicks(sim, ap, ap.estimator, False) if use else None
+        _drive(sim, ap, f, 1_000_000, poke, at_us=620_000)
+        out.append((_final(sim, ap), f.instants if f is not None else 0))
+    assert out[0][0] == out[1][0]
+    assert out[0][1] > 0 and ap.estimator.attitude_init
+
+
+def test_the_instant_is_sensed_only_where_the_plain_sense_takes_imu_and_pressure():
+    sim, ap = _pair()
+    f = FusedImuTicks(sim, ap, ap.estimator, False)
+    _drive(sim, ap, None, 620_000, lambda *a: None)  # the plain ticks up to a control instant
+    assert sim.sensors.imu_pressure_instant(620_000) is True  # the magnetometer due too
+    assert f.span(None, 10**9) == 1 and f.span(None, 620_000) == 0  # the instant alone; none at the end
+    assert sim.sensors.imu_pressure_instant(600_000) is None  # before the gates' next times
+    assert sim.sensors.imu_pressure_instant(800_000) is None  # a fix due (5 Hz)
+    f.span(None, 10**9)
+    assert f.run(1) == 0 and f.sensed and f.instants == 1 and sim.t_us == 620_000
+    assert sim.sensors.slow_next_us == 640_000 and sim.sensors.imu_gate.next_us == 624_000
+    assert sim.sensors.imu_pressure_instant(624_000) is None  # the pressure's next tick is 640_000
+
+
+def test_a_pressure_the_sensor_raises_for_is_left_to_the_plain_tick():
+    """An infinite depth at a control instant: the quantisation of the plain sensor raises (round(inf)),
+    the fused instant leaves the tick to it, so the same error at the same tick."""
+    msgs = []
+    for use in (True, False):
+        sim, ap = _pair()
+        f = FusedImuTicks(sim, ap, ap.estimator, False) if use else None
+
+        def deep(sim, ap) -> None:
+            sim.plant.truth_arrays()[5][2] = np.inf
+
+        with pytest.raises(OverflowError) as err:
+            _drive(sim, ap, f, 1_000_000, deep, at_us=620_000)
+        msgs.append((str(err.value), sim.t_us, sim.sensors.imu.kernel_state()[0].tobytes()))
+        assert f is None or f.instants == 0
+    assert msgs[0] == msgs[1]
 
 
 def test_a_non_finite_sample_raises_as_the_plain_tick_does():
