@@ -24,6 +24,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from autopilot.commander import Commander
 from autopilot.core import AutopilotCore, CoreConfig
@@ -31,7 +32,7 @@ from autopilot.types import Mode
 from bridge.dronecan import esc_wire
 from bridge.mavlink import hil_contract
 from bridge.mavlink.hil_contract import f32_on_wire, gps_on_wire, imu_on_wire, pressure_on_wire
-from common.frames import unit_quat_to_euler
+from common.frames import quat_euler3, quat_unit4, unit_quat_to_euler
 from common.geo import DEFAULT_ORIGIN, GeoOrigin
 from hil.run.fused_inprocess import FusedImuTicks
 from hil.run.gcs_side import (
@@ -51,9 +52,10 @@ from vehicles.model import load_vehicle
 class _Recorder:
     """Collects one row per control step. ``add`` takes eta and nu; ``add_state`` the plant's 13-state x
     (p NED m, q scalar-first, nu body FRD) instead, turned into eta and nu by ``arrays()`` with the plant's
-    own conversion (common.frames.unit_quat_to_euler: the numbers of Plant.eta()), after the
-    loop. A row keeps the step's arrays as they are (the autopilot hands out fresh ones each step; the
-    reference's are copied) and becomes float columns in ``arrays()``."""
+    own conversion (common.frames.unit_quat_to_euler: the numbers of Plant.eta(); all rows in one compiled
+    call, states_eta, when every row is such), after the loop. A row keeps the step's arrays as they are
+    (the autopilot hands out fresh ones each step; the reference's are copied) and becomes float columns in
+    ``arrays()``."""
 
     _COLS = ("t", "eta", "nu", "eta_est", "nu_est", "eta_ref", "eta_ref_dot", "tau", "commands", "forces",
              "scale")  # fmt: skip
@@ -103,15 +105,33 @@ class _Recorder:
 
     def arrays(self) -> dict[str, np.ndarray]:
         cols = list(zip(*self._rows)) if self._rows else [()] * len(self._COLS)
-        if any(n is None for n in cols[2]):  # add_state rows: eta and nu from the state x
+        states = None
+        if cols[2] and all(n is None for n in cols[2]):  # add_state rows only: eta and nu of the states
+            states = np.array(cols[1], dtype=float)
+            eta = np.empty((states.shape[0], 6))
+            states_eta(states, eta)
+            cols[1], cols[2] = (), ()
+        elif any(n is None for n in cols[2]):  # some add_state rows: eta and nu from the state x
             xs = cols[1]
             cols[1] = [x if n is not None else np.concatenate([x[0:3], unit_quat_to_euler(x[3:7])])
                        for x, n in zip(xs, cols[2])]  # fmt: skip
             cols[2] = [n if n is not None else x[7:13] for x, n in zip(xs, cols[2])]
         out = {k: np.array(v, dtype=float) for k, v in zip(self._COLS, cols)}
+        if states is not None:
+            out["eta"], out["nu"] = eta, states[:, 7:13].copy()
         for name, col in self.tele.items():
             out[f"tele_{name}"] = np.array(col, dtype=float)
         return out
+
+
+@njit(cache=True, fastmath=False)
+def states_eta(x, eta) -> None:
+    """eta[i] = [p, ZYX Euler angles of the normalised q] of each plant state x[i] (13: p, q, nu): what
+    common.frames.unit_quat_to_euler gives row by row (the same compiled quat_unit4 and quat_euler3), in
+    one call for the recorder's rows."""
+    for i in range(x.shape[0]):
+        eta[i, 0], eta[i, 1], eta[i, 2] = x[i, 0], x[i, 1], x[i, 2]
+        eta[i, 3], eta[i, 4], eta[i, 5] = quat_euler3(*quat_unit4(x[i, 3], x[i, 4], x[i, 5], x[i, 6]))
 
 
 _NAN6 = np.full(6, np.nan)  # the reference row of a step without one (never changed: rows only read it)
@@ -234,6 +254,7 @@ def run_inprocess(
     # long: one tick loop with its lookups bound to locals once; split into per-tick calls it costs speed
     hil_contract.warm_up()
     esc_wire.warm_up()
+    states_eta(np.zeros((0, 13)), np.empty((0, 6)))  # the recorder's, after the loop: loaded before it
     if feedback not in ("estimate", "truth"):
         raise ValueError(f"feedback must be 'estimate' or 'truth', got {feedback!r}")
     core = build_autopilot(sc)

@@ -112,6 +112,45 @@ def test_recorder_state_rows_equal_eta_nu_rows():
     assert _Recorder(8).arrays()["eta"].shape == (0,)
 
 
+def test_the_recorder_s_compiled_state_rows_equal_the_conversion_row_by_row():
+    """states_eta (every row an add_state) against unit_quat_to_euler per row, bit for bit: quaternions of
+    any norm, near the pitch singularity, negative w, NaN and inf entries; a recorder mixing both kinds of
+    row takes the row-by-row path and gives the same numbers."""
+    from common.frames import unit_quat_to_euler
+    from hil.run.inprocess import _Recorder
+
+    class Out:
+        eta = nu = tau = np.arange(6.0)
+        commands = np.zeros(2)
+        ref = None
+        scale = 1.0
+
+    rng = np.random.default_rng(4)
+    xs = [rng.standard_normal(13) * rng.choice([1e-3, 1.0, 1e3]) for _ in range(200)]
+    s = np.sqrt(0.5)
+    for q in ([s, 0.0, s, 0.0], [s, 1e-17, s, 0.0], [-1.0, 0, 0, 0], [np.nan, 0, 0, 1], [1.0, np.inf, 0, 0]):
+        xs.append(np.concatenate([[1.0, np.nan, -np.inf], q, rng.standard_normal(6)]))
+    rec, mixed = _Recorder(2), _Recorder(2)
+    for k, x in enumerate(xs):
+        rec.add_state(0.02 * k, x.copy(), Out(), np.zeros(2), {})
+        if k == 7:
+            mixed.add(
+                0.02 * k,
+                np.concatenate([x[0:3], unit_quat_to_euler(x[3:7])]),
+                x[7:13],
+                Out(),
+                np.zeros(2),
+                {},
+            )
+        else:
+            mixed.add_state(0.02 * k, x.copy(), Out(), np.zeros(2), {})
+    r, m = rec.arrays(), mixed.arrays()
+    ref_eta = np.array([np.concatenate([x[0:3], unit_quat_to_euler(x[3:7])]) for x in xs])
+    assert same_bytes(r["eta"], ref_eta) and same_bytes(r["nu"], np.array([x[7:13] for x in xs]))
+    assert sorted(r) == sorted(m) and all(same_bytes(r[k], m[k]) for k in r)
+    assert r["eta"].flags.c_contiguous and r["nu"].flags.c_contiguous
+
+
 def test_runner_shortcuts_change_no_number(monkeypatch):
     """The same run with the shortcuts off (set_commands every tick, eta and nu from the plant each step):
     bit for bit the same arrays and events; with them on, set_commands is left out on most ticks."""
