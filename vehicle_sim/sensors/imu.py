@@ -186,10 +186,11 @@ class Imu:
     def mag_body(self, q: np.ndarray) -> np.ndarray:
         """The earth field in body FRD (gauss) at the attitude q (4, scalar-first): R^T m_ned, the
         magnetometer's input (imu_tick's mag_body), a fresh vector."""
-        # numpy's product (its rounding, BLAS's), not a kernel's: m_ned @ R is the same BLAS call as
-        # R.T @ m_ned (so the same bits) at half the cost; R of q into our scratch (Truth.r_nb's numbers)
+        # numpy's product (its rounding, BLAS's), not a kernel's: m_ned . R is the same BLAS call (gemv) as
+        # R.T @ m_ned and m_ned @ R (so the same bits), ndarray.dot without the matmul ufunc's dispatch
+        # (~0.4 us against ~1.1 us); R of q into our scratch (Truth.r_nb's numbers)
         quat_to_rot_into(q, self._r)
-        return self._field_ned @ self._r
+        return self._field_ned.dot(self._r)
 
     def no_mag(self) -> np.ndarray:
         """imu_tick's mag_body of a sample without the magnetometer (not read)."""

@@ -45,8 +45,10 @@ def test_compiled_imu_arithmetic_equals_numpy_form():
 
 
 def test_field_times_rotation_is_numpys_transposed_product_bit_for_bit():
-    """Imu.sample takes m_ned @ R for R.T @ m_ned (the same BLAS call, half the cost): equal bits, checked on
-    many rotations and vectors (another kernel or order would differ in most of them)."""
+    """Imu.sample takes m_ned.dot(R) (Imu.mag_body) for R.T @ m_ned (the same BLAS call, a third of the
+    cost): equal bits, checked on many rotations and vectors (another kernel or order would differ in most of
+    them), and Imu.mag_body's own answer."""
+    from vehicle_sim.sensors.imu import Imu, ImuSpec
     from vehicle_sim.sensors.truth import Truth
 
     rng = np.random.default_rng(11)
@@ -54,4 +56,10 @@ def test_field_times_rotation_is_numpys_transposed_product_bit_for_bit():
         q = rng.standard_normal(4)
         r = Truth(0.0, np.zeros(3), q / np.linalg.norm(q), np.zeros(6), np.zeros(3)).r_nb
         f = np.array([0.134, 0.008, 0.505]) if k % 2 else rng.standard_normal(3)
-        assert (f @ r).tobytes() == (r.T @ f).tobytes()
+        assert (f @ r).tobytes() == (r.T @ f).tobytes() == f.dot(r).tobytes()
+    imu = Imu(ImuSpec(), np.random.default_rng(0))
+    for _ in range(2000):
+        q = rng.standard_normal(4)
+        q /= np.linalg.norm(q)
+        r = Truth(0.0, np.zeros(3), q, np.zeros(6), np.zeros(3)).r_nb
+        assert imu.mag_body(q).tobytes() == (r.T @ imu._field_ned).tobytes()
