@@ -42,7 +42,8 @@ from common.geo import DEFAULT_ORIGIN, GeoOrigin, declination_rad
 HOLD_MODES = frozenset(
     {Mode.HOLD, Mode.POSITION_HOLD, Mode.DEPTH_HOLD, Mode.STABILIZE, Mode.GUIDED, Mode.CIRCLE}
 )
-ZERO_THRUST_MODES = frozenset({Mode.MANUAL, Mode.ACRO})
+# a tuple, not a set: `in` finds a member by identity, where a set hashes it through Enum's Python __hash__
+ZERO_THRUST_MODES = (Mode.MANUAL, Mode.ACRO)
 
 
 # Control loop rate (Hz) of each vehicle kind: 50 underwater, 250 for a multicopter (its controllers' h: 4 ms)
@@ -95,6 +96,7 @@ class AutopilotCore:
         self.last: StepOutput | None = None
         self.steps = 0
         self.axes = np.ones(6)  # failsafe degradation: 1 = this tau component is controlled (X Y Z K M N)
+        self._hooks: tuple = (None, None, None)  # (controller, warnings, notify_saturation): _hooks_of
 
     # -- failsafe degradations (autopilot.failsafe.monitor)
     # ----------------------------------------------------
@@ -203,6 +205,18 @@ class AutopilotCore:
         nxt = self._next_control_t
         return nxt is None or t + 1e-9 >= nxt
 
+    def _hooks_of(self, ctrl: Controller) -> tuple:
+        """(ctrl, its `warnings` method or None, its `notify_saturation` or None): the optional hooks looked
+        up once per controller object (set_controller or an assignment swaps it), not on every step."""
+        hooks = self._hooks
+        if hooks[0] is not ctrl:
+            hooks = self._hooks = (
+                ctrl,
+                getattr(ctrl, "warnings", None),
+                getattr(ctrl, "notify_saturation", None),
+            )
+        return hooks
+
     def step(self, t: float) -> StepOutput:
         """One control period at time t (s). Never raises for bad sensor data: it holds zero thrust."""
         if self._next_control_t is None:
@@ -255,7 +269,7 @@ class AutopilotCore:
                 cmd.mission_complete = True
                 finished = True
         ran = False
-        ctrl = self.controller
+        ctrl, warn, notify = self._hooks_of(self.controller)
         if t + 1e-9 >= self._next_ctrl_update_t:
             tau = np.asarray(ctrl.update(t, eta, nu, ref), dtype=float)  # the controller's own array
             if not all_finite(tau):
@@ -269,10 +283,8 @@ class AutopilotCore:
             if self._next_ctrl_update_t <= t:
                 self._next_ctrl_update_t = t + h
             ran = True
-        warn = getattr(ctrl, "warnings", None) if ran else None
-        warnings = list(warn()) if warn is not None else []
+        warnings = list(warn()) if ran and warn is not None else []
         commands, scale = self.allocator.tau_to_commands(self._tau, self.axes)
-        notify = getattr(ctrl, "notify_saturation", None)
         if notify is not None:
             notify(scale)
         actions = self.guidance.pop_actions()

@@ -116,6 +116,13 @@ class Controller(ABC):
     def _elapsed(self, t: float, floor: float = 0.0) -> float:
         """Time since the last sample (s) clamped to [floor, 5 h] (a late call is not a huge step); `floor`
         on the first call."""
-        if self.t_last is None:
+        t_last = self.t_last
+        if t_last is None:
             return floor
-        return min(max(t - self.t_last, floor), 5 * self.h)
+        # min(max(dt, floor), 5 h) in comparisons, the same answer (a NaN dt included: max and min keep their
+        # first argument unless the second compares larger / smaller) without the two builtin calls
+        dt = t - t_last
+        if floor > dt:
+            dt = floor
+        cap = 5 * self.h
+        return cap if cap < dt else dt

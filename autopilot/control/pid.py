@@ -192,9 +192,10 @@ class PIDController(Controller):
     def reset(self) -> None:
         self.integral = np.zeros(6)
         self.t_last: float | None = None
-        self.tau = np.zeros(6)
-        self.e = np.zeros(6)
-        self.e_v = np.zeros(6)
+        # tau, e, e_v: the rows of the one array each sample's compiled step writes (self.tau is handed out as
+        # a copy, e and e_v only read as numbers)
+        self._out = np.zeros((3, 6))
+        self.tau, self.e, self.e_v = self._out
         self.saturated = False
 
     def notify_saturation(self, scale: float) -> None:
@@ -211,14 +212,15 @@ class PIDController(Controller):
             if in_hold:
                 return self.tau.copy()  # zero-order hold between samples
         dt = self._elapsed(t)
-        out = np.empty((3, 6))  # tau, e, e_v: fresh rows each sample (self.tau is handed out as a copy)
-        # the checks and the law of the module docstring, compiled (autopilot.control.pid_kernel); integral
-        # updated in place
-        if not pid_step(eta, nu, r0, r1, r2, self.integral, self.saturated, dt, self._par, self._mats, out):
+        # the checks and the law of the module docstring, compiled (autopilot.control.pid_kernel): integral
+        # updated and tau, e, e_v written in place, nothing touched when it refuses the input
+        if not pid_step(
+            eta, nu, r0, r1, r2, self.integral, self.saturated, dt, self._par, self._mats, self._out
+        ):
             self._checked_state(t, eta, nu, ref)  # raises the one-line error (nothing changed)
             raise ValueError(f"{self.name}: non-finite input")  # not reached: _checked_state raised
-        self.tau, self.e, self.e_v, self.t_last = out[0], out[1], out[2], float(t)
-        return out[0].copy()
+        self.t_last = float(t)
+        return self.tau.copy()
 
     def telemetry(self) -> dict[str, float]:
         e = self.e.tolist()

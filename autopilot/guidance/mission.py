@@ -547,13 +547,14 @@ class MissionGuidance:
         )
 
     def _accepted(self, eta: np.ndarray, tg: _Target) -> bool:
-        """The vehicle inside the target's acceptance radius (on the acceptance axes); scalar arithmetic,
-        as it runs every control step."""
-        p, ax, r = tg.pos, self.axes, tg.radius or self.acceptance_radius
+        """The vehicle inside the target's acceptance radius (on the acceptance axes); scalar arithmetic on
+        Python floats (each vector read by one tolist, not element by element), as it runs every control
+        step."""
+        r = tg.radius or self.acceptance_radius
         d2 = 0.0
-        for i in range(3):
-            if ax[i]:
-                d = float(eta[i]) - float(p[i])
+        for on, x, p in zip(self.axes.tolist(), eta.tolist(), tg.pos.tolist()):  # the first 3 of eta: N E D
+            if on:
+                d = x - p
                 d2 += d * d
         return d2 <= r * r
 

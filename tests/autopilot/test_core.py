@@ -157,3 +157,54 @@ def test_core_step_hands_out_fresh_arrays_every_step():
             assert same_bits(x, y)
     ids = {id(a) for o, _ in outs for a in (o.commands, o.tau, o.eta, o.nu)}
     assert len(ids) == 4 * len(outs)
+
+
+def test_controller_hooks_follow_a_swapped_controller():
+    """The core looks a controller's optional hooks (warnings, notify_saturation) up once per controller
+    object: a controller swapped in by set_controller or by assignment gets its own hooks called, the old
+    one's no more."""
+    from autopilot.control.pid import PIDController
+
+    class Counting(PIDController):
+        def __init__(self, vehicle):
+            super().__init__(vehicle)
+            self.notified = self.warned = 0
+
+        def notify_saturation(self, scale: float) -> None:
+            self.notified += 1
+            super().notify_saturation(scale)
+
+        def warnings(self) -> list[str]:
+            self.warned += 1
+            return [f"w{self.warned}"]
+
+    loop = Loop()
+    loop.run(0.5)
+    loop.cmd.arm()
+    loop.cmd.set_mode(Mode.HOLD)
+    first, second = Counting(loop.vehicle), Counting(loop.vehicle)
+    loop.core.controller = first
+    loop.run(0.2)
+    assert first.notified == first.warned == 10
+    assert loop.outputs[-1].warnings == ["w10"]
+    loop.core.controller = second
+    loop.run(0.2)
+    assert first.notified == 10 and second.notified == second.warned == 10
+    loop.core.set_controller("pid")
+    loop.run(0.2)
+    assert second.notified == 10 and loop.outputs[-1].warnings == []
+    loop.core.controller = first  # back to an object seen before
+    loop.run(0.1)
+    assert first.notified == first.warned == 15
+
+
+def test_zero_thrust_modes_give_zero_commands():
+    loop = Loop()
+    loop.run(0.5)
+    loop.cmd.arm()
+    for mode in (Mode.HOLD, Mode.MANUAL, Mode.HOLD, Mode.ACRO):
+        loop.cmd.mode = mode
+        loop.outputs.clear()
+        loop.run(0.2)
+        zero = all(not o.commands.any() and not o.tau.any() for o in loop.outputs)
+        assert zero == (mode in (Mode.MANUAL, Mode.ACRO)), mode

@@ -257,3 +257,37 @@ def test_the_kept_hold_reference_is_the_fresh_one_bit_for_bit():
         eta = eta + 0.1 * (ra.eta_r - eta) + rng.normal(0.0, 0.002, 6)  # a vehicle that lags behind
     # holds kept (a few objects for hundreds of held steps), and renewed with each last reference
     assert a.finished and held > 500 and 3 <= len(held_ids) < 100, (held, len(held_ids))
+
+
+def test_acceptance_test_equals_its_elementwise_form():
+    """_accepted on Python floats read by tolist: the answer of the element-by-element form on every
+    acceptance-axes choice, radii, targets with NaN or infinite coordinates and points on the radius."""
+    from autopilot.guidance.mission import _Target
+
+    rng = np.random.default_rng(21)
+
+    def plain(g, eta, tg):
+        p, ax, r = tg.pos, g.axes, tg.radius or g.acceptance_radius
+        d2 = 0.0
+        for i in range(3):
+            if ax[i]:
+                d = float(eta[i]) - float(p[i])
+                d2 += d * d
+        return d2 <= r * r
+
+    n = 0
+    for axes in [(True, True, True), (False, False, True), (True, True, False), (False, False, False)]:
+        g = MissionGuidance(DEFAULT_ORIGIN, acceptance_axes=axes)
+        for _ in range(400):
+            pos = rng.normal(0, 1, 3)
+            if rng.random() < 0.1:
+                pos[rng.integers(3)] = rng.choice([np.nan, np.inf, -np.inf])
+            radius = None if rng.random() < 0.5 else float(rng.uniform(0.01, 2))
+            tg = _Target(-1, pos, 0.0, 0.0, None, radius)
+            eta = rng.normal(0, 1, 6)
+            if rng.random() < 0.2:  # exactly on the radius along one axis
+                eta[:3] = pos
+                eta[0] = pos[0] + (radius or g.acceptance_radius)
+            assert g._accepted(eta, tg) == plain(g, eta, tg)
+            n += 1
+    assert n == 1600
