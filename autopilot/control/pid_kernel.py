@@ -29,21 +29,24 @@ def pid_law(
     cf, sf = math.cos(phi), math.sin(phi)  # for g(eta) below
     ct, st = math.cos(theta), math.sin(theta)
     rm = euler_rot9(phi, theta, psi)  # R = R_b^n (ZYX); rt = R^T
-    rt = np.empty((3, 3))
+    # the sample's temporaries as views of one allocation (six allocations cost ~0.36 us a sample, one ~0.07):
+    # rt, ti (3 x 3 each), err, nu_r, a_r, g (6 each)
+    buf = np.empty(42)
+    rt = buf[0:9].reshape((3, 3))
     rt[0, 0], rt[1, 0], rt[2, 0] = rm[0], rm[1], rm[2]
     rt[0, 1], rt[1, 1], rt[2, 1] = rm[3], rm[4], rm[5]
     rt[0, 2], rt[1, 2], rt[2, 2] = rm[6], rm[7], rm[8]
-    ti = np.empty((3, 3))  # T_Theta^-1
+    ti = buf[9:18].reshape((3, 3))  # T_Theta^-1
     tm = t_theta_inv9(phi, theta)
     ti[0, 0], ti[0, 1], ti[0, 2] = tm[0], tm[1], tm[2]
     ti[1, 0], ti[1, 1], ti[1, 2] = tm[3], tm[4], tm[5]
     ti[2, 0], ti[2, 1], ti[2, 2] = tm[6], tm[7], tm[8]
-    err = np.empty(6)
+    err = buf[18:24]
     for i in range(3):
         err[i] = eta[i] - eta_r[i]
         err[3 + i] = (eta[3 + i] - eta_r[3 + i] + math.pi) % (2.0 * math.pi) - math.pi
-    nu_r = np.empty(6)
-    a_r = np.empty(6)
+    nu_r = buf[24:30]
+    a_r = buf[30:36]
     for i in range(3):
         s_e = s_t = s_n = s_a = s_d = s_ad = 0.0
         for j in range(3):
@@ -77,7 +80,7 @@ def pid_law(
     wb = weight - buoy
     xg, yg, zg = r_g[0], r_g[1], r_g[2]
     xb, yb, zb = r_b[0], r_b[1], r_b[2]
-    g = np.empty(6)
+    g = buf[36:42]
     g[0] = wb * st
     g[1] = -wb * ct * sf
     g[2] = -wb * ct * cf
