@@ -65,19 +65,22 @@ class UnderwaterProfile:
     def gps_kwargs(self, sample) -> dict:
         return {}
 
-    def _home_distance(self, eta: np.ndarray) -> float | None:
+    def _home_distance(self, north: float, east: float) -> float | None:
+        """Horizontal distance (m) of the estimate at north, east (NED m, Python floats) from home; None
+        without a home or a finite position."""
         h = self.commander.home
-        if h is None or not (math.isfinite(eta[0]) and math.isfinite(eta[1])):
+        if h is None or not (math.isfinite(north) and math.isfinite(east)):
             return None
         origin = self.core.config.origin
         key = (h.lat_deg, h.lon_deg, h.alt_m, origin)
         if self._home_ned is None or self._home_ned[0] != key:  # home or origin moved: convert once
             self._home_ned = (key, origin.to_ned(h.lat_deg, h.lon_deg, h.alt_m))
         n, e, _ = self._home_ned[1]
-        return float(math.hypot(eta[0] - n, eta[1] - e))
+        return float(math.hypot(north - n, east - e))
 
     def failsafe_step(self, t: float, facts: LoopFacts) -> None:
         eta, _ = self.core.estimator.estimate()
+        north, east, depth = eta[:3].tolist()  # Python floats: the same numbers, read once
         c = self.commander
         esc = self.parts.esc
         obs = Observation(
@@ -91,8 +94,8 @@ class UnderwaterProfile:
             nav_last=facts.sensor_last.get("nav"),
             escs=None if esc is None else esc.bank(t, self.parts.vehicle.thrusters, facts.last_commands),
             leak=facts.leak,
-            depth_m=float(eta[2]),
-            home_distance_m=self._home_distance(eta),
+            depth_m=depth,
+            home_distance_m=self._home_distance(north, east),
             overruns=facts.overruns,
             can=None if esc is None else esc.can_observation(),
         )
