@@ -144,6 +144,13 @@ class FailsafeParams:
     depth_hysteresis_m: float = 0.5
     fence_hysteresis_m: float = 1.0
 
+    def __setattr__(self, name: str, value) -> None:
+        """Every write (the constructor's, a GCS parameter's, a test's) counts in `version` (not a field), so
+        ThrusterChecks reads its twelve settings again only after one changed, not by comparing them all
+        every control step (~0.4 us a step)."""
+        object.__setattr__(self, name, value)
+        object.__setattr__(self, "version", self.__dict__.get("version", 0) + 1)
+
 
 #: (param name, FailsafeParams field, minimum, maximum, unit, doc); names <= 16 chars (MAVLink param_id)
 PARAM_TABLE: list[tuple[str, str, float, float, str, str]] = [

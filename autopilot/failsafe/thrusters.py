@@ -139,7 +139,7 @@ class ThrusterChecks:
         _warm_kernels()
         self.n = n
         self.par = np.zeros(N_PAR)
-        self._par_key: tuple | None = None
+        self._par_of: tuple = (None, -1)  # (the FailsafeParams object, its version) par was read from
         self.fs = np.full((N_FLOAT, n), math.nan)
         self.fs[F_ERR_SINCE] = -math.inf
         self.st = np.zeros((N_INT, n), dtype=np.int64)
@@ -156,10 +156,9 @@ class ThrusterChecks:
     def step(self, t: float, bank: EscBank, params, bus_fault: bool) -> list[list[float]]:
         """One control step at loop time t (s) over `bank` (n wide) with the FailsafeParams `params`;
         returns the events (kernels EV_* rows: kind, thruster, a, b, c), usually none."""
-        key = _params_of(params)
-        if key != self._par_key:
-            self.par[:] = key
-            self._par_key = key
+        if params is not self._par_of[0] or params.version != self._par_of[1]:  # another object, or written
+            self.par[:] = _params_of(params)
+            self._par_of = (params, params.version)
         code = thruster_step(
             t, bank.obs, bank.present, self.par, self.fs, self.st, self.win, bus_fault, self.ev
         )

@@ -558,3 +558,42 @@ def test_a_missing_error_count_keeps_the_last_a_nan_one_replaces_it(b_matrix):
         results[gap is None] = run_scripted(b_matrix, esc0, 30)
     assert any("ESC 0 lost (reporting errors)" in s for s in results[True])
     assert not any("ESC 0 lost" in s for s in results[False])
+
+
+def test_the_rules_settings_follow_every_write_and_another_params_object():
+    """ThrusterChecks reads the twelve per-thruster settings again when their FailsafeParams was written (an
+    attribute, a GCS parameter's setter) or another object is handed in, and keeps them otherwise."""
+    import operator
+
+    from autopilot.failsafe.monitor import param_specs
+    from autopilot.failsafe.thrusters import PARAM_FIELDS
+
+    def settings(p: FailsafeParams) -> list[float]:
+        return [float(v) for v in operator.attrgetter(*PARAM_FIELDS)(p)]
+
+    checks = ThrusterChecks(2)
+    bank = EscBank(2)
+    p = FailsafeParams()
+    checks.step(0.0, bank, p, False)
+    assert checks.par.tolist() == settings(p)
+    v = p.version
+    checks.step(0.02, bank, p, False)  # nothing written: the same settings, the same version
+    assert p.version == v and checks.par.tolist() == settings(p)
+    p.dead_after_s = 0.25
+    assert p.version > v
+    checks.step(0.04, bank, p, False)
+    assert checks.par[PARAM_FIELDS.index("dead_after_s")] == 0.25
+    p.gcs_enable = 3  # not one of the twelve: read again, the same numbers
+    checks.step(0.06, bank, p, False)
+    assert checks.par.tolist() == settings(p)
+    q = FailsafeParams(stuck_rpm_tol=55.0)  # another object, maybe at the same version count
+    checks.step(0.08, bank, q, False)
+    assert checks.par.tolist() == settings(q)
+    checks.step(0.1, bank, p, False)  # and back
+    assert checks.par.tolist() == settings(p)
+    assert FailsafeParams() == FailsafeParams() and "version" not in repr(p)  # not a field
+    for spec, _get, set_ in param_specs(p):  # the GCS parameters' setters write through setattr too
+        if spec.name == "FS_GCS_TIMEOUT":
+            before = p.version
+            set_(7.0)
+            assert p.version > before and p.gcs_timeout_s == 7.0
