@@ -21,6 +21,12 @@ waited ticks, so they change there), and a block stops where the IMU's draw stre
 refills where the plain way does). The loop (SimulatorLoop._fused_span) adds its own limits: the command
 port's, status and telemetry ticks, one write per block.
 
+A waited IMU-only tick (every tick with ``lockstep_every`` 1, PX4's lockstep: 4 of 5 at 250 Hz IMU / 50 Hz
+rest) cannot run whole: its physics waits for the answer. ``FusedTick.sense`` does its sensing and framing
+in one compiled call (``imu_frame``, the first half of the unwaited tick's kernel) where ``senses`` says the
+plain sense() and send_frame would do just that (``ready``'s conditions without the commands); the loop then
+sends the bytes and steps the plain way after the answer.
+
 The owners hand out their arrays through one accessor each, once per block: the plant's
 ``truth_steps``/``count_steps``, the IMU's ``kernel_state`` with its NormalStream's ``ahead``/``skip_to``/
 ``fits``, the HIL server's ``sensor_block``/``end_block``/``leak_due_us``, the suite's ``imu_gate`` and
@@ -41,23 +47,32 @@ from vehicle_sim.sensors.suite import SensorFrame
 
 
 @njit(cache=True, fastmath=False)
+def imu_frame(z, k, t_us, st, tv, buf, pos, plans, plan, seq, sysid, compid, pfields, bits, imu):
+    """One IMU-only tick's sensing and framing: imu[0:9] = the IMU sample at t_us of the kept truth tv (nu
+    tv[7:13], specific force tv[13:16]; no magnetometer: the last mag again) from the draws z[k:], its
+    HIL_SENSOR (PLANS row plan, header seq/sysid/compid, pfields, bits) framed at buf[pos]. Returns (first
+    unused draw, the frame's end or -1 when it cannot be framed)."""
+    k = imu_tick(z, k, t_us * 1e-6, False, st, tv[13:16], tv[7:13], st[3], imu)
+    end = encode_hil_sensor(
+        buf, pos, plans, plan, seq, sysid, compid, t_us, imu[0:3], imu[3:6], imu[6:9], pfields, bits
+    )
+    return k, end
+
+
+@njit(cache=True, fastmath=False)
 def imu_frames_advance(
     z, k0, t0_us, period_us, m, st, tv, buf, pos, plans, plan, seq, sysid, compid, pfields, bits, y, c,
     nsteps, dt, prm, out, imu,
 ):  # fmt: skip
-    """m IMU-only ticks from t0_us, each: imu[0:9] = the IMU sample at t (s) of the kept truth tv (nu
-    tv[7:13], specific force tv[13:16]; no magnetometer: the last mag again) from the draws z[k:]; its
-    HIL_SENSOR (PLANS row plan, header seq/sysid/compid, pfields, bits) framed at buf[pos]; then nsteps RK4
-    steps of y (which also write the next tick's truth into out, of which tv is a view) and the state check.
+    """m IMU-only ticks from t0_us, each: its IMU sample and HIL_SENSOR at buf[pos] (imu_frame), then
+    nsteps RK4 steps of y (which also write the next tick's truth into out, of which tv is a view) and the
+    state check.
     Stops after a tick whose state is not finite or whose frame cannot be framed (imu then holds its sample).
     Returns (first unused draw, buffer end, ticks done, state finite, last frame framed)."""
     k = k0
     for j in range(m):
         t_us = t0_us + j * period_us
-        k = imu_tick(z, k, t_us * 1e-6, False, st, tv[13:16], tv[7:13], st[3], imu)
-        end = encode_hil_sensor(
-            buf, pos, plans, plan, seq, sysid, compid, t_us, imu[0:3], imu[3:6], imu[6:9], pfields, bits
-        )
+        k, end = imu_frame(z, k, t_us, st, tv, buf, pos, plans, plan, seq, sysid, compid, pfields, bits, imu)
         run_truth(y, c, nsteps, dt, prm, out)
         ok = state_finite(y, NX)
         if end >= 0:
@@ -77,6 +92,7 @@ class FusedTick:
         self._imu = sensors.imu
         self._gi = sensors.imu_gate
         self.imu = np.empty(9)  # the last fused tick's IMU sample (accel, gyro, mag), scratch
+        self._t_us = 0  # the time of the last ``sense``
         self._warm()
 
     @staticmethod
@@ -86,7 +102,7 @@ class FusedTick:
         return None
 
     def _warm(self) -> None:
-        """Load (or compile) the kernel with arrays of the real ones' types (copies: nothing changes)."""
+        """Load (or compile) the kernels with arrays of the real ones' types (copies: nothing changes)."""
         y, c, dt, prm, out, _ = self.core.plant.truth_arrays()
         y, c, out = y.copy(), c.copy(), out.copy()
         n = c.shape[0]
@@ -95,10 +111,15 @@ class FusedTick:
             np.zeros(64), 0, 4000, 4000, 2, st.copy(), out[n + 6 : n + 9 + NX], np.zeros(1024, np.uint8),
             0, PLANS, SENSOR_PLAN, 0, 1, 1, np.zeros(3), IMU_BITS, y, c, 1, dt, prm, out, self.imu,
         )  # fmt: skip
+        imu_frame(
+            np.zeros(64), 0, 4000, st.copy(), out[n + 6 : n + 9 + NX], np.zeros(1024, np.uint8), 0, PLANS,
+            SENSOR_PLAN, 0, 1, 1, np.zeros(3), IMU_BITS, self.imu,
+        )  # fmt: skip
 
-    def ready(self, cmds: np.ndarray) -> bool:
-        """Whether the tick at the core's time can be fused (module doc), the commands of this tick being
-        ``cmds`` (what the loop hands set_commands). Changes nothing."""
+    def senses(self) -> bool:
+        """Whether the tick at the core's time is an IMU-only tick whose sensing and framing ``sense`` does
+        exactly as the plain sense() and send_frame would (module doc: the fault board idle, only the IMU
+        due, no truth, a connected client, no leak probe due, the kept truth valid). Changes nothing."""
         core, hil = self.core, self.hil
         t_us = core.t_us
         if (
@@ -114,11 +135,46 @@ class FusedTick:
             return False
         # the kept truth valid and the tick's RK4 step count cached, at least one (no step: advance() leaves
         # the kept truth alone)
-        plant = core.plant
-        if not plant.kept_steps(core.period_us * 1e-6):
+        return core.plant.kept_steps(core.period_us * 1e-6) > 0
+
+    def ready(self, cmds: np.ndarray) -> bool:
+        """Whether the tick at the core's time can be fused (module doc), the commands of this tick being
+        ``cmds`` (what the loop hands set_commands). Changes nothing."""
+        if not self.senses():
             return False
+        core = self.core
         cb = core.cmd_bytes  # the commands as set_commands left them: equal means set_commands does nothing
-        return cmds.dtype == np.float64 and cmds.tobytes() == cb and plant.truth_arrays()[1].tobytes() == cb
+        return (
+            cmds.dtype == np.float64 and cmds.tobytes() == cb and core.plant.truth_arrays()[1].tobytes() == cb
+        )
+
+    def sense(self) -> None:
+        """A waited tick's sensing and framing (after ``senses``) in one compiled call (imu_frame): the IMU
+        sample and its HIL_SENSOR queued in the HIL server's buffer, the IMU's gate and draws and the fault
+        board's clock moved as the plain sense() moves them; the physics stays the loop's (after the answer).
+        ``frame()`` gives the sample as a SensorFrame."""
+        core, hil = self.core, self.hil
+        t_us = self._t_us = core.t_us
+        st, draws, n_max = self._imu.kernel_state()
+        z, i = draws.ahead(n_max)  # refilled as the plain tick would
+        buf, pos, pfields, seq, sysid, compid = hil.sensor_block(1)
+        k, end = imu_frame(
+            z, i, t_us, st, core.plant.truth_arrays()[5], buf, pos, PLANS, SENSOR_PLAN, seq, sysid, compid,
+            pfields, IMU_BITS, self.imu,
+        )  # fmt: skip
+        draws.skip_to(k)
+        self._gi.next_us = t_us + core.period_us
+        core.faults.update(t_us * 1e-6)  # FaultBoard.quiet's clock (idle: nothing else)
+        if end < 0:  # values the compiled framing cannot take: pymavlink's way, as the plain path
+            hil.end_block(pos, 0, True, self.frame())
+        else:
+            hil.end_block(end, 1, True)
+
+    def frame(self) -> SensorFrame:
+        """The last ``sense``'s sample as the plain sense() returns it (for a client that connects while the
+        loop waits, HilServer.resend_sensor, and for what the compiled framing refused)."""
+        v, t_us = self.imu.copy(), self._t_us
+        return SensorFrame(t_us, ImuSample(t_us * 1e-6, v[0:3], v[3:6], v[6:9], False, True))
 
     def span(self, most: int) -> int:
         """How many ticks from the core's time on, at most ``most``, pass the conditions that depend on time

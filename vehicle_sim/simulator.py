@@ -585,10 +585,9 @@ class SimulatorLoop:
             raise ValueError(f"pipeline must be one of {PIPELINE_MODES}, got {pipeline!r}")
         self.pipeline = pipeline
         self._new_client = False  # set when a client connects: "auto" is resolved again (pipeline_mode)
-        # the fused unwaited ticks (vehicle_sim.fused_tick), built (its kernel loaded or compiled) here,
-        # before the caller says READY, as the other kernels are
-        fusable = lockstep and self.lockstep_every > 1 and pipeline != "off" and core.plain_tick
-        self._fused = FusedTick.make(core, hil) if fusable else None
+        # the fused ticks (vehicle_sim.fused_tick: unwaited ones whole, a waited one's sensing and framing),
+        # built (its kernels loaded or compiled) here, before the caller says READY, as the other kernels are
+        self._fused = FusedTick.make(core, hil) if lockstep and core.plain_tick else None
         # further CAN nodes of the vehicle (the multicopter's gripper): poll(now) before every step
         self.nodes = tuple(nodes)
         # real time: step lateness and latency are recorded from timing_warmup_s (wall) after a client
@@ -1001,19 +1000,20 @@ class SimulatorLoop:
             time.sleep(min(delay_s, 0.1))
             delay_s = end - time.monotonic()
 
-    def _wait_answer(self, frame: SensorFrame) -> Any:
-        """Block until the lockstep answer for ``frame.t_us`` arrives (or stop). Returns it or None.
+    def _wait_answer(self, t_us: int, frame: SensorFrame | None) -> Any:
+        """Block until the lockstep answer for ``t_us`` arrives (or stop). Returns it or None. ``frame``: the
+        tick's SensorFrame, None when the fused sensing framed it (FusedTick.frame rebuilds it for a client
+        that connects meanwhile).
 
         With lockstep_every > 1, answers to earlier (not waited) steps are expected and skipped. Before the
         client's first answer the wait may end in ``_FREE_RUN`` (module doc "Start-up")."""
         last_status = time.monotonic()
-        t_us = int(frame.t_us)
         while not self._stop:
             now = time.monotonic()
             ctls, new = self._service(0.05, self.core.t_s)
             if new and self.hil is not None:
                 self._new_client = True
-                self.hil.resend_sensor(frame)
+                self.hil.resend_sensor(frame if frame is not None else self._fused.frame())
                 self._answered, self._first_wait_t = False, None  # a new client starts up again
             for c in ctls:
                 if ls.answers_step(c.time_usec, c.flags, t_us):
@@ -1142,6 +1142,9 @@ class SimulatorLoop:
         # the usual unwaited tick in one compiled call (vehicle_sim.fused_tick; pipelined only: there the
         # ESC bank's tick does not read the bus and no CAN node is polled, so its commands can be known first)
         fused = self._fused if piped and core.plain_tick else None  # (a wrapper set since: the plain way)
+        # a waited IMU-only tick's sensing and framing in one compiled call (FusedTick.sense), where no
+        # command port can start a fault while we wait (it would freeze the sample the plain sense() keeps)
+        senses = self._fused if core.plain_tick and self.control is None else None
         board = core.faults
         cap = self.speed_cap
         while not self._stop and (end_us is None or core.t_us < end_us):
@@ -1190,17 +1193,31 @@ class SimulatorLoop:
                         st["step"] += t2 - t1
                         self._clock_probe_s += pc() - t2
                     continue
-            frame, truth, truth_due = core.sense()
-            self._sync_faults()
-            self._log()
-            if self._free_running and self.hil is not None and self.hil.connected:
-                self._free_run_tick(frame, truth, truth_due)  # (no client: wait for one, as below)
-                continue
-            t1 = pc()
-            # pipelined: the unwaited ticks go out from tick `release` on (the autopilot works on them while
-            # we step on); else the ticks nobody waits for go out with the next waited one in one send
-            self._send(frame, truth, truth_due, hold=not (waits or (piped and k_in >= release)))
-            t2 = pc()
+            if (
+                senses is not None
+                and waits
+                and board.revision == self._fault_rev
+                and not self._free_running
+                and senses.senses()
+            ):  # the plain sense() and send_frame's outcome, known (FusedTick.senses): one compiled call
+                frame = None
+                senses.sense()
+                self._log()
+                t1 = pc()
+                self.hil.flush()
+                t2 = pc()
+            else:
+                frame, truth, truth_due = core.sense()
+                self._sync_faults()
+                self._log()
+                if self._free_running and self.hil is not None and self.hil.connected:
+                    self._free_run_tick(frame, truth, truth_due)  # (no client: wait for one, as below)
+                    continue
+                t1 = pc()
+                # pipelined: the unwaited ticks go out from tick `release` on (the autopilot works on them
+                # while we step on); else the ticks nobody waits for go out with the next waited one, together
+                self._send(frame, truth, truth_due, hold=not (waits or (piped and k_in >= release)))
+                t2 = pc()
             if timed:
                 st["sense"] += t1 - t0
                 st["send"] += t2 - t1
@@ -1225,7 +1242,7 @@ class SimulatorLoop:
                     self._clock_probe_s += pc() - t4
                 continue
             if self.hil is not None:
-                answer = self._wait_answer(frame)
+                answer = self._wait_answer(core.t_us, frame)
                 if answer is None:  # stopped while waiting
                     break
                 if answer is _FREE_RUN:  # the client will not answer yet: this step was sent, step on

@@ -6,11 +6,15 @@ due, the truth due, no client)."""
 from __future__ import annotations
 
 import socket
+import threading
 
 import numpy as np
 import pytest
 
+from bridge.mavlink import hil_contract as ls
+from bridge.mavlink.codec import MavCodec, accept_mask, mavlink2
 from bridge.mavlink.endpoint import parse_endpoint
+from bridge.mavlink.hil_frames import HIL_TYPES
 from vehicle_sim.faces.px4_hil import HilServer
 from vehicle_sim.faults.board import FaultSpec
 from vehicle_sim.fused_tick import FusedTick
@@ -18,6 +22,8 @@ from vehicle_sim.physics.dynamics import Plant
 from vehicle_sim.sensors.suite import SensorConfig, SensorSuite
 from vehicle_sim.simulator import SimulatorCore, SimulatorLoop
 from vehicles.model import load_vehicle
+
+_CONTROLS = mavlink2.MAVLink_hil_actuator_controls_message
 
 
 class Twin:
@@ -136,6 +142,87 @@ def test_fused_ticks_equal_the_plain_ticks_bit_for_bit(eta0, block):
         b.close()
 
 
+@pytest.mark.parametrize("eta0", [[0.0, 0.0, 0.1, 0.0, 0.0, 0.0], [1.0, -2.0, 3.0, 0.2, -0.1, 0.7]])
+def test_fused_waited_sensing_equals_the_plain_sense_and_send_bit_for_bit(eta0):
+    """Every tick waited (PX4's lockstep): A senses and sends the plain way, B through FusedTick.sense
+    wherever senses() says so; both then step the plain way with the same commands (changing every 5th
+    tick, so the plant's commands differ from the last tick's there). After every tick: the same state,
+    nothing held, the sample equal to the plain SensorFrame's; at the end the same bytes on the wire. At
+    the surface (first case) GPS fixes come too."""
+    a, b = Twin(eta0), Twin(eta0)
+    fused = FusedTick.make(b.core, b.hil)
+    used = 0
+    try:
+        for k in range(1500):  # 6 s: navfix, pressure, mag, truth, leak and GPS ticks among them
+            cmds = _commands(k, a.core.n)
+            if fused.senses():
+                frame, _, due = a.core.sense()
+                assert frame.imu is not None and not due and frame.pressure is None
+                a.hil.send_frame(frame, None)
+                fused.sense()
+                b.hil.flush()
+                got = fused.frame()
+                assert got.t_us == frame.t_us and got.imu.t_s == frame.imu.t_s
+                for name in ("accel", "gyro", "mag"):
+                    assert getattr(got.imu, name).tobytes() == getattr(frame.imu, name).tobytes()
+                assert (got.imu.fresh, got.imu.mag_fresh) == (frame.imu.fresh, frame.imu.mag_fresh)
+                for t in (a, b):
+                    t.core.set_commands(cmds)
+                    t.core.advance()
+                    assert t.core.state_ok()
+                used += 1
+            else:
+                assert a.plain(cmds, False) and b.plain(cmds, False)
+            assert a.state() == b.state(), f"tick {k}"
+            if k % 100 == 99:
+                a.drain()
+                b.drain()
+        a.drain()
+        b.drain()
+        assert len(a.wire) > 100_000 and a.wire == b.wire
+        assert used == 1500 * 4 // 5  # every tick off the 50 Hz grid of the pressure, mag and truth
+    finally:
+        a.close()
+        b.close()
+
+
+def test_fused_sensing_frames_what_the_kernel_refuses_the_plain_way():
+    """A frame the compiled framing cannot take (a finite value beyond float32, which struct refuses: the
+    kernel's -1) goes to the plain builder, as send_frame's does: the same outcome on both twins."""
+    a, b = Twin([0.0, 0.0, 2.0, 0.0, 0.0, 0.0]), Twin([0.0, 0.0, 2.0, 0.0, 0.0, 0.0])
+    fused = FusedTick.make(b.core, b.hil)
+    try:
+        cmds = np.full(a.core.n, 0.2)
+        for _ in range(7):
+            assert a.plain(cmds, False) and b.plain(cmds, False)
+        assert fused.senses()
+        for t in (a, b):  # the last pressure sample's HIL_SENSOR fields, as send_frame keeps them
+            t.hil._pfields[2][0] = 1e39
+        frame, _, _ = a.core.sense()
+        try:
+            a.hil.send_frame(frame, None)
+        except Exception as e:  # pymavlink's verdict on the value, whatever it is, is the plain outcome
+            plain = type(e)
+        else:
+            plain = None
+        try:
+            fused.sense()
+            b.hil.flush()
+        except Exception as e:
+            got = type(e)
+        else:
+            got = None
+        assert got is plain
+        assert fused.frame().imu.accel.tobytes() == frame.imu.accel.tobytes()
+        assert a.state()[:-1] == b.state()[:-1]
+        a.drain()
+        b.drain()
+        assert a.wire == b.wire
+    finally:
+        a.close()
+        b.close()
+
+
 def test_fused_tick_declines_what_it_does_not_know_and_changes_nothing():
     t = Twin([0.0, 0.0, 2.0, 0.0, 0.0, 0.0])
     fused = FusedTick.make(t.core, t.hil)
@@ -200,3 +287,75 @@ def test_a_wrapped_core_runs_the_plain_tick_in_the_lockstep_loop():
         assert SimulatorLoop(t.core, hil=t.hil, lockstep=True, lockstep_every=5)._fused is None
     finally:
         t.close()
+
+
+class _Answerer(threading.Thread):
+    """A lockstep client on its own thread: answers each HIL_SENSOR with HIL_ACTUATOR_CONTROLS(LOCKSTEP) whose
+    commands change every 5th tick (a control grid), and keeps every byte the simulator sent."""
+
+    def __init__(self, address, n: int) -> None:
+        super().__init__(daemon=True)
+        self.sock = socket.create_connection(address, timeout=5)
+        self.codec, self.tx, self.n = MavCodec(), MavCodec(), n
+        self.wire = bytearray()
+
+    def run(self) -> None:
+        sensor = HIL_TYPES.index(mavlink2.MAVLink_hil_sensor_message)
+        try:
+            while data := self.sock.recv(1 << 16):
+                self.wire += data
+                frames, _ = self.codec.decode_frames(data, accept_mask(HIL_TYPES))
+                for p, t_us in zip(frames.plans, frames.time_usec, strict=True):
+                    if p == sensor:
+                        k = t_us // 4000 // 5 * 5
+                        cmds = [0.5 * np.sin(0.03 * k + i) for i in range(self.n)] + [0.0] * (16 - self.n)
+                        self.sock.sendall(self.tx.encode_args(_CONTROLS, (t_us, cmds, 0, ls.LOCKSTEP)))
+        except OSError:
+            pass
+
+
+def _every_tick_loop(fused: bool) -> tuple:
+    """Two sim s of the lockstep loop, every tick waited, against an _Answerer: (bytes sent, state, answers,
+    ticks whose sensing was fused). fused False: the loop's FusedTick taken away, the plain way every tick."""
+    veh = load_vehicle("bluerov2-heavy")
+    plant = Plant(veh)
+    plant.reset(eta0=[0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    cfg, _ = SensorConfig.from_dict(veh.sensors, rho_kg_m3=veh.rho_kg_m3, g=veh.g)
+    core = SimulatorCore(plant, SensorSuite(cfg, seed=3), len(veh.thrusters))
+    hil = HilServer(parse_endpoint("tcp:127.0.0.1:0"), core.n, cfg.pressure)
+    peer = _Answerer(hil.address, core.n)
+    loop = SimulatorLoop(
+        core, hil=hil, actuators="mavlink", lockstep=True, free_run="off", out=lambda s: None
+    )
+    if not fused:
+        loop._fused = None
+    senses = 0
+    if fused:
+        real = loop._fused.sense
+
+        def counted() -> None:
+            nonlocal senses
+            senses += 1
+            real()
+
+        loop._fused.sense = counted
+    peer.start()
+    try:
+        loop.run(duration_s=2.0)
+    finally:
+        hil.close()
+        peer.join(5)
+        peer.sock.close()
+    return bytes(peer.wire), plant._y.tobytes(), loop.counters.lockstep_answers, senses
+
+
+def test_every_tick_waited_loop_with_fused_sensing_equals_the_plain_loop():
+    """SimulatorLoop, lockstep_every 1 over a real socket: with FusedTick.sense on the waited IMU-only ticks
+    the same bytes go out and the plant ends in the same state as with the plain sense and send on every
+    tick; the fused sensing took the 4 of 5 ticks off the 50 Hz grid (but the leak probe's)."""
+    wire, state, answers, senses = _every_tick_loop(True)
+    plain_wire, plain_state, plain_answers, _ = _every_tick_loop(False)
+    assert answers == plain_answers == 499  # 500 ticks, the first one physics alone
+    assert len(wire) > 40_000 and wire == plain_wire
+    assert state == plain_state
+    assert 380 <= senses <= 400
