@@ -29,8 +29,7 @@ def pid_law(
     cf, sf = math.cos(phi), math.sin(phi)  # for g(eta) below
     ct, st = math.cos(theta), math.sin(theta)
     rm = euler_rot9(phi, theta, psi)  # R = R_b^n (ZYX); rt = R^T
-    # the sample's temporaries as views of one allocation (six allocations cost ~0.36 us a sample, one ~0.07):
-    # rt, ti (3 x 3 each), err, nu_r, a_r, g (6 each)
+    # rt, ti (3 x 3), err, nu_r, a_r, g (6): views of one allocation (six cost ~0.36 us a sample, one ~0.07)
     buf = np.empty(42)
     rt = buf[0:9].reshape((3, 3))
     rt[0, 0], rt[1, 0], rt[2, 0] = rm[0], rm[1], rm[2]

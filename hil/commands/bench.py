@@ -339,7 +339,7 @@ def run_inprocess(vehicle: str = "bluerov2-heavy", sim_seconds: float = 20.0, se
     Returns sim_s, wall_s, real_time_factor, us per simulated second of: sense (sim sensors + truth),
     feed (autopilot estimator updates), control (AutopilotCore.step), advance (physics), final depth (m).
     """
-
+    # long: one timed loop, its per-stage clocks inline (a call per stage would be timed with them)
     veh = load_vehicle(vehicle)
     cfg, _ = SensorConfig.from_dict(veh.sensors, rho_kg_m3=veh.rho_kg_m3, g=veh.g)
     plant = Plant(veh)
