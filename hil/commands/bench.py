@@ -357,6 +357,7 @@ def run_inprocess(vehicle: str = "bluerov2-heavy", sim_seconds: float = 20.0, se
     wall0 = pc()
     timed_from = None
     cpu_from = time.process_time()
+    sensed = False  # the tick at sim.t_us was sensed and fed by the block before it (fused.sensed)
     while sim.t_us < end_us:
         if not armed and sim.t_us >= 1_000_000:
             cmd.replace_mission(depth_step_mission())
@@ -366,10 +367,10 @@ def run_inprocess(vehicle: str = "bluerov2-heavy", sim_seconds: float = 20.0, se
             timed_from = pc()
             cpu_from = time.process_time()
             t_sense = t_feed = t_ctrl = t_adv = t_fused = 0.0
-        sensed = False
-        if fused is not None:
+        stop_us = end_us if armed else 1_000_000
+        if fused is not None and not sensed:
             a = pc()
-            m = fused.span(None, end_us if armed else 1_000_000)
+            m = fused.span(None, stop_us)
             if m:
                 fused.run(m)
                 c = pc()
@@ -379,6 +380,7 @@ def run_inprocess(vehicle: str = "bluerov2-heavy", sim_seconds: float = 20.0, se
                     continue
         if sensed:  # the instant's sense and intakes were the block's: its control step and advance
             t = sim.t_us * 1e-6
+            c = pc()
         else:
             a = pc()
             frame, _truth, _due = sim.sense()
@@ -398,10 +400,18 @@ def run_inprocess(vehicle: str = "bluerov2-heavy", sim_seconds: float = 20.0, se
         if ap.control_due(t):
             sim.set_commands(ap.step(t).commands)
         d = pc()
-        sim.advance()
-        e = pc()
         t_ctrl += d - c
-        t_adv += e - d
+        sensed = False
+        if fused is not None:  # this tick's advance at the head of the next block, where fused
+            m = fused.span(None, stop_us, after=True)
+            if m:
+                fused.run(m)
+                t_fused += pc() - d
+                sensed = fused.sensed
+                continue
+        e = pc()
+        sim.advance()
+        t_adv += pc() - e
     wall = pc() - (timed_from if timed_from is not None else wall0)
     cpu = time.process_time() - cpu_from
     per = 1e6 / sim_seconds

@@ -32,6 +32,12 @@ rounding is not a kernel's), through float32 for the runner, then the estimator'
 gate as the plain sense leaves them. The loop then runs that tick's control step, commands and advance
 (``sensed``). A refused intake is finished the plain way (core.on_imu / on_pressure); a pressure the plain
 sensor would raise for (a quantisation quotient that is not finite) leaves the tick to the plain loop.
+
+That tick's advance (after its control step sets the commands) is the next block's: ``span(..., after=True)``
+asks, before the loop's advance, whether the ticks after it can be fused, and ``run`` then starts the block's
+call with that advance's RK4 steps (run_truth, the plant's step count of the last advance: Plant.held_steps,
+the kept truth written anew by them: Plant.ran_truth; its events update quiet, its clock said with
+``passed``). Where the next tick is not fused the loop advances the plain way.
 """
 
 from __future__ import annotations
@@ -52,14 +58,17 @@ from vehicle_sim.simulator import SimulatorCore
 
 
 @njit(cache=True, fastmath=False)
-def imu_intake_advance(z, k0, t0_us, period_us, m, st, tv, wire, s, y, c, nsteps, dt, prm, out, imu, w):
-    """m IMU-only ticks from t0_us, each: imu[0:9] = the IMU sample at t = t_us * 1e-6 s of the kept truth
+def imu_intake_advance(z, k0, t0_us, period_us, m, st, tv, wire, s, y, c, n0, nsteps, dt, prm, out, imu, w):
+    """First n0 RK4 steps of y (the previous tick's advance, when n0 > 0: the truth of tv rewritten), then
+    m IMU-only ticks from t0_us, each: imu[0:9] = the IMU sample at t = t_us * 1e-6 s of the kept truth
     tv (nu tv[7:13], specific force tv[13:16]; no magnetometer: the last mag again) from the draws z[k:];
     w = imu through float32 (wire) or imu itself; the estimator's intake of w[0:3], w[3:6] at t on its
     state s; then nsteps RK4 steps of y (which also write the next tick's truth into out, of which tv is a
     view). Stops at a tick whose sample the intake refuses (sampled, not taken, not advanced: w holds it).
     Returns (first unused draw, ticks fully done, the last tick sampled was taken)."""
     k = k0
+    if n0 > 0:
+        run_truth(y, c, n0, dt, prm, out)
     for j in range(m):
         t = (t0_us + j * period_us) * 1e-6
         k = imu_tick(z, k, t, False, st, tv[13:16], tv[7:13], st[3], imu)
@@ -166,11 +175,13 @@ class FusedImuTicks:
         self.pw = self._scr[18:21]  # the instant's pressure (Pa), temperature (degC), the pressure taken (Pa)
         self.ticks = 0  # IMU-only ticks done fused (for the tests and the bench)
         self.instants = 0  # IMU + pressure instants sensed fused
+        self.heads = 0  # blocks begun with the previous tick's advance (span after)
         # span's answer: whether the tick after its IMU-only ticks is an IMU + pressure instant run() senses
         # (None: not one; else whether the magnetometer is due); run's: whether it did (sensed)
         self._instant: bool | None = None
         self._left_us = -1  # an instant _sense_instant left to the plain tick (its pressure would raise)
         self.sensed = False
+        self._pending = 0  # span after's: the RK4 steps of the advance run starts with
         self._warm()
 
     @staticmethod
@@ -191,34 +202,44 @@ class FusedImuTicks:
         pz = np.zeros(4)
         pprm = self._pprm if self._pprm is not None else np.zeros(6)
         for wire in (True, False):
-            imu_intake_advance(np.zeros(64), 0, 4000, 4000, 1, st.copy(), tv, wire, s, y, c, 1, dt, prm, out,
-                               np.empty(9), np.empty(9))  # fmt: skip
+            imu_intake_advance(np.zeros(64), 0, 4000, 4000, 1, st.copy(), tv, wire, s, y, c, 1, 1, dt, prm,
+                               out, np.empty(9), np.empty(9))  # fmt: skip
             for with_mag in (True, False):
                 instant_intake(np.zeros(64), 0, 0.008, with_mag, st.copy(), tv, np.zeros(3), wire, s, pz, 0,
                                pprm, 0.1, np.empty(21))  # fmt: skip
 
-    def span(self, cmds: np.ndarray | None, end_us: int) -> int:
+    def span(self, cmds: np.ndarray | None, end_us: int, after: bool = False) -> int:
         """How many ticks from the core's time on (before end_us) can be fused, 0 when the tick at the core's
         time cannot (module doc): IMU-only ticks, then maybe the IMU + pressure instant after them (run
         senses it). cmds: the commands the loop hands set_commands every tick (None: a loop that calls it
-        only after a control step). Changes nothing."""
+        only after a control step). after: the tick at the core's time has been sensed and its commands set,
+        only its advance is left: the ticks counted are the ones after it, and run starts with that advance
+        (its RK4 steps at the head of the block's call: the advance the plain loop would make, the plant's
+        step count known and its kept truth written anew by them; at least one IMU-only tick after it, else
+        0: the loop's own advance). Changes nothing."""
         sim, core = self.sim, self.core
         self._instant = None
-        t_us, per = sim.t_us, sim.period_us
+        self._pending = 0
+        per = sim.period_us
+        t_us = sim.t_us + per if after else sim.t_us
         sensors = sim.sensors
         lim = min(sensors.slow_next_us, sim.truth_gate.next_us, end_us)
         if t_us != self._gi.next_us or t_us >= end_us or not sim.faults.idle:
             return 0
         plant = sim.plant
-        if not plant.kept_steps(per * 1e-6):
+        if after:
+            steps = plant.held_steps(per * 1e-6) if plant.keep_truth else 0
+        else:
+            steps = plant.kept_steps(per * 1e-6)
+        if not steps:
             return 0
         if cmds is not None:
             cb = sim.cmd_bytes  # equal bits: set_commands would change nothing (as FusedTick.ready)
             if cmds.dtype != np.float64 or cmds.tobytes() != cb or plant.truth_arrays()[1].tobytes() != cb:
                 return 0
         events = self._events
-        if events is not None and (t_us < sim.start_us or not events.quiet(plant)):
-            return 0
+        if events is not None and (sim.t_us < sim.start_us or not events.quiet(plant)):
+            return 0  # (quiet: the pending advance's update too, which changes nothing but its clock)
         _, draws, n_max = self._imu.kernel_state()
         fits = draws.fits(n_max)
         most = min((lim - t_us + per - 1) // per, fits)  # <= 0 when the tick at t_us is not IMU-only
@@ -226,6 +247,10 @@ class FusedImuTicks:
         may_be_due = core.control_step_may_be_due
         while n < most and not may_be_due((t_us + n * per) * 1e-6):
             n += 1
+        if after:
+            if not n:
+                return 0
+            self._pending = steps
         # the tick after them: an IMU + pressure instant (its sample's draws fitting too) when the usual
         # pressure sensor is the one due, no fix or GPS; the sense and intakes only (the control step, the
         # commands and the advance stay the loop's)
@@ -262,20 +287,28 @@ class FusedImuTicks:
         sim = self.sim
         plant = sim.plant
         per = sim.period_us
-        t_us = sim.t_us
-        n = plant.kept_steps(per * 1e-6)
+        p = self._pending  # the steps of the advance left at the core's time (span after), or 0
+        self._pending = 0
+        t_us = sim.t_us + per if p else sim.t_us  # the first IMU-only tick
+        n = plant.held_steps(per * 1e-6)
         y, c, dt, prm, out, tv = plant.truth_arrays()
         st, draws, n_max = self._imu.kernel_state()
         z, i = draws.ahead(n_max)  # refilled as the plain first tick would (span: the others fit)
         w = self.w
         k, done, taken = imu_intake_advance(
-            z, i, t_us, per, ticks, st, tv, self.wire, self.est._s, y, c, n, dt, prm, out, self.imu, w
+            z, i, t_us, per, ticks, st, tv, self.wire, self.est._s, y, c, p, n, dt, prm, out, self.imu, w
         )
         draws.skip_to(k)
         sampled = done + (not taken)  # ticks whose IMU sample was drawn
         self._gi.next_us = t_us + sampled * per
         tl = self._last_us = t_us + (sampled - 1) * per  # the last sampled tick (its sample in self.imu)
         events = self._events
+        if p:  # the advance left: its quiet update (before its steps: the last one when no tick is done)
+            if events is not None and not done:
+                events.passed(plant.t)
+            plant.ran_truth(p)
+            sim.t_us = t_us
+            self.heads += 1
         if done:
             if events is not None:
                 plant.count_steps((done - 1) * n)

@@ -298,9 +298,9 @@ def run_inprocess(
         set_commands(cmds)
         advance()
         t_us = sim.t_us
+    sensed = False  # the tick at t_us was sensed and fed by the block before it (fused.sensed)
     while t_us < end_us:
-        sensed = False
-        if started and fused is not None:
+        if started and fused is not None and not sensed:
             m = fused.span(cmds, end_us)
             if m:  # the plant holds cmds (set_commands would change nothing) and no event can fire: as below
                 fused.run(m)
@@ -350,6 +350,16 @@ def run_inprocess(
             set_commands(cmds)
             last_set = cmds if rigid and not faults.active else None
             n_fired = len(fired)
+        sensed = False
+        if started and fused is not None:  # this tick's advance at the head of the next block, where fused
+            m = fused.span(cmds, end_us, after=True)
+            if m:
+                fused.run(m)
+                last_set = cmds if rigid and not faults.active else None
+                n_fired = len(fired)
+                t_us = sim.t_us
+                sensed = fused.sensed
+                continue
         advance()
         t_us = sim.t_us
     wall = time.perf_counter() - wall0

@@ -697,6 +697,22 @@ class Plant(RigidBodyPlant):
         last_s, n = self._adv
         return n if self._tv_ok and last_s == duration_s and n > 0 else 0
 
+    def held_steps(self, duration_s: float) -> int:
+        """The RK4 substeps of advance(duration_s) when advance(duration_s) ran before (its step count
+        checked and known), whether or not the kept truth is valid (an input set since: the steps then
+        write the truth anew); 0 otherwise, also for an advance of no substep. For a caller that runs such
+        an advance inside its own compiled call with run_truth on ``truth_arrays`` and then says
+        ``ran_truth`` (hil.run.fused_inprocess: the control tick's advance at the head of the next block)."""
+        last_s, n = self._adv
+        return n if last_s == duration_s and n > 0 else 0
+
+    def ran_truth(self, n: int) -> None:
+        """``n`` > 0 RK4 substeps were run on the state outside advance() by run_truth on ``truth_arrays``
+        with the inputs held now: the plant's clock moves on and the kept truth (of the new state) is valid,
+        as after advance() with keep_truth."""
+        self._steps += n
+        self._tv_ok = True
+
     def truth_arrays(self) -> tuple:
         """(y, c, dt, prm, out, tv): run_truth's arguments but the step count, and the kept truth tv (a view
         of out that run_truth rewrites). The plant's own arrays, valid until the next reset, set_vehicle or

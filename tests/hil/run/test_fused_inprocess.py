@@ -69,7 +69,8 @@ def _runner(monkeypatch, sc, fused: bool, feedback: str):
         m.setattr(FusedImuTicks, "make", staticmethod(keep_fused))
         r = inprocess.run_inprocess(sc, progress=False, feedback=feedback)
     f, core = made[0]
-    return r, _final(sims[0], core), (f.ticks if f is not None else 0), (f.instants if f is not None else 0)
+    counts = (f.ticks, f.instants, f.heads) if f is not None else (0, 0, 0)
+    return r, _final(sims[0], core), *counts
 
 
 @pytest.mark.parametrize(
@@ -77,8 +78,8 @@ def _runner(monkeypatch, sc, fused: bool, feedback: str):
 )
 def test_the_runner_with_fused_ticks_equals_the_plain_runner_bit_for_bit(monkeypatch, data, feedback):
     sc = parse_scenario(data)
-    a, fa, n, inst = _runner(monkeypatch, sc, True, feedback)
-    b, fb, n_plain, _ = _runner(monkeypatch, sc, False, feedback)
+    a, fa, n, inst, heads = _runner(monkeypatch, sc, True, feedback)
+    b, fb, n_plain, _, _ = _runner(monkeypatch, sc, False, feedback)
     assert n_plain == 0
     assert a.events == b.events
     assert sorted(a.arrays) == sorted(b.arrays)
@@ -87,11 +88,13 @@ def test_the_runner_with_fused_ticks_equals_the_plain_runner_bit_for_bit(monkeyp
     assert fa == fb
     ticks = round(sc.duration_s / a.info["imu_period_s"])
     if data is BASE:  # a fault, a kick and a position trigger pending most of the run: fused only after
-        assert 0 < n < 0.5 * ticks
+        assert 0 < n < 0.5 * ticks and heads > 0
     else:  # 4 of 5 ticks after the start (250 Hz IMU, 50 Hz control, slower sensors on control ticks)
         assert 0.75 * ticks <= n <= 0.8 * ticks
         # the control ticks but the fix's (5 Hz): 9 in 10 instants sensed fused
         assert 0.85 * ticks / 5 <= inst <= 0.9 * ticks / 5
+        # every control tick's advance (a fix's too) at the head of the block after it
+        assert 0.95 * ticks / 5 <= heads <= ticks / 5
 
 
 def _bench_run(monkeypatch, fused: bool, secs: float) -> tuple[dict, bytes]:
@@ -128,11 +131,11 @@ def _pair(seed: int = 3):
 def _drive(sim, ap, fused, end_us: int, poke, at_us: int = 600_000) -> None:
     """The bench loop's ticks up to end_us (fused where it can from at_us on, when fused is given);
     poke(sim, ap) before the tick at at_us."""
+    sensed = False
     while sim.t_us < end_us:
         if sim.t_us == at_us:
             poke(sim, ap)
-        sensed = False
-        if fused is not None and sim.t_us >= at_us:
+        if fused is not None and sim.t_us >= at_us and not sensed:
             m = fused.span(None, end_us)
             if m:
                 fused.run(m)
@@ -152,6 +155,13 @@ def _drive(sim, ap, fused, end_us: int, poke, at_us: int = 600_000) -> None:
                 ap.on_navfix(fx.t_s, fx.position_ned, fx.velocity_body, fx.q_wxyz)
         if ap.control_due(t):
             sim.set_commands(ap.step(t).commands)
+        sensed = False
+        if fused is not None and sim.t_us >= at_us:
+            m = fused.span(None, end_us, after=True)
+            if m:
+                fused.run(m)
+                sensed = fused.sensed
+                continue
         sim.advance()
 
 
@@ -167,9 +177,9 @@ def test_a_refused_sample_inside_a_block_takes_the_general_path():
         sim, ap = _pair()
         f = FusedImuTicks(sim, ap, ap.estimator, False) if use else None
         _drive(sim, ap, f, 1_200_000, _unlevel)
-        out.append((_final(sim, ap), f.ticks if f is not None else 0))
+        out.append((_final(sim, ap), (f.ticks, f.heads) if f is not None else (0, 0)))
     assert out[0][0] == out[1][0]
-    assert out[0][1] > 0 and ap.estimator.attitude_init
+    assert min(out[0][1]) > 0 and ap.estimator.attitude_init
 
 
 def _surface(sim, ap) -> None:

@@ -307,3 +307,32 @@ def test_plant_advance_still_refuses_a_bad_duration_after_good_ones(rov):
             plant.advance(bad)
     plant.advance(0.002)
     assert plant.t == pytest.approx(0.010)
+
+
+def test_held_steps_and_ran_truth_stand_for_an_advance_after_new_commands(rov):
+    """held_steps: the last advance's substeps, also after an input dropped the kept truth (kept_steps: 0
+    then); run_truth on truth_arrays with that count then ran_truth: the plain advance's state, clock, truth
+    and forces, bit for bit (the same kernel); nothing known before the first advance or for one of 0."""
+    from vehicle_sim.physics.dynamics import Plant, run_truth
+
+    a, b = Plant(rov), Plant(rov)
+    for p in (a, b):
+        p.keep_truth = True
+        assert p.held_steps(0.004) == 0
+        p.advance(0.004)
+    n = a.kept_steps(0.004)
+    assert n > 0 and a.held_steps(0.004) == n and a.held_steps(0.002) == 0
+    for cmd in (np.linspace(-0.6, 0.8, a.n_thrusters), np.full(a.n_thrusters, 1.0), np.zeros(a.n_thrusters)):
+        for p in (a, b):
+            p.set_thruster_commands(cmd)
+        assert a.kept_steps(0.004) == 0 and a.held_steps(0.004) == n
+        b.advance(0.004)
+        y, c, dt, prm, out, _ = a.truth_arrays()
+        run_truth(y, c, n, dt, prm, out)
+        a.ran_truth(n)
+        assert a.t == b.t and a.kept_steps(0.004) == n
+        np.testing.assert_array_equal(a.x, b.x)
+        np.testing.assert_array_equal(a.truth_vector(), b.truth_vector())
+        np.testing.assert_array_equal(a.thruster_forces(), b.thruster_forces())
+    a.advance(0.0)
+    assert a.held_steps(0.0) == 0
