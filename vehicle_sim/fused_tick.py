@@ -25,7 +25,15 @@ A waited IMU-only tick (every tick with ``lockstep_every`` 1, PX4's lockstep: 4 
 rest) cannot run whole: its physics waits for the answer. ``FusedTick.sense`` does its sensing and framing
 in one compiled call (``imu_frame``, the first half of the unwaited tick's kernel) where ``senses`` says the
 plain sense() and send_frame would do just that (``ready``'s conditions without the commands); the loop then
-sends the bytes and steps the plain way after the answer.
+sends the bytes and steps the plain way after the answer. A waited control tick (every waited tick with
+``lockstep_every`` 5: the magnetometer, the pressure and the truth due too) runs the same way where the
+plain path would sample just those and frame them as HilServer._put_tick does (no fix or GPS due, the usual
+water pressure sensor, a server with the truth stream sending the pressure as water): ``control_frame``
+samples the IMU with the magnetometer and the pressure (vehicle_sim.sensors.pressure.water_sample) and
+frames SCALED_PRESSURE, HIL_STATE_QUATERNION and HIL_SENSOR (tick_frames) in one call; the magnetometer's
+body field and v_ned stay numpy's products and the geodetic position Python's between the calls (a kernel
+could round them otherwise), and the samples are kept where the plain path keeps them (the fault board, the
+server's last pressure).
 
 The owners hand out their arrays through one accessor each, once per block: the plant's
 ``truth_steps``/``count_steps``, the IMU's ``kernel_state`` with its NormalStream's ``ahead``/``skip_to``/
