@@ -25,7 +25,15 @@ A waited IMU-only tick (every tick with ``lockstep_every`` 1, PX4's lockstep: 4 
 rest) cannot run whole: its physics waits for the answer. ``FusedTick.sense`` does its sensing and framing
 in one compiled call (``imu_frame``, the first half of the unwaited tick's kernel) where ``senses`` says the
 plain sense() and send_frame would do just that (``ready``'s conditions without the commands); the loop then
-sends the bytes and steps the plain way after the answer.
+sends the bytes and steps the plain way after the answer. A waited control tick (every waited tick with
+``lockstep_every`` 5: the magnetometer, the pressure and the truth due too) runs the same way where the
+plain path would sample just those and frame them as HilServer._put_tick does (no fix or GPS due, the usual
+water pressure sensor, a server with the truth stream sending the pressure as water): ``control_frame``
+samples the IMU with the magnetometer and the pressure (vehicle_sim.sensors.pressure.water_sample) and
+frames SCALED_PRESSURE, HIL_STATE_QUATERNION and HIL_SENSOR (tick_frames) in one call; the magnetometer's
+body field and v_ned stay numpy's products and the geodetic position Python's between the calls (a kernel
+could round them otherwise), and the samples are kept where the plain path keeps them (the fault board, the
+server's last pressure).
 
 The owners hand out their arrays through one accessor each, once per block: the plant's
 ``truth_steps``/``count_steps``, the IMU's ``kernel_state`` with its NormalStream's ``ahead``/``skip_to``/
@@ -38,12 +46,14 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from bridge.mavlink.hil_contract import IMU_BITS
+from bridge.mavlink.hil_contract import BARO_BITS, IMU_BITS, MAG_BITS
 from bridge.mavlink.hil_frames import PLANS, encode_hil_sensor
-from vehicle_sim.faces.px4_hil import SENSOR_PLAN, HilServer
+from vehicle_sim.faces.px4_hil import SENSOR_PLAN, HilServer, tick_frames
 from vehicle_sim.physics.dynamics import NX, Plant, run_truth, state_finite
 from vehicle_sim.sensors.imu import ImuSample, imu_tick
+from vehicle_sim.sensors.pressure import G_STANDARD, PressureSample, water_sample
 from vehicle_sim.sensors.suite import SensorFrame
+from vehicle_sim.sensors.truth import VectorTruth
 
 
 @njit(cache=True, fastmath=False)
@@ -56,6 +66,33 @@ def imu_frame(z, k, t_us, st, tv, buf, pos, plans, plan, seq, sysid, compid, pfi
     end = encode_hil_sensor(
         buf, pos, plans, plan, seq, sysid, compid, t_us, imu[0:3], imu[3:6], imu[6:9], pfields, bits
     )
+    return k, end
+
+
+@njit(cache=True, fastmath=False)
+def control_frame(
+    z, k, t_us, st, tv, mag_body, imu, zp, kp, pprm, ps, water, pf, buf, pos, plans, seq, sysid, compid, lat,
+    lon, alt, v_ned, g, bits,
+):  # fmt: skip
+    """A control tick's sensing and framing: imu[0:9] = the IMU sample with the magnetometer (mag_body,
+    numpy's R^T m_ned) at t_us of the kept truth tv from the draws z[k:], ps = the water pressure sample
+    (water_sample: pressure Pa, temperature degC) of tv's depth from zp[kp:], pf = its HIL_SENSOR fields
+    (hPa, pressure_alt = -(p - water[0]) / water[1], degC; pressure_fields' water case), then SCALED_PRESSURE,
+    HIL_STATE_QUATERNION (lat/lon/alt and v_ned given) and HIL_SENSOR framed at buf[pos] (tick_frames).
+    Returns (first unused IMU draw, the frames' end; -1: they cannot be framed, -2: the pressure's
+    quantisation is not finite, ps and pf then unset)."""
+    t = t_us * 1e-6
+    k = imu_tick(z, k, t, True, st, tv[13:16], tv[7:13], mag_body, imu)
+    if not water_sample(zp, kp, tv[2], pprm, ps):
+        return k, -2
+    p = ps[0]
+    pf[0] = p / 100.0
+    pf[1] = -((p - water[0]) / water[1])
+    pf[2] = ps[1]
+    end = tick_frames(
+        buf, pos, plans, seq, sysid, compid, t, p, ps[1], t, tv[3:7], tv[7:13], lat, lon, alt, v_ned,
+        tv[13:16], g, t_us, imu[0:3], imu[3:6], imu[6:9], pf, bits,
+    )  # fmt: skip
     return k, end
 
 
@@ -90,9 +127,12 @@ class FusedTick:
         self.core, self.hil = core, hil
         sensors = core.sensors
         self._imu = sensors.imu
+        self._pressure = sensors.pressure
         self._gi = sensors.imu_gate
         self.imu = np.empty(9)  # the last fused tick's IMU sample (accel, gyro, mag), scratch
+        self._ps = np.empty(2)  # the last control tick's pressure sample (Pa, degC), scratch
         self._t_us = 0  # the time of the last ``sense``
+        self._control: SensorFrame | None = None  # the last ``sense``'s frame when it was a control tick
         self._warm()
 
     @staticmethod
@@ -115,6 +155,14 @@ class FusedTick:
             np.zeros(64), 0, 4000, st.copy(), out[n + 6 : n + 9 + NX], np.zeros(1024, np.uint8), 0, PLANS,
             SENSOR_PLAN, 0, 1, 1, np.zeros(3), IMU_BITS, self.imu,
         )  # fmt: skip
+        prm, _ = self._pressure.kernel_state()
+        if prm is not None:
+            z3 = np.zeros(3)
+            control_frame(
+                np.zeros(64), 0, 4000, st.copy(), out[n + 6 : n + 9 + NX], z3, self.imu, np.zeros(4), 0, prm,
+                self._ps, np.ones(2), np.empty(3), np.zeros(1024, np.uint8), 0, PLANS, 0, 1, 1, 63.4, 10.4,
+                0.0, z3, G_STANDARD, IMU_BITS | MAG_BITS | BARO_BITS,
+            )  # fmt: skip
 
     def senses(self) -> bool:
         """Whether the tick at the core's time is an IMU-only tick whose sensing and framing ``sense`` does
@@ -125,10 +173,14 @@ class FusedTick:
         if (
             not core.faults.idle
             or t_us != self._gi.next_us  # the IMU due at this very tick (its due() is then one period on)
-            or t_us >= core.sensors.slow_next_us  # some slower sensor's time has come
-            or t_us >= core.truth_gate.next_us
             or not hil.connected
         ):
+            return False
+        truth = t_us >= core.truth_gate.next_us
+        if t_us < core.sensors.slow_next_us:  # no slower sensor's time has come: an IMU-only tick
+            if truth:
+                return False
+        elif not (truth and self._controls(t_us)):
             return False
         leak = hil.leak_due_us()
         if leak < 0 or t_us >= leak:
@@ -137,12 +189,25 @@ class FusedTick:
         # the kept truth alone)
         return core.plant.kept_steps(core.period_us * 1e-6) > 0
 
+    def _controls(self, t_us: int) -> bool:
+        """At t_us, a tick at or after the suite's ``slow_next_us`` with the IMU on time and the truth due:
+        whether it is a control tick ``sense`` frames in one call (module doc: the magnetometer and the
+        pressure due, no fix or GPS, the usual water pressure sensor with its two draws left in the buffer
+        (one() would refill between them: ahead(2) refills before), a HIL server framing it as _put_tick)."""
+        prm, draws = self._pressure.kernel_state()
+        return (
+            prm is not None
+            and self.core.sensors.imu_pressure_instant(t_us) is True
+            and draws.left() >= 2
+            and self.hil.control_block_ok()
+        )
+
     def ready(self, cmds: np.ndarray) -> bool:
         """Whether the tick at the core's time can be fused (module doc), the commands of this tick being
         ``cmds`` (what the loop hands set_commands). Changes nothing."""
-        if not self.senses():
-            return False
         core = self.core
+        if core.t_us >= core.sensors.slow_next_us or not self.senses():  # (an IMU-only tick: no control tick)
+            return False
         cb = core.cmd_bytes  # the commands as set_commands left them: equal means set_commands does nothing
         return (
             cmds.dtype == np.float64 and cmds.tobytes() == cb and core.plant.truth_arrays()[1].tobytes() == cb
@@ -152,9 +217,14 @@ class FusedTick:
         """A waited tick's sensing and framing (after ``senses``) in one compiled call (imu_frame): the IMU
         sample and its HIL_SENSOR queued in the HIL server's buffer, the IMU's gate and draws and the fault
         board's clock moved as the plain sense() moves them; the physics stays the loop's (after the answer).
-        ``frame()`` gives the sample as a SensorFrame."""
+        ``frame()`` gives the sample as a SensorFrame. A control tick (the pressure, magnetometer and truth
+        due) goes to ``_sense_control``."""
         core, hil = self.core, self.hil
         t_us = self._t_us = core.t_us
+        if t_us >= core.sensors.slow_next_us:
+            self._sense_control(t_us)
+            return
+        self._control = None
         st, draws, n_max = self._imu.kernel_state()
         z, i = draws.ahead(n_max)  # refilled as the plain tick would
         buf, pos, pfields, seq, sysid, compid = hil.sensor_block(1)
@@ -170,9 +240,60 @@ class FusedTick:
         else:
             hil.end_block(end, 1, True)
 
+    def _sense_control(self, t_us: int) -> None:
+        """``sense`` of a control tick (after ``senses``): the IMU sample with the magnetometer, the pressure
+        sample and the tick's SCALED_PRESSURE, HIL_STATE_QUATERNION and HIL_SENSOR in one compiled call
+        (control_frame), the rest as the plain sense() and send_frame do it: the rate gates stepped
+        (SensorSuite.due_slow, the truth gate's due), the fault board's clock and filter_frame (idle: the
+        samples kept), the magnetometer's body field and v_ned numpy's products (a kernel's may round
+        otherwise), the geodetic position HilServer.geodetic's. What the compiled framing refuses goes
+        through send_frame (its general builders judge it), a pressure whose quantisation is not finite
+        through PressureSensor.sample_v (which raises, as the plain sense does)."""
+        core, hil = self.core, self.hil
+        core.sensors.due_slow(t_us)  # IMU, magnetometer and pressure due (senses): their gates stepped
+        core.truth_gate.due(t_us)
+        t = t_us * 1e-6
+        tv = core.plant.truth_arrays()[5]
+        imu = self._imu
+        st, draws, n_max = imu.kernel_state()
+        z, i = draws.ahead(n_max)  # refilled as the plain sample would
+        q = tv[3:7]
+        mb, r = imu.mag_body_r(q)  # (r: Truth.r_nb of q)
+        v_ned = r.dot(
+            tv[7:10]
+        )  # Truth.v_ned's product, r @ nu[:3]: the same BLAS gemv, without matmul's dispatch
+        prm, pdraws = self._pressure.kernel_state()
+        zp, j = pdraws.ahead(2)  # (senses: both in the buffer, no refill)
+        n, e, d = tv[0:3].tolist()
+        lat, lon, alt = hil.geodetic(n, e, d)
+        buf, pos, seq, sysid, compid, water = hil.control_block()
+        pf = np.empty(3)  # the pressure sample's HIL_SENSOR fields (the server keeps them, as send_frame)
+        ps = self._ps
+        k, end = control_frame(
+            z, i, t_us, st, tv, mb, self.imu, zp, j, prm, ps, water, pf, buf, pos, PLANS, seq, sysid, compid,
+            lat, lon, alt, v_ned, G_STANDARD, IMU_BITS | MAG_BITS | BARO_BITS,
+        )  # fmt: skip
+        draws.skip_to(k)
+        if end == -2:  # the plain sample's round() raises for it: the same draws, the same error
+            self._pressure.sample_v(t, tv)
+        pdraws.skip_to(j + 2)
+        v = self.imu.copy()
+        sample = ImuSample(t, v[0:3], v[3:6], v[6:9], True, True)
+        frame = SensorFrame(t_us, sample, PressureSample(t, float(ps[0]), float(ps[1])))
+        self._control = frame
+        faults = core.faults
+        faults.quiet(t)
+        faults.filter_frame(frame)  # (no fault active: the samples kept, the frame as it is)
+        if end < 0:  # values the compiled framing cannot take: send_frame's builders, as the plain path
+            hil.send_frame(frame, VectorTruth(t, tv.copy()), hold=True)
+        else:
+            hil.end_control(end, frame.pressure, pf)
+
     def frame(self) -> SensorFrame:
         """The last ``sense``'s sample as the plain sense() returns it (for a client that connects while the
         loop waits, HilServer.resend_sensor, and for what the compiled framing refused)."""
+        if self._control is not None:
+            return self._control
         v, t_us = self.imu.copy(), self._t_us
         return SensorFrame(t_us, ImuSample(t_us * 1e-6, v[0:3], v[3:6], v[6:9], False, True))
 

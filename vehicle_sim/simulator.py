@@ -1142,8 +1142,8 @@ class SimulatorLoop:
         # the usual unwaited tick in one compiled call (vehicle_sim.fused_tick; pipelined only: there the
         # ESC bank's tick does not read the bus and no CAN node is polled, so its commands can be known first)
         fused = self._fused if piped and core.plain_tick else None  # (a wrapper set since: the plain way)
-        # a waited IMU-only tick's sensing and framing in one compiled call (FusedTick.sense), where no
-        # command port can start a fault while we wait (it would freeze the sample the plain sense() keeps)
+        # a waited IMU-only or control tick's sensing and framing in one compiled call (FusedTick.sense),
+        # where no command port can start a fault while we wait (it would freeze the sample sense() keeps)
         senses = self._fused if core.plain_tick and self.control is None else None
         board = core.faults
         cap = self.speed_cap

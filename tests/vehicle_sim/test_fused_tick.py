@@ -15,6 +15,7 @@ from bridge.mavlink import hil_contract as ls
 from bridge.mavlink.codec import MavCodec, accept_mask, mavlink2
 from bridge.mavlink.endpoint import parse_endpoint
 from bridge.mavlink.hil_frames import HIL_TYPES
+from common.geo import GeoOrigin
 from vehicle_sim.faces.px4_hil import HilServer
 from vehicle_sim.faults.board import FaultSpec
 from vehicle_sim.fused_tick import FusedTick
@@ -147,18 +148,20 @@ def test_fused_waited_sensing_equals_the_plain_sense_and_send_bit_for_bit(eta0):
     """Every tick waited (PX4's lockstep): A senses and sends the plain way, B through FusedTick.sense
     wherever senses() says so; both then step the plain way with the same commands (changing every 5th
     tick, so the plant's commands differ from the last tick's there). After every tick: the same state,
-    nothing held, the sample equal to the plain SensorFrame's; at the end the same bytes on the wire. At
-    the surface (first case) GPS fixes come too."""
+    nothing held, the sample equal to the plain SensorFrame's (on a control tick also the pressure, the
+    samples the fault board keeps, the server's pressure fields and the draws); at the end the same bytes on
+    the wire. At the surface (first case) GPS fixes come too."""
     a, b = Twin(eta0), Twin(eta0)
     fused = FusedTick.make(b.core, b.hil)
-    used = 0
+    used = control = 0
     try:
         for k in range(1500):  # 6 s: navfix, pressure, mag, truth, leak and GPS ticks among them
             cmds = _commands(k, a.core.n)
             if fused.senses():
-                frame, _, due = a.core.sense()
-                assert frame.imu is not None and not due and frame.pressure is None
-                a.hil.send_frame(frame, None)
+                frame, truth, due = a.core.sense()
+                assert frame.imu is not None and frame.navfix is None and frame.gps is None
+                assert due == (frame.pressure is not None) == frame.imu.mag_fresh  # IMU-only or control tick
+                a.hil.send_frame(frame, truth if due else None)
                 fused.sense()
                 b.hil.flush()
                 got = fused.frame()
@@ -166,6 +169,15 @@ def test_fused_waited_sensing_equals_the_plain_sense_and_send_bit_for_bit(eta0):
                 for name in ("accel", "gyro", "mag"):
                     assert getattr(got.imu, name).tobytes() == getattr(frame.imu, name).tobytes()
                 assert (got.imu.fresh, got.imu.mag_fresh) == (frame.imu.fresh, frame.imu.mag_fresh)
+                assert got.pressure == frame.pressure  # (dataclass equality: time, pressure, temperature)
+                if due:
+                    control += 1
+                    fa, fb = a.core.faults.last, b.core.faults.last
+                    assert fa["pressure"] == fb["pressure"]
+                    assert fa["imu"].accel.tobytes() == fb["imu"].accel.tobytes()
+                    assert a.hil._pfields[2].tobytes() == b.hil._pfields[2].tobytes()
+                    assert a.core.sensors.pressure._z._i == b.core.sensors.pressure._z._i
+                    assert a.core.truth_gate.next_us == b.core.truth_gate.next_us
                 for t in (a, b):
                     t.core.set_commands(cmds)
                     t.core.advance()
@@ -180,7 +192,9 @@ def test_fused_waited_sensing_equals_the_plain_sense_and_send_bit_for_bit(eta0):
         a.drain()
         b.drain()
         assert len(a.wire) > 100_000 and a.wire == b.wire
-        assert used == 1500 * 4 // 5  # every tick off the 50 Hz grid of the pressure, mag and truth
+        assert used - control == 1500 * 4 // 5  # every tick off the 50 Hz grid of the pressure, mag and truth
+        # and the control ticks on that grid but those with a fix (10 Hz at most) or the leak probe due
+        assert 1500 // 5 - 1500 // 25 <= control < 1500 // 5
     finally:
         a.close()
         b.close()
@@ -221,6 +235,79 @@ def test_fused_sensing_frames_what_the_kernel_refuses_the_plain_way():
     finally:
         a.close()
         b.close()
+
+
+def _to_control_tick(a: Twin, b: Twin, cmds) -> None:
+    """Both twins stepped the plain way up to the next control tick (pressure, mag and truth due, no fix)."""
+    for _ in range(100):
+        c = b.core
+        if c.t_us >= c.sensors.slow_next_us and c.sensors.imu_pressure_instant(c.t_us) and c.t_us > 40_000:
+            return
+        assert a.plain(cmds, False) and b.plain(cmds, False)
+    raise AssertionError("no control tick")
+
+
+@pytest.mark.parametrize("what", ["origin", "pressure"])
+def test_fused_control_sensing_takes_what_the_kernel_refuses_the_plain_way(what):
+    """A control tick whose values the compiled framing cannot take (a non-finite geodetic origin: the
+    kernel's -1) goes through send_frame's builders, and one whose pressure cannot be quantised (an
+    infinite depth: water_sample's False) through PressureSensor.sample_v: the same outcome (here the
+    same error) and the same state on both twins."""
+    a, b = Twin([0.0, 0.0, 2.0, 0.0, 0.0, 0.0]), Twin([0.0, 0.0, 2.0, 0.0, 0.0, 0.0])
+    fused = FusedTick.make(b.core, b.hil)
+    try:
+        cmds = np.full(a.core.n, 0.2)
+        _to_control_tick(a, b, cmds)
+        assert fused.senses()
+        for t in (a, b):
+            if what == "origin":
+                t.hil.origin = GeoOrigin(float("nan"), 10.0, 0.0)
+            else:
+                t.core.plant._tv[2] = np.inf  # the kept truth (the plain sense reads the same numbers)
+        try:
+            frame, truth, _ = a.core.sense()
+            a.hil.send_frame(frame, truth)
+        except Exception as e:
+            plain = (type(e), str(e))
+        else:
+            plain = None
+        try:
+            fused.sense()
+            b.hil.flush()
+        except Exception as e:
+            got = (type(e), str(e))
+        else:
+            got = None
+        assert got == plain and plain is not None
+        assert a.state() == b.state()
+    finally:
+        a.close()
+        b.close()
+
+
+def test_fused_control_sensing_declines_what_it_frames_otherwise():
+    """A control tick goes the plain way when the server sends the pressure as air, has no truth stream,
+    or the pressure stream holds one draw (one() refills between the two)."""
+    t = Twin([0.0, 0.0, 2.0, 0.0, 0.0, 0.0])
+    fused = FusedTick.make(t.core, t.hil)
+    try:
+        _to_control_tick(t, t, np.full(t.core.n, 0.2))
+        assert fused.senses()
+        before = t.state()
+        t.hil.baro = "air"
+        assert not fused.senses()
+        t.hil.baro = "water"
+        t.hil._extras = False
+        assert not fused.senses()
+        t.hil._extras = True
+        z = t.core.sensors.pressure._z
+        i = z._i
+        z._i = z._buf.shape[0] - 1
+        assert not fused.senses()
+        z._i = i
+        assert fused.senses() and t.state() == before
+    finally:
+        t.close()
 
 
 def test_fused_tick_declines_what_it_does_not_know_and_changes_nothing():
@@ -352,10 +439,11 @@ def _every_tick_loop(fused: bool) -> tuple:
 def test_every_tick_waited_loop_with_fused_sensing_equals_the_plain_loop():
     """SimulatorLoop, lockstep_every 1 over a real socket: with FusedTick.sense on the waited IMU-only ticks
     the same bytes go out and the plant ends in the same state as with the plain sense and send on every
-    tick; the fused sensing took the 4 of 5 ticks off the 50 Hz grid (but the leak probe's)."""
+    tick; the fused sensing took the 4 of 5 ticks off the 50 Hz grid (but the leak probe's) and the control
+    ticks on it without a fix."""
     wire, state, answers, senses = _every_tick_loop(True)
     plain_wire, plain_state, plain_answers, _ = _every_tick_loop(False)
     assert answers == plain_answers == 499  # 500 ticks, the first one physics alone
     assert len(wire) > 40_000 and wire == plain_wire
     assert state == plain_state
-    assert 380 <= senses <= 400
+    assert 380 + 80 <= senses <= 400 + 100  # and the control ticks but those with a fix (10 Hz)

@@ -544,6 +544,7 @@ class HilServer(SensorFace):
         self._last_pressure: PressureSample | None = None
         self._pfields: tuple = (None, None, ())  # (pressure sample, spec, their HIL_SENSOR fields)
         self._geo: tuple = (None, 1.0, 1.0)  # (origin, its _geodetic_scales)
+        self._water: tuple = (None, None)  # (pressure spec, control_block's [atmosphere_pa, rho g] of it)
         self.last_controls: ActuatorControls | None = None
         self.rejections: dict[str, int] = {}
         self._counters = HilCounters()
@@ -768,6 +769,41 @@ class HilServer(SensorFace):
             self._put_sensor(rest)
         return self._send(hold, True)
 
+    def control_block_ok(self) -> bool:
+        """Whether a control tick (pressure, truth and IMU) is framed as ``control_block`` frames it: the
+        SCALED_PRESSURE and truth stream on, the pressure a water sensor's sent as water. Changes nothing."""
+        return self._extras and self.baro != "air" and self.pressure_spec.medium == "water"
+
+    def control_block(self) -> tuple:
+        """For a caller that frames a control tick's SCALED_PRESSURE, HIL_STATE_QUATERNION and HIL_SENSOR
+        itself, as ``_put_tick`` frames them (vehicle_sim.fused_tick; after ``control_block_ok``): (buf, pos,
+        seq, sysid, compid, water) with room made for the three, water = [atmosphere_pa, rho g] of the
+        pressure spec (HIL_SENSOR's pressure_alt = -(p - atmosphere) / (rho g), pressure_fields' water case).
+        ``end_control`` then takes the new end."""
+        spec = self.pressure_spec
+        w = self._water
+        if w[0] is not spec:  # once per spec: rho g as depth_from_pressure multiplies it
+            w = self._water = (spec, np.array([spec.atmosphere_pa, spec.rho_kg_m3 * spec.g]))
+        self._room(3)
+        seq, sysid, compid = self._codec.header
+        return self._buf, self._pos, seq, sysid, compid, w[1]
+
+    def geodetic(self, n: float, e: float, d: float) -> tuple[float, float, float]:
+        """origin.to_geodetic(n, e, d) with the origin's radii kept (_geodetic_scales): the same operations,
+        the same bits."""
+        o, rm, k = self._geo
+        if o is not self.origin:  # once per origin
+            o, rm, k = self._geo = (self.origin, *_geodetic_scales(self.origin))
+        return o.lat_deg + math.degrees(n / rm), o.lon_deg + math.degrees(e / k), o.alt_m - d
+
+    def end_control(self, end: int, pressure: PressureSample, pfields: np.ndarray) -> None:
+        """After ``control_block``: the three frames end at ``end``; ``pressure`` is the last pressure sample
+        and ``pfields`` its HIL_SENSOR fields (pressure_fields' values, as ``send_frame`` keeps them)."""
+        self._last_pressure = pressure
+        self._pfields = (pressure, self.pressure_spec, pfields)
+        self._pos = end
+        self._held_count += 3
+
     def _put_tick(self, frame: SensorFrame, truth: Truth) -> bool:
         """The tick's SCALED_PRESSURE, HIL_STATE_QUATERNION and HIL_SENSOR (``frame`` with its pressure and
         IMU samples, the pressure the last one) in one compiled call (tick_frames): the same bytes as
@@ -779,11 +815,7 @@ class HilServer(SensorFace):
             self._pfields = (p, spec, np.array(pressure_fields(p, spec, self.baro), dtype=np.float64))
         bits = (IMU_BITS if imu.fresh else 0) | (MAG_BITS if imu.mag_fresh else 0) | BARO_BITS
         n, e, d = _floats(truth.p_ned)[:3]
-        o, rm, k = self._geo
-        if o is not self.origin:  # once per origin
-            o, rm, k = self._geo = (self.origin, *_geodetic_scales(self.origin))
-        # origin.to_geodetic(n, e, d) with its radii of the origin kept: the same operations, the same bits
-        lat, lon, alt = o.lat_deg + math.degrees(n / rm), o.lon_deg + math.degrees(e / k), o.alt_m - d
+        lat, lon, alt = self.geodetic(n, e, d)
         seq, sysid, compid = self._codec.header
         end = tick_frames(
             self._buf, self._pos, PLANS, seq, sysid, compid, p.t_s, p.abs_pressure_pa, p.temperature_c,

@@ -192,6 +192,11 @@ class Imu:
         quat_to_rot_into(q, self._r)
         return self._field_ned.dot(self._r)
 
+    def mag_body_r(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(mag_body(q), R of q) for a caller that also needs Truth.r_nb of q (vehicle_sim.fused_tick: v_ned):
+        R is the IMU's scratch, valid until the next call."""
+        return self.mag_body(q), self._r
+
     def no_mag(self) -> np.ndarray:
         """imu_tick's mag_body of a sample without the magnetometer (not read)."""
         return self._no_mag

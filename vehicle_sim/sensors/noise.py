@@ -57,6 +57,10 @@ class NormalStream:
         """The draws before buf[i] (of the buffer ``ahead`` returned) are handed out."""
         self._i = i
 
+    def left(self) -> int:
+        """How many draws the buffer still holds (served without a refill)."""
+        return self._buf.shape[0] - self._i
+
     def fits(self, n: int) -> int:
         """How many samples of at most n draws each the stream serves from its buffer, taken one by one
         with a refill only where ``reserve(n)`` would refill: what is left, or, when the first does not fit
