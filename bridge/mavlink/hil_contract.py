@@ -144,9 +144,11 @@ def imu_on_wire(accel, gyro, mag, out) -> None:
         out[6 + i] = np.float32(mag[i])
 
 
+@njit(cache=True, fastmath=False)
 def pressure_on_wire(pa: float) -> float:
-    """An absolute pressure (Pa) through HIL_SENSOR.abs_pressure (float32 hPa), back in Pa."""
-    return float(np.float32(pa / 100.0)) * 100.0
+    """An absolute pressure (Pa) through HIL_SENSOR.abs_pressure (float32 hPa), back in Pa (compiled: the
+    in-process fused instant calls it too, hil.run.fused_inprocess)."""
+    return np.float64(np.float32(pa / 100.0)) * 100.0
 
 
 def gps_on_wire(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
@@ -163,4 +165,5 @@ def warm_up() -> None:
     if not _warm:
         f32_on_wire(np.zeros(3), np.empty(3))
         imu_on_wire(np.zeros(3), np.zeros(3), np.zeros(3), np.empty(9))
+        pressure_on_wire(0.0)
         _warm = True

@@ -48,7 +48,7 @@ from numba import njit
 from autopilot.core import AutopilotCore
 from autopilot.estimation.kernels import imu_intake_mag, imu_intake_nomag, pressure_intake
 from autopilot.estimation.navigation import NavigationEstimator
-from bridge.mavlink.hil_contract import imu_on_wire
+from bridge.mavlink.hil_contract import imu_on_wire, pressure_on_wire
 from hil.run.sim_side import ScenarioSimCore
 from vehicle_sim.physics.dynamics import Plant, run_truth
 from vehicle_sim.sensors.imu import ImuSample, imu_tick
@@ -100,7 +100,7 @@ def instant_intake(z, k, t, with_mag, st, tv, mb, wire, s, pz, pk, pprm, imu_tim
     k = imu_tick(z, k, t, with_mag, st, tv[13:16], tv[7:13], mb, imu)
     if wire:
         imu_on_wire(imu[0:3], imu[3:6], imu[6:9], w)
-        pw[2] = np.float64(np.float32(pw[0] / 100.0)) * 100.0  # hil_contract.pressure_on_wire (hPa)
+        pw[2] = pressure_on_wire(pw[0])
     else:
         for i in range(9):
             w[i] = imu[i]
