@@ -259,9 +259,8 @@ class FusedTick:
         z, i = draws.ahead(n_max)  # refilled as the plain sample would
         q = tv[3:7]
         mb, r = imu.mag_body_r(q)  # (r: Truth.r_nb of q)
-        v_ned = r.dot(
-            tv[7:10]
-        )  # Truth.v_ned's product, r @ nu[:3]: the same BLAS gemv, without matmul's dispatch
+        # Truth.v_ned's product r @ nu[:3] as r.dot: the same BLAS gemv, without matmul's dispatch
+        v_ned = r.dot(tv[7:10])
         prm, pdraws = self._pressure.kernel_state()
         zp, j = pdraws.ahead(2)  # (senses: both in the buffer, no refill)
         n, e, d = tv[0:3].tolist()
